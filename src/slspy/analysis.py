@@ -1,0 +1,81 @@
+"""Closed-loop analysis: state-space interconnection, norms and stability checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as la
+
+from slspy.controllers.base import ControllerModel
+from slspy.exceptions import InvalidValueError
+from slspy.systems.lti import LTISystem
+
+__all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm"]
+
+
+def closed_loop(system: LTISystem, controller: ControllerModel):
+    """State-space ``(Ac, Bc, Cc, Dc)`` of the loop from ``w`` to ``z``.
+
+    The closed-loop state is ``[x; xi]`` with ``xi`` the controller's state
+    (from ``controller.to_statespace()``).
+    """
+    k = controller.to_statespace()
+    d = system.dense
+    A, B1, B2, C1, D11, D12 = d("A"), d("B1"), d("B2"), d("C1"), d("D11"), d("D12")
+    C2, D21, D22 = d("C2"), d("D21"), d("D22")
+    AK, BK, CK, DK = k.A, k.B, k.C, k.D
+    m = system.n_inputs
+    try:
+        Nn = np.linalg.inv(np.eye(m) - DK @ D22)
+    except np.linalg.LinAlgError:
+        raise InvalidValueError("the loop is ill-posed: I - D_K D22 is singular.") from None
+    Ux, Uxi, Uw = Nn @ DK @ C2, Nn @ CK, Nn @ DK @ D21
+    Yx, Yxi, Yw = C2 + D22 @ Ux, D22 @ Uxi, D21 + D22 @ Uw
+    Ac = np.block([[A + B2 @ Ux, B2 @ Uxi], [BK @ Yx, AK + BK @ Yxi]])
+    Bc = np.vstack([B1 + B2 @ Uw, BK @ Yw])
+    Cc = np.hstack([C1 + D12 @ Ux, D12 @ Uxi])
+    Dc = D11 + D12 @ Uw
+    return Ac, Bc, Cc, Dc
+
+
+def spectral_radius(A) -> float:
+    """Largest eigenvalue modulus of a square matrix (0 for an empty one)."""
+    A = np.asarray(A, dtype=float)
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def is_stable(A, *, margin: float = 0.0) -> bool:
+    """Whether ``spectral_radius(A) < 1 - margin`` (Schur stability)."""
+    return spectral_radius(A) < 1.0 - margin
+
+
+def h2_norm(Ac, Bc, Cc, Dc) -> float:
+    """H2 norm of a stable discrete-time system, from the controllability Gramian.
+
+    ``||G||_2^2 = trace(Cc Wc Cc') + trace(Dc Dc')`` with ``Wc = Ac Wc Ac' + Bc Bc'``.
+    """
+    if not is_stable(Ac):
+        raise InvalidValueError(f"the system is unstable (spectral radius {spectral_radius(Ac):.6g}); H2 is infinite.")
+    Wc = la.solve_discrete_lyapunov(Ac, Bc @ Bc.T) if np.size(Ac) else np.zeros((0, 0))
+    return float(np.sqrt(np.trace(Cc @ Wc @ Cc.T) + np.trace(Dc @ Dc.T)))
+
+
+def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
+    """H-infinity norm on a dense grid of ``n_grid`` frequencies in ``[0, pi]``."""
+    n = np.shape(Ac)[0]
+    best = 0.0
+    for om in np.linspace(0.0, np.pi, n_grid):
+        zi = np.exp(1j * om)
+        g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
+        best = max(best, float(np.linalg.norm(g, 2)))
+    return best
+
+
+def fir_hinf_norm(coefficients, *, n_grid: int = 8192) -> float:
+    """H-infinity norm of an FIR map ``sum_tau G[tau] z^-tau`` on a dense frequency grid.
+
+    ``coefficients`` has shape ``(taps, rows, cols)``; uses one FFT of length
+    ``2 * n_grid`` and a batched SVD.
+    """
+    g = np.asarray(coefficients, dtype=float)
+    spectrum = np.fft.rfft(g, n=2 * n_grid, axis=0)
+    return float(np.max(np.linalg.svd(spectrum, compute_uv=False)))

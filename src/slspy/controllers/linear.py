@@ -1,0 +1,102 @@
+"""Static-gain and state-space controllers."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from slspy._validation import as_matrix, readonly
+from slspy.controllers.base import ControllerModel
+from slspy.exceptions import DimensionError
+
+__all__ = ["StaticController", "StateSpaceController"]
+
+
+class StaticController(ControllerModel):
+    """The static gain ``u[t] = K y[t]`` (no internal state).
+
+    ``LQR`` returns one with ``K = -(R + B2' P B2)^{-1} (B2' P A + N')``, so the
+    sign of the feedback is inside ``K``.
+    """
+
+    def __init__(self, K: Any) -> None:
+        self.K = as_matrix(K, "K")
+        self.n_controls, self.n_measurements = self.K.shape
+
+    def reset(self) -> None:
+        pass
+
+    def output(self, y: np.ndarray) -> np.ndarray:
+        return self.K @ y
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> None:
+        pass
+
+    @property
+    def feedthrough(self) -> np.ndarray:
+        return self.K
+
+    def to_statespace(self) -> StateSpaceController:
+        return StateSpaceController(
+            A=np.zeros((0, 0)), B=np.zeros((0, self.n_measurements)), C=np.zeros((self.n_controls, 0)), D=self.K
+        )
+
+
+class StateSpaceController(ControllerModel):
+    r"""A linear controller in state-space form.
+
+    .. math::
+
+        \xi[t+1] = A \xi[t] + B y[t], \qquad u[t] = C \xi[t] + D y[t],
+
+    with ``xi[0] = 0``.
+    """
+
+    def __init__(self, *, A: Any, B: Any, C: Any, D: Any) -> None:
+        a = as_matrix(A, "A")
+        n = a.shape[0]
+        if a.shape != (n, n):
+            raise DimensionError(f"A must be square; got {a.shape}.")
+        d = as_matrix(D, "D")
+        n_u, n_y = d.shape
+        self.A = a
+        self.B = as_matrix(B, "B", shape=(n, n_y)) if n else readonly(np.zeros((0, n_y)))
+        self.C = as_matrix(C, "C", shape=(n_u, n)) if n else readonly(np.zeros((n_u, 0)))
+        self.D = d
+        self.n_states = n
+        self.n_controls, self.n_measurements = n_u, n_y
+        self._xi = np.zeros(n)
+
+    def reset(self) -> None:
+        self._xi = np.zeros(self.n_states)
+
+    def output(self, y: np.ndarray) -> np.ndarray:
+        return self.C @ self._xi + self.D @ y
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> None:
+        self._xi = self.A @ self._xi + self.B @ y
+
+    @property
+    def feedthrough(self) -> np.ndarray:
+        return self.D
+
+    def to_statespace(self) -> StateSpaceController:
+        return self
+
+    def to_control(self):
+        """The same controller as a python-control ``StateSpace`` (dt=True)."""
+        from slspy.systems.lti import _import_control
+
+        return _import_control().ss(self.A, self.B, self.C, self.D, dt=True)
+
+    def impulse_response(self, taps: int) -> np.ndarray:
+        """Markov parameters ``K[0..taps-1]``, shape ``(taps, n_controls, n_measurements)``."""
+        out = np.zeros((taps, self.n_controls, self.n_measurements))
+        if taps:
+            out[0] = self.D
+        ab = self.B.copy()
+        for k in range(1, taps):
+            out[k] = self.C @ ab
+            ab = self.A @ ab
+        return out

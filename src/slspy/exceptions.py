@@ -1,0 +1,75 @@
+"""The exception and warning hierarchy of slspy.
+
+Every error raised on purpose by the library derives from :class:`SLSpyError`.
+Leaves also inherit the matching builtin, so ``except ValueError`` keeps
+working for code that does not know about slspy.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "SLSpyError",
+    "DimensionError",
+    "InvalidValueError",
+    "NotSupportedError",
+    "InfeasibleError",
+    "UnboundedError",
+    "SolverError",
+    "ConvergenceError",
+    "SLSpyWarning",
+    "InaccurateSolutionWarning",
+    "StabilityWarning",
+    "TruncationWarning",
+]
+
+
+class SLSpyError(Exception):
+    """Root of every error that slspy raises on purpose."""
+
+
+class DimensionError(SLSpyError, ValueError):
+    """A matrix, signal or map has the wrong shape."""
+
+
+class InvalidValueError(SLSpyError, ValueError):
+    """A value is of the right shape but not allowed (NaN, negative horizon, ...)."""
+
+
+class NotSupportedError(SLSpyError, NotImplementedError):
+    """A module or option does not support the requested setting.
+
+    For example an objective that only exists for state feedback, used on an
+    output-feedback system.
+    """
+
+
+class InfeasibleError(SLSpyError):
+    """The synthesis problem has no solution (the solver proved infeasibility)."""
+
+
+class UnboundedError(SLSpyError):
+    """The synthesis problem is unbounded."""
+
+
+class SolverError(SLSpyError, RuntimeError):
+    """The solver failed, stopped early or returned an unusable answer."""
+
+
+class ConvergenceError(SLSpyError, RuntimeError):
+    """An iteration (for example an algebraic loop) did not converge."""
+
+
+class SLSpyWarning(UserWarning):
+    """Root of the warnings that slspy issues."""
+
+
+class InaccurateSolutionWarning(SLSpyWarning):
+    """The solver reports an inaccurate (but usable) solution."""
+
+
+class StabilityWarning(SLSpyWarning):
+    """A design or a closed loop may be unstable."""
+
+
+class TruncationWarning(SLSpyWarning):
+    """A truncation cut off a non-negligible part of an impulse response."""

@@ -1,0 +1,219 @@
+"""Built-in noise models."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from slspy._validation import as_count, as_matrix, as_vector
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.noise.base import NoiseModel
+
+__all__ = [
+    "ZeroNoise",
+    "GaussianNoise",
+    "UniformNoise",
+    "FixedNoise",
+    "ImpulseNoise",
+    "SumNoise",
+    "ConcatenatedNoise",
+    "concatenate",
+]
+
+
+def _rng_state(rng: Any) -> dict:
+    """The bit-generator state that every ``generate`` call starts from."""
+    if isinstance(rng, np.random.Generator):
+        return rng.bit_generator.state
+    if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)) or isinstance(
+        rng, np.random.SeedSequence
+    ):
+        return np.random.default_rng(rng).bit_generator.state
+    raise InvalidValueError(
+        f"rng must be None, an integer seed, a SeedSequence or a numpy Generator; got {type(rng).__name__}."
+    )
+
+
+def _generator(state: dict) -> np.random.Generator:
+    gen = np.random.default_rng()
+    gen.bit_generator.state = state
+    return gen
+
+
+class ZeroNoise(NoiseModel):
+    """``w[t] = 0`` for all ``t``."""
+
+    def __init__(self, n_w: int) -> None:
+        self.n_w = as_count(n_w, "n_w")
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        return np.zeros((horizon, self.n_w))
+
+
+class GaussianNoise(NoiseModel):
+    """Independent Gaussian samples ``w[t] ~ N(mean, covariance)``.
+
+    Parameters
+    ----------
+    n_w : int, optional
+        Dimension; inferred from ``mean`` or ``covariance`` when omitted.
+    mean : float or array_like, default 0
+    std : float or array_like, optional
+        Standard deviation (scalar or per entry). Give ``std`` or ``covariance``
+        (neither means unit variance).
+    covariance : array_like, optional
+        Symmetric positive semidefinite ``(n_w, n_w)`` covariance.
+    rng : int, SeedSequence or numpy Generator, optional
+        Seed; the same seed gives the same realization on every call.
+    """
+
+    def __init__(
+        self, n_w: int | None = None, *, mean: Any = 0.0, std: Any = None, covariance: Any = None, rng: Any = None
+    ) -> None:
+        if std is not None and covariance is not None:
+            raise InvalidValueError("give std or covariance, not both.")
+        if n_w is None:
+            for cand in (covariance, std, mean):
+                if cand is not None and np.ndim(cand) > 0:
+                    n_w = np.shape(cand)[0]
+                    break
+            else:
+                raise InvalidValueError("n_w is needed when mean, std and covariance are all scalars.")
+        self.n_w = as_count(n_w, "n_w")
+        self.mean = as_vector(np.broadcast_to(np.asarray(mean, dtype=float), (self.n_w,)), "mean", size=self.n_w)
+        if covariance is not None:
+            cov = np.array(as_matrix(covariance, "covariance", shape=(self.n_w, self.n_w)))
+            if not np.allclose(cov, cov.T, atol=1e-12 * max(1.0, np.abs(cov).max())):
+                raise InvalidValueError("covariance must be symmetric.")
+            vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
+            if vals.min(initial=0.0) < -1e-10 * max(1.0, vals.max(initial=0.0)):
+                raise InvalidValueError(
+                    f"covariance must be positive semidefinite; its smallest eigenvalue is {vals.min():.3g}."
+                )
+            self._factor = vecs * np.sqrt(np.clip(vals, 0, None))
+        else:
+            s = 1.0 if std is None else std
+            s = np.broadcast_to(np.asarray(s, dtype=float), (self.n_w,))
+            if not np.all(np.isfinite(s)) or np.any(s < 0):
+                raise InvalidValueError("std must be finite and non-negative.")
+            self._factor = np.diag(s)
+        self._state = _rng_state(rng)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._factor @ self._factor.T
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        e = _generator(self._state).standard_normal((horizon, self.n_w))
+        return self.mean + e @ self._factor.T
+
+
+class UniformNoise(NoiseModel):
+    """Independent uniform samples, bounded: ``w[t]_i ~ U(low_i, high_i)``.
+
+    ``bound=b`` is shorthand for ``low=-b, high=b``.
+    """
+
+    def __init__(self, n_w: int, *, low: Any = None, high: Any = None, bound: Any = None, rng: Any = None) -> None:
+        self.n_w = as_count(n_w, "n_w")
+        if bound is not None:
+            if low is not None or high is not None:
+                raise InvalidValueError("give bound, or low and high, not both.")
+            b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n_w,))
+            low, high = -b, b
+        low = np.broadcast_to(np.asarray(-1.0 if low is None else low, dtype=float), (self.n_w,)).copy()
+        high = np.broadcast_to(np.asarray(1.0 if high is None else high, dtype=float), (self.n_w,)).copy()
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))) or np.any(low > high):
+            raise InvalidValueError("UniformNoise needs finite bounds with low <= high.")
+        self.low, self.high = low, high
+        self._state = _rng_state(rng)
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        return _generator(self._state).uniform(self.low, self.high, size=(horizon, self.n_w))
+
+
+class FixedNoise(NoiseModel):
+    """A given sequence: row ``t`` of ``w`` is ``w[t]``.
+
+    A simulation longer than the sequence is an error (it is never padded).
+    """
+
+    def __init__(self, w: Any) -> None:
+        block = np.array(as_matrix(w, "w"))
+        if np.ndim(w) == 1:
+            block = block.reshape(-1, 1)
+        self.n_w = block.shape[1]
+        block.flags.writeable = False
+        self.w = block
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        if horizon > self.w.shape[0]:
+            raise DimensionError(
+                f"FixedNoise holds {self.w.shape[0]} samples but the simulation needs {horizon}; "
+                "pass a longer sequence or a shorter horizon."
+            )
+        return self.w[:horizon]
+
+
+class ImpulseNoise(NoiseModel):
+    """An impulse: ``w[time] = magnitude * e_index``, zero elsewhere.
+
+    The paper's setup is ``ImpulseNoise(n_w=10, index=5, magnitude=10)``
+    (``index`` is zero-based).
+    """
+
+    def __init__(self, *, n_w: int, index: int, magnitude: float = 1.0, time: int = 0) -> None:
+        self.n_w = as_count(n_w, "n_w", minimum=1)
+        self.index = as_count(index, "index")
+        if self.index >= self.n_w:
+            raise DimensionError(f"index must be in [0, {self.n_w - 1}]; got {self.index}.")
+        self.time = as_count(time, "time")
+        if isinstance(magnitude, bool) or not np.isfinite(float(magnitude)):
+            raise InvalidValueError(f"magnitude must be a finite number; got {magnitude!r}.")
+        self.magnitude = float(magnitude)
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        block = np.zeros((horizon, self.n_w))
+        if self.time < horizon:
+            block[self.time, self.index] = self.magnitude
+        return block
+
+
+class SumNoise(NoiseModel):
+    """The sum of noise models of one dimension (also ``a + b``)."""
+
+    def __init__(self, *models: NoiseModel) -> None:
+        if not models or not all(isinstance(m, NoiseModel) for m in models):
+            raise InvalidValueError("SumNoise needs one or more NoiseModel instances.")
+        dims = {m.n_w for m in models}
+        if len(dims) != 1:
+            raise DimensionError(f"summed noise models must share n_w; got {[m.n_w for m in models]}.")
+        self.models = tuple(models)
+        self.n_w = dims.pop()
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        return sum(m.generate(horizon) for m in self.models)
+
+
+class ConcatenatedNoise(NoiseModel):
+    """Noise models stacked in dimension: ``w = [w_1; w_2; ...]``.
+
+    The paper's LQG example stacks process noise and measurement noise this way.
+    """
+
+    def __init__(self, *models: NoiseModel) -> None:
+        if not models or not all(isinstance(m, NoiseModel) for m in models):
+            raise InvalidValueError("ConcatenatedNoise needs one or more NoiseModel instances.")
+        self.models = tuple(models)
+        self.n_w = sum(m.n_w for m in models)
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        return np.hstack([m.generate(horizon) for m in self.models])
+
+
+def concatenate(*models: NoiseModel) -> ConcatenatedNoise:
+    """Stack noise models in dimension (see :class:`ConcatenatedNoise`)."""
+    return ConcatenatedNoise(*models)
+
+
