@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import numbers
+from typing import Any
+
 import numpy as np
+import scipy.linalg as la
 import scipy.sparse as sp
 
-from slspy._validation import as_count
+from slspy._validation import as_count, as_positive_float
+from slspy.exceptions import InvalidValueError
 from slspy.systems.lti import LTISystem
 
-__all__ = ["chain"]
+__all__ = ["chain", "doubly_stochastic_chain", "random_chain", "grid_2d", "power_grid"]
 
 
 def _fully_actuated(A, *, sparse: bool) -> LTISystem:
@@ -38,3 +43,368 @@ def chain(n: int = 10, *, diagonal: float = 0.3, corner: float = 0.4, coupling: 
     off = np.full(n - 1, float(coupling))
     A = sp.diags([off, main, off], [-1, 0, 1], format="csr")
     return _fully_actuated(A if sparse else A.toarray(), sparse=sparse)
+
+
+# -- helpers shared by the generators below -----------------------------------------
+
+
+def _as_rng(rng: Any) -> np.random.Generator:
+    """A numpy Generator from ``None``, an integer seed, a SeedSequence or a Generator."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or isinstance(rng, np.random.SeedSequence) or (
+        isinstance(rng, numbers.Integral) and not isinstance(rng, bool)
+    ):
+        if isinstance(rng, numbers.Integral) and rng < 0:
+            raise InvalidValueError(f"rng must be a non-negative integer seed; got {rng}.")
+        return np.random.default_rng(rng)
+    raise InvalidValueError(
+        f"rng must be None, an integer seed, a SeedSequence or a numpy Generator; got {type(rng).__name__}."
+    )
+
+
+def _as_real(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(float(value)):
+        raise InvalidValueError(f"{name} must be a finite real number; got {value!r}.")
+    return float(value)
+
+
+def _as_flag(value: Any, name: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise InvalidValueError(f"{name} must be True or False; got {value!r}.")
+    return bool(value)
+
+
+def _as_range(value: Any, name: str) -> tuple[float, float]:
+    """A ``(low, high)`` pair with ``0 < low <= high`` (a scalar means ``(v, v)``)."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        value = (value, value)
+    try:
+        low, high = value
+    except (TypeError, ValueError):
+        raise InvalidValueError(f"{name} must be a positive number or a pair (low, high); got {value!r}.") from None
+    low = as_positive_float(low, f"{name}[0]")
+    high = as_positive_float(high, f"{name}[1]")
+    if low > high:
+        raise InvalidValueError(f"{name} must satisfy low <= high; got ({low}, {high}).")
+    return low, high
+
+
+def _assemble(A: sp.csr_array, B2: sp.csr_array, *, sparse: bool) -> LTISystem:
+    """``B1 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]`` around sparse ``A`` and ``B2``.
+
+    Everything is built sparse; the dense path converts at the very end.
+    """
+    n, m = B2.shape
+    eye_n = sp.identity(n, format="csr")
+    C1 = sp.vstack([eye_n, sp.csr_array((m, n))], format="csr")
+    D12 = sp.vstack([sp.csr_array((n, m)), sp.identity(m, format="csr")], format="csr")
+    mats = dict(A=sp.csr_array(A), B1=eye_n, B2=sp.csr_array(B2), C1=C1, D12=D12)
+    if not sparse:
+        mats = {k: v.toarray() for k, v in mats.items()}
+    return LTISystem(**mats)
+
+
+def _tridiagonal_radius(diagonal: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Spectral radius of a tridiagonal matrix whose off-diagonal products are >= 0.
+
+    Such a matrix is similar to the symmetric tridiagonal matrix with off-diagonal
+    ``sqrt(lower * upper)``, so its eigenvalues are real and the two extreme ones
+    come from LAPACK's bisection in O(n) memory (no dense matrix).
+    """
+    n = diagonal.shape[0]
+    if n == 1:
+        return float(abs(diagonal[0]))
+    off = np.sqrt(lower * upper)
+    lo = la.eigvalsh_tridiagonal(diagonal, off, select="i", select_range=(0, 0))[0]
+    hi = la.eigvalsh_tridiagonal(diagonal, off, select="i", select_range=(n - 1, n - 1))[0]
+    return float(max(abs(lo), abs(hi)))
+
+
+def _actuator_matrix(n: int, nodes: np.ndarray, gains: np.ndarray | float = 1.0) -> sp.csr_array:
+    """``B2`` with column ``j`` equal to ``gains[j] * e_{nodes[j]}``."""
+    m = nodes.shape[0]
+    data = np.broadcast_to(np.asarray(gains, dtype=float), (m,)).copy()
+    return sp.csr_array((data, (nodes, np.arange(m))), shape=(n, m))
+
+
+# -- the generators ------------------------------------------------------------------
+
+
+def doubly_stochastic_chain(
+    n: int,
+    *,
+    spectral_radius: float = 0.5,
+    coupling: float = 0.2,
+    actuator_density: float = 1.0,
+    rng: Any = None,
+    sparse: bool = False,
+) -> LTISystem:
+    r"""A chain whose ``A`` is a scaled doubly stochastic tridiagonal matrix.
+
+    .. math::
+
+        A = \rho\, S, \qquad S_{i,i\pm1} = c, \quad S_{ii} = 1 - c\,(\text{number of neighbours of } i),
+
+    so every row and every column of ``S`` sums to 1 and, for ``0 <= c <= 1/2``,
+    ``S`` is non-negative with Perron eigenvector ``1``: the spectral radius of
+    ``A`` is exactly ``rho`` (every row and column of ``A`` sums to ``rho``).
+    With the defaults (``rho = 0.5``, ``c = 0.2``, full actuation) this is the
+    paper's plant, :func:`chain`.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes (states), at least 1.
+    spectral_radius : float, default 0.5
+        ``rho > 0``, the spectral radius of ``A``.
+    coupling : float, default 0.2
+        ``c`` in ``[0, 0.5]``, the off-diagonal entry of ``S`` (before scaling).
+    actuator_density : float, default 1.0
+        Fraction in ``(0, 1]`` of the nodes that carry an actuator:
+        ``max(1, round(actuator_density * n))`` nodes, drawn without replacement
+        by ``rng`` and sorted; ``B2`` has one column ``e_i`` per actuated node
+        ``i``. With density 1 every node is actuated (``B2 = I``) and ``rng`` is
+        not used.
+    rng : None, int, SeedSequence or numpy Generator, optional
+        Source of the actuator placement.
+    sparse : bool, default False
+        Build scipy.sparse matrices (never a dense ``n x n`` array).
+
+    Returns
+    -------
+    LTISystem
+        ``B1 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+    """
+    n = as_count(n, "n", minimum=1)
+    rho = as_positive_float(spectral_radius, "spectral_radius")
+    c = _as_real(coupling, "coupling")
+    if not 0.0 <= c <= 0.5:
+        raise InvalidValueError(f"coupling must be in [0, 0.5] so that A stays non-negative; got {c}.")
+    density = _as_real(actuator_density, "actuator_density")
+    if not 0.0 < density <= 1.0:
+        raise InvalidValueError(f"actuator_density must be in (0, 1]; got {density}.")
+    sparse = _as_flag(sparse, "sparse")
+    gen = _as_rng(rng)
+    neighbours = np.full(n, 2.0)
+    neighbours[0] = neighbours[-1] = 1.0 if n > 1 else 0.0
+    main = rho * (1.0 - c * neighbours)
+    off = np.full(n - 1, rho * c)
+    A = sp.diags_array([off, main, off], offsets=[-1, 0, 1], shape=(n, n), format="csr")
+    if density == 1.0:
+        nodes = np.arange(n)
+    else:
+        m = max(1, int(round(density * n)))
+        nodes = np.sort(gen.choice(n, size=m, replace=False))
+    return _assemble(A, _actuator_matrix(n, nodes), sparse=sparse)
+
+
+def random_chain(n: int, *, rng: Any, spectral_radius: float | None = None, sparse: bool = False) -> LTISystem:
+    """A fully actuated chain with seeded random tridiagonal coupling.
+
+    The diagonal of ``A`` is drawn from ``U(-1, 1)`` and the two off-diagonals
+    from ``U(0, 1)``; since the off-diagonal products are positive, ``A`` has
+    real eigenvalues. With ``spectral_radius`` given, ``A`` is rescaled so its
+    spectral radius is exactly that value (computed by tridiagonal bisection,
+    so no dense matrix is formed).
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, at least 1.
+    rng : None, int, SeedSequence or numpy Generator
+        Source of the coefficients (required: pass a seed for reproducibility).
+    spectral_radius : float, optional
+        Target spectral radius ``> 0``; ``None`` keeps the raw draw.
+    sparse : bool, default False
+        Build scipy.sparse matrices.
+
+    Returns
+    -------
+    LTISystem
+        ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+    """
+    n = as_count(n, "n", minimum=1)
+    gen = _as_rng(rng)
+    rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
+    sparse = _as_flag(sparse, "sparse")
+    main = gen.uniform(-1.0, 1.0, size=n)
+    lower = gen.uniform(0.0, 1.0, size=n - 1)
+    upper = gen.uniform(0.0, 1.0, size=n - 1)
+    if rho is not None:
+        current = _tridiagonal_radius(main, lower, upper)
+        if current == 0.0:
+            raise InvalidValueError("the random draw has spectral radius 0 and cannot be rescaled; change rng.")
+        scale = rho / current
+        main, lower, upper = main * scale, lower * scale, upper * scale
+    A = sp.diags_array([lower, main, upper], offsets=[-1, 0, 1], shape=(n, n), format="csr")
+    return _assemble(A, sp.identity(n, format="csr"), sparse=sparse)
+
+
+def _path_adjacency(n: int) -> sp.csr_array:
+    ones = np.ones(n - 1)
+    return sp.diags_array([ones, ones], offsets=[-1, 1], shape=(n, n), format="csr")
+
+
+def grid_2d(
+    rows: int,
+    cols: int,
+    *,
+    diagonal: float = 0.3,
+    coupling: float = 0.1,
+    spectral_radius: float | None = None,
+    sparse: bool = False,
+) -> LTISystem:
+    r"""A fully actuated nearest-neighbour 2-D grid of ``rows x cols`` nodes.
+
+    Node ``(i, j)`` is state ``i * cols + j`` (row-major). ``A = d I + c G`` with
+    ``G`` the grid's adjacency matrix (four neighbours inside, fewer on the
+    border), so the eigenvalues are, in closed form,
+
+    .. math::
+
+        d + 2c\left(\cos\frac{\pi k}{\text{rows}+1} + \cos\frac{\pi l}{\text{cols}+1}\right),
+        \quad 1 \le k \le \text{rows},\ 1 \le l \le \text{cols}.
+
+    Parameters
+    ----------
+    rows, cols : int
+        Grid size, each at least 1.
+    diagonal, coupling : float, default 0.3 and 0.1
+        ``d`` and ``c`` above.
+    spectral_radius : float, optional
+        If given, ``A`` is rescaled (using the closed form) to this spectral radius.
+    sparse : bool, default False
+        Build scipy.sparse matrices.
+
+    Returns
+    -------
+    LTISystem
+        ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+    """
+    rows = as_count(rows, "rows", minimum=1)
+    cols = as_count(cols, "cols", minimum=1)
+    d = _as_real(diagonal, "diagonal")
+    c = _as_real(coupling, "coupling")
+    rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
+    sparse = _as_flag(sparse, "sparse")
+    adjacency = sp.kron(_path_adjacency(rows), sp.identity(cols), format="csr") + sp.kron(
+        sp.identity(rows), _path_adjacency(cols), format="csr"
+    )
+    n = rows * cols
+    scale = 1.0
+    if rho is not None:
+        lam_r = 2.0 * np.cos(np.pi / (rows + 1)) if rows > 1 else 0.0
+        lam_c = 2.0 * np.cos(np.pi / (cols + 1)) if cols > 1 else 0.0
+        # the grid spectrum is symmetric about d, so the extremes are d +- |c| (lam_r + lam_c)
+        current = abs(d) + abs(c) * (lam_r + lam_c)
+        if current == 0.0:
+            raise InvalidValueError("A = 0 (diagonal = coupling = 0) cannot be rescaled to a spectral radius.")
+        scale = rho / current
+    A = sp.csr_array(scale * (d * sp.identity(n, format="csr") + c * adjacency))
+    return _assemble(A, sp.identity(n, format="csr"), sparse=sparse)
+
+
+def _mesh_edges(n: int, gen: np.random.Generator, edge_probability: float) -> tuple[np.ndarray, np.ndarray]:
+    """Edges of a random connected mesh on ``n`` buses laid out row-major on a near-square grid.
+
+    Every bus but the first is joined to its left or its upper grid neighbour
+    (chosen at random; forced on the first row and column), which is a spanning
+    tree; every other grid edge is added with probability ``edge_probability``.
+    """
+    cols = int(np.ceil(np.sqrt(n)))
+    k = np.arange(1, n)
+    row, col = k // cols, k % cols
+    has_left, has_up = col > 0, row > 0
+    pick_left = np.where(has_left & has_up, gen.random(n - 1) < 0.5, has_left)
+    parent = np.where(pick_left, k - 1, k - cols)
+    # the grid edge not used by the tree, where it exists
+    other = np.where(pick_left, k - cols, k - 1)
+    other_exists = has_left & has_up
+    extra = other_exists & (gen.random(n - 1) < edge_probability)
+    src = np.concatenate([k, k[extra]])
+    dst = np.concatenate([parent, other[extra]])
+    return src, dst
+
+
+def power_grid(
+    n_buses: int,
+    *,
+    rng: Any,
+    sparse: bool = False,
+    dt: float = 0.2,
+    edge_probability: float = 0.5,
+    inertia: Any = (1.0, 2.0),
+    damping: Any = (0.5, 1.0),
+    susceptance: Any = (0.5, 1.0),
+) -> LTISystem:
+    r"""A random power network: the linearized swing equation on a connected mesh.
+
+    Each bus ``i`` has a phase angle ``theta_i`` and a frequency ``omega_i``,
+
+    .. math::
+
+        \dot\theta_i = \omega_i, \qquad
+        m_i \dot\omega_i = -d_i \omega_i - \sum_{j \sim i} k_{ij} (\theta_i - \theta_j) + u_i + w_i^\omega,
+
+    discretized with forward Euler at step ``dt`` (which keeps ``A`` as sparse as
+    the network): ``theta+ = theta + dt omega`` and
+    ``omega+ = omega + (dt / m) (-d omega - L theta + u)``, where ``L`` is the
+    weighted graph Laplacian. The state is interleaved per bus,
+    ``x = [theta_1, omega_1, theta_2, omega_2, ...]`` (``2 n_buses`` states).
+
+    The topology: buses sit row-major on a near-square grid; a random spanning
+    tree of grid edges keeps the network connected and each remaining grid edge
+    is added with probability ``edge_probability``. Inertias ``m_i``, dampings
+    ``d_i`` and line susceptances ``k_ij`` are drawn uniformly from the given
+    ``(low, high)`` ranges.
+
+    Parameters
+    ----------
+    n_buses : int
+        Number of buses, at least 1.
+    rng : None, int, SeedSequence or numpy Generator
+        Source of the topology and the parameters (required).
+    sparse : bool, default False
+        Build scipy.sparse matrices.
+    dt : float, default 0.2
+        Discretization step, > 0.
+    edge_probability : float, default 0.5
+        Probability in ``[0, 1]`` of each non-tree grid edge.
+    inertia, damping, susceptance : float or (low, high)
+        Positive ranges of ``m_i``, ``d_i`` and ``k_ij``.
+
+    Returns
+    -------
+    LTISystem
+        ``2 n_buses`` states; ``B2`` (``2 n_buses x n_buses``) actuates the
+        frequency states with ``dt / m_i``; ``B1 = I``, ``C1 = [I; 0]``,
+        ``D12 = [0; I]``, state feedback.
+    """
+    n = as_count(n_buses, "n_buses", minimum=1)
+    gen = _as_rng(rng)
+    sparse = _as_flag(sparse, "sparse")
+    dt = as_positive_float(dt, "dt")
+    p = _as_real(edge_probability, "edge_probability")
+    if not 0.0 <= p <= 1.0:
+        raise InvalidValueError(f"edge_probability must be in [0, 1]; got {p}.")
+    m_rng, d_rng, k_rng = _as_range(inertia, "inertia"), _as_range(damping, "damping"), _as_range(
+        susceptance, "susceptance"
+    )
+    src, dst = _mesh_edges(n, gen, p)
+    m = gen.uniform(*m_rng, size=n)
+    d = gen.uniform(*d_rng, size=n)
+    k = gen.uniform(*k_rng, size=src.shape[0])
+    weights = sp.csr_array((np.concatenate([k, k]), (np.concatenate([src, dst]), np.concatenate([dst, src]))), shape=(n, n))
+    laplacian = sp.diags_array(np.asarray(weights.sum(axis=1)).ravel(), format="csr") - weights
+    lap = laplacian.tocoo()
+    theta = 2 * np.arange(n)
+    omega = theta + 1
+    # block rows: theta+ = theta + dt omega ; omega+ = omega (1 - dt d / m) - (dt / m) L theta
+    r = np.concatenate([theta, theta, omega, omega[lap.row]])
+    c = np.concatenate([theta, omega, omega, theta[lap.col]])
+    v = np.concatenate([np.ones(n), np.full(n, dt), 1.0 - dt * d / m, -dt * lap.data / m[lap.row]])
+    A = sp.csr_array((v, (r, c)), shape=(2 * n, 2 * n))
+    A.sum_duplicates()
+    B2 = _actuator_matrix(2 * n, omega, dt / m)
+    return _assemble(A, B2, sparse=sparse)

@@ -115,7 +115,7 @@ class LTISystem(SystemModel):
                 )
             mats[name] = sp.csr_array(m) if sp.issparse(m) else m
         if state_feedback:
-            ident_ok = np.array_equal(to_dense(mats["C2"]), np.eye(n_x))
+            ident_ok = _is_identity(mats["C2"], n_x)
             if not ident_ok or _nnz(mats["D21"]) or _nnz(mats["D22"]):
                 raise InvalidValueError(
                     "state_feedback=True means y = x: C2 must be the identity and D21, D22 "
@@ -248,6 +248,13 @@ class LTISystem(SystemModel):
             f"n_disturbances={self.n_disturbances}, n_regulated={self.n_regulated}, "
             f"n_outputs={self.n_outputs}, {kind}{', sparse' if self.is_sparse else ''})"
         )
+
+
+def _is_identity(matrix: Any, n: int) -> bool:
+    """Whether ``matrix`` is the n x n identity, without densifying a sparse one."""
+    if sp.issparse(matrix):
+        return matrix.shape == (n, n) and (sp.csr_array(matrix) - sp.identity(n, format="csr")).count_nonzero() == 0
+    return np.array_equal(matrix, np.eye(n))
 
 
 def _nnz(matrix: Any) -> int:
