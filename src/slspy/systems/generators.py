@@ -29,7 +29,9 @@ def _fully_actuated(A, *, sparse: bool) -> LTISystem:
     return LTISystem(A=A, B1=eye, B2=eye, C1=np.vstack([eye, zero]), D12=np.vstack([zero, eye]))
 
 
-def chain(n: int = 10, *, diagonal: float = 0.3, corner: float = 0.4, coupling: float = 0.1, sparse: bool = False) -> LTISystem:
+def chain(
+    n: int = 10, *, diagonal: float = 0.3, corner: float = 0.4, coupling: float = 0.1, sparse: bool = False
+) -> LTISystem:
     """The paper's chain: a tridiagonal, fully actuated plant.
 
     ``A`` has ``corner`` (0.4) at the two end nodes, ``diagonal`` (0.3) on the
@@ -395,7 +397,8 @@ def power_grid(
     m = gen.uniform(*m_rng, size=n)
     d = gen.uniform(*d_rng, size=n)
     k = gen.uniform(*k_rng, size=src.shape[0])
-    weights = sp.csr_array((np.concatenate([k, k]), (np.concatenate([src, dst]), np.concatenate([dst, src]))), shape=(n, n))
+    ends = (np.concatenate([src, dst]), np.concatenate([dst, src]))
+    weights = sp.csr_array((np.concatenate([k, k]), ends), shape=(n, n))
     laplacian = sp.diags_array(np.asarray(weights.sum(axis=1)).ravel(), format="csr") - weights
     lap = laplacian.tocoo()
     theta = 2 * np.arange(n)
