@@ -8,6 +8,7 @@ and the simulation workflow is ``Simulator(...).run()``.
 
 from slspy.controllers import ControllerModel, StateSpaceController, StaticController
 from slspy.exceptions import (
+    ConformanceError,
     ConvergenceError,
     DimensionError,
     InaccurateSolutionWarning,
@@ -48,6 +49,7 @@ __all__ = [
     "UnboundedError",
     "SolverError",
     "ConvergenceError",
+    "ConformanceError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",

@@ -16,6 +16,7 @@ __all__ = [
     "UnboundedError",
     "SolverError",
     "ConvergenceError",
+    "ConformanceError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",
@@ -57,6 +58,15 @@ class SolverError(SLSpyError, RuntimeError):
 
 class ConvergenceError(SLSpyError, RuntimeError):
     """An iteration (for example an algebraic loop) did not converge."""
+
+
+class ConformanceError(SLSpyError, AssertionError):
+    """A user-written component breaks the framework's contract.
+
+    Raised by the checks in :mod:`slspy.testing`; the message names the
+    component and the failed check. It is also an ``AssertionError``, so a
+    failed check reads as a test failure under pytest.
+    """
 
 
 class SLSpyWarning(UserWarning):
