@@ -1,0 +1,245 @@
+"""Log-magnitude heat maps (the paper's figures) and trajectory plots."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from slspy._validation import as_positive_float
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.simulation.result import SimulationResult
+
+__all__ = ["heatmap", "plot_heatmaps", "plot_trajectories", "DEFAULT_FLOOR"]
+
+#: Magnitudes below this value are drawn as this value (so an exact zero is ``log10 = -12``).
+DEFAULT_FLOOR = 1e-12
+
+_SIGNALS = ("x", "y", "z", "u", "w")
+
+
+def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
+    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save_png(fig: Figure, path: str | os.PathLike) -> None:
+    """Write ``fig`` as PNG atomically: a temporary file in the same folder, then ``os.replace``."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".slspy-", suffix=".png", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            fig.savefig(handle, format="png", dpi=fig.dpi)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _as_signal(signal: Any, name: str) -> np.ndarray:
+    arr = np.asarray(signal, dtype=float)
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise DimensionError(f"{name} must be a 2-D array (horizon, dim); got shape {arr.shape}.")
+    if np.isnan(arr).any():
+        raise InvalidValueError(f"{name} contains NaN entries; a heat map needs numbers (inf is drawn at the top).")
+    return arr
+
+
+def _log_magnitude(arr: np.ndarray, floor: float) -> np.ndarray:
+    finite_max = np.finfo(float).max
+    return np.log10(np.clip(np.abs(arr), floor, finite_max))
+
+
+def _check_result(result: Any) -> SimulationResult:
+    if not isinstance(result, SimulationResult):
+        raise InvalidValueError(f"result must be a SimulationResult; got {type(result).__name__}.")
+    return result
+
+
+def _check_signal_name(name: Any) -> str:
+    if name not in _SIGNALS:
+        raise InvalidValueError(f"unknown signal {name!r}; choose from {_SIGNALS}.")
+    return name
+
+
+def heatmap(
+    signal: Any,
+    *,
+    title: str | None = None,
+    ax: Axes | None = None,
+    path: str | os.PathLike | None = None,
+    floor: float = DEFAULT_FLOOR,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    cmap: str = "viridis",
+    colorbar: bool = True,
+    figsize: tuple[float, float] = (6.0, 4.0),
+    dpi: float = 100.0,
+) -> Figure:
+    r"""The paper's heat map: :math:`\log_{10} |s_i[t]|`, one row per node, one column per time step.
+
+    Parameters
+    ----------
+    signal : array_like, shape (horizon, dim)
+        A signal in the :class:`~slspy.SimulationResult` convention (row ``t`` is
+        time ``t``); it is transposed for the picture, so node ``i`` is row ``i``
+        of the image and time runs left to right.
+    title : str, optional
+        Axes title.
+    ax : matplotlib Axes, optional
+        Draw into this axes (its figure is returned); a new Agg figure otherwise.
+    path : str or PathLike, optional
+        Also write the figure as PNG here (atomically: temporary file, then rename).
+    floor : float, default 1e-12
+        Magnitudes are clipped below at ``floor`` before the logarithm, so exact
+        zeros appear as ``log10(floor)`` instead of ``-inf``.
+    vmin, vmax : float, optional
+        Colour limits in log10 units (default: the data range).
+    cmap : str, default "viridis"
+    colorbar : bool, default True
+        Add a colour bar labelled ``log10 |.|``.
+    figsize, dpi :
+        Size of a new figure (ignored with ``ax``); the PNG is
+        ``figsize * dpi`` pixels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    arr = _as_signal(signal, "signal")
+    floor = as_positive_float(floor, "floor")
+    fig = _new_figure(figsize, dpi) if ax is None else ax.figure
+    if ax is None:
+        ax = fig.add_subplot(1, 1, 1)
+    horizon, dim = arr.shape
+    image = _log_magnitude(arr, floor).T if arr.size else np.full((max(dim, 1), max(horizon, 1)), np.log10(floor))
+    im = ax.imshow(
+        image,
+        aspect="auto",
+        origin="upper",
+        interpolation="nearest",
+        cmap=cmap,
+        vmin=vmin,
+        vmax=vmax,
+        extent=(-0.5, image.shape[1] - 0.5, image.shape[0] - 0.5, -0.5),
+    )
+    ax.set_xlabel("time step")
+    ax.set_ylabel("node")
+    if title is not None:
+        ax.set_title(title)
+    if colorbar:
+        fig.colorbar(im, ax=ax, label="log10 |.|")
+    if path is not None:
+        _save_png(fig, path)
+    return fig
+
+
+def plot_heatmaps(
+    result: SimulationResult,
+    signals: Sequence[str] = ("x", "u"),
+    *,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    floor: float = DEFAULT_FLOOR,
+    panel_size: tuple[float, float] = (5.0, 4.0),
+    dpi: float = 100.0,
+) -> Figure:
+    """One heat map panel per signal of ``result``, side by side (as in the paper's figures).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    signals : sequence of {"x", "y", "z", "u", "w"}, default ("x", "u")
+    path : str or PathLike, optional
+        Write the figure as PNG here (atomically).
+    title : str, optional
+        Figure title (``suptitle``).
+    floor : float, default 1e-12
+        See :func:`heatmap`.
+    panel_size : (float, float), default (5, 4)
+        Inches per panel; the figure is ``(len(signals) * width, height)``.
+    dpi : float, default 100
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    result = _check_result(result)
+    if isinstance(signals, str):
+        signals = (signals,)
+    signals = tuple(_check_signal_name(s) for s in signals)
+    if not signals:
+        raise InvalidValueError("signals must name at least one signal.")
+    width, height = panel_size
+    fig = _new_figure((width * len(signals), height), dpi)
+    for k, name in enumerate(signals):
+        ax = fig.add_subplot(1, len(signals), k + 1)
+        heatmap(getattr(result, name), title=f"log10 |{name}|", ax=ax, floor=floor)
+    if title is not None:
+        fig.suptitle(title)
+    if path is not None:
+        _save_png(fig, path)
+    return fig
+
+
+def plot_trajectories(
+    result: SimulationResult,
+    signal: str = "x",
+    *,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    indices: Sequence[int] | None = None,
+    figsize: tuple[float, float] = (6.0, 4.0),
+    dpi: float = 100.0,
+) -> Figure:
+    """One line per component of a signal against time.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    signal : {"x", "y", "z", "u", "w"}, default "x"
+    path : str or PathLike, optional
+        Write the figure as PNG here (atomically).
+    title : str, optional
+    indices : sequence of int, optional
+        Components to draw (all by default; pass a few for large systems).
+    figsize, dpi :
+        Figure size; the PNG is ``figsize * dpi`` pixels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    result = _check_result(result)
+    data = getattr(result, _check_signal_name(signal))
+    dim = data.shape[1]
+    if indices is None:
+        idx = np.arange(dim)
+    else:
+        idx = np.asarray(indices)
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= dim)):
+            raise InvalidValueError(f"indices must be integers in [0, {dim - 1}]; got {indices!r}.")
+    fig = _new_figure(figsize, dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    t = np.arange(result.horizon)
+    for i in idx:
+        ax.plot(t, data[:, i], label=f"{signal}[{i}]")
+    ax.set_xlabel("time step")
+    ax.set_ylabel(signal)
+    if 0 < idx.size <= 10:
+        ax.legend(loc="best", fontsize="small")
+    if title is not None:
+        ax.set_title(title)
+    if path is not None:
+        _save_png(fig, path)
+    return fig
