@@ -1,0 +1,190 @@
+"""Time-domain realizations of SLS closed-loop maps."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import readonly, to_dense
+from slspy.controllers.base import ControllerModel
+from slspy.controllers.linear import StateSpaceController
+from slspy.exceptions import DimensionError, InvalidValueError
+
+__all__ = ["SLSStateFeedbackController", "SLSOutputFeedbackController"]
+
+
+def _fir(array: Any, name: str) -> np.ndarray:
+    a = np.array(array, dtype=float)
+    if a.ndim != 3 or a.shape[0] < 2:
+        raise DimensionError(f"{name} must have shape (T+1, rows, cols) with T >= 1; got {a.shape}.")
+    if not np.all(np.isfinite(a)):
+        raise InvalidValueError(f"{name} has NaN or infinite entries.")
+    return readonly(a)
+
+
+def _hstack(blocks: np.ndarray, sparse: bool):
+    """``[blocks[0], blocks[1], ...]`` side by side (sparse when asked)."""
+    if blocks.shape[0] == 0:
+        out = np.zeros((blocks.shape[1], 0))
+    else:
+        out = np.concatenate(list(blocks), axis=1)
+    return sp.csr_array(out) if sparse else out
+
+
+class SLSStateFeedbackController(ControllerModel):
+    r"""The state-feedback SLS controller ``u = Phi_u Phi_x^{-1} x`` in the time domain.
+
+    With FIR maps of horizon ``T`` (``phi_x[1] = I``):
+
+    .. math::
+
+        \hat\delta[t] &= x[t] - \sum_{\tau=2}^{T} \Phi_x[\tau]\, \hat\delta[t+1-\tau], \\
+        u[t] &= \sum_{\tau=1}^{T} \Phi_u[\tau]\, \hat\delta[t+1-\tau],
+
+    where ``delta-hat`` is the controller's estimate of the disturbance that
+    entered the state (``delta-hat[t] = B1 w[t-1]``, and ``x[0]`` at ``t = 0``).
+    Past estimates start at zero. ``sparse=True`` stores the maps sparsely
+    (localized designs), so a step costs time proportional to their non-zeros.
+
+    Attributes ``phi_x`` (T+1, n, n) and ``phi_u`` (T+1, m, n) are read-only.
+    """
+
+    def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
+        self.phi_x = _fir(phi_x, "phi_x")
+        self.phi_u = _fir(phi_u, "phi_u")
+        taps, n, n2 = self.phi_x.shape
+        if n != n2 or self.phi_u.shape[0] != taps or self.phi_u.shape[2] != n:
+            raise DimensionError(
+                f"phi_x must be (T+1, n, n) and phi_u (T+1, m, n) with the same T+1; got "
+                f"{self.phi_x.shape} and {self.phi_u.shape}."
+            )
+        self.horizon = taps - 1
+        self.n_measurements = n
+        self.n_controls = self.phi_u.shape[1]
+        self._hx = _hstack(self.phi_x[2:], sparse)  # n x (T-1) n
+        self._hu = _hstack(self.phi_u[2:], sparse)
+        self._u1 = sp.csr_array(self.phi_u[1]) if sparse else self.phi_u[1]
+        self.reset()
+
+    def reset(self) -> None:
+        # Past estimates delta[t-1], ..., delta[t-T+1], newest first.
+        self._past = np.zeros(max(self.horizon - 1, 0) * self.n_measurements)
+
+    def _delta(self, y: np.ndarray) -> np.ndarray:
+        return y - self._hx @ self._past
+
+    def output(self, y: np.ndarray) -> np.ndarray:
+        return self._u1 @ self._delta(y) + self._hu @ self._past
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> None:
+        if self._past.size:
+            n = self.n_measurements
+            self._past = np.concatenate([self._delta(y), self._past[:-n]])
+
+    @property
+    def feedthrough(self) -> np.ndarray:
+        return to_dense(self._u1)
+
+    def to_statespace(self) -> StateSpaceController:
+        """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]``."""
+        n, m, T = self.n_measurements, self.n_controls, self.horizon
+        k = max(T - 1, 0) * n
+        hx, hu, u1 = to_dense(self._hx), to_dense(self._hu), to_dense(self._u1)
+        A = np.zeros((k, k))
+        B = np.zeros((k, n))
+        if k:
+            A[:n] = -hx
+            A[n:, :-n] = np.eye(k - n)
+            B[:n] = np.eye(n)
+        return StateSpaceController(A=A, B=B, C=hu - u1 @ hx, D=u1)
+
+
+class SLSOutputFeedbackController(ControllerModel):
+    r"""The output-feedback SLS controller ``K = Phi_uy - Phi_ux Phi_xx^{-1} Phi_xy`` in the time domain.
+
+    The paper's equation (with ``T`` the FIR horizon and ``phi_xx[1] = I``):
+
+    .. math::
+
+        \bar y[t] &= y[t] - D_{22} u[t] \\
+        u'[t] &= \sum_{\tau=1}^{T} \Phi_{ux}[\tau]\, \beta[t+1-\tau]
+                 + \sum_{\tau=1}^{T} \Phi_{uy}[\tau]\, \bar y[t-\tau] \\
+        u[t] &= (I + \Phi_{uy}[0] D_{22})^{-1} \left(u'[t] + \Phi_{uy}[0]\, y[t]\right) \\
+        \beta[t+1] &= -\sum_{\tau=2}^{T} \Phi_{xx}[\tau]\, \beta[t+2-\tau]
+                     - \sum_{\tau=1}^{T} \Phi_{xy}[\tau]\, \bar y[t+1-\tau]
+
+    with ``beta[0] = 0`` and zero past. This realizes the block diagram with
+    ``z(I - z Phi_xx)``, ``z Phi_ux`` and ``-z Phi_xy``.
+    """
+
+    def __init__(self, *, phi_xx: Any, phi_ux: Any, phi_xy: Any, phi_uy: Any, D22: Any = None) -> None:
+        self.phi_xx = _fir(phi_xx, "phi_xx")
+        self.phi_ux = _fir(phi_ux, "phi_ux")
+        self.phi_xy = _fir(phi_xy, "phi_xy")
+        self.phi_uy = _fir(phi_uy, "phi_uy")
+        taps, n, _ = self.phi_xx.shape
+        m, p = self.phi_uy.shape[1:]
+        want = {"phi_xx": (taps, n, n), "phi_ux": (taps, m, n), "phi_xy": (taps, n, p), "phi_uy": (taps, m, p)}
+        for name, shape in want.items():
+            if getattr(self, name).shape != shape:
+                raise DimensionError(f"{name} must have shape {shape}; got {getattr(self, name).shape}.")
+        self.D22 = readonly(np.zeros((p, m)) if D22 is None else np.array(D22, dtype=float))
+        if self.D22.shape != (p, m):
+            raise DimensionError(f"D22 must have shape {(p, m)}; got {self.D22.shape}.")
+        self.horizon, self.n_states_plant = taps - 1, n
+        self.n_measurements, self.n_controls = p, m
+        try:
+            self._mi = np.linalg.inv(np.eye(m) + self.phi_uy[0] @ self.D22)
+        except np.linalg.LinAlgError:
+            raise InvalidValueError("I + Phi_uy[0] D22 is singular: the loop is ill-posed.") from None
+        self._hux = _hstack(self.phi_ux[1:], False)  # m x T n    (beta[t], ..., beta[t-T+1])
+        self._huy = _hstack(self.phi_uy[1:], False)  # m x T p    (ybar[t-1], ..., ybar[t-T])
+        self._hxx = _hstack(self.phi_xx[2:], False)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
+        self._hxy = _hstack(self.phi_xy[1:], False)  # n x T p    (ybar[t], ..., ybar[t-T+1])
+        self.reset()
+
+    def reset(self) -> None:
+        T, n, p = self.horizon, self.n_states_plant, self.n_measurements
+        self._beta = np.zeros(T * n)  # beta[t], ..., beta[t-T+1]
+        self._ybar = np.zeros(T * p)  # ybar[t-1], ..., ybar[t-T]
+
+    def output(self, y: np.ndarray) -> np.ndarray:
+        up = self._hux @ self._beta + self._huy @ self._ybar
+        return self._mi @ (up + self.phi_uy[0] @ y)
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> None:
+        n, p = self.n_states_plant, self.n_measurements
+        ybar_t = y - self.D22 @ u
+        ybars = np.concatenate([ybar_t, self._ybar[:-p]]) if p else self._ybar
+        beta_next = -self._hxx @ self._beta[: (self.horizon - 1) * n] - self._hxy @ ybars
+        self._beta = np.concatenate([beta_next, self._beta[:-n]])
+        self._ybar = ybars
+
+    @property
+    def feedthrough(self) -> np.ndarray:
+        return self._mi @ self.phi_uy[0]
+
+    def to_statespace(self) -> StateSpaceController:
+        """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]``."""
+        T, n, p, m = self.horizon, self.n_states_plant, self.n_measurements, self.n_controls
+        kb, ky = T * n, T * p
+        Cu = self._mi @ np.hstack([self._hux, self._huy])  # u = Cu xi + Du y
+        Du = self._mi @ self.phi_uy[0]
+        # ybar_t = (I - D22 Du) y - D22 Cu xi
+        Yxi = -self.D22 @ Cu
+        Yy = np.eye(p) - self.D22 @ Du
+        # ybars = [ybar_t; ybar[t-1..t-T+1]] ; beta_next = -Hxx beta[0:T-1] - Hxy ybars
+        k = kb + ky
+        sel_beta = np.zeros(((T - 1) * n, k))
+        sel_beta[:, : (T - 1) * n] = np.eye((T - 1) * n)
+        sel_yold = np.zeros(((T - 1) * p, k))
+        sel_yold[:, kb : kb + (T - 1) * p] = np.eye((T - 1) * p)
+        ybars_xi = np.vstack([Yxi, sel_yold])
+        ybars_y = np.vstack([Yy, np.zeros(((T - 1) * p, p))])
+        bnext_xi = -self._hxx @ sel_beta - self._hxy @ ybars_xi
+        bnext_y = -self._hxy @ ybars_y
+        A = np.vstack([bnext_xi, sel_beta, Yxi, sel_yold])
+        B = np.vstack([bnext_y, np.zeros(((T - 1) * n, p)), Yy, np.zeros(((T - 1) * p, p))])
+        return StateSpaceController(A=A, B=B, C=Cu, D=Du)

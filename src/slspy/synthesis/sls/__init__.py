@@ -1,0 +1,34 @@
+"""System Level Synthesis: the algorithm, its objective and constraint modules."""
+
+from slspy.synthesis.sls.algorithm import SLS
+from slspy.synthesis.sls.constraints import (
+    Achievability,
+    Locality,
+    OutputFeedbackAchievability,
+    StateFeedbackAchievability,
+    SupportMask,
+    locality_patterns,
+)
+from slspy.synthesis.sls.maps import FIRMapVariable, SLSVariables
+from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective, Weighted
+from slspy.synthesis.sls.objectives import H2, Custom, Scale, closed_loop_map
+
+__all__ = [
+    "SLS",
+    "SLSObjective",
+    "SLSConstraint",
+    "QuadraticForm",
+    "Weighted",
+    "SLSVariables",
+    "FIRMapVariable",
+    "H2",
+    "Scale",
+    "Custom",
+    "closed_loop_map",
+    "Achievability",
+    "StateFeedbackAchievability",
+    "OutputFeedbackAchievability",
+    "Locality",
+    "SupportMask",
+    "locality_patterns",
+]

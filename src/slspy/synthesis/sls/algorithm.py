@@ -1,0 +1,318 @@
+"""System Level Synthesis as a SynthesisAlgorithm."""
+
+from __future__ import annotations
+
+import copy
+import time
+import warnings
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import as_count
+from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
+from slspy.exceptions import (
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidValueError,
+    NotSupportedError,
+    SolverError,
+    UnboundedError,
+)
+from slspy.synthesis.base import SynthesisAlgorithm
+from slspy.synthesis.result import SynthesisResult
+from slspy.synthesis.sls.constraints import (
+    Achievability,
+    OutputFeedbackAchievability,
+    StateFeedbackAchievability,
+)
+from slspy.synthesis.sls.direct import solve_equality_qp
+from slspy.synthesis.sls.maps import SLSVariables
+from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective
+from slspy.systems.lti import LTISystem
+
+__all__ = ["SLS", "solve_cvxpy"]
+
+_METHODS = ("auto", "cvxpy", "direct")
+
+
+def solve_cvxpy(problem: cp.Problem, *, solver: str | None, options: dict[str, Any]) -> tuple[str, float, float]:
+    """Solve ``problem`` and map cvxpy's status to slspy's errors.
+
+    Returns ``(status, compile_time, solve_time)``: cvxpy's canonicalization
+    time and the solver's own time, measured separately.
+    """
+    kwargs = dict(options)
+    if solver is None:
+        solver = cp.CLARABEL
+    start = time.perf_counter()
+    try:
+        problem.solve(solver=solver, **kwargs)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"solver {solver} failed: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise InvalidValueError(f"bad solver or solver options for {solver}: {exc}") from None
+    total = time.perf_counter() - start
+    stats = problem.solver_stats
+    elapsed = stats.solve_time if stats is not None and stats.solve_time is not None else total
+    elapsed = min(float(elapsed), total)
+    compile_time = total - elapsed
+    status = problem.status
+    if status == cp.OPTIMAL:
+        return "optimal", compile_time, float(elapsed)
+    if status == cp.OPTIMAL_INACCURATE:
+        warnings.warn(
+            f"{solver} returned an inaccurate solution (optimal_inaccurate); check the result or tighten "
+            "the solver tolerances.",
+            InaccurateSolutionWarning,
+            stacklevel=3,
+        )
+        return "optimal_inaccurate", compile_time, float(elapsed)
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        raise InfeasibleError(
+            f"the synthesis problem is infeasible ({status} from {solver}): relax the constraints "
+            "(larger locality d, faster comm_speed, smaller act_delay, longer horizon)."
+        )
+    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        raise UnboundedError(f"the synthesis problem is unbounded ({status} from {solver}).")
+    raise SolverError(
+        f"{solver} stopped with status {status!r} (for example an iteration or time limit); the result "
+        "is not optimal. Raise the solver's limits or try another solver."
+    )
+
+
+class SLS(SynthesisAlgorithm):
+    r"""System Level Synthesis with FIR closed-loop maps of horizon ``T``.
+
+    Modules (objectives and constraints) are added with ``+=`` or ``+``; the
+    objective is composed in the order they were added,
+    ``g = g_k(Phi, ... g_2(Phi, g_1(Phi, 0)))``. The achievability constraints
+    of the system's kind (state or output feedback, from
+    ``system.state_feedback``) are added automatically unless an
+    :class:`~slspy.synthesis.sls.constraints.Achievability` module is present.
+
+    Parameters
+    ----------
+    horizon : int
+        ``T`` >= 1: maps have coefficients ``tau = 0..T`` and vanish beyond.
+    solver : str, optional
+        Any installed cvxpy solver (default Clarabel).
+    solver_options : dict, optional
+        Passed to ``cvxpy.Problem.solve``.
+    method : {"auto", "cvxpy", "direct"}
+        ``"direct"`` solves quadratic, equality-constrained problems through a
+        sparse KKT system; ``"auto"`` uses it when every module supports it.
+
+    Hooks for subclasses: :meth:`initial_masks`, :meth:`default_modules`,
+    :meth:`make_controller`.
+    """
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        solver: str | None = None,
+        solver_options: dict[str, Any] | None = None,
+        method: str = "auto",
+    ) -> None:
+        self.horizon = as_count(horizon, "horizon", minimum=1)
+        if solver is not None and solver not in cp.installed_solvers():
+            raise InvalidValueError(f"solver {solver!r} is not installed; installed: {cp.installed_solvers()}.")
+        self.solver = solver
+        if solver_options is not None and not isinstance(solver_options, dict):
+            raise InvalidValueError("solver_options must be a dict.")
+        self.solver_options = dict(solver_options or {})
+        if method not in _METHODS:
+            raise InvalidValueError(f"method must be one of {_METHODS}; got {method!r}.")
+        self.method = method
+        self.modules: list[SLSObjective] = []
+
+    # -- module list ---------------------------------------------------------------
+    def add(self, module: SLSObjective) -> SLS:
+        """Append a module (in place) and return ``self``."""
+        if not isinstance(module, SLSObjective):
+            raise InvalidValueError(
+                f"SLS modules must be SLSObjective or SLSConstraint instances; got {type(module).__name__}."
+            )
+        self.modules.append(module)
+        return self
+
+    def __iadd__(self, module: object) -> SLS:
+        if not isinstance(module, SLSObjective):
+            return NotImplemented
+        return self.add(module)
+
+    def __add__(self, module: object) -> SLS:
+        if not isinstance(module, SLSObjective):
+            return NotImplemented
+        new = copy.copy(self)
+        new.modules = [*self.modules, module]
+        return new
+
+    @property
+    def objectives(self) -> list[SLSObjective]:
+        return [m for m in self.modules if not isinstance(m, SLSConstraint)]
+
+    @property
+    def constraints(self) -> list[SLSConstraint]:
+        return [m for m in self.modules if isinstance(m, SLSConstraint)]
+
+    # -- hooks -------------------------------------------------------------------
+    def check_system(self, system: Any) -> None:
+        super().check_system(system)
+        if not isinstance(system, LTISystem):
+            raise NotSupportedError(f"SLS needs an LTISystem; got {type(system).__name__}.")
+        if system.n_inputs == 0:
+            raise InvalidValueError("the system has no control inputs (B2 is empty); there is nothing to design.")
+        for module in self.modules:
+            ok = module.supports_state_feedback if system.state_feedback else module.supports_output_feedback
+            if not ok:
+                kind = "state" if system.state_feedback else "output"
+                raise NotSupportedError(f"{module!r} does not support {kind}-feedback systems.")
+
+    def map_shapes(self, system: LTISystem) -> dict[str, tuple[int, int]]:
+        n, m, p = system.n_states, system.n_inputs, system.n_outputs
+        if system.state_feedback:
+            return {"x": (n, n), "u": (m, n)}
+        return {"xx": (n, n), "ux": (m, n), "xy": (n, p), "uy": (m, p)}
+
+    def initial_masks(self, system: LTISystem) -> dict[str, np.ndarray]:
+        """Masks before constraints: all entries free except ``tau = 0`` of strictly proper maps."""
+        T = self.horizon
+        masks = {}
+        for name, (r, c) in self.map_shapes(system).items():
+            mask = np.ones((T + 1, r, c), dtype=bool)
+            if name != "uy":
+                mask[0] = False
+            masks[name] = mask
+        return masks
+
+    def default_modules(self, system: LTISystem) -> list[SLSConstraint]:
+        """Modules added to every problem: the achievability constraints unless replaced."""
+        if any(isinstance(m, Achievability) for m in self.modules):
+            return []
+        return [StateFeedbackAchievability() if system.state_feedback else OutputFeedbackAchievability()]
+
+    def make_controller(self, system: LTISystem, maps: dict[str, np.ndarray]):
+        """The time-domain controller for the solved maps."""
+        if system.state_feedback:
+            return SLSStateFeedbackController(phi_x=maps["x"], phi_u=maps["u"])
+        return SLSOutputFeedbackController(
+            phi_xx=maps["xx"], phi_ux=maps["ux"], phi_xy=maps["xy"], phi_uy=maps["uy"], D22=system.dense("D22")
+        )
+
+    # -- the workflow --------------------------------------------------------------
+    def design(self, system: LTISystem):
+        return self.solve(system).controller
+
+    def solve(self, system: LTISystem) -> SynthesisResult:
+        """Build and solve the problem; return the :class:`~slspy.synthesis.result.SynthesisResult`."""
+        self.check_system(system)
+        t0 = time.perf_counter()
+        modules = [*self.default_modules(system), *self.modules]
+        masks = self.initial_masks(system)
+        for module in modules:
+            if isinstance(module, SLSConstraint):
+                extra = module.support(system, self.horizon)
+                for name, mask in (extra or {}).items():
+                    if name not in masks:
+                        raise InvalidValueError(
+                            f"{module!r} constrains Phi_{name}, which this problem does not have "
+                            f"(it has {sorted(masks)})."
+                        )
+                    if mask.shape != masks[name].shape:
+                        raise InvalidValueError(
+                            f"{module!r} returned a mask of shape {mask.shape} for Phi_{name}; "
+                            f"expected {masks[name].shape}."
+                        )
+                    masks[name] = masks[name] & mask
+        phi = SLSVariables(system, self.horizon, masks)
+        constraints = [m for m in modules if isinstance(m, SLSConstraint)]
+        equalities = self._collect_equalities(phi, constraints)
+        use_direct = self.method == "direct" or (self.method == "auto" and equalities is not None)
+        form = self._quadratic_form(phi, modules) if use_direct and equalities is not None else None
+        if self.method == "direct" and form is None:
+            raise NotSupportedError(
+                "method='direct' needs quadratic objectives and equality constraints only; "
+                "use method='cvxpy' (or 'auto') for these modules."
+            )
+        info: dict[str, Any] = {"n_variables": phi.n_variables}
+        if form is not None:
+            E, e = self._stack(equalities, phi.n_variables)
+            build = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            v, value = solve_equality_qp(form, E, e, n=phi.n_variables)
+            solve_time = time.perf_counter() - t1
+            status, solver = "optimal", "direct-kkt"
+            phi.set_value(v)
+        else:
+            objective: Any = 0
+            for module in modules:
+                objective = module.compose(phi, objective)
+            cons = []
+            for module in constraints:
+                if equalities is None or type(module).constraints is not SLSConstraint.constraints:
+                    cons.extend(module.constraints(phi))
+            if equalities is not None:
+                E, e = self._stack(equalities, phi.n_variables)
+                if E.shape[0]:
+                    cons = [phi.expression(E) == e, *cons]
+            problem = cp.Problem(cp.Minimize(objective), cons)
+            build = time.perf_counter() - t0
+            status, compile_time, solve_time = solve_cvxpy(problem, solver=self.solver, options=self.solver_options)
+            build += compile_time
+            solver = self.solver or cp.CLARABEL
+            value = float(problem.value) if problem.value is not None else 0.0
+            phi.set_value(phi.variable.value[: phi.n_variables] if phi.n_variables else np.zeros(0))
+        maps = {name: phi.value(name) for name in phi.maps}
+        controller = self.make_controller(system, maps)
+        return SynthesisResult(
+            status=status,
+            objective_value=float(value),
+            controller=controller,
+            maps=maps,
+            build_time=build,
+            solve_time=solve_time,
+            solver=solver,
+            info=info,
+        )
+
+    @staticmethod
+    def _collect_equalities(phi: SLSVariables, constraints: list[SLSConstraint]):
+        """All constraints' equalities, or ``None`` if some constraint is not an equality."""
+        out = []
+        for module in constraints:
+            eqs = module.equalities(phi)
+            if eqs is None:
+                return None
+            out.extend(eqs)
+        return out
+
+    @staticmethod
+    def _quadratic_form(phi: SLSVariables, modules: list[SLSObjective]) -> QuadraticForm | None:
+        form = QuadraticForm()
+        for module in modules:
+            form = module.compose_quadratic(phi, form)
+            if form is None:
+                return None
+        return form
+
+    @staticmethod
+    def _stack(equalities, n: int) -> tuple[sp.csr_array, np.ndarray]:
+        """Stack ``E v = e`` and drop structurally empty rows (proving infeasibility if one has e != 0)."""
+        if not equalities:
+            return sp.csr_array((0, n)), np.zeros(0)
+        E = sp.csr_array(sp.vstack([E for E, _ in equalities], format="csr"))
+        e = np.concatenate([np.asarray(rhs, dtype=float) for _, rhs in equalities])
+        E.eliminate_zeros()
+        empty = np.diff(E.indptr) == 0
+        if np.any(empty & (np.abs(e) > 0)):
+            raise InfeasibleError(
+                "the support constraints remove every variable from an achievability equation with a "
+                "non-zero right-hand side (for example Phi_x[1] = I needs the diagonal): relax the "
+                "locality/support."
+            )
+        keep = ~empty
+        return sp.csr_array(E[keep]), e[keep]

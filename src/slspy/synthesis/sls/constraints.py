@@ -1,0 +1,226 @@
+"""Constraint modules for SLS: achievability, locality, support masks."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import as_count, to_dense
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.sls.maps import SLSVariables
+from slspy.synthesis.sls.modules import SLSConstraint
+
+__all__ = [
+    "Achievability",
+    "StateFeedbackAchievability",
+    "OutputFeedbackAchievability",
+    "Locality",
+    "SupportMask",
+    "locality_patterns",
+]
+
+
+def _delta0(horizon: int, rows: int, cols: int) -> np.ndarray:
+    """vec of the FIR sequence ``[I, 0, ..., 0]`` (``T+1`` blocks)."""
+    rhs = np.zeros((horizon + 1, rows, cols))
+    rhs[0] = np.eye(rows, cols)
+    return rhs.ravel()
+
+
+class Achievability(SLSConstraint):
+    """Base of the achievability modules: the SLS affine subspace.
+
+    The algorithm adds the right subclass for the system unless the module
+    list already holds an :class:`Achievability` (a user's variant replaces
+    the built-in one). Subclasses implement :meth:`equalities`.
+    """
+
+
+class StateFeedbackAchievability(Achievability):
+    r"""``[zI - A, -B2] [Phi_x; Phi_u] = I`` for FIR maps of horizon ``T``.
+
+    Coefficient-wise, for ``tau = 0..T`` (with ``Phi_x[0] = Phi_u[0] = 0`` and
+    ``Phi_x[T+1] = 0``):
+    ``Phi_x[tau+1] - A Phi_x[tau] - B2 Phi_u[tau] = I if tau == 0 else 0``,
+    so ``Phi_x[1] = I`` and ``A Phi_x[T] + B2 Phi_u[T] = 0``.
+    """
+
+    supports_output_feedback = False
+
+    def equalities(self, phi: SLSVariables):
+        s = phi.system
+        A, B2 = s.A, s.B2
+        E = phi.linear([("x", None, None)], shift=1) - phi.linear([("x", A, None)]) - phi.linear([("u", B2, None)])
+        return [(sp.csr_array(E), _delta0(phi.horizon, s.n_states, s.n_states))]
+
+
+class OutputFeedbackAchievability(Achievability):
+    r"""Both output-feedback affine sets, for FIR maps of horizon ``T``.
+
+    .. math::
+
+        [zI - A,\ -B_2] \begin{bmatrix}\Phi_{xx} & \Phi_{xy}\\ \Phi_{ux} & \Phi_{uy}\end{bmatrix} = [I\ 0],
+        \qquad
+        \begin{bmatrix}\Phi_{xx} & \Phi_{xy}\\ \Phi_{ux} & \Phi_{uy}\end{bmatrix}
+        \begin{bmatrix}zI - A\\ -C_2\end{bmatrix} = \begin{bmatrix}I\\ 0\end{bmatrix},
+
+    coefficient-wise for ``tau = 0..T`` with every map zero at ``T+1``.
+    ``Phi_xx, Phi_ux, Phi_xy`` are strictly proper; ``Phi_uy[0]`` is free.
+    The design is for ``D22 = 0``; the controller handles ``D22`` (it feeds
+    back ``y - D22 u``).
+    """
+
+    supports_state_feedback = False
+
+    def equalities(self, phi: SLSVariables):
+        s = phi.system
+        A, B2, C2 = s.A, s.B2, s.C2
+        n, m, p, T = s.n_states, s.n_inputs, s.n_outputs, phi.horizon
+        lin = phi.linear
+        e1 = lin([("xx", None, None)], shift=1) - lin([("xx", A, None), ("ux", B2, None)])
+        e2 = lin([("xy", None, None)], shift=1) - lin([("xy", A, None), ("uy", B2, None)])
+        e3 = lin([("xx", None, None)], shift=1) - lin([("xx", None, A), ("xy", None, C2)])
+        e4 = lin([("ux", None, None)], shift=1) - lin([("ux", None, A), ("uy", None, C2)])
+        return [
+            (sp.csr_array(e1), _delta0(T, n, n)),
+            (sp.csr_array(e2), np.zeros((T + 1) * n * p)),
+            (sp.csr_array(e3), _delta0(T, n, n)),
+            (sp.csr_array(e4), np.zeros((T + 1) * m * n)),
+        ]
+
+
+def _bool_matmul(a: sp.csr_array, b: sp.csr_array) -> sp.csr_array:
+    out = sp.csr_array(a.astype(np.int64) @ b.astype(np.int64))
+    out.data[:] = 1
+    out.eliminate_zeros()
+    return sp.csr_array(out, dtype=bool)
+
+
+def locality_patterns(
+    adjacency: Any, B2: Any, *, horizon: int, d: int, comm_speed: float, act_delay: float
+) -> tuple[list[sp.csr_array], list[sp.csr_array]]:
+    """Supports of ``Phi_x[tau]`` and ``Phi_u[tau]`` for ``tau = 1..T``.
+
+    The convention of the MATLAB SLS toolbox and the original SLSpy: with the
+    communication graph ``C`` (boolean ``adjacency``), the locality pattern is
+    ``L = C^(d-1)`` (boolean powers; ``d = 1`` is the diagonal). The information
+    pattern starts at ``I``; a counter starts at ``-comm_speed * act_delay`` and
+    grows by ``comm_speed`` at each ``tau = 1..T``; every time it reaches 1 the
+    pattern is multiplied by ``C`` and the counter drops by 1. Then
+    ``supp Phi_x[tau] = info AND L`` and ``supp Phi_u[tau] = (|B2|' supp Phi_x[tau] > 0)``.
+    Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``).
+    """
+    C = sp.csr_array(sp.csr_array(adjacency) != 0, dtype=bool)
+    n = C.shape[0]
+    eye = sp.csr_array(sp.identity(n, format="csr"), dtype=bool)
+    L = eye
+    for _ in range(d - 1):
+        L = _bool_matmul(L, C)
+    info = eye
+    counter = -comm_speed * act_delay
+    absB = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
+    sx, su = [], []
+    for _tau in range(1, horizon + 1):
+        counter += comm_speed
+        while counter >= 1 - 1e-12:
+            info = _bool_matmul(C, info)
+            counter -= 1
+        px = sp.csr_array(info.multiply(L), dtype=bool)
+        sx.append(px)
+        su.append(_bool_matmul(sp.csr_array(absB), px))
+    return sx, su
+
+
+class Locality(SLSConstraint):
+    """Locality and communication-delay constraints (``d``-hop, ``comm_speed``, ``act_delay``).
+
+    Parameters
+    ----------
+    d : int
+        Locality radius: ``Phi_x[tau]`` lives on ``C^(d-1)`` (``d = 1`` is the diagonal).
+    comm_speed : float, default 1
+        Communication hops per time step (relative to the plant's propagation).
+    act_delay : float, default 0
+        Actuation delay, in time steps.
+    graph : array_like, optional
+        The communication graph; default ``|A| > 0``.
+
+    See :func:`locality_patterns` for the exact convention. Output feedback
+    gets ``Phi_xx`` on the state pattern, ``Phi_ux`` on its actuator image,
+    ``Phi_xy`` on the state pattern read through the sensors
+    (``supp Phi_x[tau] |C2|' > 0``) and ``Phi_uy`` on the actuator image of that
+    (``Phi_uy[0]`` on ``|B2|' |C2|'``).
+    """
+
+    def __init__(self, *, d: int, comm_speed: float = 1.0, act_delay: float = 0.0, graph: Any = None) -> None:
+        self.d = as_count(d, "d", minimum=1)
+        for name, value in (("comm_speed", comm_speed), ("act_delay", act_delay)):
+            if isinstance(value, bool) or not np.isfinite(float(value)) or float(value) < 0:
+                raise InvalidValueError(f"{name} must be a finite number >= 0; got {value!r}.")
+        if float(comm_speed) == 0:
+            raise InvalidValueError("comm_speed must be > 0 (information must travel).")
+        self.comm_speed = float(comm_speed)
+        self.act_delay = float(act_delay)
+        self.graph = graph
+
+    def __repr__(self) -> str:
+        return f"Locality(d={self.d}, comm_speed={self.comm_speed:g}, act_delay={self.act_delay:g})"
+
+    def patterns(self, system: Any, horizon: int):
+        graph = system.A if self.graph is None else self.graph
+        if sp.csr_array(graph).shape != (system.n_states, system.n_states):
+            raise DimensionError(
+                f"graph must be {system.n_states}x{system.n_states}; got {np.shape(graph)}."
+            )
+        return locality_patterns(
+            graph, system.B2, horizon=horizon, d=self.d, comm_speed=self.comm_speed, act_delay=self.act_delay
+        )
+
+    def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
+        sx, su = self.patterns(system, horizon)
+        n, m = system.n_states, system.n_inputs
+        mx = np.zeros((horizon + 1, n, n), dtype=bool)
+        mu = np.zeros((horizon + 1, m, n), dtype=bool)
+        for tau in range(1, horizon + 1):
+            mx[tau] = sx[tau - 1].toarray()
+            mu[tau] = su[tau - 1].toarray()
+        if system.state_feedback:
+            return {"x": mx, "u": mu}
+        absC = np.abs(to_dense(system.C2)).T > 0  # (n, p)
+        absB = np.abs(to_dense(system.B2)).T > 0  # (m, n)
+        p = system.n_outputs
+        mxy = np.zeros((horizon + 1, n, p), dtype=bool)
+        muy = np.zeros((horizon + 1, m, p), dtype=bool)
+        for tau in range(1, horizon + 1):
+            mxy[tau] = (mx[tau].astype(int) @ absC) > 0
+            muy[tau] = (absB.astype(int) @ mxy[tau].astype(int)) > 0
+        muy[0] = (absB.astype(int) @ absC.astype(int)) > 0
+        return {"xx": mx, "ux": mu, "xy": mxy, "uy": muy}
+
+
+class SupportMask(SLSConstraint):
+    """Arbitrary support masks: entries outside a mask are structurally zero.
+
+    ``masks`` maps a closed-loop map name (``"x"``, ``"u"``, ``"xx"``, ...) to a
+    boolean array of shape ``(rows, cols)`` (the same for every ``tau``) or
+    ``(T+1, rows, cols)`` (one per ``tau``).
+    """
+
+    def __init__(self, masks: dict[str, Any]) -> None:
+        if not isinstance(masks, dict) or not masks:
+            raise InvalidValueError("SupportMask needs a non-empty dict {map name: boolean mask}.")
+        self.masks = {k: np.asarray(v) != 0 for k, v in masks.items()}
+
+    def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
+        out = {}
+        for name, mask in self.masks.items():
+            if mask.ndim == 2:
+                mask = np.broadcast_to(mask, (horizon + 1, *mask.shape))
+            if mask.ndim != 3 or mask.shape[0] != horizon + 1:
+                raise DimensionError(
+                    f"mask for Phi_{name} must be (rows, cols) or ({horizon + 1}, rows, cols); got {mask.shape}."
+                )
+            out[name] = mask
+        return out

@@ -1,0 +1,121 @@
+"""Objective modules for SLS (state and output feedback)."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import cvxpy as cp
+import numpy as np
+
+from slspy._validation import as_matrix, as_positive_float, to_dense
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.sls.maps import SLSVariables
+from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
+
+__all__ = ["H2", "Scale", "Custom", "closed_loop_map"]
+
+
+def closed_loop_map(
+    phi: SLSVariables,
+    *,
+    C1: Any = None,
+    D12: Any = None,
+    B1: Any = None,
+    D21: Any = None,
+    D11: Any = None,
+):
+    r"""The closed-loop map from ``w`` to ``z`` as an affine function of ``v``.
+
+    State feedback: :math:`G = (C_1 \Phi_x + D_{12} \Phi_u) B_1 + D_{11}`;
+    output feedback: :math:`G = [C_1\ D_{12}] \begin{bmatrix}\Phi_{xx} & \Phi_{xy}\\
+    \Phi_{ux} & \Phi_{uy}\end{bmatrix} \begin{bmatrix}B_1\\ D_{21}\end{bmatrix} + D_{11}`,
+    with ``D11`` at ``tau = 0``. Each matrix defaults to the system's.
+
+    Returns ``(M, c, (rows, cols))`` with ``vec(G) = M v + c`` (C order over
+    ``(tau, row, col)``, ``T+1`` coefficients).
+    """
+    sys_ = phi.system
+    d = sys_.dense
+
+    def pick(value, name):
+        return to_dense(getattr(sys_, name)) if value is None else np.array(as_matrix(value, name))
+
+    C1, D12, B1, D11 = pick(C1, "C1"), pick(D12, "D12"), pick(B1, "B1"), pick(D11, "D11")
+    if phi.state_feedback:
+        terms = [("x", C1, B1), ("u", D12, B1)]
+    else:
+        D21 = pick(D21, "D21")
+        terms = [("xx", C1, B1), ("xy", C1, D21), ("ux", D12, B1), ("uy", D12, D21)]
+    try:
+        M = phi.linear(terms)
+    except DimensionError as exc:
+        raise DimensionError(f"closed-loop weights do not fit the system: {exc}") from None
+    rows, cols = C1.shape[0], B1.shape[1]
+    if D11.shape != (rows, cols):
+        raise DimensionError(f"D11 must have shape {(rows, cols)}; got {D11.shape}.")
+    c = np.zeros((phi.horizon + 1, rows, cols))
+    c[0] = D11
+    del d
+    return M, c.ravel(), (rows, cols)
+
+
+class H2(SLSObjective):
+    r"""The squared H2 norm of the closed-loop map from ``w`` to ``z``.
+
+    .. math:: g(\Phi, h) = \sum_{\tau=0}^{T} \|G[\tau]\|_F^2 + h
+
+    with ``G`` from :func:`closed_loop_map` (``(C1 Phi_x + D12 Phi_u) B1`` in
+    state feedback, the four-block map in output feedback; with measurement
+    noise, ``D21 != 0``, this is LQG). Pass ``C1, D12, B1, D21, D11`` to
+    weight differently than the system's matrices.
+    """
+
+    def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
+        self.weights = dict(C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
+
+    def _form(self, phi: SLSVariables):
+        M, c, _ = closed_loop_map(phi, **self.weights)
+        return M, c
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        M, c = self._form(phi)
+        return cp.sum_squares(phi.expression(M, c)) + h
+
+    def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm:
+        M, c = self._form(phi)
+        return h.plus(QuadraticForm([(1.0, M, -c)]))
+
+
+class Scale(SLSObjective):
+    """``g(Phi, h) = alpha * h``: scales everything accumulated so far (the paper's g_mul)."""
+
+    def __init__(self, alpha: float) -> None:
+        self.alpha = as_positive_float(alpha, "alpha", allow_zero=True)
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        return self.alpha * h
+
+    def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm:
+        return h.scaled(self.alpha)
+
+    def __repr__(self) -> str:
+        return f"Scale({self.alpha!r})"
+
+
+class Custom(SLSObjective):
+    """A user's function as a module: ``g(Phi, h) = function(phi, h)``.
+
+    ``function`` receives the :class:`~slspy.synthesis.sls.maps.SLSVariables`
+    (use ``phi.coefficient("x", tau)`` for a cvxpy matrix, or
+    ``phi.linear(...)`` for a vectorized term) and the accumulated objective,
+    and returns a convex cvxpy expression.
+    """
+
+    def __init__(self, function: Callable[[SLSVariables, Any], Any], *, output_feedback: bool = True) -> None:
+        if not callable(function):
+            raise InvalidValueError(f"Custom needs a callable (phi, h) -> expression; got {type(function).__name__}.")
+        self.function = function
+        self.supports_output_feedback = output_feedback
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        return self.function(phi, h)
