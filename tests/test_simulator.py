@@ -1,0 +1,185 @@
+"""The Simulator against hand-written numpy loops and a Riccati reference."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import scipy.linalg as la
+from scipy.optimize import brentq
+
+import slspy
+from slspy.controllers import ControllerModel, StateSpaceController
+from slspy.noise import FixedNoise, ImpulseNoise
+from slspy.systems import chain
+
+
+def paper_chain_matrix(n: int = 10) -> np.ndarray:
+    """The paper's A written out by hand (0.4 at the ends, 0.3 inside, 0.1 off the diagonal)."""
+    A = 0.3 * np.eye(n) + 0.1 * (np.eye(n, k=1) + np.eye(n, k=-1))
+    A[0, 0] = A[-1, -1] = 0.4
+    return A
+
+
+def dare_gain(A, B, Q, R):
+    P = la.solve_discrete_are(A, B, Q, R)
+    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A), P
+
+
+def test_lqr_chain_impulse_matches_numpy_loop():
+    n, T = 10, 30
+    A, eye = paper_chain_matrix(n), np.eye(n)
+    K, _ = dare_gain(A, eye, eye, eye)
+    w = np.zeros((T, n))
+    w[0, 5] = 10.0
+    x = np.zeros((T, n))
+    u = np.zeros((T, n))
+    z = np.zeros((T, 2 * n))
+    state = np.zeros(n)
+    for t in range(T):
+        x[t] = state
+        u[t] = K @ state
+        z[t] = np.concatenate([state, u[t]])
+        state = A @ state + w[t] + u[t]
+
+    system = chain()
+    result = slspy.Simulator(
+        system=system, controller=slspy.LQR().synthesize(system), noise=ImpulseNoise(n_w=10, index=5, magnitude=10),
+        horizon=T,
+    ).run()
+    for name, ref in (("x", x), ("u", u), ("z", z), ("y", x), ("w", w)):
+        np.testing.assert_allclose(getattr(result, name), ref, rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_lqr_impulse_cost_equals_riccati_value():
+    # x[1] = 10 e_5 and z[0] = 0, so the infinite-horizon cost is x[1]' P x[1] = 100 P[5, 5]
+    A, eye = paper_chain_matrix(), np.eye(10)
+    _, P = dare_gain(A, eye, eye, eye)
+    system = chain()
+    result = slspy.Simulator(
+        system=system, controller=slspy.LQR().synthesize(system), noise=ImpulseNoise(n_w=10, index=5, magnitude=10),
+        horizon=200,
+    ).run()
+    assert result.cost() == pytest.approx(100.0 * P[5, 5], rel=1e-11)
+
+
+def _output_feedback_plant(rng, d22_scale=0.5):
+    n, m, p, nw = 4, 2, 3, 3
+    return dict(
+        A=0.5 * rng.standard_normal((n, n)) / np.sqrt(n),
+        B1=rng.standard_normal((n, nw)),
+        B2=rng.standard_normal((n, m)),
+        C1=rng.standard_normal((2, n)),
+        D11=rng.standard_normal((2, nw)),
+        D12=rng.standard_normal((2, m)),
+        C2=rng.standard_normal((p, n)),
+        D21=rng.standard_normal((p, nw)),
+        D22=d22_scale * rng.standard_normal((p, m)),
+    )
+
+
+def test_algebraic_loop_with_feedthrough_is_solved_exactly():
+    rng = np.random.default_rng(7)
+    M = _output_feedback_plant(rng)
+    K = dict(A=0.3 * rng.standard_normal((3, 3)), B=rng.standard_normal((3, 3)), C=rng.standard_normal((2, 3)),
+             D=0.7 * rng.standard_normal((2, 3)))
+    T = 25
+    w = rng.standard_normal((T, 3))
+
+    x, xi = np.zeros(4), np.zeros(3)
+    ref = {k: [] for k in "xyzu"}
+    loop = np.linalg.inv(np.eye(2) - K["D"] @ M["D22"])
+    for t in range(T):
+        ut = loop @ (K["C"] @ xi + K["D"] @ (M["C2"] @ x + M["D21"] @ w[t]))
+        yt = M["C2"] @ x + M["D21"] @ w[t] + M["D22"] @ ut
+        assert np.allclose(ut, K["C"] @ xi + K["D"] @ yt)  # the loop closes
+        zt = M["C1"] @ x + M["D11"] @ w[t] + M["D12"] @ ut
+        for k, v in zip("xyzu", (x, yt, zt, ut)):
+            ref[k].append(v)
+        x = M["A"] @ x + M["B1"] @ w[t] + M["B2"] @ ut
+        xi = K["A"] @ xi + K["B"] @ yt
+
+    result = slspy.Simulator(
+        system=slspy.LTISystem(**M), controller=StateSpaceController(**K), noise=FixedNoise(w), horizon=T
+    ).run()
+    for k in "xyzu":
+        np.testing.assert_allclose(getattr(result, k), np.array(ref[k]), rtol=1e-10, atol=1e-12, err_msg=k)
+
+
+class SaturatedGain(ControllerModel):
+    """u = gain * tanh(y): nonlinear, no feedthrough declared (the simulator must iterate)."""
+
+    def __init__(self, gain: float) -> None:
+        self.gain = gain
+        self.n_measurements = self.n_controls = 1
+
+    def reset(self) -> None:
+        pass
+
+    def output(self, y):
+        return self.gain * np.tanh(y)
+
+    def update(self, y, u) -> None:
+        pass
+
+
+class LinearNoFeedthrough(ControllerModel):
+    """u = gain * y, but without declaring the feedthrough."""
+
+    def __init__(self, gain: float) -> None:
+        self.gain = gain
+        self.n_measurements = self.n_controls = 1
+
+    def reset(self) -> None:
+        pass
+
+    def output(self, y):
+        return self.gain * np.asarray(y)
+
+    def update(self, y, u) -> None:
+        pass
+
+
+def test_nonlinear_loop_converges_to_the_fixed_point():
+    a, b1, b2, c2, d21, d22 = 0.9, 1.0, 1.0, 1.0, 0.5, 0.8
+    system = slspy.LTISystem(A=a, B1=b1, B2=b2, C1=1.0, C2=c2, D21=d21, D22=d22)
+    T = 15
+    w = np.random.default_rng(3).standard_normal((T, 1))
+    x, xs, us = 0.0, [], []
+    for t in range(T):
+        y0 = c2 * x + d21 * w[t, 0]
+        # contraction: |d/du 0.5 tanh(y0 + d22 u)| <= 0.4, so the root is unique in [-1, 1]
+        ut = brentq(lambda v, y0=y0: v - 0.5 * np.tanh(y0 + d22 * v), -1.0, 1.0, xtol=1e-15, rtol=1e-15)
+        xs.append(x)
+        us.append(ut)
+        x = a * x + b1 * w[t, 0] + b2 * ut
+    result = slspy.Simulator(system=system, controller=SaturatedGain(0.5), noise=FixedNoise(w), horizon=T).run()
+    np.testing.assert_allclose(result.u[:, 0], us, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(result.x[:, 0], xs, rtol=0, atol=1e-9)
+
+
+def test_divergent_loop_raises_convergence_error_quickly():
+    system = slspy.LTISystem(A=0.5, B1=1.0, B2=1.0, C1=1.0, C2=1.0, D21=1.0, D22=1.0)
+    sim = slspy.Simulator(system=system, controller=LinearNoFeedthrough(2.0), noise=FixedNoise(np.ones((5, 1))),
+                          horizon=5)
+    start = time.perf_counter()
+    with pytest.raises(slspy.ConvergenceError, match=r"algebraic loop .* did not converge at t=0"):
+        sim.run()
+    assert time.perf_counter() - start < 5.0
+
+
+def test_ill_posed_linear_loop_is_detected():
+    # K0 D22 = 1: (eye - K0 D22) is singular
+    system = slspy.LTISystem(A=0.5, B1=1.0, B2=1.0, C1=1.0, C2=1.0, D21=1.0, D22=1.0)
+    controller = slspy.StaticController([[1.0]])
+    sim = slspy.Simulator(system=system, controller=controller, noise=FixedNoise(np.ones((3, 1))), horizon=3)
+    with pytest.raises(slspy.ConvergenceError, match="singular"):
+        sim.run()
+
+
+def test_runs_are_independent():
+    system = chain()
+    sim = slspy.Simulator(system=system, controller=slspy.LQR().synthesize(system),
+                          noise=ImpulseNoise(n_w=10, index=5, magnitude=10), horizon=12)
+    assert sim.run() == sim.run()
