@@ -25,6 +25,8 @@ from slspy.exceptions import (
 from slspy.noise import NoiseModel
 from slspy.simulation import SimulationResult, Simulator
 from slspy.synthesis import LQG, LQR, SynthesisAlgorithm
+from slspy.synthesis.result import SynthesisResult
+from slspy.synthesis.sls import SLS
 from slspy.systems import LTISystem, SystemModel
 
 __version__ = "0.1.0"
@@ -41,6 +43,8 @@ __all__ = [
     "SynthesisAlgorithm",
     "LQR",
     "LQG",
+    "SLS",
+    "SynthesisResult",
     "SLSpyError",
     "DimensionError",
     "InvalidValueError",

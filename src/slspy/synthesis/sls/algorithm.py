@@ -49,7 +49,10 @@ def solve_cvxpy(problem: cp.Problem, *, solver: str | None, options: dict[str, A
         solver = cp.CLARABEL
     start = time.perf_counter()
     try:
-        problem.solve(solver=solver, **kwargs)
+        with warnings.catch_warnings():
+            # cvxpy's own "may be inaccurate" warning is replaced by ours below.
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+            problem.solve(solver=solver, **kwargs)
     except cp.error.SolverError as exc:
         raise SolverError(f"solver {solver} failed: {exc}") from None
     except (TypeError, ValueError) as exc:

@@ -1,0 +1,6 @@
+"""``slspy.sls``: the SLS algorithm and its modules (alias of :mod:`slspy.synthesis.sls`)."""
+
+import slspy.synthesis.sls as _impl
+
+__all__ = list(_impl.__all__)
+globals().update({_name: getattr(_impl, _name) for _name in __all__})

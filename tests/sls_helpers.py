@@ -1,0 +1,47 @@
+"""Shared fixtures for the SLS tests: the paper's plants and independent references."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as la
+
+import slspy
+from slspy.analysis import closed_loop, h2_norm
+
+
+def paper_chain(n: int = 10) -> slspy.LTISystem:
+    return slspy.systems.chain(n)
+
+
+def output_feedback_chain(n: int = 10, *, sigma: float = 1.0, D22=None) -> slspy.LTISystem:
+    """The paper's LQG setup: B1 = [I 0], D21 = [0 sigma I], C2 = I."""
+    base = slspy.systems.chain(n)
+    eye, zero = np.eye(n), np.zeros((n, n))
+    return slspy.LTISystem(
+        A=base.A, B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]), D12=np.vstack([zero, eye]),
+        C2=eye, D21=np.hstack([zero, sigma * eye]), D22=D22,
+    )
+
+
+def lqr_cost(system: slspy.LTISystem) -> float:
+    """trace(B1' P B1) with P from scipy's DARE (Q = C1'C1, R = D12'D12)."""
+    d = system.dense
+    P = la.solve_discrete_are(d("A"), d("B2"), d("C1").T @ d("C1"), d("D12").T @ d("D12"))
+    return float(np.trace(d("B1").T @ P @ d("B1")))
+
+
+def lqg_cost(system: slspy.LTISystem) -> float:
+    """Squared H2 norm of the current-measurement LQG loop (Lyapunov equation)."""
+    controller = slspy.LQG().synthesize(system)
+    return h2_norm(*closed_loop(system, controller)) ** 2
+
+
+def impulse_responses(system, controller, *, horizon: int, scale: float = 1.0):
+    """Simulate unit impulses on every disturbance; returns x, u as (horizon, n_dist, dim)."""
+    xs, us = [], []
+    for j in range(system.n_disturbances):
+        noise = slspy.noise.ImpulseNoise(n_w=system.n_disturbances, index=j, magnitude=scale)
+        res = slspy.Simulator(system=system, controller=controller, noise=noise, horizon=horizon).run()
+        xs.append(res.x)
+        us.append(res.u)
+    return np.stack(xs, axis=1), np.stack(us, axis=1)
