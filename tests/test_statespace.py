@@ -76,7 +76,6 @@ def test_chain_impulse_matches_python_control():
     ours = slspy.Simulator(system=plant, noise=slspy.noise.ImpulseNoise(n_w=10, index=5, magnitude=10), horizon=T).run()
     theirs = control.impulse_response(plant.to_statespace(), T=np.arange(T), input=5)
     # python-control's discrete impulse is a unit pulse at t = 0 on input 5; outputs are [z; y]
-    outputs = np.asarray(theirs.outputs)
-    assert outputs.shape == (30, T)
+    outputs = np.asarray(theirs.outputs).reshape(30, T)  # (outputs, [one input,] time)
     np.testing.assert_allclose(ours.z, 10 * outputs[:20].T, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(ours.y, 10 * outputs[20:].T, rtol=1e-10, atol=1e-12)
