@@ -1,0 +1,96 @@
+"""The `slspy` command, in-process and as the installed console script."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+import scipy.linalg as la
+
+from slspy.cli import DemoCase, demo_cases, main
+
+
+def reference_summary(T: int) -> dict:
+    """LQR on the paper's chain with w[0] = 10 e_5, by hand."""
+    n = 10
+    A = 0.3 * np.eye(n) + 0.1 * (np.eye(n, k=1) + np.eye(n, k=-1))
+    A[0, 0] = A[-1, -1] = 0.4
+    eye = np.eye(n)
+    P = la.solve_discrete_are(A, eye, eye, eye)
+    K = -np.linalg.solve(eye + P, P @ A)
+    x = np.zeros(n)
+    cost, peak_x, peak_u = 0.0, 0.0, 0.0
+    for t in range(T):
+        u = K @ x
+        cost += x @ x + u @ u
+        peak_x, peak_u = max(peak_x, np.abs(x).max()), max(peak_u, np.abs(u).max())
+        x = A @ x + u + (10.0 * eye[5] if t == 0 else 0.0)
+    return {"cost": cost, "peak_abs_x": peak_x, "peak_abs_u": peak_u}
+
+
+def check_output(out: Path, T: int) -> None:
+    assert {"summary.json", "summary.md", "heatmap_lqr.png"} <= set(os.listdir(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["horizon"] == T
+    (row,) = [r for r in summary["cases"] if r["name"] == "lqr"]
+    ref = reference_summary(T)
+    for key, value in ref.items():
+        assert row[key] == pytest.approx(value, rel=1e-12), key
+    assert row["controller"] == "LQR"
+    img = mpimg.imread(out / row["heatmap"])
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    md = (out / "summary.md").read_text()
+    assert "| lqr | LQR |" in md and f"{ref['cost']:.10g}" in md
+    assert not [p for p in os.listdir(out) if p.startswith(".slspy-")]
+
+
+def test_demo_in_process(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    check_output(out, 30)
+    assert "lqr: cost" in capsys.readouterr().out
+
+
+def test_demo_horizon_option(tmp_path):
+    out = tmp_path / "short"
+    assert main(["demo", "--out", str(out), "--horizon", "5"]) == 0
+    check_output(out, 5)
+
+
+def test_help_and_bad_arguments(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    assert "demo" in capsys.readouterr().out
+    for argv in (["demo", "--horizon", "-3"], ["demo", "--horizon", "x"], ["frobnicate"], ["demo", "--bogus"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        assert "error" in capsys.readouterr().err
+    assert main([]) == 0  # no command: usage
+
+
+def test_cases_are_extensible():
+    cases = demo_cases()
+    assert all(isinstance(c, DemoCase) for c in cases) and cases[0].name == "lqr"
+    assert cases[0].noise.index == 5 and cases[0].noise.magnitude == 10.0
+
+
+def test_console_script(tmp_path):
+    script = shutil.which("slspy", path=os.path.dirname(sys.executable)) or shutil.which("slspy")
+    if script is None:
+        pytest.skip("the slspy console script is not installed")
+    out = tmp_path / "cli"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run([script, "demo", "--out", str(out)], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    check_output(out, 30)
+    bad = subprocess.run([script, "demo", "--horizon", "0"], capture_output=True, text=True, timeout=60, env=env)
+    assert bad.returncode == 2 and "positive integer" in bad.stderr
