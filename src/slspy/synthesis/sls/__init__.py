@@ -11,7 +11,16 @@ from slspy.synthesis.sls.constraints import (
 )
 from slspy.synthesis.sls.maps import FIRMapVariable, SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective, Weighted
+from slspy.synthesis.sls.norms import (
+    L1,
+    ActuatorNorm,
+    ElementwiseL1,
+    HInf,
+    fir_hinf_epigraph,
+    fir_l1_norm,
+)
 from slspy.synthesis.sls.objectives import H2, Custom, Scale, closed_loop_map
+from slspy.synthesis.sls.robust import ApproximateAchievability, Bound, MapBound, NormBound
 
 __all__ = [
     "SLS",
@@ -31,4 +40,14 @@ __all__ = [
     "Locality",
     "SupportMask",
     "locality_patterns",
+    "HInf",
+    "L1",
+    "ElementwiseL1",
+    "ActuatorNorm",
+    "fir_hinf_epigraph",
+    "fir_l1_norm",
+    "Bound",
+    "MapBound",
+    "NormBound",
+    "ApproximateAchievability",
 ]

@@ -47,21 +47,23 @@ def solve_cvxpy(problem: cp.Problem, *, solver: str | None, options: dict[str, A
     kwargs = dict(options)
     if solver is None:
         solver = cp.CLARABEL
-    start = time.perf_counter()
     try:
         with warnings.catch_warnings():
             # cvxpy's own "may be inaccurate" warning is replaced by ours below.
             warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
-            problem.solve(solver=solver, **kwargs)
+            start = time.perf_counter()
+            # get_problem_data / solve_via_data / unpack_results is cvxpy's documented
+            # split of Problem.solve: it lets us time canonicalization and the solver apart.
+            data, chain, inverse_data = problem.get_problem_data(solver, solver_opts=kwargs)
+            mid = time.perf_counter()
+            raw = chain.solve_via_data(problem, data, solver_opts=kwargs)
+            problem.unpack_results(raw, chain, inverse_data)
+            end = time.perf_counter()
     except cp.error.SolverError as exc:
         raise SolverError(f"solver {solver} failed: {exc}") from None
     except (TypeError, ValueError) as exc:
         raise InvalidValueError(f"bad solver or solver options for {solver}: {exc}") from None
-    total = time.perf_counter() - start
-    stats = problem.solver_stats
-    elapsed = stats.solve_time if stats is not None and stats.solve_time is not None else total
-    elapsed = min(float(elapsed), total)
-    compile_time = total - elapsed
+    compile_time, elapsed = mid - start, end - mid
     status = problem.status
     if status == cp.OPTIMAL:
         return "optimal", compile_time, float(elapsed)
@@ -262,6 +264,7 @@ class SLS(SynthesisAlgorithm):
                 E, e = self._stack(equalities, phi.n_variables)
                 if E.shape[0]:
                     cons = [phi.expression(E) == e, *cons]
+            cons.extend(phi.auxiliary_constraints)
             problem = cp.Problem(cp.Minimize(objective), cons)
             build = time.perf_counter() - t0
             status, compile_time, solve_time = solve_cvxpy(problem, solver=self.solver, options=self.solver_options)
@@ -270,6 +273,8 @@ class SLS(SynthesisAlgorithm):
             value = float(problem.value) if problem.value is not None else 0.0
             phi.set_value(phi.variable.value[: phi.n_variables] if phi.n_variables else np.zeros(0))
         maps = {name: phi.value(name) for name in phi.maps}
+        for module in modules:
+            info.update(module.report(phi))
         controller = self.make_controller(system, maps)
         return SynthesisResult(
             status=status,

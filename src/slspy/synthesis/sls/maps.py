@@ -131,6 +131,7 @@ class SLSVariables:
             offset += int(mask.sum())
         self._variable: cp.Variable | None = None
         self._value: np.ndarray | None = None
+        self.auxiliary_constraints: list[cp.Constraint] = []
 
     @property
     def state_feedback(self) -> bool:
@@ -168,6 +169,16 @@ class SLSVariables:
         """The cvxpy expression ``matrix @ v + constant``."""
         expr = matrix @ self.variable
         return expr if constant is None else expr + constant
+
+    def add_constraints(self, constraints: Iterable[cp.Constraint]) -> None:
+        """Register constraints on auxiliary variables that an objective introduces.
+
+        An objective that needs an epigraph or a certificate (for example the
+        Lyapunov matrix of :class:`~slspy.synthesis.sls.norms.HInf`) calls this
+        from ``compose``; the algorithm adds :attr:`auxiliary_constraints` to
+        the problem after every module has been composed.
+        """
+        self.auxiliary_constraints.extend(constraints)
 
     def coefficient(self, name: str, tau: int) -> cp.Expression:
         """``Phi_name[tau]`` as a cvxpy ``(rows, cols)`` expression (for user modules)."""

@@ -56,6 +56,9 @@ class SLSObjective(ABC):
         The same composition for the direct KKT path, where ``h`` is a
         :class:`QuadraticForm`. Return ``None`` (the default) if the module
         is not a sum of squares of affine terms; the cvxpy path is then used.
+    ``report(phi) -> dict`` (optional)
+        Called after the solve; the returned values are merged into
+        ``SynthesisResult.info`` (for example an achieved norm or residual).
     ``supports_output_feedback`` / ``supports_state_feedback`` (class flags)
         The algorithm raises :class:`~slspy.NotSupportedError` before building
         anything when a module is used where it does not apply.
@@ -72,6 +75,14 @@ class SLSObjective(ABC):
 
     def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm | None:
         return None
+
+    def report(self, phi: SLSVariables) -> dict[str, Any]:
+        """Values to merge into ``SynthesisResult.info`` after the solve (default none).
+
+        Called once after the solve, when ``phi.value(name)`` returns the
+        solved maps. Return a dict of plain values (floats, arrays, flags).
+        """
+        return {}
 
     def __mul__(self, alpha: object):
         if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real):
@@ -101,6 +112,9 @@ class Weighted(SLSObjective):
     def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm | None:
         q = self.module.compose_quadratic(phi, QuadraticForm())
         return None if q is None else h.plus(q.scaled(self.alpha))
+
+    def report(self, phi: SLSVariables) -> dict[str, Any]:
+        return self.module.report(phi)
 
     def __repr__(self) -> str:
         return f"{self.alpha!r} * {self.module!r}"

@@ -1,0 +1,317 @@
+r"""Norm objectives for SLS: H-infinity, l1 (l-infinity induced), element-wise l1, actuator group norms.
+
+Every objective here is convex in the decision vector ``v`` and supports both
+state and output feedback. The closed-loop map from ``w`` to ``z`` is
+:func:`~slspy.synthesis.sls.objectives.closed_loop_map`,
+:math:`G = \sum_{\tau=0}^{T} G[\tau] z^{-\tau}`.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.sls.maps import SLSVariables
+from slspy.synthesis.sls.modules import SLSObjective
+from slspy.synthesis.sls.objectives import closed_loop_map
+
+__all__ = [
+    "HInf",
+    "L1",
+    "ElementwiseL1",
+    "ActuatorNorm",
+    "fir_hinf_epigraph",
+    "fir_l1_norm",
+]
+
+
+def _weights(C1: Any, D12: Any, B1: Any, D21: Any, D11: Any) -> dict[str, Any]:
+    return dict(C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
+
+
+def _fir_values(phi: SLSVariables, M: sp.csr_array, c: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The solved FIR map ``(T+1, rows, cols)`` of ``vec(G) = M v + c``."""
+    v = np.zeros(phi.n_variables)
+    for fmap in phi.maps.values():
+        v[fmap.offset : fmap.offset + fmap.size] = phi.value(fmap.name)[fmap.mask]
+    return (M @ v + c).reshape(phi.horizon + 1, *shape)
+
+
+def fir_l1_norm(coefficients: Any) -> float:
+    r"""The l-infinity induced norm of an FIR map (its l1 norm): the largest absolute row sum.
+
+    .. math:: \|G\|_{\ell_1} = \max_i \sum_{\tau} \sum_j |G[\tau]_{ij}|
+
+    ``coefficients`` has shape ``(taps, rows, cols)``.
+    """
+    g = np.asarray(coefficients, dtype=float)
+    if g.ndim != 3:
+        raise DimensionError(f"coefficients must have shape (taps, rows, cols); got {g.shape}.")
+    return float(np.max(np.abs(g).sum(axis=(0, 2)))) if g.size else 0.0
+
+
+def fir_hinf_epigraph(
+    phi: SLSVariables, M: sp.csr_array, c: np.ndarray, shape: tuple[int, int]
+) -> tuple[cp.Variable, list[cp.Constraint]]:
+    r"""``gamma`` and LMI constraints with ``||G||_inf <= gamma`` exactly (the bounded-real lemma).
+
+    ``vec(G) = M v + c`` (C order over ``(tau, row, col)``, ``T+1`` taps, each
+    ``rows x cols``, as returned by
+    :func:`~slspy.synthesis.sls.objectives.closed_loop_map`).
+
+    Notes
+    -----
+    Let ``s = min(rows, cols)`` and, if ``cols > rows``, work with the
+    transpose :math:`G^\top` (same H-infinity norm), so that ``H[tau]`` is
+    ``r x s`` with ``r = max(rows, cols)``. The FIR has the controllable
+    shift-register realization with state
+    :math:`\xi_k = (w_{k-1}, \dots, w_{k-T})` of size ``N = T s``:
+    :math:`A_s` the block shift, :math:`B_s = [I; 0; \dots]`,
+    :math:`C_s = [H_1 \cdots H_T]`, :math:`D_s = H_0`. By the discrete
+    bounded-real lemma (non-strict form, exact because the realization is
+    controllable and :math:`A_s` is nilpotent),
+    :math:`\|G\|_\infty \le \gamma` iff some symmetric ``P`` satisfies
+
+    .. math::
+
+        \begin{bmatrix} A_s^\top P A_s - P & A_s^\top P B_s & C_s^\top \\
+        B_s^\top P A_s & B_s^\top P B_s - \gamma I & D_s^\top \\
+        C_s & D_s & -\gamma I \end{bmatrix} \preceq 0 .
+
+    (Divide the Schur complement by ``gamma`` and set ``Q = gamma P`` to get
+    the textbook form with ``gamma^2``; so minimizing ``gamma`` gives the
+    norm itself, not its square.) ``P >= 0`` is implied: the (1,1) block gives
+    :math:`P \succeq A_s^\top P A_s \succeq \dots \succeq (A_s^\top)^T P A_s^T = 0`,
+    so it is not imposed. In the stacked coordinates
+    :math:`(w_k, w_{k-1}, \dots, w_{k-T})` the first two block rows read
+    :math:`E_1^\top P E_1 - E_2^\top P E_2 - \gamma\, e_0 e_0^\top` with
+    :math:`E_1, E_2` the selections of blocks ``0..T-1`` and ``1..T``, and the
+    coupling block is :math:`[H_0\ H_1 \cdots H_T]`: this is the matrix built here.
+
+    Cost: one LMI of size ``(T+1) s + r`` with ``T s (T s + 1) / 2 + 1`` new
+    scalar variables; for the 10-node chain (``s = 10``, ``r = 20``) and
+    ``T = 20`` that is a 230 x 230 LMI with 20 101 variables. Interior-point
+    solvers (Clarabel) form a dense Schur complement of size about
+    ``((T+1)s + r)^2 / 2`` squared and are practical up to LMIs of roughly
+    100 x 100; beyond that pass ``solver="SCS"`` (a first-order method whose
+    iteration costs one eigendecomposition of the LMI) with tight tolerances.
+    """
+    taps = phi.horizon + 1
+    rows, cols = shape
+    idx = np.arange(taps * rows * cols).reshape(taps, rows, cols)
+    r, s = rows, cols
+    if cols > rows:
+        idx = idx.transpose(0, 2, 1)
+        r, s = cols, rows
+    # H_stack[i, tau * s + j] = H[tau][i, j]  ->  C-order index (i, tau, j).
+    order = idx.transpose(1, 0, 2).ravel()
+    g = phi.expression(sp.csr_array(M[order]), np.asarray(c)[order])
+    H = cp.reshape(g, (r, taps * s), order="C")
+    N = (taps - 1) * s
+    K = taps * s
+    gamma = cp.Variable(name="hinf_gamma")
+    P = cp.Variable((N, N), symmetric=True, name="hinf_P")
+    zNs, zsN, zss = np.zeros((N, s)), np.zeros((s, N)), np.zeros((s, s))
+    lead = cp.bmat([[P, zNs], [zsN, zss]])  # E1' P E1
+    lag = cp.bmat([[zss, zsN], [zNs, P]])  # E2' P E2
+    e0 = sp.csr_array((np.ones(s), (np.arange(s), np.arange(s))), shape=(K, K))
+    lmi = cp.bmat([[lead - lag - gamma * e0, H.T], [H, -gamma * sp.identity(r, format="csr")]])
+    return gamma, [lmi << 0]
+
+
+class HInf(SLSObjective):
+    r"""The H-infinity norm (not squared) of the closed-loop map from ``w`` to ``z``.
+
+    .. math:: g(\Phi, h) = \|G\|_{\mathcal H_\infty} + h
+              = \max_{\omega} \sigma_{\max}\Big(\sum_{\tau=0}^{T} G[\tau] e^{-j\omega\tau}\Big) + h
+
+    computed exactly (not through the largest singular value of the stacked
+    coefficients, which understates it) by the bounded-real lemma on the FIR's
+    shift-register realization; see :func:`fir_hinf_epigraph` for the LMI and
+    its cost. ``G`` is from
+    :func:`~slspy.synthesis.sls.objectives.closed_loop_map`; pass
+    ``C1, D12, B1, D21, D11`` to weight differently than the system's
+    matrices. State and output feedback.
+
+    After the solve, ``result.info["hinf_norm"]`` is the norm of the designed
+    map on a dense frequency grid (:func:`slspy.analysis.fir_hinf_norm`).
+    """
+
+    def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
+        self.weights = _weights(C1, D12, B1, D21, D11)
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        M, c, shape = closed_loop_map(phi, **self.weights)
+        gamma, cons = fir_hinf_epigraph(phi, M, c, shape)
+        phi.add_constraints(cons)
+        return gamma + h
+
+    def report(self, phi: SLSVariables) -> dict[str, Any]:
+        from slspy.analysis import fir_hinf_norm
+
+        M, c, shape = closed_loop_map(phi, **self.weights)
+        return {"hinf_norm": fir_hinf_norm(_fir_values(phi, M, c, shape))}
+
+
+class L1(SLSObjective):
+    r"""The l1 norm (l-infinity to l-infinity induced norm) of the closed-loop map ``w -> z``.
+
+    .. math:: g(\Phi, h) = \max_i \sum_{\tau=0}^{T} \sum_j |G[\tau]_{ij}| + h
+
+    the largest absolute row sum of :math:`[G[0]\ G[1] \cdots G[T]]` (worst-case
+    peak-to-peak gain), as an epigraph over the non-zero entries of ``G``.
+    ``G`` and the optional weights are as in :class:`HInf`. State and output
+    feedback. ``result.info["l1_norm"]`` is the designed map's value.
+    """
+
+    def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
+        self.weights = _weights(C1, D12, B1, D21, D11)
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        M, c, (rows, cols) = closed_loop_map(phi, **self.weights)
+        M = sp.csr_array(M)
+        M.eliminate_zeros()
+        keep = np.flatnonzero((np.diff(M.indptr) > 0) | (c != 0))
+        if keep.size == 0:
+            return h
+        row_of = (keep // cols) % rows  # output row i of each kept entry
+        S = sp.csr_array((np.ones(keep.size), (row_of, np.arange(keep.size))), shape=(rows, keep.size))
+        absg = cp.abs(phi.expression(sp.csr_array(M[keep]), c[keep]))
+        return cp.max(S @ absg) + h
+
+    def report(self, phi: SLSVariables) -> dict[str, Any]:
+        M, c, shape = closed_loop_map(phi, **self.weights)
+        return {"l1_norm": fir_l1_norm(_fir_values(phi, M, c, shape))}
+
+
+def _nonneg_weight(weight: Any, name: str) -> np.ndarray:
+    try:
+        w = np.asarray(weight, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidValueError(f"{name} must be a number or an array of numbers; got {weight!r}.") from None
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise InvalidValueError(f"{name} must be finite and >= 0.")
+    return w
+
+
+class ElementwiseL1(SLSObjective):
+    r"""Sparsity-promoting sum of absolute entries of the closed-loop maps.
+
+    .. math:: g(\Phi, h) = \sum_{\text{maps}} \sum_{\tau, i, j} W[\tau, i, j]\, |\Phi[\tau]_{ij}| + h
+
+    Parameters
+    ----------
+    name : str, optional
+        One map (``"x"``, ``"u"``, ``"xx"``, ``"ux"``, ``"xy"``, ``"uy"``);
+        default every map of the problem (all four in output feedback).
+    weight : float or array_like, default 1
+        Non-negative; an array broadcasts to ``(T+1, rows, cols)`` of the
+        named map (arrays need ``name``).
+    """
+
+    def __init__(self, name: str | None = None, *, weight: Any = 1.0) -> None:
+        if name is not None and not isinstance(name, str):
+            raise InvalidValueError(f"name must be a map name such as 'x' or 'u'; got {name!r}.")
+        self.name = name
+        self.weight = _nonneg_weight(weight, "weight")
+        if name is None and self.weight.ndim > 0:
+            raise InvalidValueError("an array weight needs the map it applies to: pass name='x', 'u', ... .")
+
+    def __repr__(self) -> str:
+        return f"ElementwiseL1(name={self.name!r})"
+
+    def _parts(self, phi: SLSVariables) -> tuple[np.ndarray, np.ndarray]:
+        """Indices into ``v`` and their weights."""
+        names = list(phi.maps) if self.name is None else [phi[self.name].name]
+        idx, wts = [], []
+        for name in names:
+            fmap = phi[name]
+            try:
+                w = np.broadcast_to(self.weight, fmap.shape)
+            except ValueError:
+                raise DimensionError(
+                    f"weight of shape {self.weight.shape} does not broadcast to Phi_{name}'s {fmap.shape}."
+                ) from None
+            idx.append(fmap.offset + np.arange(fmap.size))
+            wts.append(w[fmap.mask])
+        return np.concatenate(idx), np.concatenate(wts)
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        idx, w = self._parts(phi)
+        keep = w != 0
+        if not np.any(keep):
+            return h
+        return cp.sum(cp.multiply(w[keep], cp.abs(phi.variable[idx[keep]]))) + h
+
+
+class ActuatorNorm(SLSObjective):
+    r"""Group norm for actuator selection (regularization for sparse actuation).
+
+    .. math:: g(\Phi, h) = \sum_{i=1}^{m} w_i \,\big\| \text{row}_i\, [\Phi_u[0] \cdots \Phi_u[T]] \big\|_{p} + h
+
+    in state feedback, and with the rows of
+    :math:`[\Phi_{ux}[\tau]\ \Phi_{uy}[\tau]]` stacked over ``tau`` in output
+    feedback: a zero group means actuator ``i`` is never used. ``p = ord``
+    (2 by default, the group lasso; 1 or ``inf`` also allowed); ``weight`` is
+    a scalar or one non-negative weight per actuator.
+    ``result.info["actuator_norms"]`` holds the per-actuator norms of the design.
+    """
+
+    def __init__(self, *, weight: Any = 1.0, ord: float = 2) -> None:
+        self.weight = _nonneg_weight(weight, "weight")
+        if self.weight.ndim > 1:
+            raise DimensionError(f"weight must be a scalar or a vector (one per actuator); got {self.weight.shape}.")
+        if isinstance(ord, bool) or not isinstance(ord, numbers.Real) or float(ord) not in (1.0, 2.0, np.inf):
+            raise InvalidValueError(f"ord must be 1, 2 or numpy.inf; got {ord!r}.")
+        self.ord = float(ord)
+
+    def __repr__(self) -> str:
+        return f"ActuatorNorm(ord={self.ord:g})"
+
+    @staticmethod
+    def _names(phi: SLSVariables) -> list[str]:
+        return ["u"] if phi.state_feedback else ["ux", "uy"]
+
+    def _weights_for(self, m: int) -> np.ndarray:
+        if self.weight.ndim == 1 and self.weight.size != m:
+            raise DimensionError(f"weight must have one entry per actuator ({m}); got {self.weight.size}.")
+        return np.broadcast_to(self.weight, (m,))
+
+    def compose(self, phi: SLSVariables, h: Any) -> Any:
+        names = self._names(phi)
+        m = phi[names[0]].shape[1]
+        w = self._weights_for(m)
+        groups: list[list[np.ndarray]] = [[] for _ in range(m)]
+        for name in names:
+            fmap = phi[name]
+            _, rows, cols = fmap.shape
+            flat = np.flatnonzero(fmap.mask.ravel())
+            row_of = (flat // cols) % rows
+            cols_v = fmap.offset + np.arange(flat.size)
+            for i in range(m):
+                groups[i].append(cols_v[row_of == i])
+        members = [np.concatenate(g) for g in groups]
+        active = [i for i in range(m) if members[i].size and w[i] != 0]
+        if not active:
+            return h
+        width = max(members[i].size for i in active)
+        r_idx = np.concatenate([k * width + np.arange(members[i].size) for k, i in enumerate(active)])
+        c_idx = np.concatenate([members[i] for i in active])
+        S = sp.csr_array((np.ones(c_idx.size), (r_idx, c_idx)), shape=(len(active) * width, phi.n_variables))
+        X = cp.reshape(phi.expression(S), (len(active), width), order="C")
+        p = np.inf if self.ord == np.inf else int(self.ord)
+        return w[active] @ cp.norm(X, p, axis=1) + h
+
+    def values(self, phi: SLSVariables) -> np.ndarray:
+        """Per-actuator norms of the solved maps."""
+        blocks = np.concatenate([phi.value(n) for n in self._names(phi)], axis=2)  # (T+1, m, *)
+        rows = np.moveaxis(blocks, 1, 0).reshape(blocks.shape[1], -1)
+        return np.linalg.norm(rows, ord=self.ord, axis=1)
+
+    def report(self, phi: SLSVariables) -> dict[str, Any]:
+        return {"actuator_norms": self.values(phi)}
