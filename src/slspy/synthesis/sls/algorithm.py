@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._validation import as_count
-from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
+from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController, SparseFIRMap
 from slspy.exceptions import (
     InaccurateSolutionWarning,
     InfeasibleError,
@@ -28,7 +28,10 @@ from slspy.synthesis.sls.constraints import (
     OutputFeedbackAchievability,
     StateFeedbackAchievability,
 )
+from slspy.synthesis.sls.columns import plan_columns, solve_columns
+from slspy.synthesis.sls.columns import require as require_columns
 from slspy.synthesis.sls.direct import solve_equality_qp
+from slspy.synthesis.sls.executors import make_executor
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective
 from slspy.systems.lti import LTISystem
@@ -109,6 +112,21 @@ class SLS(SynthesisAlgorithm):
     method : {"auto", "cvxpy", "direct"}
         ``"direct"`` solves quadratic, equality-constrained problems through a
         sparse KKT system; ``"auto"`` uses it when every module supports it.
+    decomposition : {"auto", True, False}
+        Solve one small problem per column of ``Phi`` on its locality footprint
+        (see :mod:`slspy.synthesis.sls.columns`). ``"auto"`` does so when the
+        problem is column-separable (state feedback, H2 with diagonal
+        ``B1 B1'``, only achievability/:class:`Locality`/:class:`SupportMask`
+        constraints) and structured (some locality or support constraint);
+        ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
+        apply), ``False`` always solves centrally. Both give the same answer.
+        Large networks get sparse maps
+        (:class:`~slspy.controllers.sls.SparseFIRMap`) in the result.
+    executor : {"serial", "processes"}, dask.distributed.Client or address, optional
+        Where the column subproblems run (see :mod:`slspy.synthesis.sls.executors`);
+        the result does not depend on it.
+    progress : bool, default False
+        Show a tqdm progress bar over the column subproblems.
 
     Hooks for subclasses: :meth:`initial_masks`, :meth:`default_modules`,
     :meth:`make_controller`.
@@ -121,8 +139,18 @@ class SLS(SynthesisAlgorithm):
         solver: str | None = None,
         solver_options: dict[str, Any] | None = None,
         method: str = "auto",
+        decomposition: str | bool = "auto",
+        executor: Any = "serial",
+        progress: bool = False,
     ) -> None:
         self.horizon = as_count(horizon, "horizon", minimum=1)
+        if decomposition not in ("auto", True, False) or isinstance(decomposition, (int, float)) and not isinstance(
+            decomposition, bool
+        ):
+            raise InvalidValueError(f"decomposition must be 'auto', True or False; got {decomposition!r}.")
+        self.decomposition = decomposition
+        self.executor = make_executor(executor)
+        self.progress = bool(progress)
         if solver is not None and solver not in cp.installed_solvers():
             raise InvalidValueError(f"solver {solver!r} is not installed; installed: {cp.installed_solvers()}.")
         self.solver = solver
@@ -203,7 +231,8 @@ class SLS(SynthesisAlgorithm):
     def make_controller(self, system: LTISystem, maps: dict[str, np.ndarray]):
         """The time-domain controller for the solved maps."""
         if system.state_feedback:
-            return SLSStateFeedbackController(phi_x=maps["x"], phi_u=maps["u"])
+            sparse = isinstance(maps["x"], SparseFIRMap)
+            return SLSStateFeedbackController(phi_x=maps["x"], phi_u=maps["u"], sparse=sparse)
         return SLSOutputFeedbackController(
             phi_xx=maps["xx"], phi_ux=maps["ux"], phi_xy=maps["xy"], phi_uy=maps["uy"], D22=system.dense("D22")
         )
@@ -217,6 +246,10 @@ class SLS(SynthesisAlgorithm):
         self.check_system(system)
         t0 = time.perf_counter()
         modules = [*self.default_modules(system), *self.modules]
+        if self.decomposition is not False:
+            result = self._solve_by_columns(system, modules, t0)
+            if result is not None:
+                return result
         masks = self.initial_masks(system)
         for module in modules:
             if isinstance(module, SLSConstraint):
@@ -284,6 +317,32 @@ class SLS(SynthesisAlgorithm):
             build_time=build,
             solve_time=solve_time,
             solver=solver,
+            info=info,
+        )
+
+    def _solve_by_columns(self, system: LTISystem, modules: list[SLSObjective], t0: float):
+        """The column decomposition's result, or ``None`` when it does not apply (``"auto"``)."""
+        plan = plan_columns(system, self.horizon, modules)
+        if self.decomposition is True:
+            plan = require_columns(plan)
+        elif isinstance(plan, str) or self.method == "cvxpy" or not (plan.locality or plan.masks):
+            return None
+        build = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        maps, value, info = solve_columns(
+            system, self.horizon, plan, executor=self.executor, progress=self.progress
+        )
+        solve_time = time.perf_counter() - t1
+        info["executor"] = self.executor.name
+        controller = self.make_controller(system, maps)
+        return SynthesisResult(
+            status="optimal",
+            objective_value=float(value),
+            controller=controller,
+            maps=maps,
+            build_time=build,
+            solve_time=solve_time,
+            solver="direct-columns",
             info=info,
         )
 
