@@ -70,8 +70,15 @@ def demo_cases() -> list[DemoCase]:
     """
     system = chain()
     impulse = ImpulseNoise(n_w=system.n_disturbances, index=5, magnitude=10.0)
+    from slspy.sls import H2, SLS, Locality
+
     return [
         DemoCase(name="lqr", system=system, controller=LQR(), noise=impulse, signals=("x", "u")),
+        DemoCase(name="sls_centralized", system=system, controller=SLS(horizon=20) + H2(), noise=impulse,
+                 signals=("x", "u")),
+        DemoCase(name="sls_localized", system=system,
+                 controller=SLS(horizon=20) + H2() + Locality(d=3, comm_speed=2, act_delay=1), noise=impulse,
+                 signals=("x", "u")),
     ]
 
 
