@@ -12,7 +12,61 @@ from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
 
-__all__ = ["SLSStateFeedbackController", "SLSOutputFeedbackController"]
+__all__ = ["SLSStateFeedbackController", "SLSOutputFeedbackController", "SparseFIRMap"]
+
+
+class SparseFIRMap:
+    """An FIR map stored as one ``scipy.sparse`` matrix per coefficient.
+
+    ``taps[tau]`` is ``Phi[tau]`` (CSR, ``rows x cols``) for ``tau = 0..T``.
+    Memory is proportional to the non-zeros, so localized designs of very
+    large networks fit. ``fir[tau]`` returns a tap, :meth:`toarray` the dense
+    ``(T+1, rows, cols)`` array (only for small maps), and ``shape`` is
+    ``(T+1, rows, cols)`` like the dense arrays'.
+    """
+
+    def __init__(self, taps: Any) -> None:
+        taps = [sp.csr_array(t, dtype=float) for t in taps]
+        if len(taps) < 2:
+            raise DimensionError(f"an FIR map needs T+1 >= 2 coefficients; got {len(taps)}.")
+        shape = taps[0].shape
+        for t in taps:
+            if t.shape != shape:
+                raise DimensionError(f"every coefficient must have shape {shape}; got {t.shape}.")
+            if t.nnz and not np.all(np.isfinite(t.data)):
+                raise InvalidValueError("the FIR map has NaN or infinite entries.")
+        self.taps = taps
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (len(self.taps), *self.taps[0].shape)
+
+    @property
+    def nnz(self) -> int:
+        return int(sum(t.nnz for t in self.taps))
+
+    def __len__(self) -> int:
+        return len(self.taps)
+
+    def __getitem__(self, tau: int) -> sp.csr_array:
+        return self.taps[tau]
+
+    def toarray(self) -> np.ndarray:
+        """The dense ``(T+1, rows, cols)`` array."""
+        return np.stack([t.toarray() for t in self.taps])
+
+    def __array__(self, dtype=None, copy=None):
+        out = self.toarray()
+        return out if dtype is None else out.astype(dtype)
+
+    def __repr__(self) -> str:
+        return f"SparseFIRMap(shape={self.shape}, nnz={self.nnz})"
+
+
+def _is_sparse_fir(value: Any) -> bool:
+    if isinstance(value, SparseFIRMap):
+        return True
+    return isinstance(value, (list, tuple)) and len(value) > 0 and all(sp.issparse(t) for t in value)
 
 
 def _fir(array: Any, name: str) -> np.ndarray:
@@ -49,9 +103,17 @@ class SLSStateFeedbackController(ControllerModel):
     (localized designs), so a step costs time proportional to their non-zeros.
 
     Attributes ``phi_x`` (T+1, n, n) and ``phi_u`` (T+1, m, n) are read-only.
+
+    Sparse storage: pass ``phi_x``/``phi_u`` as :class:`SparseFIRMap` or as
+    lists of ``scipy.sparse`` matrices (one per ``tau``); the controller then
+    never forms a dense array (``sparse`` is implied), and ``phi_x``/``phi_u``
+    are those :class:`SparseFIRMap` objects (``.toarray()`` for dense).
     """
 
     def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
+        if _is_sparse_fir(phi_x) or _is_sparse_fir(phi_u):
+            self._init_sparse(phi_x, phi_u)
+            return
         self.phi_x = _fir(phi_x, "phi_x")
         self.phi_u = _fir(phi_u, "phi_u")
         taps, n, n2 = self.phi_x.shape
@@ -66,6 +128,27 @@ class SLSStateFeedbackController(ControllerModel):
         self._hx = _hstack(self.phi_x[2:], sparse)  # n x (T-1) n
         self._hu = _hstack(self.phi_u[2:], sparse)
         self._u1 = sp.csr_array(self.phi_u[1]) if sparse else self.phi_u[1]
+        self.reset()
+
+    def _init_sparse(self, phi_x: Any, phi_u: Any) -> None:
+        self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
+        self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
+        taps, n, n2 = self.phi_x.shape
+        if n != n2 or self.phi_u.shape[0] != taps or self.phi_u.shape[2] != n:
+            raise DimensionError(
+                f"phi_x must be (T+1, n, n) and phi_u (T+1, m, n) with the same T+1; got "
+                f"{self.phi_x.shape} and {self.phi_u.shape}."
+            )
+        self.horizon = taps - 1
+        self.n_measurements = n
+        self.n_controls = self.phi_u.shape[1]
+        if taps > 2:
+            self._hx = sp.csr_array(sp.hstack(self.phi_x.taps[2:], format="csr"))
+            self._hu = sp.csr_array(sp.hstack(self.phi_u.taps[2:], format="csr"))
+        else:
+            self._hx = sp.csr_array((n, 0))
+            self._hu = sp.csr_array((self.n_controls, 0))
+        self._u1 = self.phi_u.taps[1]
         self.reset()
 
     def reset(self) -> None:

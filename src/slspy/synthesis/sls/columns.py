@@ -1,0 +1,496 @@
+"""Column-wise (separable, localized) SLS for state feedback.
+
+With a column-separable objective and constraints, the state-feedback
+synthesis splits into one small problem per column ``j`` of ``Phi``
+(Wang, Matni, Doyle, *Separable and localized system level synthesis*,
+arXiv:1701.05880):
+
+.. math::
+
+    \\min \\sum_{\\tau=1}^{T} s_j \\|C_1 x_\\tau + D_{12} u_\\tau\\|^2
+    \\quad\\text{s.t.}\\quad x_1 = e_j,\\ x_{\\tau+1} = A x_\\tau + B_2 u_\\tau,\\ x_{T+1} = 0,
+
+with ``x_tau = Phi_x[tau][:, j]``, ``u_tau = Phi_u[tau][:, j]`` restricted to
+their supports and ``s_j = (B_1 B_1')_{jj}`` (separability needs ``B_1 B_1'``
+diagonal). Only the states ``F_j`` and actuators ``U_j`` of column ``j``'s
+footprint are variables, and only the equation rows ``R_j`` they touch are
+kept, so each subproblem's size is independent of the network's size.
+
+How the work is organized (everything vectorized over columns):
+
+1. the per-``tau`` supports come from
+   :func:`~slspy.synthesis.sls.constraints.locality_patterns` (sparse) and are
+   packed into one sparse integer matrix whose entry bits say at which ``tau``
+   an entry is free;
+2. columns are grouped by footprint shape ``(|F|, |U|, |R|)``; the local data
+   (``A[R, F]``, ``B2[R, U]``, the embedding of ``F`` in ``R``, the bit masks,
+   the local Gram matrix of the weights) are gathered for a whole group at
+   once and hashed: columns with identical local data share one KKT
+   factorization, and columns whose row ``j`` also sits at the same position
+   share the solution;
+3. each distinct local KKT system is ordered by time, which makes it banded
+   (bandwidth ``|F| + |U| + |R|``), and factorized with LAPACK's banded LU
+   (``O(T k^3)`` instead of ``O((T k)^3)``); tiny regularizations keep it
+   non-singular when locality makes equations redundant, iterative
+   refinement on the unregularized system removes their bias, and every
+   solution's residuals are checked (inconsistent equations raise
+   :class:`~slspy.InfeasibleError`);
+4. the distinct problems are split into chunks and run by an
+   :mod:`~slspy.synthesis.sls.executors` executor.
+
+The result's maps are :class:`~slspy.controllers.sls.SparseFIRMap` (one
+``scipy.sparse`` matrix per ``tau``) when the network is large; see
+:data:`DENSE_MAPS_MAX_STATES`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import lapack
+
+from slspy.controllers.sls import SparseFIRMap
+from slspy.exceptions import InfeasibleError, NotSupportedError, SolverError
+from slspy.synthesis.sls.constraints import Locality, StateFeedbackAchievability, SupportMask
+from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
+from slspy.synthesis.sls.objectives import H2, Scale
+
+__all__ = ["ColumnPlan", "plan_columns", "solve_columns", "solve_local_chunk", "DENSE_MAPS_MAX_STATES"]
+
+logger = logging.getLogger(__name__)
+
+#: Results keep dense ``(T+1, n, n)`` maps up to this many states; above it,
+#: ``result.maps`` holds :class:`~slspy.controllers.sls.SparseFIRMap` objects.
+DENSE_MAPS_MAX_STATES = 300
+
+_MAX_BITS = 62  # the per-entry tau bit masks are int64
+
+
+def _csr(matrix: Any) -> sp.csr_array:
+    out = sp.csr_array(matrix, dtype=float)
+    out.sum_duplicates()
+    out.sort_indices()
+    return out
+
+
+@dataclass
+class ColumnPlan:
+    """Why and how a problem decomposes by columns (see :func:`plan_columns`)."""
+
+    weights: list[tuple[float, dict[str, Any]]]  # (alpha, H2 weights) per objective term
+    constant: float  # sum alpha ||D11||_F^2 (the tau = 0 coefficient)
+    scales: np.ndarray  # (n,) combined s_j per term stacked: shape (terms, n)
+    grams: list[tuple[sp.csr_array, sp.csr_array, sp.csr_array]]  # (C1'C1, C1'D12, D12'D12) per term
+    locality: list[Locality]
+    masks: list[SupportMask]
+
+
+def _objective_terms(modules: list[SLSObjective]) -> list[tuple[float, H2]] | str:
+    """``[(alpha, H2 module), ...]`` for a sum of weighted H2 terms, or the reason it is not one."""
+    terms: list[tuple[float, H2]] = []
+    for module in modules:
+        if isinstance(module, SLSConstraint):
+            continue
+        if type(module) is H2:
+            terms.append((1.0, module))
+        elif type(module) is Weighted and type(module.module) is H2:
+            terms.append((module.alpha, module.module))
+        elif type(module) is Scale:
+            terms = [(module.alpha * a, m) for a, m in terms]
+        else:
+            return f"objective {module!r} is not a (weighted) H2 term"
+    if not terms:
+        return "there is no H2 objective"
+    return terms
+
+
+def plan_columns(system: Any, horizon: int, modules: list[SLSObjective]) -> ColumnPlan | str:
+    """A :class:`ColumnPlan` when the problem is column-separable, else the reason (a string).
+
+    Applies to state feedback with (weighted) :class:`~slspy.H2` objectives whose
+    ``B1 B1'`` is diagonal, and constraints among
+    :class:`StateFeedbackAchievability`, :class:`Locality`, :class:`SupportMask`
+    (masks on ``"x"``/``"u"`` only).
+    """
+    if not system.state_feedback:
+        return "the system is output feedback (the column decomposition is for state feedback)"
+    if horizon > _MAX_BITS:
+        return f"the horizon {horizon} exceeds {_MAX_BITS}"
+    locality, masks = [], []
+    for module in modules:
+        if not isinstance(module, SLSConstraint):
+            continue
+        kind = type(module)
+        if kind is StateFeedbackAchievability:
+            continue
+        if kind is Locality:
+            locality.append(module)
+        elif kind is SupportMask:
+            if set(module.masks) - {"x", "u"}:
+                return f"{module!r} constrains maps other than Phi_x, Phi_u"
+            masks.append(module)
+        else:
+            return f"constraint {module!r} is not known to be column-separable"
+    terms = _objective_terms(modules)
+    if isinstance(terms, str):
+        return terms
+    n = system.n_states
+    weights, scales, grams, constant = [], [], [], 0.0
+    for alpha, module in terms:
+        w = module.weights
+        if w.get("D21") is not None:
+            return "an H2 term has a D21 weight (output feedback)"
+        C1 = _csr(system.C1 if w.get("C1") is None else w["C1"])
+        D12 = _csr(system.D12 if w.get("D12") is None else w["D12"])
+        B1 = _csr(system.B1 if w.get("B1") is None else w["B1"])
+        D11 = _csr(system.D11 if w.get("D11") is None else w["D11"])
+        if B1.shape[0] != n or C1.shape[1] != n or D12.shape[1] != system.n_inputs or C1.shape[0] != D12.shape[0]:
+            return "an H2 term's weights do not fit the system"
+        S = _csr(B1 @ B1.T)
+        coo = S.tocoo()
+        off = coo.row != coo.col
+        if np.any(np.abs(coo.data[off]) > 0):
+            return "B1 B1' is not diagonal, so H2 is not column-separable"
+        scales.append(alpha * S.diagonal())
+        grams.append((_csr(C1.T @ C1), _csr(C1.T @ D12), _csr(D12.T @ D12)))
+        weights.append((alpha, w))
+        constant += alpha * float(np.sum(D11.data**2))
+    return ColumnPlan(weights, constant, np.array(scales), grams, locality, masks)
+
+
+# -- supports ------------------------------------------------------------------------------
+def _patterns(system: Any, horizon: int, plan: ColumnPlan) -> tuple[list[sp.csr_array], list[sp.csr_array]]:
+    n, m = system.n_states, system.n_inputs
+    if plan.locality:
+        px, pu = plan.locality[0].patterns(system, horizon)
+        for loc in plan.locality[1:]:
+            qx, qu = loc.patterns(system, horizon)
+            px = [sp.csr_array(a.multiply(b), dtype=bool) for a, b in zip(px, qx)]
+            pu = [sp.csr_array(a.multiply(b), dtype=bool) for a, b in zip(pu, qu)]
+    else:
+        px = [sp.csr_array(np.ones((n, n), dtype=bool))] * horizon
+        pu = [sp.csr_array(np.ones((m, n), dtype=bool))] * horizon
+    for mask_module in plan.masks:
+        support = mask_module.support(system, horizon)
+        if "x" in support:
+            px = [sp.csr_array(p.multiply(sp.csr_array(support["x"][t + 1])), dtype=bool) for t, p in enumerate(px)]
+        if "u" in support:
+            pu = [sp.csr_array(p.multiply(sp.csr_array(support["u"][t + 1])), dtype=bool) for t, p in enumerate(pu)]
+    return px, pu
+
+
+def _bits(patterns: list[sp.csr_array], shape: tuple[int, int]) -> sp.csc_array:
+    """One int64 sparse matrix: bit ``t`` of an entry is set when it is free at ``tau = t + 1``."""
+    rows, cols, vals = [], [], []
+    for t, p in enumerate(patterns):
+        c = sp.coo_array(p)
+        rows.append(c.row)
+        cols.append(c.col)
+        vals.append(np.full(c.nnz, 1 << t, dtype=np.int64))
+    if not rows:
+        return sp.csc_array(shape, dtype=np.int64)
+    out = sp.csc_array(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=shape, dtype=np.int64
+    )
+    out.sum_duplicates()  # distinct bits: the sum is the OR
+    out.sort_indices()
+    return out
+
+
+class _Lookup:
+    """Vectorized ``M[rows, cols]`` for a sparse ``M`` (zero off its support)."""
+
+    def __init__(self, matrix: Any) -> None:
+        c = _csr(matrix)
+        self.ncols = c.shape[1]
+        rows = np.repeat(np.arange(c.shape[0], dtype=np.int64), np.diff(c.indptr))
+        self.keys = rows * self.ncols + c.indices.astype(np.int64)
+        self.data = c.data
+
+    def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        q = rows.astype(np.int64) * self.ncols + cols
+        if self.keys.size == 0:
+            return np.zeros(q.shape)
+        pos = np.minimum(np.searchsorted(self.keys, q), self.keys.size - 1)
+        return np.where(self.keys[pos] == q, self.data[pos], 0.0)
+
+
+def _column_entries(mat: sp.csc_array, cols: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices and data of columns ``cols`` (each with ``k`` entries) as ``(len(cols), k)``."""
+    idx = mat.indptr[cols][:, None] + np.arange(k)[None, :]
+    return mat.indices[idx].astype(np.int64), mat.data[idx]
+
+
+def _positions(haystack: np.ndarray, needles: np.ndarray, n: int) -> np.ndarray:
+    """Row-wise ``searchsorted`` of sorted rows (``needles[g]`` inside ``haystack[g]``)."""
+    g = haystack.shape[0]
+    off = (np.arange(g, dtype=np.int64) * (n + 1))[:, None]
+    flat = (haystack + off).ravel()
+    pos = np.searchsorted(flat, (needles + off).ravel()).reshape(needles.shape)
+    return pos - (np.arange(g) * haystack.shape[1])[:, None]
+
+
+# -- the local banded KKT ------------------------------------------------------------------
+def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Solve a chunk of distinct local problems of one shape (the executors' unit of work).
+
+    ``chunk`` holds ``f, u, r, T`` and, per distinct problem, ``A (r, f)``,
+    ``B (r, u)``, ``P (f,)`` (positions of the footprint states among the
+    equation rows), ``fbits (f,)``, ``ubits (u,)``, ``Q (f+u, f+u)`` and
+    ``rhs_keys``/``rhs_pos`` (which problem and which equation row carries the
+    ``1`` of ``x_1 = e_j``). Returns ``X (pairs, T, f)``, ``U (pairs, T, u)``,
+    ``cost (pairs,)`` and ``eq_residual (pairs,)``. Pure numpy/LAPACK: safe
+    to run in another process.
+    """
+    f, u, r, T = chunk["f"], chunk["u"], chunk["r"], chunk["T"]
+    blk = f + u + r
+    N = r + T * blk
+    b = blk
+    keys, pos = chunk["rhs_keys"], chunk["rhs_pos"]
+    X = np.zeros((keys.size, T, f))
+    U = np.zeros((keys.size, T, u))
+    cost = np.zeros(keys.size)
+    eqres = np.zeros(keys.size)
+    starts = r + np.arange(T) * blk
+    lam_rows = np.concatenate([np.arange(r), *(s + f + u + np.arange(r) for s in starts)])
+    for k in range(chunk["A"].shape[0]):
+        A, B, P, Q = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k]
+        fb, ub = chunk["fbits"][k], chunk["ubits"][k]
+        Elow = np.zeros((N, N))  # equation rows (lower part of the KKT)
+        K = np.zeros((N, N))
+        for t in range(T):
+            s = starts[t]
+            ax = ((fb >> t) & 1).astype(float)
+            au = ((ub >> t) & 1).astype(float)
+            allowed = np.concatenate([ax, au])
+            K[s : s + f + u, s : s + f + u] = 2.0 * Q * np.outer(allowed, allowed)
+            free = np.flatnonzero(allowed == 0)
+            K[s + free, s + free] = 1.0  # a forbidden entry is decoupled and solves to 0
+            lam = s + f + u
+            # equation t (tau = t + 1): P x_{tau+1} - A x_tau - B u_tau = 0
+            Elow[lam : lam + r, s : s + f] = -A * ax[None, :]
+            Elow[lam : lam + r, s + f : s + f + u] = -B * au[None, :]
+            if t == 0:  # x_1 = e_j rows
+                Elow[P, s + np.arange(f)] = ax
+            else:
+                prev = starts[t - 1] + f + u
+                Elow[prev + P, s + np.arange(f)] = ax
+        K += Elow + Elow.T
+        scale = max(1.0, float(np.abs(K).max()))
+        rho, delta = 1e-10 * scale, 1e-10 * scale
+        K_reg = K.copy()
+        diag = np.arange(N)
+        K_reg[diag, diag] += rho
+        K_reg[lam_rows, lam_rows] -= rho + delta
+        ab = np.zeros((3 * b + 1, N))
+        for off in range(-b, b + 1):
+            d = np.diagonal(K_reg, off)
+            if off >= 0:
+                ab[2 * b - off, off:] = d
+            else:
+                ab[2 * b - off, : N + off] = d
+        lu, piv, info = lapack.dgbtrf(ab, b, b)
+        if info < 0:
+            raise SolverError(f"LAPACK dgbtrf failed (info={info}).")
+        sel = np.flatnonzero(keys == k)
+        rhs = np.zeros((N, sel.size))
+        rhs[pos[sel], np.arange(sel.size)] = 1.0
+        sol, info = lapack.dgbtrs(lu, b, b, rhs, piv)
+        for _ in range(30):
+            res = rhs - K @ sol
+            if np.max(np.abs(res)) <= 1e-14:
+                break
+            step, info = lapack.dgbtrs(lu, b, b, res, piv)
+            sol = sol + step
+        res = K @ sol - rhs
+        eqres[sel] = np.linalg.norm(res[lam_rows], axis=0)
+        for i, t in enumerate(range(T)):
+            s = starts[t]
+            X[sel, t] = sol[s : s + f].T
+            U[sel, t] = sol[s + f : s + f + u].T
+        z = np.concatenate([X[sel], U[sel]], axis=2)  # (pairs, T, f+u)
+        cost[sel] = np.einsum("ptk,kl,ptl->p", z, Q, z)
+        del i
+    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres}
+
+
+# -- the whole decomposition ---------------------------------------------------------------
+def _unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    data = np.ascontiguousarray(data)
+    view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
+    _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
+    return first, inverse.ravel()
+
+
+def solve_columns(
+    system: Any,
+    horizon: int,
+    plan: ColumnPlan,
+    *,
+    executor: Any,
+    progress: bool = False,
+    chunk_size: int = 64,
+    dense_maps: bool | None = None,
+) -> tuple[dict[str, Any], float, dict[str, Any]]:
+    """Solve the decomposed problem; return ``(maps, objective, info)``.
+
+    ``maps["x"]``/``maps["u"]`` are dense ``(T+1, rows, n)`` arrays when
+    ``dense_maps`` (default: ``n <= DENSE_MAPS_MAX_STATES``), else
+    :class:`~slspy.controllers.sls.SparseFIRMap`.
+    """
+    T = horizon
+    n, m = system.n_states, system.n_inputs
+    px, pu = _patterns(system, T, plan)
+    Fb = _bits(px, (n, n))
+    Ub = _bits(pu, (m, n))
+    A, B2 = _csr(system.A), _csr(system.B2)
+    Fpat = sp.csc_array(Fb != 0, dtype=float)
+    Upat = sp.csc_array(Ub != 0, dtype=float)
+    Rpat = sp.csc_array(
+        Fpat + (abs(A) @ Fpat) + (abs(B2) @ Upat) + sp.identity(n, format="csc"), dtype=float
+    )
+    Rpat.sum_duplicates()
+    Rpat.sort_indices()
+    lookA, lookB = _Lookup(A), _Lookup(B2)
+    looks = [(_Lookup(g1), _Lookup(g2), _Lookup(g3)) for g1, g2, g3 in plan.grams]
+    fcount, ucount, rcount = np.diff(Fb.indptr), np.diff(Ub.indptr), np.diff(Rpat.indptr)
+    shapes = np.stack([fcount, ucount, rcount], axis=1)
+    shape_keys, shape_inv = np.unique(shapes, axis=0, return_inverse=True)
+    shape_inv = shape_inv.ravel()
+
+    chunks, groups = [], []
+    n_distinct = 0
+    for gi, (f, u, r) in enumerate(shape_keys):
+        f, u, r = int(f), int(u), int(r)
+        J = np.flatnonzero(shape_inv == gi)
+        Fidx, fbits = _column_entries(Fb, J, f)
+        Uidx, ubits = _column_entries(Ub, J, u)
+        Ridx, _ = _column_entries(Rpat, J, r)
+        Aloc = lookA(Ridx[:, :, None], Fidx[:, None, :])
+        Bloc = lookB(Ridx[:, :, None], Uidx[:, None, :])
+        P = _positions(Ridx, Fidx, n)
+        jpos = _positions(Ridx, J[:, None].astype(np.int64), n)[:, 0]
+        Q = np.zeros((J.size, f + u, f + u))
+        for term, (gxx, gxu, guu) in enumerate(looks):
+            s = plan.scales[term][J][:, None, None]
+            Q[:, :f, :f] += s * gxx(Fidx[:, :, None], Fidx[:, None, :])
+            xu = s * gxu(Fidx[:, :, None], Uidx[:, None, :])
+            Q[:, :f, f:] += xu
+            Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
+            Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
+        key = np.concatenate(
+            [
+                Aloc.reshape(J.size, -1),
+                Bloc.reshape(J.size, -1),
+                P.astype(np.float64),
+                fbits.view(np.float64),
+                ubits.view(np.float64),
+                Q.reshape(J.size, -1),
+            ],
+            axis=1,
+        )
+        first, mat_inv = _unique_rows(key)
+        pair = np.stack([mat_inv, jpos], axis=1).astype(np.int64)
+        pfirst, pair_inv = _unique_rows(pair)
+        n_distinct += first.size
+        pair_keys, pair_pos = pair[pfirst, 0], pair[pfirst, 1]
+        # chunks of distinct matrices (each with all its right-hand sides)
+        for c0 in range(0, first.size, chunk_size):
+            ks = np.arange(c0, min(c0 + chunk_size, first.size))
+            in_chunk = np.flatnonzero((pair_keys >= c0) & (pair_keys < ks[-1] + 1))
+            sel = first[ks]
+            chunks.append(
+                {
+                    "f": f, "u": u, "r": r, "T": T,
+                    "A": Aloc[sel], "B": Bloc[sel], "P": P[sel], "fbits": fbits[sel], "ubits": ubits[sel],
+                    "Q": Q[sel],
+                    "rhs_keys": pair_keys[in_chunk] - c0, "rhs_pos": pair_pos[in_chunk],
+                }
+            )
+            groups.append((gi, in_chunk))
+        shape_data = (J, Fidx, fbits, Uidx, ubits, pfirst.size, pair_inv)
+        groups.append(("shape", gi, shape_data))
+
+    logger.info("column decomposition: %d columns, %d shapes, %d distinct local problems, %d chunks",
+                n, len(shape_keys), n_distinct, len(chunks))
+    results = executor.map(solve_local_chunk, chunks, progress=progress)
+
+    # scatter the chunk results back per shape group
+    rows_x, cols_x, taus_x, vals_x = [], [], [], []
+    rows_u, cols_u, taus_u, vals_u = [], [], [], []
+    objective = plan.constant
+    worst = 0.0
+    it = iter(results)
+    pending: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {}
+    for entry in groups:
+        if entry[0] != "shape":
+            gi, in_chunk = entry
+            pending.setdefault(gi, []).append((in_chunk, next(it)))
+            continue
+        _, gi, (J, Fidx, fbits, Uidx, ubits, n_pairs, pair_inv) = entry
+        f, u = Fidx.shape[1], Uidx.shape[1]
+        Xp = np.zeros((n_pairs, T, f))
+        Up = np.zeros((n_pairs, T, u))
+        cp_ = np.zeros(n_pairs)
+        for in_chunk, res in pending.pop(gi, []):
+            Xp[in_chunk], Up[in_chunk], cp_[in_chunk] = res["X"], res["U"], res["cost"]
+            if res["eq_residual"].size:
+                worst = max(worst, float(res["eq_residual"].max()))
+        objective += float(cp_[pair_inv].sum())
+        tt = np.arange(T)
+        for idx, bits, data, out in (
+            (Fidx, fbits, Xp, (rows_x, cols_x, taus_x, vals_x)),
+            (Uidx, ubits, Up, (rows_u, cols_u, taus_u, vals_u)),
+        ):
+            if idx.shape[1] == 0:
+                continue
+            on = ((bits[:, None, :] >> tt[None, :, None]) & 1).astype(bool)  # (cols, T, k)
+            c_, t_, k_ = np.nonzero(on)
+            out[0].append(idx[c_, k_])
+            out[1].append(J[c_])
+            out[2].append(t_ + 1)
+            out[3].append(data[pair_inv[c_], t_, k_])
+    if worst > 1e-9:
+        raise InfeasibleError(
+            f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
+            "relax the locality (larger d), speed up communication or lengthen the horizon."
+        )
+
+    def build(rows, cols, taus, vals, nrows):
+        if rows:
+            r_ = np.concatenate(rows)
+            c_ = np.concatenate(cols)
+            t_ = np.concatenate(taus)
+            v_ = np.concatenate(vals)
+        else:
+            r_ = c_ = t_ = np.zeros(0, dtype=np.int64)
+            v_ = np.zeros(0)
+        stacked = sp.csr_array((v_, (t_ * nrows + r_, c_)), shape=((T + 1) * nrows, n))
+        taps = [sp.csr_array(stacked[t * nrows : (t + 1) * nrows]) for t in range(T + 1)]
+        return SparseFIRMap(taps)
+
+    phx = build(rows_x, cols_x, taus_x, vals_x, n)
+    phu = build(rows_u, cols_u, taus_u, vals_u, m)
+    if dense_maps is None:
+        dense_maps = n <= DENSE_MAPS_MAX_STATES
+    maps: dict[str, Any] = {"x": phx.toarray(), "u": phu.toarray()} if dense_maps else {"x": phx, "u": phu}
+    info = {
+        "decomposition": "columns",
+        "n_columns": n,
+        "n_shapes": int(len(shape_keys)),
+        "n_distinct_subproblems": int(n_distinct),
+        "max_footprint": int(fcount.max()) if n else 0,
+        "equation_residual": worst,
+    }
+    return maps, objective, info
+
+
+def require(plan: ColumnPlan | str) -> ColumnPlan:
+    """``plan`` itself, or :class:`~slspy.NotSupportedError` naming why it does not decompose."""
+    if isinstance(plan, str):
+        raise NotSupportedError(f"decomposition=True, but the problem is not column-separable: {plan}.")
+    return plan

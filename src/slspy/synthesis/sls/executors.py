@@ -1,0 +1,149 @@
+"""Executors for the column subproblems: serial, local processes, or Dask.
+
+An executor maps a pure function over a list of work items (chunks of column
+subproblems, see :func:`~slspy.synthesis.sls.columns.solve_local_chunk`) and
+returns the results in order. Whatever the executor, every chunk is solved by
+the same code with the BLAS thread pool pinned to one thread
+(``threadpoolctl``), so results are bit-for-bit identical.
+
+Choose one with ``SLS(horizon=..., executor=...)``:
+
+``"serial"`` (default)
+    In this process.
+``"processes"`` or ``("processes", k)``
+    A local pool of ``k`` worker processes (default: the number of CPUs).
+a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
+    Chunks are submitted to the cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any, Callable, Iterable
+
+from slspy.exceptions import InvalidValueError
+
+__all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor"]
+
+logger = logging.getLogger(__name__)
+
+
+def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return function(item)
+
+
+class Executor:
+    """Base: ``map(function, items, progress=False) -> list`` in order.
+
+    Subclasses override :meth:`submit_all` (return an iterable of results in
+    order). ``progress=True`` shows a tqdm bar over the work items.
+    """
+
+    name = "executor"
+
+    def submit_all(self, function: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
+        raise NotImplementedError
+
+    def map(self, function: Callable[[Any], Any], items: Iterable[Any], *, progress: bool = False) -> list[Any]:
+        items = list(items)
+        results = self.submit_all(function, items)
+        if progress:
+            from tqdm.auto import tqdm
+
+            results = tqdm(results, total=len(items), desc="SLS columns", unit="chunk")
+        return list(results)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class SerialExecutor(Executor):
+    """Everything in this process."""
+
+    name = "serial"
+
+    def submit_all(self, function, items):
+        return (_pinned(function, item) for item in items)
+
+
+def _init_worker() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
+class ProcessExecutor(Executor):
+    """A local process pool (``concurrent.futures``), BLAS pinned to one thread per worker."""
+
+    name = "processes"
+
+    def __init__(self, workers: int | None = None) -> None:
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise InvalidValueError(f"the number of workers must be a positive int; got {workers!r}.")
+        self.workers = workers or os.cpu_count() or 1
+
+    def submit_all(self, function, items):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        if len(items) <= 1:
+            return [_pinned(function, item) for item in items]
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        with ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=ctx,
+                                 initializer=_init_worker) as pool:
+            chunksize = max(1, len(items) // (4 * self.workers))
+            return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+
+    def __repr__(self) -> str:
+        return f"ProcessExecutor(workers={self.workers})"
+
+
+class DaskExecutor(Executor):
+    """Submit to a ``dask.distributed`` cluster (a Client, or a scheduler address)."""
+
+    name = "dask"
+
+    def __init__(self, client: Any) -> None:
+        if isinstance(client, str):
+            from dask.distributed import Client
+
+            client = Client(client)
+            self._owned = True
+        else:
+            self._owned = False
+        self.client = client
+
+    def submit_all(self, function, items):
+        futures = self.client.map(_pinned, [function] * len(items), items, pure=False)
+        return self.client.gather(futures)
+
+    def __repr__(self) -> str:
+        return f"DaskExecutor({self.client!r})"
+
+
+def make_executor(spec: Any) -> Executor:
+    """An :class:`Executor` from ``SLS(executor=...)``'s value (see the module docstring)."""
+    if spec is None or spec == "serial":
+        return SerialExecutor()
+    if isinstance(spec, Executor):
+        return spec
+    if spec == "processes":
+        return ProcessExecutor()
+    if isinstance(spec, tuple) and len(spec) == 2 and spec[0] == "processes":
+        return ProcessExecutor(spec[1])
+    if isinstance(spec, str) and "://" in spec:
+        return DaskExecutor(spec)
+    try:
+        from dask.distributed import Client
+    except ImportError:  # pragma: no cover - dask is a dependency
+        Client = None
+    if Client is not None and isinstance(spec, Client):
+        return DaskExecutor(spec)
+    raise InvalidValueError(
+        "executor must be 'serial', 'processes', ('processes', k), a dask.distributed.Client or a "
+        f"scheduler address like 'tcp://host:8786'; got {spec!r}."
+    )
