@@ -25,15 +25,17 @@ from slspy.exceptions import (
 from slspy.noise import NoiseModel
 from slspy.simulation import SimulationResult, Simulator
 from slspy.synthesis import LQG, LQR, SynthesisAlgorithm
+from slspy.synthesis.iop import IOP
 from slspy.synthesis.result import SynthesisResult
 from slspy.synthesis.sls import SLS
-from slspy.systems import LTISystem, SystemModel
+from slspy.systems import LTIFIRSystem, LTISystem, SystemModel
 
 __version__ = "0.1.0"
 
 __all__ = [
     "SystemModel",
     "LTISystem",
+    "LTIFIRSystem",
     "ControllerModel",
     "StaticController",
     "StateSpaceController",
@@ -43,6 +45,7 @@ __all__ = [
     "SynthesisAlgorithm",
     "LQR",
     "LQG",
+    "IOP",
     "SLS",
     "SynthesisResult",
     "SLSpyError",

@@ -1,0 +1,254 @@
+r"""The decision variable of an IOP problem and the exact FIR products built from it.
+
+The IOP achievability constraints
+
+.. math::
+
+    \begin{bmatrix} I & -G \end{bmatrix}
+    \begin{bmatrix} X & W \\ Y & Z \end{bmatrix} = \begin{bmatrix} I & 0 \end{bmatrix},
+    \qquad
+    \begin{bmatrix} X & W \\ Y & Z \end{bmatrix}
+    \begin{bmatrix} -G \\ I \end{bmatrix} = \begin{bmatrix} 0 \\ I \end{bmatrix}
+
+have the solution set ``X = I + G Y``, ``W = G + G Y G``, ``Z = I + Y G``
+parametrized by ``Y``. ``Y`` is the only decision variable: an FIR map of
+horizon ``T`` (coefficients ``tau = 0..T``), stored on its support exactly as
+SLS stores its maps (:class:`~slspy.synthesis.sls.maps.SLSVariables`, one cvxpy
+vector ``v``, ``vec(Y) = S v`` in C order over ``(tau, row, col)``).
+``X``, ``W`` and ``Z`` are the *exact* FIR products with the plant's
+coefficients, so they are longer than ``T + 1``: with ``L`` taps of ``G``,
+``X`` and ``Z`` have ``T + L`` coefficients and ``W`` has ``T + 2L - 1``. The
+achievability equations then hold exactly, for every ``v``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.fft as sfft
+import scipy.sparse as sp
+
+from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.sls.maps import SLSVariables
+
+__all__ = ["IOPVariables", "MAP_NAMES"]
+
+MAP_NAMES = ("X", "W", "Y", "Z")
+
+
+def _fir(value: Any, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3:
+        raise DimensionError(f"{name} must be an FIR array (taps, rows, cols); got shape {a.shape}.")
+    return a
+
+
+def _conv_left(entries: tuple[np.ndarray, np.ndarray, np.ndarray], shape, left: np.ndarray):
+    """COO data of ``vec(left * S)`` for the listed entries ``(tau, i, j)`` of a sequence ``S``.
+
+    ``shape = (taps, a, b)`` is the shape of ``S``; returns ``(rows, cols, data, out_shape)``
+    where ``cols`` numbers the entries in the order given.
+    """
+    tau, i, j = entries
+    taps, a, b = shape
+    lk, r, a2 = left.shape
+    if a2 != a:
+        raise DimensionError(f"cannot multiply: the left factor is {r}x{a2}, the map has {a} rows.")
+    out = (taps + lk - 1, r, b)
+    q = np.arange(tau.size)
+    # For entry q and lag k and output row s: coefficient left[k, s, i_q] at (tau_q + k, s, j_q).
+    K, S = np.meshgrid(np.arange(lk), np.arange(r), indexing="ij")
+    K, S = K.ravel(), S.ravel()
+    data = left[K[None, :], S[None, :], i[:, None]]
+    rows = ((tau[:, None] + K[None, :]) * r + S[None, :]) * b + j[:, None]
+    cols = np.broadcast_to(q[:, None], rows.shape)
+    keep = data != 0
+    return rows[keep], cols[keep], data[keep], out
+
+
+def _conv_right(entries, shape, right: np.ndarray):
+    """COO data of ``vec(S * right)`` (see :func:`_conv_left`)."""
+    tau, i, j = entries
+    taps, a, b = shape
+    lk, b2, c = right.shape
+    if b2 != b:
+        raise DimensionError(f"cannot multiply: the map has {b} columns, the right factor is {b2}x{c}.")
+    out = (taps + lk - 1, a, c)
+    q = np.arange(tau.size)
+    K, C = np.meshgrid(np.arange(lk), np.arange(c), indexing="ij")
+    K, C = K.ravel(), C.ravel()
+    data = right[K[None, :], j[:, None], C[None, :]]
+    rows = ((tau[:, None] + K[None, :]) * a + i[:, None]) * c + C[None, :]
+    cols = np.broadcast_to(q[:, None], rows.shape)
+    keep = data != 0
+    return rows[keep], cols[keep], data[keep], out
+
+
+def _all_entries(shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    taps, a, b = shape
+    return np.unravel_index(np.arange(taps * a * b), shape)
+
+
+def _identity_at_zero(shape) -> np.ndarray:
+    c = np.zeros(shape)
+    c[0] = np.eye(shape[1], shape[2])
+    return c
+
+
+def fir_product(*factors: np.ndarray) -> np.ndarray:
+    """The FIR product (matrix convolution) of ``(taps, rows, cols)`` arrays, left to right."""
+    out = _fir(factors[0], "factor")
+    for f in factors[1:]:
+        f = _fir(f, "factor")
+        res = np.zeros((out.shape[0] + f.shape[0] - 1, out.shape[1], f.shape[2]))
+        for k in range(f.shape[0]):
+            res[k : k + out.shape[0]] += out @ f[k]
+        out = res
+    return out
+
+
+class IOPVariables(SLSVariables):
+    """The decision variable ``Y`` of an IOP problem, handed to every module.
+
+    ``phi["Y"]`` is the :class:`~slspy.synthesis.sls.maps.FIRMapVariable` of
+    ``Y`` (shape ``(T+1, n_inputs, n_outputs)``); :attr:`system` is the
+    :class:`~slspy.LTIFIRSystem`. Modules reach the other maps as affine
+    functions of ``v``:
+
+    - :meth:`affine` ``(name)`` -> ``(M, c, shape)`` with ``vec(name) = M v + c``
+      for ``name`` in ``"X", "W", "Y", "Z"`` (sparse ``M``, exact products);
+    - :meth:`product` ``(left, right)`` -> sparse ``M`` with
+      ``M v = vec(left * Y * right)`` for FIR arrays ``left``/``right``;
+    - :meth:`gram` ``(left, right, constant)`` -> ``(H, g, c0)`` with
+      ``||constant + left * Y * right||^2 = v'Hv + 2 g'v + c0``, computed
+      with FFTs (no product operator is formed), for quadratic objectives.
+    """
+
+    def __init__(self, system: Any, horizon: int, mask: np.ndarray) -> None:
+        super().__init__(system, horizon, {"Y": mask})
+
+    @property
+    def state_feedback(self) -> bool:
+        return False
+
+    # -- shapes ------------------------------------------------------------------
+    def map_shape(self, name: str) -> tuple[int, int, int]:
+        """The shape ``(taps, rows, cols)`` of map ``name`` (X, W, Y, Z)."""
+        s, T = self.system, self.horizon
+        L = s.G.shape[0]
+        m, p = s.n_inputs, s.n_outputs
+        shapes = {"X": (T + L, p, p), "W": (T + 2 * L - 1, p, m), "Y": (T + 1, m, p), "Z": (T + L, m, m)}
+        if name not in shapes:
+            raise InvalidValueError(f"no IOP map {name!r}; the maps are {MAP_NAMES}.")
+        return shapes[name]
+
+    def _entries(self):
+        fmap = self["Y"]
+        return np.unravel_index(fmap._flat, fmap.shape), fmap.shape
+
+    # -- affine images -----------------------------------------------------------
+    def product(self, left: Any = None, right: Any = None) -> sp.csr_array:
+        """Sparse ``M`` with ``M v = vec(left * Y * right)`` (full product length, C order)."""
+        entries, shape = self._entries()
+        n = self.n_variables
+        if right is not None:
+            right = _fir(right, "right")
+            r, c, d, shape = _conv_right(entries, shape, right)
+            M = sp.csr_array((d, (r, c)), shape=(int(np.prod(shape)), n))
+        else:
+            M = sp.csr_array((np.ones(entries[0].size), (np.ravel_multi_index(entries, shape), np.arange(n))),
+                             shape=(int(np.prod(shape)), n))
+        if left is not None:
+            left = _fir(left, "left")
+            if right is None:
+                r, c, d, out = _conv_left(entries, shape, left)
+                return sp.csr_array((d, (r, c)), shape=(int(np.prod(out)), n))
+            r, c, d, out = _conv_left(_all_entries(shape), shape, left)
+            Lop = sp.csr_array((d, (r, c)), shape=(int(np.prod(out)), int(np.prod(shape))))
+            M = sp.csr_array(Lop @ M)
+        return M
+
+    def affine(self, name: str) -> tuple[sp.csr_array, np.ndarray, tuple[int, int, int]]:
+        """``(M, c, shape)`` with ``vec(map) = M v + c`` for ``name`` in X, W, Y, Z.
+
+        ``X = I + G Y``, ``W = G + G Y G``, ``Z = I + Y G``; ``W`` is the
+        costliest (its operator has about ``len(G)^2`` more entries than ``Y``).
+        """
+        G = self.system.G
+        shape = self.map_shape(name)
+        if name == "Y":
+            return self["Y"].selector(), np.zeros(int(np.prod(shape))), shape
+        if name == "X":
+            M, c = self.product(left=G), _identity_at_zero(shape)
+        elif name == "Z":
+            M, c = self.product(right=G), _identity_at_zero(shape)
+        else:
+            M = self.product(left=G, right=G)
+            c = np.zeros(shape)
+            c[: G.shape[0]] = G
+        return M, c.ravel(), shape
+
+    # -- quadratic forms -----------------------------------------------------------
+    def gram(self, left: Any, right: Any, constant: Any = None) -> tuple[np.ndarray, np.ndarray, float]:
+        r"""``(H, g, c0)`` with ``||C + L * Y * R||^2 = v'Hv + 2 g'v + c0`` (sum over all coefficients).
+
+        Computed exactly by Parseval on ``N`` frequencies, ``N`` longer than
+        every sequence involved: with ``vec`` in C order,
+        ``vec(L Y R) = (L kron R') vec(Y)`` at each frequency, so ``H`` is block
+        Toeplitz in ``tau - tau'`` with blocks the inverse DFT of
+        ``(L^H L) kron (conj(R) R')``, and ``g`` is the inverse DFT of
+        ``vec(L^H C R^H)``. Cost: ``O(N (mp)^2)`` plus gathering ``H`` on the support.
+        """
+        L = _fir(left, "left")
+        R = _fir(right, "right")
+        entries, shape = self._entries()
+        T1, m, p = shape
+        if L.shape[2] != m or R.shape[1] != p:
+            raise DimensionError(
+                f"cannot form L * Y * R: Y[tau] is {m}x{p}, L[k] is {L.shape[1:]}, R[k] is {R.shape[1:]}."
+            )
+        rows, cols = L.shape[1], R.shape[2]
+        C = np.zeros((1, rows, cols)) if constant is None else _fir(constant, "constant")
+        if C.shape[1:] != (rows, cols):
+            raise DimensionError(f"the constant must be {rows}x{cols} per coefficient; got {C.shape[1:]}.")
+        N = sfft.next_fast_len(max(T1 + L.shape[0] + R.shape[0], C.shape[0]) + 1)
+        Lf = sfft.fft(L, n=N, axis=0)
+        Rf = sfft.fft(R, n=N, axis=0)
+        LL = np.einsum("wri,wrk->wik", Lf.conj(), Lf)  # L^H L
+        RR = np.einsum("wjc,wlc->wjl", Rf.conj(), Rf)  # conj(R) R^T
+        Gw = np.einsum("wik,wjl->wijkl", LL, RR).reshape(N, m * p, m * p)
+        Hblk = sfft.ifft(Gw, axis=0).real
+        tau, i, j = entries
+        ab = i * p + j
+        H = Hblk[(tau[:, None] - tau[None, :]) % N, ab[:, None], ab[None, :]]
+        H = (H + H.T) / 2
+        if constant is None:
+            return H, np.zeros(tau.size), 0.0
+        Cf = sfft.fft(C, n=N, axis=0)
+        Q = np.einsum("wri,wrc,wjc->wij", Lf.conj(), Cf, Rf.conj())  # L^H C R^H
+        gseq = sfft.ifft(Q.reshape(N, m * p), axis=0).real
+        g = gseq[tau, ab]
+        return H, g, float(np.sum(C**2))
+
+    def value(self, name: str) -> np.ndarray:
+        """The solved map ``name`` (X, W, Y or Z) as an array ``(taps, rows, cols)``."""
+        if name not in MAP_NAMES:
+            return super().value(name)
+        Y = super().value("Y")
+        if name == "Y":
+            return Y
+        G = self.system.G
+        shape = self.map_shape(name)
+        if name == "X":
+            out = fir_product(G, Y)
+        elif name == "Z":
+            out = fir_product(Y, G)
+        else:
+            out = fir_product(G, Y, G)
+            out[: G.shape[0]] += G
+            return out
+        out[0] += np.eye(shape[1])
+        return out
