@@ -100,6 +100,15 @@ def fir_hinf_epigraph(
     ``((T+1)s + r)^2 / 2`` squared and are practical up to LMIs of roughly
     100 x 100; beyond that pass ``solver="SCS"`` (a first-order method whose
     iteration costs one eigendecomposition of the LMI) with tight tolerances.
+    Measured on 2 cores (10-node chain, state feedback): ``T = 4`` (60 x 60)
+    2.7 s and ``T = 8`` (110 x 110) 51 s with Clarabel; ``T = 20``
+    (230 x 230) 32 s with SCS (``eps_abs = eps_rel = 1e-8``), the optimal
+    value matching the grid norm of the designed map to 3e-9 relative.
+
+    In output feedback the achievability equalities are rank deficient and
+    Clarabel's default static regularization can fail on the LMI's KKT system
+    (``NumericalError``): pass
+    ``solver_options={"static_regularization_constant": 1e-7}`` or use SCS.
     """
     taps = phi.horizon + 1
     rows, cols = shape
