@@ -147,3 +147,17 @@ def test_approximate_penalty_trades_residual():
     small = (base + ApproximateAchievability(penalty=0.1)).solve(plant)
     large = (base + ApproximateAchievability(penalty=20.0)).solve(plant)
     assert large.info["delta_norm_l1"] <= small.info["delta_norm_l1"] + 1e-7
+
+
+@pytest.mark.parametrize(
+    "locality", [Locality(d=3, comm_speed=0.5), Locality(d=2, act_delay=1)], ids=["slow-comm", "act-delay"]
+)
+def test_approximate_sls_slow_communication(locality):
+    plant = slspy.systems.chain(n=6)
+    with pytest.raises(InfeasibleError):
+        SLS(horizon=6).add(H2()).add(locality).solve(plant)
+    res = SLS(horizon=6).add(H2()).add(locality).add(ApproximateAchievability(penalty=10.0)).solve(plant)
+    delta = _residual(plant, res.maps)
+    assert res.info["delta_norm"] == pytest.approx(fir_hinf_norm(delta), rel=1e-9)
+    assert res.info["certified"] is True
+    assert spectral_radius(closed_loop(plant, res.controller)[0]) < 1.0
