@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.linalg as la
 
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InvalidValueError
+from slspy.exceptions import InvalidValueError, NotSupportedError
 from slspy.systems.lti import LTISystem
 
-__all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm"]
+__all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm",
+           "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability"]
 
 
 def closed_loop(system: LTISystem, controller: ControllerModel):
@@ -79,3 +82,95 @@ def fir_hinf_norm(coefficients, *, n_grid: int = 8192) -> float:
     g = np.asarray(coefficients, dtype=float)
     spectrum = np.fft.rfft(g, n=2 * n_grid, axis=0)
     return float(np.max(np.linalg.svd(spectrum, compute_uv=False)))
+
+
+# -- stability of a realized closed loop ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    """The verdict of :func:`check_closed_loop_stability`.
+
+    Attributes
+    ----------
+    stable : bool
+    method : str
+        ``"spectral"`` (eigenvalues of the closed-loop state matrix) or ``"simulation"``.
+    spectral_radius : float or None
+        Of the closed-loop ``A`` (``"spectral"`` only).
+    growth : float or None
+        ``"simulation"`` only: the largest ``|x|, |u|`` in the last tenth of the run
+        divided by the largest over the whole run.
+    """
+
+    stable: bool
+    method: str
+    spectral_radius: float | None = None
+    growth: float | None = None
+
+
+def closed_loop_spectral_radius(system, controller: ControllerModel) -> float:
+    """Spectral radius of the closed loop of ``system`` and ``controller.to_statespace()``.
+
+    ``system`` is an :class:`~slspy.LTISystem` or anything with ``to_lti()``
+    (an :class:`~slspy.LTIFIRSystem`: its shift-register realization).
+    """
+    if not isinstance(system, LTISystem):
+        to_lti = getattr(system, "to_lti", None)
+        if to_lti is None:
+            raise InvalidValueError(
+                f"need an LTISystem (or a system with to_lti()) for the spectral test; got {type(system).__name__}."
+            )
+        system = to_lti()
+    return spectral_radius(closed_loop(system, controller)[0])
+
+
+def check_closed_loop_stability(
+    system,
+    controller: ControllerModel,
+    *,
+    method: str = "auto",
+    margin: float = 0.0,
+    horizon: int = 2000,
+    tol: float = 1e-6,
+    rng=None,
+) -> StabilityReport:
+    r"""Check that a realized closed loop is (Schur) stable.
+
+    ``method="spectral"``: ``rho(A_cl) < 1 - margin`` for the state-space
+    interconnection of the plant and ``controller.to_statespace()`` (see
+    :func:`closed_loop_spectral_radius`). ``method="simulation"``: a run of
+    ``horizon`` steps from random disturbances at ``t = 0`` (``rng``); stable
+    when the largest ``|x|, |u|`` over the last tenth of the run is at most
+    ``tol`` times the largest over the first tenth (a decayed response).
+    ``"auto"`` uses the spectral test when the controller has a
+    state-space realization, else the simulation.
+    """
+    from slspy.noise.models import FixedNoise
+    from slspy.simulation.simulator import Simulator
+
+    if method not in ("auto", "spectral", "simulation"):
+        raise InvalidValueError(f"method must be 'auto', 'spectral' or 'simulation'; got {method!r}.")
+    if method in ("auto", "spectral"):
+        try:
+            rho = closed_loop_spectral_radius(system, controller)
+        except (NotSupportedError, InvalidValueError):
+            if method == "spectral":
+                raise
+        else:
+            return StabilityReport(stable=bool(rho < 1.0 - margin), method="spectral", spectral_radius=rho)
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 10:
+        raise InvalidValueError(f"horizon must be an integer >= 10; got {horizon!r}.")
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    w = np.zeros((int(horizon), system.n_disturbances))
+    w[0] = generator.standard_normal(system.n_disturbances)
+    with np.errstate(over="ignore", invalid="ignore"):
+        result = Simulator(system=system, controller=controller, noise=FixedNoise(w), horizon=int(horizon)).run()
+        mag = np.concatenate([np.abs(result.x), np.abs(result.u)], axis=1).max(axis=1, initial=0.0)
+    if not np.all(np.isfinite(mag)):
+        return StabilityReport(stable=False, method="simulation", growth=float("inf"))
+    tenth = max(int(horizon) // 10, 1)
+    peak = float(mag[:tenth].max(initial=0.0))
+    tail = float(mag[-tenth:].max(initial=0.0))
+    growth = tail / peak if peak > 0 else (0.0 if tail == 0 else float("inf"))
+    return StabilityReport(stable=bool(growth <= tol), method="simulation", growth=growth)

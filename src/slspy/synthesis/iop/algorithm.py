@@ -257,10 +257,12 @@ def _solve_gram(form: GramForm, E: sp.csr_array, e: np.ndarray) -> np.ndarray:
     K = np.block([[2 * H, Ed.T], [Ed, np.zeros((k, k))]])
     rhs = np.concatenate([-2 * g, e])
     try:
-        sol = la.solve(K, rhs, assume_a="sym")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", la.LinAlgWarning)
+            sol = la.solve(K, rhs, assume_a="sym")
         if not np.all(np.isfinite(sol)) or np.linalg.norm(K @ sol - rhs) > 1e-8 * (1 + np.linalg.norm(rhs)):
             raise la.LinAlgError("inaccurate")
-    except (la.LinAlgError, ValueError):
+    except (la.LinAlgError, la.LinAlgWarning, ValueError):
         sol = la.lstsq(K, rhs, lapack_driver="gelsy")[0]
     v = sol[:n]
     res = np.linalg.norm(Ed @ v - e) / (1 + np.linalg.norm(e))
