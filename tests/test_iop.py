@@ -91,8 +91,6 @@ def test_closed_loop_maps_are_the_designed_maps():
     rng = np.random.default_rng(3)
     L, p, m, T = 6, 3, 2, 5
     G = 0.5 * rng.standard_normal((L, p, m))
-    plant = LTIFIRSystem(G=G, P_yw=np.eye(p)[None], P_zu=np.concatenate([G, pad(np.eye(m)[None], L)], axis=1)
-                         if False else None, P_zw=None, n_regulated=0)
     plant = LTIFIRSystem(G=G, P_yw=np.eye(p)[None], P_zu=pad(np.vstack([np.zeros((p, m)), np.eye(m)])[None], 1),
                          P_zw=np.vstack([np.eye(p), np.zeros((m, p))])[None])
     result = (slspy.IOP(horizon=T) + slspy.iop.H2()).solve(plant)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
+from slspy.demo_paper import paper_cases, paper_markdown, paper_table
 from slspy.exceptions import SLSpyError
 from slspy.noise.base import NoiseModel
 from slspy.noise.models import ImpulseNoise
@@ -79,6 +80,7 @@ def demo_cases() -> list[DemoCase]:
         DemoCase(name="sls_localized", system=system,
                  controller=SLS(horizon=20) + H2() + Locality(d=3, comm_speed=2, act_delay=1), noise=impulse,
                  signals=("x", "u")),
+        *paper_cases(),  # the paper's Section V: setup, IOP, LQG without and with measurement noise
     ]
 
 
@@ -151,6 +153,10 @@ def run_demo(out: str | os.PathLike, *, horizon: int = DEFAULT_HORIZON, cases: l
     summary = {"horizon": horizon, "cases": rows}
     _write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2) + "\n")
     _write_text(os.path.join(out, "summary.md"), _markdown(rows, horizon))
+    if cases is None:  # the paper's comparison table (IOP vs LQR, costs under both noise models)
+        summary["paper"] = paper_table(horizon=horizon)
+        _write_text(os.path.join(out, "paper.json"), json.dumps(summary["paper"], indent=2) + "\n")
+        _write_text(os.path.join(out, "paper.md"), paper_markdown(summary["paper"]))
     return summary
 
 
