@@ -300,9 +300,17 @@ class SLS(SynthesisAlgorithm):
             cons.extend(phi.auxiliary_constraints)
             problem = cp.Problem(cp.Minimize(objective), cons)
             build = time.perf_counter() - t0
-            status, compile_time, solve_time = solve_cvxpy(problem, solver=self.solver, options=self.solver_options)
+            solver, options = self.solver, self.solver_options
+            if solver is None:
+                for module in modules:
+                    preference = module.preferred_solver(phi)
+                    if preference is not None:
+                        solver, preferred = preference
+                        options = {**preferred, **options}
+                        break
+            status, compile_time, solve_time = solve_cvxpy(problem, solver=solver, options=options)
             build += compile_time
-            solver = self.solver or cp.CLARABEL
+            solver = solver or cp.CLARABEL
             value = float(problem.value) if problem.value is not None else 0.0
             phi.set_value(phi.variable.value[: phi.n_variables] if phi.n_variables else np.zeros(0))
         maps = {name: phi.value(name) for name in phi.maps}

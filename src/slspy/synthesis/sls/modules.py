@@ -76,6 +76,14 @@ class SLSObjective(ABC):
     def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm | None:
         return None
 
+    def preferred_solver(self, phi: SLSVariables) -> tuple[str, dict[str, Any]] | None:
+        """``(solver, options)`` this module works best with, or ``None`` (the default).
+
+        Consulted only when the user did not choose a solver: the first module
+        with a preference decides (for example a large LMI goes to SCS).
+        """
+        return None
+
     def report(self, phi: SLSVariables) -> dict[str, Any]:
         """Values to merge into ``SynthesisResult.info`` after the solve (default none).
 

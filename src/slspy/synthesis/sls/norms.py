@@ -160,6 +160,19 @@ class HInf(SLSObjective):
         phi.add_constraints(cons)
         return gamma + h
 
+    #: LMIs larger than this go to SCS (first-order) unless a solver is chosen:
+    #: an interior-point solver's cost grows like the sixth power of the LMI size.
+    max_interior_point_lmi = 100
+
+    def preferred_solver(self, phi: SLSVariables) -> tuple[str, dict[str, Any]]:
+        _, _, (rows, cols) = closed_loop_map(phi, **self.weights)
+        size = phi.horizon * min(rows, cols) + rows + cols
+        if size > self.max_interior_point_lmi:
+            return "SCS", {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200_000}
+        if not phi.state_feedback:
+            return "CLARABEL", {"static_regularization_constant": 1e-7}
+        return "CLARABEL", {}
+
     def report(self, phi: SLSVariables) -> dict[str, Any]:
         from slspy.analysis import fir_hinf_norm
 
