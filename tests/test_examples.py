@@ -1,0 +1,44 @@
+"""Every script in examples/ runs headless (Agg backend, a temporary folder)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
+
+
+@pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_example_runs_headless(script, tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_customization_adds_a_binding_constraint():
+    sys.path.insert(0, str(EXAMPLES[0].parent))
+    try:
+        import customization
+    finally:
+        sys.path.pop(0)
+    report = customization.main()
+    assert report["original"]["controller"] == report["theirs"]["controller"]  # the controller class is reused
+    assert report["theirs"]["max_abs_phi_u"] <= 0.1 + 1e-6 < report["original"]["max_abs_phi_u"]
+    assert report["theirs"]["h2_value"] >= report["original"]["h2_value"]
+
+
+def test_paper_demo_files_and_table(tmp_path):
+    from slspy.demo_paper import paper_cases, paper_table
+
+    names = [c.name for c in paper_cases()]
+    assert names == ["paper_setup", "paper_iop", "paper_lqg_noiseless", "paper_lqg_noisy"]
+    table = paper_table(horizon=30)
+    assert table["iop_vs_lqr_max_abs_difference"] < 1e-6
+    costs = table["costs"]
+    assert costs["IOP"]["no measurement noise"] <= costs["LQG (SLS)"]["no measurement noise"]
+    assert costs["LQG (SLS)"]["measurement noise"] <= costs["LQR"]["measurement noise"]
