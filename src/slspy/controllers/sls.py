@@ -26,7 +26,8 @@ class SparseFIRMap:
     """
 
     def __init__(self, taps: Any) -> None:
-        taps = [sp.csr_array(t, dtype=float) for t in taps]
+        taps = [t if isinstance(t, sp.csr_array) and t.dtype == np.float64 else sp.csr_array(t, dtype=float)
+                for t in taps]
         if len(taps) < 2:
             raise DimensionError(f"an FIR map needs T+1 >= 2 coefficients; got {len(taps)}.")
         shape = taps[0].shape

@@ -163,23 +163,73 @@ def plan_columns(system: Any, horizon: int, modules: list[SLSObjective]) -> Colu
 
 
 # -- supports ------------------------------------------------------------------------------
+def _bool(matrix: Any) -> sp.csr_array:
+    out = sp.csr_array(matrix, dtype=bool)
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
+
+
+def _bmul(a: sp.csr_array, b: sp.csr_array) -> sp.csr_array:
+    return _bool(a.astype(np.float64) @ b.astype(np.float64))
+
+
+def _locality_patterns(loc: Locality, system: Any, horizon: int):
+    """:func:`~slspy.synthesis.sls.constraints.locality_patterns`, computed once per distinct step.
+
+    The same convention (``L = C^(d-1)``; the information pattern is multiplied
+    by ``C`` each time the counter reaches 1), but a pattern is recomputed only
+    when the information pattern changes, and once ``info AND L == L`` it can
+    no longer change. The tests check it against the centralized problem.
+    """
+    graph = system.A if loc.graph is None else loc.graph
+    C = _bool(sp.csr_array(graph) != 0)
+    n = C.shape[0]
+    if C.shape != (n, n) or n != system.n_states:
+        return loc.patterns(system, horizon)  # let Locality raise its own error
+    eye = _bool(sp.identity(n, format="csr"))
+    L = eye
+    for _ in range(loc.d - 1):
+        L = _bmul(L, C)
+    absBt = _bool(sp.csr_array(system.B2) != 0).T.tocsr()
+    info, counter = eye, -loc.comm_speed * loc.act_delay
+    sx, su = [], []
+    px = pu = None
+    saturated, changed = False, True
+    for _tau in range(1, horizon + 1):
+        counter += loc.comm_speed
+        while counter >= 1 - 1e-12:
+            if not saturated:
+                info = _bmul(C, info)
+                changed = True
+            counter -= 1
+        if changed:
+            px = _bool(info.multiply(L))
+            pu = _bmul(absBt, px)
+            saturated = px.nnz == L.nnz
+            changed = False
+        sx.append(px)
+        su.append(pu)
+    return sx, su
+
+
 def _patterns(system: Any, horizon: int, plan: ColumnPlan) -> tuple[list[sp.csr_array], list[sp.csr_array]]:
     n, m = system.n_states, system.n_inputs
     if plan.locality:
-        px, pu = plan.locality[0].patterns(system, horizon)
+        px, pu = _locality_patterns(plan.locality[0], system, horizon)
         for loc in plan.locality[1:]:
-            qx, qu = loc.patterns(system, horizon)
-            px = [sp.csr_array(a.multiply(b), dtype=bool) for a, b in zip(px, qx)]
-            pu = [sp.csr_array(a.multiply(b), dtype=bool) for a, b in zip(pu, qu)]
+            qx, qu = _locality_patterns(loc, system, horizon)
+            px = [_bool(a.multiply(b)) for a, b in zip(px, qx)]
+            pu = [_bool(a.multiply(b)) for a, b in zip(pu, qu)]
     else:
-        px = [sp.csr_array(np.ones((n, n), dtype=bool))] * horizon
-        pu = [sp.csr_array(np.ones((m, n), dtype=bool))] * horizon
+        px = [_bool(np.ones((n, n), dtype=bool))] * horizon
+        pu = [_bool(np.ones((m, n), dtype=bool))] * horizon
     for mask_module in plan.masks:
         support = mask_module.support(system, horizon)
         if "x" in support:
-            px = [sp.csr_array(p.multiply(sp.csr_array(support["x"][t + 1])), dtype=bool) for t, p in enumerate(px)]
+            px = [_bool(p.multiply(sp.csr_array(support["x"][t + 1]))) for t, p in enumerate(px)]
         if "u" in support:
-            pu = [sp.csr_array(p.multiply(sp.csr_array(support["u"][t + 1])), dtype=bool) for t, p in enumerate(pu)]
+            pu = [_bool(p.multiply(sp.csr_array(support["u"][t + 1]))) for t, p in enumerate(pu)]
     return px, pu
 
 
@@ -187,10 +237,10 @@ def _bits(patterns: list[sp.csr_array], shape: tuple[int, int]) -> sp.csc_array:
     """One int64 sparse matrix: bit ``t`` of an entry is set when it is free at ``tau = t + 1``."""
     rows, cols, vals = [], [], []
     for t, p in enumerate(patterns):
-        c = sp.coo_array(p)
-        rows.append(c.row)
-        cols.append(c.col)
-        vals.append(np.full(c.nnz, 1 << t, dtype=np.int64))
+        r = np.repeat(np.arange(p.shape[0], dtype=np.int64), np.diff(p.indptr))
+        rows.append(r)
+        cols.append(p.indices)
+        vals.append(np.full(r.size, 1 << t, dtype=np.int64))
     if not rows:
         return sp.csc_array(shape, dtype=np.int64)
     out = sp.csc_array(
@@ -300,27 +350,42 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
         rhs = np.zeros((N, sel.size))
         rhs[pos[sel], np.arange(sel.size)] = 1.0
         sol, info = lapack.dgbtrs(lu, b, b, rhs, piv)
-        for _ in range(30):
-            res = rhs - K @ sol
-            if np.max(np.abs(res)) <= 1e-14:
+        res = rhs - K @ sol
+        last = np.inf
+        for _ in range(30):  # iterative refinement on the unregularized system
+            size = float(np.max(np.abs(res))) if res.size else 0.0
+            if size <= 1e-15 * (1.0 + float(np.max(np.abs(sol)))) or size > 0.5 * last:
                 break
+            last = size
             step, info = lapack.dgbtrs(lu, b, b, res, piv)
             sol = sol + step
-        res = K @ sol - rhs
+            res = rhs - K @ sol
+        res = -res
         eqres[sel] = np.linalg.norm(res[lam_rows], axis=0)
-        for i, t in enumerate(range(T)):
+        for t in range(T):
             s = starts[t]
             X[sel, t] = sol[s : s + f].T
             U[sel, t] = sol[s + f : s + f + u].T
         z = np.concatenate([X[sel], U[sel]], axis=2)  # (pairs, T, f+u)
         cost[sel] = np.einsum("ptk,kl,ptl->p", z, Q, z)
-        del i
     return {"X": X, "U": U, "cost": cost, "eq_residual": eqres}
 
 
 # -- the whole decomposition ---------------------------------------------------------------
 def _unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, inverse)`` of the distinct rows (bitwise), hashing rows before the exact check."""
     data = np.ascontiguousarray(data)
+    if data.shape[0] <= 1:
+        return np.arange(data.shape[0]), np.zeros(data.shape[0], dtype=np.int64)
+    words = data.view(np.uint64).reshape(data.shape[0], -1) if data.dtype.itemsize == 8 else None
+    if words is not None:
+        mult = np.random.default_rng(12345).integers(1, 2**63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
+        with np.errstate(over="ignore"):
+            h = (words * mult).sum(axis=1, dtype=np.uint64) ^ (words[:, ::-1] * mult).sum(axis=1, dtype=np.uint64)
+        _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+        if np.array_equal(words, words[first[inverse]]):  # no collision: the hash classes are exact
+            return first, inverse
     view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
     _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
     return first, inverse.ravel()
@@ -460,24 +525,33 @@ def solve_columns(
             "relax the locality (larger d), speed up communication or lengthen the horizon."
         )
 
+    if dense_maps is None:
+        dense_maps = n <= DENSE_MAPS_MAX_STATES
+
     def build(rows, cols, taus, vals, nrows):
         if rows:
-            r_ = np.concatenate(rows)
-            c_ = np.concatenate(cols)
-            t_ = np.concatenate(taus)
-            v_ = np.concatenate(vals)
+            r_, c_, t_, v_ = (np.concatenate(a) for a in (rows, cols, taus, vals))
         else:
             r_ = c_ = t_ = np.zeros(0, dtype=np.int64)
             v_ = np.zeros(0)
+        if dense_maps:
+            out = np.zeros((T + 1, nrows, n))
+            out[t_, r_, c_] = v_
+            return out
         stacked = sp.csr_array((v_, (t_ * nrows + r_, c_)), shape=((T + 1) * nrows, n))
-        taps = [sp.csr_array(stacked[t * nrows : (t + 1) * nrows]) for t in range(T + 1)]
+        ptr, ind, dat = stacked.indptr, stacked.indices, stacked.data
+        taps = []
+        for t in range(T + 1):
+            a, b = ptr[t * nrows], ptr[(t + 1) * nrows]
+            taps.append(
+                sp.csr_array((dat[a:b], ind[a:b], ptr[t * nrows : (t + 1) * nrows + 1] - a), shape=(nrows, n))
+            )
         return SparseFIRMap(taps)
 
-    phx = build(rows_x, cols_x, taus_x, vals_x, n)
-    phu = build(rows_u, cols_u, taus_u, vals_u, m)
-    if dense_maps is None:
-        dense_maps = n <= DENSE_MAPS_MAX_STATES
-    maps: dict[str, Any] = {"x": phx.toarray(), "u": phu.toarray()} if dense_maps else {"x": phx, "u": phu}
+    maps: dict[str, Any] = {
+        "x": build(rows_x, cols_x, taus_x, vals_x, n),
+        "u": build(rows_u, cols_u, taus_u, vals_u, m),
+    }
     info = {
         "decomposition": "columns",
         "n_columns": n,

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from slspy.exceptions import InvalidValueError
 
@@ -29,10 +30,16 @@ __all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "mak
 logger = logging.getLogger(__name__)
 
 
-def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
-    from threadpoolctl import threadpool_limits
+_CONTROLLER: list[Any] = []
 
-    with threadpool_limits(limits=1):
+
+def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
+    """``function(item)`` with the BLAS/OpenMP pools limited to one thread."""
+    if not _CONTROLLER:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    with _CONTROLLER[0].limit(limits=1):
         return function(item)
 
 
@@ -86,17 +93,34 @@ class ProcessExecutor(Executor):
             raise InvalidValueError(f"the number of workers must be a positive int; got {workers!r}.")
         self.workers = workers or os.cpu_count() or 1
 
-    def submit_all(self, function, items):
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    def _get_pool(self):
+        pool = getattr(self, "_pool", None)
+        if pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
 
+            method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context(method),
+                                       initializer=_init_worker)
+            self._pool = pool
+        return pool
+
+    def submit_all(self, function, items):
         if len(items) <= 1:
             return [_pinned(function, item) for item in items]
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=ctx,
-                                 initializer=_init_worker) as pool:
-            chunksize = max(1, len(items) // (4 * self.workers))
-            return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+        pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
+        chunksize = max(1, len(items) // (4 * self.workers))
+        return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+
+    def close(self) -> None:
+        """Shut the worker processes down (a later solve starts new ones)."""
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown()
+            self._pool = None
+
+    def __getstate__(self):
+        return {"workers": self.workers}
 
     def __repr__(self) -> str:
         return f"ProcessExecutor(workers={self.workers})"
@@ -127,11 +151,11 @@ class DaskExecutor(Executor):
 
 def make_executor(spec: Any) -> Executor:
     """An :class:`Executor` from ``SLS(executor=...)``'s value (see the module docstring)."""
-    if spec is None or spec == "serial":
-        return SerialExecutor()
     if isinstance(spec, Executor):
         return spec
-    if spec == "processes":
+    if spec is None or isinstance(spec, str) and spec == "serial":
+        return SerialExecutor()
+    if isinstance(spec, str) and spec == "processes":
         return ProcessExecutor()
     if isinstance(spec, tuple) and len(spec) == 2 and spec[0] == "processes":
         return ProcessExecutor(spec[1])
