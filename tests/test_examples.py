@@ -42,3 +42,13 @@ def test_paper_demo_files_and_table(tmp_path):
     costs = table["costs"]
     assert costs["IOP"]["no measurement noise"] <= costs["LQG (SLS)"]["no measurement noise"]
     assert costs["LQG (SLS)"]["measurement noise"] <= costs["LQR"]["measurement noise"]
+
+
+def test_writing_components_page_runs():
+    import re
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "writing_components.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", page, flags=re.S)
+    assert len(blocks) >= 6
+    namespace: dict = {}
+    exec(compile("\n".join(blocks), "writing_components.md", "exec"), namespace)
