@@ -57,7 +57,7 @@ def child(kind: str, n: int, executor: str) -> dict:
     elif executor == "dask":
         from dask.distributed import Client, LocalCluster
 
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
         spec = client
     sls = SLS(horizon=HORIZON, executor=spec) + H2() + Locality(**LOCALITY)

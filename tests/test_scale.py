@@ -122,7 +122,7 @@ def test_executors_give_identical_results():
     loc = LOCALITIES[0]
     ref = _solve(system, decomposition=True, locality=loc)
     procs = _solve(system, decomposition=True, locality=loc, executor=("processes", 2))
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as cluster:
         with Client(cluster) as client:
             dask = _solve(system, decomposition=True, locality=loc, executor=client)
     for other in (procs, dask):

@@ -235,17 +235,15 @@ def _patterns(system: Any, horizon: int, plan: ColumnPlan) -> tuple[list[sp.csr_
 
 def _bits(patterns: list[sp.csr_array], shape: tuple[int, int]) -> sp.csc_array:
     """One int64 sparse matrix: bit ``t`` of an entry is set when it is free at ``tau = t + 1``."""
-    rows, cols, vals = [], [], []
+    # consecutive taus often share one pattern object: OR their bits once per distinct pattern
+    distinct: dict[int, list[Any]] = {}
     for t, p in enumerate(patterns):
-        r = np.repeat(np.arange(p.shape[0], dtype=np.int64), np.diff(p.indptr))
-        rows.append(r)
-        cols.append(p.indices)
-        vals.append(np.full(r.size, 1 << t, dtype=np.int64))
-    if not rows:
-        return sp.csc_array(shape, dtype=np.int64)
-    out = sp.csc_array(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=shape, dtype=np.int64
-    )
+        entry = distinct.setdefault(id(p), [p, 0])
+        entry[1] |= 1 << t
+    out = sp.csc_array(shape, dtype=np.int64)
+    for p, bits in distinct.values():
+        out = out + sp.csc_array(p, dtype=np.int64) * bits
+    out = sp.csc_array(out, dtype=np.int64)
     out.sum_duplicates()  # distinct bits: the sum is the OR
     out.sort_indices()
     return out
@@ -310,39 +308,40 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     for k in range(chunk["A"].shape[0]):
         A, B, P, Q = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k]
         fb, ub = chunk["fbits"][k], chunk["ubits"][k]
-        Elow = np.zeros((N, N))  # equation rows (lower part of the KKT)
-        K = np.zeros((N, N))
-        for t in range(T):
-            s = starts[t]
-            ax = ((fb >> t) & 1).astype(float)
-            au = ((ub >> t) & 1).astype(float)
-            allowed = np.concatenate([ax, au])
-            K[s : s + f + u, s : s + f + u] = 2.0 * Q * np.outer(allowed, allowed)
-            free = np.flatnonzero(allowed == 0)
-            K[s + free, s + free] = 1.0  # a forbidden entry is decoupled and solves to 0
-            lam = s + f + u
-            # equation t (tau = t + 1): P x_{tau+1} - A x_tau - B u_tau = 0
-            Elow[lam : lam + r, s : s + f] = -A * ax[None, :]
-            Elow[lam : lam + r, s + f : s + f + u] = -B * au[None, :]
-            if t == 0:  # x_1 = e_j rows
-                Elow[P, s + np.arange(f)] = ax
-            else:
-                prev = starts[t - 1] + f + u
-                Elow[prev + P, s + np.arange(f)] = ax
-        K += Elow + Elow.T
-        scale = max(1.0, float(np.abs(K).max()))
+        tt = np.arange(T)
+        ax = ((fb[None, :] >> tt[:, None]) & 1).astype(float)  # (T, f): x_tau free?
+        au = ((ub[None, :] >> tt[:, None]) & 1).astype(float)
+        allowed = np.concatenate([ax, au], axis=1)  # (T, f+u)
+        k_ = f + u
+        # Hessian blocks 2 Q on the free entries; a forbidden entry is decoupled (1 on the diagonal)
+        hr = (starts[:, None, None] + np.arange(k_)[None, :, None]) + np.zeros((1, 1, k_), dtype=np.int64)
+        hc = (starts[:, None, None] + np.arange(k_)[None, None, :]) + np.zeros((1, k_, 1), dtype=np.int64)
+        hv = 2.0 * Q[None] * allowed[:, :, None] * allowed[:, None, :]
+        hv = hv + np.eye(k_)[None] * (1.0 - allowed)[:, :, None]
+        # equation rows: tau = t+1: P x_{tau+1} - A x_tau - B u_tau = 0, and x_1 = e_j
+        lam = starts + f + u
+        er = [np.broadcast_to(lam[:, None, None] + np.arange(r)[None, :, None], (T, r, f)),
+              np.broadcast_to(lam[:, None, None] + np.arange(r)[None, :, None], (T, r, u)),
+              np.broadcast_to(np.concatenate([[0], lam[:-1]])[:, None] + P[None, :], (T, f))]
+        ec = [np.broadcast_to(starts[:, None, None] + np.arange(f)[None, None, :], (T, r, f)),
+              np.broadcast_to(starts[:, None, None] + f + np.arange(u)[None, None, :], (T, r, u)),
+              np.broadcast_to(starts[:, None] + np.arange(f)[None, :], (T, f))]
+        ev = [-A[None] * ax[:, None, :], -B[None] * au[:, None, :], ax]
+        er = np.concatenate([a.ravel() for a in er])
+        ec = np.concatenate([a.ravel() for a in ec])
+        ev = np.concatenate([a.ravel() for a in ev])
+        rows = np.concatenate([hr.ravel(), er, ec])
+        cols = np.concatenate([hc.ravel(), ec, er])
+        vals = np.concatenate([hv.ravel(), ev, ev])
+        nz = vals != 0
+        rows, cols, vals = rows[nz], cols[nz], vals[nz]
+        K = sp.csr_array((vals, (rows, cols)), shape=(N, N))
+        scale = max(1.0, float(np.abs(vals).max()) if vals.size else 1.0)
         rho, delta = 1e-10 * scale, 1e-10 * scale
-        K_reg = K.copy()
-        diag = np.arange(N)
-        K_reg[diag, diag] += rho
-        K_reg[lam_rows, lam_rows] -= rho + delta
         ab = np.zeros((3 * b + 1, N))
-        for off in range(-b, b + 1):
-            d = np.diagonal(K_reg, off)
-            if off >= 0:
-                ab[2 * b - off, off:] = d
-            else:
-                ab[2 * b - off, : N + off] = d
+        np.add.at(ab, (2 * b + rows - cols, cols), vals)
+        ab[2 * b] += rho
+        ab[2 * b, lam_rows] -= rho + delta
         lu, piv, info = lapack.dgbtrf(ab, b, b)
         if info < 0:
             raise SolverError(f"LAPACK dgbtrf failed (info={info}).")
@@ -399,13 +398,16 @@ def solve_columns(
     executor: Any,
     progress: bool = False,
     chunk_size: int = 64,
+    block_columns: int = 8192,
     dense_maps: bool | None = None,
 ) -> tuple[dict[str, Any], float, dict[str, Any]]:
     """Solve the decomposed problem; return ``(maps, objective, info)``.
 
     ``maps["x"]``/``maps["u"]`` are dense ``(T+1, rows, n)`` arrays when
     ``dense_maps`` (default: ``n <= DENSE_MAPS_MAX_STATES``), else
-    :class:`~slspy.controllers.sls.SparseFIRMap`.
+    :class:`~slspy.controllers.sls.SparseFIRMap`. Columns are processed in
+    blocks of ``block_columns`` so that the temporary local data stay small;
+    ``chunk_size`` distinct subproblems form one unit of work for the executor.
     """
     T = horizon
     n, m = system.n_states, system.n_inputs
@@ -420,6 +422,7 @@ def solve_columns(
     )
     Rpat.sum_duplicates()
     Rpat.sort_indices()
+    del Fpat, Upat
     lookA, lookB = _Lookup(A), _Lookup(B2)
     looks = [(_Lookup(g1), _Lookup(g2), _Lookup(g3)) for g1, g2, g3 in plan.grams]
     fcount, ucount, rcount = np.diff(Fb.indptr), np.diff(Ub.indptr), np.diff(Rpat.indptr)
@@ -427,136 +430,141 @@ def solve_columns(
     shape_keys, shape_inv = np.unique(shapes, axis=0, return_inverse=True)
     shape_inv = shape_inv.ravel()
 
-    chunks, groups = [], []
-    n_distinct = 0
+    # 1. distinct local problems (hash of the local data) and distinct right-hand sides
+    mat_ids: dict[bytes, int] = {}
+    mats: list[dict[str, Any]] = []
+    pair_ids: dict[tuple[int, int], int] = {}
+    pairs: list[tuple[int, int]] = []
+    pair_of_col = np.empty(n, dtype=np.int64)
     for gi, (f, u, r) in enumerate(shape_keys):
         f, u, r = int(f), int(u), int(r)
-        J = np.flatnonzero(shape_inv == gi)
-        Fidx, fbits = _column_entries(Fb, J, f)
-        Uidx, ubits = _column_entries(Ub, J, u)
-        Ridx, _ = _column_entries(Rpat, J, r)
-        Aloc = lookA(Ridx[:, :, None], Fidx[:, None, :])
-        Bloc = lookB(Ridx[:, :, None], Uidx[:, None, :])
-        P = _positions(Ridx, Fidx, n)
-        jpos = _positions(Ridx, J[:, None].astype(np.int64), n)[:, 0]
-        Q = np.zeros((J.size, f + u, f + u))
-        for term, (gxx, gxu, guu) in enumerate(looks):
-            s = plan.scales[term][J][:, None, None]
-            Q[:, :f, :f] += s * gxx(Fidx[:, :, None], Fidx[:, None, :])
-            xu = s * gxu(Fidx[:, :, None], Uidx[:, None, :])
-            Q[:, :f, f:] += xu
-            Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
-            Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
-        key = np.concatenate(
-            [
-                Aloc.reshape(J.size, -1),
-                Bloc.reshape(J.size, -1),
-                P.astype(np.float64),
-                fbits.view(np.float64),
-                ubits.view(np.float64),
-                Q.reshape(J.size, -1),
-            ],
-            axis=1,
-        )
-        first, mat_inv = _unique_rows(key)
-        pair = np.stack([mat_inv, jpos], axis=1).astype(np.int64)
-        pfirst, pair_inv = _unique_rows(pair)
-        n_distinct += first.size
-        pair_keys, pair_pos = pair[pfirst, 0], pair[pfirst, 1]
-        # chunks of distinct matrices (each with all its right-hand sides)
-        for c0 in range(0, first.size, chunk_size):
-            ks = np.arange(c0, min(c0 + chunk_size, first.size))
-            in_chunk = np.flatnonzero((pair_keys >= c0) & (pair_keys < ks[-1] + 1))
-            sel = first[ks]
-            chunks.append(
-                {
-                    "f": f, "u": u, "r": r, "T": T,
-                    "A": Aloc[sel], "B": Bloc[sel], "P": P[sel], "fbits": fbits[sel], "ubits": ubits[sel],
-                    "Q": Q[sel],
-                    "rhs_keys": pair_keys[in_chunk] - c0, "rhs_pos": pair_pos[in_chunk],
-                }
+        J_all = np.flatnonzero(shape_inv == gi)
+        for c0 in range(0, J_all.size, block_columns):
+            J = J_all[c0 : c0 + block_columns]
+            Fidx, fbits = _column_entries(Fb, J, f)
+            Uidx, ubits = _column_entries(Ub, J, u)
+            Ridx, _ = _column_entries(Rpat, J, r)
+            Aloc = lookA(Ridx[:, :, None], Fidx[:, None, :])
+            Bloc = lookB(Ridx[:, :, None], Uidx[:, None, :])
+            P = _positions(Ridx, Fidx, n)
+            jpos = _positions(Ridx, J[:, None].astype(np.int64), n)[:, 0]
+            Q = np.zeros((J.size, f + u, f + u))
+            for term, (gxx, gxu, guu) in enumerate(looks):
+                s = plan.scales[term][J][:, None, None]
+                Q[:, :f, :f] += s * gxx(Fidx[:, :, None], Fidx[:, None, :])
+                xu = s * gxu(Fidx[:, :, None], Uidx[:, None, :])
+                Q[:, :f, f:] += xu
+                Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
+                Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
+            key = np.concatenate(
+                [Aloc.reshape(J.size, -1), Bloc.reshape(J.size, -1), P.astype(np.float64),
+                 fbits.view(np.float64), ubits.view(np.float64), Q.reshape(J.size, -1)],
+                axis=1,
             )
-            groups.append((gi, in_chunk))
-        shape_data = (J, Fidx, fbits, Uidx, ubits, pfirst.size, pair_inv)
-        groups.append(("shape", gi, shape_data))
+            first, inverse = _unique_rows(key)
+            local_ids = np.empty(first.size, dtype=np.int64)
+            for i, row in enumerate(first):
+                kb = bytes(np.array([f, u, r], dtype=np.int64)) + key[row].tobytes()
+                mid = mat_ids.get(kb)
+                if mid is None:
+                    mid = mat_ids[kb] = len(mats)
+                    mats.append({"shape": (f, u, r), "A": Aloc[row], "B": Bloc[row], "P": P[row],
+                                 "fbits": fbits[row], "ubits": ubits[row], "Q": Q[row]})
+                local_ids[i] = mid
+            mid_col = local_ids[inverse]
+            code = mid_col * (n + 1) + jpos
+            ufirst, uinv = np.unique(code, return_index=True, return_inverse=True)[1:]
+            pid_local = np.empty(ufirst.size, dtype=np.int64)
+            for i, row in enumerate(ufirst):
+                pk = (int(mid_col[row]), int(jpos[row]))
+                pid = pair_ids.get(pk)
+                if pid is None:
+                    pid = pair_ids[pk] = len(pairs)
+                    pairs.append(pk)
+                pid_local[i] = pid
+            pair_of_col[J] = pid_local[uinv.ravel()]
 
+    # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
+    pair_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    by_shape: dict[tuple[int, int, int], list[int]] = {}
+    for mid, mat in enumerate(mats):
+        by_shape.setdefault(mat["shape"], []).append(mid)
+    chunks, chunk_pairs = [], []
+    for (f, u, r), mids in by_shape.items():
+        for c0 in range(0, len(mids), chunk_size):
+            sel = mids[c0 : c0 + chunk_size]
+            local = {mid: i for i, mid in enumerate(sel)}
+            in_chunk = np.flatnonzero(np.isin(pair_arr[:, 0], sel))
+            chunks.append({
+                "f": f, "u": u, "r": r, "T": T,
+                **{name: np.stack([mats[mid][name] for mid in sel]) for name in ("A", "B", "P", "fbits", "ubits", "Q")},
+                "rhs_keys": np.array([local[int(k)] for k in pair_arr[in_chunk, 0]], dtype=np.int64),
+                "rhs_pos": pair_arr[in_chunk, 1],
+            })
+            chunk_pairs.append(in_chunk)
     logger.info("column decomposition: %d columns, %d shapes, %d distinct local problems, %d chunks",
-                n, len(shape_keys), n_distinct, len(chunks))
+                n, len(shape_keys), len(mats), len(chunks))
     results = executor.map(solve_local_chunk, chunks, progress=progress)
 
-    # scatter the chunk results back per shape group
-    rows_x, cols_x, taus_x, vals_x = [], [], [], []
-    rows_u, cols_u, taus_u, vals_u = [], [], [], []
-    objective = plan.constant
+    pair_x: list[Any] = [None] * len(pairs)
+    pair_u: list[Any] = [None] * len(pairs)
+    pair_cost = np.zeros(len(pairs))
     worst = 0.0
-    it = iter(results)
-    pending: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {}
-    for entry in groups:
-        if entry[0] != "shape":
-            gi, in_chunk = entry
-            pending.setdefault(gi, []).append((in_chunk, next(it)))
-            continue
-        _, gi, (J, Fidx, fbits, Uidx, ubits, n_pairs, pair_inv) = entry
-        f, u = Fidx.shape[1], Uidx.shape[1]
-        Xp = np.zeros((n_pairs, T, f))
-        Up = np.zeros((n_pairs, T, u))
-        cp_ = np.zeros(n_pairs)
-        for in_chunk, res in pending.pop(gi, []):
-            Xp[in_chunk], Up[in_chunk], cp_[in_chunk] = res["X"], res["U"], res["cost"]
-            if res["eq_residual"].size:
-                worst = max(worst, float(res["eq_residual"].max()))
-        objective += float(cp_[pair_inv].sum())
-        tt = np.arange(T)
-        for idx, bits, data, out in (
-            (Fidx, fbits, Xp, (rows_x, cols_x, taus_x, vals_x)),
-            (Uidx, ubits, Up, (rows_u, cols_u, taus_u, vals_u)),
-        ):
-            if idx.shape[1] == 0:
-                continue
-            on = ((bits[:, None, :] >> tt[None, :, None]) & 1).astype(bool)  # (cols, T, k)
-            c_, t_, k_ = np.nonzero(on)
-            out[0].append(idx[c_, k_])
-            out[1].append(J[c_])
-            out[2].append(t_ + 1)
-            out[3].append(data[pair_inv[c_], t_, k_])
+    for in_chunk, res in zip(chunk_pairs, results):
+        for i, pid in enumerate(in_chunk):
+            pair_x[pid], pair_u[pid] = res["X"][i], res["U"][i]
+        pair_cost[in_chunk] = res["cost"]
+        if res["eq_residual"].size:
+            worst = max(worst, float(res["eq_residual"].max()))
     if worst > 1e-9:
         raise InfeasibleError(
             f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
             "relax the locality (larger d), speed up communication or lengthen the horizon."
         )
+    objective = plan.constant + float(pair_cost[pair_of_col].sum())
 
+    # 3. the maps, tap by tap, in the compressed-column layout of the bit masks
     if dense_maps is None:
         dense_maps = n <= DENSE_MAPS_MAX_STATES
 
-    def build(rows, cols, taus, vals, nrows):
-        if rows:
-            r_, c_, t_, v_ = (np.concatenate(a) for a in (rows, cols, taus, vals))
-        else:
-            r_ = c_ = t_ = np.zeros(0, dtype=np.int64)
-            v_ = np.zeros(0)
+    def build(bits_mat: sp.csc_array, counts: np.ndarray, values: list[Any], nrows: int):
+        vals = np.zeros((T, bits_mat.nnz))
+        for gi, k in enumerate(int(c) for c in counts):
+            J_all = np.flatnonzero(shape_inv == gi)
+            if k == 0:
+                continue
+            for c0 in range(0, J_all.size, block_columns):
+                J = J_all[c0 : c0 + block_columns]
+                where = bits_mat.indptr[J][:, None] + np.arange(k)[None, :]
+                pids = pair_of_col[J]
+                distinct, inv = np.unique(pids, return_inverse=True)
+                stack = np.stack([values[p] for p in distinct])  # (d, T, k)
+                vals[:, where] = np.transpose(stack[inv.ravel()], (1, 0, 2))
+        col_of = np.repeat(np.arange(n), np.diff(bits_mat.indptr))
         if dense_maps:
             out = np.zeros((T + 1, nrows, n))
-            out[t_, r_, c_] = v_
-            return out
-        stacked = sp.csr_array((v_, (t_ * nrows + r_, c_)), shape=((T + 1) * nrows, n))
-        ptr, ind, dat = stacked.indptr, stacked.indices, stacked.data
-        taps = []
-        for t in range(T + 1):
-            a, b = ptr[t * nrows], ptr[(t + 1) * nrows]
-            taps.append(
-                sp.csr_array((dat[a:b], ind[a:b], ptr[t * nrows : (t + 1) * nrows + 1] - a), shape=(nrows, n))
-            )
-        return SparseFIRMap(taps)
+        else:
+            taps = [sp.csr_array((nrows, n))]
+        for t in range(T):
+            on = ((bits_mat.data >> t) & 1).astype(bool)
+            if dense_maps:
+                out[t + 1, bits_mat.indices[on], col_of[on]] = vals[t, on]
+            else:
+                indptr = np.concatenate([[0], np.cumsum(np.bincount(col_of[on], minlength=n))])
+                tap = sp.csc_array((vals[t, on], bits_mat.indices[on], indptr), shape=(nrows, n))
+                taps.append(sp.csr_array(tap.tocsr()))
+        return out if dense_maps else SparseFIRMap(taps)
 
     maps: dict[str, Any] = {
-        "x": build(rows_x, cols_x, taus_x, vals_x, n),
-        "u": build(rows_u, cols_u, taus_u, vals_u, m),
+        "x": build(Fb, shape_keys[:, 0], pair_x, n),
+        "u": build(Ub, shape_keys[:, 1], pair_u, m),
     }
     info = {
         "decomposition": "columns",
         "n_columns": n,
         "n_shapes": int(len(shape_keys)),
-        "n_distinct_subproblems": int(n_distinct),
+        "n_distinct_subproblems": len(mats),
+        "n_distinct_solutions": len(pairs),
         "max_footprint": int(fcount.max()) if n else 0,
         "equation_residual": worst,
     }
