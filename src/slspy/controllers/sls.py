@@ -155,9 +155,16 @@ class SLSStateFeedbackController(ControllerModel):
     def reset(self) -> None:
         # Past estimates delta[t-1], ..., delta[t-T+1], newest first.
         self._past = np.zeros(max(self.horizon - 1, 0) * self.n_measurements)
+        self._delta_cache = None
 
     def _delta(self, y: np.ndarray) -> np.ndarray:
-        return y - self._hx @ self._past
+        # output() and update() of one step see the same y and past: compute delta once
+        cached = self._delta_cache
+        if cached is not None and cached[0] is self._past and np.array_equal(cached[1], y):
+            return cached[2]
+        delta = y - self._hx @ self._past
+        self._delta_cache = (self._past, np.array(y, dtype=float, copy=True), delta)
+        return delta
 
     def output(self, y: np.ndarray) -> np.ndarray:
         return self._u1 @ self._delta(y) + self._hu @ self._past
