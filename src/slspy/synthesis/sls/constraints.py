@@ -91,11 +91,49 @@ class OutputFeedbackAchievability(Achievability):
         ]
 
 
-def _bool_matmul(a: sp.csr_array, b: sp.csr_array) -> sp.csr_array:
-    out = sp.csr_array(a.astype(np.int64) @ b.astype(np.int64))
-    out.data[:] = 1
-    out.eliminate_zeros()
-    return sp.csr_array(out, dtype=bool)
+def _bool_matmul(a, b):
+    """Boolean matrix product (dense ndarray or sparse CSR, as given)."""
+    if sp.issparse(a):
+        out = sp.csr_array(a.astype(np.int64) @ b.astype(np.int64))
+        out.data[:] = 1
+        out.eliminate_zeros()
+        return sp.csr_array(out, dtype=bool)
+    return (a.astype(np.int64) @ b.astype(np.int64)) > 0
+
+
+def _locality_steps(C, absBt, *, horizon: int, d: int, comm_speed: float, act_delay: float):
+    """The distinct (px, pu) supports and, for each tau = 1..T, the index of its pair."""
+    n = C.shape[0]
+    eye = sp.csr_array(sp.identity(n, format="csr"), dtype=bool) if sp.issparse(C) else np.eye(n, dtype=bool)
+    L = eye
+    for _ in range(d - 1):
+        L = _bool_matmul(L, C)
+    info = eye
+    counter = -comm_speed * act_delay
+    pairs: list = []
+    index: list[int] = []
+    # With self-loops in C the information pattern only grows, so once it covers
+    # L more hops change nothing; without them powers of C can shrink or cycle.
+    diag = C.diagonal()
+    monotone = bool(np.all(diag))
+    saturated = False
+    changed = True
+    for _tau in range(1, horizon + 1):
+        counter += comm_speed
+        while counter >= 1 - 1e-12:
+            if not saturated:
+                info = _bool_matmul(C, info)
+                changed = True
+            counter -= 1
+        if changed:
+            px = info.multiply(L) if sp.issparse(info) else info & L
+            px = sp.csr_array(px, dtype=bool) if sp.issparse(px) else px
+            pairs.append((px, _bool_matmul(absBt, px)))
+            diff = (px != L)
+            saturated = monotone and ((diff.nnz == 0) if sp.issparse(diff) else not diff.any())
+            changed = False
+        index.append(len(pairs) - 1)
+    return pairs, index
 
 
 def locality_patterns(
@@ -110,27 +148,15 @@ def locality_patterns(
     grows by ``comm_speed`` at each ``tau = 1..T``; every time it reaches 1 the
     pattern is multiplied by ``C`` and the counter drops by 1. Then
     ``supp Phi_x[tau] = info AND L`` and ``supp Phi_u[tau] = (|B2|' supp Phi_x[tau] > 0)``.
-    Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``).
+    Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``);
+    equal supports are the same object.
     """
     C = sp.csr_array(sp.csr_array(adjacency) != 0, dtype=bool)
-    n = C.shape[0]
-    eye = sp.csr_array(sp.identity(n, format="csr"), dtype=bool)
-    L = eye
-    for _ in range(d - 1):
-        L = _bool_matmul(L, C)
-    info = eye
-    counter = -comm_speed * act_delay
-    absB = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
-    sx, su = [], []
-    for _tau in range(1, horizon + 1):
-        counter += comm_speed
-        while counter >= 1 - 1e-12:
-            info = _bool_matmul(C, info)
-            counter -= 1
-        px = sp.csr_array(info.multiply(L), dtype=bool)
-        sx.append(px)
-        su.append(_bool_matmul(sp.csr_array(absB), px))
-    return sx, su
+    absBt = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
+    pairs, index = _locality_steps(
+        C, sp.csr_array(absBt), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
+    )
+    return [pairs[i][0] for i in index], [pairs[i][1] for i in index]
 
 
 class Locality(SLSConstraint):
@@ -179,13 +205,22 @@ class Locality(SLSConstraint):
         )
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
-        sx, su = self.patterns(system, horizon)
+        graph = system.A if self.graph is None else self.graph
+        if sp.csr_array(graph).shape != (system.n_states, system.n_states):
+            raise DimensionError(f"graph must be {system.n_states}x{system.n_states}; got {np.shape(graph)}.")
+        # Dense boolean algebra: these masks feed the centralized problem, whose
+        # masks are dense (T+1, n, n) anyway (the column path uses sparse patterns).
+        C = np.abs(to_dense(graph)) > 0
+        absBt = np.abs(to_dense(system.B2)).T > 0
+        pairs, index = _locality_steps(
+            C, absBt, horizon=horizon, d=self.d, comm_speed=self.comm_speed, act_delay=self.act_delay
+        )
         n, m = system.n_states, system.n_inputs
         mx = np.zeros((horizon + 1, n, n), dtype=bool)
         mu = np.zeros((horizon + 1, m, n), dtype=bool)
-        for tau in range(1, horizon + 1):
-            mx[tau] = sx[tau - 1].toarray()
-            mu[tau] = su[tau - 1].toarray()
+        idx = np.asarray(index)
+        mx[1:] = np.stack([p[0] for p in pairs])[idx]
+        mu[1:] = np.stack([p[1] for p in pairs])[idx]
         if system.state_feedback:
             return {"x": mx, "u": mu}
         absC = np.abs(to_dense(system.C2)).T > 0  # (n, p)

@@ -93,19 +93,39 @@ class FIRMapVariable:
                 f"cannot form L Phi_{self.name} R: Phi_{self.name}[tau] is {rows}x{cols}, "
                 f"L is {L.shape}, R is {R.shape}."
             )
-        # Entry (tau, i, j) of Phi feeds block tau - shift of vec(L Phi R) through
-        # the column kron(L[:, i], R[j, :]); build that for the allowed entries only.
+        # Entry (tau, i, j) of Phi contributes L[a, i] R[j, b] to entry (a, b) of
+        # block tau - shift: expand each allowed entry over the non-zeros of
+        # column i of L and row j of R (no kron, no per-entry Python loop).
         flat = self._flat
         tau, ij = np.divmod(flat, rows * cols)
+        i, j = np.divmod(ij, cols)
         out_tau = tau - shift
         keep = (out_tau >= 0) & (out_tau < taps)
-        kron = sp.csc_array(sp.kron(L, R.T, format="csc"))
-        block = kron[:, ij[keep]]  # (a*b, n_keep)
-        ab = L.shape[0] * R.shape[1]
-        block = sp.coo_array(block)
-        row_idx = block.row + ab * out_tau[keep][block.col]
-        col_idx = self.offset + np.flatnonzero(keep)[block.col]
-        return sp.csr_array((block.data, (row_idx, col_idx)), shape=(taps * ab, self.n_total))
+        var = self.offset + np.flatnonzero(keep)
+        i, j, out_tau = i[keep], j[keep], out_tau[keep]
+        a_rows, b_cols = L.shape[0], R.shape[1]
+        Lc = sp.csc_array(L)
+        Rr = sp.csr_array(R)
+        (var, out_tau, j), a, la = _expand((var, out_tau, j), i, Lc)
+        (var, out_tau, a, la), b, rb = _expand((var, out_tau, a, la), j, Rr)
+        row_idx = out_tau * (a_rows * b_cols) + a * b_cols + b
+        return sp.csr_array((la * rb, (row_idx, var)), shape=(taps * a_rows * b_cols, self.n_total))
+
+
+def _expand(carry, key, compressed):
+    """Repeat entries over the stored elements of slice ``key`` of a CSC/CSR matrix.
+
+    ``carry`` is a tuple of per-entry arrays, repeated alongside. Returns
+    ``(carry, index, value)`` with one row per (entry, element): ``index`` is
+    the element's row (CSC) or column (CSR) and ``value`` its value.
+    """
+    start = compressed.indptr[key]
+    count = compressed.indptr[key + 1] - start
+    total = int(count.sum())
+    owner = np.repeat(np.arange(key.size), count)
+    first = np.cumsum(count) - count
+    pos = np.repeat(start, count) + (np.arange(total) - np.repeat(first, count))
+    return tuple(c[owner] for c in carry), compressed.indices[pos], compressed.data[pos]
 
 
 class SLSVariables:
