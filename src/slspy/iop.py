@@ -1,23 +1,6 @@
-"""Short alias of :mod:`slspy.synthesis.iop`: ``slspy.iop.H2()``, ``slspy.iop.IOP``, ..."""
+"""``slspy.iop``: the IOP algorithm and its modules (alias of :mod:`slspy.synthesis.iop`)."""
 
-from slspy.synthesis.iop import (
-    H2,
-    IOP,
-    GramForm,
-    IOPVariables,
-    SupportMask,
-    achievability_residual,
-    compose_gram,
-    fir_product,
-)
+import slspy.synthesis.iop as _impl
 
-__all__ = [
-    "IOP",
-    "H2",
-    "SupportMask",
-    "GramForm",
-    "compose_gram",
-    "IOPVariables",
-    "fir_product",
-    "achievability_residual",
-]
+__all__ = list(_impl.__all__)
+globals().update({_name: getattr(_impl, _name) for _name in __all__})

@@ -6,7 +6,6 @@ import time
 import warnings
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg as la
 import scipy.sparse as sp
@@ -16,7 +15,7 @@ from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedErr
 from slspy.synthesis.iop.modules import GramForm, compose_gram, masked_equalities
 from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables, fir_product
 from slspy.synthesis.result import SynthesisResult
-from slspy.synthesis.sls.algorithm import SLS, solve_cvxpy
+from slspy.synthesis.sls.algorithm import SLS
 from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
 from slspy.synthesis.sls.objectives import Custom, Scale
 from slspy.systems.fir import LTIFIRSystem
@@ -198,25 +197,12 @@ class IOP(SLS):
             status, solver = "optimal", "direct-gram"
             phi.set_value(v)
         else:
-            objective: Any = 0
-            for module in modules:
-                objective = module.compose(phi, objective)
-            cons = []
-            for module in constraints:
-                if equalities is None or type(module).constraints is not SLSConstraint.constraints:
-                    cons.extend(module.constraints(phi))
-            eqs = [*mask_eqs, *(equalities or [])]
-            if eqs:
-                E, e = self._stack(eqs, n)
-                if E.shape[0]:
-                    cons = [phi.expression(E) == e, *cons]
-            problem = cp.Problem(cp.Minimize(objective), cons)
-            build = time.perf_counter() - t0
-            status, compile_time, solve_time = solve_cvxpy(problem, solver=self.solver, options=self.solver_options)
-            build += compile_time
-            solver = self.solver or cp.CLARABEL
-            value = float(problem.value) if problem.value is not None else 0.0
-            phi.set_value(phi.variable.value[:n] if n else np.zeros(0))
+            eqs = None if equalities is None else [*mask_eqs, *equalities]
+            if eqs is None and mask_eqs:
+                # Constraints that add their own cvxpy constraints: the masks on X, W, Z still hold.
+                phi.add_constraints([phi.expression(E) == e for E, e in mask_eqs])
+            status, value, compile_time, solve_time, solver = self._solve_conic(phi, modules, constraints, eqs)
+            build = time.perf_counter() - t0 - solve_time
         maps = {name: phi.value(name) for name in MAP_NAMES}
         info["achievability_residual"] = achievability_residual(system.G, maps)
         info["taps"] = {name: maps[name].shape[0] for name in MAP_NAMES}

@@ -23,13 +23,13 @@ from slspy.exceptions import (
 )
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.result import SynthesisResult
+from slspy.synthesis.sls.columns import plan_columns, solve_columns
+from slspy.synthesis.sls.columns import require as require_columns
 from slspy.synthesis.sls.constraints import (
     Achievability,
     OutputFeedbackAchievability,
     StateFeedbackAchievability,
 )
-from slspy.synthesis.sls.columns import plan_columns, solve_columns
-from slspy.synthesis.sls.columns import require as require_columns
 from slspy.synthesis.sls.direct import solve_equality_qp
 from slspy.synthesis.sls.executors import make_executor
 from slspy.synthesis.sls.maps import SLSVariables
@@ -286,33 +286,10 @@ class SLS(SynthesisAlgorithm):
             status, solver = "optimal", "direct-kkt"
             phi.set_value(v)
         else:
-            objective: Any = 0
-            for module in modules:
-                objective = module.compose(phi, objective)
-            cons = []
-            for module in constraints:
-                if equalities is None or type(module).constraints is not SLSConstraint.constraints:
-                    cons.extend(module.constraints(phi))
-            if equalities is not None:
-                E, e = self._stack(equalities, phi.n_variables)
-                if E.shape[0]:
-                    cons = [phi.expression(E) == e, *cons]
-            cons.extend(phi.auxiliary_constraints)
-            problem = cp.Problem(cp.Minimize(objective), cons)
-            build = time.perf_counter() - t0
-            solver, options = self.solver, self.solver_options
-            if solver is None:
-                for module in modules:
-                    preference = module.preferred_solver(phi)
-                    if preference is not None:
-                        solver, preferred = preference
-                        options = {**preferred, **options}
-                        break
-            status, compile_time, solve_time = solve_cvxpy(problem, solver=solver, options=options)
-            build += compile_time
-            solver = solver or cp.CLARABEL
-            value = float(problem.value) if problem.value is not None else 0.0
-            phi.set_value(phi.variable.value[: phi.n_variables] if phi.n_variables else np.zeros(0))
+            status, value, compile_time, solve_time, solver = self._solve_conic(
+                phi, modules, constraints, equalities
+            )
+            build = time.perf_counter() - t0 - solve_time
         maps = {name: phi.value(name) for name in phi.maps}
         for module in modules:
             info.update(module.report(phi))
@@ -353,6 +330,41 @@ class SLS(SynthesisAlgorithm):
             solver="direct-columns",
             info=info,
         )
+
+    def _solve_conic(self, phi: SLSVariables, modules: list[SLSObjective], constraints: list[SLSConstraint],
+                     equalities: list | None):
+        """The cvxpy path: compose the objective, gather the constraints, solve, store ``v`` in ``phi``.
+
+        ``equalities`` are all constraints' ``E v = e`` (or ``None`` when some
+        constraint is not an equality; each module then adds its own). Returns
+        ``(status, objective_value, compile_time, solve_time, solver)``.
+        """
+        objective: Any = 0
+        for module in modules:
+            objective = module.compose(phi, objective)
+        cons = []
+        for module in constraints:
+            if equalities is None or type(module).constraints is not SLSConstraint.constraints:
+                cons.extend(module.constraints(phi))
+        if equalities:
+            E, e = self._stack(equalities, phi.n_variables)
+            if E.shape[0]:
+                cons = [phi.expression(E) == e, *cons]
+        cons.extend(phi.auxiliary_constraints)
+        problem = cp.Problem(cp.Minimize(objective), cons)
+        solver, options = self.solver, self.solver_options
+        if solver is None:
+            for module in modules:
+                preference = module.preferred_solver(phi)
+                if preference is not None:
+                    solver, preferred = preference
+                    options = {**preferred, **options}
+                    break
+        status, compile_time, solve_time = solve_cvxpy(problem, solver=solver, options=options)
+        value = float(problem.value) if problem.value is not None else 0.0
+        n = phi.n_variables
+        phi.set_value(phi.variable.value[:n] if n else np.zeros(0))
+        return status, value, compile_time, solve_time, solver or cp.CLARABEL
 
     @staticmethod
     def _collect_equalities(phi: SLSVariables, constraints: list[SLSConstraint]):
