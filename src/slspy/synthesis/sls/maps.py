@@ -12,8 +12,9 @@ vectorized: no per-entry Python loops and no equality per forbidden entry.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
