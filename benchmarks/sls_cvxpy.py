@@ -65,7 +65,8 @@ def main() -> None:
                 )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as fh:
-        json.dump({"machine": platform.platform(), "cpus": os.cpu_count(), "horizon": 20, "results": entries}, fh, indent=2)
+        meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "horizon": 20}
+        json.dump({**meta, "results": entries}, fh, indent=2)
     print(f"wrote {args.out}")
 
 

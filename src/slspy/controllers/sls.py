@@ -180,7 +180,7 @@ class SLSStateFeedbackController(ControllerModel):
 
     def to_statespace(self) -> StateSpaceController:
         """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]``."""
-        n, m, T = self.n_measurements, self.n_controls, self.horizon
+        n, T = self.n_measurements, self.horizon
         k = max(T - 1, 0) * n
         hx, hu, u1 = to_dense(self._hx), to_dense(self._hu), to_dense(self._u1)
         A = np.zeros((k, k))
@@ -259,7 +259,7 @@ class SLSOutputFeedbackController(ControllerModel):
 
     def to_statespace(self) -> StateSpaceController:
         """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]``."""
-        T, n, p, m = self.horizon, self.n_states_plant, self.n_measurements, self.n_controls
+        T, n, p = self.horizon, self.n_states_plant, self.n_measurements
         kb, ky = T * n, T * p
         Cu = self._mi @ np.hstack([self._hux, self._huy])  # u = Cu xi + Du y
         Du = self._mi @ self.phi_uy[0]
