@@ -1,10 +1,12 @@
 """SLS synthesis time through the cvxpy path (issue: SLS synthesis).
 
 Chains of 10, 20, 50 and 100 nodes at T = 20, H2 state feedback, centralized
-and localized (d = 3, comm_speed = 2, act_delay = 1). Model-build time
-(slspy's construction plus cvxpy's canonicalization) and solver time are
-reported separately; each entry is the median of ``--repeats`` runs after a
-warm-up. Prints a table and writes ``benchmarks/results/sls_cvxpy.json``.
+and localized (d = 3, comm_speed = 2, act_delay = 1), through cvxpy + Clarabel
+(``method="cvxpy"``) and, for comparison, the direct KKT path. Reported
+separately: model build (slspy's construction of the problem), cvxpy's
+canonicalization (compile) and the solver's own time; ``solve`` = compile +
+solver. Each entry is the median of ``--repeats`` runs after a warm-up.
+Prints a table and writes ``benchmarks/results/sls_cvxpy.json``.
 
     python benchmarks/sls_cvxpy.py [--sizes 10 20 50 100] [--repeats 5]
 """
@@ -26,13 +28,22 @@ def run(n: int, localized: bool, method: str, repeats: int) -> dict:
     system = slspy.systems.chain(n)
     rows = []
     for _ in range(repeats + 1):
-        alg = SLS(horizon=20, method=method) + H2()
+        alg = SLS(horizon=20, method=method, decomposition=False) + H2()
         if localized:
             alg += Locality(d=3, comm_speed=2, act_delay=1)
         t0 = time.perf_counter()
         result = alg.solve(system)
         total = time.perf_counter() - t0
-        rows.append((result.build_time, result.solve_time, total, result.objective_value))
+        rows.append(
+            (
+                result.build_time,
+                result.solve_time,
+                total,
+                result.objective_value,
+                result.info.get("compile_time", 0.0),
+                result.info.get("solver_time", result.solve_time),
+            )
+        )
     rows = rows[1:]  # drop the warm-up
     med = lambda i: statistics.median(r[i] for r in rows)  # noqa: E731
     return {
@@ -42,6 +53,8 @@ def run(n: int, localized: bool, method: str, repeats: int) -> dict:
         "build_s": med(0),
         "solve_s": med(1),
         "total_s": med(2),
+        "compile_s": med(4),
+        "solver_s": med(5),
         "objective": rows[-1][3],
     }
 
@@ -53,15 +66,16 @@ def main() -> None:
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "sls_cvxpy.json"))
     args = parser.parse_args()
     entries = []
-    print(f"{'n':>5} {'structure':>12} {'method':>7} {'build [s]':>10} {'solve [s]':>10} {'total [s]':>10}")
+    head = ("n", "structure", "method", "build [s]", "compile [s]", "solver [s]", "total [s]")
+    print("{:>5} {:>12} {:>7} {:>10} {:>11} {:>10} {:>10}".format(*head))
     for n in args.sizes:
         for localized in (False, True):
             for method in ("cvxpy", "direct"):
                 e = run(n, localized, method, args.repeats if n <= 50 else max(1, args.repeats // 2))
                 entries.append(e)
                 print(
-                    f"{n:>5} {e['structure']:>12} {method:>7} {e['build_s']:>10.4f} {e['solve_s']:>10.4f} "
-                    f"{e['total_s']:>10.4f}"
+                    f"{n:>5} {e['structure']:>12} {method:>7} {e['build_s']:>10.4f} {e['compile_s']:>11.4f} "
+                    f"{e['solver_s']:>10.4f} {e['total_s']:>10.4f}"
                 )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as fh:

@@ -28,7 +28,10 @@ class SynthesisResult:
         The closed-loop maps, ``(T+1, rows, cols)`` each (read-only); also
         available as attributes ``phi_x``, ``phi_u``, ``phi_xx``, ... .
     build_time, solve_time : float
-        Seconds spent building the problem and in the solver.
+        Seconds spent building the problem (slspy's own model construction) and
+        solving it. On the cvxpy path ``solve_time`` is cvxpy's canonicalization
+        plus the solver, reported apart in ``info["compile_time"]`` and
+        ``info["solver_time"]``.
     solver : str
         The solver that ran (``"CLARABEL"``, ..., or ``"direct-kkt"``).
     info : dict

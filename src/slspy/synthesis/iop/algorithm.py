@@ -201,8 +201,9 @@ class IOP(SLS):
             if eqs is None and mask_eqs:
                 # Constraints that add their own cvxpy constraints: the masks on X, W, Z still hold.
                 phi.add_constraints([phi.expression(E) == e for E, e in mask_eqs])
-            status, value, compile_time, solve_time, solver = self._solve_conic(phi, modules, constraints, eqs)
-            build = time.perf_counter() - t0 - solve_time
+            status, value, built_at, timing, solver = self._solve_conic(phi, modules, constraints, eqs)
+            build, solve_time = built_at - t0, timing["compile_time"] + timing["solver_time"]
+            info.update(timing)
         maps = {name: phi.value(name) for name in MAP_NAMES}
         info["achievability_residual"] = achievability_residual(system.G, maps)
         info["taps"] = {name: maps[name].shape[0] for name in MAP_NAMES}

@@ -23,7 +23,7 @@ from slspy.exceptions import (
 )
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.result import SynthesisResult
-from slspy.synthesis.sls.columns import plan_columns, solve_columns
+from slspy.synthesis.sls.columns import plan_columns, solve_columns, solve_shared_columns
 from slspy.synthesis.sls.columns import require as require_columns
 from slspy.synthesis.sls.constraints import (
     Achievability,
@@ -31,7 +31,7 @@ from slspy.synthesis.sls.constraints import (
     StateFeedbackAchievability,
 )
 from slspy.synthesis.sls.direct import solve_equality_qp
-from slspy.synthesis.sls.executors import make_executor
+from slspy.synthesis.sls.executors import make_executor, single_threaded
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective
 from slspy.systems.lti import LTISystem
@@ -117,8 +117,9 @@ class SLS(SynthesisAlgorithm):
         (see :mod:`slspy.synthesis.sls.columns`). ``"auto"`` does so when the
         problem is column-separable (state feedback, H2 with diagonal
         ``B1 B1'``, only achievability/:class:`Locality`/:class:`SupportMask`
-        constraints) and structured (some locality or support constraint);
-        ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
+        constraints); without locality or support constraints all columns share
+        one KKT matrix and a single Riccati recursion solves them (solver
+        ``"direct-riccati"``). ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
         apply), ``False`` always solves centrally. Both give the same answer.
         Large networks get sparse maps
         (:class:`~slspy.controllers.sls.SparseFIRMap`) in the result.
@@ -286,10 +287,9 @@ class SLS(SynthesisAlgorithm):
             status, solver = "optimal", "direct-kkt"
             phi.set_value(v)
         else:
-            status, value, compile_time, solve_time, solver = self._solve_conic(
-                phi, modules, constraints, equalities
-            )
-            build = time.perf_counter() - t0 - solve_time
+            status, value, built_at, timing, solver = self._solve_conic(phi, modules, constraints, equalities)
+            build, solve_time = built_at - t0, timing["compile_time"] + timing["solver_time"]
+            info.update(timing)
         maps = {name: phi.value(name) for name in phi.maps}
         for module in modules:
             info.update(module.report(phi))
@@ -306,19 +306,34 @@ class SLS(SynthesisAlgorithm):
         )
 
     def _solve_by_columns(self, system: LTISystem, modules: list[SLSObjective], t0: float):
-        """The column decomposition's result, or ``None`` when it does not apply (``"auto"``)."""
+        """The column decomposition's result, or ``None`` when it does not apply (``"auto"``).
+
+        Without locality or support constraints every column shares one KKT
+        matrix, and one Riccati recursion solves them all
+        (:func:`~slspy.synthesis.sls.columns.solve_shared_columns`); when it
+        cannot certify its answer, ``"auto"`` falls back to the centralized
+        problem and ``True`` to the per-column solver.
+        """
         plan = plan_columns(system, self.horizon, modules)
         if self.decomposition is True:
             plan = require_columns(plan)
-        elif isinstance(plan, str) or self.method == "cvxpy" or not (plan.locality or plan.masks):
+        elif isinstance(plan, str) or self.method == "cvxpy":
             return None
-        build = time.perf_counter() - t0
         t1 = time.perf_counter()
-        maps, value, info = solve_columns(
-            system, self.horizon, plan, executor=self.executor, progress=self.progress
-        )
+        build = t1 - t0
+        out, solver = None, "direct-columns"
+        if not (plan.locality or plan.masks):
+            with single_threaded():
+                out = solve_shared_columns(system, self.horizon, plan)
+            if out is not None:
+                solver = "direct-riccati"
+            elif self.decomposition is not True:
+                return None
+        if out is None:
+            out = solve_columns(system, self.horizon, plan, executor=self.executor, progress=self.progress)
+            out[2]["executor"] = self.executor.name
+        maps, value, info = out
         solve_time = time.perf_counter() - t1
-        info["executor"] = self.executor.name
         controller = self.make_controller(system, maps)
         return SynthesisResult(
             status="optimal",
@@ -327,7 +342,7 @@ class SLS(SynthesisAlgorithm):
             maps=maps,
             build_time=build,
             solve_time=solve_time,
-            solver="direct-columns",
+            solver=solver,
             info=info,
         )
 
@@ -337,7 +352,10 @@ class SLS(SynthesisAlgorithm):
 
         ``equalities`` are all constraints' ``E v = e`` (or ``None`` when some
         constraint is not an equality; each module then adds its own). Returns
-        ``(status, objective_value, compile_time, solve_time, solver)``.
+        ``(status, objective_value, built_at, timing, solver)``: ``built_at`` is
+        the ``time.perf_counter()`` at which the cvxpy problem was built, and
+        ``timing`` holds cvxpy's canonicalization (``compile_time``) and the
+        solver's own time (``solver_time``); ``solve_time`` is their sum.
         """
         objective: Any = 0
         for module in modules:
@@ -352,6 +370,7 @@ class SLS(SynthesisAlgorithm):
                 cons = [phi.expression(E) == e, *cons]
         cons.extend(phi.auxiliary_constraints)
         problem = cp.Problem(cp.Minimize(objective), cons)
+        built_at = time.perf_counter()
         solver, options = self.solver, self.solver_options
         if solver is None:
             for module in modules:
@@ -364,7 +383,8 @@ class SLS(SynthesisAlgorithm):
         value = float(problem.value) if problem.value is not None else 0.0
         n = phi.n_variables
         phi.set_value(phi.variable.value[:n] if n else np.zeros(0))
-        return status, value, compile_time, solve_time, solver or cp.CLARABEL
+        timing = {"compile_time": compile_time, "solver_time": solve_time}
+        return status, value, built_at, timing, solver or cp.CLARABEL
 
     @staticmethod
     def _collect_equalities(phi: SLSVariables, constraints: list[SLSConstraint]):
