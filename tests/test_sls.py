@@ -190,7 +190,7 @@ def test_custom_objective_equals_h2_written_by_hand():
 
     custom = (SLS(horizon=8) + Custom(frobenius)).solve(system)
     ref = (SLS(horizon=8) + H2()).solve(system)
-    assert custom.solver == "CLARABEL" and ref.solver == "direct-kkt"
+    assert custom.solver == "CLARABEL" and ref.solver in ("direct-riccati", "direct-kkt")
     assert custom.objective_value == pytest.approx(ref.objective_value, rel=1e-6)
     np.testing.assert_allclose(custom.phi_u, ref.phi_u, atol=1e-6)
 

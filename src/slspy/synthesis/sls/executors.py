@@ -25,7 +25,7 @@ from typing import Any
 
 from slspy.exceptions import InvalidValueError
 
-__all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor"]
+__all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "single_threaded"]
 
 logger = logging.getLogger(__name__)
 
@@ -33,13 +33,23 @@ logger = logging.getLogger(__name__)
 _CONTROLLER: list[Any] = []
 
 
-def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
-    """``function(item)`` with the BLAS/OpenMP pools limited to one thread."""
+def single_threaded():
+    """A context manager limiting the BLAS/OpenMP pools to one thread.
+
+    Small dense linear algebra (matrices of tens to hundreds of rows) is
+    fastest, and bit-for-bit reproducible, on one thread; OpenBLAS's threads
+    cost more than they save there, especially on a busy machine.
+    """
     if not _CONTROLLER:
         from threadpoolctl import ThreadpoolController
 
         _CONTROLLER.append(ThreadpoolController())
-    with _CONTROLLER[0].limit(limits=1):
+    return _CONTROLLER[0].limit(limits=1)
+
+
+def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
+    """``function(item)`` with the BLAS/OpenMP pools limited to one thread."""
+    with single_threaded():
         return function(item)
 
 
