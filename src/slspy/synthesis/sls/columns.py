@@ -543,6 +543,45 @@ def _unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, inverse.ravel()
 
 
+def _assemble(bits_mat: sp.csc_array, values: np.ndarray, pair_of_col: np.ndarray, nrows: int, T: int,
+              dense: bool):
+    """The map with ``tap[tau][i, j] = values[pair_of_col[j], tau - 1, k]`` on the support of ``bits_mat``.
+
+    ``k`` is the position of row ``i`` among column ``j``'s entries. Each tap
+    is gathered directly (int32 indices when they fit, no ``(T, nnz)``
+    intermediate), as a dense ``(T+1, nrows, n)`` array or a
+    :class:`~slspy.controllers.sls.SparseFIRMap`.
+    """
+    n = bits_mat.shape[1]
+    nnz = bits_mat.nnz
+    counts = np.diff(bits_mat.indptr)
+    small = max(nnz, nrows, n, values.size) < 2**31 - 1
+    itype = np.int32 if small else np.int64
+    col_of = np.repeat(np.arange(n, dtype=itype), counts)
+    kmax = values.shape[2]
+    # flat index of entry e's value at tau = 1 in values.ravel()
+    base = pair_of_col[col_of].astype(np.int64) * (T * kmax)
+    base += np.arange(nnz, dtype=np.int64) - np.repeat(bits_mat.indptr[:-1].astype(np.int64), counts)
+    flat = values.reshape(-1)
+    rows_all = bits_mat.indices.astype(itype, copy=False)
+    if dense:
+        out = np.zeros((T + 1, nrows, n))
+    else:
+        taps = [sp.csr_array((nrows, n))]
+    for t in range(T):
+        on = ((bits_mat.data >> t) & 1).astype(bool)
+        data = flat[base[on] + t * kmax]
+        rows, cols = rows_all[on], col_of[on]
+        if dense:
+            out[t + 1, rows, cols] = data
+            continue
+        indptr = np.zeros(n + 1, dtype=itype)
+        np.cumsum(np.bincount(cols, minlength=n), out=indptr[1:])
+        taps.append(sp.csc_array((data, rows, indptr), shape=(nrows, n)).tocsr())
+        del data, rows, cols, on
+    return out if dense else SparseFIRMap(taps)
+
+
 def solve_columns(
     system: Any,
     horizon: int,
@@ -659,16 +698,20 @@ def solve_columns(
                 n, len(shape_keys), len(mats), len(chunks))
     results = executor.map(solve_local_chunk, chunks, progress=progress)
 
-    pair_x: list[Any] = [None] * len(pairs)
-    pair_u: list[Any] = [None] * len(pairs)
+    # every distinct solution, zero-padded to the largest footprint: (pairs, T, f_max) and (pairs, T, u_max)
+    fmax = int(shape_keys[:, 0].max()) if n else 0
+    umax = int(shape_keys[:, 1].max()) if n else 0
+    pair_x = np.zeros((len(pairs), T, fmax))
+    pair_u = np.zeros((len(pairs), T, umax))
     pair_cost = np.zeros(len(pairs))
     worst = 0.0
     for in_chunk, res in zip(chunk_pairs, results):
-        for i, pid in enumerate(in_chunk):
-            pair_x[pid], pair_u[pid] = res["X"][i], res["U"][i]
+        pair_x[in_chunk, :, : res["X"].shape[2]] = res["X"]
+        pair_u[in_chunk, :, : res["U"].shape[2]] = res["U"]
         pair_cost[in_chunk] = res["cost"]
         if res["eq_residual"].size:
             worst = max(worst, float(res["eq_residual"].max()))
+    del results, chunks
     if worst > 1e-9:
         raise InfeasibleError(
             f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
@@ -676,41 +719,12 @@ def solve_columns(
         )
     objective = plan.constant + float(pair_cost[pair_of_col].sum())
 
-    # 3. the maps, tap by tap, in the compressed-column layout of the bit masks
+    # 3. the maps, tap by tap, gathered straight from the distinct solutions
     if dense_maps is None:
         dense_maps = n <= DENSE_MAPS_MAX_STATES
-
-    def build(bits_mat: sp.csc_array, counts: np.ndarray, values: list[Any], nrows: int):
-        vals = np.zeros((T, bits_mat.nnz))
-        for gi, k in enumerate(int(c) for c in counts):
-            J_all = np.flatnonzero(shape_inv == gi)
-            if k == 0:
-                continue
-            for c0 in range(0, J_all.size, block_columns):
-                J = J_all[c0 : c0 + block_columns]
-                where = bits_mat.indptr[J][:, None] + np.arange(k)[None, :]
-                pids = pair_of_col[J]
-                distinct, inv = np.unique(pids, return_inverse=True)
-                stack = np.stack([values[p] for p in distinct])  # (d, T, k)
-                vals[:, where] = np.transpose(stack[inv.ravel()], (1, 0, 2))
-        col_of = np.repeat(np.arange(n), np.diff(bits_mat.indptr))
-        if dense_maps:
-            out = np.zeros((T + 1, nrows, n))
-        else:
-            taps = [sp.csr_array((nrows, n))]
-        for t in range(T):
-            on = ((bits_mat.data >> t) & 1).astype(bool)
-            if dense_maps:
-                out[t + 1, bits_mat.indices[on], col_of[on]] = vals[t, on]
-            else:
-                indptr = np.concatenate([[0], np.cumsum(np.bincount(col_of[on], minlength=n))])
-                tap = sp.csc_array((vals[t, on], bits_mat.indices[on], indptr), shape=(nrows, n))
-                taps.append(sp.csr_array(tap.tocsr()))
-        return out if dense_maps else SparseFIRMap(taps)
-
     maps: dict[str, Any] = {
-        "x": build(Fb, shape_keys[:, 0], pair_x, n),
-        "u": build(Ub, shape_keys[:, 1], pair_u, m),
+        "x": _assemble(Fb, pair_x, pair_of_col, n, T, dense_maps),
+        "u": _assemble(Ub, pair_u, pair_of_col, m, T, dense_maps),
     }
     info = {
         "decomposition": "columns",
