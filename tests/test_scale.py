@@ -195,3 +195,26 @@ def test_sparse_ten_thousand_states():
     # its cost is the objective's share of column j (interior columns are identical)
     z = sim.z[1:]
     assert float(np.sum(z**2)) == pytest.approx(res.objective_value / n, rel=1e-3)
+
+
+def test_parallel_gathering_is_bit_identical(monkeypatch):
+    """Forked workers gather the local problems (large networks) with the same numbers."""
+    from slspy.synthesis.sls import columns
+
+    system = slspy.systems.grid_2d(6, 7)
+    loc = LOCALITIES[0]
+    ref = _solve(system, decomposition=True, locality=loc)
+    monkeypatch.setattr(columns, "PARALLEL_GATHER_MIN_COLUMNS", 0)
+    par = _solve(system, decomposition=True, locality=loc, executor=("processes", 2))
+    assert ref.info["n_shapes"] > 1
+    for name in ("x", "u"):
+        assert np.array_equal(_dense(ref.maps[name]), _dense(par.maps[name]))
+    assert par.objective_value == ref.objective_value
+
+
+def test_sparse_maps_have_int32_indices():
+    system = slspy.systems.chain(400, sparse=True)
+    res = _solve(system, horizon=10, decomposition=True, locality=LOCALITIES[0])
+    tap = res.maps["x"][3]
+    assert isinstance(tap, sp.csr_array) and tap.indices.dtype == np.int32 and tap.indptr.dtype == np.int32
+    assert tap.has_sorted_indices

@@ -270,16 +270,44 @@ def _bits(patterns: list[sp.csr_array], shape: tuple[int, int]) -> sp.csc_array:
 
 
 class _Lookup:
-    """Vectorized ``M[rows, cols]`` for a sparse ``M`` (zero off its support)."""
+    """Vectorized ``M[rows, cols]`` for a sparse ``M`` (zero off its support).
+
+    Rows with few entries (networks) are scanned directly: each query reads
+    its row's window of at most ``width`` entries, which is contiguous in
+    memory; otherwise a binary search over the sorted ``row * ncols + col`` keys.
+    """
+
+    _MAX_WIDTH = 8
 
     def __init__(self, matrix: Any) -> None:
         c = _csr(matrix)
         self.ncols = c.shape[1]
-        rows = np.repeat(np.arange(c.shape[0], dtype=np.int64), np.diff(c.indptr))
+        counts = np.diff(c.indptr)
+        self.width = int(counts.max()) if counts.size else 0
+        if self.width <= self._MAX_WIDTH:
+            # pad the column indices with -1 so that every window of `width` entries is in range
+            self.indptr = c.indptr.astype(np.int64)
+            self.indices = np.concatenate([c.indices.astype(np.int64), np.full(self.width, -1)])
+            self.data = np.concatenate([c.data, np.zeros(self.width)])
+            self.keys = None
+            return
+        rows = np.repeat(np.arange(c.shape[0], dtype=np.int64), counts)
         self.keys = rows * self.ncols + c.indices.astype(np.int64)
         self.data = c.data
 
     def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        rows, cols = np.broadcast_arrays(rows, cols)
+        if self.keys is None:
+            out = np.zeros(rows.shape)
+            if self.width == 0:
+                return out
+            start = self.indptr[rows]
+            end = self.indptr[rows + 1]
+            for k in range(self.width):  # the windows may overrun a row: check the position too
+                pos = start + k
+                hit = (self.indices[pos] == cols) & (pos < end)
+                out += np.where(hit, self.data[pos], 0.0)
+            return out
         q = rows.astype(np.int64) * self.ncols + cols
         if self.keys.size == 0:
             return np.zeros(q.shape)
@@ -295,7 +323,9 @@ def _column_entries(mat: sp.csc_array, cols: np.ndarray, k: int) -> tuple[np.nda
 
 def _positions(haystack: np.ndarray, needles: np.ndarray, n: int) -> np.ndarray:
     """Row-wise ``searchsorted`` of sorted rows (``needles[g]`` inside ``haystack[g]``)."""
-    g = haystack.shape[0]
+    g, r = haystack.shape
+    if r * needles.shape[1] <= 1024:  # short rows: count the smaller entries directly
+        return np.sum(haystack[:, None, :] < needles[:, :, None], axis=2)
     off = (np.arange(g, dtype=np.int64) * (n + 1))[:, None]
     flat = (haystack + off).ravel()
     pos = np.searchsorted(flat, (needles + off).ravel()).reshape(needles.shape)
@@ -543,6 +573,69 @@ def _unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, inverse.ravel()
 
 
+_LOCAL = ("A", "B", "P", "fbits", "ubits", "Q")
+_GATHER: dict[str, Any] = {}  # the running gathering's inputs (forked workers inherit them)
+
+#: Gather in forked worker processes (``executor="processes"``) from this many columns on.
+PARALLEL_GATHER_MIN_COLUMNS = 20_000
+
+
+def _gather_block(task: tuple[int, int]) -> dict[str, Any]:
+    """Local data of one block of columns of one shape, reduced to its distinct problems."""
+    ctx = _GATHER
+    gi, c0 = task
+    f, u, r = ctx["shapes"][gi]
+    n = ctx["n"]
+    J = ctx["members"][gi][c0 : c0 + ctx["block"]]
+    Fidx, fbits = _column_entries(ctx["Fb"], J, f)
+    Uidx, ubits = _column_entries(ctx["Ub"], J, u)
+    Ridx, _ = _column_entries(ctx["Rpat"], J, r)
+    Aloc = ctx["lookA"](Ridx[:, :, None], Fidx[:, None, :])
+    Bloc = ctx["lookB"](Ridx[:, :, None], Uidx[:, None, :])
+    P = _positions(Ridx, Fidx, n)
+    jpos = _positions(Ridx, J[:, None].astype(np.int64), n)[:, 0]
+    Q = np.zeros((J.size, f + u, f + u))
+    for term, (gxx, gxu, guu) in enumerate(ctx["looks"]):
+        s = ctx["scales"][term][J][:, None, None]
+        Q[:, :f, :f] += s * gxx(Fidx[:, :, None], Fidx[:, None, :])
+        xu = s * gxu(Fidx[:, :, None], Uidx[:, None, :])
+        Q[:, :f, f:] += xu
+        Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
+        Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
+    key = np.concatenate(
+        [Aloc.reshape(J.size, -1), Bloc.reshape(J.size, -1), P.astype(np.float64),
+         fbits.view(np.float64), ubits.view(np.float64), Q.reshape(J.size, -1)],
+        axis=1,
+    )
+    first, inverse = _unique_rows(key)
+    local = dict(zip(_LOCAL, (Aloc, Bloc, P, fbits, ubits, Q)))
+    return {"J": J, "shape": (f, u, r), "key": key[first], "inverse": inverse, "jpos": jpos,
+            **{name: value[first] for name, value in local.items()}}
+
+
+def _map_gather(tasks: list[tuple[int, int]], executor: Any) -> list[dict[str, Any]]:
+    """:func:`_gather_block` over ``tasks``, in order.
+
+    With a :class:`~slspy.synthesis.sls.executors.ProcessExecutor` and a
+    large network, the blocks are split among forked workers, which inherit
+    the inputs instead of receiving them pickled; they run the same numpy
+    code (no BLAS), so the result is the same bit for bit.
+    """
+    import multiprocessing as mp
+
+    from slspy.synthesis.sls.executors import ProcessExecutor
+
+    workers = getattr(executor, "workers", 1)
+    parallel = (
+        isinstance(executor, ProcessExecutor) and workers > 1 and len(tasks) > 1
+        and _GATHER["n"] >= PARALLEL_GATHER_MIN_COLUMNS and "fork" in mp.get_all_start_methods()
+    )
+    if not parallel:
+        return [_gather_block(task) for task in tasks]
+    with mp.get_context("fork").Pool(min(workers, len(tasks))) as pool:
+        return pool.map(_gather_block, tasks, chunksize=1)
+
+
 def _assemble(bits_mat: sp.csc_array, values: np.ndarray, pair_of_col: np.ndarray, nrows: int, T: int,
               dense: bool):
     """The map with ``tap[tau][i, j] = values[pair_of_col[j], tau - 1, k]`` on the support of ``bits_mat``.
@@ -623,58 +716,44 @@ def solve_columns(
     shape_inv = shape_inv.ravel()
 
     # 1. distinct local problems (hash of the local data) and distinct right-hand sides
+    members = [np.flatnonzero(shape_inv == gi) for gi in range(len(shape_keys))]
+    tasks = [(gi, c0) for gi in range(len(shape_keys)) for c0 in range(0, members[gi].size, block_columns)]
+    _GATHER.update(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales,
+                   shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
+                   block=block_columns, n=n)
+    try:
+        gathered = _map_gather(tasks, executor)
+    finally:
+        _GATHER.clear()
     mat_ids: dict[bytes, int] = {}
     mats: list[dict[str, Any]] = []
     pair_ids: dict[tuple[int, int], int] = {}
     pairs: list[tuple[int, int]] = []
     pair_of_col = np.empty(n, dtype=np.int64)
-    for gi, (f, u, r) in enumerate(shape_keys):
-        f, u, r = int(f), int(u), int(r)
-        J_all = np.flatnonzero(shape_inv == gi)
-        for c0 in range(0, J_all.size, block_columns):
-            J = J_all[c0 : c0 + block_columns]
-            Fidx, fbits = _column_entries(Fb, J, f)
-            Uidx, ubits = _column_entries(Ub, J, u)
-            Ridx, _ = _column_entries(Rpat, J, r)
-            Aloc = lookA(Ridx[:, :, None], Fidx[:, None, :])
-            Bloc = lookB(Ridx[:, :, None], Uidx[:, None, :])
-            P = _positions(Ridx, Fidx, n)
-            jpos = _positions(Ridx, J[:, None].astype(np.int64), n)[:, 0]
-            Q = np.zeros((J.size, f + u, f + u))
-            for term, (gxx, gxu, guu) in enumerate(looks):
-                s = plan.scales[term][J][:, None, None]
-                Q[:, :f, :f] += s * gxx(Fidx[:, :, None], Fidx[:, None, :])
-                xu = s * gxu(Fidx[:, :, None], Uidx[:, None, :])
-                Q[:, :f, f:] += xu
-                Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
-                Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
-            key = np.concatenate(
-                [Aloc.reshape(J.size, -1), Bloc.reshape(J.size, -1), P.astype(np.float64),
-                 fbits.view(np.float64), ubits.view(np.float64), Q.reshape(J.size, -1)],
-                axis=1,
-            )
-            first, inverse = _unique_rows(key)
-            local_ids = np.empty(first.size, dtype=np.int64)
-            for i, row in enumerate(first):
-                kb = bytes(np.array([f, u, r], dtype=np.int64)) + key[row].tobytes()
-                mid = mat_ids.get(kb)
-                if mid is None:
-                    mid = mat_ids[kb] = len(mats)
-                    mats.append({"shape": (f, u, r), "A": Aloc[row], "B": Bloc[row], "P": P[row],
-                                 "fbits": fbits[row], "ubits": ubits[row], "Q": Q[row]})
-                local_ids[i] = mid
-            mid_col = local_ids[inverse]
-            code = mid_col * (n + 1) + jpos
-            ufirst, uinv = np.unique(code, return_index=True, return_inverse=True)[1:]
-            pid_local = np.empty(ufirst.size, dtype=np.int64)
-            for i, row in enumerate(ufirst):
-                pk = (int(mid_col[row]), int(jpos[row]))
-                pid = pair_ids.get(pk)
-                if pid is None:
-                    pid = pair_ids[pk] = len(pairs)
-                    pairs.append(pk)
-                pid_local[i] = pid
-            pair_of_col[J] = pid_local[uinv.ravel()]
+    for block in gathered:  # in task order: the numbering does not depend on the executor
+        f, u, r = block["shape"]
+        local_ids = np.empty(block["key"].shape[0], dtype=np.int64)
+        for i in range(local_ids.size):
+            kb = bytes(np.array([f, u, r], dtype=np.int64)) + block["key"][i].tobytes()
+            mid = mat_ids.get(kb)
+            if mid is None:
+                mid = mat_ids[kb] = len(mats)
+                mats.append({"shape": (f, u, r), **{name: block[name][i] for name in _LOCAL}})
+            local_ids[i] = mid
+        jpos = block["jpos"]
+        mid_col = local_ids[block["inverse"]]
+        code = mid_col * (n + 1) + jpos
+        ufirst, uinv = np.unique(code, return_index=True, return_inverse=True)[1:]
+        pid_local = np.empty(ufirst.size, dtype=np.int64)
+        for i, row in enumerate(ufirst):
+            pk = (int(mid_col[row]), int(jpos[row]))
+            pid = pair_ids.get(pk)
+            if pid is None:
+                pid = pair_ids[pk] = len(pairs)
+                pairs.append(pk)
+            pid_local[i] = pid
+        pair_of_col[block["J"]] = pid_local[uinv.ravel()]
+    del gathered
 
     # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
     pair_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
