@@ -1,14 +1,21 @@
 """Scaling of localized SLS: synthesis time, time per column, peak memory, impulse simulation.
 
-Chains and 2-D grids with about 1e2, 1e3, 1e4, 1e5 states (T = 20, d = 3,
-comm_speed = 2, act_delay = 1, H2), for each executor, each run in a fresh
-subprocess so that its peak resident memory (``ru_maxrss``) is its own; plus
-the paper's 10-node and 50-node chains through the direct path.
+Chains and 2-D grids with about 1e2, 1e3, 1e4, 1e5 (and, with ``--max-n
+1000000``, 1e6) states (T = 20, d = 3, comm_speed = 2, act_delay = 1, H2), for
+each executor, each run in a fresh subprocess so that its peak resident memory
+(``ru_maxrss``) is its own (reported after synthesis and after a 100-step
+impulse simulation, 25 steps for 1e6 states); synthesis time is the best of
+three solves (one for 1e6 states); every run first solves a 100-state problem (imports,
+worker start-up) outside the timing. Plus the paper's 10-node and a 50-node
+chain: ``alg.solve(system)`` timed with ``time.perf_counter`` (median of 20
+after a warm-up) for ``SLS(horizon=20) + H2()`` (centralized, the default
+"auto" path), the same with locality, and the generic sparse KKT for reference.
 
 Usage::
 
-    python benchmarks/scale.py                 # everything up to 1e5 states
-    python benchmarks/scale.py --max-n 10000   # quicker
+    python benchmarks/scale.py                   # everything up to 1e5 states
+    python benchmarks/scale.py --max-n 10000     # quicker
+    python benchmarks/scale.py --max-n 1000000 --kinds chain --executors serial processes
     python benchmarks/scale.py --executors serial processes dask
 
 Prints a table and writes ``benchmarks/results/scale.json`` and
@@ -61,18 +68,24 @@ def child(kind: str, n: int, executor: str) -> dict:
         client = Client(cluster)
         spec = client
     sls = SLS(horizon=HORIZON, executor=spec) + H2() + Locality(**LOCALITY)
-    cold = None
-    if executor != "serial":  # start the workers (and import slspy there) once, outside the timing
-        t0 = time.perf_counter()
-        sls.solve(_system(kind, 100))
-        cold = time.perf_counter() - t0
+    # imports, first calls and (for pools) the workers, once, outside the timing
     t0 = time.perf_counter()
-    result = sls.solve(system)
-    synth = time.perf_counter() - t0
+    sls.solve(_system(kind, 100))
+    cold = time.perf_counter() - t0
+    # best of three (one for 1e6 states): the machine is shared, and the minimum is the least disturbed run
+    times = []
+    for _ in range(3 if n <= 100_000 else 1):
+        result = None
+        t0 = time.perf_counter()
+        result = sls.solve(system)
+        times.append(time.perf_counter() - t0)
+    synth = min(times)
+    synth_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     noise = slspy.noise.ImpulseNoise(n_w=system.n_disturbances, index=n // 2)
+    steps = 100 if n < 1_000_000 else 25  # the simulator keeps every signal: 100 steps of 1e6 states is ~16 GiB
     t1 = time.perf_counter()
-    sim = slspy.Simulator(system=system, controller=result.controller, noise=noise, horizon=100).run()
-    sim_time = time.perf_counter() - t1
+    sim = slspy.Simulator(system=system, controller=result.controller, noise=noise, horizon=steps).run()
+    sim_time = (time.perf_counter() - t1) * 100 / steps
     if client is not None:
         client.close()
         cluster.close()
@@ -81,9 +94,12 @@ def child(kind: str, n: int, executor: str) -> dict:
         "n_states": n,
         "executor": executor,
         "synthesis_s": synth,
-        "worker_startup_s": cold,
+        "synthesis_runs_s": times,
+        "warmup_s": cold,
         "per_column_us": 1e6 * synth / n,
         "simulation_100_steps_s": sim_time,
+        "simulation_steps_run": steps,
+        "peak_rss_synthesis_gib": synth_peak,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "objective": result.objective_value,
         "distinct_subproblems": result.info.get("n_distinct_subproblems"),
@@ -93,33 +109,47 @@ def child(kind: str, n: int, executor: str) -> dict:
 
 
 def paper_chains(repeat: int = 20) -> list[dict]:
-    """The paper's 10-node chain and a 50-node chain, direct path, centralized and localized."""
+    """The paper's 10-node chain and a 50-node chain: ``alg.solve(system)``, median of ``repeat``."""
     import slspy
     from slspy.synthesis.sls import H2, SLS, Locality
 
     rows = []
     for n in (10, 50):
         system = slspy.systems.chain(n)
-        for label, loc, dec in (
-            ("centralized (no locality)", None, False),
-            ("centralized + locality", LOCALITY, False),
-            ("localized columns", LOCALITY, True),
+        for label, loc, kwargs in (
+            ("centralized, SLS(horizon=20) + H2()", None, {}),
+            ("localized, + Locality(d=3, comm_speed=2, act_delay=1)", LOCALITY, {}),
+            ("centralized, generic sparse KKT (decomposition=False)", None, {"decomposition": False}),
         ):
-            sls = SLS(horizon=HORIZON, method="direct", decomposition=dec) + H2()
+            alg = SLS(horizon=HORIZON, **kwargs) + H2()
             if loc:
-                sls += Locality(**loc)
-            result = sls.solve(system)  # warm-up
+                alg += Locality(**loc)
+            result = alg.solve(system)  # warm-up
             times = []
             for _ in range(repeat):
                 t0 = time.perf_counter()
-                result = sls.solve(system)
+                result = alg.solve(system)
                 times.append(time.perf_counter() - t0)
+            times.sort()
             rows.append(
-                {"n_states": n, "case": label, "best_ms": 1e3 * min(times),
-                 "median_ms": 1e3 * sorted(times)[len(times) // 2], "objective": result.objective_value,
-                 "solver": result.solver}
+                {"n_states": n, "case": label, "median_ms": 1e3 * times[len(times) // 2],
+                 "best_ms": 1e3 * times[0], "objective": result.objective_value, "solver": result.solver}
             )
     return rows
+
+
+def _linearity(runs: list[dict]) -> dict:
+    """``t(1e5) / t(1e4)`` (and ``t(1e6) / t(1e5)``) per kind and executor (1.0 = linear per decade: 10)."""
+    out = {}
+    for r in runs:
+        for lo, hi in ((10_000, 100_000), (100_000, 1_000_000)):
+            if r["n_states"] != hi and not (r["kind"] == "grid" and abs(r["n_states"] - hi) < hi * 0.01):
+                continue
+            base = [q for q in runs if q["kind"] == r["kind"] and q["executor"] == r["executor"]
+                    and abs(q["n_states"] - lo) < lo * 0.03]
+            if base:
+                out[f"{r['kind']}/{r['executor']}/{lo}->{hi}"] = r["synthesis_s"] / base[0]["synthesis_s"]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,16 +157,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-n", type=int, default=100_000)
     parser.add_argument("--executors", nargs="+", default=["serial", "processes", "dask"])
     parser.add_argument("--kinds", nargs="+", default=["chain", "grid"])
+    parser.add_argument("--merge", action="store_true",
+                        help="keep the runs of an existing scale.json that this invocation does not repeat")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "N", "EXECUTOR"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         kind, n, ex = args.child
         print(json.dumps(child(kind, int(n), ex)))
         return 0
-    sizes = [n for n in (100, 1_000, 10_000, 100_000, 1_000_000) if n <= args.max_n]
+    parser_sizes = (100, 1_000, 10_000, 100_000, 1_000_000)
+    sizes = [n for n in parser_sizes if n <= args.max_n]
     runs = []
     for kind in args.kinds:
         for n in sizes:
+            if kind == "grid" and n > 100_000:
+                continue  # a 1000 x 1000 grid is beyond this machine's time budget
             for ex in args.executors:
                 proc = subprocess.run(
                     [sys.executable, __file__, "--child", kind, str(n), ex],
@@ -150,17 +185,29 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"{row['kind']:5s} N={row['n_states']:>8d} {row['executor']:9s} "
                     f"synth {row['synthesis_s']:8.3f} s  {row['per_column_us']:7.1f} us/col  "
-                    f"sim100 {row['simulation_100_steps_s']:7.3f} s  peak {row['peak_rss_gib']:6.2f} GiB  "
+                    f"sim100 {row['simulation_100_steps_s']:7.3f} s  peak synth {row['peak_rss_synthesis_gib']:6.2f} "
+                    f"/ +sim {row['peak_rss_gib']:6.2f} GiB  "
                     f"distinct {row['distinct_subproblems']}",
                     flush=True,
                 )
     paper = paper_chains()
-    print("\nPaper chains (T=20, H2, direct path):")
+    print("\nPaper chains (T=20, H2, alg.solve(system), median of 20):")
     for row in paper:
-        print(f"  n={row['n_states']:3d} {row['case']:28s} best {row['best_ms']:8.2f} ms  "
-              f"median {row['median_ms']:8.2f} ms  cost {row['objective']:.6f}")
+        print(f"  n={row['n_states']:3d} {row['case']:55s} median {row['median_ms']:8.2f} ms  "
+              f"best {row['best_ms']:8.2f} ms  {row['solver']:15s} cost {row['objective']:.6f}")
+    linear = _linearity(runs)
+    for key, ratio in linear.items():
+        print(f"  time ratio {key}: {ratio:.2f}x")
     RESULTS.mkdir(parents=True, exist_ok=True)
-    out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "runs": runs, "paper_chains": paper}
+    previous = {}
+    if (RESULTS / "scale.json").exists() and args.merge:
+        previous = json.loads((RESULTS / "scale.json").read_text())
+        keep = {(r["kind"], r["n_states"], r["executor"]) for r in runs}
+        runs = [r for r in previous.get("runs", []) if (r["kind"], r["n_states"], r["executor"]) not in keep] + runs
+        runs.sort(key=lambda r: (r["kind"], r["n_states"], r["executor"]))
+        linear = _linearity(runs)
+    out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "runs": runs, "paper_chains": paper,
+           "time_ratios": linear}
     (RESULTS / "scale.json").write_text(json.dumps(out, indent=2))
     try:
         import matplotlib
@@ -169,13 +216,14 @@ def main(argv: list[str] | None = None) -> int:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6, 4))
-        for kind in args.kinds:
-            for ex in args.executors:
-                pts = sorted(
-                    (r["n_states"], r["synthesis_s"]) for r in runs if r["kind"] == kind and r["executor"] == ex
-                )
-                if pts:
-                    ax.loglog(*zip(*pts), marker="o", label=f"{kind}, {ex}")
+        for kind, ex in sorted({(r["kind"], r["executor"]) for r in runs}):
+            pts = sorted((r["n_states"], r["synthesis_s"]) for r in runs if r["kind"] == kind and r["executor"] == ex)
+            ax.loglog(*zip(*pts), marker="o", label=f"{kind}, {ex}")
+        if runs:
+            lo = min(r["n_states"] for r in runs)
+            hi = max(r["n_states"] for r in runs)
+            ref = min(r["synthesis_s"] for r in runs if r["n_states"] == max(q["n_states"] for q in runs))
+            ax.loglog([lo, hi], [ref * lo / hi, ref], "k:", lw=1, label="linear in N")
         ax.set_xlabel("states N")
         ax.set_ylabel("synthesis time [s]")
         ax.set_title(f"Localized SLS, T={HORIZON}, d=3")

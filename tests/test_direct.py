@@ -98,3 +98,20 @@ def test_zero_weight_column_falls_back():
     B1 = np.diag([1.0, 0.0, 1.0, 1.0])
     res = (SLS(horizon=6) + H2(B1=B1)).solve(system)
     assert res.solver == "direct-kkt"
+
+
+def test_subclass_masks_are_honoured_by_auto():
+    """A subclass that restricts the supports in initial_masks is solved centrally."""
+
+    class Banded(SLS):
+        def initial_masks(self, system):
+            masks = super().initial_masks(system)
+            n = system.n_states
+            band = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 3
+            masks["x"] &= band
+            return masks
+
+    system = slspy.systems.chain(6)
+    res = (Banded(horizon=8) + H2()).solve(system)
+    assert res.solver == "direct-kkt"
+    assert np.all(res.maps["x"][:, 0, 5] == 0)

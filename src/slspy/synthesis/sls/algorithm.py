@@ -314,6 +314,8 @@ class SLS(SynthesisAlgorithm):
         cannot certify its answer, ``"auto"`` falls back to the centralized
         problem and ``True`` to the per-column solver.
         """
+        if self.decomposition is not True and type(self).initial_masks is not SLS.initial_masks:
+            return None  # a subclass restricts the supports itself: only the centralized problem sees it
         plan = plan_columns(system, self.horizon, modules)
         if self.decomposition is True:
             plan = require_columns(plan)

@@ -36,7 +36,18 @@ How the work is organized (everything vectorized over columns):
    solution's residuals are checked (inconsistent equations raise
    :class:`~slspy.InfeasibleError`);
 4. the distinct problems are split into chunks and run by an
-   :mod:`~slspy.synthesis.sls.executors` executor.
+   :mod:`~slspy.synthesis.sls.executors` executor (with
+   ``executor="processes"`` and a large network, step 2's gathering is also
+   split by column blocks among forked workers; results are bit-identical);
+5. each tap of the maps is gathered straight from the distinct solutions
+   (int32 indices when they fit, no dense per-column blocks kept).
+
+Without locality or support constraints every footprint is the whole
+network, so all columns share one KKT matrix (up to the factor ``s_j``) and
+differ only in the right-hand side ``x_1 = e_j``:
+:func:`solve_shared_columns` solves them all with one backward Riccati
+recursion of the terminal-constrained LQR and one forward pass with every
+right-hand side at once (``O(T (n+m)^3)``), checking the KKT residuals.
 
 The result's maps are :class:`~slspy.controllers.sls.SparseFIRMap` (one
 ``scipy.sparse`` matrix per ``tau``) when the network is large; see
