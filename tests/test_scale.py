@@ -218,3 +218,18 @@ def test_sparse_maps_have_int32_indices():
     tap = res.maps["x"][3]
     assert isinstance(tap, sp.csr_array) and tap.indices.dtype == np.int32 and tap.indptr.dtype == np.int32
     assert tap.has_sorted_indices
+
+
+def test_columns_that_differ_only_by_their_weight_share_a_problem():
+    """B1 = diag(b): s_j = b_j^2 scales column j's cost but not its minimizer."""
+    system = slspy.systems.chain(30)
+    B1 = np.diag(np.linspace(0.5, 2.0, 30))
+    loc = LOCALITIES[0]
+    s1 = SLS(horizon=10, decomposition=True) + H2(B1=B1) + Locality(**loc)
+    s2 = SLS(horizon=10, decomposition=True) + H2() + Locality(**loc)
+    s3 = SLS(horizon=10, decomposition=False) + H2(B1=B1) + Locality(**loc)
+    r1, r2, r3 = s1.solve(system), s2.solve(system), s3.solve(system)
+    assert r1.info["n_distinct_subproblems"] == r2.info["n_distinct_subproblems"]
+    for name in ("x", "u"):
+        np.testing.assert_allclose(_dense(r1.maps[name]), r3.maps[name], atol=1e-8, rtol=0)
+    assert r1.objective_value == pytest.approx(r3.objective_value, rel=1e-9)

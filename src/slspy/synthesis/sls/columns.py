@@ -729,7 +729,11 @@ def solve_columns(
     # 1. distinct local problems (hash of the local data) and distinct right-hand sides
     members = [np.flatnonzero(shape_inv == gi) for gi in range(len(shape_keys))]
     tasks = [(gi, c0) for gi in range(len(shape_keys)) for c0 in range(0, members[gi].size, block_columns)]
-    _GATHER.update(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales,
+    # a column's minimizer does not change when its weights are scaled: normalize them (sum 1 over the
+    # terms), so that columns that differ only by s_j share the local problem; the cost is scaled back
+    weight = plan.scales.sum(axis=0)
+    weight = np.where(weight > 0, weight, 1.0)
+    _GATHER.update(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales / weight,
                    shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
                    block=block_columns, n=n)
     try:
@@ -807,7 +811,7 @@ def solve_columns(
             f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
             "relax the locality (larger d), speed up communication or lengthen the horizon."
         )
-    objective = plan.constant + float(pair_cost[pair_of_col].sum())
+    objective = plan.constant + float(weight @ pair_cost[pair_of_col])
 
     # 3. the maps, tap by tap, gathered straight from the distinct solutions
     if dense_maps is None:
