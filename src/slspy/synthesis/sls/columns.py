@@ -651,38 +651,47 @@ def _assemble(bits_mat: sp.csc_array, values: np.ndarray, pair_of_col: np.ndarra
               dense: bool):
     """The map with ``tap[tau][i, j] = values[pair_of_col[j], tau - 1, k]`` on the support of ``bits_mat``.
 
-    ``k`` is the position of row ``i`` among column ``j``'s entries. Each tap
-    is gathered directly (int32 indices when they fit, no ``(T, nnz)``
-    intermediate), as a dense ``(T+1, nrows, n)`` array or a
-    :class:`~slspy.controllers.sls.SparseFIRMap`.
+    ``k`` is the position of row ``i`` among column ``j``'s entries. The
+    entries are put in row-major (CSR) order once; each tap is then gathered
+    straight into its final CSR arrays (int32 indices when they fit; no
+    ``(T, nnz)`` intermediate, no per-tap format conversion), as a dense
+    ``(T+1, nrows, n)`` array or a :class:`~slspy.controllers.sls.SparseFIRMap`.
     """
     n = bits_mat.shape[1]
     nnz = bits_mat.nnz
     counts = np.diff(bits_mat.indptr)
-    small = max(nnz, nrows, n, values.size) < 2**31 - 1
-    itype = np.int32 if small else np.int64
-    col_of = np.repeat(np.arange(n, dtype=itype), counts)
     kmax = values.shape[2]
-    # flat index of entry e's value at tau = 1 in values.ravel()
-    base = pair_of_col[col_of].astype(np.int64) * (T * kmax)
-    base += np.arange(nnz, dtype=np.int64) - np.repeat(bits_mat.indptr[:-1].astype(np.int64), counts)
-    flat = values.reshape(-1)
-    rows_all = bits_mat.indices.astype(itype, copy=False)
+    small = max(nnz, nrows + 1, n + 1, values.shape[0] * kmax) < 2**31 - 1
+    itype = np.int32 if small else np.int64
+    # entry e (in bits_mat's column order) -> its value's index in values[:, t, :].ravel()
+    within = np.arange(nnz, dtype=itype) - np.repeat(bits_mat.indptr[:-1].astype(itype), counts)
+    local = pair_of_col.astype(itype)[np.repeat(np.arange(n, dtype=itype), counts)] * kmax + within
+    del within
+    # the CSR order of the entries: transpose a matrix whose values are the entry numbers (linear time)
+    order = sp.csc_array((np.arange(nnz, dtype=itype), bits_mat.indices, bits_mat.indptr), shape=(nrows, n)).tocsr()
+    perm = order.data
+    cols_csr = order.indices.astype(itype, copy=False)
+    rows_csr = np.repeat(np.arange(nrows, dtype=itype), np.diff(order.indptr))
+    bits_csr = bits_mat.data[perm]
+    local = local[perm]
+    del order, perm
+    buf = np.empty(nnz, dtype=bits_csr.dtype)
     if dense:
         out = np.zeros((T + 1, nrows, n))
     else:
         taps = [sp.csr_array((nrows, n))]
     for t in range(T):
-        on = ((bits_mat.data >> t) & 1).astype(bool)
-        data = flat[base[on] + t * kmax]
-        rows, cols = rows_all[on], col_of[on]
+        np.right_shift(bits_csr, t, out=buf)
+        np.bitwise_and(buf, 1, out=buf)
+        sel = np.flatnonzero(buf)
+        data = np.ascontiguousarray(values[:, t, :]).reshape(-1)[local[sel]]
         if dense:
-            out[t + 1, rows, cols] = data
+            out[t + 1, rows_csr[sel], cols_csr[sel]] = data
             continue
-        indptr = np.zeros(n + 1, dtype=itype)
-        np.cumsum(np.bincount(cols, minlength=n), out=indptr[1:])
-        taps.append(sp.csc_array((data, rows, indptr), shape=(nrows, n)).tocsr())
-        del data, rows, cols, on
+        indptr = np.zeros(nrows + 1, dtype=itype)
+        np.cumsum(np.bincount(rows_csr[sel], minlength=nrows), out=indptr[1:])
+        taps.append(sp.csr_array((data, cols_csr[sel], indptr), shape=(nrows, n)))
+        del data, sel
     return out if dense else SparseFIRMap(taps)
 
 
@@ -816,10 +825,17 @@ def solve_columns(
     # 3. the maps, tap by tap, gathered straight from the distinct solutions
     if dense_maps is None:
         dense_maps = n <= DENSE_MAPS_MAX_STATES
-    maps: dict[str, Any] = {
-        "x": _assemble(Fb, pair_x, pair_of_col, n, T, dense_maps),
-        "u": _assemble(Ub, pair_u, pair_of_col, m, T, dense_maps),
-    }
+    jobs = {"x": (Fb, pair_x, pair_of_col, n, T, dense_maps), "u": (Ub, pair_u, pair_of_col, m, T, dense_maps)}
+    if getattr(executor, "workers", 1) > 1 and n >= PARALLEL_GATHER_MIN_COLUMNS:
+        # numpy's gathers release the GIL: build Phi_x and Phi_u side by side (the same operations)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(2) as pool:
+            futures = {name: pool.submit(_assemble, *args) for name, args in jobs.items()}
+            maps: dict[str, Any] = {name: future.result() for name, future in futures.items()}
+    else:
+        maps = {name: _assemble(*args) for name, args in jobs.items()}
+    del jobs
     info = {
         "decomposition": "columns",
         "n_columns": n,
