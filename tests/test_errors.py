@@ -251,8 +251,11 @@ def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == []
 
     def broken_savez(file, **arrays):
-        with open(file, "wb") as handle:
-            handle.write(b"half a file")
+        if hasattr(file, "write"):
+            file.write(b"half a file")
+        else:
+            with open(file, "wb") as handle:
+                handle.write(b"half a file")
         raise OSError("disk full")
 
     monkeypatch.setattr(np, "savez", broken_savez)
@@ -267,8 +270,11 @@ def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
     first.save(target)
 
     def broken_savez(file, **arrays):
-        with open(file, "wb") as handle:
-            handle.write(b"junk")
+        if hasattr(file, "write"):
+            file.write(b"junk")
+        else:
+            with open(file, "wb") as handle:
+                handle.write(b"junk")
         raise OSError("disk full")
 
     monkeypatch.setattr(np, "savez", broken_savez)
@@ -311,3 +317,36 @@ def test_every_error_is_an_slspy_error():
 def test_zero_noise_dimension_validated():
     with pytest.raises(InvalidValueError, match="n_w must be an integer >= 0; got -2"):
         ZeroNoise(-2)
+
+
+def test_review_regressions(tmp_path):
+    import os
+
+    import slspy
+    from slspy.noise import GaussianNoise
+
+    with pytest.raises(slspy.InvalidValueError, match="real"):
+        slspy.LTISystem(A=1j * np.eye(3))
+    with pytest.raises(slspy.InvalidValueError, match="A is required"):
+        slspy.LTISystem(A=None)
+    with pytest.raises(slspy.DimensionError, match="std"):
+        GaussianNoise(n_w=3, std=[1, 2])
+    bogus = tmp_path / "not.npz"
+    bogus.write_text("hello")
+    with pytest.raises(slspy.InvalidValueError, match="not a SimulationResult"):
+        slspy.SimulationResult.load(bogus)
+    result = slspy.Simulator(system=slspy.systems.chain(2), horizon=3).run()
+    with pytest.raises(slspy.OutputPathError, match="does not exist"):
+        result.save(tmp_path / "missing" / "r.npz")
+    assert not os.path.exists(tmp_path / "missing")
+    written = result.save(tmp_path / "r")
+    assert written.endswith("r.npz")
+    assert os.stat(written).st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask():
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -96,7 +96,7 @@ ALLOWED = {
     "systems": {"exceptions", "_validation", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
     "controllers": {"exceptions", "_validation", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "simulation", "systems", "noise", "controllers"},
+    "simulation": {"exceptions", "_validation", "_io", "simulation", "systems", "noise", "controllers"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

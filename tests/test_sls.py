@@ -265,3 +265,19 @@ def test_bad_arguments():
         import cvxpy as cp
 
         (SLS(horizon=3, method="direct") + Custom(lambda phi, h: cp.norm1(phi.variable))).solve(paper_chain(3))
+
+
+def test_review_regressions_typed_errors():
+    import cvxpy as cp
+
+    system = paper_chain(3)
+    with pytest.raises(slspy.DimensionError, match="Phi_x"):
+        (SLS(horizon=4) + H2() + SupportMask({"x": np.ones((2, 2), bool)})).solve(system)
+    with pytest.raises(slspy.InvalidValueError, match="Phi_xx"):
+        (SLS(horizon=4) + H2() + SupportMask({"xx": np.ones((3, 3), bool)})).solve(system)
+    with pytest.raises(slspy.InvalidValueError, match="convex"):
+        (SLS(horizon=4, method="cvxpy") + Custom(lambda phi, h: -cp.sum_squares(phi.variable) + h)).solve(system)
+    with pytest.raises(slspy.NotSupportedError, match="IOP module"):
+        (SLS(horizon=4) + slspy.iop.H2()).solve(system)
+    with pytest.raises(slspy.InvalidValueError, match="cvxpy path"):
+        SLS(horizon=4, method="direct", solver="SCS")

@@ -6,6 +6,18 @@ The five components of the paper are :class:`SystemModel`,
 and the simulation workflow is ``Simulator(...).run()``.
 """
 
+# The sub-packages, so that ``import slspy`` is enough for ``slspy.sls.H2()``,
+# ``slspy.iop.H2()``, ``slspy.plotting.heatmap(...)`` and the rest.
+from slspy import analysis as analysis
+from slspy import controllers as controllers
+from slspy import iop as iop
+from slspy import noise as noise
+from slspy import plotting as plotting
+from slspy import simulation as simulation
+from slspy import sls as sls
+from slspy import synthesis as synthesis
+from slspy import systems as systems
+from slspy import testing as testing
 from slspy.controllers import ControllerModel, StateSpaceController, StaticController
 from slspy.exceptions import (
     ConformanceError,
@@ -15,6 +27,7 @@ from slspy.exceptions import (
     InfeasibleError,
     InvalidValueError,
     NotSupportedError,
+    OutputPathError,
     SLSpyError,
     SLSpyWarning,
     SolverError,
@@ -57,6 +70,7 @@ __all__ = [
     "SolverError",
     "ConvergenceError",
     "ConformanceError",
+    "OutputPathError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",

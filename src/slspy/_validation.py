@@ -29,6 +29,10 @@ def as_matrix(
     Scalars become 1x1 matrices and 1-D arrays become columns, as in
     python-control. Sparse input stays sparse (CSR) when ``allow_sparse``.
     """
+    if value is None:
+        raise InvalidValueError(f"{name} is required; got None.")
+    if np.iscomplexobj(value) if not sp.issparse(value) else np.iscomplexobj(value.data):
+        raise InvalidValueError(f"{name} must be real; got complex entries.")
     if allow_sparse and sp.issparse(value):
         matrix = sp.csr_array(value, dtype=float)
         data = matrix.data
@@ -70,6 +74,8 @@ def as_matrix(
 
 def as_vector(value: Any, name: str, *, size: int) -> np.ndarray:
     """Convert ``value`` to a finite 1-D float vector of length ``size``."""
+    if np.iscomplexobj(value):
+        raise InvalidValueError(f"{name} must be real; got complex entries.")
     try:
         vector = np.array(value, dtype=float)
     except (TypeError, ValueError):

@@ -16,12 +16,12 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from slspy._io import atomic_write
 from slspy.controllers.base import ControllerModel
 from slspy.demo_paper import paper_cases, paper_markdown, paper_table
 from slspy.exceptions import SLSpyError
@@ -107,15 +107,7 @@ def _summary_row(case: DemoCase, result: SimulationResult, image: str) -> dict:
 
 
 def _write_text(path: str, text: str) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".slspy-", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    atomic_write(path, lambda handle: handle.write(text), binary=False)
 
 
 def _markdown(rows: list[dict], horizon: int) -> str:

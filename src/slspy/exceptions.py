@@ -12,6 +12,7 @@ __all__ = [
     "DimensionError",
     "InvalidValueError",
     "NotSupportedError",
+    "OutputPathError",
     "InfeasibleError",
     "UnboundedError",
     "SolverError",
@@ -42,6 +43,10 @@ class NotSupportedError(SLSpyError, NotImplementedError):
     For example an objective that only exists for state feedback, used on an
     output-feedback system.
     """
+
+
+class OutputPathError(SLSpyError, FileNotFoundError):
+    """A file cannot be written where asked (for example the folder does not exist)."""
 
 
 class InfeasibleError(SLSpyError):

@@ -35,6 +35,17 @@ def _rng_state(rng: Any) -> dict:
     )
 
 
+def _per_entry(value: Any, name: str, n_w: int) -> np.ndarray:
+    """A scalar or a length-``n_w`` vector, as a float vector of length ``n_w``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidValueError(f"{name} must be a number or a vector of length {n_w}; got {value!r}.") from None
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != n_w):
+        raise DimensionError(f"{name} must be a scalar or a vector of length n_w={n_w}; got shape {arr.shape}.")
+    return np.broadcast_to(arr, (n_w,)).copy()
+
+
 def _generator(state: dict) -> np.random.Generator:
     gen = np.random.default_rng()
     gen.bit_generator.state = state
@@ -81,7 +92,7 @@ class GaussianNoise(NoiseModel):
             else:
                 raise InvalidValueError("n_w is needed when mean, std and covariance are all scalars.")
         self.n_w = as_count(n_w, "n_w")
-        self.mean = as_vector(np.broadcast_to(np.asarray(mean, dtype=float), (self.n_w,)), "mean", size=self.n_w)
+        self.mean = as_vector(_per_entry(mean, "mean", self.n_w), "mean", size=self.n_w)
         if covariance is not None:
             cov = np.array(as_matrix(covariance, "covariance", shape=(self.n_w, self.n_w)))
             if not np.allclose(cov, cov.T, atol=1e-12 * max(1.0, np.abs(cov).max())):
@@ -94,7 +105,7 @@ class GaussianNoise(NoiseModel):
             self._factor = vecs * np.sqrt(np.clip(vals, 0, None))
         else:
             s = 1.0 if std is None else std
-            s = np.broadcast_to(np.asarray(s, dtype=float), (self.n_w,))
+            s = _per_entry(s, "std", self.n_w)
             if not np.all(np.isfinite(s)) or np.any(s < 0):
                 raise InvalidValueError("std must be finite and non-negative.")
             self._factor = np.diag(s)
@@ -120,10 +131,10 @@ class UniformNoise(NoiseModel):
         if bound is not None:
             if low is not None or high is not None:
                 raise InvalidValueError("give bound, or low and high, not both.")
-            b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n_w,))
+            b = _per_entry(bound, "bound", self.n_w)
             low, high = -b, b
-        low = np.broadcast_to(np.asarray(-1.0 if low is None else low, dtype=float), (self.n_w,)).copy()
-        high = np.broadcast_to(np.asarray(1.0 if high is None else high, dtype=float), (self.n_w,)).copy()
+        low = _per_entry(-1.0 if low is None else low, "low", self.n_w)
+        high = _per_entry(1.0 if high is None else high, "high", self.n_w)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))) or np.any(low > high):
             raise InvalidValueError("UniformNoise needs finite bounds with low <= high.")
         self.low, self.high = low, high

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from typing import Any
 
@@ -12,6 +11,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from slspy._io import atomic_write
 from slspy._validation import as_positive_float
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.simulation.result import SimulationResult
@@ -31,17 +31,8 @@ def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
 
 
 def _save_png(fig: Figure, path: str | os.PathLike) -> None:
-    """Write ``fig`` as PNG atomically: a temporary file in the same folder, then ``os.replace``."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".slspy-", suffix=".png", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=fig.dpi)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    """Write ``fig`` as PNG atomically (complete or absent, usual permissions)."""
+    atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=fig.dpi), binary=True)
 
 
 def _as_signal(signal: Any, name: str) -> np.ndarray:

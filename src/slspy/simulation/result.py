@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._io import atomic_write
 from slspy.exceptions import DimensionError, InvalidValueError
 
 __all__ = ["SimulationResult"]
@@ -57,31 +58,36 @@ class SimulationResult:
         """``sum_t ||z[t]||^2`` over the recorded horizon."""
         return float(np.sum(self.z**2))
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write to a ``.npz`` file; :meth:`load` reads it back exactly.
+    def save(self, path: str | os.PathLike) -> str:
+        """Write to a ``.npz`` file (``.npz`` is appended if missing); return the path written.
 
-        The file is written to a temporary name first and then moved in place,
-        so a failure never leaves a half-written file.
+        :meth:`load` reads it back exactly. The write is atomic: a failure
+        never leaves a half-written file.
         """
         path = os.fspath(path)
         if not path.endswith(".npz"):
             path += ".npz"
-        tmp = path + ".tmp.npz"
         try:
             meta = json.dumps(self.metadata)
         except TypeError as exc:
             raise InvalidValueError(f"metadata must be JSON-serializable to save: {exc}") from None
-        try:
-            np.savez(tmp, **{n: getattr(self, n) for n in _SIGNALS}, metadata=np.array(meta))
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        arrays = {n: getattr(self, n) for n in _SIGNALS}
+        return atomic_write(path, lambda handle: np.savez(handle, **arrays, metadata=np.array(meta)), binary=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SimulationResult:
         """Read a file written by :meth:`save`."""
-        with np.load(os.fspath(path), allow_pickle=False) as data:
+        try:
+            data = np.load(os.fspath(path), allow_pickle=False)
+        except FileNotFoundError:
+            raise InvalidValueError(f"no such file: {os.fspath(path)!r}.") from None
+        except (ValueError, OSError) as exc:
+            raise InvalidValueError(
+                f"{os.fspath(path)!r} is not a SimulationResult file (a .npz written by SimulationResult.save): {exc}"
+            ) from None
+        if not hasattr(data, "files"):
+            raise InvalidValueError(f"{os.fspath(path)!r} holds a single array, not a SimulationResult .npz file.")
+        with data:
             missing = [n for n in _SIGNALS if n not in data]
             if missing:
                 raise InvalidValueError(f"{path} is not a SimulationResult file: missing {missing}.")

@@ -138,12 +138,16 @@ class Simulator:
     def settle_loop(self, w: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Fixed-point iteration for a nonlinear or undeclared loop; returns ``(u, y)``."""
         ut = np.zeros(self.system.n_inputs)
-        for _ in range(self.max_loop_iterations):
-            yt = self._measure(ut, w)
-            new = self._control(yt)
-            if np.linalg.norm(new - ut) <= self.loop_tolerance * (1.0 + np.linalg.norm(new)):
-                return new, self._measure(new, w)
-            ut = new
+        with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below, not warned
+            for _ in range(self.max_loop_iterations):
+                yt = self._measure(ut, w)
+                new = self._control(yt)
+                step = np.linalg.norm(new - ut)
+                if not (np.all(np.isfinite(new)) and np.isfinite(step)):
+                    break  # a diverging iteration is never reported as converged
+                if step <= self.loop_tolerance * (1.0 + np.linalg.norm(new)):
+                    return new, self._measure(new, w)
+                ut = new
         raise ConvergenceError(
             f"the algebraic loop y[t] <-> u[t] did not converge at t={t} within "
             f"{self.max_loop_iterations} iterations (tolerance {self.loop_tolerance:g}); declare "
@@ -164,5 +168,11 @@ class Simulator:
             raise DimensionError(
                 f"{type(self.controller).__name__}.output returned u of shape {u.shape}; "
                 f"expected ({self.system.n_inputs},)."
+            )
+        if not np.all(np.isfinite(u)) and np.all(np.isfinite(y)):
+            # A diverged loop may carry inf onwards; a controller that makes NaN/inf out of a
+            # finite measurement is broken.
+            raise InvalidValueError(
+                f"{type(self.controller).__name__}.output returned non-finite values for a finite measurement."
             )
         return u

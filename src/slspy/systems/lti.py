@@ -67,6 +67,8 @@ class LTISystem(SystemModel):
         state_feedback: bool | None = None,
         x0: Any = None,
     ) -> None:
+        if A is None:
+            raise InvalidValueError("A is required: LTISystem(A=..., ...) needs the state matrix.")
         raw = dict(A=A, B1=B1, B2=B2, C1=C1, D11=D11, D12=D12, C2=C2, D21=D21, D22=D22)
         given = {k: (None if v is None else as_matrix(v, k, allow_sparse=True)) for k, v in raw.items()}
         a = given["A"]

@@ -117,6 +117,10 @@ class IOP(SLS):
             )
         if not isinstance(system, LTIFIRSystem):
             raise NotSupportedError(f"IOP needs an LTIFIRSystem; got {type(system).__name__}.")
+        if self.decomposition is True:
+            raise NotSupportedError("IOP has no column decomposition; use decomposition='auto' or False.")
+        if getattr(self.executor, "name", "serial") != "serial":
+            raise NotSupportedError("IOP solves one problem; executor= applies to SLS's column decomposition only.")
         if system.n_inputs == 0 or system.n_outputs == 0:
             raise InvalidValueError("the system has no control inputs or no measurements; there is nothing to design.")
         for module in self.modules:

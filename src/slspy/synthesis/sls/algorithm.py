@@ -33,7 +33,7 @@ from slspy.synthesis.sls.constraints import (
 from slspy.synthesis.sls.direct import solve_equality_qp
 from slspy.synthesis.sls.executors import make_executor, single_threaded
 from slspy.synthesis.sls.maps import SLSVariables
-from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective
+from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective, Weighted
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLS", "solve_cvxpy"]
@@ -62,6 +62,11 @@ def solve_cvxpy(problem: cp.Problem, *, solver: str | None, options: dict[str, A
             raw = chain.solve_via_data(problem, data, solver_opts=kwargs)
             problem.unpack_results(raw, chain, inverse_data)
             end = time.perf_counter()
+    except cp.error.DCPError as exc:
+        raise InvalidValueError(
+            f"the composed objective or a constraint is not convex under cvxpy's DCP rules ({exc}); "
+            "a Custom module must return a convex expression."
+        ) from None
     except cp.error.SolverError as exc:
         raise SolverError(f"solver {solver} failed: {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -161,6 +166,11 @@ class SLS(SynthesisAlgorithm):
         if method not in _METHODS:
             raise InvalidValueError(f"method must be one of {_METHODS}; got {method!r}.")
         self.method = method
+        if method == "direct" and solver is not None:
+            raise InvalidValueError(
+                f"solver={solver!r} applies to the cvxpy path; method='direct' uses slspy's own KKT solver. "
+                "Drop one of them."
+            )
         self.modules: list[SLSObjective] = []
 
     # -- module list ---------------------------------------------------------------
@@ -201,6 +211,9 @@ class SLS(SynthesisAlgorithm):
         if system.n_inputs == 0:
             raise InvalidValueError("the system has no control inputs (B2 is empty); there is nothing to design.")
         for module in self.modules:
+            inner = module.module if isinstance(module, Weighted) else module
+            if type(self) is SLS and type(inner).__module__.startswith("slspy.synthesis.iop"):
+                raise NotSupportedError(f"{inner!r} is an IOP module (it reads Y); use it with slspy.IOP, not SLS.")
             ok = module.supports_state_feedback if system.state_feedback else module.supports_output_feedback
             if not ok:
                 kind = "state" if system.state_feedback else "output"

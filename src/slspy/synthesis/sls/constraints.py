@@ -249,8 +249,22 @@ class SupportMask(SLSConstraint):
         self.masks = {k: np.asarray(v) != 0 for k, v in masks.items()}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
+        n, m, p = system.n_states, system.n_inputs, system.n_outputs
+        if system.state_feedback:
+            shapes = {"x": (n, n), "u": (m, n)}
+        else:
+            shapes = {"xx": (n, n), "ux": (m, n), "xy": (n, p), "uy": (m, p)}
         out = {}
         for name, mask in self.masks.items():
+            if name not in shapes:
+                raise InvalidValueError(
+                    f"SupportMask names Phi_{name}, but this system's maps are {sorted(shapes)}."
+                )
+            if mask.shape[-2:] != shapes[name]:
+                raise DimensionError(
+                    f"the mask for Phi_{name} must be {shapes[name]} (or ({horizon + 1}, *{shapes[name]}) per tau); "
+                    f"got {mask.shape}."
+                )
             if mask.ndim == 2:
                 mask = np.broadcast_to(mask, (horizon + 1, *mask.shape))
             if mask.ndim != 3 or mask.shape[0] != horizon + 1:
