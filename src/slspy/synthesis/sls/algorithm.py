@@ -41,6 +41,21 @@ __all__ = ["SLS", "solve_cvxpy"]
 _METHODS = ("auto", "cvxpy", "direct")
 
 
+def equality_residual(E, e: np.ndarray, v: np.ndarray) -> float:
+    """Residual of ``E v = e``: ``max_i |E v - e|_i`` over the size of the largest term (at least 1).
+
+    The size is ``max(1, max_i (sum_j |E_ij v_j| + |e_i|))``: relative for
+    large problems, absolute when every term is small (the achievability
+    equations' natural unit is the identity on their right-hand side), and
+    comparable to a solver's feasibility tolerance.
+    """
+    if E.shape[0] == 0:
+        return 0.0
+    r = np.abs(E @ v - e)
+    scale = max(1.0, float((abs(E) @ np.abs(v) + np.abs(e)).max(initial=0.0)))
+    return float(r.max(initial=0.0) / scale)
+
+
 def solve_cvxpy(problem: cp.Problem, *, solver: str | None, options: dict[str, Any]) -> tuple[str, float, float]:
     """Solve ``problem`` and map cvxpy's status to slspy's errors.
 
@@ -172,6 +187,8 @@ class SLS(SynthesisAlgorithm):
                 "Drop one of them."
             )
         self.modules: list[SLSObjective] = []
+        #: Largest accepted row-wise relative residual of the equations on the cvxpy path.
+        self.equality_tolerance = 1e-6
 
     # -- module list ---------------------------------------------------------------
     def add(self, module: SLSObjective) -> SLS:
@@ -397,7 +414,22 @@ class SLS(SynthesisAlgorithm):
         status, compile_time, solve_time = solve_cvxpy(problem, solver=solver, options=options)
         value = float(problem.value) if problem.value is not None else 0.0
         n = phi.n_variables
-        phi.set_value(phi.variable.value[:n] if n else np.zeros(0))
+        v = phi.variable.value[:n] if n else np.zeros(0)
+        phi.set_value(v)
+        if equalities and status == "optimal":
+            E, e = self._stack(equalities, n)
+            residual = equality_residual(E, e, v)
+            if residual > self.equality_tolerance:
+                # A conic solver's "optimal" within its own tolerances can still miss the
+                # achievability equations on a nearly infeasible problem: say so.
+                warnings.warn(
+                    f"{solver or cp.CLARABEL} reported optimal, but the achievability/structure equations "
+                    f"hold only to a relative residual of {residual:.2e}; the problem may be nearly infeasible "
+                    "(try method='direct', tighter solver tolerances, or relaxed constraints).",
+                    InaccurateSolutionWarning,
+                    stacklevel=3,
+                )
+                status = "optimal_inaccurate"
         timing = {"compile_time": compile_time, "solver_time": solve_time}
         return status, value, built_at, timing, solver or cp.CLARABEL
 
