@@ -281,3 +281,15 @@ def test_review_regressions_typed_errors():
         (SLS(horizon=4) + slspy.iop.H2()).solve(system)
     with pytest.raises(slspy.InvalidValueError, match="cvxpy path"):
         SLS(horizon=4, method="direct", solver="SCS")
+
+
+def test_sparse_fir_map_indexes_like_the_dense_array():
+    from slspy.controllers.sls import SparseFIRMap
+
+    dense = np.random.default_rng(0).standard_normal((4, 3, 5))
+    fir = SparseFIRMap([sp.csr_array(t) for t in dense])
+    assert fir.shape == dense.shape and fir.ndim == 3
+    assert fir[2, 1, 4] == dense[2, 1, 4]
+    np.testing.assert_array_equal(fir[3, 0], dense[3, 0])
+    np.testing.assert_array_equal(fir[1].toarray(), dense[1])
+    np.testing.assert_array_equal(np.asarray(fir), dense)

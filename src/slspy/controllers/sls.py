@@ -20,9 +20,11 @@ class SparseFIRMap:
 
     ``taps[tau]`` is ``Phi[tau]`` (CSR, ``rows x cols``) for ``tau = 0..T``.
     Memory is proportional to the non-zeros, so localized designs of very
-    large networks fit. ``fir[tau]`` returns a tap, :meth:`toarray` the dense
-    ``(T+1, rows, cols)`` array (only for small maps), and ``shape`` is
-    ``(T+1, rows, cols)`` like the dense arrays'.
+    large networks fit. ``fir[tau]`` returns a tap and ``fir[tau, i, j]`` an
+    entry, :meth:`toarray` (or ``np.asarray(fir)``) the dense
+    ``(T+1, rows, cols)`` array (only for small maps); ``shape`` and ``ndim``
+    are those of the dense array. Results of networks above
+    ``DENSE_MAPS_MAX_STATES`` states hold their maps in this form.
     """
 
     def __init__(self, taps: Any) -> None:
@@ -49,8 +51,24 @@ class SparseFIRMap:
     def __len__(self) -> int:
         return len(self.taps)
 
-    def __getitem__(self, tau: int) -> sp.csr_array:
-        return self.taps[tau]
+    ndim = 3
+
+    def __getitem__(self, key: Any) -> Any:
+        """``fir[tau]`` is the sparse tap; ``fir[tau, i, j]`` (or ``fir[tau, i]``) indexes into it."""
+        if isinstance(key, tuple):
+            if not key or len(key) > 3:
+                raise IndexError(f"SparseFIRMap takes 1 to 3 indices (tau, row, col); got {len(key)}.")
+            tau, rest = key[0], key[1:]
+            if isinstance(tau, slice):
+                raise IndexError("slice taus on SparseFIRMap.taps[...]; fir[tau, i, j] needs an integer tau.")
+            tap = self.taps[tau]
+            if not rest:
+                return tap
+            if len(rest) == 1:
+                return tap[[rest[0]]].toarray()[0] if isinstance(rest[0], (int, np.integer)) else tap[rest[0]]
+            out = tap[rest[0], rest[1]]
+            return float(out) if np.ndim(out) == 0 else out
+        return self.taps[key]
 
     def toarray(self) -> np.ndarray:
         """The dense ``(T+1, rows, cols)`` array."""
