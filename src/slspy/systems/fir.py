@@ -57,7 +57,9 @@ class LTIFIRSystem(SystemModel):
     -----
     The time-domain state is the history of past inputs,
     ``[u[t-1]; ...; u[t-L+1]; w[t-1]; ...; w[t-L+1]]`` (newest first); :meth:`reset`
-    clears it, so every simulation starts from rest. ``input_feedthrough`` is ``G[0]``.
+    clears it, so every simulation starts from rest. This history is what a
+    :class:`~slspy.SimulationResult` records as ``x`` for an FIR plant (an FIR
+    model has no physical state); ``y`` and ``z`` are the plant's signals. ``input_feedthrough`` is ``G[0]``.
     """
 
     state_feedback = False
