@@ -293,3 +293,25 @@ def test_sparse_fir_map_indexes_like_the_dense_array():
     np.testing.assert_array_equal(fir[3, 0], dense[3, 0])
     np.testing.assert_array_equal(fir[1].toarray(), dense[1])
     np.testing.assert_array_equal(np.asarray(fir), dense)
+
+
+def test_badly_scaled_infeasible_problem_is_infeasible_on_every_path():
+    base = paper_chain(8)
+    tiny = base.with_matrices(A=base.A * 1e-8)  # d = 1 cannot cancel the (tiny) coupling
+    for kwargs in ({"method": "direct", "decomposition": False}, {"method": "cvxpy"}, {}):
+        with pytest.raises(slspy.InfeasibleError):
+            (SLS(horizon=10, **kwargs) + H2() + Locality(d=1)).solve(tiny)
+
+
+def test_ill_conditioned_but_feasible_problem_agrees_across_paths():
+    # Independent reference: numpy's SVD least squares says E v = e is consistent here.
+    system = output_feedback_chain(4, sigma=0.5, D22=0.3 * np.ones((4, 4)))
+    mask = SupportMask({"uy": np.eye(4, dtype=bool)})
+    direct = (SLS(horizon=10, method="direct") + H2() + mask).solve(system)
+    conic = (SLS(horizon=10, method="cvxpy") + H2() + mask).solve(system)
+    assert direct.objective_value == pytest.approx(conic.objective_value, rel=1e-5)
+    A, B2, C2 = system.A, system.B2, system.C2
+    res = [direct.phi_xx[t + 1] - direct.phi_xx[t] @ A - direct.phi_xy[t] @ C2 for t in range(1, 10)]
+    np.testing.assert_allclose(res, 0, atol=1e-9)
+    res = [direct.phi_xx[t + 1] - A @ direct.phi_xx[t] - B2 @ direct.phi_ux[t] for t in range(1, 10)]
+    np.testing.assert_allclose(res, 0, atol=1e-9)

@@ -21,6 +21,56 @@ from slspy.synthesis.sls.modules import QuadraticForm
 __all__ = ["solve_equality_qp"]
 
 
+def _equations_hold(E, e: np.ndarray, v: np.ndarray, *, rel: float, absolute: float) -> tuple[bool, float]:
+    """Whether every row of ``E v = e`` holds to ``rel`` of its own terms (plus ``absolute`` of the largest).
+
+    Row-wise, so a badly scaled plant (tiny ``A``) is judged by its own terms
+    and not hidden under the identity on the right-hand side.
+    """
+    if E.shape[0] == 0:
+        return True, 0.0
+    r = np.abs(E @ v - e)
+    scale = abs(E) @ np.abs(v) + np.abs(e)
+    big = max(1.0, float(scale.max(initial=0.0)))
+    bound = rel * scale + absolute * big
+    worst = float(np.max(r / np.maximum(scale, big * 1e-300)))
+    return bool(np.all(r <= bound)), worst
+
+
+def _kkt_solve(H, g, E, e, *, reg: float, refinements: int):
+    n, k = H.shape[0], E.shape[0]
+    scale = max(1.0, float(abs(H).max()) if H.nnz else 1.0)
+    K_reg = sp.bmat([[H + reg * scale * sp.identity(n), E.T], [E, -reg * sp.identity(k)]], format="csc")
+    K_true = sp.bmat([[H, E.T], [E, None]], format="csr")
+    rhs = np.concatenate([g, e])
+    try:
+        lu = spla.splu(K_reg)
+    except RuntimeError as exc:  # exactly singular after regularization
+        raise SolverError(f"the KKT system could not be factorized ({exc}).") from None
+    sol = lu.solve(rhs)
+    for _ in range(refinements):
+        r = rhs - K_true @ sol
+        if np.linalg.norm(r) <= 1e-15 * (1 + np.linalg.norm(rhs)):
+            break
+        sol = sol + lu.solve(r)
+    return sol[:n], sol[n:]
+
+
+def _null_space_solve(H, g, E, e):
+    """Dense, rank-revealing solve for small ill-conditioned problems; ``None`` if ``E v = e`` is inconsistent."""
+    Ed = E.toarray()
+    v0, *_ = np.linalg.lstsq(Ed, e, rcond=None)
+    ok, _ = _equations_hold(E, e, v0, rel=1e-9, absolute=1e-12)
+    if not ok:
+        return None
+    _, sv, vt = np.linalg.svd(Ed, full_matrices=True)
+    rank = int(np.sum(sv > sv.max(initial=0.0) * max(Ed.shape) * np.finfo(float).eps))
+    N = vt[rank:].T
+    Hd = H.toarray()
+    z, *_ = np.linalg.lstsq(N.T @ Hd @ N, N.T @ (g - Hd @ v0), rcond=None)
+    return v0 + N @ z
+
+
 def solve_equality_qp(
     form: QuadraticForm,
     E: sp.csr_array,
@@ -29,37 +79,46 @@ def solve_equality_qp(
     n: int,
     tol: float = 1e-9,
     max_refinements: int = 20,
+    dense_limit: int = 3000,
 ) -> tuple[np.ndarray, float]:
-    """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution."""
+    """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution.
+
+    Every row of the returned solution satisfies its equation to ``tol`` of
+    the row's own terms. When the regularized KKT solve cannot get there (an
+    ill-conditioned but consistent system), it is retried with a far smaller
+    regularization, then, for up to ``dense_limit`` variables, by a dense
+    rank-revealing (SVD) null-space method; only equations that the
+    least-squares point cannot meet are declared infeasible.
+    """
     H = sp.csr_array((n, n))
     g = np.zeros(n)
     for w, M, c in form.terms:
         H = H + (2.0 * w) * (M.T @ M)
         g = g + (2.0 * w) * (M.T @ c)
-    k = E.shape[0]
-    scale = max(1.0, float(abs(H).max()) if H.nnz else 1.0)
-    rho, delta = 1e-10 * scale, 1e-10
-    K_reg = sp.bmat([[H + rho * sp.identity(n), E.T], [E, -delta * sp.identity(k)]], format="csc")
-    K_true = sp.bmat([[H, E.T], [E, None]], format="csr")
-    rhs = np.concatenate([g, e])
-    try:
-        lu = spla.splu(K_reg)
-    except RuntimeError as exc:  # exactly singular after regularization: should not happen
-        raise SolverError(f"the KKT system could not be factorized ({exc}).") from None
-    sol = lu.solve(rhs)
-    for _ in range(max_refinements):
-        r = rhs - K_true @ sol
-        if np.linalg.norm(r) <= 1e-14 * (1 + np.linalg.norm(rhs)):
-            break
-        sol = sol + lu.solve(r)
-    v = sol[:n]
-    eq_res = np.linalg.norm(E @ v - e) / (1.0 + np.linalg.norm(e))
-    if eq_res > tol:
+    H = sp.csr_array(H)
+    v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements)
+    ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok:
+        v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements)
+        ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok:
+        if n <= dense_limit:
+            dense = _null_space_solve(H, g, E, e)
+            if dense is not None:
+                return dense, form.value(dense)
+        else:
+            ls = spla.lsqr(E, e, atol=1e-15, btol=1e-15, iter_lim=20 * n)[0]
+            if _equations_hold(E, e, ls, rel=tol, absolute=1e-12)[0]:
+                raise SolverError(
+                    "the equations are consistent but too ill-conditioned for the sparse KKT solve "
+                    f"(worst row residual {worst:.2e}); use method='cvxpy'."
+                )
         raise InfeasibleError(
-            f"the achievability/structure equations have no solution (relative residual {eq_res:.2e} "
-            "at the least-squares point): relax the locality, speed up communication or lengthen the horizon."
+            f"the achievability/structure equations have no solution (worst row-wise relative residual "
+            f"{worst:.2e} at the least-squares point): relax the locality, speed up communication or lengthen "
+            "the horizon."
         )
-    stat_res = np.linalg.norm(H @ v - g + E.T @ sol[n:]) / (1.0 + np.linalg.norm(g))
+    stat_res = np.linalg.norm(H @ v - g + E.T @ lam) / (1.0 + np.linalg.norm(g))
     if stat_res > 1e-6:
         raise SolverError(f"the KKT solve is inaccurate (stationarity residual {stat_res:.2e}).")
     return v, form.value(v)
