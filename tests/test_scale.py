@@ -125,7 +125,8 @@ def test_executors_give_identical_results():
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as cluster:
         with Client(cluster) as client:
             dask = _solve(system, decomposition=True, locality=loc, executor=client)
-    for other in (procs, dask):
+        by_address = _solve(system, decomposition=True, locality=loc, executor=cluster.scheduler_address)
+    for other in (procs, dask, by_address):
         for name in ("x", "u"):
             assert np.array_equal(_dense(ref.maps[name]), _dense(other.maps[name]))
         assert other.objective_value == ref.objective_value

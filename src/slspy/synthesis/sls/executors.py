@@ -23,7 +23,7 @@ import os
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from slspy.exceptions import InvalidValueError
+from slspy.exceptions import InvalidValueError, NotSupportedError
 
 __all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "single_threaded"]
 
@@ -136,27 +136,45 @@ class ProcessExecutor(Executor):
         return f"ProcessExecutor(workers={self.workers})"
 
 
+def _dask_client_class():
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise NotSupportedError(
+            "executor= with a dask scheduler needs dask.distributed: pip install 'slspy[distributed]'."
+        ) from None
+    return Client
+
+
 class DaskExecutor(Executor):
-    """Submit to a ``dask.distributed`` cluster (a Client, or a scheduler address)."""
+    """Submit to a ``dask.distributed`` cluster (a Client, or a scheduler address).
+
+    With an address, a Client is opened for each solve and closed after it,
+    so nothing is left connected (or logging) once the cluster goes away.
+    A Client passed in belongs to the caller and is left open.
+    """
 
     name = "dask"
 
     def __init__(self, client: Any) -> None:
         if isinstance(client, str):
-            from dask.distributed import Client
-
-            client = Client(client)
-            self._owned = True
+            self.address, self.client = client, None
         else:
-            self._owned = False
-        self.client = client
+            self.address, self.client = None, client
 
     def submit_all(self, function, items):
-        futures = self.client.map(_pinned, [function] * len(items), items, pure=False)
-        return self.client.gather(futures)
+        if self.client is not None:
+            return self._run(self.client, function, items)
+        with _dask_client_class()(self.address) as client:
+            return self._run(client, function, items)
+
+    @staticmethod
+    def _run(client, function, items):
+        futures = client.map(_pinned, [function] * len(items), items, pure=False)
+        return client.gather(futures)
 
     def __repr__(self) -> str:
-        return f"DaskExecutor({self.client!r})"
+        return f"DaskExecutor({self.address or self.client!r})"
 
 
 def make_executor(spec: Any) -> Executor:
@@ -173,7 +191,7 @@ def make_executor(spec: Any) -> Executor:
         return DaskExecutor(spec)
     try:
         from dask.distributed import Client
-    except ImportError:  # pragma: no cover - dask is a dependency
+    except ImportError:  # dask is optional (the "distributed" extra)
         Client = None
     if Client is not None and isinstance(spec, Client):
         return DaskExecutor(spec)
