@@ -315,3 +315,16 @@ def test_ill_conditioned_but_feasible_problem_agrees_across_paths():
     np.testing.assert_allclose(res, 0, atol=1e-9)
     res = [direct.phi_xx[t + 1] - A @ direct.phi_xx[t] - B2 @ direct.phi_ux[t] for t in range(1, 10)]
     np.testing.assert_allclose(res, 0, atol=1e-9)
+
+
+def test_lqg_controller_simulated_equals_the_sls_optimal_maps():
+    # The H2-optimal closed loop is unique, so the LQG controller (Riccati + Kalman) simulated
+    # under impulses must reproduce the SLS-optimal FIR maps (computed by a different method).
+    system = output_feedback_chain(6, sigma=0.7)
+    result = (SLS(horizon=25) + H2()).solve(system)
+    x, u = impulse_responses(system, slspy.LQG().synthesize(system), horizon=26)
+    n = 6
+    np.testing.assert_allclose(x[:, :n], np.transpose(result.phi_xx, (0, 2, 1)), atol=1e-7)
+    np.testing.assert_allclose(u[:, :n], np.transpose(result.phi_ux, (0, 2, 1)), atol=1e-7)
+    np.testing.assert_allclose(x[:, n:], 0.7 * np.transpose(result.phi_xy, (0, 2, 1)), atol=1e-7)
+    np.testing.assert_allclose(u[:, n:], 0.7 * np.transpose(result.phi_uy, (0, 2, 1)), atol=1e-7)
