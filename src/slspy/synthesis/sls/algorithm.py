@@ -343,18 +343,39 @@ class SLS(SynthesisAlgorithm):
         (:func:`~slspy.synthesis.sls.columns.solve_shared_columns`); when it
         cannot certify its answer, ``"auto"`` falls back to the centralized
         problem and ``True`` to the per-column solver.
+
+        A non-quadratic but column-separable objective (an
+        :class:`~slspy.ElementwiseL1` term) makes each column a small conic
+        problem for ``solver`` (solver name ``"<SOLVER>-columns"``); ``"auto"``
+        uses it when a locality or support constraint makes the columns small.
         """
         if self.decomposition is not True and type(self).initial_masks is not SLS.initial_masks:
             return None  # a subclass restricts the supports itself: only the centralized problem sees it
         plan = plan_columns(system, self.horizon, modules)
         if self.decomposition is True:
             plan = require_columns(plan)
-        elif isinstance(plan, str) or self.method == "cvxpy":
+            if plan.conic and self.method == "direct":
+                raise NotSupportedError(
+                    "method='direct' solves quadratic problems only, but an ElementwiseL1 term makes the column "
+                    "subproblems conic: use method='auto' or 'cvxpy'."
+                )
+        elif isinstance(plan, str):
+            return None
+        elif plan.conic:
+            if self.method == "direct" or not (plan.locality or plan.masks):
+                return None  # without locality every column is the whole network: solve centrally
+        elif self.method == "cvxpy":
             return None
         t1 = time.perf_counter()
         build = t1 - t0
         out, solver = None, "direct-columns"
-        if not (plan.locality or plan.masks):
+        if plan.conic:
+            out = solve_columns(system, self.horizon, plan, executor=self.executor, progress=self.progress,
+                                solver=self.solver, solver_options=self.solver_options,
+                                equality_tolerance=self.equality_tolerance)
+            out[2]["executor"] = self.executor.name
+            solver = f"{self.solver or cp.CLARABEL}-columns"
+        elif not (plan.locality or plan.masks):
             with single_threaded():
                 out = solve_shared_columns(system, self.horizon, plan)
             if out is not None:
@@ -365,10 +386,11 @@ class SLS(SynthesisAlgorithm):
             out = solve_columns(system, self.horizon, plan, executor=self.executor, progress=self.progress)
             out[2]["executor"] = self.executor.name
         maps, value, info = out
+        status = info.pop("status", "optimal")
         solve_time = time.perf_counter() - t1
         controller = self.make_controller(system, maps)
         return SynthesisResult(
-            status="optimal",
+            status=status,
             objective_value=float(value),
             controller=controller,
             maps=maps,

@@ -57,7 +57,8 @@ The result's maps are :class:`~slspy.controllers.sls.SparseFIRMap` (one
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -65,9 +66,18 @@ import scipy.sparse as sp
 from scipy.linalg import lapack
 
 from slspy.controllers.sls import SparseFIRMap
-from slspy.exceptions import InfeasibleError, NotSupportedError, SolverError
+from slspy.exceptions import (
+    DimensionError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidValueError,
+    NotSupportedError,
+    SolverError,
+    UnboundedError,
+)
 from slspy.synthesis.sls.constraints import Locality, StateFeedbackAchievability, SupportMask
 from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
+from slspy.synthesis.sls.norms import L1, ActuatorNorm, ElementwiseL1, HInf
 from slspy.synthesis.sls.objectives import H2, Scale
 
 __all__ = [
@@ -76,6 +86,7 @@ __all__ = [
     "solve_columns",
     "solve_shared_columns",
     "solve_local_chunk",
+    "solve_conic_chunk",
     "DENSE_MAPS_MAX_STATES",
     "SHARED_MAX_STATES",
 ]
@@ -110,34 +121,82 @@ class ColumnPlan:
     grams: list[tuple[Any, Any, Any]]  # (C1'C1, C1'D12, D12'D12) per term (sparse or dense)
     locality: list[Locality]
     masks: list[SupportMask]
+    #: ``(alpha, map name, weight)`` per element-wise l1 term (``alpha * sum W |Phi_name|``); a
+    #: non-empty list makes every column subproblem a small conic problem (:func:`solve_conic_chunk`)
+    l1: list[tuple[float, str, np.ndarray]] = field(default_factory=list)
+
+    @property
+    def conic(self) -> bool:
+        """Whether the column subproblems need a conic solver (a non-quadratic term)."""
+        return bool(self.l1)
 
 
-def _objective_terms(modules: list[SLSObjective]) -> list[tuple[float, H2]] | str:
-    """``[(alpha, H2 module), ...]`` for a sum of weighted H2 terms, or the reason it is not one."""
-    terms: list[tuple[float, H2]] = []
+#: Objectives that couple the columns, and why (the reason given for ``decomposition=True``).
+_COUPLING = {
+    ActuatorNorm: "ActuatorNorm is a group norm on the rows of Phi_u across all columns, which couples "
+                  "the columns",
+    L1: "L1 (the l1 norm of the closed-loop map, a maximum over its rows of sums along the rows) couples "
+        "the columns",
+    HInf: "HInf (an H-infinity norm of the whole closed-loop map, an LMI) couples the columns",
+}
+
+
+def _objective_terms(modules: list[SLSObjective]):
+    """``([(alpha, H2)], [(alpha, ElementwiseL1)])`` for a column-separable objective, or the reason."""
+    h2: list[tuple[float, Any]] = []
+    l1: list[tuple[float, Any]] = []
     for module in modules:
         if isinstance(module, SLSConstraint):
             continue
-        if type(module) is H2:
-            terms.append((1.0, module))
-        elif type(module) is Weighted and type(module.module) is H2:
-            terms.append((module.alpha, module.module))
-        elif type(module) is Scale:
-            terms = [(module.alpha * a, m) for a, m in terms]
+        alpha, inner = (module.alpha, module.module) if type(module) is Weighted else (1.0, module)
+        if type(inner) is H2:
+            h2.append((alpha, inner))
+        elif type(inner) is ElementwiseL1:
+            l1.append((alpha, inner))
+        elif type(inner) is Scale and inner is module:
+            h2 = [(inner.alpha * a, m) for a, m in h2]
+            l1 = [(inner.alpha * a, m) for a, m in l1]
+        elif type(inner) in _COUPLING:
+            return f"{_COUPLING[type(inner)]}; only H2, ElementwiseL1 and their weighted sums are column-separable"
         else:
-            return f"objective {module!r} is not a (weighted) H2 term"
-    if not terms:
-        return "there is no H2 objective"
-    return terms
+            return f"objective {module!r} is not a (weighted) H2 or ElementwiseL1 term"
+    if not h2 and not l1:
+        return "there is no H2 or ElementwiseL1 objective"
+    return h2, l1
+
+
+def _l1_terms(system: Any, horizon: int, terms: list[tuple[float, Any]]) -> list[tuple[float, str, np.ndarray]] | str:
+    """``(alpha, name, weight)`` per map an :class:`~slspy.ElementwiseL1` term weights (zero terms dropped)."""
+    out = []
+    shapes = {"x": (horizon + 1, system.n_states, system.n_states),
+              "u": (horizon + 1, system.n_inputs, system.n_states)}
+    for alpha, module in terms:
+        if module.name is not None and module.name not in shapes:
+            return f"{module!r} weights Phi_{module.name}, which a state-feedback problem does not have"
+        for name in [module.name] if module.name is not None else ["x", "u"]:
+            try:
+                np.broadcast_to(module.weight, shapes[name])
+            except ValueError:
+                raise DimensionError(
+                    f"weight of shape {module.weight.shape} does not broadcast to Phi_{name}'s {shapes[name]}."
+                ) from None
+            if alpha != 0 and np.any(module.weight != 0):
+                out.append((float(alpha), name, module.weight))
+    return out
 
 
 def plan_columns(system: Any, horizon: int, modules: list[SLSObjective]) -> ColumnPlan | str:
     """A :class:`ColumnPlan` when the problem is column-separable, else the reason (a string).
 
     Applies to state feedback with (weighted) :class:`~slspy.H2` objectives whose
-    ``B1 B1'`` is diagonal, and constraints among
-    :class:`StateFeedbackAchievability`, :class:`Locality`, :class:`SupportMask`
-    (masks on ``"x"``/``"u"`` only).
+    ``B1 B1'`` is diagonal and (weighted) :class:`~slspy.ElementwiseL1` terms on
+    ``Phi_x``/``Phi_u`` (sums of per-entry terms, hence separable by column),
+    composed with ``alpha * module`` and :class:`~slspy.Scale`, and constraints
+    among :class:`StateFeedbackAchievability`, :class:`Locality`,
+    :class:`SupportMask` (masks on ``"x"``/``"u"`` only).
+    :class:`~slspy.ActuatorNorm` (rows of ``Phi_u`` across columns),
+    :class:`~slspy.L1` and :class:`~slspy.HInf` (norms of the whole closed-loop
+    map) couple the columns.
     """
     if not system.state_feedback:
         return "the system is output feedback (the column decomposition is for state feedback)"
@@ -161,6 +220,12 @@ def plan_columns(system: Any, horizon: int, modules: list[SLSObjective]) -> Colu
     terms = _objective_terms(modules)
     if isinstance(terms, str):
         return terms
+    terms, l1_modules = terms
+    l1 = _l1_terms(system, horizon, l1_modules)
+    if isinstance(l1, str):
+        return l1
+    if not terms and not l1:
+        return "every ElementwiseL1 term has a zero weight and there is no H2 objective"
     n = system.n_states
     weights, scales, grams, constant = [], [], [], 0.0
     given = system.matrices()
@@ -190,7 +255,7 @@ def plan_columns(system: Any, horizon: int, modules: list[SLSObjective]) -> Colu
         grams.append((C1.T @ C1, C1.T @ D12, D12.T @ D12))
         weights.append((alpha, w))
         constant += alpha * float(np.sum(D11.data**2) if sp.issparse(D11) else np.sum(D11**2))
-    return ColumnPlan(weights, constant, np.array(scales), grams, locality, masks)
+    return ColumnPlan(weights, constant, np.array(scales).reshape(len(scales), n), grams, locality, masks, l1)
 
 
 # -- supports ------------------------------------------------------------------------------
@@ -431,6 +496,175 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     return {"X": X, "U": U, "cost": cost, "eq_residual": eqres}
 
 
+# -- the local conic problem (non-quadratic, column-separable objectives) -------------------
+def _local_equations(A, B, P, allowed, T: int):
+    """The local achievability equations on the free entries: ``(E (rows, free), free index, kept rows)``.
+
+    Unknowns ``y = (x_1, u_1, ..., x_T, u_T)`` restricted to their footprints;
+    equation block 0 is ``P x_1 = e_j`` (the ``1`` is set later), block
+    ``t = 1..T`` is ``P x_{t+1} - A x_t - B u_t = 0`` with ``x_{T+1} = 0``.
+    Structurally empty rows are dropped (``kept`` says which remain).
+    """
+    r, f = A.shape
+    u = B.shape[1]
+    k = f + u
+    rows, cols, vals = [], [], []
+    for t in range(T):
+        base = t * k
+        rows.append(t * r + P)  # x_{t+1} in block t
+        cols.append(base + np.arange(f))
+        vals.append(np.ones(f))
+        ii, aa = np.nonzero(A)  # -A x_{t+1} - B u_{t+1} in block t+1
+        rows.append((t + 1) * r + ii)
+        cols.append(base + aa)
+        vals.append(-A[ii, aa])
+        ii, bb = np.nonzero(B)
+        rows.append((t + 1) * r + ii)
+        cols.append(base + f + bb)
+        vals.append(-B[ii, bb])
+    rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    free = np.flatnonzero(allowed.ravel())
+    where = np.full(T * k, -1)
+    where[free] = np.arange(free.size)
+    keep = where[cols] >= 0
+    E = sp.csr_array((vals[keep], (rows[keep], where[cols[keep]])), shape=((T + 1) * r, free.size))
+    kept = np.flatnonzero(np.diff(E.indptr) > 0)
+    return sp.csr_array(E[kept]), free, kept
+
+
+def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
+    r"""Solve a chunk of distinct local conic problems of one shape (the executors' unit of work).
+
+    Each local problem is
+
+    .. math::
+
+        \min_y \sum_{\tau=1}^{T} y_\tau' Q y_\tau + \sum_{\tau, k} W_{\tau k} |y_{\tau k}|
+        \quad\text{s.t. the local achievability equations (see :func:`_local_equations`)},
+
+    ``y_tau = (x_tau, u_tau)`` on the free entries. It is built once as a cvxpy
+    problem whose right-hand side is a :class:`cvxpy.Parameter`, so that the
+    columns sharing it (with ``e_j`` at different positions) pay the
+    canonicalization once. ``chunk`` holds what :func:`solve_local_chunk`
+    reads, plus ``W (problems, T, f+u)``, ``solver`` and ``options``. Returns
+    ``X``, ``U``, ``cost`` and ``eq_residual`` (per right-hand side, as there),
+    ``status`` (cvxpy's status, ``"infeasible"`` for an equation without a free
+    entry, or ``"error"``) and ``message``. It never raises for a solver's
+    failure and never warns: the caller decides (the same in any process).
+    """
+    import cvxpy as cp
+
+    f, u, T = chunk["f"], chunk["u"], chunk["T"]
+    keys, pos = chunk["rhs_keys"], chunk["rhs_pos"]
+    solver = chunk["solver"] or cp.CLARABEL
+    options = chunk["options"]
+    X = np.zeros((keys.size, T, f))
+    U = np.zeros((keys.size, T, u))
+    cost = np.zeros(keys.size)
+    eqres = np.zeros(keys.size)
+    status = np.array(["optimal"] * keys.size, dtype=object)
+    message = np.array([""] * keys.size, dtype=object)
+    tt = np.arange(T)
+    for k in range(chunk["A"].shape[0]):
+        A, B, P, Q, W = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k], chunk["W"][k]
+        fb, ub = chunk["fbits"][k], chunk["ubits"][k]
+        allowed = np.concatenate([(fb[None, :] >> tt[:, None]) & 1, (ub[None, :] >> tt[:, None]) & 1], axis=1) != 0
+        E, free, kept = _local_equations(A, B, P, allowed, T)
+        # Q on the free entries of each tau, block-diagonal over tau
+        blocks = [Q[np.ix_(allowed[t], allowed[t])] for t in range(T)]
+        H = sp.csc_array(sp.block_diag(blocks, format="csc")) if free.size else sp.csc_array((0, 0))
+        H.eliminate_zeros()
+        w = W.ravel()[free]
+        z = cp.Variable(free.size)
+        b = cp.Parameter(E.shape[0])
+        terms = []
+        if H.nnz:
+            terms.append(cp.quad_form(z, H, assume_PSD=True))
+        on = np.flatnonzero(w != 0)
+        if on.size:
+            terms.append(cp.sum(cp.multiply(w[on], cp.abs(z[on]))))
+        problem = cp.Problem(cp.Minimize(sum(terms[1:], terms[0]) if terms else 0), [E @ z == b])
+        for p in np.flatnonzero(keys == k):
+            rhs = np.zeros(E.shape[0])
+            row = np.searchsorted(kept, pos[p])
+            if row >= kept.size or kept[row] != pos[p]:  # x_1[j] = 1 has no free entry
+                status[p], message[p] = "infeasible", "the equation x_1[j] = 1 has no free entry"
+                continue
+            rhs[row] = 1.0
+            b.value = rhs
+            try:
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                    problem.solve(solver=solver, **options)
+            except cp.error.SolverError as exc:
+                status[p], message[p] = "solver_error", str(exc)
+                continue
+            except (TypeError, ValueError) as exc:
+                status[p], message[p] = "bad_options", str(exc)
+                continue
+            status[p] = problem.status
+            if z.value is None:
+                continue
+            y = np.zeros(T * (f + u))
+            y[free] = z.value
+            y = y.reshape(T, f + u)
+            X[p], U[p] = y[:, :f], y[:, f:]
+            cost[p] = float(z.value @ (H @ z.value) + w @ np.abs(z.value))
+            scale = max(1.0, float((abs(E) @ np.abs(z.value) + np.abs(rhs)).max(initial=0.0)))
+            eqres[p] = float(np.abs(E @ z.value - rhs).max(initial=0.0)) / scale
+    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "status": status, "message": message}
+
+
+def _check_conic(results: list[dict[str, Any]], solver: str | None, tolerance: float) -> str:
+    """The conic subproblems' overall status; raise or warn as the centralized cvxpy path does."""
+    import cvxpy as cp
+
+    name = solver or cp.CLARABEL
+    status = np.concatenate([res["status"] for res in results]) if results else np.zeros(0, dtype=object)
+    message = np.concatenate([res["message"] for res in results]) if results else np.zeros(0, dtype=object)
+    residual = max((float(res["eq_residual"].max(initial=0.0)) for res in results), default=0.0)
+
+    def first(*kinds: str) -> tuple[int, str] | None:
+        hit = np.flatnonzero(np.isin(status, kinds))
+        return (hit.size, f"{status[hit[0]]}{': ' + message[hit[0]] if message[hit[0]] else ''}") if hit.size else None
+
+    if hit := first("bad_options"):
+        raise InvalidValueError(f"bad solver or solver options for {name}: {hit[1].split(': ', 1)[-1]}")
+    if hit := first(cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE, "infeasible"):
+        raise InfeasibleError(
+            f"the synthesis problem is infeasible ({hit[0]} column subproblem(s), {hit[1]} from {name}): relax "
+            "the constraints (larger locality d, faster comm_speed, smaller act_delay, longer horizon)."
+        )
+    if hit := first(cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        raise UnboundedError(f"the synthesis problem is unbounded ({hit[1]} from {name} in a column subproblem).")
+    if hit := first("solver_error"):
+        raise SolverError(f"solver {name} failed on a column subproblem: {hit[1].split(': ', 1)[-1]}")
+    bad = np.flatnonzero(~np.isin(status, [cp.OPTIMAL, cp.OPTIMAL_INACCURATE]))
+    if bad.size:
+        raise SolverError(
+            f"{name} stopped with status {status[bad[0]]!r} on {bad.size} column subproblem(s) (for example an "
+            "iteration or time limit); the result is not optimal. Raise the solver's limits or try another solver."
+        )
+    if np.any(status == cp.OPTIMAL_INACCURATE):
+        warnings.warn(
+            f"{name} returned an inaccurate solution (optimal_inaccurate) on some column subproblems; check the "
+            "result or tighten the solver tolerances.",
+            InaccurateSolutionWarning,
+            stacklevel=3,
+        )
+        return "optimal_inaccurate"
+    if residual > tolerance:
+        warnings.warn(
+            f"{name} reported optimal, but the achievability/structure equations of some column hold only to a "
+            f"relative residual of {residual:.2e}; the problem may be nearly infeasible (try tighter solver "
+            "tolerances or relaxed constraints).",
+            InaccurateSolutionWarning,
+            stacklevel=3,
+        )
+        return "optimal_inaccurate"
+    return "optimal"
+
+
 # -- no locality: every column shares one KKT matrix -------------------------------------
 def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
     """All columns of the terminal-constrained finite-horizon LQR at once.
@@ -511,7 +745,7 @@ def solve_shared_columns(
     KKT residual above ``tol``); the caller then uses a general path, which
     also decides infeasibility.
     """
-    if plan.locality or plan.masks:
+    if plan.locality or plan.masks or plan.conic:
         return None
     T = horizon
     n, m = system.n_states, system.n_inputs
@@ -613,15 +847,40 @@ def _gather_block(task: tuple[int, int]) -> dict[str, Any]:
         Q[:, :f, f:] += xu
         Q[:, f:, :f] += np.transpose(xu, (0, 2, 1))
         Q[:, f:, f:] += s * guu(Uidx[:, :, None], Uidx[:, None, :])
-    key = np.concatenate(
-        [Aloc.reshape(J.size, -1), Bloc.reshape(J.size, -1), P.astype(np.float64),
-         fbits.view(np.float64), ubits.view(np.float64), Q.reshape(J.size, -1)],
-        axis=1,
-    )
+    parts = [Aloc.reshape(J.size, -1), Bloc.reshape(J.size, -1), P.astype(np.float64),
+             fbits.view(np.float64), ubits.view(np.float64), Q.reshape(J.size, -1)]
+    names, values = list(_LOCAL), [Aloc, Bloc, P, fbits, ubits, Q]
+    if ctx["l1"]:
+        W = _l1_weights(ctx, J, Fidx, Uidx, fbits, ubits)
+        parts.append(W.reshape(J.size, -1))
+        names.append("W")
+        values.append(W)
+    key = np.concatenate(parts, axis=1)
     first, inverse = _unique_rows(key)
-    local = dict(zip(_LOCAL, (Aloc, Bloc, P, fbits, ubits, Q)))
+    local = dict(zip(names, values))
     return {"J": J, "shape": (f, u, r), "key": key[first], "inverse": inverse, "jpos": jpos,
             **{name: value[first] for name, value in local.items()}}
+
+
+def _l1_weights(ctx: dict[str, Any], J: np.ndarray, Fidx: np.ndarray, Uidx: np.ndarray, fbits: np.ndarray,
+                ubits: np.ndarray) -> np.ndarray:
+    """``(len(J), T, f+u)``: the l1 weight of each local entry (zero where it is not free), normalized."""
+    T = ctx["T"]
+    f, u = Fidx.shape[1], Uidx.shape[1]
+    W = np.zeros((J.size, T, f + u))
+    for alpha, name, weight in ctx["l1"]:
+        rows, sl = (Fidx, slice(0, f)) if name == "x" else (Uidx, slice(f, f + u))
+        if weight.ndim == 0:
+            W[:, :, sl] += alpha * float(weight)
+            continue
+        full = np.broadcast_to(weight, (T + 1, ctx["n" if name == "x" else "m"], ctx["n"]))[1:]
+        # full[t, rows[c, k], J[c]] -> (T, len(J), k): a gather from the (possibly broadcast) weight
+        W[:, :, sl] += alpha * np.transpose(full[:, rows, J[:, None]], (1, 0, 2))
+    tt = np.arange(T)
+    free = np.concatenate([(fbits[:, None, :] >> tt[None, :, None]) & 1, (ubits[:, None, :] >> tt[None, :, None]) & 1],
+                          axis=2)
+    # a column's minimizer is unchanged when its whole objective is scaled: the same factor as its H2 terms
+    return W * free / ctx["norm"][J][:, None, None]
 
 
 def _map_gather(tasks: list[tuple[int, int]], executor: Any) -> list[dict[str, Any]]:
@@ -705,8 +964,20 @@ def solve_columns(
     chunk_size: int = 64,
     block_columns: int = 8192,
     dense_maps: bool | None = None,
+    solver: str | None = None,
+    solver_options: dict[str, Any] | None = None,
+    equality_tolerance: float = 1e-6,
 ) -> tuple[dict[str, Any], float, dict[str, Any]]:
     """Solve the decomposed problem; return ``(maps, objective, info)``.
+
+    A quadratic plan's subproblems are banded KKT systems
+    (:func:`solve_local_chunk`); a conic plan's (:attr:`ColumnPlan.conic`, an
+    :class:`~slspy.ElementwiseL1` term) are small cvxpy problems solved with
+    ``solver`` (default Clarabel) and ``solver_options``
+    (:func:`solve_conic_chunk`); their statuses are checked as on the
+    centralized cvxpy path, and ``info["status"]`` is ``"optimal"`` or
+    ``"optimal_inaccurate"`` (an equation residual above ``equality_tolerance``
+    also counts as inaccurate, with an :class:`~slspy.InaccurateSolutionWarning`).
 
     ``maps["x"]``/``maps["u"]`` are dense ``(T+1, rows, n)`` arrays when
     ``dense_maps`` (default: ``n <= DENSE_MAPS_MAX_STATES``), else
@@ -744,7 +1015,8 @@ def solve_columns(
     weight = np.where(weight > 0, weight, 1.0)
     _GATHER.update(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales / weight,
                    shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
-                   block=block_columns, n=n)
+                   block=block_columns, n=n, m=m, T=T, l1=plan.l1, norm=weight)
+    local_names = (*_LOCAL, "W") if plan.conic else _LOCAL
     try:
         gathered = _map_gather(tasks, executor)
     finally:
@@ -762,7 +1034,7 @@ def solve_columns(
             mid = mat_ids.get(kb)
             if mid is None:
                 mid = mat_ids[kb] = len(mats)
-                mats.append({"shape": (f, u, r), **{name: block[name][i] for name in _LOCAL}})
+                mats.append({"shape": (f, u, r), **{name: block[name][i] for name in local_names}})
             local_ids[i] = mid
         jpos = block["jpos"]
         mid_col = local_ids[block["inverse"]]
@@ -792,14 +1064,17 @@ def solve_columns(
             in_chunk = np.flatnonzero(np.isin(pair_arr[:, 0], sel))
             chunks.append({
                 "f": f, "u": u, "r": r, "T": T,
-                **{name: np.stack([mats[mid][name] for mid in sel]) for name in ("A", "B", "P", "fbits", "ubits", "Q")},
+                **{name: np.stack([mats[mid][name] for mid in sel]) for name in local_names},
                 "rhs_keys": np.array([local[int(k)] for k in pair_arr[in_chunk, 0]], dtype=np.int64),
                 "rhs_pos": pair_arr[in_chunk, 1],
             })
+            if plan.conic:
+                chunks[-1].update(solver=solver, options=dict(solver_options or {}))
             chunk_pairs.append(in_chunk)
     logger.info("column decomposition: %d columns, %d shapes, %d distinct local problems, %d chunks",
                 n, len(shape_keys), len(mats), len(chunks))
-    results = executor.map(solve_local_chunk, chunks, progress=progress)
+    results = executor.map(solve_conic_chunk if plan.conic else solve_local_chunk, chunks, progress=progress)
+    status = _check_conic(results, solver, equality_tolerance) if plan.conic else "optimal"
 
     # every distinct solution, zero-padded to the largest footprint: (pairs, T, f_max) and (pairs, T, u_max)
     fmax = int(shape_keys[:, 0].max()) if n else 0
@@ -815,7 +1090,7 @@ def solve_columns(
         if res["eq_residual"].size:
             worst = max(worst, float(res["eq_residual"].max()))
     del results, chunks
-    if worst > 1e-9:
+    if worst > 1e-9 and not plan.conic:
         raise InfeasibleError(
             f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
             "relax the locality (larger d), speed up communication or lengthen the horizon."
@@ -844,6 +1119,7 @@ def solve_columns(
         "n_distinct_solutions": len(pairs),
         "max_footprint": int(fcount.max()) if n else 0,
         "equation_residual": worst,
+        "status": status,
     }
     return maps, objective, info
 
