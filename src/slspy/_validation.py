@@ -120,3 +120,15 @@ def as_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> flo
 def to_dense(matrix: Any) -> np.ndarray:
     """Dense ndarray view of a dense or sparse matrix."""
     return matrix.toarray() if sp.issparse(matrix) else np.asarray(matrix)
+
+
+def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
+    """A finite, read-only FIR coefficient array of shape ``(taps, rows, cols)``."""
+    a = np.array(array, dtype=float)
+    if a.ndim != 3 or a.shape[0] < min_taps:
+        raise DimensionError(
+            f"{name} must have shape (taps, rows, cols) with at least {min_taps} taps; got {a.shape}."
+        )
+    if not np.all(np.isfinite(a)):
+        raise InvalidValueError(f"{name} has NaN or infinite entries.")
+    return readonly(a)

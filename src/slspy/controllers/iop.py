@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import readonly
+from slspy._validation import as_fir
 from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
@@ -15,12 +15,7 @@ __all__ = ["IOPController"]
 
 
 def _fir(array: Any, name: str) -> np.ndarray:
-    a = np.array(array, dtype=float)
-    if a.ndim != 3 or a.shape[0] < 1:
-        raise DimensionError(f"{name} must have shape (taps, rows, cols); got {a.shape}.")
-    if not np.all(np.isfinite(a)):
-        raise InvalidValueError(f"{name} has NaN or infinite entries.")
-    return readonly(a)
+    return as_fir(array, name, min_taps=1)
 
 
 class IOPController(ControllerModel):

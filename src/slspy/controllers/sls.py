@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import readonly, to_dense
+from slspy._validation import as_fir, readonly, to_dense
 from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
@@ -89,12 +89,7 @@ def _is_sparse_fir(value: Any) -> bool:
 
 
 def _fir(array: Any, name: str) -> np.ndarray:
-    a = np.array(array, dtype=float)
-    if a.ndim != 3 or a.shape[0] < 2:
-        raise DimensionError(f"{name} must have shape (T+1, rows, cols) with T >= 1; got {a.shape}.")
-    if not np.all(np.isfinite(a)):
-        raise InvalidValueError(f"{name} has NaN or infinite entries.")
-    return readonly(a)
+    return as_fir(array, name, min_taps=2)
 
 
 def _hstack(blocks: np.ndarray, sparse: bool):
@@ -135,23 +130,14 @@ class SLSStateFeedbackController(ControllerModel):
             return
         self.phi_x = _fir(phi_x, "phi_x")
         self.phi_u = _fir(phi_u, "phi_u")
-        taps, n, n2 = self.phi_x.shape
-        if n != n2 or self.phi_u.shape[0] != taps or self.phi_u.shape[2] != n:
-            raise DimensionError(
-                f"phi_x must be (T+1, n, n) and phi_u (T+1, m, n) with the same T+1; got "
-                f"{self.phi_x.shape} and {self.phi_u.shape}."
-            )
-        self.horizon = taps - 1
-        self.n_measurements = n
-        self.n_controls = self.phi_u.shape[1]
+        self._set_dimensions()
         self._hx = _hstack(self.phi_x[2:], sparse)  # n x (T-1) n
         self._hu = _hstack(self.phi_u[2:], sparse)
         self._u1 = sp.csr_array(self.phi_u[1]) if sparse else self.phi_u[1]
         self.reset()
 
-    def _init_sparse(self, phi_x: Any, phi_u: Any) -> None:
-        self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
-        self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
+    def _set_dimensions(self) -> int:
+        """Check that the maps fit together; set the declared dimensions; return ``T+1``."""
         taps, n, n2 = self.phi_x.shape
         if n != n2 or self.phi_u.shape[0] != taps or self.phi_u.shape[2] != n:
             raise DimensionError(
@@ -161,11 +147,17 @@ class SLSStateFeedbackController(ControllerModel):
         self.horizon = taps - 1
         self.n_measurements = n
         self.n_controls = self.phi_u.shape[1]
+        return taps
+
+    def _init_sparse(self, phi_x: Any, phi_u: Any) -> None:
+        self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
+        self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
+        taps = self._set_dimensions()
         if taps > 2:
             self._hx = sp.csr_array(sp.hstack(self.phi_x.taps[2:], format="csr"))
             self._hu = sp.csr_array(sp.hstack(self.phi_u.taps[2:], format="csr"))
         else:
-            self._hx = sp.csr_array((n, 0))
+            self._hx = sp.csr_array((self.n_measurements, 0))
             self._hu = sp.csr_array((self.n_controls, 0))
         self._u1 = self.phi_u.taps[1]
         self.reset()
