@@ -146,6 +146,17 @@ def test_identical_local_problems_are_solved_once():
     assert res.info["n_columns"] == 40
 
 
+def test_per_column_weights_reuse_one_parametrized_problem():
+    """A different l1 weight for every column: no two local problems are alike, but those of one
+    structure share a cvxpy problem whose weights are parameters; the answer is unchanged."""
+    system = slspy.systems.chain(10)
+    mods = [H2(), ElementwiseL1("x", weight=np.linspace(0.5, 1.5, 10)[None, None, :])]
+    loc = [Locality(**LOCALITIES[0])]
+    cols = _solve(system, mods, decomposition=True, extra=loc)
+    assert cols.info["n_distinct_solutions"] == 10
+    _assert_same(cols, _solve(system, mods, decomposition=False, method="cvxpy", extra=loc))
+
+
 def test_without_locality_forced_columns_share_one_parametrized_problem():
     system = slspy.systems.chain(5)
     mods = [H2(), ElementwiseL1()]

@@ -49,6 +49,19 @@ differ only in the right-hand side ``x_1 = e_j``:
 recursion of the terminal-constrained LQR and one forward pass with every
 right-hand side at once (``O(T (n+m)^3)``), checking the KKT residuals.
 
+Element-wise l1 terms (:class:`~slspy.ElementwiseL1` on ``Phi_x``/``Phi_u``,
+weighted, alone or added to H2) are sums over entries, hence also separable:
+each column then adds ``sum_tau W[tau, :, j]' |(x_tau, u_tau)|`` to its cost
+and its subproblem is a small conic problem. Steps 1, 2, 4 and 5 are the
+same (the local weights join the deduplication key); step 3 is replaced by
+:func:`solve_conic_chunk`, one parametrized cvxpy problem per local structure
+(right-hand side and weights as parameters, so canonicalization is paid once
+per structure) solved with the user's solver (Clarabel by default) and
+options, whose statuses are checked as on the centralized cvxpy path.
+:class:`~slspy.ActuatorNorm` (rows of ``Phi_u`` across columns),
+:class:`~slspy.L1` and :class:`~slspy.HInf` couple the columns and are not
+decomposed.
+
 The result's maps are :class:`~slspy.controllers.sls.SparseFIRMap` (one
 ``scipy.sparse`` matrix per ``tau``) when the network is large; see
 :data:`DENSE_MAPS_MAX_STATES`.
@@ -532,6 +545,31 @@ def _local_equations(A, B, P, allowed, T: int):
     return sp.csr_array(E[kept]), free, kept
 
 
+def _conic_problem(A, B, P, Q, W, fb, ub, T: int):
+    """The parametrized cvxpy problem of one local structure (right-hand side and l1 weights are parameters)."""
+    import cvxpy as cp
+
+    tt = np.arange(T)
+    allowed = np.concatenate([(fb[None, :] >> tt[:, None]) & 1, (ub[None, :] >> tt[:, None]) & 1], axis=1) != 0
+    E, free, kept = _local_equations(A, B, P, allowed, T)
+    # Q on the free entries of each tau, block-diagonal over tau
+    H = sp.csc_array(sp.block_diag([Q[np.ix_(allowed[t], allowed[t])] for t in range(T)], format="csc"))
+    H.eliminate_zeros()
+    on = np.flatnonzero(W.ravel()[free] != 0)
+    if free.size == 0:  # nothing is free: x_1[j] = 1 cannot hold (the caller reports it)
+        return None, None, None, None, E, H, free, kept, on
+    z = cp.Variable(free.size)
+    b = cp.Parameter(E.shape[0])
+    wpar = cp.Parameter(on.size, nonneg=True) if on.size else None
+    terms = []
+    if H.nnz:
+        terms.append(cp.quad_form(z, H, assume_PSD=True))
+    if wpar is not None:
+        terms.append(cp.sum(cp.multiply(wpar, cp.abs(z[on]))))
+    problem = cp.Problem(cp.Minimize(sum(terms[1:], terms[0]) if terms else 0), [E @ z == b])
+    return problem, z, b, wpar, E, H, free, kept, on
+
+
 def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
     r"""Solve a chunk of distinct local conic problems of one shape (the executors' unit of work).
 
@@ -542,10 +580,10 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
         \min_y \sum_{\tau=1}^{T} y_\tau' Q y_\tau + \sum_{\tau, k} W_{\tau k} |y_{\tau k}|
         \quad\text{s.t. the local achievability equations (see :func:`_local_equations`)},
 
-    ``y_tau = (x_tau, u_tau)`` on the free entries. It is built once as a cvxpy
-    problem whose right-hand side is a :class:`cvxpy.Parameter`, so that the
-    columns sharing it (with ``e_j`` at different positions) pay the
-    canonicalization once. ``chunk`` holds what :func:`solve_local_chunk`
+    ``y_tau = (x_tau, u_tau)`` on the free entries. It is built once per local
+    structure as a cvxpy problem whose right-hand side and l1 weights are
+    :class:`cvxpy.Parameter` objects, so that the columns sharing it (``e_j``
+    at different positions, other weights) pay the canonicalization once. ``chunk`` holds what :func:`solve_local_chunk`
     reads, plus ``W (problems, T, f+u)``, ``solver`` and ``options``. Returns
     ``X``, ``U``, ``cost`` and ``eq_residual`` (per right-hand side, as there),
     ``status`` (cvxpy's status, ``"infeasible"`` for an equation without a free
@@ -564,26 +602,18 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
     eqres = np.zeros(keys.size)
     status = np.array(["optimal"] * keys.size, dtype=object)
     message = np.array([""] * keys.size, dtype=object)
-    tt = np.arange(T)
+    built: dict[bytes, tuple[Any, ...]] = {}  # structure -> (problem, z, b, w, E, H, free, kept, on)
     for k in range(chunk["A"].shape[0]):
         A, B, P, Q, W = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k], chunk["W"][k]
         fb, ub = chunk["fbits"][k], chunk["ubits"][k]
-        allowed = np.concatenate([(fb[None, :] >> tt[:, None]) & 1, (ub[None, :] >> tt[:, None]) & 1], axis=1) != 0
-        E, free, kept = _local_equations(A, B, P, allowed, T)
-        # Q on the free entries of each tau, block-diagonal over tau
-        blocks = [Q[np.ix_(allowed[t], allowed[t])] for t in range(T)]
-        H = sp.csc_array(sp.block_diag(blocks, format="csc")) if free.size else sp.csc_array((0, 0))
-        H.eliminate_zeros()
+        # local problems that differ only in their l1 weights share one parametrized cvxpy problem
+        structure = b"".join(a.tobytes() for a in (A, B, P, Q, fb, ub, W != 0))
+        if structure not in built:
+            built[structure] = _conic_problem(A, B, P, Q, W, fb, ub, T)
+        problem, z, b, wpar, E, H, free, kept, on = built[structure]
         w = W.ravel()[free]
-        z = cp.Variable(free.size)
-        b = cp.Parameter(E.shape[0])
-        terms = []
-        if H.nnz:
-            terms.append(cp.quad_form(z, H, assume_PSD=True))
-        on = np.flatnonzero(w != 0)
-        if on.size:
-            terms.append(cp.sum(cp.multiply(w[on], cp.abs(z[on]))))
-        problem = cp.Problem(cp.Minimize(sum(terms[1:], terms[0]) if terms else 0), [E @ z == b])
+        if wpar is not None:
+            wpar.value = w[on]
         for p in np.flatnonzero(keys == k):
             rhs = np.zeros(E.shape[0])
             row = np.searchsorted(kept, pos[p])
@@ -605,13 +635,14 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
             status[p] = problem.status
             if z.value is None:
                 continue
+            zv = z.value
             y = np.zeros(T * (f + u))
-            y[free] = z.value
+            y[free] = zv
             y = y.reshape(T, f + u)
             X[p], U[p] = y[:, :f], y[:, f:]
-            cost[p] = float(z.value @ (H @ z.value) + w @ np.abs(z.value))
-            scale = max(1.0, float((abs(E) @ np.abs(z.value) + np.abs(rhs)).max(initial=0.0)))
-            eqres[p] = float(np.abs(E @ z.value - rhs).max(initial=0.0)) / scale
+            cost[p] = float(zv @ (H @ zv) + w @ np.abs(zv))
+            scale = max(1.0, float((abs(E) @ np.abs(zv) + np.abs(rhs)).max(initial=0.0)))
+            eqres[p] = float(np.abs(E @ zv - rhs).max(initial=0.0)) / scale
     return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "status": status, "message": message}
 
 
