@@ -135,11 +135,16 @@ class SLS(SynthesisAlgorithm):
     decomposition : {"auto", True, False}
         Solve one small problem per column of ``Phi`` on its locality footprint
         (see :mod:`slspy.synthesis.sls.columns`). ``"auto"`` does so when the
-        problem is column-separable (state feedback, H2 with diagonal
-        ``B1 B1'``, only achievability/:class:`Locality`/:class:`SupportMask`
-        constraints); without locality or support constraints all columns share
-        one KKT matrix and a single Riccati recursion solves them (solver
-        ``"direct-riccati"``). ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
+        problem is column-separable: state feedback; objectives made of H2
+        terms with diagonal ``B1 B1'`` and element-wise l1 terms
+        (:class:`~slspy.synthesis.sls.norms.ElementwiseL1`), weighted or
+        scaled; only achievability/:class:`Locality`/:class:`SupportMask`
+        constraints. Quadratic problems are solved by banded KKT solves
+        (``"direct-columns"``), problems with l1 terms by one small conic
+        problem per distinct column (``"<SOLVER>-columns"``). Without locality
+        or support constraints all columns share one KKT matrix and a single
+        Riccati recursion solves them (``"direct-riccati"``); with l1 terms and
+        no locality the problem is solved centrally. ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
         apply), ``False`` always solves centrally. Both give the same answer.
         Large networks get sparse maps
         (:class:`~slspy.controllers.sls.SparseFIRMap`) in the result.
