@@ -211,16 +211,8 @@ class IOP(SLS):
         maps = {name: phi.value(name) for name in MAP_NAMES}
         info["achievability_residual"] = achievability_residual(system.G, maps)
         info["taps"] = {name: maps[name].shape[0] for name in MAP_NAMES}
-        controller = self.make_controller(system, maps)
-        return SynthesisResult(
-            status=status,
-            objective_value=float(value),
-            controller=controller,
-            maps=maps,
-            build_time=build,
-            solve_time=solve_time,
-            solver=solver,
-            info=info,
+        return self._finish(
+            system, maps, status=status, value=value, build=build, solve_time=solve_time, solver=solver, info=info
         )
 
     @staticmethod

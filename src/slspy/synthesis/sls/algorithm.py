@@ -144,8 +144,9 @@ class SLS(SynthesisAlgorithm):
         problem per distinct column (``"<SOLVER>-columns"``). Without locality
         or support constraints all columns share one KKT matrix and a single
         Riccati recursion solves them (``"direct-riccati"``); with l1 terms and
-        no locality the problem is solved centrally. ``True`` forces it (:class:`~slspy.NotSupportedError` when it does not
-        apply), ``False`` always solves centrally. Both give the same answer.
+        no locality the problem is solved centrally. ``True`` forces it
+        (:class:`~slspy.NotSupportedError` when it does not apply), ``False``
+        always solves centrally. Both give the same answer.
         Large networks get sparse maps
         (:class:`~slspy.controllers.sls.SparseFIRMap`) in the result.
     executor : {"serial", "processes"}, dask.distributed.Client or address, optional
@@ -328,16 +329,8 @@ class SLS(SynthesisAlgorithm):
         maps = {name: phi.value(name) for name in phi.maps}
         for module in modules:
             info.update(module.report(phi))
-        controller = self.make_controller(system, maps)
-        return SynthesisResult(
-            status=status,
-            objective_value=float(value),
-            controller=controller,
-            maps=maps,
-            build_time=build,
-            solve_time=solve_time,
-            solver=solver,
-            info=info,
+        return self._finish(
+            system, maps, status=status, value=value, build=build, solve_time=solve_time, solver=solver, info=info
         )
 
     def _solve_by_columns(self, system: LTISystem, modules: list[SLSObjective], t0: float):
@@ -393,11 +386,16 @@ class SLS(SynthesisAlgorithm):
         maps, value, info = out
         status = info.pop("status", "optimal")
         solve_time = time.perf_counter() - t1
-        controller = self.make_controller(system, maps)
+        return self._finish(
+            system, maps, status=status, value=value, build=build, solve_time=solve_time, solver=solver, info=info
+        )
+
+    def _finish(self, system, maps, *, status, value, build, solve_time, solver, info) -> SynthesisResult:
+        """The :class:`SynthesisResult` of a solved problem, with its time-domain controller."""
         return SynthesisResult(
             status=status,
             objective_value=float(value),
-            controller=controller,
+            controller=self.make_controller(system, maps),
             maps=maps,
             build_time=build,
             solve_time=solve_time,
