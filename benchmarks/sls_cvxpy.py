@@ -2,7 +2,9 @@
 
 Chains of 10, 20, 50 and 100 nodes at T = 20, H2 state feedback, centralized
 and localized (d = 3, comm_speed = 2, act_delay = 1), through cvxpy + Clarabel
-(``method="cvxpy"``) and, for comparison, the direct KKT path. Reported
+(``method="cvxpy"``) and, for comparison, the generic sparse KKT path and the
+default path (``"auto"``: Riccati for centralized, column decomposition for
+localized problems). Reported
 separately: model build (slspy's construction of the problem), cvxpy's
 canonicalization (compile) and the solver's own time; ``solve`` = compile +
 solver. Each entry is the median of ``--repeats`` runs after a warm-up.
@@ -23,17 +25,24 @@ import time
 import slspy
 from slspy.sls import H2, SLS, Locality
 
+PATHS = {
+    "cvxpy": dict(method="cvxpy", decomposition=False),  # the "cvxpy path"
+    "kkt": dict(method="direct", decomposition=False),  # generic sparse KKT
+    "auto": {},  # what SLS(horizon=20) + H2() does by default (Riccati / column path)
+}
+
 
 def run(n: int, localized: bool, method: str, repeats: int) -> dict:
     system = slspy.systems.chain(n)
     rows = []
     for _ in range(repeats + 1):
-        alg = SLS(horizon=20, method=method, decomposition=False) + H2()
+        alg = SLS(horizon=20, **PATHS[method]) + H2()
         if localized:
             alg += Locality(d=3, comm_speed=2, act_delay=1)
         t0 = time.perf_counter()
         result = alg.solve(system)
         total = time.perf_counter() - t0
+        result_solver = result.solver
         rows.append(
             (
                 result.build_time,
@@ -50,6 +59,7 @@ def run(n: int, localized: bool, method: str, repeats: int) -> dict:
         "n": n,
         "structure": "localized" if localized else "centralized",
         "method": method,
+        "solver": result_solver,
         "build_s": med(0),
         "solve_s": med(1),
         "total_s": med(2),
@@ -70,7 +80,7 @@ def main() -> None:
     print("{:>5} {:>12} {:>7} {:>10} {:>11} {:>10} {:>10}".format(*head))
     for n in args.sizes:
         for localized in (False, True):
-            for method in ("cvxpy", "direct"):
+            for method in PATHS:
                 e = run(n, localized, method, args.repeats if n <= 50 else max(1, args.repeats // 2))
                 entries.append(e)
                 print(
