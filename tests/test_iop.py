@@ -190,3 +190,27 @@ def test_wrong_inputs_are_rejected():
     with pytest.raises(NotSupportedError, match="SLS module"):
         (slspy.IOP(horizon=3) + SLSH2()).solve(fir)
     assert isinstance(slspy.IOP(horizon=3).synthesize.__self__, slspy.SynthesisAlgorithm)
+
+
+def test_ill_conditioned_masks_on_z_agree_between_direct_and_cvxpy():
+    # Mask equalities on Z are badly conditioned here (singular values decay to 1e-22):
+    # the direct path must keep them enforced, as the conic solver does.
+    rng = np.random.default_rng(2)
+    n, m, p = 5, 2, 3
+    A = chain(n).dense("A")
+    plant = slspy.LTISystem(
+        A=A, B1=np.hstack([np.eye(n), np.zeros((n, p))]), B2=rng.standard_normal((n, m)),
+        C1=np.vstack([np.eye(n), np.zeros((m, n))]), D12=np.vstack([np.zeros((n, m)), np.eye(m)]),
+        C2=rng.standard_normal((p, n)), D21=np.hstack([np.zeros((p, n)), 0.3 * np.eye(p)]),
+        D22=0.2 * rng.standard_normal((p, m)), state_feedback=False,
+    )
+    with pytest.warns(slspy.TruncationWarning):
+        fir = LTIFIRSystem.from_lti(plant, taps=25)
+    mz = np.ones((m, m), dtype=bool)
+    mz[0, 1] = False
+    results = [
+        (slspy.IOP(horizon=10, method=method) + slspy.iop.H2() + slspy.iop.SupportMask({"Z": mz})).solve(fir)
+        for method in ("direct", "cvxpy")
+    ]
+    assert results[0].objective_value == pytest.approx(results[1].objective_value, rel=1e-6)
+    assert np.abs(results[0].maps["Z"][:, 0, 1]).max() < 1e-12

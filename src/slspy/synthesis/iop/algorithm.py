@@ -11,11 +11,12 @@ import scipy.linalg as la
 import scipy.sparse as sp
 
 from slspy.controllers.iop import IOPController
-from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, SolverError, StabilityWarning
+from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, StabilityWarning
 from slspy.synthesis.iop.modules import GramForm, compose_gram, masked_equalities
 from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables, fir_product
 from slspy.synthesis.result import SynthesisResult
 from slspy.synthesis.sls.algorithm import SLS
+from slspy.synthesis.sls.direct import solve_dense_equality_qp
 from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
 from slspy.synthesis.sls.objectives import Custom, Scale
 from slspy.systems.fir import LTIFIRSystem
@@ -236,25 +237,12 @@ def _solve_gram(form: GramForm, E: sp.csr_array, e: np.ndarray) -> np.ndarray:
             return la.cho_solve(la.cho_factor(H), -g)
         except la.LinAlgError:
             return la.lstsq(H, -g, lapack_driver="gelsy")[0]
-    Ed = E.toarray()
-    K = np.block([[2 * H, Ed.T], [Ed, np.zeros((k, k))]])
-    rhs = np.concatenate([-2 * g, e])
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", la.LinAlgWarning)
-            sol = la.solve(K, rhs, assume_a="sym")
-        if not np.all(np.isfinite(sol)) or np.linalg.norm(K @ sol - rhs) > 1e-8 * (1 + np.linalg.norm(rhs)):
-            raise la.LinAlgError("inaccurate")
-    except (la.LinAlgError, la.LinAlgWarning, ValueError):
-        sol = la.lstsq(K, rhs, lapack_driver="gelsy")[0]
-    v = sol[:n]
-    res = np.linalg.norm(Ed @ v - e) / (1 + np.linalg.norm(e))
-    if res > 1e-8:
+    # Mask equalities on X, W, Z are often badly conditioned (singular values that
+    # decay smoothly): a rank-revealing null-space solve keeps the numerically
+    # constrained directions constrained, as a conic solver does.
+    v = solve_dense_equality_qp(2 * H, -2 * g, E, e, tol=1e-8)
+    if v is None:
         raise InfeasibleError(
-            f"the support constraints on X, W, Z cannot be met (relative residual {res:.2e}): relax the masks "
-            "or lengthen the horizon."
+            "the support constraints on X, W, Z cannot be met: relax the masks or lengthen the horizon."
         )
-    stat = np.linalg.norm(2 * H @ v + 2 * g + Ed.T @ sol[n:]) / (1 + np.linalg.norm(g))
-    if stat > 1e-6:
-        raise SolverError(f"the KKT solve is inaccurate (stationarity residual {stat:.2e}).")
     return v

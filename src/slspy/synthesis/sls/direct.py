@@ -18,7 +18,7 @@ import scipy.sparse.linalg as spla
 from slspy.exceptions import InfeasibleError, SolverError
 from slspy.synthesis.sls.modules import QuadraticForm
 
-__all__ = ["solve_equality_qp"]
+__all__ = ["solve_equality_qp", "solve_dense_equality_qp"]
 
 
 def _equations_hold(E, e: np.ndarray, v: np.ndarray, *, rel: float, absolute: float) -> tuple[bool, float]:
@@ -56,17 +56,33 @@ def _kkt_solve(H, g, E, e, *, reg: float, refinements: int):
     return sol[:n], sol[n:]
 
 
-def _null_space_solve(H, g, E, e):
-    """Dense, rank-revealing solve for small ill-conditioned problems; ``None`` if ``E v = e`` is inconsistent."""
-    Ed = E.toarray()
-    v0, *_ = np.linalg.lstsq(Ed, e, rcond=None)
-    ok, _ = _equations_hold(E, e, v0, rel=1e-9, absolute=1e-12)
-    if not ok:
-        return None
+def solve_dense_equality_qp(H, g: np.ndarray, E, e: np.ndarray, *, tol: float = 1e-9) -> np.ndarray | None:
+    """``argmin 1/2 v'Hv - g'v`` s.t. ``E v = e`` by a rank-revealing (SVD) null-space method.
+
+    For small or ill-conditioned problems: directions with singular values of
+    ``E`` above ``max(E.shape) * eps * sigma_max`` are constrained, the rest
+    are free. Returns ``None`` when the least-squares point leaves some row of
+    ``E v = e`` unmet (to ``tol`` of the row's own terms): the equations are
+    inconsistent.
+    """
+    Ed = E.toarray() if sp.issparse(E) else np.asarray(E, dtype=float)
+    Hd = H.toarray() if sp.issparse(H) else np.asarray(H, dtype=float)
+    n = Hd.shape[0]
+    if Ed.shape[0] == 0:
+        z, *_ = np.linalg.lstsq(Hd, g, rcond=None)
+        return z
     _, sv, vt = np.linalg.svd(Ed, full_matrices=True)
     rank = int(np.sum(sv > sv.max(initial=0.0) * max(Ed.shape) * np.finfo(float).eps))
+    # v0: the least-squares point restricted to the numerically constrained directions.
+    u, s_, vt_r = np.linalg.svd(Ed, full_matrices=False)
+    U_r, s_r, V_r = u[:, :rank], s_[:rank], vt_r[:rank].T
+    v0 = V_r @ ((U_r.T @ e) / s_r) if rank else np.zeros(n)
+    ok, _ = _equations_hold(sp.csr_array(Ed), e, v0, rel=tol, absolute=1e-12)
+    if not ok:
+        return None
     N = vt[rank:].T
-    Hd = H.toarray()
+    if N.shape[1] == 0:
+        return v0
     z, *_ = np.linalg.lstsq(N.T @ Hd @ N, N.T @ (g - Hd @ v0), rcond=None)
     return v0 + N @ z
 
@@ -103,7 +119,7 @@ def solve_equality_qp(
         ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
     if not ok:
         if n <= dense_limit:
-            dense = _null_space_solve(H, g, E, e)
+            dense = solve_dense_equality_qp(H, g, E, e, tol=tol)
             if dense is not None:
                 return dense, form.value(dense)
         else:
