@@ -115,3 +115,5 @@ def test_subclass_masks_are_honoured_by_auto():
     res = (Banded(horizon=8) + H2()).solve(system)
     assert res.solver == "direct-kkt"
     assert np.all(res.maps["x"][:, 0, 5] == 0)
+    with pytest.raises(slspy.NotSupportedError, match="initial_masks"):
+        (Banded(horizon=8, decomposition=True) + H2()).solve(system)

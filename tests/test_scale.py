@@ -234,3 +234,19 @@ def test_columns_that_differ_only_by_their_weight_share_a_problem():
     for name in ("x", "u"):
         np.testing.assert_allclose(_dense(r1.maps[name]), r3.maps[name], atol=1e-8, rtol=0)
     assert r1.objective_value == pytest.approx(r3.objective_value, rel=1e-9)
+
+
+def test_tiny_coupling_is_not_mistaken_for_infeasibility():
+    # A coupling of 1e-5 makes the local equations ill-conditioned; the columns must still
+    # agree with the centralized KKT and with cvxpy + Clarabel.
+    A = slspy.systems.chain(10).dense("A").copy()
+    A[5, 4] = 1e-5
+    eye, zero = np.eye(10), np.zeros((10, 10))
+    system = slspy.LTISystem(A=A, B1=eye, B2=eye, C1=np.vstack([eye, zero]), D12=np.vstack([zero, eye]))
+    loc = Locality(d=3, comm_speed=2, act_delay=1)
+    cols = (SLS(horizon=20, decomposition=True) + H2() + loc).solve(system)
+    kkt = (SLS(horizon=20, decomposition=False) + H2() + loc).solve(system)
+    conic = (SLS(horizon=20, method="cvxpy") + H2() + loc).solve(system)
+    assert cols.objective_value == pytest.approx(kkt.objective_value, rel=1e-9)
+    assert cols.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
+    np.testing.assert_allclose(_dense(cols.maps["x"]), kkt.maps["x"], atol=1e-8)

@@ -134,6 +134,7 @@ def check_closed_loop_stability(
     horizon: int = 2000,
     tol: float = 1e-6,
     rng=None,
+    spectral_limit: int = 2000,
 ) -> StabilityReport:
     r"""Check that a realized closed loop is (Schur) stable.
 
@@ -144,13 +145,17 @@ def check_closed_loop_stability(
     when the largest ``|x|, |u|`` over the last tenth of the run is at most
     ``tol`` times the largest over the first tenth (a decayed response).
     ``"auto"`` uses the spectral test when the controller has a
-    state-space realization, else the simulation.
+    state-space realization and the plant has at most ``spectral_limit``
+    states (the test is a dense eigenvalue problem of the whole loop), else
+    the simulation.
     """
     from slspy.noise.models import FixedNoise
     from slspy.simulation.simulator import Simulator
 
     if method not in ("auto", "spectral", "simulation"):
         raise InvalidValueError(f"method must be 'auto', 'spectral' or 'simulation'; got {method!r}.")
+    if method == "auto" and getattr(system, "n_states", 0) > spectral_limit:
+        method = "simulation"  # a dense eigen-decomposition of a huge loop would not fit in memory
     if method in ("auto", "spectral"):
         try:
             rho = closed_loop_spectral_radius(system, controller)

@@ -347,8 +347,14 @@ class SLS(SynthesisAlgorithm):
         problem for ``solver`` (solver name ``"<SOLVER>-columns"``); ``"auto"``
         uses it when a locality or support constraint makes the columns small.
         """
-        if self.decomposition is not True and type(self).initial_masks is not SLS.initial_masks:
-            return None  # a subclass restricts the supports itself: only the centralized problem sees it
+        if type(self).initial_masks is not SLS.initial_masks:
+            # A subclass restricts the supports itself: only the centralized problem sees that.
+            if self.decomposition is True:
+                raise NotSupportedError(
+                    f"{type(self).__name__} overrides initial_masks, which the column decomposition cannot "
+                    "honour; express the supports as a SupportMask module or use decomposition='auto'/False."
+                )
+            return None
         plan = plan_columns(system, self.horizon, modules)
         if self.decomposition is True:
             plan = require_columns(plan)

@@ -89,6 +89,7 @@ from slspy.exceptions import (
     UnboundedError,
 )
 from slspy.synthesis.sls.constraints import Locality, StateFeedbackAchievability, SupportMask
+from slspy.synthesis.sls.direct import solve_dense_equality_qp
 from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
 from slspy.synthesis.sls.norms import L1, ActuatorNorm, ElementwiseL1, HInf
 from slspy.synthesis.sls.objectives import H2, Scale
@@ -422,6 +423,10 @@ def _positions(haystack: np.ndarray, needles: np.ndarray, n: int) -> np.ndarray:
 
 
 # -- the local banded KKT ------------------------------------------------------------------
+#: Local problems whose equation residual after refinement exceeds this are re-solved densely.
+LOCAL_RESIDUAL_RETRY = 1e-11
+
+
 def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     """Solve a chunk of distinct local problems of one shape (the executors' unit of work).
 
@@ -500,6 +505,20 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
             res = rhs - K @ sol
         res = -res
         eqres[sel] = np.linalg.norm(res[lam_rows], axis=0)
+        stuck = np.flatnonzero(eqres[sel] > LOCAL_RESIDUAL_RETRY)
+        if stuck.size:
+            # Ill-conditioned local equations (a tiny but non-zero coupling, say): the
+            # regularized LU cannot reach them, so decide with a rank-revealing solve.
+            var_rows = np.setdiff1d(np.arange(N), lam_rows)
+            Hl = K[var_rows][:, var_rows]
+            El = K[lam_rows][:, var_rows]
+            for c in stuck:
+                v = solve_dense_equality_qp(Hl, np.zeros(var_rows.size), El, rhs[lam_rows, c], tol=1e-9)
+                if v is None:
+                    continue  # inconsistent: left for the caller's infeasibility check
+                sol[:, c] = 0.0
+                sol[var_rows, c] = v
+                eqres[sel[c]] = float(np.linalg.norm(El @ v - rhs[lam_rows, c]))
         for t in range(T):
             s = starts[t]
             X[sel, t] = sol[s : s + f].T

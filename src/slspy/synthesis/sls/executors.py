@@ -23,7 +23,7 @@ import os
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from slspy.exceptions import InvalidValueError, NotSupportedError
+from slspy.exceptions import InvalidValueError, NotSupportedError, SolverError
 
 __all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "single_threaded"]
 
@@ -118,9 +118,19 @@ class ProcessExecutor(Executor):
     def submit_all(self, function, items):
         if len(items) <= 1:
             return [_pinned(function, item) for item in items]
+        from concurrent.futures.process import BrokenProcessPool
+
         pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
         chunksize = max(1, len(items) // (4 * self.workers))
-        return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+        try:
+            return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+        except (BrokenProcessPool, RuntimeError) as exc:
+            self._pool = None  # never reuse a broken pool
+            raise SolverError(
+                f"the worker processes failed ({type(exc).__name__}: {exc}). A script that uses "
+                "executor='processes' must guard its entry point with `if __name__ == '__main__':` "
+                "(the workers re-import it); or use executor='serial'."
+            ) from None
 
     def close(self) -> None:
         """Shut the worker processes down (a later solve starts new ones)."""
@@ -165,7 +175,14 @@ class DaskExecutor(Executor):
     def submit_all(self, function, items):
         if self.client is not None:
             return self._run(self.client, function, items)
-        with _dask_client_class()(self.address) as client:
+        try:
+            client = _dask_client_class()(self.address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise SolverError(
+                f"could not reach the dask scheduler at {self.address!r} ({exc}); start it, or pass a "
+                "dask.distributed.Client, or use executor='serial'."
+            ) from None
+        with client:
             return self._run(client, function, items)
 
     @staticmethod
