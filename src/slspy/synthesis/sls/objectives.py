@@ -37,7 +37,6 @@ def closed_loop_map(
     ``(tau, row, col)``, ``T+1`` coefficients).
     """
     sys_ = phi.system
-    d = sys_.dense
 
     def pick(value, name):
         return to_dense(getattr(sys_, name)) if value is None else np.array(as_matrix(value, name))
@@ -57,7 +56,6 @@ def closed_loop_map(
         raise DimensionError(f"D11 must have shape {(rows, cols)}; got {D11.shape}.")
     c = np.zeros((phi.horizon + 1, rows, cols))
     c[0] = D11
-    del d
     return M, c.ravel(), (rows, cols)
 
 
