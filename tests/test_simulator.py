@@ -185,28 +185,12 @@ def test_runs_are_independent():
     assert sim.run() == sim.run()
 
 
-class _Gain(ControllerModel):
-    """u = k y with no declared feed-through (the simulator must iterate)."""
-
-    n_measurements = n_controls = 1
-
-    def __init__(self, k):
-        self.k = k
-
-    def reset(self):
-        pass
-
-    def output(self, y):
-        return self.k * np.asarray(y)
-
-    def update(self, y, u):
-        pass
-
-
 def test_diverging_algebraic_loop_is_an_error_not_an_overflow():
     # y = 0.5 x + w + 2 u and u = -3 y: the fixed-point map has gain 6, so it diverges fast.
     plant = slspy.LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C2=[[1.0]], D21=[[1.0]], D22=[[2.0]])
-    sim = slspy.Simulator(system=plant, controller=_Gain(-3.0), noise=FixedNoise(np.ones((5, 1))), horizon=5)
+    sim = slspy.Simulator(
+        system=plant, controller=LinearNoFeedthrough(-3.0), noise=FixedNoise(np.ones((5, 1))), horizon=5
+    )
     with pytest.raises(slspy.ConvergenceError, match="did not converge"):
         sim.run()
 
@@ -214,4 +198,4 @@ def test_diverging_algebraic_loop_is_an_error_not_an_overflow():
 def test_controller_making_nan_from_a_finite_measurement_is_rejected():
     plant = chain(1)
     with pytest.raises(slspy.InvalidValueError, match="non-finite"):
-        slspy.Simulator(system=plant, controller=_Gain(float("nan")), horizon=3).run()
+        slspy.Simulator(system=plant, controller=LinearNoFeedthrough(float("nan")), horizon=3).run()
