@@ -243,6 +243,16 @@ def test_result_invariants():
                          w=np.zeros((3, 1)))
 
 
+def _broken_savez(file, **arrays):
+    """np.savez that writes part of a file, then fails (as a full disk would)."""
+    if hasattr(file, "write"):
+        file.write(b"half a file")
+    else:
+        with open(file, "wb") as handle:
+            handle.write(b"half a file")
+    raise OSError("disk full")
+
+
 def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
     result = SimulationResult(**{k: getattr(_result(), k) for k in "xyzuw"}, metadata={"bad": object()})
     target = tmp_path / "run.npz"
@@ -250,15 +260,7 @@ def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
         result.save(target)
     assert os.listdir(tmp_path) == []
 
-    def broken_savez(file, **arrays):
-        if hasattr(file, "write"):
-            file.write(b"half a file")
-        else:
-            with open(file, "wb") as handle:
-                handle.write(b"half a file")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(np, "savez", broken_savez)
+    monkeypatch.setattr(np, "savez", _broken_savez)
     with pytest.raises(OSError, match="disk full"):
         _result().save(target)
     assert os.listdir(tmp_path) == []
@@ -269,15 +271,7 @@ def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
     first = _result()
     first.save(target)
 
-    def broken_savez(file, **arrays):
-        if hasattr(file, "write"):
-            file.write(b"junk")
-        else:
-            with open(file, "wb") as handle:
-                handle.write(b"junk")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(np, "savez", broken_savez)
+    monkeypatch.setattr(np, "savez", _broken_savez)
     with pytest.raises(OSError):
         _result(T=7).save(target)
     monkeypatch.undo()
