@@ -93,10 +93,11 @@ def test_check_system_hook_is_inherited():
 SRC = Path(slspy.__file__).resolve().parent
 
 ALLOWED = {
-    "systems": {"exceptions", "_validation", "systems"},
+    "fir": {"exceptions", "_validation"},
+    "systems": {"exceptions", "_validation", "fir", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
-    "controllers": {"exceptions", "_validation", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "simulation", "systems", "noise", "controllers"},
+    "controllers": {"exceptions", "_validation", "fir", "controllers", "systems"},
+    "simulation": {"exceptions", "_validation", "_io", "fir", "simulation", "systems", "noise", "controllers"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

@@ -10,6 +10,7 @@ and the simulation workflow is ``Simulator(...).run()``.
 # ``slspy.iop.H2()``, ``slspy.plotting.heatmap(...)`` and the rest.
 from slspy import analysis as analysis
 from slspy import controllers as controllers
+from slspy import fir as fir
 from slspy import iop as iop
 from slspy import noise as noise
 from slspy import plotting as plotting
@@ -28,6 +29,7 @@ from slspy.exceptions import (
     InvalidValueError,
     NotSupportedError,
     OutputPathError,
+    ResourceLimitError,
     SLSpyError,
     SLSpyWarning,
     SolverError,
@@ -71,6 +73,7 @@ __all__ = [
     "ConvergenceError",
     "ConformanceError",
     "OutputPathError",
+    "ResourceLimitError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",

@@ -123,12 +123,11 @@ def to_dense(matrix: Any) -> np.ndarray:
 
 
 def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
-    """A finite, read-only FIR coefficient array of shape ``(taps, rows, cols)``."""
-    a = np.array(array, dtype=float)
-    if a.ndim != 3 or a.shape[0] < min_taps:
-        raise DimensionError(
-            f"{name} must have shape (taps, rows, cols) with at least {min_taps} taps; got {a.shape}."
-        )
-    if not np.all(np.isfinite(a)):
-        raise InvalidValueError(f"{name} has NaN or infinite entries.")
-    return readonly(a)
+    """Forward to :func:`slspy.fir.as_fir`, where the FIR check lives now.
+
+    Kept so that old imports work; new code imports from :mod:`slspy.fir`.
+    The import is deferred because :mod:`slspy.fir` itself imports this module.
+    """
+    from slspy.fir import as_fir as _as_fir
+
+    return _as_fir(array, name, min_taps=min_taps)

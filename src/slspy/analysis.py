@@ -9,6 +9,7 @@ import scipy.linalg as la
 
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidValueError, NotSupportedError
+from slspy.fir import fir_hinf_norm
 from slspy.systems.lti import LTISystem
 
 __all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm",
@@ -71,17 +72,6 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
         g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
         best = max(best, float(np.linalg.norm(g, 2)))
     return best
-
-
-def fir_hinf_norm(coefficients, *, n_grid: int = 8192) -> float:
-    """H-infinity norm of an FIR map ``sum_tau G[tau] z^-tau`` on a dense frequency grid.
-
-    ``coefficients`` has shape ``(taps, rows, cols)``; uses one FFT of length
-    ``2 * n_grid`` and a batched SVD.
-    """
-    g = np.asarray(coefficients, dtype=float)
-    spectrum = np.fft.rfft(g, n=2 * n_grid, axis=0)
-    return float(np.max(np.linalg.svd(spectrum, compute_uv=False)))
 
 
 # -- stability of a realized closed loop ------------------------------------------------

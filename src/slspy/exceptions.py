@@ -18,6 +18,7 @@ __all__ = [
     "SolverError",
     "ConvergenceError",
     "ConformanceError",
+    "ResourceLimitError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",
@@ -63,6 +64,15 @@ class SolverError(SLSpyError, RuntimeError):
 
 class ConvergenceError(SLSpyError, RuntimeError):
     """An iteration (for example an algebraic loop) did not converge."""
+
+
+class ResourceLimitError(SLSpyError, MemoryError):
+    """A request would need more memory (or other resources) than the machine has.
+
+    Raised before anything large is allocated; the message says how much was
+    needed, how much is available and what to change (a smaller horizon, a
+    locality constraint, another solve path).
+    """
 
 
 class ConformanceError(SLSpyError, AssertionError):

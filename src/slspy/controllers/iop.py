@@ -6,10 +6,11 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_fir
+from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.fir import as_fir, stack_taps
 
 __all__ = ["IOPController"]
 
@@ -53,46 +54,38 @@ class IOPController(ControllerModel):
         self.n_measurements, self.n_controls = p, self.Y.shape[1]
         self.horizon = self.Y.shape[0] - 1
         try:
-            self._x0i = np.linalg.inv(self.X[0])
+            x0i = np.linalg.inv(self.X[0])
         except np.linalg.LinAlgError:
             raise InvalidValueError("X[0] is singular: the IOP controller Y X^{-1} is not causal.") from None
-        self._depth = max(self.horizon, self.X.shape[0] - 1)
-        H = self._depth
-        xs = np.zeros((H, p, p))
-        xs[: self.X.shape[0] - 1] = self.X[1:]
-        ys = np.zeros((H, self.n_controls, p))
-        ys[: self.horizon] = self.Y[1:]
-        self._hx = np.concatenate(list(xs), axis=1) if H else np.zeros((p, 0))
-        self._hy = np.concatenate(list(ys), axis=1) if H else np.zeros((self.n_controls, 0))
-        self.reset()
+        # Y[1..] and X[1..] may have different lengths: both are zero-padded to the deeper one.
+        H = max(self.horizon, self.X.shape[0] - 1)
+        self._recursion = InnovationRecursion(
+            feedback=stack_taps(self.X, 1, H + 1),
+            output_now=self.Y[0],
+            output_past=stack_taps(self.Y, 1, H + 1),
+            m0_inverse=x0i,
+        )
 
     def reset(self) -> None:
-        self._past = np.zeros(self._depth * self.n_measurements)  # beta[t-1], ..., beta[t-H]
-
-    def _beta(self, y: np.ndarray) -> np.ndarray:
-        return self._x0i @ (np.asarray(y, dtype=float) - self._hx @ self._past)
+        self._recursion.reset()
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self.Y[0] @ self._beta(y) + self._hy @ self._past
+        return self._recursion.output(y)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        if self._past.size:
-            p = self.n_measurements
-            self._past = np.concatenate([self._beta(y), self._past[:-p]])
+        self._recursion.update(y)
 
     @property
     def feedthrough(self) -> np.ndarray:
-        return self.Y[0] @ self._x0i
+        return self._recursion.feedthrough
 
     def to_statespace(self) -> StateSpaceController:
         """The realization with state ``[beta[t-1]; ...; beta[t-H]]``."""
-        p, H = self.n_measurements, self._depth
-        k = H * p
-        A = np.zeros((k, k))
-        B = np.zeros((k, p))
-        if k:
-            A[:p] = -self._x0i @ self._hx
-            A[p:, :-p] = np.eye(k - p)
-            B[:p] = self._x0i
-        C = self._hy - self.Y[0] @ self._x0i @ self._hx
-        return StateSpaceController(A=A, B=B, C=C, D=self.Y[0] @ self._x0i)
+        A, B, C, D = self._recursion.realization()
+        return StateSpaceController(A=A, B=B, C=C, D=D)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(p={self.n_measurements}, m={self.n_controls}, T={self.horizon}, "
+            f"taps_X={self.X.shape[0]})"
+        )

@@ -9,6 +9,7 @@ import numpy as np
 from slspy._validation import as_matrix, readonly
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import DimensionError
+from slspy.fir import markov_parameters
 
 __all__ = ["StaticController", "StateSpaceController"]
 
@@ -41,6 +42,9 @@ class StaticController(ControllerModel):
         return StateSpaceController(
             A=np.zeros((0, 0)), B=np.zeros((0, self.n_measurements)), C=np.zeros((self.n_controls, 0)), D=self.K
         )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n_measurements={self.n_measurements}, n_controls={self.n_controls})"
 
 
 class StateSpaceController(ControllerModel):
@@ -91,12 +95,14 @@ class StateSpaceController(ControllerModel):
         return _import_control().ss(self.A, self.B, self.C, self.D, dt=True)
 
     def impulse_response(self, taps: int) -> np.ndarray:
-        """Markov parameters ``K[0..taps-1]``, shape ``(taps, n_controls, n_measurements)``."""
-        out = np.zeros((taps, self.n_controls, self.n_measurements))
-        if taps:
-            out[0] = self.D
-        ab = self.B.copy()
-        for k in range(1, taps):
-            out[k] = self.C @ ab
-            ab = self.A @ ab
-        return out
+        """Markov parameters ``K[0..taps-1]``, shape ``(taps, n_controls, n_measurements)``.
+
+        ``K[0] = D`` and ``K[k] = C A^{k-1} B`` (:func:`slspy.fir.markov_parameters`).
+        """
+        return markov_parameters(self.A, self.B, self.C, self.D, taps)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(n_states={self.n_states}, n_measurements={self.n_measurements}, "
+            f"n_controls={self.n_controls})"
+        )

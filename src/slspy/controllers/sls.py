@@ -7,79 +7,15 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_fir, readonly, to_dense
+from slspy._validation import readonly
+from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.fir import SparseFIRMap, as_fir, stack_taps
 
+# SparseFIRMap lives in slspy.fir; it is re-exported here, where the results' maps first used it.
 __all__ = ["SLSStateFeedbackController", "SLSOutputFeedbackController", "SparseFIRMap"]
-
-
-class SparseFIRMap:
-    """An FIR map stored as one ``scipy.sparse`` matrix per coefficient.
-
-    ``taps[tau]`` is ``Phi[tau]`` (CSR, ``rows x cols``) for ``tau = 0..T``.
-    Memory is proportional to the non-zeros, so localized designs of very
-    large networks fit. ``fir[tau]`` returns a tap and ``fir[tau, i, j]`` an
-    entry, :meth:`toarray` (or ``np.asarray(fir)``) the dense
-    ``(T+1, rows, cols)`` array (only for small maps); ``shape`` and ``ndim``
-    are those of the dense array. Results of networks above
-    ``DENSE_MAPS_MAX_STATES`` states hold their maps in this form.
-    """
-
-    def __init__(self, taps: Any) -> None:
-        taps = [t if isinstance(t, sp.csr_array) and t.dtype == np.float64 else sp.csr_array(t, dtype=float)
-                for t in taps]
-        if len(taps) < 2:
-            raise DimensionError(f"an FIR map needs T+1 >= 2 coefficients; got {len(taps)}.")
-        shape = taps[0].shape
-        for t in taps:
-            if t.shape != shape:
-                raise DimensionError(f"every coefficient must have shape {shape}; got {t.shape}.")
-            if t.nnz and not np.all(np.isfinite(t.data)):
-                raise InvalidValueError("the FIR map has NaN or infinite entries.")
-        self.taps = taps
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        return (len(self.taps), *self.taps[0].shape)
-
-    @property
-    def nnz(self) -> int:
-        return int(sum(t.nnz for t in self.taps))
-
-    def __len__(self) -> int:
-        return len(self.taps)
-
-    ndim = 3
-
-    def __getitem__(self, key: Any) -> Any:
-        """``fir[tau]`` is the sparse tap; ``fir[tau, i, j]`` (or ``fir[tau, i]``) indexes into it."""
-        if isinstance(key, tuple):
-            if not key or len(key) > 3:
-                raise IndexError(f"SparseFIRMap takes 1 to 3 indices (tau, row, col); got {len(key)}.")
-            tau, rest = key[0], key[1:]
-            if isinstance(tau, slice):
-                raise IndexError("slice taus on SparseFIRMap.taps[...]; fir[tau, i, j] needs an integer tau.")
-            tap = self.taps[tau]
-            if not rest:
-                return tap
-            if len(rest) == 1:
-                return tap[[rest[0]]].toarray()[0] if isinstance(rest[0], (int, np.integer)) else tap[rest[0]]
-            out = tap[rest[0], rest[1]]
-            return float(out) if np.ndim(out) == 0 else out
-        return self.taps[key]
-
-    def toarray(self) -> np.ndarray:
-        """The dense ``(T+1, rows, cols)`` array."""
-        return np.stack([t.toarray() for t in self.taps])
-
-    def __array__(self, dtype=None, copy=None):
-        out = self.toarray()
-        return out if dtype is None else out.astype(dtype)
-
-    def __repr__(self) -> str:
-        return f"SparseFIRMap(shape={self.shape}, nnz={self.nnz})"
 
 
 def _is_sparse_fir(value: Any) -> bool:
@@ -90,15 +26,6 @@ def _is_sparse_fir(value: Any) -> bool:
 
 def _fir(array: Any, name: str) -> np.ndarray:
     return as_fir(array, name, min_taps=2)
-
-
-def _hstack(blocks: np.ndarray, sparse: bool):
-    """``[blocks[0], blocks[1], ...]`` side by side (sparse when asked)."""
-    if blocks.shape[0] == 0:
-        out = np.zeros((blocks.shape[1], 0))
-    else:
-        out = np.concatenate(list(blocks), axis=1)
-    return sp.csr_array(out) if sparse else out
 
 
 class SLSStateFeedbackController(ControllerModel):
@@ -116,7 +43,10 @@ class SLSStateFeedbackController(ControllerModel):
     Past estimates start at zero. ``sparse=True`` stores the maps sparsely
     (localized designs), so a step costs time proportional to their non-zeros.
 
-    Attributes ``phi_x`` (T+1, n, n) and ``phi_u`` (T+1, m, n) are read-only.
+    Attributes ``phi_x`` (T+1, n, n) and ``phi_u`` (T+1, m, n) are read-only;
+    ``sparse`` says whether the maps are stored sparsely. The recursion is the
+    one of :class:`~slspy.controllers.iop.IOPController` with ``M_0 = I``,
+    ``F[k] = Phi_x[k+1]`` and ``G[k] = Phi_u[k+1]``.
 
     Sparse storage: pass ``phi_x``/``phi_u`` as :class:`SparseFIRMap` or as
     lists of ``scipy.sparse`` matrices (one per ``tau``); the controller then
@@ -126,18 +56,24 @@ class SLSStateFeedbackController(ControllerModel):
 
     def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
         if _is_sparse_fir(phi_x) or _is_sparse_fir(phi_u):
-            self._init_sparse(phi_x, phi_u)
-            return
-        self.phi_x = _fir(phi_x, "phi_x")
-        self.phi_u = _fir(phi_u, "phi_u")
+            self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
+            self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
+            self.sparse = True
+            u1 = self.phi_u.taps[1]
+        else:
+            self.phi_x = _fir(phi_x, "phi_x")
+            self.phi_u = _fir(phi_u, "phi_u")
+            self.sparse = bool(sparse)
+            u1 = sp.csr_array(self.phi_u[1]) if self.sparse else self.phi_u[1]
         self._set_dimensions()
-        self._hx = _hstack(self.phi_x[2:], sparse)  # n x (T-1) n
-        self._hu = _hstack(self.phi_u[2:], sparse)
-        self._u1 = sp.csr_array(self.phi_u[1]) if sparse else self.phi_u[1]
-        self.reset()
+        self._recursion = InnovationRecursion(
+            feedback=stack_taps(self.phi_x, 2, sparse=self.sparse),
+            output_now=u1,
+            output_past=stack_taps(self.phi_u, 2, sparse=self.sparse),
+        )
 
-    def _set_dimensions(self) -> int:
-        """Check that the maps fit together; set the declared dimensions; return ``T+1``."""
+    def _set_dimensions(self) -> None:
+        """Check that the maps fit together and set the declared dimensions."""
         taps, n, n2 = self.phi_x.shape
         if n != n2 or self.phi_u.shape[0] != taps or self.phi_u.shape[2] != n:
             raise DimensionError(
@@ -147,59 +83,31 @@ class SLSStateFeedbackController(ControllerModel):
         self.horizon = taps - 1
         self.n_measurements = n
         self.n_controls = self.phi_u.shape[1]
-        return taps
-
-    def _init_sparse(self, phi_x: Any, phi_u: Any) -> None:
-        self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
-        self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
-        taps = self._set_dimensions()
-        if taps > 2:
-            self._hx = sp.csr_array(sp.hstack(self.phi_x.taps[2:], format="csr"))
-            self._hu = sp.csr_array(sp.hstack(self.phi_u.taps[2:], format="csr"))
-        else:
-            self._hx = sp.csr_array((self.n_measurements, 0))
-            self._hu = sp.csr_array((self.n_controls, 0))
-        self._u1 = self.phi_u.taps[1]
-        self.reset()
 
     def reset(self) -> None:
-        # Past estimates delta[t-1], ..., delta[t-T+1], newest first.
-        self._past = np.zeros(max(self.horizon - 1, 0) * self.n_measurements)
-        self._delta_cache = None
-
-    def _delta(self, y: np.ndarray) -> np.ndarray:
-        # output() and update() of one step see the same y and past: compute delta once
-        cached = self._delta_cache
-        if cached is not None and cached[0] is self._past and np.array_equal(cached[1], y):
-            return cached[2]
-        delta = y - self._hx @ self._past
-        self._delta_cache = (self._past, np.array(y, dtype=float, copy=True), delta)
-        return delta
+        # Past estimates delta[t-1], ..., delta[t-T+1] start at zero.
+        self._recursion.reset()
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self._u1 @ self._delta(y) + self._hu @ self._past
+        return self._recursion.output(y)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        if self._past.size:
-            n = self.n_measurements
-            self._past = np.concatenate([self._delta(y), self._past[:-n]])
+        self._recursion.update(y)
 
     @property
     def feedthrough(self) -> np.ndarray:
-        return to_dense(self._u1)
+        return self._recursion.feedthrough
 
     def to_statespace(self) -> StateSpaceController:
         """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]``."""
-        n, T = self.n_measurements, self.horizon
-        k = max(T - 1, 0) * n
-        hx, hu, u1 = to_dense(self._hx), to_dense(self._hu), to_dense(self._u1)
-        A = np.zeros((k, k))
-        B = np.zeros((k, n))
-        if k:
-            A[:n] = -hx
-            A[n:, :-n] = np.eye(k - n)
-            B[:n] = np.eye(n)
-        return StateSpaceController(A=A, B=B, C=hu - u1 @ hx, D=u1)
+        A, B, C, D = self._recursion.realization()
+        return StateSpaceController(A=A, B=B, C=C, D=D)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(n={self.n_measurements}, m={self.n_controls}, T={self.horizon}, "
+            f"sparse={self.sparse})"
+        )
 
 
 class SLSOutputFeedbackController(ControllerModel):
@@ -240,10 +148,10 @@ class SLSOutputFeedbackController(ControllerModel):
             self._mi = np.linalg.inv(np.eye(m) + self.phi_uy[0] @ self.D22)
         except np.linalg.LinAlgError:
             raise InvalidValueError("I + Phi_uy[0] D22 is singular: the loop is ill-posed.") from None
-        self._hux = _hstack(self.phi_ux[1:], False)  # m x T n    (beta[t], ..., beta[t-T+1])
-        self._huy = _hstack(self.phi_uy[1:], False)  # m x T p    (ybar[t-1], ..., ybar[t-T])
-        self._hxx = _hstack(self.phi_xx[2:], False)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
-        self._hxy = _hstack(self.phi_xy[1:], False)  # n x T p    (ybar[t], ..., ybar[t-T+1])
+        self._hux = stack_taps(self.phi_ux, 1)  # m x T n    (beta[t], ..., beta[t-T+1])
+        self._huy = stack_taps(self.phi_uy, 1)  # m x T p    (ybar[t-1], ..., ybar[t-T])
+        self._hxx = stack_taps(self.phi_xx, 2)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
+        self._hxy = stack_taps(self.phi_xy, 1)  # n x T p    (ybar[t], ..., ybar[t-T+1])
         self.reset()
 
     def reset(self) -> None:
@@ -289,3 +197,9 @@ class SLSOutputFeedbackController(ControllerModel):
         A = np.vstack([bnext_xi, sel_beta, Yxi, sel_yold])
         B = np.vstack([bnext_y, np.zeros(((T - 1) * n, p)), Yy, np.zeros(((T - 1) * p, p))])
         return StateSpaceController(A=A, B=B, C=Cu, D=Du)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(n={self.n_states_plant}, p={self.n_measurements}, m={self.n_controls}, "
+            f"T={self.horizon})"
+        )

@@ -1,7 +1,9 @@
 """Figures: the paper's log-magnitude heat maps and plain trajectories.
 
 Everything draws on a :class:`matplotlib.figure.Figure` with the Agg canvas
-(no pyplot global state), so nothing ever opens a window.
+(no pyplot global state), so nothing ever opens a window. matplotlib is
+imported on the first drawing call, not by ``import slspy``. A ``path`` writes
+PNG, PDF or SVG by its suffix.
 """
 
 from slspy.plotting.heatmaps import DEFAULT_FLOOR, heatmap, plot_heatmaps, plot_trajectories

@@ -1,20 +1,25 @@
-"""Log-magnitude heat maps (the paper's figures) and trajectory plots."""
+"""Log-magnitude heat maps (the paper's figures) and trajectory plots.
+
+matplotlib is imported by the functions that draw, never at import time, so
+``import slspy`` stays light.
+"""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from slspy._io import atomic_write
 from slspy._validation import as_positive_float
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.simulation.result import SimulationResult
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = ["heatmap", "plot_heatmaps", "plot_trajectories", "DEFAULT_FLOOR"]
 
@@ -23,16 +28,34 @@ DEFAULT_FLOOR = 1e-12
 
 _SIGNALS = ("x", "y", "z", "u", "w")
 
+#: File formats a ``path`` may ask for, by suffix (case-insensitive).
+_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+
 
 def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save_png(fig: Figure, path: str | os.PathLike) -> None:
-    """Write ``fig`` as PNG atomically (complete or absent, usual permissions)."""
-    atomic_write(path, lambda handle: fig.savefig(handle, format="png", dpi=fig.dpi), binary=True)
+def _file_format(path: str | os.PathLike) -> str:
+    """The format named by ``path``'s suffix; raises before anything is drawn or written."""
+    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    if suffix not in _FORMATS:
+        raise InvalidValueError(
+            f"cannot tell the file format of {os.fspath(path)!r} (suffix {suffix or 'none'!r}); "
+            f"end the path with one of {', '.join(_FORMATS)}."
+        )
+    return _FORMATS[suffix]
+
+
+def _save(fig: Figure, path: str | os.PathLike) -> None:
+    """Write ``fig`` in the format of ``path``'s suffix, atomically (complete or absent, usual permissions)."""
+    fmt = _file_format(path)
+    atomic_write(path, lambda handle: fig.savefig(handle, format=fmt, dpi=fig.dpi), binary=True)
 
 
 def _as_signal(signal: Any, name: str) -> np.ndarray:
@@ -90,7 +113,9 @@ def heatmap(
     ax : matplotlib Axes, optional
         Draw into this axes (its figure is returned); a new Agg figure otherwise.
     path : str or PathLike, optional
-        Also write the figure as PNG here (atomically: temporary file, then rename).
+        Also write the figure here, in the format of the suffix: ``.png``, ``.pdf``
+        or ``.svg`` (another suffix raises :class:`~slspy.InvalidValueError`
+        before anything is drawn). The write is atomic: temporary file, then rename.
     floor : float, default 1e-12
         Magnitudes are clipped below at ``floor`` before the logarithm, so exact
         zeros appear as ``log10(floor)`` instead of ``-inf``.
@@ -100,7 +125,7 @@ def heatmap(
     colorbar : bool, default True
         Add a colour bar labelled ``log10 |.|``.
     figsize, dpi :
-        Size of a new figure (ignored with ``ax``); the PNG is
+        Size of a new figure (ignored with ``ax``); a PNG is
         ``figsize * dpi`` pixels.
 
     Returns
@@ -109,6 +134,8 @@ def heatmap(
     """
     arr = _as_signal(signal, "signal")
     floor = as_positive_float(floor, "floor")
+    if path is not None:
+        _file_format(path)
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
     if ax is None:
         ax = fig.add_subplot(1, 1, 1)
@@ -131,7 +158,7 @@ def heatmap(
     if colorbar:
         fig.colorbar(im, ax=ax, label="log10 |.|")
     if path is not None:
-        _save_png(fig, path)
+        _save(fig, path)
     return fig
 
 
@@ -152,7 +179,7 @@ def plot_heatmaps(
     result : SimulationResult
     signals : sequence of {"x", "y", "z", "u", "w"}, default ("x", "u")
     path : str or PathLike, optional
-        Write the figure as PNG here (atomically).
+        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically).
     title : str, optional
         Figure title (``suptitle``).
     floor : float, default 1e-12
@@ -171,6 +198,8 @@ def plot_heatmaps(
     signals = tuple(_check_signal_name(s) for s in signals)
     if not signals:
         raise InvalidValueError("signals must name at least one signal.")
+    if path is not None:
+        _file_format(path)
     width, height = panel_size
     fig = _new_figure((width * len(signals), height), dpi)
     for k, name in enumerate(signals):
@@ -179,7 +208,7 @@ def plot_heatmaps(
     if title is not None:
         fig.suptitle(title)
     if path is not None:
-        _save_png(fig, path)
+        _save(fig, path)
     return fig
 
 
@@ -200,12 +229,12 @@ def plot_trajectories(
     result : SimulationResult
     signal : {"x", "y", "z", "u", "w"}, default "x"
     path : str or PathLike, optional
-        Write the figure as PNG here (atomically).
+        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically).
     title : str, optional
     indices : sequence of int, optional
         Components to draw (all by default; pass a few for large systems).
     figsize, dpi :
-        Figure size; the PNG is ``figsize * dpi`` pixels.
+        Figure size; a PNG is ``figsize * dpi`` pixels.
 
     Returns
     -------
@@ -220,6 +249,8 @@ def plot_trajectories(
         idx = np.asarray(indices)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= dim)):
             raise InvalidValueError(f"indices must be integers in [0, {dim - 1}]; got {indices!r}.")
+    if path is not None:
+        _file_format(path)
     fig = _new_figure(figsize, dpi)
     ax = fig.add_subplot(1, 1, 1)
     t = np.arange(result.horizon)
@@ -232,5 +263,5 @@ def plot_trajectories(
     if title is not None:
         ax.set_title(title)
     if path is not None:
-        _save_png(fig, path)
+        _save(fig, path)
     return fig

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,7 @@ from slspy._validation import as_matrix
 from slspy.controllers.linear import StateSpaceController, StaticController
 from slspy.exceptions import InvalidValueError, NotSupportedError
 from slspy.synthesis.base import SynthesisAlgorithm
+from slspy.synthesis.result import SynthesisResult
 from slspy.systems.lti import LTISystem
 
 __all__ = ["LQR", "LQG", "lqr_gain", "kalman_gain"]
@@ -57,19 +59,72 @@ def _weights(system: LTISystem, Q, R, N):
     return Q, R, N
 
 
+def _brief(value: Any) -> str:
+    """A short description of a configured weight for a repr: the number, or the matrix's shape."""
+    shape = np.shape(value)
+    if shape == ():
+        return repr(value)
+    return f"<{'x'.join(str(k) for k in shape)} {type(value).__name__}>"
+
+
+def _config_repr(obj: Any, names: tuple[str, ...]) -> str:
+    given = ", ".join(f"{name}={_brief(getattr(obj, name))}" for name in names if getattr(obj, name) is not None)
+    return f"{type(obj).__name__}({given})"
+
+
+def _moved(name: str, algorithm: str, keys: str) -> AttributeError:
+    return AttributeError(
+        f"{algorithm} does not keep what a solve computed on the instance; use "
+        f"{algorithm}().solve(system).values[{name!r}] (the result's values hold {keys})."
+    )
+
+
 class LQR(SynthesisAlgorithm):
     r"""Infinite-horizon LQR for state feedback: a static ``u[t] = K x[t]``.
 
     Minimizes :math:`\sum_t x'Qx + u'Ru + 2x'Nu`. Weights default to the
     system's regulated output: ``Q = C1'C1``, ``R = D12'D12``, ``N = C1'D12``.
-    The returned :class:`~slspy.controllers.StaticController` holds
-    ``K = -(R + B2'PB2)^{-1}(B2'PA + N')`` (negative feedback is in ``K``);
-    ``P`` (the DARE solution) is kept as :attr:`P` after :meth:`synthesize`.
+    The controller is a :class:`~slspy.controllers.StaticController` with
+    ``K = -(R + B2'PB2)^{-1}(B2'PA + N')`` (negative feedback is in ``K``) and
+    ``P`` the stabilizing solution of the control DARE.
+
+    :meth:`solve` returns a :class:`~slspy.SynthesisResult` whose
+    ``objective_value`` is the optimal H2 cost
+
+    .. math::
+
+        J = \operatorname{trace}(B_1' P B_1) + \|D_{11}\|_F^2,
+
+    which is :math:`\|T_{zw}\|_2^2` of the closed loop with the default
+    weights (with other weights, the weighted cost plus the feed-through that
+    no state feedback changes), and whose ``values`` hold ``"P"`` and ``"K"``.
+    Nothing computed is stored on the instance. Subclasses override
+    :meth:`weights` to change the weights.
+
+    Parameters
+    ----------
+    Q, R, N : array_like, optional
+        State, input and cross weights, ``(n_x, n_x)``, ``(n_u, n_u)``, ``(n_x, n_u)``.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> result = slspy.LQR().solve(slspy.systems.chain())
+    >>> round(result.objective_value, 4)  # trace(B1' P B1)
+    10.6382
+    >>> controller = slspy.LQR().synthesize(slspy.systems.chain())  # the same gain, the controller only
     """
 
     def __init__(self, *, Q: Any = None, R: Any = None, N: Any = None) -> None:
         self.Q, self.R, self.N = Q, R, N
-        self.P: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return _config_repr(self, ("Q", "R", "N"))
+
+    @property
+    def P(self) -> np.ndarray:
+        """Removed: the Riccati solution is in ``solve(system).values["P"]``."""
+        raise _moved("P", "LQR", "'P' and 'K'")
 
     def check_system(self, system) -> None:
         super().check_system(system)
@@ -82,10 +137,36 @@ class LQR(SynthesisAlgorithm):
         """``(Q, R, N)`` for ``system`` (a hook: override to change the weights)."""
         return _weights(system, self.Q, self.R, self.N)
 
+    def solve(self, system: LTISystem) -> SynthesisResult:
+        """Check ``system`` once, solve the DARE and return the :class:`~slspy.SynthesisResult`."""
+        self.check_system(system)
+        return self._solve_checked(system)
+
     def design(self, system: LTISystem) -> StaticController:
+        """The controller of :meth:`solve` (``synthesize`` has already checked ``system``)."""
+        return self._solve_checked(system).controller
+
+    def _solve_checked(self, system: LTISystem) -> SynthesisResult:
+        t0 = time.perf_counter()
+        d = system.dense
+        A, B1, B2, D11 = d("A"), d("B1"), d("B2"), d("D11")
         Q, R, N = self.weights(system)
-        K, self.P = lqr_gain(system.dense("A"), system.dense("B2"), Q, R, N)
-        return StaticController(K)
+        t1 = time.perf_counter()
+        K, P = lqr_gain(A, B2, Q, R, N)
+        cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2)
+        controller = StaticController(K)
+        t2 = time.perf_counter()
+        return SynthesisResult(
+            status="optimal",
+            objective_value=float(cost),
+            controller=controller,
+            maps={},
+            build_time=t1 - t0,
+            solve_time=t2 - t1,
+            solver="scipy-dare",
+            info={"path": "riccati-dare"},
+            values={"P": P, "K": np.array(K)},
+        )
 
 
 class LQG(SynthesisAlgorithm):
@@ -105,29 +186,90 @@ class LQG(SynthesisAlgorithm):
     full-information feed-forward, and ``Sigma`` the predictor Riccati solution
     for ``W = B1 B1'``, ``V = D21 D21'``, ``S = B1 D21'`` (defaults; pass
     ``W, V, S`` to override). Weights default as in :class:`LQR`. ``F0``'s term
-    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. The result is a
+    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. The controller is a
     :class:`~slspy.controllers.StateSpaceController` from ``y`` to ``u``.
+
+    :meth:`solve` returns a :class:`~slspy.SynthesisResult` whose
+    ``objective_value`` is the optimal H2 cost, from the two Riccati solutions:
+
+    .. math::
+
+        J = \operatorname{trace}(B_1' P B_1) + \|D_{11}\|_F^2
+            + \operatorname{trace}\big(R_P (F \Sigma F' - G M^{-1} G')\big),
+        \quad R_P = R + B_2' P B_2, \quad G = F \Sigma C_2' + F_0 D_{21}',
+
+    the full-information cost plus the price of estimating ``F x + F0 w``
+    from the measurements. With the default weights and noise this is
+    :math:`\|T_{zw}\|_2^2` of the closed loop (it does not depend on ``D22``,
+    which the controller cancels); with overrides it is the cost the design
+    assumes. ``values`` hold ``"P"``, ``"Sigma"``, the gains ``"F"``,
+    ``"F0"`` and the Kalman gain ``"L" = Sigma C2' M^{-1}``. Nothing computed
+    is stored on the instance.
+
+    Parameters
+    ----------
+    Q, R, N : array_like, optional
+        Control weights, as in :class:`LQR`.
+    W, V, S : array_like, optional
+        Process, measurement and cross noise covariances, ``(n_x, n_x)``,
+        ``(n_y, n_y)``, ``(n_x, n_y)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> base, eye = slspy.systems.chain(4), np.eye(4)
+    >>> plant = slspy.LTISystem(A=base.A, B1=np.hstack([eye, 0 * eye]), B2=eye, C1=np.vstack([eye, 0 * eye]),
+    ...                         D12=np.vstack([0 * eye, eye]), C2=eye, D21=np.hstack([0 * eye, eye]))
+    >>> result = slspy.LQG().solve(plant)
+    >>> sorted(result.values)
+    ['F', 'F0', 'L', 'P', 'Sigma']
     """
 
     def __init__(self, *, Q: Any = None, R: Any = None, N: Any = None, W: Any = None, V: Any = None, S: Any = None):
         self.Q, self.R, self.N, self.W, self.V, self.S = Q, R, N, W, V, S
+
+    def __repr__(self) -> str:
+        return _config_repr(self, ("Q", "R", "N", "W", "V", "S"))
+
+    @property
+    def P(self) -> np.ndarray:
+        """Removed: the control Riccati solution is in ``solve(system).values["P"]``."""
+        raise _moved("P", "LQG", "'P', 'Sigma', 'F', 'F0' and 'L'")
+
+    @property
+    def Sigma(self) -> np.ndarray:
+        """Removed: the filter Riccati solution is in ``solve(system).values["Sigma"]``."""
+        raise _moved("Sigma", "LQG", "'P', 'Sigma', 'F', 'F0' and 'L'")
 
     def check_system(self, system) -> None:
         super().check_system(system)
         if not isinstance(system, LTISystem):
             raise NotSupportedError(f"LQG needs an LTISystem; got {type(system).__name__}.")
 
+    def solve(self, system: LTISystem) -> SynthesisResult:
+        """Check ``system`` once, solve both DAREs and return the :class:`~slspy.SynthesisResult`."""
+        self.check_system(system)
+        return self._solve_checked(system)
+
     def design(self, system: LTISystem) -> StateSpaceController:
+        """The controller of :meth:`solve` (``synthesize`` has already checked ``system``)."""
+        return self._solve_checked(system).controller
+
+    def _solve_checked(self, system: LTISystem) -> SynthesisResult:
+        t0 = time.perf_counter()
         d = system.dense
         A, B1, B2, C2 = d("A"), d("B1"), d("B2"), d("C2")
         D11, D12, D21, D22 = d("D11"), d("D12"), d("D21"), d("D22")
         n, p = system.n_states, system.n_outputs
         Q, R, N = _weights(system, self.Q, self.R, self.N)
-        F, P = lqr_gain(A, B2, Q, R, N)
-        F0 = -np.linalg.solve(R + B2.T @ P @ B2, B2.T @ P @ B1 + D12.T @ D11)
         W = B1 @ B1.T if self.W is None else np.array(as_matrix(self.W, "W", shape=(n, n)))
         V = D21 @ D21.T if self.V is None else np.array(as_matrix(self.V, "V", shape=(p, p)))
         S = B1 @ D21.T if self.S is None else np.array(as_matrix(self.S, "S", shape=(n, p)))
+        t1 = time.perf_counter()
+        F, P = lqr_gain(A, B2, Q, R, N)
+        RP = R + B2.T @ P @ B2
+        F0 = -np.linalg.solve(RP, B2.T @ P @ B1 + D12.T @ D11)
         Sigma = kalman_gain(A, C2, W, V, S)
         M = C2 @ Sigma @ C2.T + V
         Minv = np.linalg.inv(M)
@@ -140,5 +282,19 @@ class LQG(SynthesisAlgorithm):
         Du = H @ G
         AK = A + B2 @ Cu - J @ (C2 + D22 @ Cu)
         BK = B2 @ Du + J @ (np.eye(p) - D22 @ Du)
-        self.P, self.Sigma = P, Sigma
-        return StateSpaceController(A=AK, B=BK, C=Cu, D=Du)
+        controller = StateSpaceController(A=AK, B=BK, C=Cu, D=Du)
+        # G here is the docstring's G times M^{-1}, so the docstring's G M^{-1} G' is G M G'.
+        estimation = np.trace(RP @ (F @ Sigma @ F.T - G @ M @ G.T))
+        cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2) + estimation
+        t2 = time.perf_counter()
+        return SynthesisResult(
+            status="optimal",
+            objective_value=float(cost),
+            controller=controller,
+            maps={},
+            build_time=t1 - t0,
+            solve_time=t2 - t1,
+            solver="scipy-dare",
+            info={"path": "riccati-dare"},
+            values={"P": P, "Sigma": Sigma, "F": F, "F0": F0, "L": L},
+        )

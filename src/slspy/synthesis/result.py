@@ -2,19 +2,66 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
+from slspy.exceptions import InvalidValueError
 
 __all__ = ["SynthesisResult"]
+
+_MAPPINGS = ("maps", "info", "values")
+
+
+def _freeze(value: Any) -> Any:
+    """``value`` made read-only: mappings become read-only proxies of a copy, arrays are marked in place.
+
+    Lists and tuples are walked so that arrays inside them are marked too (the
+    containers keep their type, so ``info["x"] == [...]`` still compares).
+    """
+    if isinstance(value, np.ndarray):
+        value.flags.writeable = False
+        return value
+    if isinstance(value, Mapping):
+        return MappingProxyType({key: _freeze(item) for key, item in value.items()})
+    if type(value) is list:
+        return [_freeze(item) for item in value]
+    if type(value) is tuple:
+        return tuple(_freeze(item) for item in value)
+    return value
+
+
+def _thaw(value: Any) -> Any:
+    """The picklable twin of :func:`_freeze`: read-only proxies back to plain dicts."""
+    if isinstance(value, MappingProxyType):
+        return {key: _thaw(item) for key, item in value.items()}
+    if type(value) is list:
+        return [_thaw(item) for item in value]
+    if type(value) is tuple:
+        return tuple(_thaw(item) for item in value)
+    return value
+
+
+def _restore(cls: type, state: dict[str, Any]) -> SynthesisResult:
+    """Unpickle: a bare instance whose ``__setstate__`` freezes the fields again."""
+    obj = cls.__new__(cls)
+    obj.__setstate__(state)
+    return obj
 
 
 @dataclass(frozen=True)
 class SynthesisResult:
     """What a solve produced.
+
+    The result is immutable: fields cannot be reassigned, ``maps``, ``info``
+    and ``values`` are read-only mappings (:class:`types.MappingProxyType`
+    over a private copy; nested dicts are read-only too), and every ndarray
+    in them is marked read-only in place (not copied). It pickles, and the
+    unpickled copy is read-only again.
 
     Attributes
     ----------
@@ -24,34 +71,57 @@ class SynthesisResult:
         The optimal value of the composed objective (0.0 for a feasibility problem).
     controller : ControllerModel
         The time-domain controller realizing the maps.
-    maps : dict of str to ndarray
+    maps : mapping of str to ndarray or SparseFIRMap
         The closed-loop maps, ``(T+1, rows, cols)`` each (read-only); also
-        available as attributes ``phi_x``, ``phi_u``, ``phi_xx``, ... .
+        available as attributes ``phi_x``, ``phi_u``, ``phi_xx``, ... . Empty
+        for the classical designs (:class:`~slspy.LQR`, :class:`~slspy.LQG`).
     build_time, solve_time : float
         Seconds spent building the problem (slspy's own model construction) and
         solving it. On the cvxpy path ``solve_time`` is cvxpy's canonicalization
         plus the solver, reported apart in ``info["compile_time"]`` and
         ``info["solver_time"]``.
     solver : str
-        The solver that ran (``"CLARABEL"``, ..., or ``"direct-kkt"``).
-    info : dict
+        The solver that ran (``"CLARABEL"``, ..., ``"direct-kkt"`` or ``"scipy-dare"``).
+    info : mapping
         Extra reported values (for example the achievability residual of an
-        approximate design, or the number of column subproblems).
+        approximate design, the number of column subproblems, or ``"path"``:
+        the solve path that ran).
+    values : mapping of str to Any
+        What the solve computed besides the maps, for example the Riccati
+        solutions and gains of :class:`~slspy.LQR` (``"P"``, ``"K"``) and
+        :class:`~slspy.LQG` (``"P"``, ``"Sigma"``, ``"F"``, ``"F0"``, ``"L"``).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> result = slspy.LQR().solve(slspy.systems.chain())
+    >>> result.values["P"].shape
+    (10, 10)
+    >>> result.info["path"]
+    'riccati-dare'
     """
 
     status: str
     objective_value: float
     controller: ControllerModel
-    maps: dict[str, np.ndarray]
+    maps: Mapping[str, Any]
     build_time: float
     solve_time: float
     solver: str
-    info: dict[str, Any] = field(default_factory=dict)
+    info: Mapping[str, Any] = field(default_factory=dict)
+    values: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for value in self.maps.values():
-            if isinstance(value, np.ndarray):
-                value.flags.writeable = False
+        self._freeze_fields()
+
+    def _freeze_fields(self) -> None:
+        for name in _MAPPINGS:
+            value = getattr(self, name)
+            if not isinstance(value, Mapping):
+                raise InvalidValueError(
+                    f"SynthesisResult.{name} must be a mapping (for example a dict); got {type(value).__name__}."
+                )
+            object.__setattr__(self, name, _freeze(value))
 
     def __getattr__(self, name: str) -> Any:
         if name.startswith("phi_"):
@@ -60,3 +130,33 @@ class SynthesisResult:
             if key in maps:
                 return maps[key]
         raise AttributeError(f"{type(self).__name__!r} has no attribute {name!r}")
+
+    # MappingProxyType does not pickle: hand pickle plain dicts and freeze them again on the way back.
+    def __getstate__(self) -> dict[str, Any]:
+        return {f.name: _thaw(getattr(self, f.name)) for f in fields(self)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
+        self._freeze_fields()
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return _restore, (type(self), self.__getstate__())
+
+    def __repr__(self) -> str:
+        parts = [f"status={self.status!r}"]
+        try:
+            parts.append(f"objective={float(self.objective_value):.6g}")
+        except (TypeError, ValueError):
+            parts.append(f"objective={self.objective_value!r}")
+        parts.append(f"solver={self.solver!r}")
+        if "path" in self.info:
+            parts.append(f"path={self.info['path']!r}")
+        parts.append(f"maps={list(self.maps)}")
+        if self.values:
+            parts.append(f"values={list(self.values)}")
+        try:
+            parts.append(f"solve_time={1e3 * float(self.solve_time):.3g} ms")
+        except (TypeError, ValueError):
+            parts.append(f"solve_time={self.solve_time!r}")
+        return f"{type(self).__name__}({', '.join(parts)})"

@@ -10,6 +10,7 @@ import scipy.linalg as la
 
 from slspy._validation import as_count, readonly
 from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
+from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
 
@@ -94,8 +95,8 @@ class LTIFIRSystem(SystemModel):
         self.n_states = (self.taps - 1) * (m + n_w)
         # Padded coefficient blocks [M[0], M[1], ..., M[L-1]] side by side.
         L = self.taps
-        self._gy = _stack(self.G, L), _stack(self.P_yw, L)
-        self._gz = _stack(self.P_zu, L), _stack(self.P_zw, L)
+        self._gy = stack_taps(self.G, 0, L), stack_taps(self.P_yw, 0, L)
+        self._gz = stack_taps(self.P_zu, 0, L), stack_taps(self.P_zw, 0, L)
         self.reset()
 
     # -- construction from a state-space plant ---------------------------------------
@@ -125,13 +126,9 @@ class LTIFIRSystem(SystemModel):
         C = np.vstack([C1, C2])
         D = np.block([[d("D11"), d("D12")], [d("D21"), d("D22")]])
         nz = C1.shape[0]
-        coef = np.zeros((taps, C.shape[0], B.shape[1]))
-        coef[0] = D
-        ab = B.copy()
-        for k in range(1, taps):
-            coef[k] = C @ ab
-            ab = A @ ab
-        # ab is now A^{taps-1} B: the tail starts at coefficient `taps` = C A^{taps-1} B.
+        coef = markov_parameters(A, B, C, D, taps)
+        # The cut-off tail starts at coefficient `taps` = C A^{taps-1} B; its energy needs A^{taps-1} B itself.
+        ab = np.linalg.matrix_power(A, taps - 1) @ B
         rho = float(np.max(np.abs(np.linalg.eigvals(A))))
         head = float(np.sum(coef**2))
         if rho < 1.0 - 1e-9:
@@ -229,11 +226,3 @@ class LTIFIRSystem(SystemModel):
             f"LTIFIRSystem(taps={self.taps}, n_inputs={self.n_inputs}, n_disturbances={self.n_disturbances}, "
             f"n_regulated={self.n_regulated}, n_outputs={self.n_outputs})"
         )
-
-
-def _stack(coef: np.ndarray, taps: int) -> np.ndarray:
-    """``[M[0], ..., M[taps-1]]`` side by side, zero-padded to ``taps`` blocks."""
-    padded = np.zeros((taps, *coef.shape[1:]))
-    padded[: coef.shape[0]] = coef
-    return np.concatenate(list(padded), axis=1) if taps else np.zeros((coef.shape[1], 0))
-

@@ -10,5 +10,6 @@ Each check raises :class:`~slspy.exceptions.ConformanceError` (an
 """
 
 from slspy.testing.checks import check_controller, check_noise, check_system
+from slspy.testing.modules import check_constraint, check_objective
 
-__all__ = ["check_system", "check_controller", "check_noise"]
+__all__ = ["check_system", "check_controller", "check_noise", "check_objective", "check_constraint"]

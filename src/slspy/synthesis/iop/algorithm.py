@@ -1,4 +1,4 @@
-r"""The Input-Output Parametrization (IOP) as a SynthesisAlgorithm."""
+r"""The Input-Output Parametrization (IOP) as a modular SynthesisAlgorithm."""
 
 from __future__ import annotations
 
@@ -12,19 +12,19 @@ import scipy.sparse as sp
 
 from slspy.controllers.iop import IOPController
 from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, StabilityWarning
-from slspy.synthesis.iop.modules import GramForm, compose_gram, masked_equalities
-from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables, fir_product
+from slspy.fir import fir_product
+from slspy.synthesis.core.algorithm import ModularAlgorithm
+from slspy.synthesis.core.kkt import solve_dense_equality_qp
+from slspy.synthesis.core.paths import Cost, CvxpyPath, Solution, SolvePath, not_quadratic_reason
+from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.core.quadratic import GramForm
+from slspy.synthesis.iop.modules import masked_equalities
+from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables
 from slspy.synthesis.result import SynthesisResult
-from slspy.synthesis.sls.algorithm import SLS
-from slspy.synthesis.sls.direct import solve_dense_equality_qp
-from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
-from slspy.synthesis.sls.objectives import Custom, Scale
 from slspy.systems.fir import LTIFIRSystem
 from slspy.systems.lti import LTISystem
 
-__all__ = ["IOP", "achievability_residual"]
-
-_GENERIC = (Weighted, Scale, Custom)
+__all__ = ["IOP", "GramPath", "achievability_residual"]
 
 
 def achievability_residual(G: np.ndarray, maps: dict[str, np.ndarray]) -> float:
@@ -54,7 +54,7 @@ def achievability_residual(G: np.ndarray, maps: dict[str, np.ndarray]) -> float:
     return float(max(np.abs(r).max(initial=0.0) for r in res))
 
 
-class IOP(SLS):
+class IOP(ModularAlgorithm):
     r"""The Input-Output Parametrization with an FIR ``Y`` of horizon ``T``.
 
     For the plant ``y = G u + P_yw w``, ``z = P_zu u + P_zw w`` (an
@@ -80,10 +80,10 @@ class IOP(SLS):
     loop ``[y; u] = [X W; Y Z - I] [d_y; d_u]`` for disturbances ``d_y`` at the
     plant's output and ``d_u`` at its input.
 
-    The module mechanics are SLS's, inherited: ``+=`` / ``+``, the objective
-    composition ``g = g_k(Phi, ... g_1(Phi, 0))``,
-    :class:`~slspy.synthesis.result.SynthesisResult` and the solver status
-    handling. Use :class:`slspy.iop.H2 <slspy.synthesis.iop.modules.H2>` and
+    The module mechanics are the synthesis core's, shared with SLS: ``+=`` /
+    ``+``, the objective composition ``g = g_k(Phi, ... g_1(Phi, 0))``, the
+    solve paths, :class:`~slspy.synthesis.result.SynthesisResult` and the
+    solver status handling. Use :class:`slspy.iop.H2 <slspy.synthesis.iop.modules.H2>` and
     :class:`~slspy.synthesis.iop.modules.SupportMask`; user modules get an
     :class:`~slspy.synthesis.iop.variables.IOPVariables`.
 
@@ -91,10 +91,10 @@ class IOP(SLS):
     ----------
     horizon : int
         ``T`` >= 1.
-    solver, solver_options, method
-        As for :class:`~slspy.synthesis.sls.algorithm.SLS`. ``"direct"`` (and
-        ``"auto"`` when every module has a :class:`GramForm`) solves the
-        quadratic problem by one dense factorization of its Gram matrix.
+    solver, solver_options, method, memory_limit
+        As for :class:`~slspy.SLS`. The paths are ``"direct-gram"``
+        (:class:`GramPath`: quadratic objectives, one dense rank-revealing
+        solve on the Gram matrix) and ``"cvxpy"``.
 
     Warns
     -----
@@ -109,8 +109,11 @@ class IOP(SLS):
     ``achievability_residual`` (by numpy convolution) and ``n_variables``.
     """
 
+    parametrization = "iop"
+
     # -- hooks -------------------------------------------------------------------
     def check_system(self, system: Any) -> None:
+        super().check_system(system)
         if isinstance(system, LTISystem):
             raise NotSupportedError(
                 "IOP works on impulse responses: truncate the plant first, "
@@ -118,18 +121,8 @@ class IOP(SLS):
             )
         if not isinstance(system, LTIFIRSystem):
             raise NotSupportedError(f"IOP needs an LTIFIRSystem; got {type(system).__name__}.")
-        if self.decomposition is True:
-            raise NotSupportedError("IOP has no column decomposition; use decomposition='auto' or False.")
-        if getattr(self.executor, "name", "serial") != "serial":
-            raise NotSupportedError("IOP solves one problem; executor= applies to SLS's column decomposition only.")
         if system.n_inputs == 0 or system.n_outputs == 0:
             raise InvalidValueError("the system has no control inputs or no measurements; there is nothing to design.")
-        for module in self.modules:
-            inner = module.module if isinstance(module, Weighted) else module
-            if type(inner).__module__.startswith("slspy.synthesis.sls") and not isinstance(inner, _GENERIC):
-                raise NotSupportedError(
-                    f"{inner!r} is an SLS module (it reads Phi_x, Phi_u, ...); use the IOP modules in slspy.iop."
-                )
 
     def map_shapes(self, system: LTIFIRSystem) -> dict[str, tuple[int, int]]:
         return {"Y": (system.n_inputs, system.n_outputs)}
@@ -138,33 +131,13 @@ class IOP(SLS):
         """All of ``Y[0..T]`` free."""
         return {"Y": np.ones((self.horizon + 1, system.n_inputs, system.n_outputs), dtype=bool)}
 
-    def default_modules(self, system: LTIFIRSystem) -> list[SLSConstraint]:
-        """None: achievability holds by construction."""
-        return []
-
-    def make_controller(self, system: LTIFIRSystem, maps: dict[str, np.ndarray]) -> IOPController:
-        return IOPController(X=maps["X"], Y=maps["Y"])
-
-    # -- the workflow --------------------------------------------------------------
-    def solve(self, system: LTIFIRSystem) -> SynthesisResult:
-        """Build and solve the problem; return the :class:`~slspy.synthesis.result.SynthesisResult`."""
-        self.check_system(system)
-        rho = system.source_spectral_radius
-        if rho is not None and rho >= 1.0:
-            warnings.warn(
-                f"the plant is open-loop unstable (spectral radius {rho:.6g} >= 1): FIR IOP does not stabilize "
-                "unstable plants in practice (Zheng, Furieri, Kamgarpour and Li, 2019); check the closed loop "
-                "(slspy.analysis.check_closed_loop_stability) or use SLS.",
-                StabilityWarning,
-                stacklevel=2,
-            )
-        t0 = time.perf_counter()
-        modules = [*self.default_modules(system), *self.modules]
-        masks = self.initial_masks(system)
-        map_masks: dict[str, np.ndarray] = {}
-        for module in modules:
-            if isinstance(module, SLSConstraint):
-                for name, mask in (module.support(system, self.horizon) or {}).items():
+    def _supports(self, problem: SynthesisProblem) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """``(mask of Y, masks of X, W, Z)`` from every constraint's support (once per solve)."""
+        def build():
+            masks = self.initial_masks(problem.system)
+            map_masks: dict[str, np.ndarray] = {}
+            for module in problem.constraints:
+                for name, mask in (module.support(problem.system, self.horizon) or {}).items():
                     if name not in MAP_NAMES:
                         raise InvalidValueError(f"{module!r} constrains {name!r}; the IOP maps are {MAP_NAMES}.")
                     if name == "Y":
@@ -176,54 +149,86 @@ class IOP(SLS):
                     else:
                         prev = map_masks.get(name)
                         map_masks[name] = mask if prev is None else prev & mask
-        phi = IOPVariables(system, self.horizon, masks["Y"])
-        for name, mask in map_masks.items():
+            return masks["Y"], map_masks
+
+        return problem.memo("iop_supports", build)
+
+    def build_masks(self, problem: SynthesisProblem) -> dict[str, np.ndarray]:
+        return {"Y": self._supports(problem)[0]}
+
+    def count_variables(self, problem: SynthesisProblem) -> int:
+        return int(self._supports(problem)[0].sum())
+
+    def make_variables(self, problem: SynthesisProblem) -> IOPVariables:
+        phi = IOPVariables(problem.system, self.horizon, problem.masks["Y"])
+        for name, mask in self._supports(problem)[1].items():
             if mask.shape != phi.map_shape(name):
                 raise InvalidValueError(f"a mask for {name} has shape {mask.shape}; expected {phi.map_shape(name)}.")
-        constraints = [m for m in modules if isinstance(m, SLSConstraint)]
-        equalities = self._collect_equalities(phi, constraints)
-        mask_eqs = [masked_equalities(phi, name, mask) for name, mask in map_masks.items()]
-        n = phi.n_variables
-        use_direct = self.method in ("direct", "auto") and equalities is not None
-        form = self._gram_form(phi, modules) if use_direct else None
-        if self.method == "direct" and form is None:
-            raise NotSupportedError(
-                "method='direct' needs quadratic objectives (with compose_gram) and equality constraints only; "
-                "use method='cvxpy' (or 'auto') for these modules."
-            )
-        info: dict[str, Any] = {"n_variables": n}
-        if form is not None:
-            E, e = self._stack([*mask_eqs, *equalities], n)
-            build = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            v = _solve_gram(form, E, e)
-            solve_time = time.perf_counter() - t1
-            value = form.value(v)
-            status, solver = "optimal", "direct-gram"
-            phi.set_value(v)
-        else:
-            eqs = None if equalities is None else [*mask_eqs, *equalities]
-            if eqs is None and mask_eqs:
-                # Constraints that add their own cvxpy constraints: the masks on X, W, Z still hold.
-                phi.add_constraints([phi.expression(E) == e for E, e in mask_eqs])
-            status, value, built_at, timing, solver = self._solve_conic(phi, modules, constraints, eqs)
-            build, solve_time = built_at - t0, timing["compile_time"] + timing["solver_time"]
-            info.update(timing)
-        maps = {name: phi.value(name) for name in MAP_NAMES}
-        info["achievability_residual"] = achievability_residual(system.G, maps)
-        info["taps"] = {name: maps[name].shape[0] for name in MAP_NAMES}
-        return self._finish(
-            system, maps, status=status, value=value, build=build, solve_time=solve_time, solver=solver, info=info
-        )
+        return phi
 
-    @staticmethod
-    def _gram_form(phi: IOPVariables, modules: list[SLSObjective]) -> GramForm | None:
-        form = GramForm.zero(phi.n_variables)
-        for module in modules:
-            form = compose_gram(module, phi, form)
-            if form is None:
-                return None
-        return form
+    def structural_equalities(self, problem: SynthesisProblem) -> list[Any]:
+        """The masks on ``X``, ``W``, ``Z``: linear equalities on ``Y``."""
+        phi = problem.variables
+        return [masked_equalities(phi, name, mask) for name, mask in self._supports(problem)[1].items()]
+
+    def read_maps(self, phi: IOPVariables) -> dict[str, np.ndarray]:
+        return {name: phi.value(name) for name in MAP_NAMES}
+
+    def postprocess(self, problem: SynthesisProblem, solution: Solution) -> None:
+        maps = solution.maps
+        solution.info["achievability_residual"] = achievability_residual(problem.system.G, maps)
+        solution.info["taps"] = {name: maps[name].shape[0] for name in MAP_NAMES}
+
+    def cost_profile(self, problem: SynthesisProblem) -> str:
+        return "dense"  # the objective is a dense Gram matrix
+
+    def make_controller(self, system: LTIFIRSystem, maps: dict[str, np.ndarray]) -> IOPController:
+        return IOPController(X=maps["X"], Y=maps["Y"])
+
+    # -- the workflow --------------------------------------------------------------
+    def _solve_checked(self, system: LTIFIRSystem) -> SynthesisResult:
+        rho = system.source_spectral_radius
+        if rho is not None and rho >= 1.0:
+            warnings.warn(
+                f"the plant is open-loop unstable (spectral radius {rho:.6g} >= 1): FIR IOP does not stabilize "
+                "unstable plants in practice (Zheng, Furieri, Kamgarpour and Li, 2019); check the closed loop "
+                "(slspy.analysis.check_closed_loop_stability) or use SLS.",
+                StabilityWarning,
+                stacklevel=3,
+            )
+        return super()._solve_checked(system)
+
+
+class GramPath(SolvePath):
+    """Quadratic IOP objectives: one dense rank-revealing solve on the Gram matrix (``"direct-gram"``)."""
+
+    name = "direct-gram"
+    family = "direct"
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        return not_quadratic_reason(problem)
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        n = float(max(problem.n_variables_estimate, 1))
+        # the Gram matrix by FFT and its gathering (n^2), the dense solve (n^3): fitted to benchmarks/paths.py
+        return Cost(0.05 + 6e-8 * n**2 + 3e-11 * n**3, 48.0 * n**2)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        form = problem.quadratic
+        phi = problem.variables
+        E, e = problem.stacked_equalities()
+        built_at = time.perf_counter()
+        v = _solve_gram(form, E, e)
+        solve_time = time.perf_counter() - built_at
+        phi.set_value(v)
+        info = {"n_variables": phi.n_variables}
+        for module in problem.modules:
+            info.update(module.report(phi))
+        return Solution(maps=problem.algorithm.read_maps(phi), value=form.value(v), solver=self.name,
+                        solve_time=solve_time, built_at=built_at, info=info, variables=phi)
+
+
+IOP._paths = (GramPath(), CvxpyPath())
 
 
 def _solve_gram(form: GramForm, E: sp.csr_array, e: np.ndarray) -> np.ndarray:

@@ -1,91 +1,50 @@
 r"""Objective and constraint modules for IOP.
 
-IOP modules are SLS modules (:class:`~slspy.synthesis.sls.modules.SLSObjective`
-and :class:`~slspy.synthesis.sls.modules.SLSConstraint`): the same composition
-``g = g_k(Phi, ... g_1(Phi, 0))`` and the same hooks, with ``phi`` an
-:class:`~slspy.synthesis.iop.variables.IOPVariables`. One extra, optional hook
-serves IOP's direct path:
-
-``compose_gram(phi, h) -> GramForm | None``
-    The composition on a :class:`GramForm` ``v'Hv + 2g'v + c0`` (``None``,
-    the default, sends the problem to cvxpy).
+IOP modules are synthesis-core modules (:class:`~slspy.synthesis.core.modules.Objective`
+and :class:`~slspy.synthesis.core.modules.Constraint`) of the IOP
+parametrization: the same composition ``g = g_k(Phi, ... g_1(Phi, 0))`` and
+the same hooks as SLS's, with ``phi`` an
+:class:`~slspy.synthesis.iop.variables.IOPVariables`. The direct path's
+``compose_quadratic(phi, h)`` receives a :class:`GramForm`
+``v'Hv + 2g'v + c0``; generic modules (``alpha * module``,
+:class:`~slspy.sls.Scale`, :class:`~slspy.sls.Custom`) work with both.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
-import scipy.linalg as la
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.core.modules import Constraint, Objective
+from slspy.synthesis.core.quadratic import GramForm
 from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables
-from slspy.synthesis.sls.modules import SLSConstraint, SLSObjective, Weighted
-from slspy.synthesis.sls.objectives import Scale
 
-__all__ = ["GramForm", "H2", "SupportMask", "compose_gram"]
+__all__ = ["GramForm", "H2", "SupportMask", "compose_gram", "IOPObjective", "IOPConstraint"]
 
 
-@dataclass
-class GramForm:
-    """``v'Hv + 2 g'v + c0``: a quadratic objective held by its (dense) Gram matrix."""
-
-    H: np.ndarray
-    g: np.ndarray
-    c0: float = 0.0
-
-    @classmethod
-    def zero(cls, n: int) -> GramForm:
-        return cls(np.zeros((n, n)), np.zeros(n), 0.0)
-
-    def plus(self, other: GramForm) -> GramForm:
-        return GramForm(self.H + other.H, self.g + other.g, self.c0 + other.c0)
-
-    def scaled(self, alpha: float) -> GramForm:
-        return GramForm(alpha * self.H, alpha * self.g, alpha * self.c0)
-
-    def value(self, v: np.ndarray) -> float:
-        return float(v @ self.H @ v + 2 * self.g @ v + self.c0)
-
-    def expression(self, phi: IOPVariables) -> Any:
-        """The same objective as a cvxpy expression ``||U v + b||^2 + offset`` (``U'U = H``)."""
-        n = self.H.shape[0]
-        try:
-            U = la.cholesky(self.H + 1e-14 * np.trace(self.H) / max(n, 1) * np.eye(n), lower=False)
-            b = la.solve_triangular(U, self.g, trans="T", lower=False)
-        except la.LinAlgError:
-            lam, V = la.eigh(self.H)
-            keep = lam > 1e-12 * max(lam.max(initial=0.0), 1.0)
-            U = np.sqrt(lam[keep])[:, None] * V[:, keep].T
-            b = (V[:, keep].T @ self.g) / np.sqrt(lam[keep])
-        offset = self.c0 - float(b @ b)
-        return cp.sum_squares(U @ phi.variable[:n] + b) + offset
-
-
-def compose_gram(module: SLSObjective, phi: IOPVariables, h: GramForm) -> GramForm | None:
+def compose_gram(module: Objective, phi: IOPVariables, h: GramForm) -> GramForm | None:
     """``module``'s composition on a :class:`GramForm`, or ``None`` if it has none.
 
-    Handles IOP modules (``compose_gram``), constraints (no change), and SLS's
-    generic :class:`~slspy.synthesis.sls.modules.Weighted` and
-    :class:`~slspy.synthesis.sls.objectives.Scale`.
+    The same as ``module.compose_quadratic(phi, h)``: one protocol serves the
+    SLS and IOP direct paths (:mod:`slspy.synthesis.core.quadratic`).
     """
-    hook = getattr(module, "compose_gram", None)
-    if hook is not None:
-        return hook(phi, h)
-    if isinstance(module, Weighted):
-        inner = compose_gram(module.module, phi, GramForm.zero(h.H.shape[0]))
-        return None if inner is None else h.plus(inner.scaled(module.alpha))
-    if isinstance(module, Scale):
-        return h.scaled(module.alpha)
-    if isinstance(module, SLSConstraint) and type(module).compose is SLSConstraint.compose:
-        return h
-    return None
+    return module.compose_quadratic(phi, h)
 
 
-class H2(SLSObjective):
+class IOPObjective(Objective):
+    """An IOP objective module (``parametrization = "iop"``): ``phi`` is an :class:`IOPVariables`."""
+
+    parametrization = "iop"
+
+
+class IOPConstraint(IOPObjective, Constraint):
+    """An IOP constraint module."""
+
+
+class H2(IOPObjective):
     r"""The squared H2 norm of the IOP closed loop from ``w`` to ``z``.
 
     .. math:: g(Y, h) = \sum_{\tau} \| (P_{zw} + P_{zu} Y P_{yw})[\tau] \|_F^2 + h
@@ -112,14 +71,16 @@ class H2(SLSObjective):
             raise DimensionError(f"H2 weights do not fit the system: {exc}") from None
         return GramForm(H, g, c0)
 
-    def compose_gram(self, phi: IOPVariables, h: GramForm) -> GramForm:
+    def compose_quadratic(self, phi: IOPVariables, h: GramForm) -> GramForm:
         return h.plus(self.gram(phi))
+
+    compose_gram = compose_quadratic
 
     def compose(self, phi: IOPVariables, h: Any) -> Any:
         return self.gram(phi).expression(phi) + h
 
 
-class SupportMask(SLSConstraint):
+class SupportMask(IOPConstraint):
     """Support masks on the IOP maps: entries outside a mask are zero.
 
     ``masks`` maps ``"Y"``, ``"X"``, ``"W"`` or ``"Z"`` to a boolean array of

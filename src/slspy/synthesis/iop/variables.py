@@ -13,7 +13,7 @@ The IOP achievability constraints
 have the solution set ``X = I + G Y``, ``W = G + G Y G``, ``Z = I + Y G``
 parametrized by ``Y``. ``Y`` is the only decision variable: an FIR map of
 horizon ``T`` (coefficients ``tau = 0..T``), stored on its support exactly as
-SLS stores its maps (:class:`~slspy.synthesis.sls.maps.SLSVariables`, one cvxpy
+SLS stores its maps (:class:`~slspy.synthesis.core.variables.FIRVariables`, one cvxpy
 vector ``v``, ``vec(Y) = S v`` in C order over ``(tau, row, col)``).
 ``X``, ``W`` and ``Z`` are the *exact* FIR products with the plant's
 coefficients, so they are longer than ``T + 1``: with ``L`` taps of ``G``,
@@ -30,9 +30,10 @@ import scipy.fft as sfft
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
-from slspy.synthesis.sls.maps import SLSVariables
+from slspy.fir import fir_product
+from slspy.synthesis.core.variables import FIRVariables
 
-__all__ = ["IOPVariables", "MAP_NAMES"]
+__all__ = ["IOPVariables", "MAP_NAMES", "fir_product"]
 
 MAP_NAMES = ("X", "W", "Y", "Z")
 
@@ -98,19 +99,7 @@ def _identity_at_zero(shape) -> np.ndarray:
     return c
 
 
-def fir_product(*factors: np.ndarray) -> np.ndarray:
-    """The FIR product (matrix convolution) of ``(taps, rows, cols)`` arrays, left to right."""
-    out = _fir(factors[0], "factor")
-    for f in factors[1:]:
-        f = _fir(f, "factor")
-        res = np.zeros((out.shape[0] + f.shape[0] - 1, out.shape[1], f.shape[2]))
-        for k in range(f.shape[0]):
-            res[k : k + out.shape[0]] += out @ f[k]
-        out = res
-    return out
-
-
-class IOPVariables(SLSVariables):
+class IOPVariables(FIRVariables):
     """The decision variable ``Y`` of an IOP problem, handed to every module.
 
     ``phi["Y"]`` is the :class:`~slspy.synthesis.sls.maps.FIRMapVariable` of
@@ -127,12 +116,19 @@ class IOPVariables(SLSVariables):
       with FFTs (no product operator is formed), for quadratic objectives.
     """
 
+    parametrization = "iop"
+
     def __init__(self, system: Any, horizon: int, mask: np.ndarray) -> None:
         super().__init__(system, horizon, {"Y": mask})
 
     @property
     def state_feedback(self) -> bool:
         return False
+
+    def zero_quadratic(self):
+        from slspy.synthesis.core.quadratic import GramForm
+
+        return GramForm.zero(self.n_variables)
 
     # -- shapes ------------------------------------------------------------------
     def map_shape(self, name: str) -> tuple[int, int, int]:

@@ -1,5 +1,6 @@
-"""System Level Synthesis: the algorithm, its objective and constraint modules."""
+"""System Level Synthesis: the algorithm, its objective and constraint modules, its solve paths."""
 
+from slspy.synthesis.core.modules import ColumnObjective, Custom, Scale
 from slspy.synthesis.sls.algorithm import SLS
 from slspy.synthesis.sls.constraints import (
     Achievability,
@@ -11,15 +12,9 @@ from slspy.synthesis.sls.constraints import (
 )
 from slspy.synthesis.sls.maps import FIRMapVariable, SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective, Weighted
-from slspy.synthesis.sls.norms import (
-    L1,
-    ActuatorNorm,
-    ElementwiseL1,
-    HInf,
-    fir_hinf_epigraph,
-    fir_l1_norm,
-)
-from slspy.synthesis.sls.objectives import H2, Custom, Scale, closed_loop_map
+from slspy.synthesis.sls.norms import L1, ActuatorNorm, ElementwiseL1, HInf, fir_hinf_epigraph, fir_l1_norm
+from slspy.synthesis.sls.objectives import H2, closed_loop_map
+from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath
 from slspy.synthesis.sls.robust import ApproximateAchievability, Bound, MapBound, NormBound
 
 __all__ = [
@@ -28,6 +23,7 @@ __all__ = [
     "SLSConstraint",
     "QuadraticForm",
     "Weighted",
+    "ColumnObjective",
     "SLSVariables",
     "FIRMapVariable",
     "H2",
@@ -50,4 +46,7 @@ __all__ = [
     "MapBound",
     "NormBound",
     "ApproximateAchievability",
+    "RiccatiPath",
+    "ColumnsPath",
+    "ConicColumnsPath",
 ]

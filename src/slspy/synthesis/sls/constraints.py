@@ -9,8 +9,23 @@ import scipy.sparse as sp
 
 from slspy._validation import as_count, to_dense
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.synthesis.core.modules import Constraint
+from slspy.synthesis.core.modules import _owner as _owner
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
+
+
+def _overrides_more(module: Any) -> bool:
+    """Whether a subclass adds cvxpy constraints, supports or an objective term to an achievability module."""
+    cls = type(module)
+    return any(_owner(cls, hook) is not Constraint for hook in ("constraints", "support", "compose"))
+
+
+def _as_bool(matrix: Any) -> sp.csr_array:
+    out = sp.csr_array(matrix, dtype=bool)
+    out.eliminate_zeros()
+    out.sort_indices()
+    return out
 
 __all__ = [
     "Achievability",
@@ -37,6 +52,8 @@ class Achievability(SLSConstraint):
     the built-in one). Subclasses implement :meth:`equalities`.
     """
 
+    parametrization = "sls"
+
 
 class StateFeedbackAchievability(Achievability):
     r"""``[zI - A, -B2] [Phi_x; Phi_u] = I`` for FIR maps of horizon ``T``.
@@ -48,6 +65,11 @@ class StateFeedbackAchievability(Achievability):
     """
 
     supports_output_feedback = False
+
+    @property
+    def column_separable(self) -> bool:
+        # the column paths build exactly these equations in every local problem
+        return _owner(type(self), "equalities") is StateFeedbackAchievability and not _overrides_more(self)
 
     def equalities(self, phi: SLSVariables):
         s = phi.system
@@ -153,10 +175,21 @@ def locality_patterns(
     """
     C = sp.csr_array(sp.csr_array(adjacency) != 0, dtype=bool)
     absBt = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
-    pairs, index = _locality_steps(
-        C, sp.csr_array(absBt), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
-    )
+    if C.shape[0] <= _DENSE_STEPS_MAX_STATES:
+        # small networks: the same steps in dense boolean algebra (scipy.sparse's per-call cost dominates there)
+        pairs, index = _locality_steps(
+            C.toarray(), absBt.toarray(), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
+        )
+        pairs = [(sp.csr_array(px), sp.csr_array(pu)) for px, pu in pairs]
+    else:
+        pairs, index = _locality_steps(
+            C, sp.csr_array(absBt), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
+        )
     return [pairs[i][0] for i in index], [pairs[i][1] for i in index]
+
+
+#: Below this many states :func:`locality_patterns` steps in dense boolean algebra (the same result).
+_DENSE_STEPS_MAX_STATES = 400
 
 
 class Locality(SLSConstraint):
@@ -179,6 +212,8 @@ class Locality(SLSConstraint):
     (``supp Phi_x[tau] |C2|' > 0``) and ``Phi_uy`` on the actuator image of that
     (``Phi_uy[0]`` on ``|B2|' |C2|'``).
     """
+
+    parametrization = "sls"
 
     def __init__(self, *, d: int, comm_speed: float = 1.0, act_delay: float = 0.0, graph: Any = None) -> None:
         self.d = as_count(d, "d", minimum=1)
@@ -203,6 +238,39 @@ class Locality(SLSConstraint):
         return locality_patterns(
             graph, system.B2, horizon=horizon, d=self.d, comm_speed=self.comm_speed, act_delay=self.act_delay
         )
+
+    def sparse_support(self, system: Any, horizon: int) -> dict[str, list[sp.csr_array]]:
+        """The same supports as :meth:`support`, one sparse boolean matrix per ``tau = 0..T``.
+
+        Built on :func:`locality_patterns` (sparse throughout, so it scales to
+        very large networks); taps with equal supports share one object.
+        """
+        px, pu = self.patterns(system, horizon)
+        n, m, p = system.n_states, system.n_inputs, system.n_outputs
+        canon: dict[int, sp.csr_array] = {}
+
+        def once(matrix):
+            key = id(matrix)
+            if key not in canon:
+                canon[key] = _as_bool(matrix)
+            return canon[key]
+
+        sx = [_as_bool(sp.csr_array((n, n)))] + [once(a) for a in px]
+        su = [_as_bool(sp.csr_array((m, n)))] + [once(a) for a in pu]
+        if system.state_feedback:
+            return {"x": sx, "u": su}
+        absC = _as_bool(sp.csr_array(system.C2) != 0).T.tocsr()  # (n, p)
+        absB = _as_bool(sp.csr_array(system.B2) != 0).T.tocsr()  # (m, n)
+        xy_of: dict[int, sp.csr_array] = {}
+        uy_of: dict[int, sp.csr_array] = {}
+        for a in sx[1:]:
+            if id(a) not in xy_of:
+                xy = _as_bool(_bool_matmul(a, absC))
+                xy_of[id(a)] = xy
+                uy_of[id(a)] = _as_bool(_bool_matmul(absB, xy))
+        sxy = [_as_bool(sp.csr_array((n, p)))] + [xy_of[id(a)] for a in sx[1:]]
+        suy = [_as_bool(_bool_matmul(absB, absC))] + [uy_of[id(a)] for a in sx[1:]]
+        return {"xx": sx, "ux": su, "xy": sxy, "uy": suy}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
         graph = system.A if self.graph is None else self.graph
@@ -242,6 +310,8 @@ class SupportMask(SLSConstraint):
     boolean array of shape ``(rows, cols)`` (the same for every ``tau``) or
     ``(T+1, rows, cols)`` (one per ``tau``).
     """
+
+    parametrization = "sls"
 
     def __init__(self, masks: dict[str, Any]) -> None:
         if not isinstance(masks, dict) or not masks:

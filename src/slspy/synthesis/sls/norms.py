@@ -9,16 +9,20 @@ state and output feedback. The closed-loop map from ``w`` to ``z`` is
 from __future__ import annotations
 
 import numbers
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.fir import fir_l1_norm
+from slspy.synthesis.core.modules import ColumnObjective
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSObjective
 from slspy.synthesis.sls.objectives import closed_loop_map
+
+if TYPE_CHECKING:  # cvxpy is imported on first use
+    import cvxpy as cp
 
 __all__ = [
     "HInf",
@@ -40,19 +44,6 @@ def _fir_values(phi: SLSVariables, M: sp.csr_array, c: np.ndarray, shape: tuple[
     for fmap in phi.maps.values():
         v[fmap.offset : fmap.offset + fmap.size] = phi.value(fmap.name)[fmap.mask]
     return (M @ v + c).reshape(phi.horizon + 1, *shape)
-
-
-def fir_l1_norm(coefficients: Any) -> float:
-    r"""The l-infinity induced norm of an FIR map (its l1 norm): the largest absolute row sum.
-
-    .. math:: \|G\|_{\ell_1} = \max_i \sum_{\tau} \sum_j |G[\tau]_{ij}|
-
-    ``coefficients`` has shape ``(taps, rows, cols)``.
-    """
-    g = np.asarray(coefficients, dtype=float)
-    if g.ndim != 3:
-        raise DimensionError(f"coefficients must have shape (taps, rows, cols); got {g.shape}.")
-    return float(np.max(np.abs(g).sum(axis=(0, 2)))) if g.size else 0.0
 
 
 def fir_hinf_epigraph(
@@ -110,6 +101,8 @@ def fir_hinf_epigraph(
     (``NumericalError``): pass
     ``solver_options={"static_regularization_constant": 1e-7}`` or use SCS.
     """
+    import cvxpy as cp
+
     taps = phi.horizon + 1
     rows, cols = shape
     idx = np.arange(taps * rows * cols).reshape(taps, rows, cols)
@@ -151,6 +144,10 @@ class HInf(SLSObjective):
     map on a dense frequency grid (:func:`slspy.analysis.fir_hinf_norm`).
     """
 
+    parametrization = "sls"
+
+    column_coupling = "HInf (an H-infinity norm of the whole closed-loop map, an LMI) couples the columns"
+
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
         self.weights = _weights(C1, D12, B1, D21, D11)
 
@@ -191,10 +188,17 @@ class L1(SLSObjective):
     feedback. ``result.info["l1_norm"]`` is the designed map's value.
     """
 
+    parametrization = "sls"
+
+    column_coupling = ("L1 (the l1 norm of the closed-loop map, a maximum over its rows of sums along the rows) "
+                       "couples the columns")
+
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
         self.weights = _weights(C1, D12, B1, D21, D11)
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
+        import cvxpy as cp
+
         M, c, (rows, cols) = closed_loop_map(phi, **self.weights)
         M = sp.csr_array(M)
         M.eliminate_zeros()
@@ -236,6 +240,8 @@ class ElementwiseL1(SLSObjective):
         named map (arrays need ``name``).
     """
 
+    parametrization = "sls"
+
     def __init__(self, name: str | None = None, *, weight: Any = 1.0) -> None:
         if name is not None and not isinstance(name, str):
             raise InvalidValueError(f"name must be a map name such as 'x' or 'u'; got {name!r}.")
@@ -246,6 +252,10 @@ class ElementwiseL1(SLSObjective):
 
     def __repr__(self) -> str:
         return f"ElementwiseL1(name={self.name!r})"
+
+    def compose_columns(self, system: Any, horizon: int, h: ColumnObjective) -> ColumnObjective:
+        # a sum over entries, hence over columns
+        return h.plus(ColumnObjective(l1=((1.0, self.name, self.weight),)))
 
     def _parts(self, phi: SLSVariables) -> tuple[np.ndarray, np.ndarray]:
         """Indices into ``v`` and their weights."""
@@ -264,6 +274,8 @@ class ElementwiseL1(SLSObjective):
         return np.concatenate(idx), np.concatenate(wts)
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
+        import cvxpy as cp
+
         idx, w = self._parts(phi)
         keep = w != 0
         if not np.any(keep):
@@ -283,6 +295,10 @@ class ActuatorNorm(SLSObjective):
     a scalar or one non-negative weight per actuator.
     ``result.info["actuator_norms"]`` holds the per-actuator norms of the design.
     """
+
+    parametrization = "sls"
+
+    column_coupling = "ActuatorNorm is a group norm on the rows of Phi_u across all columns, which couples the columns"
 
     def __init__(self, *, weight: Any = 1.0, ord: float = 2) -> None:
         self.weight = _nonneg_weight(weight, "weight")
@@ -305,6 +321,8 @@ class ActuatorNorm(SLSObjective):
         return np.broadcast_to(self.weight, (m,))
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
+        import cvxpy as cp
+
         names = self._names(phi)
         m = phi[names[0]].shape[1]
         w = self._weights_for(m)

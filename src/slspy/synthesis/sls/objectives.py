@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_matrix, as_positive_float, to_dense
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy._validation import as_matrix, to_dense
+from slspy.exceptions import DimensionError
+from slspy.synthesis.core.modules import ColumnObjective, Custom, Scale
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
 
@@ -59,12 +58,14 @@ def closed_loop_map(
     return M, c.ravel(), (rows, cols)
 
 
-def quadratic_expression(phi: SLSVariables, M, c) -> cp.Expression:
+def quadratic_expression(phi: SLSVariables, M, c) -> Any:
     """``||M v + c||^2`` as ``v'(M'M)v + 2 c'M v + c'c``.
 
     Handing cvxpy the Gram matrix (known PSD) instead of ``sum_squares(M v + c)``
     halves its canonicalization time and gives the QP solver a smaller problem.
     """
+    import cvxpy as cp
+
     H = sp.csc_array(M.T @ M)
     q = 2.0 * (M.T @ c)
     v = phi.variable
@@ -82,6 +83,8 @@ class H2(SLSObjective):
     weight differently than the system's matrices.
     """
 
+    parametrization = "sls"
+
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
         self.weights = dict(C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
 
@@ -97,37 +100,10 @@ class H2(SLSObjective):
         M, c = self._form(phi)
         return h.plus(QuadraticForm([(1.0, M, -c)]))
 
-
-class Scale(SLSObjective):
-    """``g(Phi, h) = alpha * h``: scales everything accumulated so far (the paper's g_mul)."""
-
-    def __init__(self, alpha: float) -> None:
-        self.alpha = as_positive_float(alpha, "alpha", allow_zero=True)
-
-    def compose(self, phi: SLSVariables, h: Any) -> Any:
-        return self.alpha * h
-
-    def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm:
-        return h.scaled(self.alpha)
+    def compose_columns(self, system: Any, horizon: int, h: ColumnObjective) -> ColumnObjective:
+        # a sum over the columns of Phi when B1 B1' is diagonal (the column plan checks that)
+        return h.plus(ColumnObjective(h2=((1.0, dict(self.weights)),)))
 
     def __repr__(self) -> str:
-        return f"Scale({self.alpha!r})"
-
-
-class Custom(SLSObjective):
-    """A user's function as a module: ``g(Phi, h) = function(phi, h)``.
-
-    ``function`` receives the :class:`~slspy.synthesis.sls.maps.SLSVariables`
-    (use ``phi.coefficient("x", tau)`` for a cvxpy matrix, or
-    ``phi.linear(...)`` for a vectorized term) and the accumulated objective,
-    and returns a convex cvxpy expression.
-    """
-
-    def __init__(self, function: Callable[[SLSVariables, Any], Any], *, output_feedback: bool = True) -> None:
-        if not callable(function):
-            raise InvalidValueError(f"Custom needs a callable (phi, h) -> expression; got {type(function).__name__}.")
-        self.function = function
-        self.supports_output_feedback = output_feedback
-
-    def compose(self, phi: SLSVariables, h: Any) -> Any:
-        return self.function(phi, h)
+        given = [k for k, v in self.weights.items() if v is not None]
+        return f"{type(self).__name__}({', '.join(f'{k}=...' for k in given)})"

@@ -10,18 +10,22 @@ r"""Robust and bounding constraint modules for SLS.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
 from slspy._validation import as_positive_float
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidValueError
+from slspy.fir import fir_l1_norm
+from slspy.synthesis.core.modules import Constraint, Objective
 from slspy.synthesis.sls.constraints import Achievability
 from slspy.synthesis.sls.maps import SLSVariables
-from slspy.synthesis.sls.modules import QuadraticForm, SLSConstraint, SLSObjective
-from slspy.synthesis.sls.norms import fir_hinf_epigraph, fir_l1_norm
+from slspy.synthesis.sls.modules import SLSConstraint
+from slspy.synthesis.sls.norms import fir_hinf_epigraph
+
+if TYPE_CHECKING:  # cvxpy is imported on first use
+    import cvxpy as cp
 
 __all__ = ["Bound", "MapBound", "NormBound", "ApproximateAchievability"]
 
@@ -55,6 +59,8 @@ class Bound(SLSConstraint):
     solving. Example: ``Bound("u", upper=1, lower=-1)`` caps every gain of
     ``Phi_u``.
     """
+
+    parametrization = "sls"
 
     def __init__(self, name: str, *, upper: Any = None, lower: Any = None) -> None:
         if not isinstance(name, str):
@@ -117,13 +123,14 @@ class NormBound(SLSConstraint):
     the *squared* H2 norm. Supports the settings its module supports.
     """
 
-    def __init__(self, objective: SLSObjective, bound: float) -> None:
-        if not isinstance(objective, SLSObjective) or isinstance(objective, SLSConstraint):
+    def __init__(self, objective: Objective, bound: float) -> None:
+        if not isinstance(objective, Objective) or isinstance(objective, Constraint):
             raise InvalidValueError(f"NormBound needs an objective module (such as HInf()); got {objective!r}.")
         self.objective = objective
         self.bound = as_positive_float(bound, "bound", allow_zero=True)
         self.supports_state_feedback = objective.supports_state_feedback
         self.supports_output_feedback = objective.supports_output_feedback
+        self.parametrization = objective.parametrization
 
     def __repr__(self) -> str:
         return f"NormBound({self.objective!r}, {self.bound:g})"
@@ -217,6 +224,8 @@ class ApproximateAchievability(Achievability):
         return [(sp.csr_array(E[:k]), e[:k])]  # Phi_x[1] = I
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
+        import cvxpy as cp
+
         E, e = self._residual(phi)
         n = phi.system.n_states
         M = sp.csr_array(E).copy()
@@ -238,9 +247,6 @@ class ApproximateAchievability(Achievability):
         row_of = (rows // n) % n
         S = sp.csr_array((np.ones(rows.size), (row_of, np.arange(rows.size))), shape=(n, rows.size))
         return self.penalty * cp.max(S @ cp.abs(delta)) + h
-
-    def compose_quadratic(self, phi: SLSVariables, h: QuadraticForm) -> QuadraticForm | None:
-        return None  # a norm penalty: solved through cvxpy
 
     def delta(self, phi: SLSVariables) -> np.ndarray:
         """The residual ``Delta`` of the solved maps, ``(T+1, n, n)`` with ``Delta[0] = 0``."""

@@ -1,0 +1,369 @@
+"""The modular synthesis algorithm: a module list, solve paths, and the solve workflow.
+
+:class:`ModularAlgorithm` is what :class:`~slspy.SLS` and :class:`~slspy.IOP`
+share: objectives and constraints added with ``+=`` / ``+`` and composed in
+order, the solve workflow ``solve(system) -> SynthesisResult``, and the choice
+of a solve path (:mod:`slspy.synthesis.core.paths`). A parametrization
+subclasses it and provides its variables and paths through documented hooks.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+
+from slspy._validation import as_count
+from slspy.exceptions import InvalidValueError, NotSupportedError, ResourceLimitError
+from slspy.synthesis.base import SynthesisAlgorithm
+from slspy.synthesis.core.cvxpy_backend import check_solver
+from slspy.synthesis.core.modules import Constraint, Objective, Weighted
+from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.core.resources import available_memory, format_bytes
+from slspy.synthesis.result import SynthesisResult
+
+__all__ = ["ModularAlgorithm"]
+
+_FAMILIES = ("auto", "direct", "cvxpy")
+
+
+class ModularAlgorithm(SynthesisAlgorithm):
+    """Base of the modular synthesis algorithms (SLS, IOP).
+
+    Parameters
+    ----------
+    horizon : int
+        ``T`` >= 1.
+    solver : str, optional
+        A cvxpy solver for the cvxpy paths (default Clarabel).
+    solver_options : dict, optional
+        Passed to the cvxpy solver.
+    method : str or SolvePath, default "auto"
+        ``"auto"``: the cheapest path that applies; ``"direct"`` / ``"cvxpy"``:
+        the cheapest of that family; a path's name (``"direct-kkt"``, ...) or a
+        :class:`~slspy.synthesis.core.paths.SolvePath` instance: that path only.
+    memory_limit : float, optional
+        Bytes a solve may use (default: the memory available when it starts).
+
+    Hooks for a parametrization (subclass): ``parametrization`` (class
+    attribute), :meth:`map_shapes`, :meth:`initial_masks`,
+    :meth:`default_modules`, :meth:`build_masks`, :meth:`make_variables`,
+    :meth:`count_variables`, :meth:`structural_equalities`, :meth:`read_maps`,
+    :meth:`make_controller`, :meth:`postprocess`, and the registered paths.
+    """
+
+    #: The parametrization this algorithm's variables belong to (modules must match or be generic).
+    parametrization: ClassVar[str] = ""
+    #: How a module of another parametrization is described in errors.
+    _module_kinds: ClassVar[dict[str, str]] = {
+        "sls": "an SLS module (it reads Phi_x, Phi_u, ...); use it with slspy.SLS",
+        "iop": "an IOP module (it reads Y); use it with slspy.IOP",
+    }
+    _paths: ClassVar[tuple[SolvePath, ...]] = ()
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        solver: str | None = None,
+        solver_options: dict[str, Any] | None = None,
+        method: str | SolvePath = "auto",
+        memory_limit: float | None = None,
+    ) -> None:
+        self.horizon = as_count(horizon, "horizon", minimum=1)
+        self.solver = check_solver(solver)
+        if solver_options is not None and not isinstance(solver_options, dict):
+            raise InvalidValueError("solver_options must be a dict.")
+        self.solver_options = dict(solver_options or {})
+        self.method = self._check_method(method)
+        if memory_limit is not None:
+            if isinstance(memory_limit, bool) or not isinstance(memory_limit, (int, float)) or not memory_limit > 0:
+                raise InvalidValueError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
+            memory_limit = float(memory_limit)
+        self.memory_limit = memory_limit
+        self.modules: list[Objective] = []
+        #: Largest accepted row-wise relative residual of the equations on the cvxpy paths.
+        self.equality_tolerance = 1e-6
+
+    def _check_method(self, method: Any) -> str | SolvePath:
+        if isinstance(method, SolvePath):
+            return method
+        names = [p.name for p in self.solve_paths()]
+        if not isinstance(method, str) or (method not in _FAMILIES and method not in names):
+            raise InvalidValueError(
+                f"method must be one of {_FAMILIES}, a solve path's name ({names}) or a SolvePath; got {method!r}."
+            )
+        return method
+
+    # -- solve paths -------------------------------------------------------------------
+    @classmethod
+    def solve_paths(cls) -> tuple[SolvePath, ...]:
+        """The paths registered for this algorithm class (in order of preference on ties)."""
+        return cls._paths
+
+    @classmethod
+    def register_path(cls, path: SolvePath, *, replace: bool = False) -> None:
+        """Register ``path`` for ``cls`` and its subclasses (``replace`` swaps a path of the same name).
+
+        Registration is configuration: do it at import time, not while other
+        threads solve.
+        """
+        if not isinstance(path, SolvePath):
+            raise InvalidValueError(f"register_path needs a SolvePath instance; got {type(path).__name__}.")
+        existing = [p for p in cls._paths if p.name == path.name]
+        if existing and not replace:
+            raise InvalidValueError(f"a path named {path.name!r} is registered already; pass replace=True.")
+        cls._paths = (*(p for p in cls._paths if p.name != path.name), path)
+
+    # -- module list ------------------------------------------------------------------
+    def add(self, module: Objective) -> ModularAlgorithm:
+        """Append a module (in place) and return ``self``."""
+        if not isinstance(module, Objective):
+            raise InvalidValueError(
+                f"{type(self).__name__} modules must be objective or constraint modules "
+                f"({self._base_names()}); got {type(module).__name__}."
+            )
+        self.modules.append(module)
+        return self
+
+    def _base_names(self) -> str:
+        return "Objective or Constraint instances"
+
+    def __iadd__(self, module: object) -> ModularAlgorithm:
+        if not isinstance(module, Objective):
+            return NotImplemented
+        return self.add(module)
+
+    def __add__(self, module: object) -> ModularAlgorithm:
+        if not isinstance(module, Objective):
+            return NotImplemented
+        new = self.clone()
+        new.modules = [*self.modules, module]
+        return new
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor parameters of this instance (as scikit-learn's ``get_params``)."""
+        params = {}
+        for name, p in inspect.signature(type(self).__init__).parameters.items():
+            if name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                continue
+            if hasattr(self, name):
+                params[name] = getattr(self, name)
+        return params
+
+    def clone(self) -> ModularAlgorithm:
+        """A new algorithm with the same parameters and modules, sharing no mutable option."""
+        import copy
+
+        new = copy.copy(self)
+        new.solver_options = dict(self.solver_options)
+        new.modules = list(self.modules)
+        return new
+
+    @property
+    def objectives(self) -> list[Objective]:
+        return [m for m in self.modules if not isinstance(m, Constraint)]
+
+    @property
+    def constraints(self) -> list[Constraint]:
+        return [m for m in self.modules if isinstance(m, Constraint)]
+
+    # -- hooks -----------------------------------------------------------------------
+    def check_system(self, system: Any) -> None:
+        """Reject systems (and module/system combinations) the algorithm cannot handle."""
+        super().check_system(system)
+        for module in self.modules:
+            inner = module.module if isinstance(module, Weighted) else module
+            kind = inner.parametrization
+            if kind is not None and kind != self.parametrization:
+                description = self._module_kinds.get(kind, f"a {kind} module")
+                raise NotSupportedError(f"{inner!r} is {description}, not {type(self).__name__}.")
+
+    def map_shapes(self, system: Any) -> dict[str, tuple[int, int]]:
+        """``{name: (rows, cols)}`` of the decision maps (override)."""
+        raise NotImplementedError
+
+    def map_shapes_of(self, problem: SynthesisProblem) -> dict[str, tuple[int, int, int]]:
+        return {name: (self.horizon + 1, r, c) for name, (r, c) in self.map_shapes(problem.system).items()}
+
+    def initial_masks(self, system: Any) -> dict[str, np.ndarray]:
+        """Masks before constraints (override)."""
+        raise NotImplementedError
+
+    def default_modules(self, system: Any) -> list[Constraint]:
+        """Modules added to every problem before the user's (default none)."""
+        return []
+
+    def build_masks(self, problem: SynthesisProblem) -> dict[str, np.ndarray]:
+        """The dense masks of the decision maps: :meth:`initial_masks` and every constraint's support."""
+        masks = self.initial_masks(problem.system)
+        for module in problem.constraints:
+            extra = module.support(problem.system, self.horizon)
+            for name, mask in (extra or {}).items():
+                if name not in masks:
+                    raise InvalidValueError(
+                        f"{module!r} constrains Phi_{name}, which this problem does not have "
+                        f"(it has {sorted(masks)})."
+                    )
+                if mask.shape != masks[name].shape:
+                    raise InvalidValueError(
+                        f"{module!r} returned a mask of shape {mask.shape} for Phi_{name}; "
+                        f"expected {masks[name].shape}."
+                    )
+                masks[name] = masks[name] & mask
+        return masks
+
+    def make_variables(self, problem: SynthesisProblem) -> Any:
+        """The decision variables on :attr:`problem.masks` (override)."""
+        raise NotImplementedError
+
+    def count_variables(self, problem: SynthesisProblem) -> int:
+        """How many decision variables the problem will have, without dense masks (default: every entry)."""
+        return problem.n_entries
+
+    def cost_profile(self, problem: SynthesisProblem) -> str:
+        """Which of the paths' fitted cost models describes ``problem`` (``"state-feedback"``,
+        ``"output-feedback"``, ``"dense"``); the default reads ``system.state_feedback``."""
+        return "state-feedback" if getattr(problem.system, "state_feedback", True) else "output-feedback"
+
+    def mask_bytes(self, problem: SynthesisProblem) -> float:
+        """Bytes the dense masks of the centralized paths take (their boolean arrays and index vectors)."""
+        return 2.0 * problem.n_entries + 24.0 * problem.n_variables_estimate
+
+    def structural_equalities(self, problem: SynthesisProblem) -> list[Any]:
+        """Equalities always part of the problem besides the constraints' (default none)."""
+        return []
+
+    def read_maps(self, phi: Any) -> dict[str, np.ndarray]:
+        """The solved maps from the variables."""
+        return {name: phi.value(name) for name in phi.maps}
+
+    def make_controller(self, system: Any, maps: dict[str, Any]) -> Any:
+        """The time-domain controller for the solved maps (override)."""
+        raise NotImplementedError
+
+    def postprocess(self, problem: SynthesisProblem, solution: Solution) -> None:
+        """Add to ``solution.info`` after the solve (default nothing)."""
+
+    def path_filter(self, path: SolvePath) -> str | None:
+        """Why the algorithm's options exclude ``path`` (``None``: allowed)."""
+        if isinstance(self.method, SolvePath):
+            return None if path is self.method else f"method={self.method.name!r} was requested"
+        if self.method in ("direct", "cvxpy"):
+            return None if path.family == self.method else f"method={self.method!r} excludes the {path.family} paths"
+        if self.method != "auto":
+            return None if path.name == self.method else f"method={self.method!r} was requested"
+        return None
+
+    # -- the workflow -------------------------------------------------------------------
+    def design(self, system: Any) -> Any:
+        return self._solve_checked(system).controller
+
+    def solve(self, system: Any) -> SynthesisResult:
+        """Build and solve the problem; return the :class:`~slspy.synthesis.result.SynthesisResult`."""
+        self.check_system(system)
+        return self._solve_checked(system)
+
+    def make_problem(self, system: Any, *, started: float | None = None) -> SynthesisProblem:
+        """The :class:`SynthesisProblem` of ``system`` (defaults first, then the user's modules)."""
+        modules = [*self.default_modules(system), *self.modules]
+        return SynthesisProblem(self, system, modules, started=started)
+
+    def plan(self, system: Any) -> list[dict[str, Any]]:
+        """What ``method="auto"`` would consider for ``system``: one row per path (nothing is solved).
+
+        Each row has ``path``, ``accepted`` (bool), ``reason`` (why not),
+        ``seconds`` and ``memory`` (the estimates of accepting paths).
+        """
+        self.check_system(system)
+        problem = self.make_problem(system)
+        rows = []
+        for path in self._candidates():
+            reason = self.path_filter(path) or path.accepts(problem)
+            cost = None if reason else path.estimate(problem)
+            rows.append({"path": path.name, "accepted": reason is None, "reason": reason,
+                         "seconds": None if cost is None else cost.seconds,
+                         "memory": None if cost is None else cost.memory})
+        return rows
+
+    def _candidates(self) -> list[SolvePath]:
+        paths = list(self.solve_paths())
+        if isinstance(self.method, SolvePath) and self.method not in paths:
+            paths.append(self.method)
+        return paths
+
+    def _solve_checked(self, system: Any) -> SynthesisResult:
+        t0 = time.perf_counter()
+        problem = self.make_problem(system, started=t0)
+        budget = self.memory_limit if self.memory_limit is not None else available_memory()
+        rejected: dict[str, str] = {}
+        too_big: dict[str, Cost] = {}
+        ranked: list[tuple[float, int, SolvePath, Cost]] = []
+        excluded: set[str] = set()  # refused by the algorithm's options, not by the path itself
+        for order, path in enumerate(self._candidates()):
+            reason = self.path_filter(path)
+            if reason is not None:
+                excluded.add(path.name)
+            else:
+                reason = path.accepts(problem)
+            if reason is not None:
+                rejected[path.name] = reason
+                continue
+            cost = path.estimate(problem)
+            if cost.memory > budget:
+                too_big[path.name] = cost
+                rejected[path.name] = (f"needs about {format_bytes(cost.memory)} of memory, "
+                                       f"{format_bytes(budget)} available")
+                continue
+            ranked.append((cost.seconds, order, path, cost))
+        ranked.sort(key=lambda item: (item[0], item[1]))
+        for _, _, path, _ in ranked:
+            try:
+                solution = path.solve(problem)
+            except PathDeclined as exc:
+                rejected[path.name] = f"declined after trying: {exc}"
+                continue
+            self.postprocess(problem, solution)
+            info = dict(solution.info)
+            info["path"] = path.name
+            info["rejected"] = dict(rejected)
+            info["estimates"] = {p.name: c.seconds for _, _, p, c in ranked}
+            build = solution.built_at - t0
+            return self._finish(system, solution.maps, status=solution.status, value=solution.value, build=build,
+                                solve_time=solution.solve_time, solver=solution.solver, info=info)
+        raise self._no_path_error(rejected, too_big, budget, excluded)
+
+    def _no_path_error(self, rejected: dict[str, str], too_big: dict[str, Cost], budget: float,
+                       excluded: set[str]) -> Exception:
+        reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items() if name not in excluded)
+        if too_big:
+            return ResourceLimitError(
+                f"no solve path fits in memory ({format_bytes(budget)} available): {reasons}. Make the problem "
+                "smaller (a shorter horizon, a Locality constraint so that a column path applies, fewer states), "
+                "or raise memory_limit= if more memory is really available."
+            )
+        if isinstance(self.method, SolvePath) or self.method != "auto":
+            label = self.method.name if isinstance(self.method, SolvePath) else self.method
+            return NotSupportedError(f"method={label!r} cannot solve this problem: {reasons}.")
+        return NotSupportedError(f"no solve path applies to this problem: {reasons}.")
+
+    def _finish(self, system, maps, *, status, value, build, solve_time, solver, info) -> SynthesisResult:
+        """The :class:`SynthesisResult` of a solved problem, with its time-domain controller."""
+        return SynthesisResult(
+            status=status,
+            objective_value=float(value),
+            controller=self.make_controller(system, maps),
+            maps=maps,
+            build_time=build,
+            solve_time=solve_time,
+            solver=solver,
+            info=info,
+        )
+
+    def __repr__(self) -> str:
+        method = self.method.name if isinstance(self.method, SolvePath) else self.method
+        mods = ", ".join(repr(m) for m in self.modules)
+        return f"{type(self).__name__}(horizon={self.horizon}, method={method!r}, modules=[{mods}])"

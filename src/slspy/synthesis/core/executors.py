@@ -1,0 +1,266 @@
+"""Executors for independent subproblems: serial, local processes, or Dask.
+
+An executor maps a pure function over a list of work items (chunks of column
+subproblems, see :func:`~slspy.synthesis.sls.columns.local_kkt.solve_local_chunk`) and
+returns the results in order. Whatever the executor, every chunk is solved by
+the same code with the BLAS thread pool pinned to one thread
+(``threadpoolctl``), so results are bit-for-bit identical.
+
+Choose one with ``SLS(horizon=..., executor=...)``:
+
+``"serial"`` (default)
+    In this process.
+``"processes"`` or ``("processes", k)``
+    A local pool of ``k`` worker processes (default: the number of CPUs).
+a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
+    Chunks are submitted to the cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from slspy.exceptions import InvalidValueError, NotSupportedError, SolverError
+
+__all__ = ["Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "single_threaded"]
+
+logger = logging.getLogger(__name__)
+
+
+class _BlasLimiter:
+    """Limits the process's BLAS/OpenMP pools to one thread while any caller is inside.
+
+    The BLAS thread pool is a resource of the whole process, so this is the
+    one process-wide object here: reference-counted under a lock, so that
+    concurrent solves in several threads neither restore the limit while
+    another is still inside nor race on it (a solve's numbers do not depend
+    on what other threads do).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._depth = 0
+        self._limit: Any = None
+        self._controller: Any = None  # inspecting the loaded BLAS libraries is slow: once
+
+    def __enter__(self) -> _BlasLimiter:
+        with self._lock:
+            if self._depth == 0:
+                if self._controller is None:
+                    from threadpoolctl import ThreadpoolController
+
+                    self._controller = ThreadpoolController()
+                self._limit = self._controller.limit(limits=1)
+            self._depth += 1
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with self._lock:
+            self._depth -= 1
+            if self._depth == 0 and self._limit is not None:
+                self._limit.restore_original_limits()
+                self._limit = None
+
+
+_BLAS = _BlasLimiter()
+
+
+def single_threaded() -> _BlasLimiter:
+    """A context manager limiting the BLAS/OpenMP pools to one thread (re-entrant, thread-safe).
+
+    Small dense linear algebra (matrices of tens to hundreds of rows) is
+    fastest on one thread; OpenBLAS's threads cost more than they save there,
+    especially on a busy machine. It is a speed setting only: the work done
+    under it (the column subproblems, the Riccati recursion) is below
+    OpenBLAS's threading thresholds, so its numbers do not depend on the
+    thread count. (Recent OpenBLAS builds ignore a thread count set from a
+    thread other than the main one; solves started there run as they would
+    without the limit, with the same results.)
+    """
+    return _BLAS
+
+
+def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
+    """``function(item)`` with the BLAS/OpenMP pools limited to one thread."""
+    with single_threaded():
+        return function(item)
+
+
+class Executor:
+    """Base: ``map(function, items, progress=False) -> list`` in order.
+
+    Subclasses override :meth:`submit_all` (return an iterable of results in
+    order). ``progress=True`` shows a tqdm bar over the work items.
+    """
+
+    name = "executor"
+
+    def submit_all(self, function: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
+        raise NotImplementedError
+
+    def map(self, function: Callable[[Any], Any], items: Iterable[Any], *, progress: bool = False) -> list[Any]:
+        items = list(items)
+        results = self.submit_all(function, items)
+        if progress:
+            from tqdm.auto import tqdm
+
+            results = tqdm(results, total=len(items), desc="SLS columns", unit="chunk")
+        return list(results)
+
+    def clone(self) -> Executor:
+        """A new executor with the same configuration (no shared pool or connection)."""
+        return type(self)()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class SerialExecutor(Executor):
+    """Everything in this process."""
+
+    name = "serial"
+
+    def submit_all(self, function, items):
+        return (_pinned(function, item) for item in items)
+
+
+def _init_worker() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
+class ProcessExecutor(Executor):
+    """A local process pool (``concurrent.futures``), BLAS pinned to one thread per worker."""
+
+    name = "processes"
+
+    def __init__(self, workers: int | None = None) -> None:
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise InvalidValueError(f"the number of workers must be a positive int; got {workers!r}.")
+        self.workers = workers or os.cpu_count() or 1
+
+    def _get_pool(self):
+        pool = getattr(self, "_pool", None)
+        if pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context(method),
+                                       initializer=_init_worker)
+            self._pool = pool
+        return pool
+
+    def submit_all(self, function, items):
+        if len(items) <= 1:
+            return [_pinned(function, item) for item in items]
+        from concurrent.futures.process import BrokenProcessPool
+
+        pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
+        chunksize = max(1, len(items) // (4 * self.workers))
+        try:
+            return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
+        except (BrokenProcessPool, RuntimeError) as exc:
+            self._pool = None  # never reuse a broken pool
+            raise SolverError(
+                f"the worker processes failed ({type(exc).__name__}: {exc}). A script that uses "
+                "executor='processes' must guard its entry point with `if __name__ == '__main__':` "
+                "(the workers re-import it); or use executor='serial'."
+            ) from None
+
+    def close(self) -> None:
+        """Shut the worker processes down (a later solve starts new ones)."""
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown()
+            self._pool = None
+
+    def clone(self) -> ProcessExecutor:
+        return ProcessExecutor(self.workers)
+
+    def __getstate__(self):
+        return {"workers": self.workers}
+
+    def __repr__(self) -> str:
+        return f"ProcessExecutor(workers={self.workers})"
+
+
+def _dask_client_class():
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise NotSupportedError(
+            "executor= with a dask scheduler needs dask.distributed: pip install 'slspy[distributed]'."
+        ) from None
+    return Client
+
+
+class DaskExecutor(Executor):
+    """Submit to a ``dask.distributed`` cluster (a Client, or a scheduler address).
+
+    With an address, a Client is opened for each solve and closed after it,
+    so nothing is left connected (or logging) once the cluster goes away.
+    A Client passed in belongs to the caller and is left open.
+    """
+
+    name = "dask"
+
+    def __init__(self, client: Any) -> None:
+        if isinstance(client, str):
+            self.address, self.client = client, None
+        else:
+            self.address, self.client = None, client
+
+    def submit_all(self, function, items):
+        if self.client is not None:
+            return self._run(self.client, function, items)
+        try:
+            client = _dask_client_class()(self.address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise SolverError(
+                f"could not reach the dask scheduler at {self.address!r} ({exc}); start it, or pass a "
+                "dask.distributed.Client, or use executor='serial'."
+            ) from None
+        with client:
+            return self._run(client, function, items)
+
+    def clone(self) -> DaskExecutor:
+        # a Client passed in belongs to the caller and is shared on purpose
+        return DaskExecutor(self.address if self.client is None else self.client)
+
+    @staticmethod
+    def _run(client, function, items):
+        futures = client.map(_pinned, [function] * len(items), items, pure=False)
+        return client.gather(futures)
+
+    def __repr__(self) -> str:
+        return f"DaskExecutor({self.address or self.client!r})"
+
+
+def make_executor(spec: Any) -> Executor:
+    """An :class:`Executor` from ``SLS(executor=...)``'s value (see the module docstring)."""
+    if isinstance(spec, Executor):
+        return spec
+    if spec is None or isinstance(spec, str) and spec == "serial":
+        return SerialExecutor()
+    if isinstance(spec, str) and spec == "processes":
+        return ProcessExecutor()
+    if isinstance(spec, tuple) and len(spec) == 2 and spec[0] == "processes":
+        return ProcessExecutor(spec[1])
+    if isinstance(spec, str) and "://" in spec:
+        return DaskExecutor(spec)
+    try:
+        from dask.distributed import Client
+    except ImportError:  # dask is optional (the "distributed" extra)
+        Client = None
+    if Client is not None and isinstance(spec, Client):
+        return DaskExecutor(spec)
+    raise InvalidValueError(
+        "executor must be 'serial', 'processes', ('processes', k), a dask.distributed.Client or a "
+        f"scheduler address like 'tcp://host:8786'; got {spec!r}."
+    )

@@ -1,0 +1,136 @@
+"""Direct solution of equality-constrained least squares through a sparse KKT system.
+
+Solves ``min sum_i w_i ||M_i v - c_i||^2  s.t.  E v = e`` without a conic
+solver. The KKT matrix ``[[H, E'], [E, -delta I]]`` with ``H = 2 sum w_i M_i'M_i
++ rho I`` is factorized once (sparse LU); tiny regularizations ``rho`` and
+``delta`` make it non-singular even when locality makes some equations
+redundant, and iterative refinement on the unregularized system removes their
+bias. Every solution's residuals are checked: equations that cannot be met
+raise :class:`~slspy.InfeasibleError`, as on the conic path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from slspy.exceptions import InfeasibleError, SolverError
+from slspy.synthesis.core.quadratic import QuadraticObjective
+
+__all__ = ["solve_equality_qp", "solve_dense_equality_qp"]
+
+
+def _equations_hold(E, e: np.ndarray, v: np.ndarray, *, rel: float, absolute: float) -> tuple[bool, float]:
+    """Whether every row of ``E v = e`` holds to ``rel`` of its own terms (plus ``absolute`` of the largest).
+
+    Row-wise, so a badly scaled plant (tiny ``A``) is judged by its own terms
+    and not hidden under the identity on the right-hand side.
+    """
+    if E.shape[0] == 0:
+        return True, 0.0
+    r = np.abs(E @ v - e)
+    scale = abs(E) @ np.abs(v) + np.abs(e)
+    big = max(1.0, float(scale.max(initial=0.0)))
+    bound = rel * scale + absolute * big
+    worst = float(np.max(r / np.maximum(scale, big * 1e-300)))
+    return bool(np.all(r <= bound)), worst
+
+
+def _kkt_solve(H, g, E, e, *, reg: float, refinements: int):
+    n, k = H.shape[0], E.shape[0]
+    scale = max(1.0, float(abs(H).max()) if H.nnz else 1.0)
+    K_reg = sp.bmat([[H + reg * scale * sp.identity(n), E.T], [E, -reg * sp.identity(k)]], format="csc")
+    K_true = sp.bmat([[H, E.T], [E, None]], format="csr")
+    rhs = np.concatenate([g, e])
+    try:
+        lu = spla.splu(K_reg)
+    except RuntimeError as exc:  # exactly singular after regularization
+        raise SolverError(f"the KKT system could not be factorized ({exc}).") from None
+    sol = lu.solve(rhs)
+    for _ in range(refinements):
+        r = rhs - K_true @ sol
+        if np.linalg.norm(r) <= 1e-15 * (1 + np.linalg.norm(rhs)):
+            break
+        sol = sol + lu.solve(r)
+    return sol[:n], sol[n:]
+
+
+def solve_dense_equality_qp(H, g: np.ndarray, E, e: np.ndarray, *, tol: float = 1e-9) -> np.ndarray | None:
+    """``argmin 1/2 v'Hv - g'v`` s.t. ``E v = e`` by a rank-revealing (SVD) null-space method.
+
+    For small or ill-conditioned problems: directions with singular values of
+    ``E`` above ``max(E.shape) * eps * sigma_max`` are constrained, the rest
+    are free. Returns ``None`` when the least-squares point leaves some row of
+    ``E v = e`` unmet (to ``tol`` of the row's own terms): the equations are
+    inconsistent.
+    """
+    Ed = E.toarray() if sp.issparse(E) else np.asarray(E, dtype=float)
+    Hd = H.toarray() if sp.issparse(H) else np.asarray(H, dtype=float)
+    n = Hd.shape[0]
+    if Ed.shape[0] == 0:
+        z, *_ = np.linalg.lstsq(Hd, g, rcond=None)
+        return z
+    _, sv, vt = np.linalg.svd(Ed, full_matrices=True)
+    rank = int(np.sum(sv > sv.max(initial=0.0) * max(Ed.shape) * np.finfo(float).eps))
+    # v0: the least-squares point restricted to the numerically constrained directions.
+    u, s_, vt_r = np.linalg.svd(Ed, full_matrices=False)
+    U_r, s_r, V_r = u[:, :rank], s_[:rank], vt_r[:rank].T
+    v0 = V_r @ ((U_r.T @ e) / s_r) if rank else np.zeros(n)
+    ok, _ = _equations_hold(sp.csr_array(Ed), e, v0, rel=tol, absolute=1e-12)
+    if not ok:
+        return None
+    N = vt[rank:].T
+    if N.shape[1] == 0:
+        return v0
+    z, *_ = np.linalg.lstsq(N.T @ Hd @ N, N.T @ (g - Hd @ v0), rcond=None)
+    return v0 + N @ z
+
+
+def solve_equality_qp(
+    form: QuadraticObjective,
+    E: sp.csr_array,
+    e: np.ndarray,
+    *,
+    n: int,
+    tol: float = 1e-9,
+    max_refinements: int = 20,
+    dense_limit: int = 3000,
+) -> tuple[np.ndarray, float]:
+    """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution.
+
+    Every row of the returned solution satisfies its equation to ``tol`` of
+    the row's own terms. When the regularized KKT solve cannot get there (an
+    ill-conditioned but consistent system), it is retried with a far smaller
+    regularization, then, for up to ``dense_limit`` variables, by a dense
+    rank-revealing (SVD) null-space method; only equations that the
+    least-squares point cannot meet are declared infeasible.
+    """
+    H, g = form.normal_equations(n)
+    H = sp.csr_array(H)
+    v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements)
+    ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok:
+        v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements)
+        ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok:
+        if n <= dense_limit:
+            dense = solve_dense_equality_qp(H, g, E, e, tol=tol)
+            if dense is not None:
+                return dense, form.value(dense)
+        else:
+            ls = spla.lsqr(E, e, atol=1e-15, btol=1e-15, iter_lim=20 * n)[0]
+            if _equations_hold(E, e, ls, rel=tol, absolute=1e-12)[0]:
+                raise SolverError(
+                    "the equations are consistent but too ill-conditioned for the sparse KKT solve "
+                    f"(worst row residual {worst:.2e}); use method='cvxpy'."
+                )
+        raise InfeasibleError(
+            f"the achievability/structure equations have no solution (worst row-wise relative residual "
+            f"{worst:.2e} at the least-squares point): relax the locality, speed up communication or lengthen "
+            "the horizon."
+        )
+    stat_res = np.linalg.norm(H @ v - g + E.T @ lam) / (1.0 + np.linalg.norm(g))
+    if stat_res > 1e-6:
+        raise SolverError(f"the KKT solve is inaccurate (stationarity residual {stat_res:.2e}).")
+    return v, form.value(v)

@@ -1,0 +1,266 @@
+"""Solve paths: how a synthesis problem is solved, as objects with a contract.
+
+A solve path is to a synthesis problem what a cvxpy ``Reduction`` is to a
+cvxpy problem (``accepts`` / ``apply`` / ``invert``): it says whether it
+applies and why not, what it will cost, and solves. The algorithm
+(:class:`~slspy.synthesis.core.algorithm.ModularAlgorithm`) owns the choice:
+
+1. every registered path is asked :meth:`SolvePath.accepts` (``None`` or the
+   reason it does not apply);
+2. each accepting path :meth:`SolvePath.estimate` s its cost (seconds and
+   bytes, from the problem's sizes, before anything large is allocated); a
+   path that would not fit the machine's memory is refused;
+3. ``method="auto"`` runs the cheapest; a path that, having tried, cannot
+   certify its answer raises :class:`PathDeclined`, and the next-cheapest runs.
+
+``result.info["path"]`` names the path that ran, ``info["rejected"]`` every
+refused one with its reason, ``info["estimates"]`` the estimated seconds.
+
+Adding a solver is one more class: subclass :class:`SolvePath`, implement the
+three methods, and register it with ``SLS.register_path(MyPath())`` (or pass
+``method=MyPath()`` for one algorithm). Paths hold configuration only: all
+per-solve state lives in the :class:`~slspy.synthesis.core.problem.SynthesisProblem`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from slspy.exceptions import InaccurateSolutionWarning
+from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
+from slspy.synthesis.core.equations import equality_residual, stack_equalities
+from slspy.synthesis.core.kkt import solve_equality_qp
+from slspy.synthesis.core.modules import Constraint
+from slspy.synthesis.core.problem import SynthesisProblem
+
+__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "CvxpyPath", "KKTPath", "not_quadratic_reason"]
+
+
+@dataclass(frozen=True)
+class Cost:
+    """A path's estimate: ``seconds`` on this kind of machine and peak ``memory`` in bytes."""
+
+    seconds: float
+    memory: float
+
+
+@dataclass
+class Solution:
+    """What a path returns.
+
+    ``maps`` are the closed-loop maps by name; ``value`` the objective;
+    ``solver`` the name reported as ``SynthesisResult.solver``; ``solve_time``
+    the seconds of the solve proper and ``built_at`` the ``perf_counter`` at
+    which it started (the build time is measured from the start of the
+    solve); ``variables``, when the path solved on the problem's variables,
+    lets the modules report on the solution.
+    """
+
+    maps: dict[str, Any]
+    value: float
+    solver: str
+    solve_time: float
+    built_at: float
+    status: str = "optimal"
+    info: dict[str, Any] = field(default_factory=dict)
+    variables: Any = None
+
+
+class PathDeclined(Exception):  # noqa: N818 (a signal between paths and the selection, not an error)
+    """Raised by :meth:`SolvePath.solve` when the path, having tried, cannot certify an answer.
+
+    The selection then runs the next-cheapest accepting path and records the
+    reason in ``result.info["rejected"]``.
+    """
+
+
+class SolvePath(ABC):
+    """Base of the solve paths (see the module docstring).
+
+    Class attributes a subclass sets: ``name`` (unique, what ``method=`` takes),
+    ``family`` (``"direct"``: slspy's own linear algebra; ``"cvxpy"``: a conic
+    solver through cvxpy; ``method="direct"``/``"cvxpy"`` select a family) and
+    ``decomposed`` (solves column by column; ``decomposition=False`` excludes
+    it, ``True`` requires it).
+    """
+
+    name: ClassVar[str] = "path"
+    family: ClassVar[str] = "direct"
+    decomposed: ClassVar[bool] = False
+
+    @abstractmethod
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        """``None`` when the path can solve ``problem``, else the reason it cannot (cheap: build nothing large)."""
+
+    @abstractmethod
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        """The expected cost of :meth:`solve` (called only when :meth:`accepts` said yes)."""
+
+    @abstractmethod
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        """Solve; raise slspy's typed errors, or :class:`PathDeclined` to let the next path try."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+def not_quadratic_reason(problem: SynthesisProblem) -> str | None:
+    """Why the direct paths cannot solve ``problem`` (a module that is not quadratic / not an equality)."""
+    for module in problem.modules:
+        if isinstance(module, Constraint):
+            if not module.linear_equality:
+                return f"constraint {module!r} is not a linear equality (it adds cvxpy constraints)"
+            if not module.quadratic:
+                return f"constraint {module!r} adds a non-quadratic term to the objective"
+        elif not module.quadratic:
+            return f"objective {module!r} is not quadratic (it has no compose_quadratic)"
+    return None
+
+
+def _report(problem: SynthesisProblem, phi: Any) -> dict[str, Any]:
+    info: dict[str, Any] = {}
+    for module in problem.modules:
+        info.update(module.report(phi))
+    return info
+
+
+class CvxpyPath(SolvePath):
+    """Any problem, through cvxpy and a conic solver (Clarabel unless ``solver=`` names another).
+
+    The objective is composed with every module's ``compose``, the
+    constraints are the equalities (stacked into one sparse equation) plus
+    each module's own cvxpy constraints. An ``optimal`` answer whose equations
+    miss by more than ``equality_tolerance`` (row-wise relative) warns and is
+    marked ``optimal_inaccurate``.
+    """
+
+    name = "cvxpy"
+    family = "cvxpy"
+
+    #: ``seconds = overhead + a * N ** b`` (``N`` variables) per cost profile of the algorithm
+    #: (:meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.cost_profile`), fitted to
+    #: benchmarks/paths.py on a 2-core machine; and bytes per variable
+    models: ClassVar[dict[str, tuple[float, float, float]]] = {
+        "state-feedback": (0.02, 1.65e-5, 1.0),
+        "output-feedback": (0.02, 5.3e-8, 1.8),
+        "dense": (0.05, 1.7e-6, 2.0),
+    }
+    bytes_per_variable = 3000.0
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        n = float(max(problem.n_variables_estimate, 1))
+        profile = problem.algorithm.cost_profile(problem)
+        overhead, a, b = self.models.get(profile, self.models["state-feedback"])
+        memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
+        return Cost(overhead + a * n**b, problem.algorithm.mask_bytes(problem) + memory)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        import cvxpy as cp
+
+        phi = problem.variables
+        equalities = problem.all_equalities
+        structural = problem.structural_equalities
+        if equalities is None and structural:
+            # constraints that add their own cvxpy constraints: the structural equations still hold
+            phi.add_constraints([phi.expression(E) == e for E, e in structural])
+        objective: Any = 0
+        for module in problem.modules:
+            objective = module.compose(phi, objective)
+        cons = []
+        for module in problem.constraints:
+            if equalities is None or type(module).constraints is not Constraint.constraints:
+                cons.extend(module.constraints(phi))
+        n = phi.n_variables
+        E = e = None
+        if equalities:
+            E, e = stack_equalities(equalities, n)
+            if E.shape[0]:
+                cons = [phi.expression(E) == e, *cons]
+        cons.extend(phi.auxiliary_constraints)
+        cvx = cp.Problem(cp.Minimize(objective), cons)
+        built_at = time.perf_counter()
+        solver, options = problem.solver, problem.solver_options
+        if solver is None:
+            for module in problem.modules:
+                preference = module.preferred_solver(phi)
+                if preference is not None:
+                    solver, preferred = preference
+                    options = {**preferred, **options}
+                    break
+        status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
+        value = float(cvx.value) if cvx.value is not None else 0.0
+        v = phi.variable.value[:n] if n else np.zeros(0)
+        phi.set_value(v)
+        if E is not None and status == "optimal":
+            residual = equality_residual(E, e, v)
+            if residual > problem.equality_tolerance:
+                # A conic solver's "optimal" within its own tolerances can still miss the
+                # achievability equations on a nearly infeasible problem: say so.
+                warnings.warn(
+                    f"{solver or DEFAULT_SOLVER} reported optimal, but the achievability/structure equations "
+                    f"hold only to a relative residual of {residual:.2e}; the problem may be nearly infeasible "
+                    "(try method='direct', tighter solver tolerances, or relaxed constraints).",
+                    InaccurateSolutionWarning,
+                    stacklevel=2,
+                )
+                status = "optimal_inaccurate"
+        info = {"n_variables": n, "compile_time": compile_time, "solver_time": solver_time}
+        info.update(_report(problem, phi))
+        return Solution(maps=problem.algorithm.read_maps(phi), value=value, solver=solver or DEFAULT_SOLVER,
+                        solve_time=compile_time + solver_time, built_at=built_at, status=status, info=info,
+                        variables=phi)
+
+
+class KKTPath(SolvePath):
+    """Quadratic objectives with linear equalities, by one sparse KKT solve (``"direct-kkt"``).
+
+    See :func:`~slspy.synthesis.core.kkt.solve_equality_qp`: regularized
+    sparse LU with iterative refinement, row-wise residual checks, and a
+    rank-revealing fallback before infeasibility is declared.
+    """
+
+    name = "direct-kkt"
+    family = "direct"
+
+    #: ``seconds = overhead + a * N ** b`` per cost profile, fitted to benchmarks/paths.py: output feedback
+    #: couples rows and columns, and SuperLU's fill grows much faster there
+    models: ClassVar[dict[str, tuple[float, float, float]]] = {
+        "state-feedback": (2e-3, 6.5e-6, 1.08),
+        "output-feedback": (2e-3, 1.3e-7, 2.0),
+        "dense": (2e-3, 1e-8, 3.0),
+    }
+    bytes_per_variable = 600.0
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        return not_quadratic_reason(problem)
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        n = float(max(problem.n_variables_estimate, 1))
+        profile = problem.algorithm.cost_profile(problem)
+        overhead, a, b = self.models.get(profile, self.models["state-feedback"])
+        fill = self.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
+        return Cost(overhead + a * n**b, problem.algorithm.mask_bytes(problem) + fill)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        form = problem.quadratic
+        if form is None:
+            raise PathDeclined("a module's compose_quadratic returned None")
+        phi = problem.variables
+        E, e = problem.stacked_equalities()
+        built_at = time.perf_counter()
+        v, value = solve_equality_qp(form, E, e, n=phi.n_variables)
+        solve_time = time.perf_counter() - built_at
+        phi.set_value(v)
+        info = {"n_variables": phi.n_variables}
+        info.update(_report(problem, phi))
+        return Solution(maps=problem.algorithm.read_maps(phi), value=value, solver=self.name,
+                        solve_time=solve_time, built_at=built_at, info=info, variables=phi)

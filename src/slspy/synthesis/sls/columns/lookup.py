@@ -1,0 +1,100 @@
+"""Vectorized sparse indexing for the column paths: lookups, positions, distinct rows."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["Lookup", "csr", "column_entries", "positions", "unique_rows"]
+
+
+def csr(matrix: Any) -> sp.csr_array:
+    """A canonical float CSR matrix (duplicates summed, indices sorted)."""
+    out = sp.csr_array(matrix, dtype=float)
+    out.sum_duplicates()
+    out.sort_indices()
+    return out
+
+
+class Lookup:
+    """Vectorized ``M[rows, cols]`` for a sparse ``M`` (zero off its support).
+
+    Rows with few entries (networks) are scanned directly: each query reads
+    its row's window of at most ``width`` entries, which is contiguous in
+    memory; otherwise a binary search over the sorted ``row * ncols + col`` keys.
+    """
+
+    _MAX_WIDTH = 8
+
+    def __init__(self, matrix: Any) -> None:
+        c = csr(matrix)
+        self.ncols = c.shape[1]
+        counts = np.diff(c.indptr)
+        self.width = int(counts.max()) if counts.size else 0
+        if self.width <= self._MAX_WIDTH:
+            # pad the column indices with -1 so that every window of `width` entries is in range
+            self.indptr = c.indptr.astype(np.int64)
+            self.indices = np.concatenate([c.indices.astype(np.int64), np.full(self.width, -1)])
+            self.data = np.concatenate([c.data, np.zeros(self.width)])
+            self.keys = None
+            return
+        rows = np.repeat(np.arange(c.shape[0], dtype=np.int64), counts)
+        self.keys = rows * self.ncols + c.indices.astype(np.int64)
+        self.data = c.data
+
+    def __call__(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        rows, cols = np.broadcast_arrays(rows, cols)
+        if self.keys is None:
+            out = np.zeros(rows.shape)
+            if self.width == 0:
+                return out
+            start = self.indptr[rows]
+            end = self.indptr[rows + 1]
+            for k in range(self.width):  # the windows may overrun a row: check the position too
+                pos = start + k
+                hit = (self.indices[pos] == cols) & (pos < end)
+                out += np.where(hit, self.data[pos], 0.0)
+            return out
+        q = rows.astype(np.int64) * self.ncols + cols
+        if self.keys.size == 0:
+            return np.zeros(q.shape)
+        pos = np.minimum(np.searchsorted(self.keys, q), self.keys.size - 1)
+        return np.where(self.keys[pos] == q, self.data[pos], 0.0)
+
+
+def column_entries(mat: sp.csc_array, cols: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices and data of columns ``cols`` (each with ``k`` entries) as ``(len(cols), k)``."""
+    idx = mat.indptr[cols][:, None] + np.arange(k)[None, :]
+    return mat.indices[idx].astype(np.int64), mat.data[idx]
+
+
+def positions(haystack: np.ndarray, needles: np.ndarray, n: int) -> np.ndarray:
+    """Row-wise ``searchsorted`` of sorted rows (``needles[g]`` inside ``haystack[g]``)."""
+    g, r = haystack.shape
+    if r * needles.shape[1] <= 1024:  # short rows: count the smaller entries directly
+        return np.sum(haystack[:, None, :] < needles[:, :, None], axis=2)
+    off = (np.arange(g, dtype=np.int64) * (n + 1))[:, None]
+    flat = (haystack + off).ravel()
+    pos = np.searchsorted(flat, (needles + off).ravel()).reshape(needles.shape)
+    return pos - (np.arange(g) * haystack.shape[1])[:, None]
+
+
+def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, inverse)`` of the distinct rows (bitwise), hashing rows before the exact check."""
+    data = np.ascontiguousarray(data)
+    if data.shape[0] <= 1:
+        return np.arange(data.shape[0]), np.zeros(data.shape[0], dtype=np.int64)
+    words = data.view(np.uint64).reshape(data.shape[0], -1) if data.dtype.itemsize == 8 else None
+    if words is not None:
+        mult = np.random.default_rng(12345).integers(1, 2**63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
+        with np.errstate(over="ignore"):
+            h = (words * mult).sum(axis=1, dtype=np.uint64) ^ (words[:, ::-1] * mult).sum(axis=1, dtype=np.uint64)
+        _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+        if np.array_equal(words, words[first[inverse]]):  # no collision: the hash classes are exact
+            return first, inverse
+    view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
+    _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
+    return first, inverse.ravel()

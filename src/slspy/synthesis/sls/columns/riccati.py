@@ -1,0 +1,143 @@
+"""No locality: every column shares one KKT matrix, and one Riccati recursion solves them all."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import lapack
+
+from slspy.synthesis.sls.columns.plan import ColumnPlan
+
+__all__ = ["solve_shared_columns"]
+
+
+def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
+    """All columns of the terminal-constrained finite-horizon LQR at once.
+
+    ``min sum_{t=1}^T x'Qx + 2x'Su + u'Ru`` s.t. ``x_{t+1} = A x_t + B u_t``,
+    ``x_1 = X1[:, j]``, ``x_{T+1} = 0``. The terminal constraint has the
+    multiplier ``nu``: the cost-to-go is ``x'P x + 2 x'G nu + nu'H nu`` with
+    ``P_{T+1} = 0, G_{T+1} = I, H_{T+1} = 0``, the control ``u = -K x - L nu``
+    and ``nu = -H_1^{-1} G_1' x_1``. Returns ``(X, U, residual)`` with
+    ``X (T+2, n, k)`` (``X[0] = 0``; ``X[T+1]``, the terminal state, ideally 0),
+    ``U (T+1, m, k)`` (``U[0] = 0``) and the relative KKT residual (stationarity,
+    dynamics and the terminal constraint), or ``None`` when a factorization fails.
+    """
+    n, m = B.shape
+    k = X1.shape[1]
+    Ps = np.zeros((T + 2, n, n))  # P_t (P_{T+1} = 0)
+    Gs = np.empty((T + 2, n, n))  # G_t (G_{T+1} = I)
+    Gs[T + 1] = np.eye(n)
+    KL = np.empty((T + 1, m, 2 * n))  # [K_t, L_t]
+    H = np.zeros((n, n))
+    At, Bt, St = A.T, B.T, S.T
+    rhs = np.empty((m, 2 * n))
+    posv = lapack.dposv
+    for t in range(T, 0, -1):
+        P, G = Ps[t + 1], Gs[t + 1]
+        PB = P @ B
+        np.matmul(PB.T, A, out=rhs[:, :n])
+        rhs[:, :n] += St
+        BtG = np.matmul(Bt, G, out=rhs[:, n:])
+        _, sol, info = posv(R + Bt @ PB, rhs)
+        if info != 0:
+            return None
+        KL[t] = sol
+        K, L = sol[:, :n], sol[:, n:]
+        H -= BtG.T @ L
+        Pn = Q + At @ (P @ A) - (S + At @ PB) @ K
+        Ps[t] = 0.5 * (Pn + Pn.T)
+        np.matmul((A - B @ K).T, G, out=Gs[t])
+    H = 0.5 * (H + H.T)
+    _, Nu, info = posv(-H, Gs[1].T @ X1)  # -H_1 is positive definite when x_{T+1} = 0 is reachable
+    if info != 0:
+        return None
+    X = np.zeros((T + 2, n, k))
+    U = np.zeros((T + 1, m, k))
+    X[1] = X1
+    for t in range(1, T + 1):
+        np.matmul(KL[t], np.concatenate([X[t], Nu]), out=U[t])
+        np.negative(U[t], out=U[t])
+        np.matmul(A, X[t], out=X[t + 1])
+        X[t + 1] += B @ U[t]
+    # KKT residuals with the multipliers mu_t = P_{t+1} x_{t+1} + G_{t+1} nu of x_{t+1} = A x_t + B u_t
+    Xt, Ut = X[1 : T + 1], U[1:]
+    mu = Ps[2:] @ X[2:] + Gs[2:] @ Nu  # mu_1..mu_T
+    ru = R @ Ut + St @ Xt + Bt @ mu
+    rx = Q @ Xt[1:] + S @ Ut[1:] + At @ mu[1:] - mu[:-1]
+    big = max(1.0, float(np.abs(Xt).max()), float(np.abs(Ut).max()))
+    size = big * (1.0 + max(float(np.abs(Q).max()), float(np.abs(R).max())))
+    worst = max(float(np.abs(X[T + 1]).max()) / big, float(np.abs(ru).max()) / size,
+                float(np.abs(rx).max()) / size if T > 1 else 0.0)
+    return X, U, worst
+
+
+def solve_shared_columns(
+    system: Any, horizon: int, plan: ColumnPlan, *, tol: float = 1e-10
+) -> tuple[dict[str, Any], float, dict[str, Any]] | None:
+    """The decomposed problem without locality: one Riccati recursion for many columns.
+
+    Without locality every column's footprint is the whole network, so all
+    columns share one KKT matrix up to the positive factor ``s_j``, which does
+    not change the minimizer; only the right-hand side ``x_1 = e_j`` differs.
+    Columns whose weight vectors (over the objective terms) are proportional
+    share one backward Riccati recursion (:func:`_riccati_columns`, ``O(T (n+m)^3)``)
+    and a forward pass with all their right-hand sides at once.
+
+    Returns ``(maps, objective, info)`` with dense maps, or ``None`` when this
+    path does not apply or cannot certify its answer (a column with zero weight,
+    a singular ``D12' D12 + B' P B``, an ill-conditioned terminal constraint, a
+    KKT residual above ``tol``); the caller then uses a general path, which
+    also decides infeasibility.
+    """
+    if plan.restricted or plan.conic:
+        return None
+    T = horizon
+    n, m = system.n_states, system.n_inputs
+    scales = plan.scales  # (terms, n)
+    c = scales.sum(axis=0)
+    if not np.all(c > 0) or not np.all(np.isfinite(c)):
+        return None
+    A, B = system.dense("A"), system.dense("B2")
+    dense = [tuple(g.toarray() if sp.issparse(g) else g for g in gram) for gram in plan.grams]
+    if scales.shape[0] == 1:
+        groups = [(np.arange(n), np.ones(1))]
+    else:
+        v = scales / c
+        _, first, inverse = np.unique(v.T, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+        groups = [(np.flatnonzero(inverse == g), v[:, j]) for g, j in enumerate(first)]
+    X = U = None
+    worst = 0.0
+    objective = plan.constant
+    eye = np.eye(n)
+    for cols, weights in groups:
+        Q, S, R = (sum(w * g[i] for w, g in zip(weights, dense)) for i in range(3))
+        full = cols.size == n
+        out = _riccati_columns(A, B, Q, S, R, T, eye if full else eye[:, cols])
+        if out is None or not np.isfinite(out[2]) or out[2] > tol:
+            return None
+        Xg, Ug, res = out
+        worst = max(worst, res)
+        if full:
+            X, U = Xg[: T + 1], Ug
+        else:
+            if X is None:
+                X, U = np.zeros((T + 1, n, n)), np.zeros((T + 1, m, n))
+            X[:, :, cols], U[:, :, cols] = Xg[: T + 1], Ug
+        Xt, Ut = Xg[1 : T + 1], Ug[1:]
+        per_column = np.sum(Xt * (Q @ Xt + 2.0 * (S @ Ut)), axis=(0, 1)) + np.sum(Ut * (R @ Ut), axis=(0, 1))
+        objective += float(c[cols] @ per_column)
+    info = {
+        "decomposition": "columns",
+        "n_columns": n,
+        "n_shapes": 1,
+        "n_distinct_subproblems": len(groups),
+        "n_distinct_solutions": n,
+        "max_footprint": n,
+        "equation_residual": 0.0,
+        "kkt_residual": worst,
+    }
+    return {"x": X, "u": U}, objective, info

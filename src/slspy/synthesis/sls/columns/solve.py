@@ -1,0 +1,192 @@
+"""The column decomposition, orchestrated: gather, deduplicate, solve on the executor, assemble."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy.exceptions import InfeasibleError
+from slspy.synthesis.sls.columns.assemble import assemble
+from slspy.synthesis.sls.columns.gather import LOCAL_NAMES, map_gather
+from slspy.synthesis.sls.columns.local_conic import check_conic, solve_conic_chunk
+from slspy.synthesis.sls.columns.local_kkt import solve_local_chunk
+from slspy.synthesis.sls.columns.lookup import Lookup, csr
+from slspy.synthesis.sls.columns.plan import ColumnPlan
+from slspy.synthesis.sls.columns.tausets import tau_sets
+
+__all__ = ["solve_columns"]
+
+logger = logging.getLogger("slspy.synthesis.sls.columns")
+
+
+def solve_columns(
+    system: Any,
+    horizon: int,
+    plan: ColumnPlan,
+    *,
+    executor: Any,
+    progress: bool = False,
+    chunk_size: int = 64,
+    block_columns: int = 8192,
+    dense_maps: bool | None = None,
+    solver: str | None = None,
+    solver_options: dict[str, Any] | None = None,
+    equality_tolerance: float = 1e-6,
+) -> tuple[dict[str, Any], float, dict[str, Any]]:
+    """Solve the decomposed problem; return ``(maps, objective, info)``.
+
+    A quadratic plan's subproblems are banded KKT systems
+    (:func:`~slspy.synthesis.sls.columns.local_kkt.solve_local_chunk`); a conic plan's (:attr:`ColumnPlan.conic`, an
+    :class:`~slspy.ElementwiseL1` term) are small cvxpy problems solved with
+    ``solver`` (default Clarabel) and ``solver_options``
+    (:func:`~slspy.synthesis.sls.columns.local_conic.solve_conic_chunk`); their statuses are checked as on the
+    centralized cvxpy path, and ``info["status"]`` is ``"optimal"`` or
+    ``"optimal_inaccurate"`` (an equation residual above ``equality_tolerance``
+    also counts as inaccurate, with an :class:`~slspy.InaccurateSolutionWarning`).
+
+    ``maps["x"]``/``maps["u"]`` are dense ``(T+1, rows, n)`` arrays when
+    ``dense_maps`` (default: ``n <= DENSE_MAPS_MAX_STATES``), else
+    :class:`~slspy.fir.SparseFIRMap`. Columns are processed in
+    blocks of ``block_columns`` so that the temporary local data stay small;
+    ``chunk_size`` distinct subproblems form one unit of work for the executor.
+    """
+    from slspy.synthesis.sls import columns as settings
+
+    T = horizon
+    n, m = system.n_states, system.n_inputs
+    px, pu = plan.patterns(n, m, T)
+    Fb = tau_sets(px, (n, n))
+    Ub = tau_sets(pu, (m, n))
+    A, B2 = csr(system.A), csr(system.B2)
+    Fpat = Fb.pattern()
+    Upat = Ub.pattern()
+    Rpat = sp.csc_array(
+        Fpat + (abs(A) @ Fpat) + (abs(B2) @ Upat) + sp.identity(n, format="csc"), dtype=float
+    )
+    Rpat.sum_duplicates()
+    Rpat.sort_indices()
+    del Fpat, Upat
+    lookA, lookB = Lookup(A), Lookup(B2)
+    looks = [(Lookup(g1), Lookup(g2), Lookup(g3)) for g1, g2, g3 in plan.grams]
+    fcount, ucount, rcount = np.diff(Fb.indptr), np.diff(Ub.indptr), np.diff(Rpat.indptr)
+    shapes = np.stack([fcount, ucount, rcount], axis=1)
+    shape_keys, shape_inv = np.unique(shapes, axis=0, return_inverse=True)
+    shape_inv = shape_inv.ravel()
+
+    # 1. distinct local problems (hash of the local data) and distinct right-hand sides
+    members = [np.flatnonzero(shape_inv == gi) for gi in range(len(shape_keys))]
+    tasks = [(gi, c0) for gi in range(len(shape_keys)) for c0 in range(0, members[gi].size, block_columns)]
+    # a column's minimizer does not change when its weights are scaled: normalize them (sum 1 over the
+    # terms), so that columns that differ only by s_j share the local problem; the cost is scaled back
+    weight = plan.scales.sum(axis=0)
+    weight = np.where(weight > 0, weight, 1.0)
+    ctx = dict(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales / weight,
+               shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
+               block=block_columns, n=n, m=m, T=T, l1=plan.l1, norm=weight)
+    local_names = (*LOCAL_NAMES, "W") if plan.conic else LOCAL_NAMES
+    gathered = map_gather(ctx, tasks, executor)
+    del ctx
+    mat_ids: dict[bytes, int] = {}
+    mats: list[dict[str, Any]] = []
+    pair_ids: dict[tuple[int, int], int] = {}
+    pairs: list[tuple[int, int]] = []
+    pair_of_col = np.empty(n, dtype=np.int64)
+    for block in gathered:  # in task order: the numbering does not depend on the executor
+        f, u, r = block["shape"]
+        local_ids = np.empty(block["key"].shape[0], dtype=np.int64)
+        for i in range(local_ids.size):
+            kb = bytes(np.array([f, u, r], dtype=np.int64)) + block["key"][i].tobytes()
+            mid = mat_ids.get(kb)
+            if mid is None:
+                mid = mat_ids[kb] = len(mats)
+                mats.append({"shape": (f, u, r), **{name: block[name][i] for name in local_names}})
+            local_ids[i] = mid
+        jpos = block["jpos"]
+        mid_col = local_ids[block["inverse"]]
+        code = mid_col * (n + 1) + jpos
+        ufirst, uinv = np.unique(code, return_index=True, return_inverse=True)[1:]
+        pid_local = np.empty(ufirst.size, dtype=np.int64)
+        for i, row in enumerate(ufirst):
+            pk = (int(mid_col[row]), int(jpos[row]))
+            pid = pair_ids.get(pk)
+            if pid is None:
+                pid = pair_ids[pk] = len(pairs)
+                pairs.append(pk)
+            pid_local[i] = pid
+        pair_of_col[block["J"]] = pid_local[uinv.ravel()]
+    del gathered
+
+    # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
+    pair_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    by_shape: dict[tuple[int, int, int], list[int]] = {}
+    for mid, mat in enumerate(mats):
+        by_shape.setdefault(mat["shape"], []).append(mid)
+    chunks, chunk_pairs = [], []
+    for (f, u, r), mids in by_shape.items():
+        for c0 in range(0, len(mids), chunk_size):
+            sel = mids[c0 : c0 + chunk_size]
+            local = {mid: i for i, mid in enumerate(sel)}
+            in_chunk = np.flatnonzero(np.isin(pair_arr[:, 0], sel))
+            chunks.append({
+                "f": f, "u": u, "r": r, "T": T,
+                **{name: np.stack([mats[mid][name] for mid in sel]) for name in local_names},
+                "rhs_keys": np.array([local[int(k)] for k in pair_arr[in_chunk, 0]], dtype=np.int64),
+                "rhs_pos": pair_arr[in_chunk, 1],
+            })
+            if plan.conic:
+                chunks[-1].update(solver=solver, options=dict(solver_options or {}))
+            chunk_pairs.append(in_chunk)
+    logger.info("column decomposition: %d columns, %d shapes, %d distinct local problems, %d chunks",
+                n, len(shape_keys), len(mats), len(chunks))
+    results = executor.map(solve_conic_chunk if plan.conic else solve_local_chunk, chunks, progress=progress)
+    status = check_conic(results, solver, equality_tolerance) if plan.conic else "optimal"
+
+    # every distinct solution, zero-padded to the largest footprint: (pairs, T, f_max) and (pairs, T, u_max)
+    fmax = int(shape_keys[:, 0].max()) if n else 0
+    umax = int(shape_keys[:, 1].max()) if n else 0
+    pair_x = np.zeros((len(pairs), T, fmax))
+    pair_u = np.zeros((len(pairs), T, umax))
+    pair_cost = np.zeros(len(pairs))
+    worst = 0.0
+    for in_chunk, res in zip(chunk_pairs, results):
+        pair_x[in_chunk, :, : res["X"].shape[2]] = res["X"]
+        pair_u[in_chunk, :, : res["U"].shape[2]] = res["U"]
+        pair_cost[in_chunk] = res["cost"]
+        if res["eq_residual"].size:
+            worst = max(worst, float(res["eq_residual"].max()))
+    del results, chunks
+    if worst > 1e-9 and not plan.conic:
+        raise InfeasibleError(
+            f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
+            "relax the locality (larger d), speed up communication or lengthen the horizon."
+        )
+    objective = plan.constant + float(weight @ pair_cost[pair_of_col])
+
+    # 3. the maps, tap by tap, gathered straight from the distinct solutions
+    if dense_maps is None:
+        dense_maps = n <= settings.DENSE_MAPS_MAX_STATES
+    jobs = {"x": (Fb, pair_x, pair_of_col, n, T, dense_maps), "u": (Ub, pair_u, pair_of_col, m, T, dense_maps)}
+    if getattr(executor, "workers", 1) > 1 and n >= settings.PARALLEL_GATHER_MIN_COLUMNS:
+        # numpy's gathers release the GIL: build Phi_x and Phi_u side by side (the same operations)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(2) as pool:
+            futures = {name: pool.submit(assemble, *args) for name, args in jobs.items()}
+            maps: dict[str, Any] = {name: future.result() for name, future in futures.items()}
+    else:
+        maps = {name: assemble(*args) for name, args in jobs.items()}
+    del jobs
+    info = {
+        "decomposition": "columns",
+        "n_columns": n,
+        "n_shapes": int(len(shape_keys)),
+        "n_distinct_subproblems": len(mats),
+        "n_distinct_solutions": len(pairs),
+        "max_footprint": int(fcount.max()) if n else 0,
+        "equation_residual": worst,
+        "status": status,
+    }
+    return maps, objective, info

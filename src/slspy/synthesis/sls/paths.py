@@ -1,0 +1,184 @@
+"""The SLS-specific solve paths: the column decomposition and its Riccati special case.
+
+Registered on :class:`~slspy.SLS` next to the core's
+:class:`~slspy.synthesis.core.paths.KKTPath` (``"direct-kkt"``) and
+:class:`~slspy.synthesis.core.paths.CvxpyPath` (``"cvxpy"``):
+
+``"direct-riccati"`` (:class:`RiccatiPath`)
+    State feedback, column-separable quadratic objective, no support
+    restriction: one backward Riccati recursion of the terminal-constrained
+    LQR and one forward pass for every column at once, ``O(T (n+m)^3)``, any
+    horizon. Declines (the next path runs) when it cannot certify its answer.
+``"direct-columns"`` (:class:`ColumnsPath`)
+    State feedback, column-separable quadratic objective: one banded KKT
+    solve per distinct column on its locality footprint.
+``"cvxpy-columns"`` (:class:`ConicColumnsPath`)
+    The same with element-wise l1 terms: one small cvxpy problem per distinct
+    column (``result.solver`` is ``"<SOLVER>-columns"``).
+
+See :mod:`slspy.synthesis.sls.columns` for the decomposition itself.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER
+from slspy.synthesis.core.executors import single_threaded
+from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.sls import columns
+from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns
+
+__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "column_plan"]
+
+
+def column_plan(problem: SynthesisProblem) -> ColumnPlan | str:
+    """The problem's :class:`~slspy.synthesis.sls.columns.plan.ColumnPlan` (or why there is none), once per solve."""
+    return problem.memo("column_plan", lambda: plan_columns(problem))
+
+
+def _footprint(plan: ColumnPlan, n: int, m: int) -> tuple[float, float]:
+    """Free entries per column of ``Phi_x`` and ``Phi_u`` (the widest tap, averaged over columns)."""
+    fx = n if plan.px is None else max((p.nnz for p in plan.px), default=0) / max(n, 1)
+    fu = m if plan.pu is None else max((p.nnz for p in plan.pu), default=0) / max(n, 1)
+    return fx, fu
+
+
+class _ColumnPath(SolvePath):
+    decomposed = True
+
+    def _plan(self, problem: SynthesisProblem) -> ColumnPlan | str:
+        alg = problem.algorithm
+        if getattr(alg, "overrides_initial_masks", False):
+            return (f"{type(alg).__name__} overrides initial_masks, which the column decomposition cannot honour; "
+                    "express the supports as a SupportMask module or use decomposition='auto'/False")
+        return column_plan(problem)
+
+    def _map_bytes(self, problem: SynthesisProblem, plan: ColumnPlan) -> float:
+        n, T = problem.system.n_states, problem.horizon
+        fx, fu = _footprint(plan, n, problem.system.n_inputs)
+        return 16.0 * T * n * (fx + fu) * 3 + 8.0 * n * (fx + fu) * 64
+
+
+class RiccatiPath(_ColumnPath):
+    """No locality: every column shares one KKT matrix; one Riccati recursion solves them all."""
+
+    name = "direct-riccati"
+    family = "direct"
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        plan = self._plan(problem)
+        if isinstance(plan, str):
+            return plan
+        if plan.conic:
+            return "an ElementwiseL1 term makes the problem conic"
+        if plan.restricted:
+            return "a locality or support constraint restricts the maps (the shared recursion needs full supports)"
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        n, m, T = problem.system.n_states, problem.system.n_inputs, problem.horizon
+        seconds = 3e-4 + 1e-9 * T * float(n + m) ** 3
+        memory = 8.0 * (T + 2) * (3 * n * n + 2 * m * n)
+        return Cost(seconds, memory)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        plan = column_plan(problem)
+        started = time.perf_counter()
+        with single_threaded():
+            out = columns.solve_shared_columns(problem.system, problem.horizon, plan)
+        if out is None:
+            raise PathDeclined(
+                "the shared recursion cannot certify its answer (a column without weight, a singular "
+                "D12'D12 + B'PB, an ill-conditioned terminal constraint, or a KKT residual above 1e-10)"
+            )
+        maps, value, info = out
+        return Solution(maps=maps, value=value, solver=self.name, solve_time=time.perf_counter() - started,
+                        built_at=started, info=info)
+
+
+class ColumnsPath(_ColumnPath):
+    """One banded KKT solve per distinct column on its locality footprint (quadratic objectives)."""
+
+    name = "direct-columns"
+    family = "direct"
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        plan = self._plan(problem)
+        if isinstance(plan, str):
+            return plan
+        if plan.conic:
+            if problem.algorithm.method == "direct":
+                return ("method='direct' solves quadratic problems only, but an ElementwiseL1 term makes the column "
+                        "subproblems conic: use method='auto' or 'cvxpy'")
+            return "an ElementwiseL1 term makes the column subproblems conic (the cvxpy-columns path solves them)"
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        plan = column_plan(problem)
+        n, T = problem.system.n_states, problem.horizon
+        fx, fu = _footprint(plan, n, problem.system.n_inputs)
+        k = 3.0 * fx + fu  # footprint states, inputs and equation rows
+        seconds = 4e-3 + 2e-9 * n * T * k**3 + 2e-6 * n * T
+        if not plan.restricted:
+            # every column is the whole network: a fallback for when the Riccati path declines, kept behind
+            # the centralized KKT (whose rank-revealing fallback decides ill-posed cases)
+            seconds *= 10.0
+        return Cost(seconds, self._map_bytes(problem, plan))
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        plan = column_plan(problem)
+        alg = problem.algorithm
+        started = time.perf_counter()
+        maps, value, info = columns.solve_columns(problem.system, problem.horizon, plan, executor=alg.executor,
+                                                  progress=alg.progress)
+        info["executor"] = alg.executor.name
+        status = info.pop("status", "optimal")
+        return Solution(maps=maps, value=value, solver=self.name, solve_time=time.perf_counter() - started,
+                        built_at=started, status=status, info=info)
+
+
+class ConicColumnsPath(_ColumnPath):
+    """One small cvxpy problem per distinct column (element-wise l1 terms, localized)."""
+
+    name = "cvxpy-columns"
+    family = "cvxpy"
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        plan = self._plan(problem)
+        if isinstance(plan, str):
+            return plan
+        if not plan.conic:
+            return "the objective is quadratic (the direct column paths solve it)"
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        plan = column_plan(problem)
+        n, T = problem.system.n_states, problem.horizon
+        central = CvxpyPath().estimate(problem).seconds
+        if not plan.restricted:
+            # every column is the whole network: n problems as large as the centralized one
+            return Cost(n * central, self._map_bytes(problem, plan))
+        fx, fu = _footprint(plan, n, problem.system.n_inputs)
+        per_column = 2e-3 + 2e-6 * (T * (fx + fu)) ** 1.5
+        # columns with the same local data share one solve: interior columns of a regular network do
+        distinct = min(n, 10.0 * np.sqrt(n))
+        return Cost(min(0.5 * central, distinct * per_column + 0.02), self._map_bytes(problem, plan))
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        plan = column_plan(problem)
+        alg = problem.algorithm
+        started = time.perf_counter()
+        maps, value, info = columns.solve_columns(
+            problem.system, problem.horizon, plan, executor=alg.executor, progress=alg.progress,
+            solver=problem.solver, solver_options=problem.solver_options,
+            equality_tolerance=problem.equality_tolerance)
+        info["executor"] = alg.executor.name
+        status = info.pop("status", "optimal")
+        return Solution(maps=maps, value=value, solver=f"{problem.solver or DEFAULT_SOLVER}-columns",
+                        solve_time=time.perf_counter() - started, built_at=started, status=status, info=info)
+
+
