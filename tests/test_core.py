@@ -300,6 +300,28 @@ def test_a_user_path_is_one_more_class():
         MySLS.register_path("not a path")
 
 
+def test_a_broken_user_path_gets_a_typed_error():
+    class NoCost(DenseLstsqPath):
+        name = "no-cost"
+
+        def estimate(self, problem):
+            return 1.0
+
+    class NoSolution(DenseLstsqPath):
+        name = "no-solution"
+
+        def solve(self, problem):
+            return {"x": 1}
+
+    system = slspy.systems.chain(3)
+    with pytest.raises(slspy.InvalidValueError, match="Cost"):
+        (SLS(horizon=4, method=NoCost()) + H2()).solve(system)
+    with pytest.raises(slspy.InvalidValueError, match="Solution"):
+        (SLS(horizon=4, method=NoSolution()) + H2()).solve(system)
+    with pytest.raises(slspy.InvalidValueError, match="method"):
+        SLS(horizon=4, method=None)
+
+
 # -- memory: refuse before allocating --------------------------------------------------------------------
 def test_no_path_that_fits_raises_a_typed_error_before_allocating():
     system = slspy.systems.chain(100_000, sparse=True)

@@ -28,6 +28,7 @@ from slspy._validation import as_count, as_matrix, readonly
 from slspy.exceptions import DimensionError, InvalidValueError
 
 __all__ = [
+    "fir_array",
     "SparseFIRMap",
     "as_fir",
     "fir_product",
@@ -173,8 +174,8 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
     return readonly(a)
 
 
-def _factor(value: Any, name: str) -> np.ndarray:
-    """A dense ``(taps, rows, cols)`` factor; a 2-D matrix is a single coefficient."""
+def fir_array(value: Any, name: str) -> np.ndarray:
+    """A dense ``(taps, rows, cols)`` float array of ``value``; a 2-D matrix is a single coefficient."""
     a = np.asarray(value, dtype=float)
     if a.ndim == 2:
         a = a[None]
@@ -218,9 +219,9 @@ def fir_product(first: Any, /, *others: Any) -> np.ndarray:
     >>> fir_product(a, a)[:, 0, 0]  # 1 + 2 z^-1 + z^-2
     array([1., 2., 1.])
     """
-    out = _factor(first, "the first factor")
+    out = fir_array(first, "the first factor")
     for index, factor in enumerate(others, start=2):
-        f = _factor(factor, f"factor {index}")
+        f = fir_array(factor, f"factor {index}")
         if f.shape[1] != out.shape[2]:
             raise DimensionError(
                 f"cannot multiply FIR maps: the product so far has {out.shape[2]} columns per coefficient, "

@@ -309,10 +309,16 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 excluded.add(path.name)
             else:
                 reason = path.accepts(problem)
+                if reason is not None and not isinstance(reason, str):
+                    raise InvalidValueError(f"{path!r}.accepts must return None or a reason (str); got {reason!r}.")
             if reason is not None:
                 rejected[path.name] = reason
                 continue
             cost = path.estimate(problem)
+            if not isinstance(cost, Cost) or not (cost.seconds >= 0 and cost.memory >= 0):
+                raise InvalidValueError(
+                    f"{path!r}.estimate must return a Cost with seconds, memory >= 0; got {cost!r}."
+                )
             if cost.memory > budget:
                 too_big[path.name] = cost
                 rejected[path.name] = (f"needs about {format_bytes(cost.memory)} of memory, "
@@ -326,6 +332,8 @@ class ModularAlgorithm(SynthesisAlgorithm):
             except PathDeclined as exc:
                 rejected[path.name] = f"declined after trying: {exc}"
                 continue
+            if not isinstance(solution, Solution):
+                raise InvalidValueError(f"{path!r}.solve must return a Solution; got {type(solution).__name__}.")
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name

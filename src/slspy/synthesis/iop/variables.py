@@ -30,21 +30,13 @@ import scipy.fft as sfft
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.fir import fir_array as _fir
 from slspy.fir import fir_product
 from slspy.synthesis.core.variables import FIRVariables
 
 __all__ = ["IOPVariables", "MAP_NAMES", "fir_product"]
 
 MAP_NAMES = ("X", "W", "Y", "Z")
-
-
-def _fir(value: Any, name: str) -> np.ndarray:
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 2:
-        a = a[None]
-    if a.ndim != 3:
-        raise DimensionError(f"{name} must be an FIR array (taps, rows, cols); got shape {a.shape}.")
-    return a
 
 
 def _conv_left(entries: tuple[np.ndarray, np.ndarray, np.ndarray], shape, left: np.ndarray):

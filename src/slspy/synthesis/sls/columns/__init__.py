@@ -93,7 +93,8 @@ from __future__ import annotations
 #: ``result.maps`` holds :class:`~slspy.fir.SparseFIRMap` objects.
 DENSE_MAPS_MAX_STATES = 300
 
-#: The shared-matrix (Riccati) path keeps dense ``(T+1, n, n)`` maps: it is used up to this many states.
+#: Kept for compatibility: the Riccati path is no longer capped by a state count; its memory estimate
+#: (dense ``(T+1, n, n)`` maps) decides, against the memory available.
 SHARED_MAX_STATES = 2000
 
 #: Gather in forked worker processes (``executor="processes"``) from this many columns on.
