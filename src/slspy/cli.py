@@ -166,6 +166,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="slspy", description="System Level Synthesis framework: run the paper's demo and more."
     )
+    from slspy import __version__
+
+    parser.add_argument("--version", action="version", version=f"slspy {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     demo = sub.add_parser(
         "demo", help="simulate the paper's chain under each demo controller; write heat maps and a summary"

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, to_dense
+from slspy._validation import as_count, as_matrix, to_dense
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
@@ -123,30 +123,69 @@ def _bool_matmul(a, b):
     return (a.astype(np.int64) @ b.astype(np.int64)) > 0
 
 
+def _same(a, b) -> bool:
+    if sp.issparse(a):
+        return (a != b).nnz == 0
+    return bool(np.array_equal(a, b))
+
+
+def _bool_power(C, k: int):
+    """``C^k`` in boolean algebra by repeated squaring (``k >= 1``)."""
+    result, base = None, C
+    while k:
+        if k & 1:
+            result = base if result is None else _bool_matmul(result, base)
+        k >>= 1
+        if k:
+            base = _bool_matmul(base, base)
+    return result
+
+
+def _hops(C, pattern, hops: int, *, monotone: bool):
+    """``C^hops pattern`` (boolean) without more work than the answer needs; also whether it changed.
+
+    With self-loops (``monotone``) the sequence only grows, so it stops at its
+    fixed point (at most the graph's diameter steps); otherwise more hops than
+    states go by repeated squaring. Either way ``d = 10**7`` or
+    ``comm_speed = 1e7`` costs a few products, not millions.
+    """
+    if hops <= 0:
+        return pattern, False
+    n = C.shape[0]
+    if monotone or hops <= n:
+        changed = False
+        for _ in range(hops):
+            nxt = _bool_matmul(C, pattern)
+            if monotone and _same(nxt, pattern):
+                break  # a fixed point: more hops change nothing
+            pattern, changed = nxt, True
+        return pattern, changed
+    return _bool_matmul(_bool_power(C, hops), pattern), True
+
+
 def _locality_steps(C, absBt, *, horizon: int, d: int, comm_speed: float, act_delay: float):
     """The distinct (px, pu) supports and, for each tau = 1..T, the index of its pair."""
     n = C.shape[0]
     eye = sp.csr_array(sp.identity(n, format="csr"), dtype=bool) if sp.issparse(C) else np.eye(n, dtype=bool)
-    L = eye
-    for _ in range(d - 1):
-        L = _bool_matmul(L, C)
-    info = eye
-    counter = -comm_speed * act_delay
-    pairs: list = []
-    index: list[int] = []
     # With self-loops in C the information pattern only grows, so once it covers
     # L more hops change nothing; without them powers of C can shrink or cycle.
     diag = C.diagonal()
     monotone = bool(np.all(diag))
+    L = eye if d <= 1 else _hops(C, eye, d - 1, monotone=monotone)[0]
+    info = eye
+    counter = -comm_speed * act_delay
+    pairs: list = []
+    index: list[int] = []
     saturated = False
     changed = True
     for _tau in range(1, horizon + 1):
         counter += comm_speed
-        while counter >= 1 - 1e-12:
+        if counter >= 1 - 1e-12:
+            hops = int(np.floor(counter + 1e-12))
+            counter -= hops  # exact: an integer off a float >= 1
             if not saturated:
-                info = _bool_matmul(C, info)
-                changed = True
-            counter -= 1
+                info, moved = _hops(C, info, hops, monotone=monotone)
+                changed = changed or moved
         if changed:
             px = info.multiply(L) if sp.issparse(info) else info & L
             px = sp.csr_array(px, dtype=bool) if sp.issparse(px) else px
@@ -224,7 +263,8 @@ class Locality(SLSConstraint):
             raise InvalidValueError("comm_speed must be > 0 (information must travel).")
         self.comm_speed = float(comm_speed)
         self.act_delay = float(act_delay)
-        self.graph = graph
+        # validated here: a NaN would count as an edge on one path and as none on another
+        self.graph = None if graph is None else as_matrix(graph, "graph", allow_sparse=True)
 
     def __repr__(self) -> str:
         return f"Locality(d={self.d}, comm_speed={self.comm_speed:g}, act_delay={self.act_delay:g})"
@@ -303,6 +343,21 @@ class Locality(SLSConstraint):
         return {"xx": mx, "ux": mu, "xy": mxy, "uy": muy}
 
 
+def _as_mask(value: Any, name: str) -> np.ndarray:
+    """A boolean mask from booleans or finite numbers (non-zero = allowed); NaN, inf and text are refused."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise InvalidValueError(
+            f"{name} must be an array of booleans or numbers; got {type(value).__name__}."
+        ) from None
+    if arr.dtype.kind not in "biuf":
+        raise InvalidValueError(f"{name} must hold booleans or numbers; got dtype {arr.dtype}.")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise InvalidValueError(f"{name} has NaN or infinite entries; use True/False (or 1/0) for allowed/forbidden.")
+    return arr != 0
+
+
 class SupportMask(SLSConstraint):
     """Arbitrary support masks: entries outside a mask are structurally zero.
 
@@ -316,7 +371,7 @@ class SupportMask(SLSConstraint):
     def __init__(self, masks: dict[str, Any]) -> None:
         if not isinstance(masks, dict) or not masks:
             raise InvalidValueError("SupportMask needs a non-empty dict {map name: boolean mask}.")
-        self.masks = {k: np.asarray(v) != 0 for k, v in masks.items()}
+        self.masks = {k: _as_mask(v, f"the mask for Phi_{k}") for k, v in masks.items()}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
         n, m, p = system.n_states, system.n_inputs, system.n_outputs
