@@ -441,3 +441,85 @@ def test_import_slspy_loads_no_heavy_dependency():
             "(SLS(horizon=10) + H2()).solve(slspy.systems.chain(8)); print('cvxpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+# -- review findings ---------------------------------------------------------------------------------------
+def test_a_locality_subclass_that_overrides_support_is_honoured_on_every_path():
+    from slspy.sls import Locality as Loc
+
+    class MyLocality(Loc):
+        def support(self, system, horizon):
+            out = super().support(system, horizon)
+            out["x"] = out["x"].copy()
+            out["x"][:, 0, 2] = False
+            return out
+
+    class OnlySparse(SLSConstraint):
+        def sparse_support(self, system, horizon):
+            import scipy.sparse as sp
+
+            n = system.n_states
+            band = sp.csr_array(np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 2)
+            return {"x": [band] * (horizon + 1)}
+
+    system = slspy.systems.chain(6)
+    for module, entry in ((MyLocality(d=3), (0, 2)), (OnlySparse(), (0, 5))):
+        a = (SLS(horizon=8) + H2() + module).solve(system)
+        b = (SLS(horizon=8, decomposition=False) + H2() + module).solve(system)
+        assert np.all(a.maps["x"][:, entry[0], entry[1]] == 0) and np.all(b.maps["x"][:, entry[0], entry[1]] == 0)
+        assert a.objective_value == pytest.approx(b.objective_value, rel=1e-9)
+
+
+def test_malformed_supports_and_weights_get_typed_errors_on_every_path():
+    system = slspy.systems.chain(5)
+    bad = SupportMask({"x": np.ones((9, 5, 4), dtype=bool)})
+    for kw in ({}, {"decomposition": False}):
+        with pytest.raises(slspy.DimensionError):
+            (SLS(horizon=8, **kw) + H2() + bad).solve(system)
+        with pytest.raises(slspy.DimensionError, match="D11"):
+            (SLS(horizon=6, **kw) + H2(D11=np.ones((3, 3)))).solve(system)
+
+    class Garbage(SLSConstraint):
+        def support(self, system, horizon):
+            return "everything"
+
+    for kw in ({}, {"decomposition": False}):
+        with pytest.raises(slspy.InvalidValueError, match="dict"):
+            (SLS(horizon=4, **kw) + H2() + Garbage()).solve(system)
+
+
+def test_user_paths_that_return_bad_data_get_typed_errors():
+    class MissingMap(DenseLstsqPath):
+        name = "direct-kkt"  # a user path may reuse a built-in's name when passed as method=
+
+        def solve(self, problem):
+            sol = super().solve(problem)
+            sol.maps.pop("u")
+            return sol
+
+    class Raises(DenseLstsqPath):
+        name = "raises"
+
+        def accepts(self, problem):
+            raise KeyError("oops")
+
+    system = slspy.systems.chain(3)
+    with pytest.raises(slspy.InvalidValueError, match="'u'"):
+        (SLS(horizon=4, method=MissingMap()) + H2()).solve(system)
+    with pytest.raises(slspy.SolverError, match="accepts raised KeyError"):
+        (SLS(horizon=4, method=Raises()) + H2()).solve(system)
+
+
+def test_processes_executor_shared_by_threads_starts_one_pool():
+    from concurrent.futures import ThreadPoolExecutor
+
+    alg = SLS(horizon=10, decomposition=True, executor=("processes", 2)) + H2() + Locality(d=2)
+    systems = [slspy.systems.chain(40) for _ in range(4)]
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            results = list(pool.map(alg.solve, systems))
+        assert len({r.objective_value for r in results}) == 1
+        pools = [v for v in vars(alg.executor).values() if type(v).__name__ == "ProcessPoolExecutor"]
+        assert len(pools) <= 1
+    finally:
+        alg.executor.close()

@@ -11,6 +11,7 @@ import numpy as np
 
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidValueError
+from slspy.fir import SparseFIRMap
 
 __all__ = ["SynthesisResult"]
 
@@ -25,6 +26,11 @@ def _freeze(value: Any) -> Any:
     """
     if isinstance(value, np.ndarray):
         value.flags.writeable = False
+        return value
+    if isinstance(value, SparseFIRMap):  # large designs: every tap's arrays read-only too
+        for tap in value.taps:
+            for array in (tap.data, tap.indices, tap.indptr):
+                array.flags.writeable = False
         return value
     if isinstance(value, Mapping):
         return MappingProxyType({key: _freeze(item) for key, item in value.items()})

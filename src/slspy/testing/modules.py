@@ -155,7 +155,9 @@ def check_constraint(module: Any, *, system: Any = None, horizon: int = 3) -> No
     rng = np.random.default_rng(_SEED)
     problem = _problem(c, module, system, horizon)
     shapes = problem.map_shapes
-    dense = c.call("support", "support(system, horizon)", lambda: module.support(problem.system, horizon))
+    from slspy.synthesis.core.modules import dense_support, sparse_support
+
+    dense = c.call("support", "support(system, horizon)", lambda: dense_support(module, problem.system, horizon))
     if dense is not None:
         if not isinstance(dense, dict):
             c.fail("support", f"returned {type(dense).__name__}; return a dict {{map name: mask}} or None.")
@@ -169,7 +171,7 @@ def check_constraint(module: Any, *, system: Any = None, horizon: int = 3) -> No
             if arr.dtype != bool:
                 c.fail("support", f"the mask of {name} has dtype {arr.dtype}; return booleans.")
         sparse = c.call("sparse_support", "sparse_support(system, horizon)",
-                        lambda: module.sparse_support(problem.system, horizon))
+                        lambda: sparse_support(module, problem.system, horizon))
         for name, mask in dense.items():
             taps = (sparse or {}).get(name)
             if taps is None or len(taps) != horizon + 1:

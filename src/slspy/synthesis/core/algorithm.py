@@ -10,16 +10,17 @@ subclasses it and provides its variables and paths through documented hooks.
 from __future__ import annotations
 
 import inspect
+import numbers
 import time
 from typing import Any, ClassVar
 
 import numpy as np
 
 from slspy._validation import as_count
-from slspy.exceptions import InvalidValueError, NotSupportedError, ResourceLimitError
+from slspy.exceptions import InvalidValueError, NotSupportedError, ResourceLimitError, SLSpyError, SolverError
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.core.cvxpy_backend import check_solver
-from slspy.synthesis.core.modules import Constraint, Objective, Weighted
+from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.core.resources import available_memory, format_bytes
@@ -80,7 +81,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
         self.solver_options = dict(solver_options or {})
         self.method = self._check_method(method)
         if memory_limit is not None:
-            if isinstance(memory_limit, bool) or not isinstance(memory_limit, (int, float)) or not memory_limit > 0:
+            if isinstance(memory_limit, bool) or not isinstance(memory_limit, numbers.Real) or not memory_limit > 0:
                 raise InvalidValueError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
             memory_limit = float(memory_limit)
         self.memory_limit = memory_limit
@@ -201,8 +202,15 @@ class ModularAlgorithm(SynthesisAlgorithm):
         """The dense masks of the decision maps: :meth:`initial_masks` and every constraint's support."""
         masks = self.initial_masks(problem.system)
         for module in problem.constraints:
-            extra = module.support(problem.system, self.horizon)
+            extra = dense_support(module, problem.system, self.horizon)
+            if extra is not None and not isinstance(extra, dict):
+                raise InvalidValueError(f"{module!r}.support must return a dict {{map name: mask}} or None; "
+                                        f"got {type(extra).__name__}.")
             for name, mask in (extra or {}).items():
+                mask = np.asarray(mask)
+                if mask.dtype != bool:
+                    raise InvalidValueError(f"{module!r} returned a mask of dtype {mask.dtype} for Phi_{name}; "
+                                            "return booleans.")
                 if name not in masks:
                     raise InvalidValueError(
                         f"{module!r} constrains Phi_{name}, which this problem does not have "
@@ -228,6 +236,10 @@ class ModularAlgorithm(SynthesisAlgorithm):
         """Which of the paths' fitted cost models describes ``problem`` (``"state-feedback"``,
         ``"output-feedback"``, ``"dense"``); the default reads ``system.state_feedback``."""
         return "state-feedback" if getattr(problem.system, "state_feedback", True) else "output-feedback"
+
+    def is_localized(self, problem: SynthesisProblem) -> bool:
+        """Whether constraints restrict the maps' supports (the paths' cost models differ; default no)."""
+        return False
 
     def mask_bytes(self, problem: SynthesisProblem) -> float:
         """Bytes the dense masks of the centralized paths take (their boolean arrays and index vectors)."""
@@ -276,24 +288,55 @@ class ModularAlgorithm(SynthesisAlgorithm):
         """What ``method="auto"`` would consider for ``system``: one row per path (nothing is solved).
 
         Each row has ``path``, ``accepted`` (bool), ``reason`` (why not),
-        ``seconds`` and ``memory`` (the estimates of accepting paths).
+        ``seconds`` and ``memory`` (the estimates of accepting paths) and
+        ``fits`` (whether that memory is available).
         """
         self.check_system(system)
         problem = self.make_problem(system)
+        budget = self.memory_limit if self.memory_limit is not None else available_memory()
         rows = []
         for path in self._candidates():
             reason = self.path_filter(path) or path.accepts(problem)
             cost = None if reason else path.estimate(problem)
             rows.append({"path": path.name, "accepted": reason is None, "reason": reason,
                          "seconds": None if cost is None else cost.seconds,
-                         "memory": None if cost is None else cost.memory})
+                         "memory": None if cost is None else cost.memory,
+                         "fits": None if cost is None else bool(cost.memory <= budget)})
         return rows
 
     def _candidates(self) -> list[SolvePath]:
-        paths = list(self.solve_paths())
-        if isinstance(self.method, SolvePath) and self.method not in paths:
-            paths.append(self.method)
-        return paths
+        if isinstance(self.method, SolvePath):
+            return [self.method]
+        return list(self.solve_paths())
+
+    def expected_maps(self, system: Any) -> tuple[str, ...]:
+        """The names a solution's maps must have (the decision maps by default)."""
+        return tuple(self.map_shapes(system))
+
+    @staticmethod
+    def _ask(path: SolvePath, what: str, call: Any) -> Any:
+        """``call()`` for a path's hook; a non-slspy exception from a path is reported as the path's defect."""
+        try:
+            return call()
+        except (SLSpyError, PathDeclined):
+            raise
+        except Exception as exc:
+            raise SolverError(f"solve path {path.name!r}: {what} raised {type(exc).__name__}: {exc}") from exc
+
+    def _check_solution(self, path: SolvePath, solution: Any, system: Any) -> None:
+        if not isinstance(solution, Solution):
+            raise InvalidValueError(f"{path!r}.solve must return a Solution; got {type(solution).__name__}.")
+        missing = [name for name in self.expected_maps(system) if name not in solution.maps]
+        if missing:
+            raise InvalidValueError(f"{path!r}.solve returned no map {missing[0]!r}; a solution has "
+                                    f"{list(self.expected_maps(system))}.")
+        try:
+            value = float(solution.value)
+        except (TypeError, ValueError):
+            value = float("nan")
+        if not np.isfinite(value):
+            raise InvalidValueError(f"{path!r}.solve returned the objective {solution.value!r}; expected a finite "
+                                    "number.")
 
     def _solve_checked(self, system: Any) -> SynthesisResult:
         t0 = time.perf_counter()
@@ -308,13 +351,13 @@ class ModularAlgorithm(SynthesisAlgorithm):
             if reason is not None:
                 excluded.add(path.name)
             else:
-                reason = path.accepts(problem)
+                reason = self._ask(path, "accepts", lambda p=path: p.accepts(problem))
                 if reason is not None and not isinstance(reason, str):
                     raise InvalidValueError(f"{path!r}.accepts must return None or a reason (str); got {reason!r}.")
             if reason is not None:
                 rejected[path.name] = reason
                 continue
-            cost = path.estimate(problem)
+            cost = self._ask(path, "estimate", lambda p=path: p.estimate(problem))
             if not isinstance(cost, Cost) or not (cost.seconds >= 0 and cost.memory >= 0):
                 raise InvalidValueError(
                     f"{path!r}.estimate must return a Cost with seconds, memory >= 0; got {cost!r}."
@@ -332,8 +375,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
             except PathDeclined as exc:
                 rejected[path.name] = f"declined after trying: {exc}"
                 continue
-            if not isinstance(solution, Solution):
-                raise InvalidValueError(f"{path!r}.solve must return a Solution; got {type(solution).__name__}.")
+            self._check_solution(path, solution, system)
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
@@ -348,10 +390,12 @@ class ModularAlgorithm(SynthesisAlgorithm):
                        excluded: set[str]) -> Exception:
         reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items() if name not in excluded)
         if too_big:
+            reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items())
             return ResourceLimitError(
                 f"no solve path fits in memory ({format_bytes(budget)} available): {reasons}. Make the problem "
-                "smaller (a shorter horizon, a Locality constraint so that a column path applies, fewer states), "
-                "or raise memory_limit= if more memory is really available."
+                "smaller (a shorter horizon, fewer states), or let a column path apply (the reasons above say "
+                "why each was refused: a locality constraint, a diagonal B1 B1', only column-separable modules, "
+                "decomposition not False), or raise memory_limit= if more memory is really available."
             )
         if isinstance(self.method, SolvePath) or self.method != "auto":
             label = self.method.name if isinstance(self.method, SolvePath) else self.method

@@ -112,8 +112,17 @@ class Executor:
         return list(results)
 
     def clone(self) -> Executor:
-        """A new executor with the same configuration (no shared pool or connection)."""
-        return type(self)()
+        """A new executor with the same configuration (no shared pool or connection).
+
+        The default makes ``type(self)()``; a user executor whose constructor
+        needs arguments is copied (override ``clone`` to do better).
+        """
+        import copy
+
+        try:
+            return type(self)()
+        except TypeError:
+            return copy.copy(self)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -145,6 +154,11 @@ class ProcessExecutor(Executor):
         self.workers = workers or os.cpu_count() or 1
 
     def _get_pool(self):
+        lock = self.__dict__.setdefault("_lock", threading.Lock())
+        with lock:  # threads sharing this executor share one pool
+            return self._make_pool()
+
+    def _make_pool(self):
         pool = getattr(self, "_pool", None)
         if pool is None:
             import multiprocessing as mp
@@ -185,6 +199,9 @@ class ProcessExecutor(Executor):
 
     def __getstate__(self):
         return {"workers": self.workers}
+
+    def __setstate__(self, state):
+        self.workers = state["workers"]
 
     def __repr__(self) -> str:
         return f"ProcessExecutor(workers={self.workers})"

@@ -45,7 +45,9 @@ import scipy.sparse as sp
 from slspy._validation import as_positive_float
 from slspy.exceptions import InvalidValueError
 
-__all__ = ["Objective", "Constraint", "Weighted", "Scale", "Custom", "ColumnObjective"]
+__all__ = [
+    "Objective", "Constraint", "Weighted", "Scale", "Custom", "ColumnObjective", "dense_support", "sparse_support",
+]
 
 
 def _owner(cls: type, name: str) -> type | None:
@@ -321,6 +323,9 @@ class Constraint(Objective):
         dense = self.support(system, horizon)
         if dense is None:
             return None
+        if not isinstance(dense, dict):
+            raise InvalidValueError(f"{self!r}.support must return a dict {{map name: mask}} or None; "
+                                    f"got {type(dense).__name__}.")
         out = {}
         for name, mask in dense.items():
             seen: dict[bytes, sp.csr_array] = {}
@@ -362,3 +367,35 @@ class Constraint(Objective):
     def column_separable(self) -> bool:
         """Support-only constraints split by columns; others must say so themselves."""
         return self.support_only
+
+
+def _below(a: type | None, b: type | None) -> bool:
+    """Whether class ``a`` is strictly more derived than ``b``."""
+    return a is not None and b is not None and a is not b and issubclass(a, b)
+
+
+def dense_support(module: Constraint, system: Any, horizon: int) -> dict[str, np.ndarray] | None:
+    """``module``'s masks ``(T+1, rows, cols)``, from whichever support hook it declares last.
+
+    A subclass that overrides only ``sparse_support`` has its dense masks
+    made from the sparse taps, so that every solve path sees one support.
+    """
+    cls = type(module)
+    if _below(_owner(cls, "sparse_support"), _owner(cls, "support")):
+        sparse = module.sparse_support(system, horizon)
+        if sparse is None:
+            return None
+        return {name: np.stack([sp.csr_array(t).toarray() != 0 for t in taps]) for name, taps in sparse.items()}
+    return module.support(system, horizon)
+
+
+def sparse_support(module: Constraint, system: Any, horizon: int) -> dict[str, list[sp.csr_array]] | None:
+    """``module``'s per-``tau`` sparse supports, from whichever support hook it declares last.
+
+    A subclass that overrides only ``support`` (say of :class:`~slspy.sls.Locality`)
+    has its sparse taps converted from its masks, not inherited unchanged.
+    """
+    cls = type(module)
+    if _below(_owner(cls, "support"), _owner(cls, "sparse_support")):
+        return Constraint.sparse_support(module, system, horizon)
+    return module.sparse_support(system, horizon)

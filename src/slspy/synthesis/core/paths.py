@@ -151,6 +151,8 @@ class CvxpyPath(SolvePath):
         "output-feedback": (0.02, 5.3e-8, 1.8),
         "dense": (0.05, 1.7e-6, 2.0),
     }
+    #: localized (support-restricted) centralized problems grow faster: ``a * N ** b``, a lower bound on the time
+    localized_model = (9e-12, 2.43)
     bytes_per_variable = 3000.0
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -160,8 +162,11 @@ class CvxpyPath(SolvePath):
         n = float(max(problem.n_variables_estimate, 1))
         profile = problem.algorithm.cost_profile(problem)
         overhead, a, b = self.models.get(profile, self.models["state-feedback"])
+        seconds = overhead + a * n**b
+        if problem.algorithm.is_localized(problem):
+            seconds = max(seconds, self.localized_model[0] * n ** self.localized_model[1])
         memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
-        return Cost(overhead + a * n**b, problem.algorithm.mask_bytes(problem) + memory)
+        return Cost(seconds, problem.algorithm.mask_bytes(problem) + memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         import cvxpy as cp
@@ -238,6 +243,8 @@ class KKTPath(SolvePath):
         "output-feedback": (2e-3, 1.3e-7, 2.0),
         "dense": (2e-3, 1e-8, 3.0),
     }
+    #: localized (support-restricted) problems: SuperLU's fill on the locality pattern, ``a * N ** b``
+    localized_model = (4.5e-12, 2.5)
     bytes_per_variable = 600.0
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -247,8 +254,11 @@ class KKTPath(SolvePath):
         n = float(max(problem.n_variables_estimate, 1))
         profile = problem.algorithm.cost_profile(problem)
         overhead, a, b = self.models.get(profile, self.models["state-feedback"])
+        seconds = overhead + a * n**b
+        if problem.algorithm.is_localized(problem):
+            seconds = max(seconds, self.localized_model[0] * n ** self.localized_model[1])
         fill = self.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
-        return Cost(overhead + a * n**b, problem.algorithm.mask_bytes(problem) + fill)
+        return Cost(seconds, problem.algorithm.mask_bytes(problem) + fill)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         form = problem.quadratic

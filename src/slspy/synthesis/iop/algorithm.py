@@ -171,6 +171,9 @@ class IOP(ModularAlgorithm):
         phi = problem.variables
         return [masked_equalities(phi, name, mask) for name, mask in self._supports(problem)[1].items()]
 
+    def expected_maps(self, system: Any) -> tuple[str, ...]:
+        return MAP_NAMES
+
     def read_maps(self, phi: IOPVariables) -> dict[str, np.ndarray]:
         return {name: phi.value(name) for name in MAP_NAMES}
 

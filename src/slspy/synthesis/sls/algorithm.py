@@ -8,10 +8,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
-from slspy.exceptions import InvalidValueError, NotSupportedError
+from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
+from slspy.synthesis.core.modules import sparse_support
 from slspy.synthesis.core.paths import CvxpyPath, KKTPath, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
@@ -191,7 +192,10 @@ class SLS(ModularAlgorithm):
             out: dict[str, list[sp.csr_array | None]] = {}
             shapes = problem.map_shapes
             for module in problem.constraints:
-                extra = module.sparse_support(problem.system, self.horizon)
+                extra = sparse_support(module, problem.system, self.horizon)
+                if extra is not None and not isinstance(extra, dict):
+                    raise InvalidValueError(f"{module!r}.support must return a dict {{map name: mask}} or None; "
+                                            f"got {type(extra).__name__}.")
                 for name, taps in (extra or {}).items():
                     if name not in shapes:
                         raise InvalidValueError(
@@ -203,6 +207,14 @@ class SLS(ModularAlgorithm):
                             f"{module!r}.sparse_support returned {len(taps)} taps for Phi_{name}; expected "
                             f"{self.horizon + 1} (tau = 0..T)."
                         )
+                    rows, cols = shapes[name][1:]
+                    taps = [sp.csr_array(t) if not sp.issparse(t) else t for t in taps]
+                    for t, tap in enumerate(taps):
+                        if tap.shape != (rows, cols):
+                            raise DimensionError(
+                                f"{module!r} gives Phi_{name} a support of shape {tap.shape} at tau = {t}; "
+                                f"expected {(rows, cols)}."
+                            )
                     prev = out.get(name)
                     if prev is None:
                         out[name] = list(taps)
@@ -218,6 +230,9 @@ class SLS(ModularAlgorithm):
             return out
 
         return problem.memo("sparse_supports", build)
+
+    def is_localized(self, problem: SynthesisProblem) -> bool:
+        return bool(self.sparse_supports(problem))
 
     def count_variables(self, problem: SynthesisProblem) -> int:
         if self.overrides_initial_masks:

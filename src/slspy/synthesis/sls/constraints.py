@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix, to_dense
+from slspy._validation import as_count, as_matrix
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
@@ -120,7 +120,7 @@ def _bool_matmul(a, b):
         out.data[:] = 1
         out.eliminate_zeros()
         return sp.csr_array(out, dtype=bool)
-    return (a.astype(np.int64) @ b.astype(np.int64)) > 0
+    return (a.astype(np.float64) @ b.astype(np.float64)) > 0  # BLAS; exact counts up to 2^53
 
 
 def _same(a, b) -> bool:
@@ -313,34 +313,17 @@ class Locality(SLSConstraint):
         return {"xx": sx, "ux": su, "xy": sxy, "uy": suy}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
-        graph = system.A if self.graph is None else self.graph
-        if sp.csr_array(graph).shape != (system.n_states, system.n_states):
-            raise DimensionError(f"graph must be {system.n_states}x{system.n_states}; got {np.shape(graph)}.")
-        # Dense boolean algebra: these masks feed the centralized problem, whose
-        # masks are dense (T+1, n, n) anyway (the column path uses sparse patterns).
-        C = np.abs(to_dense(graph)) > 0
-        absBt = np.abs(to_dense(system.B2)).T > 0
-        pairs, index = _locality_steps(
-            C, absBt, horizon=horizon, d=self.d, comm_speed=self.comm_speed, act_delay=self.act_delay
-        )
-        n, m = system.n_states, system.n_inputs
-        mx = np.zeros((horizon + 1, n, n), dtype=bool)
-        mu = np.zeros((horizon + 1, m, n), dtype=bool)
-        idx = np.asarray(index)
-        mx[1:] = np.stack([p[0] for p in pairs])[idx]
-        mu[1:] = np.stack([p[1] for p in pairs])[idx]
-        if system.state_feedback:
-            return {"x": mx, "u": mu}
-        absC = np.abs(to_dense(system.C2)).T > 0  # (n, p)
-        absB = np.abs(to_dense(system.B2)).T > 0  # (m, n)
-        p = system.n_outputs
-        mxy = np.zeros((horizon + 1, n, p), dtype=bool)
-        muy = np.zeros((horizon + 1, m, p), dtype=bool)
-        for tau in range(1, horizon + 1):
-            mxy[tau] = (mx[tau].astype(int) @ absC) > 0
-            muy[tau] = (absB.astype(int) @ mxy[tau].astype(int)) > 0
-        muy[0] = (absB.astype(int) @ absC.astype(int)) > 0
-        return {"xx": mx, "ux": mu, "xy": mxy, "uy": muy}
+        """Dense masks ``(T+1, rows, cols)``: :meth:`sparse_support`'s taps, made dense (one implementation)."""
+        out = {}
+        for name, taps in self.sparse_support(system, horizon).items():
+            dense: dict[int, np.ndarray] = {}
+            arr = np.zeros((len(taps), *taps[0].shape), dtype=bool)
+            for t, tap in enumerate(taps):
+                if id(tap) not in dense:
+                    dense[id(tap)] = tap.toarray()
+                arr[t] = dense[id(tap)]
+            out[name] = arr
+        return out
 
 
 def _as_mask(value: Any, name: str) -> np.ndarray:

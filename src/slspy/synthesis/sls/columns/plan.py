@@ -143,6 +143,8 @@ def plan_columns(problem: Any) -> ColumnPlan | str:
             return "an H2 term's weights are not matrices"
         if B1.shape[0] != n or C1.shape[1] != n or D12.shape[1] != m or C1.shape[0] != D12.shape[0]:
             return "an H2 term's weights do not fit the system"
+        if D11.shape != (C1.shape[0], B1.shape[1]):
+            raise DimensionError(f"D11 must have shape {(C1.shape[0], B1.shape[1])}; got {D11.shape}.")
         S = B1 @ B1.T
         if sp.issparse(S):
             S = csr(S)
