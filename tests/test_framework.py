@@ -94,10 +94,10 @@ SRC = Path(slspy.__file__).resolve().parent
 
 ALLOWED = {
     "fir": {"exceptions", "_validation"},
-    "systems": {"exceptions", "_validation", "fir", "systems"},
+    "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
-    "controllers": {"exceptions", "_validation", "fir", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "fir", "simulation", "systems", "noise", "controllers"},
+    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
+    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

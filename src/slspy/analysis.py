@@ -5,12 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as la
 
+from slspy._lazy import lazy_module
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidValueError, NotSupportedError
 from slspy.fir import fir_hinf_norm
 from slspy.systems.lti import LTISystem
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm",
            "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability"]

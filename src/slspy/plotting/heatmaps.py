@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,7 +30,7 @@ DEFAULT_FLOOR = 1e-12
 _SIGNALS = ("x", "y", "z", "u", "w")
 
 #: File formats a ``path`` may ask for, by suffix (case-insensitive).
-_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+_FORMATS = MappingProxyType({".png": "png", ".pdf": "pdf", ".svg": "svg"})  # a constant
 
 
 def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:

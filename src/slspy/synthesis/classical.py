@@ -6,14 +6,16 @@ import time
 from typing import Any
 
 import numpy as np
-import scipy.linalg as la
 
+from slspy._lazy import lazy_module
 from slspy._validation import as_matrix
 from slspy.controllers.linear import StateSpaceController, StaticController
 from slspy.exceptions import InvalidValueError, NotSupportedError
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.result import SynthesisResult
 from slspy.systems.lti import LTISystem
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["LQR", "LQG", "lqr_gain", "kalman_gain"]
 

@@ -6,13 +6,15 @@ import warnings
 from typing import Any
 
 import numpy as np
-import scipy.linalg as la
 
+from slspy._lazy import lazy_module
 from slspy._validation import as_count, readonly
 from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
 from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["LTIFIRSystem"]
 

@@ -6,12 +6,14 @@ import numbers
 from typing import Any
 
 import numpy as np
-import scipy.linalg as la
 import scipy.sparse as sp
 
+from slspy._lazy import lazy_module
 from slspy._validation import as_count, as_positive_float
 from slspy.exceptions import InvalidValueError
 from slspy.systems.lti import LTISystem
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["chain", "doubly_stochastic_chain", "random_chain", "grid_2d", "power_grid"]
 

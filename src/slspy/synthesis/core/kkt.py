@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
+from slspy._lazy import lazy_module
 from slspy.exceptions import InfeasibleError, SolverError
 from slspy.synthesis.core.quadratic import QuadraticObjective
+
+spla = lazy_module("scipy.sparse.linalg")
 
 __all__ = ["solve_equality_qp", "solve_dense_equality_qp"]
 

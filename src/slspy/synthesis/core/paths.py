@@ -123,6 +123,17 @@ def not_quadratic_reason(problem: SynthesisProblem) -> str | None:
     return None
 
 
+def _fitted(path: Any, problem: SynthesisProblem) -> tuple[float, str, float]:
+    """``(N, cost profile, seconds)`` from a path's fitted ``models`` and ``localized_model`` (``N`` variables)."""
+    n = float(max(problem.n_variables_estimate, 1))
+    profile = problem.algorithm.cost_profile(problem)
+    overhead, a, b = path.models.get(profile, path.models["state-feedback"])
+    seconds = overhead + a * n**b
+    if problem.algorithm.is_localized(problem):
+        seconds = max(seconds, path.localized_model[0] * n ** path.localized_model[1])
+    return n, profile, seconds
+
+
 def _report(problem: SynthesisProblem, phi: Any) -> dict[str, Any]:
     info: dict[str, Any] = {}
     for module in problem.modules:
@@ -159,12 +170,7 @@ class CvxpyPath(SolvePath):
         return None
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
-        n = float(max(problem.n_variables_estimate, 1))
-        profile = problem.algorithm.cost_profile(problem)
-        overhead, a, b = self.models.get(profile, self.models["state-feedback"])
-        seconds = overhead + a * n**b
-        if problem.algorithm.is_localized(problem):
-            seconds = max(seconds, self.localized_model[0] * n ** self.localized_model[1])
+        n, profile, seconds = _fitted(self, problem)
         memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
         return Cost(seconds, problem.algorithm.mask_bytes(problem) + memory)
 
@@ -251,12 +257,7 @@ class KKTPath(SolvePath):
         return not_quadratic_reason(problem)
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
-        n = float(max(problem.n_variables_estimate, 1))
-        profile = problem.algorithm.cost_profile(problem)
-        overhead, a, b = self.models.get(profile, self.models["state-feedback"])
-        seconds = overhead + a * n**b
-        if problem.algorithm.is_localized(problem):
-            seconds = max(seconds, self.localized_model[0] * n ** self.localized_model[1])
+        n, profile, seconds = _fitted(self, problem)
         fill = self.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
         return Cost(seconds, problem.algorithm.mask_bytes(problem) + fill)
 

@@ -18,8 +18,11 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-import scipy.linalg as la
 import scipy.sparse as sp
+
+from slspy._lazy import lazy_module
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["QuadraticObjective", "QuadraticForm", "GramForm"]
 

@@ -7,9 +7,9 @@ import warnings
 from typing import Any
 
 import numpy as np
-import scipy.linalg as la
 import scipy.sparse as sp
 
+from slspy._lazy import lazy_module
 from slspy.controllers.iop import IOPController
 from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, StabilityWarning
 from slspy.fir import fir_product
@@ -23,6 +23,8 @@ from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables
 from slspy.synthesis.result import SynthesisResult
 from slspy.systems.fir import LTIFIRSystem
 from slspy.systems.lti import LTISystem
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["IOP", "GramPath", "achievability_residual"]
 

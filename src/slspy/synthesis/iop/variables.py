@@ -26,13 +26,15 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.fft as sfft
 import scipy.sparse as sp
 
+from slspy._lazy import lazy_module
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import fir_array as _fir
 from slspy.fir import fir_product
 from slspy.synthesis.core.variables import FIRVariables
+
+sfft = lazy_module("scipy.fft")
 
 __all__ = ["IOPVariables", "MAP_NAMES", "fir_product"]
 

@@ -6,11 +6,13 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import lapack
 
+from slspy._lazy import lazy_module
 from slspy.exceptions import SolverError
 from slspy.synthesis.core.kkt import solve_dense_equality_qp
 from slspy.synthesis.sls.columns.tausets import free_at
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["LOCAL_RESIDUAL_RETRY", "solve_local_chunk"]
 
@@ -77,13 +79,13 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
         ab = ab.reshape(3 * b + 1, N)
         ab[2 * b] += rho
         ab[2 * b, lam_rows] -= rho + delta
-        lu, piv, info = lapack.dgbtrf(ab, b, b)
+        lu, piv, info = la.lapack.dgbtrf(ab, b, b)
         if info < 0:
             raise SolverError(f"LAPACK dgbtrf failed (info={info}).")
         sel = np.flatnonzero(keys == k)
         rhs = np.zeros((N, sel.size))
         rhs[pos[sel], np.arange(sel.size)] = 1.0
-        sol, info = lapack.dgbtrs(lu, b, b, rhs, piv)
+        sol, info = la.lapack.dgbtrs(lu, b, b, rhs, piv)
         res = rhs - K @ sol
         last = np.inf
         for _ in range(30):  # iterative refinement on the unregularized system
@@ -91,7 +93,7 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
             if size <= 1e-15 * (1.0 + float(np.max(np.abs(sol)))) or size > 0.5 * last:
                 break
             last = size
-            step, info = lapack.dgbtrs(lu, b, b, res, piv)
+            step, info = la.lapack.dgbtrs(lu, b, b, res, piv)
             sol = sol + step
             res = rhs - K @ sol
         res = -res

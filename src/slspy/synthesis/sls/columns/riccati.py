@@ -6,9 +6,11 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import lapack
 
+from slspy._lazy import lazy_module
 from slspy.synthesis.sls.columns.plan import ColumnPlan
+
+la = lazy_module("scipy.linalg")
 
 __all__ = ["solve_shared_columns"]
 
@@ -34,7 +36,7 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
     H = np.zeros((n, n))
     At, Bt, St = A.T, B.T, S.T
     rhs = np.empty((m, 2 * n))
-    posv = lapack.dposv
+    posv = la.lapack.dposv
     for t in range(T, 0, -1):
         P, G = Ps[t + 1], Gs[t + 1]
         PB = P @ B
