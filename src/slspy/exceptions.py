@@ -19,10 +19,14 @@ __all__ = [
     "ConvergenceError",
     "ConformanceError",
     "ResourceLimitError",
+    "DataFileError",
+    "DivergenceError",
     "SLSpyWarning",
     "InaccurateSolutionWarning",
     "StabilityWarning",
     "TruncationWarning",
+    "DivergenceWarning",
+    "DegenerateProblemWarning",
 ]
 
 
@@ -75,6 +79,18 @@ class ResourceLimitError(SLSpyError, MemoryError):
     """
 
 
+class DataFileError(SLSpyError, ValueError):
+    """A file cannot be read back: missing, empty, truncated, corrupted, or not an slspy file of this kind.
+
+    The message names the file and what is wrong with it (for example "bad CRC
+    in member x.npy: the file is damaged; save it again").
+    """
+
+
+class DivergenceError(SLSpyError, FloatingPointError):
+    """A simulation diverged (a signal overflowed to inf or NaN) and the caller asked for an error."""
+
+
 class ConformanceError(SLSpyError, AssertionError):
     """A user-written component breaks the framework's contract.
 
@@ -98,3 +114,16 @@ class StabilityWarning(SLSpyWarning):
 
 class TruncationWarning(SLSpyWarning):
     """A truncation cut off a non-negligible part of an impulse response."""
+
+
+class DivergenceWarning(StabilityWarning):
+    """A simulation diverged: a signal grew past the representable range (inf or NaN)."""
+
+
+class DegenerateProblemWarning(SLSpyWarning):
+    """A problem is well-formed but degenerate, so its answer is probably not what was meant.
+
+    For example an H2 objective on a system without disturbances or without
+    performance outputs (the objective is identically 0), or a partition that
+    leaves no ``z`` or no ``w``.
+    """
