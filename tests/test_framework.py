@@ -97,7 +97,7 @@ ALLOWED = {
     "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
     "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers"},
+    "simulation": {"exceptions", "_validation", "_io", "_lazy", "_resources", "fir", "simulation", "systems", "noise", "controllers"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

@@ -2,13 +2,83 @@
 
 from __future__ import annotations
 
+import numbers
 from abc import ABC, abstractmethod
 
 import numpy as np
 
 from slspy._validation import as_count
+from slspy.exceptions import DimensionError, InvalidValueError
 
-__all__ = ["NoiseModel"]
+__all__ = ["NoiseModel", "check_noise_block"]
+
+
+def _entries(indices: np.ndarray, limit: int = 5) -> str:
+    shown = ", ".join(str(int(i)) for i in indices[:limit])
+    return shown + (f", ... ({len(indices)} in all)" if len(indices) > limit else "")
+
+
+def _real_block(block: object, name: str, horizon: int, n_w: int) -> np.ndarray:
+    """``block`` as a new float array; typed errors for complex, boolean, ragged or non-numeric samples."""
+    try:
+        raw = np.asarray(block)
+        if raw.dtype.kind == "c":
+            raise TypeError("complex samples; noise must be real")
+        if raw.dtype.kind == "b":
+            raise TypeError("boolean samples")
+        if raw.dtype.kind == "O":
+            odd = [v for v in raw.ravel() if isinstance(v, bool) or not isinstance(v, numbers.Real)]
+            if odd:
+                raise TypeError(f"an entry is {type(odd[0]).__name__}")
+        elif raw.dtype.kind not in "fiu":
+            raise TypeError(f"dtype {raw.dtype}")
+        return np.array(raw, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidValueError(
+            f"{name} produced noise samples that are not real numbers ({exc}); return a float array of "
+            f"shape ({horizon}, {n_w})."
+        ) from None
+
+
+def check_noise_block(model: object, block: object, horizon: int) -> np.ndarray:
+    """Check a block of noise samples and return it as a read-only float array ``(horizon, n_w)``.
+
+    The boundary check for everything a :class:`NoiseModel` hands to the
+    simulation: the block must be real and numeric (no complex, boolean,
+    string or object entries), of shape ``(horizon, model.n_w)``, and finite.
+    A non-finite sample is reported with the first step ``t`` at which it
+    occurs and the entries of ``w[t]`` that are bad, so a model that returns
+    NaN at step 7 fails with "step 7" before any sample enters a state.
+    A read-only float array (what :meth:`NoiseModel.generate` returns) is
+    checked in place; anything else is copied.
+
+    Raises
+    ------
+    InvalidValueError
+        Complex, non-numeric, ragged or non-finite samples.
+    DimensionError
+        A block of the wrong shape.
+    """
+    name = type(model).__name__
+    n_w = model.n_w
+    if isinstance(block, np.ndarray) and block.dtype == np.float64 and not block.flags.writeable:
+        arr = block
+    else:
+        arr = _real_block(block, name, horizon, n_w)
+    if arr.shape != (horizon, n_w):
+        raise DimensionError(f"{name} must produce noise of shape ({horizon}, {n_w}) for {horizon} steps; "
+                             f"got {arr.shape}.")
+    finite = np.isfinite(arr)
+    if not finite.all():
+        step = int(np.flatnonzero(~finite.all(axis=1))[0])
+        bad = np.flatnonzero(~finite[step])
+        raise InvalidValueError(
+            f"{name} produced a non-finite noise sample at step {step}: w[{step}] is NaN or infinite at "
+            f"entries {_entries(bad)} (values {arr[step, bad[:5]].tolist()}); a NoiseModel must return finite "
+            "samples."
+        )
+    arr.flags.writeable = False
+    return arr
 
 
 class NoiseModel(ABC):
@@ -22,7 +92,9 @@ class NoiseModel(ABC):
     What a subclass overrides: ``_generate(horizon)``, returning an array of
     shape ``(horizon, n_w)`` whose row ``t`` is ``w[t]``. The framework calls
     :meth:`generate` once at the start of each simulation; it validates the
-    horizon and the returned block. Randomness comes only from an ``rng`` the
+    horizon and the returned block (:func:`check_noise_block`: real, finite,
+    of the declared shape; a bad sample is an :class:`~slspy.InvalidValueError`
+    naming the model and the step). Randomness comes only from an ``rng`` the
     model owns, restored on every call, so the same seed gives the same
     realization every time.
     """
@@ -32,16 +104,7 @@ class NoiseModel(ABC):
     def generate(self, horizon: int) -> np.ndarray:
         """Return ``w[0..horizon-1]`` as a read-only array of shape ``(horizon, n_w)``."""
         horizon = as_count(horizon, "horizon", minimum=0)
-        block = np.array(self._generate(horizon), dtype=float)
-        if block.shape != (horizon, self.n_w):
-            from slspy.exceptions import DimensionError
-
-            raise DimensionError(
-                f"{type(self).__name__}._generate({horizon}) must return shape "
-                f"({horizon}, {self.n_w}); got {block.shape}."
-            )
-        block.flags.writeable = False
-        return block
+        return check_noise_block(self, self._generate(horizon), horizon)
 
     @abstractmethod
     def _generate(self, horizon: int) -> np.ndarray:

@@ -55,8 +55,13 @@ class SimulationResult:
         return self.x.shape[0]
 
     def cost(self) -> float:
-        """``sum_t ||z[t]||^2`` over the recorded horizon."""
-        return float(np.sum(self.z**2))
+        """``sum_t ||z[t]||^2`` over the recorded horizon.
+
+        ``inf`` when the sum overflows float64, NaN for a diverged run (its rows
+        after the divergence are NaN; see :class:`~slspy.Simulator`).
+        """
+        with np.errstate(over="ignore"):  # an overflow is the answer inf, not a warning
+            return float(np.sum(self.z**2))
 
     def save(self, path: str | os.PathLike) -> str:
         """Write to a ``.npz`` file (``.npz`` is appended if missing); return the path written.

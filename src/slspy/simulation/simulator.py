@@ -2,18 +2,73 @@
 
 from __future__ import annotations
 
+import math
+import numbers
+import warnings
+from typing import Any
+
 import numpy as np
 import scipy.sparse as sp
 
+from slspy import _resources
+from slspy._resources import format_bytes
 from slspy._validation import as_count, as_positive_float, to_dense
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import ConvergenceError, DimensionError, InvalidValueError
-from slspy.noise.base import NoiseModel
+from slspy.exceptions import (
+    ConvergenceError,
+    DimensionError,
+    DivergenceError,
+    DivergenceWarning,
+    InvalidValueError,
+    ResourceLimitError,
+)
+from slspy.noise.base import NoiseModel, check_noise_block
 from slspy.noise.models import ZeroNoise
 from slspy.simulation.result import SimulationResult
 from slspy.systems.base import SystemModel
 
 __all__ = ["Simulator"]
+
+_ON_DIVERGENCE = ("warn", "raise", "ignore")
+_BYTES = np.dtype(float).itemsize
+
+
+def _declared_count(component: Any, kind: str, attribute: str) -> int:
+    """A declared dimension (``n_states``, ...) of a user component, as a count; typed errors otherwise."""
+    name = type(component).__name__
+    try:
+        value = getattr(component, attribute)
+    except AttributeError:
+        raise InvalidValueError(
+            f"{kind} {name} does not declare {attribute}; set self.{attribute} (a non-negative integer) in its "
+            "__init__."
+        ) from None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise InvalidValueError(f"{kind} {name} declares {attribute}={value!r}; it must be a non-negative integer.")
+    return int(value)
+
+
+def _as_signal(value: Any, *, owner: Any, source: str, signal: str, size: int, t: int) -> np.ndarray:
+    """What a user component returned for ``signal`` at step ``t``, as a float vector of length ``size``."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value
+    else:
+        try:
+            arr = np.asarray(value)
+            if arr.dtype.kind not in "fiu":
+                raise TypeError(f"its dtype is {arr.dtype}")
+            arr = arr.astype(float, copy=False)
+        except (TypeError, ValueError) as exc:
+            raise InvalidValueError(
+                f"{type(owner).__name__}.{source} returned {signal} that is not a real vector at step {t} "
+                f"({exc}); it must return a float array of shape ({size},)."
+            ) from None
+    if arr.shape != (size,):
+        raise DimensionError(
+            f"{type(owner).__name__}.{source} returned {signal} of shape {arr.shape} at step {t}; expected "
+            f"({size},)."
+        )
+    return arr
 
 
 class Simulator:
@@ -34,6 +89,63 @@ class Simulator:
 
     ``run`` resets the system and the controller first, so runs are independent.
     A subclass may override :meth:`settle_loop` to change step 2.
+
+    Parameters
+    ----------
+    system : SystemModel
+    controller : ControllerModel, optional
+        ``None`` simulates the open loop (``u = 0``).
+    noise : NoiseModel, optional
+        ``None`` is zero noise.
+    horizon : int
+        Number of time steps (a non-negative integer; 0 gives an empty history).
+    loop_tolerance : float, default 1e-12
+    max_loop_iterations : int, default 200
+    on_divergence : {"warn", "raise", "ignore"}, default "warn"
+        What to do when a signal becomes non-finite (inf or NaN; an unstable
+        closed loop overflows float64 after a few hundred steps). The run
+        always stops at the first step ``k`` where ``x[k]``, ``y[k]``,
+        ``z[k]`` or ``u[k]`` has a non-finite entry, and the history keeps its
+        shape ``(horizon, dim)``: rows ``t < k`` hold the simulated values,
+        rows ``t >= k`` of ``x, y, z, u`` are NaN (``w`` keeps the whole noise
+        realization), and ``result.metadata`` gets ``diverged_at`` (``k``) and
+        ``diverged_signals``. ``"warn"`` also issues a
+        :class:`~slspy.exceptions.DivergenceWarning` naming the step and the
+        signals, ``"raise"`` raises :class:`~slspy.exceptions.DivergenceError`
+        instead (its ``result`` attribute holds that history), ``"ignore"``
+        says nothing. No numpy ``RuntimeWarning`` is ever issued.
+    memory_limit : float, optional
+        Bytes the history may use; by default the memory available now.
+
+    Raises
+    ------
+    ResourceLimitError
+        When the history would not fit in memory. The estimate is
+        ``2 * 8 * horizon * (n_x + n_y + n_z + n_u + n_w)`` bytes: the working
+        arrays and the read-only copies of :class:`SimulationResult` exist at
+        the same time at the end of a run (the controllers' internal buffers do
+        not grow with the horizon). It is checked when the simulator is built
+        and again before each run, and the message gives the longest horizon
+        that fits.
+
+    Notes
+    -----
+    Everything a user component returns is checked at the boundary, at the
+    step where it happens: noise samples (real, finite, shape ``(n_w,)``; see
+    :func:`slspy.noise.base.check_noise_block`), the state, ``y`` and ``z`` of
+    the system and ``u`` of the controller (real vectors of the declared
+    lengths). A bad value raises :class:`~slspy.InvalidValueError` or
+    :class:`~slspy.DimensionError` naming the component, the signal and the
+    step.
+
+    Examples
+    --------
+    >>> import numpy as np, slspy
+    >>> from slspy.noise import ImpulseNoise
+    >>> plant = slspy.LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]])
+    >>> result = slspy.Simulator(system=plant, noise=ImpulseNoise(n_w=1, index=0), horizon=4).run()
+    >>> result.x[:, 0].tolist()
+    [0.0, 1.0, 0.5, 0.25]
     """
 
     def __init__(
@@ -45,60 +157,154 @@ class Simulator:
         horizon: int,
         loop_tolerance: float = 1e-12,
         max_loop_iterations: int = 200,
+        on_divergence: str = "warn",
+        memory_limit: float | None = None,
     ) -> None:
         if not isinstance(system, SystemModel):
             raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
+        dims = {a: _declared_count(system, "system", a)
+                for a in ("n_states", "n_inputs", "n_disturbances", "n_outputs", "n_regulated")}
         if controller is not None and not isinstance(controller, ControllerModel):
             raise InvalidValueError(f"controller must be a ControllerModel or None; got {type(controller).__name__}.")
         if noise is None:
-            noise = ZeroNoise(system.n_disturbances)
+            noise = ZeroNoise(dims["n_disturbances"])
         if not isinstance(noise, NoiseModel):
             raise InvalidValueError(f"noise must be a NoiseModel or None; got {type(noise).__name__}.")
-        if noise.n_w != system.n_disturbances:
+        n_w = _declared_count(noise, "noise model", "n_w")
+        if n_w != dims["n_disturbances"]:
             raise DimensionError(
-                f"the noise produces w of length {noise.n_w} but the system takes "
-                f"{system.n_disturbances} disturbances (n_disturbances)."
+                f"the noise produces w of length {n_w} but the system takes "
+                f"{dims['n_disturbances']} disturbances (n_disturbances)."
             )
         if controller is not None:
-            if controller.n_measurements != system.n_outputs:
+            n_y = _declared_count(controller, "controller", "n_measurements")
+            n_u = _declared_count(controller, "controller", "n_controls")
+            if n_y != dims["n_outputs"]:
                 raise DimensionError(
-                    f"the controller reads {controller.n_measurements} measurements but the system "
-                    f"produces {system.n_outputs} (n_outputs)."
+                    f"the controller reads {n_y} measurements but the system "
+                    f"produces {dims['n_outputs']} (n_outputs)."
                 )
-            if controller.n_controls != system.n_inputs:
+            if n_u != dims["n_inputs"]:
                 raise DimensionError(
-                    f"the controller produces {controller.n_controls} controls but the system "
-                    f"takes {system.n_inputs} (n_inputs)."
+                    f"the controller produces {n_u} controls but the system "
+                    f"takes {dims['n_inputs']} (n_inputs)."
                 )
+        if not isinstance(on_divergence, str) or on_divergence not in _ON_DIVERGENCE:
+            raise InvalidValueError(f"on_divergence must be one of {_ON_DIVERGENCE}; got {on_divergence!r}.")
+        if memory_limit is not None:
+            if isinstance(memory_limit, bool) or not isinstance(memory_limit, numbers.Real) or not memory_limit > 0:
+                raise InvalidValueError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
+            memory_limit = float(memory_limit)
         self.system = system
         self.controller = controller
         self.noise = noise
         self.horizon = as_count(horizon, "horizon")
         self.loop_tolerance = as_positive_float(loop_tolerance, "loop_tolerance")
         self.max_loop_iterations = as_count(max_loop_iterations, "max_loop_iterations", minimum=1)
+        self.on_divergence = on_divergence
+        self.memory_limit = memory_limit
+        self._check_memory()
 
+    # -- memory ---------------------------------------------------------------------
+    def _step_bytes(self) -> int:
+        s = self.system
+        width = s.n_states + s.n_outputs + s.n_regulated + s.n_inputs + s.n_disturbances
+        return 2 * _BYTES * width
+
+    def memory_estimate(self) -> int:
+        """Bytes a run of ``horizon`` steps needs for its history (see the class docstring)."""
+        return self.horizon * self._step_bytes()
+
+    def _check_memory(self) -> None:
+        budget = self.memory_limit if self.memory_limit is not None else _resources.available_memory()
+        need = self.memory_estimate()
+        if need <= budget:
+            return
+        per_step = self._step_bytes()
+        fits = int(budget // per_step) if math.isfinite(budget) else self.horizon
+        source = "memory_limit" if self.memory_limit is not None else "available memory"
+        raise ResourceLimitError(
+            f"a simulation of horizon={self.horizon} needs {format_bytes(need)} ({need} bytes) for its history "
+            f"but only {format_bytes(budget)} ({int(budget)} bytes, {source}) is available; the longest horizon "
+            f"that fits is {fits} ({per_step} bytes per step). Simulate in shorter runs or free memory."
+        )
+
+    # -- the run ----------------------------------------------------------------------
     def run(self) -> SimulationResult:
-        """Simulate ``horizon`` steps and return the history."""
+        """Simulate ``horizon`` steps and return the history.
+
+        Raises
+        ------
+        InvalidValueError, DimensionError
+            A component returned a bad value (named, with the step).
+        ConvergenceError
+            The algebraic loop did not settle.
+        DivergenceError
+            A signal became non-finite and ``on_divergence="raise"``.
+        ResourceLimitError
+            The history does not fit in memory.
+        """
+        self._check_memory()
         sys_, ctrl, T = self.system, self.controller, self.horizon
-        w_all = self.noise.generate(T)
+        n_x, n_y, n_z, n_u = sys_.n_states, sys_.n_outputs, sys_.n_regulated, sys_.n_inputs
+        w_all = check_noise_block(self.noise, self.noise.generate(T), T)
         sys_.reset()
         if ctrl is not None:
             ctrl.reset()
-        x = np.zeros((T, sys_.n_states))
-        y = np.zeros((T, sys_.n_outputs))
-        z = np.zeros((T, sys_.n_regulated))
-        u = np.zeros((T, sys_.n_inputs))
+        # one buffer for x | y | z | u, so that one isfinite per step checks every signal
+        cut = np.cumsum([0, n_x, n_y, n_z, n_u])
+        hist = np.zeros((T, cut[-1]))
+        x, y, z, u = (hist[:, cut[i]:cut[i + 1]] for i in range(4))
         loop = self._loop_solver()
-        for t in range(T):
-            w = w_all[t]
-            x[t] = sys_.state
-            ut, yt = loop(w, t)
-            _, zt = sys_.outputs(ut, w)
-            y[t], u[t], z[t] = yt, ut, zt
-            if ctrl is not None:
-                ctrl.update(yt, ut)
-            sys_.step(ut, w)
-        return SimulationResult(x=x, y=y, z=z, u=u, w=np.array(w_all))
+        diverged = None
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # divergence is reported, not warned
+            for t in range(T):
+                w = w_all[t]
+                x[t] = _as_signal(sys_.state, owner=sys_, source="state", signal="x (the state)", size=n_x, t=t)
+                ut, yt = loop(w, t)  # a non-finite state passes through the loop to the check below
+                zt = self._regulated(ut, w, t)
+                y[t], u[t], z[t] = yt, ut, zt
+                if not np.isfinite(hist[t]).all():
+                    diverged = t
+                    break
+                if ctrl is not None:
+                    ctrl.update(yt, ut)
+                sys_.step(ut, w)
+        if diverged is None:
+            return SimulationResult(x=x, y=y, z=z, u=u, w=w_all)
+        return self._diverged(hist, (x, y, z, u), w_all, diverged)
+
+    def _diverged(self, hist: np.ndarray, signals: tuple, w_all: np.ndarray, k: int) -> SimulationResult:
+        names = [n for n, s in zip("xyzu", signals) if not np.isfinite(s[k]).all()]
+        entries = {n: np.flatnonzero(~np.isfinite(s[k]))[:5].tolist() for n, s in zip("xyzu", signals) if n in names}
+        hist[k:] = np.nan
+        x, y, z, u = signals
+        result = SimulationResult(x=x, y=y, z=z, u=u, w=w_all,
+                                  metadata={"diverged_at": k, "diverged_signals": names})
+        where = "; ".join(f"{n}[{k}] at entries {e}" for n, e in entries.items())
+        text = (
+            f"the simulation diverged at step {k} of {self.horizon}: {', '.join(names)} became non-finite "
+            f"(inf or NaN: {where}); the closed loop is probably unstable."
+        )
+        if self.on_divergence == "raise":
+            err = DivergenceError(text + " Check the controller, or use on_divergence='warn' to get the history "
+                                         "up to that step.")
+            err.result = result
+            raise err
+        if self.on_divergence == "warn":
+            warnings.warn(text + f" Rows {k} onwards of x, y, z, u are NaN (on_divergence='ignore' silences this).",
+                          DivergenceWarning, stacklevel=3)
+        return result
+
+    def _regulated(self, ut: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
+        out = self.system.outputs(ut, w)
+        if not isinstance(out, (tuple, list)) or len(out) != 2:
+            raise InvalidValueError(
+                f"{type(self.system).__name__}.outputs must return a pair (y, z); got {type(out).__name__} at "
+                f"step {t}."
+            )
+        return _as_signal(out[1], owner=self.system, source="outputs", signal="z", size=self.system.n_regulated,
+                          t=t)
 
     # -- the algebraic loop ---------------------------------------------------------
     def _loop_solver(self):
@@ -106,10 +312,10 @@ class Simulator:
         n_u = sys_.n_inputs
         zero_u = np.zeros(n_u)
         if ctrl is None:
-            return lambda w, t: (zero_u, self._measure(zero_u, w))
+            return lambda w, t: (zero_u, self._measure(zero_u, w, t))
         d22 = sys_.input_feedthrough
         if d22 is not None and (sp.issparse(d22) and d22.nnz == 0 or not sp.issparse(d22) and not np.any(d22)):
-            return lambda w, t: self._one_pass(w)
+            return self._one_pass
         k0 = ctrl.feedthrough
         if d22 is not None and k0 is not None:
             k0 = to_dense(k0)
@@ -123,30 +329,32 @@ class Simulator:
                 ) from None
 
             def exact(w, t):
-                y0 = self._measure(zero_u, w)
-                c = self._control(np.zeros_like(y0))
+                y0 = self._measure(zero_u, w, t)
+                c = self._control(np.zeros_like(y0), t, strict=False)
                 ut = lu @ (k0 @ y0 + c)
-                return ut, self._measure(ut, w)
+                return ut, self._measure(ut, w, t)
 
             return exact
         return self.settle_loop
 
-    def _one_pass(self, w):
-        yt = self._measure(np.zeros(self.system.n_inputs), w)
-        return self._control(yt), yt
+    def _one_pass(self, w, t):
+        yt = self._measure(np.zeros(self.system.n_inputs), w, t)
+        return self._control(yt, t, strict=t == 0), yt
 
     def settle_loop(self, w: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Fixed-point iteration for a nonlinear or undeclared loop; returns ``(u, y)``."""
         ut = np.zeros(self.system.n_inputs)
         with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below, not warned
-            for _ in range(self.max_loop_iterations):
-                yt = self._measure(ut, w)
-                new = self._control(yt)
+            for k in range(self.max_loop_iterations):
+                yt = self._measure(ut, w, t)
+                if k == 0 and not np.isfinite(yt).all():
+                    return self._control(yt, t, strict=False), yt  # the state itself diverged: run() reports it
+                new = self._control(yt, t, strict=t == 0 and k == 0)
                 step = np.linalg.norm(new - ut)
                 if not (np.all(np.isfinite(new)) and np.isfinite(step)):
                     break  # a diverging iteration is never reported as converged
                 if step <= self.loop_tolerance * (1.0 + np.linalg.norm(new)):
-                    return new, self._measure(new, w)
+                    return new, self._measure(new, w, t)
                 ut = new
         raise ConvergenceError(
             f"the algebraic loop y[t] <-> u[t] did not converge at t={t} within "
@@ -154,25 +362,18 @@ class Simulator:
             "input_feedthrough/feedthrough for an exact linear solve, or raise max_loop_iterations."
         )
 
-    def _measure(self, u, w):
-        y = np.asarray(self.system.measure(u, w), dtype=float)
-        if y.shape != (self.system.n_outputs,):
-            raise DimensionError(
-                f"{type(self.system).__name__} returned y of shape {y.shape}; expected ({self.system.n_outputs},)."
-            )
-        return y
+    def _measure(self, u, w, t=None):
+        return _as_signal(self.system.measure(u, w), owner=self.system, source="measure", signal="y",
+                          size=self.system.n_outputs, t=t)
 
-    def _control(self, y):
-        u = np.asarray(self.controller.output(y), dtype=float)
-        if u.shape != (self.system.n_inputs,):
-            raise DimensionError(
-                f"{type(self.controller).__name__}.output returned u of shape {u.shape}; "
-                f"expected ({self.system.n_inputs},)."
-            )
-        if not np.all(np.isfinite(u)) and np.all(np.isfinite(y)):
-            # A diverged loop may carry inf onwards; a controller that makes NaN/inf out of a
-            # finite measurement is broken.
+    def _control(self, y, t=None, *, strict=True):
+        u = _as_signal(self.controller.output(y), owner=self.controller, source="output", signal="u",
+                       size=self.system.n_inputs, t=t)
+        if strict and not np.all(np.isfinite(u)) and np.all(np.isfinite(y)):
+            # At the first step nothing can have overflowed yet: a controller that makes NaN/inf out of a
+            # finite measurement is broken. Later, a non-finite u is a divergence and run() reports it.
             raise InvalidValueError(
-                f"{type(self.controller).__name__}.output returned non-finite values for a finite measurement."
+                f"{type(self.controller).__name__}.output returned non-finite values for a finite measurement "
+                f"at step {t}."
             )
         return u
