@@ -97,7 +97,8 @@ ALLOWED = {
     "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
     "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "_lazy", "_resources", "fir", "simulation", "systems", "noise", "controllers"},
+    "simulation": {"exceptions", "_validation", "_io", "_lazy", "_resources", "fir", "simulation", "systems", "noise",
+                   "controllers"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

@@ -162,7 +162,8 @@ def check_closed_loop_stability(
     w = np.zeros((int(horizon), system.n_disturbances))
     w[0] = generator.standard_normal(system.n_disturbances)
     with np.errstate(over="ignore", invalid="ignore"):
-        result = Simulator(system=system, controller=controller, noise=FixedNoise(w), horizon=int(horizon)).run()
+        result = Simulator(system=system, controller=controller, noise=FixedNoise(w), horizon=int(horizon),
+                           on_divergence="ignore").run()  # a divergence is the answer "unstable", not a warning
         mag = np.concatenate([np.abs(result.x), np.abs(result.u)], axis=1).max(axis=1, initial=0.0)
     if not np.all(np.isfinite(mag)):
         return StabilityReport(stable=False, method="simulation", growth=float("inf"))
