@@ -95,7 +95,7 @@ SRC = Path(slspy.__file__).resolve().parent
 ALLOWED = {
     "fir": {"exceptions", "_validation"},
     "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
-    "noise": {"exceptions", "_validation", "noise"},
+    "noise": {"exceptions", "_validation", "_resources", "noise"},
     "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
     "simulation": {"exceptions", "_validation", "_io", "_lazy", "_resources", "fir", "simulation", "systems", "noise",
                    "controllers"},

@@ -25,7 +25,7 @@ from slspy.exceptions import (
     InvalidValueError,
     ResourceLimitError,
 )
-from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, NoiseModel
+from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, NoiseModel, UniformNoise, ZeroNoise
 from slspy.systems import SystemModel, chain
 
 
@@ -463,3 +463,42 @@ def test_impulse_noise_paper_setup_still_runs():
     result = slspy.Simulator(system=system, controller=slspy.LQR().synthesize(system),
                              noise=ImpulseNoise(n_w=10, index=5, magnitude=10), horizon=30).run()
     assert result.w[0, 5] == 10.0 and np.isfinite(result.x).all()
+
+
+# -- noise: memory and degenerate bounds -------------------------------------------------------------------------------
+
+
+def test_noise_block_too_big_fails_before_generating():
+    """Reproduction: ZeroNoise(2).generate(10**13) (or ZeroNoise(10**13).generate(6)) ends in an untyped MemoryError."""
+    for model, horizon in ((ZeroNoise(2), 10**13), (ZeroNoise(10**13), 6), (GaussianNoise(3, rng=0), 2**50)):
+        start = time.perf_counter()
+        with pytest.raises(ResourceLimitError, match=rf"{type(model).__name__}\.generate"):
+            model.generate(horizon)
+        assert time.perf_counter() - start < 1.0
+
+
+def test_noise_memory_message_gives_the_longest_horizon(monkeypatch):
+    monkeypatch.setattr(_resources, "available_memory", lambda: float(2 * 8 * 3 * 50))  # block + copy, n_w = 3
+    with pytest.raises(ResourceLimitError, match="longest horizon that fits is 50"):
+        GaussianNoise(3, rng=0).generate(51)
+    assert GaussianNoise(3, rng=0).generate(50).shape == (50, 3)
+
+
+def test_uniform_noise_with_a_zero_width_bound_samples_the_bound():
+    """Reproduction: UniformNoise(2, bound=-0.0).generate(3) raised numpy's untyped 'high - low < 0'."""
+    np.testing.assert_array_equal(UniformNoise(2, bound=-0.0, rng=0).generate(3), np.zeros((3, 2)))
+    np.testing.assert_array_equal(UniformNoise(1, low=2.5, high=2.5, rng=0).generate(4), np.full((4, 1), 2.5))
+
+
+def test_uniform_noise_draws_are_numpys_uniform_draws():
+    """The samples are exactly low + (high - low) * U[0, 1) of the same bit generator, as Generator.uniform gives."""
+    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 5.0, 2.5])
+    reference = np.random.default_rng(7).uniform(low, high, size=(50, 3))
+    np.testing.assert_array_equal(UniformNoise(3, low=low, high=high, rng=7).generate(50), reference)
+
+
+def test_uniform_noise_whose_width_overflows_is_a_typed_error():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InvalidValueError, match="high - low overflows"):
+            UniformNoise(1, low=-1e308, high=1e308, rng=0).generate(2)

@@ -7,8 +7,10 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from slspy import _resources
+from slspy._resources import format_bytes
 from slspy._validation import as_count
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.exceptions import DimensionError, InvalidValueError, ResourceLimitError
 
 __all__ = ["NoiseModel", "check_noise_block"]
 
@@ -38,6 +40,25 @@ def _real_block(block: object, name: str, horizon: int, n_w: int) -> np.ndarray:
             f"{name} produced noise samples that are not real numbers ({exc}); return a float array of "
             f"shape ({horizon}, {n_w})."
         ) from None
+
+
+def _check_block_memory(model: object, horizon: int) -> None:
+    """Refuse, before generating, a block that would not fit: ``2 * 8 * horizon * n_w`` bytes (block and copy)."""
+    n_w = model.n_w
+    if isinstance(n_w, bool) or not isinstance(n_w, numbers.Integral) or n_w < 0:
+        raise InvalidValueError(f"{type(model).__name__}.n_w must be a non-negative integer; got {n_w!r}.")
+    per_step = 2 * 8 * int(n_w)
+    need = horizon * per_step
+    if need == 0:
+        return
+    budget = _resources.available_memory()
+    if need > budget:
+        raise ResourceLimitError(
+            f"{type(model).__name__}.generate({horizon}) needs {format_bytes(need)} ({need} bytes) for "
+            f"{horizon} samples of length n_w={n_w}, but only {format_bytes(budget)} is available; "
+            + (f"the longest horizon that fits is {int(budget // per_step)}." if budget >= per_step else
+               "not even one sample fits: n_w is far too large.")
+        )
 
 
 def check_noise_block(model: object, block: object, horizon: int) -> np.ndarray:
@@ -102,8 +123,18 @@ class NoiseModel(ABC):
     n_w: int
 
     def generate(self, horizon: int) -> np.ndarray:
-        """Return ``w[0..horizon-1]`` as a read-only array of shape ``(horizon, n_w)``."""
+        """Return ``w[0..horizon-1]`` as a read-only array of shape ``(horizon, n_w)``.
+
+        Raises
+        ------
+        ResourceLimitError
+            When the block (and the checked copy of it) would not fit in the
+            available memory; checked before anything is generated.
+        InvalidValueError, DimensionError
+            When the model returns bad samples (see :func:`check_noise_block`).
+        """
         horizon = as_count(horizon, "horizon", minimum=0)
+        _check_block_memory(self, horizon)
         return check_noise_block(self, self._generate(horizon), horizon)
 
     @abstractmethod

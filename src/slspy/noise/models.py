@@ -141,7 +141,16 @@ class UniformNoise(NoiseModel):
         self._state = _rng_state(rng)
 
     def _generate(self, horizon: int) -> np.ndarray:
-        return _generator(self._state).uniform(self.low, self.high, size=(horizon, self.n_w))
+        # low + (high - low) U[0, 1) is what Generator.uniform computes, draw for draw; written out because
+        # uniform() refuses equal bounds of opposite zero sign (bound=-0.0) with an untyped ValueError
+        with np.errstate(over="ignore"):
+            width = self.high - self.low
+        if not np.all(np.isfinite(width)):
+            raise InvalidValueError(
+                f"UniformNoise: high - low overflows float64 (low={self.low.tolist()}, high={self.high.tolist()}); "
+                "use bounds whose difference is finite."
+            )
+        return self.low + width * _generator(self._state).random((horizon, self.n_w))
 
 
 class FixedNoise(NoiseModel):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import numbers
 import warnings
 from typing import Any
@@ -221,12 +220,14 @@ class Simulator:
         if need <= budget:
             return
         per_step = self._step_bytes()
-        fits = int(budget // per_step) if math.isfinite(budget) else self.horizon
+        fits = int(budget // per_step)
         source = "memory_limit" if self.memory_limit is not None else "available memory"
+        advice = (f"the longest horizon that fits is {fits} ({per_step} bytes per step); simulate in shorter runs "
+                  "or free memory." if fits else
+                  f"not even one step fits ({per_step} bytes per step): the system's dimensions are far too large.")
         raise ResourceLimitError(
             f"a simulation of horizon={self.horizon} needs {format_bytes(need)} ({need} bytes) for its history "
-            f"but only {format_bytes(budget)} ({int(budget)} bytes, {source}) is available; the longest horizon "
-            f"that fits is {fits} ({per_step} bytes per step). Simulate in shorter runs or free memory."
+            f"but only {format_bytes(budget)} ({int(budget)} bytes, {source}) is available; {advice}"
         )
 
     # -- the run ----------------------------------------------------------------------

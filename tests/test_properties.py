@@ -1,0 +1,749 @@
+"""Property-based robustness suite (issue 11): random malformed input to every public constructor and ``solve``.
+
+Every call must end in one of two ways: a typed :class:`slspy.SLSpyError`, or
+success with a correct result (checked independently: the conformance checks
+of :mod:`slspy.testing`, the SLS/IOP achievability equations evaluated here by
+hand, scipy's Riccati solution, the simulation recursion). In both cases
+nothing is printed, nothing is written to the working directory, and no
+warning other than an slspy warning is issued (numpy ``RuntimeWarning``,
+``ComplexWarning``, ``DeprecationWarning``... all count as failures).
+
+Tests marked ``xfail`` fail today in areas that other branches of issue 11
+fix; the ``reason`` says which item and branch, and the ``KNOWN_*`` lists
+at the end hold concrete inputs that fail today (each is also run as its
+own xfail case, so the lead can see them turn green after the merge).
+
+The examples are derandomized (the same ones on every run, so a failure is
+reproducible); ``SLSPY_EXPLORE=1`` draws fresh ones and shrinks failures.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg as la
+import scipy.sparse as sp
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import slspy
+import slspy.iop
+import slspy.sls
+from slspy.controllers import StateSpaceController, StaticController
+from slspy.exceptions import SLSpyError, SLSpyWarning
+from slspy.noise import (
+    ConcatenatedNoise,
+    FixedNoise,
+    GaussianNoise,
+    ImpulseNoise,
+    NoiseModel,
+    SumNoise,
+    UniformNoise,
+    ZeroNoise,
+)
+from slspy.systems import LTIFIRSystem, LTISystem, chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
+from slspy.testing import check_controller, check_noise, check_system
+
+NAN, INF = float("nan"), float("inf")
+#: SLSPY_EXPLORE=1: fresh random examples (and shrinking everywhere) instead of the fixed, reproducible ones
+_EXPLORE = os.environ.get("SLSPY_EXPLORE") == "1"
+
+
+def _settings(n: int, *, shrink: bool = True):
+    phases = [Phase.explicit, Phase.reuse, Phase.generate] + ([Phase.shrink] if shrink else [])
+    return settings(max_examples=n, deadline=None, database=None, phases=phases, derandomize=not _EXPLORE,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+                                           HealthCheck.data_too_large])
+
+
+#: xfail tests do not shrink (a failing example is expected; shrinking it only costs time)
+def _xfail_settings(n: int):
+    return _settings(n, shrink=_EXPLORE)
+
+
+# -- the harness ------------------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _in_directory(path):
+    old = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+
+
+def attempt(call):
+    """Run ``call()``; return ``(value, None)`` or ``(None, error)`` for a typed slspy error.
+
+    Any other exception propagates (the property fails with the input shown).
+    Asserts that nothing was printed, nothing written to the working
+    directory and no non-slspy warning issued, whatever the outcome.
+    """
+    out, err = io.StringIO(), io.StringIO()
+    value = error = None
+    with tempfile.TemporaryDirectory() as tmp:
+        with _in_directory(tmp), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
+                warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            try:
+                value = call()
+            except SLSpyError as exc:
+                error = exc
+            left = os.listdir(tmp)
+    assert out.getvalue() == "" and err.getvalue() == "", f"printed: {out.getvalue()!r} {err.getvalue()!r}"
+    assert left == [], f"left on disk: {left}"
+    foreign = [f"{w.category.__name__}: {w.message}" for w in record if not issubclass(w.category, SLSpyWarning)]
+    assert not foreign, f"non-slspy warnings: {foreign}"
+    return value, error
+
+
+def _moderate(*matrices, limit=1e10):
+    """Whether every entry is below ``limit``: components with entries like 1e300 are finite (so valid) but
+    overflow within a few steps of the conformance checks' random inputs, which call step/update directly."""
+    return all(np.abs(m.data if sp.issparse(m) else np.asarray(m)).max(initial=0.0) < limit for m in matrices)
+
+
+def quietly(call):
+    """``call()`` with slspy warnings allowed (the success-path checks)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SLSpyWarning)
+        return call()
+
+
+# -- malformed values -------------------------------------------------------------------------------------------------
+
+JUNK_SCALARS = [NAN, INF, -INF, "x", "3", "", None, True, False, -1, 0, -0.5, 1.5, 2**40, 1e300, -1e300, 1j,
+                1 + 2j, [], [1, 2], [[1, 2], [3]], {}, object(), np.array([]), np.array([NAN]), np.float64(NAN),
+                np.int64(-3), np.array(2.0), np.array([[1.0]]), b"1"]
+JUNK_MATRICES = [None, "A", [[1, 2], [3]], [[NAN]], [[INF, 0], [0, 1]], [[1j]], np.eye(2) * 1j, np.zeros((0, 0)),
+                 np.zeros((2, 3)), np.zeros((3, 2)), np.zeros((2, 2, 2)), np.array([[1, "a"]]), [[True, False]],
+                 np.ones((2, 2), dtype=bool), sp.csr_array(np.full((2, 2), NAN)), np.eye(2)[:, :, None], [[[1.0]]],
+                 np.array([[None, 1.0]]), np.full((2, 2), 1e308), 0.0, 1.0, np.nan, {"A": 1}, [1.0, 2.0]]
+
+_shapes = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=3)
+_float_arrays = hnp.arrays(np.float64, _shapes, elements=st.floats(allow_nan=True, allow_infinity=True, width=64))
+_complex_arrays = hnp.arrays(np.complex128, _shapes, elements=st.complex_numbers(max_magnitude=10))
+_int_arrays = hnp.arrays(np.int64, _shapes, elements=st.integers(-5, 5))
+
+
+#: integers: small ones, and sizes so huge that any allocation fails at once. Nothing in between: a size like
+#: 40000 makes a dense n x n plant of 13 GB that this shared machine would really try to fill (an OOM kill, not an
+#: exception); typed errors for huge-but-allocatable requests are tested with monkeypatched memory limits instead.
+_ints = st.one_of(st.integers(-5, 6), st.sampled_from([-(2**31), 10**13, 2**40, 2**62, 2**64]))
+
+
+def junk_scalar():
+    return st.one_of(st.sampled_from(JUNK_SCALARS), st.floats(), _ints, st.text(max_size=3),
+                     st.complex_numbers(max_magnitude=5), st.booleans())
+
+
+def junk_matrix():
+    return st.one_of(st.sampled_from(JUNK_MATRICES), _float_arrays, _complex_arrays, _int_arrays, junk_scalar())
+
+
+def junk():
+    return st.one_of(junk_scalar(), junk_matrix())
+
+
+def good_or(good, bad=None, *, also=()):
+    """Mostly a good value, sometimes junk (so that each call has few bad arguments and reaches deep checks)."""
+    options = [st.just(good)] + [st.just(a) for a in also]
+    return st.one_of(st.one_of(*options), bad if bad is not None else junk())
+
+
+def small_count(low=1, high=4):
+    return st.integers(low, high)
+
+
+# -- independent checks of a successful result -------------------------------------------------------------------------
+
+
+def sf_residual(A, B2, phi_x, phi_u):
+    """State-feedback achievability, coefficient by coefficient: Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k] + I delta_k."""
+    T, n = phi_x.shape[0] - 1, A.shape[0]
+    res = [np.abs(phi_x[0]).max(initial=0.0)]
+    for k in range(T + 1):
+        nxt = phi_x[k + 1] if k < T else np.zeros_like(phi_x[0])
+        res.append(np.abs(nxt - A @ phi_x[k] - B2 @ phi_u[k] - (np.eye(n) if k == 0 else 0)).max(initial=0.0))
+    return max(res)
+
+
+def of_residual(A, B2, C2, maps):
+    """Output-feedback achievability [zI-A, -B2] Phi = [I 0], Phi [zI-A; -C2] = [I; 0], by coefficients."""
+    xx, ux, xy, uy = (np.asarray(maps[k]) for k in ("xx", "ux", "xy", "uy"))
+    T, n = xx.shape[0] - 1, A.shape[0]
+
+    def nxt(a, k):
+        return a[k + 1] if k < T else np.zeros_like(a[0])
+
+    res = [np.abs(m[0]).max(initial=0.0) for m in (xx, xy, ux)]
+    for k in range(T + 1):
+        d = np.eye(n) if k == 0 else 0
+        res += [np.abs(nxt(xx, k) - A @ xx[k] - B2 @ ux[k] - d).max(initial=0.0),
+                np.abs(nxt(xy, k) - A @ xy[k] - B2 @ uy[k]).max(initial=0.0),
+                np.abs(nxt(xx, k) - xx[k] @ A - xy[k] @ C2 - d).max(initial=0.0),
+                np.abs(nxt(ux, k) - ux[k] @ A - uy[k] @ C2).max(initial=0.0)]
+    return max(res)
+
+
+def conv(a, b):
+    """FIR product by the double loop."""
+    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1], b.shape[2]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            out[i + j] += a[i] @ b[j]
+    return out
+
+
+def iop_residual(G, maps):
+    """X - G Y = I, W - G Z = 0, W - X G = 0, Z - Y G = I (FIR sequences, zero padded)."""
+    X, W, Y, Z = (np.asarray(maps[k]) for k in ("X", "W", "Y", "Z"))
+    p, m = G.shape[1:]
+
+    def pad(a, n):
+        out = np.zeros((n, *a.shape[1:]))
+        out[: a.shape[0]] = a
+        return out
+
+    terms = [(X, conv(G, Y), np.eye(p)), (W, conv(G, Z), None), (W, conv(X, G), None), (Z, conv(Y, G), np.eye(m))]
+    worst = 0.0
+    for left, right, eye in terms:
+        n = max(left.shape[0], right.shape[0])
+        r = pad(left, n) - pad(right, n)
+        if eye is not None:
+            r[0] -= eye
+        worst = max(worst, float(np.abs(r).max(initial=0.0)))
+    return worst
+
+
+def assert_sls_result_is_achievable(system, result):
+    d = system.dense
+    if "x" in result.maps:
+        res = sf_residual(d("A"), d("B2"), np.asarray(result.maps["x"]), np.asarray(result.maps["u"]))
+    else:
+        res = of_residual(d("A"), d("B2"), d("C2"), result.maps)
+    assert res < 1e-6, f"achievability residual {res:.3g}"
+    assert np.isfinite(result.objective_value) and result.objective_value >= -1e-9
+
+
+def assert_simulation_recursion(system, result):
+    """x[t+1] = A x[t] + B1 w[t] + B2 u[t] and z[t] = C1 x[t] + D11 w[t] + D12 u[t] on the recorded history."""
+    d = system.dense
+    x, u, w, z = result.x, result.u, result.w, result.z
+    if result.horizon > 1:
+        np.testing.assert_allclose(x[1:], x[:-1] @ d("A").T + w[:-1] @ d("B1").T + u[:-1] @ d("B2").T,
+                                   rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(z, x @ d("C1").T + w @ d("D11").T + u @ d("D12").T, rtol=1e-10, atol=1e-10)
+
+
+# -- systems ----------------------------------------------------------------------------------------------------------
+
+
+@st.composite
+def lti_arguments(draw):
+    n, m, p = draw(small_count(1, 3)), draw(small_count(1, 2)), draw(small_count(1, 2))
+    good = dict(A=0.5 * np.eye(n), B1=np.ones((n, 1)), B2=np.ones((n, m)), C1=np.ones((1, n)), D11=np.zeros((1, 1)),
+                D12=np.ones((1, m)), C2=np.ones((p, n)), D21=np.ones((p, 1)), D22=np.zeros((p, m)))
+    kwargs = {}
+    for name, value in good.items():
+        choice = draw(st.sampled_from(["good", "good", "omit", "junk"] if name != "A" else ["good", "good", "junk"]))
+        if choice == "good":
+            kwargs[name] = value
+        elif choice == "junk":
+            kwargs[name] = draw(junk_matrix())
+    extra = draw(st.sampled_from(["none", "state_feedback", "x0"]))
+    if extra == "state_feedback":
+        kwargs["state_feedback"] = draw(good_or(False, also=(True,)))
+    elif extra == "x0":
+        kwargs["x0"] = draw(good_or(np.ones(n)))
+    return kwargs
+
+
+_PLANTS_VALIDATION = "issue 11 item 12: boundary validation (_validation.as_matrix, systems/*) on branch i11-plants"
+
+
+@_xfail_settings(60)
+@given(kwargs=lti_arguments())
+@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
+def test_lti_system_constructor(kwargs):
+    system, error = attempt(lambda: LTISystem(**kwargs))
+    if error is None:
+        quietly(lambda: check_system(system))
+        A = np.asarray(kwargs["A"], dtype=float)
+        assert system.n_states == (A.shape[0] if A.ndim == 2 else 1)
+        np.testing.assert_array_equal(system.dense("A"), A.reshape(system.n_states, system.n_states))
+
+
+GENERATORS = {
+    "chain": lambda d: chain(d(good_or(3)), diagonal=d(good_or(0.3)), corner=d(good_or(0.4)),
+                             coupling=d(good_or(0.1)), sparse=d(good_or(False, also=(True,)))),
+    "doubly_stochastic_chain": lambda d: doubly_stochastic_chain(
+        d(good_or(3)), spectral_radius=d(good_or(0.5)), coupling=d(good_or(0.2)),
+        actuator_density=d(good_or(1.0, also=(0.5,))), rng=d(good_or(0)), sparse=d(good_or(False, also=(True,)))),
+    "random_chain": lambda d: random_chain(d(good_or(3)), rng=d(good_or(1)),
+                                           spectral_radius=d(good_or(None, also=(0.9,))),
+                                           sparse=d(good_or(False, also=(True,)))),
+    "grid_2d": lambda d: grid_2d(d(good_or(2)), d(good_or(2)), diagonal=d(good_or(0.3)), coupling=d(good_or(0.1)),
+                                 spectral_radius=d(good_or(None, also=(0.8,))), sparse=d(good_or(False, also=(True,)))),
+    "power_grid": lambda d: power_grid(d(good_or(3)), rng=d(good_or(2)), sparse=d(good_or(False, also=(True,))),
+                                       dt=d(good_or(0.2)), edge_probability=d(good_or(0.5)),
+                                       inertia=d(good_or((1.0, 2.0))), damping=d(good_or((0.5, 1.0))),
+                                       susceptance=d(good_or((0.5, 1.0)))),
+}
+
+
+def _generator_case(name, *, xfail):
+    @(_xfail_settings if xfail else _settings)(25)
+    @given(data=st.data())
+    def case(data):
+        system, error = attempt(lambda: GENERATORS[name](data.draw))
+        if error is None:
+            assert isinstance(system, LTISystem)
+            assert all(np.isfinite(m.data if sp.issparse(m) else m).all() for m in system.matrices().values())
+            if _moderate(*system.matrices().values()):
+                quietly(lambda: check_system(system))
+
+    return case
+
+
+_GEN_XFAIL = pytest.mark.xfail(strict=False, reason="issue 11 item 12: generator arguments validated on branch "
+                                                     "i11-plants")
+
+
+#: generators whose malformed arguments get through today (chain: see KNOWN_FAILURES; the others pass the fixed
+#: examples but share the float()/bool() conversions that SLSPY_EXPLORE=1 trips)
+GENERATOR_XFAIL = set(GENERATORS)  # all: their arguments are validated on branch i11-plants
+
+
+@pytest.mark.parametrize("name", sorted(GENERATORS))
+def test_system_generators(name, request):
+    if name in GENERATOR_XFAIL:
+        request.applymarker(_GEN_XFAIL)
+    _generator_case(name, xfail=name in GENERATOR_XFAIL)()
+
+
+def test_chain_with_valid_arguments_is_the_hand_built_matrix():
+    """The success path of the generator property, checked on one case: chain(4) against its definition."""
+    system, error = attempt(lambda: chain(4, diagonal=0.2, corner=0.5, coupling=0.05))
+    assert error is None
+    A = 0.2 * np.eye(4) + 0.05 * (np.eye(4, k=1) + np.eye(4, k=-1))
+    A[0, 0] = A[-1, -1] = 0.5
+    np.testing.assert_array_equal(system.dense("A"), A)
+
+
+@st.composite
+def fir_arguments(draw):
+    taps, p, m = draw(small_count(1, 3)), draw(small_count(1, 2)), draw(small_count(1, 2))
+    kwargs = {"G": draw(good_or(0.1 * np.ones((taps, p, m))))}
+    for name, shape in (("P_yw", (taps, p, 1)), ("P_zu", (taps, 1, m)), ("P_zw", (taps, 1, 1))):
+        choice = draw(st.sampled_from(["good", "omit", "junk"]))
+        if choice == "good":
+            kwargs[name] = np.ones(shape)
+        elif choice == "junk":
+            kwargs[name] = draw(junk_matrix())
+    for name in ("n_disturbances", "n_regulated", "source_spectral_radius"):
+        if draw(st.booleans()):
+            kwargs[name] = draw(junk_scalar())
+    return kwargs
+
+
+@_xfail_settings(40)
+@given(kwargs=fir_arguments())
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: FIR system argument validation on branch i11-plants")
+def test_lti_fir_system_constructor(kwargs):
+    system, error = attempt(lambda: LTIFIRSystem(**kwargs))
+    if error is None:
+        quietly(lambda: check_system(system))
+
+
+@_xfail_settings(30)
+@given(taps=good_or(400, also=(3, 1)), tol=good_or(1e-8), a=st.sampled_from([0.5, 10.0]))
+@pytest.mark.xfail(strict=False, reason="issue 11 item 6: LTIFIRSystem.from_lti of an unstable plant with many taps "
+                                        "leaks 'overflow encountered in matmul' (systems/fir.py, branch i11-plants)")
+def test_lti_fir_from_lti(taps, tol, a):
+    plant = LTISystem(A=[[a]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]])
+    system, error = attempt(lambda: LTIFIRSystem.from_lti(plant, taps=taps, tol=tol))
+    if error is None:
+        assert np.isfinite(np.asarray(system.G)).all()
+
+
+# -- noise ------------------------------------------------------------------------------------------------------------
+
+NOISE_BUILDERS = {
+    "ZeroNoise": lambda d: ZeroNoise(d(good_or(2))),
+    "GaussianNoise": lambda d: GaussianNoise(
+        d(good_or(2, also=(None,))), mean=d(good_or(0.0, also=(np.zeros(2),))),
+        std=d(good_or(None, also=(1.0, np.ones(2)))), rng=d(good_or(0, also=(None, np.random.default_rng(1))))),
+    "GaussianNoise(covariance)": lambda d: GaussianNoise(
+        2, covariance=d(good_or(np.eye(2), also=(np.diag([1.0, 0.0]),))), rng=0),
+    "UniformNoise": lambda d: UniformNoise(d(good_or(2)), low=d(good_or(None, also=(-1.0,))),
+                                           high=d(good_or(None, also=(2.0,))), rng=d(good_or(3))),
+    "UniformNoise(bound)": lambda d: UniformNoise(2, bound=d(good_or(0.5, also=(np.array([0.5, 1.0]),))), rng=0),
+    "FixedNoise": lambda d: FixedNoise(d(good_or(np.ones((8, 2)), also=(np.ones(8),)))),
+    "ImpulseNoise": lambda d: ImpulseNoise(n_w=d(good_or(3)), index=d(good_or(1)), magnitude=d(good_or(10.0)),
+                                           time=d(good_or(2))),
+    "SumNoise": lambda d: SumNoise(*d(st.lists(good_or(ZeroNoise(2), also=(GaussianNoise(2, rng=0),)), max_size=3))),
+    "ConcatenatedNoise": lambda d: ConcatenatedNoise(*d(st.lists(good_or(ZeroNoise(1)), max_size=3))),
+}
+
+#: builders that fail today (FixedNoise accepts a string as a number; complex arguments leak a ComplexWarning, a
+#: covariance of 1e308 an overflow RuntimeWarning); their argument checks live in the noise/models.py
+#: constructors, which branch i11-plants validates
+NOISE_XFAIL = {"UniformNoise(bound)", "FixedNoise", "GaussianNoise", "GaussianNoise(covariance)", "UniformNoise",
+               "ImpulseNoise"}
+
+
+def _check_noise_result(name, model):
+    horizon = min(6, model.w.shape[0]) if isinstance(model, FixedNoise) else 6
+    quietly(lambda: check_noise(model, horizon=horizon))
+    block = model.generate(horizon)
+    assert block.shape == (horizon, model.n_w) and np.isfinite(block).all()
+    if name == "ImpulseNoise":
+        expected = np.zeros((horizon, model.n_w))
+        if model.time < horizon:
+            expected[model.time, model.index] = model.magnitude
+        np.testing.assert_array_equal(block, expected)
+    if name.startswith("UniformNoise"):
+        assert (block >= model.low).all() and (block <= model.high).all()
+
+
+@pytest.mark.parametrize("name", sorted(NOISE_BUILDERS))
+def test_noise_constructors(name, request):
+    if name in NOISE_XFAIL:
+        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: noise constructor arguments "
+                                                                   "validated on branch i11-plants"))
+
+    @(_xfail_settings if name in NOISE_XFAIL else _settings)(30)
+    @given(data=st.data())
+    def case(data):
+        model, error = attempt(lambda: NOISE_BUILDERS[name](data.draw))
+        if error is None:
+            _check_noise_result(name, model)
+
+    case()
+
+
+class _UserNoise(NoiseModel):
+    """A user noise model returning whatever block it is given."""
+
+    def __init__(self, n_w, block):
+        self.n_w, self._block = n_w, block
+
+    def _generate(self, horizon):
+        return self._block
+
+
+@_settings(80)
+@given(block=st.one_of(junk_matrix(), hnp.arrays(np.float64, st.just((5, 2)),
+                                                   elements=st.floats(allow_nan=True, allow_infinity=True))))
+def test_user_noise_samples_are_checked_at_the_boundary(block):
+    """Whatever a user NoiseModel returns, generate() and the Simulator give a typed error or finite samples."""
+    model = _UserNoise(2, block)
+    value, error = attempt(lambda: model.generate(5))
+    if error is None:
+        assert value.shape == (5, 2) and np.isfinite(value).all() and not value.flags.writeable
+        np.testing.assert_array_equal(value, np.asarray(block, dtype=float))
+    plant = LTISystem(A=0.5 * np.eye(2), B1=np.eye(2), C1=np.eye(2))
+    result, sim_error = attempt(lambda: slspy.Simulator(system=plant, noise=model, horizon=5).run())
+    assert (sim_error is None) == (error is None)
+    if sim_error is None:
+        assert_simulation_recursion(plant, result)
+
+
+# -- controllers ------------------------------------------------------------------------------------------------------
+
+
+@_xfail_settings(50)
+@given(K=good_or(np.ones((2, 3))))
+@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
+def test_static_controller_constructor(K):
+    controller, error = attempt(lambda: StaticController(K))
+    if error is None and _moderate(controller.K):
+        quietly(lambda: check_controller(controller))
+        y = np.arange(controller.n_measurements, dtype=float)
+        np.testing.assert_allclose(controller.output(y), np.asarray(K, dtype=float).reshape(
+            controller.n_controls, controller.n_measurements) @ y)
+
+
+@_xfail_settings(50)
+@given(A=good_or(0.5 * np.eye(2)), B=good_or(np.ones((2, 1))), C=good_or(np.ones((1, 2))), D=good_or(np.zeros((1, 1))))
+@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
+def test_state_space_controller_constructor(A, B, C, D):
+    controller, error = attempt(lambda: StateSpaceController(A=A, B=B, C=C, D=D))
+    if error is None and _moderate(controller.A, controller.B, controller.C, controller.D):
+        quietly(lambda: check_controller(controller))
+
+
+# -- Simulator --------------------------------------------------------------------------------------------------------
+
+_PLANT = chain(2)
+_LQR = slspy.LQR().synthesize(_PLANT)
+
+
+@_settings(60)
+@given(
+    system=good_or(_PLANT),
+    controller=good_or(_LQR, also=(None, StaticController(np.zeros((2, 2))), StaticController(np.zeros((3, 3))))),
+    noise=good_or(ZeroNoise(2), also=(None, GaussianNoise(2, rng=4), ImpulseNoise(n_w=2, index=1), ZeroNoise(3))),
+    horizon=good_or(7, also=(0, 1, np.int64(3))),
+    loop_tolerance=good_or(1e-12),
+    max_loop_iterations=good_or(200),
+    on_divergence=good_or("warn", also=("raise", "ignore")),
+    memory_limit=good_or(None, also=(1e9, 10.0)),
+)
+def test_simulator(system, controller, noise, horizon, loop_tolerance, max_loop_iterations, on_divergence,
+                   memory_limit):
+    def run():
+        return slspy.Simulator(system=system, controller=controller, noise=noise, horizon=horizon,
+                               loop_tolerance=loop_tolerance, max_loop_iterations=max_loop_iterations,
+                               on_divergence=on_divergence, memory_limit=memory_limit).run()
+
+    result, error = attempt(run)
+    if error is None:
+        assert result.horizon == int(horizon)
+        assert np.isfinite(result.x).all() and np.isfinite(result.u).all()
+        assert_simulation_recursion(system, result)
+        if isinstance(controller, StaticController):
+            np.testing.assert_allclose(result.u, result.x @ np.asarray(controller.K).T, atol=1e-12)
+
+
+@_settings(25)
+@given(a=st.floats(1.5, 1e6), horizon=st.integers(1, 2000), mode=st.sampled_from(["warn", "raise", "ignore"]))
+def test_diverging_simulations_never_leak_numpy_warnings(a, horizon, mode):
+    """x[t] = a^t from x[0] = 1: diverges at the first t with a^t > max float (computed in plain floats)."""
+    plant = LTISystem(A=[[a]], B2=[[1.0]], C1=[[1.0]], x0=[1.0])
+    v, k = 1.0, 0
+    while np.isfinite(v) and k < horizon:
+        v, k = a * v, k + 1
+    diverges = not np.isfinite(v)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        try:
+            result = slspy.Simulator(system=plant, horizon=horizon, on_divergence=mode).run()
+        except slspy.exceptions.DivergenceError as exc:
+            assert mode == "raise" and diverges
+            result = exc.result
+    categories = [w.category for w in record]
+    assert categories == ([slspy.exceptions.DivergenceWarning] if diverges and mode == "warn" else [])
+    if diverges:
+        assert result.metadata["diverged_at"] == k
+        assert np.isfinite(result.x[:k]).all() and np.isnan(result.x[k:]).all()
+    else:
+        assert np.isfinite(result.x).all()
+
+
+# -- synthesis: SLS modules, SLS(...) and solve ----------------------------------------------------------------------
+
+_SF = chain(3)
+_OF = LTISystem(A=_SF.dense("A"), B1=np.hstack([np.eye(3), np.zeros((3, 3))]), B2=np.eye(3),
+                C1=np.vstack([np.eye(3), np.zeros((3, 3))]), D12=np.vstack([np.zeros((3, 3)), np.eye(3)]),
+                C2=np.eye(3), D21=np.hstack([np.zeros((3, 3)), np.eye(3)]))
+S = slspy.sls
+
+SLS_MODULES = {
+    "H2": lambda d: S.H2(C1=d(good_or(None, also=(np.eye(3),))), D12=d(good_or(None)), B1=d(good_or(None))),
+    "HInf": lambda d: S.HInf(C1=d(good_or(None)), D12=d(good_or(None, also=(np.eye(3),)))),
+    "L1": lambda d: S.L1(B1=d(good_or(None, also=(np.eye(3),))), D11=d(good_or(None))),
+    "Locality": lambda d: S.Locality(d=d(good_or(2)), comm_speed=d(good_or(2.0)), act_delay=d(good_or(0.0)),
+                                     graph=d(good_or(None))),
+    "SupportMask": lambda d: S.SupportMask(d(good_or({"x": np.ones((3, 3), bool)},
+                                                     also=({"u": np.eye(3, dtype=bool)},)))),
+    "Bound": lambda d: S.Bound(d(good_or("u", also=("x",))), upper=d(good_or(10.0)), lower=d(good_or(None))),
+    "MapBound": lambda d: S.MapBound(d(good_or("u")), upper=d(good_or(10.0, also=(np.full((3, 3), 10.0),)))),
+    "NormBound": lambda d: S.NormBound(d(good_or(S.H2())), d(good_or(100.0))),
+    "ElementwiseL1": lambda d: S.ElementwiseL1(d(good_or(None, also=("u",))), weight=d(good_or(1.0))),
+    "ActuatorNorm": lambda d: S.ActuatorNorm(weight=d(good_or(1.0)), ord=d(good_or(2, also=(1, np.inf)))),
+    "ApproximateAchievability": lambda d: S.ApproximateAchievability(penalty=d(good_or(1.0)),
+                                                                     norm=d(good_or("l1", also=("l2",)))),
+    "Scale": lambda d: S.Scale(d(good_or(2.0))),
+}
+
+#: modules with malformed arguments that still get through today: module arguments (issue 11 item 12, branch
+#: i11-plants), and objective weights of the wrong shape for the system (H2/HInf/L1: an untyped scipy "inconsistent
+#: shapes" at solve time; synthesis/sls/objectives.py, not assigned to a branch yet). The approximate design's
+#: residual check is skipped: its maps satisfy the equations only approximately, by design.
+SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "H2", "L1", "Locality", "MapBound"}
+
+
+def _solve_with(module, system, horizon=3):
+    algorithm = S.SLS(horizon=horizon)
+    if not isinstance(module, S.H2) and not isinstance(module, S.Scale):
+        algorithm = algorithm + S.H2()
+    return (algorithm + module).solve(system)
+
+
+@pytest.mark.parametrize("name", sorted(SLS_MODULES))
+def test_sls_modules_construct_and_solve(name, request):
+    if name in SLS_MODULE_XFAIL:
+        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: module argument validation "
+                                                                   "on branch i11-plants"))
+
+    @(_xfail_settings if name in SLS_MODULE_XFAIL else _settings)(12)
+    @given(data=st.data(), system=st.sampled_from([_SF, _OF]))
+    def case(data, system):
+        module, error = attempt(lambda: SLS_MODULES[name](data.draw))
+        if error is not None:
+            return
+        result, error = attempt(lambda: _solve_with(module, system))
+        if error is None and name != "ApproximateAchievability":
+            assert_sls_result_is_achievable(system, result)
+
+    case()
+
+
+@_settings(30)
+@given(horizon=good_or(3, also=(1, 2)), method=good_or("auto", also=("direct", "cvxpy")),
+       decomposition=good_or("auto", also=(False,)), executor=good_or("serial"),
+       memory_limit=good_or(None, also=(1e9, 100.0)), system=good_or(_SF, also=(_OF,)))
+def test_sls_constructor_and_solve(horizon, method, decomposition, executor, memory_limit, system):
+    def build():
+        return S.SLS(horizon=horizon, method=method, decomposition=decomposition, executor=executor,
+                     memory_limit=memory_limit) + S.H2()
+
+    algorithm, error = attempt(build)
+    if error is None:
+        result, error = attempt(lambda: algorithm.solve(system))
+        if error is None:
+            assert_sls_result_is_achievable(system, result)
+
+
+@_settings(20)
+@given(horizon=good_or(3, also=(2, 5)), method=good_or("auto", also=("direct", "cvxpy")),
+       taps=st.sampled_from([2, 4]), mask=good_or(None, also=({"Y": np.ones((2, 2), bool)},)),
+       p_zw=good_or(None))
+def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
+    fir = LTIFIRSystem.from_lti(chain(2), taps=taps, tol=1.0)
+
+    def build():
+        algorithm = slspy.IOP(horizon=horizon, method=method) + slspy.iop.H2(P_zw=p_zw)
+        if mask is not None:
+            algorithm = algorithm + slspy.iop.SupportMask(mask)
+        return algorithm
+
+    algorithm, error = attempt(build)
+    if error is None:
+        result, error = attempt(lambda: algorithm.solve(fir))
+        if error is None:
+            assert iop_residual(np.asarray(fir.G), result.maps) < 1e-6
+            assert np.isfinite(result.objective_value)
+
+
+@_settings(40)
+@given(Q=good_or(None, also=(np.eye(2), 2 * np.eye(2))), R=good_or(None, also=(np.eye(2),)),
+       N=good_or(None, also=(np.zeros((2, 2)),)), system=good_or(_PLANT))
+def test_lqr(Q, R, N, system):
+    result, error = attempt(lambda: slspy.LQR(Q=Q, R=R, N=N).solve(system))
+    if error is None:
+        d = system.dense
+        Qr = d("C1").T @ d("C1") if Q is None else np.asarray(Q, dtype=float)
+        Rr = d("D12").T @ d("D12") if R is None else np.asarray(R, dtype=float)
+        Nr = d("C1").T @ d("D12") if N is None else np.asarray(N, dtype=float)
+        P = la.solve_discrete_are(d("A"), d("B2"), Qr, Rr, s=Nr)
+        np.testing.assert_allclose(result.values["P"], P, rtol=1e-8, atol=1e-10)
+
+
+@_settings(25)
+@given(W=good_or(None), V=good_or(None), system=good_or(_OF))
+def test_lqg(W, V, system):
+    result, error = attempt(lambda: slspy.LQG(W=W, V=V).solve(system))
+    if error is None:
+        quietly(lambda: check_controller(result.controller))
+        # the loop is stable: its spectral radius from the realization, by numpy's eigenvalues
+        from slspy.analysis import closed_loop
+
+        rho = max(abs(np.linalg.eigvals(closed_loop(system, result.controller)[0])))
+        assert rho < 1
+
+
+@_settings(40)
+@given(system=junk(), algorithm=st.sampled_from(["sls", "sls_of", "iop", "lqr", "lqg"]))
+def test_solve_with_a_malformed_system(system, algorithm):
+    build = {
+        "sls": lambda: S.SLS(horizon=3) + S.H2(),
+        "sls_of": lambda: S.SLS(horizon=3) + S.H2() + S.Locality(d=1),
+        "iop": lambda: slspy.IOP(horizon=3) + slspy.iop.H2(),
+        "lqr": slspy.LQR,
+        "lqg": slspy.LQG,
+    }[algorithm]()
+    result, error = attempt(lambda: build.solve(system))
+    assert error is not None, f"{algorithm}.solve accepted {system!r}"
+
+
+# -- inputs that fail today, one by one (found by the properties above) ----------------------------------------------
+# Each must give a typed SLSpyError (or be refused at construction) with nothing printed, written or warned.
+
+KNOWN_FAILURES = {
+    # _validation.as_matrix: np.iscomplexobj on a ragged list raises ValueError before the conversion's try
+    "LTISystem(D21=ragged)": lambda: LTISystem(A=[[0.5]], B1=[[1.0]], C2=[[1.0]], D21=[[1, 2], [3]]),
+    "StaticController(ragged)": lambda: StaticController([[1, 2], [3]]),
+    # generators: arguments converted with float()/bool() (TypeError, ValueError)
+    "chain(sparse=array([]))": lambda: chain(3, sparse=np.array([])),
+    "chain(corner=1j)": lambda: chain(3, corner=1j),
+    "chain(coupling=None)": lambda: chain(3, coupling=None),
+    "chain(coupling='x')": lambda: chain(3, coupling="x"),
+    # LTIFIRSystem arguments
+    "LTIFIRSystem(G=0j)": lambda: LTIFIRSystem(G=0j),
+    "LTIFIRSystem(G='x')": lambda: LTIFIRSystem(G="x"),
+    "LTIFIRSystem(P_zw='A')": lambda: LTIFIRSystem(G=np.full((1, 1, 1), 0.1), P_zu=np.ones((1, 1, 1)), P_zw="A"),
+    "LTIFIRSystem(P_zu=ragged)": lambda: LTIFIRSystem(G=np.full((1, 1, 1), 0.1), P_zu=[[1, 2], [3]]),
+    "LTIFIRSystem(source_spectral_radius=1j)": lambda: LTIFIRSystem(G=np.full((1, 1, 1), 0.1),
+                                                                     source_spectral_radius=1j),
+    "LTIFIRSystem(source_spectral_radius='x')": lambda: LTIFIRSystem(G=np.full((1, 1, 1), 0.1),
+                                                                      source_spectral_radius="x"),
+    "from_lti(tol=array([]))": lambda: LTIFIRSystem.from_lti(chain(2), taps=3, tol=np.array([])),
+    "from_lti(tol=1j)": lambda: LTIFIRSystem.from_lti(chain(2), taps=3, tol=1j),
+    "from_lti(tol='x')": lambda: LTIFIRSystem.from_lti(chain(2), taps=3, tol="x"),
+    "StateSpaceController(A=ragged)": lambda: StateSpaceController(A=[[1, 2], [3]], B=np.ones((2, 1)),
+                                                                   C=np.ones((1, 2)), D=[[0.0]]),
+    "GaussianNoise(mean=complex[])": lambda: GaussianNoise(2, mean=np.array([], dtype=complex), rng=0),
+    "GaussianNoise(covariance=1e308)": lambda: GaussianNoise(2, covariance=np.full((2, 2), 1e308), rng=0),
+    "Locality(act_delay=1j)": lambda: S.Locality(d=2, comm_speed=2.0, act_delay=1j),
+    "Bound(lower=complex[])": lambda: _solve_with(S.Bound("u", upper=10.0, lower=np.array([], dtype=complex)), _SF),
+    "MapBound(upper=complex[])": lambda: _solve_with(S.MapBound("u", upper=np.array([], dtype=complex)), _SF),
+    "H2(B1=complex[])": lambda: _solve_with(S.H2(B1=np.array([], dtype=complex)), _SF),
+    # numpy overflow warnings leak from the truncation of an unstable plant (item 6)
+    "from_lti(A=10, taps=400)": lambda: LTIFIRSystem.from_lti(
+        LTISystem(A=[[10.0]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]]), taps=400),
+    # noise constructors: ComplexWarning from a complex (empty) bound
+    "UniformNoise(bound=complex[])": lambda: UniformNoise(2, bound=np.array([], dtype=complex), rng=0),
+    "UniformNoise(high=complex[])": lambda: UniformNoise(2, high=np.array([], dtype=complex), rng=3),
+    "ImpulseNoise(magnitude=None)": lambda: ImpulseNoise(n_w=3, index=1, magnitude=None),
+    "ImpulseNoise(magnitude='x')": lambda: ImpulseNoise(n_w=3, index=1, magnitude="x"),
+    # SLS objectives: complex (empty) weight, weights of the wrong shape for the system
+    "ActuatorNorm(weight=complex[])": lambda: _solve_with(S.ActuatorNorm(weight=np.array([], dtype=complex)), _SF),
+    "H2(C1=eye(3)) on n_z=6": lambda: _solve_with(S.H2(C1=np.eye(3)), _OF),
+    "L1(B1=eye(3)) on n_w=6": lambda: _solve_with(S.L1(B1=np.eye(3)), _OF),
+}
+
+#: accepted today although they are malformed (a string is not a number); refused once validation is fixed
+KNOWN_ACCEPTED = {
+    "FixedNoise('3')": lambda: FixedNoise("3"),
+    "LTISystem(A='0.5')": lambda: LTISystem(A="0.5"),
+    "GaussianNoise(2, mean='1')": lambda: GaussianNoise(2, mean="1", rng=0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
+@pytest.mark.xfail(strict=False, reason="issue 11 items 6/12: fixed on branch i11-plants (or unassigned: the H2/L1 "
+                                        "weight shapes); see the comments in KNOWN_FAILURES")
+def test_known_failures_give_typed_errors(name):
+    value, error = attempt(KNOWN_FAILURES[name])
+    if name.startswith("from_lti(A=10"):
+        return  # the only defect here is the leaked RuntimeWarning, asserted by attempt()
+    assert error is not None, f"{name} was accepted"
+
+
+@pytest.mark.parametrize("name", sorted(KNOWN_ACCEPTED))
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: strings for numbers, fixed on branch i11-plants")
+def test_strings_are_not_numbers(name):
+    _, error = attempt(KNOWN_ACCEPTED[name])
+    assert error is not None, f"{name} was accepted"
