@@ -404,8 +404,11 @@ NOISE_XFAIL = {"UniformNoise(bound)", "FixedNoise", "GaussianNoise", "GaussianNo
 
 def _check_noise_result(name, model):
     horizon = min(6, model.w.shape[0]) if isinstance(model, FixedNoise) else 6
+    block, error = attempt(lambda: model.generate(horizon))
+    if error is not None:
+        assert isinstance(error, slspy.ResourceLimitError)  # a valid model too big to sample (n_w = 10**13)
+        return
     quietly(lambda: check_noise(model, horizon=horizon))
-    block = model.generate(horizon)
     assert block.shape == (horizon, model.n_w) and np.isfinite(block).all()
     if name == "ImpulseNoise":
         expected = np.zeros((horizon, model.n_w))
@@ -571,7 +574,7 @@ SLS_MODULES = {
 #: i11-plants), and objective weights of the wrong shape for the system (H2/HInf/L1: an untyped scipy "inconsistent
 #: shapes" at solve time; synthesis/sls/objectives.py, not assigned to a branch yet). The approximate design's
 #: residual check is skipped: its maps satisfy the equations only approximately, by design.
-SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "H2", "L1", "Locality", "MapBound"}
+SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "ElementwiseL1", "H2", "HInf", "L1", "Locality", "MapBound"}
 
 
 def _solve_with(module, system, horizon=3):
@@ -600,10 +603,12 @@ def test_sls_modules_construct_and_solve(name, request):
     case()
 
 
-@_settings(30)
+@_xfail_settings(30)
 @given(horizon=good_or(3, also=(1, 2)), method=good_or("auto", also=("direct", "cvxpy")),
        decomposition=good_or("auto", also=(False,)), executor=good_or("serial"),
        memory_limit=good_or(None, also=(1e9, 100.0)), system=good_or(_SF, also=(_OF,)))
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: SLS(decomposition=array([])) is an untyped ValueError "
+                                        "(synthesis/sls/algorithm.py, not assigned to a branch yet)")
 def test_sls_constructor_and_solve(horizon, method, decomposition, executor, memory_limit, system):
     def build():
         return S.SLS(horizon=horizon, method=method, decomposition=decomposition, executor=executor,
@@ -616,10 +621,12 @@ def test_sls_constructor_and_solve(horizon, method, decomposition, executor, mem
             assert_sls_result_is_achievable(system, result)
 
 
-@_settings(20)
+@_xfail_settings(20)
 @given(horizon=good_or(3, also=(2, 5)), method=good_or("auto", also=("direct", "cvxpy")),
        taps=st.sampled_from([2, 4]), mask=good_or(None, also=({"Y": np.ones((2, 2), bool)},)),
        p_zw=good_or(None))
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: iop.H2(P_zw={}) / P_zw='x' convert with float() (untyped "
+                                        "TypeError/ValueError; synthesis/iop/modules.py, not assigned to a branch yet)")
 def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
     fir = LTIFIRSystem.from_lti(chain(2), taps=taps, tol=1.0)
 
@@ -637,9 +644,12 @@ def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
             assert np.isfinite(result.objective_value)
 
 
-@_settings(40)
+@_xfail_settings(40)
 @given(Q=good_or(None, also=(np.eye(2), 2 * np.eye(2))), R=good_or(None, also=(np.eye(2),)),
        N=good_or(None, also=(np.zeros((2, 2)),)), system=good_or(_PLANT))
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: LQR(N=ragged) is an untyped ValueError (as_matrix, branch "
+                                        "i11-plants); LQR(Q=1e308) leaks scipy's RuntimeWarnings (classical.py, "
+                                        "unassigned)")
 def test_lqr(Q, R, N, system):
     result, error = attempt(lambda: slspy.LQR(Q=Q, R=R, N=N).solve(system))
     if error is None:
@@ -681,6 +691,8 @@ def test_solve_with_a_malformed_system(system, algorithm):
 # -- inputs that fail today, one by one (found by the properties above) ----------------------------------------------
 # Each must give a typed SLSpyError (or be refused at construction) with nothing printed, written or warned.
 
+_FIR = LTIFIRSystem.from_lti(chain(2), taps=2, tol=1.0)
+
 KNOWN_FAILURES = {
     # _validation.as_matrix: np.iscomplexobj on a ragged list raises ValueError before the conversion's try
     "LTISystem(D21=ragged)": lambda: LTISystem(A=[[0.5]], B1=[[1.0]], C2=[[1.0]], D21=[[1, 2], [3]]),
@@ -710,6 +722,14 @@ KNOWN_FAILURES = {
     "Bound(lower=complex[])": lambda: _solve_with(S.Bound("u", upper=10.0, lower=np.array([], dtype=complex)), _SF),
     "MapBound(upper=complex[])": lambda: _solve_with(S.MapBound("u", upper=np.array([], dtype=complex)), _SF),
     "H2(B1=complex[])": lambda: _solve_with(S.H2(B1=np.array([], dtype=complex)), _SF),
+    "HInf(D12=ragged)": lambda: _solve_with(S.HInf(D12=[[1, 2], [3]]), _SF),
+    "HInf(D12=eye(3)) on n_z=6": lambda: _solve_with(S.HInf(D12=np.eye(3)), _SF),
+    "SLS(decomposition=array([]))": lambda: S.SLS(horizon=3, decomposition=np.array([])),
+    "ElementwiseL1(weight=complex[])": lambda: _solve_with(S.ElementwiseL1(weight=np.array([], dtype=complex)), _SF),
+    "iop.H2(P_zw={})": lambda: (slspy.IOP(horizon=3) + slspy.iop.H2(P_zw={})).solve(_FIR),
+    "iop.H2(P_zw='x')": lambda: (slspy.IOP(horizon=3) + slspy.iop.H2(P_zw="x")).solve(_FIR),
+    "LQR(N=ragged)": lambda: slspy.LQR(N=[[1, 2], [3]]).solve(_PLANT),
+    "LQR(Q=1e308)": lambda: slspy.LQR(Q=np.full((2, 2), 1e308)).solve(_PLANT),
     # numpy overflow warnings leak from the truncation of an unstable plant (item 6)
     "from_lti(A=10, taps=400)": lambda: LTIFIRSystem.from_lti(
         LTISystem(A=[[10.0]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]]), taps=400),
