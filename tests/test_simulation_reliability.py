@@ -354,8 +354,8 @@ def test_system_returning_a_signal_of_the_wrong_length_is_a_dimension_error(sign
     The error names the component, the signal, the step and the expected vs got shape.
     """
     system = Misbehaving(signal, np.zeros(3), at=4)
-    with pytest.raises(DimensionError, match=rf"Misbehaving\.\w+ returned {signal}.* shape \(3,\) at step 4; "
-                                             r"expected \(2,\)"):
+    with pytest.raises(DimensionError, match=rf"Misbehaving\.\w+ returned {signal}.* shape \(3,\); "
+                                             r"expected \(2,\) \(at step 4\)"):
         slspy.Simulator(system=system, controller=StaticController(np.zeros((2, 2))), horizon=10).run()
 
 
@@ -406,7 +406,8 @@ class WrongLengthController(ControllerModel):
 
 
 def test_controller_returning_u_of_the_wrong_length_names_the_step():
-    with pytest.raises(DimensionError, match=r"WrongLengthController\.output returned u of shape \(3,\) at step 3"):
+    pattern = r"WrongLengthController\.output returned u of shape \(3,\); expected \(1,\) \(at step 3\)"
+    with pytest.raises(DimensionError, match=pattern):
         slspy.Simulator(system=CountingSystem(), controller=WrongLengthController(), horizon=6).run()
 
 

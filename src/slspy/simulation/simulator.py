@@ -64,8 +64,8 @@ def _as_signal(value: Any, *, owner: Any, source: str, signal: str, size: int, t
             ) from None
     if arr.shape != (size,):
         raise DimensionError(
-            f"{type(owner).__name__}.{source} returned {signal} of shape {arr.shape} at step {t}; expected "
-            f"({size},)."
+            f"{type(owner).__name__}.{source} returned {signal} of shape {arr.shape}; expected ({size},) (at "
+            f"step {t})."
         )
     return arr
 
