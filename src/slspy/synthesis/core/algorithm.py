@@ -17,7 +17,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from slspy._validation import as_count
-from slspy.exceptions import InvalidValueError, NotSupportedError, ResourceLimitError, SLSpyError, SolverError
+from slspy.exceptions import (
+    InfeasibleError,
+    InvalidValueError,
+    NotSupportedError,
+    ResourceLimitError,
+    SLSpyError,
+    SolverError,
+)
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.core.cvxpy_backend import check_solver
 from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
@@ -375,6 +382,8 @@ class ModularAlgorithm(SynthesisAlgorithm):
             except PathDeclined as exc:
                 rejected[path.name] = f"declined after trying: {exc}"
                 continue
+            except InfeasibleError as exc:
+                raise self.explain_infeasible(problem, exc) from None
             self._check_solution(path, solution, system)
             self.postprocess(problem, solution)
             info = dict(solution.info)
@@ -385,6 +394,10 @@ class ModularAlgorithm(SynthesisAlgorithm):
             return self._finish(system, solution.maps, status=solution.status, value=solution.value, build=build,
                                 solve_time=solution.solve_time, solver=solution.solver, info=info)
         raise self._no_path_error(rejected, too_big, budget, excluded)
+
+    def explain_infeasible(self, problem: SynthesisProblem, error: InfeasibleError) -> InfeasibleError:
+        """The error to raise when a path proves ``problem`` infeasible (a parametrization says why; default as is)."""
+        return error
 
     def _no_path_error(self, rejected: dict[str, str], too_big: dict[str, Cost], budget: float,
                        excluded: set[str]) -> Exception:

@@ -9,7 +9,11 @@ import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
 
-__all__ = ["collect_equalities", "stack_equalities", "equality_residual"]
+__all__ = ["collect_equalities", "stack_equalities", "equality_residual", "ruiz_scaling", "equation_column_scaling"]
+
+#: Scalings whose largest/smallest factor ratio stays below this are not applied (the data is
+#: already balanced, and results stay bit-identical to the unscaled solve).
+SCALING_SPREAD = 2.0**10
 
 
 def collect_equalities(phi: Any, constraints: list[Any]) -> list[tuple[sp.csr_array, np.ndarray]] | None:
@@ -54,3 +58,60 @@ def equality_residual(E: Any, e: np.ndarray, v: np.ndarray) -> float:
     r = np.abs(E @ v - e)
     scale = max(1.0, float((abs(E) @ np.abs(v) + np.abs(e)).max(initial=0.0)))
     return float(r.max(initial=0.0) / scale)
+
+
+def _power_of_two(x: np.ndarray) -> np.ndarray:
+    """Round positive factors to powers of two, so that scaling and unscaling are exact in floating point."""
+    return np.exp2(np.round(np.log2(x)))
+
+
+def _max_along(A: sp.csr_array, axis: int) -> np.ndarray:
+    """Largest entry of each row (``axis=1``) or column (``axis=0``) of a non-negative sparse array."""
+    return np.asarray(A.max(axis=axis).toarray(), dtype=float).ravel()
+
+
+def ruiz_scaling(K: Any, *, iterations: int = 12) -> np.ndarray | None:
+    """Symmetric Ruiz equilibration of a square sparse matrix: ``D`` with ``D K D`` of unit row/column max.
+
+    Returns the diagonal of ``D`` as powers of two, or ``None`` when the matrix
+    is already balanced (the factors' spread is under :data:`SCALING_SPREAD`).
+    Used to scale a KKT system before it is factorized: a plant whose input
+    matrix is ``1e-8 I`` has input maps of size ``1e8`` and would otherwise
+    look rank-deficient to the factorization.
+    """
+    K = sp.csr_array(K)
+    n = K.shape[0]
+    d = np.ones(n)
+    A = abs(K)
+    for _ in range(iterations):
+        scaled = sp.csr_array(sp.diags_array(d) @ A @ sp.diags_array(d))
+        norms = _max_along(scaled, 1)
+        norms[norms == 0] = 1.0
+        d = d / np.sqrt(norms)
+    d = _power_of_two(d)
+    if d.max() / d.min() < SCALING_SPREAD:
+        return None
+    return d
+
+
+def equation_column_scaling(E: Any, *, iterations: int = 12) -> np.ndarray | None:
+    """Column factors ``c`` (powers of two) that balance ``E diag(c)`` with row/column Ruiz equilibration.
+
+    ``None`` when the equations are already balanced (spread under
+    :data:`SCALING_SPREAD`). The variables ``v = diag(c) y`` are then of
+    comparable size, which is what a conic solver's feasibility test needs.
+    """
+    E = abs(sp.csr_array(E))
+    if E.shape[0] == 0 or E.nnz == 0:
+        return None
+    r, c = np.ones(E.shape[0]), np.ones(E.shape[1])
+    for _ in range(iterations):
+        scaled = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c))
+        rows, cols = _max_along(scaled, 1), _max_along(scaled, 0)
+        rows[rows == 0] = 1.0
+        cols[cols == 0] = 1.0
+        r, c = r / np.sqrt(rows), c / np.sqrt(cols)
+    c = _power_of_two(c)
+    if c.max() / c.min() < SCALING_SPREAD:
+        return None
+    return c

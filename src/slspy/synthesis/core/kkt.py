@@ -16,11 +16,12 @@ import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
 from slspy.exceptions import InfeasibleError, SolverError
+from slspy.synthesis.core.equations import equation_column_scaling
 from slspy.synthesis.core.quadratic import QuadraticObjective
 
 spla = lazy_module("scipy.sparse.linalg")
 
-__all__ = ["solve_equality_qp", "solve_dense_equality_qp"]
+__all__ = ["solve_equality_qp", "solve_dense_equality_qp", "equations_consistent"]
 
 
 def _equations_hold(E, e: np.ndarray, v: np.ndarray, *, rel: float, absolute: float) -> tuple[bool, float]:
@@ -39,10 +40,14 @@ def _equations_hold(E, e: np.ndarray, v: np.ndarray, *, rel: float, absolute: fl
     return bool(np.all(r <= bound)), worst
 
 
-def _kkt_solve(H, g, E, e, *, reg: float, refinements: int):
+def _kkt_solve(H, g, E, e, *, reg: float, refinements: int, diagonal: bool = False):
     n, k = H.shape[0], E.shape[0]
-    scale = max(1.0, float(abs(H).max()) if H.nnz else 1.0)
-    K_reg = sp.bmat([[H + reg * scale * sp.identity(n), E.T], [E, -reg * sp.identity(k)]], format="csc")
+    if diagonal:  # scaled variables: regularize each one relative to its own curvature
+        h = np.abs(H.diagonal())
+        shift = sp.diags_array(reg * np.maximum(h, max(1e-300, float(h.max(initial=0.0)) * 1e-16)))
+    else:
+        shift = reg * max(1.0, float(abs(H).max()) if H.nnz else 1.0) * sp.identity(n)
+    K_reg = sp.bmat([[H + shift, E.T], [E, -reg * sp.identity(k)]], format="csc")
     K_true = sp.bmat([[H, E.T], [E, None]], format="csr")
     rhs = np.concatenate([g, e])
     try:
@@ -110,16 +115,32 @@ def solve_equality_qp(
     """
     H, g = form.normal_equations(n)
     H = sp.csr_array(H)
-    v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements)
+    # Balance the variables first (row/column Ruiz on the equations, powers of two): a plant with
+    # B2 = 1e-8 I has input maps of size 1e8, which an unscaled factorization takes for rank
+    # deficiency (and declares infeasible). The row-wise feasibility test below is invariant under
+    # this scaling, so every judgement is relative to the data; ``v = c * y`` at the end.
+    c = equation_column_scaling(E) if E.shape[0] else None
+    if c is not None:
+        H = sp.csr_array(sp.diags_array(c) @ H @ sp.diags_array(c))
+        g = c * g
+        E = sp.csr_array(E @ sp.diags_array(c))
+    y = _solve_scaled(H, g, E, e, n=n, tol=tol, max_refinements=max_refinements, dense_limit=dense_limit,
+                      diagonal_reg=c is not None)
+    v = y if c is None else c * y
+    return v, form.value(v)
+
+
+def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense_limit: int, diagonal_reg: bool):
+    v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements, diagonal=diagonal_reg)
     ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
     if not ok:
-        v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements)
+        v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements, diagonal=diagonal_reg)
         ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
     if not ok:
         if n <= dense_limit:
             dense = solve_dense_equality_qp(H, g, E, e, tol=tol)
             if dense is not None:
-                return dense, form.value(dense)
+                return dense
         else:
             ls = spla.lsqr(E, e, atol=1e-15, btol=1e-15, iter_lim=20 * n)[0]
             if _equations_hold(E, e, ls, rel=tol, absolute=1e-12)[0]:
@@ -132,7 +153,30 @@ def solve_equality_qp(
             f"{worst:.2e} at the least-squares point): relax the locality, speed up communication or lengthen "
             "the horizon."
         )
-    stat_res = np.linalg.norm(H @ v - g + E.T @ lam) / (1.0 + np.linalg.norm(g))
+    # stationarity relative to its own terms: a badly scaled plant has huge multipliers, and its
+    # residual is judged against them, not against the (possibly zero) linear term alone
+    Hv, Elam = H @ v, E.T @ lam
+    stat_res = np.linalg.norm(Hv - g + Elam) / (1.0 + np.linalg.norm(g) + np.linalg.norm(Hv) + np.linalg.norm(Elam))
     if stat_res > 1e-6:
         raise SolverError(f"the KKT solve is inaccurate (stationarity residual {stat_res:.2e}).")
-    return v, form.value(v)
+    return v
+
+
+def equations_consistent(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> bool:
+    """Whether ``E v = e`` has a solution, judged on the balanced equations (one regularized KKT solve).
+
+    Used to check a conic solver's claim of infeasibility on problems whose
+    only constraints are these equations.
+    """
+    n = E.shape[1]
+    c = equation_column_scaling(E) if E.shape[0] else None
+    if c is not None:
+        E = sp.csr_array(E @ sp.diags_array(c))
+    try:
+        _solve_scaled(sp.identity(n, format="csr"), np.zeros(n), E, e, n=n, tol=tol, max_refinements=20,
+                      dense_limit=3000, diagonal_reg=c is not None)
+    except InfeasibleError:
+        return False
+    except SolverError:
+        return True  # consistent but ill-conditioned
+    return True

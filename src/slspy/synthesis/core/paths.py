@@ -32,10 +32,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from slspy.exceptions import InaccurateSolutionWarning
+from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, SolverError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
-from slspy.synthesis.core.equations import equality_residual, stack_equalities
-from slspy.synthesis.core.kkt import solve_equality_qp
+from slspy.synthesis.core.equations import equality_residual, equation_column_scaling, stack_equalities
+from slspy.synthesis.core.kkt import equations_consistent, solve_equality_qp
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.problem import SynthesisProblem
 
@@ -172,6 +172,9 @@ class CvxpyPath(SolvePath):
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n, profile, seconds = _fitted(self, problem)
         memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
+        if profile == "output-feedback":
+            # the conic solver factors a KKT system with the same coupling (and fill) as the direct one
+            memory += KKTPath.fill_bytes(n, profile)
         return Cost(seconds, problem.algorithm.mask_bytes(problem) + memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
@@ -180,6 +183,9 @@ class CvxpyPath(SolvePath):
         phi = problem.variables
         equalities = problem.all_equalities
         structural = problem.structural_equalities
+        balance = equalities if equalities else structural
+        if balance:
+            phi.scale_variables(equation_column_scaling(stack_equalities(balance, phi.n_variables)[0]))
         if equalities is None and structural:
             # constraints that add their own cvxpy constraints: the structural equations still hold
             phi.add_constraints([phi.expression(E) == e for E, e in structural])
@@ -207,7 +213,16 @@ class CvxpyPath(SolvePath):
                     solver, preferred = preference
                     options = {**preferred, **options}
                     break
-        status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
+        try:
+            status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
+        except InfeasibleError:
+            if equalities is not None and E is not None and equations_consistent(E, e):
+                raise SolverError(
+                    f"{solver or DEFAULT_SOLVER} reported the problem infeasible, but its equations have a "
+                    "solution (judged on the balanced equations): the data is too badly scaled for the conic "
+                    "solver. Use method='direct', or rescale the plant (for example the units of B2)."
+                ) from None
+            raise
         value = float(cvx.value) if cvx.value is not None else 0.0
         v = phi.variable.value[:n] if n else np.zeros(0)
         phi.set_value(v)
@@ -258,8 +273,12 @@ class KKTPath(SolvePath):
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n, profile, seconds = _fitted(self, problem)
-        fill = self.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
-        return Cost(seconds, problem.algorithm.mask_bytes(problem) + fill)
+        return Cost(seconds, problem.algorithm.mask_bytes(problem) + self.fill_bytes(n, profile))
+
+    @classmethod
+    def fill_bytes(cls, n: float, profile: str) -> float:
+        """Bytes of the factorized KKT system of ``n`` variables (the fill grows with coupled rows and columns)."""
+        return cls.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         form = problem.quadratic

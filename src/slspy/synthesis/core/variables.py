@@ -162,17 +162,39 @@ class FIRVariables:
             self.maps[name] = FIRMapVariable(name=name, mask=mask, offset=offset, n_total=total)
             offset += int(mask.sum())
         self._variable: cp.Variable | None = None
+        self._scale: np.ndarray | None = None
         self._value: np.ndarray | None = None
         self.auxiliary_constraints: list[cp.Constraint] = []
 
     @property
     def variable(self) -> cp.Variable:
-        """The cvxpy decision vector (created on first use)."""
+        """The cvxpy decision vector ``v`` (created on first use).
+
+        After :meth:`scale_variables` it is the expression ``c * y`` of a
+        balanced variable ``y``; modules use it the same way either way.
+        """
         if self._variable is None:
             import cvxpy as cp
 
-            self._variable = cp.Variable(max(self.n_variables, 1), name="phi")
+            y = cp.Variable(max(self.n_variables, 1), name="phi")
+            if self._scale is None:
+                self._variable = y
+            else:
+                c = np.ones(max(self.n_variables, 1))
+                c[: self._scale.size] = self._scale
+                self._variable = cp.multiply(c, y)
         return self._variable
+
+    def scale_variables(self, scale: np.ndarray | None) -> None:
+        """Let the conic solver see ``y = v / scale`` (positive factors), before anything uses :attr:`variable`.
+
+        Balancing the variables (for example input maps of size ``1e8`` on a
+        plant with ``B2 = 1e-8 I``) keeps a conic solver's feasibility and
+        optimality tests meaningful; the problem itself is unchanged.
+        """
+        if self._variable is not None:
+            raise InvalidValueError("scale_variables() must be called before the cvxpy variable is first used.")
+        self._scale = None if scale is None else np.asarray(scale, dtype=float)
 
     def zero_quadratic(self):
         """The empty quadratic objective of this parametrization (the ``h`` of the first ``compose_quadratic``)."""

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
-from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
+from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
@@ -18,6 +19,7 @@ from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
+from slspy.synthesis.sls.objectives import blind_objective_reason
 from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath
 from slspy.systems.lti import LTISystem
 
@@ -155,6 +157,16 @@ class SLS(ModularAlgorithm):
             if not ok:
                 kind = "state" if system.state_feedback else "output"
                 raise NotSupportedError(f"{module!r} does not support {kind}-feedback systems.")
+        for module in self.objectives:
+            reason = blind_objective_reason(module, system)
+            if reason is not None:
+                warnings.warn(
+                    f"{module!r} is identically constant on this system: {reason}. Every achievable controller is "
+                    "then optimal; give the system disturbances and performance outputs (B1, C1, D12, and D21 "
+                    "in output feedback), or pass the weights to the objective.",
+                    DegenerateProblemWarning,
+                    stacklevel=4,
+                )
 
     def map_shapes(self, system: LTISystem) -> dict[str, tuple[int, int]]:
         n, m, p = system.n_states, system.n_inputs, system.n_outputs
@@ -255,6 +267,15 @@ class SLS(ModularAlgorithm):
         return SLSOutputFeedbackController(
             phi_xx=maps["xx"], phi_ux=maps["ux"], phi_xy=maps["xy"], phi_uy=maps["uy"], D22=system.dense("D22")
         )
+
+    def explain_infeasible(self, problem: SynthesisProblem, error: Any) -> Any:
+        """Say why: uncontrollable or unobservable modes, too short a horizon, or the first failing column.
+
+        See :mod:`slspy.synthesis.sls.diagnose`.
+        """
+        from slspy.synthesis.sls.diagnose import explain
+
+        return explain(problem, error)
 
     def path_filter(self, path: SolvePath) -> str | None:
         reason = super().path_filter(path)

@@ -58,6 +58,35 @@ def closed_loop_map(
     return M, c.ravel(), (rows, cols)
 
 
+def blind_objective_reason(module: Any, system: Any) -> str | None:
+    """Why an objective on the closed-loop map from ``w`` to ``z`` cannot see any decision, or ``None``.
+
+    Applies to modules with a ``weights`` dict (``C1, D12, B1, D21, D11``
+    overrides, as :class:`H2` and the norms have): the map is constant when
+    there is no ``z`` or no ``w``, when ``[C1 D12]`` is zero, or when
+    ``B1`` (and ``D21`` in output feedback) is zero.
+    """
+    weights = getattr(module, "weights", None)
+    if not isinstance(weights, dict) or not {"C1", "B1"} <= set(weights):
+        return None
+
+    def pick(name):
+        value = weights.get(name)
+        return to_dense(getattr(system, name)) if value is None else np.asarray(as_matrix(value, name))
+
+    C1, D12, B1 = pick("C1"), pick("D12"), pick("B1")
+    right = [B1] if system.state_feedback else [B1, pick("D21")]
+    if C1.shape[0] == 0:
+        return "there are no performance outputs z (C1 has 0 rows)"
+    if B1.shape[1] == 0:
+        return "there are no disturbances w (B1 has 0 columns)"
+    if not (np.any(C1) or np.any(D12)):
+        return "the performance output z does not depend on the state or the input (C1 = 0 and D12 = 0)"
+    if not any(np.any(M) for M in right):
+        return "the disturbance w enters nowhere (B1 = 0" + (")" if system.state_feedback else " and D21 = 0)")
+    return None
+
+
 def quadratic_expression(phi: SLSVariables, M, c) -> Any:
     """``||M v + c||^2`` as ``v'(M'M)v + 2 c'M v + c'c``.
 

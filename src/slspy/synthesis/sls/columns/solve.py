@@ -151,18 +151,24 @@ def solve_columns(
     pair_u = np.zeros((len(pairs), T, umax))
     pair_cost = np.zeros(len(pairs))
     worst = 0.0
+    pair_residual = np.zeros(len(pairs))
     for in_chunk, res in zip(chunk_pairs, results):
         pair_x[in_chunk, :, : res["X"].shape[2]] = res["X"]
         pair_u[in_chunk, :, : res["U"].shape[2]] = res["U"]
         pair_cost[in_chunk] = res["cost"]
         if res["eq_residual"].size:
             worst = max(worst, float(res["eq_residual"].max()))
+            pair_residual[in_chunk] = res["eq_residual"]
     del results, chunks
     if worst > 1e-9 and not plan.conic:
-        raise InfeasibleError(
-            f"the achievability/locality equations of some column have no solution (residual {worst:.2e}): "
-            "relax the locality (larger d), speed up communication or lengthen the horizon."
+        failing = np.flatnonzero(pair_residual[pair_of_col] > 1e-9)
+        error = InfeasibleError(
+            f"the achievability/locality equations of column {int(failing[0]) if failing.size else '?'} have no "
+            f"solution (residual {worst:.2e}): relax the locality (larger d), speed up communication or lengthen "
+            "the horizon."
         )
+        error.column = int(failing[0]) if failing.size else None
+        raise error
     objective = plan.constant + float(weight @ pair_cost[pair_of_col])
 
     # 3. the maps, tap by tap, gathered straight from the distinct solutions

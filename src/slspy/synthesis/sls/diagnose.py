@@ -1,0 +1,371 @@
+"""Why an SLS problem is infeasible: the cause, the first failing column, and the change that helps.
+
+When a solve path proves infeasibility, :meth:`SLS.explain_infeasible` asks
+:func:`explain` for a message in this order, stopping at the first cause found:
+
+1. **modes**: an uncontrollable mode of ``(A, B2)`` (or, in output feedback, an
+   unobservable mode of ``(A, C2)``) that is not at 0 makes every FIR closed
+   loop impossible, whatever the horizon or locality: the message names the
+   eigenvalue and the nodes it lives on (add actuators or sensors there);
+2. **horizon**: the plant needs at least ``T*`` steps to reach 0 (its deadbeat
+   index); a shorter horizon cannot work, a longer one can;
+3. **supports**: the first column (state feedback: the response to a
+   disturbance at node ``j``; output feedback: a column of the first
+   achievability equation, then a row of the second) whose equations cannot
+   hold on the allowed supports, with the equation (map, tap, node) that fails
+   and the changes of the :class:`~slspy.synthesis.sls.constraints.Locality`
+   that make that column feasible (larger ``d``, faster communication, no
+   actuation delay) or, when none does, that the support must grow;
+4. otherwise the achievability and support equations are feasible, and the
+   other constraints are named as the cause.
+
+Each test is a rank test on small dense or local sparse equations, never a
+full solve. The dense tests (modes, horizon) run for up to
+:data:`DENSE_MAX_STATES` states.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._lazy import lazy_module
+from slspy.exceptions import InfeasibleError
+
+la = lazy_module("scipy.linalg")
+
+__all__ = ["explain", "uncontrollable_modes", "deadbeat_index", "first_failing_column", "DENSE_MAX_STATES"]
+
+#: the mode and horizon tests use dense O(n^3) linear algebra up to this many states
+DENSE_MAX_STATES = 1500
+#: a column's equations are checked densely up to this many unknowns (sparse least squares beyond)
+_DENSE_COLUMN = 4000
+
+
+def _dense(M: Any) -> np.ndarray:
+    return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
+
+
+def uncontrollable_modes(A: Any, B: Any, *, tol: float = 1e-9) -> list[tuple[complex, np.ndarray]]:
+    """The non-zero eigenvalues of ``A`` on the uncontrollable subspace of ``(A, B)``, each with its weight per state.
+
+    The controllable subspace is the range of ``[B, AB, ..., A^(n-1) B]``
+    (built with orthonormal bases, not powers); ``A`` restricted to its
+    orthogonal complement carries the uncontrollable modes. Zero (nilpotent)
+    modes are harmless for FIR synthesis and left out.
+    """
+    A, B = _dense(A), _dense(B)
+    n = A.shape[0]
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    Q = _range_basis(B, tol * scale)
+    for _ in range(n):
+        if Q.shape[1] == n:
+            return []
+        grown = _range_basis(np.hstack([Q, A @ Q]), tol * scale)
+        if grown.shape[1] == Q.shape[1]:
+            break
+        Q = grown
+    if Q.shape[1] == n:
+        return []
+    # the orthogonal complement of the (A-invariant) controllable subspace
+    perp = la.null_space(Q.T) if Q.shape[1] else np.eye(n)
+    values, vectors = np.linalg.eig(perp.T @ A @ perp)
+    out = []
+    for lam, vec in zip(values, vectors.T):
+        if abs(lam) > 1e-6 * scale:
+            weight = np.abs(perp @ vec)
+            out.append((complex(lam), weight / max(weight.max(), 1e-300)))
+    return out
+
+
+def _range_basis(M: np.ndarray, tol: float) -> np.ndarray:
+    if M.size == 0:
+        return np.zeros((M.shape[0], 0))
+    u, s, _ = np.linalg.svd(M, full_matrices=False)
+    return u[:, s > max(tol, s.max(initial=0.0) * M.shape[0] * np.finfo(float).eps)]
+
+
+def deadbeat_index(A: Any, B: Any, *, limit: int) -> int | None:
+    """The smallest ``k`` such that every state can be driven to 0 in ``k`` steps (``None`` if none up to ``limit``).
+
+    ``k`` steps suffice iff ``range(A^k)`` lies in ``range([B, AB, ..., A^(k-1) B])``.
+    """
+    A, B = _dense(A), _dense(B)
+    n = A.shape[0]
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
+    reach = np.zeros((n, 0))
+    Ak_B = B.copy()
+    power = np.eye(n)
+    for k in range(1, limit + 1):
+        reach = _range_basis(np.hstack([reach, Ak_B]), 1e-10 * scale)
+        power = A @ power
+        power /= max(1.0, float(np.abs(power).max()))
+        leftover = power - reach @ (reach.T @ power)
+        if np.abs(leftover).max(initial=0.0) <= 1e-8 * max(1.0, float(np.abs(power).max(initial=0.0))):
+            return k
+        Ak_B = A @ Ak_B
+        Ak_B /= max(1.0, float(np.abs(Ak_B).max(initial=0.0)))
+    return None
+
+
+def _by_column(taps: list[Any] | None) -> list[Any] | None:
+    """The taps as CSC arrays (converted once per distinct tap) for fast column reads."""
+    if taps is None:
+        return None
+    seen: dict[int, Any] = {}
+    out = []
+    for tap in taps:
+        if tap is not None and id(tap) not in seen:
+            csc = sp.csc_array(tap, dtype=bool)
+            csc.eliminate_zeros()
+            csc.sort_indices()
+            seen[id(tap)] = csc
+        out.append(None if tap is None else seen[id(tap)])
+    return out
+
+
+def _column_supports(taps: list[Any] | None, j: int, rows: int, T: int) -> list[np.ndarray]:
+    """Allowed rows of column ``j`` of a map at ``tau = 0..T`` (all rows when the map is unrestricted)."""
+    if taps is None:
+        return [np.arange(rows)] * (T + 1)
+    return [np.arange(rows) if tap is None else tap.indices[tap.indptr[j] : tap.indptr[j + 1]].astype(np.int64)
+            for tap in taps]
+
+
+def column_equations(A: Any, B: Any, sx: list[np.ndarray], su: list[np.ndarray], j: int | None, T: int):
+    """The equations of one column of ``[zI - A, -B] [X; U] = [e_j]`` on the supports ``sx[tau]``, ``su[tau]``.
+
+    Unknowns: ``X[tau]`` on ``sx[tau]`` and ``U[tau]`` on ``su[tau]``, ``tau = 1..T``
+    (``U[0]`` is 0: state feedback and the first output-feedback equation are
+    strictly proper). Equation block ``tau = 0..T`` is
+    ``X[tau+1] - A X[tau] - B U[tau] = delta(tau) e_j`` with ``X[0] = X[T+1] = 0``.
+    Returns ``(E, e, labels)``: ``labels[k] = (tau, node)`` of equation row ``k``.
+    """
+    A, B = sp.csc_array(A), sp.csc_array(B)
+    n = A.shape[0]
+    offsets, blocks_x, blocks_u = 0, {}, {}
+    for tau in range(1, T + 1):
+        blocks_x[tau] = (offsets, sx[tau])
+        offsets += sx[tau].size
+        blocks_u[tau] = (offsets, su[tau])
+        offsets += su[tau].size
+    n_unknowns = offsets
+    rows, cols, vals = [], [], []
+    for tau in range(T + 1):
+        base = tau * n
+        if tau + 1 <= T:  # + X[tau+1]
+            off, idx = blocks_x[tau + 1]
+            rows.append(base + idx)
+            cols.append(off + np.arange(idx.size))
+            vals.append(np.ones(idx.size))
+        if tau >= 1:  # - A X[tau] - B U[tau]
+            for (off, idx), M in ((blocks_x[tau], A), (blocks_u[tau], B)):
+                if idx.size:
+                    sub = sp.coo_array(M[:, idx])
+                    rows.append(base + sub.row)
+                    cols.append(off + sub.col)
+                    vals.append(-sub.data)
+    E = sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                     shape=((T + 1) * n, n_unknowns)) if rows else sp.csr_array(((T + 1) * n, n_unknowns))
+    e = np.zeros((T + 1) * n)
+    if j is not None:
+        e[j] = 1.0
+    used = np.flatnonzero((np.diff(E.indptr) > 0) | (e != 0))
+    labels = [(int(k // n), int(k % n)) for k in used]
+    return sp.csr_array(E[used]), e[used], labels
+
+
+def _worst_row(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> int | None:
+    """Index of the worst-violated row at the least-squares point, or ``None`` if ``E v = e`` is solvable."""
+    if E.shape[1] == 0:
+        bad = np.flatnonzero(np.abs(e) > 0)
+        return int(bad[0]) if bad.size else None
+    from slspy.synthesis.core.equations import equation_column_scaling
+
+    c = equation_column_scaling(E)
+    Es = E if c is None else sp.csr_array(E @ sp.diags_array(c))
+    if Es.shape[1] <= _DENSE_COLUMN:
+        y = la.lstsq(Es.toarray(), e, lapack_driver="gelsy", check_finite=False)[0]  # pivoted QR: a rank test
+    else:
+        y = lazy_module("scipy.sparse.linalg").lsqr(Es, e, atol=1e-14, btol=1e-14, iter_lim=50 * Es.shape[1])[0]
+    r = np.abs(Es @ y - e)
+    scale = abs(Es) @ np.abs(y) + np.abs(e)
+    big = max(1.0, float(scale.max(initial=0.0)))
+    if np.all(r <= tol * (scale + big)):
+        return None
+    return int(np.argmax(r / (scale + big)))
+
+
+def first_failing_column(A: Any, B: Any, supp_x: Any, supp_u: Any, *, T: int, rhs: bool = True,
+                         order: Any = None) -> tuple[int, tuple[int, int]] | None:
+    """The first column ``j`` (in ``order``, default ``0..n-1``) without a solution, and its failing ``(tau, node)``.
+
+    ``supp_x``/``supp_u`` are per-tap supports (lists of sparse boolean
+    matrices, or ``None`` for unrestricted maps).
+    """
+    n = sp.csc_array(A).shape[0]
+    m = sp.csc_array(B).shape[1]
+    columns = range(n) if order is None else order
+    supp_x, supp_u = _by_column(supp_x), _by_column(supp_u)
+    for j in columns:
+        sx = _column_supports(supp_x, j, n, T)
+        su = _column_supports(supp_u, j, m, T)
+        E, e, labels = column_equations(A, B, sx, su, j if rhs else None, T)
+        bad = _worst_row(E, e)
+        if bad is not None:
+            return j, labels[bad]
+    return None
+
+
+def _transposed(taps: list[Any] | None) -> list[Any] | None:
+    return None if taps is None else [None if t is None else sp.csr_array(t.T) for t in taps]
+
+
+def _describe_equation(tau: int, node: int, x: str, u: str, T: int, *, left: bool) -> str:
+    if left:
+        if tau == 0:
+            return f"Phi_{x}[1] = I at node {node}"
+        if tau == T:
+            return f"A Phi_{x}[{T}] + B2 Phi_{u}[{T}] = 0 (the FIR end) at node {node}"
+        return f"Phi_{x}[{tau + 1}] = A Phi_{x}[{tau}] + B2 Phi_{u}[{tau}] at node {node}"
+    if tau == 0:
+        return f"Phi_{x}[1] = I at node {node}"
+    if tau == T:
+        return f"Phi_{x}[{T}] A + Phi_{u}[{T}] C2 = 0 (the FIR end) at node {node}"
+    return f"Phi_{x}[{tau + 1}] = Phi_{x}[{tau}] A + Phi_{u}[{tau}] C2 at node {node}"
+
+
+def _modes_message(modes, what: str, where: str) -> str:
+    shown = ", ".join(f"{lam.real:.4g}{lam.imag:+.4g}j" if abs(lam.imag) > 1e-12 else f"{lam.real:.4g}"
+                      for lam, _ in modes[:5])
+    nodes = sorted({int(k) for _, w in modes[:5] for k in np.flatnonzero(w > 0.5)})[:10]
+    return (f"(A, {where}) has {len(modes)} {what} mode(s) not at 0 (eigenvalue(s) {shown}), living mostly on "
+            f"state(s) {nodes}: no controller makes the closed loop FIR, for any horizon or locality. "
+            f"Add {'actuators' if where == 'B2' else 'sensors'} that reach those states (columns of "
+            f"{'B2' if where == 'B2' else 'rows of C2'}).")
+
+
+def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
+    """A new :class:`~slspy.InfeasibleError` whose message says why the SLS problem is infeasible and what helps."""
+    system, T = problem.system, problem.algorithm.horizon
+    A, B2 = system.A, system.B2
+    n = system.n_states
+    sf = system.state_feedback
+    C2 = None if sf else system.C2
+    notes: list[str] = []
+    if n <= DENSE_MAX_STATES:
+        modes = uncontrollable_modes(A, B2)
+        if modes:
+            return _new(error, _modes_message(modes, "uncontrollable", "B2"))
+        if not sf:
+            modes = uncontrollable_modes(_dense(A).T, _dense(C2).T)
+            if modes:
+                return _new(error, _modes_message(modes, "unobservable", "C2"))
+        need = deadbeat_index(A, B2, limit=n + 1)
+        if not sf:
+            need_o = deadbeat_index(_dense(A).T, _dense(C2).T, limit=n + 1)
+            need = None if need is None or need_o is None else max(need, need_o)
+        if need is not None and T < need:
+            return _new(error, f"the horizon T = {T} is too short: this plant needs at least T = {need} steps to "
+                               f"bring every state to 0 (its deadbeat index), with any locality. Use "
+                               f"horizon >= {need} (a locality constraint may need more).")
+    supports = problem.algorithm.sparse_supports(problem)
+    from slspy.synthesis.sls.constraints import Achievability
+
+    others = [m for m in problem.constraints if not isinstance(m, Achievability) and not _is_support(m)]
+    if supports:
+        hint = getattr(error, "column", None)
+        order = None if hint is None else [hint, *range(n)]
+        side = "column"
+        found = _failing(system, supports, T, side=side, order=order)
+        if found is None and not sf:
+            side = "row"
+            found = _failing(system, supports, T, side=side)
+        if found is not None:
+            j, (tau, node) = found
+            if sf:
+                what = f"column {j} of Phi_x/Phi_u (the response to a disturbance at node {j})"
+                eq = _describe_equation(tau, node, "x", "u", T, left=True)
+            elif side == "column":
+                what = f"column {j} of [Phi_xx; Phi_ux] (the first achievability equation)"
+                eq = _describe_equation(tau, node, "xx", "ux", T, left=True)
+            else:
+                what = f"row {j} of [Phi_xx, Phi_xy] (the second achievability equation)"
+                eq = _describe_equation(tau, node, "xx", "xy", T, left=False)
+            fixes = _locality_fixes(problem, j, side)
+            return _new(error, f"{what} has no solution on the allowed supports: {eq} cannot hold. {fixes}")
+        if not sf:
+            notes.append("every column of the first and every row of the second achievability equation is feasible "
+                         "alone, but not both together: output feedback needs a larger locality than state "
+                         "feedback (larger d, faster comm_speed, smaller act_delay).")
+    if notes:
+        return _new(error, " ".join(notes))
+    if others:
+        names = ", ".join(repr(m) for m in others)
+        return _new(error, f"the achievability{' and support' if supports else ''} equations are feasible at this "
+                           f"horizon; the other constraint(s) {names} make the problem infeasible: relax them.")
+    return error
+
+
+def _is_support(module: Any) -> bool:
+    from slspy.synthesis.core.modules import Constraint
+
+    cls = type(module)
+    return cls.support is not Constraint.support or cls.sparse_support is not Constraint.sparse_support
+
+
+def _failing(system: Any, supports: dict[str, list[Any]], T: int, *, side: str, order: Any = None):
+    """The first failing column (``side="column"``) or output-feedback row (``side="row"``) on ``supports``."""
+    A, B2 = system.A, system.B2
+    if side == "column":
+        x, u = ("x", "u") if system.state_feedback else ("xx", "ux")
+        return first_failing_column(A, B2, supports.get(x), supports.get(u), T=T, order=order)
+    return first_failing_column(_dense(A).T, _dense(system.C2).T, _transposed(supports.get("xx")),
+                                _transposed(supports.get("xy")), T=T, order=order)
+
+
+def _locality_fixes(problem: Any, j: int, side: str) -> str:
+    """Which single change of the problem's Locality makes the failing column (or row) feasible."""
+    from slspy.synthesis.sls.constraints import Locality
+
+    system, T = problem.system, problem.algorithm.horizon
+    supports_of = [m for m in problem.constraints if _is_support(m)]
+    if len(supports_of) != 1 or not isinstance(supports_of[0], Locality) or (
+            type(problem.algorithm).initial_masks is not _sls_initial_masks()):
+        return ("Relax the support constraints (a larger locality, faster communication, a smaller delay) or "
+                "lengthen the horizon.")
+    loc = supports_of[0]
+    here = dict(d=loc.d, comm_speed=loc.comm_speed, act_delay=loc.act_delay, graph=loc.graph)
+    candidates = []
+    for d in range(loc.d + 1, loc.d + 9):  # the smallest larger d that works, if one of the next 8 does
+        if _failing(system, Locality(**{**here, "d": d}).sparse_support(system, T), T, side=side, order=[j]) is None:
+            candidates.append((f"d={d}", {**here, "d": d}, T))
+            break
+    if loc.act_delay > 0:
+        candidates.append(("act_delay=0", {**here, "act_delay": 0.0}, T))
+    candidates.append((f"comm_speed={2 * loc.comm_speed:g}", {**here, "comm_speed": 2 * loc.comm_speed}, T))
+    candidates.append((f"horizon={2 * T}", here, 2 * T))
+    works = []
+    for label, params, horizon in candidates:
+        supports = Locality(**params).sparse_support(system, horizon)
+        if _failing(system, supports, horizon, side=side, order=[j]) is None:
+            works.append(label)
+    if works:
+        return (f"With Locality(d={loc.d}, comm_speed={loc.comm_speed:g}, act_delay={loc.act_delay:g}) it cannot; "
+                f"this {side} becomes feasible with {' or '.join(works)} (other {side}s may need more).")
+    return ("None of a larger d (up to d+8), no actuation delay, twice the communication speed or twice the "
+            "horizon makes it feasible: relax the locality further or add actuators near that node.")
+
+
+def _sls_initial_masks():
+    from slspy.synthesis.sls.algorithm import SLS
+
+    return SLS.initial_masks
+
+
+def _new(error: InfeasibleError, message: str) -> InfeasibleError:
+    out = InfeasibleError(message)
+    out.column = getattr(error, "column", None)
+    return out

@@ -1,0 +1,233 @@
+"""Issue 11, items 1, 4, 8 and 9 (synthesis side): scaling, blind objectives, why infeasible, huge requests."""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+import slspy
+from slspy.exceptions import DegenerateProblemWarning, InfeasibleError, ResourceLimitError, SolverError
+from slspy.sls import H2, SLS, Locality, SupportMask, locality_patterns
+from slspy.synthesis.sls.diagnose import deadbeat_index, uncontrollable_modes
+
+A_SMALL = np.array([[0.5, 0.1], [0.1, 0.5]])
+
+
+def _plant(A, B2, **kw):
+    n, m = np.shape(B2)
+    return slspy.LTISystem(A=A, B2=B2, B1=np.eye(n), C1=np.vstack([np.eye(n), np.zeros((m, n))]),
+                           D12=np.vstack([np.zeros((n, m)), np.eye(m)]), **kw)
+
+
+def _scaled_reference(A, s, T):
+    """FIR state-feedback H2 with B2 = s I, C1 = [I; 0], D12 = [0; I], B1 = I, by an unconstrained parametrization.
+
+    With B2 = s I the inputs are determined by the states: ``u[t] = (x[t+1] - A x[t]) / s``
+    (``x[1] = e_j``, ``x[T+1] = 0``), so each column is a weighted least-squares problem in
+    ``x[2..T]`` alone (no equality constraints, unlike the solver's formulation), solved by QR.
+    """
+    n = A.shape[0]
+    total = 0.0
+    for j in range(n):
+        k = T - 1  # free states x[2..T]
+        rows, rhs = [], []
+        # ||x[t]||^2 for t = 2..T
+        rows.append(np.eye(n * k))
+        rhs.append(np.zeros(n * k))
+        # ||u[t]||^2 = ||x[t+1] - A x[t]||^2 / s^2, t = 1..T
+        for t in range(1, T + 1):
+            row = np.zeros((n, n * k))
+            b = np.zeros(n)
+            if t + 1 <= T:
+                row[:, (t - 1) * n:t * n] += np.eye(n)  # x[t+1] is free index t-1
+            if t == 1:
+                b = A[:, j]  # x[1] = e_j is known: the residual is x[2] - A e_j
+            else:
+                row[:, (t - 2) * n:(t - 1) * n] -= A
+            rows.append(row / s)
+            rhs.append(b / s)
+        M, c = np.vstack(rows), np.concatenate(rhs)
+        z, *_ = np.linalg.lstsq(M, c, rcond=None)
+        total += 1.0 + float(np.sum((M @ z - c) ** 2))
+    return total
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e-7, 1e-6, 1e3])
+def test_badly_scaled_plant_is_solved_not_declared_infeasible(scale):
+    """Reproduction: A = [[.5,.1],[.1,.5]], B2 = 1e-8 I gave InfeasibleError at T = 3 on every path (1e-7: an
+    inaccurate KKT solve). The equations are balanced before feasibility is judged."""
+    system = _plant(A_SMALL, scale * np.eye(2))
+    want = _scaled_reference(A_SMALL, scale, 3)
+    for method in ("auto", "direct-kkt"):
+        result = (SLS(horizon=3, method=method) + H2()).solve(system)
+        assert result.status == "optimal"
+        assert result.objective_value == pytest.approx(want, rel=1e-9)
+        # the maps are achievable: Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t], Phi_x[T+1] = 0
+        px, pu = np.asarray(result.maps["x"]), np.asarray(result.maps["u"])
+        for t in range(1, 4):
+            nxt = px[t + 1] if t < 3 else np.zeros((2, 2))
+            assert np.allclose(nxt, A_SMALL @ px[t] + scale * np.eye(2) @ pu[t], atol=1e-9 * max(1, 1 / scale))
+
+
+def test_a_conic_solver_that_calls_a_badly_scaled_plant_infeasible_is_contradicted():
+    """Reproduction: method='cvxpy' said InfeasibleError for B2 = 1e-8 I; the equations do have a solution."""
+    system = _plant(A_SMALL, 1e-8 * np.eye(2))
+    with pytest.raises(SolverError, match="badly scaled"):
+        (SLS(horizon=3, method="cvxpy") + H2()).solve(system)
+
+
+@pytest.mark.parametrize(
+    "kw, why",
+    [
+        (dict(), "no performance outputs"),
+        (dict(C1=np.eye(2)), "no disturbances"),
+        (dict(C1=np.zeros((2, 2)), B1=np.eye(2)), "does not depend"),
+        (dict(C1=np.eye(2), B1=np.zeros((2, 2))), "enters nowhere"),
+    ],
+)
+def test_an_objective_that_sees_nothing_warns(kw, why):
+    """Reproduction: H2 on a system without z or without w was 'optimal 0.0' with no word."""
+    system = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), **kw)
+    with pytest.warns(DegenerateProblemWarning, match=why):
+        result = (SLS(horizon=4) + H2()).solve(system)
+    # independent: every achievable map gives the same constant (0, or ||D11||^2 = 0 here)
+    assert result.objective_value == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_normal_objective_does_not_warn():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (SLS(horizon=4) + H2()).solve(slspy.systems.chain(4))
+
+
+def _pbh_uncontrollable(A, B):
+    """Eigenvalues failing the PBH rank test rank [A - lambda I, B] = n (the textbook reference)."""
+    n = A.shape[0]
+    return [lam for lam in np.linalg.eigvals(A)
+            if np.linalg.matrix_rank(np.hstack([A - lam * np.eye(n), B]), tol=1e-9) < n]
+
+
+def test_an_uncontrollable_plant_is_told_to_add_actuators_not_to_relax_the_locality():
+    """Reproduction: an uncontrollable plant without any locality was told to 'relax the locality'."""
+    A = np.diag([1.2, 0.5, 0.3])
+    B2 = np.array([[0.0], [1.0], [1.0]])
+    system = slspy.LTISystem(A=A, B2=B2, B1=np.eye(3), C1=np.eye(3), D12=np.zeros((3, 1)))
+    want = _pbh_uncontrollable(A, B2)
+    assert [round(abs(v), 6) for v in want] == [1.2]
+    got = uncontrollable_modes(A, B2)
+    assert [round(abs(v), 6) for v, _ in got] == [1.2]
+    with pytest.raises(InfeasibleError) as info:
+        (SLS(horizon=10) + H2()).solve(system)
+    message = str(info.value)
+    assert "uncontrollable" in message and "1.2" in message and "actuator" in message
+    assert "relax the locality" not in message
+    assert "state(s) [0]" in message  # the mode lives on state 0
+
+
+def test_a_nilpotent_uncontrollable_mode_is_harmless():
+    """Theory: FIR synthesis needs the uncontrollable modes at 0 only (they die out by themselves)."""
+    A = np.array([[0.0, 0.0], [1.0, 0.5]])
+    B2 = np.array([[0.0], [1.0]])
+    assert _pbh_uncontrollable(A, B2) == [0.0]
+    assert uncontrollable_modes(A, B2) == []
+    system = slspy.LTISystem(A=A, B2=B2, B1=np.eye(2), C1=np.eye(2), D12=np.zeros((2, 1)))
+    assert (SLS(horizon=4) + H2()).solve(system).status == "optimal"
+
+
+def test_an_unobservable_output_feedback_plant_is_told_to_add_sensors():
+    A = np.diag([1.1, 0.5])
+    system = slspy.LTISystem(A=A, B2=np.eye(2), B1=np.eye(2), C1=np.eye(2), D12=np.zeros((2, 2)),
+                             C2=np.array([[0.0, 1.0]]), D21=np.zeros((1, 2)))
+    with pytest.raises(InfeasibleError, match=r"unobservable.*1\.1.*sensors"):
+        (SLS(horizon=8) + H2()).solve(system)
+
+
+def test_too_short_a_horizon_names_the_horizon_that_works():
+    """A 3-state integrator chain actuated at its end needs 3 steps (its deadbeat index)."""
+    A = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])
+    B2 = np.array([[0.0], [0.0], [1.0]])
+    system = slspy.LTISystem(A=A, B2=B2, B1=np.eye(3), C1=np.eye(3), D12=np.zeros((3, 1)))
+    assert deadbeat_index(A, B2, limit=5) == 3
+    with pytest.raises(InfeasibleError, match=r"T = 2 is too short.*at least T = 3"):
+        (SLS(horizon=2) + H2()).solve(system)
+    # brute force: T = 3 works (the message's claim)
+    assert (SLS(horizon=3) + H2()).solve(system).status == "optimal"
+
+
+def _first_infeasible_column_by_brute_force(system, T, **loc):
+    """Solve once per column with that column alone restricted (a SupportMask): the first that fails."""
+    n = system.n_states
+    px, pu = locality_patterns(system.A, system.B2, horizon=T, **loc)
+    for j in range(n):
+        mx = np.ones((T + 1, n, n), dtype=bool)
+        mu = np.ones((T + 1, system.n_inputs, n), dtype=bool)
+        for t in range(1, T + 1):
+            mx[t][:, j] = px[t - 1].toarray()[:, j]
+            mu[t][:, j] = pu[t - 1].toarray()[:, j]
+        try:
+            (SLS(horizon=T, method="direct-kkt") + H2() + SupportMask({"x": mx, "u": mu})).solve(system)
+        except InfeasibleError:
+            return j
+    return None
+
+
+@pytest.mark.parametrize("loc", [dict(d=1, comm_speed=2.0, act_delay=1.0), dict(d=2, comm_speed=1.0, act_delay=1.0)])
+def test_a_too_tight_locality_names_the_first_failing_column_and_a_change_that_helps(loc):
+    """Reproduction: 'the equations of some column have no solution ... or lengthen the horizon'."""
+    system = slspy.systems.power_grid(4, rng=3)
+    T = 6
+    expected = _first_infeasible_column_by_brute_force(system, T, **loc)
+    assert expected is not None
+    with pytest.raises(InfeasibleError) as info:
+        (SLS(horizon=T) + H2() + Locality(**loc)).solve(system)
+    message = str(info.value)
+    got = int(re.search(r"column (\d+) of Phi_x/Phi_u", message).group(1))
+    assert got == expected
+    assert re.search(r"Phi_x\[\d+\]", message) and "at node" in message
+    fix = re.search(r"feasible with (\S+?)[ (]", message)
+    assert fix is not None, message
+    name, value = fix.group(1).split("=")
+    # the suggested change really makes that column feasible (brute force, with the changed locality)
+    changed = {**loc, name: float(value) if name != "d" else int(value)} if name != "horizon" else loc
+    horizon = int(value) if name == "horizon" else T
+    later = _first_infeasible_column_by_brute_force(system, horizon, **changed)
+    assert later is None or later > got
+
+
+def test_output_feedback_locality_infeasibility_is_explained():
+    """The paper's chain in output feedback with d = 3, comm_speed = 2, act_delay = 1 is infeasible at T = 20."""
+    chain = slspy.systems.chain(10)
+    n = 10
+    system = slspy.LTISystem(
+        A=chain.dense("A"), B2=chain.dense("B2"), B1=np.hstack([np.eye(n), np.zeros((n, n))]),
+        C1=np.vstack([np.eye(n), np.zeros((n, n))]), D12=np.vstack([np.zeros((n, n)), np.eye(n)]),
+        C2=np.eye(n), D21=np.hstack([np.zeros((n, n)), np.eye(n)]),
+    )
+    with pytest.raises(InfeasibleError) as info:
+        (SLS(horizon=20) + H2() + Locality(d=3, comm_speed=2, act_delay=1)).solve(system)
+    message = str(info.value)
+    assert ("column" in message or "row" in message or "together" in message), message
+    assert "some column" not in message
+
+
+def test_a_huge_horizon_is_refused_before_allocating_and_a_long_one_still_solves():
+    """Reproduction: SLS(horizon=10**4) on 10 states ended in a SuperLU malloc failure."""
+    chain = slspy.systems.chain(10)
+    n = 10
+    of = slspy.LTISystem(
+        A=chain.dense("A"), B2=chain.dense("B2"), B1=np.hstack([np.eye(n), np.zeros((n, n))]),
+        C1=np.vstack([np.eye(n), np.zeros((n, n))]), D12=np.vstack([np.zeros((n, n)), np.eye(n)]),
+        C2=np.eye(n), D21=np.hstack([np.zeros((n, n)), np.eye(n)]),
+    )
+    with pytest.raises(ResourceLimitError, match="GiB"):
+        (SLS(horizon=10**4) + H2()).solve(of)
+    # state feedback at a long horizon goes through the Riccati path and equals LQR (the FIR tail is negligible)
+    result = (SLS(horizon=2000) + H2()).solve(chain)
+    A, B2, B1 = chain.dense("A"), chain.dense("B2"), chain.dense("B1")
+    C1, D12 = chain.dense("C1"), chain.dense("D12")
+    P = sla.solve_discrete_are(A, B2, C1.T @ C1, D12.T @ D12)
+    assert result.objective_value == pytest.approx(np.trace(B1.T @ P @ B1), rel=1e-9)
