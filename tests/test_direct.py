@@ -85,7 +85,7 @@ def test_unreachable_terminal_state_is_infeasible():
     """x_{T+1} = 0 cannot be reached when an unstable mode is not actuated."""
     A = np.diag([1.2, 0.5, 0.3])
     B2 = np.array([[0.0], [1.0], [1.0]])
-    system = slspy.LTISystem(A=A, B2=B2, C1=np.vstack([np.eye(3), np.zeros((1, 3))]),
+    system = slspy.LTISystem(A=A, B2=B2, B1=np.eye(3), C1=np.vstack([np.eye(3), np.zeros((1, 3))]),
                              D12=np.vstack([np.zeros((3, 1)), np.eye(1)]))
     for decomposition in ("auto", True):
         with pytest.raises(InfeasibleError):

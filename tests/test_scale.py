@@ -97,7 +97,7 @@ def test_infeasible_locality_raises_the_same_error_on_both_paths():
 
 
 def test_forced_decomposition_explains_why_it_does_not_apply():
-    out = slspy.LTISystem(A=np.eye(3) * 0.5, B2=np.eye(3), C1=np.eye(3), C2=np.eye(3))
+    out = slspy.LTISystem(A=np.eye(3) * 0.5, B2=np.eye(3), B1=np.eye(3), C1=np.eye(3), C2=np.eye(3))
     with pytest.raises(NotSupportedError, match="output feedback"):
         SLS(horizon=5, decomposition=True).add(H2()).solve(out)
     chain = slspy.systems.chain(4)

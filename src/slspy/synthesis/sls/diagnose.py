@@ -39,7 +39,7 @@ la = lazy_module("scipy.linalg")
 __all__ = ["explain", "uncontrollable_modes", "deadbeat_index", "first_failing_column", "DENSE_MAX_STATES"]
 
 #: the mode and horizon tests use dense O(n^3) linear algebra up to this many states
-DENSE_MAX_STATES = 1500
+DENSE_MAX_STATES = 400
 #: a column's equations are checked densely up to this many unknowns (sparse least squares beyond)
 _DENSE_COLUMN = 4000
 
@@ -48,66 +48,92 @@ def _dense(M: Any) -> np.ndarray:
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
 
 
-def uncontrollable_modes(A: Any, B: Any, *, tol: float = 1e-9) -> list[tuple[complex, np.ndarray]]:
+def _staircase(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
+    """Orthonormal blocks ``Q_1, Q_2, ...`` with ``span(Q_1..Q_k) = span(B, AB, ..., A^(k-1) B)``.
+
+    The controllability staircase: each block is ``A`` applied to the last
+    block only, orthogonalized (twice) against all earlier ones, its rank
+    decided by an SVD relative to ``||A||, ||B||``. Numerically stable (no
+    powers of ``A``) and ``O(n^3)`` in all.
+    """
+    n = A.shape[0]
+    tol = 1e-10 * max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)) if B.size else 0.0)
+    blocks: list[np.ndarray] = []
+    basis = np.zeros((n, 0))
+    new = B
+    while basis.shape[1] < n:
+        new = new - basis @ (basis.T @ new)
+        new = new - basis @ (basis.T @ new)
+        if new.size == 0:
+            break
+        u, sv, _ = np.linalg.svd(new, full_matrices=False)
+        block = u[:, sv > tol]
+        if block.shape[1] == 0:
+            break
+        blocks.append(block)
+        basis = np.hstack([basis, block])
+        new = A @ block
+    return blocks
+
+
+def uncontrollable_modes(A: Any, B: Any) -> list[tuple[complex, np.ndarray]]:
     """The non-zero eigenvalues of ``A`` on the uncontrollable subspace of ``(A, B)``, each with its weight per state.
 
-    The controllable subspace is the range of ``[B, AB, ..., A^(n-1) B]``
-    (built with orthonormal bases, not powers); ``A`` restricted to its
-    orthogonal complement carries the uncontrollable modes. Zero (nilpotent)
-    modes are harmless for FIR synthesis and left out.
+    The controllable subspace comes from :func:`_staircase`; ``A`` restricted
+    to its orthogonal complement carries the uncontrollable modes. Zero
+    (nilpotent) modes are harmless for FIR synthesis and left out.
     """
     A, B = _dense(A), _dense(B)
     n = A.shape[0]
-    scale = max(1.0, float(np.linalg.norm(A, 2)))
-    Q = _range_basis(B, tol * scale)
-    for _ in range(n):
-        if Q.shape[1] == n:
-            return []
-        grown = _range_basis(np.hstack([Q, A @ Q]), tol * scale)
-        if grown.shape[1] == Q.shape[1]:
-            break
-        Q = grown
+    blocks = _staircase(A, B)
+    Q = np.hstack(blocks) if blocks else np.zeros((n, 0))
     if Q.shape[1] == n:
         return []
-    # the orthogonal complement of the (A-invariant) controllable subspace
     perp = la.null_space(Q.T) if Q.shape[1] else np.eye(n)
     values, vectors = np.linalg.eig(perp.T @ A @ perp)
+    scale = max(1.0, float(np.linalg.norm(A, 2)))
     out = []
     for lam, vec in zip(values, vectors.T):
-        if abs(lam) > 1e-6 * scale:
+        if abs(lam) > 1e-8 * scale:
             weight = np.abs(perp @ vec)
             out.append((complex(lam), weight / max(weight.max(), 1e-300)))
     return out
 
 
-def _range_basis(M: np.ndarray, tol: float) -> np.ndarray:
-    if M.size == 0:
-        return np.zeros((M.shape[0], 0))
-    u, s, _ = np.linalg.svd(M, full_matrices=False)
-    return u[:, s > max(tol, s.max(initial=0.0) * M.shape[0] * np.finfo(float).eps)]
+def deadbeat_index(A: Any, B: Any, *, limit: int, start: int = 0) -> int | None:
+    """The smallest ``k <= limit`` such that every state can be driven to 0 in ``k`` steps, else ``None``.
 
+    With ``start``, ``start`` itself is returned as soon as it suffices (one
+    check: "is this horizon long enough?"), and the search runs above it.
 
-def deadbeat_index(A: Any, B: Any, *, limit: int) -> int | None:
-    """The smallest ``k`` such that every state can be driven to 0 in ``k`` steps (``None`` if none up to ``limit``).
-
-    ``k`` steps suffice iff ``range(A^k)`` lies in ``range([B, AB, ..., A^(k-1) B])``.
+    ``k`` steps suffice iff ``range(A^k)`` lies in ``range([B, AB, ..., A^(k-1) B])``
+    (the first ``k`` staircase blocks); the property is monotone in ``k``, so
+    the smallest ``k`` is found by bisection.
     """
     A, B = _dense(A), _dense(B)
     n = A.shape[0]
+    blocks = _staircase(A, B)
     scale = max(1.0, float(np.linalg.norm(A, 2)))
-    reach = np.zeros((n, 0))
-    Ak_B = B.copy()
-    power = np.eye(n)
-    for k in range(1, limit + 1):
-        reach = _range_basis(np.hstack([reach, Ak_B]), 1e-10 * scale)
-        power = A @ power
-        power /= max(1.0, float(np.abs(power).max()))
-        leftover = power - reach @ (reach.T @ power)
-        if np.abs(leftover).max(initial=0.0) <= 1e-8 * max(1.0, float(np.abs(power).max(initial=0.0))):
-            return k
-        Ak_B = A @ Ak_B
-        Ak_B /= max(1.0, float(np.abs(Ak_B).max(initial=0.0)))
-    return None
+    limit = min(limit, len(blocks) + 1) if len(blocks) and np.hstack(blocks).shape[1] == n else limit
+
+    def enough(k: int) -> bool:
+        power = np.linalg.matrix_power(A / scale, k)  # only its range matters
+        Q = np.hstack(blocks[:k]) if k and blocks else np.zeros((n, 0))
+        leftover = power - Q @ (Q.T @ power)
+        return float(np.abs(leftover).max(initial=0.0)) <= 1e-8 * max(float(np.abs(power).max(initial=0.0)), 1e-300)
+
+    if start > 0 and enough(start):
+        return start
+    if not enough(limit):
+        return None
+    lo, hi = start, limit  # enough(hi) holds and enough(lo) does not; find the smallest
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if enough(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def _by_column(taps: list[Any] | None) -> list[Any] | None:
@@ -263,9 +289,9 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
             modes = uncontrollable_modes(_dense(A).T, _dense(C2).T)
             if modes:
                 return _new(error, _modes_message(modes, "unobservable", "C2"))
-        need = deadbeat_index(A, B2, limit=n + 1)
+        need = deadbeat_index(A, B2, limit=n + 1, start=T)
         if not sf:
-            need_o = deadbeat_index(_dense(A).T, _dense(C2).T, limit=n + 1)
+            need_o = deadbeat_index(_dense(A).T, _dense(C2).T, limit=n + 1, start=T)
             need = None if need is None or need_o is None else max(need, need_o)
         if need is not None and T < need:
             return _new(error, f"the horizon T = {T} is too short: this plant needs at least T = {need} steps to "

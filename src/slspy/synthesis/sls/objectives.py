@@ -70,9 +70,12 @@ def blind_objective_reason(module: Any, system: Any) -> str | None:
     if not isinstance(weights, dict) or not {"C1", "B1"} <= set(weights):
         return None
 
-    def pick(name):
+    def pick(name):  # sparse stays sparse: this runs on networks of 10^6 states
         value = weights.get(name)
-        return to_dense(getattr(system, name)) if value is None else np.asarray(as_matrix(value, name))
+        return getattr(system, name) if value is None else as_matrix(value, name, allow_sparse=True)
+
+    def nonzero(M) -> bool:
+        return bool(M.count_nonzero()) if sp.issparse(M) else bool(np.any(np.asarray(M)))
 
     C1, D12, B1 = pick("C1"), pick("D12"), pick("B1")
     right = [B1] if system.state_feedback else [B1, pick("D21")]
@@ -80,9 +83,9 @@ def blind_objective_reason(module: Any, system: Any) -> str | None:
         return "there are no performance outputs z (C1 has 0 rows)"
     if B1.shape[1] == 0:
         return "there are no disturbances w (B1 has 0 columns)"
-    if not (np.any(C1) or np.any(D12)):
+    if not (nonzero(C1) or nonzero(D12)):
         return "the performance output z does not depend on the state or the input (C1 = 0 and D12 = 0)"
-    if not any(np.any(M) for M in right):
+    if not any(nonzero(M) for M in right):
         return "the disturbance w enters nowhere (B1 = 0" + (")" if system.state_feedback else " and D21 = 0)")
     return None
 
