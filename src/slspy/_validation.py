@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numbers
+import os
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, ResourceLimitError
 
 
 def readonly(array: np.ndarray) -> np.ndarray:
@@ -17,20 +18,80 @@ def readonly(array: np.ndarray) -> np.ndarray:
     return array
 
 
+def check_rectangular(value: Any, name: str) -> None:
+    """Raise DimensionError if nested lists/tuples ``value`` are ragged (rows of different lengths)."""
+    if not isinstance(value, (list, tuple)):
+        return
+    lengths = set()
+    nested = 0
+    for item in value:
+        if isinstance(item, (list, tuple, np.ndarray)):
+            nested += 1
+            lengths.add(len(item))
+            check_rectangular(item, name)
+        else:
+            lengths.add(None)
+    if nested and len(lengths) > 1:
+        shown = sorted(("scalar" if n is None else str(n)) for n in lengths)
+        raise DimensionError(
+            f"{name} is ragged: its rows have different lengths ({', '.join(shown)}); "
+            "give a rectangular matrix (every row the same length)."
+        )
+
+
+def check_numeric(value: Any, name: str, *, allow_bool: bool = False, what: str = "numeric") -> None:
+    """Raise InvalidTypeError for strings, booleans (unless allowed) and non-numeric objects.
+
+    ``np.array("1.5", dtype=float)`` silently parses text, and ``True`` becomes 1.0:
+    neither is a number meant as one.
+    """
+    if isinstance(value, (str, bytes)):
+        raise InvalidTypeError(f"{name} must be {what}; got the string {value!r}. Pass numbers, not text.")
+    if isinstance(value, (bool, np.bool_)) and not allow_bool:
+        raise InvalidTypeError(f"{name} must be {what}; got the boolean {value!r}. Pass a number (0 or 1).")
+    try:
+        kind = np.asarray(value).dtype.kind
+    except (TypeError, ValueError):  # ragged or otherwise not array-like; float conversion says why
+        return
+    if kind in "USV":
+        raise InvalidTypeError(f"{name} must be {what}; got text entries ({np.asarray(value).dtype}). Pass numbers.")
+    if kind == "b" and not allow_bool:
+        raise InvalidTypeError(
+            f"{name} must be {what}; got a boolean array. Convert it with .astype(float) if 0/1 is meant."
+        )
+    if kind == "O":
+        for item in np.asarray(value).ravel():
+            if isinstance(item, (str, bytes)) or (isinstance(item, (bool, np.bool_)) and not allow_bool) or not (
+                isinstance(item, numbers.Number) or np.ndim(item) == 0
+            ):
+                raise InvalidTypeError(
+                    f"{name} must be {what}; it contains {item!r} ({type(item).__name__}). Pass numbers only."
+                )
+
+
 def as_matrix(
     value: Any,
     name: str,
     *,
     shape: tuple[int | None, int | None] | None = None,
     allow_sparse: bool = False,
+    allow_bool: bool = False,
 ) -> np.ndarray | sp.csr_array:
     """Convert ``value`` to a finite 2-D float matrix, naming it in errors.
 
     Scalars become 1x1 matrices and 1-D arrays become columns, as in
     python-control. Sparse input stays sparse (CSR) when ``allow_sparse``.
+    Ragged nested lists raise :class:`~slspy.DimensionError`; strings, booleans
+    (unless ``allow_bool``, for masks and graphs) and other non-numbers raise
+    :class:`~slspy.exceptions.InvalidTypeError`.
     """
     if value is None:
         raise InvalidValueError(f"{name} is required; got None.")
+    if not sp.issparse(value):
+        check_rectangular(value, name)
+        check_numeric(value, name, allow_bool=allow_bool, what="a numeric matrix")
+    elif value.dtype.kind == "b" and not allow_bool:
+        raise InvalidTypeError(f"{name} must be a numeric matrix; got a boolean sparse matrix. Use .astype(float).")
     if np.iscomplexobj(value) if not sp.issparse(value) else np.iscomplexobj(value.data):
         raise InvalidValueError(f"{name} must be real; got complex entries.")
     if allow_sparse and sp.issparse(value):
@@ -74,6 +135,8 @@ def as_matrix(
 
 def as_vector(value: Any, name: str, *, size: int) -> np.ndarray:
     """Convert ``value`` to a finite 1-D float vector of length ``size``."""
+    check_rectangular(value, name)
+    check_numeric(value, name, what="a numeric vector")
     if np.iscomplexobj(value):
         raise InvalidValueError(f"{name} must be real; got complex entries.")
     try:
@@ -97,8 +160,8 @@ def as_vector(value: Any, name: str, *, size: int) -> np.ndarray:
 
 def as_count(value: Any, name: str, *, minimum: int = 0) -> int:
     """Check that ``value`` is an integer >= ``minimum`` and return it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise InvalidValueError(
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise InvalidTypeError(
             f"{name} must be an integer >= {minimum}; got {value!r} ({type(value).__name__})."
         )
     if value < minimum:
@@ -108,13 +171,81 @@ def as_count(value: Any, name: str, *, minimum: int = 0) -> int:
 
 def as_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> float:
     """Check that ``value`` is a finite real number > 0 (or >= 0) and return it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise InvalidValueError(f"{name} must be a real number; got {value!r}.")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InvalidTypeError(f"{name} must be a real number; got {value!r} ({type(value).__name__}).")
     value = float(value)
     if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidValueError(f"{name} must be finite and {bound}; got {value}.")
     return value
+
+
+def as_real(value: Any, name: str, *, minimum: float | None = None, kind: str = "a finite real number") -> float:
+    """Check that ``value`` is a finite real number (not a string, not a bool), optionally ``>= minimum``.
+
+    ``kind`` is how the message names what is expected.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InvalidTypeError(f"{name} must be {kind} (int or float); got {value!r} ({type(value).__name__}).")
+    value = float(value)
+    if not np.isfinite(value):
+        raise InvalidValueError(f"{name} must be {kind}; got {value}.")
+    if minimum is not None and value < minimum:
+        raise InvalidValueError(f"{name} must be >= {minimum:g}; got {value:g}.")
+    return value
+
+
+def as_flag(value: Any, name: str) -> bool:
+    """Check that ``value`` is ``True`` or ``False`` (a string such as ``"yes"`` or an int is refused)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise InvalidTypeError(f"{name} must be True or False; got {value!r} ({type(value).__name__}).")
+    return bool(value)
+
+
+def available_memory() -> float:
+    """Bytes of memory available to a new allocation now (``MemAvailable``; ``inf`` when unknown).
+
+    The one reading of the machine's free memory; :mod:`slspy.synthesis.core.resources`
+    re-exports it for the solve paths.
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return float("inf")
+
+
+def format_bytes(value: float) -> str:
+    """``1.5 GiB``-style text for a byte count."""
+    if value != value or value == float("inf"):
+        return "unlimited"
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if value >= size:
+            return f"{value / size:.3g} {unit}"
+    return f"{value:.0f} B"
+
+
+def check_memory(needed: float, what: str, *, limit: float | None = None, advice: str = "") -> None:
+    """Raise :class:`~slspy.ResourceLimitError` if ``needed`` bytes exceed ``limit``.
+
+    ``limit=None`` means the memory available now (:func:`available_memory`).
+    The message says what was to be allocated, both sizes, and ``advice``.
+    """
+    if limit is None:
+        limit = available_memory()
+    else:
+        limit = as_positive_float(limit, "max_bytes")
+    if needed > limit:
+        raise ResourceLimitError(
+            f"{what} would need {format_bytes(needed)} ({needed:.4g} bytes) but only {format_bytes(limit)} "
+            f"is available. {advice}".rstrip()
+        )
 
 
 def to_dense(matrix: Any) -> np.ndarray:

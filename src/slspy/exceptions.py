@@ -27,6 +27,7 @@ __all__ = [
     "TruncationWarning",
     "DivergenceWarning",
     "DegenerateProblemWarning",
+    "InvalidTypeError",
 ]
 
 
@@ -126,4 +127,11 @@ class DegenerateProblemWarning(SLSpyWarning):
     For example an H2 objective on a system without disturbances or without
     performance outputs (the objective is identically 0), or a partition that
     leaves no ``z`` or no ``w``.
+    """
+
+
+class InvalidTypeError(InvalidValueError, TypeError):
+    """A value has the wrong type: a string, a boolean or an object where a number, a count or a flag is meant.
+
+    Also a ``TypeError``, so code that checks types the builtin way keeps working.
     """

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_count, as_matrix, as_vector
+from slspy._validation import as_count, as_matrix, as_real, as_vector, check_numeric, check_rectangular
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.noise.base import NoiseModel
 
@@ -37,6 +37,8 @@ def _rng_state(rng: Any) -> dict:
 
 def _per_entry(value: Any, name: str, n_w: int) -> np.ndarray:
     """A scalar or a length-``n_w`` vector, as a float vector of length ``n_w``."""
+    check_rectangular(value, name)
+    check_numeric(value, name)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -180,9 +182,7 @@ class ImpulseNoise(NoiseModel):
         if self.index >= self.n_w:
             raise DimensionError(f"index must be in [0, {self.n_w - 1}]; got {self.index}.")
         self.time = as_count(time, "time")
-        if isinstance(magnitude, bool) or not np.isfinite(float(magnitude)):
-            raise InvalidValueError(f"magnitude must be a finite number; got {magnitude!r}.")
-        self.magnitude = float(magnitude)
+        self.magnitude = as_real(magnitude, "magnitude", kind="a finite number")
 
     def _generate(self, horizon: int) -> np.ndarray:
         block = np.zeros((horizon, self.n_w))

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, as_positive_float
+from slspy._validation import as_count, as_flag, as_positive_float, as_real
 from slspy.exceptions import InvalidValueError
 from slspy.systems.lti import LTISystem
 
@@ -42,9 +42,12 @@ def chain(
     ``D12 = [0; I]``, state feedback, zero initial state.
     """
     n = as_count(n, "n", minimum=1)
-    main = np.full(n, float(diagonal))
-    main[0] = main[-1] = float(corner)
-    off = np.full(n - 1, float(coupling))
+    diagonal, corner, coupling = (as_real(v, k) for k, v in
+                                  (("diagonal", diagonal), ("corner", corner), ("coupling", coupling)))
+    sparse = as_flag(sparse, "sparse")
+    main = np.full(n, diagonal)
+    main[0] = main[-1] = corner
+    off = np.full(n - 1, coupling)
     A = sp.diags([off, main, off], [-1, 0, 1], format="csr")
     return _fully_actuated(A if sparse else A.toarray(), sparse=sparse)
 
@@ -65,18 +68,6 @@ def _as_rng(rng: Any) -> np.random.Generator:
     raise InvalidValueError(
         f"rng must be None, an integer seed, a SeedSequence or a numpy Generator; got {type(rng).__name__}."
     )
-
-
-def _as_real(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(float(value)):
-        raise InvalidValueError(f"{name} must be a finite real number; got {value!r}.")
-    return float(value)
-
-
-def _as_flag(value: Any, name: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise InvalidValueError(f"{name} must be True or False; got {value!r}.")
-    return bool(value)
 
 
 def _as_range(value: Any, name: str) -> tuple[float, float]:
@@ -182,13 +173,13 @@ def doubly_stochastic_chain(
     """
     n = as_count(n, "n", minimum=1)
     rho = as_positive_float(spectral_radius, "spectral_radius")
-    c = _as_real(coupling, "coupling")
+    c = as_real(coupling, "coupling")
     if not 0.0 <= c <= 0.5:
         raise InvalidValueError(f"coupling must be in [0, 0.5] so that A stays non-negative; got {c}.")
-    density = _as_real(actuator_density, "actuator_density")
+    density = as_real(actuator_density, "actuator_density")
     if not 0.0 < density <= 1.0:
         raise InvalidValueError(f"actuator_density must be in (0, 1]; got {density}.")
-    sparse = _as_flag(sparse, "sparse")
+    sparse = as_flag(sparse, "sparse")
     gen = _as_rng(rng)
     neighbours = np.full(n, 2.0)
     neighbours[0] = neighbours[-1] = 1.0 if n > 1 else 0.0
@@ -231,7 +222,7 @@ def random_chain(n: int, *, rng: Any, spectral_radius: float | None = None, spar
     n = as_count(n, "n", minimum=1)
     gen = _as_rng(rng)
     rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
-    sparse = _as_flag(sparse, "sparse")
+    sparse = as_flag(sparse, "sparse")
     main = gen.uniform(-1.0, 1.0, size=n)
     lower = gen.uniform(0.0, 1.0, size=n - 1)
     upper = gen.uniform(0.0, 1.0, size=n - 1)
@@ -288,10 +279,10 @@ def grid_2d(
     """
     rows = as_count(rows, "rows", minimum=1)
     cols = as_count(cols, "cols", minimum=1)
-    d = _as_real(diagonal, "diagonal")
-    c = _as_real(coupling, "coupling")
+    d = as_real(diagonal, "diagonal")
+    c = as_real(coupling, "coupling")
     rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
-    sparse = _as_flag(sparse, "sparse")
+    sparse = as_flag(sparse, "sparse")
     adjacency = sp.kron(_path_adjacency(rows), sp.identity(cols), format="csr") + sp.kron(
         sp.identity(rows), _path_adjacency(cols), format="csr"
     )
@@ -387,9 +378,9 @@ def power_grid(
     """
     n = as_count(n_buses, "n_buses", minimum=1)
     gen = _as_rng(rng)
-    sparse = _as_flag(sparse, "sparse")
+    sparse = as_flag(sparse, "sparse")
     dt = as_positive_float(dt, "dt")
-    p = _as_real(edge_probability, "edge_probability")
+    p = as_real(edge_probability, "edge_probability")
     if not 0.0 <= p <= 1.0:
         raise InvalidValueError(f"edge_probability must be in [0, 1]; got {p}.")
     m_rng, d_rng, k_rng = _as_range(inertia, "inertia"), _as_range(damping, "damping"), _as_range(

@@ -1,32 +1,12 @@
-"""What the machine can give a solve: available memory, and how to say sizes."""
+"""What the machine can give a solve: available memory, and how to say sizes.
+
+The implementation lives in :mod:`slspy._validation` (below every layer, so the
+controllers and the simulator use the same reading); this module keeps the
+solve paths' import.
+"""
 
 from __future__ import annotations
 
-import os
+from slspy._validation import available_memory, format_bytes
 
 __all__ = ["available_memory", "format_bytes"]
-
-
-def available_memory() -> float:
-    """Bytes of memory available to a new allocation now (``MemAvailable``; ``inf`` when unknown)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, OSError, ValueError):
-        return float("inf")
-
-
-def format_bytes(value: float) -> str:
-    """``1.5 GiB``-style text for a byte count."""
-    if value != value or value == float("inf"):
-        return "unlimited"
-    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
-        if value >= size:
-            return f"{value / size:.3g} {unit}"
-    return f"{value:.0f} B"

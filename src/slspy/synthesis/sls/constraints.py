@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix
+from slspy._validation import as_count, as_matrix, as_real
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
@@ -256,15 +256,18 @@ class Locality(SLSConstraint):
 
     def __init__(self, *, d: int, comm_speed: float = 1.0, act_delay: float = 0.0, graph: Any = None) -> None:
         self.d = as_count(d, "d", minimum=1)
-        for name, value in (("comm_speed", comm_speed), ("act_delay", act_delay)):
-            if isinstance(value, bool) or not np.isfinite(float(value)) or float(value) < 0:
-                raise InvalidValueError(f"{name} must be a finite number >= 0; got {value!r}.")
-        if float(comm_speed) == 0:
+        comm_speed = as_real(comm_speed, "comm_speed", minimum=0.0)
+        act_delay = as_real(act_delay, "act_delay", minimum=0.0)
+        if comm_speed == 0:
             raise InvalidValueError("comm_speed must be > 0 (information must travel).")
-        self.comm_speed = float(comm_speed)
-        self.act_delay = float(act_delay)
+        self.comm_speed = comm_speed
+        self.act_delay = act_delay
         # validated here: a NaN would count as an edge on one path and as none on another
-        self.graph = None if graph is None else as_matrix(graph, "graph", allow_sparse=True)
+        self.graph = None if graph is None else as_matrix(graph, "graph", allow_sparse=True, allow_bool=True)
+        if self.graph is not None and self.graph.shape[0] != self.graph.shape[1]:
+            raise DimensionError(
+                f"graph must be a square (n_states x n_states) adjacency matrix; got shape {self.graph.shape}."
+            )
 
     def __repr__(self) -> str:
         return f"Locality(d={self.d}, comm_speed={self.comm_speed:g}, act_delay={self.act_delay:g})"
