@@ -8,7 +8,7 @@ import numpy as np
 
 from slspy._lazy import lazy_module
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InvalidValueError, NotSupportedError
+from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError, ResourceLimitError
 from slspy.fir import fir_hinf_norm
 from slspy.systems.lti import LTISystem
 
@@ -19,12 +19,27 @@ __all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable"
 
 
 def closed_loop(system: LTISystem, controller: ControllerModel):
-    """State-space ``(Ac, Bc, Cc, Dc)`` of the loop from ``w`` to ``z``.
+    """State-space ``(Ac, Bc, Cc, Dc)`` of the loop from ``w`` to ``z``, with ``u = K y``.
 
     The closed-loop state is ``[x; xi]`` with ``xi`` the controller's state
-    (from ``controller.to_statespace()``).
+    (from ``controller.to_statespace()``). ``system`` is an
+    :class:`~slspy.LTISystem` (or has ``to_lti()``, like an
+    :class:`~slspy.LTIFIRSystem`).
+
+    Raises
+    ------
+    DimensionError
+        The controller was designed for another plant: its measurements or
+        controls do not match the system's outputs or inputs.
+    InvalidValueError
+        ``system`` is not linear, ``controller`` not a controller, or the loop is ill-posed.
     """
+    system = _as_lti(system, "closed_loop")
+    if not isinstance(controller, ControllerModel):
+        raise InvalidValueError(f"controller must be a ControllerModel; got {type(controller).__name__}.")
+    _check_pair(system, controller)
     k = controller.to_statespace()
+    _check_pair(system, k)
     d = system.dense
     A, B1, B2, C1, D11, D12 = d("A"), d("B1"), d("B2"), d("C1"), d("D11"), d("D12")
     C2, D21, D22 = d("C2"), d("D21"), d("D22")
@@ -107,14 +122,30 @@ def closed_loop_spectral_radius(system, controller: ControllerModel) -> float:
     ``system`` is an :class:`~slspy.LTISystem` or anything with ``to_lti()``
     (an :class:`~slspy.LTIFIRSystem`: its shift-register realization).
     """
-    if not isinstance(system, LTISystem):
-        to_lti = getattr(system, "to_lti", None)
-        if to_lti is None:
-            raise InvalidValueError(
-                f"need an LTISystem (or a system with to_lti()) for the spectral test; got {type(system).__name__}."
-            )
-        system = to_lti()
+    system = _as_lti(system, "the spectral test")
     return spectral_radius(closed_loop(system, controller)[0])
+
+
+def _as_lti(system, purpose: str) -> LTISystem:
+    if isinstance(system, LTISystem):
+        return system
+    to_lti = getattr(system, "to_lti", None)
+    if to_lti is None:
+        raise InvalidValueError(
+            f"need an LTISystem (or a system with to_lti()) for {purpose}; got {type(system).__name__}."
+        )
+    return to_lti()
+
+
+def _check_pair(system: LTISystem, controller) -> None:
+    """DimensionError unless ``controller`` reads the system's ``y`` and drives its ``u``."""
+    n_y, n_u = controller.n_measurements, controller.n_controls
+    if n_y != system.n_outputs or n_u != system.n_inputs:
+        raise DimensionError(
+            f"the controller is for another plant: it reads {n_y} measurements and drives {n_u} controls, "
+            f"but the system has {system.n_outputs} outputs (n_outputs) and {system.n_inputs} inputs (n_inputs). "
+            "Use the controller with the plant it was designed for (or design one for this plant)."
+        )
 
 
 def check_closed_loop_stability(
@@ -151,7 +182,8 @@ def check_closed_loop_stability(
     if method in ("auto", "spectral"):
         try:
             rho = closed_loop_spectral_radius(system, controller)
-        except (NotSupportedError, InvalidValueError):
+        except (NotSupportedError, InvalidValueError, ResourceLimitError):
+            # no realization, or one too large for memory: the simulation needs neither
             if method == "spectral":
                 raise
         else:

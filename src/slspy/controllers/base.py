@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from typing import Any
 
 import numpy as np
 
-from slspy.exceptions import NotSupportedError
+from slspy._validation import as_positive_float, available_memory, check_memory
+from slspy.exceptions import DimensionError, NotSupportedError
 
 __all__ = ["ControllerModel"]
 
 
 class ControllerModel(ABC):
     """A controller in the time domain: measurement ``y[t]`` in, control ``u[t]`` out.
+
+    For python-control users: :meth:`to_control` returns ``K(z)`` as a
+    ``control.StateSpace`` from ``y`` to ``u``. slspy's sign convention is
+    ``u = K y`` (the sign is inside ``K``), which python-control calls
+    *positive* feedback: close the loop with ``control.feedback(P, K, sign=+1)``
+    (the default ``sign=-1`` would apply ``u = -K y``, usually an unstable loop).
 
     Declared dimensions: ``n_measurements`` (length of ``y``) and ``n_controls``
     (length of ``u``).
@@ -59,7 +68,86 @@ class ControllerModel(ABC):
     def to_statespace(self):
         """A state-space realization ``(A_K, B_K, C_K, D_K)`` of ``K(z)``, from ``y`` to ``u``.
 
-        Returned as a :class:`~slspy.controllers.StateSpaceController`. Not every
+        Returned as a :class:`~slspy.controllers.StateSpaceController` (for a
+        python-control ``StateSpace``, use :meth:`to_control`). Not every
         controller has one; the default raises :class:`~slspy.NotSupportedError`.
         """
         raise NotSupportedError(f"{type(self).__name__} has no state-space realization.")
+
+    def to_control(self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None):
+        """``K(z)`` as a python-control ``StateSpace`` from ``y`` to ``u`` (needs ``pip install 'slspy[control]'``).
+
+        Sign: slspy applies ``u = K y``; in python-control that is positive
+        feedback, so the loop with the plant ``P`` (from ``u`` to ``y``) is
+        ``control.feedback(P, K, sign=+1)``.
+
+        Parameters
+        ----------
+        dt : float or True, optional
+            Sampling time of the result. By default the ``dt`` of ``system`` when
+            given (:attr:`slspy.LTISystem.dt`), else ``True`` (discrete, unspecified).
+        system : SystemModel, optional
+            The plant the controller is meant for: its sampling time is used and
+            its dimensions are checked against the controller's.
+        max_bytes : float, optional
+            Memory allowed for the realization (default: what the machine has
+            available now); a larger realization raises :class:`~slspy.ResourceLimitError`
+            before anything is allocated.
+
+        Examples
+        --------
+        >>> import control
+        >>> from slspy import LQR
+        >>> from slspy.systems import chain
+        >>> plant = chain(4)
+        >>> K = LQR().synthesize(plant).to_control()
+        >>> loop = control.feedback(control.ss(plant.A, plant.B2, plant.C2, plant.D22, dt=True), K, sign=+1)
+        >>> bool(max(abs(loop.poles())) < 1)
+        True
+        """
+        if system is not None:
+            for mine, theirs, label in (("n_measurements", "n_outputs", "measurements"),
+                                        ("n_controls", "n_inputs", "controls")):
+                have, want = getattr(self, mine), getattr(system, theirs, None)
+                if want is not None and have != want:
+                    raise DimensionError(
+                        f"the controller has {have} {label} but the system has {want} ({theirs}); "
+                        "pass the plant the controller was designed for."
+                    )
+            if dt is None:
+                dt = getattr(system, "dt", None)
+        realization = self.to_statespace() if max_bytes is None else self.to_statespace(max_bytes=max_bytes)
+        return realization.to_control(dt=dt)
+
+
+def _check_realization_memory(
+    owner: Any, *, n_states: int, n_in: int, n_out: int, copies: int, per_tap: int, max_bytes: float | None
+) -> None:
+    """Refuse, before allocating, a dense realization with ``n_states`` states that would not fit.
+
+    The estimate is ``8 (copies k^2 + 3 k (n_in + n_out) + n_in n_out)`` bytes for
+    ``k = n_states``: the dense state matrix and the temporaries of its
+    assembly (``copies`` of ``k x k``), plus the input and output matrices.
+    ``per_tap`` is the number of realization states per FIR coefficient, used
+    to say which horizon would fit.
+    """
+    k = int(n_states)
+    needed = 8.0 * (copies * k * k + 3.0 * k * (n_in + n_out) + n_in * n_out)
+    limit = available_memory() if max_bytes is None else as_positive_float(max_bytes, "max_bytes")
+    if needed <= limit:
+        return
+    # largest k with 8 (copies k^2 + 3 (n_in + n_out) k + n_in n_out) <= limit
+    a, b, c = copies, 3.0 * (n_in + n_out), n_in * n_out - limit / 8.0
+    fit = int(max(0.0, (-b + math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a))) if c < 0 else 0
+    taps = fit // per_tap if per_tap else 0
+    check_memory(
+        needed,
+        f"a dense state-space realization of {type(owner).__name__} ({k} states, {n_in} inputs, {n_out} outputs)",
+        limit=limit,
+        advice=(
+            f"At most {fit} realization states fit ({taps} FIR coefficients of this controller's size). Simulate "
+            "the controller itself instead (Simulator runs its FIR recursion, which stores only the maps' "
+            "non-zeros), use a shorter horizon or a smaller plant, or pass max_bytes= if that memory really "
+            "is there."
+        ),
+    )

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import as_fir, stack_taps
@@ -79,8 +79,17 @@ class IOPController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self) -> StateSpaceController:
-        """The realization with state ``[beta[t-1]; ...; beta[t-H]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """The realization with state ``[beta[t-1]; ...; beta[t-H]]`` (dense, ``H p`` states).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. Above
+        ``max_bytes`` (default: the memory available now) it raises
+        :class:`~slspy.ResourceLimitError` before allocating.
+        """
+        _check_realization_memory(
+            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
+            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
+        )
         A, B, C, D = self._recursion.realization()
         return StateSpaceController(A=A, B=B, C=C, D=D)
 

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_matrix, readonly
-from slspy.controllers.base import ControllerModel
+from slspy._validation import as_matrix, as_positive_float, readonly
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.exceptions import DimensionError
 from slspy.fir import markov_parameters
 
@@ -38,7 +38,8 @@ class StaticController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self.K
 
-    def to_statespace(self) -> StateSpaceController:
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """The realization with no state and ``D = K``."""
         return StateSpaceController(
             A=np.zeros((0, 0)), B=np.zeros((0, self.n_measurements)), C=np.zeros((self.n_controls, 0)), D=self.K
         )
@@ -85,14 +86,32 @@ class StateSpaceController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self.D
 
-    def to_statespace(self) -> StateSpaceController:
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """This controller itself."""
         return self
 
-    def to_control(self):
-        """The same controller as a python-control ``StateSpace`` (dt=True)."""
+    def to_control(self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None):
+        """The same controller as a python-control ``StateSpace`` from ``y`` to ``u``.
+
+        ``dt`` defaults to ``system.dt`` when a system is given, else ``True``
+        (discrete time, unspecified sampling time). Close the loop with
+        ``control.feedback(P, K, sign=+1)``: slspy applies ``u = K y``, which is
+        positive feedback in python-control. See :meth:`ControllerModel.to_control`.
+        """
         from slspy.systems.lti import _import_control
 
-        return _import_control().ss(self.A, self.B, self.C, self.D, dt=True)
+        if system is not None:
+            return super().to_control(dt=dt, system=system, max_bytes=max_bytes)
+        if max_bytes is not None:
+            _check_realization_memory(
+                self, n_states=self.n_states, n_in=self.n_measurements, n_out=self.n_controls, copies=1,
+                per_tap=0, max_bytes=max_bytes,
+            )
+        if dt is None:
+            dt = True
+        elif dt is not True:
+            dt = as_positive_float(dt, "dt")
+        return _import_control().ss(self.A, self.B, self.C, self.D, dt=dt)
 
     def impulse_response(self, taps: int) -> np.ndarray:
         """Markov parameters ``K[0..taps-1]``, shape ``(taps, n_controls, n_measurements)``.

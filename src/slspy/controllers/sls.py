@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from slspy._validation import readonly
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
@@ -98,8 +98,18 @@ class SLSStateFeedbackController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self) -> StateSpaceController:
-        """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]`` (dense, ``(T-1) n`` states).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. The memory
+        the dense realization needs is estimated first; when it exceeds
+        ``max_bytes`` (default: the memory available now),
+        :class:`~slspy.ResourceLimitError` says how much is needed and what fits.
+        """
+        _check_realization_memory(
+            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
+            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
+        )
         A, B, C, D = self._recursion.realization()
         return StateSpaceController(A=A, B=B, C=C, D=D)
 
@@ -175,9 +185,18 @@ class SLSOutputFeedbackController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._mi @ self.phi_uy[0]
 
-    def to_statespace(self) -> StateSpaceController:
-        """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]`` (dense).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. The memory
+        of the ``T (n + p)``-state realization is estimated first; above
+        ``max_bytes`` (default: the memory available now) it raises
+        :class:`~slspy.ResourceLimitError` before allocating.
+        """
         T, n, p = self.horizon, self.n_states_plant, self.n_measurements
+        _check_realization_memory(
+            self, n_states=T * (n + p), n_in=p, n_out=self.n_controls, copies=3, per_tap=n + p, max_bytes=max_bytes
+        )
         kb, ky = T * n, T * p
         Cu = self._mi @ np.hstack([self._hux, self._huy])  # u = Cu xi + Du y
         Du = self._mi @ self.phi_uy[0]

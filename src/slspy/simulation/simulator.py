@@ -11,7 +11,7 @@ from slspy.exceptions import ConvergenceError, DimensionError, InvalidValueError
 from slspy.noise.base import NoiseModel
 from slspy.noise.models import ZeroNoise
 from slspy.simulation.result import SimulationResult
-from slspy.systems.base import SystemModel
+from slspy.systems.base import SystemModel, _check_step_output, check_dimensions
 
 __all__ = ["Simulator"]
 
@@ -48,6 +48,7 @@ class Simulator:
     ) -> None:
         if not isinstance(system, SystemModel):
             raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
+        check_dimensions(system)  # a typed error naming a missing n_* attribute
         if controller is not None and not isinstance(controller, ControllerModel):
             raise InvalidValueError(f"controller must be a ControllerModel or None; got {type(controller).__name__}.")
         if noise is None:
@@ -91,10 +92,10 @@ class Simulator:
         loop = self._loop_solver()
         for t in range(T):
             w = w_all[t]
-            x[t] = sys_.state
+            x[t] = _check_step_output(sys_, "state", sys_.state, sys_.n_states, step=t)
             ut, yt = loop(w, t)
             _, zt = sys_.outputs(ut, w)
-            y[t], u[t], z[t] = yt, ut, zt
+            y[t], u[t], z[t] = yt, ut, _check_step_output(sys_, "z", zt, sys_.n_regulated, step=t)
             if ctrl is not None:
                 ctrl.update(yt, ut)
             sys_.step(ut, w)

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import numbers
 from abc import ABC, abstractmethod
+from typing import Any
 
 import numpy as np
 
-__all__ = ["SystemModel"]
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
+
+__all__ = ["SystemModel", "check_dimensions"]
+
+_DIMENSIONS = ("n_states", "n_inputs", "n_disturbances", "n_outputs", "n_regulated")
 
 
 class SystemModel(ABC):
@@ -75,3 +81,63 @@ class SystemModel(ABC):
     def measure(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         """The measurement ``y`` at the current time (``outputs(u, w)[0]``)."""
         return self.outputs(u, w)[0]
+
+
+def check_dimensions(system: Any) -> dict[str, int]:
+    """The declared dimensions of ``system``, checked: each ``n_*`` present and a non-negative int.
+
+    Called by the framework's entry points (the simulator, the analysis) so
+    that a custom :class:`SystemModel` without, say, ``n_regulated`` gets a
+    typed error naming the attribute instead of an ``AttributeError`` deep
+    inside a loop.
+
+    Raises
+    ------
+    InvalidValueError
+        ``system`` is not a :class:`SystemModel`, or an ``n_*`` attribute is missing.
+    InvalidTypeError
+        An ``n_*`` attribute is not an integer (or is negative: InvalidValueError).
+    """
+    if not isinstance(system, SystemModel):
+        raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
+    dims = {}
+    for name in _DIMENSIONS:
+        if not hasattr(system, name):
+            raise InvalidValueError(
+                f"{type(system).__name__} does not declare {name}; a SystemModel sets all of "
+                f"{', '.join(_DIMENSIONS)} (in __init__ or as class attributes)."
+            )
+        value = getattr(system, name)
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            raise InvalidTypeError(
+                f"{type(system).__name__}.{name} must be a non-negative integer; got {value!r} "
+                f"({type(value).__name__})."
+            )
+        if value < 0:
+            raise InvalidValueError(f"{type(system).__name__}.{name} must be a non-negative integer; got {value}.")
+        dims[name] = int(value)
+    return dims
+
+
+def _check_step_output(system: Any, name: str, value: Any, expected: int, *, step: int | None = None) -> np.ndarray:
+    """``value`` (a signal ``system`` returned: ``"state"``, ``"y"``, ``"z"``) as a float vector of length ``expected``.
+
+    Raises :class:`~slspy.DimensionError` naming the component, the signal,
+    the step and both shapes when the length is wrong (instead of numpy's
+    broadcast error when the simulator stores it).
+    """
+    try:
+        vector = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidTypeError(
+            f"{type(system).__name__} returned a non-numeric {name} ({type(value).__name__}); expected a float "
+            f"vector of length {expected}."
+        ) from None
+    if vector.shape != (expected,):
+        where = "" if step is None else f" at step {step}"
+        attr = {"state": "n_states", "y": "n_outputs", "z": "n_regulated", "x": "n_states"}.get(name, "its n_*")
+        raise DimensionError(
+            f"{type(system).__name__} returned {name} of shape {vector.shape}{where}; expected ({expected},) "
+            f"from {attr}={expected}. Fix the component's {name} or its declared {attr}."
+        )
+    return vector
