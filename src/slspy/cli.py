@@ -163,10 +163,16 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="slspy", description="System Level Synthesis framework: run the paper's demo and more."
-    )
     from slspy import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="slspy",
+        description=(
+            f"slspy {__version__}, System Level Synthesis in Python. The command line has one command, demo, "
+            "which reproduces the paper's example; everything else is the Python API (import slspy)."
+        ),
+        epilog="Run 'slspy demo --help' for the demo's options.",
+    )
 
     parser.add_argument("--version", action="version", version=f"slspy {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
