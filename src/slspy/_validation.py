@@ -62,7 +62,7 @@ def check_numeric(value: Any, name: str, *, allow_bool: bool = False, what: str 
     if kind == "O":
         for item in np.asarray(value).ravel():
             if isinstance(item, (str, bytes)) or (isinstance(item, (bool, np.bool_)) and not allow_bool) or not (
-                isinstance(item, numbers.Number) or np.ndim(item) == 0
+                isinstance(item, numbers.Number)
             ):
                 raise InvalidTypeError(
                     f"{name} must be {what}; it contains {item!r} ({type(item).__name__}). Pass numbers only."
@@ -103,7 +103,7 @@ def as_matrix(
         try:
             matrix = np.array(value, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise InvalidValueError(
+            raise InvalidTypeError(
                 f"{name} must be a numeric matrix; got {type(value).__name__} "
                 f"that cannot be converted to float ({exc})."
             ) from None
@@ -142,7 +142,7 @@ def as_vector(value: Any, name: str, *, size: int) -> np.ndarray:
     try:
         vector = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise InvalidValueError(
+        raise InvalidTypeError(
             f"{name} must be a numeric vector of length {size}; got {type(value).__name__}."
         ) from None
     if vector.ndim == 2 and 1 in vector.shape:
@@ -238,7 +238,7 @@ def check_memory(needed: float, what: str, *, limit: float | None = None, advice
     The message says what was to be allocated, both sizes, and ``advice``.
     """
     if limit is None:
-        limit = available_memory()
+        limit = available_memory()  # looked up at call time, so a test can monkeypatch it
     else:
         limit = as_positive_float(limit, "max_bytes")
     if needed > limit:

@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_positive_float, available_memory, check_memory
+from slspy import _validation
+from slspy._validation import as_positive_float, check_memory
 from slspy.exceptions import DimensionError, NotSupportedError
 
 __all__ = ["ControllerModel"]
@@ -133,7 +134,7 @@ def _check_realization_memory(
     """
     k = int(n_states)
     needed = 8.0 * (copies * k * k + 3.0 * k * (n_in + n_out) + n_in * n_out)
-    limit = available_memory() if max_bytes is None else as_positive_float(max_bytes, "max_bytes")
+    limit = _validation.available_memory() if max_bytes is None else as_positive_float(max_bytes, "max_bytes")
     if needed <= limit:
         return
     # largest k with 8 (copies k^2 + 3 (n_in + n_out) k + n_in n_out) <= limit
