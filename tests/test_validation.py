@@ -33,7 +33,7 @@ from slspy.exceptions import (
 )
 from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, UniformNoise
 from slspy.sls import H2, SLS, Locality
-from slspy.systems import chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
+from slspy.systems import LTIFIRSystem, chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -80,6 +80,7 @@ def test_ragged_matrices_are_dimension_errors(build):
         (lambda: LTISystem(A=[[0.5]], B2=[[object()]]), "B2"),
         (lambda: LTISystem(A=[[0.5]], x0=["1"]), "x0"),
         (lambda: StaticController("1"), "K"),
+        (lambda: LTIFIRSystem(G=[[["0.5"]]]), "G"),
     ],
 )
 def test_strings_and_non_numbers_are_type_errors(build, name):
@@ -373,6 +374,15 @@ def test_from_plant_defaults_and_d22():
     np.testing.assert_array_equal(plant.dense("D22"), [[0.5], [0.0]])
     np.testing.assert_allclose(plant.dense("D21") @ plant.dense("D21").T, np.eye(2))
     np.testing.assert_allclose(plant.dense("B1") @ plant.dense("B1").T, np.eye(1))
+
+
+def test_from_plant_sparse_input_stays_sparse_and_equals_dense():
+    A, B, C, Q, R, W, V = _lq_problem()
+    dense = LTISystem.from_plant(A, B, C, Q=Q, R=R, W=W, V=V)
+    sparse = LTISystem.from_plant(sp.csr_array(A), sp.csr_array(B), sp.csr_array(C), Q=Q, R=R, W=W, V=V)
+    assert sparse.is_sparse and not dense.is_sparse
+    for name in ("A", "B1", "B2", "C1", "D11", "D12", "C2", "D21", "D22"):
+        np.testing.assert_allclose(sparse.dense(name), dense.dense(name), atol=1e-15, err_msg=name)
 
 
 @pytest.mark.parametrize(

@@ -60,6 +60,7 @@ def check_numeric(value: Any, name: str, *, allow_bool: bool = False, what: str 
             f"{name} must be {what}; got a boolean array. Convert it with .astype(float) if 0/1 is meant."
         )
     if kind == "O":
+        check_rectangular(value, name)  # older numpy makes ragged lists object arrays instead of refusing them
         for item in np.asarray(value).ravel():
             if isinstance(item, (str, bytes)) or (isinstance(item, (bool, np.bool_)) and not allow_bool) or not (
                 isinstance(item, numbers.Number)

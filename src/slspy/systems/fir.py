@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, readonly
-from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
+from slspy._validation import as_count, check_numeric, check_rectangular, readonly
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, TruncationWarning
 from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
@@ -20,7 +20,12 @@ __all__ = ["LTIFIRSystem"]
 
 
 def _coefficients(value: Any, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
-    a = np.array(value, dtype=float)
+    check_rectangular(value, name)
+    check_numeric(value, name, what="numeric coefficients")
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidTypeError(f"{name} must be numeric coefficients (taps, rows, cols); got {value!r}.") from None
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3 or a.shape[0] < 1:

@@ -476,7 +476,8 @@ class LTISystem(SystemModel):
         return (
             f"LTISystem(n_states={self.n_states}, n_inputs={self.n_inputs}, "
             f"n_disturbances={self.n_disturbances}, n_regulated={self.n_regulated}, "
-            f"n_outputs={self.n_outputs}, {kind}{', sparse' if self.is_sparse else ''})"
+            f"n_outputs={self.n_outputs}, {kind}{', sparse' if self.is_sparse else ''}"
+            f"{'' if self._dt is None else f', dt={self._dt:g}'})"
         )
 
 
