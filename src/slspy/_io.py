@@ -1,4 +1,10 @@
-"""Atomic file writes (private): a temporary file in the target folder, then ``os.replace``."""
+"""Atomic file writes (private): a temporary file in the target folder, then ``os.replace``.
+
+:func:`check_output_path` is the one boundary check for every path the
+library writes (saved results and controllers, figures): it runs before
+anything is computed or written, so a bad path costs nothing and leaves
+nothing behind.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,7 @@ import tempfile
 from collections.abc import Callable
 from typing import IO, Any
 
-from slspy.exceptions import OutputPathError
+from slspy.exceptions import OutputPathError, SLSpyError
 
 
 def _default_mode() -> int:
@@ -17,22 +23,66 @@ def _default_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[Any]], None], *, binary: bool) -> str:
-    """Write ``path`` through ``write(handle)`` so that it is complete or absent.
+def check_output_path(path: Any) -> str:
+    """``path`` as a string, if a file can be written there; :class:`~slspy.OutputPathError` otherwise.
 
-    A failure leaves no partial file (the temporary one is removed). The file
-    gets the usual permissions (``0o666`` less the umask), not mkstemp's 0o600.
+    Refused: a path that is not a string or PathLike, the empty path, a path
+    naming a folder (an existing one, or one ending with a separator), a
+    missing folder and a folder this process cannot write into.
     """
-    path = os.fspath(path)
+    try:
+        path = os.fspath(path)
+    except TypeError:
+        raise OutputPathError(
+            f"the output path must be a string or os.PathLike; got {type(path).__name__}."
+        ) from None
+    if isinstance(path, bytes):
+        path = os.fsdecode(path)
+    if not path.strip():
+        raise OutputPathError("the output path is empty; give a file name such as 'result.npz'.")
+    if path.endswith((os.sep, "/")) or os.path.isdir(path):
+        raise OutputPathError(f"cannot write {path!r}: it is a folder; give a file name inside it.")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise OutputPathError(f"cannot write {path!r}: the folder {folder!r} does not exist; create it first.")
-    fd, tmp = tempfile.mkstemp(prefix=".slspy-", suffix=".tmp", dir=folder)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputPathError(
+            f"cannot write {path!r}: the folder {folder!r} is not writable; choose another folder or change its "
+            "permissions."
+        )
+    return path
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[Any]], None], *, binary: bool) -> str:
+    """Write ``path`` through ``write(handle)`` so that it is complete or absent.
+
+    The path is checked first (:func:`check_output_path`). A failure leaves
+    no partial file (the temporary one is removed) and keeps a previous file
+    of that name intact; an operating-system failure (disk full, read-only
+    file system, ...) raises :class:`~slspy.OutputPathError` with the reason.
+    The file gets the usual permissions (``0o666`` less the umask), not
+    mkstemp's 0o600.
+    """
+    path = check_output_path(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".slspy-", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise OutputPathError(
+            f"cannot write {path!r}: no file can be created in {folder!r} ({exc.strerror or exc}); "
+            "choose another folder."
+        ) from None
     try:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as handle:
             write(handle)
         os.chmod(tmp, _default_mode())
         os.replace(tmp, path)
+    except SLSpyError:
+        raise
+    except OSError as exc:
+        raise OutputPathError(
+            f"could not write {path!r}: {exc}; nothing was written (a previous file of that name is unchanged)."
+        ) from exc
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)

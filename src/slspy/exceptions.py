@@ -27,6 +27,7 @@ __all__ = [
     "TruncationWarning",
     "DivergenceWarning",
     "DegenerateProblemWarning",
+    "MissingDataFileError",
 ]
 
 
@@ -79,7 +80,7 @@ class ResourceLimitError(SLSpyError, MemoryError):
     """
 
 
-class DataFileError(SLSpyError, ValueError):
+class DataFileError(InvalidValueError):
     """A file cannot be read back: missing, empty, truncated, corrupted, or not an slspy file of this kind.
 
     The message names the file and what is wrong with it (for example "bad CRC
@@ -127,3 +128,7 @@ class DegenerateProblemWarning(SLSpyWarning):
     performance outputs (the objective is identically 0), or a partition that
     leaves no ``z`` or no ``w``.
     """
+
+
+class MissingDataFileError(DataFileError, FileNotFoundError):
+    """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for."""

@@ -43,6 +43,8 @@ class IOPController(ControllerModel):
     ``[beta[t-1]; ...; beta[t-H]]`` with ``H = max(T, L_X - 1)``.
     """
 
+    _readonly_attributes = ("X", "Y")
+
     def __init__(self, *, X: Any, Y: Any) -> None:
         self.X = _fir(X, "X")
         self.Y = _fir(Y, "Y")
@@ -65,6 +67,9 @@ class IOPController(ControllerModel):
             output_past=stack_taps(self.Y, 1, H + 1),
             m0_inverse=x0i,
         )
+
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"X": self.X, "Y": self.Y}
 
     def reset(self) -> None:
         self._recursion.reset()

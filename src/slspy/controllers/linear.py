@@ -21,9 +21,14 @@ class StaticController(ControllerModel):
     sign of the feedback is inside ``K``.
     """
 
+    _readonly_attributes = ("K",)
+
     def __init__(self, K: Any) -> None:
         self.K = as_matrix(K, "K")
         self.n_controls, self.n_measurements = self.K.shape
+
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"K": self.K}
 
     def reset(self) -> None:
         pass
@@ -57,6 +62,8 @@ class StateSpaceController(ControllerModel):
     with ``xi[0] = 0``.
     """
 
+    _readonly_attributes = ("A", "B", "C", "D")
+
     def __init__(self, *, A: Any, B: Any, C: Any, D: Any) -> None:
         a = as_matrix(A, "A")
         n = a.shape[0]
@@ -71,6 +78,9 @@ class StateSpaceController(ControllerModel):
         self.n_states = n
         self.n_controls, self.n_measurements = n_u, n_y
         self._xi = np.zeros(n)
+
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"A": self.A, "B": self.B, "C": self.C, "D": self.D}
 
     def reset(self) -> None:
         self._xi = np.zeros(self.n_states)

@@ -54,6 +54,8 @@ class SLSStateFeedbackController(ControllerModel):
     are those :class:`SparseFIRMap` objects (``.toarray()`` for dense).
     """
 
+    _readonly_attributes = ("phi_x", "phi_u")
+
     def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
         if _is_sparse_fir(phi_x) or _is_sparse_fir(phi_u):
             self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
@@ -83,6 +85,9 @@ class SLSStateFeedbackController(ControllerModel):
         self.horizon = taps - 1
         self.n_measurements = n
         self.n_controls = self.phi_u.shape[1]
+
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"phi_x": self.phi_x, "phi_u": self.phi_u, "sparse": self.sparse}
 
     def reset(self) -> None:
         # Past estimates delta[t-1], ..., delta[t-T+1] start at zero.
@@ -128,6 +133,8 @@ class SLSOutputFeedbackController(ControllerModel):
     ``z(I - z Phi_xx)``, ``z Phi_ux`` and ``-z Phi_xy``.
     """
 
+    _readonly_attributes = ("phi_xx", "phi_ux", "phi_xy", "phi_uy", "D22")
+
     def __init__(self, *, phi_xx: Any, phi_ux: Any, phi_xy: Any, phi_uy: Any, D22: Any = None) -> None:
         self.phi_xx = _fir(phi_xx, "phi_xx")
         self.phi_ux = _fir(phi_ux, "phi_ux")
@@ -153,6 +160,15 @@ class SLSOutputFeedbackController(ControllerModel):
         self._hxx = stack_taps(self.phi_xx, 2)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
         self._hxy = stack_taps(self.phi_xy, 1)  # n x T p    (ybar[t], ..., ybar[t-T+1])
         self.reset()
+
+    def _init_arguments(self) -> dict[str, Any]:
+        return {
+            "phi_xx": self.phi_xx,
+            "phi_ux": self.phi_ux,
+            "phi_xy": self.phi_xy,
+            "phi_uy": self.phi_uy,
+            "D22": self.D22,
+        }
 
     def reset(self) -> None:
         T, n, p = self.horizon, self.n_states_plant, self.n_measurements

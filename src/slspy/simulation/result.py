@@ -3,18 +3,67 @@
 from __future__ import annotations
 
 import json
+import numbers
 import os
+from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from slspy._io import atomic_write
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.exceptions import DataFileError, DimensionError, InvalidValueError, NotSupportedError
 
 __all__ = ["SimulationResult"]
 
 _SIGNALS = ("x", "y", "z", "u", "w")
+
+
+def _transposed_hint(arrays: dict[str, np.ndarray]) -> str:
+    """A hint when signals look like ``(dim, T)`` instead of ``(T, dim)``: the shape is exactly the transpose."""
+    rows = {n: a.shape[0] for n, a in arrays.items()}
+    cols = {n: a.shape[1] for n, a in arrays.items()}
+    if len(set(cols.values())) == 1:  # every signal has T columns: all were passed transposed
+        (horizon,) = set(cols.values())
+        return (
+            f" They look like (dim, T) with T = {horizon}: every signal is (T, dim) (row t is time t); "
+            "transpose them (pass x.T, y.T, ...)."
+        )
+    horizon = Counter(rows.values()).most_common(1)[0][0]
+    flipped = [n for n in arrays if rows[n] != horizon and cols[n] == horizon]
+    return "".join(
+        f" {n}: got (dim, T) = {arrays[n].shape}, expected (T, dim) = {arrays[n].shape[::-1]}: transpose it "
+        f"({n}.T)."
+        for n in flipped
+    )
+
+
+def _freeze_metadata(value: Any) -> Any:
+    from slspy.persistence import frozen_copy
+
+    if not isinstance(value, Mapping):
+        raise InvalidValueError(f"metadata must be a mapping (for example a dict); got {type(value).__name__}.")
+    return frozen_copy(value)
+
+
+def _rebuild(cls: type, state: dict[str, Any]) -> SimulationResult:
+    return cls(**state)
+
+
+def _import_control() -> Any:
+    try:
+        import control
+    except ImportError:
+        raise NotSupportedError(
+            "python-control is needed for SimulationResult.to_control(): pip install 'slspy[control]'."
+        ) from None
+    major, minor = (int(p) for p in control.__version__.split(".")[:2])
+    if (major, minor) < (0, 10):
+        raise NotSupportedError(
+            f"SimulationResult.to_control() needs python-control >= 0.10; found {control.__version__}: "
+            "pip install -U 'slspy[control]'."
+        )
+    return control
 
 
 @dataclass(frozen=True)
@@ -24,7 +73,12 @@ class SimulationResult:
     Axis convention (the same for every signal): shape ``(horizon, dim)``, row
     ``t`` is the value at time ``t``. So ``x[0]`` is the initial state and
     ``x[t+1] = A x[t] + B1 w[t] + B2 u[t]`` for an :class:`~slspy.LTISystem`.
-    Arrays are read-only.
+    python-control's time-last layout ``(dim, horizon)`` is
+    :meth:`to_control`. Arrays are read-only copies and ``metadata`` is a
+    read-only mapping, also after pickling or :meth:`load`.
+
+    A signal given as ``(dim, horizon)`` (exactly the transpose) is refused
+    with a :class:`~slspy.DimensionError` saying so.
     """
 
     x: np.ndarray
@@ -32,22 +86,41 @@ class SimulationResult:
     z: np.ndarray
     u: np.ndarray
     w: np.ndarray
-    metadata: dict[str, Any] = field(default_factory=dict, compare=False)
+    metadata: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        lengths = set()
+        arrays = {}
         for name in _SIGNALS:
-            arr = np.array(getattr(self, name), dtype=float)
+            value = getattr(self, name)
+            if np.iscomplexobj(value):
+                raise InvalidValueError(f"signal {name} must be real; got complex entries.")
+            try:
+                arr = np.array(value, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidValueError(
+                    f"signal {name} must be a numeric (horizon, dim) array; got {type(value).__name__} ({exc})."
+                ) from None
             if arr.ndim != 2:
                 raise DimensionError(f"signal {name} must be 2-D (horizon, dim); got shape {arr.shape}.")
             arr.flags.writeable = False
-            object.__setattr__(self, name, arr)
-            lengths.add(arr.shape[0])
-        if len(lengths) != 1:
+            arrays[name] = arr
+        if len({a.shape[0] for a in arrays.values()}) != 1:
             raise DimensionError(
                 "every signal must have the same number of rows (the horizon); got "
-                + ", ".join(f"{n}: {getattr(self, n).shape[0]}" for n in _SIGNALS)
+                + ", ".join(f"{n}: {a.shape[0]}" for n, a in arrays.items())
+                + "."
+                + _transposed_hint(arrays)
             )
+        for name, arr in arrays.items():
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "metadata", _freeze_metadata(self.metadata))
+
+    # Unpickling goes through the constructor, so the copy is read-only again.
+    def __reduce__(self) -> tuple[Any, ...]:
+        from slspy.persistence import thawed
+
+        state = {n: np.array(getattr(self, n)) for n in _SIGNALS}
+        return _rebuild, (type(self), {**state, "metadata": thawed(self.metadata)})
 
     @property
     def horizon(self) -> int:
@@ -58,41 +131,103 @@ class SimulationResult:
         """``sum_t ||z[t]||^2`` over the recorded horizon."""
         return float(np.sum(self.z**2))
 
-    def save(self, path: str | os.PathLike) -> str:
-        """Write to a ``.npz`` file (``.npz`` is appended if missing); return the path written.
+    def to_control(self, *, dt: float | None = None) -> Any:
+        """The history as a python-control ``TimeResponseData`` (time-last layout, ``(dim, horizon)``).
 
-        :meth:`load` reads it back exactly. The write is atomic: a failure
-        never leaves a half-written file.
+        The layout follows :meth:`slspy.LTISystem.to_control`, whose inputs
+        are ``[w; u]`` and outputs ``[z; y]``:
+
+        * ``states``: ``x.T``, shape ``(n_x, horizon)``, labels ``x[0]``, ...;
+        * ``inputs``: ``[w; u]``, shape ``(n_w + n_u, horizon)``, labels
+          ``w[0]``, ..., ``u[0]``, ...;
+        * ``outputs``: ``[z; y]``, shape ``(n_z + n_y, horizon)``, labels
+          ``z[0]``, ..., ``y[0]``, ...;
+        * ``time``: ``t * dt`` for ``t = 0, ..., horizon - 1``, with ``dt``
+          from the argument, else from ``metadata["dt"]``; without either the
+          integer steps ``0, 1, ...``.
+
+        So ``control.forced_response(system.to_control(), resp.time, resp.inputs)``
+        reproduces ``resp.states`` and ``resp.outputs`` for an
+        :class:`~slspy.LTISystem` started at rest. Needs python-control >= 0.10
+        (:class:`~slspy.NotSupportedError` otherwise: ``pip install 'slspy[control]'``).
+
+        Examples
+        --------
+        >>> import slspy
+        >>> history = slspy.Simulator(system=slspy.systems.chain(n=3), horizon=5).run()
+        >>> resp = history.to_control()
+        >>> resp.states.shape, resp.inputs.shape, resp.outputs.shape
+        ((3, 5), (6, 5), (9, 5))
         """
-        path = os.fspath(path)
-        if not path.endswith(".npz"):
-            path += ".npz"
-        try:
-            meta = json.dumps(self.metadata)
-        except TypeError as exc:
-            raise InvalidValueError(f"metadata must be JSON-serializable to save: {exc}") from None
-        arrays = {n: getattr(self, n) for n in _SIGNALS}
-        return atomic_write(path, lambda handle: np.savez(handle, **arrays, metadata=np.array(meta)), binary=True)
+        if dt is None and "dt" in self.metadata:
+            dt = self.metadata["dt"]
+        if dt is not None and (
+            isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not np.isfinite(dt) or dt <= 0
+        ):
+            raise InvalidValueError(f"dt must be a finite number > 0 (the sample time); got {dt!r}.")
+        control = _import_control()
+        steps = np.arange(self.horizon)
+        time = steps if dt is None else steps * float(dt)
+
+        def labels(*names: str) -> list[str]:
+            return [f"{n}[{i}]" for n in names for i in range(getattr(self, n).shape[1])]
+
+        return control.TimeResponseData(
+            time,
+            np.vstack([self.z.T, self.y.T]),
+            states=np.array(self.x.T),
+            inputs=np.vstack([self.w.T, self.u.T]),
+            issiso=False,
+            output_labels=labels("z", "y"),
+            state_labels=labels("x"),
+            input_labels=labels("w", "u"),
+            title="slspy simulation",
+        )
+
+    def save(self, path: str | os.PathLike) -> str:
+        """Write to an slspy ``.npz`` file (``.npz`` is appended if missing); return the path written.
+
+        :meth:`load` reads it back exactly (same bytes, same metadata). The
+        metadata must hold numbers, strings, None, lists, tuples, dicts or
+        numeric arrays (:class:`~slspy.InvalidValueError` otherwise). A bad
+        path (empty, a folder, a missing or unwritable folder) raises
+        :class:`~slspy.OutputPathError` before anything is written; the write is
+        atomic: a failure never leaves a half-written file. See
+        :mod:`slspy.persistence` for the format.
+        """
+        from slspy.persistence import thawed, write_file
+
+        content = {n: getattr(self, n) for n in _SIGNALS}
+        content["metadata"] = thawed(self.metadata)
+        return write_file(path, kind=type(self).__name__, content=content, what="metadata")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SimulationResult:
-        """Read a file written by :meth:`save`."""
+        """Read a file written by :meth:`save` (``.npz`` appended if missing).
+
+        Files of the first slspy releases (no format metadata) are read too.
+        A missing, empty, truncated, corrupted, foreign or wrong-kind file
+        raises :class:`~slspy.exceptions.DataFileError` (a
+        :class:`~slspy.InvalidValueError`); a missing one
+        :class:`~slspy.exceptions.MissingDataFileError` (also a
+        ``FileNotFoundError``).
+        """
+        from slspy.persistence import read_file
+
+        _, content = read_file(path, kinds=(cls.__name__,), expected="a SimulationResult", legacy=_legacy_content)
+        where = repr(os.fspath(path))
+        if not isinstance(content, dict) or set(content) != {*_SIGNALS, "metadata"}:
+            raise DataFileError(f"{where} is damaged: a SimulationResult needs the signals {list(_SIGNALS)} and metadata.")
+        for name in _SIGNALS:
+            value = content[name]
+            if not isinstance(value, np.ndarray) or value.dtype.kind != "f" or value.ndim != 2:
+                raise DataFileError(f"{where} is damaged: signal {name} is not a 2-D float array.")
+        if not isinstance(content["metadata"], dict):
+            raise DataFileError(f"{where} is damaged: metadata is not a mapping.")
         try:
-            data = np.load(os.fspath(path), allow_pickle=False)
-        except FileNotFoundError:
-            raise InvalidValueError(f"no such file: {os.fspath(path)!r}.") from None
-        except (ValueError, OSError) as exc:
-            raise InvalidValueError(
-                f"{os.fspath(path)!r} is not a SimulationResult file (a .npz written by SimulationResult.save): {exc}"
-            ) from None
-        if not hasattr(data, "files"):
-            raise InvalidValueError(f"{os.fspath(path)!r} holds a single array, not a SimulationResult .npz file.")
-        with data:
-            missing = [n for n in _SIGNALS if n not in data]
-            if missing:
-                raise InvalidValueError(f"{path} is not a SimulationResult file: missing {missing}.")
-            meta = json.loads(str(data["metadata"])) if "metadata" in data else {}
-            return cls(**{n: data[n] for n in _SIGNALS}, metadata=meta)
+            return cls(**content)
+        except (DimensionError, InvalidValueError) as exc:
+            raise DataFileError(f"{where} holds an invalid SimulationResult: {exc}") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SimulationResult):
@@ -100,3 +235,22 @@ class SimulationResult:
         return all(np.array_equal(getattr(self, n), getattr(other, n)) for n in _SIGNALS)
 
     __hash__ = None  # type: ignore[assignment]
+
+
+def _legacy_content(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A file of the first releases (format version 0): the five signals and a JSON ``metadata`` string."""
+    missing = [n for n in _SIGNALS if n not in members]
+    if missing:
+        raise DataFileError(
+            f"{path!r} is not a SimulationResult file: missing the slspy metadata and the signals {missing}."
+        )
+    content: dict[str, Any] = {n: members[n] for n in _SIGNALS}
+    meta = members.get("metadata")
+    if meta is None:
+        content["metadata"] = {}
+    else:
+        try:
+            content["metadata"] = json.loads(str(meta)) if meta.dtype.kind == "U" and meta.ndim == 0 else None
+        except json.JSONDecodeError as exc:
+            raise DataFileError(f"{path!r} has invalid JSON metadata ({exc}); the file is damaged.") from None
+    return content

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
@@ -10,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InvalidValueError
+from slspy.exceptions import DataFileError, InvalidValueError
 from slspy.fir import SparseFIRMap
 
 __all__ = ["SynthesisResult"]
@@ -67,7 +69,11 @@ class SynthesisResult:
     and ``values`` are read-only mappings (:class:`types.MappingProxyType`
     over a private copy; nested dicts are read-only too), and every ndarray
     in them is marked read-only in place (not copied). It pickles, and the
-    unpickled copy is read-only again.
+    unpickled copy is read-only again (its controller's arrays too).
+
+    :meth:`save` writes it to an ``.npz`` file with JSON metadata (no
+    pickle; sparse maps stay sparse) and :meth:`load` reads it back, read-only;
+    see :mod:`slspy.persistence` for the format.
 
     Attributes
     ----------
@@ -148,6 +154,73 @@ class SynthesisResult:
 
     def __reduce__(self) -> tuple[Any, ...]:
         return _restore, (type(self), self.__getstate__())
+
+    def save(self, path: str | os.PathLike) -> str:
+        """Write the result to an slspy ``.npz`` file (``.npz`` appended if missing); return the path written.
+
+        Everything is stored: the scalars, the controller (by its constructor
+        arguments), the maps (dense arrays, or :class:`~slspy.fir.SparseFIRMap`
+        taps as CSR members, never densified), ``info`` and ``values``. The
+        entries of ``info``/``values`` must be numbers, strings, None, lists,
+        tuples, dicts, numeric arrays or sparse matrices
+        (:class:`~slspy.InvalidValueError` otherwise, before anything is
+        written). A bad path raises :class:`~slspy.OutputPathError` before
+        anything is written; the write is atomic.
+
+        Examples
+        --------
+        >>> import os, tempfile
+        >>> import slspy
+        >>> result = slspy.LQR().solve(slspy.systems.chain(n=3))
+        >>> path = result.save(os.path.join(tempfile.mkdtemp(), "lqr"))
+        >>> path.endswith("lqr.npz")
+        True
+        """
+        from slspy.persistence import write_file
+
+        content = {f.name: getattr(self, f.name) for f in fields(self)}
+        return write_file(path, kind=type(self).__name__, content=content, what="SynthesisResult")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> SynthesisResult:
+        """Read a result written by :meth:`save` (``.npz`` appended if missing); it is read-only.
+
+        A missing, damaged, foreign or wrong-kind file (for example a
+        controller file) raises :class:`~slspy.exceptions.DataFileError`.
+
+        Examples
+        --------
+        >>> import os, tempfile
+        >>> import slspy
+        >>> result = slspy.LQR().solve(slspy.systems.chain(n=3))
+        >>> path = result.save(os.path.join(tempfile.mkdtemp(), "lqr"))
+        >>> slspy.SynthesisResult.load(path).info["path"]
+        'riccati-dare'
+        """
+        from slspy.persistence import read_file
+
+        _, content = read_file(path, kinds=(cls.__name__,), expected=f"a {cls.__name__}")
+        names = [f.name for f in fields(cls)]
+        where = repr(os.fspath(path))
+        if not isinstance(content, dict) or set(content) != set(names):
+            raise DataFileError(f"{where} is damaged: a {cls.__name__} needs the fields {names}.")
+        for name in ("status", "solver"):
+            if not isinstance(content[name], str):
+                raise DataFileError(f"{where} is damaged: {name} must be a string; got {content[name]!r}.")
+        for name in ("objective_value", "build_time", "solve_time"):
+            value = content[name]
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise DataFileError(f"{where} is damaged: {name} must be a number; got {value!r}.")
+        if not isinstance(content["controller"], ControllerModel):
+            raise DataFileError(f"{where} is damaged: the controller record is missing.")
+        for name in _MAPPINGS:
+            if not isinstance(content[name], dict):
+                raise DataFileError(f"{where} is damaged: {name} must be a mapping.")
+        for key, value in content["maps"].items():
+            dense_ok = isinstance(value, np.ndarray) and value.ndim == 3 and value.dtype.kind == "f"
+            if not (dense_ok or isinstance(value, SparseFIRMap)):
+                raise DataFileError(f"{where} is damaged: the map {key!r} is not a float (T+1, rows, cols) array.")
+        return cls(**content)
 
     def __repr__(self) -> str:
         parts = [f"status={self.status!r}"]

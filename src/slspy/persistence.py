@@ -1,0 +1,492 @@
+"""The slspy file format: one ``.npz`` archive of numeric arrays plus one JSON metadata member.
+
+Every object that slspy saves (:class:`~slspy.SimulationResult`,
+:class:`~slspy.SynthesisResult`, the built-in controllers) is written by
+:func:`write_file` and read by :func:`read_file`:
+
+* The file is a zip archive as written by :func:`numpy.savez`, so
+  ``numpy.load(path)`` opens it too. Array members are named ``a0``, ``a1``,
+  ...; they hold numbers only (bool, int, float or complex), never Python
+  objects, and are read with ``allow_pickle=False``, so loading never
+  executes code from the file.
+* The member ``slspy_metadata`` is a 0-d string array holding one JSON object::
+
+      {"format": "slspy", "format_version": 1, "slspy_version": "0.1.0",
+       "kind": "SynthesisResult", "arrays": {"a0": {"dtype": "<f8", "shape": [21, 10, 10]}, ...},
+       "content": {...}}
+
+  ``content`` is the object's tree: numbers, strings, ``null``, lists and
+  objects as in JSON, and tagged objects for the rest: ``{"$array": "a0"}``
+  (an array member), ``{"$tuple": [...]}``, ``{"$sparse": {...}}`` (a CSR
+  matrix as ``data``, ``indices``, ``indptr`` members and its shape),
+  ``{"$sparse_fir": [...]}`` (a :class:`~slspy.fir.SparseFIRMap`, one
+  ``$sparse`` per tap, never densified), ``{"$controller": {"kind": ...,
+  "arguments": {...}}}`` (a built-in controller by its constructor
+  arguments) and ``{"$dict": {...}}`` (a mapping with a key starting with
+  ``$``).
+
+Paths follow one rule in saving and loading: ``.npz`` is appended when the
+path does not end with it (:func:`npz_path`), so ``save("run")`` and
+``load("run")`` name the same file ``run.npz``. Writes are atomic
+(:func:`slspy._io.atomic_write`). Every problem met while reading raises
+:class:`~slspy.exceptions.DataFileError` (or its subclass
+:class:`~slspy.exceptions.MissingDataFileError` for a missing file) naming
+the file and the fix.
+
+Version policy: ``format_version`` grows when the layout changes in a way an
+older reader would misread; a reader refuses versions newer than
+:data:`FORMAT_VERSION` (upgrade slspy) and reads every older one.
+``SimulationResult`` files written before the format existed (the five
+signals and a ``metadata`` string member) are read as version 0.
+
+Examples
+--------
+>>> import os, tempfile
+>>> import slspy
+>>> system = slspy.systems.chain(n=3)
+>>> result = slspy.LQR().solve(system)
+>>> folder = tempfile.mkdtemp()
+>>> path = result.save(os.path.join(folder, "lqr"))   # writes lqr.npz
+>>> back = slspy.SynthesisResult.load(path)
+>>> bool((back.values["P"] == result.values["P"]).all())
+True
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import numbers
+import os
+import zipfile
+import zlib
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._io import atomic_write, check_output_path
+from slspy.exceptions import (
+    DataFileError,
+    InvalidValueError,
+    MissingDataFileError,
+    NotSupportedError,
+    OutputPathError,
+    SLSpyError,
+)
+from slspy.fir import SparseFIRMap
+
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIX", "npz_path", "write_file", "read_file", "file_info"]
+
+#: The ``format`` entry of every slspy file.
+FORMAT_NAME = "slspy"
+#: The newest file format version this slspy writes and reads.
+FORMAT_VERSION = 1
+#: The suffix of slspy files (appended when missing, in saving and loading alike).
+SUFFIX = ".npz"
+
+_META_MEMBER = "slspy_metadata"
+_ARRAY_KINDS = "biufc"  # bool, signed, unsigned, float, complex: never objects or strings
+_TAGS = ("$array", "$tuple", "$sparse", "$sparse_fir", "$controller", "$dict")
+
+
+# ----------------------------------------------------------------------------- paths
+
+
+def npz_path(path: Any) -> str:
+    """``path`` as a string with ``.npz`` appended unless it already ends with it (case-insensitive).
+
+    The one suffix rule of saving and loading: ``save("run")`` writes
+    ``run.npz`` and ``load("run")`` reads ``run.npz``. A non-path raises
+    :class:`~slspy.InvalidValueError`; an empty path an
+    :class:`~slspy.OutputPathError`.
+    """
+    try:
+        text = os.fspath(path)
+    except TypeError:
+        raise InvalidValueError(f"a file path must be a string or os.PathLike; got {type(path).__name__}.") from None
+    if isinstance(text, bytes):
+        text = os.fsdecode(text)
+    if not text.strip():
+        raise OutputPathError("the file path is empty; give a file name such as 'result.npz'.")
+    if text.endswith((os.sep, "/")):
+        raise OutputPathError(f"{text!r} names a folder; give a file name inside it, such as 'result.npz'.")
+    return text if text.lower().endswith(SUFFIX) else text + SUFFIX
+
+
+# ----------------------------------------------------------------------------- encoding
+
+
+class _Encoder:
+    """Turns a value tree into JSON content plus numbered array members."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.arrays: dict[str, np.ndarray] = {}
+        self._seen: dict[int, tuple[np.ndarray, str]] = {}  # an array shared by two fields is stored once
+
+    def _member(self, array: np.ndarray, where: str) -> str:
+        if array.dtype.kind not in _ARRAY_KINDS or array.dtype.hasobject:
+            raise InvalidValueError(
+                f"{self.what} must be JSON-serializable to save: {where} is an array of dtype {array.dtype}; only "
+                "numeric arrays (bool, int, float, complex) can be saved. Convert it, or drop it before saving."
+            )
+        seen = self._seen.get(id(array))
+        if seen is not None and seen[0] is array:
+            return seen[1]
+        name = f"a{len(self.arrays)}"
+        self.arrays[name] = np.ascontiguousarray(array)
+        self._seen[id(array)] = (array, name)
+        return name
+
+    def _sparse(self, matrix: Any, where: str) -> dict[str, Any]:
+        csr = matrix if isinstance(matrix, sp.csr_array) else sp.csr_array(matrix)
+        return {
+            "shape": [int(s) for s in csr.shape],
+            "data": self._member(csr.data, f"{where}.data"),
+            "indices": self._member(csr.indices, f"{where}.indices"),
+            "indptr": self._member(csr.indptr, f"{where}.indptr"),
+        }
+
+    def encode(self, value: Any, where: str) -> Any:
+        from slspy.controllers.base import ControllerModel
+
+        if value is None or isinstance(value, (bool, str)):
+            return value
+        if isinstance(value, np.bool_):
+            return bool(value)
+        if isinstance(value, numbers.Integral):
+            return int(value)
+        if isinstance(value, numbers.Real):
+            return float(value)
+        if isinstance(value, np.ndarray):
+            return {"$array": self._member(value, where)}
+        if isinstance(value, np.generic) and value.dtype.kind in _ARRAY_KINDS:  # complex scalars
+            return {"$array": self._member(np.asarray(value), where)}
+        if isinstance(value, SparseFIRMap):
+            return {"$sparse_fir": [self._sparse(tap, f"{where}[{k}]") for k, tap in enumerate(value.taps)]}
+        if sp.issparse(value):
+            return {"$sparse": self._sparse(value, where)}
+        if isinstance(value, ControllerModel):
+            return {"$controller": controller_arguments(value, self, where)}
+        if isinstance(value, Mapping):
+            out = {}
+            for key, item in value.items():
+                if not isinstance(key, str):
+                    raise InvalidValueError(
+                        f"{self.what} must be JSON-serializable to save: {where} has the key {key!r} "
+                        f"({type(key).__name__}); keys must be strings."
+                    )
+                out[key] = self.encode(item, f"{where}[{key!r}]")
+            return {"$dict": out} if any(k.startswith("$") for k in out) else out
+        if isinstance(value, list):
+            return [self.encode(item, f"{where}[{k}]") for k, item in enumerate(value)]
+        if isinstance(value, tuple):
+            return {"$tuple": [self.encode(item, f"{where}[{k}]") for k, item in enumerate(value)]}
+        raise InvalidValueError(
+            f"{self.what} must be JSON-serializable to save: {where} is a {type(value).__name__}; only numbers, "
+            "strings, None, lists, tuples, dicts, numeric arrays, sparse matrices, SparseFIRMap and built-in "
+            "controllers can be saved. Convert it (or drop it) before saving."
+        )
+
+
+def controller_arguments(controller: Any, encoder: _Encoder, where: str) -> dict[str, Any]:
+    """The ``$controller`` record of a built-in controller: its kind and encoded constructor arguments."""
+    classes = _controller_classes()
+    kind = type(controller).__name__
+    if classes.get(kind) is not type(controller):
+        raise NotSupportedError(
+            f"cannot save {where}: {type(controller).__qualname__} is not a built-in controller "
+            f"({', '.join(classes)}). Save its parameters yourself (for example with numpy.savez), or pickle it."
+        )
+    arguments = controller._init_arguments()
+    return {"kind": kind, "arguments": {k: encoder.encode(v, f"{where}.{k}") for k, v in arguments.items()}}
+
+
+def _controller_classes() -> dict[str, type]:
+    from slspy.controllers.iop import IOPController
+    from slspy.controllers.linear import StateSpaceController, StaticController
+    from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
+
+    return {
+        c.__name__: c
+        for c in (
+            StaticController,
+            StateSpaceController,
+            SLSStateFeedbackController,
+            SLSOutputFeedbackController,
+            IOPController,
+        )
+    }
+
+
+def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -> str:
+    """Write ``content`` (a value tree) as an slspy file of ``kind``; return the path written.
+
+    The path gets the suffix rule of :func:`npz_path` and is checked
+    (:func:`slspy._io.check_output_path`) before anything is encoded; a
+    value that cannot be saved raises :class:`~slspy.InvalidValueError`
+    before anything is written; the write itself is atomic.
+    """
+    from slspy import __version__
+
+    target = check_output_path(npz_path(path))
+    encoder = _Encoder(what or kind)
+    tree = encoder.encode(content, what or kind)
+    meta = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "slspy_version": __version__,
+        "kind": kind,
+        "arrays": {name: {"dtype": a.dtype.str, "shape": list(a.shape)} for name, a in encoder.arrays.items()},
+        "content": tree,
+    }
+    members = {**encoder.arrays, _META_MEMBER: np.array(json.dumps(meta))}
+    return atomic_write(target, lambda handle: np.savez(handle, **members), binary=True)
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _read_members(path: str, expected: str = "an slspy") -> dict[str, np.ndarray]:
+    """Every member of the archive at ``path``, each read in full (so every CRC is checked)."""
+    shown = repr(path)
+    if not os.path.exists(path):
+        hint = ""
+        bare = path[: -len(SUFFIX)]
+        if bare and os.path.isfile(bare):
+            hint = f" ({bare!r} exists, but slspy files end in {SUFFIX}: rename it)"
+        raise MissingDataFileError(f"no such file: {shown}{hint}; check the path (save() writes it with {SUFFIX}).")
+    if os.path.isdir(path):
+        raise DataFileError(f"{shown} is a folder, not a file; give the path of a file written by save().")
+    try:
+        size = os.path.getsize(path)
+        if size == 0:
+            raise DataFileError(f"{shown} is empty (0 bytes): it was not written completely; save it again.")
+        members: dict[str, np.ndarray] = {}
+        with open(path, "rb") as handle, zipfile.ZipFile(handle) as archive:
+            for info in archive.infolist():
+                name = info.filename
+                if not name.endswith(".npy"):
+                    raise DataFileError(f"{shown} has a member {name!r} that is not an array; it is not an slspy file.")
+                data = archive.read(info)  # reads to the end: a bad CRC raises here
+                try:
+                    members[name[:-4]] = np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+                except ValueError as exc:
+                    if "allow_pickle" in str(exc) or "bject arrays" in str(exc):
+                        raise DataFileError(
+                            f"{shown} holds Python objects in member {name!r}; slspy never loads pickled data "
+                            "(it could run code). Only files written by save() can be loaded."
+                        ) from None
+                    raise
+        return members
+    except SLSpyError:
+        raise
+    except zipfile.BadZipFile as exc:
+        if "CRC" in str(exc):
+            raise DataFileError(f"{shown} is corrupted ({exc}): the file is damaged; save it again.") from None
+        raise DataFileError(
+            f"{shown} is not {expected} file, or it is truncated or damaged (not a readable zip archive: {exc}); "
+            "if save() wrote it, save it again."
+        ) from None
+    except (EOFError, zlib.error) as exc:
+        raise DataFileError(f"{shown} is truncated or damaged ({type(exc).__name__}: {exc}); save it again.") from None
+    except PermissionError:
+        raise DataFileError(f"{shown} cannot be read: permission denied; check its permissions.") from None
+    except (ValueError, OSError, NotImplementedError, RuntimeError) as exc:
+        raise DataFileError(f"{shown} cannot be read as {expected} file ({type(exc).__name__}: {exc}).") from None
+
+
+def _parse_meta(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]:
+    shown = repr(path)
+    raw = members.pop(_META_MEMBER)
+    if raw.dtype.kind != "U" or raw.ndim != 0:
+        raise DataFileError(f"{shown} has a malformed metadata member (dtype {raw.dtype}, shape {raw.shape}).")
+    try:
+        meta = json.loads(str(raw))
+    except json.JSONDecodeError as exc:
+        raise DataFileError(f"{shown} has invalid JSON metadata ({exc}); the file is damaged, save it again.") from None
+    if not isinstance(meta, dict):
+        raise DataFileError(f"{shown} has metadata that is not a JSON object; it is not an slspy file.")
+    if meta.get("format") != FORMAT_NAME:
+        raise DataFileError(f"{shown} is not an slspy file (format {meta.get('format')!r}, expected {FORMAT_NAME!r}).")
+    version = meta.get("format_version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise DataFileError(f"{shown} has an invalid format_version {version!r}; the file is damaged.")
+    if version > FORMAT_VERSION:
+        raise DataFileError(
+            f"{shown} was written by a newer slspy ({meta.get('slspy_version', '?')}, file format version "
+            f"{version}); this slspy reads format versions up to {FORMAT_VERSION}: upgrade slspy to load it."
+        )
+    if not isinstance(meta.get("kind"), str) or not isinstance(meta.get("arrays"), dict) or "content" not in meta:
+        raise DataFileError(f"{shown} has incomplete metadata (kind, arrays or content missing); the file is damaged.")
+    declared = meta["arrays"]
+    if set(declared) != set(members):
+        raise DataFileError(
+            f"{shown} does not hold the arrays its metadata declares (missing {sorted(set(declared) - set(members))}, "
+            f"unexpected {sorted(set(members) - set(declared))}); the file is damaged."
+        )
+    for name, spec in declared.items():
+        array = members[name]
+        ok = isinstance(spec, dict) and spec.get("dtype") == array.dtype.str and spec.get("shape") == list(array.shape)
+        if not ok or array.dtype.kind not in _ARRAY_KINDS:
+            raise DataFileError(
+                f"{shown}: member {name!r} has dtype {array.dtype.str} and shape {list(array.shape)}, but the "
+                f"metadata declares {spec!r}; the file is damaged."
+            )
+    return meta
+
+
+def file_info(path: Any) -> dict[str, Any]:
+    """The metadata of an slspy file (format, versions, kind, declared arrays), after checking the whole file.
+
+    Raises :class:`~slspy.exceptions.DataFileError` for a damaged or foreign file.
+    """
+    try:
+        path = npz_path(path)
+    except OutputPathError as exc:
+        raise MissingDataFileError(str(exc)) from None
+    members = _read_members(path)
+    if _META_MEMBER not in members:
+        raise DataFileError(f"{path!r} is not an slspy file: it has no {_META_MEMBER!r} member.")
+    meta = _parse_meta(path, members)
+    return {k: v for k, v in meta.items() if k != "content"}
+
+
+def read_file(
+    path: Any,
+    *,
+    kinds: tuple[str, ...] | Callable[[str], bool],
+    expected: str,
+    legacy: Callable[[str, dict[str, np.ndarray]], Any] | None = None,
+) -> tuple[str, Any]:
+    """Read an slspy file; return ``(kind, content)`` with the tree decoded.
+
+    ``kinds`` lists the kinds accepted (or is a predicate); ``expected``
+    names them in the error for another kind. ``legacy(path, members)``
+    decodes a file without metadata (format version 0), or ``None``.
+    Decoded arrays are read-only copies; sparse maps stay sparse.
+    """
+    try:
+        path = npz_path(path)
+    except OutputPathError as exc:  # the same rule as saving, but a reader's error type
+        raise MissingDataFileError(str(exc)) from None
+    members = _read_members(path, expected)
+    if _META_MEMBER not in members:
+        if legacy is not None:
+            return "legacy", legacy(path, members)
+        raise DataFileError(f"{path!r} is not {expected} file: it has no slspy metadata (written by something else).")
+    meta = _parse_meta(path, members)
+    kind = meta["kind"]
+    accepted = kinds(kind) if callable(kinds) else kind in kinds
+    if not accepted:
+        raise DataFileError(f"{path!r} holds a {kind}, not {expected}; load it with {kind}.load (or slspy.load).")
+    try:
+        return kind, _Decoder(path, members).decode(meta["content"])
+    except SLSpyError as exc:
+        if isinstance(exc, DataFileError):
+            raise
+        raise DataFileError(f"{path!r} holds an invalid {kind}: {exc}") from None
+
+
+class _Decoder:
+    def __init__(self, path: str, members: dict[str, np.ndarray]) -> None:
+        self.path = path
+        self.members = members
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def fail(self, what: str) -> DataFileError:
+        return DataFileError(f"{self.path!r} is damaged: {what}.")
+
+    def array(self, name: Any) -> np.ndarray:
+        if not isinstance(name, str) or name not in self.members:
+            raise self.fail(f"it refers to a missing array {name!r}")
+        if name not in self._arrays:  # one read-only copy per member, shared like the saved arrays were
+            out = np.array(self.members[name])
+            out.flags.writeable = False
+            self._arrays[name] = out
+        return self._arrays[name]
+
+    def sparse(self, spec: Any) -> sp.csr_array:
+        if not isinstance(spec, dict) or set(spec) != {"shape", "data", "indices", "indptr"}:
+            raise self.fail("a sparse matrix record is malformed")
+        shape = spec["shape"]
+        if not (isinstance(shape, list) and len(shape) == 2 and all(type(s) is int and s >= 0 for s in shape)):
+            raise self.fail(f"a sparse matrix has the invalid shape {shape!r}")
+        data, indices, indptr = (self.array(spec[k]) for k in ("data", "indices", "indptr"))
+        if data.dtype.kind != "f" or indices.dtype.kind not in "iu" or indptr.dtype.kind not in "iu":
+            raise self.fail("a sparse matrix has non-numeric data or non-integer indices")
+        try:
+            matrix = sp.csr_array((data, indices, indptr), shape=tuple(shape), copy=False)
+            matrix.check_format(full_check=True)
+        except (ValueError, TypeError) as exc:
+            raise self.fail(f"a sparse matrix is inconsistent ({exc})") from None
+        for part in (matrix.data, matrix.indices, matrix.indptr):
+            part.flags.writeable = False
+        return matrix
+
+    def decode(self, node: Any) -> Any:
+        if node is None or isinstance(node, (bool, int, float, str)):
+            return node
+        if isinstance(node, list):
+            return [self.decode(item) for item in node]
+        if not isinstance(node, dict):
+            raise self.fail(f"unexpected content {type(node).__name__}")
+        tag = next(iter(node)) if len(node) == 1 else None
+        if tag not in _TAGS:
+            return {key: self.decode(item) for key, item in node.items()}
+        body = node[tag]
+        if tag == "$array":
+            return self.array(body)
+        if tag == "$tuple":
+            if not isinstance(body, list):
+                raise self.fail("a tuple record is not a list")
+            return tuple(self.decode(item) for item in body)
+        if tag == "$dict":
+            if not isinstance(body, dict):
+                raise self.fail("a mapping record is not an object")
+            return {key: self.decode(item) for key, item in body.items()}
+        if tag == "$sparse":
+            return self.sparse(body)
+        if tag == "$sparse_fir":
+            if not isinstance(body, list):
+                raise self.fail("a sparse FIR map record is not a list")
+            return SparseFIRMap([self.sparse(tap) for tap in body])
+        return self.controller(body)
+
+    def controller(self, body: Any) -> Any:
+        classes = _controller_classes()
+        if not isinstance(body, dict) or body.get("kind") not in classes or not isinstance(body.get("arguments"), dict):
+            kind = body.get("kind") if isinstance(body, dict) else None
+            raise self.fail(f"a controller record is malformed or of an unknown kind {kind!r}")
+        cls = classes[body["kind"]]
+        arguments = {key: self.decode(item) for key, item in body["arguments"].items()}
+        return cls._from_arguments(arguments)
+
+
+def frozen_copy(value: Any) -> Any:
+    """A read-only deep copy: mappings become :class:`types.MappingProxyType`, arrays read-only copies."""
+    if isinstance(value, np.ndarray):
+        out = np.array(value)
+        out.flags.writeable = False
+        return out
+    if isinstance(value, Mapping):
+        return MappingProxyType({key: frozen_copy(item) for key, item in value.items()})
+    if type(value) is list:
+        return [frozen_copy(item) for item in value]
+    if type(value) is tuple:
+        return tuple(frozen_copy(item) for item in value)
+    return value
+
+
+def thawed(value: Any) -> Any:
+    """Read-only mappings back to plain dicts (for pickling and JSON)."""
+    if isinstance(value, MappingProxyType):
+        return {key: thawed(item) for key, item in value.items()}
+    if type(value) is list:
+        return [thawed(item) for item in value]
+    if type(value) is tuple:
+        return tuple(thawed(item) for item in value)
+    return value
