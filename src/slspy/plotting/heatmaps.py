@@ -6,6 +6,7 @@ matplotlib is imported by the functions that draw, never at import time, so
 
 from __future__ import annotations
 
+import numbers
 import os
 from collections.abc import Sequence
 from types import MappingProxyType
@@ -13,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from slspy._io import atomic_write
+from slspy._io import atomic_write, check_output_path
 from slspy._validation import as_positive_float
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.simulation.result import SimulationResult
@@ -43,14 +44,89 @@ def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
 
 
 def _file_format(path: str | os.PathLike) -> str:
-    """The format named by ``path``'s suffix; raises before anything is drawn or written."""
-    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    """The format named by ``path``'s suffix, after checking that ``path`` can be written.
+
+    Called before anything is drawn: an unknown suffix raises
+    :class:`~slspy.InvalidValueError` listing the supported ones; an empty
+    path, a folder, a missing or unwritable folder raise
+    :class:`~slspy.OutputPathError`.
+    """
+    path = check_output_path(path)
+    suffix = os.path.splitext(path)[1].lower()
     if suffix not in _FORMATS:
         raise InvalidValueError(
-            f"cannot tell the file format of {os.fspath(path)!r} (suffix {suffix or 'none'!r}); "
-            f"end the path with one of {', '.join(_FORMATS)}."
+            f"cannot tell the file format of {path!r} (suffix {suffix or 'none'!r}); "
+            f"end the path with one of {', '.join(_FORMATS)} (supported: PNG, PDF, SVG)."
         )
     return _FORMATS[suffix]
+
+
+def _colour_limit(value: Any, name: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+        raise InvalidValueError(f"{name} must be a finite number (log10 units) or None; got {value!r}.")
+    return float(value)
+
+
+def _colour_limits(vmin: Any, vmax: Any) -> tuple[float | None, float | None]:
+    lo, hi = _colour_limit(vmin, "vmin"), _colour_limit(vmax, "vmax")
+    if lo is not None and hi is not None and lo >= hi:
+        raise InvalidValueError(f"vmin must be below vmax; got vmin={lo}, vmax={hi}.")
+    return lo, hi
+
+
+def _integer_ticks(ax: Axes, *, x: bool = True, y: bool = True) -> None:
+    """Ticks only at integers (node indices, time steps), never at 2.5."""
+    from matplotlib.ticker import MaxNLocator
+
+    if x:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    if y:
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def _image(arr: np.ndarray, floor: float) -> np.ndarray:
+    """The picture of a ``(horizon, dim)`` signal: ``log10 |s|`` transposed (a flat floor image when empty)."""
+    horizon, dim = arr.shape
+    if arr.size:
+        return _log_magnitude(arr, floor).T
+    return np.full((max(dim, 1), max(horizon, 1)), np.log10(floor))
+
+
+def _draw(ax: Axes, image: np.ndarray, *, title: str | None, cmap: str, norm: Any) -> Any:
+    im = ax.imshow(
+        image,
+        aspect="auto",
+        origin="upper",
+        interpolation="nearest",
+        cmap=cmap,
+        norm=norm,
+        extent=(-0.5, image.shape[1] - 0.5, image.shape[0] - 0.5, -0.5),
+    )
+    ax.set_xlabel("time step")
+    ax.set_ylabel("node")
+    _integer_ticks(ax)
+    if title is not None:
+        ax.set_title(title)
+    return im
+
+
+def _norm(images: Sequence[np.ndarray], vmin: float | None, vmax: float | None) -> Any:
+    """One colour scale for ``images``: the given limits, else their joint finite range."""
+    from matplotlib.colors import Normalize
+
+    values = np.concatenate([im[np.isfinite(im)].ravel() for im in images])
+    lo = vmin if vmin is not None else (float(values.min()) if values.size else 0.0)
+    hi = vmax if vmax is not None else (float(values.max()) if values.size else 1.0)
+    if hi <= lo:  # a constant picture, or one limit beyond the data: widen so that the scale is not degenerate
+        if vmin is None and vmax is None:
+            lo, hi = lo - 0.5, lo + 0.5
+        elif vmin is None:
+            lo = hi - 1.0
+        else:
+            hi = lo + 1.0
+    return Normalize(vmin=lo, vmax=hi)
 
 
 def _save(fig: Figure, path: str | os.PathLike) -> None:
@@ -121,7 +197,9 @@ def heatmap(
         Magnitudes are clipped below at ``floor`` before the logarithm, so exact
         zeros appear as ``log10(floor)`` instead of ``-inf``.
     vmin, vmax : float, optional
-        Colour limits in log10 units (default: the data range).
+        Colour limits in log10 units (default: the data range); finite, with
+        ``vmin < vmax`` when both are given (:class:`~slspy.InvalidValueError`
+        otherwise). Use the same limits on several heat maps to compare them.
     cmap : str, default "viridis"
     colorbar : bool, default True
         Add a colour bar labelled ``log10 |.|``.
@@ -135,27 +213,14 @@ def heatmap(
     """
     arr = _as_signal(signal, "signal")
     floor = as_positive_float(floor, "floor")
+    lo, hi = _colour_limits(vmin, vmax)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
     if ax is None:
         ax = fig.add_subplot(1, 1, 1)
-    horizon, dim = arr.shape
-    image = _log_magnitude(arr, floor).T if arr.size else np.full((max(dim, 1), max(horizon, 1)), np.log10(floor))
-    im = ax.imshow(
-        image,
-        aspect="auto",
-        origin="upper",
-        interpolation="nearest",
-        cmap=cmap,
-        vmin=vmin,
-        vmax=vmax,
-        extent=(-0.5, image.shape[1] - 0.5, image.shape[0] - 0.5, -0.5),
-    )
-    ax.set_xlabel("time step")
-    ax.set_ylabel("node")
-    if title is not None:
-        ax.set_title(title)
+    image = _image(arr, floor)
+    im = _draw(ax, image, title=title, cmap=cmap, norm=_norm([image], lo, hi))
     if colorbar:
         fig.colorbar(im, ax=ax, label="log10 |.|")
     if path is not None:
@@ -170,10 +235,18 @@ def plot_heatmaps(
     path: str | os.PathLike | None = None,
     title: str | None = None,
     floor: float = DEFAULT_FLOOR,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    share_scale: bool = True,
+    cmap: str = "viridis",
     panel_size: tuple[float, float] = (5.0, 4.0),
     dpi: float = 100.0,
 ) -> Figure:
     """One heat map panel per signal of ``result``, side by side (as in the paper's figures).
+
+    By default every panel uses one colour scale (the joint range of all
+    panels, or ``vmin``/``vmax``) and the figure has one colour bar, so equal
+    colours mean equal magnitudes across panels.
 
     Parameters
     ----------
@@ -185,6 +258,13 @@ def plot_heatmaps(
         Figure title (``suptitle``).
     floor : float, default 1e-12
         See :func:`heatmap`.
+    vmin, vmax : float, optional
+        Colour limits in log10 units; by default the joint data range of the
+        panels (``share_scale=True``) or of each panel.
+    share_scale : bool, default True
+        One colour scale and one colour bar for all panels; ``False`` gives each
+        panel its own scale and colour bar (``vmin``/``vmax`` still apply to all).
+    cmap : str, default "viridis"
     panel_size : (float, float), default (5, 4)
         Inches per panel; the figure is ``(len(signals) * width, height)``.
     dpi : float, default 100
@@ -199,13 +279,26 @@ def plot_heatmaps(
     signals = tuple(_check_signal_name(s) for s in signals)
     if not signals:
         raise InvalidValueError("signals must name at least one signal.")
+    floor = as_positive_float(floor, "floor")
+    lo, hi = _colour_limits(vmin, vmax)
+    if not isinstance(share_scale, (bool, np.bool_)):
+        raise InvalidValueError(f"share_scale must be True or False; got {share_scale!r}.")
     if path is not None:
         _file_format(path)
     width, height = panel_size
     fig = _new_figure((width * len(signals), height), dpi)
-    for k, name in enumerate(signals):
+    pictures = [_image(getattr(result, name), floor) for name in signals]
+    shared = _norm(pictures, lo, hi) if share_scale else None
+    axes, drawn = [], []
+    for k, (name, picture) in enumerate(zip(signals, pictures)):
         ax = fig.add_subplot(1, len(signals), k + 1)
-        heatmap(getattr(result, name), title=f"log10 |{name}|", ax=ax, floor=floor)
+        norm = shared if shared is not None else _norm([picture], lo, hi)
+        drawn.append(_draw(ax, picture, title=f"log10 |{name}|", cmap=cmap, norm=norm))
+        axes.append(ax)
+        if shared is None:
+            fig.colorbar(drawn[-1], ax=ax, label="log10 |.|")
+    if shared is not None:
+        fig.colorbar(drawn[-1], ax=axes, label="log10 |.|")
     if title is not None:
         fig.suptitle(title)
     if path is not None:
@@ -259,6 +352,7 @@ def plot_trajectories(
         ax.plot(t, data[:, i], label=f"{signal}[{i}]")
     ax.set_xlabel("time step")
     ax.set_ylabel(signal)
+    _integer_ticks(ax, y=False)
     if 0 < idx.size <= 10:
         ax.legend(loc="best", fontsize="small")
     if title is not None:

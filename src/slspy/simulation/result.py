@@ -217,7 +217,9 @@ class SimulationResult:
         _, content = read_file(path, kinds=(cls.__name__,), expected="a SimulationResult", legacy=_legacy_content)
         where = repr(os.fspath(path))
         if not isinstance(content, dict) or set(content) != {*_SIGNALS, "metadata"}:
-            raise DataFileError(f"{where} is damaged: a SimulationResult needs the signals {list(_SIGNALS)} and metadata.")
+            raise DataFileError(
+                f"{where} is damaged: a SimulationResult needs the signals {list(_SIGNALS)} and metadata."
+            )
         for name in _SIGNALS:
             value = content[name]
             if not isinstance(value, np.ndarray) or value.dtype.kind != "f" or value.ndim != 2:
