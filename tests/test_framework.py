@@ -96,8 +96,9 @@ ALLOWED = {
     "fir": {"exceptions", "_validation"},
     "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
     "noise": {"exceptions", "_validation", "noise"},
-    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers"},
+    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems", "persistence"},
+    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers",
+                   "persistence"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

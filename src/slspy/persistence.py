@@ -78,7 +78,7 @@ from slspy.exceptions import (
 )
 from slspy.fir import SparseFIRMap
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIX", "npz_path", "write_file", "read_file", "file_info"]
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIX", "npz_path", "load", "file_info", "write_file", "read_file"]
 
 #: The ``format`` entry of every slspy file.
 FORMAT_NAME = "slspy"
@@ -355,6 +355,35 @@ def file_info(path: Any) -> dict[str, Any]:
     return {k: v for k, v in meta.items() if k != "content"}
 
 
+def load(path: Any) -> Any:
+    """Whatever slspy object the file at ``path`` holds (a result or a controller), read-only.
+
+    The same as ``SimulationResult.load``, ``SynthesisResult.load`` or
+    ``ControllerModel.load``, chosen by the file's ``kind``.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import slspy
+    >>> from slspy.persistence import load
+    >>> path = slspy.StaticController([[2.0]]).save(os.path.join(tempfile.mkdtemp(), "gain"))
+    >>> load(path)
+    StaticController(n_measurements=1, n_controls=1)
+    """
+    from slspy.controllers.base import ControllerModel
+    from slspy.simulation.result import SimulationResult
+    from slspy.synthesis.result import SynthesisResult
+
+    kind = file_info(path)["kind"]
+    if kind == "SimulationResult":
+        return SimulationResult.load(path)
+    if kind == "SynthesisResult":
+        return SynthesisResult.load(path)
+    if kind in _controller_classes():
+        return ControllerModel.load(path)
+    raise DataFileError(f"{npz_path(path)!r} holds a {kind!r}, which this slspy cannot load; upgrade slspy.")
+
+
 def read_file(
     path: Any,
     *,
@@ -382,7 +411,9 @@ def read_file(
     kind = meta["kind"]
     accepted = kinds(kind) if callable(kinds) else kind in kinds
     if not accepted:
-        raise DataFileError(f"{path!r} holds a {kind}, not {expected}; load it with {kind}.load (or slspy.load).")
+        raise DataFileError(
+            f"{path!r} holds a {kind}, not {expected}; load it with {kind}.load (or slspy.persistence.load)."
+        )
     try:
         return kind, _Decoder(path, members).decode(meta["content"])
     except SLSpyError as exc:

@@ -134,8 +134,9 @@ class SimulationResult:
     def to_control(self, *, dt: float | None = None) -> Any:
         """The history as a python-control ``TimeResponseData`` (time-last layout, ``(dim, horizon)``).
 
-        The layout follows :meth:`slspy.LTISystem.to_control`, whose inputs
-        are ``[w; u]`` and outputs ``[z; y]``:
+        The layout follows :meth:`slspy.LTISystem.to_statespace` (the plant
+        as a python-control ``StateSpace``), whose inputs are ``[w; u]`` and
+        outputs ``[z; y]``:
 
         * ``states``: ``x.T``, shape ``(n_x, horizon)``, labels ``x[0]``, ...;
         * ``inputs``: ``[w; u]``, shape ``(n_w + n_u, horizon)``, labels
@@ -146,7 +147,7 @@ class SimulationResult:
           from the argument, else from ``metadata["dt"]``; without either the
           integer steps ``0, 1, ...``.
 
-        So ``control.forced_response(system.to_control(), resp.time, resp.inputs)``
+        So ``control.forced_response(system.to_statespace(), resp.time, resp.inputs)``
         reproduces ``resp.states`` and ``resp.outputs`` for an
         :class:`~slspy.LTISystem` started at rest. Needs python-control >= 0.10
         (:class:`~slspy.NotSupportedError` otherwise: ``pip install 'slspy[control]'``).

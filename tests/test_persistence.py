@@ -1,0 +1,656 @@
+"""Files: damaged files (item 10), bad output paths (item 11), saving results and controllers (item 15),
+the python-control view of a simulation and the (dim, T) hint (item 16). Issue 11."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import sys
+import zipfile
+from types import MappingProxyType
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from sls_helpers import output_feedback_chain
+
+import slspy
+from slspy.controllers.iop import IOPController
+from slspy.controllers.sls import SLSStateFeedbackController
+from slspy.exceptions import DataFileError, MissingDataFileError
+from slspy.fir import SparseFIRMap
+from slspy.noise import GaussianNoise
+from slspy.persistence import FORMAT_VERSION, file_info, load, write_file
+from slspy.simulation import SimulationResult
+from slspy.sls import H2, SLS, Locality
+from slspy.systems import LTIFIRSystem, chain
+
+HORIZON = 25
+
+
+def _simulation(T=12):
+    system = chain(n=3)
+    return slspy.Simulator(system=system, controller=slspy.LQR().synthesize(system),
+                           noise=GaussianNoise(3, rng=7), horizon=T).run()
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else 0
+
+
+def _same(a, b) -> bool:
+    """Deep equality: same types (mapping vs mapping), identical arrays (dtype and bytes), sparse maps tap by tap."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+                and a.shape == b.shape and a.tobytes() == b.tobytes())
+    if isinstance(a, SparseFIRMap) or isinstance(b, SparseFIRMap):
+        return (isinstance(a, SparseFIRMap) and isinstance(b, SparseFIRMap) and len(a.taps) == len(b.taps)
+                and all(_same_sparse(x, y) for x, y in zip(a.taps, b.taps)))
+    if isinstance(a, dict | MappingProxyType):
+        return isinstance(b, dict | MappingProxyType) and set(a) == set(b) and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple):
+        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and np.isnan(a):
+        return isinstance(b, float) and np.isnan(b)
+    return type(a) is type(b) and a == b
+
+
+def _same_sparse(x, y) -> bool:
+    return x.shape == y.shape and all(_same(getattr(x, k), getattr(y, k)) for k in ("data", "indices", "indptr"))
+
+
+def _assert_read_only(value):
+    if isinstance(value, np.ndarray):
+        assert not value.flags.writeable
+    elif isinstance(value, SparseFIRMap):
+        for tap in value.taps:
+            assert not any(part.flags.writeable for part in (tap.data, tap.indices, tap.indptr))
+    elif isinstance(value, MappingProxyType):
+        for item in value.values():
+            _assert_read_only(item)
+    elif isinstance(value, dict):
+        raise AssertionError("a plain (writable) dict inside a read-only result")
+    elif isinstance(value, list | tuple):
+        for item in value:
+            _assert_read_only(item)
+
+
+def _controller_arrays(controller):
+    return {name: getattr(controller, name) for name in type(controller)._readonly_attributes}
+
+
+# -- designs (module-scoped: one solve each) ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def designs():
+    """One result per controller kind, with the plant to simulate it on."""
+    sf = chain(n=4)
+    of = output_feedback_chain(4)
+    out = {
+        "lqr": (sf, slspy.LQR().solve(sf)),
+        "lqg": (of, slspy.LQG().solve(of)),
+        "sls_sf": (sf, (SLS(horizon=8) + H2()).solve(sf)),
+        "sls_of": (of, (SLS(horizon=8) + H2()).solve(of)),
+    }
+    fir = LTIFIRSystem.from_lti(sf, taps=40)
+    out["iop"] = (fir, (slspy.IOP(horizon=8) + slspy.iop.H2()).solve(fir))
+    return out
+
+
+@pytest.fixture(scope="module")
+def sparse_design():
+    """A localized design whose maps are SparseFIRMap (dense maps switched off for this small chain)."""
+    from slspy.synthesis.sls import columns
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(columns, "DENSE_MAPS_MAX_STATES", 0)
+    try:
+        system = chain(n=12)
+        result = (SLS(horizon=8) + H2() + Locality(d=2)).solve(system)
+    finally:
+        mp.undo()
+    assert isinstance(result.maps["x"], SparseFIRMap)
+    return system, result
+
+
+def _run(system, controller, *, T=HORIZON):
+    noise = GaussianNoise(system.n_disturbances, rng=3)
+    return slspy.Simulator(system=system, controller=controller, noise=noise, horizon=T).run()
+
+
+# -- item 15: SynthesisResult and controllers save and load ------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["lqr", "lqg", "sls_sf", "sls_of", "iop"])
+def test_result_round_trip_reproduces_the_simulation_bit_for_bit(designs, tmp_path, name):
+    """result.save(p); SynthesisResult.load(p): every field identical and the loaded controller simulates the
+    same history to the last bit (Simulator on a small chain, Gaussian noise)."""
+    system, result = designs[name]
+    path = result.save(tmp_path / name)
+    assert path == str(tmp_path / f"{name}.npz") and os.listdir(tmp_path) == [f"{name}.npz"]
+    back = slspy.SynthesisResult.load(tmp_path / name)
+    assert type(back.controller) is type(result.controller)
+    for field in ("status", "objective_value", "build_time", "solve_time", "solver"):
+        assert _same(getattr(back, field), getattr(result, field)), field
+    for field in ("maps", "info", "values"):
+        assert isinstance(getattr(back, field), MappingProxyType)
+        assert _same(getattr(back, field), getattr(result, field)), field
+        _assert_read_only(getattr(back, field))
+    assert _same(_controller_arrays(back.controller), _controller_arrays(result.controller))
+    for array in _controller_arrays(back.controller).values():
+        _assert_read_only(array)
+    original, loaded = _run(system, result.controller), _run(system, back.controller)
+    for signal in "xyzuw":
+        assert getattr(loaded, signal).tobytes() == getattr(original, signal).tobytes(), signal
+    assert np.abs(original.u).max() > 0  # the comparison is not trivially between zeros
+
+
+def test_sparse_maps_round_trip_without_densifying(sparse_design, tmp_path):
+    """A localized design with SparseFIRMap maps: saved tap by tap as CSR members (no dense (T+1, n, n) array in
+    the file), loaded as SparseFIRMap with the same arrays, read-only, and the same simulation bit for bit."""
+    system, result = sparse_design
+    path = result.save(tmp_path / "local")
+    n, T1 = system.n_states, result.maps["x"].shape[0]
+    arrays = file_info(path)["arrays"].values()
+    assert all(len(spec["shape"]) == 1 for spec in arrays)  # only CSR data/indices/indptr vectors
+    floats = sum(spec["shape"][0] for spec in arrays if spec["dtype"] == "<f8")
+    nnz = result.maps["x"].nnz + result.maps["u"].nnz
+    assert floats in (nnz, 2 * nnz)  # the non-zeros (once more if the controller holds copies of the maps)
+    assert nnz < 2 * T1 * n * n / 2  # localized: far fewer than the dense entries
+    back = slspy.SynthesisResult.load(path)
+    for key in ("x", "u"):
+        assert isinstance(back.maps[key], SparseFIRMap)
+        assert back.maps[key].nnz == result.maps[key].nnz
+        assert _same(back.maps[key], result.maps[key])
+        _assert_read_only(back.maps[key])
+    assert back.controller.sparse and isinstance(back.controller.phi_x, SparseFIRMap)
+    _assert_read_only(back.controller.phi_x)
+    a, b = _run(system, result.controller), _run(system, back.controller)
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
+
+
+def test_shared_arrays_are_stored_once(designs, tmp_path):
+    """maps["x"] is controller.phi_x: the file holds the array once (half the size), and both come back."""
+    _, result = designs["sls_sf"]
+    controller = result.controller
+    shared = slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=controller,
+                                   maps={"x": controller.phi_x, "u": controller.phi_u}, build_time=0.0,
+                                   solve_time=0.0, solver="x")
+    path = shared.save(tmp_path / "r")
+    assert len(file_info(path)["arrays"]) == 2  # phi_x and phi_u, not four
+    back = slspy.SynthesisResult.load(path)
+    assert _same(back.maps["x"], controller.phi_x) and _same(back.controller.phi_x, controller.phi_x)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: slspy.StaticController([[1.0, -2.0], [0.5, 3.0]]),
+    lambda: slspy.StateSpaceController(A=[[0.5]], B=[[1.0, 0.0]], C=[[1.0], [2.0]], D=[[0.0, 1.0], [1.0, 0.0]]),
+    lambda: SLSStateFeedbackController(phi_x=np.stack([np.zeros((2, 2)), np.eye(2), 0.3 * np.eye(2)]),
+                                       phi_u=np.stack([np.zeros((2, 2)), -np.eye(2), 0.1 * np.ones((2, 2))]),
+                                       sparse=True),
+    lambda: SLSStateFeedbackController(phi_x=[sp.csr_array(np.zeros((2, 2))), sp.eye_array(2, format="csr"),
+                                              sp.csr_array(np.diag([0.2, 0.0]))],
+                                       phi_u=[sp.csr_array(np.zeros((1, 2))), sp.csr_array([[-1.0, 0.0]]),
+                                              sp.csr_array([[0.0, 0.4]])]),
+    lambda: IOPController(X=np.stack([np.eye(2), 0.2 * np.ones((2, 2))]), Y=np.stack([0.5 * np.eye(2)] * 3)),
+], ids=["static", "statespace", "sls-dense-sparse-flag", "sls-sparsefir", "iop"])
+def test_each_controller_saves_and_loads(make, tmp_path):
+    """controller.save(p); type(controller).load(p) and ControllerModel.load(p) rebuild the same controller: same
+    arrays (dtype and bytes), read-only, and the same outputs on a random measurement sequence."""
+    controller = make()
+    path = controller.save(tmp_path / "k")
+    for loader in (type(controller).load, slspy.ControllerModel.load, load):
+        back = loader(path)
+        assert type(back) is type(controller)
+        assert _same(_controller_arrays(back), _controller_arrays(controller))
+        for array in _controller_arrays(back).values():
+            _assert_read_only(array)
+        ys = np.random.default_rng(0).normal(size=(6, controller.n_measurements))
+        for k in (controller, back):
+            k.reset()
+        for y in ys:
+            u1, u2 = controller.output(y), back.output(y)
+            assert u1.tobytes() == u2.tobytes()
+            controller.update(y, u1)
+            back.update(y, u2)
+
+
+def test_loading_the_wrong_kind_is_refused(designs, tmp_path):
+    """StaticController.load on an IOP controller file, SimulationResult.load on a controller file,
+    SynthesisResult.load on a simulation file: DataFileError naming what the file holds and how to load it."""
+    _, iop = designs["iop"]
+    controller_file = iop.controller.save(tmp_path / "iop")
+    with pytest.raises(DataFileError, match="holds a IOPController, not a StaticController; load it with"):
+        slspy.StaticController.load(controller_file)
+    with pytest.raises(DataFileError, match="holds a IOPController, not a SimulationResult"):
+        SimulationResult.load(controller_file)
+    simulation_file = _simulation().save(tmp_path / "run")
+    with pytest.raises(DataFileError, match="holds a SimulationResult, not a SynthesisResult"):
+        slspy.SynthesisResult.load(simulation_file)
+    with pytest.raises(DataFileError, match="not a ControllerModel"):
+        slspy.ControllerModel.load(simulation_file)
+    assert isinstance(load(simulation_file), SimulationResult)
+
+
+def test_user_controllers_and_unsaveable_values_are_refused_before_writing(designs, tmp_path):
+    """A user subclass of a built-in controller cannot be saved (NotSupportedError); info holding an object
+    cannot be saved (InvalidValueError naming the entry). Nothing is written in either case."""
+
+    class Mine(slspy.StaticController):
+        pass
+
+    with pytest.raises(slspy.NotSupportedError, match="Mine is not a built-in controller"):
+        Mine([[1.0]]).save(tmp_path / "mine")
+    _, result = designs["lqr"]
+    odd = slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=result.controller, maps={},
+                                build_time=0.0, solve_time=0.0, solver="x", info={"callback": print})
+    with pytest.raises(slspy.InvalidValueError, match=r"\['info'\]\['callback'\] is a builtin_function"):
+        odd.save(tmp_path / "odd")
+    with pytest.raises(slspy.InvalidValueError, match="dtype <U1"):
+        SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata={"tags": np.array(["a"])}).save(
+            tmp_path / "s")
+    assert os.listdir(tmp_path) == []
+
+
+def test_values_of_every_supported_type_round_trip(designs, tmp_path):
+    """info/values with nested dicts, tuples, lists, NaN/inf floats, ints, bools, None, complex and int arrays,
+    scipy.sparse matrices and keys starting with '$' come back identical (and read-only)."""
+    _, result = designs["lqr"]
+    values = {"nested": {"a": (1, 2.5, "s", None, True), "$array": [float("nan"), float("inf")]},
+              "ints": np.arange(6, dtype=np.int32).reshape(2, 3), "cplx": np.array([1 + 2j]),
+              "sparse": sp.csr_array(np.array([[0.0, 1.5], [2.0, 0.0]])), "np_scalar": np.float64(0.25)}
+    rich = slspy.SynthesisResult(status="optimal", objective_value=float("inf"), controller=result.controller,
+                                 maps={}, build_time=0.0, solve_time=0.0, solver="x", values=values)
+    back = slspy.SynthesisResult.load(rich.save(tmp_path / "rich"))
+    assert _same(back.values["nested"], rich.values["nested"])
+    assert _same(back.values["ints"], values["ints"]) and _same(back.values["cplx"], values["cplx"])
+    assert (back.values["sparse"] != values["sparse"]).nnz == 0 and sp.issparse(back.values["sparse"])
+    assert back.values["np_scalar"] == 0.25 and back.objective_value == float("inf")
+    _assert_read_only(back.values)
+
+
+def test_pickled_results_and_controllers_stay_read_only(designs, sparse_design):
+    """pickle.loads(pickle.dumps(result)): result.controller.phi_x (and every controller array, SparseFIRMap taps
+    included) was writable after unpickling; now read-only like the original, also for SimulationResult."""
+    objects = [r for _, r in designs.values()] + [sparse_design[1]]
+    for result in objects:
+        for back in (pickle.loads(pickle.dumps(result)), pickle.loads(pickle.dumps(result.controller))):
+            controller = back.controller if isinstance(back, slspy.SynthesisResult) else back
+            for array in _controller_arrays(controller).values():
+                _assert_read_only(array)
+                if isinstance(array, np.ndarray):
+                    with pytest.raises(ValueError, match="read-only"):
+                        array.flat[0] = 1.0
+    sim = pickle.loads(pickle.dumps(_simulation()))
+    with pytest.raises(ValueError, match="read-only"):
+        sim.x[0, 0] = 1.0
+    assert isinstance(sim.metadata, MappingProxyType)
+
+
+def test_failed_synthesis_save_keeps_the_previous_file(designs, tmp_path, monkeypatch):
+    """A write that fails half way (disk full) raises OutputPathError and leaves the previous file intact."""
+    _, result = designs["sls_sf"]
+    target = tmp_path / "r.npz"
+    result.save(target)
+    before = target.read_bytes()
+
+    def broken(file, **arrays):
+        file.write(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", broken)
+    with pytest.raises(slspy.OutputPathError, match="No space left"):
+        result.save(target)
+    assert target.read_bytes() == before and os.listdir(tmp_path) == ["r.npz"]
+
+
+# -- item 10: damaged files ----------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def saved(tmp_path):
+    path = _simulation(T=40).save(tmp_path / "run")
+    with open(path, "rb") as handle:
+        return path, handle.read()
+
+
+def test_suffix_rule_is_the_same_in_save_and_load(tmp_path, monkeypatch):
+    """save("noext") wrote noext.npz but load("noext") could not find it; save("") wrote a hidden ".npz"."""
+    monkeypatch.chdir(tmp_path)
+    result = _simulation()
+    assert result.save("noext") == "noext.npz"
+    assert SimulationResult.load("noext") == result
+    assert SimulationResult.load("noext.npz") == result
+    assert result.save("UPPER.NPZ") == "UPPER.NPZ" and SimulationResult.load("UPPER.NPZ") == result
+    for bad in ("", "   ", "sub" + os.sep):
+        with pytest.raises(slspy.OutputPathError):
+            result.save(bad)
+    assert sorted(os.listdir(tmp_path)) == ["UPPER.NPZ", "noext.npz"]
+    with pytest.raises(MissingDataFileError, match="path is empty"):
+        SimulationResult.load("")
+
+
+def test_missing_file(tmp_path):
+    """load of a missing file: MissingDataFileError, which is a DataFileError and a FileNotFoundError; a file
+    without the suffix is pointed at."""
+    with pytest.raises(MissingDataFileError, match="no such file") as info:
+        SimulationResult.load(tmp_path / "nothing")
+    assert isinstance(info.value, FileNotFoundError) and isinstance(info.value, DataFileError)
+    assert isinstance(info.value, slspy.SLSpyError)
+    np.savez(tmp_path / "bare.npz", a=np.zeros(1))
+    os.rename(tmp_path / "bare.npz", tmp_path / "bare")
+    with pytest.raises(MissingDataFileError, match="'.*bare' exists, but slspy files end in .npz: rename it"):
+        slspy.SynthesisResult.load(tmp_path / "bare")
+    os.mkdir(tmp_path / "folder.npz")
+    with pytest.raises(DataFileError, match="is a folder"):
+        SimulationResult.load(tmp_path / "folder.npz")
+
+
+def test_empty_file(tmp_path):
+    """An empty file: zipfile.BadZipFile before; now DataFileError saying it is empty."""
+    (tmp_path / "e.npz").write_bytes(b"")
+    for loader in (SimulationResult.load, slspy.SynthesisResult.load, slspy.ControllerModel.load):
+        with pytest.raises(DataFileError, match=r"is empty \(0 bytes\)"):
+            loader(tmp_path / "e.npz")
+
+
+@pytest.mark.parametrize("keep", [0.1, 0.5, 0.9, 0.999])
+def test_truncated_file(saved, tmp_path, keep):
+    """The first part of a saved file (an interrupted copy): BadZipFile / EOFError / ValueError before; now
+    DataFileError, and no file handle is left open."""
+    path, data = saved
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: int(len(data) * keep)])
+    fds = _open_fds()
+    with pytest.raises(DataFileError, match="truncated or damaged"):
+        SimulationResult.load(cut)
+    assert _open_fds() == fds
+
+
+def test_bad_crc_is_detected_even_in_a_lazily_read_member(saved, tmp_path):
+    """One flipped byte inside the x array: numpy's lazy NpzFile only noticed (BadZipFile: Bad CRC-32) when x was
+    read; load now reads every member and raises DataFileError."""
+    path, data = saved
+    x = SimulationResult.load(path).x
+    start = data.find(x.tobytes()[:64])
+    assert start > 0
+    damaged = bytearray(data)
+    damaged[start + 100] ^= 0xFF
+    bad = tmp_path / "crc.npz"
+    bad.write_bytes(bytes(damaged))
+    with pytest.raises(zipfile.BadZipFile, match="CRC"):  # the independent check: zipfile sees the damage
+        with zipfile.ZipFile(bad) as archive:
+            for name in archive.namelist():
+                archive.read(name)
+    with pytest.raises(DataFileError, match="corrupted .*CRC.*save it again"):
+        SimulationResult.load(bad)
+
+
+def _rewrite(path, target, *, meta=None, extra=None, drop=()):
+    """Copy an slspy file with its metadata replaced (a dict, or raw text) and members added or dropped."""
+    with np.load(path, allow_pickle=False) as data:
+        members = {k: data[k] for k in data.files if k not in drop}
+    if meta is not None:
+        members["slspy_metadata"] = np.array(meta if isinstance(meta, str) else json.dumps(meta))
+    members.update(extra or {})
+    np.savez(target, **members)
+    return target
+
+
+def _meta(path):
+    with np.load(path, allow_pickle=False) as data:
+        return json.loads(str(data["slspy_metadata"]))
+
+
+class _Payload:
+    """Unpickling it would create a marker file: a loader that unpickles executes code from the file."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_object_arrays_are_refused_without_unpickling(saved, tmp_path):
+    """A member holding Python objects: ValueError('Object arrays cannot be loaded...') before; now DataFileError,
+    and the pickled payload is never run (its marker file is not created)."""
+    path, _ = saved
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.npz"
+    meta = _meta(path)
+    meta["arrays"]["a0"]["dtype"] = "|O"
+    with np.load(path, allow_pickle=False) as data:
+        members = {k: data[k] for k in data.files}
+    members["a0"] = np.array([_Payload(str(marker))], dtype=object)
+    members["slspy_metadata"] = np.array(json.dumps(meta))
+    np.savez(evil, **members)
+    with pytest.raises(DataFileError, match="holds Python objects"):
+        SimulationResult.load(evil)
+    assert not marker.exists()
+
+
+def test_invalid_or_missing_metadata(saved, tmp_path):
+    """Invalid JSON metadata (json.JSONDecodeError before), metadata that is not an object, another format, a
+    missing metadata member, an undeclared or missing array: DataFileError each."""
+    path, _ = saved
+    cases = {
+        "invalid JSON": _rewrite(path, tmp_path / "j.npz", meta="{not json"),
+        "not a JSON object": _rewrite(path, tmp_path / "l.npz", meta="[1, 2]"),
+        "not an slspy file .format 'other'": _rewrite(path, tmp_path / "f.npz", meta={**_meta(path),
+                                                                                        "format": "other"}),
+        "is not a SimulationResult file: missing": _rewrite(path, tmp_path / "m.npz", drop=("slspy_metadata",)),
+        "does not hold the arrays its metadata declares": _rewrite(path, tmp_path / "u.npz",
+                                                                   extra={"zz": np.zeros(2)}),
+        "incomplete metadata": _rewrite(path, tmp_path / "k.npz",
+                                        meta={k: v for k, v in _meta(path).items() if k != "kind"}),
+        "invalid format_version": _rewrite(path, tmp_path / "v.npz", meta={**_meta(path), "format_version": "1"}),
+    }
+    for message, file in cases.items():
+        with pytest.raises(DataFileError, match=message):
+            SimulationResult.load(file)
+
+
+def test_newer_format_version_says_upgrade(saved, tmp_path):
+    """A file from a future slspy: DataFileError naming both versions and saying to upgrade."""
+    path, _ = saved
+    future = _rewrite(path, tmp_path / "future.npz", meta={**_meta(path), "format_version": FORMAT_VERSION + 1,
+                                                             "slspy_version": "9.0"})
+    with pytest.raises(DataFileError, match=rf"newer slspy \(9.0, file format version {FORMAT_VERSION + 1}\).*"
+                                            rf"up to {FORMAT_VERSION}: upgrade slspy"):
+        SimulationResult.load(future)
+
+
+def test_wrong_signal_types_and_shapes(saved, tmp_path):
+    """Signals of the wrong type in an otherwise valid file (int, string, 1-D, mismatched rows), a member whose
+    dtype or shape disagrees with the metadata: DataFileError each (ValueError / silent conversion before)."""
+    path, _ = saved
+    sig = {n: np.zeros((4, 2)) for n in "xyzuw"}
+    files = {
+        "signal x is not a 2-D float array": {**sig, "x": np.zeros((4, 2), dtype=np.int64)},
+        "signal y is not a 2-D float array": {**sig, "y": np.zeros(4)},
+        "invalid SimulationResult: every signal must have the same number of rows": {**sig, "u": np.zeros((3, 2))},
+    }
+    for k, (message, content) in enumerate(files.items()):
+        target = write_file(tmp_path / f"s{k}", kind="SimulationResult", content={**content, "metadata": {}})
+        with pytest.raises(DataFileError, match=message):
+            SimulationResult.load(target)
+    meta = _meta(path)
+    meta["arrays"]["a0"]["shape"] = [1, 1]
+    with pytest.raises(DataFileError, match="member 'a0' has dtype <f8 and shape .* but the metadata declares"):
+        SimulationResult.load(_rewrite(path, tmp_path / "shape.npz", meta=meta))
+    strings = _meta(path)
+    strings["arrays"]["a0"] = {"dtype": "<U1", "shape": [2]}
+    with pytest.raises(DataFileError, match="member 'a0'"):
+        SimulationResult.load(_rewrite(path, tmp_path / "str.npz", meta=strings, extra={"a0": np.array(["a", "b"])}))
+
+
+def test_damaged_controller_records(tmp_path):
+    """A controller file whose arrays make no valid controller (K with NaN, int dtype, broken sparse indices):
+    DataFileError, not the constructor's error or an IndexError."""
+    nan_file = slspy.StaticController([[1.0]]).save(tmp_path / "nan")
+    meta = _meta(nan_file)
+    with np.load(nan_file) as data:
+        k_member = next(k for k in data.files if k != "slspy_metadata")
+    with pytest.raises(DataFileError, match="does not make a valid controller"):
+        slspy.StaticController.load(_rewrite(nan_file, tmp_path / "n.npz", extra={k_member: np.array([[np.nan]])}))
+    meta["arrays"][k_member]["dtype"] = "<i8"
+    with pytest.raises(DataFileError, match="argument K has dtype int64, expected float"):
+        slspy.StaticController.load(_rewrite(nan_file, tmp_path / "i.npz", meta=meta,
+                                             extra={k_member: np.array([[1]], dtype=np.int64)}))
+    sparse_file = SLSStateFeedbackController(
+        phi_x=[sp.csr_array(np.zeros((2, 2))), sp.eye_array(2, format="csr")],
+        phi_u=[sp.csr_array(np.zeros((1, 2))), sp.csr_array([[1.0, 0.0]])]).save(tmp_path / "sp")
+    meta = _meta(sparse_file)
+    tap = meta["content"]["$controller"]["arguments"]["phi_x"]["$sparse_fir"][1]
+    with np.load(sparse_file) as data:
+        indices = np.array(data[tap["indices"]])
+    indices[0] = 99  # column out of range
+    with pytest.raises(DataFileError, match="sparse matrix is inconsistent"):
+        SLSStateFeedbackController.load(_rewrite(sparse_file, tmp_path / "bad_idx.npz",
+                                                 extra={tap["indices"]: indices}))
+
+
+def test_foreign_and_non_zip_files(tmp_path):
+    """A text file, a single-array .npy renamed .npz, an npz without slspy metadata: DataFileError (still an
+    InvalidValueError, as before) saying it is not an slspy file of that kind."""
+    (tmp_path / "text.npz").write_text("hello")
+    np.save(tmp_path / "single.npy", np.zeros(3))
+    os.rename(tmp_path / "single.npy", tmp_path / "single.npz")
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    for name in ("text", "single", "other"):
+        with pytest.raises(DataFileError, match="is not a SynthesisResult file") as info:
+            slspy.SynthesisResult.load(tmp_path / name)
+        assert isinstance(info.value, slspy.InvalidValueError)
+
+
+def test_legacy_simulation_files_still_load(tmp_path):
+    """Files written by the first releases (x, y, z, u, w and a JSON 'metadata' string, no format member)."""
+    result = _simulation()
+    np.savez(tmp_path / "old.npz", **{n: getattr(result, n) for n in "xyzuw"},
+             metadata=np.array(json.dumps({"seed": 1})))
+    back = SimulationResult.load(tmp_path / "old")
+    assert back == result and dict(back.metadata) == {"seed": 1}
+
+
+def test_saved_file_is_a_plain_npz_with_versioned_metadata(tmp_path):
+    """numpy alone (allow_pickle=False) reads the file; the metadata names format, version, slspy version, kind."""
+    result = SimulationResult(**{n: getattr(_simulation(), n) for n in "xyzuw"}, metadata={"dt": 0.1})
+    path = result.save(tmp_path / "r")
+    meta = _meta(path)
+    assert (meta["format"], meta["format_version"], meta["slspy_version"], meta["kind"]) == (
+        "slspy", FORMAT_VERSION, slspy.__version__, "SimulationResult")
+    with np.load(path, allow_pickle=False) as data:
+        x_member = meta["content"]["x"]["$array"]
+        assert data[x_member].tobytes() == result.x.tobytes()
+    with zipfile.ZipFile(path) as archive:
+        assert archive.testzip() is None
+
+
+# -- item 11: bad output locations ------------------------------------------------------------------------------
+
+
+def test_saving_onto_a_folder_or_into_a_missing_folder(tmp_path, designs):
+    """save onto a directory (IsADirectoryError before), into a missing folder (FileNotFoundError from tempfile
+    before): OutputPathError before anything is written, nothing left behind."""
+    _, result = designs["sls_sf"]
+    os.mkdir(tmp_path / "dir.npz")
+    for obj in (result, result.controller, _simulation()):
+        with pytest.raises(slspy.OutputPathError, match="it is a folder"):
+            obj.save(tmp_path / "dir.npz")
+        with pytest.raises(slspy.OutputPathError, match="does not exist; create it first"):
+            obj.save(tmp_path / "missing" / "r")
+    assert os.listdir(tmp_path) == ["dir.npz"] and os.listdir(tmp_path / "dir.npz") == []
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root can write into read-only folders")
+def test_saving_into_an_unwritable_folder(tmp_path):
+    """A read-only folder: PermissionError from tempfile before; now OutputPathError saying so."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        with pytest.raises(slspy.OutputPathError, match="is not writable"):
+            _simulation().save(folder / "r")
+        assert os.listdir(folder) == []
+    finally:
+        folder.chmod(0o755)
+
+
+# -- item 16: the python-control view and the (dim, T) hint ---------------------------------------------------
+
+
+def test_to_control_matches_forced_response_of_the_plant():
+    """history.to_control() is python-control's time-last TimeResponseData; control.forced_response of
+    system.to_statespace() driven by its inputs [w; u] reproduces its states x and outputs [z; y] (independent)."""
+    control = pytest.importorskip("control")
+    system = output_feedback_chain(3)
+    history = slspy.Simulator(system=system, controller=slspy.LQG().synthesize(system),
+                              noise=GaussianNoise(system.n_disturbances, rng=5), horizon=15).run()
+    resp = history.to_control()
+    assert isinstance(resp, control.TimeResponseData)
+    assert resp.states.shape == (3, 15) and resp.inputs.shape == (6 + 3, 15) and resp.outputs.shape == (6 + 3, 15)
+    np.testing.assert_array_equal(resp.time, np.arange(15))
+    np.testing.assert_array_equal(resp.states, history.x.T)
+    np.testing.assert_array_equal(resp.inputs[6:], history.u.T)
+    np.testing.assert_array_equal(resp.outputs[6:], history.y.T)
+    assert resp.input_labels[0] == "w[0]" and resp.input_labels[6] == "u[0]" and resp.output_labels[-1] == "y[2]"
+    reference = control.forced_response(system.to_statespace(), resp.time, resp.inputs, X0=history.x[0])
+    np.testing.assert_allclose(reference.states, resp.states, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(reference.outputs, resp.outputs, rtol=1e-12, atol=1e-12)
+
+
+def test_to_control_time_vector_and_missing_package(monkeypatch):
+    """The time vector is t * dt with dt from the argument or metadata["dt"]; a bad dt is refused; without
+    python-control, NotSupportedError says how to install it."""
+    pytest.importorskip("control")
+    sim = _simulation(T=4)
+    tagged = SimulationResult(**{n: getattr(sim, n) for n in "xyzuw"}, metadata={"dt": 0.5})
+    np.testing.assert_array_equal(tagged.to_control().time, 0.5 * np.arange(4))
+    np.testing.assert_array_equal(sim.to_control(dt=0.1).time, 0.1 * np.arange(4))
+    for bad in (0.0, -1.0, float("nan"), "1", True):
+        with pytest.raises(slspy.InvalidValueError, match="dt must be a finite number > 0"):
+            sim.to_control(dt=bad)
+    monkeypatch.setitem(sys.modules, "control", None)
+    with pytest.raises(slspy.NotSupportedError, match=r"pip install 'slspy\[control\]'"):
+        sim.to_control()
+
+
+def test_transposed_signals_get_a_hint():
+    """SimulationResult(x=x.T, ...) with python-control's (dim, T) layout: DimensionError saying to transpose."""
+    sim = _simulation(T=30)
+    arrays = {n: getattr(sim, n) for n in "xyzuw"}
+    with pytest.raises(slspy.DimensionError, match=r"look like \(dim, T\) with T = 30.*transpose them"):
+        SimulationResult(**{n: a.T for n, a in arrays.items()})
+    with pytest.raises(slspy.DimensionError,
+                       match=r"u: got \(dim, T\) = \(3, 30\), expected \(T, dim\) = \(30, 3\): transpose it \(u.T\)"):
+        SimulationResult(**{**arrays, "u": arrays["u"].T})
+    with pytest.raises(slspy.DimensionError, match="same number of rows") as info:
+        SimulationResult(**{**arrays, "u": arrays["u"][:5]})
+    assert "transpose" not in str(info.value)  # a plain mismatch gets no false hint
+
+
+def test_metadata_is_read_only_and_copied():
+    """metadata is a read-only copy (a frozen dataclass with a mutable dict was not immutable)."""
+    meta = {"a": [1, 2], "arr": np.zeros(2)}
+    sim = SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata=meta)
+    with pytest.raises(TypeError):
+        sim.metadata["b"] = 1
+    meta["arr"][0] = 5.0
+    assert sim.metadata["arr"][0] == 0.0 and not sim.metadata["arr"].flags.writeable
+    with pytest.raises(slspy.InvalidValueError, match="metadata must be a mapping"):
+        SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata=[1])
+
+
+def test_loading_leaves_no_file_open(saved, tmp_path):
+    """Successful and failed loads close every file handle."""
+    path, data = saved
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    fds = _open_fds()
+    for _ in range(5):
+        SimulationResult.load(path)
+        with pytest.raises(DataFileError):
+            SimulationResult.load(tmp_path / "cut.npz")
+    assert _open_fds() == fds
