@@ -494,7 +494,10 @@ class _Decoder:
             raise self.fail(f"a controller record is malformed or of an unknown kind {kind!r}")
         cls = classes[body["kind"]]
         arguments = {key: self.decode(item) for key, item in body["arguments"].items()}
-        return cls._from_arguments(arguments)
+        try:
+            return cls._from_arguments(arguments)
+        except DataFileError as exc:
+            raise self.fail(str(exc)) from None
 
 
 def frozen_copy(value: Any) -> Any:

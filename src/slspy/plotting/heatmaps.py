@@ -192,7 +192,9 @@ def heatmap(
     path : str or PathLike, optional
         Also write the figure here, in the format of the suffix: ``.png``, ``.pdf``
         or ``.svg`` (another suffix raises :class:`~slspy.InvalidValueError`
-        before anything is drawn). The write is atomic: temporary file, then rename.
+        before anything is drawn; an empty path, a folder, a missing or
+        unwritable folder raise :class:`~slspy.OutputPathError`, also before
+        anything is drawn). The write is atomic: temporary file, then rename.
     floor : float, default 1e-12
         Magnitudes are clipped below at ``floor`` before the logarithm, so exact
         zeros appear as ``log10(floor)`` instead of ``-inf``.
@@ -253,7 +255,8 @@ def plot_heatmaps(
     result : SimulationResult
     signals : sequence of {"x", "y", "z", "u", "w"}, default ("x", "u")
     path : str or PathLike, optional
-        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically).
+        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically); checked as in
+        :func:`heatmap` before anything is drawn.
     title : str, optional
         Figure title (``suptitle``).
     floor : float, default 1e-12
@@ -323,7 +326,8 @@ def plot_trajectories(
     result : SimulationResult
     signal : {"x", "y", "z", "u", "w"}, default "x"
     path : str or PathLike, optional
-        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically).
+        Write the figure here (``.png``, ``.pdf`` or ``.svg``, by suffix; atomically); checked as in
+        :func:`heatmap` before anything is drawn.
     title : str, optional
     indices : sequence of int, optional
         Components to draw (all by default; pass a few for large systems).
