@@ -654,3 +654,24 @@ def test_loading_leaves_no_file_open(saved, tmp_path):
         with pytest.raises(DataFileError):
             SimulationResult.load(tmp_path / "cut.npz")
     assert _open_fds() == fds
+
+
+def test_unwritable_folder_as_seen_by_the_checks(tmp_path, monkeypatch):
+    """The same cases when running as root (who may write anywhere): a folder os.access reports unwritable, and a
+    file system that refuses the temporary file (read-only mount: PermissionError/OSError from mkstemp before)."""
+    import tempfile
+
+    folder = str(tmp_path)
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if os.fspath(p) == folder else real_access(p, mode))
+    with pytest.raises(slspy.OutputPathError, match="is not writable; choose another folder"):
+        _simulation().save(tmp_path / "r")
+    monkeypatch.setattr(os, "access", real_access)
+
+    def read_only_fs(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only_fs)
+    with pytest.raises(slspy.OutputPathError, match="no file can be created .*Read-only file system"):
+        _simulation().save(tmp_path / "r")
+    assert os.listdir(tmp_path) == []
