@@ -533,6 +533,7 @@ def test_legacy_simulation_files_still_load(tmp_path):
              metadata=np.array(json.dumps({"seed": 1})))
     back = SimulationResult.load(tmp_path / "old")
     assert back == result and dict(back.metadata) == {"seed": 1}
+    assert load(tmp_path / "old") == result
 
 
 def test_saved_file_is_a_plain_npz_with_versioned_metadata(tmp_path):

@@ -44,6 +44,8 @@ def check_output_path(path: Any) -> str:
         raise OutputPathError(f"cannot write {path!r}: it is a folder; give a file name inside it.")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
+        if os.path.exists(folder):
+            raise OutputPathError(f"cannot write {path!r}: {folder!r} is a file, not a folder; choose another path.")
         raise OutputPathError(f"cannot write {path!r}: the folder {folder!r} does not exist; create it first.")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise OutputPathError(

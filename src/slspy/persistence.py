@@ -374,6 +374,12 @@ def load(path: Any) -> Any:
     from slspy.simulation.result import SimulationResult
     from slspy.synthesis.result import SynthesisResult
 
+    try:
+        target = npz_path(path)
+    except OutputPathError as exc:
+        raise MissingDataFileError(str(exc)) from None
+    if _META_MEMBER not in _read_members(target):  # a first-release SimulationResult file, or a foreign one
+        return SimulationResult.load(path)
     kind = file_info(path)["kind"]
     if kind == "SimulationResult":
         return SimulationResult.load(path)

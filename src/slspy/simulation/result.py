@@ -41,6 +41,8 @@ def _transposed_hint(arrays: dict[str, np.ndarray]) -> str:
 def _freeze_metadata(value: Any) -> Any:
     from slspy.persistence import frozen_copy
 
+    if value is None:
+        value = {}
     if not isinstance(value, Mapping):
         raise InvalidValueError(f"metadata must be a mapping (for example a dict); got {type(value).__name__}.")
     return frozen_copy(value)
