@@ -564,6 +564,10 @@ def test_saving_onto_a_folder_or_into_a_missing_folder(tmp_path, designs):
         with pytest.raises(slspy.OutputPathError, match="does not exist; create it first"):
             obj.save(tmp_path / "missing" / "r")
     assert os.listdir(tmp_path) == ["dir.npz"] and os.listdir(tmp_path / "dir.npz") == []
+    (tmp_path / "plain").write_text("")
+    with pytest.raises(slspy.OutputPathError, match="'.*plain' is a file, not a folder"):
+        _simulation().save(tmp_path / "plain" / "r")
+    assert sorted(os.listdir(tmp_path)) == ["dir.npz", "plain"]
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root can write into read-only folders")
@@ -643,6 +647,7 @@ def test_metadata_is_read_only_and_copied():
     assert sim.metadata["arr"][0] == 0.0 and not sim.metadata["arr"].flags.writeable
     with pytest.raises(slspy.InvalidValueError, match="metadata must be a mapping"):
         SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata=[1])
+    assert dict(SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata=None).metadata) == {}
 
 
 def test_loading_leaves_no_file_open(saved, tmp_path):
