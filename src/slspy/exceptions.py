@@ -28,6 +28,7 @@ __all__ = [
     "DivergenceWarning",
     "DegenerateProblemWarning",
     "InvalidTypeError",
+    "MissingDataFileError",
 ]
 
 
@@ -80,7 +81,7 @@ class ResourceLimitError(SLSpyError, MemoryError):
     """
 
 
-class DataFileError(SLSpyError, ValueError):
+class DataFileError(InvalidValueError):
     """A file cannot be read back: missing, empty, truncated, corrupted, or not an slspy file of this kind.
 
     The message names the file and what is wrong with it (for example "bad CRC
@@ -135,3 +136,7 @@ class InvalidTypeError(InvalidValueError, TypeError):
 
     Also a ``TypeError``, so code that checks types the builtin way keeps working.
     """
+
+
+class MissingDataFileError(DataFileError, FileNotFoundError):
+    """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for."""
