@@ -95,10 +95,10 @@ SRC = Path(slspy.__file__).resolve().parent
 ALLOWED = {
     "fir": {"exceptions", "_validation"},
     "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
-    "noise": {"exceptions", "_validation", "_resources", "noise"},
-    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems"},
-    "simulation": {"exceptions", "_validation", "_io", "_lazy", "_resources", "fir", "simulation", "systems", "noise",
-                   "controllers"},
+    "noise": {"exceptions", "_validation", "noise"},
+    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems", "persistence"},
+    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers",
+                   "persistence"},
 }
 FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
 

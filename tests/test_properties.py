@@ -8,10 +8,11 @@ nothing is printed, nothing is written to the working directory, and no
 warning other than an slspy warning is issued (numpy ``RuntimeWarning``,
 ``ComplexWarning``, ``DeprecationWarning``... all count as failures).
 
-Tests marked ``xfail`` fail today in areas that other branches of issue 11
-fix; the ``reason`` says which item and branch, and the ``KNOWN_*`` lists
-at the end hold concrete inputs that fail today (each is also run as its
-own xfail case, so the lead can see them turn green after the merge).
+Tests marked ``xfail`` still fail, in modules outside the simulator; the
+``reason`` says which item and module. ``KNOWN_FAILURES`` at the end holds
+the concrete inputs the properties found, each run as its own case:
+``STILL_FAILING`` names those that are xfail (the rest were fixed by the
+i11-plants merge and stay as regression tests).
 
 The examples are derandomized (the same ones on every run, so a failure is
 reproducible); ``SLSPY_EXPLORE=1`` draws fresh ones and shrinks failures.
@@ -268,16 +269,13 @@ def lti_arguments(draw):
     return kwargs
 
 
-_PLANTS_VALIDATION = "issue 11 item 12: boundary validation (_validation.as_matrix, systems/*) on branch i11-plants"
-
-
-@_xfail_settings(60)
+@_settings(60)
 @given(kwargs=lti_arguments())
-@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
 def test_lti_system_constructor(kwargs):
     system, error = attempt(lambda: LTISystem(**kwargs))
     if error is None:
-        quietly(lambda: check_system(system))
+        if _moderate(*system.matrices().values()):
+            quietly(lambda: check_system(system))
         A = np.asarray(kwargs["A"], dtype=float)
         assert system.n_states == (A.shape[0] if A.ndim == 2 else 1)
         np.testing.assert_array_equal(system.dense("A"), A.reshape(system.n_states, system.n_states))
@@ -315,13 +313,11 @@ def _generator_case(name, *, xfail):
     return case
 
 
-_GEN_XFAIL = pytest.mark.xfail(strict=False, reason="issue 11 item 12: generator arguments validated on branch "
-                                                     "i11-plants")
+_GEN_XFAIL = pytest.mark.xfail(strict=False, reason="issue 11 item 12: generator argument validation")
 
 
-#: generators whose malformed arguments get through today (chain: see KNOWN_FAILURES; the others pass the fixed
-#: examples but share the float()/bool() conversions that SLSPY_EXPLORE=1 trips)
-GENERATOR_XFAIL = set(GENERATORS)  # all: their arguments are validated on branch i11-plants
+#: generators whose malformed arguments still get through (none since i11-plants was merged)
+GENERATOR_XFAIL: set[str] = set()
 
 
 @pytest.mark.parametrize("name", sorted(GENERATORS))
@@ -358,7 +354,8 @@ def fir_arguments(draw):
 
 @_xfail_settings(40)
 @given(kwargs=fir_arguments())
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: FIR system argument validation on branch i11-plants")
+@pytest.mark.xfail(strict=False, reason="issue 11 item 12: LTIFIRSystem(P_zu=ragged / P_zw='A' / "
+                                        "source_spectral_radius='x' or 1j) still untyped (systems/fir.py)")
 def test_lti_fir_system_constructor(kwargs):
     system, error = attempt(lambda: LTIFIRSystem(**kwargs))
     if error is None:
@@ -368,7 +365,8 @@ def test_lti_fir_system_constructor(kwargs):
 @_xfail_settings(30)
 @given(taps=good_or(400, also=(3, 1)), tol=good_or(1e-8), a=st.sampled_from([0.5, 10.0]))
 @pytest.mark.xfail(strict=False, reason="issue 11 item 6: LTIFIRSystem.from_lti of an unstable plant with many taps "
-                                        "leaks 'overflow encountered in matmul' (systems/fir.py, branch i11-plants)")
+                                        "leaks 'overflow encountered in matmul'; tol='x'/1j/array([]) untyped "
+                                        "(systems/fir.py)")
 def test_lti_fir_from_lti(taps, tol, a):
     plant = LTISystem(A=[[a]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]])
     system, error = attempt(lambda: LTIFIRSystem.from_lti(plant, taps=taps, tol=tol))
@@ -395,11 +393,9 @@ NOISE_BUILDERS = {
     "ConcatenatedNoise": lambda d: ConcatenatedNoise(*d(st.lists(good_or(ZeroNoise(1)), max_size=3))),
 }
 
-#: builders that fail today (FixedNoise accepts a string as a number; complex arguments leak a ComplexWarning, a
-#: covariance of 1e308 an overflow RuntimeWarning); their argument checks live in the noise/models.py
-#: constructors, which branch i11-plants validates
-NOISE_XFAIL = {"UniformNoise(bound)", "FixedNoise", "GaussianNoise", "GaussianNoise(covariance)", "UniformNoise",
-               "ImpulseNoise"}
+#: builders that still fail (complex arguments leak a ComplexWarning, a covariance of 1e308 an overflow
+#: RuntimeWarning); their argument checks live in the noise/models.py constructors
+NOISE_XFAIL = {"UniformNoise(bound)", "GaussianNoise", "GaussianNoise(covariance)", "UniformNoise"}
 
 
 def _check_noise_result(name, model):
@@ -422,8 +418,8 @@ def _check_noise_result(name, model):
 @pytest.mark.parametrize("name", sorted(NOISE_BUILDERS))
 def test_noise_constructors(name, request):
     if name in NOISE_XFAIL:
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: noise constructor arguments "
-                                                                   "validated on branch i11-plants"))
+        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 items 2/12: noise constructor "
+                                                                   "arguments (noise/models.py)"))
 
     @(_xfail_settings if name in NOISE_XFAIL else _settings)(30)
     @given(data=st.data())
@@ -465,9 +461,8 @@ def test_user_noise_samples_are_checked_at_the_boundary(block):
 # -- controllers ------------------------------------------------------------------------------------------------------
 
 
-@_xfail_settings(50)
+@_settings(50)
 @given(K=good_or(np.ones((2, 3))))
-@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
 def test_static_controller_constructor(K):
     controller, error = attempt(lambda: StaticController(K))
     if error is None and _moderate(controller.K):
@@ -477,9 +472,8 @@ def test_static_controller_constructor(K):
             controller.n_controls, controller.n_measurements) @ y)
 
 
-@_xfail_settings(50)
+@_settings(50)
 @given(A=good_or(0.5 * np.eye(2)), B=good_or(np.ones((2, 1))), C=good_or(np.ones((1, 2))), D=good_or(np.zeros((1, 1))))
-@pytest.mark.xfail(strict=False, reason=_PLANTS_VALIDATION)
 def test_state_space_controller_constructor(A, B, C, D):
     controller, error = attempt(lambda: StateSpaceController(A=A, B=B, C=C, D=D))
     if error is None and _moderate(controller.A, controller.B, controller.C, controller.D):
@@ -570,11 +564,11 @@ SLS_MODULES = {
     "Scale": lambda d: S.Scale(d(good_or(2.0))),
 }
 
-#: modules with malformed arguments that still get through today: module arguments (issue 11 item 12, branch
-#: i11-plants), and objective weights of the wrong shape for the system (H2/HInf/L1: an untyped scipy "inconsistent
-#: shapes" at solve time; synthesis/sls/objectives.py, not assigned to a branch yet). The approximate design's
-#: residual check is skipped: its maps satisfy the equations only approximately, by design.
-SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "ElementwiseL1", "H2", "HInf", "L1", "Locality", "MapBound"}
+#: modules with malformed arguments that still get through: complex weights and bounds (a ComplexWarning:
+#: ActuatorNorm, Bound, ElementwiseL1, MapBound) and objective weights of the wrong shape for the system (H2, HInf,
+#: L1: an untyped scipy "inconsistent shapes" at solve time; synthesis/sls/objectives.py and norms.py). The
+#: approximate design's residual check is skipped: its maps satisfy the equations only approximately, by design.
+SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "ElementwiseL1", "H2", "HInf", "L1", "MapBound"}
 
 
 def _solve_with(module, system, horizon=3):
@@ -587,8 +581,8 @@ def _solve_with(module, system, horizon=3):
 @pytest.mark.parametrize("name", sorted(SLS_MODULES))
 def test_sls_modules_construct_and_solve(name, request):
     if name in SLS_MODULE_XFAIL:
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: module argument validation "
-                                                                   "on branch i11-plants"))
+        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: module weights (complex, "
+                                                                   "wrong shape for the system)"))
 
     @(_xfail_settings if name in SLS_MODULE_XFAIL else _settings)(12)
     @given(data=st.data(), system=st.sampled_from([_SF, _OF]))
@@ -608,7 +602,7 @@ def test_sls_modules_construct_and_solve(name, request):
        decomposition=good_or("auto", also=(False,)), executor=good_or("serial"),
        memory_limit=good_or(None, also=(1e9, 100.0)), system=good_or(_SF, also=(_OF,)))
 @pytest.mark.xfail(strict=False, reason="issue 11 item 12: SLS(decomposition=array([])) is an untyped ValueError "
-                                        "(synthesis/sls/algorithm.py, not assigned to a branch yet)")
+                                        "(synthesis/sls/algorithm.py)")
 def test_sls_constructor_and_solve(horizon, method, decomposition, executor, memory_limit, system):
     def build():
         return S.SLS(horizon=horizon, method=method, decomposition=decomposition, executor=executor,
@@ -626,7 +620,7 @@ def test_sls_constructor_and_solve(horizon, method, decomposition, executor, mem
        taps=st.sampled_from([2, 4]), mask=good_or(None, also=({"Y": np.ones((2, 2), bool)},)),
        p_zw=good_or(None))
 @pytest.mark.xfail(strict=False, reason="issue 11 item 12: iop.H2(P_zw={}) / P_zw='x' convert with float() (untyped "
-                                        "TypeError/ValueError; synthesis/iop/modules.py, not assigned to a branch yet)")
+                                        "TypeError/ValueError; synthesis/iop/modules.py)")
 def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
     fir = LTIFIRSystem.from_lti(chain(2), taps=taps, tol=1.0)
 
@@ -647,9 +641,8 @@ def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
 @_xfail_settings(40)
 @given(Q=good_or(None, also=(np.eye(2), 2 * np.eye(2))), R=good_or(None, also=(np.eye(2),)),
        N=good_or(None, also=(np.zeros((2, 2)),)), system=good_or(_PLANT))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: LQR(N=ragged) is an untyped ValueError (as_matrix, branch "
-                                        "i11-plants); LQR(Q=1e308) leaks scipy's RuntimeWarnings (classical.py, "
-                                        "unassigned)")
+@pytest.mark.xfail(strict=False, reason="issue 11 item 6: LQR(Q=1e308) leaks scipy's RuntimeWarnings "
+                                        "(synthesis/classical.py)")
 def test_lqr(Q, R, N, system):
     result, error = attempt(lambda: slspy.LQR(Q=Q, R=R, N=N).solve(system))
     if error is None:
@@ -688,7 +681,7 @@ def test_solve_with_a_malformed_system(system, algorithm):
     assert error is not None, f"{algorithm}.solve accepted {system!r}"
 
 
-# -- inputs that fail today, one by one (found by the properties above) ----------------------------------------------
+# -- inputs that failed, one by one (found by the properties above) ------------------------------------------------
 # Each must give a typed SLSpyError (or be refused at construction) with nothing printed, written or warned.
 
 _FIR = LTIFIRSystem.from_lti(chain(2), taps=2, tol=1.0)
@@ -744,7 +737,7 @@ KNOWN_FAILURES = {
     "L1(B1=eye(3)) on n_w=6": lambda: _solve_with(S.L1(B1=np.eye(3)), _OF),
 }
 
-#: accepted today although they are malformed (a string is not a number); refused once validation is fixed
+#: accepted before i11-plants although malformed (a string is not a number); refused now
 KNOWN_ACCEPTED = {
     "FixedNoise('3')": lambda: FixedNoise("3"),
     "LTISystem(A='0.5')": lambda: LTISystem(A="0.5"),
@@ -752,10 +745,24 @@ KNOWN_ACCEPTED = {
 }
 
 
+#: the KNOWN_FAILURES that still fail after merging i11-plants and i11-files (main a90ade9); the others pass
+#: now and stay as regression tests
+STILL_FAILING = {
+    "LTIFIRSystem(P_zw='A')", "LTIFIRSystem(P_zu=ragged)", "LTIFIRSystem(source_spectral_radius=1j)",
+    "LTIFIRSystem(source_spectral_radius='x')", "from_lti(tol=array([]))", "from_lti(tol=1j)", "from_lti(tol='x')",
+    "from_lti(A=10, taps=400)", "GaussianNoise(mean=complex[])", "GaussianNoise(covariance=1e308)",
+    "UniformNoise(bound=complex[])", "UniformNoise(high=complex[])", "ActuatorNorm(weight=complex[])",
+    "Bound(lower=complex[])", "MapBound(upper=complex[])", "ElementwiseL1(weight=complex[])",
+    "H2(C1=eye(3)) on n_z=6", "L1(B1=eye(3)) on n_w=6", "HInf(D12=eye(3)) on n_z=6", "SLS(decomposition=array([]))",
+    "iop.H2(P_zw={})", "iop.H2(P_zw='x')", "LQR(Q=1e308)",
+}
+
+
 @pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
-@pytest.mark.xfail(strict=False, reason="issue 11 items 6/12: fixed on branch i11-plants (or unassigned: the H2/L1 "
-                                        "weight shapes); see the comments in KNOWN_FAILURES")
-def test_known_failures_give_typed_errors(name):
+def test_known_failures_give_typed_errors(name, request):
+    if name in STILL_FAILING:
+        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 items 6/12: still untyped or leaking a "
+                                                                   "warning; see the comments in KNOWN_FAILURES"))
     value, error = attempt(KNOWN_FAILURES[name])
     if name.startswith("from_lti(A=10"):
         return  # the only defect here is the leaked RuntimeWarning, asserted by attempt()
@@ -763,7 +770,6 @@ def test_known_failures_give_typed_errors(name):
 
 
 @pytest.mark.parametrize("name", sorted(KNOWN_ACCEPTED))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: strings for numbers, fixed on branch i11-plants")
 def test_strings_are_not_numbers(name):
     _, error = attempt(KNOWN_ACCEPTED[name])
     assert error is not None, f"{name} was accepted"

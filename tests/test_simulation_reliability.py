@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import slspy
-from slspy import _resources
+from slspy import _validation
 from slspy.analysis import check_closed_loop_stability
 from slspy.controllers import ControllerModel, StateSpaceController, StaticController
 from slspy.exceptions import (
@@ -299,7 +299,7 @@ def test_memory_limit_gives_the_longest_horizon_that_fits():
 def test_available_memory_is_asked_at_construction_and_again_at_run(monkeypatch):
     system = chain(2)
     sim = slspy.Simulator(system=system, horizon=50)
-    monkeypatch.setattr(_resources, "available_memory", lambda: float(history_bytes(system, 10)))
+    monkeypatch.setattr(_validation, "available_memory", lambda: float(history_bytes(system, 10)))
     with pytest.raises(ResourceLimitError, match=r"available memory.*longest horizon that fits is 10 "):
         sim.run()
     with pytest.raises(ResourceLimitError):
@@ -354,8 +354,9 @@ def test_system_returning_a_signal_of_the_wrong_length_is_a_dimension_error(sign
     The error names the component, the signal, the step and the expected vs got shape.
     """
     system = Misbehaving(signal, np.zeros(3), at=4)
-    with pytest.raises(DimensionError, match=rf"Misbehaving\.\w+ returned {signal}.* shape \(3,\); "
-                                             r"expected \(2,\) \(at step 4\)"):
+    name = "state" if signal == "x" else signal
+    with pytest.raises(DimensionError, match=rf"Misbehaving returned {name} of shape \(3,\) at step 4; "
+                                             r"expected \(2,\)"):
         slspy.Simulator(system=system, controller=StaticController(np.zeros((2, 2))), horizon=10).run()
 
 
@@ -479,7 +480,7 @@ def test_noise_block_too_big_fails_before_generating():
 
 
 def test_noise_memory_message_gives_the_longest_horizon(monkeypatch):
-    monkeypatch.setattr(_resources, "available_memory", lambda: float(2 * 8 * 3 * 50))  # block + copy, n_w = 3
+    monkeypatch.setattr(_validation, "available_memory", lambda: float(2 * 8 * 3 * 50))  # block + copy, n_w = 3
     with pytest.raises(ResourceLimitError, match="longest horizon that fits is 50"):
         GaussianNoise(3, rng=0).generate(51)
     assert GaussianNoise(3, rng=0).generate(50).shape == (50, 3)

@@ -27,6 +27,8 @@ __all__ = [
     "TruncationWarning",
     "DivergenceWarning",
     "DegenerateProblemWarning",
+    "InvalidTypeError",
+    "MissingDataFileError",
 ]
 
 
@@ -79,7 +81,7 @@ class ResourceLimitError(SLSpyError, MemoryError):
     """
 
 
-class DataFileError(SLSpyError, ValueError):
+class DataFileError(InvalidValueError):
     """A file cannot be read back: missing, empty, truncated, corrupted, or not an slspy file of this kind.
 
     The message names the file and what is wrong with it (for example "bad CRC
@@ -127,3 +129,14 @@ class DegenerateProblemWarning(SLSpyWarning):
     performance outputs (the objective is identically 0), or a partition that
     leaves no ``z`` or no ``w``.
     """
+
+
+class InvalidTypeError(InvalidValueError, TypeError):
+    """A value has the wrong type: a string, a boolean or an object where a number, a count or a flag is meant.
+
+    Also a ``TypeError``, so code that checks types the builtin way keeps working.
+    """
+
+
+class MissingDataFileError(DataFileError, FileNotFoundError):
+    """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for."""

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import as_fir, stack_taps
@@ -43,6 +43,8 @@ class IOPController(ControllerModel):
     ``[beta[t-1]; ...; beta[t-H]]`` with ``H = max(T, L_X - 1)``.
     """
 
+    _readonly_attributes = ("X", "Y")
+
     def __init__(self, *, X: Any, Y: Any) -> None:
         self.X = _fir(X, "X")
         self.Y = _fir(Y, "Y")
@@ -66,6 +68,9 @@ class IOPController(ControllerModel):
             m0_inverse=x0i,
         )
 
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"X": self.X, "Y": self.Y}
+
     def reset(self) -> None:
         self._recursion.reset()
 
@@ -79,8 +84,17 @@ class IOPController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self) -> StateSpaceController:
-        """The realization with state ``[beta[t-1]; ...; beta[t-H]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """The realization with state ``[beta[t-1]; ...; beta[t-H]]`` (dense, ``H p`` states).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. Above
+        ``max_bytes`` (default: the memory available now) it raises
+        :class:`~slspy.ResourceLimitError` before allocating.
+        """
+        _check_realization_memory(
+            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
+            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
+        )
         A, B, C, D = self._recursion.realization()
         return StateSpaceController(A=A, B=B, C=C, D=D)
 

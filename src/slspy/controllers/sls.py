@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from slspy._validation import readonly
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
@@ -54,6 +54,8 @@ class SLSStateFeedbackController(ControllerModel):
     are those :class:`SparseFIRMap` objects (``.toarray()`` for dense).
     """
 
+    _readonly_attributes = ("phi_x", "phi_u")
+
     def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
         if _is_sparse_fir(phi_x) or _is_sparse_fir(phi_u):
             self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
@@ -84,6 +86,9 @@ class SLSStateFeedbackController(ControllerModel):
         self.n_measurements = n
         self.n_controls = self.phi_u.shape[1]
 
+    def _init_arguments(self) -> dict[str, Any]:
+        return {"phi_x": self.phi_x, "phi_u": self.phi_u, "sparse": self.sparse}
+
     def reset(self) -> None:
         # Past estimates delta[t-1], ..., delta[t-T+1] start at zero.
         self._recursion.reset()
@@ -98,8 +103,18 @@ class SLSStateFeedbackController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self) -> StateSpaceController:
-        """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]`` (dense, ``(T-1) n`` states).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. The memory
+        the dense realization needs is estimated first; when it exceeds
+        ``max_bytes`` (default: the memory available now),
+        :class:`~slspy.ResourceLimitError` says how much is needed and what fits.
+        """
+        _check_realization_memory(
+            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
+            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
+        )
         A, B, C, D = self._recursion.realization()
         return StateSpaceController(A=A, B=B, C=C, D=D)
 
@@ -128,6 +143,8 @@ class SLSOutputFeedbackController(ControllerModel):
     ``z(I - z Phi_xx)``, ``z Phi_ux`` and ``-z Phi_xy``.
     """
 
+    _readonly_attributes = ("phi_xx", "phi_ux", "phi_xy", "phi_uy", "D22")
+
     def __init__(self, *, phi_xx: Any, phi_ux: Any, phi_xy: Any, phi_uy: Any, D22: Any = None) -> None:
         self.phi_xx = _fir(phi_xx, "phi_xx")
         self.phi_ux = _fir(phi_ux, "phi_ux")
@@ -154,6 +171,15 @@ class SLSOutputFeedbackController(ControllerModel):
         self._hxy = stack_taps(self.phi_xy, 1)  # n x T p    (ybar[t], ..., ybar[t-T+1])
         self.reset()
 
+    def _init_arguments(self) -> dict[str, Any]:
+        return {
+            "phi_xx": self.phi_xx,
+            "phi_ux": self.phi_ux,
+            "phi_xy": self.phi_xy,
+            "phi_uy": self.phi_uy,
+            "D22": self.D22,
+        }
+
     def reset(self) -> None:
         T, n, p = self.horizon, self.n_states_plant, self.n_measurements
         self._beta = np.zeros(T * n)  # beta[t], ..., beta[t-T+1]
@@ -175,9 +201,18 @@ class SLSOutputFeedbackController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._mi @ self.phi_uy[0]
 
-    def to_statespace(self) -> StateSpaceController:
-        """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]``."""
+    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+        """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]`` (dense).
+
+        For a python-control ``StateSpace`` use :meth:`to_control`. The memory
+        of the ``T (n + p)``-state realization is estimated first; above
+        ``max_bytes`` (default: the memory available now) it raises
+        :class:`~slspy.ResourceLimitError` before allocating.
+        """
         T, n, p = self.horizon, self.n_states_plant, self.n_measurements
+        _check_realization_memory(
+            self, n_states=T * (n + p), n_in=p, n_out=self.n_controls, copies=3, per_tap=n + p, max_bytes=max_bytes
+        )
         kb, ky = T * n, T * p
         Cu = self._mi @ np.hstack([self._hux, self._huy])  # u = Cu xi + Du y
         Du = self._mi @ self.phi_uy[0]

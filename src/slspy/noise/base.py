@@ -7,10 +7,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from slspy import _resources
-from slspy._resources import format_bytes
-from slspy._validation import as_count
-from slspy.exceptions import DimensionError, InvalidValueError, ResourceLimitError
+from slspy import _validation
+from slspy._validation import as_count, format_bytes
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, ResourceLimitError
 
 __all__ = ["NoiseModel", "check_noise_block"]
 
@@ -36,7 +35,7 @@ def _real_block(block: object, name: str, horizon: int, n_w: int) -> np.ndarray:
             raise TypeError(f"dtype {raw.dtype}")
         return np.array(raw, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise InvalidValueError(
+        raise InvalidTypeError(
             f"{name} produced noise samples that are not real numbers ({exc}); return a float array of "
             f"shape ({horizon}, {n_w})."
         ) from None
@@ -45,13 +44,15 @@ def _real_block(block: object, name: str, horizon: int, n_w: int) -> np.ndarray:
 def _check_block_memory(model: object, horizon: int) -> None:
     """Refuse, before generating, a block that would not fit: ``2 * 8 * horizon * n_w`` bytes (block and copy)."""
     n_w = model.n_w
-    if isinstance(n_w, bool) or not isinstance(n_w, numbers.Integral) or n_w < 0:
+    if isinstance(n_w, (bool, np.bool_)) or not isinstance(n_w, numbers.Integral):
+        raise InvalidTypeError(f"{type(model).__name__}.n_w must be a non-negative integer; got {n_w!r}.")
+    if n_w < 0:
         raise InvalidValueError(f"{type(model).__name__}.n_w must be a non-negative integer; got {n_w!r}.")
     per_step = 2 * 8 * int(n_w)
     need = horizon * per_step
     if need == 0:
         return
-    budget = _resources.available_memory()
+    budget = _validation.available_memory()
     if need > budget:
         raise ResourceLimitError(
             f"{type(model).__name__}.generate({horizon}) needs {format_bytes(need)} ({need} bytes) for "
@@ -75,8 +76,10 @@ def check_noise_block(model: object, block: object, horizon: int) -> np.ndarray:
 
     Raises
     ------
+    InvalidTypeError
+        Complex, boolean, non-numeric or ragged samples (also an InvalidValueError).
     InvalidValueError
-        Complex, non-numeric, ragged or non-finite samples.
+        Non-finite samples.
     DimensionError
         A block of the wrong shape.
     """

@@ -9,22 +9,22 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy import _resources
-from slspy._resources import format_bytes
-from slspy._validation import as_count, as_positive_float, to_dense
+from slspy import _validation
+from slspy._validation import as_count, as_positive_float, format_bytes, to_dense
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import (
     ConvergenceError,
     DimensionError,
     DivergenceError,
     DivergenceWarning,
+    InvalidTypeError,
     InvalidValueError,
     ResourceLimitError,
 )
 from slspy.noise.base import NoiseModel, check_noise_block
 from slspy.noise.models import ZeroNoise
 from slspy.simulation.result import SimulationResult
-from slspy.systems.base import SystemModel
+from slspy.systems.base import SystemModel, _check_step_output, check_dimensions
 
 __all__ = ["Simulator"]
 
@@ -42,13 +42,20 @@ def _declared_count(component: Any, kind: str, attribute: str) -> int:
             f"{kind} {name} does not declare {attribute}; set self.{attribute} (a non-negative integer) in its "
             "__init__."
         ) from None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise InvalidTypeError(f"{kind} {name} declares {attribute}={value!r}; it must be a non-negative integer.")
+    if value < 0:
         raise InvalidValueError(f"{kind} {name} declares {attribute}={value!r}; it must be a non-negative integer.")
     return int(value)
 
 
 def _as_signal(value: Any, *, owner: Any, source: str, signal: str, size: int, t: int) -> np.ndarray:
-    """What a user component returned for ``signal`` at step ``t``, as a float vector of length ``size``."""
+    """What a user component returned for ``signal`` at step ``t``, as a float vector of length ``size``.
+
+    Real numbers only (a complex, boolean, string or ragged value is an
+    InvalidTypeError, never numpy's ComplexWarning or broadcast error); a wrong
+    length is a DimensionError naming the component, the signal and the step.
+    """
     if type(value) is np.ndarray and value.dtype == np.float64:
         arr = value
     else:
@@ -58,11 +65,13 @@ def _as_signal(value: Any, *, owner: Any, source: str, signal: str, size: int, t
                 raise TypeError(f"its dtype is {arr.dtype}")
             arr = arr.astype(float, copy=False)
         except (TypeError, ValueError) as exc:
-            raise InvalidValueError(
+            raise InvalidTypeError(
                 f"{type(owner).__name__}.{source} returned {signal} that is not a real vector at step {t} "
                 f"({exc}); it must return a float array of shape ({size},)."
             ) from None
     if arr.shape != (size,):
+        if isinstance(owner, SystemModel):
+            return _check_step_output(owner, signal, arr, size, step=t)  # the systems' own message (it raises)
         raise DimensionError(
             f"{type(owner).__name__}.{source} returned {signal} of shape {arr.shape}; expected ({size},) (at "
             f"step {t})."
@@ -161,8 +170,7 @@ class Simulator:
     ) -> None:
         if not isinstance(system, SystemModel):
             raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
-        dims = {a: _declared_count(system, "system", a)
-                for a in ("n_states", "n_inputs", "n_disturbances", "n_outputs", "n_regulated")}
+        dims = check_dimensions(system)  # a typed error naming a missing or malformed n_* attribute
         if controller is not None and not isinstance(controller, ControllerModel):
             raise InvalidValueError(f"controller must be a ControllerModel or None; got {type(controller).__name__}.")
         if noise is None:
@@ -188,10 +196,14 @@ class Simulator:
                     f"the controller produces {n_u} controls but the system "
                     f"takes {dims['n_inputs']} (n_inputs)."
                 )
-        if not isinstance(on_divergence, str) or on_divergence not in _ON_DIVERGENCE:
+        if not isinstance(on_divergence, str):
+            raise InvalidTypeError(f"on_divergence must be one of {_ON_DIVERGENCE}; got {on_divergence!r}.")
+        if on_divergence not in _ON_DIVERGENCE:
             raise InvalidValueError(f"on_divergence must be one of {_ON_DIVERGENCE}; got {on_divergence!r}.")
         if memory_limit is not None:
-            if isinstance(memory_limit, bool) or not isinstance(memory_limit, numbers.Real) or not memory_limit > 0:
+            if isinstance(memory_limit, (bool, np.bool_)) or not isinstance(memory_limit, numbers.Real):
+                raise InvalidTypeError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
+            if not memory_limit > 0:
                 raise InvalidValueError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
             memory_limit = float(memory_limit)
         self.system = system
@@ -215,7 +227,7 @@ class Simulator:
         return self.horizon * self._step_bytes()
 
     def _check_memory(self) -> None:
-        budget = self.memory_limit if self.memory_limit is not None else _resources.available_memory()
+        budget = self.memory_limit if self.memory_limit is not None else _validation.available_memory()
         need = self.memory_estimate()
         if need <= budget:
             return
@@ -261,7 +273,7 @@ class Simulator:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # divergence is reported, not warned
             for t in range(T):
                 w = w_all[t]
-                x[t] = _as_signal(sys_.state, owner=sys_, source="state", signal="x (the state)", size=n_x, t=t)
+                x[t] = _as_signal(sys_.state, owner=sys_, source="state", signal="state", size=n_x, t=t)
                 ut, yt = loop(w, t)  # a non-finite state passes through the loop to the check below
                 zt = self._regulated(ut, w, t)
                 y[t], u[t], z[t] = yt, ut, zt
