@@ -40,8 +40,10 @@ __all__ = ["explain", "uncontrollable_modes", "deadbeat_index", "first_failing_c
 
 #: the mode and horizon tests use dense O(n^3) linear algebra up to this many states
 DENSE_MAX_STATES = 400
-#: a column's equations are checked densely up to this many unknowns (sparse least squares beyond)
-_DENSE_COLUMN = 4000
+#: a column's equations get a dense rank test up to this many unknowns (a regularized sparse KKT solve beyond)
+_DENSE_COLUMN = 600
+#: how many columns before the one a solve path found failing are checked, to name the lowest
+_SCAN_BEFORE_HINT = 400
 
 
 def _dense(M: Any) -> np.ndarray:
@@ -214,8 +216,11 @@ def _worst_row(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> int | No
     Es = E if c is None else sp.csr_array(E @ sp.diags_array(c))
     if Es.shape[1] <= _DENSE_COLUMN:
         y = la.lstsq(Es.toarray(), e, lapack_driver="gelsy", check_finite=False)[0]  # pivoted QR: a rank test
-    else:
-        y = lazy_module("scipy.sparse.linalg").lsqr(Es, e, atol=1e-14, btol=1e-14, iter_lim=50 * Es.shape[1])[0]
+    else:  # a regularized sparse KKT solve (banded in tau): exact when it succeeds, a least-squares point if not
+        from slspy.synthesis.core.kkt import _kkt_solve
+
+        k = Es.shape[1]
+        y, _ = _kkt_solve(sp.identity(k, format="csr"), np.zeros(k), Es, e, reg=1e-10, refinements=30)
     r = np.abs(Es @ y - e)
     scale = abs(Es) @ np.abs(y) + np.abs(e)
     big = max(1.0, float(scale.max(initial=0.0)))
@@ -303,7 +308,8 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
     others = [m for m in problem.constraints if not isinstance(m, Achievability) and not _is_support(m)]
     if supports:
         hint = getattr(error, "column", None)
-        order = None if hint is None else [hint, *range(n)]
+        # the lowest failing column: those before the solver's hint first (a bounded scan), then the hint itself
+        order = None if hint is None else [*range(max(0, hint - _SCAN_BEFORE_HINT), hint), hint, *range(hint + 1, n)]
         side = "column"
         found = _failing(system, supports, T, side=side, order=order)
         if found is None and not sf:

@@ -28,8 +28,10 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     equation rows), ``fbits (f, W)``, ``ubits (u, W)`` (bit sets, :mod:`.tausets`), ``Q (f+u, f+u)`` and
     ``rhs_keys``/``rhs_pos`` (which problem and which equation row carries the
     ``1`` of ``x_1 = e_j``). Returns ``X (pairs, T, f)``, ``U (pairs, T, u)``,
-    ``cost (pairs,)`` and ``eq_residual (pairs,)``. Pure numpy/LAPACK: safe
-    to run in another process.
+    ``cost (pairs,)``, ``eq_residual (pairs,)`` and ``infeasible (pairs,)``
+    (proven inconsistent by a rank-revealing solve; the chunk stops at the
+    first such problem, leaving the rest unsolved with an infinite residual).
+    Pure numpy/LAPACK: safe to run in another process.
     """
     f, u, r, T = chunk["f"], chunk["u"], chunk["r"], chunk["T"]
     blk = f + u + r
@@ -40,6 +42,7 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     U = np.zeros((keys.size, T, u))
     cost = np.zeros(keys.size)
     eqres = np.zeros(keys.size)
+    proven = np.zeros(keys.size, dtype=bool)  # inconsistent by a rank-revealing solve
     starts = r + np.arange(T) * blk
     lam_rows = np.concatenate([np.arange(r), *(s + f + u + np.arange(r) for s in starts)])
     for k in range(chunk["A"].shape[0]):
@@ -108,7 +111,10 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
             for c in stuck:
                 v = solve_dense_equality_qp(Hl, np.zeros(var_rows.size), El, rhs[lam_rows, c], tol=1e-9)
                 if v is None:
-                    continue  # inconsistent: left for the caller's infeasibility check
+                    # inconsistent: the problem is infeasible, so stop here (the rest is not solved)
+                    proven[sel[c]] = True
+                    eqres[keys > k] = np.inf
+                    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "infeasible": proven}
                 sol[:, c] = 0.0
                 sol[var_rows, c] = v
                 eqres[sel[c]] = float(np.linalg.norm(El @ v - rhs[lam_rows, c]))
@@ -118,4 +124,4 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
             U[sel, t] = sol[s + f : s + f + u].T
         z = np.concatenate([X[sel], U[sel]], axis=2)  # (pairs, T, f+u)
         cost[sel] = np.einsum("ptk,kl,ptl->p", z, Q, z)
-    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres}
+    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "infeasible": proven}

@@ -152,7 +152,10 @@ def solve_columns(
     pair_cost = np.zeros(len(pairs))
     worst = 0.0
     pair_residual = np.zeros(len(pairs))
+    pair_proven = np.zeros(len(pairs), dtype=bool)
     for in_chunk, res in zip(chunk_pairs, results):
+        if "infeasible" in res:
+            pair_proven[in_chunk] = res["infeasible"]
         pair_x[in_chunk, :, : res["X"].shape[2]] = res["X"]
         pair_u[in_chunk, :, : res["U"].shape[2]] = res["U"]
         pair_cost[in_chunk] = res["cost"]
@@ -161,7 +164,9 @@ def solve_columns(
             pair_residual[in_chunk] = res["eq_residual"]
     del results, chunks
     if worst > 1e-9 and not plan.conic:
-        failing = np.flatnonzero(pair_residual[pair_of_col] > 1e-9)
+        failing = np.flatnonzero(pair_proven[pair_of_col])
+        if not failing.size:
+            failing = np.flatnonzero(pair_residual[pair_of_col] > 1e-9)
         error = InfeasibleError(
             f"the achievability/locality equations of column {int(failing[0]) if failing.size else '?'} have no "
             f"solution (residual {worst:.2e}): relax the locality (larger d), speed up communication or lengthen "
