@@ -231,3 +231,11 @@ def test_a_huge_horizon_is_refused_before_allocating_and_a_long_one_still_solves
     C1, D12 = chain.dense("C1"), chain.dense("D12")
     P = sla.solve_discrete_are(A, B2, C1.T @ C1, D12.T @ D12)
     assert result.objective_value == pytest.approx(np.trace(B1.T @ P @ B1), rel=1e-9)
+
+
+@pytest.mark.parametrize("method", ["direct", "direct-kkt", "direct-riccati", "direct-columns"])
+def test_a_solver_for_a_direct_path_is_refused(method):
+    """Review finding: method='direct-kkt' with solver='SCS' was accepted and the solver silently ignored."""
+    with pytest.raises(slspy.InvalidValueError, match="Drop one of them"):
+        SLS(horizon=3, method=method, solver="SCS")
+    SLS(horizon=3, method="cvxpy", solver="SCS")  # the cvxpy paths take it

@@ -126,9 +126,12 @@ class SLS(ModularAlgorithm):
         self.decomposition = decomposition
         self.executor = make_executor(executor)
         self.progress = bool(progress)
-        if method == "direct" and solver is not None:
+        chosen = self.method if isinstance(self.method, SolvePath) else next(
+            (p for p in self.solve_paths() if p.name == self.method), None)
+        if solver is not None and (method == "direct" or (chosen is not None and chosen.family == "direct")):
+            label = method if isinstance(method, str) else chosen.name
             raise InvalidValueError(
-                f"solver={solver!r} applies to the cvxpy path; method='direct' uses slspy's own KKT solver. "
+                f"solver={solver!r} applies to the cvxpy paths; method={label!r} uses slspy's own solver. "
                 "Drop one of them."
             )
 
