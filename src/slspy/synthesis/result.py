@@ -6,7 +6,6 @@ import numbers
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -14,6 +13,7 @@ import numpy as np
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import DataFileError, InvalidValueError
 from slspy.fir import SparseFIRMap
+from slspy.persistence import frozen_copy, thawed
 
 __all__ = ["SynthesisResult"]
 
@@ -21,37 +21,11 @@ _MAPPINGS = ("maps", "info", "values")
 
 
 def _freeze(value: Any) -> Any:
-    """``value`` made read-only: mappings become read-only proxies of a copy, arrays are marked in place.
-
-    Lists and tuples are walked so that arrays inside them are marked too (the
-    containers keep their type, so ``info["x"] == [...]`` still compares).
-    """
-    if isinstance(value, np.ndarray):
-        value.flags.writeable = False
-        return value
-    if isinstance(value, SparseFIRMap):  # large designs: every tap's arrays read-only too
-        for tap in value.taps:
-            for array in (tap.data, tap.indices, tap.indptr):
-                array.flags.writeable = False
-        return value
-    if isinstance(value, Mapping):
-        return MappingProxyType({key: _freeze(item) for key, item in value.items()})
-    if type(value) is list:
-        return [_freeze(item) for item in value]
-    if type(value) is tuple:
-        return tuple(_freeze(item) for item in value)
-    return value
+    """``value`` made read-only in place (see :func:`slspy.persistence.frozen_copy`)."""
+    return frozen_copy(value, copy=False)
 
 
-def _thaw(value: Any) -> Any:
-    """The picklable twin of :func:`_freeze`: read-only proxies back to plain dicts."""
-    if isinstance(value, MappingProxyType):
-        return {key: _thaw(item) for key, item in value.items()}
-    if type(value) is list:
-        return [_thaw(item) for item in value]
-    if type(value) is tuple:
-        return tuple(_thaw(item) for item in value)
-    return value
+_thaw = thawed
 
 
 def _restore(cls: type, state: dict[str, Any]) -> SynthesisResult:
