@@ -504,3 +504,16 @@ def test_uniform_noise_whose_width_overflows_is_a_typed_error():
         warnings.simplefilter("error")
         with pytest.raises(InvalidValueError, match="high - low overflows"):
             UniformNoise(1, low=-1e308, high=1e308, rng=0).generate(2)
+
+
+def test_non_finite_values_at_the_first_step_are_a_broken_component_not_a_divergence():
+    """A user system whose state is NaN from the start: nothing can have overflowed at step 0."""
+
+    class NaNStart(CountingSystem):
+        def reset(self):
+            super().reset()
+            self._x = np.full(self.n_states, np.nan)
+
+    for mode in ("warn", "raise", "ignore"):
+        with pytest.raises(InvalidValueError, match="NaNStart returned non-finite values at step 0"):
+            slspy.Simulator(system=NaNStart(), horizon=5, on_divergence=mode).run()

@@ -113,7 +113,9 @@ class Simulator:
         What to do when a signal becomes non-finite (inf or NaN; an unstable
         closed loop overflows float64 after a few hundred steps). The run
         always stops at the first step ``k`` where ``x[k]``, ``y[k]``,
-        ``z[k]`` or ``u[k]`` has a non-finite entry, and the history keeps its
+        ``z[k]`` or ``u[k]`` has a non-finite entry (at ``k = 0`` nothing can
+        have overflowed yet, so that is an :class:`~slspy.InvalidValueError`
+        naming the component instead), and the history keeps its
         shape ``(horizon, dim)``: rows ``t < k`` hold the simulated values,
         rows ``t >= k`` of ``x, y, z, u`` are NaN (``w`` keeps the whole noise
         realization), and ``result.metadata`` gets ``diverged_at`` (``k``) and
@@ -290,6 +292,14 @@ class Simulator:
     def _diverged(self, hist: np.ndarray, signals: tuple, w_all: np.ndarray, k: int) -> SimulationResult:
         names = [n for n, s in zip("xyzu", signals) if not np.isfinite(s[k]).all()]
         entries = {n: np.flatnonzero(~np.isfinite(s[k]))[:5].tolist() for n, s in zip("xyzu", signals) if n in names}
+        if k == 0:
+            # nothing can have overflowed at the first step (finite noise, a fresh reset): a component is broken
+            owner = self.controller if names == ["u"] else self.system
+            raise InvalidValueError(
+                f"{type(owner).__name__} returned non-finite values at step 0 ({', '.join(names)}: entries "
+                f"{[entries[n] for n in names]}) from a finite initial state and finite noise; check its initial "
+                "condition and its outputs."
+            )
         hist[k:] = np.nan
         x, y, z, u = signals
         result = SimulationResult(x=x, y=y, z=z, u=u, w=w_all,
