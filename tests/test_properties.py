@@ -404,7 +404,8 @@ def _check_noise_result(name, model):
     if error is not None:
         assert isinstance(error, slspy.ResourceLimitError)  # a valid model too big to sample (n_w = 10**13)
         return
-    quietly(lambda: check_noise(model, horizon=horizon))
+    if horizon:  # (FixedNoise([]) holds no sample: only generate(0) applies)
+        quietly(lambda: check_noise(model, horizon=horizon))
     assert block.shape == (horizon, model.n_w) and np.isfinite(block).all()
     if name == "ImpulseNoise":
         expected = np.zeros((horizon, model.n_w))
