@@ -8,11 +8,9 @@ nothing is printed, nothing is written to the working directory, and no
 warning other than an slspy warning is issued (numpy ``RuntimeWarning``,
 ``ComplexWarning``, ``DeprecationWarning``... all count as failures).
 
-Tests marked ``xfail`` still fail, in modules outside the simulator; the
-``reason`` says which item and module. ``KNOWN_FAILURES`` at the end holds
-the concrete inputs the properties found, each run as its own case:
-``STILL_FAILING`` names those that are xfail (the rest were fixed by the
-i11-plants merge and stay as regression tests).
+``KNOWN_FAILURES`` at the end holds the concrete inputs the properties
+found (untyped errors or leaked warnings before issue 11), each run as its
+own case: all are fixed, and they stay as regression tests.
 
 The examples are derandomized (the same ones on every run, so a failure is
 reproducible); ``SLSPY_EXPLORE=1`` draws fresh ones and shrinks failures.
@@ -62,11 +60,6 @@ def _settings(n: int, *, shrink: bool = True):
     return settings(max_examples=n, deadline=None, database=None, phases=phases, derandomize=not _EXPLORE,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                            HealthCheck.data_too_large])
-
-
-#: xfail tests do not shrink (a failing example is expected; shrinking it only costs time)
-def _xfail_settings(n: int):
-    return _settings(n, shrink=_EXPLORE)
 
 
 # -- the harness ------------------------------------------------------------------------------------------------------
@@ -299,8 +292,8 @@ GENERATORS = {
 }
 
 
-def _generator_case(name, *, xfail):
-    @(_xfail_settings if xfail else _settings)(25)
+def _generator_case(name):
+    @_settings(25)
     @given(data=st.data())
     def case(data):
         system, error = attempt(lambda: GENERATORS[name](data.draw))
@@ -313,18 +306,9 @@ def _generator_case(name, *, xfail):
     return case
 
 
-_GEN_XFAIL = pytest.mark.xfail(strict=False, reason="issue 11 item 12: generator argument validation")
-
-
-#: generators whose malformed arguments still get through (none since i11-plants was merged)
-GENERATOR_XFAIL: set[str] = set()
-
-
 @pytest.mark.parametrize("name", sorted(GENERATORS))
-def test_system_generators(name, request):
-    if name in GENERATOR_XFAIL:
-        request.applymarker(_GEN_XFAIL)
-    _generator_case(name, xfail=name in GENERATOR_XFAIL)()
+def test_system_generators(name):
+    _generator_case(name)()
 
 
 def test_chain_with_valid_arguments_is_the_hand_built_matrix():
@@ -352,21 +336,16 @@ def fir_arguments(draw):
     return kwargs
 
 
-@_xfail_settings(40)
+@_settings(40)
 @given(kwargs=fir_arguments())
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: LTIFIRSystem(P_zu=ragged / P_zw='A' / "
-                                        "source_spectral_radius='x' or 1j) still untyped (systems/fir.py)")
 def test_lti_fir_system_constructor(kwargs):
     system, error = attempt(lambda: LTIFIRSystem(**kwargs))
     if error is None:
         quietly(lambda: check_system(system))
 
 
-@_xfail_settings(30)
+@_settings(30)
 @given(taps=good_or(400, also=(3, 1)), tol=good_or(1e-8), a=st.sampled_from([0.5, 10.0]))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 6: LTIFIRSystem.from_lti of an unstable plant with many taps "
-                                        "leaks 'overflow encountered in matmul'; tol='x'/1j/array([]) untyped "
-                                        "(systems/fir.py)")
 def test_lti_fir_from_lti(taps, tol, a):
     plant = LTISystem(A=[[a]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]])
     system, error = attempt(lambda: LTIFIRSystem.from_lti(plant, taps=taps, tol=tol))
@@ -395,7 +374,6 @@ NOISE_BUILDERS = {
 
 #: builders that still fail (complex arguments leak a ComplexWarning, a covariance of 1e308 an overflow
 #: RuntimeWarning); their argument checks live in the noise/models.py constructors
-NOISE_XFAIL = {"UniformNoise(bound)", "GaussianNoise", "GaussianNoise(covariance)", "UniformNoise"}
 
 
 def _check_noise_result(name, model):
@@ -417,12 +395,8 @@ def _check_noise_result(name, model):
 
 
 @pytest.mark.parametrize("name", sorted(NOISE_BUILDERS))
-def test_noise_constructors(name, request):
-    if name in NOISE_XFAIL:
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 items 2/12: noise constructor "
-                                                                   "arguments (noise/models.py)"))
-
-    @(_xfail_settings if name in NOISE_XFAIL else _settings)(30)
+def test_noise_constructors(name):
+    @_settings(30)
     @given(data=st.data())
     def case(data):
         model, error = attempt(lambda: NOISE_BUILDERS[name](data.draw))
@@ -569,7 +543,6 @@ SLS_MODULES = {
 #: ActuatorNorm, Bound, ElementwiseL1, MapBound) and objective weights of the wrong shape for the system (H2, HInf,
 #: L1: an untyped scipy "inconsistent shapes" at solve time; synthesis/sls/objectives.py and norms.py). The
 #: approximate design's residual check is skipped: its maps satisfy the equations only approximately, by design.
-SLS_MODULE_XFAIL = {"ActuatorNorm", "Bound", "ElementwiseL1", "H2", "HInf", "L1", "MapBound"}
 
 
 def _solve_with(module, system, horizon=3):
@@ -580,12 +553,8 @@ def _solve_with(module, system, horizon=3):
 
 
 @pytest.mark.parametrize("name", sorted(SLS_MODULES))
-def test_sls_modules_construct_and_solve(name, request):
-    if name in SLS_MODULE_XFAIL:
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 item 12: module weights (complex, "
-                                                                   "wrong shape for the system)"))
-
-    @(_xfail_settings if name in SLS_MODULE_XFAIL else _settings)(12)
+def test_sls_modules_construct_and_solve(name):
+    @_settings(12)
     @given(data=st.data(), system=st.sampled_from([_SF, _OF]))
     def case(data, system):
         module, error = attempt(lambda: SLS_MODULES[name](data.draw))
@@ -598,12 +567,10 @@ def test_sls_modules_construct_and_solve(name, request):
     case()
 
 
-@_xfail_settings(30)
+@_settings(30)
 @given(horizon=good_or(3, also=(1, 2)), method=good_or("auto", also=("direct", "cvxpy")),
        decomposition=good_or("auto", also=(False,)), executor=good_or("serial"),
        memory_limit=good_or(None, also=(1e9, 100.0)), system=good_or(_SF, also=(_OF,)))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: SLS(decomposition=array([])) is an untyped ValueError "
-                                        "(synthesis/sls/algorithm.py)")
 def test_sls_constructor_and_solve(horizon, method, decomposition, executor, memory_limit, system):
     def build():
         return S.SLS(horizon=horizon, method=method, decomposition=decomposition, executor=executor,
@@ -616,12 +583,10 @@ def test_sls_constructor_and_solve(horizon, method, decomposition, executor, mem
             assert_sls_result_is_achievable(system, result)
 
 
-@_xfail_settings(20)
+@_settings(20)
 @given(horizon=good_or(3, also=(2, 5)), method=good_or("auto", also=("direct", "cvxpy")),
        taps=st.sampled_from([2, 4]), mask=good_or(None, also=({"Y": np.ones((2, 2), bool)},)),
        p_zw=good_or(None))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 12: iop.H2(P_zw={}) / P_zw='x' convert with float() (untyped "
-                                        "TypeError/ValueError; synthesis/iop/modules.py)")
 def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
     fir = LTIFIRSystem.from_lti(chain(2), taps=taps, tol=1.0)
 
@@ -639,11 +604,9 @@ def test_iop_constructor_and_solve(horizon, method, taps, mask, p_zw):
             assert np.isfinite(result.objective_value)
 
 
-@_xfail_settings(40)
+@_settings(40)
 @given(Q=good_or(None, also=(np.eye(2), 2 * np.eye(2))), R=good_or(None, also=(np.eye(2),)),
        N=good_or(None, also=(np.zeros((2, 2)),)), system=good_or(_PLANT))
-@pytest.mark.xfail(strict=False, reason="issue 11 item 6: LQR(Q=1e308) leaks scipy's RuntimeWarnings "
-                                        "(synthesis/classical.py)")
 def test_lqr(Q, R, N, system):
     result, error = attempt(lambda: slspy.LQR(Q=Q, R=R, N=N).solve(system))
     if error is None:
@@ -746,24 +709,8 @@ KNOWN_ACCEPTED = {
 }
 
 
-#: the KNOWN_FAILURES that still fail after merging i11-plants and i11-files (main a90ade9); the others pass
-#: now and stay as regression tests
-STILL_FAILING = {
-    "LTIFIRSystem(P_zw='A')", "LTIFIRSystem(P_zu=ragged)", "LTIFIRSystem(source_spectral_radius=1j)",
-    "LTIFIRSystem(source_spectral_radius='x')", "from_lti(tol=array([]))", "from_lti(tol=1j)", "from_lti(tol='x')",
-    "from_lti(A=10, taps=400)", "GaussianNoise(mean=complex[])", "GaussianNoise(covariance=1e308)",
-    "UniformNoise(bound=complex[])", "UniformNoise(high=complex[])", "ActuatorNorm(weight=complex[])",
-    "Bound(lower=complex[])", "MapBound(upper=complex[])", "ElementwiseL1(weight=complex[])",
-    "H2(C1=eye(3)) on n_z=6", "L1(B1=eye(3)) on n_w=6", "HInf(D12=eye(3)) on n_z=6", "SLS(decomposition=array([]))",
-    "iop.H2(P_zw={})", "iop.H2(P_zw='x')", "LQR(Q=1e308)",
-}
-
-
 @pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
-def test_known_failures_give_typed_errors(name, request):
-    if name in STILL_FAILING:
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 11 items 6/12: still untyped or leaking a "
-                                                                   "warning; see the comments in KNOWN_FAILURES"))
+def test_known_failures_give_typed_errors(name):
     value, error = attempt(KNOWN_FAILURES[name])
     if name.startswith("from_lti(A=10"):
         return  # the only defect here is the leaked RuntimeWarning, asserted by attempt()

@@ -181,6 +181,23 @@ def as_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> flo
     return value
 
 
+def as_real_array(value: Any, name: str, *, what: str = "a number or an array of numbers") -> np.ndarray:
+    """``value`` as a float ndarray of any shape: refuses ragged lists, text, booleans, objects and complex numbers.
+
+    ``np.asarray(complex, dtype=float)`` warns and drops the imaginary part;
+    here it is a typed error. Finiteness is left to the caller (``inf`` is a
+    valid bound).
+    """
+    check_rectangular(value, name)
+    check_numeric(value, name, what=what)
+    if np.iscomplexobj(value) or isinstance(value, complex):
+        raise InvalidTypeError(f"{name} must be real; got complex entries. Pass real numbers.")
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(f"{name} must be {what}; got {type(value).__name__} ({exc}).") from None
+
+
 def as_real(value: Any, name: str, *, minimum: float | None = None, kind: str = "a finite real number") -> float:
     """Check that ``value`` is a finite real number (not a string, not a bool), optionally ``>= minimum``.
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix, readonly
+from slspy._validation import as_count, as_matrix, as_real_array, readonly
 from slspy.exceptions import DimensionError, InvalidValueError
 
 __all__ = [
@@ -166,7 +166,7 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
     >>> as_fir(np.zeros((3, 2, 1)), "G").shape
     (3, 2, 1)
     """
-    a = np.array(array, dtype=float)
+    a = as_real_array(array, name, what="an FIR array (taps, rows, cols) of numbers")
     if a.ndim != 3 or a.shape[0] < min_taps:
         raise DimensionError(f"{name} must have shape (taps, rows, cols) with at least {min_taps} taps; got {a.shape}.")
     if not np.all(np.isfinite(a)):
@@ -176,7 +176,8 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
 
 def fir_array(value: Any, name: str) -> np.ndarray:
     """A dense ``(taps, rows, cols)`` float array of ``value``; a 2-D matrix is a single coefficient."""
-    a = np.asarray(value, dtype=float)
+    a = np.asarray(value, dtype=float) if isinstance(value, SparseFIRMap) else as_real_array(
+        value, name, what="an FIR array (taps, rows, cols) of numbers")
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3:

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_count, as_matrix, as_real, as_vector, check_numeric, check_rectangular
+from slspy._validation import as_count, as_matrix, as_real, as_real_array, as_vector, check_memory
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.noise.base import NoiseModel
 
@@ -37,12 +37,8 @@ def _rng_state(rng: Any) -> dict:
 
 def _per_entry(value: Any, name: str, n_w: int) -> np.ndarray:
     """A scalar or a length-``n_w`` vector, as a float vector of length ``n_w``."""
-    check_rectangular(value, name)
-    check_numeric(value, name)
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidValueError(f"{name} must be a number or a vector of length {n_w}; got {value!r}.") from None
+    arr = as_real_array(value, name, what=f"a number or a vector of length {n_w}")
+    check_memory(8.0 * n_w, f"{name} for n_w={n_w} disturbances", advice="Use a smaller n_w.")
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != n_w):
         raise DimensionError(f"{name} must be a scalar or a vector of length n_w={n_w}; got shape {arr.shape}.")
     return np.broadcast_to(arr, (n_w,)).copy()
@@ -94,12 +90,21 @@ class GaussianNoise(NoiseModel):
             else:
                 raise InvalidValueError("n_w is needed when mean, std and covariance are all scalars.")
         self.n_w = as_count(n_w, "n_w")
+        # the sampling factor is a dense n_w x n_w matrix
+        check_memory(8.0 * self.n_w * self.n_w, f"a GaussianNoise with n_w={self.n_w} (its n_w x n_w factor)",
+                     advice="Use a smaller n_w, or independent UniformNoise/a NoiseModel of your own for huge n_w.")
         self.mean = as_vector(_per_entry(mean, "mean", self.n_w), "mean", size=self.n_w)
         if covariance is not None:
             cov = np.array(as_matrix(covariance, "covariance", shape=(self.n_w, self.n_w)))
             if not np.allclose(cov, cov.T, atol=1e-12 * max(1.0, np.abs(cov).max())):
                 raise InvalidValueError("covariance must be symmetric.")
-            vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
+            with np.errstate(all="ignore"):  # entries near the float range overflow: refused below, not warned
+                vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
+            if not (np.all(np.isfinite(vals)) and np.all(np.isfinite(vecs))):
+                raise InvalidValueError(
+                    "covariance is too large to factor in floating point (its eigenvalues overflow); rescale the "
+                    "noise (for example its units)."
+                )
             if vals.min(initial=0.0) < -1e-10 * max(1.0, vals.max(initial=0.0)):
                 raise InvalidValueError(
                     f"covariance must be positive semidefinite; its smallest eigenvalue is {vals.min():.3g}."

@@ -22,7 +22,11 @@ __all__ = ["LQR", "LQG", "lqr_gain", "kalman_gain"]
 
 def _dare(a, b, q, r, s, what: str) -> np.ndarray:
     try:
-        return la.solve_discrete_are(a, b, q, r, s=s)
+        with np.errstate(all="ignore"):  # weights near the float range overflow inside scipy: judged below
+            P = la.solve_discrete_are(a, b, q, r, s=s)
+        if not np.all(np.isfinite(P)):
+            raise ValueError("the solution overflowed floating point; rescale the weights")
+        return P
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise InvalidValueError(
             f"the {what} Riccati equation has no stabilizing solution ({exc}); check "

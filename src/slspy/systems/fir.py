@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, check_numeric, check_rectangular, readonly
+from slspy._validation import as_count, as_real, check_numeric, check_rectangular, readonly
 from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, TruncationWarning
 from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
@@ -85,6 +85,9 @@ class LTIFIRSystem(SystemModel):
     ) -> None:
         g = _coefficients(G, "G", (None, None))
         p, m = g.shape[1:]
+        # every given map is checked before its shape is read (a string or a ragged list has none)
+        P_yw, P_zu, P_zw = (None if v is None else _coefficients(v, name, (None, None))
+                            for v, name in ((P_yw, "P_yw"), (P_zu, "P_zu"), (P_zw, "P_zw")))
         n_w = n_disturbances
         if n_w is None:
             n_w = np.shape(P_yw)[-1] if P_yw is not None else (np.shape(P_zw)[-1] if P_zw is not None else 0)
@@ -98,7 +101,8 @@ class LTIFIRSystem(SystemModel):
         self.P_zw = _coefficients(np.zeros((1, n_z, n_w)) if P_zw is None else P_zw, "P_zw", (n_z, n_w))
         self.n_inputs, self.n_outputs, self.n_disturbances, self.n_regulated = m, p, n_w, n_z
         self.taps = max(a.shape[0] for a in (self.G, self.P_yw, self.P_zu, self.P_zw))
-        self.source_spectral_radius = None if source_spectral_radius is None else float(source_spectral_radius)
+        self.source_spectral_radius = (None if source_spectral_radius is None
+                                       else as_real(source_spectral_radius, "source_spectral_radius", minimum=0.0))
         self.n_states = (self.taps - 1) * (m + n_w)
         # Padded coefficient blocks [M[0], M[1], ..., M[L-1]] side by side.
         L = self.taps
@@ -126,6 +130,7 @@ class LTIFIRSystem(SystemModel):
         if not isinstance(system, LTISystem):
             raise InvalidValueError(f"from_lti needs an LTISystem; got {type(system).__name__}.")
         taps = as_count(taps, "taps", minimum=1)
+        tol = as_real(tol, "tol", minimum=0.0)
         d = system.dense
         A, B1, B2, C1, C2 = d("A"), d("B1"), d("B2"), d("C1"), d("C2")
         n_w = B1.shape[1]
@@ -133,11 +138,20 @@ class LTIFIRSystem(SystemModel):
         C = np.vstack([C1, C2])
         D = np.block([[d("D11"), d("D12")], [d("D21"), d("D22")]])
         nz = C1.shape[0]
-        coef = markov_parameters(A, B, C, D, taps)
-        # The cut-off tail starts at coefficient `taps` = C A^{taps-1} B; its energy needs A^{taps-1} B itself.
-        ab = np.linalg.matrix_power(A, taps - 1) @ B
-        rho = float(np.max(np.abs(np.linalg.eigvals(A))))
-        head = float(np.sum(coef**2))
+        with np.errstate(over="ignore", invalid="ignore"):  # an unstable plant may overflow: refused below
+            coef = markov_parameters(A, B, C, D, taps)
+            # The cut-off tail starts at coefficient `taps` = C A^{taps-1} B; its energy needs A^{taps-1} B itself.
+            ab = np.linalg.matrix_power(A, taps - 1) @ B
+            head = float(np.sum(coef**2))
+        rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+        if not (np.all(np.isfinite(coef)) and np.isfinite(head) and np.all(np.isfinite(ab))):
+            bad = int(np.argmax(~np.isfinite(coef).reshape(coef.shape[0], -1).all(axis=1))) if not np.all(
+                np.isfinite(coef)) else taps
+            raise InvalidValueError(
+                f"the impulse response of this plant (spectral radius {rho:.6g}) overflows floating point by "
+                f"coefficient {bad}: truncating it to {taps} taps is meaningless. Use fewer taps or stabilize the "
+                "plant first."
+            )
         if rho < 1.0 - 1e-9:
             Wo = la.solve_discrete_lyapunov(A.T, C.T @ C)
             tail = max(float(np.trace(ab.T @ Wo @ ab)), 0.0)

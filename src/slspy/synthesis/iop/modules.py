@@ -18,6 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.fir import fir_array
 from slspy.synthesis.core.modules import Constraint, Objective
 from slspy.synthesis.core.quadratic import GramForm
 from slspy.synthesis.iop.variables import MAP_NAMES, IOPVariables
@@ -60,7 +61,8 @@ class H2(IOPObjective):
     supports_state_feedback = False
 
     def __init__(self, *, P_zw: Any = None, P_zu: Any = None, P_yw: Any = None) -> None:
-        self.weights = dict(P_zw=P_zw, P_zu=P_zu, P_yw=P_yw)
+        given = dict(P_zw=P_zw, P_zu=P_zu, P_yw=P_yw)
+        self.weights = {k: None if v is None else fir_array(v, k) for k, v in given.items()}
 
     def gram(self, phi: IOPVariables) -> GramForm:
         s = phi.system

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._validation import as_flag
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
@@ -121,11 +122,11 @@ class SLS(ModularAlgorithm):
     ) -> None:
         super().__init__(horizon=horizon, solver=solver, solver_options=solver_options, method=method,
                          memory_limit=memory_limit)
-        if not (decomposition == "auto" and isinstance(decomposition, str)) and not isinstance(decomposition, bool):
+        if not (isinstance(decomposition, str) and decomposition == "auto") and not isinstance(decomposition, bool):
             raise InvalidValueError(f"decomposition must be 'auto', True or False; got {decomposition!r}.")
         self.decomposition = decomposition
         self.executor = make_executor(executor)
-        self.progress = bool(progress)
+        self.progress = as_flag(progress, "progress")
         chosen = self.method if isinstance(self.method, SolvePath) else next(
             (p for p in self.solve_paths() if p.name == self.method), None)
         if solver is not None and (method == "direct" or (chosen is not None and chosen.family == "direct")):

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._validation import as_real_array
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import fir_l1_norm
 from slspy.synthesis.core.modules import ColumnObjective
@@ -216,10 +217,7 @@ class L1(SLSObjective):
 
 
 def _nonneg_weight(weight: Any, name: str) -> np.ndarray:
-    try:
-        w = np.asarray(weight, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidValueError(f"{name} must be a number or an array of numbers; got {weight!r}.") from None
+    w = as_real_array(weight, name)
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise InvalidValueError(f"{name} must be finite and >= 0.")
     return w

@@ -16,6 +16,26 @@ from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
 __all__ = ["H2", "Scale", "Custom", "closed_loop_map", "quadratic_expression"]
 
 
+def check_weight_shapes(system: Any, *, C1: Any, D12: Any, B1: Any, D21: Any, D11: Any) -> tuple[int, int]:
+    """Check that the weights of the map from ``w`` to ``z`` fit each other and ``system``; return ``(n_z, n_w)``.
+
+    ``C1`` sets the rows of ``z`` and ``B1`` the columns of ``w``; the others
+    must agree (``D21`` is ``None`` in state feedback, ``D11`` may be ``None``).
+    """
+    n, m = system.n_states, system.n_inputs
+    rows, cols = C1.shape[0], B1.shape[1]
+    want = {"C1": (C1, (rows, n)), "D12": (D12, (rows, m)), "B1": (B1, (n, cols)), "D11": (D11, (rows, cols)),
+            "D21": (D21, (system.n_outputs, cols))}
+    for name, (matrix, shape) in want.items():
+        if matrix is not None and tuple(matrix.shape) != shape:
+            raise DimensionError(
+                f"closed-loop weight {name} must have shape {shape} for this system (n_states={n}, "
+                f"n_inputs={m}, {rows} rows of z from C1, {cols} columns of w from B1); got {tuple(matrix.shape)}. "
+                "Pass weights that fit each other and the system (for example C1 and D12 together)."
+            )
+    return rows, cols
+
+
 def closed_loop_map(
     phi: SLSVariables,
     *,
@@ -41,18 +61,16 @@ def closed_loop_map(
         return to_dense(getattr(sys_, name)) if value is None else np.array(as_matrix(value, name))
 
     C1, D12, B1, D11 = pick(C1, "C1"), pick(D12, "D12"), pick(B1, "B1"), pick(D11, "D11")
+    D21 = None if phi.state_feedback else pick(D21, "D21")
+    rows, cols = check_weight_shapes(sys_, C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
     if phi.state_feedback:
         terms = [("x", C1, B1), ("u", D12, B1)]
     else:
-        D21 = pick(D21, "D21")
         terms = [("xx", C1, B1), ("xy", C1, D21), ("ux", D12, B1), ("uy", D12, D21)]
     try:
         M = phi.linear(terms)
     except DimensionError as exc:
         raise DimensionError(f"closed-loop weights do not fit the system: {exc}") from None
-    rows, cols = C1.shape[0], B1.shape[1]
-    if D11.shape != (rows, cols):
-        raise DimensionError(f"D11 must have shape {(rows, cols)}; got {D11.shape}.")
     c = np.zeros((phi.horizon + 1, rows, cols))
     c[0] = D11
     return M, c.ravel(), (rows, cols)
@@ -79,6 +97,8 @@ def blind_objective_reason(module: Any, system: Any) -> str | None:
 
     C1, D12, B1 = pick("C1"), pick("D12"), pick("B1")
     right = [B1] if system.state_feedback else [B1, pick("D21")]
+    check_weight_shapes(system, C1=C1, D12=D12, B1=B1, D21=None if system.state_feedback else right[1],
+                        D11=pick("D11") if "D11" in weights else None)
     if C1.shape[0] == 0:
         return "there are no performance outputs z (C1 has 0 rows)"
     if B1.shape[1] == 0:

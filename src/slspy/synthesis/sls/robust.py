@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_positive_float
+from slspy._validation import as_positive_float, as_real_array
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidValueError
 from slspy.fir import fir_l1_norm
 from slspy.synthesis.core.modules import Constraint, Objective
@@ -33,10 +33,7 @@ __all__ = ["Bound", "MapBound", "NormBound", "ApproximateAchievability"]
 def _bound_array(value: Any, name: str) -> np.ndarray | None:
     if value is None:
         return None
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidValueError(f"{name} must be a number or an array of numbers; got {value!r}.") from None
+    a = as_real_array(value, name)
     if np.any(np.isnan(a)):
         raise InvalidValueError(f"{name} has NaN entries (use +-inf for 'no bound').")
     return a
