@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, as_real, check_numeric, check_rectangular, readonly
-from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, TruncationWarning
+from slspy._validation import as_count, as_real, as_real_array, check_memory, readonly
+from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
 from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
@@ -20,12 +20,7 @@ __all__ = ["LTIFIRSystem"]
 
 
 def _coefficients(value: Any, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
-    check_rectangular(value, name)
-    check_numeric(value, name, what="numeric coefficients")
-    try:
-        a = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidTypeError(f"{name} must be numeric coefficients (taps, rows, cols); got {value!r}.") from None
+    a = as_real_array(value, name, what="numeric coefficients (taps, rows, cols)")
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3 or a.shape[0] < 1:
@@ -95,6 +90,8 @@ class LTIFIRSystem(SystemModel):
         if n_z is None:
             n_z = np.shape(P_zu)[-2] if P_zu is not None else (np.shape(P_zw)[-2] if P_zw is not None else 0)
         n_w, n_z = as_count(n_w, "n_disturbances"), as_count(n_z, "n_regulated")
+        check_memory(8.0 * (p * n_w + n_z * m + n_z * n_w), f"an LTIFIRSystem with {n_w} disturbances and {n_z} "
+                     "regulated outputs", advice="Give n_disturbances and n_regulated that fit the maps.")
         self.G = g
         self.P_yw = _coefficients(np.zeros((1, p, n_w)) if P_yw is None else P_yw, "P_yw", (p, n_w))
         self.P_zu = _coefficients(np.zeros((1, n_z, m)) if P_zu is None else P_zu, "P_zu", (n_z, m))
