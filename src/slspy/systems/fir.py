@@ -128,6 +128,9 @@ class LTIFIRSystem(SystemModel):
             raise InvalidValueError(f"from_lti needs an LTISystem; got {type(system).__name__}.")
         taps = as_count(taps, "taps", minimum=1)
         tol = as_real(tol, "tol", minimum=0.0)
+        rows, cols = system.n_regulated + system.n_outputs, system.n_disturbances + system.n_inputs
+        check_memory(3 * 8.0 * taps * rows * cols, f"{taps} impulse-response coefficients of {rows}x{cols}",
+                     advice="Use fewer taps.")
         d = system.dense
         A, B1, B2, C1, C2 = d("A"), d("B1"), d("B2"), d("C1"), d("C2")
         n_w = B1.shape[1]
