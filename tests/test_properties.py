@@ -491,10 +491,13 @@ def test_simulator(system, controller, noise, horizon, loop_tolerance, max_loop_
 @_settings(25)
 @given(a=st.floats(1.5, 1e6), horizon=st.integers(1, 2000), mode=st.sampled_from(["warn", "raise", "ignore"]))
 def test_diverging_simulations_never_leak_numpy_warnings(a, horizon, mode):
-    """x[t] = a^t from x[0] = 1: diverges at the first t with a^t > max float (computed in plain floats)."""
+    """x[t] = a^t from x[0] = 1: diverges at the first t with a^t > max float (computed in plain floats).
+
+    The history holds x[0..horizon-1], so an overflow first reached at t = horizon is not part of the run.
+    """
     plant = LTISystem(A=[[a]], B2=[[1.0]], C1=[[1.0]], x0=[1.0])
     v, k = 1.0, 0
-    while np.isfinite(v) and k < horizon:
+    while np.isfinite(v) and k < horizon - 1:
         v, k = a * v, k + 1
     diverges = not np.isfinite(v)
     with warnings.catch_warnings(record=True) as record:

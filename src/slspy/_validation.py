@@ -213,6 +213,15 @@ def as_real(value: Any, name: str, *, minimum: float | None = None, kind: str = 
     return value
 
 
+def as_choice(value: Any, name: str, choices: Any) -> str:
+    """Check that ``value`` is one of the strings ``choices`` (an array or a number is a typed error, not a crash)."""
+    if not isinstance(value, str):
+        raise InvalidTypeError(f"{name} must be one of {tuple(choices)}; got {value!r} ({type(value).__name__}).")
+    if value not in choices:
+        raise InvalidValueError(f"{name} must be one of {tuple(choices)}; got {value!r}.")
+    return value
+
+
 def as_flag(value: Any, name: str) -> bool:
     """Check that ``value`` is ``True`` or ``False`` (a string such as ``"yes"`` or an int is refused)."""
     if not isinstance(value, (bool, np.bool_)):

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slspy._lazy import lazy_module
+from slspy._validation import as_choice
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError, ResourceLimitError
 from slspy.fir import fir_hinf_norm
@@ -175,8 +176,7 @@ def check_closed_loop_stability(
     from slspy.noise.models import FixedNoise
     from slspy.simulation.simulator import Simulator
 
-    if method not in ("auto", "spectral", "simulation"):
-        raise InvalidValueError(f"method must be 'auto', 'spectral' or 'simulation'; got {method!r}.")
+    as_choice(method, "method", ("auto", "spectral", "simulation"))
     if method == "auto" and getattr(system, "n_states", 0) > spectral_limit:
         method = "simulation"  # a dense eigen-decomposition of a huge loop would not fit in memory
     if method in ("auto", "spectral"):

@@ -29,6 +29,8 @@ def _rng_state(rng: Any) -> dict:
     if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)) or isinstance(
         rng, np.random.SeedSequence
     ):
+        if isinstance(rng, (int, np.integer)) and rng < 0:
+            raise InvalidValueError(f"rng must be a non-negative integer seed; got {rng}.")
         return np.random.default_rng(rng).bit_generator.state
     raise InvalidValueError(
         f"rng must be None, an integer seed, a SeedSequence or a numpy Generator; got {type(rng).__name__}."
@@ -83,10 +85,12 @@ class GaussianNoise(NoiseModel):
         if std is not None and covariance is not None:
             raise InvalidValueError("give std or covariance, not both.")
         if n_w is None:
-            for cand in (covariance, std, mean):
-                if cand is not None and np.ndim(cand) > 0:
-                    n_w = np.shape(cand)[0]
-                    break
+            for cand, label in ((covariance, "covariance"), (std, "std"), (mean, "mean")):
+                if cand is not None:
+                    cand = as_real_array(cand, label)  # checked before its shape is read (ragged, text, complex)
+                    if cand.ndim > 0:
+                        n_w = cand.shape[0]
+                        break
             else:
                 raise InvalidValueError("n_w is needed when mean, std and covariance are all scalars.")
         self.n_w = as_count(n_w, "n_w")

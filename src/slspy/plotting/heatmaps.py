@@ -158,7 +158,7 @@ def _check_result(result: Any) -> SimulationResult:
 
 
 def _check_signal_name(name: Any) -> str:
-    if name not in _SIGNALS:
+    if not isinstance(name, str) or name not in _SIGNALS:
         raise InvalidValueError(f"unknown signal {name!r}; choose from {_SIGNALS}.")
     return name
 

@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, as_flag, as_positive_float, as_real
+from slspy._validation import as_count, as_flag, as_positive_float, as_real, check_memory
 from slspy.exceptions import InvalidValueError
 from slspy.systems.lti import LTISystem
 
@@ -31,6 +31,17 @@ def _fully_actuated(A, *, sparse: bool) -> LTISystem:
     return LTISystem(A=A, B1=eye, B2=eye, C1=np.vstack([eye, zero]), D12=np.vstack([zero, eye]))
 
 
+def _check_size(n_states: int, *, sparse: bool, what: str) -> None:
+    """Refuse, before allocating, a fully actuated plant of ``n_states`` states that would not fit in memory.
+
+    Dense: ``A, B1, B2`` and the ``2n x n`` blocks ``C1, D12`` (``7 n^2`` floats);
+    sparse: a few dozen floats per state.
+    """
+    per = 7.0 * n_states * n_states if not sparse else 40.0 * n_states
+    check_memory(8.0 * per, f"{what} with {n_states} states ({'sparse' if sparse else 'dense'})",
+                 advice="Use sparse=True for large networks, or fewer nodes.")
+
+
 def chain(
     n: int = 10, *, diagonal: float = 0.3, corner: float = 0.4, coupling: float = 0.1, sparse: bool = False
 ) -> LTISystem:
@@ -45,6 +56,7 @@ def chain(
     diagonal, corner, coupling = (as_real(v, k) for k, v in
                                   (("diagonal", diagonal), ("corner", corner), ("coupling", coupling)))
     sparse = as_flag(sparse, "sparse")
+    _check_size(n, sparse=sparse, what="chain")
     main = np.full(n, diagonal)
     main[0] = main[-1] = corner
     off = np.full(n - 1, coupling)
@@ -180,6 +192,7 @@ def doubly_stochastic_chain(
     if not 0.0 < density <= 1.0:
         raise InvalidValueError(f"actuator_density must be in (0, 1]; got {density}.")
     sparse = as_flag(sparse, "sparse")
+    _check_size(n, sparse=sparse, what="doubly_stochastic_chain")
     gen = _as_rng(rng)
     neighbours = np.full(n, 2.0)
     neighbours[0] = neighbours[-1] = 1.0 if n > 1 else 0.0
@@ -223,6 +236,7 @@ def random_chain(n: int, *, rng: Any, spectral_radius: float | None = None, spar
     gen = _as_rng(rng)
     rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
     sparse = as_flag(sparse, "sparse")
+    _check_size(n, sparse=sparse, what="random_chain")
     main = gen.uniform(-1.0, 1.0, size=n)
     lower = gen.uniform(0.0, 1.0, size=n - 1)
     upper = gen.uniform(0.0, 1.0, size=n - 1)
@@ -283,6 +297,7 @@ def grid_2d(
     c = as_real(coupling, "coupling")
     rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
     sparse = as_flag(sparse, "sparse")
+    _check_size(rows * cols, sparse=sparse, what="grid_2d")
     adjacency = sp.kron(_path_adjacency(rows), sp.identity(cols), format="csr") + sp.kron(
         sp.identity(rows), _path_adjacency(cols), format="csr"
     )
@@ -379,6 +394,8 @@ def power_grid(
     n = as_count(n_buses, "n_buses", minimum=1)
     gen = _as_rng(rng)
     sparse = as_flag(sparse, "sparse")
+    # the mesh's edges are drawn per bus pair up to a few neighbours: bounded by the sparse size too
+    _check_size(2 * n, sparse=sparse, what="power_grid")
     dt = as_positive_float(dt, "dt")
     p = as_real(edge_probability, "edge_probability")
     if not 0.0 <= p <= 1.0:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_positive_float, as_real_array
+from slspy._validation import as_choice, as_positive_float, as_real_array
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidValueError
 from slspy.fir import fir_l1_norm
 from slspy.synthesis.core.modules import Constraint, Objective
@@ -198,9 +198,7 @@ class ApproximateAchievability(Achievability):
 
     def __init__(self, *, penalty: float = 1.0, norm: str = "l1") -> None:
         self.penalty = as_positive_float(penalty, "penalty")
-        if norm not in _NORMS:
-            raise InvalidValueError(f"norm must be one of {_NORMS}; got {norm!r}.")
-        self.norm = norm
+        self.norm = as_choice(norm, "norm", _NORMS)
 
     def __repr__(self) -> str:
         return f"ApproximateAchievability(penalty={self.penalty:g}, norm={self.norm!r})"
