@@ -16,6 +16,7 @@ from slspy.synthesis.core.modules import sparse_support
 from slspy.synthesis.core.paths import CvxpyPath, KKTPath, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
+from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath
@@ -103,7 +104,7 @@ class SLS(ModularAlgorithm):
     """
 
     parametrization = "sls"
-    _paths = (RiccatiPath(), ColumnsPath(), ConicColumnsPath(), KKTPath(), CvxpyPath())
+    _paths = (RiccatiPath(), ColumnsPath(), ConicColumnsPath(), KKTPath(), HInfCuttingPlanePath(), CvxpyPath())
 
     def __init__(
         self,

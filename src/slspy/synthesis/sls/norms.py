@@ -151,6 +151,16 @@ class HInf(SLSObjective):
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
         self.weights = _weights(C1, D12, B1, D21, D11)
 
+    def sampled_map(self, phi: SLSVariables) -> tuple[sp.csr_array, np.ndarray, tuple[int, int]]:
+        """``(M, c, (rows, cols))`` with ``vec(G) = M v + c``: the map whose norm :meth:`compose` bounds.
+
+        Declaring it is the capability the frequency-sampled cutting-plane
+        path (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`)
+        looks for; a subclass that overrides :meth:`compose` must declare it
+        again to keep that path.
+        """
+        return closed_loop_map(phi, **self.weights)
+
     def compose(self, phi: SLSVariables, h: Any) -> Any:
         M, c, shape = closed_loop_map(phi, **self.weights)
         gamma, cons = fir_hinf_epigraph(phi, M, c, shape)
