@@ -44,14 +44,16 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from slspy._validation import as_count
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.exceptions import DimensionError, InaccurateSolutionWarning, InvalidValueError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
+from slspy.synthesis.core.equations import equality_residual
 from slspy.synthesis.core.modules import Constraint, Weighted
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
@@ -184,7 +186,7 @@ def _hinf_term(problem: SynthesisProblem) -> tuple[Any, float] | str:
 
 
 class HInfCuttingPlanePath(SolvePath):
-    """A single :class:`~slspy.sls.HInf` objective by frequency-sampled cutting planes (see the module docstring).
+    r"""A single :class:`~slspy.sls.HInf` objective by frequency-sampled cutting planes (see the module docstring).
 
     Parameters
     ----------
@@ -281,20 +283,26 @@ class HInfCuttingPlanePath(SolvePath):
         solver, options = problem.solver or DEFAULT_SOLVER, problem.solver_options
         started = time.perf_counter()
         cuts: list[Any] = []
-        lower = upper = 0.0
-        g = None
+        lower, upper = 0.0, np.inf
+        best: np.ndarray | None = None
         compile_time = solver_time = 0.0
-        status = "optimal"
         for iteration in range(1, self.max_iterations + 1):
             cvx = cp.Problem(cp.Minimize(t), base + cuts)
-            status, ct, st = solve_cvxpy(cvx, solver=solver, options=options)
+            with warnings.catch_warnings():
+                # an inaccurate relaxation only loses its lower bound; its map is still checked below
+                warnings.simplefilter("ignore", InaccurateSolutionWarning)
+                status, ct, st = solve_cvxpy(cvx, solver=solver, options=options)
             compile_time, solver_time = compile_time + ct, solver_time + st
             x = np.asarray(v.value[: phi.n_variables] if phi.n_variables else np.zeros(0), dtype=float)
             g = (M @ x + c).reshape(taps, rows, cols)
-            lower = float(t.value)
-            upper, freqs, vals = fir_hinf_peaks(g)
-            _log.debug("hinf cuts: relaxation %d, %d cuts, lower %.12g, upper %.12g", iteration, len(cuts), lower,
-                       upper)
+            if status == "optimal":
+                lower = max(lower, float(t.value))  # the working set only grows: the bounds only rise
+            norm, freqs, vals = fir_hinf_peaks(g)
+            achievable = not E.shape[0] or equality_residual(E, e, x) <= problem.equality_tolerance
+            if achievable and norm < upper:
+                upper, best = norm, x
+            _log.debug("hinf cuts: relaxation %d (%s), %d cuts, lower %.12g, upper %.12g", iteration, status,
+                       len(cuts), lower, upper)
             if upper - lower <= self.tol * max(1.0, lower):
                 break
             if iteration == 1:
@@ -302,7 +310,7 @@ class HInfCuttingPlanePath(SolvePath):
                 # uniformly, then follow the peaks of each new map
                 freqs = np.concatenate([freqs, np.linspace(0.0, np.pi, 2 * taps)])
                 vals = np.concatenate([vals, np.full(2 * taps, np.inf)])
-            new = freqs[vals > lower]
+            new = freqs[vals > float(t.value)]
             if iteration > 1:
                 new = new[: self.max_new]
             cuts.extend(cut(g, float(w)) for w in new)
@@ -312,6 +320,7 @@ class HInfCuttingPlanePath(SolvePath):
         else:
             raise PathDeclined(f"the cutting planes did not close the gap in {self.max_iterations} relaxations "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
+        x = best
         phi.set_value(x)
         info: dict[str, Any] = {"n_variables": phi.n_variables, "compile_time": compile_time,
                                 "solver_time": solver_time}
@@ -320,5 +329,5 @@ class HInfCuttingPlanePath(SolvePath):
         info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
                      "hinf_iterations": iteration, "hinf_working_set": len(cuts), "hinf_tolerance": self.tol})
         return Solution(maps=problem.algorithm.read_maps(phi), value=alpha * upper, solver=f"{solver}-hinf-cuts",
-                        solve_time=time.perf_counter() - started, built_at=started, status=status, info=info,
+                        solve_time=time.perf_counter() - started, built_at=started, info=info,
                         variables=phi)
