@@ -1,0 +1,110 @@
+"""H-infinity synthesis: the frequency-sampled cutting planes against the exact bounded-real LMI.
+
+Problems: the paper's chain (10 states) and a 50-state chain, ``T = 20``,
+state feedback, ``SLS(horizon=20) + HInf()`` with and without
+``Locality(d=3, comm_speed=2, act_delay=1)``. Each path runs in its own
+process under a wall-clock limit (``--limit`` seconds; a run that exceeds it
+is recorded as ``"timeout"``); the old LMI path is not run at 50 states
+(its LMI is 1100 x 1100 with about 500 000 multiplier variables, far beyond
+5 minutes here) and the JSON says so. For every finished run: seconds,
+iterations, working-set size, the certified gap, the returned value and the
+exact norm of the returned map on an independent fine grid.
+
+Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
+(``os.getloadavg``) is recorded before and after, since other jobs may share
+the cores.
+
+    python benchmarks/hinf.py [--limit 600] [--only 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import time
+
+import numpy as np
+
+LOC = dict(d=3, comm_speed=2, act_delay=1)
+
+
+def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
+    import slspy
+    from slspy.fir import fir_hinf_norm
+    from slspy.sls import SLS, HInf, Locality
+
+    plant = slspy.systems.chain(n=n)
+    alg = SLS(horizon=20, method=method) + HInf()
+    if local:
+        alg = alg + Locality(**LOC)
+    start = time.perf_counter()
+    try:
+        res = alg.solve(plant)
+    except Exception as exc:  # recorded, not raised: the table shows what failed
+        queue.put({"status": f"{type(exc).__name__}: {str(exc)[:300]}", "seconds": time.perf_counter() - start})
+        return
+    seconds = time.perf_counter() - start
+    d = plant.dense
+    g = np.einsum("ij,tjk,kl->til", d("C1"), res.maps["x"], d("B1")) + np.einsum(
+        "ij,tjk,kl->til", d("D12"), res.maps["u"], d("B1"))
+    info = res.info
+    queue.put({
+        "status": res.status, "seconds": seconds, "path": info["path"], "value": res.objective_value,
+        "grid_norm": fir_hinf_norm(g, n_grid=1 << 15),
+        "iterations": info.get("hinf_iterations"), "working_set": info.get("hinf_working_set"),
+        "lower": info.get("hinf_lower_bound"), "upper": info.get("hinf_upper_bound"), "gap": info.get("hinf_gap"),
+    })
+
+
+def run(n: int, local: bool, method: str, limit: float) -> dict:
+    queue: mp.Queue = mp.get_context("spawn").Queue()
+    proc = mp.get_context("spawn").Process(target=_run, args=(n, local, method, queue))
+    start = time.perf_counter()
+    proc.start()
+    proc.join(limit)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join()
+        return {"status": "timeout", "seconds": time.perf_counter() - start, "limit": limit}
+    return queue.get() if not queue.empty() else {"status": f"exit code {proc.exitcode}"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--limit", type=float, default=600.0)
+    parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
+    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "hinf.json"))
+    args = parser.parse_args()
+    meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
+            "load_before": os.getloadavg(), "limit_seconds": args.limit,
+            "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality"}
+    rows = []
+    for n in (10, 50):
+        if args.only is not None and n != args.only:
+            continue
+        for local in (False, True):
+            for method in ("cvxpy-hinf-cuts", "cvxpy"):
+                name = f"chain {n}, T=20{', locality' if local else ''}"
+                if method == "cvxpy" and n > 10:
+                    out = {"status": "skipped: the exact LMI is 1100 x 1100 with ~500k multiplier variables "
+                                     "(far beyond 5 minutes on this machine)"}
+                else:
+                    out = run(n, local, method, args.limit)
+                out.update(problem=name, method=method)
+                rows.append(out)
+                print(f"{name:28s} {method:16s} {out.get('seconds', float('nan')):9.2f} s  "
+                      f"{str(out.get('iterations')):>5s} it  gap {out.get('gap')}  value {out.get('value')}  "
+                      f"grid {out.get('grid_norm')}  {out['status'][:60]}", flush=True)
+    meta["load_after"] = os.getloadavg()
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump({"meta": meta, "rows": rows}, fh, indent=1)
+    os.replace(tmp, args.out)
+
+
+if __name__ == "__main__":
+    main()
