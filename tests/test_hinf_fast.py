@@ -180,3 +180,22 @@ def test_subclass_overriding_compose_loses_the_capability(chain3):
 
     reason = {r["path"]: r for r in (SLS(horizon=4) + Other()).plan(chain3)}[CUTS]["reason"]
     assert "sampled_map" in reason
+
+
+def test_output_feedback_agrees_with_the_lmi():
+    """chain(2) with B1 = [I 0], C2 = I, D21 = [0 0.5 I]: SLS(horizon=2) + HInf() on both paths."""
+    base = slspy.systems.chain(n=2)
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
+                            D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
+    cuts = _solve(plant, 2, HInf(), method=CUTS)
+    lmi = SLS(horizon=2, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
+    d = plant.dense
+    left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
+    m = cuts.maps
+    phi = np.concatenate([np.concatenate([m["xx"], m["xy"]], axis=2), np.concatenate([m["ux"], m["uy"]], axis=2)],
+                         axis=1)
+    g = np.einsum("ij,tjk,kl->til", left, phi, right)
+    assert cuts.objective_value == pytest.approx(fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    assert cuts.info["hinf_gap"] <= 1e-7 * max(1.0, cuts.info["hinf_lower_bound"])
