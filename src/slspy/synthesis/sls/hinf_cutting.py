@@ -212,9 +212,10 @@ class HInfCuttingPlanePath(SolvePath):
     name = "cvxpy-hinf-cuts"
     family = "cvxpy"
 
-    #: ``seconds = a * N ** b`` (``N`` variables), fitted to benchmarks/hinf.py: the relaxations couple every
-    #: variable through the cuts, so each costs a dense factorization
-    model = (2e-5, 1.8)
+    #: ``seconds = a * N ** b`` (``N`` variables), fitted on 2 shared cores to the test problems (72 and 192
+    #: variables: 1-3 s and 6 s) and benchmarks/hinf.py (the 10-state chain at T = 20, 4000 variables, did not
+    #: finish in 400 s): every cut couples all variables, so each relaxation is a dense factorization
+    model = (4.6e-4, 1.8)
 
     def __init__(self, *, tol: float = 1e-7, max_iterations: int = 60, time_limit: float | None = None,
                  max_new: int = 8, max_lmi: int = 16) -> None:
