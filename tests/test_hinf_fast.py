@@ -163,6 +163,13 @@ def test_path_is_reachable_and_refuses_what_it_cannot_solve(chain3):
         (SLS(horizon=4, method=CUTS) + H2()).solve(chain3)
 
 
+def test_auto_keeps_the_exact_lmi(chain3):
+    """The cutting planes were slower than the LMI on every measured problem (benchmarks/hinf.py): auto keeps it."""
+    res = (SLS(horizon=4) + HInf()).solve(chain3)
+    assert res.info["path"] == "cvxpy"
+    assert res.info["estimates"][CUTS] > res.info["estimates"]["cvxpy"]
+
+
 def test_declines_to_the_lmi_when_the_gap_stays_open(chain3):
     """With one relaxation allowed the gap cannot close: the path declines and the exact LMI answers."""
     alg = SLS(horizon=4, method="cvxpy") + HInf()
