@@ -93,6 +93,10 @@ def test_state_feedback_agrees_with_the_lmi(chain3):
     g = _sf_map(chain3, cuts.maps)
     _check_certified(cuts, g)
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    # the deadbeat design Phi_x = I z^-1, Phi_u = -A z^-1 is achievable with norm sqrt(1 + ||A||^2): no better
+    # design exists here (the LMI agrees), so the optimum is that closed form
+    deadbeat = np.sqrt(1.0 + np.linalg.norm(chain3.dense("A"), 2) ** 2)
+    assert cuts.objective_value == pytest.approx(deadbeat, rel=1e-7)
     # the LMI optimum is a lower bound up to its solver's accuracy: the cut path's map is no worse
     assert cuts.objective_value <= fir_hinf_norm(_sf_map(chain3, lmi.maps), n_grid=1 << 15) * (1 + 1e-7)
 
