@@ -45,3 +45,12 @@ def impulse_responses(system, controller, *, horizon: int, scale: float = 1.0):
         xs.append(res.x)
         us.append(res.u)
     return np.stack(xs, axis=1), np.stack(us, axis=1)
+
+
+def conv(a, b):
+    """Reference FIR product by the double loop (independent of the library)."""
+    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1], b.shape[2]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            out[i + j] += a[i] @ b[j]
+    return out

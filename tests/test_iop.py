@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import scipy.linalg as la
+from sls_helpers import conv
 
 import slspy
 import slspy.iop
@@ -21,15 +22,6 @@ from slspy.synthesis.sls import H2 as SLSH2
 from slspy.synthesis.sls import SLSConstraint
 from slspy.systems import LTIFIRSystem, chain
 from slspy.testing import check_controller
-
-
-def conv(a, b):
-    """Reference FIR product by the double loop (independent of the library)."""
-    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1], b.shape[2]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            out[i + j] += a[i] @ b[j]
-    return out
 
 
 def pad(a, n):

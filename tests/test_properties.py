@@ -31,6 +31,7 @@ import scipy.sparse as sp
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from sls_helpers import conv
 
 import slspy
 import slspy.iop
@@ -187,15 +188,6 @@ def of_residual(A, B2, C2, maps):
                 np.abs(nxt(xx, k) - xx[k] @ A - xy[k] @ C2 - d).max(initial=0.0),
                 np.abs(nxt(ux, k) - ux[k] @ A - uy[k] @ C2).max(initial=0.0)]
     return max(res)
-
-
-def conv(a, b):
-    """FIR product by the double loop."""
-    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1], b.shape[2]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            out[i + j] += a[i] @ b[j]
-    return out
 
 
 def iop_residual(G, maps):
