@@ -694,6 +694,18 @@ KNOWN_FAILURES = {
     "ActuatorNorm(weight=complex[])": lambda: _solve_with(S.ActuatorNorm(weight=np.array([], dtype=complex)), _SF),
     "H2(C1=eye(3)) on n_z=6": lambda: _solve_with(S.H2(C1=np.eye(3)), _OF),
     "L1(B1=eye(3)) on n_w=6": lambda: _solve_with(S.L1(B1=np.eye(3)), _OF),
+    # found by SLSPY_EXPLORE runs after the merges: allocations before validation, arrays as choices, seeds
+    "GaussianNoise(n_w=10**13)": lambda: GaussianNoise(10**13, rng=0),
+    "GaussianNoise(covariance=ragged)": lambda: GaussianNoise(covariance=[[1, 2], [3]], rng=0),
+    "UniformNoise(rng=np.int64(-3))": lambda: UniformNoise(2, rng=np.int64(-3)),
+    "random_chain(10**13)": lambda: slspy.systems.random_chain(10**13, rng=1),
+    "chain(10**7) dense": lambda: chain(10**7),
+    "ApproximateAchievability(norm=array)": lambda: S.ApproximateAchievability(norm=np.array(["l1", "l2"])),
+    "LTIFIRSystem(G=complex)": lambda: LTIFIRSystem(G=np.array(0j), P_yw=np.ones((1, 1, 1)), P_zu=np.ones((1, 1, 1)),
+                                                    P_zw=np.ones((1, 1, 1))),
+    "LTIFIRSystem(n_disturbances=10**13)": lambda: LTIFIRSystem(G=np.full((1, 1, 1), 0.1), P_zu=np.ones((1, 1, 1)),
+                                                                P_zw=np.ones((1, 1, 1)), n_disturbances=10**13),
+    "from_lti(taps=10**13)": lambda: LTIFIRSystem.from_lti(chain(2), taps=10**13),
 }
 
 #: accepted before i11-plants although malformed (a string is not a number); refused now
