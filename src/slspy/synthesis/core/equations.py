@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
 
-__all__ = ["collect_equalities", "stack_equalities", "equality_residual", "ruiz_scaling", "equation_column_scaling"]
+__all__ = ["collect_equalities", "stack_equalities", "equality_residual", "equation_column_scaling"]
 
 #: Scalings whose largest/smallest factor ratio stays below this are not applied (the data is
 #: already balanced, and results stay bit-identical to the unscaled solve).
@@ -70,30 +70,6 @@ def _max_along(A: sp.csr_array, axis: int) -> np.ndarray:
     return np.asarray(A.max(axis=axis).toarray(), dtype=float).ravel()
 
 
-def ruiz_scaling(K: Any, *, iterations: int = 12) -> np.ndarray | None:
-    """Symmetric Ruiz equilibration of a square sparse matrix: ``D`` with ``D K D`` of unit row/column max.
-
-    Returns the diagonal of ``D`` as powers of two, or ``None`` when the matrix
-    is already balanced (the factors' spread is under :data:`SCALING_SPREAD`).
-    Used to scale a KKT system before it is factorized: a plant whose input
-    matrix is ``1e-8 I`` has input maps of size ``1e8`` and would otherwise
-    look rank-deficient to the factorization.
-    """
-    K = sp.csr_array(K)
-    n = K.shape[0]
-    d = np.ones(n)
-    A = abs(K)
-    for _ in range(iterations):
-        scaled = sp.csr_array(sp.diags_array(d) @ A @ sp.diags_array(d))
-        norms = _max_along(scaled, 1)
-        norms[norms == 0] = 1.0
-        d = d / np.sqrt(norms)
-    d = _power_of_two(d)
-    if d.max() / d.min() < SCALING_SPREAD:
-        return None
-    return d
-
-
 def equation_column_scaling(E: Any, *, iterations: int = 12) -> np.ndarray | None:
     """Column factors ``c`` (powers of two) that balance ``E diag(c)`` with row/column Ruiz equilibration.
 
@@ -104,6 +80,9 @@ def equation_column_scaling(E: Any, *, iterations: int = 12) -> np.ndarray | Non
     E = abs(sp.csr_array(E))
     if E.shape[0] == 0 or E.nnz == 0:
         return None
+    data = E.data[E.data > 0]
+    if data.size == 0 or data.max() < SCALING_SPREAD * data.min():
+        return None  # the entries span less than the spread: the balanced factors could not spread more
     r, c = np.ones(E.shape[0]), np.ones(E.shape[1])
     for _ in range(iterations):
         scaled = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c))
