@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.controllers.linear import StateSpaceController
+from slspy.controllers.base import ControllerModel
+from slspy.controllers.linear import StateSpaceController, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import as_fir, stack_taps
 
@@ -91,12 +91,7 @@ class IOPController(ControllerModel):
         ``max_bytes`` (default: the memory available now) it raises
         :class:`~slspy.ResourceLimitError` before allocating.
         """
-        _check_realization_memory(
-            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
-            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
-        )
-        A, B, C, D = self._recursion.realization()
-        return StateSpaceController(A=A, B=B, C=C, D=D)
+        return recursion_statespace(self, self._recursion, max_bytes=max_bytes)
 
     def __repr__(self) -> str:
         return (

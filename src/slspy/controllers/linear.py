@@ -135,3 +135,18 @@ class StateSpaceController(ControllerModel):
             f"{type(self).__name__}(n_states={self.n_states}, n_measurements={self.n_measurements}, "
             f"n_controls={self.n_controls})"
         )
+
+
+def recursion_statespace(owner: ControllerModel, recursion: Any, *, max_bytes: float | None) -> StateSpaceController:
+    """The dense realization of an innovation-recursion controller (SLS state feedback, IOP), memory checked first.
+
+    The state is the recursion's past innovations; above ``max_bytes``
+    (default: the memory available now) :class:`~slspy.ResourceLimitError`
+    is raised before anything is allocated.
+    """
+    _check_realization_memory(
+        owner, n_states=recursion.feedback.shape[1], n_in=owner.n_measurements, n_out=owner.n_controls,
+        copies=2, per_tap=owner.n_measurements, max_bytes=max_bytes,
+    )
+    A, B, C, D = recursion.realization()
+    return StateSpaceController(A=A, B=B, C=C, D=D)

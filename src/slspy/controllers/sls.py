@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from slspy._validation import readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.controllers.linear import StateSpaceController
+from slspy.controllers.linear import StateSpaceController, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
 
@@ -111,12 +111,7 @@ class SLSStateFeedbackController(ControllerModel):
         ``max_bytes`` (default: the memory available now),
         :class:`~slspy.ResourceLimitError` says how much is needed and what fits.
         """
-        _check_realization_memory(
-            self, n_states=self._recursion.feedback.shape[1], n_in=self.n_measurements, n_out=self.n_controls,
-            copies=2, per_tap=self.n_measurements, max_bytes=max_bytes,
-        )
-        A, B, C, D = self._recursion.realization()
-        return StateSpaceController(A=A, B=B, C=C, D=D)
+        return recursion_statespace(self, self._recursion, max_bytes=max_bytes)
 
     def __repr__(self) -> str:
         return (

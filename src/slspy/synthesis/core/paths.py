@@ -183,9 +183,10 @@ class CvxpyPath(SolvePath):
         phi = problem.variables
         equalities = problem.all_equalities
         structural = problem.structural_equalities
-        balance = equalities if equalities else structural
-        if balance:
-            phi.scale_variables(equation_column_scaling(stack_equalities(balance, phi.n_variables)[0]))
+        if equalities:  # stacked once (memoized), for the balancing and for the constraint below
+            phi.scale_variables(equation_column_scaling(problem.stacked_equalities()[0]))
+        elif structural:
+            phi.scale_variables(equation_column_scaling(stack_equalities(structural, phi.n_variables)[0]))
         if equalities is None and structural:
             # constraints that add their own cvxpy constraints: the structural equations still hold
             phi.add_constraints([phi.expression(E) == e for E, e in structural])
@@ -199,7 +200,7 @@ class CvxpyPath(SolvePath):
         n = phi.n_variables
         E = e = None
         if equalities:
-            E, e = stack_equalities(equalities, n)
+            E, e = problem.stacked_equalities()
             if E.shape[0]:
                 cons = [phi.expression(E) == e, *cons]
         cons.extend(phi.auxiliary_constraints)
