@@ -166,8 +166,8 @@ def test_localized_columns_cover_horizons_beyond_62_taps():
 def test_output_feedback_default_path_equals_lqg():
     system = output_feedback_chain(4, sigma=0.5)
     res = (SLS(horizon=40) + H2()).solve(system)
-    assert res.info["path"] == "cvxpy"
-    assert res.objective_value == pytest.approx(lqg_cost(system), rel=1e-5)
+    assert res.info["path"] == "direct-twosided"
+    assert res.objective_value == pytest.approx(lqg_cost(system), rel=1e-9)
 
 
 # -- capabilities ---------------------------------------------------------------------------------------

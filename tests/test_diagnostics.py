@@ -215,7 +215,8 @@ def test_output_feedback_locality_infeasibility_is_explained():
 
 
 def test_a_huge_horizon_is_refused_before_allocating_and_a_long_one_still_solves():
-    """Reproduction: SLS(horizon=10**4) on 10 states ended in a SuperLU malloc failure."""
+    """Reproduction: SLS(horizon=10**4) on 10 states ended in a SuperLU malloc failure (it now solves in the
+    two-sided path; 10**6 taps do not fit)."""
     chain = slspy.systems.chain(10)
     n = 10
     of = slspy.LTISystem(
@@ -224,7 +225,7 @@ def test_a_huge_horizon_is_refused_before_allocating_and_a_long_one_still_solves
         C2=np.eye(n), D21=np.hstack([np.zeros((n, n)), np.eye(n)]),
     )
     with pytest.raises(ResourceLimitError, match="GiB"):
-        (SLS(horizon=10**4) + H2()).solve(of)
+        (SLS(horizon=10**6) + H2()).solve(of)
     # state feedback at a long horizon goes through the Riccati path and equals LQR (the FIR tail is negligible)
     result = (SLS(horizon=2000) + H2()).solve(chain)
     A, B2, B1 = chain.dense("A"), chain.dense("B2"), chain.dense("B1")

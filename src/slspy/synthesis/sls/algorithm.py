@@ -22,7 +22,7 @@ from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.objectives import blind_objective_reason
-from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath
+from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath, TwoSidedPath
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLS"]
@@ -62,6 +62,10 @@ class SLS(ModularAlgorithm):
         :class:`Locality`): one small problem per distinct column on its
         locality footprint (banded KKT, or a small cvxpy problem with l1
         terms);
+    ``"direct-twosided"``
+        output feedback, one H2 objective, no locality: the projection onto
+        both achievability sets by a conjugate-gradient dual of block-tridiagonal
+        solves (LQG-grade speed);
     ``"direct-kkt"``
         quadratic objectives with linear equalities: one sparse KKT solve;
     ``"cvxpy"``
@@ -107,7 +111,10 @@ class SLS(ModularAlgorithm):
     """
 
     parametrization = "sls"
-    _paths = (RiccatiPath(), ColumnsPath(), ConicColumnsPath(), KKTPath(), HInfCuttingPlanePath(), CvxpyPath())
+    _paths = (
+        RiccatiPath(), ColumnsPath(), ConicColumnsPath(), TwoSidedPath(), KKTPath(), HInfCuttingPlanePath(),
+        CvxpyPath(),
+    )
 
     def __init__(
         self,

@@ -96,6 +96,11 @@ class OutputFeedbackAchievability(Achievability):
 
     supports_state_feedback = False
 
+    @property
+    def two_sided(self) -> bool:
+        """Whether these are exactly the built-in equations (the two-sided output-feedback path builds them)."""
+        return _owner(type(self), "equalities") is OutputFeedbackAchievability and not _overrides_more(self)
+
     def equalities(self, phi: SLSVariables):
         s = phi.system
         A, B2, C2 = s.A, s.B2, s.C2

@@ -15,6 +15,13 @@ Registered on :class:`~slspy.SLS` next to the core's
 ``"cvxpy-columns"`` (:class:`ConicColumnsPath`)
     The same with element-wise l1 terms: one small cvxpy problem per distinct
     column (``result.solver`` is ``"<SOLVER>-columns"``).
+``"direct-twosided"`` (:class:`TwoSidedPath`)
+    Output feedback, one H2 objective (any weights with ``[C1 D12]`` of full
+    column rank and ``[B1; D21]`` of full row rank), no support restriction:
+    the projection onto the row and column achievability sets by a
+    preconditioned conjugate-gradient dual whose every step is two
+    block-tridiagonal solves (:mod:`slspy.synthesis.sls.twosided`),
+    ``O(iterations T (n+m)(n+p) n)``.
 
 See :mod:`slspy.synthesis.sls.columns` for the decomposition itself.
 """
@@ -31,8 +38,9 @@ from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, 
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls import columns
 from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns
+from slspy.synthesis.sls.twosided import NotPositiveDefinite, TwoSidedPlan, check_achievability, plan_two_sided
 
-__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "column_plan"]
+__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "TwoSidedPath", "column_plan"]
 
 
 def column_plan(problem: SynthesisProblem) -> ColumnPlan | str:
@@ -182,3 +190,61 @@ class ConicColumnsPath(_ColumnPath):
                         solve_time=time.perf_counter() - started, built_at=started, status=status, info=info)
 
 
+
+
+def two_sided_plan(problem: SynthesisProblem) -> TwoSidedPlan | str:
+    """The problem's :class:`~slspy.synthesis.sls.twosided.TwoSidedPlan` (once per solve) or why it does not apply."""
+    return problem.memo("two_sided_plan", lambda: plan_two_sided(problem))
+
+
+class TwoSidedPath(SolvePath):
+    """Output-feedback H2 without locality: the two-sided projection (see :mod:`slspy.synthesis.sls.twosided`)."""
+
+    name = "direct-twosided"
+    family = "direct"
+
+    #: residual of the achievability equations (relative to each equation's largest term) above which the
+    #: path declines; the solver stops at a relative row residual of 1e-13
+    check_tolerance = 1e-9
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        plan = two_sided_plan(problem)
+        if isinstance(plan, str):
+            return plan
+        if plan.supports:
+            return "a locality or support constraint restricts the maps (the shared projections need full supports)"
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        s, T = problem.system, problem.horizon
+        n, m, p = s.n_states, s.n_inputs, s.n_outputs
+        work = float(T + 1) * (n + m) * (n + p) * max(n, m, p)
+        seconds = 2e-3 + 1.5e-8 * work
+        memory = 8.0 * (T + 2) * (n + m) * (n + p) * 12 + 8.0 * (T + 2) * n * n * 6
+        return Cost(seconds, memory)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        from slspy.synthesis.sls.twosided import solve_two_sided
+
+        plan = two_sided_plan(problem)
+        data = plan.data
+        started = time.perf_counter()
+        try:
+            with single_threaded():
+                out = solve_two_sided(data)
+        except NotPositiveDefinite as exc:
+            raise PathDeclined(f"the two-sided projection does not apply: {exc}") from None
+        residual = check_achievability(out.phi, data.A, data.B2, data.C2)
+        if not residual <= self.check_tolerance:
+            raise PathDeclined(
+                f"the two-sided projection stopped after {out.info['iterations']} iterations with an "
+                f"achievability residual of {residual:.1e} (above {self.check_tolerance:.0e})"
+            )
+        n = data.A.shape[0]
+        phi = out.phi
+        maps = {"xx": phi[:, :n, :n].copy(), "xy": phi[:, :n, n:].copy(),
+                "ux": phi[:, n:, :n].copy(), "uy": phi[:, n:, n:].copy()}
+        info = {"iterations": out.info["iterations"], "row_residual": out.info["row_residual"],
+                "achievability_residual": residual}
+        return Solution(maps=maps, value=out.value, solver=self.name, solve_time=time.perf_counter() - started,
+                        built_at=started, info=info)

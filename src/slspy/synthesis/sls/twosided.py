@@ -1,0 +1,371 @@
+r"""Output-feedback H2 by its two-sided structure: column and row projections and a conjugate-gradient dual.
+
+The output-feedback SLS problem with one H2 objective is
+
+.. math::
+
+    \min_\Phi \sum_{\tau=0}^{T} \|C_z \Phi[\tau] B_w + D_{11}\delta_\tau\|_F^2
+    \quad\text{s.t.}\quad [zI - A,\ -B_2]\,\Phi = [I\ 0],\qquad \Phi \begin{bmatrix} zI - A\\ -C_2\end{bmatrix}
+    = \begin{bmatrix} I\\ 0\end{bmatrix},
+
+with ``C_z = [C1 D12]``, ``B_w = [B1; D21]`` and the four maps ``Phi = [[Phi_xx, Phi_xy], [Phi_ux, Phi_uy]]``
+FIR of horizon ``T`` (``Phi[0]`` zero except ``Phi_uy[0]``). With ``S_l' S_l = C_z' C_z`` and
+``S_r S_r' = B_w B_w'`` (both positive definite), ``Psi = S_l Phi S_r`` turns the objective into
+``||Psi - Psi_bar||^2`` (``Psi_bar`` holds ``D11`` at ``tau = 0``): the optimum is the orthogonal
+projection of ``Psi_bar`` onto the intersection of two affine sets,
+
+* the **column set** ``{A_c Psi = a}``: the first equation and ``Phi[0]``'s zero rows; it acts on each
+  column of the time-stacked ``Psi`` alike (a left multiplication, block bidiagonal in ``tau``);
+* the **row set** ``{B_r Psi = b}``: the second equation and ``Phi[0]``'s zero columns; it acts on each
+  row alike (a right multiplication).
+
+Projecting onto either set alone is one block-tridiagonal Cholesky solve (``T+2`` blocks of ``n x n``,
+shared by all columns, or by all rows). The projection onto the intersection is
+
+.. math::
+
+    \Psi = \Psi_c + P_N B_r^* \mu,\qquad (B_r P_N B_r^*)\,\mu = b - B_r \Psi_c,
+
+with ``Psi_c`` the projection onto the column set and ``P_N`` the projector onto the column equations'
+null space. The dual system is solved by conjugate gradients preconditioned with ``(B_r B_r^*)^{-1}``;
+its preconditioned spectrum lies in ``(0, 1]`` (squared sines of the angles between the two row spaces),
+so a handful of iterations reach machine precision on the problems we have met (8 on the paper's chain).
+
+*Redundancy.* The two equations say the same about ``Phi_xx`` once both hold, so ``B_r P_N B_r^*`` is
+singular. The system is consistent whenever the problem is feasible, and conjugate gradients on a
+consistent positive-semidefinite system converge to a solution; ``Psi`` does not depend on which one
+(the null space of ``B_r P_N B_r^*`` is that of ``P_N B_r^*``). Nothing is eliminated by hand.
+
+*Exactness.* Every iterate lies in the column set and satisfies the optimality conditions exactly
+(``Psi - Psi_bar`` is in the range of the adjoints by construction); only the row residual
+``b - B_r Psi`` shrinks with the iterations. The stopping rule: relative row residual below ``tol``
+(default ``1e-13``), or stagnation. The solution is then checked against both achievability equations
+in the original variables, row by row relative to each row's terms; above ``check_tolerance`` the
+caller declines (another path runs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+
+__all__ = [
+    "BandedOperator",
+    "TwoSidedPlan",
+    "TwoSidedProblem",
+    "TwoSidedSolution",
+    "check_achievability",
+    "kronecker_weights",
+    "plan_two_sided",
+    "solve_two_sided",
+]
+
+
+class NotPositiveDefinite(Exception):  # noqa: N818 (a signal to the caller, which declines)
+    """A Gram matrix the method needs is singular (the caller falls back to a general path)."""
+
+
+@dataclass
+class BandedOperator:
+    r"""``X -> [E0 X_0; E1 X_0 + E0 X_1; ...; E1 X_{K-1}]`` on ``X`` of shape ``(K, r, c)``.
+
+    Output block ``k = 0..K`` is ``E1 X_{k-1} + E0 X_k`` (terms outside ``0..K-1`` dropped): block 0 is a
+    mask on ``X_0``, blocks ``1..K`` are the equations at ``tau = 0..T`` with ``X_K = 0``. ``E0, E1`` are
+    ``q x r``. The Gram matrix ``G = Op Op^*`` is block tridiagonal with ``K + 1`` blocks ``q x q``;
+    :meth:`factor` computes its block Cholesky factor once.
+    """
+
+    E0: np.ndarray
+    E1: np.ndarray
+    K: int
+    _diag: list = field(default_factory=list, repr=False)
+    _sub: list = field(default_factory=list, repr=False)
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        out = np.empty((self.K + 1, self.E0.shape[0], X.shape[2]))
+        out[: self.K] = np.matmul(self.E0, X)
+        out[self.K] = 0.0
+        out[1:] += np.matmul(self.E1, X)
+        return out
+
+    def adjoint(self, Y: np.ndarray) -> np.ndarray:
+        return np.matmul(self.E0.T, Y[: self.K]) + np.matmul(self.E1.T, Y[1:])
+
+    def factor(self) -> None:
+        """Block Cholesky of ``Op Op^*``; :class:`NotPositiveDefinite` when a pivot block is singular."""
+        E0, E1, K = self.E0, self.E1, self.K
+        g00, g11, g01 = E0 @ E0.T, E1 @ E1.T, E0 @ E1.T
+        scale = max(float(np.trace(g00 + g11)) / max(E0.shape[0], 1), 1e-300)
+        diag, sub = [], []
+        for k in range(K + 1):
+            block = (g00 if k < K else 0.0) + (g11 if k > 0 else 0.0)
+            if k > 0:
+                lk = sub[-1]
+                block = block - lk @ lk.T
+            try:
+                c = np.linalg.cholesky(block)
+            except np.linalg.LinAlgError:
+                raise NotPositiveDefinite(f"pivot block {k} of the Gram matrix is not positive definite") from None
+            if np.min(np.abs(np.diagonal(c))) ** 2 < 1e-13 * scale:
+                raise NotPositiveDefinite(f"pivot block {k} of the Gram matrix is numerically singular")
+            inv = np.linalg.inv(c)
+            diag.append(inv)  # L_kk^{-1}: the solves below are matrix products
+            if k < K:  # L_{k+1,k} = G_{k+1,k} L_kk^{-T},  G_{k+1,k} = E1 E0' = g01'
+                sub.append((inv @ g01).T)
+        self._diag, self._sub = diag, sub
+
+    def gram_solve(self, Y: np.ndarray) -> np.ndarray:
+        """``(Op Op^*)^{-1} Y`` for ``Y`` of shape ``(K+1, q, c)``."""
+        diag, sub = self._diag, self._sub
+        z = np.empty_like(Y)
+        z[0] = diag[0] @ Y[0]
+        for k in range(1, self.K + 1):
+            z[k] = diag[k] @ (Y[k] - sub[k - 1] @ z[k - 1])
+        x = z  # in place: z[k] is not read again once x[k] is written
+        x[self.K] = diag[self.K].T @ z[self.K]
+        for k in range(self.K - 1, -1, -1):
+            x[k] = diag[k].T @ (z[k] - sub[k].T @ x[k + 1])
+        return x
+
+    def min_norm(self, Y: np.ndarray) -> np.ndarray:
+        """``Op^+ Y``: the least-norm ``X`` with ``Op X = Y`` (``Op`` has full row rank once factored)."""
+        return self.adjoint(self.gram_solve(Y))
+
+    def null_project(self, X: np.ndarray) -> np.ndarray:
+        """``X`` minus its component in the row space of ``Op``."""
+        return X - self.min_norm(self.apply(X))
+
+
+def kronecker_weights(Cz: np.ndarray, Bw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(S_l, S_r)`` with ``S_l' S_l = Cz' Cz`` and ``S_r S_r' = Bw Bw'``; :class:`NotPositiveDefinite` if singular."""
+    out = []
+    for gram, lower, what in ((Cz.T @ Cz, False, "[C1 D12]' [C1 D12]"), (Bw @ Bw.T, True, "[B1; D21] [B1; D21]'")):
+        try:
+            root = sla.cholesky(gram, lower=lower, check_finite=False)
+        except np.linalg.LinAlgError:
+            raise NotPositiveDefinite(f"{what} is singular") from None
+        d = np.abs(np.diagonal(root))
+        if d.min() < 1e-7 * d.max():
+            raise NotPositiveDefinite(f"{what} is numerically singular")
+        out.append(root)
+    return out[0], out[1]
+
+
+@dataclass
+class TwoSidedProblem:
+    """The data: the plant's ``A, B2, C2`` (dense), the H2 weights ``Cz = [C1 D12]``, ``Bw = [B1; D21]``, ``D11``."""
+
+    A: np.ndarray
+    B2: np.ndarray
+    C2: np.ndarray
+    Cz: np.ndarray
+    Bw: np.ndarray
+    D11: np.ndarray
+    horizon: int
+    alpha: float = 1.0
+
+
+@dataclass
+class TwoSidedSolution:
+    """``phi``: ``(T+1, n+m, n+p)`` (blocks ``[[xx, xy], [ux, uy]]``); ``value``; solver report in ``info``."""
+
+    phi: np.ndarray
+    value: float
+    info: dict[str, Any]
+
+
+def check_achievability(phi: np.ndarray, A: np.ndarray, B2: np.ndarray, C2: np.ndarray) -> float:
+    """The largest residual of both achievability equations, relative to the largest term of its equation."""
+    K, N1, N2 = phi.shape
+    n = A.shape[0]
+    xx, xy, ux, uy = phi[:, :n, :n], phi[:, :n, n:], phi[:, n:, :n], phi[:, n:, n:]
+    nxt = lambda X: np.concatenate([X[1:], np.zeros_like(X[:1])])  # noqa: E731 (X[tau+1], zero beyond T)
+    delta = np.zeros((K, n, n))
+    delta[0] = np.eye(n)
+    worst = 0.0
+    for lhs_terms in (
+        (nxt(xx), -A @ xx, -B2 @ ux, -delta),
+        (nxt(xy), -A @ xy, -B2 @ uy),
+        (nxt(xx), -xx @ A, -xy @ C2, -delta),
+        (nxt(ux), -ux @ A, -uy @ C2),
+    ):
+        total = sum(lhs_terms)
+        size = max(float(np.max(np.abs(t))) for t in lhs_terms)
+        worst = max(worst, float(np.max(np.abs(total))) / max(size, 1e-300))
+    worst = max(worst, float(np.max(np.abs(phi[0, :n]))), float(np.max(np.abs(phi[0, :, :n]))))
+    return worst
+
+
+def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iterations: int, max_restarts: int = 4):
+    """Preconditioned conjugate gradients on a consistent semidefinite system, restarted from the true residual.
+
+    Stops when the true relative residual ``||rhs - operator(x)|| / scale`` is at most ``tol``. A run of
+    the recursion ends when its recursive residual reaches ``tol``, when it stagnates (less than a 10%
+    decrease over 10 iterations) or when the curvature is not positive; the true residual is then
+    recomputed and, if still above ``tol``, the recursion restarts from it (at most ``max_restarts``
+    times; rounding drifts the iterate along the null space of a singular system, which restarts undo).
+    Returns ``(x, iterations, restarts, relative residual history)``; ``x`` is the iterate with the
+    smallest true residual.
+    """
+    scale = max(scale, 1e-300)
+    x = np.zeros_like(rhs)
+    residual = rhs.copy()
+    true_norm = float(np.linalg.norm(residual)) / scale
+    history = [true_norm]
+    best, best_norm = x.copy(), true_norm
+    iterations = restarts = 0
+    while true_norm > tol and iterations < max_iterations:
+        z = preconditioner(residual)
+        direction = z.copy()
+        rz = float(np.vdot(residual, z))
+        run = [true_norm]
+        while iterations < max_iterations:
+            iterations += 1
+            image = operator(direction)
+            curvature = float(np.vdot(direction, image))
+            if not curvature > 0:
+                break
+            step = rz / curvature
+            x += step * direction
+            residual -= step * image
+            run.append(float(np.linalg.norm(residual)) / scale)
+            if run[-1] <= tol or (len(run) > 10 and run[-1] > 0.9 * run[-11]):
+                break
+            z = preconditioner(residual)
+            rz_new = float(np.vdot(residual, z))
+            direction = z + (rz_new / rz) * direction
+            rz = rz_new
+        residual = rhs - operator(x)
+        true_norm = float(np.linalg.norm(residual)) / scale
+        history.append(true_norm)
+        if true_norm < best_norm:
+            best, best_norm = x.copy(), true_norm
+        if true_norm <= tol or restarts >= max_restarts:
+            break
+        restarts += 1
+    return best, iterations, restarts, history
+
+
+def solve_two_sided(data: TwoSidedProblem, *, tol: float = 1e-13, max_iterations: int = 500) -> TwoSidedSolution:
+    """The H2-optimal output-feedback maps (see the module docstring); raises :class:`NotPositiveDefinite`."""
+    A, B2, C2 = data.A, data.B2, data.C2
+    n, m, p, T = A.shape[0], B2.shape[1], C2.shape[0], data.horizon
+    K, N1, N2 = T + 1, n + m, n + p
+    Sl, Sr = kronecker_weights(data.Cz, data.Bw)
+    Sli = sla.solve_triangular(Sl, np.eye(N1), lower=False, check_finite=False)
+    Sri = sla.solve_triangular(Sr, np.eye(N2), lower=True, check_finite=False)
+    top = np.eye(n, N1)  # [I 0]: the x rows of Phi
+    left = np.eye(N2, n)  # [I; 0]: the x columns of Phi
+    col = BandedOperator(top @ Sli, np.hstack([-A, -B2]) @ Sli, K)
+    row = BandedOperator((Sri @ left).T, (Sri @ np.vstack([-A, -C2])).T, K)  # on Psi transposed
+    col.factor()
+    row.factor()
+    a = np.zeros((K + 1, n, N2))
+    a[1] = np.eye(n, N2) @ Sr
+    b = np.zeros((K + 1, n, N1))  # transposed: (B_r Psi)' blocks
+    b[1] = (Sl @ np.eye(N1, n)).T
+    # the target: ||U Psi V + D11||^2 = ||Psi + U'D11V'||^2 + const with U = Cz Sl^{-1}, V = Sr^{-1} Bw
+    U, V = data.Cz @ Sli, Sri @ data.Bw
+    shift = U.T @ data.D11 @ V.T
+    target = np.zeros((K, N1, N2))
+    target[0] = -shift
+    constant = float(np.sum(data.D11**2) - np.sum(shift**2))
+
+    T_ = lambda X: np.ascontiguousarray(np.swapaxes(X, 1, 2))  # noqa: E731
+    psi_c = target + col.min_norm(a - col.apply(target))
+    def schur(mu):  # B_r P_N B_r^* mu
+        return row.apply(T_(col.null_project(T_(row.adjoint(mu)))))
+
+    rhs = b - row.apply(T_(psi_c))
+    mu, iterations, restarts, history = pcg(schur, row.gram_solve, rhs, scale=float(np.linalg.norm(b)), tol=tol,
+                                            max_iterations=max_iterations)
+    psi = psi_c + col.null_project(T_(row.adjoint(mu)))
+    phi = np.matmul(np.matmul(Sli, psi), Sri)
+    phi[0, :n] = 0.0
+    phi[0, :, :n] = 0.0
+    G = np.matmul(np.matmul(data.Cz, phi), data.Bw)
+    G[0] += data.D11
+    value = data.alpha * float(np.sum(G**2))
+    info = {
+        "iterations": iterations,
+        "restarts": restarts,
+        "row_residual": history[-1],
+        "residual_history": history,
+        "projection_value": data.alpha * (float(np.sum((psi - target) ** 2)) + constant),
+    }
+    return TwoSidedSolution(phi=phi, value=value, info=info)
+
+
+# -- the problem as the solve path sees it -------------------------------------------------------
+
+
+@dataclass
+class TwoSidedPlan:
+    """What :func:`plan_two_sided` found: the H2 data, and the supports when a locality restricts the maps."""
+
+    data: TwoSidedProblem
+    supports: dict[str, list[Any]]
+
+
+def _dense(matrix: Any) -> np.ndarray:
+    return matrix.toarray() if hasattr(matrix, "toarray") else np.asarray(matrix, dtype=float)
+
+
+def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
+    """The :class:`TwoSidedPlan` of an output-feedback problem with one H2 objective, or why it does not apply.
+
+    Applies when the system is output feedback, the constraints are the built-in output-feedback
+    achievability and support-only constraints (such as :class:`~slspy.sls.Locality`), and the
+    objectives compose (``compose_columns``) to H2 terms that all share one set of weights.
+    Positive definiteness of the weights is checked by the solver (it declines otherwise).
+    """
+    from slspy.synthesis.core.modules import ColumnObjective, Constraint
+    from slspy.synthesis.sls.constraints import OutputFeedbackAchievability
+
+    system, horizon = problem.system, problem.horizon
+    if system.state_feedback:
+        return "the system is state feedback (the two-sided path is for output feedback)"
+    if problem.algorithm.overrides_initial_masks:
+        return "a subclass restricts the supports in initial_masks"
+    acc = ColumnObjective()
+    for module in problem.modules:
+        if isinstance(module, Constraint):
+            if isinstance(module, OutputFeedbackAchievability) and module.two_sided:
+                continue
+            if not module.support_only:
+                return f"constraint {module!r} is neither the output-feedback achievability nor a support"
+            continue
+        if not module.column_separable:
+            return f"objective {module!r} is not an H2 term"
+        acc = module.compose_columns(system, horizon, acc)
+        if acc is None:
+            return f"objective {module!r} does not compose to H2 terms"
+    if acc.l1:
+        return "an ElementwiseL1 term makes the problem conic"
+    if not acc.h2:
+        return "there is no H2 objective"
+    given = system.matrices()
+    names = ("C1", "D12", "B1", "D21", "D11")
+    first = None
+    alpha = 0.0
+    for weight, w in acc.h2:
+        mats = tuple(_dense(given[k] if w.get(k) is None else w[k]) for k in names)
+        if first is None:
+            first = mats
+        elif any(a.shape != b.shape or not np.array_equal(a, b) for a, b in zip(first, mats)):
+            return "the H2 terms have different weights (their sum is not one Kronecker product)"
+        alpha += float(weight)
+    if alpha <= 0:
+        return "the H2 terms' weights do not sum to a positive number"
+    C1, D12, B1, D21, D11 = first
+    n, m, p = system.n_states, system.n_inputs, system.n_outputs
+    if C1.shape[1] != n or D12.shape != (C1.shape[0], m) or B1.shape[0] != n or D21.shape != (p, B1.shape[1]):
+        return "the H2 weights do not fit the system"
+    if D11.shape != (C1.shape[0], B1.shape[1]):
+        return "D11 does not fit the H2 weights"
+    data = TwoSidedProblem(A=_dense(system.A), B2=_dense(system.B2), C2=_dense(system.C2),
+                           Cz=np.hstack([C1, D12]), Bw=np.vstack([B1, D21]), D11=D11, horizon=horizon, alpha=alpha)
+    return TwoSidedPlan(data=data, supports=problem.algorithm.sparse_supports(problem))

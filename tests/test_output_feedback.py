@@ -1,0 +1,141 @@
+"""Output feedback at scale: the two-sided H2 path against LQG, cvxpy + Clarabel and simulation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as la
+from sls_helpers import impulse_responses, output_feedback_chain
+
+import slspy
+from slspy.sls import H2, SLS
+
+
+def lqg_reference(system: slspy.LTISystem) -> float:
+    """Squared H2 norm of the current-measurement LQG loop, from two DAREs and one Lyapunov equation.
+
+    Written here from the textbook formulas (uncorrelated weights and noises: C1'D12 = 0, B1 D21' = 0),
+    independently of slspy.LQG and slspy.analysis.
+    """
+    d = system.dense
+    A, B1, B2, C1, D12, C2, D21 = (d(k) for k in ("A", "B1", "B2", "C1", "D12", "C2", "D21"))
+    P = la.solve_discrete_are(A, B2, C1.T @ C1, D12.T @ D12)
+    K = -np.linalg.solve(D12.T @ D12 + B2.T @ P @ B2, B2.T @ P @ A)
+    S = la.solve_discrete_are(A.T, C2.T, B1 @ B1.T, D21 @ D21.T)
+    L = S @ C2.T @ np.linalg.inv(C2 @ S @ C2.T + D21 @ D21.T)  # x_hat = x_pred + L (y - C2 x_pred)
+    n = A.shape[0]
+    eye, F = np.eye(n), A + B2 @ K
+    Ac = np.block([[A + B2 @ K @ L @ C2, B2 @ K @ (eye - L @ C2)], [F @ L @ C2, F @ (eye - L @ C2)]])
+    Bc = np.vstack([B1 + B2 @ K @ L @ D21, F @ L @ D21])
+    Cc = np.hstack([C1 + D12 @ K @ L @ C2, D12 @ K @ (eye - L @ C2)])
+    Dc = D12 @ K @ L @ D21
+    W = la.solve_discrete_lyapunov(Ac, Bc @ Bc.T)
+    return float(np.trace(Cc @ W @ Cc.T) + np.sum(Dc**2))
+
+
+def random_plant(n, m, p, *, rho, seed, sigma=0.5, correlated=False, D22=False, D11=False):
+    """``B1 = [I 0]``, ``D21 = [0 sigma I]``, diagonal Q and R (or perturbed, correlated weights)."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n))
+    A *= rho / max(abs(np.linalg.eigvals(A)))
+    B2, C2 = rng.normal(size=(n, m)), rng.normal(size=(p, n))
+    B1 = np.hstack([np.eye(n), np.zeros((n, p))])
+    D21 = np.hstack([np.zeros((p, n)), sigma * np.eye(p)])
+    C1 = np.vstack([np.diag(rng.uniform(0.7, 1.5, n)), np.zeros((m, n))])
+    D12 = np.vstack([np.zeros((n, m)), np.diag(rng.uniform(0.7, 1.5, m))])
+    if correlated:
+        C1, D12 = C1 + 0.3 * rng.normal(size=C1.shape), D12 + 0.2 * rng.normal(size=D12.shape)
+        B1, D21 = B1 + 0.3 * rng.normal(size=B1.shape), D21 + 0.2 * rng.normal(size=D21.shape)
+    extra = {}
+    if D22:
+        extra["D22"] = rng.normal(size=(p, m))
+    if D11:
+        extra["D11"] = 0.1 * rng.normal(size=(C1.shape[0], B1.shape[1]))
+    return slspy.LTISystem(A=A, B1=B1, B2=B2, C1=C1, D12=D12, C2=C2, D21=D21, state_feedback=False, **extra)
+
+
+LQG_PLANTS = {
+    "paper chain": (lambda: output_feedback_chain(10, sigma=0.5), 20),
+    "partial sensing": (lambda: random_plant(5, 2, 3, rho=0.8, seed=3), 40),
+    "unstable, few sensors": (lambda: random_plant(6, 3, 2, rho=1.1, seed=4), 40),
+    "more inputs than sensors": (lambda: random_plant(4, 4, 2, rho=0.9, seed=5), 40),
+}
+
+
+@pytest.mark.parametrize("name", list(LQG_PLANTS))
+def test_centralized_output_feedback_h2_equals_lqg(name):
+    make, horizon = LQG_PLANTS[name]
+    system = make()
+    result = (SLS(horizon=horizon) + H2()).solve(system)
+    assert result.info["path"] == "direct-twosided"
+    assert result.status == "optimal"
+    assert result.objective_value == pytest.approx(lqg_reference(system), rel=1e-9)
+    assert result.info["achievability_residual"] < 1e-9
+
+
+GENERAL_PLANTS = {
+    "correlated weights": dict(n=6, m=3, p=2, rho=1.2, seed=1, correlated=True),
+    "D22 and D11": dict(n=5, m=2, p=2, rho=0.9, seed=2, correlated=True, D22=True, D11=True),
+    "square": dict(n=8, m=8, p=8, rho=1.0, seed=6),
+    "one sensor": dict(n=4, m=2, p=1, rho=0.7, seed=7),
+}
+
+
+@pytest.mark.parametrize("name", list(GENERAL_PLANTS))
+def test_every_path_agrees_with_cvxpy(name):
+    system = random_plant(**GENERAL_PLANTS[name])
+    fast = (SLS(horizon=10) + H2()).solve(system)
+    assert fast.info["path"] == "direct-twosided"
+    conic = (SLS(horizon=10, method="cvxpy") + H2()).solve(system)
+    kkt = (SLS(horizon=10, method="direct-kkt") + H2()).solve(system)
+    assert fast.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
+    assert fast.objective_value == pytest.approx(kkt.objective_value, rel=1e-9)
+    for key in ("xx", "xy", "ux", "uy"):  # the optimum is unique (positive definite weights)
+        np.testing.assert_allclose(fast.maps[key], kkt.maps[key], atol=1e-7)
+
+
+def test_the_value_is_the_h2_norm_of_the_returned_maps():
+    system = random_plant(5, 2, 2, rho=0.9, seed=2, correlated=True, D22=True, D11=True)
+    result = (SLS(horizon=10) + H2()).solve(system)
+    d = system.dense
+    Cz, Bw = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
+    phi = np.block([[result.maps["xx"], result.maps["xy"]], [result.maps["ux"], result.maps["uy"]]])
+    G = np.einsum("ij,tjk,kl->til", Cz, phi, Bw)
+    G[0] += d("D11")
+    assert result.objective_value == pytest.approx(float(np.sum(G**2)), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_the_controller_realizes_the_designed_maps(seed):
+    n, m, p, sigma, T = 5, 2, 3, 0.5, 12
+    system = random_plant(n, m, p, rho=0.9, seed=seed, sigma=sigma, D22=True)
+    result = (SLS(horizon=T) + H2()).solve(system)
+    assert result.info["path"] == "direct-twosided"
+    x, u = impulse_responses(system, result.controller, horizon=T + 6)
+    maps = {k: np.zeros((T + 6, *v.shape[1:])) for k, v in result.maps.items()}
+    for k, v in result.maps.items():
+        maps[k][: T + 1] = v
+    np.testing.assert_allclose(x[:, :n], np.transpose(maps["xx"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=1e-8)
+
+
+def test_singular_weights_fall_back_to_an_exact_path():
+    system = output_feedback_chain(6, sigma=0.0)  # D21 = 0: [B1; D21] has no full row rank
+    result = (SLS(horizon=10) + H2()).solve(system)
+    assert result.info["path"] != "direct-twosided"
+    assert "direct-twosided" in result.info["rejected"]
+    forced = SLS(horizon=10, method="direct-kkt") + H2()
+    assert result.objective_value == pytest.approx(forced.solve(system).objective_value, rel=1e-9)
+
+
+def test_concurrent_solves_do_not_interfere():
+    from concurrent.futures import ThreadPoolExecutor
+
+    plants = [random_plant(5, 2, 3, rho=0.8, seed=s) for s in range(6)]
+    alone = [(SLS(horizon=10) + H2()).solve(s).objective_value for s in plants]
+    algorithm = SLS(horizon=10) + H2()
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(lambda s: algorithm.solve(s).objective_value, plants * 2))
+    assert together == alone * 2
