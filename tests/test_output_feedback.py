@@ -139,3 +139,135 @@ def test_concurrent_solves_do_not_interfere():
     with ThreadPoolExecutor(4) as pool:
         together = list(pool.map(lambda s: algorithm.solve(s).objective_value, plants * 2))
     assert together == alone * 2
+
+
+# -- localized output feedback ------------------------------------------------------------------------
+
+
+def as_output_feedback(base: slspy.LTISystem, *, sensors=None, sigma=0.5, sparse=False) -> slspy.LTISystem:
+    """``base``'s A, B2 with B1 = [I 0], y = C2 x + sigma v (C2 = I, or the rows ``sensors``), diagonal weights."""
+    import scipy.sparse as sp
+
+    n, m = base.n_states, base.n_inputs
+    rows = np.arange(n) if sensors is None else np.asarray(sensors)
+    p = rows.size
+    C2 = sp.csr_array((np.ones(p), (np.arange(p), rows)), shape=(p, n))
+    mats = dict(
+        A=sp.csr_array(base.A), B2=sp.csr_array(base.B2),
+        B1=sp.hstack([sp.eye_array(n), sp.csr_array((n, p))]).tocsr(),
+        D21=sp.hstack([sp.csr_array((p, n)), sigma * sp.eye_array(p)]).tocsr(),
+        C1=sp.vstack([sp.eye_array(n), sp.csr_array((m, n))]).tocsr(),
+        D12=sp.vstack([sp.csr_array((n, m)), sp.eye_array(m)]).tocsr(), C2=C2,
+    )
+    if not sparse:
+        mats = {k: v.toarray() for k, v in mats.items()}
+    return slspy.LTISystem(state_feedback=False, **mats)
+
+
+def phase_sensing_grid(n_buses: int, *, seed: int = 0, sparse=False) -> slspy.LTISystem:
+    base = slspy.systems.power_grid(n_buses, rng=seed, sparse=True)
+    return as_output_feedback(base, sensors=np.arange(0, base.n_states, 2), sparse=sparse)  # theta_i: even states
+
+
+LOCAL_CASES = {
+    "chain 10, d=4, comm 2": (lambda: as_output_feedback(slspy.systems.chain(10)), dict(d=4, comm_speed=2), 20),
+    "chain 12, d=6, delay 1": (lambda: as_output_feedback(slspy.systems.chain(12)),
+                               dict(d=6, comm_speed=2, act_delay=1), 15),
+    "chain 9, d=6, half sensed": (lambda: as_output_feedback(slspy.systems.chain(9), sensors=[0, 2, 4, 6, 8]),
+                                  dict(d=6, comm_speed=3), 12),
+    "grid 3x3, d=4": (lambda: as_output_feedback(slspy.systems.grid_2d(3, 3)), dict(d=4, comm_speed=2), 10),
+    "power grid 5 buses, phase only": (lambda: phase_sensing_grid(5, seed=1), dict(d=6, comm_speed=2), 12),
+}
+
+
+@pytest.mark.parametrize("name", list(LOCAL_CASES))
+def test_localized_output_feedback_equals_cvxpy(name):
+    from slspy.sls import Locality
+
+    make, locality, horizon = LOCAL_CASES[name]
+    system = make()
+    fast = (SLS(horizon=horizon) + H2() + Locality(**locality)).solve(system)
+    assert fast.info["path"] == "direct-twosided-local"
+    conic = (SLS(horizon=horizon, method="cvxpy") + H2() + Locality(**locality)).solve(system)
+    assert fast.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
+    assert fast.info["iterations"] >= 1 and fast.info["row_residual"] <= 1e-10
+    # the maps respect the locality and are the unique optimum
+    for key in ("xx", "xy", "ux", "uy"):
+        outside = np.abs(np.asarray(fast.maps[key])) * (np.abs(np.asarray(conic.maps[key])) < 1e-12)
+        assert np.max(outside) < 1e-6
+        np.testing.assert_allclose(fast.maps[key], conic.maps[key], atol=2e-5)
+
+
+def test_localized_controller_realizes_the_designed_maps():
+    from slspy.sls import Locality
+
+    n, T, sigma = 8, 14, 0.5
+    system = as_output_feedback(slspy.systems.chain(n), sigma=sigma)
+    result = (SLS(horizon=T) + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    assert result.info["path"] == "direct-twosided-local"
+    x, u = impulse_responses(system, result.controller, horizon=T + 5)
+    maps = {k: np.zeros((T + 5, *np.shape(v)[1:])) for k, v in result.maps.items()}
+    for k, v in result.maps.items():
+        maps[k][: T + 1] = v
+    np.testing.assert_allclose(x[:, :n], np.transpose(maps["xx"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=1e-8)
+    np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=1e-8)
+
+
+def test_large_localized_design_stays_sparse_and_its_controller_realizes_it():
+    """A 400-state chain (above DENSE_MAPS_MAX_STATES): sparse maps, a sparse controller, checked by simulation."""
+    from slspy.fir import SparseFIRMap
+    from slspy.sls import Locality
+
+    n, T, sigma = 400, 10, 0.5
+    system = as_output_feedback(slspy.systems.chain(n, sparse=True), sigma=sigma, sparse=True)
+    result = (SLS(horizon=T) + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    assert result.info["path"] == "direct-twosided-local"
+    assert isinstance(result.maps["xx"], SparseFIRMap)
+    assert result.controller.sparse
+    for j in (0, 200, n + 7):  # impulses on w_j: a process-noise entry and a measurement-noise entry
+        noise = slspy.noise.ImpulseNoise(n_w=system.n_disturbances, index=j, magnitude=1.0)
+        run = slspy.Simulator(system=system, controller=result.controller, noise=noise, horizon=T + 3).run()
+        name_x, name_u, scale, col = ("xx", "ux", 1.0, j) if j < n else ("xy", "uy", sigma, j - n)
+        for t in range(T + 3):
+            want_x = result.maps[name_x].taps[t][:, [col]].toarray().ravel() if t <= T else 0.0
+            want_u = result.maps[name_u].taps[t][:, [col]].toarray().ravel() if t <= T else 0.0
+            np.testing.assert_allclose(run.x[t], scale * want_x, atol=1e-8)
+            np.testing.assert_allclose(run.u[t], scale * want_u, atol=1e-8)
+    # the value is the H2 norm of the returned maps (closed form for these weights: a sum of squares)
+    total = sum(float(np.sum(result.maps[k].taps[t].data ** 2)) * (sigma**2 if k in ("xy", "uy") else 1.0)
+                for k in ("xx", "xy", "ux", "uy") for t in range(T + 1))
+    assert result.objective_value == pytest.approx(total, rel=1e-10)
+
+
+def test_localized_results_do_not_depend_on_the_executor():
+    from slspy.sls import Locality
+
+    system = as_output_feedback(slspy.systems.chain(12))
+    serial = (SLS(horizon=12) + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    with_processes = (SLS(horizon=12, executor=("processes", 2)) + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    assert with_processes.info["path"] == "direct-twosided-local"
+    assert with_processes.objective_value == serial.objective_value
+    for key in ("xx", "xy", "ux", "uy"):
+        assert np.array_equal(serial.maps[key], with_processes.maps[key])
+
+
+def test_too_small_a_locality_is_infeasible_with_a_typed_error():
+    from slspy.sls import Locality
+
+    system = as_output_feedback(slspy.systems.chain(10))
+    with pytest.raises(slspy.InfeasibleError):
+        (SLS(horizon=20) + H2() + Locality(d=3, comm_speed=2, act_delay=1)).solve(system)
+
+
+def test_non_diagonal_weights_fall_back_from_the_localized_path():
+    from slspy.sls import Locality
+
+    system = as_output_feedback(slspy.systems.chain(6))
+    Q_sqrt = np.eye(6) + 0.3 * np.eye(6, k=1)
+    weights = H2(C1=np.vstack([Q_sqrt, np.zeros((6, 6))]))
+    result = (SLS(horizon=10) + weights + Locality(d=4, comm_speed=2)).solve(system)
+    assert "not diagonal" in result.info["rejected"]["direct-twosided-local"]
+    conic = (SLS(horizon=10, method="cvxpy") + weights + Locality(d=4, comm_speed=2)).solve(system)
+    assert result.objective_value == pytest.approx(conic.objective_value, rel=1e-6)

@@ -141,29 +141,45 @@ class SLSOutputFeedbackController(ControllerModel):
     _readonly_attributes = ("phi_xx", "phi_ux", "phi_xy", "phi_uy", "D22")
 
     def __init__(self, *, phi_xx: Any, phi_ux: Any, phi_xy: Any, phi_uy: Any, D22: Any = None) -> None:
-        self.phi_xx = _fir(phi_xx, "phi_xx")
-        self.phi_ux = _fir(phi_ux, "phi_ux")
-        self.phi_xy = _fir(phi_xy, "phi_xy")
-        self.phi_uy = _fir(phi_uy, "phi_uy")
+        given = {"phi_xx": phi_xx, "phi_ux": phi_ux, "phi_xy": phi_xy, "phi_uy": phi_uy}
+        self.sparse = any(isinstance(v, SparseFIRMap) or _is_sparse_fir(v) for v in given.values())
+        for name, value in given.items():
+            if self.sparse:  # large localized designs: never densify
+                fir = value if isinstance(value, SparseFIRMap) else SparseFIRMap(
+                    value if _is_sparse_fir(value) else list(_fir(value, name)))
+            else:
+                fir = _fir(value, name)
+            setattr(self, name, fir)
         taps, n, _ = self.phi_xx.shape
         m, p = self.phi_uy.shape[1:]
         want = {"phi_xx": (taps, n, n), "phi_ux": (taps, m, n), "phi_xy": (taps, n, p), "phi_uy": (taps, m, p)}
         for name, shape in want.items():
             if getattr(self, name).shape != shape:
                 raise DimensionError(f"{name} must have shape {shape}; got {getattr(self, name).shape}.")
-        self.D22 = readonly(np.zeros((p, m)) if D22 is None else np.array(D22, dtype=float))
+        if self.sparse:
+            self.D22 = sp.csr_array((p, m)) if D22 is None else sp.csr_array(D22, dtype=float)
+        else:
+            self.D22 = readonly(np.zeros((p, m)) if D22 is None else np.array(D22, dtype=float))
         if self.D22.shape != (p, m):
             raise DimensionError(f"D22 must have shape {(p, m)}; got {self.D22.shape}.")
         self.horizon, self.n_states_plant = taps - 1, n
         self.n_measurements, self.n_controls = p, m
+        uy0 = self.phi_uy.taps[0] if self.sparse else self.phi_uy[0]
+        self._uy0 = uy0
+        loop = uy0 @ self.D22
         try:
-            self._mi = np.linalg.inv(np.eye(m) + self.phi_uy[0] @ self.D22)
+            if self.sparse:
+                loop = sp.csr_array(loop)
+                self._mi = None if loop.nnz == 0 else np.linalg.inv(np.eye(m) + loop.toarray())
+            else:
+                self._mi = np.linalg.inv(np.eye(m) + loop)
         except np.linalg.LinAlgError:
             raise InvalidValueError("I + Phi_uy[0] D22 is singular: the loop is ill-posed.") from None
-        self._hux = stack_taps(self.phi_ux, 1)  # m x T n    (beta[t], ..., beta[t-T+1])
-        self._huy = stack_taps(self.phi_uy, 1)  # m x T p    (ybar[t-1], ..., ybar[t-T])
-        self._hxx = stack_taps(self.phi_xx, 2)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
-        self._hxy = stack_taps(self.phi_xy, 1)  # n x T p    (ybar[t], ..., ybar[t-T+1])
+        sparse = self.sparse
+        self._hux = stack_taps(self.phi_ux, 1, sparse=sparse)  # m x T n    (beta[t], ..., beta[t-T+1])
+        self._huy = stack_taps(self.phi_uy, 1, sparse=sparse)  # m x T p    (ybar[t-1], ..., ybar[t-T])
+        self._hxx = stack_taps(self.phi_xx, 2, sparse=sparse)  # n x (T-1) n (beta[t], ..., beta[t-T+2])
+        self._hxy = stack_taps(self.phi_xy, 1, sparse=sparse)  # n x T p    (ybar[t], ..., ybar[t-T+1])
         self.reset()
 
     def _init_arguments(self) -> dict[str, Any]:
@@ -181,8 +197,8 @@ class SLSOutputFeedbackController(ControllerModel):
         self._ybar = np.zeros(T * p)  # ybar[t-1], ..., ybar[t-T]
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        up = self._hux @ self._beta + self._huy @ self._ybar
-        return self._mi @ (up + self.phi_uy[0] @ y)
+        up = self._hux @ self._beta + self._huy @ self._ybar + self._uy0 @ y
+        return up if self._mi is None else self._mi @ up
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
         n, p = self.n_states_plant, self.n_measurements
@@ -194,7 +210,8 @@ class SLSOutputFeedbackController(ControllerModel):
 
     @property
     def feedthrough(self) -> np.ndarray:
-        return self._mi @ self.phi_uy[0]
+        uy0 = self._uy0.toarray() if sp.issparse(self._uy0) else self._uy0
+        return uy0 if self._mi is None else self._mi @ uy0
 
     def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
         """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]`` (dense).
@@ -209,11 +226,14 @@ class SLSOutputFeedbackController(ControllerModel):
             self, n_states=T * (n + p), n_in=p, n_out=self.n_controls, copies=3, per_tap=n + p, max_bytes=max_bytes
         )
         kb, ky = T * n, T * p
-        Cu = self._mi @ np.hstack([self._hux, self._huy])  # u = Cu xi + Du y
-        Du = self._mi @ self.phi_uy[0]
+        dense = lambda M: M.toarray() if sp.issparse(M) else np.asarray(M)  # noqa: E731
+        mi = np.eye(self.n_controls) if self._mi is None else self._mi
+        hxx, hxy, D22 = dense(self._hxx), dense(self._hxy), dense(self.D22)
+        Cu = mi @ np.hstack([dense(self._hux), dense(self._huy)])  # u = Cu xi + Du y
+        Du = mi @ dense(self._uy0)
         # ybar_t = (I - D22 Du) y - D22 Cu xi
-        Yxi = -self.D22 @ Cu
-        Yy = np.eye(p) - self.D22 @ Du
+        Yxi = -D22 @ Cu
+        Yy = np.eye(p) - D22 @ Du
         # ybars = [ybar_t; ybar[t-1..t-T+1]] ; beta_next = -Hxx beta[0:T-1] - Hxy ybars
         k = kb + ky
         sel_beta = np.zeros(((T - 1) * n, k))
@@ -222,8 +242,8 @@ class SLSOutputFeedbackController(ControllerModel):
         sel_yold[:, kb : kb + (T - 1) * p] = np.eye((T - 1) * p)
         ybars_xi = np.vstack([Yxi, sel_yold])
         ybars_y = np.vstack([Yy, np.zeros(((T - 1) * p, p))])
-        bnext_xi = -self._hxx @ sel_beta - self._hxy @ ybars_xi
-        bnext_y = -self._hxy @ ybars_y
+        bnext_xi = -hxx @ sel_beta - hxy @ ybars_xi
+        bnext_y = -hxy @ ybars_y
         A = np.vstack([bnext_xi, sel_beta, Yxi, sel_yold])
         B = np.vstack([bnext_y, np.zeros(((T - 1) * n, p)), Yy, np.zeros(((T - 1) * p, p))])
         return StateSpaceController(A=A, B=B, C=Cu, D=Du)

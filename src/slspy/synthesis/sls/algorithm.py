@@ -22,7 +22,7 @@ from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.objectives import blind_objective_reason
-from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, RiccatiPath, TwoSidedPath
+from slspy.synthesis.sls.paths import ColumnsPath, ConicColumnsPath, LocalTwoSidedPath, RiccatiPath, TwoSidedPath
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLS"]
@@ -112,7 +112,8 @@ class SLS(ModularAlgorithm):
 
     parametrization = "sls"
     _paths = (
-        RiccatiPath(), ColumnsPath(), ConicColumnsPath(), TwoSidedPath(), KKTPath(), HInfCuttingPlanePath(),
+        RiccatiPath(), ColumnsPath(), ConicColumnsPath(), TwoSidedPath(), LocalTwoSidedPath(), KKTPath(),
+        HInfCuttingPlanePath(),
         CvxpyPath(),
     )
 
@@ -277,7 +278,8 @@ class SLS(ModularAlgorithm):
             sparse = isinstance(maps["x"], SparseFIRMap)
             return SLSStateFeedbackController(phi_x=maps["x"], phi_u=maps["u"], sparse=sparse)
         return SLSOutputFeedbackController(
-            phi_xx=maps["xx"], phi_ux=maps["ux"], phi_xy=maps["xy"], phi_uy=maps["uy"], D22=system.dense("D22")
+            phi_xx=maps["xx"], phi_ux=maps["ux"], phi_xy=maps["xy"], phi_uy=maps["uy"],
+            D22=sp.csr_array(system.D22) if isinstance(maps["xx"], SparseFIRMap) else system.dense("D22"),
         )
 
     def explain_infeasible(self, problem: SynthesisProblem, error: Any) -> Any:

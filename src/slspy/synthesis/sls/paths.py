@@ -40,7 +40,7 @@ from slspy.synthesis.sls import columns
 from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns
 from slspy.synthesis.sls.twosided import NotPositiveDefinite, TwoSidedPlan, check_achievability, plan_two_sided
 
-__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "TwoSidedPath", "column_plan"]
+__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "TwoSidedPath", "LocalTwoSidedPath", "column_plan"]
 
 
 def column_plan(problem: SynthesisProblem) -> ColumnPlan | str:
@@ -227,8 +227,8 @@ class TwoSidedPath(SolvePath):
         from slspy.synthesis.sls.twosided import solve_two_sided
 
         plan = two_sided_plan(problem)
-        data = plan.data
         started = time.perf_counter()
+        data = plan.dense_data()
         try:
             with single_threaded():
                 out = solve_two_sided(data)
@@ -247,4 +247,111 @@ class TwoSidedPath(SolvePath):
         info = {"iterations": out.info["iterations"], "row_residual": out.info["row_residual"],
                 "achievability_residual": residual}
         return Solution(maps=maps, value=out.value, solver=self.name, solve_time=time.perf_counter() - started,
+                        built_at=started, info=info)
+
+
+class LocalTwoSidedPath(SolvePath):
+    """Localized output-feedback H2: the two-sided projection line by line on the supports.
+
+    See :mod:`slspy.synthesis.sls.twosided_local`: diagonal H2 weights, supports on all four maps
+    (a :class:`~slspy.sls.Locality`); every column and every row of the maps is a small problem on its
+    footprint, factored in batches on the algorithm's executor.
+    """
+
+    name = "direct-twosided-local"
+    family = "direct"
+    decomposed = True
+    check_tolerance = 1e-9
+    #: ``seconds = a * variables`` (fitted to benchmarks/output_feedback.py) and bytes per variable
+    seconds_per_variable = 2e-6
+    bytes_per_variable = 2000.0
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        plan = two_sided_plan(problem)
+        if isinstance(plan, str):
+            return plan
+        if not plan.supports:
+            return "no locality or support constraint (the shared projections apply)"
+        missing = sorted({"xx", "ux", "xy", "uy"} - set(plan.supports))
+        if missing:
+            return f"no support restricts Phi_{missing[0]} (the line problems need supports on all four maps)"
+        return self._weights(problem) if isinstance(self._weights(problem), str) else None
+
+    @staticmethod
+    def _weights(problem: SynthesisProblem):
+        from slspy.synthesis.sls.twosided_local import diagonal_weights
+
+        def build():
+            plan = two_sided_plan(problem)
+            return diagonal_weights(plan.Cz, plan.Bw)
+
+        return problem.memo("two_sided_local_weights", build)
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        n_var = float(max(problem.n_variables_estimate, 1))
+        return Cost(0.02 + self.seconds_per_variable * n_var, self.bytes_per_variable * n_var)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        import scipy.sparse as sp
+
+        from slspy.exceptions import InfeasibleError
+        from slspy.fir import SparseFIRMap
+        from slspy.synthesis.sls import columns as settings
+        from slspy.synthesis.sls.twosided_local import LocalInfeasible, LocalTwoSidedProblem, solve_local_two_sided
+
+        plan = two_sided_plan(problem)
+        data, supports = plan, plan.supports
+        system = problem.system
+        n, m, p = system.n_states, system.n_inputs, system.n_outputs
+        sl, sr = self._weights(problem)
+        taps, combined = [], {}
+        for t in range(problem.horizon + 1):
+            xx, xy, ux, uy = (supports[k][t] for k in ("xx", "xy", "ux", "uy"))
+            if t == 0:  # only Phi_uy[0] is free
+                xx, xy, ux = sp.csr_array((n, n)), sp.csr_array((n, p)), sp.csr_array((m, n))
+            key = (id(xx), id(xy), id(ux), id(uy))
+            if t == 0 or key not in combined:
+                combined[key] = sp.csc_array(sp.block_array([[xx, xy], [ux, uy]], format="csc") != 0)
+            taps.append(combined[key])
+        Cz, Bw = sp.csr_array(data.Cz), sp.csr_array(data.Bw)
+        D11 = sp.csr_array(data.D11)
+        shift = None
+        if D11.count_nonzero():
+            shift = sp.diags_array(1.0 / sl) @ Cz.T @ D11 @ Bw.T @ sp.diags_array(1.0 / sr)
+        local = LocalTwoSidedProblem(A=system.A, B2=system.B2, C2=system.C2, sl=sl, sr=sr, supports=taps,
+                                     shift=shift)
+        started = time.perf_counter()
+        try:
+            with single_threaded():
+                out = solve_local_two_sided(local, executor=problem.algorithm.executor)
+        except LocalInfeasible as exc:
+            what = "column" if exc.side == "columns" else "row"
+            raise InfeasibleError(
+                f"the locality makes the achievability equations infeasible: {what} {exc.line} of Phi "
+                f"(equation at tau = {exc.tau}, state {exc.row}) touches no entry of the support; "
+                "enlarge d, speed up communication, reduce the actuation delay or lengthen the horizon."
+            ) from None
+        except NotPositiveDefinite as exc:
+            raise PathDeclined(f"the localized two-sided projection does not apply: {exc}") from None
+        phi = out["taps"]
+        value = 0.0
+        for t, tap in enumerate(phi):
+            G = sp.csr_array(Cz @ tap @ Bw + D11 if t == 0 else Cz @ tap @ Bw)
+            value += float(np.sum(G.data**2))
+        value *= data.alpha
+        info = dict(out["info"])
+        residual = max(info["column_residual_abs"], info["row_residual_abs"])
+        if not residual <= self.check_tolerance * max(1.0, float(np.max(sl)) * float(np.max(sr))):
+            raise PathDeclined(
+                f"the localized two-sided projection stopped after {info['iterations']} iterations with an "
+                f"achievability residual of {residual:.1e}"
+            )
+        blocks = {"xx": (slice(0, n), slice(0, n)), "xy": (slice(0, n), slice(n, n + p)),
+                  "ux": (slice(n, n + m), slice(0, n)), "uy": (slice(n, n + m), slice(n, n + p))}
+        dense = n <= settings.DENSE_MAPS_MAX_STATES
+        maps = {}
+        for name, (rs, cs) in blocks.items():
+            parts = [sp.csr_array(tap[rs, cs]) for tap in phi]
+            maps[name] = np.stack([a.toarray() for a in parts]) if dense else SparseFIRMap(parts)
+        return Solution(maps=maps, value=value, solver=self.name, solve_time=time.perf_counter() - started,
                         built_at=started, info=info)

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 
 __all__ = [
     "BandedOperator",
@@ -199,29 +200,30 @@ def check_achievability(phi: np.ndarray, A: np.ndarray, B2: np.ndarray, C2: np.n
     return worst
 
 
-def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iterations: int, max_restarts: int = 4):
+def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iterations: int, max_restarts: int = 3,
+        patience: int = 25):
     """Preconditioned conjugate gradients on a consistent semidefinite system, restarted from the true residual.
 
-    Stops when the true relative residual ``||rhs - operator(x)|| / scale`` is at most ``tol``. A run of
-    the recursion ends when its recursive residual reaches ``tol``, when it stagnates (less than a 10%
-    decrease over 10 iterations) or when the curvature is not positive; the true residual is then
-    recomputed and, if still above ``tol``, the recursion restarts from it (at most ``max_restarts``
-    times; rounding drifts the iterate along the null space of a singular system, which restarts undo).
-    Returns ``(x, iterations, restarts, relative residual history)``; ``x`` is the iterate with the
-    smallest true residual.
+    Stops when the relative residual ``||rhs - operator(x)|| / scale`` is at most ``tol``. The residual of
+    conjugate gradients is not monotone, so a run keeps its best iterate and ends when the residual
+    reaches ``tol``, when it has not improved on its best for ``patience`` iterations, or when the
+    curvature is not positive (rounding on a singular system); the true residual of the best iterate is
+    then recomputed and, if still above ``tol``, the recursion restarts from it (at most
+    ``max_restarts`` times). Returns ``(x, iterations, restarts, relative residual history)`` (the
+    history holds the true residual at the start and after each run).
     """
     scale = max(scale, 1e-300)
     x = np.zeros_like(rhs)
     residual = rhs.copy()
     true_norm = float(np.linalg.norm(residual)) / scale
     history = [true_norm]
-    best, best_norm = x.copy(), true_norm
     iterations = restarts = 0
     while true_norm > tol and iterations < max_iterations:
+        start = x.copy()
+        best, best_norm, since = x.copy(), true_norm, 0
         z = preconditioner(residual)
         direction = z.copy()
         rz = float(np.vdot(residual, z))
-        run = [true_norm]
         while iterations < max_iterations:
             iterations += 1
             image = operator(direction)
@@ -231,22 +233,25 @@ def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iteratio
             step = rz / curvature
             x += step * direction
             residual -= step * image
-            run.append(float(np.linalg.norm(residual)) / scale)
-            if run[-1] <= tol or (len(run) > 10 and run[-1] > 0.9 * run[-11]):
+            norm = float(np.linalg.norm(residual)) / scale
+            if norm < best_norm:
+                best, best_norm, since = x.copy(), norm, 0
+            else:
+                since += 1
+            if norm <= tol or since >= patience:
                 break
             z = preconditioner(residual)
             rz_new = float(np.vdot(residual, z))
             direction = z + (rz_new / rz) * direction
             rz = rz_new
+        x = best
         residual = rhs - operator(x)
         true_norm = float(np.linalg.norm(residual)) / scale
         history.append(true_norm)
-        if true_norm < best_norm:
-            best, best_norm = x.copy(), true_norm
-        if true_norm <= tol or restarts >= max_restarts:
+        if true_norm <= tol or restarts >= max_restarts or np.array_equal(x, start):
             break
         restarts += 1
-    return best, iterations, restarts, history
+    return x, iterations, restarts, history
 
 
 def solve_two_sided(data: TwoSidedProblem, *, tol: float = 1e-13, max_iterations: int = 500) -> TwoSidedSolution:
@@ -304,14 +309,41 @@ def solve_two_sided(data: TwoSidedProblem, *, tol: float = 1e-13, max_iterations
 
 @dataclass
 class TwoSidedPlan:
-    """What :func:`plan_two_sided` found: the H2 data, and the supports when a locality restricts the maps."""
+    """What :func:`plan_two_sided` found: the H2 weights (sparse stays sparse) and the supports, if any.
 
-    data: TwoSidedProblem
+    ``Cz = [C1 D12]``, ``Bw = [B1; D21]``, ``D11`` (dense), ``alpha`` the summed weight; :meth:`dense_data`
+    gives the centralized solver's dense :class:`TwoSidedProblem`.
+    """
+
+    system: Any
+    horizon: int
+    Cz: Any
+    Bw: Any
+    D11: Any
+    alpha: float
     supports: dict[str, list[Any]]
+
+    def dense_data(self) -> TwoSidedProblem:
+        s = self.system
+        return TwoSidedProblem(A=_dense(s.A), B2=_dense(s.B2), C2=_dense(s.C2), Cz=_dense(self.Cz),
+                               Bw=_dense(self.Bw), D11=_dense(self.D11), horizon=self.horizon, alpha=self.alpha)
 
 
 def _dense(matrix: Any) -> np.ndarray:
     return matrix.toarray() if hasattr(matrix, "toarray") else np.asarray(matrix, dtype=float)
+
+
+def _as_matrix(matrix: Any) -> Any:
+    return sp.csr_array(matrix, dtype=float) if sp.issparse(matrix) else np.asarray(matrix, dtype=float)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is b:
+        return True
+    if a.shape != b.shape:
+        return False
+    diff = a - b
+    return (sp.csr_array(diff).count_nonzero() == 0) if sp.issparse(diff) else not np.any(diff)
 
 
 def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
@@ -352,10 +384,10 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
     first = None
     alpha = 0.0
     for weight, w in acc.h2:
-        mats = tuple(_dense(given[k] if w.get(k) is None else w[k]) for k in names)
+        mats = tuple(_as_matrix(given[k] if w.get(k) is None else w[k]) for k in names)
         if first is None:
             first = mats
-        elif any(a.shape != b.shape or not np.array_equal(a, b) for a, b in zip(first, mats)):
+        elif any(not _same(a, b) for a, b in zip(first, mats)):
             return "the H2 terms have different weights (their sum is not one Kronecker product)"
         alpha += float(weight)
     if alpha <= 0:
@@ -366,6 +398,9 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
         return "the H2 weights do not fit the system"
     if D11.shape != (C1.shape[0], B1.shape[1]):
         return "D11 does not fit the H2 weights"
-    data = TwoSidedProblem(A=_dense(system.A), B2=_dense(system.B2), C2=_dense(system.C2),
-                           Cz=np.hstack([C1, D12]), Bw=np.vstack([B1, D21]), D11=D11, horizon=horizon, alpha=alpha)
-    return TwoSidedPlan(data=data, supports=problem.algorithm.sparse_supports(problem))
+    if any(sp.issparse(a) for a in (C1, D12, B1, D21)):
+        Cz, Bw = sp.csr_array(sp.hstack([C1, D12])), sp.csr_array(sp.vstack([B1, D21]))
+    else:
+        Cz, Bw = np.hstack([C1, D12]), np.vstack([B1, D21])
+    return TwoSidedPlan(system=system, horizon=horizon, Cz=Cz, Bw=Bw, D11=_as_matrix(D11), alpha=alpha,
+                        supports=problem.algorithm.sparse_supports(problem))
