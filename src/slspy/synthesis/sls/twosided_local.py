@@ -334,7 +334,7 @@ def solve_local_two_sided(data: LocalTwoSidedProblem, *, executor: Any, tol: flo
                           max_iterations: int = 2000) -> dict[str, Any]:
     """The localized H2 optimum: ``{"taps": [Phi[tau] sparse], "info": {...}}``; raises LocalInfeasible."""
     A, B2, C2 = (sp.csr_array(M, dtype=float) for M in (data.A, data.B2, data.C2))
-    n, m, p = A.shape[0], B2.shape[1], C2.shape[0]
+    n = A.shape[0]
     sl, sr = data.sl, data.sr
     supports = []
     seen: dict[int, sp.csc_array] = {}
