@@ -12,6 +12,7 @@ from slspy import analysis as analysis
 from slspy import controllers as controllers
 from slspy import fir as fir
 from slspy import iop as iop
+from slspy import mpc as mpc
 from slspy import noise as noise
 from slspy import plotting as plotting
 from slspy import simulation as simulation

@@ -1,0 +1,271 @@
+"""Centralized SLS-MPC: one cvxpy problem per controller, compiled once, re-solved with Clarabel each step (private).
+
+The measured state ``x(0)`` is a cvxpy ``Parameter`` and the problem is DPP,
+so a re-solve only re-applies the parameter to the cached problem data
+and calls the solver.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, InvalidValueError, SolverError
+from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.formulation import Support, left_map, locality_masks
+
+__all__ = ["CentralizedProblem", "signed_rows"]
+
+
+def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
+    """``H v <= h`` from ``lower <= K v <= upper``: finite upper rows as ``K_r``, finite lower rows as ``-K_r``."""
+    up = np.flatnonzero(np.isfinite(upper))
+    lo = np.flatnonzero(np.isfinite(lower))
+    H = sp.csr_array(sp.vstack([K[up], -K[lo]], format="csr")) if up.size + lo.size else sp.csr_array((0, K.shape[1]))
+    return H, np.concatenate([upper[up], -lower[lo]])
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What one centralized solve returns (turned into an MPCResult by SLSMPC)."""
+
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    status: str
+    iterations: int
+    max_slack: float
+
+
+class _Block:
+    """One masked matrix variable: ``v`` on ``support`` (``None``: the constant identity)."""
+
+    def __init__(self, cp: Any, support: Support, *, identity: bool = False, nonneg: bool = False) -> None:
+        self.support = support
+        self.identity = identity
+        self.var = None if identity else cp.Variable(support.size, nonneg=nonneg)
+
+    def left(self, cp: Any, M: sp.csr_array) -> Any:
+        """``M Phi`` as a ``(q, n)`` cvxpy expression (a constant for the identity)."""
+        q, n = M.shape[0], self.support.shape[1]
+        if self.identity:
+            return M.toarray()
+        return cp.reshape(left_map(M, self.support) @ self.var, (q, n), order="F")
+
+
+class CentralizedProblem:
+    r"""The SLS-MPC problem of one controller, built once.
+
+    Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
+    to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
+    block column ``i = 0`` only; the robust ones the whole block-lower-triangular
+    response. Every block has the locality support of its kind and
+    ``Phi_x^{i,i} = I``, ``Phi_x^{k+1,i} = A Phi_x^{k,i} + B_2 Phi_u^{k,i}``.
+    Without locality and without disturbance the equivalent trajectory QP in
+    ``x(1..T-1), u(0..T-2)`` is solved instead.
+    """
+
+    def __init__(
+        self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
+        locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
+        input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
+        solver_options: dict[str, Any],
+    ) -> None:
+        import cvxpy as cp
+
+        self._cp = cp
+        n, m, T = A.shape[0], B2.shape[1], horizon
+        self.n, self.m, self.T = n, m, T
+        self._solver_options = dict(solver_options)
+        self.x0 = cp.Parameter(n, name="x0")
+        Hx, hx = state_rows
+        Hu, hu = input_rows
+        trajectory_only = locality is None and disturbance is None
+        cons: list[Any] = []
+        X = cp.Variable((n, T - 1), name="x")  # x(1), ..., x(T-1)
+        U = cp.Variable((m, T - 1), name="u")  # u(0), ..., u(T-2)
+        self._X, self._U = X, U
+        if trajectory_only:
+            prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
+                cp.reshape(self.x0, (n, 1), order="F")
+            cons.append(X == A @ prev + B2 @ U)
+        else:
+            mask_x, mask_u = locality_masks(A, B2, locality)
+            self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
+            # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
+            columns = [self._response(cons, A, B2, T - i) for i in range(T if disturbance is not None else 1)]
+            sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
+            x_blocks, u_blocks = columns[0]
+            x0_x = self.x0[self._sup_x.cols]
+            x0_u = self.x0[self._sup_u.cols]
+            for k in range(1, T):
+                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].var))
+            for k in range(T - 1):
+                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].var))
+            self._columns = columns
+        # constraints on the nominal trajectory, tightened for the disturbance
+        self._slack = None
+        if Hx.shape[0]:
+            tight = self._tightening(cons, Hx, "x", disturbance)
+            lhs = Hx @ X + (tight if tight is not None else 0)
+            if soft:
+                self._slack = cp.Variable((Hx.shape[0], T - 1), nonneg=True, name="slack")
+                cons.append(lhs <= hx[:, None] + self._slack)
+            else:
+                cons.append(lhs <= hx[:, None])
+        if Hu.shape[0]:
+            tight = self._tightening(cons, Hu, "u", disturbance)
+            cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
+        cost = cp.sum_squares(Q_sqrt @ X) + cp.sum_squares(R_sqrt @ U)
+        if self._slack is not None:
+            cost = cost + penalty * cp.sum(self._slack)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+        self._named = {"x": X, "u": U, "slack": self._slack}
+        self._offsets: dict[str, int] | None = None
+        self._settings_obj = None
+        self.n_variables = int(sum(v.size for v in self.problem.variables()))
+
+    # -- construction ------------------------------------------------------------
+    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
+        """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability."""
+        cp = self._cp
+        xs = [_Block(cp, self._sup_x, identity=True)]
+        us: list[_Block] = []
+        n = A.shape[0]
+        sel = left_map(sp.identity(n, format="csr"), self._sup_x)
+        LA, LB = left_map(A, self._sup_x), left_map(B2, self._sup_u)
+        eye = self._sup_x.identity_values()
+        for k in range(length - 1):
+            us.append(_Block(cp, self._sup_u))
+            xs.append(_Block(cp, self._sup_x))
+            if k == 0:
+                rhs_const = LA @ eye
+                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
+                                      + np.abs(rhs_const) > 0)
+                cons.append(sel[rows] @ xs[k + 1].var - LB[rows] @ us[k].var == rhs_const[rows])
+            else:
+                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LA).sum(axis=1)).ravel()
+                                      + np.asarray(abs(LB).sum(axis=1)).ravel() > 0)
+                cons.append(sel[rows] @ xs[k + 1].var - LA[rows] @ xs[k].var - LB[rows] @ us[k].var == 0)
+        return xs, us
+
+    def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
+        """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
+        if disturbance is None:
+            return None
+        cp, T = self._cp, self.T
+        times = range(1, T) if kind == "x" else range(T - 1)  # x(1..T-1) or u(0..T-2)
+        columns = []
+        for k in times:
+            blocks = [(self._columns[i][0] if kind == "x" else self._columns[i][1])[k - i] for i in range(1, k + 1)]
+            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
+            if not terms:
+                columns.append(np.zeros(H.shape[0]))
+                continue
+            if isinstance(disturbance, LocallyBoundedDisturbance):
+                columns.append(disturbance.sigma * cp.norm(cp.hstack(terms), 2, axis=1))
+            else:
+                columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
+        return cp.vstack(columns).T if columns else None
+
+    def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
+        """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
+        cp = self._cp
+        Gbar, gbar = _signed_polytope(dist)
+        g_abs = sp.csr_array(abs(Gbar))
+        h_abs = sp.csr_array(abs(H))
+        total = 0
+        for block, term in zip(blocks, terms):
+            reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
+            reach = sp.csr_array(reach)
+            reach.data[:] = 1.0
+            # row l of G is usable for row r when all of its entries lie where row r can reach
+            outside = np.asarray((np.ones(H.shape) - reach.toarray()) @ g_abs.T.toarray())
+            allowed = sp.csc_array(outside <= 0)
+            allowed.eliminate_zeros()
+            support = Support.of(allowed)
+            xi = _Block(cp, support, nonneg=True)
+            if support.size == 0:
+                cons.append(term == 0)
+                continue
+            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.var,
+                                (H.shape[0], Gbar.shape[0]), order="F")
+            cons.append(term == xi_mat @ Gbar.toarray())
+            total = total + xi_mat @ gbar
+        return total
+
+    # -- solving -----------------------------------------------------------------
+    def _settings(self) -> Any:
+        import clarabel
+
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for key, value in self._solver_options.items():
+            if not hasattr(settings, key):
+                raise InvalidValueError(f"unknown Clarabel setting {key!r} in solver_options.")
+            try:
+                setattr(settings, key, value)
+            except TypeError:
+                raise InvalidValueError(f"solver_options[{key!r}] = {value!r} has the wrong type for Clarabel.") \
+                    from None
+        return settings
+
+    def solve(self, x0: np.ndarray) -> Solution:
+        """Solve from ``x0``: cvxpy re-applies the parameter to its cached data; Clarabel is called directly."""
+        import clarabel
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+        cp = self._cp
+        n, m, T = self.n, self.m, self.T
+        self.x0.value = x0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked below
+            data, _, _ = self.problem.get_problem_data(cp.CLARABEL)
+        if self._offsets is None:
+            cols = data["param_prob"].var_id_to_col
+            self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
+            self._settings_obj = self._settings()
+        P = sp.triu(data["P"]).tocsc() if "P" in data else sp.csc_array((data["c"].size, data["c"].size))
+        cones = dims_to_solver_cones(data["dims"])
+        try:
+            solver = clarabel.DefaultSolver(P, data["c"], sp.csc_array(data["A"]), data["b"], cones,
+                                            self._settings_obj)
+            result = solver.solve()
+        except Exception as exc:  # Clarabel raises plain exceptions on bad data
+            raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
+        status = str(result.status)
+        if "Infeasible" in status:
+            raise InfeasibleError("the SLS-MPC problem is infeasible")
+        if status not in ("Solved", "AlmostSolved"):
+            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem; try "
+                              "soft_constraints=True or looser solver_options.")
+        if status == "AlmostSolved":
+            warnings.warn("Clarabel reports an inaccurate solution of the SLS-MPC problem.",
+                          InaccurateSolutionWarning, stacklevel=3)
+        z = np.asarray(result.x)
+
+        def value(name: str, shape: tuple[int, int]) -> np.ndarray:
+            start = self._offsets[name]
+            return z[start:start + shape[0] * shape[1]].reshape(shape, order="F")
+
+        x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
+        u_pred = value("u", (m, T - 1)).T.copy()
+        slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
+        return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
+                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+
+
+def _pattern(support: Support) -> sp.csr_array:
+    return sp.csr_array((np.ones(support.size), (support.rows, support.cols)), shape=support.shape)
+
+
+def _signed_polytope(dist: PolytopicDisturbance) -> tuple[sp.csr_array, np.ndarray]:
+    """``Gbar w <= gbar`` from ``lower <= G w <= upper`` (finite sides of non-zero rows only)."""
+    G = sp.csr_array(dist.G)
+    nonzero = np.asarray(abs(G).sum(axis=1)).ravel() > 0
+    lower = np.where(nonzero, dist.lower, -np.inf)
+    upper = np.where(nonzero, dist.upper, np.inf)
+    return signed_rows(G, lower, upper)

@@ -1,0 +1,111 @@
+"""Locality masks and the sparse linear maps of masked matrices used by the SLS-MPC formulations (private).
+
+A masked matrix ``Phi`` (shape ``(p, n)``, support ``mask``) is stored as the
+vector ``v`` of its entries on the support, in column-major order (the order
+of a CSC matrix's stored entries). The maps here turn ``v`` into
+``vec(M Phi)`` (column-major ``vec``), into ``Phi x`` for a vector ``x`` and
+back, so that every constraint of the problem is a sparse matrix times ``v``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import readonly
+
+__all__ = ["Support", "locality_masks", "left_map", "boolean_power"]
+
+
+def boolean_power(adjacency: sp.csr_array, power: int) -> sp.csr_array:
+    """``(adjacency)^power`` with boolean arithmetic (``power = 0`` is the identity pattern)."""
+    n = adjacency.shape[0]
+    adj = sp.csr_array(adjacency, dtype=float)
+    adj.data[:] = 1.0
+    result = sp.identity(n, format="csr", dtype=float)
+    for _ in range(power):
+        result = sp.csr_array(result @ adj)
+        result.data[:] = 1.0
+    result.eliminate_zeros()
+    return sp.csr_array(result)
+
+
+def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> tuple[sp.csc_array, sp.csc_array]:
+    """Supports ``(mask_x, mask_u)`` of every block ``Phi_x[k]`` (n x n) and ``Phi_u[k]`` (m x n).
+
+    ``mask_x = (|A| > 0 or I)^(d-1)`` as a boolean power (the toolbox's
+    ``(|A| > 0)^(d-1)``; the identity is added so that ``Phi_x[1] = I`` is always
+    in the support, which changes nothing when ``A`` has a non-zero diagonal)
+    and ``mask_u = |B2|' mask_x``. ``locality=None`` gives full supports.
+    """
+    A, B2 = sp.csr_array(A), sp.csr_array(B2)
+    n, m = A.shape[0], B2.shape[1]
+    if locality is None:
+        return sp.csc_array(np.ones((n, n))), sp.csc_array(np.ones((m, n)))
+    adjacency = sp.csr_array(abs(A) + sp.identity(n, format="csr"))
+    mask_x = boolean_power(adjacency, locality - 1)
+    b_abs = sp.csr_array(abs(B2))
+    mask_u = sp.csr_array(b_abs.T @ mask_x)
+    mask_u.eliminate_zeros()
+    mask_u.data[:] = 1.0
+    return sp.csc_array(mask_x), sp.csc_array(mask_u)
+
+
+@dataclass(frozen=True)
+class Support:
+    """The support of a masked ``(p, n)`` matrix: entry ``e`` sits at ``(rows[e], cols[e])`` (column-major)."""
+
+    shape: tuple[int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+
+    @classmethod
+    def of(cls, mask: sp.sparray) -> Support:
+        m = sp.csc_array(mask)
+        m.sum_duplicates()
+        m.eliminate_zeros()
+        m.sort_indices()
+        cols = np.repeat(np.arange(m.shape[1]), np.diff(m.indptr))
+        return cls(shape=(int(m.shape[0]), int(m.shape[1])), rows=readonly(m.indices.astype(np.int64)),
+                   cols=readonly(cols.astype(np.int64)))
+
+    @property
+    def size(self) -> int:
+        return int(self.rows.size)
+
+    def dense(self, values: np.ndarray) -> np.ndarray:
+        """The matrix with ``values`` on the support."""
+        out = np.zeros(self.shape)
+        out[self.rows, self.cols] = values
+        return out
+
+    def row_selector(self) -> sp.csr_array:
+        """``S`` with ``Phi x = S (x[cols] * v)``: sums the entries of each row."""
+        return sp.csr_array((np.ones(self.size), (self.rows, np.arange(self.size))), shape=(self.shape[0], self.size))
+
+    def identity_values(self) -> np.ndarray | None:
+        """``v`` of the identity matrix, or ``None`` when the identity is not in the support."""
+        diag = self.rows == self.cols
+        if int(diag.sum()) != min(self.shape):
+            return None
+        return diag.astype(float)
+
+
+def left_map(M: sp.sparray | np.ndarray, support: Support) -> sp.csr_array:
+    """The sparse matrix ``L`` with ``L v = vec(M Phi(v))`` (column-major ``vec``, ``M Phi`` of shape ``(q, n)``).
+
+    Column ``e`` of ``L`` holds column ``rows[e]`` of ``M`` at the rows of block ``cols[e]``.
+    """
+    Mc = sp.csc_array(M)
+    Mc.sum_duplicates()
+    q = Mc.shape[0]
+    starts = Mc.indptr[support.rows]
+    counts = Mc.indptr[support.rows + 1] - starts
+    total = int(counts.sum())
+    entry = np.repeat(np.arange(support.size), counts)
+    offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    src = np.repeat(starts, counts) + offsets
+    rows = Mc.indices[src] + q * np.repeat(support.cols, counts)
+    return sp.csr_array((Mc.data[src].astype(float), (rows, entry)), shape=(q * support.shape[1], support.size))

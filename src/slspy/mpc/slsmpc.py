@@ -1,0 +1,369 @@
+"""SLSMPC: the SLS model predictive controller (centralized or DLMPC by ADMM) and its per-step result."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector, readonly
+from slspy.exceptions import (
+    DimensionError,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    NotSupportedError,
+    SolverError,
+)
+from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance, stack_constraints
+from slspy.systems.lti import LTISystem
+
+__all__ = ["SLSMPC", "MPCResult"]
+
+_METHODS = ("centralized", "admm")
+_ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor")
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """One SLS-MPC step, solved from the measured state ``x(0)``.
+
+    Attributes
+    ----------
+    u : ndarray, shape (m,)
+        The input to apply, ``u(0)``.
+    objective_value : float
+        The MPC cost of the predicted (nominal) trajectory,
+        ``sum_{k=0}^{T-1} ||Q_sqrt x(k)||^2 + sum_{k=0}^{T-2} ||R_sqrt u(k)||^2``
+        (``x(0)`` included; without the soft-constraint penalty).
+    x_pred : ndarray, shape (T, n)
+        Predicted states ``x(0), ..., x(T-1)`` (row ``k`` is ``x(k)``; ``x(0)`` is the measured state).
+    u_pred : ndarray, shape (T-1, m)
+        Predicted inputs ``u(0), ..., u(T-2)``.
+    status : str
+        ``"optimal"`` (``"optimal_inaccurate"`` when Clarabel says so; for ADMM
+        ``"max_iterations"`` when it stopped on the iteration limit).
+    iterations : int
+        Solver iterations (Clarabel's interior-point iterations, or ADMM iterations).
+    solve_time : float
+        Wall-clock seconds of this step (the first centralized step includes building the problem).
+    method : str
+        ``"centralized"`` or ``"admm"``.
+    max_slack : float
+        Largest softening of a state constraint (0 with hard constraints).
+    primal_residual, dual_residual : float or None
+        The final ADMM residuals (``None`` for the centralized solve).
+    """
+
+    u: np.ndarray
+    objective_value: float
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    status: str
+    iterations: int
+    solve_time: float
+    method: str = "centralized"
+    max_slack: float = 0.0
+    primal_residual: float | None = None
+    dual_residual: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("u", "x_pred", "u_pred"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+        if self.x_pred.ndim != 2 or self.u_pred.ndim != 2 or self.u_pred.shape[0] != self.x_pred.shape[0] - 1:
+            raise DimensionError(f"x_pred must be (T, n) and u_pred (T-1, m); got {self.x_pred.shape} and "
+                                 f"{self.u_pred.shape}.")
+        if self.u.shape != (self.u_pred.shape[1],):
+            raise DimensionError(f"u must have shape ({self.u_pred.shape[1]},); got {self.u.shape}.")
+
+
+def _square(value: Any, name: str, size: int) -> Any:
+    if value is None:
+        return sp.identity(size, format="csr")
+    mat = as_matrix(value, name, allow_sparse=True)
+    if mat.shape != (size, size):
+        raise DimensionError(f"{name} must have shape ({size}, {size}); got {mat.shape}.")
+    return mat
+
+
+@dataclass
+class _Engine:
+    """A compiled solver for one user of the controller (the SLSMPC itself, or one MPCController)."""
+
+    solve: Any
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    warm: bool = False
+
+
+class SLSMPC:
+    r"""SLS model predictive control: nominal, robust polytopic and robust locally bounded; centralized or DLMPC.
+
+    At each step, from the measured state ``x(0)``, the closed-loop maps
+    ``Phi_x[1..T]`` (``Phi_x[1] = I``) and ``Phi_u[1..T-1]`` give the predicted
+    trajectory ``x(k) = Phi_x[k+1] x(0)``, ``u(k) = Phi_u[k+1] x(0)``, with
+    ``Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]`` (no FIR end constraint). The problem
+
+    .. math::
+
+        \min \sum_{k=0}^{T-1} \|Q_{sqrt} x(k)\|^2 + \sum_{k=0}^{T-2} \|R_{sqrt} u(k)\|^2
+        \ \text{s.t.}\ K_x x(k) \in [l_x, u_x],\ k = 1..T-1;\quad K_u u(k) \in [l_u, u_u],\ k = 0..T-2
+
+    is solved and ``u(0)`` applied. ``x(0)`` is not constrained (SLS-MATLAB
+    constrains it too, which makes every step infeasible once a disturbance
+    has pushed the state out). With ``locality=d`` every block is supported on
+    ``supp Phi_x = (|A| > 0)^(d-1)`` (boolean power, identity included) and
+    ``supp Phi_u = |B2|' supp Phi_x``. With a disturbance the maps are the
+    block-lower-triangular response from ``[x(0); w(0); ...; w(T-2)]`` and the
+    constraints hold for every disturbance in the set (see
+    :class:`PolytopicDisturbance`, :class:`LocallyBoundedDisturbance`); the
+    cost is that of the nominal prediction (``w = 0``). Details in ``docs/mpc.md``.
+
+    Parameters
+    ----------
+    system : LTISystem
+        A state-feedback plant; ``A`` and ``B2`` are used (dense or sparse).
+    horizon : int
+        ``T >= 2``: the prediction holds ``T`` states and ``T - 1`` inputs.
+    locality : int or None, default None
+        ``d >= 1``; ``None`` is no locality constraint.
+    Q_sqrt, R_sqrt : array_like or scipy.sparse, optional
+        Cost factors (``n x n`` and ``m x m``); the identity by default.
+    state_constraints, input_constraints : list of LinearConstraint, optional
+    disturbance : PolytopicDisturbance, LocallyBoundedDisturbance or None
+    method : {"centralized", "admm"}, default "centralized"
+        ``"centralized"``: one cvxpy problem, compiled once (``x(0)`` is a
+        parameter), solved by Clarabel each step. ``"admm"``: DLMPC
+        (:mod:`slspy.mpc.dlmpc`), warm-started from the previous step.
+    soft_constraints : bool, default False
+        Soften the state constraints with an exact l1 penalty: ``K_x x(k) + t_k
+        <= h + s_k``, ``s >= 0``, ``penalty * sum(s)`` added to the cost. When
+        the hard problem is feasible and ``penalty`` exceeds its largest
+        constraint multiplier, the solution is the hard one; otherwise the
+        step still has a solution (input constraints stay hard).
+    penalty : float, default 1e4
+        The weight of the l1 penalty.
+    solver_options : dict, optional
+        Keyword arguments for Clarabel through ``cvxpy.Problem.solve`` (e.g.
+        ``{"tol_gap_abs": 1e-10}``); centralized only.
+    admm_options : dict, optional
+        For ``method="admm"``: any of ``rho``, ``adaptive_rho``, ``tolerance``,
+        ``max_iterations``, ``executor`` (see :class:`slspy.mpc.dlmpc.DLMPCSolver`).
+
+    Examples
+    --------
+    >>> import numpy as np, slspy
+    >>> from slspy.mpc import SLSMPC, LinearConstraint
+    >>> plant = slspy.LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+    >>> mpc = SLSMPC(plant, horizon=10, state_constraints=[LinearConstraint(np.eye(2), lower=-1, upper=1)],
+    ...              input_constraints=[LinearConstraint([[1.0]], lower=-2, upper=2)])
+    >>> res = mpc.solve([0.5, 0.0])
+    >>> res.u.shape, res.x_pred.shape, res.status
+    ((1,), (10, 2), 'optimal')
+    """
+
+    def __init__(
+        self,
+        system: Any,
+        *,
+        horizon: int,
+        locality: int | None = None,
+        Q_sqrt: Any = None,
+        R_sqrt: Any = None,
+        state_constraints: Any = None,
+        input_constraints: Any = None,
+        disturbance: Any = None,
+        method: str = "centralized",
+        soft_constraints: bool = False,
+        penalty: float = 1e4,
+        solver_options: dict[str, Any] | None = None,
+        admm_options: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(system, LTISystem):
+            raise InvalidTypeError(f"system must be an slspy LTISystem; got {type(system).__name__}. Build one with "
+                                   "slspy.LTISystem(A=..., B2=...).")
+        if not system.state_feedback:
+            raise NotSupportedError("SLS-MPC needs a state-feedback system (y = x); this LTISystem is output "
+                                    "feedback. Build it with state_feedback=True (no C2, D21, D22).")
+        n, m = system.n_states, system.n_inputs
+        if m == 0:
+            raise DimensionError("the system has no control inputs (B2 has 0 columns); SLS-MPC needs n_inputs >= 1.")
+        self.system = system
+        self.n_states, self.n_inputs = n, m
+        self.horizon = as_count(horizon, "horizon", minimum=2)
+        self.locality = None if locality is None else as_count(locality, "locality", minimum=1)
+        self.A = sp.csr_array(system.A) if sp.issparse(system.A) else sp.csr_array(np.asarray(system.A))
+        self.B2 = sp.csr_array(system.B2) if sp.issparse(system.B2) else sp.csr_array(np.asarray(system.B2))
+        self.Q_sqrt = _square(Q_sqrt, "Q_sqrt", n)
+        self.R_sqrt = _square(R_sqrt, "R_sqrt", m)
+        self.state_constraints = tuple([] if state_constraints is None else
+                                       ([state_constraints] if not isinstance(state_constraints, (list, tuple))
+                                        else state_constraints))
+        self.input_constraints = tuple([] if input_constraints is None else
+                                       ([input_constraints] if not isinstance(input_constraints, (list, tuple))
+                                        else input_constraints))
+        self._state_K = stack_constraints(list(self.state_constraints), n, "state_constraints")
+        self._input_K = stack_constraints(list(self.input_constraints), m, "input_constraints")
+        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance)):
+            raise InvalidTypeError(f"disturbance must be None, a PolytopicDisturbance or a LocallyBoundedDisturbance; "
+                                   f"got {type(disturbance).__name__}.")
+        if isinstance(disturbance, PolytopicDisturbance) and disturbance.G.shape[1] != n:
+            raise DimensionError(f"PolytopicDisturbance.G has {disturbance.G.shape[1]} columns but the system has "
+                                 f"{n} states; w(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so G must have "
+                                 f"shape (rows, {n}).")
+        self.disturbance = disturbance
+        self.method = as_choice(method, "method", _METHODS)
+        self.soft_constraints = as_flag(soft_constraints, "soft_constraints")
+        self.penalty = as_positive_float(penalty, "penalty")
+        if solver_options is not None and not isinstance(solver_options, dict):
+            raise InvalidTypeError(f"solver_options must be a dict of Clarabel settings; got "
+                                   f"{type(solver_options).__name__}.")
+        self.solver_options = dict(solver_options or {})
+        if admm_options is not None and not isinstance(admm_options, dict):
+            raise InvalidTypeError(f"admm_options must be a dict; got {type(admm_options).__name__}.")
+        unknown = sorted(set(admm_options or {}) - set(_ADMM_OPTIONS))
+        if unknown:
+            raise InvalidValueError(f"unknown admm_options {unknown}; the options are {_ADMM_OPTIONS}.")
+        self.admm_options = dict(admm_options or {})
+        if self.method == "admm":
+            if self.locality is None:
+                raise NotSupportedError("method='admm' (DLMPC) needs a locality d >= 1; pass locality=d, or use "
+                                        "method='centralized' for locality=None.")
+            if self.soft_constraints:
+                raise NotSupportedError("soft_constraints is available with method='centralized' only.")
+            if self.solver_options:
+                raise InvalidValueError("solver_options are Clarabel settings for method='centralized'; for "
+                                        "method='admm' pass admm_options.")
+        elif self.admm_options:
+            raise InvalidValueError("admm_options apply to method='admm' only; for the centralized solve pass "
+                                    "solver_options.")
+        self._engine: _Engine | None = None
+        self._engine_lock = threading.Lock()
+
+    # -- engines -----------------------------------------------------------------
+    def _signed(self) -> tuple[tuple[sp.csr_array, np.ndarray], tuple[sp.csr_array, np.ndarray]]:
+        from slspy.mpc.centralized import signed_rows
+
+        return signed_rows(*self._state_K), signed_rows(*self._input_K)
+
+    def _new_engine(self) -> _Engine:
+        if self.method == "centralized":
+            from slspy.mpc.centralized import CentralizedProblem
+
+            state_rows, input_rows = self._signed()
+            problem = CentralizedProblem(
+                A=self.A, B2=self.B2, Q_sqrt=self.Q_sqrt, R_sqrt=self.R_sqrt, horizon=self.horizon,
+                locality=self.locality, state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
+                soft=self.soft_constraints, penalty=self.penalty, solver_options=self.solver_options,
+            )
+
+            def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
+                sol = problem.solve(x)
+                return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status=sol.status, iterations=sol.iterations,
+                            max_slack=sol.max_slack)
+
+            return _Engine(solve=solve)
+        try:
+            from slspy.mpc.dlmpc import DLMPCSolver
+        except ImportError as exc:
+            raise NotSupportedError(f"method='admm' needs the DLMPC engine slspy.mpc.dlmpc, which cannot be imported "
+                                    f"({exc}); use method='centralized'.") from None
+        if self.disturbance is None:
+            dist = None
+        elif isinstance(self.disturbance, PolytopicDisturbance):
+            dist = ("polytopic", self.disturbance.G, self.disturbance.lower, self.disturbance.upper)
+        else:
+            dist = ("locally_bounded", self.disturbance.sigma)
+        (Kx, lx, ux), (Ku, lu, uu) = self._state_K, self._input_K
+        solver = DLMPCSolver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
+                             locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux, input_K=Ku,
+                             input_lower=lu, input_upper=uu, disturbance=dist, **self.admm_options)
+
+        def solve_admm(x: np.ndarray, warm: bool) -> dict[str, Any]:
+            step = solver.solve(x, warm_start=warm)
+            return dict(x_pred=np.asarray(step.x_pred, dtype=float), u_pred=np.asarray(step.u_pred, dtype=float),
+                        status=str(step.status), iterations=int(step.iterations), max_slack=0.0,
+                        primal_residual=float(step.primal_residual), dual_residual=float(step.dual_residual))
+
+        return _Engine(solve=solve_admm)
+
+    def _shared_engine(self) -> _Engine:
+        with self._engine_lock:
+            if self._engine is None:
+                self._engine = self._new_engine()
+            return self._engine
+
+    def _run(self, engine: _Engine, x: Any, *, where: str = "") -> MPCResult:
+        x = as_vector(x, "x", size=self.n_states)
+        start = time.perf_counter()
+        with engine.lock:
+            try:
+                out = engine.solve(x, engine.warm)
+            except InfeasibleError:
+                raise InfeasibleError(self._infeasible_message(x, where)) from None
+            engine.warm = True
+        elapsed = time.perf_counter() - start
+        x_pred, u_pred = out["x_pred"], out["u_pred"]
+        T, n, m = self.horizon, self.n_states, self.n_inputs
+        if x_pred.shape != (T, n) or u_pred.shape != (T - 1, m):
+            raise SolverError(f"the {self.method} engine returned x_pred {x_pred.shape} and u_pred {u_pred.shape}; "
+                              f"expected ({T}, {n}) and ({T - 1}, {m}).")
+        if not (np.isfinite(x_pred).all() and np.isfinite(u_pred).all()):
+            raise SolverError(f"the {self.method} engine returned non-finite predictions{where}.")
+        return MPCResult(u=u_pred[0], objective_value=self.cost(x_pred, u_pred), x_pred=x_pred, u_pred=u_pred,
+                         status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.method,
+                         max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
+                         dual_residual=out.get("dual_residual"))
+
+    def _infeasible_message(self, x: np.ndarray, where: str) -> str:
+        shown = np.array2string(x, precision=4, threshold=8)
+        robust = "" if self.disturbance is None else " (robustly, for every disturbance in the set)"
+        return (f"the SLS-MPC problem is infeasible{where} from x = {shown}: no prediction of horizon "
+                f"{self.horizon}{'' if self.locality is None else f' with locality {self.locality}'} meets the "
+                f"constraints{robust}. Use soft_constraints=True so the state constraints become an exact penalty, a "
+                "larger locality or horizon, or looser constraints.")
+
+    # -- public ------------------------------------------------------------------
+    def cost(self, x_pred: Any, u_pred: Any) -> float:
+        """The MPC cost ``sum_k ||Q_sqrt x(k)||^2 + sum_k ||R_sqrt u(k)||^2`` of a ``(T, n)`` / ``(T-1, m)`` prediction."""
+        x_pred = np.asarray(x_pred, dtype=float)
+        u_pred = np.asarray(u_pred, dtype=float)
+        qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
+        ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
+        return float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
+
+    def solve(self, x: Any) -> MPCResult:
+        """Solve the MPC problem from the measured state ``x`` (shape ``(n,)``) and return the step.
+
+        The problem is built on the first call and re-solved afterwards
+        (ADMM warm-starts from the previous call).
+
+        Raises
+        ------
+        DimensionError, InvalidValueError
+            ``x`` has the wrong shape or non-finite entries.
+        InfeasibleError
+            No prediction meets the (tightened) constraints.
+        SolverError
+            The solver failed.
+        """
+        return self._run(self._shared_engine(), x)
+
+    def controller(self):
+        """A :class:`~slspy.mpc.MPCController` for :class:`slspy.Simulator`: it re-solves from each measured state.
+
+        Each controller has its own compiled problem (and ADMM warm start).
+        """
+        from slspy.mpc.controller import MPCController
+
+        return MPCController(self)
+
+    def __repr__(self) -> str:
+        kind = "nominal" if self.disturbance is None else type(self.disturbance).__name__
+        return (f"SLSMPC(n={self.n_states}, m={self.n_inputs}, horizon={self.horizon}, locality={self.locality}, "
+                f"{kind}, method={self.method!r})")
