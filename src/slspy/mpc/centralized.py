@@ -198,12 +198,12 @@ class CentralizedProblem:
         return total
 
     # -- solving -----------------------------------------------------------------
-    def _settings(self) -> Any:
+    def _settings(self, **extra: Any) -> Any:
         import clarabel
 
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-        for key, value in self._solver_options.items():
+        for key, value in {**self._solver_options, **extra}.items():
             if not hasattr(settings, key):
                 raise InvalidValueError(f"unknown Clarabel setting {key!r} in solver_options.")
             try:
@@ -228,20 +228,29 @@ class CentralizedProblem:
             cols = data["param_prob"].var_id_to_col
             self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
             self._settings_obj = self._settings()
+            self._fallbacks = (self._settings(static_regularization_constant=1e-7),
+                               self._settings(max_step_fraction=0.9))
         P = sp.triu(data["P"]).tocsc() if "P" in data else sp.csc_array((data["c"].size, data["c"].size))
         cones = dims_to_solver_cones(data["dims"])
-        try:
-            solver = clarabel.DefaultSolver(P, data["c"], sp.csc_array(data["A"]), data["b"], cones,
-                                            self._settings_obj)
-            result = solver.solve()
-        except Exception as exc:  # Clarabel raises plain exceptions on bad data
-            raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
-        status = str(result.status)
+        A_data = sp.csc_array(data["A"])
+        # The robust problems have many optimal maps (only the tightening they produce matters), which can stall
+        # the interior-point method; when Clarabel does not reach "Solved" it is retried with more regularization
+        # and shorter steps before giving up.
+        attempts = (self._settings_obj, *self._fallbacks)
+        for settings in attempts:
+            try:
+                solver = clarabel.DefaultSolver(P, data["c"], A_data, data["b"], cones, settings)
+                result = solver.solve()
+            except Exception as exc:  # Clarabel raises plain exceptions on bad data
+                raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
+            status = str(result.status)
+            if status == "Solved" or "Infeasible" in status:
+                break
         if "Infeasible" in status:
             raise InfeasibleError("the SLS-MPC problem is infeasible")
         if status not in ("Solved", "AlmostSolved"):
-            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem; try "
-                              "soft_constraints=True or looser solver_options.")
+            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem (also with more "
+                              "regularization); try soft_constraints=True or looser solver_options.")
         if status == "AlmostSolved":
             warnings.warn("Clarabel reports an inaccurate solution of the SLS-MPC problem.",
                           InaccurateSolutionWarning, stacklevel=3)
