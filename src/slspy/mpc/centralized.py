@@ -112,7 +112,8 @@ class CentralizedProblem:
             tight = self._tightening(cons, Hx, "x", disturbance)
             lhs = Hx @ X + (tight if tight is not None else 0)
             if soft:
-                self._slack = cp.Variable((Hx.shape[0], T - 1), nonneg=True, name="slack")
+                self._slack = cp.Variable((Hx.shape[0], T - 1), name="slack")  # no attribute: cvxpy would rename it
+                cons.append(self._slack >= 0)
                 cons.append(lhs <= hx[:, None] + self._slack)
             else:
                 cons.append(lhs <= hx[:, None])
@@ -183,7 +184,7 @@ class CentralizedProblem:
             reach = sp.csr_array(reach)
             reach.data[:] = 1.0
             # row l of G is usable for row r when all of its entries lie where row r can reach
-            outside = np.asarray((np.ones(H.shape) - reach.toarray()) @ g_abs.T.toarray())
+            outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
             allowed = sp.csc_array(outside <= 0)
             allowed.eliminate_zeros()
             support = Support.of(allowed)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector, readonly
+from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector
 from slspy.exceptions import (
     DimensionError,
     InfeasibleError,
@@ -330,7 +330,7 @@ class SLSMPC:
 
     # -- public ------------------------------------------------------------------
     def cost(self, x_pred: Any, u_pred: Any) -> float:
-        """The MPC cost ``sum_k ||Q_sqrt x(k)||^2 + sum_k ||R_sqrt u(k)||^2`` of a ``(T, n)`` / ``(T-1, m)`` prediction."""
+        """The MPC cost ``sum_k ||Q_sqrt x(k)||^2 + sum_k ||R_sqrt u(k)||^2`` of a prediction."""
         x_pred = np.asarray(x_pred, dtype=float)
         u_pred = np.asarray(u_pred, dtype=float)
         qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))

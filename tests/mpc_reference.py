@@ -1,0 +1,154 @@
+"""Independent SLS-MPC references for the tests: plain cvxpy problems written from the math of issue 10.
+
+Nothing here uses slspy.mpc: the trajectory problem is written in x(k), u(k);
+the localized and robust problems in the block maps Phi_x[k][i] (response of
+x(k) to the i-th entry of [x(0); w(0); ...]) as full cvxpy matrices with
+their off-support entries set to zero, masks from numpy matrix powers.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cvxpy as cp
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[1] / "examples" / "data" / "mpc_examples.json"
+TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+
+
+def examples() -> dict:
+    with open(DATA, encoding="utf-8") as fh:
+        return json.load(fh)["examples"]
+
+
+def stacked(entries: list | None, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, lower, upper) of a JSON constraint list (None -> +-inf)."""
+    if not entries:
+        return np.zeros((0, dim)), np.zeros(0), np.zeros(0)
+    K = np.vstack([np.array(c["K"], dtype=float) for c in entries])
+    lo = np.concatenate([[-np.inf if v is None else v for v in c["lower"]] for c in entries])
+    up = np.concatenate([[np.inf if v is None else v for v in c["upper"]] for c in entries])
+    return K, lo.astype(float), up.astype(float)
+
+
+def signed(K: np.ndarray, lo: np.ndarray, up: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """Rows h' v <= b of lo <= K v <= up (finite sides only)."""
+    rows = [(K[r], up[r]) for r in range(K.shape[0]) if np.isfinite(up[r])]
+    rows += [(-K[r], -lo[r]) for r in range(K.shape[0]) if np.isfinite(lo[r])]
+    return rows
+
+
+def masks(A: np.ndarray, B: np.ndarray, d: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """supp Phi_x = ((A != 0) or I)^(d-1), supp Phi_u = (|B| > 0)' supp Phi_x (booleans)."""
+    n, m = B.shape
+    if d is None:
+        return np.ones((n, n), bool), np.ones((m, n), bool)
+    adj = ((A != 0) | np.eye(n, dtype=bool)).astype(np.int64)
+    mx = np.linalg.matrix_power(adj, d - 1) > 0
+    mu = ((B != 0).T.astype(np.int64) @ mx.astype(np.int64)) > 0
+    return mx, mu
+
+
+def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None, penalty=None, maps=None):
+    """Optimal value (with the x(0) term) and u(0), u(0..T-2), x(0..T-1) of the SLS-MPC problem.
+
+    dist: None, ("polytopic", G, lower, upper) or ("locally_bounded", sigma).
+    maps: force the maps formulation (default: maps unless d is None and dist is None).
+    penalty: soft state constraints with an l1 penalty (slack per row and time).
+    """
+    A, B, Qs, Rs, x0 = (np.asarray(v, dtype=float) for v in (A, B, Qs, Rs, x0))
+    n, m = B.shape
+    sx = signed(*state) if state is not None else []
+    su = signed(*inputs) if inputs is not None else []
+    cons = []
+    use_maps = maps if maps is not None else not (d is None and dist is None)
+    if not use_maps:
+        x = [x0] + [cp.Variable(n) for _ in range(T - 1)]
+        u = [cp.Variable(m) for _ in range(T - 1)]
+        for k in range(T - 1):
+            cons.append(x[k + 1] == A @ x[k] + B @ u[k])
+        Px = Pu = None
+    else:
+        mx, mu = masks(A, B, d)
+        cols = range(T) if dist is not None else range(1)
+        Px, Pu = {}, {}
+        for i in cols:
+            Px[i, i] = np.eye(n)
+            for k in range(i, T - 1):
+                Pu[k, i] = cp.Variable((m, n))
+                Px[k + 1, i] = cp.Variable((n, n))
+                cons += [cp.multiply(~mu, Pu[k, i]) == 0, cp.multiply(~mx, Px[k + 1, i]) == 0,
+                         Px[k + 1, i] == A @ Px[k, i] + B @ Pu[k, i]]
+        x = [Px[k, 0] @ x0 for k in range(T)]
+        u = [Pu[k, 0] @ x0 for k in range(T - 1)]
+    slack_terms = []
+
+    def add(rows, signal, times, which):
+        for k in times:
+            for h, b in rows:
+                lhs = h @ signal[k]
+                if dist is not None and k >= 1:
+                    blocks = [(Px if which == "x" else Pu)[k, i] for i in range(1, k + 1)]
+                    lhs = lhs + tightening(h, blocks, which, k)
+                if penalty is not None and which == "x":
+                    s = cp.Variable(nonneg=True)
+                    slack_terms.append(s)
+                    cons.append(lhs <= b + s)
+                else:
+                    cons.append(lhs <= b)
+
+    def tightening(h, blocks, which, k):
+        terms = [h @ blk for blk in blocks]
+        if dist[0] == "locally_bounded":
+            return dist[1] * cp.norm(cp.hstack(terms), 2)
+        G, glo, gup = (np.asarray(v, dtype=float) for v in dist[1:])
+        Gbar = np.vstack([G[np.isfinite(gup)], -G[np.isfinite(glo)]])
+        gbar = np.concatenate([gup[np.isfinite(gup)], -glo[np.isfinite(glo)]])
+        mx, mu = masks(A, B, d)
+        total = 0
+        for i, term in zip(range(1, k + 1), terms):
+            if which == "x" and i == k:
+                reach = h != 0
+            else:
+                mask = mx if which == "x" else mu
+                reach = (np.abs(h) @ mask) > 0
+            usable = np.array([np.all(reach[Gbar[row] != 0]) for row in range(Gbar.shape[0])])
+            xi = cp.Variable(Gbar.shape[0], nonneg=True)
+            cons.append(xi[~usable] == 0) if (~usable).any() else None
+            cons.append(term == xi @ Gbar)
+            total = total + xi @ gbar
+        return total
+
+    add(sx, x, range(1, T), "x")
+    add(su, u, range(T - 1), "u")
+    cost = sum(cp.sum_squares(Qs @ x[k]) for k in range(T)) + sum(cp.sum_squares(Rs @ u[k]) for k in range(T - 1))
+    if slack_terms:
+        cost = cost + penalty * sum(slack_terms)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    # the robust problems have many optimal maps, which can stall the interior-point method: retry looser
+    for options in (TIGHT, {}, dict(static_regularization_constant=1e-7), dict(max_step_fraction=0.9)):
+        try:
+            prob.solve(solver=cp.CLARABEL, **options)
+            break
+        except cp.error.SolverError:
+            continue
+    assert prob.status == cp.OPTIMAL, prob.status
+    xs = np.array([np.asarray(cp.Constant(v).value if isinstance(v, np.ndarray) else v.value) for v in x])
+    us = np.array([np.asarray(v.value) for v in u])
+    value = float(sum(np.sum((Qs @ xk) ** 2) for xk in xs) + sum(np.sum((Rs @ uk) ** 2) for uk in us))
+    return dict(value=value, u0=us[0], u=us, x=xs)
+
+
+def example_args(e: dict) -> dict:
+    """reference() keyword arguments of a JSON example."""
+    n, m = np.array(e["B2"]).shape
+    dist = None
+    if "disturbance" in e:
+        dd = e["disturbance"]
+        dist = ("polytopic", dd["G"], [-np.inf if v is None else v for v in dd["lower"]],
+                [np.inf if v is None else v for v in dd["upper"]]) if dd["kind"] == "polytopic" \
+            else ("locally_bounded", dd["sigma"])
+    return dict(state=stacked(e.get("state_constraints"), n), inputs=stacked(e.get("input_constraints"), m),
+                d=e["locality_d"], dist=dist)

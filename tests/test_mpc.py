@@ -1,0 +1,431 @@
+"""slspy.mpc: centralized SLS-MPC against plain cvxpy problems written from the math, closed loops, bad input."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from mpc_reference import TIGHT, example_args, examples, masks, reference, stacked
+
+import slspy
+from slspy.exceptions import (
+    DimensionError,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    NotSupportedError,
+)
+from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance, locality_masks
+from slspy.noise import FixedNoise
+
+EX = examples()
+
+
+def _constraints(entries):
+    return [LinearConstraint(c["K"], lower=c["lower"], upper=c["upper"]) for c in entries or []]
+
+
+def _dist(e):
+    if "disturbance" not in e:
+        return None
+    d = e["disturbance"]
+    if d["kind"] == "polytopic":
+        return PolytopicDisturbance(d["G"], lower=d["lower"], upper=d["upper"])
+    return LocallyBoundedDisturbance(sigma=d["sigma"])
+
+
+def make(e, *, locality="data", horizon=None, plant=None, **kw):
+    plant = plant or slspy.LTISystem(A=e["A"], B2=e["B2"])
+    return SLSMPC(plant, horizon=horizon or e["horizon"], locality=e["locality_d"] if locality == "data" else locality,
+                  Q_sqrt=e["Q_sqrt"], R_sqrt=e["R_sqrt"],
+                  state_constraints=kw.pop("state_constraints", _constraints(e.get("state_constraints"))),
+                  input_constraints=kw.pop("input_constraints", _constraints(e.get("input_constraints"))),
+                  disturbance=kw.pop("disturbance", _dist(e)),
+                  solver_options=kw.pop("solver_options", TIGHT), **kw)
+
+
+def ref(e, x0, *, locality="data", horizon=None, **kw):
+    args = example_args(e)
+    if locality != "data":
+        args["d"] = locality
+    args.update(kw)
+    return reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], horizon or e["horizon"], x0, **args)
+
+
+def check_step(res, want):
+    assert res.status == "optimal"
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(res.u, want["u0"], atol=1e-6)
+
+
+# -- the first step against the references -----------------------------------------------------------------
+
+
+def test_unconstrained_nominal_is_the_finite_horizon_riccati_solution():
+    e = EX["nominal_coupled_A"]
+    A, B, Qs, Rs = (np.array(e[k]) for k in ("A", "B2", "Q_sqrt", "R_sqrt"))
+    Q, R, T, x0 = Qs.T @ Qs, Rs.T @ Rs, e["horizon"], np.array(e["x0"])
+    P = Q  # cost-to-go of x(T-1): no input there
+    for _ in range(T - 1):
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A + B @ K)
+    res = make(e, locality=None).solve(x0)
+    np.testing.assert_allclose(res.objective_value, x0 @ P @ x0, rtol=1e-8)
+    np.testing.assert_allclose(res.u, K @ x0, atol=1e-8)
+    assert res.x_pred.shape == (T, 4) and res.u_pred.shape == (T - 1, 3)
+    np.testing.assert_allclose(res.x_pred[0], x0)
+    np.testing.assert_allclose(res.x_pred[1:], res.x_pred[:-1] @ A.T + res.u_pred @ B.T, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["nominal_coupled_B", "nominal_coupled_C", "nominal_uncoupled_C", "pendula4_box"])
+def test_nominal_without_locality_matches_the_trajectory_problem(name):
+    e = EX[name]
+    x0 = np.array(e["x0"])
+    check_step(make(e, locality=None).solve(x0), ref(e, x0, locality=None))
+
+
+def _sparse_x0(e):
+    x0 = np.array(e["x0"])
+    x0[1:-2] = 0.0  # columns with x0_j = 0 drop out, so the locality of the others binds
+    return x0
+
+
+@pytest.mark.parametrize("name,d", [("nominal_uncoupled_C", 3), ("pendula10", 2), ("pendula4_box", 2)])
+def test_localized_nominal_matches_the_maps_problem(name, d):
+    e = EX[name]
+    x0 = _sparse_x0(e)
+    want = ref(e, x0, locality=d)
+    check_step(make(e, locality=d).solve(x0), want)
+    free = ref(e, x0, locality=None)
+    assert want["value"] > free["value"] * (1 + 1e-3)  # the locality binds: the test sees it
+
+
+@pytest.mark.parametrize("name,d", [("nominal_coupled_C", 1), ("nominal_uncoupled_B", 2)])
+def test_too_tight_locality_is_infeasible_in_both(name, d):
+    e = EX[name]
+    with pytest.raises(AssertionError, match="infeasible"):
+        ref(e, e["x0"], locality=d)
+    with pytest.raises(InfeasibleError, match="locality"):
+        make(e, locality=d).solve(e["x0"])
+
+
+def test_nonbinding_locality_equals_the_trajectory_problem():
+    e = EX["nominal_coupled_C"]  # 4 states in a chain: d = 4 reaches every state
+    x0 = np.array(e["x0"])
+    check_step(make(e, locality=4).solve(x0), ref(e, x0, locality=None))
+
+
+def test_sparse_data_gives_the_same_step():
+    e = EX["nominal_uncoupled_C"]
+    x0 = _sparse_x0(e)
+    plant = slspy.LTISystem(A=sp.csr_array(np.array(e["A"])), B2=sp.csr_array(np.array(e["B2"])))
+    mpc = SLSMPC(plant, horizon=e["horizon"], locality=3, Q_sqrt=sp.csr_array(np.array(e["Q_sqrt"])),
+                 R_sqrt=sp.csr_array(np.array(e["R_sqrt"])), solver_options=TIGHT,
+                 state_constraints=[LinearConstraint(sp.csr_array(np.array(c["K"])), lower=c["lower"],
+                                                     upper=c["upper"]) for c in e["state_constraints"]],
+                 input_constraints=_constraints(e["input_constraints"]))
+    check_step(mpc.solve(x0), ref(e, x0, locality=3))
+
+
+def _polytopic_x0(e):
+    return 0.5 * np.sin(np.arange(len(e["x0"])) + 1.0)
+
+
+@pytest.mark.parametrize("locality", [3, None])
+def test_polytopic_matches_the_dual_tightening(locality):
+    e = EX["robust_polytopic"]
+    x0 = _polytopic_x0(e)
+    check_step(make(e, horizon=5, locality=locality).solve(x0), ref(e, x0, horizon=5, locality=locality))
+
+
+@pytest.mark.parametrize("coupled,bound,input_bound", [(True, 0.05, None), (False, 0.5, 1.2)])
+def test_polytopic_with_coupled_rows_or_input_constraints(coupled, bound, input_bound):
+    e = EX["robust_polytopic"]
+    n = 8
+    # coupled: rows touch two neighbours, so the multiplier restriction matters
+    G = np.eye(n) + np.diag(np.ones(n - 1), 1) if coupled else np.eye(n)
+    x0 = _polytopic_x0(e)
+    inputs = None if input_bound is None else (np.eye(5), -input_bound * np.ones(5), input_bound * np.ones(5))
+    mpc = make(e, horizon=4, disturbance=PolytopicDisturbance(G, lower=-bound, upper=bound),
+               input_constraints=[] if inputs is None else [LinearConstraint(inputs[0], lower=inputs[1],
+                                                                             upper=inputs[2])])
+    args = dict(state=stacked(e["state_constraints"], n), d=3, dist=("polytopic", G, -bound * np.ones(n),
+                                                                    bound * np.ones(n)))
+    want = reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], 4, x0, inputs=inputs, **args)
+    check_step(mpc.solve(x0), want)
+    if inputs is not None:  # the tightened input bounds bind
+        free = reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], 4, x0, **args)
+        assert want["value"] > free["value"] * (1 + 1e-3)
+
+
+def test_multiplier_restriction_can_make_the_problem_infeasible_in_both():
+    e = EX["robust_polytopic"]
+    n = 8
+    G = np.eye(n) + np.diag(np.ones(n - 1), 1)
+    inputs = (np.eye(5), -4.0 * np.ones(5), 4.0 * np.ones(5))
+    x0 = _polytopic_x0(e)
+    with pytest.raises(AssertionError, match="infeasible"):
+        reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], 4, x0, state=stacked(e["state_constraints"], n),
+                  inputs=inputs, d=3, dist=("polytopic", G, -0.05 * np.ones(n), 0.05 * np.ones(n)))
+    mpc = make(e, horizon=4, disturbance=PolytopicDisturbance(G, lower=-0.05, upper=0.05),
+               input_constraints=[LinearConstraint(inputs[0], lower=inputs[1], upper=inputs[2])])
+    with pytest.raises(InfeasibleError, match="robustly"):
+        mpc.solve(x0)
+
+
+def test_locally_bounded_matches_the_row_norm_tightening():
+    e = EX["robust_locally_bounded"]
+    x0 = _polytopic_x0(e)
+    x0[5] = 1.25  # near the bound x6 <= 1.3
+    want = ref(e, x0)
+    check_step(make(e).solve(x0), want)
+    nominal = ref(e, x0, dist=None)
+    assert want["value"] > nominal["value"] * (1 + 1e-6)  # the tightening binds
+
+
+# -- closed loops ---------------------------------------------------------------------------------------------
+
+
+def _simulate(mpc, e, w, steps):
+    n = len(e["x0"])
+    plant = slspy.LTISystem(A=e["A"], B1=np.eye(n), B2=e["B2"], x0=e["x0"])
+    controller = mpc.controller()
+    run = slspy.Simulator(system=plant, controller=controller, noise=FixedNoise(w), horizon=steps).run()
+    return run, controller
+
+
+@pytest.mark.parametrize("name,locality", [("nominal_coupled_C", None), ("nominal_uncoupled_C", 3),
+                                           ("robust_locally_bounded", "data")])
+def test_simulator_closed_loop_equals_a_hand_written_loop(name, locality):
+    e = EX[name]
+    steps = 6
+    n = len(e["x0"])
+    w = np.zeros((steps, n))
+    if "w" in e:
+        w = np.array(e["w"])[:steps]
+    run, controller = _simulate(make(e, locality=locality), e, w, steps)
+    A, B = np.array(e["A"]), np.array(e["B2"])
+    x = np.array(e["x0"])
+    for t in range(steps):
+        np.testing.assert_allclose(run.x[t], x, atol=1e-6)
+        want = ref(e, x, locality=locality)
+        np.testing.assert_allclose(run.u[t], want["u0"], atol=1e-6)
+        np.testing.assert_allclose(controller.results[t].objective_value, want["value"], rtol=1e-6, atol=1e-9)
+        x = A @ x + B @ want["u0"] + w[t]
+    assert len(controller.results) == steps
+    run2 = slspy.Simulator(system=slspy.LTISystem(A=e["A"], B1=np.eye(n), B2=e["B2"], x0=e["x0"]),
+                           controller=controller, noise=FixedNoise(w), horizon=2).run()
+    np.testing.assert_allclose(run2.u, run.u[:2], atol=1e-9)  # reset: a new run starts afresh
+    assert len(controller.results) == 2
+
+
+def _box_vertices_and_samples(rng, steps, n, bound):
+    """Disturbance sequences: random vertices of the box, samples inside, and a constant vertex."""
+    return [bound * rng.choice([-1.0, 1.0], size=(steps, n)),
+            rng.uniform(-bound, bound, size=(steps, n)),
+            bound * np.ones((steps, n))]
+
+
+def test_robust_polytopic_closed_loop_never_violates_the_constraints():
+    e = EX["robust_polytopic"]
+    rng = np.random.default_rng(3)
+    K, lo, up = stacked(e["state_constraints"], 8)
+    mpc = make(e, horizon=5, solver_options={})
+    seqs = _box_vertices_and_samples(rng, 8, 8, 1.0) + [np.array(e["w"])[:8]]
+    active = 0
+    for w in seqs:
+        run, _ = _simulate(mpc, e, w, 8)
+        v = run.x @ K.T
+        assert np.all(v >= lo - 1e-7) and np.all(v <= up + 1e-7)
+        active += int(np.any(np.isclose(v, lo, atol=1e-5) | np.isclose(v, up, atol=1e-5)))
+    assert active  # some run reaches a bound: the constraints are exercised
+
+
+def test_robust_locally_bounded_closed_loop_never_violates_the_constraints():
+    e = EX["robust_locally_bounded"]
+    rng = np.random.default_rng(4)
+    K, lo, up = stacked(e["state_constraints"], 8)
+    sigma = e["disturbance"]["sigma"]
+    mpc = make(e, solver_options={})
+    steps = 8
+    directions = rng.normal(size=(steps, 8))
+    on_sphere = sigma * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    inside = on_sphere * rng.uniform(0, 1, size=(steps, 1))
+    worst = np.zeros((steps, 8))
+    worst[:, 5] = sigma  # all of the bound pushed into the constrained state
+    top = -np.inf
+    for w in (on_sphere, inside, worst, np.array(e["w"])[:steps]):
+        run, _ = _simulate(mpc, e, w, steps)
+        v = run.x @ K.T
+        assert np.all(v <= up + 1e-7) and np.all(v >= lo - 1e-7)
+        top = max(top, float(np.max(run.x[1:, 5])))
+    assert top > 1.3 - 0.05  # the bound x6 <= 1.3 is approached
+
+
+# -- soft constraints and infeasibility ----------------------------------------------------------------------
+
+
+def test_soft_constraints_equal_hard_when_feasible_and_rescue_infeasible_states():
+    e = EX["nominal_uncoupled_B"]
+    x0 = np.array(e["x0"])
+    hard, soft = make(e, locality=None), make(e, locality=None, soft_constraints=True, penalty=1e3)
+    a, b = hard.solve(x0), soft.solve(x0)
+    np.testing.assert_allclose(b.u, a.u, atol=1e-6)
+    assert b.max_slack < 1e-6
+    far = 4.0 * np.ones(8)  # x(1) cannot get back below 1.7 in one step
+    with pytest.raises(InfeasibleError, match="infeasible"):
+        hard.solve(far)
+    res = soft.solve(far)
+    assert res.max_slack > 0.1
+    want = ref(e, far, locality=None, penalty=1e3)
+    np.testing.assert_allclose(res.u, want["u0"], atol=1e-6)
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)
+
+
+def test_infeasible_step_in_closed_loop_names_the_step():
+    e = EX["nominal_uncoupled_B"]
+    n = 8
+    w = np.zeros((5, n))
+    w[1] = 3.0  # a disturbance the nominal controller does not expect
+    with pytest.raises(InfeasibleError, match="closed-loop step 2"):
+        _simulate(make(e, locality=None), e, w, 5)
+    run, controller = _simulate(make(e, locality=None, soft_constraints=True), e, w, 5)
+    assert controller.results[2].max_slack > 0
+
+
+# -- the locality masks, results, the admm method -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 5])
+def test_locality_masks_are_boolean_powers(d):
+    e = EX["pendula10"]
+    A, B = np.array(e["A"]), np.array(e["B2"])
+    mx, mu = locality_masks(A, B, d)
+    want_x, want_u = masks(A, B, d)
+    np.testing.assert_array_equal(mx.toarray() > 0, want_x)
+    np.testing.assert_array_equal(mu.toarray() > 0, want_u)
+
+
+def test_result_is_immutable():
+    e = EX["nominal_coupled_B"]
+    res = make(e).solve(e["x0"])
+    with pytest.raises(ValueError):
+        res.u[0] = 1.0
+    with pytest.raises(AttributeError):
+        res.status = "x"
+    assert res.iterations > 0 and res.solve_time > 0 and res.method == "centralized"
+    assert res.primal_residual is None
+
+
+def test_admm_without_the_engine_is_not_supported(monkeypatch):
+    e = EX["nominal_coupled_B"]
+    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc", None)  # import raises ImportError
+    mpc = make(e, method="admm", solver_options=None)
+    with pytest.raises(NotSupportedError, match="dlmpc"):
+        mpc.solve(e["x0"])
+
+
+@pytest.mark.parametrize("name", ["nominal_coupled_B", "nominal_uncoupled_C", "pendula4_box", "robust_polytopic",
+                                  "robust_locally_bounded"])
+def test_admm_first_step_equals_centralized(name):
+    pytest.importorskip("slspy.mpc.dlmpc")
+    e = EX[name]
+    x0 = np.array(e["x0"]) if name != "robust_polytopic" else _polytopic_x0(e)
+    central = make(e).solve(x0)
+    admm = make(e, method="admm", solver_options=None).solve(x0)
+    assert admm.method == "admm" and admm.iterations > 0 and admm.primal_residual is not None
+    assert abs(admm.objective_value - central.objective_value) <= 1e-4 * max(1.0, abs(central.objective_value))
+
+
+# -- bad input ------------------------------------------------------------------------------------------------
+
+PLANT = slspy.LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+@pytest.mark.parametrize("kwargs,error,match", [
+    (dict(horizon=1), InvalidValueError, "horizon"),
+    (dict(horizon=2.5), InvalidTypeError, "horizon"),
+    (dict(locality=0), InvalidValueError, "locality"),
+    (dict(locality=1.5), InvalidTypeError, "locality"),
+    (dict(locality=True), InvalidTypeError, "locality"),
+    (dict(Q_sqrt=np.eye(3)), DimensionError, "Q_sqrt"),
+    (dict(R_sqrt=[[np.nan]]), InvalidValueError, "R_sqrt"),
+    (dict(state_constraints=[LinearConstraint(np.eye(3), upper=1.0)]), DimensionError, "state_constraints"),
+    (dict(input_constraints=["box"]), InvalidTypeError, "input_constraints"),
+    (dict(disturbance=PolytopicDisturbance(np.eye(3), lower=-1, upper=1)), DimensionError, "G"),
+    (dict(disturbance="box"), InvalidTypeError, "disturbance"),
+    (dict(method="gurobi"), InvalidValueError, "method"),
+    (dict(method="admm"), NotSupportedError, "locality"),
+    (dict(method="admm", locality=1, soft_constraints=True), NotSupportedError, "soft"),
+    (dict(soft_constraints="yes"), InvalidTypeError, "soft_constraints"),
+    (dict(penalty=-1.0), InvalidValueError, "penalty"),
+    (dict(admm_options={"rho": 1.0}), InvalidValueError, "admm"),
+    (dict(method="admm", locality=1, admm_options={"step": 1.0}), InvalidValueError, "unknown"),
+    (dict(solver_options=[1]), InvalidTypeError, "solver_options"),
+])
+def test_bad_arguments_raise_typed_errors(kwargs, error, match):
+    kw = dict(horizon=5)
+    kw.update(kwargs)
+    with pytest.raises(error, match=match):
+        SLSMPC(PLANT, **kw)
+
+
+def test_bad_systems_and_states():
+    with pytest.raises(InvalidTypeError, match="LTISystem"):
+        SLSMPC(np.eye(2), horizon=3)
+    output_feedback = slspy.LTISystem(A=np.eye(2), B2=np.eye(2), C2=np.eye(2), state_feedback=False)
+    with pytest.raises(NotSupportedError, match="state-feedback"):
+        SLSMPC(output_feedback, horizon=3)
+    with pytest.raises(DimensionError, match="no control inputs"):
+        SLSMPC(slspy.LTISystem(A=np.eye(2)), horizon=3)
+    mpc = SLSMPC(PLANT, horizon=3)
+    with pytest.raises(DimensionError, match="x"):
+        mpc.solve([1.0, 2.0, 3.0])
+    with pytest.raises(InvalidValueError, match="NaN"):
+        mpc.solve([np.nan, 0.0])
+    with pytest.raises(InvalidTypeError):
+        mpc.solve("ab")
+    bad = SLSMPC(PLANT, horizon=3, solver_options={"no_such_setting": 1})
+    with pytest.raises(InvalidValueError, match="no_such_setting"):
+        bad.solve([0.1, 0.0])
+
+
+@pytest.mark.parametrize("make_bad,error,match", [
+    (lambda: LinearConstraint(np.eye(2), lower=[1.0, 0.0], upper=[0.0, 1.0]), InvalidValueError, "lower > upper"),
+    (lambda: LinearConstraint(np.eye(2), lower=[np.nan, 0.0]), InvalidValueError, "NaN"),
+    (lambda: LinearConstraint(np.eye(2), upper=[1.0, 2.0, 3.0]), DimensionError, "length 2"),
+    (lambda: LinearConstraint([[np.inf, 0.0]], upper=1.0), InvalidValueError, "K"),
+    (lambda: LinearConstraint([["a", "b"]], upper=1.0), InvalidTypeError, "K"),
+    (lambda: LinearConstraint(np.eye(2), lower=np.inf), InvalidValueError, "lower=\\+inf"),
+    (lambda: LinearConstraint(np.eye(2), upper="1"), InvalidTypeError, "upper"),
+    (lambda: PolytopicDisturbance(np.eye(2)), InvalidValueError, "no finite bound"),
+    (lambda: LocallyBoundedDisturbance(sigma=-1.0), InvalidValueError, "sigma"),
+    (lambda: LocallyBoundedDisturbance(sigma="1"), InvalidTypeError, "sigma"),
+    (lambda: LocallyBoundedDisturbance(sigma=np.inf), InvalidValueError, "sigma"),
+])
+def test_bad_constraints_and_disturbances(make_bad, error, match):
+    with pytest.raises(error, match=match):
+        make_bad()
+
+
+def test_plot_mpc_draws_bounds_and_writes_by_suffix(tmp_path):
+    from slspy.plotting import plot_mpc
+
+    e = EX["nominal_coupled_C"]
+    mpc = make(e, locality=None)
+    run, _ = _simulate(mpc, e, np.zeros((5, 4)), 5)
+    path = tmp_path / "mpc.png"
+    fig = plot_mpc(run, state_constraints=mpc.state_constraints, input_constraints=mpc.input_constraints,
+                   path=path, title="coupled")
+    assert path.stat().st_size > 1000
+    assert len(fig.axes) == 3  # coupled state rows get their own panel
+    dashed = [ln for ln in fig.axes[2].lines if ln.get_linestyle() == "--"]
+    assert sorted(ln.get_ydata()[0] for ln in dashed) == [0.8, 0.8]
+    lower = [ln.get_ydata()[0] for ln in fig.axes[1].lines if ln.get_linestyle() == "--"]
+    assert lower == [-0.8, -0.8, -0.8]
+    with pytest.raises(InvalidValueError, match="suffix"):
+        plot_mpc(run, path=tmp_path / "mpc.bmp")
+    with pytest.raises(InvalidTypeError):
+        plot_mpc(run.x)
