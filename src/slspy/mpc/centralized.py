@@ -127,6 +127,8 @@ class CentralizedProblem:
         self._named = {"x": X, "u": U, "slack": self._slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
+        self._fallbacks: tuple = ()
+        self._solver: Any = None
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
 
     # -- construction ------------------------------------------------------------
@@ -214,39 +216,88 @@ class CentralizedProblem:
                     from None
         return settings
 
-    def solve(self, x0: np.ndarray) -> Solution:
-        """Solve from ``x0``: cvxpy re-applies the parameter to its cached data; Clarabel is called directly."""
+    def _data(self, x0: np.ndarray) -> dict[str, Any]:
+        """cvxpy's Clarabel data at ``x0`` (the DPP cache makes this a sparse product after the first call)."""
+        self.x0.value = x0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked by the caller
+            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL)
+        return data
+
+    def _setup(self) -> None:
+        """First call: variable offsets, settings, the fixed sparsity pattern and the persistent solver.
+
+        The pattern of ``A`` is taken at a generic ``x0`` (every entry that any
+        ``x0`` can make non-zero), so that each step only overwrites values
+        (Clarabel's data update keeps the symbolic factorization and the
+        equilibration of this first, generic data).
+        """
         import clarabel
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-        cp = self._cp
+        generic = 1.0 + np.random.default_rng(0).uniform(0.0, 1.0, self.n)
+        data = self._data(generic)
+        cols = data["param_prob"].var_id_to_col
+        self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
+        self._settings_obj = self._settings(presolve_enable=False, input_sparse_dropzeros=False)
+        self._fallbacks = (self._settings(static_regularization_constant=1e-7),
+                           self._settings(max_step_fraction=0.9))
+        A = sp.csc_array(data["A"])
+        A.sum_duplicates()
+        A.sort_indices()
+        self._A_pattern = A
+        self._A_keys = np.repeat(np.arange(A.shape[1], dtype=np.int64), np.diff(A.indptr)) * A.shape[0] + A.indices
+        self._P = sp.triu(data["P"]).tocsc() if "P" in data else sp.csc_array((data["c"].size, data["c"].size))
+        self._cones = dims_to_solver_cones(data["dims"])
+        try:
+            self._solver = clarabel.DefaultSolver(self._P, data["c"], A, data["b"], self._cones, self._settings_obj)
+        except Exception as exc:  # Clarabel raises plain exceptions on bad data
+            raise SolverError(f"Clarabel refused the SLS-MPC problem ({exc}).") from None
+
+    def _on_pattern(self, A: Any) -> sp.csc_array | None:
+        """``A`` with the first step's sparsity pattern (explicit zeros kept); ``None`` if it has other entries."""
+        A = sp.csc_array(A)
+        A.sum_duplicates()
+        keys = np.repeat(np.arange(A.shape[1], dtype=np.int64), np.diff(A.indptr)) * A.shape[0] + A.indices
+        where = np.searchsorted(self._A_keys, keys)
+        if where.size and (where.max() >= self._A_keys.size or np.any(self._A_keys[where] != keys)):
+            return None
+        fixed = self._A_pattern.copy()
+        fixed.data = np.zeros(fixed.nnz)
+        fixed.data[where] = A.data
+        return fixed
+
+    def solve(self, x0: np.ndarray) -> Solution:
+        """Solve from ``x0``: cvxpy re-applies the parameter; the persistent Clarabel solver gets the new values."""
+        import clarabel
+
         n, m, T = self.n, self.m, self.T
-        self.x0.value = x0
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked below
-            data, _, _ = self.problem.get_problem_data(cp.CLARABEL)
         if self._offsets is None:
-            cols = data["param_prob"].var_id_to_col
-            self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
-            self._settings_obj = self._settings()
-            self._fallbacks = (self._settings(static_regularization_constant=1e-7),
-                               self._settings(max_step_fraction=0.9))
-        P = sp.triu(data["P"]).tocsc() if "P" in data else sp.csc_array((data["c"].size, data["c"].size))
-        cones = dims_to_solver_cones(data["dims"])
-        A_data = sp.csc_array(data["A"])
-        # The robust problems have many optimal maps (only the tightening they produce matters), which can stall
-        # the interior-point method; when Clarabel does not reach "Solved" it is retried with more regularization
-        # and shorter steps before giving up.
-        attempts = (self._settings_obj, *self._fallbacks)
-        for settings in attempts:
+            self._setup()
+        data = self._data(x0)
+        A = self._on_pattern(data["A"])
+        result, status = None, ""
+        if A is not None:
             try:
-                solver = clarabel.DefaultSolver(P, data["c"], A_data, data["b"], cones, settings)
-                result = solver.solve()
-            except Exception as exc:  # Clarabel raises plain exceptions on bad data
-                raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
-            status = str(result.status)
-            if status == "Solved" or "Infeasible" in status:
-                break
+                self._solver.update(q=data["c"], A=A, b=data["b"])
+                result = self._solver.solve()
+                status = str(result.status)
+            except Exception:  # an update Clarabel refuses: solve afresh below
+                result = None
+        if result is None or not (status == "Solved" or "Infeasible" in status):
+            # The robust problems have many optimal maps (only the tightening they produce matters), which can
+            # stall the interior-point method; then Clarabel is run afresh, with more regularization and with
+            # shorter steps, before giving up.
+            A_data = sp.csc_array(data["A"])
+            for settings in (self._settings(), *self._fallbacks):
+                try:
+                    solver = clarabel.DefaultSolver(self._P, data["c"], A_data, data["b"], self._cones, settings)
+                    result = solver.solve()
+                except Exception as exc:  # Clarabel raises plain exceptions on bad data
+                    raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
+                status = str(result.status)
+                if status == "Solved" or "Infeasible" in status:
+                    break
         if "Infeasible" in status:
             raise InfeasibleError("the SLS-MPC problem is infeasible")
         if status not in ("Solved", "AlmostSolved"):
