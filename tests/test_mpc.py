@@ -429,3 +429,18 @@ def test_plot_mpc_draws_bounds_and_writes_by_suffix(tmp_path):
         plot_mpc(run, path=tmp_path / "mpc.bmp")
     with pytest.raises(InvalidTypeError):
         plot_mpc(run.x)
+
+
+def test_docs_simulator_example_runs():
+    import re
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "mpc.md").read_text(encoding="utf-8")
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", page, flags=re.S) if "Simulator(" in b]
+    assert len(blocks) == 1
+    namespace: dict = {}
+    exec(compile(blocks[0], "mpc.md", "exec"), namespace)
+    run = namespace["run"]
+    assert len(namespace["controller"].results) == 60
+    assert np.all(np.abs(run.x) <= 1.5 + 1e-6) and np.all(np.abs(run.u) <= 2.0 + 1e-6)
+    assert np.linalg.norm(run.x[-1]) < 0.1 * np.linalg.norm(run.x[0])  # the loop regulates
