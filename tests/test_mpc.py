@@ -444,3 +444,66 @@ def test_docs_simulator_example_runs():
     assert len(namespace["controller"].results) == 60
     assert np.all(np.abs(run.x) <= 1.5 + 1e-6) and np.all(np.abs(run.u) <= 2.0 + 1e-6)
     assert np.linalg.norm(run.x[-1]) < 0.1 * np.linalg.norm(run.x[0])  # the loop regulates
+
+
+def test_mpc_controller_passes_the_conformance_checks():
+    e = EX["nominal_coupled_C"]
+    slspy.testing.check_controller(make(e, soft_constraints=True, solver_options={}).controller())
+
+
+def test_admm_wiring_through_the_engine_contract(monkeypatch):
+    """A stand-in DLMPC engine: the arguments it gets, the warm starts, the mapping of its steps to MPCResult."""
+    import types
+    from dataclasses import dataclass
+
+    calls = {}
+
+    @dataclass(frozen=True)
+    class Step:
+        x_pred: np.ndarray
+        u_pred: np.ndarray
+        objective_value: float
+        iterations: int
+        primal_residual: float
+        dual_residual: float
+        status: str
+        solve_time: float
+
+    class FakeSolver:
+        def __init__(self, A, B2, Q_sqrt, R_sqrt, **kw):
+            calls["init"] = dict(A=A, B2=B2, **kw)
+            calls["warm"] = []
+            self.A, self.B = sp.csr_array(A).toarray(), sp.csr_array(B2).toarray()
+            self.T = kw["horizon"]
+
+        def solve(self, x0, *, warm_start=True):
+            calls["warm"].append(warm_start)
+            xs, us = [np.asarray(x0)], []
+            for _ in range(self.T - 1):  # u = -0.5 x on the actuated states: any fixed rule will do
+                us.append(-0.5 * self.B.T @ xs[-1])
+                xs.append(self.A @ xs[-1] + self.B @ us[-1])
+            return Step(np.array(xs), np.array(us), -1.0, 7, 1e-6, 2e-6, "optimal", 0.0)
+
+    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc", types.SimpleNamespace(DLMPCSolver=FakeSolver))
+    e = EX["robust_polytopic"]
+    mpc = make(e, horizon=4, method="admm", solver_options=None, admm_options={"rho": 2.0, "executor": "serial"})
+    x0 = _polytopic_x0(e)
+    res = mpc.solve(x0)
+    init = calls["init"]
+    assert init["horizon"] == 4 and init["locality"] == 3 and init["rho"] == 2.0 and init["executor"] == "serial"
+    assert init["state_K"].shape == (1, 8) and init["input_K"].shape == (0, 5)
+    np.testing.assert_array_equal(init["state_lower"], [-3.5])
+    kind, G, lo, up = init["disturbance"]
+    assert kind == "polytopic" and G.shape == (8, 8) and np.all(up == 1.0)
+    assert res.method == "admm" and res.iterations == 7 and res.primal_residual == 1e-6 and res.dual_residual == 2e-6
+    np.testing.assert_allclose(res.u, -0.5 * np.array(e["B2"]).T @ x0)
+    assert res.objective_value == pytest.approx(mpc.cost(res.x_pred, res.u_pred))  # ours, not the engine's
+    mpc.solve(x0)
+    assert calls["warm"] == [False, True]
+    controller = mpc.controller()
+    run, _ = _simulate(mpc, e, np.zeros((3, 8)), 3)
+    assert calls["warm"] == [False, True, True]  # a controller of its own: cold first step, then warm
+    locally = make(EX["robust_locally_bounded"], method="admm", solver_options=None)
+    locally.solve(EX["robust_locally_bounded"]["x0"])
+    assert calls["init"]["disturbance"] == ("locally_bounded", 1.0)
+    assert controller.n_controls == 5

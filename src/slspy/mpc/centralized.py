@@ -20,6 +20,9 @@ from slspy.mpc.formulation import Support, left_map, locality_masks
 
 __all__ = ["CentralizedProblem", "signed_rows"]
 
+#: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
+_AFFINE_STATES = 100
+
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
     """``H v <= h`` from ``lower <= K v <= upper``: finite upper rows as ``K_r``, finite lower rows as ``-K_r``."""
@@ -129,6 +132,7 @@ class CentralizedProblem:
         self._settings_obj = None
         self._fallbacks: tuple = ()
         self._solver: Any = None
+        self._affine: tuple | None = None
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
 
     # -- construction ------------------------------------------------------------
@@ -253,6 +257,44 @@ class CentralizedProblem:
             self._solver = clarabel.DefaultSolver(self._P, data["c"], A, data["b"], self._cones, self._settings_obj)
         except Exception as exc:  # Clarabel raises plain exceptions on bad data
             raise SolverError(f"Clarabel refused the SLS-MPC problem ({exc}).") from None
+        if self.n <= _AFFINE_STATES:
+            self._affine = self._affine_model(generic, data)
+
+    def _affine_model(self, generic: np.ndarray, at_generic: dict[str, Any]) -> tuple | None:
+        """The problem data as an affine function of ``x0``, read off at ``0`` and the unit vectors.
+
+        DPP makes the data exactly affine in the parameter, so ``n + 1``
+        evaluations determine it; each step is then two sparse products instead
+        of cvxpy's re-application. The model is checked at the generic point
+        (``None``, i.e. cvxpy every step, if it does not reproduce it).
+        """
+        def values(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+            data = self._data(x0)
+            A = self._on_pattern(data["A"])
+            return None if A is None else (A.data, np.asarray(data["b"], dtype=float), np.asarray(data["c"]))
+
+        base = values(np.zeros(self.n))
+        if base is None:
+            return None
+        a0, b0, c0 = base
+        da, db = [], []
+        for j in range(self.n):
+            unit = np.zeros(self.n)
+            unit[j] = 1.0
+            vals = values(unit)
+            if vals is None or not np.array_equal(vals[2], c0):
+                return None
+            da.append(vals[0] - a0)
+            db.append(vals[1] - b0)
+        Va, Vb = sp.csr_array(np.column_stack(da)), sp.csr_array(np.column_stack(db))
+        check = self._on_pattern(at_generic["A"])
+        if check is None:
+            return None
+        scale = 1.0 + np.abs(check.data).max(initial=0.0)
+        if np.abs(a0 + Va @ generic - check.data).max(initial=0.0) > 1e-12 * scale or \
+                np.abs(b0 + Vb @ generic - at_generic["b"]).max(initial=0.0) > 1e-12 * (1 + np.abs(b0).max(initial=0)):
+            return None
+        return a0, Va, b0, Vb, c0
 
     def _on_pattern(self, A: Any) -> sp.csc_array | None:
         """``A`` with the first step's sparsity pattern (explicit zeros kept); ``None`` if it has other entries."""
@@ -274,8 +316,14 @@ class CentralizedProblem:
         n, m, T = self.n, self.m, self.T
         if self._offsets is None:
             self._setup()
-        data = self._data(x0)
-        A = self._on_pattern(data["A"])
+        if self._affine is not None:
+            a0, Va, b0, Vb, c0 = self._affine
+            A = self._A_pattern.copy()
+            A.data = a0 + Va @ x0
+            data = {"A": A, "b": b0 + Vb @ x0, "c": c0}
+        else:
+            data = self._data(x0)
+            A = self._on_pattern(data["A"])
         result, status = None, ""
         if A is not None:
             try:

@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InfeasibleError
 
 __all__ = ["MPCController"]
 
@@ -59,10 +58,7 @@ class MPCController(ControllerModel):
 
     def output(self, y: np.ndarray) -> np.ndarray:
         """``u(0)`` of the MPC problem solved from ``y = x`` (typed errors from :meth:`SLSMPC.solve`)."""
-        try:
-            return np.array(self._solve(y).u)
-        except InfeasibleError:
-            raise
+        return np.array(self._solve(y).u)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
         self._results.append(self._solve(y))

@@ -92,6 +92,13 @@ def _square(value: Any, name: str, size: int) -> Any:
     return mat
 
 
+def _small_dense(matrix: Any) -> Any:
+    """A constraint matrix as a dense array when it is small (at most 4e6 entries), else as CSR."""
+    if sp.issparse(matrix) and matrix.shape[0] * matrix.shape[1] <= 4_000_000:
+        return matrix.toarray()
+    return matrix
+
+
 @dataclass
 class _Engine:
     """A compiled solver for one user of the controller (the SLSMPC itself, or one MPCController)."""
@@ -279,7 +286,10 @@ class SLSMPC:
             dist = ("polytopic", self.disturbance.G, self.disturbance.lower, self.disturbance.upper)
         else:
             dist = ("locally_bounded", self.disturbance.sigma)
-        (Kx, lx, ux), (Ku, lu, uu) = self._state_K, self._input_K
+        (Kx, lx, ux), (Ku, lu, uu) = (
+            (_small_dense(K), lo, up) for K, lo, up in (self._state_K, self._input_K))
+        if dist is not None and dist[0] == "polytopic":
+            dist = ("polytopic", _small_dense(dist[1]), dist[2], dist[3])
         solver = DLMPCSolver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
                              locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux, input_K=Ku,
                              input_lower=lu, input_upper=uu, disturbance=dist, **self.admm_options)
