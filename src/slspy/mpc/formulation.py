@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import readonly
+from slspy._validation import as_count, readonly
+from slspy.exceptions import DimensionError
 
 __all__ = ["Support", "locality_masks", "left_map", "boolean_power"]
 
@@ -39,9 +40,24 @@ def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> t
     ``(|A| > 0)^(d-1)``; the identity is added so that ``Phi_x[1] = I`` is always
     in the support, which changes nothing when ``A`` has a non-zero diagonal)
     and ``mask_u = |B2|' mask_x``. ``locality=None`` gives full supports.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy.mpc import locality_masks
+    >>> A = np.diag([1.0, 1.0, 1.0]) + np.diag([0.5, 0.5], 1)
+    >>> mask_x, mask_u = locality_masks(A, np.eye(3)[:, :1], 2)
+    >>> mask_x.toarray().astype(int).tolist()
+    [[1, 1, 0], [0, 1, 1], [0, 0, 1]]
+    >>> mask_u.toarray().astype(int).tolist()
+    [[1, 1, 0]]
     """
     A, B2 = sp.csr_array(A), sp.csr_array(B2)
     n, m = A.shape[0], B2.shape[1]
+    if A.shape != (n, n) or B2.shape[0] != n:
+        raise DimensionError(f"A must be square and B2 must have as many rows; got {A.shape} and {B2.shape}.")
+    if locality is not None:
+        locality = as_count(locality, "locality", minimum=1)
     if locality is None:
         return sp.csc_array(np.ones((n, n))), sp.csc_array(np.ones((m, n)))
     adjacency = sp.csr_array(abs(A) + sp.identity(n, format="csr"))
