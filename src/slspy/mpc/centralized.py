@@ -83,6 +83,7 @@ class CentralizedProblem:
         n, m, T = A.shape[0], B2.shape[1], horizon
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
+        self._robust = disturbance is not None
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
@@ -243,7 +244,12 @@ class CentralizedProblem:
         data = self._data(generic)
         cols = data["param_prob"].var_id_to_col
         self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
-        self._settings_obj = self._settings(presolve_enable=False, input_sparse_dropzeros=False)
+        # The robust problems' many optimal maps make Clarabel's iterative refinement spin (about half of the
+        # solve time) without changing the answer (checked against the refined solve to 1e-10 on the
+        # examples); the user's solver_options override this default.
+        defaults = {} if not self._robust else {"iterative_refinement_enable": False}
+        self._settings_obj = self._settings(**{**defaults, **self._solver_options}, presolve_enable=False,
+                                            input_sparse_dropzeros=False)
         self._fallbacks = (self._settings(static_regularization_constant=1e-7),
                            self._settings(max_step_fraction=0.9))
         A = sp.csc_array(data["A"])
