@@ -44,19 +44,25 @@ class Solution:
 
 
 class _Block:
-    """One masked matrix variable: ``v`` on ``support`` (``None``: the constant identity)."""
+    """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
-    def __init__(self, cp: Any, support: Support, *, identity: bool = False, nonneg: bool = False) -> None:
+    def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
+                 nonneg: bool = False) -> None:
         self.support = support
         self.identity = identity
-        self.var = None if identity else cp.Variable(support.size, nonneg=nonneg)
+        if identity:
+            self.expr = None
+        elif expr is not None:
+            self.expr = expr
+        else:
+            self.expr = cp.Variable(support.size, nonneg=nonneg)
 
     def left(self, cp: Any, M: sp.csr_array) -> Any:
         """``M Phi`` as a ``(q, n)`` cvxpy expression (a constant for the identity)."""
         q, n = M.shape[0], self.support.shape[1]
         if self.identity:
             return M.toarray()
-        return cp.reshape(left_map(M, self.support) @ self.var, (q, n), order="F")
+        return cp.reshape(left_map(M, self.support) @ self.expr, (q, n), order="F")
 
 
 class CentralizedProblem:
@@ -100,15 +106,19 @@ class CentralizedProblem:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
             # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
-            columns = [self._response(cons, A, B2, T - i) for i in range(T if disturbance is not None else 1)]
+            # Condensed maps (Phi_x eliminated) make the nominal KKT systems smaller and faster; for the robust
+            # problems the condensed rows fill in and Clarabel is slower (measured on the toolbox's examples),
+            # so there Phi_x stays a variable.
+            build = self._response if disturbance is None else self._response_full
+            columns = [build(cons, A, B2, T - i) for i in range(T if disturbance is not None else 1)]
             sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
             x_blocks, u_blocks = columns[0]
             x0_x = self.x0[self._sup_x.cols]
             x0_u = self.x0[self._sup_u.cols]
             for k in range(1, T):
-                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].var))
+                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].expr))
             for k in range(T - 1):
-                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].var))
+                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].expr))
             self._columns = columns
         # constraints on the nominal trajectory, tightened for the disturbance
         self._slack = None
@@ -138,7 +148,43 @@ class CentralizedProblem:
 
     # -- construction ------------------------------------------------------------
     def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
-        """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability."""
+        """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability.
+
+        Condensed: the variables are the entries of ``Phi_u^{0..length-2}``; each
+        ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
+        its support, and its entries off the support are constrained to zero.
+        """
+        cp = self._cp
+        sx, su = self._sup_x, self._sup_u
+        n = A.shape[0]
+        xs = [_Block(cp, sx, identity=True)]
+        us: list[_Block] = []
+        if length == 1:
+            return xs, us
+        nu = su.size
+        psi = cp.Variable((length - 1) * nu)
+        inside = sx.cols * n + sx.rows  # vec positions of the support (column-major)
+        pick = sp.csr_array((np.ones(sx.size), (np.arange(sx.size), inside)), shape=(sx.size, n * n))
+        is_inside = np.zeros(n * n, dtype=bool)
+        is_inside[inside] = True
+        LA, LB = left_map(A, sx), left_map(B2, su)
+        M = sp.csr_array((sx.size, 0))  # Phi_x^k on its support = M psi[:k nu] + c
+        c = sx.identity_values()
+        for k in range(length - 1):
+            full_M = sp.csr_array(sp.hstack([LA @ M, LB], format="csr"))
+            full_c = LA @ c
+            used = (np.asarray(abs(full_M).sum(axis=1)).ravel() + np.abs(full_c)) > 0
+            off = np.flatnonzero(used & ~is_inside)
+            head = psi[: (k + 1) * nu]
+            if off.size:
+                cons.append(full_M[off] @ head + full_c[off] == 0)
+            M, c = sp.csr_array(pick @ full_M), pick @ full_c
+            us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
+            xs.append(_Block(cp, sx, expr=M @ head + c))
+        return xs, us
+
+    def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
+        """As :meth:`_response`, with ``Phi_x`` as variables and the achievability as equations."""
         cp = self._cp
         xs = [_Block(cp, self._sup_x, identity=True)]
         us: list[_Block] = []
@@ -153,12 +199,13 @@ class CentralizedProblem:
                 rhs_const = LA @ eye
                 rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
                                       + np.abs(rhs_const) > 0)
-                cons.append(sel[rows] @ xs[k + 1].var - LB[rows] @ us[k].var == rhs_const[rows])
+                cons.append(sel[rows] @ xs[k + 1].expr - LB[rows] @ us[k].expr == rhs_const[rows])
             else:
                 rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LA).sum(axis=1)).ravel()
                                       + np.asarray(abs(LB).sum(axis=1)).ravel() > 0)
-                cons.append(sel[rows] @ xs[k + 1].var - LA[rows] @ xs[k].var - LB[rows] @ us[k].var == 0)
+                cons.append(sel[rows] @ xs[k + 1].expr - LA[rows] @ xs[k].expr - LB[rows] @ us[k].expr == 0)
         return xs, us
+
 
     def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
         """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
@@ -199,7 +246,7 @@ class CentralizedProblem:
             if support.size == 0:
                 cons.append(term == 0)
                 continue
-            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.var,
+            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.expr,
                                 (H.shape[0], Gbar.shape[0]), order="F")
             cons.append(term == xi_mat @ Gbar.toarray())
             total = total + xi_mat @ gbar
