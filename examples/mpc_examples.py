@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import slspy
+from slspy.exceptions import NotSupportedError
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.noise import FixedNoise
 from slspy.plotting import plot_mpc
@@ -91,7 +92,11 @@ def main(outdir: str = ".") -> dict:
     print("-" * len(header))
     for name, example in examples.items():
         for method in ("centralized", "admm") if admm else ("centralized",):
-            res = closed_loop(example, method=method)
+            try:
+                res = closed_loop(example, method=method)
+            except NotSupportedError as exc:  # e.g. a DLMPC engine without the robust variants
+                print(f"{name:26s} {method:12s} not supported: {str(exc)[:60]}")
+                continue
             table.setdefault(name, {})[method] = {k: res[k] for k in ("cost", "iterations", "first_step_s",
                                                                        "median_step_s", "max_step_s")}
             print(f"{name:26s} {method:12s} {res['cost']:12.6f} {res['iterations']:10.1f} "

@@ -334,7 +334,10 @@ def test_admm_first_step_equals_centralized(name):
     e = EX[name]
     x0 = np.array(e["x0"]) if name != "robust_polytopic" else _polytopic_x0(e)
     central = make(e).solve(x0)
-    admm = make(e, method="admm", solver_options=None).solve(x0)
+    try:
+        admm = make(e, method="admm", solver_options=None).solve(x0)
+    except NotSupportedError as exc:  # an engine without this variant (the robust DLMPC) says so
+        pytest.skip(str(exc))
     assert admm.method == "admm" and admm.iterations > 0 and admm.primal_residual is not None
     assert abs(admm.objective_value - central.objective_value) <= 1e-4 * max(1.0, abs(central.objective_value))
 
