@@ -109,8 +109,16 @@ class CentralizedProblem:
             # Condensed maps (Phi_x eliminated) make the nominal KKT systems smaller and faster; for the robust
             # problems the condensed rows fill in and Clarabel is slower (measured on the toolbox's examples),
             # so there Phi_x stays a variable.
-            build = self._response if disturbance is None else self._response_full
-            columns = [build(cons, A, B2, T - i) for i in range(T if disturbance is not None else 1)]
+            if disturbance is None:
+                columns = [self._response(cons, A, B2, T)]
+            else:
+                # A disturbance column j that no constraint row can see (|H| supp Phi[:, j] = 0 for every
+                # row) only adds free variables: achievability is column-separable, so it is left out.
+                seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
+                keep = sp.diags(seen.astype(float))
+                restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
+                columns = [self._response_full(cons, A, B2, T)]
+                columns += [self._response_full(cons, A, B2, T - i, restricted) for i in range(1, T)]
             sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
             x_blocks, u_blocks = columns[0]
             x0_x = self.x0[self._sup_x.cols]
@@ -183,18 +191,24 @@ class CentralizedProblem:
             xs.append(_Block(cp, sx, expr=M @ head + c))
         return xs, us
 
-    def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
-        """As :meth:`_response`, with ``Phi_x`` as variables and the achievability as equations."""
+    def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
+                       supports: tuple[Support, Support] | None = None) -> tuple[list, list]:
+        """As :meth:`_response`, with ``Phi_x`` as variables and the achievability as equations.
+
+        ``supports`` (default: the locality supports) may leave out whole columns;
+        achievability is column by column, so the other columns are unaffected.
+        """
         cp = self._cp
-        xs = [_Block(cp, self._sup_x, identity=True)]
+        sup_x, sup_u = supports or (self._sup_x, self._sup_u)
+        xs = [_Block(cp, sup_x, identity=True)]
         us: list[_Block] = []
         n = A.shape[0]
-        sel = left_map(sp.identity(n, format="csr"), self._sup_x)
-        LA, LB = left_map(A, self._sup_x), left_map(B2, self._sup_u)
-        eye = self._sup_x.identity_values()
+        sel = left_map(sp.identity(n, format="csr"), sup_x)
+        LA, LB = left_map(A, sup_x), left_map(B2, sup_u)
+        eye = sup_x.identity_values()
         for k in range(length - 1):
-            us.append(_Block(cp, self._sup_u))
-            xs.append(_Block(cp, self._sup_x))
+            us.append(_Block(cp, sup_u))
+            xs.append(_Block(cp, sup_x))
             if k == 0:
                 rhs_const = LA @ eye
                 rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
@@ -418,6 +432,13 @@ class CentralizedProblem:
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
                         "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+
+
+def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
+    """Columns ``j`` with ``|H| mask[:, j] != 0``: the disturbance entries some row of ``H`` can see."""
+    if H.shape[0] == 0:
+        return np.zeros(n, dtype=bool)
+    return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
 def _pattern(support: Support) -> sp.csr_array:

@@ -101,12 +101,9 @@ class Support:
         """``S`` with ``Phi x = S (x[cols] * v)``: sums the entries of each row."""
         return sp.csr_array((np.ones(self.size), (self.rows, np.arange(self.size))), shape=(self.shape[0], self.size))
 
-    def identity_values(self) -> np.ndarray | None:
-        """``v`` of the identity matrix, or ``None`` when the identity is not in the support."""
-        diag = self.rows == self.cols
-        if int(diag.sum()) != min(self.shape):
-            return None
-        return diag.astype(float)
+    def identity_values(self) -> np.ndarray:
+        """``v`` of the identity restricted to the support (the diagonal entries it holds)."""
+        return (self.rows == self.cols).astype(float)
 
 
 def left_map(M: sp.sparray | np.ndarray, support: Support) -> sp.csr_array:
