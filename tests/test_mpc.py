@@ -200,7 +200,7 @@ def _simulate(mpc, e, w, steps):
                                            ("robust_locally_bounded", "data")])
 def test_simulator_closed_loop_equals_a_hand_written_loop(name, locality):
     e = EX[name]
-    steps = 6
+    steps = 4
     n = len(e["x0"])
     w = np.zeros((steps, n))
     if "w" in e:

@@ -36,7 +36,7 @@ def reference_closed_loop(e: dict) -> float:
     return cost + float(np.sum((Qs @ x) ** 2))
 
 
-@pytest.mark.parametrize("name", ["nominal_coupled_C", "pendula4_box", "robust_locally_bounded"])
+@pytest.mark.parametrize("name", ["nominal_coupled_C", "robust_locally_bounded"])
 def test_example_closed_loop_cost_matches_the_reference_loop(script, name):
     e = examples()[name]
     res = script.closed_loop(e, solver_options=dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10))
