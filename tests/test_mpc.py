@@ -510,3 +510,22 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
     locally.solve(EX["robust_locally_bounded"]["x0"])
     assert calls["init"]["disturbance"] == ("locally_bounded", 1.0)
     assert controller.n_controls == 5
+
+
+@pytest.mark.parametrize("name,locality", [("nominal_uncoupled_C", 3), ("robust_locally_bounded", "data")])
+def test_cvxpy_per_step_path_equals_the_affine_data_path(monkeypatch, name, locality):
+    """Above 100 states cvxpy re-applies x(0) every step; forced here on a small example, it gives the same steps."""
+    import slspy.mpc.centralized as centralized
+
+    e = EX[name]
+    x0s = [_sparse_x0(e), _polytopic_x0(e), 0.3 * np.ones(len(e["x0"]))]
+    fast = make(e, locality=locality)
+    fast.solve(x0s[0])  # the data model is set up on the first solve
+    monkeypatch.setattr(centralized, "_AFFINE_STATES", 0)
+    slow = make(e, locality=locality)
+    for x0 in x0s:
+        a, b = fast.solve(x0), slow.solve(x0)
+        np.testing.assert_allclose(b.u, a.u, atol=1e-7)
+        np.testing.assert_allclose(b.objective_value, a.objective_value, rtol=1e-7)
+    assert fast._engine.solve.__closure__[0].cell_contents._affine is not None
+    assert slow._engine.solve.__closure__[0].cell_contents._affine is None
