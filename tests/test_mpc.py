@@ -529,3 +529,14 @@ def test_cvxpy_per_step_path_equals_the_affine_data_path(monkeypatch, name, loca
         np.testing.assert_allclose(b.objective_value, a.objective_value, rtol=1e-7)
     assert fast._engine.solve.__closure__[0].cell_contents._affine is not None
     assert slow._engine.solve.__closure__[0].cell_contents._affine is None
+
+
+def test_user_solver_options_reach_clarabel_and_cannot_break_the_persistent_solver():
+    e = EX["nominal_coupled_C"]
+    x0 = np.array(e["x0"])
+    want = make(e).solve(x0)
+    for options in ({"presolve_enable": True}, {"iterative_refinement_enable": True, "max_iter": 100}):
+        res = make(e, solver_options=options).solve(x0)
+        np.testing.assert_allclose(res.u, want.u, atol=1e-6)
+    with pytest.raises(InvalidTypeError, match="max_iter"):
+        make(e, solver_options={"max_iter": "many"}).solve(x0)

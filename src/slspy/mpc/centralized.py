@@ -14,7 +14,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, InvalidValueError, SolverError
+from slspy.exceptions import (
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    SolverError,
+)
 from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
@@ -267,18 +273,19 @@ class CentralizedProblem:
         return total
 
     # -- solving -----------------------------------------------------------------
-    def _settings(self, **extra: Any) -> Any:
+    def _settings(self, defaults: dict[str, Any] | None = None, **forced: Any) -> Any:
+        """Clarabel settings: ``defaults``, then the user's ``solver_options``, then ``forced``."""
         import clarabel
 
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-        for key, value in {**self._solver_options, **extra}.items():
+        for key, value in {**(defaults or {}), **self._solver_options, **forced}.items():
             if not hasattr(settings, key):
                 raise InvalidValueError(f"unknown Clarabel setting {key!r} in solver_options.")
             try:
                 setattr(settings, key, value)
             except TypeError:
-                raise InvalidValueError(f"solver_options[{key!r}] = {value!r} has the wrong type for Clarabel.") \
+                raise InvalidTypeError(f"solver_options[{key!r}] = {value!r} has the wrong type for Clarabel.") \
                     from None
         return settings
 
@@ -309,8 +316,7 @@ class CentralizedProblem:
         # solve time) without changing the answer (checked against the refined solve to 1e-10 on the
         # examples); the user's solver_options override this default.
         defaults = {} if not self._robust else {"iterative_refinement_enable": False}
-        self._settings_obj = self._settings(**{**defaults, **self._solver_options}, presolve_enable=False,
-                                            input_sparse_dropzeros=False)
+        self._settings_obj = self._settings(defaults, presolve_enable=False, input_sparse_dropzeros=False)
         self._fallbacks = (self._settings(static_regularization_constant=1e-7),
                            self._settings(max_step_fraction=0.9))
         A = sp.csc_array(data["A"])
