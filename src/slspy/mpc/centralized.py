@@ -241,7 +241,14 @@ class CentralizedProblem:
                 columns.append(np.zeros(H.shape[0]))
                 continue
             if isinstance(disturbance, LocallyBoundedDisturbance):
-                columns.append(disturbance.sigma * cp.norm(cp.hstack(terms), 2, axis=1))
+                # only the columns a row can reach enter its norm (the others vanish structurally)
+                parts = []
+                for block, term in zip(blocks, terms):
+                    cols = np.flatnonzero(np.asarray(_reach(H, block).sum(axis=0)).ravel() > 0)
+                    if cols.size:
+                        parts.append(term[:, cols])
+                columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
+                               else np.zeros(H.shape[0]))
             else:
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
@@ -251,24 +258,25 @@ class CentralizedProblem:
         cp = self._cp
         Gbar, gbar = _signed_polytope(dist)
         g_abs = sp.csr_array(abs(Gbar))
-        h_abs = sp.csr_array(abs(H))
         total = 0
         for block, term in zip(blocks, terms):
-            reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
-            reach = sp.csr_array(reach)
-            reach.data[:] = 1.0
+            reach = _reach(H, block)
             # row l of G is usable for row r when all of its entries lie where row r can reach
             outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
             allowed = sp.csc_array(outside <= 0)
             allowed.eliminate_zeros()
             support = Support.of(allowed)
-            xi = _Block(cp, support, nonneg=True)
+            # both sides vanish structurally outside the reach: only the reachable entries are equations
+            seen = Support.of(reach)
+            where = seen.cols * H.shape[0] + seen.rows
             if support.size == 0:
-                cons.append(term == 0)
+                if where.size:
+                    cons.append(cp.vec(term, order="F")[where] == 0)
                 continue
+            xi = _Block(cp, support, nonneg=True)
             xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.expr,
                                 (H.shape[0], Gbar.shape[0]), order="F")
-            cons.append(term == xi_mat @ Gbar.toarray())
+            cons.append(cp.vec(term - xi_mat @ Gbar.toarray(), order="F")[where] == 0)
             total = total + xi_mat @ gbar
         return total
 
@@ -445,6 +453,16 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     if H.shape[0] == 0:
         return np.zeros(n, dtype=bool)
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
+
+
+def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
+    h_abs = sp.csr_array(abs(H))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
+    reach = sp.csr_array(reach, copy=True)
+    reach.eliminate_zeros()
+    reach.data[:] = 1.0
+    return reach
 
 
 def _pattern(support: Support) -> sp.csr_array:
