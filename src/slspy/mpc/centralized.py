@@ -1,0 +1,478 @@
+"""Centralized SLS-MPC: one cvxpy problem per controller, compiled once, re-solved with Clarabel each step (private).
+
+The measured state ``x(0)`` is a cvxpy ``Parameter`` and the problem is DPP,
+so a re-solve only re-applies the parameter to the cached problem data
+and calls the solver.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy.exceptions import (
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    SolverError,
+)
+from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.formulation import Support, left_map, locality_masks
+
+__all__ = ["CentralizedProblem", "signed_rows"]
+
+#: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
+_AFFINE_STATES = 100
+
+
+def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
+    """``H v <= h`` from ``lower <= K v <= upper``: finite upper rows as ``K_r``, finite lower rows as ``-K_r``."""
+    up = np.flatnonzero(np.isfinite(upper))
+    lo = np.flatnonzero(np.isfinite(lower))
+    H = sp.csr_array(sp.vstack([K[up], -K[lo]], format="csr")) if up.size + lo.size else sp.csr_array((0, K.shape[1]))
+    return H, np.concatenate([upper[up], -lower[lo]])
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What one centralized solve returns (turned into an MPCResult by SLSMPC)."""
+
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    status: str
+    iterations: int
+    max_slack: float
+
+
+class _Block:
+    """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
+
+    def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
+                 nonneg: bool = False) -> None:
+        self.support = support
+        self.identity = identity
+        if identity:
+            self.expr = None
+        elif expr is not None:
+            self.expr = expr
+        else:
+            self.expr = cp.Variable(support.size, nonneg=nonneg)
+
+    def left(self, cp: Any, M: sp.csr_array) -> Any:
+        """``M Phi`` as a ``(q, n)`` cvxpy expression (a constant for the identity)."""
+        q, n = M.shape[0], self.support.shape[1]
+        if self.identity:
+            return M.toarray()
+        return cp.reshape(left_map(M, self.support) @ self.expr, (q, n), order="F")
+
+
+class CentralizedProblem:
+    r"""The SLS-MPC problem of one controller, built once.
+
+    Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
+    to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
+    block column ``i = 0`` only; the robust ones the whole block-lower-triangular
+    response. Every block has the locality support of its kind and
+    ``Phi_x^{i,i} = I``, ``Phi_x^{k+1,i} = A Phi_x^{k,i} + B_2 Phi_u^{k,i}``.
+    Without locality and without disturbance the equivalent trajectory QP in
+    ``x(1..T-1), u(0..T-2)`` is solved instead.
+    """
+
+    def __init__(
+        self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
+        locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
+        input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
+        solver_options: dict[str, Any],
+    ) -> None:
+        import cvxpy as cp
+
+        self._cp = cp
+        n, m, T = A.shape[0], B2.shape[1], horizon
+        self.n, self.m, self.T = n, m, T
+        self._solver_options = dict(solver_options)
+        self._robust = disturbance is not None
+        self.x0 = cp.Parameter(n, name="x0")
+        Hx, hx = state_rows
+        Hu, hu = input_rows
+        trajectory_only = locality is None and disturbance is None
+        cons: list[Any] = []
+        X = cp.Variable((n, T - 1), name="x")  # x(1), ..., x(T-1)
+        U = cp.Variable((m, T - 1), name="u")  # u(0), ..., u(T-2)
+        self._X, self._U = X, U
+        if trajectory_only:
+            prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
+                cp.reshape(self.x0, (n, 1), order="F")
+            cons.append(X == A @ prev + B2 @ U)
+        else:
+            mask_x, mask_u = locality_masks(A, B2, locality)
+            self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
+            # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
+            # Condensed maps (Phi_x eliminated) make the nominal KKT systems smaller and faster; for the robust
+            # problems the condensed rows fill in and Clarabel is slower (measured on the toolbox's examples),
+            # so there Phi_x stays a variable.
+            if disturbance is None:
+                columns = [self._response(cons, A, B2, T)]
+            else:
+                # A disturbance column j that no constraint row can see (|H| supp Phi[:, j] = 0 for every
+                # row) only adds free variables: achievability is column-separable, so it is left out.
+                seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
+                keep = sp.diags(seen.astype(float))
+                restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
+                columns = [self._response_full(cons, A, B2, T)]
+                columns += [self._response_full(cons, A, B2, T - i, restricted) for i in range(1, T)]
+            sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
+            x_blocks, u_blocks = columns[0]
+            x0_x = self.x0[self._sup_x.cols]
+            x0_u = self.x0[self._sup_u.cols]
+            for k in range(1, T):
+                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].expr))
+            for k in range(T - 1):
+                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].expr))
+            self._columns = columns
+        # constraints on the nominal trajectory, tightened for the disturbance
+        self._slack = None
+        if Hx.shape[0]:
+            tight = self._tightening(cons, Hx, "x", disturbance)
+            lhs = Hx @ X + (tight if tight is not None else 0)
+            if soft:
+                self._slack = cp.Variable((Hx.shape[0], T - 1), name="slack")  # no attribute: cvxpy would rename it
+                cons.append(self._slack >= 0)
+                cons.append(lhs <= hx[:, None] + self._slack)
+            else:
+                cons.append(lhs <= hx[:, None])
+        if Hu.shape[0]:
+            tight = self._tightening(cons, Hu, "u", disturbance)
+            cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
+        cost = cp.sum_squares(Q_sqrt @ X) + cp.sum_squares(R_sqrt @ U)
+        if self._slack is not None:
+            cost = cost + penalty * cp.sum(self._slack)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+        self._named = {"x": X, "u": U, "slack": self._slack}
+        self._offsets: dict[str, int] | None = None
+        self._settings_obj = None
+        self._fallbacks: tuple = ()
+        self._solver: Any = None
+        self._affine: tuple | None = None
+        self.n_variables = int(sum(v.size for v in self.problem.variables()))
+
+    # -- construction ------------------------------------------------------------
+    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
+        """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability.
+
+        Condensed: the variables are the entries of ``Phi_u^{0..length-2}``; each
+        ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
+        its support, and its entries off the support are constrained to zero.
+        """
+        cp = self._cp
+        sx, su = self._sup_x, self._sup_u
+        n = A.shape[0]
+        xs = [_Block(cp, sx, identity=True)]
+        us: list[_Block] = []
+        if length == 1:
+            return xs, us
+        nu = su.size
+        psi = cp.Variable((length - 1) * nu)
+        inside = sx.cols * n + sx.rows  # vec positions of the support (column-major)
+        pick = sp.csr_array((np.ones(sx.size), (np.arange(sx.size), inside)), shape=(sx.size, n * n))
+        is_inside = np.zeros(n * n, dtype=bool)
+        is_inside[inside] = True
+        LA, LB = left_map(A, sx), left_map(B2, su)
+        M = sp.csr_array((sx.size, 0))  # Phi_x^k on its support = M psi[:k nu] + c
+        c = sx.identity_values()
+        for k in range(length - 1):
+            full_M = sp.csr_array(sp.hstack([LA @ M, LB], format="csr"))
+            full_c = LA @ c
+            used = (np.asarray(abs(full_M).sum(axis=1)).ravel() + np.abs(full_c)) > 0
+            off = np.flatnonzero(used & ~is_inside)
+            head = psi[: (k + 1) * nu]
+            if off.size:
+                cons.append(full_M[off] @ head + full_c[off] == 0)
+            M, c = sp.csr_array(pick @ full_M), pick @ full_c
+            us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
+            xs.append(_Block(cp, sx, expr=M @ head + c))
+        return xs, us
+
+    def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
+                       supports: tuple[Support, Support] | None = None) -> tuple[list, list]:
+        """As :meth:`_response`, with ``Phi_x`` as variables and the achievability as equations.
+
+        ``supports`` (default: the locality supports) may leave out whole columns;
+        achievability is column by column, so the other columns are unaffected.
+        """
+        cp = self._cp
+        sup_x, sup_u = supports or (self._sup_x, self._sup_u)
+        xs = [_Block(cp, sup_x, identity=True)]
+        us: list[_Block] = []
+        n = A.shape[0]
+        sel = left_map(sp.identity(n, format="csr"), sup_x)
+        LA, LB = left_map(A, sup_x), left_map(B2, sup_u)
+        eye = sup_x.identity_values()
+        for k in range(length - 1):
+            us.append(_Block(cp, sup_u))
+            xs.append(_Block(cp, sup_x))
+            if k == 0:
+                rhs_const = LA @ eye
+                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
+                                      + np.abs(rhs_const) > 0)
+                cons.append(sel[rows] @ xs[k + 1].expr - LB[rows] @ us[k].expr == rhs_const[rows])
+            else:
+                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LA).sum(axis=1)).ravel()
+                                      + np.asarray(abs(LB).sum(axis=1)).ravel() > 0)
+                cons.append(sel[rows] @ xs[k + 1].expr - LA[rows] @ xs[k].expr - LB[rows] @ us[k].expr == 0)
+        return xs, us
+
+
+    def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
+        """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
+        if disturbance is None:
+            return None
+        cp, T = self._cp, self.T
+        times = range(1, T) if kind == "x" else range(T - 1)  # x(1..T-1) or u(0..T-2)
+        columns = []
+        for k in times:
+            blocks = [(self._columns[i][0] if kind == "x" else self._columns[i][1])[k - i] for i in range(1, k + 1)]
+            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
+            if not terms:
+                columns.append(np.zeros(H.shape[0]))
+                continue
+            if isinstance(disturbance, LocallyBoundedDisturbance):
+                # only the columns a row can reach enter its norm (the others vanish structurally)
+                parts = []
+                for block, term in zip(blocks, terms):
+                    cols = np.flatnonzero(np.asarray(_reach(H, block).sum(axis=0)).ravel() > 0)
+                    if cols.size:
+                        parts.append(term[:, cols])
+                columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
+                               else np.zeros(H.shape[0]))
+            else:
+                columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
+        return cp.vstack(columns).T if columns else None
+
+    def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
+        """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
+        cp = self._cp
+        Gbar, gbar = _signed_polytope(dist)
+        g_abs = sp.csr_array(abs(Gbar))
+        total = 0
+        for block, term in zip(blocks, terms):
+            reach = _reach(H, block)
+            # row l of G is usable for row r when all of its entries lie where row r can reach
+            outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
+            allowed = sp.csc_array(outside <= 0)
+            allowed.eliminate_zeros()
+            support = Support.of(allowed)
+            # both sides vanish structurally outside the reach: only the reachable entries are equations
+            seen = Support.of(reach)
+            where = seen.cols * H.shape[0] + seen.rows
+            if support.size == 0:
+                if where.size:
+                    cons.append(cp.vec(term, order="F")[where] == 0)
+                continue
+            xi = _Block(cp, support, nonneg=True)
+            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.expr,
+                                (H.shape[0], Gbar.shape[0]), order="F")
+            cons.append(cp.vec(term - xi_mat @ Gbar.toarray(), order="F")[where] == 0)
+            total = total + xi_mat @ gbar
+        return total
+
+    # -- solving -----------------------------------------------------------------
+    def _settings(self, defaults: dict[str, Any] | None = None, **forced: Any) -> Any:
+        """Clarabel settings: ``defaults``, then the user's ``solver_options``, then ``forced``."""
+        import clarabel
+
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for key, value in {**(defaults or {}), **self._solver_options, **forced}.items():
+            if not hasattr(settings, key):
+                raise InvalidValueError(f"unknown Clarabel setting {key!r} in solver_options.")
+            try:
+                setattr(settings, key, value)
+            except TypeError:
+                raise InvalidTypeError(f"solver_options[{key!r}] = {value!r} has the wrong type for Clarabel.") \
+                    from None
+        return settings
+
+    def _data(self, x0: np.ndarray) -> dict[str, Any]:
+        """cvxpy's Clarabel data at ``x0`` (the DPP cache makes this a sparse product after the first call)."""
+        self.x0.value = x0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked by the caller
+            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL)
+        return data
+
+    def _setup(self) -> None:
+        """First call: variable offsets, settings, the fixed sparsity pattern and the persistent solver.
+
+        The pattern of ``A`` is taken at a generic ``x0`` (every entry that any
+        ``x0`` can make non-zero), so that each step only overwrites values
+        (Clarabel's data update keeps the symbolic factorization and the
+        equilibration of this first, generic data).
+        """
+        import clarabel
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+        generic = 1.0 + np.random.default_rng(0).uniform(0.0, 1.0, self.n)
+        data = self._data(generic)
+        cols = data["param_prob"].var_id_to_col
+        self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
+        # The robust problems' many optimal maps make Clarabel's iterative refinement spin (about half of the
+        # solve time) without changing the answer (checked against the refined solve to 1e-10 on the
+        # examples); the user's solver_options override this default.
+        defaults = {} if not self._robust else {"iterative_refinement_enable": False}
+        self._settings_obj = self._settings(defaults, presolve_enable=False, input_sparse_dropzeros=False)
+        self._fallbacks = (self._settings(static_regularization_constant=1e-7),
+                           self._settings(max_step_fraction=0.9))
+        A = sp.csc_array(data["A"])
+        A.sum_duplicates()
+        A.sort_indices()
+        self._A_pattern = A
+        self._A_keys = np.repeat(np.arange(A.shape[1], dtype=np.int64), np.diff(A.indptr)) * A.shape[0] + A.indices
+        self._P = sp.triu(data["P"]).tocsc() if "P" in data else sp.csc_array((data["c"].size, data["c"].size))
+        self._cones = dims_to_solver_cones(data["dims"])
+        try:
+            self._solver = clarabel.DefaultSolver(self._P, data["c"], A, data["b"], self._cones, self._settings_obj)
+        except Exception as exc:  # Clarabel raises plain exceptions on bad data
+            raise SolverError(f"Clarabel refused the SLS-MPC problem ({exc}).") from None
+        if self.n <= _AFFINE_STATES:
+            self._affine = self._affine_model(generic, data)
+
+    def _affine_model(self, generic: np.ndarray, at_generic: dict[str, Any]) -> tuple | None:
+        """The problem data as an affine function of ``x0``, read off at ``0`` and the unit vectors.
+
+        DPP makes the data exactly affine in the parameter, so ``n + 1``
+        evaluations determine it; each step is then two sparse products instead
+        of cvxpy's re-application. The model is checked at the generic point
+        (``None``, i.e. cvxpy every step, if it does not reproduce it).
+        """
+        def values(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+            data = self._data(x0)
+            A = self._on_pattern(data["A"])
+            return None if A is None else (A.data, np.asarray(data["b"], dtype=float), np.asarray(data["c"]))
+
+        base = values(np.zeros(self.n))
+        if base is None:
+            return None
+        a0, b0, c0 = base
+        da, db = [], []
+        for j in range(self.n):
+            unit = np.zeros(self.n)
+            unit[j] = 1.0
+            vals = values(unit)
+            if vals is None or not np.array_equal(vals[2], c0):
+                return None
+            da.append(vals[0] - a0)
+            db.append(vals[1] - b0)
+        Va, Vb = sp.csr_array(np.column_stack(da)), sp.csr_array(np.column_stack(db))
+        check = self._on_pattern(at_generic["A"])
+        if check is None:
+            return None
+        scale = 1.0 + np.abs(check.data).max(initial=0.0)
+        if np.abs(a0 + Va @ generic - check.data).max(initial=0.0) > 1e-12 * scale or \
+                np.abs(b0 + Vb @ generic - at_generic["b"]).max(initial=0.0) > 1e-12 * (1 + np.abs(b0).max(initial=0)):
+            return None
+        return a0, Va, b0, Vb, c0
+
+    def _on_pattern(self, A: Any) -> sp.csc_array | None:
+        """``A`` with the first step's sparsity pattern (explicit zeros kept); ``None`` if it has other entries."""
+        A = sp.csc_array(A)
+        A.sum_duplicates()
+        keys = np.repeat(np.arange(A.shape[1], dtype=np.int64), np.diff(A.indptr)) * A.shape[0] + A.indices
+        where = np.searchsorted(self._A_keys, keys)
+        if where.size and (where.max() >= self._A_keys.size or np.any(self._A_keys[where] != keys)):
+            return None
+        fixed = self._A_pattern.copy()
+        fixed.data = np.zeros(fixed.nnz)
+        fixed.data[where] = A.data
+        return fixed
+
+    def solve(self, x0: np.ndarray) -> Solution:
+        """Solve from ``x0``: cvxpy re-applies the parameter; the persistent Clarabel solver gets the new values."""
+        import clarabel
+
+        n, m, T = self.n, self.m, self.T
+        if self._offsets is None:
+            self._setup()
+        if self._affine is not None:
+            a0, Va, b0, Vb, c0 = self._affine
+            A = self._A_pattern.copy()
+            A.data = a0 + Va @ x0
+            data = {"A": A, "b": b0 + Vb @ x0, "c": c0}
+        else:
+            data = self._data(x0)
+            A = self._on_pattern(data["A"])
+        result, status = None, ""
+        if A is not None:
+            try:
+                self._solver.update(q=data["c"], A=A, b=data["b"])
+                result = self._solver.solve()
+                status = str(result.status)
+            except Exception:  # an update Clarabel refuses: solve afresh below
+                result = None
+        if result is None or not (status == "Solved" or "Infeasible" in status):
+            # The robust problems have many optimal maps (only the tightening they produce matters), which can
+            # stall the interior-point method; then Clarabel is run afresh, with more regularization and with
+            # shorter steps, before giving up.
+            A_data = sp.csc_array(data["A"])
+            for settings in (self._settings(), *self._fallbacks):
+                try:
+                    solver = clarabel.DefaultSolver(self._P, data["c"], A_data, data["b"], self._cones, settings)
+                    result = solver.solve()
+                except Exception as exc:  # Clarabel raises plain exceptions on bad data
+                    raise SolverError(f"Clarabel failed on the SLS-MPC problem ({exc}).") from None
+                status = str(result.status)
+                if status == "Solved" or "Infeasible" in status:
+                    break
+        if "Infeasible" in status:
+            raise InfeasibleError("the SLS-MPC problem is infeasible")
+        if status not in ("Solved", "AlmostSolved"):
+            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem (also with more "
+                              "regularization); try soft_constraints=True or looser solver_options.")
+        if status == "AlmostSolved":
+            warnings.warn("Clarabel reports an inaccurate solution of the SLS-MPC problem.",
+                          InaccurateSolutionWarning, stacklevel=3)
+        z = np.asarray(result.x)
+
+        def value(name: str, shape: tuple[int, int]) -> np.ndarray:
+            start = self._offsets[name]
+            return z[start:start + shape[0] * shape[1]].reshape(shape, order="F")
+
+        x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
+        u_pred = value("u", (m, T - 1)).T.copy()
+        slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
+        return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
+                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+
+
+def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
+    """Columns ``j`` with ``|H| mask[:, j] != 0``: the disturbance entries some row of ``H`` can see."""
+    if H.shape[0] == 0:
+        return np.zeros(n, dtype=bool)
+    return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
+
+
+def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
+    h_abs = sp.csr_array(abs(H))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
+    reach = sp.csr_array(reach, copy=True)
+    reach.eliminate_zeros()
+    reach.data[:] = 1.0
+    return reach
+
+
+def _pattern(support: Support) -> sp.csr_array:
+    return sp.csr_array((np.ones(support.size), (support.rows, support.cols)), shape=support.shape)
+
+
+def _signed_polytope(dist: PolytopicDisturbance) -> tuple[sp.csr_array, np.ndarray]:
+    """``Gbar w <= gbar`` from ``lower <= G w <= upper`` (finite sides of non-zero rows only)."""
+    G = sp.csr_array(dist.G)
+    nonzero = np.asarray(abs(G).sum(axis=1)).ravel() > 0
+    lower = np.where(nonzero, dist.lower, -np.inf)
+    upper = np.where(nonzero, dist.upper, np.inf)
+    return signed_rows(G, lower, upper)
