@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, as_flag, as_positive_float, as_real, check_memory
+from slspy._validation import as_choice, as_count, as_flag, as_positive_float, as_real, check_memory
 from slspy.exceptions import InvalidValueError
 from slspy.systems.lti import LTISystem
 
@@ -43,25 +43,92 @@ def _check_size(n_states: int, *, sparse: bool, what: str) -> None:
 
 
 def chain(
-    n: int = 10, *, diagonal: float = 0.3, corner: float = 0.4, coupling: float = 0.1, sparse: bool = False
+    n: int = 10,
+    *,
+    diagonal: float = 0.3,
+    corner: float = 0.4,
+    coupling: float = 0.1,
+    sparse: bool = False,
+    actuator_density: float = 1.0,
+    sensor_density: float | None = None,
+    placement: str = "even",
+    rng: Any = None,
+    process_noise: float = 1.0,
+    measurement_noise: float | None = None,
 ) -> LTISystem:
-    """The paper's chain: a tridiagonal, fully actuated plant.
+    """The paper's chain: a tridiagonal plant, fully actuated by default, optionally with partial sensing.
 
     ``A`` has ``corner`` (0.4) at the two end nodes, ``diagonal`` (0.3) on the
     rest of the diagonal and ``coupling`` (0.1) off the diagonal; its spectral
-    radius is 0.5 with the defaults. ``B1 = B2 = I``, ``C1 = [I; 0]``,
-    ``D12 = [0; I]``, state feedback, zero initial state.
+    radius is 0.5 with the defaults. With the defaults: ``B1 = B2 = I``,
+    ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback, zero initial state.
+
+    Parameters
+    ----------
+    n : int, default 10
+        Number of nodes (states), at least 1.
+    diagonal, corner, coupling : float
+        The entries of ``A`` above.
+    sparse : bool, default False
+        Build scipy.sparse matrices.
+    actuator_density : float, default 1.0
+        Fraction in ``(0, 1]`` of the nodes with an actuator (as the SLS-MATLAB
+        toolbox's ``actDens``): ``max(1, round(density * n))`` nodes, placed by
+        ``placement``; ``B2`` has the column ``e_i`` per actuated node ``i``
+        (sorted), ``D12 = [0; I]`` one row per actuator.
+    sensor_density : float, optional
+        Fraction in ``(0, 1]`` of the nodes with a sensor, placed the same
+        way; ``C2`` has the row ``e_i'`` per sensed node. Given, the plant is
+        output feedback with the paper's noise model
+        ``B1 = [process_noise I, 0]``, ``D21 = [0, measurement_noise I]``
+        (``w = [process noise; sensor noise]``, ``n + p`` entries), ``D22 = 0``.
+        ``None`` (the default): state feedback, ``B1 = process_noise I``.
+    placement : {"even", "random"}, default "even"
+        ``"even"``: the nodes ``round(linspace(0, n - 1, k))`` (evenly spread,
+        always including node 0, deterministic); ``"random"``: ``k`` nodes
+        drawn without replacement by ``rng`` (actuators first, then sensors).
+    rng : None, int, SeedSequence or numpy Generator, optional
+        Source of the ``"random"`` placement.
+    process_noise : float, default 1.0
+        ``>= 0``, the scale of the process noise in ``B1``.
+    measurement_noise : float, optional
+        ``>= 0``, the sensor noise level ``sigma`` in ``D21`` (default 1.0);
+        only with ``sensor_density``.
+
+    Returns
+    -------
+    LTISystem
+
+    Notes
+    -----
+    With ``coupling != 0`` the pair ``(A, e_0)`` is controllable and
+    ``(A, e_0')`` observable (the Krylov matrix of a tridiagonal matrix from
+    its first node is triangular with the products of the couplings on its
+    diagonal), so the ``"even"`` placement, which always includes node 0,
+    gives a controllable and, with sensors, observable plant.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> plant = slspy.systems.chain(10, actuator_density=0.5, sensor_density=0.5, measurement_noise=0.1)
+    >>> plant.n_inputs, plant.n_outputs, plant.n_disturbances, plant.state_feedback
+    (5, 5, 15, False)
     """
     n = as_count(n, "n", minimum=1)
     diagonal, corner, coupling = (as_real(v, k) for k, v in
                                   (("diagonal", diagonal), ("corner", corner), ("coupling", coupling)))
     sparse = as_flag(sparse, "sparse")
+    partial = _Partial.parse(n, actuator_density=actuator_density, sensor_density=sensor_density,
+                             placement=placement, rng=rng, process_noise=process_noise,
+                             measurement_noise=measurement_noise)
     _check_size(n, sparse=sparse, what="chain")
     main = np.full(n, diagonal)
     main[0] = main[-1] = corner
     off = np.full(n - 1, coupling)
     A = sp.diags([off, main, off], [-1, 0, 1], format="csr")
-    return _fully_actuated(A if sparse else A.toarray(), sparse=sparse)
+    if partial.default:
+        return _fully_actuated(A if sparse else A.toarray(), sparse=sparse)
+    return partial.assemble(sp.csr_array(A), sparse=sparse)
 
 
 # -- helpers shared by the generators below -----------------------------------------
@@ -133,6 +200,92 @@ def _actuator_matrix(n: int, nodes: np.ndarray, gains: np.ndarray | float = 1.0)
     m = nodes.shape[0]
     data = np.broadcast_to(np.asarray(gains, dtype=float), (m,)).copy()
     return sp.csr_array((data, (nodes, np.arange(m))), shape=(n, m))
+
+
+def _nodes(n: int, density: float, placement: str, gen: np.random.Generator | None) -> np.ndarray:
+    """``max(1, round(density * n))`` sorted nodes: evenly spread (``"even"``) or drawn by ``gen``."""
+    k = max(1, int(round(density * n)))
+    if k >= n:
+        return np.arange(n)
+    if placement == "even":
+        return np.round(np.linspace(0, n - 1, k)).astype(np.int64)  # spacing >= 1: distinct after rounding
+    return np.sort(gen.choice(n, size=k, replace=False))
+
+
+def _density(value: Any, name: str) -> float:
+    density = as_real(value, name)
+    if not 0.0 < density <= 1.0:
+        raise InvalidValueError(f"{name} must be in (0, 1] (the fraction of nodes that carry one); got {density}.")
+    return density
+
+
+class _Partial:
+    """Partial actuation and sensing of a generator: which nodes, and the noise levels (validated once)."""
+
+    def __init__(self, actuators: np.ndarray | None, sensors: np.ndarray | None, process_noise: float,
+                 measurement_noise: float, default: bool) -> None:
+        self.actuators, self.sensors = actuators, sensors
+        self.process_noise, self.measurement_noise = process_noise, measurement_noise
+        self.default = default
+
+    @classmethod
+    def parse(cls, n: int, *, actuator_density: Any, sensor_density: Any, placement: Any, rng: Any,
+              process_noise: Any, measurement_noise: Any) -> _Partial:
+        act = _density(actuator_density, "actuator_density")
+        sens = None if sensor_density is None else _density(sensor_density, "sensor_density")
+        placement = as_choice(placement, "placement", ("even", "random"))
+        w = as_positive_float(process_noise, "process_noise", allow_zero=True)
+        if measurement_noise is not None and sens is None:
+            raise InvalidValueError(
+                "measurement_noise applies to a plant with sensors: pass sensor_density (or drop measurement_noise)."
+            )
+        sigma = 1.0 if measurement_noise is None else as_positive_float(measurement_noise, "measurement_noise",
+                                                                       allow_zero=True)
+        gen = _as_rng(rng) if placement == "random" else None
+        if rng is not None and placement == "even":
+            _as_rng(rng)  # validated all the same
+        actuators = None if act == 1.0 else _nodes(n, act, placement, gen)
+        sensors = None if sens is None else _nodes(n, sens, placement, gen)
+        default = actuators is None and sensors is None and w == 1.0
+        return cls(actuators, sensors, w, sigma, default)
+
+    def assemble(self, A: sp.csr_array, *, sparse: bool, B2: sp.csr_array | None = None) -> LTISystem:
+        """The plant around ``A``: ``B2`` on the actuated nodes (or as given), sensors and noise as parsed."""
+        n = A.shape[0]
+        if B2 is None:
+            nodes = np.arange(n) if self.actuators is None else self.actuators
+            B2 = _actuator_matrix(n, nodes)
+        return _output_feedback_plant(A, B2, sensors=self.sensors, process_noise=self.process_noise,
+                                     measurement_noise=self.measurement_noise, sparse=sparse)
+
+
+def _output_feedback_plant(A: Any, B2: Any, *, sensors: np.ndarray | None, process_noise: float = 1.0,
+                          measurement_noise: float = 1.0, sparse: bool = False) -> LTISystem:
+    """``C1 = [I; 0]``, ``D12 = [0; I]`` around ``A, B2``; with ``sensors``, ``C2`` selects those states.
+
+    State feedback (``sensors=None``): ``B1 = process_noise I``. Output
+    feedback: ``C2`` has the row ``e_i'`` per sensed state ``i``,
+    ``B1 = [process_noise I, 0]``, ``D21 = [0, measurement_noise I]`` and
+    ``D22 = 0`` (``w`` stacks the process and the sensor noise).
+    """
+    A, B2 = sp.csr_array(A), sp.csr_array(B2)
+    n, m = B2.shape
+    eye_n = sp.identity(n, format="csr")
+    C1 = sp.vstack([eye_n, sp.csr_array((m, n))], format="csr")
+    D12 = sp.vstack([sp.csr_array((n, m)), sp.identity(m, format="csr")], format="csr")
+    mats: dict[str, Any] = dict(A=A, B2=B2, C1=C1, D12=D12)
+    if sensors is None:
+        mats["B1"] = sp.csr_array(process_noise * eye_n)
+    else:
+        p = sensors.shape[0]
+        mats["C2"] = sp.csr_array((np.ones(p), (np.arange(p), sensors)), shape=(p, n))
+        mats["B1"] = sp.hstack([process_noise * eye_n, sp.csr_array((n, p))], format="csr")
+        mats["D21"] = sp.hstack([sp.csr_array((p, n)), measurement_noise * sp.identity(p, format="csr")],
+                                format="csr")
+        mats["D22"] = sp.csr_array((p, m))
+    if not sparse:
+        mats = {k: v.toarray() for k, v in mats.items()}
+    return LTISystem(**mats, state_feedback=sensors is None)
 
 
 # -- the generators ------------------------------------------------------------------
@@ -263,8 +416,14 @@ def grid_2d(
     coupling: float = 0.1,
     spectral_radius: float | None = None,
     sparse: bool = False,
+    actuator_density: float = 1.0,
+    sensor_density: float | None = None,
+    placement: str = "even",
+    rng: Any = None,
+    process_noise: float = 1.0,
+    measurement_noise: float | None = None,
 ) -> LTISystem:
-    r"""A fully actuated nearest-neighbour 2-D grid of ``rows x cols`` nodes.
+    r"""A nearest-neighbour 2-D grid of ``rows x cols`` nodes, fully actuated by default.
 
     Node ``(i, j)`` is state ``i * cols + j`` (row-major). ``A = d I + c G`` with
     ``G`` the grid's adjacency matrix (four neighbours inside, fewer on the
@@ -285,11 +444,15 @@ def grid_2d(
         If given, ``A`` is rescaled (using the closed form) to this spectral radius.
     sparse : bool, default False
         Build scipy.sparse matrices.
+    actuator_density, sensor_density, placement, rng, process_noise, measurement_noise
+        Partial actuation and sensing, as in :func:`chain` (nodes in row-major
+        order).
 
     Returns
     -------
     LTISystem
-        ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+        With the defaults ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``,
+        state feedback.
     """
     rows = as_count(rows, "rows", minimum=1)
     cols = as_count(cols, "cols", minimum=1)
@@ -297,6 +460,9 @@ def grid_2d(
     c = as_real(coupling, "coupling")
     rho = None if spectral_radius is None else as_positive_float(spectral_radius, "spectral_radius")
     sparse = as_flag(sparse, "sparse")
+    partial = _Partial.parse(rows * cols, actuator_density=actuator_density, sensor_density=sensor_density,
+                             placement=placement, rng=rng, process_noise=process_noise,
+                             measurement_noise=measurement_noise)
     _check_size(rows * cols, sparse=sparse, what="grid_2d")
     adjacency = sp.kron(_path_adjacency(rows), sp.identity(cols), format="csr") + sp.kron(
         sp.identity(rows), _path_adjacency(cols), format="csr"
@@ -312,6 +478,8 @@ def grid_2d(
             raise InvalidValueError("A = 0 (diagonal = coupling = 0) cannot be rescaled to a spectral radius.")
         scale = rho / current
     A = sp.csr_array(scale * (d * sp.identity(n, format="csr") + c * adjacency))
+    if not partial.default:
+        return partial.assemble(A, sparse=sparse)
     return _assemble(A, sp.identity(n, format="csr"), sparse=sparse)
 
 
@@ -347,6 +515,9 @@ def power_grid(
     inertia: Any = (1.0, 2.0),
     damping: Any = (0.5, 1.0),
     susceptance: Any = (0.5, 1.0),
+    sensors: str | None = None,
+    process_noise: float = 1.0,
+    measurement_noise: float | None = None,
 ) -> LTISystem:
     r"""A random power network: the linearized swing equation on a connected mesh.
 
@@ -383,13 +554,35 @@ def power_grid(
         Probability in ``[0, 1]`` of each non-tree grid edge.
     inertia, damping, susceptance : float or (low, high)
         Positive ranges of ``m_i``, ``d_i`` and ``k_ij``.
+    sensors : {None, "phase", "frequency", "all"}, optional
+        ``None`` (the default): state feedback. Otherwise an output-feedback
+        plant that measures the phase angles ``theta_i`` (``"phase"``, the
+        PMU-like case: observable, since ``omega`` follows from two
+        consecutive angles), the frequencies (``"frequency"``: the common
+        angle mode, eigenvalue 1, is then unobservable, so no FIR
+        controller exists; kept for diagnosis examples) or every state
+        (``"all"``); ``C2`` selects those states (one row per bus, in bus
+        order), ``B1 = [process_noise I, 0]``, ``D21 = [0, measurement_noise I]``,
+        ``D22 = 0``.
+    process_noise : float, default 1.0
+        ``>= 0``, the scale of the process noise: ``B1 = process_noise I``
+        (state feedback) or its first block.
+    measurement_noise : float, optional
+        ``>= 0``, the sensor noise level (default 1.0); only with ``sensors``.
 
     Returns
     -------
     LTISystem
         ``2 n_buses`` states; ``B2`` (``2 n_buses x n_buses``) actuates the
-        frequency states with ``dt / m_i``; ``B1 = I``, ``C1 = [I; 0]``,
-        ``D12 = [0; I]``, state feedback.
+        frequency states with ``dt / m_i``; ``C1 = [I; 0]``, ``D12 = [0; I]``;
+        with the defaults ``B1 = I`` and state feedback.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> grid = slspy.systems.power_grid(9, rng=0, sensors="phase", measurement_noise=0.1)
+    >>> grid.n_states, grid.n_outputs, grid.state_feedback
+    (18, 9, False)
     """
     n = as_count(n_buses, "n_buses", minimum=1)
     gen = _as_rng(rng)
@@ -403,6 +596,14 @@ def power_grid(
     m_rng, d_rng, k_rng = _as_range(inertia, "inertia"), _as_range(damping, "damping"), _as_range(
         susceptance, "susceptance"
     )
+    if sensors is not None:
+        sensors = as_choice(sensors, "sensors", ("phase", "frequency", "all"))
+    w = as_positive_float(process_noise, "process_noise", allow_zero=True)
+    if measurement_noise is not None and sensors is None:
+        raise InvalidValueError("measurement_noise applies to a plant with sensors: pass sensors='phase' (or "
+                                "'frequency', 'all'), or drop measurement_noise.")
+    sigma = 1.0 if measurement_noise is None else as_positive_float(measurement_noise, "measurement_noise",
+                                                                   allow_zero=True)
     src, dst = _mesh_edges(n, gen, p)
     m = gen.uniform(*m_rng, size=n)
     d = gen.uniform(*d_rng, size=n)
@@ -420,4 +621,7 @@ def power_grid(
     A = sp.csr_array((v, (r, c)), shape=(2 * n, 2 * n))
     A.sum_duplicates()
     B2 = _actuator_matrix(2 * n, omega, dt / m)
-    return _assemble(A, B2, sparse=sparse)
+    if sensors is None and w == 1.0:
+        return _assemble(A, B2, sparse=sparse)
+    measured = None if sensors is None else {"phase": theta, "frequency": omega, "all": np.arange(2 * n)}[sensors]
+    return _output_feedback_plant(A, B2, sensors=measured, process_noise=w, measurement_noise=sigma, sparse=sparse)

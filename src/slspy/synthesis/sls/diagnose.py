@@ -215,7 +215,12 @@ def _worst_row(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> int | No
     c = equation_column_scaling(E)
     Es = E if c is None else sp.csr_array(E @ sp.diags_array(c))
     if Es.shape[1] <= _DENSE_COLUMN:
-        y = la.lstsq(Es.toarray(), e, lapack_driver="gelsy", check_finite=False)[0]  # pivoted QR: a rank test
+        # an SVD rank test (the one of smallest_feasible_locality): a pivoted-QR least-squares point can be
+        # huge on nearly dependent equations and then pass the row-wise test below
+        from slspy.synthesis.sls.feasibility import _dense_consistent
+
+        ok, worst = _dense_consistent(Es.toarray(), e)
+        return None if ok else worst
     else:  # a regularized sparse KKT solve (banded in tau): exact when it succeeds, a least-squares point if not
         from slspy.synthesis.core.kkt import _kkt_solve
 
@@ -327,11 +332,20 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
                 what = f"row {j} of [Phi_xx, Phi_xy] (the second achievability equation)"
                 eq = _describe_equation(tau, node, "xx", "xy", T, left=False)
             fixes = _locality_fixes(problem, j, side)
-            return _new(error, f"{what} has no solution on the allowed supports: {eq} cannot hold. {fixes}")
+            smallest, d_found = _smallest_locality_note(problem)
+            return _new(error, f"{what} has no solution on the allowed supports: {eq} cannot hold. {fixes}{smallest}",
+                        side=side, index=j, smallest_d=d_found)
         if not sf:
-            notes.append("every column of the first and every row of the second achievability equation is feasible "
-                         "alone, but not both together: output feedback needs a larger locality than state "
-                         "feedback (larger d, faster comm_speed, smaller act_delay).")
+            coupled = _coupled_failure(problem, supports)
+            smallest, d_found = _smallest_locality_note(problem)
+            where = "" if coupled is None else f" (the worst equation at the least-squares point: {coupled.equation})"
+            message = ("every column of the first and every row of the second achievability equation is feasible "
+                       f"alone, but not both together{where}: output feedback needs a larger locality than state "
+                       f"feedback (larger d, faster comm_speed, smaller act_delay).{smallest}")
+            if coupled is not None or d_found is not None:
+                return _new(error, message, side="coupled", index=None if coupled is None else coupled.index,
+                            smallest_d=d_found)
+            notes.append(message)
     if notes:
         return _new(error, " ".join(notes))
     if others:
@@ -397,7 +411,79 @@ def _sls_initial_masks():
     return SLS.initial_masks
 
 
-def _new(error: InfeasibleError, message: str) -> InfeasibleError:
+def _new(error: InfeasibleError, message: str, *, side: str | None = None, index: int | None = None,
+         smallest_d: int | None = None) -> InfeasibleError:
+    """The explained error; ``failing`` is ``(side, index)`` of the failing column or row when one is named."""
     out = InfeasibleError(message)
     out.column = getattr(error, "column", None)
+    out.failing = None if side is None else (side, index)
+    out.smallest_feasible_d = smallest_d
     return out
+
+
+#: the smallest feasible d is searched for in an error message only up to this many free entries of the
+#: largest locality tried (state feedback: all columns; output feedback: the entries of one tap, which the
+#: coupled test handles densely)
+SMALLEST_D_MAX_ENTRIES_SF = 200_000
+SMALLEST_D_MAX_ENTRIES_OF_TAP = 800
+
+
+def _only_locality(problem: Any) -> Any:
+    """The problem's single support constraint when it is a plain :class:`Locality` on the standard masks."""
+    from slspy.synthesis.sls.constraints import Locality
+
+    supports_of = [m for m in problem.constraints if _is_support(m)]
+    if len(supports_of) != 1 or type(supports_of[0]) is not Locality or (
+            type(problem.algorithm).initial_masks is not _sls_initial_masks()):
+        return None
+    return supports_of[0]
+
+
+def _locality_budget(system: Any, loc: Any, T: int) -> bool:
+    """Whether the search for the smallest d stays small (bounded work in an error message)."""
+    from slspy.synthesis.sls.constraints import Locality
+
+    big = Locality(d=max(system.n_states, 1), comm_speed=loc.comm_speed, act_delay=loc.act_delay, graph=loc.graph)
+    supports = big.sparse_support(system, T)
+    if system.state_feedback:
+        return int(supports["x"][T].nnz + supports["u"][T].nnz) * T <= SMALLEST_D_MAX_ENTRIES_SF
+    return sum(int(supports[k][T].nnz) for k in ("xx", "ux", "xy", "uy")) <= SMALLEST_D_MAX_ENTRIES_OF_TAP
+
+
+def _smallest_locality_note(problem: Any) -> tuple[str, int | None]:
+    """A sentence with the smallest feasible d (same comm_speed and act_delay), when it is cheap to find."""
+    from slspy.exceptions import SolverError
+    from slspy.synthesis.sls.feasibility import locality_feasibility
+
+    loc = _only_locality(problem)
+    system, T = problem.system, problem.algorithm.horizon
+    if loc is None or not _locality_budget(system, loc, T):
+        return "", None
+    try:
+        found = locality_feasibility(system, horizon=T, comm_speed=loc.comm_speed, act_delay=loc.act_delay,
+                                     graph=loc.graph)
+    except InfeasibleError:
+        return (f" No d makes the achievability equations feasible with comm_speed={loc.comm_speed:g} and "
+                f"act_delay={loc.act_delay:g} at horizon {T}: communicate faster, reduce the delay or lengthen the "
+                "horizon."), None
+    except SolverError:
+        return "", None
+    if found.d <= loc.d:  # the equations hold: something else (another constraint) fails
+        return "", None
+    return (f" The smallest feasible locality with comm_speed={loc.comm_speed:g} and act_delay={loc.act_delay:g} "
+            f"is d = {found.d} (slspy.sls.smallest_feasible_locality)."), found.d
+
+
+def _coupled_failure(problem: Any, supports: dict[str, list[Any]]) -> Any:
+    """Where the coupled output-feedback equations fail on ``supports`` (bounded work), else ``None``."""
+    from slspy.exceptions import SolverError
+    from slspy.synthesis.sls.feasibility import locality_test
+
+    system, T = problem.system, problem.algorithm.horizon
+    if sum(int(supports[k][T].nnz) for k in ("xx", "ux", "xy", "uy") if supports.get(k) is not None) > \
+            SMALLEST_D_MAX_ENTRIES_OF_TAP or any(supports.get(k) is None for k in ("xx", "ux", "xy", "uy")):
+        return None
+    try:
+        return locality_test(system, supports, T)
+    except SolverError:
+        return None
