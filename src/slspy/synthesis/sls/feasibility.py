@@ -54,15 +54,13 @@ spla = lazy_module("scipy.sparse.linalg")
 la = lazy_module("scipy.linalg")
 
 __all__ = ["LocalityFailure", "LocalityFeasibility", "locality_feasibility", "smallest_feasible_locality",
-           "achievability_consistent"]
+           "achievability_consistent", "locality_test"]
 
 #: row-wise relative tolerance of the equations (the one of :func:`slspy.synthesis.core.kkt.solve_equality_qp`)
 EQUATION_TOL = 1e-9
 #: below this many unknowns a coupled (output-feedback) system is tested densely by pivoted QR
 _DENSE_COUPLED = 600
 
-_MAPS_SF = ("x", "u")
-_MAPS_OF = ("xx", "ux", "xy", "uy")
 
 
 @dataclass(frozen=True)
@@ -433,74 +431,105 @@ def achievability_consistent(E: Any, e: np.ndarray) -> tuple[bool, int]:
     )
 
 
-def _orth(M: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """SVD of ``M`` and its numerical rank (singular values above ``tol``)."""
+def _pivoted_rank(R: np.ndarray, tol: float) -> int:
+    """Numerical rank from the diagonal of a column-pivoted QR factor (non-increasing in magnitude)."""
+    diag = np.abs(np.diagonal(R)) if R.size else np.zeros(0)
+    return int(np.sum(diag > tol))
+
+
+def _range_of(M: np.ndarray, tol: float, svd: bool) -> tuple[np.ndarray, Any]:
+    """An orthonormal basis of ``range(M)`` and a solver ``rhs -> z`` with ``M z = rhs`` on that range."""
+    rows, cols = M.shape
     if M.size == 0:
-        return np.zeros((M.shape[0], 0)), np.zeros(0), np.zeros((0, M.shape[1])), 0
-    u, s, vt = np.linalg.svd(M, full_matrices=True)
-    return u, s, vt, int(np.sum(s > tol))
+        return np.zeros((rows, 0)), lambda rhs: np.zeros(cols)
+    if svd:
+        u, sv, vt = np.linalg.svd(M, full_matrices=False)
+        rank = int(np.sum(sv > tol))
+        U, V, S = u[:, :rank], vt[:rank].T, sv[:rank]
+        return U, lambda rhs: V @ ((U.T @ rhs) / S)
+    Q, R, piv = la.qr(M, mode="economic", pivoting=True, check_finite=False)
+    rank = _pivoted_rank(R, tol)
+    U, R11 = Q[:, :rank], R[:rank, :rank]
+
+    def solve(rhs: np.ndarray) -> np.ndarray:
+        z = np.zeros(cols)
+        if rank:
+            z[piv[:rank]] = la.solve_triangular(R11, U.T @ rhs, check_finite=False)
+        return z
+
+    return U, solve
 
 
-def _sweep_consistent(eqs: _Equations) -> tuple[bool | None, int]:
+def _affine_solutions(M: np.ndarray, rhs: np.ndarray, tol: float, svd: bool):
+    """``(x, N, leftover, rows)``: ``{v : M v = rhs} = x + range(N)`` (``N`` orthonormal) when ``leftover`` is 0.
+
+    ``leftover`` is the part of ``rhs`` that no ``v`` meets, ``rows`` the
+    equation each of its entries belongs to.
+    """
+    rows, cols = M.shape
+    if rows == 0:
+        return np.zeros(cols), np.eye(cols), np.zeros(0), np.zeros(0, dtype=np.int64)
+    if svd:
+        u, sv, vt = np.linalg.svd(M, full_matrices=True)
+        rank = int(np.sum(sv > tol))
+        U = u[:, :rank]
+        x = vt[:rank].T @ ((U.T @ rhs) / sv[:rank])
+        return x, vt[rank:].T, rhs - U @ (U.T @ rhs), np.arange(rows)
+    # M' Pi = Q R, so M = Pi R' Q' and M v = rhs  <=>  R11' w = c[:rank], R12' w = c[rank:] (c = Pi' rhs, w = Q_r' v)
+    Q, R, piv = la.qr(M.T, mode="full", pivoting=True, check_finite=False)
+    rank = _pivoted_rank(R, tol)
+    c = rhs[piv]
+    w = la.solve_triangular(R[:rank, :rank].T, c[:rank], lower=True, check_finite=False) if rank else np.zeros(0)
+    return Q[:, :rank] @ w, Q[:, rank:], c[rank:] - R[:rank, rank:].T @ w, piv[rank:]
+
+
+def _sweep_consistent(eqs: _Equations, *, svd: bool = False) -> tuple[bool | None, int]:
     """Consistency of the time-banded equations by a forward sweep over ``tau``; ``None`` when undecided.
 
     Equation block ``tau`` couples the unknowns of taps ``tau`` and ``tau + 1``
     only: ``F_tau v_tau + G_tau v_{tau+1} = e_tau``. The sweep keeps the
-    affine set ``S_tau = x_tau + range(N_tau)`` of the ``v_tau`` that satisfy
-    blocks ``0..tau-1`` and passes it on by orthogonal projections (SVDs of
-    one tap's blocks): ``S_{tau+1} = {v : P G_tau v = P (e_tau - F_tau x_tau)}``
-    with ``P`` the projector onto the complement of ``range(F_tau N_tau)``.
-    Singular values under ``1e-10`` of the data's scale count as zero, and a
-    block whose projected right-hand side leaves the range of its matrix by
-    more than ``1e-9`` of the data is inconsistent; when every block is consistent a
-    solution is built backwards and checked row by row against ``E v = e``
-    (``None`` if that check fails: let the sparse test decide).
+    affine set ``S_tau = x_tau + range(N_tau)`` (``N_tau`` orthonormal) of the
+    ``v_tau`` that satisfy blocks ``0..tau-1`` and passes it on by orthogonal
+    projections: ``S_{tau+1} = {v : P G_tau v = P (e_tau - F_tau x_tau)}`` with
+    ``P`` the projector onto the complement of ``range(F_tau N_tau)``. Ranks
+    come from column-pivoted QR factorizations of one tap's blocks (or SVDs,
+    ``svd=True``; pivots or singular values under ``1e-10`` of the data's
+    scale count as zero); a block whose projected right-hand side cannot be
+    met to ``1e-9`` of the data is inconsistent. When every block is
+    consistent a solution is built backwards and checked row by row against
+    ``E v = e`` (``None`` if that check fails).
     """
     E, e, T = eqs.E, eqs.e, eqs.T
     row_tau = eqs.row_tau()
-    var_tau = eqs.var_tau
-    Ec = sp.csc_array(E)
+    Ec = sp.csr_array(E)
     rows_at = [np.flatnonzero(row_tau == t) for t in range(T + 1)]
-    vars_at = [np.flatnonzero(var_tau == t) for t in range(T + 2)]
+    vars_at = [np.flatnonzero(eqs.var_tau == t) for t in range(T + 2)]
     scale = max(1.0, float(abs(E).max()) if E.nnz else 1.0)
+    tol = RANK_RTOL * scale
     x = np.zeros(vars_at[0].size)
     N = np.eye(vars_at[0].size)
-    kept: list[tuple[np.ndarray, np.ndarray]] = []
+    kept = []
     for t in range(T + 1):
         r = rows_at[t]
-        F = Ec[:, vars_at[t]][r].toarray() if r.size else np.zeros((0, vars_at[t].size))
-        nxt = vars_at[t + 1] if t < T else np.zeros(0, dtype=np.int64)
-        G = Ec[:, nxt][r].toarray() if r.size else np.zeros((0, nxt.size))
+        sub = sp.csc_array(Ec[r]) if r.size else sp.csc_array((0, E.shape[1]))
+        F = sub[:, vars_at[t]].toarray()
+        G = sub[:, vars_at[t + 1]].toarray() if t < T else np.zeros((r.size, 0))
         b = e[r] - F @ x
         size = max(1.0, float(np.abs(e[r]).max(initial=0.0)), scale * float(np.abs(x).max(initial=0.0)))
-        M1 = F @ N
-        u1, s1, _, r1 = _orth(M1, RANK_RTOL * scale)
-        Q1 = u1[:, :r1]
-        Pb = b - Q1 @ (Q1.T @ b)
-        PG = G - Q1 @ (Q1.T @ G)
-        u2, s2, vt2, r2 = _orth(PG, RANK_RTOL * scale)
-        Q2 = u2[:, :r2]
-        leftover = Pb - Q2 @ (Q2.T @ Pb)
-        if r.size and float(np.abs(leftover).max()) > RANGE_TOL * size:
-            worst = int(r[int(np.argmax(np.abs(leftover)))])
-            return False, worst
-        kept.append((x, N))
-        if t == T:
-            break
-        x = vt2[:r2].T @ ((Q2.T @ Pb) / s2[:r2]) if r2 else np.zeros(nxt.size)
-        N = vt2[r2:].T
+        U1, solve1 = _range_of(F @ N, tol, svd)
+        kept.append((x, N, F, G, solve1))
+        Pb = b - U1 @ (U1.T @ b)
+        PG = G - U1 @ (U1.T @ G)
+        x, N, leftover, where = _affine_solutions(PG, Pb, tol, svd)
+        if leftover.size and float(np.abs(leftover).max()) > RANGE_TOL * size:
+            return False, int(r[where[int(np.argmax(np.abs(leftover)))]])
     # a solution, backwards: v_T in S_T, then v_tau in S_tau with F v_tau = e_tau - G v_{tau+1}
     v = np.zeros(E.shape[1])
     following = np.zeros(0)
     for t in range(T, -1, -1):
-        x, N = kept[t]
-        r = rows_at[t]
-        F = Ec[:, vars_at[t]][r].toarray() if r.size else np.zeros((0, vars_at[t].size))
-        nxt = vars_at[t + 1] if t < T else np.zeros(0, dtype=np.int64)
-        G = Ec[:, nxt][r].toarray() if r.size else np.zeros((0, nxt.size))
-        rhs = e[r] - G @ following - F @ x
-        z = np.linalg.lstsq(F @ N, rhs, rcond=None)[0] if N.size and r.size else np.zeros(N.shape[1])
-        here = x + N @ z
+        x, N, F, G, solve1 = kept[t]
+        rhs = e[rows_at[t]] - F @ x - (G @ following if following.size else 0.0)
+        here = x + N @ solve1(rhs)
         v[vars_at[t]] = here
         following = here
     ok, worst = _holds(E, e, v)
@@ -609,6 +638,8 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         return LocalityFailure(d=d, side="row", index=j, tau=tau, node=node, equation=text)
     eqs = _Equations(system, supports, T, equations=(0, 1, 2, 3))
     ok, worst = _sweep_consistent(eqs)
+    if ok is None:  # the pivoted QR could not certify its answer: SVDs, then the sparse least-squares test
+        ok, worst = _sweep_consistent(eqs, svd=True)
     if ok is None:
         ok, worst = achievability_consistent(eqs.E, eqs.e)
     if ok:
@@ -649,10 +680,16 @@ def _check_system(system: Any) -> None:
         raise InvalidValueError("the system has no control inputs (B2 is empty); no locality can be feasible.")
 
 
-def _why_none(system: Any, horizon: int, loc: Any, upper: int, saturation: int, failure: LocalityFailure) -> str:
+def _why_none(system: Any, horizon: int, loc: Any, upper: int, saturation: int, failure: LocalityFailure,
+              nested: bool) -> str:
     """The reason no ``d <= upper`` works: modes, horizon, the communication pattern, or ``d_max``."""
-    from slspy.synthesis.sls.diagnose import DENSE_MAX_STATES, _dense, _modes_message, deadbeat_index
-    from slspy.synthesis.sls.diagnose import uncontrollable_modes
+    from slspy.synthesis.sls.diagnose import (
+        DENSE_MAX_STATES,
+        _dense,
+        _modes_message,
+        deadbeat_index,
+        uncontrollable_modes,
+    )
 
     n, sf = system.n_states, system.state_feedback
     if n <= DENSE_MAX_STATES:
@@ -675,6 +712,9 @@ def _why_none(system: Any, horizon: int, loc: Any, upper: int, saturation: int, 
         return (f"the achievability equations have no solution at horizon {horizon} even without locality "
                 "(an uncontrollable or unobservable mode, or too short a horizon)")
     where = failure.describe()
+    if not nested:
+        return (f"no d <= d_max = {upper} works ({where}); the communication graph lacks self-loops, so the supports "
+                "are not nested in d and a larger d_max may still help.")
     if upper < saturation:
         return (f"no d <= d_max = {upper} works ({where}); the supports keep growing up to d = {saturation}: "
                 f"raise d_max.")
@@ -799,7 +839,7 @@ def locality_feasibility(
         failure = failures[upper]
         error = InfeasibleError(
             f"no locality d <= {upper} is feasible at horizon {horizon}: "
-            f"{_why_none(system, horizon, base, upper, saturation, failure)}"
+            f"{_why_none(system, horizon, base, upper, saturation, failure, nested)}"
         )
         error.failure = failure
         raise error
