@@ -10,6 +10,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from slspy import LTISystem
+from slspy.exceptions import InvalidTypeError, InvalidValueError
 from slspy.systems import chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
 
 NAMES = ("A", "B1", "B2", "C1", "D11", "D12", "C2", "D21", "D22")
@@ -184,3 +185,134 @@ def test_large_sparse_builds_fast_and_stays_sparse(build):
         assert sp.issparse(m), k
         assert m.nnz <= 6 * max(m.shape), k  # O(n) storage
     assert elapsed < 1.0, f"took {elapsed:.2f} s"
+
+
+# -- partial actuation and sensing (issue 9, item 4) ------------------------------------------------
+
+
+def pbh_ok(A, B) -> bool:
+    """Popov-Belevitch-Hautus: rank [A - lambda I, B] = n at every eigenvalue of A."""
+    n = A.shape[0]
+    return all(np.linalg.matrix_rank(np.hstack([A - lam * np.eye(n), B]), tol=1e-9) == n
+               for lam in np.linalg.eigvals(A))
+
+
+def selection(n, nodes):
+    S = np.zeros((n, len(nodes)))
+    S[nodes, np.arange(len(nodes))] = 1.0
+    return S
+
+
+def test_the_defaults_are_unchanged():
+    """The new arguments at their defaults give exactly the old plants."""
+    for a, b in [(chain(10), chain(10, actuator_density=1.0, process_noise=1.0, placement="even")),
+                 (grid_2d(3, 4), grid_2d(3, 4, actuator_density=1.0)),
+                 (power_grid(9, rng=4), power_grid(9, rng=4, sensors=None, process_noise=1.0))]:
+        assert a.state_feedback and b.state_feedback
+        for k in NAMES:
+            np.testing.assert_array_equal(a.dense(k), b.dense(k), err_msg=k)
+
+
+@pytest.mark.parametrize("act, sens", [(0.5, 0.5), (0.3, 1.0), (1.0, 0.2), (0.25, None)])
+def test_chain_partial_actuation_and_sensing(act, sens):
+    n, sigma, w = 12, 0.1, 0.5
+    kw = {} if sens is None else dict(sensor_density=sens, measurement_noise=sigma)
+    s = chain(n, actuator_density=act, process_noise=w, **kw)
+    m = max(1, round(act * n))
+    actuated = np.round(np.linspace(0, n - 1, m)).astype(int) if m < n else np.arange(n)
+    np.testing.assert_array_equal(s.dense("A"), chain(n).dense("A"))
+    np.testing.assert_array_equal(s.dense("B2"), selection(n, actuated))
+    np.testing.assert_array_equal(s.dense("C1"), np.vstack([np.eye(n), np.zeros((m, n))]))
+    np.testing.assert_array_equal(s.dense("D12"), np.vstack([np.zeros((n, m)), np.eye(m)]))
+    assert pbh_ok(s.dense("A"), s.dense("B2"))  # node 0 is always actuated: controllable
+    if sens is None:
+        assert s.state_feedback
+        np.testing.assert_array_equal(s.dense("B1"), w * np.eye(n))
+        return
+    p = max(1, round(sens * n))
+    sensed = np.round(np.linspace(0, n - 1, p)).astype(int) if p < n else np.arange(n)
+    assert not s.state_feedback and s.n_outputs == p and s.n_disturbances == n + p
+    np.testing.assert_array_equal(s.dense("C2"), selection(n, sensed).T)
+    np.testing.assert_array_equal(s.dense("B1"), np.hstack([w * np.eye(n), np.zeros((n, p))]))
+    np.testing.assert_array_equal(s.dense("D21"), np.hstack([np.zeros((p, n)), sigma * np.eye(p)]))
+    np.testing.assert_array_equal(s.dense("D22"), np.zeros((p, m)))
+    assert pbh_ok(s.dense("A").T, s.dense("C2").T)  # observable from node 0
+    # sparse and dense agree
+    t = chain(n, actuator_density=act, process_noise=w, sparse=True, **kw)
+    for k in NAMES:
+        assert sp.issparse(t.matrices()[k])
+        np.testing.assert_array_equal(t.dense(k), s.dense(k), err_msg=k)
+
+
+def test_random_placement_is_reproducible_and_distinct():
+    a = chain(20, actuator_density=0.3, sensor_density=0.4, placement="random", rng=5)
+    b = chain(20, actuator_density=0.3, sensor_density=0.4, placement="random", rng=5)
+    c = chain(20, actuator_density=0.3, sensor_density=0.4, placement="random", rng=6)
+    for k in NAMES:
+        np.testing.assert_array_equal(a.dense(k), b.dense(k))
+    assert not np.array_equal(a.dense("B2"), c.dense("B2")) or not np.array_equal(a.dense("C2"), c.dense("C2"))
+    nodes = np.argmax(a.dense("B2"), axis=0)
+    assert nodes.size == 6 and np.all(np.diff(nodes) > 0)
+    assert np.array_equal(a.dense("B2").sum(axis=0), np.ones(6))
+    sensed = np.argmax(a.dense("C2"), axis=1)
+    assert sensed.size == 8 and np.all(np.diff(sensed) > 0)
+
+
+def test_grid_2d_partial_sensing():
+    s = grid_2d(3, 3, actuator_density=0.5, sensor_density=0.5, measurement_noise=0.2)
+    assert (s.n_states, s.n_inputs, s.n_outputs) == (9, 4, 4) and not s.state_feedback
+    np.testing.assert_array_equal(s.dense("A"), grid_2d(3, 3).dense("A"))
+    np.testing.assert_array_equal(s.dense("D21")[:, 9:], 0.2 * np.eye(4))
+
+
+@pytest.mark.parametrize("sensors", ["phase", "frequency", "all"])
+def test_power_grid_sensors(sensors):
+    n = 6
+    base = power_grid(n, rng=3)
+    s = power_grid(n, rng=3, sensors=sensors, measurement_noise=0.05, process_noise=2.0)
+    for k in ("A", "B2", "C1", "D12"):
+        np.testing.assert_array_equal(s.dense(k), base.dense(k), err_msg=k)
+    measured = {"phase": np.arange(0, 2 * n, 2), "frequency": np.arange(1, 2 * n, 2), "all": np.arange(2 * n)}[sensors]
+    p = measured.size
+    assert not s.state_feedback and s.n_outputs == p
+    np.testing.assert_array_equal(s.dense("C2"), selection(2 * n, measured).T)
+    np.testing.assert_array_equal(s.dense("B1"), np.hstack([2.0 * np.eye(2 * n), np.zeros((2 * n, p))]))
+    np.testing.assert_array_equal(s.dense("D21"), np.hstack([np.zeros((p, 2 * n)), 0.05 * np.eye(p)]))
+    A, C2 = s.dense("A"), s.dense("C2")
+    if sensors == "frequency":
+        # the common angle mode (eigenvalue 1) is invisible to frequency sensors
+        mode = np.zeros(2 * n)
+        mode[0::2] = 1.0
+        np.testing.assert_allclose(A @ mode, mode, atol=1e-14)
+        np.testing.assert_array_equal(C2 @ mode, 0.0)
+        assert not pbh_ok(A.T, C2.T)
+    else:
+        assert pbh_ok(A.T, C2.T)  # phase angles give the frequencies through two consecutive samples
+    sparse = power_grid(n, rng=3, sensors=sensors, measurement_noise=0.05, process_noise=2.0, sparse=True)
+    for k in NAMES:
+        np.testing.assert_array_equal(sparse.dense(k), s.dense(k), err_msg=k)
+
+
+@pytest.mark.parametrize(
+    "build, error, match",
+    [
+        (lambda: chain(5, actuator_density=0.0), InvalidValueError, "actuator_density"),
+        (lambda: chain(5, actuator_density=1.5), InvalidValueError, "actuator_density"),
+        (lambda: chain(5, actuator_density="half"), InvalidTypeError, "actuator_density"),
+        (lambda: chain(5, sensor_density=-0.1), InvalidValueError, "sensor_density"),
+        (lambda: chain(5, placement="middle"), InvalidValueError, "placement"),
+        (lambda: chain(5, placement=3), InvalidTypeError, "placement"),
+        (lambda: chain(5, measurement_noise=0.1), InvalidValueError, "sensor_density"),
+        (lambda: chain(5, sensor_density=0.5, measurement_noise=-1.0), InvalidValueError, "measurement_noise"),
+        (lambda: chain(5, process_noise=float("nan")), InvalidValueError, "process_noise"),
+        (lambda: chain(5, actuator_density=0.5, placement="random", rng="seed"), InvalidValueError, "rng"),
+        (lambda: grid_2d(2, 2, sensor_density=2.0), InvalidValueError, "sensor_density"),
+        (lambda: power_grid(4, rng=0, sensors="voltage"), InvalidValueError, "sensors"),
+        (lambda: power_grid(4, rng=0, sensors=["phase"]), InvalidTypeError, "sensors"),
+        (lambda: power_grid(4, rng=0, measurement_noise=0.1), InvalidValueError, "sensors"),
+        (lambda: power_grid(4, rng=0, sensors="phase", process_noise=-2), InvalidValueError, "process_noise"),
+    ],
+)
+def test_partial_sensing_bad_input(build, error, match):
+    with pytest.raises(error, match=match):
+        build()
