@@ -254,3 +254,28 @@ def test_a_system_that_is_not_an_lti_system_is_refused():
         smallest_feasible_locality(np.eye(3), horizon=5)
     with pytest.raises(InvalidValueError, match="no control inputs"):
         smallest_feasible_locality(slspy.LTISystem(A=np.eye(2) * 0.5, B1=np.eye(2)), horizon=5)
+
+
+# -- the sparse consistency test (large systems) ------------------------------------------------------
+
+
+def test_the_sparse_consistency_test_agrees_with_a_dense_least_squares_residual():
+    """k > 600 unknowns: the regularized augmented solve; reference: numpy's least squares on the dense matrix."""
+    import scipy.sparse as sp
+
+    from slspy.synthesis.sls.feasibility import achievability_consistent
+
+    rng = np.random.default_rng(0)
+    base = sp.random(900, 500, density=0.01, random_state=rng, format="csr") + sp.eye(900, 500)
+    E = sp.csr_array(sp.hstack([base, base[:, :300] * 2.0]))  # 800 unknowns, rank 500
+    dense = E.toarray()
+    e_in = dense @ rng.standard_normal(800)
+    u, s, _ = np.linalg.svd(dense, full_matrices=True)
+    outside = u[:, 600]  # orthogonal to range(E) (rank 500)
+    for e, expected in ((e_in, True), (e_in + 1e-3 * outside, False)):
+        resid = e - dense @ np.linalg.lstsq(dense, e, rcond=None)[0]
+        assert (np.abs(resid).max() < 1e-9) == expected
+        ok, worst = achievability_consistent(E, e)
+        assert ok == expected
+        if not ok:
+            assert abs(resid[worst]) > 0.1 * np.abs(resid).max()

@@ -12,19 +12,27 @@ each candidate ``d`` without an optimization:
 * **state feedback** decomposes by columns: column ``j`` of ``(Phi_x, Phi_u)``
   has its own small system on its footprint. Columns are grouped by their
   local equations (exact bytes of the local matrix and right-hand side), each
-  distinct one is tested once by a rank-revealing least-squares solve (the
-  test of :mod:`slspy.synthesis.sls.diagnose`), and the first failing column
-  is named;
+  distinct one is tested once by an SVD rank test (singular values under
+  ``1e-10`` of the largest are zero; consistent when the part of the
+  right-hand side outside the range is at most ``1e-9``, the repo's equality
+  tolerance), and the first failing column is named;
 * **output feedback** couples rows and columns. Every column of the first
   equation and every row of the second is tested alone first (a necessary
-  condition, and it names a column or row), then the coupled sparse system of
-  all four equations: consistency is decided by the Fredholm alternative.
-  The least-squares residual ``r`` of ``E v = e`` (from a regularized sparse
-  augmented system ``[[I, E], [E', -delta I]]`` with iterative refinement) is
-  either zero, row by row to ``1e-9`` of the row's own terms as in
-  :func:`slspy.synthesis.core.kkt.solve_equality_qp` (consistent), or a
-  certificate of inconsistency (``E' r = 0`` to ``1e-9`` relative and
-  ``e' r = ||r||^2 > 0``); the worst equation is named.
+  condition, and it names a column or row), then the coupled system of all
+  four equations by a sweep over ``tau`` (:func:`_sweep_consistent`: each
+  equation block couples the taps ``tau`` and ``tau + 1`` only, so one tap's
+  dense blocks are factorized at a time, by pivoted QR, and a solution found
+  is checked row by row against all the equations); the worst equation is
+  named. The sweep costs ``O(T k^3)`` for ``k`` free entries per tap (up to
+  :data:`SWEEP_MAX_TAP_UNKNOWNS`; beyond, or when the sweep cannot certify
+  its answer, the sparse least-squares test :func:`achievability_consistent`
+  decides).
+
+A tolerance is unavoidable: on long horizons some localities leave a
+least-squares residual of ``1e-9`` or less without an exact solution (the
+disturbance decays below it before it reaches the support's edge). Those
+count as feasible here, as they do for the solve paths (whose equality
+tolerance is the same), so the answer agrees with a solve per ``d``.
 
 The candidates: with a communication graph that has every self-loop (the
 default graph ``|A| > 0`` when ``A`` has a non-zero diagonal) the supports
@@ -58,8 +66,11 @@ __all__ = ["LocalityFailure", "LocalityFeasibility", "locality_feasibility", "sm
 
 #: row-wise relative tolerance of the equations (the one of :func:`slspy.synthesis.core.kkt.solve_equality_qp`)
 EQUATION_TOL = 1e-9
-#: below this many unknowns a coupled (output-feedback) system is tested densely by pivoted QR
+#: below this many unknowns a system is tested densely (an SVD)
 _DENSE_COUPLED = 600
+#: the coupled output-feedback test sweeps over tau with dense factorizations of one tap up to this many unknowns
+#: per tap; beyond, the sparse least-squares test of :func:`achievability_consistent` decides
+SWEEP_MAX_TAP_UNKNOWNS = 3000
 
 
 
@@ -637,9 +648,12 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         _, text, _, node = _describe(2, tau, jj, i, T, state_feedback=False)
         return LocalityFailure(d=d, side="row", index=j, tau=tau, node=node, equation=text)
     eqs = _Equations(system, supports, T, equations=(0, 1, 2, 3))
-    ok, worst = _sweep_consistent(eqs)
-    if ok is None:  # the pivoted QR could not certify its answer: SVDs, then the sparse least-squares test
-        ok, worst = _sweep_consistent(eqs, svd=True)
+    per_tap = int(np.bincount(eqs.var_tau, minlength=T + 1).max(initial=0)) if eqs.n_unknowns else 0
+    ok = None
+    if per_tap <= SWEEP_MAX_TAP_UNKNOWNS:
+        ok, worst = _sweep_consistent(eqs)
+        if ok is None:  # the pivoted QR could not certify its answer: SVDs, then the sparse least-squares test
+            ok, worst = _sweep_consistent(eqs, svd=True)
     if ok is None:
         ok, worst = achievability_consistent(eqs.E, eqs.e)
     if ok:
