@@ -338,7 +338,7 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
         if not sf:
             coupled = _coupled_failure(problem, supports)
             smallest, d_found = _smallest_locality_note(problem)
-            where = "" if coupled is None else f" (the worst equation at the least-squares point: {coupled.equation})"
+            where = "" if coupled is None else f" ({coupled.equation} cannot hold)"
             message = ("every column of the first and every row of the second achievability equation is feasible "
                        f"alone, but not both together{where}: output feedback needs a larger locality than state "
                        f"feedback (larger d, faster comm_speed, smaller act_delay).{smallest}")

@@ -56,7 +56,7 @@ import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
 from slspy._validation import as_count
-from slspy.exceptions import InfeasibleError, InvalidTypeError, SolverError
+from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
 
 spla = lazy_module("scipy.sparse.linalg")
 la = lazy_module("scipy.linalg")
@@ -72,6 +72,7 @@ _DENSE_COUPLED = 600
 #: per tap; beyond, the sparse least-squares test of :func:`achievability_consistent` decides
 SWEEP_MAX_TAP_UNKNOWNS = 3000
 
+_SIDES = ("column", "row", "coupled")
 
 
 @dataclass(frozen=True)
@@ -89,8 +90,9 @@ class LocalityFailure:
         of ``[Phi_xx, Phi_xy]`` (output feedback, the second equation) has
         none. ``"coupled"``: every such column and row is feasible alone but
         the coupled output-feedback system is not; ``index`` is then the column
-        (first equation) or row (second equation) of the worst equation at the
-        least-squares point, as ``equation`` says.
+        (first two equations) or row (last two) of an equation that cannot
+        hold (the first the sweep over ``tau`` cannot meet, or the worst at the
+        least-squares point), as ``equation`` says.
     index : int
         The column or row.
     tau, node : int
@@ -98,6 +100,8 @@ class LocalityFailure:
         equation, column of the row equation) that cannot hold.
     equation : str
         That equation in words, e.g. ``"Phi_x[3] = A Phi_x[2] + B2 Phi_u[2] at node 4"``.
+    output_feedback : bool
+        Whether these are the output-feedback equations.
     """
 
     d: int
@@ -106,12 +110,17 @@ class LocalityFailure:
     tau: int
     node: int
     equation: str
+    output_feedback: bool
+
+    def __post_init__(self) -> None:
+        if self.side not in _SIDES:
+            raise InvalidValueError(f"side must be one of {_SIDES}; got {self.side!r}.")
 
     def describe(self) -> str:
         """One sentence naming the failing column or row and its equation."""
         if self.side == "coupled":
             return (f"with d = {self.d} every column and row is feasible alone, but the coupled output-feedback "
-                    f"equations are not (the worst one at the least-squares point: {self.equation})")
+                    f"equations are not ({self.equation} cannot hold)")
         return f"with d = {self.d}, {self.what} has no solution: {self.equation} cannot hold"
 
     @property
@@ -119,7 +128,7 @@ class LocalityFailure:
         """The failing column or row in words."""
         if self.side == "row":
             return f"row {self.index} of [Phi_xx, Phi_xy] (the second achievability equation)"
-        if self.equation.startswith("Phi_xx") or "Phi_ux" in self.equation:
+        if self.output_feedback:
             return f"column {self.index} of [Phi_xx; Phi_ux] (the first achievability equation)"
         return f"column {self.index} of Phi_x/Phi_u (the response to a disturbance at node {self.index})"
 
@@ -151,6 +160,10 @@ class LocalityFeasibility:
     saturation: int
     search: str
     output_feedback: bool
+
+    def __post_init__(self) -> None:
+        if self.d < 1 or (self.failing_below is None) != (self.d == 1):
+            raise InvalidValueError(f"a LocalityFeasibility needs d >= 1 and a failure below d > 1; got d = {self.d}.")
 
 
 # -- the equations -------------------------------------------------------------------------------------
@@ -547,8 +560,12 @@ def _sweep_consistent(eqs: _Equations, *, svd: bool = False) -> tuple[bool | Non
     return (True, -1) if ok else (None, worst)
 
 
-def _column_blocks(eqs: _Equations) -> tuple[list[int], dict[bytes, list[int]], dict[int, tuple[Any, Any]]]:
-    """State-feedback-like equations split by column: ``(columns, groups by local key, local systems)``."""
+def _column_blocks(eqs: _Equations) -> tuple[dict[bytes, list[int]], dict[int, tuple[Any, Any, Any]]]:
+    """State-feedback-like equations split by column: ``(columns grouped by their local equations, local systems)``.
+
+    ``local[j] = (E_j, e_j, rows_j)`` for the first column ``j`` of each group,
+    with ``rows_j`` the positions of its equations in ``eqs.E``.
+    """
     E, e = eqs.E, eqs.e
     n_cols = next(iter(eqs.eq_shape.values()))[1]
     row_col = (eqs.row_global - next(iter(eqs.eq_offset.values()))) % n_cols
@@ -575,12 +592,12 @@ def _column_blocks(eqs: _Equations) -> tuple[list[int], dict[bytes, list[int]], 
             local[j] = (sp.csr_array((data, indices, indptr), shape=(r1 - r0, v1 - v0)), rhs,
                         row_order[r0:r1])
         groups[key].append(j)
-    return list(range(n_cols)), groups, local
+    return groups, local
 
 
 def _first_failing_column(eqs: _Equations) -> tuple[int, int] | None:
     """The first column whose local equations are inconsistent and its worst (global) equation row, else ``None``."""
-    _, groups, local = _column_blocks(eqs)
+    groups, local = _column_blocks(eqs)
     failing: list[tuple[int, int]] = []
     for members in groups.values():
         E, e, rows = local[members[0]]
@@ -625,7 +642,7 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         j, row = found
         _, tau, i, jj = eqs.label(row)
         side, text, index, node = _describe(0, tau, i, jj, T, state_feedback=True)
-        return LocalityFailure(d=d, side="column", index=j, tau=tau, node=node, equation=text)
+        return LocalityFailure(d=d, side="column", index=j, tau=tau, node=node, equation=text, output_feedback=False)
     # output feedback: each column of the first equation alone, then each row of the second alone
     from slspy.systems.lti import LTISystem
 
@@ -636,7 +653,7 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         j, row = found
         _, tau, i, jj = eqs.label(row)
         _, text, _, node = _describe(0, tau, i, jj, T, state_feedback=False)
-        return LocalityFailure(d=d, side="column", index=j, tau=tau, node=node, equation=text)
+        return LocalityFailure(d=d, side="column", index=j, tau=tau, node=node, equation=text, output_feedback=True)
     dual = _transpose_system(system)
     eqs = _Equations(dual, {"x": _transposed(supports.get("xx")), "u": _transposed(supports.get("xy"))}, T,
                      equations=(0,))
@@ -646,7 +663,7 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         _, tau, i, jj = eqs.label(row)
         # transposed back: row j of the second equation, node i
         _, text, _, node = _describe(2, tau, jj, i, T, state_feedback=False)
-        return LocalityFailure(d=d, side="row", index=j, tau=tau, node=node, equation=text)
+        return LocalityFailure(d=d, side="row", index=j, tau=tau, node=node, equation=text, output_feedback=True)
     eqs = _Equations(system, supports, T, equations=(0, 1, 2, 3))
     per_tap = int(np.bincount(eqs.var_tau, minlength=T + 1).max(initial=0)) if eqs.n_unknowns else 0
     ok = None
@@ -660,7 +677,7 @@ def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) ->
         return None
     eq, tau, i, j = eqs.label(worst)
     side, text, index, node = _describe(eq, tau, i, j, T, state_feedback=False)
-    return LocalityFailure(d=d, side="coupled", index=index, tau=tau, node=node, equation=text)
+    return LocalityFailure(d=d, side="coupled", index=index, tau=tau, node=node, equation=text, output_feedback=True)
 
 
 def locality_test(system: Any, supports: dict[str, list[Any] | None], horizon: int) -> LocalityFailure | None:
@@ -689,8 +706,6 @@ def _check_system(system: Any) -> None:
     if not isinstance(system, LTISystem):
         raise InvalidTypeError(f"system must be an LTISystem; got {type(system).__name__}.")
     if system.n_inputs == 0:
-        from slspy.exceptions import InvalidValueError
-
         raise InvalidValueError("the system has no control inputs (B2 is empty); no locality can be feasible.")
 
 
@@ -801,8 +816,6 @@ def locality_feasibility(
     n = system.n_states
     C = sp.csr_array(system.A if base.graph is None else base.graph)
     if C.shape != (n, n):
-        from slspy.exceptions import DimensionError
-
         raise DimensionError(f"graph must be {n}x{n} (n_states x n_states); got {C.shape}.")
     nested = bool(np.all(C.diagonal() != 0))
     if nested:
