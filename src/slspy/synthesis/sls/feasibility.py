@@ -37,9 +37,11 @@ tolerance is the same), so the answer agrees with a solve per ``d``.
 The candidates: with a communication graph that has every self-loop (the
 default graph ``|A| > 0`` when ``A`` has a non-zero diagonal) the supports
 grow with ``d`` (``C^(d-1)`` is contained in ``C^d``), so feasibility is
-monotone in ``d`` and a galloping search (``d = 1, 2, 4, ...``) followed by a
-bisection finds the smallest ``d`` in ``O(log d)`` tests, the cheap small
-``d`` first. Beyond ``d = 1 + h`` (``h``: the hops the information travels
+monotone in ``d``: in state feedback a galloping search (``d = 1, 2, 4,
+...``) followed by a bisection finds the smallest ``d`` in ``O(log d)``
+tests, the cheap small ``d`` first; in output feedback, where a failing test
+stops at its first inconsistent ``tau`` and costs far less than a succeeding
+one, an increasing scan (a single success) is cheaper. Beyond ``d = 1 + h`` (``h``: the hops the information travels
 by ``tau = T``, at most ``n - 1``) the supports no longer change, so that is
 the largest ``d`` ever tested. Without self-loops the supports need not be
 nested and every ``d = 1..d_max`` is tested in turn.
@@ -149,7 +151,8 @@ class LocalityFeasibility:
         The ``d`` beyond which the supports no longer change (graphs with all
         self-loops; ``d_max`` otherwise).
     search : {"bisection", "scan"}
-        Galloping plus bisection (nested supports) or a scan of every ``d``.
+        Galloping plus bisection (state feedback with nested supports) or an
+        increasing scan (output feedback, or supports not nested in ``d``).
     output_feedback : bool
         Whether the output-feedback equations were tested.
     """
@@ -598,18 +601,12 @@ def _column_blocks(eqs: _Equations) -> tuple[dict[bytes, list[int]], dict[int, t
 def _first_failing_column(eqs: _Equations) -> tuple[int, int] | None:
     """The first column whose local equations are inconsistent and its worst (global) equation row, else ``None``."""
     groups, local = _column_blocks(eqs)
-    failing: list[tuple[int, int]] = []
-    for members in groups.values():
+    for members in groups.values():  # in the order of their first column: the first failure is the lowest column
         E, e, rows = local[members[0]]
         ok, worst = achievability_consistent(E, e)
         if not ok:
-            # the same local structure: the worst row sits at the same local position in every member
-            failing.append((members[0], int(rows[worst])))
-    if not failing:
-        return None
-    first = min(failing)
-    j, row = first
-    return j, row
+            return members[0], int(rows[worst])
+    return None
 
 
 def _transpose_system(system: Any):
@@ -836,7 +833,10 @@ def locality_feasibility(
         return failure is None
 
     found = None
-    if nested:
+    # Output feedback: a test that fails stops early (at the first inconsistent tau) and costs little next to one
+    # that succeeds, so an increasing scan (one success) beats a bisection (several). State feedback: every test
+    # costs about the same, so gallop and bisect.
+    if nested and system.state_feedback:
         lo, d = 0, 1  # feasible(lo) is False (lo = 0 is no d at all)
         while True:
             if feasible(d):
@@ -856,7 +856,7 @@ def locality_feasibility(
                     lo = mid
             found = hi
         search = "bisection"
-    else:
+    else:  # with nested supports the first feasible d is the smallest; without, every d is tried in turn
         for d in range(1, upper + 1):
             if feasible(d):
                 found = d
