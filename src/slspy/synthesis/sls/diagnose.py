@@ -15,7 +15,16 @@ When a solve path proves infeasibility, :meth:`SLS.explain_infeasible` asks
    hold on the allowed supports, with the equation (map, tap, node) that fails
    and the changes of the :class:`~slspy.synthesis.sls.constraints.Locality`
    that make that column feasible (larger ``d``, faster communication, no
-   actuation delay) or, when none does, that the support must grow;
+   actuation delay) or, when none does, that the support must grow; with a
+   single :class:`~slspy.synthesis.sls.constraints.Locality` and a small
+   enough problem (:data:`SMALLEST_D_MAX_ENTRIES_SF`,
+   :data:`SMALLEST_D_MAX_ENTRIES_OF_TAP`), also the smallest ``d`` that makes
+   the whole problem's achievability equations feasible
+   (:func:`slspy.synthesis.sls.feasibility.locality_feasibility`, same
+   ``comm_speed`` and ``act_delay``). In output feedback whose columns and
+   rows are all feasible alone, the coupled test names an equation that
+   cannot hold. The error carries ``failing = (side, index)`` and
+   ``smallest_feasible_d`` (``None`` when not searched or not found);
 4. otherwise the achievability and support equations are feasible, and the
    other constraints are named as the cause.
 
@@ -425,7 +434,7 @@ def _new(error: InfeasibleError, message: str, *, side: str | None = None, index
 #: largest locality tried (state feedback: all columns; output feedback: the entries of one tap, which the
 #: coupled test handles densely)
 SMALLEST_D_MAX_ENTRIES_SF = 200_000
-SMALLEST_D_MAX_ENTRIES_OF_TAP = 800
+SMALLEST_D_MAX_ENTRIES_OF_TAP = 500
 
 
 def _only_locality(problem: Any) -> Any:
