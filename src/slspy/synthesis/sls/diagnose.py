@@ -451,8 +451,11 @@ def _only_locality(problem: Any) -> Any:
 def _locality_budget(system: Any, loc: Any, T: int) -> bool:
     """Whether the search for the smallest d stays small (bounded work in an error message)."""
     from slspy.synthesis.sls.constraints import Locality
+    from slspy.synthesis.sls.feasibility import _total_hops
 
-    big = Locality(d=max(system.n_states, 1), comm_speed=loc.comm_speed, act_delay=loc.act_delay, graph=loc.graph)
+    # the largest d the search tries: beyond 1 + (hops of the information by tau = T) the supports stop growing
+    top = 1 + min(_total_hops(T, loc.comm_speed, loc.act_delay), system.n_states - 1)
+    big = Locality(d=top, comm_speed=loc.comm_speed, act_delay=loc.act_delay, graph=loc.graph)
     supports = big.sparse_support(system, T)
     if system.state_feedback:
         return int(supports["x"][T].nnz + supports["u"][T].nnz) * T <= SMALLEST_D_MAX_ENTRIES_SF
