@@ -189,6 +189,17 @@ def test_no_d_works_for_an_uncontrollable_plant():
         smallest_feasible_locality(system, horizon=5)
 
 
+def test_no_d_works_when_the_horizon_is_too_short():
+    """A 3-state integrator chain actuated at its end needs 3 steps; at T = 3 the full locality solves."""
+    A = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])
+    system = slspy.LTISystem(A=A, B2=np.array([[0.0], [0.0], [1.0]]), B1=np.eye(3), C1=np.eye(3),
+                             D12=np.zeros((3, 1)))
+    with pytest.raises(InfeasibleError, match=r"T = 2 is too short.*at least T = 3"):
+        smallest_feasible_locality(system, horizon=2)
+    d = smallest_feasible_locality(system, horizon=3)
+    assert brute_feasible(system, 3, d) and (d == 1 or not brute_feasible(system, 3, d - 1))
+
+
 def test_d_max_below_the_answer_says_so():
     system, T = slspy.systems.chain(10), 10
     with pytest.raises(InfeasibleError, match=r"d_max = 2.*raise d_max"):

@@ -734,9 +734,6 @@ def _why_none(system: Any, horizon: int, loc: Any, upper: int, saturation: int, 
         if need is not None and horizon < need:
             return (f"the horizon T = {horizon} is too short: this plant needs at least T = {need} steps to bring "
                     f"every state to 0 (its deadbeat index), with any locality; use horizon >= {need}.")
-    elif _test(system, {}, horizon, 0) is not None:
-        return (f"the achievability equations have no solution at horizon {horizon} even without locality "
-                "(an uncontrollable or unobservable mode, or too short a horizon)")
     where = failure.describe()
     if not nested:
         return (f"no d <= d_max = {upper} works ({where}); the communication graph lacks self-loops, so the supports "
