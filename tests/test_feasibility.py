@@ -194,10 +194,12 @@ def test_no_d_works_when_the_horizon_is_too_short():
     A = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])
     system = slspy.LTISystem(A=A, B2=np.array([[0.0], [0.0], [1.0]]), B1=np.eye(3), C1=np.eye(3),
                              D12=np.zeros((3, 1)))
+    graph = (A + A.T) != 0  # |A| > 0 alone would keep node 0's response at node 0, away from the actuator
     with pytest.raises(InfeasibleError, match=r"T = 2 is too short.*at least T = 3"):
-        smallest_feasible_locality(system, horizon=2)
-    d = smallest_feasible_locality(system, horizon=3)
-    assert brute_feasible(system, 3, d) and (d == 1 or not brute_feasible(system, 3, d - 1))
+        smallest_feasible_locality(system, horizon=2, graph=graph)
+    d = smallest_feasible_locality(system, horizon=3, comm_speed=2, graph=graph)
+    assert brute_feasible(system, 3, d, comm_speed=2.0, graph=graph)
+    assert d == 1 or not brute_feasible(system, 3, d - 1, comm_speed=2.0, graph=graph)
 
 
 def test_d_max_below_the_answer_says_so():
