@@ -487,27 +487,34 @@ def _range_of(M: np.ndarray, tol: float, svd: bool) -> tuple[np.ndarray, Any]:
     return U, solve
 
 
-def _affine_solutions(M: np.ndarray, rhs: np.ndarray, tol: float, svd: bool):
-    """``(x, N, leftover, rows)``: ``{v : M v = rhs} = x + range(N)`` (``N`` orthonormal) when ``leftover`` is 0.
+def _affine_factor(M: np.ndarray, tol: float, svd: bool):
+    """``(N, solve)`` for ``M v = rhs``: ``N`` orthonormal, spanning ``null(M)``; ``solve(rhs) = (x, leftover, rows)``.
 
-    ``leftover`` is the part of ``rhs`` that no ``v`` meets, ``rows`` the
+    ``x`` is the solution in the row space when ``rhs`` is in the range;
+    ``leftover`` the part of ``rhs`` that no ``v`` meets and ``rows`` the
     equation each of its entries belongs to.
     """
     rows, cols = M.shape
     if rows == 0:
-        return np.zeros(cols), np.eye(cols), np.zeros(0), np.zeros(0, dtype=np.int64)
+        empty = (np.zeros(0), np.zeros(0, dtype=np.int64))
+        return np.eye(cols), lambda rhs: (np.zeros(cols), *empty)
     if svd:
         u, sv, vt = np.linalg.svd(M, full_matrices=True)
         rank = int(np.sum(sv > tol))
-        U = u[:, :rank]
-        x = vt[:rank].T @ ((U.T @ rhs) / sv[:rank])
-        return x, vt[rank:].T, rhs - U @ (U.T @ rhs), np.arange(rows)
+        U, V, S = u[:, :rank], vt[:rank].T, sv[:rank]
+        every = np.arange(rows)
+        return vt[rank:].T, lambda rhs: (V @ ((U.T @ rhs) / S), rhs - U @ (U.T @ rhs), every)
     # M' Pi = Q R, so M = Pi R' Q' and M v = rhs  <=>  R11' w = c[:rank], R12' w = c[rank:] (c = Pi' rhs, w = Q_r' v)
     Q, R, piv = la.qr(M.T, mode="full", pivoting=True, check_finite=False)
     rank = _pivoted_rank(R, tol)
-    c = rhs[piv]
-    w = la.solve_triangular(R[:rank, :rank].T, c[:rank], lower=True, check_finite=False) if rank else np.zeros(0)
-    return Q[:, :rank] @ w, Q[:, rank:], c[rank:] - R[:rank, rank:].T @ w, piv[rank:]
+    Qr, R11t, R12t = Q[:, :rank], R[:rank, :rank].T, R[:rank, rank:].T
+
+    def solve(rhs: np.ndarray):
+        c = rhs[piv]
+        w = la.solve_triangular(R11t, c[:rank], lower=True, check_finite=False) if rank else np.zeros(0)
+        return Qr @ w, c[rank:] - R12t @ w, piv[rank:]
+
+    return Q[:, rank:], solve
 
 
 def _sweep_consistent(eqs: _Equations, *, svd: bool = False) -> tuple[bool | None, int]:
@@ -523,8 +530,9 @@ def _sweep_consistent(eqs: _Equations, *, svd: bool = False) -> tuple[bool | Non
     ``svd=True``; pivots or singular values under ``1e-10`` of the data's
     scale count as zero); a block whose projected right-hand side cannot be
     met to ``1e-9`` of the data is inconsistent. When every block is
-    consistent a solution is built backwards and checked row by row against
-    ``E v = e`` (``None`` if that check fails).
+    consistent a solution is built backwards, refined (up to three times, with
+    the same factorizations) and checked row by row against ``E v = e``
+    (``None`` if that check fails).
     """
     E, e, T = eqs.E, eqs.e, eqs.T
     row_tau = eqs.row_tau()
@@ -533,33 +541,58 @@ def _sweep_consistent(eqs: _Equations, *, svd: bool = False) -> tuple[bool | Non
     vars_at = [np.flatnonzero(eqs.var_tau == t) for t in range(T + 2)]
     scale = max(1.0, float(abs(E).max()) if E.nnz else 1.0)
     tol = RANK_RTOL * scale
-    x = np.zeros(vars_at[0].size)
+    blocks, factors, points = [], [], []
     N = np.eye(vars_at[0].size)
-    kept = []
-    for t in range(T + 1):
-        r = rows_at[t]
-        sub = sp.csc_array(Ec[r]) if r.size else sp.csc_array((0, E.shape[1]))
+    x = np.zeros(vars_at[0].size)
+    for t in range(T + 1):  # factorize tap by tap and sweep e at once: an inconsistent block stops it early
+        sub = sp.csc_array(Ec[rows_at[t]]) if rows_at[t].size else sp.csc_array((0, E.shape[1]))
         F = sub[:, vars_at[t]].toarray()
-        G = sub[:, vars_at[t + 1]].toarray() if t < T else np.zeros((r.size, 0))
-        b = e[r] - F @ x
-        size = max(1.0, float(np.abs(e[r]).max(initial=0.0)), scale * float(np.abs(x).max(initial=0.0)))
+        G = sub[:, vars_at[t + 1]].toarray() if t < T else np.zeros((rows_at[t].size, 0))
         U1, solve1 = _range_of(F @ N, tol, svd)
-        kept.append((x, N, F, G, solve1))
-        Pb = b - U1 @ (U1.T @ b)
-        PG = G - U1 @ (U1.T @ G)
-        x, N, leftover, where = _affine_solutions(PG, Pb, tol, svd)
-        if leftover.size and float(np.abs(leftover).max()) > RANGE_TOL * size:
-            return False, int(r[where[int(np.argmax(np.abs(leftover)))]])
-    # a solution, backwards: v_T in S_T, then v_tau in S_tau with F v_tau = e_tau - G v_{tau+1}
-    v = np.zeros(E.shape[1])
-    following = np.zeros(0)
-    for t in range(T, -1, -1):
-        x, N, F, G, solve1 = kept[t]
-        rhs = e[rows_at[t]] - F @ x - (G @ following if following.size else 0.0)
-        here = x + N @ solve1(rhs)
-        v[vars_at[t]] = here
-        following = here
+        N_next, solve2 = _affine_factor(G - U1 @ (U1.T @ G), tol, svd)
+        blocks.append((F, G))
+        factors.append((N, U1, solve1, solve2))
+        N = N_next
+        points.append(x)
+        b = e[rows_at[t]] - F @ x
+        x, leftover, where = solve2(b - U1 @ (U1.T @ b))
+        if leftover.size:
+            size = max(1.0, float(np.abs(e[rows_at[t]]).max(initial=0.0)),
+                       scale * float(np.abs(points[-1]).max(initial=0.0)))
+            if float(np.abs(leftover).max()) > RANGE_TOL * size:
+                return False, int(rows_at[t][where[int(np.argmax(np.abs(leftover)))]])
+
+    def forward(rhs: np.ndarray) -> list[np.ndarray]:
+        """The particular points ``x_tau`` for another right-hand side (the same factorizations)."""
+        x = np.zeros(vars_at[0].size)
+        out = []
+        for t in range(T + 1):
+            (F, _), (_, U1, _, solve2) = blocks[t], factors[t]
+            out.append(x)
+            b = rhs[rows_at[t]] - F @ x
+            x = solve2(b - U1 @ (U1.T @ b))[0]
+        return out
+
+    def backward(points: list[np.ndarray], rhs: np.ndarray) -> np.ndarray:
+        """A solution: ``v_T`` in ``S_T``, then ``v_tau`` in ``S_tau`` with ``F v_tau = rhs_tau - G v_{tau+1}``."""
+        v = np.zeros(E.shape[1])
+        following = np.zeros(0)
+        for t in range(T, -1, -1):
+            (F, G), (N, _, solve1, _) = blocks[t], factors[t]
+            x = points[t]
+            here = x + N @ solve1(rhs[rows_at[t]] - F @ x - (G @ following if following.size else 0.0))
+            v[vars_at[t]] = here
+            following = here
+        return v
+
+    v = backward(points, e)
     ok, worst = _holds(E, e, v)
+    for _ in range(3):
+        if ok:
+            break
+        residual = e - E @ v
+        v = v + backward(forward(residual), residual)
+        ok, worst = _holds(E, e, v)
     return (True, -1) if ok else (None, worst)
 
 
