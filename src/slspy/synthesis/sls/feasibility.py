@@ -265,6 +265,8 @@ class _Equations:
             block = R * Cc
             for term in terms:
                 kind, name = term[0], term[1]
+                if kind != "shift":  # once per term, not per tap
+                    M = _csc(term[2]) if kind == "left" else _csr(term[2])
                 for tau in range(T + 1):
                     if kind == "shift":
                         got = self.entries.get((name, tau + 1))
@@ -281,12 +283,10 @@ class _Equations:
                     i, j, first = got
                     ids = first + np.arange(i.size)
                     if kind == "left":  # (M X)[a, j] += M[a, i] X[i, j]
-                        M = _csc(term[2])
                         owner, pos = _expand(M.indptr, i)
                         a, coef = M.indices[pos].astype(np.int64), M.data[pos]
                         rows_out.append(offset + tau * block + a * Cc + j[owner])
                     else:  # (X M)[i, b] += X[i, j] M[j, b]
-                        M = _csr(term[2])
                         owner, pos = _expand(M.indptr, j)
                         b, coef = M.indices[pos].astype(np.int64), M.data[pos]
                         rows_out.append(offset + tau * block + i[owner] * Cc + b)
