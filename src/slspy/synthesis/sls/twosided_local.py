@@ -304,6 +304,7 @@ class LocalSide:
                          for t in range(K - 1)] + [sp.csr_array(self.cinv[K - 1].T)]
         del self.cinv, self.sub
         self.rhs = np.concatenate(rhs)
+        self.calibrate()
 
     def apply(self, v: np.ndarray) -> np.ndarray:
         return self.op @ v
@@ -323,11 +324,36 @@ class LocalSide:
             x[t] = bwd[t] @ np.concatenate([z[t], x[t + 1]])
         return np.concatenate(x)
 
-    def min_norm(self, y):
+    def _min_norm_once(self, y):
         return self.adjoint(self.gram_solve(y))
 
+    def min_norm(self, y):
+        """The least-norm solution of ``Op x = y`` on the retained rows, with ``passes - 1`` refinement steps."""
+        x = self._min_norm_once(y)
+        for _ in range(self.passes - 1):
+            x += self._min_norm_once(y - self.apply(x))
+        return x
+
     def null_project(self, v):
-        return v - self.min_norm(self.apply(v))
+        p = v - self._min_norm_once(self.apply(v))
+        for _ in range(self.passes - 1):
+            p -= self._min_norm_once(self.apply(p))
+        return p
+
+    def calibrate(self, max_passes: int = 4, target: float = 1e-13) -> None:
+        """Choose the refinement passes: project a fixed pseudo-random vector until it is idempotent to ``target``.
+
+        The Gram matrices of stiff plants (``A`` close to the identity, as a finely discretized power grid) are
+        ill-conditioned; each pass multiplies the projection's error by about ``cond(Op Op') * eps``.
+        """
+        v = np.random.default_rng(0).standard_normal(self.n_var)
+        av = max(float(np.linalg.norm(self.apply(v))), 1e-300)
+        p = v - self._min_norm_once(self.apply(v))
+        self.passes = 1
+        while self.passes < max_passes and float(np.linalg.norm(self.apply(p))) > target * av:
+            p -= self._min_norm_once(self.apply(p))
+            self.passes += 1
+        self.projection_error = float(np.linalg.norm(self.apply(p))) / av
 
 
 def solve_local_two_sided(data: LocalTwoSidedProblem, *, executor: Any, tol: float = 1e-11,
@@ -396,5 +422,6 @@ def solve_local_two_sided(data: LocalTwoSidedProblem, *, executor: Any, tol: flo
         "column_residual_abs": float(np.max(np.abs(col_residual), initial=0.0)),
         "row_residual_abs": float(np.max(np.abs(row_residual), initial=0.0)),
         "n_variables": n_var,
+        "refinement_passes": (col.passes, row.passes),
     }
     return {"taps": taps, "info": info}
