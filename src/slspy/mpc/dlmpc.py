@@ -57,10 +57,12 @@ from slspy.exceptions import (
     InvalidValueError,
     NotSupportedError,
 )
-from slspy.synthesis.core.executors import make_executor
+from slspy.synthesis.core.executors import make_executor, single_threaded
 
 __all__ = ["DLMPCSolver", "DLMPCStep"]
 
+_RHO_EVERY = 5  # iterations between penalty updates
+_RHO_TRIGGER = 5.0  # update rho when the relative residuals differ by more than this factor
 _MAX_AGENT_CONSTRAINTS = 3  # coupled rows per agent solved by active-set enumeration (3^r systems)
 
 
@@ -251,16 +253,16 @@ class _AgentSet:
 def _row_chunk(item: tuple) -> np.ndarray:
     """Row phase on one chunk of agents: the new copies ``Phi_a`` from ``V = Psi_a - Lambda_a``.
 
-    ``item = (static, V, xc, rho)``; ``xc`` holds ``x0[j]`` for every copy entry.
+    ``item = (static, V, xc, c, rho, scale)``; ``xc`` holds ``x0[j] / scale`` for every copy entry, ``c`` the
+    squared norm of ``x0 / scale`` on every agent row's locality; the bounds are divided by ``scale``.
     """
-    static, V, xc, rho = item
+    static, V, xc, c, rho, scale = item
     seg, n_rows = static["seg"], static["n_rows"]
     sv = np.bincount(seg, weights=V * xc, minlength=n_rows)
-    c = np.bincount(seg, weights=xc * xc, minlength=n_rows)
     alpha = np.zeros(n_rows)
     idx = static["scalar_rows"]
     if idx.size:
-        p, lo, hi = static["scalar_p"], static["scalar_lo"], static["scalar_hi"]
+        p, lo, hi = static["scalar_p"], static["scalar_lo"] / scale, static["scalar_hi"] / scale
         svs, cs = sv[idx], c[idx]
         a = -2.0 * p * svs / (2.0 * p * cs + rho)
         s = svs + cs * a
@@ -269,18 +271,18 @@ def _row_chunk(item: tuple) -> np.ndarray:
         alpha[idx] = np.where(cs > 0, a, 0.0)
     for group in static["groups"]:
         gi = group["rows"]
-        alpha[gi] = _solve_group(sv[gi], c[gi], group, rho)
+        alpha[gi] = _solve_group(sv[gi], c[gi], group, rho, scale)
     return V + alpha[seg] * xc
 
 
-def _solve_group(sv: np.ndarray, c: np.ndarray, group: dict, rho: float) -> np.ndarray:
+def _solve_group(sv: np.ndarray, c: np.ndarray, group: dict, rho: float, scale: float) -> np.ndarray:
     """Exact prox of a batch of multi-row agents: ``min (s)'P s + rho/2 ||s - sv||^2_{C^-1}``, ``lo <= G s <= hi``.
 
     Written in ``alpha`` (``s = sv + c * alpha``): stationarity ``(2 P C + rho I) alpha + G' mu = -2 P sv``.
     With constraints, every active set (each row inactive, at its lower or at its upper bound) is solved
     and the one satisfying the KKT conditions (smallest violation) is kept.
     """
-    P, G, lo, hi = group["P"], group["G"], group["lo"], group["hi"]
+    P, G, lo, hi = group["P"], group["G"], group["lo"] / scale, group["hi"] / scale
     na, k = sv.shape
     H = 2.0 * P * c[:, None, :] + rho * np.eye(k)
     rhs = -2.0 * np.einsum("aij,aj->ai", P, sv)
@@ -332,14 +334,14 @@ def _col_chunk(item: tuple) -> np.ndarray:
     static, vbar = item
     out = np.empty_like(vbar)
     for cls in static["classes"]:
-        idx = cls["idx"]
-        y0 = vbar[idx] * cls["sqrtw"]
+        lo, hi = cls["slice"]
+        y0 = vbar[lo:hi].reshape(-1, cls["p"]) * cls["sqrtw"]
         N = cls["N"]
         if N.ndim == 2:
             y = (y0 @ N) @ N.T + cls["yb"]
         else:
             y = np.einsum("cpr,cr->cp", N, np.einsum("cpr,cp->cr", N, y0)) + cls["yb"]
-        out[idx] = y / cls["sqrtw"]
+        out[lo:hi] = (y / cls["sqrtw"]).ravel()
     return out
 
 
@@ -397,6 +399,9 @@ class DLMPCSolver:
     executor : str, tuple, Executor or dask Client
         Where the row and column phases run, by chunks (``"serial"``, ``"processes"``,
         ``("processes", k)``, a ``dask.distributed.Client``); results are identical on each.
+    relaxation : float
+        Over-relaxation ``alpha`` in (0, 2) (Boyd et al. 2011, sec. 3.4.3): the column and dual
+        updates use ``alpha Phi + (1 - alpha) Psi``; 1 is plain ADMM.
     chunk_size : int
         Columns per chunk of the column phase (the row agents are cut into as many chunks).
         It fixes the work items, so it, not the executor, determines the arithmetic.
@@ -408,7 +413,9 @@ class DLMPCSolver:
     on the copies:
 
         ``||r|| <= eps (sqrt(p) * 1e-3 + max(||Phi||, ||Psi||))`` and
-        ``||s|| <= eps (sqrt(p) * 1e-3 + ||rho Lambda||)``.
+        ``||s|| <= eps (sqrt(p) * 1e-3 + ||rho Lambda||)``, and
+        the prediction from ``Psi`` violates no constraint row ``r`` by more than
+        ``eps (1 + |bound_r|)``.
 
     The default ``eps = 1e-5`` gives a first-step objective within 1e-4
     (relative) of the centralized optimum on the toolbox's examples
@@ -432,7 +439,8 @@ class DLMPCSolver:
 
     def __init__(self, A, B2, Q_sqrt, R_sqrt, *, horizon, locality, state_K, state_lower, state_upper,
                  input_K, input_lower, input_upper, disturbance=None, rho=1.0, adaptive_rho=True,
-                 tolerance=1e-5, max_iterations=5000, executor="serial", chunk_size=2048) -> None:
+                 tolerance=1e-5, max_iterations=5000, executor="serial", chunk_size=2048,
+                 relaxation=1.6) -> None:
         A = sp.csr_array(as_matrix(A, "A", allow_sparse=True))
         n = A.shape[0]
         if A.shape != (n, n) or n == 0:
@@ -465,6 +473,9 @@ class DLMPCSolver:
         self.tolerance = _as_positive(tolerance, "tolerance")
         self.max_iterations = _as_int(max_iterations, "max_iterations", minimum=1)
         self.chunk_size = _as_int(chunk_size, "chunk_size", minimum=1)
+        self.relaxation = _as_positive(relaxation, "relaxation")
+        if not self.relaxation < 2.0:
+            raise InvalidValueError(f"relaxation must lie in (0, 2); got {self.relaxation}.")
         self._executor = make_executor(executor)
         self.n_states, self.n_inputs, self.horizon, self.locality = n, m, T, d
         self._A, self._B2, self._Qs, self._Rs = A, B2, Qs, Rs
@@ -496,8 +507,31 @@ class DLMPCSolver:
         nx = np.diff(Mc.indptr)
         nu = np.diff(Muc.indptr)
         p = (T - 1) * (nx + nu)
-        col_ptr = np.concatenate([[0], np.cumsum(p)])
-        nnz = int(col_ptr[-1])
+        # ---- column chunks (contiguous ranges of j); inside a chunk the columns are grouped by class so
+        # that a class's entries are one contiguous block of psi (a reshape, not a gather)
+        cbounds = list(range(0, n, self.chunk_size)) + [n]
+        self._nullspace_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        Acsc, Bcsc = sp.csc_array(A), sp.csc_array(B2)
+        Acsc.sort_indices()
+        Bcsc.sort_indices()
+        chunk_classes = [self._col_classes(cbounds[q], cbounds[q + 1], Mc, Muc, Acsc, Bcsc, xs.count, us.count)
+                         for q in range(len(cbounds) - 1)]
+        del self._nullspace_cache
+        order = np.array([j for classes in chunk_classes for cls in classes for j in cls["cols"]], dtype=np.int64)
+        starts_in_order = np.concatenate([[0], np.cumsum(p[order])])
+        nnz = int(starts_in_order[-1])
+        ptr = np.empty(n, dtype=np.int64)
+        ptr[order] = starts_in_order[:-1]
+        self._col_chunks = []
+        for classes in chunk_classes:
+            first_col = classes[0]["cols"][0]
+            base = int(ptr[first_col])
+            offset = base
+            for cls in classes:
+                cls["slice"] = (offset - base, offset - base + cls["cols"].size * cls["p"])
+                offset += cls["cols"].size * cls["p"]
+                del cls["cols"]
+            self._col_chunks.append({"classes": classes, "entries": (base, offset)})
         # position of (i, j) inside column j's M (resp. Mu) list, in row-major (CSR) order
         # (stored + 1 so that no position is an explicit zero a conversion could drop)
         posM = sp.csc_array((1.0 + np.arange(Mc.nnz) - np.repeat(Mc.indptr[:-1], nx), Mc.indices, Mc.indptr),
@@ -508,8 +542,7 @@ class DLMPCSolver:
         posU.sort_indices()
         # entry metadata: trajectory index and column of every psi entry
         traj = np.empty(nnz, dtype=np.int64)
-        ecol = np.repeat(np.arange(n), p)
-        ptr = col_ptr[:-1]
+        ecol = np.repeat(order, p[order])
         for k in range(T - 1):  # X_{k+2}: state x(k+1)
             j = np.repeat(np.arange(n), nx)
             off = np.arange(Mc.nnz) - np.repeat(Mc.indptr[:-1], nx)
@@ -519,12 +552,8 @@ class DLMPCSolver:
             traj[ptr[j] + (T - 1) * nx[j] + k * nu[j] + off] = (T - 1) * n + k * m + Muc.indices
         self._nnz, self._ecol, self._traj = nnz, ecol, traj
         # ---- copies: agent rows in agent order (state agents then input agents; time inside agent)
-        copy_entry, copy_row = [], []
-        row_blocks = []  # per agent: list of agent-row ids
-        agent_rows_kind = []
-        n_agent_rows = 0
-        agent_list = []  # (set, agent index, time)
-        for kind, aset, pos, cnt in ((0, xs, posM, nx), (1, us, posU, nu)):
+        agent_list = []  # (0 states / 1 inputs, agent index, time)
+        for kind, aset in ((0, xs), (1, us)):
             order = sorted(range(len(aset.supports)), key=lambda a: aset.supports[a][0])
             for a in order:
                 for k in range(T - 1):
@@ -576,7 +605,6 @@ class DLMPCSolver:
         self._copy_entry = copy_entry
         self._copy_col = ecol[copy_entry]
         self._seg = seg
-        del row_blocks, agent_rows_kind, copy_row
         # ---- row chunks: contiguous agents
         n_col_chunks = max(1, -(-n // self.chunk_size))
         n_ag = len(agent_list)
@@ -588,17 +616,6 @@ class DLMPCSolver:
             r0, r1 = agent_row_start[a0], agent_row_start[a1]
             c0, c1 = (first[r0] if r0 < n_agent_rows else total), (first[r1] if r1 < n_agent_rows else total)
             self._row_chunks.append(self._row_static(agent_list[a0:a1], r0, r1, c0, c1, seg))
-        # ---- column chunks
-        self._col_chunks = []
-        cbounds = list(range(0, n, self.chunk_size)) + [n]
-        self._nullspace_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-        Acsc, Bcsc = sp.csc_array(A), sp.csc_array(B2)
-        Acsc.sort_indices()
-        Bcsc.sort_indices()
-        for q in range(len(cbounds) - 1):
-            j0, j1 = cbounds[q], cbounds[q + 1]
-            self._col_chunks.append(self._col_static(j0, j1, Mc, Muc, Acsc, Bcsc, col_ptr, counts_entry))
-        del self._nullspace_cache
 
     def _row_static(self, agents, r0, r1, c0, c1, seg) -> dict:
         scal_rows, scal_p, scal_lo, scal_hi = [], [], [], []
@@ -641,9 +658,9 @@ class DLMPCSolver:
             "groups": [{k: np.array(v) for k, v in g.items()} for g in groups.values()],
         }
 
-    def _col_static(self, j0, j1, Mc, Muc, Acsc, Bcsc, col_ptr, counts_entry) -> dict:
+    def _col_classes(self, j0, j1, Mc, Muc, Acsc, Bcsc, count_x, count_u) -> list[dict]:
+        """The column projections of columns ``j0..j1-1``, grouped into classes (shared basis or batched)."""
         T = self.horizon
-        base = col_ptr[j0]
         patterns: dict[tuple, list] = {}
         for j in range(j0, j1):
             Mj = Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]]
@@ -668,7 +685,7 @@ class DLMPCSolver:
                     E[r, (k - 1) * nxj:k * nxj] = -A_RM
                 E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
             b[:nr] = a_j
-            sqrtw = np.sqrt(counts_entry[col_ptr[j]:col_ptr[j + 1]])
+            sqrtw = np.sqrt(np.concatenate([np.tile(count_x[Mj], T - 1), np.tile(count_u[Uj], T - 1)]))
             F = E / sqrtw
             key = (F.shape, F.tobytes(), b.tobytes())
             got = self._nullspace_cache.get(key)
@@ -680,17 +697,17 @@ class DLMPCSolver:
         batched: dict[tuple[int, int], list] = {}
         for (pj, rk, _), members in patterns.items():
             if len(members) >= 8:
-                idx = np.array([col_ptr[j] - base + np.arange(pj) for j, _, _ in members])
                 N, yb = members[0][1]
-                classes.append({"idx": idx, "sqrtw": members[0][2], "N": N, "yb": yb})
+                classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
+                                "sqrtw": members[0][2], "N": N, "yb": yb})
             else:
                 batched.setdefault((pj, rk), []).extend(members)
         for (pj, _rk), members in batched.items():
-            idx = np.array([col_ptr[j] - base + np.arange(pj) for j, _, _ in members])
-            classes.append({"idx": idx, "sqrtw": np.array([w for _, _, w in members]),
+            classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
+                            "sqrtw": np.array([w for _, _, w in members]),
                             "N": np.array([g[0] for _, g, _ in members]),
                             "yb": np.array([g[1] for _, g, _ in members])})
-        return {"classes": classes, "entries": (int(base), int(col_ptr[j1]))}
+        return classes
 
     def _nullspace(self, F: np.ndarray, b: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         U, s, Vt = np.linalg.svd(F, full_matrices=True)
@@ -706,9 +723,10 @@ class DLMPCSolver:
 
     # ------------------------------------------------------------------ solve
 
-    def _row_phase(self, V: np.ndarray, xc: np.ndarray, rho: float) -> np.ndarray:
-        items = [(st, V[st["copies"][0]:st["copies"][1]], xc[st["copies"][0]:st["copies"][1]], rho)
-                 for st in self._row_chunks]
+    def _row_phase(self, V: np.ndarray, xc: np.ndarray, c: list[np.ndarray], rho: float,
+                   scale: float) -> np.ndarray:
+        items = [(st, V[st["copies"][0]:st["copies"][1]], xc[st["copies"][0]:st["copies"][1]], cq, rho, scale)
+                 for st, cq in zip(self._row_chunks, c)]
         return np.concatenate(self._executor.map(_row_chunk, items))
 
     def _col_phase(self, vbar: np.ndarray) -> np.ndarray:
@@ -733,7 +751,7 @@ class DLMPCSolver:
         """
         check_numeric(x0, "x0", what="a state vector")
         x0 = np.array(x0, dtype=float).reshape(-1)
-        n, m, T = self.n_states, self.n_inputs, self.horizon
+        n = self.n_states
         if x0.shape != (n,):
             raise DimensionError(f"x0 must have {n} entries (one per state); got shape {np.shape(x0)}.")
         if not np.all(np.isfinite(x0)):
@@ -747,37 +765,50 @@ class DLMPCSolver:
             rho = self.rho0
         else:
             psi, lam, rho = self._psi.copy(), self._lam.copy(), self._rho
+        # the maps do not depend on the size of x0: solve for x0 / scale (bounds / scale), so that the
+        # cost's weight against rho does not shrink with the state (which would slow the iterations);
+        # the scale is the root mean square of ||x0 on L_i|| over the agent rows (one global reduction)
         xc = x0[self._copy_col]
+        c = [np.bincount(st["seg"], weights=xc[st["copies"][0]:st["copies"][1]] ** 2, minlength=st["n_rows"])
+             for st in self._row_chunks]
+        scale = math.sqrt(sum(float(cq.sum()) for cq in c) / max(1, sum(cq.size for cq in c)))
+        if not scale > 0:
+            scale = 1.0
+        xc = xc / scale  # now the agent rows' ||x0|L_i||^2 average 1
+        c = [cq / (scale * scale) for cq in c]
+        alpha = self.relaxation
         eps = self.tolerance
         floor = 1e-3 * math.sqrt(ce.size)
         psi_c = psi[ce]
         status = "max_iterations"
         r_norm = s_norm = float("nan")
         it = 0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"), single_threaded():
             for it in range(1, self.max_iterations + 1):
-                phi = self._row_phase(psi_c - lam, xc, rho)
-                vbar = np.bincount(ce, weights=phi + lam, minlength=self._nnz) / cnt
+                phi = self._row_phase(psi_c - lam, xc, c, rho, scale)
+                phi_hat = phi if alpha == 1.0 else alpha * phi + (1.0 - alpha) * psi_c
+                vbar = np.bincount(ce, weights=phi_hat + lam, minlength=self._nnz) / cnt
                 psi_new = self._col_phase(vbar)
                 psi_c_new = psi_new[ce]
+                lam += phi_hat - psi_c_new
                 r = phi - psi_c_new
-                lam += r
                 dpsi = psi_new - psi
                 r_norm = float(np.sqrt(r @ r))
                 s_norm = rho * float(np.sqrt(cnt @ (dpsi * dpsi)))
                 psi, psi_c = psi_new, psi_c_new
                 eps_pri = eps * (floor + max(np.linalg.norm(phi), np.linalg.norm(psi_c)))
                 eps_dual = eps * (floor + rho * np.linalg.norm(lam))
-                if r_norm <= eps_pri and s_norm <= eps_dual:
+                if r_norm <= eps_pri and s_norm <= eps_dual and self._violation(
+                        *self._trajectory(psi, x0), relative=True) <= eps:
                     status = "optimal"
                     break
-                if self.adaptive_rho:
-                    if r_norm > 10.0 * s_norm:
-                        rho *= 2.0
-                        lam /= 2.0
-                    elif s_norm > 10.0 * r_norm:
-                        rho /= 2.0
-                        lam *= 2.0
+                if self.adaptive_rho and it % _RHO_EVERY == 0:
+                    # balance the residuals relative to their stopping thresholds
+                    ratio = math.sqrt((r_norm / eps_pri) / max(s_norm / eps_dual, 1e-300))
+                    if not (1.0 / _RHO_TRIGGER <= ratio <= _RHO_TRIGGER):
+                        factor = min(max(ratio, 1e-3), 1e3)
+                        rho *= factor
+                        lam /= factor
         self._psi, self._lam, self._rho = psi, lam, rho
         x_pred, u_pred = self._trajectory(psi, x0)
         objective = self._objective(x_pred, u_pred)
@@ -798,15 +829,21 @@ class DLMPCSolver:
         ru = self._Rs @ u_pred.T
         return float(np.sum(qx * qx) + np.sum(ru * ru))
 
-    def _violation(self, x_pred: np.ndarray, u_pred: np.ndarray) -> float:
+    def _violation(self, x_pred: np.ndarray, u_pred: np.ndarray, *, relative: bool = False) -> float:
+        """Largest constraint violation of a prediction (``relative``: divided by ``1 + |bound|``)."""
         lx, ux, lu, uu = self._bounds
         worst = 0.0
-        if self._Kx.shape[0]:
-            kx = (self._Kx @ x_pred[1:].T).T
-            worst = max(worst, float(np.max(np.maximum(lx - kx, kx - ux), initial=0.0)))
-        if self._Ku.shape[0]:
-            ku = (self._Ku @ u_pred.T).T
-            worst = max(worst, float(np.max(np.maximum(lu - ku, ku - uu), initial=0.0)))
+        with np.errstate(invalid="ignore"):
+            for K, lo, hi, sig in ((self._Kx, lx, ux, x_pred[1:]), (self._Ku, lu, uu, u_pred)):
+                if not K.shape[0]:
+                    continue
+                val = (K @ sig.T).T
+                below, above = lo - val, val - hi
+                if relative:
+                    below = below / (1.0 + np.abs(lo))  # an infinite bound gives -inf or nan: never violated
+                    above = above / (1.0 + np.abs(hi))
+                viol = np.fmax(below, above)
+                worst = max(worst, float(np.nanmax(viol, initial=0.0)))
         return max(worst, 0.0)
 
     def reset(self) -> None:
