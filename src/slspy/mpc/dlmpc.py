@@ -61,7 +61,7 @@ from slspy.synthesis.core.executors import make_executor, single_threaded
 
 __all__ = ["DLMPCSolver", "DLMPCStep"]
 
-_RHO_EVERY = 5  # iterations between penalty updates
+_RHO_FIRST, _RHO_EVERY, _RHO_GROWTH = 10, 5, 1.2  # penalty updates at iterations 10, 15, 20, 25, 30, 36, ...
 _RHO_TRIGGER = 5.0  # update rho when the relative residuals differ by more than this factor
 _MAX_AGENT_CONSTRAINTS = 3  # coupled rows per agent solved by active-set enumeration (3^r systems)
 
@@ -257,8 +257,11 @@ def _row_chunk(item: tuple) -> np.ndarray:
     squared norm of ``x0 / scale`` on every agent row's locality; the bounds are divided by ``scale``.
     """
     static, V, xc, c, rho, scale = item
-    seg, n_rows = static["seg"], static["n_rows"]
-    sv = np.bincount(seg, weights=V * xc, minlength=n_rows)
+    seg, n_rows, starts = static["seg"], static["n_rows"], static["starts"]
+    if starts is not None:  # every agent row has copies: contiguous segment sums
+        sv = np.add.reduceat(V * xc, starts) if V.size else np.zeros(n_rows)
+    else:
+        sv = np.bincount(seg, weights=V * xc, minlength=n_rows)
     alpha = np.zeros(n_rows)
     idx = static["scalar_rows"]
     if idx.size:
@@ -272,7 +275,10 @@ def _row_chunk(item: tuple) -> np.ndarray:
     for group in static["groups"]:
         gi = group["rows"]
         alpha[gi] = _solve_group(sv[gi], c[gi], group, rho, scale)
-    return V + alpha[seg] * xc
+    spread = np.repeat(alpha, static["lengths"]) if starts is not None else alpha[seg]
+    spread *= xc
+    spread += V
+    return spread
 
 
 def _solve_group(sv: np.ndarray, c: np.ndarray, group: dict, rho: float, scale: float) -> np.ndarray:
@@ -335,13 +341,19 @@ def _col_chunk(item: tuple) -> np.ndarray:
     out = np.empty_like(vbar)
     for cls in static["classes"]:
         lo, hi = cls["slice"]
-        y0 = vbar[lo:hi].reshape(-1, cls["p"]) * cls["sqrtw"]
+        y0 = vbar[lo:hi].reshape(-1, cls["p"])
+        sqrtw = cls["sqrtw"]
+        if sqrtw is not None:
+            y0 = y0 * sqrtw
         N = cls["N"]
         if N.ndim == 2:
-            y = (y0 @ N) @ N.T + cls["yb"]
+            y = (y0 @ N) @ N.T
         else:
-            y = np.einsum("cpr,cr->cp", N, np.einsum("cpr,cp->cr", N, y0)) + cls["yb"]
-        out[lo:hi] = (y / cls["sqrtw"]).ravel()
+            y = np.einsum("cpr,cr->cp", N, np.einsum("cpr,cp->cr", N, y0))
+        y += cls["yb"]
+        if sqrtw is not None:
+            y /= sqrtw
+        out[lo:hi] = y.ravel()
     return out
 
 
@@ -388,10 +400,11 @@ class DLMPCSolver:
     rho : float
         Initial ADMM penalty.
     adaptive_rho : bool
-        Residual balancing (Boyd et al. 2011, sec. 3.4.1): when ``||r|| > 10 ||s||``,
-        ``rho`` doubles, when ``||s|| > 10 ||r||`` it halves, and the scaled dual
-        ``Lambda`` is divided (multiplied) by the same factor, so the unscaled
-        multiplier ``rho Lambda`` is unchanged.
+        Residual balancing (Boyd et al. 2011, sec. 3.4.1, in OSQP's relative form): at
+        iterations 10, 15, 20, 25, 30, 36, ... (every 5, then every 20%), with
+        ``q = sqrt((||r|| / eps_pri) / (||s|| / eps_dual))`` (the thresholds of the stopping
+        rule), if ``q > 5`` or ``q < 1/5`` then ``rho <- q rho`` and the scaled dual
+        ``Lambda <- Lambda / q``, so the unscaled multiplier ``rho Lambda`` is unchanged.
     tolerance : float
         ``eps`` of the stopping rule (below).
     max_iterations : int
@@ -568,6 +581,7 @@ class DLMPCSolver:
             off = np.arange(Muc.nnz) - np.repeat(Muc.indptr[:-1], nu)
             counts_entry[ptr[j] + (T - 1) * nx[j] + k * nu[j] + off] = us.count[Muc.indices]
         self._count_entry = counts_entry
+        self._unit_counts = bool(np.all(counts_entry == 1.0))
         # rows (kind, time, i) of every agent-row, then their copy entries, vectorized per (kind)
         ar_kind, ar_time, ar_row, ar_agent = [], [], [], []
         for g, (kind, a, k) in enumerate(agent_list):
@@ -647,9 +661,14 @@ class DLMPCSolver:
                 grp["hi"].append(hi)
             row += len(s)
         assert row == r1 - r0
+        local = seg[c0:c1] - r0
+        lengths = np.bincount(local, minlength=int(r1 - r0))
+        contiguous = bool(lengths.size) and bool(np.all(lengths > 0))
         return {
-            "seg": seg[c0:c1] - r0,
+            "seg": local,
             "n_rows": int(r1 - r0),
+            "lengths": lengths,
+            "starts": (np.concatenate([[0], np.cumsum(lengths)[:-1]]) if contiguous else None),
             "copies": (int(c0), int(c1)),
             "scalar_rows": np.array(scal_rows, dtype=np.int64),
             "scalar_p": np.array(scal_p, dtype=float),
@@ -693,6 +712,7 @@ class DLMPCSolver:
                 got = self._nullspace(F, b, j)
                 self._nullspace_cache[key] = got
             patterns.setdefault((pj, got[0].shape[1], id(got[0])), []).append((j, got, sqrtw))
+        unit = all(bool(np.all(w == 1.0)) for members in patterns.values() for _, _, w in members)
         classes = []
         batched: dict[tuple[int, int], list] = {}
         for (pj, rk, _), members in patterns.items():
@@ -707,6 +727,9 @@ class DLMPCSolver:
                             "sqrtw": np.array([w for _, _, w in members]),
                             "N": np.array([g[0] for _, g, _ in members]),
                             "yb": np.array([g[1] for _, g, _ in members])})
+        if unit:  # every entry is copied once: no weighting
+            for cls in classes:
+                cls["sqrtw"] = None
         return classes
 
     def _nullspace(self, F: np.ndarray, b: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
@@ -783,26 +806,45 @@ class DLMPCSolver:
         status = "max_iterations"
         r_norm = s_norm = float("nan")
         it = 0
+        self._trace = []
+        next_update = _RHO_FIRST
+        unit = self._unit_counts  # every entry copied once: ce is a permutation
+        vbar = np.empty(self._nnz)
+        work = np.empty(ce.size)
         with np.errstate(divide="ignore", invalid="ignore"), single_threaded():
             for it in range(1, self.max_iterations + 1):
-                phi = self._row_phase(psi_c - lam, xc, c, rho, scale)
-                phi_hat = phi if alpha == 1.0 else alpha * phi + (1.0 - alpha) * psi_c
-                vbar = np.bincount(ce, weights=phi_hat + lam, minlength=self._nnz) / cnt
-                psi_new = self._col_phase(vbar)
-                psi_c_new = psi_new[ce]
-                lam += phi_hat - psi_c_new
-                r = phi - psi_c_new
-                dpsi = psi_new - psi
-                r_norm = float(np.sqrt(r @ r))
-                s_norm = rho * float(np.sqrt(cnt @ (dpsi * dpsi)))
-                psi, psi_c = psi_new, psi_c_new
+                np.subtract(psi_c, lam, out=work)
+                phi = self._row_phase(work, xc, c, rho, scale)
+                # work = phi_hat + lam, phi_hat = alpha phi + (1 - alpha) psi_c (over-relaxation)
+                if alpha == 1.0:
+                    np.add(phi, lam, out=work)
+                else:
+                    np.multiply(phi, alpha, out=work)
+                    work += (1.0 - alpha) * psi_c
+                    work += lam
+                if unit:
+                    vbar[ce] = work
+                else:
+                    vbar = np.bincount(ce, weights=work, minlength=self._nnz) / cnt
+                psi = self._col_phase(vbar)
+                psi_c_new = psi[ce]
+                # lam <- lam + phi_hat - psi_c_new, with work = phi_hat + lam
+                np.subtract(work, psi_c_new, out=lam)
+                np.subtract(psi_c_new, psi_c, out=work)
+                s_norm = rho * float(np.sqrt(work @ work))
+                np.subtract(phi, psi_c_new, out=work)
+                r_norm = float(np.sqrt(work @ work))
+                psi_c = psi_c_new
                 eps_pri = eps * (floor + max(np.linalg.norm(phi), np.linalg.norm(psi_c)))
                 eps_dual = eps * (floor + rho * np.linalg.norm(lam))
-                if r_norm <= eps_pri and s_norm <= eps_dual and self._violation(
-                        *self._trajectory(psi, x0), relative=True) <= eps:
-                    status = "optimal"
-                    break
-                if self.adaptive_rho and it % _RHO_EVERY == 0:
+                if r_norm <= eps_pri and s_norm <= eps_dual:
+                    viol = self._violation(*self._trajectory(psi, x0), relative=True)
+                    self._trace.append((it, viol))
+                    if viol <= eps:
+                        status = "optimal"
+                        break
+                if self.adaptive_rho and it >= next_update:
+                    next_update = max(it + _RHO_EVERY, int(it * _RHO_GROWTH))
                     # balance the residuals relative to their stopping thresholds
                     ratio = math.sqrt((r_norm / eps_pri) / max(s_norm / eps_dual, 1e-300))
                     if not (1.0 / _RHO_TRIGGER <= ratio <= _RHO_TRIGGER):
