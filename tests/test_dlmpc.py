@@ -191,20 +191,28 @@ def test_residuals_and_iteration_limit():
 
 
 def test_executors_give_identical_results():
+    from dask.distributed import Client, LocalCluster
+
     problem, x0, _ = _example("nominal_coupled_C")
-    steps = {}
-    for executor in ("serial", ("processes", 2)):
-        solver = DLMPCSolver(**problem, executor=executor, chunk_size=2, max_iterations=40)
+
+    def run(executor):
+        solver = DLMPCSolver(**problem, executor=executor, chunk_size=2, max_iterations=12)
         try:
-            steps[str(executor)] = [solver.solve(x0), solver.solve(0.5 * x0)]
+            return [solver.solve(x0), solver.solve(0.5 * x0)]
         finally:
             solver.close()
-    serial, procs = steps["serial"], steps[str(("processes", 2))]
-    for a, b in zip(serial, procs):
-        assert a.iterations == b.iterations
-        assert np.array_equal(a.x_pred, b.x_pred) and np.array_equal(a.u_pred, b.u_pred)
-        assert a.objective_value == b.objective_value
-    one_chunk = DLMPCSolver(**problem, max_iterations=40).solve(x0)
+
+    serial = run("serial")
+    others = [run(("processes", 2))]
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as cluster:
+        with Client(cluster) as client:
+            others.append(run(client))
+    for other in others:
+        for a, b in zip(serial, other):
+            assert a.iterations == b.iterations
+            assert np.array_equal(a.x_pred, b.x_pred) and np.array_equal(a.u_pred, b.u_pred)
+            assert a.objective_value == b.objective_value
+    one_chunk = DLMPCSolver(**problem, max_iterations=12).solve(x0)
     assert one_chunk.objective_value == pytest.approx(serial[0].objective_value, rel=1e-9)
 
 

@@ -312,7 +312,10 @@ def _solve_group(sv: np.ndarray, c: np.ndarray, group: dict, rho: float, scale: 
             KKT[:, :k, k:] = np.transpose(G[:, act, :], (0, 2, 1))
             KKT[:, k:, :k] = GC[:, act, :]
             b = np.concatenate([rhs, bnd - gs0[:, act]], axis=1)
-            sol = np.einsum("aij,aj->ai", np.linalg.pinv(KKT), b)
+            try:
+                sol = np.linalg.solve(KKT, b[..., None])[..., 0]
+            except np.linalg.LinAlgError:  # a degenerate active set (e.g. x0 = 0 on a row): least squares
+                sol = np.einsum("aij,aj->ai", np.linalg.pinv(KKT), b)
             alpha, mu = sol[:, :k], sol[:, k:]
             stat = np.abs(np.einsum("aij,aj->ai", H, alpha) + np.einsum("aji,aj->ai", G[:, act, :], mu) - rhs)
             eq = np.abs(np.einsum("aij,aj->ai", GC[:, act, :], alpha) + gs0[:, act] - bnd)
@@ -806,8 +809,8 @@ class DLMPCSolver:
         status = "max_iterations"
         r_norm = s_norm = float("nan")
         it = 0
-        self._trace = []
         next_update = _RHO_FIRST
+        next_boost = 0
         unit = self._unit_counts  # every entry copied once: ce is a permutation
         vbar = np.empty(self._nnz)
         work = np.empty(ce.size)
@@ -838,11 +841,16 @@ class DLMPCSolver:
                 eps_pri = eps * (floor + max(np.linalg.norm(phi), np.linalg.norm(psi_c)))
                 eps_dual = eps * (floor + rho * np.linalg.norm(lam))
                 if r_norm <= eps_pri and s_norm <= eps_dual:
-                    viol = self._violation(*self._trajectory(psi, x0), relative=True)
-                    self._trace.append((it, viol))
-                    if viol <= eps:
+                    if self._violation(*self._trajectory(psi, x0), relative=True) <= eps:
                         status = "optimal"
                         break
+                    if self.adaptive_rho and it >= next_boost:
+                        # the residuals are small but Psi's prediction still violates a constraint:
+                        # weigh primal feasibility more (the scaled dual rescaled as always)
+                        next_boost = it + _RHO_EVERY
+                        rho *= 2.0
+                        lam /= 2.0
+                        continue
                 if self.adaptive_rho and it >= next_update:
                     next_update = max(it + _RHO_EVERY, int(it * _RHO_GROWTH))
                     # balance the residuals relative to their stopping thresholds
