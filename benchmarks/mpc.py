@@ -13,6 +13,11 @@ N <= ``--max-central`` (default 1000) the relative gap of DLMPC's first-step
 objective to a centralized cvxpy + Clarabel solve of the same localized
 problem (written independently below from the math).
 
+A second scenario (``--active-sizes``, default N = 10, 100) tightens the box
+to ``|x_i| <= 1`` with ``x0`` uniform in ``[-0.8, 0.8]^{2N}``, so that some
+state constraints are active at the optimum: ADMM needs many more iterations
+there (the row and column projections meet at a small angle).
+
 Usage::
 
     python benchmarks/mpc.py                       # N = 10 .. 10^4, serial
@@ -84,7 +89,7 @@ def centralized(A, B2, T, d, x0, box):
     return prob.status, prob.value, time.perf_counter() - start
 
 
-def run(n_pendula: int, executor, steps: int, max_central: int) -> dict:
+def run(n_pendula: int, executor, steps: int, max_central: int, box: float = BOX, amplitude: float = 1.0) -> dict:
     from slspy.mpc.dlmpc import DLMPCSolver
     from slspy.mpc.plants import pendulum_chain
 
@@ -93,18 +98,20 @@ def run(n_pendula: int, executor, steps: int, max_central: int) -> dict:
     n, m = B2.shape
     start = time.perf_counter()
     solver = DLMPCSolver(A, B2, sp.identity(n, format="csr"), sp.identity(m, format="csr"), horizon=HORIZON,
-                         locality=LOCALITY, state_K=sp.identity(n, format="csr"), state_lower=np.full(n, -BOX),
-                         state_upper=np.full(n, BOX), input_K=None, input_lower=None, input_upper=None,
+                         locality=LOCALITY, state_K=sp.identity(n, format="csr"), state_lower=np.full(n, -box),
+                         state_upper=np.full(n, box), input_K=None, input_lower=None, input_upper=None,
                          executor=executor)
     setup = time.perf_counter() - start
     rng = np.random.default_rng(0)
-    x0 = rng.uniform(-1.0, 1.0, n)
+    x0 = rng.uniform(-amplitude, amplitude, n)
     x = x0.copy()
     records = []
     closed_loop_cost = 0.0
     try:
         for _ in range(steps):
             step = solver.solve(x)
+            if not records:
+                first_pred = step.x_pred[1:]
             records.append(dict(time_s=step.solve_time, iterations=step.iterations, status=step.status,
                                 objective=step.objective_value, primal_residual=step.primal_residual,
                                 dual_residual=step.dual_residual, rho=step.rho,
@@ -115,13 +122,15 @@ def run(n_pendula: int, executor, steps: int, max_central: int) -> dict:
     finally:
         solver.close()
     warm = [r["time_s"] for r in records[1:]] or [records[0]["time_s"]]
-    out = dict(n_pendula=n_pendula, n_states=n, n_inputs=m, executor=str(executor), setup_s=setup,
+    out = dict(box=box, x0_amplitude=amplitude, n_pendula=n_pendula, n_states=n, n_inputs=m,
+               executor=str(executor), setup_s=setup,
                first_step_s=records[0]["time_s"], warm_step_median_s=statistics.median(warm),
                step_mean_s=statistics.mean(r["time_s"] for r in records),
                iterations=[r["iterations"] for r in records], steps=records, closed_loop_cost=closed_loop_cost,
-               max_abs_state=float(np.max(np.abs(x))), nnz_maps=int(solver._nnz))
+               max_abs_state=float(np.max(np.abs(x))), nnz_maps=int(solver._nnz),
+               active_constraints_first_step=int(np.sum(np.abs(first_pred) >= box * (1 - 1e-4))))
     if n_pendula <= max_central:
-        status, value, t_central = centralized(A, B2, HORIZON, LOCALITY, x0, BOX)
+        status, value, t_central = centralized(A, B2, HORIZON, LOCALITY, x0, box)
         out.update(central_status=status, central_objective=value, central_time_s=t_central,
                    first_step_rel_gap=abs(records[0]["objective"] - value) / abs(value))
     return out
@@ -133,23 +142,26 @@ def main() -> None:
     parser.add_argument("--executors", nargs="+", default=["serial"])
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--max-central", type=int, default=1000)
+    parser.add_argument("--active-sizes", type=int, nargs="*", default=[10, 100])
     parser.add_argument("--output", default=str(RESULTS / "mpc.json"))
     args = parser.parse_args()
     load_before = os.getloadavg()
     runs = []
-    header = (f"{'N':>6} {'exec':>10} {'setup s':>8} {'1st s':>8} {'warm s':>8} {'iters':>22} "
-              f"{'gap':>9} {'central s':>9}")
+    header = (f"{'N':>6} {'box':>4} {'exec':>10} {'setup s':>8} {'1st s':>8} {'warm s':>8} {'iters':>26} "
+              f"{'active':>6} {'gap':>9} {'central s':>9}")
     print(header)
-    for executor in args.executors:
+    jobs = [(executor, n_p, BOX, 1.0) for executor in args.executors for n_p in args.sizes]
+    jobs += [("serial", n_p, 1.0, 0.8) for n_p in args.active_sizes]
+    for executor, n_p, box, amplitude in jobs:
         spec = ("processes", 2) if executor == "processes" else executor
-        for n_p in args.sizes:
-            r = run(n_p, spec, args.steps, args.max_central)
-            runs.append(r)
-            gap = f"{r['first_step_rel_gap']:.1e}" if "first_step_rel_gap" in r else "-"
-            tc = f"{r['central_time_s']:.2f}" if "central_time_s" in r else "-"
-            print(f"{n_p:>6} {executor:>10} {r['setup_s']:>8.2f} {r['first_step_s']:>8.3f} "
-                  f"{r['warm_step_median_s']:>8.3f} {str(r['iterations']):>22} {gap:>9} {tc:>9}", flush=True)
-    by = {(r["executor"], r["n_pendula"]): r for r in runs}
+        r = run(n_p, spec, args.steps, args.max_central, box=box, amplitude=amplitude)
+        runs.append(r)
+        gap = f"{r['first_step_rel_gap']:.1e}" if "first_step_rel_gap" in r else "-"
+        tc = f"{r['central_time_s']:.2f}" if "central_time_s" in r else "-"
+        print(f"{n_p:>6} {box:>4} {executor:>10} {r['setup_s']:>8.2f} {r['first_step_s']:>8.3f} "
+              f"{r['warm_step_median_s']:>8.3f} {str(r['iterations']):>26} {r['active_constraints_first_step']:>6} "
+              f"{gap:>9} {tc:>9}", flush=True)
+    by = {(r["executor"], r["n_pendula"]): r for r in runs if r["box"] == BOX}
     ratios = {}
     for executor in {r["executor"] for r in runs}:
         for a, b in ((100, 1000), (1000, 10000)):
