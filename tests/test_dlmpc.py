@@ -292,3 +292,26 @@ def test_bad_state_is_refused_and_nothing_changes():
     with pytest.raises(InvalidTypeError):
         solver.solve(["a"] * x0.size)
     assert solver.solve(x0).iterations < 5 < first.iterations  # the warm start survived
+
+
+def test_general_structure_matches_centralized():
+    """Actuators on two states, a coupled cost, coupled and box constraints merged into 3-row agents."""
+    n = 6
+    A = np.diag(np.full(n, 0.9)) + np.diag(np.full(n - 1, 0.3), 1) + np.diag(np.full(n - 1, -0.2), -1)
+    B2 = np.zeros((n, 2))
+    B2[[0, 1], 0] = 1.0, 0.5
+    B2[[3, 4], 1] = 1.0, 0.3
+    Kx = np.vstack([np.eye(n), [[1, 1, 0, 0, 0, 0], [0, 0, 1, -1, 0, 0]]])
+    problem = dict(A=A, B2=B2, Q_sqrt=np.eye(n) + 0.3 * np.eye(n, k=1), R_sqrt=np.diag([1.0, 2.0]), horizon=4,
+                   locality=3, state_K=Kx, state_lower=np.r_[np.full(n, -0.6), -np.inf, -0.3],
+                   state_upper=np.r_[np.full(n, 0.6), 0.5, 0.3], input_K=np.array([[1.0, 0.0]]),
+                   input_lower=np.array([-0.4]), input_upper=np.array([0.4]))
+    x0 = np.array([0.5, 0.4, -0.3, 0.2, 0.5, -0.5])
+    solver = DLMPCSolver(**problem)
+    step = solver.solve(x0)
+    ref, ref_u = localized_reference(problem, x0)
+    assert step.status == "optimal"
+    assert abs(step.objective_value - ref) <= 1e-4 * ref
+    assert np.allclose(step.u_pred, ref_u, atol=1e-3)
+    assert np.isclose(step.x_pred[1, 2] - step.x_pred[1, 3], -0.3, atol=1e-4)  # a coupled row is active
+    assert step.constraint_violation <= 1e-4
