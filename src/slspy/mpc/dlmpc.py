@@ -36,6 +36,9 @@ Every subproblem has the size of a locality footprint (independent of the
 network size); both phases are batched numpy operations over groups of equal
 size and run on slspy's executors by chunks (serial, processes, Dask) with
 bit-identical results.
+
+Robust DLMPC (a ``disturbance``) is not implemented here yet: the solver
+refuses it with :class:`~slspy.exceptions.NotSupportedError`.
 """
 
 from __future__ import annotations
@@ -250,6 +253,13 @@ class _AgentSet:
             self.count[list(s)] += 1
 
 
+def _segment_sum(static: dict, values: np.ndarray) -> np.ndarray:
+    """Sum of ``values`` over every agent row's copies (contiguous segments)."""
+    if static["starts"] is not None:  # every agent row has copies
+        return np.add.reduceat(values, static["starts"]) if values.size else np.zeros(static["n_rows"])
+    return np.bincount(static["seg"], weights=values, minlength=static["n_rows"])
+
+
 def _row_chunk(item: tuple) -> np.ndarray:
     """Row phase on one chunk of agents: the new copies ``Phi_a`` from ``V = Psi_a - Lambda_a``.
 
@@ -258,10 +268,7 @@ def _row_chunk(item: tuple) -> np.ndarray:
     """
     static, V, xc, c, rho, scale = item
     seg, n_rows, starts = static["seg"], static["n_rows"], static["starts"]
-    if starts is not None:  # every agent row has copies: contiguous segment sums
-        sv = np.add.reduceat(V * xc, starts) if V.size else np.zeros(n_rows)
-    else:
-        sv = np.bincount(seg, weights=V * xc, minlength=n_rows)
+    sv = _segment_sum(static, V * xc)
     alpha = np.zeros(n_rows)
     idx = static["scalar_rows"]
     if idx.size:
@@ -436,7 +443,17 @@ class DLMPCSolver:
     The default ``eps = 1e-5`` gives a first-step objective within 1e-4
     (relative) of the centralized optimum on the toolbox's examples
     (``tests/test_dlmpc.py``). ``solve(x0, warm_start=True)`` starts from the
-    previous solve's ``Psi``, ``Lambda`` and ``rho``.
+    previous solve's ``Psi``, ``Lambda`` and ``rho``; the iterations run on
+    ``x0 / s`` (and bounds ``/ s``, ``s`` the root mean square of ``||x0|L_i||``
+    over the agent rows), which leaves the maps unchanged and keeps the cost's
+    weight against ``rho`` independent of the size of the state.
+
+    Each iteration exchanges the copies between the phases (a gather and a
+    scatter, the communication of the distributed algorithm). With
+    ``executor="processes"`` or Dask every chunk and its data are sent to the
+    workers at every iteration, so they pay off only for large chunks; the
+    serial executor is the fast one on one machine. A solver holds the warm
+    start: use one solver per thread.
 
     Examples
     --------
@@ -668,7 +685,7 @@ class DLMPCSolver:
         lengths = np.bincount(local, minlength=int(r1 - r0))
         contiguous = bool(lengths.size) and bool(np.all(lengths > 0))
         return {
-            "seg": local,
+            "seg": None if contiguous else local,  # contiguous rows need only starts and lengths
             "n_rows": int(r1 - r0),
             "lengths": lengths,
             "starts": (np.concatenate([[0], np.cumsum(lengths)[:-1]]) if contiguous else None),
@@ -795,8 +812,7 @@ class DLMPCSolver:
         # cost's weight against rho does not shrink with the state (which would slow the iterations);
         # the scale is the root mean square of ||x0 on L_i|| over the agent rows (one global reduction)
         xc = x0[self._copy_col]
-        c = [np.bincount(st["seg"], weights=xc[st["copies"][0]:st["copies"][1]] ** 2, minlength=st["n_rows"])
-             for st in self._row_chunks]
+        c = [_segment_sum(st, xc[st["copies"][0]:st["copies"][1]] ** 2) for st in self._row_chunks]
         scale = math.sqrt(sum(float(cq.sum()) for cq in c) / max(1, sum(cq.size for cq in c)))
         if not scale > 0:
             scale = 1.0
