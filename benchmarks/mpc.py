@@ -7,7 +7,9 @@ draws ``x0`` uniformly in ``[-1, 1]^{2N}`` (seed 0; inside the box. Draws
 from the whole box are often infeasible for the *localized* problem, which
 the centralized solve confirms) and runs a closed loop of ``--steps`` MPC
 steps (default 5), each DLMPC solve warm-started from the previous one.
-Reported: setup time (compiling the agents and the column projections), the
+Every step is solved ``--repeat`` times (default 3) from the same warm start and
+the fastest is reported (the machine is shared). Reported: setup time
+(compiling the agents and the column projections), the
 cold first step, the warm steps (median), ADMM iterations per step, and for
 N <= ``--max-central`` (default 1000) the relative gap of DLMPC's first-step
 objective to a centralized cvxpy + Clarabel solve of the same localized
@@ -89,7 +91,8 @@ def centralized(A, B2, T, d, x0, box):
     return prob.status, prob.value, time.perf_counter() - start
 
 
-def run(n_pendula: int, executor, steps: int, max_central: int, box: float = BOX, amplitude: float = 1.0) -> dict:
+def run(n_pendula: int, executor, steps: int, max_central: int, box: float = BOX, amplitude: float = 1.0,
+        repeat: int = 3) -> dict:
     from slspy.mpc.dlmpc import DLMPCSolver
     from slspy.mpc.plants import pendulum_chain
 
@@ -109,10 +112,15 @@ def run(n_pendula: int, executor, steps: int, max_central: int, box: float = BOX
     closed_loop_cost = 0.0
     try:
         for _ in range(steps):
-            step = solver.solve(x)
+            state = solver.warm_start_state()
+            times = []
+            for _ in range(repeat):  # the same warm-started solve, best of `repeat` (a shared, busy machine)
+                solver.set_warm_start_state(state)
+                step = solver.solve(x)
+                times.append(step.solve_time)
             if not records:
                 first_pred = step.x_pred[1:]
-            records.append(dict(time_s=step.solve_time, iterations=step.iterations, status=step.status,
+            records.append(dict(time_s=min(times), times_s=times, iterations=step.iterations, status=step.status,
                                 objective=step.objective_value, primal_residual=step.primal_residual,
                                 dual_residual=step.dual_residual, rho=step.rho,
                                 constraint_violation=step.constraint_violation))
@@ -141,6 +149,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
     parser.add_argument("--executors", nargs="+", default=["serial"])
     parser.add_argument("--steps", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=3, help="timed repetitions of each step (best is kept)")
     parser.add_argument("--max-central", type=int, default=1000)
     parser.add_argument("--active-sizes", type=int, nargs="*", default=[10, 100])
     parser.add_argument("--output", default=str(RESULTS / "mpc.json"))
@@ -154,7 +163,7 @@ def main() -> None:
     jobs += [("serial", n_p, 1.0, 0.8) for n_p in args.active_sizes]
     for executor, n_p, box, amplitude in jobs:
         spec = ("processes", 2) if executor == "processes" else executor
-        r = run(n_p, spec, args.steps, args.max_central, box=box, amplitude=amplitude)
+        r = run(n_p, spec, args.steps, args.max_central, box=box, amplitude=amplitude, repeat=args.repeat)
         runs.append(r)
         gap = f"{r['first_step_rel_gap']:.1e}" if "first_step_rel_gap" in r else "-"
         tc = f"{r['central_time_s']:.2f}" if "central_time_s" in r else "-"

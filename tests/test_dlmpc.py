@@ -159,6 +159,16 @@ def test_warm_start_at_the_same_state_converges_at_once():
     assert again.iterations < 5 < first.iterations
     assert cold.iterations == first.iterations
     assert again.objective_value == pytest.approx(first.objective_value, rel=1e-6)
+    # a saved warm start replays a solve exactly
+    state = solver.warm_start_state()
+    a = solver.solve(0.5 * x0)
+    solver.set_warm_start_state(state)
+    b = solver.solve(0.5 * x0)
+    assert a.iterations == b.iterations and np.array_equal(a.u_pred, b.u_pred)
+    with pytest.raises(DimensionError):
+        solver.set_warm_start_state((state[0][:-1], state[1], 1.0))
+    solver.set_warm_start_state(None)
+    assert solver.warm_start_state() is None
 
 
 @pytest.mark.parametrize("rho", [1e-3, 1e3])

@@ -912,6 +912,23 @@ class DLMPCSolver:
                 worst = max(worst, float(np.nanmax(viol, initial=0.0)))
         return max(worst, 0.0)
 
+    def warm_start_state(self) -> tuple | None:
+        """A copy of the warm start ``(Psi, Lambda, rho)`` the next solve would use (None before the first)."""
+        if self._psi is None:
+            return None
+        return self._psi.copy(), self._lam.copy(), float(self._rho)
+
+    def set_warm_start_state(self, state: tuple | None) -> None:
+        """Restore a state from :meth:`warm_start_state` (None: the next solve starts cold)."""
+        if state is None:
+            self.reset()
+            return
+        psi, lam, rho = state
+        psi, lam = np.asarray(psi, dtype=float), np.asarray(lam, dtype=float)
+        if psi.shape != (self._nnz,) or lam.shape != self._copy_entry.shape:
+            raise DimensionError("the warm-start state does not belong to this solver (wrong sizes).")
+        self._psi, self._lam, self._rho = psi.copy(), lam.copy(), _as_positive(rho, "rho")
+
     def reset(self) -> None:
         """Forget the warm start (the next solve starts cold)."""
         self._psi = self._lam = None
