@@ -65,7 +65,7 @@ from slspy.synthesis.core.executors import make_executor, single_threaded
 __all__ = ["DLMPCSolver", "DLMPCStep"]
 
 _RHO_FIRST, _RHO_EVERY, _RHO_GROWTH = 10, 5, 1.2  # penalty updates at iterations 10, 15, 20, 25, 30, 36, ...
-_RHO_TRIGGER = 5.0  # update rho when the relative residuals differ by more than this factor
+_RHO_TRIGGER = 2.0  # update rho when the relative residuals differ by more than this factor
 _MAX_AGENT_CONSTRAINTS = 3  # coupled rows per agent solved by active-set enumeration (3^r systems)
 
 
@@ -413,8 +413,10 @@ class DLMPCSolver:
         Residual balancing (Boyd et al. 2011, sec. 3.4.1, in OSQP's relative form): at
         iterations 10, 15, 20, 25, 30, 36, ... (every 5, then every 20%), with
         ``q = sqrt((||r|| / eps_pri) / (||s|| / eps_dual))`` (the thresholds of the stopping
-        rule), if ``q > 5`` or ``q < 1/5`` then ``rho <- q rho`` and the scaled dual
+        rule), if ``q > 2`` or ``q < 1/2`` then ``rho <- q rho`` and the scaled dual
         ``Lambda <- Lambda / q``, so the unscaled multiplier ``rho Lambda`` is unchanged.
+        When both residuals pass but the prediction still violates a constraint,
+        ``rho`` doubles (``Lambda`` halves), at most every 5 iterations.
     tolerance : float
         ``eps`` of the stopping rule (below).
     max_iterations : int
