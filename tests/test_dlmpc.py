@@ -23,11 +23,9 @@ from slspy.mpc.plants import pendulum_chain
 
 cp = pytest.importorskip("cvxpy")
 
-# the toolbox's examples (a copy of shared/data/mpc_examples.json): examples/data/ once the MPC package is in,
-# tests/data/ on this branch
+# the toolbox's examples (a copy of shared/data/mpc_examples.json)
 _ROOT = Path(__file__).resolve().parents[1]
-DATA = next(p for p in (_ROOT / folder / "data" / "mpc_examples.json" for folder in ("examples", "tests"))
-            if p.exists())
+DATA = _ROOT / "examples" / "data" / "mpc_examples.json"
 CLARABEL = dict(max_iter=400, static_regularization_constant=1e-7)  # robust on states at a constraint
 NOMINAL = ["nominal_coupled_A", "nominal_coupled_B", "nominal_coupled_C", "nominal_uncoupled_A",
            "nominal_uncoupled_B", "nominal_uncoupled_C", "pendula4_box", "pendula5", "pendula10"]

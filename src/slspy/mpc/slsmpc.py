@@ -25,7 +25,7 @@ from slspy.systems.lti import LTISystem
 __all__ = ["SLSMPC", "MPCResult"]
 
 _METHODS = ("centralized", "admm")
-_ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor")
+_ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor", "chunk_size", "relaxation")
 
 
 @dataclass(frozen=True)
