@@ -140,9 +140,9 @@ def main() -> None:
             if "error" not in ref and "error" not in mine:
                 rows[-2]["relative_gap_to_cvxpy"] = abs(mine["objective"] - ref["objective"]) / ref["objective"]
                 print(f"{'':<34} relative gap to cvxpy: {rows[-2]['relative_gap_to_cvxpy']:.2e}")
-    for n in grids:
-        record({"case": "localized OF H2, power grid phase-only d=6", "size": n, "method": "auto",
-                "result": run_case("grid-local", n, d=6)})
+    for n in grids:  # the stretch goal: the localized path only (its fallback, cvxpy, does not fit at this size)
+        record({"case": "localized OF H2, power grid phase-only d=6", "size": n, "method": "direct-twosided-local",
+                "result": run_case("grid-local", n, "direct-twosided-local", d=6, timeout=600.0)})
     meta = {"machine": platform.platform(), "python": platform.python_version(), "cpus": 2,
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     if not args.quick:

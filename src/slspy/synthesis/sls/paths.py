@@ -262,9 +262,11 @@ class LocalTwoSidedPath(SolvePath):
     family = "direct"
     decomposed = True
     check_tolerance = 1e-9
-    #: ``seconds = a * variables`` (fitted to benchmarks/output_feedback.py) and bytes per variable
-    seconds_per_variable = 2e-6
-    bytes_per_variable = 2000.0
+    #: ``seconds = overhead + a * variables`` (fitted to benchmarks/output_feedback.py: 0.3 s at 4.6e3
+    #: variables, 7.2 s at 5.5e5, 78 s at 5.5e6) and peak bytes per variable (6.6 GiB at 5.5e6)
+    overhead = 0.25
+    seconds_per_variable = 1.6e-5
+    bytes_per_variable = 1500.0
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = two_sided_plan(problem)
@@ -289,7 +291,7 @@ class LocalTwoSidedPath(SolvePath):
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n_var = float(max(problem.n_variables_estimate, 1))
-        return Cost(0.02 + self.seconds_per_variable * n_var, self.bytes_per_variable * n_var)
+        return Cost(self.overhead + self.seconds_per_variable * n_var, self.bytes_per_variable * n_var)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         import scipy.sparse as sp
