@@ -13,7 +13,7 @@ Every case runs in its own subprocess, so that its peak memory (``ru_maxrss``) i
 
 Usage::
 
-    python benchmarks/output_feedback.py            # the full table (about 10 minutes on 2 cores)
+    python benchmarks/output_feedback.py            # the full table (about 12 minutes on 2 cores)
     python benchmarks/output_feedback.py --quick    # small sizes only
 
 Writes ``benchmarks/results/output_feedback.json``.
@@ -107,11 +107,16 @@ def main() -> None:
     args = parser.parse_args()
     central = [10, 20, 50] if args.quick else [10, 20, 50, 100, 200]
     local = [100, 1000] if args.quick else [100, 1000, 10000]
-    grids = [100] if args.quick else [100, 300, 1000]
+    grids = [100] if args.quick else [100, 1000]
     rows = []
+    meta = {"machine": platform.platform(), "python": platform.python_version(), "cpus": 2,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
 
     def record(row):
         rows.append(row)
+        if not args.quick:  # written after every row: a long run keeps what it measured
+            RESULTS.parent.mkdir(parents=True, exist_ok=True)
+            RESULTS.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
         res = row["result"]
         if "error" in res:
             print(f"{row['case']:<34} {row['size']:>6} {row['method']:<8} ERROR {res['error']}")
@@ -132,7 +137,8 @@ def main() -> None:
             record({"case": "centralized OF H2, paper chain", "size": n, "method": "cvxpy",
                     "result": run_case("chain-central", n, "cvxpy")})
     for n in local:
-        record({"case": "localized OF H2, chain d=4", "size": n, "method": "auto", "result": run_case("chain-local", n)})
+        record({"case": "localized OF H2, chain d=4", "size": n, "method": "auto",
+                "result": run_case("chain-local", n)})
         if n <= 100:
             ref = run_case("chain-local", n, "cvxpy")
             record({"case": "localized OF H2, chain d=4", "size": n, "method": "cvxpy", "result": ref})
@@ -142,12 +148,8 @@ def main() -> None:
                 print(f"{'':<34} relative gap to cvxpy: {rows[-2]['relative_gap_to_cvxpy']:.2e}")
     for n in grids:  # the stretch goal: the localized path only (its fallback, cvxpy, does not fit at this size)
         record({"case": "localized OF H2, power grid phase-only d=6", "size": n, "method": "direct-twosided-local",
-                "result": run_case("grid-local", n, "direct-twosided-local", d=6, timeout=600.0)})
-    meta = {"machine": platform.platform(), "python": platform.python_version(), "cpus": 2,
-            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+                "result": run_case("grid-local", n, "direct-twosided-local", d=6, timeout=240.0)})
     if not args.quick:
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
         print(f"wrote {RESULTS}")
 
 

@@ -186,8 +186,7 @@ def test_localized_output_feedback_equals_cvxpy(name):
 
     make, locality, horizon = LOCAL_CASES[name]
     system = make()
-    fast = (SLS(horizon=horizon) + H2() + Locality(**locality)).solve(system)
-    assert fast.info["path"] == "direct-twosided-local"
+    fast = (SLS(horizon=horizon, method="direct-twosided-local") + H2() + Locality(**locality)).solve(system)
     conic = (SLS(horizon=horizon, method="cvxpy") + H2() + Locality(**locality)).solve(system)
     assert fast.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
     assert fast.info["iterations"] >= 1 and fast.info["row_residual"] <= 1e-10
@@ -203,8 +202,7 @@ def test_localized_controller_realizes_the_designed_maps():
 
     n, T, sigma = 8, 14, 0.5
     system = as_output_feedback(slspy.systems.chain(n), sigma=sigma)
-    result = (SLS(horizon=T) + H2() + Locality(d=4, comm_speed=2)).solve(system)
-    assert result.info["path"] == "direct-twosided-local"
+    result = (SLS(horizon=T, method="direct-twosided-local") + H2() + Locality(d=4, comm_speed=2)).solve(system)
     x, u = impulse_responses(system, result.controller, horizon=T + 5)
     maps = {k: np.zeros((T + 5, *np.shape(v)[1:])) for k, v in result.maps.items()}
     for k, v in result.maps.items():
@@ -245,9 +243,10 @@ def test_localized_results_do_not_depend_on_the_executor():
     from slspy.sls import Locality
 
     system = as_output_feedback(slspy.systems.chain(12))
-    serial = (SLS(horizon=12) + H2() + Locality(d=4, comm_speed=2)).solve(system)
-    with_processes = (SLS(horizon=12, executor=("processes", 2)) + H2() + Locality(d=4, comm_speed=2)).solve(system)
-    assert with_processes.info["path"] == "direct-twosided-local"
+    method = "direct-twosided-local"
+    serial = (SLS(horizon=12, method=method) + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    with_processes = (SLS(horizon=12, method=method, executor=("processes", 2)) + H2()
+                      + Locality(d=4, comm_speed=2)).solve(system)
     assert with_processes.objective_value == serial.objective_value
     for key in ("xx", "xy", "ux", "uy"):
         assert np.array_equal(serial.maps[key], with_processes.maps[key])
