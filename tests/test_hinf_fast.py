@@ -167,10 +167,10 @@ def test_path_is_reachable_and_refuses_what_it_cannot_solve(chain3):
         (SLS(horizon=4, method=CUTS) + H2()).solve(chain3)
 
 
-def test_auto_keeps_the_exact_lmi(chain3):
-    """The cutting planes were slower than the LMI on every measured problem (benchmarks/hinf.py): auto keeps it."""
+def test_auto_does_not_pick_the_cutting_planes(chain3):
+    """The cutting planes were slower than the LMI on every measured problem (benchmarks/hinf.py)."""
     res = (SLS(horizon=4) + HInf()).solve(chain3)
-    assert res.info["path"] == "cvxpy"
+    assert res.info["path"] != CUTS
     assert res.info["estimates"][CUTS] > res.info["estimates"]["cvxpy"]
 
 
@@ -210,3 +210,181 @@ def test_output_feedback_agrees_with_the_lmi():
     assert cuts.objective_value == pytest.approx(fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
     assert cuts.info["hinf_gap"] <= 1e-7 * max(1.0, cuts.info["hinf_lower_bound"])
+
+
+# -- the reduced LMI with a duality certificate ("scs-hinf-certified") --------------------------
+
+from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath, affine_null_space, toeplitz_dual_bound  # noqa: E402
+
+CERT = "scs-hinf-certified"
+
+
+def _check_exact(res, g, *, tol=1e-7):
+    """The value is the returned map's own norm (independent grid) and the certificate closes."""
+    info = res.info
+    assert res.info["path"] == CERT
+    assert res.objective_value == pytest.approx(fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert info["hinf_lower_bound"] <= info["hinf_upper_bound"]
+    assert info["hinf_upper_bound"] - info["hinf_lower_bound"] <= tol * max(1.0, info["hinf_lower_bound"])
+
+
+def test_null_space_spans_every_solution():
+    """Random sparse equations in three independent groups: E N = 0, E v0 = e, rank from numpy."""
+    rng = np.random.default_rng(0)
+    blocks = [rng.normal(size=(3, 7)), rng.normal(size=(2, 2)) @ np.ones((2, 5)), rng.normal(size=(4, 6))]
+    import scipy.linalg as la
+    import scipy.sparse as sp
+
+    E = la.block_diag(*blocks)
+    E = np.hstack([E, np.zeros((E.shape[0], 3))])  # three free variables
+    perm = rng.permutation(E.shape[1])
+    E = E[:, perm]
+    e = E @ rng.normal(size=E.shape[1])
+    v0, N, residual = affine_null_space(sp.csr_array(E), e, E.shape[1])
+    Nd = N.toarray()
+    assert residual < 1e-12
+    np.testing.assert_allclose(E @ v0, e, atol=1e-12)
+    np.testing.assert_allclose(E @ Nd, 0.0, atol=1e-12)
+    np.testing.assert_allclose(Nd.T @ Nd, np.eye(Nd.shape[1]), atol=1e-12)
+    assert Nd.shape[1] == E.shape[1] - np.linalg.matrix_rank(E)
+
+
+def test_dual_bound_of_one_atom_is_the_gain_along_it():
+    """R = moments of the atom v v^T at omega = 0 and pi (real): the bound is sqrt(mean of ||G(w) v||^2)."""
+    rng = np.random.default_rng(1)
+    g = rng.normal(size=(4, 3, 2))  # tall: the s-side is the 2 columns
+    v = np.array([0.6, 0.8])
+    R = np.zeros((4, 2, 2))
+    for lag in range(4):  # half the mass at 0, half at pi
+        R[lag] = 0.5 * (1.0 + (-1.0) ** lag) * np.outer(v, v)
+    bound, _ = toeplitz_dual_bound(np.zeros((g.size, 0)), g.ravel(), g.shape, R)
+    at0, atpi = g.sum(axis=0) @ v, np.einsum("t,tij->ij", (-1.0) ** np.arange(4), g) @ v
+    assert bound == pytest.approx(np.sqrt(0.5 * at0 @ at0 + 0.5 * atpi @ atpi), rel=1e-12)
+    assert bound <= fir_hinf_norm(g, n_grid=1 << 14)
+
+
+def test_dual_bound_never_exceeds_the_norm_for_random_measures():
+    """Random positive semidefinite measures on 5 frequencies (wide maps use the transposed side)."""
+    rng = np.random.default_rng(2)
+    for shape in ((5, 2, 3), (5, 3, 2), (5, 1, 1)):
+        g = rng.normal(size=shape)
+        s = min(shape[1:])
+        R = np.zeros((5, s, s))
+        for w in rng.uniform(0, np.pi, 5):
+            X = rng.normal(size=(s, s))
+            W = X @ X.T
+            for lag in range(5):  # the symmetric pair +-w gives real lags cos(lag w) W
+                R[lag] += np.cos(lag * w) * W
+        bound, _ = toeplitz_dual_bound(np.zeros((g.size, 0)), g.ravel(), shape, R)
+        assert 0 < bound <= fir_hinf_norm(g, n_grid=1 << 14) * (1 + 1e-12)
+
+
+def test_certified_state_feedback_agrees_with_the_lmi_and_the_deadbeat_optimum(chain3):
+    """chain(3), T = 4: the certified path, the bounded-real LMI (Clarabel) and sqrt(1 + ||A||^2)."""
+    cert = _solve(chain3, 4, HInf(), method=CERT)
+    lmi = _solve(chain3, 4, HInf(), method="cvxpy")
+    _check_exact(cert, _sf_map(chain3, cert.maps))
+    assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    deadbeat = np.sqrt(1.0 + np.linalg.norm(chain3.dense("A"), 2) ** 2)
+    assert cert.objective_value == pytest.approx(deadbeat, rel=1e-7)
+
+
+def test_certified_paper_chain_is_sqrt5_over_2():
+    """The paper's chain (10 states): the deadbeat response sqrt(1 + ||A||^2) = sqrt(5)/2 is optimal (T = 2)."""
+    plant = slspy.systems.chain(n=10)
+    assert np.linalg.norm(plant.dense("A"), 2) == pytest.approx(0.5, rel=1e-12)
+    res = _solve(plant, 2, HInf(), method=CERT)
+    _check_exact(res, _sf_map(plant, res.maps))
+    assert res.objective_value == pytest.approx(np.sqrt(5.0) / 2.0, rel=1e-7)
+    assert res.info["hinf_lower_bound"] == pytest.approx(np.sqrt(5.0) / 2.0, rel=1e-7)
+
+
+def test_certified_locality_agrees_with_the_lmi_and_respects_the_support(chain4):
+    loc = Locality(**LOC)
+    cert = _solve(chain4, 4, HInf(), loc, method=CERT)
+    lmi = _solve(chain4, 4, HInf(), loc, method="cvxpy")
+    _check_exact(cert, _sf_map(chain4, cert.maps))
+    assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    assert cert.info["n_reduced"] < cert.info["n_variables"]
+    masks = loc.support(chain4, 4)
+    for name in ("x", "u"):
+        assert np.all(cert.maps[name][~masks[name]] == 0)
+
+
+def test_certified_weighted_wide_map_agrees_with_the_lmi(chain3):
+    """0.5 * HInf with a 2 x 4 weighted map (wide: the transposed side of the LMI and of the bound)."""
+    C1 = np.vstack([np.array([[1.0, 0.5, 0.0]]), np.zeros((1, 3))])
+    D12 = np.vstack([np.zeros((1, 3)), np.array([[0.0, 0.3, 0.0]])])
+    B1 = np.hstack([np.eye(3), np.array([[0.2], [0.0], [1.0]])])
+    module = 0.5 * HInf(C1=C1, D12=D12, B1=B1, D11=np.zeros((2, 4)))
+    cert = _solve(chain3, 3, module, method=CERT)
+    lmi = _solve(chain3, 3, module, method="cvxpy")
+    g = _sf_map(chain3, cert.maps, C1=C1, D12=D12, B1=B1)
+    assert g.shape[1:] == (2, 4)
+    assert cert.objective_value == pytest.approx(0.5 * fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+
+
+def test_certified_controller_reproduces_the_maps(chain3):
+    res = _solve(chain3, 4, HInf(), method=CERT)
+    d = chain3.dense
+    A, B2 = d("A"), d("B2")
+    px, pu = res.maps["x"], res.maps["u"]
+    np.testing.assert_allclose(px[1], np.eye(3), atol=1e-9)
+    for t in range(1, 4):
+        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=1e-9)
+    np.testing.assert_allclose(A @ px[4] + B2 @ pu[4], 0.0, atol=1e-9)
+    horizon = 9
+    xs, us = [], []
+    for j in range(3):
+        noise = slspy.noise.ImpulseNoise(n_w=3, index=j, magnitude=1.0)
+        sim = slspy.Simulator(system=chain3, controller=res.controller, noise=noise, horizon=horizon).run()
+        xs.append(sim.x)
+        us.append(sim.u)
+    x, u = np.stack(xs, axis=2), np.stack(us, axis=2)
+    want_x, want_u = np.zeros((horizon, 3, 3)), np.zeros((horizon, 3, 3))
+    want_x[:5], want_u[:5] = px, pu
+    np.testing.assert_allclose(x, want_x, atol=1e-9)
+    np.testing.assert_allclose(u, want_u, atol=1e-9)
+
+
+def test_certified_output_feedback_agrees_with_the_lmi():
+    base = slspy.systems.chain(n=2)
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
+                            D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
+    cert = _solve(plant, 2, HInf(), method=CERT)
+    lmi = SLS(horizon=2, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
+    d = plant.dense
+    left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
+    m = cert.maps
+    phi = np.concatenate([np.concatenate([m["xx"], m["xy"]], axis=2), np.concatenate([m["ux"], m["uy"]], axis=2)],
+                         axis=1)
+    g = np.einsum("ij,tjk,kl->til", left, phi, right)
+    _check_exact(cert, g)
+    assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+
+
+def test_certified_declines_when_the_gap_stays_open(chain3):
+    """One very loose SCS round cannot close a 1e-12 gap: the path declines (forced: NotSupportedError)."""
+    loose = HInfCertifiedPath(tol=1e-12, eps=0.5, max_rounds=1)
+    with pytest.raises(NotSupportedError, match="certificate did not close"):
+        (SLS(horizon=4, method=loose) + HInf()).solve(chain3)
+
+
+def test_certified_auto_and_refusals(chain3):
+    res = (SLS(horizon=4) + HInf()).solve(chain3)
+    assert res.info["path"] == CERT
+    rows = {r["path"]: r for r in (SLS(horizon=4, solver="CLARABEL") + HInf()).plan(chain3)}
+    assert not rows[CERT]["accepted"] and "SCS" in rows[CERT]["reason"]
+    rows = {r["path"]: r for r in (SLS(horizon=4) + HInf() + H2()).plan(chain3)}
+    assert "single HInf" in rows[CERT]["reason"]
+
+
+def test_certified_bad_input():
+    for kwargs in ({"tol": 0.0}, {"tol": 1.5}, {"eps": True}, {"eps": "1e-7"}, {"max_rounds": 0},
+                   {"max_iters": -3}):
+        with pytest.raises(InvalidValueError):
+            HInfCertifiedPath(**kwargs)
+    with pytest.raises(DimensionError):
+        toeplitz_dual_bound(np.zeros((8, 0)), np.zeros(8), (2, 2, 2), np.zeros((3, 2, 2)))

@@ -55,9 +55,9 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from slspy._validation import as_count
-from slspy.exceptions import InvalidValueError
+from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.equations import equality_residual
-from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.hinf_cutting import _hinf_term, fir_hinf_peaks
 
@@ -197,6 +197,14 @@ def toeplitz_dual_bound(J: Any, g0: Any, shape: tuple[int, int, int], R: Any) ->
     taps, rows, cols = shape
     order, r, s = _orientation(taps, rows, cols)
     R = np.array(R, dtype=float)
+    if R.shape != (taps, s, s):
+        raise DimensionError(f"R must have shape (T+1, s, s) = {(taps, s, s)} for a map of shape {tuple(shape)}; "
+                             f"got {R.shape}.")
+    if J.shape[0] != taps * rows * cols or g0.shape != (J.shape[0],):
+        raise DimensionError(f"J must have {taps * rows * cols} rows and g0 as many entries for a map of shape "
+                             f"{tuple(shape)}; got J {J.shape} and g0 {g0.shape}.")
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(g0)) and np.all(np.isfinite(J.data))):
+        raise InvalidValueError("J, g0 and R must be finite (no NaN or inf).")
     R[0] = (R[0] + R[0].T) / 2
     Z = _assemble_toeplitz(R)
     lam = float(np.linalg.eigvalsh(Z)[0])
@@ -217,16 +225,17 @@ def toeplitz_dual_bound(J: Any, g0: Any, shape: tuple[int, int, int], R: Any) ->
     for i in range(r):
         block = sp.csr_array(Jo[i * K:(i + 1) * K])
         gi = go[i * K:(i + 1) * K]
-        used_rows = np.flatnonzero(np.diff(block.indptr) > 0 ) if block.nnz else np.zeros(0, dtype=int)
+        used_rows = np.flatnonzero(np.diff(block.indptr) > 0) if block.nnz else np.zeros(0, dtype=int)
         nz_rows = np.union1d(used_rows, np.flatnonzero(gi))
         if nz_rows.size == 0:
             continue
         used_cols = np.unique(block.indices)
-        sub = block[nz_rows][:, used_cols].toarray() if used_cols.size else np.zeros((nz_rows.size, 0))
         Zs = Z[np.ix_(nz_rows, nz_rows)]
-        Zsub = Zs @ sub
         if used_cols.size:
-            hess[np.ix_(used_cols, used_cols)] += sub.T @ Zsub
+            # sparse products: the cost is nnz * (local rows + local columns), not dense in p
+            sub = sp.csc_array(block[nz_rows][:, used_cols])
+            Zsub = np.asarray((sub.T @ Zs).T)  # Zs is symmetric
+            hess[np.ix_(used_cols, used_cols)] += np.asarray(sub.T @ Zsub)
             lin[used_cols] += gi[nz_rows] @ Zsub
         const += float(gi[nz_rows] @ Zs @ gi[nz_rows])
     if p:
@@ -380,9 +389,15 @@ class HInfCertifiedPath(SolvePath):
         size = float(self._lmi_size(problem))
         a, b = self.model
         n = float(max(problem.n_variables_estimate, 1))
-        gram = (size * size / 2.0)
-        return Cost(seconds=0.05 + a * size**b, memory=problem.algorithm.mask_bytes(problem)
-                    + 400.0 * (gram + n) + 16.0 * size * size)
+        gram = size * size / 2.0
+        seconds = 0.05 + a * size**b
+        # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so
+        # it underestimates every HInf problem; it runs the same LMI unreduced, at a tighter tolerance and
+        # after cvxpy's canonicalization (measured slower on every problem of benchmarks/hinf.py): rank just
+        # below it.
+        seconds = min(seconds, 0.9 * CvxpyPath().estimate(problem).seconds)
+        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + 400.0 * (gram + n)
+                    + 16.0 * size * size)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         import scs
@@ -411,7 +426,9 @@ class HInfCertifiedPath(SolvePath):
         lower, upper, best = 0.0, np.inf, None
         iterations = 0
         solver_time = 0.0
-        for rounds in range(1, self.max_rounds + 1):
+        rounds = 0
+        for _ in range(self.max_rounds):
+            rounds += 1
             solver = scs.SCS(data, cone, eps_abs=eps, eps_rel=eps, max_iters=self.max_iters, verbose=False)
             out = solver.solve(warm_start=warm is not None, **(warm or {}))
             info = out["info"]
@@ -420,10 +437,10 @@ class HInfCertifiedPath(SolvePath):
             if not np.all(np.isfinite(out["x"])) or not np.all(np.isfinite(out["y"])):
                 raise PathDeclined(f"SCS returned non-finite values (status {info['status']!r})")
             warm = {"x": out["x"], "y": out["y"], "s": out["s"]}
-            for y in (out["x"][1:1 + lmi.p],):
-                norm = fir_hinf_peaks((J @ y + g0).reshape(shape))[0]
-                if norm < upper:
-                    upper, best = norm, y
+            y = out["x"][1:1 + lmi.p]
+            norm = fir_hinf_peaks((J @ y + g0).reshape(shape))[0]
+            if norm < upper:
+                upper, best = norm, y
             bound, _ = toeplitz_dual_bound(J, g0, shape, lmi.dual_lags(out["y"]))
             lower = max(lower, bound)
             if upper - lower <= self.tol * max(1.0, lower):
