@@ -1,20 +1,22 @@
-"""H-infinity synthesis: the frequency-sampled cutting planes against the exact bounded-real LMI.
+"""H-infinity synthesis: the certified reduced LMI (``"scs-hinf-certified"``) against the plain bounded-real LMI.
 
 Problems: the paper's chain (10 states) and a 50-state chain, ``T = 20``,
 state feedback, ``SLS(horizon=20) + HInf()`` with and without
 ``Locality(d=3, comm_speed=2, act_delay=1)``. Each path runs in its own
-process under a wall-clock limit (``--limit`` seconds; a run that exceeds it
-is recorded as ``"timeout"``); the old LMI path is not run at 50 states
-(its LMI is 1100 x 1100 with about 500 000 multiplier variables, far beyond
-5 minutes here) and the JSON says so. For every finished run: seconds,
-iterations, working-set size, the certified gap, the returned value and the
-exact norm of the returned map on an independent fine grid.
+process under a wall-clock limit (``--limit`` seconds, ``--limit50`` at 50
+states; a run that exceeds it is recorded as ``"timeout"``); the plain LMI
+path (``"cvxpy"``) is not run at 50 states (its LMI is 1100 x 1100 with about
+500 000 multiplier variables) and the JSON says so. The cutting-plane path
+(``"cvxpy-hinf-cuts"``) is run only with ``--cuts`` (it timed out at 400 s on
+all four problems before). For every finished run: seconds, rounds and SCS
+iterations, the certified gap, the returned value and the exact norm of the
+returned map on an independent fine grid.
 
 Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 (``os.getloadavg``) is recorded before and after, since other jobs may share
 the cores.
 
-    python benchmarks/hinf.py [--limit 600] [--only 10]
+    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts]
 """
 
 from __future__ import annotations
@@ -54,7 +56,10 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
     queue.put({
         "status": res.status, "seconds": seconds, "path": info["path"], "value": res.objective_value,
         "grid_norm": fir_hinf_norm(g, n_grid=1 << 15),
-        "iterations": info.get("hinf_iterations"), "working_set": info.get("hinf_working_set"),
+        "iterations": info.get("hinf_iterations", info.get("scs_iterations")),
+        "rounds": info.get("hinf_rounds"), "n_variables": info.get("n_variables"),
+        "n_reduced": info.get("n_reduced"), "lmi_size": info.get("lmi_size"),
+        "working_set": info.get("hinf_working_set"),
         "lower": info.get("hinf_lower_bound"), "upper": info.get("hinf_upper_bound"), "gap": info.get("hinf_gap"),
     })
 
@@ -75,27 +80,30 @@ def run(n: int, local: bool, method: str, limit: float) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--limit", type=float, default=600.0)
+    parser.add_argument("--limit50", type=float, default=120.0, help="limit for the 50-state chain")
     parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
+    parser.add_argument("--cuts", action="store_true", help="also run the cutting-plane path")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "hinf.json"))
     args = parser.parse_args()
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
-            "load_before": os.getloadavg(), "limit_seconds": args.limit,
+            "load_before": os.getloadavg(), "limit_seconds": args.limit, "limit_seconds_50": args.limit50,
             "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality"}
     rows = []
     for n in (10, 50):
         if args.only is not None and n != args.only:
             continue
         for local in (False, True):
-            for method in ("cvxpy-hinf-cuts", "cvxpy"):
+            methods = ("scs-hinf-certified", "cvxpy") + (("cvxpy-hinf-cuts",) if args.cuts else ())
+            for method in methods:
                 name = f"chain {n}, T=20{', locality' if local else ''}"
                 if method == "cvxpy" and n > 10:
                     out = {"status": "skipped: the exact LMI is 1100 x 1100 with ~500k multiplier variables "
                                      "(far beyond 5 minutes on this machine)"}
                 else:
-                    out = run(n, local, method, args.limit)
+                    out = run(n, local, method, args.limit if n <= 10 else args.limit50)
                 out.update(problem=name, method=method)
                 rows.append(out)
-                print(f"{name:28s} {method:16s} {out.get('seconds', float('nan')):9.2f} s  "
+                print(f"{name:28s} {method:18s} {out.get('seconds', float('nan')):9.2f} s  "
                       f"{str(out.get('iterations')):>5s} it  gap {out.get('gap')}  value {out.get('value')}  "
                       f"grid {out.get('grid_norm')}  {out['status'][:60]}", flush=True)
     meta["load_after"] = os.getloadavg()
