@@ -37,9 +37,11 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
     import slspy
     from slspy.fir import fir_hinf_norm
     from slspy.sls import SLS, HInf, Locality
+    from slspy.synthesis.core.paths import CvxpyPath
 
     plant = slspy.systems.chain(n=n)
-    alg = SLS(horizon=20, method=method) + HInf()
+    # "cvxpy" as a string selects the cvxpy family (which holds the certified path too): force the plain LMI
+    alg = SLS(horizon=20, method=CvxpyPath() if method == "cvxpy" else method) + HInf()
     if local:
         alg = alg + Locality(**LOC)
     start = time.perf_counter()
