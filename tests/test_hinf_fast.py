@@ -8,10 +8,12 @@ import pytest
 import slspy
 from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import fir_hinf_norm
+from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import H2, SLS, HInf, Locality
 from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath, fir_hinf_peaks
 
 CUTS = "cvxpy-hinf-cuts"
+LMI = CvxpyPath()  # the plain bounded-real LMI (method="cvxpy" names the family, which holds the other paths too)
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 
 
@@ -89,7 +91,7 @@ def _check_certified(res, g):
 def test_state_feedback_agrees_with_the_lmi(chain3):
     """SLS(horizon=4) + HInf() on chain(3): cutting planes vs the bounded-real LMI, to 1e-6."""
     cuts = _solve(chain3, 4, HInf(), method=CUTS)
-    lmi = _solve(chain3, 4, HInf(), method="cvxpy")
+    lmi = _solve(chain3, 4, HInf(), method=LMI)
     g = _sf_map(chain3, cuts.maps)
     _check_certified(cuts, g)
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
@@ -105,7 +107,7 @@ def test_locality_agrees_with_the_lmi(chain4):
     """SLS(horizon=4) + HInf() + Locality(d=3, comm_speed=2, act_delay=1) on chain(4)."""
     loc = Locality(**LOC)
     cuts = _solve(chain4, 4, HInf(), loc, method=CUTS)
-    lmi = _solve(chain4, 4, HInf(), loc, method="cvxpy")
+    lmi = _solve(chain4, 4, HInf(), loc, method=LMI)
     g = _sf_map(chain4, cuts.maps)
     _check_certified(cuts, g)
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
@@ -122,7 +124,7 @@ def test_weighted_hinf_agrees_with_the_lmi(chain3):
     B1 = np.eye(3) + 0.2 * np.eye(3, k=1)
     module = 0.5 * HInf(C1=C1, D12=D12, B1=B1)
     cuts = _solve(chain3, 4, module, method=CUTS)
-    lmi = _solve(chain3, 4, module, method="cvxpy")
+    lmi = _solve(chain3, 4, module, method=LMI)
     g = _sf_map(chain3, cuts.maps, C1=C1, D12=D12, B1=B1)
     assert cuts.objective_value == pytest.approx(0.5 * fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
@@ -176,7 +178,7 @@ def test_auto_does_not_pick_the_cutting_planes(chain3):
 
 def test_declines_to_the_lmi_when_the_gap_stays_open(chain3):
     """With one relaxation allowed the gap cannot close: the path declines and the exact LMI answers."""
-    alg = SLS(horizon=4, method="cvxpy") + HInf()
+    alg = SLS(horizon=4, method=LMI) + HInf()
     slow = HInfCuttingPlanePath(max_iterations=1)
     res = (SLS(horizon=4, method=slow) + HInf())
     with pytest.raises(NotSupportedError, match="did not close the gap"):
@@ -200,7 +202,7 @@ def test_output_feedback_agrees_with_the_lmi():
     plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
                             D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
     cuts = _solve(plant, 2, HInf(), method=CUTS)
-    lmi = SLS(horizon=2, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
+    lmi = SLS(horizon=2, method=LMI, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
     d = plant.dense
     left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
     m = cuts.maps
@@ -282,7 +284,7 @@ def test_dual_bound_never_exceeds_the_norm_for_random_measures():
 def test_certified_state_feedback_agrees_with_the_lmi_and_the_deadbeat_optimum(chain3):
     """chain(3), T = 4: the certified path, the bounded-real LMI (Clarabel) and sqrt(1 + ||A||^2)."""
     cert = _solve(chain3, 4, HInf(), method=CERT)
-    lmi = _solve(chain3, 4, HInf(), method="cvxpy")
+    lmi = _solve(chain3, 4, HInf(), method=LMI)
     _check_exact(cert, _sf_map(chain3, cert.maps))
     assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
     deadbeat = np.sqrt(1.0 + np.linalg.norm(chain3.dense("A"), 2) ** 2)
@@ -302,7 +304,7 @@ def test_certified_paper_chain_is_sqrt5_over_2():
 def test_certified_locality_agrees_with_the_lmi_and_respects_the_support(chain4):
     loc = Locality(**LOC)
     cert = _solve(chain4, 4, HInf(), loc, method=CERT)
-    lmi = _solve(chain4, 4, HInf(), loc, method="cvxpy")
+    lmi = _solve(chain4, 4, HInf(), loc, method=LMI)
     _check_exact(cert, _sf_map(chain4, cert.maps))
     assert cert.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
     assert cert.info["n_reduced"] < cert.info["n_variables"]
@@ -318,7 +320,7 @@ def test_certified_weighted_wide_map_agrees_with_the_lmi(chain3):
     B1 = np.hstack([np.eye(3), np.array([[0.2], [0.0], [1.0]])])
     module = 0.5 * HInf(C1=C1, D12=D12, B1=B1, D11=np.zeros((2, 4)))
     cert = _solve(chain3, 3, module, method=CERT)
-    lmi = _solve(chain3, 3, module, method="cvxpy")
+    lmi = _solve(chain3, 3, module, method=LMI)
     g = _sf_map(chain3, cert.maps, C1=C1, D12=D12, B1=B1)
     assert g.shape[1:] == (2, 4)
     assert cert.objective_value == pytest.approx(0.5 * fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
@@ -354,7 +356,7 @@ def test_certified_output_feedback_agrees_with_the_lmi():
     plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
                             D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
     cert = _solve(plant, 2, HInf(), method=CERT)
-    lmi = SLS(horizon=2, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
+    lmi = SLS(horizon=2, method=LMI, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
     d = plant.dense
     left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
     m = cert.maps
@@ -377,6 +379,8 @@ def test_certified_auto_and_refusals(chain3):
     assert res.info["path"] == CERT
     rows = {r["path"]: r for r in (SLS(horizon=4, solver="CLARABEL") + HInf()).plan(chain3)}
     assert not rows[CERT]["accepted"] and "SCS" in rows[CERT]["reason"]
+    rows = {r["path"]: r for r in (SLS(horizon=4, solver_options={"max_iters": 10}) + HInf()).plan(chain3)}
+    assert not rows[CERT]["accepted"] and "solver_options" in rows[CERT]["reason"]
     rows = {r["path"]: r for r in (SLS(horizon=4) + HInf() + H2()).plan(chain3)}
     assert "single HInf" in rows[CERT]["reason"]
 

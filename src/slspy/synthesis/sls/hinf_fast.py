@@ -375,6 +375,9 @@ class HInfCertifiedPath(SolvePath):
             return term
         if problem.solver is not None and problem.solver.upper() != "SCS":
             return f"solver={problem.solver!r} was requested; this path runs SCS"
+        if problem.solver_options:
+            return ("solver_options were given; this path sets SCS's tolerances itself (pass "
+                    "HInfCertifiedPath(eps=..., max_iters=...) as method= instead)")
         return None
 
     def _lmi_size(self, problem: SynthesisProblem) -> int:
