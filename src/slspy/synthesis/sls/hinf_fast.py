@@ -217,36 +217,74 @@ def toeplitz_dual_bound(J: Any, g0: Any, shape: tuple[int, int, int], R: Any) ->
     Z /= scale
     K = taps * s
     p = J.shape[1]
-    Jo = J[order]
-    go = g0[order]
-    hess = np.zeros((p, p))
-    lin = np.zeros(p)
-    const = 0.0
-    for i in range(r):
-        block = sp.csr_array(Jo[i * K:(i + 1) * K])
-        gi = go[i * K:(i + 1) * K]
-        used_rows = np.flatnonzero(np.diff(block.indptr) > 0) if block.nnz else np.zeros(0, dtype=int)
-        nz_rows = np.union1d(used_rows, np.flatnonzero(gi))
-        if nz_rows.size == 0:
-            continue
-        used_cols = np.unique(block.indices)
-        Zs = Z[np.ix_(nz_rows, nz_rows)]
-        if used_cols.size:
-            # sparse products: the cost is nnz * (local rows + local columns), not dense in p
-            sub = sp.csc_array(block[nz_rows][:, used_cols])
-            Zsub = np.asarray((sub.T @ Zs).T)  # Zs is symmetric
-            hess[np.ix_(used_cols, used_cols)] += np.asarray(sub.T @ Zsub)
-            lin[used_cols] += gi[nz_rows] @ Zsub
-        const += float(gi[nz_rows] @ Zs @ gi[nz_rows])
+    hess, lin, const = _weighted_gram(sp.csr_array(J[order]), g0[order], Z, r, K, s)
     if p:
-        try:
-            y = -sla.cho_solve(sla.cho_factor(hess), lin)
-        except np.linalg.LinAlgError:
-            y = -sla.lstsq(hess, lin, cond=1e-13)[0]
+        # H is singular when R is (a dual optimum usually is): a tiny ridge for the factorization, then
+        # refinement against H itself, so the value below is the minimum of the unregularized problem
+        ridge = 1e-13 * max(float(np.trace(hess)) / p, 1e-300)
+        factor = sla.cho_factor(hess + ridge * np.eye(p))
+        y = -sla.cho_solve(factor, lin)
+        for _ in range(3):
+            y -= sla.cho_solve(factor, hess @ y + lin)
         value = const + 2.0 * lin @ y + y @ hess @ y
     else:
         y, value = np.zeros(0), const
     return float(np.sqrt(max(value, 0.0))), y
+
+
+def _weighted_gram(Jo: sp.csr_array, go: np.ndarray, Z: np.ndarray, r: int, K: int,
+                   s: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(H, b, c)``: ``sum_i (Jo_i y + go_i)' Z (Jo_i y + go_i) = y' H y + 2 b' y + c`` (``Jo_i``: output ``i``).
+
+    When every variable feeds a single input ``j`` of the map (column-separable equations, as in state
+    feedback), ``Jo_i`` is block diagonal by ``j`` and ``H`` is assembled from ``s x s`` pairs of small dense
+    blocks; otherwise from the sparse rows directly.
+    """
+    p = Jo.shape[1]
+    hess = np.zeros((p, p))
+    lin = np.zeros(p)
+    const = 0.0
+    taps = K // s
+    coo = sp.coo_array(Jo)
+    j_of_row = (coo.row % K) % s
+    feeds = np.full(p, -1)
+    feeds[coo.col] = j_of_row
+    single = bool(np.all(feeds[coo.col] == j_of_row))
+    G0 = go.reshape(r, K)
+    const = float(np.einsum("ik,kl,il->", G0, Z, G0))
+    if single and p:
+        GZ = (G0 @ Z).reshape(r, taps, s)
+        Zb = Z.reshape(taps, s, taps, s)
+        Jr = sp.csr_array(Jo)
+        groups, blocks = [], []
+        for j in range(s):
+            cols = np.flatnonzero(feeds == j)
+            rows = (np.arange(r)[:, None] * K + np.arange(taps)[None, :] * s + j).ravel()
+            groups.append(cols)
+            blocks.append(Jr[rows][:, cols].toarray().reshape(r, taps, cols.size))  # (r, taps, p_j)
+        for j in range(s):
+            if not groups[j].size:
+                continue
+            lin[groups[j]] += np.einsum("itp,it->p", blocks[j], GZ[:, :, j])
+            for k in range(j, s):
+                if not groups[k].size:
+                    continue
+                left = np.einsum("itp,tu->iup", blocks[j], Zb[:, j, :, k])
+                block = np.einsum("iup,iuq->pq", left, blocks[k])
+                hess[np.ix_(groups[j], groups[k])] += block
+                if k != j:
+                    hess[np.ix_(groups[k], groups[j])] += block.T
+        return hess, lin, const
+    for i in range(r):
+        block = sp.csr_array(Jo[i * K:(i + 1) * K])
+        if not block.nnz:
+            continue
+        used_cols = np.unique(block.indices)
+        sub = sp.csc_array(block[:, used_cols])
+        Zsub = np.asarray((sub.T @ Z).T)  # Z is symmetric
+        hess[np.ix_(used_cols, used_cols)] += np.asarray(sub.T @ Zsub)
+        lin[used_cols] += G0[i] @ Zsub
+    return hess, lin, const
 
 
 def _svec_index(D: int) -> np.ndarray:
