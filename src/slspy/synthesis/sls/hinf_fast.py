@@ -39,9 +39,12 @@ and ``scs_iterations``.
 Cost: SCS's iterations each take one eigendecomposition of the
 ``((T+1) s + r)``-square LMI (``s = min(rows, cols)``, ``r = max(rows, cols)``)
 and one solve with a sparse factorization; the Gram variable of the LMI has
-``T s (T s + 1) / 2`` entries whatever the elimination does, so the path
-helps most when the equations removed many variables (locality) and is
-bounded below by the LMI's size. See ``benchmarks/hinf.py``.
+``T s (T s + 1) / 2`` entries whatever the elimination does, and SCS needs
+thousands of iterations for the certificate to close. ``method="auto"`` ranks
+this path below the plain LMI only for LMIs up to
+``HInf.max_interior_point_lmi`` (where that path runs Clarabel and this one
+was measured faster); above it, SCS on the unreduced LMI was faster. See
+``benchmarks/hinf.py``.
 """
 
 from __future__ import annotations
@@ -433,10 +436,13 @@ class HInfCertifiedPath(SolvePath):
         gram = size * size / 2.0
         seconds = 0.05 + a * size**b
         # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so
-        # it underestimates every HInf problem; it runs the same LMI unreduced, at a tighter tolerance and
-        # after cvxpy's canonicalization (measured slower on every problem of benchmarks/hinf.py): rank just
-        # below it.
-        seconds = min(seconds, 0.9 * CvxpyPath().estimate(problem).seconds)
+        # it underestimates every HInf problem. It runs the same LMI unreduced: on Clarabel up to
+        # HInf.max_interior_point_lmi, where this path was measured faster (benchmarks/hinf.py), and on SCS at
+        # 1e-9 above it, where SCS converged in fewer iterations on the unreduced LMI than here: rank just
+        # below it in the first case and above it in the second.
+        plain = CvxpyPath().estimate(problem).seconds
+        limit = getattr(_hinf_term(problem)[0], "max_interior_point_lmi", 100)
+        seconds = min(seconds, 0.9 * plain) if size <= limit else max(seconds, 1.1 * plain)
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + 400.0 * (gram + n)
                     + 16.0 * size * size)
 
