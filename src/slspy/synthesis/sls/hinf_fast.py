@@ -425,8 +425,14 @@ class HInfCertifiedPath(SolvePath):
         module, _ = _hinf_term(problem)  # type: ignore[misc]
         system = problem.system
         weights = getattr(module, "weights", {})
-        rows = system.n_regulated if weights.get("C1") is None else np.shape(weights["C1"])[0]
-        cols = system.n_disturbances if weights.get("B1") is None else np.shape(weights["B1"])[1]
+        rows, cols = system.n_regulated, system.n_disturbances
+        try:  # only an estimate: bad weights are reported when the map is built
+            if weights.get("C1") is not None:
+                rows = int(np.shape(weights["C1"])[0])
+            if weights.get("B1") is not None:
+                cols = int(np.shape(weights["B1"])[1])
+        except (ValueError, TypeError, IndexError):
+            pass
         return problem.horizon * min(rows, cols) + rows + cols
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
