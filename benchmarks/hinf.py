@@ -33,7 +33,7 @@ import numpy as np
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 
 
-def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
+def _run(n: int, local: bool, method: str, queue: mp.Queue, horizon: int = 20) -> None:
     import slspy
     from slspy.fir import fir_hinf_norm
     from slspy.sls import SLS, HInf, Locality
@@ -41,7 +41,7 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
 
     plant = slspy.systems.chain(n=n)
     # "cvxpy" as a string selects the cvxpy family (which holds the certified path too): force the plain LMI
-    alg = SLS(horizon=20, method=CvxpyPath() if method == "cvxpy" else method) + HInf()
+    alg = SLS(horizon=horizon, method=CvxpyPath() if method == "cvxpy" else method) + HInf()
     if local:
         alg = alg + Locality(**LOC)
     start = time.perf_counter()
@@ -66,9 +66,9 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
     })
 
 
-def run(n: int, local: bool, method: str, limit: float) -> dict:
+def run(n: int, local: bool, method: str, limit: float, horizon: int = 20) -> dict:
     queue: mp.Queue = mp.get_context("spawn").Queue()
-    proc = mp.get_context("spawn").Process(target=_run, args=(n, local, method, queue))
+    proc = mp.get_context("spawn").Process(target=_run, args=(n, local, method, queue, horizon))
     start = time.perf_counter()
     proc.start()
     proc.join(limit)
@@ -85,6 +85,8 @@ def main() -> None:
     parser.add_argument("--limit50", type=float, default=120.0, help="limit for the 50-state chain")
     parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
     parser.add_argument("--cuts", action="store_true", help="also run the cutting-plane path")
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--append", action="store_true", help="add the rows to an existing JSON file")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "hinf.json"))
     args = parser.parse_args()
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
@@ -97,19 +99,25 @@ def main() -> None:
         for local in (False, True):
             methods = ("scs-hinf-certified", "cvxpy") + (("cvxpy-hinf-cuts",) if args.cuts else ())
             for method in methods:
-                name = f"chain {n}, T=20{', locality' if local else ''}"
+                name = f"chain {n}, T={args.horizon}{', locality' if local else ''}"
                 if method == "cvxpy" and n > 10:
                     out = {"status": "skipped: the exact LMI is 1100 x 1100 with ~500k multiplier variables "
                                      "(far beyond 5 minutes on this machine)"}
                 else:
-                    out = run(n, local, method, args.limit if n <= 10 else args.limit50)
+                    out = run(n, local, method, args.limit if n <= 10 else args.limit50, args.horizon)
                 out.update(problem=name, method=method)
                 rows.append(out)
                 print(f"{name:28s} {method:18s} {out.get('seconds', float('nan')):9.2f} s  "
                       f"{str(out.get('iterations')):>5s} it  gap {out.get('gap')}  value {out.get('value')}  "
                       f"grid {out.get('grid_norm')}  {out['status'][:60]}", flush=True)
     meta["load_after"] = os.getloadavg()
+    meta["horizon"] = args.horizon
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    if args.append and os.path.exists(args.out):
+        with open(args.out) as fh:
+            old = json.load(fh)
+        meta = {"runs": [*old.get("meta", {}).get("runs", [old.get("meta", {})]), meta]}
+        rows = [*old.get("rows", []), *rows]
     tmp = args.out + ".tmp"
     with open(tmp, "w") as fh:
         json.dump({"meta": meta, "rows": rows}, fh, indent=1)
