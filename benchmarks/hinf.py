@@ -16,7 +16,7 @@ Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 (``os.getloadavg``) is recorded before and after, since other jobs may share
 the cores.
 
-    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts]
+    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts] [--horizon 20] [--append]
 """
 
 from __future__ import annotations
