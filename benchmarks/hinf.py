@@ -86,6 +86,8 @@ def main() -> None:
     parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
     parser.add_argument("--cuts", action="store_true", help="also run the cutting-plane path")
     parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--methods", nargs="+", default=None, help="run only these paths")
+    parser.add_argument("--local", choices=("both", "yes", "no"), default="both")
     parser.add_argument("--append", action="store_true", help="add the rows to an existing JSON file")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "hinf.json"))
     args = parser.parse_args()
@@ -98,6 +100,10 @@ def main() -> None:
             continue
         for local in (False, True):
             methods = ("scs-hinf-certified", "cvxpy") + (("cvxpy-hinf-cuts",) if args.cuts else ())
+            if args.methods:
+                methods = tuple(args.methods)
+            if args.local != "both" and local != (args.local == "yes"):
+                continue
             for method in methods:
                 name = f"chain {n}, T={args.horizon}{', locality' if local else ''}"
                 if method == "cvxpy" and n > 10:
