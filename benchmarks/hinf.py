@@ -1,20 +1,22 @@
-"""H-infinity synthesis: the frequency-sampled cutting planes against the exact bounded-real LMI.
+"""H-infinity synthesis: the certified reduced LMI (``"scs-hinf-certified"``) against the plain bounded-real LMI.
 
 Problems: the paper's chain (10 states) and a 50-state chain, ``T = 20``,
 state feedback, ``SLS(horizon=20) + HInf()`` with and without
 ``Locality(d=3, comm_speed=2, act_delay=1)``. Each path runs in its own
-process under a wall-clock limit (``--limit`` seconds; a run that exceeds it
-is recorded as ``"timeout"``); the old LMI path is not run at 50 states
-(its LMI is 1100 x 1100 with about 500 000 multiplier variables, far beyond
-5 minutes here) and the JSON says so. For every finished run: seconds,
-iterations, working-set size, the certified gap, the returned value and the
-exact norm of the returned map on an independent fine grid.
+process under a wall-clock limit (``--limit`` seconds, ``--limit50`` at 50
+states; a run that exceeds it is recorded as ``"timeout"``); the plain LMI
+path (``"cvxpy"``) is not run at 50 states (its LMI is 1100 x 1100 with about
+500 000 multiplier variables) and the JSON says so. The cutting-plane path
+(``"cvxpy-hinf-cuts"``) is run only with ``--cuts`` (it timed out at 400 s on
+all four problems before). For every finished run: seconds, rounds and SCS
+iterations, the certified gap, the returned value and the exact norm of the
+returned map on an independent fine grid.
 
 Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 (``os.getloadavg``) is recorded before and after, since other jobs may share
 the cores.
 
-    python benchmarks/hinf.py [--limit 600] [--only 10]
+    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts] [--horizon 20] [--append]
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ import numpy as np
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 
 
-def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
+def _run(n: int, local: bool, method: str, queue: mp.Queue, horizon: int = 20) -> None:
     import slspy
     from slspy.fir import fir_hinf_norm
     from slspy.sls import SLS, HInf, Locality
+    from slspy.synthesis.core.paths import CvxpyPath
 
     plant = slspy.systems.chain(n=n)
-    alg = SLS(horizon=20, method=method) + HInf()
+    # "cvxpy" as a string selects the cvxpy family (which holds the certified path too): force the plain LMI
+    alg = SLS(horizon=horizon, method=CvxpyPath() if method == "cvxpy" else method) + HInf()
     if local:
         alg = alg + Locality(**LOC)
     start = time.perf_counter()
@@ -54,14 +58,17 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue) -> None:
     queue.put({
         "status": res.status, "seconds": seconds, "path": info["path"], "value": res.objective_value,
         "grid_norm": fir_hinf_norm(g, n_grid=1 << 15),
-        "iterations": info.get("hinf_iterations"), "working_set": info.get("hinf_working_set"),
+        "iterations": info.get("hinf_iterations", info.get("scs_iterations")),
+        "rounds": info.get("hinf_rounds"), "n_variables": info.get("n_variables"),
+        "n_reduced": info.get("n_reduced"), "lmi_size": info.get("lmi_size"),
+        "working_set": info.get("hinf_working_set"),
         "lower": info.get("hinf_lower_bound"), "upper": info.get("hinf_upper_bound"), "gap": info.get("hinf_gap"),
     })
 
 
-def run(n: int, local: bool, method: str, limit: float) -> dict:
+def run(n: int, local: bool, method: str, limit: float, horizon: int = 20) -> dict:
     queue: mp.Queue = mp.get_context("spawn").Queue()
-    proc = mp.get_context("spawn").Process(target=_run, args=(n, local, method, queue))
+    proc = mp.get_context("spawn").Process(target=_run, args=(n, local, method, queue, horizon))
     start = time.perf_counter()
     proc.start()
     proc.join(limit)
@@ -75,31 +82,48 @@ def run(n: int, local: bool, method: str, limit: float) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--limit", type=float, default=600.0)
+    parser.add_argument("--limit50", type=float, default=120.0, help="limit for the 50-state chain")
     parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
+    parser.add_argument("--cuts", action="store_true", help="also run the cutting-plane path")
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--methods", nargs="+", default=None, help="run only these paths")
+    parser.add_argument("--local", choices=("both", "yes", "no"), default="both")
+    parser.add_argument("--append", action="store_true", help="add the rows to an existing JSON file")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "hinf.json"))
     args = parser.parse_args()
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
-            "load_before": os.getloadavg(), "limit_seconds": args.limit,
+            "load_before": os.getloadavg(), "limit_seconds": args.limit, "limit_seconds_50": args.limit50,
             "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality"}
     rows = []
     for n in (10, 50):
         if args.only is not None and n != args.only:
             continue
         for local in (False, True):
-            for method in ("cvxpy-hinf-cuts", "cvxpy"):
-                name = f"chain {n}, T=20{', locality' if local else ''}"
+            methods = ("scs-hinf-certified", "cvxpy") + (("cvxpy-hinf-cuts",) if args.cuts else ())
+            if args.methods:
+                methods = tuple(args.methods)
+            if args.local != "both" and local != (args.local == "yes"):
+                continue
+            for method in methods:
+                name = f"chain {n}, T={args.horizon}{', locality' if local else ''}"
                 if method == "cvxpy" and n > 10:
                     out = {"status": "skipped: the exact LMI is 1100 x 1100 with ~500k multiplier variables "
                                      "(far beyond 5 minutes on this machine)"}
                 else:
-                    out = run(n, local, method, args.limit)
+                    out = run(n, local, method, args.limit if n <= 10 else args.limit50, args.horizon)
                 out.update(problem=name, method=method)
                 rows.append(out)
-                print(f"{name:28s} {method:16s} {out.get('seconds', float('nan')):9.2f} s  "
+                print(f"{name:28s} {method:18s} {out.get('seconds', float('nan')):9.2f} s  "
                       f"{str(out.get('iterations')):>5s} it  gap {out.get('gap')}  value {out.get('value')}  "
                       f"grid {out.get('grid_norm')}  {out['status'][:60]}", flush=True)
     meta["load_after"] = os.getloadavg()
+    meta["horizon"] = args.horizon
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    if args.append and os.path.exists(args.out):
+        with open(args.out) as fh:
+            old = json.load(fh)
+        meta = {"runs": [*old.get("meta", {}).get("runs", [old.get("meta", {})]), meta]}
+        rows = [*old.get("rows", []), *rows]
     tmp = args.out + ".tmp"
     with open(tmp, "w") as fh:
         json.dump({"meta": meta, "rows": rows}, fh, indent=1)
