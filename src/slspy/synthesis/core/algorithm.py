@@ -241,7 +241,8 @@ class ModularAlgorithm(SynthesisAlgorithm):
 
     def cost_profile(self, problem: SynthesisProblem) -> str:
         """Which of the paths' fitted cost models describes ``problem`` (``"state-feedback"``,
-        ``"output-feedback"``, ``"dense"``); the default reads ``system.state_feedback``."""
+        ``"state-feedback-coupled"``, ``"output-feedback"``, ``"dense"``; a path without a model for a
+        profile uses its ``"state-feedback"`` one); the default reads ``system.state_feedback``."""
         return "state-feedback" if getattr(problem.system, "state_feedback", True) else "output-feedback"
 
     def is_localized(self, problem: SynthesisProblem) -> bool:

@@ -262,6 +262,8 @@ class KKTPath(SolvePath):
     #: couples rows and columns, and SuperLU's fill grows much faster there
     models: ClassVar[dict[str, tuple[float, float, float]]] = {
         "state-feedback": (2e-3, 6.5e-6, 1.08),
+        # an objective that couples the columns (H2 with B1 B1' not diagonal): about 3x the fill
+        "state-feedback-coupled": (2e-3, 2.0e-5, 1.08),
         "output-feedback": (2e-3, 1.3e-7, 2.0),
         "dense": (2e-3, 1e-8, 3.0),
     }

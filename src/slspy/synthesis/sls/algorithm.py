@@ -259,6 +259,17 @@ class SLS(ModularAlgorithm):
     def is_localized(self, problem: SynthesisProblem) -> bool:
         return bool(self.sparse_supports(problem))
 
+    def cost_profile(self, problem: SynthesisProblem) -> str:
+        """``"state-feedback-coupled"`` when a state-feedback objective couples the columns (``B1 B1'`` not diagonal)."""
+        profile = super().cost_profile(problem)
+        if profile == "state-feedback":
+            from slspy.synthesis.sls.paths import column_plan
+
+            plan = column_plan(problem)
+            if isinstance(plan, str) and "not diagonal" in plan:
+                return "state-feedback-coupled"
+        return profile
+
     def count_variables(self, problem: SynthesisProblem) -> int:
         if self.overrides_initial_masks:
             return problem.n_entries

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy.synthesis.sls.twosided import NotPositiveDefinite, pcg
+from slspy.synthesis.sls.twosided import pcg
 
 __all__ = ["LocalTwoSidedProblem", "solve_local_two_sided", "diagonal_weights"]
 
@@ -260,8 +260,6 @@ class LocalSide:
         for part in parts:
             if part[0] == "infeasible":
                 raise LocalInfeasible(name, part[1], part[2], part[3])
-            if part[0] == "singular":
-                raise NotPositiveDefinite(f"a local Gram matrix of the {name} at tau = {part[2]} is singular")
         K = self.K
         # row layout: tau-major, chunk by chunk inside a tau
         sizes = [[len(part[1][t][4]) for part in parts] for t in range(K)]
