@@ -260,7 +260,7 @@ class SLS(ModularAlgorithm):
         return bool(self.sparse_supports(problem))
 
     def cost_profile(self, problem: SynthesisProblem) -> str:
-        """``"state-feedback-coupled"`` when a state-feedback objective couples the columns (``B1 B1'`` not diagonal)."""
+        """``"state-feedback-coupled"`` when a state-feedback objective couples the columns (B1 B1' not diagonal)."""
         profile = super().cost_profile(problem)
         if profile == "state-feedback":
             from slspy.synthesis.sls.paths import column_plan
