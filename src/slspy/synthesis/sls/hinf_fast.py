@@ -53,9 +53,7 @@ import time
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 
 from slspy._validation import as_count
 from slspy.exceptions import DimensionError, InvalidValueError
@@ -103,6 +101,8 @@ def affine_null_space(E: Any, e: Any, n: int, *, rtol: float = 1e-10) -> tuple[n
     >>> N.shape, bool(np.allclose(v0[:2], 1.0)), res < 1e-12
     ((3, 2), True, True)
     """
+    import scipy.linalg as sla  # lazily: keeps ``import slspy`` light
+
     E = sp.csr_array(E, dtype=float)
     e = np.asarray(e, dtype=float)
     m = E.shape[0]
@@ -113,6 +113,8 @@ def affine_null_space(E: Any, e: Any, n: int, *, rtol: float = 1e-10) -> tuple[n
     Es = sp.csr_array(sp.diags(1.0 / norms) @ E)
     es = e / norms
     graph = sp.bmat([[None, Es], [Es.T, None]], format="csr")
+    import scipy.sparse.csgraph as csgraph  # lazily: keeps ``import slspy`` light
+
     _, label = csgraph.connected_components(graph, directed=False)
     eq_label, var_label = label[:m], label[m:]
     eq_order = np.argsort(eq_label, kind="stable")
@@ -195,6 +197,8 @@ def toeplitz_dual_bound(J: Any, g0: Any, shape: tuple[int, int, int], R: Any) ->
     y : ndarray
         The minimizer of the weighted least-squares problem.
     """
+    import scipy.linalg as sla  # lazily: keeps ``import slspy`` light
+
     J = sp.csr_array(J)
     g0 = np.asarray(g0, dtype=float)
     taps, rows, cols = shape

@@ -50,7 +50,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 __all__ = [
@@ -142,6 +141,8 @@ class BandedOperator:
 
 def kronecker_weights(Cz: np.ndarray, Bw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(S_l, S_r)`` with ``S_l' S_l = Cz' Cz`` and ``S_r S_r' = Bw Bw'``; :class:`NotPositiveDefinite` if singular."""
+    import scipy.linalg as sla  # lazily: keeps ``import slspy`` light
+
     out = []
     for gram, lower, what in ((Cz.T @ Cz, False, "[C1 D12]' [C1 D12]"), (Bw @ Bw.T, True, "[B1; D21] [B1; D21]'")):
         try:
@@ -260,6 +261,8 @@ def solve_two_sided(data: TwoSidedProblem, *, tol: float = 1e-13, max_iterations
     n, m, p, T = A.shape[0], B2.shape[1], C2.shape[0], data.horizon
     K, N1, N2 = T + 1, n + m, n + p
     Sl, Sr = kronecker_weights(data.Cz, data.Bw)
+    import scipy.linalg as sla
+
     Sli = sla.solve_triangular(Sl, np.eye(N1), lower=False, check_finite=False)
     Sri = sla.solve_triangular(Sr, np.eye(N2), lower=True, check_finite=False)
     top = np.eye(n, N1)  # [I 0]: the x rows of Phi
