@@ -270,3 +270,15 @@ def test_non_diagonal_weights_fall_back_from_the_localized_path():
     assert "not diagonal" in result.info["rejected"]["direct-twosided-local"]
     conic = (SLS(horizon=10, method="cvxpy") + weights + Locality(d=4, comm_speed=2)).solve(system)
     assert result.objective_value == pytest.approx(conic.objective_value, rel=1e-6)
+
+
+def test_localized_with_a_feedthrough_d11_equals_cvxpy():
+    """D11 shifts the projection's target at tau = 0 (only Phi_uy[0] can meet it)."""
+    from slspy.sls import Locality
+
+    D11 = np.zeros((12, 12))
+    D11[0, 0], D11[7, 8], D11[3, 9] = 0.3, -0.2, 0.5
+    system = as_output_feedback(slspy.systems.chain(6)).with_matrices(D11=D11)
+    fast = (SLS(horizon=10, method="direct-twosided-local") + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    conic = (SLS(horizon=10, method="cvxpy") + H2() + Locality(d=4, comm_speed=2)).solve(system)
+    assert fast.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
