@@ -54,3 +54,20 @@ def conv(a, b):
         for j in range(b.shape[0]):
             out[i + j] += a[i] @ b[j]
     return out
+
+
+def assert_output_feedback_realization(system, result, *, sigma: float, horizon: int, atol: float = 1e-8):
+    """Simulate impulses on every disturbance of a ``B1 = [I 0]``, ``D21 = [0 sigma I]`` plant and compare
+    with the designed maps: process noise gives ``x = Phi_xx e_j``, ``u = Phi_ux e_j``; measurement noise
+    ``x = sigma Phi_xy e_j``, ``u = sigma Phi_uy e_j`` (zero beyond the FIR horizon)."""
+    n = system.n_states
+    x, u = impulse_responses(system, result.controller, horizon=horizon)
+    maps = {}
+    for k, v in result.maps.items():
+        v = np.asarray(v)
+        maps[k] = np.zeros((horizon, *v.shape[1:]))
+        maps[k][: v.shape[0]] = v
+    np.testing.assert_allclose(x[:, :n], np.transpose(maps["xx"], (0, 2, 1)), atol=atol)
+    np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=atol)
+    np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=atol)
+    np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=atol)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as la
-from sls_helpers import impulse_responses, output_feedback_chain
+from sls_helpers import assert_output_feedback_realization, output_feedback_chain
 
 import slspy
 from slspy.sls import H2, SLS
@@ -111,14 +111,7 @@ def test_the_controller_realizes_the_designed_maps(seed):
     system = random_plant(n, m, p, rho=0.9, seed=seed, sigma=sigma, D22=True)
     result = (SLS(horizon=T) + H2()).solve(system)
     assert result.info["path"] == "direct-twosided"
-    x, u = impulse_responses(system, result.controller, horizon=T + 6)
-    maps = {k: np.zeros((T + 6, *v.shape[1:])) for k, v in result.maps.items()}
-    for k, v in result.maps.items():
-        maps[k][: T + 1] = v
-    np.testing.assert_allclose(x[:, :n], np.transpose(maps["xx"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=1e-8)
+    assert_output_feedback_realization(system, result, sigma=sigma, horizon=T + 6)
 
 
 def test_singular_weights_fall_back_to_an_exact_path():
@@ -203,14 +196,7 @@ def test_localized_controller_realizes_the_designed_maps():
     n, T, sigma = 8, 14, 0.5
     system = as_output_feedback(slspy.systems.chain(n), sigma=sigma)
     result = (SLS(horizon=T, method="direct-twosided-local") + H2() + Locality(d=4, comm_speed=2)).solve(system)
-    x, u = impulse_responses(system, result.controller, horizon=T + 5)
-    maps = {k: np.zeros((T + 5, *np.shape(v)[1:])) for k, v in result.maps.items()}
-    for k, v in result.maps.items():
-        maps[k][: T + 1] = v
-    np.testing.assert_allclose(x[:, :n], np.transpose(maps["xx"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=1e-8)
-    np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=1e-8)
+    assert_output_feedback_realization(system, result, sigma=sigma, horizon=T + 5)
 
 
 def test_large_localized_design_stays_sparse_and_its_controller_realizes_it():
