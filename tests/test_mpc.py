@@ -457,20 +457,10 @@ def test_mpc_controller_passes_the_conformance_checks():
 def test_admm_wiring_through_the_engine_contract(monkeypatch):
     """A stand-in DLMPC engine: the arguments it gets, the warm starts, the mapping of its steps to MPCResult."""
     import types
-    from dataclasses import dataclass
+
+    from slspy.mpc.dlmpc import DLMPCStep as Step  # the engine's own record
 
     calls = {}
-
-    @dataclass(frozen=True)
-    class Step:
-        x_pred: np.ndarray
-        u_pred: np.ndarray
-        objective_value: float
-        iterations: int
-        primal_residual: float
-        dual_residual: float
-        status: str
-        solve_time: float
 
     class FakeSolver:
         def __init__(self, A, B2, Q_sqrt, R_sqrt, **kw):
