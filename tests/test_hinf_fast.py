@@ -130,29 +130,33 @@ def test_weighted_hinf_agrees_with_the_lmi(chain3):
     assert cuts.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
 
 
-def test_maps_are_achievable_and_the_controller_reproduces_them(chain3):
-    """Impulses on each w_j through the realized controller give x = Phi_x e_j and u = Phi_u e_j."""
-    res = _solve(chain3, 4, HInf(), method=CUTS)
-    d = chain3.dense
+def _check_achievable_and_realized(system, res, *, horizon: int, atol: float, recursion_atol: float) -> None:
+    """Achievability of the T = 4 maps on a 3-state chain, and impulses on each w_j through the realized
+    controller give x = Phi_x e_j and u = Phi_u e_j."""
+    d = system.dense
     A, B2 = d("A"), d("B2")
     px, pu = res.maps["x"], res.maps["u"]
     # achievability: Phi_x[1] = I, Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t], A Phi_x[T] + B2 Phi_u[T] = 0
-    np.testing.assert_allclose(px[1], np.eye(3), atol=1e-8)
+    np.testing.assert_allclose(px[1], np.eye(3), atol=atol)
     for t in range(1, 4):
-        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=1e-7)
-    np.testing.assert_allclose(A @ px[4] + B2 @ pu[4], 0.0, atol=1e-7)
-    horizon = 10
+        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=recursion_atol)
+    np.testing.assert_allclose(A @ px[4] + B2 @ pu[4], 0.0, atol=recursion_atol)
     xs, us = [], []
     for j in range(3):
         noise = slspy.noise.ImpulseNoise(n_w=3, index=j, magnitude=1.0)
-        sim = slspy.Simulator(system=chain3, controller=res.controller, noise=noise, horizon=horizon).run()
+        sim = slspy.Simulator(system=system, controller=res.controller, noise=noise, horizon=horizon).run()
         xs.append(sim.x)
         us.append(sim.u)
     x, u = np.stack(xs, axis=2), np.stack(us, axis=2)  # (time, state, impulse)
     want_x, want_u = np.zeros((horizon, 3, 3)), np.zeros((horizon, 3, 3))
     want_x[:5], want_u[:5] = px, pu
-    np.testing.assert_allclose(x, want_x, atol=1e-8)
-    np.testing.assert_allclose(u, want_u, atol=1e-8)
+    np.testing.assert_allclose(x, want_x, atol=atol)
+    np.testing.assert_allclose(u, want_u, atol=atol)
+
+
+def test_maps_are_achievable_and_the_controller_reproduces_them(chain3):
+    _check_achievable_and_realized(chain3, _solve(chain3, 4, HInf(), method=CUTS), horizon=10, atol=1e-8,
+                                   recursion_atol=1e-7)
 
 
 # -- path selection --------------------------------------------------------------------------
@@ -328,26 +332,8 @@ def test_certified_weighted_wide_map_agrees_with_the_lmi(chain3):
 
 
 def test_certified_controller_reproduces_the_maps(chain3):
-    res = _solve(chain3, 4, HInf(), method=CERT)
-    d = chain3.dense
-    A, B2 = d("A"), d("B2")
-    px, pu = res.maps["x"], res.maps["u"]
-    np.testing.assert_allclose(px[1], np.eye(3), atol=1e-9)
-    for t in range(1, 4):
-        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=1e-9)
-    np.testing.assert_allclose(A @ px[4] + B2 @ pu[4], 0.0, atol=1e-9)
-    horizon = 9
-    xs, us = [], []
-    for j in range(3):
-        noise = slspy.noise.ImpulseNoise(n_w=3, index=j, magnitude=1.0)
-        sim = slspy.Simulator(system=chain3, controller=res.controller, noise=noise, horizon=horizon).run()
-        xs.append(sim.x)
-        us.append(sim.u)
-    x, u = np.stack(xs, axis=2), np.stack(us, axis=2)
-    want_x, want_u = np.zeros((horizon, 3, 3)), np.zeros((horizon, 3, 3))
-    want_x[:5], want_u[:5] = px, pu
-    np.testing.assert_allclose(x, want_x, atol=1e-9)
-    np.testing.assert_allclose(u, want_u, atol=1e-9)
+    _check_achievable_and_realized(chain3, _solve(chain3, 4, HInf(), method=CERT), horizon=9, atol=1e-9,
+                                   recursion_atol=1e-9)
 
 
 def test_certified_output_feedback_agrees_with_the_lmi():
