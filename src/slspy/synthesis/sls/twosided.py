@@ -357,7 +357,7 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
     objectives compose (``compose_columns``) to H2 terms that all share one set of weights.
     Positive definiteness of the weights is checked by the solver (it declines otherwise).
     """
-    from slspy.synthesis.core.modules import ColumnObjective, Constraint
+    from slspy.synthesis.sls.columns.plan import compose_objective
     from slspy.synthesis.sls.constraints import OutputFeedbackAchievability
 
     system, horizon = problem.system, problem.horizon
@@ -365,19 +365,15 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
         return "the system is state feedback (the two-sided path is for output feedback)"
     if problem.algorithm.overrides_initial_masks:
         return "a subclass restricts the supports in initial_masks"
-    acc = ColumnObjective()
-    for module in problem.modules:
-        if isinstance(module, Constraint):
-            if isinstance(module, OutputFeedbackAchievability) and module.two_sided:
-                continue
-            if not module.support_only:
-                return f"constraint {module!r} is neither the output-feedback achievability nor a support"
-            continue
-        if not module.column_separable:
-            return f"objective {module!r} is not an H2 term"
-        acc = module.compose_columns(system, horizon, acc)
-        if acc is None:
-            return f"objective {module!r} does not compose to H2 terms"
+
+    def constraint_reason(module):
+        if (isinstance(module, OutputFeedbackAchievability) and module.two_sided) or module.support_only:
+            return None
+        return f"constraint {module!r} is neither the output-feedback achievability nor a support"
+
+    acc = compose_objective(problem, constraint_reason)
+    if isinstance(acc, str):
+        return acc
     if acc.l1:
         return "an ElementwiseL1 term makes the problem conic"
     if not acc.h2:

@@ -21,7 +21,7 @@ from slspy.synthesis.core.modules import ColumnObjective, Constraint
 from slspy.synthesis.sls.columns.lookup import csr
 from slspy.synthesis.sls.columns.tausets import as_bool
 
-__all__ = ["ColumnPlan", "plan_columns", "require"]
+__all__ = ["ColumnPlan", "compose_objective", "plan_columns", "require"]
 
 
 @dataclass
@@ -81,15 +81,25 @@ def _l1_terms(system: Any, horizon: int, terms) -> list[tuple[float, str, np.nda
     return out
 
 
-def _objective(problem: Any) -> ColumnObjective | str:
-    """The composed :class:`ColumnObjective`, or why the modules do not split by columns."""
+def _column_constraint_reason(module: Constraint) -> str | None:
+    if module.column_separable:
+        return None
+    return f"constraint {module!r} is not known to be column-separable (a constraint that declares only support() is)"
+
+
+def compose_objective(problem: Any, constraint_reason=_column_constraint_reason) -> ColumnObjective | str:
+    """The modules' objectives composed (``compose_columns``) to a :class:`ColumnObjective`, or why not.
+
+    ``constraint_reason(module)`` says why a constraint keeps the caller's path from applying (``None``: it
+    does not); the default accepts the column-separable constraints.
+    """
     system, horizon = problem.system, problem.horizon
     acc = ColumnObjective()
     for module in problem.modules:
         if isinstance(module, Constraint):
-            if not module.column_separable:
-                return (f"constraint {module!r} is not known to be column-separable (a constraint that declares "
-                        "only support() is)")
+            reason = constraint_reason(module)
+            if reason is not None:
+                return reason
             continue
         if not module.column_separable:
             if module.column_coupling:
@@ -116,7 +126,7 @@ def plan_columns(problem: Any) -> ColumnPlan | str:
     system, horizon = problem.system, problem.horizon
     if not system.state_feedback:
         return "the system is output feedback (the column decomposition is for state feedback)"
-    acc = _objective(problem)
+    acc = compose_objective(problem)
     if isinstance(acc, str):
         return acc
     supports = problem.algorithm.sparse_supports(problem)
