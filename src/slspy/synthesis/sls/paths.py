@@ -333,8 +333,6 @@ class LocalTwoSidedPath(SolvePath):
                 f"(equation at tau = {exc.tau}, state {exc.row}) touches no entry of the support; "
                 "enlarge d, speed up communication, reduce the actuation delay or lengthen the horizon."
             ) from None
-        except NotPositiveDefinite as exc:
-            raise PathDeclined(f"the localized two-sided projection does not apply: {exc}") from None
         phi = out["taps"]
         value = 0.0
         for t, tap in enumerate(phi):
