@@ -1,0 +1,342 @@
+r"""Terminal ingredients for SLS-MPC: a (robust) positively invariant terminal set and its gauge.
+
+For a terminal controller ``u = K x`` (any gain: a localized one, or the LQR
+gain by default) the closed loop ``x+ = A_K x + w``, ``A_K = A + B2 K``, and
+the constraints ``H_x x <= h_x`` (states) and ``H_u K x <= h_u`` (inputs), the
+**maximal (robust) positively invariant set** is
+
+.. math::
+
+    \mathcal O_\infty = \{x :\ H A_K^k x \le h - \textstyle\sum_{j<k} h_W(H A_K^j)\ \ \forall k \ge 0\},
+
+with ``h_W`` the support function of the disturbance set (zero for the
+nominal set). :meth:`TerminalSet.maximal` computes it by the algorithm of
+Gilbert & Tan (1991) (and Kolmanovsky & Gilbert 1998 for the robust set):
+rows for ``k = 0, 1, 2, ...`` are added until every row of step ``k + 1`` is
+implied by the rows so far (one linear program per row, HiGHS); then the set
+is invariant, since the rows of step ``k + 1`` are exactly those that make
+``A_K O + W`` lie inside ``O``. Implied rows are dropped as they are found, so
+the description stays small.
+
+:meth:`TerminalSet.invariance_margin` checks the property directly, by LP and
+independently of how the set was built: for every row ``i``,
+``max {F_i A_K x : F x <= f} + h_W(F_i) <= f_i``. The SLS-MATLAB toolbox's
+``terminal_set.m`` keeps only the rows of steps 0 and 1 (one precursor step);
+that set is not invariant in general, which this check shows
+(``tests/test_mpc_terminal.py``).
+
+The **gauge** ``V_f(x) = min {lambda >= 0 : x in lambda O} = max(0, max_i F_i x / f_i)``
+(defined when ``0`` is in the interior, ``f > 0``) is ``<= 1`` exactly on the
+set; it is the terminal cost the set provides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slspy._validation import as_matrix, as_vector, check_numeric
+from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
+from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+
+__all__ = ["TerminalSet", "lqr_gain"]
+
+
+def lqr_gain(A: Any, B2: Any, Q_sqrt: Any = None, R_sqrt: Any = None) -> np.ndarray:
+    """The infinite-horizon LQR gain ``K`` (``u = K x``) of ``x+ = A x + B2 u``, cost ``|Q_sqrt x|^2 + |R_sqrt u|^2``.
+
+    Raises
+    ------
+    InvalidValueError
+        The Riccati equation has no stabilizing solution (e.g. an uncontrollable unstable mode).
+    """
+    import scipy.linalg as sla
+
+    A = _dense(A, "A")
+    n = A.shape[0]
+    if A.shape != (n, n) or n == 0:
+        raise DimensionError(f"A must be a nonempty square matrix; got shape {A.shape}.")
+    B2 = _dense(B2, "B2")
+    if B2.shape[0] != n or B2.shape[1] == 0:
+        raise DimensionError(f"B2 must have {n} rows and at least one column; got shape {B2.shape}.")
+    m = B2.shape[1]
+    Qs = np.eye(n) if Q_sqrt is None else _dense(Q_sqrt, "Q_sqrt")
+    Rs = np.eye(m) if R_sqrt is None else _dense(R_sqrt, "R_sqrt")
+    if Qs.shape[1] != n or Rs.shape[1] != m:
+        raise DimensionError(f"Q_sqrt must have {n} columns and R_sqrt {m}; got {Qs.shape} and {Rs.shape}.")
+    Q, R = Qs.T @ Qs, Rs.T @ Rs
+    try:
+        P = sla.solve_discrete_are(A, B2, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise InvalidValueError(f"the LQR Riccati equation has no stabilizing solution ({exc}); pass a stabilizing "
+                                "terminal gain K instead.") from None
+    K = -np.linalg.solve(R + B2.T @ P @ B2, B2.T @ P @ A)
+    if not np.isfinite(K).all() or np.max(np.abs(np.linalg.eigvals(A + B2 @ K))) >= 1.0:
+        raise InvalidValueError("the LQR gain does not stabilize (A, B2); pass a stabilizing terminal gain K instead.")
+    return K
+
+
+def _dense(value: Any, name: str) -> np.ndarray:
+    out = as_matrix(value, name, allow_sparse=True)
+    out = out.toarray() if hasattr(out, "toarray") else np.asarray(out, dtype=float)
+    check_numeric(out, name)
+    return out
+
+
+def _linprog(c: np.ndarray, F: np.ndarray, f: np.ndarray) -> tuple[str, float]:
+    """``max c x  s.t.  F x <= f``: ("optimal", value), ("unbounded", inf) or ("infeasible", nan)."""
+    from scipy.optimize import linprog
+
+    res = linprog(-c, A_ub=F, b_ub=f, bounds=(None, None), method="highs")
+    if res.status == 0:
+        return "optimal", float(-res.fun)
+    if res.status == 3:
+        return "unbounded", np.inf
+    if res.status == 2:
+        return "infeasible", np.nan
+    raise SolverError(f"HiGHS failed on a terminal-set linear program: {res.message}")
+
+
+def _support(disturbance: Any, C: np.ndarray) -> np.ndarray:
+    """Support function ``h_W(c) = max {c w : w in W}`` for each row ``c`` of ``C``."""
+    if disturbance is None or C.shape[0] == 0:
+        return np.zeros(C.shape[0])
+    if isinstance(disturbance, LocallyBoundedDisturbance):
+        return float(disturbance.sigma) * np.linalg.norm(C, axis=1)
+    G = disturbance.dense_G()
+    finite_up, finite_lo = np.isfinite(disturbance.upper), np.isfinite(disturbance.lower)
+    Gw = np.vstack([G[finite_up], -G[finite_lo]])
+    gw = np.concatenate([disturbance.upper[finite_up], -disturbance.lower[finite_lo]])
+    out = np.empty(C.shape[0])
+    for i, c in enumerate(C):
+        if not np.any(c):
+            out[i] = 0.0
+            continue
+        status, value = _linprog(c, Gw, gw)
+        if status == "infeasible":
+            raise InvalidValueError("the disturbance set lower <= G w <= upper is empty; check its bounds.")
+        if status == "unbounded":
+            raise InvalidValueError("the disturbance set lower <= G w <= upper is unbounded in a direction the "
+                                    "constraints see; bound every disturbance entry (G with full column rank and "
+                                    "finite bounds).")
+        out[i] = value
+    return out
+
+
+def _rows(constraints: Any, dim: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``H v <= h`` from a list of LinearConstraint (finite bounds only)."""
+    if constraints is None:
+        constraints = []
+    if isinstance(constraints, LinearConstraint):
+        constraints = [constraints]
+    if not isinstance(constraints, (list, tuple)):
+        raise InvalidTypeError(f"{name} must be a LinearConstraint or a list of them; "
+                               f"got {type(constraints).__name__}.")
+    H, h = [np.zeros((0, dim))], [np.zeros(0)]
+    for i, con in enumerate(constraints):
+        if not isinstance(con, LinearConstraint):
+            raise InvalidTypeError(f"{name}[{i}] must be a LinearConstraint; got {type(con).__name__}.")
+        K = con.dense_K()
+        if K.shape[1] != dim:
+            raise DimensionError(f"{name}[{i}].K has {K.shape[1]} columns; it must have {dim}.")
+        up, lo = np.isfinite(con.upper), np.isfinite(con.lower)
+        H += [K[up], -K[lo]]
+        h += [con.upper[up], -con.lower[lo]]
+    return np.vstack(H), np.concatenate(h)
+
+
+@dataclass(frozen=True)
+class TerminalSet:
+    """A polyhedron ``{x : F x <= f}`` with the closed loop and disturbance it was built for.
+
+    Build it with :meth:`maximal`; ``F`` and ``f`` are read-only.
+
+    Attributes
+    ----------
+    F, f : ndarray
+        The rows (``(r, n)`` and ``(r,)``).
+    A_cl : ndarray
+        The terminal closed loop ``A + B2 K``.
+    K : ndarray
+        The terminal gain.
+    disturbance : PolytopicDisturbance, LocallyBoundedDisturbance or None
+    steps : int
+        Steps ``k`` of the construction until the rows were implied (``k* `` of Gilbert & Tan).
+    """
+
+    F: np.ndarray
+    f: np.ndarray
+    A_cl: np.ndarray
+    K: np.ndarray
+    disturbance: Any = None
+    steps: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("F", "f", "A_cl", "K"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_states(self) -> int:
+        return self.A_cl.shape[0]
+
+    @classmethod
+    def maximal(cls, A: Any, B2: Any, K: Any = None, *, state_constraints: Any = None, input_constraints: Any = None,
+                disturbance: Any = None, Q_sqrt: Any = None, R_sqrt: Any = None, max_steps: int = 200,
+                tol: float = 1e-9) -> TerminalSet:
+        """The maximal (robust) positively invariant set of ``x+ = (A + B2 K) x + w`` inside the constraints.
+
+        Parameters
+        ----------
+        A, B2 : array_like or scipy.sparse
+            The plant ``x+ = A x + B2 u + w``.
+        K : array_like, shape (m, n), optional
+            The terminal gain ``u = K x``; default the LQR gain of ``Q_sqrt``, ``R_sqrt`` (:func:`lqr_gain`).
+        state_constraints, input_constraints : LinearConstraint or list of them
+            ``lower <= K_x x <= upper`` and ``lower <= K_u u <= upper`` (infinite bounds: none).
+        disturbance : PolytopicDisturbance or LocallyBoundedDisturbance, optional
+            ``w`` in this set at every step (robust invariance); ``None``: ``w = 0``.
+        max_steps : int, default 200
+            Limit on the steps ``k`` of the construction.
+        tol : float, default 1e-9
+            A row counts as implied when its LP maximum exceeds its bound by at most ``tol (1 + |bound|)``.
+
+        Raises
+        ------
+        InvalidValueError
+            ``A + B2 K`` is not stable, or no constraint is given.
+        InfeasibleError
+            The set is empty: the disturbance cannot be kept inside the constraints by ``K``.
+        NotSupportedError
+            The construction did not finish within ``max_steps`` (the constraints do not bound the states the
+            closed loop reaches: constrain more states, or raise ``max_steps``).
+        """
+        from slspy.exceptions import NotSupportedError
+
+        A = _dense(A, "A")
+        n = A.shape[0]
+        if A.shape != (n, n) or n == 0:
+            raise DimensionError(f"A must be a nonempty square matrix; got shape {A.shape}.")
+        B2 = _dense(B2, "B2")
+        if B2.shape[0] != n or B2.shape[1] == 0:
+            raise DimensionError(f"B2 must have {n} rows and at least one column; got shape {B2.shape}.")
+        m = B2.shape[1]
+        K = lqr_gain(A, B2, Q_sqrt, R_sqrt) if K is None else _dense(K, "K")
+        if K.shape != (m, n):
+            raise DimensionError(f"K must have shape ({m}, {n}) (u = K x); got {K.shape}.")
+        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance)):
+            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance or None; "
+                                   f"got {type(disturbance).__name__}.")
+        if isinstance(disturbance, PolytopicDisturbance) and disturbance.dense_G().shape[1] != n:
+            raise DimensionError(f"the disturbance's G must have {n} columns (w enters every state).")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+            raise InvalidValueError(f"max_steps must be an integer >= 1; got {max_steps!r}.")
+        tol = float(tol)
+        if not (np.isfinite(tol) and tol > 0):
+            raise InvalidValueError(f"tol must be a finite number > 0; got {tol}.")
+        A_cl = A + B2 @ K
+        radius = float(np.max(np.abs(np.linalg.eigvals(A_cl))))
+        if radius >= 1.0:
+            raise InvalidValueError(f"A + B2 K has spectral radius {radius:.4g} >= 1; the terminal gain must stabilize "
+                                    "the plant.")
+        Hx, hx = _rows(state_constraints, n, "state_constraints")
+        Hu, hu = _rows(input_constraints, m, "input_constraints")
+        H = np.vstack([Hx, Hu @ K])
+        h = np.concatenate([hx, hu])
+        if H.shape[0] == 0:
+            raise InvalidValueError("no finite constraint bound given: the invariant set would be all of R^n; pass "
+                                    "state_constraints and/or input_constraints.")
+        F, f = _prune(H, h, tol)
+        power = np.eye(n)  # A_cl^k
+        margin = np.zeros(H.shape[0])  # sum_{j<k} h_W(H A_cl^j)
+        for k in range(1, max_steps + 1):
+            margin = margin + _support(disturbance, H @ power)
+            power = A_cl @ power
+            cand, bound = H @ power, h - margin
+            new = [i for i in range(cand.shape[0]) if not _implied(cand[i], bound[i], F, f, tol)]
+            if not new:
+                if _is_empty(F, f):
+                    raise InfeasibleError("the terminal set is empty; loosen the constraints or change K.")
+                return cls(F=F, f=f, A_cl=A_cl, K=K, disturbance=disturbance, steps=k - 1)
+            F, f = np.vstack([F, cand[new]]), np.concatenate([f, bound[new]])
+            if _is_empty(F, f):
+                raise InfeasibleError(
+                    f"the terminal set is empty (step {k}): K cannot keep the closed loop inside the constraints "
+                    "against this disturbance set. Use a smaller disturbance set, looser constraints or another K.")
+            F, f = _prune(F, f, tol)
+        raise NotSupportedError(
+            f"the invariant-set construction did not finish in {max_steps} steps: the constraints do not bound the "
+            "states the closed loop reaches (constrain every state, directly or through K), or raise max_steps.")
+
+    # -- queries -----------------------------------------------------------------
+    def contains(self, x: Any, *, tol: float = 1e-9) -> bool:
+        """Whether ``F x <= f`` holds (to ``tol (1 + |f|)``)."""
+        x = self._state(x)
+        return bool(np.all(self.F @ x <= self.f + tol * (1.0 + np.abs(self.f))))
+
+    def gauge(self, x: Any) -> float:
+        """``min {lambda >= 0 : x in lambda O} = max(0, max_i F_i x / f_i)``; ``<= 1`` exactly on the set.
+
+        Raises
+        ------
+        InvalidValueError
+            Some ``f_i <= 0``: ``0`` is not in the interior and the gauge is not finite everywhere.
+        """
+        if np.any(self.f <= 0):
+            raise InvalidValueError("the gauge needs 0 in the interior of the set (every f_i > 0); this set has "
+                                    f"{int(np.sum(self.f <= 0))} rows with f_i <= 0.")
+        x = self._state(x)
+        return float(max(0.0, np.max(self.F @ x / self.f))) if self.f.size else 0.0
+
+    def invariance_margin(self) -> float:
+        """``max_i [max {F_i A_K x : F x <= f} + h_W(F_i) - f_i]``, by LP; ``<= 0`` means (robustly) invariant."""
+        images = self.F @ self.A_cl
+        support = _support(self.disturbance, self.F)
+        worst = -np.inf
+        for i in range(self.F.shape[0]):
+            status, value = _linprog(images[i], self.F, self.f)
+            if status == "infeasible":
+                return -np.inf  # the empty set is invariant
+            worst = max(worst, value + support[i] - self.f[i])
+        return float(worst)
+
+    def is_invariant(self, *, tol: float = 1e-7) -> bool:
+        """Whether :meth:`invariance_margin` is at most ``tol (1 + max |f|)``."""
+        return self.invariance_margin() <= tol * (1.0 + float(np.max(np.abs(self.f), initial=0.0)))
+
+    def _state(self, x: Any) -> np.ndarray:
+        return as_vector(x, "x", size=self.n_states)
+
+    def __repr__(self) -> str:
+        kind = "nominal" if self.disturbance is None else type(self.disturbance).__name__
+        return f"TerminalSet(n={self.n_states}, rows={self.F.shape[0]}, steps={self.steps}, {kind})"
+
+
+def _implied(a: np.ndarray, b: float, F: np.ndarray, f: np.ndarray, tol: float) -> bool:
+    """Whether ``a x <= b`` holds on ``{F x <= f}``."""
+    if not np.any(a):
+        return b >= -tol
+    status, value = _linprog(a, F, f)
+    return status == "infeasible" or (status == "optimal" and value <= b + tol * (1.0 + abs(b)))
+
+
+def _is_empty(F: np.ndarray, f: np.ndarray) -> bool:
+    status, _ = _linprog(np.zeros(F.shape[1]), F, f)
+    return status == "infeasible"
+
+
+def _prune(F: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the rows implied by the others (and zero rows that hold)."""
+    keep = np.ones(F.shape[0], dtype=bool)
+    for i in range(F.shape[0]):
+        if not np.any(F[i]):
+            keep[i] = f[i] < -tol  # 0 <= f_i holds everywhere; 0 <= f_i < 0 makes the set empty
+            continue
+        others = keep.copy()
+        others[i] = False
+        if others.any() and _implied(F[i], f[i], F[others], f[others], tol):
+            keep[i] = False
+    return F[keep], f[keep]
