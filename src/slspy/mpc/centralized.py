@@ -53,8 +53,9 @@ class _Block:
     """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
     def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
-                 nonneg: bool = False) -> None:
+                 nonneg: bool = False, rule: Support | None = None) -> None:
         self.support = support
+        self.rule = rule or support  # the locality support, for the multiplier rule
         self.identity = identity
         if identity:
             self.expr = None
@@ -96,6 +97,7 @@ class CentralizedProblem:
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
         self._robust = disturbance is not None
+        self._intervals = _box_intervals(disturbance, n)
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
@@ -112,9 +114,9 @@ class CentralizedProblem:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
             # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
-            # Condensed maps (Phi_x eliminated) make the nominal KKT systems smaller and faster; for the robust
-            # problems the condensed rows fill in and Clarabel is slower (measured on the toolbox's examples),
-            # so there Phi_x stays a variable.
+            # Condensed maps (Phi_x eliminated) make the KKT systems smaller and faster, except for the nominal
+            # column of the robust problems: there the rows that carry x(0) fill in and Clarabel stalls on them
+            # (measured on the toolbox's examples), so that column keeps Phi_x as a variable.
             if disturbance is None:
                 columns = [self._response(cons, A, B2, T)]
             else:
@@ -124,15 +126,14 @@ class CentralizedProblem:
                 keep = sp.diags(seen.astype(float))
                 restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
                 columns = [self._response_full(cons, A, B2, T)]
-                columns += [self._response_full(cons, A, B2, T - i, restricted) for i in range(1, T)]
-            sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
+                columns += [self._response(cons, A, B2, T - i, restricted) for i in range(1, T)]
             x_blocks, u_blocks = columns[0]
-            x0_x = self.x0[self._sup_x.cols]
-            x0_u = self.x0[self._sup_u.cols]
             for k in range(1, T):
-                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].expr))
+                sup = x_blocks[k].support
+                cons.append(X[:, k - 1] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], x_blocks[k].expr))
             for k in range(T - 1):
-                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].expr))
+                sup = u_blocks[k].support
+                cons.append(U[:, k] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], u_blocks[k].expr))
             self._columns = columns
         # constraints on the nominal trajectory, tightened for the disturbance
         self._slack = None
@@ -161,15 +162,18 @@ class CentralizedProblem:
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
 
     # -- construction ------------------------------------------------------------
-    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
+    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
+                  supports: tuple[Support, Support] | None = None) -> tuple[list, list]:
         """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability.
 
         Condensed: the variables are the entries of ``Phi_u^{0..length-2}``; each
         ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
         its support, and its entries off the support are constrained to zero.
+        A block's support is the part of the locality support that the expression
+        can reach (``rule`` keeps the locality support for the multiplier rule).
         """
         cp = self._cp
-        sx, su = self._sup_x, self._sup_u
+        sx, su = supports or (self._sup_x, self._sup_u)
         n = A.shape[0]
         xs = [_Block(cp, sx, identity=True)]
         us: list[_Block] = []
@@ -187,14 +191,16 @@ class CentralizedProblem:
         for k in range(length - 1):
             full_M = sp.csr_array(sp.hstack([LA @ M, LB], format="csr"))
             full_c = LA @ c
-            used = (np.asarray(abs(full_M).sum(axis=1)).ravel() + np.abs(full_c)) > 0
+            used = _row_used(full_M) | (full_c != 0)
             off = np.flatnonzero(used & ~is_inside)
             head = psi[: (k + 1) * nu]
             if off.size:
                 cons.append(full_M[off] @ head + full_c[off] == 0)
             M, c = sp.csr_array(pick @ full_M), pick @ full_c
             us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
-            xs.append(_Block(cp, sx, expr=M @ head + c))
+            eff = np.flatnonzero(_row_used(M) | (c != 0))
+            support = Support(shape=sx.shape, rows=sx.rows[eff], cols=sx.cols[eff])
+            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx))
         return xs, us
 
     def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
@@ -203,29 +209,41 @@ class CentralizedProblem:
 
         ``supports`` (default: the locality supports) may leave out whole columns;
         achievability is column by column, so the other columns are unaffected.
+        Each ``Phi_x^{k+1}`` is a variable only where ``A Phi_x^k + B2 Phi_u^k``
+        can structurally be non-zero (inside the locality support): the entries
+        it cannot reach are zero, and as variables they would only add rows that
+        repeat one another (a singular KKT system for the interior-point method).
+        The multiplier rule still uses the locality supports (``rule``).
         """
         cp = self._cp
         sup_x, sup_u = supports or (self._sup_x, self._sup_u)
         xs = [_Block(cp, sup_x, identity=True)]
         us: list[_Block] = []
         n = A.shape[0]
-        sel = left_map(sp.identity(n, format="csr"), sup_x)
-        LA, LB = left_map(A, sup_x), left_map(B2, sup_u)
-        eye = sup_x.identity_values()
+        eye_n = sp.identity(n, format="csr")
+        mask_x, mask_u = _pattern(sup_x), _pattern(sup_u)
+        a_abs, b_abs = _ones(A), _ones(B2)
+        LB = left_map(B2, sup_u)
+        reach_u = _ones(b_abs @ mask_u)
+        pattern = _ones(mask_x.multiply(eye_n))  # Phi_x^{0} = I on the kept columns
+        previous = sup_x
         for k in range(length - 1):
+            pattern = _ones(mask_x.multiply(_ones(a_abs @ pattern + reach_u)))
+            support = Support.of(pattern)
             us.append(_Block(cp, sup_u))
-            xs.append(_Block(cp, sup_x))
+            xs.append(_Block(cp, support, rule=sup_x))
+            sel = left_map(eye_n, support)
+            used = _row_used(sel) | _row_used(LB)
             if k == 0:
-                rhs_const = LA @ eye
-                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
-                                      + np.abs(rhs_const) > 0)
+                rhs_const = left_map(A, sup_x) @ sup_x.identity_values()
+                rows = np.flatnonzero(used | (rhs_const != 0))
                 cons.append(sel[rows] @ xs[k + 1].expr - LB[rows] @ us[k].expr == rhs_const[rows])
             else:
-                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LA).sum(axis=1)).ravel()
-                                      + np.asarray(abs(LB).sum(axis=1)).ravel() > 0)
+                LA = left_map(A, previous)
+                rows = np.flatnonzero(used | _row_used(LA))
                 cons.append(sel[rows] @ xs[k + 1].expr - LA[rows] @ xs[k].expr - LB[rows] @ us[k].expr == 0)
+            previous = support
         return xs, us
-
 
     def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
         """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
@@ -249,9 +267,82 @@ class CentralizedProblem:
                         parts.append(term[:, cols])
                 columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
                                else np.zeros(H.shape[0]))
+            elif self._intervals is not None:
+                columns.append(self._interval_tightening(cons, H, blocks, terms, disturbance))
             else:
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
+
+    def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list,
+                             dist: PolytopicDisturbance) -> Any:
+        r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
+
+        When every row of ``G`` touches one entry of ``w`` the set is a box (the
+        intersection of the rows on each entry), and the inner LP
+        ``min {xi' g : xi >= 0, xi' Gbar = c}`` of one entry ``c = (H_r Phi)_j`` is
+        ``max(c ub_j, c lb_j)``: an epigraph variable ``t >= c ub_j``, ``t >= c lb_j``
+        (``c ub_j`` with ``c >= 0`` when only ``ub_j`` is finite, ``c = 0`` when
+        neither is). The multiplier rule allows exactly the rows on the entries
+        that row ``r`` can reach, and the other entries of ``H_r Phi`` vanish, so
+        this is the same problem. A row ``H_s = -H_r`` (both bounds of one
+        constraint) shares the epigraph variables:
+        ``max(-c ub, -c lb) = max(c ub, c lb) - c (ub + lb)``.
+        """
+        cp = self._cp
+        lb, ub = self._intervals
+        q = H.shape[0]
+        partner = _negated_rows(H)
+        total: Any = 0
+        for block, term in zip(blocks, terms):
+            sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
+            if sup.size == 0:
+                continue
+            lo, up = lb[sup.cols], ub[sup.cols]
+            if block.identity:  # Phi = I: a constant tightening
+                c = np.asarray(sp.csr_array(H)[sup.rows, sup.cols]).ravel()
+                with np.errstate(invalid="ignore"):
+                    worst = np.maximum(c * up, c * lo)
+                if not np.isfinite(worst).all():  # unbounded: leave the infeasibility to the general form
+                    total = total + self._dual_tightening(cons, H, [block], [term], dist)
+                    continue
+                total = total + np.bincount(sup.rows, weights=worst, minlength=q)
+                continue
+            where = sup.cols * q + sup.rows
+            L = sp.csr_array(left_map(H, block.support)[where])  # c = L v (v: the block's entries)
+            v = block.expr
+            fin_lo, fin_up = np.isfinite(lo), np.isfinite(up)
+            both = np.flatnonzero(fin_lo & fin_up)
+            if both.size:
+                # entries of a negated row reuse the epigraph variable of their partner's entry
+                key = {(int(r), int(j)): e for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))}
+                own = np.array([e for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))
+                                if (int(partner[r]), int(j)) not in key or partner[r] > r], dtype=np.int64)
+                source = np.array([e if partner[r] < 0 or partner[r] > r else key.get((int(partner[r]), int(j)), e)
+                                   for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))], dtype=np.int64)
+                slot = np.full(both.size, -1, dtype=np.int64)
+                slot[own] = np.arange(own.size)
+                t = cp.Variable(own.size)
+                Lo = L[both[own]]
+                cons.append(sp.diags(up[both[own]]) @ Lo @ v <= t)
+                cons.append(sp.diags(lo[both[own]]) @ Lo @ v <= t)
+                # entry e: t[slot[source[e]]], minus c_e (ub + lb) when it is the negated copy
+                shared = source != np.arange(both.size)
+                pick = sp.csr_array((np.ones(both.size), (sup.rows[both], slot[source])), shape=(q, own.size))
+                total = total + pick @ t
+                if shared.any():
+                    e = both[shared]
+                    corr = sp.csr_array((up[e] + lo[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size))
+                    total = total + corr @ (L[e] @ v)
+            for side, bound, sign in ((fin_up & ~fin_lo, up, 1.0), (fin_lo & ~fin_up, lo, -1.0)):
+                e = np.flatnonzero(side)
+                if e.size:
+                    cons.append(sign * (L[e] @ v) >= 0)
+                    total = total + sp.csr_array((bound[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size)) \
+                        @ (L[e] @ v)
+            e = np.flatnonzero(~fin_lo & ~fin_up)
+            if e.size:
+                cons.append(L[e] @ v == 0)
+        return total
 
     def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
         """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
@@ -260,7 +351,7 @@ class CentralizedProblem:
         g_abs = sp.csr_array(abs(Gbar))
         total = 0
         for block, term in zip(blocks, terms):
-            reach = _reach(H, block)
+            reach = _reach(H, block, rule=True)
             # row l of G is usable for row r when all of its entries lie where row r can reach
             outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
             allowed = sp.csc_array(outside <= 0)
@@ -455,10 +546,10 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
-def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
-    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
+def _reach(H: sp.csr_array, block: _Block, *, rule: bool = False) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones); ``rule``: through its locality support."""
     h_abs = sp.csr_array(abs(H))
-    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.rule if rule else block.support))
     reach = sp.csr_array(reach, copy=True)
     reach.eliminate_zeros()
     reach.data[:] = 1.0
@@ -467,6 +558,61 @@ def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
 
 def _pattern(support: Support) -> sp.csr_array:
     return sp.csr_array((np.ones(support.size), (support.rows, support.cols)), shape=support.shape)
+
+
+def _ones(M: Any) -> sp.csr_array:
+    """The structural pattern of ``M`` (ones where ``M`` has a non-zero)."""
+    out = sp.csr_array(abs(sp.csr_array(M)))
+    out.eliminate_zeros()
+    out.data[:] = 1.0
+    return out
+
+
+def _row_used(M: sp.sparray) -> np.ndarray:
+    """Rows of ``M`` with a non-zero entry."""
+    return np.asarray(abs(sp.csr_array(M)).sum(axis=1)).ravel() > 0
+
+
+def _negated_rows(H: sp.csr_array) -> np.ndarray:
+    """``partner[s] = r`` when row ``H_s = -H_r`` (the other one of a pair; ``-1``: no such row)."""
+    H = sp.csr_array(H)
+    H.sum_duplicates()
+    H.sort_indices()
+    seen: dict[tuple, int] = {}
+    partner = np.full(H.shape[0], -1, dtype=np.int64)
+    for r in range(H.shape[0]):
+        idx, val = H.indices[H.indptr[r]:H.indptr[r + 1]], H.data[H.indptr[r]:H.indptr[r + 1]]
+        mirror = seen.get((idx.tobytes(), (-val).tobytes()))
+        if mirror is not None and partner[mirror] < 0 and idx.size:
+            partner[r], partner[mirror] = mirror, r
+        else:
+            seen.setdefault((idx.tobytes(), val.tobytes()), r)
+    return partner
+
+
+def _box_intervals(dist: Any, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(lb, ub)`` with ``{w : lower <= G w <= upper} = {lb <= w <= ub}`` when every row of ``G`` touches one entry.
+
+    ``None`` when some row touches two entries or an interval is empty (both
+    are left to the general multiplier form).
+    """
+    if not isinstance(dist, PolytopicDisturbance):
+        return None
+    G = sp.csr_array(dist.G)
+    G.eliminate_zeros()
+    counts = np.diff(G.indptr)
+    if np.any(counts > 1):
+        return None
+    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+    for r in np.flatnonzero(counts == 1):
+        j, g = int(G.indices[G.indptr[r]]), float(G.data[G.indptr[r]])
+        lo, up = dist.lower[r] / g, dist.upper[r] / g
+        if g < 0:
+            lo, up = up, lo
+        lb[j], ub[j] = max(lb[j], lo), min(ub[j], up)
+    if np.any(lb > ub):
+        return None
+    return lb, ub
 
 
 def _signed_polytope(dist: PolytopicDisturbance) -> tuple[sp.csr_array, np.ndarray]:
