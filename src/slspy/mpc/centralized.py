@@ -159,6 +159,8 @@ class CentralizedProblem:
         self._fallbacks: tuple = ()
         self._solver: Any = None
         self._affine: tuple | None = None
+        self._synced = False  # the persistent solver holds the affine model's values (then: partial updates)
+        self._changed: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
 
     # -- construction ------------------------------------------------------------
@@ -431,6 +433,16 @@ class CentralizedProblem:
             raise SolverError(f"Clarabel refused the SLS-MPC problem ({exc}).") from None
         if self.n <= _AFFINE_STATES:
             self._affine = self._affine_model(generic, data)
+        if self._affine is not None:
+            _, Va, _, Vb, _ = self._affine
+            self._changed = (np.flatnonzero(np.diff(Va.indptr)), np.flatnonzero(np.diff(Vb.indptr)))
+
+    def _affine_data(self, x0: np.ndarray) -> dict[str, Any]:
+        """The problem data at ``x0`` from the affine model."""
+        a0, Va, b0, Vb, c0 = self._affine
+        A = self._A_pattern.copy()
+        A.data = a0 + Va @ x0
+        return {"A": A, "b": b0 + Vb @ x0, "c": c0}
 
     def _affine_model(self, generic: np.ndarray, at_generic: dict[str, Any]) -> tuple | None:
         """The problem data as an affine function of ``x0``, read off at ``0`` and the unit vectors.
@@ -489,20 +501,26 @@ class CentralizedProblem:
         if self._offsets is None:
             self._setup()
         if self._affine is not None:
-            a0, Va, b0, Vb, c0 = self._affine
-            A = self._A_pattern.copy()
-            A.data = a0 + Va @ x0
-            data = {"A": A, "b": b0 + Vb @ x0, "c": c0}
+            data = self._affine_data(x0)
+            A = data["A"]
         else:
             data = self._data(x0)
             A = self._on_pattern(data["A"])
         result, status = None, ""
         if A is not None:
             try:
-                self._solver.update(q=data["c"], A=A, b=data["b"])
+                if self._affine is not None and self._synced:
+                    # only the entries that depend on x0 change (a full update costs more than the solve's setup)
+                    changed_a, changed_b = self._changed
+                    self._solver.update(A=(changed_a, A.data[changed_a]), **(
+                        {"b": (changed_b, data["b"][changed_b])} if changed_b.size else {}))
+                else:
+                    self._solver.update(q=data["c"], A=A, b=data["b"])
+                    self._synced = self._affine is not None
                 result = self._solver.solve()
                 status = str(result.status)
             except Exception:  # an update Clarabel refuses: solve afresh below
+                self._synced = False
                 result = None
         if result is None or not (status == "Solved" or "Infeasible" in status):
             # The robust problems have many optimal maps (only the tightening they produce matters), which can
