@@ -103,8 +103,12 @@ class CentralizedProblem:
         Hu, hu = input_rows
         trajectory_only = locality is None and disturbance is None
         cons: list[Any] = []
-        X = cp.Variable((n, T - 1), name="x")  # x(1), ..., x(T-1)
-        U = cp.Variable((m, T - 1), name="u")  # u(0), ..., u(T-2)
+        # x(1), ..., x(T-1) and u(0), ..., u(T-2), stored as vectors (column-major) so that the cost is a
+        # quadratic form of the variables themselves (cvxpy adds no auxiliary variables for it)
+        x_vec = cp.Variable(n * (T - 1), name="x")
+        u_vec = cp.Variable(m * (T - 1), name="u")
+        X = cp.reshape(x_vec, (n, T - 1), order="F")
+        U = cp.reshape(u_vec, (m, T - 1), order="F")
         self._X, self._U = X, U
         if trajectory_only:
             prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
@@ -149,11 +153,12 @@ class CentralizedProblem:
         if Hu.shape[0]:
             tight = self._tightening(cons, Hu, "u", disturbance)
             cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
-        cost = cp.sum_squares(Q_sqrt @ X) + cp.sum_squares(R_sqrt @ U)
+        # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
+        cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
         if self._slack is not None:
             cost = cost + penalty * cp.sum(self._slack)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
-        self._named = {"x": X, "u": U, "slack": self._slack}
+        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
         self._fallbacks: tuple = ()
@@ -328,7 +333,7 @@ class CentralizedProblem:
                 cons.append(sp.diags(up[both[own]]) @ Lo @ v <= t)
                 cons.append(sp.diags(lo[both[own]]) @ Lo @ v <= t)
                 # entry e: t[slot[source[e]]], minus c_e (ub + lb) when it is the negated copy
-                shared = source != np.arange(both.size)
+                shared = (source != np.arange(both.size)) & (up[both] + lo[both] != 0)  # no term for a symmetric box
                 pick = sp.csr_array((np.ones(both.size), (sup.rows[both], slot[source])), shape=(q, own.size))
                 total = total + pick @ t
                 if shared.any():
@@ -555,6 +560,14 @@ class CentralizedProblem:
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
                         "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+
+
+def _sum_of_squares(cp: Any, S: sp.sparray, z: Any, blocks: int) -> Any:
+    """``sum_k ||S z_k||^2`` for ``z = (z_1, ..., z_blocks)`` as one quadratic form of the variable ``z``."""
+    S = sp.csr_array(S)
+    gram = sp.csr_array(S.T @ S)
+    gram = (gram + gram.T) / 2.0
+    return cp.quad_form(z, sp.kron(sp.identity(blocks), gram, format="csc"), assume_PSD=True)
 
 
 def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
