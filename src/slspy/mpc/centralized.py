@@ -72,8 +72,8 @@ class _Block:
         return cp.reshape(left_map(M, self.support) @ self.expr, (q, n), order="F")
 
 
-class CentralizedProblem:
-    r"""The SLS-MPC problem of one controller, built once.
+class _Formulation:
+    r"""One compiled SLS-MPC problem (cvxpy + a persistent Clarabel solver).
 
     Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
     to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
@@ -88,7 +88,7 @@ class CentralizedProblem:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any],
+        solver_options: dict[str, Any], nominal: tuple | None = None,
     ) -> None:
         import cvxpy as cp
 
@@ -101,7 +101,8 @@ class CentralizedProblem:
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
-        trajectory_only = locality is None and disturbance is None
+        # the robust problems' nominal trajectory through its inputs (see _NominalSubspaces), else through the maps
+        trajectory_only = (locality is None and disturbance is None) or nominal is not None
         cons: list[Any] = []
         # x(1), ..., x(T-1) and u(0), ..., u(T-2), stored as vectors (column-major) so that the cost is a
         # quadratic form of the variables themselves (cvxpy adds no auxiliary variables for it)
@@ -110,11 +111,18 @@ class CentralizedProblem:
         X = cp.reshape(x_vec, (n, T - 1), order="F")
         U = cp.reshape(u_vec, (m, T - 1), order="F")
         self._X, self._U = X, U
-        if trajectory_only:
+        if nominal is not None and nominal[2] is not None:
+            # S = {0}: the nominal trajectory is P x(0) (as rows with one entry each: exact, e.g. zero at x(0) = 0)
+            cons.append(x_vec == nominal[2][0] @ self.x0)
+            cons.append(u_vec == nominal[2][1] @ self.x0)
+        elif trajectory_only:
             prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
                 cp.reshape(self.x0, (n, 1), order="F")
             cons.append(X == A @ prev + B2 @ U)
-        else:
+            if nominal is not None and nominal[0].shape[0]:
+                C, CPu, _ = nominal
+                cons.append(C @ u_vec == CPu @ self.x0)
+        if not trajectory_only or disturbance is not None:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
             # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
@@ -129,15 +137,17 @@ class CentralizedProblem:
                 seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
                 keep = sp.diags(seen.astype(float))
                 restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
-                columns = [self._response_full(cons, A, B2, T)]
+                columns = [None if nominal is not None else self._response_full(cons, A, B2, T)]
                 columns += [self._response(cons, A, B2, T - i, restricted) for i in range(1, T)]
-            x_blocks, u_blocks = columns[0]
-            for k in range(1, T):
-                sup = x_blocks[k].support
-                cons.append(X[:, k - 1] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], x_blocks[k].expr))
-            for k in range(T - 1):
-                sup = u_blocks[k].support
-                cons.append(U[:, k] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], u_blocks[k].expr))
+            if nominal is None:
+                x_blocks, u_blocks = columns[0]
+                for k in range(1, T):
+                    sup = x_blocks[k].support
+                    cons.append(X[:, k - 1] == sup.row_selector() @ cp.multiply(self.x0[sup.cols],
+                                                                                 x_blocks[k].expr))
+                for k in range(T - 1):
+                    sup = u_blocks[k].support
+                    cons.append(U[:, k] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], u_blocks[k].expr))
             self._columns = columns
         # constraints on the nominal trajectory, tightened for the disturbance
         self._slack = None
@@ -498,6 +508,11 @@ class CentralizedProblem:
         fixed.data[where] = A.data
         return fixed
 
+    def prepare(self) -> None:
+        """Compile now (otherwise on the first :meth:`solve`)."""
+        if self._offsets is None:
+            self._setup()
+
     def solve(self, x0: np.ndarray) -> Solution:
         """Solve from ``x0``: cvxpy re-applies the parameter; the persistent Clarabel solver gets the new values."""
         import clarabel
@@ -568,6 +583,154 @@ def _sum_of_squares(cp: Any, S: sp.sparray, z: Any, blocks: int) -> Any:
     gram = sp.csr_array(S.T @ S)
     gram = (gram + gram.T) / 2.0
     return cp.quad_form(z, sp.kron(sp.identity(blocks), gram, format="csc"), assume_PSD=True)
+
+
+class CentralizedProblem:
+    r"""The SLS-MPC problem of one controller: built on the first solve, re-solved with Clarabel each step.
+
+    Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
+    to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
+    block column ``i = 0`` only; the robust ones the whole block-lower-triangular
+    response. Every block has the locality support of its kind and
+    ``Phi_x^{i,i} = I``, ``Phi_x^{k+1,i} = A Phi_x^{k,i} + B_2 Phi_u^{k,i}``.
+    Without locality and without disturbance the equivalent trajectory QP in
+    ``x(1..T-1), u(0..T-2)`` is solved instead.
+
+    In the robust problems block column 0 only enters through the nominal
+    trajectory ``z = (x(1..T-1), u(0..T-2)) = Phi^{.,0} x(0)``, whose possible
+    values form the affine set ``P x(0) + S`` (:class:`_NominalSubspaces`); ``S``
+    depends only on which entries of ``x(0)`` are zero. One compiled problem is
+    kept per distinct ``S`` (in a closed loop: usually one, the generic ``S``).
+    """
+
+    def __init__(self, *, A: sp.csr_array, B2: sp.csr_array, horizon: int, locality: int | None,
+                 disturbance: Any, **options: Any) -> None:
+        self._args = dict(A=A, B2=B2, horizon=horizon, locality=locality, disturbance=disturbance, **options)
+        self._subspaces = None
+        if disturbance is not None:
+            mask_x, mask_u = locality_masks(A, B2, locality)
+            self._subspaces = _NominalSubspaces(A, B2, mask_x, mask_u, horizon).or_none()
+        self._forms: dict[Any, _Formulation] = {}
+        self._last: _Formulation | None = None
+
+    @property
+    def _affine(self) -> tuple | None:
+        """The affine data model of the formulation solved last (``None``: cvxpy re-applies ``x(0)``)."""
+        return None if self._last is None else self._last._affine
+
+    def solve(self, x0: np.ndarray) -> Solution:
+        """Solve from ``x0`` with the compiled problem of its nominal subspace (compiled on first use)."""
+        if self._subspaces is None:
+            key, nominal = None, None
+        else:
+            key, C = self._subspaces.basis(x0 != 0)
+            nominal = self._subspaces.rows(C)
+        if not self._forms and key not in (None, "generic"):
+            # a first state with zeros that shrink S (x(0) = 0, say): the generic problem is what the next steps
+            # will need, so it is built in this (building) step too, not in the next one
+            generic = self._forms["generic"] = _Formulation(**self._args,
+                                                            nominal=self._subspaces.rows(self._subspaces.generic))
+            generic.prepare()
+        form = self._forms.get(key)
+        if form is None:
+            form = self._forms[key] = _Formulation(**self._args, nominal=nominal)
+        self._last = form
+        return form.solve(x0)
+
+
+class _NominalSubspaces:
+    r"""The nominal trajectories ``Phi^{.,0} x(0)`` of localized maps, as input constraints ``C u = C P_u x(0)``.
+
+    Column ``j`` of the maps is a trajectory ``y_j`` from ``e_j`` (``y_j(0) = e_j``,
+    ``y_j(k+1) = A y_j(k) + B2 v_j(k)``) with ``y_j(k)`` on column ``j`` of the
+    locality support and ``v_j(k)`` on column ``j`` of the input support; its
+    inputs ``v_j = (v_j(0), ..., v_j(T-2))`` form an affine set ``p_j + range(V_j)``
+    (``p_j`` one of them, ``V_j`` the directions). The columns are independent,
+    so the nominal trajectories ``sum_j x0_j y_j`` are exactly the trajectories
+    of ``x(k+1) = A x(k) + B2 u(k)`` from ``x(0)`` whose inputs lie in
+    ``P_u x(0) + S``, ``P_u = [p_1 ... p_n]``, ``S = sum_{j : x0_j != 0} range(V_j)``
+    (a trajectory from ``0`` is determined by its inputs). With ``C`` an
+    orthonormal basis of the complement of ``S`` (SVD, relative rank tolerance
+    ``1e-10``) that is ``C u = C P_u x(0)``: affine in ``x(0)`` for a fixed set
+    of non-zero entries, and no rows at all when the locality does not bind
+    (``S`` is every input sequence). When some column has no such trajectory (a
+    locality that cannot be met), the maps problem is infeasible for every
+    ``x(0)``; :meth:`or_none` then returns ``None`` and the maps are solved.
+    ``u = vec(u(0), ..., u(T-2))``, column-major.
+    """
+
+    def __init__(self, A: sp.csr_array, B2: sp.csr_array, mask_x: sp.sparray, mask_u: sp.sparray,
+                 horizon: int) -> None:
+        import scipy.linalg as sla
+
+        A, B = sp.csr_array(A).toarray(), sp.csr_array(B2).toarray()
+        n, m, T = A.shape[0], B.shape[1], horizon
+        mx, mu = sp.csc_array(mask_x).toarray() != 0, sp.csc_array(mask_u).toarray() != 0
+        self.feasible = True
+        Pu, directions = np.zeros((m * (T - 1), n)), []
+        for j in range(n):
+            inputs = np.flatnonzero(mu[:, j])
+            nv = inputs.size * (T - 1)
+            # y(k) = Y v + y0 for v = (v(0), ..., v(T-2)) on the input support; off the support y(k) = 0
+            Y, y0 = np.zeros((n, nv)), np.eye(n)[:, j]
+            rows, rhs = [], []
+            for k in range(T - 1):
+                Bk = np.zeros((n, nv))
+                Bk[:, k * inputs.size:(k + 1) * inputs.size] = B[:, inputs]
+                Y, y0 = A @ Y + Bk, A @ y0
+                rows.append(Y[~mx[:, j]])
+                rhs.append(-y0[~mx[:, j]])
+            E, f = np.vstack(rows), np.concatenate(rhs)
+            if E.shape[0]:
+                v, *_ = np.linalg.lstsq(E, f, rcond=None)
+                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max()):
+                    self.feasible = False
+                    return
+                N = sla.null_space(E)
+            else:
+                v, N = np.zeros(nv), np.eye(nv)
+            place = (np.arange(T - 1)[:, None] * m + inputs[None, :]).ravel()  # v's entries in vec(u)
+            Pu[place, j] = v
+            D = np.zeros((m * (T - 1), N.shape[1]))
+            D[place] = N
+            directions.append(D)
+        self.Pu = Pu
+        # the state part of P: the trajectories from e_j with the inputs p_j (used when S = {0})
+        Px, y = np.zeros((n * (T - 1), n)), np.eye(n)
+        for k in range(T - 1):
+            y = A @ y + B @ Pu[k * m:(k + 1) * m]
+            Px[k * n:(k + 1) * n] = y
+        self.Px = Px
+        self._directions = directions
+        self._generic_rank, self.generic = self._complement(np.ones(n, dtype=bool))
+        self._cache: dict[bytes, tuple[Any, np.ndarray]] = {np.ones(n, dtype=bool).tobytes(): ("generic",
+                                                                                               self.generic)}
+
+    def or_none(self) -> _NominalSubspaces | None:
+        return self if self.feasible else None
+
+    def rows(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+        """``(C, C P_u, fixed)`` for :class:`_Formulation`; ``fixed = (P_x, P_u)`` when ``S = {0}``."""
+        return C, C @ self.Pu, ((self.Px, self.Pu) if C.shape[0] == self.Pu.shape[0] else None)
+
+    def _complement(self, active: np.ndarray) -> tuple[int, np.ndarray]:
+        """``(dim S, C)`` for the non-zero entries ``active``: rows of ``C`` span the complement of ``S``."""
+        size = self.Pu.shape[0]
+        blocks = [d for d, a in zip(self._directions, active) if a and d.shape[1]]
+        if not blocks:
+            return 0, np.eye(size)
+        U, sv, _ = np.linalg.svd(np.hstack(blocks), full_matrices=True)
+        rank = int(np.sum(sv > 1e-10 * sv[0])) if sv.size and sv[0] > 0 else 0
+        return rank, U[:, rank:].T.copy()
+
+    def basis(self, active: np.ndarray) -> tuple[Any, np.ndarray]:
+        """``(key, C)`` for the non-zero entries ``active`` of ``x(0)``; ``key`` names the subspace."""
+        token = np.asarray(active, dtype=bool).tobytes()
+        if token not in self._cache:
+            rank, C = self._complement(active)
+            # S(active) lies in the generic S; with its dimension it is the generic S
+            self._cache[token] = ("generic", self.generic) if rank == self._generic_rank else (token, C)
+        return self._cache[token]
 
 
 def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
