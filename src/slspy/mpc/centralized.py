@@ -28,6 +28,9 @@ __all__ = ["CentralizedProblem", "signed_rows"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
+#: The robust problems' nominal subspaces (dense SVDs of size m (T-1)) are used up to this many predicted inputs
+#: (and up to _AFFINE_STATES states); above, the nominal column is solved as maps.
+_SUBSPACE_INPUTS = 1000
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -101,8 +104,6 @@ class _Formulation:
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
-        # the robust problems' nominal trajectory through its inputs (see _NominalSubspaces), else through the maps
-        trajectory_only = (locality is None and disturbance is None) or nominal is not None
         cons: list[Any] = []
         # x(1), ..., x(T-1) and u(0), ..., u(T-2), stored as vectors (column-major) so that the cost is a
         # quadratic form of the variables themselves (cvxpy adds no auxiliary variables for it)
@@ -111,35 +112,39 @@ class _Formulation:
         X = cp.reshape(x_vec, (n, T - 1), order="F")
         U = cp.reshape(u_vec, (m, T - 1), order="F")
         self._X, self._U = X, U
+        # The nominal trajectory: the trajectory QP without locality and disturbance; the maps (block column 0)
+        # in the nominal localized problem; in the robust problems the trajectory QP restricted to the nominal
+        # trajectories of the maps (``nominal``, see _NominalSubspaces), or the maps when that is not available.
         if nominal is not None and nominal[2] is not None:
-            # S = {0}: the nominal trajectory is P x(0) (as rows with one entry each: exact, e.g. zero at x(0) = 0)
+            # S = {0}: the nominal trajectory is P x(0) (rows with one entry each: exact, e.g. zero at x(0) = 0)
             cons.append(x_vec == nominal[2][0] @ self.x0)
             cons.append(u_vec == nominal[2][1] @ self.x0)
-        elif trajectory_only:
+        elif nominal is not None or (locality is None and disturbance is None):
             prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
                 cp.reshape(self.x0, (n, 1), order="F")
             cons.append(X == A @ prev + B2 @ U)
             if nominal is not None and nominal[0].shape[0]:
                 C, CPu, _ = nominal
                 cons.append(C @ u_vec == CPu @ self.x0)
-        if not trajectory_only or disturbance is not None:
+        columns: list[Any] = [None]
+        if locality is not None or disturbance is not None:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
-            # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
-            # Condensed maps (Phi_x eliminated) make the KKT systems smaller and faster, except for the nominal
-            # column of the robust problems: there the rows that carry x(0) fill in and Clarabel stalls on them
-            # (measured on the toolbox's examples), so that column keeps Phi_x as a variable.
+            # Condensed maps (Phi_x eliminated) make the KKT systems smaller and faster; the nominal column of
+            # the robust problems, when it is solved as maps, keeps Phi_x as a variable (its rows carry x(0)
+            # and, condensed, fill in and stall Clarabel on the toolbox's examples).
             if disturbance is None:
                 columns = [self._response(cons, A, B2, T)]
             else:
+                if nominal is None:
+                    columns = [self._response_full(cons, A, B2, T)]
                 # A disturbance column j that no constraint row can see (|H| supp Phi[:, j] = 0 for every
                 # row) only adds free variables: achievability is column-separable, so it is left out.
                 seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
                 keep = sp.diags(seen.astype(float))
                 restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
-                columns = [None if nominal is not None else self._response_full(cons, A, B2, T)]
                 columns += [self._response(cons, A, B2, T - i, restricted) for i in range(1, T)]
-            if nominal is None:
+            if columns[0] is not None:  # x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
                 x_blocks, u_blocks = columns[0]
                 for k in range(1, T):
                     sup = x_blocks[k].support
@@ -148,7 +153,7 @@ class _Formulation:
                 for k in range(T - 1):
                     sup = u_blocks[k].support
                     cons.append(U[:, k] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], u_blocks[k].expr))
-            self._columns = columns
+        self._columns = columns
         # constraints on the nominal trajectory, tightened for the disturbance
         self._slack = None
         if Hx.shape[0]:
@@ -607,7 +612,8 @@ class CentralizedProblem:
                  disturbance: Any, **options: Any) -> None:
         self._args = dict(A=A, B2=B2, horizon=horizon, locality=locality, disturbance=disturbance, **options)
         self._subspaces = None
-        if disturbance is not None:
+        n, m = B2.shape
+        if disturbance is not None and n <= _AFFINE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._subspaces = _NominalSubspaces(A, B2, mask_x, mask_u, horizon).or_none()
         self._forms: dict[Any, _Formulation] = {}
