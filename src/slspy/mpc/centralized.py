@@ -28,8 +28,9 @@ __all__ = ["CentralizedProblem", "signed_rows"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
-#: The robust problems' nominal subspaces (dense SVDs of size m (T-1)) are used up to this many predicted inputs
-#: (and up to _AFFINE_STATES states); above, the nominal column is solved as maps.
+#: The robust problems' nominal subspaces (dense linear algebra, SVDs of size m (T-1)) are used up to this many
+#: states and predicted inputs; above, the nominal column is solved as maps.
+_SUBSPACE_STATES = 100
 _SUBSPACE_INPUTS = 1000
 
 
@@ -115,6 +116,7 @@ class _Formulation:
         # The nominal trajectory: the trajectory QP without locality and disturbance; the maps (block column 0)
         # in the nominal localized problem; in the robust problems the trajectory QP restricted to the nominal
         # trajectories of the maps (``nominal``, see _NominalSubspaces), or the maps when that is not available.
+        self._fixed = None if nominal is None else nominal[2]
         if nominal is not None and nominal[2] is not None:
             # S = {0}: the nominal trajectory is P x(0) (rows with one entry each: exact, e.g. zero at x(0) = 0)
             cons.append(x_vec == nominal[2][0] @ self.x0)
@@ -575,8 +577,12 @@ class _Formulation:
             start = self._offsets[name]
             return z[start:start + shape[0] * shape[1]].reshape(shape, order="F")
 
-        x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
-        u_pred = value("u", (m, T - 1)).T.copy()
+        if self._fixed is not None:  # S = {0}: the nominal trajectory is P x(0), exactly
+            x_pred = np.vstack([x0[None, :], (self._fixed[0] @ x0).reshape((T - 1, n))])
+            u_pred = (self._fixed[1] @ x0).reshape((T - 1, m))
+        else:
+            x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
+            u_pred = value("u", (m, T - 1)).T.copy()
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
                         "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
@@ -613,7 +619,7 @@ class CentralizedProblem:
         self._args = dict(A=A, B2=B2, horizon=horizon, locality=locality, disturbance=disturbance, **options)
         self._subspaces = None
         n, m = B2.shape
-        if disturbance is not None and n <= _AFFINE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
+        if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._subspaces = _NominalSubspaces(A, B2, mask_x, mask_u, horizon).or_none()
         self._forms: dict[Any, _Formulation] = {}
