@@ -530,3 +530,134 @@ def test_user_solver_options_reach_clarabel_and_cannot_break_the_persistent_solv
         np.testing.assert_allclose(res.u, want.u, atol=1e-6)
     with pytest.raises(InvalidTypeError, match="max_iter"):
         make(e, solver_options={"max_iter": "many"}).solve(x0)
+
+
+# -- the centralized formulation: box disturbances, nominal subspaces, structure -------------------------------
+
+
+def _engine_problem(mpc):
+    """The CentralizedProblem behind an SLSMPC (after its first solve)."""
+    return mpc._engine.solve.__closure__[0].cell_contents
+
+
+def test_box_intervals_are_the_intersection_of_the_rows_on_each_entry():
+    from slspy.mpc.centralized import _box_intervals
+
+    G = np.array([[2.0, 0.0, 0.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    dist = PolytopicDisturbance(G, lower=[-1.0, -0.2, -0.4, -5.0], upper=[3.0, 0.6, np.inf, 5.0])
+    lb, ub = _box_intervals(dist, 3)
+    # 2 w0 in [-1, 3] and w0 >= -0.4: w0 in [-0.4, 1.5]; -w1 in [-0.2, 0.6]: w1 in [-0.6, 0.2]; w2 free
+    np.testing.assert_array_equal(lb, [-0.4, -0.6, -np.inf])
+    np.testing.assert_array_equal(ub, [1.5, 0.2, np.inf])
+    assert _box_intervals(PolytopicDisturbance(np.eye(3) + np.eye(3, k=1), lower=-1, upper=1), 3) is None
+    empty = PolytopicDisturbance(np.vstack([np.eye(3), np.eye(3)]), lower=[0, 0, 0, -2, -2, -2],
+                                 upper=[1, 1, 1, -1, -1, -1])  # w in [0, 1] and in [-2, -1]: empty
+    assert _box_intervals(empty, 3) is None
+
+
+@pytest.mark.parametrize("G,lower,upper", [
+    (np.eye(8), -0.3, 0.3),
+    (np.diag([2.0, 0.5, -1.0, 1.5, 1.0, -2.0, 0.8, 1.0]), -0.2, 0.5),  # non-unit (and negative) diagonal, no symmetry
+    (np.vstack([np.eye(8), 2.0 * np.eye(8)]), np.r_[-0.4 * np.ones(8), -0.5 * np.ones(8)],
+     np.r_[0.2 * np.ones(8), 0.8 * np.ones(8)]),  # two rows on each entry: their intersection
+    (np.eye(8), np.r_[-0.3, -0.3, -np.inf, -0.3, -0.3 * np.ones(4)],
+     np.r_[0.3, 0.3, np.inf, np.inf, 0.3 * np.ones(4)]),  # w2 free (its response must vanish), w3 >= -0.3 only
+])
+def test_box_disturbance_without_multipliers_equals_the_multiplier_form_and_the_reference(monkeypatch, G, lower,
+                                                                                          upper):
+    import slspy.mpc.centralized as centralized
+
+    e = EX["robust_polytopic"]
+    n = 8
+    x0 = np.array([1.09, 0.12, -0.6, -0.23, -1.42, -1.13, 0.51, 0.44])  # a state where every tightening binds
+    lo = np.broadcast_to(np.asarray(lower, dtype=float), (G.shape[0],))
+    up = np.broadcast_to(np.asarray(upper, dtype=float), (G.shape[0],))
+    dist = PolytopicDisturbance(G, lower=lo, upper=up)
+    assert centralized._box_intervals(dist, n) is not None
+    want = ref(e, x0, horizon=5, dist=("polytopic", G, lo, up))
+    eliminated = make(e, horizon=5, disturbance=dist).solve(x0)
+    check_step(eliminated, want)
+    monkeypatch.setattr(centralized, "_box_intervals", lambda dist, n: None)  # the general multiplier form
+    general = make(e, horizon=5, disturbance=dist).solve(x0)
+    check_step(general, want)
+    np.testing.assert_allclose(eliminated.u_pred, general.u_pred, atol=1e-6)
+    nominal = ref(e, x0, horizon=5, dist=None)
+    assert want["value"] > nominal["value"] * (1 + 1e-3)  # the tightening binds
+
+
+def _pendula_robust(**kw):
+    e = dict(EX["pendula4_box"])
+    kw.setdefault("disturbance", PolytopicDisturbance(np.eye(8), lower=-0.02, upper=0.03))
+    return e, make(e, horizon=4, locality=2, **kw)
+
+
+def test_robust_nominal_subspaces_equal_the_maps_for_every_zero_pattern(monkeypatch):
+    """The nominal column as C u = C P_u x(0) on the trajectory equals the maps, also where zeros shrink S."""
+    import slspy.mpc.centralized as centralized
+
+    e, mpc = _pendula_robust()
+    dist = ("polytopic", np.eye(8), -0.02 * np.ones(8), 0.03 * np.ones(8))
+    generic = 0.4 * np.sin(np.arange(8) + 1.0)
+    single = np.zeros(8)
+    single[2] = 0.5  # one column: S is a proper subspace (C has rows)
+    some = generic.copy()
+    some[[0, 5]] = 0.0
+    states = [np.zeros(8), generic, single, some, generic]
+    maps_only = None
+    for x0 in states:
+        want = ref(e, x0, horizon=4, locality=2, dist=dist)
+        got = mpc.solve(x0)
+        check_step(got, want)
+        if maps_only is None:
+            with monkeypatch.context() as patch:
+                patch.setattr(centralized._NominalSubspaces, "or_none", lambda self: None)
+                maps_only = make(e, horizon=4, locality=2, disturbance=mpc.disturbance)
+                maps_only.solve(x0)
+        check_step(maps_only.solve(x0), want)
+    problem = _engine_problem(mpc)
+    assert _engine_problem(maps_only)._subspaces is None
+    key, C = problem._subspaces.basis(single != 0)
+    assert key != "generic" and 0 < C.shape[0] < 8 * 3  # the zero pattern binds: S is a proper subspace
+    assert set(problem._forms) == {"generic", (np.zeros(8) != 0).tobytes(), (single != 0).tobytes()}
+
+
+def test_robust_locality_that_cannot_be_met_is_infeasible_in_both():
+    from slspy.mpc.centralized import _NominalSubspaces
+
+    e = EX["robust_polytopic"]
+    x0 = _polytopic_x0(e)
+    A, B2 = sp.csr_array(np.array(e["A"])), sp.csr_array(np.array(e["B2"]))
+    assert not _NominalSubspaces(A, B2, *locality_masks(A, B2, 2), 4).feasible  # the maps are solved instead
+    with pytest.raises(AssertionError, match="infeasible"):
+        ref(e, x0, horizon=4, locality=2)
+    with pytest.raises(InfeasibleError, match="robustly"):
+        make(e, horizon=4, locality=2).solve(x0)
+
+
+@pytest.mark.parametrize("name", ["robust_polytopic", "robust_locally_bounded"])
+def test_robust_equality_rows_are_linearly_independent(name):
+    """Structurally zero map entries are not variables: no repeated rows (a singular KKT system for Clarabel)."""
+    e = EX[name]
+    mpc = make(e, solver_options={})
+    x0 = _polytopic_x0(e)
+    mpc.solve(x0)
+    form = _engine_problem(mpc)._last
+    A = form._affine_data(x0)["A"].toarray()
+    zero_rows = int(str(form._cones[0]).split("(")[1].rstrip(")"))
+    assert zero_rows > 0
+    assert np.linalg.matrix_rank(A[:zero_rows]) == zero_rows
+
+
+def test_re_solves_with_partial_updates_equal_fresh_solves():
+    """The persistent solver gets only the x(0)-dependent entries after its first solve; the steps are unchanged."""
+    e = EX["robust_polytopic"]
+    rng = np.random.default_rng(7)
+    mpc = make(e, horizon=5)
+    states = [_polytopic_x0(e)] + [rng.uniform(-0.6, 0.6, 8) for _ in range(3)]
+    for x0 in states:
+        a = mpc.solve(x0)
+        b = make(e, horizon=5).solve(x0)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+        np.testing.assert_allclose(a.objective_value, b.objective_value, rtol=1e-8)
+    check_step(a, ref(e, states[-1], horizon=5))
+    assert _engine_problem(mpc)._last._synced
