@@ -16,6 +16,8 @@ Usage::
 
     python benchmarks/mpc_examples.py                        # every example
     python benchmarks/mpc_examples.py --examples robust_polytopic robust_locally_bounded --runs 9
+    PYTHONPATH=<other checkout>/src python benchmarks/mpc_examples.py --output before.json
+    python benchmarks/mpc_examples.py --before before.json   # adds the other checkout's times
 
 Prints a table and writes ``benchmarks/results/mpc_examples.json``.
 """
@@ -83,23 +85,32 @@ def main() -> None:
     parser.add_argument("--examples", nargs="*", default=None, help="example names (default: all)")
     parser.add_argument("--runs", type=int, default=5, help="closed loops per example (the fastest step is kept)")
     parser.add_argument("--output", default=str(RESULTS / "mpc_examples.json"))
+    parser.add_argument("--before", default=None,
+                        help="an earlier output of this script (e.g. run on another checkout): adds its times")
     args = parser.parse_args()
+    before = json.loads(Path(args.before).read_text(encoding="utf-8"))["examples"] if args.before else {}
     script = _script()
     examples = script.load_examples()
     names = args.examples or list(examples)
     load_before = os.getloadavg()
     header = (f"{'example':24s} {'n':>3} {'T':>3} {'kind':>15} {'first ms':>9} {'median ms':>9} {'max ms':>8} "
-              f"{'iters':>6} {'< 20 ms':>7}")
+              f"{'iters':>6} {'< 20 ms':>7}" + (f" {'before: first':>13} {'median':>7}" if before else ""))
     print(header)
     print("-" * len(header))
     table = {}
     for name in names:
         r = measure(script, examples[name], args.runs)
+        old = before.get(name)
+        if old is not None:
+            r["before"] = {k: old[k] for k in ("first_step_s", "median_resolve_s", "max_resolve_s",
+                                                "iterations_mean", "closed_loop_cost")}
         table[name] = r
         print(f"{name:24s} {r['n_states']:>3} {r['horizon']:>3} {r['kind']:>15} {1e3 * r['first_step_s']:>9.1f} "
               f"{1e3 * r['median_resolve_s']:>9.1f} {1e3 * r['max_resolve_s']:>8.1f} {r['iterations_mean']:>6.1f} "
-              f"{'yes' if r['meets_goal'] else 'NO':>7}", flush=True)
-    result = dict(method="centralized", goal_median_resolve_s=GOAL_S, runs=args.runs,
+              f"{'yes' if r['meets_goal'] else 'NO':>7}"
+              + (f" {1e3 * old['first_step_s']:>13.1f} {1e3 * old['median_resolve_s']:>7.1f}" if old else ""),
+              flush=True)
+    result = dict(method="centralized", goal_median_resolve_s=GOAL_S, runs=args.runs, before=args.before,
                   timing="per step the fastest of `runs` closed loops with fresh controllers",
                   cpus=os.cpu_count(), machine=platform.processor() or platform.machine(),
                   python=platform.python_version(), versions=_versions(),

@@ -57,9 +57,10 @@ class _Block:
     """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
     def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
-                 nonneg: bool = False, rule: Support | None = None) -> None:
+                 nonneg: bool = False, rule: Support | None = None, affine: tuple | None = None) -> None:
         self.support = support
         self.rule = rule or support  # the locality support, for the multiplier rule
+        self.affine = affine  # (M, z, c): the entries are M z + c for a cvxpy variable z (condensed blocks)
         self.identity = identity
         if identity:
             self.expr = None
@@ -224,7 +225,9 @@ class _Formulation:
             us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
             eff = np.flatnonzero(_row_used(M) | (c != 0))
             support = Support(shape=sx.shape, rows=sx.rows[eff], cols=sx.cols[eff])
-            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx))
+            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx,
+                             affine=(sp.csr_array(sp.hstack([M[eff], sp.csr_array((eff.size, psi.size - head.size))])),
+                                     psi, c[eff])))
         return xs, us
 
     def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
@@ -278,10 +281,13 @@ class _Formulation:
         columns = []
         for k in times:
             blocks = [(self._columns[i][0] if kind == "x" else self._columns[i][1])[k - i] for i in range(1, k + 1)]
-            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
-            if not terms:
+            if not blocks:
                 columns.append(np.zeros(H.shape[0]))
                 continue
+            if self._intervals is not None and isinstance(disturbance, PolytopicDisturbance):
+                columns.append(self._interval_tightening(cons, H, blocks, disturbance))
+                continue
+            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
             if isinstance(disturbance, LocallyBoundedDisturbance):
                 # only the columns a row can reach enter its norm (the others vanish structurally)
                 parts = []
@@ -291,14 +297,11 @@ class _Formulation:
                         parts.append(term[:, cols])
                 columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
                                else np.zeros(H.shape[0]))
-            elif self._intervals is not None:
-                columns.append(self._interval_tightening(cons, H, blocks, terms, disturbance))
             else:
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
 
-    def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list,
-                             dist: PolytopicDisturbance) -> Any:
+    def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
 
         When every row of ``G`` touches one entry of ``w`` the set is a box (the
@@ -317,7 +320,7 @@ class _Formulation:
         q = H.shape[0]
         partner = _negated_rows(H)
         total: Any = 0
-        for block, term in zip(blocks, terms):
+        for block in blocks:
             sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
             if sup.size == 0:
                 continue
@@ -327,13 +330,17 @@ class _Formulation:
                 with np.errstate(invalid="ignore"):
                     worst = np.maximum(c * up, c * lo)
                 if not np.isfinite(worst).all():  # unbounded: leave the infeasibility to the general form
-                    total = total + self._dual_tightening(cons, H, [block], [term], dist)
+                    total = total + self._dual_tightening(cons, H, [block], [block.left(cp, H)], dist)
                     continue
                 total = total + np.bincount(sup.rows, weights=worst, minlength=q)
                 continue
             where = sup.cols * q + sup.rows
             L = sp.csr_array(left_map(H, block.support)[where])  # c = L v (v: the block's entries)
-            v = block.expr
+            if block.affine is not None:  # v = M z + c0 for a variable z: c = (L M) z + L c0, composed here
+                M, z, c0 = block.affine
+                L, v, offset = sp.csr_array(L @ M), z, L @ c0
+            else:
+                v, offset = block.expr, np.zeros(L.shape[0])
             fin_lo, fin_up = np.isfinite(lo), np.isfinite(up)
             both = np.flatnonzero(fin_lo & fin_up)
             if both.size:
@@ -346,9 +353,9 @@ class _Formulation:
                 slot = np.full(both.size, -1, dtype=np.int64)
                 slot[own] = np.arange(own.size)
                 t = cp.Variable(own.size)
-                Lo = L[both[own]]
-                cons.append(sp.diags(up[both[own]]) @ Lo @ v <= t)
-                cons.append(sp.diags(lo[both[own]]) @ Lo @ v <= t)
+                Lo, oo = L[both[own]], offset[both[own]]
+                cons.append(sp.csr_array(sp.diags(up[both[own]]) @ Lo) @ v + up[both[own]] * oo <= t)
+                cons.append(sp.csr_array(sp.diags(lo[both[own]]) @ Lo) @ v + lo[both[own]] * oo <= t)
                 # entry e: t[slot[source[e]]], minus c_e (ub + lb) when it is the negated copy
                 shared = (source != np.arange(both.size)) & (up[both] + lo[both] != 0)  # no term for a symmetric box
                 pick = sp.csr_array((np.ones(both.size), (sup.rows[both], slot[source])), shape=(q, own.size))
@@ -356,16 +363,16 @@ class _Formulation:
                 if shared.any():
                     e = both[shared]
                     corr = sp.csr_array((up[e] + lo[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size))
-                    total = total + corr @ (L[e] @ v)
+                    total = total + sp.csr_array(corr @ L[e]) @ v + corr @ offset[e]
             for side, bound, sign in ((fin_up & ~fin_lo, up, 1.0), (fin_lo & ~fin_up, lo, -1.0)):
                 e = np.flatnonzero(side)
                 if e.size:
-                    cons.append(sign * (L[e] @ v) >= 0)
-                    total = total + sp.csr_array((bound[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size)) \
-                        @ (L[e] @ v)
+                    cons.append(sign * (L[e] @ v + offset[e]) >= 0)
+                    weights = sp.csr_array((bound[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size))
+                    total = total + sp.csr_array(weights @ L[e]) @ v + weights @ offset[e]
             e = np.flatnonzero(~fin_lo & ~fin_up)
             if e.size:
-                cons.append(L[e] @ v == 0)
+                cons.append(L[e] @ v + offset[e] == 0)
         return total
 
     def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
