@@ -2,7 +2,9 @@
 
 The measured state ``x(0)`` is a cvxpy ``Parameter`` and the problem is DPP,
 so a re-solve only re-applies the parameter to the cached problem data
-and calls the solver.
+and calls the solver. The robust problems keep one compiled problem per
+nominal subspace (which depends on the zero entries of ``x(0)``; see
+:class:`CentralizedProblem`). docs/mpc.md, "How the centralized solve works".
 """
 
 from __future__ import annotations
@@ -544,7 +546,7 @@ class _Formulation:
         if A is not None:
             try:
                 if self._affine is not None and self._synced:
-                    # only the entries that depend on x0 change (a full update costs more than the solve's setup)
+                    # only the entries that depend on x0 change (much cheaper than a full update)
                     changed_a, changed_b = self._changed
                     self._solver.update(A=(changed_a, A.data[changed_a]), **(
                         {"b": (changed_b, data["b"][changed_b])} if changed_b.size else {}))
@@ -621,9 +623,15 @@ class CentralizedProblem:
     kept per distinct ``S`` (in a closed loop: usually one, the generic ``S``).
     """
 
-    def __init__(self, *, A: sp.csr_array, B2: sp.csr_array, horizon: int, locality: int | None,
-                 disturbance: Any, **options: Any) -> None:
-        self._args = dict(A=A, B2=B2, horizon=horizon, locality=locality, disturbance=disturbance, **options)
+    def __init__(
+        self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
+        locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
+        input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
+        solver_options: dict[str, Any],
+    ) -> None:
+        self._args = dict(A=A, B2=B2, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, horizon=horizon, locality=locality,
+                          state_rows=state_rows, input_rows=input_rows, disturbance=disturbance, soft=soft,
+                          penalty=penalty, solver_options=solver_options)
         self._subspaces = None
         n, m = B2.shape
         if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
