@@ -2,7 +2,9 @@
 
 The measured state ``x(0)`` is a cvxpy ``Parameter`` and the problem is DPP,
 so a re-solve only re-applies the parameter to the cached problem data
-and calls the solver.
+and calls the solver. The robust problems keep one compiled problem per
+nominal subspace (which depends on the zero entries of ``x(0)``; see
+:class:`CentralizedProblem`). docs/mpc.md, "How the centralized solve works".
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ __all__ = ["CentralizedProblem", "signed_rows"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
+#: The robust problems' nominal subspaces (dense linear algebra, SVDs of size m (T-1)) are used up to this many
+#: states and predicted inputs; above, the nominal column is solved as maps.
+_SUBSPACE_STATES = 100
+_SUBSPACE_INPUTS = 1000
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -53,8 +59,10 @@ class _Block:
     """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
     def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
-                 nonneg: bool = False) -> None:
+                 nonneg: bool = False, rule: Support | None = None, affine: tuple | None = None) -> None:
         self.support = support
+        self.rule = rule or support  # the locality support, for the multiplier rule
+        self.affine = affine  # (M, z, c): the entries are M z + c for a cvxpy variable z (condensed blocks)
         self.identity = identity
         if identity:
             self.expr = None
@@ -71,8 +79,8 @@ class _Block:
         return cp.reshape(left_map(M, self.support) @ self.expr, (q, n), order="F")
 
 
-class CentralizedProblem:
-    r"""The SLS-MPC problem of one controller, built once.
+class _Formulation:
+    r"""One compiled SLS-MPC problem (cvxpy + a persistent Clarabel solver).
 
     Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
     to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
@@ -87,7 +95,7 @@ class CentralizedProblem:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any],
+        solver_options: dict[str, Any], nominal: tuple | None = None,
     ) -> None:
         import cvxpy as cp
 
@@ -96,44 +104,61 @@ class CentralizedProblem:
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
         self._robust = disturbance is not None
+        self._intervals = _box_intervals(disturbance, n)
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
-        trajectory_only = locality is None and disturbance is None
         cons: list[Any] = []
-        X = cp.Variable((n, T - 1), name="x")  # x(1), ..., x(T-1)
-        U = cp.Variable((m, T - 1), name="u")  # u(0), ..., u(T-2)
+        # x(1), ..., x(T-1) and u(0), ..., u(T-2), stored as vectors (column-major) so that the cost is a
+        # quadratic form of the variables themselves (cvxpy adds no auxiliary variables for it)
+        x_vec = cp.Variable(n * (T - 1), name="x")
+        u_vec = cp.Variable(m * (T - 1), name="u")
+        X = cp.reshape(x_vec, (n, T - 1), order="F")
+        U = cp.reshape(u_vec, (m, T - 1), order="F")
         self._X, self._U = X, U
-        if trajectory_only:
+        # The nominal trajectory: the trajectory QP without locality and disturbance; the maps (block column 0)
+        # in the nominal localized problem; in the robust problems the trajectory QP restricted to the nominal
+        # trajectories of the maps (``nominal``, see _NominalSubspaces), or the maps when that is not available.
+        self._fixed = None if nominal is None else nominal[2]
+        if nominal is not None and nominal[2] is not None:
+            # S = {0}: the nominal trajectory is P x(0) (rows with one entry each: exact, e.g. zero at x(0) = 0)
+            cons.append(x_vec == nominal[2][0] @ self.x0)
+            cons.append(u_vec == nominal[2][1] @ self.x0)
+        elif nominal is not None or (locality is None and disturbance is None):
             prev = cp.hstack([cp.reshape(self.x0, (n, 1), order="F"), X[:, :-1]]) if T > 2 else \
                 cp.reshape(self.x0, (n, 1), order="F")
             cons.append(X == A @ prev + B2 @ U)
-        else:
+            if nominal is not None and nominal[0].shape[0]:
+                C, CPu, _ = nominal
+                cons.append(C @ u_vec == CPu @ self.x0)
+        columns: list[Any] = [None]
+        if locality is not None or disturbance is not None:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._sup_x, self._sup_u = Support.of(mask_x), Support.of(mask_u)
-            # block column 0: the nominal prediction x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
-            # Condensed maps (Phi_x eliminated) make the nominal KKT systems smaller and faster; for the robust
-            # problems the condensed rows fill in and Clarabel is slower (measured on the toolbox's examples),
-            # so there Phi_x stays a variable.
+            # Condensed maps (Phi_x eliminated) make the KKT systems smaller and faster; the nominal column of
+            # the robust problems, when it is solved as maps, keeps Phi_x as a variable (its rows carry x(0)
+            # and, condensed, fill in and stall Clarabel on the toolbox's examples).
             if disturbance is None:
                 columns = [self._response(cons, A, B2, T)]
             else:
+                if nominal is None:
+                    columns = [self._response_full(cons, A, B2, T)]
                 # A disturbance column j that no constraint row can see (|H| supp Phi[:, j] = 0 for every
                 # row) only adds free variables: achievability is column-separable, so it is left out.
                 seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
                 keep = sp.diags(seen.astype(float))
                 restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
-                columns = [self._response_full(cons, A, B2, T)]
-                columns += [self._response_full(cons, A, B2, T - i, restricted) for i in range(1, T)]
-            sel_x, sel_u = self._sup_x.row_selector(), self._sup_u.row_selector()
-            x_blocks, u_blocks = columns[0]
-            x0_x = self.x0[self._sup_x.cols]
-            x0_u = self.x0[self._sup_u.cols]
-            for k in range(1, T):
-                cons.append(X[:, k - 1] == sel_x @ cp.multiply(x0_x, x_blocks[k].expr))
-            for k in range(T - 1):
-                cons.append(U[:, k] == sel_u @ cp.multiply(x0_u, u_blocks[k].expr))
-            self._columns = columns
+                columns += [self._response(cons, A, B2, T - i, restricted) for i in range(1, T)]
+            if columns[0] is not None:  # x(k) = Phi_x^{k,0} x(0), u(k) = Phi_u^{k,0} x(0)
+                x_blocks, u_blocks = columns[0]
+                for k in range(1, T):
+                    sup = x_blocks[k].support
+                    cons.append(X[:, k - 1] == sup.row_selector() @ cp.multiply(self.x0[sup.cols],
+                                                                                 x_blocks[k].expr))
+                for k in range(T - 1):
+                    sup = u_blocks[k].support
+                    cons.append(U[:, k] == sup.row_selector() @ cp.multiply(self.x0[sup.cols], u_blocks[k].expr))
+        self._columns = columns
         # constraints on the nominal trajectory, tightened for the disturbance
         self._slack = None
         if Hx.shape[0]:
@@ -148,28 +173,34 @@ class CentralizedProblem:
         if Hu.shape[0]:
             tight = self._tightening(cons, Hu, "u", disturbance)
             cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
-        cost = cp.sum_squares(Q_sqrt @ X) + cp.sum_squares(R_sqrt @ U)
+        # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
+        cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
         if self._slack is not None:
             cost = cost + penalty * cp.sum(self._slack)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
-        self._named = {"x": X, "u": U, "slack": self._slack}
+        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
         self._fallbacks: tuple = ()
         self._solver: Any = None
         self._affine: tuple | None = None
+        self._synced = False  # the persistent solver holds the affine model's values (then: partial updates)
+        self._changed: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
 
     # -- construction ------------------------------------------------------------
-    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int) -> tuple[list, list]:
+    def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
+                  supports: tuple[Support, Support] | None = None) -> tuple[list, list]:
         """Blocks ``Phi_x^{0..length-1}``, ``Phi_u^{0..length-2}`` of one block column, with achievability.
 
         Condensed: the variables are the entries of ``Phi_u^{0..length-2}``; each
         ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
         its support, and its entries off the support are constrained to zero.
+        A block's support is the part of the locality support that the expression
+        can reach (``rule`` keeps the locality support for the multiplier rule).
         """
         cp = self._cp
-        sx, su = self._sup_x, self._sup_u
+        sx, su = supports or (self._sup_x, self._sup_u)
         n = A.shape[0]
         xs = [_Block(cp, sx, identity=True)]
         us: list[_Block] = []
@@ -187,14 +218,18 @@ class CentralizedProblem:
         for k in range(length - 1):
             full_M = sp.csr_array(sp.hstack([LA @ M, LB], format="csr"))
             full_c = LA @ c
-            used = (np.asarray(abs(full_M).sum(axis=1)).ravel() + np.abs(full_c)) > 0
+            used = _row_used(full_M) | (full_c != 0)
             off = np.flatnonzero(used & ~is_inside)
             head = psi[: (k + 1) * nu]
             if off.size:
                 cons.append(full_M[off] @ head + full_c[off] == 0)
             M, c = sp.csr_array(pick @ full_M), pick @ full_c
             us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
-            xs.append(_Block(cp, sx, expr=M @ head + c))
+            eff = np.flatnonzero(_row_used(M) | (c != 0))
+            support = Support(shape=sx.shape, rows=sx.rows[eff], cols=sx.cols[eff])
+            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx,
+                             affine=(sp.csr_array(sp.hstack([M[eff], sp.csr_array((eff.size, psi.size - head.size))])),
+                                     psi, c[eff])))
         return xs, us
 
     def _response_full(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
@@ -203,29 +238,41 @@ class CentralizedProblem:
 
         ``supports`` (default: the locality supports) may leave out whole columns;
         achievability is column by column, so the other columns are unaffected.
+        Each ``Phi_x^{k+1}`` is a variable only where ``A Phi_x^k + B2 Phi_u^k``
+        can structurally be non-zero (inside the locality support): the entries
+        it cannot reach are zero, and as variables they would only add rows that
+        repeat one another (a singular KKT system for the interior-point method).
+        The multiplier rule still uses the locality supports (``rule``).
         """
         cp = self._cp
         sup_x, sup_u = supports or (self._sup_x, self._sup_u)
         xs = [_Block(cp, sup_x, identity=True)]
         us: list[_Block] = []
         n = A.shape[0]
-        sel = left_map(sp.identity(n, format="csr"), sup_x)
-        LA, LB = left_map(A, sup_x), left_map(B2, sup_u)
-        eye = sup_x.identity_values()
+        eye_n = sp.identity(n, format="csr")
+        mask_x, mask_u = _pattern(sup_x), _pattern(sup_u)
+        a_abs, b_abs = _ones(A), _ones(B2)
+        LB = left_map(B2, sup_u)
+        reach_u = _ones(b_abs @ mask_u)
+        pattern = _ones(mask_x.multiply(eye_n))  # Phi_x^{0} = I on the kept columns
+        previous = sup_x
         for k in range(length - 1):
+            pattern = _ones(mask_x.multiply(_ones(a_abs @ pattern + reach_u)))
+            support = Support.of(pattern)
             us.append(_Block(cp, sup_u))
-            xs.append(_Block(cp, sup_x))
+            xs.append(_Block(cp, support, rule=sup_x))
+            sel = left_map(eye_n, support)
+            used = _row_used(sel) | _row_used(LB)
             if k == 0:
-                rhs_const = LA @ eye
-                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LB).sum(axis=1)).ravel()
-                                      + np.abs(rhs_const) > 0)
+                rhs_const = left_map(A, sup_x) @ sup_x.identity_values()
+                rows = np.flatnonzero(used | (rhs_const != 0))
                 cons.append(sel[rows] @ xs[k + 1].expr - LB[rows] @ us[k].expr == rhs_const[rows])
             else:
-                rows = np.flatnonzero(np.asarray(abs(sel).sum(axis=1)).ravel() + np.asarray(abs(LA).sum(axis=1)).ravel()
-                                      + np.asarray(abs(LB).sum(axis=1)).ravel() > 0)
+                LA = left_map(A, previous)
+                rows = np.flatnonzero(used | _row_used(LA))
                 cons.append(sel[rows] @ xs[k + 1].expr - LA[rows] @ xs[k].expr - LB[rows] @ us[k].expr == 0)
+            previous = support
         return xs, us
-
 
     def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
         """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
@@ -236,10 +283,13 @@ class CentralizedProblem:
         columns = []
         for k in times:
             blocks = [(self._columns[i][0] if kind == "x" else self._columns[i][1])[k - i] for i in range(1, k + 1)]
-            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
-            if not terms:
+            if not blocks:
                 columns.append(np.zeros(H.shape[0]))
                 continue
+            if self._intervals is not None and isinstance(disturbance, PolytopicDisturbance):
+                columns.append(self._interval_tightening(cons, H, blocks, disturbance))
+                continue
+            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
             if isinstance(disturbance, LocallyBoundedDisturbance):
                 # only the columns a row can reach enter its norm (the others vanish structurally)
                 parts = []
@@ -253,6 +303,80 @@ class CentralizedProblem:
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
 
+    def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
+        r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
+
+        When every row of ``G`` touches one entry of ``w`` the set is a box (the
+        intersection of the rows on each entry), and the inner LP
+        ``min {xi' g : xi >= 0, xi' Gbar = c}`` of one entry ``c = (H_r Phi)_j`` is
+        ``max(c ub_j, c lb_j)``: an epigraph variable ``t >= c ub_j``, ``t >= c lb_j``
+        (``c ub_j`` with ``c >= 0`` when only ``ub_j`` is finite, ``c = 0`` when
+        neither is). The multiplier rule allows exactly the rows on the entries
+        that row ``r`` can reach, and the other entries of ``H_r Phi`` vanish, so
+        this is the same problem. A row ``H_s = -H_r`` (both bounds of one
+        constraint) shares the epigraph variables:
+        ``max(-c ub, -c lb) = max(c ub, c lb) - c (ub + lb)``.
+        """
+        cp = self._cp
+        lb, ub = self._intervals
+        q = H.shape[0]
+        partner = _negated_rows(H)
+        total: Any = 0
+        for block in blocks:
+            sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
+            if sup.size == 0:
+                continue
+            lo, up = lb[sup.cols], ub[sup.cols]
+            if block.identity:  # Phi = I: a constant tightening
+                c = np.asarray(sp.csr_array(H)[sup.rows, sup.cols]).ravel()
+                with np.errstate(invalid="ignore"):
+                    worst = np.maximum(c * up, c * lo)
+                if not np.isfinite(worst).all():  # unbounded: leave the infeasibility to the general form
+                    total = total + self._dual_tightening(cons, H, [block], [block.left(cp, H)], dist)
+                    continue
+                total = total + np.bincount(sup.rows, weights=worst, minlength=q)
+                continue
+            where = sup.cols * q + sup.rows
+            L = sp.csr_array(left_map(H, block.support)[where])  # c = L v (v: the block's entries)
+            if block.affine is not None:  # v = M z + c0 for a variable z: c = (L M) z + L c0, composed here
+                M, z, c0 = block.affine
+                L, v, offset = sp.csr_array(L @ M), z, L @ c0
+            else:
+                v, offset = block.expr, np.zeros(L.shape[0])
+            fin_lo, fin_up = np.isfinite(lo), np.isfinite(up)
+            both = np.flatnonzero(fin_lo & fin_up)
+            if both.size:
+                # entries of a negated row reuse the epigraph variable of their partner's entry
+                key = {(int(r), int(j)): e for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))}
+                own = np.array([e for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))
+                                if (int(partner[r]), int(j)) not in key or partner[r] > r], dtype=np.int64)
+                source = np.array([e if partner[r] < 0 or partner[r] > r else key.get((int(partner[r]), int(j)), e)
+                                   for e, (r, j) in enumerate(zip(sup.rows[both], sup.cols[both]))], dtype=np.int64)
+                slot = np.full(both.size, -1, dtype=np.int64)
+                slot[own] = np.arange(own.size)
+                t = cp.Variable(own.size)
+                Lo, oo = L[both[own]], offset[both[own]]
+                cons.append(sp.csr_array(sp.diags(up[both[own]]) @ Lo) @ v + up[both[own]] * oo <= t)
+                cons.append(sp.csr_array(sp.diags(lo[both[own]]) @ Lo) @ v + lo[both[own]] * oo <= t)
+                # entry e: t[slot[source[e]]], minus c_e (ub + lb) when it is the negated copy
+                shared = (source != np.arange(both.size)) & (up[both] + lo[both] != 0)  # no term for a symmetric box
+                pick = sp.csr_array((np.ones(both.size), (sup.rows[both], slot[source])), shape=(q, own.size))
+                total = total + pick @ t
+                if shared.any():
+                    e = both[shared]
+                    corr = sp.csr_array((up[e] + lo[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size))
+                    total = total + sp.csr_array(corr @ L[e]) @ v + corr @ offset[e]
+            for side, bound, sign in ((fin_up & ~fin_lo, up, 1.0), (fin_lo & ~fin_up, lo, -1.0)):
+                e = np.flatnonzero(side)
+                if e.size:
+                    cons.append(sign * (L[e] @ v + offset[e]) >= 0)
+                    weights = sp.csr_array((bound[e], (sup.rows[e], np.arange(e.size))), shape=(q, e.size))
+                    total = total + sp.csr_array(weights @ L[e]) @ v + weights @ offset[e]
+            e = np.flatnonzero(~fin_lo & ~fin_up)
+            if e.size:
+                cons.append(L[e] @ v + offset[e] == 0)
+        return total
+
     def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
         """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
         cp = self._cp
@@ -260,7 +384,7 @@ class CentralizedProblem:
         g_abs = sp.csr_array(abs(Gbar))
         total = 0
         for block, term in zip(blocks, terms):
-            reach = _reach(H, block)
+            reach = _reach(H, block, rule=True)
             # row l of G is usable for row r when all of its entries lie where row r can reach
             outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
             allowed = sp.csc_array(outside <= 0)
@@ -340,6 +464,16 @@ class CentralizedProblem:
             raise SolverError(f"Clarabel refused the SLS-MPC problem ({exc}).") from None
         if self.n <= _AFFINE_STATES:
             self._affine = self._affine_model(generic, data)
+        if self._affine is not None:
+            _, Va, _, Vb, _ = self._affine
+            self._changed = (np.flatnonzero(np.diff(Va.indptr)), np.flatnonzero(np.diff(Vb.indptr)))
+
+    def _affine_data(self, x0: np.ndarray) -> dict[str, Any]:
+        """The problem data at ``x0`` from the affine model."""
+        a0, Va, b0, Vb, c0 = self._affine
+        A = self._A_pattern.copy()
+        A.data = a0 + Va @ x0
+        return {"A": A, "b": b0 + Vb @ x0, "c": c0}
 
     def _affine_model(self, generic: np.ndarray, at_generic: dict[str, Any]) -> tuple | None:
         """The problem data as an affine function of ``x0``, read off at ``0`` and the unit vectors.
@@ -390,6 +524,11 @@ class CentralizedProblem:
         fixed.data[where] = A.data
         return fixed
 
+    def prepare(self) -> None:
+        """Compile now (otherwise on the first :meth:`solve`)."""
+        if self._offsets is None:
+            self._setup()
+
     def solve(self, x0: np.ndarray) -> Solution:
         """Solve from ``x0``: cvxpy re-applies the parameter; the persistent Clarabel solver gets the new values."""
         import clarabel
@@ -398,20 +537,26 @@ class CentralizedProblem:
         if self._offsets is None:
             self._setup()
         if self._affine is not None:
-            a0, Va, b0, Vb, c0 = self._affine
-            A = self._A_pattern.copy()
-            A.data = a0 + Va @ x0
-            data = {"A": A, "b": b0 + Vb @ x0, "c": c0}
+            data = self._affine_data(x0)
+            A = data["A"]
         else:
             data = self._data(x0)
             A = self._on_pattern(data["A"])
         result, status = None, ""
         if A is not None:
             try:
-                self._solver.update(q=data["c"], A=A, b=data["b"])
+                if self._affine is not None and self._synced:
+                    # only the entries that depend on x0 change (much cheaper than a full update)
+                    changed_a, changed_b = self._changed
+                    self._solver.update(A=(changed_a, A.data[changed_a]), **(
+                        {"b": (changed_b, data["b"][changed_b])} if changed_b.size else {}))
+                else:
+                    self._solver.update(q=data["c"], A=A, b=data["b"])
+                    self._synced = self._affine is not None
                 result = self._solver.solve()
                 status = str(result.status)
             except Exception:  # an update Clarabel refuses: solve afresh below
+                self._synced = False
                 result = None
         if result is None or not (status == "Solved" or "Infeasible" in status):
             # The robust problems have many optimal maps (only the tightening they produce matters), which can
@@ -441,11 +586,178 @@ class CentralizedProblem:
             start = self._offsets[name]
             return z[start:start + shape[0] * shape[1]].reshape(shape, order="F")
 
-        x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
-        u_pred = value("u", (m, T - 1)).T.copy()
+        if self._fixed is not None:  # S = {0}: the nominal trajectory is P x(0), exactly
+            x_pred = np.vstack([x0[None, :], (self._fixed[0] @ x0).reshape((T - 1, n))])
+            u_pred = (self._fixed[1] @ x0).reshape((T - 1, m))
+        else:
+            x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
+            u_pred = value("u", (m, T - 1)).T.copy()
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
                         "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+
+
+def _sum_of_squares(cp: Any, S: sp.sparray, z: Any, blocks: int) -> Any:
+    """``sum_k ||S z_k||^2`` for ``z = (z_1, ..., z_blocks)`` as one quadratic form of the variable ``z``."""
+    S = sp.csr_array(S)
+    gram = sp.csr_array(S.T @ S)
+    gram = (gram + gram.T) / 2.0
+    return cp.quad_form(z, sp.kron(sp.identity(blocks), gram, format="csc"), assume_PSD=True)
+
+
+class CentralizedProblem:
+    r"""The SLS-MPC problem of one controller: built on the first solve, re-solved with Clarabel each step.
+
+    Block ``Phi_x^{k,i}`` maps the ``i``-th entry of ``[x(0); w(0); ...; w(T-2)]``
+    to ``x(k)``; ``Phi_u^{k,i}`` likewise to ``u(k)``. The nominal problem uses
+    block column ``i = 0`` only; the robust ones the whole block-lower-triangular
+    response. Every block has the locality support of its kind and
+    ``Phi_x^{i,i} = I``, ``Phi_x^{k+1,i} = A Phi_x^{k,i} + B_2 Phi_u^{k,i}``.
+    Without locality and without disturbance the equivalent trajectory QP in
+    ``x(1..T-1), u(0..T-2)`` is solved instead.
+
+    In the robust problems block column 0 only enters through the nominal
+    trajectory ``z = (x(1..T-1), u(0..T-2)) = Phi^{.,0} x(0)``, whose possible
+    values form the affine set ``P x(0) + S`` (:class:`_NominalSubspaces`); ``S``
+    depends only on which entries of ``x(0)`` are zero. One compiled problem is
+    kept per distinct ``S`` (in a closed loop: usually one, the generic ``S``).
+    """
+
+    def __init__(
+        self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
+        locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
+        input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
+        solver_options: dict[str, Any],
+    ) -> None:
+        self._args = dict(A=A, B2=B2, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, horizon=horizon, locality=locality,
+                          state_rows=state_rows, input_rows=input_rows, disturbance=disturbance, soft=soft,
+                          penalty=penalty, solver_options=solver_options)
+        self._subspaces = None
+        n, m = B2.shape
+        if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
+            mask_x, mask_u = locality_masks(A, B2, locality)
+            self._subspaces = _NominalSubspaces(A, B2, mask_x, mask_u, horizon).or_none()
+        self._forms: dict[Any, _Formulation] = {}
+        self._last: _Formulation | None = None
+
+    @property
+    def _affine(self) -> tuple | None:
+        """The affine data model of the formulation solved last (``None``: cvxpy re-applies ``x(0)``)."""
+        return None if self._last is None else self._last._affine
+
+    def solve(self, x0: np.ndarray) -> Solution:
+        """Solve from ``x0`` with the compiled problem of its nominal subspace (compiled on first use)."""
+        if self._subspaces is None:
+            key, nominal = None, None
+        else:
+            key, C = self._subspaces.basis(x0 != 0)
+            nominal = self._subspaces.rows(C)
+        if not self._forms and key not in (None, "generic"):
+            # a first state with zeros that shrink S (x(0) = 0, say): the generic problem is what the next steps
+            # will need, so it is built in this (building) step too, not in the next one
+            generic = self._forms["generic"] = _Formulation(**self._args,
+                                                            nominal=self._subspaces.rows(self._subspaces.generic))
+            generic.prepare()
+        form = self._forms.get(key)
+        if form is None:
+            form = self._forms[key] = _Formulation(**self._args, nominal=nominal)
+        self._last = form
+        return form.solve(x0)
+
+
+class _NominalSubspaces:
+    r"""The nominal trajectories ``Phi^{.,0} x(0)`` of localized maps, as input constraints ``C u = C P_u x(0)``.
+
+    Column ``j`` of the maps is a trajectory ``y_j`` from ``e_j`` (``y_j(0) = e_j``,
+    ``y_j(k+1) = A y_j(k) + B2 v_j(k)``) with ``y_j(k)`` on column ``j`` of the
+    locality support and ``v_j(k)`` on column ``j`` of the input support; its
+    inputs ``v_j = (v_j(0), ..., v_j(T-2))`` form an affine set ``p_j + range(V_j)``
+    (``p_j`` one of them, ``V_j`` the directions). The columns are independent,
+    so the nominal trajectories ``sum_j x0_j y_j`` are exactly the trajectories
+    of ``x(k+1) = A x(k) + B2 u(k)`` from ``x(0)`` whose inputs lie in
+    ``P_u x(0) + S``, ``P_u = [p_1 ... p_n]``, ``S = sum_{j : x0_j != 0} range(V_j)``
+    (a trajectory from ``0`` is determined by its inputs). With ``C`` an
+    orthonormal basis of the complement of ``S`` (SVD, relative rank tolerance
+    ``1e-10``) that is ``C u = C P_u x(0)``: affine in ``x(0)`` for a fixed set
+    of non-zero entries, and no rows at all when the locality does not bind
+    (``S`` is every input sequence). When some column has no such trajectory (a
+    locality that cannot be met), the maps problem is infeasible for every
+    ``x(0)``; :meth:`or_none` then returns ``None`` and the maps are solved.
+    ``u = vec(u(0), ..., u(T-2))``, column-major.
+    """
+
+    def __init__(self, A: sp.csr_array, B2: sp.csr_array, mask_x: sp.sparray, mask_u: sp.sparray,
+                 horizon: int) -> None:
+        import scipy.linalg as sla
+
+        A, B = sp.csr_array(A).toarray(), sp.csr_array(B2).toarray()
+        n, m, T = A.shape[0], B.shape[1], horizon
+        mx, mu = sp.csc_array(mask_x).toarray() != 0, sp.csc_array(mask_u).toarray() != 0
+        self.feasible = True
+        Pu, directions = np.zeros((m * (T - 1), n)), []
+        for j in range(n):
+            inputs = np.flatnonzero(mu[:, j])
+            nv = inputs.size * (T - 1)
+            # y(k) = Y v + y0 for v = (v(0), ..., v(T-2)) on the input support; off the support y(k) = 0
+            Y, y0 = np.zeros((n, nv)), np.eye(n)[:, j]
+            rows, rhs = [], []
+            for k in range(T - 1):
+                Bk = np.zeros((n, nv))
+                Bk[:, k * inputs.size:(k + 1) * inputs.size] = B[:, inputs]
+                Y, y0 = A @ Y + Bk, A @ y0
+                rows.append(Y[~mx[:, j]])
+                rhs.append(-y0[~mx[:, j]])
+            E, f = np.vstack(rows), np.concatenate(rhs)
+            if E.shape[0]:
+                v, *_ = np.linalg.lstsq(E, f, rcond=None)
+                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max()):
+                    self.feasible = False
+                    return
+                N = sla.null_space(E)
+            else:
+                v, N = np.zeros(nv), np.eye(nv)
+            place = (np.arange(T - 1)[:, None] * m + inputs[None, :]).ravel()  # v's entries in vec(u)
+            Pu[place, j] = v
+            D = np.zeros((m * (T - 1), N.shape[1]))
+            D[place] = N
+            directions.append(D)
+        self.Pu = Pu
+        # the state part of P: the trajectories from e_j with the inputs p_j (used when S = {0})
+        Px, y = np.zeros((n * (T - 1), n)), np.eye(n)
+        for k in range(T - 1):
+            y = A @ y + B @ Pu[k * m:(k + 1) * m]
+            Px[k * n:(k + 1) * n] = y
+        self.Px = Px
+        self._directions = directions
+        self._generic_rank, self.generic = self._complement(np.ones(n, dtype=bool))
+        self._cache: dict[bytes, tuple[Any, np.ndarray]] = {np.ones(n, dtype=bool).tobytes(): ("generic",
+                                                                                               self.generic)}
+
+    def or_none(self) -> _NominalSubspaces | None:
+        return self if self.feasible else None
+
+    def rows(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+        """``(C, C P_u, fixed)`` for :class:`_Formulation`; ``fixed = (P_x, P_u)`` when ``S = {0}``."""
+        return C, C @ self.Pu, ((self.Px, self.Pu) if C.shape[0] == self.Pu.shape[0] else None)
+
+    def _complement(self, active: np.ndarray) -> tuple[int, np.ndarray]:
+        """``(dim S, C)`` for the non-zero entries ``active``: rows of ``C`` span the complement of ``S``."""
+        size = self.Pu.shape[0]
+        blocks = [d for d, a in zip(self._directions, active) if a and d.shape[1]]
+        if not blocks:
+            return 0, np.eye(size)
+        U, sv, _ = np.linalg.svd(np.hstack(blocks), full_matrices=True)
+        rank = int(np.sum(sv > 1e-10 * sv[0])) if sv.size and sv[0] > 0 else 0
+        return rank, U[:, rank:].T.copy()
+
+    def basis(self, active: np.ndarray) -> tuple[Any, np.ndarray]:
+        """``(key, C)`` for the non-zero entries ``active`` of ``x(0)``; ``key`` names the subspace."""
+        token = np.asarray(active, dtype=bool).tobytes()
+        if token not in self._cache:
+            rank, C = self._complement(active)
+            # S(active) lies in the generic S; with its dimension it is the generic S
+            self._cache[token] = ("generic", self.generic) if rank == self._generic_rank else (token, C)
+        return self._cache[token]
 
 
 def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
@@ -455,10 +767,10 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
-def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
-    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
+def _reach(H: sp.csr_array, block: _Block, *, rule: bool = False) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones); ``rule``: through its locality support."""
     h_abs = sp.csr_array(abs(H))
-    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.rule if rule else block.support))
     reach = sp.csr_array(reach, copy=True)
     reach.eliminate_zeros()
     reach.data[:] = 1.0
@@ -467,6 +779,61 @@ def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
 
 def _pattern(support: Support) -> sp.csr_array:
     return sp.csr_array((np.ones(support.size), (support.rows, support.cols)), shape=support.shape)
+
+
+def _ones(M: Any) -> sp.csr_array:
+    """The structural pattern of ``M`` (ones where ``M`` has a non-zero)."""
+    out = sp.csr_array(abs(sp.csr_array(M)))
+    out.eliminate_zeros()
+    out.data[:] = 1.0
+    return out
+
+
+def _row_used(M: sp.sparray) -> np.ndarray:
+    """Rows of ``M`` with a non-zero entry."""
+    return np.asarray(abs(sp.csr_array(M)).sum(axis=1)).ravel() > 0
+
+
+def _negated_rows(H: sp.csr_array) -> np.ndarray:
+    """``partner[s] = r`` when row ``H_s = -H_r`` (the other one of a pair; ``-1``: no such row)."""
+    H = sp.csr_array(H)
+    H.sum_duplicates()
+    H.sort_indices()
+    seen: dict[tuple, int] = {}
+    partner = np.full(H.shape[0], -1, dtype=np.int64)
+    for r in range(H.shape[0]):
+        idx, val = H.indices[H.indptr[r]:H.indptr[r + 1]], H.data[H.indptr[r]:H.indptr[r + 1]]
+        mirror = seen.get((idx.tobytes(), (-val).tobytes()))
+        if mirror is not None and partner[mirror] < 0 and idx.size:
+            partner[r], partner[mirror] = mirror, r
+        else:
+            seen.setdefault((idx.tobytes(), val.tobytes()), r)
+    return partner
+
+
+def _box_intervals(dist: Any, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(lb, ub)`` with ``{w : lower <= G w <= upper} = {lb <= w <= ub}`` when every row of ``G`` touches one entry.
+
+    ``None`` when some row touches two entries or an interval is empty (both
+    are left to the general multiplier form).
+    """
+    if not isinstance(dist, PolytopicDisturbance):
+        return None
+    G = sp.csr_array(dist.G)
+    G.eliminate_zeros()
+    counts = np.diff(G.indptr)
+    if np.any(counts > 1):
+        return None
+    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+    for r in np.flatnonzero(counts == 1):
+        j, g = int(G.indices[G.indptr[r]]), float(G.data[G.indptr[r]])
+        lo, up = dist.lower[r] / g, dist.upper[r] / g
+        if g < 0:
+            lo, up = up, lo
+        lb[j], ub[j] = max(lb[j], lo), min(ub[j], up)
+    if np.any(lb > ub):
+        return None
+    return lb, ub
 
 
 def _signed_polytope(dist: PolytopicDisturbance) -> tuple[sp.csr_array, np.ndarray]:
