@@ -621,6 +621,24 @@ def test_robust_nominal_subspaces_equal_the_maps_for_every_zero_pattern(monkeypa
     assert set(problem._forms) == {"generic", (np.zeros(8) != 0).tobytes(), (single != 0).tobytes()}
 
 
+def test_compiled_problems_per_zero_pattern_are_bounded_and_stay_right(monkeypatch):
+    """Many distinct zero patterns of x(0): at most _SUBSPACE_CACHE compiled problems, every step still right."""
+    import slspy.mpc.centralized as centralized
+
+    monkeypatch.setattr(centralized, "_SUBSPACE_CACHE", 3)
+    e, mpc = _pendula_robust()
+    dist = ("polytopic", np.eye(8), -0.02 * np.ones(8), 0.03 * np.ones(8))
+    generic = 0.4 * np.sin(np.arange(8) + 1.0)
+    for j in [0, 2, 4, 6, 0, 1]:  # single-entry states: a proper subspace each, revisiting an evicted one
+        x0 = np.zeros(8)
+        x0[j] = generic[j]
+        check_step(mpc.solve(x0), ref(e, x0, horizon=4, locality=2, dist=dist))
+        problem = _engine_problem(mpc)
+        assert len(problem._forms) <= 3 and len(problem._subspaces._cache) <= 3
+    assert "generic" in problem._forms  # built with the first step, never evicted
+    check_step(mpc.solve(generic), ref(e, generic, horizon=4, locality=2, dist=dist))
+
+
 def test_robust_locality_that_cannot_be_met_is_infeasible_in_both():
     from slspy.mpc.centralized import _NominalSubspaces
 

@@ -10,6 +10,7 @@ nominal subspace (which depends on the zero entries of ``x(0)``; see
 from __future__ import annotations
 
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +35,8 @@ _AFFINE_STATES = 100
 #: states and predicted inputs; above, the nominal column is solved as maps.
 _SUBSPACE_STATES = 100
 _SUBSPACE_INPUTS = 1000
+#: Compiled problems (and subspace bases) kept for the zero patterns of x(0) met most recently.
+_SUBSPACE_CACHE = 8
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -637,7 +640,7 @@ class CentralizedProblem:
         if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
             mask_x, mask_u = locality_masks(A, B2, locality)
             self._subspaces = _NominalSubspaces(A, B2, mask_x, mask_u, horizon).or_none()
-        self._forms: dict[Any, _Formulation] = {}
+        self._forms: OrderedDict[Any, _Formulation] = OrderedDict()  # least recently used first
         self._last: _Formulation | None = None
 
     @property
@@ -661,6 +664,10 @@ class CentralizedProblem:
         form = self._forms.get(key)
         if form is None:
             form = self._forms[key] = _Formulation(**self._args, nominal=nominal)
+            while len(self._forms) > _SUBSPACE_CACHE:  # keep the generic problem and the recent patterns
+                oldest = next(k for k in self._forms if k != "generic")
+                del self._forms[oldest]
+        self._forms.move_to_end(key)
         self._last = form
         return form.solve(x0)
 
@@ -730,8 +737,7 @@ class _NominalSubspaces:
         self.Px = Px
         self._directions = directions
         self._generic_rank, self.generic = self._complement(np.ones(n, dtype=bool))
-        self._cache: dict[bytes, tuple[Any, np.ndarray]] = {np.ones(n, dtype=bool).tobytes(): ("generic",
-                                                                                               self.generic)}
+        self._cache: OrderedDict[bytes, tuple[Any, np.ndarray]] = OrderedDict()
 
     def or_none(self) -> _NominalSubspaces | None:
         return self if self.feasible else None
@@ -757,6 +763,9 @@ class _NominalSubspaces:
             rank, C = self._complement(active)
             # S(active) lies in the generic S; with its dimension it is the generic S
             self._cache[token] = ("generic", self.generic) if rank == self._generic_rank else (token, C)
+            if len(self._cache) > _SUBSPACE_CACHE:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(token)
         return self._cache[token]
 
 
