@@ -51,12 +51,15 @@ def masks(A: np.ndarray, B: np.ndarray, d: int | None) -> tuple[np.ndarray, np.n
     return mx, mu
 
 
-def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None, penalty=None, maps=None):
+def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None, penalty=None, maps=None,
+              terminal=None):
     """Optimal value (with the x(0) term) and u(0), u(0..T-2), x(0..T-1) of the SLS-MPC problem.
 
     dist: None, ("polytopic", G, lower, upper) or ("locally_bounded", sigma).
     maps: force the maps formulation (default: maps unless d is None and dist is None).
     penalty: soft state constraints with an l1 penalty (slack per row and time).
+    terminal: (F, f, weight): F x(T-1) <= f (tightened, softened like the state rows) and the cost
+    weight * max(0, max_i F_i x(T-1) / f_i).
     """
     A, B, Qs, Rs, x0 = (np.asarray(v, dtype=float) for v in (A, B, Qs, Rs, x0))
     n, m = B.shape
@@ -124,6 +127,13 @@ def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None
     add(sx, x, range(1, T), "x")
     add(su, u, range(T - 1), "u")
     cost = sum(cp.sum_squares(Qs @ x[k]) for k in range(T)) + sum(cp.sum_squares(Rs @ u[k]) for k in range(T - 1))
+    if terminal is not None:
+        F, f, weight = (np.asarray(v, dtype=float) for v in terminal)
+        add(list(zip(F, f)), x, [T - 1], "x")
+        if weight:
+            gauge = cp.Variable(nonneg=True)
+            cons.append((F / f[:, None]) @ x[T - 1] <= gauge)
+            cost = cost + weight * gauge
     if slack_terms:
         cost = cost + penalty * sum(slack_terms)
     prob = cp.Problem(cp.Minimize(cost), cons)

@@ -169,3 +169,86 @@ def test_bad_input_is_typed():
         ts.gauge(np.array([np.nan, 0.0]))
     with pytest.raises(ValueError):
         ts.F[0, 0] = 5.0  # read-only
+
+
+# -- the terminal set in SLS-MPC ---------------------------------------------------------------------------------
+
+def _double_integrator():
+    import slspy
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    return slspy.LTISystem(A=A, B2=B), A, B
+
+
+SC = [LinearConstraint(np.eye(2), lower=-1, upper=1)]
+IC = [LinearConstraint([[1.0]], lower=-2, upper=2)]
+
+
+@pytest.mark.parametrize("weight", [0.0, 3.0])
+@pytest.mark.parametrize("kind", ["nominal", "polytopic", "locally_bounded"])
+def test_terminal_constraint_and_gauge_cost_match_the_reference(kind, weight):
+    """SLSMPC with terminal_set equals a plain cvxpy problem with F x(T-1) <= f (and the gauge cost) added."""
+    from mpc_reference import reference
+
+    from slspy.mpc import SLSMPC
+
+    plant, A, B = _double_integrator()
+    dist = {"nominal": None, "polytopic": PolytopicDisturbance(np.eye(2), lower=-0.01, upper=0.02),
+            "locally_bounded": LocallyBoundedDisturbance(sigma=0.01)}[kind]
+    ref_dist = {"nominal": None, "polytopic": ("polytopic", np.eye(2), -0.01 * np.ones(2), 0.02 * np.ones(2)),
+                "locally_bounded": ("locally_bounded", 0.01)}[kind]
+    ts = TerminalSet.maximal(A, B, state_constraints=SC, input_constraints=IC, disturbance=dist)
+    x0 = np.array([0.6, 0.6])
+    T = 8
+    free = SLSMPC(plant, horizon=T, state_constraints=SC, input_constraints=IC, disturbance=dist).solve(x0)
+    assert not ts.contains(free.x_pred[-1])  # without it the last state ends outside: the terminal set binds
+    mpc = SLSMPC(plant, horizon=T, state_constraints=SC, input_constraints=IC, disturbance=dist, terminal_set=ts,
+                 terminal_cost=weight)
+    got = mpc.solve(x0)
+    want = reference(A, B, np.eye(2), np.eye(1), T, x0, state=(np.eye(2), -np.ones(2), np.ones(2)),
+                     inputs=(np.eye(1), -2 * np.ones(1), 2 * np.ones(1)), dist=ref_dist,
+                     maps=kind != "nominal", terminal=(ts.F, ts.f, weight))
+    assert got.objective_value == pytest.approx(want["value"], rel=1e-6, abs=1e-8)
+    np.testing.assert_allclose(got.u_pred, want["u"], atol=1e-5)
+    assert ts.contains(got.x_pred[-1], tol=1e-6)
+
+
+def test_robust_closed_loop_with_terminal_set_stays_feasible_and_inside():
+    """Recursive feasibility: from a feasible state, every step of the robust closed loop is feasible (vertices)."""
+    from slspy.mpc import SLSMPC
+
+    plant, A, B = _double_integrator()
+    dist = PolytopicDisturbance(np.eye(2), lower=-0.02, upper=0.02)
+    ts = TerminalSet.maximal(A, B, state_constraints=SC, input_constraints=IC, disturbance=dist)
+    mpc = SLSMPC(plant, horizon=5, state_constraints=SC, input_constraints=IC, disturbance=dist, terminal_set=ts)
+    rng = np.random.default_rng(7)
+    for x0 in ([0.8, 0.5], [-0.9, 0.7]):
+        x = np.array(x0)
+        for _ in range(25):
+            res = mpc.solve(x)
+            assert ts.contains(res.x_pred[-1], tol=1e-6)
+            x = A @ x + B @ res.u + 0.02 * rng.choice([-1.0, 1.0], size=2)
+            assert np.max(np.abs(x)) <= 1 + 1e-7 and abs(res.u.item()) <= 2 + 1e-7
+
+
+def test_terminal_arguments_are_checked():
+    from slspy.mpc import SLSMPC
+
+    plant, A, B = _double_integrator()
+    ts = TerminalSet.maximal(A, B, state_constraints=SC, input_constraints=IC)
+    with pytest.raises(InvalidTypeError, match="TerminalSet"):
+        SLSMPC(plant, horizon=4, terminal_set=(ts.F, ts.f))
+    with pytest.raises(InvalidValueError, match="terminal_cost"):
+        SLSMPC(plant, horizon=4, terminal_cost=1.0)
+    with pytest.raises(InvalidValueError, match="terminal_cost"):
+        SLSMPC(plant, horizon=4, terminal_set=ts, terminal_cost=-1.0)
+    with pytest.raises(NotSupportedError, match="centralized"):
+        SLSMPC(plant, horizon=4, locality=1, terminal_set=ts, method="admm")
+    other = TerminalSet.maximal(np.array([[0.5]]), np.array([[1.0]]), np.array([[0.0]]),
+                                state_constraints=LinearConstraint(np.eye(1), lower=-1, upper=1))
+    with pytest.raises(DimensionError, match="states"):
+        SLSMPC(plant, horizon=4, terminal_set=other)
+    shifted = TerminalSet(F=ts.F, f=ts.f - 2 * np.abs(ts.f).max(), A_cl=ts.A_cl, K=ts.K)  # 0 outside the set
+    with pytest.raises(InvalidValueError, match="interior"):
+        SLSMPC(plant, horizon=4, terminal_set=shifted, terminal_cost=1.0)

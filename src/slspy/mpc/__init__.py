@@ -14,6 +14,7 @@ from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, P
 from slspy.mpc.controller import MPCController
 from slspy.mpc.formulation import locality_masks
 from slspy.mpc.slsmpc import SLSMPC, MPCResult
+from slspy.mpc.terminal import TerminalSet
 
 __all__ = [
     "SLSMPC",
@@ -23,4 +24,5 @@ __all__ = [
     "PolytopicDisturbance",
     "LocallyBoundedDisturbance",
     "locality_masks",
+    "TerminalSet",
 ]

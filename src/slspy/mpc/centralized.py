@@ -98,7 +98,7 @@ class _Formulation:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any], nominal: tuple | None = None,
+        solver_options: dict[str, Any], nominal: tuple | None = None, terminal: tuple | None = None,
     ) -> None:
         import cvxpy as cp
 
@@ -149,6 +149,8 @@ class _Formulation:
                 # A disturbance column j that no constraint row can see (|H| supp Phi[:, j] = 0 for every
                 # row) only adds free variables: achievability is column-separable, so it is left out.
                 seen = _seen_columns(Hx, mask_x, n) | _seen_columns(Hu, mask_u, n)
+                if terminal is not None:
+                    seen |= _seen_columns(terminal[0], mask_x, n)
                 keep = sp.diags(seen.astype(float))
                 restricted = (Support.of(sp.csc_array(mask_x @ keep)), Support.of(sp.csc_array(mask_u @ keep)))
                 columns += [self._response(cons, A, B2, T - i, restricted) for i in range(1, T)]
@@ -180,8 +182,23 @@ class _Formulation:
         cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
         if self._slack is not None:
             cost = cost + penalty * cp.sum(self._slack)
+        self._terminal_slack = None
+        if terminal is not None:  # F x(T-1) <= f, tightened; the gauge max(0, max_i F_i x / f_i) as a cost
+            F, f, weight = terminal
+            tight = self._tightening(cons, F, "x", disturbance, times=[T - 1])
+            lhs = F @ X[:, T - 2] + (tight[:, 0] if tight is not None else 0)
+            if soft:
+                slack = self._terminal_slack = cp.Variable(F.shape[0], name="terminal_slack")
+                cons += [slack >= 0, lhs <= f + slack]
+                cost = cost + penalty * cp.sum(slack)
+            else:
+                cons.append(lhs <= f)
+            if weight:
+                gauge = cp.Variable(name="terminal_gauge")
+                cons += [gauge >= 0, sp.diags(1.0 / f) @ F @ X[:, T - 2] <= gauge]
+                cost = cost + weight * gauge
         self.problem = cp.Problem(cp.Minimize(cost), cons)
-        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack}
+        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
         self._fallbacks: tuple = ()
@@ -277,12 +294,16 @@ class _Formulation:
             previous = support
         return xs, us
 
-    def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any) -> Any:
-        """The ``(rows, T-1)`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal)."""
+    def _tightening(self, cons: list, H: sp.csr_array, kind: str, disturbance: Any, times: Any = None) -> Any:
+        """The ``(rows, len(times))`` tightening of ``H z(k) <= h`` over the disturbance responses (``None``: nominal).
+
+        ``times`` defaults to every constrained step: ``x(1..T-1)`` or ``u(0..T-2)``.
+        """
         if disturbance is None:
             return None
         cp, T = self._cp, self.T
-        times = range(1, T) if kind == "x" else range(T - 1)  # x(1..T-1) or u(0..T-2)
+        if times is None:
+            times = range(1, T) if kind == "x" else range(T - 1)
         columns = []
         for k in times:
             blocks = [(self._columns[i][0] if kind == "x" else self._columns[i][1])[k - i] for i in range(1, k + 1)]
@@ -596,6 +617,8 @@ class _Formulation:
             x_pred = np.vstack([x0[None, :], value("x", (n, T - 1)).T])
             u_pred = value("u", (m, T - 1)).T.copy()
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
+        if self._terminal_slack is not None:
+            slack = max(slack, float(value("terminal_slack", (self._terminal_slack.size, 1)).max()))
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
                         "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
 
@@ -630,11 +653,11 @@ class CentralizedProblem:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any],
+        solver_options: dict[str, Any], terminal: tuple | None = None,
     ) -> None:
         self._args = dict(A=A, B2=B2, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, horizon=horizon, locality=locality,
                           state_rows=state_rows, input_rows=input_rows, disturbance=disturbance, soft=soft,
-                          penalty=penalty, solver_options=solver_options)
+                          penalty=penalty, solver_options=solver_options, terminal=terminal)
         self._subspaces = None
         n, m = B2.shape
         if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:

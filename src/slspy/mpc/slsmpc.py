@@ -108,6 +108,30 @@ class _Engine:
     warm: bool = False
 
 
+def _terminal(terminal_set: Any, terminal_cost: Any, n: int, method: str) -> tuple[Any, float]:
+    """Validate the terminal ingredients: ``(terminal_set, terminal_cost)``."""
+    from slspy.mpc.terminal import TerminalSet
+
+    weight = as_positive_float(terminal_cost, "terminal_cost", allow_zero=True)
+    if terminal_set is None:
+        if weight:
+            raise InvalidValueError("terminal_cost is the gauge of a terminal set; pass terminal_set=TerminalSet(...) "
+                                    "too, or terminal_cost=0.")
+        return None, 0.0
+    if not isinstance(terminal_set, TerminalSet):
+        raise InvalidTypeError(f"terminal_set must be a slspy.mpc.terminal.TerminalSet; got "
+                               f"{type(terminal_set).__name__}. Build one with TerminalSet.maximal(A, B2, K, ...).")
+    if terminal_set.n_states != n:
+        raise DimensionError(f"terminal_set is for {terminal_set.n_states} states; the system has {n}.")
+    if method != "centralized":
+        raise NotSupportedError("terminal_set is available with method='centralized' only: its rows couple the "
+                                "whole network, which DLMPC's local row agents cannot hold.")
+    if weight and np.any(terminal_set.f <= 0):
+        raise InvalidValueError("terminal_cost needs the gauge of terminal_set, which is finite only when 0 is in "
+                                "its interior (every f_i > 0).")
+    return terminal_set, weight
+
+
 class SLSMPC:
     r"""SLS model predictive control: nominal, robust polytopic and robust locally bounded; centralized or DLMPC.
 
@@ -161,6 +185,14 @@ class SLSMPC:
     admm_options : dict, optional
         For ``method="admm"``: any of ``rho``, ``adaptive_rho``, ``tolerance``,
         ``max_iterations``, ``executor`` (see :class:`slspy.mpc.dlmpc.DLMPCSolver`).
+    terminal_set : TerminalSet, optional
+        A terminal constraint ``F x(T-1) <= f`` on the last predicted state
+        (tightened like the other rows for a disturbance), e.g. the maximal
+        (robust) positively invariant set of :meth:`slspy.mpc.terminal.TerminalSet.maximal`.
+        With soft constraints its rows are softened too. Centralized only.
+    terminal_cost : float, default 0
+        Weight ``c`` of the terminal cost ``c * gauge(x(T-1))`` (the set's gauge
+        ``max(0, max_i F_i x / f_i)``); needs ``terminal_set`` with every ``f_i > 0``.
 
     Examples
     --------
@@ -190,6 +222,8 @@ class SLSMPC:
         penalty: float = 1e4,
         solver_options: dict[str, Any] | None = None,
         admm_options: dict[str, Any] | None = None,
+        terminal_set: Any = None,
+        terminal_cost: float = 0.0,
     ) -> None:
         if not isinstance(system, LTISystem):
             raise InvalidTypeError(f"system must be an slspy LTISystem; got {type(system).__name__}. Build one with "
@@ -249,6 +283,7 @@ class SLSMPC:
         elif self.admm_options:
             raise InvalidValueError("admm_options apply to method='admm' only; for the centralized solve pass "
                                     "solver_options.")
+        self.terminal_set, self.terminal_cost = _terminal(terminal_set, terminal_cost, n, self.method)
         self._engine: _Engine | None = None
         self._engine_lock = threading.Lock()
 
@@ -267,6 +302,8 @@ class SLSMPC:
                 A=self.A, B2=self.B2, Q_sqrt=self.Q_sqrt, R_sqrt=self.R_sqrt, horizon=self.horizon,
                 locality=self.locality, state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
                 soft=self.soft_constraints, penalty=self.penalty, solver_options=self.solver_options,
+                terminal=None if self.terminal_set is None else (sp.csr_array(self.terminal_set.F),
+                                                                 np.array(self.terminal_set.f), self.terminal_cost),
             )
 
             def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
