@@ -172,7 +172,7 @@ class _AgentSet:
     """The row agents of one signal (states or inputs) at one time step (the same at every step)."""
 
     def __init__(self, dim: int, cost: sp.csr_array, K: sp.csr_array, lower: np.ndarray, upper: np.ndarray,
-                 what: str) -> None:
+                 what: str, max_constraints: int = _MAX_AGENT_CONSTRAINTS) -> None:
         terms = []  # (support, kind, coefficients, lower, upper)
         cost = sp.csr_array(cost)
         cost.eliminate_zeros()
@@ -205,10 +205,10 @@ class _AgentSet:
             if a is None:
                 wanted = set(support)
                 for b in by_row.get(support[0], ()):
-                    if wanted.issubset(supports[b]) and (kind == 0 or n_cons[b] < _MAX_AGENT_CONSTRAINTS):
+                    if wanted.issubset(supports[b]) and (kind == 0 or n_cons[b] < max_constraints):
                         a = b
                         break
-            if a is None or (kind == 1 and n_cons[a] >= _MAX_AGENT_CONSTRAINTS):
+            if a is None or (kind == 1 and n_cons[a] >= max_constraints):
                 a = len(supports)
                 supports.append(support)
                 members.append([])
@@ -288,6 +288,57 @@ def _row_chunk(item: tuple) -> np.ndarray:
     return spread
 
 
+def _row_static(agent_sets: tuple, agents: list, local: np.ndarray, n_rows: int, copies: tuple[int, int]) -> dict:
+    """The static data of the row phase on the agents ``agents`` (``(kind, agent, time)``) of one chunk.
+
+    ``local`` is the agent row (numbered from 0 in this chunk) of every copy entry, ``copies`` the range of
+    the chunk's copies in the copy vector.
+    """
+    scal_rows, scal_p, scal_lo, scal_hi = [], [], [], []
+    groups: dict[tuple[int, int], dict[str, list]] = {}
+    row = 0
+    for kind, a, _k in agents:
+        aset = agent_sets[kind]
+        s = aset.supports[a]
+        P, G, lo, hi = aset.P[a], aset.G[a], aset.lo[a], aset.hi[a]
+        if len(s) == 1:
+            lo_i, hi_i = -np.inf, np.inf
+            for g, lo_g, hi_g in zip(G[:, 0], lo, hi):
+                a_, b_ = (lo_g / g, hi_g / g) if g > 0 else (hi_g / g, lo_g / g)
+                lo_i, hi_i = max(lo_i, a_), min(hi_i, b_)
+            if lo_i > hi_i:
+                raise InfeasibleError(f"the constraints on {'state' if kind == 0 else 'input'} {s[0]} "
+                                      f"are contradictory (empty interval [{lo_i}, {hi_i}]).")
+            scal_rows.append(row)
+            scal_p.append(P[0, 0])
+            scal_lo.append(lo_i)
+            scal_hi.append(hi_i)
+        else:
+            key = (len(s), G.shape[0])
+            grp = groups.setdefault(key, {"rows": [], "P": [], "G": [], "lo": [], "hi": []})
+            grp["rows"].append(np.arange(row, row + len(s)))
+            grp["P"].append(P)
+            grp["G"].append(G)
+            grp["lo"].append(lo)
+            grp["hi"].append(hi)
+        row += len(s)
+    assert row == n_rows
+    lengths = np.bincount(local, minlength=int(n_rows))
+    contiguous = bool(lengths.size) and bool(np.all(lengths > 0))
+    return {
+        "seg": None if contiguous else local,  # contiguous rows need only starts and lengths
+        "n_rows": int(n_rows),
+        "lengths": lengths,
+        "starts": (np.concatenate([[0], np.cumsum(lengths)[:-1]]) if contiguous else None),
+        "copies": (int(copies[0]), int(copies[1])),
+        "scalar_rows": np.array(scal_rows, dtype=np.int64),
+        "scalar_p": np.array(scal_p, dtype=float),
+        "scalar_lo": np.array(scal_lo, dtype=float),
+        "scalar_hi": np.array(scal_hi, dtype=float),
+        "groups": [{k: np.array(v) for k, v in g.items()} for g in groups.values()],
+    }
+
+
 def _solve_group(sv: np.ndarray, c: np.ndarray, group: dict, rho: float, scale: float) -> np.ndarray:
     """Exact prox of a batch of multi-row agents: ``min (s)'P s + rho/2 ||s - sv||^2_{C^-1}``, ``lo <= G s <= hi``.
 
@@ -365,6 +416,83 @@ def _col_chunk(item: tuple) -> np.ndarray:
             y /= sqrtw
         out[lo:hi] = y.ravel()
     return out
+
+
+def _column_classes(columns: Any, horizon: int, Mc: sp.csc_array, Muc: sp.csc_array, Acsc: sp.csc_array,
+                    Bcsc: sp.csc_array, count_x: np.ndarray, count_u: np.ndarray, cache: dict,
+                    locality: int) -> list[dict]:
+    """The column projections of ``columns``, grouped into classes (shared basis or batched).
+
+    Column ``j``'s entries are ``[X_2..X_T on M[:, j], U_1..U_{T-1} on Mu[:, j]]`` (``T = horizon``), with
+    ``X_1 = I``, ``X_{k+1} = A X_k + B2 U_k``; ``count_x[i]`` (``count_u[i]``) copies of state (input) row
+    ``i`` weigh its entries in the projection. ``cache`` shares the null-space bases between calls.
+    """
+    T = horizon
+    patterns: dict[tuple, list] = {}
+    for j in columns:
+        Mj = Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]]
+        Uj = Muc.indices[Muc.indptr[j]:Muc.indptr[j + 1]]
+        parts = [Mj, Acsc.indices[Acsc.indptr[j]:Acsc.indptr[j + 1]]]
+        parts += [Acsc.indices[Acsc.indptr[c]:Acsc.indptr[c + 1]] for c in Mj]
+        parts += [Bcsc.indices[Bcsc.indptr[c]:Bcsc.indptr[c + 1]] for c in Uj]
+        rows = np.unique(np.concatenate(parts))
+        nr, nxj, nuj = rows.size, Mj.size, Uj.size
+        A_RM = _dense_block(Acsc, rows, Mj)
+        B_RU = _dense_block(Bcsc, rows, Uj)
+        a_j = _dense_block(Acsc, rows, np.array([j]))[:, 0]
+        S = np.zeros((nr, nxj))
+        S[np.searchsorted(rows, Mj), np.arange(nxj)] = 1.0
+        pj = (T - 1) * (nxj + nuj)
+        E = np.zeros(((T - 1) * nr, pj))
+        b = np.zeros((T - 1) * nr)
+        for k in range(T - 1):  # X_{k+2} = A X_{k+1} + B U_{k+1}
+            r = slice(k * nr, (k + 1) * nr)
+            E[r, k * nxj:(k + 1) * nxj] = S
+            if k > 0:
+                E[r, (k - 1) * nxj:k * nxj] = -A_RM
+            E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
+        b[:nr] = a_j
+        sqrtw = np.sqrt(np.concatenate([np.tile(count_x[Mj], T - 1), np.tile(count_u[Uj], T - 1)]))
+        F = E / sqrtw
+        key = (F.shape, F.tobytes(), b.tobytes())
+        got = cache.get(key)
+        if got is None:
+            got = _nullspace(F, b, j, locality)
+            cache[key] = got
+        patterns.setdefault((pj, got[0].shape[1], id(got[0])), []).append((j, got, sqrtw))
+    unit = all(bool(np.all(w == 1.0)) for members in patterns.values() for _, _, w in members)
+    classes = []
+    batched: dict[tuple[int, int], list] = {}
+    for (pj, rk, _), members in patterns.items():
+        if len(members) >= 8:
+            N, yb = members[0][1]
+            classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
+                            "sqrtw": members[0][2], "N": N, "yb": yb})
+        else:
+            batched.setdefault((pj, rk), []).extend(members)
+    for (pj, _rk), members in batched.items():
+        classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
+                        "sqrtw": np.array([w for _, _, w in members]),
+                        "N": np.array([g[0] for _, g, _ in members]),
+                        "yb": np.array([g[1] for _, g, _ in members])})
+    if unit:  # every entry is copied once: no weighting
+        for cls in classes:
+            cls["sqrtw"] = None
+    return classes
+
+
+def _nullspace(F: np.ndarray, b: np.ndarray, j: int, locality: int) -> tuple[np.ndarray, np.ndarray]:
+    """A null-space basis of ``F`` and the minimum-norm solution of ``F y = b`` (column ``j``)."""
+    U, s, Vt = np.linalg.svd(F, full_matrices=True)
+    tol = max(F.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
+    rank = int((s > tol).sum())
+    yb = Vt[:rank].T @ ((U[:, :rank].T @ b) / s[:rank])
+    if np.linalg.norm(F @ yb - b) > 1e-8 * (1.0 + np.linalg.norm(b)):
+        raise InfeasibleError(
+            f"locality d = {locality} is too small: column {j} of the closed-loop maps has no "
+            "response satisfying the dynamics inside its locality footprint. Increase locality."
+        )
+    return np.ascontiguousarray(Vt[rank:].T), yb
 
 
 def _bool_power(Ab: sp.csr_array, power: int) -> sp.csr_array:
@@ -472,6 +600,13 @@ class DLMPCSolver:
     ('optimal', (4, 4))
     """
 
+    def __new__(cls, *args: Any, disturbance: Any = None, **kwargs: Any) -> DLMPCSolver:
+        if cls is DLMPCSolver and disturbance is not None:  # robust DLMPC: the subclass of dlmpc_robust
+            from slspy.mpc.dlmpc_robust import RobustDLMPCSolver
+
+            return super().__new__(RobustDLMPCSolver)
+        return super().__new__(cls)
+
     def __init__(self, A, B2, Q_sqrt, R_sqrt, *, horizon, locality, state_K, state_lower, state_upper,
                  input_K, input_lower, input_upper, disturbance=None, rho=1.0, adaptive_rho=True,
                  tolerance=1e-5, max_iterations=5000, executor="serial", chunk_size=2048,
@@ -498,11 +633,7 @@ class DLMPCSolver:
         ux = _as_bounds(state_upper, "state_upper", Kx.shape[0], np.inf)
         lu = _as_bounds(input_lower, "input_lower", Ku.shape[0], -np.inf)
         uu = _as_bounds(input_upper, "input_upper", Ku.shape[0], np.inf)
-        if disturbance is not None:
-            raise NotSupportedError(
-                "DLMPCSolver solves the nominal problem only; robust DLMPC (disturbance=...) is not "
-                "implemented in the ADMM path yet. Use the centralized method for robust MPC."
-            )
+        self.disturbance = self._parse_disturbance(disturbance, n)
         self.rho0 = _as_positive(rho, "rho")
         self.adaptive_rho = as_flag(adaptive_rho, "adaptive_rho")
         self.tolerance = _as_positive(tolerance, "tolerance")
@@ -521,6 +652,13 @@ class DLMPCSolver:
         self._rho = self.rho0
 
     # ------------------------------------------------------------------ setup
+
+    def _parse_disturbance(self, disturbance: Any, n: int) -> Any:
+        """The nominal solver has no disturbance (the robust subclass overrides this)."""
+        if disturbance is not None:
+            raise NotSupportedError("this solver is the nominal DLMPC; build robust DLMPC with "
+                                    "DLMPCSolver(..., disturbance=...) or RobustDLMPCSolver.")
+        return None
 
     def _build(self) -> None:
         n, m, T, d = self.n_states, self.n_inputs, self.horizon, self.locality
@@ -549,7 +687,8 @@ class DLMPCSolver:
         Acsc, Bcsc = sp.csc_array(A), sp.csc_array(B2)
         Acsc.sort_indices()
         Bcsc.sort_indices()
-        chunk_classes = [self._col_classes(cbounds[q], cbounds[q + 1], Mc, Muc, Acsc, Bcsc, xs.count, us.count)
+        chunk_classes = [_column_classes(range(cbounds[q], cbounds[q + 1]), T, Mc, Muc, Acsc, Bcsc, xs.count,
+                                         us.count, self._nullspace_cache, d)
                          for q in range(len(cbounds) - 1)]
         del self._nullspace_cache
         order = np.array([j for classes in chunk_classes for cls in classes for j in cls["cols"]], dtype=np.int64)
@@ -651,128 +790,40 @@ class DLMPCSolver:
             a0, a1 = bounds[q], bounds[q + 1]
             r0, r1 = agent_row_start[a0], agent_row_start[a1]
             c0, c1 = (first[r0] if r0 < n_agent_rows else total), (first[r1] if r1 < n_agent_rows else total)
-            self._row_chunks.append(self._row_static(agent_list[a0:a1], r0, r1, c0, c1, seg))
-
-    def _row_static(self, agents, r0, r1, c0, c1, seg) -> dict:
-        scal_rows, scal_p, scal_lo, scal_hi = [], [], [], []
-        groups: dict[tuple[int, int], dict[str, list]] = {}
-        row = 0
-        for kind, a, _k in agents:
-            aset = self._agents[kind]
-            s = aset.supports[a]
-            P, G, lo, hi = aset.P[a], aset.G[a], aset.lo[a], aset.hi[a]
-            if len(s) == 1:
-                lo_i, hi_i = -np.inf, np.inf
-                for g, lo_g, hi_g in zip(G[:, 0], lo, hi):
-                    a_, b_ = (lo_g / g, hi_g / g) if g > 0 else (hi_g / g, lo_g / g)
-                    lo_i, hi_i = max(lo_i, a_), min(hi_i, b_)
-                if lo_i > hi_i:
-                    raise InfeasibleError(f"the constraints on {'state' if kind == 0 else 'input'} {s[0]} "
-                                          f"are contradictory (empty interval [{lo_i}, {hi_i}]).")
-                scal_rows.append(row)
-                scal_p.append(P[0, 0])
-                scal_lo.append(lo_i)
-                scal_hi.append(hi_i)
-            else:
-                key = (len(s), G.shape[0])
-                grp = groups.setdefault(key, {"rows": [], "P": [], "G": [], "lo": [], "hi": []})
-                grp["rows"].append(np.arange(row, row + len(s)))
-                grp["P"].append(P)
-                grp["G"].append(G)
-                grp["lo"].append(lo)
-                grp["hi"].append(hi)
-            row += len(s)
-        assert row == r1 - r0
-        local = seg[c0:c1] - r0
-        lengths = np.bincount(local, minlength=int(r1 - r0))
-        contiguous = bool(lengths.size) and bool(np.all(lengths > 0))
-        return {
-            "seg": None if contiguous else local,  # contiguous rows need only starts and lengths
-            "n_rows": int(r1 - r0),
-            "lengths": lengths,
-            "starts": (np.concatenate([[0], np.cumsum(lengths)[:-1]]) if contiguous else None),
-            "copies": (int(c0), int(c1)),
-            "scalar_rows": np.array(scal_rows, dtype=np.int64),
-            "scalar_p": np.array(scal_p, dtype=float),
-            "scalar_lo": np.array(scal_lo, dtype=float),
-            "scalar_hi": np.array(scal_hi, dtype=float),
-            "groups": [{k: np.array(v) for k, v in g.items()} for g in groups.values()],
-        }
-
-    def _col_classes(self, j0, j1, Mc, Muc, Acsc, Bcsc, count_x, count_u) -> list[dict]:
-        """The column projections of columns ``j0..j1-1``, grouped into classes (shared basis or batched)."""
-        T = self.horizon
-        patterns: dict[tuple, list] = {}
-        for j in range(j0, j1):
-            Mj = Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]]
-            Uj = Muc.indices[Muc.indptr[j]:Muc.indptr[j + 1]]
-            parts = [Mj, Acsc.indices[Acsc.indptr[j]:Acsc.indptr[j + 1]]]
-            parts += [Acsc.indices[Acsc.indptr[c]:Acsc.indptr[c + 1]] for c in Mj]
-            parts += [Bcsc.indices[Bcsc.indptr[c]:Bcsc.indptr[c + 1]] for c in Uj]
-            rows = np.unique(np.concatenate(parts))
-            nr, nxj, nuj = rows.size, Mj.size, Uj.size
-            A_RM = _dense_block(Acsc, rows, Mj)
-            B_RU = _dense_block(Bcsc, rows, Uj)
-            a_j = _dense_block(Acsc, rows, np.array([j]))[:, 0]
-            S = np.zeros((nr, nxj))
-            S[np.searchsorted(rows, Mj), np.arange(nxj)] = 1.0
-            pj = (T - 1) * (nxj + nuj)
-            E = np.zeros(((T - 1) * nr, pj))
-            b = np.zeros((T - 1) * nr)
-            for k in range(T - 1):  # X_{k+2} = A X_{k+1} + B U_{k+1}
-                r = slice(k * nr, (k + 1) * nr)
-                E[r, k * nxj:(k + 1) * nxj] = S
-                if k > 0:
-                    E[r, (k - 1) * nxj:k * nxj] = -A_RM
-                E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
-            b[:nr] = a_j
-            sqrtw = np.sqrt(np.concatenate([np.tile(count_x[Mj], T - 1), np.tile(count_u[Uj], T - 1)]))
-            F = E / sqrtw
-            key = (F.shape, F.tobytes(), b.tobytes())
-            got = self._nullspace_cache.get(key)
-            if got is None:
-                got = self._nullspace(F, b, j)
-                self._nullspace_cache[key] = got
-            patterns.setdefault((pj, got[0].shape[1], id(got[0])), []).append((j, got, sqrtw))
-        unit = all(bool(np.all(w == 1.0)) for members in patterns.values() for _, _, w in members)
-        classes = []
-        batched: dict[tuple[int, int], list] = {}
-        for (pj, rk, _), members in patterns.items():
-            if len(members) >= 8:
-                N, yb = members[0][1]
-                classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
-                                "sqrtw": members[0][2], "N": N, "yb": yb})
-            else:
-                batched.setdefault((pj, rk), []).extend(members)
-        for (pj, _rk), members in batched.items():
-            classes.append({"cols": np.array([j for j, _, _ in members]), "p": pj,
-                            "sqrtw": np.array([w for _, _, w in members]),
-                            "N": np.array([g[0] for _, g, _ in members]),
-                            "yb": np.array([g[1] for _, g, _ in members])})
-        if unit:  # every entry is copied once: no weighting
-            for cls in classes:
-                cls["sqrtw"] = None
-        return classes
-
-    def _nullspace(self, F: np.ndarray, b: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
-        U, s, Vt = np.linalg.svd(F, full_matrices=True)
-        tol = max(F.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
-        rank = int((s > tol).sum())
-        yb = Vt[:rank].T @ ((U[:, :rank].T @ b) / s[:rank])
-        if np.linalg.norm(F @ yb - b) > 1e-8 * (1.0 + np.linalg.norm(b)):
-            raise InfeasibleError(
-                f"locality d = {self.locality} is too small: column {j} of the closed-loop maps has no "
-                "response satisfying the dynamics inside its locality footprint. Increase locality."
-            )
-        return np.ascontiguousarray(Vt[rank:].T), yb
+            self._row_chunks.append(_row_static(self._agents, agent_list[a0:a1], seg[c0:c1] - r0, int(r1 - r0),
+                                                (int(c0), int(c1))))
 
     # ------------------------------------------------------------------ solve
 
-    def _row_phase(self, V: np.ndarray, xc: np.ndarray, c: list[np.ndarray], rho: float,
-                   scale: float) -> np.ndarray:
+    def _step_data(self, x0: np.ndarray) -> tuple:
+        """What the row phase needs from ``x0`` for one solve: ``(xc, c, scale)``.
+
+        The maps do not depend on the size of ``x0``: the iterations run on ``x0 / scale`` (bounds
+        ``/ scale``), so that the cost's weight against ``rho`` does not shrink with the state (which would
+        slow them); ``scale`` is the root mean square of ``||x0 on L_i||`` over the agent rows.
+        ``xc`` holds ``x0[j] / scale`` for every copy entry, ``c`` (per row chunk) the squared norms of
+        ``x0 / scale`` on the agent rows' localities.
+        """
+        xc = x0[self._copy_col]
+        c = [_segment_sum(st, xc[st["copies"][0]:st["copies"][1]] ** 2) for st in self._row_chunks]
+        scale = math.sqrt(sum(float(cq.sum()) for cq in c) / max(1, sum(cq.size for cq in c)))
+        if not scale > 0:
+            scale = 1.0
+        return xc / scale, [cq / (scale * scale) for cq in c], scale
+
+    def _row_phase(self, V: np.ndarray, data: tuple, rho: float) -> np.ndarray:
+        xc, c, scale = data
         items = [(st, V[st["copies"][0]:st["copies"][1]], xc[st["copies"][0]:st["copies"][1]], cq, rho, scale)
                  for st, cq in zip(self._row_chunks, c)]
         return np.concatenate(self._executor.map(_row_chunk, items))
+
+    def _accepts(self, psi: np.ndarray, x0: np.ndarray) -> bool:
+        """The stopping rule's feasibility part: ``Psi``'s prediction violates no row by more than ``eps (1 + |b|)``."""
+        return self._violation(*self._trajectory(psi, x0), relative=True) <= self.tolerance
+
+    def _final_violation(self, psi: np.ndarray, x0: np.ndarray, x_pred: np.ndarray, u_pred: np.ndarray) -> float:
+        """``DLMPCStep.constraint_violation`` of the returned ``Psi``."""
+        return self._violation(x_pred, u_pred)
 
     def _col_phase(self, vbar: np.ndarray) -> np.ndarray:
         items = [(st, vbar[st["entries"][0]:st["entries"][1]]) for st in self._col_chunks]
@@ -810,16 +861,7 @@ class DLMPCSolver:
             rho = self.rho0
         else:
             psi, lam, rho = self._psi.copy(), self._lam.copy(), self._rho
-        # the maps do not depend on the size of x0: solve for x0 / scale (bounds / scale), so that the
-        # cost's weight against rho does not shrink with the state (which would slow the iterations);
-        # the scale is the root mean square of ||x0 on L_i|| over the agent rows (one global reduction)
-        xc = x0[self._copy_col]
-        c = [_segment_sum(st, xc[st["copies"][0]:st["copies"][1]] ** 2) for st in self._row_chunks]
-        scale = math.sqrt(sum(float(cq.sum()) for cq in c) / max(1, sum(cq.size for cq in c)))
-        if not scale > 0:
-            scale = 1.0
-        xc = xc / scale  # now the agent rows' ||x0|L_i||^2 average 1
-        c = [cq / (scale * scale) for cq in c]
+        data = self._step_data(x0)
         alpha = self.relaxation
         eps = self.tolerance
         floor = 1e-3 * math.sqrt(ce.size)
@@ -835,7 +877,7 @@ class DLMPCSolver:
         with np.errstate(divide="ignore", invalid="ignore"), single_threaded():
             for it in range(1, self.max_iterations + 1):
                 np.subtract(psi_c, lam, out=work)
-                phi = self._row_phase(work, xc, c, rho, scale)
+                phi = self._row_phase(work, data, rho)
                 # work = phi_hat + lam, phi_hat = alpha phi + (1 - alpha) psi_c (over-relaxation)
                 if alpha == 1.0:
                     np.add(phi, lam, out=work)
@@ -859,7 +901,7 @@ class DLMPCSolver:
                 eps_pri = eps * (floor + max(np.linalg.norm(phi), np.linalg.norm(psi_c)))
                 eps_dual = eps * (floor + rho * np.linalg.norm(lam))
                 if r_norm <= eps_pri and s_norm <= eps_dual:
-                    if self._violation(*self._trajectory(psi, x0), relative=True) <= eps:
+                    if self._accepts(psi, x0):
                         status = "optimal"
                         break
                     if self.adaptive_rho and it >= next_boost:
@@ -880,7 +922,7 @@ class DLMPCSolver:
         self._psi, self._lam, self._rho = psi, lam, rho
         x_pred, u_pred = self._trajectory(psi, x0)
         objective = self._objective(x_pred, u_pred)
-        violation = self._violation(x_pred, u_pred)
+        violation = self._final_violation(psi, x0, x_pred, u_pred)
         return DLMPCStep(x_pred=x_pred, u_pred=u_pred, objective_value=objective, iterations=it,
                          primal_residual=r_norm, dual_residual=s_norm, status=status,
                          solve_time=time.perf_counter() - start, rho=rho, constraint_violation=violation)
