@@ -406,6 +406,12 @@ def _col_chunk(item: tuple) -> np.ndarray:
         sqrtw = cls["sqrtw"]
         if sqrtw is not None:
             y0 = y0 * sqrtw
+        if "Pi" in cls:  # entries without copies (weight 0): the oblique projection y = Pi v + off
+            Pi = cls["Pi"]
+            y = y0 @ Pi.T if Pi.ndim == 2 else np.einsum("cpq,cq->cp", Pi, y0)
+            y += cls["off"]
+            out[lo:hi] = y.ravel()
+            continue
         N = cls["N"]
         if N.ndim == 2:
             y = (y0 @ N) @ N.T
@@ -418,6 +424,39 @@ def _col_chunk(item: tuple) -> np.ndarray:
     return out
 
 
+def column_system(j: int, horizon: int, Mc: sp.csc_array, Muc: sp.csc_array, Acsc: sp.csc_array,
+                  Bcsc: sp.csc_array) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The achievability ``E y = b`` of column ``j`` on its footprint, and its state and input rows ``Mj, Uj``.
+
+    ``y = [X_2..X_T on Mj, U_1..U_{T-1} on Uj]``, ``X_1 = e_j``, ``X_{k+1} = A X_k + B2 U_k`` on the rows
+    the column can reach (``T = horizon``).
+    """
+    T = horizon
+    Mj = Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]]
+    Uj = Muc.indices[Muc.indptr[j]:Muc.indptr[j + 1]]
+    parts = [Mj, Acsc.indices[Acsc.indptr[j]:Acsc.indptr[j + 1]]]
+    parts += [Acsc.indices[Acsc.indptr[c]:Acsc.indptr[c + 1]] for c in Mj]
+    parts += [Bcsc.indices[Bcsc.indptr[c]:Bcsc.indptr[c + 1]] for c in Uj]
+    rows = np.unique(np.concatenate(parts))
+    nr, nxj, nuj = rows.size, Mj.size, Uj.size
+    A_RM = _dense_block(Acsc, rows, Mj)
+    B_RU = _dense_block(Bcsc, rows, Uj)
+    a_j = _dense_block(Acsc, rows, np.array([j]))[:, 0]
+    S = np.zeros((nr, nxj))
+    S[np.searchsorted(rows, Mj), np.arange(nxj)] = 1.0
+    pj = (T - 1) * (nxj + nuj)
+    E = np.zeros(((T - 1) * nr, pj))
+    b = np.zeros((T - 1) * nr)
+    for k in range(T - 1):  # X_{k+2} = A X_{k+1} + B U_{k+1}
+        r = slice(k * nr, (k + 1) * nr)
+        E[r, k * nxj:(k + 1) * nxj] = S
+        if k > 0:
+            E[r, (k - 1) * nxj:k * nxj] = -A_RM
+        E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
+    b[:nr] = a_j
+    return E, b, Mj, Uj
+
+
 def _column_classes(columns: Any, horizon: int, Mc: sp.csc_array, Muc: sp.csc_array, Acsc: sp.csc_array,
                     Bcsc: sp.csc_array, count_x: np.ndarray, count_u: np.ndarray, cache: dict,
                     locality: int) -> list[dict]:
@@ -425,34 +464,24 @@ def _column_classes(columns: Any, horizon: int, Mc: sp.csc_array, Muc: sp.csc_ar
 
     Column ``j``'s entries are ``[X_2..X_T on M[:, j], U_1..U_{T-1} on Mu[:, j]]`` (``T = horizon``), with
     ``X_1 = I``, ``X_{k+1} = A X_k + B2 U_k``; ``count_x[i]`` (``count_u[i]``) copies of state (input) row
-    ``i`` weigh its entries in the projection. ``cache`` shares the null-space bases between calls.
+    ``i`` weigh its entries in the projection; a zero count leaves the entry free (it has no copy, and the
+    projection is the oblique one of :func:`_oblique_projection`). ``cache`` shares the bases between calls.
     """
     T = horizon
     patterns: dict[tuple, list] = {}
+    oblique: dict[tuple, list] = {}
     for j in columns:
-        Mj = Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]]
-        Uj = Muc.indices[Muc.indptr[j]:Muc.indptr[j + 1]]
-        parts = [Mj, Acsc.indices[Acsc.indptr[j]:Acsc.indptr[j + 1]]]
-        parts += [Acsc.indices[Acsc.indptr[c]:Acsc.indptr[c + 1]] for c in Mj]
-        parts += [Bcsc.indices[Bcsc.indptr[c]:Bcsc.indptr[c + 1]] for c in Uj]
-        rows = np.unique(np.concatenate(parts))
-        nr, nxj, nuj = rows.size, Mj.size, Uj.size
-        A_RM = _dense_block(Acsc, rows, Mj)
-        B_RU = _dense_block(Bcsc, rows, Uj)
-        a_j = _dense_block(Acsc, rows, np.array([j]))[:, 0]
-        S = np.zeros((nr, nxj))
-        S[np.searchsorted(rows, Mj), np.arange(nxj)] = 1.0
-        pj = (T - 1) * (nxj + nuj)
-        E = np.zeros(((T - 1) * nr, pj))
-        b = np.zeros((T - 1) * nr)
-        for k in range(T - 1):  # X_{k+2} = A X_{k+1} + B U_{k+1}
-            r = slice(k * nr, (k + 1) * nr)
-            E[r, k * nxj:(k + 1) * nxj] = S
-            if k > 0:
-                E[r, (k - 1) * nxj:k * nxj] = -A_RM
-            E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
-        b[:nr] = a_j
+        E, b, Mj, Uj = column_system(j, T, Mc, Muc, Acsc, Bcsc)
+        pj = E.shape[1]
         sqrtw = np.sqrt(np.concatenate([np.tile(count_x[Mj], T - 1), np.tile(count_u[Uj], T - 1)]))
+        if not np.all(sqrtw > 0):
+            key = ("oblique", E.shape, E.tobytes(), b.tobytes(), sqrtw.tobytes())
+            got = cache.get(key)
+            if got is None:
+                got = _oblique_projection(E, b, sqrtw, j, locality)
+                cache[key] = got
+            oblique.setdefault((pj, id(got[0])), []).append((j, got))
+            continue
         F = E / sqrtw
         key = (F.shape, F.tobytes(), b.tobytes())
         got = cache.get(key)
@@ -478,7 +507,30 @@ def _column_classes(columns: Any, horizon: int, Mc: sp.csc_array, Muc: sp.csc_ar
     if unit:  # every entry is copied once: no weighting
         for cls in classes:
             cls["sqrtw"] = None
+    stacked: dict[int, list] = {}
+    for (pj, _), members in oblique.items():
+        if len(members) >= 8:
+            classes.append({"cols": np.array([j for j, _ in members]), "p": pj, "sqrtw": None,
+                            "Pi": members[0][1][0], "off": members[0][1][1]})
+        else:
+            stacked.setdefault(pj, []).extend(members)
+    for pj, members in stacked.items():
+        classes.append({"cols": np.array([j for j, _ in members]), "p": pj, "sqrtw": None,
+                        "Pi": np.array([g[0] for _, g in members]), "off": np.array([g[1] for _, g in members])})
     return classes
+
+
+def _oblique_projection(E: np.ndarray, b: np.ndarray, sqrtw: np.ndarray, j: int,
+                        locality: int) -> tuple[np.ndarray, np.ndarray]:
+    """``argmin_y ||W^(1/2) (y - v)||^2`` s.t. ``E y = b`` for weights ``W`` with zeros, as ``y = Pi v + off``.
+
+    With ``y = yb + N z`` (``N`` a null-space basis of ``E``), ``z = pinv(W^(1/2) N) W^(1/2) (v - yb)``: the
+    weighted entries are determined, the free ones take the minimum-norm ``z``.
+    """
+    N, yb = _nullspace(E, b, j, locality)
+    WN = sqrtw[:, None] * N
+    Pi = N @ np.linalg.pinv(WN, rcond=1e-12) * sqrtw[None, :]
+    return np.ascontiguousarray(Pi), yb - Pi @ yb
 
 
 def _nullspace(F: np.ndarray, b: np.ndarray, j: int, locality: int) -> tuple[np.ndarray, np.ndarray]:
@@ -795,6 +847,13 @@ class DLMPCSolver:
 
     # ------------------------------------------------------------------ solve
 
+    #: copies whose residuals balance rho (None: all)
+    _balance_copies: np.ndarray | None = None
+
+    def _cold_start(self) -> np.ndarray:
+        """``Psi`` of a cold start: the minimum-norm achievable maps (the column phase from 0)."""
+        return self._col_phase(np.zeros(self._nnz))
+
     def _step_data(self, x0: np.ndarray) -> tuple:
         """What the row phase needs from ``x0`` for one solve: ``(xc, c, scale)``.
 
@@ -856,7 +915,7 @@ class DLMPCSolver:
         start = time.perf_counter()
         ce, cnt = self._copy_entry, self._count_entry
         if not warm_start or self._psi is None:
-            psi = self._col_phase(np.zeros(self._nnz))
+            psi = self._cold_start()
             lam = np.zeros(ce.size)
             rho = self.rho0
         else:
@@ -872,7 +931,7 @@ class DLMPCSolver:
         next_update = _RHO_FIRST
         next_boost = 0
         unit = self._unit_counts  # every entry copied once: ce is a permutation
-        vbar = np.empty(self._nnz)
+        vbar = np.zeros(self._nnz)
         work = np.empty(ce.size)
         with np.errstate(divide="ignore", invalid="ignore"), single_threaded():
             for it in range(1, self.max_iterations + 1):
@@ -888,9 +947,12 @@ class DLMPCSolver:
                 if unit:
                     vbar[ce] = work
                 else:
-                    vbar = np.bincount(ce, weights=work, minlength=self._nnz) / cnt
+                    # entries without a copy (robust DLMPC's free disturbance entries) average to 0: the
+                    # column projection gives them weight 0
+                    np.divide(np.bincount(ce, weights=work, minlength=self._nnz), cnt, out=vbar, where=cnt > 0)
                 psi = self._col_phase(vbar)
                 psi_c_new = psi[ce]
+                psi_c_old = psi_c
                 # lam <- lam + phi_hat - psi_c_new, with work = phi_hat + lam
                 np.subtract(work, psi_c_new, out=lam)
                 np.subtract(psi_c_new, psi_c, out=work)
@@ -913,8 +975,18 @@ class DLMPCSolver:
                         continue
                 if self.adaptive_rho and it >= next_update:
                     next_update = max(it + _RHO_EVERY, int(it * _RHO_GROWTH))
-                    # balance the residuals relative to their stopping thresholds
-                    ratio = math.sqrt((r_norm / eps_pri) / max(s_norm / eps_dual, 1e-300))
+                    # balance the residuals relative to their stopping thresholds, on the copies where rho
+                    # matters (robust DLMPC: the x(0) part; its disturbance part is a feasibility problem,
+                    # whose iterates do not depend on rho)
+                    sel = self._balance_copies
+                    if sel is None:
+                        rb, sb, pb, db = r_norm, s_norm, eps_pri, eps_dual
+                    else:
+                        rb = float(np.linalg.norm(phi[sel] - psi_c[sel]))
+                        sb = rho * float(np.linalg.norm(psi_c[sel] - psi_c_old[sel]))
+                        pb = eps * (floor + max(np.linalg.norm(phi[sel]), np.linalg.norm(psi_c[sel])))
+                        db = eps * (floor + rho * np.linalg.norm(lam[sel]))
+                    ratio = math.sqrt((rb / pb) / max(sb / db, 1e-300))
                     if not (1.0 / _RHO_TRIGGER <= ratio <= _RHO_TRIGGER):
                         factor = min(max(ratio, 1e-3), 1e3)
                         rho *= factor

@@ -65,9 +65,11 @@ from slspy.mpc.dlmpc import (
     _AgentSet,
     _bool_power,
     _column_classes,
+    _nullspace,
     _row_chunk,
     _row_static,
     _segment_sum,
+    column_system,
 )
 
 __all__ = ["RobustDLMPCSolver"]
@@ -449,7 +451,7 @@ class RobustDLMPCSolver(DLMPCSolver):
                         row = masks[kind]
                         seen[row.indices[row.indptr[i]:row.indptr[i + 1]]] = True
         seen_cols = np.flatnonzero(seen)
-        count_w = [np.maximum(cons_count[0], 1), np.maximum(cons_count[1], 1)]
+        count_w = cons_count  # a disturbance entry no constraint agent holds has no copy (weight 0)
         groups = [0] + list(range(1, T - 1)) if seen_cols.size else [0]
         # ---- column agents (group g, column j), chunked; psi ordered by chunk, class, member
         Mc, Muc = sp.csc_array(M), sp.csc_array(Mu)
@@ -546,19 +548,6 @@ class RobustDLMPCSolver(DLMPCSolver):
             copy_col.extend(cc_col)
             self._checks.extend(checks)
             start += sum(x.size for x in ce)
-        # free copies: disturbance entries of rows no constraint agent holds (their prox is the identity)
-        free = []
-        for kind in (0, 1):
-            for i in np.flatnonzero(cons_count[kind] == 0):
-                cols, where = row_cols(kind, int(i))
-                keep = seen[cols]
-                for g in groups[1:]:
-                    for t in (range(g + 1, T) if kind == 0 else range(g, T - 1)):
-                        free.append(entries(g, kind, t, int(i), cols[keep], where[keep]))
-        free = np.concatenate(free) if free else np.zeros(0, dtype=np.int64)
-        self._free = (start, start + free.size)
-        copy_entry.append(free)
-        copy_col.append(np.zeros(free.size, dtype=np.int64))
         self._copy_entry = np.concatenate(copy_entry).astype(np.int64)
         self._copy_col = np.concatenate(copy_col).astype(np.int64)
         got = np.bincount(self._copy_entry, minlength=nnz)
@@ -567,6 +556,46 @@ class RobustDLMPCSolver(DLMPCSolver):
         self._count_entry = count_entry
         self._unit_counts = bool(np.all(count_entry == 1.0))
         self._check_data()
+        is_x0 = np.zeros(self._copy_entry.size, dtype=bool)
+        for st in self._row_chunks:
+            lo = st["copies"][0]
+            is_x0[lo:lo + st["n_cost"] + st["n_cx"]] = True
+        self._balance_copies = np.flatnonzero(is_x0)
+        self._w_start = self._disturbance_start(col_agents[n:], ptr, Mc, Muc, Acsc, Bcsc)
+
+    def _disturbance_start(self, columns, ptr, Mc, Muc, Acsc, Bcsc) -> tuple[np.ndarray, np.ndarray]:
+        """Cold-start disturbance responses: per column, the achievable one with the least ``sum ||c||^2``.
+
+        ``c = h' W`` is what the tightened rows see; the per-entry minimum norm (the nominal cold start)
+        ignores that rows of one constraint can cancel each other (an actuated state cancelling an
+        unactuated one) and starts far from robust feasibility. Column-local: each column uses only the
+        constraint rows in its footprint. A tiny ridge picks the smallest such response.
+        """
+        if not columns or not self._n_checks:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        chk = self._chk
+        Cmap = sp.csc_array((chk["w_coef"], (chk["w_slot"], chk["w_e"])),
+                            shape=(self._n_checks * chk["K"], self._nnz))
+        idx, vals = [], []
+        for g, j in columns:
+            E, b, _, _ = column_system(j, self.horizon - g, Mc, Muc, Acsc, Bcsc)
+            e = ptr[g, j] + np.arange(E.shape[1])
+            C = Cmap[:, e]
+            C = C[np.flatnonzero(np.diff(sp.csr_array(C).indptr))].toarray()
+            N, yb = _nullspace(E, b, j, self.locality)
+            if C.shape[0] and N.shape[1]:
+                CN = C @ N
+                ridge = 1e-9 * (1.0 + float(np.sum(CN * CN)))
+                z = -np.linalg.solve(CN.T @ CN + ridge * np.eye(N.shape[1]), CN.T @ (C @ yb))
+                yb = yb + N @ z
+            idx.append(e)
+            vals.append(yb)
+        return np.concatenate(idx), np.concatenate(vals)
+
+    def _cold_start(self) -> np.ndarray:
+        psi = self._col_phase(np.zeros(self._nnz))
+        psi[self._w_start[0]] = self._w_start[1]
+        return psi
 
     def _row_chunk_static(self, chunk, row_cols, entries, seen, groups, start):
         """Static data of one row chunk: cost agents (the nominal prox), then constraint agents by solver type."""
@@ -914,10 +943,7 @@ class RobustDLMPCSolver(DLMPCSolver):
         xc, c, scale = data
         items = [(st, V[st["copies"][0]:st["copies"][1]], xc[st["copies"][0]:st["copies"][1]], cq, rho, scale)
                  for st, cq in zip(self._row_chunks, c)]
-        parts = self._executor.map(_robust_row_chunk, items)
-        f0, f1 = self._free
-        parts.append(V[f0:f1])  # the free copies: no term, the prox is the identity
-        return np.concatenate(parts)
+        return np.concatenate(self._executor.map(_robust_row_chunk, items))
 
     def _trajectory(self, psi: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, m, T = self.n_states, self.n_inputs, self.horizon
