@@ -147,7 +147,35 @@ def _parse(disturbance: Any, n: int) -> dict:
 # --------------------------------------------------------------------------- the row subproblems
 
 
-def _x0_reduction(P: np.ndarray, h: np.ndarray, sv: np.ndarray, cc: np.ndarray, rho: float) -> tuple:
+def _affine_chunk(item: tuple) -> np.ndarray:
+    """Column phase on one chunk: its projections as one block-diagonal affine map ``y = Op v + off``."""
+    static, vbar = item
+    return static["op"] @ vbar + static["off"]
+
+
+def _class_operators(cls: dict) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The dense affine map ``(Op, off)`` of every column of one class of :func:`_column_classes`."""
+    count = cls["cols"].size
+    out = []
+    for c in range(count):
+        if "Pi" in cls:
+            Pi = cls["Pi"] if cls["Pi"].ndim == 2 else cls["Pi"][c]
+            off = cls["off"] if cls["off"].ndim == 1 else cls["off"][c]
+            out.append((Pi, off))
+            continue
+        N = cls["N"] if cls["N"].ndim == 2 else cls["N"][c]
+        yb = cls["yb"] if cls["yb"].ndim == 1 else cls["yb"][c]
+        w = cls["sqrtw"]
+        if w is None:
+            out.append((N @ N.T, yb))
+        else:
+            w = w if w.ndim == 1 else w[c]
+            out.append(((N @ N.T) * (w[None, :] / w[:, None]), yb / w))
+    return out
+
+
+def _x0_reduction(P: np.ndarray, h: np.ndarray, sv: np.ndarray, cc: np.ndarray, rho: float,
+                  no_cost: bool = False) -> tuple:
     """Reduce the ``x(0)`` part of a batch of agents to the scalar ``a = h's``.
 
     With ``s = sv + D beta`` (``D = diag(sqrt(cc))``, ``beta_i = alpha_i sqrt(cc_i)``), the part is
@@ -156,8 +184,11 @@ def _x0_reduction(P: np.ndarray, h: np.ndarray, sv: np.ndarray, cc: np.ndarray, 
     """
     D = np.sqrt(cc)
     p = P.shape[1]
-    H = 2.0 * D[:, :, None] * P * D[:, None, :] + rho * np.eye(p)
     Dh = D * h
+    if no_cost:  # H = rho I
+        hinv_dh = Dh / rho
+        return np.zeros_like(Dh), hinv_dh, np.sum(h * sv, axis=1), np.sum(Dh * hinv_dh, axis=1)
+    H = 2.0 * D[:, :, None] * P * D[:, None, :] + rho * np.eye(p)
     rhs = np.stack([-2.0 * D * np.einsum("aij,aj->ai", P, sv), Dh], axis=2)
     sol = np.linalg.solve(H, rhs)
     beta_star, hinv_dh = sol[..., 0], sol[..., 1]
@@ -323,7 +354,7 @@ def _robust_row_chunk(item: tuple) -> np.ndarray:
         svb, ccb = sv[rows], cc_pad[rows]
         na, K = bt["nslot"].shape
         cv = np.bincount(bt["slot"], weights=bt["coef"] * Vw[bt["wq"]], minlength=na * K).reshape(na, K)
-        beta_star, hinv_dh, a_star, m = _x0_reduction(bt["P"], bt["h"], svb, ccb, rho)
+        beta_star, hinv_dh, a_star, m = _x0_reduction(bt["P"], bt["h"], svb, ccb, rho, bt["no_cost"])
         wa = rho * m
         side = bt["side"]
         bu, bl = bt["bu"] / scale, bt["bl"] / scale
@@ -477,12 +508,15 @@ class RobustDLMPCSolver(DLMPCSolver):
                     cls["group"] = g
                     classes.append(cls)
             base = offset
+            blocks, offs = [], []
             for cls in classes:
-                cls["slice"] = (offset - base, offset - base + cls["cols"].size * cls["p"])
                 ptr[cls["group"], cls["cols"]] = offset + np.arange(cls["cols"].size) * cls["p"]
                 offset += cls["cols"].size * cls["p"]
-                del cls["cols"], cls["group"]
-            self._col_chunks.append({"classes": classes, "entries": (base, offset)})
+                for op, off in _class_operators(cls):
+                    blocks.append(op)
+                    offs.append(off)
+            self._col_chunks.append({"op": sp.csr_array(sp.block_diag(blocks, format="csr")),
+                                     "off": np.concatenate(offs), "entries": (base, offset)})
         nnz = offset
         self._nnz = nnz
         # position of (i, j) inside column j's mask list, per row i (CSR order)
@@ -735,7 +769,7 @@ class RobustDLMPCSolver(DLMPCSolver):
             wq.append(info["wq"])
             slot.append(info["wslot"] + b * K)
             coef.append(info["wcoef"])
-        bt = {"type": typ, "rows": rows, "P": P, "h": h, "nslot": nslot,
+        bt = {"type": typ, "rows": rows, "P": P, "h": h, "nslot": nslot, "no_cost": not np.any(P),
               "wq": np.concatenate(wq), "slot": np.concatenate(slot), "coef": np.concatenate(coef),
               "side": np.array([info["side"] for info in members]),
               "bu": np.array([info["bu"] for info in members]), "bl": np.array([info["bl"] for info in members])}
@@ -938,6 +972,10 @@ class RobustDLMPCSolver(DLMPCSolver):
         xc = xc / scale
         s2 = scale * scale
         return xc, [(cq / s2, cc / s2) for cq, cc in zip(c_cost, c_cons)], scale
+
+    def _col_phase(self, vbar: np.ndarray) -> np.ndarray:
+        items = [(st, vbar[st["entries"][0]:st["entries"][1]]) for st in self._col_chunks]
+        return np.concatenate(self._executor.map(_affine_chunk, items))
 
     def _row_phase(self, V: np.ndarray, data: tuple, rho: float) -> np.ndarray:
         xc, c, scale = data
