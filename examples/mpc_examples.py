@@ -78,6 +78,7 @@ def closed_loop(example: dict, *, method: str = "centralized", **options) -> dic
     results = controller.results[: steps - 1]
     times = [r.solve_time for r in results]
     return dict(cost=cost, iterations=float(np.mean([r.iterations for r in results])),
+                max_iterations=int(max(r.iterations for r in results)), status=[r.status for r in results],
                 first_step_s=times[0], median_step_s=float(np.median(times[1:])), max_step_s=float(max(times[1:])),
                 x=run.x, u=run.u, run=run, mpc=mpc)
 

@@ -519,6 +519,7 @@ class RobustDLMPCSolver(DLMPCSolver):
                                      "off": np.concatenate(offs), "entries": (base, offset)})
         nnz = offset
         self._nnz = nnz
+        self._layout = (ptr, nx, nu, Mc, Muc, seen)
         # position of (i, j) inside column j's mask list, per row i (CSR order)
         pos = []
         for Mk, Mck in ((M, Mc), (Mu, Muc)):
@@ -989,6 +990,35 @@ class RobustDLMPCSolver(DLMPCSolver):
         x_pred = np.vstack([x0[None, :], flat[:(T - 1) * n].reshape(T - 1, n)])
         u_pred = flat[(T - 1) * n:].reshape(T - 1, m).copy()
         return x_pred, u_pred
+
+    def block(self, i: int, k: int, *, inputs: bool = False, psi: np.ndarray | None = None) -> np.ndarray:
+        """The block ``Phi_x^{k,i}`` (``inputs``: ``Phi_u^{k,i}``) of ``Psi`` (default: the last solve's), dense.
+
+        Block column ``i = 0`` is the response to ``x(0)``, ``i >= 1`` to ``w(i-1)``; ``Phi_x^{i,i} = I``. The
+        disturbance columns no constraint row can see are not part of the problem and are returned as 0.
+        """
+        psi = self._psi if psi is None else np.asarray(psi, dtype=float)
+        if psi is None:
+            raise InvalidValueError("no solve yet: call solve(x0) first or pass psi.")
+        T, n = self.horizon, self.n_states
+        rows = self.n_inputs if inputs else n
+        last = T - 2 if inputs else T - 1
+        if not (0 <= i <= T - 1 and i <= k <= last):
+            raise InvalidValueError(f"no block ({k}, {i}): need 0 <= i <= k <= {last}.")
+        if not inputs and k == i:
+            return np.eye(n)
+        ptr, nx, nu, Mc, Muc, _seen = self._layout
+        out = np.zeros((rows, n))
+        if i > T - 2:
+            return out
+        for j in np.flatnonzero(ptr[i] >= 0):
+            if inputs:
+                start = ptr[i, j] + (T - i - 1) * nx[j] + (k - i) * nu[j]
+                out[Muc.indices[Muc.indptr[j]:Muc.indptr[j + 1]], j] = psi[start:start + nu[j]]
+            else:
+                start = ptr[i, j] + (k - i - 1) * nx[j]
+                out[Mc.indices[Mc.indptr[j]:Mc.indptr[j + 1]], j] = psi[start:start + nx[j]]
+        return out
 
     def tightened_rows(self, psi: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every constraint row at every time, evaluated on ``psi`` (one entry per constraint agent).
