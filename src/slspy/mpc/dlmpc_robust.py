@@ -239,7 +239,7 @@ def _ball_shrink(at: np.ndarray, wa: np.ndarray, r: np.ndarray, nu: np.ndarray, 
     ``c`` shrinks along itself, ``c = beta cv`` (``r = ||cv||``); returns ``(a, beta)``. At the active
     constraint ``E(beta) = at - B + rho(beta) (sigma - k (1/beta - 1)) = 0`` with ``rho = sqrt(beta^2 r^2 +
     kappa^2)`` and ``k = wa / (nu sigma)``; ``E`` increases with ``beta`` (so the root is unique), and is
-    solved by Newton's method safeguarded by bisection.
+    solved by Newton's method in ``1 / beta``, safeguarded by bisection, to machine precision.
     """
     kappa = np.sqrt(kappa2)
     feasible = at + sigma * np.sqrt(r * r + kappa2) <= B
@@ -265,28 +265,32 @@ def _ball_shrink(at: np.ndarray, wa: np.ndarray, r: np.ndarray, nu: np.ndarray, 
         e0 = at - B - k * r
         beta = np.where(cone, np.where(e0 >= 0, 0.0, (B - at + k * r) / (r * (sigma + k))), beta)
         a = np.where(cone, np.where(e0 >= 0, B, B - sigma * beta * r), a)
-        # the general case: Newton on E with a bisection bracket (E(0+) = -inf, E(1) > 0)
+        # the general case: Newton on E in y = 1/beta >= 1, where E is asymptotically linear
+        # (E ~ at - B + kappa (sigma + k - k y)), with a bisection bracket [1, y_hi]: E(1) > 0 >= E(y_hi)
         gen = todo & (r > 0) & (wa > 0) & (kappa2 > 0)
         if gen.any():
             idx = np.flatnonzero(gen)
             at_g, B_g, r_g, k_g, kap2 = at[idx], B[idx], r[idx], k[idx], kappa2[idx]
-            lo, hi = np.zeros(idx.size), np.ones(idx.size)
-            b = np.ones(idx.size)
+            kap_g = np.sqrt(kap2)
+            lo = np.ones(idx.size)
+            hi = np.maximum(np.maximum(1.0, (at_g - B_g + kap_g * (sigma + k_g)) / (kap_g * k_g)),
+                            (sigma + k_g) / k_g) * (1.0 + 1e-9) + 1e-9
+            y = np.ones(idx.size)
             for _ in range(_NEWTON_STEPS):
-                rho = np.sqrt(b * b * r_g * r_g + kap2)
-                bracket = sigma - k_g * (1.0 / b - 1.0)
-                E = at_g - B_g + rho * bracket
-                lo = np.where(E < 0, b, lo)
-                hi = np.where(E >= 0, b, hi)
-                dE = (b * r_g * r_g / rho) * bracket + rho * k_g / (b * b)
-                step = b - E / dE
-                b_new = np.where((step > lo) & (step < hi) & np.isfinite(step), step, 0.5 * (lo + hi))
-                if np.all(np.abs(b_new - b) <= 1e-15 * np.maximum(b, 1e-300)) or np.all(hi - lo <= 1e-16):
-                    b = b_new
+                rho = np.sqrt(r_g * r_g / (y * y) + kap2)
+                lin = sigma + k_g - k_g * y
+                E = at_g - B_g + rho * lin
+                lo = np.where(E > 0, y, lo)
+                hi = np.where(E <= 0, y, hi)
+                dE = (-r_g * r_g / (y ** 3 * rho)) * lin - k_g * rho
+                step = y - E / dE
+                y_new = np.where((step >= lo) & (step <= hi) & np.isfinite(step), step, np.sqrt(lo * hi))
+                done = np.all(np.abs(y_new - y) <= 8.0 * np.finfo(float).eps * y)
+                y = y_new
+                if done:
                     break
-                b = b_new
-            beta[idx] = b
-            a[idx] = B_g - sigma * np.sqrt(b * b * r_g * r_g + kap2)
+            beta[idx] = 1.0 / y
+            a[idx] = B_g - sigma * np.sqrt(r_g * r_g / (y * y) + kap2)
     return a, beta
 
 
