@@ -205,17 +205,15 @@ def _box_multiplier(lin0: np.ndarray, slope: np.ndarray, cabs: np.ndarray, nrad:
     ``cabs_q / nrad_q`` (suffix sums) and interpolated on the piece where it changes sign, which is exact.
     ``mu = 0`` when ``g(0) <= 0``; when no root exists (the row cannot be met) the largest breakpoint.
     """
-    na = lin0.shape[0]
-    g0 = lin0 + np.sum(rad * cabs, axis=1) - B
+    na, K = cabs.shape
+    rc, rn = rad * cabs, rad * nrad
+    g0 = lin0 + np.sum(rc, axis=1) - B
     with np.errstate(divide="ignore", invalid="ignore"):
         bp = np.where(nrad > 0, cabs / nrad, 0.0)
-    order = np.argsort(bp, axis=1, kind="stable")
-    bps = np.take_along_axis(bp, order, axis=1)
-    r1 = np.take_along_axis(rad * cabs, order, axis=1)
-    r2 = np.take_along_axis(rad * nrad, order, axis=1)
-    zero = np.zeros((na, 1))
-    s1 = np.concatenate([np.cumsum(r1[:, ::-1], axis=1)[:, ::-1], zero], axis=1)[:, 1:]  # slots after q
-    s2 = np.concatenate([np.cumsum(r2[:, ::-1], axis=1)[:, ::-1], zero], axis=1)[:, 1:]
+    flat = np.argsort(bp, axis=1, kind="stable") + K * np.arange(na)[:, None]
+    bps, r1, r2 = bp.ravel()[flat], rc.ravel()[flat], rn.ravel()[flat]
+    s1 = np.sum(r1, axis=1, keepdims=True) - np.cumsum(r1, axis=1)  # the slots after q (sorted)
+    s2 = np.sum(r2, axis=1, keepdims=True) - np.cumsum(r2, axis=1)
     gq = lin0[:, None] - bps * slope[:, None] + s1 - bps * s2 - B[:, None]
     below = gq <= 0
     has = below.any(axis=1)
