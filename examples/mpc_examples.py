@@ -5,9 +5,10 @@ shared data file; its ``convention`` header defines the horizon, the
 constraints, the disturbance sequence and the closed-loop cost). For every
 example the closed loop runs in :class:`slspy.Simulator` with the MPC
 controller; the table gives the closed-loop cost, solver iterations per step
-and time per step (first step, which builds the problem, and the median of
-the others). When the DLMPC engine (``slspy.mpc.dlmpc``) is importable the
-same runs are repeated with ``method="admm"``.
+(mean and largest) and time per step (first step, which builds the problem,
+and the median of the others). When the DLMPC engine (``slspy.mpc.dlmpc``) is
+importable the same runs, the robust ones included, are repeated with
+``method="admm"``.
 
 Usage: ``python examples/mpc_examples.py [output folder]`` (writes
 ``mpc_examples.json`` and ``mpc_robust_polytopic.png`` there; default: the
@@ -25,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 import slspy
-from slspy.exceptions import NotSupportedError
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.noise import FixedNoise
 from slspy.plotting import plot_mpc
@@ -87,20 +87,17 @@ def main(outdir: str = ".") -> dict:
     examples = load_examples()
     admm = importlib.util.find_spec("slspy.mpc.dlmpc") is not None
     table = {}
-    header = f"{'example':26s} {'method':12s} {'cost':>12s} {'iters/step':>10s} {'first [ms]':>10s} " \
-             f"{'median [ms]':>11s} {'max [ms]':>9s}"
+    header = f"{'example':26s} {'method':12s} {'cost':>12s} {'iters/step':>10s} {'max iters':>9s} " \
+             f"{'first [ms]':>10s} {'median [ms]':>11s} {'max [ms]':>9s}"
     print(header)
     print("-" * len(header))
     for name, example in examples.items():
         for method in ("centralized", "admm") if admm else ("centralized",):
-            try:
-                res = closed_loop(example, method=method)
-            except NotSupportedError as exc:  # e.g. a DLMPC engine without the robust variants
-                print(f"{name:26s} {method:12s} not supported: {str(exc)[:60]}")
-                continue
-            table.setdefault(name, {})[method] = {k: res[k] for k in ("cost", "iterations", "first_step_s",
-                                                                       "median_step_s", "max_step_s")}
-            print(f"{name:26s} {method:12s} {res['cost']:12.6f} {res['iterations']:10.1f} "
+            res = closed_loop(example, method=method)
+            table.setdefault(name, {})[method] = {k: res[k] for k in ("cost", "iterations", "max_iterations",
+                                                                       "first_step_s", "median_step_s",
+                                                                       "max_step_s")}
+            print(f"{name:26s} {method:12s} {res['cost']:12.6f} {res['iterations']:10.1f} {res['max_iterations']:9d} "
                   f"{1e3 * res['first_step_s']:10.1f} {1e3 * res['median_step_s']:11.1f} "
                   f"{1e3 * res['max_step_s']:9.1f}")
             if name == "robust_polytopic" and method == "centralized":

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, NotSupportedError
+from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
 from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep
 from slspy.mpc.plants import pendulum_chain
 
@@ -278,7 +278,7 @@ def _kw(**over):
     (dict(tolerance="small"), InvalidTypeError),
     (dict(max_iterations=0), InvalidValueError),
     (dict(relaxation=2.0), InvalidValueError),
-    (dict(disturbance=("locally_bounded", 0.1)), NotSupportedError),
+    (dict(disturbance=("ellipsoid", 0.1)), InvalidValueError),  # robust DLMPC: polytopic or locally_bounded
 ])
 def test_bad_input_is_refused(over, error):
     with pytest.raises(error):

@@ -37,8 +37,9 @@ network size); both phases are batched numpy operations over groups of equal
 size and run on slspy's executors by chunks (serial, processes, Dask) with
 bit-identical results.
 
-Robust DLMPC (a ``disturbance``) is not implemented here yet: the solver
-refuses it with :class:`~slspy.exceptions.NotSupportedError`.
+Robust DLMPC (``DLMPCSolver(..., disturbance=...)``, polytopic or locally
+bounded) is :class:`slspy.mpc.dlmpc_robust.RobustDLMPCSolver`, built on the
+same agents, column projections and ADMM loop.
 """
 
 from __future__ import annotations
@@ -585,8 +586,11 @@ class DLMPCSolver:
     state_K, state_lower, state_upper : stacked state constraints ``lower <= K x(k) <= upper``, ``k = 1..T-1``
         ``state_K`` of shape ``(r_x, n)`` (``r_x`` may be 0), bounds of shape ``(r_x,)`` with ``+-inf`` for none.
     input_K, input_lower, input_upper : the same for the inputs, ``k = 0..T-2``.
-    disturbance : None
-        Robust DLMPC is not available in this solver yet (``NotSupportedError``).
+    disturbance : None or tuple
+        ``None``: the nominal problem. ``("polytopic", G, lower, upper)`` or
+        ``("locally_bounded", sigma)`` (or the :mod:`slspy.mpc` disturbance objects):
+        robust DLMPC, and the constructor returns a
+        :class:`~slspy.mpc.dlmpc_robust.RobustDLMPCSolver`.
     rho : float
         Initial ADMM penalty.
     adaptive_rho : bool
