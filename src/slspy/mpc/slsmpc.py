@@ -146,7 +146,8 @@ class SLSMPC:
     method : {"centralized", "admm"}, default "centralized"
         ``"centralized"``: one cvxpy problem, compiled once (``x(0)`` is a
         parameter), solved by Clarabel each step. ``"admm"``: DLMPC
-        (:mod:`slspy.mpc.dlmpc`), warm-started from the previous step.
+        (:mod:`slspy.mpc.dlmpc`; with a disturbance :mod:`slspy.mpc.dlmpc_robust`),
+        warm-started from the previous step.
     soft_constraints : bool, default False
         Soften the state constraints with an exact l1 penalty: ``K_x x(k) + t_k
         <= h + s_k``, ``s >= 0``, ``penalty * sum(s)`` added to the cost. When
