@@ -127,6 +127,7 @@ def _simulate(mpc, e, w):
     return run, controller
 
 
+@pytest.mark.slow
 def test_robust_polytopic_closed_loop_never_violates_the_constraints():
     e = EX["robust_polytopic"]
     c = e["state_constraints"][0]
@@ -146,6 +147,7 @@ def test_robust_polytopic_closed_loop_never_violates_the_constraints():
     assert near  # some run comes close to a bound: the constraint is exercised
 
 
+@pytest.mark.slow
 def test_robust_locally_bounded_closed_loop_never_violates_the_constraints():
     e = EX["robust_locally_bounded"]
     sigma = e["disturbance"]["sigma"]
@@ -246,6 +248,7 @@ def test_the_returned_maps_satisfy_the_constraints_for_every_vertex():
 # -- executors, warm start, bad input -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_executors_give_identical_results():
     e = EX["robust_polytopic"]
     mpc, _, _ = mpc_examples.build(e)

@@ -23,8 +23,9 @@ ADMM splits it as the nominal solver does:
   columns no constraint row can see are left out (they are free).
 * **row agents**: the nominal agents (each constraint row of ``K_x``/``K_u``
   in an agent of its own, which also takes the cost rows inside its support,
-  or in a cost agent whose support contains it) at every time; a constraint agent also holds the copies of its rows of every
-  disturbance block it can reach. Its update is the exact prox
+  or in a cost agent whose support contains it) at every time; a constraint
+  agent also holds the copies of its rows of every disturbance block it can
+  reach. Its update is the exact prox
   ``argmin f_a + rho/2 ||Phi_a - V_a||^2`` over the tightened row: the
   ``x(0)`` part moves along ``x(0)|L_i`` only, the disturbance part only
   through ``c = h' W`` (the row's response to the disturbance, with the metric
