@@ -171,6 +171,27 @@ def test_robust_locally_bounded_closed_loop_never_violates_the_constraints():
     assert top > 1.3 - 0.05  # the bound is approached
 
 
+def test_tightened_input_rows_match_centralized():
+    """Input constraints under a box disturbance: the Phi_u^{k,i} blocks enter the tightening of u(k)."""
+    e = EX["robust_polytopic"]
+    mpc, _, _ = mpc_examples.build(e)
+
+    def make(method, dist, **kw):
+        return SLSMPC(mpc.system, horizon=4, locality=3, Q_sqrt=mpc.Q_sqrt, R_sqrt=mpc.R_sqrt,
+                      state_constraints=list(mpc.state_constraints),
+                      input_constraints=[LinearConstraint(np.eye(5), lower=-1.2, upper=1.2)], disturbance=dist,
+                      method=method, **kw)
+
+    box = PolytopicDisturbance(np.eye(8), lower=-0.5, upper=0.5)
+    x0 = _x0(e)
+    want = make("centralized", box).solve(x0)
+    assert want.objective_value > make("centralized", None).solve(x0).objective_value * (1 + 1e-3)  # binds
+    got = make("admm", box, admm_options={"tolerance": 1e-7}).solve(x0)
+    assert got.status == "optimal"
+    assert abs(got.objective_value - want.objective_value) <= 1e-5 * want.objective_value
+    np.testing.assert_allclose(got.u, want.u, atol=1e-4)
+
+
 # -- the general row subproblems (one Clarabel problem per chunk) ----------------------------------------------
 
 N_SMALL = 4

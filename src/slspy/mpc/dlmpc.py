@@ -548,6 +548,20 @@ def _nullspace(F: np.ndarray, b: np.ndarray, j: int, locality: int) -> tuple[np.
     return np.ascontiguousarray(Vt[rank:].T), yb
 
 
+def _part_residuals(sel: np.ndarray, phi: np.ndarray, psi_c: np.ndarray, psi_c_old: np.ndarray, lam: np.ndarray,
+                    rho: float, eps: float, floor: float) -> tuple[float, float, float, float]:
+    """The residuals and thresholds of the stopping rule restricted to the copies ``sel``."""
+    r = float(np.linalg.norm(phi[sel] - psi_c[sel]))
+    s = rho * float(np.linalg.norm(psi_c[sel] - psi_c_old[sel]))
+    p = eps * (floor + max(np.linalg.norm(phi[sel]), np.linalg.norm(psi_c[sel])))
+    d = eps * (floor + rho * np.linalg.norm(lam[sel]))
+    return r, s, p, d
+
+
+def _passes(r: float, s: float, p: float, d: float) -> bool:
+    return r <= p and s <= d
+
+
 def _bool_power(Ab: sp.csr_array, power: int) -> sp.csr_array:
     n = Ab.shape[0]
     M = sp.identity(n, format="csr", dtype=float)
@@ -851,7 +865,7 @@ class DLMPCSolver:
 
     # ------------------------------------------------------------------ solve
 
-    #: copies whose residuals balance rho (None: all)
+    #: copies whose residuals balance rho and must also pass the residual tests on their own (None: all)
     _balance_copies: np.ndarray | None = None
 
     def _cold_start(self) -> np.ndarray:
@@ -966,7 +980,9 @@ class DLMPCSolver:
                 psi_c = psi_c_new
                 eps_pri = eps * (floor + max(np.linalg.norm(phi), np.linalg.norm(psi_c)))
                 eps_dual = eps * (floor + rho * np.linalg.norm(lam))
-                if r_norm <= eps_pri and s_norm <= eps_dual:
+                sel = self._balance_copies
+                if r_norm <= eps_pri and s_norm <= eps_dual and (
+                        sel is None or _passes(*_part_residuals(sel, phi, psi_c, psi_c_old, lam, rho, eps, floor))):
                     if self._accepts(psi, x0):
                         status = "optimal"
                         break
@@ -982,14 +998,10 @@ class DLMPCSolver:
                     # balance the residuals relative to their stopping thresholds, on the copies where rho
                     # matters (robust DLMPC: the x(0) part; its disturbance part is a feasibility problem,
                     # whose iterates do not depend on rho)
-                    sel = self._balance_copies
                     if sel is None:
                         rb, sb, pb, db = r_norm, s_norm, eps_pri, eps_dual
                     else:
-                        rb = float(np.linalg.norm(phi[sel] - psi_c[sel]))
-                        sb = rho * float(np.linalg.norm(psi_c[sel] - psi_c_old[sel]))
-                        pb = eps * (floor + max(np.linalg.norm(phi[sel]), np.linalg.norm(psi_c[sel])))
-                        db = eps * (floor + rho * np.linalg.norm(lam[sel]))
+                        rb, sb, pb, db = _part_residuals(sel, phi, psi_c, psi_c_old, lam, rho, eps, floor)
                     ratio = math.sqrt((rb / pb) / max(sb / db, 1e-300))
                     if not (1.0 / _RHO_TRIGGER <= ratio <= _RHO_TRIGGER):
                         factor = min(max(ratio, 1e-3), 1e3)

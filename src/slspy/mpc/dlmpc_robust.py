@@ -430,7 +430,7 @@ class RobustDLMPCSolver(DLMPCSolver):
     -----
     Stopping rule: the nominal solver's residual tests (``||r|| <= eps (1e-3
     sqrt(p) + max(||Phi||, ||Psi||))``, ``||s|| <= eps (1e-3 sqrt(p) + ||rho
-    Lambda||)``, over all copies, ``x(0)`` and disturbance parts) and the
+    Lambda||)``, over all copies and over the ``x(0)`` copies alone) and the
     returned ``Psi`` satisfies every tightened row with the original bounds
     (the row agents enforce the rows backed off by ``eps (1 + |h_r|)``).
     ``DLMPCStep.constraint_violation`` is the largest violation of a
