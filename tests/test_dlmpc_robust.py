@@ -101,16 +101,19 @@ def test_first_step_matches_centralized(name, horizon, adaptive):
 def test_closed_loop_cost_matches_centralized(name, adaptive):
     """The example's own closed loop (its horizon, x0 and disturbance sequence), DLMPC against centralized.
 
-    With fixed rho (slower) the loop runs the example's first 4 (polytopic) or 6 steps, with adaptive rho all
-    of them; the cost is the example's closed-loop cost over the steps run, the same for both methods.
+    Closed-loop cost to 1e-3 and the first step (the example's x0, cold start) to 1e-4, with and without
+    adaptive rho; the other executors give bit-identical steps (test_executors_give_identical_results).
     """
-    steps = EX[name]["steps"] if adaptive else (4 if name == "robust_polytopic" else 6)
+    steps = EX[name]["steps"]
     want = _central(name)
-    got = mpc_examples.closed_loop(dict(EX[name], steps=steps), method="admm", admm_options={"adaptive_rho": adaptive})
+    got = mpc_examples.closed_loop(EX[name], method="admm", admm_options={"adaptive_rho": adaptive})
     assert got["cost"] == pytest.approx(_cost(name, got["x"], got["u"], steps), rel=1e-12)
     reference = _cost(name, want["x"], want["u"], steps)
     assert abs(got["cost"] - reference) <= 1e-3 * reference
     assert set(got["status"]) == {"optimal"}
+    x0 = np.array(EX[name]["x0"], dtype=float)
+    first, first_ref = got["mpc"].solve(x0), want["mpc"].solve(x0)
+    assert abs(first.objective_value - first_ref.objective_value) <= 1e-4 * first_ref.objective_value
     assert got["run"].x.shape[0] == steps
 
 
