@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count
+from slspy._validation import as_count, as_flag
 from slspy.exceptions import DimensionError, InaccurateSolutionWarning, InvalidValueError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
 from slspy.synthesis.core.equations import equality_residual
@@ -70,12 +70,19 @@ def _response(g: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.einsum("ft,tij->fij", phase, g)
 
 
+def _top_singular(spectrum: np.ndarray) -> np.ndarray:
+    """Largest singular value of each ``spectrum[k]`` (a vector norm when the matrices have one row or column)."""
+    if min(spectrum.shape[1:]) == 1:
+        return np.linalg.norm(spectrum.reshape(spectrum.shape[0], -1), axis=1)
+    return np.linalg.svd(spectrum, compute_uv=False)[:, 0]
+
+
 def _sigma_max(g: np.ndarray, w: np.ndarray) -> np.ndarray:
-    return np.linalg.svd(_response(g, w), compute_uv=False)[:, 0]
+    return _top_singular(_response(g, w))
 
 
-def fir_hinf_peaks(coefficients: Any, *, n_grid: int | None = None, refine: int = 60) -> tuple[float, np.ndarray,
-                                                                                                np.ndarray]:
+def fir_hinf_peaks(coefficients: Any, *, n_grid: int | None = None, refine: int = 60,
+                   all_peaks: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
     r"""The H-infinity norm of an FIR map with every local peak located to machine precision.
 
     .. math:: \|G\|_\infty = \max_{\omega\in[0,\pi]} \sigma_{\max}\Big(\sum_{\tau=0}^{T} G[\tau] e^{-j\omega\tau}\Big)
@@ -92,6 +99,14 @@ def fir_hinf_peaks(coefficients: Any, *, n_grid: int | None = None, refine: int 
     coefficients : array_like, shape ``(T+1, rows, cols)``
     n_grid : int, optional
     refine : int, default 60
+    all_peaks : bool, default True
+        ``False`` refines only the grid maxima that can hold the global one:
+        if :math:`\sigma_{\max}^2` (a trigonometric polynomial of degree ``T``
+        along any fixed direction) peaks at ``M`` then within ``delta`` of the peak
+        it is at least :math:`M \cos(T \delta)` (``T delta <= pi``), so a grid
+        point of the peak's cell has :math:`\sigma^2 \ge M \cos(T h / 2)`
+        (``h`` the grid step) and cells below :math:`\max_{\text{grid}} \sigma^2 \cos(T h / 2)`
+        are skipped. Much faster on flat maps, where every grid point is a local maximum.
 
     Returns
     -------
@@ -116,15 +131,25 @@ def fir_hinf_peaks(coefficients: Any, *, n_grid: int | None = None, refine: int 
         raise InvalidValueError("coefficients must be finite (no NaN or inf).")
     if g.size == 0:
         return 0.0, np.zeros(1), np.zeros(1)
+    live = np.flatnonzero(np.any(g != 0, axis=(1, 2)))
+    if live.size <= 1:  # one tap G[k] z^-k: |e^{-j w k}| = 1, the response is flat at sigma_max(G[k])
+        top = float(np.linalg.svd(g[live[0]], compute_uv=False)[0]) if live.size else 0.0
+        return top, np.zeros(1), np.array([top])
     n = max(1024, 64 * g.shape[0]) if n_grid is None else as_count(n_grid, "n_grid", minimum=2)
     refine = as_count(refine, "refine", minimum=0)
+    all_peaks = as_flag(all_peaks, "all_peaks")
     spectrum = np.fft.rfft(g, n=max(2 * n, g.shape[0]), axis=0)
     n = spectrum.shape[0] - 1
-    s = np.linalg.svd(spectrum, compute_uv=False)[:, 0]
+    s = _top_singular(spectrum)
     grid = np.arange(n + 1) * (np.pi / n)
     left = np.concatenate([[-np.inf], s[:-1]])
     right = np.concatenate([s[1:], [-np.inf]])
     k = np.flatnonzero((s >= left) & (s >= right))
+    if not all_peaks:
+        half_step = (g.shape[0] - 1) * np.pi / (2 * n)
+        # the factor 0.999 leaves room for rounding; below pi/2 the bound is void and every cell is kept
+        floor = np.max(s) * np.sqrt(max(np.cos(half_step), 0.0)) * 0.999 if half_step < np.pi / 2 else -np.inf
+        k = k[s[k] >= floor]
     lo = np.maximum(grid[k] - np.pi / n, 0.0)
     hi = np.minimum(grid[k] + np.pi / n, np.pi)
     # batched golden-section search over every bracket at once
