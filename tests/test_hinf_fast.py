@@ -361,7 +361,8 @@ def test_certified_declines_when_the_gap_stays_open(chain3):
 
 
 def test_certified_auto_and_refusals(chain3):
-    res = (SLS(horizon=4) + HInf()).solve(chain3)
+    # with locality the modes do not decouple ("hinf-modal" refuses) and the certified path ranks first
+    res = (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3)
     assert res.info["path"] == CERT
     rows = {r["path"]: r for r in (SLS(horizon=4, solver="CLARABEL") + HInf()).plan(chain3)}
     assert not rows[CERT]["accepted"] and "SCS" in rows[CERT]["reason"]

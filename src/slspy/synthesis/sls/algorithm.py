@@ -19,7 +19,7 @@ from slspy.synthesis.core.paths import CvxpyPath, KKTPath, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
 from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
-from slspy.synthesis.sls.hinf_exact import HInfModalPath
+from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath
 from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
@@ -115,7 +115,7 @@ class SLS(ModularAlgorithm):
     parametrization = "sls"
     _paths = (
         RiccatiPath(), ColumnsPath(), ConicColumnsPath(), TwoSidedPath(), LocalTwoSidedPath(), KKTPath(),
-        HInfModalPath(), HInfCuttingPlanePath(), HInfCertifiedPath(), CvxpyPath(),
+        HInfModalPath(), HInfDualBarrierPath(), HInfCuttingPlanePath(), HInfCertifiedPath(), CvxpyPath(),
     )
 
     def __init__(

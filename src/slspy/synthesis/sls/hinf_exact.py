@@ -56,9 +56,9 @@ from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, 
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import StateFeedbackAchievability
 from slspy.synthesis.sls.hinf_cutting import _hinf_term, fir_hinf_peaks
-from slspy.synthesis.sls.hinf_fast import _ReducedLMI, toeplitz_dual_bound
+from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath, _ReducedLMI, toeplitz_dual_bound
 
-__all__ = ["HInfModalPath", "scalar_mode_map", "solve_fir_hinf_lmi"]
+__all__ = ["HInfModalPath", "HInfDualBarrierPath", "scalar_mode_map", "solve_fir_hinf_lmi"]
 
 
 def _clarabel_rows(D: int) -> np.ndarray:
@@ -332,3 +332,318 @@ class HInfModalPath(SolvePath):
         return Solution(maps=problem.algorithm.read_maps(phi), value=found["alpha"] * upper,
                         solver="Clarabel-hinf-modal", solve_time=time.perf_counter() - started,
                         built_at=started, info=info, variables=phi)
+
+
+# -- the dual barrier method (any single HInf objective with linear equalities) ----------------------------
+
+
+class _DualBarrier:
+    r"""The concave dual :math:`d(R) = \min_y \operatorname{tr}(H_y Z(R) H_y^\top)` over block Toeplitz ``Z(R)``.
+
+    ``H_y`` is ``r x K`` (``K = (T+1) s``, the map or its transpose, columns
+    ``(tau, j)``); the parameters ``theta`` are the upper triangle of ``R_0`` and
+    every entry of ``R_1 .. R_T``, with ``Z = sum_a theta_a (U_a + U_a^T)``,
+    ``U_a = S_l \otimes e_j e_k^T`` (``S_l`` the ``l``-th block shift).
+    """
+
+    def __init__(self, J: np.ndarray, g0: np.ndarray, shape: tuple[int, int, int]) -> None:
+        from slspy.synthesis.sls.hinf_fast import _orientation
+
+        taps, rows, cols = shape
+        order, r, s = _orientation(taps, rows, cols)
+        self.order, self.r, self.s, self.taps, self.shape = order, r, s, taps, shape
+        self.K = taps * s
+        self.p = J.shape[1]
+        self.J2 = np.ascontiguousarray(J[order].reshape(r, self.K, self.p))
+        self.H0 = np.asarray(g0, dtype=float)[order].reshape(r, self.K)
+        lag, row, col = np.meshgrid(np.arange(taps), np.arange(s), np.arange(s), indexing="ij")
+        self.keep = ((lag > 0) | (row <= col)).ravel()
+        self.m = int(self.keep.sum())
+        start = np.zeros((taps, s, s))
+        start[0] = 2.0 * np.eye(s)  # d(tr R_0) / d theta: the diagonal of R_0 is 2 theta
+        self.trace_row = start.ravel()[self.keep]
+
+    def start(self) -> np.ndarray:
+        full = np.zeros((self.taps, self.s, self.s))
+        full[0] = np.eye(self.s) / (2.0 * self.s)  # R_0 = I / s: tr R_0 = 1
+        return full.ravel()[self.keep]
+
+    def toeplitz(self, theta: np.ndarray) -> np.ndarray:
+        taps, s = self.taps, self.s
+        full = np.zeros(taps * s * s)
+        full[self.keep] = theta
+        R = full.reshape(taps, s, s)
+        R[0] = R[0] + R[0].T
+        Z = np.zeros((taps, s, taps, s))
+        for a in range(taps):
+            for b in range(a, taps):
+                Z[a, :, b, :] = R[b - a]
+                if b > a:
+                    Z[b, :, a, :] = R[b - a].T
+        return Z.reshape(self.K, self.K)
+
+    def lag_sums(self, F: np.ndarray) -> np.ndarray:
+        """``tr(F (U_a + U_a^T)) = 2 sum_tau F[(tau, j), (tau + l, k)]`` for symmetric ``F``."""
+        taps, s = self.taps, self.s
+        Fb = F.reshape(taps, s, taps, s)
+        out = np.zeros((taps, s, s))
+        for lag in range(taps):
+            a = np.arange(taps - lag)
+            out[lag] = 2.0 * Fb[a, :, a + lag, :].sum(axis=0)
+        return out.ravel()[self.keep]
+
+    def inner(self, Z: np.ndarray) -> tuple[np.ndarray, float, Any, np.ndarray]:
+        """``(y, d, factor, H)``: the weighted least-squares minimizer, its value, the factor of its Gram, ``H_y``."""
+        import scipy.linalg as sla
+
+        r, K, p = self.r, self.K, self.p
+        ZJ = np.matmul(Z, self.J2)
+        flat, zflat = self.J2.reshape(r * K, p), ZJ.reshape(r * K, p)
+        gram = flat.T @ zflat
+        lin = zflat.T @ self.H0.ravel()
+        const = float(np.sum((self.H0 @ Z) * self.H0))
+        factor = sla.cho_factor(gram)
+        y = -sla.cho_solve(factor, lin)
+        y -= sla.cho_solve(factor, gram @ y + lin)  # one refinement step
+        value = const + 2.0 * lin @ y + y @ gram @ y
+        H = (flat @ y).reshape(r, K) + self.H0
+        return y, float(value), factor, H
+
+    def mixed(self, H: np.ndarray) -> np.ndarray:
+        """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``)."""
+        r, taps, s, p = self.r, self.taps, self.s, self.p
+        J4 = self.J2.reshape(r, taps, s, p)
+        hb = H.reshape(r, taps, s)
+        D = np.zeros((taps, s, s, p))
+        for lag in range(taps):
+            n_ = taps - lag
+            early, late = J4[:, :n_].reshape(r * n_, s, p), J4[:, lag:].reshape(r * n_, s, p)
+            h_late, h_early = hb[:, lag:].reshape(r * n_, s), hb[:, :n_].reshape(r * n_, s)
+            one = np.tensordot(h_late, early, axes=([0], [0])).transpose(1, 0, 2)  # (j, k, p)
+            two = np.tensordot(h_early, late, axes=([0], [0]))  # (j, k, p)
+            D[lag] = 2.0 * (one + two)
+        return D.reshape(taps * s * s, p)[self.keep].T
+
+    def logdet_hessian(self, Y: np.ndarray) -> np.ndarray:
+        """``tr(Y E_a Y E_b)`` for ``Y = Z^{-1}`` (minus the Hessian of ``log det Z``)."""
+        taps, s = self.taps, self.s
+        Yt = Y.reshape(taps, s, taps, s).transpose(0, 2, 1, 3).copy()  # Yt[tau, sigma, k, j]
+        out = np.zeros((taps, s, s, taps, s, s))
+        for lag in range(taps):
+            nt = taps - lag
+            for lag2 in range(lag, taps):
+                ns = taps - lag2
+                one = np.tensordot(Yt[lag:, :ns], Yt[lag2:, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
+                two = np.tensordot(Yt[lag:, lag2:], Yt[:ns, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
+                block = 2.0 * (one.transpose(3, 0, 1, 2) + two.transpose(3, 0, 2, 1))
+                out[lag, :, :, lag2] = block
+                if lag2 != lag:
+                    out[lag2, :, :, lag] = block.transpose(2, 3, 0, 1)
+        full = taps * s * s
+        return out.reshape(full, full)[np.ix_(self.keep, self.keep)]
+
+    def map_of(self, H: np.ndarray) -> np.ndarray:
+        g = np.zeros(self.order.size)
+        g[self.order] = H.ravel()
+        return g.reshape(self.shape)
+
+
+class HInfDualBarrierPath(SolvePath):
+    r"""A single :class:`~slspy.sls.HInf` objective by a barrier method on its block Toeplitz dual (exact, certified).
+
+    With the equalities eliminated (``v = v_0 + N y``, ``vec G_y = J y + g_0``),
+    the squared optimum is :math:`\max_R d(R)` over positive semidefinite block
+    Toeplitz :math:`Z(R) = [R_{b-a}]` with :math:`\operatorname{tr} R_0 = 1`, where
+    :math:`d(R) = \min_y \operatorname{tr}(\mathcal G_y Z \mathcal G_y^\top)` (a weighted
+    least-squares problem, one Cholesky factorization; see
+    :func:`~slspy.synthesis.sls.hinf_fast.toeplitz_dual_bound`). This path follows
+    the central path of :math:`\max_R d(R) + \mu \log\det Z(R)` by Newton's method
+    (exact gradient and Hessian in the lag parameters, backtracking line search)
+    while ``mu`` falls by ``shrink`` whenever the Newton decrement drops below 1.
+
+    **Why it is exact.** At a centred point the stationarity condition says
+    :math:`\lambda E_0 - \mathcal G_y^\top \mathcal G_y - \mu Z^{-1}` is orthogonal
+    to every block Toeplitz matrix, i.e. equals :math:`E_1^\top P E_1 - E_2^\top P E_2`
+    for some ``P``: the bounded-real certificate of
+    :math:`\|G_y\|_\infty^2 \le \lambda = d + \mu (T+1) s`, for the least-squares
+    minimizer ``y``. So each iterate gives a primal map (the upper bound: its exact
+    norm, :func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`) and a dual bound
+    (:math:`\sqrt{d}`, valid for any positive definite ``Z``), and the gap closes as
+    ``mu -> 0``. Stopping rule: ``upper - lower <= tol * max(1, lower)``; after
+    ``max_steps`` Newton steps without it the path declines
+    (:class:`~slspy.synthesis.core.paths.PathDeclined`).
+
+    Cost per Newton step, with ``m = s (s+1)/2 + T s^2`` dual parameters and ``p``
+    reduced variables: a ``p x p`` and an ``m x m`` Cholesky factorization and
+    products of order ``m^2 p`` and ``T^2 s^4 T^2``; ``m`` grows with ``s^2``, so the
+    path refuses problems with more than ``max_parameters`` dual parameters (the
+    50-state chain has 51 275).
+
+    Parameters
+    ----------
+    tol : float, default 1e-6
+        Relative gap at which the path returns.
+    max_steps : int, default 80
+        Newton steps before it declines.
+    shrink : float, default 0.05
+        Factor by which ``mu`` falls once a point is centred.
+    max_parameters : int, default 6000
+        Largest number ``m`` of dual parameters accepted.
+    """
+
+    name = "hinf-dual-barrier"
+    family = "direct"
+
+    #: seconds per 1e9 multiply-adds, and Newton steps (benchmarks/hinf.py, 2 shared cores)
+    model = (0.12, 35)
+
+    def __init__(self, *, tol: float = 1e-6, max_steps: int = 80, shrink: float = 0.05,
+                 max_parameters: int = 6000) -> None:
+        from slspy._validation import as_count
+
+        for label, value in (("tol", tol), ("shrink", shrink)):
+            check_numeric(value, label)
+            if not isinstance(value, (int, float, np.floating)) or not 0 < float(value) < 1:
+                raise InvalidValueError(f"{label} must be a number in (0, 1); got {value!r}.")
+        self.tol, self.shrink = float(tol), float(shrink)
+        self.max_steps = as_count(max_steps, "max_steps", minimum=1)
+        self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
+
+    def _sizes(self, problem: SynthesisProblem) -> tuple[int, int, int, int]:
+        """``(taps, r, s, m)`` of the problem's map, from its declared sizes (nothing built)."""
+        module, _ = _hinf_term(problem)  # type: ignore[misc]
+        system = problem.system
+        weights = getattr(module, "weights", {})
+        rows, cols = system.n_regulated, system.n_disturbances
+        try:  # only an estimate: bad weights are reported when the map is built
+            if weights.get("C1") is not None:
+                rows = int(np.shape(weights["C1"])[0])
+            if weights.get("B1") is not None:
+                cols = int(np.shape(weights["B1"])[1])
+        except (ValueError, TypeError, IndexError):
+            pass
+        s, r = min(rows, cols), max(rows, cols)
+        T = problem.horizon
+        return T + 1, r, s, s * (s + 1) // 2 + T * s * s
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        term = _hinf_term(problem)
+        if isinstance(term, str):
+            return term
+        _, _, _, m = self._sizes(problem)
+        if m > self.max_parameters:
+            return (f"the block Toeplitz dual has {m} parameters, above max_parameters={self.max_parameters} "
+                    "(its Newton system is dense m x m)")
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        taps, r, s, m = self._sizes(problem)
+        p = float(max(problem.n_variables_estimate, 1)) / 3.0  # about a third survive the elimination
+        K = taps * s
+        flops = m * m * p + m**3 / 3.0 + 2.0 * p * p * m + r * K * p * (K + p) + taps**4 * s**4 / 4.0
+        per_gflop, steps = self.model
+        seconds = 0.05 + steps * per_gflop * flops / 1e9
+        # The plain LMI's fitted model ignores its Gram matrix (it underestimates every HInf problem) and the
+        # certified SCS path needs thousands of iterations: this path was faster than both on every problem of
+        # benchmarks/hinf.py and tests/test_hinf_exact.py, so it ranks below them when it accepts.
+        others = (CvxpyPath().estimate(problem).seconds, HInfCertifiedPath().estimate(problem).seconds)
+        seconds = min(seconds, 0.8 * min(others))
+        memory = 8.0 * (3.0 * m * m + 2.0 * r * K * p + 3.0 * p * m + taps**2 * s**4 * taps**2 / 4.0)
+        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        import scipy.linalg as sla
+
+        from slspy.synthesis.sls.hinf_fast import affine_null_space
+
+        started = time.perf_counter()
+        module, alpha = _hinf_term(problem)  # type: ignore[misc]
+        phi = problem.variables
+        E, e = problem.stacked_equalities()
+        v0, N, residual = affine_null_space(E, e, phi.n_variables)
+        if residual > 1e-8:
+            raise PathDeclined(f"the equations are inconsistent (relative residual {residual:.1e} after "
+                               "elimination): the problem is infeasible")
+        M, c, (rows, cols) = module.sampled_map(phi)
+        M = sp.csr_array(M)
+        J = np.asarray((M @ N).todense()) if N.shape[1] else np.zeros((M.shape[0], 0))
+        g0 = M @ v0 + np.asarray(c, dtype=float)
+        shape = (phi.horizon + 1, rows, cols)
+        # keep only the directions of y that move the map (the Gram of the least squares must be definite)
+        if J.shape[1]:
+            U, sv, Wt = np.linalg.svd(J, full_matrices=False)
+            rank = int(np.sum(sv > 1e-10 * sv[0])) if sv[0] > 0 else 0
+            W = Wt[:rank].T
+            J = U[:, :rank] * sv[:rank]
+        else:
+            W = np.zeros((0, 0))
+        if J.shape[1] == 0:
+            raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
+        dual = _DualBarrier(J, g0, shape)
+        theta = dual.start()
+        Z = dual.toeplitz(theta)
+        y, d, factor, H = dual.inner(Z)
+        mu = d / dual.K
+        lower, upper, best = 0.0, np.inf, y
+        steps = 0
+        while steps < self.max_steps:
+            steps += 1
+            lo = float(np.sqrt(max(d, 0.0)))
+            lower = max(lower, lo)
+            if np.sqrt(d + mu * dual.K) - lo <= 10.0 * self.tol * max(1.0, lo):
+                norm = fir_hinf_peaks(dual.map_of(H), all_peaks=False)[0]
+                if norm < upper:
+                    upper, best = norm, y
+                if upper - lower <= self.tol * max(1.0, lower):
+                    break
+            Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
+            grad = dual.lag_sums(H.T @ H) + mu * dual.lag_sums(Y)
+            D = dual.mixed(H)
+            newton = D.T @ sla.cho_solve(factor, D) / 2.0 + mu * dual.logdet_hessian(Y)
+            ridge = 1e-14 * float(np.trace(newton)) / dual.m
+            while True:
+                try:
+                    nf = sla.cho_factor(newton + ridge * np.eye(dual.m))
+                    break
+                except np.linalg.LinAlgError:
+                    ridge *= 100.0
+            a, b_ = sla.cho_solve(nf, grad), sla.cho_solve(nf, dual.trace_row)
+            step = a - (dual.trace_row @ a) / (dual.trace_row @ b_) * b_  # keeps tr R_0 = 1
+            decrement = float(np.sqrt(max(step @ newton @ step, 0.0) / mu))
+            if decrement < 1.0:
+                mu *= self.shrink
+                continue
+            merit = d + mu * np.linalg.slogdet(Z)[1]
+            slope = float(grad @ step)
+            t = 1.0
+            while t > 1e-10:
+                trial = theta + t * step
+                Zt = dual.toeplitz(trial)
+                try:
+                    chol = sla.cho_factor(Zt)  # positive definite, or the step left the cone
+                    logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0]))))
+                    yt, dt, ft, Ht = dual.inner(Zt)
+                except np.linalg.LinAlgError:
+                    yt = None
+                if yt is not None and dt + mu * logdet >= merit + 0.01 * t * slope:
+                    break
+                t /= 2.0
+            else:
+                raise PathDeclined(f"the dual barrier line search stalled (lower {lower:.10g}, upper {upper:.10g})")
+            theta, Z, y, d, factor, H = trial, Zt, yt, dt, ft, Ht
+        if not upper - lower <= self.tol * max(1.0, lower):
+            raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
+                               f"(lower {lower:.10g}, upper {upper:.10g})")
+        v = v0 + N @ (W @ best)
+        if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
+            raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
+                               "reconstruction (badly scaled equations)")
+        phi.set_value(v)
+        info: dict[str, Any] = {"n_variables": phi.n_variables, "n_reduced": int(J.shape[1]),
+                                "n_dual_parameters": dual.m}
+        for mod in problem.modules:
+            info.update(mod.report(phi))
+        info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
+                     "hinf_iterations": steps, "hinf_barrier_mu": mu, "hinf_tolerance": self.tol})
+        return Solution(maps=problem.algorithm.read_maps(phi), value=alpha * upper, solver=self.name,
+                        solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
