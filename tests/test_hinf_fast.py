@@ -361,9 +361,11 @@ def test_certified_declines_when_the_gap_stays_open(chain3):
 
 
 def test_certified_auto_and_refusals(chain3):
-    # with locality the modes do not decouple ("hinf-modal" refuses) and the certified path ranks first
-    res = (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3)
+    # with locality the modes do not decouple ("hinf-modal" refuses); "auto" runs the dual barrier
+    # (tests/test_hinf_exact.py) and, among the conic paths, the certified one ranks first
+    res = (SLS(horizon=4, method="cvxpy") + HInf() + Locality(**LOC)).solve(chain3)
     assert res.info["path"] == CERT
+    assert (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3).info["path"] == "hinf-dual-barrier"
     rows = {r["path"]: r for r in (SLS(horizon=4, solver="CLARABEL") + HInf()).plan(chain3)}
     assert not rows[CERT]["accepted"] and "SCS" in rows[CERT]["reason"]
     rows = {r["path"]: r for r in (SLS(horizon=4, solver_options={"max_iters": 10}) + HInf()).plan(chain3)}

@@ -144,7 +144,15 @@ def scalar_mode_map(lam: float, b: float, cx: float, cu: float, horizon: int) ->
     >>> g.tolist()
     [[0.0, 0.0], [1.0, -0.5], [0.0, 0.0]]
     """
-    T = int(horizon)
+    from slspy._validation import as_count
+
+    T = as_count(horizon, "horizon", minimum=1)
+    for label, value in (("lam", lam), ("b", b), ("cx", cx), ("cu", cu)):
+        check_numeric(value, label)
+        if not np.isfinite(value):
+            raise InvalidValueError(f"{label} must be finite; got {value!r}.")
+    if b == 0:
+        raise InvalidValueError("b must be non-zero (with B2 = 0 the mode cannot be controlled).")
     q = max(T - 1, 0)
     phi = np.zeros((T + 1, q + 1))  # column q: the constant part
     psi = np.zeros((T + 1, q + 1))

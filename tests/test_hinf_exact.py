@@ -1,0 +1,255 @@
+"""The exact H-infinity paths ("hinf-modal", "hinf-dual-barrier") against the plain LMI, dense grids and simulation."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from test_hinf_fast import _check_achievable_and_realized, _sf_map
+
+import slspy
+from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedError
+from slspy.fir import fir_hinf_norm
+from slspy.synthesis.core.paths import CvxpyPath
+from slspy.synthesis.sls import SLS, HInf, Locality
+from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
+from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath, scalar_mode_map, solve_fir_hinf_lmi
+
+MODAL, BARRIER = "hinf-modal", "hinf-dual-barrier"
+LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel
+LOC = dict(d=3, comm_speed=2, act_delay=1)
+
+
+def _solve(system, T, *modules, method):
+    alg = SLS(horizon=T, method=method)
+    for m in modules:
+        alg = alg + m
+    return alg.solve(system)
+
+
+def _check_certified(res, g, path, *, tol):
+    """The value is the returned map's own norm on an independent fine grid, and the certificate closes."""
+    info = res.info
+    assert info["path"] == path
+    assert res.objective_value == pytest.approx(fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert info["hinf_lower_bound"] <= info["hinf_upper_bound"]
+    assert info["hinf_gap"] <= tol * max(1.0, info["hinf_lower_bound"])
+    assert info["hinf_iterations"] >= 1
+
+
+@pytest.fixture(scope="module")
+def chain3():
+    return slspy.systems.chain(n=3)
+
+
+@pytest.fixture(scope="module")
+def chain4():
+    return slspy.systems.chain(n=4)
+
+
+# -- hinf-modal --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n, T", [(4, 4), (5, 3)])
+def test_modal_agrees_with_the_lmi_and_the_deadbeat_closed_form(n, T):
+    plant = slspy.systems.chain(n=n)
+    res = _solve(plant, T, HInf(), method="auto")
+    lmi = _solve(plant, T, HInf(), method=LMI)
+    _check_certified(res, _sf_map(plant, res.maps), MODAL, tol=1e-7)
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    # the worst mode's deadbeat response is optimal: sqrt(1 + ||A||^2), and the certificate proves it
+    closed = np.sqrt(1.0 + np.linalg.norm(plant.dense("A"), 2) ** 2)
+    assert res.objective_value == pytest.approx(closed, rel=1e-9)
+    assert res.info["hinf_lower_bound"] <= lmi.objective_value * (1 + 1e-7)
+
+
+def test_modal_weighted_problem_agrees_with_the_lmi(chain3):
+    """0.5 * HInf with C1 = [2 I; 0], D12 = [0; 0.5 I], B1 = 0.7 I: scalar weights of every kind."""
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    C1, D12, B1 = np.vstack([2 * eye, zero]), np.vstack([zero, 0.5 * eye]), 0.7 * eye
+    module = 0.5 * HInf(C1=C1, D12=D12, B1=B1)
+    res = _solve(chain3, 4, module, method="auto")
+    lmi = _solve(chain3, 4, module, method=LMI)
+    assert res.info["path"] == MODAL
+    g = _sf_map(chain3, res.maps, C1=C1, D12=D12, B1=B1)
+    assert res.objective_value == pytest.approx(0.5 * fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+
+
+def test_modal_scalar_problem_matches_a_plain_cvxpy_lmi():
+    """One mode (lambda = 0.7, b = 2, T = 5) by the library's LMI against the bounded-real LMI written here."""
+    import cvxpy as cp
+
+    T, lam, b = 5, 0.7, 2.0
+    J, g0 = scalar_mode_map(lam, b, 1.0, 0.3, T)
+    y, _, _ = solve_fir_hinf_lmi(J, g0, (T + 1, 2, 1))
+    ours = fir_hinf_peaks((J @ y + g0).reshape(T + 1, 2, 1))[0]
+    # bounded-real lemma for the 2 x 1 FIR h(z) = sum h_k z^-k: shift-register state (w_{k-1}, ..., w_{k-T})
+    q = cp.Variable(J.shape[1])
+    h = cp.reshape(J @ q + g0, (T + 1, 2), order="C")  # h[tau] = (cx phi[tau], cu psi[tau])
+    gam = cp.Variable()
+    P = cp.Variable((T, T), symmetric=True)
+    As = np.eye(T, k=-1)
+    Bs = np.eye(T, 1).ravel()
+    lyap = As.T @ P @ As - P
+    C = h[1:].T  # 2 x T
+    Dm = cp.reshape(h[0], (2, 1), order="C")
+    lmi = cp.bmat([[lyap, cp.reshape(As.T @ P @ Bs, (T, 1), order="C"), C.T],
+                   [cp.reshape(Bs @ P @ As, (1, T), order="C"), cp.reshape(Bs @ P @ Bs - gam, (1, 1), order="C"),
+                    Dm.T],
+                   [C, Dm, -gam * np.eye(2)]])
+    cp.Problem(cp.Minimize(gam), [(lmi + lmi.T) / 2 << 0]).solve(solver="CLARABEL")
+    assert ours == pytest.approx(float(gam.value), rel=1e-6)
+    # the deadbeat phi = z^-1, psi = -(lambda / b) z^-1 is feasible: the optimum is at most its norm
+    assert ours <= np.hypot(1.0, 0.3 * lam / b) + 1e-9
+
+
+def test_modal_controller_reproduces_the_maps(chain3):
+    res = _solve(chain3, 4, HInf(), method=MODAL)
+    _check_achievable_and_realized(chain3, res, horizon=10, atol=1e-9, recursion_atol=1e-9)
+
+
+def test_modal_refuses_what_does_not_decouple(chain3):
+    reasons = {r["path"]: r for r in (SLS(horizon=4) + HInf() + Locality(**LOC)).plan(chain3)}
+    assert not reasons[MODAL]["accepted"] and "achievability" in reasons[MODAL]["reason"]
+    A = chain3.dense("A") + 0.05 * np.eye(3, k=1)  # not symmetric
+    skew = slspy.LTISystem(A=A, B1=np.eye(3), B2=np.eye(3), C1=np.vstack([np.eye(3), np.zeros((3, 3))]),
+                           D12=np.vstack([np.zeros((3, 3)), np.eye(3)]))
+    reasons = {r["path"]: r for r in (SLS(horizon=4) + HInf()).plan(skew)}
+    assert not reasons[MODAL]["accepted"] and "symmetric" in reasons[MODAL]["reason"]
+    B2 = np.diag([1.0, 2.0, 1.0])
+    unequal = slspy.LTISystem(A=chain3.dense("A"), B1=np.eye(3), B2=B2, C1=skew.dense("C1"), D12=skew.dense("D12"))
+    reasons = {r["path"]: r for r in (SLS(horizon=4) + HInf()).plan(unequal)}
+    assert not reasons[MODAL]["accepted"] and "B2" in reasons[MODAL]["reason"]
+    reasons = {r["path"]: r for r in (SLS(horizon=4, solver="SCS") + HInf()).plan(chain3)}
+    assert not reasons[MODAL]["accepted"] and "Clarabel" in reasons[MODAL]["reason"]
+    with pytest.raises(NotSupportedError, match=MODAL):
+        (SLS(horizon=4, method=MODAL) + HInf()).solve(skew)
+
+
+# -- hinf-dual-barrier ---------------------------------------------------------------------------
+
+
+def test_barrier_locality_agrees_with_the_lmi_and_respects_the_support(chain4):
+    loc = Locality(**LOC)
+    res = _solve(chain4, 4, HInf(), loc, method="auto")
+    lmi = _solve(chain4, 4, HInf(), loc, method=LMI)
+    _check_certified(res, _sf_map(chain4, res.maps), BARRIER, tol=1e-6)
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    assert res.info["hinf_lower_bound"] <= lmi.objective_value * (1 + 1e-7)
+    masks = loc.support(chain4, 4)
+    for name in ("x", "u"):
+        assert np.all(res.maps[name][~masks[name]] == 0)
+
+
+def test_barrier_without_locality_agrees_with_the_lmi(chain3):
+    """Forced on a problem the modal path would take: the flat (all-pass) optimum sqrt(1 + ||A||^2)."""
+    res = _solve(chain3, 3, HInf(), method=BARRIER)
+    _check_certified(res, _sf_map(chain3, res.maps), BARRIER, tol=1e-6)
+    closed = np.sqrt(1.0 + np.linalg.norm(chain3.dense("A"), 2) ** 2)
+    assert res.objective_value == pytest.approx(closed, rel=1e-6)
+
+
+def test_barrier_weighted_wide_map_agrees_with_the_lmi(chain3):
+    """0.5 * HInf with a 2 x 4 map (wide: the transposed side of the dual)."""
+    C1 = np.vstack([np.array([[1.0, 0.5, 0.0]]), np.zeros((1, 3))])
+    D12 = np.vstack([np.zeros((1, 3)), np.array([[0.0, 0.3, 0.0]])])
+    B1 = np.hstack([np.eye(3), np.array([[0.2], [0.0], [1.0]])])
+    module = 0.5 * HInf(C1=C1, D12=D12, B1=B1, D11=np.zeros((2, 4)))
+    res = _solve(chain3, 3, module, method=BARRIER)
+    lmi = _solve(chain3, 3, module, method=LMI)
+    g = _sf_map(chain3, res.maps, C1=C1, D12=D12, B1=B1)
+    assert g.shape[1:] == (2, 4)
+    assert res.objective_value == pytest.approx(0.5 * fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+
+
+def test_barrier_output_feedback_agrees_with_the_lmi():
+    base = slspy.systems.chain(n=2)
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
+                            D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
+    res = _solve(plant, 2, HInf(), method="auto")
+    lmi = SLS(horizon=2, method=LMI, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
+    d = plant.dense
+    left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
+    m = res.maps
+    phi = np.concatenate([np.concatenate([m["xx"], m["xy"]], axis=2), np.concatenate([m["ux"], m["uy"]], axis=2)],
+                         axis=1)
+    g = np.einsum("ij,tjk,kl->til", left, phi, right)
+    _check_certified(res, g, BARRIER, tol=1e-6)
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+
+
+def test_barrier_controller_reproduces_the_maps(chain3):
+    res = _solve(chain3, 4, HInf(), Locality(**LOC), method=BARRIER)
+    _check_achievable_and_realized(chain3, res, horizon=10, atol=1e-8, recursion_atol=1e-8)
+
+
+def test_barrier_declines_and_refuses(chain3):
+    with pytest.raises(NotSupportedError, match="did not close the gap"):
+        (SLS(horizon=4, method=HInfDualBarrierPath(max_steps=2)) + HInf()).solve(chain3)
+    small = HInfDualBarrierPath(max_parameters=10)
+    rows = {r["path"]: r for r in (SLS(horizon=4, method=small) + HInf()).plan(chain3)}
+    assert not rows[BARRIER]["accepted"] and "max_parameters" in rows[BARRIER]["reason"]
+
+
+# -- both: threads, bad input, the exact norm ------------------------------------------------------
+
+
+def test_concurrent_solves_match_the_serial_ones(chain3, chain4):
+    jobs = [(chain3, SLS(horizon=4, method=MODAL) + HInf()),
+            (chain4, SLS(horizon=3, method=BARRIER) + HInf() + Locality(**LOC))]
+    serial = [alg.solve(plant).objective_value for plant, alg in jobs]
+    out: dict[int, float] = {}
+    errors: list[BaseException] = []
+
+    def run(k):
+        try:
+            out[k] = jobs[k][1].solve(jobs[k][0]).objective_value
+        except BaseException as exc:  # re-raised below, in the main thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert [out[0], out[1]] == serial
+
+
+def test_bad_input():
+    for kwargs in ({"tol": 0.0}, {"tol": 1.5}):
+        with pytest.raises(InvalidValueError):
+            HInfModalPath(**kwargs)
+        with pytest.raises(InvalidValueError):
+            HInfDualBarrierPath(**kwargs)
+    with pytest.raises(InvalidTypeError):
+        HInfModalPath(tol="1e-7")
+    with pytest.raises(InvalidTypeError):
+        HInfDualBarrierPath(tol=True)
+    with pytest.raises(InvalidValueError):
+        HInfDualBarrierPath(shrink=1.0)
+    with pytest.raises(InvalidValueError):
+        HInfDualBarrierPath(max_steps=0)
+    with pytest.raises(InvalidTypeError):
+        HInfDualBarrierPath(max_parameters=2.5)
+    with pytest.raises(InvalidValueError):
+        scalar_mode_map(0.5, 0.0, 1.0, 1.0, 3)
+    with pytest.raises(InvalidTypeError):
+        fir_hinf_peaks(np.ones((2, 1, 1)), all_peaks="no")
+
+
+def test_peaks_pruned_and_single_tap_forms_agree_with_a_fine_grid():
+    rng = np.random.default_rng(5)
+    for shape in ((9, 3, 2), (6, 1, 4), (21, 2, 1)):
+        g = rng.normal(size=shape)
+        full = fir_hinf_peaks(g)[0]
+        assert fir_hinf_peaks(g, all_peaks=False)[0] == pytest.approx(full, rel=1e-13)
+        assert full == pytest.approx(fir_hinf_norm(g, n_grid=1 << 16), rel=1e-9)
+    one = np.zeros((5, 3, 2))
+    one[3] = rng.normal(size=(3, 2))  # G[3] z^-3: flat at sigma_max(G[3])
+    assert fir_hinf_peaks(one)[0] == pytest.approx(np.linalg.norm(one[3], 2), rel=1e-14)
+    assert fir_hinf_peaks(one)[0] == pytest.approx(fir_hinf_norm(one, n_grid=1 << 12), rel=1e-12)
