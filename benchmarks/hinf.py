@@ -1,4 +1,10 @@
-"""H-infinity synthesis: the certified reduced LMI (``"scs-hinf-certified"``) against the plain bounded-real LMI.
+"""H-infinity synthesis: the exact paths against the certified reduced LMI and the plain bounded-real LMI.
+
+The exact paths (src/slspy/synthesis/sls/hinf_exact.py) are ``"hinf-modal"``
+(modal decoupling; the chains without locality) and ``"hinf-dual-barrier"``
+(Newton on the block Toeplitz dual; any single HInf objective with at most
+``max_parameters`` dual parameters, so the 10-state chain with locality but not
+the 50-state one); a path that refuses a problem is recorded with its reason.
 
 Problems: the paper's chain (10 states) and a 50-state chain, ``T = 20``,
 state feedback, ``SLS(horizon=20) + HInf()`` with and without
@@ -17,6 +23,7 @@ Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 the cores.
 
     python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts] [--horizon 20] [--append]
+    python benchmarks/hinf.py --methods hinf-modal hinf-dual-barrier auto --append   # the exact paths
 """
 
 from __future__ import annotations
@@ -59,6 +66,8 @@ def _run(n: int, local: bool, method: str, queue: mp.Queue, horizon: int = 20) -
         "status": res.status, "seconds": seconds, "path": info["path"], "value": res.objective_value,
         "grid_norm": fir_hinf_norm(g, n_grid=1 << 15),
         "iterations": info.get("hinf_iterations", info.get("scs_iterations")),
+        "solver": res.solver, "n_dual_parameters": info.get("n_dual_parameters"),
+        "modes_solved": info.get("hinf_modes_solved"),
         "rounds": info.get("hinf_rounds"), "n_variables": info.get("n_variables"),
         "n_reduced": info.get("n_reduced"), "lmi_size": info.get("lmi_size"),
         "working_set": info.get("hinf_working_set"),
@@ -93,13 +102,15 @@ def main() -> None:
     args = parser.parse_args()
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
             "load_before": os.getloadavg(), "limit_seconds": args.limit, "limit_seconds_50": args.limit50,
-            "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality"}
+            "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality",
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "methods": args.methods, "local": args.local}
     rows = []
     for n in (10, 50):
         if args.only is not None and n != args.only:
             continue
         for local in (False, True):
-            methods = ("scs-hinf-certified", "cvxpy") + (("cvxpy-hinf-cuts",) if args.cuts else ())
+            methods = ("hinf-modal", "hinf-dual-barrier", "scs-hinf-certified", "cvxpy") + (
+                ("cvxpy-hinf-cuts",) if args.cuts else ())
             if args.methods:
                 methods = tuple(args.methods)
             if args.local != "both" and local != (args.local == "yes"):

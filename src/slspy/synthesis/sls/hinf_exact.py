@@ -354,7 +354,7 @@ class _DualBarrier:
     ``U_a = S_l \otimes e_j e_k^T`` (``S_l`` the ``l``-th block shift).
     """
 
-    def __init__(self, J: np.ndarray, g0: np.ndarray, shape: tuple[int, int, int]) -> None:
+    def __init__(self, J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int]) -> None:
         from slspy.synthesis.sls.hinf_fast import _orientation
 
         taps, rows, cols = shape
@@ -362,7 +362,11 @@ class _DualBarrier:
         self.order, self.r, self.s, self.taps, self.shape = order, r, s, taps, shape
         self.K = taps * s
         self.p = J.shape[1]
-        self.J2 = np.ascontiguousarray(J[order].reshape(r, self.K, self.p))
+        self.Jo = sp.csr_array(sp.csr_array(J)[order])  # rows (i, tau, j)
+        self.blocks = [sp.csr_array(self.Jo[i * self.K:(i + 1) * self.K]) for i in range(r)]
+        # rows of input j, in (i, tau) order: Jo[(i, tau, j)]
+        idx = np.arange(r * self.K).reshape(r, taps, s)
+        self.by_input = [sp.csr_array(self.Jo[idx[:, :, j].ravel()]) for j in range(s)]
         self.H0 = np.asarray(g0, dtype=float)[order].reshape(r, self.K)
         lag, row, col = np.meshgrid(np.arange(taps), np.arange(s), np.arange(s), indexing="ij")
         self.keep = ((lag > 0) | (row <= col)).ravel()
@@ -405,31 +409,41 @@ class _DualBarrier:
         import scipy.linalg as sla
 
         r, K, p = self.r, self.K, self.p
-        ZJ = np.matmul(Z, self.J2)
-        flat, zflat = self.J2.reshape(r * K, p), ZJ.reshape(r * K, p)
-        gram = flat.T @ zflat
-        lin = zflat.T @ self.H0.ravel()
-        const = float(np.sum((self.H0 @ Z) * self.H0))
+        gram = np.zeros((p, p))
+        for block in self.blocks:  # sum_i J_i' Z J_i, J_i sparse
+            if block.nnz:
+                zj = np.asarray(block.T @ Z)  # (Z J_i)' (Z is symmetric)
+                gram += np.asarray(block.T @ zj.T)
+        HZ = self.H0 @ Z
+        lin = np.asarray(self.Jo.T @ HZ.ravel())
+        const = float(np.sum(HZ * self.H0))
         factor = sla.cho_factor(gram)
         y = -sla.cho_solve(factor, lin)
         y -= sla.cho_solve(factor, gram @ y + lin)  # one refinement step
         value = const + 2.0 * lin @ y + y @ gram @ y
-        H = (flat @ y).reshape(r, K) + self.H0
+        H = np.asarray(self.Jo @ y).reshape(r, K) + self.H0
         return y, float(value), factor, H
 
     def mixed(self, H: np.ndarray) -> np.ndarray:
         """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``)."""
         r, taps, s, p = self.r, self.taps, self.s, self.p
-        J4 = self.J2.reshape(r, taps, s, p)
         hb = H.reshape(r, taps, s)
         D = np.zeros((taps, s, s, p))
         for lag in range(taps):
-            n_ = taps - lag
-            early, late = J4[:, :n_].reshape(r * n_, s, p), J4[:, lag:].reshape(r * n_, s, p)
-            h_late, h_early = hb[:, lag:].reshape(r * n_, s), hb[:, :n_].reshape(r * n_, s)
-            one = np.tensordot(h_late, early, axes=([0], [0])).transpose(1, 0, 2)  # (j, k, p)
-            two = np.tensordot(h_early, late, axes=([0], [0]))  # (j, k, p)
-            D[lag] = 2.0 * (one + two)
+            ahead = np.zeros_like(hb)  # ahead[i, tau] = h[i, tau + lag]
+            ahead[:, :taps - lag] = hb[:, lag:]
+            behind = np.zeros_like(hb)  # behind[i, tau] = h[i, tau - lag]
+            behind[:, lag:] = hb[:, :taps - lag]
+            ahead, behind = ahead.reshape(r * taps, s), behind.reshape(r * taps, s)
+            for j in range(s):
+                rows_j = self.by_input[j]
+                if not rows_j.nnz:
+                    continue
+                # sum_{i,tau} J[(i,tau,j)] h[i,tau+lag,k]  -> D[lag, j, k]
+                D[lag, j] += np.asarray(rows_j.T @ ahead).T
+                # sum_{i,tau} J[(i,tau+lag,j)] h[i,tau,k]  -> D[lag, k, j]
+                D[lag, :, j] += np.asarray(rows_j.T @ behind).T
+        D *= 2.0
         return D.reshape(taps * s * s, p)[self.keep].T
 
     def logdet_hessian(self, Y: np.ndarray) -> np.ndarray:
@@ -574,19 +588,22 @@ class HInfDualBarrierPath(SolvePath):
                                "elimination): the problem is infeasible")
         M, c, (rows, cols) = module.sampled_map(phi)
         M = sp.csr_array(M)
-        J = np.asarray((M @ N).todense()) if N.shape[1] else np.zeros((M.shape[0], 0))
+        J = sp.csr_array(M @ N)
         g0 = M @ v0 + np.asarray(c, dtype=float)
         shape = (phi.horizon + 1, rows, cols)
-        # keep only the directions of y that move the map (the Gram of the least squares must be definite)
-        if J.shape[1]:
-            U, sv, Wt = np.linalg.svd(J, full_matrices=False)
-            rank = int(np.sum(sv > 1e-10 * sv[0])) if sv[0] > 0 else 0
-            W = Wt[:rank].T
-            J = U[:, :rank] * sv[:rank]
-        else:
-            W = np.zeros((0, 0))
         if J.shape[1] == 0:
             raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
+        W = None
+        gram = np.asarray((J.T @ J).todense())
+        scale = float(np.max(np.diag(gram), initial=0.0))
+        # keep only the directions of y that move the map: the least-squares Gram must be definite
+        if not float(np.min(np.linalg.eigvalsh(gram))) > 1e-10 * scale:
+            U, sv, Wt = np.linalg.svd(J.toarray(), full_matrices=False)
+            rank = int(np.sum(sv > 1e-10 * sv[0])) if sv.size and sv[0] > 0 else 0
+            if rank == 0:
+                raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
+            W = Wt[:rank].T
+            J = sp.csr_array(U[:, :rank] * sv[:rank])
         dual = _DualBarrier(J, g0, shape)
         theta = dual.start()
         Z = dual.toeplitz(theta)
@@ -594,6 +611,8 @@ class HInfDualBarrierPath(SolvePath):
         mu = d / dual.K
         lower, upper, best = 0.0, np.inf, y
         steps = 0
+        parts: tuple[np.ndarray, ...] | None = None
+        moves = 0  # Newton steps taken (the others only lowered mu)
         while steps < self.max_steps:
             steps += 1
             lo = float(np.sqrt(max(d, 0.0)))
@@ -604,10 +623,13 @@ class HInfDualBarrierPath(SolvePath):
                     upper, best = norm, y
                 if upper - lower <= self.tol * max(1.0, lower):
                     break
-            Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
-            grad = dual.lag_sums(H.T @ H) + mu * dual.lag_sums(Y)
-            D = dual.mixed(H)
-            newton = D.T @ sla.cho_solve(factor, D) / 2.0 + mu * dual.logdet_hessian(Y)
+            if parts is None:  # the derivatives at theta; a change of mu alone reuses them
+                Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
+                D = dual.mixed(H)
+                parts = (dual.lag_sums(H.T @ H), dual.lag_sums(Y), D.T @ sla.cho_solve(factor, D) / 2.0,
+                         dual.logdet_hessian(Y))
+            grad = parts[0] + mu * parts[1]
+            newton = parts[2] + mu * parts[3]
             ridge = 1e-14 * float(np.trace(newton)) / dual.m
             while True:
                 try:
@@ -621,6 +643,7 @@ class HInfDualBarrierPath(SolvePath):
             if decrement < 1.0:
                 mu *= self.shrink
                 continue
+            moves += 1
             merit = d + mu * np.linalg.slogdet(Z)[1]
             slope = float(grad @ step)
             t = 1.0
@@ -639,10 +662,11 @@ class HInfDualBarrierPath(SolvePath):
             else:
                 raise PathDeclined(f"the dual barrier line search stalled (lower {lower:.10g}, upper {upper:.10g})")
             theta, Z, y, d, factor, H = trial, Zt, yt, dt, ft, Ht
+            parts = None
         if not upper - lower <= self.tol * max(1.0, lower):
             raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
-        v = v0 + N @ (W @ best)
+        v = v0 + N @ (best if W is None else W @ best)
         if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
             raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
                                "reconstruction (badly scaled equations)")
@@ -652,6 +676,7 @@ class HInfDualBarrierPath(SolvePath):
         for mod in problem.modules:
             info.update(mod.report(phi))
         info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
-                     "hinf_iterations": steps, "hinf_barrier_mu": mu, "hinf_tolerance": self.tol})
+                     "hinf_iterations": steps, "hinf_newton_steps": moves, "hinf_barrier_mu": mu,
+                     "hinf_tolerance": self.tol})
         return Solution(maps=problem.algorithm.read_maps(phi), value=alpha * upper, solver=self.name,
                         solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
