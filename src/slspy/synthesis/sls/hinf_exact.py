@@ -1,4 +1,12 @@
-r"""Exact H-infinity synthesis by modal decoupling, with a duality certificate (the ``"hinf-modal"`` path).
+r"""Exact H-infinity synthesis with a duality certificate: ``"hinf-modal"`` and ``"hinf-dual-barrier"``.
+
+Both paths solve a single :class:`~slspy.sls.HInf` objective, return the exact
+norm of the returned map as the objective value and a lower bound from a dual
+certificate, and decline (:class:`~slspy.synthesis.core.paths.PathDeclined`)
+when the gap does not close, so that the plain bounded-real LMI runs.
+:class:`HInfDualBarrierPath` (any plant, any linear equalities such as
+locality; see its docstring) follows the central path of the block Toeplitz
+dual. :class:`HInfModalPath`, described here, is for plants that decouple.
 
 For a state-feedback plant whose matrices are all simultaneously diagonal in
 the eigenbasis of a symmetric ``A`` (the paper's chain is one), the
