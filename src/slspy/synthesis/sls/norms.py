@@ -144,11 +144,12 @@ class HInf(SLSObjective):
     After the solve, ``result.info["hinf_norm"]`` is the norm of the designed
     map on a dense frequency grid (:func:`slspy.analysis.fir_hinf_norm`).
 
-    Two solve paths apply: ``"cvxpy"`` (the exact LMI above, what
-    ``method="auto"`` picks) and ``"cvxpy-hinf-cuts"``
-    (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`:
-    frequency-sampled cutting planes with a certified gap, when this is the
-    only objective; it finds the map through :meth:`sampled_map`).
+    Solve paths: ``"cvxpy"`` (the exact LMI above) and, when this is the only
+    objective (found through :meth:`sampled_map`), the certified paths
+    ``"hinf-modal"`` and ``"hinf-dual-barrier"``
+    (:mod:`slspy.synthesis.sls.hinf_exact`, what ``method="auto"`` picks when
+    they accept), ``"scs-hinf-certified"`` and ``"cvxpy-hinf-cuts"``
+    (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`).
     """
 
     parametrization = "sls"
