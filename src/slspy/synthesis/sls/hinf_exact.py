@@ -1,0 +1,690 @@
+r"""Exact H-infinity synthesis with a duality certificate: ``"hinf-modal"`` and ``"hinf-dual-barrier"``.
+
+Both paths solve a single :class:`~slspy.sls.HInf` objective, return the exact
+norm of the returned map as the objective value and a lower bound from a dual
+certificate, and decline (:class:`~slspy.synthesis.core.paths.PathDeclined`)
+when the gap does not close, so that the plain bounded-real LMI runs.
+:class:`HInfDualBarrierPath` (any plant, any linear equalities such as
+locality; see its docstring) follows the central path of the block Toeplitz
+dual. :class:`HInfModalPath`, described here, is for plants that decouple.
+
+For a state-feedback plant whose matrices are all simultaneously diagonal in
+the eigenbasis of a symmetric ``A`` (the paper's chain is one), the
+H-infinity problem :math:`\min \|(C_1\Phi_x + D_{12}\Phi_u)B_1\|_\infty` over
+the achievable FIR maps splits exactly into one scalar problem per mode.
+
+Conditions (checked by :meth:`HInfModalPath.accepts` to ``1e-12`` relative):
+``A = A^T`` (``A = V \Lambda V^T``), ``B_2 = b I`` with ``b != 0``,
+``B_1 B_1^T = \beta^2 I``, ``C_1^T C_1 = c_x^2 I``, ``D_{12}^T D_{12} = c_u^2 I``,
+``C_1^T D_{12} = 0``, ``D_{11} = 0`` (for the weights the objective uses), a
+single :class:`~slspy.sls.HInf` objective (possibly scaled) and no constraint
+but the built-in state-feedback achievability (no locality, no supports).
+
+**Upper bound.** With :math:`\Phi_x = V \operatorname{diag}(\varphi_i) V^T`,
+:math:`\Phi_u = V \operatorname{diag}(\psi_i) V^T`,
+:math:`G^H G = \beta^2 V \operatorname{diag}(c_x^2 |\varphi_i|^2 + c_u^2 |\psi_i|^2) V^T`
+(the cross terms vanish as :math:`C_1^T D_{12} = 0`), so
+:math:`\|G\|_\infty = \beta \max_i \|[c_x \varphi_i;\ c_u \psi_i]\|_\infty`. Each
+mode's scalar pair obeys :math:`z\varphi_i = \lambda_i \varphi_i + b\,\psi_i + 1`
+(:math:`\varphi_i[0] = \psi_i[0] = 0`, zero beyond ``T``); its free part is
+``psi_i[1..T-1]``. Each scalar problem is solved by the bounded-real LMI of
+:func:`~slspy.synthesis.sls.norms.fir_hinf_epigraph` (size ``T + 3``) with
+Clarabel; of its solution and the deadbeat response (:math:`\varphi_i = z^{-1}`)
+the one of smaller exact norm (:func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`)
+is kept. The returned value is that exact norm, the maximum over the modes.
+
+**Lower bound.** For any achievable pair and a unit eigenvector :math:`v_i`,
+:math:`\|G\|_\infty \ge \|G v_i\|_\infty \ge \beta\,\|[c_x v_i^T\Phi_x v_i;\ c_u v_i^T\Phi_u v_i]\|_\infty`,
+and :math:`(v_i^T \Phi_x v_i, v_i^T \Phi_u v_i)` is an achievable scalar pair of
+mode ``i``, so the optimum is at least every mode's scalar optimum; a lower
+bound on that comes from the scalar LMI's dual through
+:func:`~slspy.synthesis.sls.hinf_fast.toeplitz_dual_bound` (valid whatever
+the solver's accuracy). The path returns when
+``upper - lower <= tol * max(1, lower)`` and declines
+(:class:`~slspy.synthesis.core.paths.PathDeclined`) otherwise, or when the
+assembled maps miss the problem's own achievability equations.
+
+``result.info`` carries ``hinf_lower_bound``, ``hinf_upper_bound``,
+``hinf_gap``, ``hinf_iterations`` (Clarabel's interior-point iterations over
+all modes), ``hinf_modes`` (distinct eigenvalues solved) and ``hinf_worst_mode``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from slspy._validation import check_numeric
+from slspy.exceptions import InvalidValueError, SolverError
+from slspy.synthesis.core.equations import equality_residual
+from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.sls.constraints import StateFeedbackAchievability
+from slspy.synthesis.sls.hinf_cutting import _hinf_term, fir_hinf_peaks
+from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath, _ReducedLMI, toeplitz_dual_bound
+
+__all__ = ["HInfModalPath", "HInfDualBarrierPath", "scalar_mode_map", "solve_fir_hinf_lmi"]
+
+
+def _clarabel_rows(D: int) -> np.ndarray:
+    """``perm[k]``: Clarabel's index (upper triangle, column-major) of SCS's svec entry ``k`` (lower, column-major)."""
+    a_idx, b_idx = [], []
+    for j in range(D):
+        a_idx.append(np.arange(j, D))
+        b_idx.append(np.full(D - j, j))
+    a, b = np.concatenate(a_idx), np.concatenate(b_idx)  # entry (a, b), a >= b, in SCS order
+    return a * (a + 1) // 2 + b
+
+
+def solve_fir_hinf_lmi(J: Any, g0: Any, shape: tuple[int, int, int], *, tol: float = 1e-10
+                       ) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""Minimize :math:`\|G_y\|_\infty` over ``y`` by the bounded-real LMI on Clarabel (small problems).
+
+    ``vec(G_y) = J y + g0`` (C order over ``(tau, row, col)``, ``shape = (T+1, rows,
+    cols)``); the LMI is that of :func:`~slspy.synthesis.sls.norms.fir_hinf_epigraph`
+    written in ``y`` directly. Its size is ``(T+1) s + r`` (``s = min(rows, cols)``):
+    meant for small maps such as one mode of a decoupled problem.
+
+    Returns
+    -------
+    y : ndarray
+        The minimizer.
+    lags : ndarray, shape ``(T+1, s, s)``
+        The dual's leading block averaged along its block diagonals: the block
+        Toeplitz matrix to pass to :func:`~slspy.synthesis.sls.hinf_fast.toeplitz_dual_bound`.
+    iterations : int
+        Clarabel's interior-point iterations.
+
+    Raises
+    ------
+    SolverError
+        When Clarabel does not report a solution.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy.synthesis.sls.hinf_exact import solve_fir_hinf_lmi
+    >>> # G_y = 1 + y z^-1 (1 x 1): the norm 1 + |y| is smallest at y = 0
+    >>> y, _, _ = solve_fir_hinf_lmi(np.array([[0.0], [1.0]]), np.array([1.0, 0.0]), (2, 1, 1))
+    >>> abs(float(y[0])) < 1e-6
+    True
+    """
+    import clarabel
+
+    J = sp.csr_array(J, dtype=float)
+    g0 = np.asarray(g0, dtype=float)
+    lmi = _ReducedLMI(J, g0, shape)
+    perm = _clarabel_rows(lmi.D)
+    A = sp.csc_matrix(lmi.A)[np.argsort(perm)]
+    b = lmi.b[np.argsort(perm)]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = tol
+    settings.tol_feas = tol
+    n_x = lmi.c.size
+    solver = clarabel.DefaultSolver(sp.csc_matrix((n_x, n_x)), lmi.c, sp.csc_matrix(A), b,
+                                    [clarabel.PSDTriangleConeT(lmi.D)], settings)
+    out = solver.solve()
+    status = str(out.status)
+    if "Solved" not in status:
+        raise SolverError(f"Clarabel did not solve the bounded-real LMI of size {lmi.D} (status {status}).")
+    x = np.asarray(out.x)
+    z = np.asarray(out.z)[perm]  # back to SCS's order, which _ReducedLMI.dual_lags reads
+    return x[1:1 + lmi.p], lmi.dual_lags(z), int(out.iterations)
+
+
+def scalar_mode_map(lam: float, b: float, cx: float, cu: float, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    r"""``(J, g0)`` with ``vec(g) = J q + g0`` the map ``[c_x \varphi; c_u \psi]`` of one mode, ``q = \psi[1..T-1]``.
+
+    :math:`\varphi[0] = \psi[0] = 0`, :math:`\varphi[1] = 1`,
+    :math:`\varphi[t+1] = \lambda\varphi[t] + b\,\psi[t]` (``t = 1..T-1``) and
+    :math:`\psi[T] = -\lambda\varphi[T] / b`: the scalar achievability
+    :math:`z\varphi = \lambda\varphi + b\psi + 1` of FIR maps of horizon ``T``.
+    The map has shape ``(T+1, 2, 1)`` (C order).
+
+    Examples
+    --------
+    >>> J, g0 = scalar_mode_map(0.5, 1.0, 1.0, 1.0, 2)
+    >>> g = (J @ [-0.5] + g0).reshape(3, 2)  # the deadbeat response psi[1] = -lambda / b
+    >>> g.tolist()
+    [[0.0, 0.0], [1.0, -0.5], [0.0, 0.0]]
+    """
+    from slspy._validation import as_count
+
+    T = as_count(horizon, "horizon", minimum=1)
+    for label, value in (("lam", lam), ("b", b), ("cx", cx), ("cu", cu)):
+        check_numeric(value, label)
+        if not np.isfinite(value):
+            raise InvalidValueError(f"{label} must be finite; got {value!r}.")
+    if b == 0:
+        raise InvalidValueError("b must be non-zero (with B2 = 0 the mode cannot be controlled).")
+    q = max(T - 1, 0)
+    phi = np.zeros((T + 1, q + 1))  # column q: the constant part
+    psi = np.zeros((T + 1, q + 1))
+    phi[1, q] = 1.0
+    for t in range(1, T):
+        psi[t, t - 1] = 1.0
+        phi[t + 1] = lam * phi[t] + b * psi[t]
+    psi[T] = -lam * phi[T] / b
+    g = np.stack([cx * phi, cu * psi], axis=1)  # (T+1, 2, q+1)
+    flat = g.reshape(2 * (T + 1), q + 1)
+    return flat[:, :q], flat[:, q].copy()
+
+
+def _scalar(matrix: np.ndarray, target: np.ndarray) -> float | None:
+    """``c`` with ``matrix == c * target`` to 1e-12 relative (``target`` a Gram or identity), else ``None``."""
+    scale = float(np.max(np.abs(matrix))) if matrix.size else 0.0
+    c = float(np.trace(matrix) / np.trace(target)) if target.size else 0.0
+    if np.max(np.abs(matrix - c * target), initial=0.0) > 1e-12 * max(scale, 1e-300) and scale > 0:
+        return None
+    return c
+
+
+class HInfModalPath(SolvePath):
+    r"""A single :class:`~slspy.sls.HInf` objective on a modally decoupled state-feedback plant (see the module).
+
+    Parameters
+    ----------
+    tol : float, default 1e-7
+        Return when ``upper - lower <= tol * max(1, lower)`` (upper: the exact
+        norm of the returned map; lower: the scalar duality certificate);
+        otherwise decline.
+    """
+
+    name = "hinf-modal"
+    family = "cvxpy"
+
+    #: ``seconds = a + b * (T + 3) ** 3 + c * n``: usually a single mode's LMI (of size ``T + 3``) is solved, then
+    #: ``n`` modes are assembled (fitted to benchmarks/hinf.py, 2 shared cores)
+    model = (0.05, 1e-5, 2e-3)
+
+    def __init__(self, *, tol: float = 1e-7) -> None:
+        check_numeric(tol, "tol")
+        if not isinstance(tol, (int, float, np.floating)) or not 0 < float(tol) < 1:
+            raise InvalidValueError(f"tol must be a number in (0, 1); got {tol!r}.")
+        self.tol = float(tol)
+
+    def _structure(self, problem: SynthesisProblem) -> dict[str, Any] | str:
+        """The scalars of the decoupling, or why the plant does not decouple."""
+        system = problem.system
+        if not getattr(system, "state_feedback", False):
+            return "the modal H-infinity path is for state feedback"
+        term = _hinf_term(problem)
+        if isinstance(term, str):
+            return term
+        for con in problem.constraints:
+            if not (isinstance(con, StateFeedbackAchievability) and con.column_separable):
+                return (f"constraint {con!r} is not the built-in state-feedback achievability (the modes decouple "
+                        "only without locality or other supports)")
+        module, alpha = term
+        weights = getattr(module, "weights", {})
+        d = system.dense
+
+        def pick(name: str) -> np.ndarray:
+            value = weights.get(name)
+            return d(name) if value is None else np.asarray(value, dtype=float)
+
+        try:
+            A, B2, B1, C1, D12, D11 = (pick(k) for k in ("A", "B2", "B1", "C1", "D12", "D11"))
+        except (TypeError, ValueError):
+            return "the objective's weights are not numeric matrices"
+        n = A.shape[0]
+        if not np.allclose(A, A.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.max(np.abs(A), initial=0.0)))):
+            return "A is not symmetric (the modes are the eigenvectors of a symmetric A)"
+        eye = np.eye(n)
+        if B2.shape != (n, n) or (bb := _scalar(B2, eye)) is None or bb == 0.0:
+            return "B2 is not a non-zero multiple of the identity"
+        if B1.shape[0] != n or (beta2 := _scalar(B1 @ B1.T, eye)) is None or not beta2 > 0:
+            return "B1 B1' is not a positive multiple of the identity"
+        if C1.shape[1] != n or D12.shape != (C1.shape[0], n):
+            return "C1 and D12 do not have n columns and the same rows"
+        cx2, cu2 = _scalar(C1.T @ C1, eye), _scalar(D12.T @ D12, eye)
+        if cx2 is None or cu2 is None:
+            return "C1' C1 or D12' D12 is not a multiple of the identity"
+        if np.max(np.abs(C1.T @ D12), initial=0.0) > 1e-12 * max(1.0, cx2, cu2):
+            return "C1' D12 is not zero (state and input penalties are coupled)"
+        if D11.size and np.max(np.abs(D11)) > 0:
+            return "D11 is not zero"
+        return {"A": A, "b": bb, "beta": float(np.sqrt(beta2)), "cx": float(np.sqrt(max(cx2, 0.0))),
+                "cu": float(np.sqrt(max(cu2, 0.0))), "alpha": alpha, "n": n, "module": problem.objectives[0]}
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        found = self._structure(problem)
+        if isinstance(found, str):
+            return found
+        if problem.solver is not None and problem.solver.upper() != "CLARABEL":
+            return f"solver={problem.solver!r} was requested; this path runs Clarabel on one small LMI per mode"
+        if problem.solver_options:
+            return "solver_options were given; this path sets Clarabel's tolerances itself"
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        a, b, c = self.model
+        n = problem.system.n_states
+        seconds = a + b * (problem.horizon + 3) ** 3 + c * n
+        # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so it
+        # underestimates every HInf problem by orders of magnitude (benchmarks/hinf.py): rank this exact path,
+        # which solves LMIs of size T + 3 only, below it.
+        seconds = min(seconds, 0.5 * CvxpyPath().estimate(problem).seconds)
+        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem)
+                    + 40.0 * problem.n_entries + 8.0 * n * n)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        started = time.perf_counter()
+        found = self._structure(problem)
+        if isinstance(found, str):  # accepts said yes: only a changed problem gets here
+            raise PathDeclined(found)
+        T = problem.horizon
+        lam, V = np.linalg.eigh((found["A"] + found["A"].T) / 2)
+        b, cx, cu, beta = found["b"], found["cx"], found["cu"], found["beta"]
+        module = found["module"]
+        keys = np.round(lam, 12)
+        distinct, inverse = np.unique(keys, return_inverse=True)
+        shape = (T + 1, 2, 1)
+        maps = [scalar_mode_map(float(value), b, cx, cu, T) for value in distinct]
+        chosen = []  # per mode: the free part q of its current response, deadbeat first
+        for value, (J, _) in zip(distinct, maps):
+            q = np.zeros(J.shape[1])
+            if q.size:
+                q[0] = -float(value) / b  # psi[1] = -lambda / b: phi = z^-1, psi = -(lambda / b) z^-1
+            chosen.append(q)
+        norms = np.array([fir_hinf_peaks((J @ q + g0).reshape(shape), all_peaks=False)[0]
+                          for (J, g0), q in zip(maps, chosen)])
+        solved = np.zeros(distinct.size, dtype=bool)
+        lower, worst, iterations = 0.0, int(np.argmax(norms)), 0
+        while True:
+            # only a mode whose response is above the certified lower bound can hold the gap open
+            open_ = np.flatnonzero(~solved & (beta * (norms - lower) > self.tol * max(1.0, beta * lower)))
+            if open_.size == 0:
+                break
+            k = int(open_[np.argmax(norms[open_])])
+            solved[k] = True
+            J, g0 = maps[k]
+            if J.shape[1]:
+                y, lags, its = solve_fir_hinf_lmi(J, g0, shape)
+                iterations += its
+                bound = toeplitz_dual_bound(J, g0, shape, lags)[0]
+                norm = fir_hinf_peaks((J @ y + g0).reshape(shape), all_peaks=False)[0]
+                if norm < norms[k]:
+                    norms[k], chosen[k] = norm, y
+            else:  # T = 1: the response is fixed, its norm is its own lower bound
+                bound = norms[k]
+            if bound > lower:
+                lower, worst = bound, k
+        upper = float(np.max(norms))
+        coef = np.zeros((distinct.size, T + 1, 2))  # per mode: phi, psi themselves (cx or cu may be zero)
+        for k, value in enumerate(distinct):
+            Ju, gu = scalar_mode_map(float(value), b, 1.0, 1.0, T)
+            coef[k] = (Ju @ chosen[k] + gu).reshape(T + 1, 2)
+        lower *= beta
+        upper *= beta
+        if not upper - lower <= self.tol * max(1.0, lower):
+            raise PathDeclined(f"the modal certificate did not close (lower {lower:.10g}, upper {upper:.10g})")
+        modal = coef[inverse]  # (n, T+1, 2)
+        px = np.einsum("ik,kt,jk->tij", V, modal[:, :, 0], V)
+        pu = np.einsum("ik,kt,jk->tij", V, modal[:, :, 1], V)
+        phi = problem.variables
+        v = np.zeros(phi.n_variables)
+        for name, full in (("x", px), ("u", pu)):
+            fmap = phi[name]
+            v[fmap.offset:fmap.offset + fmap.size] = full[fmap.mask]
+        E, e = problem.stacked_equalities()
+        if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
+            raise PathDeclined("the assembled modal maps miss the problem's achievability equations")
+        phi.set_value(v)
+        info: dict[str, Any] = {"n_variables": phi.n_variables}
+        for mod in problem.modules:
+            if mod is not module:
+                info.update(mod.report(phi))
+        # HInf.report would grid the whole map; its norm is the modes' maximum, computed exactly above
+        info["hinf_norm"] = upper
+        info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
+                     "hinf_iterations": iterations, "hinf_modes": int(distinct.size),
+                     "hinf_modes_solved": int(solved.sum()),
+                     "hinf_worst_mode": float(distinct[worst]), "hinf_tolerance": self.tol})
+        return Solution(maps=problem.algorithm.read_maps(phi), value=found["alpha"] * upper,
+                        solver="Clarabel-hinf-modal", solve_time=time.perf_counter() - started,
+                        built_at=started, info=info, variables=phi)
+
+
+# -- the dual barrier method (any single HInf objective with linear equalities) ----------------------------
+
+
+class _DualBarrier:
+    r"""The concave dual :math:`d(R) = \min_y \operatorname{tr}(H_y Z(R) H_y^\top)` over block Toeplitz ``Z(R)``.
+
+    ``H_y`` is ``r x K`` (``K = (T+1) s``, the map or its transpose, columns
+    ``(tau, j)``); the parameters ``theta`` are the upper triangle of ``R_0`` and
+    every entry of ``R_1 .. R_T``, with ``Z = sum_a theta_a (U_a + U_a^T)``,
+    ``U_a = S_l \otimes e_j e_k^T`` (``S_l`` the ``l``-th block shift).
+    """
+
+    def __init__(self, J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int]) -> None:
+        from slspy.synthesis.sls.hinf_fast import _orientation
+
+        taps, rows, cols = shape
+        order, r, s = _orientation(taps, rows, cols)
+        self.order, self.r, self.s, self.taps, self.shape = order, r, s, taps, shape
+        self.K = taps * s
+        self.p = J.shape[1]
+        self.Jo = sp.csr_array(sp.csr_array(J)[order])  # rows (i, tau, j)
+        self.blocks = [sp.csr_array(self.Jo[i * self.K:(i + 1) * self.K]) for i in range(r)]
+        # rows of input j, in (i, tau) order: Jo[(i, tau, j)]
+        idx = np.arange(r * self.K).reshape(r, taps, s)
+        self.by_input = [sp.csr_array(self.Jo[idx[:, :, j].ravel()]) for j in range(s)]
+        self.H0 = np.asarray(g0, dtype=float)[order].reshape(r, self.K)
+        lag, row, col = np.meshgrid(np.arange(taps), np.arange(s), np.arange(s), indexing="ij")
+        self.keep = ((lag > 0) | (row <= col)).ravel()
+        self.m = int(self.keep.sum())
+        start = np.zeros((taps, s, s))
+        start[0] = 2.0 * np.eye(s)  # d(tr R_0) / d theta: the diagonal of R_0 is 2 theta
+        self.trace_row = start.ravel()[self.keep]
+
+    def start(self) -> np.ndarray:
+        full = np.zeros((self.taps, self.s, self.s))
+        full[0] = np.eye(self.s) / (2.0 * self.s)  # R_0 = I / s: tr R_0 = 1
+        return full.ravel()[self.keep]
+
+    def toeplitz(self, theta: np.ndarray) -> np.ndarray:
+        taps, s = self.taps, self.s
+        full = np.zeros(taps * s * s)
+        full[self.keep] = theta
+        R = full.reshape(taps, s, s)
+        R[0] = R[0] + R[0].T
+        Z = np.zeros((taps, s, taps, s))
+        for a in range(taps):
+            for b in range(a, taps):
+                Z[a, :, b, :] = R[b - a]
+                if b > a:
+                    Z[b, :, a, :] = R[b - a].T
+        return Z.reshape(self.K, self.K)
+
+    def lag_sums(self, F: np.ndarray) -> np.ndarray:
+        """``tr(F (U_a + U_a^T)) = 2 sum_tau F[(tau, j), (tau + l, k)]`` for symmetric ``F``."""
+        taps, s = self.taps, self.s
+        Fb = F.reshape(taps, s, taps, s)
+        out = np.zeros((taps, s, s))
+        for lag in range(taps):
+            a = np.arange(taps - lag)
+            out[lag] = 2.0 * Fb[a, :, a + lag, :].sum(axis=0)
+        return out.ravel()[self.keep]
+
+    def inner(self, Z: np.ndarray) -> tuple[np.ndarray, float, Any, np.ndarray]:
+        """``(y, d, factor, H)``: the weighted least-squares minimizer, its value, the factor of its Gram, ``H_y``."""
+        import scipy.linalg as sla
+
+        r, K, p = self.r, self.K, self.p
+        gram = np.zeros((p, p))
+        for block in self.blocks:  # sum_i J_i' Z J_i, J_i sparse
+            if block.nnz:
+                zj = np.asarray(block.T @ Z)  # (Z J_i)' (Z is symmetric)
+                gram += np.asarray(block.T @ zj.T)
+        HZ = self.H0 @ Z
+        lin = np.asarray(self.Jo.T @ HZ.ravel())
+        const = float(np.sum(HZ * self.H0))
+        factor = sla.cho_factor(gram)
+        y = -sla.cho_solve(factor, lin)
+        y -= sla.cho_solve(factor, gram @ y + lin)  # one refinement step
+        value = const + 2.0 * lin @ y + y @ gram @ y
+        H = np.asarray(self.Jo @ y).reshape(r, K) + self.H0
+        return y, float(value), factor, H
+
+    def mixed(self, H: np.ndarray) -> np.ndarray:
+        """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``)."""
+        r, taps, s, p = self.r, self.taps, self.s, self.p
+        hb = H.reshape(r, taps, s)
+        D = np.zeros((taps, s, s, p))
+        for lag in range(taps):
+            ahead = np.zeros_like(hb)  # ahead[i, tau] = h[i, tau + lag]
+            ahead[:, :taps - lag] = hb[:, lag:]
+            behind = np.zeros_like(hb)  # behind[i, tau] = h[i, tau - lag]
+            behind[:, lag:] = hb[:, :taps - lag]
+            ahead, behind = ahead.reshape(r * taps, s), behind.reshape(r * taps, s)
+            for j in range(s):
+                rows_j = self.by_input[j]
+                if not rows_j.nnz:
+                    continue
+                # sum_{i,tau} J[(i,tau,j)] h[i,tau+lag,k]  -> D[lag, j, k]
+                D[lag, j] += np.asarray(rows_j.T @ ahead).T
+                # sum_{i,tau} J[(i,tau+lag,j)] h[i,tau,k]  -> D[lag, k, j]
+                D[lag, :, j] += np.asarray(rows_j.T @ behind).T
+        D *= 2.0
+        return D.reshape(taps * s * s, p)[self.keep].T
+
+    def logdet_hessian(self, Y: np.ndarray) -> np.ndarray:
+        """``tr(Y E_a Y E_b)`` for ``Y = Z^{-1}`` (minus the Hessian of ``log det Z``)."""
+        taps, s = self.taps, self.s
+        Yt = Y.reshape(taps, s, taps, s).transpose(0, 2, 1, 3).copy()  # Yt[tau, sigma, k, j]
+        out = np.zeros((taps, s, s, taps, s, s))
+        for lag in range(taps):
+            nt = taps - lag
+            for lag2 in range(lag, taps):
+                ns = taps - lag2
+                one = np.tensordot(Yt[lag:, :ns], Yt[lag2:, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
+                two = np.tensordot(Yt[lag:, lag2:], Yt[:ns, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
+                block = 2.0 * (one.transpose(3, 0, 1, 2) + two.transpose(3, 0, 2, 1))
+                out[lag, :, :, lag2] = block
+                if lag2 != lag:
+                    out[lag2, :, :, lag] = block.transpose(2, 3, 0, 1)
+        full = taps * s * s
+        return out.reshape(full, full)[np.ix_(self.keep, self.keep)]
+
+    def map_of(self, H: np.ndarray) -> np.ndarray:
+        g = np.zeros(self.order.size)
+        g[self.order] = H.ravel()
+        return g.reshape(self.shape)
+
+
+class HInfDualBarrierPath(SolvePath):
+    r"""A single :class:`~slspy.sls.HInf` objective by a barrier method on its block Toeplitz dual (exact, certified).
+
+    With the equalities eliminated (``v = v_0 + N y``, ``vec G_y = J y + g_0``),
+    the squared optimum is :math:`\max_R d(R)` over positive semidefinite block
+    Toeplitz :math:`Z(R) = [R_{b-a}]` with :math:`\operatorname{tr} R_0 = 1`, where
+    :math:`d(R) = \min_y \operatorname{tr}(\mathcal G_y Z \mathcal G_y^\top)` (a weighted
+    least-squares problem, one Cholesky factorization; see
+    :func:`~slspy.synthesis.sls.hinf_fast.toeplitz_dual_bound`). This path follows
+    the central path of :math:`\max_R d(R) + \mu \log\det Z(R)` by Newton's method
+    (exact gradient and Hessian in the lag parameters, backtracking line search)
+    while ``mu`` falls by ``shrink`` whenever the Newton decrement drops below 1.
+
+    **Why it is exact.** At a centred point the stationarity condition says
+    :math:`\lambda E_0 - \mathcal G_y^\top \mathcal G_y - \mu Z^{-1}` is orthogonal
+    to every block Toeplitz matrix, i.e. equals :math:`E_1^\top P E_1 - E_2^\top P E_2`
+    for some ``P``: the bounded-real certificate of
+    :math:`\|G_y\|_\infty^2 \le \lambda = d + \mu (T+1) s`, for the least-squares
+    minimizer ``y``. So each iterate gives a primal map (the upper bound: its exact
+    norm, :func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`) and a dual bound
+    (:math:`\sqrt{d}`, valid for any positive definite ``Z``), and the gap closes as
+    ``mu -> 0``. Stopping rule: ``upper - lower <= tol * max(1, lower)``; after
+    ``max_steps`` Newton steps without it the path declines
+    (:class:`~slspy.synthesis.core.paths.PathDeclined`).
+
+    Cost per Newton step, with ``m = s (s+1)/2 + T s^2`` dual parameters and ``p``
+    reduced variables: a ``p x p`` and an ``m x m`` Cholesky factorization and
+    products of order ``m^2 p`` and ``T^2 s^4 T^2``; ``m`` grows with ``s^2``, so the
+    path refuses problems with more than ``max_parameters`` dual parameters (the
+    50-state chain has 51 275).
+
+    Parameters
+    ----------
+    tol : float, default 1e-6
+        Relative gap at which the path returns.
+    max_steps : int, default 80
+        Newton steps before it declines.
+    shrink : float, default 0.05
+        Factor by which ``mu`` falls once a point is centred.
+    max_parameters : int, default 6000
+        Largest number ``m`` of dual parameters accepted.
+    """
+
+    name = "hinf-dual-barrier"
+    family = "direct"
+
+    #: seconds per 1e9 multiply-adds, and Newton steps (benchmarks/hinf.py, 2 shared cores)
+    model = (0.12, 35)
+
+    def __init__(self, *, tol: float = 1e-6, max_steps: int = 80, shrink: float = 0.05,
+                 max_parameters: int = 6000) -> None:
+        from slspy._validation import as_count
+
+        for label, value in (("tol", tol), ("shrink", shrink)):
+            check_numeric(value, label)
+            if not isinstance(value, (int, float, np.floating)) or not 0 < float(value) < 1:
+                raise InvalidValueError(f"{label} must be a number in (0, 1); got {value!r}.")
+        self.tol, self.shrink = float(tol), float(shrink)
+        self.max_steps = as_count(max_steps, "max_steps", minimum=1)
+        self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
+
+    def _sizes(self, problem: SynthesisProblem) -> tuple[int, int, int, int]:
+        """``(taps, r, s, m)`` of the problem's map, from its declared sizes (nothing built)."""
+        module, _ = _hinf_term(problem)  # type: ignore[misc]
+        system = problem.system
+        weights = getattr(module, "weights", {})
+        rows, cols = system.n_regulated, system.n_disturbances
+        try:  # only an estimate: bad weights are reported when the map is built
+            if weights.get("C1") is not None:
+                rows = int(np.shape(weights["C1"])[0])
+            if weights.get("B1") is not None:
+                cols = int(np.shape(weights["B1"])[1])
+        except (ValueError, TypeError, IndexError):
+            pass
+        s, r = min(rows, cols), max(rows, cols)
+        T = problem.horizon
+        return T + 1, r, s, s * (s + 1) // 2 + T * s * s
+
+    def accepts(self, problem: SynthesisProblem) -> str | None:
+        term = _hinf_term(problem)
+        if isinstance(term, str):
+            return term
+        _, _, _, m = self._sizes(problem)
+        if m > self.max_parameters:
+            return (f"the block Toeplitz dual has {m} parameters, above max_parameters={self.max_parameters} "
+                    "(its Newton system is dense m x m)")
+        return None
+
+    def estimate(self, problem: SynthesisProblem) -> Cost:
+        taps, r, s, m = self._sizes(problem)
+        p = float(max(problem.n_variables_estimate, 1)) / 3.0  # about a third survive the elimination
+        K = taps * s
+        flops = m * m * p + m**3 / 3.0 + 2.0 * p * p * m + r * K * p * (K + p) + taps**4 * s**4 / 4.0
+        per_gflop, steps = self.model
+        seconds = 0.05 + steps * per_gflop * flops / 1e9
+        # The plain LMI's fitted model ignores its Gram matrix (it underestimates every HInf problem) and the
+        # certified SCS path needs thousands of iterations: this path was faster than both on every problem of
+        # benchmarks/hinf.py and tests/test_hinf_exact.py, so it ranks below them when it accepts.
+        others = (CvxpyPath().estimate(problem).seconds, HInfCertifiedPath().estimate(problem).seconds)
+        seconds = min(seconds, 0.8 * min(others))
+        memory = 8.0 * (3.0 * m * m + 2.0 * r * K * p + 3.0 * p * m + taps**2 * s**4 * taps**2 / 4.0)
+        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
+
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        import scipy.linalg as sla
+
+        from slspy.synthesis.sls.hinf_fast import affine_null_space
+
+        started = time.perf_counter()
+        module, alpha = _hinf_term(problem)  # type: ignore[misc]
+        phi = problem.variables
+        E, e = problem.stacked_equalities()
+        v0, N, residual = affine_null_space(E, e, phi.n_variables)
+        if residual > 1e-8:
+            raise PathDeclined(f"the equations are inconsistent (relative residual {residual:.1e} after "
+                               "elimination): the problem is infeasible")
+        M, c, (rows, cols) = module.sampled_map(phi)
+        M = sp.csr_array(M)
+        J = sp.csr_array(M @ N)
+        g0 = M @ v0 + np.asarray(c, dtype=float)
+        shape = (phi.horizon + 1, rows, cols)
+        if J.shape[1] == 0:
+            raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
+        W = None
+        gram = np.asarray((J.T @ J).todense())
+        scale = float(np.max(np.diag(gram), initial=0.0))
+        # keep only the directions of y that move the map: the least-squares Gram must be definite
+        if not float(np.min(np.linalg.eigvalsh(gram))) > 1e-10 * scale:
+            U, sv, Wt = np.linalg.svd(J.toarray(), full_matrices=False)
+            rank = int(np.sum(sv > 1e-10 * sv[0])) if sv.size and sv[0] > 0 else 0
+            if rank == 0:
+                raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
+            W = Wt[:rank].T
+            J = sp.csr_array(U[:, :rank] * sv[:rank])
+        dual = _DualBarrier(J, g0, shape)
+        theta = dual.start()
+        Z = dual.toeplitz(theta)
+        y, d, factor, H = dual.inner(Z)
+        mu = d / dual.K
+        lower, upper, best = 0.0, np.inf, y
+        steps = 0
+        parts: tuple[np.ndarray, ...] | None = None
+        moves = 0  # Newton steps taken (the others only lowered mu)
+        while steps < self.max_steps:
+            steps += 1
+            lo = float(np.sqrt(max(d, 0.0)))
+            lower = max(lower, lo)
+            if np.sqrt(d + mu * dual.K) - lo <= 10.0 * self.tol * max(1.0, lo):
+                norm = fir_hinf_peaks(dual.map_of(H), all_peaks=False)[0]
+                if norm < upper:
+                    upper, best = norm, y
+                if upper - lower <= self.tol * max(1.0, lower):
+                    break
+            if parts is None:  # the derivatives at theta; a change of mu alone reuses them
+                Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
+                D = dual.mixed(H)
+                parts = (dual.lag_sums(H.T @ H), dual.lag_sums(Y), D.T @ sla.cho_solve(factor, D) / 2.0,
+                         dual.logdet_hessian(Y))
+            grad = parts[0] + mu * parts[1]
+            newton = parts[2] + mu * parts[3]
+            ridge = 1e-14 * float(np.trace(newton)) / dual.m
+            while True:
+                try:
+                    nf = sla.cho_factor(newton + ridge * np.eye(dual.m))
+                    break
+                except np.linalg.LinAlgError:
+                    ridge *= 100.0
+            a, b_ = sla.cho_solve(nf, grad), sla.cho_solve(nf, dual.trace_row)
+            step = a - (dual.trace_row @ a) / (dual.trace_row @ b_) * b_  # keeps tr R_0 = 1
+            decrement = float(np.sqrt(max(step @ newton @ step, 0.0) / mu))
+            if decrement < 1.0:
+                mu *= self.shrink
+                continue
+            moves += 1
+            merit = d + mu * np.linalg.slogdet(Z)[1]
+            slope = float(grad @ step)
+            t = 1.0
+            while t > 1e-10:
+                trial = theta + t * step
+                Zt = dual.toeplitz(trial)
+                try:
+                    chol = sla.cho_factor(Zt)  # positive definite, or the step left the cone
+                    logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0]))))
+                    yt, dt, ft, Ht = dual.inner(Zt)
+                except np.linalg.LinAlgError:
+                    yt = None
+                if yt is not None and dt + mu * logdet >= merit + 0.01 * t * slope:
+                    break
+                t /= 2.0
+            else:
+                raise PathDeclined(f"the dual barrier line search stalled (lower {lower:.10g}, upper {upper:.10g})")
+            theta, Z, y, d, factor, H = trial, Zt, yt, dt, ft, Ht
+            parts = None
+        if not upper - lower <= self.tol * max(1.0, lower):
+            raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
+                               f"(lower {lower:.10g}, upper {upper:.10g})")
+        v = v0 + N @ (best if W is None else W @ best)
+        if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
+            raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
+                               "reconstruction (badly scaled equations)")
+        phi.set_value(v)
+        info: dict[str, Any] = {"n_variables": phi.n_variables, "n_reduced": int(J.shape[1]),
+                                "n_dual_parameters": dual.m}
+        for mod in problem.modules:
+            info.update(mod.report(phi))
+        info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
+                     "hinf_iterations": steps, "hinf_newton_steps": moves, "hinf_barrier_mu": mu,
+                     "hinf_tolerance": self.tol})
+        return Solution(maps=problem.algorithm.read_maps(phi), value=alpha * upper, solver=self.name,
+                        solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
