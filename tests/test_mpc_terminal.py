@@ -157,6 +157,17 @@ def test_bad_input_is_typed():
         TerminalSet.maximal(A, ZERO_B, ZERO_K, state_constraints=[np.eye(2)])
     with pytest.raises(NotSupportedError, match="max_steps"):
         TerminalSet.maximal(_rotation(0.99, 0.3), ZERO_B, ZERO_K, state_constraints=BOX2, max_steps=1)
+    with pytest.raises(NotSupportedError, match="max_rows"):
+        TerminalSet.maximal(_rotation(0.99, 0.3), ZERO_B, ZERO_K, state_constraints=BOX2, max_rows=6)
+    unpruned = TerminalSet.maximal(_rotation(0.98, 0.3), ZERO_B, ZERO_K, state_constraints=BOX2, prune=False)
+    pruned = TerminalSet.maximal(_rotation(0.98, 0.3), ZERO_B, ZERO_K, state_constraints=BOX2)
+    assert pruned.F.shape[0] <= unpruned.F.shape[0]
+    for c in np.random.default_rng(4).normal(size=(10, 2)):  # the same set: equal support functions
+        from scipy.optimize import linprog
+
+        a = linprog(-c, A_ub=pruned.F, b_ub=pruned.f, bounds=(None, None), method="highs").fun
+        b = linprog(-c, A_ub=unpruned.F, b_ub=unpruned.f, bounds=(None, None), method="highs").fun
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
     with pytest.raises(InvalidValueError, match="unbounded"):
         TerminalSet.maximal(A, ZERO_B, ZERO_K, state_constraints=BOX2,
                             disturbance=PolytopicDisturbance(np.array([[1.0, 0.0]]), lower=-0.1, upper=0.1))

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_matrix, as_vector, check_numeric
+from slspy._validation import as_count, as_flag, as_matrix, as_vector, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
 from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 
@@ -186,7 +186,7 @@ class TerminalSet:
     @classmethod
     def maximal(cls, A: Any, B2: Any, K: Any = None, *, state_constraints: Any = None, input_constraints: Any = None,
                 disturbance: Any = None, Q_sqrt: Any = None, R_sqrt: Any = None, max_steps: int = 200,
-                tol: float = 1e-9) -> TerminalSet:
+                max_rows: int = 20000, prune: bool = True, tol: float = 1e-9) -> TerminalSet:
         """The maximal (robust) positively invariant set of ``x+ = (A + B2 K) x + w`` inside the constraints.
 
         Parameters
@@ -201,6 +201,11 @@ class TerminalSet:
             ``w`` in this set at every step (robust invariance); ``None``: ``w = 0``.
         max_steps : int, default 200
             Limit on the steps ``k`` of the construction.
+        max_rows : int, default 20000
+            Limit on the rows of the description (each step costs one LP per candidate row).
+        prune : bool, default True
+            Drop the rows implied by the others once the set is found (one LP per row); the set is the
+            same either way.
         tol : float, default 1e-9
             A row counts as implied when its LP maximum exceeds its bound by at most ``tol (1 + |bound|)``.
 
@@ -212,7 +217,8 @@ class TerminalSet:
             The set is empty: the disturbance cannot be kept inside the constraints by ``K``.
         NotSupportedError
             The construction did not finish within ``max_steps`` (the constraints do not bound the states the
-            closed loop reaches: constrain more states, or raise ``max_steps``).
+            closed loop reaches: constrain more states, or raise ``max_steps``), or the description
+            exceeds ``max_rows``.
         """
         from slspy.exceptions import NotSupportedError
 
@@ -232,8 +238,9 @@ class TerminalSet:
                                    f"got {type(disturbance).__name__}.")
         if isinstance(disturbance, PolytopicDisturbance) and disturbance.dense_G().shape[1] != n:
             raise DimensionError(f"the disturbance's G must have {n} columns (w enters every state).")
-        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
-            raise InvalidValueError(f"max_steps must be an integer >= 1; got {max_steps!r}.")
+        max_steps = as_count(max_steps, "max_steps", minimum=1)
+        max_rows = as_count(max_rows, "max_rows", minimum=1)
+        prune = as_flag(prune, "prune")
         tol = float(tol)
         if not (np.isfinite(tol) and tol > 0):
             raise InvalidValueError(f"tol must be a finite number > 0; got {tol}.")
@@ -249,7 +256,7 @@ class TerminalSet:
         if H.shape[0] == 0:
             raise InvalidValueError("no finite constraint bound given: the invariant set would be all of R^n; pass "
                                     "state_constraints and/or input_constraints.")
-        F, f = _prune(H, h, tol)
+        F, f = H, h
         power = np.eye(n)  # A_cl^k
         margin = np.zeros(H.shape[0])  # sum_{j<k} h_W(H A_cl^j)
         for k in range(1, max_steps + 1):
@@ -260,13 +267,18 @@ class TerminalSet:
             if not new:
                 if _is_empty(F, f):
                     raise InfeasibleError("the terminal set is empty; loosen the constraints or change K.")
+                if prune:
+                    F, f = _prune(F, f, tol)
                 return cls(F=F, f=f, A_cl=A_cl, K=K, disturbance=disturbance, steps=k - 1)
             F, f = np.vstack([F, cand[new]]), np.concatenate([f, bound[new]])
             if _is_empty(F, f):
                 raise InfeasibleError(
                     f"the terminal set is empty (step {k}): K cannot keep the closed loop inside the constraints "
                     "against this disturbance set. Use a smaller disturbance set, looser constraints or another K.")
-            F, f = _prune(F, f, tol)
+            if F.shape[0] > max_rows:
+                raise NotSupportedError(
+                    f"the invariant set needs more than max_rows={max_rows} rows after {k} steps (one LP per row "
+                    "and step); raise max_rows, or constrain fewer directions.")
         raise NotSupportedError(
             f"the invariant-set construction did not finish in {max_steps} steps: the constraints do not bound the "
             "states the closed loop reaches (constrain every state, directly or through K), or raise max_steps.")
