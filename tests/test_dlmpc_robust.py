@@ -12,13 +12,20 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import slspy
-from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
+from slspy.exceptions import (
+    DimensionError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+)
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep
 from slspy.mpc.dlmpc_robust import RobustDLMPCSolver
@@ -163,7 +170,11 @@ def test_robust_locally_bounded_closed_loop_never_violates_the_constraints():
     worst[:, 5] = sigma  # the whole bound pushed into the constrained state
     top = -np.inf
     for w in (on_sphere, worst, np.array(e["w"])[:steps]):
-        run, controller = _simulate(mpc, e, w)
+        with warnings.catch_warnings(record=True) as caught:  # a step at the iteration limit warns (typed)
+            warnings.simplefilter("always")
+            run, controller = _simulate(mpc, e, w)
+        limited = [r for r in controller.results if r.status == "max_iterations"]
+        assert len(caught) == len(limited) and all(issubclass(c.category, InaccurateSolutionWarning) for c in caught)
         assert np.all(run.x[:, 5] <= 1.3)
         # a measured state with an entry near 0 makes the localized problem ill-conditioned (its optimum
         # jumps at x_j = 0: the maps may use gains ~ 1/x_j), and the ADMM may stop at its iteration limit

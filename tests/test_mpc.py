@@ -333,12 +333,16 @@ def test_admm_first_step_equals_centralized(name):
     pytest.importorskip("slspy.mpc.dlmpc")
     e = EX[name]
     x0 = np.array(e["x0"]) if name != "robust_polytopic" else _polytopic_x0(e)
-    central = make(e).solve(x0)
+    # from a cold start at the example's T = 10 this state needs more than 5000 ADMM iterations (see
+    # docs/mpc.md); T = 5 converges, and the whole T = 10 closed loop is checked in test_dlmpc_robust.py
+    kw = dict(horizon=5) if name == "robust_polytopic" else {}
+    central = make(e, **kw).solve(x0)
     try:
-        admm = make(e, method="admm", solver_options=None).solve(x0)
+        admm = make(e, method="admm", solver_options=None, **kw).solve(x0)
     except NotSupportedError as exc:  # an engine without this variant (the robust DLMPC) says so
         pytest.skip(str(exc))
     assert admm.method == "admm" and admm.iterations > 0 and admm.primal_residual is not None
+    assert admm.status == "optimal"
     assert abs(admm.objective_value - central.objective_value) <= 1e-4 * max(1.0, abs(central.objective_value))
 
 
@@ -452,6 +456,17 @@ def test_docs_simulator_example_runs():
 def test_mpc_controller_passes_the_conformance_checks():
     e = EX["nominal_coupled_C"]
     slspy.testing.check_controller(make(e, soft_constraints=True, solver_options={}).controller())
+
+
+def test_admm_step_at_the_iteration_limit_warns():
+    """A DLMPC step that stops at max_iterations is returned with its status and a typed warning."""
+    from slspy.exceptions import InaccurateSolutionWarning
+
+    e = EX["pendula4_box"]
+    mpc = make(e, method="admm", solver_options=None, admm_options={"max_iterations": 2})
+    with pytest.warns(InaccurateSolutionWarning, match="iteration limit"):
+        res = mpc.solve(np.array(e["x0"], dtype=float))
+    assert res.status == "max_iterations" and res.iterations == 2
 
 
 def test_admm_wiring_through_the_engine_contract(monkeypatch):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -13,6 +14,7 @@ import scipy.sparse as sp
 from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector
 from slspy.exceptions import (
     DimensionError,
+    InaccurateSolutionWarning,
     InfeasibleError,
     InvalidTypeError,
     InvalidValueError,
@@ -363,6 +365,13 @@ class SLSMPC:
                               f"expected ({T}, {n}) and ({T - 1}, {m}).")
         if not (np.isfinite(x_pred).all() and np.isfinite(u_pred).all()):
             raise SolverError(f"the {self.method} engine returned non-finite predictions{where}.")
+        if out["status"] == "max_iterations":
+            warnings.warn(
+                f"DLMPC stopped at its iteration limit ({out['iterations']} iterations){where} with primal residual "
+                f"{out.get('primal_residual', float('nan')):.2e} and dual residual "
+                f"{out.get('dual_residual', float('nan')):.2e}: the step may be inaccurate, or the problem "
+                "infeasible (ADMM cannot tell). Check the step with method='centralized', or raise "
+                "admm_options['max_iterations'].", InaccurateSolutionWarning, stacklevel=3)
         return MPCResult(u=u_pred[0], objective_value=self.cost(x_pred, u_pred), x_pred=x_pred, u_pred=u_pred,
                          status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.method,
                          max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
