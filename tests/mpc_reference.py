@@ -9,6 +9,7 @@ their off-support entries set to zero, masks from numpy matrix powers.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import cvxpy as cp
@@ -138,11 +139,15 @@ def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None
         cost = cost + penalty * sum(slack_terms)
     prob = cp.Problem(cp.Minimize(cost), cons)
     # the robust problems have many optimal maps, which can stall the interior-point method: retry looser
+    # (an inaccurate solution, which cvxpy reports by a warning, counts as a failure and is retried too)
     for options in (TIGHT, {}, dict(static_regularization_constant=1e-7), dict(max_step_fraction=0.9)):
         try:
-            prob.solve(solver=cp.CLARABEL, **options)
-            break
-        except cp.error.SolverError:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", UserWarning)
+                prob.solve(solver=cp.CLARABEL, **options)
+            if prob.status == cp.OPTIMAL:
+                break
+        except (cp.error.SolverError, UserWarning):
             continue
     assert prob.status == cp.OPTIMAL, prob.status
     xs = np.array([np.asarray(cp.Constant(v).value if isinstance(v, np.ndarray) else v.value) for v in x])

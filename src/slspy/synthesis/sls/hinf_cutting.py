@@ -312,13 +312,22 @@ class HInfCuttingPlanePath(SolvePath):
         lower, upper = 0.0, np.inf
         best: np.ndarray | None = None
         compile_time = solver_time = 0.0
+        # Relaxations near the optimum are degenerate (many nearly active cuts): when Clarabel, run with its
+        # defaults, calls one inaccurate, it is solved again with regularization and shorter steps.
+        retries: tuple[dict[str, Any], ...] = ({},)
+        if not options and str(solver).upper() == "CLARABEL":
+            retries = ({}, dict(static_regularization_constant=1e-7), dict(max_step_fraction=0.9))
+        stalled = 0
         for iteration in range(1, self.max_iterations + 1):
             cvx = cp.Problem(cp.Minimize(t), base + cuts)
-            with warnings.catch_warnings():
-                # an inaccurate relaxation only loses its lower bound; its map is still checked below
-                warnings.simplefilter("ignore", InaccurateSolutionWarning)
-                status, ct, st = solve_cvxpy(cvx, solver=solver, options=options)
-            compile_time, solver_time = compile_time + ct, solver_time + st
+            for extra in retries:
+                with warnings.catch_warnings():
+                    # an inaccurate relaxation only loses its lower bound; its map is still checked below
+                    warnings.simplefilter("ignore", InaccurateSolutionWarning)
+                    status, ct, st = solve_cvxpy(cvx, solver=solver, options={**options, **extra})
+                compile_time, solver_time = compile_time + ct, solver_time + st
+                if status == "optimal":
+                    break
             x = np.asarray(v.value[: phi.n_variables] if phi.n_variables else np.zeros(0), dtype=float)
             g = (M @ x + c).reshape(taps, rows, cols)
             if status == "optimal":
@@ -339,6 +348,12 @@ class HInfCuttingPlanePath(SolvePath):
             new = freqs[vals > float(t.value)]
             if iteration > 1:
                 new = new[: self.max_new]
+            # a relaxation that adds no cut and certifies nothing new would be solved again unchanged
+            stalled = stalled + 1 if new.size == 0 and status != "optimal" else 0
+            if stalled >= 2:
+                raise PathDeclined(f"the cutting planes stalled: the solver returns {status} relaxations that "
+                                   f"add no cut (lower {lower:.10g}, upper {upper:.10g} after {iteration} "
+                                   "relaxations)")
             cuts.extend(cut(g, float(w)) for w in new)
             if self.time_limit is not None and time.perf_counter() - started > self.time_limit:
                 raise PathDeclined(f"the cutting planes did not close the gap within {self.time_limit:g} s "
