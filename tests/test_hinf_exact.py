@@ -253,3 +253,97 @@ def test_peaks_pruned_and_single_tap_forms_agree_with_a_fine_grid():
     one[3] = rng.normal(size=(3, 2))  # G[3] z^-3: flat at sigma_max(G[3])
     assert fir_hinf_peaks(one)[0] == pytest.approx(np.linalg.norm(one[3], 2), rel=1e-14)
     assert fir_hinf_peaks(one)[0] == pytest.approx(fir_hinf_norm(one, n_grid=1 << 12), rel=1e-12)
+
+
+# -- the barrier's derivatives, cost models and the time limit ----------------------------------------------
+
+
+def _toeplitz_basis(dual):
+    """Every ``E_a = U_a + U_a^T`` of the kept dual parameters, built entry by entry (the brute-force reference)."""
+    taps, s = dual.taps, dual.s
+    K = taps * s
+    basis = []
+    for a in np.flatnonzero(dual.keep):
+        lag, j, k = np.unravel_index(a, (taps, s, s))
+        U = np.zeros((taps, s, taps, s))
+        for tau in range(taps - lag):
+            U[tau, j, tau + lag, k] = 1.0
+        U = U.reshape(K, K)
+        basis.append(U + U.T)
+    return basis
+
+
+@pytest.mark.parametrize("shape", [(4, 3, 2), (3, 2, 5)])
+def test_barrier_derivatives_match_brute_force_and_finite_differences(shape, monkeypatch):
+    """log det's Hessian tr(Y E_a Y E_b) entry by entry (chunked into single lags), and D by finite differences."""
+    import scipy.sparse as sp
+
+    from slspy.synthesis.sls import hinf_exact
+
+    monkeypatch.setattr(hinf_exact, "_CHUNK_BYTES", 1.0)  # one lag per chunk: every chunk pairing is exercised
+    rng = np.random.default_rng(3)
+    taps, rows, cols = shape
+    J = sp.csr_array(rng.standard_normal((taps * rows * cols, 6)) * (rng.random((taps * rows * cols, 6)) < 0.5))
+    dual = hinf_exact._DualBarrier(J, rng.standard_normal(taps * rows * cols), shape)
+    basis = _toeplitz_basis(dual)
+    M = rng.standard_normal((dual.K, dual.K))
+    Y = M @ M.T + dual.K * np.eye(dual.K)
+    brute = np.array([[np.trace(Y @ Ea @ Y @ Eb) for Eb in basis] for Ea in basis])
+    np.testing.assert_allclose(dual.logdet_hessian(Y), brute, rtol=1e-12, atol=1e-12 * np.abs(brute).max())
+    # D[:, a]: the change of the least-squares gradient 2 sum_i J_i^T Z h_i as theta_a moves (linear in theta)
+    H = rng.standard_normal((dual.r, dual.K))
+
+    def gradient(Z):
+        return 2.0 * np.asarray(dual.Jo.T @ (H @ Z).ravel())
+
+    Z0 = dual.toeplitz(dual.start())
+    D = np.column_stack([gradient(Z0 + Ea) - gradient(Z0) for Ea in basis])
+    np.testing.assert_allclose(dual.mixed(H), D, rtol=1e-10, atol=1e-10 * np.abs(D).max())
+
+
+def test_modal_memory_model_covers_clarabel_measured_peak():
+    """The modal path's memory model (52 N^2 bytes, N = (T+3)(T+4)/2) against the peak RSS of one mode's LMI.
+
+    Issue 11, item 9: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` killed the interpreter (Clarabel asked
+    for 2 TB) while the estimate said 13 MB. Measured here in a fresh process at T = 60 (about 0.2 GB).
+    """
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, numpy as np\n"
+        "from slspy.synthesis.sls.hinf_exact import scalar_mode_map, solve_fir_hinf_lmi\n"
+        "J, g0 = scalar_mode_map(0.5, 1.0, 1.0, 1.0, 60)\n"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "solve_fir_hinf_lmi(J, g0, (61, 2, 1))\n"
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) * 1024)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    measured = float(out.stdout.strip())
+    entries = 63 * 64 / 2
+    model = 52.0 * entries**2
+    assert 0.6 * measured <= model <= 2.5 * measured
+
+
+def test_a_huge_hinf_horizon_is_refused_at_once_naming_the_limits():
+    """Issue 11, item 9: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` crashed the process (hinf-modal's LMI
+    needs ~13 TB); now the modal path is refused for memory and the others, which fit, are estimated at weeks."""
+    import time
+
+    from slspy.exceptions import ResourceLimitError
+
+    plant = slspy.systems.chain(n=10)
+    alg = SLS(horizon=1000) + HInf()
+    rows = {r["path"]: r for r in alg.plan(plant)}
+    assert rows[MODAL]["accepted"] and not rows[MODAL]["fits"]
+    start = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match="time_limit=None"):
+        alg.solve(plant)
+    assert time.perf_counter() - start < 30.0
+    # a short horizon is not affected, and the limit can be lifted or tightened
+    assert (SLS(horizon=5, time_limit=None) + HInf()).solve(slspy.systems.chain(n=3)).status == "optimal"
+    with pytest.raises(ResourceLimitError, match="estimated to take"):
+        (SLS(horizon=20, time_limit=1e-9) + HInf()).solve(slspy.systems.chain(n=3))
+    for bad in (0, -1.0, "1 day", True, float("nan")):
+        with pytest.raises(InvalidValueError, match="time_limit"):
+            SLS(horizon=5, time_limit=bad)

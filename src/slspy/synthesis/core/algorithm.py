@@ -38,6 +38,14 @@ __all__ = ["ModularAlgorithm"]
 _FAMILIES = ("auto", "direct", "cvxpy")
 
 
+def _duration(seconds: float) -> str:
+    """``seconds`` in the largest unit that keeps it readable (``"about 3.2 h"``, ``"about 18 days"``)."""
+    for unit, size in (("years", 365.25 * 86400.0), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= 2 * size:
+            return f"about {seconds / size:.3g} {unit}"
+    return f"about {seconds:.3g} s"
+
+
 class ModularAlgorithm(SynthesisAlgorithm):
     """Base of the modular synthesis algorithms (SLS, IOP).
 
@@ -55,6 +63,11 @@ class ModularAlgorithm(SynthesisAlgorithm):
         :class:`~slspy.synthesis.core.paths.SolvePath` instance: that path only.
     memory_limit : float, optional
         Bytes a solve may use (default: the memory available when it starts).
+    time_limit : float or None, default 86400
+        Seconds the fastest accepting path may be *estimated* to take; when every
+        estimate is longer, :class:`~slspy.ResourceLimitError` is raised before
+        anything runs (the estimates are rough: a day is refused only when the
+        fastest path is estimated far beyond it). ``None`` runs whatever it takes.
 
     Hooks for a parametrization (subclass): ``parametrization`` (class
     attribute), :meth:`map_shapes`, :meth:`initial_masks`,
@@ -80,6 +93,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
         solver_options: dict[str, Any] | None = None,
         method: str | SolvePath = "auto",
         memory_limit: float | None = None,
+        time_limit: float | None = 86400.0,
     ) -> None:
         self.horizon = as_count(horizon, "horizon", minimum=1)
         self.solver = check_solver(solver)
@@ -92,6 +106,11 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 raise InvalidValueError(f"memory_limit must be a positive number of bytes; got {memory_limit!r}.")
             memory_limit = float(memory_limit)
         self.memory_limit = memory_limit
+        if time_limit is not None:
+            if isinstance(time_limit, bool) or not isinstance(time_limit, numbers.Real) or not time_limit > 0:
+                raise InvalidValueError(f"time_limit must be a positive number of seconds or None; got {time_limit!r}.")
+            time_limit = float(time_limit)
+        self.time_limit = time_limit
         self.modules: list[Objective] = []
         #: Largest accepted row-wise relative residual of the equations on the cvxpy paths.
         self.equality_tolerance = 1e-6
@@ -296,8 +315,9 @@ class ModularAlgorithm(SynthesisAlgorithm):
         """What ``method="auto"`` would consider for ``system``: one row per path (nothing is solved).
 
         Each row has ``path``, ``accepted`` (bool), ``reason`` (why not),
-        ``seconds`` and ``memory`` (the estimates of accepting paths) and
-        ``fits`` (whether that memory is available).
+        ``seconds`` and ``memory`` (the estimates of accepting paths),
+        ``fits`` (whether that memory is available) and ``in_time`` (whether
+        ``seconds`` is within ``time_limit``).
         """
         self.check_system(system)
         problem = self.make_problem(system)
@@ -309,7 +329,9 @@ class ModularAlgorithm(SynthesisAlgorithm):
             rows.append({"path": path.name, "accepted": reason is None, "reason": reason,
                          "seconds": None if cost is None else cost.seconds,
                          "memory": None if cost is None else cost.memory,
-                         "fits": None if cost is None else bool(cost.memory <= budget)})
+                         "fits": None if cost is None else bool(cost.memory <= budget),
+                         "in_time": None if cost is None else bool(self.time_limit is None
+                                                                   or cost.seconds <= self.time_limit)})
         return rows
 
     def _candidates(self) -> list[SolvePath]:
@@ -377,6 +399,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 continue
             ranked.append((cost.seconds, order, path, cost))
         ranked.sort(key=lambda item: (item[0], item[1]))
+        if ranked and self.time_limit is not None and ranked[0][0] > self.time_limit:
+            seconds, _, fastest, _ = ranked[0]
+            raise ResourceLimitError(
+                f"the fastest solve path that applies ({fastest.name}) is estimated to take {_duration(seconds)}, "
+                f"above time_limit={self.time_limit:g} s: make the problem smaller (a shorter horizon, fewer "
+                "states, a locality constraint or a column-separable objective), or pass time_limit=None to run "
+                "it anyway."
+            )
         for _, _, path, _ in ranked:
             try:
                 solution = path.solve(problem)

@@ -175,6 +175,11 @@ class CvxpyPath(SolvePath):
         if profile == "output-feedback":
             # the conic solver factors a KKT system with the same coupling (and fill) as the direct one
             memory += KKTPath.fill_bytes(n, profile)
+        for module in problem.modules:  # cones a module adds beyond the map variables (an LMI's Gram matrix)
+            extra = getattr(module, "conic_cost", None)
+            if callable(extra):
+                more_seconds, more_memory = extra(problem)
+                seconds, memory = seconds + more_seconds, memory + more_memory
         return Cost(seconds, problem.algorithm.mask_bytes(problem) + memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:

@@ -93,7 +93,7 @@ class IOP(ModularAlgorithm):
     ----------
     horizon : int
         ``T`` >= 1.
-    solver, solver_options, method, memory_limit
+    solver, solver_options, method, memory_limit, time_limit
         As for :class:`~slspy.SLS`. The paths are ``"direct-gram"``
         (:class:`GramPath`: quadratic objectives, one dense rank-revealing
         solve on the Gram matrix) and ``"cvxpy"``.

@@ -98,6 +98,10 @@ class SLS(ModularAlgorithm):
     memory_limit : float, optional
         Bytes a solve may use (default: the memory available when it starts);
         paths estimated above it are refused before anything is allocated.
+    time_limit : float or None, default 86400
+        When even the fastest accepting path is estimated to take longer (in
+        seconds), the solve is refused with :class:`~slspy.ResourceLimitError`
+        before it starts; ``None`` lifts the limit.
 
     Hooks for subclasses: :meth:`initial_masks`, :meth:`default_modules`,
     :meth:`make_controller`. New solvers are new paths:
@@ -129,9 +133,10 @@ class SLS(ModularAlgorithm):
         executor: Any = "serial",
         progress: bool = False,
         memory_limit: float | None = None,
+        time_limit: float | None = 86400.0,
     ) -> None:
         super().__init__(horizon=horizon, solver=solver, solver_options=solver_options, method=method,
-                         memory_limit=memory_limit)
+                         memory_limit=memory_limit, time_limit=time_limit)
         if not (isinstance(decomposition, str) and decomposition == "auto") and not isinstance(decomposition, bool):
             raise InvalidValueError(f"decomposition must be 'auto', True or False; got {decomposition!r}.")
         self.decomposition = decomposition

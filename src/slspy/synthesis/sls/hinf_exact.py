@@ -197,9 +197,10 @@ class HInfModalPath(SolvePath):
     name = "hinf-modal"
     family = "cvxpy"
 
-    #: ``seconds = a + b * (T + 3) ** 3 + c * n``: usually a single mode's LMI (of size ``T + 3``) is solved, then
-    #: ``n`` modes are assembled (fitted to benchmarks/hinf.py, 2 shared cores)
-    model = (0.05, 1e-5, 2e-3)
+    #: ``seconds = a + b * N ** 3 + c * n``, ``N = (T + 3)(T + 4) / 2`` the entries of one mode's LMI (of size
+    #: ``T + 3``; usually one or two modes are solved), then ``n`` modes are assembled; Clarabel keeps about
+    #: ``52 N^2`` bytes for it (measured at T = 40..160, 2 shared cores)
+    model = (0.05, 8e-10, 2e-3)
 
     def __init__(self, *, tol: float = 1e-7) -> None:
         check_numeric(tol, "tol")
@@ -264,13 +265,15 @@ class HInfModalPath(SolvePath):
     def estimate(self, problem: SynthesisProblem) -> Cost:
         a, b, c = self.model
         n = problem.system.n_states
-        seconds = a + b * (problem.horizon + 3) ** 3 + c * n
+        T = problem.horizon
+        entries = (T + 3.0) * (T + 4.0) / 2.0
+        seconds = a + b * entries**3 + c * n
         # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so it
         # underestimates every HInf problem by orders of magnitude (benchmarks/hinf.py): rank this exact path,
         # which solves LMIs of size T + 3 only, below it.
         seconds = min(seconds, 0.5 * CvxpyPath().estimate(problem).seconds)
-        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem)
-                    + 40.0 * problem.n_entries + 8.0 * n * n)
+        return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + 40.0 * problem.n_entries
+                    + 8.0 * n * n + 52.0 * entries * entries + 16.0 * (T + 1.0) * n * n)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         started = time.perf_counter()
@@ -353,6 +356,19 @@ class HInfModalPath(SolvePath):
 # -- the dual barrier method (any single HInf objective with linear equalities) ----------------------------
 
 
+#: the shifted copies of ``Z^{-1}`` that :meth:`_DualBarrier.logdet_hessian` multiplies are built in chunks of
+#: at most this many bytes each
+_CHUNK_BYTES = 64e6
+
+
+def _barrier_bytes(taps: int, r: int, s: int, p: int) -> float:
+    """Peak bytes of one Newton step of :class:`_DualBarrier` (``m`` dual parameters, ``p`` reduced variables)."""
+    m = s * (s + 1) / 2 + (taps - 1) * s * s
+    n = taps * s * s
+    K = taps * s
+    return 8.0 * (2 * n * n + 3 * m * m + 3 * m * p + 2 * p * p + 3 * r * taps * K + 4 * K * K) + 4 * _CHUNK_BYTES
+
+
 class _DualBarrier:
     r"""The concave dual :math:`d(R) = \min_y \operatorname{tr}(H_y Z(R) H_y^\top)` over block Toeplitz ``Z(R)``.
 
@@ -374,7 +390,7 @@ class _DualBarrier:
         self.blocks = [sp.csr_array(self.Jo[i * self.K:(i + 1) * self.K]) for i in range(r)]
         # rows of input j, in (i, tau) order: Jo[(i, tau, j)]
         idx = np.arange(r * self.K).reshape(r, taps, s)
-        self.by_input = [sp.csr_array(self.Jo[idx[:, :, j].ravel()]) for j in range(s)]
+        self.by_input_t = [sp.csr_array(self.Jo[idx[:, :, j].ravel()].T) for j in range(s)]
         self.H0 = np.asarray(g0, dtype=float)[order].reshape(r, self.K)
         lag, row, col = np.meshgrid(np.arange(taps), np.arange(s), np.arange(s), indexing="ij")
         self.keep = ((lag > 0) | (row <= col)).ravel()
@@ -433,44 +449,67 @@ class _DualBarrier:
         return y, float(value), factor, H
 
     def mixed(self, H: np.ndarray) -> np.ndarray:
-        """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``)."""
-        r, taps, s, p = self.r, self.taps, self.s, self.p
+        """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``).
+
+        ``d/d theta_a (Z h_i) = (U_a + U_a^T) h_i``: with ``U_a = S_l (x) e_j e_k^T`` the ``(tau, j)``
+        entry gets ``h_i[tau + l, k]`` and the ``(tau + l, k)`` entry ``h_i[tau, j]``; all lags at once
+        are two Hankel-type gathers of ``H``, then one sparse product per input ``j``.
+        """
+        r, taps, s = self.r, self.taps, self.s
         hb = H.reshape(r, taps, s)
-        D = np.zeros((taps, s, s, p))
-        for lag in range(taps):
-            ahead = np.zeros_like(hb)  # ahead[i, tau] = h[i, tau + lag]
-            ahead[:, :taps - lag] = hb[:, lag:]
-            behind = np.zeros_like(hb)  # behind[i, tau] = h[i, tau - lag]
-            behind[:, lag:] = hb[:, :taps - lag]
-            ahead, behind = ahead.reshape(r * taps, s), behind.reshape(r * taps, s)
-            for j in range(s):
-                rows_j = self.by_input[j]
-                if not rows_j.nnz:
-                    continue
-                # sum_{i,tau} J[(i,tau,j)] h[i,tau+lag,k]  -> D[lag, j, k]
-                D[lag, j] += np.asarray(rows_j.T @ ahead).T
-                # sum_{i,tau} J[(i,tau+lag,j)] h[i,tau,k]  -> D[lag, k, j]
-                D[lag, :, j] += np.asarray(rows_j.T @ behind).T
+        pad = np.zeros((r, 3 * taps, s))
+        pad[:, taps:2 * taps] = hb
+        tau, lag = np.arange(taps)[:, None], np.arange(taps)[None, :]
+        ahead = pad[:, taps + tau + lag].reshape(r * taps, taps * s)  # [(i, tau), (lag, k)] = h[i, tau + lag, k]
+        behind = pad[:, taps + tau - lag].reshape(r * taps, taps * s)  # h[i, tau - lag, k]
+        D = np.zeros((taps, s, s, self.p))
+        for j in range(s):
+            rows_j = self.by_input_t[j]  # p x (i, tau): J[(i, tau, j), :]^T
+            if rows_j.nnz:
+                D[:, j, :, :] += np.asarray(rows_j @ ahead).reshape(self.p, taps, s).transpose(1, 2, 0)
+                D[:, :, j, :] += np.asarray(rows_j @ behind).reshape(self.p, taps, s).transpose(1, 2, 0)
         D *= 2.0
-        return D.reshape(taps * s * s, p)[self.keep].T
+        return D.reshape(taps * s * s, self.p)[self.keep].T
 
     def logdet_hessian(self, Y: np.ndarray) -> np.ndarray:
-        """``tr(Y E_a Y E_b)`` for ``Y = Z^{-1}`` (minus the Hessian of ``log det Z``)."""
+        r"""``tr(Y E_a Y E_b)`` for ``Y = Z^{-1}`` (minus the Hessian of ``log det Z``), by matrix products.
+
+        With ``E_a = U_a + U_a^T`` and ``Y`` symmetric, ``tr(Y E_a Y E_b) = 2 tr(Y U_a Y U_b) + 2 tr(Y U_a Y U_b^T)``
+        and, for ``a = (l, j, k)``, ``b = (l', j', k')``,
+        ``tr(Y U_a Y U_b) = sum_{tau, tau'} S[l, tau, tau', k, j'] S[l', tau', tau, k', j]`` and
+        ``tr(Y U_a Y U_b^T) = sum_{tau, sigma} S[l, tau, sigma, k, k'] S^-[l', sigma, tau, j', j]`` with the
+        shifted blocks ``S[l, tau, tau'] = Y[tau + l, tau']`` and ``S^-[l, tau, tau'] = Y[tau - l, tau']`` (zero
+        outside the horizon): products of ``(T+1) s^2 x (T+1)^2`` matrices, built a few lags at a time so that
+        the shifted copies stay within :data:`_CHUNK_BYTES`.
+        """
         taps, s = self.taps, self.s
-        Yt = Y.reshape(taps, s, taps, s).transpose(0, 2, 1, 3).copy()  # Yt[tau, sigma, k, j]
-        out = np.zeros((taps, s, s, taps, s, s))
-        for lag in range(taps):
-            nt = taps - lag
-            for lag2 in range(lag, taps):
-                ns = taps - lag2
-                one = np.tensordot(Yt[lag:, :ns], Yt[lag2:, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
-                two = np.tensordot(Yt[lag:, lag2:], Yt[:ns, :nt].transpose(1, 0, 2, 3), axes=([0, 1], [0, 1]))
-                block = 2.0 * (one.transpose(3, 0, 1, 2) + two.transpose(3, 0, 2, 1))
-                out[lag, :, :, lag2] = block
-                if lag2 != lag:
-                    out[lag2, :, :, lag] = block.transpose(2, 3, 0, 1)
-        full = taps * s * s
-        return out.reshape(full, full)[np.ix_(self.keep, self.keep)]
+        blocks = Y.reshape(taps, s, taps, s).transpose(0, 2, 1, 3)  # [tau, tau', a, b]
+        n = taps * s * s
+        width = taps * taps
+        step = max(1, min(taps, int(_CHUNK_BYTES // (8.0 * width * s * s))))
+        chunks = [np.arange(start, min(start + step, taps)) for start in range(0, taps, step)]
+
+        def shifted(lags: np.ndarray, sign: int, swap: bool) -> np.ndarray:
+            out = np.zeros((lags.size, taps, taps, s, s))
+            for row, lag in enumerate(lags):
+                if sign > 0:
+                    out[row, :taps - lag] = blocks[lag:]
+                else:
+                    out[row, lag:] = blocks[:taps - lag]
+            axes = (0, 3, 4, 2, 1) if swap else (0, 3, 4, 1, 2)
+            return np.ascontiguousarray(out.transpose(axes)).reshape(lags.size * s * s, width)
+
+        full = np.empty((taps, s, s, taps, s, s))  # [l, j, k, l', j', k']
+        for rows_ in chunks:
+            left = shifted(rows_, +1, False)  # [(l, k, j'), (tau, tau')]
+            for cols_ in chunks:
+                one = (left @ shifted(cols_, +1, True).T).reshape(rows_.size, s, s, cols_.size, s, s)
+                two = (left @ shifted(cols_, -1, True).T).reshape(rows_.size, s, s, cols_.size, s, s)
+                block = one.transpose(0, 5, 1, 3, 2, 4) + two.transpose(0, 5, 1, 3, 4, 2)
+                full[rows_[0]:rows_[-1] + 1, :, :, cols_[0]:cols_[-1] + 1] = block
+        out = full.reshape(n, n)[np.ix_(self.keep, self.keep)]
+        out *= 2.0
+        return out
 
     def map_of(self, H: np.ndarray) -> np.ndarray:
         g = np.zeros(self.order.size)
@@ -570,7 +609,8 @@ class HInfDualBarrierPath(SolvePath):
         taps, r, s, m = self._sizes(problem)
         p = float(max(problem.n_variables_estimate, 1)) / 3.0  # about a third survive the elimination
         K = taps * s
-        flops = m * m * p + m**3 / 3.0 + 2.0 * p * p * m + r * K * p * (K + p) + taps**4 * s**4 / 4.0
+        # per Newton step: W^T W and W = c^-T D, the Newton factorization, the Gram and D, log det's Hessian
+        flops = m * m * p + p * p * m + m**3 / 3.0 + r * K * p * (K + p) + 4.0 * taps**4 * s**4
         per_gflop, steps = self.model
         seconds = 0.05 + steps * per_gflop * flops / 1e9
         # The plain LMI's fitted model ignores its Gram matrix (it underestimates every HInf problem) and the
@@ -578,7 +618,7 @@ class HInfDualBarrierPath(SolvePath):
         # benchmarks/hinf.py and tests/test_hinf_exact.py, so it ranks below them when it accepts.
         others = (CvxpyPath().estimate(problem).seconds, HInfCertifiedPath().estimate(problem).seconds)
         seconds = min(seconds, 0.8 * min(others))
-        memory = 8.0 * (3.0 * m * m + 2.0 * r * K * p + 3.0 * p * m + taps**2 * s**4 * taps**2 / 4.0)
+        memory = _barrier_bytes(taps, r, s, int(p)) + 8.0 * 2.0 * r * K * p  # and J, densified when reduced
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
@@ -634,8 +674,11 @@ class HInfDualBarrierPath(SolvePath):
             if parts is None:  # the derivatives at theta; a change of mu alone reuses them
                 Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
                 D = dual.mixed(H)
-                parts = (dual.lag_sums(H.T @ H), dual.lag_sums(Y), D.T @ sla.cho_solve(factor, D) / 2.0,
+                # D^T G^-1 D / 2 with G = c^T c (upper Cholesky factor c): c^-T D, then its Gram
+                scaled = sla.solve_triangular(factor[0], D, trans="T", lower=factor[1], check_finite=False)
+                parts = (dual.lag_sums(H.T @ H), dual.lag_sums(Y), (scaled.T @ scaled) / 2.0,
                          dual.logdet_hessian(Y))
+                del scaled
             grad = parts[0] + mu * parts[1]
             newton = parts[2] + mu * parts[3]
             ridge = 1e-14 * float(np.trace(newton)) / dual.m

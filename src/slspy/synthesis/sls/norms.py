@@ -179,6 +179,37 @@ class HInf(SLSObjective):
     #: an interior-point solver's cost grows like the sixth power of the LMI size.
     max_interior_point_lmi = 100
 
+    def map_shape(self, problem: Any) -> tuple[int, int, int]:
+        """``(T + 1, rows, cols)`` of the map whose norm this objective bounds, from declared sizes only."""
+        system = problem.system
+        rows, cols = system.n_regulated, system.n_disturbances
+        try:  # only an estimate: bad weights are reported when the map is built
+            if self.weights.get("C1") is not None:
+                rows = int(np.shape(self.weights["C1"])[0])
+            if self.weights.get("B1") is not None:
+                cols = int(np.shape(self.weights["B1"])[1])
+        except (ValueError, TypeError, IndexError):
+            pass
+        return problem.horizon + 1, rows, cols
+
+    def conic_cost(self, problem: Any) -> tuple[float, float]:
+        r"""``(seconds, bytes)`` that the LMI of :meth:`compose` adds to a conic solve (the ``"cvxpy"`` path).
+
+        The LMI has size ``D = T s + rows + cols`` (``s = min(rows, cols)``) and ``n = D (D + 1) / 2``
+        entries. Clarabel (up to :attr:`max_interior_point_lmi`) keeps a dense ``n x n`` scaling block:
+        about ``52 n^2`` bytes and ``4e-10 n^3`` seconds (measured on the scalar LMIs of
+        ``benchmarks/hinf.py``, 2 cores). SCS above it: about ``400`` bytes per entry for cvxpy's
+        canonicalization plus the eigendecomposition workspace, and 5000 iterations of one
+        ``D x D`` eigendecomposition (``1e-9 D^3`` seconds) each.
+        """
+        taps, rows, cols = self.map_shape(problem)
+        size = float((taps - 1) * min(rows, cols) + rows + cols)
+        n = size * (size + 1.0) / 2.0
+        solver = problem.solver.upper() if isinstance(problem.solver, str) else None
+        if solver == "CLARABEL" or (solver is None and size <= self.max_interior_point_lmi):
+            return 4e-10 * n**3, 52.0 * n * n
+        return 5000 * 1e-9 * size**3, 400.0 * n + 32.0 * size * size
+
     def preferred_solver(self, phi: SLSVariables) -> tuple[str, dict[str, Any]]:
         _, _, (rows, cols) = closed_loop_map(phi, **self.weights)
         size = phi.horizon * min(rows, cols) + rows + cols
