@@ -99,3 +99,54 @@ def test_overwrite_is_atomic_and_failure_leaves_nothing(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == ["h.png"]
     with pytest.raises(FileNotFoundError):
         heatmap(np.ones((2, 2)), path=tmp_path / "missing" / "h.png")
+
+
+def _diverged_result():
+    """An unstable plant left open loop: x[0] grows 10x per step up to ~1e308, then the simulator's NaN rows."""
+    system = slspy.LTISystem(A=np.diag([10.0, 2.0]), B2=np.eye(2), B1=np.eye(2), C1=np.eye(2), x0=[1.0, 1.0])
+    controller = slspy.StaticController(np.zeros((2, 2)))
+    return slspy.Simulator(system=system, controller=controller, horizon=400, on_divergence="ignore").run()
+
+
+def _texts(fig):
+    return [t.get_text() for ax in fig.axes for t in ax.texts]
+
+
+def test_plotting_a_diverged_history_is_quiet_and_says_so(tmp_path):
+    """Reproduction: ``plot_trajectories`` on a SimulationResult whose states reached ~1e308 (an unstable plant,
+    ``Simulator(on_divergence='ignore')``) emitted 16 numpy "overflow encountered in multiply" RuntimeWarnings
+    from matplotlib's tick code (so did ``plot_mpc``). Every plotting function now draws the history up to its
+    divergence without a warning (pytest turns any into an error here) and says "diverged at t = k" in the axes."""
+    from slspy.mpc import LinearConstraint
+    from slspy.plotting import LINE_LIMIT, plot_mpc
+
+    result = _diverged_result()
+    x = result.x
+    # independent: 10 ** t passes 1e300 at t = 300, and the simulator NaNs every row from its divergence on
+    assert np.max(np.abs(x[np.isfinite(x)])) > 1e307
+    first_big = int(np.flatnonzero(~(np.abs(x[:, 0]) <= 1e300))[0])
+    first_nan = int(np.flatnonzero(np.isnan(x).any(axis=1))[0])
+    assert first_big in (300, 301) and first_nan > first_big and LINE_LIMIT == 1e300  # 10.0 ** 300 rounds up
+
+    fig = plot_trajectories(result, "x", path=tmp_path / "x.png")
+    lines = fig.axes[0].get_lines()
+    np.testing.assert_array_equal(lines[0].get_ydata()[:first_big], x[:first_big, 0])
+    assert np.all(np.isnan(lines[0].get_ydata()[first_big:]))
+    np.testing.assert_array_equal(lines[1].get_ydata()[:first_nan], x[:first_nan, 1])
+    assert _texts(fig) == [f"diverged at t = {first_big}: values not finite or beyond 1e+300 are not drawn"]
+    assert _texts(plot_trajectories(result, "x", indices=[1])) == [
+        f"diverged at t = {first_nan}: values not finite or beyond 1e+300 are not drawn"]
+
+    box = [LinearConstraint([[1.0, 1.0]], lower=-1.0, upper=1.0)]  # a coupled row: a third panel
+    fig = plot_mpc(result, state_constraints=box, path=tmp_path / "mpc.png")
+    assert sum(f"diverged at t = {first_big}" in text for text in _texts(fig)) == 2  # x and K x
+
+    for fig in (plot_heatmaps(result, ("x", "u"), path=tmp_path / "h.png"), heatmap(result.x)):
+        assert f"diverged at t = {first_nan}: NaN cells are blank" in _texts(fig)
+        image = np.asarray(fig.axes[0].images[0].get_array())
+        np.testing.assert_allclose(image[0, :first_nan], np.log10(np.abs(x[:first_nan, 0])))
+    assert sorted(os.listdir(tmp_path)) == ["h.png", "mpc.png", "x.png"]
+
+
+def test_a_finite_history_gets_no_divergence_note(result):
+    assert _texts(plot_trajectories(result)) == [] and _texts(plot_heatmaps(result)) == []

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["heatmap", "plot_heatmaps", "plot_trajectories", "DEFAULT_FLOOR"]
+__all__ = ["heatmap", "plot_heatmaps", "plot_trajectories", "DEFAULT_FLOOR", "LINE_LIMIT"]
 
 #: Magnitudes below this value are drawn as this value (so an exact zero is ``log10 = -12``).
 DEFAULT_FLOOR = 1e-12
@@ -76,6 +76,35 @@ def _colour_limits(vmin: Any, vmax: Any) -> tuple[float | None, float | None]:
     return lo, hi
 
 
+#: Line plots leave out values beyond this magnitude: matplotlib's axis limits and ticks overflow float64 near
+#: its maximum (1.8e308) and warn; a history this large has diverged (see :func:`plot_trajectories`).
+LINE_LIMIT = 1e300
+
+
+def _drawable(data: np.ndarray) -> tuple[np.ndarray, int | None]:
+    """``data`` with its entries that are not finite or beyond :data:`LINE_LIMIT` as NaN, and the first such step.
+
+    NaN is what matplotlib leaves undrawn (a line stops). The step (row) is
+    ``None`` when every entry is drawn.
+    """
+    data = np.asarray(data, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(data) <= LINE_LIMIT)  # NaN compares False
+    if not bad.any():
+        return data, None
+    rows = np.flatnonzero(bad.reshape(bad.shape[0], -1).any(axis=1)) if bad.ndim > 1 else np.flatnonzero(bad)
+    return np.where(bad, np.nan, data), int(rows[0])
+
+
+def _mark_divergence(ax: Axes, step: int | None, *, image: bool = False) -> None:
+    """Say in the axes that the history diverged at ``step`` and what is not drawn (nothing when ``None``)."""
+    if step is None:
+        return
+    what = "NaN cells are blank" if image else f"values not finite or beyond {LINE_LIMIT:.0e} are not drawn"
+    ax.text(0.01, 0.99, f"diverged at t = {step}: {what}", transform=ax.transAxes,
+            ha="left", va="top", fontsize="small", color="tab:red")
+
+
 def _integer_ticks(ax: Axes, *, x: bool = True, y: bool = True) -> None:
     """Ticks only at integers (node indices, time steps), never at 2.5."""
     from matplotlib.ticker import MaxNLocator
@@ -87,11 +116,20 @@ def _integer_ticks(ax: Axes, *, x: bool = True, y: bool = True) -> None:
 
 
 def _image(arr: np.ndarray, floor: float) -> np.ndarray:
-    """The picture of a ``(horizon, dim)`` signal: ``log10 |s|`` transposed (a flat floor image when empty)."""
+    """The picture of a ``(horizon, dim)`` signal: ``log10 |s|`` transposed (a flat floor image when empty).
+
+    ``inf`` is drawn at the top of the scale (``log10`` of the largest float); NaN stays NaN (a blank cell).
+    """
     horizon, dim = arr.shape
     if arr.size:
         return _log_magnitude(arr, floor).T
     return np.full((max(dim, 1), max(horizon, 1)), np.log10(floor))
+
+
+def _nan_step(arr: np.ndarray) -> int | None:
+    """The first time step (row) of ``arr`` with a NaN, or ``None``."""
+    rows = np.flatnonzero(np.isnan(arr).any(axis=1)) if arr.size else np.zeros(0, dtype=int)
+    return int(rows[0]) if rows.size else None
 
 
 def _draw(ax: Axes, image: np.ndarray, *, title: str | None, cmap: str, norm: Any) -> Any:
@@ -141,14 +179,12 @@ def _as_signal(signal: Any, name: str) -> np.ndarray:
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:
         raise DimensionError(f"{name} must be a 2-D array (horizon, dim); got shape {arr.shape}.")
-    if np.isnan(arr).any():
-        raise InvalidValueError(f"{name} contains NaN entries; a heat map needs numbers (inf is drawn at the top).")
     return arr
 
 
 def _log_magnitude(arr: np.ndarray, floor: float) -> np.ndarray:
     finite_max = np.finfo(float).max
-    return np.log10(np.clip(np.abs(arr), floor, finite_max))
+    return np.log10(np.clip(np.abs(arr), floor, finite_max))  # NaN passes through clip and log10 quietly
 
 
 def _check_result(result: Any) -> SimulationResult:
@@ -184,7 +220,9 @@ def heatmap(
     signal : array_like, shape (horizon, dim)
         A signal in the :class:`~slspy.SimulationResult` convention (row ``t`` is
         time ``t``); it is transposed for the picture, so node ``i`` is row ``i``
-        of the image and time runs left to right.
+        of the image and time runs left to right. ``inf`` is drawn at the top
+        of the scale; NaN cells (the rows of a diverged simulation after its
+        divergence) are left blank and the axes say "diverged at t = k".
     title : str, optional
         Axes title.
     ax : matplotlib Axes, optional
@@ -223,6 +261,7 @@ def heatmap(
         ax = fig.add_subplot(1, 1, 1)
     image = _image(arr, floor)
     im = _draw(ax, image, title=title, cmap=cmap, norm=_norm([image], lo, hi))
+    _mark_divergence(ax, _nan_step(arr), image=True)
     if colorbar:
         fig.colorbar(im, ax=ax, label="log10 |.|")
     if path is not None:
@@ -248,7 +287,9 @@ def plot_heatmaps(
 
     By default every panel uses one colour scale (the joint range of all
     panels, or ``vmin``/``vmax``) and the figure has one colour bar, so equal
-    colours mean equal magnitudes across panels.
+    colours mean equal magnitudes across panels. A diverged history
+    (``Simulator(on_divergence="ignore")``) is drawn up to its divergence: NaN
+    cells are blank and each panel concerned says "diverged at t = k".
 
     Parameters
     ----------
@@ -290,13 +331,15 @@ def plot_heatmaps(
         _file_format(path)
     width, height = panel_size
     fig = _new_figure((width * len(signals), height), dpi)
-    pictures = [_image(getattr(result, name), floor) for name in signals]
+    data = [np.asarray(getattr(result, name), dtype=float) for name in signals]
+    pictures = [_image(d, floor) for d in data]
     shared = _norm(pictures, lo, hi) if share_scale else None
     axes, drawn = [], []
     for k, (name, picture) in enumerate(zip(signals, pictures)):
         ax = fig.add_subplot(1, len(signals), k + 1)
         norm = shared if shared is not None else _norm([picture], lo, hi)
         drawn.append(_draw(ax, picture, title=f"log10 |{name}|", cmap=cmap, norm=norm))
+        _mark_divergence(ax, _nan_step(data[k]), image=True)
         axes.append(ax)
         if shared is None:
             fig.colorbar(drawn[-1], ax=ax, label="log10 |.|")
@@ -320,6 +363,13 @@ def plot_trajectories(
     dpi: float = 100.0,
 ) -> Figure:
     """One line per component of a signal against time.
+
+    A diverged history (``Simulator(on_divergence="ignore")``: values that
+    overflowed to inf or NaN, or grew past :data:`LINE_LIMIT`, 1e300) is drawn
+    up to its divergence, and the axes say "diverged at t = k"; values that
+    are not finite or beyond the limit are not drawn (matplotlib's axis code
+    would overflow on them). Nothing is warned: the simulator already did,
+    unless asked not to.
 
     Parameters
     ----------
@@ -352,8 +402,10 @@ def plot_trajectories(
     fig = _new_figure(figsize, dpi)
     ax = fig.add_subplot(1, 1, 1)
     t = np.arange(result.horizon)
-    for i in idx:
-        ax.plot(t, data[:, i], label=f"{signal}[{i}]")
+    shown, diverged = _drawable(data[:, idx])
+    for k, i in enumerate(idx):
+        ax.plot(t, shown[:, k], label=f"{signal}[{i}]")
+    _mark_divergence(ax, diverged)
     ax.set_xlabel("time step")
     ax.set_ylabel(signal)
     _integer_ticks(ax, y=False)

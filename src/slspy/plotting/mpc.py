@@ -13,7 +13,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
-from slspy.plotting.heatmaps import _file_format, _integer_ticks, _new_figure, _save
+from slspy.plotting.heatmaps import (
+    _drawable,
+    _file_format,
+    _integer_ticks,
+    _mark_divergence,
+    _new_figure,
+    _save,
+)
 from slspy.simulation.result import SimulationResult
 
 if TYPE_CHECKING:
@@ -44,9 +51,11 @@ def _rows(constraints: Any, dim: int, name: str) -> list[tuple[np.ndarray, float
 def _draw(ax: Any, t: np.ndarray, data: np.ndarray, rows: list, label: str, indices: np.ndarray) -> None:
     """The signal's components, each box bound on a single component as a dashed line of that colour."""
     colours = {}
-    for i in indices:
-        (line,) = ax.plot(t, data[:, i], label=f"{label}[{i}]")
+    shown, diverged = _drawable(data[:, indices])
+    for k, i in enumerate(indices):
+        (line,) = ax.plot(t, shown[:, k], label=f"{label}[{i}]")
         colours[int(i)] = line.get_color()
+    _mark_divergence(ax, diverged)
     for k, lo, hi in rows:
         nz = np.flatnonzero(k)
         if nz.size == 1 and int(nz[0]) in colours:
@@ -77,7 +86,9 @@ def plot_mpc(
     Top: the states ``x[t]``; middle: the inputs ``u[t]``. A constraint row on
     one component (``K`` row with a single non-zero) is drawn as dashed lines
     at its bounds in that component's colour; coupled rows (several non-zeros)
-    get a third panel with ``K_r x[t]`` (or ``K_r u[t]``) and its bounds.
+    get a third panel with ``K_r x[t]`` (or ``K_r u[t]``) and its bounds. A
+    diverged run is drawn up to its divergence, as in
+    :func:`~slspy.plotting.plot_trajectories` ("diverged at t = k" in the panel).
 
     Parameters
     ----------
@@ -132,12 +143,17 @@ def plot_mpc(
     _draw(axes[1], t, result.u, u_rows, "u", np.arange(m))
     if coupled:
         ax = axes[2]
+        first = None
         for r, (k, lo, hi, which) in enumerate(coupled[:10]):
-            data = result.x if which == "x" else result.u
-            (line,) = ax.plot(t, data @ k, label=f"row {r} ({which})")
+            with np.errstate(all="ignore"):  # a diverged history overflows here: those steps are not drawn
+                row, step = _drawable((result.x if which == "x" else result.u) @ k)
+            if step is not None and (first is None or step < first):
+                first = step
+            (line,) = ax.plot(t, row, label=f"row {r} ({which})")
             for b in (lo, hi):
                 if np.isfinite(b):
                     ax.axhline(b, color=line.get_color(), linestyle="--", linewidth=1.0)
+        _mark_divergence(ax, first)
         ax.set_ylabel("coupled rows K v")
         _integer_ticks(ax, y=False)
         ax.legend(loc="best", fontsize="small")
