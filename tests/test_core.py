@@ -353,6 +353,9 @@ def test_iop_takes_only_parameters_it_uses():
 
 
 def test_custom_must_return_an_expression():
+    """Reproduction: ``(SLS(horizon=3) + H2() + Custom(lambda phi, h: None)).solve(chain(3))`` (a Custom objective
+    returning None or a non-expression) gave status 'optimal' with objective_value = nan; it now raises
+    InvalidValueError naming the Custom function and what it must return."""
     with pytest.raises(slspy.InvalidValueError, match="Custom"):
         (SLS(horizon=3) + H2() + Custom(lambda phi, h: None)).solve(slspy.systems.chain(3))
     with pytest.raises(slspy.InvalidValueError, match="scalar"):
