@@ -240,3 +240,158 @@ def test_a_solver_for_a_direct_path_is_refused(method):
     with pytest.raises(slspy.InvalidValueError, match="Drop one of them"):
         SLS(horizon=3, method=method, solver="SCS")
     SLS(horizon=3, method="cvxpy", solver="SCS")  # the cvxpy paths take it
+
+
+# -- issue 11 review: HInf on an empty map, classical algorithms, the direct-kkt memory model ----------------
+
+
+def _achievable(A, B2, px, pu):
+    """``Phi_x[1] = I``, ``Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t]`` and ``Phi_x[T+1] = 0`` (numpy)."""
+    T = px.shape[0] - 1
+    np.testing.assert_allclose(px[1], np.eye(A.shape[0]), atol=1e-8)
+    for t in range(1, T + 1):
+        nxt = px[t + 1] if t < T else np.zeros_like(px[0])
+        np.testing.assert_allclose(nxt, A @ px[t] + B2 @ pu[t], atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "kw, why",
+    [(dict(C1=np.eye(2)), "no disturbances"), (dict(B1=np.eye(2)), "no performance outputs"),
+     (dict(), "no performance outputs")],
+)
+def test_hinf_of_an_empty_map_warns_and_is_zero_on_every_path(kw, why):
+    """Reproduction: ``LTISystem(A=A, B2=I, C1=I)`` (no B1) with ``SLS(horizon=4) + HInf()`` raised ZeroDivisionError
+    in hinf_fast (the certified SCS path); with no C1 either, SCS's ValueError "m must be a positive integer".
+
+    The map from ``w`` to ``z`` is empty, so its norm is 0 for every design (the norm of a map into or from
+    R^0): the plain path returns an achievable design with objective 0; the specialized paths, asked for by
+    name, refuse with a typed error that says why. Every path warns first, as H2 does.
+    """
+    from slspy.sls import HInf
+
+    system = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), **kw)
+    for method in ("auto", "cvxpy"):
+        with pytest.warns(DegenerateProblemWarning, match=why):
+            result = (SLS(horizon=4, method=method) + HInf()).solve(system)
+        assert result.status == "optimal" and result.info["path"] == "cvxpy"
+        assert result.objective_value == 0.0 and result.info["hinf_norm"] == 0.0
+        _achievable(A_SMALL, np.eye(2), np.asarray(result.maps["x"]), np.asarray(result.maps["u"]))
+    for method in ("hinf-modal", "hinf-dual-barrier", "cvxpy-hinf-cuts", "scs-hinf-certified"):
+        with pytest.warns(DegenerateProblemWarning, match=why), \
+                pytest.raises(slspy.NotSupportedError, match="map from w to z is empty"):
+            (SLS(horizon=4, method=method) + HInf()).solve(system)
+
+
+def test_a_weighted_blind_objective_warns_too():
+    """Review finding: ``2 * HInf()`` (and ``2 * H2()``) on a system without disturbances did not warn."""
+    from slspy.sls import HInf
+
+    system = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), C1=np.eye(2))
+    for module in (2 * HInf(), 2 * H2()):
+        with pytest.warns(DegenerateProblemWarning, match="no disturbances"):
+            result = (SLS(horizon=4) + module).solve(system)
+        assert result.objective_value == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kw, why", [(dict(C1=np.eye(2)), "no disturbances"), (dict(C1=np.eye(2), B1=np.zeros((2, 2))), "enters nowhere")]
+)
+def test_lqr_whose_cost_sees_nothing_warns(kw, why):
+    """Reproduction: ``LQR().solve(LTISystem(A=A, B2=I, C1=I))`` (no disturbance) reported optimal 0.0 with no
+    warning, while SLS + H2 on the same system warns DegenerateProblemWarning."""
+    system = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), **kw)
+    with pytest.warns(DegenerateProblemWarning, match=why):
+        result = slspy.LQR(R=np.eye(2)).solve(system)
+    assert result.objective_value == 0.0  # trace(B1' P B1) with B1 empty or zero
+    # the gain is still the DARE's (scipy as the reference)
+    P = sla.solve_discrete_are(A_SMALL, np.eye(2), np.eye(2), np.eye(2))
+    np.testing.assert_allclose(result.values["K"], -np.linalg.solve(np.eye(2) + P, P @ A_SMALL), atol=1e-12)
+
+
+def test_lqg_whose_cost_sees_nothing_warns_before_its_riccati_error():
+    """Review finding: LQG on a system without disturbances gave only the filter Riccati error; it now warns first
+    (the cause) and the error stays typed. All-zero weights warn the same way."""
+    no_w = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), C1=np.eye(2), C2=np.eye(2))
+    with pytest.warns(DegenerateProblemWarning, match="no disturbances"), \
+            pytest.raises(slspy.InvalidValueError, match="Riccati"):
+        slspy.LQG(R=np.eye(2)).solve(no_w)
+    no_z = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), B1=np.eye(2))
+    with pytest.warns(DegenerateProblemWarning, match="no performance outputs"), \
+            pytest.raises(slspy.InvalidValueError, match="Riccati"):
+        slspy.LQR().solve(no_z)
+
+
+def _kkt_fill(monkeypatch, system, horizon):
+    """``(nnz(L) + nnz(U) of the largest KKT factorization of a direct-kkt solve, the model's count)``."""
+    import scipy.sparse.linalg as spla
+
+    import slspy.synthesis.core.kkt as kkt
+    from slspy.synthesis.core.paths import KKTPath
+
+    seen = []
+    real = spla.splu
+
+    def spy(K, *args, **kwargs):
+        lu = real(K, *args, **kwargs)
+        seen.append((K.shape[0], lu.L.nnz + lu.U.nnz))
+        return lu
+
+    monkeypatch.setattr(kkt.spla, "splu", spy)
+    alg = SLS(horizon=horizon, method="direct-kkt") + H2()
+    alg.solve(system)
+    problem = alg.make_problem(system)
+    shape = alg.kkt_structure(problem)
+    n = problem.n_variables_estimate
+    model = KKTPath.fill_nonzeros(n, alg.cost_profile(problem), horizon=horizon, rows=n * (1 + shape["rows"]),
+                                  blocks=shape["blocks"], density=shape["density"])
+    monkeypatch.undo()
+    return max(seen)[1], model
+
+
+def test_the_direct_kkt_memory_model_counts_the_lu_fill(monkeypatch):
+    """Reproduction: ``SLS(horizon=10**5, method='direct-kkt')`` on ``chain(10)`` was estimated at 12.5 GB (the
+    setup only) with 22.6 GiB available, so it ran; SuperLU printed "Not enough memory" and a plain MemoryError
+    came after 45 s. The model now counts SuperLU's fill: checked here against the real ``nnz(L) + nnz(U)``
+    (measured on plants the model was not fitted to as well: a 2-D grid, a dense random plant)."""
+    rng = np.random.default_rng(3)
+    dense = rng.standard_normal((6, 6))
+    dense *= 0.9 / max(abs(np.linalg.eigvals(dense)))
+    eye, zero = np.eye(4), np.zeros((4, 4))
+    of = slspy.LTISystem(A=slspy.systems.chain(4).dense("A"), B2=eye, B1=np.hstack([eye, zero]),
+                         C1=np.vstack([eye, zero]), D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, eye]))
+    cases = [(slspy.systems.chain(10), 50), (slspy.systems.chain(10), 200), (slspy.systems.grid_2d(3, 3), 60),
+             (_plant(dense, np.eye(6)), 60), (of, 20)]
+    for system, horizon in cases:
+        real, model = _kkt_fill(monkeypatch, system, horizon)
+        assert real <= model <= 2.0 * real, (system, horizon, real, model)
+
+
+def test_the_reported_horizon_is_refused_quickly_naming_one_that_fits():
+    """The reproduction's case on a machine with 22.6 GiB: refused before anything is built, with a horizon."""
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match=r"longest horizon that fits this path is about \d+") as info:
+        (SLS(horizon=10**5, method="direct-kkt", memory_limit=22.6 * 2**30) + H2()).solve(slspy.systems.chain(10))
+    assert time.perf_counter() - start < 5.0
+    fits = int(re.search(r"fits this path is about (\d+)", str(info.value)).group(1))
+    assert 10**4 < fits < 10**5
+    assert "method='direct-kkt' was requested" not in str(info.value)  # only the path asked for
+
+
+def test_an_allocation_failure_in_the_factorization_is_a_resource_limit_error(monkeypatch, capfd):
+    """Reproduction (the failure itself): SuperLU's MemoryError left the KKT solve untyped. It is now a
+    ResourceLimitError (also a MemoryError) naming the horizon and one that the model says fits; nothing printed."""
+    import slspy.synthesis.core.kkt as kkt
+
+    def out_of_memory(*args, **kwargs):
+        raise MemoryError()
+
+    monkeypatch.setattr(kkt.spla, "splu", out_of_memory)
+    with pytest.raises(ResourceLimitError, match=r"horizon 200 ran out of memory.*longest horizon that fits") as info:
+        (SLS(horizon=200, method="direct-kkt", memory_limit=2**30) + H2()).solve(slspy.systems.chain(10))
+    assert isinstance(info.value, MemoryError)
+    fits = int(re.search(r"fits this path is about (\d+)", str(info.value)).group(1))
+    assert 1 <= fits < 200
+    captured = capfd.readouterr()
+    assert captured.out == "" and captured.err == ""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -10,7 +11,7 @@ import numpy as np
 from slspy._lazy import lazy_module
 from slspy._validation import as_matrix
 from slspy.controllers.linear import StateSpaceController, StaticController
-from slspy.exceptions import InvalidValueError, NotSupportedError
+from slspy.exceptions import DegenerateProblemWarning, InvalidValueError, NotSupportedError
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.result import SynthesisResult
 from slspy.systems.lti import LTISystem
@@ -65,6 +66,44 @@ def _weights(system: LTISystem, Q, R, N):
     return Q, R, N
 
 
+def _blind_reason(system: LTISystem, Q: np.ndarray, R: np.ndarray, N: np.ndarray, *, weights_given: bool,
+                  noise_given: bool) -> str | None:
+    """Why the H2 cost of :class:`LQR` / :class:`LQG` is the same for every controller on ``system``, or ``None``.
+
+    The same cases as :func:`~slspy.synthesis.sls.objectives.blind_objective_reason`
+    for SLS's H2: no disturbance ``w`` (``B1`` with 0 columns, or zero, and
+    ``D21`` zero in output feedback, unless the noise covariances are given),
+    or all-zero weights ``Q, R, N`` (no performance output ``z``, or
+    ``C1 = 0`` and ``D12 = 0``, unless the weights are given).
+    """
+    d = system.dense
+    if not (np.any(Q) or np.any(R) or np.any(N)):
+        if weights_given:
+            return "the weights Q, R and N are all zero"
+        if system.n_regulated == 0:
+            return "there are no performance outputs z (C1 has 0 rows), so Q = C1'C1, R = D12'D12 and N are 0"
+        return "the performance output z does not depend on the state or the input (C1 = 0 and D12 = 0)"
+    if noise_given:
+        return None
+    if system.n_disturbances == 0:
+        return "there are no disturbances w (B1 has 0 columns)"
+    if not np.any(d("B1")) and (system.state_feedback or not np.any(d("D21"))):
+        return "the disturbance w enters nowhere (B1 = 0" + (")" if system.state_feedback else " and D21 = 0)")
+    return None
+
+
+def _warn_blind(algorithm: Any, reason: str | None) -> None:
+    if reason is not None:
+        warnings.warn(
+            f"{algorithm!r}: the H2 cost is the same for every controller on this system: {reason}. The "
+            "reported objective_value does not depend on the design; give the system disturbances and "
+            "performance outputs (B1, C1, D12, and D21 in output feedback), or pass the weights Q, R "
+            "(and W, V for LQG).",
+            DegenerateProblemWarning,
+            stacklevel=4,
+        )
+
+
 def _brief(value: Any) -> str:
     """A short description of a configured weight for a repr: the number, or the matrix's shape."""
     shape = np.shape(value)
@@ -105,7 +144,10 @@ class LQR(SynthesisAlgorithm):
     weights (with other weights, the weighted cost plus the feed-through that
     no state feedback changes), and whose ``values`` hold ``"P"`` and ``"K"``.
     Nothing computed is stored on the instance. Subclasses override
-    :meth:`weights` to change the weights.
+    :meth:`weights` to change the weights. When that cost is the same for
+    every controller (no disturbance ``w``: ``B1`` empty or zero; or all-zero
+    weights: no performance output ``z``) :meth:`solve` warns
+    :class:`~slspy.DegenerateProblemWarning`, as :class:`~slspy.sls.SLS` does for ``H2``.
 
     Parameters
     ----------
@@ -157,6 +199,8 @@ class LQR(SynthesisAlgorithm):
         d = system.dense
         A, B1, B2, D11 = d("A"), d("B1"), d("B2"), d("D11")
         Q, R, N = self.weights(system)
+        given = type(self).weights is not LQR.weights or any(w is not None for w in (self.Q, self.R, self.N))
+        _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=given, noise_given=False))
         t1 = time.perf_counter()
         K, P = lqr_gain(A, B2, Q, R, N)
         cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2)
@@ -210,7 +254,9 @@ class LQG(SynthesisAlgorithm):
     which the controller cancels); with overrides it is the cost the design
     assumes. ``values`` hold ``"P"``, ``"Sigma"``, the gains ``"F"``,
     ``"F0"`` and the Kalman gain ``"L" = Sigma C2' M^{-1}``. Nothing computed
-    is stored on the instance.
+    is stored on the instance. A cost that is the same for every controller
+    (no ``w``, or ``B1 = 0`` and ``D21 = 0``, with the default noise; or
+    all-zero weights) warns :class:`~slspy.DegenerateProblemWarning` first.
 
     Parameters
     ----------
@@ -272,6 +318,9 @@ class LQG(SynthesisAlgorithm):
         W = B1 @ B1.T if self.W is None else np.array(as_matrix(self.W, "W", shape=(n, n)))
         V = D21 @ D21.T if self.V is None else np.array(as_matrix(self.V, "V", shape=(p, p)))
         S = B1 @ D21.T if self.S is None else np.array(as_matrix(self.S, "S", shape=(n, p)))
+        weights_given = any(w is not None for w in (self.Q, self.R, self.N))
+        noise_given = any(w is not None for w in (self.W, self.V, self.S))
+        _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=weights_given, noise_given=noise_given))
         t1 = time.perf_counter()
         F, P = lqr_gain(A, B2, Q, R, N)
         RP = R + B2.T @ P @ B2

@@ -253,6 +253,19 @@ class ModularAlgorithm(SynthesisAlgorithm):
         """Bytes the dense masks of the centralized paths take (their boolean arrays and index vectors)."""
         return 2.0 * problem.n_entries + 24.0 * problem.n_variables_estimate
 
+    def kkt_structure(self, problem: SynthesisProblem) -> dict[str, float]:
+        """The shape of the direct KKT system, for :class:`~slspy.synthesis.core.paths.KKTPath`'s memory model.
+
+        ``blocks``: independent blocks per horizon step (the columns of a
+        state-feedback map; 1 when everything couples); ``rows``: equations
+        per variable; ``density``: equation entries per variable;
+        ``coupling``: objective (Hessian) entries per variable. The default
+        (1, 1, the model's reference density, 1) suits a coupled problem
+        with sparse equations; a parametrization overrides it (nothing large
+        may be built: this runs for every accepting path).
+        """
+        return {"blocks": 1.0, "rows": 1.0, "density": 2.4, "coupling": 1.0}
+
     def structural_equalities(self, problem: SynthesisProblem) -> list[Any]:
         """Equalities always part of the problem besides the constraints' (default none)."""
         return []
@@ -372,8 +385,9 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 )
             if cost.memory > budget:
                 too_big[path.name] = cost
+                hint = self._ask(path, "fit_hint", lambda p=path: p.fit_hint(problem, budget))
                 rejected[path.name] = (f"needs about {format_bytes(cost.memory)} of memory, "
-                                       f"{format_bytes(budget)} available")
+                                       f"{format_bytes(budget)} available" + (f" ({hint})" if hint else ""))
                 continue
             ranked.append((cost.seconds, order, path, cost))
         ranked.sort(key=lambda item: (item[0], item[1]))
@@ -403,6 +417,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
     def _no_path_error(self, rejected: dict[str, str], too_big: dict[str, Cost], budget: float,
                        excluded: set[str]) -> Exception:
         reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items() if name not in excluded)
+        chosen = isinstance(self.method, SolvePath) or self.method != "auto"
+        if too_big and chosen:
+            label = self.method.name if isinstance(self.method, SolvePath) else self.method
+            return ResourceLimitError(
+                f"method={label!r} does not fit in memory ({format_bytes(budget)} available): {reasons}. Make "
+                "the problem smaller (a shorter horizon, fewer states), let another path run (method='auto'), "
+                "or raise memory_limit= if more memory is really available."
+            )
         if too_big:
             reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items())
             return ResourceLimitError(
@@ -411,7 +433,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 "why each was refused: a locality constraint, a diagonal B1 B1', only column-separable modules, "
                 "decomposition not False), or raise memory_limit= if more memory is really available."
             )
-        if isinstance(self.method, SolvePath) or self.method != "auto":
+        if chosen:
             label = self.method.name if isinstance(self.method, SolvePath) else self.method
             return NotSupportedError(f"method={label!r} cannot solve this problem: {reasons}.")
         return NotSupportedError(f"no solve path applies to this problem: {reasons}.")

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
-from slspy.exceptions import InfeasibleError, SolverError
+from slspy.exceptions import InfeasibleError, ResourceLimitError, SolverError
 from slspy.synthesis.core.equations import equation_column_scaling
 from slspy.synthesis.core.quadratic import QuadraticObjective
 
@@ -54,6 +54,12 @@ def _kkt_solve(H, g, E, e, *, reg: float, refinements: int, diagonal: bool = Fal
         lu = spla.splu(K_reg)
     except RuntimeError as exc:  # exactly singular after regularization
         raise SolverError(f"the KKT system could not be factorized ({exc}).") from None
+    except MemoryError as exc:  # SuperLU's fill did not fit
+        raise ResourceLimitError(
+            f"the sparse LU of the KKT system ({K_reg.shape[0]} rows, {K_reg.nnz} non-zeros) ran out of memory "
+            f"({exc or 'MemoryError'}); make the problem smaller (a shorter horizon, fewer states) or sparser "
+            "(a locality constraint)."
+        ) from None
     sol = lu.solve(rhs)
     for _ in range(refinements):
         r = rhs - K_true @ sol

@@ -32,12 +32,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, SolverError
+from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, ResourceLimitError, SolverError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
 from slspy.synthesis.core.equations import equality_residual, equation_column_scaling, stack_equalities
 from slspy.synthesis.core.kkt import equations_consistent, solve_equality_qp
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.core.resources import available_memory, format_bytes
 
 __all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "CvxpyPath", "KKTPath", "not_quadratic_reason"]
 
@@ -105,6 +106,10 @@ class SolvePath(ABC):
     @abstractmethod
     def solve(self, problem: SynthesisProblem) -> Solution:
         """Solve; raise slspy's typed errors, or :class:`PathDeclined` to let the next path try."""
+
+    def fit_hint(self, problem: SynthesisProblem, budget: float) -> str | None:
+        """What would fit ``budget`` bytes (for example the longest horizon), for a refusal's message; default none."""
+        return None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
@@ -174,7 +179,9 @@ class CvxpyPath(SolvePath):
         memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
         if profile == "output-feedback":
             # the conic solver factors a KKT system with the same coupling (and fill) as the direct one
-            memory += KKTPath.fill_bytes(n, profile)
+            shape = problem.algorithm.kkt_structure(problem)
+            memory += KKTPath.fill_bytes(n, profile, horizon=problem.horizon, rows=n * (1.0 + shape["rows"]),
+                                         blocks=shape["blocks"], density=shape["density"])
         return Cost(seconds, problem.algorithm.mask_bytes(problem) + memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
@@ -253,6 +260,14 @@ class KKTPath(SolvePath):
     See :func:`~slspy.synthesis.core.kkt.solve_equality_qp`: regularized
     sparse LU with iterative refinement, row-wise residual checks, and a
     rank-revealing fallback before infeasibility is declared.
+
+    Memory: the estimate counts the setup (masks, the equations and the
+    quadratic form, per variable, denser equations and objectives cost more),
+    SuperLU's fill (the non-zeros of ``L`` and ``U``, from :attr:`fill_models`)
+    and its work arrays per row of the KKT matrix; see :meth:`memory_bytes`.
+    A problem over the budget is refused with the longest horizon that fits,
+    and an allocation failure inside the factorization is raised as
+    :class:`~slspy.ResourceLimitError` with the same advice.
     """
 
     name = "direct-kkt"
@@ -269,19 +284,88 @@ class KKTPath(SolvePath):
     }
     #: localized (support-restricted) problems: SuperLU's fill on the locality pattern, ``a * N ** b``
     localized_model = (4.5e-12, 2.5)
-    bytes_per_variable = 600.0
+    #: SuperLU's fill per cost profile: ``nnz(L) + nnz(U) = c * N * w ** p * T ** q * max(1, rho / rho0) ** 0.5``
+    #: with ``N`` variables, ``T`` the horizon, ``w`` the KKT rows per horizon step and block
+    #: (:meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.kkt_structure`) and ``rho`` the equation entries
+    #: per variable (``rho0`` that of the chains measured): ``(c, p, q, rho0)``. Fitted to chains of 4 to 20
+    #: states (T = 20..6400; the fill is linear in T in state feedback, slightly faster in output feedback) and
+    #: dense random plants of 6 to 20 states: the model is 1.0-1.9 times the real fill (tests/test_diagnostics.py
+    #: checks it against SuperLU's); ``"dense"`` (a dense Hessian) counts every pair of rows.
+    fill_models: ClassVar[dict[str, tuple[float, float, float, float]]] = {
+        "state-feedback": (3.0, 0.67, 0.0, 2.4),
+        "state-feedback-coupled": (4.6, 0.67, 0.0, 2.4),
+        "output-feedback": (1.05, 1.06, 0.15, 4.8),
+    }
+    #: measured peak bytes: per L/U non-zero (value, index and SuperLU's growth slack), per KKT row (work
+    #: arrays), and the setup ``a + b * rho + c * coupling`` per variable before the factorization
+    bytes_per_fill = 16.0
+    bytes_per_row = 320.0
+    setup_bytes = (155.0, 160.0, 95.0)
+    #: a margin on the whole estimate: with it, the estimate was 1.13-1.21 times the measured peak memory on 2-D
+    #: grids of 16-36 states (not in the fit) and 1.2-1.9 times on the plants fitted (2 cores, SciPy 1.x SuperLU)
+    safety = 1.1
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         return not_quadratic_reason(problem)
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
-        n, profile, seconds = _fitted(self, problem)
-        return Cost(seconds, problem.algorithm.mask_bytes(problem) + self.fill_bytes(n, profile))
+        _, _, seconds = _fitted(self, problem)
+        return Cost(seconds, self.memory_bytes(problem))
+
+    def memory_bytes(self, problem: SynthesisProblem, *, horizon: int | None = None) -> float:
+        """Peak bytes of the solve of ``problem`` (at ``horizon`` instead of the problem's, scaling its variables)."""
+        T = problem.horizon
+        scale = 1.0 if horizon is None else horizon / T
+        T = T if horizon is None else horizon
+        n = float(max(problem.n_variables_estimate, 1)) * scale
+        profile = problem.algorithm.cost_profile(problem)
+        shape = problem.algorithm.kkt_structure(problem)
+        rows = n * (1.0 + shape["rows"])
+        a, b, c = self.setup_bytes
+        setup = n * (a + b * shape["density"] + c * shape["coupling"])
+        return self.safety * (problem.algorithm.mask_bytes(problem) * scale + setup + self.fill_bytes(
+            n, profile, horizon=T, rows=rows, blocks=shape["blocks"], density=shape["density"]))
 
     @classmethod
-    def fill_bytes(cls, n: float, profile: str) -> float:
-        """Bytes of the factorized KKT system of ``n`` variables (the fill grows with coupled rows and columns)."""
-        return cls.bytes_per_variable * n * (max(1.0, n / 2e4) if profile != "state-feedback" else 1.0)
+    def fill_nonzeros(cls, n: float, profile: str, *, horizon: int = 1, rows: float | None = None,
+                      blocks: float = 1.0, density: float | None = None) -> float:
+        """``nnz(L) + nnz(U)`` of SuperLU's factorization of a KKT system with ``n`` variables and ``rows`` rows.
+
+        From :attr:`fill_models` (``rows`` defaults to ``2 n``); a profile
+        without a model (a dense Hessian) fills every pair of rows.
+        """
+        rows = 2.0 * n if rows is None else rows
+        if profile not in cls.fill_models:
+            return rows * rows / 2.0
+        c, p, q, rho0 = cls.fill_models[profile]
+        width = rows / (max(horizon, 1) * max(blocks, 1.0))
+        rho = rho0 if density is None else density
+        return c * n * width**p * max(horizon, 1) ** q * max(1.0, rho / rho0) ** 0.5
+
+    @classmethod
+    def fill_bytes(cls, n: float, profile: str, *, horizon: int = 1, rows: float | None = None, blocks: float = 1.0,
+                   density: float | None = None) -> float:
+        """Bytes of the sparse LU (:meth:`fill_nonzeros`) and of SuperLU's work arrays per row."""
+        rows = 2.0 * n if rows is None else rows
+        fill = cls.fill_nonzeros(n, profile, horizon=horizon, rows=rows, blocks=blocks, density=density)
+        return cls.bytes_per_fill * fill + cls.bytes_per_row * rows
+
+    def fitting_horizon(self, problem: SynthesisProblem, budget: float) -> int:
+        """The longest horizon whose :meth:`memory_bytes` is within ``budget`` (0 if none)."""
+        lo, hi = 0, int(problem.horizon)
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if self.memory_bytes(problem, horizon=mid) <= budget:
+                lo = mid
+            else:
+                hi = mid - 1
+        return lo
+
+    def fit_hint(self, problem: SynthesisProblem, budget: float) -> str | None:
+        fits = self.fitting_horizon(problem, budget)
+        if fits < 1:
+            return None
+        return f"the longest horizon that fits this path is about {fits}"
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         form = problem.quadratic
@@ -290,7 +374,19 @@ class KKTPath(SolvePath):
         phi = problem.variables
         E, e = problem.stacked_equalities()
         built_at = time.perf_counter()
-        v, value = solve_equality_qp(form, E, e, n=phi.n_variables)
+        try:
+            v, value = solve_equality_qp(form, E, e, n=phi.n_variables)
+        except MemoryError as exc:  # the estimate let it through, but an allocation (SuperLU's) failed
+            limit = getattr(problem.algorithm, "memory_limit", None)
+            budget = limit if limit is not None else available_memory()
+            # the model was short by an unknown factor: advise what it says fits half the budget
+            hint = self.fit_hint(problem, min(budget, self.memory_bytes(problem)) / 2.0)
+            raise ResourceLimitError(
+                f"the direct KKT solve at horizon {problem.horizon} ran out of memory ({exc or 'MemoryError'}; "
+                f"estimated {format_bytes(self.memory_bytes(problem))}, {format_bytes(budget)} available). Use "
+                "a shorter horizon" + (f" ({hint})" if hint else "") + ", another solve path (method='auto'), "
+                "or a locality constraint."
+            ) from None
         solve_time = time.perf_counter() - built_at
         phi.set_value(v)
         info = {"n_variables": phi.n_variables}

@@ -271,6 +271,32 @@ class SLS(ModularAlgorithm):
                 return "state-feedback-coupled"
         return profile
 
+    def kkt_structure(self, problem: SynthesisProblem) -> dict[str, float]:
+        """The achievability equations' shape per horizon step, from the sizes and non-zeros of ``A, B2, C2``.
+
+        State feedback: ``n`` rows of ``[zI - A, -B2]`` per column of
+        ``Phi_x``, each with a row of ``A`` and of ``B2``; the columns are
+        independent blocks unless the objective couples them (``B1 B1'`` not
+        diagonal, where each entry couples with up to ``n`` others). Output
+        feedback: both sides' equations, one coupled block.
+        """
+        system = problem.system
+        n, m, p = system.n_states, system.n_inputs, system.n_outputs
+
+        def nnz(name: str) -> float:
+            M = getattr(system, name)
+            return float(M.count_nonzero() if sp.issparse(M) else np.count_nonzero(M))
+
+        a, b2 = nnz("A"), nnz("B2")
+        if system.state_feedback:
+            coupled = self.cost_profile(problem) == "state-feedback-coupled"
+            return {"blocks": 1.0 if coupled else float(n), "rows": n / (n + m), "density": (a + b2 + n) / (n + m),
+                    "coupling": float(n) if coupled else 1.0}
+        c2 = nnz("C2")
+        per_step = (n + m) * (n + p)
+        return {"blocks": 1.0, "rows": n * (2 * n + m + p) / per_step,
+                "density": ((n + p) * (a + b2 + n) + (n + m) * (a + c2 + n)) / per_step, "coupling": 1.0}
+
     def count_variables(self, problem: SynthesisProblem) -> int:
         if self.overrides_initial_masks:
             return problem.n_entries

@@ -189,8 +189,35 @@ def _declares_sampled_map(module: Any) -> bool:
     return hook is not None and compose is not None and issubclass(hook, compose)
 
 
+def _map_size(module: Any, system: Any) -> tuple[int, int]:
+    """``(rows, cols)`` of the map ``w -> z`` that ``module`` bounds, from declared sizes (nothing is built).
+
+    The system's ``n_regulated`` and ``n_disturbances``, or the rows of the
+    module's ``C1`` and the columns of its ``B1`` weights when given. Only an
+    estimate: weights of the wrong shape are reported when the map is built.
+    """
+    weights = getattr(module, "weights", None)
+    weights = weights if isinstance(weights, dict) else {}
+    rows, cols = system.n_regulated, system.n_disturbances
+    try:
+        if weights.get("C1") is not None:
+            rows = int(np.shape(weights["C1"])[0])
+        if weights.get("B1") is not None:
+            cols = int(np.shape(weights["B1"])[1])
+    except (ValueError, TypeError, IndexError):
+        pass
+    return int(rows), int(cols)
+
+
 def _hinf_term(problem: SynthesisProblem) -> tuple[Any, float] | str:
-    """``(module, weight)`` of the problem's one frequency-sampleable objective, or why there is none."""
+    """``(module, weight)`` of the problem's one frequency-sampleable objective, or why there is none.
+
+    An empty map (no performance output ``z`` or no disturbance ``w``) is
+    declined too: its norm is 0 whatever the design, the specialized paths
+    have nothing to bound (their LMIs would have size 0), and the plain
+    ``"cvxpy"`` path solves the feasibility problem that remains
+    (:class:`~slspy.synthesis.sls.norms.HInf` composes to 0 there).
+    """
     objectives = problem.objectives
     if len(objectives) != 1:
         return (f"the cutting-plane H-infinity path solves a single HInf objective; the problem has "
@@ -202,6 +229,11 @@ def _hinf_term(problem: SynthesisProblem) -> tuple[Any, float] | str:
         return f"objective {module!r} declares no sampled_map (only HInf-like objectives are frequency-sampled)"
     if alpha <= 0:
         return "the H-infinity term has weight 0"
+    rows, cols = _map_size(module, problem.system)
+    if rows == 0 or cols == 0:
+        return (f"the closed-loop map from w to z is empty ({rows} x {cols}: no "
+                f"{'performance outputs z' if rows == 0 else 'disturbances w'}), so its H-infinity norm is 0 for "
+                "every design; the plain 'cvxpy' path solves the feasibility problem that is left")
     for con in problem.constraints:
         if type(con).compose is not Constraint.compose:
             return f"constraint {con!r} adds a term to the objective"

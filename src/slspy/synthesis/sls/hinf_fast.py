@@ -60,7 +60,7 @@ from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.equations import equality_residual
 from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.sls.hinf_cutting import _hinf_term, fir_hinf_peaks
+from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size, fir_hinf_peaks
 
 __all__ = ["affine_null_space", "toeplitz_dual_bound", "HInfCertifiedPath"]
 
@@ -427,16 +427,7 @@ class HInfCertifiedPath(SolvePath):
 
     def _lmi_size(self, problem: SynthesisProblem) -> int:
         module, _ = _hinf_term(problem)  # type: ignore[misc]
-        system = problem.system
-        weights = getattr(module, "weights", {})
-        rows, cols = system.n_regulated, system.n_disturbances
-        try:  # only an estimate: bad weights are reported when the map is built
-            if weights.get("C1") is not None:
-                rows = int(np.shape(weights["C1"])[0])
-            if weights.get("B1") is not None:
-                cols = int(np.shape(weights["B1"])[1])
-        except (ValueError, TypeError, IndexError):
-            pass
+        rows, cols = _map_size(module, problem.system)
         return problem.horizon * min(rows, cols) + rows + cols
 
     def estimate(self, problem: SynthesisProblem) -> Cost:

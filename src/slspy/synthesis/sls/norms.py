@@ -144,6 +144,13 @@ class HInf(SLSObjective):
     After the solve, ``result.info["hinf_norm"]`` is the norm of the designed
     map on a dense frequency grid (:func:`slspy.analysis.fir_hinf_norm`).
 
+    On a system without disturbances ``w`` or without performance outputs
+    ``z`` (``B1`` with 0 columns or ``C1`` with 0 rows, and no weights that
+    give them) the map is empty and its norm is 0 for every design, as
+    :func:`~slspy.fir.fir_hinf_norm` says: :class:`~slspy.sls.SLS` warns
+    :class:`~slspy.DegenerateProblemWarning`, the specialized paths decline
+    and the ``"cvxpy"`` path returns an achievable design with objective 0.
+
     Solve paths: ``"cvxpy"`` (the exact LMI above) and, when this is the only
     objective (found through :meth:`sampled_map`), the certified paths
     ``"hinf-modal"`` and ``"hinf-dual-barrier"``
@@ -170,7 +177,11 @@ class HInf(SLSObjective):
         return closed_loop_map(phi, **self.weights)
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
+        import cvxpy as cp
+
         M, c, shape = closed_loop_map(phi, **self.weights)
+        if 0 in shape:  # no z or no w: the norm of an empty map is 0 (SLS.check_system warned)
+            return cp.Constant(0.0) + h
         gamma, cons = fir_hinf_epigraph(phi, M, c, shape)
         phi.add_constraints(cons)
         return gamma + h

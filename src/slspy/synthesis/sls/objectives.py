@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from slspy._validation import as_matrix, to_dense
 from slspy.exceptions import DimensionError
-from slspy.synthesis.core.modules import ColumnObjective, Custom, Scale
+from slspy.synthesis.core.modules import ColumnObjective, Custom, Scale, Weighted
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
 
@@ -82,8 +82,11 @@ def blind_objective_reason(module: Any, system: Any) -> str | None:
     Applies to modules with a ``weights`` dict (``C1, D12, B1, D21, D11``
     overrides, as :class:`H2` and the norms have): the map is constant when
     there is no ``z`` or no ``w``, when ``[C1 D12]`` is zero, or when
-    ``B1`` (and ``D21`` in output feedback) is zero.
+    ``B1`` (and ``D21`` in output feedback) is zero. A weighted module
+    (``alpha * H2()``) is judged by the module it wraps.
     """
+    while isinstance(module, Weighted):
+        module = module.module
     weights = getattr(module, "weights", None)
     if not isinstance(weights, dict) or not {"C1", "B1"} <= set(weights):
         return None
