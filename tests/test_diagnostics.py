@@ -62,7 +62,7 @@ def test_badly_scaled_plant_is_solved_not_declared_infeasible(scale):
     inaccurate KKT solve). The equations are balanced before feasibility is judged."""
     system = _plant(A_SMALL, scale * np.eye(2))
     want = _scaled_reference(A_SMALL, scale, 3)
-    for method in ("auto", "direct-kkt"):
+    for method in ("auto", "direct-kkt", "direct-columns", "direct-riccati"):
         result = (SLS(horizon=3, method=method) + H2()).solve(system)
         assert result.status == "optimal"
         assert result.objective_value == pytest.approx(want, rel=1e-9)
@@ -73,11 +73,15 @@ def test_badly_scaled_plant_is_solved_not_declared_infeasible(scale):
             assert np.allclose(nxt, A_SMALL @ px[t] + scale * np.eye(2) @ pu[t], atol=1e-9 * max(1, 1 / scale))
 
 
-def test_a_conic_solver_that_calls_a_badly_scaled_plant_infeasible_is_contradicted():
-    """Reproduction: method='cvxpy' said InfeasibleError for B2 = 1e-8 I; the equations do have a solution."""
-    system = _plant(A_SMALL, 1e-8 * np.eye(2))
-    with pytest.raises(SolverError, match="badly scaled"):
-        (SLS(horizon=3, method="cvxpy") + H2()).solve(system)
+@pytest.mark.parametrize("scale", [1e-8, 1e-7, 1e-6])
+def test_a_conic_solver_answers_a_badly_scaled_plant(scale):
+    """Reproduction: method='cvxpy' said InfeasibleError for B2 = 1e-8 I (then a typed 'badly scaled' SolverError);
+    the equations do have a solution. On balanced variables with the objective normalized (its largest curvature
+    about 1) Clarabel answers, to its tolerance."""
+    system = _plant(A_SMALL, scale * np.eye(2))
+    result = (SLS(horizon=3, method="cvxpy") + H2()).solve(system)
+    assert result.status == "optimal"
+    assert result.objective_value == pytest.approx(_scaled_reference(A_SMALL, scale, 3), rel=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -384,7 +384,11 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 rejected[path.name] = f"declined after trying: {exc}"
                 continue
             except InfeasibleError as exc:
-                raise self.explain_infeasible(problem, exc) from None
+                explained = self.explain_infeasible(problem, exc)
+                if isinstance(explained, PathDeclined):  # an independent test contradicts the path
+                    rejected[path.name] = f"declined after trying: {explained}"
+                    continue
+                raise explained from None
             self._check_solution(path, solution, system)
             self.postprocess(problem, solution)
             info = dict(solution.info)
@@ -396,8 +400,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                                 solve_time=solution.solve_time, solver=solution.solver, info=info)
         raise self._no_path_error(rejected, too_big, budget, excluded)
 
-    def explain_infeasible(self, problem: SynthesisProblem, error: InfeasibleError) -> InfeasibleError:
-        """The error to raise when a path proves ``problem`` infeasible (a parametrization says why; default as is)."""
+    def explain_infeasible(self, problem: SynthesisProblem, error: InfeasibleError) -> InfeasibleError | PathDeclined:
+        """The error to raise when a path proves ``problem`` infeasible (a parametrization says why; default as is).
+
+        Returning a :class:`~slspy.synthesis.core.paths.PathDeclined` instead
+        says that an independent test contradicts the path (the problem is
+        feasible, the path failed numerically): the next path is tried, and
+        the reason is listed among the refused paths.
+        """
         return error
 
     def _no_path_error(self, rejected: dict[str, str], too_big: dict[str, Cost], budget: float,

@@ -16,7 +16,7 @@ import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
 from slspy.exceptions import InfeasibleError, SolverError
-from slspy.synthesis.core.equations import equation_column_scaling
+from slspy.synthesis.core.equations import equilibrate
 from slspy.synthesis.core.quadratic import QuadraticObjective
 
 spla = lazy_module("scipy.sparse.linalg")
@@ -103,6 +103,7 @@ def solve_equality_qp(
     tol: float = 1e-9,
     max_refinements: int = 20,
     dense_limit: int = 3000,
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution.
 
@@ -112,6 +113,11 @@ def solve_equality_qp(
     regularization, then, for up to ``dense_limit`` variables, by a dense
     rank-revealing (SVD) null-space method; only equations that the
     least-squares point cannot meet are declared infeasible.
+
+    Everything is done on balanced data: the equations equilibrated
+    (:func:`~slspy.synthesis.core.equations.equilibrate`, from the column
+    factors ``start`` when given: the variables' natural sizes), the objective
+    normalized; the solution is mapped back exactly (powers of two).
     """
     H, g = form.normal_equations(n)
     H = sp.csr_array(H)
@@ -119,11 +125,18 @@ def solve_equality_qp(
     # B2 = 1e-8 I has input maps of size 1e8, which an unscaled factorization takes for rank
     # deficiency (and declares infeasible). The row-wise feasibility test below is invariant under
     # this scaling, so every judgement is relative to the data; ``v = c * y`` at the end.
-    c = equation_column_scaling(E) if E.shape[0] else None
-    if c is not None:
+    # The rows are balanced too (the multipliers change, not the solution), and the objective is
+    # normalized to a largest curvature of about 1 (a positive factor leaves the minimizer alone), so that
+    # the regularizations are small against every term of the balanced system.
+    balance = equilibrate(E, start=start) if E.shape[0] else None
+    c = None
+    if balance is not None:
+        r, c = balance
         H = sp.csr_array(sp.diags_array(c) @ H @ sp.diags_array(c))
-        g = c * g
-        E = sp.csr_array(E @ sp.diags_array(c))
+        top = float(abs(H).max()) if H.nnz else 0.0
+        sigma = float(np.exp2(-np.round(np.log2(top)))) if top > 0 else 1.0
+        H, g = sigma * H, sigma * (c * g)
+        E, e = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c)), r * e
     y = _solve_scaled(H, g, E, e, n=n, tol=tol, max_refinements=max_refinements, dense_limit=dense_limit,
                       diagonal_reg=c is not None)
     v = y if c is None else c * y
@@ -162,19 +175,20 @@ def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense
     return v
 
 
-def equations_consistent(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> bool:
+def equations_consistent(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9,
+                         start: np.ndarray | None = None) -> bool:
     """Whether ``E v = e`` has a solution, judged on the balanced equations (one regularized KKT solve).
 
     Used to check a conic solver's claim of infeasibility on problems whose
-    only constraints are these equations.
+    only constraints are these equations. ``start``: as in :func:`solve_equality_qp`.
     """
     n = E.shape[1]
-    c = equation_column_scaling(E) if E.shape[0] else None
-    if c is not None:
-        E = sp.csr_array(E @ sp.diags_array(c))
+    balance = equilibrate(E, start=start) if E.shape[0] else None
+    if balance is not None:
+        E, e = sp.csr_array(sp.diags_array(balance[0]) @ E @ sp.diags_array(balance[1])), balance[0] * e
     try:
         _solve_scaled(sp.identity(n, format="csr"), np.zeros(n), E, e, n=n, tol=tol, max_refinements=20,
-                      dense_limit=3000, diagonal_reg=c is not None)
+                      dense_limit=3000, diagonal_reg=balance is not None)
     except InfeasibleError:
         return False
     except SolverError:

@@ -31,13 +31,18 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
+from slspy._lazy import lazy_module
 from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, SolverError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
 from slspy.synthesis.core.equations import equality_residual, equation_column_scaling, stack_equalities
 from slspy.synthesis.core.kkt import equations_consistent, solve_equality_qp
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.core.quadratic import largest_curvature
+
+spla = lazy_module("scipy.sparse.linalg")
 
 __all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "CvxpyPath", "KKTPath", "not_quadratic_reason"]
 
@@ -146,9 +151,14 @@ class CvxpyPath(SolvePath):
 
     The objective is composed with every module's ``compose``, the
     constraints are the equalities (stacked into one sparse equation) plus
-    each module's own cvxpy constraints. An ``optimal`` answer whose equations
-    miss by more than ``equality_tolerance`` (row-wise relative) warns and is
-    marked ``optimal_inaccurate``.
+    each module's own cvxpy constraints. The solver sees balanced data: the
+    variables scaled by the equilibration of the equations (from the
+    variables' sizes in the plant's units,
+    :meth:`~slspy.synthesis.core.variables.FIRVariables.unit_scale`), and then
+    the objective normalized (:func:`_objective_normalization`). An
+    ``optimal`` answer whose equations miss by more than
+    ``equality_tolerance`` (row-wise relative) warns and is marked
+    ``optimal_inaccurate``.
     """
 
     name = "cvxpy"
@@ -183,10 +193,12 @@ class CvxpyPath(SolvePath):
         phi = problem.variables
         equalities = problem.all_equalities
         structural = problem.structural_equalities
+        scale = None
         if equalities:  # stacked once (memoized), for the balancing and for the constraint below
-            phi.scale_variables(equation_column_scaling(problem.stacked_equalities()[0]))
+            scale = equation_column_scaling(problem.stacked_equalities()[0], start=phi.unit_scale())
         elif structural:
-            phi.scale_variables(equation_column_scaling(stack_equalities(structural, phi.n_variables)[0]))
+            scale = equation_column_scaling(stack_equalities(structural, phi.n_variables)[0], start=phi.unit_scale())
+        phi.scale_variables(scale)
         if equalities is None and structural:
             # constraints that add their own cvxpy constraints: the structural equations still hold
             phi.add_constraints([phi.expression(E) == e for E, e in structural])
@@ -204,7 +216,8 @@ class CvxpyPath(SolvePath):
             if E.shape[0]:
                 cons = [phi.expression(E) == e, *cons]
         cons.extend(phi.auxiliary_constraints)
-        cvx = cp.Problem(cp.Minimize(objective), cons)
+        sigma = _objective_normalization(problem, scale, objective)
+        cvx = cp.Problem(cp.Minimize(objective if sigma == 1.0 else sigma * objective), cons)
         built_at = time.perf_counter()
         solver, options = problem.solver, problem.solver_options
         if solver is None:
@@ -217,14 +230,14 @@ class CvxpyPath(SolvePath):
         try:
             status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
         except InfeasibleError:
-            if equalities is not None and E is not None and equations_consistent(E, e):
+            if equalities is not None and E is not None and equations_consistent(E, e, start=phi.unit_scale()):
                 raise SolverError(
                     f"{solver or DEFAULT_SOLVER} reported the problem infeasible, but its equations have a "
                     "solution (judged on the balanced equations): the data is too badly scaled for the conic "
                     "solver. Use method='direct', or rescale the plant (for example the units of B2)."
                 ) from None
             raise
-        value = float(cvx.value) if cvx.value is not None else 0.0
+        value = float(cvx.value) / sigma if cvx.value is not None else 0.0
         v = phi.variable.value[:n] if n else np.zeros(0)
         phi.set_value(v)
         if E is not None and status == "optimal":
@@ -245,6 +258,36 @@ class CvxpyPath(SolvePath):
         return Solution(maps=problem.algorithm.read_maps(phi), value=value, solver=solver or DEFAULT_SOLVER,
                         solve_time=compile_time + solver_time, built_at=built_at, status=status, info=info,
                         variables=phi)
+
+
+def _objective_normalization(problem: SynthesisProblem, scale: np.ndarray | None, objective: Any) -> float:
+    """The factor (a power of two) that makes the objective on balanced variables of size about 1.
+
+    Balancing the variables of a plant with ``B2 = 1e-8 I`` makes the input
+    maps' weights ``1e16`` times larger; a conic solver then sees huge
+    multipliers and may call the problem infeasible. A positive factor leaves
+    the minimizer alone. The size is the largest curvature of a quadratic
+    objective on the balanced variables, else the objective's value at the
+    least-norm solution of the balanced equations. ``1.0`` when the variables
+    are not balanced, the size cannot be read (auxiliary variables) or it is
+    already moderate.
+    """
+    if scale is None:
+        return 1.0
+    phi = problem.variables
+    form = problem.quadratic
+    if form is not None:
+        top = largest_curvature(form, phi.n_variables, scale)
+    elif problem.all_equalities:
+        E, e = problem.stacked_equalities()
+        Es = sp.csr_array(E @ sp.diags_array(scale))
+        y = spla.lsqr(Es, e, atol=1e-10, btol=1e-10, iter_lim=20 * max(Es.shape[0], 1))[0]
+        top = phi.objective_size(objective, scale * y)
+    else:
+        return 1.0
+    if top is None or not np.isfinite(top) or top <= 0 or 2.0**-10 <= top <= 2.0**10:
+        return 1.0
+    return float(np.exp2(-np.round(np.log2(top))))
 
 
 class KKTPath(SolvePath):
@@ -290,7 +333,7 @@ class KKTPath(SolvePath):
         phi = problem.variables
         E, e = problem.stacked_equalities()
         built_at = time.perf_counter()
-        v, value = solve_equality_qp(form, E, e, n=phi.n_variables)
+        v, value = solve_equality_qp(form, E, e, n=phi.n_variables, start=phi.unit_scale())
         solve_time = time.perf_counter() - built_at
         phi.set_value(v)
         info = {"n_variables": phi.n_variables}

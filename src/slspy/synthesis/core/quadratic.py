@@ -24,7 +24,7 @@ from slspy._lazy import lazy_module
 
 la = lazy_module("scipy.linalg")
 
-__all__ = ["QuadraticObjective", "QuadraticForm", "GramForm"]
+__all__ = ["QuadraticObjective", "QuadraticForm", "GramForm", "largest_curvature"]
 
 
 @runtime_checkable
@@ -126,3 +126,24 @@ class GramForm:
             b = (V[:, keep].T @ self.g) / np.sqrt(lam[keep])
         offset = self.c0 - float(b @ b)
         return cp.sum_squares(U @ phi.variable[:n] + b) + offset
+
+
+def largest_curvature(form: QuadraticObjective, n: int, scale: np.ndarray | None = None) -> float:
+    """The largest diagonal entry of the Hessian of ``form`` in the variables ``y = v / scale``.
+
+    That is ``max_i scale_i^2 H_ii`` (for a positive semi-definite ``H``, also
+    its largest entry): the objective's size on balanced variables, by which a
+    solver's objective can be normalized. A :class:`QuadraticForm` is read term
+    by term (no product ``M'M`` is formed).
+    """
+    if isinstance(form, QuadraticForm):
+        diag = np.zeros(n)
+        for w, M, _ in form.terms:
+            M = sp.csr_array(M)
+            diag += 2.0 * w * np.asarray(M.multiply(M).sum(axis=0)).ravel()[:n]
+    else:
+        H, _ = form.normal_equations(n)
+        diag = np.asarray(H.diagonal() if sp.issparse(H) else np.diagonal(H), dtype=float)[:n].copy()
+    if scale is not None:
+        diag[: scale.size] *= np.asarray(scale, dtype=float)[:n] ** 2
+    return float(np.abs(diag).max(initial=0.0))

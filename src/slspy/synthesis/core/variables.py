@@ -163,6 +163,7 @@ class FIRVariables:
             offset += int(mask.sum())
         self._variable: cp.Variable | None = None
         self._scale: np.ndarray | None = None
+        self._balanced: cp.Variable | None = None
         self._value: np.ndarray | None = None
         self.auxiliary_constraints: list[cp.Constraint] = []
 
@@ -177,6 +178,7 @@ class FIRVariables:
             import cvxpy as cp
 
             y = cp.Variable(max(self.n_variables, 1), name="phi")
+            self._balanced = y
             if self._scale is None:
                 self._variable = y
             else:
@@ -195,6 +197,34 @@ class FIRVariables:
         if self._variable is not None:
             raise InvalidValueError("scale_variables() must be called before the cvxpy variable is first used.")
         self._scale = None if scale is None else np.asarray(scale, dtype=float)
+
+    def unit_scale(self) -> np.ndarray | None:
+        """The natural size of each variable from the plant's units (positive), or ``None`` (all alike).
+
+        A hook for parametrizations: the solve paths start the equilibration of
+        the equations from it (:func:`~slspy.synthesis.core.equations.equilibrate`).
+        The default knows no units.
+        """
+        return None
+
+    def objective_size(self, objective: Any, point: np.ndarray) -> float | None:
+        """``|objective|`` at ``v = point`` (a cvxpy expression in :attr:`variable`), or ``None`` if it cannot be read.
+
+        The objective cannot be read when it also depends on auxiliary variables
+        (an epigraph, a certificate), whose values are unknown here.
+        """
+        if not hasattr(objective, "value") or self._balanced is None:
+            return None
+        if any(var is not self._balanced for var in objective.variables()):
+            return None
+        y = np.zeros(self._balanced.shape[0])
+        y[: point.size] = point if self._scale is None else point / self._scale
+        self._balanced.value = y
+        try:
+            value = objective.value
+        finally:
+            self._balanced.value = None
+        return None if value is None else abs(float(value))
 
     def zero_quadratic(self):
         """The empty quadratic objective of this parametrization (the ``h`` of the first ``compose_quadratic``)."""

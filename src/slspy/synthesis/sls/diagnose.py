@@ -26,7 +26,12 @@ When a solve path proves infeasibility, :meth:`SLS.explain_infeasible` asks
    cannot hold. The error carries ``failing = (side, index)`` and
    ``smallest_feasible_d`` (``None`` when not searched or not found);
 4. otherwise the achievability and support equations are feasible, and the
-   other constraints are named as the cause.
+   other constraints are named as the cause;
+5. without other constraints, a state-feedback problem whose tests above all
+   pass is feasible: the path's claim is contradicted, and :func:`explain`
+   returns a :class:`~slspy.synthesis.core.paths.PathDeclined`, so that the
+   next path answers (a badly scaled plant must never be called infeasible).
+   Without any support constraint the message never suggests relaxing one.
 
 Each test is a rank test on small dense or local sparse equations, never a
 full solve. The dense tests (modes, horizon) run for up to
@@ -64,10 +69,14 @@ def _staircase(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
 
     The controllability staircase: each block is ``A`` applied to the last
     block only, orthogonalized (twice) against all earlier ones, its rank
-    decided by an SVD relative to ``||A||, ||B||``. Numerically stable (no
-    powers of ``A``) and ``O(n^3)`` in all.
+    decided by an SVD relative to ``||A||`` and the unit-normalized columns
+    of ``B`` (the range does not depend on their scale). Numerically stable
+    (no powers of ``A``) and ``O(n^3)`` in all.
     """
     n = A.shape[0]
+    if B.size:  # only the range of B matters: unit columns, so that a B2 of 1e-8 is judged as well as one of 1
+        norms = np.linalg.norm(B, axis=0)
+        B = B[:, norms > 0] / norms[norms > 0]
     tol = 1e-10 * max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)) if B.size else 0.0)
     blocks: list[np.ndarray] = []
     basis = np.zeros((n, 0))
@@ -219,10 +228,13 @@ def _worst_row(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> int | No
     if E.shape[1] == 0:
         bad = np.flatnonzero(np.abs(e) > 0)
         return int(bad[0]) if bad.size else None
-    from slspy.synthesis.core.equations import equation_column_scaling
+    from slspy.synthesis.core.equations import equilibrate
 
-    c = equation_column_scaling(E)
-    Es = E if c is None else sp.csr_array(E @ sp.diags_array(c))
+    # judged on the balanced equations (rows and columns, powers of two): relative to the data
+    balance = equilibrate(E)
+    Es = E
+    if balance is not None:
+        Es, e = sp.csr_array(sp.diags_array(balance[0]) @ E @ sp.diags_array(balance[1])), balance[0] * e
     if Es.shape[1] <= _DENSE_COLUMN:
         # an SVD rank test (the one of smallest_feasible_locality): a pivoted-QR least-squares point can be
         # huge on nearly dependent equations and then pass the row-wise test below
@@ -292,8 +304,12 @@ def _modes_message(modes, what: str, where: str) -> str:
             f"{'B2' if where == 'B2' else 'rows of C2'}).")
 
 
-def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
-    """A new :class:`~slspy.InfeasibleError` whose message says why the SLS problem is infeasible and what helps."""
+def explain(problem: Any, error: InfeasibleError) -> Any:
+    """A new :class:`~slspy.InfeasibleError` whose message says why the SLS problem is infeasible and what helps.
+
+    Or a :class:`~slspy.synthesis.core.paths.PathDeclined` when the tests find the problem feasible (see the
+    module docstring, point 5).
+    """
     system, T = problem.system, problem.algorithm.horizon
     A, B2 = system.A, system.B2
     n = system.n_states
@@ -313,9 +329,11 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
             need_o = deadbeat_index(_dense(A).T, _dense(C2).T, limit=n + 1, start=T)
             need = None if need is None or need_o is None else max(need, need_o)
         if need is not None and T < need:
+            local = problem.algorithm.sparse_supports(problem)
             return _new(error, f"the horizon T = {T} is too short: this plant needs at least T = {need} steps to "
-                               f"bring every state to 0 (its deadbeat index), with any locality. Use "
-                               f"horizon >= {need} (a locality constraint may need more).")
+                               f"bring every state to 0 (its deadbeat index)"
+                               + (f", with any locality. Use horizon >= {need} (a locality constraint may need "
+                                  "more)." if local else f". Use horizon >= {need}."))
     supports = problem.algorithm.sparse_supports(problem)
     from slspy.synthesis.sls.constraints import Achievability
 
@@ -361,6 +379,23 @@ def explain(problem: Any, error: InfeasibleError) -> InfeasibleError:
         names = ", ".join(repr(m) for m in others)
         return _new(error, f"the achievability{' and support' if supports else ''} equations are feasible at this "
                            f"horizon; the other constraint(s) {names} make the problem infeasible: relax them.")
+    if sf and (supports or n <= DENSE_MAX_STATES):
+        # State feedback, and every column's equations hold on its support (the scan above), or, without
+        # supports, every state reaches 0 within T (the deadbeat test): the problem is feasible, so the
+        # path failed numerically. Let the next path answer.
+        from slspy.synthesis.core.paths import PathDeclined
+
+        tested = ("every column's achievability equations have a solution on its support (a rank test on the "
+                  "balanced equations)" if supports else
+                  f"every state of the plant can be driven to 0 within T = {T} steps (no support constraint)")
+        return PathDeclined(f"it reported the problem infeasible ({error}), but {tested}: a numerical failure")
+    if not supports:
+        # no locality to relax: the plant or the horizon is the cause (the path's advice may name a locality)
+        limit = "" if n <= DENSE_MAX_STATES else f" (the mode and horizon tests run up to {DENSE_MAX_STATES} states)"
+        sensors = "" if sf else " or sensors (rows of C2)"
+        return _new(error, f"the achievability equations have no solution at horizon T = {T}, and there is no "
+                           f"locality or support constraint{limit}: lengthen the horizon, or add actuators "
+                           f"(columns of B2){sensors} that reach the states the controller cannot bring to 0.")
     return error
 
 

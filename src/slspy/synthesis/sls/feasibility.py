@@ -402,7 +402,8 @@ def achievability_consistent(E: Any, e: np.ndarray) -> tuple[bool, int]:
     """Whether the sparse system ``E v = e`` has a solution; else also the worst row at the least-squares point.
 
     Returns ``(True, -1)`` or ``(False, row)``. Small systems (up to 600
-    unknowns): pivoted QR least squares on the column-balanced equations.
+    unknowns): an SVD rank test on the balanced equations (Ruiz, rows and
+    columns).
     Larger ones: the least-squares residual ``r`` from the regularized
     augmented system ``[[I, E], [E', -delta I]] [r; v] = [e; 0]`` (sparse LU,
     iterative refinement on the unregularized system); consistent when every
@@ -411,7 +412,7 @@ def achievability_consistent(E: Any, e: np.ndarray) -> tuple[bool, int]:
     solution exists by the Fredholm alternative). A case that is neither
     raises :class:`~slspy.SolverError`.
     """
-    from slspy.synthesis.core.equations import equation_column_scaling
+    from slspy.synthesis.core.equations import equilibrate
 
     E = sp.csr_array(E, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -421,8 +422,11 @@ def achievability_consistent(E: Any, e: np.ndarray) -> tuple[bool, int]:
     if k == 0:
         bad = np.flatnonzero(e != 0)
         return (True, -1) if bad.size == 0 else (False, int(bad[0]))
-    c = equation_column_scaling(E)
-    Es = E if c is None else sp.csr_array(E @ sp.diags_array(c))
+    # judged on the balanced equations (rows and columns, powers of two): relative to the data
+    balance = equilibrate(E)
+    Es = E
+    if balance is not None:
+        Es, e = sp.csr_array(sp.diags_array(balance[0]) @ E @ sp.diags_array(balance[1])), balance[0] * e
     if k <= _DENSE_COUPLED:
         return _dense_consistent(Es.toarray(), e)
     rows = Es.shape[0]

@@ -101,7 +101,7 @@ class RiccatiPath(_ColumnPath):
         if out is None:
             raise PathDeclined(
                 "the shared recursion cannot certify its answer (a column without weight, a singular "
-                "D12'D12 + B'PB, an ill-conditioned terminal constraint, or a KKT residual above 1e-10)"
+                "D12'D12 + B'PB, an ill-conditioned terminal constraint, or a KKT residual above 1e-9 of its own terms)"
             )
         maps, value, info = out
         return Solution(maps=maps, value=value, solver=self.name, solve_time=time.perf_counter() - started,

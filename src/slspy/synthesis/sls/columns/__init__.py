@@ -32,10 +32,15 @@ How the work is organized (everything vectorized over columns):
    share the solution;
 3. each distinct local KKT system is ordered by time, which makes it banded
    (bandwidth ``|F| + |U| + |R|``), and factorized with LAPACK's banded LU
-   (``O(T k^3)`` instead of ``O((T k)^3)``); tiny regularizations keep it
-   non-singular when locality makes equations redundant, iterative
-   refinement on the unregularized system removes their bias, and every
-   solution's residuals are checked (inconsistent equations raise
+   (``O(T k^3)`` instead of ``O((T k)^3)``); badly scaled local data (an
+   input matrix of ``1e-8``) are balanced first (row and column
+   equilibration, powers of two) and the objective normalized, so that tiny
+   regularizations, which keep the system non-singular when locality makes
+   equations redundant, stay small against every term; iterative refinement
+   on the unregularized system removes their bias, and every solution's
+   equations and optimality conditions are checked row by row against their
+   own terms (a miss is re-solved by a rank-revealing method, which alone
+   may find the equations inconsistent and raise
    :class:`~slspy.InfeasibleError`);
 4. the distinct problems are split into chunks and run by an
    :mod:`~slspy.synthesis.sls.executors` executor (with

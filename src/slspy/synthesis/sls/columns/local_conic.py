@@ -9,6 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, InvalidValueError, SolverError, UnboundedError
+from slspy.synthesis.core.equations import equilibrate
 from slspy.synthesis.sls.columns.tausets import free_at
 
 __all__ = ["solve_conic_chunk", "check_conic"]
@@ -50,7 +51,19 @@ def _local_equations(A, B, P, allowed, T: int):
 
 
 def _conic_problem(A, B, P, Q, W, fb, ub, T: int):
-    """The parametrized cvxpy problem of one local structure (right-hand side and l1 weights are parameters)."""
+    """The parametrized cvxpy problem of one local structure (right-hand side and l1 weights are parameters).
+
+    The solver sees balanced data: the variables ``y = z / c`` and the
+    equations ``diag(r) E diag(c) y = diag(r) b`` with Ruiz factors ``(r, c)``
+    (:func:`~slspy.synthesis.core.equations.equilibrate`, powers of two; ones
+    when the equations are already balanced), and, on balanced equations, the
+    objective normalized to a size of about 1 by ``sigma`` (the largest
+    curvature, or without a quadratic term the largest l1 weight), which
+    leaves the minimizer alone. A plant with ``B2 = 1e-8 I`` would otherwise
+    show the solver inputs of ``1e8`` and weights of ``1e16``, and be called
+    infeasible. Returns ``(problem, y, b, w, Es, H, free, kept, on, r, c, sigma)`` (``Es``: the balanced
+    equations).
+    """
     import cvxpy as cp
 
     allowed = np.concatenate([free_at(fb, T), free_at(ub, T)], axis=1) != 0
@@ -59,18 +72,28 @@ def _conic_problem(A, B, P, Q, W, fb, ub, T: int):
     H = sp.csc_array(sp.block_diag([Q[np.ix_(allowed[t], allowed[t])] for t in range(T)], format="csc"))
     H.eliminate_zeros()
     on = np.flatnonzero(W.ravel()[free] != 0)
+    balance = equilibrate(E) if E.shape[0] else None
+    r, c = (np.ones(E.shape[0]), np.ones(free.size)) if balance is None else balance
+    sigma = 1.0
+    if balance is not None:
+        top = (float(np.abs(H.diagonal() * c**2).max(initial=0.0)) if H.nnz
+               else float((W.ravel()[free] * c).max(initial=0.0)))
+        if top > 0 and not 2.0**-10 <= top <= 2.0**10:
+            sigma = float(np.exp2(-np.round(np.log2(top))))
+    Es = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c))
     if free.size == 0:  # nothing is free: x_1[j] = 1 cannot hold (the caller reports it)
-        return None, None, None, None, E, H, free, kept, on
-    z = cp.Variable(free.size)
+        return None, None, None, None, Es, H, free, kept, on, r, c, sigma
+    Hs = sp.csc_array(sigma * (sp.diags_array(c) @ H @ sp.diags_array(c)))
+    y = cp.Variable(free.size)
     b = cp.Parameter(E.shape[0])
     wpar = cp.Parameter(on.size, nonneg=True) if on.size else None
     terms = []
     if H.nnz:
-        terms.append(cp.quad_form(z, H, assume_PSD=True))
+        terms.append(cp.quad_form(y, Hs, assume_PSD=True))
     if wpar is not None:
-        terms.append(cp.sum(cp.multiply(wpar, cp.abs(z[on]))))
-    problem = cp.Problem(cp.Minimize(sum(terms[1:], terms[0]) if terms else 0), [E @ z == b])
-    return problem, z, b, wpar, E, H, free, kept, on
+        terms.append(cp.sum(cp.multiply(wpar, cp.abs(y[on]))))
+    problem = cp.Problem(cp.Minimize(sum(terms[1:], terms[0]) if terms else 0), [Es @ y == b])
+    return problem, y, b, wpar, Es, H, free, kept, on, r, c, sigma
 
 
 def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
@@ -105,26 +128,27 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
     eqres = np.zeros(keys.size)
     status = np.array(["optimal"] * keys.size, dtype=object)
     message = np.array([""] * keys.size, dtype=object)
-    built: dict[bytes, tuple[Any, ...]] = {}  # structure -> (problem, z, b, w, E, H, free, kept, on)
+    built: dict[bytes, tuple[Any, ...]] = {}  # structure -> what _conic_problem returns
     for k in range(chunk["A"].shape[0]):
         A, B, P, Q, W = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k], chunk["W"][k]
         fb, ub = chunk["fbits"][k], chunk["ubits"][k]
-        # local problems that differ only in their l1 weights share one parametrized cvxpy problem
+        # local problems that differ only in their l1 weights share one parametrized cvxpy problem (whose
+        # normalization a problem without quadratic term takes from the first weights it sees)
         structure = b"".join(np.ascontiguousarray(a).tobytes() for a in (A, B, P, Q, fb, ub, W != 0))
         if structure not in built:
             built[structure] = _conic_problem(A, B, P, Q, W, fb, ub, T)
-        problem, z, b, wpar, E, H, free, kept, on = built[structure]
+        problem, z, b, wpar, Es, H, free, kept, on, rr, cc, sigma = built[structure]
         w = W.ravel()[free]
         if wpar is not None:
-            wpar.value = w[on]
+            wpar.value = sigma * w[on] * cc[on]  # the weights of |y| = |z| / c
         for p in np.flatnonzero(keys == k):
-            rhs = np.zeros(E.shape[0])
+            rhs = np.zeros(Es.shape[0])
             row = np.searchsorted(kept, pos[p])
             if row >= kept.size or kept[row] != pos[p]:  # x_1[j] = 1 has no free entry
                 status[p], message[p] = "infeasible", "the equation x_1[j] = 1 has no free entry"
                 continue
             rhs[row] = 1.0
-            b.value = rhs
+            b.value = rr * rhs
             try:
                 with warnings.catch_warnings():
                     warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
@@ -138,14 +162,16 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
             status[p] = problem.status
             if z.value is None:
                 continue
-            zv = z.value
+            zv = cc * z.value
             y = np.zeros(T * (f + u))
             y[free] = zv
             y = y.reshape(T, f + u)
             X[p], U[p] = y[:, :f], y[:, f:]
             cost[p] = float(zv @ (H @ zv) + w @ np.abs(zv))
-            scale = max(1.0, float((abs(E) @ np.abs(zv) + np.abs(rhs)).max(initial=0.0)))
-            eqres[p] = float(np.abs(E @ zv - rhs).max(initial=0.0)) / scale
+            # judged on the balanced equations (relative to the data), in the unit of their largest row
+            ys, bs = z.value, rr * rhs
+            scale = max(1.0, float((abs(Es) @ np.abs(ys) + np.abs(bs)).max(initial=0.0)))
+            eqres[p] = float(np.abs(Es @ ys - bs).max(initial=0.0)) / scale
     return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "status": status, "message": message}
 
 

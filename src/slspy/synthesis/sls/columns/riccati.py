@@ -24,8 +24,10 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
     ``P_{T+1} = 0, G_{T+1} = I, H_{T+1} = 0``, the control ``u = -K x - L nu``
     and ``nu = -H_1^{-1} G_1' x_1``. Returns ``(X, U, residual)`` with
     ``X (T+2, n, k)`` (``X[0] = 0``; ``X[T+1]``, the terminal state, ideally 0),
-    ``U (T+1, m, k)`` (``U[0] = 0``) and the relative KKT residual (stationarity,
-    dynamics and the terminal constraint), or ``None`` when a factorization fails.
+    ``U (T+1, m, k)`` (``U[0] = 0``) and the KKT residual (stationarity and the
+    terminal constraint, each entry against the size of its own terms, so
+    relative to the data whatever the scale of ``B``), or ``None`` when a
+    factorization fails.
     """
     n, m = B.shape
     k = X1.shape[1]
@@ -69,15 +71,25 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
     mu = Ps[2:] @ X[2:] + Gs[2:] @ Nu  # mu_1..mu_T
     ru = R @ Ut + St @ Xt + Bt @ mu
     rx = Q @ Xt[1:] + S @ Ut[1:] + At @ mu[1:] - mu[:-1]
-    big = max(1.0, float(np.abs(Xt).max()), float(np.abs(Ut).max()))
-    size = big * (1.0 + max(float(np.abs(Q).max()), float(np.abs(R).max())))
-    worst = max(float(np.abs(X[T + 1]).max()) / big, float(np.abs(ru).max()) / size,
-                float(np.abs(rx).max()) / size if T > 1 else 0.0)
+    # each residual against its own terms (a plant with B2 = 1e-8 I has inputs of 1e8 and multipliers
+    # of 1e16: the residual is judged relative to them, not to an absolute unit)
+    aA, aB, aQ, aS, aR = (np.abs(M) for M in (A, B, Q, S, R))
+    aX, aU, amu = np.abs(Xt), np.abs(Ut), np.abs(mu)
+    worst = max(_relative(X[T + 1], aA @ aX[-1] + aB @ aU[-1]),
+                _relative(ru, aR @ aU + aS.T @ aX + aB.T @ amu),
+                _relative(rx, aQ @ aX[1:] + aS @ aU[1:] + aA.T @ amu[1:] + amu[:-1]) if T > 1 else 0.0)
     return X, U, worst
 
 
+def _relative(residual: np.ndarray, size: np.ndarray) -> float:
+    """The worst entry of ``|residual|`` over the size of its terms (at least 1e-3 of the largest such size)."""
+    size = np.maximum(size, 1e-3 * float(size.max(initial=0.0)))
+    r = np.abs(residual)
+    return float(np.max(np.where(size > 0, r / np.where(size > 0, size, 1.0), r), initial=0.0))
+
+
 def solve_shared_columns(
-    system: Any, horizon: int, plan: ColumnPlan, *, tol: float = 1e-10
+    system: Any, horizon: int, plan: ColumnPlan, *, tol: float = 1e-9
 ) -> tuple[dict[str, Any], float, dict[str, Any]] | None:
     """The decomposed problem without locality: one Riccati recursion for many columns.
 
@@ -91,7 +103,7 @@ def solve_shared_columns(
     Returns ``(maps, objective, info)`` with dense maps, or ``None`` when this
     path does not apply or cannot certify its answer (a column with zero weight,
     a singular ``D12' D12 + B' P B``, an ill-conditioned terminal constraint, a
-    KKT residual above ``tol``); the caller then uses a general path, which
+    KKT residual above ``tol`` of its own terms); the caller then uses a general path, which
     also decides infeasibility.
     """
     if plan.restricted or plan.conic:

@@ -167,10 +167,12 @@ def solve_columns(
         failing = np.flatnonzero(pair_proven[pair_of_col])
         if not failing.size:
             failing = np.flatnonzero(pair_residual[pair_of_col] > 1e-9)
+        fix = ("relax the locality (larger d), speed up communication or lengthen the horizon" if plan.restricted
+               else "lengthen the horizon or add actuators")
         error = InfeasibleError(
-            f"the achievability/locality equations of column {int(failing[0]) if failing.size else '?'} have no "
-            f"solution (residual {worst:.2e}): relax the locality (larger d), speed up communication or lengthen "
-            "the horizon."
+            f"the achievability{'/locality' if plan.restricted else ''} equations of column "
+            f"{int(failing[0]) if failing.size else '?'} have no solution (residual {worst:.2e}, relative to the "
+            f"equation's terms): {fix}."
         )
         error.column = int(failing[0]) if failing.size else None
         raise error
