@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg as sla
 
 import slspy
-from slspy.exceptions import DegenerateProblemWarning, InfeasibleError, ResourceLimitError, SolverError
+from slspy.exceptions import DegenerateProblemWarning, InfeasibleError, ResourceLimitError
 from slspy.sls import H2, SLS, Locality, SupportMask, locality_patterns
 from slspy.synthesis.sls.diagnose import deadbeat_index, uncontrollable_modes
 

@@ -57,11 +57,11 @@ def _reference(A, s, d12, T, px=None, pu=None):
         offs = np.cumsum([0] + [idx[t].size for t in range(1, T)])
         k = int(offs[-1])
 
-        def embed(t, _idx=idx, _offs=offs, _k=k):
+        def embed(t, _idx=idx, _offs=offs, _k=k, _j=j):
             """x_{t+1} = M z + c as (M, c), t = 0..T (tau = t + 1; x_{T+1} = 0)."""
             M, c = np.zeros((n, _k)), np.zeros(n)
             if t == 0:
-                c[j] = 1.0
+                c[_j] = 1.0
             elif t < T:
                 M[_idx[t], _offs[t - 1] + np.arange(_idx[t].size)] = 1.0
             return M, c
