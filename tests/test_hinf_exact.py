@@ -310,16 +310,26 @@ def test_modal_memory_model_covers_clarabel_measured_peak():
     import subprocess
     import sys
 
+    import os
+
+    if not os.path.exists("/proc/self/clear_refs"):
+        pytest.skip("needs Linux's resettable peak RSS (/proc/self/clear_refs)")
     code = (
-        "import resource, numpy as np\n"
         "from slspy.synthesis.sls.hinf_exact import scalar_mode_map, solve_fir_hinf_lmi\n"
+        "def kib(key):\n"
+        "    for line in open('/proc/self/status'):\n"
+        "        if line.startswith(key):\n"
+        "            return int(line.split()[1])\n"
         "J, g0 = scalar_mode_map(0.5, 1.0, 1.0, 1.0, 60)\n"
-        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "solve_fir_hinf_lmi(*scalar_mode_map(0.5, 1.0, 1.0, 1.0, 4), (5, 2, 1))  # everything imported\n"
+        "open('/proc/self/clear_refs', 'w').write('5')  # the peak (VmHWM) restarts from the current RSS\n"
+        "base = kib('VmRSS:')\n"
         "solve_fir_hinf_lmi(J, g0, (61, 2, 1))\n"
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) * 1024)\n"
+        "print((kib('VmHWM:') - base) * 1024)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     measured = float(out.stdout.strip())
+    assert measured > 0
     entries = 63 * 64 / 2
     model = 52.0 * entries**2
     assert 0.6 * measured <= model <= 2.5 * measured
@@ -347,3 +357,59 @@ def test_a_huge_hinf_horizon_is_refused_at_once_naming_the_limits():
     for bad in (0, -1.0, "1 day", True, float("nan")):
         with pytest.raises(InvalidValueError, match="time_limit"):
             SLS(horizon=5, time_limit=bad)
+
+
+# -- the mirror symmetry of the dual barrier -------------------------------------------------------------
+
+
+def test_mirror_symmetry_of_the_chain_and_its_absence():
+    """The chain's reversal maps z = (x, u) block-wise; a non-symmetric A or B1 has none."""
+    from slspy.synthesis.sls.hinf_exact import mirror_symmetry
+
+    plant = slspy.systems.chain(n=5)
+    d = plant.dense
+    pz, pw = mirror_symmetry(d("A"), d("B1"), d("B2"), d("C1"), d("D12"))
+    assert pw.tolist() == [4, 3, 2, 1, 0]
+    assert pz.tolist() == [4, 3, 2, 1, 0, 9, 8, 7, 6, 5]
+    A = d("A").copy()
+    A[0, 0] += 0.01
+    assert mirror_symmetry(A, d("B1"), d("B2"), d("C1"), d("D12")) is None
+    B1 = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert mirror_symmetry(d("A"), B1, d("B2"), d("C1"), d("D12")) is None
+
+
+@pytest.mark.parametrize("n, T", [(4, 4), (5, 3)])
+def test_barrier_with_symmetry_equals_the_barrier_without_and_the_lmi(n, T):
+    """Even and odd chains with locality: the symmetric barrier's certified value equals the unreduced one's and
+    the plain LMI's, its map is the exact norm on a fine grid, and its controller realizes the maps."""
+    plant = slspy.systems.chain(n=n)
+    loc = Locality(**LOC)
+    sym = _solve(plant, T, HInf(), loc, method=BARRIER)
+    full = _solve(plant, T, HInf(), loc, method=HInfDualBarrierPath(symmetry=False))
+    lmi = _solve(plant, T, HInf(), loc, method=LMI)
+    assert sym.info["hinf_symmetry"] and not full.info["hinf_symmetry"]
+    _check_certified(sym, _sf_map(plant, sym.maps), BARRIER, tol=1e-6)
+    assert sym.info["n_dual_parameters"] < full.info["n_dual_parameters"]
+    assert sym.objective_value == pytest.approx(full.objective_value, rel=2e-6)
+    assert sym.objective_value == pytest.approx(lmi.objective_value, rel=2e-6)
+    masks = loc.support(plant, T)
+    for name in ("x", "u"):
+        assert np.all(sym.maps[name][~masks[name]] == 0)
+    _check_achievable_and_realized(plant, sym, horizon=T + 6, atol=1e-8, recursion_atol=1e-8)
+
+
+def test_a_support_that_breaks_the_mirror_is_detected_on_the_maps():
+    """A SupportMask that removes one corner entry of Phi_u: the plant is symmetric, the maps are not, so the
+    reduction is not used (it would change the optimum) and the answer still matches the plain LMI."""
+    from slspy.sls import SupportMask
+
+    plant = slspy.systems.chain(n=4)
+    T = 3
+    mask = np.ones((T + 1, 4, 4), dtype=bool)
+    mask[:, 0, 1] = False  # u_0 may not react to w_1; its mirror u_3 <- w_2 stays allowed
+    module = SupportMask({"u": mask})
+    res = _solve(plant, T, HInf(), module, method=BARRIER)
+    lmi = _solve(plant, T, HInf(), module, method=LMI)
+    assert not res.info["hinf_symmetry"]
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=2e-6)
+    assert np.all(res.maps["u"][:, 0, 1] == 0)

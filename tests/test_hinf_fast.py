@@ -131,25 +131,26 @@ def test_weighted_hinf_agrees_with_the_lmi(chain3):
 
 
 def _check_achievable_and_realized(system, res, *, horizon: int, atol: float, recursion_atol: float) -> None:
-    """Achievability of the T = 4 maps on a 3-state chain, and impulses on each w_j through the realized
+    """Achievability of the FIR maps (``n`` states, ``B1 = I``), and impulses on each w_j through the realized
     controller give x = Phi_x e_j and u = Phi_u e_j."""
     d = system.dense
     A, B2 = d("A"), d("B2")
     px, pu = res.maps["x"], res.maps["u"]
+    T, n, m = px.shape[0] - 1, A.shape[0], B2.shape[1]
     # achievability: Phi_x[1] = I, Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t], A Phi_x[T] + B2 Phi_u[T] = 0
-    np.testing.assert_allclose(px[1], np.eye(3), atol=atol)
-    for t in range(1, 4):
+    np.testing.assert_allclose(px[1], np.eye(n), atol=atol)
+    for t in range(1, T):
         np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=recursion_atol)
-    np.testing.assert_allclose(A @ px[4] + B2 @ pu[4], 0.0, atol=recursion_atol)
+    np.testing.assert_allclose(A @ px[T] + B2 @ pu[T], 0.0, atol=recursion_atol)
     xs, us = [], []
-    for j in range(3):
-        noise = slspy.noise.ImpulseNoise(n_w=3, index=j, magnitude=1.0)
+    for j in range(n):
+        noise = slspy.noise.ImpulseNoise(n_w=n, index=j, magnitude=1.0)
         sim = slspy.Simulator(system=system, controller=res.controller, noise=noise, horizon=horizon).run()
         xs.append(sim.x)
         us.append(sim.u)
     x, u = np.stack(xs, axis=2), np.stack(us, axis=2)  # (time, state, impulse)
-    want_x, want_u = np.zeros((horizon, 3, 3)), np.zeros((horizon, 3, 3))
-    want_x[:5], want_u[:5] = px, pu
+    want_x, want_u = np.zeros((horizon, n, n)), np.zeros((horizon, m, n))
+    want_x[:T + 1], want_u[:T + 1] = px, pu
     np.testing.assert_allclose(x, want_x, atol=atol)
     np.testing.assert_allclose(u, want_u, atol=atol)
 

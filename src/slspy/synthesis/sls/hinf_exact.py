@@ -369,6 +369,143 @@ def _barrier_bytes(taps: int, r: int, s: int, p: int) -> float:
     return 8.0 * (2 * n * n + 3 * m * m + 3 * m * p + 2 * p * p + 3 * r * taps * K + 4 * K * K) + 4 * _CHUNK_BYTES
 
 
+def _least_squares(parts: list[tuple[np.ndarray, np.ndarray, float]]) -> tuple[np.ndarray, float, Any]:
+    """Minimize ``sum_b (y^T G_b y + 2 b_b^T y + c_b)``: ``(y, value, Cholesky factor of sum_b G_b)``."""
+    import scipy.linalg as sla
+
+    gram = sum(part[0] for part in parts)
+    lin = sum(part[1] for part in parts)
+    const = float(sum(part[2] for part in parts))
+    factor = sla.cho_factor(gram)
+    y = -sla.cho_solve(factor, lin)
+    y -= sla.cho_solve(factor, gram @ y + lin)  # one refinement step
+    return y, float(const + 2.0 * lin @ y + y @ gram @ y), factor
+
+
+def _involution_matching(M: np.ndarray, moved: np.ndarray, axis: int) -> np.ndarray | None:
+    """The permutation ``q`` with ``moved`` equal to ``M`` with its rows (``axis=0``) or columns reordered by ``q``.
+
+    ``moved[k] == M[q[k]]`` along ``axis``, matched exactly after rounding to 12 significant digits; ``None``
+    when no such involution exists.
+    """
+    A, B = (M, moved) if axis == 0 else (M.T, moved.T)
+    scale = max(float(np.max(np.abs(A), initial=0.0)), 1e-300)
+    keys: dict[bytes, list[int]] = {}
+    for i, row in enumerate(np.round(A / scale, 12) + 0.0):
+        keys.setdefault(row.tobytes(), []).append(i)
+    q = np.empty(A.shape[0], dtype=int)
+    for k, row in enumerate(np.round(B / scale, 12) + 0.0):
+        found = keys.get(row.tobytes())
+        if not found:
+            return None
+        q[k] = found.pop(0)
+    return q if np.array_equal(q[q], np.arange(q.size)) else None
+
+
+def mirror_symmetry(A: Any, B1: Any, B2: Any, C1: Any, D12: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    r"""``(pi_z, pi_w)``: the permutations of ``z`` and ``w`` induced by reversing the state order, if it is a symmetry.
+
+    Reversing the states (``P_x``) is a symmetry of the state-feedback map
+    ``G = C_1 \Phi_x B_1 + D_{12} \Phi_u B_1`` when ``P_x A P_x^T = A`` and some permutations of the inputs,
+    disturbances and regulated outputs satisfy ``P_x B_2 = B_2 P_u``, ``P_x B_1 = B_1 P_w`` and
+    ``[C_1 P_x^T,\ D_{12} P_u^T] = P_z [C_1,\ D_{12}]``; they are found by matching columns and rows exactly.
+    ``None`` when any match fails. (The caller checks the symmetry again on the constrained maps themselves:
+    locality and other supports must respect it too.)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A = np.array([[0.4, 0.1, 0.0], [0.1, 0.3, 0.1], [0.0, 0.1, 0.4]])
+    >>> pz, pw = mirror_symmetry(A, np.eye(3), np.eye(3), np.vstack([np.eye(3), np.zeros((3, 3))]),
+    ...                          np.vstack([np.zeros((3, 3)), np.eye(3)]))
+    >>> pz.tolist(), pw.tolist()
+    ([2, 1, 0, 5, 4, 3], [2, 1, 0])
+    """
+    A, B1, B2, C1, D12 = (np.asarray(m.toarray() if sp.issparse(m) else m, dtype=float) for m in (A, B1, B2, C1, D12))
+    n = A.shape[0]
+    rev = np.arange(n)[::-1]
+    if n < 2 or not np.allclose(A[np.ix_(rev, rev)], A, rtol=0.0, atol=1e-12 * max(1.0, np.abs(A).max())):
+        return None
+    pu = _involution_matching(B2, B2[rev], axis=1)  # B2[rev][:, k] == B2[:, pu[k]]
+    pw = _involution_matching(B1, B1[rev], axis=1)
+    if pu is None or pw is None:
+        return None
+    pz = _involution_matching(np.hstack([C1, D12]), np.hstack([C1[:, rev], D12[:, pu]]), axis=0)
+    if pz is None:
+        return None
+    return pz, pw
+
+
+def _mirror_basis(perm: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(V, k)``: an orthonormal basis whose first ``k`` columns span the +1 eigenspace of the involution ``perm``."""
+    n = perm.size
+    plus, minus = [], []
+    for i in range(n):
+        j = int(perm[i])
+        if j == i:
+            e = np.zeros(n)
+            e[i] = 1.0
+            plus.append(e)
+        elif i < j:
+            e = np.zeros(n)
+            e[i], e[j] = 1.0, 1.0
+            plus.append(e / np.sqrt(2.0))
+            f = np.zeros(n)
+            f[i], f[j] = 1.0, -1.0
+            minus.append(f / np.sqrt(2.0))
+    return np.array(plus + minus).T, len(plus)
+
+
+def _symmetric_blocks(J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int], pz: np.ndarray,
+                      pw: np.ndarray) -> tuple[list[tuple[Any, np.ndarray, tuple[int, int, int]]], np.ndarray,
+                                               np.ndarray] | None:
+    r"""The maps of the symmetry-reduced problem, or ``None`` when the achievable set is not invariant.
+
+    ``P`` maps ``G[\tau] \mapsto P_z G[\tau] P_w^T`` (``G[tau][pz, :][:, pw]``). The set
+    ``{g_0 + J y}`` is invariant when ``P J = J X`` and ``P g_0 - g_0 = J x_0`` are solvable (checked to
+    1e-10 relative); its fixed maps are ``y = x_0 / 2 + N \hat y`` with ``N`` a basis of the +1 eigenspace of
+    ``X``. In the symmetry-adapted bases ``V_z``, ``V_w`` of ``P_z``, ``P_w`` a fixed map is block diagonal, so
+    its norm is the larger of the norms of its two diagonal blocks. Returns the blocks as ``(J_b, g_b, shape_b)``
+    in ``\hat y``, and ``(N, x_0 / 2)``.
+    """
+    import scipy.linalg as sla
+
+    taps, rows, cols = shape
+    idx = np.arange(taps * rows * cols).reshape(taps, rows, cols)
+    moved = idx[:, pz][:, :, pw].ravel()  # (P g)[k] = g[moved[k]]
+    Jd = J.toarray()
+    PJ, Pg = Jd[moved], g0[moved]
+    Q, R = np.linalg.qr(Jd)
+    rhs = np.column_stack([PJ, Pg - g0])
+    sol = sla.solve_triangular(R, Q.T @ rhs)
+    scale = max(float(np.abs(rhs).max()), float(np.abs(g0).max()), 1e-300)
+    if np.abs(Jd @ sol - rhs).max() > 1e-10 * scale:
+        return None
+    X, x0 = sol[:, :-1], sol[:, -1]
+    # (I + X) / 2 is a projection onto the fixed directions; its non-zero singular values are >= 1
+    Ur, sv, _ = np.linalg.svd((np.eye(X.shape[0]) + X) / 2.0)
+    N = Ur[:, sv > 0.5]
+    if N.shape[1] == 0:
+        return None
+    Vz, kz = _mirror_basis(pz)
+    Vw, kw = _mirror_basis(pw)
+    Js = (Jd @ N).reshape(taps, rows, cols, -1)
+    gs = (g0 + Jd @ (x0 / 2.0)).reshape(taps, rows, cols)
+    Jt = np.einsum("ia,tijk,jb->tabk", Vz, Js, Vw)
+    gt = np.einsum("ia,tij,jb->tab", Vz, gs, Vw)
+    blocks = []
+    for zs, ws in ((slice(0, kz), slice(0, kw)), (slice(kz, rows), slice(kw, cols))):
+        Jb, gb = Jt[:, zs, ws], gt[:, zs, ws]
+        if Jb.shape[1] and Jb.shape[2]:
+            blocks.append((sp.csr_array(Jb.reshape(-1, N.shape[1])), gb.ravel().copy(), gb.shape))
+    off = [(slice(0, kz), slice(kw, cols)), (slice(kz, rows), slice(0, kw))]
+    leak = max(max(float(np.abs(Jt[:, a, b]).max(initial=0.0)), float(np.abs(gt[:, a, b]).max(initial=0.0)))
+               for a, b in off)
+    if leak > 1e-9 * max(scale, float(np.abs(Jt).max(initial=0.0))):
+        return None
+    return blocks, N, x0 / 2.0
+
+
 class _DualBarrier:
     r"""The concave dual :math:`d(R) = \min_y \operatorname{tr}(H_y Z(R) H_y^\top)` over block Toeplitz ``Z(R)``.
 
@@ -391,6 +528,12 @@ class _DualBarrier:
         # rows of input j, in (i, tau) order: Jo[(i, tau, j)]
         idx = np.arange(r * self.K).reshape(r, taps, s)
         self.by_input_t = [sp.csr_array(self.Jo[idx[:, :, j].ravel()].T) for j in range(s)]
+        # a dense J (the symmetry-adapted maps, or an SVD-reduced one) is multiplied as dense arrays
+        self.dense = self.Jo.nnz > 0.25 * max(self.Jo.shape[0] * self.p, 1)
+        if self.dense:
+            self.J3 = self.Jo.toarray().reshape(r, self.K, self.p)
+            self.by_input_t = [np.ascontiguousarray(self.J3[:, :, :].reshape(r, taps, s, self.p)[:, :, j].reshape(
+                r * taps, self.p).T) for j in range(s)]
         self.H0 = np.asarray(g0, dtype=float)[order].reshape(r, self.K)
         lag, row, col = np.meshgrid(np.arange(taps), np.arange(s), np.arange(s), indexing="ij")
         self.keep = ((lag > 0) | (row <= col)).ravel()
@@ -428,25 +571,30 @@ class _DualBarrier:
             out[lag] = 2.0 * Fb[a, :, a + lag, :].sum(axis=0)
         return out.ravel()[self.keep]
 
+    def quadratic(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(G, b, c)`` with ``tr(H_y Z H_y^T) = y^T G y + 2 b^T y + c``."""
+        p = self.p
+        if self.dense:
+            ZJ = np.matmul(Z, self.J3)  # (r, K, p): Z J_i for every row i
+            flat = self.J3.reshape(-1, p)
+            gram = flat.T @ ZJ.reshape(-1, p)
+        else:
+            gram = np.zeros((p, p))
+            for block in self.blocks:  # sum_i J_i' Z J_i, J_i sparse
+                if block.nnz:
+                    zj = np.asarray(block.T @ Z)  # (Z J_i)' (Z is symmetric)
+                    gram += np.asarray(block.T @ zj.T)
+        HZ = self.H0 @ Z
+        return gram, np.asarray(self.Jo.T @ HZ.ravel()), float(np.sum(HZ * self.H0))
+
+    def response(self, y: np.ndarray) -> np.ndarray:
+        """``H_y`` (``r x K``)."""
+        return np.asarray(self.Jo @ y).reshape(self.r, self.K) + self.H0
+
     def inner(self, Z: np.ndarray) -> tuple[np.ndarray, float, Any, np.ndarray]:
         """``(y, d, factor, H)``: the weighted least-squares minimizer, its value, the factor of its Gram, ``H_y``."""
-        import scipy.linalg as sla
-
-        r, K, p = self.r, self.K, self.p
-        gram = np.zeros((p, p))
-        for block in self.blocks:  # sum_i J_i' Z J_i, J_i sparse
-            if block.nnz:
-                zj = np.asarray(block.T @ Z)  # (Z J_i)' (Z is symmetric)
-                gram += np.asarray(block.T @ zj.T)
-        HZ = self.H0 @ Z
-        lin = np.asarray(self.Jo.T @ HZ.ravel())
-        const = float(np.sum(HZ * self.H0))
-        factor = sla.cho_factor(gram)
-        y = -sla.cho_solve(factor, lin)
-        y -= sla.cho_solve(factor, gram @ y + lin)  # one refinement step
-        value = const + 2.0 * lin @ y + y @ gram @ y
-        H = np.asarray(self.Jo @ y).reshape(r, K) + self.H0
-        return y, float(value), factor, H
+        y, value, factor = _least_squares([self.quadratic(Z)])
+        return y, value, factor, self.response(y)
 
     def mixed(self, H: np.ndarray) -> np.ndarray:
         """``D[:, a] = d/d theta_a`` of the least-squares gradient ``2 sum_i J_i^T Z h_i`` (``p x m``).
@@ -465,7 +613,7 @@ class _DualBarrier:
         D = np.zeros((taps, s, s, self.p))
         for j in range(s):
             rows_j = self.by_input_t[j]  # p x (i, tau): J[(i, tau, j), :]^T
-            if rows_j.nnz:
+            if self.dense or rows_j.nnz:
                 D[:, j, :, :] += np.asarray(rows_j @ ahead).reshape(self.p, taps, s).transpose(1, 2, 0)
                 D[:, :, j, :] += np.asarray(rows_j @ behind).reshape(self.p, taps, s).transpose(1, 2, 0)
         D *= 2.0
@@ -558,6 +706,14 @@ class HInfDualBarrierPath(SolvePath):
         Factor by which ``mu`` falls once a point is centred.
     max_parameters : int, default 6000
         Largest number ``m`` of dual parameters accepted.
+    symmetry : bool, default True
+        Exploit a mirror symmetry when the plant has one (:func:`mirror_symmetry`: reversing the state
+        order maps ``A``, ``B1``, ``B2``, ``C1``, ``D12`` onto themselves, as on the paper's chain) and the
+        achievable maps are invariant under it (locality included; checked on the maps). The optimum is then
+        attained by an invariant map, which is block diagonal in the symmetry-adapted coordinates, and the
+        dual ``Z`` splits into two block Toeplitz matrices of half the size: the Newton system has about half
+        the parameters and each step about an eighth of the work. The certificate stays exact
+        (``result.info["hinf_symmetry"]`` says whether it was used).
     """
 
     name = "hinf-dual-barrier"
@@ -567,8 +723,10 @@ class HInfDualBarrierPath(SolvePath):
     model = (0.12, 35)
 
     def __init__(self, *, tol: float = 1e-6, max_steps: int = 80, shrink: float = 0.05,
-                 max_parameters: int = 6000) -> None:
-        from slspy._validation import as_count
+                 max_parameters: int = 6000, symmetry: bool = True) -> None:
+        from slspy._validation import as_count, as_flag
+
+        self.symmetry = as_flag(symmetry, "symmetry")
 
         for label, value in (("tol", tol), ("shrink", shrink)):
             check_numeric(value, label)
@@ -594,6 +752,24 @@ class HInfDualBarrierPath(SolvePath):
         s, r = min(rows, cols), max(rows, cols)
         T = problem.horizon
         return T + 1, r, s, s * (s + 1) // 2 + T * s * s
+
+    @staticmethod
+    def _symmetry(problem: SynthesisProblem, module: Any, J: sp.csr_array, g0: np.ndarray,
+                  shape: tuple[int, int, int]) -> Any:
+        """The reduced blocks of :func:`_symmetric_blocks` when reversing the states is a symmetry, else ``None``."""
+        system = problem.system
+        if not getattr(system, "state_feedback", False):
+            return None
+        weights = getattr(module, "weights", {})
+        try:
+            mats = [system.dense(k) if weights.get(k) is None else np.asarray(weights[k], dtype=float)
+                    for k in ("A", "B1", "B2", "C1", "D12")]
+            found = mirror_symmetry(*mats)
+        except (TypeError, ValueError, IndexError):
+            return None
+        if found is None:
+            return None
+        return _symmetric_blocks(J, g0, shape, *found)
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         term = _hinf_term(problem)
@@ -652,11 +828,36 @@ class HInfDualBarrierPath(SolvePath):
                 raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
             W = Wt[:rank].T
             J = sp.csr_array(U[:, :rank] * sv[:rank])
-        dual = _DualBarrier(J, g0, shape)
-        theta = dual.start()
-        Z = dual.toeplitz(theta)
-        y, d, factor, H = dual.inner(Z)
-        mu = d / dual.K
+        found = self._symmetry(problem, module, J, g0, shape) if self.symmetry else None
+        if found is not None:  # two decoupled Toeplitz blocks in the symmetry-adapted coordinates
+            pieces, Nsym, ysym = found
+            blocks = [_DualBarrier(Jb, gb, sb) for Jb, gb, sb in pieces]
+        else:
+            Nsym, ysym = None, None
+            blocks = [_DualBarrier(J, g0, shape)]
+
+        def full(yhat: np.ndarray) -> np.ndarray:
+            """The reduced coordinates ``y`` of the whole map for the barrier's own variables."""
+            return yhat if Nsym is None else ysym + Nsym @ yhat
+
+        def map_of(yhat: np.ndarray) -> np.ndarray:
+            return (np.asarray(J @ full(yhat)) + g0).reshape(shape)
+
+        offsets = np.cumsum([0] + [b.m for b in blocks])
+        m_total, K_total = int(offsets[-1]), sum(b.K for b in blocks)
+        trace_row = np.concatenate([b.trace_row for b in blocks])
+
+        def evaluate(th: np.ndarray) -> tuple[Any, ...]:
+            """``(chols, logdet, y, d, factor, Hs)`` at ``th``; LinAlgError when some ``Z_b`` is not definite."""
+            Zs = [b.toeplitz(th[offsets[i]:offsets[i + 1]]) for i, b in enumerate(blocks)]
+            chols = [sla.cho_factor(Z) for Z in Zs]
+            logdet = sum(2.0 * float(np.sum(np.log(np.diag(c[0])))) for c in chols)
+            yy, dd, ff = _least_squares([b.quadratic(Z) for b, Z in zip(blocks, Zs)])
+            return chols, logdet, yy, dd, ff, [b.response(yy) for b in blocks]
+
+        theta = np.concatenate([b.start() for b in blocks]) / len(blocks)  # tr R_0 = 1 over all blocks
+        chols, logdet, y, d, factor, Hs = evaluate(theta)
+        mu = d / K_total
         lower, upper, best = 0.0, np.inf, y
         steps = 0
         parts: tuple[np.ndarray, ...] | None = None
@@ -665,65 +866,66 @@ class HInfDualBarrierPath(SolvePath):
             steps += 1
             lo = float(np.sqrt(max(d, 0.0)))
             lower = max(lower, lo)
-            if np.sqrt(d + mu * dual.K) - lo <= 10.0 * self.tol * max(1.0, lo):
-                norm = fir_hinf_peaks(dual.map_of(H), all_peaks=False)[0]
+            if np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(1.0, lo):
+                norm = fir_hinf_peaks(map_of(y), all_peaks=False)[0]
                 if norm < upper:
                     upper, best = norm, y
                 if upper - lower <= self.tol * max(1.0, lower):
                     break
             if parts is None:  # the derivatives at theta; a change of mu alone reuses them
-                Y = sla.cho_solve(sla.cho_factor(Z), np.eye(dual.K))
-                D = dual.mixed(H)
+                Ys = [sla.cho_solve(c, np.eye(b.K)) for c, b in zip(chols, blocks)]
+                D = np.hstack([b.mixed(H) for b, H in zip(blocks, Hs)])
                 # D^T G^-1 D / 2 with G = c^T c (upper Cholesky factor c): c^-T D, then its Gram
                 scaled = sla.solve_triangular(factor[0], D, trans="T", lower=factor[1], check_finite=False)
-                parts = (dual.lag_sums(H.T @ H), dual.lag_sums(Y), (scaled.T @ scaled) / 2.0,
-                         dual.logdet_hessian(Y))
-                del scaled
+                parts = (np.concatenate([b.lag_sums(H.T @ H) for b, H in zip(blocks, Hs)]),
+                         np.concatenate([b.lag_sums(Yb) for b, Yb in zip(blocks, Ys)]),
+                         (scaled.T @ scaled) / 2.0,
+                         sla.block_diag(*[b.logdet_hessian(Yb) for b, Yb in zip(blocks, Ys)]))
+                del scaled, D, Ys
             grad = parts[0] + mu * parts[1]
             newton = parts[2] + mu * parts[3]
-            ridge = 1e-14 * float(np.trace(newton)) / dual.m
+            ridge = 1e-14 * float(np.trace(newton)) / m_total
             while True:
                 try:
-                    nf = sla.cho_factor(newton + ridge * np.eye(dual.m))
+                    nf = sla.cho_factor(newton + ridge * np.eye(m_total))
                     break
                 except np.linalg.LinAlgError:
                     ridge *= 100.0
-            a, b_ = sla.cho_solve(nf, grad), sla.cho_solve(nf, dual.trace_row)
-            step = a - (dual.trace_row @ a) / (dual.trace_row @ b_) * b_  # keeps tr R_0 = 1
+            a, b_ = sla.cho_solve(nf, grad), sla.cho_solve(nf, trace_row)
+            step = a - (trace_row @ a) / (trace_row @ b_) * b_  # keeps tr R_0 = 1
             decrement = float(np.sqrt(max(step @ newton @ step, 0.0) / mu))
             if decrement < 1.0:
                 mu *= self.shrink
                 continue
             moves += 1
-            merit = d + mu * np.linalg.slogdet(Z)[1]
+            merit = d + mu * logdet
             slope = float(grad @ step)
             t = 1.0
             while t > 1e-10:
                 trial = theta + t * step
-                Zt = dual.toeplitz(trial)
-                try:
-                    chol = sla.cho_factor(Zt)  # positive definite, or the step left the cone
-                    logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0]))))
-                    yt, dt, ft, Ht = dual.inner(Zt)
+                try:  # positive definite, or the step left the cone
+                    state = evaluate(trial)
                 except np.linalg.LinAlgError:
-                    yt = None
-                if yt is not None and dt + mu * logdet >= merit + 0.01 * t * slope:
+                    state = None
+                if state is not None and state[3] + mu * state[1] >= merit + 0.01 * t * slope:
                     break
                 t /= 2.0
             else:
                 raise PathDeclined(f"the dual barrier line search stalled (lower {lower:.10g}, upper {upper:.10g})")
-            theta, Z, y, d, factor, H = trial, Zt, yt, dt, ft, Ht
+            theta = trial
+            chols, logdet, y, d, factor, Hs = state
             parts = None
         if not upper - lower <= self.tol * max(1.0, lower):
             raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
+        best = full(best)
         v = v0 + N @ (best if W is None else W @ best)
         if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
             raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
                                "reconstruction (badly scaled equations)")
         phi.set_value(v)
         info: dict[str, Any] = {"n_variables": phi.n_variables, "n_reduced": int(J.shape[1]),
-                                "n_dual_parameters": dual.m}
+                                "n_dual_parameters": m_total, "hinf_symmetry": Nsym is not None}
         for mod in problem.modules:
             info.update(mod.report(phi))
         info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
