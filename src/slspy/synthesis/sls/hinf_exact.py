@@ -491,8 +491,8 @@ def _symmetric_blocks(J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, in
     Vw, kw = _mirror_basis(pw)
     Js = (Jd @ N).reshape(taps, rows, cols, -1)
     gs = (g0 + Jd @ (x0 / 2.0)).reshape(taps, rows, cols)
-    Jt = np.einsum("ia,tijk,jb->tabk", Vz, Js, Vw)
-    gt = np.einsum("ia,tij,jb->tab", Vz, gs, Vw)
+    Jt = np.tensordot(np.tensordot(Js, Vz, axes=([1], [0])), Vw, axes=([1], [0])).transpose(0, 2, 3, 1)
+    gt = np.tensordot(np.tensordot(gs, Vz, axes=([1], [0])), Vw, axes=([1], [0]))
     blocks = []
     for zs, ws in ((slice(0, kz), slice(0, kw)), (slice(kz, rows), slice(kw, cols))):
         Jb, gb = Jt[:, zs, ws], gt[:, zs, ws]
@@ -862,16 +862,20 @@ class HInfDualBarrierPath(SolvePath):
         steps = 0
         parts: tuple[np.ndarray, ...] | None = None
         moves = 0  # Newton steps taken (the others only lowered mu)
+        centred = True  # the starting point's map is checked too
         while steps < self.max_steps:
             steps += 1
             lo = float(np.sqrt(max(d, 0.0)))
             lower = max(lower, lo)
-            if np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(1.0, lo):
+            if centred and np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(1.0, lo):
+                # the least-squares map of a centred point is near the central path's primal point: its exact
+                # norm is the upper bound (off the path the map is poor and its norm is not worth computing)
                 norm = fir_hinf_peaks(map_of(y), all_peaks=False)[0]
                 if norm < upper:
                     upper, best = norm, y
                 if upper - lower <= self.tol * max(1.0, lower):
                     break
+            centred = False
             if parts is None:  # the derivatives at theta; a change of mu alone reuses them
                 Ys = [sla.cho_solve(c, np.eye(b.K)) for c, b in zip(chols, blocks)]
                 D = np.hstack([b.mixed(H) for b, H in zip(blocks, Hs)])
@@ -895,6 +899,7 @@ class HInfDualBarrierPath(SolvePath):
             step = a - (trace_row @ a) / (trace_row @ b_) * b_  # keeps tr R_0 = 1
             decrement = float(np.sqrt(max(step @ newton @ step, 0.0) / mu))
             if decrement < 1.0:
+                centred = True
                 mu *= self.shrink
                 continue
             moves += 1
