@@ -127,9 +127,38 @@ def test_dt_is_kept_through_the_round_trip():
     controller = (SLS(horizon=10) + H2()).synthesize(plant)
     assert controller.to_control(system=plant).dt == 0.1
     assert controller.to_control(dt=0.25).dt == 0.25
-    assert controller.to_control().dt is True  # unknown sampling time
+    # the controller remembers the plant it was designed for (solve() and synthesize(), SLS and classical)
+    assert controller.sampling_time == 0.1 and controller.to_control().dt == 0.1
+    assert (SLS(horizon=10) + H2()).solve(plant).controller.to_control().dt == 0.1
+    assert slspy.LQG().synthesize(plant).to_control().dt == 0.1
+    assert (SLS(horizon=5) + H2()).synthesize(chain(3)).to_control().dt is True  # unknown sampling time
     assert chain(3).to_control().dt is True  # a plant without dt
     assert LTISystem.from_control(chain(3).to_control(), nmeas=3, ncon=3, state_feedback=True).dt is None
+
+
+def test_sampling_time_survives_save_and_load(tmp_path):
+    """A saved controller keeps the plant's dt; a damaged sampling_time in the file is a DataFileError."""
+    import json
+
+    plant = _unstable_output_feedback_plant(dt=0.1)
+    controller = slspy.LQG().synthesize(plant)
+    path = controller.save(tmp_path / "k")
+    back = slspy.ControllerModel.load(path)
+    assert back.sampling_time == 0.1 and back.to_control().dt == 0.1
+    np.testing.assert_array_equal(back.to_control().A, controller.to_control().A)
+    # the same file with its sampling_time set to a negative number
+    from slspy.persistence import _META_MEMBER
+
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    meta = json.loads(str(arrays[_META_MEMBER]))
+    assert meta["content"]["$controller"]["sampling_time"] == 0.1
+    meta["content"]["$controller"]["sampling_time"] = -1.0
+    arrays[_META_MEMBER] = np.array(json.dumps(meta))
+    broken = tmp_path / "broken.npz"
+    np.savez(broken, **arrays)
+    with pytest.raises(slspy.DataFileError, match="sampling_time"):
+        slspy.ControllerModel.load(broken)
 
 
 def test_dt_validation():

@@ -307,10 +307,9 @@ def test_modal_memory_model_covers_clarabel_measured_peak():
     Issue 11, item 9: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` killed the interpreter (Clarabel asked
     for 2 TB) while the estimate said 13 MB. Measured here in a fresh process at T = 60 (about 0.2 GB).
     """
+    import os
     import subprocess
     import sys
-
-    import os
 
     if not os.path.exists("/proc/self/clear_refs"):
         pytest.skip("needs Linux's resettable peak RSS (/proc/self/clear_refs)")

@@ -202,7 +202,10 @@ def controller_arguments(controller: Any, encoder: _Encoder, where: str) -> dict
             f"({', '.join(classes)}). Save its parameters yourself (for example with numpy.savez), or pickle it."
         )
     arguments = controller._init_arguments()
-    return {"kind": kind, "arguments": {k: encoder.encode(v, f"{where}.{k}") for k, v in arguments.items()}}
+    record = {"kind": kind, "arguments": {k: encoder.encode(v, f"{where}.{k}") for k, v in arguments.items()}}
+    if getattr(controller, "sampling_time", None) is not None:
+        record["sampling_time"] = float(controller.sampling_time)
+    return record
 
 
 def _controller_classes() -> dict[str, type]:
@@ -501,9 +504,15 @@ class _Decoder:
         cls = classes[body["kind"]]
         arguments = {key: self.decode(item) for key, item in body["arguments"].items()}
         try:
-            return cls._from_arguments(arguments)
+            controller = cls._from_arguments(arguments)
         except DataFileError as exc:
             raise self.fail(str(exc)) from None
+        dt = body.get("sampling_time")
+        if dt is not None:
+            if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (np.isfinite(dt) and dt > 0):
+                raise self.fail(f"a controller's sampling_time must be a positive number; got {dt!r}")
+            controller.sampling_time = float(dt)
+        return controller
 
 
 def frozen_copy(value: Any, *, copy: bool = True) -> Any:

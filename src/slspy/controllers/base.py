@@ -54,6 +54,9 @@ class ControllerModel(ABC):
 
     n_measurements: int
     n_controls: int
+    #: The sampling time of the plant this controller was synthesized for (``None``: unknown); a synthesis
+    #: sets it from the plant's ``dt``, :meth:`to_control` uses it, and :meth:`save` keeps it.
+    sampling_time: float | None = None
 
     #: Public attributes holding arrays (or SparseFIRMap) that are read-only; unpickling marks them again.
     _readonly_attributes: tuple[str, ...] = ()
@@ -159,7 +162,9 @@ class ControllerModel(ABC):
         ----------
         dt : float or True, optional
             Sampling time of the result. By default the ``dt`` of ``system`` when
-            given (:attr:`slspy.LTISystem.dt`), else ``True`` (discrete, unspecified).
+            given (:attr:`slspy.LTISystem.dt`), else the controller's own
+            :attr:`sampling_time` (the plant's ``dt`` when a synthesis made it),
+            else ``True`` (discrete, unspecified).
         system : SystemModel, optional
             The plant the controller is meant for: its sampling time is used and
             its dimensions are checked against the controller's.
@@ -190,6 +195,8 @@ class ControllerModel(ABC):
                     )
             if dt is None:
                 dt = getattr(system, "dt", None)
+        if dt is None:
+            dt = getattr(self, "sampling_time", None)
         realization = self.to_statespace() if max_bytes is None else self.to_statespace(max_bytes=max_bytes)
         return realization.to_control(dt=dt)
 

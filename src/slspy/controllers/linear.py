@@ -118,6 +118,8 @@ class StateSpaceController(ControllerModel):
                 per_tap=0, max_bytes=max_bytes,
             )
         if dt is None:
+            dt = getattr(self, "sampling_time", None)
+        if dt is None:
             dt = True
         elif dt is not True:
             dt = as_positive_float(dt, "dt")

@@ -36,6 +36,8 @@ class SynthesisAlgorithm(ABC):
             raise InvalidValueError(
                 f"{type(self).__name__}.design must return a ControllerModel; got {type(controller).__name__}."
             )
+        if getattr(system, "dt", None) is not None and controller.sampling_time is None:
+            controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
         return controller
 
     def check_system(self, system: SystemModel) -> None:

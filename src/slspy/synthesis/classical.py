@@ -206,6 +206,8 @@ class LQR(SynthesisAlgorithm):
         cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2)
         controller = StaticController(K)
         t2 = time.perf_counter()
+        if getattr(system, "dt", None) is not None:
+            controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
         return SynthesisResult(
             status="optimal",
             objective_value=float(cost),
@@ -342,6 +344,8 @@ class LQG(SynthesisAlgorithm):
         estimation = np.trace(RP @ (F @ Sigma @ F.T - G @ M @ G.T))
         cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2) + estimation
         t2 = time.perf_counter()
+        if getattr(system, "dt", None) is not None:
+            controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
         return SynthesisResult(
             status="optimal",
             objective_value=float(cost),

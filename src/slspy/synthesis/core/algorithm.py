@@ -480,10 +480,13 @@ class ModularAlgorithm(SynthesisAlgorithm):
 
     def _finish(self, system, maps, *, status, value, build, solve_time, solver, info) -> SynthesisResult:
         """The :class:`SynthesisResult` of a solved problem, with its time-domain controller."""
+        controller = self.make_controller(system, maps)
+        if getattr(system, "dt", None) is not None and getattr(controller, "sampling_time", None) is None:
+            controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
         return SynthesisResult(
             status=status,
             objective_value=float(value),
-            controller=self.make_controller(system, maps),
+            controller=controller,
             maps=maps,
             build_time=build,
             solve_time=solve_time,
