@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg as sla
 
 import slspy
-from slspy.exceptions import DegenerateProblemWarning, InfeasibleError, ResourceLimitError
+from slspy.exceptions import DegenerateProblemWarning, DimensionError, InfeasibleError, ResourceLimitError
 from slspy.sls import H2, SLS, Locality, SupportMask, locality_patterns
 from slspy.synthesis.sls.diagnose import deadbeat_index, uncontrollable_modes
 
@@ -399,3 +399,24 @@ def test_an_allocation_failure_in_the_factorization_is_a_resource_limit_error(mo
     assert 1 <= fits < 200
     captured = capfd.readouterr()
     assert captured.out == "" and captured.err == ""
+
+
+@pytest.mark.parametrize("method", ["auto", "cvxpy", "direct-kkt", "direct-columns"])
+def test_weights_that_add_a_disturbance_to_a_plant_without_one(method):
+    """A plant without w warns that H2 sees nothing and suggests weights; ``H2(B1=I)`` then raised
+    DimensionError (the plant's empty D11 did not fit). Now it equals H2 on the same plant built with B1 = I."""
+    from slspy.sls import HInf
+
+    A = np.array([[0.5, 0.1], [0.1, 0.5]])
+    C1, D12 = np.vstack([np.eye(2), np.zeros((2, 2))]), np.vstack([np.zeros((2, 2)), np.eye(2)])
+    bare = slspy.LTISystem(A=A, B2=np.eye(2), C1=C1, D12=D12)
+    full = slspy.LTISystem(A=A, B1=np.eye(2), B2=np.eye(2), C1=C1, D12=D12)
+    want = (SLS(horizon=3, method="direct-kkt") + H2()).solve(full)
+    got = (SLS(horizon=3, method=method) + H2(B1=np.eye(2))).solve(bare)
+    assert got.objective_value == pytest.approx(want.objective_value, rel=1e-7)
+    np.testing.assert_allclose(got.maps["u"], want.maps["u"], atol=1e-7)
+    if method == "auto":
+        h = (SLS(horizon=3) + HInf(B1=np.eye(2))).solve(bare)
+        assert h.objective_value == pytest.approx((SLS(horizon=3) + HInf()).solve(full).objective_value, rel=1e-7)
+    with pytest.raises(DimensionError, match="D11"):  # a D11 weight of the wrong shape is still refused
+        (SLS(horizon=3, method=method) + H2(B1=np.eye(2), D11=np.zeros((4, 3)))).solve(bare)

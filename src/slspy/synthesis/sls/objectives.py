@@ -16,6 +16,21 @@ from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
 __all__ = ["H2", "Scale", "Custom", "closed_loop_map", "quadratic_expression"]
 
 
+def fitted_d11(D11: Any, rows: int, cols: int, *, given: bool) -> Any:
+    """The system's ``D11`` (``given=False``) resized to zeros of ``(rows, cols)`` when it is zero and does not fit.
+
+    A plant without ``w`` (or ``z``) has an empty ``D11``; an objective whose weights add ``B1`` (or ``C1``)
+    then means "no feed-through", not a shape error. A non-zero ``D11`` of another shape, or one passed as a
+    weight (``given=True``), is returned as is (and refused by :func:`check_weight_shapes`).
+    """
+    if given or D11 is None or tuple(D11.shape) == (rows, cols):
+        return D11
+    values = D11.data if sp.issparse(D11) else np.asarray(D11)
+    if values.size and np.any(values != 0):
+        return D11
+    return sp.csr_array((rows, cols)) if sp.issparse(D11) else np.zeros((rows, cols))
+
+
 def check_weight_shapes(system: Any, *, C1: Any, D12: Any, B1: Any, D21: Any, D11: Any) -> tuple[int, int]:
     """Check that the weights of the map from ``w`` to ``z`` fit each other and ``system``; return ``(n_z, n_w)``.
 
@@ -60,7 +75,9 @@ def closed_loop_map(
     def pick(value, name):
         return to_dense(getattr(sys_, name)) if value is None else np.array(as_matrix(value, name))
 
+    given_d11 = D11 is not None
     C1, D12, B1, D11 = pick(C1, "C1"), pick(D12, "D12"), pick(B1, "B1"), pick(D11, "D11")
+    D11 = fitted_d11(D11, C1.shape[0], B1.shape[1], given=given_d11)
     D21 = None if phi.state_feedback else pick(D21, "D21")
     rows, cols = check_weight_shapes(sys_, C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
     if phi.state_feedback:
@@ -100,8 +117,9 @@ def blind_objective_reason(module: Any, system: Any) -> str | None:
 
     C1, D12, B1 = pick("C1"), pick("D12"), pick("B1")
     right = [B1] if system.state_feedback else [B1, pick("D21")]
-    check_weight_shapes(system, C1=C1, D12=D12, B1=B1, D21=None if system.state_feedback else right[1],
-                        D11=pick("D11") if "D11" in weights else None)
+    D11 = fitted_d11(pick("D11"), C1.shape[0], B1.shape[1], given=weights.get("D11") is not None) \
+        if "D11" in weights else None
+    check_weight_shapes(system, C1=C1, D12=D12, B1=B1, D21=None if system.state_feedback else right[1], D11=D11)
     if C1.shape[0] == 0:
         return "there are no performance outputs z (C1 has 0 rows)"
     if B1.shape[1] == 0:

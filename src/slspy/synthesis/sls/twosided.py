@@ -359,6 +359,7 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
     """
     from slspy.synthesis.sls.columns.plan import compose_objective
     from slspy.synthesis.sls.constraints import OutputFeedbackAchievability
+    from slspy.synthesis.sls.objectives import fitted_d11
 
     system, horizon = problem.system, problem.horizon
     if system.state_feedback:
@@ -392,6 +393,7 @@ def plan_two_sided(problem: Any) -> TwoSidedPlan | str:
     if alpha <= 0:
         return "the H2 terms' weights do not sum to a positive number"
     C1, D12, B1, D21, D11 = first
+    D11 = fitted_d11(D11, C1.shape[0], B1.shape[1], given=acc.h2[0][1].get("D11") is not None)
     n, m, p = system.n_states, system.n_inputs, system.n_outputs
     if C1.shape[1] != n or D12.shape != (C1.shape[0], m) or B1.shape[0] != n or D21.shape != (p, B1.shape[1]):
         return "the H2 weights do not fit the system"

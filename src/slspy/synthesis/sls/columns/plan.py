@@ -20,6 +20,7 @@ from slspy.exceptions import DimensionError, NotSupportedError
 from slspy.synthesis.core.modules import ColumnObjective, Constraint
 from slspy.synthesis.sls.columns.lookup import csr
 from slspy.synthesis.sls.columns.tausets import as_bool
+from slspy.synthesis.sls.objectives import fitted_d11
 
 __all__ = ["ColumnPlan", "compose_objective", "plan_columns", "require"]
 
@@ -153,6 +154,7 @@ def plan_columns(problem: Any) -> ColumnPlan | str:
             return "an H2 term's weights are not matrices"
         if B1.shape[0] != n or C1.shape[1] != n or D12.shape[1] != m or C1.shape[0] != D12.shape[0]:
             return "an H2 term's weights do not fit the system"
+        D11 = fitted_d11(D11, C1.shape[0], B1.shape[1], given=w.get("D11") is not None)
         if D11.shape != (C1.shape[0], B1.shape[1]):
             raise DimensionError(f"D11 must have shape {(C1.shape[0], B1.shape[1])}; got {D11.shape}.")
         S = B1 @ B1.T
