@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from slspy._validation import as_count, readonly
 from slspy.exceptions import DimensionError
 
-__all__ = ["Support", "locality_masks", "left_map", "boolean_power"]
+__all__ = ["Support", "locality_masks", "left_map", "boolean_power", "same_pattern"]
 
 
 def boolean_power(adjacency: sp.csr_array, power: int) -> sp.csr_array:
@@ -27,10 +27,20 @@ def boolean_power(adjacency: sp.csr_array, power: int) -> sp.csr_array:
     adj.data[:] = 1.0
     result = sp.identity(n, format="csr", dtype=float)
     for _ in range(power):
-        result = sp.csr_array(result @ adj)
-        result.data[:] = 1.0
+        nxt = sp.csr_array(result @ adj)
+        nxt.data[:] = 1.0
+        nxt.eliminate_zeros()
+        nxt.sort_indices()
+        if same_pattern(nxt, result):  # a fixed point: every higher power is the same (a huge d costs nothing)
+            break
+        result = nxt
     result.eliminate_zeros()
     return sp.csr_array(result)
+
+
+def same_pattern(a: sp.csr_array, b: sp.csr_array) -> bool:
+    """Whether two CSR arrays with sorted indices and no explicit zeros have the same sparsity pattern."""
+    return a.nnz == b.nnz and np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
 
 
 def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> tuple[sp.csc_array, sp.csc_array]:
