@@ -313,19 +313,49 @@ class _Formulation:
             if self._intervals is not None and isinstance(disturbance, PolytopicDisturbance):
                 columns.append(self._interval_tightening(cons, H, blocks, disturbance))
                 continue
-            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
             if isinstance(disturbance, LocallyBoundedDisturbance):
-                # only the columns a row can reach enter its norm (the others vanish structurally)
-                parts = []
-                for block, term in zip(blocks, terms):
-                    cols = np.flatnonzero(np.asarray(_reach(H, block).sum(axis=0)).ravel() > 0)
-                    if cols.size:
-                        parts.append(term[:, cols])
-                columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
-                               else np.zeros(H.shape[0]))
+                columns.append(self._norm_tightening(H, blocks, disturbance.sigma))
             else:
+                terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
+
+    def _norm_tightening(self, H: sp.csr_array, blocks: list, sigma: float) -> Any:
+        r"""``sigma ||H_r [Phi^{k,1}, ..., Phi^{k,k}]||_2`` for every row ``r`` of ``H``, over its reachable entries.
+
+        Only the entries ``(r, j)`` of ``H Phi`` that can be non-zero enter row ``r``'s norm (the others vanish
+        structurally), packed into a ``(rows, width)`` matrix, ``width`` the most any row reaches: the size of
+        a locality footprint, not of the network (a norm over every column some row reaches would make the
+        problem quadratic in the number of states).
+        """
+        cp = self._cp
+        q = H.shape[0]
+        pieces, rows = [], []
+        for block in blocks:
+            sup = Support.of(_reach(H, block))
+            if sup.size == 0:
+                continue
+            if block.identity:  # Phi = I: constant entries
+                pieces.append(np.asarray(sp.csr_array(H)[sup.rows, sup.cols], dtype=float).ravel())
+            else:
+                L = sp.csr_array(left_map(H, block.support)[sup.cols * q + sup.rows])  # the entries: L v
+                if block.affine is not None:  # v = M z + c0 for a variable z (condensed blocks), composed here
+                    M, z, c0 = block.affine
+                    pieces.append(sp.csr_array(L @ M) @ z + L @ c0)
+                else:
+                    pieces.append(L @ block.expr)
+            rows.append(sup.rows)
+        if not pieces:
+            return np.zeros(q)
+        row = np.concatenate(rows)
+        counts = np.bincount(row, minlength=q)
+        order = np.argsort(row, kind="stable")
+        pos = np.empty(row.size, dtype=np.int64)
+        pos[order] = np.arange(row.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        width = int(counts.max())
+        place = sp.csr_array((np.ones(row.size), (pos * q + row, np.arange(row.size))), shape=(q * width, row.size))
+        entries = pieces[0] if len(pieces) == 1 else cp.hstack(pieces)
+        return sigma * cp.norm(cp.reshape(place @ entries, (q, width), order="F"), 2, axis=1)
 
     def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
@@ -345,7 +375,7 @@ class _Formulation:
         lb, ub = self._intervals
         q = H.shape[0]
         partner = _negated_rows(H)
-        total: Any = 0
+        total: Any = np.zeros(q)  # a vector even when no block reaches a row (cp.vstack needs the row count)
         for block in blocks:
             sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
             if sup.size == 0:
@@ -406,7 +436,7 @@ class _Formulation:
         cp = self._cp
         Gbar, gbar = _signed_polytope(dist)
         g_abs = sp.csr_array(abs(Gbar))
-        total = 0
+        total: Any = np.zeros(H.shape[0])  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
         for block, term in zip(blocks, terms):
             reach = _reach(H, block, rule=True)
             # row l of G is usable for row r when all of its entries lie where row r can reach
@@ -740,7 +770,7 @@ class _NominalSubspaces:
             E, f = np.vstack(rows), np.concatenate(rhs)
             if E.shape[0]:
                 v, *_ = np.linalg.lstsq(E, f, rcond=None)
-                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max()):
+                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max(initial=0.0)):
                     self.feasible = False
                     return
                 N = sla.null_space(E)
