@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_flag, as_matrix, check_numeric, readonly
+from slspy._validation import as_flag, as_matrix, check_memory, check_numeric, readonly
 from slspy.exceptions import (
     DimensionError,
     InfeasibleError,
@@ -61,12 +61,17 @@ from slspy.exceptions import (
     InvalidValueError,
     NotSupportedError,
 )
+from slspy.mpc.formulation import same_pattern
 from slspy.synthesis.core.executors import make_executor, single_threaded
 
 __all__ = ["DLMPCSolver", "DLMPCStep"]
 
 _RHO_FIRST, _RHO_EVERY, _RHO_GROWTH = 10, 5, 1.2  # penalty updates at iterations 10, 15, 20, 25, 30, 36, ...
 _RHO_TRIGGER = 2.0  # update rho when the relative residuals differ by more than this factor
+# rho stays within [1e-6, 1e6] (OSQP's range; the iterations run on x0 / scale, so absolute bounds fit every
+# plant) or the user's rho0 if outside: on an infeasible step the updates would otherwise double it for ever,
+# until it overflows and the warm start becomes NaN
+_RHO_MIN, _RHO_MAX = 1e-6, 1e6
 _MAX_AGENT_CONSTRAINTS = 3  # coupled rows per agent solved by active-set enumeration (3^r systems)
 
 
@@ -140,6 +145,35 @@ def _as_positive(value: Any, name: str) -> float:
     value = float(value)
     if not (math.isfinite(value) and value > 0):
         raise InvalidValueError(f"{name} must be a finite positive number; got {value}.")
+    return value
+
+
+def check_options(**options: Any) -> dict[str, Any]:
+    """The ADMM options among ``rho``, ``adaptive_rho``, ``tolerance``, ``max_iterations``, ``chunk_size``,
+    ``relaxation`` and ``executor``, validated (typed errors naming the option) and normalized.
+
+    :class:`~slspy.mpc.SLSMPC` calls it when it is built, so a bad option is refused there and not on the
+    first solve. ``executor`` is checked by building it (no worker starts before the first solve).
+    """
+    checks = {
+        "rho": lambda v: _as_positive(v, "rho"),
+        "adaptive_rho": lambda v: as_flag(v, "adaptive_rho"),
+        "tolerance": lambda v: _as_positive(v, "tolerance"),
+        "max_iterations": lambda v: _as_int(v, "max_iterations", minimum=1),
+        "chunk_size": lambda v: _as_int(v, "chunk_size", minimum=1),
+        "relaxation": _as_relaxation,
+        "executor": lambda v: (make_executor(v), v)[1],
+    }
+    unknown = sorted(set(options) - set(checks))
+    if unknown:
+        raise InvalidValueError(f"unknown ADMM options {unknown}; the options are {tuple(checks)}.")
+    return {key: checks[key](value) for key, value in options.items()}
+
+
+def _as_relaxation(value: Any) -> float:
+    value = _as_positive(value, "relaxation")
+    if not value < 2.0:
+        raise InvalidValueError(f"relaxation must lie in (0, 2); got {value}.")
     return value
 
 
@@ -562,12 +596,24 @@ def _passes(r: float, s: float, p: float, d: float) -> bool:
     return r <= p and s <= d
 
 
+def _rescale_rho(rho: float, factor: float, lam: np.ndarray, rho_range: tuple[float, float]) -> float:
+    """``rho * factor`` clipped to ``rho_range``; ``lam`` (the scaled dual) is rescaled in place: ``rho lam`` stays."""
+    new = min(max(rho * factor, rho_range[0]), rho_range[1])
+    if new != rho:
+        lam *= rho / new
+    return new
+
+
 def _bool_power(Ab: sp.csr_array, power: int) -> sp.csr_array:
     n = Ab.shape[0]
     M = sp.identity(n, format="csr", dtype=float)
     for _ in range(power):
-        M = sp.csr_array(M @ Ab)
-        M.data[:] = 1.0
+        nxt = sp.csr_array(M @ Ab)
+        nxt.data[:] = 1.0
+        nxt.sort_indices()
+        if same_pattern(nxt, M):  # a fixed point: every higher power is the same (a huge d costs nothing)
+            break
+        M = nxt
     M.sort_indices()
     return M
 
@@ -704,14 +750,11 @@ class DLMPCSolver:
         lu = _as_bounds(input_lower, "input_lower", Ku.shape[0], -np.inf)
         uu = _as_bounds(input_upper, "input_upper", Ku.shape[0], np.inf)
         self.disturbance = self._parse_disturbance(disturbance, n)
-        self.rho0 = _as_positive(rho, "rho")
-        self.adaptive_rho = as_flag(adaptive_rho, "adaptive_rho")
-        self.tolerance = _as_positive(tolerance, "tolerance")
-        self.max_iterations = _as_int(max_iterations, "max_iterations", minimum=1)
-        self.chunk_size = _as_int(chunk_size, "chunk_size", minimum=1)
-        self.relaxation = _as_positive(relaxation, "relaxation")
-        if not self.relaxation < 2.0:
-            raise InvalidValueError(f"relaxation must lie in (0, 2); got {self.relaxation}.")
+        opts = check_options(rho=rho, adaptive_rho=adaptive_rho, tolerance=tolerance, max_iterations=max_iterations,
+                             chunk_size=chunk_size, relaxation=relaxation)
+        self.rho0, self.adaptive_rho, self.tolerance = opts["rho"], opts["adaptive_rho"], opts["tolerance"]
+        self.max_iterations, self.chunk_size, self.relaxation = (opts["max_iterations"], opts["chunk_size"],
+                                                                 opts["relaxation"])
         self._executor = make_executor(executor)
         self.n_states, self.n_inputs, self.horizon, self.locality = n, m, T, d
         self._A, self._B2, self._Qs, self._Rs = A, B2, Qs, Rs
@@ -730,6 +773,23 @@ class DLMPCSolver:
                                     "DLMPCSolver(..., disturbance=...) or RobustDLMPCSolver.")
         return None
 
+    #: peak bytes per map entry (block times support entry) of a solver and its solve, measured on the
+    #: pendulum chains up to 10^5 pendula (about 190 nominal, 700 robust) with a margin
+    _bytes_per_entry = 300.0
+
+    def _map_blocks(self) -> int:
+        """Blocks of the maps, each on the locality support: ``Phi_x[2..T]``, ``Phi_u[1..T-1]``."""
+        return self.horizon - 1
+
+    def _check_memory(self, M: sp.csr_array, Mu: sp.csr_array) -> None:
+        """Refuse (:class:`~slspy.ResourceLimitError`) a solver that would not fit in the memory available now."""
+        entries = self._map_blocks() * (M.nnz + Mu.nnz)
+        check_memory(self._bytes_per_entry * entries,
+                     f"DLMPC with {self.n_states} states, horizon {self.horizon} and locality {self.locality} "
+                     f"({entries} map entries)",
+                     advice="Use a smaller locality or horizon (the memory grows with the locality footprint "
+                            "and the horizon), or a smaller network.")
+
     def _build(self) -> None:
         n, m, T, d = self.n_states, self.n_inputs, self.horizon, self.locality
         A, B2 = self._A, self._B2
@@ -740,6 +800,7 @@ class DLMPCSolver:
         Mu.eliminate_zeros()
         Mu.data[:] = 1.0
         Mu.sort_indices()
+        self._check_memory(M, Mu)
         xs = _AgentSet(n, self._Qs, self._Kx, lx, ux, "state")
         us = _AgentSet(m, self._Rs, self._Ku, lu, uu, "input")
         self._agents = (xs, us)
@@ -951,6 +1012,7 @@ class DLMPCSolver:
         unit = self._unit_counts  # every entry copied once: ce is a permutation
         vbar = np.zeros(self._nnz)
         work = np.empty(ce.size)
+        rho_range = (min(self.rho0, _RHO_MIN), max(self.rho0, _RHO_MAX))
         with np.errstate(divide="ignore", invalid="ignore"), single_threaded():
             for it in range(1, self.max_iterations + 1):
                 np.subtract(psi_c, lam, out=work)
@@ -990,8 +1052,7 @@ class DLMPCSolver:
                         # the residuals are small but Psi's prediction still violates a constraint:
                         # weigh primal feasibility more (the scaled dual rescaled as always)
                         next_boost = it + _RHO_EVERY
-                        rho *= 2.0
-                        lam /= 2.0
+                        rho = _rescale_rho(rho, 2.0, lam, rho_range)
                         continue
                 if self.adaptive_rho and it >= next_update:
                     next_update = max(it + _RHO_EVERY, int(it * _RHO_GROWTH))
@@ -1004,10 +1065,11 @@ class DLMPCSolver:
                         rb, sb, pb, db = _part_residuals(sel, phi, psi_c, psi_c_old, lam, rho, eps, floor)
                     ratio = math.sqrt((rb / pb) / max(sb / db, 1e-300))
                     if not (1.0 / _RHO_TRIGGER <= ratio <= _RHO_TRIGGER):
-                        factor = min(max(ratio, 1e-3), 1e3)
-                        rho *= factor
-                        lam /= factor
-        self._psi, self._lam, self._rho = psi, lam, rho
+                        rho = _rescale_rho(rho, min(max(ratio, 1e-3), 1e3), lam, rho_range)
+        if np.isfinite(psi).all() and np.isfinite(lam).all():
+            self._psi, self._lam, self._rho = psi, lam, rho
+        else:  # a non-finite iterate is no start for the next step (it would make every later step non-finite)
+            self.reset()
         x_pred, u_pred = self._trajectory(psi, x0)
         objective = self._objective(x_pred, u_pred)
         violation = self._final_violation(psi, x0, x_pred, u_pred)

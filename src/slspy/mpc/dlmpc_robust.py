@@ -452,6 +452,14 @@ class RobustDLMPCSolver(DLMPCSolver):
     ('RobustDLMPCSolver', 'optimal', 0.0)
     """
 
+    #: the robust maps have ``T (T - 1) / 2`` disturbance blocks besides the nominal ones (measured peak: about
+    #: 700 bytes per entry on the pendulum chains, with a margin)
+    _bytes_per_entry = 1200.0
+
+    def _map_blocks(self) -> int:
+        T = self.horizon
+        return (T - 1) + T * (T - 1) // 2
+
     def _parse_disturbance(self, disturbance: Any, n: int) -> Any:
         if disturbance is None:
             raise InvalidValueError("RobustDLMPCSolver needs a disturbance; use DLMPCSolver for the nominal problem.")
@@ -469,6 +477,7 @@ class RobustDLMPCSolver(DLMPCSolver):
         Mu.eliminate_zeros()
         Mu.data[:] = 1.0
         Mu.sort_indices()
+        self._check_memory(M, Mu)
         xs = _AgentSet(n, self._Qs, self._Kx, lx, ux, "state", max_constraints=1)
         us = _AgentSet(m, self._Rs, self._Ku, lu, uu, "input", max_constraints=1)
         self._agents = (xs, us)
@@ -618,8 +627,12 @@ class RobustDLMPCSolver(DLMPCSolver):
         for g, j in columns:
             E, b, _, _ = column_system(j, self.horizon - g, Mc, Muc, Acsc, Bcsc)
             e = ptr[g, j] + np.arange(E.shape[1])
-            C = Cmap[:, e]
-            C = C[np.flatnonzero(np.diff(sp.csr_array(C).indptr))].toarray()
+            # the rows of Cmap[:, e] that are not empty, dense; from the CSC slice's own entries (O(its nnz):
+            # going through CSR would cost a pass over every check row per column, quadratic in the network)
+            C_cols = Cmap[:, e]
+            used, row_of = np.unique(C_cols.indices, return_inverse=True)
+            C = np.zeros((used.size, e.size))
+            np.add.at(C, (row_of, np.repeat(np.arange(e.size), np.diff(C_cols.indptr))), C_cols.data)
             N, yb = _nullspace(E, b, j, self.locality)
             if C.shape[0] and N.shape[1]:
                 CN = C @ N
