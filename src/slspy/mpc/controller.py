@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
 
 __all__ = ["MPCController"]
@@ -32,7 +33,10 @@ class MPCController(ControllerModel):
         self.n_controls = mpc.n_inputs
         self._engine = mpc._new_engine()
         self._results: list[Any] = []
-        self._pending: tuple[np.ndarray, Any] | None = None
+        # (y, result, engine state after that solve) of the last output(y); the state an output starts from is
+        # the one of the last *recorded* step (None: a cold start), so output(y) has no side effect on later steps
+        self._pending: tuple[np.ndarray, Any, Any] | None = None
+        self._committed: Any = None
 
     @property
     def results(self) -> tuple:
@@ -46,22 +50,30 @@ class MPCController(ControllerModel):
     def reset(self) -> None:
         self._results = []
         self._pending = None
+        self._committed = None
         self._engine.warm = False
 
-    def _solve(self, y: np.ndarray) -> Any:
-        y = np.asarray(y, dtype=float)
+    def _solve(self, y: np.ndarray) -> tuple[Any, Any]:
+        y = as_vector(y, "y", size=self.n_measurements)
         if self._pending is not None and np.array_equal(self._pending[0], y):
-            return self._pending[1]
-        result = self.mpc._run(self._engine, y, where=f" at closed-loop step {self.step_count}")
-        self._pending = (y.copy(), result)
-        return result
+            return self._pending[1], self._pending[2]
+        result, state = self.mpc._run_from(self._engine, y, where=f" at closed-loop step {self.step_count}",
+                                           start=self._committed)
+        self._pending = (y.copy(), result, state)
+        return result, state
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        """``u(0)`` of the MPC problem solved from ``y = x`` (typed errors from :meth:`SLSMPC.solve`)."""
-        return np.array(self._solve(y).u)
+        """``u(0)`` of the MPC problem solved from ``y = x`` (typed errors from :meth:`SLSMPC.solve`).
+
+        It depends only on ``y`` and the recorded steps: an ``output`` call for another ``y`` does not change
+        what the next steps start from (ADMM's warm start is that of the last :meth:`update`).
+        """
+        return np.array(self._solve(y)[0].u)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        self._results.append(self._solve(y))
+        result, state = self._solve(y)
+        self._results.append(result)
+        self._committed = state
         self._pending = None
 
     def __repr__(self) -> str:

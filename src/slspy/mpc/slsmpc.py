@@ -19,6 +19,7 @@ from slspy.exceptions import (
     InvalidTypeError,
     InvalidValueError,
     NotSupportedError,
+    ResourceLimitError,
     SolverError,
 )
 from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance, stack_constraints
@@ -101,13 +102,32 @@ def _small_dense(matrix: Any) -> Any:
     return matrix
 
 
+def _no_state() -> None:
+    return None
+
+
+def _ignore_state(state: Any) -> None:
+    return None
+
+
 @dataclass
 class _Engine:
-    """A compiled solver for one user of the controller (the SLSMPC itself, or one MPCController)."""
+    """A compiled solver for one user of the controller (the SLSMPC itself, or one MPCController).
+
+    ``snapshot()`` returns what the next solve starts from (ADMM's warm start; ``None`` for the centralized
+    solve, whose answer does not depend on earlier solves) and ``restore(state)`` puts it back, so that a
+    controller's ``output`` can solve without changing what the next step starts from.
+    """
 
     solve: Any
     lock: threading.Lock = field(default_factory=threading.Lock)
     warm: bool = False
+    snapshot: Any = _no_state
+    restore: Any = _ignore_state
+    stateful: bool = False  # snapshot/restore hold a warm start (False: the solve starts from its own state)
+
+
+_CURRENT = object()  # _run: start from the engine's current state
 
 
 def _terminal(terminal_set: Any, terminal_cost: Any, n: int, method: str) -> tuple[Any, float]:
@@ -275,6 +295,12 @@ class SLSMPC:
             raise InvalidValueError(f"unknown admm_options {unknown}; the options are {_ADMM_OPTIONS}.")
         self.admm_options = dict(admm_options or {})
         if self.method == "admm":
+            try:
+                from slspy.mpc.dlmpc import check_options
+            except ImportError:  # no engine: the first solve says so (NotSupportedError)
+                pass
+            else:
+                check_options(**self.admm_options)  # refused now, not on the first solve
             if self.locality is None:
                 raise NotSupportedError("method='admm' (DLMPC) needs a locality d >= 1; pass locality=d, or use "
                                         "method='centralized' for locality=None.")
@@ -330,9 +356,14 @@ class SLSMPC:
             (_small_dense(K), lo, up) for K, lo, up in (self._state_K, self._input_K))
         if dist is not None and dist[0] == "polytopic":
             dist = ("polytopic", _small_dense(dist[1]), dist[2], dist[3])
-        solver = DLMPCSolver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
-                             locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux, input_K=Ku,
-                             input_lower=lu, input_upper=uu, disturbance=dist, **self.admm_options)
+        try:
+            solver = DLMPCSolver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
+                                 locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux, input_K=Ku,
+                                 input_lower=lu, input_upper=uu, disturbance=dist, **self.admm_options)
+        except MemoryError as exc:  # the estimate let it through, but an allocation failed
+            if isinstance(exc, ResourceLimitError):
+                raise
+            raise self._out_of_memory(exc) from None
 
         def solve_admm(x: np.ndarray, warm: bool) -> dict[str, Any]:
             step = solver.solve(x, warm_start=warm)
@@ -340,7 +371,10 @@ class SLSMPC:
                         status=str(step.status), iterations=int(step.iterations), max_slack=0.0,
                         primal_residual=float(step.primal_residual), dual_residual=float(step.dual_residual))
 
-        return _Engine(solve=solve_admm)
+        snapshot, restore = getattr(solver, "warm_start_state", None), getattr(solver, "set_warm_start_state", None)
+        if snapshot is None or restore is None:  # an engine without them keeps its own warm start
+            return _Engine(solve=solve_admm)
+        return _Engine(solve=solve_admm, snapshot=snapshot, restore=restore, stateful=True)
 
     def _shared_engine(self) -> _Engine:
         with self._engine_lock:
@@ -349,15 +383,31 @@ class SLSMPC:
             return self._engine
 
     def _run(self, engine: _Engine, x: Any, *, where: str = "") -> MPCResult:
+        return self._run_from(engine, x, where=where)[0]
+
+    def _run_from(self, engine: _Engine, x: Any, *, where: str = "", start: Any = _CURRENT) -> tuple[MPCResult, Any]:
+        """Solve from ``x``: ``(result, state after the solve)``.
+
+        ``start`` is a state of ``engine.snapshot()`` to start from (the state after the solve is then returned
+        too), or ``_CURRENT`` (the engine's own; the returned state is ``None``).
+        """
         x = as_vector(x, "x", size=self.n_states)
-        start = time.perf_counter()
+        t0 = time.perf_counter()
         with engine.lock:
+            if start is not _CURRENT and engine.stateful:
+                engine.restore(start)
+                engine.warm = start is not None
             try:
                 out = engine.solve(x, engine.warm)
             except InfeasibleError:
                 raise InfeasibleError(self._infeasible_message(x, where)) from None
+            except MemoryError as exc:  # an allocation the estimate did not foresee failed
+                if isinstance(exc, ResourceLimitError):
+                    raise
+                raise self._out_of_memory(exc) from None
             engine.warm = True
-        elapsed = time.perf_counter() - start
+            state = None if start is _CURRENT else engine.snapshot()
+        elapsed = time.perf_counter() - t0
         x_pred, u_pred = out["x_pred"], out["u_pred"]
         T, n, m = self.horizon, self.n_states, self.n_inputs
         if x_pred.shape != (T, n) or u_pred.shape != (T - 1, m):
@@ -375,15 +425,25 @@ class SLSMPC:
         return MPCResult(u=u_pred[0], objective_value=self.cost(x_pred, u_pred), x_pred=x_pred, u_pred=u_pred,
                          status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.method,
                          max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
-                         dual_residual=out.get("dual_residual"))
+                         dual_residual=out.get("dual_residual")), state
+
+    def _out_of_memory(self, exc: BaseException) -> ResourceLimitError:
+        advice = ("Use method='admm' (DLMPC: its memory grows with the locality footprint times the network, not "
+                  "with the network squared), a locality, or a shorter horizon."
+                  if self.method == "centralized" else "Use a smaller locality or horizon, or a smaller network.")
+        return ResourceLimitError(f"the {self.method} SLS-MPC problem with {self.n_states} states and horizon "
+                                  f"{self.horizon} ran out of memory ({exc or 'MemoryError'}). {advice}")
 
     def _infeasible_message(self, x: np.ndarray, where: str) -> str:
         shown = np.array2string(x, precision=4, threshold=8)
         robust = "" if self.disturbance is None else " (robustly, for every disturbance in the set)"
-        return (f"the SLS-MPC problem is infeasible{where} from x = {shown}: no prediction of horizon "
-                f"{self.horizon}{'' if self.locality is None else f' with locality {self.locality}'} meets the "
-                f"constraints{robust}. Use soft_constraints=True so the state constraints become an exact penalty, a "
-                "larger locality or horizon, or looser constraints.")
+        head = (f"the SLS-MPC problem is infeasible{where} from x = {shown}: no prediction of horizon "
+                f"{self.horizon}{'' if self.locality is None else f' with locality {self.locality}'} meets the ")
+        if self.soft_constraints:  # the state rows cannot be the cause: the input rows (or the locality) are
+            return (head + f"input constraints{robust}, which stay hard with soft_constraints=True (or the "
+                    "locality cannot be met). Loosen the input constraints, or use a larger locality.")
+        return (head + f"constraints{robust}. Use soft_constraints=True so the state constraints become an exact "
+                "penalty, a larger locality or horizon, or looser constraints.")
 
     # -- public ------------------------------------------------------------------
     def cost(self, x_pred: Any, u_pred: Any) -> float:
