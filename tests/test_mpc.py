@@ -565,8 +565,11 @@ def test_box_intervals_are_the_intersection_of_the_rows_on_each_entry():
     np.testing.assert_array_equal(lb, [-0.4, -0.6, -np.inf])
     np.testing.assert_array_equal(ub, [1.5, 0.2, np.inf])
     assert _box_intervals(PolytopicDisturbance(np.eye(3) + np.eye(3, k=1), lower=-1, upper=1), 3) is None
-    empty = PolytopicDisturbance(np.vstack([np.eye(3), np.eye(3)]), lower=[0, 0, 0, -2, -2, -2],
-                                 upper=[1, 1, 1, -1, -1, -1])  # w in [0, 1] and in [-2, -1]: empty
+    rows = dict(lower=np.array([0.0, 0, 0, -2, -2, -2]), upper=np.array([1.0, 1, 1, -1, -1, -1]))
+    with pytest.raises(InvalidValueError, match="empty"):  # w in [0, 1] and in [-2, -1]: refused when built
+        PolytopicDisturbance(np.vstack([np.eye(3), np.eye(3)]), **rows)
+    empty = object.__new__(PolytopicDisturbance)  # such a set, had it been built
+    empty.G, empty.lower, empty.upper = np.vstack([np.eye(3), np.eye(3)]), rows["lower"], rows["upper"]
     assert _box_intervals(empty, 3) is None
 
 

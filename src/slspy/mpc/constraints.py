@@ -47,6 +47,48 @@ def _check_order(lower: np.ndarray, upper: np.ndarray, what: str) -> None:
                                 "satisfies; use -inf for no lower bound and +inf for no upper bound.")
 
 
+def _check_nonempty(G: Any, lower: np.ndarray, upper: np.ndarray) -> None:
+    """Raise InvalidValueError when no ``w`` has ``lower <= G w <= upper``.
+
+    Robust to an empty set means no tightening at all (LP duality gives ``-inf``), so every constraint would
+    silently become vacuous. Rows of ``G`` on one entry each (a box) are checked by intersecting intervals;
+    otherwise one feasibility LP (HiGHS) decides.
+    """
+    G = sp.csr_array(G)
+    G.eliminate_zeros()
+    counts = np.diff(G.indptr)
+    zero = np.flatnonzero((counts == 0) & ((lower > 0) | (upper < 0)))
+    if zero.size:
+        raise InvalidValueError(f"PolytopicDisturbance: rows {zero[:5].tolist()} of G are zero but their bounds "
+                                "exclude 0, so no disturbance satisfies them (the set is empty); fix the bounds or "
+                                "drop the rows.")
+    if np.all(counts <= 1):
+        single = np.flatnonzero(counts == 1)
+        cols, g = G.indices[G.indptr[single]], G.data[G.indptr[single]]
+        with np.errstate(invalid="ignore"):  # +-inf / g is +-inf, never NaN (g != 0)
+            lo = np.where(g > 0, lower[single] / g, upper[single] / g)
+            up = np.where(g > 0, upper[single] / g, lower[single] / g)
+        lb = np.full(G.shape[1], -np.inf)
+        ub = np.full(G.shape[1], np.inf)
+        np.maximum.at(lb, cols, lo)
+        np.minimum.at(ub, cols, up)
+        bad = np.flatnonzero(lb > ub)
+        if bad.size:
+            j = int(bad[0])
+            raise InvalidValueError(f"PolytopicDisturbance is empty: its rows on w[{j}] give {lb[j]:g} <= w[{j}] <= "
+                                    f"{ub[j]:g} (entries {bad[:5].tolist()} have no value); fix the bounds.")
+        return
+    from scipy.optimize import linprog
+
+    finite_up, finite_lo = np.isfinite(upper), np.isfinite(lower)
+    A_ub = sp.vstack([G[finite_up], -G[finite_lo]], format="csr")
+    b_ub = np.concatenate([upper[finite_up], -lower[finite_lo]])
+    res = linprog(np.zeros(G.shape[1]), A_ub=A_ub, b_ub=b_ub, bounds=(None, None), method="highs")
+    if res.status == 2:  # HiGHS proved infeasibility
+        raise InvalidValueError("PolytopicDisturbance is empty: no w satisfies lower <= G w <= upper (a feasibility "
+                                "LP proves it); fix the bounds or the rows of G.")
+
+
 class LinearConstraint:
     """``lower <= K v <= upper`` for a signal ``v`` (a predicted state or input); ``+-inf`` means no bound.
 
@@ -128,6 +170,7 @@ class PolytopicDisturbance:
         if not (np.isfinite(self.lower).any() or np.isfinite(self.upper).any()):
             raise InvalidValueError("PolytopicDisturbance has no finite bound: the disturbance set is unbounded and "
                                     "no constraint can be made robust to it; give finite lower/upper bounds.")
+        _check_nonempty(self.G, self.lower, self.upper)
 
     def dense_G(self) -> np.ndarray:
         """``G`` as a dense array."""
