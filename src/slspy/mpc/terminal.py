@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_count, as_flag, as_matrix, as_vector, check_numeric
+from slspy._validation import as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
 from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 
@@ -80,6 +80,10 @@ def lqr_gain(A: Any, B2: Any, Q_sqrt: Any = None, R_sqrt: Any = None) -> np.ndar
 
 def _dense(value: Any, name: str) -> np.ndarray:
     out = as_matrix(value, name, allow_sparse=True)
+    # the construction is dense (one LP per row and step): refuse a huge plant before allocating its dense copy
+    check_memory(8.0 * out.shape[0] * out.shape[1], f"a dense {out.shape[0]} x {out.shape[1]} copy of {name} for the "
+                 "terminal set", advice="TerminalSet.maximal is a dense construction for plants of up to a few tens "
+                 "of states; build the terminal set of a small subsystem, or do without a terminal set.")
     out = out.toarray() if hasattr(out, "toarray") else np.asarray(out, dtype=float)
     check_numeric(out, name)
     return out
@@ -174,10 +178,15 @@ class TerminalSet:
     steps: int = 0
 
     def __post_init__(self) -> None:
+        for name in ("F", "A_cl", "K"):
+            object.__setattr__(self, name, np.array(as_matrix(getattr(self, name), name)))
+        object.__setattr__(self, "f", np.array(as_vector(self.f, "f", size=self.F.shape[0])))
+        n = self.A_cl.shape[0]
+        if self.A_cl.shape != (n, n) or self.F.shape[1] != n or self.K.shape[1] != n:
+            raise DimensionError(f"TerminalSet needs A_cl (n, n), F (r, n) and K (m, n) with one n; got A_cl "
+                                 f"{self.A_cl.shape}, F {self.F.shape}, K {self.K.shape}.")
         for name in ("F", "f", "A_cl", "K"):
-            arr = np.array(getattr(self, name), dtype=float)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
+            getattr(self, name).setflags(write=False)
 
     @property
     def n_states(self) -> int:
@@ -241,9 +250,7 @@ class TerminalSet:
         max_steps = as_count(max_steps, "max_steps", minimum=1)
         max_rows = as_count(max_rows, "max_rows", minimum=1)
         prune = as_flag(prune, "prune")
-        tol = float(tol)
-        if not (np.isfinite(tol) and tol > 0):
-            raise InvalidValueError(f"tol must be a finite number > 0; got {tol}.")
+        tol = as_positive_float(tol, "tol")
         A_cl = A + B2 @ K
         radius = float(np.max(np.abs(np.linalg.eigvals(A_cl))))
         if radius >= 1.0:
@@ -287,6 +294,7 @@ class TerminalSet:
     def contains(self, x: Any, *, tol: float = 1e-9) -> bool:
         """Whether ``F x <= f`` holds (to ``tol (1 + |f|)``)."""
         x = self._state(x)
+        tol = as_positive_float(tol, "tol", allow_zero=True)
         return bool(np.all(self.F @ x <= self.f + tol * (1.0 + np.abs(self.f))))
 
     def gauge(self, x: Any) -> float:
@@ -317,6 +325,7 @@ class TerminalSet:
 
     def is_invariant(self, *, tol: float = 1e-7) -> bool:
         """Whether :meth:`invariance_margin` is at most ``tol (1 + max |f|)``."""
+        tol = as_positive_float(tol, "tol", allow_zero=True)
         return self.invariance_margin() <= tol * (1.0 + float(np.max(np.abs(self.f), initial=0.0)))
 
     def _state(self, x: Any) -> np.ndarray:
