@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from slspy._io import atomic_write, check_output_path
-from slspy._validation import as_positive_float
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy._validation import as_positive_float, check_memory
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from slspy.simulation.result import SimulationResult
 
 if TYPE_CHECKING:
@@ -34,11 +34,31 @@ _SIGNALS = ("x", "y", "z", "u", "w")
 _FORMATS = MappingProxyType({".png": "png", ".pdf": "pdf", ".svg": "svg"})  # a constant
 
 
+_MAX_SIDE = 2**16  # pixels: Agg cannot draw a wider or taller canvas
+
+
+def _figure_size(size: Any, name: str) -> tuple[float, float]:
+    """``(width, height)`` in inches, both finite and > 0 (typed errors naming ``name``)."""
+    if not isinstance(size, (tuple, list, np.ndarray)) or len(size) != 2:
+        raise InvalidTypeError(f"{name} must be a pair (width, height) in inches; got {size!r}.")
+    return as_positive_float(size[0], f"{name}[0] (width)"), as_positive_float(size[1], f"{name}[1] (height)")
+
+
 def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
+    """A figure on an Agg canvas, after checking its size: typed errors before matplotlib sees bad values."""
+    width, height = _figure_size(figsize, "figsize")
+    dpi = as_positive_float(dpi, "dpi")
+    pixels = (width * dpi, height * dpi)
+    if max(pixels) > _MAX_SIDE:
+        raise InvalidValueError(f"a figure of {width:g} x {height:g} inches at dpi={dpi:g} is {pixels[0]:.0f} x "
+                                f"{pixels[1]:.0f} pixels; at most {_MAX_SIDE} per side can be drawn. Use a smaller "
+                                "figsize or dpi.")
+    check_memory(4.0 * max(pixels[0], 1.0) * max(pixels[1], 1.0), f"a figure of {pixels[0]:.0f} x {pixels[1]:.0f} "
+                 "pixels (its RGBA canvas)", advice="Use a smaller figsize or dpi.")
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
@@ -329,7 +349,7 @@ def plot_heatmaps(
         raise InvalidValueError(f"share_scale must be True or False; got {share_scale!r}.")
     if path is not None:
         _file_format(path)
-    width, height = panel_size
+    width, height = _figure_size(panel_size, "panel_size")
     fig = _new_figure((width * len(signals), height), dpi)
     data = [np.asarray(getattr(result, name), dtype=float) for name in signals]
     pictures = [_image(d, floor) for d in data]
