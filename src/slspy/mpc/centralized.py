@@ -27,7 +27,7 @@ from slspy.exceptions import (
 from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
-__all__ = ["CentralizedProblem", "signed_rows"]
+__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
@@ -37,6 +37,39 @@ _SUBSPACE_STATES = 100
 _SUBSPACE_INPUTS = 1000
 #: Compiled problems (and subspace bases) kept for the zero patterns of x(0) met most recently.
 _SUBSPACE_CACHE = 8
+
+
+#: Peak bytes of the centralized solve (cvxpy, its data, Clarabel), measured on the pendulum chains and the
+#: toolbox's examples and rounded up: per scalar of the trajectory QP, per map entry, per entry of the
+#: vec(n x n) / vec(rows x n) index arrays of the maps, and per map entry and state of the affine data model
+#: (n + 1 evaluations of the data, up to _AFFINE_STATES states).
+_BYTES_TRAJECTORY, _BYTES_MAP_ENTRY, _BYTES_INDEX, _BYTES_AFFINE = 600.0, 3500.0, 16.0, 400.0
+
+
+def memory_estimate(A: sp.csr_array, B2: sp.csr_array, *, horizon: int, locality: int | None,
+                    state_rows: tuple[sp.csr_array, np.ndarray], input_rows: tuple[sp.csr_array, np.ndarray],
+                    disturbance: Any, terminal: tuple | None = None) -> float:
+    """Bytes the centralized problem will need (an estimate, from sizes only: nothing large is built).
+
+    The trajectory QP (no locality, no disturbance) is linear in the plant's non-zeros; the maps are
+    ``blocks * (|supp Phi_x| + |supp Phi_u|)`` entries (``T - 1`` blocks nominal, ``T - 1 + T (T - 1) / 2``
+    robust), plus index arrays over ``vec`` of ``n x n`` and ``rows x n`` matrices (so quadratic in ``n``).
+    """
+    n, m, T = A.shape[0], B2.shape[1], horizon
+    Hx, Hu = state_rows[0], input_rows[0]
+    q = Hx.shape[0] + Hu.shape[0] + (0 if terminal is None else terminal[0].shape[0])
+    if locality is None and disturbance is None:
+        units = (T - 1) * (n + m + A.nnz + B2.nnz + Hx.nnz + Hu.nnz + q)
+        return _BYTES_TRAJECTORY * units
+    if locality is None:
+        entries_per_block = float(n) * n + float(m) * n
+    else:
+        mask_x, mask_u = locality_masks(A, B2, locality)
+        entries_per_block = float(mask_x.nnz + mask_u.nnz)
+    blocks = (T - 1) + (0 if disturbance is None else T * (T - 1) // 2)
+    entries = blocks * entries_per_block
+    affine = _BYTES_AFFINE * entries * n if n <= _AFFINE_STATES else 0.0
+    return _BYTES_MAP_ENTRY * entries + _BYTES_INDEX * float(n) * (n + q) + affine
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -198,6 +231,11 @@ class _Formulation:
                 cons += [gauge >= 0, sp.diags(1.0 / f) @ F @ X[:, T - 2] <= gauge]
                 cost = cost + weight * gauge
         self.problem = cp.Problem(cp.Minimize(cost), cons)
+        # With second-order cones, cvxpy's parametrized (DPP) data cost memory of order (variables x entries of
+        # x(0)), quadratic in the network (970 MB instead of 260 MB at 400 states, 21 GB at 2000); above the size
+        # where the affine data model is read off, each step re-compiles instead (linear, and small next to the
+        # Clarabel solve).
+        self._ignore_dpp = isinstance(disturbance, LocallyBoundedDisturbance) and n > _AFFINE_STATES
         self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
@@ -330,20 +368,21 @@ class _Formulation:
         """
         cp = self._cp
         q = H.shape[0]
+        # each block's reachable entries as (matrix, variable, constant): entries = matrix @ variable + constant
         pieces, rows = [], []
         for block in blocks:
             sup = Support.of(_reach(H, block))
             if sup.size == 0:
                 continue
             if block.identity:  # Phi = I: constant entries
-                pieces.append(np.asarray(sp.csr_array(H)[sup.rows, sup.cols], dtype=float).ravel())
+                pieces.append((None, None, np.asarray(sp.csr_array(H)[sup.rows, sup.cols], dtype=float).ravel()))
             else:
                 L = sp.csr_array(left_map(H, block.support)[sup.cols * q + sup.rows])  # the entries: L v
                 if block.affine is not None:  # v = M z + c0 for a variable z (condensed blocks), composed here
                     M, z, c0 = block.affine
-                    pieces.append(sp.csr_array(L @ M) @ z + L @ c0)
+                    pieces.append((sp.csr_array(L @ M), z, L @ c0))
                 else:
-                    pieces.append(L @ block.expr)
+                    pieces.append((L, block.expr, np.zeros(L.shape[0])))
             rows.append(sup.rows)
         if not pieces:
             return np.zeros(q)
@@ -353,9 +392,19 @@ class _Formulation:
         pos = np.empty(row.size, dtype=np.int64)
         pos[order] = np.arange(row.size) - np.repeat(np.cumsum(counts) - counts, counts)
         width = int(counts.max())
-        place = sp.csr_array((np.ones(row.size), (pos * q + row, np.arange(row.size))), shape=(q * width, row.size))
-        entries = pieces[0] if len(pieces) == 1 else cp.hstack(pieces)
-        return sigma * cp.norm(cp.reshape(place @ entries, (q, width), order="F"), 2, axis=1)
+        place = sp.csc_array((np.ones(row.size), (pos * q + row, np.arange(row.size))), shape=(q * width, row.size))
+        # vec of the (rows, width) matrix, one sparse product per variable: cvxpy is not given an hstack of the
+        # entries to place (its coefficient tensors for that grew quadratically with the network)
+        offset, constant, expr = 0, np.zeros(q * width), None
+        for matrix, variable, const in pieces:
+            part = place[:, offset:offset + const.size]
+            offset += const.size
+            constant += part @ const
+            if matrix is not None:
+                term = sp.csr_array(part @ matrix) @ variable
+                expr = term if expr is None else expr + term
+        stacked = constant if expr is None else expr + constant
+        return sigma * cp.norm(cp.reshape(stacked, (q, width), order="F"), 2, axis=1)
 
     def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
@@ -480,7 +529,7 @@ class _Formulation:
         self.x0.value = x0
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked by the caller
-            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL)
+            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL, ignore_dpp=self._ignore_dpp)
         return data
 
     def _setup(self) -> None:

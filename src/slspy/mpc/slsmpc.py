@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector
+from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory
 from slspy.exceptions import (
     DimensionError,
     InaccurateSolutionWarning,
@@ -324,9 +324,17 @@ class SLSMPC:
 
     def _new_engine(self) -> _Engine:
         if self.method == "centralized":
-            from slspy.mpc.centralized import CentralizedProblem
+            from slspy.mpc.centralized import CentralizedProblem, memory_estimate
 
             state_rows, input_rows = self._signed()
+            terminal = None if self.terminal_set is None else (sp.csr_array(self.terminal_set.F),)
+            check_memory(memory_estimate(self.A, self.B2, horizon=self.horizon, locality=self.locality,
+                                         state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
+                                         terminal=terminal),
+                         f"the centralized SLS-MPC problem ({self.n_states} states, horizon {self.horizon}, "
+                         f"locality {self.locality}{'' if self.disturbance is None else ', robust'})",
+                         advice="Use method='admm' (DLMPC: memory linear in the network), a (smaller) locality, "
+                                "or a shorter horizon.")
             problem = CentralizedProblem(
                 A=self.A, B2=self.B2, Q_sqrt=self.Q_sqrt, R_sqrt=self.R_sqrt, horizon=self.horizon,
                 locality=self.locality, state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
