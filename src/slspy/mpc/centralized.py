@@ -27,7 +27,7 @@ from slspy.exceptions import (
 from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
-__all__ = ["CentralizedProblem", "signed_rows"]
+__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
@@ -37,6 +37,39 @@ _SUBSPACE_STATES = 100
 _SUBSPACE_INPUTS = 1000
 #: Compiled problems (and subspace bases) kept for the zero patterns of x(0) met most recently.
 _SUBSPACE_CACHE = 8
+
+
+#: Peak bytes of the centralized solve (cvxpy, its data, Clarabel), measured on the pendulum chains and the
+#: toolbox's examples and rounded up: per scalar of the trajectory QP, per map entry, per entry of the
+#: vec(n x n) / vec(rows x n) index arrays of the maps, and per map entry and state of the affine data model
+#: (n + 1 evaluations of the data, up to _AFFINE_STATES states).
+_BYTES_TRAJECTORY, _BYTES_MAP_ENTRY, _BYTES_INDEX, _BYTES_AFFINE = 600.0, 3500.0, 16.0, 400.0
+
+
+def memory_estimate(A: sp.csr_array, B2: sp.csr_array, *, horizon: int, locality: int | None,
+                    state_rows: tuple[sp.csr_array, np.ndarray], input_rows: tuple[sp.csr_array, np.ndarray],
+                    disturbance: Any, terminal: tuple | None = None) -> float:
+    """Bytes the centralized problem will need (an estimate, from sizes only: nothing large is built).
+
+    The trajectory QP (no locality, no disturbance) is linear in the plant's non-zeros; the maps are
+    ``blocks * (|supp Phi_x| + |supp Phi_u|)`` entries (``T - 1`` blocks nominal, ``T - 1 + T (T - 1) / 2``
+    robust), plus index arrays over ``vec`` of ``n x n`` and ``rows x n`` matrices (so quadratic in ``n``).
+    """
+    n, m, T = A.shape[0], B2.shape[1], horizon
+    Hx, Hu = state_rows[0], input_rows[0]
+    q = Hx.shape[0] + Hu.shape[0] + (0 if terminal is None else terminal[0].shape[0])
+    if locality is None and disturbance is None:
+        units = (T - 1) * (n + m + A.nnz + B2.nnz + Hx.nnz + Hu.nnz + q)
+        return _BYTES_TRAJECTORY * units
+    if locality is None:
+        entries_per_block = float(n) * n + float(m) * n
+    else:
+        mask_x, mask_u = locality_masks(A, B2, locality)
+        entries_per_block = float(mask_x.nnz + mask_u.nnz)
+    blocks = (T - 1) + (0 if disturbance is None else T * (T - 1) // 2)
+    entries = blocks * entries_per_block
+    affine = _BYTES_AFFINE * entries * n if n <= _AFFINE_STATES else 0.0
+    return _BYTES_MAP_ENTRY * entries + _BYTES_INDEX * float(n) * (n + q) + affine
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -198,6 +231,11 @@ class _Formulation:
                 cons += [gauge >= 0, sp.diags(1.0 / f) @ F @ X[:, T - 2] <= gauge]
                 cost = cost + weight * gauge
         self.problem = cp.Problem(cp.Minimize(cost), cons)
+        # With second-order cones, cvxpy's parametrized (DPP) data cost memory of order (variables x entries of
+        # x(0)), quadratic in the network (970 MB instead of 260 MB at 400 states, 21 GB at 2000); above the size
+        # where the affine data model is read off, each step re-compiles instead (linear, and small next to the
+        # Clarabel solve).
+        self._ignore_dpp = isinstance(disturbance, LocallyBoundedDisturbance) and n > _AFFINE_STATES
         self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
@@ -313,19 +351,60 @@ class _Formulation:
             if self._intervals is not None and isinstance(disturbance, PolytopicDisturbance):
                 columns.append(self._interval_tightening(cons, H, blocks, disturbance))
                 continue
-            terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
             if isinstance(disturbance, LocallyBoundedDisturbance):
-                # only the columns a row can reach enter its norm (the others vanish structurally)
-                parts = []
-                for block, term in zip(blocks, terms):
-                    cols = np.flatnonzero(np.asarray(_reach(H, block).sum(axis=0)).ravel() > 0)
-                    if cols.size:
-                        parts.append(term[:, cols])
-                columns.append(disturbance.sigma * cp.norm(cp.hstack(parts), 2, axis=1) if parts
-                               else np.zeros(H.shape[0]))
+                columns.append(self._norm_tightening(H, blocks, disturbance.sigma))
             else:
+                terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
         return cp.vstack(columns).T if columns else None
+
+    def _norm_tightening(self, H: sp.csr_array, blocks: list, sigma: float) -> Any:
+        r"""``sigma ||H_r [Phi^{k,1}, ..., Phi^{k,k}]||_2`` for every row ``r`` of ``H``, over its reachable entries.
+
+        Only the entries ``(r, j)`` of ``H Phi`` that can be non-zero enter row ``r``'s norm (the others vanish
+        structurally), packed into a ``(rows, width)`` matrix, ``width`` the most any row reaches: the size of
+        a locality footprint, not of the network (a norm over every column some row reaches would make the
+        problem quadratic in the number of states).
+        """
+        cp = self._cp
+        q = H.shape[0]
+        # each block's reachable entries as (matrix, variable, constant): entries = matrix @ variable + constant
+        pieces, rows = [], []
+        for block in blocks:
+            sup = Support.of(_reach(H, block))
+            if sup.size == 0:
+                continue
+            if block.identity:  # Phi = I: constant entries
+                pieces.append((None, None, np.asarray(sp.csr_array(H)[sup.rows, sup.cols], dtype=float).ravel()))
+            else:
+                L = sp.csr_array(left_map(H, block.support)[sup.cols * q + sup.rows])  # the entries: L v
+                if block.affine is not None:  # v = M z + c0 for a variable z (condensed blocks), composed here
+                    M, z, c0 = block.affine
+                    pieces.append((sp.csr_array(L @ M), z, L @ c0))
+                else:
+                    pieces.append((L, block.expr, np.zeros(L.shape[0])))
+            rows.append(sup.rows)
+        if not pieces:
+            return np.zeros(q)
+        row = np.concatenate(rows)
+        counts = np.bincount(row, minlength=q)
+        order = np.argsort(row, kind="stable")
+        pos = np.empty(row.size, dtype=np.int64)
+        pos[order] = np.arange(row.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        width = int(counts.max())
+        place = sp.csc_array((np.ones(row.size), (pos * q + row, np.arange(row.size))), shape=(q * width, row.size))
+        # vec of the (rows, width) matrix, one sparse product per variable: cvxpy is not given an hstack of the
+        # entries to place (its coefficient tensors for that grew quadratically with the network)
+        offset, constant, expr = 0, np.zeros(q * width), None
+        for matrix, variable, const in pieces:
+            part = place[:, offset:offset + const.size]
+            offset += const.size
+            constant += part @ const
+            if matrix is not None:
+                term = sp.csr_array(part @ matrix) @ variable
+                expr = term if expr is None else expr + term
+        stacked = constant if expr is None else expr + constant
+        return sigma * cp.norm(cp.reshape(stacked, (q, width), order="F"), 2, axis=1)
 
     def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
@@ -345,7 +424,7 @@ class _Formulation:
         lb, ub = self._intervals
         q = H.shape[0]
         partner = _negated_rows(H)
-        total: Any = 0
+        total: Any = np.zeros(q)  # a vector even when no block reaches a row (cp.vstack needs the row count)
         for block in blocks:
             sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
             if sup.size == 0:
@@ -406,7 +485,7 @@ class _Formulation:
         cp = self._cp
         Gbar, gbar = _signed_polytope(dist)
         g_abs = sp.csr_array(abs(Gbar))
-        total = 0
+        total: Any = np.zeros(H.shape[0])  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
         for block, term in zip(blocks, terms):
             reach = _reach(H, block, rule=True)
             # row l of G is usable for row r when all of its entries lie where row r can reach
@@ -450,7 +529,7 @@ class _Formulation:
         self.x0.value = x0
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # cvxpy's own warnings; the status is checked by the caller
-            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL)
+            data, _, _ = self.problem.get_problem_data(self._cp.CLARABEL, ignore_dpp=self._ignore_dpp)
         return data
 
     def _setup(self) -> None:
@@ -740,7 +819,7 @@ class _NominalSubspaces:
             E, f = np.vstack(rows), np.concatenate(rhs)
             if E.shape[0]:
                 v, *_ = np.linalg.lstsq(E, f, rcond=None)
-                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max()):
+                if np.linalg.norm(E @ v - f) > 1e-9 * (1.0 + np.linalg.norm(f)) * (1.0 + np.abs(E).max(initial=0.0)):
                     self.feasible = False
                     return
                 N = sla.null_space(E)
