@@ -381,3 +381,88 @@ def test_plot_sizes_are_checked_before_drawing(tmp_path, kw, error):
     with pytest.raises(error):
         plot_heatmaps(run, **heat)
     assert not (tmp_path / "f.png").exists()
+
+
+# -- solver fallbacks ----------------------------------------------------------------------------------------------
+
+def test_inaccurate_fallback_solution_is_kept_when_later_fallbacks_fail(monkeypatch):
+    """pendulum_chain(3), horizon=30, locality=2, box disturbance: Clarabel (faer) stopped with NumericalError,
+    the QDLDL re-solve reached AlmostSolved, and the later fallbacks' NumericalError was raised as SolverError
+    (the reference solves it; 20 s, so reproduced here by forcing the statuses). QDLDL is now a fallback, and an
+    inaccurate solution found on the way is returned (status "optimal_inaccurate", with a warning)."""
+    import clarabel
+
+    plant = pendulum_chain(3, sparse=False)
+    n, m = plant.B2.shape
+    x0 = np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.1])
+    st = (np.eye(n), -np.ones(n), np.ones(n))
+    want = reference(plant.A, plant.B2, np.eye(n), np.eye(m), 5, x0, state=st, d=2,
+                     dist=("polytopic", np.eye(n), -0.01 * np.ones(n), 0.01 * np.ones(n)))
+    real = clarabel.DefaultSolver
+    statuses = iter(["NumericalError", "NumericalError", "AlmostSolved", "NumericalError", "NumericalError"])
+    methods = []
+
+    class Result:
+        def __init__(self, result, status):
+            self._result, self.status = result, status
+
+        def __getattr__(self, name):
+            return getattr(self._result, name)
+
+    class Solver:
+        def __init__(self, *args):
+            methods.append(args[-1].direct_solve_method)
+            self._solver = real(*args)
+
+        def update(self, **kw):
+            return self._solver.update(**kw)
+
+        def solve(self):
+            return Result(self._solver.solve(), next(statuses))
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", Solver)
+    mpc = SLSMPC(plant, horizon=5, locality=2, state_constraints=[LinearConstraint(st[0], lower=st[1], upper=st[2])],
+                 disturbance=PolytopicDisturbance(np.eye(n), lower=-0.01, upper=0.01))
+    with pytest.warns(InaccurateSolutionWarning):
+        res = mpc.solve(x0)
+    assert res.status == "optimal_inaccurate" and "qdldl" in methods
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)
+
+
+# -- copies -----------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("method", ["centralized", "admm"])
+def test_mpc_and_controller_can_be_pickled_and_copied(method):
+    """pickle.dumps(SLSMPC(...)) raised TypeError ("cannot pickle '_thread.lock'"), also copy.deepcopy; a solved
+    one "Can't pickle local object". The compiled engine is rebuilt; a copied controller continues the run exactly
+    like the original."""
+    import copy
+    import pickle
+
+    plant = pendulum_chain(3, sparse=False)
+    n = plant.A.shape[0]
+    mpc = SLSMPC(plant, horizon=5, locality=2, method=method, state_constraints=_box(n, 1.0))
+    ys = [np.full(n, 0.2), np.linspace(-0.3, 0.3, n), np.full(n, -0.1)]
+    first = mpc.solve(ys[0])
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(mpc)).solve(ys[0]).u, first.u)
+    controller = mpc.controller()
+    controller.update(ys[0], controller.output(ys[0]))
+    copies = [pickle.loads(pickle.dumps(controller)), copy.deepcopy(controller)]
+    for y in ys[1:]:
+        u = controller.output(y)
+        controller.update(y, u)
+        for other in copies:
+            np.testing.assert_array_equal(other.output(y), u)
+            other.update(y, u)
+    assert all(len(c.results) == 3 for c in copies)
+
+
+def test_cost_checks_its_arguments():
+    """mpc.cost(x_pred of shape (3, 4), ...) on a 2-state plant raised an untyped numpy ValueError (matmul)."""
+    mpc = _two()
+    with pytest.raises(DimensionError):
+        mpc.cost(np.zeros((3, 4)), np.zeros((2, 1)))
+    with pytest.raises(InvalidTypeError):
+        mpc.cost("a", "b")
+    x, u = np.array([[1.0, 2.0], [0.5, -1.0]]), np.array([[3.0]])
+    assert mpc.cost(x, u) == pytest.approx(1 + 4 + 0.25 + 1 + 9)

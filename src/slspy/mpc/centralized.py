@@ -552,7 +552,10 @@ class _Formulation:
         # examples); the user's solver_options override this default.
         defaults = {} if not self._robust else {"iterative_refinement_enable": False}
         self._settings_obj = self._settings(defaults, presolve_enable=False, input_sparse_dropzeros=False)
-        self._fallbacks = (self._settings(static_regularization_constant=1e-7),
+        # faer's LDL fails (NumericalError) on some long-horizon robust problems that QDLDL solves (pendulum
+        # chain, horizon 30, box disturbance): the other factorization first, then more regularization, shorter steps
+        self._fallbacks = (self._settings(direct_solve_method="qdldl"),
+                           self._settings(static_regularization_constant=1e-7),
                            self._settings(max_step_fraction=0.9))
         A = sp.csc_array(data["A"])
         A.sum_duplicates()
@@ -663,9 +666,12 @@ class _Formulation:
                 result = None
         if result is None or not (status == "Solved" or "Infeasible" in status):
             # The robust problems have many optimal maps (only the tightening they produce matters), which can
-            # stall the interior-point method; then Clarabel is run afresh, with more regularization and with
-            # shorter steps, before giving up.
+            # stall the interior-point method; then Clarabel is run afresh, with the other factorization (QDLDL),
+            # with more regularization and with shorter steps, before giving up.
             A_data = sp.csc_array(data["A"])
+            almost = None  # the first inaccurate solution, used when no later attempt solves
+            if status == "AlmostSolved":
+                almost = (result, status)
             for settings in (self._settings(), *self._fallbacks):
                 try:
                     solver = clarabel.DefaultSolver(self._P, data["c"], A_data, data["b"], self._cones, settings)
@@ -675,11 +681,16 @@ class _Formulation:
                 status = str(result.status)
                 if status == "Solved" or "Infeasible" in status:
                     break
+                if status == "AlmostSolved" and almost is None:
+                    almost = (result, status)
+            else:
+                if almost is not None:
+                    result, status = almost
         if "Infeasible" in status:
             raise InfeasibleError("the SLS-MPC problem is infeasible")
         if status not in ("Solved", "AlmostSolved"):
-            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem (also with more "
-                              "regularization); try soft_constraints=True or looser solver_options.")
+            raise SolverError(f"Clarabel stopped with status {status} on the SLS-MPC problem (also with QDLDL, more "
+                              "regularization and shorter steps); try soft_constraints=True or looser solver_options.")
         if status == "AlmostSolved":
             warnings.warn("Clarabel reports an inaccurate solution of the SLS-MPC problem.",
                           InaccurateSolutionWarning, stacklevel=3)

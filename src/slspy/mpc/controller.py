@@ -76,5 +76,16 @@ class MPCController(ControllerModel):
         self._committed = state
         self._pending = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # the compiled engine is rebuilt on unpickling (the recorded steps and the warm start are kept)
+        state = self.__dict__.copy()
+        state["_engine"] = None
+        state["_pending"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._engine = self.mpc._new_engine()
+
     def __repr__(self) -> str:
         return f"MPCController({self.mpc!r})"

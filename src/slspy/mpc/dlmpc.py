@@ -784,7 +784,11 @@ class DLMPCSolver:
     def _check_memory(self, M: sp.csr_array, Mu: sp.csr_array) -> None:
         """Refuse (:class:`~slspy.ResourceLimitError`) a solver that would not fit in the memory available now."""
         entries = self._map_blocks() * (M.nnz + Mu.nnz)
-        check_memory(self._bytes_per_entry * entries,
+        # a column's achievability system and its null-space basis are dense, about p x p for the p = (T - 1)
+        # (|M[:, j]| + |Mu[:, j]|) entries of the column (a few such matrices at a time)
+        widest = (self.horizon - 1) * float(np.diff(sp.csc_array(M).indptr).max(initial=0)
+                                            + np.diff(sp.csc_array(Mu).indptr).max(initial=0))
+        check_memory(self._bytes_per_entry * entries + 4 * 8.0 * widest * widest,
                      f"DLMPC with {self.n_states} states, horizon {self.horizon} and locality {self.locality} "
                      f"({entries} map entries)",
                      advice="Use a smaller locality or horizon (the memory grows with the locality footprint "

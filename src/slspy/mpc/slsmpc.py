@@ -455,9 +455,14 @@ class SLSMPC:
 
     # -- public ------------------------------------------------------------------
     def cost(self, x_pred: Any, u_pred: Any) -> float:
-        """The MPC cost ``sum_k ||Q_sqrt x(k)||^2 + sum_k ||R_sqrt u(k)||^2`` of a prediction."""
-        x_pred = np.asarray(x_pred, dtype=float)
-        u_pred = np.asarray(u_pred, dtype=float)
+        """The MPC cost ``sum_k ||Q_sqrt x(k)||^2 + sum_k ||R_sqrt u(k)||^2`` of a prediction.
+
+        ``x_pred`` has one state per row (``(k, n)``), ``u_pred`` one input per row (``(k', m)``).
+        """
+        x_pred = np.asarray(as_matrix(x_pred, "x_pred", shape=(None, self.n_states)) if np.size(x_pred)
+                            else np.zeros((0, self.n_states)))
+        u_pred = np.asarray(as_matrix(u_pred, "u_pred", shape=(None, self.n_inputs)) if np.size(u_pred)
+                            else np.zeros((0, self.n_inputs)))
         qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
         ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
         return float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
@@ -487,6 +492,17 @@ class SLSMPC:
         from slspy.mpc.controller import MPCController
 
         return MPCController(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the compiled engine (cvxpy, Clarabel, worker pools) and the lock are rebuilt, not copied or pickled
+        state = self.__dict__.copy()
+        state["_engine"] = None
+        del state["_engine_lock"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._engine_lock = threading.Lock()
 
     def __repr__(self) -> str:
         kind = "nominal" if self.disturbance is None else type(self.disturbance).__name__
