@@ -54,6 +54,7 @@ robustly feasible.
 from __future__ import annotations
 
 import math
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -76,7 +77,19 @@ from slspy.mpc.dlmpc import (
 __all__ = ["RobustDLMPCSolver"]
 
 _NEWTON_STEPS = 80  # safeguarded Newton on a monotone scalar equation: converges in far fewer
-_CLARABEL = dict(tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11, max_iter=200)
+#: Clarabel's settings for the row subproblems (read-only: shared by every solve and thread)
+_CLARABEL = MappingProxyType(dict(tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11, max_iter=200))
+
+
+def _clarabel_settings() -> Any:
+    """Fresh Clarabel settings with :data:`_CLARABEL` applied, quiet."""
+    import clarabel
+
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    for key, value in _CLARABEL.items():
+        setattr(settings, key, value)
+    return settings
 
 
 # --------------------------------------------------------------------------- the disturbance set
@@ -320,10 +333,7 @@ def _general_solve(conic: dict, beta_star: np.ndarray, P: np.ndarray, D: np.ndar
     b = conic["b_const"] + conic["b_bound"] / scale - conic["b_sv"] @ sv_rows.ravel() + conic["b_sigma"] / scale
     cones = [clarabel.ZeroConeT(conic["n_eq"]), clarabel.NonnegativeConeT(conic["n_ineq"])]
     cones += [clarabel.SecondOrderConeT(int(d)) for d in conic["soc"]]
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    for key, value in _CLARABEL.items():
-        setattr(settings, key, value)
+    settings = _clarabel_settings()
     try:
         result = clarabel.DefaultSolver(Pm, qv, A, b, cones, settings).solve()
     except Exception as exc:  # Clarabel raises plain exceptions on bad data
@@ -1076,10 +1086,7 @@ class RobustDLMPCSolver(DLMPCSolver):
         np.add.at(q, lp["A_col"][gmask], lp["A_val"][gmask])  # each multiplier's cost gbar_l
         A_all = sp.vstack([A_fix, A[eq], A[nonneg]], format="csc")
         b_all = np.concatenate([b_fix, lp["b_const"][eq], np.zeros(nonneg.size)])
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        for key, value in _CLARABEL.items():
-            setattr(settings, key, value)
+        settings = _clarabel_settings()
         cones = [clarabel.ZeroConeT(fixed.size + eq.size), clarabel.NonnegativeConeT(nonneg.size)]
         result = clarabel.DefaultSolver(sp.csc_array((nvar, nvar)), q, A_all, b_all, cones, settings).solve()
         if str(result.status) not in ("Solved", "AlmostSolved"):

@@ -63,7 +63,7 @@ from slspy.synthesis.core.equations import equality_residual
 from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import StateFeedbackAchievability
-from slspy.synthesis.sls.hinf_cutting import _hinf_term, fir_hinf_peaks
+from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size, fir_hinf_peaks
 from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath, _ReducedLMI, toeplitz_dual_bound
 
 __all__ = ["HInfModalPath", "HInfDualBarrierPath", "scalar_mode_map", "solve_fir_hinf_lmi"]
@@ -739,16 +739,7 @@ class HInfDualBarrierPath(SolvePath):
     def _sizes(self, problem: SynthesisProblem) -> tuple[int, int, int, int]:
         """``(taps, r, s, m)`` of the problem's map, from its declared sizes (nothing built)."""
         module, _ = _hinf_term(problem)  # type: ignore[misc]
-        system = problem.system
-        weights = getattr(module, "weights", {})
-        rows, cols = system.n_regulated, system.n_disturbances
-        try:  # only an estimate: bad weights are reported when the map is built
-            if weights.get("C1") is not None:
-                rows = int(np.shape(weights["C1"])[0])
-            if weights.get("B1") is not None:
-                cols = int(np.shape(weights["B1"])[1])
-        except (ValueError, TypeError, IndexError):
-            pass
+        rows, cols = _map_size(module, problem.system)
         s, r = min(rows, cols), max(rows, cols)
         T = problem.horizon
         return T + 1, r, s, s * (s + 1) // 2 + T * s * s

@@ -192,15 +192,9 @@ class HInf(SLSObjective):
 
     def map_shape(self, problem: Any) -> tuple[int, int, int]:
         """``(T + 1, rows, cols)`` of the map whose norm this objective bounds, from declared sizes only."""
-        system = problem.system
-        rows, cols = system.n_regulated, system.n_disturbances
-        try:  # only an estimate: bad weights are reported when the map is built
-            if self.weights.get("C1") is not None:
-                rows = int(np.shape(self.weights["C1"])[0])
-            if self.weights.get("B1") is not None:
-                cols = int(np.shape(self.weights["B1"])[1])
-        except (ValueError, TypeError, IndexError):
-            pass
+        from slspy.synthesis.sls.hinf_cutting import _map_size
+
+        rows, cols = _map_size(self, problem.system)
         return problem.horizon + 1, rows, cols
 
     def conic_cost(self, problem: Any) -> tuple[float, float]:
