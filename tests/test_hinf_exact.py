@@ -16,7 +16,7 @@ from slspy.synthesis.sls import SLS, HInf, Locality
 from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
 from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath, scalar_mode_map, solve_fir_hinf_lmi
 
-MODAL, BARRIER = "hinf-modal", "hinf-dual-barrier"
+MODAL, BARRIER, PD = "hinf-modal", "hinf-dual-barrier", "hinf-primal-dual"
 LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 
@@ -131,11 +131,13 @@ def test_modal_refuses_what_does_not_decouple(chain3):
 # -- hinf-dual-barrier ---------------------------------------------------------------------------
 
 
-def test_barrier_locality_agrees_with_the_lmi_and_respects_the_support(chain4):
+@pytest.mark.parametrize("path", [PD, BARRIER])
+def test_barrier_locality_agrees_with_the_lmi_and_respects_the_support(chain4, path):
+    """Both Toeplitz-dual paths; ``"auto"`` takes the primal-dual one."""
     loc = Locality(**LOC)
-    res = _solve(chain4, 4, HInf(), loc, method="auto")
+    res = _solve(chain4, 4, HInf(), loc, method="auto" if path == PD else path)
     lmi = _solve(chain4, 4, HInf(), loc, method=LMI)
-    _check_certified(res, _sf_map(chain4, res.maps), BARRIER, tol=1e-6)
+    _check_certified(res, _sf_map(chain4, res.maps), path, tol=1e-6)
     assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
     assert res.info["hinf_lower_bound"] <= lmi.objective_value * (1 + 1e-7)
     masks = loc.support(chain4, 4)
@@ -165,12 +167,13 @@ def test_barrier_weighted_wide_map_agrees_with_the_lmi(chain3):
     assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
 
 
-def test_barrier_output_feedback_agrees_with_the_lmi():
+@pytest.mark.parametrize("path", [PD, BARRIER])
+def test_barrier_output_feedback_agrees_with_the_lmi(path):
     base = slspy.systems.chain(n=2)
     eye, zero = np.eye(2), np.zeros((2, 2))
     plant = slspy.LTISystem(A=base.dense("A"), B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
                             D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
-    res = _solve(plant, 2, HInf(), method="auto")
+    res = _solve(plant, 2, HInf(), method="auto" if path == PD else path)
     lmi = SLS(horizon=2, method=LMI, solver_options={"static_regularization_constant": 1e-7}).add(HInf()).solve(plant)
     d = plant.dense
     left, right = np.hstack([d("C1"), d("D12")]), np.vstack([d("B1"), d("D21")])
@@ -178,7 +181,7 @@ def test_barrier_output_feedback_agrees_with_the_lmi():
     phi = np.concatenate([np.concatenate([m["xx"], m["xy"]], axis=2), np.concatenate([m["ux"], m["uy"]], axis=2)],
                          axis=1)
     g = np.einsum("ij,tjk,kl->til", left, phi, right)
-    _check_certified(res, g, BARRIER, tol=1e-6)
+    _check_certified(res, g, path, tol=1e-6)
     assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
 
 

@@ -370,7 +370,7 @@ def test_certified_auto_and_refusals(chain3):
     # (tests/test_hinf_exact.py) and, among the conic paths, the certified one ranks first
     res = (SLS(horizon=4, method="cvxpy") + HInf() + Locality(**LOC)).solve(chain3)
     assert res.info["path"] == CERT
-    assert (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3).info["path"] == "hinf-dual-barrier"
+    assert (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3).info["path"] == "hinf-primal-dual"
     rows = {r["path"]: r for r in (SLS(horizon=4, solver="CLARABEL") + HInf()).plan(chain3)}
     assert not rows[CERT]["accepted"] and "SCS" in rows[CERT]["reason"]
     rows = {r["path"]: r for r in (SLS(horizon=4, solver_options={"max_iters": 10}) + HInf()).plan(chain3)}

@@ -21,6 +21,7 @@ from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchieva
 from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
 from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath
 from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath
+from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.objectives import blind_objective_reason
@@ -119,7 +120,8 @@ class SLS(ModularAlgorithm):
     parametrization = "sls"
     _paths = (
         RiccatiPath(), ColumnsPath(), ConicColumnsPath(), TwoSidedPath(), LocalTwoSidedPath(), KKTPath(),
-        HInfModalPath(), HInfDualBarrierPath(), HInfCuttingPlanePath(), HInfCertifiedPath(), CvxpyPath(),
+        HInfModalPath(), HInfPrimalDualPath(), HInfDualBarrierPath(), HInfCuttingPlanePath(), HInfCertifiedPath(),
+        CvxpyPath(),
     )
 
     def __init__(

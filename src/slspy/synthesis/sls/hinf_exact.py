@@ -473,24 +473,42 @@ def _symmetric_blocks(J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, in
     taps, rows, cols = shape
     idx = np.arange(taps * rows * cols).reshape(taps, rows, cols)
     moved = idx[:, pz][:, :, pw].ravel()  # (P g)[k] = g[moved[k]]
-    Jd = J.toarray()
-    PJ, Pg = Jd[moved], g0[moved]
-    Q, R = np.linalg.qr(Jd)
-    rhs = np.column_stack([PJ, Pg - g0])
-    sol = sla.solve_triangular(R, Q.T @ rhs)
-    scale = max(float(np.abs(rhs).max()), float(np.abs(g0).max()), 1e-300)
-    if np.abs(Jd @ sol - rhs).max() > 1e-10 * scale:
-        return None
+    J = sp.csr_array(J)
+    PJ, Pg = J[moved], g0[moved]
+    rhs_g = Pg - g0
+    scale = max(float(np.abs(PJ.data).max(initial=0.0)), float(np.abs(rhs_g).max(initial=0.0)),
+                float(np.abs(g0).max(initial=0.0)), 1e-300)
+
+    def misfit(sol: np.ndarray) -> float:
+        return float(np.abs(np.asarray(J @ sol) - np.column_stack([PJ.toarray(), rhs_g])).max())
+
+    # P J = J X, P g0 - g0 = J x0: the normal equations (sparse Gram) first, Householder QR if they are inaccurate
+    sol = None
+    try:
+        factor = sla.cho_factor(np.asarray((J.T @ J).todense()))
+        sol = sla.cho_solve(factor, np.column_stack([np.asarray((J.T @ PJ).todense()), J.T @ rhs_g]))
+        if misfit(sol) > 1e-10 * scale:
+            sol = None
+    except np.linalg.LinAlgError:
+        sol = None
+    if sol is None:
+        Q, R = np.linalg.qr(J.toarray())
+        sol = sla.solve_triangular(R, Q.T @ np.column_stack([PJ.toarray(), rhs_g]))
+        if misfit(sol) > 1e-10 * scale:
+            return None
     X, x0 = sol[:, :-1], sol[:, -1]
-    # (I + X) / 2 is a projection onto the fixed directions; its non-zero singular values are >= 1
-    Ur, sv, _ = np.linalg.svd((np.eye(X.shape[0]) + X) / 2.0)
-    N = Ur[:, sv > 0.5]
+    # (I + X) / 2 is a projection onto the fixed directions (X is an involution): its range by pivoted QR,
+    # whose diagonal separates the rank (entries of order one) from rounding
+    Qp, Rp, _ = sla.qr((np.eye(X.shape[0]) + X) / 2.0, pivoting=True, mode="economic")
+    diag = np.abs(np.diag(Rp))
+    rank = int(np.sum(diag > 1e-8 * max(float(diag[0]) if diag.size else 0.0, 1e-300)))
+    N = Qp[:, :rank]
     if N.shape[1] == 0:
         return None
     Vz, kz = _mirror_basis(pz)
     Vw, kw = _mirror_basis(pw)
-    Js = (Jd @ N).reshape(taps, rows, cols, -1)
-    gs = (g0 + Jd @ (x0 / 2.0)).reshape(taps, rows, cols)
+    Js = np.asarray(J @ N).reshape(taps, rows, cols, -1)
+    gs = (g0 + np.asarray(J @ (x0 / 2.0))).reshape(taps, rows, cols)
     Jt = np.tensordot(np.tensordot(Js, Vz, axes=([1], [0])), Vw, axes=([1], [0])).transpose(0, 2, 3, 1)
     gt = np.tensordot(np.tensordot(gs, Vz, axes=([1], [0])), Vw, axes=([1], [0]))
     blocks = []
@@ -665,6 +683,47 @@ class _DualBarrier:
         return g.reshape(self.shape)
 
 
+def _trim_taps(J: Any, g0: np.ndarray, shape: tuple[int, int, int]) -> tuple[Any, np.ndarray, tuple[int, int, int]]:
+    """Drop the leading and trailing taps that are zero for every ``y``: a delay leaves the norm unchanged.
+
+    (``G[0] = 0`` in every state-feedback map without ``D11``, for example; the dual then has one lag fewer.)
+    """
+    taps, rows, cols = shape
+    J = sp.csr_array(J)
+    width = rows * cols
+    live_rows = np.zeros(taps * width, dtype=bool)
+    live_rows[np.unique(J.nonzero()[0])] = True
+    live_rows |= np.asarray(g0) != 0
+    live = np.flatnonzero(live_rows.reshape(taps, width).any(axis=1))
+    if live.size == 0 or (live[0] == 0 and live[-1] == taps - 1):
+        return J, g0, shape
+    first, last = int(live[0]), int(live[-1])
+    keep = slice(first * width, (last + 1) * width)
+    return sp.csr_array(J[keep]), np.asarray(g0)[keep].copy(), (last - first + 1, rows, cols)
+
+
+class _Reduced:
+    r"""A reduced H-infinity problem: ``v = v_0 + N (W) y``, ``vec G = J y + g_0``, and its Toeplitz dual blocks.
+
+    With the mirror symmetry ``y = y_sym + N_sym \hat y`` and the blocks are in ``\hat y``; :meth:`full` maps
+    the blocks' variables back to ``y``, :meth:`map_of` gives the map ``G`` itself.
+    """
+
+    def __init__(self, **fields: Any) -> None:
+        self.__dict__.update(fields)
+
+    def full(self, yhat: np.ndarray) -> np.ndarray:
+        return yhat if self.Nsym is None else self.ysym + self.Nsym @ yhat
+
+    def map_of(self, yhat: np.ndarray) -> np.ndarray:
+        return (np.asarray(self.J @ self.full(yhat)) + self.g0).reshape(self.shape)
+
+    def exact_norm(self, yhat: np.ndarray) -> float:
+        """``||G||_inf`` of the map of ``yhat``: the largest of its blocks' norms (the blocks are an orthogonal
+        change of coordinates of the map, less its zero taps)."""
+        return max(fir_hinf_peaks(b.map_of(b.response(yhat)), all_peaks=False)[0] for b in self.blocks)
+
+
 class HInfDualBarrierPath(SolvePath):
     r"""A single :class:`~slspy.sls.HInf` objective by a barrier method on its block Toeplitz dual (exact, certified).
 
@@ -788,12 +847,10 @@ class HInfDualBarrierPath(SolvePath):
         memory = _barrier_bytes(taps, r, s, int(p)) + 8.0 * 2.0 * r * K * p  # and J, densified when reduced
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
 
-    def solve(self, problem: SynthesisProblem) -> Solution:
-        import scipy.linalg as sla
-
+    def _prepare(self, problem: SynthesisProblem) -> _Reduced:
+        """Eliminate the equalities, keep the directions that move the map, split by the mirror symmetry."""
         from slspy.synthesis.sls.hinf_fast import affine_null_space
 
-        started = time.perf_counter()
         module, alpha = _hinf_term(problem)  # type: ignore[misc]
         phi = problem.variables
         E, e = problem.stacked_equalities()
@@ -822,18 +879,45 @@ class HInfDualBarrierPath(SolvePath):
         found = self._symmetry(problem, module, J, g0, shape) if self.symmetry else None
         if found is not None:  # two decoupled Toeplitz blocks in the symmetry-adapted coordinates
             pieces, Nsym, ysym = found
-            blocks = [_DualBarrier(Jb, gb, sb) for Jb, gb, sb in pieces]
         else:
-            Nsym, ysym = None, None
-            blocks = [_DualBarrier(J, g0, shape)]
+            pieces, Nsym, ysym = [(J, g0, shape)], None, None
+        blocks = [_DualBarrier(*_trim_taps(Jb, gb, sb)) for Jb, gb, sb in pieces]
+        return _Reduced(module=module, alpha=alpha, E=E, e=e, v0=v0, N=N, W=W, J=J, g0=g0, shape=shape,
+                        blocks=blocks, Nsym=Nsym, ysym=ysym)
 
-        def full(yhat: np.ndarray) -> np.ndarray:
-            """The reduced coordinates ``y`` of the whole map for the barrier's own variables."""
-            return yhat if Nsym is None else ysym + Nsym @ yhat
+    def _finish(self, problem: SynthesisProblem, red: _Reduced, best: np.ndarray, upper: float, lower: float,
+                started: float, extra: dict[str, Any]) -> Solution:
+        """Map the best reduced point back, check the equations, report."""
+        phi = problem.variables
+        y = red.full(best)
+        v = red.v0 + red.N @ (y if red.W is None else red.W @ y)
+        if red.E.shape[0] and equality_residual(red.E, red.e, v) > problem.equality_tolerance:
+            raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
+                               "reconstruction (badly scaled equations)")
+        phi.set_value(v)
+        info: dict[str, Any] = {"n_variables": phi.n_variables, "n_reduced": int(red.J.shape[1]),
+                                "n_dual_parameters": int(sum(b.m for b in red.blocks)),
+                                "hinf_symmetry": red.Nsym is not None}
+        from slspy.synthesis.sls.norms import HInf
 
-        def map_of(yhat: np.ndarray) -> np.ndarray:
-            return (np.asarray(J @ full(yhat)) + g0).reshape(shape)
+        term = problem.objectives[0]
+        for mod in problem.modules:
+            if mod is term and type(red.module).report is HInf.report:
+                info["hinf_norm"] = upper  # computed exactly above; HInf.report would grid the whole map again
+                continue
+            info.update(mod.report(phi))
+        info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
+                     "hinf_tolerance": self.tol})
+        info.update(extra)
+        return Solution(maps=problem.algorithm.read_maps(phi), value=red.alpha * upper, solver=self.name,
+                        solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
 
+    def solve(self, problem: SynthesisProblem) -> Solution:
+        import scipy.linalg as sla
+
+        started = time.perf_counter()
+        red = self._prepare(problem)
+        blocks = red.blocks
         offsets = np.cumsum([0] + [b.m for b in blocks])
         m_total, K_total = int(offsets[-1]), sum(b.K for b in blocks)
         trace_row = np.concatenate([b.trace_row for b in blocks])
@@ -861,7 +945,7 @@ class HInfDualBarrierPath(SolvePath):
             if centred and np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(1.0, lo):
                 # the least-squares map of a centred point is near the central path's primal point: its exact
                 # norm is the upper bound (off the path the map is poor and its norm is not worth computing)
-                norm = fir_hinf_peaks(map_of(y), all_peaks=False)[0]
+                norm = red.exact_norm(y)
                 if norm < upper:
                     upper, best = norm, y
                 if upper - lower <= self.tol * max(1.0, lower):
@@ -914,18 +998,5 @@ class HInfDualBarrierPath(SolvePath):
         if not upper - lower <= self.tol * max(1.0, lower):
             raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
-        best = full(best)
-        v = v0 + N @ (best if W is None else W @ best)
-        if E.shape[0] and equality_residual(E, e, v) > problem.equality_tolerance:
-            raise PathDeclined("the eliminated equations do not hold to the problem's tolerance after "
-                               "reconstruction (badly scaled equations)")
-        phi.set_value(v)
-        info: dict[str, Any] = {"n_variables": phi.n_variables, "n_reduced": int(J.shape[1]),
-                                "n_dual_parameters": m_total, "hinf_symmetry": Nsym is not None}
-        for mod in problem.modules:
-            info.update(mod.report(phi))
-        info.update({"hinf_lower_bound": lower, "hinf_upper_bound": upper, "hinf_gap": upper - lower,
-                     "hinf_iterations": steps, "hinf_newton_steps": moves, "hinf_barrier_mu": mu,
-                     "hinf_tolerance": self.tol})
-        return Solution(maps=problem.algorithm.read_maps(phi), value=alpha * upper, solver=self.name,
-                        solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
+        return self._finish(problem, red, best, upper, lower, started,
+                            {"hinf_iterations": steps, "hinf_newton_steps": moves, "hinf_barrier_mu": mu})
