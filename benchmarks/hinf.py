@@ -1,10 +1,12 @@
 """H-infinity synthesis: the exact paths against the certified reduced LMI and the plain bounded-real LMI.
 
-The exact paths (src/slspy/synthesis/sls/hinf_exact.py) are ``"hinf-modal"``
-(modal decoupling; the chains without locality) and ``"hinf-dual-barrier"``
-(Newton on the block Toeplitz dual; any single HInf objective with at most
+The exact paths (src/slspy/synthesis/sls/hinf_exact.py, hinf_primal_dual.py) are
+``"hinf-modal"`` (modal decoupling; the chains without locality),
+``"hinf-primal-dual"`` (a primal-dual interior-point method on the block
+Toeplitz dual) and ``"hinf-dual-barrier"`` (Newton on the barrier of that
+dual); the last two take any single HInf objective with at most
 ``max_parameters`` dual parameters, so the 10-state chain with locality but not
-the 50-state one); a path that refuses a problem is recorded with its reason.
+the 50-state one. A path that refuses a problem is recorded with its reason.
 
 Problems: the paper's chain (10 states) and a 50-state chain, ``T = 20``,
 state feedback, ``SLS(horizon=20) + HInf()`` with and without
@@ -23,7 +25,7 @@ Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 the cores.
 
     python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts] [--horizon 20] [--append]
-    python benchmarks/hinf.py --methods hinf-modal hinf-dual-barrier auto --append   # the exact paths
+    python benchmarks/hinf.py --methods hinf-modal hinf-primal-dual hinf-dual-barrier auto --append   # exact paths
 """
 
 from __future__ import annotations
@@ -109,7 +111,7 @@ def main() -> None:
         if args.only is not None and n != args.only:
             continue
         for local in (False, True):
-            methods = ("hinf-modal", "hinf-dual-barrier", "scs-hinf-certified", "cvxpy") + (
+            methods = ("hinf-modal", "hinf-primal-dual", "hinf-dual-barrier", "scs-hinf-certified", "cvxpy") + (
                 ("cvxpy-hinf-cuts",) if args.cuts else ())
             if args.methods:
                 methods = tuple(args.methods)

@@ -280,7 +280,7 @@ def test_hinf_of_an_empty_map_warns_and_is_zero_on_every_path(kw, why):
         assert result.status == "optimal" and result.info["path"] == "cvxpy"
         assert result.objective_value == 0.0 and result.info["hinf_norm"] == 0.0
         _achievable(A_SMALL, np.eye(2), np.asarray(result.maps["x"]), np.asarray(result.maps["u"]))
-    for method in ("hinf-modal", "hinf-dual-barrier", "cvxpy-hinf-cuts", "scs-hinf-certified"):
+    for method in ("hinf-modal", "hinf-primal-dual", "hinf-dual-barrier", "cvxpy-hinf-cuts", "scs-hinf-certified"):
         with pytest.warns(DegenerateProblemWarning, match=why), \
                 pytest.raises(slspy.NotSupportedError, match="map from w to z is empty"):
             (SLS(horizon=4, method=method) + HInf()).solve(system)

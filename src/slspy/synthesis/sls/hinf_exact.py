@@ -913,6 +913,13 @@ class HInfDualBarrierPath(SolvePath):
                         solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
+        from slspy.synthesis.core.executors import single_threaded
+
+        # many small dense products and factorizations: OpenBLAS's threads cost more than they save
+        with single_threaded():
+            return self._solve_barrier(problem)
+
+    def _solve_barrier(self, problem: SynthesisProblem) -> Solution:
         import scipy.linalg as sla
 
         started = time.perf_counter()

@@ -135,7 +135,9 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
         cost = super().estimate(problem)
         # the barrier's estimate is capped below the generic paths'; rank this path just below it
         barrier = HInfDualBarrierPath.estimate(HInfDualBarrierPath(), problem)
-        return Cost(seconds=min(cost.seconds, 0.9 * barrier.seconds), memory=cost.memory)
+        taps, _, s, _ = self._sizes(problem)
+        # and the iterate's K x K matrices (S, W, Z^-1, the factors and the steps), K = (T+1) s
+        return Cost(seconds=min(cost.seconds, 0.9 * barrier.seconds), memory=cost.memory + 8.0 * 14 * (taps * s)**2)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         # many small dense products and factorizations: OpenBLAS's threads cost more than they save
