@@ -173,3 +173,28 @@ def test_zero_taps_are_trimmed_without_changing_the_norm():
     full = (J.reshape(-1, 4) @ y + g0.ravel()).reshape(taps, rows, cols)
     assert red.exact_norm(y) == pytest.approx(fir_hinf_peaks(full)[0], rel=1e-12)
     assert red.exact_norm(y) == pytest.approx(fir_hinf_norm(full, n_grid=1 << 14), rel=1e-8)
+
+
+def test_the_size_limit_counts_the_halves_of_a_mirror_symmetric_plant():
+    """chain(4), T = 3: the unreduced dual has 10 + 3 * 16 = 58 parameters, the two mirror halves 2 (3 + 3 * 4) = 30.
+    With max_parameters=40 the path accepts the symmetric plant and solves it (the LMI's optimum); a support that
+    breaks the mirror leaves the full dual (42 parameters once the zero tap is dropped), and the path declines
+    saying why, while method="auto" answers through another path."""
+    from slspy.sls import SupportMask
+
+    plant = slspy.systems.chain(n=4)
+    path = HInfPrimalDualPath(max_parameters=40)
+    rows = {r["path"]: r for r in (SLS(horizon=3, method=path) + HInf() + Locality(**LOC)).plan(plant)}
+    assert rows[PD]["accepted"]
+    res = _solve(plant, 3, HInf(), Locality(**LOC), method=path)
+    lmi = _solve(plant, 3, HInf(), Locality(**LOC), method=LMI)
+    assert res.info["hinf_symmetry"] and res.info["n_dual_parameters"] <= 40
+    assert res.objective_value == pytest.approx(lmi.objective_value, rel=1e-6)
+    mask = np.ones((4, 4, 4), dtype=bool)
+    mask[:, 0, 1] = False  # u_0 may not react to w_1; its mirror u_3 <- w_2 stays allowed
+    with pytest.raises(NotSupportedError, match="mirror symmetry"):
+        _solve(plant, 3, HInf(), SupportMask({"u": mask}), method=path)
+    # without the symmetry the unreduced count decides, as before
+    rows = {r["path"]: r for r in (SLS(horizon=3, method=HInfPrimalDualPath(max_parameters=40, symmetry=False))
+                                   + HInf()).plan(plant)}
+    assert not rows[PD]["accepted"] and "58 parameters" in rows[PD]["reason"]

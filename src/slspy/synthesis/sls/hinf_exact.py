@@ -796,17 +796,34 @@ class HInfDualBarrierPath(SolvePath):
         self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
 
     def _sizes(self, problem: SynthesisProblem) -> tuple[int, int, int, int]:
-        """``(taps, r, s, m)`` of the problem's map, from its declared sizes (nothing built)."""
+        """``(taps, r, s, m)`` of the problem's map, from its declared sizes (nothing built).
+
+        ``m`` counts the dual parameters of the two half-size blocks when the unreduced dual is above
+        ``max_parameters``, the halves are not, and the plant has the mirror symmetry (checked on the plant's
+        matrices only, so only for such mid-sized maps; if the maps break it, :meth:`_prepare` declines).
+        """
         module, _ = _hinf_term(problem)  # type: ignore[misc]
         rows, cols = _map_size(module, problem.system)
         s, r = min(rows, cols), max(rows, cols)
         T = problem.horizon
-        return T + 1, r, s, s * (s + 1) // 2 + T * s * s
+
+        def count(side: int) -> int:
+            return side * (side + 1) // 2 + T * side * side
+
+        m = count(s)
+        halves = count(s // 2) + count(s - s // 2)
+        if self.symmetry and halves <= self.max_parameters < m:
+            found = self._plant_mirror(problem, module)
+            if found is not None:
+                pz, pw = found
+                perm = pw if cols <= rows else pz
+                plus = int(_mirror_basis(perm)[1])
+                m = count(plus) + count(s - plus)
+        return T + 1, r, s, m
 
     @staticmethod
-    def _symmetry(problem: SynthesisProblem, module: Any, J: sp.csr_array, g0: np.ndarray,
-                  shape: tuple[int, int, int]) -> Any:
-        """The reduced blocks of :func:`_symmetric_blocks` when reversing the states is a symmetry, else ``None``."""
+    def _plant_mirror(problem: SynthesisProblem, module: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """:func:`mirror_symmetry` of the state-feedback plant (with the objective's weights), else ``None``."""
         system = problem.system
         if not getattr(system, "state_feedback", False):
             return None
@@ -814,9 +831,15 @@ class HInfDualBarrierPath(SolvePath):
         try:
             mats = [system.dense(k) if weights.get(k) is None else np.asarray(weights[k], dtype=float)
                     for k in ("A", "B1", "B2", "C1", "D12")]
-            found = mirror_symmetry(*mats)
+            return mirror_symmetry(*mats)
         except (TypeError, ValueError, IndexError):
             return None
+
+    @classmethod
+    def _symmetry(cls, problem: SynthesisProblem, module: Any, J: sp.csr_array, g0: np.ndarray,
+                  shape: tuple[int, int, int]) -> Any:
+        """The reduced blocks of :func:`_symmetric_blocks` when reversing the states is a symmetry, else ``None``."""
+        found = cls._plant_mirror(problem, module)
         if found is None:
             return None
         return _symmetric_blocks(J, g0, shape, *found)
@@ -882,6 +905,10 @@ class HInfDualBarrierPath(SolvePath):
         else:
             pieces, Nsym, ysym = [(J, g0, shape)], None, None
         blocks = [_DualBarrier(*_trim_taps(Jb, gb, sb)) for Jb, gb, sb in pieces]
+        if sum(b.m for b in blocks) > self.max_parameters:
+            raise PathDeclined(f"the block Toeplitz dual has {sum(b.m for b in blocks)} parameters, above "
+                               f"max_parameters={self.max_parameters} (the maps do not have the plant's mirror "
+                               "symmetry, which halves it)")
         return _Reduced(module=module, alpha=alpha, E=E, e=e, v0=v0, N=N, W=W, J=J, g0=g0, shape=shape,
                         blocks=blocks, Nsym=Nsym, ysym=ysym)
 
