@@ -366,7 +366,12 @@ def _barrier_bytes(taps: int, r: int, s: int, p: int) -> float:
     m = s * (s + 1) / 2 + (taps - 1) * s * s
     n = taps * s * s
     K = taps * s
-    return 8.0 * (2 * n * n + 3 * m * m + 3 * m * p + 2 * p * p + 3 * r * taps * K + 4 * K * K) + 4 * _CHUNK_BYTES
+    # logdet_hessian's shifted copies (three at a time) hold `lags` lags each, at most _CHUNK_BYTES but at least
+    # one lag; their products are (lags s^2) x (lags s^2)
+    one_lag = 8.0 * taps * taps * s * s
+    lags = max(1, min(taps, int(_CHUNK_BYTES // one_lag)))
+    chunks = 4.0 * lags * one_lag + 8.0 * 3 * (lags * s * s) ** 2
+    return 8.0 * (2 * n * n + 3 * m * m + 3 * m * p + 2 * p * p + 3 * r * taps * K + 4 * K * K) + chunks
 
 
 def _least_squares(parts: list[tuple[np.ndarray, np.ndarray, float]]) -> tuple[np.ndarray, float, Any]:
@@ -745,7 +750,9 @@ class HInfDualBarrierPath(SolvePath):
     minimizer ``y``. So each iterate gives a primal map (the upper bound: its exact
     norm, :func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`) and a dual bound
     (:math:`\sqrt{d}`, valid for any positive definite ``Z``), and the gap closes as
-    ``mu -> 0``. Stopping rule: ``upper - lower <= tol * max(1, lower)``; after
+    ``mu -> 0``. Stopping rule: ``upper - lower <= tol * max(floor, lower)`` (relative whatever the
+    scale of the map; ``floor``, ``1e-6`` times the largest column of ``J`` and at most 1, only matters for
+    an optimum near zero); after
     ``max_steps`` Newton steps without it the path declines
     (:class:`~slspy.synthesis.core.paths.PathDeclined`).
 
@@ -868,6 +875,9 @@ class HInfDualBarrierPath(SolvePath):
         W = None
         gram = np.asarray((J.T @ J).todense())
         scale = float(np.max(np.diag(gram), initial=0.0))
+        # the gap is measured relative to the lower bound, down to a floor far below the map's own scale (the
+        # largest column of J) for an exact zero optimum; never above 1, so never looser than tol * max(1, lower)
+        floor = min(1.0, 1e-6 * float(np.sqrt(scale)))
         # keep only the directions of y that move the map: the least-squares Gram must be definite
         if not float(np.min(np.linalg.eigvalsh(gram))) > 1e-10 * scale:
             U, sv, Wt = np.linalg.svd(J.toarray(), full_matrices=False)
@@ -883,7 +893,7 @@ class HInfDualBarrierPath(SolvePath):
             pieces, Nsym, ysym = [(J, g0, shape)], None, None
         blocks = [_DualBarrier(*_trim_taps(Jb, gb, sb)) for Jb, gb, sb in pieces]
         return _Reduced(module=module, alpha=alpha, E=E, e=e, v0=v0, N=N, W=W, J=J, g0=g0, shape=shape,
-                        blocks=blocks, Nsym=Nsym, ysym=ysym)
+                        blocks=blocks, Nsym=Nsym, ysym=ysym, floor=floor)
 
     def _finish(self, problem: SynthesisProblem, red: _Reduced, best: np.ndarray, upper: float, lower: float,
                 started: float, extra: dict[str, Any]) -> Solution:
@@ -949,13 +959,13 @@ class HInfDualBarrierPath(SolvePath):
             steps += 1
             lo = float(np.sqrt(max(d, 0.0)))
             lower = max(lower, lo)
-            if centred and np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(1.0, lo):
+            if centred and np.sqrt(d + mu * K_total) - lo <= 10.0 * self.tol * max(red.floor, lo):
                 # the least-squares map of a centred point is near the central path's primal point: its exact
                 # norm is the upper bound (off the path the map is poor and its norm is not worth computing)
                 norm = red.exact_norm(y)
                 if norm < upper:
                     upper, best = norm, y
-                if upper - lower <= self.tol * max(1.0, lower):
+                if upper - lower <= self.tol * max(red.floor, lower):
                     break
             centred = False
             if parts is None:  # the derivatives at theta; a change of mu alone reuses them
@@ -1002,7 +1012,7 @@ class HInfDualBarrierPath(SolvePath):
             theta = trial
             chols, logdet, y, d, factor, Hs = state
             parts = None
-        if not upper - lower <= self.tol * max(1.0, lower):
+        if not upper - lower <= self.tol * max(red.floor, lower):
             raise PathDeclined(f"the dual barrier did not close the gap in {self.max_steps} Newton steps "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
         return self._finish(problem, red, best, upper, lower, started,

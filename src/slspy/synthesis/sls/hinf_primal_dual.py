@@ -47,9 +47,11 @@ on the same factorization; one step length for all variables,
 (:func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`) of the map of the
 current ``y``, computed once :math:`\sqrt{\lambda}` is within the tolerance of the lower
 bound :math:`\sqrt{d(\theta)}`; the path returns when
-``upper - lower <= tol * max(1, lower)``, so the returned value is the exact norm of the
-returned map and within ``tol`` of the optimum. After ``max_iterations``, a step
-shorter than ``1e-8`` or a factorization that fails, it declines
+``upper - lower <= tol * max(floor, lower)``, so the returned value is the exact norm of the
+returned map and within ``tol`` (relative) of the optimum whatever the scale of the map
+(``floor``, ``1e-6`` times the largest column of ``J`` and at most 1, only matters for an
+optimum near zero). After ``max_iterations``, a step shorter than ``1e-8`` or a
+factorization that fails, it declines
 (:class:`~slspy.synthesis.core.paths.PathDeclined`) and the next path answers.
 
 Cost per iteration: the same products as one Newton step of the dual
@@ -157,13 +159,13 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
             try:
                 d = it.dual_value()
                 lower = max(lower, float(np.sqrt(max(d, 0.0))))
-                if np.sqrt(max(it.lam, 0.0)) - lower <= 0.5 * tol * max(1.0, lower):
+                if np.sqrt(max(it.lam, 0.0)) - lower <= 0.5 * tol * max(red.floor, lower):
                     # the primal objective says the gap is closed: the exact norm of the map decides
                     checks += 1
                     norm = red.exact_norm(it.y)
                     if norm < upper:
                         upper, best = norm, it.y
-                    if upper - lower <= tol * max(1.0, lower):
+                    if upper - lower <= tol * max(red.floor, lower):
                         break
                 newton = _Newton(it)
             except np.linalg.LinAlgError as exc:
