@@ -228,8 +228,9 @@ def test_persymmetric_plants_with_actuators_at_the_ends(n):
 
 def test_a_stalled_symmetric_solve_hands_over_to_the_barrier():
     """_persymmetric(5) at T = 5: with the symmetry the primal-dual steps shrink to 0.02 (one symmetry block's
-    Z tends to zero, the least-squares Gram in its variables becomes singular) and the path declines after 60
-    iterations (lower 4.46863, upper 4.47854); "auto" then answers by the barrier, with the LMI's optimum."""
+    Z tends to zero, the least-squares Gram in its variables becomes singular); the path used to decline after 60
+    iterations (lower 4.46863, upper 4.47854). "auto" answers with the LMI's optimum, and so does the unreduced
+    primal-dual solve."""
     plant, _, _, mods = _persymmetric(5)
     lmi = _solve(plant, 5, *mods, method=LMI).objective_value
     res = _solve(plant, 5, *mods, method="auto")
@@ -239,11 +240,14 @@ def test_a_stalled_symmetric_solve_hands_over_to_the_barrier():
     assert plain.objective_value == pytest.approx(lmi, rel=1e-6)
 
 
-@pytest.mark.xfail(strict=True, raises=NotSupportedError,
-                   reason="known limitation: the primal-dual steps stall when a symmetry block becomes inactive")
 def test_the_primal_dual_path_solves_the_stalled_symmetric_case():
+    """_persymmetric(5) at T = 5: the symmetry-reduced steps stay short (one block inactive), so the path restarts
+    without the reduction and returns the LMI's optimum itself (info says so)."""
     plant, _, _, mods = _persymmetric(5)
-    _solve(plant, 5, *mods, method=PD)
+    lmi = _solve(plant, 5, *mods, method=LMI).objective_value
+    res = _solve(plant, 5, *mods, method=PD)
+    assert res.info["hinf_symmetry_restart"] and not res.info["hinf_symmetry"]
+    assert res.objective_value == pytest.approx(lmi, rel=1e-6)
 
 
 def test_a_symmetric_d11_keeps_the_symmetry_and_an_asymmetric_one_breaks_it():

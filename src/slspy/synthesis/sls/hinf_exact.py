@@ -877,7 +877,7 @@ class HInfDualBarrierPath(SolvePath):
         memory = _barrier_bytes(taps, r, s, int(p)) + 8.0 * 2.0 * r * K * p  # and J, densified when reduced
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
 
-    def _prepare(self, problem: SynthesisProblem) -> _Reduced:
+    def _prepare(self, problem: SynthesisProblem, *, symmetry: bool | None = None) -> _Reduced:
         """Eliminate the equalities, keep the directions that move the map, split by the mirror symmetry."""
         from slspy.synthesis.sls.hinf_fast import affine_null_space
 
@@ -909,7 +909,8 @@ class HInfDualBarrierPath(SolvePath):
                 raise PathDeclined("no decision variable moves the map: the plain path handles a constant map")
             W = Wt[:rank].T
             J = sp.csr_array(U[:, :rank] * sv[:rank])
-        found = self._symmetry(problem, module, J, g0, shape) if self.symmetry else None
+        use = self.symmetry if symmetry is None else symmetry
+        found = self._symmetry(problem, module, J, g0, shape) if use else None
         if found is not None:  # two decoupled Toeplitz blocks in the symmetry-adapted coordinates
             pieces, Nsym, ysym = found
         else:

@@ -149,7 +149,20 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
     def _solve(self, problem: SynthesisProblem) -> Solution:
         started = time.perf_counter()
         red = self._prepare(problem)
+        try:
+            return self._iterate(problem, red, started, may_stall=red.Nsym is not None)
+        except _Stalled:
+            # Seen when one mirror block is inactive at the optimum (its Z tends to zero and the least-squares
+            # Gram of the variables only it sees becomes singular): the unreduced problem converges.
+            red = self._prepare(problem, symmetry=False)
+            return self._iterate(problem, red, started, may_stall=False, extra={"hinf_symmetry_restart": True})
+
+    def _iterate(self, problem: SynthesisProblem, red: Any, started: float, *, may_stall: bool,
+                 extra: dict[str, Any] | None = None) -> Solution:
+        """The interior-point iterations on a reduced problem; ``_Stalled`` when ``may_stall`` and the steps
+        stay short (below 0.2 for five iterations after the tenth)."""
         tol = self.tol
+        short = 0
         try:
             it = _Iterate.start(red.blocks)
         except np.linalg.LinAlgError as exc:
@@ -181,14 +194,24 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
             move = newton.direction(rhs, self.step_fraction)
             step = move.step
             if not (np.isfinite(step) and step > 1e-8):
+                if may_stall:
+                    raise _Stalled
                 raise PathDeclined(f"the primal-dual step stalled in iteration {iteration} (lower {lower:.10g}, "
                                    f"upper {upper:.10g})")
+            short = short + 1 if step < 0.2 else 0
+            if may_stall and iteration > 10 and short >= 5:
+                raise _Stalled
             it = it.moved(move)
         else:
             raise PathDeclined(f"the primal-dual method did not close the gap in {self.max_iterations} iterations "
                                f"(lower {lower:.10g}, upper {upper:.10g})")
         return self._finish(problem, red, best, upper, lower, started,
-                            {"hinf_iterations": iteration, "hinf_norm_checks": checks, "hinf_last_step": step})
+                            {"hinf_iterations": iteration, "hinf_norm_checks": checks, "hinf_last_step": step,
+                             "hinf_symmetry_restart": False, **(extra or {})})
+
+
+class _Stalled(Exception):
+    """The steps of a symmetry-reduced solve stay short: retry without the reduction."""
 
 
 class _Iterate:
