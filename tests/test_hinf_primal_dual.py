@@ -198,3 +198,21 @@ def test_the_size_limit_counts_the_halves_of_a_mirror_symmetric_plant():
     rows = {r["path"]: r for r in (SLS(horizon=3, method=HInfPrimalDualPath(max_parameters=40, symmetry=False))
                                    + HInf()).plan(plant)}
     assert not rows[PD]["accepted"] and "58 parameters" in rows[PD]["reason"]
+
+
+def test_the_symmetric_estimates_cover_the_measured_peak_and_are_not_far_above_it():
+    """The plan's memory for the paper's chain with locality (T = 12, mirror halves) against tracemalloc's peak of
+    the solve: at least the peak, at most four times it (the unreduced count was ten times too high)."""
+    import tracemalloc
+
+    plant = slspy.systems.chain(n=10)
+    alg = SLS(horizon=12, method=PD) + HInf() + Locality(**LOC)
+    row = {r["path"]: r for r in alg.plan(plant)}[PD]
+    tracemalloc.start()
+    try:
+        res = alg.solve(plant)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert res.info["hinf_symmetry"]
+    assert peak <= row["memory"] <= 4.0 * peak

@@ -73,7 +73,8 @@ from slspy.exceptions import InvalidValueError
 from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath
+from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size
+from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, _barrier_bytes, _mirror_basis
 
 __all__ = ["HInfPrimalDualPath"]
 
@@ -119,8 +120,8 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
 
     name = "hinf-primal-dual"
 
-    #: seconds per 1e9 multiply-adds, and iterations (benchmarks/hinf.py, 2 shared cores)
-    model = (0.12, 14)
+    #: seconds per 1e9 multiply-adds (one thread), and iterations (chains of 4 to 20 states with locality, T = 20)
+    model = (0.05, 14)
 
     def __init__(self, *, tol: float = 1e-6, max_iterations: int = 60, step_fraction: float = 0.95,
                  max_parameters: int = 6000, symmetry: bool = True) -> None:
@@ -134,12 +135,39 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
         self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
-        cost = super().estimate(problem)
-        # the barrier's estimate is capped below the generic paths'; rank this path just below it
+        taps, r, s, _ = self._sizes(problem)
+        sides = [s]
+        rows = [r]
+        # the two mirror halves, when the plant has the symmetry (checked on the plant's matrices, small ones only)
+        if self.symmetry and problem.system.n_states <= 2000 and s <= 200:
+            found = self._plant_mirror(problem, _hinf_term(problem)[0])  # type: ignore[index]
+            if found is not None:
+                pz, pw = found
+                rows_, cols_ = _map_size(_hinf_term(problem)[0], problem.system)  # type: ignore[index]
+                side, other = (pw, pz) if cols_ <= rows_ else (pz, pw)
+                plus, plus_other = int(_mirror_basis(side)[1]), int(_mirror_basis(other)[1])
+                sides, rows = [plus, s - plus], [plus_other, r - plus_other]
+        T = problem.horizon
+        m = float(sum(b * (b + 1) / 2 + T * b * b for b in sides if b))
+        p = float(max(problem.n_variables_estimate, 1)) / 3.0  # about a third survive the elimination
+        pb = p / len(sides)  # the mirror-invariant maps: about half of them
+        # per iteration: the Newton factorization and its Schur part, log det's Hessian at W, the Gram and D
+        flops = m**3 / 3.0 + pb * pb * m + m * m * pb
+        for b, rb in zip(sides, rows):
+            K = taps * b
+            flops += 2.0 * taps**4 * b**4 + rb * K * K * pb + K * rb * pb * pb + 2.0 * b * pb * rb * taps * K
+        per_gflop, iterations = self.model
+        seconds = 0.1 + iterations * per_gflop * flops / 1e9 + 2e-9 * p**3  # and the elimination, the symmetry
         barrier = HInfDualBarrierPath.estimate(HInfDualBarrierPath(), problem)
-        taps, _, s, _ = self._sizes(problem)
-        # and the iterate's K x K matrices (S, W, Z^-1, the factors and the steps), K = (T+1) s
-        return Cost(seconds=min(cost.seconds, 0.9 * barrier.seconds), memory=cost.memory + 8.0 * 14 * (taps * s)**2)
+        # rank this path just below the barrier, which is capped below the generic paths (see its estimate)
+        seconds = min(seconds, 0.9 * barrier.seconds)
+        # memory: each block's derivatives, the whole m x m system (three copies), the iterate's K x K matrices
+        # (S, W, Z^-1, the factors and the steps) and J, densified when reduced
+        memory = problem.algorithm.mask_bytes(problem) + 8.0 * 3.0 * m * m + 8.0 * 2.0 * r * taps * s * p
+        for b, rb in zip(sides, rows):
+            mb = b * (b + 1) / 2 + T * b * b
+            memory += _barrier_bytes(taps, rb, b, int(pb)) - 8.0 * 3.0 * mb * mb + 8.0 * 14 * (taps * b)**2
+        return Cost(seconds=seconds, memory=memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         # many small dense products and factorizations: OpenBLAS's threads cost more than they save
