@@ -24,7 +24,7 @@ Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 (``os.getloadavg``) is recorded before and after, since other jobs may share
 the cores.
 
-    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--cuts] [--horizon 20] [--append]
+    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--sizes 10 50] [--cuts] [--horizon 20] [--append]
     python benchmarks/hinf.py --methods hinf-modal hinf-primal-dual hinf-dual-barrier auto --append   # exact paths
 """
 
@@ -95,6 +95,7 @@ def main() -> None:
     parser.add_argument("--limit", type=float, default=600.0)
     parser.add_argument("--limit50", type=float, default=120.0, help="limit for the 50-state chain")
     parser.add_argument("--only", type=int, default=None, help="run only the chain of this many states")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50], help="chain sizes (default 10 50)")
     parser.add_argument("--cuts", action="store_true", help="also run the cutting-plane path")
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--methods", nargs="+", default=None, help="run only these paths")
@@ -107,7 +108,7 @@ def main() -> None:
             "goal": "paper chain T=20 < 2 s, 50-state chain T=20 < 60 s, with and without locality",
             "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "methods": args.methods, "local": args.local}
     rows = []
-    for n in (10, 50):
+    for n in args.sizes:
         if args.only is not None and n != args.only:
             continue
         for local in (False, True):
