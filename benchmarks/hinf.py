@@ -24,7 +24,7 @@ Prints a table and writes ``benchmarks/results/hinf.json``; the machine load
 (``os.getloadavg``) is recorded before and after, since other jobs may share
 the cores.
 
-    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--sizes 10 50] [--cuts] [--horizon 20] [--append]
+    python benchmarks/hinf.py [--limit 600] [--limit50 120] [--only 10] [--sizes 10 50] [--cuts] [--horizon 20]
     python benchmarks/hinf.py --methods hinf-modal hinf-primal-dual hinf-dual-barrier auto --append   # exact paths
 """
 
