@@ -48,19 +48,28 @@ def _random_weights(rng, n, m, nz, nw, *, d11):
 # -- defects found in the review --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("path", [PD, BARRIER])
-@pytest.mark.parametrize("beta", [1e-3, 1e-8])
+@pytest.mark.parametrize("path, beta", [(PD, 1e-3), (PD, 1e-8), (BARRIER, 1e-3), (BARRIER, 1e-8),
+                                        ("scs-hinf-certified", 1e-3), ("cvxpy-hinf-cuts", 1e-8)])
 def test_the_gap_is_relative_for_maps_of_small_norm(path, beta):
     """Reproduction: chain(4), B1 = 1e-8 I, SLS(horizon=4, method="hinf-primal-dual") + HInf() + Locality(d=3,
     comm_speed=2, act_delay=1) returned 1.4377e-08 after one iteration, 23% above the optimum 1.17205e-08
     (B1 scales the map, so the optimum is 1e-8 times the unscaled one); with B1 = 1e-3 I it was 7e-5 too high
-    (the barrier 2.8e-4). The stopping rule ``upper - lower <= tol * max(1, lower)`` was absolute below 1; it is
-    relative now, down to a floor far below the map's scale."""
+    (the barrier 2.8e-4; "scs-hinf-certified" and "cvxpy-hinf-cuts" returned 1.3474e-8). The stopping rule
+    ``upper - lower <= tol * max(1, lower)`` was absolute below 1; it is relative now on every certified path,
+    down to a floor far below the map's scale."""
     base = slspy.systems.chain(n=4)
     d = base.dense
     scaled = slspy.LTISystem(A=d("A"), B1=beta * d("B1"), B2=d("B2"), C1=d("C1"), D12=d("D12"))
     ref = _solve(base, 4, HInf(), Locality(**LOC), method=LMI).objective_value
-    res = _solve(scaled, 4, HInf(), Locality(**LOC), method=path)
+    if path in (PD, BARRIER):
+        res = _solve(scaled, 4, HInf(), Locality(**LOC), method=path)
+    else:
+        # the conic paths may not reach a relative 1e-6 at this scale: a typed refusal, never a wrong value
+        try:
+            res = _solve(scaled, 4, HInf(), Locality(**LOC), method=path)
+        except (NotSupportedError, slspy.SolverError) as exc:
+            assert "did not close" in str(exc) or "stalled" in str(exc) or "failed" in str(exc)
+            return
     assert res.objective_value == pytest.approx(beta * ref, rel=1e-6)
     assert res.info["hinf_lower_bound"] <= beta * ref * (1 + 1e-7)
     assert res.info["hinf_gap"] <= 1e-6 * res.info["hinf_lower_bound"]
@@ -310,7 +319,8 @@ def test_degenerate_maps():
 
 
 def test_many_threads_get_the_serial_answers_and_the_blas_limit_is_restored():
-    """Six different problems (symmetric or not, D11, scaled objective) in six threads, twice."""
+    """Six different problems (symmetric or not, D11, scaled objective) in six threads, twice: the serial answers
+    (to rounding), and the BLAS thread counts are restored afterwards."""
     from threadpoolctl import threadpool_info
 
     before = [i["num_threads"] for i in threadpool_info()]
@@ -341,9 +351,12 @@ def test_many_threads_get_the_serial_answers_and_the_blas_limit_is_restored():
             t.join()
         assert not errors
         for k, ref in enumerate(serial):
-            assert out[k].objective_value == ref.objective_value
+            # not bit for bit: a solve started off the main thread may run OpenBLAS with its own thread count
+            # (see slspy.synthesis.core.executors.single_threaded), which changes the last bits of large products
+            assert out[k].objective_value == pytest.approx(ref.objective_value, rel=1e-10)
             for name in ("x", "u"):
-                np.testing.assert_array_equal(out[k].maps[name], ref.maps[name])
+                np.testing.assert_allclose(out[k].maps[name], ref.maps[name], rtol=0,
+                                           atol=1e-9 * max(1.0, float(np.abs(ref.maps[name]).max())))
     assert [i["num_threads"] for i in threadpool_info()] == before
 
 

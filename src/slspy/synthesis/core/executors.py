@@ -79,7 +79,11 @@ def single_threaded() -> _BlasLimiter:
     OpenBLAS's threading thresholds, so its numbers do not depend on the
     thread count. (Recent OpenBLAS builds ignore a thread count set from a
     thread other than the main one; solves started there run as they would
-    without the limit, with the same results.)
+    without the limit, with the same results.) The exact H-infinity paths
+    (``"hinf-primal-dual"``, ``"hinf-dual-barrier"``) run under it too, for
+    speed; their products reach hundreds to thousands of rows, so a solve
+    started off the main thread may differ from the same solve on the main
+    thread in the last bits.
     """
     return _BLAS
 

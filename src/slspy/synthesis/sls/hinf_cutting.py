@@ -23,7 +23,8 @@ bounded), so the relaxation's optimum ``t`` is a **lower bound** of the H-infini
 optimum. After each solve the exact norm of the current map is computed by
 :func:`fir_hinf_peaks` (an **upper bound**: the map is achievable); every
 local maximum above ``t`` enters the working set with its singular direction.
-The loop stops when ``upper - lower <= tol * max(1, lower)``.
+The loop stops when ``upper - lower <= tol * max(floor, lower)`` (:func:`gap_floor`: relative whatever the
+scale of the map).
 
 The returned map is the last relaxation's, its objective value is the exact
 norm of that map (an upper bound), and ``result.info`` carries
@@ -209,6 +210,20 @@ def _map_size(module: Any, system: Any) -> tuple[int, int]:
     return int(rows), int(cols)
 
 
+def gap_floor(J: Any) -> float:
+    """Below this lower bound the certified gap stops being relative: ``1e-6`` times the largest column of ``J``.
+
+    ``J`` maps the decision variables to the map's coefficients, so its column norms are the map's own scale;
+    the floor is at most 1, so ``tol * max(floor, lower)`` is never looser than ``tol * max(1, lower)``, and only
+    an optimum near zero (relative to that scale) meets it.
+    """
+    J = sp.csr_array(J)
+    if J.nnz == 0:
+        return 1.0
+    columns = np.sqrt(np.asarray(J.multiply(J).sum(axis=0)).ravel())
+    return min(1.0, 1e-6 * float(columns.max()))
+
+
 def _hinf_term(problem: SynthesisProblem) -> tuple[Any, float] | str:
     """``(module, weight)`` of the problem's one frequency-sampleable objective, or why there is none.
 
@@ -248,7 +263,7 @@ class HInfCuttingPlanePath(SolvePath):
     Parameters
     ----------
     tol : float, default 1e-7
-        Stop when ``upper - lower <= tol * max(1, lower)``.
+        Stop when ``upper - lower <= tol * max(floor, lower)`` (:func:`gap_floor`).
     max_iterations : int, default 60
         Relaxations solved before the path declines (the exact LMI runs).
     time_limit : float, optional
@@ -350,6 +365,7 @@ class HInfCuttingPlanePath(SolvePath):
         if not options and str(solver).upper() == "CLARABEL":
             retries = ({}, dict(static_regularization_constant=1e-7), dict(max_step_fraction=0.9))
         stalled = 0
+        floor = gap_floor(M)
         for iteration in range(1, self.max_iterations + 1):
             cvx = cp.Problem(cp.Minimize(t), base + cuts)
             for extra in retries:
@@ -370,7 +386,7 @@ class HInfCuttingPlanePath(SolvePath):
                 upper, best = norm, x
             _log.debug("hinf cuts: relaxation %d (%s), %d cuts, lower %.12g, upper %.12g", iteration, status,
                        len(cuts), lower, upper)
-            if upper - lower <= self.tol * max(1.0, lower):
+            if upper - lower <= self.tol * max(floor, lower):
                 break
             if iteration == 1:
                 # the first relaxation (the Frobenius bound alone) is the minimum-energy map: sample it

@@ -26,7 +26,7 @@ single :class:`~slspy.sls.HInf` objective in three steps.
    (a least-squares problem in ``y``, one dense Cholesky factorization) bounds the
    optimum from below. ``R`` is SCS's dual of the LMI's leading block, averaged
    along its block diagonals and shifted to be positive semidefinite, so the bound
-   is valid whatever SCS's accuracy. When ``upper - lower <= tol * max(1, lower)``
+   is valid whatever SCS's accuracy. When ``upper - lower <= tol * max(floor, lower)``
    the answer is returned; otherwise SCS runs again (warm-started) with a 100 times
    tighter tolerance, up to ``max_rounds`` times, and then the path declines
    (:class:`~slspy.synthesis.core.paths.PathDeclined`) so that the plain LMI runs.
@@ -60,7 +60,7 @@ from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.equations import equality_residual
 from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size, fir_hinf_peaks
+from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size, fir_hinf_peaks, gap_floor
 
 __all__ = ["affine_null_space", "toeplitz_dual_bound", "HInfCertifiedPath"]
 
@@ -385,7 +385,7 @@ class HInfCertifiedPath(SolvePath):
     Parameters
     ----------
     tol : float, default 1e-7
-        Stop when ``upper - lower <= tol * max(1, lower)`` (upper: exact norm of
+        Stop when ``upper - lower <= tol * max(floor, lower)`` (upper: exact norm of
         the returned map; lower: the Toeplitz dual bound).
     eps : float, default 1e-7
         SCS's ``eps_abs = eps_rel`` in the first round; each further round divides it by 100.
@@ -472,6 +472,7 @@ class HInfCertifiedPath(SolvePath):
         eps = self.eps
         warm: dict[str, np.ndarray] | None = None
         lower, upper, best = 0.0, np.inf, None
+        floor = gap_floor(J)
         iterations = 0
         solver_time = 0.0
         rounds = 0
@@ -491,7 +492,7 @@ class HInfCertifiedPath(SolvePath):
                 upper, best = norm, y
             bound, _ = toeplitz_dual_bound(J, g0, shape, lmi.dual_lags(out["y"]))
             lower = max(lower, bound)
-            if upper - lower <= self.tol * max(1.0, lower):
+            if upper - lower <= self.tol * max(floor, lower):
                 break
             eps /= 100.0
         else:
