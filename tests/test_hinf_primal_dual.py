@@ -217,3 +217,28 @@ def test_the_symmetric_estimates_cover_the_measured_peak_and_are_not_far_above_i
         tracemalloc.stop()
     assert res.info["hinf_symmetry"]
     assert peak <= row["memory"] <= 4.0 * peak
+
+
+def test_planning_hinf_on_a_huge_sparse_plant_is_quick_and_typed():
+    """Reproduction: (SLS(horizon=20) + HInf()).plan(plant) on a 100 000-state sparse chain with 30 disturbances
+    raised numpy's MemoryError (75 GiB): the modal path densified A, B2, C1 and D12 to test its conditions. It is
+    now refused by size, the Toeplitz-dual paths by their parameter count, and a solve is a ResourceLimitError."""
+    import time
+
+    import scipy.sparse as sp
+
+    from slspy.exceptions import ResourceLimitError
+
+    n = 100_000
+    A = sp.diags([0.3 * np.ones(n - 1), 0.5 * np.ones(n), 0.3 * np.ones(n - 1)], [-1, 0, 1], format="csr")
+    B1 = sp.csr_matrix((np.ones(30), (np.arange(30) * 1000, np.arange(30))), shape=(n, 30))
+    eye, zero = sp.identity(n, format="csr"), sp.csr_matrix((n, n))
+    plant = slspy.LTISystem(A=A, B1=B1, B2=eye, C1=sp.vstack([eye, zero]).tocsr(), D12=sp.vstack([zero, eye]).tocsr())
+    alg = SLS(horizon=20) + HInf()
+    start = time.perf_counter()
+    rows = {r["path"]: r for r in alg.plan(plant)}
+    assert time.perf_counter() - start < 10.0
+    assert not rows["hinf-modal"]["accepted"] and "100000 states" in rows["hinf-modal"]["reason"]
+    assert not rows[PD]["accepted"] and "18465 parameters" in rows[PD]["reason"]
+    with pytest.raises(ResourceLimitError):
+        alg.solve(plant)

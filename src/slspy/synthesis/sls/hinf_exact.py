@@ -183,6 +183,10 @@ def _scalar(matrix: np.ndarray, target: np.ndarray) -> float | None:
     return c
 
 
+#: the modal path (and the mirror-symmetry check) compare dense n x n matrices: larger plants are not examined
+_MODAL_MAX_STATES = 4000
+
+
 class HInfModalPath(SolvePath):
     r"""A single :class:`~slspy.sls.HInf` objective on a modally decoupled state-feedback plant (see the module).
 
@@ -213,6 +217,9 @@ class HInfModalPath(SolvePath):
         system = problem.system
         if not getattr(system, "state_feedback", False):
             return "the modal H-infinity path is for state feedback"
+        if system.n_states > _MODAL_MAX_STATES:
+            return (f"the plant has {system.n_states} states, above {_MODAL_MAX_STATES}: the modal path compares "
+                    "dense matrices and diagonalizes A")
         term = _hinf_term(problem)
         if isinstance(term, str):
             return term
@@ -830,9 +837,12 @@ class HInfDualBarrierPath(SolvePath):
 
     @staticmethod
     def _plant_mirror(problem: SynthesisProblem, module: Any) -> tuple[np.ndarray, np.ndarray] | None:
-        """:func:`mirror_symmetry` of the state-feedback plant (with the objective's weights), else ``None``."""
+        """:func:`mirror_symmetry` of the state-feedback plant (with the objective's weights), else ``None``.
+
+        Plants above 4000 states are not checked (the check compares dense matrices).
+        """
         system = problem.system
-        if not getattr(system, "state_feedback", False):
+        if not getattr(system, "state_feedback", False) or system.n_states > _MODAL_MAX_STATES:
             return None
         weights = getattr(module, "weights", {})
         try:

@@ -139,7 +139,7 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
         sides = [s]
         rows = [r]
         # the two mirror halves, when the plant has the symmetry (checked on the plant's matrices, small ones only)
-        if self.symmetry and problem.system.n_states <= 2000 and s <= 200:
+        if self.symmetry and s <= 200:
             found = self._plant_mirror(problem, _hinf_term(problem)[0])  # type: ignore[index]
             if found is not None:
                 pz, pw = found
