@@ -277,13 +277,17 @@ def _toeplitz_basis(dual):
 
 
 @pytest.mark.parametrize("shape", [(4, 3, 2), (3, 2, 5)])
-def test_barrier_derivatives_match_brute_force_and_finite_differences(shape, monkeypatch):
-    """log det's Hessian tr(Y E_a Y E_b) entry by entry (chunked into single lags), and D by finite differences."""
+@pytest.mark.parametrize("gathers", [True, False])
+def test_barrier_derivatives_match_brute_force_and_finite_differences(shape, gathers, monkeypatch):
+    """log det's Hessian tr(Y E_a Y E_b) entry by entry (by the precomputed gathers, or chunked into single lags),
+    and D by finite differences."""
     import scipy.sparse as sp
 
     from slspy.synthesis.sls import hinf_exact
 
     monkeypatch.setattr(hinf_exact, "_CHUNK_BYTES", 1.0)  # one lag per chunk: every chunk pairing is exercised
+    if not gathers:
+        monkeypatch.setattr(hinf_exact, "_GATHER_ENTRIES", 0)
     rng = np.random.default_rng(3)
     taps, rows, cols = shape
     J = sp.csr_array(rng.standard_normal((taps * rows * cols, 6)) * (rng.random((taps * rows * cols, 6)) < 0.5))

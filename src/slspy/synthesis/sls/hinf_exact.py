@@ -367,6 +367,9 @@ class HInfModalPath(SolvePath):
 #: at most this many bytes each
 _CHUNK_BYTES = 64e6
 
+#: blocks whose shifted copies and Hessian have at most this many entries use precomputed gathers instead
+_GATHER_ENTRIES = 2_000_000
+
 
 def _barrier_bytes(taps: int, r: int, s: int, p: int) -> float:
     """Peak bytes of one Newton step of :class:`_DualBarrier` (``m`` dual parameters, ``p`` reduced variables)."""
@@ -571,6 +574,7 @@ class _DualBarrier:
         start = np.zeros((taps, s, s))
         start[0] = 2.0 * np.eye(s)  # d(tr R_0) / d theta: the diagonal of R_0 is 2 theta
         self.trace_row = start.ravel()[self.keep]
+        self._gathers: tuple[np.ndarray, ...] | None = None  # logdet_hessian's gathers, built on first use
 
     def start(self) -> np.ndarray:
         full = np.zeros((self.taps, self.s, self.s))
@@ -661,10 +665,44 @@ class _DualBarrier:
         the shifted copies stay within :data:`_CHUNK_BYTES`.
         """
         taps, s = self.taps, self.s
+        n = taps * s * s
+        width = taps * taps
+        if n * width <= _GATHER_ENTRIES and self.m * self.m <= _GATHER_ENTRIES:
+            # small blocks: the shifted copies and the reordering of the products as precomputed gathers
+            if self._gathers is None:
+                self._gathers = self._gather_indices()
+            left, right1, right2, out1, out2 = self._gathers
+            padded = np.append(Y.ravel(), 0.0)  # index K^2: the zero outside the horizon
+            a = padded[left]
+            one, two = a @ padded[right1].T, a @ padded[right2].T
+            out = one.ravel()[out1]
+            out += two.ravel()[out2]
+            out *= 2.0
+            return out.reshape(self.m, self.m)
+        return self._logdet_hessian_chunked(Y)
+
+    def _gather_indices(self) -> tuple[np.ndarray, ...]:
+        """The flat indices behind :meth:`_logdet_hessian_chunked` with one chunk, found by running it on labels."""
+        K, n = self.K, self.taps * self.s * self.s
+        labels = np.arange(1.0, K * K + 1.0).reshape(K, K)  # Y[i, j] -> i K + j + 1; 0 marks the padding
+        parts = self._logdet_hessian_chunked(labels, labels_only=True)
+        left, right1, right2 = ((part.astype(np.int64) - 1) % (K * K + 1) for part in parts)
+        # the products' entries, labelled the same way, through the reordering and the kept parameters
+        one = np.arange(n * n, dtype=np.int64).reshape(self.taps, self.s, self.s, self.taps, self.s, self.s)
+        full1 = one.transpose(0, 5, 1, 3, 2, 4).reshape(n, n)[np.ix_(self.keep, self.keep)]
+        full2 = one.transpose(0, 5, 1, 3, 4, 2).reshape(n, n)[np.ix_(self.keep, self.keep)]
+        return left, right1, right2, full1.ravel(), full2.ravel()
+
+    def _logdet_hessian_chunked(self, Y: np.ndarray, *, labels_only: bool = False) -> Any:
+        """:meth:`logdet_hessian` by shifted copies built a few lags at a time (``labels_only``: the three
+        shifted copies of a single chunk, for :meth:`_gather_indices`)."""
+        taps, s = self.taps, self.s
         blocks = Y.reshape(taps, s, taps, s).transpose(0, 2, 1, 3)  # [tau, tau', a, b]
         n = taps * s * s
         width = taps * taps
         step = max(1, min(taps, int(_CHUNK_BYTES // (8.0 * width * s * s))))
+        if labels_only:
+            step = taps
         chunks = [np.arange(start, min(start + step, taps)) for start in range(0, taps, step)]
 
         def shifted(lags: np.ndarray, sign: int, swap: bool) -> np.ndarray:
@@ -677,6 +715,9 @@ class _DualBarrier:
             axes = (0, 3, 4, 2, 1) if swap else (0, 3, 4, 1, 2)
             return np.ascontiguousarray(out.transpose(axes)).reshape(lags.size * s * s, width)
 
+        if labels_only:
+            lags = chunks[0]
+            return shifted(lags, +1, False), shifted(lags, +1, True), shifted(lags, -1, True)
         full = np.empty((taps, s, s, taps, s, s))  # [l, j, k, l', j', k']
         for rows_ in chunks:
             left = shifted(rows_, +1, False)  # [(l, k, j'), (tau, tau')]
