@@ -242,3 +242,17 @@ def test_planning_hinf_on_a_huge_sparse_plant_is_quick_and_typed():
     assert not rows[PD]["accepted"] and "18465 parameters" in rows[PD]["reason"]
     with pytest.raises(ResourceLimitError):
         alg.solve(plant)
+
+
+def test_a_stalling_solve_declines_early_and_auto_answers():
+    """A nilpotent state that no input reaches makes the least-squares Gram singular at the optimum and the steps
+    short; the path used to run its 60 iterations before declining. It now declines once the steps stay below
+    0.2 for 8 iterations, and "auto" answers through the barrier with the LMI's optimum."""
+    A = np.array([[0.5, 0.2, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.0]])
+    stuck = slspy.LTISystem(A=A, B2=np.array([[1.0], [1.0], [0.0]]), B1=np.eye(3),
+                            C1=np.vstack([np.eye(3), np.zeros((1, 3))]), D12=np.vstack([np.zeros((3, 1)), [[1.0]]]))
+    with pytest.raises(NotSupportedError, match="stayed below 0.2 for 8 iterations"):
+        _solve(stuck, 5, HInf(), method=HInfPrimalDualPath(symmetry=False))
+    res = _solve(stuck, 5, HInf(), method="auto")
+    assert res.info["path"] == BARRIER
+    assert res.objective_value == pytest.approx(_solve(stuck, 5, HInf(), method=LMI).objective_value, rel=1e-6)

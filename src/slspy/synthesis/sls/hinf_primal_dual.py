@@ -188,7 +188,8 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
     def _iterate(self, problem: SynthesisProblem, red: Any, started: float, *, may_stall: bool,
                  extra: dict[str, Any] | None = None) -> Solution:
         """The interior-point iterations on a reduced problem; ``_Stalled`` when ``may_stall`` and the steps
-        stay short (below 0.2 for five iterations after the tenth)."""
+        stay short (below 0.2 for five iterations after the tenth), a decline when they stay short for eight
+        after the fifteenth."""
         tol = self.tol
         short = 0
         try:
@@ -229,6 +230,9 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
             short = short + 1 if step < 0.2 else 0
             if may_stall and iteration > 10 and short >= 5:
                 raise _Stalled
+            if iteration > 15 and short >= 8:  # a singular Gram at the optimum: the barrier copes better
+                raise PathDeclined(f"the primal-dual steps stayed below 0.2 for 8 iterations (lower {lower:.10g}, "
+                                   f"upper {upper:.10g})")
             it = it.moved(move)
         else:
             raise PathDeclined(f"the primal-dual method did not close the gap in {self.max_iterations} iterations "
