@@ -50,15 +50,18 @@ bound :math:`\sqrt{d(\theta)}`; the path returns when
 ``upper - lower <= tol * max(floor, lower)``, so the returned value is the exact norm of the
 returned map and within ``tol`` (relative) of the optimum whatever the scale of the map
 (``floor``, ``1e-6`` times the largest column of ``J`` and at most 1, only matters for an
-optimum near zero). After ``max_iterations``, a step shorter than ``1e-8`` or a
-factorization that fails, it declines
-(:class:`~slspy.synthesis.core.paths.PathDeclined`) and the next path answers.
+optimum near zero). After ``max_iterations``, a step shorter than ``1e-8``, steps
+below 0.2 for eight iterations (after the fifteenth; a least-squares Gram that
+turns singular at the optimum) or a factorization that fails, it declines
+(:class:`~slspy.synthesis.core.paths.PathDeclined`) and the next path answers. A
+mirror-reduced solve whose steps stay short (one symmetry block inactive at the
+optimum) is restarted once without the reduction (``info["hinf_symmetry_restart"]``).
 
 Cost per iteration: the same products as one Newton step of the dual
 barrier (the ``m x m`` system, ``m = s (s+1)/2 + T s^2``), two solves with
 its factorization and a few ``K x K`` eigen decompositions (``K = (T+1) s``);
-about 13 iterations on the paper's chain against the barrier's 41 Newton steps
-and 107 line-search evaluations.
+14 iterations on the paper's chain with locality against the barrier's 47 Newton
+steps and their line searches.
 """
 
 from __future__ import annotations
