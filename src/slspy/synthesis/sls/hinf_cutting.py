@@ -123,7 +123,7 @@ def fir_hinf_peaks(coefficients: Any, *, n_grid: int | None = None, refine: int 
     >>> from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
     >>> norm, w, _ = fir_hinf_peaks(np.array([[[1.0]], [[-0.5]]]))  # |1 - 0.5 z^-1|, largest at z = -1
     >>> round(norm, 12), round(float(w[0]), 12)
-    (1.5, 3.141592653590)
+    (1.5, 3.14159265359)
     """
     g = np.asarray(coefficients, dtype=float)
     if g.ndim != 3:
