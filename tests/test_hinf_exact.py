@@ -201,26 +201,32 @@ def test_barrier_declines_and_refuses(chain3):
 # -- both: threads, bad input, the exact norm ------------------------------------------------------
 
 
-def test_concurrent_solves_match_the_serial_ones(chain3, chain4):
-    jobs = [(chain3, SLS(horizon=4, method=MODAL) + HInf()),
-            (chain4, SLS(horizon=3, method=BARRIER) + HInf() + Locality(**LOC))]
-    serial = [alg.solve(plant).objective_value for plant, alg in jobs]
-    out: dict[int, float] = {}
+def _solve_in_threads(jobs):
+    """``[alg.solve(plant) for plant, alg in jobs]``, each in its own thread, all at once (errors re-raised)."""
+    out: dict[int, object] = {}
     errors: list[BaseException] = []
 
     def run(k):
         try:
-            out[k] = jobs[k][1].solve(jobs[k][0]).objective_value
+            out[k] = jobs[k][1].solve(jobs[k][0])
         except BaseException as exc:  # re-raised below, in the main thread
             errors.append(exc)
 
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(jobs))]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    assert not errors
-    assert [out[0], out[1]] == serial
+    if errors:
+        raise errors[0]
+    return [out[k] for k in range(len(jobs))]
+
+
+def test_concurrent_solves_match_the_serial_ones(chain3, chain4):
+    jobs = [(chain3, SLS(horizon=4, method=MODAL) + HInf()),
+            (chain4, SLS(horizon=3, method=BARRIER) + HInf() + Locality(**LOC))]
+    serial = [alg.solve(plant).objective_value for plant, alg in jobs]
+    assert [res.objective_value for res in _solve_in_threads(jobs)] == serial
 
 
 def test_bad_input():

@@ -3,29 +3,18 @@ dual barrier and simulation."""
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
+from test_hinf_exact import LMI, LOC, _solve, _solve_in_threads
 from test_hinf_fast import _check_achievable_and_realized, _sf_map
 
 import slspy
 from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedError
 from slspy.fir import fir_hinf_norm
-from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import SLS, HInf, Locality
 from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
 
 PD, BARRIER = "hinf-primal-dual", "hinf-dual-barrier"
-LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel
-LOC = dict(d=3, comm_speed=2, act_delay=1)
-
-
-def _solve(system, T, *modules, method):
-    alg = SLS(horizon=T, method=method)
-    for m in modules:
-        alg = alg + m
-    return alg.solve(system)
 
 
 def _check(res, g, *, tol=1e-6):
@@ -135,22 +124,8 @@ def test_concurrent_solves_match_the_serial_ones():
             (slspy.systems.chain(n=5), SLS(horizon=3, method=PD) + HInf() + Locality(**LOC)),
             (slspy.systems.chain(n=3), SLS(horizon=4, method=PD) + HInf())]
     serial = [alg.solve(plant).objective_value for plant, alg in jobs]
-    out: dict[int, float] = {}
-    errors: list[BaseException] = []
-
-    def run(k):
-        try:
-            out[k] = jobs[k][1].solve(jobs[k][0]).objective_value
-        except BaseException as exc:  # re-raised below, in the main thread
-            errors.append(exc)
-
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(jobs))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
-    assert [out[k] for k in range(len(jobs))] == pytest.approx(serial, rel=1e-10)
+    threaded = [res.objective_value for res in _solve_in_threads(jobs)]
+    assert threaded == pytest.approx(serial, rel=1e-10)
 
 
 def test_zero_taps_are_trimmed_without_changing_the_norm():

@@ -3,11 +3,11 @@ grids, scale invariance and simulation; mirror symmetry on and off; failures; th
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
 import pytest
+from test_hinf_exact import _solve_in_threads
 from test_hinf_fast import _check_achievable_and_realized, _sf_map
 
 import slspy
@@ -335,21 +335,7 @@ def test_many_threads_get_the_serial_answers_and_the_blas_limit_is_restored():
     jobs.append((slspy.systems.chain(n=3), SLS(horizon=5, method=PD) + HInf()))
     serial = [alg.solve(plant) for plant, alg in jobs]
     for _ in range(2):
-        out: dict[int, object] = {}
-        errors: list[BaseException] = []
-
-        def run(k, out=out, errors=errors):
-            try:
-                out[k] = jobs[k][1].solve(jobs[k][0])
-            except BaseException as exc:  # re-raised below, in the main thread
-                errors.append(exc)
-
-        threads = [threading.Thread(target=run, args=(k,)) for k in range(len(jobs))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        assert not errors
+        out = _solve_in_threads(jobs)
         for k, ref in enumerate(serial):
             # not bit for bit: a solve started off the main thread may run OpenBLAS with its own thread count
             # (see slspy.synthesis.core.executors.single_threaded), which changes the last bits of large products

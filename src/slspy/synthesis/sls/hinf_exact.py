@@ -755,6 +755,14 @@ def _trim_taps(J: Any, g0: np.ndarray, shape: tuple[int, int, int]) -> tuple[Any
     return sp.csr_array(J[keep]), np.asarray(g0)[keep].copy(), (last - first + 1, rows, cols)
 
 
+def _fraction(value: Any, label: str) -> float:
+    """``value`` as a float in the open interval (0, 1), else a typed error naming ``label``."""
+    check_numeric(value, label)
+    if not isinstance(value, (int, float, np.floating)) or not 0 < float(value) < 1:
+        raise InvalidValueError(f"{label} must be a number in (0, 1); got {value!r}.")
+    return float(value)
+
+
 class _Reduced:
     r"""A reduced H-infinity problem: ``v = v_0 + N (W) y``, ``vec G = J y + g_0``, and its Toeplitz dual blocks.
 
@@ -842,11 +850,7 @@ class HInfDualBarrierPath(SolvePath):
 
         self.symmetry = as_flag(symmetry, "symmetry")
 
-        for label, value in (("tol", tol), ("shrink", shrink)):
-            check_numeric(value, label)
-            if not isinstance(value, (int, float, np.floating)) or not 0 < float(value) < 1:
-                raise InvalidValueError(f"{label} must be a number in (0, 1); got {value!r}.")
-        self.tol, self.shrink = float(tol), float(shrink)
+        self.tol, self.shrink = _fraction(tol, "tol"), _fraction(shrink, "shrink")
         self.max_steps = as_count(max_steps, "max_steps", minimum=1)
         self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
 
@@ -1006,9 +1010,10 @@ class HInfDualBarrierPath(SolvePath):
 
         # many small dense products and factorizations: OpenBLAS's threads cost more than they save
         with single_threaded():
-            return self._solve_barrier(problem)
+            return self._solve(problem)
 
-    def _solve_barrier(self, problem: SynthesisProblem) -> Solution:
+    def _solve(self, problem: SynthesisProblem) -> Solution:
+        """The barrier's iterations (subclasses replace this, inside :meth:`solve`'s BLAS limit)."""
         import scipy.linalg as sla
 
         started = time.perf_counter()

@@ -71,13 +71,11 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_count, as_flag, check_numeric
-from slspy.exceptions import InvalidValueError
-from slspy.synthesis.core.executors import single_threaded
+from slspy._validation import as_count, as_flag
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size
-from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, _barrier_bytes, _mirror_basis
+from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, _barrier_bytes, _fraction, _mirror_basis
 
 __all__ = ["HInfPrimalDualPath"]
 
@@ -129,11 +127,7 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
     def __init__(self, *, tol: float = 1e-6, max_iterations: int = 60, step_fraction: float = 0.95,
                  max_parameters: int = 6000, symmetry: bool = True) -> None:
         self.symmetry = as_flag(symmetry, "symmetry")
-        for label, value in (("tol", tol), ("step_fraction", step_fraction)):
-            check_numeric(value, label)
-            if not isinstance(value, (int, float, np.floating)) or not 0 < float(value) < 1:
-                raise InvalidValueError(f"{label} must be a number in (0, 1); got {value!r}.")
-        self.tol, self.step_fraction = float(tol), float(step_fraction)
+        self.tol, self.step_fraction = _fraction(tol, "tol"), _fraction(step_fraction, "step_fraction")
         self.max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
         self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
 
@@ -171,11 +165,6 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
             mb = b * (b + 1) / 2 + T * b * b
             memory += _barrier_bytes(taps, rb, b, int(pb)) - 8.0 * 3.0 * mb * mb + 8.0 * 14 * (taps * b)**2
         return Cost(seconds=seconds, memory=memory)
-
-    def solve(self, problem: SynthesisProblem) -> Solution:
-        # many small dense products and factorizations: OpenBLAS's threads cost more than they save
-        with single_threaded():
-            return self._solve(problem)
 
     def _solve(self, problem: SynthesisProblem) -> Solution:
         started = time.perf_counter()
