@@ -82,12 +82,30 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
 
 
 def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
-    """H-infinity norm on a dense grid of ``n_grid`` frequencies in ``[0, pi]``."""
+    """H-infinity norm on a dense grid of ``n_grid`` frequencies in ``[0, pi]``.
+
+    ``inf`` when a grid frequency is a pole (``e^{j omega}`` an eigenvalue of
+    ``Ac``, an integrator at ``omega = 0`` for instance).
+
+    Raises
+    ------
+    InvalidValueError
+        ``Ac`` is not Schur stable: the H-infinity norm is infinite (the peak on
+        the unit circle would be the L-infinity norm, a different quantity).
+    """
+    Ac = np.asarray(Ac, dtype=float)
+    if spectral_radius(Ac) > 1.0:
+        raise InvalidValueError(
+            f"the system is unstable (spectral radius {spectral_radius(Ac):.6g}); its H-infinity norm is infinite."
+        )
     n = np.shape(Ac)[0]
     best = 0.0
     for om in np.linspace(0.0, np.pi, n_grid):
         zi = np.exp(1j * om)
-        g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
+        try:
+            g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
+        except np.linalg.LinAlgError:  # a pole on the grid: the response is unbounded there
+            return float("inf")
         best = max(best, float(np.linalg.norm(g, 2)))
     return best
 

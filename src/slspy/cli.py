@@ -24,7 +24,7 @@ import numpy as np
 from slspy._io import atomic_write
 from slspy.controllers.base import ControllerModel
 from slspy.demo_paper import paper_cases, paper_markdown, paper_table
-from slspy.exceptions import SLSpyError
+from slspy.exceptions import OutputPathError, SLSpyError
 from slspy.noise.base import NoiseModel
 from slspy.noise.models import ImpulseNoise
 from slspy.simulation.result import SimulationResult
@@ -127,28 +127,60 @@ def _markdown(rows: list[dict], horizon: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _check_out_folder(out: str) -> None:
+    """:class:`~slspy.OutputPathError` unless ``out`` names a folder that exists or can be created."""
+    if not out.strip():
+        raise OutputPathError("the output folder is empty; give a folder name such as --out slspy-output.")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise OutputPathError(f"cannot write into {out!r}: it is a file, not a folder; choose another --out.")
+    parent = os.path.abspath(out)
+    while not os.path.exists(parent):  # the deepest existing ancestor must be a writable folder
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise OutputPathError(f"cannot create the folder {out!r}: {parent!r} is a file; choose another --out.")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputPathError(f"cannot write into {out!r}: {parent!r} is not writable; choose another --out.")
+
+
 def run_demo(out: str | os.PathLike, *, horizon: int = DEFAULT_HORIZON, cases: list[DemoCase] | None = None) -> dict:
     """Run every case and write heat maps, ``summary.json`` and ``summary.md`` into ``out``.
 
+    Everything is computed before anything is written: an error in a case
+    (a horizon too large for memory, a failing synthesis) leaves no file and no
+    new folder behind. ``out`` is created when missing.
+
     Returns the summary (the content of ``summary.json``).
+
+    Raises
+    ------
+    OutputPathError
+        ``out`` is empty, a file, or cannot be created or written.
     """
     from slspy.plotting import plot_heatmaps  # matplotlib only when a figure is drawn
 
     out = os.fspath(out)
-    os.makedirs(out, exist_ok=True)
+    _check_out_folder(out)
+    default = cases is None
+    runs = [(case, run_case(case, horizon=horizon)) for case in (demo_cases() if default else cases)]
+    paper = paper_table(horizon=horizon) if default else None
     rows = []
-    for case in demo_cases() if cases is None else cases:
-        result = run_case(case, horizon=horizon)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise OutputPathError(
+            f"cannot create the folder {out!r} ({exc.strerror or exc}); choose another --out."
+        ) from None
+    for case, result in runs:
         image = f"heatmap_{case.name}.png"
         plot_heatmaps(result, case.signals, path=os.path.join(out, image), title=case.name)
         rows.append(_summary_row(case, result, image))
     summary = {"horizon": horizon, "cases": rows}
     _write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2) + "\n")
     _write_text(os.path.join(out, "summary.md"), _markdown(rows, horizon))
-    if cases is None:  # the paper's comparison table (IOP vs LQR, costs under both noise models)
-        summary["paper"] = paper_table(horizon=horizon)
-        _write_text(os.path.join(out, "paper.json"), json.dumps(summary["paper"], indent=2) + "\n")
-        _write_text(os.path.join(out, "paper.md"), paper_markdown(summary["paper"]))
+    if paper is not None:  # the paper's comparison table (IOP vs LQR, costs under both noise models)
+        summary["paper"] = paper
+        _write_text(os.path.join(out, "paper.json"), json.dumps(paper, indent=2) + "\n")
+        _write_text(os.path.join(out, "paper.md"), paper_markdown(paper))
     return summary
 
 

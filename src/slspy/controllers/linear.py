@@ -44,10 +44,10 @@ class StaticController(ControllerModel):
         return self.K
 
     def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
-        """The realization with no state and ``D = K``."""
-        return StateSpaceController(
+        """The realization with no state and ``D = K`` (keeping :attr:`sampling_time`)."""
+        return _keep_sampling_time(self, StateSpaceController(
             A=np.zeros((0, 0)), B=np.zeros((0, self.n_measurements)), C=np.zeros((self.n_controls, 0)), D=self.K
-        )
+        ))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n_measurements={self.n_measurements}, n_controls={self.n_controls})"
@@ -151,4 +151,16 @@ def recursion_statespace(owner: ControllerModel, recursion: Any, *, max_bytes: f
         copies=2, per_tap=owner.n_measurements, max_bytes=max_bytes,
     )
     A, B, C, D = recursion.realization()
-    return StateSpaceController(A=A, B=B, C=C, D=D)
+    return _keep_sampling_time(owner, StateSpaceController(A=A, B=B, C=C, D=D))
+
+
+def _keep_sampling_time(owner: ControllerModel, realization: StateSpaceController) -> StateSpaceController:
+    """``realization`` with the ``sampling_time`` of the controller it realizes.
+
+    So ``controller.to_statespace().to_control()`` (and its :meth:`~ControllerModel.save`) keep the plant's
+    ``dt``, as ``controller.to_control()`` does.
+    """
+    dt = getattr(owner, "sampling_time", None)
+    if dt is not None:
+        realization.sampling_time = dt
+    return realization

@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from slspy._validation import readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.controllers.linear import StateSpaceController, recursion_statespace
+from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
 
@@ -246,7 +246,7 @@ class SLSOutputFeedbackController(ControllerModel):
         bnext_y = -hxy @ ybars_y
         A = np.vstack([bnext_xi, sel_beta, Yxi, sel_yold])
         B = np.vstack([bnext_y, np.zeros(((T - 1) * n, p)), Yy, np.zeros(((T - 1) * p, p))])
-        return StateSpaceController(A=A, B=B, C=Cu, D=Du)
+        return _keep_sampling_time(self, StateSpaceController(A=A, B=B, C=Cu, D=Du))
 
     def __repr__(self) -> str:
         return (

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import numbers
+import threading
 import warnings
 from typing import Any
 
@@ -79,6 +81,71 @@ def _as_signal(value: Any, *, owner: Any, source: str, signal: str, size: int, t
     return arr
 
 
+# One lock per component object (system, controller, noise) taking part in a run: runs that share a component
+# are serialized (run() resets it and steps its state), runs with distinct components proceed in parallel.
+_REGISTRY_LOCK = threading.Lock()
+_COMPONENT_LOCKS: dict[int, list] = {}  # id(component) -> [RLock, number of runs holding or waiting for it]
+
+
+@contextlib.contextmanager
+def _exclusive(components: tuple) -> Any:
+    """Hold the locks of ``components`` (distinct objects, in id order: no deadlock) for one run."""
+    keys = sorted({id(c) for c in components if c is not None})
+    with _REGISTRY_LOCK:
+        entries = [_COMPONENT_LOCKS.setdefault(k, [threading.RLock(), 0]) for k in keys]
+        for entry in entries:
+            entry[1] += 1
+    acquired = []
+    try:
+        for entry in entries:
+            entry[0].acquire()
+            acquired.append(entry)
+        yield
+    finally:
+        for entry in reversed(acquired):
+            entry[0].release()
+        with _REGISTRY_LOCK:
+            for key, entry in zip(keys, entries):
+                entry[1] -= 1
+                if entry[1] == 0:
+                    del _COMPONENT_LOCKS[key]
+
+
+def _feedthrough_matrix(value: Any, *, owner: Any, attribute: str, shape: tuple[int, int]) -> Any:
+    """A declared feed-through (``K0`` of a controller, ``D22`` of a system), checked: real, finite, ``shape``.
+
+    A scipy.sparse matrix stays sparse (CSR; a large localized plant's ``D22`` is never densified here).
+    """
+    name = type(owner).__name__
+    try:
+        arr = sp.csr_array(value) if sp.issparse(value) else np.asarray(value)
+        if arr.dtype.kind not in "fiu":
+            raise TypeError(f"its dtype is {arr.dtype}")
+        arr = arr.astype(float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(
+            f"{name}.{attribute} is not a real matrix ({exc}); it must be a float array of shape {shape} "
+            "(or None when it is unknown)."
+        ) from None
+    if arr.shape != shape:
+        raise DimensionError(
+            f"{name}.{attribute} has shape {arr.shape}; expected {shape} (n_inputs x n_outputs for a controller's "
+            "feedthrough, n_outputs x n_inputs for a system's input_feedthrough). Fix it, or return None."
+        )
+    if not np.isfinite(arr.data if sp.issparse(arr) else arr).all():
+        raise InvalidValueError(f"{name}.{attribute} has NaN or infinite entries; every entry must be finite.")
+    return arr
+
+
+def _sampling_time(system: Any) -> float | None:
+    """The system's ``dt`` when it is a positive finite number (kept in the history's metadata)."""
+    dt = getattr(system, "dt", None)
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real):
+        return None
+    dt = float(dt)
+    return dt if np.isfinite(dt) and dt > 0 else None
+
+
 class Simulator:
     """Closed-loop simulation: system + controller + noise -> history.
 
@@ -147,6 +214,18 @@ class Simulator:
     lengths). A bad value raises :class:`~slspy.InvalidValueError` or
     :class:`~slspy.DimensionError` naming the component, the signal and the
     step.
+
+    The declared feed-throughs (the controller's ``feedthrough``, the system's
+    ``input_feedthrough``) are checked when a run starts: real, finite, of
+    shape ``(n_inputs, n_outputs)`` and ``(n_outputs, n_inputs)``.
+
+    The history's ``metadata["dt"]`` is the system's ``dt`` when it has one (an
+    :class:`~slspy.LTISystem` built with ``dt=0.1``), so
+    :meth:`SimulationResult.to_control` gets the plant's time axis.
+
+    Threads: runs that share a component (the same system, controller or noise
+    object) take turns, each from a fresh ``reset()``, so they give the serial
+    histories; runs with distinct components run in parallel.
 
     Examples
     --------
@@ -260,6 +339,10 @@ class Simulator:
             The history does not fit in memory.
         """
         self._check_memory()
+        with _exclusive((self.system, self.controller, self.noise)):
+            return self._run()
+
+    def _run(self) -> SimulationResult:
         sys_, ctrl, T = self.system, self.controller, self.horizon
         n_x, n_y, n_z, n_u = sys_.n_states, sys_.n_outputs, sys_.n_regulated, sys_.n_inputs
         w_all = check_noise_block(self.noise, self.noise.generate(T), T)
@@ -286,8 +369,13 @@ class Simulator:
                     ctrl.update(yt, ut)
                 sys_.step(ut, w)
         if diverged is None:
-            return SimulationResult(x=x, y=y, z=z, u=u, w=w_all)
+            return SimulationResult(x=x, y=y, z=z, u=u, w=w_all, metadata=self._metadata())
         return self._diverged(hist, (x, y, z, u), w_all, diverged)
+
+    def _metadata(self, **extra: Any) -> dict[str, Any]:
+        """``dt`` of the system when it has one (so ``result.to_control()`` has the plant's time axis)."""
+        dt = _sampling_time(self.system)
+        return ({} if dt is None else {"dt": dt}) | extra
 
     def _diverged(self, hist: np.ndarray, signals: tuple, w_all: np.ndarray, k: int) -> SimulationResult:
         names = [n for n, s in zip("xyzu", signals) if not np.isfinite(s[k]).all()]
@@ -303,7 +391,7 @@ class Simulator:
         hist[k:] = np.nan
         x, y, z, u = signals
         result = SimulationResult(x=x, y=y, z=z, u=u, w=w_all,
-                                  metadata={"diverged_at": k, "diverged_signals": names})
+                                  metadata=self._metadata(diverged_at=k, diverged_signals=names))
         where = "; ".join(f"{n}[{k}] at entries {e}" for n, e in entries.items())
         text = (
             f"the simulation diverged at step {k} of {self.horizon}: {', '.join(names)} became non-finite "
@@ -316,7 +404,7 @@ class Simulator:
             raise err
         if self.on_divergence == "warn":
             warnings.warn(text + f" Rows {k} onwards of x, y, z, u are NaN (on_divergence='ignore' silences this).",
-                          DivergenceWarning, stacklevel=3)
+                          DivergenceWarning, stacklevel=4)  # run -> _run -> _diverged
         return result
 
     def _regulated(self, ut: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
@@ -336,12 +424,15 @@ class Simulator:
         zero_u = np.zeros(n_u)
         if ctrl is None:
             return lambda w, t: (zero_u, self._measure(zero_u, w, t))
+        n_y = sys_.n_outputs
         d22 = sys_.input_feedthrough
-        if d22 is not None and (sp.issparse(d22) and d22.nnz == 0 or not sp.issparse(d22) and not np.any(d22)):
-            return self._one_pass
+        if d22 is not None:
+            d22 = _feedthrough_matrix(d22, owner=sys_, attribute="input_feedthrough", shape=(n_y, n_u))
+            if not (d22.count_nonzero() if sp.issparse(d22) else np.any(d22)):
+                return self._one_pass
         k0 = ctrl.feedthrough
         if d22 is not None and k0 is not None:
-            k0 = to_dense(k0)
+            k0 = to_dense(_feedthrough_matrix(k0, owner=ctrl, attribute="feedthrough", shape=(n_u, n_y)))
             m = np.eye(n_u) - k0 @ to_dense(d22)
             try:
                 lu = np.linalg.inv(m) if n_u else m
@@ -373,6 +464,8 @@ class Simulator:
                 if k == 0 and not np.isfinite(yt).all():
                     return self._control(yt, t, strict=False), yt  # the state itself diverged: run() reports it
                 new = self._control(yt, t, strict=t == 0 and k == 0)
+                if k == 0 and not np.isfinite(new).all():
+                    return new, yt  # the controller's own output overflowed (its state diverged): run() reports it
                 step = np.linalg.norm(new - ut)
                 if not (np.all(np.isfinite(new)) and np.isfinite(step)):
                     break  # a diverging iteration is never reported as converged

@@ -371,9 +371,9 @@ class LTISystem(SystemModel):
 
         .. math::
 
-            x[t+1] &= A x[t] + B u[t] + v_x[t], \qquad v_x \sim N(0, W) \
-            y[t] &= C x[t] + D u[t] + v_y[t], \qquad v_y \sim N(0, V) \
-            J &= \lim_{T	o\infty} rac{1}{T}\, \mathbb{E} \sum_t x[t]' Q x[t] + u[t]' R u[t],
+            x[t+1] &= A x[t] + B u[t] + v_x[t], \qquad v_x \sim N(0, W) \\
+            y[t] &= C x[t] + D u[t] + v_y[t], \qquad v_y \sim N(0, V) \\
+            J &= \lim_{T \to \infty} \frac{1}{T}\, \mathbb{E} \sum_t x[t]' Q x[t] + u[t]' R u[t],
 
         with independent white noises. They become the partitioned plant with a
         unit-intensity disturbance ``w = [w_x; w_y]`` (``v_x = W^{1/2} w_x``,
@@ -382,8 +382,8 @@ class LTISystem(SystemModel):
         .. math::
 
             B_1 = [W^{1/2}\ \ 0], \quad B_2 = B, \quad
-            C_1 = egin{bmatrix} Q^{1/2} \ 0 \end{bmatrix}, \quad
-            D_{12} = egin{bmatrix} 0 \ R^{1/2} \end{bmatrix}, \quad D_{11} = 0, \
+            C_1 = \begin{bmatrix} Q^{1/2} \\ 0 \end{bmatrix}, \quad
+            D_{12} = \begin{bmatrix} 0 \\ R^{1/2} \end{bmatrix}, \quad D_{11} = 0, \\
             C_2 = C, \quad D_{21} = [0\ \ V^{1/2}], \quad D_{22} = D,
 
         so that ``||T_zw||_2^2 = J`` for any stabilizing controller, and the H2
