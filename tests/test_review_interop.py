@@ -357,3 +357,44 @@ def test_numpy_warnings_never_leak_from_a_diverging_run():
         run = Simulator(system=plant, controller=k, noise=ImpulseNoise(n_w=1, index=0), horizon=3000).run()
     assert [w.category for w in caught] == [DivergenceWarning]
     assert run.metadata["diverged_at"] > 0
+
+
+# -- memory of the python-control conversions ---------------------------------------------------------------------
+
+
+def test_plant_to_control_refuses_a_dense_copy_that_does_not_fit():
+    """Reproduction: ``chain(20000, sparse=True).to_control()`` densified A, [B1 B2], [C1; C2] (about 70 GiB) with
+    no estimate: a MemoryError or the OOM killer, where a controller's ``to_control`` raises ResourceLimitError.
+    """
+    import tracemalloc
+
+    plant = chain(3000, sparse=True)
+    tracemalloc.start()
+    try:
+        with pytest.raises(slspy.ResourceLimitError, match="dense python-control StateSpace of this plant"):
+            plant.to_control(max_bytes=1e6)
+        with pytest.raises(slspy.ResourceLimitError):
+            plant.to_statespace(max_bytes=1e6)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 5e6  # refused before the 3000 x 9000 blocks were formed
+    small = chain(4, sparse=True)
+    ss = small.to_control()
+    rows, cols = ss.nstates + ss.noutputs, ss.nstates + ss.ninputs
+    assert sum(np.asarray(m).nbytes for m in (ss.A, ss.B, ss.C, ss.D)) <= 16 * rows * cols  # the estimate bounds it
+    ref = chain(4).to_control()
+    for name in "ABCD":
+        np.testing.assert_array_equal(getattr(ss, name), getattr(ref, name))
+
+
+def test_statespace_controller_honours_max_bytes_with_a_system():
+    """Reproduction: ``StateSpaceController(A=eye(300), ...).to_control(system=plant, max_bytes=1000)`` returned the
+    300-state StateSpace (``max_bytes`` was dropped when ``system`` was given); without ``system`` it raised.
+    """
+    k = StateSpaceController(A=0.5 * np.eye(300), B=np.ones((300, 1)), C=np.ones((1, 300)), D=[[0.0]])
+    plant = LTISystem(A=[[0.5]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], dt=0.1)
+    for kwargs in ({}, {"system": plant}):
+        with pytest.raises(slspy.ResourceLimitError, match="300 states"):
+            k.to_control(max_bytes=1000, **kwargs)
+    assert k.to_control(system=plant, max_bytes=1e7).dt == 0.1

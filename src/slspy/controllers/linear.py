@@ -110,13 +110,13 @@ class StateSpaceController(ControllerModel):
         """
         from slspy.systems.lti import _import_control
 
-        if system is not None:
-            return super().to_control(dt=dt, system=system, max_bytes=max_bytes)
         if max_bytes is not None:
             _check_realization_memory(
                 self, n_states=self.n_states, n_in=self.n_measurements, n_out=self.n_controls, copies=1,
                 per_tap=0, max_bytes=max_bytes,
             )
+        if system is not None:  # checks the dimensions and takes the system's dt
+            return super().to_control(dt=dt, system=system)
         if dt is None:
             dt = getattr(self, "sampling_time", None)
         if dt is None:

@@ -8,7 +8,16 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_flag, as_matrix, as_positive_float, as_vector, readonly, to_dense
+from slspy._validation import (
+    as_count,
+    as_flag,
+    as_matrix,
+    as_positive_float,
+    as_vector,
+    check_memory,
+    readonly,
+    to_dense,
+)
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError, NotSupportedError
 from slspy.systems.base import SystemModel
 
@@ -217,13 +226,20 @@ class LTISystem(SystemModel):
         kwargs.update(changes)
         return LTISystem(**kwargs)
 
-    def to_control(self):
+    def to_control(self, *, max_bytes: float | None = None):
         """A python-control ``StateSpace`` with inputs ``[w; u]`` and outputs ``[z; y]``.
 
         The sampling time is :attr:`dt` (python-control's ``dt=True`` when it is
         ``None``). Partition it back with :meth:`from_control` using
         ``nmeas=n_outputs, ncon=n_inputs`` (python-control's ``h2syn`` convention).
         Needs python-control (``pip install 'slspy[control]'``).
+
+        python-control stores dense matrices, so a sparse plant is densified:
+        the memory that needs (the four blocks and their copies, about
+        ``16 (n + n_z + n_y) (n + n_w + n_u)`` bytes) is estimated first and a
+        plant that would not fit in ``max_bytes`` (default: the memory available
+        now) raises :class:`~slspy.ResourceLimitError` before anything is
+        allocated.
 
         Examples
         --------
@@ -233,15 +249,25 @@ class LTISystem(SystemModel):
         (8, 12)
         """
         control = _import_control()
+        rows = self.n_states + self.n_regulated + self.n_outputs
+        cols = self.n_states + self.n_disturbances + self.n_inputs
+        check_memory(
+            16.0 * rows * cols,
+            f"a dense python-control StateSpace of this plant ({self.n_states} states, {cols - self.n_states} "
+            f"inputs, {rows - self.n_states} outputs)",
+            limit=max_bytes,
+            advice="Simulate the plant with slspy.Simulator instead (it keeps sparse matrices sparse), or pass "
+                   "max_bytes= if that memory really is there.",
+        )
         d = self.dense
         b = np.hstack([d("B1"), d("B2")])
         c = np.vstack([d("C1"), d("C2")])
         dd = np.block([[d("D11"), d("D12")], [d("D21"), d("D22")]])
         return control.ss(d("A"), b, c, dd, dt=True if self._dt is None else self._dt)
 
-    def to_statespace(self):
+    def to_statespace(self, *, max_bytes: float | None = None):
         """The same as :meth:`to_control` (the older name)."""
-        return self.to_control()
+        return self.to_control(max_bytes=max_bytes)
 
     @classmethod
     def from_control(
