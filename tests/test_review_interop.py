@@ -398,3 +398,31 @@ def test_statespace_controller_honours_max_bytes_with_a_system():
         with pytest.raises(slspy.ResourceLimitError, match="300 states"):
             k.to_control(max_bytes=1000, **kwargs)
     assert k.to_control(system=plant, max_bytes=1e7).dt == 0.1
+
+
+# -- signal names -----------------------------------------------------------------------------------------------------
+
+
+def test_python_control_models_name_the_signals_as_slspy_does():
+    """Reproduction: ``plant.to_control().input_labels`` was ``['u[0]', 'u[1]', 'u[2]', 'u[3]']`` for inputs
+    ``[w0, w1, w2, u0]`` (python-control's defaults), so the disturbances were called ``u`` while
+    ``history.to_control()`` calls them ``w[i]`` and the control ``u[0]``; and the controller's input was ``u[0]``
+    (it reads ``y``). Now the plant has ``w, u -> z, y``, the controller ``y -> u``, and
+    ``control.interconnect`` joins them by name into the loop ``P.lft(K)`` (u = K y) gives.
+    """
+    plant = _plant(dt=0.1)
+    P = plant.to_control()
+    assert P.input_labels == ["w[0]", "w[1]", "w[2]", "u[0]"]
+    assert P.output_labels == ["z[0]", "z[1]", "z[2]", "y[0]"] and P.state_labels == ["x[0]", "x[1]"]
+    controller = LQG().synthesize(plant)
+    K = controller.to_control(system=plant)
+    assert K.input_labels == ["y[0]"] and K.output_labels == ["u[0]"]
+    history = Simulator(system=plant, controller=controller, noise=GaussianNoise(n_w=3, rng=1), horizon=5).run()
+    resp = history.to_control()
+    assert resp.input_labels == P.input_labels and resp.output_labels == P.output_labels
+    w, z = P.input_labels[:3], P.output_labels[:3]
+    by_name = control.interconnect([P, K], inplist=w, outlist=z)
+    ref = P.lft(K, ny=1, nu=1)
+    t = 0.1 * np.arange(25)
+    np.testing.assert_allclose(control.impulse_response(by_name, t).outputs, control.impulse_response(ref, t).outputs,
+                               rtol=0, atol=1e-12)

@@ -157,6 +157,9 @@ class ControllerModel(ABC):
         Sign: slspy applies ``u = K y``; in python-control that is positive
         feedback, so the loop with the plant ``P`` (from ``u`` to ``y``) is
         ``control.feedback(P, K, sign=+1)``.
+        Its inputs are named ``y[i]`` and its outputs ``u[i]``, the names of
+        :meth:`slspy.LTISystem.to_control`, so ``control.interconnect`` can
+        also connect the two by name.
 
         Parameters
         ----------

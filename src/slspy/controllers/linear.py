@@ -107,8 +107,10 @@ class StateSpaceController(ControllerModel):
         (discrete time, unspecified sampling time). Close the loop with
         ``control.feedback(P, K, sign=+1)``: slspy applies ``u = K y``, which is
         positive feedback in python-control. See :meth:`ControllerModel.to_control`.
+        The inputs are named ``y[i]``, the outputs ``u[i]`` and the states
+        ``xi[i]``, matching :meth:`slspy.LTISystem.to_control`'s signal names.
         """
-        from slspy.systems.lti import _import_control
+        from slspy.systems.lti import _import_control, _labels
 
         if max_bytes is not None:
             _check_realization_memory(
@@ -123,7 +125,10 @@ class StateSpaceController(ControllerModel):
             dt = True
         elif dt is not True:
             dt = as_positive_float(dt, "dt")
-        return _import_control().ss(self.A, self.B, self.C, self.D, dt=dt)
+        return _import_control().ss(
+            self.A, self.B, self.C, self.D, dt=dt, inputs=_labels(("y", self.n_measurements)),
+            outputs=_labels(("u", self.n_controls)), states=_labels(("xi", self.n_states)),
+        )
 
     def impulse_response(self, taps: int) -> np.ndarray:
         """Markov parameters ``K[0..taps-1]``, shape ``(taps, n_controls, n_measurements)``.

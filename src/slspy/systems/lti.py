@@ -234,6 +234,14 @@ class LTISystem(SystemModel):
         ``nmeas=n_outputs, ncon=n_inputs`` (python-control's ``h2syn`` convention).
         Needs python-control (``pip install 'slspy[control]'``).
 
+        The signals are named as in :meth:`slspy.SimulationResult.to_control`:
+        inputs ``w[0], ..., u[0], ...``, outputs ``z[0], ..., y[0], ...``, states
+        ``x[0], ...``. A controller's ``to_control`` reads ``y[i]`` and drives
+        ``u[i]``, so ``control.interconnect([P, K], inplist=[...w...],
+        outlist=[...z...])`` connects them by name (``u = K y``, the sign slspy
+        uses) when the loop has no algebraic part (``D22 = 0`` or a strictly
+        proper controller; otherwise use ``P.lft(K)``).
+
         python-control stores dense matrices, so a sparse plant is densified:
         the memory that needs (the four blocks and their copies, about
         ``16 (n + n_z + n_y) (n + n_w + n_u)`` bytes) is estimated first and a
@@ -263,7 +271,12 @@ class LTISystem(SystemModel):
         b = np.hstack([d("B1"), d("B2")])
         c = np.vstack([d("C1"), d("C2")])
         dd = np.block([[d("D11"), d("D12")], [d("D21"), d("D22")]])
-        return control.ss(d("A"), b, c, dd, dt=True if self._dt is None else self._dt)
+        return control.ss(
+            d("A"), b, c, dd, dt=True if self._dt is None else self._dt,
+            inputs=_labels(("w", self.n_disturbances), ("u", self.n_inputs)),
+            outputs=_labels(("z", self.n_regulated), ("y", self.n_outputs)),
+            states=_labels(("x", self.n_states)),
+        )
 
     def to_statespace(self, *, max_bytes: float | None = None):
         """The same as :meth:`to_control` (the older name)."""
@@ -547,6 +560,11 @@ def _is_identity(matrix: Any, n: int) -> bool:
 
 def _nnz(matrix: Any) -> int:
     return int(matrix.count_nonzero()) if sp.issparse(matrix) else int(np.count_nonzero(matrix))
+
+
+def _labels(*groups: tuple[str, int]) -> list[str]:
+    """python-control signal names ``name[i]`` for each ``(name, count)``, in order."""
+    return [f"{name}[{i}]" for name, count in groups for i in range(count)]
 
 
 def _import_control():
