@@ -426,3 +426,19 @@ def test_python_control_models_name_the_signals_as_slspy_does():
     t = 0.1 * np.arange(25)
     np.testing.assert_allclose(control.impulse_response(by_name, t).outputs, control.impulse_response(ref, t).outputs,
                                rtol=0, atol=1e-12)
+
+
+class _NaNAtStart(_Declared):
+    """Declares ``feedthrough = [[0.1]]`` but returns NaN: a broken controller."""
+
+    def output(self, y):
+        return np.array([np.nan])
+
+
+def test_a_broken_controller_in_the_exact_loop_is_named_at_step_0():
+    """Reproduction: with ``D22 != 0`` and a declared ``feedthrough`` (the exact loop solve), a controller returning
+    NaN for a finite measurement at step 0 was reported as "LTISystem returned non-finite values at step 0 (y, z,
+    u ...)": the NaN reached ``y`` through ``D22`` and the system was blamed.
+    """
+    with pytest.raises(InvalidValueError, match=r"_NaNAtStart\.output returned non-finite values .* at step 0"):
+        Simulator(system=_d22_plant(), controller=_NaNAtStart(np.array([[0.1]])), horizon=3).run()

@@ -444,7 +444,7 @@ class Simulator:
 
             def exact(w, t):
                 y0 = self._measure(zero_u, w, t)
-                c = self._control(np.zeros_like(y0), t, strict=False)
+                c = self._control(np.zeros_like(y0), t, strict=t == 0)  # a broken controller is named at step 0
                 ut = lu @ (k0 @ y0 + c)
                 return ut, self._measure(ut, w, t)
 
