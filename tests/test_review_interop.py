@@ -442,3 +442,30 @@ def test_a_broken_controller_in_the_exact_loop_is_named_at_step_0():
     """
     with pytest.raises(InvalidValueError, match=r"_NaNAtStart\.output returned non-finite values .* at step 0"):
         Simulator(system=_d22_plant(), controller=_NaNAtStart(np.array([[0.1]])), horizon=3).run()
+
+
+def test_closed_loop_of_a_large_sparse_plant_is_refused_before_densifying():
+    """Reproduction: ``closed_loop(chain(20000, sparse=True), LQR().synthesize(...))`` (or
+    ``check_closed_loop_stability(..., method="spectral")``) densified the plant and formed a 20000 x 20000 ``Ac``
+    with no memory estimate. It now raises ResourceLimitError first; ``method="auto"`` falls back to the simulation,
+    whose verdict matches the spectral one on a plant small enough for both.
+    """
+    import tracemalloc
+
+    from slspy.analysis import check_closed_loop_stability, spectral_radius
+
+    plant = chain(150, sparse=True)
+    controller = LQR().synthesize(plant)
+    tracemalloc.start()
+    try:
+        with pytest.raises(slspy.ResourceLimitError, match="dense closed loop of a 150-state plant"):
+            closed_loop(plant, controller, max_bytes=1e6)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1.5 * controller.K.nbytes + 1e5  # the static gain's realization only: no dense plant, no Ac
+    Ac = closed_loop(plant, controller)[0]
+    K = controller.K
+    assert spectral_radius(Ac) == pytest.approx(spectral_radius(plant.dense("A") + plant.dense("B2") @ K), rel=1e-12)
+    report = check_closed_loop_stability(plant, controller, method="simulation", rng=0, horizon=200)
+    assert report.stable == (spectral_radius(Ac) < 1)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_choice
+from slspy._validation import as_choice, check_memory
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError, ResourceLimitError
 from slspy.fir import fir_hinf_norm
@@ -19,7 +19,7 @@ __all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable"
            "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability"]
 
 
-def closed_loop(system: LTISystem, controller: ControllerModel):
+def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: float | None = None):
     """State-space ``(Ac, Bc, Cc, Dc)`` of the loop from ``w`` to ``z``, with ``u = K y``.
 
     The closed-loop state is ``[x; xi]`` with ``xi`` the controller's state
@@ -27,8 +27,15 @@ def closed_loop(system: LTISystem, controller: ControllerModel):
     :class:`~slspy.LTISystem` (or has ``to_lti()``, like an
     :class:`~slspy.LTIFIRSystem`).
 
+    The matrices are dense: their memory (about ``24 k^2`` bytes for
+    ``k = n_states + controller states``, the blocks and their temporaries) is
+    estimated before anything is allocated, against ``max_bytes`` (default:
+    the memory available now).
+
     Raises
     ------
+    ResourceLimitError
+        The dense closed loop (or the controller's realization) would not fit.
     DimensionError
         The controller was designed for another plant: its measurements or
         controls do not match the system's outputs or inputs.
@@ -39,8 +46,16 @@ def closed_loop(system: LTISystem, controller: ControllerModel):
     if not isinstance(controller, ControllerModel):
         raise InvalidValueError(f"controller must be a ControllerModel; got {type(controller).__name__}.")
     _check_pair(system, controller)
-    k = controller.to_statespace()
+    k = controller.to_statespace() if max_bytes is None else controller.to_statespace(max_bytes=max_bytes)
     _check_pair(system, k)
+    size = system.n_states + k.n_states
+    check_memory(
+        8.0 * (3 * size * size + size * (system.n_disturbances + system.n_regulated)),
+        f"the dense closed loop of a {system.n_states}-state plant and a {k.n_states}-state controller",
+        limit=max_bytes,
+        advice="check_closed_loop_stability(..., method='simulation') needs no dense matrices; or pass max_bytes= "
+               "if that memory really is there.",
+    )
     d = system.dense
     A, B1, B2, C1, D11, D12 = d("A"), d("B1"), d("B2"), d("C1"), d("D11"), d("D12")
     C2, D21, D22 = d("C2"), d("D21"), d("D22")
