@@ -239,6 +239,9 @@ def test_a_malformed_controller_feedthrough_is_a_typed_error_naming_it(declared,
     """
     with pytest.raises(error, match=match):
         Simulator(system=_d22_plant(), controller=_Declared(declared), horizon=3).run()
+    from slspy.simulation import simulator
+
+    assert simulator._COMPONENT_LOCKS == {}  # a failed run releases its components
 
 
 def test_a_malformed_system_input_feedthrough_is_a_typed_error_naming_it():

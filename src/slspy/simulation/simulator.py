@@ -121,7 +121,7 @@ def _feedthrough_matrix(value: Any, *, owner: Any, attribute: str, shape: tuple[
         arr = sp.csr_array(value) if sp.issparse(value) else np.asarray(value)
         if arr.dtype.kind not in "fiu":
             raise TypeError(f"its dtype is {arr.dtype}")
-        arr = arr.astype(float)
+        arr = arr.astype(float, copy=False)
     except (TypeError, ValueError) as exc:
         raise InvalidTypeError(
             f"{name}.{attribute} is not a real matrix ({exc}); it must be a float array of shape {shape} "
