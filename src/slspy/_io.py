@@ -10,25 +10,57 @@ from __future__ import annotations
 
 import os
 import tempfile
+import threading
 from collections.abc import Callable
 from typing import IO, Any
 
 from slspy.exceptions import OutputPathError, SLSpyError
 
+_UMASK_LOCK = threading.Lock()
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system allows.
+
+    Linux reports it in ``/proc/self/status``. Elsewhere it is read the only
+    portable way, setting it (to the restrictive ``0o077``) and restoring it,
+    under a lock: two slspy writes in two threads never see each other's
+    temporary value or leave it behind (with ``umask(0)``, unlocked, they
+    could, and then every later file of the process was world-writable).
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
 
 def _default_mode() -> int:
     """The mode a plain ``open(path, "w")`` would give: 0o666 less the umask."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
+    return 0o666 & ~_umask()
+
+
+def _name_max(folder: str) -> int | None:
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def check_output_path(path: Any) -> str:
     """``path`` as a string, if a file can be written there; :class:`~slspy.OutputPathError` otherwise.
 
     Refused: a path that is not a string or PathLike, the empty path, a path
-    naming a folder (an existing one, or one ending with a separator), a
-    missing folder and a folder this process cannot write into.
+    with a NUL character, a path naming a folder (an existing one, ``.`` or
+    ``..``, or one ending with a separator), a missing folder, a folder this
+    process cannot write into and a file name longer than the folder's file
+    system allows.
     """
     try:
         path = os.fspath(path)
@@ -40,7 +72,10 @@ def check_output_path(path: Any) -> str:
         path = os.fsdecode(path)
     if not path.strip():
         raise OutputPathError("the output path is empty; give a file name such as 'result.npz'.")
-    if path.endswith((os.sep, "/")) or os.path.isdir(path):
+    if "\0" in path:
+        raise OutputPathError(f"cannot write {path!r}: it contains a NUL character; remove it.")
+    name = os.path.basename(path)
+    if path.endswith((os.sep, "/")) or name in (".", "..") or os.path.isdir(path):
         raise OutputPathError(f"cannot write {path!r}: it is a folder; give a file name inside it.")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
@@ -51,6 +86,12 @@ def check_output_path(path: Any) -> str:
         raise OutputPathError(
             f"cannot write {path!r}: the folder {folder!r} is not writable; choose another folder or change its "
             "permissions."
+        )
+    longest = _name_max(folder)
+    if longest is not None and len(os.fsencode(name)) > longest:
+        raise OutputPathError(
+            f"cannot write {path!r}: the file name is {len(os.fsencode(name))} bytes long, but the folder "
+            f"{folder!r} allows at most {longest}; choose a shorter name."
         )
     return path
 
@@ -63,7 +104,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[Any]], None], *, b
     of that name intact; an operating-system failure (disk full, read-only
     file system, ...) raises :class:`~slspy.OutputPathError` with the reason.
     The file gets the usual permissions (``0o666`` less the umask), not
-    mkstemp's 0o600.
+    mkstemp's 0o600, and is flushed to the disk (``fsync``) before the rename,
+    so that a crash right after it cannot leave an empty file under ``path``.
+    Concurrent writes to one path leave one of them complete.
     """
     path = check_output_path(path)
     folder = os.path.dirname(os.path.abspath(path))
@@ -77,6 +120,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[Any]], None], *, b
     try:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as handle:
             write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
         os.chmod(tmp, _default_mode())
         os.replace(tmp, path)
     except SLSpyError:

@@ -54,7 +54,6 @@ True
 
 from __future__ import annotations
 
-import io
 import json
 import numbers
 import os
@@ -68,12 +67,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._io import atomic_write, check_output_path
+from slspy._validation import check_memory
 from slspy.exceptions import (
     DataFileError,
     InvalidValueError,
     MissingDataFileError,
     NotSupportedError,
     OutputPathError,
+    ResourceLimitError,
     SLSpyError,
 )
 from slspy.fir import SparseFIRMap
@@ -111,7 +112,7 @@ def npz_path(path: Any) -> str:
         text = os.fsdecode(text)
     if not text.strip():
         raise OutputPathError("the file path is empty; give a file name such as 'result.npz'.")
-    if text.endswith((os.sep, "/")):
+    if text.endswith((os.sep, "/")) or os.path.basename(text) in (".", ".."):
         raise OutputPathError(f"{text!r} names a folder; give a file name inside it, such as 'result.npz'.")
     return text if text.lower().endswith(SUFFIX) else text + SUFFIX
 
@@ -235,7 +236,13 @@ def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -
     """
     from slspy import __version__
 
-    target = check_output_path(npz_path(path))
+    target = npz_path(path)
+    if os.path.isdir(os.fspath(path)):  # save(folder) would write folder.npz beside it, not a file inside it
+        raise OutputPathError(
+            f"cannot write {os.fspath(path)!r}: it is a folder; give a file name inside it (or end the name with "
+            f"{SUFFIX} to write {target!r})."
+        )
+    target = check_output_path(target)
     encoder = _Encoder(what or kind)
     tree = encoder.encode(content, what or kind)
     meta = {
@@ -253,37 +260,99 @@ def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -
 # ----------------------------------------------------------------------------- reading
 
 
-def _read_members(path: str, expected: str = "an slspy") -> dict[str, np.ndarray]:
-    """Every member of the archive at ``path``, each read in full (so every CRC is checked)."""
+def _read_array(stream: Any, info: zipfile.ZipInfo, shown: str) -> np.ndarray:
+    """One ``.npy`` member, streamed from the archive into a new array after its header is checked.
+
+    The header's dtype and shape must account for exactly the member's size,
+    so a damaged or hostile header (a shape of terabytes, or one the data
+    cannot fill) is refused before anything is allocated; object dtypes are
+    refused without unpickling anything.
+    """
+    name = info.filename
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(stream)
+        if version not in ((1, 0), (2, 0)):
+            raise DataFileError(f"{shown}: member {name!r} is an .npy array of version {version}, which slspy "
+                                "never writes; it is not an slspy file.")
+        read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, fortran, dtype = read_header(stream)
+    except (SLSpyError, zipfile.BadZipFile):
+        raise
+    except Exception as exc:  # numpy parses the header with ast and tokenize: any of their errors means damage
+        raise DataFileError(f"{shown}: member {name!r} has a damaged array header ({type(exc).__name__}: {exc}); "
+                            "the file is damaged. Save it again.") from None
+    if dtype.hasobject:
+        raise DataFileError(
+            f"{shown} holds Python objects in member {name!r}; slspy never loads pickled data (it could run code). "
+            "Only files written by save() can be loaded."
+        )
+    count = 1
+    for size in shape:
+        count *= int(size)
+    nbytes = count * dtype.itemsize
+    header = stream.tell()
+    if header + nbytes != info.file_size:
+        raise DataFileError(
+            f"{shown}: member {name!r} declares {dtype.str} {list(shape)} ({nbytes} bytes of data) but holds "
+            f"{info.file_size - header} bytes; the file is truncated or damaged. Save it again."
+        )
+    flat = np.empty(count, dtype=dtype)
+    view = flat.view(np.uint8)  # the bytes of any fixed-size dtype
+    filled = 0
+    while filled < nbytes:
+        got = stream.readinto(view[filled:])
+        if not got:
+            raise DataFileError(f"{shown}: member {name!r} ends early; the file is truncated. Save it again.")
+        filled += got
+    if stream.read(1):  # also the read that checks the CRC when the data ended exactly
+        raise DataFileError(f"{shown}: member {name!r} is longer than its header says; the file is damaged.")
+    if fortran:
+        return flat.reshape(shape[::-1]).transpose()
+    return flat.reshape(shape)
+
+
+def _read_members(path: str, expected: str = "an slspy", *, only: str | None = None) -> dict[str, np.ndarray]:
+    """Every member of the archive at ``path``, each read in full (so every CRC is checked).
+
+    With ``only``, just that member (when present): how :func:`load` reads the
+    kind before the loader reads the whole file once. The total size the
+    members declare is checked against the free memory before reading
+    (:class:`~slspy.ResourceLimitError`).
+    """
     shown = repr(path)
     if not os.path.exists(path):
         hint = ""
         bare = path[: -len(SUFFIX)]
-        if bare and os.path.isfile(bare):
+        if bare and os.path.isdir(bare):
+            hint = f" ({bare!r} is a folder: give the path of a file inside it)"
+        elif bare and os.path.isfile(bare):
             hint = f" ({bare!r} exists, but slspy files end in {SUFFIX}: rename it)"
         raise MissingDataFileError(f"no such file: {shown}{hint}; check the path (save() writes it with {SUFFIX}).")
     if os.path.isdir(path):
         raise DataFileError(f"{shown} is a folder, not a file; give the path of a file written by save().")
+    if not os.path.isfile(path):
+        raise DataFileError(f"{shown} is not a regular file (a device or a pipe); give the path of a file written "
+                            "by save().")
     try:
         size = os.path.getsize(path)
         if size == 0:
             raise DataFileError(f"{shown} is empty (0 bytes): it was not written completely; save it again.")
         members: dict[str, np.ndarray] = {}
         with open(path, "rb") as handle, zipfile.ZipFile(handle) as archive:
-            for info in archive.infolist():
-                name = info.filename
-                if not name.endswith(".npy"):
-                    raise DataFileError(f"{shown} has a member {name!r} that is not an array; it is not an slspy file.")
-                data = archive.read(info)  # reads to the end: a bad CRC raises here
-                try:
-                    members[name[:-4]] = np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
-                except ValueError as exc:
-                    if "allow_pickle" in str(exc) or "bject arrays" in str(exc):
-                        raise DataFileError(
-                            f"{shown} holds Python objects in member {name!r}; slspy never loads pickled data "
-                            "(it could run code). Only files written by save() can be loaded."
-                        ) from None
-                    raise
+            infos = archive.infolist()
+            for info in infos:
+                if not info.filename.endswith(".npy"):
+                    raise DataFileError(
+                        f"{shown} has a member {info.filename!r} that is not an array; it is not an slspy file."
+                    )
+            if only is not None:
+                infos = [info for info in infos if info.filename == only + ".npy"]
+            check_memory(float(sum(info.file_size for info in infos)), f"loading {shown}",
+                         advice="Load it on a machine with more memory.")
+            for info in infos:
+                with archive.open(info) as stream:
+                    members[info.filename[:-4]] = _read_array(stream, info, shown)
         return members
     except SLSpyError:
         raise
@@ -298,8 +367,25 @@ def _read_members(path: str, expected: str = "an slspy") -> dict[str, np.ndarray
         raise DataFileError(f"{shown} is truncated or damaged ({type(exc).__name__}: {exc}); save it again.") from None
     except PermissionError:
         raise DataFileError(f"{shown} cannot be read: permission denied; check its permissions.") from None
-    except (ValueError, OSError, NotImplementedError, RuntimeError) as exc:
+    except MemoryError:
+        raise ResourceLimitError(f"loading {shown} ran out of memory; load it on a machine with more memory.") from None
+    except (ValueError, OSError, NotImplementedError, RuntimeError, TypeError, SyntaxError) as exc:
         raise DataFileError(f"{shown} cannot be read as {expected} file ({type(exc).__name__}: {exc}).") from None
+
+
+def _json(path: str, text: str) -> Any:
+    """``text`` parsed as JSON; :class:`~slspy.exceptions.DataFileError` for anything that is not valid JSON.
+
+    Besides syntax errors, that is nesting too deep for Python's parser and
+    integers too long to convert (hostile metadata): never a RecursionError
+    or ValueError of the parser.
+    """
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+        raise DataFileError(f"{path!r} has invalid JSON metadata ({reason}); the file is damaged, save it again.") \
+            from None
 
 
 def _parse_meta(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -307,10 +393,7 @@ def _parse_meta(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]:
     raw = members.pop(_META_MEMBER)
     if raw.dtype.kind != "U" or raw.ndim != 0:
         raise DataFileError(f"{shown} has a malformed metadata member (dtype {raw.dtype}, shape {raw.shape}).")
-    try:
-        meta = json.loads(str(raw))
-    except json.JSONDecodeError as exc:
-        raise DataFileError(f"{shown} has invalid JSON metadata ({exc}); the file is damaged, save it again.") from None
+    meta = _json(path, str(raw))
     if not isinstance(meta, dict):
         raise DataFileError(f"{shown} has metadata that is not a JSON object; it is not an slspy file.")
     if meta.get("format") != FORMAT_NAME:
@@ -381,9 +464,14 @@ def load(path: Any) -> Any:
         target = npz_path(path)
     except OutputPathError as exc:
         raise MissingDataFileError(str(exc)) from None
-    if _META_MEMBER not in _read_members(target):  # a first-release SimulationResult file, or a foreign one
+    members = _read_members(target, only=_META_MEMBER)  # the kind only: the loader below reads the file once
+    if _META_MEMBER not in members:  # a first-release SimulationResult file, or a foreign one
         return SimulationResult.load(path)
-    kind = file_info(path)["kind"]
+    raw = members[_META_MEMBER]
+    meta = _json(target, str(raw)) if raw.dtype.kind == "U" and raw.ndim == 0 else None
+    kind = meta.get("kind") if isinstance(meta, dict) else None
+    if not isinstance(kind, str):  # the loader says what is wrong
+        return SimulationResult.load(path)
     if kind == "SimulationResult":
         return SimulationResult.load(path)
     if kind == "SynthesisResult":
@@ -425,6 +513,8 @@ def read_file(
         )
     try:
         return kind, _Decoder(path, members).decode(meta["content"])
+    except RecursionError:
+        raise DataFileError(f"{path!r} is damaged: its content is nested too deeply to be an {kind}.") from None
     except SLSpyError as exc:
         if isinstance(exc, DataFileError):
             raise
@@ -443,8 +533,8 @@ class _Decoder:
     def array(self, name: Any) -> np.ndarray:
         if not isinstance(name, str) or name not in self.members:
             raise self.fail(f"it refers to a missing array {name!r}")
-        if name not in self._arrays:  # one read-only copy per member, shared like the saved arrays were
-            out = np.array(self.members[name])
+        if name not in self._arrays:  # one read-only array per member, shared like the saved arrays were
+            out = self.members[name]  # read from the file for this call alone: no copy needed
             out.flags.writeable = False
             self._arrays[name] = out
         return self._arrays[name]
@@ -507,12 +597,48 @@ class _Decoder:
             controller = cls._from_arguments(arguments)
         except DataFileError as exc:
             raise self.fail(str(exc)) from None
+        except (ValueError, TypeError, IndexError, KeyError, AttributeError, ArithmeticError) as exc:
+            # a constructor meeting values of a type save() never writes (a string for a matrix, ...)
+            raise self.fail(f"the {cls.__name__} record does not make a valid controller "
+                            f"({type(exc).__name__}: {exc})") from None
+        saved = controller._init_arguments()
+        for key, value in arguments.items():  # save() wrote exactly these: anything else was not written by it
+            if not _identical(value, saved.get(key)):
+                raise self.fail(
+                    f"the {cls.__name__} argument {key} is {_describe(value)}, which save() never writes "
+                    f"(the controller holds {_describe(saved.get(key))})"
+                )
         dt = body.get("sampling_time")
         if dt is not None:
             if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (np.isfinite(dt) and dt > 0):
                 raise self.fail(f"a controller's sampling_time must be a positive number; got {dt!r}")
             controller.sampling_time = float(dt)
         return controller
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"an array of dtype {value.dtype} and shape {value.shape}"
+    if isinstance(value, SparseFIRMap):
+        return f"a sparse FIR map of shape {value.shape}"
+    return f"a {type(value).__name__}"
+
+
+def _identical(a: Any, b: Any) -> bool:
+    """Whether ``a`` (decoded from a file) is what ``save()`` writes for ``b``: same types, same values and bytes."""
+    if isinstance(a, np.ndarray):
+        return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
+                and bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")))
+    if isinstance(a, SparseFIRMap):
+        return (isinstance(b, SparseFIRMap) and len(a.taps) == len(b.taps)
+                and all(x.shape == y.shape and all(_identical(getattr(x, k), getattr(y, k))
+                                                   for k in ("data", "indices", "indptr"))
+                        for x, y in zip(a.taps, b.taps)))
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_identical(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and np.isnan(a):
+        return bool(np.isnan(b))
+    return type(a) is type(b) and a == b
 
 
 def frozen_copy(value: Any, *, copy: bool = True) -> Any:

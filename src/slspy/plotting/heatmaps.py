@@ -126,13 +126,17 @@ def _mark_divergence(ax: Axes, step: int | None, *, image: bool = False) -> None
 
 
 def _integer_ticks(ax: Axes, *, x: bool = True, y: bool = True) -> None:
-    """Ticks only at integers (node indices, time steps), never at 2.5."""
+    """Ticks only at integers (node indices, time steps), never at 2.5.
+
+    ``min_n_ticks=1``: with the default 2, a one-node or one-step axis (limits
+    -0.5 to 0.5, a single integer) falls back to ticks at -0.5, -0.4, ...
+    """
     from matplotlib.ticker import MaxNLocator
 
     if x:
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     if y:
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
 
 
 def _image(arr: np.ndarray, floor: float) -> np.ndarray:
@@ -193,8 +197,33 @@ def _save(fig: Figure, path: str | os.PathLike) -> None:
     atomic_write(path, lambda handle: fig.savefig(handle, format=fmt, dpi=fig.dpi), binary=True)
 
 
+def _check_cmap(cmap: Any) -> Any:
+    """``cmap`` if matplotlib knows it (a registered name or a Colormap); :class:`~slspy.InvalidValueError` otherwise.
+
+    Checked before anything is drawn, so a typo costs no figure and writes no file.
+    """
+    import matplotlib
+    from matplotlib.colors import Colormap
+
+    if isinstance(cmap, Colormap):
+        return cmap
+    if not isinstance(cmap, str) or cmap not in matplotlib.colormaps:
+        raise InvalidValueError(
+            f"unknown colour map {cmap!r}; give a matplotlib colour map name such as 'viridis', 'magma' or "
+            "'Greys' (the names are in matplotlib.colormaps), or a matplotlib Colormap."
+        )
+    return cmap
+
+
 def _as_signal(signal: Any, name: str) -> np.ndarray:
-    arr = np.asarray(signal, dtype=float)
+    if np.iscomplexobj(signal):
+        raise InvalidValueError(f"{name} must be real; got complex entries. Pass np.abs({name}) for its magnitude.")
+    try:
+        arr = np.asarray(signal, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidValueError(
+            f"{name} must be a numeric (horizon, dim) array; got {type(signal).__name__} ({exc})."
+        ) from None
     if arr.ndim == 1:
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:
@@ -274,6 +303,7 @@ def heatmap(
     arr = _as_signal(signal, "signal")
     floor = as_positive_float(floor, "floor")
     lo, hi = _colour_limits(vmin, vmax)
+    cmap = _check_cmap(cmap)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
@@ -347,6 +377,7 @@ def plot_heatmaps(
     lo, hi = _colour_limits(vmin, vmax)
     if not isinstance(share_scale, (bool, np.bool_)):
         raise InvalidValueError(f"share_scale must be True or False; got {share_scale!r}.")
+    cmap = _check_cmap(cmap)
     if path is not None:
         _file_format(path)
     width, height = _figure_size(panel_size, "panel_size")

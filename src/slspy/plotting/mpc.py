@@ -40,11 +40,25 @@ def _rows(constraints: Any, dim: int, name: str) -> list[tuple[np.ndarray, float
         if not all(hasattr(c, a) for a in ("K", "lower", "upper")):
             raise InvalidTypeError(f"{name}[{i}] must have K, lower and upper (a slspy.mpc.LinearConstraint); got "
                                    f"{type(c).__name__}.")
-        K = c.K.toarray() if sp.issparse(c.K) else np.asarray(c.K, dtype=float)
+        try:
+            K = c.K.toarray() if sp.issparse(c.K) else np.asarray(c.K, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidValueError(f"{name}[{i}].K must be a numeric matrix; got {type(c.K).__name__} ({exc}).") \
+                from None
         if K.ndim != 2 or K.shape[1] != dim:
             raise DimensionError(f"{name}[{i}].K must have {dim} columns (the signal's length); got {K.shape}.")
+        bounds = []
+        for side in ("lower", "upper"):
+            try:
+                bound = np.broadcast_to(np.asarray(getattr(c, side), dtype=float), (K.shape[0],))
+            except (TypeError, ValueError):
+                raise DimensionError(
+                    f"{name}[{i}].{side} must be a number or one number per row of K ({K.shape[0]}); got "
+                    f"{getattr(c, side)!r}."
+                ) from None
+            bounds.append(bound)
         for r in range(K.shape[0]):
-            rows.append((K[r], float(c.lower[r]), float(c.upper[r])))
+            rows.append((K[r], float(bounds[0][r]), float(bounds[1][r])))
     return rows
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import numbers
 import os
 from collections import Counter
@@ -138,7 +137,7 @@ class SimulationResult:
         with np.errstate(over="ignore"):  # an overflow is the answer inf, not a warning
             return float(np.sum(self.z**2))
 
-    def to_control(self, *, dt: float | None = None) -> Any:
+    def to_control(self, *, dt: float | None = None, system: Any = None) -> Any:
         """The history as a python-control ``TimeResponseData`` (time-last layout, ``(dim, horizon)``).
 
         The layout follows :meth:`slspy.LTISystem.to_statespace` (the plant
@@ -151,13 +150,27 @@ class SimulationResult:
         * ``outputs``: ``[z; y]``, shape ``(n_z + n_y, horizon)``, labels
           ``z[0]``, ..., ``y[0]``, ...;
         * ``time``: ``t * dt`` for ``t = 0, ..., horizon - 1``, with ``dt``
-          from the argument, else from ``metadata["dt"]``; without either the
-          integer steps ``0, 1, ...``.
+          from the argument, else from ``system`` (its :attr:`~slspy.LTISystem.dt`),
+          else from ``metadata["dt"]``; without any of them the integer steps
+          ``0, 1, ...``.
 
-        So ``control.forced_response(system.to_statespace(), resp.time, resp.inputs)``
+        So ``control.forced_response(system.to_statespace(), resp.time, resp.inputs,
+        X0=history.x[0])`` with ``resp = history.to_control(system=system)``
         reproduces ``resp.states`` and ``resp.outputs`` for an
-        :class:`~slspy.LTISystem` started at rest. Needs python-control >= 0.10
+        :class:`~slspy.LTISystem`. Pass the plant (or its ``dt``) when it has a
+        sampling time: python-control reads integer steps against a plant with
+        ``dt = 0.1`` as samples ten steps apart and answers a different
+        response without a warning. Needs python-control >= 0.10
         (:class:`~slspy.NotSupportedError` otherwise: ``pip install 'slspy[control]'``).
+
+        Parameters
+        ----------
+        dt : float, optional
+            Sampling time in seconds (finite, > 0).
+        system : SystemModel, optional
+            The plant that was simulated: its ``dt`` is used (when ``dt`` is not
+            given) and its dimensions are checked against the signals
+            (:class:`~slspy.DimensionError` for another plant).
 
         Examples
         --------
@@ -167,6 +180,10 @@ class SimulationResult:
         >>> resp.states.shape, resp.inputs.shape, resp.outputs.shape
         ((3, 5), (6, 5), (9, 5))
         """
+        if system is not None:
+            self._check_plant(system)
+            if dt is None:
+                dt = getattr(system, "dt", None)
         if dt is None and "dt" in self.metadata:
             dt = self.metadata["dt"]
         if dt is not None and (
@@ -191,6 +208,18 @@ class SimulationResult:
             input_labels=labels("w", "u"),
             title="slspy simulation",
         )
+
+    def _check_plant(self, system: Any) -> None:
+        """:class:`~slspy.DimensionError` unless ``system``'s declared dimensions are those of the signals."""
+        for signal, attribute in (("x", "n_states"), ("w", "n_disturbances"), ("u", "n_inputs"),
+                                  ("z", "n_regulated"), ("y", "n_outputs")):
+            want = getattr(system, attribute, None)
+            have = getattr(self, signal).shape[1]
+            if isinstance(want, numbers.Integral) and not isinstance(want, bool) and want != have:
+                raise DimensionError(
+                    f"the history has {signal} of dimension {have} but the system has {attribute} = {want}; "
+                    "pass the plant that was simulated."
+                )
 
     def save(self, path: str | os.PathLike) -> str:
         """Write to an slspy ``.npz`` file (``.npz`` is appended if missing); return the path written.
@@ -259,8 +288,7 @@ def _legacy_content(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]
     if meta is None:
         content["metadata"] = {}
     else:
-        try:
-            content["metadata"] = json.loads(str(meta)) if meta.dtype.kind == "U" and meta.ndim == 0 else None
-        except json.JSONDecodeError as exc:
-            raise DataFileError(f"{path!r} has invalid JSON metadata ({exc}); the file is damaged.") from None
+        from slspy.persistence import _json
+
+        content["metadata"] = _json(path, str(meta)) if meta.dtype.kind == "U" and meta.ndim == 0 else None
     return content
