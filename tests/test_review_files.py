@@ -516,3 +516,83 @@ def test_mpc_plot_with_scalar_or_mismatched_bounds():
         slspy.plotting.plot_mpc(result, input_constraints=[Box(np.eye(3), [-1.0, -1.0], [1.0, 1.0])])
     with pytest.raises(slspy.InvalidValueError, match="K must be a numeric matrix"):
         slspy.plotting.plot_mpc(result, input_constraints=[Box([[1.0, 0.0], [1.0]], [-1.0, -1.0], [1.0, 1.0])])
+
+
+def test_bad_mathtext_title_is_refused_before_drawing(tmp_path):
+    """heatmap(x, title="$x^$", path="t.png") drew the whole figure, then savefig raised matplotlib's ValueError
+    (ParseSyntaxException); the same from plot_heatmaps, plot_trajectories and plot_mpc. Now InvalidValueError
+    before drawing (matplotlib's own mathtext parser, the reference, refuses the text), nothing written; valid
+    mathtext and a lone dollar sign still draw."""
+    from matplotlib.mathtext import MathTextParser
+
+    result = _simulation()
+    writers = [lambda t, p: slspy.plotting.heatmap(result.x, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_heatmaps(result, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_trajectories(result, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_mpc(result, title=t, path=p)]
+    for bad in ("$x^$", r"$\foo$"):
+        with pytest.raises(ValueError):
+            MathTextParser("path").parse(bad, dpi=72)
+        for write in writers:
+            with pytest.raises(slspy.InvalidValueError, match="not valid matplotlib mathtext"):
+                write(bad, tmp_path / "t.png")
+    assert os.listdir(tmp_path) == []
+    for k, good in enumerate((r"$\log_{10} |x|$", "cost in $", r"\$5 and \$6")):
+        for j, write in enumerate(writers):
+            write(good, tmp_path / f"g{k}{j}.svg")
+    assert len(os.listdir(tmp_path)) == 12
+
+
+def _content_nodes(tree, where=()):
+    yield where
+    if isinstance(tree, dict):
+        for key, item in tree.items():
+            yield from _content_nodes(item, (*where, key))
+    elif isinstance(tree, list):
+        for k, item in enumerate(tree):
+            yield from _content_nodes(item, (*where, k))
+
+
+def test_mutated_content_trees_only_raise_data_file_errors(tmp_path):
+    """A controller record whose kind is an object ({"kind": {}}) raised TypeError('unhashable type: dict') from
+    the decoder. Seeded fuzz: 150 files per design with one or two content nodes replaced by values of the wrong
+    shape (None, strings, numbers, lists, dangling or malformed tagged records): each one loads or raises
+    DataFileError, never another exception, and prints nothing."""
+    import contextlib
+    import copy
+    import io
+    import random
+
+    designs = {"lqg": slspy.LQG().solve(output_feedback_chain(3)),
+               "sls": (SLS(horizon=4) + H2()).solve(chain(n=3))}
+    replacements = [None, "x", 1, -1, 1.5, float("nan"), True, [], {}, [1, 2], {"$array": "zz"}, {"$array": 3},
+                    {"$array": "a0"}, {"$tuple": 3}, {"$dict": []}, {"$dict": {"$x": 1}}, {"$sparse_fir": 5},
+                    {"$sparse": {"shape": [2, 2], "data": "a0", "indices": "a0", "indptr": "a0"}},
+                    {"$controller": {"kind": {}, "arguments": {}}}, {"$controller": 3},
+                    {"$controller": {"kind": "StaticController", "arguments": {"K": {"$array": "a0"}}}}]
+    rng = random.Random(11)
+    for name, result in designs.items():
+        path = result.save(tmp_path / name)
+        members, meta = _members(path), _meta(path)
+        where = list(_content_nodes(meta["content"]))
+        for k in range(150):
+            content = copy.deepcopy(meta["content"])
+            for _ in range(rng.randint(1, 2)):
+                target = rng.choice(where)
+                node = content
+                try:
+                    for step in target[:-1]:
+                        node = node[step]
+                    if target:
+                        node[target[-1]] = copy.deepcopy(rng.choice(replacements))
+                except (KeyError, IndexError, TypeError):  # an earlier replacement removed that node
+                    pass
+            members["slspy_metadata"] = np.array(json.dumps({**meta, "content": content}))
+            np.savez(tmp_path / "m.npz", **members)
+            printed = io.StringIO()
+            with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+                try:
+                    slspy.SynthesisResult.load(tmp_path / "m.npz")
+                except DataFileError:
+                    pass
+            assert printed.getvalue() == "", (name, k)

@@ -588,8 +588,8 @@ class _Decoder:
 
     def controller(self, body: Any) -> Any:
         classes = _controller_classes()
-        if not isinstance(body, dict) or body.get("kind") not in classes or not isinstance(body.get("arguments"), dict):
-            kind = body.get("kind") if isinstance(body, dict) else None
+        kind = body.get("kind") if isinstance(body, dict) else None
+        if not isinstance(kind, str) or kind not in classes or not isinstance(body.get("arguments"), dict):
             raise self.fail(f"a controller record is malformed or of an unknown kind {kind!r}")
         cls = classes[body["kind"]]
         arguments = {key: self.decode(item) for key, item in body["arguments"].items()}

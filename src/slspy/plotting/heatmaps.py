@@ -215,6 +215,31 @@ def _check_cmap(cmap: Any) -> Any:
     return cmap
 
 
+def _check_title(title: Any, name: str = "title") -> str | None:
+    """``title`` as text (``None`` stays ``None``), refused before drawing when matplotlib could not draw it.
+
+    Text with an even number of unescaped ``$`` is mathtext for matplotlib,
+    which parses it only while saving: ``"$x^$"`` raised its ValueError from
+    ``savefig``, after the whole figure was drawn.
+    """
+    if title is None:
+        return None
+    text = str(title)
+    dollars = text.count("$") - text.count(r"\$")
+    if dollars > 0 and dollars % 2 == 0:
+        from matplotlib.mathtext import MathTextParser
+
+        try:
+            MathTextParser("path").parse(text, dpi=72)
+        except ValueError as exc:
+            reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise InvalidValueError(
+                f"{name} {text!r} is not valid matplotlib mathtext ({reason}); fix the expression between the $ "
+                r"signs, or write \$ for a literal dollar sign."
+            ) from None
+    return text
+
+
 def _as_signal(signal: Any, name: str) -> np.ndarray:
     if np.iscomplexobj(signal):
         raise InvalidValueError(f"{name} must be real; got complex entries. Pass np.abs({name}) for its magnitude.")
@@ -304,6 +329,7 @@ def heatmap(
     floor = as_positive_float(floor, "floor")
     lo, hi = _colour_limits(vmin, vmax)
     cmap = _check_cmap(cmap)
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
@@ -378,6 +404,7 @@ def plot_heatmaps(
     if not isinstance(share_scale, (bool, np.bool_)):
         raise InvalidValueError(f"share_scale must be True or False; got {share_scale!r}.")
     cmap = _check_cmap(cmap)
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     width, height = _figure_size(panel_size, "panel_size")
@@ -448,6 +475,7 @@ def plot_trajectories(
         idx = np.asarray(indices)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= dim)):
             raise InvalidValueError(f"indices must be integers in [0, {dim - 1}]; got {indices!r}.")
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi)

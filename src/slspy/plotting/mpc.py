@@ -14,6 +14,7 @@ import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from slspy.plotting.heatmaps import (
+    _check_title,
     _drawable,
     _file_format,
     _integer_ticks,
@@ -145,6 +146,7 @@ def plot_mpc(
         idx = np.asarray(indices)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= n)):
             raise InvalidValueError(f"indices must be integers in [0, {n - 1}]; got {indices!r}.")
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     coupled = [(k, lo, hi, "x") for k, lo, hi in x_rows if np.count_nonzero(k) > 1]
