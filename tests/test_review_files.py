@@ -596,3 +596,20 @@ def test_mutated_content_trees_only_raise_data_file_errors(tmp_path):
                 except DataFileError:
                     pass
             assert printed.getvalue() == "", (name, k)
+
+
+def test_a_controller_file_truncated_at_every_offset(small_files, tmp_path):
+    """Not a defect, a check of the streamed reader: a controller file cut at every byte offset is a
+    DataFileError for ControllerModel.load and slspy.persistence.load, and leaves no file handle open."""
+    _, path = small_files["controller"]
+    with open(path, "rb") as handle:
+        data = handle.read()
+    cut = tmp_path / "cut.npz"
+    fds = len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else None
+    for keep in range(len(data)):
+        cut.write_bytes(data[:keep])
+        for loader in (slspy.ControllerModel.load, load):
+            with pytest.raises(DataFileError):
+                loader(cut)
+    if fds is not None:
+        assert len(os.listdir("/proc/self/fd")) == fds

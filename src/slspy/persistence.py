@@ -287,6 +287,9 @@ def _read_array(stream: Any, info: zipfile.ZipInfo, shown: str) -> np.ndarray:
             f"{shown} holds Python objects in member {name!r}; slspy never loads pickled data (it could run code). "
             "Only files written by save() can be loaded."
         )
+    if any(int(size) < 0 for size in shape):
+        raise DataFileError(f"{shown}: member {name!r} declares the negative shape {list(shape)}; the file is "
+                            "damaged. Save it again.")
     count = 1
     for size in shape:
         count *= int(size)
@@ -370,7 +373,10 @@ def _read_members(path: str, expected: str = "an slspy", *, only: str | None = N
     except MemoryError:
         raise ResourceLimitError(f"loading {shown} ran out of memory; load it on a machine with more memory.") from None
     except (ValueError, OSError, NotImplementedError, RuntimeError, TypeError, SyntaxError) as exc:
-        raise DataFileError(f"{shown} cannot be read as {expected} file ({type(exc).__name__}: {exc}).") from None
+        raise DataFileError(
+            f"{shown} cannot be read as {expected} file ({type(exc).__name__}: {exc}); it is damaged or was not "
+            "written by save(): save it again."
+        ) from None
 
 
 def _json(path: str, text: str) -> Any:
