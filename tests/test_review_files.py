@@ -613,3 +613,15 @@ def test_a_controller_file_truncated_at_every_offset(small_files, tmp_path):
                 loader(cut)
     if fds is not None:
         assert len(os.listdir("/proc/self/fd")) == fds
+
+
+def test_simulation_load_errors_name_the_file_read(tmp_path):
+    """SimulationResult.load("run") of a damaged run.npz said "'run' is damaged", naming a file that does not
+    exist; it now names 'run.npz' (the file os.path.exists, the reference, finds)."""
+    from slspy.persistence import write_file
+
+    write_file(tmp_path / "run", kind="SimulationResult", content={**{n: np.zeros((3, 2)) for n in "xyzu"},
+                                                                   "w": np.zeros(3), "metadata": {}})
+    assert os.path.exists(tmp_path / "run.npz") and not os.path.exists(tmp_path / "run")
+    with pytest.raises(DataFileError, match=r"run\.npz' is damaged: signal w"):
+        SimulationResult.load(tmp_path / "run")

@@ -249,10 +249,10 @@ class SimulationResult:
         :class:`~slspy.exceptions.MissingDataFileError` (also a
         ``FileNotFoundError``).
         """
-        from slspy.persistence import read_file
+        from slspy.persistence import npz_path, read_file
 
         _, content = read_file(path, kinds=(cls.__name__,), expected="a SimulationResult", legacy=_legacy_content)
-        where = repr(os.fspath(path))
+        where = repr(npz_path(path))  # the file read, with its suffix
         if not isinstance(content, dict) or set(content) != {*_SIGNALS, "metadata"}:
             raise DataFileError(
                 f"{where} is damaged: a SimulationResult needs the signals {list(_SIGNALS)} and metadata."
