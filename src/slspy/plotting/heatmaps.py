@@ -126,13 +126,17 @@ def _mark_divergence(ax: Axes, step: int | None, *, image: bool = False) -> None
 
 
 def _integer_ticks(ax: Axes, *, x: bool = True, y: bool = True) -> None:
-    """Ticks only at integers (node indices, time steps), never at 2.5."""
+    """Ticks only at integers (node indices, time steps), never at 2.5.
+
+    ``min_n_ticks=1``: with the default 2, a one-node or one-step axis (limits
+    -0.5 to 0.5, a single integer) falls back to ticks at -0.5, -0.4, ...
+    """
     from matplotlib.ticker import MaxNLocator
 
     if x:
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     if y:
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
 
 
 def _image(arr: np.ndarray, floor: float) -> np.ndarray:
@@ -193,8 +197,58 @@ def _save(fig: Figure, path: str | os.PathLike) -> None:
     atomic_write(path, lambda handle: fig.savefig(handle, format=fmt, dpi=fig.dpi), binary=True)
 
 
+def _check_cmap(cmap: Any) -> Any:
+    """``cmap`` if matplotlib knows it (a registered name or a Colormap); :class:`~slspy.InvalidValueError` otherwise.
+
+    Checked before anything is drawn, so a typo costs no figure and writes no file.
+    """
+    import matplotlib
+    from matplotlib.colors import Colormap
+
+    if isinstance(cmap, Colormap):
+        return cmap
+    if not isinstance(cmap, str) or cmap not in matplotlib.colormaps:
+        raise InvalidValueError(
+            f"unknown colour map {cmap!r}; give a matplotlib colour map name such as 'viridis', 'magma' or "
+            "'Greys' (the names are in matplotlib.colormaps), or a matplotlib Colormap."
+        )
+    return cmap
+
+
+def _check_title(title: Any, name: str = "title") -> str | None:
+    """``title`` as text (``None`` stays ``None``), refused before drawing when matplotlib could not draw it.
+
+    Text with an even number of unescaped ``$`` is mathtext for matplotlib,
+    which parses it only while saving: ``"$x^$"`` raised its ValueError from
+    ``savefig``, after the whole figure was drawn.
+    """
+    if title is None:
+        return None
+    text = str(title)
+    dollars = text.count("$") - text.count(r"\$")
+    if dollars > 0 and dollars % 2 == 0:
+        from matplotlib.mathtext import MathTextParser
+
+        try:
+            MathTextParser("path").parse(text, dpi=72)
+        except ValueError as exc:
+            reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise InvalidValueError(
+                f"{name} {text!r} is not valid matplotlib mathtext ({reason}); fix the expression between the $ "
+                r"signs, or write \$ for a literal dollar sign."
+            ) from None
+    return text
+
+
 def _as_signal(signal: Any, name: str) -> np.ndarray:
-    arr = np.asarray(signal, dtype=float)
+    if np.iscomplexobj(signal):
+        raise InvalidValueError(f"{name} must be real; got complex entries. Pass np.abs({name}) for its magnitude.")
+    try:
+        arr = np.asarray(signal, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidValueError(
+            f"{name} must be a numeric (horizon, dim) array; got {type(signal).__name__} ({exc})."
+        ) from None
     if arr.ndim == 1:
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:
@@ -274,6 +328,8 @@ def heatmap(
     arr = _as_signal(signal, "signal")
     floor = as_positive_float(floor, "floor")
     lo, hi = _colour_limits(vmin, vmax)
+    cmap = _check_cmap(cmap)
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
@@ -347,6 +403,8 @@ def plot_heatmaps(
     lo, hi = _colour_limits(vmin, vmax)
     if not isinstance(share_scale, (bool, np.bool_)):
         raise InvalidValueError(f"share_scale must be True or False; got {share_scale!r}.")
+    cmap = _check_cmap(cmap)
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     width, height = _figure_size(panel_size, "panel_size")
@@ -417,6 +475,7 @@ def plot_trajectories(
         idx = np.asarray(indices)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= dim)):
             raise InvalidValueError(f"indices must be integers in [0, {dim - 1}]; got {indices!r}.")
+    title = _check_title(title)
     if path is not None:
         _file_format(path)
     fig = _new_figure(figsize, dpi)
