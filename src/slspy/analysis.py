@@ -111,7 +111,9 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
     Ac = np.asarray(Ac, dtype=float)
     if spectral_radius(Ac) > 1.0:
         raise InvalidValueError(
-            f"the system is unstable (spectral radius {spectral_radius(Ac):.6g}); its H-infinity norm is infinite."
+            f"the realization is unstable (spectral radius {spectral_radius(Ac):.6g} > 1): its H-infinity norm is "
+            "infinite unless the unstable modes are hidden (then pass a minimal realization); the peak on the unit "
+            "circle would be the L-infinity norm, a different quantity."
         )
     n = np.shape(Ac)[0]
     best = 0.0

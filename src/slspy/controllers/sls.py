@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import readonly
+from slspy._validation import as_flag, readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
@@ -57,6 +57,7 @@ class SLSStateFeedbackController(ControllerModel):
     _readonly_attributes = ("phi_x", "phi_u")
 
     def __init__(self, *, phi_x: Any, phi_u: Any, sparse: bool = False) -> None:
+        sparse = as_flag(sparse, "sparse")
         if _is_sparse_fir(phi_x) or _is_sparse_fir(phi_u):
             self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
             self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
@@ -65,7 +66,7 @@ class SLSStateFeedbackController(ControllerModel):
         else:
             self.phi_x = _fir(phi_x, "phi_x")
             self.phi_u = _fir(phi_u, "phi_u")
-            self.sparse = bool(sparse)
+            self.sparse = sparse
             u1 = sp.csr_array(self.phi_u[1]) if self.sparse else self.phi_u[1]
         self._set_dimensions()
         self._recursion = InnovationRecursion(
