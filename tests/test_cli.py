@@ -94,3 +94,21 @@ def test_console_script(tmp_path):
     check_output(out, 30)
     bad = subprocess.run([script, "demo", "--horizon", "0"], capture_output=True, text=True, timeout=60, env=env)
     assert bad.returncode == 2 and "positive integer" in bad.stderr
+
+
+def test_python_dash_m_slspy_is_the_command_line():
+    """``python -m slspy --version`` failed ("No module named slspy.__main__"); it must behave as the script.
+
+    The version printed is the one of the package pyproject.toml declares, and a bad command exits with 2.
+    """
+    import tomllib
+
+    declared = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["version"]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run([sys.executable, "-m", "slspy", "--version"], capture_output=True, text=True, timeout=60,
+                          env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"slspy {declared}"
+    bad = subprocess.run([sys.executable, "-m", "slspy", "frobnicate"], capture_output=True, text=True, timeout=60,
+                         env=env)
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr

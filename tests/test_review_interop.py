@@ -472,3 +472,44 @@ def test_closed_loop_of_a_large_sparse_plant_is_refused_before_densifying():
     assert spectral_radius(Ac) == pytest.approx(spectral_radius(plant.dense("A") + plant.dense("B2") @ K), rel=1e-12)
     report = check_closed_loop_stability(plant, controller, method="simulation", rng=0, horizon=200)
     assert report.stable == (spectral_radius(Ac) < 1)
+
+
+@pytest.mark.parametrize("flag", ["abc", "False", 1, None])
+def test_sls_controller_sparse_flag_must_be_a_boolean(flag):
+    """``SLSStateFeedbackController(phi_x=..., phi_u=..., sparse="abc")`` built a sparse controller
+    (``bool("abc")``); ``sparse="False"`` did too. The flag must be ``True`` or ``False``, like every other flag.
+
+    Reference: with ``sparse=True`` and ``sparse=False`` the controller's outputs on a random state sequence equal
+    the class docstring's recursion run by hand, ``d[t] = x[t] - sum_{tau>=2} phi_x[tau] d[t+1-tau]``,
+    ``u[t] = sum_{tau>=1} phi_u[tau] d[t+1-tau]``.
+    """
+    from slspy.controllers.sls import SLSStateFeedbackController
+
+    rng = np.random.default_rng(3)
+    taps, n, m = 4, 3, 2
+    phi_x = rng.standard_normal((taps, n, n))
+    phi_x[0] = 0.0
+    phi_x[1] = np.eye(n)
+    phi_u = rng.standard_normal((taps, m, n))
+    phi_u[0] = 0.0
+    with pytest.raises(InvalidTypeError, match="sparse must be True or False"):
+        SLSStateFeedbackController(phi_x=phi_x, phi_u=phi_u, sparse=flag)
+    xs = rng.standard_normal((7, n))
+    d: list[np.ndarray] = []
+    want = []
+    def past(t: int, tau: int) -> np.ndarray:
+        return d[t + 1 - tau] if t + 1 - tau >= 0 else np.zeros(n)
+
+    for t, x in enumerate(xs):
+        d.append(x - sum((phi_x[tau] @ past(t, tau) for tau in range(2, taps)), np.zeros(n)))
+        want.append(sum((phi_u[tau] @ past(t, tau) for tau in range(1, taps)), np.zeros(m)))
+    for sparse in (True, False):
+        c = SLSStateFeedbackController(phi_x=phi_x, phi_u=phi_u, sparse=sparse)
+        assert c.sparse is sparse
+        c.reset()
+        got = []
+        for x in xs:
+            u = c.output(x)
+            c.update(x, u)
+            got.append(u)
+        np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-12, atol=1e-12)
