@@ -513,3 +513,33 @@ def test_sls_controller_sparse_flag_must_be_a_boolean(flag):
             c.update(x, u)
             got.append(u)
         np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-12, atol=1e-12)
+
+
+def test_fir_models_and_iop_designs_keep_the_plants_sampling_time():
+    """``LTIFIRSystem`` had no ``dt``: ``LTIFIRSystem.from_lti(plant_with_dt_0_2, taps=40)`` and its ``to_lti()``
+    lost it, so ``(IOP(horizon=10) + H2()).synthesize(fir).sampling_time`` was ``None`` and python-control
+    models of IOP controllers came back with ``dt=True``.
+
+    Reference: the user's ``dt``; and python-control's response of ``fir.to_lti()`` to a unit pulse (at
+    ``t = k dt``) equals the FIR coefficients ``C A^{k-1} B`` computed by hand from the plant.
+    """
+    control = pytest.importorskip("control")
+    import slspy.iop
+
+    A = np.array([[0.5, 0.1], [0.0, 0.4]])
+    plant = LTISystem.from_plant(A, np.eye(2), np.eye(2), dt=0.2)
+    fir = LTIFIRSystem.from_lti(plant, taps=40)
+    assert fir.dt == 0.2 and fir.to_lti().dt == 0.2
+    controller = (IOP(horizon=10) + slspy.iop.H2()).synthesize(fir)
+    assert controller.sampling_time == 0.2 and controller.to_control().dt == 0.2
+    ss = fir.to_lti().to_control()
+    pulse = np.zeros((plant.n_disturbances + plant.n_inputs, 6))
+    pulse[plant.n_disturbances, 0] = 1.0  # a unit pulse on the first control input at t = 0
+    resp = control.forced_response(ss, T=0.2 * np.arange(6), U=pulse)
+    d = plant.dense
+    for k in range(1, 6):  # y = C2 x, input u enters through B2: G[k] = C2 A^{k-1} B2
+        want = d("C2") @ np.linalg.matrix_power(d("A"), k - 1) @ d("B2")[:, 0]
+        np.testing.assert_allclose(resp.outputs[plant.n_regulated:, k], want, atol=1e-12)
+    with pytest.raises(InvalidValueError, match="dt must be finite and > 0"):
+        LTIFIRSystem(G=np.ones((2, 1, 1)), dt=-1.0)
+    assert LTIFIRSystem(G=np.ones((2, 1, 1)), dt=True).dt is None

@@ -12,7 +12,7 @@ from slspy._validation import as_count, as_real, as_real_array, check_memory, re
 from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
 from slspy.fir import markov_parameters, stack_taps
 from slspy.systems.base import SystemModel
-from slspy.systems.lti import LTISystem
+from slspy.systems.lti import LTISystem, _as_dt
 
 la = lazy_module("scipy.linalg")
 
@@ -55,6 +55,11 @@ class LTIFIRSystem(SystemModel):
         Spectral radius of the state-space plant this FIR model approximates
         (set by :meth:`from_lti`; ``None`` when unknown). :class:`~slspy.IOP`
         warns when it is ``>= 1``.
+    dt : float, optional
+        Sampling time in seconds (``None``, the default, or ``True``: unspecified),
+        as :attr:`slspy.LTISystem.dt`. :meth:`from_lti` keeps the plant's,
+        :meth:`to_lti` hands it on, and a controller designed for this model
+        remembers it (``sampling_time``), so python-control conversions keep it.
 
     Notes
     -----
@@ -77,7 +82,9 @@ class LTIFIRSystem(SystemModel):
         n_disturbances: int | None = None,
         n_regulated: int | None = None,
         source_spectral_radius: float | None = None,
+        dt: float | None = None,
     ) -> None:
+        self._dt = _as_dt(dt)
         g = _coefficients(G, "G", (None, None))
         p, m = g.shape[1:]
         # every given map is checked before its shape is read (a string or a ragged list has none)
@@ -182,6 +189,7 @@ class LTIFIRSystem(SystemModel):
             n_disturbances=n_w,
             n_regulated=nz,
             source_spectral_radius=rho,
+            dt=system.dt,
         )
 
     def to_lti(self) -> LTISystem:
@@ -210,8 +218,10 @@ class LTIFIRSystem(SystemModel):
             C1, C2 = np.zeros((self.n_regulated, 1)), np.zeros((self.n_outputs, 1))
         return LTISystem(
             A=A, B1=B1, B2=B2, C1=C1, D11=self.P_zw[0], D12=self.P_zu[0],
-            C2=C2, D21=self.P_yw[0], D22=self.G[0], state_feedback=False,
+            C2=C2, D21=self.P_yw[0], D22=self.G[0], state_feedback=False, dt=self._dt,
         )
+
+    dt = property(lambda self: self._dt, doc="Sampling time in seconds, or ``None`` when unspecified.")
 
     # -- SystemModel -------------------------------------------------------------------
     def reset(self) -> None:
