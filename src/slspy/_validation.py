@@ -159,6 +159,21 @@ def as_vector(value: Any, name: str, *, size: int) -> np.ndarray:
     return vector
 
 
+def as_mask(value: Any, name: str) -> np.ndarray:
+    """A boolean mask from booleans or finite numbers (non-zero = allowed); NaN, inf and text are refused."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise InvalidValueError(
+            f"{name} must be an array of booleans or numbers; got {type(value).__name__}."
+        ) from None
+    if arr.dtype.kind not in "biuf":
+        raise InvalidValueError(f"{name} must hold booleans or numbers; got dtype {arr.dtype}.")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise InvalidValueError(f"{name} has NaN or infinite entries; use True/False (or 1/0) for allowed/forbidden.")
+    return arr != 0
+
+
 def as_count(value: Any, name: str, *, minimum: int = 0) -> int:
     """Check that ``value`` is an integer >= ``minimum`` and return it."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
@@ -229,23 +244,96 @@ def as_flag(value: Any, name: str) -> bool:
     return bool(value)
 
 
-def available_memory() -> float:
-    """Bytes of memory available to a new allocation now (``MemAvailable``; ``inf`` when unknown).
+def _read_number(path: str) -> float | None:
+    """The number in a one-line file such as ``memory.max`` (``None``: absent, unreadable or ``max``)."""
+    try:
+        with open(path, encoding="ascii") as fh:
+            text = fh.read().strip()
+    except OSError:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
-    The one reading of the machine's free memory; :mod:`slspy.synthesis.core.resources`
+
+def _stat_field(path: str, field: str) -> float:
+    """A field of a cgroup ``memory.stat`` file (0 when absent)."""
+    try:
+        with open(path, encoding="ascii") as fh:
+            for line in fh:
+                key, _, value = line.partition(" ")
+                if key == field:
+                    return float(value)
+    except (OSError, ValueError):
+        pass
+    return 0.0
+
+
+def _cgroup_headroom() -> float:
+    """Bytes this process's memory cgroup (v2 or v1, as mounted in a container) can still take; ``inf`` if none.
+
+    The page cache the kernel reclaims first (``inactive_file``) counts as free.
+    """
+    limit = _read_number("/sys/fs/cgroup/memory.max")  # v2
+    if limit is not None:
+        used = _read_number("/sys/fs/cgroup/memory.current") or 0.0
+        used -= _stat_field("/sys/fs/cgroup/memory.stat", "inactive_file")
+        return max(0.0, limit - max(used, 0.0))
+    limit = _read_number("/sys/fs/cgroup/memory/memory.limit_in_bytes")  # v1 ("no limit" is about 2^63)
+    if limit is not None and limit < 2.0**60:
+        used = _read_number("/sys/fs/cgroup/memory/memory.usage_in_bytes") or 0.0
+        used -= _stat_field("/sys/fs/cgroup/memory/memory.stat", "total_inactive_file")
+        return max(0.0, limit - max(used, 0.0))
+    return float("inf")
+
+
+def _address_space_headroom() -> float:
+    """Bytes of address space left under ``RLIMIT_AS`` (``ulimit -v``); ``inf`` without a limit."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, ValueError, AttributeError):
+        return float("inf")
+    if soft == resource.RLIM_INFINITY or soft < 0:
+        return float("inf")
+    size = 0.0
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    size = float(line.split()[1]) * 1024.0
+                    break
+    except (OSError, ValueError):
+        pass
+    return max(0.0, float(soft) - size)
+
+
+def available_memory() -> float:
+    """Bytes of memory available to a new allocation now; ``inf`` when unknown.
+
+    The smallest of the machine's ``MemAvailable``, what the process's memory
+    cgroup still allows (a container's limit, which ``MemAvailable`` does not
+    show) and the address space left under ``RLIMIT_AS`` (``ulimit -v``).
+    The one reading of free memory; :mod:`slspy.synthesis.core.resources`
     re-exports it for the solve paths.
     """
+    machine = float("inf")
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
+                    machine = float(line.split()[1]) * 1024.0
+                    break
+    except (OSError, ValueError):
         pass
-    try:
-        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, OSError, ValueError):
-        return float("inf")
+    if machine == float("inf"):
+        try:
+            machine = float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (AttributeError, OSError, ValueError):
+            pass
+    return min(machine, _cgroup_headroom(), _address_space_headroom())
 
 
 def format_bytes(value: float) -> str:

@@ -17,9 +17,27 @@ from slspy.exceptions import (
     UnboundedError,
 )
 
-__all__ = ["solve_cvxpy", "installed_solvers", "check_solver"]
+__all__ = ["solve_cvxpy", "installed_solvers", "check_solver", "solver_options"]
 
 DEFAULT_SOLVER = "CLARABEL"
+
+
+def solver_options(solver: str | None, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` for ``solver`` (``None``: the default), with Clarabel held to one thread unless told otherwise.
+
+    Clarabel's first solve starts a process-wide pool of native threads
+    (``max_threads=0``, its default), and a process forked after that (a
+    ``multiprocessing`` / ``concurrent.futures`` worker under the ``"fork"``
+    start method, Linux's default before Python 3.14) hangs in its next
+    Clarabel solve, since the pool's threads do not survive the fork.
+    ``max_threads=1`` starts none, and costs nothing with its default
+    factorization (QDLDL, single-threaded). A ``max_threads`` in ``options``
+    is kept.
+    """
+    kwargs = dict(options)
+    if (solver or DEFAULT_SOLVER).upper() == "CLARABEL":
+        kwargs.setdefault("max_threads", 1)
+    return kwargs
 
 
 def installed_solvers() -> list[str]:
@@ -49,9 +67,9 @@ def solve_cvxpy(problem: Any, *, solver: str | None, options: dict[str, Any]) ->
     """
     import cvxpy as cp
 
-    kwargs = dict(options)
     if solver is None:
         solver = DEFAULT_SOLVER
+    kwargs = solver_options(solver, options)
     try:
         with warnings.catch_warnings():
             # cvxpy's own "may be inaccurate" warning is replaced by ours below.

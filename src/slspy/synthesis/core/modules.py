@@ -237,6 +237,12 @@ class Scale(Objective):
         return f"Scale({self.alpha!r})"
 
 
+def _constant_value(constant: Any) -> np.ndarray:
+    """The numbers of a cvxpy constant (dense or sparse)."""
+    value = constant.value
+    return np.asarray(value.data if hasattr(value, "tocoo") else value, dtype=complex)
+
+
 def _is_expression(value: Any) -> bool:
     if isinstance(value, numbers.Real) and not isinstance(value, bool):
         return bool(np.isfinite(float(value)))
@@ -265,6 +271,22 @@ class Custom(Objective):
 
     def compose(self, phi: Any, h: Any) -> Any:
         out = self.function(phi, h)
+        name = getattr(self.function, "__name__", self.function)
+        if isinstance(out, numbers.Real) and not isinstance(out, bool) and not np.isfinite(float(out)):
+            raise InvalidValueError(
+                f"the Custom function {name!r} returned {float(out)}; it must return a finite scalar cvxpy "
+                "expression (usually `term + h`)."
+            )
+        if getattr(out, "is_complex", lambda: False)() is True:
+            raise InvalidValueError(
+                f"the Custom function {name!r} returned a complex expression; an objective must be real "
+                "(take cp.abs(...) or cp.real(...) of a complex term)."
+            )
+        if any(not np.all(np.isfinite(_constant_value(c))) for c in getattr(out, "constants", list)()):
+            raise InvalidValueError(
+                f"the Custom function {name!r} returned an expression with a NaN or infinite constant; every "
+                "number in it must be finite."
+            )
         if not _is_expression(out):
             raise InvalidValueError(
                 f"the Custom function {getattr(self.function, '__name__', self.function)!r} returned "

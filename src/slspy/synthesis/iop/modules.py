@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._validation import as_mask
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import fir_array
 from slspy.synthesis.core.modules import Constraint, Objective
@@ -99,7 +100,7 @@ class SupportMask(IOPConstraint):
         unknown = set(masks) - set(MAP_NAMES)
         if unknown:
             raise InvalidValueError(f"unknown IOP map(s) {sorted(unknown)}; use {MAP_NAMES}.")
-        self.masks = {k: np.asarray(v) != 0 for k, v in masks.items()}
+        self.masks = {k: as_mask(v, f"the mask for {k}") for k, v in masks.items()}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
         L = system.G.shape[0]

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix, as_real
+from slspy._validation import as_count, as_mask, as_matrix, as_real
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
@@ -334,19 +334,7 @@ class Locality(SLSConstraint):
         return out
 
 
-def _as_mask(value: Any, name: str) -> np.ndarray:
-    """A boolean mask from booleans or finite numbers (non-zero = allowed); NaN, inf and text are refused."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        raise InvalidValueError(
-            f"{name} must be an array of booleans or numbers; got {type(value).__name__}."
-        ) from None
-    if arr.dtype.kind not in "biuf":
-        raise InvalidValueError(f"{name} must hold booleans or numbers; got dtype {arr.dtype}.")
-    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-        raise InvalidValueError(f"{name} has NaN or infinite entries; use True/False (or 1/0) for allowed/forbidden.")
-    return arr != 0
+_as_mask = as_mask  # the check lives in slspy._validation (IOP's SupportMask uses it too)
 
 
 class SupportMask(SLSConstraint):

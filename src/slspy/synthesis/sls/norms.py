@@ -20,7 +20,7 @@ from slspy.fir import fir_l1_norm
 from slspy.synthesis.core.modules import ColumnObjective
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSObjective
-from slspy.synthesis.sls.objectives import closed_loop_map
+from slspy.synthesis.sls.objectives import check_weights, closed_loop_map
 
 if TYPE_CHECKING:  # cvxpy is imported on first use
     import cvxpy as cp
@@ -35,8 +35,8 @@ __all__ = [
 ]
 
 
-def _weights(C1: Any, D12: Any, B1: Any, D21: Any, D11: Any) -> dict[str, Any]:
-    return dict(C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
+def _weights(C1: Any, D12: Any, B1: Any, D21: Any, D11: Any, owner: str = "the objective") -> dict[str, Any]:
+    return check_weights(owner, C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
 
 
 def _fir_values(phi: SLSVariables, M: sp.csr_array, c: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -164,7 +164,7 @@ class HInf(SLSObjective):
     column_coupling = "HInf (an H-infinity norm of the whole closed-loop map, an LMI) couples the columns"
 
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
-        self.weights = _weights(C1, D12, B1, D21, D11)
+        self.weights = _weights(C1, D12, B1, D21, D11, type(self).__name__)
 
     def sampled_map(self, phi: SLSVariables) -> tuple[sp.csr_array, np.ndarray, tuple[int, int]]:
         """``(M, c, (rows, cols))`` with ``vec(G) = M v + c``: the map whose norm :meth:`compose` bounds.
@@ -248,7 +248,7 @@ class L1(SLSObjective):
                        "couples the columns")
 
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
-        self.weights = _weights(C1, D12, B1, D21, D11)
+        self.weights = _weights(C1, D12, B1, D21, D11, type(self).__name__)
 
     def compose(self, phi: SLSVariables, h: Any) -> Any:
         import cvxpy as cp

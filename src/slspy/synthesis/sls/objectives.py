@@ -16,6 +16,19 @@ from slspy.synthesis.sls.modules import QuadraticForm, SLSObjective
 __all__ = ["H2", "Scale", "Custom", "closed_loop_map", "quadratic_expression"]
 
 
+def check_weights(owner: str, **weights: Any) -> dict[str, Any]:
+    """``weights`` as given, after checking that each given one is a finite real matrix (dense or sparse).
+
+    Done when the module is made, so that a NaN, a string or a ragged list is refused at once, also for a
+    weight the plant does not use (``D21`` of a state-feedback plant); shapes are checked against the plant
+    at solve time (:func:`check_weight_shapes`).
+    """
+    for name, value in weights.items():
+        if value is not None:
+            as_matrix(value, f"{owner}'s weight {name}", allow_sparse=True)
+    return weights
+
+
 def fitted_d11(D11: Any, rows: int, cols: int, *, given: bool) -> Any:
     """The system's ``D11`` (``given=False``) resized to zeros of ``(rows, cols)`` when it is zero and does not fit.
 
@@ -159,7 +172,7 @@ class H2(SLSObjective):
     parametrization = "sls"
 
     def __init__(self, *, C1: Any = None, D12: Any = None, B1: Any = None, D21: Any = None, D11: Any = None):
-        self.weights = dict(C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
+        self.weights = check_weights(type(self).__name__, C1=C1, D12=D12, B1=B1, D21=D21, D11=D11)
 
     def _form(self, phi: SLSVariables):
         M, c, _ = closed_loop_map(phi, **self.weights)

@@ -67,8 +67,14 @@ class _ColumnPath(SolvePath):
 
     def _map_bytes(self, problem: SynthesisProblem, plan: ColumnPlan) -> float:
         n, T = problem.system.n_states, problem.horizon
-        fx, fu = _footprint(plan, n, problem.system.n_inputs)
-        return 16.0 * T * n * (fx + fu) * 3 + 8.0 * n * (fx + fu) * 64
+        m = problem.system.n_inputs
+        fx, fu = _footprint(plan, n, m)
+        maps = 16.0 * T * n * (fx + fu) * 3 + 8.0 * n * (fx + fu) * 64
+        if n <= columns.DENSE_MAPS_MAX_STATES:
+            # dense maps (T+1, n, n) and (T+1, m, n), held three times at the end: the solve's, the
+            # controller's and the result's (tracemalloc: 157 MB for 51 MB of maps, 40 states, T = 2000)
+            maps = max(maps, 3.0 * 8.0 * (T + 1) * n * (n + m))
+        return maps
 
 
 class RiccatiPath(_ColumnPath):
@@ -89,8 +95,13 @@ class RiccatiPath(_ColumnPath):
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n, m, T = problem.system.n_states, problem.system.n_inputs, problem.horizon
-        seconds = 3e-4 + 1e-9 * T * float(n + m) ** 3
-        memory = 8.0 * (T + 2) * (3 * n * n + 2 * m * n)
+        # per tap: a dozen small numpy calls (about 50 us) and the O((n+m)^3) products
+        seconds = 3e-4 + T * (5e-5 + 1e-9 * float(n + m) ** 3)
+        # P_t, G_t (2 n^2), [K_t L_t] (2 mn), the responses X, U and their copy in the maps (2.5 (n+m) n);
+        # and the residual check's dozen temporaries, on blocks of at most 2.5e5 entries (columns.riccati);
+        # tracemalloc: 1.1 to 1.7 times the peak on the paper's chain at T = 3000 to 10^5
+        memory = 8.0 * (T + 2) * (2 * n * n + 2 * m * n + 2.5 * (n + m) * n) \
+            + 8.0 * 12 * min(float(T) * (n + m) * n, 2.5e5)
         return Cost(seconds, memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
@@ -135,7 +146,15 @@ class ColumnsPath(_ColumnPath):
             # every column is the whole network: a fallback for when the Riccati path declines, kept behind
             # the centralized KKT (whose rank-revealing fallback decides ill-posed cases)
             seconds *= 10.0
-        return Cost(seconds, self._map_bytes(problem, plan))
+        # one local problem at a time per worker: its banded KKT matrix and LU factor (N rows, 3b+1
+        # diagonals each, b = N / T the block of one tap), and the triplets that assemble them (about
+        # ten arrays of T (f+u)^2 entries); measured (tracemalloc): 1.0 to 1.6 times the peak on chains of
+        # 10 to 100 states at T = 300 to 10^4, with and without locality
+        blk = 3.0 * fx + fu  # as k above
+        N = T * blk
+        working = 8.0 * N * (6.0 * blk + 2.0) + 100.0 * T * (fx + fu) ** 2
+        workers = float(getattr(problem.algorithm.executor, "workers", 1) or 1)
+        return Cost(seconds, self._map_bytes(problem, plan) + workers * working)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         plan = column_plan(problem)

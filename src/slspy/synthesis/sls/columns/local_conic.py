@@ -9,6 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, InvalidValueError, SolverError, UnboundedError
+from slspy.synthesis.core.cvxpy_backend import solver_options
 from slspy.synthesis.core.equations import equilibrate
 from slspy.synthesis.sls.columns.tausets import free_at
 
@@ -121,7 +122,7 @@ def solve_conic_chunk(chunk: dict[str, Any]) -> dict[str, Any]:
     f, u, T = chunk["f"], chunk["u"], chunk["T"]
     keys, pos = chunk["rhs_keys"], chunk["rhs_pos"]
     solver = chunk["solver"] or cp.CLARABEL
-    options = chunk["options"]
+    options = solver_options(solver, chunk["options"])
     X = np.zeros((keys.size, T, f))
     U = np.zeros((keys.size, T, u))
     cost = np.zeros(keys.size)

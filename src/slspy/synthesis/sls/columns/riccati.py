@@ -66,24 +66,45 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
         np.negative(U[t], out=U[t])
         np.matmul(A, X[t], out=X[t + 1])
         X[t + 1] += B @ U[t]
-    # KKT residuals with the multipliers mu_t = P_{t+1} x_{t+1} + G_{t+1} nu of x_{t+1} = A x_t + B u_t
-    Xt, Ut = X[1 : T + 1], U[1:]
-    mu = Ps[2:] @ X[2:] + Gs[2:] @ Nu  # mu_1..mu_T
-    ru = R @ Ut + St @ Xt + Bt @ mu
-    rx = Q @ Xt[1:] + S @ Ut[1:] + At @ mu[1:] - mu[:-1]
-    # each residual against its own terms (a plant with B2 = 1e-8 I has inputs of 1e8 and multipliers
-    # of 1e16: the residual is judged relative to them, not to an absolute unit)
+    # KKT residuals with the multipliers mu_t = P_{t+1} x_{t+1} + G_{t+1} nu of x_{t+1} = A x_t + B u_t,
+    # each entry against the size of its own terms (a plant with B2 = 1e-8 I has inputs of 1e8 and
+    # multipliers of 1e16: the residual is judged relative to them, not to an absolute unit). Blocks of
+    # taps bound the temporaries (a dozen arrays per tap) to some 25 MB whatever the horizon: one pass
+    # for the largest sizes (the floor of :func:`_relative`), one for the ratios.
     aA, aB, aQ, aS, aR = (np.abs(M) for M in (A, B, Q, S, R))
-    aX, aU, amu = np.abs(Xt), np.abs(Ut), np.abs(mu)
-    worst = max(_relative(X[T + 1], aA @ aX[-1] + aB @ aU[-1]),
-                _relative(ru, aR @ aU + aS.T @ aX + aB.T @ amu),
-                _relative(rx, aQ @ aX[1:] + aS @ aU[1:] + aA.T @ amu[1:] + amu[:-1]) if T > 1 else 0.0)
+    step = max(1, int(2.5e5 // max(1, (n + m) * k)))
+
+    def blocks():
+        for lo in range(1, T + 1, step):
+            hi = min(T, lo + step - 1)  # t = lo..hi
+            a = max(1, lo - 1)  # mu_a..mu_hi
+            mu = Ps[a + 1 : hi + 2] @ X[a + 1 : hi + 2] + Gs[a + 1 : hi + 2] @ Nu
+            amu = np.abs(mu)
+            Xt, Ut = X[lo : hi + 1], U[lo : hi + 1]
+            aX, aU = np.abs(Xt), np.abs(Ut)
+            now = slice(lo - a, None)  # mu_lo..mu_hi
+            ru = R @ Ut + St @ Xt + Bt @ mu[now]
+            size_u = aR @ aU + aS.T @ aX + aB.T @ amu[now]
+            f = max(lo, 2) - lo  # rx_t for t = max(lo, 2)..hi
+            cur, prev = slice(f + lo - a, None), slice(f + lo - a - 1, -1)
+            rx = Q @ Xt[f:] + S @ Ut[f:] + At @ mu[cur] - mu[prev]
+            size_x = aQ @ aX[f:] + aS @ aU[f:] + aA.T @ amu[cur] + amu[prev]
+            yield ru, size_u, rx, size_x
+
+    top_u = top_x = 0.0
+    for _, size_u, _, size_x in blocks():
+        top_u = max(top_u, float(size_u.max(initial=0.0)))
+        top_x = max(top_x, float(size_x.max(initial=0.0)))
+    worst = _relative(X[T + 1], aA @ np.abs(X[T]) + aB @ np.abs(U[T]))
+    for ru, size_u, rx, size_x in blocks():
+        worst = max(worst, _relative(ru, size_u, top=top_u), _relative(rx, size_x, top=top_x))
     return X, U, worst
 
 
-def _relative(residual: np.ndarray, size: np.ndarray) -> float:
-    """The worst entry of ``|residual|`` over the size of its terms (at least 1e-3 of the largest such size)."""
-    size = np.maximum(size, 1e-3 * float(size.max(initial=0.0)))
+def _relative(residual: np.ndarray, size: np.ndarray, *, top: float | None = None) -> float:
+    """The worst entry of ``|residual|`` over the size of its terms (at least 1e-3 of the largest such size,
+    ``top``: of the whole residual when this is a block of it)."""
+    size = np.maximum(size, 1e-3 * (float(size.max(initial=0.0)) if top is None else top))
     r = np.abs(residual)
     return float(np.max(np.where(size > 0, r / np.where(size > 0, size, 1.0), r), initial=0.0))
 
