@@ -534,7 +534,7 @@ class _Decoder:
         self._arrays: dict[str, np.ndarray] = {}
 
     def fail(self, what: str) -> DataFileError:
-        return DataFileError(f"{self.path!r} is damaged: {what}.")
+        return DataFileError(f"{self.path!r} is damaged: {what.rstrip('.')}.")
 
     def array(self, name: Any) -> np.ndarray:
         if not isinstance(name, str) or name not in self.members:
