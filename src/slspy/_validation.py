@@ -196,6 +196,27 @@ def as_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> flo
     return value
 
 
+def as_signal(value: Any, name: str, *, hint: str = "", copy: bool = False, vector: bool = True) -> np.ndarray:
+    """A 2-D float ``(horizon, dim)`` signal from ``value``; complex or text is refused.
+
+    ``vector``: a 1-D value is one column (else refused); ``hint`` ends the complex-entries message (what
+    to pass instead); ``copy`` makes the array the caller's own.
+    """
+    if np.iscomplexobj(value):
+        raise InvalidValueError(f"{name} must be real; got complex entries.{hint}")
+    try:
+        arr = np.array(value, dtype=float) if copy else np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidValueError(
+            f"{name} must be a numeric (horizon, dim) array; got {type(value).__name__} ({exc})."
+        ) from None
+    if arr.ndim == 1 and vector:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise DimensionError(f"{name} must be a 2-D array (horizon, dim); got shape {arr.shape}.")
+    return arr
+
+
 def as_real_array(value: Any, name: str, *, what: str = "a number or an array of numbers") -> np.ndarray:
     """``value`` as a float ndarray of any shape: refuses ragged lists, text, booleans, objects and complex numbers.
 

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from slspy._io import atomic_write, check_output_path
-from slspy._validation import as_positive_float, check_memory
-from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
+from slspy._validation import as_positive_float, as_signal, check_memory
+from slspy.exceptions import InvalidTypeError, InvalidValueError
 from slspy.simulation.result import SimulationResult
 
 if TYPE_CHECKING:
@@ -241,19 +241,7 @@ def _check_title(title: Any, name: str = "title") -> str | None:
 
 
 def _as_signal(signal: Any, name: str) -> np.ndarray:
-    if np.iscomplexobj(signal):
-        raise InvalidValueError(f"{name} must be real; got complex entries. Pass np.abs({name}) for its magnitude.")
-    try:
-        arr = np.asarray(signal, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidValueError(
-            f"{name} must be a numeric (horizon, dim) array; got {type(signal).__name__} ({exc})."
-        ) from None
-    if arr.ndim == 1:
-        arr = arr.reshape(-1, 1)
-    if arr.ndim != 2:
-        raise DimensionError(f"{name} must be a 2-D array (horizon, dim); got shape {arr.shape}.")
-    return arr
+    return as_signal(signal, name, hint=f" Pass np.abs({name}) for its magnitude.")
 
 
 def _log_magnitude(arr: np.ndarray, floor: float) -> np.ndarray:

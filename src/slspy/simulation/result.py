@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._validation import as_signal
 from slspy.exceptions import DataFileError, DimensionError, InvalidValueError, NotSupportedError
 
 __all__ = ["SimulationResult"]
@@ -93,16 +94,7 @@ class SimulationResult:
         arrays = {}
         for name in _SIGNALS:
             value = getattr(self, name)
-            if np.iscomplexobj(value):
-                raise InvalidValueError(f"signal {name} must be real; got complex entries.")
-            try:
-                arr = np.array(value, dtype=float)
-            except (TypeError, ValueError) as exc:
-                raise InvalidValueError(
-                    f"signal {name} must be a numeric (horizon, dim) array; got {type(value).__name__} ({exc})."
-                ) from None
-            if arr.ndim != 2:
-                raise DimensionError(f"signal {name} must be 2-D (horizon, dim); got shape {arr.shape}.")
+            arr = as_signal(value, f"signal {name}", copy=True, vector=False)
             arr.flags.writeable = False
             arrays[name] = arr
         if len({a.shape[0] for a in arrays.values()}) != 1:
