@@ -728,3 +728,233 @@ def test_known_failures_give_typed_errors(name):
 def test_strings_are_not_numbers(name):
     _, error = attempt(KNOWN_ACCEPTED[name])
     assert error is not None, f"{name} was accepted"
+
+
+# -- MPC: constraints, disturbances, terminal sets, SLSMPC, its controller --------------------------------------------
+# (after the KNOWN_FAILURES table, which stays the first suite's; the MPC, analysis, FIR, persistence, plotting and
+# conformance-check properties below were added by the fuzzing review, tests/test_review_fuzz.py holds what they found)
+
+from slspy.mpc import (  # noqa: E402
+    SLSMPC,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    MPCController,
+    PolytopicDisturbance,
+    TerminalSet,
+    locality_masks,
+)
+
+_MPC_PLANT = LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+MPC_SETS = {
+    "LinearConstraint": lambda d: LinearConstraint(d(good_or(np.eye(2), also=(sp.csr_array(np.eye(2)), [[1.0, 0.0]]))),
+                                                   lower=d(good_or(-1.0, also=(None, [-1.0, -2.0]))),
+                                                   upper=d(good_or(1.0, also=(None, INF)))),
+    "PolytopicDisturbance": lambda d: PolytopicDisturbance(d(good_or(np.eye(2))), lower=d(good_or(-0.01)),
+                                                           upper=d(good_or(0.01, also=(None,)))),
+    "LocallyBoundedDisturbance": lambda d: LocallyBoundedDisturbance(sigma=d(good_or(0.01, also=(0.0,)))),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MPC_SETS))
+def test_mpc_sets_constructors(name):
+    @_settings(40)
+    @given(data=st.data())
+    def case(data):
+        value, error = attempt(lambda: MPC_SETS[name](data.draw))
+        if error is None:
+            if name == "LinearConstraint":
+                K = value.dense_K()
+                assert K.ndim == 2 and np.isfinite(K).all() and value.lower.shape == value.upper.shape == (K.shape[0],)
+                assert (value.lower <= value.upper).all() and not np.isnan(value.lower).any()
+            elif name == "PolytopicDisturbance":
+                G = value.dense_G()
+                assert G.ndim == 2 and np.isfinite(G).all() and (value.lower <= value.upper).all()
+            else:
+                assert np.isfinite(value.sigma) and value.sigma >= 0
+
+    case()
+
+
+def _riccati_finite_horizon(A, B, Q, R, T):
+    """Cost-to-go x' P x of sum_{k<T} x'Qx + sum_{k<T-1} u'Ru (P_{T-1} = Q, backward recursion) and u(0)'s gain."""
+    P, K = Q, np.zeros((B.shape[1], A.shape[0]))
+    for _ in range(T - 1):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+    return P, K
+
+
+def _check_mpc_result(mpc, x0, result, *, tol=1e-5):
+    """The predicted trajectory obeys x(k+1) = A x(k) + B2 u(k), the constraints, and the reported cost."""
+    A, B = mpc.A.toarray(), mpc.B2.toarray()
+    xp, up = result.x_pred, result.u_pred
+    T = mpc.horizon
+    assert xp.shape == (T, mpc.n_states) and up.shape == (T - 1, mpc.n_inputs)
+    np.testing.assert_allclose(xp[0], x0, atol=1e-12)
+    np.testing.assert_allclose(xp[1:], xp[:-1] @ A.T + up @ B.T, atol=tol * (1 + np.abs(xp).max()))
+    np.testing.assert_allclose(result.u, up[0], atol=1e-12)
+    Qs = mpc.Q_sqrt.toarray() if sp.issparse(mpc.Q_sqrt) else np.asarray(mpc.Q_sqrt)
+    Rs = mpc.R_sqrt.toarray() if sp.issparse(mpc.R_sqrt) else np.asarray(mpc.R_sqrt)
+    cost = sum(float(np.sum((Qs @ x) ** 2)) for x in xp) + sum(float(np.sum((Rs @ u) ** 2)) for u in up)
+    np.testing.assert_allclose(result.objective_value, cost, rtol=1e-5, atol=1e-7)
+    if not mpc.soft_constraints:
+        for constraints, signal in ((mpc.state_constraints, xp[1:]), (mpc.input_constraints, up)):
+            for c in constraints:
+                v = signal @ c.dense_K().T
+                assert (v >= c.lower - tol).all() and (v <= c.upper + tol).all()
+    if not (mpc.state_constraints or mpc.input_constraints or mpc.disturbance or mpc.terminal_set) \
+            and mpc.locality is None:
+        P, K = _riccati_finite_horizon(A, B, Qs.T @ Qs, Rs.T @ Rs, T)
+        np.testing.assert_allclose(result.objective_value, x0 @ P @ x0, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(result.u, -K @ x0, rtol=1e-4, atol=1e-6)
+
+
+@_settings(30)
+@given(system=good_or(_MPC_PLANT, also=(chain(2),)), horizon=good_or(3, also=(2, 4)),
+       locality=good_or(None, also=(1, 2)), Q_sqrt=good_or(None, also=(2 * np.eye(2),)),
+       R_sqrt=good_or(None, also=(np.eye(1),)),
+       state_constraints=good_or(None, also=([LinearConstraint(np.eye(2), lower=-5, upper=5)],)),
+       input_constraints=good_or(None, also=(LinearConstraint([[1.0]], lower=-3, upper=3),)),
+       disturbance=good_or(None, also=(LocallyBoundedDisturbance(sigma=0.01),
+                                       PolytopicDisturbance(np.eye(2), lower=-0.01, upper=0.01))),
+       method=good_or("centralized", also=("admm",)), soft_constraints=good_or(False, also=(True,)),
+       penalty=good_or(1e4), solver_options=good_or(None, also=({},)), admm_options=good_or(None, also=({},)))
+def test_slsmpc_constructor(system, horizon, locality, Q_sqrt, R_sqrt, state_constraints, input_constraints,
+                            disturbance, method, soft_constraints, penalty, solver_options, admm_options):
+    mpc, error = attempt(lambda: SLSMPC(system, horizon=horizon, locality=locality, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt,
+                                        state_constraints=state_constraints, input_constraints=input_constraints,
+                                        disturbance=disturbance, method=method, soft_constraints=soft_constraints,
+                                        penalty=penalty, solver_options=solver_options, admm_options=admm_options))
+    if error is None and mpc.method == "centralized":
+        x0 = np.array([0.5, -0.2])
+        result, error = attempt(lambda: quietly(lambda: mpc.solve(x0)))
+        if error is None:
+            _check_mpc_result(mpc, x0, result)
+
+
+_MPC = SLSMPC(_MPC_PLANT, horizon=4, input_constraints=[LinearConstraint([[1.0]], lower=-2, upper=2)])
+
+
+@_settings(60)
+@given(x=st.one_of(junk(), hnp.arrays(np.float64, st.just((2,)), elements=st.floats(-1e3, 1e3))))
+def test_slsmpc_solve(x):
+    result, error = attempt(lambda: quietly(lambda: _MPC.solve(x)))
+    if error is None:
+        _check_mpc_result(_MPC, np.asarray(x, dtype=float), result)
+
+
+@_settings(25)
+@given(y=st.one_of(junk(), st.just(np.array([0.5, 0.0]))), u=good_or(np.zeros(1)))
+def test_mpc_controller_output_and_update(y, u):
+    controller = MPCController(_MPC)
+
+    def step():
+        out = controller.output(y)
+        controller.update(y, u)
+        return out
+
+    out, error = attempt(step)
+    if error is None:
+        np.testing.assert_allclose(out, _MPC.solve(np.asarray(y, dtype=float)).u, atol=1e-6)
+        assert controller.step_count == 1
+
+
+@_settings(15)
+@given(mpc=good_or(_MPC), horizon=good_or(4, also=(1,)))
+def test_mpc_controller_in_the_simulator(mpc, horizon):
+    """MPCController(mpc) and mpc.controller() in closed loop: u(t) is the MPC's u(0) from x(t)."""
+    def run():
+        controller = MPCController(mpc)
+        plant = LTISystem(A=_MPC_PLANT.dense("A"), B2=_MPC_PLANT.dense("B2"), x0=[0.5, 0.0])
+        return controller, slspy.Simulator(system=plant, controller=controller, horizon=horizon).run()
+
+    value, error = attempt(lambda: quietly(run))
+    if error is None:
+        controller, result = value
+        for t in range(result.horizon):
+            np.testing.assert_allclose(result.u[t], _MPC.solve(result.x[t]).u, atol=1e-6)
+        assert_simulation_recursion(_MPC_PLANT, result)
+
+
+@_settings(40)
+@given(A=good_or(_MPC_PLANT.dense("A")), B2=good_or(_MPC_PLANT.dense("B2")), locality=good_or(2, also=(None, 1)))
+def test_locality_masks(A, B2, locality):
+    masks_, error = attempt(lambda: locality_masks(A, B2, locality))
+    if error is None:
+        mx, mu = masks_
+        Ad, Bd = np.asarray(A, dtype=float), np.asarray(B2, dtype=float)
+        n = Ad.shape[0]
+        d = n + 1 if locality is None else int(locality)
+        reach = np.eye(n, dtype=bool)
+        for _ in range(min(d, n + 1) - 1):
+            reach = reach | ((np.abs(Ad) > 0).astype(int) @ reach.astype(int) > 0)
+        np.testing.assert_array_equal(mx.toarray() != 0, reach)
+        np.testing.assert_array_equal(mu.toarray() != 0, (np.abs(Bd).T > 0).astype(int) @ reach.astype(int) > 0)
+
+
+_K_TERMINAL = np.array([[-10.0, -11.0]])  # A + B2 K stable (eigenvalues 0.5 +- ... inside the unit circle)
+
+
+@_settings(30)
+@given(A=good_or(_MPC_PLANT.dense("A")), B2=good_or(_MPC_PLANT.dense("B2")), K=good_or(_K_TERMINAL, also=(None,)),
+       state_constraints=good_or([LinearConstraint(np.eye(2), lower=-1, upper=1)]),
+       input_constraints=good_or(None, also=([LinearConstraint([[1.0]], lower=-2, upper=2)],)),
+       disturbance=good_or(None, also=(LocallyBoundedDisturbance(sigma=0.001),)),
+       max_steps=good_or(200), max_rows=good_or(20000), prune=good_or(True, also=(False,)), tol=good_or(1e-9))
+def test_terminal_set_maximal(A, B2, K, state_constraints, input_constraints, disturbance, max_steps, max_rows, prune,
+                              tol):
+    ts, error = attempt(lambda: TerminalSet.maximal(A, B2, K, state_constraints=state_constraints,
+                                                    input_constraints=input_constraints, disturbance=disturbance,
+                                                    max_steps=max_steps, max_rows=max_rows, prune=prune, tol=tol))
+    if error is None:
+        assert ts.is_invariant()
+        # independent: points of the set stay in it under A_cl (= A + B2 K), and satisfy the state box
+        rng = np.random.default_rng(0)
+        for x in rng.uniform(-1, 1, size=(50, ts.n_states)):
+            if ts.contains(x):
+                assert ts.contains(ts.A_cl @ x, tol=1e-7)
+                assert np.abs(x).max() <= 1 + 1e-7
+        np.testing.assert_allclose(ts.A_cl, np.asarray(A, dtype=float) + np.asarray(B2, dtype=float) @ ts.K,
+                                   atol=1e-12)
+
+
+_TERMINAL = TerminalSet.maximal(_MPC_PLANT.dense("A"), _MPC_PLANT.dense("B2"), _K_TERMINAL,
+                                state_constraints=[LinearConstraint(np.eye(2), lower=-1, upper=1)])
+
+
+@_settings(60)
+@given(x=st.one_of(junk(), hnp.arrays(np.float64, st.just((2,)), elements=st.floats(-2, 2))), tol=good_or(1e-9))
+def test_terminal_set_contains_and_gauge(x, tol):
+    inside, error = attempt(lambda: _TERMINAL.contains(x, tol=tol))
+    gauge, gauge_error = attempt(lambda: _TERMINAL.gauge(x))
+    if error is None:
+        xv = np.asarray(x, dtype=float)
+        assert inside == bool((_TERMINAL.F @ xv <= _TERMINAL.f + float(tol)).all())
+    if gauge_error is None:
+        xv = np.asarray(x, dtype=float)
+        assert gauge == pytest.approx(max(0.0, float((_TERMINAL.F @ xv / _TERMINAL.f).max())), abs=1e-12)
+
+
+@_settings(25)
+@given(F=good_or(_TERMINAL.F), f=good_or(_TERMINAL.f), A_cl=good_or(_TERMINAL.A_cl), K=good_or(_TERMINAL.K),
+       steps=good_or(0))
+def test_terminal_set_constructor(F, f, A_cl, K, steps):
+    ts, error = attempt(lambda: TerminalSet(F, f, A_cl, K, steps=steps))
+    if error is None:
+        assert ts.F.shape[0] == ts.f.shape[0] and ts.A_cl.shape == (ts.n_states, ts.n_states)
+        assert np.isfinite(ts.F).all() and np.isfinite(ts.A_cl).all() and np.isfinite(ts.K).all()
+
+
+@_settings(20)
+@given(terminal_set=good_or(_TERMINAL), terminal_cost=good_or(0.0, also=(1.0,)))
+def test_slsmpc_terminal_ingredients(terminal_set, terminal_cost):
+    mpc, error = attempt(lambda: SLSMPC(_MPC_PLANT, horizon=4, terminal_set=terminal_set,
+                                        terminal_cost=terminal_cost))
+    if error is None:
+        x0 = np.array([0.3, 0.0])
+        result, error = attempt(lambda: quietly(lambda: mpc.solve(x0)))
+        if error is None:
+            assert mpc.terminal_set.contains(result.x_pred[-1], tol=1e-6)
+            np.testing.assert_allclose(result.x_pred[1:], result.x_pred[:-1] @ mpc.A.toarray().T
+                                       + result.u_pred @ mpc.B2.toarray().T, atol=1e-6)

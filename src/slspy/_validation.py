@@ -228,6 +228,18 @@ def as_real(value: Any, name: str, *, minimum: float | None = None, kind: str = 
     return value
 
 
+def check_quiet(options: dict, name: str) -> None:
+    """Refuse solver settings that make a solver print (``verbose``, Clarabel's and cvxpy's): slspy never prints."""
+    for key in ("verbose",):
+        value = options.get(key)
+        quiet = value is None or (isinstance(value, (bool, np.bool_, numbers.Integral)) and not value)
+        if not quiet:
+            raise InvalidValueError(
+                f"{name}[{key!r}] = {options[key]!r} would make the solver print to the terminal, and slspy never "
+                f"prints; drop {key!r} (the result's info reports the solver's status, iterations and times)."
+            )
+
+
 def as_choice(value: Any, name: str, choices: Any) -> str:
     """Check that ``value`` is one of the strings ``choices`` (an array or a number is a typed error, not a crash)."""
     if not isinstance(value, str):

@@ -7,10 +7,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_choice, check_memory
+from slspy._validation import as_choice, as_count, as_matrix, as_positive_float, as_real, check_memory
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError, ResourceLimitError
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, NotSupportedError, ResourceLimitError
 from slspy.fir import fir_hinf_norm
+from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
 
 la = lazy_module("scipy.linalg")
@@ -74,15 +75,45 @@ def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: fl
     return Ac, Bc, Cc, Dc
 
 
+def _square(A, name: str) -> np.ndarray:
+    """``A`` as a dense, finite, square float matrix (typed errors otherwise)."""
+    A = as_matrix(A, name, allow_sparse=True)
+    A = A.toarray() if hasattr(A, "toarray") else A
+    if A.shape[0] != A.shape[1]:
+        raise DimensionError(f"{name} must be square; got shape {A.shape}.")
+    return A
+
+
+def _realization(Ac, Bc, Cc, Dc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(Ac, Bc, Cc, Dc)`` as finite float matrices of consistent shapes ``(n, n), (n, k), (p, n), (p, k)``."""
+    Ac = _square(Ac, "Ac")
+    Bc, Cc, Dc = (np.asarray(as_matrix(M, name)) for M, name in ((Bc, "Bc"), (Cc, "Cc"), (Dc, "Dc")))
+    n = Ac.shape[0]
+    if n == 0:  # as_matrix keeps an empty (0, k) or (p, 0) as given; a scalar D is 1x1
+        Bc, Cc = Bc.reshape(0, Dc.shape[1]) if Bc.size == 0 else Bc, Cc.reshape(Dc.shape[0], 0) if Cc.size == 0 else Cc
+    if Bc.shape[0] != n or Cc.shape[1] != n or Dc.shape != (Cc.shape[0], Bc.shape[1]):
+        raise DimensionError(f"the realization's shapes do not fit: Ac {Ac.shape}, Bc {Bc.shape}, Cc {Cc.shape}, "
+                             f"Dc {Dc.shape}; expected (n, n), (n, k), (p, n) and (p, k).")
+    return Ac, Bc, Cc, Dc
+
+
 def spectral_radius(A) -> float:
     """Largest eigenvalue modulus of a square matrix (0 for an empty one)."""
-    A = np.asarray(A, dtype=float)
+    A = _square(A, "A")
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
 def is_stable(A, *, margin: float = 0.0) -> bool:
     """Whether ``spectral_radius(A) < 1 - margin`` (Schur stability)."""
+    margin = as_real(margin, "margin")
     return spectral_radius(A) < 1.0 - margin
+
+
+def _finite_norm(value: float, which: str) -> float:
+    if not np.isfinite(value):
+        raise InvalidValueError(f"the {which} norm of this realization overflows the float range (entries too "
+                                "large); rescale its input or output.")
+    return float(value)
 
 
 def h2_norm(Ac, Bc, Cc, Dc) -> float:
@@ -90,10 +121,16 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
 
     ``||G||_2^2 = trace(Cc Wc Cc') + trace(Dc Dc')`` with ``Wc = Ac Wc Ac' + Bc Bc'``.
     """
+    Ac, Bc, Cc, Dc = _realization(Ac, Bc, Cc, Dc)
     if not is_stable(Ac):
         raise InvalidValueError(f"the system is unstable (spectral radius {spectral_radius(Ac):.6g}); H2 is infinite.")
-    Wc = la.solve_discrete_lyapunov(Ac, Bc @ Bc.T) if np.size(Ac) else np.zeros((0, 0))
-    return float(np.sqrt(np.trace(Cc @ Wc @ Cc.T) + np.trace(Dc @ Dc.T)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        BB = Bc @ Bc.T
+        if not np.isfinite(BB).all():
+            return _finite_norm(float("inf"), "H2")
+        Wc = la.solve_discrete_lyapunov(Ac, BB) if np.size(Ac) else np.zeros((0, 0))
+        value = np.sqrt(np.trace(Cc @ Wc @ Cc.T) + np.trace(Dc @ Dc.T))
+    return _finite_norm(value, "H2")
 
 
 def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
@@ -108,7 +145,10 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
         ``Ac`` is not Schur stable: the H-infinity norm is infinite (the peak on
         the unit circle would be the L-infinity norm, a different quantity).
     """
-    Ac = np.asarray(Ac, dtype=float)
+    Ac, Bc, Cc, Dc = _realization(Ac, Bc, Cc, Dc)
+    n_grid = as_count(n_grid, "n_grid", minimum=1)
+    check_memory(8.0 * n_grid, f"the frequency grid of hinf_norm (n_grid={n_grid})",
+                 advice="Use a smaller n_grid.")
     if spectral_radius(Ac) > 1.0:
         raise InvalidValueError(
             f"the realization is unstable (spectral radius {spectral_radius(Ac):.6g} > 1): its H-infinity norm is "
@@ -117,14 +157,17 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
         )
     n = np.shape(Ac)[0]
     best = 0.0
-    for om in np.linspace(0.0, np.pi, n_grid):
-        zi = np.exp(1j * om)
-        try:
-            g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
-        except np.linalg.LinAlgError:  # a pole on the grid: the response is unbounded there
-            return float("inf")
-        best = max(best, float(np.linalg.norm(g, 2)))
-    return best
+    with np.errstate(over="ignore", invalid="ignore"):
+        for om in np.linspace(0.0, np.pi, n_grid):
+            zi = np.exp(1j * om)
+            try:
+                g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
+            except np.linalg.LinAlgError:  # a pole on the grid: the response is unbounded there
+                return float("inf")
+            if not np.isfinite(g).all():
+                return _finite_norm(float("inf"), "H-infinity")
+            best = max(best, float(np.linalg.norm(g, 2)) if g.size else 0.0)
+    return _finite_norm(best, "H-infinity")
 
 
 # -- stability of a realized closed loop ------------------------------------------------
@@ -211,7 +254,13 @@ def check_closed_loop_stability(
     from slspy.noise.models import FixedNoise
     from slspy.simulation.simulator import Simulator
 
+    if not isinstance(system, SystemModel):
+        raise InvalidTypeError(f"system must be an slspy SystemModel (an LTISystem, LTIFIRSystem...); got "
+                               f"{type(system).__name__}.")
     as_choice(method, "method", ("auto", "spectral", "simulation"))
+    margin = as_real(margin, "margin")
+    tol = as_positive_float(tol, "tol")
+    spectral_limit = as_count(spectral_limit, "spectral_limit")
     if method == "auto" and getattr(system, "n_states", 0) > spectral_limit:
         method = "simulation"  # a dense eigen-decomposition of a huge loop would not fit in memory
     if method in ("auto", "spectral"):
@@ -225,7 +274,16 @@ def check_closed_loop_stability(
             return StabilityReport(stable=bool(rho < 1.0 - margin), method="spectral", spectral_radius=rho)
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 10:
         raise InvalidValueError(f"horizon must be an integer >= 10; got {horizon!r}.")
+    if isinstance(rng, (bool, np.bool_)) or not (rng is None or isinstance(rng, (int, np.integer,
+                                                                              np.random.SeedSequence,
+                                                                              np.random.Generator))):
+        raise InvalidTypeError(f"rng must be None, an integer seed, a SeedSequence or a numpy Generator; got "
+                               f"{type(rng).__name__}.")
+    if isinstance(rng, (int, np.integer)) and rng < 0:
+        raise InvalidValueError(f"rng must be a non-negative integer seed; got {rng}.")
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    check_memory(8.0 * int(horizon) * (2 * system.n_states + system.n_inputs + system.n_disturbances + 2),
+                 f"the stability simulation of {int(horizon)} steps", advice="Use a smaller horizon.")
     w = np.zeros((int(horizon), system.n_disturbances))
     w[0] = generator.standard_normal(system.n_disturbances)
     with np.errstate(over="ignore", invalid="ignore"):

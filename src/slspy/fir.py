@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix, as_real_array, readonly
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy._validation import as_count, as_matrix, as_real_array, check_memory, readonly
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "fir_array",
@@ -76,8 +76,13 @@ class SparseFIRMap:
     """
 
     def __init__(self, taps: Any) -> None:
+        if isinstance(taps, (str, bytes)) or not hasattr(taps, "__iter__"):
+            raise InvalidTypeError(f"taps must be a sequence of matrices (the coefficients); got "
+                                   f"{type(taps).__name__}.")
         taps = [
-            t if isinstance(t, sp.csr_array) and t.dtype == np.float64 else sp.csr_array(t, dtype=float) for t in taps
+            t if isinstance(t, sp.csr_array) and t.dtype == np.float64 else sp.csr_array(
+                as_matrix(t, f"taps[{k}]", allow_sparse=True), dtype=float)
+            for k, t in enumerate(taps)
         ]
         if len(taps) < 2:
             raise DimensionError(f"an FIR map needs T+1 >= 2 coefficients; got {len(taps)}.")
@@ -166,6 +171,7 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
     >>> as_fir(np.zeros((3, 2, 1)), "G").shape
     (3, 2, 1)
     """
+    min_taps = as_count(min_taps, "min_taps")
     a = as_real_array(array, name, what="an FIR array (taps, rows, cols) of numbers")
     if a.ndim != 3 or a.shape[0] < min_taps:
         raise DimensionError(f"{name} must have shape (taps, rows, cols) with at least {min_taps} taps; got {a.shape}.")
@@ -229,9 +235,10 @@ def fir_product(first: Any, /, *others: Any) -> np.ndarray:
                 f"factor {index} has {f.shape[1]} rows; the inner dimensions must agree."
             )
         res = np.zeros((out.shape[0] + f.shape[0] - 1, out.shape[1], f.shape[2]))
-        for k in range(f.shape[0]):
-            res[k : k + out.shape[0]] += out @ f[k]
-        out = res
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(f.shape[0]):
+                res[k : k + out.shape[0]] += out @ f[k]
+        out = _finite(res, "the FIR product")
     return out
 
 
@@ -277,7 +284,7 @@ def stack_taps(fir: Any, start: int = 0, stop: int | None = None, *, sparse: boo
         taps, rows, cols = fir.shape
         blocks = list(fir.taps)
     else:
-        fir = np.asarray(fir, dtype=float)
+        fir = as_real_array(fir, "fir", what="an FIR array (taps, rows, cols) of numbers")
         if fir.ndim != 3:
             raise DimensionError(f"fir must have shape (taps, rows, cols); got {fir.shape}.")
         taps, rows, cols = fir.shape
@@ -339,7 +346,19 @@ def markov_parameters(A: Any, B: Any, C: Any, D: Any, taps: int) -> np.ndarray:
     p, m = d.shape
     b = as_matrix(B, "B", shape=(n, m))
     c = as_matrix(C, "C", shape=(p, n), allow_sparse=True)
-    out = np.zeros((taps, p, m))
+    check_memory(8.0 * taps * p * m, f"{taps} Markov parameters of a {p} x {m} system", advice="Use fewer taps.")
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = impulse_coefficients(a, b, c, d, taps)
+    if not np.isfinite(out).all():
+        bad = int(np.argmax(~np.isfinite(out).reshape(taps, -1).all(axis=1)))
+        raise InvalidValueError(f"the impulse response overflows floating point by coefficient {bad} (A is unstable "
+                                f"or its entries too large); ask for fewer taps than {taps}.")
+    return out
+
+
+def impulse_coefficients(a: Any, b: Any, c: Any, d: np.ndarray, taps: int) -> np.ndarray:
+    """``[D, CB, CAB, ...]`` of checked matrices, without the overflow check (callers that refuse it their way)."""
+    out = np.zeros((taps, *d.shape))
     if taps:
         out[0] = d
     ab = b
@@ -353,10 +372,20 @@ def markov_parameters(A: Any, B: Any, C: Any, D: Any, taps: int) -> np.ndarray:
 def _dense_coefficients(coefficients: Any) -> np.ndarray:
     if isinstance(coefficients, SparseFIRMap):
         return coefficients.toarray()
-    g = np.asarray(coefficients, dtype=float)
+    g = as_real_array(coefficients, "coefficients", what="an FIR array (taps, rows, cols) of numbers")
     if g.ndim != 3:
         raise DimensionError(f"coefficients must have shape (taps, rows, cols); got {g.shape}.")
+    if not np.all(np.isfinite(g)):
+        raise InvalidValueError("coefficients has NaN or infinite entries.")
     return g
+
+
+def _finite(value: Any, what: str) -> Any:
+    """``value`` if finite; an overflow of finite inputs (entries near the float limit) is a typed error."""
+    if not np.all(np.isfinite(value)):
+        raise InvalidValueError(f"{what} overflows the float range: its inputs have entries too large (near "
+                                f"{np.finfo(float).max:.3g}); rescale them.")
+    return value
 
 
 def fir_h2_norm(coefficients: Any) -> float:
@@ -381,10 +410,12 @@ def fir_h2_norm(coefficients: Any) -> float:
     >>> fir_h2_norm(np.array([[[3.0]], [[4.0]]]))
     5.0
     """
-    if isinstance(coefficients, SparseFIRMap):
-        return float(np.sqrt(sum(float(np.sum(t.data**2)) for t in coefficients.taps)))
-    g = _dense_coefficients(coefficients)
-    return float(np.sqrt(np.sum(g**2)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        if isinstance(coefficients, SparseFIRMap):
+            value = np.sqrt(sum(float(np.sum(t.data**2)) for t in coefficients.taps))
+        else:
+            value = np.sqrt(np.sum(_dense_coefficients(coefficients) ** 2))
+    return float(_finite(value, "the H2 norm"))
 
 
 def fir_hinf_norm(coefficients: Any, *, n_grid: int = 8192) -> float:
@@ -423,8 +454,14 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int = 8192) -> float:
     g = _dense_coefficients(coefficients)
     if g.size == 0:
         return 0.0
-    spectrum = np.fft.rfft(g, n=max(2 * n_grid, g.shape[0]), axis=0)
-    return float(np.max(np.linalg.svd(spectrum, compute_uv=False)))
+    length = max(2 * n_grid, g.shape[0])
+    check_memory(32.0 * (length // 2 + 1) * g.shape[1] * g.shape[2],
+                 f"the spectrum of fir_hinf_norm (n_grid={n_grid})", advice="Use a smaller n_grid.")
+    with np.errstate(over="ignore", invalid="ignore"):
+        spectrum = np.fft.rfft(g, n=length, axis=0)
+        if not np.all(np.isfinite(spectrum)):
+            return float(_finite(np.inf, "the H-infinity norm"))
+        return float(_finite(np.max(np.linalg.svd(spectrum, compute_uv=False)), "the H-infinity norm"))
 
 
 def fir_l1_norm(coefficients: Any) -> float:
@@ -456,8 +493,10 @@ def fir_l1_norm(coefficients: Any) -> float:
         if rows == 0:
             return 0.0
         sums = np.zeros(rows)
-        for t in coefficients.taps:
-            sums += abs(t).sum(axis=1)
-        return float(np.max(sums))
+        with np.errstate(over="ignore", invalid="ignore"):
+            for t in coefficients.taps:
+                sums += abs(t).sum(axis=1)
+        return float(_finite(np.max(sums), "the l1 norm"))
     g = _dense_coefficients(coefficients)
-    return float(np.max(np.abs(g).sum(axis=(0, 2)))) if g.size else 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(_finite(np.max(np.abs(g).sum(axis=(0, 2))), "the l1 norm")) if g.size else 0.0

@@ -70,6 +70,7 @@ from slspy._io import atomic_write, check_output_path
 from slspy._validation import check_memory
 from slspy.exceptions import (
     DataFileError,
+    InvalidTypeError,
     InvalidValueError,
     MissingDataFileError,
     NotSupportedError,
@@ -236,6 +237,10 @@ def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -
     """
     from slspy import __version__
 
+    if not isinstance(kind, str) or not kind:
+        raise InvalidTypeError(f"kind must be a non-empty string naming what the file holds; got {kind!r}.")
+    if what is not None and not isinstance(what, str):
+        raise InvalidTypeError(f"what must be a string or None; got {type(what).__name__}.")
     target = npz_path(path)
     if os.path.isdir(os.fspath(path)):  # save(folder) would write folder.npz beside it, not a file inside it
         raise OutputPathError(
@@ -501,6 +506,11 @@ def read_file(
     decodes a file without metadata (format version 0), or ``None``.
     Decoded arrays are read-only copies; sparse maps stay sparse.
     """
+    if not callable(kinds) and not (isinstance(kinds, (tuple, list, set, frozenset))
+                                    and all(isinstance(k, str) for k in kinds)):
+        raise InvalidTypeError(f"kinds must be a tuple of kind names or a predicate; got {type(kinds).__name__}.")
+    if not isinstance(expected, str):
+        raise InvalidTypeError(f"expected must be a string (what the file should hold); got {type(expected).__name__}.")
     try:
         path = npz_path(path)
     except OutputPathError as exc:  # the same rule as saving, but a reader's error type

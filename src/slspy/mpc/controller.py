@@ -8,6 +8,7 @@ import numpy as np
 
 from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
+from slspy.exceptions import InvalidTypeError
 
 __all__ = ["MPCController"]
 
@@ -28,6 +29,11 @@ class MPCController(ControllerModel):
     """
 
     def __init__(self, mpc: Any) -> None:
+        from slspy.mpc.slsmpc import SLSMPC  # (slsmpc imports this module for SLSMPC.controller)
+
+        if not isinstance(mpc, SLSMPC):
+            raise InvalidTypeError(f"mpc must be a slspy.mpc.SLSMPC; got {type(mpc).__name__}. Build the controller "
+                                   "with SLSMPC(system, horizon=...).controller().")
         self.mpc = mpc
         self.n_measurements = mpc.n_states
         self.n_controls = mpc.n_inputs

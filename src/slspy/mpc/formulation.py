@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, readonly
+from slspy._validation import as_count, as_matrix, readonly
 from slspy.exceptions import DimensionError
 
 __all__ = ["Support", "locality_masks", "left_map", "boolean_power", "same_pattern"]
@@ -62,7 +62,8 @@ def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> t
     >>> mask_u.toarray().astype(int).tolist()
     [[1, 1, 0]]
     """
-    A, B2 = sp.csr_array(A), sp.csr_array(B2)
+    A = sp.csr_array(as_matrix(A, "A", allow_sparse=True))
+    B2 = sp.csr_array(as_matrix(B2, "B2", allow_sparse=True))
     n, m = A.shape[0], B2.shape[1]
     if A.shape != (n, n) or B2.shape[0] != n:
         raise DimensionError(f"A must be square and B2 must have as many rows; got {A.shape} and {B2.shape}.")

@@ -11,7 +11,16 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory
+from slspy._validation import (
+    as_choice,
+    as_count,
+    as_flag,
+    as_matrix,
+    as_positive_float,
+    as_vector,
+    check_memory,
+    check_quiet,
+)
 from slspy.exceptions import (
     DimensionError,
     InaccurateSolutionWarning,
@@ -288,6 +297,7 @@ class SLSMPC:
             raise InvalidTypeError(f"solver_options must be a dict of Clarabel settings; got "
                                    f"{type(solver_options).__name__}.")
         self.solver_options = dict(solver_options or {})
+        check_quiet(self.solver_options, "solver_options")
         if admm_options is not None and not isinstance(admm_options, dict):
             raise InvalidTypeError(f"admm_options must be a dict; got {type(admm_options).__name__}.")
         unknown = sorted(set(admm_options or {}) - set(_ADMM_OPTIONS))
@@ -463,9 +473,14 @@ class SLSMPC:
                             else np.zeros((0, self.n_states)))
         u_pred = np.asarray(as_matrix(u_pred, "u_pred", shape=(None, self.n_inputs)) if np.size(u_pred)
                             else np.zeros((0, self.n_inputs)))
-        qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
-        ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
-        return float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
+        with np.errstate(over="ignore", invalid="ignore"):
+            qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
+            ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
+            value = float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
+        if not np.isfinite(value):
+            raise InvalidValueError("the MPC cost of this prediction overflows the float range (states or inputs "
+                                    f"near {np.sqrt(np.finfo(float).max):.3g} or more); rescale the plant's units.")
+        return value
 
     def solve(self, x: Any) -> MPCResult:
         """Solve the MPC problem from the measured state ``x`` (shape ``(n,)``) and return the step.

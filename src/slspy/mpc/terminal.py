@@ -66,14 +66,19 @@ def lqr_gain(A: Any, B2: Any, Q_sqrt: Any = None, R_sqrt: Any = None) -> np.ndar
     Rs = np.eye(m) if R_sqrt is None else _dense(R_sqrt, "R_sqrt")
     if Qs.shape[1] != n or Rs.shape[1] != m:
         raise DimensionError(f"Q_sqrt must have {n} columns and R_sqrt {m}; got {Qs.shape} and {Rs.shape}.")
-    Q, R = Qs.T @ Qs, Rs.T @ Rs
-    try:
-        P = sla.solve_discrete_are(A, B2, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise InvalidValueError(f"the LQR Riccati equation has no stabilizing solution ({exc}); pass a stabilizing "
-                                "terminal gain K instead.") from None
-    K = -np.linalg.solve(R + B2.T @ P @ B2, B2.T @ P @ A)
-    if not np.isfinite(K).all() or np.max(np.abs(np.linalg.eigvals(A + B2 @ K))) >= 1.0:
+    with np.errstate(over="ignore", invalid="ignore"):  # huge weights overflow: refused below
+        Q, R = Qs.T @ Qs, Rs.T @ Rs
+        if not (np.isfinite(Q).all() and np.isfinite(R).all()):
+            raise InvalidValueError("Q_sqrt' Q_sqrt or R_sqrt' R_sqrt overflows the float range; rescale the weights.")
+        try:
+            P = sla.solve_discrete_are(A, B2, Q, R)
+            K = -np.linalg.solve(R + B2.T @ P @ B2, B2.T @ P @ A)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise InvalidValueError(f"the LQR Riccati equation has no stabilizing solution ({exc}); pass a "
+                                    "stabilizing terminal gain K instead (or a positive definite R_sqrt' R_sqrt).") \
+                from None
+        A_cl = A + B2 @ K
+    if not (np.isfinite(K).all() and np.isfinite(A_cl).all()) or np.max(np.abs(np.linalg.eigvals(A_cl))) >= 1.0:
         raise InvalidValueError("the LQR gain does not stabilize (A, B2); pass a stabilizing terminal gain K instead.")
     return K
 
@@ -185,6 +190,11 @@ class TerminalSet:
         if self.A_cl.shape != (n, n) or self.F.shape[1] != n or self.K.shape[1] != n:
             raise DimensionError(f"TerminalSet needs A_cl (n, n), F (r, n) and K (m, n) with one n; got A_cl "
                                  f"{self.A_cl.shape}, F {self.F.shape}, K {self.K.shape}.")
+        if self.disturbance is not None and not isinstance(self.disturbance,
+                                                           (PolytopicDisturbance, LocallyBoundedDisturbance)):
+            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance or None; "
+                                   f"got {type(self.disturbance).__name__}.")
+        object.__setattr__(self, "steps", as_count(self.steps, "steps"))
         for name in ("F", "f", "A_cl", "K"):
             getattr(self, name).setflags(write=False)
 
@@ -251,7 +261,10 @@ class TerminalSet:
         max_rows = as_count(max_rows, "max_rows", minimum=1)
         prune = as_flag(prune, "prune")
         tol = as_positive_float(tol, "tol")
-        A_cl = A + B2 @ K
+        with np.errstate(over="ignore", invalid="ignore"):
+            A_cl = A + B2 @ K
+        if not np.isfinite(A_cl).all():
+            raise InvalidValueError("A + B2 K overflows the float range (entries too large); rescale the plant or K.")
         radius = float(np.max(np.abs(np.linalg.eigvals(A_cl))))
         if radius >= 1.0:
             raise InvalidValueError(f"A + B2 K has spectral radius {radius:.4g} >= 1; the terminal gain must stabilize "

@@ -10,7 +10,7 @@ import numpy as np
 from slspy._lazy import lazy_module
 from slspy._validation import as_count, as_real, as_real_array, check_memory, readonly
 from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
-from slspy.fir import markov_parameters, stack_taps
+from slspy.fir import impulse_coefficients, stack_taps
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem, _as_dt
 
@@ -146,7 +146,7 @@ class LTIFIRSystem(SystemModel):
         D = np.block([[d("D11"), d("D12")], [d("D21"), d("D22")]])
         nz = C1.shape[0]
         with np.errstate(over="ignore", invalid="ignore"):  # an unstable plant may overflow: refused below
-            coef = markov_parameters(A, B, C, D, taps)
+            coef = impulse_coefficients(A, B, C, D, taps)
             # The cut-off tail starts at coefficient `taps` = C A^{taps-1} B; its energy needs A^{taps-1} B itself.
             ab = np.linalg.matrix_power(A, taps - 1) @ B
             head = float(np.sum(coef**2))

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from slspy._validation import as_count
+from slspy._validation import as_count, check_quiet
 from slspy.exceptions import (
     InfeasibleError,
     InvalidValueError,
@@ -100,6 +100,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
         if solver_options is not None and not isinstance(solver_options, dict):
             raise InvalidValueError("solver_options must be a dict.")
         self.solver_options = dict(solver_options or {})
+        check_quiet(self.solver_options, "solver_options")
         self.method = self._check_method(method)
         if memory_limit is not None:
             if isinstance(memory_limit, bool) or not isinstance(memory_limit, numbers.Real) or not memory_limit > 0:
