@@ -332,6 +332,8 @@ def heatmap(
     title = _check_title(title)
     if path is not None:
         _file_format(path)
+    if ax is not None and not hasattr(ax, "figure"):
+        raise InvalidTypeError(f"ax must be a matplotlib Axes or None; got {type(ax).__name__}.")
     fig = _new_figure(figsize, dpi) if ax is None else ax.figure
     if ax is None:
         ax = fig.add_subplot(1, 1, 1)
@@ -396,6 +398,9 @@ def plot_heatmaps(
     result = _check_result(result)
     if isinstance(signals, str):
         signals = (signals,)
+    if not isinstance(signals, Sequence):
+        raise InvalidTypeError(f"signals must be a signal name or a sequence of them (of 'x', 'y', 'z', 'u', 'w'); "
+                               f"got {type(signals).__name__}.")
     signals = tuple(_check_signal_name(s) for s in signals)
     if not signals:
         raise InvalidValueError("signals must name at least one signal.")

@@ -183,6 +183,8 @@ class LTISystem(SystemModel):
 
     def dense(self, name: str) -> np.ndarray:
         """Matrix ``name`` as a dense ndarray (a copy for sparse storage)."""
+        if not isinstance(name, str) or name not in self._m:
+            raise InvalidValueError(f"name must be one of {tuple(self._m)}; got {name!r}.")
         return to_dense(self._m[name])
 
     # -- SystemModel ---------------------------------------------------------

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count
+from slspy._validation import as_count, check_memory
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import ConformanceError
 from slspy.noise.base import NoiseModel
@@ -103,6 +103,9 @@ def check_system(obj: Any, *, n_steps: int = 5) -> None:
     if obj.state_feedback and n_y != n_x:
         c.fail("state feedback", f"state_feedback=True needs n_outputs == n_states; got {n_y} and {n_x}.")
 
+    # each step keeps its inputs and three recorded runs of every signal (numpy arrays of ~100 bytes of overhead)
+    check_memory(n_steps * (8.0 * 3 * (n_x + n_u + n_w + n_y + n_z) + 1000.0), f"check_system with n_steps={n_steps}",
+                 advice="A few steps exercise the contract; use the default n_steps=5.")
     rng = np.random.default_rng(_SEED)
     inputs = [(rng.standard_normal(n_u), rng.standard_normal(n_w)) for _ in range(n_steps)]
 
@@ -185,6 +188,8 @@ def check_controller(obj: Any, *, n_steps: int = 5) -> None:
     if not isinstance(obj, ControllerModel):
         c.fail("type", f"expected a slspy.ControllerModel subclass instance; got {type(obj).__name__}.")
     n_y, n_u = c.count("n_measurements"), c.count("n_controls")
+    check_memory(n_steps * (8.0 * 4 * (n_y + n_u) + 1000.0), f"check_controller with n_steps={n_steps}",
+                 advice="A few steps exercise the contract; use the default n_steps=5.")
     rng = np.random.default_rng(_SEED)
     ys = [rng.standard_normal(n_y) for _ in range(n_steps)]
     probes = [rng.standard_normal(n_y) for _ in range(n_steps)]

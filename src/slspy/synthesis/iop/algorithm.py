@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -11,8 +12,14 @@ import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
 from slspy.controllers.iop import IOPController
-from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, StabilityWarning
-from slspy.fir import fir_product
+from slspy.exceptions import (
+    DimensionError,
+    InfeasibleError,
+    InvalidValueError,
+    NotSupportedError,
+    StabilityWarning,
+)
+from slspy.fir import as_fir, fir_product
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.kkt import solve_dense_equality_qp
 from slspy.synthesis.core.paths import Cost, CvxpyPath, Solution, SolvePath, not_quadratic_reason
@@ -35,8 +42,16 @@ def achievability_residual(G: np.ndarray, maps: dict[str, np.ndarray]) -> float:
     ``[I -G][X W; Y Z] - [I 0]`` and ``[X W; Y Z][-G; I] - [0; I]``, every
     coefficient (sequences zero-padded to a common length).
     """
-    X, W, Y, Z = (np.asarray(maps[k]) for k in MAP_NAMES)
+    G = as_fir(G, "G")
+    if not isinstance(maps, Mapping) or not set(MAP_NAMES) <= set(maps):
+        raise InvalidValueError(f"maps must be a mapping holding {MAP_NAMES}; got "
+                                f"{sorted(maps) if isinstance(maps, Mapping) else type(maps).__name__}.")
+    X, W, Y, Z = (as_fir(maps[k], f"maps[{k!r}]") for k in MAP_NAMES)
     p, m = G.shape[1:]
+    for name, a, shape in (("X", X, (p, p)), ("W", W, (p, m)), ("Y", Y, (m, p)), ("Z", Z, (m, m))):
+        if a.shape[1:] != shape:
+            raise DimensionError(f"maps[{name!r}] must have coefficients of shape {shape} for G of shape "
+                                 f"{G.shape[1:]}; got {a.shape[1:]}.")
 
     def diff(a, b):
         n = max(a.shape[0], b.shape[0])

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_mask, as_matrix, as_real
+from slspy._validation import as_count, as_mask, as_matrix, as_real, check_memory
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
@@ -217,6 +217,19 @@ def locality_patterns(
     Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``);
     equal supports are the same object.
     """
+    adjacency = as_matrix(adjacency, "adjacency", allow_sparse=True, allow_bool=True)
+    B2 = as_matrix(B2, "B2", allow_sparse=True, allow_bool=True)
+    if adjacency.shape[0] != adjacency.shape[1] or B2.shape[0] != adjacency.shape[0]:
+        raise DimensionError(f"adjacency must be square (n x n) and B2 must have n rows; got {adjacency.shape} and "
+                             f"{B2.shape}.")
+    horizon = as_count(horizon, "horizon", minimum=1)
+    d = as_count(d, "d", minimum=1)
+    comm_speed = as_real(comm_speed, "comm_speed", minimum=0.0)
+    act_delay = as_real(act_delay, "act_delay", minimum=0.0)
+    if comm_speed == 0:
+        raise InvalidValueError("comm_speed must be > 0 (information must travel).")
+    # one list entry per tau (and a pattern per distinct support): refuse a horizon no list can hold, before the loop
+    check_memory(100.0 * horizon, f"the locality patterns of horizon {horizon}", advice="Use a shorter horizon.")
     C = sp.csr_array(sp.csr_array(adjacency) != 0, dtype=bool)
     absBt = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
     if C.shape[0] <= _DENSE_STEPS_MAX_STATES:
