@@ -958,3 +958,362 @@ def test_slsmpc_terminal_ingredients(terminal_set, terminal_cost):
             assert mpc.terminal_set.contains(result.x_pred[-1], tol=1e-6)
             np.testing.assert_allclose(result.x_pred[1:], result.x_pred[:-1] @ mpc.A.toarray().T
                                        + result.u_pred @ mpc.B2.toarray().T, atol=1e-6)
+
+
+# -- analysis: norms, spectral radius, closed-loop stability -----------------------------------------------------------
+
+from slspy import analysis  # noqa: E402
+from slspy import fir as fir_layer  # noqa: E402
+
+_STABLE = (np.array([[0.5, 0.1], [0.0, 0.3]]), np.array([[1.0], [0.5]]), np.array([[1.0, -1.0]]), np.array([[0.2]]))
+
+
+def _impulse(Ac, Bc, Cc, Dc, taps):
+    out, ab = [Dc], Bc
+    for _ in range(taps - 1):
+        out.append(Cc @ ab)
+        ab = Ac @ ab
+    return np.array(out)
+
+
+@_settings(60)
+@given(Ac=good_or(_STABLE[0]), Bc=good_or(_STABLE[1]), Cc=good_or(_STABLE[2]), Dc=good_or(_STABLE[3]),
+       n_grid=good_or(512, also=(1, 7)))
+def test_analysis_norms(Ac, Bc, Cc, Dc, n_grid):
+    """h2_norm against the impulse response's energy, hinf_norm against a numpy frequency sweep."""
+    h2, error = attempt(lambda: analysis.h2_norm(Ac, Bc, Cc, Dc))
+    if error is None:
+        g = _impulse(*(np.atleast_2d(np.asarray(m, dtype=float)) for m in (Ac, Bc, Cc, Dc)), 400)
+        assert h2 == pytest.approx(float(np.sqrt(np.sum(g**2))), rel=1e-8, abs=1e-12)
+    hinf, error = attempt(lambda: analysis.hinf_norm(Ac, Bc, Cc, Dc, n_grid=n_grid))
+    if error is None and np.isfinite(hinf):
+        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (Ac, Bc, Cc, Dc))
+        n = A.shape[0]
+        peak = max(np.linalg.norm(C @ np.linalg.solve(np.exp(1j * w) * np.eye(n) - A, B) + D, 2) if n else
+                   np.linalg.norm(D, 2) for w in np.linspace(0, np.pi, int(n_grid)))
+        assert hinf == pytest.approx(float(peak), rel=1e-9, abs=1e-12)
+
+
+@_settings(60)
+@given(A=st.one_of(junk_matrix(), hnp.arrays(np.float64, st.just((3, 3)), elements=st.floats(-2, 2))),
+       margin=good_or(0.0, also=(0.1,)))
+def test_spectral_radius_and_is_stable(A, margin):
+    rho, error = attempt(lambda: analysis.spectral_radius(A))
+    if error is None:
+        M = np.asarray(A.toarray() if sp.issparse(A) else A, dtype=float)
+        M = M.reshape(1, 1) if M.ndim == 0 else (M.reshape(-1, 1) if M.ndim == 1 else M)  # as_matrix's rule
+        assert rho == pytest.approx(float(max(abs(la.eigvals(M)), default=0.0)), rel=1e-12, abs=1e-300)
+        stable, error = attempt(lambda: analysis.is_stable(A, margin=margin))
+        if error is None:
+            assert stable == (rho < 1.0 - float(margin))
+
+
+_LQR_SYSTEM = chain(2)
+
+
+@_settings(40)
+@given(system=good_or(_LQR_SYSTEM), controller=good_or(_LQR, also=(StaticController(np.zeros((2, 2))),)),
+       method=good_or("auto", also=("spectral", "simulation")), margin=good_or(0.0),
+       horizon=good_or(200, also=(10,)), tol=good_or(1e-6), rng=good_or(0, also=(None, np.random.default_rng(3))),
+       spectral_limit=good_or(2000, also=(0,)))
+def test_check_closed_loop_stability(system, controller, method, margin, horizon, tol, rng, spectral_limit):
+    report, error = attempt(lambda: analysis.check_closed_loop_stability(
+        system, controller, method=method, margin=margin, horizon=horizon, tol=tol, rng=rng,
+        spectral_limit=spectral_limit))
+    if error is None:
+        # independent verdict: the eigenvalues of A + B2 K (both controllers are static gains u = K x)
+        K = np.asarray(controller.to_statespace().D)
+        rho = max(abs(np.linalg.eigvals(system.dense("A") + system.dense("B2") @ K)))
+        if report.method == "spectral":
+            assert report.spectral_radius == pytest.approx(rho, rel=1e-10)
+            assert report.stable == (rho < 1.0 - float(margin))
+        else:
+            assert report.stable == (rho < 0.9)  # chain(2): rho(A) = 0.5 unforced, and the LQR loop decays too
+
+
+# -- the FIR layer -----------------------------------------------------------------------------------------------------
+
+_fir_arrays = hnp.arrays(np.float64, st.tuples(st.integers(1, 3), st.integers(1, 2), st.integers(1, 2)),
+                         elements=st.floats(-3, 3))
+
+
+@_settings(60)
+@given(g=st.one_of(junk(), _fir_arrays), n_grid=good_or(64, also=(1,)))
+def test_fir_norms(g, n_grid):
+    """fir_h2_norm, fir_l1_norm and fir_hinf_norm against their formulas, evaluated here in plain numpy."""
+    h2, error = attempt(lambda: fir_layer.fir_h2_norm(g))
+    if error is None:
+        a = np.asarray(g, dtype=float)
+        assert h2 == pytest.approx(float(np.sqrt((a**2).sum())), rel=1e-12)
+    l1, error = attempt(lambda: fir_layer.fir_l1_norm(g))
+    if error is None:
+        a = np.asarray(g, dtype=float)
+        assert l1 == pytest.approx(float(np.abs(a).sum(axis=(0, 2)).max(initial=0.0)), rel=1e-12)
+    hinf, error = attempt(lambda: fir_layer.fir_hinf_norm(g, n_grid=n_grid))
+    if error is None and np.size(g):
+        a = np.asarray(g, dtype=float)
+        length = max(2 * int(n_grid), a.shape[0])
+        peak = max(np.linalg.norm(sum(a[t] * np.exp(-1j * w * t) for t in range(a.shape[0])), 2)
+                   for w in 2 * np.pi * np.arange(length // 2 + 1) / length)
+        assert hinf == pytest.approx(float(peak), rel=1e-9, abs=1e-12)
+
+
+@_settings(50)
+@given(a=st.one_of(junk(), _fir_arrays), b=st.one_of(junk(), _fir_arrays, st.just(np.ones((2, 1, 1)))))
+def test_fir_product_and_stack_taps(a, b):
+    prod, error = attempt(lambda: fir_layer.fir_product(a, b))
+    if error is None:
+        A = np.asarray(a, dtype=float).reshape((-1, *np.shape(a)[-2:])) if np.ndim(a) >= 2 else None
+        B = np.asarray(b, dtype=float).reshape((-1, *np.shape(b)[-2:])) if np.ndim(b) >= 2 else None
+        expected = np.zeros((A.shape[0] + B.shape[0] - 1, A.shape[1], B.shape[2]))
+        for i in range(A.shape[0]):
+            for j in range(B.shape[0]):
+                expected[i + j] += A[i] @ B[j]
+        np.testing.assert_allclose(prod, expected, rtol=1e-12, atol=1e-12)
+    stacked, error = attempt(lambda: fir_layer.stack_taps(a))
+    if error is None:
+        A = np.asarray(a, dtype=float)
+        np.testing.assert_array_equal(stacked, np.hstack(list(A)) if A.shape[0] else np.zeros((A.shape[1], 0)))
+
+
+@_settings(50)
+@given(A=good_or(np.array([[0.5]]), also=(np.array([[10.0]]),)), B=good_or(np.array([[1.0]])),
+       C=good_or(np.array([[2.0]])), D=good_or(np.array([[0.0]])), taps=good_or(4, also=(0, 400)))
+def test_markov_parameters(A, B, C, D, taps):
+    coef, error = attempt(lambda: fir_layer.markov_parameters(A, B, C, D, taps))
+    if error is None:
+        a, b, c, d = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A, B, C, D))
+        expected = [d] + [c @ np.linalg.matrix_power(a, k - 1) @ b for k in range(1, int(taps))]
+        np.testing.assert_allclose(coef, np.array(expected[: int(taps)]).reshape(coef.shape), rtol=1e-12)
+
+
+@_settings(40)
+@given(taps=st.one_of(junk(), st.lists(junk_matrix(), max_size=3), st.just([np.eye(2), 0.5 * np.eye(2)])))
+def test_sparse_fir_map(taps):
+    fir, error = attempt(lambda: fir_layer.SparseFIRMap(taps))
+    if error is None:
+        dense = fir.toarray()
+        assert dense.ndim == 3 and np.isfinite(dense).all()
+        for norm in (fir_layer.fir_h2_norm, fir_layer.fir_l1_norm):  # the sparse path agrees with the dense one
+            (a, ea), (b, eb) = attempt(lambda: norm(fir)), attempt(lambda: norm(dense))
+            assert type(ea) is type(eb) and (ea is not None or a == pytest.approx(b, rel=1e-12))
+
+
+# -- persistence: random bytes, junk paths, round trips ----------------------------------------------------------------
+
+from slspy import persistence  # noqa: E402
+
+_SAVED = {}
+
+
+def _saved_file(kind):
+    """Bytes of a real file of each kind (made once), for corruption by the property below."""
+    if kind not in _SAVED:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "f.npz")
+            {"result": lambda: slspy.LQR().solve(_PLANT).save(path),
+             "controller": lambda: _LQR.save(path),
+             "simulation": lambda: slspy.Simulator(system=_PLANT, horizon=3).run().save(path)}[kind]()
+            with open(path, "rb") as fh:
+                _SAVED[kind] = fh.read()
+    return _SAVED[kind]
+
+
+@st.composite
+def damaged_files(draw):
+    kind = draw(st.sampled_from(["result", "controller", "simulation"]))
+    data = bytearray(_saved_file(kind))
+    how = draw(st.sampled_from(["random", "truncate", "flip", "intact"]))
+    if how == "random":
+        return kind, draw(st.binary(max_size=300))
+    if how == "truncate":
+        return kind, bytes(data[: draw(st.integers(0, len(data) - 1))])
+    if how == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(data) - 1))
+            data[i] ^= draw(st.integers(1, 255))
+    return kind, bytes(data)
+
+
+def attempt_in_file(data, call):
+    """``attempt(call)`` with ``data`` written to ``f.npz`` first; the directory must hold only that file after."""
+    def run():
+        with open("f.npz", "wb") as fh:
+            fh.write(data)
+        try:
+            return call()
+        finally:
+            left = sorted(os.listdir("."))
+            assert left == ["f.npz"], f"left on disk: {left}"
+            os.remove("f.npz")
+
+    return attempt(run)
+
+
+_LOADERS = {"result": slspy.SynthesisResult.load, "controller": slspy.ControllerModel.load,
+            "simulation": slspy.SimulationResult.load}
+
+
+@_settings(60, shrink=False)
+@given(file=damaged_files(), loader=st.sampled_from(["own", "generic", "info"]))
+def test_loading_damaged_files(file, loader):
+    kind, data = file
+    call = {"own": lambda: _LOADERS[kind]("f.npz"), "generic": lambda: persistence.load("f.npz"),
+            "info": lambda: persistence.file_info("f.npz")}[loader]
+    value, error = attempt_in_file(data, call)
+    if error is not None:
+        assert isinstance(error, (slspy.DataFileError, slspy.ResourceLimitError)), repr(error)
+    elif data == _saved_file(kind) and loader == "own":  # intact: the round trip is exact
+        if kind == "controller":
+            np.testing.assert_array_equal(value.K, _LQR.K)
+        elif kind == "simulation":
+            np.testing.assert_array_equal(value.x, slspy.Simulator(system=_PLANT, horizon=3).run().x)
+        else:
+            np.testing.assert_array_equal(value.values["P"], slspy.LQR().solve(_PLANT).values["P"])
+
+
+@_settings(40)
+@given(path=st.one_of(junk(), st.sampled_from(["", ".", "no/such/folder/r.npz", "r", "r.npz", "r.txt", "\x00"])),
+       what=st.sampled_from(["result", "controller", "simulation"]))
+def test_save_to_malformed_paths(path, what):
+    """save(path) writes exactly one file (its npz_path) or raises a typed error and writes nothing."""
+    obj = {"result": slspy.LQR().solve(_PLANT), "controller": _LQR,
+           "simulation": slspy.Simulator(system=_PLANT, horizon=3).run()}[what]
+
+    def run():
+        written = obj.save(path)
+        left = os.listdir(".")
+        assert left == [os.path.basename(written)], (written, left)
+        loaded = type(obj).load(written) if what != "controller" else slspy.ControllerModel.load(written)
+        os.remove(written)
+        return loaded
+
+    loaded, error = attempt(run)
+    if error is None and what == "controller":
+        np.testing.assert_array_equal(loaded.K, _LQR.K)
+
+
+# -- plotting ----------------------------------------------------------------------------------------------------------
+
+from slspy import plotting  # noqa: E402
+
+_SIM = slspy.Simulator(system=_PLANT, controller=_LQR, noise=GaussianNoise(2, rng=1), horizon=6).run()
+
+
+def _plot(call):
+    import matplotlib.pyplot as plt
+
+    try:
+        return call()
+    finally:
+        plt.close("all")
+
+
+@_settings(40)
+@given(signal=st.one_of(junk_matrix(), st.just(np.arange(6.0).reshape(3, 2))), floor=good_or(1e-12),
+       vmin=good_or(None, also=(1e-3,)), vmax=good_or(None, also=(10.0,)), cmap=good_or("viridis"),
+       colorbar=good_or(True, also=(False,)), figsize=good_or((3.0, 2.0)), dpi=good_or(50.0),
+       path=good_or(None, also=("h.png", "h.pdf", "no/such/h.png")))
+def test_heatmap(signal, floor, vmin, vmax, cmap, colorbar, figsize, dpi, path):
+    def run():
+        fig = _plot(lambda: plotting.heatmap(signal, floor=floor, vmin=vmin, vmax=vmax, cmap=cmap,
+                                             colorbar=colorbar, figsize=figsize, dpi=dpi, path=path))
+        left = os.listdir(".")
+        assert left == ([] if path is None else [os.path.basename(path)]), left
+        if path is not None:
+            os.remove(path)
+        return fig
+
+    fig, error = attempt(run)
+    if error is None and isinstance(signal, np.ndarray) and signal.shape == (3, 2) and np.isfinite(signal).all():
+        # the picture is log10 max(|s|, floor), one row per signal entry and one column per time step
+        image = np.ma.filled(fig.axes[0].images[0].get_array(), np.nan)
+        np.testing.assert_allclose(image, np.log10(np.maximum(np.abs(signal), float(floor))).T, rtol=1e-12)
+
+
+@_settings(40)
+@given(result=good_or(_SIM), which=st.sampled_from(["heatmaps", "trajectories", "mpc"]),
+       signals=good_or(("x", "u"), also=("x", ("w",))), signal=good_or("x", also=("u",)),
+       indices=good_or(None, also=([0], [1, 0])), title=good_or(None, also=("t",)),
+       state_constraints=good_or(None, also=([LinearConstraint(np.eye(2), lower=-1, upper=1)],)),
+       path=good_or(None, also=("p.png",)))
+def test_plot_functions(result, which, signals, signal, indices, title, state_constraints, path):
+    def run():
+        call = {"heatmaps": lambda: plotting.plot_heatmaps(result, signals, path=path, title=title),
+                "trajectories": lambda: plotting.plot_trajectories(result, signal, indices=indices, title=title,
+                                                                   path=path),
+                "mpc": lambda: plotting.plot_mpc(result, state_constraints=state_constraints, indices=indices,
+                                                 path=path, title=title)}[which]
+        fig = _plot(call)
+        assert os.listdir(".") == ([] if path is None else [path])
+        if path is not None:
+            os.remove(path)
+        return fig
+
+    fig, error = attempt(run)
+    if error is None and which == "trajectories":
+        lines = fig.axes[0].get_lines()
+        data = getattr(result, signal)
+        chosen = range(data.shape[1]) if indices is None else indices
+        for line, i in zip(lines, chosen):
+            np.testing.assert_array_equal(line.get_ydata(), data[:, i])
+
+
+# -- conformance checks and locality search ------------------------------------------------------------------------
+
+from slspy.testing import check_constraint, check_objective  # noqa: E402
+
+
+@_settings(40)
+@given(obj=st.one_of(junk(), st.sampled_from([_PLANT, _LQR, ZeroNoise(2), S.H2(), S.Bound("u", upper=10.0)])),
+       which=st.sampled_from(["system", "controller", "noise", "objective", "constraint"]),
+       count=good_or(3, also=(10**13,)))
+def test_conformance_checks_on_anything(obj, which, count):
+    """A check passes a conforming component and raises ConformanceError (or a typed argument error) otherwise."""
+    call = {"system": lambda: check_system(obj, n_steps=count),
+            "controller": lambda: check_controller(obj, n_steps=count),
+            "noise": lambda: check_noise(obj, horizon=count), "objective": lambda: check_objective(obj, horizon=count),
+            "constraint": lambda: check_constraint(obj, horizon=count)}[which]
+    _, error = attempt(lambda: quietly(call))
+    conforming = {"system": LTISystem, "controller": slspy.ControllerModel, "noise": NoiseModel,
+                  "objective": S.H2, "constraint": S.Bound}[which]
+    if error is None:
+        assert isinstance(obj, conforming)
+    elif isinstance(obj, conforming) and count == 3:
+        raise AssertionError(f"check_{which} refused a conforming {obj!r}: {error}")
+
+
+@_settings(30)
+@given(system=good_or(chain(4)), horizon=good_or(4, also=(1, 10**13)), comm_speed=good_or(1.0, also=(2.0,)),
+       act_delay=good_or(0.0, also=(1.0,)), d_max=good_or(None, also=(1, 3)), graph=good_or(None))
+def test_locality_feasibility(system, horizon, comm_speed, act_delay, d_max, graph):
+    found, error = attempt(lambda: S.locality_feasibility(system, horizon=horizon, comm_speed=comm_speed,
+                                                          act_delay=act_delay, d_max=d_max, graph=graph))
+    if error is None:
+        # independent: SLS with that locality solves, and with one less it is infeasible
+        loc = dict(comm_speed=float(comm_speed), act_delay=float(act_delay))
+        result, err = attempt(lambda: quietly(lambda: (S.SLS(horizon=int(horizon)) + S.H2()
+                                                       + S.Locality(d=found.d, **loc)).solve(system)))
+        assert err is None, err
+        assert_sls_result_is_achievable(system, result)
+        if found.d > 1:
+            _, err = attempt(lambda: quietly(lambda: (S.SLS(horizon=int(horizon)) + S.H2()
+                                                      + S.Locality(d=found.d - 1, **loc)).solve(system)))
+            assert isinstance(err, slspy.InfeasibleError), err
+
+
+@_settings(40)
+@given(adjacency=good_or(np.eye(3) + np.eye(3, k=1)), B2=good_or(np.eye(3)[:, :1]), horizon=good_or(3, also=(10**13,)),
+       d=good_or(2), comm_speed=good_or(1.0), act_delay=good_or(0.0))
+def test_locality_patterns(adjacency, B2, horizon, d, comm_speed, act_delay):
+    patterns, error = attempt(lambda: S.locality_patterns(adjacency, B2, horizon=horizon, d=d, comm_speed=comm_speed,
+                                                          act_delay=act_delay))
+    if error is None:
+        px, pu = patterns
+        assert len(px) == len(pu) == int(horizon)
+        C = (np.asarray(adjacency.toarray() if sp.issparse(adjacency) else adjacency, dtype=float) != 0)
+        L = np.linalg.matrix_power(C.astype(int), int(d) - 1) > 0
+        for x, u in zip(px, pu):
+            assert not (x.toarray() & ~L).any()  # inside the locality pattern C^(d-1)
+            np.testing.assert_array_equal(u.toarray(), (np.abs(np.asarray(B2, dtype=float)).T != 0).astype(int)
+                                          @ x.toarray().astype(int) > 0)

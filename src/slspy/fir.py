@@ -76,9 +76,13 @@ class SparseFIRMap:
     """
 
     def __init__(self, taps: Any) -> None:
-        if isinstance(taps, (str, bytes)) or not hasattr(taps, "__iter__"):
+        try:
+            if isinstance(taps, (str, bytes)):
+                raise TypeError
+            taps = list(taps)
+        except TypeError:
             raise InvalidTypeError(f"taps must be a sequence of matrices (the coefficients); got "
-                                   f"{type(taps).__name__}.")
+                                   f"{type(taps).__name__}.") from None
         taps = [
             t if isinstance(t, sp.csr_array) and t.dtype == np.float64 else sp.csr_array(
                 as_matrix(t, f"taps[{k}]", allow_sparse=True), dtype=float)
