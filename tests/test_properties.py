@@ -883,11 +883,15 @@ def test_locality_masks(A, B2, locality):
     masks_, error = attempt(lambda: locality_masks(A, B2, locality))
     if error is None:
         mx, mu = masks_
-        Ad, Bd = np.asarray(A, dtype=float), np.asarray(B2, dtype=float)
+        Ad, Bd = (np.atleast_2d(np.asarray(M.toarray() if sp.issparse(M) else M, dtype=float)) for M in (A, B2))
+        Ad, Bd = (M.T if M.shape[0] == 1 and np.ndim(v) == 1 else M for M, v in ((Ad, A), (Bd, B2)))  # 1-D: column
         n = Ad.shape[0]
-        d = n + 1 if locality is None else int(locality)
+        if locality is None:  # no locality: full supports
+            np.testing.assert_array_equal(mx.toarray(), np.ones((n, n)))
+            np.testing.assert_array_equal(mu.toarray(), np.ones((Bd.shape[1], n)))
+            return
         reach = np.eye(n, dtype=bool)
-        for _ in range(min(d, n + 1) - 1):
+        for _ in range(min(int(locality), n + 1) - 1):
             reach = reach | ((np.abs(Ad) > 0).astype(int) @ reach.astype(int) > 0)
         np.testing.assert_array_equal(mx.toarray() != 0, reach)
         np.testing.assert_array_equal(mu.toarray() != 0, (np.abs(Bd).T > 0).astype(int) @ reach.astype(int) > 0)
@@ -999,7 +1003,9 @@ def test_analysis_norms(Ac, Bc, Cc, Dc, n_grid):
        margin=good_or(0.0, also=(0.1,)))
 def test_spectral_radius_and_is_stable(A, margin):
     rho, error = attempt(lambda: analysis.spectral_radius(A))
-    if error is None:
+    entries = np.abs(A.data if sp.issparse(A) else np.asarray(A, dtype=float)) if error is None else None
+    if error is None and not ((entries > 1e100) | ((entries > 0) & (entries < 1e-100))).any():
+        # (scipy's eigvals misreports entries near the float limits: 1.5e138 for [[1e300]], 6.7e-139 for [[1e-264]])
         M = np.asarray(A.toarray() if sp.issparse(A) else A, dtype=float)
         M = M.reshape(1, 1) if M.ndim == 0 else (M.reshape(-1, 1) if M.ndim == 1 else M)  # as_matrix's rule
         assert rho == pytest.approx(float(max(abs(la.eigvals(M)), default=0.0)), rel=1e-12, abs=1e-300)
@@ -1311,9 +1317,9 @@ def test_locality_patterns(adjacency, B2, horizon, d, comm_speed, act_delay):
     if error is None:
         px, pu = patterns
         assert len(px) == len(pu) == int(horizon)
-        C = (np.asarray(adjacency.toarray() if sp.issparse(adjacency) else adjacency, dtype=float) != 0)
+        C = np.atleast_2d(np.asarray(adjacency.toarray() if sp.issparse(adjacency) else adjacency, dtype=float)) != 0
         L = np.linalg.matrix_power(C.astype(int), int(d) - 1) > 0
         for x, u in zip(px, pu):
             assert not (x.toarray() & ~L).any()  # inside the locality pattern C^(d-1)
-            np.testing.assert_array_equal(u.toarray(), (np.abs(np.asarray(B2, dtype=float)).T != 0).astype(int)
-                                          @ x.toarray().astype(int) > 0)
+            Bt = np.atleast_2d(np.asarray(B2.toarray() if sp.issparse(B2) else B2, dtype=float)).T != 0
+            np.testing.assert_array_equal(u.toarray(), Bt.astype(int) @ x.toarray().astype(int) > 0)

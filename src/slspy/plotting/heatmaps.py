@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from slspy._io import atomic_write, check_output_path
-from slspy._validation import as_positive_float, check_memory
+from slspy._validation import as_positive_float, check_memory, check_rectangular
 from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from slspy.simulation.result import SimulationResult
 
@@ -241,6 +241,7 @@ def _check_title(title: Any, name: str = "title") -> str | None:
 
 
 def _as_signal(signal: Any, name: str) -> np.ndarray:
+    check_rectangular(signal, name)  # (np.iscomplexobj below raises an untyped ValueError on a ragged list)
     if np.iscomplexobj(signal):
         raise InvalidValueError(f"{name} must be real; got complex entries. Pass np.abs({name}) for its magnitude.")
     try:
