@@ -1101,7 +1101,7 @@ def test_sparse_fir_map(taps):
         dense = fir.toarray()
         assert dense.ndim == 3 and np.isfinite(dense).all()
         for norm in (fir_layer.fir_h2_norm, fir_layer.fir_l1_norm):  # the sparse path agrees with the dense one
-            (a, ea), (b, eb) = attempt(lambda: norm(fir)), attempt(lambda: norm(dense))
+            (a, ea), (b, eb) = attempt(lambda f=norm: f(fir)), attempt(lambda f=norm: f(dense))
             assert type(ea) is type(eb) and (ea is not None or a == pytest.approx(b, rel=1e-12))
 
 
