@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import threading
 import time
 import warnings
@@ -17,9 +18,11 @@ from slspy._validation import (
     as_flag,
     as_matrix,
     as_positive_float,
+    as_real_array,
     as_vector,
     check_memory,
     check_quiet,
+    check_rectangular,
 )
 from slspy.exceptions import (
     DimensionError,
@@ -84,8 +87,12 @@ class MPCResult:
     dual_residual: float | None = None
 
     def __post_init__(self) -> None:
+        value = self.objective_value
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            raise InvalidTypeError(f"objective_value must be a real number; got {value!r}.")
+        object.__setattr__(self, "objective_value", float(value))
         for name in ("u", "x_pred", "u_pred"):
-            arr = np.array(getattr(self, name), dtype=float)
+            arr = np.array(as_real_array(getattr(self, name), name), dtype=float)
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
         if self.x_pred.ndim != 2 or self.u_pred.ndim != 2 or self.u_pred.shape[0] != self.x_pred.shape[0] - 1:
@@ -469,6 +476,8 @@ class SLSMPC:
 
         ``x_pred`` has one state per row (``(k, n)``), ``u_pred`` one input per row (``(k', m)``).
         """
+        check_rectangular(x_pred, "x_pred")  # (np.size raises an untyped ValueError on a ragged list)
+        check_rectangular(u_pred, "u_pred")
         x_pred = np.asarray(as_matrix(x_pred, "x_pred", shape=(None, self.n_states)) if np.size(x_pred)
                             else np.zeros((0, self.n_states)))
         u_pred = np.asarray(as_matrix(u_pred, "u_pred", shape=(None, self.n_inputs)) if np.size(u_pred)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._validation import check_rectangular
 from slspy.exceptions import DataFileError, DimensionError, InvalidValueError, NotSupportedError
 
 __all__ = ["SimulationResult"]
@@ -93,6 +94,7 @@ class SimulationResult:
         arrays = {}
         for name in _SIGNALS:
             value = getattr(self, name)
+            check_rectangular(value, f"signal {name}")  # (np.iscomplexobj raises an untyped ValueError if ragged)
             if np.iscomplexobj(value):
                 raise InvalidValueError(f"signal {name} must be real; got complex entries.")
             try:
@@ -187,7 +189,7 @@ class SimulationResult:
         if dt is None and "dt" in self.metadata:
             dt = self.metadata["dt"]
         if dt is not None and (
-            isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not np.isfinite(dt) or dt <= 0
+            isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not np.isfinite(float(dt)) or dt <= 0
         ):
             raise InvalidValueError(f"dt must be a finite number > 0 (the sample time); got {dt!r}.")
         control = _import_control()

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import DataFileError, InvalidValueError
+from slspy.exceptions import DataFileError, InvalidTypeError, InvalidValueError
 from slspy.fir import SparseFIRMap
 from slspy.persistence import frozen_copy, thawed
 
@@ -98,6 +98,16 @@ class SynthesisResult:
     values: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.status, str):
+            raise InvalidTypeError(f"SynthesisResult.status must be a string; got {type(self.status).__name__}.")
+        if not isinstance(self.controller, ControllerModel):
+            raise InvalidTypeError(f"SynthesisResult.controller must be a ControllerModel; got "
+                                   f"{type(self.controller).__name__}.")
+        for name in ("objective_value", "build_time", "solve_time"):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise InvalidTypeError(f"SynthesisResult.{name} must be a real number; got {value!r}.")
+            object.__setattr__(self, name, float(value))
         self._freeze_fields()
 
     def _freeze_fields(self) -> None:
