@@ -1323,3 +1323,97 @@ def test_locality_patterns(adjacency, B2, horizon, d, comm_speed, act_delay):
             assert not (x.toarray() & ~L).any()  # inside the locality pattern C^(d-1)
             Bt = np.atleast_2d(np.asarray(B2.toarray() if sp.issparse(B2) else B2, dtype=float)).T != 0
             np.testing.assert_array_equal(u.toarray(), Bt.astype(int) @ x.toarray().astype(int) > 0)
+
+
+# -- results, noise sampling, python-control interop, composite SLS objectives ----------------------------------------
+
+from slspy.mpc import MPCResult  # noqa: E402
+from slspy.noise import concatenate  # noqa: E402
+from slspy.simulation import SimulationResult  # noqa: E402
+
+
+@_settings(40)
+@given(x=good_or(np.zeros((3, 2))), u=good_or(np.zeros((3, 1))), metadata=good_or({}, also=({"dt": 0.1},)))
+def test_simulation_result_constructor(x, u, metadata):
+    result, error = attempt(lambda: SimulationResult(x=x, y=np.zeros((3, 2)), z=np.zeros((3, 1)), u=u,
+                                                     w=np.zeros((3, 1)), metadata=metadata))
+    if error is None:
+        np.testing.assert_array_equal(result.x, np.asarray(x, dtype=float))
+        assert result.horizon == 3 and not result.x.flags.writeable
+
+
+@_settings(40)
+@given(u=good_or(np.zeros(1)), objective_value=good_or(0.5), x_pred=good_or(np.zeros((3, 2))),
+       u_pred=good_or(np.zeros((2, 1))))
+def test_mpc_result_constructor(u, objective_value, x_pred, u_pred):
+    result, error = attempt(lambda: MPCResult(u=u, objective_value=objective_value, x_pred=x_pred, u_pred=u_pred,
+                                              status="optimal", iterations=1, solve_time=0.0))
+    if error is None:
+        assert result.u.shape == (result.u_pred.shape[1],) and result.x_pred.shape[0] == result.u_pred.shape[0] + 1
+        assert isinstance(result.objective_value, float)
+
+
+@_settings(40)
+@given(status=good_or("optimal"), objective_value=good_or(1.0), controller=good_or(_LQR), maps=good_or({}),
+       build_time=good_or(0.0), solve_time=good_or(0.0))
+def test_synthesis_result_constructor(status, objective_value, controller, maps, build_time, solve_time):
+    result, error = attempt(lambda: slspy.SynthesisResult(status=status, objective_value=objective_value,
+                                                          controller=controller, maps=maps, build_time=build_time,
+                                                          solve_time=solve_time, solver="x"))
+    if error is None:
+        assert isinstance(result.controller, slspy.ControllerModel) and isinstance(result.objective_value, float)
+
+
+@_settings(40)
+@given(horizon=good_or(5, also=(0,)), model=st.sampled_from(["gaussian", "fixed", "concatenated"]),
+       other=good_or(ZeroNoise(1)))
+def test_noise_generate_and_concatenate(horizon, model, other):
+    def run():
+        noise = {"gaussian": lambda: GaussianNoise(2, rng=0),
+                 "fixed": lambda: FixedNoise(np.arange(10.0).reshape(5, 2)),
+                 "concatenated": lambda: concatenate(GaussianNoise(1, rng=0), other)}[model]()
+        return noise, noise.generate(horizon)
+
+    value, error = attempt(run)
+    if error is None:
+        noise, block = value
+        assert block.shape == (int(horizon), noise.n_w) and np.isfinite(block).all()
+        if model == "fixed":
+            np.testing.assert_array_equal(block, np.arange(10.0).reshape(5, 2)[: int(horizon)])
+        if model == "concatenated":  # its first column is the first model's own sample
+            np.testing.assert_array_equal(block[:, :1], GaussianNoise(1, rng=0).generate(int(horizon)))
+
+
+@_settings(30)
+@given(nmeas=good_or(2), ncon=good_or(2), state_feedback=good_or(False, also=(True,)), x0=good_or(None))
+def test_lti_system_from_control(nmeas, ncon, state_feedback, x0):
+    plant = _PLANT.to_control()
+    system, error = attempt(lambda: LTISystem.from_control(plant, nmeas=nmeas, ncon=ncon,
+                                                           state_feedback=state_feedback, x0=x0))
+    if error is None:
+        # python-control's matrices, split by the counts: A and B2 come back unchanged
+        np.testing.assert_allclose(system.dense("A"), np.asarray(plant.A))
+        np.testing.assert_allclose(system.dense("B2"), np.asarray(plant.B)[:, -int(ncon):])
+
+
+@_settings(30)
+@given(alpha=good_or(2.0, also=(0.5,)), value=good_or(None, also=(3.0,)))
+def test_weighted_and_custom_objectives(alpha, value):
+    """Weighted(H2, alpha) has alpha times H2's optimal value; Custom(f) with f returning a constant adds it."""
+    def build():
+        custom = S.Custom(lambda phi, h: h if value is None else h + value)
+        return (S.SLS(horizon=3) + S.Weighted(S.H2(), alpha) + custom).solve(_SF)
+
+    import cvxpy as cp
+
+    try:
+        cp.Variable() + value if value is not None else None
+    except Exception:  # the user's function itself would raise (h + "x" in cvxpy): not slspy's error to type
+        return
+    result, error = attempt(lambda: quietly(build))
+    if error is None:
+        base = (S.SLS(horizon=3) + S.H2()).solve(_SF).objective_value
+        constant = 0.0 if value is None else np.asarray(value, dtype=float).item()
+        assert result.objective_value == pytest.approx(float(alpha) * base + constant, rel=1e-5, abs=1e-7)
+        d = _SF.dense
+        assert sf_residual(d("A"), d("B2"), np.asarray(result.maps["x"]), np.asarray(result.maps["u"])) < 1e-6
