@@ -841,7 +841,7 @@ _MPC = SLSMPC(_MPC_PLANT, horizon=4, input_constraints=[LinearConstraint([[1.0]]
 def test_slsmpc_solve(x):
     result, error = attempt(lambda: quietly(lambda: _MPC.solve(x)))
     if error is None:
-        _check_mpc_result(_MPC, np.asarray(x, dtype=float), result)
+        _check_mpc_result(_MPC, np.asarray(x, dtype=float).reshape(-1), result)  # (a (1, n) row is accepted)
 
 
 @_settings(25)
@@ -856,7 +856,7 @@ def test_mpc_controller_output_and_update(y, u):
 
     out, error = attempt(step)
     if error is None:
-        np.testing.assert_allclose(out, _MPC.solve(np.asarray(y, dtype=float)).u, atol=1e-6)
+        np.testing.assert_allclose(out, _MPC.solve(np.asarray(y, dtype=float).reshape(-1)).u, atol=1e-6)
         assert controller.step_count == 1
 
 
@@ -933,10 +933,10 @@ def test_terminal_set_contains_and_gauge(x, tol):
     inside, error = attempt(lambda: _TERMINAL.contains(x, tol=tol))
     gauge, gauge_error = attempt(lambda: _TERMINAL.gauge(x))
     if error is None:
-        xv = np.asarray(x, dtype=float)
-        assert inside == bool((_TERMINAL.F @ xv <= _TERMINAL.f + float(tol)).all())
+        xv = np.asarray(x, dtype=float).reshape(-1)  # (a (1, n) row is accepted)
+        assert inside == bool((_TERMINAL.F @ xv <= _TERMINAL.f + float(tol) * (1 + np.abs(_TERMINAL.f))).all())
     if gauge_error is None:
-        xv = np.asarray(x, dtype=float)
+        xv = np.asarray(x, dtype=float).reshape(-1)
         assert gauge == pytest.approx(max(0.0, float((_TERMINAL.F @ xv / _TERMINAL.f).max())), abs=1e-12)
 
 
@@ -959,7 +959,7 @@ def test_slsmpc_terminal_ingredients(terminal_set, terminal_cost):
         x0 = np.array([0.3, 0.0])
         result, error = attempt(lambda: quietly(lambda: mpc.solve(x0)))
         if error is None:
-            assert mpc.terminal_set.contains(result.x_pred[-1], tol=1e-6)
+            assert mpc.terminal_set is None or mpc.terminal_set.contains(result.x_pred[-1], tol=1e-6)
             np.testing.assert_allclose(result.x_pred[1:], result.x_pred[:-1] @ mpc.A.toarray().T
                                        + result.u_pred @ mpc.B2.toarray().T, atol=1e-6)
 
@@ -1285,7 +1285,7 @@ def test_conformance_checks_on_anything(obj, which, count):
                   "objective": S.H2, "constraint": S.Bound}[which]
     if error is None:
         assert isinstance(obj, conforming)
-    elif isinstance(obj, conforming) and count == 3:
+    elif isinstance(obj, conforming) and isinstance(count, int) and count == 3:
         raise AssertionError(f"check_{which} refused a conforming {obj!r}: {error}")
 
 

@@ -276,3 +276,16 @@ def test_results_of_fixed_functions_are_still_correct():
         P = np.eye(2) + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)
     x0 = np.array([1e3, -2e2])
     assert SLSMPC(_TWO, horizon=3).solve(x0).objective_value == pytest.approx(x0 @ P @ x0, rel=1e-6)
+
+
+def test_polytopic_disturbance_with_a_tiny_coefficient():
+    """PolytopicDisturbance(2.8e-307, lower=-0.01, upper=51.0) -> RuntimeWarning: overflow encountered in divide
+    (the emptiness check divides the bounds by the coefficient: 51 / 2.8e-307 is past the float range). That bound
+    is +inf in floats, which is what the check needs; the set is valid and kept as given."""
+    from slspy.mpc import PolytopicDisturbance
+
+    error = attempt(lambda: PolytopicDisturbance(2.8054787724031196e-307, lower=-0.01, upper=51.0))
+    assert error is None
+    dist = PolytopicDisturbance(2.8054787724031196e-307, lower=-0.01, upper=51.0)
+    np.testing.assert_array_equal(dist.dense_G(), [[2.8054787724031196e-307]])
+    assert dist.lower.tolist() == [-0.01] and dist.upper.tolist() == [51.0]

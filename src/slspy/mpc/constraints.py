@@ -65,7 +65,7 @@ def _check_nonempty(G: Any, lower: np.ndarray, upper: np.ndarray) -> None:
     if np.all(counts <= 1):
         single = np.flatnonzero(counts == 1)
         cols, g = G.indices[G.indptr[single]], G.data[G.indptr[single]]
-        with np.errstate(invalid="ignore"):  # +-inf / g is +-inf, never NaN (g != 0)
+        with np.errstate(invalid="ignore", over="ignore"):  # +-inf / g is +-inf, never NaN (g != 0); tiny g: +-inf
             lo = np.where(g > 0, lower[single] / g, upper[single] / g)
             up = np.where(g > 0, upper[single] / g, lower[single] / g)
         lb = np.full(G.shape[1], -np.inf)
