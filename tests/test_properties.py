@@ -883,8 +883,7 @@ def test_locality_masks(A, B2, locality):
     masks_, error = attempt(lambda: locality_masks(A, B2, locality))
     if error is None:
         mx, mu = masks_
-        Ad, Bd = (np.atleast_2d(np.asarray(M.toarray() if sp.issparse(M) else M, dtype=float)) for M in (A, B2))
-        Ad, Bd = (M.T if M.shape[0] == 1 and np.ndim(v) == 1 else M for M, v in ((Ad, A), (Bd, B2)))  # 1-D: column
+        Ad, Bd = _as_2d(A), _as_2d(B2)
         n = Ad.shape[0]
         if locality is None:  # no locality: full supports
             np.testing.assert_array_equal(mx.toarray(), np.ones((n, n)))
@@ -972,6 +971,12 @@ from slspy import fir as fir_layer  # noqa: E402
 _STABLE = (np.array([[0.5, 0.1], [0.0, 0.3]]), np.array([[1.0], [0.5]]), np.array([[1.0, -1.0]]), np.array([[0.2]]))
 
 
+def _as_2d(value):
+    """as_matrix's shape rule, written out: a scalar is 1x1, a 1-D array a column."""
+    a = np.asarray(value.toarray() if sp.issparse(value) else value, dtype=float)
+    return a.reshape(1, 1) if a.ndim == 0 else (a.reshape(-1, 1) if a.ndim == 1 else a)
+
+
 def _impulse(Ac, Bc, Cc, Dc, taps):
     out, ab = [Dc], Bc
     for _ in range(taps - 1):
@@ -987,11 +992,11 @@ def test_analysis_norms(Ac, Bc, Cc, Dc, n_grid):
     """h2_norm against the impulse response's energy, hinf_norm against a numpy frequency sweep."""
     h2, error = attempt(lambda: analysis.h2_norm(Ac, Bc, Cc, Dc))
     if error is None:
-        g = _impulse(*(np.atleast_2d(np.asarray(m, dtype=float)) for m in (Ac, Bc, Cc, Dc)), 400)
+        g = _impulse(*(_as_2d(m) for m in (Ac, Bc, Cc, Dc)), 400)
         assert h2 == pytest.approx(float(np.sqrt(np.sum(g**2))), rel=1e-8, abs=1e-12)
     hinf, error = attempt(lambda: analysis.hinf_norm(Ac, Bc, Cc, Dc, n_grid=n_grid))
     if error is None and np.isfinite(hinf):
-        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (Ac, Bc, Cc, Dc))
+        A, B, C, D = (_as_2d(m) for m in (Ac, Bc, Cc, Dc))
         n = A.shape[0]
         peak = max(np.linalg.norm(C @ np.linalg.solve(np.exp(1j * w) * np.eye(n) - A, B) + D, 2) if n else
                    np.linalg.norm(D, 2) for w in np.linspace(0, np.pi, int(n_grid)))
@@ -1069,8 +1074,8 @@ def test_fir_norms(g, n_grid):
 def test_fir_product_and_stack_taps(a, b):
     prod, error = attempt(lambda: fir_layer.fir_product(a, b))
     if error is None:
-        A = np.asarray(a, dtype=float).reshape((-1, *np.shape(a)[-2:])) if np.ndim(a) >= 2 else None
-        B = np.asarray(b, dtype=float).reshape((-1, *np.shape(b)[-2:])) if np.ndim(b) >= 2 else None
+        A, B = (np.asarray(v, dtype=float) for v in (a, b))
+        A, B = (M[None] if M.ndim == 2 else M for M in (A, B))  # a matrix is one coefficient
         expected = np.zeros((A.shape[0] + B.shape[0] - 1, A.shape[1], B.shape[2]))
         for i in range(A.shape[0]):
             for j in range(B.shape[0]):
@@ -1088,7 +1093,7 @@ def test_fir_product_and_stack_taps(a, b):
 def test_markov_parameters(A, B, C, D, taps):
     coef, error = attempt(lambda: fir_layer.markov_parameters(A, B, C, D, taps))
     if error is None:
-        a, b, c, d = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A, B, C, D))
+        a, b, c, d = (_as_2d(m) for m in (A, B, C, D))
         expected = [d] + [c @ np.linalg.matrix_power(a, k - 1) @ b for k in range(1, int(taps))]
         np.testing.assert_allclose(coef, np.array(expected[: int(taps)]).reshape(coef.shape), rtol=1e-12)
 
@@ -1317,11 +1322,11 @@ def test_locality_patterns(adjacency, B2, horizon, d, comm_speed, act_delay):
     if error is None:
         px, pu = patterns
         assert len(px) == len(pu) == int(horizon)
-        C = np.atleast_2d(np.asarray(adjacency.toarray() if sp.issparse(adjacency) else adjacency, dtype=float)) != 0
+        C = _as_2d(adjacency) != 0
         L = np.linalg.matrix_power(C.astype(int), int(d) - 1) > 0
         for x, u in zip(px, pu):
             assert not (x.toarray() & ~L).any()  # inside the locality pattern C^(d-1)
-            Bt = np.atleast_2d(np.asarray(B2.toarray() if sp.issparse(B2) else B2, dtype=float)).T != 0
+            Bt = _as_2d(B2).T != 0
             np.testing.assert_array_equal(u.toarray(), Bt.astype(int) @ x.toarray().astype(int) > 0)
 
 
@@ -1393,7 +1398,8 @@ def test_lti_system_from_control(nmeas, ncon, state_feedback, x0):
     if error is None:
         # python-control's matrices, split by the counts: A and B2 come back unchanged
         np.testing.assert_allclose(system.dense("A"), np.asarray(plant.A))
-        np.testing.assert_allclose(system.dense("B2"), np.asarray(plant.B)[:, -int(ncon):])
+        B = np.asarray(plant.B)
+        np.testing.assert_allclose(system.dense("B2"), B[:, B.shape[1] - int(ncon):])
 
 
 @_settings(30)
