@@ -124,11 +124,13 @@ class GaussianNoise(NoiseModel):
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._factor @ self._factor.T
+        with np.errstate(over="ignore"):  # std above 1e154: the variance is inf in floats
+            return self._factor @ self._factor.T
 
     def _generate(self, horizon: int) -> np.ndarray:
         e = _generator(self._state).standard_normal((horizon, self.n_w))
-        return self.mean + e @ self._factor.T
+        with np.errstate(over="ignore", invalid="ignore"):  # a std near the float limit: refused by generate()
+            return self.mean + e @ self._factor.T
 
 
 class UniformNoise(NoiseModel):
