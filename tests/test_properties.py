@@ -1416,11 +1416,19 @@ def test_weighted_and_custom_objectives(alpha, value):
         cp.Variable() + value if value is not None else None
     except Exception:  # the user's function itself would raise (h + "x" in cvxpy): not slspy's error to type
         return
-    result, error = attempt(lambda: quietly(build))
-    if error is None:
+    inaccurate = []
+
+    def build_recorded():
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always", SLSpyWarning)
+            out = build()
+        inaccurate.extend(w for w in record if issubclass(w.category, slspy.InaccurateSolutionWarning))
+        return out
+
+    result, error = attempt(build_recorded)
+    if error is None and not inaccurate:  # (a weight like 5.6e15 is solved inaccurately, and says so)
         base = (S.SLS(horizon=3) + S.H2()).solve(_SF).objective_value
         constant = 0.0 if value is None else np.asarray(value, dtype=float).item()
         assert result.objective_value == pytest.approx(float(alpha) * base + constant, rel=1e-5, abs=1e-7)
         d = _SF.dense
-        if abs(float(alpha)) <= 1e6:  # (unfixed: alpha = 5.6e15 solves to a 3e-6 residual, test_review_fuzz.py)
-            assert sf_residual(d("A"), d("B2"), np.asarray(result.maps["x"]), np.asarray(result.maps["u"])) < 1e-6
+        assert sf_residual(d("A"), d("B2"), np.asarray(result.maps["x"]), np.asarray(result.maps["u"])) < 1e-6

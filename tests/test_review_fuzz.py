@@ -304,19 +304,3 @@ def test_gaussian_noise_near_the_float_limit():
     assert np.isinf(GaussianNoise(2, std=1e200, rng=0).covariance[0, 0])
     np.testing.assert_allclose(GaussianNoise(2, std=3.0, rng=0).covariance, 9.0 * np.eye(2))
 
-
-@pytest.mark.xfail(strict=True, reason="unfixed: a huge objective weight costs the cvxpy path its accuracy, silently")
-def test_huge_objective_weight_keeps_the_maps_achievable():
-    """(SLS(horizon=3) + Weighted(H2(), 5.6e15) + Custom(lambda phi, h: h)).solve(chain(3)) returns maps whose
-    achievability residual is 3e-6 (Clarabel's tolerances are relative to the 1e15-scale objective), with no
-    InaccurateSolutionWarning. Unfixed: the cvxpy path would have to rescale the objective (or check the residual
-    and warn)."""
-    system = chain(3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        result = (S.SLS(horizon=3) + S.Weighted(S.H2(), 5608728757254792.0)
-                  + S.Custom(lambda phi, h: h)).solve(system)
-    A, B = system.dense("A"), system.dense("B2")
-    x, u = np.asarray(result.maps["x"]), np.asarray(result.maps["u"])
-    residual = max(np.abs(x[k + 1] - A @ x[k] - B @ u[k] - (np.eye(3) if k == 0 else 0)).max() for k in range(3))
-    assert residual < 1e-6
