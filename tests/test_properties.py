@@ -728,3 +728,707 @@ def test_known_failures_give_typed_errors(name):
 def test_strings_are_not_numbers(name):
     _, error = attempt(KNOWN_ACCEPTED[name])
     assert error is not None, f"{name} was accepted"
+
+
+# -- MPC: constraints, disturbances, terminal sets, SLSMPC, its controller --------------------------------------------
+# (after the KNOWN_FAILURES table, which stays the first suite's; the MPC, analysis, FIR, persistence, plotting and
+# conformance-check properties below were added by the fuzzing review, tests/test_review_fuzz.py holds what they found)
+
+from slspy.mpc import (  # noqa: E402
+    SLSMPC,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    MPCController,
+    PolytopicDisturbance,
+    TerminalSet,
+    locality_masks,
+)
+
+_MPC_PLANT = LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+MPC_SETS = {
+    "LinearConstraint": lambda d: LinearConstraint(d(good_or(np.eye(2), also=(sp.csr_array(np.eye(2)), [[1.0, 0.0]]))),
+                                                   lower=d(good_or(-1.0, also=(None, [-1.0, -2.0]))),
+                                                   upper=d(good_or(1.0, also=(None, INF)))),
+    "PolytopicDisturbance": lambda d: PolytopicDisturbance(d(good_or(np.eye(2))), lower=d(good_or(-0.01)),
+                                                           upper=d(good_or(0.01, also=(None,)))),
+    "LocallyBoundedDisturbance": lambda d: LocallyBoundedDisturbance(sigma=d(good_or(0.01, also=(0.0,)))),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MPC_SETS))
+def test_mpc_sets_constructors(name):
+    @_settings(40)
+    @given(data=st.data())
+    def case(data):
+        value, error = attempt(lambda: MPC_SETS[name](data.draw))
+        if error is None:
+            if name == "LinearConstraint":
+                K = value.dense_K()
+                assert K.ndim == 2 and np.isfinite(K).all() and value.lower.shape == value.upper.shape == (K.shape[0],)
+                assert (value.lower <= value.upper).all() and not np.isnan(value.lower).any()
+            elif name == "PolytopicDisturbance":
+                G = value.dense_G()
+                assert G.ndim == 2 and np.isfinite(G).all() and (value.lower <= value.upper).all()
+            else:
+                assert np.isfinite(value.sigma) and value.sigma >= 0
+
+    case()
+
+
+def _riccati_finite_horizon(A, B, Q, R, T):
+    """Cost-to-go x' P x of sum_{k<T} x'Qx + sum_{k<T-1} u'Ru (P_{T-1} = Q, backward recursion) and u(0)'s gain."""
+    P, K = Q, np.zeros((B.shape[1], A.shape[0]))
+    for _ in range(T - 1):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+    return P, K
+
+
+def _check_mpc_result(mpc, x0, result, *, tol=1e-5):
+    """The predicted trajectory obeys x(k+1) = A x(k) + B2 u(k), the constraints, and the reported cost."""
+    A, B = mpc.A.toarray(), mpc.B2.toarray()
+    xp, up = result.x_pred, result.u_pred
+    T = mpc.horizon
+    assert xp.shape == (T, mpc.n_states) and up.shape == (T - 1, mpc.n_inputs)
+    np.testing.assert_allclose(xp[0], x0, atol=1e-12)
+    np.testing.assert_allclose(xp[1:], xp[:-1] @ A.T + up @ B.T, atol=tol * (1 + np.abs(xp).max()))
+    np.testing.assert_allclose(result.u, up[0], atol=1e-12)
+    Qs = mpc.Q_sqrt.toarray() if sp.issparse(mpc.Q_sqrt) else np.asarray(mpc.Q_sqrt)
+    Rs = mpc.R_sqrt.toarray() if sp.issparse(mpc.R_sqrt) else np.asarray(mpc.R_sqrt)
+    cost = sum(float(np.sum((Qs @ x) ** 2)) for x in xp) + sum(float(np.sum((Rs @ u) ** 2)) for u in up)
+    np.testing.assert_allclose(result.objective_value, cost, rtol=1e-5, atol=1e-7)
+    if not mpc.soft_constraints:
+        for constraints, signal in ((mpc.state_constraints, xp[1:]), (mpc.input_constraints, up)):
+            for c in constraints:
+                v = signal @ c.dense_K().T
+                assert (v >= c.lower - tol).all() and (v <= c.upper + tol).all()
+    if not (mpc.state_constraints or mpc.input_constraints or mpc.disturbance or mpc.terminal_set) \
+            and mpc.locality is None:
+        P, K = _riccati_finite_horizon(A, B, Qs.T @ Qs, Rs.T @ Rs, T)
+        np.testing.assert_allclose(result.objective_value, x0 @ P @ x0, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(result.u, -K @ x0, rtol=1e-4, atol=1e-6)
+
+
+@_settings(30)
+@given(system=good_or(_MPC_PLANT, also=(chain(2),)), horizon=good_or(3, also=(2, 4)),
+       locality=good_or(None, also=(1, 2)), Q_sqrt=good_or(None, also=(2 * np.eye(2),)),
+       R_sqrt=good_or(None, also=(np.eye(1),)),
+       state_constraints=good_or(None, also=([LinearConstraint(np.eye(2), lower=-5, upper=5)],)),
+       input_constraints=good_or(None, also=(LinearConstraint([[1.0]], lower=-3, upper=3),)),
+       disturbance=good_or(None, also=(LocallyBoundedDisturbance(sigma=0.01),
+                                       PolytopicDisturbance(np.eye(2), lower=-0.01, upper=0.01))),
+       method=good_or("centralized", also=("admm",)), soft_constraints=good_or(False, also=(True,)),
+       penalty=good_or(1e4), solver_options=good_or(None, also=({},)), admm_options=good_or(None, also=({},)))
+def test_slsmpc_constructor(system, horizon, locality, Q_sqrt, R_sqrt, state_constraints, input_constraints,
+                            disturbance, method, soft_constraints, penalty, solver_options, admm_options):
+    mpc, error = attempt(lambda: SLSMPC(system, horizon=horizon, locality=locality, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt,
+                                        state_constraints=state_constraints, input_constraints=input_constraints,
+                                        disturbance=disturbance, method=method, soft_constraints=soft_constraints,
+                                        penalty=penalty, solver_options=solver_options, admm_options=admm_options))
+    if error is None and mpc.method == "centralized":
+        x0 = np.array([0.5, -0.2])
+        result, error = attempt(lambda: quietly(lambda: mpc.solve(x0)))
+        if error is None:
+            _check_mpc_result(mpc, x0, result)
+
+
+_MPC = SLSMPC(_MPC_PLANT, horizon=4, input_constraints=[LinearConstraint([[1.0]], lower=-2, upper=2)])
+
+
+@_settings(60)
+@given(x=st.one_of(junk(), hnp.arrays(np.float64, st.just((2,)), elements=st.floats(-1e3, 1e3))))
+def test_slsmpc_solve(x):
+    result, error = attempt(lambda: quietly(lambda: _MPC.solve(x)))
+    if error is None:
+        _check_mpc_result(_MPC, np.asarray(x, dtype=float).reshape(-1), result)  # (a (1, n) row is accepted)
+
+
+@_settings(25)
+@given(y=st.one_of(junk(), st.just(np.array([0.5, 0.0]))), u=good_or(np.zeros(1)))
+def test_mpc_controller_output_and_update(y, u):
+    controller = MPCController(_MPC)
+
+    def step():
+        out = controller.output(y)
+        controller.update(y, u)
+        return out
+
+    out, error = attempt(step)
+    if error is None:
+        np.testing.assert_allclose(out, _MPC.solve(np.asarray(y, dtype=float).reshape(-1)).u, atol=1e-6)
+        assert controller.step_count == 1
+
+
+@_settings(15)
+@given(mpc=good_or(_MPC), horizon=good_or(4, also=(1,)))
+def test_mpc_controller_in_the_simulator(mpc, horizon):
+    """MPCController(mpc) and mpc.controller() in closed loop: u(t) is the MPC's u(0) from x(t)."""
+    def run():
+        controller = MPCController(mpc)
+        plant = LTISystem(A=_MPC_PLANT.dense("A"), B2=_MPC_PLANT.dense("B2"), x0=[0.5, 0.0])
+        return controller, slspy.Simulator(system=plant, controller=controller, horizon=horizon).run()
+
+    value, error = attempt(lambda: quietly(run))
+    if error is None:
+        controller, result = value
+        for t in range(result.horizon):
+            np.testing.assert_allclose(result.u[t], _MPC.solve(result.x[t]).u, atol=1e-6)
+        assert_simulation_recursion(_MPC_PLANT, result)
+
+
+@_settings(40)
+@given(A=good_or(_MPC_PLANT.dense("A")), B2=good_or(_MPC_PLANT.dense("B2")), locality=good_or(2, also=(None, 1)))
+def test_locality_masks(A, B2, locality):
+    masks_, error = attempt(lambda: locality_masks(A, B2, locality))
+    if error is None:
+        mx, mu = masks_
+        Ad, Bd = _as_2d(A), _as_2d(B2)
+        n = Ad.shape[0]
+        if locality is None:  # no locality: full supports
+            np.testing.assert_array_equal(mx.toarray(), np.ones((n, n)))
+            np.testing.assert_array_equal(mu.toarray(), np.ones((Bd.shape[1], n)))
+            return
+        reach = np.eye(n, dtype=bool)
+        for _ in range(min(int(locality), n + 1) - 1):
+            reach = reach | ((np.abs(Ad) > 0).astype(int) @ reach.astype(int) > 0)
+        np.testing.assert_array_equal(mx.toarray() != 0, reach)
+        np.testing.assert_array_equal(mu.toarray() != 0, (np.abs(Bd).T > 0).astype(int) @ reach.astype(int) > 0)
+
+
+_K_TERMINAL = np.array([[-10.0, -11.0]])  # A + B2 K stable (eigenvalues 0.5 +- ... inside the unit circle)
+
+
+@_settings(30)
+@given(A=good_or(_MPC_PLANT.dense("A")), B2=good_or(_MPC_PLANT.dense("B2")), K=good_or(_K_TERMINAL, also=(None,)),
+       state_constraints=good_or([LinearConstraint(np.eye(2), lower=-1, upper=1)]),
+       input_constraints=good_or(None, also=([LinearConstraint([[1.0]], lower=-2, upper=2)],)),
+       disturbance=good_or(None, also=(LocallyBoundedDisturbance(sigma=0.001),)),
+       max_steps=good_or(200), max_rows=good_or(20000), prune=good_or(True, also=(False,)), tol=good_or(1e-9))
+def test_terminal_set_maximal(A, B2, K, state_constraints, input_constraints, disturbance, max_steps, max_rows, prune,
+                              tol):
+    ts, error = attempt(lambda: TerminalSet.maximal(A, B2, K, state_constraints=state_constraints,
+                                                    input_constraints=input_constraints, disturbance=disturbance,
+                                                    max_steps=max_steps, max_rows=max_rows, prune=prune, tol=tol))
+    if error is None:
+        assert ts.is_invariant()
+        # independent: points of the set stay in it under A_cl (= A + B2 K), and satisfy the state box
+        rng = np.random.default_rng(0)
+        for x in rng.uniform(-1, 1, size=(50, ts.n_states)):
+            if ts.contains(x):
+                assert ts.contains(ts.A_cl @ x, tol=1e-7)
+                assert np.abs(x).max() <= 1 + 1e-7
+        np.testing.assert_allclose(ts.A_cl, np.asarray(A, dtype=float) + np.asarray(B2, dtype=float) @ ts.K,
+                                   atol=1e-12)
+
+
+_TERMINAL = TerminalSet.maximal(_MPC_PLANT.dense("A"), _MPC_PLANT.dense("B2"), _K_TERMINAL,
+                                state_constraints=[LinearConstraint(np.eye(2), lower=-1, upper=1)])
+
+
+@_settings(60)
+@given(x=st.one_of(junk(), hnp.arrays(np.float64, st.just((2,)), elements=st.floats(-2, 2))), tol=good_or(1e-9))
+def test_terminal_set_contains_and_gauge(x, tol):
+    inside, error = attempt(lambda: _TERMINAL.contains(x, tol=tol))
+    gauge, gauge_error = attempt(lambda: _TERMINAL.gauge(x))
+    if error is None:
+        xv = np.asarray(x, dtype=float).reshape(-1)  # (a (1, n) row is accepted)
+        assert inside == bool((_TERMINAL.F @ xv <= _TERMINAL.f + float(tol) * (1 + np.abs(_TERMINAL.f))).all())
+    if gauge_error is None:
+        xv = np.asarray(x, dtype=float).reshape(-1)
+        assert gauge == pytest.approx(max(0.0, float((_TERMINAL.F @ xv / _TERMINAL.f).max())), abs=1e-12)
+
+
+@_settings(25)
+@given(F=good_or(_TERMINAL.F), f=good_or(_TERMINAL.f), A_cl=good_or(_TERMINAL.A_cl), K=good_or(_TERMINAL.K),
+       steps=good_or(0))
+def test_terminal_set_constructor(F, f, A_cl, K, steps):
+    ts, error = attempt(lambda: TerminalSet(F, f, A_cl, K, steps=steps))
+    if error is None:
+        assert ts.F.shape[0] == ts.f.shape[0] and ts.A_cl.shape == (ts.n_states, ts.n_states)
+        assert np.isfinite(ts.F).all() and np.isfinite(ts.A_cl).all() and np.isfinite(ts.K).all()
+
+
+@_settings(20)
+@given(terminal_set=good_or(_TERMINAL), terminal_cost=good_or(0.0, also=(1.0,)))
+def test_slsmpc_terminal_ingredients(terminal_set, terminal_cost):
+    mpc, error = attempt(lambda: SLSMPC(_MPC_PLANT, horizon=4, terminal_set=terminal_set,
+                                        terminal_cost=terminal_cost))
+    if error is None:
+        x0 = np.array([0.3, 0.0])
+        result, error = attempt(lambda: quietly(lambda: mpc.solve(x0)))
+        if error is None:
+            assert mpc.terminal_set is None or mpc.terminal_set.contains(result.x_pred[-1], tol=1e-6)
+            np.testing.assert_allclose(result.x_pred[1:], result.x_pred[:-1] @ mpc.A.toarray().T
+                                       + result.u_pred @ mpc.B2.toarray().T, atol=1e-6)
+
+
+# -- analysis: norms, spectral radius, closed-loop stability -----------------------------------------------------------
+
+from slspy import analysis  # noqa: E402
+from slspy import fir as fir_layer  # noqa: E402
+
+_STABLE = (np.array([[0.5, 0.1], [0.0, 0.3]]), np.array([[1.0], [0.5]]), np.array([[1.0, -1.0]]), np.array([[0.2]]))
+
+
+def _as_2d(value):
+    """as_matrix's shape rule, written out: a scalar is 1x1, a 1-D array a column."""
+    a = np.asarray(value.toarray() if sp.issparse(value) else value, dtype=float)
+    return a.reshape(1, 1) if a.ndim == 0 else (a.reshape(-1, 1) if a.ndim == 1 else a)
+
+
+def _impulse(Ac, Bc, Cc, Dc, taps):
+    out, ab = [Dc], Bc
+    for _ in range(taps - 1):
+        out.append(Cc @ ab)
+        ab = Ac @ ab
+    return np.array(out)
+
+
+@_settings(60)
+@given(Ac=good_or(_STABLE[0]), Bc=good_or(_STABLE[1]), Cc=good_or(_STABLE[2]), Dc=good_or(_STABLE[3]),
+       n_grid=good_or(512, also=(1, 7)))
+def test_analysis_norms(Ac, Bc, Cc, Dc, n_grid):
+    """h2_norm against the impulse response's energy, hinf_norm against a numpy frequency sweep."""
+    h2, error = attempt(lambda: analysis.h2_norm(Ac, Bc, Cc, Dc))
+    if error is None:
+        g = _impulse(*(_as_2d(m) for m in (Ac, Bc, Cc, Dc)), 400)
+        assert h2 == pytest.approx(float(np.sqrt(np.sum(g**2))), rel=1e-8, abs=1e-12)
+    hinf, error = attempt(lambda: analysis.hinf_norm(Ac, Bc, Cc, Dc, n_grid=n_grid))
+    if error is None and np.isfinite(hinf):
+        A, B, C, D = (_as_2d(m) for m in (Ac, Bc, Cc, Dc))
+        n = A.shape[0]
+        peak = max(np.linalg.norm(C @ np.linalg.solve(np.exp(1j * w) * np.eye(n) - A, B) + D, 2) if n else
+                   np.linalg.norm(D, 2) for w in np.linspace(0, np.pi, int(n_grid)))
+        assert hinf == pytest.approx(float(peak), rel=1e-9, abs=1e-12)
+
+
+@_settings(60)
+@given(A=st.one_of(junk_matrix(), hnp.arrays(np.float64, st.just((3, 3)), elements=st.floats(-2, 2))),
+       margin=good_or(0.0, also=(0.1,)))
+def test_spectral_radius_and_is_stable(A, margin):
+    rho, error = attempt(lambda: analysis.spectral_radius(A))
+    entries = np.abs(A.data if sp.issparse(A) else np.asarray(A, dtype=float)) if error is None else None
+    if error is None and not ((entries > 1e100) | ((entries > 0) & (entries < 1e-100))).any():
+        # (scipy's eigvals misreports entries near the float limits: 1.5e138 for [[1e300]], 6.7e-139 for [[1e-264]])
+        M = np.asarray(A.toarray() if sp.issparse(A) else A, dtype=float)
+        M = M.reshape(1, 1) if M.ndim == 0 else (M.reshape(-1, 1) if M.ndim == 1 else M)  # as_matrix's rule
+        assert rho == pytest.approx(float(max(abs(la.eigvals(M)), default=0.0)), rel=1e-12, abs=1e-300)
+        stable, error = attempt(lambda: analysis.is_stable(A, margin=margin))
+        if error is None:
+            assert stable == (rho < 1.0 - float(margin))
+
+
+_LQR_SYSTEM = chain(2)
+
+
+@_settings(40)
+@given(system=good_or(_LQR_SYSTEM), controller=good_or(_LQR, also=(StaticController(np.zeros((2, 2))),)),
+       method=good_or("auto", also=("spectral", "simulation")), margin=good_or(0.0),
+       horizon=good_or(200, also=(10,)), tol=good_or(1e-6), rng=good_or(0, also=(None, np.random.default_rng(3))),
+       spectral_limit=good_or(2000, also=(0,)))
+def test_check_closed_loop_stability(system, controller, method, margin, horizon, tol, rng, spectral_limit):
+    report, error = attempt(lambda: analysis.check_closed_loop_stability(
+        system, controller, method=method, margin=margin, horizon=horizon, tol=tol, rng=rng,
+        spectral_limit=spectral_limit))
+    if error is None:
+        # independent verdict: the eigenvalues of A + B2 K (both controllers are static gains u = K x)
+        K = np.asarray(controller.to_statespace().D)
+        rho = max(abs(np.linalg.eigvals(system.dense("A") + system.dense("B2") @ K)))
+        if report.method == "spectral":
+            assert report.spectral_radius == pytest.approx(rho, rel=1e-10)
+            assert report.stable == (rho < 1.0 - float(margin))
+        else:
+            assert report.stable == (rho < 0.9)  # chain(2): rho(A) = 0.5 unforced, and the LQR loop decays too
+
+
+# -- the FIR layer -----------------------------------------------------------------------------------------------------
+
+_fir_arrays = hnp.arrays(np.float64, st.tuples(st.integers(1, 3), st.integers(1, 2), st.integers(1, 2)),
+                         elements=st.floats(-3, 3))
+
+
+@_settings(60)
+@given(g=st.one_of(junk(), _fir_arrays), n_grid=good_or(64, also=(1,)))
+def test_fir_norms(g, n_grid):
+    """fir_h2_norm, fir_l1_norm and fir_hinf_norm against their formulas, evaluated here in plain numpy."""
+    h2, error = attempt(lambda: fir_layer.fir_h2_norm(g))
+    if error is None:
+        a = np.asarray(g, dtype=float)
+        assert h2 == pytest.approx(float(np.sqrt((a**2).sum())), rel=1e-12)
+    l1, error = attempt(lambda: fir_layer.fir_l1_norm(g))
+    if error is None:
+        a = np.asarray(g, dtype=float)
+        assert l1 == pytest.approx(float(np.abs(a).sum(axis=(0, 2)).max(initial=0.0)), rel=1e-12)
+    hinf, error = attempt(lambda: fir_layer.fir_hinf_norm(g, n_grid=n_grid))
+    if error is None and np.size(g):
+        a = np.asarray(g, dtype=float)
+        length = max(2 * int(n_grid), a.shape[0])
+        peak = max(np.linalg.norm(sum(a[t] * np.exp(-1j * w * t) for t in range(a.shape[0])), 2)
+                   for w in 2 * np.pi * np.arange(length // 2 + 1) / length)
+        assert hinf == pytest.approx(float(peak), rel=1e-9, abs=1e-12)
+
+
+@_settings(50)
+@given(a=st.one_of(junk(), _fir_arrays), b=st.one_of(junk(), _fir_arrays, st.just(np.ones((2, 1, 1)))))
+def test_fir_product_and_stack_taps(a, b):
+    prod, error = attempt(lambda: fir_layer.fir_product(a, b))
+    if error is None:
+        A, B = (np.asarray(v, dtype=float) for v in (a, b))
+        A, B = (M[None] if M.ndim == 2 else M for M in (A, B))  # a matrix is one coefficient
+        expected = np.zeros((A.shape[0] + B.shape[0] - 1, A.shape[1], B.shape[2]))
+        for i in range(A.shape[0]):
+            for j in range(B.shape[0]):
+                expected[i + j] += A[i] @ B[j]
+        np.testing.assert_allclose(prod, expected, rtol=1e-12, atol=1e-12)
+    stacked, error = attempt(lambda: fir_layer.stack_taps(a))
+    if error is None:
+        A = np.asarray(a, dtype=float)
+        np.testing.assert_array_equal(stacked, np.hstack(list(A)) if A.shape[0] else np.zeros((A.shape[1], 0)))
+
+
+@_settings(50)
+@given(A=good_or(np.array([[0.5]]), also=(np.array([[10.0]]),)), B=good_or(np.array([[1.0]])),
+       C=good_or(np.array([[2.0]])), D=good_or(np.array([[0.0]])), taps=good_or(4, also=(0, 400)))
+def test_markov_parameters(A, B, C, D, taps):
+    coef, error = attempt(lambda: fir_layer.markov_parameters(A, B, C, D, taps))
+    if error is None:
+        a, b, c, d = (_as_2d(m) for m in (A, B, C, D))
+        expected = [d] + [c @ np.linalg.matrix_power(a, k - 1) @ b for k in range(1, int(taps))]
+        np.testing.assert_allclose(coef, np.array(expected[: int(taps)]).reshape(coef.shape), rtol=1e-12)
+
+
+@_settings(40)
+@given(taps=st.one_of(junk(), st.lists(junk_matrix(), max_size=3), st.just([np.eye(2), 0.5 * np.eye(2)])))
+def test_sparse_fir_map(taps):
+    fir, error = attempt(lambda: fir_layer.SparseFIRMap(taps))
+    if error is None:
+        dense = fir.toarray()
+        assert dense.ndim == 3 and np.isfinite(dense).all()
+        for norm in (fir_layer.fir_h2_norm, fir_layer.fir_l1_norm):  # the sparse path agrees with the dense one
+            (a, ea), (b, eb) = attempt(lambda f=norm: f(fir)), attempt(lambda f=norm: f(dense))
+            assert type(ea) is type(eb) and (ea is not None or a == pytest.approx(b, rel=1e-12))
+
+
+# -- persistence: random bytes, junk paths, round trips ----------------------------------------------------------------
+
+from slspy import persistence  # noqa: E402
+
+_SAVED = {}
+
+
+def _saved_file(kind):
+    """Bytes of a real file of each kind (made once), for corruption by the property below."""
+    if kind not in _SAVED:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "f.npz")
+            {"result": lambda: slspy.LQR().solve(_PLANT).save(path),
+             "controller": lambda: _LQR.save(path),
+             "simulation": lambda: slspy.Simulator(system=_PLANT, horizon=3).run().save(path)}[kind]()
+            with open(path, "rb") as fh:
+                _SAVED[kind] = fh.read()
+    return _SAVED[kind]
+
+
+@st.composite
+def damaged_files(draw):
+    kind = draw(st.sampled_from(["result", "controller", "simulation"]))
+    data = bytearray(_saved_file(kind))
+    how = draw(st.sampled_from(["random", "truncate", "flip", "intact"]))
+    if how == "random":
+        return kind, draw(st.binary(max_size=300))
+    if how == "truncate":
+        return kind, bytes(data[: draw(st.integers(0, len(data) - 1))])
+    if how == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(data) - 1))
+            data[i] ^= draw(st.integers(1, 255))
+    return kind, bytes(data)
+
+
+def attempt_in_file(data, call):
+    """``attempt(call)`` with ``data`` written to ``f.npz`` first; the directory must hold only that file after."""
+    def run():
+        with open("f.npz", "wb") as fh:
+            fh.write(data)
+        try:
+            return call()
+        finally:
+            left = sorted(os.listdir("."))
+            assert left == ["f.npz"], f"left on disk: {left}"
+            os.remove("f.npz")
+
+    return attempt(run)
+
+
+_LOADERS = {"result": slspy.SynthesisResult.load, "controller": slspy.ControllerModel.load,
+            "simulation": slspy.SimulationResult.load}
+
+
+@_settings(60, shrink=False)
+@given(file=damaged_files(), loader=st.sampled_from(["own", "generic", "info"]))
+def test_loading_damaged_files(file, loader):
+    kind, data = file
+    call = {"own": lambda: _LOADERS[kind]("f.npz"), "generic": lambda: persistence.load("f.npz"),
+            "info": lambda: persistence.file_info("f.npz")}[loader]
+    value, error = attempt_in_file(data, call)
+    if error is not None:
+        assert isinstance(error, (slspy.DataFileError, slspy.ResourceLimitError)), repr(error)
+    elif data == _saved_file(kind) and loader == "own":  # intact: the round trip is exact
+        if kind == "controller":
+            np.testing.assert_array_equal(value.K, _LQR.K)
+        elif kind == "simulation":
+            np.testing.assert_array_equal(value.x, slspy.Simulator(system=_PLANT, horizon=3).run().x)
+        else:
+            np.testing.assert_array_equal(value.values["P"], slspy.LQR().solve(_PLANT).values["P"])
+
+
+@_settings(40)
+@given(path=st.one_of(junk(), st.sampled_from(["", ".", "no/such/folder/r.npz", "r", "r.npz", "r.txt", "\x00"])),
+       what=st.sampled_from(["result", "controller", "simulation"]))
+def test_save_to_malformed_paths(path, what):
+    """save(path) writes exactly one file (its npz_path) or raises a typed error and writes nothing."""
+    obj = {"result": slspy.LQR().solve(_PLANT), "controller": _LQR,
+           "simulation": slspy.Simulator(system=_PLANT, horizon=3).run()}[what]
+
+    def run():
+        written = obj.save(path)
+        left = os.listdir(".")
+        assert left == [os.path.basename(written)], (written, left)
+        loaded = type(obj).load(written) if what != "controller" else slspy.ControllerModel.load(written)
+        os.remove(written)
+        return loaded
+
+    loaded, error = attempt(run)
+    if error is None and what == "controller":
+        np.testing.assert_array_equal(loaded.K, _LQR.K)
+
+
+# -- plotting ----------------------------------------------------------------------------------------------------------
+
+from slspy import plotting  # noqa: E402
+
+_SIM = slspy.Simulator(system=_PLANT, controller=_LQR, noise=GaussianNoise(2, rng=1), horizon=6).run()
+
+
+def _plot(call):
+    import matplotlib.pyplot as plt
+
+    try:
+        return call()
+    finally:
+        plt.close("all")
+
+
+@_settings(40)
+@given(signal=st.one_of(junk_matrix(), st.just(np.arange(6.0).reshape(3, 2))), floor=good_or(1e-12),
+       vmin=good_or(None, also=(1e-3,)), vmax=good_or(None, also=(10.0,)), cmap=good_or("viridis"),
+       colorbar=good_or(True, also=(False,)), figsize=good_or((3.0, 2.0)), dpi=good_or(50.0),
+       path=good_or(None, also=("h.png", "h.pdf", "no/such/h.png")))
+def test_heatmap(signal, floor, vmin, vmax, cmap, colorbar, figsize, dpi, path):
+    def run():
+        fig = _plot(lambda: plotting.heatmap(signal, floor=floor, vmin=vmin, vmax=vmax, cmap=cmap,
+                                             colorbar=colorbar, figsize=figsize, dpi=dpi, path=path))
+        left = os.listdir(".")
+        assert left == ([] if path is None else [os.path.basename(path)]), left
+        if path is not None:
+            os.remove(path)
+        return fig
+
+    fig, error = attempt(run)
+    if error is None and isinstance(signal, np.ndarray) and signal.shape == (3, 2) and np.isfinite(signal).all():
+        # the picture is log10 max(|s|, floor), one row per signal entry and one column per time step
+        image = np.ma.filled(fig.axes[0].images[0].get_array(), np.nan)
+        np.testing.assert_allclose(image, np.log10(np.maximum(np.abs(signal), float(floor))).T, rtol=1e-12)
+
+
+@_settings(40)
+@given(result=good_or(_SIM), which=st.sampled_from(["heatmaps", "trajectories", "mpc"]),
+       signals=good_or(("x", "u"), also=("x", ("w",))), signal=good_or("x", also=("u",)),
+       indices=good_or(None, also=([0], [1, 0])), title=good_or(None, also=("t",)),
+       state_constraints=good_or(None, also=([LinearConstraint(np.eye(2), lower=-1, upper=1)],)),
+       path=good_or(None, also=("p.png",)))
+def test_plot_functions(result, which, signals, signal, indices, title, state_constraints, path):
+    def run():
+        call = {"heatmaps": lambda: plotting.plot_heatmaps(result, signals, path=path, title=title),
+                "trajectories": lambda: plotting.plot_trajectories(result, signal, indices=indices, title=title,
+                                                                   path=path),
+                "mpc": lambda: plotting.plot_mpc(result, state_constraints=state_constraints, indices=indices,
+                                                 path=path, title=title)}[which]
+        fig = _plot(call)
+        assert os.listdir(".") == ([] if path is None else [path])
+        if path is not None:
+            os.remove(path)
+        return fig
+
+    fig, error = attempt(run)
+    if error is None and which == "trajectories":
+        lines = fig.axes[0].get_lines()
+        data = getattr(result, signal)
+        chosen = range(data.shape[1]) if indices is None else indices
+        for line, i in zip(lines, chosen):
+            np.testing.assert_array_equal(line.get_ydata(), data[:, i])
+
+
+# -- conformance checks and locality search ------------------------------------------------------------------------
+
+from slspy.testing import check_constraint, check_objective  # noqa: E402
+
+
+@_settings(40)
+@given(obj=st.one_of(junk(), st.sampled_from([_PLANT, _LQR, ZeroNoise(2), S.H2(), S.Bound("u", upper=10.0)])),
+       which=st.sampled_from(["system", "controller", "noise", "objective", "constraint"]),
+       count=good_or(3, also=(10**13,)))
+def test_conformance_checks_on_anything(obj, which, count):
+    """A check passes a conforming component and raises ConformanceError (or a typed argument error) otherwise."""
+    call = {"system": lambda: check_system(obj, n_steps=count),
+            "controller": lambda: check_controller(obj, n_steps=count),
+            "noise": lambda: check_noise(obj, horizon=count), "objective": lambda: check_objective(obj, horizon=count),
+            "constraint": lambda: check_constraint(obj, horizon=count)}[which]
+    _, error = attempt(lambda: quietly(call))
+    conforming = {"system": LTISystem, "controller": slspy.ControllerModel, "noise": NoiseModel,
+                  "objective": S.H2, "constraint": S.Bound}[which]
+    if error is None:
+        assert isinstance(obj, conforming)
+    elif isinstance(obj, conforming) and isinstance(count, int) and count == 3:
+        raise AssertionError(f"check_{which} refused a conforming {obj!r}: {error}")
+
+
+@_settings(30)
+@given(system=good_or(chain(4)), horizon=good_or(4, also=(1, 10**13)), comm_speed=good_or(1.0, also=(2.0,)),
+       act_delay=good_or(0.0, also=(1.0,)), d_max=good_or(None, also=(1, 3)), graph=good_or(None))
+def test_locality_feasibility(system, horizon, comm_speed, act_delay, d_max, graph):
+    found, error = attempt(lambda: S.locality_feasibility(system, horizon=horizon, comm_speed=comm_speed,
+                                                          act_delay=act_delay, d_max=d_max, graph=graph))
+    if error is None:
+        # independent: SLS with that locality solves, and with one less it is infeasible
+        loc = dict(comm_speed=float(comm_speed), act_delay=float(act_delay))
+        result, err = attempt(lambda: quietly(lambda: (S.SLS(horizon=int(horizon)) + S.H2()
+                                                       + S.Locality(d=found.d, **loc)).solve(system)))
+        assert err is None, err
+        assert_sls_result_is_achievable(system, result)
+        if found.d > 1:
+            _, err = attempt(lambda: quietly(lambda: (S.SLS(horizon=int(horizon)) + S.H2()
+                                                      + S.Locality(d=found.d - 1, **loc)).solve(system)))
+            assert isinstance(err, slspy.InfeasibleError), err
+
+
+@_settings(40)
+@given(adjacency=good_or(np.eye(3) + np.eye(3, k=1)), B2=good_or(np.eye(3)[:, :1]), horizon=good_or(3, also=(10**13,)),
+       d=good_or(2), comm_speed=good_or(1.0), act_delay=good_or(0.0))
+def test_locality_patterns(adjacency, B2, horizon, d, comm_speed, act_delay):
+    patterns, error = attempt(lambda: S.locality_patterns(adjacency, B2, horizon=horizon, d=d, comm_speed=comm_speed,
+                                                          act_delay=act_delay))
+    if error is None:
+        px, pu = patterns
+        assert len(px) == len(pu) == int(horizon)
+        C = _as_2d(adjacency) != 0
+        L = np.linalg.matrix_power(C.astype(int), int(d) - 1) > 0
+        for x, u in zip(px, pu):
+            assert not (x.toarray() & ~L).any()  # inside the locality pattern C^(d-1)
+            Bt = _as_2d(B2).T != 0
+            np.testing.assert_array_equal(u.toarray(), Bt.astype(int) @ x.toarray().astype(int) > 0)
+
+
+# -- results, noise sampling, python-control interop, composite SLS objectives ----------------------------------------
+
+from slspy.mpc import MPCResult  # noqa: E402
+from slspy.noise import concatenate  # noqa: E402
+from slspy.simulation import SimulationResult  # noqa: E402
+
+
+@_settings(40)
+@given(x=good_or(np.zeros((3, 2))), u=good_or(np.zeros((3, 1))), metadata=good_or({}, also=({"dt": 0.1},)))
+def test_simulation_result_constructor(x, u, metadata):
+    result, error = attempt(lambda: SimulationResult(x=x, y=np.zeros((3, 2)), z=np.zeros((3, 1)), u=u,
+                                                     w=np.zeros((3, 1)), metadata=metadata))
+    if error is None:
+        np.testing.assert_array_equal(result.x, np.asarray(x, dtype=float))
+        assert result.horizon == 3 and not result.x.flags.writeable
+
+
+@_settings(40)
+@given(u=good_or(np.zeros(1)), objective_value=good_or(0.5), x_pred=good_or(np.zeros((3, 2))),
+       u_pred=good_or(np.zeros((2, 1))))
+def test_mpc_result_constructor(u, objective_value, x_pred, u_pred):
+    result, error = attempt(lambda: MPCResult(u=u, objective_value=objective_value, x_pred=x_pred, u_pred=u_pred,
+                                              status="optimal", iterations=1, solve_time=0.0))
+    if error is None:
+        assert result.u.shape == (result.u_pred.shape[1],) and result.x_pred.shape[0] == result.u_pred.shape[0] + 1
+        assert isinstance(result.objective_value, float)
+
+
+@_settings(40)
+@given(status=good_or("optimal"), objective_value=good_or(1.0), controller=good_or(_LQR), maps=good_or({}),
+       build_time=good_or(0.0), solve_time=good_or(0.0))
+def test_synthesis_result_constructor(status, objective_value, controller, maps, build_time, solve_time):
+    result, error = attempt(lambda: slspy.SynthesisResult(status=status, objective_value=objective_value,
+                                                          controller=controller, maps=maps, build_time=build_time,
+                                                          solve_time=solve_time, solver="x"))
+    if error is None:
+        assert isinstance(result.controller, slspy.ControllerModel) and isinstance(result.objective_value, float)
+
+
+@_settings(40)
+@given(horizon=good_or(5, also=(0,)), model=st.sampled_from(["gaussian", "fixed", "concatenated"]),
+       other=good_or(ZeroNoise(1)))
+def test_noise_generate_and_concatenate(horizon, model, other):
+    def run():
+        noise = {"gaussian": lambda: GaussianNoise(2, rng=0),
+                 "fixed": lambda: FixedNoise(np.arange(10.0).reshape(5, 2)),
+                 "concatenated": lambda: concatenate(GaussianNoise(1, rng=0), other)}[model]()
+        return noise, noise.generate(horizon)
+
+    value, error = attempt(run)
+    if error is None:
+        noise, block = value
+        assert block.shape == (int(horizon), noise.n_w) and np.isfinite(block).all()
+        if model == "fixed":
+            np.testing.assert_array_equal(block, np.arange(10.0).reshape(5, 2)[: int(horizon)])
+        if model == "concatenated":  # its first column is the first model's own sample
+            np.testing.assert_array_equal(block[:, :1], GaussianNoise(1, rng=0).generate(int(horizon)))
+
+
+@_settings(30)
+@given(nmeas=good_or(2), ncon=good_or(2), state_feedback=good_or(False, also=(True,)), x0=good_or(None))
+def test_lti_system_from_control(nmeas, ncon, state_feedback, x0):
+    plant = _PLANT.to_control()
+    system, error = attempt(lambda: LTISystem.from_control(plant, nmeas=nmeas, ncon=ncon,
+                                                           state_feedback=state_feedback, x0=x0))
+    if error is None:
+        # python-control's matrices, split by the counts: A and B2 come back unchanged
+        np.testing.assert_allclose(system.dense("A"), np.asarray(plant.A))
+        B = np.asarray(plant.B)
+        np.testing.assert_allclose(system.dense("B2"), B[:, B.shape[1] - int(ncon):])
+
+
+@_settings(30)
+@given(alpha=good_or(2.0, also=(0.5,)), value=good_or(None, also=(3.0,)))
+def test_weighted_and_custom_objectives(alpha, value):
+    """Weighted(H2, alpha) has alpha times H2's optimal value; Custom(f) with f returning a constant adds it."""
+    def build():
+        custom = S.Custom(lambda phi, h: h if value is None else h + value)
+        return (S.SLS(horizon=3) + S.Weighted(S.H2(), alpha) + custom).solve(_SF)
+
+    import cvxpy as cp
+
+    try:
+        cp.Variable() + value if value is not None else None
+    except Exception:  # the user's function itself would raise (h + "x" in cvxpy): not slspy's error to type
+        return
+    inaccurate = []
+
+    def build_recorded():
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always", SLSpyWarning)
+            out = build()
+        inaccurate.extend(w for w in record if issubclass(w.category, slspy.InaccurateSolutionWarning))
+        return out
+
+    result, error = attempt(build_recorded)
+    if error is None and not inaccurate:  # (a weight like 5.6e15 is solved inaccurately, and says so)
+        base = (S.SLS(horizon=3) + S.H2()).solve(_SF).objective_value
+        constant = 0.0 if value is None else np.asarray(value, dtype=float).item()
+        assert result.objective_value == pytest.approx(float(alpha) * base + constant, rel=1e-5, abs=1e-7)
+        d = _SF.dense
+        assert sf_residual(d("A"), d("B2"), np.asarray(result.maps["x"]), np.asarray(result.maps["u"])) < 1e-6

@@ -202,6 +202,7 @@ def as_signal(value: Any, name: str, *, hint: str = "", copy: bool = False, vect
     ``vector``: a 1-D value is one column (else refused); ``hint`` ends the complex-entries message (what
     to pass instead); ``copy`` makes the array the caller's own.
     """
+    check_rectangular(value, name)  # (np.iscomplexobj raises an untyped ValueError on a ragged list)
     if np.iscomplexobj(value):
         raise InvalidValueError(f"{name} must be real; got complex entries.{hint}")
     try:
@@ -247,6 +248,18 @@ def as_real(value: Any, name: str, *, minimum: float | None = None, kind: str = 
     if minimum is not None and value < minimum:
         raise InvalidValueError(f"{name} must be >= {minimum:g}; got {value:g}.")
     return value
+
+
+def check_quiet(options: dict, name: str) -> None:
+    """Refuse solver settings that make a solver print (``verbose``, Clarabel's and cvxpy's): slspy never prints."""
+    for key in ("verbose",):
+        value = options.get(key)
+        quiet = value is None or (isinstance(value, (bool, np.bool_, numbers.Integral)) and not value)
+        if not quiet:
+            raise InvalidValueError(
+                f"{name}[{key!r}] = {options[key]!r} would make the solver print to the terminal, and slspy never "
+                f"prints; drop {key!r} (the result's info reports the solver's status, iterations and times)."
+            )
 
 
 def as_choice(value: Any, name: str, choices: Any) -> str:

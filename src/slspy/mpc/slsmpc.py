@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import threading
 import time
 import warnings
@@ -11,7 +12,18 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_choice, as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory
+from slspy._validation import (
+    as_choice,
+    as_count,
+    as_flag,
+    as_matrix,
+    as_positive_float,
+    as_real_array,
+    as_vector,
+    check_memory,
+    check_quiet,
+    check_rectangular,
+)
 from slspy.exceptions import (
     DimensionError,
     InaccurateSolutionWarning,
@@ -75,8 +87,12 @@ class MPCResult:
     dual_residual: float | None = None
 
     def __post_init__(self) -> None:
+        value = self.objective_value
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            raise InvalidTypeError(f"objective_value must be a real number; got {value!r}.")
+        object.__setattr__(self, "objective_value", float(value))
         for name in ("u", "x_pred", "u_pred"):
-            arr = np.array(getattr(self, name), dtype=float)
+            arr = np.array(as_real_array(getattr(self, name), name), dtype=float)
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
         if self.x_pred.ndim != 2 or self.u_pred.ndim != 2 or self.u_pred.shape[0] != self.x_pred.shape[0] - 1:
@@ -288,6 +304,7 @@ class SLSMPC:
             raise InvalidTypeError(f"solver_options must be a dict of Clarabel settings; got "
                                    f"{type(solver_options).__name__}.")
         self.solver_options = dict(solver_options or {})
+        check_quiet(self.solver_options, "solver_options")
         if admm_options is not None and not isinstance(admm_options, dict):
             raise InvalidTypeError(f"admm_options must be a dict; got {type(admm_options).__name__}.")
         unknown = sorted(set(admm_options or {}) - set(_ADMM_OPTIONS))
@@ -459,13 +476,20 @@ class SLSMPC:
 
         ``x_pred`` has one state per row (``(k, n)``), ``u_pred`` one input per row (``(k', m)``).
         """
+        check_rectangular(x_pred, "x_pred")  # (np.size raises an untyped ValueError on a ragged list)
+        check_rectangular(u_pred, "u_pred")
         x_pred = np.asarray(as_matrix(x_pred, "x_pred", shape=(None, self.n_states)) if np.size(x_pred)
                             else np.zeros((0, self.n_states)))
         u_pred = np.asarray(as_matrix(u_pred, "u_pred", shape=(None, self.n_inputs)) if np.size(u_pred)
                             else np.zeros((0, self.n_inputs)))
-        qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
-        ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
-        return float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
+        with np.errstate(over="ignore", invalid="ignore"):
+            qx = (self.Q_sqrt @ x_pred.T) if x_pred.size else np.zeros((0,))
+            ru = (self.R_sqrt @ u_pred.T) if u_pred.size else np.zeros((0,))
+            value = float(np.sum(np.square(qx)) + np.sum(np.square(ru)))
+        if not np.isfinite(value):
+            raise InvalidValueError("the MPC cost of this prediction overflows the float range (states or inputs "
+                                    f"near {np.sqrt(np.finfo(float).max):.3g} or more); rescale the plant's units.")
+        return value
 
     def solve(self, x: Any) -> MPCResult:
         """Solve the MPC problem from the measured state ``x`` (shape ``(n,)``) and return the step.

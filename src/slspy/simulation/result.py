@@ -179,7 +179,7 @@ class SimulationResult:
         if dt is None and "dt" in self.metadata:
             dt = self.metadata["dt"]
         if dt is not None and (
-            isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not np.isfinite(dt) or dt <= 0
+            isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not np.isfinite(float(dt)) or dt <= 0
         ):
             raise InvalidValueError(f"dt must be a finite number > 0 (the sample time); got {dt!r}.")
         control = _import_control()
