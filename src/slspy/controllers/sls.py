@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_flag, readonly
+from slspy._validation import as_flag, as_matrix, readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
@@ -154,15 +154,19 @@ class SLSOutputFeedbackController(ControllerModel):
         taps, n, _ = self.phi_xx.shape
         m, p = self.phi_uy.shape[1:]
         want = {"phi_xx": (taps, n, n), "phi_ux": (taps, m, n), "phi_xy": (taps, n, p), "phi_uy": (taps, m, p)}
+        shapes = {name: getattr(self, name).shape for name in want}
         for name, shape in want.items():
-            if getattr(self, name).shape != shape:
-                raise DimensionError(f"{name} must have shape {shape}; got {getattr(self, name).shape}.")
-        if self.sparse:
-            self.D22 = sp.csr_array((p, m)) if D22 is None else sp.csr_array(D22, dtype=float)
-        else:
-            self.D22 = readonly(np.zeros((p, m)) if D22 is None else np.array(D22, dtype=float))
-        if self.D22.shape != (p, m):
-            raise DimensionError(f"D22 must have shape {(p, m)}; got {self.D22.shape}.")
+            if shapes[name] != shape:
+                given = ", ".join(f"{k} {v}" for k, v in shapes.items())
+                raise DimensionError(
+                    f"the maps do not fit together: phi_xx must be (T+1, n, n), phi_ux (T+1, m, n), phi_xy "
+                    f"(T+1, n, p) and phi_uy (T+1, m, p) with the same T+1, n, m, p; got {given}."
+                )
+        if D22 is None:
+            self.D22 = sp.csr_array((p, m)) if self.sparse else readonly(np.zeros((p, m)))
+        else:  # checked like the plant's matrices: a string, a ragged list or a NaN is refused by name
+            D22 = as_matrix(D22, "D22", shape=(p, m), allow_sparse=self.sparse)
+            self.D22 = sp.csr_array(D22) if self.sparse else D22
         self.horizon, self.n_states_plant = taps - 1, n
         self.n_measurements, self.n_controls = p, m
         uy0 = self.phi_uy.taps[0] if self.sparse else self.phi_uy[0]

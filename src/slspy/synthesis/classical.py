@@ -66,6 +66,36 @@ def _weights(system: LTISystem, Q, R, N):
     return Q, R, N
 
 
+def _check_quadratic_form(blocks: tuple[np.ndarray, np.ndarray, np.ndarray], names: tuple[str, str, str],
+                          what: str) -> None:
+    """Refuse ``[[X, Z], [Z', Y]]`` (``blocks = (X, Y, Z)``) unless it is symmetric positive semidefinite.
+
+    A weight or covariance that is not would make the H2 "cost" unbounded below
+    or the "covariance" meaningless; scipy's Riccati solver would either fail
+    with an unrelated message or return a solution of the wrong problem.
+    """
+    X, Y, Z = blocks
+    x, y, z = names
+    joint = np.block([[X, Z], [Z.T, Y]])
+    if joint.size == 0:
+        return
+    scale = max(1.0, float(np.abs(joint).max()))
+    for name, M in ((x, X), (y, Y)):
+        asym = float(np.abs(M - M.T).max(initial=0.0))
+        if asym > 1e-10 * scale:
+            raise InvalidValueError(
+                f"{name} must be symmetric; got max |{name} - {name}'| = {asym:.3g}. Pass ({name} + {name}') / 2 "
+                "(the symmetric part is what the quadratic form uses)."
+            )
+    low = float(np.linalg.eigvalsh((joint + joint.T) / 2)[0])
+    if low < -1e-10 * scale * joint.shape[0]:
+        raise InvalidValueError(
+            f"{what} [[{x}, {z}], [{z}', {y}]] must be positive semidefinite; its smallest eigenvalue is "
+            f"{low:.3g}. Check the signs of {x} and {y}, and that {z} is small enough for them "
+            f"({x} = F'F, {y} = H'H, {z} = F'H is always valid)."
+        )
+
+
 def _blind_reason(system: LTISystem, Q: np.ndarray, R: np.ndarray, N: np.ndarray, *, weights_given: bool,
                   noise_given: bool) -> str | None:
     """Why the H2 cost of :class:`LQR` / :class:`LQG` is the same for every controller on ``system``, or ``None``.
@@ -199,6 +229,7 @@ class LQR(SynthesisAlgorithm):
         d = system.dense
         A, B1, B2, D11 = d("A"), d("B1"), d("B2"), d("D11")
         Q, R, N = self.weights(system)
+        _check_quadratic_form((Q, R, N), ("Q", "R", "N"), "the weights")
         given = type(self).weights is not LQR.weights or any(w is not None for w in (self.Q, self.R, self.N))
         _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=given, noise_given=False))
         t1 = time.perf_counter()
@@ -320,6 +351,8 @@ class LQG(SynthesisAlgorithm):
         W = B1 @ B1.T if self.W is None else np.array(as_matrix(self.W, "W", shape=(n, n)))
         V = D21 @ D21.T if self.V is None else np.array(as_matrix(self.V, "V", shape=(p, p)))
         S = B1 @ D21.T if self.S is None else np.array(as_matrix(self.S, "S", shape=(n, p)))
+        _check_quadratic_form((Q, R, N), ("Q", "R", "N"), "the weights")
+        _check_quadratic_form((W, V, S), ("W", "V", "S"), "the noise covariance")
         weights_given = any(w is not None for w in (self.Q, self.R, self.N))
         noise_given = any(w is not None for w in (self.W, self.V, self.S))
         _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=weights_given, noise_given=noise_given))

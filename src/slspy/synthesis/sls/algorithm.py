@@ -8,13 +8,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_flag
+from slspy._validation import as_flag, check_memory
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
-from slspy.synthesis.core.modules import sparse_support
+from slspy.synthesis.core.modules import Constraint, sparse_support
 from slspy.synthesis.core.paths import CvxpyPath, KKTPath, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
@@ -224,6 +224,15 @@ class SLS(ModularAlgorithm):
         def build():
             out: dict[str, list[sp.csr_array | None]] = {}
             shapes = problem.map_shapes
+            if any(type(m).support is not Constraint.support or type(m).sparse_support is not Constraint.sparse_support
+                   for m in problem.constraints):
+                # one list entry per tap and map (and the patterns' index): refuse a horizon of 10^9 before
+                # a Python loop over its taps runs for an hour and fills the memory
+                check_memory(
+                    64.0 * (self.horizon + 1) * len(shapes),
+                    f"the support patterns of {len(shapes)} maps over {self.horizon + 1} taps",
+                    limit=self.memory_limit, advice="Use a shorter horizon.",
+                )
             for module in problem.constraints:
                 extra = sparse_support(module, problem.system, self.horizon)
                 if extra is not None and not isinstance(extra, dict):
@@ -310,11 +319,13 @@ class SLS(ModularAlgorithm):
         supports = self.sparse_supports(problem)
         total = 0
         for name, (taps, r, c) in problem.map_shapes.items():
+            first = 0 if name == "uy" else 1  # tau = 0 of the strictly proper maps is no variable
             pats = supports.get(name)
-            for tau in range(taps):
-                if tau == 0 and name != "uy":
-                    continue
-                total += r * c if pats is None or pats[tau] is None else int(pats[tau].nnz)
+            if pats is None:  # in closed form: a loop over taps took minutes at T = 10^9 before the refusal
+                total += (taps - first) * r * c
+                continue
+            for tau in range(first, taps):
+                total += r * c if pats[tau] is None else int(pats[tau].nnz)
         return total
 
     def make_controller(self, system: LTISystem, maps: dict[str, Any]):

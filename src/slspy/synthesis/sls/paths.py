@@ -237,9 +237,15 @@ class TwoSidedPath(SolvePath):
     def estimate(self, problem: SynthesisProblem) -> Cost:
         s, T = problem.system, problem.horizon
         n, m, p = s.n_states, s.n_inputs, s.n_outputs
-        work = float(T + 1) * (n + m) * (n + p) * max(n, m, p)
-        seconds = 2e-3 + 1.5e-8 * work
-        memory = 8.0 * (T + 2) * (n + m) * (n + p) * 12 + 8.0 * (T + 2) * n * n * 6
+        # Per step: the block-tridiagonal recursions' small matrix products (about 2 factorizations and 16
+        # solves at 8 iterations) cost a fixed 0.1-0.5 ms of numpy calls on top of their flops; without that
+        # term long horizons on small plants were underestimated ~300-fold (T = 10^6, n = 3: 1 s vs 6 min).
+        per_step = 2e-4 + 2.5e-8 * (n + m) * (n + p) * max(n, m, p)
+        seconds = 2e-3 + float(T + 1) * per_step
+        # the maps and work arrays, plus the block Cholesky factors: one small array (and its ~100-byte
+        # header) per step and list, which dominates on small plants (n = 3: 25% above the rest)
+        q = n + max(m, p)
+        memory = 8.0 * (T + 2) * ((n + m) * (n + p) * 12 + n * n * 6 + 96 + 2 * q * q)
         return Cost(seconds, memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
