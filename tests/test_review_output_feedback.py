@@ -18,7 +18,9 @@ Defects found (each test's docstring holds the reproduction):
   variable count), and with ``Locality`` it was never refused (:func:`test_huge_requests_are_refused_at_once`);
 - ``SLSOutputFeedbackController(D22=...)`` took a NaN ``D22`` silently and raised untyped numpy errors for
   a string or a ragged list (:func:`test_output_feedback_controller_checks_d22`); a map of the wrong length
-  was blamed on another map (:func:`test_output_feedback_controller_names_every_shape`).
+  was blamed on another map (:func:`test_output_feedback_controller_names_every_shape`);
+- an IOP mask that empties an equation was explained in SLS's terms, ``Phi_x[1] = I``
+  (:func:`test_iop_mask_that_empties_an_equation_names_the_iop_maps`).
 """
 
 from __future__ import annotations
@@ -684,3 +686,45 @@ def test_a_plant_without_measurements_is_refused_with_the_reason():
 def test_lqg_bad_arguments_are_typed(name, bad, error):
     with pytest.raises(error, match=name):
         slspy.LQG(**{name: bad}).solve(plant(3, 2, 2, rho=0.8, seed=1))
+
+
+def test_iop_mask_that_empties_an_equation_names_the_iop_maps():
+    """Reproduction: ``(IOP(horizon=3) + iop.H2() + iop.SupportMask({"X": np.zeros((2, 2), bool)})).solve(fir)``
+    said "... (for example Phi_x[1] = I needs the diagonal)": SLS's maps, in an IOP problem. ``X[0] = I``
+    when ``G[0] = 0`` (checked here from the plant), so a mask without X's diagonal is infeasible."""
+    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    assert not np.any(fir.G[0])
+    algorithm = slspy.IOP(horizon=3) + slspy.iop.H2() + slspy.iop.SupportMask({"X": np.zeros((2, 2), dtype=bool)})
+    with pytest.raises(slspy.InfeasibleError, match=r"in IOP, a mask on X or Z must keep the diagonal of X\[0\]"):
+        algorithm.solve(fir)
+    diagonal = slspy.iop.SupportMask({"X": np.eye(2, dtype=bool)})
+    result = (slspy.IOP(horizon=3) + slspy.iop.H2() + diagonal).solve(fir)
+    off = ~np.eye(2, dtype=bool)
+    assert np.abs(result.maps["X"][:, off]).max() < 1e-9
+
+
+@pytest.mark.parametrize("objective", ["HInf", "L1"])
+def test_other_objectives_in_output_feedback_against_a_frequency_grid_and_row_sums(objective):
+    """``HInf``: the value is ``max_w sigma_max(Z(e^{jw}))`` of the designed ``z`` response (4001-point grid,
+    an FIR map's norm is attained to ~1e-9 there); ``L1``: the largest row sum of ``sum_t |Z[t]|``. Both
+    controllers realize their maps by brute force."""
+    from slspy.sls import L1, HInf
+
+    system = plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    module = HInf() if objective == "HInf" else L1()
+    result = (SLS(horizon=6) + module).solve(system)
+    d = system.dense
+    x, u = designed_impulses(system, result.maps, 7)
+    Z = d("C1") @ x + d("D12") @ u
+    Z[0] += d("D11")
+    if objective == "HInf":
+        w = np.linspace(0.0, np.pi, 4001)
+        Zf = np.einsum("tij,wt->wij", Z, np.exp(-1j * np.outer(w, np.arange(Z.shape[0]))))
+        reference = max(np.linalg.norm(M, 2) for M in Zf)
+        assert result.objective_value == pytest.approx(reference, rel=1e-7)
+    else:
+        assert result.objective_value == pytest.approx(np.abs(Z).sum(axis=0).sum(axis=1).max(), rel=1e-7)
+    xs, us, _ = brute_force_impulses(system, result.controller, 11)
+    want_x, want_u = designed_impulses(system, result.maps, 11)
+    np.testing.assert_allclose(xs, want_x, atol=1e-10)
+    np.testing.assert_allclose(us, want_u, atol=1e-10)

@@ -39,7 +39,8 @@ def stack_equalities(equalities: list[tuple[Any, np.ndarray]], n: int) -> tuple[
     if np.any(empty & (np.abs(e) > 0)):
         raise InfeasibleError(
             "the support constraints remove every variable from an achievability equation with a "
-            "non-zero right-hand side (for example Phi_x[1] = I needs the diagonal): relax the "
+            "non-zero right-hand side (in SLS, Phi_x[1] = I needs the diagonal; in IOP, a mask on X or Z "
+            "must keep the diagonal of X[0] = I + G[0] Y[0] and Z[0] = I + Y[0] G[0]): relax the "
             "locality/support."
         )
     keep = ~empty
