@@ -19,6 +19,9 @@ Defects found (each test's docstring holds the reproduction):
 - ``SLSOutputFeedbackController(D22=...)`` took a NaN ``D22`` silently and raised untyped numpy errors for
   a string or a ragged list (:func:`test_output_feedback_controller_checks_d22`); a map of the wrong length
   was blamed on another map (:func:`test_output_feedback_controller_names_every_shape`);
+- the SLS and IOP controllers' ``output(y)`` / ``update(y, u)`` raised numpy errors for a string or a
+  vector of the wrong length, and turned ``None`` into NaN controls
+  (:func:`test_controller_steps_check_the_measurement`);
 - an IOP mask that empties an equation was explained in SLS's terms, ``Phi_x[1] = I``
   (:func:`test_iop_mask_that_empties_an_equation_names_the_iop_maps`).
 """
@@ -728,3 +731,47 @@ def test_other_objectives_in_output_feedback_against_a_frequency_grid_and_row_su
     want_x, want_u = designed_impulses(system, result.maps, 11)
     np.testing.assert_allclose(xs, want_x, atol=1e-10)
     np.testing.assert_allclose(us, want_u, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["sls-output", "sls-state", "iop"])
+@pytest.mark.parametrize("bad, error, pattern", [
+    ("ab", InvalidTypeError, "y must be a numeric vector; got the string"),
+    (None, InvalidTypeError, "y must be a numeric vector; it contains None"),
+    ("3-long", DimensionError, "y must be a vector of length"),
+    ([1.0, float("nan")], InvalidValueError, "y contains NaN"),
+    (True, InvalidTypeError, "y must be a numeric vector; got the boolean"),
+])
+def test_controller_steps_check_the_measurement(kind, bad, error, pattern):
+    """Reproduction::
+
+        controller = (SLS(horizon=5) + H2()).solve(plant).controller   # 2 measurements
+        controller.output(np.ones(3))    # ValueError: matmul: Input operand 1 has a mismatch ...
+        controller.output("ab")          # numpy UFuncTypeError
+        iop_controller.output(None)      # array([nan, nan]): None became NaN, silently
+
+    Float arrays of the right length (what the Simulator passes) go through unchanged; anything else is
+    converted and checked by name. The results equal a run with the same values given as float arrays.
+    """
+    if kind == "iop":
+        fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+        controller = (slspy.IOP(horizon=4) + slspy.iop.H2()).solve(fir).controller
+    elif kind == "sls-state":
+        controller = (SLS(horizon=5) + H2()).solve(slspy.systems.chain(2)).controller
+    else:
+        controller = (SLS(horizon=5) + H2()).solve(plant(3, 2, 2, rho=0.8, seed=1)).controller
+    p = controller.n_measurements
+    if isinstance(bad, str) and bad == "3-long":
+        bad = np.ones(p + 1)
+    controller.reset()
+    with pytest.raises(error, match=pattern):
+        controller.output(bad)
+    with pytest.raises(error, match=pattern):
+        controller.update(bad, np.zeros(controller.n_controls))
+    # a list of numbers is accepted and gives the float array's answer; the failed calls changed nothing
+    fresh = type(controller)._from_arguments(controller._init_arguments())
+    for step in range(3):
+        y = [0.5 * step + 1.0, -1.0][:p] + [0.0] * (p - 2)
+        u = controller.output(y)
+        np.testing.assert_array_equal(u, fresh.output(np.array(y, dtype=float)))
+        controller.update(y, u)
+        fresh.update(np.array(y, dtype=float), u)
