@@ -11,6 +11,8 @@ Defects found (each test's docstring holds the reproduction):
   meaningless "optimum" (a negative H2 cost, a negative "covariance" Sigma), and blamed a non-symmetric
   weight on stabilizability (:func:`test_lqg_refuses_weights_that_are_not_positive_semidefinite`,
   :func:`test_a_non_symmetric_weight_is_named`);
+- ``LQG(W=..., V=..., S=...)`` reported a cost with the plant's ``B1`` instead of ``W``, and its controller
+  used ``B1 D21'`` instead of the given ``S`` (:func:`test_lqg_noise_overrides_design_for_the_given_covariances`);
 - ``direct-twosided`` estimated its time about 300 times too low on long horizons
   (:func:`test_two_sided_time_estimate_is_honest`) and its memory 25 % too low on small plants
   (:func:`test_two_sided_memory_estimate_covers_its_measured_peak`);
@@ -775,3 +777,35 @@ def test_controller_steps_check_the_measurement(kind, bad, error, pattern):
         np.testing.assert_array_equal(u, fresh.output(np.array(y, dtype=float)))
         controller.update(y, u)
         fresh.update(np.array(y, dtype=float), u)
+
+
+def test_lqg_noise_overrides_design_for_the_given_covariances():
+    """Reproduction::
+
+        plant = ...                                   # B1 = [I 0], D21 = [0 0.5 I]
+        slspy.LQG(W=2 * np.eye(3)).solve(plant).objective_value           # 6.23
+        slspy.LQG().solve(plant.with_matrices(B1=sqrt(2) * B1)).objective_value  # 10.61, the same controller
+
+        slspy.LQG(W=B1c B1c', V=D21c D21c', S=B1c D21c').solve(plant)    # another controller than
+        slspy.LQG().solve(plant.with_matrices(B1=B1c, D21=D21c))         # (max |dA| 1.15), cost 8.20 vs 13.72
+
+    The cost used ``trace(B1'PB1)`` with the plant's ``B1`` whatever ``W`` was, and the controller's
+    predictor and feed-forward used ``B1 D21'`` instead of the given ``S``. Now a design with overrides is the
+    design for a plant with those covariances, checked against the two-DARE reference written here.
+    """
+    base = plant(3, 2, 2, rho=0.8, seed=1)
+    d = base.dense
+    scaled = base.with_matrices(B1=np.sqrt(2) * d("B1"))
+    given = slspy.LQG(W=2 * np.eye(3)).solve(base)
+    assert given.objective_value == pytest.approx(lqg_reference(scaled), rel=1e-10)
+    correlated = plant(3, 2, 2, rho=0.8, seed=1, correlated=True)
+    dc = correlated.dense
+    same_weights = base.with_matrices(C1=dc("C1"), D12=dc("D12"))
+    B1, D21 = dc("B1"), dc("D21")
+    given = slspy.LQG(W=B1 @ B1.T, V=D21 @ D21.T, S=B1 @ D21.T).solve(same_weights)
+    assert given.objective_value == pytest.approx(lqg_reference(correlated), rel=1e-10)
+    # the same controller, so the same loop on the correlated plant
+    x1, u1, _ = brute_force_impulses(correlated, given.controller, 30)
+    x2, u2, _ = brute_force_impulses(correlated, slspy.LQG().solve(correlated).controller, 30)
+    np.testing.assert_allclose(x1, x2, atol=1e-10)
+    np.testing.assert_allclose(u1, u2, atol=1e-10)

@@ -269,7 +269,11 @@ class LQG(SynthesisAlgorithm):
     full-information feed-forward, and ``Sigma`` the predictor Riccati solution
     for ``W = B1 B1'``, ``V = D21 D21'``, ``S = B1 D21'`` (defaults; pass
     ``W, V, S`` to override). Weights default as in :class:`LQR`. ``F0``'s term
-    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. The controller is a
+    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. With ``W, V, S`` given, the
+    design is that of a plant whose ``[B1; D21]`` has the covariance
+    ``[[W, S], [S', V]]``: ``B1 w-hat`` is ``S M^{-1} e``, ``F0 w-hat`` is
+    ``-R_P^{-1} (B2'PS + D12'D11 D21') M^{-1} e`` and ``trace(B1'PB1)`` below is
+    ``trace(P W)``. The controller is a
     :class:`~slspy.controllers.StateSpaceController` from ``y`` to ``u``.
 
     :meth:`solve` returns a :class:`~slspy.SynthesisResult` whose
@@ -364,9 +368,11 @@ class LQG(SynthesisAlgorithm):
         M = C2 @ Sigma @ C2.T + V
         Minv = np.linalg.inv(M)
         L = Sigma @ C2.T @ Minv
-        Wg = D21.T @ Minv  # w-hat = Wg e
-        G = F @ L + F0 @ Wg
-        J = A @ L + B1 @ Wg
+        # What e tells about the disturbance, in the covariances the design assumes: B1 w-hat = S M^{-1} e and
+        # F0 w-hat = -R_P^{-1} (B2'P S + D12'D11 D21') M^{-1} e (with the default S = B1 D21' these are
+        # B1 D21' M^{-1} e and F0 D21' M^{-1} e); using B1 and D21 here ignored a given S.
+        G = F @ L - np.linalg.solve(RP, B2.T @ P @ S + D12.T @ D11 @ D21.T) @ Minv
+        J = A @ L + S @ Minv
         H = np.linalg.inv(np.eye(system.n_inputs) + G @ D22)
         Cu = H @ (F - G @ C2)
         Du = H @ G
@@ -375,7 +381,7 @@ class LQG(SynthesisAlgorithm):
         controller = StateSpaceController(A=AK, B=BK, C=Cu, D=Du)
         # G here is the docstring's G times M^{-1}, so the docstring's G M^{-1} G' is G M G'.
         estimation = np.trace(RP @ (F @ Sigma @ F.T - G @ M @ G.T))
-        cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2) + estimation
+        cost = np.trace(P @ W) + np.sum(D11**2) + estimation  # trace(B1'P B1) for the default W = B1 B1'
         t2 = time.perf_counter()
         if getattr(system, "dt", None) is not None:
             controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
