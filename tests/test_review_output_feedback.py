@@ -18,6 +18,10 @@ Defects found (each test's docstring holds the reproduction):
   (:func:`test_two_sided_memory_estimate_covers_its_measured_peak`);
 - a horizon of 10^9 took minutes before the ``ResourceLimitError`` (a Python loop over the taps in the
   variable count), and with ``Locality`` it was never refused (:func:`test_huge_requests_are_refused_at_once`);
+- IOP at a horizon of 10^9 built a 4 GB dense mask before refusing, and at 10^10 raised ``SolverError``
+  (a wrapped ``MemoryError``) (:func:`test_iop_huge_horizons_are_refused_before_the_mask_is_built`);
+- weights near the float range leaked numpy's overflow or ``LinAlgError``
+  (:func:`test_weights_near_the_float_range_give_a_typed_error`);
 - ``SLSOutputFeedbackController(D22=...)`` took a NaN ``D22`` silently and raised untyped numpy errors for
   a string or a ragged list (:func:`test_output_feedback_controller_checks_d22`); a map of the wrong length
   was blamed on another map (:func:`test_output_feedback_controller_names_every_shape`);
@@ -809,3 +813,58 @@ def test_lqg_noise_overrides_design_for_the_given_covariances():
     x2, u2, _ = brute_force_impulses(correlated, slspy.LQG().solve(correlated).controller, 30)
     np.testing.assert_allclose(x1, x2, atol=1e-10)
     np.testing.assert_allclose(u1, u2, atol=1e-10)
+
+
+def test_iop_huge_horizons_are_refused_before_the_mask_is_built():
+    """Reproduction::
+
+        (IOP(horizon=10**9) + iop.H2()).solve(fir)    # 6 s and 4 GB (the dense mask of Y) before the refusal
+        (IOP(horizon=10**10) + iop.H2()).solve(fir)   # SolverError: estimate raised MemoryError
+
+    The variable count now needs no mask when no constraint restricts ``Y``, and the mask's size is checked
+    before it is allocated (a ``ResourceLimitError`` naming it)."""
+    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    for horizon in (10**9, 10**10):
+        started = time.perf_counter()
+        with pytest.raises(slspy.ResourceLimitError, match="direct-gram: needs about"):
+            (slspy.IOP(horizon=horizon) + slspy.iop.H2()).solve(fir)
+        assert time.perf_counter() - started < 2.0
+    masked = slspy.IOP(horizon=10**10) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)})
+    with pytest.raises(slspy.ResourceLimitError, match="support mask of Y over 10000000001 taps"):
+        masked.solve(fir)
+    # small problems count the same with and without the shortcut: 2 free entries per tap on the diagonal
+    result = (slspy.IOP(horizon=5) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)})).solve(fir)
+    assert result.info["n_variables"] == 6 * 2
+    assert (slspy.IOP(horizon=5) + slspy.iop.H2()).solve(fir).info["n_variables"] == 6 * 4
+
+
+@pytest.mark.parametrize("Q", [np.full((2, 2), 1e308), np.diag([1e308, 1e308])], ids=["full", "diagonal"])
+def test_weights_near_the_float_range_give_a_typed_error(Q):
+    """Reproduction: ``LQR(Q=np.full((2, 2), 1e308)).solve(chain(2))`` leaked numpy's overflow (a
+    RuntimeWarning, an error under -W error) or a ``LinAlgError``; ``Q = diag(1e308)`` a ``LinAlgError:
+    Singular matrix`` from the gain."""
+    with pytest.raises(InvalidValueError):
+        slspy.LQR(Q=Q).solve(slspy.systems.chain(2))
+
+
+@pytest.mark.parametrize("weights", ["C1", "B1 and D21", "D12"])
+def test_h2_weights_in_output_feedback_equal_lqg_on_the_reweighted_plant(weights):
+    """``H2(C1=2 C1)`` etc. at ``T = 60`` equals the two-DARE LQG cost of the plant with those matrices."""
+    system = plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    d = system.dense
+    given = {"C1": dict(C1=2 * d("C1")), "B1 and D21": dict(B1=2 * d("B1"), D21=2 * d("D21")),
+             "D12": dict(D12=3 * d("D12"))}[weights]
+    result = (SLS(horizon=60) + H2(**given)).solve(system)
+    assert result.objective_value == pytest.approx(lqg_reference(system.with_matrices(**given)), rel=1e-10)
+
+
+def test_lqg_result_save_and_load_keep_it_exactly(tmp_path):
+    system = plant(**LQG_CASES["unstable, D11 and D22"])
+    result = slspy.LQG().solve(system)
+    loaded = slspy.SynthesisResult.load(result.save(os.fspath(tmp_path / "lqg")))
+    assert loaded.objective_value == result.objective_value
+    for key, value in result.values.items():
+        assert np.array_equal(loaded.values[key], value)
+    x1, u1, _ = brute_force_impulses(system, result.controller, 15)
+    x2, u2, _ = brute_force_impulses(system, loaded.controller, 15)
+    assert np.array_equal(x1, x2) and np.array_equal(u1, u2)

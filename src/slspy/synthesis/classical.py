@@ -43,7 +43,16 @@ def lqr_gain(A, B, Q, R, N=None) -> tuple[np.ndarray, np.ndarray]:
     n, m = np.shape(B)
     N = np.zeros((n, m)) if N is None else N
     P = _dare(A, B, Q, R, N, "control")
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
+    try:
+        with np.errstate(all="ignore"):  # judged below, as in _dare
+            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
+    except np.linalg.LinAlgError:
+        K = None
+    if K is None or not np.all(np.isfinite(K)):
+        raise InvalidValueError(
+            "R + B'PB is singular or overflows for these weights, so the LQR gain is undefined; rescale the "
+            "weights Q, R, N (or make R positive definite)."
+        )
     return K, P
 
 
@@ -80,15 +89,22 @@ def _check_quadratic_form(blocks: tuple[np.ndarray, np.ndarray, np.ndarray], nam
     if joint.size == 0:
         return
     scale = max(1.0, float(np.abs(joint).max()))
+    # in units of the largest entry: weights near the float range (1e308) would overflow otherwise
     for name, M in ((x, X), (y, Y)):
-        asym = float(np.abs(M - M.T).max(initial=0.0))
-        if asym > 1e-10 * scale:
+        asym = float(np.abs(M / scale - M.T / scale).max(initial=0.0))
+        if asym > 1e-10:
             raise InvalidValueError(
-                f"{name} must be symmetric; got max |{name} - {name}'| = {asym:.3g}. Pass ({name} + {name}') / 2 "
-                "(the symmetric part is what the quadratic form uses)."
+                f"{name} must be symmetric; got max |{name} - {name}'| = {asym * scale:.3g}. Pass "
+                f"({name} + {name}') / 2 (the symmetric part is what the quadratic form uses)."
             )
-    low = float(np.linalg.eigvalsh((joint + joint.T) / 2)[0])
-    if low < -1e-10 * scale * joint.shape[0]:
+    unit = joint / scale
+    try:
+        low = float(np.linalg.eigvalsh((unit + unit.T) / 2)[0])
+    except np.linalg.LinAlgError:
+        raise InvalidValueError(f"{what} [[{x}, {z}], [{z}', {y}]] has no computable eigenvalues; rescale "
+                                f"{x}, {y} and {z}.") from None
+    if low < -1e-10 * joint.shape[0]:
+        low *= scale
         raise InvalidValueError(
             f"{what} [[{x}, {z}], [{z}', {y}]] must be positive semidefinite; its smallest eigenvalue is "
             f"{low:.3g}. Check the signs of {x} and {y}, and that {z} is small enough for them "

@@ -10,11 +10,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
+from slspy._validation import check_memory
 from slspy.controllers.iop import IOPController
 from slspy.exceptions import InfeasibleError, InvalidValueError, NotSupportedError, StabilityWarning
 from slspy.fir import fir_product
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.kkt import solve_dense_equality_qp
+from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.paths import Cost, CvxpyPath, Solution, SolvePath, not_quadratic_reason
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.core.quadratic import GramForm
@@ -136,6 +138,10 @@ class IOP(ModularAlgorithm):
     def _supports(self, problem: SynthesisProblem) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """``(mask of Y, masks of X, W, Z)`` from every constraint's support (once per solve)."""
         def build():
+            s = problem.system
+            check_memory(2.0 * (self.horizon + 1) * s.n_inputs * s.n_outputs,
+                         f"the support mask of Y over {self.horizon + 1} taps", limit=self.memory_limit,
+                         advice="Use a shorter horizon.")
             masks = self.initial_masks(problem.system)
             map_masks: dict[str, np.ndarray] = {}
             for module in problem.constraints:
@@ -159,6 +165,11 @@ class IOP(ModularAlgorithm):
         return {"Y": self._supports(problem)[0]}
 
     def count_variables(self, problem: SynthesisProblem) -> int:
+        s = problem.system
+        if type(self).initial_masks is IOP.initial_masks and not any(
+                type(m).support is not Constraint.support for m in problem.constraints):
+            # every entry of Y is free: counted without building the dense mask (4 GB at T = 10^9)
+            return (self.horizon + 1) * s.n_inputs * s.n_outputs
         return int(self._supports(problem)[0].sum())
 
     def make_variables(self, problem: SynthesisProblem) -> IOPVariables:
