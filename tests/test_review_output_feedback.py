@@ -28,6 +28,8 @@ Defects found (each test's docstring holds the reproduction):
 - the SLS and IOP controllers' ``output(y)`` / ``update(y, u)`` raised numpy errors for a string or a
   vector of the wrong length, and turned ``None`` into NaN controls
   (:func:`test_controller_steps_check_the_measurement`);
+- a controller file with a bad argument value was reported as "wrong arguments" (an ``InvalidTypeError`` is
+  also a ``TypeError``) (:func:`test_a_controller_record_with_a_bad_value_is_named_a_bad_value`);
 - an IOP mask that empties an equation was explained in SLS's terms, ``Phi_x[1] = I``
   (:func:`test_iop_mask_that_empties_an_equation_names_the_iop_maps`).
 """
@@ -868,3 +870,22 @@ def test_lqg_result_save_and_load_keep_it_exactly(tmp_path):
     x1, u1, _ = brute_force_impulses(system, result.controller, 15)
     x2, u2, _ = brute_force_impulses(system, loaded.controller, 15)
     assert np.array_equal(x1, x2) and np.array_equal(u1, u2)
+
+
+def test_a_controller_record_with_a_bad_value_is_named_a_bad_value(tmp_path):
+    """Reproduction (``tests/test_review_files.py::test_controller_records_save_never_writes_are_refused`` failed on
+    the branch point): a controller file whose ``sparse`` is an array loaded as "record has wrong arguments (sparse
+    must be True or False ...)": ``InvalidTypeError`` is also a ``TypeError``, so it was taken for a wrong
+    signature. Now a bad value says "does not make a valid controller"; a wrong keyword still "wrong arguments"."""
+    from slspy.controllers.sls import SLSStateFeedbackController
+    from slspy.exceptions import DataFileError
+
+    controller = (SLS(horizon=4) + H2()).solve(slspy.systems.chain(3)).controller
+    arguments = controller._init_arguments()
+    with pytest.raises(DataFileError, match="does not make a valid controller .*sparse must be True or False"):
+        SLSStateFeedbackController._from_arguments({**arguments, "sparse": np.ones(3)})
+    of = (SLS(horizon=4) + H2()).solve(plant(3, 2, 2, rho=0.8, seed=1)).controller
+    with pytest.raises(DataFileError, match="does not make a valid controller .*D22 contains NaN"):
+        SLSOutputFeedbackController._from_arguments({**of._init_arguments(), "D22": np.full((2, 2), np.nan)})
+    with pytest.raises(DataFileError, match="wrong arguments"):
+        SLSStateFeedbackController._from_arguments({**arguments, "bogus": 1.0})

@@ -101,10 +101,10 @@ class ControllerModel(ABC):
                 raise DataFileError(f"the {cls.__name__} argument {name} has dtype {value.dtype}, expected float.")
         try:
             return cls(**arguments)
+        except SLSpyError as exc:  # first: InvalidTypeError is also a TypeError, but a value, not a signature, is bad
+            raise DataFileError(f"the {cls.__name__} record does not make a valid controller ({exc}).") from None
         except TypeError as exc:
             raise DataFileError(f"the {cls.__name__} record has wrong arguments ({exc}).") from None
-        except SLSpyError as exc:
-            raise DataFileError(f"the {cls.__name__} record does not make a valid controller ({exc}).") from None
 
     def save(self, path: str | os.PathLike) -> str:
         """Write this controller to an slspy ``.npz`` file (``.npz`` appended if missing); return the path written.
