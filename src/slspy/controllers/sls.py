@@ -7,9 +7,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_flag, readonly
+from slspy._validation import as_flag, as_matrix, readonly
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel, _check_realization_memory
+from slspy.controllers.base import ControllerModel, _check_realization_memory, _signal
 from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
@@ -95,10 +95,10 @@ class SLSStateFeedbackController(ControllerModel):
         self._recursion.reset()
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self._recursion.output(y)
+        return self._recursion.output(_signal(y, "y", self.n_measurements))
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        self._recursion.update(y)
+        self._recursion.update(_signal(y, "y", self.n_measurements))
 
     @property
     def feedthrough(self) -> np.ndarray:
@@ -154,15 +154,19 @@ class SLSOutputFeedbackController(ControllerModel):
         taps, n, _ = self.phi_xx.shape
         m, p = self.phi_uy.shape[1:]
         want = {"phi_xx": (taps, n, n), "phi_ux": (taps, m, n), "phi_xy": (taps, n, p), "phi_uy": (taps, m, p)}
+        shapes = {name: getattr(self, name).shape for name in want}
         for name, shape in want.items():
-            if getattr(self, name).shape != shape:
-                raise DimensionError(f"{name} must have shape {shape}; got {getattr(self, name).shape}.")
-        if self.sparse:
-            self.D22 = sp.csr_array((p, m)) if D22 is None else sp.csr_array(D22, dtype=float)
-        else:
-            self.D22 = readonly(np.zeros((p, m)) if D22 is None else np.array(D22, dtype=float))
-        if self.D22.shape != (p, m):
-            raise DimensionError(f"D22 must have shape {(p, m)}; got {self.D22.shape}.")
+            if shapes[name] != shape:
+                given = ", ".join(f"{k} {v}" for k, v in shapes.items())
+                raise DimensionError(
+                    f"the maps do not fit together: phi_xx must be (T+1, n, n), phi_ux (T+1, m, n), phi_xy "
+                    f"(T+1, n, p) and phi_uy (T+1, m, p) with the same T+1, n, m, p; got {given}."
+                )
+        if D22 is None:
+            self.D22 = sp.csr_array((p, m)) if self.sparse else readonly(np.zeros((p, m)))
+        else:  # checked like the plant's matrices: a string, a ragged list or a NaN is refused by name
+            D22 = as_matrix(D22, "D22", shape=(p, m), allow_sparse=self.sparse)
+            self.D22 = sp.csr_array(D22) if self.sparse else D22
         self.horizon, self.n_states_plant = taps - 1, n
         self.n_measurements, self.n_controls = p, m
         uy0 = self.phi_uy.taps[0] if self.sparse else self.phi_uy[0]
@@ -198,11 +202,13 @@ class SLSOutputFeedbackController(ControllerModel):
         self._ybar = np.zeros(T * p)  # ybar[t-1], ..., ybar[t-T]
 
     def output(self, y: np.ndarray) -> np.ndarray:
+        y = _signal(y, "y", self.n_measurements)
         up = self._hux @ self._beta + self._huy @ self._ybar + self._uy0 @ y
         return up if self._mi is None else self._mi @ up
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
         n, p = self.n_states_plant, self.n_measurements
+        y, u = _signal(y, "y", p), _signal(u, "u", self.n_controls)
         ybar_t = y - self.D22 @ u
         ybars = np.concatenate([ybar_t, self._ybar[:-p]]) if p else self._ybar
         beta_next = -self._hxx @ self._beta[: (self.horizon - 1) * n] - self._hxy @ ybars

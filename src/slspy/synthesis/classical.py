@@ -43,7 +43,16 @@ def lqr_gain(A, B, Q, R, N=None) -> tuple[np.ndarray, np.ndarray]:
     n, m = np.shape(B)
     N = np.zeros((n, m)) if N is None else N
     P = _dare(A, B, Q, R, N, "control")
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
+    try:
+        with np.errstate(all="ignore"):  # judged below, as in _dare
+            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
+    except np.linalg.LinAlgError:
+        K = None
+    if K is None or not np.all(np.isfinite(K)):
+        raise InvalidValueError(
+            "R + B'PB is singular or overflows for these weights, so the LQR gain is undefined; rescale the "
+            "weights Q, R, N (or make R positive definite)."
+        )
     return K, P
 
 
@@ -64,6 +73,43 @@ def _weights(system: LTISystem, Q, R, N):
     else:
         N = np.array(as_matrix(N, "N", shape=(n, m)))
     return Q, R, N
+
+
+def _check_quadratic_form(blocks: tuple[np.ndarray, np.ndarray, np.ndarray], names: tuple[str, str, str],
+                          what: str) -> None:
+    """Refuse ``[[X, Z], [Z', Y]]`` (``blocks = (X, Y, Z)``) unless it is symmetric positive semidefinite.
+
+    A weight or covariance that is not would make the H2 "cost" unbounded below
+    or the "covariance" meaningless; scipy's Riccati solver would either fail
+    with an unrelated message or return a solution of the wrong problem.
+    """
+    X, Y, Z = blocks
+    x, y, z = names
+    joint = np.block([[X, Z], [Z.T, Y]])
+    if joint.size == 0:
+        return
+    scale = max(1.0, float(np.abs(joint).max()))
+    # in units of the largest entry: weights near the float range (1e308) would overflow otherwise
+    for name, M in ((x, X), (y, Y)):
+        asym = float(np.abs(M / scale - M.T / scale).max(initial=0.0))
+        if asym > 1e-10:
+            raise InvalidValueError(
+                f"{name} must be symmetric; got max |{name} - {name}'| = {asym * scale:.3g}. Pass "
+                f"({name} + {name}') / 2 (the symmetric part is what the quadratic form uses)."
+            )
+    unit = joint / scale
+    try:
+        low = float(np.linalg.eigvalsh((unit + unit.T) / 2)[0])
+    except np.linalg.LinAlgError:
+        raise InvalidValueError(f"{what} [[{x}, {z}], [{z}', {y}]] has no computable eigenvalues; rescale "
+                                f"{x}, {y} and {z}.") from None
+    if low < -1e-10 * joint.shape[0]:
+        low *= scale
+        raise InvalidValueError(
+            f"{what} [[{x}, {z}], [{z}', {y}]] must be positive semidefinite; its smallest eigenvalue is "
+            f"{low:.3g}. Check the signs of {x} and {y}, and that {z} is small enough for them "
+            f"({x} = F'F, {y} = H'H, {z} = F'H is always valid)."
+        )
 
 
 def _blind_reason(system: LTISystem, Q: np.ndarray, R: np.ndarray, N: np.ndarray, *, weights_given: bool,
@@ -199,6 +245,7 @@ class LQR(SynthesisAlgorithm):
         d = system.dense
         A, B1, B2, D11 = d("A"), d("B1"), d("B2"), d("D11")
         Q, R, N = self.weights(system)
+        _check_quadratic_form((Q, R, N), ("Q", "R", "N"), "the weights")
         given = type(self).weights is not LQR.weights or any(w is not None for w in (self.Q, self.R, self.N))
         _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=given, noise_given=False))
         t1 = time.perf_counter()
@@ -238,7 +285,11 @@ class LQG(SynthesisAlgorithm):
     full-information feed-forward, and ``Sigma`` the predictor Riccati solution
     for ``W = B1 B1'``, ``V = D21 D21'``, ``S = B1 D21'`` (defaults; pass
     ``W, V, S`` to override). Weights default as in :class:`LQR`. ``F0``'s term
-    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. The controller is a
+    vanishes when ``B1 D21' = 0`` and ``D11 = 0``. With ``W, V, S`` given, the
+    design is that of a plant whose ``[B1; D21]`` has the covariance
+    ``[[W, S], [S', V]]``: ``B1 w-hat`` is ``S M^{-1} e``, ``F0 w-hat`` is
+    ``-R_P^{-1} (B2'PS + D12'D11 D21') M^{-1} e`` and ``trace(B1'PB1)`` below is
+    ``trace(P W)``. The controller is a
     :class:`~slspy.controllers.StateSpaceController` from ``y`` to ``u``.
 
     :meth:`solve` returns a :class:`~slspy.SynthesisResult` whose
@@ -320,6 +371,8 @@ class LQG(SynthesisAlgorithm):
         W = B1 @ B1.T if self.W is None else np.array(as_matrix(self.W, "W", shape=(n, n)))
         V = D21 @ D21.T if self.V is None else np.array(as_matrix(self.V, "V", shape=(p, p)))
         S = B1 @ D21.T if self.S is None else np.array(as_matrix(self.S, "S", shape=(n, p)))
+        _check_quadratic_form((Q, R, N), ("Q", "R", "N"), "the weights")
+        _check_quadratic_form((W, V, S), ("W", "V", "S"), "the noise covariance")
         weights_given = any(w is not None for w in (self.Q, self.R, self.N))
         noise_given = any(w is not None for w in (self.W, self.V, self.S))
         _warn_blind(self, _blind_reason(system, Q, R, N, weights_given=weights_given, noise_given=noise_given))
@@ -331,9 +384,11 @@ class LQG(SynthesisAlgorithm):
         M = C2 @ Sigma @ C2.T + V
         Minv = np.linalg.inv(M)
         L = Sigma @ C2.T @ Minv
-        Wg = D21.T @ Minv  # w-hat = Wg e
-        G = F @ L + F0 @ Wg
-        J = A @ L + B1 @ Wg
+        # What e tells about the disturbance, in the covariances the design assumes: B1 w-hat = S M^{-1} e and
+        # F0 w-hat = -R_P^{-1} (B2'P S + D12'D11 D21') M^{-1} e (with the default S = B1 D21' these are
+        # B1 D21' M^{-1} e and F0 D21' M^{-1} e); using B1 and D21 here ignored a given S.
+        G = F @ L - np.linalg.solve(RP, B2.T @ P @ S + D12.T @ D11 @ D21.T) @ Minv
+        J = A @ L + S @ Minv
         H = np.linalg.inv(np.eye(system.n_inputs) + G @ D22)
         Cu = H @ (F - G @ C2)
         Du = H @ G
@@ -342,7 +397,7 @@ class LQG(SynthesisAlgorithm):
         controller = StateSpaceController(A=AK, B=BK, C=Cu, D=Du)
         # G here is the docstring's G times M^{-1}, so the docstring's G M^{-1} G' is G M G'.
         estimation = np.trace(RP @ (F @ Sigma @ F.T - G @ M @ G.T))
-        cost = np.trace(B1.T @ P @ B1) + np.sum(D11**2) + estimation
+        cost = np.trace(P @ W) + np.sum(D11**2) + estimation  # trace(B1'P B1) for the default W = B1 B1'
         t2 = time.perf_counter()
         if getattr(system, "dt", None) is not None:
             controller.sampling_time = float(system.dt)  # python-control conversions keep the plant's dt
