@@ -293,7 +293,7 @@ def test_plotting_rejects_bad_input(tmp_path):
         plot_heatmaps(_result(), ("x", "q"))
     with pytest.raises(InvalidValueError, match="result must be a SimulationResult"):
         plot_trajectories(np.zeros((3, 3)))
-    with pytest.raises(DimensionError, match="signal must be a 2-D array"):
+    with pytest.raises(DimensionError, match=r"signal must be 2-D \(horizon, dim\)"):
         heatmap(np.zeros((2, 2, 2)))
     with pytest.raises(InvalidValueError, match="floor must be finite and > 0"):
         heatmap(np.ones((3, 3)), floor=0.0)

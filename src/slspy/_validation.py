@@ -214,7 +214,9 @@ def as_signal(value: Any, name: str, *, hint: str = "", copy: bool = False, vect
     if arr.ndim == 1 and vector:
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:
-        raise DimensionError(f"{name} must be a 2-D array (horizon, dim); got shape {arr.shape}.")
+        raise DimensionError(
+            f"{name} must be 2-D (horizon, dim); got shape {arr.shape}. Pass a 2-D array, one row per step."
+        )
     return arr
 
 
