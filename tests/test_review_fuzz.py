@@ -304,3 +304,51 @@ def test_gaussian_noise_near_the_float_limit():
     assert np.isinf(GaussianNoise(2, std=1e200, rng=0).covariance[0, 0])
     np.testing.assert_allclose(GaussianNoise(2, std=3.0, rng=0).covariance, 9.0 * np.eye(2))
 
+
+
+def _step_components():
+    """One of each built-in component whose step methods take vectors, with a plain numpy model of them."""
+    A, B1, B2 = np.array([[0.5, 0.1], [0.0, 0.4]]), np.array([[1.0], [0.5]]), np.array([[0.0], [1.0]])
+    C1, C2 = np.eye(2), np.array([[1.0, -1.0]])
+    plant = slspy.LTISystem(A=A, B1=B1, B2=B2, C1=C1, C2=C2, x0=[1.0, -2.0])
+    fir_plant = slspy.LTIFIRSystem(G=np.array([[[0.0]], [[1.0]], [[0.5]]]))
+    gain = slspy.StaticController([[2.0]])
+    dynamic = slspy.StateSpaceController(A=[[0.5]], B=[[1.0]], C=[[2.0]], D=[[0.25]])
+    return plant, fir_plant, gain, dynamic, (A, B1, B2, C2)
+
+
+@pytest.mark.parametrize("bad, error", [("x", InvalidValueError), (None, InvalidValueError),
+                                        ([1.0, 2.0, 3.0], DimensionError), ([float("nan")], InvalidValueError)])
+def test_step_methods_of_the_built_in_components_check_their_vectors(bad, error):
+    """The hot-path methods took anything numpy would multiply: ``StaticController([[2.]]).output("x")``
+    raised numpy's ``UFuncTypeError``, ``LTISystem.step([1, 2, 3], w)`` a broadcast ``ValueError``, and a
+    NaN measurement gave a NaN input silently. They now check a vector that is not already a float array
+    of the right length (what the Simulator passes, unchanged and unchecked) and name it."""
+    plant, fir_plant, gain, dynamic, _ = _step_components()
+    u, w, w0 = np.zeros(1), np.zeros(1), np.zeros(fir_plant.n_disturbances)
+    calls = [
+        (lambda: gain.output(bad), "y"), (lambda: gain.update(bad, u), "y"),
+        (lambda: dynamic.output(bad), "y"), (lambda: dynamic.update(bad, u), "y"),
+        (lambda: plant.outputs(bad, w), "u"), (lambda: plant.step(u, bad), "w"),
+        (lambda: fir_plant.outputs(bad, w0), "u"), (lambda: fir_plant.step(bad, w0), "u"),
+    ]
+    for call, name in calls:
+        raised = attempt(call)
+        assert isinstance(raised, error), (name, raised)
+        assert str(raised).startswith(f"{name} "), str(raised)
+
+
+def test_step_methods_take_lists_and_give_the_numpy_model():
+    """Lists and ints are converted, and the results equal the matrices applied by hand."""
+    plant, fir_plant, gain, dynamic, (A, B1, B2, C2) = _step_components()
+    assert gain.output([3]) == pytest.approx([6.0])
+    dynamic.update([1], [0.0])  # xi = 0.5 * 0 + 1 * 1
+    assert dynamic.output([2]) == pytest.approx([2.0 * 1.0 + 0.25 * 2.0])
+    x0 = np.array([1.0, -2.0])
+    y, _ = plant.outputs([1], [2])
+    assert y == pytest.approx(C2 @ x0)
+    plant.step([1], [2])
+    assert plant.state == pytest.approx(A @ x0 + B1 @ [2.0] + B2 @ [1.0])
+    fir_plant.step([1], [])
+    y, _ = fir_plant.outputs([0], [])
+    assert y == pytest.approx([1.0])  # G[1] u[t-1]

@@ -196,6 +196,19 @@ def as_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> flo
     return value
 
 
+def as_step_vector(value: Any, name: str, size: int) -> np.ndarray:
+    """``value`` as the float vector (``u``, ``w``, ``y``) of length ``size`` that one step of a component takes.
+
+    A float array of the right shape (what :class:`~slspy.Simulator` passes) is returned as is, so the
+    check costs nothing per step; anything else is converted and checked by name (:func:`as_vector`), so a
+    string, ``None``, NaN or a vector of the wrong length raises a typed error instead of a numpy one, or a
+    NaN output.
+    """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        return value
+    return as_vector(value, name, size=size)
+
+
 def as_signal(value: Any, name: str, *, hint: str = "", copy: bool = False, vector: bool = True) -> np.ndarray:
     """A 2-D float ``(horizon, dim)`` signal from ``value``; complex or text is refused.
 

@@ -239,19 +239,6 @@ def _check_realization_memory(
     )
 
 
-def _signal(value: Any, name: str, size: int) -> np.ndarray:
-    """``value`` as the float vector ``y`` or ``u`` of length ``size`` a controller's step takes.
-
-    A float array of the right shape (what :class:`~slspy.Simulator` passes) is returned as is, so the
-    check costs nothing per step; anything else is converted and checked by name
-    (:func:`slspy._validation.as_vector`), so a string, ``None`` or a vector of the wrong length raises a
-    typed error instead of a numpy one, or a NaN output.
-    """
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
-        return value
-    return _validation.as_vector(value, name, size=size)
-
-
 def _mark_readonly(value: Any) -> None:
     from slspy.fir import SparseFIRMap
 

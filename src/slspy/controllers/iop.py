@@ -6,8 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from slspy._validation import as_step_vector
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel, _signal
+from slspy.controllers.base import ControllerModel
 from slspy.controllers.linear import StateSpaceController, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import as_fir, stack_taps
@@ -75,10 +76,10 @@ class IOPController(ControllerModel):
         self._recursion.reset()
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self._recursion.output(_signal(y, "y", self.n_measurements))
+        return self._recursion.output(as_step_vector(y, "y", self.n_measurements))
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        self._recursion.update(_signal(y, "y", self.n_measurements))
+        self._recursion.update(as_step_vector(y, "y", self.n_measurements))
 
     @property
     def feedthrough(self) -> np.ndarray:

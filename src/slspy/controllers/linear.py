@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_matrix, as_positive_float, readonly
+from slspy._validation import as_matrix, as_positive_float, as_step_vector, readonly
 from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.exceptions import DimensionError
 from slspy.fir import markov_parameters
@@ -34,10 +34,10 @@ class StaticController(ControllerModel):
         pass
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self.K @ y
+        return self.K @ as_step_vector(y, "y", self.n_measurements)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        pass
+        as_step_vector(y, "y", self.n_measurements)
 
     @property
     def feedthrough(self) -> np.ndarray:
@@ -87,10 +87,10 @@ class StateSpaceController(ControllerModel):
         self._xi = np.zeros(self.n_states)
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self.C @ self._xi + self.D @ y
+        return self.C @ self._xi + self.D @ as_step_vector(y, "y", self.n_measurements)
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        self._xi = self.A @ self._xi + self.B @ y
+        self._xi = self.A @ self._xi + self.B @ as_step_vector(y, "y", self.n_measurements)
 
     @property
     def feedthrough(self) -> np.ndarray:

@@ -7,9 +7,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_flag, as_matrix, readonly
+from slspy._validation import as_flag, as_matrix, as_step_vector, readonly
 from slspy.controllers._innovation import InnovationRecursion
-from slspy.controllers.base import ControllerModel, _check_realization_memory, _signal
+from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
@@ -95,10 +95,10 @@ class SLSStateFeedbackController(ControllerModel):
         self._recursion.reset()
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        return self._recursion.output(_signal(y, "y", self.n_measurements))
+        return self._recursion.output(as_step_vector(y, "y", self.n_measurements))
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
-        self._recursion.update(_signal(y, "y", self.n_measurements))
+        self._recursion.update(as_step_vector(y, "y", self.n_measurements))
 
     @property
     def feedthrough(self) -> np.ndarray:
@@ -202,13 +202,13 @@ class SLSOutputFeedbackController(ControllerModel):
         self._ybar = np.zeros(T * p)  # ybar[t-1], ..., ybar[t-T]
 
     def output(self, y: np.ndarray) -> np.ndarray:
-        y = _signal(y, "y", self.n_measurements)
+        y = as_step_vector(y, "y", self.n_measurements)
         up = self._hux @ self._beta + self._huy @ self._ybar + self._uy0 @ y
         return up if self._mi is None else self._mi @ up
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
         n, p = self.n_states_plant, self.n_measurements
-        y, u = _signal(y, "y", p), _signal(u, "u", self.n_controls)
+        y, u = as_step_vector(y, "y", p), as_step_vector(u, "u", self.n_controls)
         ybar_t = y - self.D22 @ u
         ybars = np.concatenate([ybar_t, self._ybar[:-p]]) if p else self._ybar
         beta_next = -self._hxx @ self._beta[: (self.horizon - 1) * n] - self._hxy @ ybars

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from slspy._lazy import lazy_module
-from slspy._validation import as_count, as_real, as_real_array, check_memory, readonly
+from slspy._validation import as_count, as_real, as_real_array, as_step_vector, check_memory, readonly
 from slspy.exceptions import DimensionError, InvalidValueError, TruncationWarning
 from slspy.fir import impulse_coefficients, stack_taps
 from slspy.systems.base import SystemModel
@@ -238,8 +238,7 @@ class LTIFIRSystem(SystemModel):
         return np.array(self.G[0])
 
     def outputs(self, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u = np.asarray(u, dtype=float)
-        w = np.asarray(w, dtype=float)
+        u, w = as_step_vector(u, "u", self.n_inputs), as_step_vector(w, "w", self.n_disturbances)
         uh = np.concatenate([u, self._u])
         wh = np.concatenate([w, self._w])
         (gu, gw), (zu, zw) = self._gy, self._gz
@@ -247,10 +246,11 @@ class LTIFIRSystem(SystemModel):
 
     def step(self, u: np.ndarray, w: np.ndarray) -> None:
         m, n_w = self.n_inputs, self.n_disturbances
+        u, w = as_step_vector(u, "u", m), as_step_vector(w, "w", n_w)
         if self._u.size:
-            self._u = np.concatenate([np.asarray(u, dtype=float), self._u[:-m]]) if m else self._u
+            self._u = np.concatenate([u, self._u[:-m]]) if m else self._u
         if self._w.size:
-            self._w = np.concatenate([np.asarray(w, dtype=float), self._w[:-n_w]]) if n_w else self._w
+            self._w = np.concatenate([w, self._w[:-n_w]]) if n_w else self._w
 
     def __repr__(self) -> str:
         return (

@@ -13,6 +13,7 @@ from slspy._validation import (
     as_flag,
     as_matrix,
     as_positive_float,
+    as_step_vector,
     as_vector,
     check_memory,
     readonly,
@@ -201,6 +202,7 @@ class LTISystem(SystemModel):
 
     def outputs(self, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m, x = self._m, self._x
+        u, w = as_step_vector(u, "u", self.n_inputs), as_step_vector(w, "w", self.n_disturbances)
         if self.state_feedback:
             y = x.copy()
         else:
@@ -210,6 +212,7 @@ class LTISystem(SystemModel):
 
     def step(self, u: np.ndarray, w: np.ndarray) -> None:
         m = self._m
+        u, w = as_step_vector(u, "u", self.n_inputs), as_step_vector(w, "w", self.n_disturbances)
         self._x = np.asarray(m["A"] @ self._x + m["B1"] @ w + m["B2"] @ u, dtype=float)
 
     # -- conversions -------------------------------------------------------------
