@@ -31,7 +31,11 @@ Defects found (each test's docstring holds the reproduction):
 - a controller file with a bad argument value was reported as "wrong arguments" (an ``InvalidTypeError`` is
   also a ``TypeError``) (:func:`test_a_controller_record_with_a_bad_value_is_named_a_bad_value`);
 - an IOP mask that empties an equation was explained in SLS's terms, ``Phi_x[1] = I``
-  (:func:`test_iop_mask_that_empties_an_equation_names_the_iop_maps`).
+  (:func:`test_iop_mask_that_empties_an_equation_names_the_iop_maps`);
+- ``solver=`` / ``solver_options=`` were silently unused when a direct path answered, and a named direct
+  path took ``solver_options`` (:func:`test_solver_settings_are_never_silently_unused`);
+- IOP's H2 on a plant whose ``P_zu`` or ``P_yw`` is empty or zero gave ``optimal`` without a warning, and
+  its cvxpy path a misleading solver error (:func:`test_a_blind_iop_objective_warns_and_solves_on_every_path`).
 """
 
 from __future__ import annotations
@@ -889,3 +893,78 @@ def test_a_controller_record_with_a_bad_value_is_named_a_bad_value(tmp_path):
         SLSOutputFeedbackController._from_arguments({**of._init_arguments(), "D22": np.full((2, 2), np.nan)})
     with pytest.raises(DataFileError, match="wrong arguments"):
         SLSStateFeedbackController._from_arguments({**arguments, "bogus": 1.0})
+
+
+def test_solver_settings_are_never_silently_unused():
+    """``solver=`` and ``solver_options=`` configure the cvxpy paths, but ``method="auto"`` could pick a
+    direct path and drop them without a word, and a named direct path took ``solver_options``::
+
+        r = (SLS(horizon=8, solver_options={"no_such_setting": 1}) + H2()).solve(chain(4, sensor_density=1.0))
+        r.info["path"]   # "direct-kkt": the options were never looked at, and nothing said so
+        SLS(horizon=8, method="direct-kkt", solver_options={...})   # accepted, options unused
+
+    Now the result names what it did not use (``info["unused_settings"]``), ``method="cvxpy"`` makes them
+    apply (Clarabel refuses the unknown setting), and a named direct path with them is refused when the
+    algorithm is made. The cvxpy answer with tight tolerances equals the direct one (the reference: the
+    direct KKT solve)."""
+    plant = slspy.systems.chain(4, sensor_density=1.0)
+    tight = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+    plain = (SLS(horizon=8) + H2()).solve(plant)
+    assert plain.info["path"].startswith("direct") and list(plain.info["unused_settings"]) == []
+    given = (SLS(horizon=8, solver="CLARABEL", solver_options=tight) + H2()).solve(plant)
+    assert given.info["path"] == plain.info["path"]
+    assert list(given.info["unused_settings"]) == ["solver", "solver_options"]
+    conic = (SLS(horizon=8, method="cvxpy", solver_options=tight) + H2()).solve(plant)
+    assert list(conic.info["unused_settings"]) == []
+    assert conic.objective_value == pytest.approx(plain.objective_value, rel=1e-7)
+    with pytest.raises(InvalidValueError, match="unrecognized solver setting 'no_such_setting'"):
+        (SLS(horizon=8, method="cvxpy", solver_options={"no_such_setting": 1}) + H2()).solve(plant)
+    for method in ("direct", "direct-kkt"):
+        with pytest.raises(InvalidValueError, match="solver_options applies to the cvxpy paths"):
+            SLS(horizon=8, method=method, solver_options=tight)
+    # IOP: the same record through the shared algorithm
+    fir = _fir_plant(P_zw=np.array([np.eye(2), np.eye(2)]))
+    base = (slspy.iop.IOP(horizon=4, solver_options=tight) + slspy.iop.H2()).solve(fir)
+    assert base.info["path"] == "direct-gram" and list(base.info["unused_settings"]) == ["solver_options"]
+    conic = (slspy.iop.IOP(horizon=4, method="cvxpy", solver_options=tight) + slspy.iop.H2()).solve(fir)
+    assert conic.objective_value == pytest.approx(base.objective_value, rel=1e-7)
+
+
+def _fir_plant(**weights):
+    """``G = z^-1 I + 0.5 z^-2 I`` with the disturbance at the measurement and ``z = u[t-1]`` (or ``weights``)."""
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    base = dict(P_yw=np.array([eye]), P_zu=np.array([zero, eye]), P_zw=np.array([zero]))
+    return slspy.LTIFIRSystem(G=np.array([zero, eye, 0.5 * eye]), **{**base, **weights})
+
+
+@pytest.mark.parametrize("weights, why", [
+    (dict(P_yw=None, P_zu=None, P_zw=None), "no performance outputs"),
+    (dict(P_zu=np.zeros((2, 2, 2))), "P_zu = 0"),
+    (dict(P_yw=np.zeros((1, 2, 2))), "P_yw = 0"),
+])
+def test_a_blind_iop_objective_warns_and_solves_on_every_path(weights, why):
+    """IOP's H2 on a plant whose ``P_zu`` or ``P_yw`` is empty or zero sees nothing of ``Y`` (item 4 of the
+    reliability issue, so far checked for SLS only): ``direct-gram`` reported ``optimal 0.0`` without a
+    word, and the cvxpy path failed with a misleading error::
+
+        fir = slspy.LTIFIRSystem(G=np.array([np.zeros((2, 2)), np.eye(2), 0.5 * np.eye(2)]))  # no z, no w
+        (IOP(horizon=4, method="cvxpy") + iop.H2()).solve(fir)
+        # InvalidValueError: bad solver or solver options for CLARABEL: Cannot combine empty list of tensors
+
+    Now both paths warn ``DegenerateProblemWarning`` naming the cause, and both return the constant,
+    ``sum ||P_zw[k]||_F^2`` (computed here from the plant)."""
+    fir = _fir_plant(**weights)
+    constant = float(np.sum(np.asarray(fir.P_zw) ** 2))
+    for method in ("auto", "cvxpy"):
+        with pytest.warns(slspy.DegenerateProblemWarning, match=why):
+            result = (slspy.iop.IOP(horizon=4, method=method) + slspy.iop.H2()).solve(fir)
+        assert result.objective_value == pytest.approx(constant, abs=1e-9)
+
+
+def test_a_seeing_iop_objective_does_not_warn():
+    """The plant above with ``z = w[t] + w[t-1] + u[t-1]``: no warning, both paths agree, and the cost is at
+    least ``||P_zw[0]||_F^2 = 2`` (the input reaches z one step late, so tap 0 cannot be cancelled)."""
+    fir = _fir_plant(P_zw=np.array([np.eye(2), np.eye(2)]))
+    values = [(slspy.iop.IOP(horizon=4, method=m) + slspy.iop.H2()).solve(fir).objective_value
+              for m in ("auto", "cvxpy")]
+    assert values[0] >= 2.0 - 1e-9 and values[1] == pytest.approx(values[0], rel=1e-6)

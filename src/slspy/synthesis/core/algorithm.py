@@ -56,7 +56,11 @@ class ModularAlgorithm(SynthesisAlgorithm):
     solver : str, optional
         A cvxpy solver for the cvxpy paths (default Clarabel).
     solver_options : dict, optional
-        Passed to the cvxpy solver.
+        Passed to the cvxpy solver. Both settings are for the cvxpy paths: a
+        direct path that ``method="auto"`` picks does not use them, and
+        ``result.info["unused_settings"]`` then names them; pass
+        ``method="cvxpy"`` to make them apply. Naming a direct path together
+        with either is an error.
     method : str or SolvePath, default "auto"
         ``"auto"``: the cheapest path that applies; ``"direct"`` / ``"cvxpy"``:
         the cheapest of that family; a path's name (``"direct-kkt"``, ...) or a
@@ -311,6 +315,17 @@ class ModularAlgorithm(SynthesisAlgorithm):
             return None if path.name == self.method else f"method={self.method!r} was requested"
         return None
 
+    def unused_settings(self, path: SolvePath) -> list[str]:
+        """The settings the user gave that ``path`` does not use (``result.info["unused_settings"]``).
+
+        ``solver=`` and ``solver_options=`` configure the cvxpy paths: they apply when ``method="auto"`` picks
+        one, and a direct path (slspy's own linear algebra) that answers instead leaves them unused, which the
+        result then records. A direct path named together with them is refused when the algorithm is made.
+        """
+        if path.family != "direct":
+            return []
+        return [name for name, value in (("solver", self.solver), ("solver_options", self.solver_options)) if value]
+
     # -- the workflow -------------------------------------------------------------------
     def design(self, system: Any) -> Any:
         return self._solve_checked(system).controller
@@ -438,6 +453,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
+            info["unused_settings"] = self.unused_settings(path)
             info["rejected"] = dict(rejected)
             info["estimates"] = {p.name: c.seconds for _, _, p, c in ranked}
             build = solution.built_at - t0

@@ -125,6 +125,8 @@ class GramForm:
             U = np.sqrt(lam[keep])[:, None] * V[:, keep].T
             b = (V[:, keep].T @ self.g) / np.sqrt(lam[keep])
         offset = self.c0 - float(b @ b)
+        if U.shape[0] == 0:  # H = 0: a constant (a blind objective, which the algorithm warns about)
+            return cp.Constant(offset) + 0.0 * cp.sum(phi.variable[:n]) if n else cp.Constant(offset)
         return cp.sum_squares(U @ phi.variable[:n] + b) + offset
 
 

@@ -14,6 +14,7 @@ from slspy._lazy import lazy_module
 from slspy._validation import check_memory
 from slspy.controllers.iop import IOPController
 from slspy.exceptions import (
+    DegenerateProblemWarning,
     DimensionError,
     InfeasibleError,
     InvalidValueError,
@@ -23,7 +24,7 @@ from slspy.exceptions import (
 from slspy.fir import as_fir, fir_product
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.kkt import solve_dense_equality_qp
-from slspy.synthesis.core.modules import Constraint
+from slspy.synthesis.core.modules import Constraint, Weighted
 from slspy.synthesis.core.paths import Cost, CvxpyPath, Solution, SolvePath, not_quadratic_reason
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.core.quadratic import GramForm
@@ -142,6 +143,16 @@ class IOP(ModularAlgorithm):
             raise NotSupportedError(f"IOP needs an LTIFIRSystem; got {type(system).__name__}.")
         if system.n_inputs == 0 or system.n_outputs == 0:
             raise InvalidValueError("the system has no control inputs or no measurements; there is nothing to design.")
+        for module in self.objectives:
+            reason = _blind_reason(module, system)
+            if reason is not None:
+                warnings.warn(
+                    f"{module!r} is identically constant on this system: {reason}. Every achievable controller is "
+                    "then optimal; give the plant disturbances and performance outputs (P_yw, P_zu, P_zw), or "
+                    "pass the weights to the objective.",
+                    DegenerateProblemWarning,
+                    stacklevel=4,
+                )
 
     def map_shapes(self, system: LTIFIRSystem) -> dict[str, tuple[int, int]]:
         return {"Y": (system.n_inputs, system.n_outputs)}
@@ -228,6 +239,25 @@ class IOP(ModularAlgorithm):
                 stacklevel=3,
             )
         return super()._solve_checked(system)
+
+
+def _blind_reason(module: Any, system: LTIFIRSystem) -> str | None:
+    """Why an objective on ``P_zw + P_zu Y P_yw`` (a module with ``P_*`` weights) cannot see ``Y``, or ``None``."""
+    while isinstance(module, Weighted):
+        module = module.module
+    weights = getattr(module, "weights", None)
+    if not isinstance(weights, dict) or not {"P_zu", "P_yw"} <= set(weights):
+        return None
+    P_zu, P_yw = (np.asarray(getattr(system, k) if weights[k] is None else weights[k]) for k in ("P_zu", "P_yw"))
+    if P_zu.shape[-2] == 0:
+        return "there are no performance outputs z (P_zu has 0 rows)"
+    if P_yw.shape[-1] == 0:
+        return "there are no disturbances w (P_yw has 0 columns)"
+    if not np.any(P_zu):
+        return "the performance output z does not depend on the input (P_zu = 0)"
+    if not np.any(P_yw):
+        return "the disturbance w does not reach the measurement (P_yw = 0)"
+    return None
 
 
 class GramPath(SolvePath):
