@@ -268,7 +268,9 @@ def test_iop_support_mask_refuses_bad_masks(mask):
 
 def test_iop_support_mask_numeric_masks_still_work():
     """0/1 masks are still masks: the solve with ``[[1, 0], [0, 1]]`` equals the one with booleans."""
-    plant = slspy.LTIFIRSystem(G=np.array([np.zeros((2, 2)), np.eye(2), 0.5 * np.eye(2)]))
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    plant = slspy.LTIFIRSystem(G=np.array([zero, eye, 0.5 * eye]), P_yw=np.array([eye]),
+                               P_zu=np.array([zero, eye]), P_zw=np.array([eye, eye]))  # an objective that sees Y
     numeric = (slspy.iop.IOP(horizon=4) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": [[1, 0], [0, 1]]}))
     boolean = (slspy.iop.IOP(horizon=4) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)}))
     a, b = numeric.solve(plant), boolean.solve(plant)
