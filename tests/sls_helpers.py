@@ -71,3 +71,24 @@ def assert_output_feedback_realization(system, result, *, sigma: float, horizon:
     np.testing.assert_allclose(u[:, :n], np.transpose(maps["ux"], (0, 2, 1)), atol=atol)
     np.testing.assert_allclose(x[:, n:], sigma * np.transpose(maps["xy"], (0, 2, 1)), atol=atol)
     np.testing.assert_allclose(u[:, n:], sigma * np.transpose(maps["uy"], (0, 2, 1)), atol=atol)
+
+
+def random_plant(n, m, p, *, rho, seed, sigma=0.5, correlated=False, D22=False, D11=False):
+    """``B1 = [I 0]``, ``D21 = [0 sigma I]``, diagonal Q and R (or perturbed, correlated weights)."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n))
+    A *= rho / max(abs(np.linalg.eigvals(A)))
+    B2, C2 = rng.normal(size=(n, m)), rng.normal(size=(p, n))
+    B1 = np.hstack([np.eye(n), np.zeros((n, p))])
+    D21 = np.hstack([np.zeros((p, n)), sigma * np.eye(p)])
+    C1 = np.vstack([np.diag(rng.uniform(0.7, 1.5, n)), np.zeros((m, n))])
+    D12 = np.vstack([np.zeros((n, m)), np.diag(rng.uniform(0.7, 1.5, m))])
+    if correlated:
+        C1, D12 = C1 + 0.3 * rng.normal(size=C1.shape), D12 + 0.2 * rng.normal(size=D12.shape)
+        B1, D21 = B1 + 0.3 * rng.normal(size=B1.shape), D21 + 0.2 * rng.normal(size=D21.shape)
+    extra = {}
+    if D22:
+        extra["D22"] = rng.normal(size=(p, m))
+    if D11:
+        extra["D11"] = 0.1 * rng.normal(size=(C1.shape[0], B1.shape[1]))
+    return slspy.LTISystem(A=A, B1=B1, B2=B2, C1=C1, D12=D12, C2=C2, D21=D21, state_feedback=False, **extra)

@@ -49,6 +49,7 @@ import numpy as np
 import pytest
 import scipy.linalg as la
 import scipy.sparse as sp
+from sls_helpers import conv, random_plant
 
 import slspy
 import slspy.iop
@@ -66,27 +67,6 @@ def nothing_printed(capsys):
 
 
 # -- references written here ---------------------------------------------------------------------------
-
-
-def plant(n, m, p, *, rho, seed, sigma=0.5, correlated=False, D22=False, D11=False) -> slspy.LTISystem:
-    """A random output-feedback plant: ``B1 = [I 0]``, ``D21 = [0 sigma I]``, or perturbed (correlated)."""
-    rng = np.random.default_rng(seed)
-    A = rng.normal(size=(n, n))
-    A *= rho / max(abs(np.linalg.eigvals(A)))
-    B2, C2 = rng.normal(size=(n, m)), rng.normal(size=(p, n))
-    B1 = np.hstack([np.eye(n), np.zeros((n, p))])
-    D21 = np.hstack([np.zeros((p, n)), sigma * np.eye(p)])
-    C1 = np.vstack([np.eye(n), np.zeros((m, n))])
-    D12 = np.vstack([np.zeros((n, m)), np.eye(m)])
-    if correlated:  # C1'D12 != 0 and B1 D21' != 0
-        B1, D21 = B1 + 0.3 * rng.normal(size=B1.shape), D21 + 0.2 * rng.normal(size=D21.shape)
-        C1, D12 = C1 + 0.3 * rng.normal(size=C1.shape), D12 + 0.2 * rng.normal(size=D12.shape)
-    extra = {}
-    if D22:
-        extra["D22"] = rng.normal(size=(p, m))
-    if D11:
-        extra["D11"] = 0.1 * rng.normal(size=(C1.shape[0], B1.shape[1]))
-    return slspy.LTISystem(A=A, B1=B1, B2=B2, C1=C1, D12=D12, C2=C2, D21=D21, state_feedback=False, **extra)
 
 
 def lqg_reference(system: slspy.LTISystem) -> float:
@@ -162,14 +142,6 @@ def designed_impulses(system: slspy.LTISystem, maps, horizon: int):
     return x, u
 
 
-def reference_fir_product(a, b):
-    out = np.zeros((a.shape[0] + b.shape[0] - 1, a.shape[1], b.shape[2]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            out[i + j] += a[i] @ b[j]
-    return out
-
-
 def markov(A, B, C, D, taps: int) -> np.ndarray:
     A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
     out, power = [D], np.eye(A.shape[0])
@@ -230,7 +202,7 @@ LQG_CASES = {
 @pytest.mark.parametrize("name", list(LQG_CASES))
 def test_long_horizon_output_feedback_h2_equals_the_lqg_cost(name):
     """``SLS(horizon=60) + H2()`` and ``slspy.LQG()`` against the two-DARE reference, to 1e-10."""
-    system = plant(**LQG_CASES[name])
+    system = random_plant(**LQG_CASES[name])
     reference = lqg_reference(system)
     assert slspy.LQG().solve(system).objective_value == pytest.approx(reference, rel=1e-11)
     result = (SLS(horizon=60) + H2()).solve(system)
@@ -242,7 +214,7 @@ def test_long_horizon_output_feedback_h2_equals_the_lqg_cost(name):
                                   "tall C2 (1 input, 6 sensors)"])
 def test_lqg_controller_closes_the_loop_to_its_reported_cost(name):
     """The LQG controller's loop, built here from its (A, B, C, D) and the plant, has the reported H2 cost."""
-    system = plant(**LQG_CASES[name])
+    system = random_plant(**LQG_CASES[name])
     result = slspy.LQG().solve(system)
     K = result.controller
     d = system.dense
@@ -266,7 +238,7 @@ def test_lqg_controller_closes_the_loop_to_its_reported_cost(name):
 @pytest.mark.parametrize("method", ["auto", "direct-kkt", "cvxpy"])
 def test_every_path_realizes_its_maps_by_brute_force(name, method):
     """General ``B1``, ``D21`` (not ``[I 0]``) and ``D22``: the simulated impulse responses are the maps."""
-    system = plant(**LQG_CASES[name])
+    system = random_plant(**LQG_CASES[name])
     horizon = 8
     result = (SLS(horizon=horizon, method=method) + H2()).solve(system)
     x, u, _ = brute_force_impulses(system, result.controller, horizon + 6)
@@ -283,7 +255,7 @@ def test_every_path_realizes_its_maps_by_brute_force(name, method):
 
 def test_simulator_agrees_with_the_brute_force_loop():
     """``slspy.Simulator`` with impulse noise on ``w_j`` gives the same ``x``, ``u`` as the loop written here."""
-    system = plant(**LQG_CASES["unstable, D11 and D22"])
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
     result = (SLS(horizon=10) + H2()).solve(system)
     x, u, _ = brute_force_impulses(system, result.controller, 14)
     for j in (0, 3, 6):
@@ -305,7 +277,7 @@ IOP_CASES = {
 
 @pytest.mark.parametrize("name", list(IOP_CASES))
 def test_iop_h2_on_stable_plants_equals_the_lqg_cost(name):
-    system = plant(**IOP_CASES[name])
+    system = random_plant(**IOP_CASES[name])
     fir = slspy.LTIFIRSystem.from_lti(system, taps=60)
     result = (slspy.IOP(horizon=40) + slspy.iop.H2()).solve(fir)
     assert result.objective_value == pytest.approx(lqg_reference(system), rel=1e-10)
@@ -314,16 +286,16 @@ def test_iop_h2_on_stable_plants_equals_the_lqg_cost(name):
 @pytest.mark.parametrize("name", ["correlated", "D11 and D22 (G[0] != 0)"])
 def test_iop_controller_realizes_y_and_x_by_brute_force(name):
     """On the state-space plant: ``u = Y P_yw w`` and ``y = X P_yw w`` (products by a double loop here)."""
-    system = plant(**IOP_CASES[name])
+    system = random_plant(**IOP_CASES[name])
     fir = slspy.LTIFIRSystem.from_lti(system, taps=50)
     result = (slspy.IOP(horizon=10) + slspy.iop.H2()).solve(fir)
     _, u, y = brute_force_impulses(system, result.controller, 30)
-    np.testing.assert_allclose(u, reference_fir_product(result.maps["Y"], fir.P_yw)[:30], atol=1e-12)
-    np.testing.assert_allclose(y, reference_fir_product(result.maps["X"], fir.P_yw)[:30], atol=1e-12)
+    np.testing.assert_allclose(u, conv(result.maps["Y"], fir.P_yw)[:30], atol=1e-12)
+    np.testing.assert_allclose(y, conv(result.maps["X"], fir.P_yw)[:30], atol=1e-12)
 
 
 def test_iop_concurrent_solves_equal_serial_ones():
-    firs = [slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.6, seed=s), taps=80) for s in range(4)]
+    firs = [slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.6, seed=s), taps=80) for s in range(4)]
     algorithm = slspy.IOP(horizon=10) + slspy.iop.H2()
     serial = [algorithm.solve(f) for f in firs]
     with ThreadPoolExecutor(4) as pool:
@@ -335,7 +307,7 @@ def test_iop_concurrent_solves_equal_serial_ones():
 
 
 def test_output_feedback_concurrent_solves_on_one_system_and_every_path():
-    system = plant(**LQG_CASES["unstable, D11 and D22"])
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
     for method in ("auto", "direct-kkt"):
         algorithm = SLS(horizon=8, method=method) + H2()
         serial = algorithm.solve(system)
@@ -355,7 +327,7 @@ def test_to_control_closes_the_loop_to_the_designed_maps(name, tmp_path):
     """``control.feedback(G, K, sign=+1)`` is the map from a disturbance at the plant input to ``y``:
     ``y = C2 (Phi_xx B2 + Phi_xy D22) + D22 (Phi_ux B2 + Phi_uy D22) + D22`` (coefficient by coefficient)."""
     control = pytest.importorskip("control")
-    system = plant(**LQG_CASES[name])
+    system = random_plant(**LQG_CASES[name])
     d = system.dense
     B2, C2, D22 = d("B2"), d("C2"), d("D22")
     G = control.ss(d("A"), B2, C2, D22, dt=True)
@@ -383,7 +355,7 @@ def test_to_control_closes_the_loop_to_the_designed_maps(name, tmp_path):
 def test_iop_to_control_closes_the_loop_and_files_keep_it(tmp_path):
     """``feedback(G, K, +1)`` from ``d_u`` to ``y`` is ``W = G + G Y G`` (the IOP map), to rounding."""
     control = pytest.importorskip("control")
-    system = plant(**IOP_CASES["D11 and D22 (G[0] != 0)"])
+    system = random_plant(**IOP_CASES["D11 and D22 (G[0] != 0)"])
     fir = slspy.LTIFIRSystem.from_lti(system, taps=40)
     result = (slspy.IOP(horizon=6) + slspy.iop.H2()).solve(fir)
     Gf = fir.to_lti()
@@ -391,7 +363,7 @@ def test_iop_to_control_closes_the_loop_and_files_keep_it(tmp_path):
     G = control.ss(d("A"), d("B2"), d("C2"), d("D22"), dt=True)
     loop = control.feedback(G, result.controller.to_control(system=fir), sign=+1)
     W = fir.G.copy()
-    W = reference_fir_product(reference_fir_product(fir.G, result.maps["Y"]), fir.G)
+    W = conv(conv(fir.G, result.maps["Y"]), fir.G)
     W[: fir.G.shape[0]] += fir.G
     got = markov(loop.A, loop.B, loop.C, loop.D, W.shape[0] + 3)
     np.testing.assert_allclose(got, padded(W, W.shape[0] + 3), atol=1e-10)
@@ -465,7 +437,7 @@ def test_lqg_refuses_weights_that_are_not_positive_semidefinite(kwargs, what):
     The joint matrices ``[[Q, N], [N', R]]`` and ``[[W, S], [S', V]]`` are now checked (the reference:
     their eigenvalues computed here are negative).
     """
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     d = system.dense
     Q, R, N = (kwargs.get(k, v) for k, v in (("Q", d("C1").T @ d("C1")), ("R", d("D12").T @ d("D12")),
                                             ("N", d("C1").T @ d("D12"))))
@@ -485,7 +457,7 @@ def test_a_non_symmetric_weight_is_named():
     """Reproduction: ``slspy.LQG(Q=np.eye(3) + np.triu(M, 1)).solve(plant)`` raised "the control Riccati
     equation has no stabilizing solution (Matrix q should be symmetric/hermitian.); check
     stabilizability/detectability ...": the advice pointed at the plant, not at ``Q``."""
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     Q = np.eye(3) + np.triu(np.ones((3, 3)), 1)
     with pytest.raises(InvalidValueError, match=r"Q must be symmetric.*\(Q \+ Q'\) / 2") as info:
         slspy.LQG(Q=Q).solve(system)
@@ -501,7 +473,7 @@ def test_a_non_symmetric_weight_is_named():
 
 def test_lqg_accepts_valid_given_weights():
     """Positive semidefinite overrides, a singular V (D21 = 0 plants), sparse weights: solved as scipy does."""
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     d = system.dense
     result = slspy.LQG(Q=2 * np.eye(3), W=np.eye(3), V=np.eye(2), S=np.zeros((3, 2))).solve(system)
     P = la.solve_discrete_are(d("A"), d("B2"), 2 * np.eye(3), d("D12").T @ d("D12"))
@@ -527,7 +499,7 @@ def test_two_sided_time_estimate_is_honest():
     missing, so a long horizon was about 300 times faster on paper. Here a shorter horizon, measured: the
     estimate is within a factor of 10 either way (it was 140 times too low at T = 5000).
     """
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     algorithm = SLS(horizon=4000) + H2()
     (row,) = [r for r in algorithm.plan(system) if r["path"] == "direct-twosided"]
     started = time.perf_counter()
@@ -542,7 +514,7 @@ def test_two_sided_time_estimate_is_honest():
 def test_two_sided_memory_estimate_covers_its_measured_peak(dims, horizon):
     """Reproduction: on 3 states at ``T = 3000`` ``plan`` said 8.5 MB, the solve peaked at 10.6 MB (tracemalloc);
     the block Cholesky factors' per-step arrays were not counted. Now peak <= estimate <= 2 peak."""
-    system = plant(*dims, rho=0.8, seed=1)
+    system = random_plant(*dims, rho=0.8, seed=1)
     algorithm = SLS(horizon=horizon) + H2()
     algorithm.solve(system)  # imports and caches first
     (row,) = [r for r in algorithm.plan(system) if r["path"] == "direct-twosided"]
@@ -569,7 +541,7 @@ def test_huge_requests_are_refused_at_once():
     well under a second each, with the paths' reasons; ``plan`` says the same without solving."""
     eye = sp.eye_array(3000, format="csr")
     big = slspy.LTISystem(A=0.5 * eye, B1=eye, B2=eye, C1=eye, D12=eye, C2=eye, D21=eye)
-    small = plant(3, 2, 2, rho=0.8, seed=1)
+    small = random_plant(3, 2, 2, rho=0.8, seed=1)
     for system, horizon in ((big, 50), (small, 10**9)):
         algorithm = SLS(horizon=horizon) + H2()
         started = time.perf_counter()
@@ -582,7 +554,7 @@ def test_huge_requests_are_refused_at_once():
     with pytest.raises(slspy.ResourceLimitError, match="support patterns of 4 maps over 1000000001 taps"):
         local.solve(chain_with_sensors(6, list(range(6))))
     assert time.perf_counter() - started < 5.0
-    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
     with pytest.raises(slspy.ResourceLimitError, match="direct-gram"):
         (slspy.IOP(horizon=10**5) + slspy.iop.H2()).solve(fir)
 
@@ -592,7 +564,7 @@ def test_huge_requests_are_refused_at_once():
 
 @pytest.fixture(scope="module")
 def of_maps():
-    result = (SLS(horizon=5) + H2()).solve(plant(3, 2, 2, rho=0.8, seed=1))
+    result = (SLS(horizon=5) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1))
     return {f"phi_{k}": np.asarray(v) for k, v in result.maps.items()}
 
 
@@ -650,20 +622,20 @@ def test_bad_horizons(algorithm, horizon, error):
 def test_horizon_one_is_refused_with_the_deadbeat_index_or_solved():
     """SLS output feedback at ``T = 1`` is infeasible for a plant that needs 2 steps (typed, with the fix);
     IOP at ``T = 1`` is a valid (short) design whose maps satisfy achievability."""
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     with pytest.raises(slspy.InfeasibleError, match="horizon >= 2"):
         (SLS(horizon=1) + H2()).solve(system)
-    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
     result = (slspy.IOP(horizon=1) + slspy.iop.H2()).solve(fir)
     X = np.zeros(result.maps["X"].shape)
     X[0] = np.eye(2)
-    X += padded(reference_fir_product(fir.G, result.maps["Y"]), X.shape[0])
+    X += padded(conv(fir.G, result.maps["Y"]), X.shape[0])
     np.testing.assert_allclose(result.maps["X"], X, atol=1e-14)
 
 
 def test_wrong_systems_and_modules():
-    system = plant(3, 2, 2, rho=0.8, seed=1)
-    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
     with pytest.raises(NotSupportedError, match="LTIFIRSystem.from_lti"):
         (slspy.IOP(horizon=3) + slspy.iop.H2()).solve(system)
     with pytest.raises(NotSupportedError, match="SLS needs an LTISystem"):
@@ -682,7 +654,7 @@ def test_wrong_systems_and_modules():
 def test_a_plant_without_measurements_is_refused_with_the_reason():
     """``state_feedback=False`` with neither ``C2`` nor ``D21``: no measurement at all. SLS cannot make the loop
     FIR (typed InfeasibleError naming (A, C2)); IOP says there is nothing to design."""
-    system = plant(3, 2, 2, rho=0.8, seed=1)
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
     d = system.dense
     blind = slspy.LTISystem(A=d("A"), B1=d("B1")[:, :3], B2=d("B2"), C1=d("C1"), D12=d("D12"), state_feedback=False)
     assert blind.n_outputs == 0
@@ -700,14 +672,14 @@ def test_a_plant_without_measurements_is_refused_with_the_reason():
 ])
 def test_lqg_bad_arguments_are_typed(name, bad, error):
     with pytest.raises(error, match=name):
-        slspy.LQG(**{name: bad}).solve(plant(3, 2, 2, rho=0.8, seed=1))
+        slspy.LQG(**{name: bad}).solve(random_plant(3, 2, 2, rho=0.8, seed=1))
 
 
 def test_iop_mask_that_empties_an_equation_names_the_iop_maps():
     """Reproduction: ``(IOP(horizon=3) + iop.H2() + iop.SupportMask({"X": np.zeros((2, 2), bool)})).solve(fir)``
     said "... (for example Phi_x[1] = I needs the diagonal)": SLS's maps, in an IOP problem. ``X[0] = I``
     when ``G[0] = 0`` (checked here from the plant), so a mask without X's diagonal is infeasible."""
-    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
     assert not np.any(fir.G[0])
     algorithm = slspy.IOP(horizon=3) + slspy.iop.H2() + slspy.iop.SupportMask({"X": np.zeros((2, 2), dtype=bool)})
     with pytest.raises(slspy.InfeasibleError, match=r"in IOP, a mask on X or Z must keep the diagonal of X\[0\]"):
@@ -725,7 +697,7 @@ def test_other_objectives_in_output_feedback_against_a_frequency_grid_and_row_su
     controllers realize their maps by brute force."""
     from slspy.sls import L1, HInf
 
-    system = plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    system = random_plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
     module = HInf() if objective == "HInf" else L1()
     result = (SLS(horizon=6) + module).solve(system)
     d = system.dense
@@ -765,12 +737,12 @@ def test_controller_steps_check_the_measurement(kind, bad, error, pattern):
     converted and checked by name. The results equal a run with the same values given as float arrays.
     """
     if kind == "iop":
-        fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+        fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
         controller = (slspy.IOP(horizon=4) + slspy.iop.H2()).solve(fir).controller
     elif kind == "sls-state":
         controller = (SLS(horizon=5) + H2()).solve(slspy.systems.chain(2)).controller
     else:
-        controller = (SLS(horizon=5) + H2()).solve(plant(3, 2, 2, rho=0.8, seed=1)).controller
+        controller = (SLS(horizon=5) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1)).controller
     p = controller.n_measurements
     if isinstance(bad, str) and bad == "3-long":
         bad = np.ones(p + 1)
@@ -803,12 +775,12 @@ def test_lqg_noise_overrides_design_for_the_given_covariances():
     predictor and feed-forward used ``B1 D21'`` instead of the given ``S``. Now a design with overrides is the
     design for a plant with those covariances, checked against the two-DARE reference written here.
     """
-    base = plant(3, 2, 2, rho=0.8, seed=1)
+    base = random_plant(3, 2, 2, rho=0.8, seed=1)
     d = base.dense
     scaled = base.with_matrices(B1=np.sqrt(2) * d("B1"))
     given = slspy.LQG(W=2 * np.eye(3)).solve(base)
     assert given.objective_value == pytest.approx(lqg_reference(scaled), rel=1e-10)
-    correlated = plant(3, 2, 2, rho=0.8, seed=1, correlated=True)
+    correlated = random_plant(3, 2, 2, rho=0.8, seed=1, correlated=True)
     dc = correlated.dense
     same_weights = base.with_matrices(C1=dc("C1"), D12=dc("D12"))
     B1, D21 = dc("B1"), dc("D21")
@@ -829,7 +801,7 @@ def test_iop_huge_horizons_are_refused_before_the_mask_is_built():
 
     The variable count now needs no mask when no constraint restricts ``Y``, and the mask's size is checked
     before it is allocated (a ``ResourceLimitError`` naming it)."""
-    fir = slspy.LTIFIRSystem.from_lti(plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
     for horizon in (10**9, 10**10):
         started = time.perf_counter()
         with pytest.raises(slspy.ResourceLimitError, match="direct-gram: needs about"):
@@ -856,7 +828,7 @@ def test_weights_near_the_float_range_give_a_typed_error(Q):
 @pytest.mark.parametrize("weights", ["C1", "B1 and D21", "D12"])
 def test_h2_weights_in_output_feedback_equal_lqg_on_the_reweighted_plant(weights):
     """``H2(C1=2 C1)`` etc. at ``T = 60`` equals the two-DARE LQG cost of the plant with those matrices."""
-    system = plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    system = random_plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
     d = system.dense
     given = {"C1": dict(C1=2 * d("C1")), "B1 and D21": dict(B1=2 * d("B1"), D21=2 * d("D21")),
              "D12": dict(D12=3 * d("D12"))}[weights]
@@ -865,7 +837,7 @@ def test_h2_weights_in_output_feedback_equal_lqg_on_the_reweighted_plant(weights
 
 
 def test_lqg_result_save_and_load_keep_it_exactly(tmp_path):
-    system = plant(**LQG_CASES["unstable, D11 and D22"])
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
     result = slspy.LQG().solve(system)
     loaded = slspy.SynthesisResult.load(result.save(os.fspath(tmp_path / "lqg")))
     assert loaded.objective_value == result.objective_value
@@ -888,7 +860,7 @@ def test_a_controller_record_with_a_bad_value_is_named_a_bad_value(tmp_path):
     arguments = controller._init_arguments()
     with pytest.raises(DataFileError, match="does not make a valid controller .*sparse must be True or False"):
         SLSStateFeedbackController._from_arguments({**arguments, "sparse": np.ones(3)})
-    of = (SLS(horizon=4) + H2()).solve(plant(3, 2, 2, rho=0.8, seed=1)).controller
+    of = (SLS(horizon=4) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1)).controller
     with pytest.raises(DataFileError, match="does not make a valid controller .*D22 contains NaN"):
         SLSOutputFeedbackController._from_arguments({**of._init_arguments(), "D22": np.full((2, 2), np.nan)})
     with pytest.raises(DataFileError, match="wrong arguments"):
@@ -956,9 +928,13 @@ def test_a_blind_iop_objective_warns_and_solves_on_every_path(weights, why):
     fir = _fir_plant(**weights)
     constant = float(np.sum(np.asarray(fir.P_zw) ** 2))
     for method in ("auto", "cvxpy"):
-        with pytest.warns(slspy.DegenerateProblemWarning, match=why):
+        with pytest.warns(slspy.DegenerateProblemWarning, match=why) as record:
             result = (slspy.iop.IOP(horizon=4, method=method) + slspy.iop.H2()).solve(fir)
         assert result.objective_value == pytest.approx(constant, abs=1e-9)
+        assert record[0].filename == __file__  # the warning points at the user's call
+    with pytest.warns(slspy.DegenerateProblemWarning) as record:  # SLS's, through the same method
+        (SLS(horizon=4) + H2()).solve(slspy.LTISystem(A=0.5 * np.eye(2), B2=np.eye(2), C1=np.eye(2)))
+    assert record[0].filename == __file__
 
 
 def test_a_seeing_iop_objective_does_not_warn():

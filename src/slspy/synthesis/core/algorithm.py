@@ -12,12 +12,15 @@ from __future__ import annotations
 import inspect
 import numbers
 import time
+import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
 
 from slspy._validation import as_count, check_quiet
 from slspy.exceptions import (
+    DegenerateProblemWarning,
     InfeasibleError,
     InvalidValueError,
     NotSupportedError,
@@ -314,6 +317,20 @@ class ModularAlgorithm(SynthesisAlgorithm):
         if self.method != "auto":
             return None if path.name == self.method else f"method={self.method!r} was requested"
         return None
+
+    def warn_blind_objectives(self, system: Any, reason_of: Callable[[Any, Any], str | None], signals: str) -> None:
+        """Warn :class:`~slspy.DegenerateProblemWarning` for each objective ``reason_of(module, system)`` finds
+        constant on ``system`` (``signals``: the plant data that would give it something to see)."""
+        for module in self.objectives:
+            reason = reason_of(module, system)
+            if reason is not None:
+                warnings.warn(
+                    f"{module!r} is identically constant on this system: {reason}. Every achievable controller is "
+                    f"then optimal; give the plant disturbances and performance outputs ({signals}), or pass the "
+                    "weights to the objective.",
+                    DegenerateProblemWarning,
+                    stacklevel=4,
+                )
 
     def unused_settings(self, path: SolvePath) -> list[str]:
         """The settings the user gave that ``path`` does not use (``result.info["unused_settings"]``).

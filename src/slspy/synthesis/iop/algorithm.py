@@ -14,7 +14,6 @@ from slspy._lazy import lazy_module
 from slspy._validation import check_memory
 from slspy.controllers.iop import IOPController
 from slspy.exceptions import (
-    DegenerateProblemWarning,
     DimensionError,
     InfeasibleError,
     InvalidValueError,
@@ -143,16 +142,7 @@ class IOP(ModularAlgorithm):
             raise NotSupportedError(f"IOP needs an LTIFIRSystem; got {type(system).__name__}.")
         if system.n_inputs == 0 or system.n_outputs == 0:
             raise InvalidValueError("the system has no control inputs or no measurements; there is nothing to design.")
-        for module in self.objectives:
-            reason = _blind_reason(module, system)
-            if reason is not None:
-                warnings.warn(
-                    f"{module!r} is identically constant on this system: {reason}. Every achievable controller is "
-                    "then optimal; give the plant disturbances and performance outputs (P_yw, P_zu, P_zw), or "
-                    "pass the weights to the objective.",
-                    DegenerateProblemWarning,
-                    stacklevel=4,
-                )
+        self.warn_blind_objectives(system, _blind_reason, "P_yw, P_zu, P_zw")
 
     def map_shapes(self, system: LTIFIRSystem) -> dict[str, tuple[int, int]]:
         return {"Y": (system.n_inputs, system.n_outputs)}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
@@ -10,7 +9,7 @@ import scipy.sparse as sp
 
 from slspy._validation import as_flag, check_memory
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
-from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError, NotSupportedError
+from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
@@ -180,16 +179,7 @@ class SLS(ModularAlgorithm):
             if not ok:
                 kind = "state" if system.state_feedback else "output"
                 raise NotSupportedError(f"{module!r} does not support {kind}-feedback systems.")
-        for module in self.objectives:
-            reason = blind_objective_reason(module, system)
-            if reason is not None:
-                warnings.warn(
-                    f"{module!r} is identically constant on this system: {reason}. Every achievable controller is "
-                    "then optimal; give the system disturbances and performance outputs (B1, C1, D12, and D21 "
-                    "in output feedback), or pass the weights to the objective.",
-                    DegenerateProblemWarning,
-                    stacklevel=4,
-                )
+        self.warn_blind_objectives(system, blind_objective_reason, "B1, C1, D12, and D21 in output feedback")
 
     def map_shapes(self, system: LTISystem) -> dict[str, tuple[int, int]]:
         n, m, p = system.n_states, system.n_inputs, system.n_outputs
