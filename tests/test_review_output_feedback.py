@@ -900,6 +900,8 @@ def test_solver_settings_are_never_silently_unused():
     assert base.info["path"] == "direct-gram" and list(base.info["unused_settings"]) == ["solver_options"]
     conic = (slspy.iop.IOP(horizon=4, method="cvxpy", solver_options=tight) + slspy.iop.H2()).solve(fir)
     assert conic.objective_value == pytest.approx(base.objective_value, rel=1e-7)
+    with pytest.raises(InvalidValueError, match="solver='CLARABEL' applies to the cvxpy paths"):
+        slspy.iop.IOP(horizon=4, method="direct-gram", solver="CLARABEL")
 
 
 def _fir_plant(**weights):

@@ -124,12 +124,22 @@ class ModularAlgorithm(SynthesisAlgorithm):
         self.equality_tolerance = 1e-6
 
     def _check_method(self, method: Any) -> str | SolvePath:
-        if isinstance(method, SolvePath):
-            return method
-        names = [p.name for p in self.solve_paths()]
-        if not isinstance(method, str) or (method not in _FAMILIES and method not in names):
+        """``method`` checked; a direct path (or family) named with ``solver``/``solver_options`` is refused."""
+        if not isinstance(method, SolvePath):
+            names = [p.name for p in self.solve_paths()]
+            if not isinstance(method, str) or (method not in _FAMILIES and method not in names):
+                raise InvalidValueError(
+                    f"method must be one of {_FAMILIES}, a solve path's name ({names}) or a SolvePath; "
+                    f"got {method!r}."
+                )
+        chosen = method if isinstance(method, SolvePath) else next(
+            (p for p in self.solve_paths() if p.name == method), None)
+        unused = self.unused_settings(chosen.family if chosen is not None else method)
+        if unused:
+            label = method if isinstance(method, str) else method.name
+            given = f"solver={self.solver!r}" if unused[0] == "solver" else "solver_options"
             raise InvalidValueError(
-                f"method must be one of {_FAMILIES}, a solve path's name ({names}) or a SolvePath; got {method!r}."
+                f"{given} applies to the cvxpy paths; method={label!r} uses slspy's own solver. Drop one of them."
             )
         return method
 
@@ -332,14 +342,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                     stacklevel=4,
                 )
 
-    def unused_settings(self, path: SolvePath) -> list[str]:
-        """The settings the user gave that ``path`` does not use (``result.info["unused_settings"]``).
+    def unused_settings(self, family: str) -> list[str]:
+        """The settings the user gave that a path of ``family`` does not use (``result.info["unused_settings"]``).
 
         ``solver=`` and ``solver_options=`` configure the cvxpy paths: they apply when ``method="auto"`` picks
         one, and a direct path (slspy's own linear algebra) that answers instead leaves them unused, which the
         result then records. A direct path named together with them is refused when the algorithm is made.
         """
-        if path.family != "direct":
+        if family != "direct":
             return []
         return [name for name, value in (("solver", self.solver), ("solver_options", self.solver_options)) if value]
 
@@ -470,7 +480,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
-            info["unused_settings"] = self.unused_settings(path)
+            info["unused_settings"] = self.unused_settings(path.family)
             info["rejected"] = dict(rejected)
             info["estimates"] = {p.name: c.seconds for _, _, p, c in ranked}
             build = solution.built_at - t0

@@ -143,16 +143,6 @@ class SLS(ModularAlgorithm):
         self.decomposition = decomposition
         self.executor = make_executor(executor)
         self.progress = as_flag(progress, "progress")
-        chosen = self.method if isinstance(self.method, SolvePath) else next(
-            (p for p in self.solve_paths() if p.name == self.method), None)
-        if (solver is not None or self.solver_options) and (
-                method == "direct" or (chosen is not None and chosen.family == "direct")):
-            label = method if isinstance(method, str) else chosen.name
-            given = f"solver={solver!r}" if solver is not None else "solver_options"
-            raise InvalidValueError(
-                f"{given} applies to the cvxpy paths; method={label!r} uses slspy's own solver. "
-                "Drop one of them."
-            )
 
     def _base_names(self) -> str:
         return "SLSObjective or SLSConstraint instances"
