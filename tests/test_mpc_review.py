@@ -282,7 +282,8 @@ def test_infeasible_message_with_soft_constraints_names_the_input_rows():
 # -- sizes ------------------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kw", [
-    dict(locality=3), dict(locality=3, disturbance=LocallyBoundedDisturbance(sigma=0.01)),
+    dict(locality=3, method="centralized"),
+    dict(locality=3, method="centralized", disturbance=LocallyBoundedDisturbance(sigma=0.01)),
     dict(disturbance=LocallyBoundedDisturbance(sigma=0.01)),
     dict(locality=3, method="admm", disturbance=LocallyBoundedDisturbance(sigma=0.01)),
 ])

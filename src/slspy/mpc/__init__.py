@@ -10,7 +10,12 @@ formulation and its conventions are in ``docs/mpc.md``. cvxpy and the DLMPC
 engine load on the first solve, not on import.
 """
 
-from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.constraints import (
+    EllipsoidalDisturbance,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    PolytopicDisturbance,
+)
 from slspy.mpc.controller import MPCController
 from slspy.mpc.formulation import locality_masks
 from slspy.mpc.slsmpc import SLSMPC, MPCResult
@@ -23,6 +28,7 @@ __all__ = [
     "LinearConstraint",
     "PolytopicDisturbance",
     "LocallyBoundedDisturbance",
+    "EllipsoidalDisturbance",
     "locality_masks",
     "TerminalSet",
 ]

@@ -24,7 +24,7 @@ from slspy.exceptions import (
     InvalidValueError,
     SolverError,
 )
-from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.constraints import EllipsoidalDisturbance, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
 __all__ = ["CentralizedProblem", "signed_rows", "memory_estimate"]
@@ -235,7 +235,8 @@ class _Formulation:
         # x(0)), quadratic in the network (970 MB instead of 260 MB at 400 states, 21 GB at 2000); above the size
         # where the affine data model is read off, each step re-compiles instead (linear, and small next to the
         # Clarabel solve).
-        self._ignore_dpp = isinstance(disturbance, LocallyBoundedDisturbance) and n > _AFFINE_STATES
+        self._ignore_dpp = isinstance(disturbance, (LocallyBoundedDisturbance, EllipsoidalDisturbance)) and \
+            n > _AFFINE_STATES
         self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
@@ -353,6 +354,8 @@ class _Formulation:
                 continue
             if isinstance(disturbance, LocallyBoundedDisturbance):
                 columns.append(self._norm_tightening(H, blocks, disturbance.sigma))
+            elif isinstance(disturbance, EllipsoidalDisturbance):
+                columns.append(self._ellipsoid_tightening(H, blocks, disturbance.E))
             else:
                 terms = [b.left(cp, H) for b in blocks]  # H Phi^{k,i}, i = 1..k (w(i-1))
                 columns.append(self._dual_tightening(cons, H, blocks, terms, disturbance))
@@ -405,6 +408,18 @@ class _Formulation:
                 expr = term if expr is None else expr + term
         stacked = constant if expr is None else expr + constant
         return sigma * cp.norm(cp.reshape(stacked, (q, width), order="F"), 2, axis=1)
+
+    def _ellipsoid_tightening(self, H: sp.csr_array, blocks: list, E: np.ndarray) -> Any:
+        r"""``sum_i ||H_r Phi^{k,i} E||_2`` for every row ``r`` of ``H``: one norm per disturbance time."""
+        cp = self._cp
+        total: Any = np.zeros(H.shape[0])
+        for block in blocks:
+            term = block.left(cp, H) @ E
+            if isinstance(term, np.ndarray):  # Phi = I
+                total = total + np.linalg.norm(term, axis=1)
+            else:
+                total = total + cp.norm(term, 2, axis=1)
+        return total
 
     def _interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: PolytopicDisturbance) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.

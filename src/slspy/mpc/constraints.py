@@ -12,7 +12,13 @@ import scipy.sparse as sp
 from slspy._validation import as_matrix, as_real_array, readonly
 from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
-__all__ = ["LinearConstraint", "PolytopicDisturbance", "LocallyBoundedDisturbance", "stack_constraints"]
+__all__ = [
+    "LinearConstraint",
+    "PolytopicDisturbance",
+    "LocallyBoundedDisturbance",
+    "EllipsoidalDisturbance",
+    "stack_constraints",
+]
 
 
 def _bounds(value: Any, name: str, rows: int, default: float) -> np.ndarray:
@@ -210,6 +216,58 @@ class LocallyBoundedDisturbance:
 
     def __repr__(self) -> str:
         return f"LocallyBoundedDisturbance(sigma={self.sigma:g})"
+
+
+class EllipsoidalDisturbance:
+    r"""Disturbances ``w(t) = E e(t)`` with ``||e(t)||_2 <= 1`` at every step (an ellipsoid, possibly degenerate).
+
+    Over the horizon each constraint row ``r`` at prediction step ``k`` is
+    tightened by the support function of the per-step sets,
+    ``sum_j ||H_r Phi^{k,j} E||_2`` (one 2-norm per disturbance time ``j``; a
+    second-order cone constraint), so the constraints hold for every sequence
+    of such disturbances. This is the set of the fast-SLS benchmark (Leeman et
+    al., 2024: ``||w(t)||_2 <= 0.1`` is ``E = 0.1 I``).
+
+    Parameters
+    ----------
+    E : array_like, shape (n_states, n_e)
+        The shape matrix; it may be rectangular or singular (a flat ellipsoid).
+        A scalar ``s`` with ``n_states=n`` gives ``E = s I``.
+    n_states : int, optional
+        Only with a scalar ``E``.
+
+    Examples
+    --------
+    >>> from slspy.mpc import EllipsoidalDisturbance
+    >>> EllipsoidalDisturbance(0.1, n_states=3).E.shape
+    (3, 3)
+    """
+
+    def __init__(self, E: Any, *, n_states: Any = None) -> None:
+        if n_states is not None:
+            if isinstance(n_states, (bool, np.bool_)) or not isinstance(n_states, numbers.Integral) or n_states < 1:
+                raise InvalidTypeError(f"n_states must be a positive integer; got {n_states!r}.")
+            if np.ndim(E) != 0:
+                raise InvalidValueError("n_states is only for a scalar E (E = s I); pass the matrix E alone.")
+            scale = as_real_array(E, "E")
+            E = float(scale) * np.eye(int(n_states))
+        if sp.issparse(E):
+            E = E.toarray()
+        E = np.array(as_matrix(E, "E"), dtype=float)
+        if E.ndim != 2 or E.shape[0] == 0 or E.shape[1] == 0:
+            raise DimensionError(f"E must be a nonempty (n_states, n_e) matrix; got shape {E.shape}.")
+        if not np.isfinite(E).all():
+            raise InvalidValueError("E has non-finite entries; the ellipsoid {E e : ||e|| <= 1} needs a finite E.")
+        E.flags.writeable = False
+        self.E = E
+
+    def support(self, C: Any) -> np.ndarray:
+        """The support function ``max {c' w : w in W} = ||E' c||_2`` for each row ``c`` of ``C``."""
+        C = np.atleast_2d(np.asarray(C, dtype=float))
+        return np.linalg.norm(C @ self.E, axis=1)
+
+    def __repr__(self) -> str:
+        return f"EllipsoidalDisturbance(E of shape {self.E.shape})"
 
 
 def stack_constraints(constraints: Any, dim: int, name: str) -> tuple[sp.csr_array, np.ndarray, np.ndarray]:

@@ -34,12 +34,17 @@ from slspy.exceptions import (
     ResourceLimitError,
     SolverError,
 )
-from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance, stack_constraints
+from slspy.mpc.constraints import (
+    EllipsoidalDisturbance,
+    LocallyBoundedDisturbance,
+    PolytopicDisturbance,
+    stack_constraints,
+)
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]
 
-_METHODS = ("centralized", "admm")
+_METHODS = ("auto", "qp", "centralized", "admm")
 _ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor", "chunk_size", "relaxation")
 
 
@@ -161,9 +166,10 @@ def _terminal(terminal_set: Any, terminal_cost: Any, n: int, method: str) -> tup
                                f"{type(terminal_set).__name__}. Build one with TerminalSet.maximal(A, B2, K, ...).")
     if terminal_set.n_states != n:
         raise DimensionError(f"terminal_set is for {terminal_set.n_states} states; the system has {n}.")
-    if method != "centralized":
-        raise NotSupportedError("terminal_set is available with method='centralized' only: its rows couple the "
-                                "whole network, which DLMPC's local row agents cannot hold.")
+    if method == "admm":
+        raise NotSupportedError("terminal_set is not available with method='admm': its rows couple the whole "
+                                "network, which DLMPC's local row agents cannot hold. Use method='centralized' "
+                                "(or 'auto').")
     if weight and np.any(terminal_set.f <= 0):
         raise InvalidValueError("terminal_cost needs the gauge of terminal_set, which is finite only when 0 is in "
                                 "its interior (every f_i > 0).")
@@ -204,12 +210,18 @@ class SLSMPC:
     Q_sqrt, R_sqrt : array_like or scipy.sparse, optional
         Cost factors (``n x n`` and ``m x m``); the identity by default.
     state_constraints, input_constraints : list of LinearConstraint, optional
-    disturbance : PolytopicDisturbance, LocallyBoundedDisturbance or None
-    method : {"centralized", "admm"}, default "centralized"
-        ``"centralized"``: one cvxpy problem, compiled once (``x(0)`` is a
-        parameter), solved by Clarabel each step. ``"admm"``: DLMPC
-        (:mod:`slspy.mpc.dlmpc`; with a disturbance :mod:`slspy.mpc.dlmpc_robust`),
-        warm-started from the previous step.
+    disturbance : PolytopicDisturbance, LocallyBoundedDisturbance, EllipsoidalDisturbance or None
+    method : {"auto", "qp", "centralized", "admm"}, default "auto"
+        The solve path (:mod:`slspy.mpc.paths`; :meth:`plan` shows each one's
+        verdict). ``"auto"`` takes the first that applies and fits in memory,
+        in this order: ``"qp"``, the nominal step without locality as one dense
+        QP built once per controller and solved exactly by DAQP's dual active
+        set, warm-started from the previous step; ``"centralized"``, one cvxpy
+        problem compiled once (``x(0)`` is a parameter) and solved by Clarabel
+        each step (every feature); ``"admm"``, DLMPC (:mod:`slspy.mpc.dlmpc`;
+        with a disturbance :mod:`slspy.mpc.dlmpc_robust`), warm-started from the
+        previous step. ``solver_options`` steer ``"auto"`` to ``"centralized"``,
+        ``admm_options`` to ``"admm"``.
     soft_constraints : bool, default False
         Soften the state constraints with an exact l1 penalty: ``K_x x(k) + t_k
         <= h + s_k``, ``s >= 0``, ``penalty * sum(s)`` added to the cost. When
@@ -256,7 +268,7 @@ class SLSMPC:
         state_constraints: Any = None,
         input_constraints: Any = None,
         disturbance: Any = None,
-        method: str = "centralized",
+        method: str = "auto",
         soft_constraints: bool = False,
         penalty: float = 1e4,
         solver_options: dict[str, Any] | None = None,
@@ -289,9 +301,14 @@ class SLSMPC:
                                         else input_constraints))
         self._state_K = stack_constraints(list(self.state_constraints), n, "state_constraints")
         self._input_K = stack_constraints(list(self.input_constraints), m, "input_constraints")
-        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance)):
-            raise InvalidTypeError(f"disturbance must be None, a PolytopicDisturbance or a LocallyBoundedDisturbance; "
-                                   f"got {type(disturbance).__name__}.")
+        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance,
+                                                                    EllipsoidalDisturbance)):
+            raise InvalidTypeError(f"disturbance must be None, a PolytopicDisturbance, a LocallyBoundedDisturbance or "
+                                   f"an EllipsoidalDisturbance; got {type(disturbance).__name__}.")
+        if isinstance(disturbance, EllipsoidalDisturbance) and disturbance.E.shape[0] != n:
+            raise DimensionError(f"EllipsoidalDisturbance.E has {disturbance.E.shape[0]} rows but the system has {n} "
+                                 f"states; w(t) = E e(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so E must have "
+                                 f"shape ({n}, n_e).")
         if isinstance(disturbance, PolytopicDisturbance) and disturbance.G.shape[1] != n:
             raise DimensionError(f"PolytopicDisturbance.G has {disturbance.G.shape[1]} columns but the system has "
                                  f"{n} states; w(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so G must have "
@@ -326,10 +343,19 @@ class SLSMPC:
             if self.solver_options:
                 raise InvalidValueError("solver_options are Clarabel settings for method='centralized'; for "
                                         "method='admm' pass admm_options.")
-        elif self.admm_options:
+        elif self.admm_options and self.method != "auto":
             raise InvalidValueError("admm_options apply to method='admm' only; for the centralized solve pass "
                                     "solver_options.")
+        if self.method == "qp" and self.solver_options:
+            raise InvalidValueError("solver_options are Clarabel settings for method='centralized'; method='qp' "
+                                    "(DAQP) takes none.")
         self.terminal_set, self.terminal_cost = _terminal(terminal_set, terminal_cost, n, self.method)
+        from slspy.mpc.paths import choose
+
+        if self.method == "auto" and self.admm_options and self.locality is None:
+            raise InvalidValueError("admm_options apply to method='admm' only, which needs a locality; for the "
+                                    "centralized solve pass solver_options.")
+        self._path, self._plan = choose(self, self.method)
         self._engine: _Engine | None = None
         self._engine_lock = threading.Lock()
 
@@ -339,33 +365,29 @@ class SLSMPC:
 
         return signed_rows(*self._state_K), signed_rows(*self._input_K)
 
+    @property
+    def path(self) -> str:
+        """The name of the solve path that solves each step (``"qp"``, ``"centralized"`` or ``"admm"``)."""
+        return self._path.name
+
+    def plan(self) -> Any:
+        """Each solve path's verdict on this problem, as a printable table (the chosen one marked ``*``).
+
+        A sequence of rows with ``path``, ``accepted``, ``reason``, ``estimated_bytes`` and ``chosen``.
+        """
+        return self._plan
+
     def _new_engine(self) -> _Engine:
-        if self.method == "centralized":
-            from slspy.mpc.centralized import CentralizedProblem, memory_estimate
+        return self._path.build(self)
 
-            state_rows, input_rows = self._signed()
-            terminal = None if self.terminal_set is None else (sp.csr_array(self.terminal_set.F),)
-            check_memory(memory_estimate(self.A, self.B2, horizon=self.horizon, locality=self.locality,
-                                         state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
-                                         terminal=terminal),
-                         f"the centralized SLS-MPC problem ({self.n_states} states, horizon {self.horizon}, "
-                         f"locality {self.locality}{'' if self.disturbance is None else ', robust'})",
-                         advice="Use method='admm' (DLMPC: memory linear in the network), a (smaller) locality, "
-                                "or a shorter horizon.")
-            problem = CentralizedProblem(
-                A=self.A, B2=self.B2, Q_sqrt=self.Q_sqrt, R_sqrt=self.R_sqrt, horizon=self.horizon,
-                locality=self.locality, state_rows=state_rows, input_rows=input_rows, disturbance=self.disturbance,
-                soft=self.soft_constraints, penalty=self.penalty, solver_options=self.solver_options,
-                terminal=None if self.terminal_set is None else (sp.csr_array(self.terminal_set.F),
-                                                                 np.array(self.terminal_set.f), self.terminal_cost),
-            )
+    def _conic_memory_check(self, estimate: float) -> None:
+        check_memory(estimate,
+                     f"the centralized SLS-MPC problem ({self.n_states} states, horizon {self.horizon}, "
+                     f"locality {self.locality}{'' if self.disturbance is None else ', robust'})",
+                     advice="Use method='admm' (DLMPC: memory linear in the network), a (smaller) locality, "
+                            "or a shorter horizon.")
 
-            def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
-                sol = problem.solve(x)
-                return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status=sol.status, iterations=sol.iterations,
-                            max_slack=sol.max_slack)
-
-            return _Engine(solve=solve)
+    def _dlmpc_engine(self) -> _Engine:
         try:
             from slspy.mpc.dlmpc import DLMPCSolver
         except ImportError as exc:
@@ -436,10 +458,10 @@ class SLSMPC:
         x_pred, u_pred = out["x_pred"], out["u_pred"]
         T, n, m = self.horizon, self.n_states, self.n_inputs
         if x_pred.shape != (T, n) or u_pred.shape != (T - 1, m):
-            raise SolverError(f"the {self.method} engine returned x_pred {x_pred.shape} and u_pred {u_pred.shape}; "
+            raise SolverError(f"the {self.path} engine returned x_pred {x_pred.shape} and u_pred {u_pred.shape}; "
                               f"expected ({T}, {n}) and ({T - 1}, {m}).")
         if not (np.isfinite(x_pred).all() and np.isfinite(u_pred).all()):
-            raise SolverError(f"the {self.method} engine returned non-finite predictions{where}.")
+            raise SolverError(f"the {self.path} engine returned non-finite predictions{where}.")
         if out["status"] == "max_iterations":
             warnings.warn(
                 f"DLMPC stopped at its iteration limit ({out['iterations']} iterations){where} with primal residual "
@@ -448,15 +470,15 @@ class SLSMPC:
                 "infeasible (ADMM cannot tell). Check the step with method='centralized', or raise "
                 "admm_options['max_iterations'].", InaccurateSolutionWarning, stacklevel=3)
         return MPCResult(u=u_pred[0], objective_value=self.cost(x_pred, u_pred), x_pred=x_pred, u_pred=u_pred,
-                         status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.method,
+                         status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.path,
                          max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
                          dual_residual=out.get("dual_residual")), state
 
     def _out_of_memory(self, exc: BaseException) -> ResourceLimitError:
         advice = ("Use method='admm' (DLMPC: its memory grows with the locality footprint times the network, not "
                   "with the network squared), a locality, or a shorter horizon."
-                  if self.method == "centralized" else "Use a smaller locality or horizon, or a smaller network.")
-        return ResourceLimitError(f"the {self.method} SLS-MPC problem with {self.n_states} states and horizon "
+                  if self.path != "admm" else "Use a smaller locality or horizon, or a smaller network.")
+        return ResourceLimitError(f"the {self.path} SLS-MPC problem with {self.n_states} states and horizon "
                                   f"{self.horizon} ran out of memory ({exc or 'MemoryError'}). {advice}")
 
     def _infeasible_message(self, x: np.ndarray, where: str) -> str:
@@ -531,4 +553,4 @@ class SLSMPC:
     def __repr__(self) -> str:
         kind = "nominal" if self.disturbance is None else type(self.disturbance).__name__
         return (f"SLSMPC(n={self.n_states}, m={self.n_inputs}, horizon={self.horizon}, locality={self.locality}, "
-                f"{kind}, method={self.method!r})")
+                f"{kind}, method={self.method!r}, path={self.path!r})")

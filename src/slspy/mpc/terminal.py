@@ -39,7 +39,12 @@ import numpy as np
 
 from slspy._validation import as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
-from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.constraints import (
+    EllipsoidalDisturbance,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    PolytopicDisturbance,
+)
 
 __all__ = ["TerminalSet", "lqr_gain"]
 
@@ -114,6 +119,11 @@ def _support(disturbance: Any, C: np.ndarray) -> np.ndarray:
         return np.zeros(C.shape[0])
     if isinstance(disturbance, LocallyBoundedDisturbance):
         return float(disturbance.sigma) * np.linalg.norm(C, axis=1)
+    if isinstance(disturbance, EllipsoidalDisturbance):
+        if C.shape[1] != disturbance.E.shape[0]:
+            raise DimensionError(f"EllipsoidalDisturbance.E has {disturbance.E.shape[0]} rows but the system has "
+                                 f"{C.shape[1]} states; E must have shape ({C.shape[1]}, n_e).")
+        return disturbance.support(C)
     G = disturbance.dense_G()
     finite_up, finite_lo = np.isfinite(disturbance.upper), np.isfinite(disturbance.lower)
     Gw = np.vstack([G[finite_up], -G[finite_lo]])
@@ -191,8 +201,10 @@ class TerminalSet:
             raise DimensionError(f"TerminalSet needs A_cl (n, n), F (r, n) and K (m, n) with one n; got A_cl "
                                  f"{self.A_cl.shape}, F {self.F.shape}, K {self.K.shape}.")
         if self.disturbance is not None and not isinstance(self.disturbance,
-                                                           (PolytopicDisturbance, LocallyBoundedDisturbance)):
-            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance or None; "
+                                                           (PolytopicDisturbance, LocallyBoundedDisturbance,
+                                                            EllipsoidalDisturbance)):
+            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance, an "
+                                   "EllipsoidalDisturbance or None; "
                                    f"got {type(self.disturbance).__name__}.")
         object.__setattr__(self, "steps", as_count(self.steps, "steps"))
         for name in ("F", "f", "A_cl", "K"):
@@ -252,8 +264,10 @@ class TerminalSet:
         K = lqr_gain(A, B2, Q_sqrt, R_sqrt) if K is None else _dense(K, "K")
         if K.shape != (m, n):
             raise DimensionError(f"K must have shape ({m}, {n}) (u = K x); got {K.shape}.")
-        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance)):
-            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance or None; "
+        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance,
+                                                            EllipsoidalDisturbance)):
+            raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance, an "
+                                   "EllipsoidalDisturbance or None; "
                                    f"got {type(disturbance).__name__}.")
         if isinstance(disturbance, PolytopicDisturbance) and disturbance.dense_G().shape[1] != n:
             raise DimensionError(f"the disturbance's G must have {n} columns (w enters every state).")

@@ -1,0 +1,226 @@
+"""SLS-MPC's engines as solve paths: one table, each path says whether it applies, what it costs, and builds.
+
+As for :class:`~slspy.SLS`, a path is an object with ``accepts`` (``None``
+when it applies, else the reason it does not), ``estimate`` (peak bytes,
+from sizes only) and ``build`` (the compiled engine for one user of the
+controller). ``SLSMPC(method="auto")`` (the default) takes the first path of
+:data:`PATHS` that applies and fits in memory; ``SLSMPC.plan()`` shows each
+path's verdict. The table's order is the order of preference: the dense QP
+(exact, microseconds to milliseconds) before the conic problem (Clarabel)
+before DLMPC (ADMM, for networks too large for a centralized solve).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import slspy._validation as _validation
+from slspy.mpc.constraints import EllipsoidalDisturbance, PolytopicDisturbance
+
+__all__ = ["MPCPath", "QPPath", "ConicPath", "DLMPCPath", "PATHS", "MPCPlan", "PlanRow"]
+
+
+class MPCPath:
+    """A way to solve an SLS-MPC step. Subclasses set ``name`` and override the three methods."""
+
+    name = ""
+
+    def accepts(self, mpc: Any) -> str | None:
+        """``None`` when this path solves ``mpc``'s problem, else why not (a sentence)."""
+        raise NotImplementedError
+
+    def estimate(self, mpc: Any) -> float:
+        """Peak bytes of the compiled engine (from sizes only; nothing large is built)."""
+        raise NotImplementedError
+
+    def build(self, mpc: Any) -> Any:
+        """The compiled engine (a ``slspy.mpc.slsmpc._Engine``) for one user of ``mpc``."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class QPPath(MPCPath):
+    """The nominal step as one dense QP in the inputs (:mod:`slspy.mpc.qp`): built once, DAQP each step."""
+
+    name = "qp"
+
+    def accepts(self, mpc: Any) -> str | None:
+        if mpc.disturbance is not None:
+            return "robust problems are not a QP (their tightening is conic)"
+        if mpc.locality is not None:
+            return "the locality constrains the maps, not only the trajectory (the QP has no maps)"
+        if mpc.soft_constraints:
+            return "soft constraints are solved by the conic path"
+        if mpc.terminal_cost:
+            return "the terminal cost (a gauge) is solved by the conic path"
+        if mpc.solver_options:
+            return "solver_options are Clarabel settings (the conic path)"
+        if mpc.admm_options:
+            return "admm_options are for DLMPC"
+        return None
+
+    def estimate(self, mpc: Any) -> float:
+        n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
+        rows = (mpc._state_K[0].shape[0] * 2 + n) * (T - 1) + mpc._input_K[0].shape[0] * 2 * (T - 1)
+        cols = m * (T - 1)
+        # the condensed maps (n T x m T), the constraint matrix (rows x cols, twice) and H
+        return 8.0 * (3.0 * n * T * cols + 3.0 * rows * cols + 2.0 * cols * cols) + 50e6
+
+    def build(self, mpc: Any) -> Any:
+        from slspy.mpc.qp import CondensedQP, dense
+        from slspy.mpc.slsmpc import _Engine
+
+        from slspy._validation import check_memory
+
+        check_memory(self.estimate(mpc), f"the nominal SLS-MPC QP ({mpc.n_states} states, horizon {mpc.horizon})",
+                     advice="Use a shorter horizon, or method='admm' with a locality.")
+        (Hx, hx), (Hu, hu) = mpc._signed()
+        F = f = None
+        if mpc.terminal_set is not None:
+            F, f = np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+        qp = CondensedQP(dense(mpc.A), dense(mpc.B2), dense(mpc.Q_sqrt), dense(mpc.R_sqrt), horizon=mpc.horizon,
+                         Hx=dense(Hx), hx=hx, Hu=dense(Hu), hu=hu, F=F, f=f)
+
+        def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
+            sol = qp.solve(x)
+            return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status="optimal", iterations=sol.iterations,
+                        max_slack=0.0)
+
+        return _Engine(solve=solve)
+
+
+class ConicPath(MPCPath):
+    """The conic problem (cvxpy + Clarabel), compiled once with ``x(0)`` a parameter: every feature."""
+
+    name = "centralized"
+
+    def accepts(self, mpc: Any) -> str | None:
+        if mpc.admm_options:
+            return "admm_options are for DLMPC"
+        if isinstance(mpc.disturbance, EllipsoidalDisturbance) and mpc.locality is not None:
+            return "an ellipsoidal disturbance with a locality is not available yet (use locality=None)"
+        return None
+
+    def estimate(self, mpc: Any) -> float:
+        from slspy.mpc.centralized import memory_estimate
+
+        state_rows, input_rows = mpc._signed()
+        terminal = None if mpc.terminal_set is None else (np.asarray(mpc.terminal_set.F),)
+        dist = mpc.disturbance
+        if isinstance(dist, EllipsoidalDisturbance):  # its maps have the size of the polytopic ones
+            dist = PolytopicDisturbance(np.eye(mpc.n_states), lower=-1.0, upper=1.0)
+        return memory_estimate(mpc.A, mpc.B2, horizon=mpc.horizon, locality=mpc.locality, state_rows=state_rows,
+                               input_rows=input_rows, disturbance=dist,
+                               terminal=None if terminal is None else (terminal[0],))
+
+    def build(self, mpc: Any) -> Any:
+        import scipy.sparse as sp
+
+        from slspy.mpc.centralized import CentralizedProblem
+        from slspy.mpc.slsmpc import _Engine
+
+        mpc._conic_memory_check(self.estimate(mpc))
+        state_rows, input_rows = mpc._signed()
+        problem = CentralizedProblem(
+            A=mpc.A, B2=mpc.B2, Q_sqrt=mpc.Q_sqrt, R_sqrt=mpc.R_sqrt, horizon=mpc.horizon,
+            locality=mpc.locality, state_rows=state_rows, input_rows=input_rows, disturbance=mpc.disturbance,
+            soft=mpc.soft_constraints, penalty=mpc.penalty, solver_options=mpc.solver_options,
+            terminal=None if mpc.terminal_set is None else (sp.csr_array(mpc.terminal_set.F),
+                                                            np.array(mpc.terminal_set.f), mpc.terminal_cost),
+        )
+
+        def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
+            sol = problem.solve(x)
+            return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status=sol.status, iterations=sol.iterations,
+                        max_slack=sol.max_slack)
+
+        return _Engine(solve=solve)
+
+
+class DLMPCPath(MPCPath):
+    """DLMPC: distributed and localized, by ADMM (:mod:`slspy.mpc.dlmpc`), warm-started step to step."""
+
+    name = "admm"
+
+    def accepts(self, mpc: Any) -> str | None:
+        if mpc.locality is None:
+            return "DLMPC needs a locality d >= 1"
+        if mpc.soft_constraints:
+            return "soft constraints are solved by the conic path"
+        if mpc.terminal_set is not None:
+            return "a terminal set couples the whole network, which DLMPC's local row agents cannot hold"
+        if mpc.solver_options:
+            return "solver_options are Clarabel settings (the conic path)"
+        if isinstance(mpc.disturbance, EllipsoidalDisturbance):
+            return "DLMPC does not handle an ellipsoidal disturbance"
+        return None
+
+    def estimate(self, mpc: Any) -> float:
+        return 0.0  # DLMPC checks its own memory when it is built
+
+    def build(self, mpc: Any) -> Any:
+        return mpc._dlmpc_engine()
+
+
+#: The paths in the order ``method="auto"`` tries them.
+PATHS: tuple[MPCPath, ...] = (QPPath(), ConicPath(), DLMPCPath())
+
+
+@dataclass(frozen=True)
+class PlanRow:
+    """One path's verdict: its name, whether it applies, why not, its memory estimate, whether it was chosen."""
+
+    path: str
+    accepted: bool
+    reason: str
+    estimated_bytes: float | None
+    chosen: bool
+
+
+class MPCPlan(tuple):
+    """The rows of :meth:`SLSMPC.plan`, one per path, printable as a table."""
+
+    def __repr__(self) -> str:
+        lines = [f"{'path':<12} {'applies':<8} {'memory':>10}  reason"]
+        for row in self:
+            mem = "" if row.estimated_bytes is None else f"{row.estimated_bytes / 2**20:.1f} MiB"
+            mark = "*" if row.chosen else " "
+            lines.append(f"{mark}{row.path:<11} {'yes' if row.accepted else 'no':<8} {mem:>10}  {row.reason}")
+        return "\n".join(lines)
+
+
+def choose(mpc: Any, requested: str) -> tuple[MPCPath, MPCPlan]:
+    """The path that solves ``mpc`` (``requested`` a path's name or ``"auto"``) and the plan that explains it."""
+    from slspy.exceptions import NotSupportedError
+
+    rows, chosen, fallback = [], None, None
+    budget = _validation.available_memory()
+    for path in PATHS:
+        reason = path.accepts(mpc)
+        estimate = None
+        if reason is None:
+            estimate = float(path.estimate(mpc))
+            if requested == "auto" and estimate > budget:
+                fallback = fallback or path
+                reason = f"needs about {estimate / 2**30:.2f} GiB, more than the {budget / 2**30:.2f} GiB available"
+        ok = reason is None
+        pick = chosen is None and ok and requested in ("auto", path.name)
+        if pick:
+            chosen = path
+        rows.append(PlanRow(path=path.name, accepted=ok, reason=reason or ("chosen" if pick else "applies"),
+                            estimated_bytes=estimate, chosen=pick))
+    if chosen is None and fallback is not None:  # nothing fits: the first that applies says so when it is built
+        chosen = fallback
+        rows = [PlanRow(r.path, r.accepted, r.reason, r.estimated_bytes, r.path == fallback.name) for r in rows]
+    plan = MPCPlan(rows)
+    if chosen is None:
+        if requested == "auto":
+            raise NotSupportedError("no SLS-MPC path solves this problem:\n" + repr(plan))
+        row = next(r for r in rows if r.path == requested)
+        raise NotSupportedError(f"method={requested!r} cannot solve this problem: {row.reason}.")
+    return chosen, plan

@@ -1,0 +1,245 @@
+"""SLS-MPC's solve paths: the nominal dense QP (DAQP), the ellipsoidal disturbance on the conic path, plan().
+
+References are written here from the math: the trajectory QP and the robust problem with one 2-norm per
+disturbance time (plain cvxpy + Clarabel at tight tolerances), and brute-force closed loops.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+import slspy
+from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, NotSupportedError
+from slspy.mpc import SLSMPC, EllipsoidalDisturbance, LinearConstraint, TerminalSet
+
+
+def _msd_chain(masses, dt=0.1, k=10.0, c=2.0):
+    """The fast-SLS benchmark plant: masses in a row, springs and dampers between them and to the ground on the
+    left, a force on each, exact zero-order hold (states: position, velocity of each mass)."""
+    n = 2 * masses
+    Ac, Bc = np.zeros((n, n)), np.zeros((n, masses))
+    for i in range(masses):
+        Ac[2 * i, 2 * i + 1] = 1.0
+        for other in (i - 1, i + 1):
+            if other == -1 or 0 <= other < masses:  # the ground on the left of mass 0
+                Ac[2 * i + 1, 2 * i] -= k
+                Ac[2 * i + 1, 2 * i + 1] -= c
+                if other >= 0:
+                    Ac[2 * i + 1, 2 * other] += k
+                    Ac[2 * i + 1, 2 * other + 1] += c
+        Bc[2 * i + 1, i] = 1.0
+    big = sla.expm(np.block([[Ac, Bc], [np.zeros((masses, n + masses))]]) * dt)
+    return big[:n, :n], big[:n, n:]
+
+
+PLANTS = {
+    "msd3": _msd_chain(3),
+    "unstable": (np.array([[1.2, 0.3], [0.0, 1.05]]), np.array([[0.0], [0.5]])),
+    "double_integrator": (np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])),
+    "random4": (np.random.default_rng(3).normal(size=(4, 4)) * 0.45, np.random.default_rng(4).normal(size=(4, 2))),
+}
+
+
+def _trajectory_qp(A, B, T, x0, xb, ub, F=None, f=None):
+    """min sum ||x(k)||^2 + sum ||u(k)||^2 over the plant's trajectories, |x(k)| <= xb (k >= 1), |u| <= ub."""
+    import cvxpy as cp
+
+    n, m = B.shape
+    x, u = cp.Variable((T, n)), cp.Variable((T - 1, m))
+    cons = [x[0] == x0] + [x[k + 1] == A @ x[k] + B @ u[k] for k in range(T - 1)]
+    cons += [cp.abs(x[1:]) <= xb, cp.abs(u) <= ub]
+    if F is not None:
+        cons.append(F @ x[T - 1] <= f)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum_squares(u)), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return prob, x.value, u.value
+
+
+def _robust_ellipsoid(A, B, T, x0, xb, ub, E):
+    """The robust problem of docs/mpc.md with ||e(t)|| <= 1, w = E e: one 2-norm per disturbance time."""
+    import cvxpy as cp
+
+    n, m = B.shape
+    ne = E.shape[1]
+    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
+    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
+    Phi, Psi = {}, {}
+    for j in range(1, T):
+        Phi[j, j] = E
+        for k in range(j, T - 1):
+            Psi[k, j] = cp.Variable((m, ne))
+            Phi[k + 1, j] = cp.Variable((n, ne))
+            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
+    H = np.vstack([np.eye(n), -np.eye(n)])
+    G = np.vstack([np.eye(m), -np.eye(m)])
+    for k in range(1, T):
+        cons.append(H @ z[k] + sum(cp.norm(H @ Phi[k, j], 2, axis=1) for j in range(1, k + 1)) <= xb)
+    cons.append(G @ v[0] <= ub)
+    for k in range(1, T - 1):
+        cons.append(G @ v[k] + sum(cp.norm(G @ Psi[k, j], 2, axis=1) for j in range(1, k + 1)) <= ub)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return prob, z.value, v.value
+
+
+def _mpc(A, B, T, xb, ub, **kw):
+    n, m = B.shape
+    return SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=T,
+                  state_constraints=[LinearConstraint(np.eye(n), lower=-xb, upper=xb)],
+                  input_constraints=[LinearConstraint(np.eye(m), lower=-ub, upper=ub)], **kw)
+
+
+# -- the nominal QP path ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", sorted(PLANTS))
+def test_the_qp_path_equals_the_trajectory_qp(name):
+    A, B = PLANTS[name]
+    n = A.shape[0]
+    T, xb, ub = 8, 2.0, 1.0
+    mpc = _mpc(A, B, T, xb, ub)
+    assert mpc.path == "qp"
+    rng = np.random.default_rng(0)
+    solved = 0
+    for _ in range(4):
+        x0 = rng.uniform(-1.0, 1.0, n)
+        prob, x_ref, u_ref = _trajectory_qp(A, B, T, x0, xb, ub)
+        if prob.status == "infeasible":
+            with pytest.raises(InfeasibleError):
+                mpc.solve(x0)
+            continue
+        assert prob.status == "optimal"
+        res = mpc.solve(x0)
+        solved += 1
+        assert res.method == "qp" and res.status == "optimal"
+        assert abs(res.objective_value - prob.value) <= 1e-7 * (1.0 + prob.value)
+        np.testing.assert_allclose(res.u_pred, u_ref, atol=1e-5)
+        np.testing.assert_allclose(res.x_pred, x_ref, atol=1e-5)
+        assert np.all(np.abs(res.x_pred[1:]) <= xb + 1e-8) and np.all(np.abs(res.u_pred) <= ub + 1e-8)
+    assert solved >= 2
+
+
+def test_the_qp_path_with_a_terminal_set_equals_the_trajectory_qp_and_the_conic_path():
+    A, B = PLANTS["double_integrator"]
+    T, xb, ub = 6, 1.0, 1.0
+    box_x = [LinearConstraint(np.eye(2), lower=-xb, upper=xb)]
+    box_u = [LinearConstraint(np.eye(1), lower=-ub, upper=ub)]
+    ts = TerminalSet.maximal(A, B, state_constraints=box_x, input_constraints=box_u)
+    x0 = np.array([0.8, -0.3])
+    prob, _, u_ref = _trajectory_qp(A, B, T, x0, xb, ub, F=ts.F, f=ts.f)
+    qp = _mpc(A, B, T, xb, ub, terminal_set=ts)
+    conic = _mpc(A, B, T, xb, ub, terminal_set=ts, method="centralized")
+    a, b = qp.solve(x0), conic.solve(x0)
+    assert qp.path == "qp" and abs(a.objective_value - prob.value) <= 1e-7 * prob.value
+    assert abs(a.objective_value - b.objective_value) <= 1e-6 * b.objective_value
+    np.testing.assert_allclose(a.u_pred, u_ref, atol=1e-5)
+    assert ts.contains(a.x_pred[-1], tol=1e-8)
+
+
+def test_the_qp_path_in_closed_loop_equals_a_brute_force_loop_of_the_reference():
+    """A 30-step closed loop of the QP controller in the Simulator, against re-solving the reference each step."""
+    A, B = PLANTS["msd3"]
+    n = A.shape[0]
+    T, xb, ub = 10, 4.0, 4.0
+    mpc = _mpc(A, B, T, xb, ub)
+    x0 = np.tile([2.5, 0.0], 3)
+    plant = slspy.LTISystem(A=A, B2=B, x0=x0)
+    history = slspy.Simulator(system=plant, controller=mpc.controller(), horizon=30).run()
+    x = x0.copy()
+    for t in range(30):
+        np.testing.assert_allclose(history.x[t], x, atol=1e-6)
+        _, _, u_ref = _trajectory_qp(A, B, T, x, xb, ub)
+        np.testing.assert_allclose(history.u[t], u_ref[0], atol=1e-5)
+        x = A @ x + B @ u_ref[0]
+    assert np.all(np.abs(history.u) <= ub + 1e-8) and n == 6
+
+
+def test_an_infeasible_qp_step_raises_infeasible_error_naming_the_state():
+    A, B = PLANTS["unstable"]
+    mpc = _mpc(A, B, 5, 1.0, 0.01)
+    with pytest.raises(InfeasibleError, match="infeasible"):
+        mpc.solve([0.9, 0.9])
+    assert mpc.solve([0.0, 0.0]).objective_value == 0.0  # the engine recovers from an infeasible step
+
+
+def test_plan_explains_the_choice_and_method_names_a_path():
+    A, B = PLANTS["double_integrator"]
+    mpc = _mpc(A, B, 5, 1.0, 1.0)
+    rows = mpc.plan()
+    assert [r.path for r in rows] == ["qp", "centralized", "admm"]
+    assert [r.chosen for r in rows] == [True, False, False]
+    assert "DLMPC needs a locality" in rows[2].reason and "*qp" in repr(rows)
+    robust = _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.01, n_states=2))
+    assert robust.path == "centralized" and "not a QP" in robust.plan()[0].reason
+    assert _mpc(A, B, 5, 1.0, 1.0, method="centralized").path == "centralized"
+    assert _mpc(A, B, 5, 1.0, 1.0, solver_options={"max_iter": 50}).path == "centralized"
+    with pytest.raises(NotSupportedError, match="robust problems are not a QP"):
+        _mpc(A, B, 5, 1.0, 1.0, method="qp", disturbance=EllipsoidalDisturbance(0.01, n_states=2))
+    with pytest.raises(InvalidValueError, match="solver_options"):
+        _mpc(A, B, 5, 1.0, 1.0, method="qp", solver_options={"max_iter": 50})
+
+
+# -- the ellipsoidal disturbance ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["msd3", "unstable", "double_integrator"])
+def test_the_ellipsoidal_tightening_equals_the_robust_problem_written_here(name):
+    A, B = PLANTS[name]
+    n = A.shape[0]
+    T, xb, ub = 5, 2.0, 1.5
+    E = 0.05 * np.eye(n)[:, : max(1, n - 1)]  # rectangular (and singular): one direction undisturbed
+    mpc = _mpc(A, B, T, xb, ub, disturbance=EllipsoidalDisturbance(E))
+    x0 = 0.6 * np.ones(n)
+    prob, _, v_ref = _robust_ellipsoid(A, B, T, x0, xb, ub, E)
+    if prob.status == "infeasible":
+        with pytest.raises(InfeasibleError):
+            mpc.solve(x0)
+        return
+    res = mpc.solve(x0)
+    assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
+    np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
+    nominal = _mpc(A, B, T, xb, ub).solve(x0)
+    assert res.objective_value >= nominal.objective_value - 1e-9
+
+
+def test_an_ellipsoidal_closed_loop_on_the_boundary_never_violates_a_constraint():
+    """200 steps with disturbances drawn on the ellipsoid's boundary (the worst case of each direction)."""
+    A, B = PLANTS["double_integrator"]
+    E = np.array([[0.02, 0.0], [0.01, 0.03]])
+    xb, ub = 1.0, 1.0
+    box_x = [LinearConstraint(np.eye(2), lower=-xb, upper=xb)]
+    box_u = [LinearConstraint(np.eye(1), lower=-ub, upper=ub)]
+    dist = EllipsoidalDisturbance(E)
+    ts = TerminalSet.maximal(A, B, state_constraints=box_x, input_constraints=box_u, disturbance=dist)
+    mpc = SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=6, state_constraints=box_x, input_constraints=box_u,
+                 disturbance=dist, terminal_set=ts)
+    rng = np.random.default_rng(7)
+    x = np.array([0.7, -0.2])
+    for _ in range(200):
+        u = mpc.solve(x).u  # every step feasible (the terminal set is robustly invariant)
+        assert np.all(np.abs(u) <= ub + 1e-7)
+        e = rng.normal(size=2)
+        x = A @ x + B @ u + E @ (e / np.linalg.norm(e))
+        assert np.all(np.abs(x) <= xb + 1e-7)
+
+
+def test_bad_ellipsoids_are_refused_when_made():
+    with pytest.raises(InvalidValueError):
+        EllipsoidalDisturbance([[np.nan, 0.0], [0.0, 1.0]])
+    with pytest.raises(InvalidValueError):
+        EllipsoidalDisturbance([[np.inf]])
+    with pytest.raises(DimensionError):
+        EllipsoidalDisturbance(np.zeros((2, 0)))
+    with pytest.raises(InvalidTypeError):
+        EllipsoidalDisturbance("0.1")
+    with pytest.raises(InvalidTypeError):
+        EllipsoidalDisturbance(0.1, n_states=1.5)
+    with pytest.raises(InvalidValueError):
+        EllipsoidalDisturbance(np.eye(2), n_states=2)
+    A, B = PLANTS["double_integrator"]
+    with pytest.raises(DimensionError, match="E must have shape"):
+        _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.1, n_states=3))
+    with pytest.raises(NotSupportedError, match="ellipsoidal"):
+        _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.1, n_states=2), locality=1)
+    d = EllipsoidalDisturbance(np.array([[3.0, 0.0], [0.0, 4.0]]))
+    np.testing.assert_allclose(d.support([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), [3.0, 4.0, 5.0])
