@@ -541,8 +541,12 @@ def test_saved_file_is_a_plain_npz_with_versioned_metadata(tmp_path):
     result = SimulationResult(**{n: getattr(_simulation(), n) for n in "xyzuw"}, metadata={"dt": 0.1})
     path = result.save(tmp_path / "r")
     meta = _meta(path)
+    # written with the oldest version that holds it (version 1 has every tag this file uses)
     assert (meta["format"], meta["format_version"], meta["slspy_version"], meta["kind"]) == (
-        "slspy", FORMAT_VERSION, slspy.__version__, "SimulationResult")
+        "slspy", 1, slspy.__version__, "SimulationResult")
+    # a numpy scalar needs the $scalar tag of version 2 (a version-1 reader would misread it as a dict)
+    tagged = SimulationResult(**{n: getattr(result, n) for n in "xyzuw"}, metadata={"dt": np.float32(0.1)})
+    assert _meta(tagged.save(tmp_path / "r2"))["format_version"] == 2 == FORMAT_VERSION
     with np.load(path, allow_pickle=False) as data:
         x_member = meta["content"]["x"]["$array"]
         assert data[x_member].tobytes() == result.x.tobytes()

@@ -60,6 +60,7 @@ import os
 import zipfile
 import zlib
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
@@ -80,18 +81,21 @@ from slspy.exceptions import (
 )
 from slspy.fir import SparseFIRMap
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIX", "npz_path", "load", "file_info", "write_file", "read_file"]
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUFFIX", "npz_path", "load", "file_info", "write_file", "read_file",
+           "register_object"]
 
 #: The ``format`` entry of every slspy file.
 FORMAT_NAME = "slspy"
 #: The newest file format version this slspy writes and reads.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: The suffix of slspy files (appended when missing, in saving and loading alike).
 SUFFIX = ".npz"
 
 _META_MEMBER = "slspy_metadata"
 _ARRAY_KINDS = "biufc"  # bool, signed, unsigned, float, complex: never objects or strings
-_TAGS = ("$array", "$tuple", "$sparse", "$sparse_fir", "$controller", "$dict")
+_TAGS = ("$array", "$scalar", "$tuple", "$sparse", "$sparse_fir", "$controller", "$object", "$dict")
+_MAX_INT_DIGITS = 4300  # Python's json refuses longer integers (sys.get_int_max_str_digits)
+_INT_LIMIT = 10**_MAX_INT_DIGITS
 
 
 # ----------------------------------------------------------------------------- paths
@@ -122,24 +126,37 @@ def npz_path(path: Any) -> str:
 
 
 class _Encoder:
-    """Turns a value tree into JSON content plus numbered array members."""
+    """Turns a value tree into JSON content plus numbered array members.
+
+    ``version`` is the oldest file format version that holds what was
+    encoded so far (:data:`FORMAT_VERSION` at most): a file that uses none of
+    the newer tags stays readable by an older slspy.
+    """
 
     def __init__(self, what: str) -> None:
         self.what = what
         self.arrays: dict[str, np.ndarray] = {}
+        self.version = 1
         self._seen: dict[int, tuple[np.ndarray, str]] = {}  # an array shared by two fields is stored once
+
+    def _refuse(self, where: str, what: str, fix: str) -> InvalidValueError:
+        return InvalidValueError(f"{self.what} must be JSON-serializable to save: {where} is {what}; {fix}")
 
     def _member(self, array: np.ndarray, where: str) -> str:
         if array.dtype.kind not in _ARRAY_KINDS or array.dtype.hasobject:
-            raise InvalidValueError(
-                f"{self.what} must be JSON-serializable to save: {where} is an array of dtype {array.dtype}; only "
-                "numeric arrays (bool, int, float, complex) can be saved. Convert it, or drop it before saving."
-            )
+            raise self._refuse(where, f"an array of dtype {array.dtype}",
+                               "only numeric arrays (bool, int, float, complex) can be saved. Convert it, or drop it "
+                               "before saving.")
+        if isinstance(array, np.ma.MaskedArray):  # its mask would be lost
+            raise self._refuse(where, "a masked array", "its mask cannot be saved; save np.ma.filled(value) and "
+                               "np.ma.getmaskarray(value) as two arrays instead.")
         seen = self._seen.get(id(array))
         if seen is not None and seen[0] is array:
             return seen[1]
         name = f"a{len(self.arrays)}"
-        self.arrays[name] = np.ascontiguousarray(array)
+        # stored as it is: numpy.save keeps the shape (0-d included), the dtype (byte order included) and the
+        # Fortran order, and writes a non-contiguous view's values in C order (np.ascontiguousarray made 0-d 1-D)
+        self.arrays[name] = array.view(np.ndarray) if type(array) is not np.ndarray else array
         self._seen[id(array)] = (array, name)
         return name
 
@@ -155,33 +172,56 @@ class _Encoder:
     def encode(self, value: Any, where: str) -> Any:
         from slspy.controllers.base import ControllerModel
 
-        if value is None or isinstance(value, (bool, str)):
+        if value is None or type(value) is str:
             return value
-        if isinstance(value, np.bool_):
+        if isinstance(value, str):  # numpy.str_, a StrEnum, ...: saved as the plain string it is
+            return str(value)
+        if isinstance(value, np.generic):  # a numpy scalar keeps its dtype: a 0-d member
+            if value.dtype.kind not in _ARRAY_KINDS:
+                raise self._refuse(where, f"a numpy {type(value).__name__}",
+                                   "only numeric numpy scalars (bool, int, float, complex) can be saved.")
+            self.version = max(self.version, 2)
+            return {"$scalar": self._member(np.asarray(value), where)}
+        if isinstance(value, bool):
             return bool(value)
-        if isinstance(value, numbers.Integral):
+        if isinstance(value, int):
+            if abs(value) >= _INT_LIMIT:
+                raise self._refuse(where, f"an integer of more than {_MAX_INT_DIGITS} digits",
+                                   "JSON readers refuse such integers; store it as a string.")
             return int(value)
-        if isinstance(value, numbers.Real):
+        if isinstance(value, float):
             return float(value)
+        if isinstance(value, numbers.Number):  # complex, Fraction, ...: converting would not be exact
+            raise self._refuse(where, f"a {type(value).__name__}",
+                               "only int, float and numpy numbers can be saved; convert it (for example to a "
+                               "0-d numpy array) before saving.")
         if isinstance(value, np.ndarray):
             return {"$array": self._member(value, where)}
-        if isinstance(value, np.generic) and value.dtype.kind in _ARRAY_KINDS:  # complex scalars
-            return {"$array": self._member(np.asarray(value), where)}
         if isinstance(value, SparseFIRMap):
             return {"$sparse_fir": [self._sparse(tap, f"{where}[{k}]") for k, tap in enumerate(value.taps)]}
         if sp.issparse(value):
             return {"$sparse": self._sparse(value, where)}
         if isinstance(value, ControllerModel):
             return {"$controller": controller_arguments(value, self, where)}
+        codec = _object_codec(type(value))
+        if codec is not None:
+            self.version = max(self.version, 2)
+            try:
+                fields = codec.fields(value)
+            except SLSpyError:
+                raise
+            except Exception as exc:  # a registered codec that cannot describe this instance
+                raise NotSupportedError(f"cannot save {where}: the {codec.kind} codec failed "
+                                        f"({type(exc).__name__}: {exc}).") from None
+            return {"$object": {"kind": codec.kind,
+                                "fields": {k: self.encode(v, f"{where}.{k}") for k, v in fields.items()}}}
         if isinstance(value, Mapping):
             out = {}
             for key, item in value.items():
                 if not isinstance(key, str):
-                    raise InvalidValueError(
-                        f"{self.what} must be JSON-serializable to save: {where} has the key {key!r} "
-                        f"({type(key).__name__}); keys must be strings."
-                    )
-                out[key] = self.encode(item, f"{where}[{key!r}]")
+                    raise self._refuse(where, f"a mapping with the key {key!r} ({type(key).__name__})",
+                                       "keys must be strings.")
+                out[str(key)] = self.encode(item, f"{where}[{key!r}]")
             return {"$dict": out} if any(k.startswith("$") for k in out) else out
         if isinstance(value, list):
             return [self.encode(item, f"{where}[{k}]") for k, item in enumerate(value)]
@@ -189,9 +229,82 @@ class _Encoder:
             return {"$tuple": [self.encode(item, f"{where}[{k}]") for k, item in enumerate(value)]}
         raise InvalidValueError(
             f"{self.what} must be JSON-serializable to save: {where} is a {type(value).__name__}; only numbers, "
-            "strings, None, lists, tuples, dicts, numeric arrays, sparse matrices, SparseFIRMap and built-in "
-            "controllers can be saved. Convert it (or drop it) before saving."
+            "strings, None, lists, tuples, dicts, numeric arrays, sparse matrices, SparseFIRMap, built-in "
+            "controllers and the classes registered with slspy.persistence.register_object can be saved. Convert "
+            "it (or drop it) before saving."
         )
+
+
+# ----------------------------------------------------------------------------- registered objects
+
+
+@dataclass(frozen=True)
+class _ObjectCodec:
+    cls: type
+    kind: str
+    fields: Callable[[Any], dict[str, Any]]
+    build: Callable[[dict[str, Any]], Any]
+
+
+_CODECS_BY_TYPE: dict[type, _ObjectCodec] = {}
+_CODECS_BY_KIND: dict[str, _ObjectCodec] = {}
+#: Modules whose import registers the built-in object codecs (imported on first need, never at import time).
+_CODEC_MODULES = ("slspy.mpc.controller",)
+_codecs_loaded = False
+
+
+def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build: Callable[[dict[str, Any]], Any],
+                    kind: str | None = None) -> None:
+    """Make instances of ``cls`` (exactly that class, not its subclasses) savable inside slspy files.
+
+    ``fields(obj)`` returns a dict of str to values that can be saved
+    (numbers, arrays, sparse matrices, other registered objects, ...);
+    ``build(fields)`` rebuilds the object from that dict read back from a file
+    (read-only arrays; its typed errors become
+    :class:`~slspy.exceptions.DataFileError`). The file stores
+    ``{"$object": {"kind": kind, "fields": {...}}}``; ``kind`` defaults to
+    ``cls.__name__`` and names the record in files, so keep it stable.
+    A subclass is not covered (it may hold more state): register it too.
+
+    Examples
+    --------
+    >>> from slspy.persistence import register_object
+    >>> class Box:
+    ...     def __init__(self, lower, upper):
+    ...         self.lower, self.upper = lower, upper
+    >>> register_object(Box, fields=lambda b: {"lower": b.lower, "upper": b.upper},
+    ...                 build=lambda f: Box(f["lower"], f["upper"]), kind="doc.Box")
+    """
+    if not isinstance(cls, type):
+        raise InvalidTypeError(f"cls must be a class; got {type(cls).__name__}.")
+    kind = cls.__name__ if kind is None else kind
+    if not isinstance(kind, str) or not kind:
+        raise InvalidTypeError(f"kind must be a non-empty string; got {kind!r}.")
+    if not (callable(fields) and callable(build)):
+        raise InvalidTypeError("fields and build must be callables: fields(obj) -> dict, build(dict) -> obj.")
+    other = _CODECS_BY_KIND.get(kind)
+    if other is not None and other.cls is not cls:
+        raise InvalidValueError(f"the kind {kind!r} is registered for {other.cls.__qualname__} already; give "
+                                f"{cls.__qualname__} another kind.")
+    codec = _ObjectCodec(cls, kind, fields, build)
+    _CODECS_BY_TYPE[cls] = codec
+    _CODECS_BY_KIND[kind] = codec
+
+
+def _load_codecs() -> None:
+    global _codecs_loaded
+    if not _codecs_loaded:
+        import importlib
+
+        for module in _CODEC_MODULES:
+            importlib.import_module(module)
+        _codecs_loaded = True
+
+
+def _object_codec(cls: type) -> _ObjectCodec | None:
+    if cls not in _CODECS_BY_TYPE:
+        _load_codecs()
+    return _CODECS_BY_TYPE.get(cls)
 
 
 def controller_arguments(controller: Any, encoder: _Encoder, where: str) -> dict[str, Any]:
@@ -214,6 +327,7 @@ def _controller_classes() -> dict[str, type]:
     from slspy.controllers.iop import IOPController
     from slspy.controllers.linear import StateSpaceController, StaticController
     from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
+    from slspy.mpc.controller import MPCController
 
     return {
         c.__name__: c
@@ -223,6 +337,7 @@ def _controller_classes() -> dict[str, type]:
             SLSStateFeedbackController,
             SLSOutputFeedbackController,
             IOPController,
+            MPCController,
         )
     }
 
@@ -252,7 +367,7 @@ def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -
     tree = encoder.encode(content, what or kind)
     meta = {
         "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
+        "format_version": encoder.version,  # the oldest version that holds this content
         "slspy_version": __version__,
         "kind": kind,
         "arrays": {name: {"dtype": a.dtype.str, "shape": list(a.shape)} for name, a in encoder.arrays.items()},
@@ -562,7 +677,7 @@ class _Decoder:
         if not (isinstance(shape, list) and len(shape) == 2 and all(type(s) is int and s >= 0 for s in shape)):
             raise self.fail(f"a sparse matrix has the invalid shape {shape!r}")
         data, indices, indptr = (self.array(spec[k]) for k in ("data", "indices", "indptr"))
-        if data.dtype.kind != "f" or indices.dtype.kind not in "iu" or indptr.dtype.kind not in "iu":
+        if data.dtype.kind not in _ARRAY_KINDS or indices.dtype.kind not in "iu" or indptr.dtype.kind not in "iu":
             raise self.fail("a sparse matrix has non-numeric data or non-integer indices")
         try:
             matrix = sp.csr_array((data, indices, indptr), shape=tuple(shape), copy=False)
@@ -586,6 +701,13 @@ class _Decoder:
         body = node[tag]
         if tag == "$array":
             return self.array(body)
+        if tag == "$scalar":
+            array = self.array(body)
+            if array.ndim != 0:
+                raise self.fail(f"a numpy scalar record refers to an array of shape {array.shape}")
+            return array[()]
+        if tag == "$object":
+            return self.object(body)
         if tag == "$tuple":
             if not isinstance(body, list):
                 raise self.fail("a tuple record is not a list")
@@ -601,6 +723,25 @@ class _Decoder:
                 raise self.fail("a sparse FIR map record is not a list")
             return SparseFIRMap([self.sparse(tap) for tap in body])
         return self.controller(body)
+
+    def object(self, body: Any) -> Any:
+        kind = body.get("kind") if isinstance(body, dict) else None
+        if isinstance(kind, str) and kind not in _CODECS_BY_KIND:
+            _load_codecs()
+        if not isinstance(kind, str) or set(body) != {"kind", "fields"} or not isinstance(body["fields"], dict):
+            raise self.fail("an object record is malformed")
+        codec = _CODECS_BY_KIND.get(kind)
+        if codec is None:
+            raise self.fail(f"it holds an object of the kind {kind!r}, which this slspy does not know; upgrade "
+                            "slspy (or import the module that registers it)")
+        fields = {key: self.decode(item) for key, item in body["fields"].items()}
+        try:
+            return codec.build(fields)
+        except DataFileError as exc:
+            raise self.fail(str(exc)) from None
+        except (SLSpyError, ValueError, TypeError, IndexError, KeyError, AttributeError, ArithmeticError) as exc:
+            raise self.fail(f"the {kind} record does not make a valid {codec.cls.__name__} "
+                            f"({type(exc).__name__}: {str(exc).rstrip('.')})") from None
 
     def controller(self, body: Any) -> Any:
         classes = _controller_classes()
@@ -642,6 +783,8 @@ def _describe(value: Any) -> str:
 
 def _identical(a: Any, b: Any) -> bool:
     """Whether ``a`` (decoded from a file) is what ``save()`` writes for ``b``: same types, same values and bytes."""
+    if isinstance(a, np.generic):
+        return type(a) is type(b) and a.tobytes() == b.tobytes()
     if isinstance(a, np.ndarray):
         return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
                 and bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")))

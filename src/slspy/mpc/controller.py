@@ -1,14 +1,31 @@
-"""MPCController: SLS-MPC as a :class:`~slspy.ControllerModel` for :class:`slspy.Simulator`."""
+"""MPCController: SLS-MPC as a :class:`~slspy.ControllerModel` for :class:`slspy.Simulator`, and how it is saved.
+
+An MPC controller is saved as its :class:`~slspy.mpc.SLSMPC` configuration
+(the plant, horizon, locality, weights, constraints, disturbance set, method,
+options and terminal set: every constructor argument of ``SLSMPC``); loading
+rebuilds the ``SLSMPC`` from it and compiles a new engine. Each piece is a
+registered object of :mod:`slspy.persistence` (:func:`~slspy.persistence.register_object`,
+keyed by class), so a new disturbance set is one entry of :data:`_CODECS`
+below; an instance of a class without an entry is refused by ``save()``
+(:class:`~slspy.InvalidValueError`) before anything is written.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InvalidTypeError
+from slspy.exceptions import InvalidTypeError, NotSupportedError
+from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.terminal import TerminalSet
+from slspy.persistence import register_object
+from slspy.systems.lti import LTISystem
 
 __all__ = ["MPCController"]
 
@@ -82,6 +99,10 @@ class MPCController(ControllerModel):
         self._committed = state
         self._pending = None
 
+    def _init_arguments(self) -> dict[str, Any]:
+        # the configuration only: a loaded controller starts reset, with a newly compiled engine
+        return {"mpc": self.mpc}
+
     def __getstate__(self) -> dict[str, Any]:
         # the compiled engine is rebuilt on unpickling (the recorded steps and the warm start are kept)
         state = self.__dict__.copy()
@@ -95,3 +116,79 @@ class MPCController(ControllerModel):
 
     def __repr__(self) -> str:
         return f"MPCController({self.mpc!r})"
+
+
+# -- saving: the SLSMPC configuration, piece by piece -------------------------------------------------------------
+
+
+def _mpc_fields(mpc: Any) -> dict[str, Any]:
+    """Every constructor argument of ``SLSMPC``, read from the attribute of the same name (as validated)."""
+    from slspy.mpc.slsmpc import SLSMPC
+
+    fields = {}
+    for name in inspect.signature(SLSMPC.__init__).parameters:
+        if name == "self":
+            continue
+        if not hasattr(mpc, name):  # a new constructor argument that the instance does not keep
+            raise NotSupportedError(f"cannot save this SLSMPC: its constructor argument {name!r} is not kept as "
+                                    f"the attribute {name!r}, so the saved file could not rebuild it; pickle the "
+                                    "controller instead.")
+        fields[name] = getattr(mpc, name)
+    return fields
+
+
+def _mpc_build(fields: dict[str, Any]) -> Any:
+    from slspy.mpc.slsmpc import SLSMPC
+
+    return SLSMPC(**fields)
+
+
+def _system_fields(system: LTISystem) -> dict[str, Any]:
+    fields: dict[str, Any] = dict(system.matrices())
+    if system.state_feedback:  # y = x: C2, D21 and D22 are implied (and must not be passed)
+        for name in ("C2", "D21", "D22"):
+            del fields[name]
+    return {**fields, "state_feedback": system.state_feedback, "x0": system.x0, "dt": system.dt}
+
+
+def _bounded_fields(matrix: str) -> Any:
+    return lambda value: {matrix: getattr(value, matrix), "lower": value.lower, "upper": value.upper}
+
+
+def _bounded_build(cls: type, matrix: str) -> Any:
+    return lambda fields: cls(fields[matrix], lower=fields["lower"], upper=fields["upper"])
+
+
+def _dataclass_fields(value: Any) -> dict[str, Any]:
+    return {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+
+
+#: class -> (fields(obj) -> dict, build(dict) -> obj): what an MPC controller file may hold besides plain values.
+#: A new disturbance set (or terminal ingredient) is one more entry here, e.g.
+#: ``EllipsoidalDisturbance: (lambda d: {"E": d.E}, lambda f: EllipsoidalDisturbance(f["E"]))``.
+_CODECS: dict[type, tuple[Any, Any]] = {
+    LTISystem: (_system_fields, lambda fields: LTISystem(**fields)),
+    LinearConstraint: (_bounded_fields("K"), _bounded_build(LinearConstraint, "K")),
+    PolytopicDisturbance: (_bounded_fields("G"), _bounded_build(PolytopicDisturbance, "G")),
+    LocallyBoundedDisturbance: (lambda d: {"sigma": d.sigma}, lambda fields: LocallyBoundedDisturbance(**fields)),
+    TerminalSet: (_dataclass_fields, lambda fields: TerminalSet(**fields)),
+}
+
+
+def _writable(build: Any) -> Any:
+    """``build`` given writable copies of the sparse fields (a loaded file's arrays are read-only, and the ADMM
+    engine tidies sparse weights in place)."""
+    def run(fields: dict[str, Any]) -> Any:
+        return build({k: v.copy() if sp.issparse(v) else v for k, v in fields.items()})
+
+    return run
+
+
+def _register() -> None:
+    from slspy.mpc.slsmpc import SLSMPC
+
+    for cls, (fields, build) in {**_CODECS, SLSMPC: (_mpc_fields, _mpc_build)}.items():
+        register_object(cls, fields=fields, build=_writable(build))
+
+
+_register()
