@@ -261,13 +261,14 @@ def test_values_of_every_supported_type_round_trip(designs, tmp_path):
     values = {"nested": {"a": (1, 2.5, "s", None, True), "$array": [float("nan"), float("inf")]},
               "ints": np.arange(6, dtype=np.int32).reshape(2, 3), "cplx": np.array([1 + 2j]),
               "sparse": sp.csr_array(np.array([[0.0, 1.5], [2.0, 0.0]])), "np_scalar": np.float64(0.25)}
-    rich = slspy.SynthesisResult(status="optimal", objective_value=float("inf"), controller=result.controller,
+    rich = slspy.SynthesisResult(status="optimal", objective_value=0.5, controller=result.controller,
                                  maps={}, build_time=0.0, solve_time=0.0, solver="x", values=values)
     back = slspy.SynthesisResult.load(rich.save(tmp_path / "rich"))
     assert _same(back.values["nested"], rich.values["nested"])
     assert _same(back.values["ints"], values["ints"]) and _same(back.values["cplx"], values["cplx"])
     assert (back.values["sparse"] != values["sparse"]).nnz == 0 and sp.issparse(back.values["sparse"])
-    assert back.values["np_scalar"] == 0.25 and back.objective_value == float("inf")
+    assert type(back.values["np_scalar"]) is np.float64 and back.values["np_scalar"] == 0.25
+    assert back.objective_value == 0.5
     _assert_read_only(back.values)
 
 

@@ -87,12 +87,21 @@ class MPCResult:
     dual_residual: float | None = None
 
     def __post_init__(self) -> None:
+        # a step is a solved problem: every number in it is finite, whatever its status
         value = self.objective_value
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
             raise InvalidTypeError(f"objective_value must be a real number; got {value!r}.")
+        if not np.isfinite(float(value)):
+            raise InvalidValueError(f"objective_value must be finite; got {float(value)}. A step with a non-finite "
+                                    "cost is not a solution: raise SolverError instead of returning it.")
         object.__setattr__(self, "objective_value", float(value))
         for name in ("u", "x_pred", "u_pred"):
             arr = np.array(as_real_array(getattr(self, name), name), dtype=float)
+            bad = np.flatnonzero(~np.isfinite(arr.reshape(-1)))
+            if bad.size:
+                raise InvalidValueError(f"{name} must be finite; it holds {arr.reshape(-1)[bad[0]]} at flat entries "
+                                        f"{bad[:5].tolist()}. A step with non-finite predictions is not a solution "
+                                        f"(status {self.status!r}): raise SolverError instead of returning it.")
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
         if self.x_pred.ndim != 2 or self.u_pred.ndim != 2 or self.u_pred.shape[0] != self.x_pred.shape[0] - 1:
@@ -100,6 +109,23 @@ class MPCResult:
                                  f"{self.u_pred.shape}.")
         if self.u.shape != (self.u_pred.shape[1],):
             raise DimensionError(f"u must have shape ({self.u_pred.shape[1]},); got {self.u.shape}.")
+        if not isinstance(self.status, str) or not isinstance(self.method, str):
+            raise InvalidTypeError(f"status and method must be strings; got {self.status!r} and {self.method!r}.")
+        if isinstance(self.iterations, (bool, np.bool_)) or not isinstance(self.iterations, numbers.Integral) \
+                or self.iterations < 0:
+            raise InvalidValueError(f"iterations must be an integer >= 0; got {self.iterations!r}.")
+        object.__setattr__(self, "iterations", int(self.iterations))
+        for name, optional in (("solve_time", False), ("max_slack", False), ("primal_residual", True),
+                               ("dual_residual", True)):
+            number = getattr(self, name)
+            if optional and number is None:
+                continue
+            if isinstance(number, (bool, np.bool_)) or not isinstance(number, numbers.Real):
+                raise InvalidTypeError(f"{name} must be a real number{' or None' if optional else ''}; got "
+                                       f"{number!r}.")
+            if not (np.isfinite(float(number)) and float(number) >= 0):
+                raise InvalidValueError(f"{name} must be finite and >= 0; got {float(number)}.")
+            object.__setattr__(self, name, float(number))
 
 
 def _square(value: Any, name: str, size: int) -> Any:

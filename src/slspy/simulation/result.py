@@ -48,6 +48,26 @@ def _freeze_metadata(value: Any) -> Any:
     return frozen_copy(value)
 
 
+def _check_finite(arrays: dict[str, np.ndarray], metadata: Mapping[str, Any]) -> None:
+    """Non-finite entries only where a diverged run puts them: rows ``diverged_at`` onwards of x, y, z, u."""
+    horizon = next(iter(arrays.values())).shape[0]
+    k = metadata.get("diverged_at", None)
+    if k is not None and (isinstance(k, (bool, np.bool_)) or not isinstance(k, numbers.Integral)
+                          or not 0 <= int(k) <= horizon):
+        raise InvalidValueError(f"metadata['diverged_at'] must be the step (an integer in [0, {horizon}]) at which "
+                                f"the run diverged; got {k!r}.")
+    for name, arr in arrays.items():
+        finite_rows = arr if k is None or name == "w" else arr[: int(k)]
+        if not np.isfinite(finite_rows).all():
+            t, i = (int(v) for v in np.argwhere(~np.isfinite(finite_rows))[0])
+            where = ("every row" if k is None or name == "w" else f"rows before metadata['diverged_at'] = {k}")
+            raise InvalidValueError(
+                f"signal {name} holds {finite_rows[t, i]} at row {t}, entry {i}; {where} must be finite. Only a "
+                "diverged run (metadata['diverged_at'] = k, as the Simulator records it) holds non-finite values, "
+                "in rows k onwards of x, y, z and u."
+            )
+
+
 def _rebuild(cls: type, state: dict[str, Any]) -> SimulationResult:
     return cls(**state)
 
@@ -81,6 +101,12 @@ class SimulationResult:
 
     A signal given as ``(dim, horizon)`` (exactly the transpose) is refused
     with a :class:`~slspy.DimensionError` saying so.
+
+    Every entry is finite, except in the history of a diverged run (see
+    :class:`~slspy.Simulator`'s ``on_divergence``): with
+    ``metadata["diverged_at"] = k``, rows ``k`` onwards of ``x``, ``y``, ``z``
+    and ``u`` may be NaN or infinite (the simulator writes NaN there). Any
+    other non-finite entry raises :class:`~slspy.InvalidValueError`.
     """
 
     x: np.ndarray
@@ -104,9 +130,11 @@ class SimulationResult:
                 + "."
                 + _transposed_hint(arrays)
             )
+        metadata = _freeze_metadata(self.metadata)
+        _check_finite(arrays, metadata)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
-        object.__setattr__(self, "metadata", _freeze_metadata(self.metadata))
+        object.__setattr__(self, "metadata", metadata)
 
     # Unpickling goes through the constructor, so the copy is read-only again.
     def __reduce__(self) -> tuple[Any, ...]:

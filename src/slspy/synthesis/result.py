@@ -28,6 +28,22 @@ def _freeze(value: Any) -> Any:
 _thaw = thawed
 
 
+def _check_map(key: Any, value: Any) -> None:
+    """A closed-loop map is a finite real ``(T+1, rows, cols)`` array (int or float) or a SparseFIRMap."""
+    if isinstance(value, SparseFIRMap):  # finite by construction
+        return
+    if not isinstance(value, np.ndarray) or value.ndim != 3 or value.dtype.kind not in "iuf":
+        shown = (f"an array of dtype {value.dtype} and shape {value.shape}" if isinstance(value, np.ndarray)
+                 else f"a {type(value).__name__}")
+        raise InvalidValueError(f"SynthesisResult.maps[{key!r}] must be a real (T+1, rows, cols) array (int or "
+                                f"float) or a SparseFIRMap; got {shown}.")
+    if not np.isfinite(value).all():
+        bad = np.argwhere(~np.isfinite(value))
+        raise InvalidValueError(f"SynthesisResult.maps[{key!r}] has {len(bad)} non-finite entries (the first at "
+                                f"index {tuple(int(i) for i in bad[0])}); a closed-loop map of a solved design is "
+                                "finite.")
+
+
 def _restore(cls: type, state: dict[str, Any]) -> SynthesisResult:
     """Unpickle: a bare instance whose ``__setstate__`` freezes the fields again."""
     obj = cls.__new__(cls)
@@ -107,7 +123,16 @@ class SynthesisResult:
             value = getattr(self, name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
                 raise InvalidTypeError(f"SynthesisResult.{name} must be a real number; got {value!r}.")
-            object.__setattr__(self, name, float(value))
+            value = float(value)
+            if not np.isfinite(value) or (name != "objective_value" and value < 0):
+                raise InvalidValueError(
+                    f"SynthesisResult.{name} must be a finite number{'' if name == 'objective_value' else ' >= 0'}; "
+                    f"got {value}. A solve that produced it failed: raise an error instead of returning a result."
+                )
+            object.__setattr__(self, name, value)
+        if isinstance(self.maps, Mapping):  # checked before anything is marked read-only
+            for key, value in self.maps.items():
+                _check_map(key, value)
         self._freeze_fields()
 
     def _freeze_fields(self) -> None:
@@ -200,11 +225,10 @@ class SynthesisResult:
         for name in _MAPPINGS:
             if not isinstance(content[name], dict):
                 raise DataFileError(f"{where} is damaged: {name} must be a mapping.")
-        for key, value in content["maps"].items():
-            dense_ok = isinstance(value, np.ndarray) and value.ndim == 3 and value.dtype.kind == "f"
-            if not (dense_ok or isinstance(value, SparseFIRMap)):
-                raise DataFileError(f"{where} is damaged: the map {key!r} is not a float (T+1, rows, cols) array.")
-        return cls(**content)
+        try:  # the constructor's checks are the file's (one rule: what can be built can be saved and loaded)
+            return cls(**content)
+        except (InvalidTypeError, InvalidValueError) as exc:
+            raise DataFileError(f"{where} holds an invalid {cls.__name__}: {exc}") from None
 
     def __repr__(self) -> str:
         parts = [f"status={self.status!r}"]
