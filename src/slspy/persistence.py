@@ -266,14 +266,26 @@ def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build
     ``cls.__name__`` and names the record in files, so keep it stable.
     A subclass is not covered (it may hold more state): register it too.
 
+    Registering a class again (a re-run notebook cell, a reloaded module:
+    same module and name) replaces its entry; another class under a kind
+    already taken raises :class:`~slspy.InvalidValueError`.
+
     Examples
     --------
+    >>> import os, tempfile
+    >>> import numpy as np, slspy
     >>> from slspy.persistence import register_object
     >>> class Box:
     ...     def __init__(self, lower, upper):
     ...         self.lower, self.upper = lower, upper
     >>> register_object(Box, fields=lambda b: {"lower": b.lower, "upper": b.upper},
     ...                 build=lambda f: Box(f["lower"], f["upper"]), kind="doc.Box")
+    >>> history = slspy.Simulator(system=slspy.systems.chain(n=2), horizon=3).run()
+    >>> tagged = slspy.SimulationResult(**{n: getattr(history, n) for n in "xyzuw"},
+    ...                                 metadata={"box": Box(np.zeros(2), np.ones(2))})
+    >>> back = slspy.SimulationResult.load(tagged.save(os.path.join(tempfile.mkdtemp(), "run")))
+    >>> type(back.metadata["box"]).__name__, back.metadata["box"].upper.tolist()
+    ('Box', [1.0, 1.0])
     """
     if not isinstance(cls, type):
         raise InvalidTypeError(f"cls must be a class; got {type(cls).__name__}.")
@@ -283,10 +295,13 @@ def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build
     if not (callable(fields) and callable(build)):
         raise InvalidTypeError("fields and build must be callables: fields(obj) -> dict, build(dict) -> obj.")
     other = _CODECS_BY_KIND.get(kind)
-    if other is not None and other.cls is not cls:
+    same = other is not None and (other.cls.__module__, other.cls.__qualname__) == (cls.__module__, cls.__qualname__)
+    if other is not None and not same:
         raise InvalidValueError(f"the kind {kind!r} is registered for {other.cls.__qualname__} already; give "
                                 f"{cls.__qualname__} another kind.")
     codec = _ObjectCodec(cls, kind, fields, build)
+    if other is not None:
+        _CODECS_BY_TYPE.pop(other.cls, None)
     _CODECS_BY_TYPE[cls] = codec
     _CODECS_BY_KIND[kind] = codec
 
