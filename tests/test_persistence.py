@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
 import sys
 import zipfile
 from types import MappingProxyType
@@ -686,3 +687,277 @@ def test_unwritable_folder_as_seen_by_the_checks(tmp_path, monkeypatch):
     with pytest.raises(slspy.OutputPathError, match="no file can be created .*Read-only file system"):
         _simulation().save(tmp_path / "r")
     assert os.listdir(tmp_path) == []
+
+
+# -- exact round trips: every dtype, shape and layout that save() accepts ----------------------------------------
+
+_DTYPES = [np.bool_, np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64, np.float16,
+           np.float32, np.float64, np.longdouble, np.complex64, np.complex128, np.dtype(">f8"), np.dtype(">i4")]
+_SPARSE_DTYPES = [np.bool_, np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64,
+                  np.float32, np.float64, np.complex64, np.complex128]
+
+
+def _values(dtype, shape, rng):
+    """Random values of ``dtype`` (NaN, inf and -0.0 included for floats) in ``shape``."""
+    dtype = np.dtype(dtype)
+    if dtype == np.longdouble and dtype.itemsize > 8:  # x87 extended precision: its padding bytes hold no value
+        return _values(np.float64, shape, rng).astype(dtype)
+    raw = rng.integers(0, 2 if dtype.kind == "b" else 256, size=int(np.prod(shape)) * dtype.itemsize, dtype=np.uint8)
+    out = raw.view(dtype).reshape(shape).copy()  # every bit pattern, NaN payloads included
+    if dtype.kind in "fc" and out.size >= 3:
+        out.reshape(-1)[:3] = [np.nan, -np.inf, -0.0]
+    return out
+
+
+def _bits(scalar):
+    """The bytes that hold a numpy scalar's value (x87 long doubles carry 6 bytes of uninitialized padding)."""
+    raw = scalar.tobytes()
+    if scalar.dtype.kind in "fc" and np.finfo(scalar.dtype).nmant == 63 and scalar.dtype.itemsize in (16, 32):
+        width = scalar.dtype.itemsize // (2 if scalar.dtype.kind == "c" else 1)
+        return b"".join(raw[k:k + 10] for k in range(0, len(raw), width))
+    return raw
+
+
+def _layouts(array):
+    """``array`` as stored by the caller: C order, Fortran order, a strided (non-contiguous) view."""
+    out = {"C": np.array(array, order="C"), "F": np.array(array, order="F")}  # (np.ascontiguousarray makes 0-d 1-D)
+    if array.ndim:
+        doubled = np.concatenate([array, array], axis=-1) if array.size else array
+        out["view"] = doubled[..., ::2] if array.size else array[..., ::-1]
+    return out
+
+
+def _bit_for_bit(back, original):
+    assert type(back) is type(original), (type(back), type(original))
+    assert back.dtype == original.dtype and back.shape == original.shape
+    assert np.ascontiguousarray(back).tobytes() == np.ascontiguousarray(original).tobytes()
+    assert np.array_equal(back, original, equal_nan=original.dtype.kind in "fc")
+
+
+def _metadata_round_trip(metadata, tmp_path, name="m"):
+    """``metadata`` saved in a SimulationResult and read back (the file and the loaded metadata)."""
+    result = SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata=metadata)
+    return SimulationResult.load(result.save(tmp_path / name)).metadata
+
+
+@pytest.mark.parametrize("dtype", _DTYPES, ids=lambda d: np.dtype(d).str)
+def test_arrays_round_trip_bit_for_bit_in_every_dtype_shape_and_layout(dtype, tmp_path):
+    """0-d (was shape (1,) after np.ascontiguousarray), empty, 1-D to 3-D arrays in C order, Fortran order and as
+    strided views; the dtype (byte order included), shape and bytes (NaN payloads included) come back."""
+    rng = np.random.default_rng(0)
+    originals = {}
+    for shape in [(), (0,), (0, 3), (1,), (4,), (2, 3), (2, 0, 3), (3, 2, 4)]:
+        for layout, value in _layouts(_values(dtype, shape, rng)).items():
+            originals[f"{shape}-{layout}"] = value
+    back = _metadata_round_trip({"arrays": originals, "nested": [{"t": tuple(originals.values())}]}, tmp_path)
+    for key, value in originals.items():
+        _bit_for_bit(back["arrays"][key], value)
+    for got, value in zip(back["nested"][0]["t"], originals.values()):
+        _bit_for_bit(got, value)
+    assert back["arrays"]["()-C"].shape == () and back["arrays"]["(3, 2, 4)-F"].flags.f_contiguous
+
+
+@pytest.mark.parametrize("dtype", _DTYPES, ids=lambda d: np.dtype(d).str)
+def test_numpy_scalars_keep_their_type_and_bits(dtype, tmp_path):
+    """np.float32(x) came back as a Python float, np.int8 as int, a complex scalar as a (1,) array."""
+    scalars = list(_values(dtype, (6,), np.random.default_rng(1)))
+    assert all(isinstance(s, np.generic) for s in scalars)
+    back = _metadata_round_trip({"s": scalars, "one": scalars[0]}, tmp_path)
+    for got, value in zip(back["s"] + [back["one"]], scalars + [scalars[0]]):
+        assert type(got) is type(value) and got.dtype == value.dtype and _bits(got) == _bits(value)
+
+
+@pytest.mark.parametrize("dtype", _SPARSE_DTYPES, ids=lambda d: np.dtype(d).str)
+def test_sparse_matrices_of_every_dtype_round_trip(dtype, tmp_path):
+    """int, bool and complex sparse data was written by save() and called damaged by load()."""
+    rng = np.random.default_rng(2)
+    dense = np.where(rng.random((4, 5)) < 0.5, _values(dtype, (4, 5), rng), np.zeros((), dtype))
+    matrices = {"csr_array": sp.csr_array(dense), "csr_matrix": sp.csr_matrix(dense), "csc": sp.csc_array(dense),
+                "coo": sp.coo_array(dense), "empty": sp.csr_array((0, 3), dtype=dtype),
+                "all_zero": sp.csr_array((3, 2), dtype=dtype)}
+    big = sp.csr_array(dense)
+    matrices["int64_indices"] = sp.csr_array((big.data, big.indices.astype(np.int64), big.indptr.astype(np.int64)),
+                                             shape=big.shape)
+    back = _metadata_round_trip({"m": matrices}, tmp_path)["m"]
+    for key, matrix in matrices.items():
+        reference = sp.csr_array(matrix)  # the documented conversion: every sparse format comes back as CSR
+        got = back[key]
+        assert isinstance(got, sp.csr_array) and got.shape == matrix.shape and got.dtype == matrix.dtype
+        for part in ("data", "indices", "indptr"):
+            _bit_for_bit(getattr(got, part), getattr(reference, part))
+        dense_back, dense_ref = got.toarray(), matrix.toarray()
+        assert dense_back.dtype == dense_ref.dtype and dense_back.tobytes() == dense_ref.tobytes()
+
+
+def test_synthesis_results_with_float32_or_integer_maps_round_trip(designs, tmp_path):
+    """A result whose maps are float32 or int was saved and then refused as damaged; complex or non-finite maps
+    (never a closed-loop map) are refused when the result is built, so no such file is written."""
+    _, result = designs["lqr"]
+    maps = {"x": np.arange(24, dtype=np.float32).reshape(2, 3, 4), "u": np.arange(6, dtype=np.int16).reshape(3, 1, 2),
+            "v": np.asfortranarray(np.ones((2, 2, 2)))}
+    made = slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=result.controller, maps=maps,
+                                 build_time=0.0, solve_time=0.0, solver="x")
+    back = slspy.SynthesisResult.load(made.save(tmp_path / "maps"))
+    for key, value in maps.items():
+        _bit_for_bit(back.maps[key], value)
+    for bad in (np.ones((2, 2, 2), dtype=complex), np.full((2, 2, 2), np.nan), np.ones((2, 2), dtype=bool)):
+        with pytest.raises(slspy.InvalidValueError, match=r"maps\['x'\]"):
+            slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=result.controller,
+                                  maps={"x": bad}, build_time=0.0, solve_time=0.0, solver="x")
+
+
+@pytest.mark.parametrize("value, match", [
+    (np.ma.masked_array([1.0, 2.0], mask=[True, False]), "masked array"),
+    (1 + 2j, "is a complex"),
+    (__import__("fractions").Fraction(1, 3), "is a Fraction"),
+    (10**5000, "more than 4300 digits"),
+    (np.array([1, "a"], dtype=object), "dtype object"),
+    (np.array(["2026-12-24"], dtype="datetime64[D]"), "dtype datetime64"),
+    (np.datetime64("2026-12-24"), "numpy datetime64"),
+    (np.zeros(2, dtype=[("a", float)]), "dtype"),
+    ({1: "a"}, "key 1"),
+    (object(), "is a object"),
+], ids=["masked", "complex", "fraction", "huge-int", "object-array", "datetime-array", "datetime-scalar",
+        "structured", "int-key", "object"])
+def test_what_save_cannot_write_exactly_is_refused_before_a_file_exists(value, match, designs, tmp_path):
+    """Anything save() cannot read back exactly raises InvalidValueError naming the entry, and leaves no file."""
+    _, lqr = designs["lqr"]
+    result = slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=lqr.controller, maps={},
+                                   build_time=0.0, solve_time=0.0, solver="x", info={"ok": 1.0, "deep": [value]})
+    with pytest.raises(slspy.InvalidValueError, match=match) as caught:
+        result.save(tmp_path / "refused")
+    assert "['info']['deep'][0]" in str(caught.value)
+    assert os.listdir(tmp_path) == []
+
+
+def test_converted_values_are_documented_conversions(tmp_path):
+    """What save() converts instead of refusing: str subclasses to str, int subclasses to int (exact); Python ints
+    of any size JSON holds stay exact."""
+    import enum
+
+    class Color(enum.IntEnum):
+        RED = 3
+
+    back = _metadata_round_trip({"s": np.str_("abc"), "e": Color.RED, "big": 10**300, "neg": -(2**70)}, tmp_path)
+    assert type(back["s"]) is str and back["s"] == "abc" and type(back["e"]) is int and back["e"] == 3
+    assert back["big"] == 10**300 and back["neg"] == -(2**70)
+
+
+def test_new_records_are_checked_when_loading(tmp_path):
+    """A $scalar record pointing at a non-0-d member, an $object of an unknown kind or a malformed one: damaged."""
+    path = SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"}, metadata={"s": np.float32(1.0)}).save(
+        tmp_path / "s")
+    meta = _meta(path)
+    member = meta["content"]["metadata"]["s"]["$scalar"]
+    x_member = meta["content"]["x"]["$array"]
+    cases = {
+        "shape (2, 1)": {**meta, "content": {**meta["content"], "metadata": {"s": {"$scalar": x_member}}}},
+        "kind 'Nope'": {**meta, "content": {**meta["content"], "metadata": {
+            "s": {"$object": {"kind": "Nope", "fields": {}}}}}},
+        "object record is malformed": {**meta, "content": {**meta["content"], "metadata": {
+            "s": {"$object": {"kind": "LinearConstraint"}}}}},
+        "valid LinearConstraint": {**meta, "content": {**meta["content"], "metadata": {
+            "s": {"$object": {"kind": "LinearConstraint", "fields": {"K": {"$array": member}}}}}}},
+    }
+    for match, changed in cases.items():
+        target = _rewrite(path, tmp_path / "bad.npz", meta=changed)
+        with pytest.raises(DataFileError, match=re.escape(match)):
+            SimulationResult.load(target)
+
+
+def test_registered_objects_round_trip_and_subclasses_are_refused(tmp_path):
+    """A class registered with register_object is saved as {"$object": ...} (format version 2) and rebuilt; its
+    subclass (which may hold more state) is not covered: save() refuses it and writes nothing."""
+    from slspy.mpc import LinearConstraint, PolytopicDisturbance
+    from slspy.persistence import register_object
+
+    class Interval:
+        def __init__(self, lower, upper):
+            self.lower, self.upper = lower, upper
+
+    register_object(Interval, fields=lambda i: {"lower": i.lower, "upper": i.upper},
+                    build=lambda f: Interval(f["lower"], f["upper"]), kind="test.Interval")
+    box = PolytopicDisturbance(np.eye(2), lower=-0.5, upper=[0.5, 1.0])
+    back = _metadata_round_trip({"i": Interval(np.float32(-1.0), [2, (3,)]), "box": box,
+                                 "rows": (LinearConstraint(sp.csr_array(np.eye(3)), upper=1.0),)}, tmp_path)
+    assert type(back["i"]) is Interval and type(back["i"].lower) is np.float32 and back["i"].upper == [2, (3,)]
+    assert type(back["box"]) is PolytopicDisturbance
+    for part in ("G", "lower", "upper"):
+        _bit_for_bit(getattr(back["box"], part), getattr(box, part))
+    assert sp.issparse(back["rows"][0].K) and np.array_equal(back["rows"][0].K.toarray(), np.eye(3))
+    assert _meta(tmp_path / "m.npz")["format_version"] == 2
+
+    class Wider(PolytopicDisturbance):
+        pass
+
+    with pytest.raises(slspy.InvalidValueError, match=r"\['box'\] is a Wider.*register_object"):
+        SimulationResult(**{n: np.zeros((2, 1)) for n in "xyzuw"},
+                         metadata={"box": Wider(np.eye(2), lower=-1, upper=1)}).save(tmp_path / "wider")
+    assert sorted(os.listdir(tmp_path)) == ["m.npz"]
+    with pytest.raises(slspy.InvalidValueError, match="registered for"):
+        register_object(dict, fields=dict, build=dict, kind="test.Interval")
+
+
+# the property: any value tree of arrays and numpy scalars of any dtype and shape, nested in dicts, lists and tuples
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra import numpy as hnp  # noqa: E402
+
+_leaf_dtypes = st.sampled_from([np.dtype(d) for d in _DTYPES])
+
+
+@st.composite
+def _leaves(draw):
+    dtype = draw(_leaf_dtypes)
+    array = draw(hnp.arrays(dtype, hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4)))
+    how = draw(st.sampled_from(["C", "F", "view", "scalar", "sparse"]))
+    if how == "scalar":
+        return array.reshape(-1)[0] if array.size else array
+    if how == "sparse":
+        if array.ndim != 2 or dtype.kind == "f" and dtype.itemsize == 2 or dtype == np.longdouble:
+            return array
+        return sp.csr_array(np.ascontiguousarray(array).astype(dtype.newbyteorder("=")))
+    return _layouts(array).get(how, array)
+
+
+_trees = st.recursive(
+    st.one_of(_leaves(), st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=5)),
+    lambda kids: st.one_of(st.lists(kids, max_size=3), st.tuples(kids, kids),
+                           st.dictionaries(st.text(max_size=4), kids, max_size=3)),
+    max_leaves=8,
+)
+
+
+def _same_tree(back, value):
+    if isinstance(value, np.generic):
+        assert type(back) is type(value) and _bits(back) == _bits(value)
+    elif isinstance(value, np.ndarray):
+        _bit_for_bit(back, value)
+    elif sp.issparse(value):
+        assert isinstance(back, sp.csr_array) and back.dtype == value.dtype and back.shape == value.shape
+        for part in ("data", "indices", "indptr"):
+            _bit_for_bit(getattr(back, part), getattr(value, part))
+    elif isinstance(value, dict):
+        assert isinstance(back, MappingProxyType | dict) and set(back) == set(value)
+        for key in value:
+            _same_tree(back[key], value[key])
+    elif isinstance(value, list | tuple):
+        assert type(back) is type(value) and len(back) == len(value)
+        for got, item in zip(back, value):
+            _same_tree(got, item)
+    elif isinstance(value, float) and np.isnan(value):
+        assert isinstance(back, float) and np.isnan(back)
+    else:
+        assert type(back) is type(value) and back == value
+
+
+@settings(max_examples=60, deadline=None, database=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture])
+@given(tree=_trees)
+def test_any_value_tree_round_trips_exactly(tree, tmp_path):
+    """Property: save() then load() gives back every leaf with its type, dtype, shape and bytes."""
+    for name in os.listdir(tmp_path):
+        os.remove(tmp_path / name)
+    back = _metadata_round_trip({"tree": tree}, tmp_path)
+    _same_tree(back["tree"], tree)

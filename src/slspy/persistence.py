@@ -799,7 +799,7 @@ def _describe(value: Any) -> str:
 def _identical(a: Any, b: Any) -> bool:
     """Whether ``a`` (decoded from a file) is what ``save()`` writes for ``b``: same types, same values and bytes."""
     if isinstance(a, np.generic):
-        return type(a) is type(b) and a.tobytes() == b.tobytes()
+        return type(a) is type(b) and bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"))
     if isinstance(a, np.ndarray):
         return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
                 and bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")))
