@@ -11,19 +11,21 @@ Every object that slspy saves (:class:`~slspy.SimulationResult`,
   executes code from the file.
 * The member ``slspy_metadata`` is a 0-d string array holding one JSON object::
 
-      {"format": "slspy", "format_version": 1, "slspy_version": "0.1.0",
+      {"format": "slspy", "format_version": 2, "slspy_version": "0.1.0",
        "kind": "SynthesisResult", "arrays": {"a0": {"dtype": "<f8", "shape": [21, 10, 10]}, ...},
        "content": {...}}
 
   ``content`` is the object's tree: numbers, strings, ``null``, lists and
   objects as in JSON, and tagged objects for the rest: ``{"$array": "a0"}``
-  (an array member), ``{"$tuple": [...]}``, ``{"$sparse": {...}}`` (a CSR
+  (an array member, stored as it is: shape, dtype and bytes), ``{"$scalar":
+  "a1"}`` (a numpy scalar, a 0-d member), ``{"$tuple": [...]}``, ``{"$sparse": {...}}`` (a CSR
   matrix as ``data``, ``indices``, ``indptr`` members and its shape),
   ``{"$sparse_fir": [...]}`` (a :class:`~slspy.fir.SparseFIRMap`, one
   ``$sparse`` per tap, never densified), ``{"$controller": {"kind": ...,
   "arguments": {...}}}`` (a built-in controller by its constructor
-  arguments) and ``{"$dict": {...}}`` (a mapping with a key starting with
-  ``$``).
+  arguments), ``{"$object": {"kind": ..., "fields": {...}}}`` (an object of
+  a class registered with :func:`register_object`) and ``{"$dict": {...}}``
+  (a mapping with a key starting with ``$``).
 
 Paths follow one rule in saving and loading: ``.npz`` is appended when the
 path does not end with it (:func:`npz_path`), so ``save("run")`` and
@@ -35,7 +37,12 @@ the file and the fix.
 
 Version policy: ``format_version`` grows when the layout changes in a way an
 older reader would misread; a reader refuses versions newer than
-:data:`FORMAT_VERSION` (upgrade slspy) and reads every older one.
+:data:`FORMAT_VERSION` (upgrade slspy) and reads every older one. A file is
+written with the oldest version that holds its content (version 2 added
+``$scalar`` and ``$object``), so files without them stay readable by older
+releases. Everything :func:`write_file` accepts is read back exactly (the
+same types, dtypes, shapes and bytes; sparse matrices as ``csr_array``);
+what it cannot read back exactly it refuses before the file is created.
 ``SimulationResult`` files written before the format existed (the five
 signals and a ``metadata`` string member) are read as version 0.
 
