@@ -549,6 +549,10 @@ def test_saved_file_is_a_plain_npz_with_versioned_metadata(tmp_path):
     # a numpy scalar needs the $scalar tag of version 2 (a version-1 reader would misread it as a dict)
     tagged = SimulationResult(**{n: getattr(result, n) for n in "xyzuw"}, metadata={"dt": np.float32(0.1)})
     assert _meta(tagged.save(tmp_path / "r2"))["format_version"] == 2 == FORMAT_VERSION
+    # so does sparse data other than float (version-1 readers call it damaged; now they say "upgrade")
+    for data, version in ((np.array([[0.0, 1.5]]), 1), (np.array([[0, 1]]), 2)):
+        sparse = SimulationResult(**{n: getattr(result, n) for n in "xyzuw"}, metadata={"m": sp.csr_array(data)})
+        assert _meta(sparse.save(tmp_path / "r3"))["format_version"] == version
     with np.load(path, allow_pickle=False) as data:
         x_member = meta["content"]["x"]["$array"]
         assert data[x_member].tobytes() == result.x.tobytes()

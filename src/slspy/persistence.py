@@ -39,8 +39,8 @@ Version policy: ``format_version`` grows when the layout changes in a way an
 older reader would misread; a reader refuses versions newer than
 :data:`FORMAT_VERSION` (upgrade slspy) and reads every older one. A file is
 written with the oldest version that holds its content (version 2 added
-``$scalar`` and ``$object``), so files without them stay readable by older
-releases. Everything :func:`write_file` accepts is read back exactly (the
+``$scalar``, ``$object`` and sparse data other than float), so files without
+them stay readable by older releases. Everything :func:`write_file` accepts is read back exactly (the
 same types, dtypes, shapes and bytes; sparse matrices as ``csr_array``);
 what it cannot read back exactly it refuses before the file is created.
 ``SimulationResult`` files written before the format existed (the five
@@ -169,6 +169,8 @@ class _Encoder:
 
     def _sparse(self, matrix: Any, where: str) -> dict[str, Any]:
         csr = matrix if isinstance(matrix, sp.csr_array) else sp.csr_array(matrix)
+        if csr.dtype.kind != "f":  # readers of version 1 took only float sparse data: they now say "upgrade"
+            self.version = max(self.version, 2)
         return {
             "shape": [int(s) for s in csr.shape],
             "data": self._member(csr.data, f"{where}.data"),
