@@ -20,7 +20,7 @@ from slspy import sls as sls
 from slspy import synthesis as synthesis
 from slspy import systems as systems
 from slspy import testing as testing
-from slspy.controllers import ControllerModel, StateSpaceController, StaticController
+from slspy.controllers import ControllerModel, StateSpaceController, StaticController, balanced_truncation
 from slspy.exceptions import (
     ConformanceError,
     ConvergenceError,
@@ -61,6 +61,7 @@ __all__ = [
     "ControllerModel",
     "StaticController",
     "StateSpaceController",
+    "balanced_truncation",
     "NoiseModel",
     "Simulator",
     "SimulationResult",

@@ -78,12 +78,63 @@ class ControllerModel(ABC):
         """``K0`` if ``output`` is affine in ``y``; ``None`` otherwise."""
         return None
 
-    def to_statespace(self):
-        """A state-space realization ``(A_K, B_K, C_K, D_K)`` of ``K(z)``, from ``y`` to ``u``.
+    def to_statespace(self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None):
+        r"""A state-space realization ``(A_K, B_K, C_K, D_K)`` of ``K(z)``, from ``y`` to ``u``.
 
         Returned as a :class:`~slspy.controllers.StateSpaceController` (for a
         python-control ``StateSpace``, use :meth:`to_control`). Not every
         controller has one; the default raises :class:`~slspy.NotSupportedError`.
+        A subclass that overrides it accepts these keywords; the simplest way is
+        ``full.to_statespace(order=order, tol=tol, max_bytes=max_bytes)`` on its
+        full realization ``full``.
+
+        Parameters
+        ----------
+        max_bytes : float, optional
+            Memory allowed for the dense realization (and its reduction); default
+            what the machine has available now. A larger one raises
+            :class:`~slspy.ResourceLimitError` before anything is allocated.
+        order : int, optional
+            Export a reduced-order realization with ``order`` states, by balanced
+            truncation of the full one (:func:`slspy.controllers.balanced_truncation`).
+        tol : float, optional
+            Export the smallest balanced truncation whose error bound is at most
+            ``tol``. Pass ``order`` or ``tol``, not both; with neither the full
+            realization is returned.
+
+        Returns
+        -------
+        StateSpaceController
+            With ``order`` or ``tol``, its ``reduction`` attribute
+            (:class:`~slspy.controllers.BalancedTruncation`) holds the Hankel
+            singular values of the full realization and the bound
+            ``error_bound = 2 * sum(discarded Hankel singular values)`` on
+            ``max_w ||K(e^{jw}) - K_r(e^{jw})||_2``. How much of that error the
+            closed loop tolerates is a property of the loop: a reduced
+            controller keeps the loop stable when the bound is below the
+            stability margin ``1 / ||(I - P_{yu} K)^{-1} P_{yu}||_inf`` (small-gain
+            theorem; ``K`` and ``K_r`` are both stable, so their difference is).
+
+        Notes
+        -----
+        What the poles of the exported realization mean: they are the poles of
+        the controller ``K(z)`` alone (with its non-minimal part), not those of
+        the closed loop. For the FIR-based controllers (SLS, IOP) the closed-loop
+        maps are FIR, so every closed-loop pole is at 0, and the full
+        realization (``T n`` states or more) is usually nilpotent too: its
+        poles are the zeros of ``det(z Phi_x(z))`` (``det X(z)`` for IOP), which
+        the optimal designs tend to place at 0. The eigenvalues *computed* from
+        a nilpotent matrix are not 0, though: rounding errors of size ``eps``
+        move the eigenvalues of a nilpotent (Jordan) block of size ``k`` by about
+        ``eps^(1/k)`` (times a norm of ``A``). Here ``k`` is the nilpotency
+        index, about the horizon ``T`` (the realization is ``n`` interleaved
+        shift chains of length ``T``): ``eps^(1/T)`` is 0.16 for ``T = 20``,
+        0.64 for ``T = 80`` and 0.74 for ``T = 120``. Computed poles spread over
+        a circle of such a radius are that rounding, not slow dynamics; check
+        nilpotency with ``numpy.linalg.norm(numpy.linalg.matrix_power(A, A.shape[0]))``
+        instead. A reduced realization (``order=``) is small and its computed
+        poles are accurate: they are those of the reduced controller, a
+        balanced approximation, and differ from the full one's.
         """
         raise NotSupportedError(f"{type(self).__name__} has no state-space realization.")
 
@@ -153,7 +204,10 @@ class ControllerModel(ABC):
         for name in self._readonly_attributes:
             _mark_readonly(self.__dict__.get(name))
 
-    def to_control(self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None):
+    def to_control(
+        self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None, order: int | None = None,
+        tol: float | None = None,
+    ):
         """``K(z)`` as a python-control ``StateSpace`` from ``y`` to ``u`` (needs ``pip install 'slspy[control]'``).
 
         Sign: slspy applies ``u = K y``; in python-control that is positive
@@ -177,6 +231,13 @@ class ControllerModel(ABC):
             Memory allowed for the realization (default: what the machine has
             available now); a larger realization raises :class:`~slspy.ResourceLimitError`
             before anything is allocated.
+        order, tol : optional
+            Export a balanced truncation instead of the full realization (see
+            :meth:`to_statespace`, whose result reports the Hankel singular values
+            and the error bound; ``to_statespace(order=r).to_control()`` gives
+            both). The full realization of an FIR controller has ``T n`` states
+            or more, and its computed poles are spread by rounding (see the Notes
+            of :meth:`to_statespace`).
 
         Examples
         --------
@@ -202,8 +263,10 @@ class ControllerModel(ABC):
                 dt = getattr(system, "dt", None)
         if dt is None:
             dt = getattr(self, "sampling_time", None)
-        realization = self.to_statespace() if max_bytes is None else self.to_statespace(max_bytes=max_bytes)
-        return realization.to_control(dt=dt)
+        options = {} if max_bytes is None else {"max_bytes": max_bytes}
+        if order is not None or tol is not None:
+            options.update(order=order, tol=tol)
+        return self.to_statespace(**options).to_control(dt=dt)
 
 
 def _check_realization_memory(

@@ -85,14 +85,18 @@ class IOPController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+    def to_statespace(
+        self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None
+    ) -> StateSpaceController:
         """The realization with state ``[beta[t-1]; ...; beta[t-H]]`` (dense, ``H p`` states).
 
-        For a python-control ``StateSpace`` use :meth:`to_control`. Above
-        ``max_bytes`` (default: the memory available now) it raises
-        :class:`~slspy.ResourceLimitError` before allocating.
+        Its poles are the zeros of ``det(X(z))`` (see
+        :meth:`ControllerModel.to_statespace`); ``order`` / ``tol`` return its
+        balanced truncation instead. For a python-control ``StateSpace`` use
+        :meth:`to_control`. Above ``max_bytes`` (default: the memory available
+        now) it raises :class:`~slspy.ResourceLimitError` before allocating.
         """
-        return recursion_statespace(self, self._recursion, max_bytes=max_bytes)
+        return recursion_statespace(self, self._recursion, max_bytes=max_bytes, order=order, tol=tol)
 
     def __repr__(self) -> str:
         return (

@@ -6,9 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_matrix, as_positive_float, as_step_vector, readonly
+from slspy._validation import as_count, as_matrix, as_positive_float, as_step_vector, readonly
 from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.exceptions import DimensionError
+from slspy.controllers.reduction import BalancedTruncation, balanced_truncation, check_reduction_memory
+from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import markov_parameters
 
 __all__ = ["StaticController", "StateSpaceController"]
@@ -43,11 +44,18 @@ class StaticController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self.K
 
-    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
-        """The realization with no state and ``D = K`` (keeping :attr:`sampling_time`)."""
-        return _keep_sampling_time(self, StateSpaceController(
+    def to_statespace(
+        self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None
+    ) -> StateSpaceController:
+        """The realization with no state and ``D = K`` (keeping :attr:`sampling_time`).
+
+        ``order`` (only 0) and ``tol`` are accepted for uniformity with the
+        dynamic controllers (see :meth:`ControllerModel.to_statespace`); there is
+        nothing to reduce and the bound is 0.
+        """
+        return export_statespace(self, n_states=0, build=lambda: StateSpaceController(
             A=np.zeros((0, 0)), B=np.zeros((0, self.n_measurements)), C=np.zeros((self.n_controls, 0)), D=self.K
-        ))
+        ), order=order, tol=tol, max_bytes=max_bytes)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n_measurements={self.n_measurements}, n_controls={self.n_controls})"
@@ -61,9 +69,20 @@ class StateSpaceController(ControllerModel):
         \xi[t+1] = A \xi[t] + B y[t], \qquad u[t] = C \xi[t] + D y[t],
 
     with ``xi[0] = 0``.
+
+    Attributes
+    ----------
+    reduction : BalancedTruncation or None
+        When this realization came from a reduced export
+        (``controller.to_statespace(order=...)`` or ``tol=...``), the record of
+        that reduction: all the Hankel singular values of the full realization,
+        the order kept and the error bound ``2 * sum(discarded values)`` on
+        ``max_w ||K(e^{jw}) - K_r(e^{jw})||_2``. ``None`` otherwise. It is not
+        saved by :meth:`save` (the file holds the matrices).
     """
 
     _readonly_attributes = ("A", "B", "C", "D")
+    reduction: BalancedTruncation | None = None
 
     def __init__(self, *, A: Any, B: Any, C: Any, D: Any) -> None:
         a = as_matrix(A, "A")
@@ -96,11 +115,24 @@ class StateSpaceController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self.D
 
-    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
-        """This controller itself."""
-        return self
+    def to_statespace(
+        self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None
+    ) -> StateSpaceController:
+        """This controller itself; with ``order`` or ``tol``, its balanced truncation.
 
-    def to_control(self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None):
+        See :meth:`ControllerModel.to_statespace` for ``order``, ``tol`` and
+        what the poles of the realization mean; the reduced controller keeps
+        :attr:`sampling_time` and reports the reduction in :attr:`reduction`.
+        """
+        if order is None and tol is None:
+            return self
+        return export_statespace(self, n_states=self.n_states, build=lambda: self, order=order, tol=tol,
+                                 max_bytes=max_bytes)
+
+    def to_control(
+        self, *, dt: Any = None, system: Any = None, max_bytes: float | None = None, order: int | None = None,
+        tol: float | None = None,
+    ):
         """The same controller as a python-control ``StateSpace`` from ``y`` to ``u``.
 
         ``dt`` defaults to ``system.dt`` when a system is given, else ``True``
@@ -109,9 +141,14 @@ class StateSpaceController(ControllerModel):
         positive feedback in python-control. See :meth:`ControllerModel.to_control`.
         The inputs are named ``y[i]``, the outputs ``u[i]`` and the states
         ``xi[i]``, matching :meth:`slspy.LTISystem.to_control`'s signal names.
+        ``order`` / ``tol`` export the balanced truncation instead
+        (:meth:`to_statespace`; read its bound there).
         """
         from slspy.systems.lti import _import_control, _labels
 
+        if order is not None or tol is not None:
+            reduced = self.to_statespace(max_bytes=max_bytes, order=order, tol=tol)
+            return reduced.to_control(dt=dt, system=system, max_bytes=max_bytes)
         if max_bytes is not None:
             _check_realization_memory(
                 self, n_states=self.n_states, n_in=self.n_measurements, n_out=self.n_controls, copies=1,
@@ -144,19 +181,76 @@ class StateSpaceController(ControllerModel):
         )
 
 
-def recursion_statespace(owner: ControllerModel, recursion: Any, *, max_bytes: float | None) -> StateSpaceController:
+def recursion_statespace(
+    owner: ControllerModel, recursion: Any, *, max_bytes: float | None, order: int | None = None,
+    tol: float | None = None,
+) -> StateSpaceController:
     """The dense realization of an innovation-recursion controller (SLS state feedback, IOP), memory checked first.
 
     The state is the recursion's past innovations; above ``max_bytes``
     (default: the memory available now) :class:`~slspy.ResourceLimitError`
-    is raised before anything is allocated.
+    is raised before anything is allocated. ``order`` / ``tol`` reduce it
+    (:func:`export_statespace`).
     """
+    k = recursion.feedback.shape[1]
+    if order is not None or tol is not None:
+        _check_order_arguments(order, tol, k)
     _check_realization_memory(
-        owner, n_states=recursion.feedback.shape[1], n_in=owner.n_measurements, n_out=owner.n_controls,
+        owner, n_states=k, n_in=owner.n_measurements, n_out=owner.n_controls,
         copies=2, per_tap=owner.n_measurements, max_bytes=max_bytes,
     )
-    A, B, C, D = recursion.realization()
-    return _keep_sampling_time(owner, StateSpaceController(A=A, B=B, C=C, D=D))
+
+    def build() -> StateSpaceController:
+        A, B, C, D = recursion.realization()
+        return StateSpaceController(A=A, B=B, C=C, D=D)
+
+    return export_statespace(owner, n_states=k, build=build, order=order, tol=tol, max_bytes=max_bytes)
+
+
+def export_statespace(
+    owner: ControllerModel, *, n_states: int, build: Any, order: int | None, tol: float | None,
+    max_bytes: float | None,
+) -> StateSpaceController:
+    """``build()`` (a full :class:`StateSpaceController`), reduced by balanced truncation when ``order``/``tol`` ask.
+
+    The reduction's memory (:func:`~slspy.controllers.reduction.reduction_memory_estimate`)
+    is checked before the full realization is built, and the arguments are
+    checked before either; the result keeps ``owner``'s ``sampling_time``
+    and carries the :class:`BalancedTruncation` record as ``reduction``.
+    """
+    if order is not None or tol is not None:
+        _check_order_arguments(order, tol, n_states)
+        check_reduction_memory(
+            f"the realization of {type(owner).__name__}", n_states=n_states, n_inputs=owner.n_measurements,
+            n_outputs=owner.n_controls, max_bytes=max_bytes,
+        )
+    full = build()
+    if order is None and tol is None:
+        return _keep_sampling_time(owner, full)
+    record = balanced_truncation(full.A, full.B, full.C, full.D, order=order, tol=tol, max_bytes=max_bytes)
+    reduced = StateSpaceController(A=record.A, B=record.B, C=record.C, D=record.D)
+    reduced.reduction = record
+    if getattr(full, "sampling_time", None) is not None:
+        reduced.sampling_time = full.sampling_time
+    return _keep_sampling_time(owner, reduced)
+
+
+def _check_order_arguments(order: Any, tol: Any, n_states: int) -> None:
+    """Typed errors for ``order`` / ``tol`` before anything is built (the same checks as balanced_truncation)."""
+    if order is not None and tol is not None:
+        raise InvalidValueError(
+            f"pass order= or tol=, not both; got order={order!r} and tol={tol!r}. order fixes the number of "
+            "states, tol the largest error bound allowed."
+        )
+    if order is not None:
+        order = as_count(order, "order")
+        if order > n_states:
+            raise InvalidValueError(
+                f"order={order} is more than the {n_states} states of the full realization; pass an order "
+                f"between 0 and {n_states} (or tol= for an error bound)."
+            )
+    if tol is not None:
+        as_positive_float(tol, "tol", allow_zero=True)
 
 
 def _keep_sampling_time(owner: ControllerModel, realization: StateSpaceController) -> StateSpaceController:

@@ -10,7 +10,12 @@ import scipy.sparse as sp
 from slspy._validation import as_flag, as_matrix, as_step_vector, readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.controllers.linear import StateSpaceController, _keep_sampling_time, recursion_statespace
+from slspy.controllers.linear import (
+    StateSpaceController,
+    _check_order_arguments,
+    export_statespace,
+    recursion_statespace,
+)
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import SparseFIRMap, as_fir, stack_taps
 
@@ -104,15 +109,20 @@ class SLSStateFeedbackController(ControllerModel):
     def feedthrough(self) -> np.ndarray:
         return self._recursion.feedthrough
 
-    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+    def to_statespace(
+        self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None
+    ) -> StateSpaceController:
         """The realization with state ``[delta[t-1]; ...; delta[t-T+1]]`` (dense, ``(T-1) n`` states).
 
-        For a python-control ``StateSpace`` use :meth:`to_control`. The memory
-        the dense realization needs is estimated first; when it exceeds
-        ``max_bytes`` (default: the memory available now),
-        :class:`~slspy.ResourceLimitError` says how much is needed and what fits.
+        Its poles are the zeros of ``det(z Phi_x(z))`` (see
+        :meth:`ControllerModel.to_statespace`). ``order`` / ``tol`` return its
+        balanced truncation instead. For a python-control ``StateSpace`` use
+        :meth:`to_control`. The memory the dense realization (and a reduction)
+        needs is estimated first; when it exceeds ``max_bytes`` (default: the
+        memory available now), :class:`~slspy.ResourceLimitError` says how much
+        is needed and what fits.
         """
-        return recursion_statespace(self, self._recursion, max_bytes=max_bytes)
+        return recursion_statespace(self, self._recursion, max_bytes=max_bytes, order=order, tol=tol)
 
     def __repr__(self) -> str:
         return (
@@ -220,18 +230,29 @@ class SLSOutputFeedbackController(ControllerModel):
         uy0 = self._uy0.toarray() if sp.issparse(self._uy0) else self._uy0
         return uy0 if self._mi is None else self._mi @ uy0
 
-    def to_statespace(self, *, max_bytes: float | None = None) -> StateSpaceController:
+    def to_statespace(
+        self, *, max_bytes: float | None = None, order: int | None = None, tol: float | None = None
+    ) -> StateSpaceController:
         """Realization with state ``[beta[t]; ...; beta[t-T+1]; ybar[t-1]; ...; ybar[t-T]]`` (dense).
 
+        ``order`` / ``tol`` return its balanced truncation instead (see
+        :meth:`ControllerModel.to_statespace`, also for what its poles mean).
         For a python-control ``StateSpace`` use :meth:`to_control`. The memory
-        of the ``T (n + p)``-state realization is estimated first; above
-        ``max_bytes`` (default: the memory available now) it raises
+        of the ``T (n + p)``-state realization (and of a reduction) is estimated
+        first; above ``max_bytes`` (default: the memory available now) it raises
         :class:`~slspy.ResourceLimitError` before allocating.
         """
         T, n, p = self.horizon, self.n_states_plant, self.n_measurements
+        if order is not None or tol is not None:
+            _check_order_arguments(order, tol, T * (n + p))
         _check_realization_memory(
             self, n_states=T * (n + p), n_in=p, n_out=self.n_controls, copies=3, per_tap=n + p, max_bytes=max_bytes
         )
+        return export_statespace(self, n_states=T * (n + p), build=self._dense_realization, order=order, tol=tol,
+                                 max_bytes=max_bytes)
+
+    def _dense_realization(self) -> StateSpaceController:
+        T, n, p = self.horizon, self.n_states_plant, self.n_measurements
         kb, ky = T * n, T * p
         dense = lambda M: M.toarray() if sp.issparse(M) else np.asarray(M)  # noqa: E731
         mi = np.eye(self.n_controls) if self._mi is None else self._mi
@@ -253,7 +274,7 @@ class SLSOutputFeedbackController(ControllerModel):
         bnext_y = -hxy @ ybars_y
         A = np.vstack([bnext_xi, sel_beta, Yxi, sel_yold])
         B = np.vstack([bnext_y, np.zeros(((T - 1) * n, p)), Yy, np.zeros(((T - 1) * p, p))])
-        return _keep_sampling_time(self, StateSpaceController(A=A, B=B, C=Cu, D=Du))
+        return StateSpaceController(A=A, B=B, C=Cu, D=Du)
 
     def __repr__(self) -> str:
         return (

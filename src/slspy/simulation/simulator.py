@@ -21,6 +21,7 @@ from slspy.exceptions import (
     DivergenceWarning,
     InvalidTypeError,
     InvalidValueError,
+    NotSupportedError,
     ResourceLimitError,
 )
 from slspy.noise.base import NoiseModel, check_noise_block
@@ -146,6 +147,50 @@ def _sampling_time(system: Any) -> float | None:
     return dt if np.isfinite(dt) and dt > 0 else None
 
 
+def _initial_state(system: SystemModel, x0: Any, n_states: int) -> np.ndarray:
+    """``x0`` as a read-only float vector of length ``n_states``: real and finite, typed errors otherwise."""
+    if isinstance(x0, (str, bytes)) or isinstance(x0, (bool, np.bool_)):
+        raise InvalidTypeError(f"x0 must be a real vector of length {n_states} (the system's n_states); got {x0!r}.")
+    try:
+        arr = np.asarray(x0)
+    except ValueError:  # a ragged nested list
+        raise DimensionError(f"x0 must be a vector of length {n_states}; got a ragged sequence.") from None
+    if arr.dtype.kind not in "fiu":
+        raise InvalidTypeError(
+            f"x0 must be a real vector of length {n_states} (the system's n_states); got entries of dtype "
+            f"{arr.dtype}. Pass a float array."
+        )
+    if arr.ndim == 2 and 1 in arr.shape:  # a column or row vector, as python-control accepts
+        arr = arr.reshape(-1)
+    if arr.shape != (n_states,):
+        raise DimensionError(
+            f"x0 must have shape ({n_states},) (the n_states of {type(system).__name__}); got shape {arr.shape}."
+        )
+    arr = np.array(arr, dtype=float)
+    if not np.isfinite(arr).all():
+        bad = np.flatnonzero(~np.isfinite(arr))[:5].tolist()
+        raise InvalidValueError(f"x0 has NaN or infinite entries (at {bad}); every entry must be finite.")
+    arr.flags.writeable = False
+    return arr
+
+
+def _with_initial_state(system: SystemModel, x0: np.ndarray) -> SystemModel:
+    """A copy of ``system`` that starts from ``x0`` (the plant itself is never changed)."""
+    copy = getattr(system, "with_matrices", None)
+    if not callable(copy):
+        raise NotSupportedError(
+            f"x0= needs a system that can copy itself with another initial state (LTISystem.with_matrices(x0=...)); "
+            f"{type(system).__name__} cannot. Set its initial condition in its reset() instead, or pass an LTISystem."
+        )
+    run_system = copy(x0=x0)
+    if not isinstance(run_system, SystemModel) or run_system.n_states != system.n_states:
+        raise NotSupportedError(
+            f"{type(system).__name__}.with_matrices(x0=...) did not return a SystemModel with "
+            f"{system.n_states} states; x0= cannot be used with this system."
+        )
+    return run_system
+
+
 class Simulator:
     """Closed-loop simulation: system + controller + noise -> history.
 
@@ -163,7 +208,9 @@ class Simulator:
        ``controller.update(y, u)`` and ``system.step(u, w)``.
 
     ``run`` resets the system and the controller first, so runs are independent.
-    A subclass may override :meth:`settle_loop` to change step 2.
+    A subclass may override :meth:`settle_loop` to change step 2 (the plant
+    being stepped is :attr:`run_system`, which differs from :attr:`system` when
+    ``x0`` is given).
 
     Parameters
     ----------
@@ -193,6 +240,18 @@ class Simulator:
         says nothing. No numpy ``RuntimeWarning`` is ever issued.
     memory_limit : float, optional
         Bytes the history may use; by default the memory available now.
+    x0 : array_like, shape ``(n_states,)``, optional
+        The initial state of every run, overriding the plant's own (``LTISystem(x0=...)``).
+        The plant is not changed: the runs step a copy,
+        ``system.with_matrices(x0=x0)``, made when the simulator is built
+        (:attr:`system` stays the plant you passed; the copy is
+        :attr:`run_system`). It must be real, finite and of length
+        ``system.n_states`` (:class:`~slspy.InvalidTypeError`,
+        :class:`~slspy.InvalidValueError`, :class:`~slspy.DimensionError`),
+        and the system must be able to copy itself with another initial state
+        (an :class:`~slspy.LTISystem`; :class:`~slspy.NotSupportedError`
+        otherwise: set the initial condition in such a system's ``reset()``).
+        ``None`` (the default) runs from the plant's own initial condition.
 
     Raises
     ------
@@ -235,6 +294,8 @@ class Simulator:
     >>> result = slspy.Simulator(system=plant, noise=ImpulseNoise(n_w=1, index=0), horizon=4).run()
     >>> result.x[:, 0].tolist()
     [0.0, 1.0, 0.5, 0.25]
+    >>> slspy.Simulator(system=plant, horizon=3, x0=[2.0]).run().x[:, 0].tolist()
+    [2.0, 1.0, 0.5]
     """
 
     def __init__(
@@ -248,6 +309,7 @@ class Simulator:
         max_loop_iterations: int = 200,
         on_divergence: str = "warn",
         memory_limit: float | None = None,
+        x0: Any = None,
     ) -> None:
         if not isinstance(system, SystemModel):
             raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
@@ -295,6 +357,9 @@ class Simulator:
         self.max_loop_iterations = as_count(max_loop_iterations, "max_loop_iterations", minimum=1)
         self.on_divergence = on_divergence
         self.memory_limit = memory_limit
+        self.x0 = None if x0 is None else _initial_state(system, x0, dims["n_states"])
+        #: The system the runs step: :attr:`system` itself, or its copy with the initial state ``x0``.
+        self.run_system = system if self.x0 is None else _with_initial_state(system, self.x0)
         self._check_memory()
 
     # -- memory ---------------------------------------------------------------------
@@ -339,11 +404,11 @@ class Simulator:
             The history does not fit in memory.
         """
         self._check_memory()
-        with _exclusive((self.system, self.controller, self.noise)):
+        with _exclusive((self.run_system, self.controller, self.noise)):
             return self._run()
 
     def _run(self) -> SimulationResult:
-        sys_, ctrl, T = self.system, self.controller, self.horizon
+        sys_, ctrl, T = self.run_system, self.controller, self.horizon
         n_x, n_y, n_z, n_u = sys_.n_states, sys_.n_outputs, sys_.n_regulated, sys_.n_inputs
         w_all = check_noise_block(self.noise, self.noise.generate(T), T)
         sys_.reset()
@@ -382,7 +447,7 @@ class Simulator:
         entries = {n: np.flatnonzero(~np.isfinite(s[k]))[:5].tolist() for n, s in zip("xyzu", signals) if n in names}
         if k == 0:
             # nothing can have overflowed at the first step (finite noise, a fresh reset): a component is broken
-            owner = self.controller if names == ["u"] else self.system
+            owner = self.controller if names == ["u"] else self.run_system
             raise InvalidValueError(
                 f"{type(owner).__name__} returned non-finite values at step 0 ({', '.join(names)}: entries "
                 f"{[entries[n] for n in names]}) from a finite initial state and finite noise; check its initial "
@@ -408,18 +473,18 @@ class Simulator:
         return result
 
     def _regulated(self, ut: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
-        out = self.system.outputs(ut, w)
+        system = self.run_system
+        out = system.outputs(ut, w)
         if not isinstance(out, (tuple, list)) or len(out) != 2:
             raise InvalidValueError(
-                f"{type(self.system).__name__}.outputs must return a pair (y, z); got {type(out).__name__} at "
+                f"{type(system).__name__}.outputs must return a pair (y, z); got {type(out).__name__} at "
                 f"step {t}."
             )
-        return _as_signal(out[1], owner=self.system, source="outputs", signal="z", size=self.system.n_regulated,
-                          t=t)
+        return _as_signal(out[1], owner=system, source="outputs", signal="z", size=system.n_regulated, t=t)
 
     # -- the algebraic loop ---------------------------------------------------------
     def _loop_solver(self):
-        sys_, ctrl = self.system, self.controller
+        sys_, ctrl = self.run_system, self.controller
         n_u = sys_.n_inputs
         zero_u = np.zeros(n_u)
         if ctrl is None:
@@ -452,12 +517,12 @@ class Simulator:
         return self.settle_loop
 
     def _one_pass(self, w, t):
-        yt = self._measure(np.zeros(self.system.n_inputs), w, t)
+        yt = self._measure(np.zeros(self.run_system.n_inputs), w, t)
         return self._control(yt, t, strict=t == 0), yt
 
     def settle_loop(self, w: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Fixed-point iteration for a nonlinear or undeclared loop; returns ``(u, y)``."""
-        ut = np.zeros(self.system.n_inputs)
+        ut = np.zeros(self.run_system.n_inputs)
         with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below, not warned
             for k in range(self.max_loop_iterations):
                 yt = self._measure(ut, w, t)
@@ -479,12 +544,13 @@ class Simulator:
         )
 
     def _measure(self, u, w, t=None):
-        return _as_signal(self.system.measure(u, w), owner=self.system, source="measure", signal="y",
-                          size=self.system.n_outputs, t=t)
+        system = self.run_system
+        return _as_signal(system.measure(u, w), owner=system, source="measure", signal="y", size=system.n_outputs,
+                          t=t)
 
     def _control(self, y, t=None, *, strict=True):
         u = _as_signal(self.controller.output(y), owner=self.controller, source="output", signal="u",
-                       size=self.system.n_inputs, t=t)
+                       size=self.run_system.n_inputs, t=t)
         if strict and not np.all(np.isfinite(u)) and np.all(np.isfinite(y)):
             # At the first step nothing can have overflowed yet: a controller that makes NaN/inf out of a
             # finite measurement is broken. Later, a non-finite u is a divergence and run() reports it.
