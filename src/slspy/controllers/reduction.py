@@ -1,4 +1,4 @@
-r"""Balanced truncation of a stable discrete-time realization (square-root method, scipy only).
+r"""Balanced truncation of a stable discrete-time realization (square-root method; numpy only, no slycot).
 
 For a realization ``(A, B, C, D)`` with ``A`` Schur stable (every eigenvalue
 inside the unit circle), the controllability and observability Gramians solve
@@ -19,7 +19,9 @@ in discrete time as in continuous time (Enns 1984; Al-Saggaf and Franklin
 1987). The sum runs over the discarded values counted with multiplicity, an
 upper bound of the sharper sum over distinct values.
 
-The square-root method never forms the balancing transformation from ``P Q``:
+The Gramians are summed by squared Smith iteration
+(``P <- P + A_j P A_j'``, ``A_j <- A_j^2``), whose termination certifies
+stability. The square-root method never forms the balancing transformation from ``P Q``:
 with factors ``P = L_c L_c^T`` and ``Q = L_o L_o^T`` and the SVD
 ``L_o^T L_c = U \Sigma V^T``, the projections are
 ``T_r = L_c V_r \Sigma_r^{-1/2}`` and ``W_r = \Sigma_r^{-1/2} U_r^T L_o^T``
@@ -40,17 +42,19 @@ from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedErro
 
 __all__ = ["BalancedTruncation", "balanced_truncation", "reduction_memory_estimate"]
 
-#: Dense ``k x k`` float arrays alive at the peak of a reduction of ``k`` states: the state matrix, both
-#: Gramians and their factors, the Lyapunov solver's Schur form and workspace, the SVD's two factors.
+#: Dense ``k x k`` float arrays alive at the peak of a reduction of ``k`` states: the state matrix and its
+#: square, both Gramians with their products' temporaries, the two factors, their product and the SVD's factors.
 _COPIES = 16
+#: Squarings of A in the Gramian iteration: A^(2^64) of a matrix with spectral radius 1 - 1e-18 has decayed.
+_MAX_SQUARINGS = 64
 
 
 def reduction_memory_estimate(n_states: int, n_inputs: int, n_outputs: int) -> float:
     """Bytes a balanced truncation of an ``n_states``-state realization needs at its peak.
 
     ``8 (16 k^2 + 4 k (n_inputs + n_outputs))`` for ``k = n_states``: sixteen
-    dense ``k x k`` arrays (the state matrix, the two Gramians, their factors,
-    the Lyapunov solver's Schur form and workspace, the SVD's factors) and the
+    dense ``k x k`` arrays (the state matrix and its squares, the two Gramians
+    and their temporaries, their factors, the SVD's factors) and the
     input and output matrices with their transformed copies. The work grows as
     ``k^3`` (a few tens of ``k^3`` flops).
     """
@@ -142,24 +146,32 @@ def _psd_factor(gramian: np.ndarray, name: str) -> np.ndarray:
 
 
 def _gramians(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    import scipy.linalg as la
+    """``P = sum_k A^k B B' A'^k`` and ``Q = sum_k A'^k C' C A^k`` by squared Smith iteration, stability checked.
 
-    try:
-        with np.errstate(all="raise"):
-            P = la.solve_discrete_lyapunov(A, B @ B.T)
-            Q = la.solve_discrete_lyapunov(A.T, C.T @ C)
-    except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
-        raise NotSupportedError(
-            f"the Gramians of the realization cannot be computed ({exc}): the state matrix A has an eigenvalue "
-            "on (or very near) the unit circle, and balanced truncation needs a stable realization. Export the "
-            "full realization (order=None, tol=None)."
-        ) from None
-    if not (np.isfinite(P).all() and np.isfinite(Q).all()):
-        raise NotSupportedError(
-            "the Gramians of the realization are not finite: the state matrix A is not stable, and balanced "
-            "truncation needs a stable realization. Export the full realization (order=None, tol=None)."
-        )
-    return P, Q
+    ``P_{j+1} = P_j + A_j P_j A_j'`` with ``A_{j+1} = A_j^2`` sums the first
+    ``2^(j+1)`` terms; it stops when ``||A^(2^j)||_F <= 1e-9`` (what is left is
+    below ``1e-18`` of the sum). That this happens is the stability test, with
+    no eigenvalue computation: a nilpotent realization (the FIR controllers')
+    ends after ``log2`` of its nilpotency index, whatever its computed
+    eigenvalues say, and ``||A^(2^j)||`` cannot fall below ``rho(A)^(2^j)``, so
+    an eigenvalue on or outside the unit circle never ends it.
+    """
+    P, Q, Ak = B @ B.T, C.T @ C, A.copy()
+    for j in range(_MAX_SQUARINGS):
+        with np.errstate(over="ignore", invalid="ignore"):  # an unstable A overflows: refused below
+            P = P + Ak @ P @ Ak.T
+            Q = Q + Ak.T @ Q @ Ak
+            Ak = Ak @ Ak
+            size = float(np.linalg.norm(Ak))
+        if size <= 1e-9 and np.isfinite(P).all() and np.isfinite(Q).all():
+            return P, Q
+        if not np.isfinite(size) or size > 1e100 or (j >= 30 and size >= 1.0):
+            break
+    raise NotSupportedError(
+        f"the state matrix A is not stable: ||A^k|| does not decay (||A^(2^{j + 1})|| = {size:.3g}), so it has an "
+        "eigenvalue on, outside or within about 1e-9 of the unit circle, and balanced truncation needs a stable "
+        "realization. Reduce a stable controller, or export the full realization (order=None, tol=None)."
+    )
 
 
 def _choose_order(sigma: np.ndarray, order: int | None, tol: float | None, rank: int) -> int:
@@ -192,8 +204,9 @@ def balanced_truncation(
 ) -> BalancedTruncation:
     r"""Reduce the stable realization ``(A, B, C, D)`` by balanced truncation (square-root method).
 
-    The Gramians come from :func:`scipy.linalg.solve_discrete_lyapunov`,
-    their square factors from a symmetric eigen-decomposition (a Gramian of a
+    The Gramians are the sums ``sum_k A^k B B' A'^k`` and ``sum_k A'^k C' C A^k``,
+    by squared Smith iteration (a few dense products; its termination is the
+    stability test, see below), their square factors come from a symmetric eigen-decomposition (a Gramian of a
     non-minimal realization is singular, so Cholesky would fail), and the
     Hankel singular values from the SVD of the product of the factors (see
     :mod:`slspy.controllers.reduction`). The reduced model is stable, and
@@ -216,7 +229,7 @@ def balanced_truncation(
         (at most ``k * eps * sigma_1``: unreachable or unobservable) are dropped.
     max_bytes : float, optional
         Memory allowed (default: what the machine has available now); the dense
-        Gramians need about ``8 * 16 k^2`` bytes
+        Gramians and factors need about ``8 * 16 k^2`` bytes
         (:func:`reduction_memory_estimate`), checked before anything is allocated.
 
     Returns
@@ -235,7 +248,8 @@ def balanced_truncation(
     DimensionError
         The matrices do not fit together.
     NotSupportedError
-        ``A`` is not stable (a Gramian is indefinite or cannot be computed).
+        ``A`` is not stable: ``||A^k||`` does not decay. Computed eigenvalues are
+        not used for this: those of a large nilpotent matrix are spread by rounding.
     ResourceLimitError
         The dense Gramians would not fit in ``max_bytes``.
 
