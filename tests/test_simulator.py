@@ -199,3 +199,81 @@ def test_controller_making_nan_from_a_finite_measurement_is_rejected():
     plant = chain(1)
     with pytest.raises(slspy.InvalidValueError, match="non-finite"):
         slspy.Simulator(system=plant, controller=LinearNoFeedthrough(float("nan")), horizon=3).run()
+
+
+# -- x0: the initial state of a run ----------------------------------------------------
+
+
+def _x0_loop(M, K, w, x0):
+    """The output-feedback loop by hand: y = C2 x + D21 w + D22 u, u = Ck xi + Dk y, solved for u each step."""
+    T = w.shape[0]
+    n_u = M["B2"].shape[1]
+    x, xi = np.array(x0, dtype=float), np.zeros(K["A"].shape[0])
+    xs, us, zs, ys = [], [], [], []
+    for t in range(T):
+        # u = Ck xi + Dk (C2 x + D21 w + D22 u)  =>  (I - Dk D22) u = Ck xi + Dk (C2 x + D21 w)
+        u = np.linalg.solve(np.eye(n_u) - K["D"] @ M["D22"], K["C"] @ xi + K["D"] @ (M["C2"] @ x + M["D21"] @ w[t]))
+        y = M["C2"] @ x + M["D21"] @ w[t] + M["D22"] @ u
+        xs.append(x), us.append(u), ys.append(y), zs.append(M["C1"] @ x + M["D11"] @ w[t] + M["D12"] @ u)
+        x, xi = M["A"] @ x + M["B1"] @ w[t] + M["B2"] @ u, K["A"] @ xi + K["B"] @ y
+    return np.array(xs), np.array(ys), np.array(zs), np.array(us)
+
+
+def test_x0_overrides_the_plant_initial_state_without_changing_the_plant():
+    rng = np.random.default_rng(11)
+    M = _output_feedback_plant(rng)
+    K = dict(A=0.3 * rng.standard_normal((3, 3)), B=rng.standard_normal((3, 3)), C=rng.standard_normal((2, 3)),
+             D=0.4 * rng.standard_normal((2, 3)))
+    own_x0 = rng.standard_normal(4)
+    plant = slspy.LTISystem(**M, x0=own_x0, state_feedback=False)
+    x0 = rng.standard_normal(4)
+    w = rng.standard_normal((25, 3))
+    sim = slspy.Simulator(system=plant, controller=StateSpaceController(**K), noise=FixedNoise(w), horizon=25, x0=x0)
+    before = plant.state
+    result = sim.run()
+    for name, ref in zip("xyzu", _x0_loop(M, K, w, x0)):
+        np.testing.assert_allclose(getattr(result, name), ref, rtol=1e-12, atol=1e-12, err_msg=name)
+    # the plant is untouched: its x0, its current state, and a run without x0 starts from its own x0
+    np.testing.assert_array_equal(plant.x0, own_x0)
+    np.testing.assert_array_equal(plant.state, before)
+    assert sim.system is plant
+    again = slspy.Simulator(system=plant, controller=StateSpaceController(**K), noise=FixedNoise(w), horizon=25).run()
+    for name, ref in zip("xyzu", _x0_loop(M, K, w, own_x0)):
+        np.testing.assert_allclose(getattr(again, name), ref, rtol=1e-12, atol=1e-12, err_msg=name)
+    # runs are independent: a second run of the x0 simulator repeats the first
+    np.testing.assert_array_equal(sim.run().x, result.x)
+
+
+def test_x0_accepts_a_column_and_keeps_a_copy():
+    plant = slspy.LTISystem(A=[[0.5, 0.0], [0.0, 0.25]], B1=np.eye(2), B2=np.eye(2), C1=np.eye(2))
+    x0 = np.array([[1.0], [2.0]])
+    sim = slspy.Simulator(system=plant, horizon=3, x0=x0)
+    x0[0, 0] = 100.0  # changing the caller's array afterwards does not change the runs
+    np.testing.assert_allclose(sim.run().x, [[1.0, 2.0], [0.5, 0.5], [0.25, 0.125]], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("x0", "error"),
+    [
+        ([1.0, 2.0, 3.0], slspy.DimensionError),
+        ([[1.0, 2.0], [3.0, 4.0]], slspy.DimensionError),
+        ([[1.0, 2.0], [3.0]], slspy.DimensionError),
+        ([1.0, float("nan")], slspy.InvalidValueError),
+        ([1.0, float("inf")], slspy.InvalidValueError),
+        ("12", slspy.InvalidTypeError),
+        (True, slspy.InvalidTypeError),
+        ([1j, 0.0], slspy.InvalidTypeError),
+        ([None, 1.0], slspy.InvalidTypeError),
+    ],
+)
+def test_bad_x0_is_a_typed_error(x0, error):
+    plant = slspy.LTISystem(A=0.5 * np.eye(2), B1=np.eye(2), B2=np.eye(2), C1=np.eye(2))
+    with pytest.raises(error, match="x0"):
+        slspy.Simulator(system=plant, horizon=3, x0=x0)
+    np.testing.assert_array_equal(plant.x0, [0.0, 0.0])
+
+
+def test_x0_needs_a_system_that_can_copy_itself():
+    fir = slspy.LTIFIRSystem.from_lti(slspy.LTISystem(A=[[0.0]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]]), taps=5)
+    with pytest.raises(slspy.NotSupportedError, match="reset"):
+        slspy.Simulator(system=fir, horizon=3, x0=np.zeros(fir.n_states))
