@@ -135,6 +135,22 @@ class ControllerModel(ABC):
         instead. A reduced realization (``order=``) is small and its computed
         poles are accurate: they are those of the reduced controller, a
         balanced approximation, and differ from the full one's.
+
+        Examples
+        --------
+        The H2 state-feedback design of a chain is the LQR gain up to 1e-11: its
+        114-state realization reduces to a static gain.
+
+        >>> import numpy as np
+        >>> from slspy.sls import SLS, H2
+        >>> from slspy.systems import chain
+        >>> controller = (SLS(horizon=20) + H2()).synthesize(chain(6))
+        >>> full = controller.to_statespace()
+        >>> small = controller.to_statespace(tol=1e-9)
+        >>> full.n_states, small.n_states, bool(small.reduction.error_bound <= 1e-9)
+        (114, 0, True)
+        >>> bool(np.linalg.norm(np.linalg.matrix_power(full.A, full.n_states)) < 1e-12)  # nilpotent: poles at 0
+        True
         """
         raise NotSupportedError(f"{type(self).__name__} has no state-space realization.")
 

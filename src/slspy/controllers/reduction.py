@@ -260,8 +260,8 @@ def balanced_truncation(
     >>> A = np.diag([0.9, 0.5, 0.01])
     >>> B = np.ones((3, 1)); C = np.ones((1, 3))
     >>> red = balanced_truncation(A, B, C, order=2)
-    >>> red.order, red.A.shape, bool(red.error_bound < 0.03)
-    (2, (2, 2), True)
+    >>> red.order, red.A.shape, round(red.error_bound, 3)  # 2 * (the third Hankel singular value)
+    (2, (2, 2), 0.192)
     """
     a = as_matrix(A, "A")
     k = a.shape[0]
