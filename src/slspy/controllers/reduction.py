@@ -227,6 +227,9 @@ def balanced_truncation(
         ``tol`` (``tol >= 0``). Pass ``order`` or ``tol``, not both; with
         neither, the states whose Hankel singular value is numerically zero
         (at most ``k * eps * sigma_1``: unreachable or unobservable) are dropped.
+        The computed values below about ``1e-8 sigma_1`` are at the rounding
+        level of the Gramians, so a ``tol`` below that keeps states that carry
+        only rounding.
     max_bytes : float, optional
         Memory allowed (default: what the machine has available now); the dense
         Gramians and factors need about ``8 * 16 k^2`` bytes
