@@ -243,3 +243,15 @@ def test_bad_ellipsoids_are_refused_when_made():
         _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.1, n_states=2), locality=1)
     d = EllipsoidalDisturbance(np.array([[3.0, 0.0], [0.0, 4.0]]))
     np.testing.assert_allclose(d.support([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), [3.0, 4.0, 5.0])
+
+
+def test_an_mpc_controller_with_an_ellipsoid_saves_and_loads(tmp_path):
+    A, B = PLANTS["double_integrator"]
+    mpc = _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance([[0.02], [0.01]]))
+    controller = mpc.controller()
+    controller.save(tmp_path / "ctrl")
+    loaded = slspy.persistence.load(tmp_path / "ctrl.npz")
+    x = np.array([0.5, -0.1])
+    np.testing.assert_array_equal(loaded.mpc.disturbance.E, mpc.disturbance.E)
+    assert loaded.mpc.path == mpc.path
+    np.testing.assert_allclose(loaded.mpc.solve(x).u, mpc.solve(x).u, rtol=0, atol=1e-12)

@@ -22,7 +22,12 @@ import scipy.sparse as sp
 from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidTypeError, NotSupportedError
-from slspy.mpc.constraints import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.constraints import (
+    EllipsoidalDisturbance,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    PolytopicDisturbance,
+)
 from slspy.mpc.terminal import TerminalSet
 from slspy.persistence import register_object
 from slspy.systems.lti import LTISystem
@@ -164,13 +169,13 @@ def _dataclass_fields(value: Any) -> dict[str, Any]:
 
 
 #: class -> (fields(obj) -> dict, build(dict) -> obj): what an MPC controller file may hold besides plain values.
-#: A new disturbance set (or terminal ingredient) is one more entry here, e.g.
-#: ``EllipsoidalDisturbance: (lambda d: {"E": d.E}, lambda f: EllipsoidalDisturbance(f["E"]))``.
+#: A new disturbance set (or terminal ingredient) is one more entry here.
 _CODECS: dict[type, tuple[Any, Any]] = {
     LTISystem: (_system_fields, lambda fields: LTISystem(**fields)),
     LinearConstraint: (_bounded_fields("K"), _bounded_build(LinearConstraint, "K")),
     PolytopicDisturbance: (_bounded_fields("G"), _bounded_build(PolytopicDisturbance, "G")),
     LocallyBoundedDisturbance: (lambda d: {"sigma": d.sigma}, lambda fields: LocallyBoundedDisturbance(**fields)),
+    EllipsoidalDisturbance: (lambda d: {"E": d.E}, lambda fields: EllipsoidalDisturbance(fields["E"])),
     TerminalSet: (_dataclass_fields, lambda fields: TerminalSet(**fields)),
 }
 

@@ -1,0 +1,127 @@
+"""SLS-MPC on the fast-SLS benchmark plant: per-solve times of each path in a closed loop.
+
+The plant (Leeman et al., "Fast System Level Synthesis", 2024): a chain of
+``M`` masses (m = 1, springs k = 10, dampers c = 2, a ground spring on the
+first mass, a force on every mass), exact zero-order hold at dt = 0.1,
+``nx = 2M``; ``|x_i| <= 4``, ``|u_i| <= 4``, Q = I, R = I. Each row is a
+closed loop of ``--steps`` steps from ``x(0)`` with every position at 2.5,
+one fresh controller per path; reported: the first solve (it builds the
+problem), the median and largest of the other solves, and the cost of the
+first step (the paths must agree on it). Robust rows use the ellipsoid
+``||w(t)||_2 <= 0.1`` (``EllipsoidalDisturbance(0.1, n_states=nx)``) with
+disturbances drawn on its boundary; a path whose first solve takes longer
+than ``--budget`` seconds is not run further.
+
+Usage::
+
+    python benchmarks/robust_mpc.py                 # the default sweep
+    python benchmarks/robust_mpc.py --steps 20 --budget 60
+
+Prints a table and writes ``benchmarks/results/robust_mpc.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg as sla
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+
+
+def msd_chain(masses: int, dt: float = 0.1, k: float = 10.0, c: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    n = 2 * masses
+    Ac, Bc = np.zeros((n, n)), np.zeros((n, masses))
+    for i in range(masses):
+        Ac[2 * i, 2 * i + 1] = 1.0
+        for other in (i - 1, i + 1):
+            if other == -1 or 0 <= other < masses:
+                Ac[2 * i + 1, 2 * i] -= k
+                Ac[2 * i + 1, 2 * i + 1] -= c
+                if other >= 0:
+                    Ac[2 * i + 1, 2 * other] += k
+                    Ac[2 * i + 1, 2 * other + 1] += c
+        Bc[2 * i + 1, i] = 1.0
+    big = sla.expm(np.block([[Ac, Bc], [np.zeros((masses, n + masses))]]) * dt)
+    return big[:n, :n], big[:n, n:]
+
+
+def run(nx: int, horizon: int, robust: bool, method: str, steps: int, budget: float, seed: int = 0) -> dict:
+    import slspy
+    from slspy.mpc import SLSMPC, EllipsoidalDisturbance, LinearConstraint
+
+    A, B = msd_chain(nx // 2)
+    n, m = B.shape
+    dist = EllipsoidalDisturbance(0.1, n_states=n) if robust else None
+    mpc = SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=horizon, method=method, disturbance=dist,
+                 state_constraints=[LinearConstraint(np.eye(n), lower=-4, upper=4)],
+                 input_constraints=[LinearConstraint(np.eye(m), lower=-4, upper=4)])
+    rng = np.random.default_rng(seed)
+    x = np.zeros(n)
+    x[0::2] = 2.5
+    times, first_cost, iterations = [], None, []
+    for t in range(steps):
+        start = time.perf_counter()
+        res = mpc.solve(x)
+        times.append(time.perf_counter() - start)
+        iterations.append(res.iterations)
+        if t == 0:
+            first_cost = res.objective_value
+            if times[0] > budget:
+                break
+        w = np.zeros(n)
+        if robust:
+            e = rng.normal(size=n)
+            w = 0.1 * e / np.linalg.norm(e)
+        x = A @ x + B @ res.u + w
+    rest = times[1:]
+    return dict(nx=nx, horizon=horizon, set="ellipsoid" if robust else "nominal", path=mpc.path,
+                first_s=times[0], median_s=float(np.median(rest)) if rest else None,
+                max_s=float(np.max(rest)) if rest else None, steps=len(times), first_cost=first_cost,
+                median_iterations=float(np.median(iterations)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--budget", type=float, default=120.0, help="seconds a first solve may take")
+    parser.add_argument("--output", type=Path, default=RESULTS / "robust_mpc.json")
+    args = parser.parse_args()
+    cases = [(20, T, False, meth) for T in (11, 31, 51, 71) for meth in ("qp", "centralized")]
+    cases += [(nx, 10, False, meth) for nx in (22, 62, 102, 142) for meth in ("qp", "centralized")]
+    cases += [(20, 11, True, "centralized")]
+    rows = []
+    header = f"{'nx':>4} {'T':>3} {'set':<9} {'path':<12} {'first s':>9} {'median s':>10} {'max s':>9} {'cost':>12}"
+    print(header)
+    for nx, T, robust, meth in cases:
+        row = run(nx, T, robust, meth, args.steps if not robust else min(args.steps, 5), args.budget)
+        rows.append(row)
+        med = "-" if row["median_s"] is None else f"{row['median_s']:.5f}"
+        mx = "-" if row["max_s"] is None else f"{row['max_s']:.5f}"
+        print(f"{nx:>4} {T:>3} {row['set']:<9} {row['path']:<12} {row['first_s']:>9.4f} {med:>10} {mx:>9} "
+              f"{row['first_cost']:>12.6f}", flush=True)
+    by = {(r["nx"], r["horizon"], r["set"], r["path"]): r for r in rows}
+    ratios = []
+    for (nx, T, kind, path), r in by.items():
+        other = by.get((nx, T, kind, "centralized"))
+        if path == "qp" and other and r["median_s"] and other["median_s"]:
+            ratios.append(dict(nx=nx, horizon=T, speedup=other["median_s"] / r["median_s"],
+                               cost_rel_diff=abs(r["first_cost"] - other["first_cost"]) / other["first_cost"]))
+    for q in ratios:
+        print(f"nominal nx={q['nx']} T={q['horizon']}: qp {q['speedup']:.0f}x faster than centralized per re-solve, "
+              f"first-step costs agree to {q['cost_rel_diff']:.1e}")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(dict(machine=dict(cpus=os.cpu_count(), python=platform.python_version()),
+                                           rows=rows, ratios=ratios), indent=2) + "\n")
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
