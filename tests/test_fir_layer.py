@@ -169,8 +169,15 @@ def test_fir_hinf_norm_matches_python_control():
     sys = control.ss(*_shift_register(g), dt=True)
     w = np.linspace(0.0, np.pi, 1025)
     response = sys(np.exp(1j * w))  # (outputs, inputs, frequencies)
-    theirs = max(np.linalg.norm(response[:, :, k], 2) for k in range(w.size))
-    assert fir_hinf_norm(g, n_grid=1024) == pytest.approx(theirs, rel=1e-10)
+    gains = [np.linalg.norm(response[:, :, k], 2) for k in range(w.size)]
+    # python-control's response on a fine grid around its coarse maximum (a grid value is a lower bound)
+    top = w[int(np.argmax(gains))]
+    fine = np.linspace(max(top - np.pi / 1024, 0.0), min(top + np.pi / 1024, np.pi), 20001)
+    fine_response = sys(np.exp(1j * fine))
+    theirs = max(np.linalg.norm(fine_response[:, :, k], 2) for k in range(fine.size))
+    ours = fir_hinf_norm(g, n_grid=1024)
+    assert ours >= max(gains) and ours >= theirs * (1 - 1e-14)
+    assert ours == pytest.approx(theirs, rel=1e-9)
 
 
 def test_fir_l1_norm_is_the_largest_absolute_row_sum():
@@ -400,7 +407,8 @@ def _imported_modules(path: Path) -> set[str]:
 
 def test_fir_layer_imports_only_numpy_scipy_and_the_base_modules():
     used = _imported_modules(SRC / "fir.py")
-    outside = {name for name in used if name.split(".")[0] not in {"__future__", "typing", "numpy", "scipy", "slspy"}}
+    allowed = {"__future__", "typing", "warnings", "numpy", "scipy", "slspy"}
+    outside = {name for name in used if name.split(".")[0] not in allowed}
     assert not outside, f"slspy.fir imports {sorted(outside)}"
     slspy_modules = {name for name in used if name.split(".")[0] == "slspy"}
     assert slspy_modules <= {"slspy.exceptions", "slspy._validation"}, sorted(slspy_modules)

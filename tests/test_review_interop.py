@@ -307,9 +307,13 @@ def test_hinf_norm_of_a_pole_on_the_grid_or_an_unstable_system():
     assert hinf_norm(0.5 * one, one, one, 0 * one) == pytest.approx(2.0, rel=1e-12)
     plant = _plant()
     loop = closed_loop(plant, LQG().synthesize(plant))
-    grid = np.exp(1j * np.linspace(0, np.pi, 4096))
-    ref = max(np.linalg.norm(control.ss(*loop, dt=True)(z), 2) for z in grid)  # python-control's evaluation
-    assert hinf_norm(*loop) == pytest.approx(ref, rel=1e-12)
+    w = np.linspace(0, np.pi, 4096)
+    gains = [np.linalg.norm(control.ss(*loop, dt=True)(np.exp(1j * x)), 2) for x in w]  # python-control's evaluation
+    top = w[int(np.argmax(gains))]  # and on a fine grid around its maximum (a grid value is a lower bound)
+    fine = np.linspace(max(top - w[1], 0.0), min(top + w[1], np.pi), 4001)
+    ref = max(np.linalg.norm(control.ss(*loop, dt=True)(np.exp(1j * x)), 2) for x in fine)
+    assert hinf_norm(*loop) >= max(gains)
+    assert hinf_norm(*loop) == pytest.approx(ref, rel=1e-9)
 
 
 # -- CLI ----------------------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,14 +10,21 @@ import numpy as np
 from slspy._lazy import lazy_module
 from slspy._validation import as_choice, as_count, as_matrix, as_positive_float, as_real, check_memory
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, NotSupportedError, ResourceLimitError
+from slspy.exceptions import (
+    DimensionError,
+    InaccurateSolutionWarning,
+    InvalidTypeError,
+    InvalidValueError,
+    NotSupportedError,
+    ResourceLimitError,
+)
 from slspy.fir import fir_hinf_norm
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
 
 la = lazy_module("scipy.linalg")
 
-__all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm",
+__all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm", "UNIT_CIRCLE_TOL",
            "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability"]
 
 
@@ -97,6 +105,12 @@ def _realization(Ac, Bc, Cc, Dc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     return Ac, Bc, Cc, Dc
 
 
+#: Eigenvalues within this distance of the unit circle are on it: ``sqrt(eps)``, the accuracy to which double
+#: precision resolves a double (defective) eigenvalue. :func:`is_stable`, :func:`h2_norm`, :func:`hinf_norm` and
+#: the spectral test of :func:`check_closed_loop_stability` all use it.
+UNIT_CIRCLE_TOL = float(np.sqrt(np.finfo(float).eps))
+
+
 def spectral_radius(A) -> float:
     """Largest eigenvalue modulus of a square matrix (0 for an empty one)."""
     A = _square(A, "A")
@@ -104,9 +118,13 @@ def spectral_radius(A) -> float:
 
 
 def is_stable(A, *, margin: float = 0.0) -> bool:
-    """Whether ``spectral_radius(A) < 1 - margin`` (Schur stability)."""
+    """Whether ``spectral_radius(A) < 1 - margin - UNIT_CIRCLE_TOL`` (Schur stability).
+
+    An eigenvalue within :data:`UNIT_CIRCLE_TOL` of the unit circle is on it, to rounding (an undamped
+    oscillator's computed radius is ``1 - 1e-16``, a defective eigenvalue's off by ``1e-8``): not stable.
+    """
     margin = as_real(margin, "margin")
-    return spectral_radius(A) < 1.0 - margin
+    return spectral_radius(A) < 1.0 - margin - UNIT_CIRCLE_TOL
 
 
 def _finite_norm(value: float, which: str) -> float:
@@ -133,40 +151,286 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
     return _finite_norm(value, "H2")
 
 
-def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 4096) -> float:
-    """H-infinity norm on a dense grid of ``n_grid`` frequencies in ``[0, pi]``.
 
-    ``inf`` when a grid frequency is a pole (``e^{j omega}`` an eigenvalue of
-    ``Ac``, an integrator at ``omega = 0`` for instance).
+# pencil eigenvalues this close to the unit circle are taken as crossings: a generous band, since a spurious one
+# only adds a frequency to evaluate, while a crossing missed would miss a peak
+_CROSSING_BAND = 1e-5
+_DENSE_STATES = 48  # below this, batched dense solves beat the Schur form for frequency responses
+
+
+class _FrequencyResponse:
+    """``sigma_max(G(e^{j omega}))`` of a realization, at any batch of frequencies.
+
+    Above ``_DENSE_STATES`` states ``A = U T U^*`` (complex Schur form, from the real one) is computed once,
+    and each frequency costs one triangular solve, ``O(n^2 min(p, m))``, instead of a dense ``O(n^3)`` one.
+    """
+
+    def __init__(self, A, B, C, D):
+        if B.shape[1] > C.shape[0]:  # sigma(G) = sigma(G^T): solve with the fewer right-hand sides
+            A, B, C, D = A.T, C.T, B.T, D.T
+        self.n = A.shape[0]
+        self.D = D
+        if self.n <= _DENSE_STATES:
+            self.A, self.B, self.C = A, B, C
+            self.poles = np.linalg.eigvals(A) if self.n else np.zeros(0, dtype=complex)
+            self.schur = False
+        else:
+            T, U = la.schur(A)
+            T, U = la.rsf2csf(T, U)
+            self.T, self.B, self.C = T, U.conj().T @ B, C @ U
+            self.poles = np.diag(T).copy()
+            self.schur = True
+
+    def __call__(self, omegas) -> np.ndarray:
+        omegas = np.atleast_1d(np.asarray(omegas, dtype=float))
+        out = np.empty(omegas.size)
+        p, m = self.D.shape
+        if p == 0 or m == 0:
+            out[:] = 0.0
+            return out
+        with np.errstate(over="ignore", invalid="ignore"):
+            if self.n == 0:
+                out[:] = np.linalg.norm(self.D, 2)
+                return out
+            if not self.schur:
+                eye = np.eye(self.n)
+                chunk = max(1, int(2e6 // (self.n * self.n + 1)))
+                for start in range(0, omegas.size, chunk):
+                    z = np.exp(1j * omegas[start:start + chunk])
+                    g = self.C @ np.linalg.solve(z[:, None, None] * eye - self.A, self.B) + self.D
+                    out[start:start + chunk] = _top_singular(g)
+                return out
+            T = self.T
+            diag = np.diag_indices(self.n)
+            for k, w in enumerate(omegas):
+                M = -T
+                M[diag] += np.exp(1j * w)
+                x = la.solve_triangular(M, self.B, check_finite=False)
+                out[k] = _top_singular((self.C @ x + self.D)[None])[0]
+        return out
+
+
+def _top_singular(g: np.ndarray) -> np.ndarray:
+    """The largest singular value of each matrix of a stack ``(k, p, m)`` (``inf`` where it overflowed)."""
+    bad = ~np.isfinite(g).all(axis=(1, 2))
+    if bad.any():
+        g = np.where(bad[:, None, None], 0.0, g)
+    if min(g.shape[1:]) == 1:
+        top = np.sqrt(np.sum(np.abs(g) ** 2, axis=(1, 2)))
+    else:
+        top = np.linalg.svd(g, compute_uv=False)[:, 0]
+    top[bad] = np.inf
+    return top
+
+
+def _circle_crossings(A, B, C, D, gamma: float) -> np.ndarray:
+    r"""Frequencies in ``[0, pi]`` at which ``gamma`` is a singular value of ``G(e^{j omega})``.
+
+    ``gamma`` is a singular value at ``z = e^{j omega}``, with ``G v = gamma u`` and ``G^* u = gamma v``, exactly
+    when ``z`` is a generalized eigenvalue of the symplectic pencil ``z E - F`` in ``(x, y, u, v)``:
+
+    .. math::
+
+        z x = A x + B v, \quad z (A^T y + C^T u) = y, \quad 0 = C x + D v - \gamma u, \quad
+        0 = B^T y + D^T u - \gamma v
+
+    (``x = (zI - A)^{-1} B v`` and ``y = (z^{-1} I - A^T)^{-1} C^T u``, using ``G(z)^* = G(1/z)^T`` on the
+    circle). A QZ step on this pencil costs about 7 times a standard eigenvalue problem, so it is shifted and
+    inverted: with a real ``alpha`` that is not an eigenvalue, ``mu = 1 / (z - alpha)`` are the eigenvalues of
+    ``(F - alpha E)^{-1} E``, whose non-zero ones are those of the ``2n x 2n`` block ``E_top (F - alpha
+    E)^{-1}[:, :2n]``. ``alpha`` is the best conditioned of a few values off the circle.
+    """
+    n = A.shape[0]
+    p, m = D.shape
+    size = 2 * n + p + m
+    i_x, i_y, i_u, i_v = slice(0, n), slice(n, 2 * n), slice(2 * n, 2 * n + p), slice(2 * n + p, size)
+    best = None
+    for alpha in (2.0, -2.0, 0.5, -0.5, 3.0, -3.0):
+        K = np.zeros((size, size))
+        K[i_x, i_x] = A - alpha * np.eye(n)
+        K[i_x, i_v] = B
+        K[i_y, i_y] = np.eye(n) - alpha * A.T
+        K[i_y, i_u] = -alpha * C.T
+        K[i_u, i_x] = C
+        K[i_u, i_u] = -gamma * np.eye(p)
+        K[i_u, i_v] = D
+        K[i_v, i_y] = B.T
+        K[i_v, i_u] = D.T
+        K[i_v, i_v] = -gamma * np.eye(m)
+        lu, piv, info = la.lapack.dgetrf(K)
+        rcond = la.lapack.dgecon(lu, np.linalg.norm(K, 1), norm="1")[0] if info == 0 else 0.0
+        if best is None or rcond > best[0]:
+            best = (rcond, alpha, lu, piv)
+        if rcond > 1e-8:
+            break
+    rcond, alpha, lu, piv = best
+    if rcond == 0.0:  # every shift is an eigenvalue: a singular pencil (degenerate); no certificate
+        raise _SingularPencil
+    rhs = np.zeros((size, 2 * n))
+    rhs[: 2 * n] = np.eye(2 * n)
+    X = la.lapack.dgetrs(lu, piv, rhs)[0]
+    N = np.vstack([X[i_x], A.T @ X[i_y] + C.T @ X[i_u]])
+    mu = la.eigvals(N, check_finite=False)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        z = alpha + 1.0 / mu
+        near = np.abs(np.abs(z) - 1.0) <= _CROSSING_BAND
+    return np.sort(np.abs(np.angle(z[near & np.isfinite(z)])))
+
+
+class _SingularPencil(Exception):
+    pass
+
+
+def _maximize(response: _FrequencyResponse, lo: float, hi: float, start: float, value: float) -> float:
+    """Brent's local maximization of the response on ``[lo, hi]`` (around ``start``); at least ``value``."""
+    from scipy.optimize import minimize_scalar
+
+    # scipy's bounded Brent stops at sqrt(eps) |x|: a second pass, offset to the first one's maximizer,
+    # resolves a narrow peak to rounding
+    for _ in range(2):
+        if not hi > lo:
+            break
+        res = minimize_scalar(lambda t: -response(start + t)[0], bounds=(lo - start, hi - start), method="bounded",
+                              options={"xatol": 1e-15 + 1e-12 * (hi - lo), "maxiter": 200})
+        if np.isfinite(res.fun) and -res.fun >= value:
+            value = float(-res.fun)
+            start = start + float(res.x)
+        width = 1e-4 * (hi - lo)
+        lo, hi = max(lo, start - width), min(hi, start + width)
+    return value
+
+
+def _local_peaks(freqs: np.ndarray, values: np.ndarray, count: int):
+    """Up to ``count`` discrete local maxima of ``values`` over sorted ``freqs``, with their brackets, best first."""
+    left = np.concatenate([[-np.inf], values[:-1]])
+    right = np.concatenate([values[1:], [-np.inf]])
+    peaks = np.flatnonzero((values >= left) & (values >= right))
+    peaks = peaks[np.argsort(values[peaks])[::-1][:count]]
+    return [(freqs[max(k - 1, 0)], freqs[min(k + 1, freqs.size - 1)], freqs[k], values[k]) for k in peaks]
+
+
+def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float:
+    r"""The H-infinity norm of a stable discrete-time system, to a certified relative tolerance.
+
+    .. math::
+
+        \|G\|_{\mathcal H_\infty} = \max_{\omega \in [0, \pi]} \sigma_{\max}\big(G(e^{j\omega})\big),
+        \qquad G(z) = C_c (zI - A_c)^{-1} B_c + D_c .
+
+    The two-step algorithm of Boyd–Balakrishnan and Bruinsma–Steinbuch, for discrete time (as SLICOT's
+    AB13DD): a lower bound ``gamma_lb`` is the largest response found at ``n_grid`` equally spaced
+    frequencies, ``0``, ``pi`` and the angles of the lightly damped poles, each best local maximum refined
+    by Brent's method. Then ``gamma = (1 + rtol) gamma_lb`` is tested: the frequencies where ``gamma`` is a
+    singular value of ``G(e^{j omega})`` are the unit-circle eigenvalues of a symplectic pencil (see
+    ``_circle_crossings``), and they bound the intervals where ``sigma_max > gamma``; the response at their
+    midpoints gives a new ``gamma_lb``, refined again, until no midpoint exceeds ``gamma``. The returned
+    value is a response actually attained, and
+
+    .. math:: \text{value} \le \|G\|_{\mathcal H_\infty} \le (1 + \text{rtol})\,\text{value}
+
+    up to the rounding of the eigenvalue problem. It costs a few ``2n x 2n`` eigenvalue problems (usually one or
+    two) and ``O(n^2)`` per frequency after one Schur decomposition.
+
+    Parameters
+    ----------
+    Ac, Bc, Cc, Dc : array_like
+        The realization, shapes ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)``.
+    n_grid : int, default 64
+        The size of the starting grid (the result does not depend on it, beyond rounding; a larger grid may
+        save a pencil iteration).
+    rtol : float, default 1e-10
+        The certified relative tolerance, in ``[1e-13, 1)``.
+
+    Returns
+    -------
+    float
+        ``inf`` when ``Ac`` has an eigenvalue within :data:`UNIT_CIRCLE_TOL` of the unit circle (a pole on
+        it: an integrator, an undamped oscillator; the response is unbounded unless the mode is hidden, then
+        pass a minimal realization).
 
     Raises
     ------
     InvalidValueError
-        ``Ac`` is not Schur stable: the H-infinity norm is infinite (the peak on
-        the unit circle would be the L-infinity norm, a different quantity).
+        ``Ac`` has an eigenvalue outside the unit circle by more than :data:`UNIT_CIRCLE_TOL`: the
+        H-infinity norm is infinite (the peak on the unit circle would be the L-infinity norm, a different
+        quantity); or the response overflows the float range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy.analysis import hinf_norm
+    >>> # 1 / (z - 0.5) peaks at z = 1: 1 / (1 - 0.5)
+    >>> round(hinf_norm([[0.5]], [[1.0]], [[1.0]], [[0.0]]), 12)
+    2.0
+    >>> hinf_norm([[1.0]], [[1.0]], [[1.0]], [[0.0]])  # an integrator
+    inf
     """
     Ac, Bc, Cc, Dc = _realization(Ac, Bc, Cc, Dc)
     n_grid = as_count(n_grid, "n_grid", minimum=1)
-    check_memory(8.0 * n_grid, f"the frequency grid of hinf_norm (n_grid={n_grid})",
-                 advice="Use a smaller n_grid.")
-    if spectral_radius(Ac) > 1.0:
+    rtol = as_real(rtol, "rtol")
+    if not 1e-13 <= rtol < 1:
+        raise InvalidValueError(f"rtol must be in [1e-13, 1); got {rtol!r}. The certificate cannot be finer than "
+                                "rounding; pass e.g. 1e-10.")
+    check_memory(8.0 * n_grid, f"the frequency grid of hinf_norm (n_grid={n_grid})", advice="Use a smaller n_grid.")
+    n = Ac.shape[0]
+    p, m = Dc.shape
+    if p == 0 or m == 0:
+        return 0.0
+    check_memory(8.0 * 6 * (2 * n + p + m) ** 2, f"the symplectic pencil of hinf_norm ({n} states)",
+                 advice="The exact norm needs dense matrices of twice the state dimension.")
+    response = _FrequencyResponse(Ac, Bc, Cc, Dc)
+    radii = np.abs(response.poles)
+    if radii.size and radii.max() > 1.0 + UNIT_CIRCLE_TOL:
         raise InvalidValueError(
-            f"the realization is unstable (spectral radius {spectral_radius(Ac):.6g} > 1): its H-infinity norm is "
+            f"the realization is unstable (spectral radius {radii.max():.6g} > 1): its H-infinity norm is "
             "infinite unless the unstable modes are hidden (then pass a minimal realization); the peak on the unit "
             "circle would be the L-infinity norm, a different quantity."
         )
-    n = np.shape(Ac)[0]
-    best = 0.0
-    with np.errstate(over="ignore", invalid="ignore"):
-        for om in np.linspace(0.0, np.pi, n_grid):
-            zi = np.exp(1j * om)
-            try:
-                g = Cc @ np.linalg.solve(zi * np.eye(n) - Ac, Bc) + Dc if n else Dc
-            except np.linalg.LinAlgError:  # a pole on the grid: the response is unbounded there
-                return float("inf")
-            if not np.isfinite(g).all():
-                return _finite_norm(float("inf"), "H-infinity")
-            best = max(best, float(np.linalg.norm(g, 2)) if g.size else 0.0)
+    if radii.size and radii.max() >= 1.0 - UNIT_CIRCLE_TOL:
+        return float("inf")  # a pole on the unit circle (to rounding): the response is unbounded there
+    # the starting frequencies: a grid, both ends, and the angles of the 64 most lightly damped poles
+    order = np.argsort(radii)[::-1][:64]
+    freqs = np.unique(np.concatenate([np.linspace(0.0, np.pi, n_grid), [0.0, np.pi],
+                                      np.abs(np.angle(response.poles[order]))]))
+    values = response(freqs)
+    if not np.isfinite(values).all():
+        return _finite_norm(float("inf"), "H-infinity")
+    best = float(values.max())
+    for lo, hi, w, v in _local_peaks(freqs, values, 3):
+        best = max(best, _maximize(response, lo, hi, w, v))
+    if best == 0.0:
+        # an entry of G is p(z) / det(zI - A) with deg p <= n: zero at n + 1 distinct points, zero everywhere
+        more = np.linspace(0.0, np.pi, n + 3)[1:-1] + 0.1 / (n + 3)
+        more_values = response(more)
+        if not more_values.any():
+            return 0.0
+        best = float(more_values.max())
+    if n == 0:
+        return _finite_norm(best, "H-infinity")
+    scale = best  # the pencil is posed for G / scale, whose norm is about 1
+    A, B, C, D = Ac, Bc, Cc / scale, Dc / scale
+    for _ in range(100):
+        gamma = best * (1.0 + rtol)
+        try:
+            crossings = _circle_crossings(A, B, C, D, gamma / scale)
+        except _SingularPencil:
+            warnings.warn(f"hinf_norm: the symplectic pencil is singular at gamma = {gamma:.6g}, so the value "
+                          f"{best:.6g} is a lower bound found by local maximization, not certified to rtol={rtol:g}.",
+                          InaccurateSolutionWarning, stacklevel=2)
+            break
+        if crossings.size == 0:
+            break
+        cuts = np.unique(np.concatenate([[0.0], crossings, [np.pi]]))
+        mids = 0.5 * (cuts[:-1] + cuts[1:])
+        cand = np.concatenate([mids, crossings])
+        vals = response(cand)
+        k = int(np.argmax(vals))
+        if not vals[k] > gamma:
+            break  # sigma_max <= gamma in every cell between crossings: certified
+        w = float(cand[k])
+        j = int(np.searchsorted(cuts, w, side="right"))
+        lo, hi = cuts[max(j - 1, 0)], cuts[min(j, cuts.size - 1)]
+        best = _maximize(response, lo, hi, w, float(vals[k]))
     return _finite_norm(best, "H-infinity")
 
 
@@ -240,16 +504,28 @@ def check_closed_loop_stability(
 ) -> StabilityReport:
     r"""Check that a realized closed loop is (Schur) stable.
 
-    ``method="spectral"``: ``rho(A_cl) < 1 - margin`` for the state-space
-    interconnection of the plant and ``controller.to_statespace()`` (see
-    :func:`closed_loop_spectral_radius`). ``method="simulation"``: a run of
-    ``horizon`` steps from random disturbances at ``t = 0`` (``rng``); stable
-    when the largest ``|x|, |u|`` over the last tenth of the run is at most
-    ``tol`` times the largest over the first tenth (a decayed response).
-    ``"auto"`` uses the spectral test when the controller has a
-    state-space realization and the plant has at most ``spectral_limit``
-    states (the test is a dense eigenvalue problem of the whole loop), else
-    the simulation.
+    ``method="spectral"``: ``rho(A_cl) < 1 - margin - UNIT_CIRCLE_TOL`` for the
+    state-space interconnection of the plant and ``controller.to_statespace()``
+    (see :func:`closed_loop_spectral_radius`): as in :func:`is_stable`, an
+    eigenvalue within :data:`UNIT_CIRCLE_TOL` of the unit circle is on it, to
+    rounding. ``method="simulation"``: a run of ``horizon`` steps from random
+    disturbances at ``t = 0`` (``rng``); stable when the largest ``|x|, |u|``
+    over the last tenth of the run is at most ``tol`` times the largest over
+    the first tenth (a decayed response). ``"auto"`` uses the spectral test
+    when the controller has a state-space realization and the plant has at
+    most ``spectral_limit`` states (the test is a dense eigenvalue problem of
+    the whole loop), else the simulation.
+
+    The two tests agree on loops with ``rho`` at or above ``1 - UNIT_CIRCLE_TOL``
+    (both unstable: a mode of radius ``1 - 1e-9`` is marginal for the spectral
+    test and has not decayed in any practical run) and on loops that decay
+    well within the run. They cannot agree in between, and this is not a
+    tolerance to tune: a run sees a mode of radius ``rho`` decay by about
+    ``rho^(0.9 horizon)``, so the simulation calls a loop unstable unless
+    ``rho <~ tol^(1 / (0.9 horizon))`` (``0.9923`` at the defaults; less when
+    transients grow first). It answers "has the response decayed by ``tol``
+    within ``horizon`` steps", a stricter question than Schur stability; pass
+    a longer ``horizon`` for slowly decaying loops.
     """
     from slspy.noise.models import FixedNoise
     from slspy.simulation.simulator import Simulator
@@ -271,7 +547,8 @@ def check_closed_loop_stability(
             if method == "spectral":
                 raise
         else:
-            return StabilityReport(stable=bool(rho < 1.0 - margin), method="spectral", spectral_radius=rho)
+            return StabilityReport(stable=bool(rho < 1.0 - margin - UNIT_CIRCLE_TOL), method="spectral",
+                                   spectral_radius=rho)
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 10:
         raise InvalidValueError(f"horizon must be an integer >= 10; got {horizon!r}.")
     if isinstance(rng, (bool, np.bool_)) or not (rng is None or isinstance(rng, (int, np.integer,

@@ -13,19 +13,20 @@ coefficient) for large localized maps. In the time domain the map is the
 convolution ``y[t] = sum_tau G[tau] u[t - tau]``.
 
 This module sits below systems, controllers and synthesis: it imports only
-numpy, scipy, :mod:`slspy.exceptions` and :mod:`slspy._validation`, so every
+numpy, scipy, :mod:`warnings`, :mod:`slspy.exceptions` and :mod:`slspy._validation`, so every
 layer above can share it.
 """
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_matrix, as_real_array, check_memory, readonly
-from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
+from slspy._validation import as_count, as_matrix, as_real, as_real_array, check_memory, readonly
+from slspy.exceptions import DimensionError, InaccurateSolutionWarning, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "fir_array",
@@ -422,30 +423,75 @@ def fir_h2_norm(coefficients: Any) -> float:
     return float(_finite(value, "the H2 norm"))
 
 
-def fir_hinf_norm(coefficients: Any, *, n_grid: int = 8192) -> float:
-    r"""The H-infinity norm of an FIR map ``sum_tau G[tau] z^-tau`` on a dense frequency grid.
+def _fir_response(g: np.ndarray, omegas: np.ndarray) -> np.ndarray:
+    """``sigma_max(sum_tau G[tau] e^{-j omega tau})`` at each frequency, in chunks of bounded memory."""
+    taps, rows, cols = g.shape
+    out = np.empty(omegas.size)
+    flat = g.reshape(taps, rows * cols)
+    chunk = max(1, int(4e6 // (rows * cols + taps)))
+    for start in range(0, omegas.size, chunk):
+        w = omegas[start:start + chunk]
+        spectrum = (np.exp(-1j * np.outer(w, np.arange(taps))) @ flat).reshape(w.size, rows, cols)
+        out[start:start + chunk] = _top_singular(spectrum)
+    return out
+
+
+def _top_singular(spectrum: np.ndarray) -> np.ndarray:
+    """The largest singular value of each matrix of a stack (a vector norm for one row or column)."""
+    if min(spectrum.shape[1:]) == 1:
+        return np.linalg.norm(spectrum.reshape(spectrum.shape[0], -1), axis=1)
+    return np.linalg.svd(spectrum, compute_uv=False)[:, 0]
+
+
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float = 1e-10) -> float:
+    r"""The H-infinity norm of an FIR map ``sum_tau G[tau] z^-tau``, to a certified relative tolerance.
 
     .. math::
 
         \|G\|_{\mathcal H_\infty}
         = \max_{\omega \in [0, \pi]} \sigma_{\max}\Big(\sum_{\tau} G[\tau]\, e^{-j\omega\tau}\Big)
 
-    evaluated at the ``n_grid + 1`` frequencies ``omega = k pi / n_grid``
-    (``k = 0..n_grid``) with one real FFT along the taps and a batched SVD.
-    A grid maximum is a lower bound of the true norm; it converges as
-    ``n_grid`` grows (for real coefficients the spectrum on ``[pi, 2 pi]``
-    mirrors ``[0, pi]``). When the map has more than ``2 n_grid`` taps, the
-    FFT length grows to ``taps`` so that no coefficient is cut off.
+    (for real coefficients the spectrum on ``[pi, 2 pi]`` mirrors ``[0, pi]``). The response is evaluated
+    at the ``N + 1`` frequencies ``omega = k pi / N`` with one real FFT along the taps, then a branch and
+    bound refines the cells that can still hold the peak. The bound: let the norm ``M`` be attained at
+    ``omega_0`` with singular vectors ``u, v``; ``p(omega) = |u^* G(e^{j omega}) v|^2`` is a non-negative
+    trigonometric polynomial of degree ``d`` (the spread of the non-zero taps) with ``p <= M^2``, so by
+    Szegő's form of Bernstein's inequality, ``p'^2 + d^2 p^2 <= d^2 M^4``,
+
+    .. math:: \sigma_{\max}(\omega)^2 \ge p(\omega) \ge M^2 \cos\big(d\,|\omega - \omega_0|\big)
+              \qquad (d\,|\omega - \omega_0| \le \pi).
+
+    A cell of width ``h`` whose end values are ``a, b`` therefore holds the peak only if
+    ``M <= max(a, b) / sqrt(cos(d h / 2))``; cells whose bound is below ``(1 + rtol)`` times the best value
+    found are dropped, the others halved, until none is left. The best cell is finally refined by a golden
+    section search. The returned value is a response actually attained, and
+
+    .. math:: \text{value} \le \|G\|_{\mathcal H_\infty} \le (1 + \text{rtol})\,\text{value}
+
+    up to the rounding of the response (about ``1e-15`` of ``sum_tau ||G[tau]||``).
 
     Parameters
     ----------
     coefficients : array_like, shape ``(taps, rows, cols)``, or SparseFIRMap
         A sparse map is made dense.
-    n_grid : int, default 8192
+    n_grid : int, optional
+        ``N``, the starting grid: default ``max(1024, 8 d)``; at least ``4 d`` is used (the bound needs
+        ``d h < pi``), and at least ``taps / 2`` so that the FFT cuts no coefficient off.
+    rtol : float, default 1e-10
+        The certified relative tolerance, in ``[1e-13, 1)``.
 
     Returns
     -------
     float
+
+    Warns
+    -----
+    InaccurateSolutionWarning
+        A map so flat that the branch and bound would exceed its budget of frequencies (``4 N``, or
+        more for small maps: about ``2e8`` multiply-adds): the message gives the tolerance that was certified.
 
     Examples
     --------
@@ -454,18 +500,75 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int = 8192) -> float:
     >>> round(fir_hinf_norm(np.array([[[1.0]], [[0.5]]])), 12)  # |1 + 0.5 z^-1| at z = 1
     1.5
     """
-    n_grid = as_count(n_grid, "n_grid", minimum=1)
+    if n_grid is not None:
+        n_grid = as_count(n_grid, "n_grid", minimum=1)
+    rtol = as_real(rtol, "rtol")
+    if not 1e-13 <= rtol < 1:
+        raise InvalidValueError(f"rtol must be in [1e-13, 1); got {rtol!r}. The certificate cannot be finer than "
+                                "rounding; pass e.g. 1e-10.")
     g = _dense_coefficients(coefficients)
     if g.size == 0:
         return 0.0
-    length = max(2 * n_grid, g.shape[0])
-    check_memory(32.0 * (length // 2 + 1) * g.shape[1] * g.shape[2],
-                 f"the spectrum of fir_hinf_norm (n_grid={n_grid})", advice="Use a smaller n_grid.")
+    live = np.flatnonzero(np.any(g != 0, axis=(1, 2)))
+    if live.size == 0:
+        return 0.0
+    g = g[live[0]: live[-1] + 1]  # a common delay z^-k does not change the magnitude
+    d = g.shape[0] - 1
     with np.errstate(over="ignore", invalid="ignore"):
-        spectrum = np.fft.rfft(g, n=length, axis=0)
-        if not np.all(np.isfinite(spectrum)):
+        if d == 0:  # one tap: the response is flat
+            return float(_finite(_top_singular(g)[0], "the H-infinity norm"))
+        N = max(1024 if n_grid is None else n_grid, 8 * d if n_grid is None else 4 * d, -(-g.shape[0] // 2))
+        check_memory(32.0 * (N + 1) * g.shape[1] * g.shape[2], f"the spectrum of fir_hinf_norm (n_grid={N})",
+                     advice="Use a smaller n_grid.")
+        s = _top_singular(np.fft.rfft(g, n=2 * N, axis=0))
+        if not np.all(np.isfinite(s)):
             return float(_finite(np.inf, "the H-infinity norm"))
-        return float(_finite(np.max(np.linalg.svd(spectrum, compute_uv=False)), "the H-infinity norm"))
+        grid = np.arange(N + 1) * (np.pi / N)
+        k = int(np.argmax(s))
+        best, best_w = float(s[k]), float(grid[k])
+        lo, hi, s_lo, s_hi = grid[:-1], grid[1:], s[:-1], s[1:]
+        h = np.pi / N
+        rows, cols = g.shape[1:]
+        budget, spent = max(4 * N, int(2e8 // (rows * cols * (g.shape[0] + min(rows, cols))))), 0
+        while True:
+            half = 0.5 * d * h
+            bound = np.maximum(s_lo, s_hi) / np.sqrt(np.cos(half)) if half < np.pi / 2 else np.full(lo.size, np.inf)
+            keep = bound > best * (1.0 + rtol)
+            if not keep.any():
+                break
+            if spent + int(keep.sum()) > budget:
+                reached = float(bound[keep].max() / best - 1.0)
+                warnings.warn(f"fir_hinf_norm: the map is too flat to certify rtol={rtol:g} within {budget} "
+                              f"frequencies; the value is certified to rtol={reached:.3g}. Pass a larger rtol.",
+                              InaccurateSolutionWarning, stacklevel=2)
+                break
+            lo, hi, s_lo, s_hi = lo[keep], hi[keep], s_lo[keep], s_hi[keep]
+            mid = 0.5 * (lo + hi)
+            s_mid = _fir_response(g, mid)
+            spent += mid.size
+            if not np.all(np.isfinite(s_mid)):
+                return float(_finite(np.inf, "the H-infinity norm"))
+            j = int(np.argmax(s_mid))
+            if s_mid[j] > best:
+                best, best_w = float(s_mid[j]), float(mid[j])
+            lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
+            s_lo, s_hi = np.concatenate([s_lo, s_mid]), np.concatenate([s_mid, s_hi])
+            h *= 0.5
+        # to rounding: golden section around the best frequency (every value it sees is attained)
+        a, b = max(best_w - h, 0.0), min(best_w + h, np.pi)
+        x1, x2 = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+        f1, f2 = _fir_response(g, np.array([x1, x2]))
+        for _ in range(60):
+            if f1 < f2:
+                a, x1, f1 = x1, x2, f2
+                x2 = a + _GOLDEN * (b - a)
+                f2 = _fir_response(g, np.array([x2]))[0]
+            else:
+                b, x2, f2 = x2, x1, f1
+                x1 = b - _GOLDEN * (b - a)
+                f1 = _fir_response(g, np.array([x1]))[0]
+        best = max(best, float(f1), float(f2))
+    return float(_finite(best, "the H-infinity norm"))
 
 
 def fir_l1_norm(coefficients: Any) -> float:
