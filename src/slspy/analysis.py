@@ -18,7 +18,7 @@ from slspy.exceptions import (
     NotSupportedError,
     ResourceLimitError,
 )
-from slspy.fir import fir_hinf_norm
+from slspy.fir import _two_step, fir_hinf_norm
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
 
@@ -152,9 +152,6 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
 
 
 
-# pencil eigenvalues this close to the unit circle are taken as crossings: a generous band, since a spurious one
-# only adds a frequency to evaluate, while a crossing missed would miss a peak
-_CROSSING_BAND = 1e-5
 _DENSE_STATES = 48  # below this, batched dense solves beat the Schur form for frequency responses
 
 
@@ -223,64 +220,6 @@ def _top_singular(g: np.ndarray) -> np.ndarray:
     return top
 
 
-def _circle_crossings(A, B, C, D, gamma: float) -> np.ndarray:
-    r"""Frequencies in ``[0, pi]`` at which ``gamma`` is a singular value of ``G(e^{j omega})``.
-
-    ``gamma`` is a singular value at ``z = e^{j omega}``, with ``G v = gamma u`` and ``G^* u = gamma v``, exactly
-    when ``z`` is a generalized eigenvalue of the symplectic pencil ``z E - F`` in ``(x, y, u, v)``:
-
-    .. math::
-
-        z x = A x + B v, \quad z (A^T y + C^T u) = y, \quad 0 = C x + D v - \gamma u, \quad
-        0 = B^T y + D^T u - \gamma v
-
-    (``x = (zI - A)^{-1} B v`` and ``y = (z^{-1} I - A^T)^{-1} C^T u``, using ``G(z)^* = G(1/z)^T`` on the
-    circle). A QZ step on this pencil costs about 7 times a standard eigenvalue problem, so it is shifted and
-    inverted: with a real ``alpha`` that is not an eigenvalue, ``mu = 1 / (z - alpha)`` are the eigenvalues of
-    ``(F - alpha E)^{-1} E``, whose non-zero ones are those of the ``2n x 2n`` block ``E_top (F - alpha
-    E)^{-1}[:, :2n]``. ``alpha`` is the best conditioned of a few values off the circle.
-    """
-    n = A.shape[0]
-    p, m = D.shape
-    size = 2 * n + p + m
-    i_x, i_y, i_u, i_v = slice(0, n), slice(n, 2 * n), slice(2 * n, 2 * n + p), slice(2 * n + p, size)
-    best = None
-    for alpha in (2.0, -2.0, 0.5, -0.5, 3.0, -3.0):
-        K = np.zeros((size, size))
-        K[i_x, i_x] = A - alpha * np.eye(n)
-        K[i_x, i_v] = B
-        K[i_y, i_y] = np.eye(n) - alpha * A.T
-        K[i_y, i_u] = -alpha * C.T
-        K[i_u, i_x] = C
-        K[i_u, i_u] = -gamma * np.eye(p)
-        K[i_u, i_v] = D
-        K[i_v, i_y] = B.T
-        K[i_v, i_u] = D.T
-        K[i_v, i_v] = -gamma * np.eye(m)
-        lu, piv, info = la.lapack.dgetrf(K)
-        rcond = la.lapack.dgecon(lu, np.linalg.norm(K, 1), norm="1")[0] if info == 0 else 0.0
-        if best is None or rcond > best[0]:
-            best = (rcond, alpha, lu, piv)
-        if rcond > 1e-8:
-            break
-    rcond, alpha, lu, piv = best
-    if rcond == 0.0:  # every shift is an eigenvalue: a singular pencil (degenerate); no certificate
-        raise _SingularPencil
-    rhs = np.zeros((size, 2 * n))
-    rhs[: 2 * n] = np.eye(2 * n)
-    X = la.lapack.dgetrs(lu, piv, rhs)[0]
-    N = np.vstack([X[i_x], A.T @ X[i_y] + C.T @ X[i_u]])
-    mu = la.eigvals(N, check_finite=False)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        z = alpha + 1.0 / mu
-        near = np.abs(np.abs(z) - 1.0) <= _CROSSING_BAND
-    return np.sort(np.abs(np.angle(z[near & np.isfinite(z)])))
-
-
-class _SingularPencil(Exception):
-    pass
-
-
 def _maximize(response: _FrequencyResponse, lo: float, hi: float, start: float, value: float) -> float:
     """Brent's local maximization of the response on ``[lo, hi]`` (around ``start``); at least ``value``."""
     from scipy.optimize import minimize_scalar
@@ -322,7 +261,7 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
     frequencies, ``0``, ``pi`` and the angles of the lightly damped poles, each best local maximum refined
     by Brent's method. Then ``gamma = (1 + rtol) gamma_lb`` is tested: the frequencies where ``gamma`` is a
     singular value of ``G(e^{j omega})`` are the unit-circle eigenvalues of a symplectic pencil (see
-    ``_circle_crossings``), and they bound the intervals where ``sigma_max > gamma``; the response at their
+    ``slspy.fir._circle_crossings``), and they bound the intervals where ``sigma_max > gamma``; the response at their
     midpoints gives a new ``gamma_lb``, refined again, until no midpoint exceeds ``gamma``. The returned
     value is a response actually attained, and
 
@@ -407,30 +346,11 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
         best = float(more_values.max())
     if n == 0:
         return _finite_norm(best, "H-infinity")
-    scale = best  # the pencil is posed for G / scale, whose norm is about 1
-    A, B, C, D = Ac, Bc, Cc / scale, Dc / scale
-    for _ in range(100):
-        gamma = best * (1.0 + rtol)
-        try:
-            crossings = _circle_crossings(A, B, C, D, gamma / scale)
-        except _SingularPencil:
-            warnings.warn(f"hinf_norm: the symplectic pencil is singular at gamma = {gamma:.6g}, so the value "
-                          f"{best:.6g} is a lower bound found by local maximization, not certified to rtol={rtol:g}.",
-                          InaccurateSolutionWarning, stacklevel=2)
-            break
-        if crossings.size == 0:
-            break
-        cuts = np.unique(np.concatenate([[0.0], crossings, [np.pi]]))
-        mids = 0.5 * (cuts[:-1] + cuts[1:])
-        cand = np.concatenate([mids, crossings])
-        vals = response(cand)
-        k = int(np.argmax(vals))
-        if not vals[k] > gamma:
-            break  # sigma_max <= gamma in every cell between crossings: certified
-        w = float(cand[k])
-        j = int(np.searchsorted(cuts, w, side="right"))
-        lo, hi = cuts[max(j - 1, 0)], cuts[min(j, cuts.size - 1)]
-        best = _maximize(response, lo, hi, w, float(vals[k]))
+    best, certified = _two_step(Ac, Bc, Cc, Dc, best, rtol, response,
+                                lambda lo, hi, w, v: _maximize(response, lo, hi, w, v))
+    if not certified:
+        warnings.warn(f"hinf_norm: the symplectic pencil is singular, so the value {best:.6g} is a lower bound found "
+                      f"by local maximization, not certified to rtol={rtol:g}.", InaccurateSolutionWarning, stacklevel=2)
     return _finite_norm(best, "H-infinity")
 
 

@@ -423,6 +423,108 @@ def fir_h2_norm(coefficients: Any) -> float:
     return float(_finite(value, "the H2 norm"))
 
 
+# -- the certificate of an H-infinity norm: unit-circle eigenvalues of a symplectic pencil --------------------------
+
+# pencil eigenvalues this close to the unit circle are taken as crossings: a generous band, since a spurious one
+# only adds a frequency to evaluate, while a crossing missed would miss a peak
+_CROSSING_BAND = 1e-5
+
+
+class _SingularPencil(Exception):
+    """Every shift tried is an eigenvalue of the pencil (a degenerate realization): no certificate."""
+
+
+def _circle_crossings(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma: float) -> np.ndarray:
+    r"""Frequencies in ``[0, pi]`` at which ``gamma`` is a singular value of ``G(e^{j omega}) = C (zI - A)^{-1} B + D``.
+
+    ``gamma`` is a singular value at ``z = e^{j omega}``, with ``G v = gamma u`` and ``G^* u = gamma v``, exactly
+    when ``z`` is a generalized eigenvalue of the symplectic pencil ``z E - F`` in ``(x, y, u, v)``:
+
+    .. math::
+
+        z x = A x + B v, \quad z (A^T y + C^T u) = y, \quad 0 = C x + D v - \gamma u, \quad
+        0 = B^T y + D^T u - \gamma v
+
+    (``x = (zI - A)^{-1} B v`` and ``y = (z^{-1} I - A^T)^{-1} C^T u``, using ``G(z)^* = G(1/z)^T`` on the
+    circle). A QZ step on this pencil costs about 7 times a standard eigenvalue problem, so it is shifted and
+    inverted: with a real ``alpha`` that is not an eigenvalue, ``mu = 1 / (z - alpha)`` are the eigenvalues of
+    ``(F - alpha E)^{-1} E``, whose non-zero ones are those of the ``2n x 2n`` block ``E_top (F - alpha
+    E)^{-1}[:, :2n]`` (``E`` is zero below its first ``2n`` rows). ``alpha`` is the first of a few values off
+    the circle whose shifted matrix is well conditioned.
+    """
+    from scipy import linalg
+
+    n = A.shape[0]
+    p, m = D.shape
+    size = 2 * n + p + m
+    i_x, i_y, i_u, i_v = slice(0, n), slice(n, 2 * n), slice(2 * n, 2 * n + p), slice(2 * n + p, size)
+    best = None
+    for alpha in (2.0, -2.0, 0.5, -0.5, 3.0, -3.0):
+        K = np.zeros((size, size))
+        K[i_x, i_x] = A - alpha * np.eye(n)
+        K[i_x, i_v] = B
+        K[i_y, i_y] = np.eye(n) - alpha * A.T
+        K[i_y, i_u] = -alpha * C.T
+        K[i_u, i_x] = C
+        K[i_u, i_u] = -gamma * np.eye(p)
+        K[i_u, i_v] = D
+        K[i_v, i_y] = B.T
+        K[i_v, i_u] = D.T
+        K[i_v, i_v] = -gamma * np.eye(m)
+        lu, piv, info = linalg.lapack.dgetrf(K)
+        rcond = linalg.lapack.dgecon(lu, np.linalg.norm(K, 1), norm="1")[0] if info == 0 else 0.0
+        if best is None or rcond > best[0]:
+            best = (rcond, alpha, lu, piv)
+        if rcond > 1e-8:
+            break
+    rcond, alpha, lu, piv = best
+    if not rcond > 0.0:
+        raise _SingularPencil
+    rhs = np.zeros((size, 2 * n))
+    rhs[: 2 * n] = np.eye(2 * n)
+    X = linalg.lapack.dgetrs(lu, piv, rhs)[0]
+    N = np.vstack([X[i_x], A.T @ X[i_y] + C.T @ X[i_u]])
+    mu = linalg.eigvals(N, check_finite=False)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        z = alpha + 1.0 / mu
+        near = np.abs(np.abs(z) - 1.0) <= _CROSSING_BAND
+    return np.sort(np.abs(np.angle(z[near & np.isfinite(z)])))
+
+
+def _two_step(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, best: float, rtol: float,
+              response: Any, refine: Any) -> tuple[float, bool]:
+    r"""Raise the lower bound ``best > 0`` of ``||C (zI - A)^{-1} B + D||_inf`` until ``(1 + rtol) best`` is certified.
+
+    The two-step iteration of Boyd–Balakrishnan and Bruinsma–Steinbuch, for discrete time: at ``gamma =
+    (1 + rtol) best`` the crossings (:func:`_circle_crossings`, with ``0`` and ``pi``) cut ``[0, pi]`` into
+    cells on each of which ``sigma_max - gamma`` has one sign, so the cells where ``sigma_max > gamma`` are
+    found by evaluating every cell's midpoint. None: ``gamma`` bounds the norm. Else the best midpoint is
+    refined and the test repeats (the convergence is quadratic). ``response(omegas)`` gives
+    ``sigma_max`` at frequencies; ``refine(lo, hi, omega, value)`` a local maximum on ``[lo, hi]`` of at least
+    ``value``. Returns ``(best, certified)``; ``certified`` is false for a singular pencil (or no
+    convergence in 100 steps).
+    """
+    scale = best  # posed for G / scale, whose norm is about 1
+    C, D = C / scale, D / scale
+    for _ in range(100):
+        gamma = best * (1.0 + rtol)
+        try:
+            crossings = _circle_crossings(A, B, C, D, gamma / scale)
+        except _SingularPencil:
+            return best, False
+        if crossings.size == 0:
+            return best, True
+        cuts = np.unique(np.concatenate([[0.0], crossings, [np.pi]]))
+        candidates = np.concatenate([0.5 * (cuts[:-1] + cuts[1:]), crossings])
+        values = response(candidates)
+        k = int(np.argmax(values))
+        if not values[k] > gamma:
+            return best, True  # sigma_max <= gamma in every cell
+        j = int(np.searchsorted(cuts, candidates[k], side="right"))
+        best = refine(cuts[max(j - 1, 0)], cuts[min(j, cuts.size - 1)], float(candidates[k]), float(values[k]))
+    return best, False
+
+
 def _fir_response(g: np.ndarray, omegas: np.ndarray) -> np.ndarray:
     """``sigma_max(sum_tau G[tau] e^{-j omega tau})`` at each frequency, in chunks of bounded memory."""
     taps, rows, cols = g.shape
@@ -446,6 +548,49 @@ def _top_singular(spectrum: np.ndarray) -> np.ndarray:
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
 
+#: Above this many states (taps times the smaller side of the map), :func:`fir_hinf_norm` does not try the pencil
+#: test on a map too flat for its branch and bound.
+FIR_PENCIL_STATES = 1500
+
+
+def _golden(g: np.ndarray, a: float, b: float, best: float) -> float:
+    """Golden-section search for a local maximum on ``[a, b]``: the largest value seen, at least ``best``."""
+    x1, x2 = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+    f1, f2 = _fir_response(g, np.array([x1, x2]))
+    for _ in range(60):
+        if f1 < f2:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + _GOLDEN * (b - a)
+            f2 = _fir_response(g, np.array([x2]))[0]
+        else:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - _GOLDEN * (b - a)
+            f1 = _fir_response(g, np.array([x1]))[0]
+    return max(best, float(f1), float(f2))
+
+
+def _certify_flat(g: np.ndarray, best: float, rtol: float, reached: float) -> tuple[float, float | None]:
+    """The pencil test (:func:`_two_step`) on the shift-register realization of ``g``, if it is small enough.
+
+    Returns the value and ``None`` once certified, else ``best`` and the tolerance ``reached`` before.
+    """
+    taps, rows, cols = g.shape
+    if cols > rows:  # sigma(G) = sigma(G^T): the realization of the narrower side
+        g = np.transpose(g, (0, 2, 1))
+        rows, cols = cols, rows
+    n = (taps - 1) * cols
+    if n > FIR_PENCIL_STATES:
+        return best, reached
+    A = np.eye(n, k=-cols)  # x[t] = (u[t-1], ..., u[t-T]): y = G[0] u + sum_tau G[tau] u[t - tau]
+    B = np.zeros((n, cols))
+    B[:cols] = np.eye(cols)
+    C = np.concatenate(list(g[1:]), axis=1)
+    value, certified = _two_step(A, B, C, g[0], best, rtol, lambda w: _fir_response(g, w),
+                                 lambda lo, hi, w, v: _golden(g, lo, hi, v))
+    return (value, None) if certified else (value, reached)
+
+
+
 def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float = 1e-10) -> float:
     r"""The H-infinity norm of an FIR map ``sum_tau G[tau] z^-tau``, to a certified relative tolerance.
 
@@ -467,7 +612,10 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
     A cell of width ``h`` whose end values are ``a, b`` therefore holds the peak only if
     ``M <= max(a, b) / sqrt(cos(d h / 2))``; cells whose bound is below ``(1 + rtol)`` times the best value
     found are dropped, the others halved, until none is left. The best cell is finally refined by a golden
-    section search. The returned value is a response actually attained, and
+    section search. A map too flat for this (``sigma_max`` within ``rtol`` of its peak over wide bands, as
+    H-infinity optimal designs are) goes, after ``4 N`` frequencies, to the symplectic pencil test of
+    :func:`slspy.analysis.hinf_norm` on its shift-register realization (``d min(rows, cols)`` states, up to
+    :data:`FIR_PENCIL_STATES`). The returned value is a response actually attained, and
 
     .. math:: \text{value} \le \|G\|_{\mathcal H_\infty} \le (1 + \text{rtol})\,\text{value}
 
@@ -490,8 +638,8 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
     Warns
     -----
     InaccurateSolutionWarning
-        A map so flat that the branch and bound would exceed its budget of frequencies (``4 N``, or
-        more for small maps: about ``2e8`` multiply-adds): the message gives the tolerance that was certified.
+        A map too flat for the branch and bound (within about ``2e8`` multiply-adds) and too large for the
+        pencil test: the message gives the tolerance that was certified.
 
     Examples
     --------
@@ -529,7 +677,11 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
         lo, hi, s_lo, s_hi = grid[:-1], grid[1:], s[:-1], s[1:]
         h = np.pi / N
         rows, cols = g.shape[1:]
-        budget, spent = max(4 * N, int(2e8 // (rows * cols * (g.shape[0] + min(rows, cols))))), 0
+        # the cells the branch and bound may evaluate before a flat map goes to the pencil test (or, for a map
+        # too large for that, about 2e8 multiply-adds)
+        small = d * min(rows, cols) <= FIR_PENCIL_STATES
+        budget, spent = 4 * N if small else max(4 * N, int(2e8 // (rows * cols * (g.shape[0] + min(rows, cols))))), 0
+        flat = None  # the tolerance reached when the budget ran out
         while True:
             half = 0.5 * d * h
             bound = np.maximum(s_lo, s_hi) / np.sqrt(np.cos(half)) if half < np.pi / 2 else np.full(lo.size, np.inf)
@@ -537,10 +689,7 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
             if not keep.any():
                 break
             if spent + int(keep.sum()) > budget:
-                reached = float(bound[keep].max() / best - 1.0)
-                warnings.warn(f"fir_hinf_norm: the map is too flat to certify rtol={rtol:g} within {budget} "
-                              f"frequencies; the value is certified to rtol={reached:.3g}. Pass a larger rtol.",
-                              InaccurateSolutionWarning, stacklevel=2)
+                flat = float(bound[keep].max() / best - 1.0)
                 break
             lo, hi, s_lo, s_hi = lo[keep], hi[keep], s_lo[keep], s_hi[keep]
             mid = 0.5 * (lo + hi)
@@ -554,20 +703,14 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
             lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
             s_lo, s_hi = np.concatenate([s_lo, s_mid]), np.concatenate([s_mid, s_hi])
             h *= 0.5
-        # to rounding: golden section around the best frequency (every value it sees is attained)
-        a, b = max(best_w - h, 0.0), min(best_w + h, np.pi)
-        x1, x2 = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
-        f1, f2 = _fir_response(g, np.array([x1, x2]))
-        for _ in range(60):
-            if f1 < f2:
-                a, x1, f1 = x1, x2, f2
-                x2 = a + _GOLDEN * (b - a)
-                f2 = _fir_response(g, np.array([x2]))[0]
-            else:
-                b, x2, f2 = x2, x1, f1
-                x1 = b - _GOLDEN * (b - a)
-                f1 = _fir_response(g, np.array([x1]))[0]
-        best = max(best, float(f1), float(f2))
+        best = _golden(g, max(best_w - h, 0.0), min(best_w + h, np.pi), best)
+        if flat is not None:
+            best, flat = _certify_flat(g, best, rtol, flat)
+        if flat is not None:
+            warnings.warn(f"fir_hinf_norm: the map is too flat to certify rtol={rtol:g} with {budget} frequencies, "
+                          f"and its pencil test was not possible (more than FIR_PENCIL_STATES={FIR_PENCIL_STATES} "
+                          f"states, or a singular pencil); the value is certified to rtol={flat:.3g}. Pass a larger "
+                          "rtol.", InaccurateSolutionWarning, stacklevel=2)
     return float(_finite(best, "the H-infinity norm"))
 
 
