@@ -349,8 +349,9 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
     best, certified = _two_step(Ac, Bc, Cc, Dc, best, rtol, response,
                                 lambda lo, hi, w, v: _maximize(response, lo, hi, w, v))
     if not certified:
-        warnings.warn(f"hinf_norm: the symplectic pencil is singular, so the value {best:.6g} is a lower bound found "
-                      f"by local maximization, not certified to rtol={rtol:g}.", InaccurateSolutionWarning, stacklevel=2)
+        warnings.warn(f"hinf_norm: the pencil test did not certify (a singular pencil, or no convergence), so the "
+                      f"value {best:.6g} is a lower bound found by local maximization, not certified to rtol={rtol:g}.",
+                      InaccurateSolutionWarning, stacklevel=2)
     return _finite_norm(best, "H-infinity")
 
 
