@@ -10,8 +10,9 @@ State-space problems: random stable systems of 100 and 1000 states (2 inputs, 2 
 three resonances of pole radius 0.9999 placed between grid frequencies, as a block-triangular part that keeps them
 eigenvalues. For each: the exact norm and its time, the old grid's value (evaluated through the Schur form, which
 gives the same numbers to rounding), the old grid's time, and an independent check: the grid plus 401 points across
-each resonance (``refined_grid``, a lower bound the exact value must not be below). At 1000 states the dense 4096-point loop is timed on
-``--sample`` frequencies and scaled to 4096 (``grid_seconds_extrapolated``: true), unless ``--full-grid``.
+each resonance (``refined_grid``, a lower bound the exact value must not be below). At 1000 states the dense
+4096-point loop is timed on ``--sample`` frequencies and scaled to 4096 (``grid_seconds_extrapolated``: true),
+unless ``--full-grid``.
 
 FIR problems: the truncated impulse response of a radius-0.9998 resonance (20000 taps, 1 x 1) and a random
 60 x 30 map with 21 taps, each against the 8192-point FFT grid.

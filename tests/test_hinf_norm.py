@@ -44,9 +44,9 @@ def _reference_norm(A, B, C, D, *, n_grid: int = 20001) -> float:
     """A uniform grid plus a fine grid around each pole angle, then Brent on the best point's neighbourhood."""
     poles = np.linalg.eigvals(A)
     freqs = [np.linspace(0.0, np.pi, n_grid)]
-    for p in poles:
+    for p in poles[np.abs(poles) > 0.99]:  # wider peaks are resolved by the uniform grid and Brent
         width = 50 * max(1.0 - abs(p), 1e-9)
-        freqs.append(np.clip(abs(np.angle(p)) + np.linspace(-width, width, 2001), 0.0, np.pi))
+        freqs.append(np.clip(abs(np.angle(p)) + np.linspace(-width, width, 1001), 0.0, np.pi))
     freqs = np.unique(np.concatenate(freqs))
     freqs = freqs[np.concatenate([[True], np.diff(freqs) > 1e-12])]  # a bracket needs distinct neighbours
     values = _gains(A, B, C, D, freqs)
@@ -237,14 +237,10 @@ def test_fir_map_with_a_narrow_peak():
     assert ref * (1 - 1e-13) <= value <= ref * (1 + RTOL + 1e-13)
     old_grid = float(np.abs(np.fft.rfft(g[:, 0, 0], n=2 * 8192)).max())  # the former default grid
     assert old_grid < ref * (1 - 1e-2)
-    # the state-space route (a shift register) agrees
-    T, cols = g.shape[0] - 1, 1
-    A = np.eye(T * cols, k=-cols)
-    Bm = np.zeros((T * cols, cols))
-    Bm[:cols] = np.eye(cols)
-    Cm = np.hstack(list(g[1:]))
-    assert slspy.analysis.hinf_norm(A[:200, :200], Bm[:200], Cm[:, :200], g[0]) == pytest.approx(
-        _fir_reference(g[:201], 1 << 16), rel=1e-9)
+    # the state-space route agrees: the first 201 taps as a shift register x[t] = (u[t-1], ..., u[t-200])
+    A, Bm = np.eye(200, k=-1), np.eye(200, 1)
+    assert slspy.analysis.hinf_norm(A, Bm, g[1:201, :, 0].T, g[0]) == pytest.approx(_fir_reference(g[:201], 1 << 16),
+                                                                                   rel=1e-9)
 
 
 def test_fir_mimo_maps_against_a_refined_fft_grid():

@@ -138,10 +138,17 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
     """H2 norm of a stable discrete-time system, from the controllability Gramian.
 
     ``||G||_2^2 = trace(Cc Wc Cc') + trace(Dc Dc')`` with ``Wc = Ac Wc Ac' + Bc Bc'``.
+
+    Raises
+    ------
+    InvalidValueError
+        ``Ac`` is not stable in the sense of :func:`is_stable` (an eigenvalue on, within
+        :data:`UNIT_CIRCLE_TOL` of, or outside the unit circle): the H2 norm is infinite.
     """
     Ac, Bc, Cc, Dc = _realization(Ac, Bc, Cc, Dc)
     if not is_stable(Ac):
-        raise InvalidValueError(f"the system is unstable (spectral radius {spectral_radius(Ac):.6g}); H2 is infinite.")
+        raise InvalidValueError(f"the system is unstable or marginal (spectral radius {spectral_radius(Ac):.12g}, not "
+                                f"below 1 - UNIT_CIRCLE_TOL = 1 - {UNIT_CIRCLE_TOL:.3g}); H2 is infinite.")
     with np.errstate(over="ignore", invalid="ignore"):
         BB = Bc @ Bc.T
         if not np.isfinite(BB).all():
@@ -229,8 +236,8 @@ def _maximize(response: _FrequencyResponse, lo: float, hi: float, start: float, 
     for _ in range(2):
         if not hi > lo:
             break
-        res = minimize_scalar(lambda t: -response(start + t)[0], bounds=(lo - start, hi - start), method="bounded",
-                              options={"xatol": 1e-15 + 1e-12 * (hi - lo), "maxiter": 200})
+        res = minimize_scalar(lambda t, at=start: -response(at + t)[0], bounds=(lo - start, hi - start),
+                              method="bounded", options={"xatol": 1e-15 + 1e-12 * (hi - lo), "maxiter": 200})
         if np.isfinite(res.fun) and -res.fun >= value:
             value = float(-res.fun)
             start = start + float(res.x)
