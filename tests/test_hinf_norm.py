@@ -137,6 +137,21 @@ def test_trivial_systems():
     assert hinf_norm([[-0.8]], [[1.0]], [[1.0]], [[0.0]]) == pytest.approx(5.0, rel=1e-12)
 
 
+def test_extreme_scales_wide_maps_and_hidden_modes():
+    rng = np.random.default_rng(2)
+    # G = 1e300 / (z - 0.5) peaks at 2e300 (|G|^2 would overflow), and 1e-300 / (z - 0.5) at 2e-300
+    for b in (1e150, 1e-150):
+        assert hinf_norm([[0.5]], [[b]], [[b]], [[0.0]]) == pytest.approx(2 * b * b, rel=1e-13)
+    # more inputs and outputs than states
+    A = 0.5 * np.eye(3) + 0.1 * rng.standard_normal((3, 3))
+    B, C, D = rng.standard_normal((3, 10)), rng.standard_normal((10, 3)), rng.standard_normal((10, 10))
+    assert hinf_norm(A, B, C, D) == pytest.approx(_reference_norm(A, B, C, D), rel=1e-10)
+    # a lightly damped mode the input does not reach: no peak at its frequency
+    A = np.zeros((3, 3))
+    A[:2, :2], A[2, 2] = _rotation(0.99999, 1.0), 0.5
+    assert hinf_norm(A, np.array([[0.0], [0.0], [1.0]]), np.ones((1, 3)), [[0.0]]) == pytest.approx(2.0, rel=1e-13)
+
+
 # -- state space: poles on the unit circle --------------------------------------------------------------------------
 
 

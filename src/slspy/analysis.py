@@ -18,7 +18,7 @@ from slspy.exceptions import (
     NotSupportedError,
     ResourceLimitError,
 )
-from slspy.fir import _two_step, fir_hinf_norm
+from slspy.fir import _two_step, _vector_norms, fir_hinf_norm
 from slspy.systems.base import SystemModel
 from slspy.systems.lti import LTISystem
 
@@ -220,7 +220,7 @@ def _top_singular(g: np.ndarray) -> np.ndarray:
     if bad.any():
         g = np.where(bad[:, None, None], 0.0, g)
     if min(g.shape[1:]) == 1:
-        top = np.sqrt(np.sum(np.abs(g) ** 2, axis=(1, 2)))
+        top = _vector_norms(g)
     else:
         top = np.linalg.svd(g, compute_uv=False)[:, 0]
     top[bad] = np.inf

@@ -504,8 +504,12 @@ def _two_step(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, best: 
     ``value``. Returns ``(best, certified)``; ``certified`` is false for a singular pencil (or no
     convergence in 100 steps).
     """
-    scale = best  # posed for G / scale, whose norm is about 1
+    scale = best  # posed for G / scale, whose norm is about 1, with B and C balanced by a scaling of the state
     C, D = C / scale, D / scale
+    norm_b, norm_c = np.linalg.norm(B, np.inf), np.linalg.norm(C, np.inf)
+    if norm_b > 0 and norm_c > 0:
+        t = np.sqrt(norm_c / norm_b)
+        B, C = B * t, C / t
     for _ in range(100):
         gamma = best * (1.0 + rtol)
         try:
@@ -538,10 +542,18 @@ def _fir_response(g: np.ndarray, omegas: np.ndarray) -> np.ndarray:
     return out
 
 
+def _vector_norms(stack: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each ``stack[k]``, scaled so that squares of entries near 1e155 do not overflow."""
+    flat = np.abs(stack.reshape(stack.shape[0], -1))
+    top = flat.max(axis=1, initial=0.0)
+    safe = np.where(top > 0, top, 1.0)
+    return top * np.sqrt(np.sum((flat / safe[:, None]) ** 2, axis=1))
+
+
 def _top_singular(spectrum: np.ndarray) -> np.ndarray:
     """The largest singular value of each matrix of a stack (a vector norm for one row or column)."""
     if min(spectrum.shape[1:]) == 1:
-        return np.linalg.norm(spectrum.reshape(spectrum.shape[0], -1), axis=1)
+        return _vector_norms(spectrum)
     return np.linalg.svd(spectrum, compute_uv=False)[:, 0]
 
 
