@@ -146,6 +146,11 @@ def test_extreme_scales_wide_maps_and_hidden_modes():
     A = 0.5 * np.eye(3) + 0.1 * rng.standard_normal((3, 3))
     B, C, D = rng.standard_normal((3, 10)), rng.standard_normal((10, 3)), rng.standard_normal((10, 10))
     assert hinf_norm(A, B, C, D) == pytest.approx(_reference_norm(A, B, C, D), rel=1e-10)
+    # far more outputs (inputs) than states and inputs (outputs): compressed to n + m (n + p), same norm
+    A = np.array([[0.9, 0.2], [0.0, -0.7]])
+    B, C, D = rng.standard_normal((2, 1)), rng.standard_normal((40, 2)), rng.standard_normal((40, 1))
+    assert hinf_norm(A, B, C, D) == pytest.approx(_reference_norm(A, B, C, D), rel=1e-10)
+    assert hinf_norm(A.T, C.T, B.T, D.T) == pytest.approx(_reference_norm(A, B, C, D), rel=1e-10)
     # a lightly damped mode the input does not reach: no peak at its frequency
     A = np.zeros((3, 3))
     A[:2, :2], A[2, 2] = _rotation(0.99999, 1.0), 0.5

@@ -227,6 +227,24 @@ def _top_singular(g: np.ndarray) -> np.ndarray:
     return top
 
 
+def _compress(B: np.ndarray, C: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(B, C, D)`` with at most ``n + m`` outputs and ``n + p`` inputs, and the same singular values of ``G``.
+
+    ``G = [C, D] [(zI - A)^{-1} B; I]``: with ``[C, D] = Q R`` (``Q`` orthonormal columns), ``G`` and ``R [...]``
+    have the same singular values; likewise ``[B; D] = R^T Q^T`` on the input side.
+    """
+    n = B.shape[0]
+    p, m = D.shape
+    if p > n + m:
+        R = np.linalg.qr(np.hstack([C, D]), mode="r")
+        C, D = R[:, :n], R[:, n:]
+        p = D.shape[0]
+    if m > n + p:
+        R = np.linalg.qr(np.vstack([B, D]).T, mode="r").T
+        B, D = R[:n], R[n:]
+    return B, C, D
+
+
 def _maximize(response: _FrequencyResponse, lo: float, hi: float, start: float, value: float) -> float:
     """Brent's local maximization of the response on ``[lo, hi]`` (around ``start``); at least ``value``."""
     from scipy.optimize import minimize_scalar
@@ -322,6 +340,11 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
     p, m = Dc.shape
     if p == 0 or m == 0:
         return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        Bc, Cc, Dc = _compress(Bc, Cc, Dc)  # many signals: only n + m outputs (n + p inputs) are independent
+    if not (np.isfinite(Bc).all() and np.isfinite(Cc).all() and np.isfinite(Dc).all()):
+        return _finite_norm(float("inf"), "H-infinity")
+    p, m = Dc.shape
     check_memory(8.0 * 6 * (2 * n + p + m) ** 2, f"the symplectic pencil of hinf_norm ({n} states)",
                  advice="The exact norm needs dense matrices of twice the state dimension.")
     response = _FrequencyResponse(Ac, Bc, Cc, Dc)
