@@ -401,7 +401,7 @@ class StabilityReport:
         Of the closed-loop ``A`` (``"spectral"`` only).
     growth : float or None
         ``"simulation"`` only: the largest ``|x|, |u|`` in the last tenth of the run
-        divided by the largest over the whole run.
+        divided by the largest over the first tenth.
     """
 
     stable: bool
