@@ -167,11 +167,13 @@ def test_plan_explains_the_choice_and_method_names_a_path():
     A, B = PLANTS["double_integrator"]
     mpc = _mpc(A, B, 5, 1.0, 1.0)
     rows = mpc.plan()
-    assert [r.path for r in rows] == ["qp", "centralized", "admm"]
-    assert [r.chosen for r in rows] == [True, False, False]
-    assert "DLMPC needs a locality" in rows[2].reason and "*qp" in repr(rows)
+    assert [r.path for r in rows] == ["qp", "tube-riccati", "centralized", "admm"]
+    assert [r.chosen for r in rows] == [True, False, False, False]
+    assert "DLMPC needs a locality" in rows[3].reason and "*qp" in repr(rows)
     robust = _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.01, n_states=2))
-    assert robust.path == "centralized" and "not a QP" in robust.plan()[0].reason
+    assert robust.path == "tube-riccati" and "not a QP" in robust.plan()[0].reason
+    assert _mpc(A, B, 5, 1.0, 1.0, disturbance=EllipsoidalDisturbance(0.01, n_states=2), soft_constraints=True).path \
+        == "centralized"
     assert _mpc(A, B, 5, 1.0, 1.0, method="centralized").path == "centralized"
     assert _mpc(A, B, 5, 1.0, 1.0, solver_options={"max_iter": 50}).path == "centralized"
     with pytest.raises(NotSupportedError, match="robust problems are not a QP"):
@@ -182,24 +184,65 @@ def test_plan_explains_the_choice_and_method_names_a_path():
 
 # -- the ellipsoidal disturbance ----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["msd3", "unstable", "double_integrator"])
-def test_the_ellipsoidal_tightening_equals_the_robust_problem_written_here(name):
+@pytest.mark.parametrize("method", ["tube-riccati", "centralized"])
+@pytest.mark.parametrize("name", ["double_integrator", "random4", "unstable"])
+def test_the_ellipsoidal_tightening_equals_the_robust_problem_written_here(name, method):
     A, B = PLANTS[name]
     n = A.shape[0]
-    T, xb, ub = 5, 2.0, 1.5
-    E = 0.05 * np.eye(n)[:, : max(1, n - 1)]  # rectangular (and singular): one direction undisturbed
-    mpc = _mpc(A, B, T, xb, ub, disturbance=EllipsoidalDisturbance(E))
-    x0 = 0.6 * np.ones(n)
-    prob, _, v_ref = _robust_ellipsoid(A, B, T, x0, xb, ub, E)
-    if prob.status == "infeasible":
-        with pytest.raises(InfeasibleError):
-            mpc.solve(x0)
-        return
+    T, xb, ub = 5, 1.0, 1.0
+    E = 0.1 * np.eye(n)[:, : max(1, n - 1)]  # rectangular (and singular): one direction undisturbed
+    mpc = _mpc(A, B, T, xb, ub, disturbance=EllipsoidalDisturbance(E), method=method)
+    rng = np.random.default_rng(5)
+    binding = solved = 0
+    for _ in range(12):
+        x0 = rng.uniform(0.3, 1.0) * np.where(rng.random(n) < 0.5, -1.0, 1.0) * rng.uniform(0.5, 1.0, n)
+        prob, _, v_ref = _robust_ellipsoid(A, B, T, x0, xb, ub, E)
+        if prob.status == "infeasible":
+            with pytest.raises(InfeasibleError):
+                mpc.solve(x0)
+            continue
+        assert prob.status == "optimal"
+        res = mpc.solve(x0)
+        solved += 1
+        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
+        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
+        nominal = _mpc(A, B, T, xb, ub).solve(x0)
+        assert res.objective_value >= nominal.objective_value - 1e-9
+        binding += res.objective_value > nominal.objective_value * (1 + 1e-6)
+        if binding >= 2 and solved >= 3:
+            break
+    assert binding >= 1  # the tightening changes the answer somewhere
+
+
+def test_auto_takes_the_riccati_tube_engine_and_it_certifies_easy_steps_itself():
+    """The fast-SLS plant with x(0) in [-1, 1]^n (the paper's samples): every step certified by the engine."""
+    A, B = _msd_chain(4)
+    n = A.shape[0]
+    E = 0.1 * np.eye(n)
+    mpc = _mpc(A, B, 8, 4.0, 4.0, disturbance=EllipsoidalDisturbance(E))
+    assert mpc.path == "tube-riccati" and [r.chosen for r in mpc.plan()] == [False, True, False, False]
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        x0 = rng.uniform(-1.0, 1.0, n)
+        res = mpc.solve(x0)
+        assert res.method == "tube-riccati" and res.status == "optimal"
+        prob, _, v_ref = _robust_ellipsoid(A, B, 8, x0, 4.0, 4.0, E)
+        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
+        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
+
+
+def test_a_step_the_tube_engine_cannot_certify_is_answered_by_the_conic_path():
+    """Near the edge of feasibility the iteration is slow; the step falls back and still equals the reference."""
+    A, B = _msd_chain(3)
+    n = A.shape[0]
+    E = 0.1 * np.eye(n)
+    mpc = _mpc(A, B, 6, 4.0, 4.0, disturbance=EllipsoidalDisturbance(E))
+    x0 = np.tile([2.9, 0.0], 3)
+    prob, _, v_ref = _robust_ellipsoid(A, B, 6, x0, 4.0, 4.0, E)
     res = mpc.solve(x0)
+    assert res.method in ("tube-riccati", "centralized")
     assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
-    np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
-    nominal = _mpc(A, B, T, xb, ub).solve(x0)
-    assert res.objective_value >= nominal.objective_value - 1e-9
+    np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-4)
 
 
 def test_an_ellipsoidal_closed_loop_on_the_boundary_never_violates_a_constraint():

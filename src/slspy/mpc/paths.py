@@ -6,7 +6,8 @@ from sizes only) and ``build`` (the compiled engine for one user of the
 controller). ``SLSMPC(method="auto")`` (the default) takes the first path of
 :data:`PATHS` that applies and fits in memory; ``SLSMPC.plan()`` shows each
 path's verdict. The table's order is the order of preference: the dense QP
-(exact, microseconds to milliseconds) before the conic problem (Clarabel)
+(exact, microseconds to milliseconds) and the Riccati tube engine (robust, ellipsoidal) before the conic
+problem (Clarabel)
 before DLMPC (ADMM, for networks too large for a centralized solve).
 """
 
@@ -20,7 +21,7 @@ import numpy as np
 import slspy._validation as _validation
 from slspy.mpc.constraints import EllipsoidalDisturbance, PolytopicDisturbance
 
-__all__ = ["MPCPath", "QPPath", "ConicPath", "DLMPCPath", "PATHS", "MPCPlan", "PlanRow"]
+__all__ = ["MPCPath", "QPPath", "TubeRiccatiPath", "ConicPath", "DLMPCPath", "PATHS", "MPCPlan", "PlanRow"]
 
 
 class MPCPath:
@@ -90,6 +91,68 @@ class QPPath(MPCPath):
             sol = qp.solve(x)
             return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status="optimal", iterations=sol.iterations,
                         max_slack=0.0)
+
+        return _Engine(solve=solve)
+
+
+class TubeRiccatiPath(MPCPath):
+    """Robust MPC with an ellipsoidal disturbance by Riccati recursions (:mod:`slspy.mpc.tube`, fast-SLS).
+
+    A step the iteration does not certify (its fixed-point residual above the tolerance within the iteration
+    limit) is re-solved by the conic path, built on first need; the step's ``method`` then says
+    ``"centralized"``.
+    """
+
+    name = "tube-riccati"
+
+    def accepts(self, mpc: Any) -> str | None:
+        if not isinstance(mpc.disturbance, EllipsoidalDisturbance):
+            return "the Riccati tube engine handles an ellipsoidal disturbance only"
+        if mpc.locality is not None:
+            return "the Riccati tube engine has no locality (its tubes are dense)"
+        if mpc.soft_constraints:
+            return "soft constraints are solved by the conic path"
+        if mpc.terminal_cost:
+            return "the terminal cost (a gauge) is solved by the conic path"
+        if mpc.solver_options:
+            return "solver_options are Clarabel settings (the conic path)"
+        if mpc.admm_options:
+            return "admm_options are for DLMPC"
+        return None
+
+    def estimate(self, mpc: Any) -> float:
+        n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
+        ne = mpc.disturbance.E.shape[1]
+        rows = 2 * (mpc._state_K[0].shape[0] + mpc._input_K[0].shape[0])
+        tubes = 8.0 * T * (T - 1) * ((n + m) * ne + rows + 2 * m * n)  # maps, norms, gains
+        return 8.0 * tubes + QPPath().estimate(mpc)
+
+    def build(self, mpc: Any) -> Any:
+        from slspy._validation import check_memory
+        from slspy.mpc.qp import dense
+        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.tube import TubeEngine
+
+        check_memory(self.estimate(mpc), f"the Riccati tube engine ({mpc.n_states} states, horizon {mpc.horizon})",
+                     advice="Use a shorter horizon.")
+        (Hx, hx), (Hu, hu) = mpc._signed()
+        F = f = None
+        if mpc.terminal_set is not None:
+            F, f = np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+        engine = TubeEngine(dense(mpc.A), dense(mpc.B2), dense(mpc.Q_sqrt), dense(mpc.R_sqrt), horizon=mpc.horizon,
+                            Hx=dense(Hx), hx=hx, Hu=dense(Hu), hu=hu, E=mpc.disturbance.E, F=F, f=f)
+        conic: list[Any] = []
+
+        def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
+            sol = engine.solve(x)
+            if sol is not None:
+                return dict(x_pred=sol.x_pred, u_pred=sol.u_pred, status=sol.status, iterations=sol.iterations,
+                            max_slack=0.0)
+            if not conic:  # not certified: the conic path answers this step
+                conic.append(ConicPath().build(mpc))
+            out = conic[0].solve(x, warm)
+            out["method"] = ConicPath.name
+            return out
 
         return _Engine(solve=solve)
 
@@ -168,7 +231,7 @@ class DLMPCPath(MPCPath):
 
 
 #: The paths in the order ``method="auto"`` tries them.
-PATHS: tuple[MPCPath, ...] = (QPPath(), ConicPath(), DLMPCPath())
+PATHS: tuple[MPCPath, ...] = (QPPath(), TubeRiccatiPath(), ConicPath(), DLMPCPath())
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]
 
-_METHODS = ("auto", "qp", "centralized", "admm")
+_METHODS = ("auto", "qp", "tube-riccati", "centralized", "admm")
 _ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor", "chunk_size", "relaxation")
 
 
@@ -237,12 +237,16 @@ class SLSMPC:
         Cost factors (``n x n`` and ``m x m``); the identity by default.
     state_constraints, input_constraints : list of LinearConstraint, optional
     disturbance : PolytopicDisturbance, LocallyBoundedDisturbance, EllipsoidalDisturbance or None
-    method : {"auto", "qp", "centralized", "admm"}, default "auto"
+    method : {"auto", "qp", "tube-riccati", "centralized", "admm"}, default "auto"
         The solve path (:mod:`slspy.mpc.paths`; :meth:`plan` shows each one's
         verdict). ``"auto"`` takes the first that applies and fits in memory,
         in this order: ``"qp"``, the nominal step without locality as one dense
         QP built once per controller and solved exactly by DAQP's dual active
-        set, warm-started from the previous step; ``"centralized"``, one cvxpy
+        set, warm-started from the previous step; ``"tube-riccati"``, robust MPC
+        with an :class:`EllipsoidalDisturbance` and no locality by the fast-SLS
+        iteration of :mod:`slspy.mpc.tube` (Riccati recursions for the tubes, the
+        QP for the nominal trajectory; a step it does not certify is answered
+        by the conic path); ``"centralized"``, one cvxpy
         problem compiled once (``x(0)`` is a parameter) and solved by Clarabel
         each step (every feature); ``"admm"``, DLMPC (:mod:`slspy.mpc.dlmpc`;
         with a disturbance :mod:`slspy.mpc.dlmpc_robust`), warm-started from the
@@ -496,7 +500,8 @@ class SLSMPC:
                 "infeasible (ADMM cannot tell). Check the step with method='centralized', or raise "
                 "admm_options['max_iterations'].", InaccurateSolutionWarning, stacklevel=3)
         return MPCResult(u=u_pred[0], objective_value=self.cost(x_pred, u_pred), x_pred=x_pred, u_pred=u_pred,
-                         status=out["status"], iterations=out["iterations"], solve_time=elapsed, method=self.path,
+                         status=out["status"], iterations=out["iterations"], solve_time=elapsed,
+                         method=out.get("method", self.path),
                          max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
                          dual_residual=out.get("dual_residual")), state
 

@@ -1,0 +1,282 @@
+r"""System level tube MPC by Riccati recursions: the structured robust engine (private).
+
+The problem (``docs/mpc.md``, "Robust MPC by Riccati recursions"): from
+``x(0)``, nominal ``z(k)``, ``v(k)`` with ``z(0) = x(0)``, ``z(k+1) = A z(k) + B2 v(k)``,
+and for every disturbance time ``j = 1..T-1`` (``w(j-1)``, entering ``x(j)``) a
+tube response ``Phi^{j,j} = E``, ``Phi^{k+1,j} = A Phi^{k,j} + B2 Psi^{k,j}``;
+
+.. math::
+
+    \min\ \sum_k \|Q_{sqrt} z(k)\|^2 + \sum_k \|R_{sqrt} v(k)\|^2
+        + \epsilon \sum_{j} \Big(\sum_{k \ge j} \|Q_{sqrt}\Phi^{k,j}\|_F^2 + \|R_{sqrt}\Psi^{k,j}\|_F^2\Big)
+    \quad\text{s.t.}\quad H_r z(k) + \sum_{j \le k} \|H_r \Phi^{k,j}\|_2 \le h_r
+
+for every state row at ``k = 1..T-1`` (terminal rows at ``T-1``) and the
+same with ``H_r v(k)``, ``H_r Psi^{k,j}`` for the input rows at ``k = 0..T-2``.
+
+The engine is the fast-SLS scheme of Leeman et al. (2024), a fixed-point
+iteration whose fixed points are exactly the problem's KKT points:
+
+1. the **nominal QP** with the rows tightened by the current backoffs
+   ``beta_{k,r} = sum_j ||H_r Phi^{k,j} E||`` (:class:`~slspy.mpc.qp.CondensedQP`:
+   dense, factorized once, dual active set) gives ``z, v`` and the rows'
+   multipliers ``mu``;
+2. each tube ``j`` is re-solved as an LQR whose stage weights are
+   ``reg Q + sum_r (mu_{k,r} / ||H_r Phi^{k,j} E||) H_r' H_r`` (the quadratic
+   majorizer of the norms at the current tubes, tangent there). All tubes share
+   the backward recursion's time index, so one batched Riccati recursion over
+   ``k`` solves them all: ``O(T^2 (n^3 + m^3))`` per iteration;
+3. the new tubes are accepted by backtracking on the segment from the current
+   ones (every point of it is a tube, and the step's optimal cost is a convex
+   function of the tubes, so it decreases along the segment); the backoffs
+   are recomputed.
+
+**Stopping rule.** The majorizer is tangent to the norms at the current
+tubes, so the tubes are a fixed point of step 2 exactly when they satisfy
+the problem's stationarity for the current multipliers; with the QP's own
+optimality that is the KKT system. The iteration stops when the **fixed-point
+residual** ``max_r |beta_r(target tubes) - beta_r(current tubes)| / (1 + |h_r|)``
+is at most ``tol`` (``1e-9`` by default), and reports the step as optimal.
+If the residual is still above ``tol`` after ``max_iterations`` (60) or the
+backtracking stalls, the engine returns ``None`` and the solve path answers
+the step by the conic path instead: a step is never handed back uncertified.
+
+The point returned is the last QP's: its nominal trajectory meets every row
+tightened by the backoffs of the tubes returned with it, so it is robustly
+feasible. The next MPC step starts from this step's tubes (warm start). A
+tightened QP that is infeasible during the iteration is re-solved with soft
+rows (DAQP's exact penalty), whose multipliers point at the backoffs to
+shrink; only an infeasible *nominal* QP proves the step infeasible.
+
+With ``tube_weight = 0`` (no tube cost) the tubes' LQR is singular where no
+row is active, so a regularization ``1e-9 (Q, R)`` is used; it changes the
+optimum by at most that times the tubes' energy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slspy.exceptions import InfeasibleError
+from slspy.mpc.qp import CondensedQP, prestabilizing_gain
+
+__all__ = ["TubeEngine", "TubeSolution"]
+
+#: The tube LQR's regularization, relative to Q and R, when tube_weight is zero (the tubes' problem is then
+#: singular where no row is active). It changes the optimum by at most this times the tubes' energy.
+_REGULARIZATION = 1e-9
+#: Norms below this (times the row's scale) are treated as this in the reweighting.
+_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class TubeSolution:
+    """One solve of the tube engine."""
+
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    status: str  # "optimal" (converged) or "max_iterations"
+    iterations: int
+    qp_iterations: int
+    tube_cost: float
+    change: float  # the last iteration's largest relative change of a row's backoff
+    backoff_x: np.ndarray  # (T, p_x + p_f) total backoff of the state rows at k (terminal rows last, at T-1)
+    backoff_u: np.ndarray  # (T-1, p_u)
+
+
+class TubeEngine:
+    """The fast-SLS iteration for one controller (see the module docstring).
+
+    Parameters
+    ----------
+    A, B2, Q_sqrt, R_sqrt : ndarray
+    horizon : int
+    Hx, hx, Hu, hu : ndarray
+        The signed rows ``Hx x <= hx`` (states) and ``Hu u <= hu`` (inputs).
+    E : ndarray, shape (n, n_e)
+        The ellipsoid's shape: ``w = E e``, ``||e|| <= 1``.
+    F, f : ndarray, optional
+        Terminal rows ``F x(T-1) <= f``.
+    tube_weight : float
+    tol : float
+    max_iterations : int
+    """
+
+    def __init__(self, A: np.ndarray, B2: np.ndarray, Q_sqrt: np.ndarray, R_sqrt: np.ndarray, *, horizon: int,
+                 Hx: np.ndarray, hx: np.ndarray, Hu: np.ndarray, hu: np.ndarray, E: np.ndarray,
+                 F: np.ndarray | None = None, f: np.ndarray | None = None, tube_weight: float = 0.0,
+                 tol: float = 1e-9, max_iterations: int = 60) -> None:
+        self.A, self.B = np.asarray(A, dtype=float), np.asarray(B2, dtype=float)
+        n, m, T = self.A.shape[0], self.B.shape[1], horizon
+        self.n, self.m, self.T = n, m, T
+        self.E = np.asarray(E, dtype=float)
+        self.qp = CondensedQP(self.A, self.B, Q_sqrt, R_sqrt, horizon=T, Hx=Hx, hx=hx, Hu=Hu, hu=hu, F=F, f=f)
+        Fm = np.zeros((0, n)) if F is None else np.asarray(F, dtype=float)
+        self.Hx, self.Hu = np.asarray(Hx, dtype=float), np.asarray(Hu, dtype=float)
+        self.Hlast = np.concatenate([self.Hx, Fm], axis=0)  # the state rows at k = T-1
+        self.hx, self.hu = np.asarray(hx, dtype=float), np.asarray(hu, dtype=float)
+        self.hlast = np.concatenate([self.hx, np.zeros(0) if f is None else np.asarray(f, dtype=float)])
+        self.tube_weight = float(tube_weight)
+        self.tol, self.max_iterations = float(tol), int(max_iterations)
+        Qc, Rc = Q_sqrt.T @ Q_sqrt, R_sqrt.T @ R_sqrt
+        self.Qc, self.Rc = Qc, Rc
+        self._QT, self._RT = np.asarray(Q_sqrt, dtype=float).T, np.asarray(R_sqrt, dtype=float).T
+        reg = max(self.tube_weight, _REGULARIZATION)
+        self._Wx0, self._Wu0 = reg * Qc, reg * Rc
+        K = prestabilizing_gain(self.A, self.B, Qc, Rc)
+        self._K0 = K
+        self._tubes: tuple[np.ndarray, np.ndarray] | None = None  # the last step's (Phi, Psi): the warm start
+        self._scale_x = 1.0 + np.abs(self.hlast)
+        self._scale_u = 1.0 + np.abs(self.hu)
+
+    # -- the tubes -------------------------------------------------------------------
+    def _responses(self, gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Phi[k, j-1]`` (k = 0..T-1) and ``Psi[k, j-1]`` (k = 0..T-2) of the tubes with gains ``K[k, j-1]``."""
+        n, m, T, ne = self.n, self.m, self.T, self.E.shape[1]
+        Phi = np.zeros((T, T - 1, n, ne))
+        Psi = np.zeros((T - 1, T - 1, m, ne))
+        for k in range(1, T):
+            Phi[k, k - 1] = self.E
+            if k == T - 1:
+                break
+            act = slice(0, k)  # tubes j = 1..k (index j-1)
+            Psi[k, act] = gains[k, act] @ Phi[k, act]
+            Phi[k + 1, act] = self.A @ Phi[k, act] + self.B @ Psi[k, act]
+        return Phi, Psi
+
+    def _riccati(self, eta_x: np.ndarray, eta_u: np.ndarray) -> np.ndarray:
+        """The LQR gains of every tube for the row weights ``eta`` (one batched backward recursion)."""
+        A, B, T = self.A, self.B, self.T
+        # stage weights of tube j at step k: W0 + H' diag(eta[k, j-1]) H
+        Wlast = self._Wx0 + np.einsum("ri,jr,rl->jil", self.Hlast, eta_x[T - 1], self.Hlast)
+        P = Wlast  # (T-1, n, n): P_{T-1} of every tube
+        gains = np.zeros((T - 1, T - 1, self.m, self.n))
+        for k in range(T - 2, 0, -1):
+            act = k  # tubes j = 1..k
+            P = P[:act]
+            PB = P @ B
+            S = self._Wu0 + np.einsum("ri,jr,rl->jil", self.Hu, eta_u[k, :act], self.Hu) + B.T @ PB
+            BPA = np.swapaxes(PB, 1, 2) @ A
+            Kk = -np.linalg.solve(S, BPA)
+            gains[k, :act] = Kk
+            Wx = self._Wx0 + np.einsum("ri,jr,rl->jil", self.Hx, eta_x[k, :act, :self.Hx.shape[0]], self.Hx)
+            AP = A.T @ P
+            P = Wx + AP @ A + (AP @ B) @ Kk
+            P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        return gains
+
+    def _norms(self, Phi: np.ndarray, Psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``||H_r Phi^{k,j}||`` as ``(T, T-1, rows)`` (state rows; terminal ones at T-1) and the inputs'."""
+        T = self.T
+        px, pl = self.Hx.shape[0], self.Hlast.shape[0]
+        nx = np.zeros((T, T - 1, pl))
+        nx[:T - 1, :, :px] = np.linalg.norm(np.einsum("ri,kjie->kjre", self.Hx, Phi[:T - 1]), axis=3)
+        nx[T - 1] = np.linalg.norm(np.einsum("ri,jie->jre", self.Hlast, Phi[T - 1]), axis=2)
+        nu = np.linalg.norm(np.einsum("ri,kjie->kjre", self.Hu, Psi), axis=3)
+        return nx, nu
+
+    def _tube_cost(self, Phi: np.ndarray, Psi: np.ndarray) -> float:
+        if self.tube_weight == 0.0:
+            return 0.0
+        return self.tube_weight * float(np.einsum("kjie,il,kjle->", Phi, self.Qc, Phi)
+                                        + np.einsum("kjie,il,kjle->", Psi, self.Rc, Psi))
+
+    def _backoffs(self, nx: np.ndarray, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Total backoffs per row and the stacked vector in the QP's row order."""
+        T, px = self.T, self.Hx.shape[0]
+        bx = nx.sum(axis=1)  # (T, pl); tubes j > k are zero
+        bu = nu.sum(axis=1)  # (T-1, pu)
+        stacked = np.concatenate([bx[1:, :px].ravel(), bu.ravel(), bx[T - 1, px:]])
+        return bx, bu, stacked
+
+    # -- one MPC step ----------------------------------------------------------------
+    def reset(self) -> None:
+        self._tubes = None
+        self.qp.reset()
+
+    def _qp(self, x0: np.ndarray, beta: np.ndarray, *, first: bool = False) -> tuple[Any, bool]:
+        """The tightened QP (soft rows when the hard ones are infeasible): ``(solution, feasible)``."""
+        try:
+            return self.qp.solve(x0, beta), True
+        except InfeasibleError:
+            if first:
+                self.qp.solve(x0, None)  # raises InfeasibleError when even the nominal problem is infeasible
+            sol = self.qp.solve(x0, beta, soft=True)
+            return sol, sol.violation <= 1e-9
+
+    def _merit(self, sol: Any, Phi: np.ndarray, Psi: np.ndarray) -> float:
+        """The step's cost at the tubes (nominal QP value plus the tube cost; plus the soft rows' penalty)."""
+        return float(np.sum((sol.x_pred @ self._QT) ** 2) + np.sum((sol.u_pred @ self._RT) ** 2)) \
+            + self._tube_cost(Phi, Psi) + 1e6 * sol.violation
+
+    def solve(self, x0: np.ndarray) -> TubeSolution | None:
+        """Solve the step from ``x0``; ``None`` when a tightened QP was infeasible before convergence.
+
+        Raises
+        ------
+        InfeasibleError
+            The nominal problem (no tightening) is already infeasible.
+        """
+        T = self.T
+        if self._tubes is None:
+            Phi, Psi = self._responses(np.broadcast_to(self._K0, (T - 1, T - 1) + self._K0.shape))
+        else:
+            Phi, Psi = self._tubes
+        nx, nu = self._norms(Phi, Psi)
+        bx, bu, beta = self._backoffs(nx, nu)
+        qp_iterations, status, it, change = 0, "max_iterations", 0, np.inf
+        sol, feasible = self._qp(x0, beta, first=True)
+        qp_iterations += sol.iterations
+        merit = self._merit(sol, Phi, Psi)
+        residual = np.inf
+        while True:
+            # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
+            mu_x = np.zeros((T, self.Hlast.shape[0]))
+            mu_x[:, :self.Hx.shape[0]] = sol.mu_x
+            mu_x[T - 1, self.Hx.shape[0]:] = sol.mu_f
+            eta_x = mu_x[:, None, :] / np.maximum(nx, _FLOOR * self._scale_x)
+            eta_u = sol.mu_u[:, None, :] / np.maximum(nu, _FLOOR * self._scale_u)
+            Phi_t, Psi_t = self._responses(self._riccati(eta_x, eta_u))
+            nx_t, nu_t = self._norms(Phi_t, Psi_t)
+            bx_t, bu_t, beta_t = self._backoffs(nx_t, nu_t)
+            # the fixed-point residual: zero exactly at a KKT point (the majorizer is tangent there)
+            residual = max(float(np.max(np.abs(bx_t - bx) / self._scale_x, initial=0.0)),
+                           float(np.max(np.abs(bu_t - bu) / self._scale_u, initial=0.0)))
+            if feasible and residual <= self.tol:
+                status = "optimal"
+                break
+            if it >= self.max_iterations:
+                break
+            it += 1
+            # backtracking on the segment between the tubes (every point of it is a tube): the step's cost,
+            # a convex function of the tubes, decreases along it
+            alpha, accepted = 1.0, None
+            for _ in range(40):
+                if alpha == 1.0:
+                    Phi_a, Psi_a, nx_a, nu_a, bx_a, bu_a, beta_a = Phi_t, Psi_t, nx_t, nu_t, bx_t, bu_t, beta_t
+                else:
+                    Phi_a, Psi_a = Phi + alpha * (Phi_t - Phi), Psi + alpha * (Psi_t - Psi)
+                    nx_a, nu_a = self._norms(Phi_a, Psi_a)
+                    bx_a, bu_a, beta_a = self._backoffs(nx_a, nu_a)
+                sol_a, feasible_a = self._qp(x0, beta_a)
+                qp_iterations += sol_a.iterations
+                merit_a = self._merit(sol_a, Phi_a, Psi_a)
+                if merit_a <= merit:
+                    accepted = (Phi_a, Psi_a, nx_a, nu_a, bx_a, bu_a, beta_a, sol_a, feasible_a, merit_a)
+                    break
+                alpha *= 0.5
+            if accepted is None:
+                status = "stalled"
+                break
+            Phi, Psi, nx, nu, bx, bu, beta, sol, feasible, merit = accepted
+        change = residual
+        if not feasible or status != "optimal":
+            self.reset()
+            return None
+        self._tubes = (Phi, Psi)
+        return TubeSolution(x_pred=sol.x_pred, u_pred=sol.u_pred, status=status, iterations=it,
+                            qp_iterations=qp_iterations, tube_cost=self._tube_cost(Phi, Psi), change=change,
+                            backoff_x=bx, backoff_u=bu)
