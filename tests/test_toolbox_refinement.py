@@ -286,6 +286,12 @@ def test_refinement_with_the_design_horizon_returns_an_exact_design(plant, centr
     assert stats.h2_cost == pytest.approx(central.objective_value, rel=1e-6)
 
 
+def test_controller_equation_error_module_keeps_the_objective_contract(plant, central):
+    from slspy.testing import check_objective
+
+    check_objective(ControllerEquationError(central.phi_x, central.phi_u, weight=2.0), system=plant)
+
+
 def test_refinement_refuses_bad_input(plant, central):
     px, pu = central.phi_x, central.phi_u
     with pytest.raises(InvalidTypeError):
