@@ -209,10 +209,14 @@ def internal_stability_radius(system: Any, phi_x: Any, phi_u: Any, *, rounding: 
     >>> internal_stability_radius(plant, np.array([[[0.0]], [[1.0]]]), np.array([[[0.0]], [[-0.5]]]))
     0.0
     """
-    d = implementation_residual(system, phi_x, phi_u, rounding=rounding)
-    if not np.any(d):
+    return _spectral_radius(implementation_residual(system, phi_x, phi_u, rounding=rounding))
+
+
+def _spectral_radius(delta: np.ndarray) -> float:
+    # an exactly zero residual gives a nilpotent companion matrix: its radius is 0, no eigensolver needed
+    if not np.any(delta):
         return 0.0
-    return float(np.max(np.abs(np.linalg.eigvals(internal_stability_matrix(d)))))
+    return float(np.max(np.abs(np.linalg.eigvals(internal_stability_matrix(delta)))))
 
 
 def implemented_closed_loop(system: Any, phi_x: Any, phi_u: Any, *, steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -358,7 +362,7 @@ def implementation_statistics(
     mats, px, pu = _maps(system, phi_x, phi_u)
     steps = as_count(steps, "steps", minimum=1)
     delta = implementation_residual(system, px, pu, rounding=rounding)
-    radius = 0.0 if not np.any(delta) else float(np.max(np.abs(np.linalg.eigvals(internal_stability_matrix(delta)))))
+    radius = _spectral_radius(delta)
     if radius >= 1.0:
         warnings.warn(
             f"the implemented controller is internally unstable (stability radius {radius:.4g} >= 1): the "
