@@ -177,7 +177,7 @@ def scaled_bound(M: Any, scaling: Any = None, *, norm: str) -> float:
 
     Examples
     --------
-    >>> scaled_bound([[1.0, 4.0], [1.0, 1.0]], [1.0, 0.5], norm="nu")
+    >>> scaled_bound([[1.0, 4.0], [1.0, 1.0]], [0.5, 1.0], norm="nu")
     2.0
     """
     norm = _as_norm(norm)
@@ -204,34 +204,48 @@ def _perron_vector(M: np.ndarray) -> np.ndarray:
 
 
 def _nu_scaling(M: np.ndarray) -> np.ndarray:
-    """``argmin_D max_ij d_i M_ij / d_j``: a linear program in ``l = log d`` (the toolbox's geometric program).
+    """``argmin_D max_ij d_i M_ij / d_j``: linear programs in ``l = log d`` (the toolbox's geometric program).
 
-    ``min eta`` subject to ``log M_ij + l_i - l_j <= eta`` for ``M_ij > 0`` (``log M_ii <= eta`` on the diagonal);
-    its optimum is the largest geometric cycle mean of ``M``.
+    ``min eta`` subject to ``log M_ij + l_i - l_j <= eta`` for ``M_ij > 0``, ``i != j`` (the diagonal is not
+    scaled); its optimum is the largest geometric cycle mean of ``M``. The minimizer is not unique (only the
+    critical cycles are pinned), so the rest is made as small as possible too, lexicographically: the entries
+    whose multiplier is positive are tight in every optimum and are fixed at ``eta``, and the next program
+    minimizes the largest of the others, until every entry is fixed. This canonical ``D`` does not depend on
+    the LP solver's choice of vertex.
     """
     from scipy.optimize import linprog
 
     n = M.shape[0]
     top = float(M.max(initial=0.0))
-    if top == 0:
+    rows, cols = np.nonzero((M > 1e-14 * top) & ~np.eye(n, dtype=bool))
+    if rows.size == 0:
         return np.ones(n)
-    rows, cols = np.nonzero(M > 1e-14 * top)
     logm = np.log(M[rows, cols] / top)  # relative to the largest entry: well scaled
     k = rows.size
-    # variables [eta, l_0 .. l_{n-1}]; row r: l_i - l_j - eta <= -log M_ij (l_i - l_i = 0 on the diagonal)
-    A = sp.lil_array((k, n + 1))
-    A[np.arange(k), 0] = -1.0
-    off = rows != cols
-    idx = np.flatnonzero(off)
-    A[idx, 1 + rows[off]] = 1.0
-    A[idx, 1 + cols[off]] = -1.0
+    # variables [eta, l_0 .. l_{n-1}]; row r: l_i - l_j - eta <= -log M_ij (eta dropped once the entry is fixed)
+    L = sp.csr_array((np.r_[np.ones(k), -np.ones(k)], (np.r_[np.arange(k), np.arange(k)], np.r_[rows, cols] + 1)),
+                     shape=(k, n + 1))
+    level = np.full(k, np.nan)  # the fixed value of log(d_i M_ij / d_j), once known
     c = np.zeros(n + 1)
     c[0] = 1.0
     bounds = [(None, None)] + [(-_LOG_SCALE_MAX, _LOG_SCALE_MAX)] * n
-    res = linprog(c, A_ub=sp.csr_array(A), b_ub=-logm, bounds=bounds, method="highs")
-    if res.status != 0:  # pragma: no cover - the LP is always feasible and bounded
-        raise SolverError(f"the Nu D-step linear program failed ({res.message}).")
-    log_d = res.x[1:] - res.x[1:].mean()
+    x = np.zeros(n + 1)
+    for _ in range(k):
+        free = np.isnan(level)
+        if not free.any():
+            break
+        eta_col = sp.csr_array((-np.ones(int(free.sum())), (np.flatnonzero(free), np.zeros(int(free.sum()), int))),
+                               shape=(k, n + 1))
+        b = np.where(free, -logm, level - logm)
+        res = linprog(c, A_ub=L + eta_col, b_ub=b, bounds=bounds, method="highs")
+        if res.status != 0:  # pragma: no cover - the programs are feasible and bounded
+            raise SolverError(f"the Nu D-step linear program failed ({res.message}).")
+        x = res.x
+        critical = free & (np.abs(res.ineqlin.marginals) > 1e-9)
+        if not critical.any():  # pragma: no cover - the multipliers of the free rows sum to one
+            critical = free & (L @ x - x[0] * free + logm >= x[0] - 1e-9)
+        level[critical] = x[0]
+    log_d = x[1:] - x[1:].mean()
     return np.exp(log_d)
 
 
