@@ -30,6 +30,7 @@ from slspy.synthesis.sls.robust_dphi import (
     robustness_matrix,
     scaled_bound,
 )
+from slspy.testing import check_constraint
 
 # a small unstable ring: 4 states, fully actuated (Hu = B2 = I), the toolbox's example in miniature
 A_RING = np.array([[0.0, 0.9, 0.0, 0.7], [0.4, 0.0, -0.8, 0.0], [0.0, 1.1, 0.0, 0.5], [0.6, 0.0, -0.3, 0.0]])
@@ -243,6 +244,7 @@ def test_constrained_phi_step_matches_cvxpy_and_refuses_an_unreachable_bound(nor
 
 def test_scaled_robustness_bound_module_reports_its_value():
     plant = slspy.systems.chain(n=3)
+    check_constraint(ScaledRobustnessBound(Hu=plant.dense("B2"), norm="nu", bound=5.0), system=plant)
     module = ScaledRobustnessBound(Hu=plant.dense("B2"), scaling=[1.0, 2.0, 0.5], norm="l1", bound=3.0)
     result = (slspy.synthesis.sls.SLS(horizon=6) + slspy.synthesis.sls.H2() + module).solve(plant)
     M = robustness_matrix(result.maps["x"], result.maps["u"], Hu=plant.dense("B2"))
@@ -438,6 +440,16 @@ def test_example_json_contract():
     A, B = np.array(short["A"]), np.array(short["B2"])
     P = scipy.linalg.solve_discrete_are(A, B, np.eye(10), 50.0 * np.eye(10))
     assert robust["cost_lqr"] == pytest.approx(np.trace(P), rel=1e-10)
+    K = -np.linalg.solve(B.T @ P @ B + 50.0 * np.eye(10), B.T @ P @ A)
+    M_lqr, X = np.zeros((10, 10)), np.eye(10)
+    for _ in range(1001):  # |Phi_x[k] + Phi_u[k]| = |(I + K) (A + B K)^k|, summed until it has converged
+        M_lqr += np.abs(X + K @ X)
+        X = (A + B @ K) @ X
+    rho = np.abs(np.linalg.eigvals(M_lqr)).max()
+    assert robust["l1"]["lqr_bound"] == pytest.approx(rho, rel=1e-8)
+    assert robust["linf"]["lqr_bound"] == pytest.approx(rho, rel=1e-8)
+    assert robust["nu"]["lqr_bound"] == pytest.approx(d_step(M_lqr, norm="nu")[1], rel=1e-8)
+    assert robust["nu"]["lqr_bound"] <= M_lqr.max() + 1e-12
     for norm in ROBUSTNESS_NORMS:
         trace = np.array(robust[norm]["trace"])
         assert trace.shape[1] == 2 and trace.shape[0] >= 1

@@ -558,7 +558,8 @@ def dphi_iteration(
        that minimum, so it never exceeds :math:`\beta_k` and the bounds never increase.
 
     It also stops once a bound is at most ``beta_stop``. A Phi step the solver reports as inaccurate
-    is kept when its maps meet :math:`\beta_k` to within ``1e-6`` relative, and ends the iteration otherwise.
+    is kept when its maps meet :math:`\beta_k` to within ``1e-6`` relative (with one
+    :class:`~slspy.InaccurateSolutionWarning` at the end naming those iterations), and ends the iteration otherwise.
 
     Parameters
     ----------
@@ -643,6 +644,13 @@ def dphi_iteration(
         raise ConvergenceError(
             f"the D-Phi iteration did not stop within max_iterations = {max_iterations} (the last bound was "
             f"{beta:.6g}, still improvable); raise max_iterations or beta_step."
+        )
+    inaccurate = [k + 1 for k, status in enumerate(statuses) if status != "optimal"]
+    if inaccurate:
+        warnings.warn(
+            f"the solver reported the Phi step of iteration(s) {inaccurate} as inaccurate; their maps meet the "
+            "target bound and are kept (result.statuses). Pass another solver to check them.",
+            InaccurateSolutionWarning, stacklevel=2,
         )
     if last is None:
         raise InfeasibleError(f"the first (unconstrained) Phi step is infeasible: {stop_reason}. Relax the locality "
