@@ -243,7 +243,7 @@ def _nu_scaling(M: np.ndarray) -> np.ndarray:
         x = res.x
         critical = free & (np.abs(res.ineqlin.marginals) > 1e-9)
         if not critical.any():  # pragma: no cover - the multipliers of the free rows sum to one
-            critical = free & (L @ x - x[0] * free + logm >= x[0] - 1e-9)
+            critical = free & (L @ x + logm >= x[0] - 1e-9)
         level[critical] = x[0]
     log_d = x[1:] - x[1:].mean()
     return np.exp(log_d)
