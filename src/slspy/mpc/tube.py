@@ -36,7 +36,10 @@ tubes, so the tubes are a fixed point of step 2 exactly when they satisfy
 the problem's stationarity for the current multipliers; with the QP's own
 optimality that is the KKT system. The iteration stops when the **fixed-point
 residual** ``max_r |beta_r(target tubes) - beta_r(current tubes)| / (1 + |h_r|)``
-is at most ``tol`` (``1e-9`` by default), and reports the step as optimal.
+over the rows with a positive multiplier is at most ``tol`` (``1e-9`` by
+default) and the last iteration lowered the cost by at most ``tol`` (relative),
+and reports the step as optimal. Rows without a multiplier need no
+stationarity (only feasibility, which every QP keeps).
 If the residual is still above ``tol`` after ``max_iterations`` (60) or the
 backtracking stalls, the engine returns ``None`` and the solve path answers
 the step by the conic path instead: a step is never handed back uncertified.
@@ -151,18 +154,18 @@ class TubeEngine:
         """The LQR gains of every tube for the row weights ``eta`` (one batched backward recursion)."""
         A, B, T = self.A, self.B, self.T
         # stage weights of tube j at step k: W0 + H' diag(eta[k, j-1]) H
-        Wlast = self._Wx0 + np.einsum("ri,jr,rl->jil", self.Hlast, eta_x[T - 1], self.Hlast)
+        Wlast = self._Wx0 + _weighted_gram(self.Hlast, eta_x[T - 1])
         P = Wlast  # (T-1, n, n): P_{T-1} of every tube
         gains = np.zeros((T - 1, T - 1, self.m, self.n))
         for k in range(T - 2, 0, -1):
             act = k  # tubes j = 1..k
             P = P[:act]
             PB = P @ B
-            S = self._Wu0 + np.einsum("ri,jr,rl->jil", self.Hu, eta_u[k, :act], self.Hu) + B.T @ PB
+            S = self._Wu0 + _weighted_gram(self.Hu, eta_u[k, :act]) + B.T @ PB
             BPA = np.swapaxes(PB, 1, 2) @ A
             Kk = -np.linalg.solve(S, BPA)
             gains[k, :act] = Kk
-            Wx = self._Wx0 + np.einsum("ri,jr,rl->jil", self.Hx, eta_x[k, :act, :self.Hx.shape[0]], self.Hx)
+            Wx = self._Wx0 + _weighted_gram(self.Hx, eta_x[k, :act, :self.Hx.shape[0]])
             AP = A.T @ P
             P = Wx + AP @ A + (AP @ B) @ Kk
             P = 0.5 * (P + np.swapaxes(P, 1, 2))
@@ -173,9 +176,9 @@ class TubeEngine:
         T = self.T
         px, pl = self.Hx.shape[0], self.Hlast.shape[0]
         nx = np.zeros((T, T - 1, pl))
-        nx[:T - 1, :, :px] = np.linalg.norm(np.einsum("ri,kjie->kjre", self.Hx, Phi[:T - 1]), axis=3)
-        nx[T - 1] = np.linalg.norm(np.einsum("ri,jie->jre", self.Hlast, Phi[T - 1]), axis=2)
-        nu = np.linalg.norm(np.einsum("ri,kjie->kjre", self.Hu, Psi), axis=3)
+        nx[:T - 1, :, :px] = _row_norms(self.Hx @ Phi[:T - 1])
+        nx[T - 1] = _row_norms(self.Hlast @ Phi[T - 1])
+        nu = _row_norms(self.Hu @ Psi)
         return nx, nu
 
     def _tube_cost(self, Phi: np.ndarray, Psi: np.ndarray) -> float:
@@ -232,6 +235,8 @@ class TubeEngine:
         qp_iterations += sol.iterations
         merit = self._merit(sol, Phi, Psi)
         residual = np.inf
+        self.history: list[tuple[float, float, float]] = []  # (fixed-point residual, cost, step) per iteration
+        alpha, decrease = 0.0, 0.0
         while True:
             # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
             mu_x = np.zeros((T, self.Hlast.shape[0]))
@@ -242,10 +247,16 @@ class TubeEngine:
             Phi_t, Psi_t = self._responses(self._riccati(eta_x, eta_u))
             nx_t, nu_t = self._norms(Phi_t, Psi_t)
             bx_t, bu_t, beta_t = self._backoffs(nx_t, nu_t)
-            # the fixed-point residual: zero exactly at a KKT point (the majorizer is tangent there)
-            residual = max(float(np.max(np.abs(bx_t - bx) / self._scale_x, initial=0.0)),
-                           float(np.max(np.abs(bu_t - bu) / self._scale_u, initial=0.0)))
-            if feasible and residual <= self.tol:
+            # the fixed-point residual on the rows with a multiplier: zero exactly at a KKT point (the majorizer
+            # is tangent there); rows without one need no stationarity, only feasibility, which the QP keeps
+            big = max(1.0, float(np.max(mu_x, initial=0.0)), float(np.max(sol.mu_u, initial=0.0)))
+            on_x, on_u = mu_x > 1e-12 * big, sol.mu_u > 1e-12 * big
+            residual = max(float(np.max(np.abs(bx_t - bx)[on_x] / np.broadcast_to(self._scale_x, bx.shape)[on_x],
+                                        initial=0.0)),
+                           float(np.max(np.abs(bu_t - bu)[on_u] / np.broadcast_to(self._scale_u, bu.shape)[on_u],
+                                        initial=0.0)))
+            self.history.append((residual, merit, alpha))
+            if feasible and residual <= self.tol and decrease <= self.tol * (1.0 + abs(merit)):
                 status = "optimal"
                 break
             if it >= self.max_iterations:
@@ -271,6 +282,7 @@ class TubeEngine:
             if accepted is None:
                 status = "stalled"
                 break
+            decrease = merit - accepted[-1]
             Phi, Psi, nx, nu, bx, bu, beta, sol, feasible, merit = accepted
         change = residual
         if not feasible or status != "optimal":
@@ -280,3 +292,13 @@ class TubeEngine:
         return TubeSolution(x_pred=sol.x_pred, u_pred=sol.u_pred, status=status, iterations=it,
                             qp_iterations=qp_iterations, tube_cost=self._tube_cost(Phi, Psi), change=change,
                             backoff_x=bx, backoff_u=bu)
+
+
+def _row_norms(M: np.ndarray) -> np.ndarray:
+    """The 2-norms of the rows of a stack of matrices (over the last axis)."""
+    return np.sqrt(np.einsum("...i,...i->...", M, M))
+
+
+def _weighted_gram(H: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``H' diag(w) H`` for each row ``w`` of ``weights`` (a stack, by one batched product)."""
+    return (H.T[None, :, :] * weights[:, None, :]) @ H
