@@ -110,17 +110,9 @@ def reference(A, B, Qs, Rs, T, x0, *, state=None, inputs=None, d=None, dist=None
         G, glo, gup = (np.asarray(v, dtype=float) for v in dist[1:])
         Gbar = np.vstack([G[np.isfinite(gup)], -G[np.isfinite(glo)]])
         gbar = np.concatenate([gup[np.isfinite(gup)], -glo[np.isfinite(glo)]])
-        mx, mu = masks(A, B, d)
         total = 0
-        for i, term in zip(range(1, k + 1), terms):
-            if which == "x" and i == k:
-                reach = h != 0
-            else:
-                mask = mx if which == "x" else mu
-                reach = (np.abs(h) @ mask) > 0
-            usable = np.array([np.all(reach[Gbar[row] != 0]) for row in range(Gbar.shape[0])])
+        for term in terms:  # LP duality, exact: max {c' w : Gbar w <= gbar} = min {xi' gbar : xi >= 0, Gbar' xi = c}
             xi = cp.Variable(Gbar.shape[0], nonneg=True)
-            cons.append(xi[~usable] == 0) if (~usable).any() else None
             cons.append(term == xi @ Gbar)
             total = total + xi @ gbar
         return total

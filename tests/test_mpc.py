@@ -160,19 +160,19 @@ def test_polytopic_with_coupled_rows_or_input_constraints(coupled, bound, input_
         assert want["value"] > free["value"] * (1 + 1e-3)
 
 
-def test_multiplier_restriction_can_make_the_problem_infeasible_in_both():
+def test_coupled_multipliers_are_exact_where_the_reachable_rows_rule_was_infeasible():
+    # the toolbox's rule (a multiplier only for rows of G that lie inside a constraint row's reach) made this
+    # problem infeasible; the exact LP-duality tightening (xi unrestricted) solves it, and so must slspy
     e = EX["robust_polytopic"]
     n = 8
     G = np.eye(n) + np.diag(np.ones(n - 1), 1)
     inputs = (np.eye(5), -4.0 * np.ones(5), 4.0 * np.ones(5))
     x0 = _polytopic_x0(e)
-    with pytest.raises(AssertionError, match="infeasible"):
-        reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], 4, x0, state=stacked(e["state_constraints"], n),
-                  inputs=inputs, d=3, dist=("polytopic", G, -0.05 * np.ones(n), 0.05 * np.ones(n)))
+    want = reference(e["A"], e["B2"], e["Q_sqrt"], e["R_sqrt"], 4, x0, state=stacked(e["state_constraints"], n),
+                     inputs=inputs, d=3, dist=("polytopic", G, -0.05 * np.ones(n), 0.05 * np.ones(n)))
     mpc = make(e, horizon=4, disturbance=PolytopicDisturbance(G, lower=-0.05, upper=0.05),
                input_constraints=[LinearConstraint(inputs[0], lower=inputs[1], upper=inputs[2])])
-    with pytest.raises(InfeasibleError, match="robustly"):
-        mpc.solve(x0)
+    check_step(mpc.solve(x0), want)
 
 
 def test_locally_bounded_matches_the_row_norm_tightening():

@@ -95,9 +95,8 @@ class _Block:
     """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
     def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
-                 nonneg: bool = False, rule: Support | None = None, affine: tuple | None = None) -> None:
+                 nonneg: bool = False, affine: tuple | None = None) -> None:
         self.support = support
-        self.rule = rule or support  # the locality support, for the multiplier rule
         self.affine = affine  # (M, z, c): the entries are M z + c for a cvxpy variable z (condensed blocks)
         self.identity = identity
         if identity:
@@ -141,6 +140,7 @@ class _Formulation:
         self._solver_options = dict(solver_options)
         self._robust = disturbance is not None
         self._intervals = _box_intervals(disturbance, n)
+        self._coupling: tuple | None = None  # the coupling components of a polytope (_dual_tightening)
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
@@ -255,7 +255,7 @@ class _Formulation:
         ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
         its support, and its entries off the support are constrained to zero.
         A block's support is the part of the locality support that the expression
-        can reach (``rule`` keeps the locality support for the multiplier rule).
+        can reach.
         """
         cp = self._cp
         sx, su = supports or (self._sup_x, self._sup_u)
@@ -285,7 +285,7 @@ class _Formulation:
             us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
             eff = np.flatnonzero(_row_used(M) | (c != 0))
             support = Support(shape=sx.shape, rows=sx.rows[eff], cols=sx.cols[eff])
-            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx,
+            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff],
                              affine=(sp.csr_array(sp.hstack([M[eff], sp.csr_array((eff.size, psi.size - head.size))])),
                                      psi, c[eff])))
         return xs, us
@@ -300,7 +300,6 @@ class _Formulation:
         can structurally be non-zero (inside the locality support): the entries
         it cannot reach are zero, and as variables they would only add rows that
         repeat one another (a singular KKT system for the interior-point method).
-        The multiplier rule still uses the locality supports (``rule``).
         """
         cp = self._cp
         sup_x, sup_u = supports or (self._sup_x, self._sup_u)
@@ -318,7 +317,7 @@ class _Formulation:
             pattern = _ones(mask_x.multiply(_ones(a_abs @ pattern + reach_u)))
             support = Support.of(pattern)
             us.append(_Block(cp, sup_u))
-            xs.append(_Block(cp, support, rule=sup_x))
+            xs.append(_Block(cp, support))
             sel = left_map(eye_n, support)
             used = _row_used(sel) | _row_used(LB)
             if k == 0:
@@ -414,9 +413,10 @@ class _Formulation:
         ``min {xi' g : xi >= 0, xi' Gbar = c}`` of one entry ``c = (H_r Phi)_j`` is
         ``max(c ub_j, c lb_j)``: an epigraph variable ``t >= c ub_j``, ``t >= c lb_j``
         (``c ub_j`` with ``c >= 0`` when only ``ub_j`` is finite, ``c = 0`` when
-        neither is). The multiplier rule allows exactly the rows on the entries
-        that row ``r`` can reach, and the other entries of ``H_r Phi`` vanish, so
-        this is the same problem. A row ``H_s = -H_r`` (both bounds of one
+        neither is). Each entry is a coupling component of its own, so the exact
+        multipliers of :meth:`_dual_tightening` are the rows on the entries that
+        row ``r`` can reach, and the other entries of ``H_r Phi`` vanish: this is
+        the same problem. A row ``H_s = -H_r`` (both bounds of one
         constraint) shares the epigraph variables:
         ``max(-c ub, -c lb) = max(c ub, c lb) - c (ub + lb)``.
         """
@@ -481,31 +481,52 @@ class _Formulation:
         return total
 
     def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
-        """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
+        r"""``sum_i Xi_i gbar`` with ``H Phi^{k,i} = Xi_i Gbar``, ``Xi_i >= 0``: the exact support function.
+
+        By LP duality the worst case of ``c' w`` over ``{w : Gbar w <= gbar}`` is
+        ``min {xi' gbar : xi >= 0, Gbar' xi = c}``, exact with no sparsity
+        restriction on ``xi``. Row ``r``'s ``c = (H_r Phi^{k,i})'`` is
+        structurally zero off the entries it can reach, but its optimal ``xi``
+        may need rows of ``Gbar`` on other entries (``e_1 = (g_1 + g_2) / 2`` for
+        ``G = [[1, 1], [1, -1]]``). The set is the product of its coupling
+        components (:func:`_coupling_components`: the entries linked by rows of
+        ``G``), and the support function of a product is the sum over its
+        factors, zero on a factor where ``c`` vanishes. So ``xi_r`` is a variable
+        exactly on the rows of the components that row ``r`` reaches, with the
+        equations on those components' entries: exact, and as local as the
+        coupling of ``G`` (a ``G`` that links the whole network gives every row
+        multipliers on all of it).
+        """
         cp = self._cp
         Gbar, gbar = _signed_polytope(dist)
-        g_abs = sp.csr_array(abs(Gbar))
-        total: Any = np.zeros(H.shape[0])  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
+        q = H.shape[0]
+        entry_of, row_of = self._components(Gbar)
+        total: Any = np.zeros(q)  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
         for block, term in zip(blocks, terms):
-            reach = _reach(H, block, rule=True)
-            # row l of G is usable for row r when all of its entries lie where row r can reach
-            outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
-            allowed = sp.csc_array(outside <= 0)
-            allowed.eliminate_zeros()
-            support = Support.of(allowed)
-            # both sides vanish structurally outside the reach: only the reachable entries are equations
-            seen = Support.of(reach)
-            where = seen.cols * H.shape[0] + seen.rows
+            reach = _reach(H, block)  # the entries (r, j) of H Phi that can be non-zero
+            touched = _ones(reach @ entry_of)  # (rows, components) the row reaches
+            allowed = _ones(touched @ row_of.T)  # (rows, rows of Gbar): the usable multipliers
+            # the equations: every reachable entry and every entry of a reached component (where xi Gbar must
+            # cancel); elsewhere both sides vanish structurally
+            seen = Support.of(sp.csc_array(_ones(reach + touched @ entry_of.T)))
+            where = seen.cols * q + seen.rows
+            support = Support.of(sp.csc_array(allowed))
             if support.size == 0:
                 if where.size:
                     cons.append(cp.vec(term, order="F")[where] == 0)
                 continue
             xi = _Block(cp, support, nonneg=True)
-            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.expr,
-                                (H.shape[0], Gbar.shape[0]), order="F")
-            cons.append(cp.vec(term - xi_mat @ Gbar.toarray(), order="F")[where] == 0)
+            xi_mat = cp.reshape(left_map(sp.identity(q, format="csr"), support) @ xi.expr,
+                                (q, Gbar.shape[0]), order="F")
+            cons.append(cp.vec(term - xi_mat @ Gbar, order="F")[where] == 0)
             total = total + xi_mat @ gbar
         return total
+
+    def _components(self, Gbar: sp.csr_array) -> tuple[sp.csr_array, sp.csr_array]:
+        """:func:`_coupling_components` of ``Gbar``, computed once per formulation."""
+        if self._coupling is None:
+            self._coupling = _coupling_components(Gbar, self.n)
+        return self._coupling
 
     # -- solving -----------------------------------------------------------------
     def _settings(self, defaults: dict[str, Any] | None = None, **forced: Any) -> Any:
@@ -889,10 +910,10 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
-def _reach(H: sp.csr_array, block: _Block, *, rule: bool = False) -> sp.csr_array:
-    """The structural support of ``H Phi`` for the block ``Phi`` (ones); ``rule``: through its locality support."""
+def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
     h_abs = sp.csr_array(abs(H))
-    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.rule if rule else block.support))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
     reach = sp.csr_array(reach, copy=True)
     reach.eliminate_zeros()
     reach.data[:] = 1.0
@@ -909,6 +930,23 @@ def _ones(M: Any) -> sp.csr_array:
     out.eliminate_zeros()
     out.data[:] = 1.0
     return out
+
+
+def _coupling_components(Gbar: sp.csr_array, n: int) -> tuple[sp.csr_array, sp.csr_array]:
+    """The coupling components of ``{w : Gbar w <= gbar}``: ``(entry_of, row_of)`` as 0/1 incidence matrices.
+
+    Entries ``j`` and ``j'`` of ``w`` are in one component when a chain of rows
+    of ``Gbar`` links them (connected components of ``|Gbar|' |Gbar|``); the set
+    is the product of its components' sets. ``entry_of`` is ``(n, components)``,
+    ``row_of`` ``(rows of Gbar, components)`` (a zero row belongs to none).
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    g = _ones(Gbar) if Gbar.shape[0] else sp.csr_array((0, n))
+    _, label = connected_components(sp.csr_array(g.T @ g), directed=False)
+    count = int(label.max(initial=-1)) + 1
+    entry_of = sp.csr_array((np.ones(n), (np.arange(n), label)), shape=(n, count))
+    return entry_of, _ones(g @ entry_of)
 
 
 def _row_used(M: sp.sparray) -> np.ndarray:

@@ -161,6 +161,25 @@ def _parse(disturbance: Any, n: int) -> dict:
 # --------------------------------------------------------------------------- the row subproblems
 
 
+def _coupling_components(Gbar: sp.csr_array) -> tuple[np.ndarray, list[list[int]], list[np.ndarray]]:
+    """``(label, rows, entries)``: the component of every entry of ``w``, and each component's rows and entries.
+
+    Two entries are in one component when a chain of rows of ``Gbar`` links them; the set ``Gbar w <= gbar``
+    is the product of its components' sets, so a row's exact multipliers are the rows of the components
+    its response reaches (as in :func:`slspy.mpc.centralized._coupling_components`).
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    g = sp.csr_array(abs(Gbar) > 0, dtype=float)
+    count, label = connected_components(sp.csr_array(g.T @ g), directed=False)
+    rows: list[list[int]] = [[] for _ in range(count)]
+    for l_ in range(g.shape[0]):
+        if g.indptr[l_ + 1] > g.indptr[l_]:
+            rows[int(label[g.indices[g.indptr[l_]]])].append(l_)
+    entries = [np.flatnonzero(label == c) for c in range(count)]
+    return label, rows, entries
+
+
 def _affine_chunk(item: tuple) -> np.ndarray:
     """Column phase on one chunk: its projections as one block-diagonal affine map ``y = Op v + off``."""
     static, vbar = item
@@ -829,8 +848,10 @@ class RobustDLMPCSolver(DLMPCSolver):
         if poly:
             Gbar = sp.csr_array(dist["Gbar"])
             gbar = dist["gbar"]
-            gcols = [set(Gbar.indices[Gbar.indptr[l_]:Gbar.indptr[l_ + 1]].tolist()) for l_ in range(Gbar.shape[0])]
             Gcsc = sp.csc_array(Gbar)
+            # the exact multipliers of a row: every row of Gbar in a coupling component it reaches, with the
+            # equations on those components' entries (zero where the row's response vanishes)
+            label, comp_rows, comp_entries = _coupling_components(Gbar)
         na = len(members)
         beta_var = np.zeros((na, p), dtype=np.int64)
         c_var = np.zeros((na, K), dtype=np.int64)
@@ -871,7 +892,8 @@ class RobustDLMPCSolver(DLMPCSolver):
                         gs_.append(False)
                     for key in list(blocks) + (["fixed"] if fixed_block else []):
                         reach = ({j for j, _ in blocks[key]} if key != "fixed" else {j for j, _ in fixed_block})
-                        usable = [l_ for l_ in range(Gbar.shape[0]) if gcols[l_] and gcols[l_] <= reach]
+                        comps = sorted({int(label[j]) for j in reach})
+                        usable = sorted(l_ for cmp in comps for l_ in comp_rows[cmp])
                         xi = {l_: nvar + t_ for t_, l_ in enumerate(usable)}
                         nvar += len(usable)
                         for l_, var in xi.items():  # xi >= 0
@@ -881,13 +903,18 @@ class RobustDLMPCSolver(DLMPCSolver):
                             vals_.append(gbar[l_])
                             drow_.append(-1)
                             gs_.append(True)
-                        entries_ = blocks[key] if key != "fixed" else fixed_block
-                        for j, qv in entries_:
+                        entries_ = list(blocks[key] if key != "fixed" else fixed_block)
+                        # the other entries of the reached components: sum_l xi_l Gbar_lj = 0 there
+                        extra = [(int(j), None) for cmp in comps for j in comp_entries[cmp] if int(j) not in reach]
+                        for j, qv in entries_ + extra:
                             rows_l = Gcsc.indices[Gcsc.indptr[j]:Gcsc.indptr[j + 1]]
                             vals_l = Gcsc.data[Gcsc.indptr[j]:Gcsc.indptr[j + 1]]
                             ecols = [xi[l_] for l_ in rows_l if l_ in xi]
                             evals = [v for l_, v in zip(rows_l, vals_l) if l_ in xi]
-                            if key != "fixed":  # sum_l xi_l Gbar_lj - sgn c_q = 0
+                            if qv is None:  # an entry the row does not reach
+                                eq.append((ecols, evals, [-1] * len(ecols), [False] * len(ecols), 0.0, 0.0, None,
+                                           0.0))
+                            elif key != "fixed":  # sum_l xi_l Gbar_lj - sgn c_q = 0
                                 ecols.append(c_var[b, qv])
                                 evals.append(-sgn)
                                 eq.append((ecols, evals, [-1] * len(ecols), [False] * len(ecols), 0.0, 0.0, None,
