@@ -9,8 +9,9 @@ of the nominal prediction is tightened over the disturbance set,
     H_r Psi_x0 x(0) + tau_r(H_r Psi_w) <= h_r,
 
 with ``tau`` the support function of the set (``sigma ||.||_2`` for a locally
-bounded disturbance, ``min {xi' g : xi >= 0, xi' Gbar = .}`` with the
-centralized solver's sparsity of ``xi`` for a polytope). The cost is that of
+bounded disturbance, ``min {xi' g : xi >= 0, xi' Gbar = .}`` for a polytope, exact: as in the
+centralized solver, ``xi`` lives on every row of ``Gbar`` in the coupling
+components the row reaches, see :func:`_coupling_components`). The cost is that of
 the nominal prediction (``x(0)`` columns only).
 
 ADMM splits it as the nominal solver does:
