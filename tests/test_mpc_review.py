@@ -274,9 +274,10 @@ def test_infeasible_message_with_soft_constraints_names_the_input_rows():
     """With soft_constraints=True an infeasible step (contradictory input rows) said "Use soft_constraints=True"."""
     mpc = _two(soft_constraints=True, state_constraints=_box(2, 1.0),
                input_constraints=[LinearConstraint([[1.0], [1.0]], lower=[1.0, -3.0], upper=[2.0, -2.0])])
-    with pytest.raises(InfeasibleError, match="input constraints") as info:
+    with pytest.raises(InfeasibleError, match=r"input_constraints\[0\] row") as info:
         mpc.solve([0.0, 0.0])
     assert "Use soft_constraints=True" not in str(info.value)
+    assert "state_constraints" not in str(info.value)
 
 
 # -- sizes ------------------------------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from slspy.exceptions import (
 from slspy.mpc.constraints import LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
-__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate"]
+__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate", "infeasible_rows"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
@@ -89,6 +89,8 @@ class Solution:
     status: str
     iterations: int
     max_slack: float
+    #: ``elastic`` problems: the slacks ``(state (rows, T-1), input (rows, T-1), terminal (rows,))``
+    slacks: tuple | None = None
 
 
 class _Block:
@@ -131,10 +133,14 @@ class _Formulation:
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
         solver_options: dict[str, Any], nominal: tuple | None = None, terminal: tuple | None = None,
+        elastic: bool = False,
     ) -> None:
         import cvxpy as cp
 
         self._cp = cp
+        # elastic: every constraint row (state, input, terminal) softened and the cost the sum of the slacks
+        # alone, a phase-1 problem that says which rows cannot all be met (see infeasible_rows)
+        soft = soft or elastic
         n, m, T = A.shape[0], B2.shape[1], horizon
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
@@ -208,11 +214,22 @@ class _Formulation:
                 cons.append(lhs <= hx[:, None] + self._slack)
             else:
                 cons.append(lhs <= hx[:, None])
+        self._input_slack = None
         if Hu.shape[0]:
             tight = self._tightening(cons, Hu, "u", disturbance)
-            cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
-        # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
-        cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
+            lhs = Hu @ U + (tight if tight is not None else 0)
+            if elastic:
+                self._input_slack = cp.Variable((Hu.shape[0], T - 1), name="input_slack")
+                cons += [self._input_slack >= 0, lhs <= hu[:, None] + self._input_slack]
+            else:
+                cons.append(lhs <= hu[:, None])
+        if elastic:  # the state and terminal slacks weigh `penalty` (0: rows that are soft anyway), inputs 1
+            cost = 0.0
+            if self._input_slack is not None:
+                cost = cp.sum(self._input_slack)
+        else:
+            # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
+            cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
         if self._slack is not None:
             cost = cost + penalty * cp.sum(self._slack)
         self._terminal_slack = None
@@ -226,7 +243,7 @@ class _Formulation:
                 cost = cost + penalty * cp.sum(slack)
             else:
                 cons.append(lhs <= f)
-            if weight:
+            if weight and not elastic:
                 gauge = cp.Variable(name="terminal_gauge")
                 cons += [gauge >= 0, sp.diags(1.0 / f) @ F @ X[:, T - 2] <= gauge]
                 cost = cost + weight * gauge
@@ -236,7 +253,9 @@ class _Formulation:
         # where the affine data model is read off, each step re-compiles instead (linear, and small next to the
         # Clarabel solve).
         self._ignore_dpp = isinstance(disturbance, LocallyBoundedDisturbance) and n > _AFFINE_STATES
-        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
+        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack,
+                       "input_slack": self._input_slack}
+        self._elastic = elastic
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
         self._fallbacks: tuple = ()
@@ -730,8 +749,98 @@ class _Formulation:
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         if self._terminal_slack is not None:
             slack = max(slack, float(value("terminal_slack", (self._terminal_slack.size, 1)).max()))
+        slacks = None
+        if self._elastic:
+            slacks = tuple(np.zeros((0, T - 1)) if var is None else value(name, var.shape)
+                           for name, var in (("slack", self._slack), ("input_slack", self._input_slack)))
+            tv = self._terminal_slack
+            slacks += (np.zeros(0) if tv is None else value("terminal_slack", (tv.size, 1))[:, 0],)
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
-                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack, slacks=slacks)
+
+
+#: Largest centralized problem (bytes, :func:`memory_estimate`) that :func:`infeasible_rows` builds to diagnose.
+_DIAGNOSE_BYTES = 1e9
+
+
+def _signed_origin(lower: np.ndarray, upper: np.ndarray) -> list[tuple[int, str]]:
+    """``(row of K, side)`` of every row of :func:`signed_rows` (finite upper bounds first, then finite lower)."""
+    return [(int(r), "upper") for r in np.flatnonzero(np.isfinite(upper))] + \
+        [(int(r), "lower") for r in np.flatnonzero(np.isfinite(lower))]
+
+
+def infeasible_rows(*, A: sp.csr_array, B2: sp.csr_array, horizon: int, locality: int | None,
+                    state_K: tuple, input_K: tuple, disturbance: Any, terminal: tuple | None, x0: np.ndarray,
+                    solver_options: dict[str, Any], soft_states: bool = False,
+                    tolerance: float = 1e-6) -> tuple[str, list]:
+    r"""Which constraint rows cannot all be met from ``x0``: the elastic (phase-1) problem.
+
+    Every row ``H_r z + t_r <= h_r`` (state, input and terminal, tightened for
+    the disturbance) gets a slack ``s_r >= 0`` and ``sum s`` is minimized over
+    the same maps (locality, achievability). Its optimum is 0 exactly when the
+    problem is feasible; otherwise the rows with ``s_r > tolerance (1 + |h_r|)``
+    are a set whose relaxation by ``s_r`` makes it feasible, i.e. rows that
+    cannot all be met. With ``soft_states`` (the controller's soft constraints)
+    the state and terminal rows are soft in the real problem too: their slacks
+    cost nothing here and only hard (input) rows are named.
+
+    Parameters
+    ----------
+    state_K, input_K : tuple
+        ``(K, lower, upper)`` of the stacked state and input constraints.
+    terminal : tuple or None
+        ``(F, f)`` of the terminal set.
+
+    Returns
+    -------
+    (str, list)
+        ``("rows", [(kind, row, side, time, slack), ...])`` with ``kind`` one of
+        ``"state"``, ``"input"``, ``"terminal"``, ``row`` the row of ``K`` (or
+        ``F``), ``side`` ``"upper"``/``"lower"``, ``time`` the step ``k`` of
+        ``x(k)`` or ``u(k)``, largest slack first; ``("structure", [])`` when even
+        the elastic problem has no solution (no maps meet the locality, or the
+        disturbance set is unbounded along a constrained direction);
+        ``("unknown", [reason])`` when the diagnosis could not be run.
+    """
+    from slspy.exceptions import SLSpyError
+
+    T = horizon
+    state_rows, input_rows = signed_rows(*state_K), signed_rows(*input_K)
+    term = None if terminal is None else (sp.csr_array(terminal[0]), np.asarray(terminal[1], dtype=float), 0.0)
+    size = memory_estimate(A, B2, horizon=T, locality=locality, state_rows=state_rows, input_rows=input_rows,
+                           disturbance=disturbance, terminal=term)
+    if size > _DIAGNOSE_BYTES:
+        return "unknown", [f"the phase-1 problem would need about {size / 1e9:.1f} GB"]
+    n, m = B2.shape
+    try:
+        problem = CentralizedProblem(A=A, B2=B2, Q_sqrt=sp.identity(n, format="csr"),
+                                     R_sqrt=sp.identity(m, format="csr"), horizon=T, locality=locality,
+                                     state_rows=state_rows, input_rows=input_rows, disturbance=disturbance,
+                                     soft=True, penalty=0.0 if soft_states else 1.0,
+                                     solver_options=solver_options, terminal=term,
+                                     elastic=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", InaccurateSolutionWarning)
+            sol = problem.solve(np.asarray(x0, dtype=float))
+    except InfeasibleError:
+        return "structure", []
+    except (SLSpyError, MemoryError) as exc:
+        return "unknown", [str(exc) or type(exc).__name__]
+    found = []
+    for kind, slack, h, origin, times in (
+            ("state", sol.slacks[0], state_rows[1], _signed_origin(*state_K[1:]), range(1, T)),
+            ("input", sol.slacks[1], input_rows[1], _signed_origin(*input_K[1:]), range(T - 1)),
+            ("terminal", sol.slacks[2][:, None], np.asarray(term[1]) if term is not None else np.zeros(0),
+             [(r, "upper") for r in range(0 if term is None else term[1].size)], [T - 1])):
+        if soft_states and kind != "input":
+            continue
+        for s_row, c in zip(*np.nonzero(slack > tolerance * (1.0 + np.abs(h))[:, None])):
+            row, side = origin[s_row]
+            found.append((kind, row, side, list(times)[c], float(slack[s_row, c])))
+    if not found:  # the elastic optimum is 0: feasible after all (within the tolerance), the cause is unclear
+        return "unknown", ["every row can be met within the solver's tolerance (a numerically marginal problem)"]
+    found.sort(key=lambda item: -item[4])
+    return "rows", found
 
 
 def _sum_of_squares(cp: Any, S: sp.sparray, z: Any, blocks: int) -> Any:
@@ -764,11 +873,11 @@ class CentralizedProblem:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any], terminal: tuple | None = None,
+        solver_options: dict[str, Any], terminal: tuple | None = None, elastic: bool = False,
     ) -> None:
         self._args = dict(A=A, B2=B2, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, horizon=horizon, locality=locality,
                           state_rows=state_rows, input_rows=input_rows, disturbance=disturbance, soft=soft,
-                          penalty=penalty, solver_options=solver_options, terminal=terminal)
+                          penalty=penalty, solver_options=solver_options, terminal=terminal, elastic=elastic)
         self._subspaces = None
         n, m = B2.shape
         if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:

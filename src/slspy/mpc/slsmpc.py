@@ -424,8 +424,9 @@ class SLSMPC:
                 engine.warm = start is not None
             try:
                 out = engine.solve(x, engine.warm)
-            except InfeasibleError:
-                raise InfeasibleError(self._infeasible_message(x, where)) from None
+            except InfeasibleError as exc:
+                detail = "" if str(exc) == "the SLS-MPC problem is infeasible" else str(exc)
+                raise InfeasibleError(self._infeasible_message(x, where, detail)) from None
             except MemoryError as exc:  # an allocation the estimate did not foresee failed
                 if isinstance(exc, ResourceLimitError):
                     raise
@@ -459,16 +460,69 @@ class SLSMPC:
         return ResourceLimitError(f"the {self.method} SLS-MPC problem with {self.n_states} states and horizon "
                                   f"{self.horizon} ran out of memory ({exc or 'MemoryError'}). {advice}")
 
-    def _infeasible_message(self, x: np.ndarray, where: str) -> str:
+    def _infeasible_message(self, x: np.ndarray, where: str, detail: str = "") -> str:
+        """Why the step from ``x`` is infeasible: the rows a phase-1 problem cannot meet, or that the cause is unknown.
+
+        The rows are found by :func:`slspy.mpc.centralized.infeasible_rows` (every row softened, the sum of the
+        slacks minimized over the same maps): the rows it has to soften are named, with their constraint list,
+        row, side, step and the amount. ``detail`` is the engine's own message, kept at the end.
+        """
+        from slspy.mpc.centralized import infeasible_rows
+
         shown = np.array2string(x, precision=4, threshold=8)
         robust = "" if self.disturbance is None else " (robustly, for every disturbance in the set)"
+        locality = "" if self.locality is None else f" with locality {self.locality}"
         head = (f"the SLS-MPC problem is infeasible{where} from x = {shown}: no prediction of horizon "
-                f"{self.horizon}{'' if self.locality is None else f' with locality {self.locality}'} meets the ")
-        if self.soft_constraints:  # the state rows cannot be the cause: the input rows (or the locality) are
-            return (head + f"input constraints{robust}, which stay hard with soft_constraints=True (or the "
-                    "locality cannot be met). Loosen the input constraints, or use a larger locality.")
-        return (head + f"constraints{robust}. Use soft_constraints=True so the state constraints become an exact "
-                "penalty, a larger locality or horizon, or looser constraints.")
+                f"{self.horizon}{locality} meets the constraints{robust}.")
+        terminal = None if self.terminal_set is None else (self.terminal_set.F, self.terminal_set.f)
+        kind, found = infeasible_rows(A=self.A, B2=self.B2, horizon=self.horizon, locality=self.locality,
+                                      state_K=self._state_K, input_K=self._input_K, disturbance=self.disturbance,
+                                      terminal=terminal, x0=x, solver_options=self.solver_options,
+                                      soft_states=self.soft_constraints)
+        tail = f" (The solver said: {detail})" if detail else ""
+        if kind == "structure":
+            cause = (" No constraint row is the cause: even with every row softened no prediction exists, so the "
+                     "maps cannot meet the locality" if self.locality is not None else " No constraint row is the "
+                     "cause: even with every row softened no prediction exists")
+            if self.disturbance is not None:
+                cause += " (or the disturbance set is unbounded along a constrained direction)"
+            advice = " Use a larger locality." if self.locality is not None else " Bound the disturbance set."
+            return head + cause + "." + advice + tail
+        if kind == "unknown":
+            return (head + f" Which rows are the cause is unknown ({found[0]}). Use soft_constraints=True, a larger "
+                    "locality or horizon, or looser constraints." + tail)
+        signal = {"state": "x", "input": "u", "terminal": "x"}
+        parts = []
+        for which, row, side, step, amount in found[:6]:
+            if which == "terminal":
+                label = f"terminal_set row {row}"
+            else:
+                label = self._constraint_label(which, row)
+            parts.append(f"{label} ({side} bound) at {signal[which]}({step}), by {amount:.3g}")
+        more = f" and {len(found) - 6} more" if len(found) > 6 else ""
+        kinds = {item[0] for item in found}
+        advice = []
+        if "state" in kinds and not self.soft_constraints:
+            advice.append("soft_constraints=True (the state rows become an exact penalty)")
+        advice.append("looser bounds on these rows" + (" (input rows stay hard with soft_constraints=True)"
+                                                        if "input" in kinds else ""))
+        if self.disturbance is not None:
+            advice.append("a smaller disturbance set")
+        if self.locality is not None:
+            advice.append("a larger locality")
+        return (head + " These rows cannot all be met (a phase-1 problem, every row softened, has to soften them): "
+                + "; ".join(parts) + more + ". Use " + ", ".join(advice) + "." + tail)
+
+    def _constraint_label(self, which: str, row: int) -> str:
+        """``state_constraints[i] row j`` for row ``row`` of the stacked state (or input) constraints."""
+        constraints = self.state_constraints if which == "state" else self.input_constraints
+        name = "state_constraints" if which == "state" else "input_constraints"
+        start = 0
+        for i, c in enumerate(constraints):
+            if row < start + c.n_rows:
+                return f"{name}[{i}] row {row - start}"
+            start += c.n_rows
+        return f"{name} row {row}"
 
     # -- public ------------------------------------------------------------------
     def cost(self, x_pred: Any, u_pred: Any) -> float:
