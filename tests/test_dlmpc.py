@@ -246,6 +246,8 @@ def test_pendulum_chain_is_the_examples_plant():
     # forward Euler at 0.1 s of the continuous chain
     Ac = np.kron(np.eye(3), [[0, 1], [-3, -3]]) + np.kron(np.eye(3, k=1) + np.eye(3, k=-1), [[0, 0], [1, 1]])
     assert np.allclose(pendulum_chain(3).A, np.eye(6) + 0.1 * Ac)
+    assert pendulum_chain(3).dt == 0.1 and pendulum_chain(3, sparse=True).dt == 0.1  # the Euler step, as documented
+    assert DATA.relative_to(_ROOT).as_posix() in " ".join(pendulum_chain.__doc__.split())  # the file it cites
     big = pendulum_chain(300)
     assert sp.issparse(big.A) and big.A.shape == (600, 600)
     assert np.array_equal(pendulum_chain(4, sparse=True).A.toarray(), pendulum_chain(4).A)
@@ -327,3 +329,45 @@ def test_general_structure_matches_centralized():
     assert np.allclose(step.u_pred, ref_u, atol=1e-3)
     assert np.isclose(step.x_pred[1, 2] - step.x_pred[1, 3], -0.3, atol=1e-4)  # a coupled row is active
     assert step.constraint_violation <= 1e-4
+
+
+@pytest.mark.parametrize("name", ["nominal_coupled_C", "nominal_uncoupled_C"])
+def test_an_optimal_step_never_violates_a_hard_input_bound(name):
+    """Psi's inputs may exceed a bound by the ADMM tolerance; an "optimal" step's inputs are projected onto the set."""
+    problem, x0, _ = _example(name)
+    step = DLMPCSolver(**problem).solve(x0)
+    assert step.status == "optimal"
+    assert step.input_correction > 0  # here the stopping rule let Psi's inputs exceed a bound (the reported case)
+    K, lo, hi = problem["input_K"], problem["input_lower"], problem["input_upper"]
+    values = step.u_pred @ K.T
+    assert np.all(values <= hi + 1e-12) and np.all(values >= lo - 1e-12)
+    # moved by at most what the stopping rule tolerates: tolerance (1 + |bound|) per row (K has unit rows)
+    bound = np.abs(np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])).max()
+    assert step.input_correction <= 1e-5 * (1 + bound) * 1.001
+    x = x0.copy()  # the prediction is still a trajectory of the plant, and its cost the reported one
+    for k in range(problem["horizon"] - 1):
+        np.testing.assert_allclose(step.x_pred[k], x, atol=1e-12)
+        x = problem["A"] @ x + problem["B2"] @ step.u_pred[k]
+    np.testing.assert_allclose(step.x_pred[-1], x, atol=1e-12)
+    cost = sum(np.sum((problem["Q_sqrt"] @ xk) ** 2) for xk in step.x_pred) + sum(
+        np.sum((problem["R_sqrt"] @ uk) ** 2) for uk in step.u_pred)
+    assert step.objective_value == pytest.approx(cost, rel=1e-12)
+    ref, _ = localized_reference(problem, x0)
+    assert abs(step.objective_value - ref) <= 1e-4 * abs(ref)
+
+
+def test_the_input_projection_with_coupled_rows_is_the_euclidean_projection():
+    """Coupled input rows: the projection is the QP min ||v - u||^2 s.t. lower <= K v <= upper (cvxpy here)."""
+    A = np.array([[0.9, 0.2], [0.0, 0.8]])
+    K = np.array([[1.0, 1.0], [1.0, -1.0], [1.0, 0.0]])
+    lo, hi = np.array([-0.5, -np.inf, -0.4]), np.array([0.5, 0.3, np.inf])
+    solver = DLMPCSolver(A, np.eye(2), np.eye(2), np.eye(2), horizon=3, locality=2, state_K=None,
+                         state_lower=None, state_upper=None, input_K=K, input_lower=lo, input_upper=hi)
+    u = np.array([[0.45, 0.2], [0.4, -0.3], [-0.1, 0.1]])  # rows 0 and 1 violate, row 2 is inside
+    got = solver._project_inputs(u)
+    for k in range(3):
+        v = cp.Variable(2)
+        cp.Problem(cp.Minimize(cp.sum_squares(v - u[k])), [K[[0, 1]] @ v <= hi[[0, 1]],
+                                                            K[[0, 2]] @ v >= lo[[0, 2]]]).solve(solver="CLARABEL")
+        np.testing.assert_allclose(got[k], v.value, atol=1e-7)
+    np.testing.assert_array_equal(got[2], u[2])

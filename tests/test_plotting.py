@@ -150,3 +150,28 @@ def test_plotting_a_diverged_history_is_quiet_and_says_so(tmp_path):
 
 def test_a_finite_history_gets_no_divergence_note(result):
     assert _texts(plot_trajectories(result)) == [] and _texts(plot_heatmaps(result)) == []
+
+
+def test_plot_mpc_indices_select_states_and_input_indices_select_inputs(result):
+    from slspy.exceptions import InvalidTypeError, InvalidValueError
+    from slspy.mpc import LinearConstraint
+    from slspy.plotting import plot_mpc
+
+    n, m = result.x.shape[1], result.u.shape[1]
+    assert m >= 3
+    inputs = [LinearConstraint(np.eye(m), lower=-1.0, upper=1.0)]
+    fig = plot_mpc(result, input_constraints=inputs, indices=[0, 2], input_indices=[1])
+    x_lines, u_lines = fig.axes[0].get_lines(), fig.axes[1].get_lines()
+    drawn_x = [line for line in x_lines if line.get_label() in ("x[0]", "x[2]")]
+    np.testing.assert_array_equal(drawn_x[1].get_ydata(), result.x[:, 2])
+    u_traces = [line for line in u_lines if line.get_label().startswith("u[")]
+    assert [line.get_label() for line in u_traces] == ["u[1]"]
+    np.testing.assert_array_equal(u_traces[0].get_ydata(), result.u[:, 1])
+    assert len(u_lines) == 3  # u[1] and its two dashed bounds; the other inputs' bounds are not drawn
+    assert len([line for line in plot_mpc(result).axes[1].get_lines()]) == m  # default: every input
+    with pytest.raises(InvalidValueError, match="input_indices"):
+        plot_mpc(result, input_indices=[m])
+    with pytest.raises(InvalidTypeError, match="input_indices"):
+        plot_mpc(result, input_indices="01")
+    with pytest.raises(InvalidValueError, match="indices"):
+        plot_mpc(result, indices=[n])

@@ -102,6 +102,16 @@ class DLMPCStep:
     constraint_violation : float
         Largest violation of the state/input constraints by ``(x_pred, u_pred)``
         (the row variables satisfy them exactly; ``Psi`` up to the residual).
+    input_correction : float
+        How far (largest entry) the predicted inputs were moved onto the hard
+        input set ``lower <= K_u u <= upper``. ``Psi``'s inputs may exceed a bound
+        by the ADMM tolerance ``tolerance (1 + |bound|)`` when the stopping rule
+        holds; an ``"optimal"`` step's inputs are then projected onto the set
+        (entry-wise clipping for rows on one input, a small QP otherwise) and
+        ``x_pred`` is re-simulated from them, so that no input of an
+        ``"optimal"`` step violates a hard bound. 0 when nothing was moved (and
+        always for a ``"max_iterations"`` step, whose violation is
+        ``constraint_violation``).
     """
 
     x_pred: np.ndarray
@@ -114,6 +124,7 @@ class DLMPCStep:
     solve_time: float
     rho: float = 1.0
     constraint_violation: float = 0.0
+    input_correction: float = 0.0
 
     def __post_init__(self) -> None:
         if self.status not in ("optimal", "max_iterations"):
@@ -1075,11 +1086,72 @@ class DLMPCSolver:
         else:  # a non-finite iterate is no start for the next step (it would make every later step non-finite)
             self.reset()
         x_pred, u_pred = self._trajectory(psi, x0)
+        correction = 0.0
+        if status == "optimal":
+            projected = self._project_inputs(u_pred)
+            correction = float(np.abs(projected - u_pred).max(initial=0.0))
+            if correction > 0.0:  # the inputs the stopping rule let exceed a bound by the tolerance
+                u_pred, x_pred = projected, self._simulate(x0, projected)
         objective = self._objective(x_pred, u_pred)
         violation = self._final_violation(psi, x0, x_pred, u_pred)
         return DLMPCStep(x_pred=x_pred, u_pred=u_pred, objective_value=objective, iterations=it,
                          primal_residual=r_norm, dual_residual=s_norm, status=status,
-                         solve_time=time.perf_counter() - start, rho=rho, constraint_violation=violation)
+                         solve_time=time.perf_counter() - start, rho=rho, constraint_violation=violation,
+                         input_correction=correction)
+
+    def _simulate(self, x0: np.ndarray, u_pred: np.ndarray) -> np.ndarray:
+        """The nominal trajectory ``x(k+1) = A x(k) + B2 u(k)`` from ``x0`` (rows ``x(0..T-1)``)."""
+        x = [x0]
+        for u in u_pred:
+            x.append(self._A @ x[-1] + self._B2 @ u)
+        return np.vstack(x)
+
+    def _project_inputs(self, u_pred: np.ndarray) -> np.ndarray:
+        """Each predicted input moved to the nearest point of ``lower <= K_u u <= upper`` (unchanged if inside).
+
+        Rows on one input are intervals (clipping); coupled rows give a QP in ``u(k)`` alone (Clarabel), solved
+        only at the steps that violate a row. The set is non-empty when the stopping rule held (``Psi``'s inputs
+        are within the tolerance of it).
+        """
+        _, _, lo, hi = self._bounds
+        K = sp.csr_array(self._Ku)
+        if not K.shape[0]:
+            return u_pred
+        with np.errstate(invalid="ignore"):
+            val = (K @ u_pred.T).T
+            outside = np.any((val > hi) | (val < lo), axis=1)
+        if not outside.any():
+            return u_pred
+        out = u_pred.copy()
+        K.eliminate_zeros()
+        counts = np.diff(K.indptr)
+        if np.all(counts <= 1):  # intervals per input: lo / k <= u_j <= hi / k
+            single = np.flatnonzero(counts == 1)
+            cols, g = K.indices[K.indptr[single]], K.data[K.indptr[single]]
+            with np.errstate(invalid="ignore", over="ignore"):
+                low = np.where(g > 0, lo[single] / g, hi[single] / g)
+                up = np.where(g > 0, hi[single] / g, lo[single] / g)
+            lb, ub = np.full(self.n_inputs, -np.inf), np.full(self.n_inputs, np.inf)
+            np.maximum.at(lb, cols, low)
+            np.minimum.at(ub, cols, up)
+            out[outside] = np.clip(out[outside], lb, np.maximum(lb, ub))
+            return out
+        import clarabel
+
+        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+        A_ub = sp.csc_array(sp.vstack([K[fin_hi], -K[fin_lo]]))
+        b_ub = np.concatenate([hi[fin_hi], -lo[fin_lo]])
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
+        P = sp.csc_array(sp.identity(self.n_inputs, format="csc"))
+        for k in np.flatnonzero(outside):  # min ||v - u||^2 / 2 s.t. K v <= hi, -K v <= -lo
+            solver = clarabel.DefaultSolver(P, -u_pred[k], A_ub, b_ub, [clarabel.NonnegativeConeT(b_ub.size)],
+                                            settings)
+            result = solver.solve()
+            if str(result.status) in ("Solved", "AlmostSolved"):
+                out[k] = np.asarray(result.x)
+        return out
 
     def _trajectory(self, psi: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, m, T = self.n_states, self.n_inputs, self.horizon

@@ -33,11 +33,12 @@ def pendulum_chain(n_pendula: int, *, sparse: Any = None) -> LTISystem:
     ``[[1, 0.1], [-0.3, 0.7]]`` and each neighbour block ``[[0, 0], [0.1, 0.1]]``
     (the same block for the end pendula, which have one neighbour). This is
     the convention of the ``pendula5`` / ``pendula10`` / ``pendula25``
-    examples of SLS-MATLAB's DLMPC scripts (``shared/data/mpc_examples.json``
-    holds their ``A`` and ``B2``, equal to these entry by entry).
+    examples of SLS-MATLAB's DLMPC scripts (the repository's
+    ``examples/data/mpc_examples.json`` holds their ``A`` and ``B2``, equal to
+    these entry by entry; ``tests/test_dlmpc.py`` checks it).
 
     ``B1 = I`` (a disturbance on every state), ``C1 = [I; 0]``,
-    ``D12 = [0; I]``, state feedback.
+    ``D12 = [0; I]``, state feedback, sampling time ``dt = 0.1`` s.
 
     Parameters
     ----------
@@ -51,13 +52,14 @@ def pendulum_chain(n_pendula: int, *, sparse: Any = None) -> LTISystem:
     Returns
     -------
     LTISystem
+        With ``dt = 0.1``.
 
     Examples
     --------
     >>> from slspy.mpc.plants import pendulum_chain
     >>> sys = pendulum_chain(3)
-    >>> sys.A.shape, sys.B2.shape
-    ((6, 6), (6, 3))
+    >>> sys.A.shape, sys.B2.shape, sys.dt
+    ((6, 6), (6, 3), 0.1)
     """
     n_pendula = as_count(n_pendula, "n_pendula", minimum=1)
     sparse = n_pendula > _SPARSE_ABOVE if sparse is None else as_flag(sparse, "sparse")
@@ -75,4 +77,4 @@ def pendulum_chain(n_pendula: int, *, sparse: Any = None) -> LTISystem:
     mats = dict(A=A, B1=eye_n, B2=B2, C1=C1, D12=D12)
     if not sparse:
         mats = {k: v.toarray() for k, v in mats.items()}
-    return LTISystem(**mats)
+    return LTISystem(**mats, dt=_DT)

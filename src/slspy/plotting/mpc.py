@@ -63,6 +63,18 @@ def _rows(constraints: Any, dim: int, name: str) -> list[tuple[np.ndarray, float
     return rows
 
 
+def _indices(indices: Any, size: int, name: str) -> np.ndarray:
+    """The components to draw: every one for ``None``, else distinct integers in ``[0, size)``."""
+    if indices is None:
+        return np.arange(size)
+    if isinstance(indices, (str, bytes)):
+        raise InvalidTypeError(f"{name} must be a sequence of integers; got {indices!r}.")
+    idx = np.asarray(indices)
+    if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= size)):
+        raise InvalidValueError(f"{name} must be integers in [0, {size - 1}]; got {indices!r}.")
+    return idx
+
+
 def _draw(ax: Any, t: np.ndarray, data: np.ndarray, rows: list, label: str, indices: np.ndarray) -> None:
     """The signal's components, each box bound on a single component as a dashed line of that colour."""
     colours = {}
@@ -93,6 +105,7 @@ def plot_mpc(
     path: str | os.PathLike | None = None,
     title: str | None = None,
     indices: Sequence[int] | None = None,
+    input_indices: Sequence[int] | None = None,
     figsize: tuple[float, float] = (7.0, 7.0),
     dpi: float = 100.0,
 ) -> Figure:
@@ -116,7 +129,11 @@ def plot_mpc(
         bad folder raises before anything is drawn.
     title : str, optional
     indices : sequence of int, optional
-        State components to draw (all by default).
+        State components to draw (all by default); the bounds of the other
+        components are not drawn.
+    input_indices : sequence of int, optional
+        Input components to draw (all by default), in the same way. Coupled
+        rows (third panel) are always drawn in full.
     figsize, dpi :
         Figure size.
 
@@ -134,18 +151,15 @@ def plot_mpc(
     >>> mpc = SLSMPC(plant, horizon=5, input_constraints=box)
     >>> run = slspy.Simulator(system=plant, controller=mpc.controller(), horizon=6).run()
     >>> fig = plot_mpc(run, input_constraints=box)
+    >>> fig = plot_mpc(run, input_constraints=box, indices=[0], input_indices=[0])
     """
     if not isinstance(result, SimulationResult):
         raise InvalidTypeError(f"result must be a SimulationResult; got {type(result).__name__}.")
     n, m = result.x.shape[1], result.u.shape[1]
     x_rows = _rows(state_constraints, n, "state_constraints")
     u_rows = _rows(input_constraints, m, "input_constraints")
-    if indices is None:
-        idx = np.arange(n)
-    else:
-        idx = np.asarray(indices)
-        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer) or np.any((idx < 0) | (idx >= n)):
-            raise InvalidValueError(f"indices must be integers in [0, {n - 1}]; got {indices!r}.")
+    idx = _indices(indices, n, "indices")
+    input_idx = _indices(input_indices, m, "input_indices")
     title = _check_title(title)
     if path is not None:
         _file_format(path)
@@ -156,7 +170,7 @@ def plot_mpc(
     axes = [fig.add_subplot(panels, 1, i + 1) for i in range(panels)]
     t = np.arange(result.horizon)
     _draw(axes[0], t, result.x, x_rows, "x", idx)
-    _draw(axes[1], t, result.u, u_rows, "u", np.arange(m))
+    _draw(axes[1], t, result.u, u_rows, "u", input_idx)
     if coupled:
         ax = axes[2]
         first = None
