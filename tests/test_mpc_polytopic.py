@@ -127,27 +127,60 @@ def _coupled_problems(draw):
     G = np.array(rows)
     off = np.array(draw(st.lists(st.sampled_from([-0.3, 0.0, 0.2, 0.4]), min_size=n * n, max_size=n * n)))
     A = 1.05 * np.eye(n) + off.reshape(n, n) * (1 - np.eye(n))
+    locality = draw(st.sampled_from([None, 2]))
+    if locality is not None and n == 3:  # a chain: the locality restricts the maps
+        A[0, 2] = A[2, 0] = 0.0
     x0 = np.array(draw(st.lists(st.sampled_from([-0.8, -0.3, 0.0, 0.5, 0.9]), min_size=n, max_size=n)))
     bound = draw(st.sampled_from([0.02, 0.05]))
-    return A, G, bound, x0
+    return A, G, bound, x0, locality
 
 
-@settings(max_examples=8, deadline=None, database=None, derandomize=True,
+@settings(max_examples=10, deadline=None, database=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(_coupled_problems())
 def test_random_coupled_sets_match_the_reference(problem):
-    A, G, bound, x0 = problem
+    A, G, bound, x0, locality = problem
     n = A.shape[0]
     if np.linalg.matrix_rank(G) < n:  # an unbounded set: every constrained direction it reaches is infeasible
         G = np.vstack([G, np.eye(n)[:1]])
         if np.linalg.matrix_rank(G) < n:
             G = np.vstack([G, np.eye(n)])
     state, inputs = _box(n, 1.0), _box(n, 2.0)
-    mpc = _mpc(A, G, bound, horizon=3, locality=None, state=state, inputs=inputs)
+    mpc = _mpc(A, G, bound, horizon=3, locality=locality, state=state, inputs=inputs)
     try:
-        want = _reference(A, G, bound, x0, horizon=3, locality=None, state=state, inputs=inputs)
+        want = _reference(A, G, bound, x0, horizon=3, locality=locality, state=state, inputs=inputs)
     except AssertionError:  # the reference is infeasible: so must slspy be
         with pytest.raises(InfeasibleError):
             mpc.solve(x0)
         return
     _check(mpc.solve(x0), want)
+
+
+def test_the_memory_estimate_counts_the_multipliers_of_a_linked_set(monkeypatch):
+    """A G whose rows link the whole chain gives every constraint row multipliers on all of it: refused up front."""
+    import time
+
+    import scipy.sparse as sp
+
+    import slspy._validation as validation
+    from slspy.exceptions import ResourceLimitError
+    from slspy.mpc.centralized import memory_estimate
+    from slspy.mpc.plants import pendulum_chain
+
+    monkeypatch.setattr(validation, "available_memory", lambda: 64e9)  # a machine with 64 GB free
+    plant = pendulum_chain(500)
+    n = 2 * 500
+    state = [LinearConstraint(sp.identity(n, format="csr"), lower=-1.0, upper=1.0)]
+    linked = PolytopicDisturbance(sp.identity(n) + sp.eye(n, k=1), lower=-0.01, upper=0.01)
+    box = PolytopicDisturbance(sp.identity(n), lower=-0.01, upper=0.01)
+    mpc = SLSMPC(plant, horizon=10, locality=3, state_constraints=state, disturbance=linked)
+    start = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match="would need"):
+        mpc.solve(np.zeros(n))
+    assert time.perf_counter() - start < 10.0
+    # the multipliers: (T - 1) T / 2 = 45 blocks, 2 n signed state rows, each with all 2 n signed rows of G
+    rows = signed = 2 * n
+    args = dict(horizon=10, locality=3, state_rows=mpc._signed()[0], input_rows=mpc._signed()[1])
+    extra = memory_estimate(mpc.A, mpc.B2, disturbance=linked, **args) - memory_estimate(mpc.A, mpc.B2,
+                                                                                          disturbance=box, **args)
+    assert extra >= 45 * rows * signed * 1000.0  # at least 1 kB per multiplier (cvxpy and Clarabel data)

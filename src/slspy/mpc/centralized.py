@@ -69,7 +69,33 @@ def memory_estimate(A: sp.csr_array, B2: sp.csr_array, *, horizon: int, locality
     blocks = (T - 1) + (0 if disturbance is None else T * (T - 1) // 2)
     entries = blocks * entries_per_block
     affine = _BYTES_AFFINE * entries * n if n <= _AFFINE_STATES else 0.0
+    if isinstance(disturbance, PolytopicDisturbance) and _box_intervals(disturbance, n) is None:
+        # the multipliers of a general polytope (and about as many equations; neither depends on x(0)): per
+        # block, every row of Gbar in the coupling components each constraint row reaches (_dual_tightening)
+        per_block = _multiplier_count(disturbance, n, Hx, Hu, None if locality is None else (mask_x, mask_u))
+        entries += 2.0 * (T * (T - 1) // 2) * per_block
     return _BYTES_MAP_ENTRY * entries + _BYTES_INDEX * float(n) * (n + q) + affine
+
+
+def _multiplier_count(dist: PolytopicDisturbance, n: int, Hx: sp.csr_array, Hu: sp.csr_array,
+                      masks: tuple | None) -> float:
+    """Multipliers of one disturbance block of :meth:`_Formulation._dual_tightening`, from the patterns only.
+
+    ``masks`` are the locality supports of ``Phi_x``, ``Phi_u`` (``None``: no locality, every entry reached).
+    """
+    Gbar, _ = _signed_polytope(dist)
+    entry_of, row_of = _coupling_components(Gbar, n)
+    rows_per_component = np.asarray(row_of.sum(axis=0)).ravel()
+    total = 0.0
+    for k, H in enumerate((Hx, Hu)):
+        if H.shape[0] == 0:
+            continue
+        if masks is None:
+            total += float(np.count_nonzero(_row_used(H))) * float(rows_per_component.sum())
+        else:
+            touched = _ones(_ones(_ones(H) @ masks[k]) @ entry_of)
+            total += float(touched.sum(axis=0) @ rows_per_component)
+    return total
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
