@@ -279,9 +279,7 @@ class _Formulation:
         # where the affine data model is read off, each step re-compiles instead (linear, and small next to the
         # Clarabel solve).
         self._ignore_dpp = isinstance(disturbance, LocallyBoundedDisturbance) and n > _AFFINE_STATES
-        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack,
-                       "input_slack": self._input_slack}
-        self._elastic = elastic
+        self._named = {"x": x_vec, "u": u_vec, "slack": self._slack, "terminal_slack": self._terminal_slack}
         self._offsets: dict[str, int] | None = None
         self._settings_obj = None
         self._fallbacks: tuple = ()
@@ -290,6 +288,8 @@ class _Formulation:
         self._synced = False  # the persistent solver holds the affine model's values (then: partial updates)
         self._changed: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
+        self._named["input_slack"] = self._input_slack  # the elastic problem's
+        self._elastic = elastic
 
     # -- construction ------------------------------------------------------------
     def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
