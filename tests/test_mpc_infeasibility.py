@@ -16,7 +16,7 @@ G2 = np.array([[1.0, 1.0], [1.0, -1.0]])  # |w1 + w2| <= 0.05, |w1 - w2| <= 0.05
 
 
 def _mpc(**kw):
-    return SLSMPC(slspy.LTISystem(A=A2, B2=np.eye(2)), horizon=kw.pop("horizon", 3), **kw)
+    return SLSMPC(slspy.LTISystem(A=A2, B2=np.eye(2)), horizon=kw.pop("horizon", 3), method="centralized", **kw)
 
 
 def _ref(x0, *, state, inputs=None, d=None, dist=True):

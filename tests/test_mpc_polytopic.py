@@ -157,7 +157,8 @@ def test_random_coupled_sets_match_the_reference(problem):
 
 
 def test_the_memory_estimate_counts_the_multipliers_of_a_linked_set(monkeypatch):
-    """A G whose rows link the whole chain gives every constraint row multipliers on all of it: refused up front."""
+    """A G whose rows link the whole chain gives every constraint row multipliers on all of it: refused up front
+    (centralized and DLMPC), not built until the machine runs out of memory."""
     import time
 
     import scipy.sparse as sp
@@ -173,11 +174,13 @@ def test_the_memory_estimate_counts_the_multipliers_of_a_linked_set(monkeypatch)
     state = [LinearConstraint(sp.identity(n, format="csr"), lower=-1.0, upper=1.0)]
     linked = PolytopicDisturbance(sp.identity(n) + sp.eye(n, k=1), lower=-0.01, upper=0.01)
     box = PolytopicDisturbance(sp.identity(n), lower=-0.01, upper=0.01)
-    mpc = SLSMPC(plant, horizon=10, locality=3, state_constraints=state, disturbance=linked)
-    start = time.perf_counter()
-    with pytest.raises(ResourceLimitError, match="would need"):
-        mpc.solve(np.zeros(n))
-    assert time.perf_counter() - start < 10.0
+    mpc = SLSMPC(plant, horizon=10, locality=3, state_constraints=state, disturbance=linked, method="centralized")
+    for method in ("centralized", "admm"):
+        start = time.perf_counter()
+        with pytest.raises(ResourceLimitError, match="would need"):
+            SLSMPC(plant, horizon=10, locality=3, state_constraints=state, disturbance=linked,
+                   method=method).solve(np.zeros(n))
+        assert time.perf_counter() - start < 10.0
     # the multipliers: (T - 1) T / 2 = 45 blocks, 2 n signed state rows, each with all 2 n signed rows of G
     rows = signed = 2 * n
     args = dict(horizon=10, locality=3, state_rows=mpc._signed()[0], input_rows=mpc._signed()[1])

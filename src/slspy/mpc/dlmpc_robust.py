@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_matrix, check_numeric
+from slspy._validation import as_matrix, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
 from slspy.mpc.dlmpc import (
     DLMPCSolver,
@@ -486,9 +486,39 @@ class RobustDLMPCSolver(DLMPCSolver):
     #: 700 bytes per entry on the pendulum chains, with a margin)
     _bytes_per_entry = 1200.0
 
+    #: bytes per multiplier of a general polytope (its template entries, equations and Clarabel data; about
+    #: 2300 measured on pendulum chains of 5 and 10 pendula with a G linking the chain)
+    _bytes_per_multiplier = 3000.0
+
     def _map_blocks(self) -> int:
         T = self.horizon
         return (T - 1) + T * (T - 1) // 2
+
+    def _check_memory(self, M: sp.csr_array, Mu: sp.csr_array) -> None:
+        """The maps' estimate, and a general polytope's multipliers: a G that links the whole network gives
+        every constraint row multipliers on all of it (quadratic in the network), refused up front."""
+        super()._check_memory(M, Mu)
+        dist = self.disturbance
+        if dist["kind"] != "polytope":
+            return
+        n = self.n_states
+        label, rows, _ = _coupling_components(dist["Gbar"])
+        per_component = np.array([len(r) for r in rows], dtype=float)
+        component = sp.csr_array((np.ones(n), (np.arange(n), label)), shape=(n, per_component.size))
+        count = 0.0
+        for K, mask in ((self._Kx, M), (self._Ku, Mu)):
+            if K.shape[0]:
+                reach = sp.csr_array(abs(sp.csr_array(K)) @ mask)
+                touched = sp.csr_array(reach @ component)
+                touched.data[:] = 1.0
+                count += float(np.asarray(touched.sum(axis=0)).ravel() @ per_component)
+        T = self.horizon
+        multipliers = 2.0 * (T * (T - 1) // 2) * count  # both sides of a row, every disturbance block
+        check_memory(self._bytes_per_multiplier * multipliers,
+                     f"robust DLMPC's multipliers of the polytope ({multipliers:.3g}: every row of G in the "
+                     "coupling components a constraint row reaches)",
+                     advice="Use a G whose rows couple few states (a box is one component per state), or "
+                            "method='centralized' on a smaller network.")
 
     def _parse_disturbance(self, disturbance: Any, n: int) -> Any:
         if disturbance is None:
