@@ -27,7 +27,7 @@ from slspy.exceptions import (
 from slspy.mpc.constraints import EllipsoidalDisturbance, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.formulation import Support, left_map, locality_masks
 
-__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate"]
+__all__ = ["CentralizedProblem", "signed_rows", "memory_estimate", "infeasible_rows"]
 
 #: Up to this many states the data's dependence on x(0) is read off once (n + 1 cvxpy evaluations at setup).
 _AFFINE_STATES = 100
@@ -69,7 +69,33 @@ def memory_estimate(A: sp.csr_array, B2: sp.csr_array, *, horizon: int, locality
     blocks = (T - 1) + (0 if disturbance is None else T * (T - 1) // 2)
     entries = blocks * entries_per_block
     affine = _BYTES_AFFINE * entries * n if n <= _AFFINE_STATES else 0.0
+    if isinstance(disturbance, PolytopicDisturbance) and _box_intervals(disturbance, n) is None:
+        # the multipliers of a general polytope (and about as many equations; neither depends on x(0)): per
+        # block, every row of Gbar in the coupling components each constraint row reaches (_dual_tightening)
+        per_block = _multiplier_count(disturbance, n, Hx, Hu, None if locality is None else (mask_x, mask_u))
+        entries += 2.0 * (T * (T - 1) // 2) * per_block
     return _BYTES_MAP_ENTRY * entries + _BYTES_INDEX * float(n) * (n + q) + affine
+
+
+def _multiplier_count(dist: PolytopicDisturbance, n: int, Hx: sp.csr_array, Hu: sp.csr_array,
+                      masks: tuple | None) -> float:
+    """Multipliers of one disturbance block of :meth:`_Formulation._dual_tightening`, from the patterns only.
+
+    ``masks`` are the locality supports of ``Phi_x``, ``Phi_u`` (``None``: no locality, every entry reached).
+    """
+    Gbar, _ = _signed_polytope(dist)
+    entry_of, row_of = _coupling_components(Gbar, n)
+    rows_per_component = np.asarray(row_of.sum(axis=0)).ravel()
+    total = 0.0
+    for k, H in enumerate((Hx, Hu)):
+        if H.shape[0] == 0:
+            continue
+        if masks is None:
+            total += float(np.count_nonzero(_row_used(H))) * float(rows_per_component.sum())
+        else:
+            touched = _ones(_ones(_ones(H) @ masks[k]) @ entry_of)
+            total += float(touched.sum(axis=0) @ rows_per_component)
+    return total
 
 
 def signed_rows(K: sp.csr_array, lower: np.ndarray, upper: np.ndarray) -> tuple[sp.csr_array, np.ndarray]:
@@ -89,15 +115,16 @@ class Solution:
     status: str
     iterations: int
     max_slack: float
+    #: ``elastic`` problems: the slacks ``(state (rows, T-1), input (rows, T-1), terminal (rows,))``
+    slacks: tuple | None = None
 
 
 class _Block:
     """One masked matrix: its entries on ``support`` as a cvxpy expression (``None``: the constant identity)."""
 
     def __init__(self, cp: Any, support: Support, *, expr: Any = None, identity: bool = False,
-                 nonneg: bool = False, rule: Support | None = None, affine: tuple | None = None) -> None:
+                 nonneg: bool = False, affine: tuple | None = None) -> None:
         self.support = support
-        self.rule = rule or support  # the locality support, for the multiplier rule
         self.affine = affine  # (M, z, c): the entries are M z + c for a cvxpy variable z (condensed blocks)
         self.identity = identity
         if identity:
@@ -132,15 +159,20 @@ class _Formulation:
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
         solver_options: dict[str, Any], nominal: tuple | None = None, terminal: tuple | None = None,
+        elastic: bool = False,
     ) -> None:
         import cvxpy as cp
 
         self._cp = cp
+        # elastic: every constraint row (state, input, terminal) softened and the cost the sum of the slacks
+        # alone, a phase-1 problem that says which rows cannot all be met (see infeasible_rows)
+        soft = soft or elastic
         n, m, T = A.shape[0], B2.shape[1], horizon
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
         self._robust = disturbance is not None
         self._intervals = _box_intervals(disturbance, n)
+        self._coupling: tuple | None = None  # the coupling components of a polytope (_dual_tightening)
         self.x0 = cp.Parameter(n, name="x0")
         Hx, hx = state_rows
         Hu, hu = input_rows
@@ -208,11 +240,22 @@ class _Formulation:
                 cons.append(lhs <= hx[:, None] + self._slack)
             else:
                 cons.append(lhs <= hx[:, None])
+        self._input_slack = None
         if Hu.shape[0]:
             tight = self._tightening(cons, Hu, "u", disturbance)
-            cons.append(Hu @ U + (tight if tight is not None else 0) <= hu[:, None])
-        # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
-        cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
+            lhs = Hu @ U + (tight if tight is not None else 0)
+            if elastic:
+                self._input_slack = cp.Variable((Hu.shape[0], T - 1), name="input_slack")
+                cons += [self._input_slack >= 0, lhs <= hu[:, None] + self._input_slack]
+            else:
+                cons.append(lhs <= hu[:, None])
+        if elastic:  # the state and terminal slacks weigh `penalty` (0: rows that are soft anyway), inputs 1
+            cost = 0.0
+            if self._input_slack is not None:
+                cost = cp.sum(self._input_slack)
+        else:
+            # the cost as quadratic forms: P = I (x) Q_sqrt' Q_sqrt on vec(X) (no auxiliary variables Q_sqrt X)
+            cost = _sum_of_squares(cp, Q_sqrt, x_vec, T - 1) + _sum_of_squares(cp, R_sqrt, u_vec, T - 1)
         if self._slack is not None:
             cost = cost + penalty * cp.sum(self._slack)
         self._terminal_slack = None
@@ -226,7 +269,7 @@ class _Formulation:
                 cost = cost + penalty * cp.sum(slack)
             else:
                 cons.append(lhs <= f)
-            if weight:
+            if weight and not elastic:
                 gauge = cp.Variable(name="terminal_gauge")
                 cons += [gauge >= 0, sp.diags(1.0 / f) @ F @ X[:, T - 2] <= gauge]
                 cost = cost + weight * gauge
@@ -246,6 +289,8 @@ class _Formulation:
         self._synced = False  # the persistent solver holds the affine model's values (then: partial updates)
         self._changed: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.n_variables = int(sum(v.size for v in self.problem.variables()))
+        self._named["input_slack"] = self._input_slack  # the elastic problem's
+        self._elastic = elastic
 
     # -- construction ------------------------------------------------------------
     def _response(self, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
@@ -256,7 +301,7 @@ class _Formulation:
         ``Phi_x^{k+1} = A Phi_x^k + B2 Phi_u^k`` is an affine expression of them on
         its support, and its entries off the support are constrained to zero.
         A block's support is the part of the locality support that the expression
-        can reach (``rule`` keeps the locality support for the multiplier rule).
+        can reach.
         """
         cp = self._cp
         sx, su = supports or (self._sup_x, self._sup_u)
@@ -286,7 +331,7 @@ class _Formulation:
             us.append(_Block(cp, su, expr=psi[k * nu:(k + 1) * nu]))
             eff = np.flatnonzero(_row_used(M) | (c != 0))
             support = Support(shape=sx.shape, rows=sx.rows[eff], cols=sx.cols[eff])
-            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff], rule=sx,
+            xs.append(_Block(cp, support, expr=M[eff] @ head + c[eff],
                              affine=(sp.csr_array(sp.hstack([M[eff], sp.csr_array((eff.size, psi.size - head.size))])),
                                      psi, c[eff])))
         return xs, us
@@ -301,7 +346,6 @@ class _Formulation:
         can structurally be non-zero (inside the locality support): the entries
         it cannot reach are zero, and as variables they would only add rows that
         repeat one another (a singular KKT system for the interior-point method).
-        The multiplier rule still uses the locality supports (``rule``).
         """
         cp = self._cp
         sup_x, sup_u = supports or (self._sup_x, self._sup_u)
@@ -319,7 +363,7 @@ class _Formulation:
             pattern = _ones(mask_x.multiply(_ones(a_abs @ pattern + reach_u)))
             support = Support.of(pattern)
             us.append(_Block(cp, sup_u))
-            xs.append(_Block(cp, support, rule=sup_x))
+            xs.append(_Block(cp, support))
             sel = left_map(eye_n, support)
             used = _row_used(sel) | _row_used(LB)
             if k == 0:
@@ -429,9 +473,10 @@ class _Formulation:
         ``min {xi' g : xi >= 0, xi' Gbar = c}`` of one entry ``c = (H_r Phi)_j`` is
         ``max(c ub_j, c lb_j)``: an epigraph variable ``t >= c ub_j``, ``t >= c lb_j``
         (``c ub_j`` with ``c >= 0`` when only ``ub_j`` is finite, ``c = 0`` when
-        neither is). The multiplier rule allows exactly the rows on the entries
-        that row ``r`` can reach, and the other entries of ``H_r Phi`` vanish, so
-        this is the same problem. A row ``H_s = -H_r`` (both bounds of one
+        neither is). Each entry is a coupling component of its own, so the exact
+        multipliers of :meth:`_dual_tightening` are the rows on the entries that
+        row ``r`` can reach, and the other entries of ``H_r Phi`` vanish: this is
+        the same problem. A row ``H_s = -H_r`` (both bounds of one
         constraint) shares the epigraph variables:
         ``max(-c ub, -c lb) = max(c ub, c lb) - c (ub + lb)``.
         """
@@ -496,31 +541,52 @@ class _Formulation:
         return total
 
     def _dual_tightening(self, cons: list, H: sp.csr_array, blocks: list, terms: list, dist: PolytopicDisturbance):
-        """``sum_i Xi_i g`` with ``H Phi^{k,i} = Xi_i G``, ``Xi_i >= 0`` on the supports that row can reach."""
+        r"""``sum_i Xi_i gbar`` with ``H Phi^{k,i} = Xi_i Gbar``, ``Xi_i >= 0``: the exact support function.
+
+        By LP duality the worst case of ``c' w`` over ``{w : Gbar w <= gbar}`` is
+        ``min {xi' gbar : xi >= 0, Gbar' xi = c}``, exact with no sparsity
+        restriction on ``xi``. Row ``r``'s ``c = (H_r Phi^{k,i})'`` is
+        structurally zero off the entries it can reach, but its optimal ``xi``
+        may need rows of ``Gbar`` on other entries (``e_1 = (g_1 + g_2) / 2`` for
+        ``G = [[1, 1], [1, -1]]``). The set is the product of its coupling
+        components (:func:`_coupling_components`: the entries linked by rows of
+        ``G``), and the support function of a product is the sum over its
+        factors, zero on a factor where ``c`` vanishes. So ``xi_r`` is a variable
+        exactly on the rows of the components that row ``r`` reaches, with the
+        equations on those components' entries: exact, and as local as the
+        coupling of ``G`` (a ``G`` that links the whole network gives every row
+        multipliers on all of it).
+        """
         cp = self._cp
         Gbar, gbar = _signed_polytope(dist)
-        g_abs = sp.csr_array(abs(Gbar))
-        total: Any = np.zeros(H.shape[0])  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
+        q = H.shape[0]
+        entry_of, row_of = self._components(Gbar)
+        total: Any = np.zeros(q)  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
         for block, term in zip(blocks, terms):
-            reach = _reach(H, block, rule=True)
-            # row l of G is usable for row r when all of its entries lie where row r can reach
-            outside = np.asarray((1.0 - reach.toarray()) @ g_abs.T.toarray())
-            allowed = sp.csc_array(outside <= 0)
-            allowed.eliminate_zeros()
-            support = Support.of(allowed)
-            # both sides vanish structurally outside the reach: only the reachable entries are equations
-            seen = Support.of(reach)
-            where = seen.cols * H.shape[0] + seen.rows
+            reach = _reach(H, block)  # the entries (r, j) of H Phi that can be non-zero
+            touched = _ones(reach @ entry_of)  # (rows, components) the row reaches
+            allowed = _ones(touched @ row_of.T)  # (rows, rows of Gbar): the usable multipliers
+            # the equations: every reachable entry and every entry of a reached component (where xi Gbar must
+            # cancel); elsewhere both sides vanish structurally
+            seen = Support.of(sp.csc_array(_ones(reach + touched @ entry_of.T)))
+            where = seen.cols * q + seen.rows
+            support = Support.of(sp.csc_array(allowed))
             if support.size == 0:
                 if where.size:
                     cons.append(cp.vec(term, order="F")[where] == 0)
                 continue
             xi = _Block(cp, support, nonneg=True)
-            xi_mat = cp.reshape(left_map(sp.identity(H.shape[0], format="csr"), support) @ xi.expr,
-                                (H.shape[0], Gbar.shape[0]), order="F")
-            cons.append(cp.vec(term - xi_mat @ Gbar.toarray(), order="F")[where] == 0)
+            xi_mat = cp.reshape(left_map(sp.identity(q, format="csr"), support) @ xi.expr,
+                                (q, Gbar.shape[0]), order="F")
+            cons.append(cp.vec(term - xi_mat @ Gbar, order="F")[where] == 0)
             total = total + xi_mat @ gbar
         return total
+
+    def _components(self, Gbar: sp.csr_array) -> tuple[sp.csr_array, sp.csr_array]:
+        """:func:`_coupling_components` of ``Gbar``, computed once per formulation."""
+        if self._coupling is None:
+            self._coupling = _coupling_components(Gbar, self.n)
+        return self._coupling
 
     # -- solving -----------------------------------------------------------------
     def _settings(self, defaults: dict[str, Any] | None = None, **forced: Any) -> Any:
@@ -724,8 +790,98 @@ class _Formulation:
         slack = 0.0 if self._slack is None else float(max(0.0, value("slack", self._slack.shape).max()))
         if self._terminal_slack is not None:
             slack = max(slack, float(value("terminal_slack", (self._terminal_slack.size, 1)).max()))
+        slacks = None
+        if self._elastic:
+            slacks = tuple(np.zeros((0, T - 1)) if var is None else value(name, var.shape)
+                           for name, var in (("slack", self._slack), ("input_slack", self._input_slack)))
+            tv = self._terminal_slack
+            slacks += (np.zeros(0) if tv is None else value("terminal_slack", (tv.size, 1))[:, 0],)
         return Solution(x_pred=x_pred, u_pred=u_pred, status="optimal" if status == "Solved" else
-                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack)
+                        "optimal_inaccurate", iterations=int(result.iterations), max_slack=slack, slacks=slacks)
+
+
+#: Largest centralized problem (bytes, :func:`memory_estimate`) that :func:`infeasible_rows` builds to diagnose.
+_DIAGNOSE_BYTES = 1e9
+
+
+def _signed_origin(lower: np.ndarray, upper: np.ndarray) -> list[tuple[int, str]]:
+    """``(row of K, side)`` of every row of :func:`signed_rows` (finite upper bounds first, then finite lower)."""
+    return [(int(r), "upper") for r in np.flatnonzero(np.isfinite(upper))] + \
+        [(int(r), "lower") for r in np.flatnonzero(np.isfinite(lower))]
+
+
+def infeasible_rows(*, A: sp.csr_array, B2: sp.csr_array, horizon: int, locality: int | None,
+                    state_K: tuple, input_K: tuple, disturbance: Any, terminal: tuple | None, x0: np.ndarray,
+                    solver_options: dict[str, Any], soft_states: bool = False,
+                    tolerance: float = 1e-6) -> tuple[str, list]:
+    r"""Which constraint rows cannot all be met from ``x0``: the elastic (phase-1) problem.
+
+    Every row ``H_r z + t_r <= h_r`` (state, input and terminal, tightened for
+    the disturbance) gets a slack ``s_r >= 0`` and ``sum s`` is minimized over
+    the same maps (locality, achievability). Its optimum is 0 exactly when the
+    problem is feasible; otherwise the rows with ``s_r > tolerance (1 + |h_r|)``
+    are a set whose relaxation by ``s_r`` makes it feasible, i.e. rows that
+    cannot all be met. With ``soft_states`` (the controller's soft constraints)
+    the state and terminal rows are soft in the real problem too: their slacks
+    cost nothing here and only hard (input) rows are named.
+
+    Parameters
+    ----------
+    state_K, input_K : tuple
+        ``(K, lower, upper)`` of the stacked state and input constraints.
+    terminal : tuple or None
+        ``(F, f)`` of the terminal set.
+
+    Returns
+    -------
+    (str, list)
+        ``("rows", [(kind, row, side, time, slack), ...])`` with ``kind`` one of
+        ``"state"``, ``"input"``, ``"terminal"``, ``row`` the row of ``K`` (or
+        ``F``), ``side`` ``"upper"``/``"lower"``, ``time`` the step ``k`` of
+        ``x(k)`` or ``u(k)``, largest slack first; ``("structure", [])`` when even
+        the elastic problem has no solution (no maps meet the locality, or the
+        disturbance set is unbounded along a constrained direction);
+        ``("unknown", [reason])`` when the diagnosis could not be run.
+    """
+    from slspy.exceptions import SLSpyError
+
+    T = horizon
+    state_rows, input_rows = signed_rows(*state_K), signed_rows(*input_K)
+    term = None if terminal is None else (sp.csr_array(terminal[0]), np.asarray(terminal[1], dtype=float), 0.0)
+    size = memory_estimate(A, B2, horizon=T, locality=locality, state_rows=state_rows, input_rows=input_rows,
+                           disturbance=disturbance, terminal=term)
+    if size > _DIAGNOSE_BYTES:
+        return "unknown", [f"the phase-1 problem would need about {size / 1e9:.1f} GB"]
+    n, m = B2.shape
+    try:
+        problem = CentralizedProblem(A=A, B2=B2, Q_sqrt=sp.identity(n, format="csr"),
+                                     R_sqrt=sp.identity(m, format="csr"), horizon=T, locality=locality,
+                                     state_rows=state_rows, input_rows=input_rows, disturbance=disturbance,
+                                     soft=True, penalty=0.0 if soft_states else 1.0,
+                                     solver_options=solver_options, terminal=term,
+                                     elastic=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", InaccurateSolutionWarning)
+            sol = problem.solve(np.asarray(x0, dtype=float))
+    except InfeasibleError:
+        return "structure", []
+    except (SLSpyError, MemoryError) as exc:
+        return "unknown", [str(exc) or type(exc).__name__]
+    found = []
+    for kind, slack, h, origin, times in (
+            ("state", sol.slacks[0], state_rows[1], _signed_origin(*state_K[1:]), range(1, T)),
+            ("input", sol.slacks[1], input_rows[1], _signed_origin(*input_K[1:]), range(T - 1)),
+            ("terminal", sol.slacks[2][:, None], np.asarray(term[1]) if term is not None else np.zeros(0),
+             [(r, "upper") for r in range(0 if term is None else term[1].size)], [T - 1])):
+        if soft_states and kind != "input":
+            continue
+        for s_row, c in zip(*np.nonzero(slack > tolerance * (1.0 + np.abs(h))[:, None])):
+            row, side = origin[s_row]
+            found.append((kind, row, side, list(times)[c], float(slack[s_row, c])))
+    if not found:  # the elastic optimum is 0: feasible after all (within the tolerance), the cause is unclear
+        return "unknown", ["every row can be met within the solver's tolerance (a numerically marginal problem)"]
+    found.sort(key=lambda item: -item[4])
+    return "rows", found
 
 
 def _sum_of_squares(cp: Any, S: sp.sparray, z: Any, blocks: int) -> Any:
@@ -758,11 +914,11 @@ class CentralizedProblem:
         self, *, A: sp.csr_array, B2: sp.csr_array, Q_sqrt: sp.csr_array, R_sqrt: sp.csr_array, horizon: int,
         locality: int | None, state_rows: tuple[sp.csr_array, np.ndarray],
         input_rows: tuple[sp.csr_array, np.ndarray], disturbance: Any, soft: bool, penalty: float,
-        solver_options: dict[str, Any], terminal: tuple | None = None,
+        solver_options: dict[str, Any], terminal: tuple | None = None, elastic: bool = False,
     ) -> None:
         self._args = dict(A=A, B2=B2, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, horizon=horizon, locality=locality,
                           state_rows=state_rows, input_rows=input_rows, disturbance=disturbance, soft=soft,
-                          penalty=penalty, solver_options=solver_options, terminal=terminal)
+                          penalty=penalty, solver_options=solver_options, terminal=terminal, elastic=elastic)
         self._subspaces = None
         n, m = B2.shape
         if disturbance is not None and n <= _SUBSPACE_STATES and m * (horizon - 1) <= _SUBSPACE_INPUTS:
@@ -904,10 +1060,10 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
-def _reach(H: sp.csr_array, block: _Block, *, rule: bool = False) -> sp.csr_array:
-    """The structural support of ``H Phi`` for the block ``Phi`` (ones); ``rule``: through its locality support."""
+def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
+    """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
     h_abs = sp.csr_array(abs(H))
-    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.rule if rule else block.support))
+    reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))
     reach = sp.csr_array(reach, copy=True)
     reach.eliminate_zeros()
     reach.data[:] = 1.0
@@ -924,6 +1080,23 @@ def _ones(M: Any) -> sp.csr_array:
     out.eliminate_zeros()
     out.data[:] = 1.0
     return out
+
+
+def _coupling_components(Gbar: sp.csr_array, n: int) -> tuple[sp.csr_array, sp.csr_array]:
+    """The coupling components of ``{w : Gbar w <= gbar}``: ``(entry_of, row_of)`` as 0/1 incidence matrices.
+
+    Entries ``j`` and ``j'`` of ``w`` are in one component when a chain of rows
+    of ``Gbar`` links them (connected components of ``|Gbar|' |Gbar|``); the set
+    is the product of its components' sets. ``entry_of`` is ``(n, components)``,
+    ``row_of`` ``(rows of Gbar, components)`` (a zero row belongs to none).
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    g = _ones(Gbar) if Gbar.shape[0] else sp.csr_array((0, n))
+    _, label = connected_components(sp.csr_array(g.T @ g), directed=False)
+    count = int(label.max(initial=-1)) + 1
+    entry_of = sp.csr_array((np.ones(n), (np.arange(n), label)), shape=(n, count))
+    return entry_of, _ones(g @ entry_of)
 
 
 def _row_used(M: sp.sparray) -> np.ndarray:

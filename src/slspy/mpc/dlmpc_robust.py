@@ -9,8 +9,9 @@ of the nominal prediction is tightened over the disturbance set,
     H_r Psi_x0 x(0) + tau_r(H_r Psi_w) <= h_r,
 
 with ``tau`` the support function of the set (``sigma ||.||_2`` for a locally
-bounded disturbance, ``min {xi' g : xi >= 0, xi' Gbar = .}`` with the
-centralized solver's sparsity of ``xi`` for a polytope). The cost is that of
+bounded disturbance, ``min {xi' g : xi >= 0, xi' Gbar = .}`` for a polytope, exact: as in the
+centralized solver, ``xi`` lives on every row of ``Gbar`` in the coupling
+components the row reaches, see :func:`_coupling_components`). The cost is that of
 the nominal prediction (``x(0)`` columns only).
 
 ADMM splits it as the nominal solver does:
@@ -60,7 +61,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_matrix, check_numeric
+from slspy._validation import as_matrix, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
 from slspy.mpc.dlmpc import (
     DLMPCSolver,
@@ -159,6 +160,25 @@ def _parse(disturbance: Any, n: int) -> dict:
 
 
 # --------------------------------------------------------------------------- the row subproblems
+
+
+def _coupling_components(Gbar: sp.csr_array) -> tuple[np.ndarray, list[list[int]], list[np.ndarray]]:
+    """``(label, rows, entries)``: the component of every entry of ``w``, and each component's rows and entries.
+
+    Two entries are in one component when a chain of rows of ``Gbar`` links them; the set ``Gbar w <= gbar``
+    is the product of its components' sets, so a row's exact multipliers are the rows of the components
+    its response reaches (as in :func:`slspy.mpc.centralized._coupling_components`).
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    g = sp.csr_array(abs(Gbar) > 0, dtype=float)
+    count, label = connected_components(sp.csr_array(g.T @ g), directed=False)
+    rows: list[list[int]] = [[] for _ in range(count)]
+    for l_ in range(g.shape[0]):
+        if g.indptr[l_ + 1] > g.indptr[l_]:
+            rows[int(label[g.indices[g.indptr[l_]]])].append(l_)
+    entries = [np.flatnonzero(label == c) for c in range(count)]
+    return label, rows, entries
 
 
 def _affine_chunk(item: tuple) -> np.ndarray:
@@ -466,9 +486,39 @@ class RobustDLMPCSolver(DLMPCSolver):
     #: 700 bytes per entry on the pendulum chains, with a margin)
     _bytes_per_entry = 1200.0
 
+    #: bytes per multiplier of a general polytope (its template entries, equations and Clarabel data; about
+    #: 2300 measured on pendulum chains of 5 and 10 pendula with a G linking the chain)
+    _bytes_per_multiplier = 3000.0
+
     def _map_blocks(self) -> int:
         T = self.horizon
         return (T - 1) + T * (T - 1) // 2
+
+    def _check_memory(self, M: sp.csr_array, Mu: sp.csr_array) -> None:
+        """The maps' estimate, and a general polytope's multipliers: a G that links the whole network gives
+        every constraint row multipliers on all of it (quadratic in the network), refused up front."""
+        super()._check_memory(M, Mu)
+        dist = self.disturbance
+        if dist["kind"] != "polytope":
+            return
+        n = self.n_states
+        label, rows, _ = _coupling_components(dist["Gbar"])
+        per_component = np.array([len(r) for r in rows], dtype=float)
+        component = sp.csr_array((np.ones(n), (np.arange(n), label)), shape=(n, per_component.size))
+        count = 0.0
+        for K, mask in ((self._Kx, M), (self._Ku, Mu)):
+            if K.shape[0]:
+                reach = sp.csr_array(abs(sp.csr_array(K)) @ mask)
+                touched = sp.csr_array(reach @ component)
+                touched.data[:] = 1.0
+                count += float(np.asarray(touched.sum(axis=0)).ravel() @ per_component)
+        T = self.horizon
+        multipliers = 2.0 * (T * (T - 1) // 2) * count  # both sides of a row, every disturbance block
+        check_memory(self._bytes_per_multiplier * multipliers,
+                     f"robust DLMPC's multipliers of the polytope ({multipliers:.3g}: every row of G in the "
+                     "coupling components a constraint row reaches)",
+                     advice="Use a G whose rows couple few states (a box is one component per state), or "
+                            "method='centralized' on a smaller network.")
 
     def _parse_disturbance(self, disturbance: Any, n: int) -> Any:
         if disturbance is None:
@@ -829,8 +879,10 @@ class RobustDLMPCSolver(DLMPCSolver):
         if poly:
             Gbar = sp.csr_array(dist["Gbar"])
             gbar = dist["gbar"]
-            gcols = [set(Gbar.indices[Gbar.indptr[l_]:Gbar.indptr[l_ + 1]].tolist()) for l_ in range(Gbar.shape[0])]
             Gcsc = sp.csc_array(Gbar)
+            # the exact multipliers of a row: every row of Gbar in a coupling component it reaches, with the
+            # equations on those components' entries (zero where the row's response vanishes)
+            label, comp_rows, comp_entries = _coupling_components(Gbar)
         na = len(members)
         beta_var = np.zeros((na, p), dtype=np.int64)
         c_var = np.zeros((na, K), dtype=np.int64)
@@ -871,7 +923,8 @@ class RobustDLMPCSolver(DLMPCSolver):
                         gs_.append(False)
                     for key in list(blocks) + (["fixed"] if fixed_block else []):
                         reach = ({j for j, _ in blocks[key]} if key != "fixed" else {j for j, _ in fixed_block})
-                        usable = [l_ for l_ in range(Gbar.shape[0]) if gcols[l_] and gcols[l_] <= reach]
+                        comps = sorted({int(label[j]) for j in reach})
+                        usable = sorted(l_ for cmp in comps for l_ in comp_rows[cmp])
                         xi = {l_: nvar + t_ for t_, l_ in enumerate(usable)}
                         nvar += len(usable)
                         for l_, var in xi.items():  # xi >= 0
@@ -881,13 +934,18 @@ class RobustDLMPCSolver(DLMPCSolver):
                             vals_.append(gbar[l_])
                             drow_.append(-1)
                             gs_.append(True)
-                        entries_ = blocks[key] if key != "fixed" else fixed_block
-                        for j, qv in entries_:
+                        entries_ = list(blocks[key] if key != "fixed" else fixed_block)
+                        # the other entries of the reached components: sum_l xi_l Gbar_lj = 0 there
+                        extra = [(int(j), None) for cmp in comps for j in comp_entries[cmp] if int(j) not in reach]
+                        for j, qv in entries_ + extra:
                             rows_l = Gcsc.indices[Gcsc.indptr[j]:Gcsc.indptr[j + 1]]
                             vals_l = Gcsc.data[Gcsc.indptr[j]:Gcsc.indptr[j + 1]]
                             ecols = [xi[l_] for l_ in rows_l if l_ in xi]
                             evals = [v for l_, v in zip(rows_l, vals_l) if l_ in xi]
-                            if key != "fixed":  # sum_l xi_l Gbar_lj - sgn c_q = 0
+                            if qv is None:  # an entry the row does not reach
+                                eq.append((ecols, evals, [-1] * len(ecols), [False] * len(ecols), 0.0, 0.0, None,
+                                           0.0))
+                            elif key != "fixed":  # sum_l xi_l Gbar_lj - sgn c_q = 0
                                 ecols.append(c_var[b, qv])
                                 evals.append(-sgn)
                                 eq.append((ecols, evals, [-1] * len(ecols), [False] * len(ecols), 0.0, 0.0, None,
