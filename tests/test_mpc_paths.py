@@ -298,3 +298,84 @@ def test_an_mpc_controller_with_an_ellipsoid_saves_and_loads(tmp_path):
     np.testing.assert_array_equal(loaded.mpc.disturbance.E, mpc.disturbance.E)
     assert loaded.mpc.path == mpc.path
     np.testing.assert_allclose(loaded.mpc.solve(x).u, mpc.solve(x).u, rtol=0, atol=1e-12)
+
+
+def _robust_box(A, B, T, x0, xb, ub, d):
+    """The robust problem with |w_i(t)| <= d_i: the support function is an l1 norm, sum_i d_i |(H_r Phi)_i|."""
+    import cvxpy as cp
+
+    n, m = B.shape
+    D = np.diag(d)
+    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
+    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
+    Phi, Psi = {}, {}
+    for j in range(1, T):
+        Phi[j, j] = D
+        for k in range(j, T - 1):
+            Psi[k, j] = cp.Variable((m, n))
+            Phi[k + 1, j] = cp.Variable((n, n))
+            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
+    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
+    for k in range(1, T):
+        cons.append(H @ z[k] + sum(cp.sum(cp.abs(H @ Phi[k, j]), axis=1) for j in range(1, k + 1)) <= xb)
+    cons.append(G @ v[0] <= ub)
+    for k in range(1, T - 1):
+        cons.append(G @ v[k] + sum(cp.sum(cp.abs(G @ Psi[k, j]), axis=1) for j in range(1, k + 1)) <= ub)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return prob, z.value, v.value
+
+
+@pytest.mark.parametrize("name", ["unstable", "random4"])
+def test_a_symmetric_box_is_solved_by_the_tube_engine_and_equals_the_l1_tightening(name):
+    from slspy.mpc import PolytopicDisturbance
+
+    A, B = PLANTS[name]
+    n = A.shape[0]
+    T, xb, ub = 5, 1.0, 1.0
+    d = np.linspace(0.05, 0.1, n)
+    mpc = _mpc(A, B, T, xb, ub, disturbance=PolytopicDisturbance(np.eye(n), lower=-d, upper=d))
+    assert mpc.path == "tube-riccati"
+    rng = np.random.default_rng(11)
+    solved = binding = 0
+    for _ in range(24):
+        x0 = rng.uniform(0.3, 1.0) * np.where(rng.random(n) < 0.5, -1.0, 1.0) * rng.uniform(0.5, 1.0, n)
+        prob, _, v_ref = _robust_box(A, B, T, x0, xb, ub, d)
+        if prob.status == "infeasible":
+            with pytest.raises(InfeasibleError):
+                mpc.solve(x0)
+            continue
+        res = mpc.solve(x0)
+        solved += 1
+        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
+        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
+        binding += res.objective_value > _mpc(A, B, T, xb, ub).solve(x0).objective_value * (1 + 1e-6)
+        if binding >= 2 and solved >= 3:
+            break
+    assert binding >= 1
+    # an asymmetric box or a coupled polytope goes to the conic path
+    assert _mpc(A, B, T, xb, ub, disturbance=PolytopicDisturbance(np.eye(n), lower=-d, upper=2 * d)).path \
+        == "centralized"
+
+
+def test_a_box_closed_loop_at_the_vertices_never_violates_a_constraint():
+    """200 steps with disturbances at random vertices of the box, a robust terminal set: every step feasible."""
+    from slspy.mpc import PolytopicDisturbance
+
+    A, B = PLANTS["double_integrator"]
+    d = np.array([0.01, 0.02])
+    xb, ub = 1.0, 1.0
+    box_x = [LinearConstraint(np.eye(2), lower=-xb, upper=xb)]
+    box_u = [LinearConstraint(np.eye(1), lower=-ub, upper=ub)]
+    dist = PolytopicDisturbance(np.eye(2), lower=-d, upper=d)
+    ts = TerminalSet.maximal(A, B, state_constraints=box_x, input_constraints=box_u, disturbance=dist)
+    mpc = SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=6, state_constraints=box_x, input_constraints=box_u,
+                 disturbance=dist, terminal_set=ts)
+    assert mpc.path == "tube-riccati"
+    rng = np.random.default_rng(3)
+    x = np.array([0.6, 0.3])
+    for _ in range(200):
+        u = mpc.solve(x).u
+        assert np.all(np.abs(u) <= ub + 1e-7)
+        x = A @ x + B @ u + d * np.where(rng.random(2) < 0.5, -1.0, 1.0)
+        assert np.all(np.abs(x) <= xb + 1e-7)

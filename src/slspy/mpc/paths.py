@@ -96,7 +96,7 @@ class QPPath(MPCPath):
 
 
 class TubeRiccatiPath(MPCPath):
-    """Robust MPC with an ellipsoidal disturbance by Riccati recursions (:mod:`slspy.mpc.tube`, fast-SLS).
+    """Robust MPC with an ellipsoid or a symmetric box by Riccati recursions (:mod:`slspy.mpc.tube`, fast-SLS).
 
     A step the iteration does not certify (its fixed-point residual above the tolerance within the iteration
     limit) is re-solved by the conic path, built on first need; the step's ``method`` then says
@@ -106,8 +106,9 @@ class TubeRiccatiPath(MPCPath):
     name = "tube-riccati"
 
     def accepts(self, mpc: Any) -> str | None:
-        if not isinstance(mpc.disturbance, EllipsoidalDisturbance):
-            return "the Riccati tube engine handles an ellipsoidal disturbance only"
+        if not isinstance(mpc.disturbance, EllipsoidalDisturbance) and _symmetric_box(mpc) is None:
+            return ("the Riccati tube engine handles an ellipsoidal disturbance or a symmetric box "
+                    "(|w_i| <= d_i); other sets are solved by the conic path")
         if mpc.locality is not None:
             return "the Riccati tube engine has no locality (its tubes are dense)"
         if mpc.soft_constraints:
@@ -122,7 +123,8 @@ class TubeRiccatiPath(MPCPath):
 
     def estimate(self, mpc: Any) -> float:
         n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
-        ne = mpc.disturbance.E.shape[1]
+        box = _symmetric_box(mpc)
+        ne = mpc.disturbance.E.shape[1] if box is None else box.shape[1] ** 2  # a tube per box column
         rows = 2 * (mpc._state_K[0].shape[0] + mpc._input_K[0].shape[0])
         tubes = 8.0 * T * (T - 1) * ((n + m) * ne + rows + 2 * m * n)  # maps, norms, gains
         return 8.0 * tubes + QPPath().estimate(mpc)
@@ -139,8 +141,10 @@ class TubeRiccatiPath(MPCPath):
         F = f = None
         if mpc.terminal_set is not None:
             F, f = np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+        box = _symmetric_box(mpc)
+        E = mpc.disturbance.E if box is None else box
         engine = TubeEngine(dense(mpc.A), dense(mpc.B2), dense(mpc.Q_sqrt), dense(mpc.R_sqrt), horizon=mpc.horizon,
-                            Hx=dense(Hx), hx=hx, Hu=dense(Hu), hu=hu, E=mpc.disturbance.E, F=F, f=f)
+                            Hx=dense(Hx), hx=hx, Hu=dense(Hu), hu=hu, E=E, F=F, f=f, separable=box is not None)
         conic: list[Any] = []
 
         def solve(x: np.ndarray, warm: bool) -> dict[str, Any]:
@@ -155,6 +159,24 @@ class TubeRiccatiPath(MPCPath):
             return out
 
         return _Engine(solve=solve)
+
+
+def _symmetric_box(mpc: Any) -> np.ndarray | None:
+    """``diag(d)`` (the columns with ``d_i > 0``) when the disturbance is a finite box ``|w_i| <= d_i``, else None."""
+    if not isinstance(mpc.disturbance, PolytopicDisturbance):
+        return None
+    from slspy.mpc.centralized import _box_intervals
+
+    intervals = _box_intervals(mpc.disturbance, mpc.n_states)
+    if intervals is None:
+        return None
+    lb, ub = intervals
+    if not (np.isfinite(lb).all() and np.isfinite(ub).all()) or np.any(np.abs(lb + ub) > 1e-14 * (1 + np.abs(ub))):
+        return None
+    keep = np.flatnonzero(ub > 0)
+    if keep.size == 0:
+        return None
+    return np.eye(mpc.n_states)[:, keep] * ub[keep]
 
 
 class ConicPath(MPCPath):

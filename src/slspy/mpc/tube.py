@@ -100,7 +100,11 @@ class TubeEngine:
     Hx, hx, Hu, hu : ndarray
         The signed rows ``Hx x <= hx`` (states) and ``Hu u <= hu`` (inputs).
     E : ndarray, shape (n, n_e)
-        The ellipsoid's shape: ``w = E e``, ``||e|| <= 1``.
+        The set's shape: ``w = E e`` with ``||e||_2 <= 1`` (an ellipsoid) or, with
+        ``separable=True``, ``||e||_inf <= 1`` (a symmetric box ``E = diag(d)``).
+    separable : bool
+        Each column of ``E`` is its own disturbance (the box): its support function is
+        ``sum_l ||H_r Phi E_l||`` (an l1 norm), so each column gets its own tube.
     F, f : ndarray, optional
         Terminal rows ``F x(T-1) <= f``.
     tube_weight : float
@@ -111,11 +115,14 @@ class TubeEngine:
     def __init__(self, A: np.ndarray, B2: np.ndarray, Q_sqrt: np.ndarray, R_sqrt: np.ndarray, *, horizon: int,
                  Hx: np.ndarray, hx: np.ndarray, Hu: np.ndarray, hu: np.ndarray, E: np.ndarray,
                  F: np.ndarray | None = None, f: np.ndarray | None = None, tube_weight: float = 0.0,
-                 tol: float = 1e-9, max_iterations: int = 60) -> None:
+                 tol: float = 1e-9, max_iterations: int = 60, separable: bool = False) -> None:
         self.A, self.B = np.asarray(A, dtype=float), np.asarray(B2, dtype=float)
         n, m, T = self.A.shape[0], self.B.shape[1], horizon
         self.n, self.m, self.T = n, m, T
         self.E = np.asarray(E, dtype=float)
+        # the tubes' initial responses: one block per tube of each disturbance time (tube t = (j-1) nb + b)
+        self._blocks = self.E.T[:, :, None].copy() if separable else self.E[None].copy()
+        self._nb = self._blocks.shape[0]
         self.qp = CondensedQP(self.A, self.B, Q_sqrt, R_sqrt, horizon=T, Hx=Hx, hx=hx, Hu=Hu, hu=hu, F=F, f=f)
         Fm = np.zeros((0, n)) if F is None else np.asarray(F, dtype=float)
         self.Hx, self.Hu = np.asarray(Hx, dtype=float), np.asarray(Hu, dtype=float)
@@ -137,28 +144,31 @@ class TubeEngine:
 
     # -- the tubes -------------------------------------------------------------------
     def _responses(self, gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``Phi[k, j-1]`` (k = 0..T-1) and ``Psi[k, j-1]`` (k = 0..T-2) of the tubes with gains ``K[k, j-1]``."""
-        n, m, T, ne = self.n, self.m, self.T, self.E.shape[1]
-        Phi = np.zeros((T, T - 1, n, ne))
-        Psi = np.zeros((T - 1, T - 1, m, ne))
+        """``Phi[k, t]`` (k = 0..T-1) and ``Psi[k, t]`` (k = 0..T-2) of the tubes with gains ``K[k, t]``.
+
+        Tube ``t = (j-1) nb + b`` starts at ``Phi[j, t] = E_b`` (disturbance time ``j``, block ``b``).
+        """
+        n, m, T, nb = self.n, self.m, self.T, self._nb
+        w = self._blocks.shape[2]
+        Phi = np.zeros((T, (T - 1) * nb, n, w))
+        Psi = np.zeros((T - 1, (T - 1) * nb, m, w))
         for k in range(1, T):
-            Phi[k, k - 1] = self.E
+            Phi[k, (k - 1) * nb:k * nb] = self._blocks
             if k == T - 1:
                 break
-            act = slice(0, k)  # tubes j = 1..k (index j-1)
+            act = slice(0, k * nb)  # the tubes of disturbance times j = 1..k
             Psi[k, act] = gains[k, act] @ Phi[k, act]
             Phi[k + 1, act] = self.A @ Phi[k, act] + self.B @ Psi[k, act]
         return Phi, Psi
 
     def _riccati(self, eta_x: np.ndarray, eta_u: np.ndarray) -> np.ndarray:
         """The LQR gains of every tube for the row weights ``eta`` (one batched backward recursion)."""
-        A, B, T = self.A, self.B, self.T
-        # stage weights of tube j at step k: W0 + H' diag(eta[k, j-1]) H
-        Wlast = self._Wx0 + _weighted_gram(self.Hlast, eta_x[T - 1])
-        P = Wlast  # (T-1, n, n): P_{T-1} of every tube
-        gains = np.zeros((T - 1, T - 1, self.m, self.n))
+        A, B, T, nb = self.A, self.B, self.T, self._nb
+        # stage weights of tube t at step k: W0 + H' diag(eta[k, t]) H
+        P = self._Wx0 + _weighted_gram(self.Hlast, eta_x[T - 1])  # P_{T-1} of every tube
+        gains = np.zeros((T - 1, (T - 1) * nb, self.m, self.n))
         for k in range(T - 2, 0, -1):
-            act = k  # tubes j = 1..k
+            act = k * nb  # the tubes of disturbance times j = 1..k
             P = P[:act]
             PB = P @ B
             S = self._Wu0 + _weighted_gram(self.Hu, eta_u[k, :act]) + B.T @ PB
@@ -175,7 +185,7 @@ class TubeEngine:
         """``||H_r Phi^{k,j}||`` as ``(T, T-1, rows)`` (state rows; terminal ones at T-1) and the inputs'."""
         T = self.T
         px, pl = self.Hx.shape[0], self.Hlast.shape[0]
-        nx = np.zeros((T, T - 1, pl))
+        nx = np.zeros((T, Phi.shape[1], pl))
         nx[:T - 1, :, :px] = _row_norms(self.Hx @ Phi[:T - 1])
         nx[T - 1] = _row_norms(self.Hlast @ Phi[T - 1])
         nu = _row_norms(self.Hu @ Psi)
@@ -225,7 +235,7 @@ class TubeEngine:
         """
         T = self.T
         if self._tubes is None:
-            Phi, Psi = self._responses(np.broadcast_to(self._K0, (T - 1, T - 1) + self._K0.shape))
+            Phi, Psi = self._responses(np.broadcast_to(self._K0, (T - 1, (T - 1) * self._nb) + self._K0.shape))
         else:
             Phi, Psi = self._tubes
         nx, nu = self._norms(Phi, Psi)
