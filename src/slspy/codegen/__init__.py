@@ -1,0 +1,1 @@
+"""Controllers that leave Python: per-node (distributed) implementations of localized designs."""
