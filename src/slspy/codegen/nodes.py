@@ -60,6 +60,7 @@ import traceback
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from multiprocessing.connection import wait
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -631,15 +632,15 @@ def _node_main(node: NodeController, control: Any, inbox: list[tuple[int, int, A
             conn.close()
 
 
-def _stop(processes: list[Any], parents: list[Any], child_ends: list[Any], timeout: float) -> None:
-    """Ask every node to stop, then join, terminate or kill each: none outlives the run."""
+def _stop(processes: list[Any], parents: list[Any], child_ends: list[Any], *, grace: float) -> None:
+    """Ask every node to stop, wait ``grace`` seconds, then terminate or kill each: none outlives the run."""
     for parent in parents:
         try:
             parent.send(("stop",))
         except (OSError, ValueError):
             pass
     for process in processes:
-        process.join(timeout=min(timeout, 5.0))
+        process.join(timeout=grace)
     for process in processes:
         if process.is_alive():
             process.terminate()
@@ -705,6 +706,7 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
     parents: list[Any] = []
     processes: list[Any] = []
     delivered = np.zeros(steps, dtype=int)
+    finished = False
     try:
         for message in network.plan.messages:
             reader, writer = ctx.Pipe(duplex=False)
@@ -727,21 +729,32 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
             last = min(first + chunk, steps)
             for i, parent in enumerate(parents):
                 parent.send(("run", first, x[first:last, i].copy()))
-            for i, parent in enumerate(parents):
-                try:
-                    reply = _receive(parent, timeout, "answer")
-                except (TimeoutError, EOFError, OSError) as exc:
-                    state = "still running" if processes[i].is_alive() else "it died"
+            waiting = dict(zip(parents, range(n)))
+            while waiting:  # answers in any order, so that the first failure is reported at once
+                ready = wait(list(waiting), timeout)
+                if not ready:
+                    late = sorted(waiting.values())
+                    state = ", ".join(f"{i} ({'running' if processes[i].is_alive() else 'died'})" for i in late)
                     raise NodeProcessError(
-                        f"node {i} did not answer for steps {first}..{last - 1} ({state}: "
-                        f"{exc or type(exc).__name__}); increase timeout, or check the node's errors."
-                    ) from None
-                if reply[0] == "error":
-                    raise NodeProcessError(f"node {reply[1]} failed in steps {first}..{last - 1}:\n{reply[2]}")
-                u[first:last, list(network.nodes[i].actuators)] = reply[2]
+                        f"nodes {state} did not answer for steps {first}..{last - 1} within {timeout:g} s; "
+                        "increase timeout, or check the nodes' errors."
+                    )
+                for conn in ready:
+                    i = waiting.pop(conn)
+                    try:
+                        reply = conn.recv()
+                    except (EOFError, OSError) as exc:
+                        raise NodeProcessError(f"node {i} died during steps {first}..{last - 1} "
+                                               f"({exc or type(exc).__name__}).") from None
+                    if reply[0] == "error":
+                        raise NodeProcessError(
+                            f"node {reply[1]} failed in steps {first}..{last - 1}:\n{reply[2]}")
+                    u[first:last, list(network.nodes[i].actuators)] = reply[2]
+        finished = True
         return NodeRun(u=readonly(u), delivered=readonly(delivered))
     finally:
-        _stop(processes, parents, child_ends, timeout)
+        # after a failure the other nodes may wait for a message that never comes: stop them at once
+        _stop(processes, parents, child_ends, grace=min(timeout, 5.0) if finished else 0.0)
 
 
 # -- figure --------------------------------------------------------------------------------------
