@@ -1,9 +1,10 @@
-r"""Per-node (distributed) implementation of localized SLS state-feedback controllers.
+r"""Per-node (distributed) implementation of localized SLS controllers.
 
 A localized SLS controller (designed with :class:`~slspy.sls.Locality`) is
 implemented where the plant is: every subsystem runs a small controller that
 holds only its own rows of the maps and talks only to the nodes its rows read.
-:func:`split` cuts a :class:`~slspy.controllers.SLSStateFeedbackController`
+:func:`split` cuts an :class:`~slspy.controllers.SLSStateFeedbackController`
+or an :class:`~slspy.controllers.SLSOutputFeedbackController` (``D22 = 0``)
 into one :class:`NodeController` per node and states the communication as data
 (a :class:`CommunicationPlan` of :class:`Message` streams);
 :func:`run_in_process` and :func:`run_in_processes` execute the nodes with
@@ -12,30 +13,38 @@ connected by pipes) and equal the central controller.
 
 Nodes
 -----
-A node is one state of the plant (``n_states`` nodes, node ``i`` measures
-``x_i``). Actuator ``k`` belongs to the node of the largest ``|B2[i, k]|``
-(the first on ties) unless ``actuator_nodes`` says otherwise. Node ``i``
-computes its disturbance estimate and its actuators' commands,
+A node is one state of the plant (``n_states`` nodes). Actuator ``k`` belongs
+to the node of the largest ``|B2[i, k]|`` and sensor ``s`` to the node of the
+largest ``|C2[s, i]|`` (the first on ties), unless ``actuator_nodes`` /
+``sensor_nodes`` say otherwise; in state feedback node ``i`` measures ``x_i``.
+Node ``i`` runs rows ``i`` of the central recursion. State feedback:
 
 .. math::
 
     \hat\delta_i[t] &= x_i[t] - \sum_{\tau=2}^{T} \sum_j \Phi_x[\tau]_{ij}\, \hat\delta_j[t+1-\tau], \\
-    u_k[t] &= \sum_{\tau=1}^{T} \sum_j \Phi_u[\tau]_{kj}\, \hat\delta_j[t+1-\tau]
-    \quad (k \text{ at node } i),
+    u_k[t] &= \sum_{\tau=1}^{T} \sum_j \Phi_u[\tau]_{kj}\, \hat\delta_j[t+1-\tau] \quad (k \text{ at node } i).
 
-the rows ``i`` of the central recursion of
-:class:`~slspy.controllers.SLSStateFeedbackController`.
+Output feedback (the recursion of
+:class:`~slspy.controllers.SLSOutputFeedbackController` with ``D22 = 0``):
+
+.. math::
+
+    u_k[t] &= \sum_{\tau=1}^{T} \sum_j \Phi_{ux}[\tau]_{kj}\, \beta_j[t+1-\tau]
+              + \sum_{\tau=0}^{T} \sum_s \Phi_{uy}[\tau]_{ks}\, y_s[t-\tau], \\
+    \beta_i[t+1] &= -\sum_{\tau=2}^{T} \sum_j \Phi_{xx}[\tau]_{ij}\, \beta_j[t+2-\tau]
+                    - \sum_{\tau=1}^{T} \sum_s \Phi_{xy}[\tau]_{is}\, y_s[t+1-\tau].
 
 Messages
 --------
-The only signal that travels is ``"delta"``: node ``j`` publishes
-``delta_j[s]`` at step ``s``. Node ``i`` needs it from ``j`` when some
-``Phi_x[tau][i, j]`` (``tau >= 2``) or ``Phi_u[tau][k, j]`` (``k`` at node
-``i``) is non-zero; it first uses ``delta_j[s]`` at step ``s + tau - 1``, so
-the stream ``j -> i`` has ``delay = min (tau - 1)`` over those entries: the
-value produced at step ``s`` must be at ``i`` before ``i`` computes step
-``s + delay`` (``delay = 0``: within the step, after ``j`` has formed
-``delta_j[s]`` and before ``i`` forms ``u[s]``). The runners deliver every
+A message stream carries one float per step: node ``source`` publishes
+``signal[index]`` at every step ``s`` (``"delta"``: ``delta_index[s]``;
+``"y"``: the measurement ``y_index[s]``; ``"beta"``: ``beta_index[s + 1]``,
+formed at step ``s``). The target first uses the value of step ``s`` at step
+``s + delay``: ``delay`` is the smallest lag over the non-zero entries that
+read it (``tau - 1`` for ``Phi_x``, ``Phi_u``, ``Phi_xx``, ``Phi_xy``, and
+``tau`` for ``Phi_ux``, ``Phi_uy``). The value must be at the target before it
+computes step ``s + delay`` (``delay = 0``: within the step, after the source
+has formed it and before the target forms ``u[s]``). The runners deliver every
 message exactly ``delay`` steps after it was produced, and a node computes only
 with what it received.
 
@@ -43,11 +52,11 @@ Locality (the convention of :func:`~slspy.synthesis.sls.constraints.locality_pat
 makes ``Phi[tau]_{ij}`` zero unless ``hops(i, j) <= d - 1`` and
 ``hops(i, j) <= k(tau)``, ``k(tau) = floor(comm_speed (tau - act_delay))``
 (the number of hops the information pattern has grown by ``tau``), where
-``hops(i, j)`` is the shortest path from ``i`` to ``j`` in the communication
-graph (``|A| > 0`` or the ``Locality``'s ``graph``). A message of ``delay``
-``D`` over ``h`` hops therefore satisfies ``h <= d - 1`` and
-``h <= floor(comm_speed (D + 1 - act_delay))``. :func:`split` refuses a
-controller whose maps leave the locality's supports.
+``hops(i, j)`` is the shortest path from node ``i`` to node ``j`` in the
+communication graph (``|A| > 0`` or the ``Locality``'s ``graph``). In state
+feedback a message of ``delay`` ``D`` over ``h`` hops therefore satisfies
+``h <= d - 1`` and ``h <= floor(comm_speed (D + 1 - act_delay))``.
+:func:`split` refuses a controller whose maps leave the locality's supports.
 """
 
 from __future__ import annotations
@@ -96,8 +105,8 @@ __all__ = [
     "plot_plan",
 ]
 
-#: The one signal the state-feedback nodes exchange: their disturbance estimate.
-DELTA = "delta"
+#: The signals the nodes exchange: state feedback's disturbance estimate; output feedback's measurement and state.
+SIGNALS = ("delta", "y", "beta")
 
 
 class NodeProcessError(SLSpyError, RuntimeError):
@@ -109,14 +118,17 @@ class NodeProcessError(SLSpyError, RuntimeError):
 
 @dataclass(frozen=True)
 class Message:
-    """One message stream of a :class:`CommunicationPlan`: ``source`` sends ``signal`` to ``target`` every step.
+    """One message stream of a :class:`CommunicationPlan`: ``source`` sends ``signal[index]`` to ``target`` each step.
 
     Attributes
     ----------
     source, target : int
         The sending and the receiving node (``source != target``).
     signal : str
-        What is sent: ``"delta"``, the source's disturbance estimate ``delta_source[s]`` (one float).
+        What is sent (one float): ``"delta"`` (state feedback's disturbance estimate of state ``index``),
+        ``"y"`` (measurement ``index``) or ``"beta"`` (output feedback's internal state ``index``).
+    index : int
+        Which state or sensor the value belongs to (the source's own).
     delay : int
         Steps between producing the value (step ``s``) and its first use by ``target`` (step ``s + delay``);
         the value must arrive before ``target`` computes that step.
@@ -127,6 +139,7 @@ class Message:
     source: int
     target: int
     signal: str
+    index: int
     delay: int
     hops: int
 
@@ -140,10 +153,10 @@ class CommunicationPlan:
     n_nodes : int
         Number of nodes (the plant's states).
     messages : tuple of Message
-        One stream per (source, target) pair, sorted by target then source. Each stream carries one float per
-        step, so :attr:`messages_per_step` messages cross the network at every step in steady state.
-    actuator_nodes : tuple of int
-        The node that owns each actuator.
+        One stream per (source, target, signal, index), sorted by target, then source. Each stream carries
+        one float per step, so :attr:`messages_per_step` messages cross the network at every step.
+    actuator_nodes, sensor_nodes : tuple of int
+        The node that owns each actuator and each sensor (state feedback: sensor ``i`` is state ``i``).
     d, comm_speed, act_delay : float
         The parameters of the :class:`~slspy.sls.Locality` the plan was checked against.
     """
@@ -151,6 +164,7 @@ class CommunicationPlan:
     n_nodes: int
     messages: tuple[Message, ...]
     actuator_nodes: tuple[int, ...]
+    sensor_nodes: tuple[int, ...]
     d: int
     comm_speed: float
     act_delay: float
@@ -170,95 +184,124 @@ class CommunicationPlan:
 
     def delivered_per_step(self, steps: int) -> np.ndarray:
         """Messages delivered at each step ``t = 0..steps-1`` (a stream of delay ``D`` delivers from ``t = D`` on)."""
-        t = np.arange(int(steps))
-        return np.array([sum(1 for m in self.messages if m.delay <= k) for k in t], dtype=int)
+        return np.array([sum(1 for m in self.messages if m.delay <= t) for t in range(int(steps))], dtype=int)
 
     def counts(self) -> dict[str, Any]:
-        """Message counts: ``"per_step"``, ``"sent"`` / ``"received"`` per node (arrays), ``"by_delay"``, ``"by_hops"``."""
+        """Message counts: ``"per_step"``, ``"sent"`` / ``"received"`` per node (arrays), and per
+        ``"signal"``, ``"delay"`` and ``"hops"`` (dicts)."""
         sent = np.zeros(self.n_nodes, dtype=int)
         received = np.zeros(self.n_nodes, dtype=int)
-        by_delay: dict[int, int] = defaultdict(int)
-        by_hops: dict[int, int] = defaultdict(int)
+        by: dict[str, dict[Any, int]] = {"signal": defaultdict(int), "delay": defaultdict(int),
+                                         "hops": defaultdict(int)}
         for m in self.messages:
             sent[m.source] += 1
             received[m.target] += 1
-            by_delay[m.delay] += 1
-            by_hops[m.hops] += 1
+            by["signal"][m.signal] += 1
+            by["delay"][m.delay] += 1
+            by["hops"][m.hops] += 1
         return {"per_step": self.messages_per_step, "sent": sent, "received": received,
-                "by_delay": dict(sorted(by_delay.items())), "by_hops": dict(sorted(by_hops.items()))}
+                **{f"by_{k}": dict(sorted(v.items())) for k, v in by.items()}}
 
 
 # -- one node ------------------------------------------------------------------------------------
 
 
 class NodeController:
-    """The controller of one node: its row of ``Phi_x``, its actuators' rows of ``Phi_u``, and its inbox.
+    r"""The controller of one node: its own rows of the maps, on the channels it reads, and its inbox.
 
-    Built by :func:`split`; a runner drives it. Per step ``t`` the runner calls,
-    in this order: :meth:`advance` (a new step begins), :meth:`receive` for every
-    message due at ``t`` with a delay of at least one step, :meth:`estimate` with
-    the local measurement ``x_node[t]`` (it returns ``delta_node[t]``, the value
-    to publish), :meth:`receive` for the zero-delay messages of step ``t``, and
-    :meth:`control`, which returns the commands of the node's actuators.
+    Built by :func:`split`; a runner drives it. A *channel* is one signal of
+    one node, ``(signal, index)``; the node keeps the last ``T + 1`` values of
+    every channel it reads, ``h[l, c]`` = channel ``c`` produced ``l`` steps
+    ago. Per step ``t`` the runner calls, in this order:
+
+    1. :meth:`advance` (every stored value gets one step older);
+    2. :meth:`receive` for every message due at ``t`` with a delay of at least one step;
+    3. :meth:`publish` with the node's measurements (``x_i`` in state feedback, its sensors' ``y`` in output
+       feedback): forms ``v = W y_local + sum_{l,c} P[:, l, c] h[l, c]`` (``delta_i[t]``, or the
+       measurements themselves) and returns it, to be sent on the node's streams;
+    4. :meth:`receive` for the zero-delay messages of step ``t``;
+    5. :meth:`control`: ``u = sum_{l,c} U[:, l, c] h[l, c]``, the node's actuators' commands;
+    6. :meth:`finish`: ``q = sum_{l,c} Q[:, l, c] h[l, c]`` (output feedback's ``beta_i[t+1]``; nothing in
+       state feedback), also to be sent.
 
     Attributes
     ----------
     node : int
         The node (state) index.
-    actuators : tuple of int
-        The actuators this node commands (global indices).
-    sources : tuple of int
-        The nodes whose ``delta`` this node reads, itself included (sorted).
-    delays : tuple of int
-        The delay of each source's stream (``0`` for the node itself).
-    phi_x_row : ndarray, shape (T+1, len(sources))
-        ``Phi_x[tau][node, sources]`` (read-only).
-    phi_u_rows : ndarray, shape (T+1, len(actuators), len(sources))
-        ``Phi_u[tau][actuators, sources]`` (read-only).
+    actuators, sensors : tuple of int
+        The actuators it commands and the measurements it reads (global indices).
+    channels : tuple of (str, int)
+        The channels it stores, ``(signal, index)``; :attr:`sources` and :attr:`delays` align with them
+        (the node itself, delay 0, for its own channels).
+    published, finished : tuple of (str, int)
+        The channels :meth:`publish` and :meth:`finish` produce.
+    measurement_weights, publish_weights, control_weights, finish_weights : ndarray
+        ``W`` (published, sensors), ``P`` (published, T+1, channels), ``U`` (actuators, T+1, channels),
+        ``Q`` (finished, T+1, channels); read-only. They hold the node's rows of the maps and nothing else.
     """
 
-    def __init__(self, *, node: int, actuators: Sequence[int], sources: Sequence[int], delays: Sequence[int],
-                 phi_x_row: np.ndarray, phi_u_rows: np.ndarray) -> None:
+    def __init__(self, *, node: int, actuators: Sequence[int], sensors: Sequence[int],
+                 channels: Sequence[tuple[str, int]], sources: Sequence[int], delays: Sequence[int],
+                 published: Sequence[tuple[str, int]], finished: Sequence[tuple[str, int]],
+                 measurement_weights: np.ndarray, publish_weights: np.ndarray, control_weights: np.ndarray,
+                 finish_weights: np.ndarray) -> None:
         self.node = int(node)
         self.actuators = tuple(int(k) for k in actuators)
+        self.sensors = tuple(int(k) for k in sensors)
+        self.channels = tuple((str(a), int(b)) for a, b in channels)
         self.sources = tuple(int(j) for j in sources)
         self.delays = tuple(int(v) for v in delays)
-        self.phi_x_row = readonly(np.array(phi_x_row, dtype=float))
-        self.phi_u_rows = readonly(np.array(phi_u_rows, dtype=float))
-        self.horizon = self.phi_x_row.shape[0] - 1
-        self._column = {j: c for c, j in enumerate(self.sources)}
-        self._self = self._column[self.node]
+        self.published = tuple((str(a), int(b)) for a, b in published)
+        self.finished = tuple((str(a), int(b)) for a, b in finished)
+        self.measurement_weights = readonly(np.array(measurement_weights, dtype=float))
+        self.publish_weights = readonly(np.array(publish_weights, dtype=float))
+        self.control_weights = readonly(np.array(control_weights, dtype=float))
+        self.finish_weights = readonly(np.array(finish_weights, dtype=float))
+        self._column = {c: k for k, c in enumerate(self.channels)}
+        self._published = [self._column[c] for c in self.published]
+        self._finished = [self._column[c] for c in self.finished]
         self.reset()
 
+    @property
+    def horizon(self) -> int:
+        """The FIR horizon ``T`` (the node keeps ``T + 1`` lags)."""
+        return self.control_weights.shape[1] - 1
+
     def reset(self) -> None:
-        """Forget the past: every estimate before step 0 is zero."""
-        # _hist[l, c] = delta_{sources[c]}[t - l] at the current step t
-        self._hist = np.zeros((max(self.horizon, 1), len(self.sources)))
+        """Forget the past: every value before step 0 is zero."""
+        self._hist = np.zeros((self.horizon + 1, len(self.channels)))
 
     def advance(self) -> None:
-        """Begin a new step: every stored estimate gets one step older."""
+        """Begin a new step: every stored value gets one step older."""
         self._hist[1:] = self._hist[:-1]
         self._hist[0] = 0.0
 
-    def receive(self, source: int, value: float, delay: int) -> None:
-        """Store ``delta_source[t - delay]``, received at step ``t``."""
-        self._hist[delay, self._column[source]] = value
+    def receive(self, channel: tuple[str, int], value: float, delay: int) -> None:
+        """Store ``value``, the channel's value produced ``delay`` steps ago, received now."""
+        self._hist[delay, self._column[channel]] = value
 
-    def estimate(self, x: float) -> float:
-        """``delta_node[t]`` from the local measurement ``x_node[t]`` and the received past estimates."""
-        T = self.horizon
-        value = float(x) - float(np.sum(self.phi_x_row[2:] * self._hist[1:T]))
-        self._hist[0, self._self] = value
-        return value
+    def _combine(self, weights: np.ndarray) -> np.ndarray:
+        return np.einsum("rlc,lc->r", weights, self._hist)
+
+    def publish(self, measurements: Any) -> np.ndarray:
+        """The values of :attr:`published` at this step, from the local measurements (stored and returned)."""
+        values = self.measurement_weights @ np.asarray(measurements, dtype=float) + self._combine(self.publish_weights)
+        self._hist[0, self._published] = values
+        return values
 
     def control(self) -> np.ndarray:
-        """``u[t]`` of the node's actuators (call after the zero-delay messages of the step arrived)."""
-        T = self.horizon
-        return np.einsum("tms,ts->m", self.phi_u_rows[1:], self._hist[:T])
+        """``u[t]`` of the node's actuators (after the zero-delay messages of the step arrived)."""
+        return self._combine(self.control_weights)
+
+    def finish(self) -> np.ndarray:
+        """The values of :attr:`finished` at this step (stored and returned)."""
+        values = self._combine(self.finish_weights)
+        self._hist[0, self._finished] = values
+        return values
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(node={self.node}, actuators={list(self.actuators)}, "
-                f"sources={list(self.sources)}, T={self.horizon})")
+                f"sensors={list(self.sensors)}, channels={len(self.channels)}, T={self.horizon})")
 
 
 @dataclass(frozen=True)
@@ -271,13 +314,13 @@ class DistributedController:
         ``nodes[i]`` is the controller of node (state) ``i``; the runners copy them, so they stay untouched.
     plan : CommunicationPlan
         The message streams between the nodes.
-    n_states, n_inputs, horizon : int
-        The plant's states and inputs, and the FIR horizon ``T``.
+    n_measurements, n_inputs, horizon : int
+        Length of the measurement (the state in state feedback) and of ``u``, and the FIR horizon ``T``.
     """
 
     nodes: tuple[NodeController, ...]
     plan: CommunicationPlan
-    n_states: int
+    n_measurements: int
     n_inputs: int
     horizon: int
 
@@ -318,75 +361,84 @@ def _hops(graph: Any, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     C = sp.csr_array(sp.csr_array(graph) != 0, dtype=bool)
     keys = rows.astype(np.int64) * n + cols
     hops = np.where(rows == cols, 0, -1)
-    reach = sp.identity(n, dtype=bool, format="csr")
+    reach = sp.csr_array(sp.identity(n, dtype=bool, format="csr"))
     k = 0
     while (hops < 0).any() and k < n:
         k += 1
         grown = sp.csr_array((reach + reach @ C) != 0, dtype=bool)
         if grown.nnz == reach.nnz:
             break  # nothing new is reachable
-        reach = grown.tocoo()
-        new = np.isin(keys, reach.row.astype(np.int64) * n + reach.col) & (hops < 0)
+        coo = grown.tocoo()
+        new = np.isin(keys, coo.row.astype(np.int64) * n + coo.col) & (hops < 0)
         hops[new] = k
         reach = grown
     return hops
 
 
-def _actuator_nodes(system: LTISystem, actuator_nodes: Any) -> np.ndarray:
-    n, m = system.n_states, system.n_inputs
-    if actuator_nodes is None:
-        B2 = np.abs(system.dense("B2")) if not system.is_sparse else abs(sp.csc_array(system.B2))
-        if sp.issparse(B2):
-            return np.array([int(B2[:, [k]].toarray().argmax()) for k in range(m)], dtype=int)
-        return np.argmax(B2, axis=0).astype(int)
+def _owners(matrix: Any, given: Any, *, axis: int, n_nodes: int, name: str, what: str) -> np.ndarray:
+    """The node of each column (``axis=0``, actuators of B2) or row (``axis=1``, sensors of C2)."""
+    size = matrix.shape[1 - axis]
+    if given is None:
+        dense = np.abs(np.asarray(matrix.toarray() if sp.issparse(matrix) else matrix, dtype=float))
+        return np.argmax(dense, axis=axis).astype(int) if size else np.zeros(0, dtype=int)
     try:
-        owners = np.asarray(actuator_nodes)
+        owners = np.asarray(given)
     except (TypeError, ValueError):
         owners = np.array([None])
-    if owners.shape != (m,) or owners.dtype.kind not in "iu" or (m and (owners.min() < 0 or owners.max() >= n)):
+    if owners.shape != (size,) or owners.dtype.kind not in "iu" or (size and (owners.min() < 0 or
+                                                                             owners.max() >= n_nodes)):
         raise InvalidValueError(
-            f"actuator_nodes must give, for each of the {m} actuators, the node (0..{n - 1}) that commands it; "
-            f"got {actuator_nodes!r}. Pass a sequence of {m} integers, or None to use the largest |B2| entry."
+            f"{name} must give, for each of the {size} {what}, the node (0..{n_nodes - 1}) that owns it; got "
+            f"{given!r}. Pass a sequence of {size} integers, or None to use the largest entry of "
+            f"{'B2' if axis == 0 else 'C2'}."
         )
     return owners.astype(int)
 
 
-def _check_arguments(controller: Any, system: Any, locality: Any) -> None:
-    if isinstance(controller, SLSOutputFeedbackController):
-        raise NotSupportedError(
-            "split handles SLS state-feedback controllers; an SLSOutputFeedbackController cannot be split yet. "
-            "Design a state-feedback controller (a plant with state_feedback=True) to split it."
-        )
-    if not isinstance(controller, SLSStateFeedbackController):
+def _check_arguments(controller: Any, system: Any, locality: Any) -> bool:
+    """Typed errors for what cannot be split; returns whether it is state feedback."""
+    state = isinstance(controller, SLSStateFeedbackController)
+    if not state and not isinstance(controller, SLSOutputFeedbackController):
         raise InvalidTypeError(
-            f"split needs an SLSStateFeedbackController (result.controller of a localized SLS design); got "
-            f"{type(controller).__name__}. Only the FIR realization of SLS maps can be cut into node rows."
+            f"split needs an SLSStateFeedbackController or SLSOutputFeedbackController (result.controller of a "
+            f"localized SLS design); got {type(controller).__name__}. Only the FIR realization of SLS maps can be "
+            "cut into node rows."
         )
     if not isinstance(system, LTISystem):
         raise InvalidTypeError(f"system must be the LTISystem the controller was designed for; got "
                                f"{type(system).__name__}.")
-    if not system.state_feedback:
-        raise InvalidValueError("system is an output-feedback plant, but the controller is state feedback; pass "
-                                "the state-feedback plant it was designed for.")
-    if (system.n_states, system.n_inputs) != (controller.n_measurements, controller.n_controls):
+    if state != bool(system.state_feedback):
+        plant, ours = ("an output-feedback", "state") if state else ("a state-feedback", "output")
+        raise InvalidValueError(f"system is {plant} plant, but the controller is {ours} feedback; pass the plant "
+                                "it was designed for.")
+    if state:
+        ours = (controller.n_measurements, controller.n_controls)
+        theirs, names = (system.n_states, system.n_inputs), ("n_states", "n_inputs")
+    else:
+        ours = (controller.n_states_plant, controller.n_measurements, controller.n_controls)
+        theirs, names = (system.n_states, system.n_outputs, system.n_inputs), ("n_states", "n_outputs", "n_inputs")
+    if ours != theirs:
         raise DimensionError(
-            f"the controller reads {controller.n_measurements} states and commands {controller.n_controls} "
-            f"inputs, but the system has n_states={system.n_states} and n_inputs={system.n_inputs}; pass the "
-            "system the controller was designed for."
+            f"the controller is built for {', '.join(f'{k}={v}' for k, v in zip(names, ours))}, but the system "
+            f"has {', '.join(f'{k}={v}' for k, v in zip(names, theirs))}; pass the system it was designed for."
+        )
+    if not state and (sp.csr_array(controller.D22).count_nonzero() or np.any(np.asarray(system.dense("D22")))):
+        raise NotSupportedError(
+            "split handles output feedback with D22 = 0 only: with D22 != 0 every command depends on every "
+            "other through (I + Phi_uy[0] D22)^-1, which no node can form alone."
         )
     if not isinstance(locality, Locality):
         raise InvalidTypeError(f"locality must be the slspy.sls.Locality of the design; got "
                                f"{type(locality).__name__}.")
+    return state
 
 
 def _check_localized(name: str, taps: list[sp.coo_array], support: list[Any], locality: Locality) -> None:
-    """Raise when a tap has a non-zero entry outside the locality's support (taps 1..T)."""
-    for tau in range(1, len(taps)):
-        coo = taps[tau]
+    """Raise when a tap has a non-zero entry outside the locality's support."""
+    for tau, coo in enumerate(taps):
         if coo.nnz == 0:
             continue
-        allowed = sp.csr_array(support[tau])
-        inside = np.asarray(allowed[coo.row, coo.col]).ravel().astype(bool)
+        inside = np.asarray(sp.csr_array(support[tau])[coo.row, coo.col]).ravel().astype(bool)
         if not inside.all():
             k = int(np.flatnonzero(~inside)[0])
             raise InvalidValueError(
@@ -397,38 +449,70 @@ def _check_localized(name: str, taps: list[sp.coo_array], support: list[Any], lo
             )
 
 
-def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = None) -> DistributedController:
-    """Cut a localized SLS state-feedback controller into one controller per node, with its communication plan.
+def _state_feedback_terms(controller: Any, owners: np.ndarray):
+    """(target, kind, row, signal, index, lag, coefficient) of every entry a node uses, state feedback."""
+    tx, tu = _taps(controller.phi_x), _taps(controller.phi_u)
+    T = controller.horizon
+    for tau in range(2, T + 1):  # delta_i[t] = x_i[t] - sum Phi_x[tau] delta[t+1-tau]
+        c = tx[tau]
+        yield c.row, "publish", np.zeros_like(c.row), "delta", c.col, tau - 1, -c.data
+    for tau in range(1, T + 1):  # u[t] = sum Phi_u[tau] delta[t+1-tau]
+        c = tu[tau]
+        yield owners[c.row], "control", c.row, "delta", c.col, tau - 1, c.data
+
+
+def _output_feedback_terms(controller: Any, owners: np.ndarray):
+    """The same for output feedback (D22 = 0)."""
+    txx, tux, txy, tuy = (_taps(getattr(controller, k)) for k in ("phi_xx", "phi_ux", "phi_xy", "phi_uy"))
+    T = controller.horizon
+    for tau in range(1, T + 1):  # u[t] = sum Phi_ux[tau] beta[t+1-tau] (beta[t+1-tau] formed at step t-tau)
+        c = tux[tau]
+        yield owners[c.row], "control", c.row, "beta", c.col, tau, c.data
+    for tau in range(0, T + 1):  # + sum Phi_uy[tau] y[t-tau]
+        c = tuy[tau]
+        yield owners[c.row], "control", c.row, "y", c.col, tau, c.data
+    for tau in range(2, T + 1):  # beta_i[t+1] = -sum Phi_xx[tau] beta[t+2-tau] (formed at step t+1-tau)
+        c = txx[tau]
+        yield c.row, "finish", np.zeros_like(c.row), "beta", c.col, tau - 1, -c.data
+    for tau in range(1, T + 1):  # - sum Phi_xy[tau] y[t+1-tau]
+        c = txy[tau]
+        yield c.row, "finish", np.zeros_like(c.row), "y", c.col, tau - 1, -c.data
+
+
+def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = None,
+          sensor_nodes: Any = None) -> DistributedController:
+    """Cut a localized SLS controller into one controller per node, with its communication plan.
 
     Parameters
     ----------
-    controller : SLSStateFeedbackController
+    controller : SLSStateFeedbackController or SLSOutputFeedbackController
         The controller of a design solved with ``locality`` (``result.controller``); dense or sparse maps.
+        Output feedback needs ``D22 = 0``.
     system : LTISystem
-        The state-feedback plant it was designed for; its states are the nodes.
+        The plant it was designed for; its states are the nodes.
     locality : slspy.sls.Locality
-        The design's locality. Every non-zero of ``Phi_x[tau]``, ``Phi_u[tau]`` (``tau >= 1``) must lie in
-        its supports, so that every message follows ``d``, ``comm_speed`` and ``act_delay``.
-    actuator_nodes : sequence of int, optional
-        The node that commands each actuator; default: the state with the largest ``|B2[:, k]|``.
+        The design's locality. Every non-zero of the maps must lie in its supports, so that every message
+        follows ``d``, ``comm_speed`` and ``act_delay``.
+    actuator_nodes, sensor_nodes : sequence of int, optional
+        The node that owns each actuator (sensor); default: the state with the largest ``|B2[:, k]|``
+        (``|C2[s, :]|``). In state feedback node ``i`` measures state ``i``.
 
     Returns
     -------
     DistributedController
-        The nodes (each holding only its own rows of the maps, on the columns it reads) and the plan.
+        The nodes (each holding only its own rows of the maps, on the channels it reads) and the plan.
 
     Raises
     ------
     InvalidTypeError
-        ``controller`` is not an SLS state-feedback controller, ``system`` not an LTISystem, ``locality``
-        not a Locality.
+        ``controller`` is not an SLS controller, ``system`` not an LTISystem, ``locality`` not a Locality.
     NotSupportedError
-        An SLS output-feedback controller (not implemented).
+        Output feedback with ``D22 != 0``.
     DimensionError
         The system's sizes do not match the controller's.
     InvalidValueError
-        The maps leave the locality's supports (the controller is not localized by it), the system is output
-        feedback, or ``actuator_nodes`` is malformed.
+        The maps leave the locality's supports (the controller is not localized by it), the plant is of the
+        other kind (state / output feedback), or ``actuator_nodes`` / ``sensor_nodes`` is malformed.
 
     Examples
     --------
@@ -441,102 +525,120 @@ def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = 
     >>> network = split(result.controller, plant, locality=locality)
     >>> network.plan.messages_per_step
     34
+    >>> [(m.source, m.signal, m.delay, m.hops) for m in network.plan.incoming(0)]
+    [(1, 'delta', 1, 1), (2, 'delta', 1, 2)]
     >>> run_in_process(network, [[1.0] * 10]).u.shape
     (1, 10)
     """
-    _check_arguments(controller, system, locality)
+    state = _check_arguments(controller, system, locality)
     n, m, T = system.n_states, system.n_inputs, controller.horizon
-    owners = _actuator_nodes(system, actuator_nodes)
+    act_owner = _owners(system.B2, actuator_nodes, axis=0, n_nodes=n, name="actuator_nodes", what="actuators")
     support = locality.sparse_support(system, T)
-    tx, tu = _taps(controller.phi_x), _taps(controller.phi_u)
-    _check_localized("Phi_x", tx, support["x"], locality)
-    _check_localized("Phi_u", tu, support["u"], locality)
-    # every entry a node uses: (node, column, tau, kind, local row) with kind 0 = Phi_x row, 1 = Phi_u row
-    node_of, col_of, tau_of, kind_of, row_of, val_of = [], [], [], [], [], []
-    for kind, taps, first in ((0, tx, 2), (1, tu, 1)):
-        for tau in range(first, T + 1):
-            coo = taps[tau]
-            rows = coo.row.astype(int)
-            node_of.append(rows if kind == 0 else owners[rows])
-            col_of.append(coo.col.astype(int))
-            tau_of.append(np.full(coo.nnz, tau))
-            kind_of.append(np.full(coo.nnz, kind))
-            row_of.append(rows)
-            val_of.append(coo.data.astype(float))
-    cat = (lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype))  # noqa: E731
-    node_a, col_a, tau_a = cat(node_of, int), cat(col_of, int), cat(tau_of, int)
-    kind_a, row_a, val_a = cat(kind_of, int), cat(row_of, int), cat(val_of, float)
-    graph = system.A if locality.graph is None else locality.graph
-    order = np.lexsort((tau_a, col_a, node_a))
-    node_a, col_a, tau_a, kind_a, row_a, val_a = (a[order] for a in (node_a, col_a, tau_a, kind_a, row_a, val_a))
-    bounds = np.searchsorted(node_a, np.arange(n + 1))
-    actuators_of = [np.flatnonzero(owners == i) for i in range(n)]
-    nodes, streams = [], []
+    if state:
+        if sensor_nodes is not None:
+            raise InvalidValueError("sensor_nodes is for output feedback; in state feedback node i measures x_i.")
+        sens_owner = np.arange(n)
+        names = {"x": "phi_x", "u": "phi_u"}
+    else:
+        sens_owner = _owners(system.C2, sensor_nodes, axis=1, n_nodes=n, name="sensor_nodes", what="sensors")
+        names = {"xx": "phi_xx", "ux": "phi_ux", "xy": "phi_xy", "uy": "phi_uy"}
+    for key, attribute in names.items():
+        _check_localized(f"Phi_{key}", _taps(getattr(controller, attribute)), support[key], locality)
+    # the node that produces each channel: delta_j and beta_j at node j, y_s at the sensor's node
+    producer = {"delta": np.arange(n), "beta": np.arange(n), "y": sens_owner}
+    terms = _state_feedback_terms(controller, act_owner) if state else _output_feedback_terms(controller, act_owner)
+    parts = [tuple(np.broadcast_to(np.asarray(a), np.shape(term[0])) for a in term) for term in terms]
+    columns = list(zip(*parts)) if parts else [[] for _ in range(7)]
+    target, kind, row, signal, index, lag, value = (np.concatenate(c) if len(c) else np.zeros(0) for c in columns)
+    target, row, index, lag = (np.asarray(a, dtype=int) for a in (target, row, index, lag))
+    value = np.asarray(value, dtype=float)
+    published_signal = "delta" if state else "y"
+    nodes, streams = [], {}
     for i in range(n):
-        lo, hi = bounds[i], bounds[i + 1]
-        cols, taus = col_a[lo:hi], tau_a[lo:hi]
-        sources = np.union1d(cols, [i]).astype(int)
-        delays = np.zeros(len(sources), dtype=int)
-        for c, j in enumerate(sources):
-            if j != i:
-                delays[c] = int(taus[cols == j].min()) - 1
-        position = {int(j): c for c, j in enumerate(sources)}
-        acts = actuators_of[i]
-        act_pos = {int(k): r for r, k in enumerate(acts)}
-        fx = np.zeros((T + 1, len(sources)))
-        fu = np.zeros((T + 1, len(acts), len(sources)))
-        for c, t, kd, r, v in zip(cols, taus, kind_a[lo:hi], row_a[lo:hi], val_a[lo:hi]):
-            if kd == 0:
-                fx[t, position[int(c)]] = v
+        mine = np.flatnonzero(target == i)
+        acts = np.flatnonzero(act_owner == i)
+        sensors = np.array([i]) if state else np.flatnonzero(sens_owner == i)
+        own_pub = [(published_signal, i)] if state else [("y", int(s)) for s in sensors]
+        own_fin = [] if state else [("beta", i)]
+        needed: dict[tuple[str, int], int] = {}
+        for k in mine:
+            channel = (str(signal[k]), int(index[k]))
+            needed[channel] = min(needed.get(channel, T + 1), int(lag[k]))
+        channels = sorted(set(own_pub) | set(own_fin) | set(needed))
+        col = {c: k for k, c in enumerate(channels)}
+        sources = [int(producer[c[0]][c[1]]) for c in channels]
+        delays = [0 if sources[k] == i else needed[c] for k, c in enumerate(channels)]
+        act_row = {int(a): r for r, a in enumerate(acts)}
+        W = np.zeros((len(own_pub), len(sensors)))
+        if not state:
+            W[np.arange(len(sensors)), np.arange(len(sensors))] = 1.0  # y is published as measured
+        else:
+            W[0, 0] = 1.0
+        P = np.zeros((len(own_pub), T + 1, len(channels)))
+        U = np.zeros((len(acts), T + 1, len(channels)))
+        Q = np.zeros((len(own_fin), T + 1, len(channels)))
+        for k in mine:
+            c = col[(str(signal[k]), int(index[k]))]
+            if kind[k] == "publish":
+                P[0, lag[k], c] += value[k]
+            elif kind[k] == "control":
+                U[act_row[int(row[k])], lag[k], c] += value[k]
             else:
-                fu[t, act_pos[int(r)], position[int(c)]] = v
-        nodes.append(NodeController(node=i, actuators=acts, sources=sources, delays=delays, phi_x_row=fx,
-                                    phi_u_rows=fu))
-        streams.extend((int(j), i, int(delays[c])) for c, j in enumerate(sources) if j != i)
-    src = np.array([s[0] for s in streams], dtype=int)
-    dst = np.array([s[1] for s in streams], dtype=int)
-    hops = _hops(graph, dst, src)
-    messages = tuple(Message(source=s, target=t, signal=DELTA, delay=dl, hops=int(h))
-                     for (s, t, dl), h in zip(streams, hops))
-    plan = CommunicationPlan(n_nodes=n, messages=messages, actuator_nodes=tuple(int(k) for k in owners),
-                             d=locality.d, comm_speed=locality.comm_speed, act_delay=locality.act_delay)
-    return DistributedController(nodes=tuple(nodes), plan=plan, n_states=n, n_inputs=m, horizon=T)
+                Q[0, lag[k], c] += value[k]
+        nodes.append(NodeController(node=i, actuators=acts, sensors=sensors, channels=channels, sources=sources,
+                                    delays=delays, published=own_pub, finished=own_fin, measurement_weights=W,
+                                    publish_weights=P, control_weights=U, finish_weights=Q))
+        for k, c in enumerate(channels):
+            if sources[k] != i:
+                streams[(sources[k], i, c[0], c[1])] = delays[k]
+    keys = sorted(streams, key=lambda s: (s[1], s[0], SIGNALS.index(s[2]), s[3]))
+    graph = system.A if locality.graph is None else locality.graph
+    hops = _hops(graph, np.array([s[1] for s in keys], dtype=int), np.array([s[0] for s in keys], dtype=int))
+    messages = tuple(Message(source=s, target=t, signal=g, index=x, delay=streams[(s, t, g, x)], hops=int(h))
+                     for (s, t, g, x), h in zip(keys, hops))
+    plan = CommunicationPlan(n_nodes=n, messages=messages, actuator_nodes=tuple(int(k) for k in act_owner),
+                             sensor_nodes=tuple(int(k) for k in sens_owner), d=locality.d,
+                             comm_speed=locality.comm_speed, act_delay=locality.act_delay)
+    n_measurements = n if state else system.n_outputs
+    return DistributedController(nodes=tuple(nodes), plan=plan, n_measurements=n_measurements, n_inputs=m,
+                                 horizon=T)
 
 
 # -- runners -------------------------------------------------------------------------------------
 
 
-def _check_run(network: Any, x: Any) -> np.ndarray:
+def _check_run(network: Any, y: Any) -> np.ndarray:
     if not isinstance(network, DistributedController):
         raise InvalidTypeError(f"the runner needs the DistributedController that split() returns; got "
                                f"{type(network).__name__}.")
-    x = as_signal(x, "x", vector=False)
-    if x.shape[1] != network.n_states:
-        raise DimensionError(f"x must be (steps, {network.n_states}), one state vector per row; got {x.shape}.")
-    if not np.isfinite(x).all():
-        raise InvalidValueError("x must be finite; it has NaN or inf entries.")
-    return x
+    y = as_signal(y, "y", vector=False)
+    if y.shape[1] != network.n_measurements:
+        raise DimensionError(f"y must be (steps, {network.n_measurements}), one measurement (the state in state "
+                             f"feedback) per row; got {y.shape}.")
+    if not np.isfinite(y).all():
+        raise InvalidValueError("y must be finite; it has NaN or inf entries.")
+    return y
 
 
-def run_in_process(network: DistributedController, x: Any) -> NodeRun:
-    """Run every node in this process on the state trajectory ``x``, with explicit, delayed message passing.
+def run_in_process(network: DistributedController, y: Any) -> NodeRun:
+    """Run every node in this process on the measurements ``y``, with explicit, delayed message passing.
 
-    Each step, every node advances, receives the messages due (produced ``delay`` steps earlier), forms its
-    estimate from its own measurement ``x[t, node]``, publishes it on its outgoing streams (a zero-delay
-    stream is delivered within the step, the others are queued), and commands its actuators. A node never
-    sees another node's state.
+    Each step every node advances, receives the messages due (produced ``delay`` steps earlier), publishes
+    what it forms from its own measurements (a zero-delay stream is delivered within the step, the others are
+    queued), commands its actuators and forms the rest of its state (output feedback's ``beta``), which is
+    queued too. A node never sees another node's measurement or state but through messages.
 
     Parameters
     ----------
     network : DistributedController
         From :func:`split` (left untouched: the runner works on copies of its nodes).
-    x : array_like, shape (steps, n_states)
-        The measured states, one row per step.
+    y : array_like, shape (steps, n_measurements)
+        The measurements, one row per step (the state ``x`` for state feedback).
 
     Returns
     -------
     NodeRun
-        ``u`` (steps, n_inputs), equal to the central controller's ``output`` on the same ``x``, and the
+        ``u`` (steps, n_inputs), equal to the central controller's ``output`` on the same ``y``, and the
         messages delivered per step.
 
     Examples
@@ -550,31 +652,42 @@ def run_in_process(network: DistributedController, x: Any) -> NodeRun:
     >>> run.u.shape, run.delivered.tolist()
     ((5, 6), [0, 18, 18, 18, 18])
     """
-    x = _check_run(network, x)
+    y = _check_run(network, y)
     nodes = [copy.deepcopy(node) for node in network.nodes]
     for node in nodes:
         node.reset()
-    outgoing = [network.plan.outgoing(i) for i in range(network.n_states)]
-    queue: dict[int, list[tuple[int, int, int, float]]] = defaultdict(list)  # due step -> messages
-    u = np.zeros((x.shape[0], network.n_inputs))
-    delivered = np.zeros(x.shape[0], dtype=int)
-    for t in range(x.shape[0]):
+    outgoing: list[dict[tuple[str, int], list[Message]]] = [defaultdict(list) for _ in nodes]
+    for message in network.plan.messages:
+        outgoing[message.source][(message.signal, message.index)].append(message)
+    queue: dict[int, list[tuple[Message, float]]] = defaultdict(list)  # due step -> messages
+    u = np.zeros((y.shape[0], network.n_inputs))
+    delivered = np.zeros(y.shape[0], dtype=int)
+
+    def send(node: NodeController, channels: tuple[tuple[str, int], ...], values: np.ndarray, t: int,
+             now: list[tuple[Message, float]]) -> None:
+        for channel, value in zip(channels, values):
+            for message in outgoing[node.node][channel]:
+                (now if message.delay == 0 else queue[t + message.delay]).append((message, float(value)))
+
+    def deliver(items: list[tuple[Message, float]], t: int) -> None:
+        for message, value in items:
+            nodes[message.target].receive((message.signal, message.index), value, message.delay)
+            delivered[t] += 1
+
+    for t in range(y.shape[0]):
         for node in nodes:
             node.advance()
-        for target, source, delay, value in queue.pop(t, []):
-            nodes[target].receive(source, value, delay)
-            delivered[t] += 1
-        now = []
+        deliver(queue.pop(t, []), t)
+        now: list[tuple[Message, float]] = []
         for node in nodes:
-            value = node.estimate(x[t, node.node])
-            for message in outgoing[node.node]:
-                item = (message.target, message.source, message.delay, value)
-                (now if message.delay == 0 else queue[t + message.delay]).append(item)
-        for target, source, delay, value in now:
-            nodes[target].receive(source, value, delay)
-            delivered[t] += 1
+            send(node, node.published, node.publish(y[t, list(node.sensors)]), t, now)
+        deliver(now, t)
+        late: list[tuple[Message, float]] = []
         for node in nodes:
             u[t, list(node.actuators)] = node.control()
+            send(node, node.finished, node.finish(), t, late)
+        if late:  # split never plans it: finish() values are first used a step later
+            raise NodeProcessError("a value formed after the commands was planned with delay 0.")
     return NodeRun(u=readonly(u), delivered=readonly(delivered))
 
 
@@ -587,22 +700,32 @@ def _receive(conn: Any, timeout: float, what: str) -> Any:
 _WIRE = struct.Struct("<qd")  # a message on a pipe: the step that produced the value, and the value
 
 
-def _node_main(node: NodeController, control: Any, inbox: list[tuple[int, int, Any]],
-               outbox: list[Any], timeout: float) -> None:
+def _node_main(node: NodeController, control: Any, inbox: list[tuple[Message, Any]],
+               outbox: list[tuple[Message, Any]], timeout: float) -> None:
     """The loop of one node process: runs the chunks of steps the parent sends, talks to its peers over pipes."""
-    delayed = [(s, d, c) for s, d, c in inbox if d > 0]
-    instant = [(s, d, c) for s, d, c in inbox if d == 0]
+    delayed = [(m, c) for m, c in inbox if m.delay > 0]
+    instant = [(m, c) for m, c in inbox if m.delay == 0]
+    links: dict[tuple[str, int], list[Any]] = defaultdict(list)
+    for message, conn in outbox:
+        links[(message.signal, message.index)].append(conn)
 
-    def read(group: list[tuple[int, int, Any]], t: int) -> None:
-        for source, delay, conn in group:
-            if t < delay:
+    def read(group: list[tuple[Message, Any]], t: int) -> None:
+        for message, conn in group:
+            if t < message.delay:
                 continue  # nothing was produced before step 0
             if not conn.poll(timeout):
-                raise TimeoutError(f"no message from node {source} within {timeout:g} s at step {t}")
+                raise TimeoutError(f"no {message.signal}[{message.index}] from node {message.source} within "
+                                   f"{timeout:g} s at step {t}")
             step, value = _WIRE.unpack(conn.recv_bytes())
-            if step != t - delay:
-                raise RuntimeError(f"node {source} sent step {step}, expected {t - delay}")
-            node.receive(source, value, delay)
+            if step != t - message.delay:
+                raise RuntimeError(f"node {message.source} sent step {step}, expected {t - message.delay}")
+            node.receive((message.signal, message.index), value, message.delay)
+
+    def write(channels: tuple[tuple[str, int], ...], values: np.ndarray, t: int) -> None:
+        for channel, value in zip(channels, values):
+            packet = _WIRE.pack(t, float(value))
+            for conn in links[channel]:
+                conn.send_bytes(packet)
 
     try:
         node.reset()
@@ -610,17 +733,16 @@ def _node_main(node: NodeController, control: Any, inbox: list[tuple[int, int, A
             command = _receive(control, timeout, "command from the parent")
             if command[0] == "stop":
                 break
-            _, first, x_local = command
-            u = np.zeros((len(x_local), len(node.actuators)))
-            for k, x_t in enumerate(x_local):
+            _, first, y_local = command
+            u = np.zeros((len(y_local), len(node.actuators)))
+            for k, y_t in enumerate(y_local):
                 t = first + k
                 node.advance()
                 read(delayed, t)
-                packet = _WIRE.pack(t, node.estimate(x_t))
-                for conn in outbox:
-                    conn.send_bytes(packet)
+                write(node.published, node.publish(y_t), t)
                 read(instant, t)
                 u[k] = node.control()
+                write(node.finished, node.finish(), t)
             control.send(("u", first, u))
     except BaseException:  # report anything to the parent, then exit
         try:
@@ -628,7 +750,7 @@ def _node_main(node: NodeController, control: Any, inbox: list[tuple[int, int, A
         except (OSError, EOFError, ValueError):
             pass
     finally:
-        for conn in [control, *outbox, *(c for _, _, c in inbox)]:
+        for conn in [control, *(c for _, c in outbox), *(c for _, c in inbox)]:
             conn.close()
 
 
@@ -652,12 +774,12 @@ def _stop(processes: list[Any], parents: list[Any], child_ends: list[Any], *, gr
         conn.close()
 
 
-def run_in_processes(network: DistributedController, x: Any, *, start_method: str = "spawn",
+def run_in_processes(network: DistributedController, y: Any, *, start_method: str = "spawn",
                      timeout: float = 30.0, chunk: int = 256) -> NodeRun:
     """Run every node in its own OS process, the nodes connected by pipes as the plan says.
 
     One :func:`multiprocessing.Pipe` per message stream links two node processes directly; the parent only
-    hands each node its measurements ``x[t, node]`` (``chunk`` steps at a time) and collects its commands.
+    hands each node its measurements (``chunk`` steps at a time) and collects its commands.
     Within a chunk the nodes run on their own, each blocking only on the messages it needs, so a node can run
     at most ``chunk`` steps ahead of another: a stream never holds more than ``chunk + delay`` messages of 16
     bytes, which stay below a pipe's buffer, so no send blocks and the network cannot deadlock. A message
@@ -670,8 +792,8 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
     ----------
     network : DistributedController
         From :func:`split`.
-    x : array_like, shape (steps, n_states)
-        The measured states, one row per step.
+    y : array_like, shape (steps, n_measurements)
+        The measurements, one row per step (the state ``x`` for state feedback).
     start_method : {"spawn", "forkserver", "fork"}, default "spawn"
         How the processes start (see :mod:`multiprocessing`). ``"spawn"`` re-imports slspy in every node
         (seconds each); ``"fork"`` is fast where it is safe (a process without threads).
@@ -690,7 +812,7 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
     NodeProcessError
         A node failed (its traceback is in the message), stopped answering within ``timeout``, or died.
     """
-    x = _check_run(network, x)
+    y = _check_run(network, y)
     timeout = as_positive_float(timeout, "timeout")
     chunk = as_count(chunk, "chunk", minimum=1)
     if chunk > 2048:  # 2048 + T messages of 16 bytes (plus headers) stay below Linux's 64 KiB pipe buffer
@@ -699,9 +821,9 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
     if start_method not in methods:
         raise InvalidValueError(f"start_method must be one of {methods}; got {start_method!r}.")
     ctx = multiprocessing.get_context(start_method)
-    n, steps = network.n_states, x.shape[0]
-    inbox: list[list[tuple[int, int, Any]]] = [[] for _ in range(n)]
-    outbox: list[list[Any]] = [[] for _ in range(n)]
+    n, steps = len(network.nodes), y.shape[0]
+    inbox: list[list[tuple[Message, Any]]] = [[] for _ in range(n)]
+    outbox: list[list[tuple[Message, Any]]] = [[] for _ in range(n)]
     child_ends: list[Any] = []
     parents: list[Any] = []
     processes: list[Any] = []
@@ -710,8 +832,8 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
     try:
         for message in network.plan.messages:
             reader, writer = ctx.Pipe(duplex=False)
-            inbox[message.target].append((message.source, message.delay, reader))
-            outbox[message.source].append(writer)
+            inbox[message.target].append((message, reader))
+            outbox[message.source].append((message, writer))
             child_ends += [reader, writer]
             delivered[message.delay:] += 1  # the node reads this stream at every step from t = delay on
         for i, node in enumerate(network.nodes):
@@ -728,7 +850,7 @@ def run_in_processes(network: DistributedController, x: Any, *, start_method: st
         for first in range(0, steps, chunk):
             last = min(first + chunk, steps)
             for i, parent in enumerate(parents):
-                parent.send(("run", first, x[first:last, i].copy()))
+                parent.send(("run", first, y[first:last, list(network.nodes[i].sensors)].copy()))
             waiting = dict(zip(parents, range(n)))
             while waiting:  # answers in any order, so that the first failure is reported at once
                 ready = wait(list(waiting), timeout)
