@@ -889,7 +889,8 @@ def plot_plan(plan: CommunicationPlan, *, path: str | os.PathLike | None = None,
     """Draw a :class:`CommunicationPlan`: the nodes on a line, every stream an arc, and the counts per node.
 
     Top: nodes ``0..n-1`` left to right (actuated nodes filled); a stream from ``source`` to ``target`` is an
-    arrow above the line when it goes right, below when it goes left, coloured by its delay. Bottom: the
+    arrow above the line when it goes right, below when it goes left, coloured by its delay (measurements
+    ``y`` dashed). Bottom: the
     messages each node sends and receives per step. matplotlib is imported here, and the figure uses the Agg
     canvas (no window, no pyplot state), as :mod:`slspy.plotting` does.
 
@@ -932,9 +933,11 @@ def plot_plan(plan: CommunicationPlan, *, path: str | os.PathLike | None = None,
     cmap = colormaps["viridis"]
     colour = {d: cmap(k / max(len(delays) - 1, 1)) for k, d in enumerate(delays)}
     reach = max([abs(m.source - m.target) for m in plan.messages], default=1)
+    style = {"delta": "-", "beta": "-", "y": "--"}  # measurements dashed, internal state solid
     for m in plan.messages:
         arc = FancyArrowPatch((m.source, 0.0), (m.target, 0.0), arrowstyle="-|>", mutation_scale=8,
-                              connectionstyle="arc3,rad=-0.5", color=colour[m.delay],
+                              connectionstyle=f"arc3,rad={-0.42 if m.signal == 'y' else -0.5}",
+                              color=colour[m.delay], linestyle=style[m.signal],
                               linewidth=0.9, alpha=0.8, shrinkA=7, shrinkB=7)
         top.add_patch(arc)
     actuated = set(plan.actuator_nodes)
@@ -944,6 +947,8 @@ def plot_plan(plan: CommunicationPlan, *, path: str | os.PathLike | None = None,
         top.text(i, 0.0, str(i), ha="center", va="center", fontsize="x-small", zorder=4)
     for d in delays:
         top.plot([], [], color=colour[d], label=f"delay {d}")
+    for signal in sorted({m.signal for m in plan.messages}, key=SIGNALS.index):
+        top.plot([], [], color="grey", linestyle=style[signal], label=f"signal {signal}")
     span = 0.25 * reach + 0.4  # an arc3 arc with rad 0.5 rises a quarter of its length
     top.set_xlim(-0.7, n - 0.3)
     top.set_ylim(-span, span)
