@@ -554,10 +554,15 @@ def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = 
     value = np.asarray(value, dtype=float)
     published_signal = "delta" if state else "y"
     nodes, streams = [], {}
+    def groups(owner: np.ndarray) -> list[np.ndarray]:
+        """``groups(owner)[i]`` = the positions whose owner is node ``i`` (one sort, not a scan per node)."""
+        order = np.argsort(owner, kind="stable")
+        return np.split(order, np.searchsorted(owner[order], np.arange(1, n)))
+
+    entries_of, actuators_of = groups(target), groups(act_owner)
+    sensors_of = [np.array([i]) for i in range(n)] if state else groups(sens_owner)
     for i in range(n):
-        mine = np.flatnonzero(target == i)
-        acts = np.flatnonzero(act_owner == i)
-        sensors = np.array([i]) if state else np.flatnonzero(sens_owner == i)
+        mine, acts, sensors = entries_of[i], actuators_of[i], sensors_of[i]
         own_pub = [(published_signal, i)] if state else [("y", int(s)) for s in sensors]
         own_fin = [] if state else [("beta", i)]
         needed: dict[tuple[str, int], int] = {}
