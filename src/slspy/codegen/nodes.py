@@ -187,8 +187,11 @@ class CommunicationPlan:
         return np.array([sum(1 for m in self.messages if m.delay <= t) for t in range(int(steps))], dtype=int)
 
     def counts(self) -> dict[str, Any]:
-        """Message counts: ``"per_step"``, ``"sent"`` / ``"received"`` per node (arrays), and per
-        ``"signal"``, ``"delay"`` and ``"hops"`` (dicts)."""
+        """Message counts per step: in all, per node and per signal, delay and hops.
+
+        Returns ``{"per_step": int, "sent": array, "received": array (per node), "by_signal": dict,
+        "by_delay": dict, "by_hops": dict}``.
+        """
         sent = np.zeros(self.n_nodes, dtype=int)
         received = np.zeros(self.n_nodes, dtype=int)
         by: dict[str, dict[Any, int]] = {"signal": defaultdict(int), "delay": defaultdict(int),
@@ -553,12 +556,13 @@ def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = 
     target, row, index, lag = (np.asarray(a, dtype=int) for a in (target, row, index, lag))
     value = np.asarray(value, dtype=float)
     published_signal = "delta" if state else "y"
-    nodes, streams = [], {}
+
     def groups(owner: np.ndarray) -> list[np.ndarray]:
         """``groups(owner)[i]`` = the positions whose owner is node ``i`` (one sort, not a scan per node)."""
         order = np.argsort(owner, kind="stable")
         return np.split(order, np.searchsorted(owner[order], np.arange(1, n)))
 
+    nodes, streams = [], {}
     entries_of, actuators_of = groups(target), groups(act_owner)
     sensors_of = [np.array([i]) for i in range(n)] if state else groups(sens_owner)
     for i in range(n):
@@ -691,8 +695,9 @@ def run_in_process(network: DistributedController, y: Any) -> NodeRun:
         for node in nodes:
             u[t, list(node.actuators)] = node.control()
             send(node, node.finished, node.finish(), t, late)
-        if late:  # split never plans it: finish() values are first used a step later
-            raise NodeProcessError("a value formed after the commands was planned with delay 0.")
+        if late:  # split never plans it: what finish() forms is first used a step later
+            raise InvalidValueError("the plan has a zero-delay stream of a value formed after the commands "
+                                    "(output feedback's beta); use the plan that split() returns.")
     return NodeRun(u=readonly(u), delivered=readonly(delivered))
 
 
@@ -816,6 +821,18 @@ def run_in_processes(network: DistributedController, y: Any, *, start_method: st
     ------
     NodeProcessError
         A node failed (its traceback is in the message), stopped answering within ``timeout``, or died.
+
+    Examples
+    --------
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process, run_in_processes
+    >>> plant, locality = slspy.systems.chain(n=4), Locality(d=2, comm_speed=1, act_delay=0)
+    >>> network = split((SLS(horizon=8) + H2() + locality).solve(plant).controller, plant, locality=locality)
+    >>> x = np.random.default_rng(0).standard_normal((50, 4))
+    >>> run = run_in_processes(network, x)  # doctest: +SKIP
+    >>> bool(np.allclose(run.u, run_in_process(network, x).u, rtol=1e-12))  # doctest: +SKIP
+    True
     """
     y = _check_run(network, y)
     timeout = as_positive_float(timeout, "timeout")
@@ -911,6 +928,17 @@ def plot_plan(plan: CommunicationPlan, *, path: str | os.PathLike | None = None,
     Returns
     -------
     matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, plot_plan
+    >>> plant, locality = slspy.systems.chain(n=10), Locality(d=3, comm_speed=2, act_delay=1)
+    >>> network = split((SLS(horizon=20) + H2() + locality).solve(plant).controller, plant, locality=locality)
+    >>> fig = plot_plan(network.plan)  # or path="plan.png"
+    >>> len(fig.axes)
+    2
     """
     if not isinstance(plan, CommunicationPlan):
         raise InvalidTypeError(f"plot_plan needs a CommunicationPlan (split(...).plan); got {type(plan).__name__}.")
