@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
+#: the parts that examples/toolbox_examples.py runs (as scripts here only through it)
+_PARTS = {"toolbox_refinement.py", "toolbox_dphi_rfd.py"}
+EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[1] / "examples").glob("*.py") if p.name not in _PARTS)
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
@@ -18,6 +20,11 @@ def test_example_runs_headless(script, tmp_path):
     proc = subprocess.run([sys.executable, str(script), str(tmp_path)], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    if script.name == "toolbox_examples.py":  # the JSON contract: every part present, the same as printed
+        import json
+
+        written = json.loads((tmp_path / "toolbox_examples.json").read_text())
+        assert {"refinement", "robust_dphi", "rfd"} <= set(written) and json.loads(proc.stdout) == written
 
 
 def test_customization_adds_a_binding_constraint():
