@@ -31,27 +31,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 
-def msd_chain(masses: int, dt: float = 0.1, k: float = 10.0, c: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-    n = 2 * masses
-    Ac, Bc = np.zeros((n, n)), np.zeros((n, masses))
-    for i in range(masses):
-        Ac[2 * i, 2 * i + 1] = 1.0
-        for other in (i - 1, i + 1):
-            if other == -1 or 0 <= other < masses:
-                Ac[2 * i + 1, 2 * i] -= k
-                Ac[2 * i + 1, 2 * i + 1] -= c
-                if other >= 0:
-                    Ac[2 * i + 1, 2 * other] += k
-                    Ac[2 * i + 1, 2 * other + 1] += c
-        Bc[2 * i + 1, i] = 1.0
-    big = sla.expm(np.block([[Ac, Bc], [np.zeros((masses, n + masses))]]) * dt)
-    return big[:n, :n], big[:n, n:]
+def msd_chain(masses: int) -> tuple[np.ndarray, np.ndarray]:
+    from slspy.mpc.plants import mass_spring_chain
+
+    plant = mass_spring_chain(masses)
+    return np.asarray(plant.A), np.asarray(plant.B2)
 
 
 def run(nx: int, horizon: int, robust: bool, method: str, steps: int, budget: float, seed: int = 0) -> dict:

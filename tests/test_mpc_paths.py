@@ -13,25 +13,26 @@ import scipy.linalg as sla
 import slspy
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, NotSupportedError
 from slspy.mpc import SLSMPC, EllipsoidalDisturbance, LinearConstraint, TerminalSet
+from slspy.mpc.plants import mass_spring_chain
 
 
-def _msd_chain(masses, dt=0.1, k=10.0, c=2.0):
-    """The fast-SLS benchmark plant: masses in a row, springs and dampers between them and to the ground on the
-    left, a force on each, exact zero-order hold (states: position, velocity of each mass)."""
-    n = 2 * masses
-    Ac, Bc = np.zeros((n, n)), np.zeros((n, masses))
-    for i in range(masses):
-        Ac[2 * i, 2 * i + 1] = 1.0
-        for other in (i - 1, i + 1):
-            if other == -1 or 0 <= other < masses:  # the ground on the left of mass 0
-                Ac[2 * i + 1, 2 * i] -= k
-                Ac[2 * i + 1, 2 * i + 1] -= c
-                if other >= 0:
-                    Ac[2 * i + 1, 2 * other] += k
-                    Ac[2 * i + 1, 2 * other + 1] += c
-        Bc[2 * i + 1, i] = 1.0
-    big = sla.expm(np.block([[Ac, Bc], [np.zeros((masses, n + masses))]]) * dt)
-    return big[:n, :n], big[:n, n:]
+def _msd_chain(masses):
+    plant = mass_spring_chain(masses)
+    return np.asarray(plant.A), np.asarray(plant.B2)
+
+
+def test_the_mass_spring_chain_is_the_zero_order_hold_of_its_physics():
+    """Two masses by hand: forces -k p1 - c v1 (ground) + k (p2 - p1) + c (v2 - v1) and k (p1 - p2) + c (v1 - v2)."""
+    k, c = 10.0, 2.0
+    Ac = np.array([[0, 1, 0, 0], [-2 * k, -2 * c, k, c], [0, 0, 0, 1], [k, c, -k, -c]], dtype=float)
+    Bc = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
+    dt = 0.1
+    A_ref = sla.expm(Ac * dt)
+    B_ref = sum(sla.expm(Ac * s) @ Bc for s in np.linspace(0, dt, 2001)[:-1] + dt / 4000) * dt / 2000  # midpoints
+    plant = mass_spring_chain(2)
+    np.testing.assert_allclose(plant.A, A_ref, atol=1e-14)
+    np.testing.assert_allclose(plant.B2, B_ref, atol=1e-8)
+    assert plant.dt == 0.1 and plant.n_inputs == 2
 
 
 PLANTS = {
@@ -57,8 +58,9 @@ def _trajectory_qp(A, B, T, x0, xb, ub, F=None, f=None):
     return prob, x.value, u.value
 
 
-def _robust_ellipsoid(A, B, T, x0, xb, ub, E):
-    """The robust problem of docs/mpc.md with ||e(t)|| <= 1, w = E e: one 2-norm per disturbance time."""
+def _robust_reference(A, B, T, x0, xb, ub, E, support):
+    """The robust problem of docs/mpc.md: disturbance-feedback tubes Phi^{j,j} = E, every row tightened by
+    ``support(H Phi^{k,j})`` summed over the disturbance times (a plain cvxpy formulation, Clarabel)."""
     import cvxpy as cp
 
     n, m = B.shape
@@ -72,16 +74,29 @@ def _robust_ellipsoid(A, B, T, x0, xb, ub, E):
             Psi[k, j] = cp.Variable((m, ne))
             Phi[k + 1, j] = cp.Variable((n, ne))
             cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
-    H = np.vstack([np.eye(n), -np.eye(n)])
-    G = np.vstack([np.eye(m), -np.eye(m)])
+    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
     for k in range(1, T):
-        cons.append(H @ z[k] + sum(cp.norm(H @ Phi[k, j], 2, axis=1) for j in range(1, k + 1)) <= xb)
+        cons.append(H @ z[k] + sum(support(H @ Phi[k, j]) for j in range(1, k + 1)) <= xb)
     cons.append(G @ v[0] <= ub)
     for k in range(1, T - 1):
-        cons.append(G @ v[k] + sum(cp.norm(G @ Psi[k, j], 2, axis=1) for j in range(1, k + 1)) <= ub)
+        cons.append(G @ v[k] + sum(support(G @ Psi[k, j]) for j in range(1, k + 1)) <= ub)
     prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
     prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
     return prob, z.value, v.value
+
+
+def _robust_ellipsoid(A, B, T, x0, xb, ub, E):
+    """||e(t)|| <= 1, w = E e: one 2-norm per disturbance time."""
+    import cvxpy as cp
+
+    return _robust_reference(A, B, T, x0, xb, ub, E, lambda M: cp.norm(M, 2, axis=1))
+
+
+def _robust_box(A, B, T, x0, xb, ub, d):
+    """|w_i(t)| <= d_i: the support function is an l1 norm, sum_i d_i |(H_r Phi)_i|."""
+    import cvxpy as cp
+
+    return _robust_reference(A, B, T, x0, xb, ub, np.diag(d), lambda M: cp.sum(cp.abs(M), axis=1))
 
 
 def _mpc(A, B, T, xb, ub, **kw):
@@ -299,31 +314,6 @@ def test_an_mpc_controller_with_an_ellipsoid_saves_and_loads(tmp_path):
     assert loaded.mpc.path == mpc.path
     np.testing.assert_allclose(loaded.mpc.solve(x).u, mpc.solve(x).u, rtol=0, atol=1e-12)
 
-
-def _robust_box(A, B, T, x0, xb, ub, d):
-    """The robust problem with |w_i(t)| <= d_i: the support function is an l1 norm, sum_i d_i |(H_r Phi)_i|."""
-    import cvxpy as cp
-
-    n, m = B.shape
-    D = np.diag(d)
-    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
-    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
-    Phi, Psi = {}, {}
-    for j in range(1, T):
-        Phi[j, j] = D
-        for k in range(j, T - 1):
-            Psi[k, j] = cp.Variable((m, n))
-            Phi[k + 1, j] = cp.Variable((n, n))
-            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
-    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
-    for k in range(1, T):
-        cons.append(H @ z[k] + sum(cp.sum(cp.abs(H @ Phi[k, j]), axis=1) for j in range(1, k + 1)) <= xb)
-    cons.append(G @ v[0] <= ub)
-    for k in range(1, T - 1):
-        cons.append(G @ v[k] + sum(cp.sum(cp.abs(G @ Psi[k, j]), axis=1) for j in range(1, k + 1)) <= ub)
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return prob, z.value, v.value
 
 
 @pytest.mark.parametrize("name", ["unstable", "random4"])

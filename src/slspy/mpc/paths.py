@@ -55,15 +55,7 @@ class QPPath(MPCPath):
             return "robust problems are not a QP (their tightening is conic)"
         if mpc.locality is not None:
             return "the locality constrains the maps, not only the trajectory (the QP has no maps)"
-        if mpc.soft_constraints:
-            return "soft constraints are solved by the conic path"
-        if mpc.terminal_cost:
-            return "the terminal cost (a gauge) is solved by the conic path"
-        if mpc.solver_options:
-            return "solver_options are Clarabel settings (the conic path)"
-        if mpc.admm_options:
-            return "admm_options are for DLMPC"
-        return None
+        return _conic_only(mpc)
 
     def estimate(self, mpc: Any) -> float:
         n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
@@ -81,9 +73,7 @@ class QPPath(MPCPath):
         check_memory(self.estimate(mpc), f"the nominal SLS-MPC QP ({mpc.n_states} states, horizon {mpc.horizon})",
                      advice="Use a shorter horizon, or method='admm' with a locality.")
         (Hx, hx), (Hu, hu) = mpc._signed()
-        F = f = None
-        if mpc.terminal_set is not None:
-            F, f = np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+        F, f = _terminal_rows(mpc)
         qp = CondensedQP(dense(mpc.A), dense(mpc.B2), dense(mpc.Q_sqrt), dense(mpc.R_sqrt), horizon=mpc.horizon,
                          Hx=dense(Hx), hx=hx, Hu=dense(Hu), hu=hu, F=F, f=f)
 
@@ -111,15 +101,7 @@ class TubeRiccatiPath(MPCPath):
                     "(|w_i| <= d_i); other sets are solved by the conic path")
         if mpc.locality is not None:
             return "the Riccati tube engine has no locality (its tubes are dense)"
-        if mpc.soft_constraints:
-            return "soft constraints are solved by the conic path"
-        if mpc.terminal_cost:
-            return "the terminal cost (a gauge) is solved by the conic path"
-        if mpc.solver_options:
-            return "solver_options are Clarabel settings (the conic path)"
-        if mpc.admm_options:
-            return "admm_options are for DLMPC"
-        return None
+        return _conic_only(mpc)
 
     def estimate(self, mpc: Any) -> float:
         n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
@@ -138,9 +120,7 @@ class TubeRiccatiPath(MPCPath):
         check_memory(self.estimate(mpc), f"the Riccati tube engine ({mpc.n_states} states, horizon {mpc.horizon})",
                      advice="Use a shorter horizon.")
         (Hx, hx), (Hu, hu) = mpc._signed()
-        F = f = None
-        if mpc.terminal_set is not None:
-            F, f = np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+        F, f = _terminal_rows(mpc)
         box = _symmetric_box(mpc)
         E = mpc.disturbance.E if box is None else box
         engine = TubeEngine(dense(mpc.A), dense(mpc.B2), dense(mpc.Q_sqrt), dense(mpc.R_sqrt), horizon=mpc.horizon,
@@ -159,6 +139,26 @@ class TubeRiccatiPath(MPCPath):
             return out
 
         return _Engine(solve=solve)
+
+
+def _terminal_rows(mpc: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The terminal set's rows ``F x(T-1) <= f`` as dense arrays (``None, None`` without a terminal set)."""
+    if mpc.terminal_set is None:
+        return None, None
+    return np.asarray(mpc.terminal_set.F, dtype=float), np.asarray(mpc.terminal_set.f, dtype=float)
+
+
+def _conic_only(mpc: Any) -> str | None:
+    """Why a dense (QP or Riccati) path does not apply: a feature only the conic path has, or DLMPC's options."""
+    if mpc.soft_constraints:
+        return "soft constraints are solved by the conic path"
+    if mpc.terminal_cost:
+        return "the terminal cost (a gauge) is solved by the conic path"
+    if mpc.solver_options:
+        return "solver_options are Clarabel settings (the conic path)"
+    if mpc.admm_options:
+        return "admm_options are for DLMPC"
+    return None
 
 
 def _symmetric_box(mpc: Any) -> np.ndarray | None:

@@ -1,4 +1,4 @@
-"""Benchmark plants for SLS-MPC: the CDC 2020 DLMPC chain of coupled pendula."""
+"""Benchmark plants for SLS-MPC: the CDC 2020 DLMPC chain of coupled pendula, the fast-SLS mass-spring chain."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from slspy._validation import as_count, as_flag
 from slspy.systems.lti import LTISystem
 
-__all__ = ["pendulum_chain"]
+__all__ = ["pendulum_chain", "mass_spring_chain"]
 
 _DT = 0.1
 _SELF = np.array([[0.0, 1.0], [-3.0, -3.0]])
@@ -78,3 +78,42 @@ def pendulum_chain(n_pendula: int, *, sparse: Any = None) -> LTISystem:
     if not sparse:
         mats = {k: v.toarray() for k, v in mats.items()}
     return LTISystem(**mats, dt=_DT)
+
+
+def mass_spring_chain(n_masses: int, *, dt: float = 0.1, stiffness: float = 10.0, damping: float = 2.0,
+                      mass: float = 1.0) -> LTISystem:
+    """The fast-SLS benchmark plant: ``n_masses`` masses in a row, linked by springs and dampers.
+
+    Mass ``i`` has the states ``(p_i, v_i)`` (position, velocity) and a force
+    ``u_i`` on it; spring ``k`` and damper ``c`` join each pair of neighbours,
+    and the first mass is also joined to the ground on its left. The plant is
+    the exact zero-order-hold discretization at ``dt`` (Leeman et al., "Fast
+    System Level Synthesis: Robust Model Predictive Control using Riccati
+    Recursions", 2024: ``m = 1``, ``k = 10``, ``c = 2``, ``dt = 0.1``), so ``A`` is
+    dense: pass ``Locality(graph=...)`` with the physical coupling if you want
+    locality. ``n_states = 2 n_masses``, ``n_inputs = n_masses``, ``B1 = I``.
+
+    Examples
+    --------
+    >>> from slspy.mpc.plants import mass_spring_chain
+    >>> plant = mass_spring_chain(10)
+    >>> plant.n_states, plant.n_inputs, plant.dt
+    (20, 10, 0.1)
+    """
+    import scipy.linalg as sla
+
+    M = as_count(n_masses, "n_masses", minimum=1)
+    n = 2 * M
+    Ac, Bc = np.zeros((n, n)), np.zeros((n, M))
+    for i in range(M):
+        Ac[2 * i, 2 * i + 1] = 1.0
+        for other in (i - 1, i + 1):
+            if other == -1 or other < M:  # the ground on the left of the first mass; a neighbour otherwise
+                Ac[2 * i + 1, 2 * i] -= stiffness / mass
+                Ac[2 * i + 1, 2 * i + 1] -= damping / mass
+                if other >= 0:
+                    Ac[2 * i + 1, 2 * other] += stiffness / mass
+                    Ac[2 * i + 1, 2 * other + 1] += damping / mass
+        Bc[2 * i + 1, i] = 1.0 / mass
+    big = sla.expm(np.block([[Ac, Bc], [np.zeros((M, n + M))]]) * float(dt))
+    return LTISystem(A=big[:n, :n], B2=big[:n, n:], dt=float(dt))
