@@ -250,6 +250,31 @@ def test_generated_names_are_prefixed(tmp_path):
         assert exported == {f"left_{s}" for s in ("reset", "step", "output", "update", "n_y", "n_u")}
 
 
+@needs_cc
+def test_deploying_worked_example(tmp_path, monkeypatch):
+    """docs/deploying.md, run as written: Python blocks in order, main.c, the cc command, the loop."""
+    import re
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "deploying.md").read_text()
+    example = text[text.index("## Worked example"):]
+    example = example[: example.index("\n## ", 1)]
+    blocks = re.findall(r"```(\w+)\n(.*?)```", example, flags=re.S)
+    assert [kind for kind, _ in blocks] == ["python", "c", "sh", "python"]
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(blocks[0][1], "deploying.md (design)", "exec"), namespace)
+    (tmp_path / "main.c").write_text(blocks[1][1])
+    for command in blocks[2][1].strip().splitlines():
+        args = command.split()
+        if args[0] == "cc":
+            args = [CC, *args[1:], "-Werror", "-pedantic"]
+        run = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path)
+        assert run.returncode == 0, run.stderr
+    exec(compile(blocks[3][1].replace("print(", "str("), "deploying.md (compare)", "exec"), namespace)
+    assert namespace["error"] < 1e-12  # against the Simulator's trajectory, not against the C code itself
+    assert np.max(np.abs(namespace["reference"].x)) > 0.1
+
+
 # -- bad input: typed errors, nothing left behind -----------------------------------------------------------
 
 

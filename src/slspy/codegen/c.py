@@ -287,13 +287,13 @@ def _lower_static(c: StaticController) -> _Program:
 
 
 #: The controller kinds with a C lowering; a subclass is lowered as its base when it overrides none of the methods.
-_LOWERINGS: dict[type, Callable[[Any], _Program]] = {
-    SLSStateFeedbackController: _lower_sls_state,
-    SLSOutputFeedbackController: _lower_sls_output,
-    IOPController: _lower_iop,
-    StateSpaceController: _lower_statespace,
-    StaticController: _lower_static,
-}
+_LOWERINGS: tuple[tuple[type, Callable[[Any], _Program]], ...] = (
+    (SLSStateFeedbackController, _lower_sls_state),
+    (SLSOutputFeedbackController, _lower_sls_output),
+    (IOPController, _lower_iop),
+    (StateSpaceController, _lower_statespace),
+    (StaticController, _lower_static),
+)
 
 
 def _lowering(controller: Any) -> Callable[[Any], _Program]:
@@ -302,16 +302,17 @@ def _lowering(controller: Any) -> Callable[[Any], _Program]:
             f"to_c needs an slspy controller (a ControllerModel such as the one a synthesis returns); got "
             f"{type(controller).__name__}."
         )
-    kinds = ", ".join(k.__name__ for k in _LOWERINGS)
+    lowerings = dict(_LOWERINGS)
+    kinds = ", ".join(k.__name__ for k in lowerings)
     for base in type(controller).__mro__:
-        if base in _LOWERINGS:
+        if base in lowerings:
             changed = [h for h in ("output", "update", "reset") if getattr(type(controller), h) is not getattr(base, h)]
             if changed:
                 raise NotSupportedError(
                     f"{type(controller).__name__} overrides {', '.join(changed)} of {base.__name__}, so the C code "
                     f"of {base.__name__} would not do what it does; generate code for a {base.__name__} itself."
                 )
-            return _LOWERINGS[base]
+            return lowerings[base]
     raise NotSupportedError(
         f"cannot generate C code for a {type(controller).__name__}: only linear controllers with a fixed "
         f"recursion can be generated ({kinds}). An MPC controller solves an optimization problem at every "
@@ -350,7 +351,7 @@ def _emit_matrix(matrix: _Matrix, index_type: str) -> str:
     return head + _array("double", f"@_{matrix.label}", _format_doubles(matrix.dense.ravel()), _NUMBERS_PER_LINE)
 
 
-_HELPERS = r"""
+_STORE = r"""
 /* out[i] = s, out[i] += s, out[i] -= s or out[i] = -s (mode 0..3), s = sum_j a[i][j] x[j] summed in storage order */
 static void @_store(double *out, double s, int mode)
 {
@@ -362,10 +363,29 @@ static void @_store(double *out, double s, int mode)
     }
 }
 
+"""
+
+_DENSE_MV = r"""
+/* Four rows at a time, for four independent sums (each row is still summed from j = 0 up, in order). */
 static void @_dense_mv(long rows, long cols, const double *a, const double *x, double *out, int mode)
 {
-    long i, j;
-    for (i = 0; i < rows; ++i) {
+    long i = 0, j;
+    for (; i + 4 <= rows; i += 4) {
+        const double *r0 = a + i * cols, *r1 = r0 + cols, *r2 = r1 + cols, *r3 = r2 + cols;
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+        for (j = 0; j < cols; ++j) {
+            const double xj = x[j];
+            s0 += r0[j] * xj;
+            s1 += r1[j] * xj;
+            s2 += r2[j] * xj;
+            s3 += r3[j] * xj;
+        }
+        @_store(out + i, s0, mode);
+        @_store(out + i + 1, s1, mode);
+        @_store(out + i + 2, s2, mode);
+        @_store(out + i + 3, s3, mode);
+    }
+    for (; i < rows; ++i) {
         const double *row = a + i * cols;
         double s = 0.0;
         for (j = 0; j < cols; ++j) {
@@ -375,6 +395,9 @@ static void @_dense_mv(long rows, long cols, const double *a, const double *x, d
     }
 }
 
+"""
+
+_CSR_MV = r"""
 static void @_csr_mv(long rows, const @_index *indptr, const @_index *indices, const double *data,
                      const double *x, double *out, int mode)
 {
@@ -418,15 +441,9 @@ def _source(program: _Program, name: str, header: str) -> str:
     ]
     if program.matrices:
         parts.append(f"\ntypedef {index_type} @_index;\n")
-        used = {m for m in ("@_dense_mv", "@_csr_mv") if _uses(program, m)}
-        helpers = _HELPERS
-        if "@_csr_mv" not in used:
-            helpers = helpers[: helpers.index("static void @_csr_mv")].rstrip() + "\n"
-        if "@_dense_mv" not in used:
-            start = helpers.index("static void @_dense_mv")
-            end = helpers.find("static void @_csr_mv")
-            helpers = helpers[:start] + (helpers[end:] if end >= 0 else "")
-        parts.append(helpers)
+        parts.append(_STORE)
+        helpers = (("@_dense_mv", _DENSE_MV), ("@_csr_mv", _CSR_MV))
+        parts += [code for helper, code in helpers if _uses(program, helper)]
         parts.append("\n/* ---- data ---- */\n")
         parts += [_emit_matrix(m, "@_index") for m in program.matrices]
     parts.append("\n/* ---- state (zero at load and after reset) and work space ---- */\n")
@@ -569,15 +586,18 @@ def to_c(controller: ControllerModel, *, name: str = "ctrl", directory: str | os
 
     Examples
     --------
-    >>> import os, tempfile
+    >>> import pathlib, tempfile
     >>> import slspy
     >>> from slspy.codegen import to_c
     >>> controller = slspy.StaticController([[1.0, -0.5]])
     >>> h, c = to_c(controller, name="gain", directory=tempfile.mkdtemp())
-    >>> os.path.basename(h), os.path.basename(c)
+    >>> pathlib.Path(h).name, pathlib.Path(c).name
     ('gain.h', 'gain.c')
-    >>> "void gain_step(const double *y, double *u);" in open(h).read()
+    >>> "void gain_step(const double *y, double *u);" in pathlib.Path(h).read_text()
     True
+
+    Compile the pair with ``cc -O2 -std=c99 -c gain.c`` and call ``gain_step``
+    from the C loop (``docs/deploying.md`` has the worked example).
     """
     lower = _lowering(controller)
     name = _check_name(name)
