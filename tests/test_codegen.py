@@ -101,8 +101,9 @@ def output_feedback_plant(base, *, sigma=0.5, D22=None, sparse=False):
 
 
 @needs_cc
-def test_sls_state_feedback_centralized(tmp_path):
-    system = slspy.systems.chain(10)
+@pytest.mark.parametrize("n", [8, 10])  # rows a multiple of the four-row blocks of the dense product, and not
+def test_sls_state_feedback_centralized(tmp_path, n):
+    system = slspy.systems.chain(n)
     controller = (SLS(horizon=15) + H2()).synthesize(system)
     assert not controller.sparse
     lib = compile_controller(controller, tmp_path)

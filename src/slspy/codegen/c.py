@@ -369,8 +369,9 @@ _DENSE_MV = r"""
 /* Four rows at a time, for four independent sums (each row is still summed from j = 0 up, in order). */
 static void @_dense_mv(long rows, long cols, const double *a, const double *x, double *out, int mode)
 {
-    long i = 0, j;
-    for (; i + 4 <= rows; i += 4) {
+    const long blocked = rows - rows % 4;
+    long i, j;
+    for (i = 0; i < blocked; i += 4) {
         const double *r0 = a + i * cols, *r1 = r0 + cols, *r2 = r1 + cols, *r3 = r2 + cols;
         double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
         for (j = 0; j < cols; ++j) {
@@ -385,7 +386,7 @@ static void @_dense_mv(long rows, long cols, const double *a, const double *x, d
         @_store(out + i + 2, s2, mode);
         @_store(out + i + 3, s3, mode);
     }
-    for (; i < rows; ++i) {
+    for (i = blocked; i < rows; ++i) {
         const double *row = a + i * cols;
         double s = 0.0;
         for (j = 0; j < cols; ++j) {
