@@ -22,10 +22,12 @@ import scipy.sparse as sp
 
 import slspy
 import slspy.iop
-from slspy.controllers.iop import IOPController
 from slspy.codegen import to_c
 from slspy.controllers import ControllerModel, StateSpaceController, StaticController
+from slspy.controllers.iop import IOPController
+from slspy.controllers.sls import SLSOutputFeedbackController
 from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedError, OutputPathError
+from slspy.fir import SparseFIRMap
 from slspy.noise import GaussianNoise
 from slspy.sls import H2, SLS, Locality
 
@@ -123,14 +125,20 @@ def test_sls_state_feedback_localized(tmp_path, n):
 
 
 @needs_cc
-def test_sls_output_feedback_with_d22(tmp_path):
+@pytest.mark.parametrize("storage", ["dense", "sparse"])
+def test_sls_output_feedback_with_d22(tmp_path, storage):
     n = 6
     D22 = 0.3 * np.random.default_rng(3).standard_normal((n, n))
     system = output_feedback_plant(slspy.systems.chain(n), D22=D22)
     controller = (SLS(horizon=12) + H2()).synthesize(system)
     np.testing.assert_array_equal(controller.D22, D22)
     assert np.any(controller.phi_uy[0])  # the loop through D22 (the Mi factor) is exercised
+    if storage == "sparse":  # the same design stored as SparseFIRMaps: the sparse path, with its Mi
+        maps = {k: SparseFIRMap(list(getattr(controller, k))) for k in ("phi_xx", "phi_ux", "phi_xy", "phi_uy")}
+        controller = SLSOutputFeedbackController(**maps, D22=D22)
+        assert controller.sparse
     lib = compile_controller(controller, tmp_path)
+    assert "ctrl_Mi" in (tmp_path / "ctrl.c").read_text()
     assert_c_equals_python(controller, lib, closed_loop_measurements(system, controller))
 
 
