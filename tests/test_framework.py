@@ -99,8 +99,12 @@ ALLOWED = {
     "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems", "persistence"},
     "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers",
                    "persistence"},
+    # code generation sits above the components and the synthesis it splits (nodes), below plotting and the cli
+    "codegen": {"exceptions", "_validation", "_io", "_lazy", "fir", "controllers", "systems", "synthesis", "codegen",
+                "plotting"},
 }
-FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli"}}
+FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli", "codegen"}, "controllers": {"codegen"},
+             "mpc": {"codegen", "cli"}}
 
 
 def _slspy_imports(path: Path) -> set[str]:
