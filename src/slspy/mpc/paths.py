@@ -271,11 +271,11 @@ class MPCPlan(tuple):
     """The rows of :meth:`SLSMPC.plan`, one per path, printable as a table."""
 
     def __repr__(self) -> str:
-        lines = [f"{'path':<12} {'applies':<8} {'memory':>10}  reason"]
+        lines = [f" {'path':<13} {'applies':<8} {'memory':>10}  reason"]
         for row in self:
             mem = "" if row.estimated_bytes is None else f"{row.estimated_bytes / 2**20:.1f} MiB"
             mark = "*" if row.chosen else " "
-            lines.append(f"{mark}{row.path:<11} {'yes' if row.accepted else 'no':<8} {mem:>10}  {row.reason}")
+            lines.append(f"{mark}{row.path:<13} {'yes' if row.accepted else 'no':<8} {mem:>10}  {row.reason}")
         return "\n".join(lines)
 
 
