@@ -371,3 +371,23 @@ def test_the_input_projection_with_coupled_rows_is_the_euclidean_projection():
                                                             K[[0, 2]] @ v >= lo[[0, 2]]]).solve(solver="CLARABEL")
         np.testing.assert_allclose(got[k], v.value, atol=1e-7)
     np.testing.assert_array_equal(got[2], u[2])
+
+
+def test_dlmpc_leaves_the_callers_sparse_weights_untouched():
+    """_AgentSet tidied the caller's sparse Q_sqrt in place (an explicit zero vanished) and failed on a read-only one."""
+    import scipy.sparse as sp
+
+    from slspy.mpc import SLSMPC, LinearConstraint
+    from slspy.mpc.plants import pendulum_chain
+
+    plant = pendulum_chain(3)
+    n, m = plant.B2.shape
+    Q = sp.csr_array((np.array([1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]), (np.array([0, 0, 1, 2, 3, 4, 5]),
+                                                                      np.array([0, 1, 1, 2, 3, 4, 5]))), shape=(n, n))
+    Q.data.flags.writeable = False
+    before = (Q.data.copy(), Q.indices.copy(), Q.nnz)
+    mpc = SLSMPC(plant, horizon=4, locality=2, Q_sqrt=Q, method="admm",
+                 input_constraints=[LinearConstraint(np.eye(m), lower=-1, upper=1)])
+    res = mpc.solve(np.full(n, 0.2))
+    assert res.status == "optimal"
+    assert Q.nnz == before[2] and np.array_equal(Q.data, before[0]) and np.array_equal(Q.indices, before[1])

@@ -220,13 +220,13 @@ class _AgentSet:
     def __init__(self, dim: int, cost: sp.csr_array, K: sp.csr_array, lower: np.ndarray, upper: np.ndarray,
                  what: str, max_constraints: int = _MAX_AGENT_CONSTRAINTS) -> None:
         terms = []  # (support, kind, coefficients, lower, upper)
-        cost = sp.csr_array(cost)
+        cost = sp.csr_array(cost, copy=True)  # a copy: the caller's weight is neither tidied nor required writable
         cost.eliminate_zeros()
         for r in range(cost.shape[0]):
             lo_, hi_ = cost.indptr[r], cost.indptr[r + 1]
             if hi_ > lo_:
                 terms.append((tuple(cost.indices[lo_:hi_]), 0, cost.data[lo_:hi_], 0.0, 0.0))
-        K = sp.csr_array(K)
+        K = sp.csr_array(K, copy=True)
         K.eliminate_zeros()
         for r in range(K.shape[0]):
             if lower[r] == -np.inf and upper[r] == np.inf:
