@@ -8,7 +8,28 @@ from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidValueError
 from slspy.systems.base import SystemModel
 
-__all__ = ["SynthesisAlgorithm"]
+__all__ = ["SynthesisAlgorithm", "conversion_hint"]
+
+
+def conversion_hint(system: object) -> str:
+    """A sentence naming the constructor that turns ``system`` (python-control, matrices) into an LTISystem.
+
+    Empty when there is nothing more specific to say than "a SystemModel".
+    """
+    module = type(system).__module__ or ""
+    name = type(system).__name__
+    if module.split(".")[0] == "control" and name == "StateSpace":
+        return (" Convert a python-control StateSpace first: slspy.LTISystem.from_control(plant, nmeas=..., "
+                "ncon=...) for a generalized plant partitioned as in control.h2syn (the last ncon inputs are u, "
+                "the last nmeas outputs are y), or slspy.LTISystem.from_plant(plant.A, plant.B, plant.C, plant.D, "
+                "Q=..., R=..., W=..., V=..., dt=plant.dt) for an LQ/LQG problem.")
+    if module.split(".")[0] == "control":
+        return (f" A python-control {name} must become a discrete-time StateSpace (control.ss, control.c2d) "
+                "and then slspy.LTISystem.from_control(plant, nmeas=..., ncon=...).")
+    if isinstance(system, (tuple, list)) or module.split(".")[0] == "numpy":
+        return (" Build one from matrices: slspy.LTISystem(A=..., B1=..., B2=..., C1=..., D12=...) or "
+                "slspy.LTISystem.from_plant(A, B, Q=..., R=..., W=...).")
+    return ""
 
 
 class SynthesisAlgorithm(ABC):
@@ -43,7 +64,9 @@ class SynthesisAlgorithm(ABC):
     def check_system(self, system: SystemModel) -> None:
         """Raise a typed error if the algorithm cannot handle ``system``."""
         if not isinstance(system, SystemModel):
-            raise InvalidValueError(f"system must be a SystemModel; got {type(system).__name__}.")
+            raise InvalidValueError(
+                f"system must be a SystemModel; got {type(system).__name__}.{conversion_hint(system)}"
+            )
 
     @abstractmethod
     def design(self, system: SystemModel) -> ControllerModel:

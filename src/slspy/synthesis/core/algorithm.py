@@ -22,6 +22,7 @@ from slspy._validation import as_count, check_quiet
 from slspy.exceptions import (
     DegenerateProblemWarning,
     InfeasibleError,
+    InvalidTypeError,
     InvalidValueError,
     NotSupportedError,
     ResourceLimitError,
@@ -31,7 +32,7 @@ from slspy.exceptions import (
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.core.cvxpy_backend import check_solver
 from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
-from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath, SolvePlan
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.core.resources import available_memory, format_bytes
 from slspy.synthesis.result import SynthesisResult
@@ -166,6 +167,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
     # -- module list ------------------------------------------------------------------
     def add(self, module: Objective) -> ModularAlgorithm:
         """Append a module (in place) and return ``self``."""
+        self._refuse_module_class(module)
         if not isinstance(module, Objective):
             raise InvalidValueError(
                 f"{type(self).__name__} modules must be objective or constraint modules "
@@ -177,12 +179,24 @@ class ModularAlgorithm(SynthesisAlgorithm):
     def _base_names(self) -> str:
         return "Objective or Constraint instances"
 
+    @staticmethod
+    def _refuse_module_class(module: object) -> None:
+        """A module class where an instance belongs (``SLS(...) + H2``) gets a typed error naming the fix."""
+        if isinstance(module, type) and issubclass(module, Objective):
+            name = module.__name__
+            raise InvalidTypeError(
+                f"{name} is a module class, but the algorithm takes module instances: did you mean {name}()? "
+                f"(for example SLS(horizon=20) + {name}(...) with its parameters)."
+            )
+
     def __iadd__(self, module: object) -> ModularAlgorithm:
+        self._refuse_module_class(module)
         if not isinstance(module, Objective):
             return NotImplemented
         return self.add(module)
 
     def __add__(self, module: object) -> ModularAlgorithm:
+        self._refuse_module_class(module)
         if not isinstance(module, Objective):
             return NotImplemented
         new = self.clone()
@@ -342,12 +356,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                     stacklevel=4,
                 )
 
-    def unused_settings(self, family: str) -> list[str]:
+    def unused_settings(self, family: str, *, path: SolvePath | None = None) -> list[str]:
         """The settings the user gave that a path of ``family`` does not use (``result.info["unused_settings"]``).
 
         ``solver=`` and ``solver_options=`` configure the cvxpy paths: they apply when ``method="auto"`` picks
         one, and a direct path (slspy's own linear algebra) that answers instead leaves them unused, which the
         result then records. A direct path named together with them is refused when the algorithm is made.
+        A parametrization adds its own settings for the answering ``path`` (SLS: an ``executor`` or
+        ``progress`` bar that a path without subproblems does not use).
         """
         if family != "direct":
             return []
@@ -367,28 +383,46 @@ class ModularAlgorithm(SynthesisAlgorithm):
         modules = [*self.default_modules(system), *self.modules]
         return SynthesisProblem(self, system, modules, started=started)
 
-    def plan(self, system: Any) -> list[dict[str, Any]]:
+    def plan(self, system: Any) -> SolvePlan:
         """What ``method="auto"`` would consider for ``system``: one row per path (nothing is solved).
 
         Each row has ``path``, ``accepted`` (bool), ``reason`` (why not),
         ``seconds`` and ``memory`` (the estimates of accepting paths),
         ``fits`` (whether that memory is available) and ``in_time`` (whether
-        ``seconds`` is within ``time_limit``).
+        ``seconds`` is within ``time_limit``). The rows form a
+        :class:`~slspy.synthesis.core.paths.SolvePlan`: a tuple of these dicts
+        that prints as a table. A path whose ``accepts`` or ``estimate``
+        raises something other than an slspy error is reported as
+        :class:`~slspy.SolverError`, as :meth:`solve` does.
+
+        Examples
+        --------
+        >>> import slspy
+        >>> from slspy.sls import SLS, H2, Locality
+        >>> plan = (SLS(horizon=10) + H2() + Locality(d=2)).plan(slspy.systems.chain(n=6))
+        >>> plan.chosen
+        'direct-columns'
         """
         self.check_system(system)
         problem = self.make_problem(system)
         budget = self.memory_limit if self.memory_limit is not None else available_memory()
         rows = []
         for path in self._candidates():
-            reason = self.path_filter(path) or path.accepts(problem)
-            cost = None if reason else path.estimate(problem)
+            reason = self.path_filter(path) or self._ask(path, "accepts", lambda p=path: p.accepts(problem))
+            if reason is not None and not isinstance(reason, str):
+                raise InvalidValueError(f"{path!r}.accepts must return None or a reason (str); got {reason!r}.")
+            cost = None if reason else self._ask(path, "estimate", lambda p=path: p.estimate(problem))
+            if cost is not None and (not isinstance(cost, Cost) or not (cost.seconds >= 0 and cost.memory >= 0)):
+                raise InvalidValueError(
+                    f"{path!r}.estimate must return a Cost with seconds, memory >= 0; got {cost!r}."
+                )
             rows.append({"path": path.name, "accepted": reason is None, "reason": reason,
                          "seconds": None if cost is None else cost.seconds,
                          "memory": None if cost is None else cost.memory,
                          "fits": None if cost is None else bool(cost.memory <= budget),
                          "in_time": None if cost is None else bool(self.time_limit is None
                                                                    or cost.seconds <= self.time_limit)})
-        return rows
+        return SolvePlan(rows)
 
     def _candidates(self) -> list[SolvePath]:
         if isinstance(self.method, SolvePath):
@@ -480,7 +514,7 @@ class ModularAlgorithm(SynthesisAlgorithm):
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
-            info["unused_settings"] = self.unused_settings(path.family)
+            info["unused_settings"] = self.unused_settings(path.family, path=path)
             info["rejected"] = dict(rejected)
             info["estimates"] = {p.name: c.seconds for _, _, p, c in ranked}
             build = solution.built_at - t0

@@ -84,11 +84,13 @@ def solve_dense_equality_qp(H, g: np.ndarray, E, e: np.ndarray, *, tol: float = 
     if Ed.shape[0] == 0:
         z, *_ = np.linalg.lstsq(Hd, g, rcond=None)
         return z
-    _, sv, vt = np.linalg.svd(Ed, full_matrices=True)
+    # One SVD: the full V (its trailing rows span the null space) is square already when E has at least as
+    # many rows as columns; only a wide E needs full_matrices, and then U is the smaller factor. (Two SVDs,
+    # one with the full U of a tall E, took 33 s of a 34 s infeasible solve at 3000 variables.)
+    u, sv, vt = np.linalg.svd(Ed, full_matrices=Ed.shape[0] < Ed.shape[1])
     rank = int(np.sum(sv > sv.max(initial=0.0) * max(Ed.shape) * np.finfo(float).eps))
     # v0: the least-squares point restricted to the numerically constrained directions.
-    u, s_, vt_r = np.linalg.svd(Ed, full_matrices=False)
-    U_r, s_r, V_r = u[:, :rank], s_[:rank], vt_r[:rank].T
+    U_r, s_r, V_r = u[:, :rank], sv[:rank], vt[:rank].T
     v0 = V_r @ ((U_r.T @ e) / s_r) if rank else np.zeros(n)
     ok, _ = _equations_hold(sp.csr_array(Ed), e, v0, rel=tol, absolute=1e-12)
     if not ok:

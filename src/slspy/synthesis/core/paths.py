@@ -45,7 +45,8 @@ from slspy.synthesis.core.resources import available_memory, format_bytes
 
 spla = lazy_module("scipy.sparse.linalg")
 
-__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "CvxpyPath", "KKTPath", "not_quadratic_reason"]
+__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "SolvePlan", "CvxpyPath", "KKTPath",
+           "not_quadratic_reason"]
 
 
 @dataclass(frozen=True)
@@ -93,12 +94,17 @@ class SolvePath(ABC):
     ``family`` (``"direct"``: slspy's own linear algebra; ``"cvxpy"``: a conic
     solver through cvxpy; ``method="direct"``/``"cvxpy"`` select a family) and
     ``decomposed`` (solves column by column; ``decomposition=False`` excludes
-    it, ``True`` requires it).
+    it, ``True`` requires it) and ``uses_executor`` (runs its subproblems on
+    the algorithm's executor).
     """
 
     name: ClassVar[str] = "path"
     family: ClassVar[str] = "direct"
     decomposed: ClassVar[bool] = False
+    #: whether the path runs its subproblems on the algorithm's ``executor`` (and shows its ``progress`` bar);
+    #: an executor or progress bar given to an algorithm whose answering path does not is listed in
+    #: ``result.info["unused_settings"]``
+    uses_executor: ClassVar[bool] = False
 
     @abstractmethod
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -118,6 +124,60 @@ class SolvePath(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+class SolvePlan(tuple):
+    """What :meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.plan` returns: one dict per path, printable.
+
+    A tuple of dicts (iterate, index and filter it as before), each with
+    ``path``, ``accepted``, ``reason``, ``seconds``, ``memory``, ``fits`` and
+    ``in_time``; its ``repr`` is a table with the path ``method="auto"`` would
+    run first marked ``*`` (:attr:`chosen`).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plan = (SLS(horizon=10) + H2()).plan(slspy.systems.chain(n=4))
+    >>> plan.chosen
+    'direct-riccati'
+    >>> [row["path"] for row in plan if row["accepted"]][:2]
+    ['direct-riccati', 'direct-columns']
+    """
+
+    @property
+    def chosen(self) -> str | None:
+        """The path ``method="auto"`` runs first (the cheapest accepted one that fits and is in time), or ``None``."""
+        runnable = [row for row in self if row["accepted"] and row["fits"] and row["in_time"]]
+        if not runnable:
+            return None
+        return min(runnable, key=lambda row: row["seconds"])["path"]
+
+    def __repr__(self) -> str:
+        chosen = self.chosen
+        header = ("path", "est. time", "memory", "runs?")
+        lines = []
+        for row in self:
+            if row["accepted"]:
+                seconds = f"{row['seconds']:.3g} s"
+                memory = format_bytes(row["memory"])
+                status = ("first" if row["path"] == chosen else "fallback") if row["fits"] and row["in_time"] else (
+                    "no: out of memory" if not row["fits"] else "no: over time_limit")
+            else:
+                seconds = memory = "-"
+                status = f"no: {row['reason']}"
+            mark = "*" if row["path"] == chosen else " "
+            lines.append((f"{mark} {row['path']}", seconds, memory, status))
+        widths = [max(len(header[k]), *(len(line[k]) for line in lines)) if lines else len(header[k])
+                  for k in range(3)]
+
+        def fmt(cells: tuple[str, ...]) -> str:
+            return "  ".join(c.ljust(w) for c, w in zip(cells[:3], widths)) + "  " + cells[3]
+
+        body = [fmt(("  " + header[0], *header[1:])), *(fmt(line) for line in lines)]
+        return "SolvePlan (estimates; * = what method='auto' runs first)\n" + "\n".join(body)
+
+    __str__ = __repr__
 
 
 def not_quadratic_reason(problem: SynthesisProblem) -> str | None:

@@ -11,6 +11,7 @@ from slspy._validation import as_flag, check_memory
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
 from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
 from slspy.fir import SparseFIRMap
+from slspy.synthesis.base import conversion_hint
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
 from slspy.synthesis.core.modules import Constraint, sparse_support
@@ -161,7 +162,7 @@ class SLS(ModularAlgorithm):
     def check_system(self, system: Any) -> None:
         super().check_system(system)
         if not isinstance(system, LTISystem):
-            raise NotSupportedError(f"SLS needs an LTISystem; got {type(system).__name__}.")
+            raise NotSupportedError(f"SLS needs an LTISystem; got {type(system).__name__}.{conversion_hint(system)}")
         if system.n_inputs == 0:
             raise InvalidValueError("the system has no control inputs (B2 is empty); there is nothing to design.")
         for module in self.modules:
@@ -338,6 +339,20 @@ class SLS(ModularAlgorithm):
         if self.decomposition is False and path.decomposed:
             return "decomposition=False excludes the column paths"
         return None
+
+    def unused_settings(self, family: str, *, path: SolvePath | None = None) -> list[str]:
+        """The core's unused solver settings, and ``executor`` / ``progress`` when ``path`` does not use them.
+
+        Only the column paths (``uses_executor``) run subproblems on the executor and show a progress bar: a
+        non-serial executor or ``progress=True`` with another path answering is listed.
+        """
+        unused = super().unused_settings(family, path=path)
+        if path is not None and not path.uses_executor:
+            if self.executor.name != "serial":
+                unused.append("executor")
+            if self.progress:
+                unused.append("progress")
+        return unused
 
     def _no_path_error(self, rejected, too_big, budget, excluded):
         if self.decomposition is True and not too_big:

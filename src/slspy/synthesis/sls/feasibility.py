@@ -458,7 +458,9 @@ def achievability_consistent(E: Any, e: np.ndarray) -> tuple[bool, int]:
         return False, worst
     raise SolverError(
         f"the feasibility test is inconclusive on {rows} equations in {k} unknowns (neither a solution nor "
-        "a certificate of infeasibility to 1e-9): the equations are too ill-conditioned; try method='cvxpy'."
+        "a certificate of infeasibility to 1e-9): the equations are too ill-conditioned. Rescale the plant (the "
+        "units of its states and inputs, so that A and B2 have entries of similar size), or test one locality "
+        "by solving with it: (SLS(horizon=T, method='cvxpy') + H2() + Locality(d=d)).solve(system)."
     )
 
 

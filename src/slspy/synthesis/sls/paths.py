@@ -124,6 +124,7 @@ class ColumnsPath(_ColumnPath):
 
     name = "direct-columns"
     family = "direct"
+    uses_executor = True
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = self._plan(problem)
@@ -173,6 +174,7 @@ class ConicColumnsPath(_ColumnPath):
 
     name = "cvxpy-columns"
     family = "cvxpy"
+    uses_executor = True
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = self._plan(problem)
@@ -286,6 +288,7 @@ class LocalTwoSidedPath(SolvePath):
     name = "direct-twosided-local"
     family = "direct"
     decomposed = True
+    uses_executor = True
     check_tolerance = 1e-9
     #: ``seconds = overhead + a * variables`` (fitted to benchmarks/output_feedback.py: 0.3 s at 4.6e3
     #: variables, 7.2 s at 5.5e5, 78 s at 5.5e6) and peak bytes per variable (6.6 GiB at 5.5e6)
