@@ -498,11 +498,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                 "states, a locality constraint or a column-separable objective), or pass time_limit=None to run "
                 "it anyway."
             )
+        failed_answers: list[str] = []
         for _, _, path, _ in ranked:
             try:
                 solution = path.solve(problem)
             except PathDeclined as exc:
                 rejected[path.name] = f"declined after trying: {exc}"
+                if getattr(exc, "failed_answer", False):
+                    failed_answers.append(path.name)
                 continue
             except InfeasibleError as exc:
                 explained = self.explain_infeasible(problem, exc)
@@ -511,6 +514,12 @@ class ModularAlgorithm(SynthesisAlgorithm):
                     continue
                 raise explained from None
             self._check_solution(path, solution, system)
+            if solution.status != "optimal":  # an inaccurate answer is checked, and declined when it fails
+                defect = self.solution_defect(problem, solution)
+                if defect is not None:
+                    rejected[path.name] = f"declined after trying: it returned {solution.status}, but {defect}"
+                    failed_answers.append(path.name)
+                    continue
             self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
@@ -520,7 +529,54 @@ class ModularAlgorithm(SynthesisAlgorithm):
             build = solution.built_at - t0
             return self._finish(system, solution.maps, status=solution.status, value=solution.value, build=build,
                                 solve_time=solution.solve_time, solver=solution.solver, info=info)
+        if failed_answers:  # the paths that ran declined answers that failed their checks: never return those
+            reasons = "; ".join(f"{p.name}: {rejected[p.name]}" for _, _, p, _ in ranked)
+            raise SolverError(
+                f"no solve path could certify an answer ({reasons}). The problem may be (nearly) infeasible: "
+                "check it with a direct path (method='direct'), relax the constraints (a larger locality d, "
+                "faster comm_speed, a longer horizon), or rescale the plant."
+            )
         raise self._no_path_error(rejected, too_big, budget, excluded)
+
+    #: an inaccurate answer (a status other than ``"optimal"``) is declined when its equations miss by more than
+    #: this (row-wise relative residual, :func:`~slspy.synthesis.core.equations.equality_residual`) or its
+    #: objective recomputed from the returned variables differs from the reported one by more than this (relative)
+    inaccurate_tolerance: ClassVar[float] = 1e-4
+
+    def solution_defect(self, problem: SynthesisProblem, solution: Solution) -> str | None:
+        """Why an inaccurate ``solution`` must not be returned (``None``: it may be, with a warning).
+
+        Called for every solution whose status is not ``"optimal"`` (a conic solver's ``optimal_inaccurate``,
+        or an ``optimal`` answer whose equations miss by more than ``equality_tolerance``); a reason makes the
+        path decline, so that the next path answers (or, when none does, :class:`~slspy.SolverError`). The
+        default checks what the core can: the equations at the returned variables (``inaccurate_tolerance``,
+        row-wise relative) and the objective recomputed from them when it is quadratic. A parametrization adds
+        the realized closed loop (:meth:`SLS.solution_defect <slspy.synthesis.sls.algorithm.SLS.solution_defect>`).
+        """
+        from slspy.synthesis.core.equations import equality_residual
+
+        value = float(solution.value)
+        if not np.isfinite(value):
+            return f"the objective is {value}"
+        phi = solution.variables
+        if phi is None or not getattr(phi, "n_variables", 0):
+            return None
+        v = getattr(phi, "solved_vector", None)
+        if v is None or not np.all(np.isfinite(v)):
+            return "the solver returned no finite values"
+        if problem.all_equalities:
+            E, e = problem.stacked_equalities()
+            residual = equality_residual(E, e, v)
+            if residual > self.inaccurate_tolerance:
+                return (f"the achievability/structure equations hold only to a relative residual of {residual:.1e} "
+                        f"(above {self.inaccurate_tolerance:g}), so the controller would not realize the maps")
+        form = problem.quadratic
+        if form is not None:
+            recomputed = float(form.value(v))
+            if abs(recomputed - value) > self.inaccurate_tolerance * max(abs(recomputed), abs(value), 1.0):
+                return (f"the objective reported ({value:.6g}) and the one of the returned maps ({recomputed:.6g}) "
+                        "differ")
+        return None
 
     def explain_infeasible(self, problem: SynthesisProblem, error: InfeasibleError) -> InfeasibleError | PathDeclined:
         """The error to raise when a path proves ``problem`` infeasible (a parametrization says why; default as is).

@@ -59,11 +59,17 @@ def check_solver(solver: Any) -> str | None:
     return solver
 
 
-def solve_cvxpy(problem: Any, *, solver: str | None, options: dict[str, Any]) -> tuple[str, float, float]:
+def solve_cvxpy(problem: Any, *, solver: str | None, options: dict[str, Any],
+                warn_inaccurate: bool = True) -> tuple[str, float, float]:
     """Solve ``problem`` and map cvxpy's status to slspy's errors.
 
     Returns ``(status, compile_time, solve_time)``: cvxpy's canonicalization
-    time and the solver's own time, measured separately.
+    time and the solver's own time, measured separately. An
+    ``optimal_inaccurate`` status warns (:class:`~slspy.InaccurateSolutionWarning`)
+    unless ``warn_inaccurate=False`` (a caller that checks the answer first and
+    then warns or declines it). A solver that stops without an answer (an
+    iteration or time limit) raises :class:`~slspy.SolverError` with the
+    solver's ``status`` as an attribute.
     """
     import cvxpy as cp
 
@@ -96,6 +102,8 @@ def solve_cvxpy(problem: Any, *, solver: str | None, options: dict[str, Any]) ->
     if status == cp.OPTIMAL:
         return "optimal", compile_time, float(elapsed)
     if status == cp.OPTIMAL_INACCURATE:
+        if not warn_inaccurate:
+            return "optimal_inaccurate", compile_time, float(elapsed)
         warnings.warn(
             f"{solver} returned an inaccurate solution (optimal_inaccurate); check the result or tighten "
             "the solver tolerances.",
@@ -110,7 +118,9 @@ def solve_cvxpy(problem: Any, *, solver: str | None, options: dict[str, Any]) ->
         )
     if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
         raise UnboundedError(f"the synthesis problem is unbounded ({status} from {solver}).")
-    raise SolverError(
+    error = SolverError(
         f"{solver} stopped with status {status!r} (for example an iteration or time limit); the result "
         "is not optimal. Raise the solver's limits or try another solver."
     )
+    error.status = status
+    raise error

@@ -83,8 +83,15 @@ class PathDeclined(Exception):  # noqa: N818 (a signal between paths and the sel
     """Raised by :meth:`SolvePath.solve` when the path, having tried, cannot certify an answer.
 
     The selection then runs the next-cheapest accepting path and records the
-    reason in ``result.info["rejected"]``.
+    reason in ``result.info["rejected"]``. ``failed_answer=True`` says that the
+    path had an answer (or a solver stopped on one) that failed its checks:
+    when no path answers, the solve raises :class:`~slspy.SolverError` rather
+    than :class:`~slspy.NotSupportedError`.
     """
+
+    def __init__(self, *args: object, failed_answer: bool = False) -> None:
+        super().__init__(*args)
+        self.failed_answer = failed_answer
 
 
 class SolvePath(ABC):
@@ -300,7 +307,14 @@ class CvxpyPath(SolvePath):
                     options = {**preferred, **options}
                     break
         try:
-            status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
+            status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options,
+                                                            warn_inaccurate=False)
+        except SolverError as exc:
+            if getattr(exc, "status", None) is None:
+                raise
+            # the solver stopped without an answer (an iteration limit on a nearly infeasible problem):
+            # let the next path answer, which can prove infeasibility
+            raise PathDeclined(str(exc), failed_answer=True) from None
         except InfeasibleError:
             if equalities is not None and E is not None and equations_consistent(E, e, start=phi.unit_scale()):
                 raise SolverError(
@@ -312,24 +326,34 @@ class CvxpyPath(SolvePath):
         value = float(cvx.value) / sigma if cvx.value is not None else 0.0
         v = phi.variable.value[:n] if n else np.zeros(0)
         phi.set_value(v)
-        if E is not None and status == "optimal":
-            residual = equality_residual(E, e, v)
-            if residual > problem.equality_tolerance:
-                # A conic solver's "optimal" within its own tolerances can still miss the
-                # achievability equations on a nearly infeasible problem: say so.
-                warnings.warn(
-                    f"{solver or DEFAULT_SOLVER} reported optimal, but the achievability/structure equations "
-                    f"hold only to a relative residual of {residual:.2e}; the problem may be nearly infeasible "
-                    "(try method='direct', tighter solver tolerances, or relaxed constraints).",
-                    InaccurateSolutionWarning,
-                    stacklevel=2,
-                )
-                status = "optimal_inaccurate"
+        name = solver or DEFAULT_SOLVER
+        residual = equality_residual(E, e, v) if E is not None else 0.0
+        maps = problem.algorithm.read_maps(phi)
         info = {"n_variables": n, "compile_time": compile_time, "solver_time": solver_time}
+        if status != "optimal" or residual > problem.equality_tolerance:
+            # A conic solver's "optimal" (or "optimal_inaccurate") within its own tolerances can miss the
+            # achievability equations on a nearly infeasible problem, with huge gains and an unstable
+            # realized loop: check the answer, decline it when it fails (the next path answers), else warn.
+            solution = Solution(maps=maps, value=value, solver=name, solve_time=compile_time + solver_time,
+                                built_at=built_at, status="optimal_inaccurate", info=info, variables=phi)
+            said = "optimal" if status == "optimal" else status
+            defect = problem.algorithm.solution_defect(problem, solution)
+            if defect is not None:
+                raise PathDeclined(f"{name} returned {said}, but the answer fails its check: {defect}",
+                                   failed_answer=True)
+            warnings.warn(
+                f"{name} returned {said}; the achievability/structure equations hold to a relative residual "
+                f"of {residual:.2e} (the answer passed slspy's check of the realized closed loop, but the problem "
+                "may be nearly infeasible: try method='direct', tighter solver tolerances, or relaxed "
+                "constraints).",
+                InaccurateSolutionWarning,
+                stacklevel=2,
+            )
+            status = "optimal_inaccurate"
+        info["equality_residual"] = residual
         info.update(_report(problem, phi))
-        return Solution(maps=problem.algorithm.read_maps(phi), value=value, solver=solver or DEFAULT_SOLVER,
-                        solve_time=compile_time + solver_time, built_at=built_at, status=status, info=info,
-                        variables=phi)
+        return Solution(maps=maps, value=value, solver=name, solve_time=compile_time + solver_time,
+                        built_at=built_at, status=status, info=info, variables=phi)
 
 
 def _objective_normalization(problem: SynthesisProblem, scale: np.ndarray | None, objective: Any) -> float:

@@ -280,6 +280,11 @@ class FIRVariables:
         return cp.reshape(sel @ self.variable, (rows, cols), order="C")
 
     # -- after the solve ---------------------------------------------------------
+    @property
+    def solved_vector(self) -> np.ndarray | None:
+        """The decision vector ``v`` set by :meth:`set_value` (``None`` before a solve)."""
+        return self._value
+
     def set_value(self, v: np.ndarray) -> None:
         self._value = np.asarray(v, dtype=float)
 

@@ -2,9 +2,11 @@
 
 from slspy.synthesis.core.modules import ColumnObjective, Custom, Scale
 from slspy.synthesis.sls.algorithm import SLS
+from slspy.synthesis.sls.baseline import HorizonWarning
 from slspy.synthesis.sls.constraints import (
     Achievability,
     Locality,
+    LocalityWarning,
     OutputFeedbackAchievability,
     StateFeedbackAchievability,
     SupportMask,
@@ -34,6 +36,8 @@ __all__ = [
     "StateFeedbackAchievability",
     "OutputFeedbackAchievability",
     "Locality",
+    "LocalityWarning",
+    "HorizonWarning",
     "SupportMask",
     "locality_patterns",
     "HInf",

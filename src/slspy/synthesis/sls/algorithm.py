@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
+import warnings
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -15,9 +16,15 @@ from slspy.synthesis.base import conversion_hint
 from slspy.synthesis.core.algorithm import ModularAlgorithm
 from slspy.synthesis.core.executors import make_executor
 from slspy.synthesis.core.modules import Constraint, sparse_support
-from slspy.synthesis.core.paths import CvxpyPath, KKTPath, SolvePath
+from slspy.synthesis.core.paths import CvxpyPath, KKTPath, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.sls.constraints import Achievability, OutputFeedbackAchievability, StateFeedbackAchievability
+from slspy.synthesis.sls.constraints import (
+    Achievability,
+    Locality,
+    LocalityWarning,
+    OutputFeedbackAchievability,
+    StateFeedbackAchievability,
+)
 from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
 from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath
 from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath
@@ -171,6 +178,10 @@ class SLS(ModularAlgorithm):
                 kind = "state" if system.state_feedback else "output"
                 raise NotSupportedError(f"{module!r} does not support {kind}-feedback systems.")
         self.warn_blind_objectives(system, blind_objective_reason, "B1, C1, D12, and D21 in output feedback")
+        for module in self.modules:
+            reason = module.graph_warning(system) if isinstance(module, Locality) else None
+            if reason is not None:
+                warnings.warn(reason, LocalityWarning, stacklevel=3)
 
     def map_shapes(self, system: LTISystem) -> dict[str, tuple[int, int]]:
         n, m, p = system.n_states, system.n_inputs, system.n_outputs
@@ -321,6 +332,56 @@ class SLS(ModularAlgorithm):
             D22=sp.csr_array(system.D22) if isinstance(maps["xx"], SparseFIRMap) else system.dense("D22"),
         )
 
+    #: a centralized H2 design whose cost is above this multiple of the infinite-horizon optimum warns
+    #: :class:`~slspy.synthesis.sls.baseline.HorizonWarning` (see :mod:`slspy.synthesis.sls.baseline`)
+    horizon_gap: ClassVar[float] = 1.5
+
+    def _baseline_applies(self, problem: SynthesisProblem) -> bool:
+        """Whether the problem is the centralized ``SLS + H2()`` on the system's own weights."""
+        from slspy.synthesis.sls.objectives import H2
+
+        if self.overrides_initial_masks or len(self.modules) != 1:
+            return False
+        (module,) = self.modules
+        # exactly H2 (a subclass may change the objective) with no weights: the problem's only other modules
+        # are the default achievability constraints
+        return type(module) is H2 and all(v is None for v in module.weights.values())
+
+    def postprocess(self, problem: SynthesisProblem, solution: Solution) -> None:
+        """``info["baseline_cost"]``, ``["baseline_ratio"]`` and ``["horizon_hint"]`` (centralized H2, small plants).
+
+        See :mod:`slspy.synthesis.sls.baseline`; warns
+        :class:`~slspy.synthesis.sls.baseline.HorizonWarning` when the FIR cost is above
+        :attr:`horizon_gap` times the infinite-horizon optimum.
+        """
+        from slspy.synthesis.sls.baseline import HINT_DECAY, HorizonWarning, horizon_hint, infinite_horizon_baseline
+
+        info = solution.info
+        info.setdefault("baseline_cost", None)
+        if not self._baseline_applies(problem):
+            return
+        found = infinite_horizon_baseline(problem.system)
+        if found is None:
+            return
+        cost, rho = found
+        hint = horizon_hint(rho)
+        value = float(solution.value)
+        ratio = value / cost if cost > 0 else (1.0 if value <= 0 else float("inf"))
+        info.update(baseline_cost=cost, baseline_ratio=ratio, horizon_hint=hint)
+        if ratio > self.horizon_gap:
+            which = "LQR" if problem.system.state_feedback else "LQG"
+            advice = (f"a horizon of about {hint} (where the slowest mode of the {which} closed loop, spectral "
+                      f"radius {rho:.4g}, has decayed to {HINT_DECAY:g})" if hint is not None else "a longer horizon")
+            if hint is not None and hint <= self.horizon:
+                advice = "a longer horizon"
+            warnings.warn(
+                f"the FIR design with horizon T = {self.horizon} costs {ratio:.3g} times the infinite-horizon "
+                f"{which} optimum ({value:.6g} against {cost:.6g}, result.info['baseline_cost']): the horizon is "
+                f"too short for this plant. Try {advice}.",
+                HorizonWarning,
+                stacklevel=4,
+            )
+
     def explain_infeasible(self, problem: SynthesisProblem, error: Any) -> Any:
         """Say why: uncontrollable or unobservable modes, too short a horizon, or the first failing column.
 
@@ -338,6 +399,60 @@ class SLS(ModularAlgorithm):
             return "decomposition=True allows only the column paths"
         if self.decomposition is False and path.decomposed:
             return "decomposition=False excludes the column paths"
+        return None
+
+    #: an inaccurate answer is declined when the achievability residual ``Delta`` of its maps has
+    #: ``sum_tau ||Delta[tau]||_2`` above this (see :meth:`solution_defect`)
+    realization_tolerance: ClassVar[float] = 1e-3
+
+    def solution_defect(self, problem: SynthesisProblem, solution: Solution) -> str | None:
+        r"""The core's checks, and the realized closed loop of the returned maps.
+
+        State feedback: with ``Delta[tau] = Phi_x[tau+1] - A Phi_x[tau] - B2 Phi_u[tau] - delta(tau) I``
+        (``tau = 0..T``), the controller realized from the maps gives the closed loop
+        ``Phi_x (I + Delta)^{-1}`` instead of ``Phi_x``. When ``s = sum_tau ||Delta[tau]||_2 < 1`` it is
+        stable and within a relative ``s / (1 - s)`` of the designed maps (small gain); the answer is
+        declined when ``s`` exceeds :attr:`realization_tolerance`. Output feedback: the same sum over the
+        residuals of both achievability equations (a heuristic measure there). Dense maps only (the sparse
+        maps of large networks come from the direct column paths, which certify their residuals).
+        """
+        defect = super().solution_defect(problem, solution)
+        if defect is not None:
+            return defect
+        maps = solution.maps
+        if any(isinstance(M, SparseFIRMap) for M in maps.values()):
+            return None
+        system = problem.system
+        A, B2 = system.dense("A"), system.dense("B2")
+        if system.state_feedback:
+            sides = [(np.asarray(maps["x"], dtype=float), np.asarray(maps["u"], dtype=float), A, B2, True)]
+        else:
+            C2 = system.dense("C2")
+            xx, xy = np.asarray(maps["xx"], dtype=float), np.asarray(maps["xy"], dtype=float)
+            ux, uy = np.asarray(maps["ux"], dtype=float), np.asarray(maps["uy"], dtype=float)
+            n = A.shape[0]
+            # (zI - A) [xx xy] - B2 [ux uy] = [I 0] and [xx; ux] (zI - A) - [xy; uy] C2 = [I; 0], transposed
+            left_x, left_u = np.concatenate([xx, xy], axis=2), np.concatenate([ux, uy], axis=2)
+            right_x = np.concatenate([xx, ux], axis=1).transpose(0, 2, 1)
+            right_u = np.concatenate([xy, uy], axis=1).transpose(0, 2, 1)
+            sides = [(left_x, left_u, A, B2, n), (right_x, right_u, A.T, C2.T, n)]
+        total = 0.0
+        for X, U, Am, Bm, _ in sides:
+            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+                return "the maps are not finite"
+            T1, n, cols = X.shape
+            eye = np.zeros((n, cols))
+            eye[np.arange(n), np.arange(n)] = 1.0
+            shifted = np.concatenate([X[1:], np.zeros((1, n, cols))])
+            delta = shifted - np.einsum("ij,tjk->tik", Am, X) - np.einsum("ij,tjk->tik", Bm, U)
+            delta[0] -= eye
+            norms = [np.linalg.norm(D, 2) if min(D.shape) <= 200 else np.linalg.norm(D) for D in delta]
+            total += float(np.sum(norms))
+        if total > self.realization_tolerance:
+            loop = ("is not even certified stable" if total >= 1.0 else
+                    f"may differ from the designed maps by up to {total / (1.0 - total):.1e} (relative)")
+            return (f"its maps miss the achievability equations by sum_tau ||Delta[tau]||_2 = {total:.2e} (above "
+                    f"{self.realization_tolerance:g}): the closed loop realized by the controller {loop}")
         return None
 
     def unused_settings(self, family: str, *, path: SolvePath | None = None) -> list[str]:

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._validation import as_count, as_mask, as_matrix, as_real, check_memory
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
 from slspy.synthesis.sls.maps import SLSVariables
@@ -28,6 +28,7 @@ def _as_bool(matrix: Any) -> sp.csr_array:
     return out
 
 __all__ = [
+    "LocalityWarning",
     "Achievability",
     "StateFeedbackAchievability",
     "OutputFeedbackAchievability",
@@ -35,6 +36,10 @@ __all__ = [
     "SupportMask",
     "locality_patterns",
 ]
+
+
+class LocalityWarning(DegenerateProblemWarning):
+    """A :class:`Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete)."""
 
 
 def _delta0(horizon: int, rows: int, cols: int) -> np.ndarray:
@@ -289,6 +294,44 @@ class Locality(SLSConstraint):
 
     def __repr__(self) -> str:
         return f"Locality(d={self.d}, comm_speed={self.comm_speed:g}, act_delay={self.act_delay:g})"
+
+    #: the default graph ``|A| > 0`` counts as (nearly) complete above this share of connected pairs
+    complete_share: float = 0.9
+    #: ... or, above ``dense_share`` of the pairs, when its off-diagonal entries span more than this ratio
+    magnitude_spread: float = 1e8
+    dense_share: float = 0.25
+
+    def graph_warning(self, system: Any) -> str | None:
+        """Why this Locality will restrict (almost) nothing on ``system``, or ``None``.
+
+        Only for the default graph (``graph=None``, ``|A| > 0``) on four states or more: when at least
+        :attr:`complete_share` of the ordered pairs of distinct states are coupled, or at least
+        :attr:`dense_share` are and the coupled entries span more than :attr:`magnitude_spread` (the mark of
+        a zero-order-hold discretization, whose ``A = expm(A_c dt)`` couples every pair of a connected
+        network, most of them by negligible entries). :class:`~slspy.SLS` warns with it
+        (:class:`LocalityWarning`) when it checks the system.
+        """
+        n = system.n_states
+        if self.graph is not None or n < 4:
+            return None
+        A = sp.coo_array(system.A)
+        off = (A.row != A.col) & (A.data != 0)
+        share = float(np.count_nonzero(off)) / (n * (n - 1))
+        values = np.abs(A.data[off])
+        spread = float(values.max() / values.min()) if values.size else 1.0
+        if share >= self.complete_share:
+            how = "complete" if share == 1.0 else f"nearly complete ({share:.0%} of the pairs of states coupled)"
+            why = f"its default communication graph |A| > 0 is {how}"
+        elif share >= self.dense_share and spread > self.magnitude_spread:
+            why = (f"its default communication graph |A| > 0 couples {share:.0%} of the pairs of states, through "
+                   f"entries that span {spread:.1e} (from {values.min():.1e} to {values.max():.1e})")
+        else:
+            return None
+        return (f"{self!r} restricts (almost) nothing on this plant: {why}, so a disturbance may be answered "
+                "everywhere within a step or two and the design is (nearly) the centralized one. A zero-order-hold "
+                "discretization (control.c2d) makes A dense even when the physical coupling is sparse: pass the "
+                "physical coupling as Locality(d=..., graph=G), for example G = abs(A_continuous) > 0 (see "
+                "docs/sls.md, 'Discretization and locality').")
 
     def patterns(self, system: Any, horizon: int):
         graph = system.A if self.graph is None else self.graph

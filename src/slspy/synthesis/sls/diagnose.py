@@ -255,12 +255,57 @@ def _worst_row(E: sp.csr_array, e: np.ndarray, *, tol: float = 1e-9) -> int | No
     return int(np.argmax(r / (scale + big)))
 
 
+def _first_failing_equation(E: sp.csr_array, e: np.ndarray, labels: list[tuple[int, int]],
+                            fallback: int) -> list[int]:
+    """The rows of an inconsistent ``E v = e`` that name the cause: the first equations in time that cannot hold.
+
+    The worst row at the least-squares point is a poor name: least squares spreads the residual over every
+    equation, and often the largest share lands on ``Phi_x[1] = I`` at the disturbed node, which holds on
+    any support (its unknown is free). Instead: the smallest ``k`` such that the equations of taps
+    ``0..k`` are already inconsistent (bisection), then a minimal set of equations of tap ``k`` that cannot
+    hold together with those of taps ``0..k-1``. ``[fallback]`` (the worst row) when that search does not end.
+    """
+    taus = np.array([tau for tau, _ in labels])
+    if taus.size == 0:
+        return [fallback]
+
+    def inconsistent(mask: np.ndarray) -> bool:
+        return _worst_row(sp.csr_array(E[np.flatnonzero(mask)]), e[mask]) is not None
+
+    lo, hi = -1, int(taus.max())  # taps 0..hi are inconsistent; 0..lo are consistent
+    if not inconsistent(taus <= hi):
+        return [fallback]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if inconsistent(taus <= mid):
+            hi = mid
+        else:
+            lo = mid
+    before = taus < hi
+    rows = list(np.flatnonzero(taus == hi))
+    if len(rows) > 64:  # bounded work in an error message
+        return [fallback]
+    # a deletion filter: drop each equation of tap ``hi`` that is not needed for the contradiction, leaving a
+    # minimal set that cannot hold together (often several nodes: the actuators can cancel each alone)
+    keep = list(rows)
+    for k in rows:
+        trial = [r for r in keep if r != k]
+        mask = before.copy()
+        mask[trial] = True
+        if trial and inconsistent(mask):
+            keep = trial
+    return [int(k) for k in keep]
+
+
 def first_failing_column(A: Any, B: Any, supp_x: Any, supp_u: Any, *, T: int, rhs: bool = True,
-                         order: Any = None) -> tuple[int, tuple[int, int]] | None:
+                         order: Any = None, refine: bool = False) -> tuple[int, tuple[int, int]] | None:
     """The first column ``j`` (in ``order``, default ``0..n-1``) without a solution, and its failing ``(tau, node)``.
 
     ``supp_x``/``supp_u`` are per-tap supports (lists of sparse boolean
-    matrices, or ``None`` for unrestricted maps).
+    matrices, or ``None`` for unrestricted maps). The ``(tau, node)`` is the
+    worst row at the least-squares point, or with ``refine`` the first
+    equation in time that cannot hold (:func:`_first_failing_equation`,
+    a few more rank tests: for an error message).
     """
     n = sp.csc_array(A).shape[0]
     m = sp.csc_array(B).shape[1]
@@ -272,6 +317,11 @@ def first_failing_column(A: Any, B: Any, supp_x: Any, supp_u: Any, *, T: int, rh
         E, e, labels = column_equations(A, B, sx, su, j if rhs else None, T)
         bad = _worst_row(E, e)
         if bad is not None:
+            if refine:
+                rows = _first_failing_equation(E, e, labels, bad)
+                if len(rows) > 1:
+                    return j, (labels[rows[0]][0], tuple(labels[r][1] for r in rows))
+                bad = rows[0]
             return j, labels[bad]
     return None
 
@@ -280,7 +330,10 @@ def _transposed(taps: list[Any] | None) -> list[Any] | None:
     return None if taps is None else [None if t is None else sp.csr_array(t.T) for t in taps]
 
 
-def _describe_equation(tau: int, node: int, x: str, u: str, T: int, *, left: bool) -> str:
+def _describe_equation(tau: int, node: Any, x: str, u: str, T: int, *, left: bool) -> str:
+    if isinstance(node, tuple):  # several nodes that cannot hold together (each alone can)
+        shown = ", ".join(str(k) for k in node[:12]) + (", ..." if len(node) > 12 else "")
+        return _describe_equation(tau, shown, x, u, T, left=left).replace(" at node ", " at nodes ") + " together"
     if left:
         if tau == 0:
             return f"Phi_{x}[1] = I at node {node}"
@@ -343,10 +396,10 @@ def explain(problem: Any, error: InfeasibleError) -> Any:
         # the lowest failing column: those before the solver's hint first (a bounded scan), then the hint itself
         order = None if hint is None else [*range(max(0, hint - _SCAN_BEFORE_HINT), hint), hint, *range(hint + 1, n)]
         side = "column"
-        found = _failing(system, supports, T, side=side, order=order)
+        found = _failing(system, supports, T, side=side, order=order, refine=True)
         if found is None and not sf:
             side = "row"
-            found = _failing(system, supports, T, side=side)
+            found = _failing(system, supports, T, side=side, refine=True)
         if found is not None:
             j, (tau, node) = found
             if sf:
@@ -360,7 +413,12 @@ def explain(problem: Any, error: InfeasibleError) -> Any:
                 eq = _describe_equation(tau, node, "xx", "xy", T, left=False)
             fixes = _locality_fixes(problem, j, side)
             smallest, d_found = _smallest_locality_note(problem)
-            return _new(error, f"{what} has no solution on the allowed supports: {eq} cannot hold. {fixes}{smallest}",
+            if isinstance(node, tuple):
+                eq += (" cannot hold (the inputs allowed there can meet each of these equations alone, not all: the "
+                       "plant spreads the response beyond the allowed support faster than they can cancel it)")
+            else:
+                eq += " cannot hold"
+            return _new(error, f"{what} has no solution on the allowed supports: {eq}. {fixes}{smallest}",
                         side=side, index=j, smallest_d=d_found)
         if not sf:
             coupled = _coupled_failure(problem, supports)
@@ -406,14 +464,15 @@ def _is_support(module: Any) -> bool:
     return cls.support is not Constraint.support or cls.sparse_support is not Constraint.sparse_support
 
 
-def _failing(system: Any, supports: dict[str, list[Any]], T: int, *, side: str, order: Any = None):
+def _failing(system: Any, supports: dict[str, list[Any]], T: int, *, side: str, order: Any = None,
+             refine: bool = False):
     """The first failing column (``side="column"``) or output-feedback row (``side="row"``) on ``supports``."""
     A, B2 = system.A, system.B2
     if side == "column":
         x, u = ("x", "u") if system.state_feedback else ("xx", "ux")
-        return first_failing_column(A, B2, supports.get(x), supports.get(u), T=T, order=order)
+        return first_failing_column(A, B2, supports.get(x), supports.get(u), T=T, order=order, refine=refine)
     return first_failing_column(_dense(A).T, _dense(system.C2).T, _transposed(supports.get("xx")),
-                                _transposed(supports.get("xy")), T=T, order=order)
+                                _transposed(supports.get("xy")), T=T, order=order, refine=refine)
 
 
 def _locality_fixes(problem: Any, j: int, side: str) -> str:
