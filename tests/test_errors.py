@@ -344,3 +344,33 @@ def _umask():
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+# -- advice a user can follow ------------------------------------------------------------------------------------
+
+
+def test_a_module_class_instead_of_an_instance_says_did_you_mean():
+    from slspy.exceptions import InvalidTypeError
+    from slspy.sls import H2, SLS, Locality
+
+    for combine in (lambda a: a + H2, lambda a: a.add(H2), lambda a: a.__iadd__(Locality)):
+        with pytest.raises(InvalidTypeError, match=r"did you mean (H2|Locality)\(\)\?"):
+            combine(SLS(horizon=5))
+    with pytest.raises(TypeError):  # other operands still get Python's own TypeError (NotImplemented)
+        SLS(horizon=5) + 3
+
+
+def test_a_python_control_statespace_names_the_constructors():
+    import control
+
+    from slspy.sls import H2, SLS
+
+    plant = control.ss(0.5 * np.eye(2), np.eye(2), np.eye(2), 0, dt=1)
+    with pytest.raises(InvalidValueError, match=r"LTISystem\.from_control\(plant, nmeas=\.\.\., ncon=\.\.\.\)") as info:
+        (SLS(horizon=5) + H2()).solve(plant)
+    assert "LTISystem.from_plant(" in str(info.value)
+    # and the conversion it names works: the LQ plant of (A, B) with unit weights
+    system = LTISystem.from_plant(plant.A, plant.B, Q=np.eye(2), R=np.eye(2), W=np.eye(2), dt=plant.dt)
+    assert (SLS(horizon=5) + H2()).solve(system).status == "optimal"
+    with pytest.raises(InvalidValueError, match=r"LTISystem\(A="):
+        (SLS(horizon=5) + H2()).solve(np.eye(2))

@@ -310,10 +310,8 @@ class CvxpyPath(SolvePath):
             status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options,
                                                             warn_inaccurate=False)
         except SolverError as exc:
-            if getattr(exc, "status", None) is None:
-                raise
-            # the solver stopped without an answer (an iteration limit on a nearly infeasible problem):
-            # let the next path answer, which can prove infeasibility
+            # the solver failed or stopped without an answer (an iteration limit, numerical trouble on a nearly
+            # infeasible problem): let the next path answer, which can prove infeasibility
             raise PathDeclined(str(exc), failed_answer=True) from None
         except InfeasibleError:
             if equalities is not None and E is not None and equations_consistent(E, e, start=phi.unit_scale()):
