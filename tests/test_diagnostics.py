@@ -8,10 +8,11 @@ import warnings
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from sls_helpers import lqr_cost
 
 import slspy
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InfeasibleError, ResourceLimitError
-from slspy.sls import H2, SLS, Locality, SupportMask, locality_patterns
+from slspy.sls import H2, SLS, HorizonWarning, Locality, SupportMask, locality_patterns
 from slspy.synthesis.sls.diagnose import deadbeat_index, uncontrollable_modes
 
 A_SMALL = np.array([[0.5, 0.1], [0.1, 0.5]])
@@ -62,8 +63,13 @@ def test_badly_scaled_plant_is_solved_not_declared_infeasible(scale):
     inaccurate KKT solve). The equations are balanced before feasibility is judged."""
     system = _plant(A_SMALL, scale * np.eye(2))
     want = _scaled_reference(A_SMALL, scale, 3)
+    # T = 3 with inputs of 1/scale costs ~1e10-1e14 times the LQR optimum (scipy's DARE), which the solve says
+    far = want > SLS.horizon_gap * lqr_cost(system)
+    assert far == (scale < 1)
     for method in ("auto", "direct-kkt", "direct-columns", "direct-riccati"):
-        result = (SLS(horizon=3, method=method) + H2()).solve(system)
+        with pytest.warns(HorizonWarning, match="times the infinite-horizon LQR optimum") if far else \
+                warnings.catch_warnings():
+            result = (SLS(horizon=3, method=method) + H2()).solve(system)
         assert result.status == "optimal"
         assert result.objective_value == pytest.approx(want, rel=1e-9)
         # the maps are achievable: Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t], Phi_x[T+1] = 0
@@ -79,7 +85,8 @@ def test_a_conic_solver_answers_a_badly_scaled_plant(scale):
     the equations do have a solution. On balanced variables with the objective normalized (its largest curvature
     about 1) Clarabel answers, to its tolerance."""
     system = _plant(A_SMALL, scale * np.eye(2))
-    result = (SLS(horizon=3, method="cvxpy") + H2()).solve(system)
+    with pytest.warns(HorizonWarning):  # T = 3 is far from the LQR optimum on this plant
+        result = (SLS(horizon=3, method="cvxpy") + H2()).solve(system)
     assert result.status == "optimal"
     assert result.objective_value == pytest.approx(_scaled_reference(A_SMALL, scale, 3), rel=1e-6)
 

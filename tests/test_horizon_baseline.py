@@ -42,13 +42,14 @@ def test_state_feedback_baseline_is_the_dare_cost_and_a_short_horizon_warns_with
     assert short.info["baseline_cost"] == pytest.approx(cost, rel=1e-9)
     assert short.info["baseline_ratio"] == pytest.approx(short.objective_value / cost, rel=1e-12)
     hint = short.info["horizon_hint"]
-    assert hint == int(np.ceil(np.log(0.01) / np.log(rho)))
+    ratio = short.info["baseline_ratio"]
+    assert hint == 5 + int(np.ceil(np.log(0.1 / (ratio - 1)) / (2 * np.log(rho))))
     assert f"horizon of about {hint}" in str(caught[0].message)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the hinted horizon does not warn
         long = (SLS(horizon=hint) + H2()).solve(plant)
-    assert 1.0 - 1e-9 <= long.info["baseline_ratio"] < SLS.horizon_gap
-    assert long.objective_value == pytest.approx(cost, rel=1e-2)
+    assert 1.0 - 1e-9 <= long.info["baseline_ratio"] < 1.1  # the hint's aim: within 10%
+    assert long.objective_value == pytest.approx(cost, rel=0.1)
 
 
 def test_output_feedback_baseline_is_the_lqg_cost_of_a_lyapunov_equation():
@@ -60,7 +61,7 @@ def test_output_feedback_baseline_is_the_lqg_cost_of_a_lyapunov_equation():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         long = (SLS(horizon=short.info["horizon_hint"]) + H2()).solve(plant)
-    assert long.objective_value == pytest.approx(lqg_cost(plant), rel=1e-2)
+    assert long.objective_value == pytest.approx(lqg_cost(plant), rel=0.1)
 
 
 def test_the_threshold_is_a_class_attribute():
@@ -95,3 +96,19 @@ def test_the_paper_chain_at_its_horizon_is_within_the_gap():
         warnings.simplefilter("error")
         result = (SLS(horizon=20) + H2()).solve(plant)
     assert result.info["baseline_ratio"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_hint_accounts_for_expensive_inputs():
+    """B2 = 1e-6 I: reaching 0 in T = 3 steps takes inputs of 1e6 (1e10 times the LQR cost); the hint, from the
+    excess and the closed loop's spectral radius 0.6, is a horizon where the FIR cost is within 10% of it."""
+    A = np.array([[0.5, 0.1], [0.1, 0.5]])
+    plant = slspy.LTISystem(A=A, B1=np.eye(2), B2=1e-6 * np.eye(2), C1=np.vstack([np.eye(2), np.zeros((2, 2))]),
+                            D12=np.vstack([np.zeros((2, 2)), np.eye(2)]))
+    with pytest.warns(HorizonWarning):
+        short = (SLS(horizon=3) + H2()).solve(plant)
+    assert short.info["baseline_ratio"] > 1e9
+    cost, _ = dare_cost(plant)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        long = (SLS(horizon=short.info["horizon_hint"]) + H2()).solve(plant)
+    assert long.objective_value / cost < 1.1

@@ -24,7 +24,7 @@ from sls_helpers import assert_output_feedback_realization, impulse_responses
 
 import slspy
 from slspy.exceptions import InfeasibleError, NotSupportedError
-from slspy.sls import H2, SLS, ElementwiseL1, Locality, locality_patterns
+from slspy.sls import H2, SLS, ElementwiseL1, HorizonWarning, Locality, locality_patterns
 from slspy.synthesis.core.paths import Cost, SolvePath
 
 A_SMALL = np.array([[0.5, 0.1], [0.1, 0.5]])
@@ -158,7 +158,9 @@ def test_two_state_plant_with_tiny_inputs_and_unit_input_weight(s):
     want_x, want_u, want_value = _reference(A_SMALL, s, 1.0, T)
     system = _plant(A_SMALL, s, 1.0)
     for method, tol, value_tol in TWO_STATE_METHODS:
-        result = (_sls(method, T) + H2()).solve(system)
+        # inputs of 1/s to reach 0 in 3 steps: ~1e10-1e14 times the LQR optimum, which the solve says
+        with pytest.warns(HorizonWarning, match="times the infinite-horizon LQR optimum"):
+            result = (_sls(method, T) + H2()).solve(system)
         assert result.status == "optimal", method
         _check(result, s, want_x, want_u, want_value, tol=tol, value_tol=value_tol)
         _simulate(system, result, s, T)

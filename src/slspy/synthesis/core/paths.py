@@ -334,7 +334,7 @@ class CvxpyPath(SolvePath):
             # realized loop: check the answer, decline it when it fails (the next path answers), else warn.
             solution = Solution(maps=maps, value=value, solver=name, solve_time=compile_time + solver_time,
                                 built_at=built_at, status="optimal_inaccurate", info=info, variables=phi)
-            said = "optimal" if status == "optimal" else status
+            said = f"status {status!r}"
             defect = problem.algorithm.solution_defect(problem, solution)
             if defect is not None:
                 raise PathDeclined(f"{name} returned {said}, but the answer fails its check: {defect}",

@@ -354,7 +354,7 @@ class SLS(ModularAlgorithm):
         :class:`~slspy.synthesis.sls.baseline.HorizonWarning` when the FIR cost is above
         :attr:`horizon_gap` times the infinite-horizon optimum.
         """
-        from slspy.synthesis.sls.baseline import HINT_DECAY, HorizonWarning, horizon_hint, infinite_horizon_baseline
+        from slspy.synthesis.sls.baseline import HorizonWarning, horizon_hint, infinite_horizon_baseline
 
         info = solution.info
         info.setdefault("baseline_cost", None)
@@ -364,20 +364,18 @@ class SLS(ModularAlgorithm):
         if found is None:
             return
         cost, rho = found
-        hint = horizon_hint(rho)
         value = float(solution.value)
         ratio = value / cost if cost > 0 else (1.0 if value <= 0 else float("inf"))
+        hint = horizon_hint(rho, ratio, self.horizon) if np.isfinite(ratio) else None
         info.update(baseline_cost=cost, baseline_ratio=ratio, horizon_hint=hint)
         if ratio > self.horizon_gap:
             which = "LQR" if problem.system.state_feedback else "LQG"
-            advice = (f"a horizon of about {hint} (where the slowest mode of the {which} closed loop, spectral "
-                      f"radius {rho:.4g}, has decayed to {HINT_DECAY:g})" if hint is not None else "a longer horizon")
-            if hint is not None and hint <= self.horizon:
-                advice = "a longer horizon"
+            advice = f"about {hint}" if hint is not None else "a longer one"
             warnings.warn(
                 f"the FIR design with horizon T = {self.horizon} costs {ratio:.3g} times the infinite-horizon "
                 f"{which} optimum ({value:.6g} against {cost:.6g}, result.info['baseline_cost']): the horizon is "
-                f"too short for this plant. Try {advice}.",
+                f"too short for this plant. Try a horizon of {advice} (result.info['horizon_hint']: where the "
+                f"excess is expected below 10%, from the {which} closed loop's spectral radius {rho:.4g}).",
                 HorizonWarning,
                 stacklevel=4,
             )

@@ -16,11 +16,12 @@ Riccati equations cost little against the FIR solve),
 ``result.info["baseline_ratio"]``
     the FIR cost over it (``>= 1`` up to solver accuracy);
 ``result.info["horizon_hint"]``
-    the horizon at which the slowest closed-loop mode of the infinite-horizon
-    design has decayed to :data:`HINT_DECAY` of its size:
-    :math:`T = \lceil \ln(\text{HINT\_DECAY}) / \ln \rho \rceil` with
-    :math:`\rho` the spectral radius of ``A + B2 K`` (state feedback), or the
-    larger of that and the estimator's ``A - J C2`` (output feedback).
+    the horizon at which the FIR cost is expected within 10% of the baseline
+    (:data:`HINT_EXCESS`): the excess ``ratio - 1`` decays like
+    :math:`\rho^{2T}`, with :math:`\rho` the spectral radius of ``A + B2 K``
+    (state feedback), or the larger of that and the estimator's ``A - J C2``
+    (output feedback), so
+    :math:`T_{hint} = T + \lceil \ln(0.1 / (\text{ratio} - 1)) / (2 \ln \rho) \rceil`.
 
 When the ratio is above :attr:`SLS.horizon_gap <slspy.synthesis.sls.algorithm.SLS.horizon_gap>`
 (default 1.5: the FIR design costs 50% more than the best controller), the
@@ -37,12 +38,12 @@ import numpy as np
 
 from slspy.exceptions import SLSpyError, SLSpyWarning, TruncationWarning
 
-__all__ = ["HorizonWarning", "infinite_horizon_baseline", "BASELINE_MAX_SIZE", "HINT_DECAY"]
+__all__ = ["HorizonWarning", "infinite_horizon_baseline", "horizon_hint", "BASELINE_MAX_SIZE", "HINT_EXCESS"]
 
 #: the baseline is computed only when ``n_states + max(n_inputs, n_outputs)`` is at most this
 BASELINE_MAX_SIZE = 150
-#: the horizon hint: the slowest mode of the infinite-horizon closed loop has decayed to this fraction
-HINT_DECAY = 1e-2
+#: the horizon hint aims at an FIR cost within this fraction of the baseline
+HINT_EXCESS = 0.1
 
 
 class HorizonWarning(TruncationWarning):
@@ -85,8 +86,18 @@ def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
     return cost, rho
 
 
-def horizon_hint(rho: float) -> int | None:
-    """The horizon at which ``rho ** T`` is :data:`HINT_DECAY` (``None`` for ``rho`` outside ``(0, 1)``)."""
+def horizon_hint(rho: float, ratio: float, horizon: int) -> int:
+    """The horizon at which the FIR cost is expected within :data:`HINT_EXCESS` of the baseline.
+
+    The excess cost of an FIR design over the infinite-horizon optimum decays like ``rho ** (2 T)``
+    (what the FIR end cuts off of the optimal closed loop's response, squared), so from the excess
+    ``ratio - 1`` at ``horizon``:
+    ``T = horizon + ceil(ln(HINT_EXCESS / (ratio - 1)) / (2 ln rho))``. ``horizon`` itself when the excess
+    is already within :data:`HINT_EXCESS`; twice ``horizon`` when ``rho`` is outside ``(0, 1)``.
+    """
+    excess = ratio - 1.0
+    if not excess > HINT_EXCESS:
+        return int(horizon)
     if not 0.0 < rho < 1.0:
-        return None
-    return int(math.ceil(math.log(HINT_DECAY) / math.log(rho)))
+        return 2 * int(horizon)
+    return int(horizon) + max(1, int(math.ceil(math.log(HINT_EXCESS / excess) / (2.0 * math.log(rho)))))
