@@ -77,3 +77,19 @@ def test_the_message_names_the_first_equations_in_time_that_cannot_hold():
 def test_the_chain_message_for_d_equal_1_names_the_neighbour():
     with pytest.raises(InfeasibleError, match=r"Phi_x\[2\] = A Phi_x\[1\] \+ B2 Phi_u\[1\] at node 1 cannot hold"):
         (SLS(horizon=10) + H2() + Locality(d=1)).solve(slspy.systems.chain(6))
+
+
+def test_d_equal_1_on_a_zoh_model_does_not_blame_the_identity():
+    """Reproduction: Locality(d=1) on the ZOH chain said 'Phi_x[1] = I at node 0 cannot hold' (the least-squares
+    point's worst row; that equation holds on any support). The cause is the next tap, at several nodes."""
+    plant, _ = spring_chain(4, actuated=[0, 3])
+    with pytest.warns(LocalityWarning), pytest.raises(InfeasibleError) as info:
+        (SLS(horizon=10, method="direct-kkt") + H2() + Locality(d=1)).solve(plant)
+    message = str(info.value)
+    assert "Phi_x[1] = I" not in message
+    named = [int(k) for k in re.search(r"Phi_x\[2\] = A Phi_x\[1\] \+ B2 Phi_u\[1\] at nodes ([\d, ]+) together",
+                                       message).group(1).split(", ")]
+    supports = Locality(d=1).sparse_support(plant, 10)
+    tap0 = [(0, node) for node in range(plant.n_states)]
+    assert column_feasible(plant, supports, 0, 10, rows=tap0)
+    assert not column_feasible(plant, supports, 0, 10, rows=tap0 + [(1, k) for k in named])

@@ -345,7 +345,7 @@ class CvxpyPath(SolvePath):
                 "may be nearly infeasible: try method='direct', tighter solver tolerances, or relaxed "
                 "constraints).",
                 InaccurateSolutionWarning,
-                stacklevel=2,
+                stacklevel=4,  # solve path -> _solve_checked -> solve -> the caller
             )
             status = "optimal_inaccurate"
         info["equality_residual"] = residual
