@@ -354,11 +354,16 @@ class SLS(ModularAlgorithm):
         :class:`~slspy.synthesis.sls.baseline.HorizonWarning` when the FIR cost is above
         :attr:`horizon_gap` times the infinite-horizon optimum.
         """
-        from slspy.synthesis.sls.baseline import HorizonWarning, horizon_hint, infinite_horizon_baseline
+        from slspy.synthesis.sls.baseline import (
+            HorizonWarning,
+            baseline_is_cheap,
+            horizon_hint,
+            infinite_horizon_baseline,
+        )
 
         info = solution.info
         info.setdefault("baseline_cost", None)
-        if not self._baseline_applies(problem):
+        if not self._baseline_applies(problem) or not baseline_is_cheap(problem.system, self.horizon):
             return
         found = infinite_horizon_baseline(problem.system)
         if found is None:

@@ -6,8 +6,9 @@ cost (output feedback) of the same plant and weights. On a lightly damped
 plant a short horizon can cost many times that optimum without any sign in
 the result. For the centralized problem ``SLS + H2()`` (the system's own
 weights, no constraint besides achievability) on a small plant (at most
-:data:`BASELINE_MAX_SIZE` states plus inputs or outputs, where the two
-Riccati equations cost little against the FIR solve),
+:data:`BASELINE_MAX_SIZE` states plus inputs or outputs, and Riccati
+equations estimated at 2 ms or at most half the cheapest FIR solve:
+:func:`baseline_is_cheap`),
 :meth:`SLS.postprocess <slspy.synthesis.sls.algorithm.SLS.postprocess>` puts
 
 ``result.info["baseline_cost"]``
@@ -38,7 +39,8 @@ import numpy as np
 
 from slspy.exceptions import SLSpyError, SLSpyWarning, TruncationWarning
 
-__all__ = ["HorizonWarning", "infinite_horizon_baseline", "horizon_hint", "BASELINE_MAX_SIZE", "HINT_EXCESS"]
+__all__ = ["HorizonWarning", "infinite_horizon_baseline", "baseline_is_cheap", "horizon_hint", "BASELINE_MAX_SIZE",
+           "HINT_EXCESS"]
 
 #: the baseline is computed only when ``n_states + max(n_inputs, n_outputs)`` is at most this
 BASELINE_MAX_SIZE = 150
@@ -48,6 +50,24 @@ HINT_EXCESS = 0.1
 
 class HorizonWarning(TruncationWarning):
     """The FIR horizon costs much more than the infinite-horizon optimum (``result.info["baseline_ratio"]``)."""
+
+
+def baseline_seconds(system: Any) -> float:
+    """A rough cost of the baseline's Riccati equations: a QZ of a ``2n`` pencil each (``~5e-9 (2n)^3`` s)."""
+    size = 2.0 * system.n_states
+    return (1.0 if system.state_feedback else 2.0) * 5e-9 * size**3
+
+
+def baseline_is_cheap(system: Any, horizon: int) -> bool:
+    """Whether the baseline costs little against any FIR solve of ``horizon``: the plant has at most
+    :data:`BASELINE_MAX_SIZE` states plus inputs (outputs), and :func:`baseline_seconds` is below 2 ms or half
+    the cheapest FIR solve's estimate (the Riccati recursion's, ``T (5e-5 + 1e-9 (n + m)^3)`` s). Sizes only,
+    so whether a result carries the baseline does not depend on the machine's load."""
+    n, m = system.n_states, max(system.n_inputs, system.n_outputs)
+    if n + m > BASELINE_MAX_SIZE:
+        return False
+    estimate = baseline_seconds(system)
+    return estimate <= 2e-3 or estimate <= 0.5 * horizon * (5e-5 + 1e-9 * float(n + m) ** 3)
 
 
 def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
