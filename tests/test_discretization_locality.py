@@ -93,3 +93,19 @@ def test_d_equal_1_on_a_zoh_model_does_not_blame_the_identity():
     tap0 = [(0, node) for node in range(plant.n_states)]
     assert column_feasible(plant, supports, 0, 10, rows=tap0)
     assert not column_feasible(plant, supports, 0, 10, rows=tap0 + [(1, k) for k in named])
+
+
+def test_the_kkt_path_proves_a_localized_infeasibility_without_the_dense_svd(monkeypatch):
+    """Reproduction: direct-kkt took 97-241 s on infeasible ZOH chains (estimated 0.1-1.2 s), all of it in the dense
+    SVD fallback. The per-column rank test on the supports (SLS.certify_infeasible) now answers first."""
+    import slspy.synthesis.core.kkt as kkt
+
+    def no_dense(*args, **kwargs):
+        raise AssertionError("the dense fallback ran")
+
+    monkeypatch.setattr(kkt, "solve_dense_equality_qp", no_dense)
+    plant, graph = spring_chain(4, actuated=[0, 3])
+    with pytest.raises(InfeasibleError, match="column 0"):
+        (SLS(horizon=10, method="direct-kkt") + H2() + Locality(d=4, graph=graph)).solve(plant)
+    supports = Locality(d=4, graph=graph).sparse_support(plant, 10)
+    assert not column_feasible(plant, supports, 0, 10)

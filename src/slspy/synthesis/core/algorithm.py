@@ -578,6 +578,14 @@ class ModularAlgorithm(SynthesisAlgorithm):
                         "differ")
         return None
 
+    def certify_infeasible(self, problem: SynthesisProblem) -> str | None:
+        """A cheap structural proof that ``problem``'s equations have no solution (why), or ``None`` (default).
+
+        The direct KKT path asks it before its dense rank-revealing fallback (an SVD of every equation, minutes
+        at a few thousand variables), which it then skips when a reason comes back.
+        """
+        return None
+
     def explain_infeasible(self, problem: SynthesisProblem, error: InfeasibleError) -> InfeasibleError | PathDeclined:
         """The error to raise when a path proves ``problem`` infeasible (a parametrization says why; default as is).
 

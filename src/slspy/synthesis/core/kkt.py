@@ -11,6 +11,8 @@ raise :class:`~slspy.InfeasibleError`, as on the conic path.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -112,6 +114,7 @@ def solve_equality_qp(
     max_refinements: int = 20,
     dense_limit: int = 3000,
     start: np.ndarray | None = None,
+    infeasibility_check: Callable[[], str | None] | None = None,
 ) -> tuple[np.ndarray, float]:
     """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution.
 
@@ -126,6 +129,11 @@ def solve_equality_qp(
     (:func:`~slspy.synthesis.core.equations.equilibrate`, from the column
     factors ``start`` when given: the variables' natural sizes), the objective
     normalized; the solution is mapped back exactly (powers of two).
+
+    ``infeasibility_check``, when given, runs before the dense fallback: a
+    cheaper structural test of the caller's (SLS: a rank test per column on
+    its support) that returns why the equations have no solution, or ``None``;
+    a reason raises :class:`~slspy.InfeasibleError` without the dense SVD.
     """
     H, g = form.normal_equations(n)
     H = sp.csr_array(H)
@@ -146,17 +154,26 @@ def solve_equality_qp(
         H, g = sigma * H, sigma * (c * g)
         E, e = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c)), r * e
     y = _solve_scaled(H, g, E, e, n=n, tol=tol, max_refinements=max_refinements, dense_limit=dense_limit,
-                      diagonal_reg=c is not None)
+                      diagonal_reg=c is not None, infeasibility_check=infeasibility_check)
     v = y if c is None else c * y
     return v, form.value(v)
 
 
-def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense_limit: int, diagonal_reg: bool):
+def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense_limit: int, diagonal_reg: bool,
+                  infeasibility_check: Callable[[], str | None] | None = None):
     v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements, diagonal=diagonal_reg)
     ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
     if not ok:
         v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements, diagonal=diagonal_reg)
         ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok and infeasibility_check is not None:
+        reason = infeasibility_check()
+        if reason is not None:
+            raise InfeasibleError(
+                f"the achievability/structure equations have no solution ({reason}; worst row-wise relative "
+                f"residual {worst:.2e} at the least-squares point): relax the locality, speed up communication or "
+                "lengthen the horizon."
+            )
     if not ok:
         if n <= dense_limit:
             dense = solve_dense_equality_qp(H, g, E, e, tol=tol)

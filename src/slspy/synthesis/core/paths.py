@@ -505,7 +505,9 @@ class KKTPath(SolvePath):
         E, e = problem.stacked_equalities()
         built_at = time.perf_counter()
         try:
-            v, value = solve_equality_qp(form, E, e, n=phi.n_variables, start=phi.unit_scale())
+            check = getattr(problem.algorithm, "certify_infeasible", None)
+            v, value = solve_equality_qp(form, E, e, n=phi.n_variables, start=phi.unit_scale(),
+                                         infeasibility_check=None if check is None else (lambda: check(problem)))
         except MemoryError as exc:  # the estimate let it through, but an allocation (SuperLU's) failed
             limit = getattr(problem.algorithm, "memory_limit", None)
             budget = limit if limit is not None else available_memory()

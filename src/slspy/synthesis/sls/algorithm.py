@@ -385,6 +385,26 @@ class SLS(ModularAlgorithm):
                 stacklevel=4,
             )
 
+    def certify_infeasible(self, problem: SynthesisProblem) -> str | None:
+        """State feedback with supports: the first column whose equations have no solution on its support.
+
+        A rank test per column on its footprint (:func:`~slspy.synthesis.sls.diagnose.first_failing_column`),
+        up to :data:`~slspy.synthesis.sls.diagnose.DENSE_MAX_STATES` columns; ``None`` when every column holds
+        (the problem may still be infeasible: the caller's own test decides) or the test does not apply.
+        """
+        from slspy.synthesis.sls.diagnose import DENSE_MAX_STATES, _failing
+
+        system = problem.system
+        if not system.state_feedback or self.overrides_initial_masks or system.n_states > DENSE_MAX_STATES:
+            return None
+        supports = self.sparse_supports(problem)
+        if not supports:
+            return None
+        found = _failing(system, supports, self.horizon, side="column")
+        if found is None:
+            return None
+        return f"column {found[0]} of Phi_x/Phi_u has no solution on its support (a rank test per column)"
+
     def explain_infeasible(self, problem: SynthesisProblem, error: Any) -> Any:
         """Say why: uncontrollable or unobservable modes, too short a horizon, or the first failing column.
 
