@@ -31,7 +31,7 @@ from slspy.exceptions import (  # noqa: E402
     InvalidValueError,
 )
 from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise  # noqa: E402
-from slspy.sls import H2, SLS  # noqa: E402
+from slspy.sls import H2, SLS, HorizonWarning  # noqa: E402
 from slspy.systems import LTIFIRSystem, chain  # noqa: E402
 
 SRC = Path(slspy.__file__).parent
@@ -71,10 +71,12 @@ def _designs(plant):
     fir = LTIFIRSystem.from_lti(LTISystem.from_plant(0.5 * np.eye(2), np.eye(2), np.eye(2)), taps=30)
     iop = (IOP(horizon=6) + slspy.iop.H2()).synthesize(fir)
     iop.sampling_time = plant.dt  # LTIFIRSystem has no dt (see the review report): set it by hand
+    with pytest.warns(HorizonWarning, match="times the infinite-horizon LQG optimum"):  # T = 6 is short on it
+        output_feedback = (SLS(horizon=6) + H2()).synthesize(plant)
     return {
         "static (LQR)": LQR().synthesize(sf),
         "SLS state feedback": (SLS(horizon=6) + H2()).synthesize(sf),
-        "SLS output feedback": (SLS(horizon=6) + H2()).synthesize(plant),
+        "SLS output feedback": output_feedback,
         "LQG": LQG().synthesize(plant),
         "IOP": iop,
     }
