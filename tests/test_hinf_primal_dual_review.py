@@ -3,6 +3,7 @@ grids, scale invariance and simulation; mirror symmetry on and off; failures; th
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -14,7 +15,7 @@ import slspy
 from slspy.exceptions import InfeasibleError, NotSupportedError
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
-from slspy.synthesis.sls import SLS, HInf, Locality, SupportMask
+from slspy.synthesis.sls import SLS, HInf, Locality, LocalityWarning, SupportMask
 from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
 
 PD, BARRIER = "hinf-primal-dual", "hinf-dual-barrier"
@@ -225,11 +226,18 @@ def _persymmetric(n):
     return plant, C1, D12, (HInf(C1=C1, D12=D12), Locality(d=2, comm_speed=2, act_delay=0))
 
 
+def _complete_graph(n):
+    """The dense random A makes the default graph complete: Locality warns from 4 states on (and restricts only
+    the information pattern)."""
+    return pytest.warns(LocalityWarning, match="complete") if n >= 4 else contextlib.nullcontext()
+
+
 @pytest.mark.parametrize("n", [3, 4, 6])
 def test_persymmetric_plants_with_actuators_at_the_ends(n):
     """_persymmetric(n) at T = 5: the symmetry is used and all three answers agree."""
     plant, C1, D12, mods = _persymmetric(n)
-    sym = _three_ways(plant, 5, *mods)
+    with _complete_graph(n):
+        sym = _three_ways(plant, 5, *mods)
     assert sym.info["hinf_symmetry"]
     g = _sf_map(plant, sym.maps, C1=C1, D12=D12)
     assert sym.objective_value == pytest.approx(fir_hinf_norm(g, n_grid=1 << 15), rel=1e-8)
@@ -241,11 +249,14 @@ def test_a_stalled_symmetric_solve_hands_over_to_the_barrier():
     iterations (lower 4.46863, upper 4.47854). "auto" answers with the LMI's optimum, and so does the unreduced
     primal-dual solve."""
     plant, _, _, mods = _persymmetric(5)
-    lmi = _solve(plant, 5, *mods, method=LMI).objective_value
-    res = _solve(plant, 5, *mods, method="auto")
+    with _complete_graph(5):
+        lmi = _solve(plant, 5, *mods, method=LMI).objective_value
+    with _complete_graph(5):
+        res = _solve(plant, 5, *mods, method="auto")
     assert res.objective_value == pytest.approx(lmi, rel=1e-6)
     assert res.info["path"] in (PD, BARRIER)
-    plain = _solve(plant, 5, *mods, method=HInfPrimalDualPath(symmetry=False))
+    with _complete_graph(5):
+        plain = _solve(plant, 5, *mods, method=HInfPrimalDualPath(symmetry=False))
     assert plain.objective_value == pytest.approx(lmi, rel=1e-6)
 
 
@@ -253,8 +264,10 @@ def test_the_primal_dual_path_solves_the_stalled_symmetric_case():
     """_persymmetric(5) at T = 5: the symmetry-reduced steps stay short (one block inactive), so the path restarts
     without the reduction and returns the LMI's optimum itself (info says so)."""
     plant, _, _, mods = _persymmetric(5)
-    lmi = _solve(plant, 5, *mods, method=LMI).objective_value
-    res = _solve(plant, 5, *mods, method=PD)
+    with _complete_graph(5):
+        lmi = _solve(plant, 5, *mods, method=LMI).objective_value
+    with _complete_graph(5):
+        res = _solve(plant, 5, *mods, method=PD)
     assert res.info["hinf_symmetry_restart"] and not res.info["hinf_symmetry"]
     assert res.objective_value == pytest.approx(lmi, rel=1e-6)
 
