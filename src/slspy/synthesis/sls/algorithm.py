@@ -397,6 +397,9 @@ class SLS(ModularAlgorithm):
         system = problem.system
         if not system.state_feedback or self.overrides_initial_masks or system.n_states > DENSE_MAX_STATES:
             return None
+        if any(isinstance(m, Achievability) and type(m) is not StateFeedbackAchievability
+               for m in problem.constraints):
+            return None  # a relaxed or custom achievability (ApproximateAchievability): not these equations
         supports = self.sparse_supports(problem)
         if not supports:
             return None
