@@ -11,6 +11,8 @@ raise :class:`~slspy.InfeasibleError`, as on the conic path.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -84,11 +86,13 @@ def solve_dense_equality_qp(H, g: np.ndarray, E, e: np.ndarray, *, tol: float = 
     if Ed.shape[0] == 0:
         z, *_ = np.linalg.lstsq(Hd, g, rcond=None)
         return z
-    _, sv, vt = np.linalg.svd(Ed, full_matrices=True)
+    # One SVD: the full V (its trailing rows span the null space) is square already when E has at least as
+    # many rows as columns; only a wide E needs full_matrices, and then U is the smaller factor. (Two SVDs,
+    # one with the full U of a tall E, took 33 s of a 34 s infeasible solve at 3000 variables.)
+    u, sv, vt = np.linalg.svd(Ed, full_matrices=Ed.shape[0] < Ed.shape[1])
     rank = int(np.sum(sv > sv.max(initial=0.0) * max(Ed.shape) * np.finfo(float).eps))
     # v0: the least-squares point restricted to the numerically constrained directions.
-    u, s_, vt_r = np.linalg.svd(Ed, full_matrices=False)
-    U_r, s_r, V_r = u[:, :rank], s_[:rank], vt_r[:rank].T
+    U_r, s_r, V_r = u[:, :rank], sv[:rank], vt[:rank].T
     v0 = V_r @ ((U_r.T @ e) / s_r) if rank else np.zeros(n)
     ok, _ = _equations_hold(sp.csr_array(Ed), e, v0, rel=tol, absolute=1e-12)
     if not ok:
@@ -110,6 +114,7 @@ def solve_equality_qp(
     max_refinements: int = 20,
     dense_limit: int = 3000,
     start: np.ndarray | None = None,
+    infeasibility_check: Callable[[], str | None] | None = None,
 ) -> tuple[np.ndarray, float]:
     """Return ``(v, objective)``; raise InfeasibleError if ``E v = e`` has no solution.
 
@@ -124,6 +129,11 @@ def solve_equality_qp(
     (:func:`~slspy.synthesis.core.equations.equilibrate`, from the column
     factors ``start`` when given: the variables' natural sizes), the objective
     normalized; the solution is mapped back exactly (powers of two).
+
+    ``infeasibility_check``, when given, runs before the dense fallback: a
+    cheaper structural test of the caller's (SLS: a rank test per column on
+    its support) that returns why the equations have no solution, or ``None``;
+    a reason raises :class:`~slspy.InfeasibleError` without the dense SVD.
     """
     H, g = form.normal_equations(n)
     H = sp.csr_array(H)
@@ -144,17 +154,26 @@ def solve_equality_qp(
         H, g = sigma * H, sigma * (c * g)
         E, e = sp.csr_array(sp.diags_array(r) @ E @ sp.diags_array(c)), r * e
     y = _solve_scaled(H, g, E, e, n=n, tol=tol, max_refinements=max_refinements, dense_limit=dense_limit,
-                      diagonal_reg=c is not None)
+                      diagonal_reg=c is not None, infeasibility_check=infeasibility_check)
     v = y if c is None else c * y
     return v, form.value(v)
 
 
-def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense_limit: int, diagonal_reg: bool):
+def _solve_scaled(H, g, E, e, *, n: int, tol: float, max_refinements: int, dense_limit: int, diagonal_reg: bool,
+                  infeasibility_check: Callable[[], str | None] | None = None):
     v, lam = _kkt_solve(H, g, E, e, reg=1e-10, refinements=max_refinements, diagonal=diagonal_reg)
     ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
     if not ok:
         v, lam = _kkt_solve(H, g, E, e, reg=1e-14, refinements=5 * max_refinements, diagonal=diagonal_reg)
         ok, worst = _equations_hold(E, e, v, rel=tol, absolute=1e-13)
+    if not ok and infeasibility_check is not None:
+        reason = infeasibility_check()
+        if reason is not None:
+            raise InfeasibleError(
+                f"the achievability/structure equations have no solution ({reason}; worst row-wise relative "
+                f"residual {worst:.2e} at the least-squares point): relax the locality, speed up communication or "
+                "lengthen the horizon."
+            )
     if not ok:
         if n <= dense_limit:
             dense = solve_dense_equality_qp(H, g, E, e, tol=tol)

@@ -45,7 +45,8 @@ from slspy.synthesis.core.resources import available_memory, format_bytes
 
 spla = lazy_module("scipy.sparse.linalg")
 
-__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "CvxpyPath", "KKTPath", "not_quadratic_reason"]
+__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "SolvePlan", "CvxpyPath", "KKTPath",
+           "not_quadratic_reason"]
 
 
 @dataclass(frozen=True)
@@ -82,8 +83,15 @@ class PathDeclined(Exception):  # noqa: N818 (a signal between paths and the sel
     """Raised by :meth:`SolvePath.solve` when the path, having tried, cannot certify an answer.
 
     The selection then runs the next-cheapest accepting path and records the
-    reason in ``result.info["rejected"]``.
+    reason in ``result.info["rejected"]``. ``failed_answer=True`` says that the
+    path had an answer (or a solver stopped on one) that failed its checks:
+    when no path answers, the solve raises :class:`~slspy.SolverError` rather
+    than :class:`~slspy.NotSupportedError`.
     """
+
+    def __init__(self, *args: object, failed_answer: bool = False) -> None:
+        super().__init__(*args)
+        self.failed_answer = failed_answer
 
 
 class SolvePath(ABC):
@@ -93,12 +101,17 @@ class SolvePath(ABC):
     ``family`` (``"direct"``: slspy's own linear algebra; ``"cvxpy"``: a conic
     solver through cvxpy; ``method="direct"``/``"cvxpy"`` select a family) and
     ``decomposed`` (solves column by column; ``decomposition=False`` excludes
-    it, ``True`` requires it).
+    it, ``True`` requires it) and ``uses_executor`` (runs its subproblems on
+    the algorithm's executor).
     """
 
     name: ClassVar[str] = "path"
     family: ClassVar[str] = "direct"
     decomposed: ClassVar[bool] = False
+    #: whether the path runs its subproblems on the algorithm's ``executor`` (and shows its ``progress`` bar);
+    #: an executor or progress bar given to an algorithm whose answering path does not is listed in
+    #: ``result.info["unused_settings"]``
+    uses_executor: ClassVar[bool] = False
 
     @abstractmethod
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -118,6 +131,60 @@ class SolvePath(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+class SolvePlan(tuple):
+    """What :meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.plan` returns: one dict per path, printable.
+
+    A tuple of dicts (iterate, index and filter it as before), each with
+    ``path``, ``accepted``, ``reason``, ``seconds``, ``memory``, ``fits`` and
+    ``in_time``; its ``repr`` is a table with the path ``method="auto"`` would
+    run first marked ``*`` (:attr:`chosen`).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plan = (SLS(horizon=10) + H2()).plan(slspy.systems.chain(n=4))
+    >>> plan.chosen
+    'direct-riccati'
+    >>> [row["path"] for row in plan if row["accepted"]][:2]
+    ['direct-riccati', 'direct-columns']
+    """
+
+    @property
+    def chosen(self) -> str | None:
+        """The path ``method="auto"`` runs first (the cheapest accepted one that fits and is in time), or ``None``."""
+        runnable = [row for row in self if row["accepted"] and row["fits"] and row["in_time"]]
+        if not runnable:
+            return None
+        return min(runnable, key=lambda row: row["seconds"])["path"]
+
+    def __repr__(self) -> str:
+        chosen = self.chosen
+        header = ("path", "est. time", "memory", "runs?")
+        lines = []
+        for row in self:
+            if row["accepted"]:
+                seconds = f"{row['seconds']:.3g} s"
+                memory = format_bytes(row["memory"])
+                status = ("first" if row["path"] == chosen else "fallback") if row["fits"] and row["in_time"] else (
+                    "no: out of memory" if not row["fits"] else "no: over time_limit")
+            else:
+                seconds = memory = "-"
+                status = f"no: {row['reason']}"
+            mark = "*" if row["path"] == chosen else " "
+            lines.append((f"{mark} {row['path']}", seconds, memory, status))
+        widths = [max(len(header[k]), *(len(line[k]) for line in lines)) if lines else len(header[k])
+                  for k in range(3)]
+
+        def fmt(cells: tuple[str, ...]) -> str:
+            return "  ".join(c.ljust(w) for c, w in zip(cells[:3], widths)) + "  " + cells[3]
+
+        body = [fmt(("  " + header[0], *header[1:])), *(fmt(line) for line in lines)]
+        return "SolvePlan (estimates; * = what method='auto' runs first)\n" + "\n".join(body)
+
+    __str__ = __repr__
 
 
 def not_quadratic_reason(problem: SynthesisProblem) -> str | None:
@@ -240,7 +307,12 @@ class CvxpyPath(SolvePath):
                     options = {**preferred, **options}
                     break
         try:
-            status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options)
+            status, compile_time, solver_time = solve_cvxpy(cvx, solver=solver, options=options,
+                                                            warn_inaccurate=False)
+        except SolverError as exc:
+            # the solver failed or stopped without an answer (an iteration limit, numerical trouble on a nearly
+            # infeasible problem): let the next path answer, which can prove infeasibility
+            raise PathDeclined(str(exc), failed_answer=True) from None
         except InfeasibleError:
             if equalities is not None and E is not None and equations_consistent(E, e, start=phi.unit_scale()):
                 raise SolverError(
@@ -252,24 +324,34 @@ class CvxpyPath(SolvePath):
         value = float(cvx.value) / sigma if cvx.value is not None else 0.0
         v = phi.variable.value[:n] if n else np.zeros(0)
         phi.set_value(v)
-        if E is not None and status == "optimal":
-            residual = equality_residual(E, e, v)
-            if residual > problem.equality_tolerance:
-                # A conic solver's "optimal" within its own tolerances can still miss the
-                # achievability equations on a nearly infeasible problem: say so.
-                warnings.warn(
-                    f"{solver or DEFAULT_SOLVER} reported optimal, but the achievability/structure equations "
-                    f"hold only to a relative residual of {residual:.2e}; the problem may be nearly infeasible "
-                    "(try method='direct', tighter solver tolerances, or relaxed constraints).",
-                    InaccurateSolutionWarning,
-                    stacklevel=2,
-                )
-                status = "optimal_inaccurate"
+        name = solver or DEFAULT_SOLVER
+        residual = equality_residual(E, e, v) if E is not None else 0.0
+        maps = problem.algorithm.read_maps(phi)
         info = {"n_variables": n, "compile_time": compile_time, "solver_time": solver_time}
+        if status != "optimal" or residual > problem.equality_tolerance:
+            # A conic solver's "optimal" (or "optimal_inaccurate") within its own tolerances can miss the
+            # achievability equations on a nearly infeasible problem, with huge gains and an unstable
+            # realized loop: check the answer, decline it when it fails (the next path answers), else warn.
+            solution = Solution(maps=maps, value=value, solver=name, solve_time=compile_time + solver_time,
+                                built_at=built_at, status="optimal_inaccurate", info=info, variables=phi)
+            said = f"status {status!r}"
+            defect = problem.algorithm.solution_defect(problem, solution)
+            if defect is not None:
+                raise PathDeclined(f"{name} returned {said}, but the answer fails its check: {defect}",
+                                   failed_answer=True)
+            warnings.warn(
+                f"{name} returned {said}; the achievability/structure equations hold to a relative residual "
+                f"of {residual:.2e} (the answer passed slspy's check of the realized closed loop, but the problem "
+                "may be nearly infeasible: try method='direct', tighter solver tolerances, or relaxed "
+                "constraints).",
+                InaccurateSolutionWarning,
+                stacklevel=4,  # solve path -> _solve_checked -> solve -> the caller
+            )
+            status = "optimal_inaccurate"
+        info["equality_residual"] = residual
         info.update(_report(problem, phi))
-        return Solution(maps=problem.algorithm.read_maps(phi), value=value, solver=solver or DEFAULT_SOLVER,
-                        solve_time=compile_time + solver_time, built_at=built_at, status=status, info=info,
-                        variables=phi)
+        return Solution(maps=maps, value=value, solver=name, solve_time=compile_time + solver_time,
+                        built_at=built_at, status=status, info=info, variables=phi)
 
 
 def _objective_normalization(problem: SynthesisProblem, scale: np.ndarray | None, objective: Any) -> float:
@@ -423,7 +505,9 @@ class KKTPath(SolvePath):
         E, e = problem.stacked_equalities()
         built_at = time.perf_counter()
         try:
-            v, value = solve_equality_qp(form, E, e, n=phi.n_variables, start=phi.unit_scale())
+            check = getattr(problem.algorithm, "certify_infeasible", None)
+            v, value = solve_equality_qp(form, E, e, n=phi.n_variables, start=phi.unit_scale(),
+                                         infeasibility_check=None if check is None else (lambda: check(problem)))
         except MemoryError as exc:  # the estimate let it through, but an allocation (SuperLU's) failed
             limit = getattr(problem.algorithm, "memory_limit", None)
             budget = limit if limit is not None else available_memory()

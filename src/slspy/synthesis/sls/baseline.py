@@ -1,0 +1,123 @@
+r"""The infinite-horizon baseline of a centralized H2 problem: what the FIR horizon costs.
+
+An FIR design with horizon ``T`` is a restriction of the infinite-horizon
+problem, so its H2 cost is at least the LQR cost (state feedback) or the LQG
+cost (output feedback) of the same plant and weights. On a lightly damped
+plant a short horizon can cost many times that optimum without any sign in
+the result. For the centralized problem ``SLS + H2()`` (the system's own
+weights, no constraint besides achievability) on a small plant (at most
+:data:`BASELINE_MAX_SIZE` states plus inputs or outputs, and Riccati
+equations estimated at 2 ms or at most half the cheapest FIR solve:
+:func:`baseline_is_cheap`),
+:meth:`SLS.postprocess <slspy.synthesis.sls.algorithm.SLS.postprocess>` puts
+
+``result.info["baseline_cost"]``
+    the infinite-horizon optimum (:class:`~slspy.LQR` / :class:`~slspy.LQG`, from
+    ``scipy.linalg.solve_discrete_are``), or ``None`` when it does not apply;
+``result.info["baseline_ratio"]``
+    the FIR cost over it (``>= 1`` up to solver accuracy);
+``result.info["horizon_hint"]``
+    the horizon at which the FIR cost is expected within 10% of the baseline
+    (:data:`HINT_EXCESS`): the excess ``ratio - 1`` decays like
+    :math:`\rho^{2T}`, with :math:`\rho` the spectral radius of ``A + B2 K``
+    (state feedback), or the larger of that and the estimator's ``A - J C2``
+    (output feedback), so
+    :math:`T_{hint} = T + \lceil \ln(0.1 / (\text{ratio} - 1)) / (2 \ln \rho) \rceil`.
+
+When the ratio is above :attr:`SLS.horizon_gap <slspy.synthesis.sls.algorithm.SLS.horizon_gap>`
+(default 1.5: the FIR design costs 50% more than the best controller), the
+solve warns :class:`HorizonWarning` with the hint.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+
+from slspy.exceptions import SLSpyError, SLSpyWarning, TruncationWarning
+
+__all__ = ["HorizonWarning", "infinite_horizon_baseline", "baseline_is_cheap", "horizon_hint", "BASELINE_MAX_SIZE",
+           "HINT_EXCESS"]
+
+#: the baseline is computed only when ``n_states + max(n_inputs, n_outputs)`` is at most this
+BASELINE_MAX_SIZE = 150
+#: the horizon hint aims at an FIR cost within this fraction of the baseline
+HINT_EXCESS = 0.1
+
+
+class HorizonWarning(TruncationWarning):
+    """The FIR horizon costs much more than the infinite-horizon optimum (``result.info["baseline_ratio"]``)."""
+
+
+def baseline_seconds(system: Any) -> float:
+    """A rough cost of the baseline's Riccati equations: a QZ of a ``2n`` pencil each (``~5e-9 (2n)^3`` s)."""
+    size = 2.0 * system.n_states
+    return (1.0 if system.state_feedback else 2.0) * 5e-9 * size**3
+
+
+def baseline_is_cheap(system: Any, horizon: int) -> bool:
+    """Whether the baseline costs little against any FIR solve of ``horizon``: the plant has at most
+    :data:`BASELINE_MAX_SIZE` states plus inputs (outputs), and :func:`baseline_seconds` is below 2 ms or half
+    the cheapest FIR solve's estimate (the Riccati recursion's, ``T (5e-5 + 1e-9 (n + m)^3)`` s). Sizes only,
+    so whether a result carries the baseline does not depend on the machine's load."""
+    n, m = system.n_states, max(system.n_inputs, system.n_outputs)
+    if n + m > BASELINE_MAX_SIZE:
+        return False
+    estimate = baseline_seconds(system)
+    return estimate <= 2e-3 or estimate <= 0.5 * horizon * (5e-5 + 1e-9 * float(n + m) ** 3)
+
+
+def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
+    """``(cost, rho)``: the LQR/LQG optimum of ``system``'s own H2 weights and its slowest closed-loop mode.
+
+    ``None`` when the plant is too large (see :data:`BASELINE_MAX_SIZE`) or a
+    Riccati equation has no stabilizing solution (then no finite baseline exists).
+    """
+    from slspy.synthesis.classical import LQG, LQR
+
+    n = system.n_states
+    if n + max(system.n_inputs, system.n_outputs) > BASELINE_MAX_SIZE:
+        return None
+    d = system.dense
+    A, B2 = d("A"), d("B2")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SLSpyWarning)  # a degenerate problem was reported by SLS already
+            if system.state_feedback:
+                result = LQR().solve(system)
+                K = result.values["K"]
+                rho = float(np.max(np.abs(np.linalg.eigvals(A + B2 @ K))))
+            else:
+                result = LQG().solve(system)
+                F, L = result.values["F"], result.values["L"]
+                C2, B1, D21 = d("C2"), d("B1"), d("D21")
+                M = C2 @ result.values["Sigma"] @ C2.T + D21 @ D21.T
+                J = A @ L + B1 @ D21.T @ np.linalg.inv(M)
+                rho = float(max(np.max(np.abs(np.linalg.eigvals(A + B2 @ F))),
+                                np.max(np.abs(np.linalg.eigvals(A - J @ C2)))))
+    except (SLSpyError, np.linalg.LinAlgError, ValueError):
+        return None
+    cost = float(result.objective_value)
+    if not (np.isfinite(cost) and np.isfinite(rho)):
+        return None
+    return cost, rho
+
+
+def horizon_hint(rho: float, ratio: float, horizon: int) -> int:
+    """The horizon at which the FIR cost is expected within :data:`HINT_EXCESS` of the baseline.
+
+    The excess cost of an FIR design over the infinite-horizon optimum decays like ``rho ** (2 T)``
+    (what the FIR end cuts off of the optimal closed loop's response, squared), so from the excess
+    ``ratio - 1`` at ``horizon``:
+    ``T = horizon + ceil(ln(HINT_EXCESS / (ratio - 1)) / (2 ln rho))``. ``horizon`` itself when the excess
+    is already within :data:`HINT_EXCESS`; twice ``horizon`` when ``rho`` is outside ``(0, 1)``.
+    """
+    excess = ratio - 1.0
+    if not excess > HINT_EXCESS:
+        return int(horizon)
+    if not 0.0 < rho < 1.0:
+        return 2 * int(horizon)
+    return int(horizon) + max(1, int(math.ceil(math.log(HINT_EXCESS / excess) / (2.0 * math.log(rho)))))
