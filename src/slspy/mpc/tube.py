@@ -39,7 +39,9 @@ residual** ``max_r |beta_r(target tubes) - beta_r(current tubes)| / (1 + |h_r|)`
 over the rows with a positive multiplier is at most ``tol`` (``1e-9`` by
 default) and the last iteration lowered the cost by at most ``tol`` (relative),
 and reports the step as optimal. Rows without a multiplier need no
-stationarity (only feasibility, which every QP keeps).
+stationarity (only feasibility, which every QP keeps); when no row has one
+(and there is no tube cost) the step costs what the unconstrained nominal
+problem costs, a lower bound, so it is optimal at once.
 If the residual is still above ``tol`` after ``max_iterations`` (60) or the
 backtracking stalls, the engine returns ``None`` and the solve path answers
 the step by the conic path instead: a step is never handed back uncertified.
@@ -248,10 +250,17 @@ class TubeEngine:
         self.history: list[tuple[float, float, float]] = []  # (fixed-point residual, cost, step) per iteration
         alpha, decrease = 0.0, 0.0
         while True:
-            # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
             mu_x = np.zeros((T, self.Hlast.shape[0]))
             mu_x[:, :self.Hx.shape[0]] = sol.mu_x
             mu_x[T - 1, self.Hx.shape[0]:] = sol.mu_f
+            big = max(1.0, float(np.max(mu_x, initial=0.0)), float(np.max(sol.mu_u, initial=0.0)))
+            on_x, on_u = mu_x > 1e-12 * big, sol.mu_u > 1e-12 * big
+            if feasible and self.tube_weight == 0.0 and not (on_x.any() or on_u.any()):
+                # no row binds: the step costs what the unconstrained nominal problem costs, a lower bound
+                self.history.append((0.0, merit, alpha))
+                status = "optimal"
+                break
+            # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
             eta_x = mu_x[:, None, :] / np.maximum(nx, _FLOOR * self._scale_x)
             eta_u = sol.mu_u[:, None, :] / np.maximum(nu, _FLOOR * self._scale_u)
             Phi_t, Psi_t = self._responses(self._riccati(eta_x, eta_u))
@@ -259,8 +268,6 @@ class TubeEngine:
             bx_t, bu_t, beta_t = self._backoffs(nx_t, nu_t)
             # the fixed-point residual on the rows with a multiplier: zero exactly at a KKT point (the majorizer
             # is tangent there); rows without one need no stationarity, only feasibility, which the QP keeps
-            big = max(1.0, float(np.max(mu_x, initial=0.0)), float(np.max(sol.mu_u, initial=0.0)))
-            on_x, on_u = mu_x > 1e-12 * big, sol.mu_u > 1e-12 * big
             residual = max(float(np.max(np.abs(bx_t - bx)[on_x] / np.broadcast_to(self._scale_x, bx.shape)[on_x],
                                         initial=0.0)),
                            float(np.max(np.abs(bu_t - bu)[on_u] / np.broadcast_to(self._scale_u, bu.shape)[on_u],
