@@ -200,6 +200,9 @@ class _BlendSaturation(SLSConstraint):
     def __init__(self, name: str, B1: np.ndarray, eta: tuple[float, float], limit: float, rows: int) -> None:
         self.name, self.B1, self.eta, self.limit, self.rows = name, B1, eta, limit, rows
 
+    def __repr__(self) -> str:
+        return f"saturation limit {'x_max' if self.name == 'x' else 'u_max'}={self.limit:g}"
+
     def constraints(self, phi: SLSVariables) -> list[cp.Constraint]:
         import cvxpy as cp
 
