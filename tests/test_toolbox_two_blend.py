@@ -271,6 +271,8 @@ def test_bad_input_is_refused(plant3, blend3):
         two_blend_sls(plant3, horizon=2.5, eta=ETA, noise_std=STD)
     with pytest.raises(InfeasibleError):  # Phi_x[1] = I: the state bound is at least eta_2
         two_blend_sls(plant3, horizon=3, eta=ETA, noise_std=STD, x_max=0.9)
+    with pytest.raises(InvalidValueError):  # output feedback
+        two_blend_sls(LTISystem.from_plant(A3, B3, C=np.eye(3)[:1]), horizon=3, eta=ETA, noise_std=STD)
     with pytest.raises(InvalidTypeError):
         simulate_two_blend(plant3, {"phi_x1": blend3.phi_x1}, np.zeros((4, 3)))
     with pytest.raises(DimensionError):
@@ -289,6 +291,8 @@ def test_result_is_immutable(blend3):
         blend3.phi_x1[1, 0, 0] = 5.0
     with pytest.raises(AttributeError):
         blend3.objective_value = 0.0
+    with pytest.raises(TypeError):
+        blend3.info["status"] = "changed"
 
 
 # -- the toolbox example -------------------------------------------------------------------------------------------

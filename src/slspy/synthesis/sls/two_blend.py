@@ -47,7 +47,9 @@ toolbox, with its estimator indexing corrected, see the function).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -252,8 +254,8 @@ class TwoBlendResult:
         the solved maps.
     status : str
         The solver's status.
-    info : dict
-        The joint solve's ``SynthesisResult.info``.
+    info : mapping
+        The joint solve's ``SynthesisResult.info`` (read-only).
     """
 
     phi_x1: np.ndarray
@@ -268,11 +270,12 @@ class TwoBlendResult:
     x_bound: float
     u_bound: float
     status: str
-    info: dict = field(default_factory=dict, repr=False)
+    info: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("phi_x1", "phi_u1", "phi_x2", "phi_u2", "covariance"):
             object.__setattr__(self, name, readonly(np.array(getattr(self, name), dtype=float)))
+        object.__setattr__(self, "info", MappingProxyType(dict(self.info)))
         if self.phi_x1.shape != self.phi_x2.shape or self.phi_u1.shape != self.phi_u2.shape:
             raise DimensionError("TwoBlendResult: both controllers must have the same shapes.")
         if not np.isfinite(self.objective_value):
