@@ -5,11 +5,12 @@ Each part lives in its own script and is run here in turn:
 * ``refinement`` — ``examples/toolbox_refinement.py`` (``ctrller_refinement_example.m``): implemented
   closed-loop statistics and two-step controller refinement;
 * ``robust_dphi`` and ``rfd`` — ``examples/toolbox_dphi_rfd.py`` (``d_phi_iteration_example.m``,
-  ``state_fdbk_rfd_example.m``): the D-Phi iteration and RFD actuator selection.
+  ``state_fdbk_rfd_example.m``): the D-Phi iteration and RFD actuator selection;
+* ``two_blend`` — ``examples/toolbox_two_blend.py`` (``two_blend_example.m``): two controllers designed jointly
+  and blended with saturation.
 
 The plants come from ``toolbox_examples.json`` (``../shared/data`` beside the repository when it exists, else
-the copy in ``examples/data``). The toolbox's two-blend, localized IIR H2 and localized H-infinity examples are
-not here yet.
+the copy in ``examples/data``).
 
 Usage::
 
@@ -27,7 +28,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PARTS = ("toolbox_refinement", "toolbox_dphi_rfd")
+PARTS = ("toolbox_refinement", "toolbox_dphi_rfd", "toolbox_two_blend")
 
 
 def _module(name: str):

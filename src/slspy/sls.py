@@ -12,6 +12,7 @@ from slspy.synthesis.sls.implementation import __all__ as _implementation_all
 from slspy.synthesis.sls.refinement import __all__ as _refinement_all
 from slspy.synthesis.sls.rfd import __all__ as _rfd_all
 from slspy.synthesis.sls.robust_dphi import __all__ as _dphi_all
+from slspy.synthesis.sls.two_blend import __all__ as _blend_all
 
 # the SLS-MATLAB toolbox's research workflows (docs/toolbox.md)
 _WORKFLOWS = {
@@ -19,6 +20,7 @@ _WORKFLOWS = {
     "slspy.synthesis.sls.refinement": _refinement_all,
     "slspy.synthesis.sls.robust_dphi": _dphi_all,
     "slspy.synthesis.sls.rfd": _rfd_all,
+    "slspy.synthesis.sls.two_blend": _blend_all,
 }
 
 __all__ = [*_impl.__all__, "smallest_feasible_locality", "locality_feasibility", "LocalityFeasibility",
