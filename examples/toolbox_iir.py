@@ -11,9 +11,9 @@ actuators). For each plant:
   ``"infeasible"``.
 
 With half the actuators the FIR problem is infeasible at every horizon: once the leakage across the boundary
-is cancelled, columns 0 and 3 to 6 keep a stable mode that no actuator on their patch reaches (0.3 in column 0,
--0.9 in columns 3 to 6), so their responses never come to rest, while the IIR problem only needs them to decay.
-``python examples/toolbox_iir.py [DIR]`` prints
+is cancelled, no input direction is left in columns 0, 4 and 6, whose responses are fixed by locality alone to
+a decaying mode (0.3 in column 0, -0.9 in columns 4 and 6) that never comes to rest, while the IIR problem only
+needs them to decay. ``python examples/toolbox_iir.py [DIR]`` prints
 the JSON object (the optional folder argument is accepted and ignored); ``--timings`` prints the seconds of
 each part on stderr.
 """

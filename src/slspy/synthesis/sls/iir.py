@@ -365,6 +365,43 @@ def _indices(value: Any, name: str, size: int) -> np.ndarray:
     return np.sort(arr)
 
 
+def _riccati(A, B, Q, R, S, j):
+    """Stabilizing DARE solution with cross term ``S``, polished by Hewer's iteration, and its gain.
+
+    scipy's balanced solver can return a solution with a visible residual (1e-3) when the pair has an
+    uncontrollable (stable) mode; Hewer's iteration from its gain (each step the exact cost of the current law,
+    a Lyapunov equation) converges quadratically to the stabilizing solution, so the cost reported is the cost
+    of the law returned.
+    """
+    try:
+        P = la.solve_discrete_are(A, B, Q, R, s=S)
+    except (np.linalg.LinAlgError, ValueError):
+        try:
+            P = la.solve_discrete_are(A, B, Q, R, s=S, balanced=False)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SolverError(f"column {j}: the patch Riccati equation has no stabilizing solution ({exc}); "
+                              "Q_sqrt may leave a mode on the unit circle unobserved. Use a positive Q.") from None
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + S.T)
+    for _ in range(50):
+        Acl = A - B @ K
+        if A.size and np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
+            raise SolverError(f"column {j}: the patch Riccati gain does not stabilize the patch (spectral radius "
+                              f"{np.max(np.abs(np.linalg.eigvals(Acl))):.6g}); Q_sqrt may leave a mode on the unit "
+                              "circle unobserved. Use a positive Q.")
+        Qcl = Q - S @ K - K.T @ S.T + K.T @ R @ K
+        P_new = la.solve_discrete_lyapunov(Acl.T, (Qcl + Qcl.T) / 2)
+        K = np.linalg.solve(R + B.T @ P_new @ B, B.T @ P_new @ A + S.T)
+        done = np.abs(P_new - P).max() <= 1e-14 * max(1.0, np.abs(P_new).max())
+        P = P_new
+        if done:
+            break
+    # the cost of the law returned: P is the Lyapunov solution of the last gain before its update
+    Acl = A - B @ K
+    Qcl = Q - S @ K - K.T @ S.T + K.T @ R @ K
+    P = la.solve_discrete_lyapunov(Acl.T, (Qcl + Qcl.T) / 2)
+    return P, K
+
+
 def _solve_column(A, B2, Q, R, S, U, j) -> IIRColumn:
     n = A.shape[0]
     O = np.setdiff1d(np.arange(n), S)
@@ -418,12 +455,7 @@ def _solve_column(A, B2, Q, R, S, U, j) -> IIRColumn:
             raise InvalidValueError(
                 f"column {j}: R_sqrt is singular on the free inputs of the patch (the column LQR is singular). "
                 "Pass an R_sqrt of full column rank.")
-        try:
-            Pr = la.solve_discrete_are(A_s, B_s, Q_s, R_s, s=S_s)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(f"column {j}: the patch Riccati equation has no stabilizing solution ({exc}); "
-                              "Q_sqrt may leave a mode on the unit circle unobserved. Use a positive Q.") from None
-        K = np.linalg.solve(R_s + B_s.T @ Pr @ B_s, B_s.T @ Pr @ A_s + S_s.T)
+        Pr, K = _riccati(A_s, B_s, Q_s, R_s, S_s, j)
     Pr = (Pr + Pr.T) / 2
     basis = W @ Y
     input_map = (F @ Y - N @ K) if nu else np.zeros((0, Y.shape[1]))
