@@ -258,3 +258,19 @@ def test_column_function_matches_the_patch_solution(full):
     assert col.cost == pytest.approx(res.columns[3].cost, rel=1e-12)
     with pytest.raises(ValueError):
         col.gain[0, 0] = 1.0  # read-only result
+
+
+def test_example_follows_the_json_contract():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "toolbox_iir.py"
+    spec = importlib.util.spec_from_file_location("toolbox_iir", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    timings: dict = {}
+    out = module.run(timings=timings, horizons=(5,))
+    assert set(out) == {"iir_h2"} and set(out["iir_h2"]) == {"full", "half"}
+    full, half = out["iir_h2"]["full"], out["iir_h2"]["half"]
+    assert set(full) == {"iir", "fir"} and list(full["fir"]) == ["5"] and half["fir"]["5"] == "infeasible"
+    assert isinstance(full["iir"], float) and full["fir"]["5"] >= full["iir"]
+    assert json.loads(json.dumps(out)) == out and "full iir" in timings

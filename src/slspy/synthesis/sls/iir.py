@@ -128,12 +128,6 @@ class IIRColumn:
         if not np.isfinite(self.cost) or self.cost < -1e-9:
             raise InvalidValueError(f"cost must be finite and >= 0; got {self.cost}.")
 
-    def closed_loop(self, A: Any, B2: Any) -> np.ndarray:
-        """The patch closed-loop matrix ``A_SS + B_SU G`` (``len(states)`` square)."""
-        A = np.asarray(A, dtype=float)
-        B2 = np.asarray(B2, dtype=float)
-        return A[np.ix_(self.states, self.states)] + B2[np.ix_(self.states, self.inputs)] @ self.gain
-
     def response(self, A: Any, B2: Any, *, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Columns ``j`` of ``Phi_x[1..steps]`` and ``Phi_u[1..steps]`` on the full plant.
 
@@ -324,10 +318,10 @@ def localized_iir_h2(A: Any, B2: Any, *, Q_sqrt: Any = None, R_sqrt: Any = None,
     >>> len(res.columns), bool(res.cost > 4.0)
     (4, True)
     """
-    n_guess = np.shape(B2)[0] if np.ndim(B2) == 2 else None
-    A, B2, Q_sqrt, R_sqrt = _check_plant(
-        A, B2, np.eye(n_guess or 1) if Q_sqrt is None else Q_sqrt,
-        np.eye(np.shape(B2)[1] if np.ndim(B2) == 2 else 1) if R_sqrt is None else R_sqrt)
+    A = as_matrix(A, "A")
+    B2 = as_matrix(B2, "B2", shape=(A.shape[0], None))
+    A, B2, Q_sqrt, R_sqrt = _check_plant(A, B2, np.eye(A.shape[0]) if Q_sqrt is None else Q_sqrt,
+                                         np.eye(B2.shape[1]) if R_sqrt is None else R_sqrt)
     n = A.shape[0]
     d = as_count(d, "d", minimum=1)
     adjacency = np.abs(A) > 0 if graph is None else graph
@@ -404,9 +398,9 @@ def _riccati(A, B, Q, R, S, j):
 
 def _solve_column(A, B2, Q, R, S, U, j) -> IIRColumn:
     n = A.shape[0]
-    O = np.setdiff1d(np.arange(n), S)
+    outside = np.setdiff1d(np.arange(n), S)
     A_ss, B_su = A[np.ix_(S, S)], B2[np.ix_(S, U)]
-    C, D = A[np.ix_(O, S)], B2[np.ix_(O, U)]
+    C, D = A[np.ix_(outside, S)], B2[np.ix_(outside, U)]
     scale = max(1.0, float(np.abs(A).max(initial=0.0)), float(np.abs(B2).max(initial=0.0)))
     ns, nu = S.size, U.size
     e = np.zeros(ns)
