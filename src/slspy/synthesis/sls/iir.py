@@ -22,8 +22,10 @@ the patch, the column problem is
     x(1) = e_j,\quad x \in \ell_2,
 
 an LQR problem on the patch with an output-zeroing constraint ``C x + D u = 0`` (``C = A_OS``, ``D = B_OU``).
-The toolbox cancels the leakage with ``u = -pinv(B_OU) A_OS x``, which is exact only when ``B_OU`` has full
-row rank (it then also lets ``u`` use actuators one hop beyond the patch). Here the constraint is handled
+The toolbox lets ``u`` also use the actuators of the states ``d`` hops away (the boundary ring ``b``) and
+cancels the leakage with ``u = -pinv(B_b) A_bn x``, which is exact only when ``B_b`` has full row rank (every
+ring state actuated); otherwise its columns leak out of their patch. Here ``u`` stays on the actuators of the
+patch (the convention of :class:`~slspy.synthesis.sls.constraints.Locality`) and the constraint is handled
 exactly in every case, by geometric control:
 
 1. **Output-nulling subspace.** The states from which the leakage can be kept at zero forever form the largest
