@@ -7,7 +7,9 @@ Each part lives in its own script and is run here in turn:
 * ``robust_dphi`` and ``rfd`` — ``examples/toolbox_dphi_rfd.py`` (``d_phi_iteration_example.m``,
   ``state_fdbk_rfd_example.m``): the D-Phi iteration and RFD actuator selection;
 * ``two_blend`` — ``examples/toolbox_two_blend.py`` (``two_blend_example.m``): two controllers designed jointly
-  and blended with saturation.
+  and blended with saturation;
+* ``iir_h2`` — ``examples/toolbox_iir.py`` (``h2_sls.m``, corrected): the localized infinite-horizon H2, column by
+  column, against the FIR localized H2 at growing horizons.
 
 The plants come from ``toolbox_examples.json`` (``../shared/data`` beside the repository when it exists, else
 the copy in ``examples/data``).
@@ -28,7 +30,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PARTS = ("toolbox_refinement", "toolbox_dphi_rfd", "toolbox_two_blend")
+PARTS = ("toolbox_refinement", "toolbox_dphi_rfd", "toolbox_two_blend", "toolbox_iir")
 
 
 def _module(name: str):

@@ -8,6 +8,7 @@ from slspy.synthesis.sls.feasibility import (
     smallest_feasible_locality,
 )
 
+from slspy.synthesis.sls.iir import __all__ as _iir_all
 from slspy.synthesis.sls.implementation import __all__ as _implementation_all
 from slspy.synthesis.sls.refinement import __all__ as _refinement_all
 from slspy.synthesis.sls.rfd import __all__ as _rfd_all
@@ -21,6 +22,7 @@ _WORKFLOWS = {
     "slspy.synthesis.sls.robust_dphi": _dphi_all,
     "slspy.synthesis.sls.rfd": _rfd_all,
     "slspy.synthesis.sls.two_blend": _blend_all,
+    "slspy.synthesis.sls.iir": _iir_all,
 }
 
 __all__ = [*_impl.__all__, "smallest_feasible_locality", "locality_feasibility", "LocalityFeasibility",
