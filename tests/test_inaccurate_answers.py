@@ -8,6 +8,8 @@ realized closed loop far from the designed maps.
 
 from __future__ import annotations
 
+import time
+
 import warnings
 
 import control
@@ -138,8 +140,8 @@ class _Answer(SolvePath):
         return Cost(0.0, 0.0)
 
     def solve(self, problem):
-        return Solution(maps=self._maps, value=self._value, solver=self.name, solve_time=0.0, built_at=0.0,
-                        status=self._status)
+        return Solution(maps=self._maps, value=self._value, solver=self.name, solve_time=0.0,
+                        built_at=time.perf_counter(), status=self._status)
 
 
 class _Checked(SLS):

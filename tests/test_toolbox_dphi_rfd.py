@@ -379,12 +379,16 @@ def test_rfd_reports_an_infeasible_selection():
     # two decoupled unstable states: without actuator 2 state 2 cannot be brought to zero
     A = np.diag([1.2, 1.1])
     B = np.diag([1.0, 0.01])
-    out = rfd_actuator_selection(rfd_plant(A, B), horizon=4, weights=[0.0], threshold=1.0)
+    from slspy.sls import HorizonWarning
+
+    with pytest.warns(HorizonWarning):  # T = 4 is short for these unstable states (the re-solve says so)
+        out = rfd_actuator_selection(rfd_plant(A, B), horizon=4, weights=[0.0], threshold=1.0)
     step = out.steps[0]
     assert step.actuator_norms[1] > 1.0 > step.actuator_norms[0]  # the weak actuator needs the larger gains
     assert step.kept_one_based == [2]
     assert step.h2_after is None and not step.feasible  # without actuator 1 state 1 diverges
-    none_kept = rfd_actuator_selection(rfd_plant(A, B), horizon=4, weights=[0.0], threshold=1e6).steps[0]
+    with pytest.warns(HorizonWarning):
+        none_kept = rfd_actuator_selection(rfd_plant(A, B), horizon=4, weights=[0.0], threshold=1e6).steps[0]
     assert none_kept.kept.size == 0 and none_kept.h2_after is None
 
 
