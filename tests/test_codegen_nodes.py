@@ -229,7 +229,7 @@ def test_each_node_holds_only_its_own_rows(case):
         rebuilt_x, rebuilt_u = np.zeros_like(phi_x), np.zeros_like(phi_u)
         for node in network.nodes:
             assert list(node.actuators) == list(np.flatnonzero(act == node.node))
-            for c, (signal, j) in enumerate(node.channels):
+            for c, (_signal, j) in enumerate(node.channels):
                 rebuilt_x[2:, node.node, j] = -node.publish_weights[0, 1:, c][: phi_x.shape[0] - 2]
                 rebuilt_u[1:, list(node.actuators), j] = node.control_weights[:, : phi_u.shape[0] - 1, c].T
         np.testing.assert_array_equal(rebuilt_x[2:], phi_x[2:])

@@ -374,7 +374,8 @@ def test_the_input_projection_with_coupled_rows_is_the_euclidean_projection():
 
 
 def test_dlmpc_leaves_the_callers_sparse_weights_untouched():
-    """_AgentSet tidied the caller's sparse Q_sqrt in place (an explicit zero vanished) and failed on a read-only one."""
+    """_AgentSet tidied the caller's sparse Q_sqrt in place (an explicit zero vanished) and failed on a read-only
+    one."""
     import scipy.sparse as sp
 
     from slspy.mpc import SLSMPC, LinearConstraint

@@ -24,7 +24,8 @@ def test_example_runs_headless(script, tmp_path):
         import json
 
         written = json.loads((tmp_path / "toolbox_examples.json").read_text())
-        assert {"refinement", "robust_dphi", "rfd", "two_blend", "iir_h2"} <= set(written) and json.loads(proc.stdout) == written
+        assert {"refinement", "robust_dphi", "rfd", "two_blend", "iir_h2"} <= set(written)
+        assert json.loads(proc.stdout) == written
 
 
 def test_customization_adds_a_binding_constraint():

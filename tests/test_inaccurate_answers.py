@@ -9,7 +9,6 @@ realized closed loop far from the designed maps.
 from __future__ import annotations
 
 import time
-
 import warnings
 
 import control

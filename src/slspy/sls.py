@@ -7,7 +7,6 @@ from slspy.synthesis.sls.feasibility import (
     locality_feasibility,
     smallest_feasible_locality,
 )
-
 from slspy.synthesis.sls.iir import __all__ as _iir_all
 from slspy.synthesis.sls.implementation import __all__ as _implementation_all
 from slspy.synthesis.sls.refinement import __all__ as _refinement_all

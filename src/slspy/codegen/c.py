@@ -325,7 +325,7 @@ def _lowering(controller: Any) -> Callable[[Any], _Program]:
 
 def _format_doubles(values: np.ndarray) -> list[str]:
     """``%.17g`` of each value, written as a double literal (``1`` becomes ``1.0``, ``-0`` stays ``-0.0``)."""
-    out = ["%.17g" % v for v in values.tolist()]
+    out = [f"{v:.17g}" for v in values.tolist()]
     return [s if ("." in s or "e" in s) else s + ".0" for s in out]
 
 

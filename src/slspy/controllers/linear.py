@@ -6,10 +6,15 @@ from typing import Any
 
 import numpy as np
 
-from slspy._validation import as_count, as_matrix, as_positive_float, as_step_vector, readonly
+from slspy._validation import as_matrix, as_positive_float, as_step_vector, readonly
 from slspy.controllers.base import ControllerModel, _check_realization_memory
-from slspy.controllers.reduction import BalancedTruncation, balanced_truncation, check_reduction_memory
-from slspy.exceptions import DimensionError, InvalidValueError
+from slspy.controllers.reduction import (
+    BalancedTruncation,
+    balanced_truncation,
+    check_order_arguments,
+    check_reduction_memory,
+)
+from slspy.exceptions import DimensionError
 from slspy.fir import markov_parameters
 
 __all__ = ["StaticController", "StateSpaceController"]
@@ -237,20 +242,7 @@ def export_statespace(
 
 def _check_order_arguments(order: Any, tol: Any, n_states: int) -> None:
     """Typed errors for ``order`` / ``tol`` before anything is built (the same checks as balanced_truncation)."""
-    if order is not None and tol is not None:
-        raise InvalidValueError(
-            f"pass order= or tol=, not both; got order={order!r} and tol={tol!r}. order fixes the number of "
-            "states, tol the largest error bound allowed."
-        )
-    if order is not None:
-        order = as_count(order, "order")
-        if order > n_states:
-            raise InvalidValueError(
-                f"order={order} is more than the {n_states} states of the full realization; pass an order "
-                f"between 0 and {n_states} (or tol= for an error bound)."
-            )
-    if tol is not None:
-        as_positive_float(tol, "tol", allow_zero=True)
+    check_order_arguments(order, tol, n_states)
 
 
 def _keep_sampling_time(owner: ControllerModel, realization: StateSpaceController) -> StateSpaceController:

@@ -278,19 +278,7 @@ def balanced_truncation(
         )
     n_in, n_out = b.shape[1], c.shape[0]
     d = np.zeros((n_out, n_in)) if D is None else as_matrix(D, "D", shape=(n_out, n_in))
-    if order is not None and tol is not None:
-        raise InvalidValueError(
-            f"pass order= or tol=, not both; got order={order!r} and tol={tol!r}. order fixes the number of "
-            "states, tol the largest error bound allowed."
-        )
-    if order is not None:
-        order = as_count(order, "order")
-        if order > k:
-            raise InvalidValueError(
-                f"order={order} is more than the {k} states of the realization; pass an order between 0 and {k}."
-            )
-    if tol is not None:
-        tol = as_positive_float(tol, "tol", allow_zero=True)
+    order, tol = check_order_arguments(order, tol, k)
     check_reduction_memory("a realization", n_states=k, n_inputs=n_in, n_outputs=n_out, max_bytes=max_bytes)
     if k == 0:
         return BalancedTruncation(A=np.array(a), B=np.array(b), C=np.array(c), D=np.array(d),
@@ -310,3 +298,22 @@ def balanced_truncation(
     bound = float(2.0 * np.sum(sigma[r:]))
     return BalancedTruncation(A=W @ a @ T, B=W @ b, C=c @ T, D=np.array(d), hankel_singular_values=sigma,
                               order=r, error_bound=bound)
+
+
+def check_order_arguments(order: Any, tol: Any, n_states: int) -> tuple[int | None, float | None]:
+    """``(order, tol)`` checked against a realization of ``n_states`` states (typed errors before anything is built)."""
+    if order is not None and tol is not None:
+        raise InvalidValueError(
+            f"pass order= or tol=, not both; got order={order!r} and tol={tol!r}. order fixes the number of "
+            "states, tol the largest error bound allowed."
+        )
+    if order is not None:
+        order = as_count(order, "order")
+        if order > n_states:
+            raise InvalidValueError(
+                f"order={order} is more than the {n_states} states of the realization; pass an order between 0 "
+                f"and {n_states} (or tol= for an error bound)."
+            )
+    if tol is not None:
+        tol = as_positive_float(tol, "tol", allow_zero=True)
+    return order, tol

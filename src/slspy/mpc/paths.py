@@ -65,10 +65,9 @@ class QPPath(MPCPath):
         return 8.0 * (3.0 * n * T * cols + 3.0 * rows * cols + 2.0 * cols * cols) + 50e6
 
     def build(self, mpc: Any) -> Any:
+        from slspy._validation import check_memory
         from slspy.mpc.qp import CondensedQP, dense
         from slspy.mpc.slsmpc import _Engine
-
-        from slspy._validation import check_memory
 
         check_memory(self.estimate(mpc), f"the nominal SLS-MPC QP ({mpc.n_states} states, horizon {mpc.horizon})",
                      advice="Use a shorter horizon, or method='admm' with a locality.")

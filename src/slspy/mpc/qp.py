@@ -182,7 +182,7 @@ class CondensedQP:
         violation = float(np.max(self._G @ c - bl, initial=0.0)) if soft else 0.0
         lam = np.zeros(self._h.size)
         lam[self._live] = np.maximum(np.asarray(info["lam"], dtype=float), 0.0) / self._scale[self._live]
-        n, m, T = self.n, self.m, self.T
+        m, T = self.m, self.T
         x_pred = self._Sx @ x0 + self._Sc @ c
         u_pred = self._Ux @ x0 + self._Uc @ c
         N, px, pu = T - 1, self.px, self.pu
