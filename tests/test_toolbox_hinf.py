@@ -126,3 +126,19 @@ def test_bad_input_is_a_typed_error(chain4, kwargs, error):
 def test_a_bracket_with_lower_above_upper_is_refused():
     with pytest.raises(InvalidValueError, match="lower <= upper"):
         HInfBracket(status="bracketed", upper=1.0, lower=2.0, gap=-0.5, maps={}, iterations=1, n_cuts=0, seconds=0.0)
+
+
+def test_the_example_returns_the_json_contract_on_a_small_chain():
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "toolbox_hinf.py"
+    spec = importlib.util.spec_from_file_location("toolbox_hinf", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.run(n_states=4, horizon=4, time_limit=30.0)
+    part = json.loads(json.dumps(out))["hinf_local_50"]
+    assert {"upper", "lower", "seconds", "status"} <= set(part)
+    assert part["lower"] <= part["upper"] and part["seconds"] > 0
+    assert part["status"] == "bracketed" and part["upper"] - part["lower"] <= 1e-3 * part["lower"]
