@@ -98,6 +98,18 @@ def test_the_unlocalized_chain_is_bracketed_around_the_deadbeat_closed_form():
     assert b.upper <= closed * (1 + 1e-4)
 
 
+def test_the_mirror_restriction_loses_no_bound(chain4, bracket4):
+    """Restricted to mirror-symmetric maps (the default on the chain) or not, both brackets hold the LMI optimum;
+    the symmetric design is its own mirror image (reversed states, inputs and outputs)."""
+    lmi = (SLS(horizon=4, method=CvxpyPath()) + HInf() + Locality(**LOC)).solve(chain4).objective_value
+    plain = hinf_bracket(chain4, horizon=4, locality=Locality(**LOC), gap=1e-3, symmetry=False)
+    for b in (plain, bracket4):
+        assert b.status == "bracketed"
+        assert b.lower <= lmi * (1 + 1e-7) and b.upper >= lmi * (1 - 1e-7)
+    for name in ("x", "u"):
+        np.testing.assert_allclose(bracket4.maps[name][:, ::-1, ::-1], bracket4.maps[name], atol=1e-8)
+
+
 def test_a_time_limit_still_returns_valid_bounds(chain4, bracket4):
     b = hinf_bracket(chain4, horizon=4, locality=Locality(**LOC), gap=1e-6, time_limit=1e-6)
     assert b.status == "gap_not_reached" and b.iterations == 1
@@ -113,6 +125,7 @@ def test_a_time_limit_still_returns_valid_bounds(chain4, bracket4):
     (dict(horizon=4, level=0.0), InvalidValueError),
     (dict(horizon=4, time_limit=-1.0), InvalidValueError),
     (dict(horizon=4, max_iterations=0), InvalidValueError),
+    (dict(horizon=4, symmetry="yes"), InvalidTypeError),
     (dict(horizon=0), InvalidValueError),
     (dict(horizon=2.5), InvalidTypeError),
     (dict(horizon=4, locality=3), InvalidTypeError),

@@ -147,26 +147,32 @@ class _Relaxation:
         return sp.csc_array(sp.vstack(A_rows)), np.concatenate(b_rows), dims
 
     def _solve(self, P: sp.csc_array, q: np.ndarray, level: float | None) -> tuple[str, Any]:
+        """Clarabel on the cones; a relaxation it calls inaccurate (degenerate near the optimum, with many
+        nearly active cuts) is solved again with regularization, then with shorter steps."""
         import clarabel
 
         A, b, dims = self._cones(level)
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        solver = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b,
-                                        [clarabel.SecondOrderConeT(d) for d in dims], settings)
-        sol = solver.solve()
+        cones = [clarabel.SecondOrderConeT(d) for d in dims]
+        for extra in ({}, {"static_regularization_constant": 1e-7}, {"max_step_fraction": 0.9}):
+            settings = clarabel.DefaultSettings()
+            settings.verbose = False
+            for key, value in extra.items():
+                setattr(settings, key, value)
+            sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
+            if str(sol.status) == "Solved":
+                break
         return str(sol.status), sol
 
-    def lower(self) -> tuple[float, np.ndarray] | None:
-        """The relaxation's optimum and minimizer, or None when Clarabel is not (almost) solved."""
+    def lower(self) -> tuple[float | None, np.ndarray | None]:
+        """The relaxation's optimum (None unless Clarabel solved it) and minimizer (None unless almost solved)."""
         q = np.zeros(self.k + 1)
         q[-1] = 1.0
         status, sol = self._solve(sp.csc_array((self.k + 1, self.k + 1)), q, None)
+        x = np.asarray(sol.x)[: self.k] if status in ("Solved", "AlmostSolved") else None
         if status != "Solved":
             _log.debug("hinf bracket: relaxation %s", status)
-            return None
-        x = np.asarray(sol.x)
-        return min(float(sol.obj_val), float(sol.obj_val_dual)), x[: self.k]
+            return None, x
+        return min(float(sol.obj_val), float(sol.obj_val_dual)), x
 
     def project(self, y: np.ndarray, level: float) -> np.ndarray | None:
         """The point of ``{every cut <= level}`` nearest ``y`` (None when Clarabel does not solve it)."""
@@ -180,12 +186,55 @@ class _Relaxation:
         return np.asarray(sol.x)[: self.k]
 
 
+def _symmetric_subspace(system: Any, J: sp.csr_array, g0: np.ndarray,
+                        shape: tuple[int, int, int]) -> tuple[np.ndarray, sp.csr_array] | None:
+    """``(y_s, N_s)`` with ``y = y_s + N_s z`` the maps fixed by the mirror, or None when it is no symmetry.
+
+    The mirror ``S`` sends ``G[tau]`` to ``P_z G[tau] P_w^T``. It is a symmetry of the feasible set when ``S``
+    maps the affine set ``{J y + g0}`` into itself, which is checked here on the constrained maps (locality
+    included) by least squares; then ``S (J y + g0) = J (R y + r) + g0`` and the fixed maps are ``R y + r = y``.
+    """
+    from slspy.synthesis.sls.hinf_exact import mirror_symmetry
+    from slspy.synthesis.sls.hinf_fast import affine_null_space
+
+    names = ("A", "B1", "B2", "C1", "D12")
+    try:
+        found = mirror_symmetry(*(system.dense(name) for name in names))
+    except (AttributeError, KeyError, ValueError):
+        return None
+    if found is None:
+        return None
+    pz, pw = found
+    taps, rows, cols = shape
+    perm = (np.arange(taps)[:, None, None] * rows * cols + pz[None, :, None] * cols + pw[None, None, :]).ravel()
+    SJ = sp.csr_array(J[perm])
+    Sg = g0[perm]
+    gram = (J.T @ J).toarray()
+    try:
+        R = np.linalg.solve(gram, (J.T @ SJ).toarray())
+        r = np.linalg.solve(gram, J.T @ (Sg - g0))
+    except np.linalg.LinAlgError:
+        return None
+    probe = np.cos(np.outer(np.arange(R.shape[0]), [1.0, 2.0 ** 0.5, 3.0 ** 0.5]))  # J R = S J, tested on 3 vectors
+    miss = max(float(np.abs(J @ (R @ probe) - SJ @ probe).max(initial=0.0)) / np.sqrt(R.shape[0]),
+               float(np.abs(J @ r + g0 - Sg).max(initial=0.0)))
+    if miss > 1e-9 * max(1.0, float(abs(J).max()) if J.nnz else 0.0, float(np.abs(g0).max(initial=0.0))):
+        return None
+    fixed = np.eye(R.shape[0]) - R
+    fixed[np.abs(fixed) < 1e-12] = 0.0  # R is a signed permutation up to rounding: keep its pattern sparse
+    ys, Ns, residual = affine_null_space(sp.csr_array(fixed), r, R.shape[0])
+    if residual > 1e-8 or Ns.shape[1] == 0:
+        return None
+    return ys, sp.csr_array(Ns)
+
+
 def _response(g: np.ndarray, w: float) -> np.ndarray:
     return np.tensordot(np.exp(-1j * w * np.arange(g.shape[0])), g, axes=1)
 
 
 def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float = 1e-3, level: float = 0.3,
-                 max_iterations: int = 60, time_limit: float | None = None, rtol: float = 1e-9) -> HInfBracket:
+                 max_iterations: int = 60, time_limit: float | None = None, rtol: float = 1e-9,
+                 symmetry: bool = True) -> HInfBracket:
     r"""A controller with its exact H-infinity norm and a certified lower bound on the optimum, within ``gap``.
 
     The problem is the one ``(SLS(horizon=horizon) + HInf() + locality).solve(system)`` solves: minimize
@@ -210,6 +259,11 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
         Seconds; the loop stops after the iteration that passes it.
     rtol : float, default 1e-9
         The certified tolerance of the upper bound (:func:`slspy.fir.fir_hinf_norm`).
+    symmetry : bool, default True
+        When reversing the state order maps the plant and the feasible maps onto themselves (the chain with
+        locality), search only the mirror-symmetric maps. No bound is lost: the average of a feasible map and its
+        mirror image is feasible with a norm no larger, so the optimum is attained by a symmetric map, and the
+        relaxation restricted to symmetric maps is still at most the optimum. It halves the variables.
 
     Returns
     -------
@@ -234,7 +288,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     >>> b.status, b.lower <= b.upper <= b.lower * (1 + 1e-3)
     ('bracketed', True)
     """
-    from slspy._validation import as_count
+    from slspy._validation import as_count, as_flag
     from slspy.exceptions import InfeasibleError
     from slspy.fir import fir_hinf_norm
     from slspy.synthesis.core.modules import Constraint
@@ -246,6 +300,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     gap = _as_positive(gap, "gap", below_one=True)
     level = _as_positive(level, "level", below_one=True)
     max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
+    symmetry = as_flag(symmetry, "symmetry")
     if time_limit is not None:
         time_limit = _as_positive(time_limit, "time_limit")
     if locality is not None and not isinstance(locality, Constraint):
@@ -267,6 +322,13 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     J = sp.csr_array(M @ N)
     g0 = M @ v0 + np.asarray(c, dtype=float)
     shape = (phi.horizon + 1, rows, cols)
+    y_shift, Ns = np.zeros(J.shape[1]), None
+    if symmetry:
+        found = _symmetric_subspace(problem.system, J, g0, shape)
+        if found is not None:
+            y_shift, Ns = found
+            g0 = J @ y_shift + g0
+            J = sp.csr_array(J @ Ns)
     relax = _Relaxation(J, g0, shape)
 
     def norm_of(y: np.ndarray) -> tuple[float, np.ndarray]:
@@ -283,10 +345,9 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
                 relax.add(float(w), U[:, r], Vh[r].conj())
 
     # start: a uniform sample of the minimum-energy map's spectrum
-    first = relax.lower()
-    if first is None:
+    lower, y = relax.lower()
+    if lower is None or y is None:
         raise SolverError("Clarabel did not solve the first (Parseval) relaxation; the problem may be badly scaled.")
-    lower, y = first
     upper, g = norm_of(y)
     best = y
     for w in np.linspace(0.0, np.pi, 2 * shape[0]):
@@ -299,12 +360,14 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
         if time_limit is not None and time.perf_counter() - started > time_limit:
             break
         iteration += 1
-        out = relax.lower()
-        if out is not None:
-            lower = max(lower, out[0])
-            val, g = norm_of(out[1])
+        cuts_before = relax.n_cuts
+        value, y = relax.lower()
+        if value is not None:
+            lower = max(lower, value)
+        if y is not None:
+            val, g = norm_of(y)
             if val < upper:
-                upper, best = val, out[1]
+                upper, best = val, y
             add_peaks(g, lower)
         if upper - lower > gap * lower:
             target = lower + level * (upper - lower)
@@ -315,10 +378,14 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
                     upper, best = val, y
                 add_peaks(g, target)
         history.append((lower, upper))
+        if relax.n_cuts == cuts_before:  # nothing new to cut: the next relaxation would be the same
+            break
         _log.debug("hinf bracket: iteration %d, %d cuts, lower %.10g, upper %.10g", iteration, relax.n_cuts,
                    lower, upper)
-    phi.set_value(v0 + N @ best)
+    y_full = y_shift + (best if Ns is None else Ns @ best)
+    phi.set_value(v0 + N @ y_full)
     maps = {name: np.array(value, dtype=float) for name, value in problem.algorithm.read_maps(phi).items()}
+    lower = min(lower, upper)  # above it only by the solver's rounding; the optimum is at most upper
     status = "bracketed" if upper - lower <= gap * lower else "gap_not_reached"
     return HInfBracket(status=status, upper=float(upper), lower=float(lower), gap=float((upper - lower) / lower),
                        maps=maps, iterations=iteration, n_cuts=relax.n_cuts, seconds=time.perf_counter() - started,
