@@ -256,7 +256,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     max_iterations : int, default 60
         Relaxations at most.
     time_limit : float, optional
-        Seconds; the loop stops after the iteration that passes it.
+        Seconds; the loop stops after the relaxation that passes it.
     rtol : float, default 1e-9
         The certified tolerance of the upper bound (:func:`slspy.fir.fir_hinf_norm`).
     symmetry : bool, default True
@@ -369,7 +369,8 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
             if val < upper:
                 upper, best = val, y
             add_peaks(g, lower)
-        if upper - lower > gap * lower:
+        late = time_limit is not None and time.perf_counter() - started > time_limit
+        if upper - lower > gap * lower and not late:
             target = lower + level * (upper - lower)
             y = relax.project(best, target)
             if y is not None:
@@ -378,7 +379,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
                     upper, best = val, y
                 add_peaks(g, target)
         history.append((lower, upper))
-        if relax.n_cuts == cuts_before:  # nothing new to cut: the next relaxation would be the same
+        if relax.n_cuts == cuts_before and not late:  # nothing new to cut: the next relaxation would be the same
             break
         _log.debug("hinf bracket: iteration %d, %d cuts, lower %.10g, upper %.10g", iteration, relax.n_cuts,
                    lower, upper)
