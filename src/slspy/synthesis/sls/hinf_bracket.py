@@ -115,6 +115,7 @@ class _Relaxation:
         # the Parseval cone keeps every relaxation bounded
         self.blocks: list[tuple[sp.csr_array, np.ndarray, float]] = [(J, g0, np.sqrt(min(rows, cols)))]
         self.n_cuts = 0
+        self.deadline: float | None = None  # perf_counter() seconds after which Clarabel stops
 
     def add(self, w: float, u: np.ndarray, v: np.ndarray) -> None:
         """Cuts ``||u^H G(w)|| <= t`` and ``||G(w) v|| <= t`` (unit ``u``, ``v``)."""
@@ -156,10 +157,12 @@ class _Relaxation:
         for extra in ({}, {"static_regularization_constant": 1e-7}, {"max_step_fraction": 0.9}):
             settings = clarabel.DefaultSettings()
             settings.verbose = False
+            if self.deadline is not None:  # a relaxation cut off by the time limit certifies nothing new
+                settings.time_limit = max(1.0, self.deadline - time.perf_counter())
             for key, value in extra.items():
                 setattr(settings, key, value)
             sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
-            if str(sol.status) == "Solved":
+            if str(sol.status) in ("Solved", "MaxTime"):
                 break
         return str(sol.status), sol
 
@@ -256,7 +259,8 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     max_iterations : int, default 60
         Relaxations at most.
     time_limit : float, optional
-        Seconds; the loop stops after the relaxation that passes it.
+        Seconds. Every relaxation after the first is stopped at the limit (Clarabel's own time limit; at least
+        one second each), and the loop ends there with the bounds found so far.
     rtol : float, default 1e-9
         The certified tolerance of the upper bound (:func:`slspy.fir.fir_hinf_norm`).
     symmetry : bool, default True
@@ -354,6 +358,8 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
         U, s, Vh = np.linalg.svd(_response(g, float(w)))
         relax.add(float(w), U[:, 0], Vh[0].conj())
     add_peaks(g, lower)
+    if time_limit is not None:
+        relax.deadline = started + time_limit
     history = [(lower, upper)]
     iteration = 1
     while upper - lower > gap * lower and iteration < max_iterations:
