@@ -9,7 +9,9 @@ Each part lives in its own script and is run here in turn:
 * ``two_blend`` — ``examples/toolbox_two_blend.py`` (``two_blend_example.m``): two controllers designed jointly
   and blended with saturation;
 * ``iir_h2`` — ``examples/toolbox_iir.py`` (``h2_sls.m``, corrected): the localized infinite-horizon H2, column by
-  column, against the FIR localized H2 at growing horizons.
+  column, against the FIR localized H2 at growing horizons;
+* ``hinf_local_50`` — ``examples/toolbox_hinf.py``: a certified bracket on the localized H-infinity optimum of the
+  50-state chain (a minute).
 
 The plants come from ``toolbox_examples.json`` (``../shared/data`` beside the repository when it exists, else
 the copy in ``examples/data``).
@@ -30,7 +32,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PARTS = ("toolbox_refinement", "toolbox_dphi_rfd", "toolbox_two_blend", "toolbox_iir")
+PARTS = ("toolbox_refinement", "toolbox_dphi_rfd", "toolbox_two_blend", "toolbox_iir", "toolbox_hinf")
 
 
 def _module(name: str):

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 #: the parts that examples/toolbox_examples.py runs (as scripts here only through it)
-_PARTS = {"toolbox_refinement.py", "toolbox_dphi_rfd.py", "toolbox_two_blend.py", "toolbox_iir.py"}
+_PARTS = {"toolbox_refinement.py", "toolbox_dphi_rfd.py", "toolbox_two_blend.py", "toolbox_iir.py",
+          "toolbox_hinf.py"}
 EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[1] / "examples").glob("*.py") if p.name not in _PARTS)
 
 
@@ -24,7 +25,7 @@ def test_example_runs_headless(script, tmp_path):
         import json
 
         written = json.loads((tmp_path / "toolbox_examples.json").read_text())
-        assert {"refinement", "robust_dphi", "rfd", "two_blend", "iir_h2"} <= set(written)
+        assert {"refinement", "robust_dphi", "rfd", "two_blend", "iir_h2", "hinf_local_50"} <= set(written)
         assert json.loads(proc.stdout) == written
 
 

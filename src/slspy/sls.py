@@ -7,6 +7,7 @@ from slspy.synthesis.sls.feasibility import (
     locality_feasibility,
     smallest_feasible_locality,
 )
+from slspy.synthesis.sls.hinf_bracket import __all__ as _bracket_all
 from slspy.synthesis.sls.iir import __all__ as _iir_all
 from slspy.synthesis.sls.implementation import __all__ as _implementation_all
 from slspy.synthesis.sls.refinement import __all__ as _refinement_all
@@ -22,6 +23,7 @@ _WORKFLOWS = {
     "slspy.synthesis.sls.rfd": _rfd_all,
     "slspy.synthesis.sls.two_blend": _blend_all,
     "slspy.synthesis.sls.iir": _iir_all,
+    "slspy.synthesis.sls.hinf_bracket": _bracket_all,
 }
 
 __all__ = [*_impl.__all__, "smallest_feasible_locality", "locality_feasibility", "LocalityFeasibility",
