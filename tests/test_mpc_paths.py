@@ -99,6 +99,31 @@ def _robust_box(A, B, T, x0, xb, ub, d):
     return _robust_reference(A, B, T, x0, xb, ub, np.diag(d), lambda M: cp.sum(cp.abs(M), axis=1))
 
 
+def _against_the_reference(mpc, reference, nominal, n, *, seed, draws):
+    """Random states until two steps bind: each solved step equals the reference (objective 1e-6, inputs 1e-5),
+    costs at least the nominal step, and an infeasible reference is an InfeasibleError. Returns the binding count."""
+    rng = np.random.default_rng(seed)
+    binding = solved = 0
+    for _ in range(draws):
+        x0 = rng.uniform(0.3, 1.0) * np.where(rng.random(n) < 0.5, -1.0, 1.0) * rng.uniform(0.5, 1.0, n)
+        prob, _, v_ref = reference(x0)
+        if prob.status == "infeasible":
+            with pytest.raises(InfeasibleError):
+                mpc.solve(x0)
+            continue
+        assert prob.status == "optimal"
+        res = mpc.solve(x0)
+        solved += 1
+        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
+        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
+        lower = nominal.solve(x0).objective_value
+        assert res.objective_value >= lower - 1e-9
+        binding += res.objective_value > lower * (1 + 1e-6)
+        if binding >= 2 and solved >= 3:
+            break
+    return binding
+
+
 def _mpc(A, B, T, xb, ub, **kw):
     n, m = B.shape
     return SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=T,
@@ -207,25 +232,8 @@ def test_the_ellipsoidal_tightening_equals_the_robust_problem_written_here(name,
     T, xb, ub = 5, 1.0, 1.0
     E = 0.1 * np.eye(n)[:, : max(1, n - 1)]  # rectangular (and singular): one direction undisturbed
     mpc = _mpc(A, B, T, xb, ub, disturbance=EllipsoidalDisturbance(E), method=method)
-    rng = np.random.default_rng(5)
-    binding = solved = 0
-    for _ in range(12):
-        x0 = rng.uniform(0.3, 1.0) * np.where(rng.random(n) < 0.5, -1.0, 1.0) * rng.uniform(0.5, 1.0, n)
-        prob, _, v_ref = _robust_ellipsoid(A, B, T, x0, xb, ub, E)
-        if prob.status == "infeasible":
-            with pytest.raises(InfeasibleError):
-                mpc.solve(x0)
-            continue
-        assert prob.status == "optimal"
-        res = mpc.solve(x0)
-        solved += 1
-        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
-        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
-        nominal = _mpc(A, B, T, xb, ub).solve(x0)
-        assert res.objective_value >= nominal.objective_value - 1e-9
-        binding += res.objective_value > nominal.objective_value * (1 + 1e-6)
-        if binding >= 2 and solved >= 3:
-            break
+    binding = _against_the_reference(mpc, lambda x0: _robust_ellipsoid(A, B, T, x0, xb, ub, E),
+                                     _mpc(A, B, T, xb, ub), n, seed=5, draws=12)
     assert binding >= 1  # the tightening changes the answer somewhere
 
 
@@ -326,22 +334,8 @@ def test_a_symmetric_box_is_solved_by_the_tube_engine_and_equals_the_l1_tighteni
     d = np.linspace(0.05, 0.1, n)
     mpc = _mpc(A, B, T, xb, ub, disturbance=PolytopicDisturbance(np.eye(n), lower=-d, upper=d))
     assert mpc.path == "tube-riccati"
-    rng = np.random.default_rng(11)
-    solved = binding = 0
-    for _ in range(24):
-        x0 = rng.uniform(0.3, 1.0) * np.where(rng.random(n) < 0.5, -1.0, 1.0) * rng.uniform(0.5, 1.0, n)
-        prob, _, v_ref = _robust_box(A, B, T, x0, xb, ub, d)
-        if prob.status == "infeasible":
-            with pytest.raises(InfeasibleError):
-                mpc.solve(x0)
-            continue
-        res = mpc.solve(x0)
-        solved += 1
-        assert abs(res.objective_value - prob.value) <= 1e-6 * (1.0 + prob.value)
-        np.testing.assert_allclose(res.u_pred, v_ref, atol=1e-5)
-        binding += res.objective_value > _mpc(A, B, T, xb, ub).solve(x0).objective_value * (1 + 1e-6)
-        if binding >= 2 and solved >= 3:
-            break
+    binding = _against_the_reference(mpc, lambda x0: _robust_box(A, B, T, x0, xb, ub, d), _mpc(A, B, T, xb, ub), n,
+                                     seed=11, draws=24)
     assert binding >= 1
     # an asymmetric box or a coupled polytope goes to the conic path
     assert _mpc(A, B, T, xb, ub, disturbance=PolytopicDisturbance(np.eye(n), lower=-d, upper=2 * d)).path \
