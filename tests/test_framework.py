@@ -154,3 +154,19 @@ def test_import_checker_sees_violations(tmp_path):
     assert "exceptions" in _slspy_imports(fake)
     assert "simulation" not in _slspy_imports(fake)
     assert _slspy_imports(SRC / "simulation" / "simulator.py") >= {"controllers", "noise", "systems"}
+
+
+def test_the_toolbox_workflows_exported_by_slspy_sls_are_each_modules_all():
+    """slspy.sls names its workflow exports without importing them (import slspy stays fast): the names must be
+    exactly each module's __all__, and each must resolve to that module's object."""
+    import importlib
+
+    import slspy.sls as public
+
+    for module, names in public._WORKFLOWS.items():
+        impl = importlib.import_module(f"slspy.synthesis.sls.{module}")
+        assert sorted(names) == sorted(impl.__all__), module
+        for name in names:
+            assert getattr(public, name) is getattr(impl, name)
+    with pytest.raises(AttributeError):
+        public.no_such_workflow  # noqa: B018

@@ -1,4 +1,10 @@
-"""``slspy.sls``: the SLS algorithm and its modules (alias of :mod:`slspy.synthesis.sls`)."""
+"""``slspy.sls``: the SLS algorithm and its modules (alias of :mod:`slspy.synthesis.sls`).
+
+The SLS-MATLAB toolbox's research workflows (``docs/toolbox.md``) are exported here too; their modules load on
+first use, so that ``import slspy`` stays fast.
+"""
+
+import importlib as _importlib
 
 import slspy.synthesis.sls as _impl
 from slspy.synthesis.sls.feasibility import (
@@ -7,29 +13,35 @@ from slspy.synthesis.sls.feasibility import (
     locality_feasibility,
     smallest_feasible_locality,
 )
-from slspy.synthesis.sls.hinf_bracket import __all__ as _bracket_all
-from slspy.synthesis.sls.iir import __all__ as _iir_all
-from slspy.synthesis.sls.implementation import __all__ as _implementation_all
-from slspy.synthesis.sls.refinement import __all__ as _refinement_all
-from slspy.synthesis.sls.rfd import __all__ as _rfd_all
-from slspy.synthesis.sls.robust_dphi import __all__ as _dphi_all
-from slspy.synthesis.sls.two_blend import __all__ as _blend_all
 
-# the SLS-MATLAB toolbox's research workflows (docs/toolbox.md)
+#: module (under slspy.synthesis.sls) -> the names it exports here; tests/test_framework.py checks them against
+#: each module's __all__
 _WORKFLOWS = {
-    "slspy.synthesis.sls.implementation": _implementation_all,
-    "slspy.synthesis.sls.refinement": _refinement_all,
-    "slspy.synthesis.sls.robust_dphi": _dphi_all,
-    "slspy.synthesis.sls.rfd": _rfd_all,
-    "slspy.synthesis.sls.two_blend": _blend_all,
-    "slspy.synthesis.sls.iir": _iir_all,
-    "slspy.synthesis.sls.hinf_bracket": _bracket_all,
+    "implementation": ("ImplementationStatistics", "implementation_residual", "internal_stability_matrix",
+                       "internal_stability_radius", "implemented_closed_loop", "implementation_statistics"),
+    "refinement": ("ControllerEquationError", "controller_equation_error", "refine_controller"),
+    "robust_dphi": ("ROBUSTNESS_NORMS", "robustness_matrix", "scaled_bound", "d_step", "ScaledRobustnessBound",
+                    "PhiStep", "phi_step", "DPhiResult", "dphi_iteration"),
+    "rfd": ("select_actuators", "RFDStep", "RFDResult", "rfd_actuator_selection"),
+    "two_blend": ("TwoBlendResult", "TwoBlendSimulation", "blend_covariance", "simulate_two_blend", "two_blend_sls"),
+    "iir": ("IIRColumn", "LocalizedIIRResult", "column_iir_lqr", "localized_iir_h2"),
+    "hinf_bracket": ("HInfBracket", "hinf_bracket"),
 }
+_MODULE_OF = {name: module for module, names in _WORKFLOWS.items() for name in names}
 
 __all__ = [*_impl.__all__, "smallest_feasible_locality", "locality_feasibility", "LocalityFeasibility",
-           "LocalityFailure", *(name for names in _WORKFLOWS.values() for name in names)]
+           "LocalityFailure", *_MODULE_OF]
 globals().update({_name: getattr(_impl, _name) for _name in _impl.__all__})
-for _module, _names in _WORKFLOWS.items():
-    import importlib as _importlib
 
-    globals().update({_name: getattr(_importlib.import_module(_module), _name) for _name in _names})
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'slspy.sls' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f"slspy.synthesis.sls.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_MODULE_OF))
