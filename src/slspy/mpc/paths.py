@@ -205,10 +205,15 @@ class ConicPath(MPCPath):
     def build(self, mpc: Any) -> Any:
         import scipy.sparse as sp
 
+        from slspy._validation import check_memory
         from slspy.mpc.centralized import CentralizedProblem
         from slspy.mpc.slsmpc import _Engine
 
-        mpc._conic_memory_check(self.estimate(mpc))
+        check_memory(self.estimate(mpc),
+                     f"the centralized SLS-MPC problem ({mpc.n_states} states, horizon {mpc.horizon}, "
+                     f"locality {mpc.locality}{'' if mpc.disturbance is None else ', robust'})",
+                     advice="Use method='admm' (DLMPC: memory linear in the network), a (smaller) locality, "
+                            "or a shorter horizon.")
         state_rows, input_rows = mpc._signed()
         problem = CentralizedProblem(
             A=mpc.A, B2=mpc.B2, Q_sqrt=mpc.Q_sqrt, R_sqrt=mpc.R_sqrt, horizon=mpc.horizon,

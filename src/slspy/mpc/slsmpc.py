@@ -20,7 +20,6 @@ from slspy._validation import (
     as_positive_float,
     as_real_array,
     as_vector,
-    check_memory,
     check_quiet,
     check_rectangular,
 )
@@ -397,7 +396,10 @@ class SLSMPC:
 
     @property
     def path(self) -> str:
-        """The name of the solve path that solves each step (``"qp"``, ``"centralized"`` or ``"admm"``)."""
+        """The solve path that solves each step: ``"qp"``, ``"tube-riccati"``, ``"centralized"`` or ``"admm"``.
+
+        A step the tube engine does not certify is answered by the conic path; its ``MPCResult.method`` says so.
+        """
         return self._path.name
 
     def plan(self) -> Any:
@@ -409,13 +411,6 @@ class SLSMPC:
 
     def _new_engine(self) -> _Engine:
         return self._path.build(self)
-
-    def _conic_memory_check(self, estimate: float) -> None:
-        check_memory(estimate,
-                     f"the centralized SLS-MPC problem ({self.n_states} states, horizon {self.horizon}, "
-                     f"locality {self.locality}{'' if self.disturbance is None else ', robust'})",
-                     advice="Use method='admm' (DLMPC: memory linear in the network), a (smaller) locality, "
-                            "or a shorter horizon.")
 
     def _dlmpc_engine(self) -> _Engine:
         try:
