@@ -10,9 +10,9 @@ import pytest
 import scipy.sparse as sp
 
 import slspy
+import slspy._validation
 import slspy.analysis
 import slspy.fir
-from slspy._validation import as_fir as validation_as_fir
 from slspy.controllers import StateSpaceController, StaticController
 from slspy.controllers.iop import IOPController
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
@@ -233,14 +233,15 @@ def test_sparse_fir_map_rejects_bad_input():
         SparseFIRMap([np.eye(2), np.full((2, 2), np.nan)])
 
 
-def test_as_fir_checks_and_the_old_import_forwards():
+def test_as_fir_checks_and_lives_in_the_fir_layer_only():
     a = as_fir([[[1.0, 2.0]]], "G")
     assert a.shape == (1, 1, 2) and not a.flags.writeable
-    np.testing.assert_array_equal(validation_as_fir([[[1.0, 2.0]]], "G"), a)
+    np.testing.assert_array_equal(as_fir(a, "G"), a)
+    assert not hasattr(slspy._validation, "as_fir")  # the forwarding shim (an import cycle) is gone
     with pytest.raises(DimensionError, match="G must have shape"):
         as_fir(np.zeros((2, 2)), "G")
     with pytest.raises(DimensionError, match="at least 2 taps"):
-        validation_as_fir(np.zeros((1, 2, 2)), "phi", min_taps=2)
+        as_fir(np.zeros((1, 2, 2)), "phi", min_taps=2)
     with pytest.raises(InvalidValueError, match="phi has NaN"):
         as_fir(np.full((2, 1, 1), np.inf), "phi")
 

@@ -388,7 +388,7 @@ def test_a_2000_state_localized_result_round_trips_in_bounded_memory(tmp_path):
 def test_generic_load_reads_each_member_once(small_files, monkeypatch):
     """slspy.persistence.load read the whole file three times (a check, file_info, then the loader): now the
     metadata member once to learn the kind, then every member once (zipfile's member list is the reference)."""
-    from slspy import persistence
+    from slspy._io import npz as persistence  # the container reader, where _read_array lives
 
     reads = []
     real = persistence._read_array

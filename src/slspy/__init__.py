@@ -14,12 +14,14 @@ from slspy import fir as fir
 from slspy import iop as iop
 from slspy import mpc as mpc
 from slspy import noise as noise
+from slspy import persistence as persistence
 from slspy import plotting as plotting
 from slspy import simulation as simulation
 from slspy import sls as sls
 from slspy import synthesis as synthesis
 from slspy import systems as systems
 from slspy import testing as testing
+from slspy._version import __version__
 from slspy.controllers import ControllerModel, StateSpaceController, StaticController, balanced_truncation
 from slspy.exceptions import (
     ConformanceError,
@@ -51,8 +53,6 @@ from slspy.synthesis.iop import IOP
 from slspy.synthesis.result import SynthesisResult
 from slspy.synthesis.sls import SLS
 from slspy.systems import LTIFIRSystem, LTISystem, SystemModel
-
-__version__ = "0.1.0"
 
 __all__ = [
     "SystemModel",

@@ -415,14 +415,3 @@ def check_memory(needed: float, what: str, *, limit: float | None = None, advice
 def to_dense(matrix: Any) -> np.ndarray:
     """Dense ndarray view of a dense or sparse matrix."""
     return matrix.toarray() if sp.issparse(matrix) else np.asarray(matrix)
-
-
-def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
-    """Forward to :func:`slspy.fir.as_fir`, where the FIR check lives now.
-
-    Kept so that old imports work; new code imports from :mod:`slspy.fir`.
-    The import is deferred because :mod:`slspy.fir` itself imports this module.
-    """
-    from slspy.fir import as_fir as _as_fir
-
-    return _as_fir(array, name, min_taps=min_taps)

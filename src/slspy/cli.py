@@ -17,50 +17,23 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from slspy._io import atomic_write
-from slspy.controllers.base import ControllerModel
-from slspy.demo_paper import paper_cases, paper_markdown, paper_table
+from slspy.demo_paper import DemoCase, paper_cases, paper_markdown, paper_table
 from slspy.exceptions import OutputPathError, SLSpyError
-from slspy.noise.base import NoiseModel
 from slspy.noise.models import ImpulseNoise
 from slspy.simulation.result import SimulationResult
 from slspy.simulation.simulator import Simulator
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.classical import LQR
-from slspy.systems.base import SystemModel
 from slspy.systems.generators import chain
 
 __all__ = ["main", "DemoCase", "demo_cases", "run_case", "run_demo"]
 
 DEFAULT_OUT = "slspy-output"
 DEFAULT_HORIZON = 30
-
-
-@dataclass(frozen=True)
-class DemoCase:
-    """One row of the demo: a system, how to control it, the noise, what to plot.
-
-    Parameters
-    ----------
-    name : str
-        Short identifier, used in file names (``heatmap_<name>.png``).
-    system : SystemModel
-    controller : SynthesisAlgorithm or ControllerModel or None
-        An algorithm is synthesized on ``system`` first; ``None`` is open loop.
-    noise : NoiseModel
-    signals : tuple of str
-        Signals drawn as heat-map panels (``"x"``, ``"y"``, ``"z"``, ``"u"``, ``"w"``).
-    """
-
-    name: str
-    system: SystemModel
-    controller: SynthesisAlgorithm | ControllerModel | None
-    noise: NoiseModel
-    signals: tuple[str, ...] = ("x", "u")
 
 
 def demo_cases() -> list[DemoCase]:
@@ -195,7 +168,7 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from slspy import __version__
+    from slspy._version import __version__
 
     parser = argparse.ArgumentParser(
         prog="slspy",

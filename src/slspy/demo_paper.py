@@ -17,27 +17,55 @@ is the state-feedback chain, ``y = x``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from slspy.controllers.base import ControllerModel
+from slspy.noise.base import NoiseModel
 from slspy.noise.models import GaussianNoise, ImpulseNoise, ZeroNoise, concatenate
 from slspy.simulation.simulator import Simulator
+from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.classical import LQR
 from slspy.synthesis.iop import H2 as IOPH2
 from slspy.synthesis.iop import IOP
 from slspy.synthesis.sls import H2, SLS
+from slspy.systems.base import SystemModel
 from slspy.systems.fir import LTIFIRSystem
 from slspy.systems.generators import chain
 from slspy.systems.lti import LTISystem
 
-__all__ = ["paper_cases", "paper_table", "paper_markdown", "output_feedback_chain", "SIGMA", "HORIZON", "TAPS"]
+__all__ = ["DemoCase", "paper_cases", "paper_table", "paper_markdown", "output_feedback_chain", "SIGMA", "HORIZON",
+           "TAPS"]
 
 SIGMA = 0.5  # the design's measurement-noise level (the paper does not state its value)
 HORIZON = 20  # FIR horizon T of both syntheses
 TAPS = 40  # taps of the truncated chain for IOP (0.5^39 ~ 2e-12: the impulse response has decayed)
 SEED = 2021
+
+
+@dataclass(frozen=True)
+class DemoCase:
+    """One row of the demo: a system, how to control it, the noise, what to plot.
+
+    Parameters
+    ----------
+    name : str
+        Short identifier, used in file names (``heatmap_<name>.png``).
+    system : SystemModel
+    controller : SynthesisAlgorithm or ControllerModel or None
+        An algorithm is synthesized on ``system`` first; ``None`` is open loop.
+    noise : NoiseModel
+    signals : tuple of str
+        Signals drawn as heat-map panels (``"x"``, ``"y"``, ``"z"``, ``"u"``, ``"w"``).
+    """
+
+    name: str
+    system: SystemModel
+    controller: SynthesisAlgorithm | ControllerModel | None
+    noise: NoiseModel
+    signals: tuple[str, ...] = ("x", "u")
 
 
 def output_feedback_chain(sigma: float = SIGMA) -> LTISystem:
@@ -71,8 +99,6 @@ def _noises(n: int) -> dict[str, object]:
 
 def paper_cases(sigma: float = SIGMA) -> list:
     """The paper's cases as :class:`slspy.cli.DemoCase` (setup, IOP, LQG without and with measurement noise)."""
-    from slspy.cli import DemoCase
-
     system = chain()
     impulse = ImpulseNoise(n_w=system.n_disturbances, index=5, magnitude=10.0)
     ctrl = _controllers(sigma)

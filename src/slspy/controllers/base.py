@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from slspy import _validation
+from slspy._io.registry import register_controller_base
 from slspy._validation import as_positive_float, check_memory
 from slspy.exceptions import DataFileError, DimensionError, NotSupportedError, SLSpyError
 
@@ -193,7 +194,7 @@ class ControllerModel(ABC):
         >>> slspy.StaticController.load(path).K
         array([[ 1. , -0.5]])
         """
-        from slspy.persistence import write_file
+        from slspy._io.codec import write_file
 
         return write_file(path, kind=type(self).__name__, content=self, what="controller")
 
@@ -206,9 +207,10 @@ class ControllerModel(ABC):
         controller file). A damaged, foreign or wrong-kind file raises
         :class:`~slspy.exceptions.DataFileError`.
         """
-        from slspy.persistence import _controller_classes, read_file
+        from slspy._io.codec import read_file
+        from slspy._io.registry import controller_classes
 
-        classes = _controller_classes()
+        classes = controller_classes()
         accepted = tuple(k for k, c in classes.items() if issubclass(c, cls))
         _, controller = read_file(path, kinds=accepted, expected=f"a {cls.__name__}")
         if not isinstance(controller, cls):
@@ -327,3 +329,6 @@ def _mark_readonly(value: Any) -> None:
         for tap in value.taps:
             for part in (tap.data, tap.indices, tap.indptr):
                 part.flags.writeable = False
+
+
+register_controller_base(ControllerModel)

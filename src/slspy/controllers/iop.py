@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._io.registry import register_controller
 from slspy._validation import as_step_vector
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel
@@ -103,3 +104,6 @@ class IOPController(ControllerModel):
             f"{type(self).__name__}(p={self.n_measurements}, m={self.n_controls}, T={self.horizon}, "
             f"taps_X={self.X.shape[0]})"
         )
+
+
+register_controller(IOPController)

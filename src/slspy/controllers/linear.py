@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from slspy._io.registry import register_controller
 from slspy._validation import as_matrix, as_positive_float, as_step_vector, readonly
 from slspy.controllers.base import ControllerModel, _check_realization_memory
 from slspy.controllers.reduction import (
@@ -255,3 +256,7 @@ def _keep_sampling_time(owner: ControllerModel, realization: StateSpaceControlle
     if dt is not None:
         realization.sampling_time = dt
     return realization
+
+
+register_controller(StaticController)
+register_controller(StateSpaceController)

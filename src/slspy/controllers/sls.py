@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._io.registry import register_controller
 from slspy._validation import as_flag, as_matrix, as_step_vector, readonly
 from slspy.controllers._innovation import InnovationRecursion
 from slspy.controllers.base import ControllerModel, _check_realization_memory
@@ -281,3 +282,7 @@ class SLSOutputFeedbackController(ControllerModel):
             f"{type(self).__name__}(n={self.n_states_plant}, p={self.n_measurements}, m={self.n_controls}, "
             f"T={self.horizon})"
         )
+
+
+register_controller(SLSStateFeedbackController)
+register_controller(SLSOutputFeedbackController)

@@ -147,6 +147,20 @@ class NoiseModel(ABC):
     def __add__(self, other: object):
         if not isinstance(other, NoiseModel):
             return NotImplemented
-        from slspy.noise.models import SumNoise
-
         return SumNoise(self, other)
+
+
+class SumNoise(NoiseModel):
+    """The sum of noise models of one dimension (also ``a + b``)."""
+
+    def __init__(self, *models: NoiseModel) -> None:
+        if not models or not all(isinstance(m, NoiseModel) for m in models):
+            raise InvalidValueError("SumNoise needs one or more NoiseModel instances.")
+        dims = {m.n_w for m in models}
+        if len(dims) != 1:
+            raise DimensionError(f"summed noise models must share n_w; got {[m.n_w for m in models]}.")
+        self.models = tuple(models)
+        self.n_w = dims.pop()
+
+    def _generate(self, horizon: int) -> np.ndarray:
+        return sum(m.generate(horizon) for m in self.models)

@@ -8,7 +8,7 @@ import numpy as np
 
 from slspy._validation import as_count, as_matrix, as_real, as_real_array, as_vector, check_memory
 from slspy.exceptions import DimensionError, InvalidValueError
-from slspy.noise.base import NoiseModel
+from slspy.noise.base import NoiseModel, SumNoise
 
 __all__ = [
     "ZeroNoise",
@@ -209,22 +209,6 @@ class ImpulseNoise(NoiseModel):
         if self.time < horizon:
             block[self.time, self.index] = self.magnitude
         return block
-
-
-class SumNoise(NoiseModel):
-    """The sum of noise models of one dimension (also ``a + b``)."""
-
-    def __init__(self, *models: NoiseModel) -> None:
-        if not models or not all(isinstance(m, NoiseModel) for m in models):
-            raise InvalidValueError("SumNoise needs one or more NoiseModel instances.")
-        dims = {m.n_w for m in models}
-        if len(dims) != 1:
-            raise DimensionError(f"summed noise models must share n_w; got {[m.n_w for m in models]}.")
-        self.models = tuple(models)
-        self.n_w = dims.pop()
-
-    def _generate(self, horizon: int) -> np.ndarray:
-        return sum(m.generate(horizon) for m in self.models)
 
 
 class ConcatenatedNoise(NoiseModel):

@@ -39,7 +39,7 @@ def _transposed_hint(arrays: dict[str, np.ndarray]) -> str:
 
 
 def _freeze_metadata(value: Any) -> Any:
-    from slspy.persistence import frozen_copy
+    from slspy._io.frozen import frozen_copy
 
     if value is None:
         value = {}
@@ -138,7 +138,7 @@ class SimulationResult:
 
     # Unpickling goes through the constructor, so the copy is read-only again.
     def __reduce__(self) -> tuple[Any, ...]:
-        from slspy.persistence import thawed
+        from slspy._io.frozen import thawed
 
         state = {n: np.array(getattr(self, n)) for n in _SIGNALS}
         return _rebuild, (type(self), {**state, "metadata": thawed(self.metadata)})
@@ -252,7 +252,8 @@ class SimulationResult:
         atomic: a failure never leaves a half-written file. See
         :mod:`slspy.persistence` for the format.
         """
-        from slspy.persistence import thawed, write_file
+        from slspy._io.codec import write_file
+        from slspy._io.frozen import thawed
 
         content = {n: getattr(self, n) for n in _SIGNALS}
         content["metadata"] = thawed(self.metadata)
@@ -269,7 +270,8 @@ class SimulationResult:
         :class:`~slspy.exceptions.MissingDataFileError` (also a
         ``FileNotFoundError``).
         """
-        from slspy.persistence import npz_path, read_file
+        from slspy._io.codec import read_file
+        from slspy._io.npz import npz_path
 
         _, content = read_file(path, kinds=(cls.__name__,), expected="a SimulationResult", legacy=_legacy_content)
         where = repr(npz_path(path))  # the file read, with its suffix
@@ -308,7 +310,7 @@ def _legacy_content(path: str, members: dict[str, np.ndarray]) -> dict[str, Any]
     if meta is None:
         content["metadata"] = {}
     else:
-        from slspy.persistence import _json
+        from slspy._io.npz import _json
 
         content["metadata"] = _json(path, str(meta)) if meta.dtype.kind == "U" and meta.ndim == 0 else None
     return content

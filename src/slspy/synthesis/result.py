@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from slspy._io.frozen import frozen_copy, thawed
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import DataFileError, InvalidTypeError, InvalidValueError
 from slspy.fir import SparseFIRMap
-from slspy.persistence import frozen_copy, thawed
 
 __all__ = ["SynthesisResult"]
 
@@ -185,7 +185,7 @@ class SynthesisResult:
         >>> path.endswith("lqr.npz")
         True
         """
-        from slspy.persistence import write_file
+        from slspy._io.codec import write_file
 
         content = {f.name: getattr(self, f.name) for f in fields(self)}
         return write_file(path, kind=type(self).__name__, content=content, what="SynthesisResult")
@@ -206,7 +206,7 @@ class SynthesisResult:
         >>> slspy.SynthesisResult.load(path).info["path"]
         'riccati-dare'
         """
-        from slspy.persistence import read_file
+        from slspy._io.codec import read_file
 
         _, content = read_file(path, kinds=(cls.__name__,), expected=f"a {cls.__name__}")
         names = [f.name for f in fields(cls)]

@@ -15,25 +15,28 @@ _H = 7.25  # the accumulated objective handed to compose (any non-zero number)
 
 
 def _default_system(module: Any) -> Any:
-    import slspy
+    from slspy.systems.fir import LTIFIRSystem
+    from slspy.systems.generators import chain
+    from slspy.systems.lti import LTISystem
 
     if module.parametrization == "iop":
-        return slspy.LTIFIRSystem.from_lti(slspy.systems.chain(2), taps=40)
-    base = slspy.systems.chain(3)
+        return LTIFIRSystem.from_lti(chain(2), taps=40)
+    base = chain(3)
     if module.supports_state_feedback:
         return base
     n = 3
-    return slspy.LTISystem(A=base.A, B1=np.hstack([np.eye(n), np.zeros((n, n))]), B2=base.B2, C1=base.C1,
-                           D12=base.D12, C2=np.eye(n), D21=np.hstack([np.zeros((n, n)), 0.5 * np.eye(n)]),
-                           state_feedback=False)
+    return LTISystem(A=base.A, B1=np.hstack([np.eye(n), np.zeros((n, n))]), B2=base.B2, C1=base.C1,
+                     D12=base.D12, C2=np.eye(n), D21=np.hstack([np.zeros((n, n)), 0.5 * np.eye(n)]),
+                     state_feedback=False)
 
 
 def _problem(c: _Checker, module: Any, system: Any, horizon: int) -> Any:
-    import slspy
+    from slspy.synthesis.iop.algorithm import IOP
+    from slspy.synthesis.sls.algorithm import SLS
 
     if system is None:
         system = _default_system(module)
-    alg = slspy.IOP(horizon=horizon) if module.parametrization == "iop" else slspy.SLS(horizon=horizon)
+    alg = IOP(horizon=horizon) if module.parametrization == "iop" else SLS(horizon=horizon)
     return c.call("setup", "building the test problem", lambda: alg.make_problem(system))
 
 
