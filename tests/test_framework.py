@@ -1,9 +1,6 @@
-"""The paper's Fig. 1 in code, and the one-way import order of the packages."""
+"""The paper's Fig. 1 in code, and the public names of slspy.sls (the import order: tests/test_layering.py)."""
 
 from __future__ import annotations
-
-import ast
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,72 +85,7 @@ def test_check_system_hook_is_inherited():
         TheirAlgorithm().synthesize(output_feedback)
 
 
-# -- import order ---------------------------------------------------------------------
-
-SRC = Path(slspy.__file__).resolve().parent
-
-ALLOWED = {
-    "fir": {"exceptions", "_validation"},
-    "systems": {"exceptions", "_validation", "_lazy", "fir", "systems"},
-    "noise": {"exceptions", "_validation", "noise"},
-    "controllers": {"exceptions", "_validation", "_lazy", "fir", "controllers", "systems", "persistence"},
-    "simulation": {"exceptions", "_validation", "_io", "_lazy", "fir", "simulation", "systems", "noise", "controllers",
-                   "persistence"},
-    # code generation sits above the components and the synthesis it splits (nodes), below plotting and the cli
-    "codegen": {"exceptions", "_validation", "_io", "_lazy", "fir", "controllers", "systems", "synthesis", "codegen",
-                "plotting"},
-}
-FORBIDDEN = {"synthesis": {"simulation", "plotting", "cli", "codegen"}, "controllers": {"codegen"},
-             "mpc": {"codegen", "cli"}}
-
-
-def _slspy_imports(path: Path) -> set[str]:
-    """Top-level slspy sub-modules that ``path`` imports (absolute or relative, anywhere in the file)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
-    package = path.relative_to(SRC).parts
-    found = set()
-    for node in ast.walk(tree):
-        names = []
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = list(package[: len(package) - node.level])
-                names = [".".join(["slspy", *base, *(node.module.split(".") if node.module else [])])]
-                if not node.module:
-                    names = [".".join(["slspy", *base, a.name]) for a in node.names]
-            elif node.module:
-                names = [node.module]
-                if node.module == "slspy":
-                    names = [f"slspy.{a.name}" for a in node.names]
-        for name in names:
-            parts = name.split(".")
-            if parts[0] == "slspy":
-                found.add(parts[1] if len(parts) > 1 else "slspy")
-    return found
-
-
-def test_import_order_is_one_way():
-    problems = []
-    for path in sorted(SRC.rglob("*.py")):
-        rel = path.relative_to(SRC).parts
-        if len(rel) < 2:
-            continue
-        top = rel[0]
-        used = _slspy_imports(path)
-        if top in ALLOWED and not used <= ALLOWED[top]:
-            problems.append(f"{'/'.join(rel)} imports {sorted(used - ALLOWED[top])}")
-        if top in FORBIDDEN and used & FORBIDDEN[top]:
-            problems.append(f"{'/'.join(rel)} imports {sorted(used & FORBIDDEN[top])}")
-    assert not problems, "import order violated:\n" + "\n".join(problems)
-
-
-def test_import_checker_sees_violations(tmp_path):
-    # the checker itself must notice a bad import (absolute and relative)
-    fake = SRC / "systems" / "lti.py"
-    assert "exceptions" in _slspy_imports(fake)
-    assert "simulation" not in _slspy_imports(fake)
-    assert _slspy_imports(SRC / "simulation" / "simulator.py") >= {"controllers", "noise", "systems"}
+# The import graph and the layering rules: tests/test_layering.py.
 
 
 def test_the_toolbox_workflows_exported_by_slspy_sls_are_each_modules_all():

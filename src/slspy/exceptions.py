@@ -29,6 +29,9 @@ __all__ = [
     "DegenerateProblemWarning",
     "InvalidTypeError",
     "MissingDataFileError",
+    "NodeProcessError",
+    "LocalityWarning",
+    "HorizonWarning",
 ]
 
 
@@ -93,6 +96,13 @@ class DivergenceError(SLSpyError, FloatingPointError):
     """A simulation diverged (a signal overflowed to inf or NaN) and the caller asked for an error."""
 
 
+class NodeProcessError(SLSpyError, RuntimeError):
+    """A node process failed, stopped answering or could not be started (the message names the node and step).
+
+    Raised by the distributed controllers of :mod:`slspy.codegen.nodes`.
+    """
+
+
 class ConformanceError(SLSpyError, AssertionError):
     """A user-written component breaks the framework's contract.
 
@@ -122,6 +132,13 @@ class DivergenceWarning(StabilityWarning):
     """A simulation diverged: a signal grew past the representable range (inf or NaN)."""
 
 
+class HorizonWarning(TruncationWarning):
+    """The FIR horizon costs much more than the infinite-horizon optimum (``result.info["baseline_ratio"]``).
+
+    Issued by :class:`~slspy.synthesis.sls.SLS` (see :mod:`slspy.synthesis.sls.baseline`).
+    """
+
+
 class DegenerateProblemWarning(SLSpyWarning):
     """A problem is well-formed but degenerate, so its answer is probably not what was meant.
 
@@ -140,3 +157,10 @@ class InvalidTypeError(InvalidValueError, TypeError):
 
 class MissingDataFileError(DataFileError, FileNotFoundError):
     """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for."""
+
+
+class LocalityWarning(DegenerateProblemWarning):
+    """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant.
+
+    Its graph is (nearly) complete, so the localized design is the centralized one at a higher cost.
+    """

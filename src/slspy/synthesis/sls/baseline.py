@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy.exceptions import SLSpyError, SLSpyWarning, TruncationWarning
+from slspy.exceptions import HorizonWarning, SLSpyError, SLSpyWarning
 
 __all__ = ["HorizonWarning", "infinite_horizon_baseline", "baseline_is_cheap", "horizon_hint", "BASELINE_MAX_SIZE",
            "HINT_EXCESS"]
@@ -46,10 +46,6 @@ __all__ = ["HorizonWarning", "infinite_horizon_baseline", "baseline_is_cheap", "
 BASELINE_MAX_SIZE = 150
 #: the horizon hint aims at an FIR cost within this fraction of the baseline
 HINT_EXCESS = 0.1
-
-
-class HorizonWarning(TruncationWarning):
-    """The FIR horizon costs much more than the infinite-horizon optimum (``result.info["baseline_ratio"]``)."""
 
 
 def baseline_seconds(system: Any) -> float:

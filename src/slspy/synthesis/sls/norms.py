@@ -225,7 +225,7 @@ class HInf(SLSObjective):
         return "CLARABEL", {}
 
     def report(self, phi: SLSVariables) -> dict[str, Any]:
-        from slspy.analysis import fir_hinf_norm
+        from slspy.fir import fir_hinf_norm
 
         M, c, shape = closed_loop_map(phi, **self.weights)
         return {"hinf_norm": fir_hinf_norm(_fir_values(phi, M, c, shape))}

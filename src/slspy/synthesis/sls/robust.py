@@ -254,7 +254,7 @@ class ApproximateAchievability(Achievability):
         return d
 
     def report(self, phi: SLSVariables) -> dict[str, Any]:
-        from slspy.analysis import fir_hinf_norm
+        from slspy.fir import fir_hinf_norm
 
         d = self.delta(phi)
         hinf = fir_hinf_norm(d)
