@@ -427,9 +427,9 @@ def test_layering_core_below_sls_and_iop_fir_below_everything():
         if rel.startswith("synthesis/"):
             # synthesis builds controllers but takes no data types from them
             problems += [f"{rel} imports {u}" for u in used if u.endswith("SparseFIRMap") and "controllers" in u]
-        if rel == "fir.py":
+        if rel.startswith("fir/"):  # the FIR package (maps, norms, hinf)
             problems += [f"{rel} imports {u}" for u in used
-                         if not u.startswith(("slspy.exceptions", "slspy._validation"))]
+                         if not u.startswith(("slspy.exceptions", "slspy._validation", "slspy.fir."))]
     assert not problems, problems
 
 

@@ -407,11 +407,13 @@ def _imported_modules(path: Path) -> set[str]:
 
 
 def test_fir_layer_imports_only_numpy_scipy_and_the_base_modules():
-    used = _imported_modules(SRC / "fir.py")
+    files = sorted((SRC / "fir").glob("*.py"))  # the package: maps, norms, hinf and its __init__
+    assert {f.name for f in files} >= {"__init__.py", "maps.py", "norms.py", "hinf.py"}
+    used = set().union(*(_imported_modules(f) for f in files))
     allowed = {"__future__", "typing", "warnings", "numpy", "scipy", "slspy"}
     outside = {name for name in used if name.split(".")[0] not in allowed}
     assert not outside, f"slspy.fir imports {sorted(outside)}"
-    slspy_modules = {name for name in used if name.split(".")[0] == "slspy"}
+    slspy_modules = {name for name in used if name.split(".")[0] == "slspy" and not name.startswith("slspy.fir.")}
     assert slspy_modules <= {"slspy.exceptions", "slspy._validation"}, sorted(slspy_modules)
     # and what it builds on does not reach back up at import time
     assert {n for n in _imported_modules(SRC / "exceptions.py") if n.startswith("slspy")} == set()

@@ -294,7 +294,7 @@ def test_a_flat_fir_map_is_certified_or_warns(monkeypatch):
         assert fir_hinf_norm(small) == pytest.approx(1.0, rel=1e-14)
         assert fir_hinf_norm(wide) == pytest.approx(1.0, rel=1e-14)
     # with the pencil test out of reach it says what the branch and bound certified instead
-    monkeypatch.setattr(slspy.fir, "FIR_PENCIL_STATES", 10)
+    monkeypatch.setattr(slspy.fir.hinf, "FIR_PENCIL_STATES", 10)  # where fir_hinf_norm reads it
     with pytest.warns(InaccurateSolutionWarning, match="certified to rtol"):
         value = fir_hinf_norm(wide, rtol=1e-13)
     assert value == pytest.approx(1.0, rel=1e-14)
