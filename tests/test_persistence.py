@@ -965,3 +965,40 @@ def test_any_value_tree_round_trips_exactly(tree, tmp_path):
         os.remove(tmp_path / name)
     back = _metadata_round_trip({"tree": tree}, tmp_path)
     _same_tree(back["tree"], tree)
+
+
+def test_a_fresh_process_loads_a_controller_whose_module_it_never_imported(tmp_path):
+    """The codec imports no controller class: the kind's module is imported on the first file that names it.
+
+    ``import slspy`` does not load ``slspy.controllers.sls``; ``ControllerModel.load`` and ``persistence.load`` of
+    an SLS controller file (and a result holding one) still rebuild it, equal to what was saved.
+    """
+    import subprocess
+
+    phi_x = np.stack([np.zeros((2, 2)), np.eye(2), 0.3 * np.eye(2)])
+    phi_u = np.stack([np.zeros((2, 2)), -0.5 * np.eye(2), 0.1 * np.eye(2)])
+    controller = SLSStateFeedbackController(phi_x=phi_x, phi_u=phi_u)
+    path = controller.save(tmp_path / "sls")
+    history = _simulation()
+    tagged = SimulationResult(**{n: getattr(history, n) for n in "xyzuw"}, metadata={"controller": controller})
+    run = tagged.save(tmp_path / "run")
+    code = "\n".join([
+        "import sys, numpy as np, slspy",
+        "before = 'slspy.controllers.sls' in sys.modules",
+        f"k = slspy.ControllerModel.load({str(path)!r})",
+        f"j = slspy.persistence.load({str(path)!r})",
+        f"r = slspy.SimulationResult.load({str(run)!r})",
+        "print(before, type(k).__name__, type(j).__name__, type(r.metadata['controller']).__name__)",
+        "np.save(sys.stdout.buffer, np.concatenate([k.phi_x.ravel(), k.phi_u.ravel()]))",
+    ])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(slspy.__file__)),
+                                         *filter(None, [env.get("PYTHONPATH")])])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, check=True, env=env)
+    first, _, rest = out.stdout.partition(b"\n")
+    assert first.decode().split() == ["False", "SLSStateFeedbackController", "SLSStateFeedbackController",
+                                      "SLSStateFeedbackController"], out.stderr.decode()
+    import io
+
+    values = np.load(io.BytesIO(rest))
+    np.testing.assert_array_equal(values, np.concatenate([phi_x.ravel(), phi_u.ravel()]))

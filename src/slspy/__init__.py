@@ -10,6 +10,7 @@ and the simulation workflow is ``Simulator(...).run()``.
 # conformance checks load on first use (``slspy.sls.H2()``, ``slspy.mpc.SLSMPC``, ``slspy.plotting.heatmap``
 # and ``import slspy.mpc`` all work), so that ``import slspy`` stays fast: benchmarks/import_time.py.
 import importlib as _importlib
+from typing import TYPE_CHECKING
 
 from slspy import controllers as controllers
 from slspy import fir as fir
@@ -48,6 +49,16 @@ from slspy.simulation import SimulationResult, Simulator
 from slspy.synthesis import LQG, LQR, SynthesisAlgorithm
 from slspy.synthesis.result import SynthesisResult
 from slspy.systems import LTIFIRSystem, LTISystem, SystemModel
+
+if TYPE_CHECKING:  # what the lazy tables below give, for type checkers and editors
+    from slspy import analysis as analysis
+    from slspy import iop as iop
+    from slspy import mpc as mpc
+    from slspy import plotting as plotting
+    from slspy import sls as sls
+    from slspy import testing as testing
+    from slspy.synthesis.iop.algorithm import IOP
+    from slspy.synthesis.sls.algorithm import SLS
 
 __all__ = [
     "SystemModel",
