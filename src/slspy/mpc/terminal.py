@@ -182,7 +182,7 @@ class TerminalSet:
         The terminal gain.
     disturbance : PolytopicDisturbance, LocallyBoundedDisturbance or None
     steps : int
-        Steps ``k`` of the construction until the rows were implied (``k* `` of Gilbert & Tan).
+        Steps ``k`` of the construction until the rows were implied (``k*`` of Gilbert & Tan).
     """
 
     F: np.ndarray

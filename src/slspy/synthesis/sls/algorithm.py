@@ -111,6 +111,8 @@ class SLS(ModularAlgorithm):
         seconds), the solve is refused with :class:`~slspy.ResourceLimitError`
         before it starts; ``None`` lifts the limit.
 
+    Notes
+    -----
     Hooks for subclasses: :meth:`initial_masks`, :meth:`default_modules`,
     :meth:`make_controller`. New solvers are new paths:
     ``SLS.register_path(MyPath())``.

@@ -268,6 +268,8 @@ class Locality(SLSConstraint):
     graph : array_like, optional
         The communication graph; default ``|A| > 0``.
 
+    Notes
+    -----
     See :func:`locality_patterns` for the exact convention. Output feedback
     gets ``Phi_xx`` on the state pattern, ``Phi_ux`` on its actuator image,
     ``Phi_xy`` on the state pattern read through the sensors

@@ -51,6 +51,8 @@ class Bound(SLSConstraint):
         Broadcast to ``(T+1, rows, cols)`` (so a ``(rows, cols)`` array is the
         same for every ``tau``); ``+-inf`` means no bound. At least one is given.
 
+    Notes
+    -----
     Entries outside the map's support are structurally zero; if a bound
     excludes zero there, :class:`~slspy.InfeasibleError` is raised before
     solving. Example: ``Bound("u", upper=1, lower=-1)`` caps every gain of
