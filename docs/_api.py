@@ -94,7 +94,7 @@ def write_pages(folder: str) -> list[str]:
             entry = next(e for e in entries if f"{modname}.{name}" in e.names)
             if entry.home == modname and entry.qualname == f"{modname}.{name}":
                 own.append(name)
-            elif entry.qualname.startswith(modname + "."):
+            elif entry.home == modname:
                 pass  # a second name of an object documented on this page (an alias)
             else:
                 # relative to the page's module (autosummary refuses the module's own prefix)

@@ -33,15 +33,61 @@ __all__ = [
 
 
 class SLSpyError(Exception):
-    """Root of every error that slspy raises on purpose."""
+    """Root of every error that slspy raises on purpose.
+
+    Examples
+    --------
+    Catch every deliberate slspy error at once:
+
+    >>> import slspy
+    >>> try:
+    ...     slspy.systems.chain(0)
+    ... except slspy.SLSpyError as error:
+    ...     print(type(error).__name__)
+    InvalidValueError
+
+    See Also
+    --------
+    slspy.exceptions.SLSpyWarning : the root of the warnings.
+    """
 
 
 class DimensionError(SLSpyError, ValueError):
-    """A matrix, signal or map has the wrong shape."""
+    """A matrix, signal or map has the wrong shape.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> try:
+    ...     slspy.LTISystem(A=np.eye(2), B2=np.ones((3, 1)))
+    ... except ValueError as error:  # also a ValueError
+    ...     print(type(error).__name__, str(error)[:26])
+    DimensionError B2 must have shape (2, 1)
+
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : right shape, value not allowed.
+    """
 
 
 class InvalidValueError(SLSpyError, ValueError):
-    """A value is of the right shape but not allowed (NaN, negative horizon, ...)."""
+    """A value is of the right shape but not allowed (NaN, negative horizon, ...).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> try:
+    ...     slspy.systems.chain(0)
+    ... except ValueError as error:
+    ...     print(type(error).__name__, error)
+    InvalidValueError n must be an integer >= 1; got 0.
+
+    See Also
+    --------
+    slspy.exceptions.InvalidTypeError : the wrong type rather than the wrong value.
+    slspy.exceptions.DimensionError : the wrong shape.
+    """
 
 
 class NotSupportedError(SLSpyError, NotImplementedError):
@@ -49,27 +95,98 @@ class NotSupportedError(SLSpyError, NotImplementedError):
 
     For example an objective that only exists for state feedback, used on an
     output-feedback system.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.NotSupportedError, NotImplementedError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : a setting that is never allowed.
     """
 
 
 class OutputPathError(SLSpyError, FileNotFoundError):
-    """A file cannot be written where asked (for example the folder does not exist)."""
+    """A file cannot be written where asked (for example the folder does not exist).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.codegen import to_c
+    >>> try:
+    ...     to_c(slspy.StaticController([[1.0]]), directory="/no/such/folder")
+    ... except FileNotFoundError as error:
+    ...     print(type(error).__name__)
+    OutputPathError
+
+    See Also
+    --------
+    slspy.exceptions.DataFileError : a file that cannot be read back.
+    """
 
 
 class InfeasibleError(SLSpyError):
-    """The synthesis problem has no solution (the solver proved infeasibility)."""
+    """The synthesis problem has no solution (the solver proved infeasibility).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.InfeasibleError, slspy.SLSpyError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.UnboundedError : the other way a problem has no optimum.
+    slspy.exceptions.SolverError : the solver failed without a proof.
+    """
 
 
 class UnboundedError(SLSpyError):
-    """The synthesis problem is unbounded."""
+    """The synthesis problem is unbounded.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.UnboundedError, slspy.SLSpyError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.InfeasibleError : no feasible point at all.
+    """
 
 
 class SolverError(SLSpyError, RuntimeError):
-    """The solver failed, stopped early or returned an unusable answer."""
+    """The solver failed, stopped early or returned an unusable answer.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.SolverError, RuntimeError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.InfeasibleError : the solver proved that there is no solution.
+    slspy.exceptions.InaccurateSolutionWarning : an answer that is usable but inaccurate.
+    """
 
 
 class ConvergenceError(SLSpyError, RuntimeError):
-    """An iteration (for example an algebraic loop) did not converge."""
+    """An iteration (for example an algebraic loop) did not converge.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.ConvergenceError, RuntimeError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.SolverError : a failure of the optimization solver itself.
+    """
 
 
 class ResourceLimitError(SLSpyError, MemoryError):
@@ -78,6 +195,16 @@ class ResourceLimitError(SLSpyError, MemoryError):
     Raised before anything large is allocated; the message says how much was
     needed, how much is available and what to change (a smaller horizon, a
     locality constraint, another solve path).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.ResourceLimitError, MemoryError)
+    True
+
+    See Also
+    --------
+    slspy.sls.SLS : its ``memory_limit`` and ``time_limit`` refuse a solve before it starts.
     """
 
 
@@ -86,11 +213,40 @@ class DataFileError(InvalidValueError):
 
     The message names the file and what is wrong with it (for example "bad CRC
     in member x.npy: the file is damaged; save it again").
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import slspy
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "broken.npz"
+    >>> _ = path.write_bytes(b"not an npz file")
+    >>> try:
+    ...     slspy.persistence.load(path)
+    ... except slspy.DataFileError as error:
+    ...     print(type(error).__name__)
+    DataFileError
+
+    See Also
+    --------
+    slspy.exceptions.MissingDataFileError : the file does not exist at all.
+    slspy.persistence.load : reads slspy files back.
     """
 
 
 class DivergenceError(SLSpyError, FloatingPointError):
-    """A simulation diverged (a signal overflowed to inf or NaN) and the caller asked for an error."""
+    """A simulation diverged (a signal overflowed to inf or NaN) and the caller asked for an error.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.DivergenceError, FloatingPointError)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.DivergenceWarning : the warning issued instead by default.
+    slspy.simulation.Simulator : runs the simulations that can diverge.
+    """
 
 
 class ConformanceError(SLSpyError, AssertionError):
@@ -99,27 +255,101 @@ class ConformanceError(SLSpyError, AssertionError):
     Raised by the checks in :mod:`slspy.testing`; the message names the
     component and the failed check. It is also an ``AssertionError``, so a
     failed check reads as a test failure under pytest.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.ConformanceError, AssertionError)
+    True
+
+    See Also
+    --------
+    slspy.testing.check_system : one of the checks that raise it.
     """
 
 
 class SLSpyWarning(UserWarning):
-    """Root of the warnings that slspy issues."""
+    """Root of the warnings that slspy issues.
+
+    Examples
+    --------
+    Turn every slspy warning into an error (as the test suite does):
+
+    >>> import warnings
+    >>> import slspy
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("error", slspy.SLSpyWarning)
+    ...     try:
+    ...         warnings.warn("degenerate", slspy.DegenerateProblemWarning)
+    ...     except slspy.SLSpyWarning as caught:
+    ...         print(type(caught).__name__)
+    DegenerateProblemWarning
+
+    See Also
+    --------
+    slspy.exceptions.SLSpyError : the root of the errors.
+    """
 
 
 class InaccurateSolutionWarning(SLSpyWarning):
-    """The solver reports an inaccurate (but usable) solution."""
+    """The solver reports an inaccurate (but usable) solution.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.InaccurateSolutionWarning, slspy.SLSpyWarning)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.SolverError : raised when the answer is not usable at all.
+    """
 
 
 class StabilityWarning(SLSpyWarning):
-    """A design or a closed loop may be unstable."""
+    """A design or a closed loop may be unstable.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.DivergenceWarning, slspy.StabilityWarning)
+    True
+
+    See Also
+    --------
+    slspy.analysis.check_closed_loop_stability : the check that issues it.
+    slspy.exceptions.DivergenceWarning : the closed loop did blow up in a simulation.
+    """
 
 
 class TruncationWarning(SLSpyWarning):
-    """A truncation cut off a non-negligible part of an impulse response."""
+    """A truncation cut off a non-negligible part of an impulse response.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.TruncationWarning, UserWarning)
+    True
+
+    See Also
+    --------
+    slspy.systems.LTIFIRSystem.from_lti : truncates an impulse response to FIR taps.
+    """
 
 
 class DivergenceWarning(StabilityWarning):
-    """A simulation diverged: a signal grew past the representable range (inf or NaN)."""
+    """A simulation diverged: a signal grew past the representable range (inf or NaN).
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.DivergenceWarning, slspy.SLSpyWarning)
+    True
+
+    See Also
+    --------
+    slspy.exceptions.DivergenceError : the error a simulation raises instead when asked to.
+    """
 
 
 class DegenerateProblemWarning(SLSpyWarning):
@@ -128,6 +358,16 @@ class DegenerateProblemWarning(SLSpyWarning):
     For example an H2 objective on a system without disturbances or without
     performance outputs (the objective is identically 0), or a partition that
     leaves no ``z`` or no ``w``.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.DegenerateProblemWarning, slspy.SLSpyWarning)
+    True
+
+    See Also
+    --------
+    slspy.sls.H2 : an objective that is identically zero without ``w`` or ``z``.
     """
 
 
@@ -135,8 +375,35 @@ class InvalidTypeError(InvalidValueError, TypeError):
     """A value has the wrong type: a string, a boolean or an object where a number, a count or a flag is meant.
 
     Also a ``TypeError``, so code that checks types the builtin way keeps working.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> try:
+    ...     slspy.systems.chain("3")
+    ... except TypeError as error:  # also a TypeError and an InvalidValueError
+    ...     print(type(error).__name__, isinstance(error, ValueError))
+    InvalidTypeError True
+
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : the right type, a value not allowed.
     """
 
 
 class MissingDataFileError(DataFileError, FileNotFoundError):
-    """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for."""
+    """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> try:
+    ...     slspy.persistence.load("/no/such/file.npz")
+    ... except FileNotFoundError as error:
+    ...     print(type(error).__name__, isinstance(error, slspy.DataFileError))
+    MissingDataFileError True
+
+    See Also
+    --------
+    slspy.exceptions.DataFileError : the file exists but cannot be read back.
+    """
