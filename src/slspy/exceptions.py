@@ -35,6 +35,10 @@ __all__ = [
 class SLSpyError(Exception):
     """Root of every error that slspy raises on purpose.
 
+    See Also
+    --------
+    slspy.exceptions.SLSpyWarning : the root of the warnings.
+
     Examples
     --------
     Catch every deliberate slspy error at once:
@@ -45,15 +49,15 @@ class SLSpyError(Exception):
     ... except slspy.SLSpyError as error:
     ...     print(type(error).__name__)
     InvalidValueError
-
-    See Also
-    --------
-    slspy.exceptions.SLSpyWarning : the root of the warnings.
     """
 
 
 class DimensionError(SLSpyError, ValueError):
     """A matrix, signal or map has the wrong shape.
+
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : right shape, value not allowed.
 
     Examples
     --------
@@ -64,15 +68,16 @@ class DimensionError(SLSpyError, ValueError):
     ... except ValueError as error:  # also a ValueError
     ...     print(type(error).__name__, str(error)[:26])
     DimensionError B2 must have shape (2, 1)
-
-    See Also
-    --------
-    slspy.exceptions.InvalidValueError : right shape, value not allowed.
     """
 
 
 class InvalidValueError(SLSpyError, ValueError):
     """A value is of the right shape but not allowed (NaN, negative horizon, ...).
+
+    See Also
+    --------
+    slspy.exceptions.InvalidTypeError : the wrong type rather than the wrong value.
+    slspy.exceptions.DimensionError : the wrong shape.
 
     Examples
     --------
@@ -82,11 +87,6 @@ class InvalidValueError(SLSpyError, ValueError):
     ... except ValueError as error:
     ...     print(type(error).__name__, error)
     InvalidValueError n must be an integer >= 1; got 0.
-
-    See Also
-    --------
-    slspy.exceptions.InvalidTypeError : the wrong type rather than the wrong value.
-    slspy.exceptions.DimensionError : the wrong shape.
     """
 
 
@@ -96,20 +96,24 @@ class NotSupportedError(SLSpyError, NotImplementedError):
     For example an objective that only exists for state feedback, used on an
     output-feedback system.
 
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : a setting that is never allowed.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.NotSupportedError, NotImplementedError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.InvalidValueError : a setting that is never allowed.
     """
 
 
 class OutputPathError(SLSpyError, FileNotFoundError):
     """A file cannot be written where asked (for example the folder does not exist).
+
+    See Also
+    --------
+    slspy.exceptions.DataFileError : a file that cannot be read back.
 
     Examples
     --------
@@ -120,72 +124,68 @@ class OutputPathError(SLSpyError, FileNotFoundError):
     ... except FileNotFoundError as error:
     ...     print(type(error).__name__)
     OutputPathError
-
-    See Also
-    --------
-    slspy.exceptions.DataFileError : a file that cannot be read back.
     """
 
 
 class InfeasibleError(SLSpyError):
     """The synthesis problem has no solution (the solver proved infeasibility).
 
+    See Also
+    --------
+    slspy.exceptions.UnboundedError : the other way a problem has no optimum.
+    slspy.exceptions.SolverError : the solver failed without a proof.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.InfeasibleError, slspy.SLSpyError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.UnboundedError : the other way a problem has no optimum.
-    slspy.exceptions.SolverError : the solver failed without a proof.
     """
 
 
 class UnboundedError(SLSpyError):
     """The synthesis problem is unbounded.
 
+    See Also
+    --------
+    slspy.exceptions.InfeasibleError : no feasible point at all.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.UnboundedError, slspy.SLSpyError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.InfeasibleError : no feasible point at all.
     """
 
 
 class SolverError(SLSpyError, RuntimeError):
     """The solver failed, stopped early or returned an unusable answer.
 
+    See Also
+    --------
+    slspy.exceptions.InfeasibleError : the solver proved that there is no solution.
+    slspy.exceptions.InaccurateSolutionWarning : an answer that is usable but inaccurate.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.SolverError, RuntimeError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.InfeasibleError : the solver proved that there is no solution.
-    slspy.exceptions.InaccurateSolutionWarning : an answer that is usable but inaccurate.
     """
 
 
 class ConvergenceError(SLSpyError, RuntimeError):
     """An iteration (for example an algebraic loop) did not converge.
 
+    See Also
+    --------
+    slspy.exceptions.SolverError : a failure of the optimization solver itself.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.ConvergenceError, RuntimeError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.SolverError : a failure of the optimization solver itself.
     """
 
 
@@ -196,15 +196,15 @@ class ResourceLimitError(SLSpyError, MemoryError):
     needed, how much is available and what to change (a smaller horizon, a
     locality constraint, another solve path).
 
+    See Also
+    --------
+    slspy.sls.SLS : its ``memory_limit`` and ``time_limit`` refuse a solve before it starts.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.ResourceLimitError, MemoryError)
     True
-
-    See Also
-    --------
-    slspy.sls.SLS : its ``memory_limit`` and ``time_limit`` refuse a solve before it starts.
     """
 
 
@@ -213,6 +213,11 @@ class DataFileError(InvalidValueError):
 
     The message names the file and what is wrong with it (for example "bad CRC
     in member x.npy: the file is damaged; save it again").
+
+    See Also
+    --------
+    slspy.exceptions.MissingDataFileError : the file does not exist at all.
+    slspy.persistence.load : reads slspy files back.
 
     Examples
     --------
@@ -225,27 +230,22 @@ class DataFileError(InvalidValueError):
     ... except slspy.DataFileError as error:
     ...     print(type(error).__name__)
     DataFileError
-
-    See Also
-    --------
-    slspy.exceptions.MissingDataFileError : the file does not exist at all.
-    slspy.persistence.load : reads slspy files back.
     """
 
 
 class DivergenceError(SLSpyError, FloatingPointError):
     """A simulation diverged (a signal overflowed to inf or NaN) and the caller asked for an error.
 
+    See Also
+    --------
+    slspy.exceptions.DivergenceWarning : the warning issued instead by default.
+    slspy.simulation.Simulator : runs the simulations that can diverge.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.DivergenceError, FloatingPointError)
     True
-
-    See Also
-    --------
-    slspy.exceptions.DivergenceWarning : the warning issued instead by default.
-    slspy.simulation.Simulator : runs the simulations that can diverge.
     """
 
 
@@ -256,20 +256,24 @@ class ConformanceError(SLSpyError, AssertionError):
     component and the failed check. It is also an ``AssertionError``, so a
     failed check reads as a test failure under pytest.
 
+    See Also
+    --------
+    slspy.testing.check_system : one of the checks that raise it.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.ConformanceError, AssertionError)
     True
-
-    See Also
-    --------
-    slspy.testing.check_system : one of the checks that raise it.
     """
 
 
 class SLSpyWarning(UserWarning):
     """Root of the warnings that slspy issues.
+
+    See Also
+    --------
+    slspy.exceptions.SLSpyError : the root of the errors.
 
     Examples
     --------
@@ -284,71 +288,67 @@ class SLSpyWarning(UserWarning):
     ...     except slspy.SLSpyWarning as caught:
     ...         print(type(caught).__name__)
     DegenerateProblemWarning
-
-    See Also
-    --------
-    slspy.exceptions.SLSpyError : the root of the errors.
     """
 
 
 class InaccurateSolutionWarning(SLSpyWarning):
     """The solver reports an inaccurate (but usable) solution.
 
+    See Also
+    --------
+    slspy.exceptions.SolverError : raised when the answer is not usable at all.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.InaccurateSolutionWarning, slspy.SLSpyWarning)
     True
-
-    See Also
-    --------
-    slspy.exceptions.SolverError : raised when the answer is not usable at all.
     """
 
 
 class StabilityWarning(SLSpyWarning):
     """A design or a closed loop may be unstable.
 
+    See Also
+    --------
+    slspy.analysis.check_closed_loop_stability : the check that issues it.
+    slspy.exceptions.DivergenceWarning : the closed loop did blow up in a simulation.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.DivergenceWarning, slspy.StabilityWarning)
     True
-
-    See Also
-    --------
-    slspy.analysis.check_closed_loop_stability : the check that issues it.
-    slspy.exceptions.DivergenceWarning : the closed loop did blow up in a simulation.
     """
 
 
 class TruncationWarning(SLSpyWarning):
     """A truncation cut off a non-negligible part of an impulse response.
 
+    See Also
+    --------
+    slspy.systems.LTIFIRSystem.from_lti : truncates an impulse response to FIR taps.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.TruncationWarning, UserWarning)
     True
-
-    See Also
-    --------
-    slspy.systems.LTIFIRSystem.from_lti : truncates an impulse response to FIR taps.
     """
 
 
 class DivergenceWarning(StabilityWarning):
     """A simulation diverged: a signal grew past the representable range (inf or NaN).
 
+    See Also
+    --------
+    slspy.exceptions.DivergenceError : the error a simulation raises instead when asked to.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.DivergenceWarning, slspy.SLSpyWarning)
     True
-
-    See Also
-    --------
-    slspy.exceptions.DivergenceError : the error a simulation raises instead when asked to.
     """
 
 
@@ -359,15 +359,15 @@ class DegenerateProblemWarning(SLSpyWarning):
     performance outputs (the objective is identically 0), or a partition that
     leaves no ``z`` or no ``w``.
 
+    See Also
+    --------
+    slspy.sls.H2 : an objective that is identically zero without ``w`` or ``z``.
+
     Examples
     --------
     >>> import slspy
     >>> issubclass(slspy.DegenerateProblemWarning, slspy.SLSpyWarning)
     True
-
-    See Also
-    --------
-    slspy.sls.H2 : an objective that is identically zero without ``w`` or ``z``.
     """
 
 
@@ -375,6 +375,10 @@ class InvalidTypeError(InvalidValueError, TypeError):
     """A value has the wrong type: a string, a boolean or an object where a number, a count or a flag is meant.
 
     Also a ``TypeError``, so code that checks types the builtin way keeps working.
+
+    See Also
+    --------
+    slspy.exceptions.InvalidValueError : the right type, a value not allowed.
 
     Examples
     --------
@@ -384,15 +388,15 @@ class InvalidTypeError(InvalidValueError, TypeError):
     ... except TypeError as error:  # also a TypeError and an InvalidValueError
     ...     print(type(error).__name__, isinstance(error, ValueError))
     InvalidTypeError True
-
-    See Also
-    --------
-    slspy.exceptions.InvalidValueError : the right type, a value not allowed.
     """
 
 
 class MissingDataFileError(DataFileError, FileNotFoundError):
     """The file to load does not exist (also a ``FileNotFoundError``); the message names the path looked for.
+
+    See Also
+    --------
+    slspy.exceptions.DataFileError : the file exists but cannot be read back.
 
     Examples
     --------
@@ -402,8 +406,4 @@ class MissingDataFileError(DataFileError, FileNotFoundError):
     ... except FileNotFoundError as error:
     ...     print(type(error).__name__, isinstance(error, slspy.DataFileError))
     MissingDataFileError True
-
-    See Also
-    --------
-    slspy.exceptions.DataFileError : the file exists but cannot be read back.
     """
