@@ -76,6 +76,22 @@ def grid_2d(
     LTISystem
         With the defaults ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``,
         state feedback.
+
+    See Also
+    --------
+    slspy.systems.chain : the one-dimensional chain.
+    power_grid : a random mesh with second-order nodes.
+
+    Examples
+    --------
+    The largest eigenvalue is the closed form with ``k = l = 1``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.systems.grid_2d(3, 4, diagonal=0.3, coupling=0.1)
+    >>> expected = 0.3 + 2 * 0.1 * (np.cos(np.pi / 4) + np.cos(np.pi / 5))
+    >>> plant.n_states, bool(np.isclose(max(np.linalg.eigvalsh(plant.A)), expected))
+    (12, True)
     """
     rows = as_count(rows, "rows", minimum=1)
     cols = as_count(cols, "cols", minimum=1)
@@ -199,6 +215,11 @@ def power_grid(
         ``2 n_buses`` states; ``B2`` (``2 n_buses x n_buses``) actuates the
         frequency states with ``dt / m_i``; ``C1 = [I; 0]``, ``D12 = [0; I]``;
         with the defaults ``B1 = I`` and state feedback.
+
+    See Also
+    --------
+    grid_2d : a deterministic grid of first-order nodes.
+    slspy.systems.chain : the paper's chain.
 
     Examples
     --------

@@ -47,6 +47,25 @@ class SystemModel(ABC):
     ``y`` is affine in ``u`` (``y = outputs(0, w)[0] + D22 u``); the simulator then
     solves an algebraic loop with a linear controller exactly. The default,
     ``None``, means "nonlinear or unknown" and the simulator iterates.
+
+    See Also
+    --------
+    slspy.systems.LTISystem : the built-in linear plant.
+    slspy.testing.check_system : checks that a subclass keeps the contract.
+    slspy.simulation.Simulator : the framework code that calls the hooks.
+
+    Examples
+    --------
+    The class is abstract; every built-in plant is one:
+
+    >>> import slspy
+    >>> isinstance(slspy.systems.chain(4), slspy.SystemModel)
+    True
+    >>> try:
+    ...     slspy.SystemModel()
+    ... except TypeError:
+    ...     print("abstract: subclass it and implement the hooks above")
+    abstract: subclass it and implement the hooks above
     """
 
     n_states: int

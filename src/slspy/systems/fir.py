@@ -61,6 +61,11 @@ class LTIFIRSystem(SystemModel):
         :meth:`to_lti` hands it on, and a controller designed for this model
         remembers it (``sampling_time``), so python-control conversions keep it.
 
+    See Also
+    --------
+    slspy.systems.LTISystem : the state-space form (:meth:`from_lti` truncates it).
+    slspy.iop.IOP : the synthesis that uses this form.
+
     Notes
     -----
     The time-domain state is the history of past inputs,
@@ -68,6 +73,17 @@ class LTIFIRSystem(SystemModel):
     clears it, so every simulation starts from rest. This history is what a
     :class:`~slspy.SimulationResult` records as ``x`` for an FIR plant (an FIR
     model has no physical state); ``y`` and ``z`` are the plant's signals. ``input_feedthrough`` is ``G[0]``.
+
+    Examples
+    --------
+    The taps of a state-space plant are its Markov parameters ``G[k] = C2 A^(k-1) B2``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.systems.chain(3)
+    >>> fir = slspy.LTIFIRSystem.from_lti(plant, taps=30)
+    >>> fir.G.shape, bool(np.allclose(fir.G[2], plant.C2 @ plant.A @ plant.B2))
+    ((30, 3, 3), True)
     """
 
     state_feedback = False

@@ -84,6 +84,12 @@ def chain(
     -------
     LTISystem
 
+    See Also
+    --------
+    doubly_stochastic_chain : the same chain with any spectral radius and coupling.
+    slspy.systems.grid_2d : the two-dimensional analogue.
+    slspy.systems.LTISystem : the plant it returns.
+
     Notes
     -----
     With ``coupling != 0`` the pair ``(A, e_0)`` is controllable and
@@ -163,6 +169,21 @@ def doubly_stochastic_chain(
     -------
     LTISystem
         ``B1 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+
+    See Also
+    --------
+    chain : the paper's plant, this chain with the defaults.
+    random_chain : random tridiagonal coupling.
+
+    Examples
+    --------
+    Every row of ``A`` sums to ``rho``, so ``rho`` is its spectral radius:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.systems.doubly_stochastic_chain(6, spectral_radius=0.9, coupling=0.3)
+    >>> np.allclose(plant.A.sum(axis=1), 0.9), bool(np.isclose(max(abs(np.linalg.eigvals(plant.A))), 0.9))
+    (True, True)
     """
     n = as_count(n, "n", minimum=1)
     rho = as_positive_float(spectral_radius, "spectral_radius")
@@ -212,6 +233,19 @@ def random_chain(n: int, *, rng: Any, spectral_radius: float | None = None, spar
     -------
     LTISystem
         ``B1 = B2 = I``, ``C1 = [I; 0]``, ``D12 = [0; I]``, state feedback.
+
+    See Also
+    --------
+    chain : the paper's deterministic chain.
+    doubly_stochastic_chain : a chain with a given spectral radius in closed form.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.systems.random_chain(8, rng=0, spectral_radius=1.2)
+    >>> float(np.round(max(abs(np.linalg.eigvals(plant.A))), 12))
+    1.2
     """
     n = as_count(n, "n", minimum=1)
     gen = _as_rng(rng)

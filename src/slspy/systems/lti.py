@@ -62,6 +62,12 @@ class LTISystem(SystemModel):
         ``None`` (the default; ``True`` is accepted for it) means "discrete
         time, sampling time unspecified", python-control's ``dt=True``.
 
+    See Also
+    --------
+    slspy.systems.LTIFIRSystem : the impulse-response form the IOP works with.
+    slspy.systems.chain : generators of test plants.
+    slspy.systems.SystemModel : the base class, for plants of your own.
+
     Notes
     -----
     The matrices are read-only attributes. Shapes and finiteness are checked
