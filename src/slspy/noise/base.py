@@ -121,6 +121,26 @@ class NoiseModel(ABC):
     naming the model and the step). Randomness comes only from an ``rng`` the
     model owns, restored on every call, so the same seed gives the same
     realization every time.
+
+    See Also
+    --------
+    slspy.noise.GaussianNoise, slspy.noise.ImpulseNoise : built-in models.
+    slspy.testing.check_noise : checks that a subclass keeps the contract.
+    slspy.simulation.Simulator : calls :meth:`generate` once per run.
+
+    Examples
+    --------
+    A model of your own overrides ``_generate`` only:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> class Ramp(slspy.NoiseModel):
+    ...     def __init__(self):
+    ...         self.n_w = 1
+    ...     def _generate(self, horizon):
+    ...         return np.arange(horizon, dtype=float)[:, None]
+    >>> Ramp().generate(4).ravel().tolist()
+    [0.0, 1.0, 2.0, 3.0]
     """
 
     n_w: int

@@ -53,7 +53,18 @@ def _generator(state: dict) -> np.random.Generator:
 
 
 class ZeroNoise(NoiseModel):
-    """``w[t] = 0`` for all ``t``."""
+    """``w[t] = 0`` for all ``t``.
+
+    See Also
+    --------
+    ImpulseNoise : one non-zero sample.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> slspy.noise.ZeroNoise(2).generate(3).tolist()
+    [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    """
 
     def __init__(self, n_w: int) -> None:
         self.n_w = as_count(n_w, "n_w")
@@ -77,6 +88,24 @@ class GaussianNoise(NoiseModel):
         Symmetric positive semidefinite ``(n_w, n_w)`` covariance.
     rng : int, SeedSequence or numpy Generator, optional
         Seed; the same seed gives the same realization on every call.
+
+    See Also
+    --------
+    UniformNoise : bounded samples.
+    concatenate : stacks process and measurement noise.
+
+    Examples
+    --------
+    The same seed gives the same realization; the sample covariance approaches ``covariance``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> noise = slspy.noise.GaussianNoise(covariance=[[4.0, 1.0], [1.0, 2.0]], rng=1)
+    >>> w = noise.generate(20000)
+    >>> w.shape, bool(np.array_equal(w, noise.generate(20000)))
+    ((20000, 2), True)
+    >>> bool(np.allclose(np.cov(w.T), [[4.0, 1.0], [1.0, 2.0]], atol=0.15))
+    True
     """
 
     def __init__(
@@ -137,6 +166,18 @@ class UniformNoise(NoiseModel):
     """Independent uniform samples, bounded: ``w[t]_i ~ U(low_i, high_i)``.
 
     ``bound=b`` is shorthand for ``low=-b, high=b``.
+
+    See Also
+    --------
+    GaussianNoise : unbounded samples.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> w = slspy.noise.UniformNoise(3, bound=0.5, rng=0).generate(1000)
+    >>> bool(np.all(np.abs(w) <= 0.5)), w.shape
+    (True, (1000, 3))
     """
 
     def __init__(self, n_w: int, *, low: Any = None, high: Any = None, bound: Any = None, rng: Any = None) -> None:
@@ -170,6 +211,16 @@ class FixedNoise(NoiseModel):
     """A given sequence: row ``t`` of ``w`` is ``w[t]``.
 
     A simulation longer than the sequence is an error (it is never padded).
+
+    See Also
+    --------
+    ImpulseNoise : the paper's impulse without writing out the zeros.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> slspy.noise.FixedNoise([[1.0], [2.0], [3.0]]).generate(2).tolist()
+    [[1.0], [2.0]]
     """
 
     def __init__(self, w: Any) -> None:
@@ -194,6 +245,19 @@ class ImpulseNoise(NoiseModel):
 
     The paper's setup is ``ImpulseNoise(n_w=10, index=5, magnitude=10)``
     (``index`` is zero-based).
+
+    See Also
+    --------
+    FixedNoise : any given sequence.
+    ZeroNoise : no disturbance at all.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> w = slspy.noise.ImpulseNoise(n_w=10, index=5, magnitude=10).generate(3)
+    >>> bool(w[0, 5] == 10), float(np.abs(w).sum())
+    (True, 10.0)
     """
 
     def __init__(self, *, n_w: int, index: int, magnitude: float = 1.0, time: int = 0) -> None:
@@ -212,7 +276,20 @@ class ImpulseNoise(NoiseModel):
 
 
 class SumNoise(NoiseModel):
-    """The sum of noise models of one dimension (also ``a + b``)."""
+    """The sum of noise models of one dimension (also ``a + b``).
+
+    See Also
+    --------
+    ConcatenatedNoise : stacks models instead of adding them.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> a = slspy.noise.FixedNoise([[1.0], [2.0]])
+    >>> b = slspy.noise.ImpulseNoise(n_w=1, index=0, magnitude=5.0)
+    >>> (a + b).generate(2).tolist()
+    [[6.0], [2.0]]
+    """
 
     def __init__(self, *models: NoiseModel) -> None:
         if not models or not all(isinstance(m, NoiseModel) for m in models):
@@ -231,6 +308,18 @@ class ConcatenatedNoise(NoiseModel):
     """Noise models stacked in dimension: ``w = [w_1; w_2; ...]``.
 
     The paper's LQG example stacks process noise and measurement noise this way.
+
+    See Also
+    --------
+    concatenate : the function that builds one.
+    SumNoise : adds models of one dimension.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> w = slspy.noise.ConcatenatedNoise(slspy.noise.ZeroNoise(2), slspy.noise.FixedNoise([[7.0]])).generate(1)
+    >>> w.tolist()
+    [[0.0, 0.0, 7.0]]
     """
 
     def __init__(self, *models: NoiseModel) -> None:
@@ -244,7 +333,22 @@ class ConcatenatedNoise(NoiseModel):
 
 
 def concatenate(*models: NoiseModel) -> ConcatenatedNoise:
-    """Stack noise models in dimension (see :class:`ConcatenatedNoise`)."""
+    """Stack noise models in dimension (see :class:`ConcatenatedNoise`).
+
+    See Also
+    --------
+    ConcatenatedNoise : the model it returns.
+
+    Examples
+    --------
+    Process noise on 3 states and measurement noise on 2 sensors, ``w = [w_x; w_y]``:
+
+    >>> import slspy
+    >>> process, measurement = slspy.noise.GaussianNoise(3, rng=0), slspy.noise.GaussianNoise(2, std=0.1, rng=1)
+    >>> noise = slspy.noise.concatenate(process, measurement)
+    >>> noise.n_w, noise.generate(5).shape
+    (5, (5, 5))
+    """
     return ConcatenatedNoise(*models)
 
 
