@@ -50,6 +50,21 @@ class ControllerModel(ABC):
     (see :mod:`slspy.persistence`) and :meth:`load` back; they pickle too, and
     their public arrays stay read-only after unpickling. A user subclass is
     saved by pickling (or by overriding :meth:`save` / :meth:`load`).
+
+    See Also
+    --------
+    slspy.controllers.StaticController, slspy.controllers.StateSpaceController : built-in controllers.
+    slspy.testing.check_controller : checks that a subclass keeps the contract.
+    slspy.codegen.to_c : C code for the built-in linear controllers.
+
+    Examples
+    --------
+    The class is abstract; every synthesis returns one:
+
+    >>> import slspy
+    >>> controller = slspy.LQR().synthesize(slspy.systems.chain(3))
+    >>> isinstance(controller, slspy.ControllerModel), controller.n_measurements, controller.n_controls
+    (True, 3, 3)
     """
 
     n_measurements: int

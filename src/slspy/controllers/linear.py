@@ -25,6 +25,19 @@ class StaticController(ControllerModel):
 
     ``LQR`` returns one with ``K = -(R + B2' P B2)^{-1} (B2' P A + N')``, so the
     sign of the feedback is inside ``K``.
+
+    See Also
+    --------
+    StateSpaceController : a controller with internal state.
+    slspy.synthesis.LQR : returns one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> controller = slspy.StaticController([[1.0, -0.5]])
+    >>> controller.output(np.array([2.0, 2.0])).tolist()
+    [1.0]
     """
 
     _readonly_attributes = ("K",)
@@ -84,6 +97,27 @@ class StateSpaceController(ControllerModel):
         the order kept and the error bound ``2 * sum(discarded values)`` on
         ``max_w ||K(e^{jw}) - K_r(e^{jw})||_2``. ``None`` otherwise. It is not
         saved by :meth:`save` (the file holds the matrices).
+
+    See Also
+    --------
+    StaticController : no internal state.
+    slspy.controllers.balanced_truncation : reduces a realization.
+
+    Examples
+    --------
+    With ``A = 0.5, B = C = 1, D = 0`` the response to an impulse is ``0, C B, C A B``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> controller = slspy.StateSpaceController(A=[[0.5]], B=[[1.0]], C=[[1.0]], D=[[0.0]])
+    >>> controller.reset()
+    >>> response = []
+    >>> for y in ([1.0], [0.0], [0.0]):
+    ...     u = controller.output(np.array(y))
+    ...     controller.update(np.array(y), u)
+    ...     response.append(float(u[0]))
+    >>> response
+    [0.0, 1.0, 0.5]
     """
 
     _readonly_attributes = ("A", "B", "C", "D")

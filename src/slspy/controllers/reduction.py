@@ -95,6 +95,21 @@ class BalancedTruncation:
     error_bound : float
         ``2 * sum(hankel_singular_values[order:])``, a bound on the H-infinity norm
         ``max_w ||G(e^{jw}) - G_r(e^{jw})||_2`` of the error; 0 when nothing was discarded.
+
+    See Also
+    --------
+    balanced_truncation : computes one.
+    slspy.controllers.StateSpaceController : its ``reduction`` attribute holds one.
+
+    Examples
+    --------
+    The bound is twice the sum of the discarded Hankel singular values:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> reduced = slspy.balanced_truncation(np.diag([0.5, 0.1, 0.01]), np.ones((3, 1)), np.ones((1, 3)), order=1)
+    >>> reduced.A.shape, bool(np.isclose(reduced.error_bound, 2 * reduced.hankel_singular_values[1:].sum()))
+    ((1, 1), True)
     """
 
     A: np.ndarray
@@ -255,6 +270,11 @@ def balanced_truncation(
         not used for this: those of a large nilpotent matrix are spread by rounding.
     ResourceLimitError
         The dense Gramians would not fit in ``max_bytes``.
+
+    See Also
+    --------
+    BalancedTruncation : the result.
+    slspy.controllers.StateSpaceController : ``to_statespace(order=...)`` of a controller reduces with it.
 
     Examples
     --------
