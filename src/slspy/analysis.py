@@ -50,6 +50,23 @@ def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: fl
         controls do not match the system's outputs or inputs.
     InvalidValueError
         ``system`` is not linear, ``controller`` not a controller, or the loop is ill-posed.
+
+    See Also
+    --------
+    h2_norm, hinf_norm : norms of the loop it returns.
+    closed_loop_spectral_radius : only the stability of the loop.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy import analysis
+    >>> plant = slspy.systems.chain(4)
+    >>> lqr = slspy.LQR().synthesize(plant)
+    >>> Ac, Bc, Cc, Dc = analysis.closed_loop(plant, lqr)
+    >>> bool(np.allclose(Ac, plant.A + plant.B2 @ lqr.K))
+    True
     """
     system = _as_lti(system, "closed_loop")
     if not isinstance(controller, ControllerModel):
@@ -112,7 +129,19 @@ UNIT_CIRCLE_TOL = float(np.sqrt(np.finfo(float).eps))
 
 
 def spectral_radius(A) -> float:
-    """Largest eigenvalue modulus of a square matrix (0 for an empty one)."""
+    """Largest eigenvalue modulus of a square matrix (0 for an empty one).
+
+    See Also
+    --------
+    is_stable : the Schur stability test built on it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy import analysis
+    >>> round(analysis.spectral_radius(np.array([[0.0, 2.0], [-2.0, 0.0]])), 12)  # eigenvalues +-2j
+    2.0
+    """
     A = _square(A, "A")
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
@@ -122,6 +151,20 @@ def is_stable(A, *, margin: float = 0.0) -> bool:
 
     An eigenvalue within :data:`UNIT_CIRCLE_TOL` of the unit circle is on it, to rounding (an undamped
     oscillator's computed radius is ``1 - 1e-16``, a defective eigenvalue's off by ``1e-8``): not stable.
+
+    See Also
+    --------
+    spectral_radius : the quantity it tests.
+    check_closed_loop_stability : the same test on a plant and a controller.
+
+    Examples
+    --------
+    An undamped oscillator (eigenvalues on the unit circle) is not stable:
+
+    >>> import numpy as np
+    >>> from slspy import analysis
+    >>> analysis.is_stable(np.diag([0.5, -0.9])), analysis.is_stable(np.array([[0.0, 1.0], [-1.0, 0.0]]))
+    (True, False)
     """
     margin = as_real(margin, "margin")
     return spectral_radius(A) < 1.0 - margin - UNIT_CIRCLE_TOL
@@ -144,6 +187,25 @@ def h2_norm(Ac, Bc, Cc, Dc) -> float:
     InvalidValueError
         ``Ac`` is not stable in the sense of :func:`is_stable` (an eigenvalue on, within
         :data:`UNIT_CIRCLE_TOL` of, or outside the unit circle): the H2 norm is infinite.
+
+    See Also
+    --------
+    hinf_norm : the worst-case gain instead of the energy.
+    closed_loop : the state-space loop to pass in.
+
+    Examples
+    --------
+    The LQR closed loop's squared H2 norm is ``trace(P)`` of the Riccati solution (``Q = R = I``, ``B1 = I``):
+
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy import analysis
+    >>> plant = slspy.systems.chain(4)
+    >>> lqr = slspy.LQR().synthesize(plant)
+    >>> P = la.solve_discrete_are(plant.A, plant.B2, np.eye(4), np.eye(4))
+    >>> bool(np.isclose(analysis.h2_norm(*analysis.closed_loop(plant, lqr)) ** 2, np.trace(P)))
+    True
     """
     Ac, Bc, Cc, Dc = _realization(Ac, Bc, Cc, Dc)
     if not is_stable(Ac):
@@ -319,6 +381,11 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
         H-infinity norm is infinite (the peak on the unit circle would be the L-infinity norm, a different
         quantity); or the response overflows the float range.
 
+    See Also
+    --------
+    h2_norm : the energy gain.
+    slspy.fir.fir_hinf_norm : the same norm of an FIR map.
+
     Examples
     --------
     >>> import numpy as np
@@ -402,6 +469,22 @@ class StabilityReport:
     growth : float or None
         ``"simulation"`` only: the largest ``|x|, |u|`` in the last tenth of the run
         divided by the largest over the first tenth.
+
+    See Also
+    --------
+    check_closed_loop_stability : returns one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy import analysis
+    >>> plant = slspy.systems.chain(4)
+    >>> lqr = slspy.LQR().synthesize(plant)
+    >>> report = analysis.check_closed_loop_stability(plant, lqr)
+    >>> report.stable, report.method
+    (True, 'spectral')
     """
 
     stable: bool
@@ -415,6 +498,23 @@ def closed_loop_spectral_radius(system, controller: ControllerModel) -> float:
 
     ``system`` is an :class:`~slspy.LTISystem` or anything with ``to_lti()``
     (an :class:`~slspy.LTIFIRSystem`: its shift-register realization).
+
+    See Also
+    --------
+    check_closed_loop_stability : the verdict, with a margin.
+    closed_loop : the closed-loop matrices themselves.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy import analysis
+    >>> plant = slspy.systems.chain(4)
+    >>> lqr = slspy.LQR().synthesize(plant)
+    >>> bool(np.isclose(analysis.closed_loop_spectral_radius(plant, lqr),
+    ...                 max(abs(np.linalg.eigvals(plant.A + plant.B2 @ lqr.K)))))
+    True
     """
     system = _as_lti(system, "the spectral test")
     return spectral_radius(closed_loop(system, controller)[0])
@@ -477,6 +577,23 @@ def check_closed_loop_stability(
     transients grow first). It answers "has the response decayed by ``tol``
     within ``horizon`` steps", a stricter question than Schur stability; pass
     a longer ``horizon`` for slowly decaying loops.
+
+    See Also
+    --------
+    StabilityReport : the result.
+    is_stable : the test on a matrix.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy import analysis
+    >>> plant = slspy.systems.chain(4)
+    >>> lqr = slspy.LQR().synthesize(plant)
+    >>> report = analysis.check_closed_loop_stability(plant, lqr, method="simulation", rng=0)
+    >>> report.stable, report.method
+    (True, 'simulation')
     """
     from slspy.noise.models import FixedNoise
     from slspy.simulation.simulator import Simulator

@@ -107,6 +107,23 @@ class SimulationResult:
     ``metadata["diverged_at"] = k``, rows ``k`` onwards of ``x``, ``y``, ``z``
     and ``u`` may be NaN or infinite (the simulator writes NaN there). Any
     other non-finite entry raises :class:`~slspy.InvalidValueError`.
+
+    See Also
+    --------
+    slspy.simulation.Simulator : produces one.
+    slspy.plotting.plot_heatmaps : draws one.
+
+    Examples
+    --------
+    Row ``t`` of every signal is its value at time ``t``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.systems.chain(4)
+    >>> noise = slspy.noise.ImpulseNoise(n_w=4, index=1)
+    >>> run = slspy.Simulator(system=plant, controller=slspy.LQR().synthesize(plant), noise=noise, horizon=5).run()
+    >>> run.x.shape, bool(np.allclose(run.x[1], plant.A @ run.x[0] + plant.B1 @ run.w[0] + plant.B2 @ run.u[0]))
+    ((5, 4), True)
     """
 
     x: np.ndarray

@@ -264,6 +264,12 @@ class Simulator:
         and again before each run, and the message gives the longest horizon
         that fits.
 
+    See Also
+    --------
+    SimulationResult : what :meth:`run` returns.
+    slspy.noise.NoiseModel : the disturbance it draws.
+    slspy.plotting.plot_trajectories : plots a run.
+
     Notes
     -----
     Everything a user component returns is checked at the boundary, at the
