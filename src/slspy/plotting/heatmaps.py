@@ -312,6 +312,21 @@ def heatmap(
     Returns
     -------
     matplotlib.figure.Figure
+
+    See Also
+    --------
+    plot_heatmaps : several signals of a run side by side.
+    plot_trajectories : the same signal as lines.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> plant = slspy.systems.chain(4)
+    >>> noise = slspy.noise.ImpulseNoise(n_w=4, index=1)
+    >>> run = slspy.Simulator(system=plant, controller=slspy.LQR().synthesize(plant), noise=noise, horizon=10).run()
+    >>> figure = slspy.plotting.heatmap(run.x, title="x")
+    >>> type(figure).__name__
+    'Figure'
     """
     arr = _as_signal(signal, "signal")
     floor = as_positive_float(floor, "floor")
@@ -382,6 +397,23 @@ def plot_heatmaps(
     Returns
     -------
     matplotlib.figure.Figure
+
+    See Also
+    --------
+    heatmap : one signal.
+    slspy.simulation.SimulationResult : the run it draws.
+
+    Examples
+    --------
+    Two panels (``x`` and ``u``) and one shared colour bar:
+
+    >>> import slspy
+    >>> plant = slspy.systems.chain(4)
+    >>> noise = slspy.noise.ImpulseNoise(n_w=4, index=1)
+    >>> run = slspy.Simulator(system=plant, controller=slspy.LQR().synthesize(plant), noise=noise, horizon=10).run()
+    >>> figure = slspy.plotting.plot_heatmaps(run, ("x", "u"))
+    >>> len(figure.axes)
+    3
     """
     result = _check_result(result)
     if isinstance(signals, str):
@@ -458,6 +490,23 @@ def plot_trajectories(
     Returns
     -------
     matplotlib.figure.Figure
+
+    See Also
+    --------
+    heatmap : the paper's picture of the same signal.
+    slspy.plotting.plot_mpc : the trajectories of an MPC run.
+
+    Examples
+    --------
+    One line per state:
+
+    >>> import slspy
+    >>> plant = slspy.systems.chain(4)
+    >>> noise = slspy.noise.ImpulseNoise(n_w=4, index=1)
+    >>> run = slspy.Simulator(system=plant, controller=slspy.LQR().synthesize(plant), noise=noise, horizon=10).run()
+    >>> figure = slspy.plotting.plot_trajectories(run, "x")
+    >>> len(figure.axes[0].lines)
+    4
     """
     result = _check_result(result)
     data = getattr(result, _check_signal_name(signal))

@@ -141,6 +141,11 @@ def plot_mpc(
     -------
     matplotlib.figure.Figure
 
+    See Also
+    --------
+    slspy.plotting.plot_trajectories : the lines of any simulation.
+    slspy.mpc.SLSMPC : the controller whose run it draws.
+
     Examples
     --------
     >>> import numpy as np, slspy

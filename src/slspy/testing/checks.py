@@ -91,6 +91,20 @@ def check_system(obj: Any, *, n_steps: int = 5) -> None:
     ------
     ConformanceError
         Naming the component and the failed check.
+
+    See Also
+    --------
+    check_controller, check_noise : the checks of the other components.
+    slspy.systems.SystemModel : the contract checked.
+
+    Examples
+    --------
+    A built-in plant passes (the check returns ``None``):
+
+    >>> import slspy
+    >>> from slspy.testing import check_system
+    >>> check_system(slspy.systems.chain(3)) is None
+    True
     """
     n_steps = as_count(n_steps, "n_steps", minimum=1)
     c = _Checker(obj, "system")
@@ -182,6 +196,29 @@ def check_controller(obj: Any, *, n_steps: int = 5) -> None:
     Raises
     ------
     ConformanceError
+
+    See Also
+    --------
+    check_system, check_noise : the checks of the other components.
+    slspy.controllers.ControllerModel : the contract checked.
+
+    Examples
+    --------
+    A controller whose output changes its own gain fails the reset check:
+
+    >>> import slspy
+    >>> from slspy.testing import check_controller
+    >>> class Drifting(slspy.StaticController):
+    ...     def output(self, y):
+    ...         self.K = 2 * self.K
+    ...         return super().output(y)
+    >>> check_controller(slspy.StaticController([[1.0]])) is None
+    True
+    >>> try:
+    ...     check_controller(Drifting([[1.0]]))
+    ... except slspy.ConformanceError as error:
+    ...     print(str(error)[:55])
+    controller Drifting failed check 'reset restores the st
     """
     n_steps = as_count(n_steps, "n_steps", minimum=1)
     c = _Checker(obj, "controller")
@@ -259,6 +296,18 @@ def check_noise(obj: Any, *, horizon: int = 6) -> None:
     Raises
     ------
     ConformanceError
+
+    See Also
+    --------
+    check_system, check_controller : the checks of the other components.
+    slspy.noise.NoiseModel : the contract checked.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.testing import check_noise
+    >>> check_noise(slspy.noise.GaussianNoise(2, rng=0)) is None
+    True
     """
     horizon = as_count(horizon, "horizon", minimum=1)
     c = _Checker(obj, "noise")

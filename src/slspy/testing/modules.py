@@ -100,6 +100,11 @@ def check_objective(module: Any, *, system: Any = None, horizon: int = 3) -> Non
     - when it declares ``compose_columns``, that returns a
       :class:`~slspy.synthesis.core.modules.ColumnObjective` keeping ``h``'s terms.
 
+    See Also
+    --------
+    check_constraint : the same for constraint modules.
+    slspy.sls.SLSObjective, slspy.iop.IOPObjective : the base classes whose contract is checked.
+
     Examples
     --------
     >>> from slspy.testing import check_objective
@@ -139,6 +144,11 @@ def check_constraint(module: Any, *, system: Any = None, horizon: int = 3) -> No
       describe the same set (a point solving ``E v = e`` satisfies
       ``constraints``, a point off it does not);
     - its ``compose`` keeps ``h`` (a constraint that adds a penalty must add it).
+
+    See Also
+    --------
+    check_objective : the same for objective modules.
+    slspy.sls.SLSConstraint, slspy.iop.IOPConstraint : the base classes whose contract is checked.
 
     Examples
     --------
