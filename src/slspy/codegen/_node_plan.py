@@ -44,6 +44,27 @@ class Message:
         the value must arrive before ``target`` computes that step.
     hops : int
         Length of the shortest path from ``target`` to ``source`` in the communication graph.
+
+    See Also
+    --------
+    CommunicationPlan : every stream of a network.
+    slspy.codegen.nodes.split : builds them.
+
+    Examples
+    --------
+    Every stream respects the locality: ``hops <= d - 1`` and
+    ``hops <= floor(comm_speed (delay + 1 - act_delay))`` (state feedback):
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process
+    >>> plant = slspy.systems.chain(6)
+    >>> locality = Locality(d=3, comm_speed=2, act_delay=1)
+    >>> result = (SLS(horizon=8) + H2() + locality).solve(plant)
+    >>> network = split(result.controller, plant, locality=locality)
+    >>> all(m.hops <= 2 and m.hops <= np.floor(2 * (m.delay + 1 - 1)) for m in network.plan.messages)
+    True
     """
 
     source: int
@@ -69,6 +90,25 @@ class CommunicationPlan:
         The node that owns each actuator and each sensor (state feedback: sensor ``i`` is state ``i``).
     d, comm_speed, act_delay : float
         The parameters of the :class:`~slspy.sls.Locality` the plan was checked against.
+
+    See Also
+    --------
+    Message : one stream.
+    slspy.codegen.nodes.plot_plan : draws a plan.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process
+    >>> plant = slspy.systems.chain(6)
+    >>> locality = Locality(d=3, comm_speed=2, act_delay=1)
+    >>> result = (SLS(horizon=8) + H2() + locality).solve(plant)
+    >>> network = split(result.controller, plant, locality=locality)
+    >>> plan = network.plan
+    >>> plan.messages_per_step == len(plan.messages), all(m.target == 0 for m in plan.incoming(0))
+    (True, True)
     """
 
     n_nodes: int
@@ -151,6 +191,24 @@ class NodeController:
     measurement_weights, publish_weights, control_weights, finish_weights : ndarray
         ``W`` (published, sensors), ``P`` (published, T+1, channels), ``U`` (actuators, T+1, channels),
         ``Q`` (finished, T+1, channels); read-only. They hold the node's rows of the maps and nothing else.
+
+    See Also
+    --------
+    DistributedController : the nodes of a network and their plan.
+    slspy.codegen.nodes.run_in_processes : runs each node in its own process.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process
+    >>> plant = slspy.systems.chain(6)
+    >>> locality = Locality(d=3, comm_speed=2, act_delay=1)
+    >>> result = (SLS(horizon=8) + H2() + locality).solve(plant)
+    >>> network = split(result.controller, plant, locality=locality)
+    >>> len(network.nodes), network.nodes[0].horizon
+    (6, 8)
     """
 
     def __init__(self, *, node: int, actuators: Sequence[int], sensors: Sequence[int],
@@ -229,6 +287,33 @@ class DistributedController:
         The message streams between the nodes.
     n_measurements, n_inputs, horizon : int
         Length of the measurement (the state in state feedback) and of ``u``, and the FIR horizon ``T``.
+
+    See Also
+    --------
+    slspy.codegen.nodes.split : builds one.
+    slspy.codegen.nodes.run_in_process : runs it.
+
+    Examples
+    --------
+    The nodes, exchanging messages, compute what the central controller computes:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process
+    >>> plant = slspy.systems.chain(6)
+    >>> locality = Locality(d=3, comm_speed=2, act_delay=1)
+    >>> result = (SLS(horizon=8) + H2() + locality).solve(plant)
+    >>> network = split(result.controller, plant, locality=locality)
+    >>> y = np.random.default_rng(0).standard_normal((5, 6))
+    >>> central = result.controller
+    >>> central.reset()
+    >>> u = []
+    >>> for y_t in y:
+    ...     u.append(central.output(y_t))
+    ...     central.update(y_t, u[-1])
+    >>> bool(np.allclose(run_in_process(network, y).u, u, atol=1e-12))
+    True
     """
 
     nodes: tuple[NodeController, ...]
@@ -248,6 +333,26 @@ class NodeRun:
         The commands, one row per step (read-only).
     delivered : ndarray, shape (steps,)
         Messages delivered between nodes at each step (counted by the runner, not taken from the plan).
+
+    See Also
+    --------
+    slspy.codegen.nodes.run_in_process, slspy.codegen.nodes.run_in_processes : return one.
+
+    Examples
+    --------
+    The runner's count of delivered messages equals the plan's:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality
+    >>> from slspy.codegen.nodes import split, run_in_process
+    >>> plant = slspy.systems.chain(6)
+    >>> locality = Locality(d=3, comm_speed=2, act_delay=1)
+    >>> result = (SLS(horizon=8) + H2() + locality).solve(plant)
+    >>> network = split(result.controller, plant, locality=locality)
+    >>> run = run_in_process(network, np.ones((5, 6)))
+    >>> run.u.shape, bool(np.array_equal(run.delivered, network.plan.delivered_per_step(5)))
+    ((5, 6), True)
     """
 
     u: np.ndarray

@@ -47,6 +47,11 @@ def plot_plan(plan: CommunicationPlan, *, path: str | os.PathLike | None = None,
     -------
     matplotlib.figure.Figure
 
+    See Also
+    --------
+    slspy.codegen.nodes.CommunicationPlan : what it draws.
+    slspy.plotting.heatmap : the figures of a simulation.
+
     Examples
     --------
     >>> import slspy

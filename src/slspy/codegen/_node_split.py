@@ -197,6 +197,12 @@ def split(controller: Any, system: Any, *, locality: Any, actuator_nodes: Any = 
         The maps leave the locality's supports (the controller is not localized by it), the plant is of the
         other kind (state / output feedback), or ``actuator_nodes`` / ``sensor_nodes`` is malformed.
 
+    See Also
+    --------
+    slspy.codegen.nodes.run_in_process : runs the network.
+    slspy.codegen.nodes.plot_plan : draws its communication plan.
+    slspy.sls.Locality : the constraint the controller was designed with.
+
     Examples
     --------
     >>> import slspy

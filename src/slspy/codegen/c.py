@@ -152,6 +152,11 @@ def to_c(controller: ControllerModel, *, name: str = "ctrl", directory: str | os
     OutputPathError
         ``directory`` is missing, not a folder or not writable.
 
+    See Also
+    --------
+    slspy.codegen.nodes.split : a localized controller as one controller per node.
+    slspy.controllers.StateSpaceController : the realization of any linear controller.
+
     Notes
     -----
     The code is built in memory first, then each file is written atomically

@@ -147,6 +147,11 @@ def run_in_process(network: DistributedController, y: Any) -> NodeRun:
         ``u`` (steps, n_inputs), equal to the central controller's ``output`` on the same ``y``, and the
         messages delivered per step.
 
+    See Also
+    --------
+    run_in_processes : one OS process per node.
+    split : builds the network.
+
     Examples
     --------
     >>> import numpy as np, slspy
@@ -318,6 +323,11 @@ def run_in_processes(network: DistributedController, y: Any, *, start_method: st
     ------
     NodeProcessError
         A node failed (its traceback is in the message), stopped answering within ``timeout``, or died.
+
+    See Also
+    --------
+    run_in_process : the same run in this process (same results).
+    NodeProcessError : raised when a node fails.
 
     Examples
     --------
