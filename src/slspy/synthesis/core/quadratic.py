@@ -85,7 +85,22 @@ class QuadraticForm:
 
 @dataclass
 class GramForm:
-    """``v'Hv + 2 g'v + c0``: a quadratic objective held by its (dense) Gram matrix."""
+    """``v'Hv + 2 g'v + c0``: a quadratic objective held by its (dense) Gram matrix.
+
+    See Also
+    --------
+    slspy.iop.compose_gram : how objectives add their terms.
+    slspy.sls.QuadraticForm : the sparse form of the SLS side.
+
+    Examples
+    --------
+    ``v'Hv + 2 g'v + c0`` at ``v = (1, 1)`` with ``H = 2I``, ``g = (1, 0)``, ``c0 = 3``:
+
+    >>> import numpy as np
+    >>> from slspy.iop import GramForm
+    >>> GramForm(H=2 * np.eye(2), g=np.array([1.0, 0.0]), c0=3.0).value(np.ones(2))
+    9.0
+    """
 
     H: np.ndarray
     g: np.ndarray

@@ -43,6 +43,25 @@ def achievability_residual(G: np.ndarray, maps: dict[str, np.ndarray]) -> float:
 
     ``[I -G][X W; Y Z] - [I 0]`` and ``[X W; Y Z][-G; I] - [0; I]``, every
     coefficient (sequences zero-padded to a common length).
+
+    See Also
+    --------
+    IOP : solves under these constraints.
+
+    Examples
+    --------
+    A solution satisfies both achievability equations to rounding:
+
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy.iop import IOP, H2
+    >>> chain = slspy.systems.chain(3)
+    >>> plant = slspy.LTIFIRSystem.from_lti(chain, taps=30)
+    >>> from slspy.iop import achievability_residual
+    >>> result = (IOP(horizon=4) + H2()).solve(plant)
+    >>> bool(achievability_residual(plant.G, result.maps) < 1e-12)
+    True
     """
     G = as_fir(G, "G")
     if not isinstance(maps, Mapping) or not set(MAP_NAMES) <= set(maps):
@@ -122,10 +141,32 @@ class IOP(ModularAlgorithm):
         (``system.source_spectral_radius >= 1``): FIR IOP does not stabilize
         such plants in practice (Zheng, Furieri, Kamgarpour and Li, 2019).
 
+    See Also
+    --------
+    slspy.sls.SLS : System Level Synthesis on a state-space plant.
+    slspy.iop.H2 : the objective of the example.
+    slspy.systems.LTIFIRSystem : the plant form it works with.
+
     Notes
     -----
     The result's ``maps`` are ``"X", "W", "Y", "Z"``; ``info`` reports
     ``achievability_residual`` (by numpy convolution) and ``n_variables``.
+
+    Examples
+    --------
+    The IOP optimum of the H2 objective is the LQR cost ``trace(P)`` of the Riccati
+    equation (the paper's Section V; ``Q = R = I``, ``B1 = I``):
+
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy.iop import IOP, H2
+    >>> chain = slspy.systems.chain(3)
+    >>> plant = slspy.LTIFIRSystem.from_lti(chain, taps=30)
+    >>> result = (IOP(horizon=10) + H2()).solve(plant)
+    >>> P = la.solve_discrete_are(chain.A, chain.B2, np.eye(3), np.eye(3))
+    >>> bool(np.isclose(result.objective_value, np.trace(P), rtol=1e-9))
+    True
     """
 
     parametrization = "iop"
@@ -251,7 +292,25 @@ def _blind_reason(module: Any, system: LTIFIRSystem) -> str | None:
 
 
 class GramPath(SolvePath):
-    """Quadratic IOP objectives: one dense rank-revealing solve on the Gram matrix (``"direct-gram"``)."""
+    """Quadratic IOP objectives: one dense rank-revealing solve on the Gram matrix (``"direct-gram"``).
+
+    See Also
+    --------
+    slspy.iop.GramForm : the objective form it solves.
+    slspy.sls.RiccatiPath : a path of the SLS side.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy.iop import IOP, H2
+    >>> chain = slspy.systems.chain(3)
+    >>> plant = slspy.LTIFIRSystem.from_lti(chain, taps=30)
+    >>> result = (IOP(horizon=4) + H2()).solve(plant)
+    >>> result.info["path"] == slspy.iop.GramPath().name == "direct-gram"
+    True
+    """
 
     name = "direct-gram"
     family = "direct"

@@ -32,18 +32,68 @@ def compose_gram(module: Objective, phi: IOPVariables, h: GramForm) -> GramForm 
 
     The same as ``module.compose_quadratic(phi, h)``: one protocol serves the
     SLS and IOP direct paths (:mod:`slspy.synthesis.core.quadratic`).
+
+    See Also
+    --------
+    GramForm : the form composed.
+    slspy.iop.IOPVariables : the ``phi`` of the call.
+
+    Examples
+    --------
+    At ``Y = 0`` the H2 objective is the open-loop energy ``sum ||P_zw[k]||_F^2``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.iop import H2, GramForm, IOPVariables, compose_gram
+    >>> plant = slspy.LTIFIRSystem.from_lti(slspy.systems.chain(3), taps=30)
+    >>> phi = IOPVariables(plant, 2, np.ones((3, 3, 3), dtype=bool))
+    >>> form = compose_gram(H2(), phi, GramForm.zero(27))
+    >>> bool(np.isclose(form.value(np.zeros(27)), np.sum(plant.P_zw ** 2)))
+    True
     """
     return module.compose_quadratic(phi, h)
 
 
 class IOPObjective(Objective):
-    """An IOP objective module (``parametrization = "iop"``): ``phi`` is an :class:`IOPVariables`."""
+    """An IOP objective module (``parametrization = "iop"``): ``phi`` is an :class:`IOPVariables`.
+
+    See Also
+    --------
+    IOPConstraint : the constraint base class.
+    slspy.sls.SLSObjective : the SLS counterpart.
+    slspy.testing.check_objective : checks a subclass's contract.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.testing import check_objective
+    >>> isinstance(slspy.iop.H2(), slspy.iop.IOPObjective), slspy.iop.IOPObjective.parametrization
+    (True, 'iop')
+    >>> check_objective(slspy.iop.H2()) is None
+    True
+    """
 
     parametrization = "iop"
 
 
 class IOPConstraint(IOPObjective, Constraint):
-    """An IOP constraint module."""
+    """An IOP constraint module.
+
+    See Also
+    --------
+    IOPObjective : the objective base class.
+    slspy.sls.SLSConstraint : the SLS counterpart.
+    slspy.testing.check_constraint : checks a subclass's contract.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.testing import check_constraint
+    >>> mask = slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)})
+    >>> isinstance(mask, slspy.iop.IOPConstraint), check_constraint(mask) is None
+    (True, True)
+    """
 
 
 class H2(IOPObjective):
@@ -57,6 +107,27 @@ class H2(IOPObjective):
     the closed-loop map from ``w`` to ``z``. ``P_zw, P_zu, P_yw`` default to
     the system's; pass FIR arrays ``(taps, rows, cols)`` (or matrices, one
     coefficient) to weight differently.
+
+    See Also
+    --------
+    slspy.sls.H2 : the same norm in the SLS parametrization.
+    IOP : the algorithm it is added to.
+
+    Examples
+    --------
+    The optimum is the LQR cost ``trace(P)`` (see :class:`~slspy.iop.IOP`); at ``Y = 0`` the
+    objective is the open-loop energy:
+
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy.iop import IOP, H2
+    >>> chain = slspy.systems.chain(3)
+    >>> plant = slspy.LTIFIRSystem.from_lti(chain, taps=30)
+    >>> result = (IOP(horizon=10) + H2()).solve(plant)
+    >>> P = la.solve_discrete_are(chain.A, chain.B2, np.eye(3), np.eye(3))
+    >>> bool(np.isclose(result.objective_value, np.trace(P))), bool(result.objective_value < np.sum(plant.P_zw ** 2))
+    (True, True)
     """
 
     supports_state_feedback = False
@@ -92,6 +163,28 @@ class SupportMask(IOPConstraint):
     for ``Y``; ``T + L`` for ``X`` and ``Z``; ``T + 2L - 1`` for ``W``, with
     ``L = len(G)``). A mask on ``Y`` removes variables; a mask on ``X``, ``W``
     or ``Z`` becomes linear equalities on ``Y``.
+
+    See Also
+    --------
+    slspy.sls.SupportMask : the SLS counterpart.
+    slspy.sls.Locality : supports from a communication graph (SLS).
+
+    Examples
+    --------
+    A decentralized ``Y`` (diagonal) is zero off the diagonal and costs more than the centralized optimum:
+
+    >>> import numpy as np
+    >>> import scipy.linalg as la
+    >>> import slspy
+    >>> from slspy.iop import IOP, H2
+    >>> chain = slspy.systems.chain(3)
+    >>> plant = slspy.LTIFIRSystem.from_lti(chain, taps=30)
+    >>> from slspy.iop import SupportMask
+    >>> diagonal = np.eye(3, dtype=bool)
+    >>> local = (IOP(horizon=10) + H2() + SupportMask({"Y": diagonal})).solve(plant)
+    >>> central = (IOP(horizon=10) + H2()).solve(plant)
+    >>> float(np.abs(local.maps["Y"][:, ~diagonal]).max()), bool(local.objective_value > central.objective_value)
+    (0.0, True)
     """
 
     def __init__(self, masks: dict[str, Any]) -> None:

@@ -108,6 +108,25 @@ class IOPVariables(FIRVariables):
     - :meth:`gram` ``(left, right, constant)`` -> ``(H, g, c0)`` with
       ``||constant + left * Y * right||^2 = v'Hv + 2 g'v + c0``, computed
       with FFTs (no product operator is formed), for quadratic objectives.
+
+    See Also
+    --------
+    slspy.iop.compose_gram : composes objectives on it.
+    slspy.sls.SLSVariables : the SLS counterpart.
+
+    Examples
+    --------
+    ``X = I + G Y``, so at ``Y = 0`` the constant part of ``X`` is the identity at ``k = 0``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> plant = slspy.LTIFIRSystem.from_lti(slspy.systems.chain(3), taps=30)
+    >>> phi = slspy.iop.IOPVariables(plant, 2, np.ones((3, 3, 3), dtype=bool))
+    >>> phi.map_shape("Y"), phi.map_shape("X")
+    ((3, 3, 3), (32, 3, 3))
+    >>> M, c, shape = phi.affine("X")
+    >>> M.shape, c[:5].tolist()
+    ((288, 27), [1.0, 0.0, 0.0, 0.0, 1.0])
     """
 
     parametrization = "iop"
