@@ -39,7 +39,30 @@ __all__ = [
 
 
 class LocalityWarning(DegenerateProblemWarning):
-    """A :class:`Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete)."""
+    """A :class:`Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete).
+
+    See Also
+    --------
+    Locality : the constraint it warns about.
+    slspy.exceptions.DegenerateProblemWarning : its base class.
+
+    Examples
+    --------
+    A plant whose ``A`` couples every pair of states leaves the default graph complete:
+
+    >>> import warnings
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2, Locality, LocalityWarning
+    >>> eye, zero = np.eye(4), np.zeros((4, 4))
+    >>> dense = slspy.LTISystem(A=np.full((4, 4), 0.1), B1=eye, B2=eye, C1=np.vstack([eye, zero]),
+    ...                         D12=np.vstack([zero, eye]))
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     _ = (SLS(horizon=5) + H2() + Locality(d=2)).solve(dense)
+    >>> any(issubclass(w.category, LocalityWarning) for w in caught)
+    True
+    """
 
 
 def _delta0(horizon: int, rows: int, cols: int) -> np.ndarray:
@@ -55,6 +78,18 @@ class Achievability(SLSConstraint):
     The algorithm adds the right subclass for the system unless the module
     list already holds an :class:`Achievability` (a user's variant replaces
     the built-in one). Subclasses implement :meth:`equalities`.
+
+    See Also
+    --------
+    StateFeedbackAchievability, OutputFeedbackAchievability : the built-in subclasses.
+    slspy.sls.ApproximateAchievability : a relaxed variant.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.sls import Achievability, StateFeedbackAchievability
+    >>> issubclass(StateFeedbackAchievability, Achievability), issubclass(Achievability, slspy.sls.SLSConstraint)
+    (True, True)
     """
 
     parametrization = "sls"
@@ -67,6 +102,26 @@ class StateFeedbackAchievability(Achievability):
     ``Phi_x[T+1] = 0``):
     ``Phi_x[tau+1] - A Phi_x[tau] - B2 Phi_u[tau] = I if tau == 0 else 0``,
     so ``Phi_x[1] = I`` and ``A Phi_x[T] + B2 Phi_u[T] = 0``.
+
+    See Also
+    --------
+    OutputFeedbackAchievability : the output-feedback equations.
+    Achievability : the base class.
+
+    Examples
+    --------
+    A solution satisfies ``Phi_x[1] = I`` and ``Phi_x[tau+1] = A Phi_x[tau] + B2 Phi_u[tau]``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> result = (SLS(horizon=8) + H2()).solve(plant)
+    >>> x, u = result.maps["x"], result.maps["u"]
+    >>> residual = max(abs(x[t + 1] - plant.A @ x[t] - plant.B2 @ u[t]).max() for t in range(1, 8))
+    >>> end = abs(plant.A @ x[8] + plant.B2 @ u[8]).max()  # Phi_x[T+1] = 0
+    >>> bool(np.allclose(x[1], np.eye(4))), bool(residual < 1e-10), bool(end < 1e-10)
+    (True, True, True)
     """
 
     supports_output_feedback = False
@@ -97,6 +152,26 @@ class OutputFeedbackAchievability(Achievability):
     ``Phi_xx, Phi_ux, Phi_xy`` are strictly proper; ``Phi_uy[0]`` is free.
     The design is for ``D22 = 0``; the controller handles ``D22`` (it feeds
     back ``y - D22 u``).
+
+    See Also
+    --------
+    StateFeedbackAchievability : the state-feedback equation.
+    Achievability : the base class.
+
+    Examples
+    --------
+    The first equation, coefficient by coefficient: ``Phi_xx[1] = I`` and
+    ``Phi_xx[t+1] = A Phi_xx[t] + B2 Phi_ux[t]``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4, sensor_density=0.5, measurement_noise=0.1)
+    >>> result = (SLS(horizon=8) + H2()).solve(plant)
+    >>> xx, ux = result.maps["xx"], result.maps["ux"]
+    >>> residual = max(abs(xx[t + 1] - plant.A @ xx[t] - plant.B2 @ ux[t]).max() for t in range(1, 8))
+    >>> bool(np.allclose(xx[1], np.eye(4))), bool(residual < 1e-10)
+    (True, True)
     """
 
     supports_state_feedback = False
@@ -268,6 +343,12 @@ class Locality(SLSConstraint):
     graph : array_like, optional
         The communication graph; default ``|A| > 0``.
 
+    See Also
+    --------
+    locality_patterns : the supports it allows.
+    slspy.sls.smallest_feasible_locality : the smallest feasible ``d``.
+    slspy.codegen.nodes.split : one controller per node for a localized design.
+
     Notes
     -----
     See :func:`locality_patterns` for the exact convention. Output feedback
@@ -275,6 +356,22 @@ class Locality(SLSConstraint):
     ``Phi_xy`` on the state pattern read through the sensors
     (``supp Phi_x[tau] |C2|' > 0``) and ``Phi_uy`` on the actuator image of that
     (``Phi_uy[0]`` on ``|B2|' |C2|'``).
+
+    Examples
+    --------
+    On a chain ``hops(i, j) = |i - j|``: ``Phi_x`` is zero beyond ``d - 1`` hops, and the localized
+    optimum costs at least the centralized one:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(8)
+    >>> from slspy.sls import Locality
+    >>> local = (SLS(horizon=10) + H2() + Locality(d=3)).solve(plant)
+    >>> central = (SLS(horizon=10) + H2()).solve(plant)
+    >>> far = np.abs(np.subtract.outer(np.arange(8), np.arange(8))) > 2
+    >>> float(np.abs(local.maps["x"][:, far]).max()), bool(local.objective_value >= central.objective_value)
+    (0.0, True)
     """
 
     parametrization = "sls"
@@ -401,6 +498,24 @@ class SupportMask(SLSConstraint):
     ``masks`` maps a closed-loop map name (``"x"``, ``"u"``, ``"xx"``, ...) to a
     boolean array of shape ``(rows, cols)`` (the same for every ``tau``) or
     ``(T+1, rows, cols)`` (one per ``tau``).
+
+    See Also
+    --------
+    Locality : masks from a communication graph.
+    slspy.iop.SupportMask : the IOP counterpart.
+
+    Examples
+    --------
+    A decentralized ``Phi_u`` (diagonal) is zero off the diagonal:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import SupportMask
+    >>> result = (SLS(horizon=8) + H2() + SupportMask({"u": np.eye(4, dtype=bool)})).solve(plant)
+    >>> float(np.abs(result.maps["u"][:, ~np.eye(4, dtype=bool)]).max())
+    0.0
     """
 
     parametrization = "sls"

@@ -30,6 +30,19 @@ class SLSObjective(Objective):
     algorithm whose variables it reads) unless it declares
     ``parametrization = "sls"``, as every built-in SLS module does; IOP then
     refuses it before building anything.
+
+    See Also
+    --------
+    SLSConstraint : the constraint base class.
+    slspy.iop.IOPObjective : the IOP counterpart.
+    slspy.testing.check_objective : checks a subclass's contract.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.testing import check_objective
+    >>> isinstance(slspy.sls.H2(), slspy.sls.SLSObjective), check_objective(slspy.sls.H2()) is None
+    (True, True)
     """
 
 
@@ -39,4 +52,18 @@ class SLSConstraint(SLSObjective, Constraint):
     See :class:`~slspy.synthesis.core.modules.Constraint`. A constraint that
     declares only ``support()`` keeps every solve path, including the column
     decomposition.
+
+    See Also
+    --------
+    SLSObjective : the objective base class.
+    slspy.iop.IOPConstraint : the IOP counterpart.
+    slspy.testing.check_constraint : checks a subclass's contract.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> from slspy.testing import check_constraint
+    >>> locality = slspy.sls.Locality(d=2)
+    >>> isinstance(locality, slspy.sls.SLSConstraint), check_constraint(locality) is None
+    (True, True)
     """

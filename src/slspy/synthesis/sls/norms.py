@@ -157,6 +157,28 @@ class HInf(SLSObjective):
     (:mod:`slspy.synthesis.sls.hinf_exact`, what ``method="auto"`` picks when
     they accept), ``"scs-hinf-certified"`` and ``"cvxpy-hinf-cuts"``
     (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`).
+
+    See Also
+    --------
+    slspy.sls.H2 : the energy of the closed loop.
+    L1 : the peak-to-peak gain.
+    slspy.analysis.hinf_norm : the norm of a state-space system.
+
+    Examples
+    --------
+    The optimum is the H-infinity norm of the designed FIR map, here checked on a dense frequency grid:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import HInf
+    >>> result = (SLS(horizon=6) + HInf()).solve(plant)
+    >>> G = np.concatenate([result.maps["x"], result.maps["u"]], axis=1)  # C1 Phi_x + D12 Phi_u, B1 = I
+    >>> grid = np.linspace(0, np.pi, 2001)
+    >>> peak = max(np.linalg.norm(np.tensordot(np.exp(-1j * w * np.arange(7)), G, axes=1), 2) for w in grid)
+    >>> bool(np.isclose(result.objective_value, peak, rtol=1e-6))
+    True
     """
 
     parametrization = "sls"
@@ -240,6 +262,25 @@ class L1(SLSObjective):
     peak-to-peak gain), as an epigraph over the non-zero entries of ``G``.
     ``G`` and the optional weights are as in :class:`HInf`. State and output
     feedback. ``result.info["l1_norm"]`` is the designed map's value.
+
+    See Also
+    --------
+    HInf : the worst-case energy gain.
+    slspy.fir.fir_l1_norm : the same norm of a given FIR map.
+
+    Examples
+    --------
+    The optimum is the largest absolute row sum of ``[G[0] ... G[T]]``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import L1
+    >>> result = (SLS(horizon=6) + L1()).solve(plant)
+    >>> G = np.concatenate([result.maps["x"], result.maps["u"]], axis=1)
+    >>> bool(np.isclose(result.objective_value, np.abs(G).sum(axis=(0, 2)).max(), rtol=1e-6))
+    True
     """
 
     parametrization = "sls"
@@ -289,6 +330,26 @@ class ElementwiseL1(SLSObjective):
     weight : float or array_like, default 1
         Non-negative; an array broadcasts to ``(T+1, rows, cols)`` of the
         named map (arrays need ``name``).
+
+    See Also
+    --------
+    ActuatorNorm : sparsity by actuator (rows) instead of by entry.
+    slspy.sls.Locality : structural zeros instead of penalized ones.
+
+    Examples
+    --------
+    With H2, the optimum is ``sum ||G[k]||_F^2 + w sum |Phi|`` at the designed maps:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import ElementwiseL1
+    >>> result = (SLS(horizon=6) + H2() + ElementwiseL1(weight=0.1)).solve(plant)
+    >>> x, u = result.maps["x"], result.maps["u"]
+    >>> by_hand = (x ** 2).sum() + (u ** 2).sum() + 0.1 * (abs(x).sum() + abs(u).sum())
+    >>> bool(np.isclose(result.objective_value, by_hand, rtol=1e-6))
+    True
     """
 
     parametrization = "sls"
@@ -345,6 +406,26 @@ class ActuatorNorm(SLSObjective):
     (2 by default, the group lasso; 1 or ``inf`` also allowed); ``weight`` is
     a scalar or one non-negative weight per actuator.
     ``result.info["actuator_norms"]`` holds the per-actuator norms of the design.
+
+    See Also
+    --------
+    ElementwiseL1 : entry-wise sparsity.
+    slspy.sls.rfd_actuator_selection : actuator selection by reweighting.
+
+    Examples
+    --------
+    With H2, the optimum is ``sum ||G[k]||_F^2 + w sum_i ||row_i [Phi_u[0] ... Phi_u[T]]||_2``:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import ActuatorNorm
+    >>> result = (SLS(horizon=6) + H2() + ActuatorNorm(weight=0.5)).solve(plant)
+    >>> x, u = result.maps["x"], result.maps["u"]
+    >>> rows = np.linalg.norm(u.transpose(1, 0, 2).reshape(4, -1), axis=1)
+    >>> bool(np.isclose(result.objective_value, (x ** 2).sum() + (u ** 2).sum() + 0.5 * rows.sum(), rtol=1e-6))
+    True
     """
 
     parametrization = "sls"

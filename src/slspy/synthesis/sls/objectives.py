@@ -82,6 +82,27 @@ def closed_loop_map(
 
     Returns ``(M, c, (rows, cols))`` with ``vec(G) = M v + c`` (C order over
     ``(tau, row, col)``, ``T+1`` coefficients).
+
+    See Also
+    --------
+    H2 : the objective built on it.
+    slspy.sls.SLSVariables : the ``phi`` it is called with.
+
+    Examples
+    --------
+    With the chain's ``C1 = [I; 0]``, ``D12 = [0; I]``, ``B1 = I``, ``G`` stacks ``Phi_x`` over ``Phi_u``:
+    every entry of ``G`` is one decision variable, and ``D11 = 0``.
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> from slspy.sls import SLSVariables, closed_loop_map
+    >>> full = np.ones((4, 4, 4), dtype=bool)
+    >>> phi = SLSVariables(plant, 3, {"x": full, "u": full})
+    >>> M, c, shape = closed_loop_map(phi)
+    >>> shape, M.shape, bool(np.all(abs(M).sum(axis=1) == 1)), bool(np.all(c == 0))
+    ((8, 4), (128, 128), True, True)
     """
     sys_ = phi.system
 
@@ -167,6 +188,27 @@ class H2(SLSObjective):
     state feedback, the four-block map in output feedback; with measurement
     noise, ``D21 != 0``, this is LQG). Pass ``C1, D12, B1, D21, D11`` to
     weight differently than the system's matrices.
+
+    See Also
+    --------
+    slspy.sls.HInf, slspy.sls.L1 : the other closed-loop norms.
+    slspy.iop.H2 : the same objective for the IOP.
+    closed_loop_map : the map ``G`` it sums over.
+
+    Examples
+    --------
+    The state-feedback optimum is the LQR cost ``trace(P)`` of the Riccati equation (``Q = R = I``,
+    ``B1 = I``) once the horizon is long enough:
+
+    >>> import scipy.linalg as la
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> result = (SLS(horizon=20) + H2()).solve(plant)
+    >>> P = la.solve_discrete_are(plant.A, plant.B2, np.eye(4), np.eye(4))
+    >>> bool(np.isclose(result.objective_value, np.trace(P))), result.info["path"]
+    (True, 'direct-riccati')
     """
 
     parametrization = "sls"

@@ -1,0 +1,240 @@
+"""The API reference: every exported object has a numpydoc docstring with Examples and See Also, the See Also
+entries name real objects, and every exported name has a place on the API pages (docs/_api.py writes them).
+
+The rule: every exported class and function has an ``Examples`` section (run by tests/test_doctests.py) and a
+``See Also`` section naming at least one related public object, unless it is listed in :data:`_NO_NEIGHBOUR`
+(an object with nothing to point to). Constants and the version string are exported data, not documented
+objects, and are not checked.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import os
+import re
+import sys
+
+import pytest
+
+_DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
+_spec = importlib.util.spec_from_file_location("_slspy_docs_api", os.path.join(_DOCS, "_api.py"))
+_api = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _api  # dataclasses look the module up
+_spec.loader.exec_module(_api)
+
+# Exported objects with no neighbour worth a See Also (the rule's exception): none so far.
+_NO_NEIGHBOUR: set[str] = set()
+
+# Not yet covered: objects in modules other engineers are moving or editing today (slspy.mpc, the
+# H-infinity modules, sls diagnostics/feasibility, persistence, fir.py, the sls workflow toolbox), and the
+# functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
+# set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
+_PENDING = {
+    # slspy (top level) and slspy.synthesis: the algorithms outside today's modules
+    "slspy.synthesis.SynthesisAlgorithm",
+    "slspy.synthesis.LQR",
+    "slspy.synthesis.LQG",
+    "slspy.sls.SLS",
+    "slspy.SynthesisResult",
+    # slspy.codegen.nodes: NodeProcessError is being moved to slspy.exceptions (document it there)
+    "slspy.codegen.nodes.NodeProcessError",
+    # slspy.fir (fir.py)
+    "slspy.fir.fir_array",
+    "slspy.fir.SparseFIRMap",
+    "slspy.fir.as_fir",
+    "slspy.fir.fir_product",
+    "slspy.fir.stack_taps",
+    "slspy.fir.markov_parameters",
+    "slspy.fir.fir_h2_norm",
+    "slspy.fir.fir_hinf_norm",
+    "slspy.fir.fir_l1_norm",
+    # slspy.mpc
+    "slspy.mpc.SLSMPC",
+    "slspy.mpc.MPCResult",
+    "slspy.mpc.MPCController",
+    "slspy.mpc.LinearConstraint",
+    "slspy.mpc.PolytopicDisturbance",
+    "slspy.mpc.LocallyBoundedDisturbance",
+    "slspy.mpc.EllipsoidalDisturbance",
+    "slspy.mpc.locality_masks",
+    "slspy.mpc.TerminalSet",
+    # slspy.persistence
+    "slspy.persistence.npz_path",
+    "slspy.persistence.load",
+    "slspy.persistence.file_info",
+    "slspy.persistence.write_file",
+    "slspy.persistence.read_file",
+    "slspy.persistence.register_object",
+    # slspy.sls: core building blocks, paths, robustness, diagnostics, H-infinity and the toolbox workflows
+    "slspy.sls.QuadraticForm",
+    "slspy.sls.Weighted",
+    "slspy.sls.ColumnObjective",
+    "slspy.sls.SLSVariables",
+    "slspy.sls.FIRMapVariable",
+    "slspy.sls.Scale",
+    "slspy.sls.Custom",
+    "slspy.sls.locality_patterns",
+    "slspy.sls.HorizonWarning",
+    "slspy.sls.fir_hinf_epigraph",
+    "slspy.sls.Bound",
+    "slspy.sls.NormBound",
+    "slspy.sls.ApproximateAchievability",
+    "slspy.sls.RiccatiPath",
+    "slspy.sls.ColumnsPath",
+    "slspy.sls.ConicColumnsPath",
+    "slspy.sls.smallest_feasible_locality",
+    "slspy.sls.locality_feasibility",
+    "slspy.sls.LocalityFeasibility",
+    "slspy.sls.LocalityFailure",
+    "slspy.sls.ImplementationStatistics",
+    "slspy.sls.implementation_residual",
+    "slspy.sls.internal_stability_matrix",
+    "slspy.sls.internal_stability_radius",
+    "slspy.sls.implemented_closed_loop",
+    "slspy.sls.implementation_statistics",
+    "slspy.sls.ControllerEquationError",
+    "slspy.sls.controller_equation_error",
+    "slspy.sls.refine_controller",
+    "slspy.sls.robustness_matrix",
+    "slspy.sls.scaled_bound",
+    "slspy.sls.d_step",
+    "slspy.sls.ScaledRobustnessBound",
+    "slspy.sls.PhiStep",
+    "slspy.sls.phi_step",
+    "slspy.sls.DPhiResult",
+    "slspy.sls.dphi_iteration",
+    "slspy.sls.select_actuators",
+    "slspy.sls.RFDStep",
+    "slspy.sls.RFDResult",
+    "slspy.sls.rfd_actuator_selection",
+    "slspy.sls.TwoBlendResult",
+    "slspy.sls.TwoBlendSimulation",
+    "slspy.sls.blend_covariance",
+    "slspy.sls.simulate_two_blend",
+    "slspy.sls.two_blend_sls",
+    "slspy.sls.IIRColumn",
+    "slspy.sls.LocalizedIIRResult",
+    "slspy.sls.column_iir_lqr",
+    "slspy.sls.localized_iir_h2",
+    "slspy.sls.HInfBracket",
+    "slspy.sls.hinf_bracket",
+}
+
+_SECTION = re.compile(r"^(?P<name>[A-Z][A-Za-z ]+)\n-{3,}$", re.MULTILINE)
+_ENTRIES = re.compile(r"^(?P<names>[A-Za-z_~`:.][^\n:]*?)(?:\s+:\s.*)?$")
+
+ENTRIES = sorted((e for e in _api.exported() if e.is_documentable), key=lambda e: e.qualname)
+NAMES = [e.qualname for e in ENTRIES]
+
+
+def _sections(obj) -> dict[str, str]:
+    """The numpydoc sections of ``obj``'s docstring: heading -> body (the text before the first heading is
+    ``"Summary"``)."""
+    doc = inspect.getdoc(obj) or ""
+    parts = _SECTION.split(doc)
+    sections = {"Summary": parts[0]}
+    for heading, body in zip(parts[1::2], parts[2::2]):
+        sections[heading.strip()] = body
+    return sections
+
+
+def _see_also_names(body: str) -> list[str]:
+    """The object names of a See Also body (``name : description`` and ``name1, name2`` lines, unindented)."""
+    names = []
+    for line in body.splitlines():
+        if not line or line[0].isspace():
+            continue
+        match = _ENTRIES.match(line)
+        if match:
+            for item in match.group("names").split(","):
+                item = re.sub(r"^:\w+:", "", item.strip()).strip("`").lstrip("~")
+                if item:
+                    names.append(item)
+    return names
+
+
+def _resolve(name: str, home: str) -> object:
+    """Import ``name`` (fully qualified, or relative to the module ``home``)."""
+    for candidate in (name, f"{home}.{name}", f"slspy.{name}"):
+        parts = candidate.split(".")
+        for split in range(len(parts), 0, -1):
+            try:
+                obj = importlib.import_module(".".join(parts[:split]))
+            except ImportError:
+                continue
+            try:
+                for attribute in parts[split:]:
+                    obj = getattr(obj, attribute)
+            except AttributeError:
+                break
+            return obj
+    raise LookupError(name)
+
+
+def _missing(entry) -> list[str]:
+    sections = _sections(entry.obj)
+    missing = []
+    if "Examples" not in sections or ">>>" not in sections["Examples"]:
+        missing.append("Examples")
+    if entry.qualname not in _NO_NEIGHBOUR and not _see_also_names(sections.get("See Also", "")):
+        missing.append("See Also")
+    return missing
+
+
+def test_the_exported_objects_are_found():
+    # the count the issue quotes (127 exported objects) has grown; a broken discovery would find a handful
+    assert len(ENTRIES) > 150
+    assert {"slspy.systems.LTISystem", "slspy.iop.H2", "slspy.sls.Locality", "slspy.codegen.to_c"} <= set(NAMES)
+    assert len(set(NAMES)) == len(NAMES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_exported_object_has_examples_and_see_also(name):
+    entry = ENTRIES[NAMES.index(name)]
+    if name in _PENDING:
+        pytest.skip("pending: see _PENDING")
+    assert entry.obj.__doc__, f"{name} has no docstring; write a numpydoc docstring"
+    missing = _missing(entry)
+    assert not missing, (f"the docstring of {name} has no {' and no '.join(missing)} section; add one (numpydoc), "
+                         f"or list {name} in _NO_NEIGHBOUR if it has no neighbour for See Also")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_see_also_names_real_objects(name):
+    entry = ENTRIES[NAMES.index(name)]
+    for target in _see_also_names(_sections(entry.obj).get("See Also", "")):
+        try:
+            _resolve(target, entry.home)
+        except LookupError:
+            pytest.fail(f"See Also of {name} names {target!r}, which does not import; use the full public name")
+
+
+def test_pending_names_are_still_pending():
+    known = set(NAMES)
+    assert _PENDING <= known, f"_PENDING names objects that are not exported: {sorted(_PENDING - known)}"
+    done = sorted(e.qualname for e in ENTRIES if e.qualname in _PENDING and not _missing(e))
+    assert not done, f"these have Examples and See Also now; remove them from _PENDING: {done}"
+
+
+def test_every_exported_name_is_on_an_api_page(tmp_path):
+    modules = _api.write_pages(str(tmp_path))
+    pages = {m: (tmp_path / f"{m}.rst").read_text() for m in modules}
+    assert all(f"   {m}" in (tmp_path / "index.rst").read_text() for m in modules)
+    for entry in _api.exported():
+        short = entry.qualname.rsplit(".", 1)[1]
+        assert re.search(rf"^   {re.escape(short)}$", pages[entry.home], re.MULTILINE), (
+            f"{entry.qualname} is not in the autosummary of {entry.home}'s page")
+        for other in entry.names:
+            module = other.rsplit(".", 1)[0]
+            if module != entry.home:
+                assert entry.qualname.removeprefix("slspy.") in pages[module], (
+                    f"{other} is not linked from {module}'s page")
+
+
+def test_doctests_collect_the_split_modules():
+    # the Examples are doctest-checked by tests/test_doctests.py, which walks every module of slspy
+    doctest_module = importlib.import_module("test_doctests")
+    assert {"slspy.codegen._node_plan", "slspy.systems._networks", "slspy.noise.models"} <= set(
+        doctest_module.MODULES)
