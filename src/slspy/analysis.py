@@ -53,7 +53,8 @@ def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: fl
 
     See Also
     --------
-    h2_norm, hinf_norm : norms of the loop it returns.
+    h2_norm : the H2 norm of the loop it returns.
+    hinf_norm : the H-infinity norm of the loop it returns.
     closed_loop_spectral_radius : only the stability of the loop.
 
     Examples

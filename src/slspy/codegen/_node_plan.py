@@ -336,7 +336,8 @@ class NodeRun:
 
     See Also
     --------
-    slspy.codegen.nodes.run_in_process, slspy.codegen.nodes.run_in_processes : return one.
+    slspy.codegen.nodes.run_in_process : returns one (one process).
+    slspy.codegen.nodes.run_in_processes : returns one (a process per node).
 
     Examples
     --------

@@ -53,7 +53,8 @@ class ControllerModel(ABC):
 
     See Also
     --------
-    slspy.controllers.StaticController, slspy.controllers.StateSpaceController : built-in controllers.
+    slspy.controllers.StaticController : a built-in controller, ``u = K y``.
+    slspy.controllers.StateSpaceController : a built-in controller with state.
     slspy.testing.check_controller : checks that a subclass keeps the contract.
     slspy.codegen.to_c : C code for the built-in linear controllers.
 

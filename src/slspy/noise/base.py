@@ -124,7 +124,8 @@ class NoiseModel(ABC):
 
     See Also
     --------
-    slspy.noise.GaussianNoise, slspy.noise.ImpulseNoise : built-in models.
+    slspy.noise.GaussianNoise : a built-in model.
+    slspy.noise.ImpulseNoise : the paper's disturbance.
     slspy.testing.check_noise : checks that a subclass keeps the contract.
     slspy.simulation.Simulator : calls :meth:`generate` once per run.
 

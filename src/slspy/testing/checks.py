@@ -94,7 +94,8 @@ def check_system(obj: Any, *, n_steps: int = 5) -> None:
 
     See Also
     --------
-    check_controller, check_noise : the checks of the other components.
+    check_controller : the check of a controller.
+    check_noise : the check of a noise model.
     slspy.systems.SystemModel : the contract checked.
 
     Examples
@@ -199,7 +200,8 @@ def check_controller(obj: Any, *, n_steps: int = 5) -> None:
 
     See Also
     --------
-    check_system, check_noise : the checks of the other components.
+    check_system : the check of a plant.
+    check_noise : the check of a noise model.
     slspy.controllers.ControllerModel : the contract checked.
 
     Examples
@@ -299,7 +301,8 @@ def check_noise(obj: Any, *, horizon: int = 6) -> None:
 
     See Also
     --------
-    check_system, check_controller : the checks of the other components.
+    check_system : the check of a plant.
+    check_controller : the check of a controller.
     slspy.noise.NoiseModel : the contract checked.
 
     Examples

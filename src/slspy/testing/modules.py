@@ -103,7 +103,8 @@ def check_objective(module: Any, *, system: Any = None, horizon: int = 3) -> Non
     See Also
     --------
     check_constraint : the same for constraint modules.
-    slspy.sls.SLSObjective, slspy.iop.IOPObjective : the base classes whose contract is checked.
+    slspy.sls.SLSObjective : the SLS base class whose contract is checked.
+    slspy.iop.IOPObjective : the IOP base class whose contract is checked.
 
     Examples
     --------
@@ -148,7 +149,8 @@ def check_constraint(module: Any, *, system: Any = None, horizon: int = 3) -> No
     See Also
     --------
     check_objective : the same for objective modules.
-    slspy.sls.SLSConstraint, slspy.iop.IOPConstraint : the base classes whose contract is checked.
+    slspy.sls.SLSConstraint : the SLS base class whose contract is checked.
+    slspy.iop.IOPConstraint : the IOP base class whose contract is checked.
 
     Examples
     --------

@@ -81,7 +81,8 @@ class Achievability(SLSConstraint):
 
     See Also
     --------
-    StateFeedbackAchievability, OutputFeedbackAchievability : the built-in subclasses.
+    StateFeedbackAchievability : the built-in state-feedback subclass.
+    OutputFeedbackAchievability : the built-in output-feedback subclass.
     slspy.sls.ApproximateAchievability : a relaxed variant.
 
     Examples

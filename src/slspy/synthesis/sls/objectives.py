@@ -191,7 +191,8 @@ class H2(SLSObjective):
 
     See Also
     --------
-    slspy.sls.HInf, slspy.sls.L1 : the other closed-loop norms.
+    slspy.sls.HInf : the worst-case energy gain of the same map.
+    slspy.sls.L1 : the peak-to-peak gain of the same map.
     slspy.iop.H2 : the same objective for the IOP.
     closed_loop_map : the map ``G`` it sums over.
 
