@@ -67,14 +67,7 @@ _PENDING = {
     "slspy.persistence.write_file",
     "slspy.persistence.read_file",
     "slspy.persistence.register_object",
-    # slspy.sls: core building blocks, paths, robustness, diagnostics, H-infinity and the toolbox workflows
-    "slspy.sls.QuadraticForm",
-    "slspy.sls.Weighted",
-    "slspy.sls.ColumnObjective",
-    "slspy.sls.SLSVariables",
-    "slspy.sls.FIRMapVariable",
-    "slspy.sls.Scale",
-    "slspy.sls.Custom",
+    # slspy.sls: paths, robustness, diagnostics, H-infinity and the toolbox workflows
     "slspy.sls.locality_patterns",
     "slspy.sls.HorizonWarning",
     "slspy.sls.fir_hinf_epigraph",

@@ -74,6 +74,23 @@ class ColumnObjective:
     :class:`~slspy.sls.ElementwiseL1`. Both are sums over columns of the maps
     (H2 when ``B1 B1'`` is diagonal), so the column paths solve one small
     problem per column.
+
+    See Also
+    --------
+    slspy.sls.ColumnsPath : the path that solves it column by column.
+    slspy.sls.QuadraticForm : the form of the direct (KKT) paths.
+
+    Examples
+    --------
+    ``H2`` and ``ElementwiseL1`` compose to one H2 term and one l1 term:
+
+    >>> import slspy
+    >>> from slspy.sls import H2, ColumnObjective, ElementwiseL1
+    >>> plant = slspy.systems.chain(4)
+    >>> objective = H2().compose_columns(plant, 10, ColumnObjective())
+    >>> objective = ElementwiseL1(weight=0.1).compose_columns(plant, 10, objective)
+    >>> len(objective.h2), len(objective.l1), float(objective.l1[0][2])
+    (1, 1, 0.1)
     """
 
     h2: tuple[tuple[float, dict[str, Any]], ...] = ()
@@ -177,7 +194,26 @@ class Objective(ABC):
 
 
 class Weighted(Objective):
-    """``alpha * g(Phi, 0) + h`` for a wrapped objective ``g`` (from ``alpha * module``)."""
+    """``alpha * g(Phi, 0) + h`` for a wrapped objective ``g`` (from ``alpha * module``).
+
+    See Also
+    --------
+    Scale : scales everything accumulated so far.
+    slspy.sls.SLSObjective : the modules it wraps.
+
+    Examples
+    --------
+    ``alpha * module`` builds one:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> h2 = (SLS(horizon=10) + H2()).solve(plant).objective_value
+    >>> weighted = SLS(horizon=10) + 3 * H2()
+    >>> type(weighted.modules[-1]).__name__, bool(np.isclose(weighted.solve(plant).objective_value, 3 * h2))
+    ('Weighted', True)
+    """
 
     def __init__(self, module: Objective, alpha: float) -> None:
         if not isinstance(module, Objective):
@@ -219,7 +255,26 @@ class Weighted(Objective):
 
 
 class Scale(Objective):
-    """``g(Phi, h) = alpha * h``: scales everything accumulated so far (the paper's g_mul)."""
+    """``g(Phi, h) = alpha * h``: scales everything accumulated so far (the paper's g_mul).
+
+    See Also
+    --------
+    Weighted : scales one module instead of everything before it.
+
+    Examples
+    --------
+    Scaling the accumulated objective keeps the minimizer and scales the optimum:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> h2 = (SLS(horizon=10) + H2()).solve(plant).objective_value
+    >>> from slspy.sls import Scale
+    >>> scaled = (SLS(horizon=10) + H2() + Scale(2.0)).solve(plant)
+    >>> bool(np.isclose(scaled.objective_value, 2 * h2))
+    True
+    """
 
     def __init__(self, alpha: float) -> None:
         self.alpha = as_positive_float(alpha, "alpha", allow_zero=True)
@@ -261,6 +316,29 @@ class Custom(Objective):
     scalar cvxpy expression (usually ``term + h``). Anything else (``None``, an
     array, a non-scalar) raises :class:`~slspy.InvalidValueError`. A Custom
     module is solved through cvxpy.
+
+    See Also
+    --------
+    slspy.sls.SLSObjective : subclass it for an objective with its own fast paths.
+    slspy.sls.H2 : the built-in objective the example rewrites.
+
+    Examples
+    --------
+    The chain's H2 objective written by hand (``C1 = [I; 0]``, ``D12 = [0; I]``, ``B1 = I``) has the
+    built-in optimum:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> from slspy.sls import SLS, H2
+    >>> plant = slspy.systems.chain(4)
+    >>> h2 = (SLS(horizon=10) + H2()).solve(plant).objective_value
+    >>> import cvxpy as cp
+    >>> from slspy.sls import Custom
+    >>> def energy(phi, h):
+    ...     return sum(cp.sum_squares(phi.coefficient(k, t)) for k in ("x", "u") for t in range(11)) + h
+    >>> result = (SLS(horizon=10) + Custom(energy)).solve(plant)
+    >>> bool(np.isclose(result.objective_value, h2, rtol=1e-6)), result.info["path"]
+    (True, 'cvxpy')
     """
 
     def __init__(self, function: Callable[[Any, Any], Any], *, output_feedback: bool = True) -> None:

@@ -47,6 +47,21 @@ class QuadraticForm:
     """``sum_i weight_i * ||M_i v - c_i||^2`` — an objective the direct (KKT) path can solve.
 
     ``terms`` is a list of ``(weight, M, c)`` with ``M`` sparse and ``c`` a vector.
+
+    See Also
+    --------
+    slspy.iop.GramForm : the dense form of the IOP path.
+    slspy.sls.ColumnObjective : the form of the column paths.
+
+    Examples
+    --------
+    ``2 ||M v - c||^2`` with ``M = I``, ``c = (1, 0)`` at ``v = (1, 1)``:
+
+    >>> import numpy as np
+    >>> import scipy.sparse as sp
+    >>> from slspy.sls import QuadraticForm
+    >>> QuadraticForm([(2.0, sp.csr_array(np.eye(2)), np.array([1.0, 0.0]))]).value(np.ones(2))
+    2.0
     """
 
     terms: list[tuple[float, sp.csr_array, np.ndarray]] = field(default_factory=list)

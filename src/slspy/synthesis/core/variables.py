@@ -46,6 +46,21 @@ class FIRMapVariable:
         Allowed entries; the others are structurally zero.
     offset : int
         Position of this map's first variable in the decision vector.
+
+    See Also
+    --------
+    slspy.sls.SLSVariables : the maps of one problem.
+
+    Examples
+    --------
+    ``Phi_u`` follows ``Phi_x`` in the decision vector:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> full = np.ones((4, 4, 4), dtype=bool)
+    >>> phi = slspy.sls.SLSVariables(slspy.systems.chain(4), 3, {"x": full, "u": full})
+    >>> phi["x"].offset, phi["u"].offset, phi["u"].shape, phi.n_variables
+    (0, 64, (4, 4, 4), 128)
     """
 
     name: str

@@ -19,6 +19,21 @@ class SLSVariables(FIRVariables):
 
     See :class:`~slspy.synthesis.core.variables.FIRVariables` for the
     decision vector and the operators modules build their terms with.
+
+    See Also
+    --------
+    slspy.sls.FIRMapVariable : one map inside it.
+    slspy.iop.IOPVariables : the IOP counterpart.
+    slspy.sls.closed_loop_map : builds the closed-loop map from it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import slspy
+    >>> full = np.ones((4, 4, 4), dtype=bool)
+    >>> phi = slspy.sls.SLSVariables(slspy.systems.chain(4), 3, {"x": full, "u": full})
+    >>> phi.state_feedback, phi.horizon, phi.n_variables
+    (True, 3, 128)
     """
 
     parametrization = "sls"
