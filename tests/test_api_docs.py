@@ -32,12 +32,6 @@ _NO_NEIGHBOUR: set[str] = set()
 # functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
 # set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
 _PENDING = {
-    # slspy (top level) and slspy.synthesis: the algorithms outside today's modules
-    "slspy.synthesis.SynthesisAlgorithm",
-    "slspy.synthesis.LQR",
-    "slspy.synthesis.LQG",
-    "slspy.sls.SLS",
-    "slspy.SynthesisResult",
     # slspy.codegen.nodes: NodeProcessError is being moved to slspy.exceptions (document it there)
     "slspy.codegen.nodes.NodeProcessError",
     # slspy.fir (fir.py)

@@ -47,6 +47,31 @@ class SynthesisAlgorithm(ABC):
     Parameters of the algorithm (weights, horizons, modules) belong to the
     instance, so one algorithm class gives many configured instances, and one
     system instance can be handed to several algorithms (the paper's Fig. 1).
+
+    See Also
+    --------
+    slspy.sls.SLS : the System Level Synthesis algorithm.
+    slspy.iop.IOP : the input-output parametrization.
+    slspy.synthesis.LQR : a classical design in a few lines.
+    slspy.controllers.ControllerModel : what ``design`` returns.
+
+    Examples
+    --------
+    The smallest algorithm overrides ``design`` only; the framework checks the system first:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> class ZeroGain(slspy.SynthesisAlgorithm):
+    ...     def design(self, system):
+    ...         return slspy.StaticController(np.zeros((system.n_inputs, system.n_outputs)))
+    >>> controller = ZeroGain().synthesize(slspy.systems.chain(3))
+    >>> controller.output(np.ones(3)).tolist()
+    [0.0, 0.0, 0.0]
+    >>> try:
+    ...     ZeroGain().synthesize("not a system")
+    ... except slspy.SLSpyError as error:
+    ...     print(error)
+    system must be a SystemModel; got str.
     """
 
     def synthesize(self, system: SystemModel) -> ControllerModel:

@@ -200,6 +200,12 @@ class LQR(SynthesisAlgorithm):
     Q, R, N : array_like, optional
         State, input and cross weights, ``(n_x, n_x)``, ``(n_u, n_u)``, ``(n_x, n_u)``.
 
+    See Also
+    --------
+    LQG : the output-feedback counterpart.
+    slspy.sls.SLS : the same optimum with FIR maps, and constraints on them.
+    slspy.analysis.h2_norm : the cost of the realized loop.
+
     Examples
     --------
     >>> import slspy
@@ -318,6 +324,11 @@ class LQG(SynthesisAlgorithm):
     W, V, S : array_like, optional
         Process, measurement and cross noise covariances, ``(n_x, n_x)``,
         ``(n_y, n_y)``, ``(n_x, n_y)``.
+
+    See Also
+    --------
+    LQR : the state-feedback counterpart.
+    slspy.sls.OutputFeedbackAchievability : the SLS output-feedback design.
 
     Examples
     --------

@@ -93,6 +93,11 @@ class SynthesisResult:
         solutions and gains of :class:`~slspy.LQR` (``"P"``, ``"K"``) and
         :class:`~slspy.LQG` (``"P"``, ``"Sigma"``, ``"F"``, ``"F0"``, ``"L"``).
 
+    See Also
+    --------
+    slspy.sls.SLS : its ``solve`` returns one.
+    slspy.persistence.load : reads a saved result back.
+
     Examples
     --------
     >>> import slspy

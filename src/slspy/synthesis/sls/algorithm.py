@@ -111,6 +111,13 @@ class SLS(ModularAlgorithm):
         seconds), the solve is refused with :class:`~slspy.ResourceLimitError`
         before it starts; ``None`` lifts the limit.
 
+    See Also
+    --------
+    slspy.sls.H2 : the usual objective.
+    slspy.sls.Locality : the usual constraint.
+    slspy.iop.IOP : the input-output parametrization.
+    slspy.synthesis.LQR : the classical design SLS reproduces without constraints.
+
     Notes
     -----
     Hooks for subclasses: :meth:`initial_masks`, :meth:`default_modules`,
