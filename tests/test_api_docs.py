@@ -127,6 +127,15 @@ def _sections(obj) -> dict[str, str]:
     return sections
 
 
+# numpydoc's sections, in numpydoc's order (Attributes and Methods of a class follow Parameters)
+_NUMPYDOC_ORDER = ("Parameters", "Attributes", "Methods", "Returns", "Yields", "Receives", "Other Parameters", "Raises",
+                   "Warns", "Warnings", "See Also", "Notes", "References", "Examples")
+
+
+def _headings(obj) -> list[str]:
+    return [h.strip() for h in _SECTION.findall(inspect.getdoc(obj) or "")]
+
+
 def _see_also_names(body: str) -> list[str]:
     """The object names of a See Also body (``name : description`` and ``name1, name2`` lines, unindented)."""
     names = []
@@ -196,6 +205,16 @@ def test_see_also_names_real_objects(name):
             _resolve(target, entry.home)
         except LookupError:
             pytest.fail(f"See Also of {name} names {target!r}, which does not import; use the full public name")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_docstring_sections_are_numpydoc_in_order(name):
+    headings = _headings(ENTRIES[NAMES.index(name)].obj)
+    unknown = [h for h in headings if h not in _NUMPYDOC_ORDER]
+    assert not unknown, f"{name}: {unknown} are not numpydoc sections (one of {_NUMPYDOC_ORDER})"
+    assert len(set(headings)) == len(headings), f"{name}: a section appears twice: {headings}"
+    ranks = [_NUMPYDOC_ORDER.index(h) for h in headings]
+    assert ranks == sorted(ranks), f"{name}: sections {headings} are not in numpydoc's order {_NUMPYDOC_ORDER}"
 
 
 def test_pending_names_are_still_pending():
