@@ -8,19 +8,14 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from slspy._validation import readonly
 
-if TYPE_CHECKING:
-    pass
-
-
 #: The signals the nodes exchange: state feedback's disturbance estimate; output feedback's measurement and state.
 SIGNALS = ("delta", "y", "beta")
-
 
 
 # -- the plan -----------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import numpy as np
 
 from slspy._io import atomic_write, check_output_path
 from slspy._validation import as_positive_float
+from slspy.codegen._node_plan import SIGNALS, CommunicationPlan
 from slspy.exceptions import (
     InvalidTypeError,
     InvalidValueError,
@@ -17,7 +18,6 @@ from slspy.exceptions import (
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
-from slspy.codegen._node_plan import SIGNALS, CommunicationPlan
 
 # -- figure --------------------------------------------------------------------------------------
 

@@ -4,11 +4,12 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from slspy.codegen._node_plan import SIGNALS, CommunicationPlan, DistributedController, Message, NodeController
 from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
 from slspy.exceptions import (
     DimensionError,
@@ -19,10 +20,6 @@ from slspy.exceptions import (
 from slspy.fir import SparseFIRMap
 from slspy.synthesis.sls.constraints import Locality
 from slspy.systems.lti import LTISystem
-
-if TYPE_CHECKING:
-    pass
-from slspy.codegen._node_plan import SIGNALS, CommunicationPlan, DistributedController, Message, NodeController
 
 # -- split ---------------------------------------------------------------------------------------
 
