@@ -121,6 +121,27 @@ class NoiseModel(ABC):
     naming the model and the step). Randomness comes only from an ``rng`` the
     model owns, restored on every call, so the same seed gives the same
     realization every time.
+
+    See Also
+    --------
+    slspy.noise.GaussianNoise : a built-in model.
+    slspy.noise.ImpulseNoise : the paper's disturbance.
+    slspy.testing.check_noise : checks that a subclass keeps the contract.
+    slspy.simulation.Simulator : calls :meth:`generate` once per run.
+
+    Examples
+    --------
+    A model of your own overrides ``_generate`` only:
+
+    >>> import numpy as np
+    >>> import slspy
+    >>> class Ramp(slspy.NoiseModel):
+    ...     def __init__(self):
+    ...         self.n_w = 1
+    ...     def _generate(self, horizon):
+    ...         return np.arange(horizon, dtype=float)[:, None]
+    >>> Ramp().generate(4).ravel().tolist()
+    [0.0, 1.0, 2.0, 3.0]
     """
 
     n_w: int
@@ -151,7 +172,20 @@ class NoiseModel(ABC):
 
 
 class SumNoise(NoiseModel):
-    """The sum of noise models of one dimension (also ``a + b``)."""
+    """The sum of noise models of one dimension (also ``a + b``).
+
+    See Also
+    --------
+    slspy.noise.ConcatenatedNoise : stacks models instead of adding them.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> a = slspy.noise.FixedNoise([[1.0], [2.0]])
+    >>> b = slspy.noise.ImpulseNoise(n_w=1, index=0, magnitude=5.0)
+    >>> (a + b).generate(2).tolist()
+    [[6.0], [2.0]]
+    """
 
     def __init__(self, *models: NoiseModel) -> None:
         if not models or not all(isinstance(m, NoiseModel) for m in models):

@@ -103,6 +103,12 @@ def check_objective(module: Any, *, system: Any = None, horizon: int = 3) -> Non
     - when it declares ``compose_columns``, that returns a
       :class:`~slspy.synthesis.core.modules.ColumnObjective` keeping ``h``'s terms.
 
+    See Also
+    --------
+    check_constraint : the same for constraint modules.
+    slspy.sls.SLSObjective : the SLS base class whose contract is checked.
+    slspy.iop.IOPObjective : the IOP base class whose contract is checked.
+
     Examples
     --------
     >>> from slspy.testing import check_objective
@@ -142,6 +148,12 @@ def check_constraint(module: Any, *, system: Any = None, horizon: int = 3) -> No
       describe the same set (a point solving ``E v = e`` satisfies
       ``constraints``, a point off it does not);
     - its ``compose`` keeps ``h`` (a constraint that adds a penalty must add it).
+
+    See Also
+    --------
+    check_objective : the same for objective modules.
+    slspy.sls.SLSConstraint : the SLS base class whose contract is checked.
+    slspy.iop.IOPConstraint : the IOP base class whose contract is checked.
 
     Examples
     --------
