@@ -32,8 +32,6 @@ _NO_NEIGHBOUR: set[str] = set()
 # functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
 # set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
 _PENDING = {
-    # slspy.codegen.nodes: NodeProcessError is being moved to slspy.exceptions (document it there)
-    "slspy.codegen.nodes.NodeProcessError",
     # slspy.fir (fir.py)
     "slspy.fir.fir_array",
     "slspy.fir.SparseFIRMap",
@@ -63,7 +61,6 @@ _PENDING = {
     "slspy.persistence.register_object",
     # slspy.sls: paths, robustness, diagnostics, H-infinity and the toolbox workflows
     "slspy.sls.locality_patterns",
-    "slspy.sls.HorizonWarning",
     "slspy.sls.fir_hinf_epigraph",
     "slspy.sls.Bound",
     "slspy.sls.NormBound",

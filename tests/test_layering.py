@@ -316,7 +316,6 @@ def test_the_known_violations_are_still_there(graph):
 #: each file should import the class from slspy.exceptions instead (one line), then the lead empties this.
 _KNOWN_STRAY_EXCEPTIONS = {
     ("slspy.synthesis.sls.constraints", "LocalityWarning"),  # `from slspy.exceptions import LocalityWarning`
-    ("slspy.codegen.nodes", "NodeProcessError"),  # `from slspy.exceptions import NodeProcessError`
 }
 
 

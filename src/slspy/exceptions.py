@@ -256,6 +256,16 @@ class NodeProcessError(SLSpyError, RuntimeError):
     """A node process failed, stopped answering or could not be started (the message names the node and step).
 
     Raised by the distributed controllers of :mod:`slspy.codegen.nodes`.
+
+    See Also
+    --------
+    slspy.codegen.nodes.run_in_processes : runs one OS process per node and raises this when one fails.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.exceptions.NodeProcessError, RuntimeError)
+    True
     """
 
 
@@ -366,6 +376,16 @@ class HorizonWarning(TruncationWarning):
     """The FIR horizon costs much more than the infinite-horizon optimum (``result.info["baseline_ratio"]``).
 
     Issued by :class:`~slspy.synthesis.sls.SLS` (see :mod:`slspy.synthesis.sls.baseline`).
+
+    See Also
+    --------
+    slspy.exceptions.TruncationWarning : its parent, for FIR truncation in general.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.exceptions.HorizonWarning, slspy.exceptions.TruncationWarning)
+    True
     """
 
 
@@ -430,4 +450,14 @@ class LocalityWarning(DegenerateProblemWarning):
     """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant.
 
     Its graph is (nearly) complete, so the localized design is the centralized one at a higher cost.
+
+    See Also
+    --------
+    slspy.sls.Locality : the constraint that issues it.
+
+    Examples
+    --------
+    >>> import slspy
+    >>> issubclass(slspy.exceptions.LocalityWarning, slspy.exceptions.DegenerateProblemWarning)
+    True
     """

@@ -86,7 +86,7 @@ from slspy.exceptions import (
     DimensionError,
     InvalidTypeError,
     InvalidValueError,
-    SLSpyError,
+    NodeProcessError,
 )
 
 __all__ = [
@@ -104,10 +104,6 @@ __all__ = [
 
 # The model (Message ... NodeRun, and SIGNALS, kept here as nodes.SIGNALS), split() and plot_plan() live in
 # _node_plan, _node_split and _node_plot; the runners are here, next to NodeProcessError, which they raise.
-
-
-class NodeProcessError(SLSpyError, RuntimeError):
-    """A node process failed, stopped answering or could not be started (the message names the node and step)."""
 
 
 # -- runners -------------------------------------------------------------------------------------
