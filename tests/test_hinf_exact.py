@@ -13,8 +13,8 @@ from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedEr
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import SLS, HInf, Locality
-from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
-from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath, scalar_mode_map, solve_fir_hinf_lmi
+from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
+from slspy.synthesis.sls.hinf import HInfDualBarrierPath, HInfModalPath, scalar_mode_map, solve_fir_hinf_lmi
 
 MODAL, BARRIER, PD = "hinf-modal", "hinf-dual-barrier", "hinf-primal-dual"
 LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel
@@ -289,15 +289,15 @@ def test_barrier_derivatives_match_brute_force_and_finite_differences(shape, gat
     and D by finite differences."""
     import scipy.sparse as sp
 
-    from slspy.synthesis.sls import hinf_exact
+    from slspy.synthesis.sls.hinf import barrier
 
-    monkeypatch.setattr(hinf_exact, "_CHUNK_BYTES", 1.0)  # one lag per chunk: every chunk pairing is exercised
+    monkeypatch.setattr(barrier, "_CHUNK_BYTES", 1.0)  # one lag per chunk: every chunk pairing is exercised
     if not gathers:
-        monkeypatch.setattr(hinf_exact, "_GATHER_ENTRIES", 0)
+        monkeypatch.setattr(barrier, "_GATHER_ENTRIES", 0)
     rng = np.random.default_rng(3)
     taps, rows, cols = shape
     J = sp.csr_array(rng.standard_normal((taps * rows * cols, 6)) * (rng.random((taps * rows * cols, 6)) < 0.5))
-    dual = hinf_exact._DualBarrier(J, rng.standard_normal(taps * rows * cols), shape)
+    dual = barrier.DualBarrier(J, rng.standard_normal(taps * rows * cols), shape)
     basis = _toeplitz_basis(dual)
     M = rng.standard_normal((dual.K, dual.K))
     Y = M @ M.T + dual.K * np.eye(dual.K)
@@ -327,7 +327,7 @@ def test_modal_memory_model_covers_clarabel_measured_peak():
     if not os.path.exists("/proc/self/clear_refs"):
         pytest.skip("needs Linux's resettable peak RSS (/proc/self/clear_refs)")
     code = (
-        "from slspy.synthesis.sls.hinf_exact import scalar_mode_map, solve_fir_hinf_lmi\n"
+        "from slspy.synthesis.sls.hinf import scalar_mode_map, solve_fir_hinf_lmi\n"
         "def kib(key):\n"
         "    for line in open('/proc/self/status'):\n"
         "        if line.startswith(key):\n"
@@ -376,7 +376,7 @@ def test_a_huge_hinf_horizon_is_refused_at_once_naming_the_limits():
 
 def test_mirror_symmetry_of_the_chain_and_its_absence():
     """The chain's reversal maps z = (x, u) block-wise; a non-symmetric A or B1 has none."""
-    from slspy.synthesis.sls.hinf_exact import mirror_symmetry
+    from slspy.synthesis.sls.hinf.mirror import mirror_symmetry
 
     plant = slspy.systems.chain(n=5)
     d = plant.dense

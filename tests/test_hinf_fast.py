@@ -10,7 +10,8 @@ from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedErro
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import H2, SLS, HInf, Locality
-from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath, fir_hinf_peaks
+from slspy.synthesis.sls.hinf.cutting import HInfCuttingPlanePath
+from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
 
 CUTS = "cvxpy-hinf-cuts"
 LMI = CvxpyPath()  # the plain bounded-real LMI (method="cvxpy" names the family, which holds the other paths too)
@@ -225,7 +226,7 @@ def test_output_feedback_agrees_with_the_lmi():
 
 # -- the reduced LMI with a duality certificate ("scs-hinf-certified") --------------------------
 
-from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath, affine_null_space, toeplitz_dual_bound  # noqa: E402
+from slspy.synthesis.sls.hinf import HInfCertifiedPath, affine_null_space, toeplitz_dual_bound  # noqa: E402
 
 CERT = "scs-hinf-certified"
 

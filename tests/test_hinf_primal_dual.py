@@ -12,7 +12,7 @@ import slspy
 from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedError
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.sls import SLS, HInf, Locality
-from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
+from slspy.synthesis.sls.hinf.primal_dual import HInfPrimalDualPath
 
 PD, BARRIER = "hinf-primal-dual", "hinf-dual-barrier"
 
@@ -132,8 +132,10 @@ def test_zero_taps_are_trimmed_without_changing_the_norm():
     """A delay leaves the H-infinity norm unchanged: the blocks drop the zero taps, the exact norm is the same."""
     import scipy.sparse as sp
 
-    from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
-    from slspy.synthesis.sls.hinf_exact import _DualBarrier, _Reduced, _trim_taps
+    from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
+    from slspy.synthesis.sls.hinf.barrier import DualBarrier as _DualBarrier
+    from slspy.synthesis.sls.hinf.barrier import ReducedBarrier as _Reduced
+    from slspy.synthesis.sls.hinf.reduction import trim_taps as _trim_taps
 
     rng = np.random.default_rng(7)
     taps, rows, cols = 7, 3, 2

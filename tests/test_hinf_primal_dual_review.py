@@ -16,7 +16,7 @@ from slspy.exceptions import InfeasibleError, NotSupportedError
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import SLS, HInf, Locality, LocalityWarning, SupportMask
-from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
+from slspy.synthesis.sls.hinf.primal_dual import HInfPrimalDualPath
 
 PD, BARRIER = "hinf-primal-dual", "hinf-dual-barrier"
 LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel

@@ -15,7 +15,7 @@ from slspy.exceptions import InfeasibleError, InvalidTypeError, InvalidValueErro
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import SLS, HInf, Locality
-from slspy.synthesis.sls.hinf_bracket import HInfBracket, hinf_bracket
+from slspy.synthesis.sls.hinf.bracket import HInfBracket, hinf_bracket
 
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 

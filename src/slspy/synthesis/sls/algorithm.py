@@ -25,10 +25,11 @@ from slspy.synthesis.sls.constraints import (
     OutputFeedbackAchievability,
     StateFeedbackAchievability,
 )
-from slspy.synthesis.sls.hinf_cutting import HInfCuttingPlanePath
-from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, HInfModalPath
-from slspy.synthesis.sls.hinf_fast import HInfCertifiedPath
-from slspy.synthesis.sls.hinf_primal_dual import HInfPrimalDualPath
+from slspy.synthesis.sls.hinf.cutting import HInfCuttingPlanePath
+from slspy.synthesis.sls.hinf.dual_barrier import HInfDualBarrierPath
+from slspy.synthesis.sls.hinf.fast import HInfCertifiedPath
+from slspy.synthesis.sls.hinf.modal import HInfModalPath
+from slspy.synthesis.sls.hinf.primal_dual import HInfPrimalDualPath
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.objectives import blind_objective_reason

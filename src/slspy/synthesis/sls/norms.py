@@ -154,9 +154,9 @@ class HInf(SLSObjective):
     Solve paths: ``"cvxpy"`` (the exact LMI above) and, when this is the only
     objective (found through :meth:`sampled_map`), the certified paths
     ``"hinf-modal"`` and ``"hinf-dual-barrier"``
-    (:mod:`slspy.synthesis.sls.hinf_exact`, what ``method="auto"`` picks when
+    (:mod:`slspy.synthesis.sls.hinf`, what ``method="auto"`` picks when
     they accept), ``"scs-hinf-certified"`` and ``"cvxpy-hinf-cuts"``
-    (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`).
+    (:class:`~slspy.synthesis.sls.hinf.cutting.HInfCuttingPlanePath`).
     """
 
     parametrization = "sls"
@@ -170,7 +170,7 @@ class HInf(SLSObjective):
         """``(M, c, (rows, cols))`` with ``vec(G) = M v + c``: the map whose norm :meth:`compose` bounds.
 
         Declaring it is the capability the frequency-sampled cutting-plane
-        path (:class:`~slspy.synthesis.sls.hinf_cutting.HInfCuttingPlanePath`)
+        path (:class:`~slspy.synthesis.sls.hinf.cutting.HInfCuttingPlanePath`)
         looks for; a subclass that overrides :meth:`compose` must declare it
         again to keep that path.
         """
@@ -192,9 +192,9 @@ class HInf(SLSObjective):
 
     def map_shape(self, problem: Any) -> tuple[int, int, int]:
         """``(T + 1, rows, cols)`` of the map whose norm this objective bounds, from declared sizes only."""
-        from slspy.synthesis.sls.hinf_cutting import _map_size
+        from slspy.synthesis.sls.hinf.reduction import map_size
 
-        rows, cols = _map_size(self, problem.system)
+        rows, cols = map_size(self, problem.system)
         return problem.horizon + 1, rows, cols
 
     def conic_cost(self, problem: Any) -> tuple[float, float]:

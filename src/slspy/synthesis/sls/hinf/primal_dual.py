@@ -1,6 +1,6 @@
 r"""Exact H-infinity synthesis by a primal-dual interior-point method on the Toeplitz dual: ``"hinf-primal-dual"``.
 
-The problem is the one :class:`~slspy.synthesis.sls.hinf_exact.HInfDualBarrierPath`
+The problem is the one :class:`~slspy.synthesis.sls.hinf.dual_barrier.HInfDualBarrierPath`
 solves (a single :class:`~slspy.sls.HInf` objective, any linear equalities such
 as locality), written as the pair
 
@@ -44,7 +44,7 @@ on the same factorization; one step length for all variables,
 ``step_fraction`` of the way to the boundary of either cone.
 
 **Stopping rule and certificate.** The upper bound is the exact norm
-(:func:`~slspy.synthesis.sls.hinf_cutting.fir_hinf_peaks`) of the map of the
+(:func:`~slspy.synthesis.sls.hinf.peaks.fir_hinf_peaks`) of the map of the
 current ``y``, computed once :math:`\sqrt{\lambda}` is within the tolerance of the lower
 bound :math:`\sqrt{d(\theta)}`; the path returns when
 ``upper - lower <= tol * max(floor, lower)``, so the returned value is the exact norm of the
@@ -74,8 +74,10 @@ import numpy as np
 from slspy._validation import as_count, as_flag
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.sls.hinf_cutting import _hinf_term, _map_size
-from slspy.synthesis.sls.hinf_exact import HInfDualBarrierPath, _barrier_bytes, _fraction, _mirror_basis
+from slspy.synthesis.sls.hinf.barrier import barrier_bytes
+from slspy.synthesis.sls.hinf.dual_barrier import HInfDualBarrierPath
+from slspy.synthesis.sls.hinf.mirror import mirror_basis
+from slspy.synthesis.sls.hinf.reduction import as_fraction, hinf_term, map_size
 
 __all__ = ["HInfPrimalDualPath"]
 
@@ -127,7 +129,7 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
     def __init__(self, *, tol: float = 1e-6, max_iterations: int = 60, step_fraction: float = 0.95,
                  max_parameters: int = 6000, symmetry: bool = True) -> None:
         self.symmetry = as_flag(symmetry, "symmetry")
-        self.tol, self.step_fraction = _fraction(tol, "tol"), _fraction(step_fraction, "step_fraction")
+        self.tol, self.step_fraction = as_fraction(tol, "tol"), as_fraction(step_fraction, "step_fraction")
         self.max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
         self.max_parameters = as_count(max_parameters, "max_parameters", minimum=1)
 
@@ -137,12 +139,12 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
         rows = [r]
         # the two mirror halves, when the plant has the symmetry (checked on the plant's matrices, small ones only)
         if self.symmetry and s <= 200:
-            found = self._plant_mirror(problem, _hinf_term(problem)[0])  # type: ignore[index]
+            found = self._plant_mirror(problem, hinf_term(problem)[0])  # type: ignore[index]
             if found is not None:
                 pz, pw = found
-                rows_, cols_ = _map_size(_hinf_term(problem)[0], problem.system)  # type: ignore[index]
+                rows_, cols_ = map_size(hinf_term(problem)[0], problem.system)  # type: ignore[index]
                 side, other = (pw, pz) if cols_ <= rows_ else (pz, pw)
-                plus, plus_other = int(_mirror_basis(side)[1]), int(_mirror_basis(other)[1])
+                plus, plus_other = int(mirror_basis(side)[1]), int(mirror_basis(other)[1])
                 sides, rows = [plus, s - plus], [plus_other, r - plus_other]
         T = problem.horizon
         m = float(sum(b * (b + 1) / 2 + T * b * b for b in sides if b))
@@ -163,7 +165,7 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
         memory = problem.algorithm.mask_bytes(problem) + 8.0 * 3.0 * m * m + 8.0 * 2.0 * r * taps * s * p
         for b, rb in zip(sides, rows):
             mb = b * (b + 1) / 2 + T * b * b
-            memory += _barrier_bytes(taps, rb, b, int(pb)) - 8.0 * 3.0 * mb * mb + 8.0 * 14 * (taps * b)**2
+            memory += barrier_bytes(taps, rb, b, int(pb)) - 8.0 * 3.0 * mb * mb + 8.0 * 14 * (taps * b)**2
         return Cost(seconds=seconds, memory=memory)
 
     def _solve(self, problem: SynthesisProblem) -> Solution:
