@@ -51,7 +51,10 @@ def test_plan_is_a_sequence_of_dicts_that_prints_as_a_table_and_names_what_auto_
     plan = alg.plan(plant)
     assert isinstance(plan, SolvePlan) and isinstance(plan, tuple)
     assert [row["path"] for row in plan] == [p.name for p in SLS.solve_paths()]
-    assert all(set(row) == {"path", "accepted", "reason", "seconds", "memory", "fits", "in_time"} for row in plan)
+    assert all(set(row) == {"path", "accepted", "reason", "seconds", "memory", "fits", "in_time", "rank"}
+               for row in plan)
+    ranks = sorted(row["rank"] for row in plan if row["accepted"])
+    assert ranks == list(range(len(ranks))) and all(row["rank"] is None for row in plan if not row["accepted"])
     ran = alg.solve(plant).info["path"]
     assert plan.chosen == ran == "direct-columns"
     text = repr(plan)
@@ -79,3 +82,84 @@ def test_an_executor_the_answering_path_does_not_use_is_listed():
     assert alg.unused_settings("direct", path=RiccatiPath()) == ["executor", "progress"]
     plain = (SLS(horizon=5) + H2()).solve(plant)
     assert plain.info["unused_settings"] == []
+
+
+class _Fixed(SolvePath):
+    """A path that accepts everything with a fixed estimate and tier, and answers with its own name."""
+
+    def __init__(self, name: str, seconds: float, rank: int) -> None:
+        self.name, self.seconds, self.rank = name, seconds, rank
+
+    def accepts(self, problem):
+        return None
+
+    def estimate(self, problem):
+        return Cost(self.seconds, 0.0)
+
+    def solve(self, problem):
+        raise slspy.synthesis.core.paths.PathDeclined(f"{self.name} tried")
+
+
+def test_auto_tries_paths_in_time_first_then_by_declared_rank_then_estimate_then_order(monkeypatch):
+    """The tier decides before the estimates (a slow path of a lower rank runs before a fast one), but a path
+    estimated over time_limit never runs before one within it."""
+    paths = (_Fixed("slow-first", 50.0, -1), _Fixed("fast", 1.0, 0), _Fixed("faster", 0.5, 0),
+             _Fixed("tie", 0.5, 0), _Fixed("over-time", 100.0, -5))
+    monkeypatch.setattr(SLS, "_paths", paths)
+    plant = slspy.systems.chain(3)
+
+    def tried(alg):
+        with pytest.raises(slspy.NotSupportedError) as info:
+            alg.solve(plant)
+        return [part.split(":")[0].strip() for part in str(info.value).split(": ", 1)[1].split(";")]
+
+    def planned(alg):
+        return [name for _, name in sorted((row["rank"], row["path"]) for row in alg.plan(plant))]
+
+    alg = SLS(horizon=3, time_limit=60.0) + H2()
+    assert tried(alg) == planned(alg) == ["slow-first", "faster", "tie", "fast", "over-time"]
+    assert alg.plan(plant).chosen == "slow-first"
+    short = SLS(horizon=3, time_limit=10.0) + H2()
+    assert tried(short) == planned(short) == ["faster", "tie", "fast", "over-time", "slow-first"]
+    assert short.plan(plant).chosen == "faster"
+
+
+def test_no_hinf_or_column_estimate_is_derived_from_another_paths_estimate(monkeypatch):
+    """Every H-infinity path and the localized conic column path estimate without asking the generic cvxpy path
+    (their order against it is their declared rank). Only the unlocalized column path asks it: it counts n
+    problems as large as the centralized one."""
+    from slspy.sls import ElementwiseL1, HInf
+    from slspy.synthesis.core.paths import CvxpyPath
+
+    def refuse(self, problem):
+        raise AssertionError("CvxpyPath.estimate was asked")
+
+    monkeypatch.setattr(CvxpyPath, "estimate", refuse)
+    plant = slspy.systems.chain(4)
+    for alg in (SLS(horizon=4) + HInf(), SLS(horizon=4) + HInf() + Locality(d=2),
+                SLS(horizon=4) + ElementwiseL1() + Locality(d=2)):
+        problem = alg.make_problem(plant)
+        for path in SLS.solve_paths():
+            if path.name != "cvxpy" and path.accepts(problem) is None:
+                assert path.estimate(problem).seconds > 0
+
+
+def test_cost_profile_reads_the_refusals_kind_not_its_wording(monkeypatch):
+    import numpy as np
+
+    from slspy.synthesis.core.paths import Refusal
+    from slspy.synthesis.sls import paths as sls_paths
+
+    base = slspy.systems.chain(4)
+    coupled = slspy.LTISystem(A=base.A, B1=np.ones((4, 4)) + np.eye(4), B2=base.B2, C1=base.C1, D12=base.D12)
+    alg = SLS(horizon=4) + H2()
+    assert alg.cost_profile(alg.make_problem(coupled)) == "state-feedback-coupled"  # B1 B1' is not diagonal
+    assert alg.cost_profile(alg.make_problem(base)) == "state-feedback"
+    monkeypatch.setattr(sls_paths, "plan_columns", lambda problem: Refusal("reworded", kind="coupled-columns"))
+    assert alg.cost_profile(alg.make_problem(base)) == "state-feedback-coupled"
+    monkeypatch.setattr(sls_paths, "plan_columns", lambda problem: "B1 B1' is not diagonal (a plain string)")
+    assert alg.cost_profile(alg.make_problem(base)) == "state-feedback"
+    reason = Refusal("text", kind="k")
+    import pickle
+
+    assert pickle.loads(pickle.dumps(reason)).kind == "k" and pickle.loads(pickle.dumps(reason)) == "text"

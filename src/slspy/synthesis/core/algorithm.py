@@ -9,6 +9,7 @@ subclasses it and provides its variables and paths through documented hooks.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import numbers
 import time
@@ -25,29 +26,21 @@ from slspy.exceptions import (
     InvalidTypeError,
     InvalidValueError,
     NotSupportedError,
-    ResourceLimitError,
-    SLSpyError,
     SolverError,
 )
 from slspy.synthesis.base import SynthesisAlgorithm
+from slspy.synthesis.core import selection
 from slspy.synthesis.core.cvxpy_backend import check_solver
+from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath, SolvePlan
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy.synthesis.core.resources import available_memory, format_bytes
+from slspy.synthesis.core.resources import available_memory
 from slspy.synthesis.result import SynthesisResult
 
 __all__ = ["ModularAlgorithm"]
 
 _FAMILIES = ("auto", "direct", "cvxpy")
-
-
-def _duration(seconds: float) -> str:
-    """``seconds`` in the largest unit that keeps it readable (``"about 3.2 h"``, ``"about 18 days"``)."""
-    for unit, size in (("years", 365.25 * 86400.0), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
-        if seconds >= 2 * size:
-            return f"about {seconds / size:.3g} {unit}"
-    return f"about {seconds:.3g} s"
 
 
 class ModularAlgorithm(SynthesisAlgorithm):
@@ -92,6 +85,11 @@ class ModularAlgorithm(SynthesisAlgorithm):
         "iop": "an IOP module (it reads Y); use it with slspy.IOP",
     }
     _paths: ClassVar[tuple[SolvePath, ...]] = ()
+    #: plants with at most this many states are post-processed (SLS: the infinite-horizon baseline's Riccati
+    #: equation) with one BLAS thread: on such small matrices OpenBLAS's threads cost more than they save, most
+    #: on a busy machine (benchmarks/overhead.py), and the work is below its threading thresholds, so the
+    #: numbers do not depend on it
+    single_thread_states: ClassVar[int] = 256
 
     def __init__(
         self,
@@ -406,23 +404,8 @@ class ModularAlgorithm(SynthesisAlgorithm):
         self.check_system(system)
         problem = self.make_problem(system)
         budget = self.memory_limit if self.memory_limit is not None else available_memory()
-        rows = []
-        for path in self._candidates():
-            reason = self.path_filter(path) or self._ask(path, "accepts", lambda p=path: p.accepts(problem))
-            if reason is not None and not isinstance(reason, str):
-                raise InvalidValueError(f"{path!r}.accepts must return None or a reason (str); got {reason!r}.")
-            cost = None if reason else self._ask(path, "estimate", lambda p=path: p.estimate(problem))
-            if cost is not None and (not isinstance(cost, Cost) or not (cost.seconds >= 0 and cost.memory >= 0)):
-                raise InvalidValueError(
-                    f"{path!r}.estimate must return a Cost with seconds, memory >= 0; got {cost!r}."
-                )
-            rows.append({"path": path.name, "accepted": reason is None, "reason": reason,
-                         "seconds": None if cost is None else cost.seconds,
-                         "memory": None if cost is None else cost.memory,
-                         "fits": None if cost is None else bool(cost.memory <= budget),
-                         "in_time": None if cost is None else bool(self.time_limit is None
-                                                                   or cost.seconds <= self.time_limit)})
-        return SolvePlan(rows)
+        found = selection.verdicts(self, problem, self._candidates())
+        return selection.plan_of(problem, found, budget, self.time_limit)
 
     def _candidates(self) -> list[SolvePath]:
         if isinstance(self.method, SolvePath):
@@ -432,16 +415,6 @@ class ModularAlgorithm(SynthesisAlgorithm):
     def expected_maps(self, system: Any) -> tuple[str, ...]:
         """The names a solution's maps must have (the decision maps by default)."""
         return tuple(self.map_shapes(system))
-
-    @staticmethod
-    def _ask(path: SolvePath, what: str, call: Any) -> Any:
-        """``call()`` for a path's hook; a non-slspy exception from a path is reported as the path's defect."""
-        try:
-            return call()
-        except (SLSpyError, PathDeclined):
-            raise
-        except Exception as exc:
-            raise SolverError(f"solve path {path.name!r}: {what} raised {type(exc).__name__}: {exc}") from exc
 
     def _check_solution(self, path: SolvePath, solution: Any, system: Any) -> None:
         if not isinstance(solution, Solution):
@@ -462,44 +435,13 @@ class ModularAlgorithm(SynthesisAlgorithm):
         t0 = time.perf_counter()
         problem = self.make_problem(system, started=t0)
         budget = self.memory_limit if self.memory_limit is not None else available_memory()
-        rejected: dict[str, str] = {}
-        too_big: dict[str, Cost] = {}
-        ranked: list[tuple[float, int, SolvePath, Cost]] = []
-        excluded: set[str] = set()  # refused by the algorithm's options, not by the path itself
-        for order, path in enumerate(self._candidates()):
-            reason = self.path_filter(path)
-            if reason is not None:
-                excluded.add(path.name)
-            else:
-                reason = self._ask(path, "accepts", lambda p=path: p.accepts(problem))
-                if reason is not None and not isinstance(reason, str):
-                    raise InvalidValueError(f"{path!r}.accepts must return None or a reason (str); got {reason!r}.")
-            if reason is not None:
-                rejected[path.name] = reason
-                continue
-            cost = self._ask(path, "estimate", lambda p=path: p.estimate(problem))
-            if not isinstance(cost, Cost) or not (cost.seconds >= 0 and cost.memory >= 0):
-                raise InvalidValueError(
-                    f"{path!r}.estimate must return a Cost with seconds, memory >= 0; got {cost!r}."
-                )
-            if cost.memory > budget:
-                too_big[path.name] = cost
-                hint = self._ask(path, "fit_hint", lambda p=path: p.fit_hint(problem, budget))
-                rejected[path.name] = (f"needs about {format_bytes(cost.memory)} of memory, "
-                                       f"{format_bytes(budget)} available" + (f" ({hint})" if hint else ""))
-                continue
-            ranked.append((cost.seconds, order, path, cost))
-        ranked.sort(key=lambda item: (item[0], item[1]))
-        if ranked and self.time_limit is not None and ranked[0][0] > self.time_limit:
-            seconds, _, fastest, _ = ranked[0]
-            raise ResourceLimitError(
-                f"the fastest solve path that applies ({fastest.name}) is estimated to take {_duration(seconds)}, "
-                f"above time_limit={self.time_limit:g} s: make the problem smaller (a shorter horizon, fewer "
-                "states, a locality constraint or a column-separable objective), or pass time_limit=None to run "
-                "it anyway."
-            )
+        found = selection.verdicts(self, problem, self._candidates())
+        ranking = selection.rank(problem, found, budget, self.time_limit)
+        selection.check_time_limit(ranking, self.time_limit)
+        rejected, ranked = ranking.rejected, ranking.ranked
         failed_answers: list[str] = []
-        for _, _, path, _ in ranked:
+        for verdict in ranked:
+            path = verdict.path
             try:
                 solution = path.solve(problem)
             except PathDeclined as exc:
@@ -520,23 +462,25 @@ class ModularAlgorithm(SynthesisAlgorithm):
                     rejected[path.name] = f"declined after trying: it returned {solution.status}, but {defect}"
                     failed_answers.append(path.name)
                     continue
-            self.postprocess(problem, solution)
+            small = getattr(problem.system, "n_states", np.inf) <= self.single_thread_states
+            with single_threaded() if small else contextlib.nullcontext():
+                self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name
             info["unused_settings"] = self.unused_settings(path.family, path=path)
             info["rejected"] = dict(rejected)
-            info["estimates"] = {p.name: c.seconds for _, _, p, c in ranked}
+            info["estimates"] = {v.path.name: v.cost.seconds for v in ranked}
             build = solution.built_at - t0
             return self._finish(system, solution.maps, status=solution.status, value=solution.value, build=build,
                                 solve_time=solution.solve_time, solver=solution.solver, info=info)
         if failed_answers:  # the paths that ran declined answers that failed their checks: never return those
-            reasons = "; ".join(f"{p.name}: {rejected[p.name]}" for _, _, p, _ in ranked)
+            reasons = "; ".join(f"{v.path.name}: {rejected[v.path.name]}" for v in ranked)
             raise SolverError(
                 f"no solve path could certify an answer ({reasons}). The problem may be (nearly) infeasible: "
                 "check it with a direct path (method='direct'), relax the constraints (a larger locality d, "
                 "faster comm_speed, a longer horizon), or rescale the plant."
             )
-        raise self._no_path_error(rejected, too_big, budget, excluded)
+        raise self._no_path_error(rejected, ranking.too_big, budget, ranking.excluded)
 
     #: an inaccurate answer (a status other than ``"optimal"``) is declined when its equations miss by more than
     #: this (row-wise relative residual, :func:`~slspy.synthesis.core.equations.equality_residual`) or its
@@ -598,27 +542,8 @@ class ModularAlgorithm(SynthesisAlgorithm):
 
     def _no_path_error(self, rejected: dict[str, str], too_big: dict[str, Cost], budget: float,
                        excluded: set[str]) -> Exception:
-        reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items() if name not in excluded)
-        chosen = isinstance(self.method, SolvePath) or self.method != "auto"
-        if too_big and chosen:
-            label = self.method.name if isinstance(self.method, SolvePath) else self.method
-            return ResourceLimitError(
-                f"method={label!r} does not fit in memory ({format_bytes(budget)} available): {reasons}. Make "
-                "the problem smaller (a shorter horizon, fewer states), let another path run (method='auto'), "
-                "or raise memory_limit= if more memory is really available."
-            )
-        if too_big:
-            reasons = "; ".join(f"{name}: {why}" for name, why in rejected.items())
-            return ResourceLimitError(
-                f"no solve path fits in memory ({format_bytes(budget)} available): {reasons}. Make the problem "
-                "smaller (a shorter horizon, fewer states), or let a column path apply (the reasons above say "
-                "why each was refused: a locality constraint, a diagonal B1 B1', only column-separable modules, "
-                "decomposition not False), or raise memory_limit= if more memory is really available."
-            )
-        if chosen:
-            label = self.method.name if isinstance(self.method, SolvePath) else self.method
-            return NotSupportedError(f"method={label!r} cannot solve this problem: {reasons}.")
-        return NotSupportedError(f"no solve path applies to this problem: {reasons}.")
+        """The error when no path could run (:func:`~slspy.synthesis.core.selection.no_path_error`)."""
+        return selection.no_path_error(self.method, rejected, too_big, budget, excluded)
 
     def _finish(self, system, maps, *, status, value, build, solve_time, solver, info) -> SynthesisResult:
         """The :class:`SynthesisResult` of a solved problem, with its time-domain controller."""

@@ -18,6 +18,7 @@ a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
 
 from __future__ import annotations
 
+import importlib
 import logging
 import os
 import threading
@@ -45,12 +46,15 @@ class _BlasLimiter:
         self._lock = threading.Lock()
         self._depth = 0
         self._limit: Any = None
-        self._controller: Any = None  # inspecting the loaded BLAS libraries is slow: once
+        self._controller: Any = None  # inspecting the loaded BLAS libraries is slow: once (see __enter__)
 
     def __enter__(self) -> _BlasLimiter:
         with self._lock:
             if self._depth == 0:
                 if self._controller is None:
+                    # scipy.linalg carries its own OpenBLAS, loaded with it: a controller made before that would
+                    # not see it and leave the Riccati and Cholesky work multi-threaded, so load it first
+                    importlib.import_module("scipy.linalg._fblas")
                     from threadpoolctl import ThreadpoolController
 
                     self._controller = ThreadpoolController()

@@ -45,8 +45,36 @@ from slspy.synthesis.core.resources import available_memory, format_bytes
 
 spla = lazy_module("scipy.sparse.linalg")
 
-__all__ = ["Cost", "Solution", "PathDeclined", "SolvePath", "SolvePlan", "CvxpyPath", "KKTPath",
+__all__ = ["Cost", "Solution", "PathDeclined", "Refusal", "SolvePath", "SolvePlan", "CvxpyPath", "KKTPath",
            "not_quadratic_reason"]
+
+
+class Refusal(str):
+    """A reason (a ``str``, what ``accepts`` returns and ``plan()`` prints) with a structured ``kind``.
+
+    Code that acts on why something was refused reads ``kind``, never the wording of the text
+    (``getattr(reason, "kind", None)`` is ``None`` for a plain string).
+
+    Examples
+    --------
+    >>> reason = Refusal("B1 B1' is not diagonal", kind="coupled-columns")
+    >>> reason.kind, reason == "B1 B1' is not diagonal"
+    ('coupled-columns', True)
+    """
+
+    kind: str
+
+    def __new__(cls, text: str, *, kind: str) -> Refusal:
+        out = super().__new__(cls, text)
+        out.kind = str(kind)
+        return out
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_refusal, (str(self), self.kind))
+
+
+def _refusal(text: str, kind: str) -> Refusal:
+    return Refusal(text, kind=kind)
 
 
 @dataclass(frozen=True)
@@ -103,6 +131,13 @@ class SolvePath(ABC):
     ``decomposed`` (solves column by column; ``decomposition=False`` excludes
     it, ``True`` requires it) and ``uses_executor`` (runs its subproblems on
     the algorithm's executor).
+
+    ``method="auto"`` tries the accepting paths in the order of :meth:`ranking`
+    (the class attribute ``rank`` unless a path overrides it for a problem),
+    then of their estimated seconds: the rank is a declared preference (an
+    exact specialized path before the generic one whatever the estimates
+    say), the estimate is the path's own prediction of its cost and is never
+    derived from another path's.
     """
 
     name: ClassVar[str] = "path"
@@ -112,6 +147,12 @@ class SolvePath(ABC):
     #: an executor or progress bar given to an algorithm whose answering path does not is listed in
     #: ``result.info["unused_settings"]``
     uses_executor: ClassVar[bool] = False
+    #: the path's tier in ``method="auto"``'s order (lower first; within a tier the estimates decide)
+    rank: ClassVar[int] = 0
+
+    def ranking(self, problem: SynthesisProblem) -> float:
+        """The tier of this path on ``problem`` (default :attr:`rank`); called only when it accepts."""
+        return self.rank
 
     @abstractmethod
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -137,9 +178,10 @@ class SolvePlan(tuple):
     """What :meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.plan` returns: one dict per path, printable.
 
     A tuple of dicts (iterate, index and filter it as before), each with
-    ``path``, ``accepted``, ``reason``, ``seconds``, ``memory``, ``fits`` and
-    ``in_time``; its ``repr`` is a table with the path ``method="auto"`` would
-    run first marked ``*`` (:attr:`chosen`).
+    ``path``, ``accepted``, ``reason``, ``seconds``, ``memory``, ``fits``,
+    ``in_time`` and ``rank`` (the position in which ``method="auto"`` would try
+    an accepting path; ``None`` for the others); its ``repr`` is a table with
+    the path ``method="auto"`` would run first marked ``*`` (:attr:`chosen`).
 
     Examples
     --------
@@ -154,11 +196,14 @@ class SolvePlan(tuple):
 
     @property
     def chosen(self) -> str | None:
-        """The path ``method="auto"`` runs first (the cheapest accepted one that fits and is in time), or ``None``."""
+        """The path ``method="auto"`` runs first (the first-ranked accepted one that fits and is in time), or ``None``.
+
+        Rows without a ``rank`` (a plan built by hand) are ordered by their estimated seconds.
+        """
         runnable = [row for row in self if row["accepted"] and row["fits"] and row["in_time"]]
         if not runnable:
             return None
-        return min(runnable, key=lambda row: row["seconds"])["path"]
+        return min(runnable, key=lambda row: (row.get("rank") is None, row.get("rank") or 0, row["seconds"]))["path"]
 
     def __repr__(self) -> str:
         chosen = self.chosen

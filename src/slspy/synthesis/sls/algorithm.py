@@ -278,7 +278,7 @@ class SLS(ModularAlgorithm):
             from slspy.synthesis.sls.paths import column_plan
 
             plan = column_plan(problem)
-            if isinstance(plan, str) and "not diagonal" in plan:
+            if getattr(plan, "kind", None) == "coupled-columns":
                 return "state-feedback-coupled"
         return profile
 

@@ -175,6 +175,13 @@ class ConicColumnsPath(_ColumnPath):
     name = "cvxpy-columns"
     family = "cvxpy"
     uses_executor = True
+    #: localized: before the centralized cvxpy path (small independent problems instead of one coupled one)
+    rank = -10
+
+    def ranking(self, problem: SynthesisProblem) -> float:
+        """Before the centralized path when the columns are localized; else in its tier, by the estimates."""
+        plan = column_plan(problem)
+        return self.rank if not isinstance(plan, str) and plan.restricted else 0
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = self._plan(problem)
@@ -187,15 +194,14 @@ class ConicColumnsPath(_ColumnPath):
     def estimate(self, problem: SynthesisProblem) -> Cost:
         plan = column_plan(problem)
         n, T = problem.system.n_states, problem.horizon
-        central = CvxpyPath().estimate(problem).seconds
         if not plan.restricted:
             # every column is the whole network: n problems as large as the centralized one
-            return Cost(n * central, self._map_bytes(problem, plan))
+            return Cost(n * CvxpyPath().estimate(problem).seconds, self._map_bytes(problem, plan))
         fx, fu = _footprint(plan, n, problem.system.n_inputs)
         per_column = 2e-3 + 2e-6 * (T * (fx + fu)) ** 1.5
         # columns with the same local data share one solve: interior columns of a regular network do
         distinct = min(n, 10.0 * np.sqrt(n))
-        return Cost(min(0.5 * central, distinct * per_column + 0.02), self._map_bytes(problem, plan))
+        return Cost(distinct * per_column + 0.02, self._map_bytes(problem, plan))
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         plan = column_plan(problem)

@@ -22,7 +22,8 @@ and a D step (minimize the bound over :math:`D` for the new :math:`M`);
 :math:`\beta` is the previous bound minus a fixed step, and the iteration
 stops when the Phi step is infeasible.
 
-* :func:`robustness_matrix`, :func:`scaled_bound`, :func:`d_step`: the numbers.
+* :func:`robustness_matrix`, :func:`scaled_bound`, :func:`d_step`: the numbers
+  (:mod:`slspy.synthesis.sls.robust_scaling`, exported here too).
 * :class:`ScaledRobustnessBound`: the Phi step's constraint, an SLS module.
 * :func:`phi_step`, :func:`dphi_iteration`: the two steps and the loop, on the SLS core.
 """
@@ -37,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_choice, as_count, as_matrix, as_positive_float, as_real, readonly
+from slspy._validation import as_count, as_matrix, as_positive_float, as_real, readonly
 from slspy.exceptions import (
     ConvergenceError,
     DimensionError,
@@ -45,13 +46,21 @@ from slspy.exceptions import (
     InfeasibleError,
     InvalidTypeError,
     InvalidValueError,
-    SolverError,
 )
 from slspy.synthesis.sls.algorithm import SLS
 from slspy.synthesis.sls.constraints import Locality
 from slspy.synthesis.sls.maps import SLSVariables
 from slspy.synthesis.sls.modules import SLSConstraint
 from slspy.synthesis.sls.objectives import H2
+from slspy.synthesis.sls.robust_scaling import (
+    ROBUSTNESS_NORMS,
+    as_norm,
+    as_scaling,
+    d_step,
+    robustness_matrix,
+    robustness_weights,
+    scaled_bound,
+)
 from slspy.systems.lti import LTISystem
 
 if TYPE_CHECKING:  # cvxpy is imported on first use
@@ -68,232 +77,6 @@ __all__ = [
     "DPhiResult",
     "dphi_iteration",
 ]
-
-#: The norms of :math:`D M D^{-1}` the D-Phi iteration knows (SLS-MATLAB's ``StabType.Nu``, ``.L1``, ``.LInf``).
-ROBUSTNESS_NORMS = ("nu", "l1", "linf")
-
-# log-scalings are kept in [-_LOG_SCALE_MAX, _LOG_SCALE_MAX]: an acyclic M has its infimum only as D degenerates
-_LOG_SCALE_MAX = 30.0
-
-
-def _as_norm(norm: Any) -> str:
-    return as_choice(norm, "norm", ROBUSTNESS_NORMS)
-
-
-def _as_taps(value: Any, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidTypeError(f"{name} must be a numeric array (taps, rows, cols); got {type(value).__name__}.") \
-            from None
-    if arr.ndim == 2:
-        arr = arr[None]
-    if arr.ndim != 3:
-        raise DimensionError(f"{name} must be an array (taps, rows, cols); got shape {arr.shape}.")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidValueError(f"{name} contains NaN or infinite entries; every tap must be finite.")
-    return arr
-
-
-def _weights(n: int, m: int, Hx: Any, Hu: Any) -> tuple[np.ndarray, np.ndarray]:
-    """``Hx`` (default I) and ``Hu`` checked: ``Hx`` is ``n x n`` (D acts on both sides of M), ``Hu`` is ``n x m``."""
-    Hx = np.eye(n) if Hx is None else np.asarray(as_matrix(Hx, "Hx"))
-    if Hx.shape != (n, n):
-        raise DimensionError(f"Hx must be n_states x n_states = {(n, n)} (D M D^-1 needs a square M); got "
-                             f"{Hx.shape}. Pass an Hx with one row per state.")
-    if Hu is None:
-        raise InvalidValueError("Hu is required (the toolbox's example uses Hu = B2: per-node self uncertainty).")
-    Hu = np.asarray(as_matrix(Hu, "Hu"))
-    if Hu.shape != (n, m):
-        raise DimensionError(f"Hu must be n_states x n_inputs = {(n, m)}; got {Hu.shape}.")
-    return Hx, Hu
-
-
-def robustness_matrix(phi_x: Any, phi_u: Any, *, Hx: Any = None, Hu: Any) -> np.ndarray:
-    r"""The robustness matrix :math:`M = \sum_\tau |H_x \Phi_x[\tau] + H_u \Phi_u[\tau]|` (entry-wise).
-
-    Parameters
-    ----------
-    phi_x, phi_u : array_like
-        The maps as ``(taps, n, n)`` and ``(taps, m, n)`` (slspy's ``result.maps["x"]``,
-        ``result.maps["u"]``; any tap indexing, the sum runs over all of them).
-    Hx : array_like, optional
-        ``n x n`` (default the identity).
-    Hu : array_like
-        ``n x m``.
-
-    Returns
-    -------
-    ndarray
-        ``(n, n)``, non-negative.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> robustness_matrix(np.array([np.eye(2), -np.eye(2)]), np.zeros((2, 1, 2)), Hu=np.ones((2, 1)))
-    array([[2., 0.],
-           [0., 2.]])
-    """
-    px, pu = _as_taps(phi_x, "phi_x"), _as_taps(phi_u, "phi_u")
-    if px.shape[1] != px.shape[2] or pu.shape[2] != px.shape[2] or pu.shape[0] != px.shape[0]:
-        raise DimensionError(f"phi_x must be (taps, n, n) and phi_u (taps, m, n) with the same taps; got {px.shape} "
-                             f"and {pu.shape}.")
-    Hx, Hu = _weights(px.shape[1], pu.shape[1], Hx, Hu)
-    return np.abs(np.einsum("ij,tjk->tik", Hx, px) + np.einsum("ij,tjk->tik", Hu, pu)).sum(axis=0)
-
-
-def _as_robustness_matrix(M: Any) -> np.ndarray:
-    M = np.asarray(as_matrix(M, "M"))
-    if M.shape[0] != M.shape[1]:
-        raise DimensionError(f"M must be square (n x n); got {M.shape}.")
-    if np.any(M < 0):
-        raise InvalidValueError("M must be entry-wise non-negative (a sum of absolute values); got negative "
-                                "entries. Build it with robustness_matrix().")
-    return M
-
-
-def _as_scaling(scaling: Any, n: int) -> np.ndarray:
-    if scaling is None:
-        return np.ones(n)
-    d = np.asarray(as_matrix(scaling, "scaling")).ravel()
-    if d.size != n:
-        raise DimensionError(f"scaling must hold the {n} diagonal entries of D; got {d.size}.")
-    if np.any(d <= 0):
-        raise InvalidValueError("scaling (the diagonal of D) must be positive; got entries <= 0.")
-    return d
-
-
-def scaled_bound(M: Any, scaling: Any = None, *, norm: str) -> float:
-    r"""The robust-stability bound :math:`\|D M D^{-1}\|` (SLS-MATLAB's ``get_bound``).
-
-    Parameters
-    ----------
-    M : array_like
-        The ``n x n`` non-negative robustness matrix (:func:`robustness_matrix`).
-    scaling : array_like, optional
-        The positive diagonal of ``D`` (default ones).
-    norm : {"nu", "l1", "linf"}
-        Largest entry, largest row sum or largest column sum.
-
-    Examples
-    --------
-    >>> scaled_bound([[1.0, 4.0], [1.0, 1.0]], [0.5, 1.0], norm="nu")
-    2.0
-    """
-    norm = _as_norm(norm)
-    M = _as_robustness_matrix(M)
-    d = _as_scaling(scaling, M.shape[0])
-    S = d[:, None] * M / d[None, :]
-    if norm == "nu":
-        return float(S.max())
-    return float(S.sum(axis=1 if norm == "l1" else 0).max())
-
-
-def _perron_vector(M: np.ndarray) -> np.ndarray:
-    """A positive right Perron vector of the non-negative ``M`` (of a slightly perturbed ``M`` if it is reducible)."""
-    n = M.shape[0]
-    top = float(M.max(initial=0.0))
-    if top == 0:
-        return np.ones(n)
-    for eps in (0.0, 1e-12, 1e-9, 1e-6):
-        values, vectors = np.linalg.eig(M + eps * top)
-        v = np.abs(np.real(vectors[:, int(np.argmax(np.real(values)))]))
-        if v.min() > 1e-12 * v.max():
-            return v / v.max()
-    return np.ones(n)  # pragma: no cover - eps = 1e-6 makes M positive, whose Perron vector is positive
-
-
-def _nu_scaling(M: np.ndarray) -> np.ndarray:
-    """``argmin_D max_ij d_i M_ij / d_j``: linear programs in ``l = log d`` (the toolbox's geometric program).
-
-    ``min eta`` subject to ``log M_ij + l_i - l_j <= eta`` for ``M_ij > 0``, ``i != j`` (the diagonal is not
-    scaled); its optimum is the largest geometric cycle mean of ``M``. The minimizer is not unique (only the
-    critical cycles are pinned), so the rest is made as small as possible too, lexicographically: the entries
-    whose multiplier is positive are tight in every optimum and are fixed at ``eta``, and the next program
-    minimizes the largest of the others, until every entry is fixed. This canonical ``D`` does not depend on
-    the LP solver's choice of vertex.
-    """
-    from scipy.optimize import linprog
-
-    n = M.shape[0]
-    top = float(M.max(initial=0.0))
-    rows, cols = np.nonzero((M > 1e-14 * top) & ~np.eye(n, dtype=bool))
-    if rows.size == 0:
-        return np.ones(n)
-    logm = np.log(M[rows, cols] / top)  # relative to the largest entry: well scaled
-    k = rows.size
-    # variables [eta, l_0 .. l_{n-1}]; row r: l_i - l_j - eta <= -log M_ij (eta dropped once the entry is fixed)
-    L = sp.csr_array((np.r_[np.ones(k), -np.ones(k)], (np.r_[np.arange(k), np.arange(k)], np.r_[rows, cols] + 1)),
-                     shape=(k, n + 1))
-    level = np.full(k, np.nan)  # the fixed value of log(d_i M_ij / d_j), once known
-    c = np.zeros(n + 1)
-    c[0] = 1.0
-    bounds = [(None, None)] + [(-_LOG_SCALE_MAX, _LOG_SCALE_MAX)] * n
-    x = np.zeros(n + 1)
-    for _ in range(k):
-        free = np.isnan(level)
-        if not free.any():
-            break
-        eta_col = sp.csr_array((-np.ones(int(free.sum())), (np.flatnonzero(free), np.zeros(int(free.sum()), int))),
-                               shape=(k, n + 1))
-        b = np.where(free, -logm, level - logm)
-        res = linprog(c, A_ub=L + eta_col, b_ub=b, bounds=bounds, method="highs")
-        if res.status != 0:  # pragma: no cover - the programs are feasible and bounded
-            raise SolverError(f"the Nu D-step linear program failed ({res.message}).")
-        x = res.x
-        critical = free & (np.abs(res.ineqlin.marginals) > 1e-9)
-        if not critical.any():  # pragma: no cover - the multipliers of the free rows sum to one
-            critical = free & (L @ x + logm >= x[0] - 1e-9)
-        level[critical] = x[0]
-    log_d = x[1:] - x[1:].mean()
-    return np.exp(log_d)
-
-
-def d_step(M: Any, *, norm: str) -> tuple[np.ndarray, float]:
-    r"""The D step: a positive diagonal ``D`` minimizing :math:`\|D M D^{-1}\|` and the bound it gives.
-
-    ``"nu"``
-        exact, by the linear program in :math:`l = \log d` of SLS-MATLAB's
-        geometric program (:math:`\min \eta` s.t. :math:`\log M_{ij} + l_i - l_j \le \eta`);
-        its optimum is the largest geometric cycle mean of ``M``.
-    ``"l1"`` / ``"linf"``
-        the Perron vector (right for ``"l1"``: :math:`D = \mathrm{diag}(v)^{-1}`, left for
-        ``"linf"``: :math:`D = \mathrm{diag}(w)`), for which every row (column) sum of
-        :math:`D M D^{-1}` is the spectral radius :math:`\rho(M)`, the infimum over ``D``.
-        A reducible ``M`` has a Perron vector with zeros; then that of
-        ``M + eps max(M) 11'`` (smallest ``eps`` in 1e-12, 1e-9, 1e-6 that makes it positive) is used,
-        and the bound is at most :math:`\rho(M) + n\,\epsilon \max M`.
-
-    Parameters
-    ----------
-    M : array_like
-        The ``n x n`` non-negative robustness matrix (:func:`robustness_matrix`).
-    norm : {"nu", "l1", "linf"}
-
-    Returns
-    -------
-    scaling : ndarray
-        The diagonal of ``D`` (positive, read-only).
-    bound : float
-        :func:`scaled_bound` of ``M`` with that ``D``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> d, bound = d_step([[0.0, 4.0], [1.0, 0.0]], norm="l1")
-    >>> round(bound, 12)  # the spectral radius
-    2.0
-    """
-    norm = _as_norm(norm)
-    M = _as_robustness_matrix(M)
-    if norm == "nu":
-        d = _nu_scaling(M)
-    elif norm == "l1":
-        d = 1.0 / _perron_vector(M)
-    else:
-        d = _perron_vector(M.T)
-    d = d / d.max()
-    return readonly(d), scaled_bound(M, d, norm=norm)
 
 
 class ScaledRobustnessBound(SLSConstraint):
@@ -336,8 +119,8 @@ class ScaledRobustnessBound(SLSConstraint):
         if Hu is None:
             raise InvalidValueError("Hu is required (the toolbox's example uses Hu = B2).")
         self.Hu = as_matrix(Hu, "Hu")
-        self.scaling = None if scaling is None else _as_scaling(scaling, np.size(scaling))
-        self.norm = _as_norm(norm)
+        self.scaling = None if scaling is None else as_scaling(scaling, np.size(scaling))
+        self.norm = as_norm(norm)
         self.bound = as_positive_float(bound, "bound")
 
     def __repr__(self) -> str:
@@ -345,8 +128,8 @@ class ScaledRobustnessBound(SLSConstraint):
 
     def _parts(self, phi: SLSVariables) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n, m = phi.system.n_states, phi.system.n_inputs
-        Hx, Hu = _weights(n, m, self.Hx, self.Hu)
-        return Hx, Hu, _as_scaling(self.scaling, n)
+        Hx, Hu = robustness_weights(n, m, self.Hx, self.Hu)
+        return Hx, Hu, as_scaling(self.scaling, n)
 
     def constraints(self, phi: SLSVariables) -> list[cp.Constraint]:
         import cvxpy as cp
@@ -463,7 +246,7 @@ def phi_step(
     """
     system = _check_system(system)
     n, m = system.n_states, system.n_inputs
-    Hx, Hu = _weights(n, m, Hx, system.dense("B2") if Hu is None else Hu)
+    Hx, Hu = robustness_weights(n, m, Hx, system.dense("B2") if Hu is None else Hu)
     C1, D12 = _cost_weights(n, m, Q_sqrt, R_sqrt)
     if not (isinstance(bound, (int, float)) and (math.isinf(bound) and bound > 0)):
         bound = as_positive_float(bound, "bound")
@@ -595,12 +378,12 @@ def dphi_iteration(
     True
     """
     system = _check_system(system)
-    norm = _as_norm(norm)
+    norm = as_norm(norm)
     beta_step = as_positive_float(beta_step, "beta_step")
     if not (isinstance(beta_stop, float) and math.isinf(beta_stop) and beta_stop < 0):
         beta_stop = as_real(beta_stop, "beta_stop")
     max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
-    Hx, Hu = _weights(system.n_states, system.n_inputs, Hx, system.dense("B2") if Hu is None else Hu)
+    Hx, Hu = robustness_weights(system.n_states, system.n_inputs, Hx, system.dense("B2") if Hu is None else Hu)
     common = dict(horizon=horizon, locality_d=locality_d, Hx=Hx, Hu=Hu, Q_sqrt=Q_sqrt, R_sqrt=R_sqrt, norm=norm,
                   solver=solver)
     costs: list[float] = []

@@ -18,6 +18,7 @@ import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, NotSupportedError
 from slspy.synthesis.core.modules import ColumnObjective, Constraint
+from slspy.synthesis.core.paths import Refusal
 from slspy.synthesis.sls.columns.lookup import csr
 from slspy.synthesis.sls.columns.tausets import as_bool
 from slspy.synthesis.sls.objectives import fitted_d11
@@ -167,7 +168,7 @@ def plan_columns(problem: Any) -> ColumnPlan | str:
             diagonal = np.diagonal(S).copy()
             off_diagonal = bool(np.any(S[~np.eye(n, dtype=bool)] != 0))
         if off_diagonal:
-            return "B1 B1' is not diagonal, so H2 is not column-separable"
+            return Refusal("B1 B1' is not diagonal, so H2 is not column-separable", kind="coupled-columns")
         scales.append(alpha * diagonal)
         grams.append((C1.T @ C1, C1.T @ D12, D12.T @ D12))
         weights.append((alpha, w))

@@ -9,10 +9,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.hinf.barrier import DualBarrier, ReducedBarrier, barrier_bytes, least_squares
-from slspy.synthesis.sls.hinf.fast import HInfCertifiedPath
 from slspy.synthesis.sls.hinf.mirror import mirror_basis, plant_mirror, symmetric_blocks
 from slspy.synthesis.sls.hinf.reduction import HInfReduction, as_fraction, hinf_term, map_size, trim_taps
 
@@ -74,6 +73,10 @@ class HInfDualBarrierPath(SolvePath):
 
     name = "hinf-dual-barrier"
     family = "direct"
+    #: before the conic paths whenever it accepts: it was faster than the plain LMI (whose fitted model ignores
+    #: the LMI's Gram matrix) and the certified SCS path (thousands of iterations) on every problem of
+    #: benchmarks/hinf.py and tests/test_hinf_exact.py; after the primal-dual path, which shares its dual
+    rank = -20
 
     #: seconds per 1e9 multiply-adds, and Newton steps (benchmarks/hinf.py, 2 shared cores)
     model = (0.12, 35)
@@ -146,11 +149,6 @@ class HInfDualBarrierPath(SolvePath):
         flops = m * m * p + p * p * m + m**3 / 3.0 + r * K * p * (K + p) + 4.0 * taps**4 * s**4
         per_gflop, steps = self.model
         seconds = 0.05 + steps * per_gflop * flops / 1e9
-        # The plain LMI's fitted model ignores its Gram matrix (it underestimates every HInf problem) and the
-        # certified SCS path needs thousands of iterations: this path was faster than both on every problem of
-        # benchmarks/hinf.py and tests/test_hinf_exact.py, so it ranks below them when it accepts.
-        others = (CvxpyPath().estimate(problem).seconds, HInfCertifiedPath().estimate(problem).seconds)
-        seconds = min(seconds, 0.8 * min(others))
         memory = barrier_bytes(taps, r, s, int(p)) + 8.0 * 2.0 * r * K * p  # and J, densified when reduced
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + memory)
 

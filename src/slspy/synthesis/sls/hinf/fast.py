@@ -56,7 +56,7 @@ import numpy as np
 
 from slspy._validation import as_count
 from slspy.exceptions import InvalidValueError
-from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.hinf.lmi import ReducedLMI
 from slspy.synthesis.sls.hinf.reduction import HInfReduction, gap_floor, hinf_term, map_size
@@ -88,6 +88,8 @@ class HInfCertifiedPath(SolvePath):
 
     name = "scs-hinf-certified"
     family = "cvxpy"
+    #: see :meth:`ranking`: before the plain LMI up to ``HInf.max_interior_point_lmi``, after it above
+    rank = -10
 
     #: ``seconds = a * L ** b`` with ``L = (T+1) s + r`` the LMI size (benchmarks/hinf.py, 2 shared cores)
     model = (2e-6, 3.0)
@@ -117,20 +119,23 @@ class HInfCertifiedPath(SolvePath):
         rows, cols = map_size(module, problem.system)
         return problem.horizon * min(rows, cols) + rows + cols
 
+    def ranking(self, problem: SynthesisProblem) -> float:
+        """Before the plain ``"cvxpy"`` LMI up to ``HInf.max_interior_point_lmi`` rows of the LMI, after it above.
+
+        The plain path solves the same LMI unreduced: on Clarabel up to that size, where this path was measured
+        faster (benchmarks/hinf.py), and on SCS at 1e-9 above it, where SCS converged in fewer iterations on the
+        unreduced LMI than here. (The plain path's fitted model counts only the map variables, not the LMI's Gram
+        matrix, so the estimates alone cannot order the two.)
+        """
+        limit = getattr(hinf_term(problem)[0], "max_interior_point_lmi", 100)
+        return self.rank if self._lmi_size(problem) <= limit else -self.rank
+
     def estimate(self, problem: SynthesisProblem) -> Cost:
         size = float(self._lmi_size(problem))
         a, b = self.model
         n = float(max(problem.n_variables_estimate, 1))
         gram = size * size / 2.0
         seconds = 0.05 + a * size**b
-        # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so
-        # it underestimates every HInf problem. It runs the same LMI unreduced: on Clarabel up to
-        # HInf.max_interior_point_lmi, where this path was measured faster (benchmarks/hinf.py), and on SCS at
-        # 1e-9 above it, where SCS converged in fewer iterations on the unreduced LMI than here: rank just
-        # below it in the first case and above it in the second.
-        plain = CvxpyPath().estimate(problem).seconds
-        limit = getattr(hinf_term(problem)[0], "max_interior_point_lmi", 100)
-        seconds = min(seconds, 0.9 * plain) if size <= limit else max(seconds, 1.1 * plain)
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + 400.0 * (gram + n)
                     + 16.0 * size * size)
 

@@ -59,7 +59,7 @@ import numpy as np
 from slspy._validation import check_numeric
 from slspy.exceptions import InvalidValueError
 from slspy.synthesis.core.equations import equality_residual
-from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
+from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls.constraints import StateFeedbackAchievability
 from slspy.synthesis.sls.hinf.certificate import toeplitz_dual_bound
@@ -131,6 +131,10 @@ class HInfModalPath(SolvePath):
 
     name = "hinf-modal"
     family = "cvxpy"
+    #: first whenever it accepts: exact, and it solves LMIs of size T + 3 only (the generic cvxpy path's fitted
+    #: model counts only the map variables, not the LMI's Gram matrix, so it underestimates every HInf problem by
+    #: orders of magnitude, benchmarks/hinf.py)
+    rank = -40
 
     #: ``seconds = a + b * N ** 3 + c * n``, ``N = (T + 3)(T + 4) / 2`` the entries of one mode's LMI (of size
     #: ``T + 3``; usually one or two modes are solved), then ``n`` modes are assembled; Clarabel keeps about
@@ -206,10 +210,6 @@ class HInfModalPath(SolvePath):
         T = problem.horizon
         entries = (T + 3.0) * (T + 4.0) / 2.0
         seconds = a + b * entries**3 + c * n
-        # The generic cvxpy path's fitted model counts only the map variables, not the LMI's Gram matrix, so it
-        # underestimates every HInf problem by orders of magnitude (benchmarks/hinf.py): rank this exact path,
-        # which solves LMIs of size T + 3 only, below it.
-        seconds = min(seconds, 0.5 * CvxpyPath().estimate(problem).seconds)
         return Cost(seconds=seconds, memory=problem.algorithm.mask_bytes(problem) + 40.0 * problem.n_entries
                     + 8.0 * n * n + 52.0 * entries * entries + 16.0 * (T + 1.0) * n * n)
 

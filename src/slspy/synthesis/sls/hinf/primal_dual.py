@@ -122,6 +122,8 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
     """
 
     name = "hinf-primal-dual"
+    #: before the dual barrier (same problems, 14 iterations against its 47 Newton steps and their line searches)
+    rank = -30
 
     #: seconds per 1e9 multiply-adds (one thread), and iterations (chains of 4 to 20 states with locality, T = 20)
     model = (0.05, 14)
@@ -157,9 +159,6 @@ class HInfPrimalDualPath(HInfDualBarrierPath):
             flops += 2.0 * taps**4 * b**4 + rb * K * K * pb + K * rb * pb * pb + 2.0 * b * pb * rb * taps * K
         per_gflop, iterations = self.model
         seconds = 0.1 + iterations * per_gflop * flops / 1e9 + 2e-9 * p**3  # and the elimination, the symmetry
-        barrier = HInfDualBarrierPath.estimate(HInfDualBarrierPath(), problem)
-        # rank this path just below the barrier, which is capped below the generic paths (see its estimate)
-        seconds = min(seconds, 0.9 * barrier.seconds)
         # memory: each block's derivatives, the whole m x m system (three copies), the iterate's K x K matrices
         # (S, W, Z^-1, the factors and the steps) and J, densified when reduced
         memory = problem.algorithm.mask_bytes(problem) + 8.0 * 3.0 * m * m + 8.0 * 2.0 * r * taps * s * p
