@@ -163,3 +163,16 @@ def test_cost_profile_reads_the_refusals_kind_not_its_wording(monkeypatch):
     import pickle
 
     assert pickle.loads(pickle.dumps(reason)).kind == "k" and pickle.loads(pickle.dumps(reason)) == "text"
+
+
+def test_every_sls_path_declares_its_rank_and_the_hinf_ranks_order_the_exact_paths_first():
+    from slspy.sls import HInf
+    from slspy.synthesis.core.paths import SolvePath
+
+    undeclared = [p.name for p in SLS.solve_paths()
+                  if not any("rank" in k.__dict__ for k in type(p).__mro__ if k is not SolvePath)]
+    assert not undeclared
+    plan = (SLS(horizon=4) + HInf()).plan(slspy.systems.chain(3))
+    order = [row["path"] for row in sorted((r for r in plan if r["accepted"]), key=lambda r: r["rank"])]
+    assert order[:4] == ["hinf-modal", "hinf-primal-dual", "hinf-dual-barrier", "scs-hinf-certified"]
+    assert set(order[4:]) == {"cvxpy", "cvxpy-hinf-cuts"}

@@ -2,9 +2,10 @@
 
 :class:`ModularAlgorithm` is what :class:`~slspy.SLS` and :class:`~slspy.IOP`
 share: objectives and constraints added with ``+=`` / ``+`` and composed in
-order, the solve workflow ``solve(system) -> SynthesisResult``, and the choice
-of a solve path (:mod:`slspy.synthesis.core.paths`). A parametrization
-subclasses it and provides its variables and paths through documented hooks.
+order, the solve workflow ``solve(system) -> SynthesisResult``, and the solve
+paths it tries (:mod:`slspy.synthesis.core.paths`), chosen by
+:mod:`slspy.synthesis.core.selection`. A parametrization subclasses it and
+provides its variables and paths through documented hooks.
 """
 
 from __future__ import annotations
@@ -415,6 +416,9 @@ class ModularAlgorithm(SynthesisAlgorithm):
     def expected_maps(self, system: Any) -> tuple[str, ...]:
         """The names a solution's maps must have (the decision maps by default)."""
         return tuple(self.map_shapes(system))
+
+    #: a path's hook called with its errors reported as the path's (:func:`~slspy.synthesis.core.selection.ask`)
+    _ask = staticmethod(selection.ask)
 
     def _check_solution(self, path: SolvePath, solution: Any, system: Any) -> None:
         if not isinstance(solution, Solution):

@@ -280,6 +280,8 @@ class CvxpyPath(SolvePath):
 
     name = "cvxpy"
     family = "cvxpy"
+    #: the generic path: tier 0, ordered against the others of its tier by the estimates
+    rank = 0
 
     #: ``seconds = overhead + a * N ** b`` (``N`` variables) per cost profile of the algorithm
     #: (:meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.cost_profile`), fitted to
@@ -447,6 +449,8 @@ class KKTPath(SolvePath):
 
     name = "direct-kkt"
     family = "direct"
+    #: tier 0: against the column paths and cvxpy by the estimates (all fitted to benchmarks/paths.py)
+    rank = 0
 
     #: ``seconds = overhead + a * N ** b`` per cost profile, fitted to benchmarks/paths.py: output feedback
     #: couples rows and columns, and SuperLU's fill grows much faster there

@@ -82,6 +82,8 @@ class RiccatiPath(_ColumnPath):
 
     name = "direct-riccati"
     family = "direct"
+    #: tier 0: against the other direct paths by the estimates (fitted to benchmarks/paths.py)
+    rank = 0
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = self._plan(problem)
@@ -124,6 +126,8 @@ class ColumnsPath(_ColumnPath):
 
     name = "direct-columns"
     family = "direct"
+    #: tier 0: against the other direct paths by the estimates (fitted to benchmarks/paths.py)
+    rank = 0
     uses_executor = True
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
@@ -229,6 +233,8 @@ class TwoSidedPath(SolvePath):
 
     name = "direct-twosided"
     family = "direct"
+    #: tier 0: against the other direct paths by the estimates
+    rank = 0
 
     #: residual of the achievability equations (relative to each equation's largest term) above which the
     #: path declines; the solver stops at a relative row residual of 1e-13
@@ -293,6 +299,8 @@ class LocalTwoSidedPath(SolvePath):
 
     name = "direct-twosided-local"
     family = "direct"
+    #: tier 0: against the other direct paths by the estimates
+    rank = 0
     decomposed = True
     uses_executor = True
     check_tolerance = 1e-9

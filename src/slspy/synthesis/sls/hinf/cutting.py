@@ -92,6 +92,8 @@ class HInfCuttingPlanePath(SolvePath):
 
     name = "cvxpy-hinf-cuts"
     family = "cvxpy"
+    #: tier 0, with the plain LMI: ordered against it by the estimates (it was slower on every measured problem)
+    rank = 0
 
     #: ``seconds = a * N ** b`` (``N`` variables), fitted on 2 shared cores to the test problems (72 and 192
     #: variables: 1-3 s and 6 s) and benchmarks/hinf.py (the 10-state chain at T = 20, 4000 variables, did not
