@@ -1,6 +1,6 @@
 """H-infinity synthesis: the exact paths against the certified reduced LMI and the plain bounded-real LMI.
 
-The exact paths (src/slspy/synthesis/sls/hinf_exact.py, hinf_primal_dual.py) are
+The exact paths (src/slspy/synthesis/sls/hinf/ (modal.py, dual_barrier.py, primal_dual.py)) are
 ``"hinf-modal"`` (modal decoupling; the chains without locality),
 ``"hinf-primal-dual"`` (a primal-dual interior-point method on the block
 Toeplitz dual) and ``"hinf-dual-barrier"`` (Newton on the barrier of that

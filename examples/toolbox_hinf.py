@@ -2,7 +2,7 @@
 
 SLS-MATLAB solves localized H-infinity state feedback (``state_fdbk_sls.m`` with ``sls_obj = 'HInf'``) by handing
 the whole FIR problem to CVX. In slspy the exact paths refuse this size (the Toeplitz dual has 24 400 parameters),
-so :func:`slspy.synthesis.sls.hinf_bracket.hinf_bracket` returns a certified bracket instead: a localized
+so :func:`slspy.synthesis.sls.hinf.bracket.hinf_bracket` returns a certified bracket instead: a localized
 controller with its exact H-infinity norm (``upper``) and a lower bound on the optimum (``lower``), stopping at a
 relative gap of 1e-3 or at the time limit, whichever comes first (``status`` says which).
 
@@ -19,7 +19,7 @@ import time
 
 import slspy
 from slspy.synthesis.sls import Locality
-from slspy.synthesis.sls.hinf_bracket import hinf_bracket
+from slspy.synthesis.sls.hinf.bracket import hinf_bracket
 
 N_STATES, HORIZON, GAP = 50, 20, 1e-3
 LOCALITY = dict(d=3, comm_speed=2, act_delay=1)

@@ -365,8 +365,8 @@ def available_memory() -> float:
     The smallest of the machine's ``MemAvailable``, what the process's memory
     cgroup still allows (a container's limit, which ``MemAvailable`` does not
     show) and the address space left under ``RLIMIT_AS`` (``ulimit -v``).
-    The one reading of free memory; :mod:`slspy.synthesis.core.resources`
-    re-exports it for the solve paths.
+    The one reading of free memory (the solve paths, the controllers and the
+    simulator all use it).
     """
     machine = float("inf")
     try:

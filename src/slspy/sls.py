@@ -25,7 +25,7 @@ _WORKFLOWS = {
     "rfd": ("select_actuators", "RFDStep", "RFDResult", "rfd_actuator_selection"),
     "two_blend": ("TwoBlendResult", "TwoBlendSimulation", "blend_covariance", "simulate_two_blend", "two_blend_sls"),
     "iir": ("IIRColumn", "LocalizedIIRResult", "column_iir_lqr", "localized_iir_h2"),
-    "hinf_bracket": ("HInfBracket", "hinf_bracket"),
+    "hinf.bracket": ("HInfBracket", "hinf_bracket"),
 }
 _MODULE_OF = {name: module for module, names in _WORKFLOWS.items() for name in names}
 

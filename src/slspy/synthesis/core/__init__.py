@@ -10,7 +10,6 @@
 :mod:`.executors`          serial / process / Dask executors for independent subproblems
 :mod:`.problem`            one solve's context (:class:`SynthesisProblem`)
 :mod:`.paths`              the solve-path contract and the generic paths (KKT, cvxpy)
-:mod:`.resources`          memory available to a solve
 :mod:`.algorithm`          :class:`ModularAlgorithm`: modules, path selection, the workflow
 =========================  ==================================================================
 """

@@ -1,6 +1,6 @@
 r"""A certified bracket on the localized H-infinity optimum: a controller, its exact norm, and a lower bound.
 
-The exact H-infinity paths (:mod:`~slspy.synthesis.sls.hinf_exact`, :mod:`~slspy.synthesis.sls.hinf_primal_dual`)
+The exact H-infinity paths (:mod:`~slspy.synthesis.sls.hinf`, :mod:`~slspy.synthesis.sls.hinf.primal_dual`)
 solve the whole semi-infinite problem; on large localized plants they are refused by size. When a relative
 gap is enough, :func:`hinf_bracket` returns two numbers instead:
 
@@ -41,6 +41,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import InvalidTypeError, InvalidValueError, SolverError
+from slspy.synthesis.sls.hinf.mirror import mirror_symmetry
+from slspy.synthesis.sls.hinf.reduction import affine_null_space
 
 __all__ = ["HInfBracket", "hinf_bracket"]
 
@@ -197,8 +199,6 @@ def _symmetric_subspace(system: Any, J: sp.csr_array, g0: np.ndarray,
     maps the affine set ``{J y + g0}`` into itself, which is checked here on the constrained maps (locality
     included) by least squares; then ``S (J y + g0) = J (R y + r) + g0`` and the fixed maps are ``R y + r = y``.
     """
-    from slspy.synthesis.sls.hinf_exact import mirror_symmetry
-    from slspy.synthesis.sls.hinf_fast import affine_null_space
 
     names = ("A", "B1", "B2", "C1", "D12")
     try:
@@ -287,7 +287,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     --------
     >>> import slspy
     >>> from slspy.synthesis.sls import Locality
-    >>> from slspy.synthesis.sls.hinf_bracket import hinf_bracket
+    >>> from slspy.synthesis.sls.hinf.bracket import hinf_bracket
     >>> b = hinf_bracket(slspy.systems.chain(n=4), horizon=4, locality=Locality(d=3, comm_speed=2, act_delay=1))
     >>> b.status, b.lower <= b.upper <= b.lower * (1 + 1e-3)
     ('bracketed', True)
@@ -296,9 +296,9 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     from slspy.exceptions import InfeasibleError
     from slspy.fir import fir_hinf_norm
     from slspy.synthesis.core.modules import Constraint
-    from slspy.synthesis.sls import SLS, HInf
-    from slspy.synthesis.sls.hinf_cutting import fir_hinf_peaks
-    from slspy.synthesis.sls.hinf_fast import affine_null_space
+    from slspy.synthesis.sls.algorithm import SLS
+    from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
+    from slspy.synthesis.sls.norms import HInf
 
     started = time.perf_counter()
     gap = _as_positive(gap, "gap", below_one=True)
