@@ -28,7 +28,7 @@ from slspy.exceptions import (
 )
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep
-from slspy.mpc.dlmpc_robust import RobustDLMPCSolver
+from slspy.mpc.dlmpc import RobustDLMPCSolver
 from slspy.noise import FixedNoise
 
 pytest.importorskip("cvxpy")

@@ -492,7 +492,8 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
                 xs.append(self.A @ xs[-1] + self.B @ us[-1])
             return Step(np.array(xs), np.array(us), -1.0, 7, 1e-6, 2e-6, "optimal", 0.0)
 
-    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc", types.SimpleNamespace(DLMPCSolver=FakeSolver))
+    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc",
+                        types.SimpleNamespace(DLMPCSolver=FakeSolver, make_dlmpc_solver=FakeSolver))
     e = EX["robust_polytopic"]
     mpc = make(e, horizon=4, method="admm", solver_options=None, admm_options={"rho": 2.0, "executor": "serial"})
     x0 = _polytopic_x0(e)
@@ -501,8 +502,8 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
     assert init["horizon"] == 4 and init["locality"] == 3 and init["rho"] == 2.0 and init["executor"] == "serial"
     assert init["state_K"].shape == (1, 8) and init["input_K"].shape == (0, 5)
     np.testing.assert_array_equal(init["state_lower"], [-3.5])
-    kind, G, lo, up = init["disturbance"]
-    assert kind == "polytopic" and G.shape == (8, 8) and np.all(up == 1.0)
+    dist = init["disturbance"]  # the set itself (one disturbance interface), no longer a tagged tuple
+    assert isinstance(dist, PolytopicDisturbance) and dist.G.shape == (8, 8) and np.all(dist.upper == 1.0)
     assert res.method == "admm" and res.iterations == 7 and res.primal_residual == 1e-6 and res.dual_residual == 2e-6
     np.testing.assert_allclose(res.u, -0.5 * np.array(e["B2"]).T @ x0)
     assert res.objective_value == pytest.approx(mpc.cost(res.x_pred, res.u_pred))  # ours, not the engine's
@@ -513,7 +514,8 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
     assert calls["warm"] == [False, True, True]  # a controller of its own: cold first step, then warm
     locally = make(EX["robust_locally_bounded"], method="admm", solver_options=None)
     locally.solve(EX["robust_locally_bounded"]["x0"])
-    assert calls["init"]["disturbance"] == ("locally_bounded", 1.0)
+    assert isinstance(calls["init"]["disturbance"], LocallyBoundedDisturbance)
+    assert calls["init"]["disturbance"].sigma == 1.0
     assert controller.n_controls == 5
 
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import numbers
 import threading
 import time
 import warnings
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -18,7 +16,6 @@ from slspy._validation import (
     as_flag,
     as_matrix,
     as_positive_float,
-    as_real_array,
     as_vector,
     check_quiet,
     check_rectangular,
@@ -33,103 +30,14 @@ from slspy.exceptions import (
     ResourceLimitError,
     SolverError,
 )
-from slspy.mpc.constraints import (
-    EllipsoidalDisturbance,
-    LocallyBoundedDisturbance,
-    PolytopicDisturbance,
-    stack_constraints,
-)
+from slspy.mpc.constraints import DisturbanceSet, stack_constraints
+from slspy.mpc.result import _CURRENT, MPCResult, _Engine
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]
 
 _METHODS = ("auto", "qp", "tube-riccati", "centralized", "admm")
 _ADMM_OPTIONS = ("rho", "adaptive_rho", "tolerance", "max_iterations", "executor", "chunk_size", "relaxation")
-
-
-@dataclass(frozen=True)
-class MPCResult:
-    """One SLS-MPC step, solved from the measured state ``x(0)``.
-
-    Attributes
-    ----------
-    u : ndarray, shape (m,)
-        The input to apply, ``u(0)``.
-    objective_value : float
-        The MPC cost of the predicted (nominal) trajectory,
-        ``sum_{k=0}^{T-1} ||Q_sqrt x(k)||^2 + sum_{k=0}^{T-2} ||R_sqrt u(k)||^2``
-        (``x(0)`` included; without the soft-constraint penalty).
-    x_pred : ndarray, shape (T, n)
-        Predicted states ``x(0), ..., x(T-1)`` (row ``k`` is ``x(k)``; ``x(0)`` is the measured state).
-    u_pred : ndarray, shape (T-1, m)
-        Predicted inputs ``u(0), ..., u(T-2)``.
-    status : str
-        ``"optimal"`` (``"optimal_inaccurate"`` when Clarabel says so; for ADMM
-        ``"max_iterations"`` when it stopped on the iteration limit).
-    iterations : int
-        Solver iterations (Clarabel's interior-point iterations, or ADMM iterations).
-    solve_time : float
-        Wall-clock seconds of this step (the first centralized step includes building the problem).
-    method : str
-        ``"centralized"`` or ``"admm"``.
-    max_slack : float
-        Largest softening of a state constraint (0 with hard constraints).
-    primal_residual, dual_residual : float or None
-        The final ADMM residuals (``None`` for the centralized solve).
-    """
-
-    u: np.ndarray
-    objective_value: float
-    x_pred: np.ndarray
-    u_pred: np.ndarray
-    status: str
-    iterations: int
-    solve_time: float
-    method: str = "centralized"
-    max_slack: float = 0.0
-    primal_residual: float | None = None
-    dual_residual: float | None = None
-
-    def __post_init__(self) -> None:
-        # a step is a solved problem: every number in it is finite, whatever its status
-        value = self.objective_value
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-            raise InvalidTypeError(f"objective_value must be a real number; got {value!r}.")
-        if not np.isfinite(float(value)):
-            raise InvalidValueError(f"objective_value must be finite; got {float(value)}. A step with a non-finite "
-                                    "cost is not a solution: raise SolverError instead of returning it.")
-        object.__setattr__(self, "objective_value", float(value))
-        for name in ("u", "x_pred", "u_pred"):
-            arr = np.array(as_real_array(getattr(self, name), name), dtype=float)
-            bad = np.flatnonzero(~np.isfinite(arr.reshape(-1)))
-            if bad.size:
-                raise InvalidValueError(f"{name} must be finite; it holds {arr.reshape(-1)[bad[0]]} at flat entries "
-                                        f"{bad[:5].tolist()}. A step with non-finite predictions is not a solution "
-                                        f"(status {self.status!r}): raise SolverError instead of returning it.")
-            arr.flags.writeable = False
-            object.__setattr__(self, name, arr)
-        if self.x_pred.ndim != 2 or self.u_pred.ndim != 2 or self.u_pred.shape[0] != self.x_pred.shape[0] - 1:
-            raise DimensionError(f"x_pred must be (T, n) and u_pred (T-1, m); got {self.x_pred.shape} and "
-                                 f"{self.u_pred.shape}.")
-        if self.u.shape != (self.u_pred.shape[1],):
-            raise DimensionError(f"u must have shape ({self.u_pred.shape[1]},); got {self.u.shape}.")
-        if not isinstance(self.status, str) or not isinstance(self.method, str):
-            raise InvalidTypeError(f"status and method must be strings; got {self.status!r} and {self.method!r}.")
-        if isinstance(self.iterations, (bool, np.bool_)) or not isinstance(self.iterations, numbers.Integral) \
-                or self.iterations < 0:
-            raise InvalidValueError(f"iterations must be an integer >= 0; got {self.iterations!r}.")
-        object.__setattr__(self, "iterations", int(self.iterations))
-        for name, optional in (("solve_time", False), ("max_slack", False), ("primal_residual", True),
-                               ("dual_residual", True)):
-            number = getattr(self, name)
-            if optional and number is None:
-                continue
-            if isinstance(number, (bool, np.bool_)) or not isinstance(number, numbers.Real):
-                raise InvalidTypeError(f"{name} must be a real number{' or None' if optional else ''}; got "
-                                       f"{number!r}.")
-            if not (np.isfinite(float(number)) and float(number) >= 0):
-                raise InvalidValueError(f"{name} must be finite and >= 0; got {float(number)}.")
-            object.__setattr__(self, name, float(number))
 
 
 def _square(value: Any, name: str, size: int) -> Any:
@@ -148,32 +56,6 @@ def _small_dense(matrix: Any) -> Any:
     return matrix
 
 
-def _no_state() -> None:
-    return None
-
-
-def _ignore_state(state: Any) -> None:
-    return None
-
-
-@dataclass
-class _Engine:
-    """A compiled solver for one user of the controller (the SLSMPC itself, or one MPCController).
-
-    ``snapshot()`` returns what the next solve starts from (ADMM's warm start; ``None`` for the centralized
-    solve, whose answer does not depend on earlier solves) and ``restore(state)`` puts it back, so that a
-    controller's ``output`` can solve without changing what the next step starts from.
-    """
-
-    solve: Any
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    warm: bool = False
-    snapshot: Any = _no_state
-    restore: Any = _ignore_state
-    stateful: bool = False  # snapshot/restore hold a warm start (False: the solve starts from its own state)
-
-
-_CURRENT = object()  # _run: start from the engine's current state
 
 
 def _terminal(terminal_set: Any, terminal_cost: Any, n: int, method: str) -> tuple[Any, float]:
@@ -330,18 +212,14 @@ class SLSMPC:
                                         else input_constraints))
         self._state_K = stack_constraints(list(self.state_constraints), n, "state_constraints")
         self._input_K = stack_constraints(list(self.input_constraints), m, "input_constraints")
-        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance,
-                                                                    EllipsoidalDisturbance)):
-            raise InvalidTypeError(f"disturbance must be None, a PolytopicDisturbance, a LocallyBoundedDisturbance or "
-                                   f"an EllipsoidalDisturbance; got {type(disturbance).__name__}.")
-        if isinstance(disturbance, EllipsoidalDisturbance) and disturbance.E.shape[0] != n:
-            raise DimensionError(f"EllipsoidalDisturbance.E has {disturbance.E.shape[0]} rows but the system has {n} "
-                                 f"states; w(t) = E e(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so E must have "
-                                 f"shape ({n}, n_e).")
-        if isinstance(disturbance, PolytopicDisturbance) and disturbance.G.shape[1] != n:
-            raise DimensionError(f"PolytopicDisturbance.G has {disturbance.G.shape[1]} columns but the system has "
-                                 f"{n} states; w(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so G must have "
-                                 f"shape (rows, {n}).")
+        if disturbance is not None and not isinstance(disturbance, DisturbanceSet):
+            raise InvalidTypeError(f"disturbance must be None or a DisturbanceSet (PolytopicDisturbance, "
+                                   f"LocallyBoundedDisturbance, EllipsoidalDisturbance); got "
+                                   f"{type(disturbance).__name__}.")
+        if disturbance is not None and disturbance.n_states not in (None, n):
+            raise DimensionError(f"{type(disturbance).__name__} is defined on {disturbance.n_states} states but the "
+                                 f"system has {n} states; w(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so its "
+                                 f"matrix must fit {n} states (G must have shape (rows, {n}), E must have shape ({n}, n_e)).")
         self.disturbance = disturbance
         self.method = as_choice(method, "method", _METHODS)
         self.soft_constraints = as_flag(soft_constraints, "soft_constraints")
@@ -414,24 +292,17 @@ class SLSMPC:
 
     def _dlmpc_engine(self) -> _Engine:
         try:
-            from slspy.mpc.dlmpc import DLMPCSolver
+            from slspy.mpc.dlmpc import make_dlmpc_solver
         except ImportError as exc:
             raise NotSupportedError(f"method='admm' needs the DLMPC engine slspy.mpc.dlmpc, which cannot be imported "
                                     f"({exc}); use method='centralized'.") from None
-        if self.disturbance is None:
-            dist = None
-        elif isinstance(self.disturbance, PolytopicDisturbance):
-            dist = ("polytopic", self.disturbance.G, self.disturbance.lower, self.disturbance.upper)
-        else:
-            dist = ("locally_bounded", self.disturbance.sigma)
         (Kx, lx, ux), (Ku, lu, uu) = (
             (_small_dense(K), lo, up) for K, lo, up in (self._state_K, self._input_K))
-        if dist is not None and dist[0] == "polytopic":
-            dist = ("polytopic", _small_dense(dist[1]), dist[2], dist[3])
         try:
-            solver = DLMPCSolver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
-                                 locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux, input_K=Ku,
-                                 input_lower=lu, input_upper=uu, disturbance=dist, **self.admm_options)
+            solver = make_dlmpc_solver(self.A, self.B2, self.Q_sqrt, self.R_sqrt, horizon=self.horizon,
+                                       locality=self.locality, state_K=Kx, state_lower=lx, state_upper=ux,
+                                       input_K=Ku, input_lower=lu, input_upper=uu, disturbance=self.disturbance,
+                                       **self.admm_options)
         except MemoryError as exc:  # the estimate let it through, but an allocation failed
             if isinstance(exc, ResourceLimitError):
                 raise
@@ -441,7 +312,9 @@ class SLSMPC:
             step = solver.solve(x, warm_start=warm)
             return dict(x_pred=np.asarray(step.x_pred, dtype=float), u_pred=np.asarray(step.u_pred, dtype=float),
                         status=str(step.status), iterations=int(step.iterations), max_slack=0.0,
-                        primal_residual=float(step.primal_residual), dual_residual=float(step.dual_residual))
+                        primal_residual=float(step.primal_residual), dual_residual=float(step.dual_residual),
+                        build_time=float(getattr(solver, "build_time", 0.0)),
+                        setup_time=float(getattr(step, "setup_time", 0.0)))
 
         snapshot, restore = getattr(solver, "warm_start_state", None), getattr(solver, "set_warm_start_state", None)
         if snapshot is None or restore is None:  # an engine without them keeps its own warm start
@@ -499,7 +372,8 @@ class SLSMPC:
                          status=out["status"], iterations=out["iterations"], solve_time=elapsed,
                          method=out.get("method", self.path),
                          max_slack=out["max_slack"], primal_residual=out.get("primal_residual"),
-                         dual_residual=out.get("dual_residual")), state
+                         dual_residual=out.get("dual_residual"), build_time=out.get("build_time"),
+                         setup_time=out.get("setup_time")), state
 
     def _out_of_memory(self, exc: BaseException) -> ResourceLimitError:
         advice = ("Use method='admm' (DLMPC: its memory grows with the locality footprint times the network, not "
