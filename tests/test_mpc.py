@@ -522,7 +522,7 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
 @pytest.mark.parametrize("name,locality", [("nominal_uncoupled_C", 3), ("robust_locally_bounded", "data")])
 def test_cvxpy_per_step_path_equals_the_affine_data_path(monkeypatch, name, locality):
     """Above 100 states cvxpy re-applies x(0) every step; forced here on a small example, it gives the same steps."""
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     e = EX[name]
     x0s = [_sparse_x0(e), _polytopic_x0(e), 0.3 * np.ones(len(e["x0"]))]
@@ -585,7 +585,7 @@ def test_box_intervals_are_the_intersection_of_the_rows_on_each_entry():
 ])
 def test_box_disturbance_without_multipliers_equals_the_multiplier_form_and_the_reference(monkeypatch, G, lower,
                                                                                           upper):
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     e = EX["robust_polytopic"]
     n = 8
@@ -643,7 +643,7 @@ def test_robust_nominal_subspaces_equal_the_maps_for_every_zero_pattern(monkeypa
 
 def test_compiled_problems_per_zero_pattern_are_bounded_and_stay_right(monkeypatch):
     """Many distinct zero patterns of x(0): at most _SUBSPACE_CACHE compiled problems, every step still right."""
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     monkeypatch.setattr(centralized, "_SUBSPACE_CACHE", 3)
     e, mpc = _pendula_robust()

@@ -178,7 +178,7 @@ def test_locally_bounded_large_problem_is_compiled_without_dpp(monkeypatch):
     """Above 100 states the locally bounded problem re-compiles each step: with x(0) as a cvxpy Parameter, cvxpy's
     parametrized data for second-order cones grow as variables x states (970 MB instead of 260 MB at 400 states,
     21 GB at 2000). Forced on a small example, the re-compiled steps equal the DPP ones."""
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     x0s = [np.full(8, 0.3), np.array([0.4, -0.2, 0.1, 0.3, -0.5, 0.2, 0.3, -0.1])]
     fast, _ = _lb_mpc(4, np.eye(8))

@@ -10,13 +10,14 @@ formulation and its conventions are in ``docs/mpc.md``. cvxpy and the DLMPC
 engine load on the first solve, not on import.
 """
 
-from slspy.mpc.constraints import (
+from slspy.mpc.constraints import LinearConstraint
+from slspy.mpc.controller import MPCController
+from slspy.mpc.disturbances import (
+    DisturbanceSet,
     EllipsoidalDisturbance,
-    LinearConstraint,
     LocallyBoundedDisturbance,
     PolytopicDisturbance,
 )
-from slspy.mpc.controller import MPCController
 from slspy.mpc.formulation import locality_masks
 from slspy.mpc.slsmpc import SLSMPC, MPCResult
 from slspy.mpc.terminal import TerminalSet
@@ -29,6 +30,7 @@ __all__ = [
     "PolytopicDisturbance",
     "LocallyBoundedDisturbance",
     "EllipsoidalDisturbance",
+    "DisturbanceSet",
     "locality_masks",
     "TerminalSet",
 ]

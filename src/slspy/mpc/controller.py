@@ -13,7 +13,6 @@ below; an instance of a class without an entry is refused by ``save()``
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from typing import Any
 
 import numpy as np
@@ -21,13 +20,9 @@ import scipy.sparse as sp
 
 from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
-from slspy.exceptions import InvalidTypeError, NotSupportedError
-from slspy.mpc.constraints import (
-    EllipsoidalDisturbance,
-    LinearConstraint,
-    LocallyBoundedDisturbance,
-    PolytopicDisturbance,
-)
+from slspy.exceptions import InvalidTypeError
+from slspy.mpc.constraints import LinearConstraint
+from slspy.mpc.disturbances import EllipsoidalDisturbance, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.terminal import TerminalSet
 from slspy.persistence import register_object
 from slspy.systems.lti import LTISystem
@@ -51,9 +46,8 @@ class MPCController(ControllerModel):
     """
 
     def __init__(self, mpc: Any) -> None:
-        from slspy.mpc.slsmpc import SLSMPC  # (slsmpc imports this module for SLSMPC.controller)
-
-        if not isinstance(mpc, SLSMPC):
+        # what the controller needs of its SLSMPC (this module does not import slsmpc, which builds controllers)
+        if not all(callable(getattr(mpc, name, None)) for name in ("_new_engine", "_run_from")):
             raise InvalidTypeError(f"mpc must be a slspy.mpc.SLSMPC; got {type(mpc).__name__}. Build the controller "
                                    "with SLSMPC(system, horizon=...).controller().")
         self.mpc = mpc
@@ -126,28 +120,6 @@ class MPCController(ControllerModel):
 # -- saving: the SLSMPC configuration, piece by piece -------------------------------------------------------------
 
 
-def _mpc_fields(mpc: Any) -> dict[str, Any]:
-    """Every constructor argument of ``SLSMPC``, read from the attribute of the same name (as validated)."""
-    from slspy.mpc.slsmpc import SLSMPC
-
-    fields = {}
-    for name in inspect.signature(SLSMPC.__init__).parameters:
-        if name == "self":
-            continue
-        if not hasattr(mpc, name):  # a new constructor argument that the instance does not keep
-            raise NotSupportedError(f"cannot save this SLSMPC: its constructor argument {name!r} is not kept as "
-                                    f"the attribute {name!r}, so the saved file could not rebuild it; pickle the "
-                                    "controller instead.")
-        fields[name] = getattr(mpc, name)
-    return fields
-
-
-def _mpc_build(fields: dict[str, Any]) -> Any:
-    from slspy.mpc.slsmpc import SLSMPC
-
-    return SLSMPC(**fields)
-
-
 def _system_fields(system: LTISystem) -> dict[str, Any]:
     fields: dict[str, Any] = dict(system.matrices())
     if system.state_feedback:  # y = x: C2, D21 and D22 are implied (and must not be passed)
@@ -169,13 +141,13 @@ def _dataclass_fields(value: Any) -> dict[str, Any]:
 
 
 #: class -> (fields(obj) -> dict, build(dict) -> obj): what an MPC controller file may hold besides plain values.
-#: A new disturbance set (or terminal ingredient) is one more entry here.
+#: A new disturbance set (or terminal ingredient) is one more entry here. SLSMPC registers itself (slsmpc.py).
 _CODECS: dict[type, tuple[Any, Any]] = {
     LTISystem: (_system_fields, lambda fields: LTISystem(**fields)),
     LinearConstraint: (_bounded_fields("K"), _bounded_build(LinearConstraint, "K")),
-    PolytopicDisturbance: (_bounded_fields("G"), _bounded_build(PolytopicDisturbance, "G")),
-    LocallyBoundedDisturbance: (lambda d: {"sigma": d.sigma}, lambda fields: LocallyBoundedDisturbance(**fields)),
-    EllipsoidalDisturbance: (lambda d: {"E": d.E}, lambda fields: EllipsoidalDisturbance(fields["E"])),
+    # the disturbance sets save and rebuild themselves (DisturbanceSet.fields / from_fields)
+    **{cls: (cls.fields, cls.from_fields)
+       for cls in (PolytopicDisturbance, LocallyBoundedDisturbance, EllipsoidalDisturbance)},
     TerminalSet: (_dataclass_fields, lambda fields: TerminalSet(**fields)),
 }
 
@@ -190,9 +162,7 @@ def _writable(build: Any) -> Any:
 
 
 def _register() -> None:
-    from slspy.mpc.slsmpc import SLSMPC
-
-    for cls, (fields, build) in {**_CODECS, SLSMPC: (_mpc_fields, _mpc_build)}.items():
+    for cls, (fields, build) in _CODECS.items():
         register_object(cls, fields=fields, build=_writable(build))
 
 

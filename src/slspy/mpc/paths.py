@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 import slspy._validation as _validation
-from slspy.mpc.constraints import EllipsoidalDisturbance, PolytopicDisturbance
+from slspy.mpc.disturbances import EllipsoidalDisturbance, PolytopicDisturbance
 
 __all__ = ["MPCPath", "QPPath", "TubeRiccatiPath", "ConicPath", "DLMPCPath", "PATHS", "MPCPlan", "PlanRow"]
 
@@ -67,7 +67,7 @@ class QPPath(MPCPath):
     def build(self, mpc: Any) -> Any:
         from slspy._validation import check_memory
         from slspy.mpc.qp import CondensedQP, dense
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
 
         check_memory(self.estimate(mpc), f"the nominal SLS-MPC QP ({mpc.n_states} states, horizon {mpc.horizon})",
                      advice="Use a shorter horizon, or method='admm' with a locality.")
@@ -113,7 +113,7 @@ class TubeRiccatiPath(MPCPath):
     def build(self, mpc: Any) -> Any:
         from slspy._validation import check_memory
         from slspy.mpc.qp import dense
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
         from slspy.mpc.tube import TubeEngine
 
         check_memory(self.estimate(mpc), f"the Riccati tube engine ({mpc.n_states} states, horizon {mpc.horizon})",
@@ -207,7 +207,7 @@ class ConicPath(MPCPath):
 
         from slspy._validation import check_memory
         from slspy.mpc.centralized import CentralizedProblem
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
 
         check_memory(self.estimate(mpc),
                      f"the centralized SLS-MPC problem ({mpc.n_states} states, horizon {mpc.horizon}, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import threading
 import time
 import warnings
@@ -30,8 +31,12 @@ from slspy.exceptions import (
     ResourceLimitError,
     SolverError,
 )
-from slspy.mpc.constraints import DisturbanceSet, stack_constraints
+from slspy.mpc.constraints import stack_constraints
+from slspy.mpc.controller import MPCController, _writable
+from slspy.mpc.disturbances import DisturbanceSet
+from slspy.mpc.paths import choose
 from slspy.mpc.result import _CURRENT, MPCResult, _Engine
+from slspy.persistence import register_object
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]
@@ -219,7 +224,8 @@ class SLSMPC:
         if disturbance is not None and disturbance.n_states not in (None, n):
             raise DimensionError(f"{type(disturbance).__name__} is defined on {disturbance.n_states} states but the "
                                  f"system has {n} states; w(t) enters as x(t+1) = A x(t) + B2 u(t) + w(t), so its "
-                                 f"matrix must fit {n} states (G must have shape (rows, {n}), E must have shape ({n}, n_e)).")
+                                 f"matrix must fit {n} states (G must have shape (rows, {n}), E must have shape "
+                                 f"({n}, n_e)).")
         self.disturbance = disturbance
         self.method = as_choice(method, "method", _METHODS)
         self.soft_constraints = as_flag(soft_constraints, "soft_constraints")
@@ -257,8 +263,6 @@ class SLSMPC:
             raise InvalidValueError("solver_options are Clarabel settings for method='centralized'; method='qp' "
                                     "(DAQP) takes none.")
         self.terminal_set, self.terminal_cost = _terminal(terminal_set, terminal_cost, n, self.method)
-        from slspy.mpc.paths import choose
-
         if self.method == "auto" and self.admm_options and self.locality is None:
             raise InvalidValueError("admm_options apply to method='admm' only, which needs a locality; for the "
                                     "centralized solve pass solver_options.")
@@ -489,8 +493,6 @@ class SLSMPC:
 
         Each controller has its own compiled problem (and ADMM warm start).
         """
-        from slspy.mpc.controller import MPCController
-
         return MPCController(self)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -508,3 +510,27 @@ class SLSMPC:
         kind = "nominal" if self.disturbance is None else type(self.disturbance).__name__
         return (f"SLSMPC(n={self.n_states}, m={self.n_inputs}, horizon={self.horizon}, locality={self.locality}, "
                 f"{kind}, method={self.method!r}, path={self.path!r})")
+
+
+# -- saving: SLSMPC registers its own file kind (a saved MPCController holds its SLSMPC) ----------------------------
+
+
+def _mpc_fields(mpc: Any) -> dict[str, Any]:
+    """Every constructor argument of ``SLSMPC``, read from the attribute of the same name (as validated)."""
+    fields = {}
+    for name in inspect.signature(SLSMPC.__init__).parameters:
+        if name == "self":
+            continue
+        if not hasattr(mpc, name):  # a new constructor argument that the instance does not keep
+            raise NotSupportedError(f"cannot save this SLSMPC: its constructor argument {name!r} is not kept as "
+                                    f"the attribute {name!r}, so the saved file could not rebuild it; pickle the "
+                                    "controller instead.")
+        fields[name] = getattr(mpc, name)
+    return fields
+
+
+def _mpc_build(fields: dict[str, Any]) -> Any:
+    return SLSMPC(**fields)
+
+
+register_object(SLSMPC, fields=_mpc_fields, build=_writable(_mpc_build))

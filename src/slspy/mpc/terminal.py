@@ -39,12 +39,8 @@ import numpy as np
 
 from slspy._validation import as_count, as_flag, as_matrix, as_positive_float, as_vector, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, SolverError
-from slspy.mpc.constraints import (
-    EllipsoidalDisturbance,
-    LinearConstraint,
-    LocallyBoundedDisturbance,
-    PolytopicDisturbance,
-)
+from slspy.mpc.constraints import LinearConstraint
+from slspy.mpc.disturbances import DisturbanceSet
 
 __all__ = ["TerminalSet", "lqr_gain"]
 
@@ -114,34 +110,10 @@ def _linprog(c: np.ndarray, F: np.ndarray, f: np.ndarray) -> tuple[str, float]:
 
 
 def _support(disturbance: Any, C: np.ndarray) -> np.ndarray:
-    """Support function ``h_W(c) = max {c w : w in W}`` for each row ``c`` of ``C``."""
+    """Support function ``h_W(c) = max {c w : w in W}`` for each row ``c`` of ``C`` (:meth:`DisturbanceSet.support`)."""
     if disturbance is None or C.shape[0] == 0:
         return np.zeros(C.shape[0])
-    if isinstance(disturbance, LocallyBoundedDisturbance):
-        return float(disturbance.sigma) * np.linalg.norm(C, axis=1)
-    if isinstance(disturbance, EllipsoidalDisturbance):
-        if C.shape[1] != disturbance.E.shape[0]:
-            raise DimensionError(f"EllipsoidalDisturbance.E has {disturbance.E.shape[0]} rows but the system has "
-                                 f"{C.shape[1]} states; E must have shape ({C.shape[1]}, n_e).")
-        return disturbance.support(C)
-    G = disturbance.dense_G()
-    finite_up, finite_lo = np.isfinite(disturbance.upper), np.isfinite(disturbance.lower)
-    Gw = np.vstack([G[finite_up], -G[finite_lo]])
-    gw = np.concatenate([disturbance.upper[finite_up], -disturbance.lower[finite_lo]])
-    out = np.empty(C.shape[0])
-    for i, c in enumerate(C):
-        if not np.any(c):
-            out[i] = 0.0
-            continue
-        status, value = _linprog(c, Gw, gw)
-        if status == "infeasible":
-            raise InvalidValueError("the disturbance set lower <= G w <= upper is empty; check its bounds.")
-        if status == "unbounded":
-            raise InvalidValueError("the disturbance set lower <= G w <= upper is unbounded in a direction the "
-                                    "constraints see; bound every disturbance entry (G with full column rank and "
-                                    "finite bounds).")
-        out[i] = value
-    return out
+    return disturbance.support(C)
 
 
 def _rows(constraints: Any, dim: int, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -200,9 +172,7 @@ class TerminalSet:
         if self.A_cl.shape != (n, n) or self.F.shape[1] != n or self.K.shape[1] != n:
             raise DimensionError(f"TerminalSet needs A_cl (n, n), F (r, n) and K (m, n) with one n; got A_cl "
                                  f"{self.A_cl.shape}, F {self.F.shape}, K {self.K.shape}.")
-        if self.disturbance is not None and not isinstance(self.disturbance,
-                                                           (PolytopicDisturbance, LocallyBoundedDisturbance,
-                                                            EllipsoidalDisturbance)):
+        if self.disturbance is not None and not isinstance(self.disturbance, DisturbanceSet):
             raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance, an "
                                    "EllipsoidalDisturbance or None; "
                                    f"got {type(self.disturbance).__name__}.")
@@ -264,13 +234,13 @@ class TerminalSet:
         K = lqr_gain(A, B2, Q_sqrt, R_sqrt) if K is None else _dense(K, "K")
         if K.shape != (m, n):
             raise DimensionError(f"K must have shape ({m}, {n}) (u = K x); got {K.shape}.")
-        if disturbance is not None and not isinstance(disturbance, (PolytopicDisturbance, LocallyBoundedDisturbance,
-                                                            EllipsoidalDisturbance)):
+        if disturbance is not None and not isinstance(disturbance, DisturbanceSet):
             raise InvalidTypeError("disturbance must be a PolytopicDisturbance, a LocallyBoundedDisturbance, an "
                                    "EllipsoidalDisturbance or None; "
                                    f"got {type(disturbance).__name__}.")
-        if isinstance(disturbance, PolytopicDisturbance) and disturbance.dense_G().shape[1] != n:
-            raise DimensionError(f"the disturbance's G must have {n} columns (w enters every state).")
+        if disturbance is not None and disturbance.n_states not in (None, n):
+            raise DimensionError(f"the disturbance set is defined on {disturbance.n_states} states but the system has "
+                                 f"{n}; its G (or E) must have {n} state columns (w enters every state).")
         max_steps = as_count(max_steps, "max_steps", minimum=1)
         max_rows = as_count(max_rows, "max_rows", minimum=1)
         prune = as_flag(prune, "prune")

@@ -64,7 +64,7 @@ import scipy.sparse as sp
 
 from slspy._validation import check_memory
 from slspy.exceptions import InvalidValueError, SolverError
-from slspy.mpc.constraints import as_disturbance_set
+from slspy.mpc.disturbances import as_disturbance_set
 from slspy.mpc.dlmpc.agents import _AgentSet, _segment_sum
 from slspy.mpc.dlmpc.columns import ColumnData, _affine_chunk, _class_operators, _column_classes
 from slspy.mpc.dlmpc.nominal import DLMPCSolver
