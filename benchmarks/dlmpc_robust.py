@@ -12,9 +12,20 @@ the time per step (mean and median over the steps after the first, which
 builds the problem). A second table solves one cold first step from a state
 next to the constraint (so that the tightening binds) at horizon 5.
 
+A third table is the robust start-up on a large network: the first robust
+DLMPC step on ``pendulum_chain(N)`` (default N = 1000: 2000 states, 1000
+inputs), horizon 5, locality 3, Q = I, R = I, ``|x_i| <= 2``, ``x0`` uniform in
+``[-1, 1]`` (seed 0), for the box ``|w_i| <= 0.01`` and the locally bounded
+``sigma = 0.01``. Reported apart: the solver's build (agents, column
+projections: ``MPCResult.build_time``), the start-up inside the first step
+(the cold-start disturbance responses, built once per controller and per
+column class: ``MPCResult.setup_time``), the first step's solve time, and their
+sum (the first step as a user sees it).
+
 Usage::
 
     python benchmarks/dlmpc_robust.py
+    python benchmarks/dlmpc_robust.py --only startup --sizes 1000   # the start-up table alone
 
 Prints the tables and writes ``benchmarks/results/dlmpc_robust.json``.
 """
@@ -30,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -94,10 +106,51 @@ def first_steps(names) -> list[dict]:
     return rows
 
 
+def startup(sizes) -> list[dict]:
+    from slspy.mpc import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+    from slspy.mpc.plants import pendulum_chain
+
+    rows = []
+    for N in sizes:
+        plant = pendulum_chain(N, sparse=True)
+        n = plant.A.shape[0]
+        x0 = np.random.default_rng(0).uniform(-1.0, 1.0, n)
+        box = [LinearConstraint(sp.identity(n, format="csr"), lower=-2.0, upper=2.0)]
+        for name, dist in (("box 0.01", PolytopicDisturbance(sp.identity(n, format="csr"), lower=-0.01, upper=0.01)),
+                           ("locally bounded 0.01", LocallyBoundedDisturbance(sigma=0.01))):
+            mpc = SLSMPC(plant, horizon=5, locality=3, state_constraints=box, disturbance=dist, method="admm")
+            start = time.perf_counter()
+            res = mpc.solve(x0)
+            wall = time.perf_counter() - start
+            again = mpc.solve(x0)
+            rows.append({"pendula": N, "states": n, "disturbance": name, "build_s": res.build_time,
+                         "startup_s": res.setup_time, "first_solve_s": res.solve_time,
+                         "first_step_total_s": wall, "iterations": res.iterations, "status": res.status,
+                         "second_step_setup_s": again.setup_time, "second_step_solve_s": again.solve_time})
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output", default=str(RESULTS / "dlmpc_robust.json"))
+    parser.add_argument("--only", choices=("all", "startup"), default="all",
+                        help="'startup': run the start-up table alone (and update it in the JSON file)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000], help="pendula of the start-up table")
     args = parser.parse_args()
+    starts = startup(args.sizes)
+    print(f"{'robust start-up':22s} {'N':>6s} {'build [s]':>9s} {'start-up [s]':>12s} {'solve [s]':>9s} "
+          f"{'first step [s]':>14s} {'iters':>6s} {'2nd setup':>9s}")
+    for r in starts:
+        print(f"{r['disturbance']:22s} {r['pendula']:6d} {r['build_s']:9.3f} {r['startup_s']:12.3f} "
+              f"{r['first_solve_s']:9.3f} {r['first_step_total_s']:14.3f} {r['iterations']:6d} "
+              f"{r['second_step_setup_s']:9.3f}")
+    if args.only == "startup":
+        path = Path(args.output)
+        result = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+        result.update({"machine": platform.platform(), "python": platform.python_version(), "startup": starts})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        return
     loops = closed_loops(NAMES)
     print(f"{'example':24s} {'rho':8s} {'cost central':>13s} {'cost admm':>13s} {'rel diff':>9s} {'it mean':>8s} "
           f"{'it max':>7s} {'step med [s]':>12s} {'central [s]':>11s}")
@@ -115,7 +168,7 @@ def main() -> None:
               f"{r['objective_nominal']:12.6f} {r['objective_admm']:12.6f} {r['relative_difference']:9.2e} "
               f"{r['iterations']:6d} {r['time_s']:9.3f} {r['time_per_iteration_ms']:8.2f}")
     result = {"machine": platform.platform(), "python": platform.python_version(),
-              "closed_loops": loops, "first_steps": firsts,
+              "closed_loops": loops, "first_steps": firsts, "startup": starts,
               "median_admm_step_s": statistics.median(r["admm_median_step_s"] for r in loops)}
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
