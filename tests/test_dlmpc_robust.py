@@ -27,8 +27,7 @@ from slspy.exceptions import (
     InvalidValueError,
 )
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
-from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep
-from slspy.mpc.dlmpc import RobustDLMPCSolver
+from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep, RobustDLMPCSolver
 from slspy.noise import FixedNoise
 
 pytest.importorskip("cvxpy")

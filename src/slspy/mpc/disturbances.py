@@ -49,6 +49,10 @@ class DisturbanceSet(abc.ABC):
 
     #: the conic tightening has second-order cones (cvxpy's parametrized data then grow with the network)
     second_order_cone: bool = False
+    #: the conic tightening works on localized maps (False: the conic path needs ``locality=None``)
+    localized_tightening: bool = True
+    #: what the set is called in messages
+    label: str = "custom"
 
     @property
     def n_states(self) -> int | None:
@@ -140,6 +144,8 @@ class PolytopicDisturbance(DisturbanceSet):
     >>> W.G.shape, W.support(np.ones((1, 3))).round(3).tolist()
     ((3, 3), [0.3])
     """
+
+    label = "polytopic"
 
     def __init__(self, G: Any, *, lower: Any = None, upper: Any = None) -> None:
         self.G = as_matrix(G, "G", allow_sparse=True)
@@ -286,6 +292,7 @@ class LocallyBoundedDisturbance(DisturbanceSet):
     """
 
     second_order_cone = True
+    label = "locally bounded"
 
     def __init__(self, *, sigma: Any) -> None:
         if isinstance(sigma, (bool, np.bool_)) or not isinstance(sigma, numbers.Real):
@@ -351,6 +358,8 @@ class EllipsoidalDisturbance(DisturbanceSet):
     """
 
     second_order_cone = True
+    localized_tightening = False  # the per-time norms are not restricted to the reachable entries yet
+    label = "ellipsoidal"
 
     def __init__(self, E: Any, *, n_states: Any = None) -> None:
         if n_states is not None:

@@ -186,8 +186,9 @@ class ConicPath(MPCPath):
     def accepts(self, mpc: Any) -> str | None:
         if mpc.admm_options:
             return "admm_options are for DLMPC"
-        if isinstance(mpc.disturbance, EllipsoidalDisturbance) and mpc.locality is not None:
-            return "an ellipsoidal disturbance with a locality is not available yet (use locality=None)"
+        dist = mpc.disturbance
+        if dist is not None and not dist.localized_tightening and mpc.locality is not None:
+            return f"the {dist.label} disturbance with a locality is not available yet (use locality=None)"
         return None
 
     def estimate(self, mpc: Any) -> float:
@@ -195,11 +196,9 @@ class ConicPath(MPCPath):
 
         state_rows, input_rows = mpc._signed()
         terminal = None if mpc.terminal_set is None else (np.asarray(mpc.terminal_set.F),)
-        dist = mpc.disturbance
-        if isinstance(dist, EllipsoidalDisturbance):  # its maps have the size of the polytopic ones
-            dist = PolytopicDisturbance(np.eye(mpc.n_states), lower=-1.0, upper=1.0)
+        # the maps of every robust problem have the same size; a set's multipliers (halfspaces) add to them
         return memory_estimate(mpc.A, mpc.B2, horizon=mpc.horizon, locality=mpc.locality, state_rows=state_rows,
-                               input_rows=input_rows, disturbance=dist,
+                               input_rows=input_rows, disturbance=mpc.disturbance,
                                terminal=None if terminal is None else (terminal[0],))
 
     def build(self, mpc: Any) -> Any:
@@ -245,8 +244,11 @@ class DLMPCPath(MPCPath):
             return "a terminal set couples the whole network, which DLMPC's local row agents cannot hold"
         if mpc.solver_options:
             return "solver_options are Clarabel settings (the conic path)"
-        if isinstance(mpc.disturbance, EllipsoidalDisturbance):
-            return "DLMPC does not handle an ellipsoidal disturbance"
+        dist = mpc.disturbance
+        if dist is not None and dist.box_radii(mpc.n_states) is None and dist.stacked_bound is None \
+                and dist.halfspaces() is None:  # what robust DLMPC's row agents need (RobustForm)
+            return f"DLMPC does not handle the {dist.label} disturbance (it needs a box, a polytope or a locally " \
+                   "bounded set)"
         return None
 
     def estimate(self, mpc: Any) -> float:

@@ -135,7 +135,7 @@ class SLSMPC:
         by the conic path); ``"centralized"``, one cvxpy
         problem compiled once (``x(0)`` is a parameter) and solved by Clarabel
         each step (every feature); ``"admm"``, DLMPC (:mod:`slspy.mpc.dlmpc`;
-        with a disturbance :mod:`slspy.mpc.dlmpc_robust`), warm-started from the
+        with a disturbance :mod:`slspy.mpc.dlmpc.robust`), warm-started from the
         previous step. ``solver_options`` steer ``"auto"`` to ``"centralized"``,
         ``admm_options`` to ``"admm"``.
     soft_constraints : bool, default False

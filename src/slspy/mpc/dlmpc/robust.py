@@ -82,15 +82,17 @@ __all__ = ["RobustDLMPCSolver"]
 class RobustDLMPCSolver(DLMPCSolver):
     """Robust DLMPC: localized SLS-MPC for a polytopic or locally bounded disturbance, by distributed ADMM.
 
-    Built by ``DLMPCSolver(..., disturbance=...)`` (or directly, with the same
-    parameters); the problem is the centralized robust problem of
-    ``docs/mpc.md`` and :mod:`slspy.mpc.dlmpc_robust` describes the algorithm.
+    Built by :func:`~slspy.mpc.dlmpc.make_dlmpc_solver` (or ``DLMPCSolver(...,
+    disturbance=...)``, or directly, with the same parameters); the problem is the centralized robust problem of
+    ``docs/mpc.md`` and :mod:`slspy.mpc.dlmpc.robust` describes the algorithm.
 
     Parameters
     ----------
-    disturbance : tuple or PolytopicDisturbance or LocallyBoundedDisturbance
+    disturbance : DisturbanceSet or tuple
+        A :class:`~slspy.mpc.PolytopicDisturbance`, a :class:`~slspy.mpc.LocallyBoundedDisturbance` (or any
+        :class:`~slspy.mpc.DisturbanceSet` with a box, ball or polytope form), or the tuples
         ``("polytopic", G, lower, upper)`` (``lower <= G w(t) <= upper``) or
-        ``("locally_bounded", sigma)`` (``||(w(0), ..., w(T-2))||_2 <= sigma``).
+        ``("locally_bounded", sigma)`` (``||(w(0), ..., w(T-2))||_2 <= sigma``), converted to the sets.
     **others
         As :class:`~slspy.mpc.dlmpc.DLMPCSolver` (``rho``, ``adaptive_rho``,
         ``tolerance``, ``max_iterations``, ``executor``, ``chunk_size``,
@@ -105,6 +107,11 @@ class RobustDLMPCSolver(DLMPCSolver):
     (the row agents enforce the rows backed off by ``eps (1 + |h_r|)``).
     ``DLMPCStep.constraint_violation`` is the largest violation of a
     tightened row by ``Psi`` (0 when ``"optimal"``).
+
+    The cold start's disturbance responses are built on the first cold solve
+    (:mod:`slspy.mpc.dlmpc.startup`, once per solver and per column class);
+    ``startup_time`` and ``startup_classes`` say what that cost, and the
+    step's ``setup_time`` reports it apart.
 
     Examples
     --------

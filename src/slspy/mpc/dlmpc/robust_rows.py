@@ -80,7 +80,7 @@ def _coupling_components(Gbar: sp.csr_array) -> tuple[np.ndarray, list[list[int]
 
     Two entries are in one component when a chain of rows of ``Gbar`` links them; the set ``Gbar w <= gbar``
     is the product of its components' sets, so a row's exact multipliers are the rows of the components
-    its response reaches (as in :func:`slspy.mpc.centralized._coupling_components`).
+    its response reaches (as in :func:`slspy.mpc.centralized.blocks._coupling_components`).
     """
     from scipy.sparse.csgraph import connected_components
 
