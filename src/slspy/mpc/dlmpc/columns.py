@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
+from slspy.mpc.formulation import locality_masks
 
 __all__ = ["column_system", "ColumnData"]
 
@@ -54,10 +55,31 @@ class ColumnData:
 
     def system(self, j: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:func:`column_system` of column ``j`` at ``horizon``."""
-        return _assemble(self.local(j), horizon)
+        return _column_achievability(self.local(j), horizon)
 
 
-def _assemble(local: tuple, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _supports(A: sp.csr_array, B2: sp.csr_array, locality: int) -> tuple[sp.csr_array, sp.csr_array]:
+    """The locality supports ``(M, Mu)`` of ``Phi_x[k]`` and ``Phi_u[k]`` as CSR patterns with sorted indices.
+
+    :func:`slspy.mpc.formulation.locality_masks` (``M = (I | (A != 0))^(d-1)``, ``Mu = |B2|' M``): the one
+    locality convention of slspy.mpc.
+    """
+    mask_x, mask_u = locality_masks(A, B2, locality)
+    M, Mu = sp.csr_array(mask_x), sp.csr_array(mask_u)
+    M.sort_indices()
+    Mu.sort_indices()
+    return M, Mu
+
+
+def _column_achievability(local: tuple, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """DLMPC's one construction of the achievability equations of a column: ``(E, b, Mj, Uj)``.
+
+    ``local = (Mj, Uj, rows, A_RM, B_RU, a_j, S)`` is :meth:`ColumnData.local` of column ``j``: its state rows
+    ``Mj = M[:, j]`` and input rows ``Uj = Mu[:, j]``, the rows ``R`` it can reach, the dense blocks
+    ``A[R, Mj]``, ``B2[R, Uj]``, ``A[R, j]`` and the selector ``S = I[R, Mj]``. Unknowns
+    ``y = [X_2..X_T on Mj, U_1..U_{T-1} on Uj]`` (``T = horizon``); equations, block ``k = 0..T-2`` of ``|R|``
+    rows: ``S X_{k+2} - A_RM X_{k+1} - B_RU U_{k+1} = 0`` with ``X_1 = e_j`` (so ``b = A[R, j]`` in block 0).
+    """
     Mj, Uj, rows, A_RM, B_RU, a_j, S = local
     T = horizon
     nr, nxj, nuj = rows.size, Mj.size, Uj.size
@@ -106,8 +128,9 @@ def column_system(j: int, horizon: int, Mc: sp.csc_array, Muc: sp.csc_array, Acs
                   Bcsc: sp.csc_array) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The achievability ``E y = b`` of column ``j`` on its footprint, and its state and input rows ``Mj, Uj``.
 
-    DLMPC's construction of the achievability equations (nominal and robust, every block column); the
-    solvers reach it through :class:`ColumnData`, which caches the horizon-independent blocks.
+    DLMPC's achievability equations (nominal and robust, every block column) are built by
+    :func:`_column_achievability`; the solvers reach it through :class:`ColumnData`, which caches the
+    horizon-independent blocks.
 
     Layout: ``y = [X_2..X_T on Mj, U_1..U_{T-1} on Uj]`` (``T = horizon``; ``X_k`` is column ``j`` of
     ``Phi_x[k]`` on the rows ``Mj = M[:, j]``, ``U_k`` of ``Phi_u[k]`` on ``Uj = Mu[:, j]``), ``X_1 = e_j``,
@@ -247,3 +270,31 @@ def _class_operators(cls: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def _block_diagonal(blocks: list[np.ndarray]) -> sp.csr_array:
+    """``scipy.sparse.block_diag(blocks, format="csr")`` for dense square blocks, vectorized per block size.
+
+    The same matrix without its explicit zeros (which scipy keeps): each row's non-zeros in column order, so a
+    product with it adds the same terms in the same order; built per group of equal-size blocks instead of one
+    sparse conversion per block.
+    """
+    sizes = np.array([b.shape[0] for b in blocks], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    total = int(starts[-1])
+    rows, cols, vals = [], [], []
+    for size in np.unique(sizes):
+        which = np.flatnonzero(sizes == size)
+        stack = np.stack([blocks[i] for i in which])  # (k, s, s)
+        base = starts[which][:, None, None]
+        r = np.broadcast_to(base + np.arange(size)[None, :, None], stack.shape)
+        c = np.broadcast_to(base + np.arange(size)[None, None, :], stack.shape)
+        keep = stack != 0
+        rows.append(r[keep])
+        cols.append(c[keep])
+        vals.append(stack[keep])
+    if not rows:
+        return sp.csr_array((total, total))
+    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    order = np.lexsort((c, r))  # row-major, as the per-block conversion
+    counts = np.bincount(r, minlength=total)
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return sp.csr_array((v[order], c[order], indptr), shape=(total, total))

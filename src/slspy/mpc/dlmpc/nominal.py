@@ -13,7 +13,7 @@ from slspy._validation import as_flag, as_matrix, check_memory, check_numeric
 from slspy.exceptions import DimensionError, InvalidValueError, NotSupportedError
 from slspy.mpc.dlmpc.admm import run_admm
 from slspy.mpc.dlmpc.agents import _AgentSet, _row_chunk, _row_static, _segment_sum
-from slspy.mpc.dlmpc.columns import ColumnData, _col_chunk, _column_classes
+from slspy.mpc.dlmpc.columns import ColumnData, _col_chunk, _column_classes, _supports
 from slspy.mpc.dlmpc.options import (
     DLMPCStep,
     _as_bounds,
@@ -23,7 +23,6 @@ from slspy.mpc.dlmpc.options import (
     check_options,
 )
 from slspy.mpc.dlmpc.registry import register_solver, solver_class
-from slspy.mpc.formulation import boolean_power
 from slspy.synthesis.core.executors import make_executor
 
 __all__ = ["DLMPCSolver"]
@@ -208,13 +207,7 @@ class DLMPCSolver(metaclass=_Construction):
         n, m, T, d = self.n_states, self.n_inputs, self.horizon, self.locality
         A, B2 = self._A, self._B2
         lx, ux, lu, uu = self._bounds
-        Ab = sp.csr_array((abs(A) + sp.identity(n)) > 0, dtype=float)
-        M = boolean_power(Ab, d - 1)  # (n, n) state locality
-        M.sort_indices()
-        Mu = sp.csr_array(abs(B2).T @ M)
-        Mu.eliminate_zeros()
-        Mu.data[:] = 1.0
-        Mu.sort_indices()
+        M, Mu = _supports(A, B2, d)  # (n, n) state and (m, n) input locality
         self._check_memory(M, Mu)
         xs = _AgentSet(n, self._Qs, self._Kx, lx, ux, "state")
         us = _AgentSet(m, self._Rs, self._Ku, lu, uu, "input")

@@ -66,14 +66,20 @@ from slspy._validation import check_memory
 from slspy.exceptions import InvalidValueError, SolverError
 from slspy.mpc.disturbances import as_disturbance_set
 from slspy.mpc.dlmpc.agents import _AgentSet, _segment_sum
-from slspy.mpc.dlmpc.columns import ColumnData, _affine_chunk, _class_operators, _column_classes
+from slspy.mpc.dlmpc.columns import (
+    ColumnData,
+    _affine_chunk,
+    _block_diagonal,
+    _class_operators,
+    _column_classes,
+    _supports,
+)
 from slspy.mpc.dlmpc.nominal import DLMPCSolver
 from slspy.mpc.dlmpc.polytope import conic_template, polytope_tightening
 from slspy.mpc.dlmpc.registry import register_solver
 from slspy.mpc.dlmpc.robust_layout import row_chunk_static
 from slspy.mpc.dlmpc.robust_rows import RobustForm, _coupling_components, _robust_row_chunk
 from slspy.mpc.dlmpc.startup import check_matrix, disturbance_start
-from slspy.mpc.formulation import boolean_power
 
 __all__ = ["RobustDLMPCSolver"]
 
@@ -179,13 +185,7 @@ class RobustDLMPCSolver(DLMPCSolver):
         n, m, T, d = self.n_states, self.n_inputs, self.horizon, self.locality
         A, B2 = self._A, self._B2
         lx, ux, lu, uu = self._bounds
-        Ab = sp.csr_array((abs(A) + sp.identity(n)) > 0, dtype=float)
-        M = boolean_power(Ab, d - 1)
-        M.sort_indices()
-        Mu = sp.csr_array(abs(B2).T @ M)
-        Mu.eliminate_zeros()
-        Mu.data[:] = 1.0
-        Mu.sort_indices()
+        M, Mu = _supports(A, B2, d)  # (n, n) state and (m, n) input locality
         self._check_memory(M, Mu)
         xs = _AgentSet(n, self._Qs, self._Kx, lx, ux, "state", max_constraints=1)
         us = _AgentSet(m, self._Rs, self._Ku, lu, uu, "input", max_constraints=1)
@@ -237,7 +237,7 @@ class RobustDLMPCSolver(DLMPCSolver):
                 for op, off in _class_operators(cls):
                     blocks.append(op)
                     offs.append(off)
-            self._col_chunks.append({"op": sp.csr_array(sp.block_diag(blocks, format="csr")),
+            self._col_chunks.append({"op": _block_diagonal(blocks),
                                      "off": np.concatenate(offs), "entries": (base, offset)})
         nnz = offset
         self._nnz = nnz
