@@ -271,30 +271,27 @@ def _class_operators(cls: dict) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def _block_diagonal(blocks: list[np.ndarray]) -> sp.csr_array:
-    """``scipy.sparse.block_diag(blocks, format="csr")`` for dense square blocks, vectorized per block size.
+    """``scipy.sparse.block_diag(blocks, format="csr")`` for dense square blocks, vectorized per run of equal sizes.
 
     The same matrix without its explicit zeros (which scipy keeps): each row's non-zeros in column order, so a
-    product with it adds the same terms in the same order; built per group of equal-size blocks instead of one
-    sparse conversion per block.
+    product with it adds the same terms in the same order. Consecutive blocks of one size (a column class) are
+    converted together, in order, so the entries come out row-major with no sort.
     """
     sizes = np.array([b.shape[0] for b in blocks], dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(sizes)])
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     total = int(starts[-1])
-    rows, cols, vals = [], [], []
-    for size in np.unique(sizes):
-        which = np.flatnonzero(sizes == size)
-        stack = np.stack([blocks[i] for i in which])  # (k, s, s)
-        base = starts[which][:, None, None]
-        r = np.broadcast_to(base + np.arange(size)[None, :, None], stack.shape)
-        c = np.broadcast_to(base + np.arange(size)[None, None, :], stack.shape)
+    if not blocks:
+        return sp.csr_array((0, 0))
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(sizes)) + 1, [sizes.size]])
+    counts = np.zeros(total, dtype=np.int64)
+    cols, vals = [], []
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        size = int(sizes[lo])
+        stack = np.stack(blocks[lo:hi])  # (k, s, s), one run of equal sizes
         keep = stack != 0
-        rows.append(r[keep])
-        cols.append(c[keep])
+        base = starts[lo:hi][:, None, None]
+        cols.append(np.broadcast_to(base + np.arange(size)[None, None, :], stack.shape)[keep])
         vals.append(stack[keep])
-    if not rows:
-        return sp.csr_array((total, total))
-    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    order = np.lexsort((c, r))  # row-major, as the per-block conversion
-    counts = np.bincount(r, minlength=total)
+        counts[starts[lo]:starts[hi]] = keep.sum(axis=2).ravel()
     indptr = np.concatenate([[0], np.cumsum(counts)])
-    return sp.csr_array((v[order], c[order], indptr), shape=(total, total))
+    return sp.csr_array((np.concatenate(vals), np.concatenate(cols), indptr), shape=(total, total))

@@ -262,29 +262,26 @@ class RobustDLMPCSolver(DLMPCSolver):
             sl = slice(P_.indptr[i], P_.indptr[i + 1])
             return P_.indices[sl], P_.data[sl].astype(np.int64) - 1
 
-        # ---- the nominal prediction (group 0) and the entry weights
+        # ---- the nominal prediction (group 0) and the entry weights, for every row at once per (kind, time):
+        # each trajectory entry's terms keep their order (np.bincount then sums them as one row at a time would)
         traj_e, traj_i, traj_c = [], [], []
+        count_entry = np.zeros(nnz)
         for kind in (0, 1):
-            for i in range(dims[kind]):
-                cols, where = row_cols(kind, i)
-                for t in (range(1, T) if kind == 0 else range(T - 1)):
-                    traj_e.append(entries(0, kind, t, i, cols, where))
-                    idx = (t - 1) * n + i if kind == 0 else (T - 1) * n + t * m + i
-                    traj_i.append(np.full(cols.size, idx))
-                    traj_c.append(cols)
+            P_ = pos[kind]
+            rows_all = np.repeat(np.arange(dims[kind]), np.diff(P_.indptr))
+            cols_all, where_all = P_.indices.astype(np.int64), P_.data.astype(np.int64) - 1
+            for t in (range(1, T) if kind == 0 else range(T - 1)):
+                traj_e.append(entries(0, kind, t, -1, cols_all, where_all))
+                traj_i.append((t - 1) * n + rows_all if kind == 0 else (T - 1) * n + t * m + rows_all)
+                traj_c.append(cols_all)
+            for g in groups:
+                keep = seen[cols_all] if g else np.ones(cols_all.size, dtype=bool)
+                weight = (self._agents[kind].count if g == 0 else count_w[kind])[rows_all[keep]]
+                for t in (range(g + 1, T) if kind == 0 else range(g, T - 1)):
+                    count_entry[entries(g, kind, t, -1, cols_all[keep], where_all[keep])] = weight
         self._traj_e = np.concatenate(traj_e)
         self._traj = np.concatenate(traj_i)
         self._ecol = np.concatenate(traj_c)
-        count_entry = np.zeros(nnz)
-        for kind in (0, 1):
-            for i in range(dims[kind]):
-                cols, where = row_cols(kind, i)
-                for g in groups:
-                    keep = seen[cols] if g else np.ones(cols.size, dtype=bool)
-                    times = range(g + 1, T) if kind == 0 else range(g, T - 1)
-                    for t in times:
-                        e = entries(g, kind, t, i, cols[keep], where[keep])
-                        count_entry[e] = (self._agents[kind].count[i] if g == 0 else count_w[kind][i])
         # ---- row agents at every time; constraint agents also copy their rows' disturbance blocks
         agent_list = []
         for kind, aset in ((0, xs), (1, us)):
