@@ -492,7 +492,8 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
                 xs.append(self.A @ xs[-1] + self.B @ us[-1])
             return Step(np.array(xs), np.array(us), -1.0, 7, 1e-6, 2e-6, "optimal", 0.0)
 
-    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc", types.SimpleNamespace(DLMPCSolver=FakeSolver))
+    monkeypatch.setitem(sys.modules, "slspy.mpc.dlmpc",
+                        types.SimpleNamespace(DLMPCSolver=FakeSolver, make_dlmpc_solver=FakeSolver))
     e = EX["robust_polytopic"]
     mpc = make(e, horizon=4, method="admm", solver_options=None, admm_options={"rho": 2.0, "executor": "serial"})
     x0 = _polytopic_x0(e)
@@ -501,8 +502,8 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
     assert init["horizon"] == 4 and init["locality"] == 3 and init["rho"] == 2.0 and init["executor"] == "serial"
     assert init["state_K"].shape == (1, 8) and init["input_K"].shape == (0, 5)
     np.testing.assert_array_equal(init["state_lower"], [-3.5])
-    kind, G, lo, up = init["disturbance"]
-    assert kind == "polytopic" and G.shape == (8, 8) and np.all(up == 1.0)
+    dist = init["disturbance"]  # the set itself (one disturbance interface), no longer a tagged tuple
+    assert isinstance(dist, PolytopicDisturbance) and dist.G.shape == (8, 8) and np.all(dist.upper == 1.0)
     assert res.method == "admm" and res.iterations == 7 and res.primal_residual == 1e-6 and res.dual_residual == 2e-6
     np.testing.assert_allclose(res.u, -0.5 * np.array(e["B2"]).T @ x0)
     assert res.objective_value == pytest.approx(mpc.cost(res.x_pred, res.u_pred))  # ours, not the engine's
@@ -513,14 +514,15 @@ def test_admm_wiring_through_the_engine_contract(monkeypatch):
     assert calls["warm"] == [False, True, True]  # a controller of its own: cold first step, then warm
     locally = make(EX["robust_locally_bounded"], method="admm", solver_options=None)
     locally.solve(EX["robust_locally_bounded"]["x0"])
-    assert calls["init"]["disturbance"] == ("locally_bounded", 1.0)
+    assert isinstance(calls["init"]["disturbance"], LocallyBoundedDisturbance)
+    assert calls["init"]["disturbance"].sigma == 1.0
     assert controller.n_controls == 5
 
 
 @pytest.mark.parametrize("name,locality", [("nominal_uncoupled_C", 3), ("robust_locally_bounded", "data")])
 def test_cvxpy_per_step_path_equals_the_affine_data_path(monkeypatch, name, locality):
     """Above 100 states cvxpy re-applies x(0) every step; forced here on a small example, it gives the same steps."""
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     e = EX[name]
     x0s = [_sparse_x0(e), _polytopic_x0(e), 0.3 * np.ones(len(e["x0"]))]
@@ -583,7 +585,7 @@ def test_box_intervals_are_the_intersection_of_the_rows_on_each_entry():
 ])
 def test_box_disturbance_without_multipliers_equals_the_multiplier_form_and_the_reference(monkeypatch, G, lower,
                                                                                           upper):
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     e = EX["robust_polytopic"]
     n = 8
@@ -641,7 +643,7 @@ def test_robust_nominal_subspaces_equal_the_maps_for_every_zero_pattern(monkeypa
 
 def test_compiled_problems_per_zero_pattern_are_bounded_and_stay_right(monkeypatch):
     """Many distinct zero patterns of x(0): at most _SUBSPACE_CACHE compiled problems, every step still right."""
-    import slspy.mpc.centralized as centralized
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
 
     monkeypatch.setattr(centralized, "_SUBSPACE_CACHE", 3)
     e, mpc = _pendula_robust()

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 import slspy._validation as _validation
-from slspy.mpc.constraints import EllipsoidalDisturbance, PolytopicDisturbance
+from slspy.mpc.disturbances import EllipsoidalDisturbance, PolytopicDisturbance
 
 __all__ = ["MPCPath", "QPPath", "TubeRiccatiPath", "ConicPath", "DLMPCPath", "PATHS", "MPCPlan", "PlanRow"]
 
@@ -67,7 +67,7 @@ class QPPath(MPCPath):
     def build(self, mpc: Any) -> Any:
         from slspy._validation import check_memory
         from slspy.mpc.qp import CondensedQP, dense
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
 
         check_memory(self.estimate(mpc), f"the nominal SLS-MPC QP ({mpc.n_states} states, horizon {mpc.horizon})",
                      advice="Use a shorter horizon, or method='admm' with a locality.")
@@ -113,7 +113,7 @@ class TubeRiccatiPath(MPCPath):
     def build(self, mpc: Any) -> Any:
         from slspy._validation import check_memory
         from slspy.mpc.qp import dense
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
         from slspy.mpc.tube import TubeEngine
 
         check_memory(self.estimate(mpc), f"the Riccati tube engine ({mpc.n_states} states, horizon {mpc.horizon})",
@@ -186,8 +186,9 @@ class ConicPath(MPCPath):
     def accepts(self, mpc: Any) -> str | None:
         if mpc.admm_options:
             return "admm_options are for DLMPC"
-        if isinstance(mpc.disturbance, EllipsoidalDisturbance) and mpc.locality is not None:
-            return "an ellipsoidal disturbance with a locality is not available yet (use locality=None)"
+        dist = mpc.disturbance
+        if dist is not None and not dist.localized_tightening and mpc.locality is not None:
+            return f"the {dist.label} disturbance with a locality is not available yet (use locality=None)"
         return None
 
     def estimate(self, mpc: Any) -> float:
@@ -195,11 +196,9 @@ class ConicPath(MPCPath):
 
         state_rows, input_rows = mpc._signed()
         terminal = None if mpc.terminal_set is None else (np.asarray(mpc.terminal_set.F),)
-        dist = mpc.disturbance
-        if isinstance(dist, EllipsoidalDisturbance):  # its maps have the size of the polytopic ones
-            dist = PolytopicDisturbance(np.eye(mpc.n_states), lower=-1.0, upper=1.0)
+        # the maps of every robust problem have the same size; a set's multipliers (halfspaces) add to them
         return memory_estimate(mpc.A, mpc.B2, horizon=mpc.horizon, locality=mpc.locality, state_rows=state_rows,
-                               input_rows=input_rows, disturbance=dist,
+                               input_rows=input_rows, disturbance=mpc.disturbance,
                                terminal=None if terminal is None else (terminal[0],))
 
     def build(self, mpc: Any) -> Any:
@@ -207,7 +206,7 @@ class ConicPath(MPCPath):
 
         from slspy._validation import check_memory
         from slspy.mpc.centralized import CentralizedProblem
-        from slspy.mpc.slsmpc import _Engine
+        from slspy.mpc.result import _Engine
 
         check_memory(self.estimate(mpc),
                      f"the centralized SLS-MPC problem ({mpc.n_states} states, horizon {mpc.horizon}, "
@@ -245,8 +244,11 @@ class DLMPCPath(MPCPath):
             return "a terminal set couples the whole network, which DLMPC's local row agents cannot hold"
         if mpc.solver_options:
             return "solver_options are Clarabel settings (the conic path)"
-        if isinstance(mpc.disturbance, EllipsoidalDisturbance):
-            return "DLMPC does not handle an ellipsoidal disturbance"
+        dist = mpc.disturbance
+        if dist is not None and dist.box_radii(mpc.n_states) is None and dist.stacked_bound is None \
+                and dist.halfspaces() is None:  # what robust DLMPC's row agents need (RobustForm)
+            return f"DLMPC does not handle the {dist.label} disturbance (it needs a box, a polytope or a locally " \
+                   "bounded set)"
         return None
 
     def estimate(self, mpc: Any) -> float:
