@@ -16,36 +16,26 @@ import scipy.sparse as sp
 
 from slspy._validation import as_count, as_matrix, readonly
 from slspy.exceptions import DimensionError
+from slspy.synthesis.core.locality import actuator_support, locality_support, same_pattern
+from slspy.synthesis.core.locality import boolean_power as _kernel_power
 
 __all__ = ["Support", "locality_masks", "left_map", "boolean_power", "same_pattern"]
 
 
 def boolean_power(adjacency: sp.csr_array, power: int) -> sp.csr_array:
-    """``(adjacency)^power`` with boolean arithmetic (``power = 0`` is the identity pattern)."""
-    n = adjacency.shape[0]
-    adj = sp.csr_array(adjacency, dtype=float)
-    adj.data[:] = 1.0
-    result = sp.identity(n, format="csr", dtype=float)
-    for _ in range(power):
-        nxt = sp.csr_array(result @ adj)
-        nxt.data[:] = 1.0
-        nxt.eliminate_zeros()
-        nxt.sort_indices()
-        if same_pattern(nxt, result):  # a fixed point: every higher power is the same (a huge d costs nothing)
-            break
-        result = nxt
-    result.eliminate_zeros()
-    return sp.csr_array(result)
+    """``(adjacency)^power`` with boolean arithmetic, as a float CSR array of ones (``power = 0``: the identity).
 
-
-def same_pattern(a: sp.csr_array, b: sp.csr_array) -> bool:
-    """Whether two CSR arrays with sorted indices and no explicit zeros have the same sparsity pattern."""
-    return a.nnz == b.nnz and np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
+    A forward to the one boolean matrix power,
+    :func:`slspy.synthesis.core.locality.boolean_power` (kept for the MPC builders).
+    """
+    return sp.csr_array(_kernel_power(adjacency, power), dtype=float)
 
 
 def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> tuple[sp.csc_array, sp.csc_array]:
     """Supports ``(mask_x, mask_u)`` of every block ``Phi_x[k]`` (n x n) and ``Phi_u[k]`` (m x n).
 
+    The d-hop special case of the locality kernel
+    (:func:`slspy.synthesis.core.locality.locality_support` with ``self_loops=True``):
     ``mask_x = (|A| > 0 or I)^(d-1)`` as a boolean power (the toolbox's
     ``(|A| > 0)^(d-1)``; the identity is added so that ``Phi_x[1] = I`` is always
     in the support, which changes nothing when ``A`` has a non-zero diagonal)
@@ -71,13 +61,10 @@ def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> t
         locality = as_count(locality, "locality", minimum=1)
     if locality is None:
         return sp.csc_array(np.ones((n, n))), sp.csc_array(np.ones((m, n)))
-    adjacency = sp.csr_array(abs(A) + sp.identity(n, format="csr"))
-    mask_x = boolean_power(adjacency, locality - 1)
-    b_abs = sp.csr_array(abs(B2))
-    mask_u = sp.csr_array(b_abs.T @ mask_x)
-    mask_u.eliminate_zeros()
-    mask_u.data[:] = 1.0
-    return sp.csc_array(mask_x), sp.csc_array(mask_u)
+    # the kernel's d-hop pattern on |A| + I (the toolbox's L = C^(d-1) with every self-loop)
+    mask_x = locality_support(A, locality, self_loops=True)
+    mask_u = actuator_support(B2, mask_x)
+    return sp.csc_array(mask_x, dtype=float), sp.csc_array(mask_u, dtype=float)
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,15 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._validation import as_count, as_mask, as_matrix, as_real, check_memory
+from slspy._validation import as_count, as_mask, as_matrix, as_real
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InvalidValueError
+from slspy.synthesis.core.achievability import (
+    VariableLayout,
+    build_equations,
+    output_feedback_equations,
+    state_feedback_equations,
+)
+from slspy.synthesis.core.locality import boolean_matmul, locality_patterns
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.modules import _owner as _owner
 from slspy.synthesis.sls.maps import SLSVariables
@@ -42,13 +49,6 @@ class LocalityWarning(DegenerateProblemWarning):
     """A :class:`Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete)."""
 
 
-def _delta0(horizon: int, rows: int, cols: int) -> np.ndarray:
-    """vec of the FIR sequence ``[I, 0, ..., 0]`` (``T+1`` blocks)."""
-    rhs = np.zeros((horizon + 1, rows, cols))
-    rhs[0] = np.eye(rows, cols)
-    return rhs.ravel()
-
-
 class Achievability(SLSConstraint):
     """Base of the achievability modules: the SLS affine subspace.
 
@@ -78,9 +78,8 @@ class StateFeedbackAchievability(Achievability):
 
     def equalities(self, phi: SLSVariables):
         s = phi.system
-        A, B2 = s.A, s.B2
-        E = phi.linear([("x", None, None)], shift=1) - phi.linear([("x", A, None)]) - phi.linear([("u", B2, None)])
-        return [(sp.csr_array(E), _delta0(phi.horizon, s.n_states, s.n_states))]
+        eqs = build_equations(VariableLayout.from_variables(phi), state_feedback_equations(s.A, s.B2, phi.horizon))
+        return [(eqs.E, eqs.e)]
 
 
 class OutputFeedbackAchievability(Achievability):
@@ -108,150 +107,9 @@ class OutputFeedbackAchievability(Achievability):
 
     def equalities(self, phi: SLSVariables):
         s = phi.system
-        A, B2, C2 = s.A, s.B2, s.C2
-        n, m, p, T = s.n_states, s.n_inputs, s.n_outputs, phi.horizon
-        lin = phi.linear
-        e1 = lin([("xx", None, None)], shift=1) - lin([("xx", A, None), ("ux", B2, None)])
-        e2 = lin([("xy", None, None)], shift=1) - lin([("xy", A, None), ("uy", B2, None)])
-        e3 = lin([("xx", None, None)], shift=1) - lin([("xx", None, A), ("xy", None, C2)])
-        e4 = lin([("ux", None, None)], shift=1) - lin([("ux", None, A), ("uy", None, C2)])
-        return [
-            (sp.csr_array(e1), _delta0(T, n, n)),
-            (sp.csr_array(e2), np.zeros((T + 1) * n * p)),
-            (sp.csr_array(e3), _delta0(T, n, n)),
-            (sp.csr_array(e4), np.zeros((T + 1) * m * n)),
-        ]
-
-
-def _bool_matmul(a, b):
-    """Boolean matrix product (dense ndarray or sparse CSR, as given)."""
-    if sp.issparse(a):
-        out = sp.csr_array(a.astype(np.int64) @ b.astype(np.int64))
-        out.data[:] = 1
-        out.eliminate_zeros()
-        return sp.csr_array(out, dtype=bool)
-    return (a.astype(np.float64) @ b.astype(np.float64)) > 0  # BLAS; exact counts up to 2^53
-
-
-def _same(a, b) -> bool:
-    if sp.issparse(a):
-        return (a != b).nnz == 0
-    return bool(np.array_equal(a, b))
-
-
-def _bool_power(C, k: int):
-    """``C^k`` in boolean algebra by repeated squaring (``k >= 1``)."""
-    result, base = None, C
-    while k:
-        if k & 1:
-            result = base if result is None else _bool_matmul(result, base)
-        k >>= 1
-        if k:
-            base = _bool_matmul(base, base)
-    return result
-
-
-def _hops(C, pattern, hops: int, *, monotone: bool):
-    """``C^hops pattern`` (boolean) without more work than the answer needs; also whether it changed.
-
-    With self-loops (``monotone``) the sequence only grows, so it stops at its
-    fixed point (at most the graph's diameter steps); otherwise more hops than
-    states go by repeated squaring. Either way ``d = 10**7`` or
-    ``comm_speed = 1e7`` costs a few products, not millions.
-    """
-    if hops <= 0:
-        return pattern, False
-    n = C.shape[0]
-    if monotone or hops <= n:
-        changed = False
-        for _ in range(hops):
-            nxt = _bool_matmul(C, pattern)
-            if monotone and _same(nxt, pattern):
-                break  # a fixed point: more hops change nothing
-            pattern, changed = nxt, True
-        return pattern, changed
-    return _bool_matmul(_bool_power(C, hops), pattern), True
-
-
-def _locality_steps(C, absBt, *, horizon: int, d: int, comm_speed: float, act_delay: float):
-    """The distinct (px, pu) supports and, for each tau = 1..T, the index of its pair."""
-    n = C.shape[0]
-    eye = sp.csr_array(sp.identity(n, format="csr"), dtype=bool) if sp.issparse(C) else np.eye(n, dtype=bool)
-    # With self-loops in C the information pattern only grows, so once it covers
-    # L more hops change nothing; without them powers of C can shrink or cycle.
-    diag = C.diagonal()
-    monotone = bool(np.all(diag))
-    L = eye if d <= 1 else _hops(C, eye, d - 1, monotone=monotone)[0]
-    info = eye
-    counter = -comm_speed * act_delay
-    pairs: list = []
-    index: list[int] = []
-    saturated = False
-    changed = True
-    for _tau in range(1, horizon + 1):
-        counter += comm_speed
-        if counter >= 1 - 1e-12:
-            hops = int(np.floor(counter + 1e-12))
-            counter -= hops  # exact: an integer off a float >= 1
-            if not saturated:
-                info, moved = _hops(C, info, hops, monotone=monotone)
-                changed = changed or moved
-        if changed:
-            px = info.multiply(L) if sp.issparse(info) else info & L
-            px = sp.csr_array(px, dtype=bool) if sp.issparse(px) else px
-            pairs.append((px, _bool_matmul(absBt, px)))
-            diff = (px != L)
-            saturated = monotone and ((diff.nnz == 0) if sp.issparse(diff) else not diff.any())
-            changed = False
-        index.append(len(pairs) - 1)
-    return pairs, index
-
-
-def locality_patterns(
-    adjacency: Any, B2: Any, *, horizon: int, d: int, comm_speed: float, act_delay: float
-) -> tuple[list[sp.csr_array], list[sp.csr_array]]:
-    """Supports of ``Phi_x[tau]`` and ``Phi_u[tau]`` for ``tau = 1..T``.
-
-    The convention of the MATLAB SLS toolbox and the original SLSpy: with the
-    communication graph ``C`` (boolean ``adjacency``), the locality pattern is
-    ``L = C^(d-1)`` (boolean powers; ``d = 1`` is the diagonal). The information
-    pattern starts at ``I``; a counter starts at ``-comm_speed * act_delay`` and
-    grows by ``comm_speed`` at each ``tau = 1..T``; every time it reaches 1 the
-    pattern is multiplied by ``C`` and the counter drops by 1. Then
-    ``supp Phi_x[tau] = info AND L`` and ``supp Phi_u[tau] = (|B2|' supp Phi_x[tau] > 0)``.
-    Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``);
-    equal supports are the same object.
-    """
-    adjacency = as_matrix(adjacency, "adjacency", allow_sparse=True, allow_bool=True)
-    B2 = as_matrix(B2, "B2", allow_sparse=True, allow_bool=True)
-    if adjacency.shape[0] != adjacency.shape[1] or B2.shape[0] != adjacency.shape[0]:
-        raise DimensionError(f"adjacency must be square (n x n) and B2 must have n rows; got {adjacency.shape} and "
-                             f"{B2.shape}.")
-    horizon = as_count(horizon, "horizon", minimum=1)
-    d = as_count(d, "d", minimum=1)
-    comm_speed = as_real(comm_speed, "comm_speed", minimum=0.0)
-    act_delay = as_real(act_delay, "act_delay", minimum=0.0)
-    if comm_speed == 0:
-        raise InvalidValueError("comm_speed must be > 0 (information must travel).")
-    # one list entry per tau (and a pattern per distinct support): refuse a horizon no list can hold, before the loop
-    check_memory(100.0 * horizon, f"the locality patterns of horizon {horizon}", advice="Use a shorter horizon.")
-    C = sp.csr_array(sp.csr_array(adjacency) != 0, dtype=bool)
-    absBt = sp.csr_array(sp.csr_array(B2) != 0, dtype=bool).T
-    if C.shape[0] <= _DENSE_STEPS_MAX_STATES:
-        # small networks: the same steps in dense boolean algebra (scipy.sparse's per-call cost dominates there)
-        pairs, index = _locality_steps(
-            C.toarray(), absBt.toarray(), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
-        )
-        pairs = [(sp.csr_array(px), sp.csr_array(pu)) for px, pu in pairs]
-    else:
-        pairs, index = _locality_steps(
-            C, sp.csr_array(absBt), horizon=horizon, d=d, comm_speed=comm_speed, act_delay=act_delay
-        )
-    return [pairs[i][0] for i in index], [pairs[i][1] for i in index]
-
-
-#: Below this many states :func:`locality_patterns` steps in dense boolean algebra (the same result).
-_DENSE_STEPS_MAX_STATES = 400
+        eqs = build_equations(VariableLayout.from_variables(phi),
+                              output_feedback_equations(s.A, s.B2, s.C2, phi.horizon))
+        return [eqs.part(q) for q in range(4)]
 
 
 class Locality(SLSConstraint):
@@ -268,7 +126,7 @@ class Locality(SLSConstraint):
     graph : array_like, optional
         The communication graph; default ``|A| > 0``.
 
-    See :func:`locality_patterns` for the exact convention. Output feedback
+    See :func:`~slspy.synthesis.core.locality.locality_patterns` for the exact convention. Output feedback
     gets ``Phi_xx`` on the state pattern, ``Phi_ux`` on its actuator image,
     ``Phi_xy`` on the state pattern read through the sensors
     (``supp Phi_x[tau] |C2|' > 0``) and ``Phi_uy`` on the actuator image of that
@@ -369,11 +227,11 @@ class Locality(SLSConstraint):
         uy_of: dict[int, sp.csr_array] = {}
         for a in sx[1:]:
             if id(a) not in xy_of:
-                xy = _as_bool(_bool_matmul(a, absC))
+                xy = _as_bool(boolean_matmul(a, absC))
                 xy_of[id(a)] = xy
-                uy_of[id(a)] = _as_bool(_bool_matmul(absB, xy))
+                uy_of[id(a)] = _as_bool(boolean_matmul(absB, xy))
         sxy = [_as_bool(sp.csr_array((n, p)))] + [xy_of[id(a)] for a in sx[1:]]
-        suy = [_as_bool(_bool_matmul(absB, absC))] + [uy_of[id(a)] for a in sx[1:]]
+        suy = [_as_bool(boolean_matmul(absB, absC))] + [uy_of[id(a)] for a in sx[1:]]
         return {"xx": sx, "ux": su, "xy": sxy, "uy": suy}
 
     def support(self, system: Any, horizon: int) -> dict[str, np.ndarray]:
