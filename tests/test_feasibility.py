@@ -276,7 +276,7 @@ def test_the_sparse_consistency_test_agrees_with_a_dense_least_squares_residual(
     """k > 600 unknowns: the regularized augmented solve; reference: numpy's least squares on the dense matrix."""
     import scipy.sparse as sp
 
-    from slspy.synthesis.sls.feasibility import achievability_consistent
+    from slspy.synthesis.sls.diagnostics import achievability_consistent
 
     rng = np.random.default_rng(0)
     base = sp.random(900, 500, density=0.01, random_state=rng, format="csr") + sp.eye(900, 500)

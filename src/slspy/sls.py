@@ -7,7 +7,7 @@ first use, so that ``import slspy`` stays fast.
 import importlib as _importlib
 
 import slspy.synthesis.sls as _impl
-from slspy.synthesis.sls.feasibility import (
+from slspy.synthesis.sls.diagnostics import (
     LocalityFailure,
     LocalityFeasibility,
     locality_feasibility,

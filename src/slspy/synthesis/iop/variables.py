@@ -32,6 +32,13 @@ from slspy._lazy import lazy_module
 from slspy.exceptions import DimensionError, InvalidValueError
 from slspy.fir import fir_array as _fir
 from slspy.fir import fir_product
+from slspy.synthesis.core.achievability import (
+    Equation,
+    Term,
+    VariableLayout,
+    build_equations,
+    iop_image_equations,
+)
 from slspy.synthesis.core.variables import FIRVariables
 
 sfft = lazy_module("scipy.fft")
@@ -39,58 +46,6 @@ sfft = lazy_module("scipy.fft")
 __all__ = ["IOPVariables", "MAP_NAMES", "fir_product"]
 
 MAP_NAMES = ("X", "W", "Y", "Z")
-
-
-def _conv_left(entries: tuple[np.ndarray, np.ndarray, np.ndarray], shape, left: np.ndarray):
-    """COO data of ``vec(left * S)`` for the listed entries ``(tau, i, j)`` of a sequence ``S``.
-
-    ``shape = (taps, a, b)`` is the shape of ``S``; returns ``(rows, cols, data, out_shape)``
-    where ``cols`` numbers the entries in the order given.
-    """
-    tau, i, j = entries
-    taps, a, b = shape
-    lk, r, a2 = left.shape
-    if a2 != a:
-        raise DimensionError(f"cannot multiply: the left factor is {r}x{a2}, the map has {a} rows.")
-    out = (taps + lk - 1, r, b)
-    q = np.arange(tau.size)
-    # For entry q and lag k and output row s: coefficient left[k, s, i_q] at (tau_q + k, s, j_q).
-    K, S = np.meshgrid(np.arange(lk), np.arange(r), indexing="ij")
-    K, S = K.ravel(), S.ravel()
-    data = left[K[None, :], S[None, :], i[:, None]]
-    rows = ((tau[:, None] + K[None, :]) * r + S[None, :]) * b + j[:, None]
-    cols = np.broadcast_to(q[:, None], rows.shape)
-    keep = data != 0
-    return rows[keep], cols[keep], data[keep], out
-
-
-def _conv_right(entries, shape, right: np.ndarray):
-    """COO data of ``vec(S * right)`` (see :func:`_conv_left`)."""
-    tau, i, j = entries
-    taps, a, b = shape
-    lk, b2, c = right.shape
-    if b2 != b:
-        raise DimensionError(f"cannot multiply: the map has {b} columns, the right factor is {b2}x{c}.")
-    out = (taps + lk - 1, a, c)
-    q = np.arange(tau.size)
-    K, C = np.meshgrid(np.arange(lk), np.arange(c), indexing="ij")
-    K, C = K.ravel(), C.ravel()
-    data = right[K[None, :], j[:, None], C[None, :]]
-    rows = ((tau[:, None] + K[None, :]) * a + i[:, None]) * c + C[None, :]
-    cols = np.broadcast_to(q[:, None], rows.shape)
-    keep = data != 0
-    return rows[keep], cols[keep], data[keep], out
-
-
-def _all_entries(shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    taps, a, b = shape
-    return np.unravel_index(np.arange(taps * a * b), shape)
-
-
-def _identity_at_zero(shape) -> np.ndarray:
-    c = np.zeros(shape)
-    c[0] = np.eye(shape[1], shape[2])
-    return c
 
 
 class IOPVariables(FIRVariables):
@@ -141,45 +96,43 @@ class IOPVariables(FIRVariables):
 
     # -- affine images -----------------------------------------------------------
     def product(self, left: Any = None, right: Any = None) -> sp.csr_array:
-        """Sparse ``M`` with ``M v = vec(left * Y * right)`` (full product length, C order)."""
-        entries, shape = self._entries()
-        n = self.n_variables
-        if right is not None:
-            right = _fir(right, "right")
-            r, c, d, shape = _conv_right(entries, shape, right)
-            M = sp.csr_array((d, (r, c)), shape=(int(np.prod(shape)), n))
-        else:
-            M = sp.csr_array((np.ones(entries[0].size), (np.ravel_multi_index(entries, shape), np.arange(n))),
-                             shape=(int(np.prod(shape)), n))
-        if left is not None:
-            left = _fir(left, "left")
-            if right is None:
-                r, c, d, out = _conv_left(entries, shape, left)
-                return sp.csr_array((d, (r, c)), shape=(int(np.prod(out)), n))
-            r, c, d, out = _conv_left(_all_entries(shape), shape, left)
-            Lop = sp.csr_array((d, (r, c)), shape=(int(np.prod(out)), int(np.prod(shape))))
-            M = sp.csr_array(Lop @ M)
-        return M
+        """Sparse ``M`` with ``M v = vec(left * Y * right)`` (full product length, C order).
+
+        Built by the achievability kernel
+        (:func:`~slspy.synthesis.core.achievability.build_equations`): one term
+        ``left[k] Y[tau - k - l] right[l]`` per pair of coefficients.
+        """
+        fmap = self["Y"]
+        taps, m, p = fmap.shape
+        L = None if left is None else _fir(left, "left")
+        R = None if right is None else _fir(right, "right")
+        if L is not None and L.shape[2] != m:
+            raise DimensionError(f"cannot multiply: the left factor is {L.shape[1]}x{L.shape[2]}, the map has {m} "
+                                 "rows.")
+        if R is not None and R.shape[1] != p:
+            raise DimensionError(f"cannot multiply: the map has {p} columns, the right factor is "
+                                 f"{R.shape[1]}x{R.shape[2]}.")
+        lefts = [(0, None)] if L is None else [(k, L[k]) for k in range(L.shape[0]) if np.any(L[k])]
+        rights = [(0, None)] if R is None else [(k, R[k]) for k in range(R.shape[0]) if np.any(R[k])]
+        out_taps = taps + (0 if L is None else L.shape[0] - 1) + (0 if R is None else R.shape[0] - 1)
+        shape = (m if L is None else L.shape[1], p if R is None else R.shape[2])
+        terms = tuple(Term("Y", left=a, right=b, shift=-(k + k2)) for k, a in lefts for k2, b in rights)
+        eq = Equation("product", shape, out_taps, terms)
+        return build_equations(VariableLayout.from_variables(self), [eq]).E
 
     def affine(self, name: str) -> tuple[sp.csr_array, np.ndarray, tuple[int, int, int]]:
         """``(M, c, shape)`` with ``vec(map) = M v + c`` for ``name`` in X, W, Y, Z.
 
-        ``X = I + G Y``, ``W = G + G Y G``, ``Z = I + Y G``; ``W`` is the
+        ``X = I + G Y``, ``W = G + G Y G``, ``Z = I + Y G``
+        (:func:`~slspy.synthesis.core.achievability.iop_image_equations`); ``W`` is the
         costliest (its operator has about ``len(G)^2`` more entries than ``Y``).
         """
-        G = self.system.G
         shape = self.map_shape(name)
         if name == "Y":
             return self["Y"].selector(), np.zeros(int(np.prod(shape))), shape
-        if name == "X":
-            M, c = self.product(left=G), _identity_at_zero(shape)
-        elif name == "Z":
-            M, c = self.product(right=G), _identity_at_zero(shape)
-        else:
-            M = self.product(left=G, right=G)
-            c = np.zeros(shape)
-            c[: G.shape[0]] = G
-        return M, c.ravel(), shape
+        eqs = build_equations(VariableLayout.from_variables(self), [iop_image_equations(self.system.G, self.horizon,
+                                                                                         name)])
+        return eqs.E, eqs.e, shape
 
     # -- quadratic forms -----------------------------------------------------------
     def gram(self, left: Any, right: Any, constant: Any = None) -> tuple[np.ndarray, np.ndarray, float]:

@@ -388,11 +388,11 @@ class SLS(ModularAlgorithm):
     def certify_infeasible(self, problem: SynthesisProblem) -> str | None:
         """State feedback with supports: the first column whose equations have no solution on its support.
 
-        A rank test per column on its footprint (:func:`~slspy.synthesis.sls.diagnose.first_failing_column`),
-        up to :data:`~slspy.synthesis.sls.diagnose.DENSE_MAX_STATES` columns; ``None`` when every column holds
+        A rank test per column on its footprint (:func:`~slspy.synthesis.sls.diagnostics.first_failing_column`),
+        up to :data:`~slspy.synthesis.sls.diagnostics.DENSE_MAX_STATES` columns; ``None`` when every column holds
         (the problem may still be infeasible: the caller's own test decides) or the test does not apply.
         """
-        from slspy.synthesis.sls.diagnose import DENSE_MAX_STATES, _failing
+        from slspy.synthesis.sls.diagnostics import DENSE_MAX_STATES, failing_line
 
         system = problem.system
         if not system.state_feedback or self.overrides_initial_masks or system.n_states > DENSE_MAX_STATES:
@@ -403,7 +403,7 @@ class SLS(ModularAlgorithm):
         supports = self.sparse_supports(problem)
         if not supports:
             return None
-        found = _failing(system, supports, self.horizon, side="column")
+        found = failing_line(system, supports, self.horizon, side="column")
         if found is None:
             return None
         return f"column {found[0]} of Phi_x/Phi_u has no solution on its support (a rank test per column)"
@@ -411,9 +411,9 @@ class SLS(ModularAlgorithm):
     def explain_infeasible(self, problem: SynthesisProblem, error: Any) -> Any:
         """Say why: uncontrollable or unobservable modes, too short a horizon, or the first failing column.
 
-        See :mod:`slspy.synthesis.sls.diagnose`.
+        See :mod:`slspy.synthesis.sls.diagnostics`.
         """
-        from slspy.synthesis.sls.diagnose import explain
+        from slspy.synthesis.sls.diagnostics import explain
 
         return explain(problem, error)
 

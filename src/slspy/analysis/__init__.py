@@ -1,4 +1,4 @@
-"""Closed-loop analysis: state-space interconnection, norms and stability checks."""
+"""Closed-loop analysis: interconnection, norms, stability checks; controllability (:mod:`.controllability`)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 
 from slspy._lazy import lazy_module
 from slspy._validation import as_choice, as_count, as_matrix, as_positive_float, as_real, check_memory
+from slspy.analysis.controllability import deadbeat_index, uncontrollable_modes
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import (
     DimensionError,
@@ -25,7 +26,8 @@ from slspy.systems.lti import LTISystem
 la = lazy_module("scipy.linalg")
 
 __all__ = ["closed_loop", "h2_norm", "hinf_norm", "spectral_radius", "is_stable", "fir_hinf_norm", "UNIT_CIRCLE_TOL",
-           "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability"]
+           "StabilityReport", "closed_loop_spectral_radius", "check_closed_loop_stability", "uncontrollable_modes",
+           "deadbeat_index"]
 
 
 def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: float | None = None):
