@@ -200,12 +200,16 @@ def test_sparse_ten_thousand_states():
 
 def test_parallel_gathering_is_bit_identical(monkeypatch):
     """Forked workers gather the local problems (large networks) with the same numbers."""
+    import functools
+
     from slspy.synthesis.sls import columns
 
     system = slspy.systems.grid_2d(6, 7)
     loc = LOCALITIES[0]
     ref = _solve(system, decomposition=True, locality=loc)
-    monkeypatch.setattr(columns, "PARALLEL_GATHER_MIN_COLUMNS", 0)
+    # the tunables travel in a ColumnOptions: the path's call gets one that gathers in workers from 0 columns on
+    parallel = columns.ColumnOptions(parallel_gather_min_columns=0)
+    monkeypatch.setattr(columns, "solve_columns", functools.partial(columns.solve_columns, options=parallel))
     par = _solve(system, decomposition=True, locality=loc, executor=("processes", 2))
     assert ref.info["n_shapes"] > 1
     for name in ("x", "u"):

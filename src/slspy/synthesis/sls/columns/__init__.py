@@ -20,7 +20,7 @@ How the work is organized (everything vectorized over columns):
 
 1. the per-``tau`` supports come from the constraints' ``sparse_support``
    (:class:`~slspy.sls.Locality` uses
-   :func:`~slspy.synthesis.sls.constraints.locality_patterns`, the one
+   :func:`~slspy.synthesis.core.locality.locality_patterns`, the one
    implementation of the locality convention) and are packed into one sparse
    matrix on their union whose entries carry bit sets of the ``tau`` at which
    they are free (:mod:`.tausets`, any horizon);
@@ -76,6 +76,7 @@ The result's maps are :class:`~slspy.fir.SparseFIRMap` (one
 The package, one concern a module:
 
 ========================  ===========================================================
+:mod:`.options`           the tunables (:class:`ColumnOptions`)
 :mod:`.plan`              is the problem column-separable, and with which weights
 :mod:`.tausets`           per-entry sets of free ``tau`` (support patterns, any horizon)
 :mod:`.lookup`            vectorized sparse indexing (entries of columns, positions, dedup)
@@ -89,29 +90,28 @@ The package, one concern a module:
 
 Per-solve data travel in arguments and return values; nothing is kept at
 module level, so concurrent solves in threads are independent. The tunables
-below are package attributes, read at each solve.
+travel in a :class:`~slspy.synthesis.sls.columns.options.ColumnOptions`
+(frozen) passed to :func:`solve_columns`; the package attributes
+``DENSE_MAPS_MAX_STATES`` etc. are its defaults (constants of
+:mod:`.options`, read by no module of the package).
 """
 
 from __future__ import annotations
 
-#: Results keep dense ``(T+1, n, n)`` maps up to this many states; above it,
-#: ``result.maps`` holds :class:`~slspy.fir.SparseFIRMap` objects.
-DENSE_MAPS_MAX_STATES = 300
-
-#: Kept for compatibility: the Riccati path is no longer capped by a state count; its memory estimate
-#: (dense ``(T+1, n, n)`` maps) decides, against the memory available.
-SHARED_MAX_STATES = 2000
-
-#: Gather in forked worker processes (``executor="processes"``) from this many columns on.
-PARALLEL_GATHER_MIN_COLUMNS = 20_000
-
-from slspy.synthesis.sls.columns.local_conic import solve_conic_chunk  # noqa: E402
-from slspy.synthesis.sls.columns.local_kkt import LOCAL_RESIDUAL_RETRY, solve_local_chunk  # noqa: E402
-from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns, require  # noqa: E402
-from slspy.synthesis.sls.columns.riccati import solve_shared_columns  # noqa: E402
-from slspy.synthesis.sls.columns.solve import solve_columns  # noqa: E402
+from slspy.synthesis.sls.columns.local_conic import solve_conic_chunk
+from slspy.synthesis.sls.columns.local_kkt import LOCAL_RESIDUAL_RETRY, solve_local_chunk
+from slspy.synthesis.sls.columns.options import (
+    DENSE_MAPS_MAX_STATES,
+    PARALLEL_GATHER_MIN_COLUMNS,
+    SHARED_MAX_STATES,
+    ColumnOptions,
+)
+from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns, require
+from slspy.synthesis.sls.columns.riccati import solve_shared_columns
+from slspy.synthesis.sls.columns.solve import solve_columns
 
 __all__ = [
+    "ColumnOptions",
     "ColumnPlan",
     "plan_columns",
     "require",

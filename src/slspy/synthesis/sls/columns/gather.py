@@ -8,6 +8,7 @@ import numpy as np
 
 from slspy.exceptions import SolverError
 from slspy.synthesis.sls.columns.lookup import column_entries, positions, unique_rows
+from slspy.synthesis.sls.columns.options import PARALLEL_GATHER_MIN_COLUMNS
 from slspy.synthesis.sls.columns.tausets import free_at
 
 __all__ = ["LOCAL_NAMES", "gather_block", "map_gather"]
@@ -86,11 +87,13 @@ def _gather_worker(ctx: dict[str, Any], tasks: list[tuple[int, int]], conn: Any)
         conn.close()
 
 
-def map_gather(ctx: dict[str, Any], tasks: list[tuple[int, int]], executor: Any) -> list[dict[str, Any]]:
+def map_gather(ctx: dict[str, Any], tasks: list[tuple[int, int]], executor: Any, *,
+               min_columns: int = PARALLEL_GATHER_MIN_COLUMNS) -> list[dict[str, Any]]:
     """:func:`gather_block` over ``tasks``, in order.
 
     With a :class:`~slspy.synthesis.core.executors.ProcessExecutor` and a
-    large network (``PARALLEL_GATHER_MIN_COLUMNS`` columns or more), the
+    large network (``min_columns`` columns or more,
+    :attr:`~slspy.synthesis.sls.columns.options.ColumnOptions.parallel_gather_min_columns`), the
     blocks are split among forked worker processes, which inherit ``ctx``
     instead of receiving it pickled; they run the same numpy code (no BLAS),
     so the result is the same bit for bit.
@@ -98,12 +101,11 @@ def map_gather(ctx: dict[str, Any], tasks: list[tuple[int, int]], executor: Any)
     import multiprocessing as mp
 
     from slspy.synthesis.core.executors import ProcessExecutor
-    from slspy.synthesis.sls import columns as settings
 
     workers = getattr(executor, "workers", 1)
     parallel = (
         isinstance(executor, ProcessExecutor) and workers > 1 and len(tasks) > 1
-        and ctx["n"] >= settings.PARALLEL_GATHER_MIN_COLUMNS and "fork" in mp.get_all_start_methods()
+        and ctx["n"] >= min_columns and "fork" in mp.get_all_start_methods()
     )
     if not parallel:
         return [gather_block(ctx, task) for task in tasks]

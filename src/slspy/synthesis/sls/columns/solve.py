@@ -6,14 +6,15 @@ import logging
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
+from slspy.synthesis.core.achievability import row_footprint
 from slspy.synthesis.sls.columns.assemble import assemble
 from slspy.synthesis.sls.columns.gather import LOCAL_NAMES, map_gather
 from slspy.synthesis.sls.columns.local_conic import check_conic, solve_conic_chunk
 from slspy.synthesis.sls.columns.local_kkt import solve_local_chunk
 from slspy.synthesis.sls.columns.lookup import Lookup, csr
+from slspy.synthesis.sls.columns.options import ColumnOptions
 from slspy.synthesis.sls.columns.plan import ColumnPlan
 from slspy.synthesis.sls.columns.tausets import tau_sets
 
@@ -35,6 +36,7 @@ def solve_columns(
     solver: str | None = None,
     solver_options: dict[str, Any] | None = None,
     equality_tolerance: float = 1e-6,
+    options: ColumnOptions | None = None,
 ) -> tuple[dict[str, Any], float, dict[str, Any]]:
     """Solve the decomposed problem; return ``(maps, objective, info)``.
 
@@ -48,12 +50,14 @@ def solve_columns(
     also counts as inaccurate, with an :class:`~slspy.InaccurateSolutionWarning`).
 
     ``maps["x"]``/``maps["u"]`` are dense ``(T+1, rows, n)`` arrays when
-    ``dense_maps`` (default: ``n <= DENSE_MAPS_MAX_STATES``), else
+    ``dense_maps`` (default: ``n <=`` ``options.dense_maps_max_states``), else
     :class:`~slspy.fir.SparseFIRMap`. Columns are processed in
     blocks of ``block_columns`` so that the temporary local data stay small;
     ``chunk_size`` distinct subproblems form one unit of work for the executor.
+    ``options`` (a :class:`~slspy.synthesis.sls.columns.options.ColumnOptions`,
+    default ``ColumnOptions()``) holds the tunables.
     """
-    from slspy.synthesis.sls import columns as settings
+    options = ColumnOptions() if options is None else options
 
     T = horizon
     n, m = system.n_states, system.n_inputs
@@ -63,11 +67,7 @@ def solve_columns(
     A, B2 = csr(system.A), csr(system.B2)
     Fpat = Fb.pattern()
     Upat = Ub.pattern()
-    Rpat = sp.csc_array(
-        Fpat + (abs(A) @ Fpat) + (abs(B2) @ Upat) + sp.identity(n, format="csc"), dtype=float
-    )
-    Rpat.sum_duplicates()
-    Rpat.sort_indices()
+    Rpat = row_footprint(A, B2, Fpat, Upat)  # the kernel's per-column rows of the achievability equations
     del Fpat, Upat
     lookA, lookB = Lookup(A), Lookup(B2)
     looks = [(Lookup(g1), Lookup(g2), Lookup(g3)) for g1, g2, g3 in plan.grams]
@@ -87,7 +87,7 @@ def solve_columns(
                shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
                block=block_columns, n=n, m=m, T=T, l1=plan.l1, norm=weight)
     local_names = (*LOCAL_NAMES, "W") if plan.conic else LOCAL_NAMES
-    gathered = map_gather(ctx, tasks, executor)
+    gathered = map_gather(ctx, tasks, executor, min_columns=options.parallel_gather_min_columns)
     del ctx
     mat_ids: dict[bytes, int] = {}
     mats: list[dict[str, Any]] = []
@@ -180,9 +180,9 @@ def solve_columns(
 
     # 3. the maps, tap by tap, gathered straight from the distinct solutions
     if dense_maps is None:
-        dense_maps = n <= settings.DENSE_MAPS_MAX_STATES
+        dense_maps = n <= options.dense_maps_max_states
     jobs = {"x": (Fb, pair_x, pair_of_col, n, T, dense_maps), "u": (Ub, pair_u, pair_of_col, m, T, dense_maps)}
-    if getattr(executor, "workers", 1) > 1 and n >= settings.PARALLEL_GATHER_MIN_COLUMNS:
+    if getattr(executor, "workers", 1) > 1 and n >= options.parallel_gather_min_columns:
         # numpy's gathers release the GIL: build Phi_x and Phi_u side by side (the same operations)
         from concurrent.futures import ThreadPoolExecutor
 
