@@ -1,0 +1,243 @@
+"""The achievability-and-locality kernel (synthesis/core): its equations against the equations written out here.
+
+Every check evaluates the kernel's ``E v - e`` at random decision vectors and
+compares it with the closed-loop maps' equations computed directly with
+numpy (state feedback, both output-feedback sides, the IOP images), and the
+locality supports with a brute-force graph search (scipy.sparse.csgraph
+shortest paths) or plain integer matrix powers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import shortest_path
+
+from slspy.mpc import locality_masks
+from slspy.mpc.formulation import boolean_power as mpc_boolean_power
+from slspy.synthesis.core.achievability import (
+    Equation,
+    Term,
+    VariableLayout,
+    build_equations,
+    column_equations,
+    iop_image_equations,
+    output_feedback_equations,
+    row_footprint,
+    state_feedback_equations,
+)
+from slspy.synthesis.core.locality import boolean_power, locality_patterns, locality_support
+
+
+def _maps(masks, v):
+    """The maps ``(taps, rows, cols)`` holding ``v`` on their masks (C order, map by map)."""
+    out, offset = {}, 0
+    for name, mask in masks.items():
+        full = np.zeros(mask.size)
+        k = int(mask.sum())
+        full[np.flatnonzero(mask.ravel())] = v[offset : offset + k]
+        out[name] = full.reshape(mask.shape)
+        offset += k
+    return out
+
+
+def _plant(rng, n, m, p):
+    A = rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.6)
+    return A, rng.standard_normal((n, m)), rng.standard_normal((p, n))
+
+
+def _masks(rng, T, shapes, proper=()):
+    masks = {name: rng.random((T + 1, *shape)) < 0.7 for name, shape in shapes.items()}
+    for name in masks:
+        if name not in proper:
+            masks[name][0] = False
+    return masks
+
+
+def _shift(F, k):
+    """``F[tau + k]`` for ``tau = 0..taps-1`` (zero outside)."""
+    out = np.zeros_like(F)
+    if k >= 0:
+        out[: F.shape[0] - k] = F[k:]
+    else:
+        out[-k:] = F[: F.shape[0] + k]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_state_feedback_equations_are_the_closed_loop_recursion(seed):
+    rng = np.random.default_rng(seed)
+    n, m, T = 4, 2, 5
+    A, B2, _ = _plant(rng, n, m, 1)
+    masks = _masks(rng, T, {"x": (n, n), "u": (m, n)})
+    eqs = build_equations(VariableLayout.from_masks(masks), state_feedback_equations(A, B2, T))
+    v = rng.standard_normal(eqs.E.shape[1])
+    P = _maps(masks, v)
+    want = _shift(P["x"], 1) - np.einsum("ab,tbj->taj", A, P["x"]) - np.einsum("ab,tbj->taj", B2, P["u"])
+    want[0] -= np.eye(n)
+    np.testing.assert_allclose(eqs.E @ v - eqs.e, want.ravel(), rtol=0, atol=1e-12)
+    # every row's label is its (equation, tau, i, j)
+    rows = np.arange(eqs.E.shape[0])
+    lab = eqs.labels(rows)
+    np.testing.assert_array_equal(lab[:, 1:], np.stack(np.unravel_index(rows, (T + 1, n, n)), axis=1))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_output_feedback_equations_are_both_sides(seed):
+    rng = np.random.default_rng(10 + seed)
+    n, m, p, T = 4, 2, 3, 4
+    A, B2, C2 = _plant(rng, n, m, p)
+    masks = _masks(rng, T, {"xx": (n, n), "ux": (m, n), "xy": (n, p), "uy": (m, p)}, proper=("uy",))
+    eqs = build_equations(VariableLayout.from_masks(masks), output_feedback_equations(A, B2, C2, T))
+    v = rng.standard_normal(eqs.E.shape[1])
+    P = _maps(masks, v)
+    left = lambda M, F: np.einsum("ab,tbj->taj", M, F)  # noqa: E731
+    right = lambda F, M: np.einsum("tib,bc->tic", F, M)  # noqa: E731
+    want = [
+        _shift(P["xx"], 1) - left(A, P["xx"]) - left(B2, P["ux"]),
+        _shift(P["xy"], 1) - left(A, P["xy"]) - left(B2, P["uy"]),
+        _shift(P["xx"], 1) - right(P["xx"], A) - right(P["xy"], C2),
+        _shift(P["ux"], 1) - right(P["ux"], A) - right(P["uy"], C2),
+    ]
+    want[0][0] -= np.eye(n)
+    want[2][0] -= np.eye(n)
+    for q in range(4):
+        E, e = eqs.part(q)
+        np.testing.assert_allclose(E @ v - e, want[q].ravel(), rtol=0, atol=1e-12)
+    assert eqs.label(int(eqs.offsets[3]) + 2 * m * n + 1 * n + 3) == (3, 2, 1, 3)
+
+
+@pytest.mark.parametrize("name", ["X", "W", "Z"])
+def test_iop_images_are_the_fir_products(name):
+    rng = np.random.default_rng(3)
+    L, p, m, T = 3, 2, 3, 4
+    G = rng.standard_normal((L, p, m))
+    mask = rng.random((T + 1, m, p)) < 0.8
+    eq = iop_image_equations(G, T, name)
+    eqs = build_equations(VariableLayout.from_masks({"Y": mask}), [eq])
+    v = rng.standard_normal(eqs.E.shape[1])
+    Y = _maps({"Y": mask}, v)["Y"]
+
+    def conv(F, H):  # the exact FIR product, written out
+        out = np.zeros((F.shape[0] + H.shape[0] - 1, F.shape[1], H.shape[2]))
+        for a in range(F.shape[0]):
+            for b in range(H.shape[0]):
+                out[a + b] += F[a] @ H[b]
+        return out
+
+    if name == "X":
+        want = conv(G, Y)
+        want[0] += np.eye(p)
+    elif name == "Z":
+        want = conv(Y, G)
+        want[0] += np.eye(m)
+    else:
+        want = conv(conv(G, Y), G)
+        want[:L] += G
+    np.testing.assert_allclose(eqs.E @ v + eqs.e, want.ravel(), rtol=0, atol=1e-12)
+
+
+def test_a_general_term_with_a_lag_and_a_scale():
+    """``2 L Var[tau - 1] R = RHS``: the kernel's general form."""
+    rng = np.random.default_rng(5)
+    Lm, Rm = rng.standard_normal((3, 2)), rng.standard_normal((4, 2))
+    mask = rng.random((4, 2, 4)) < 0.7
+    rhs = rng.standard_normal((5, 3, 2)).ravel()
+    eqs = build_equations(VariableLayout.from_masks({"V": mask}),
+                          [Equation("g", (3, 2), 5, (Term("V", left=Lm, right=Rm, shift=-1, scale=2.0),), rhs)])
+    v = rng.standard_normal(eqs.E.shape[1])
+    V = _maps({"V": mask}, v)["V"]
+    want = np.zeros((5, 3, 2))
+    for tau in range(1, 5):
+        want[tau] = 2.0 * Lm @ V[tau - 1] @ Rm
+    np.testing.assert_allclose(eqs.E @ v - eqs.e, want.ravel() - rhs, rtol=0, atol=1e-12)
+
+
+def test_column_equations_are_the_columns_of_the_state_feedback_equations():
+    rng = np.random.default_rng(7)
+    n, m, T = 5, 2, 4
+    A, B2, _ = _plant(rng, n, m, 1)
+    masks = _masks(rng, T, {"x": (n, n), "u": (m, n)})
+    full = build_equations(VariableLayout.from_masks(masks), state_feedback_equations(A, B2, T))
+    x_pattern = sp.csc_array(masks["x"].any(axis=0).astype(float))
+    u_pattern = sp.csc_array(masks["u"].any(axis=0).astype(float))
+    footprint = row_footprint(sp.csr_array(A), sp.csr_array(B2), x_pattern, u_pattern)
+    v = rng.standard_normal(full.E.shape[1])
+    P = _maps(masks, v)
+    for j in range(n):
+        sx = [np.flatnonzero(masks["x"][t][:, j]) for t in range(T + 1)]
+        su = [np.flatnonzero(masks["u"][t][:, j]) for t in range(T + 1)]
+        E, e, labels = column_equations(A, B2, sx, su, j, T)
+        # the column's unknowns interleaved by tau: x[1], u[1], x[2], ...
+        vj = np.concatenate([np.concatenate([P["x"][t][sx[t], j], P["u"][t][su[t], j]]) for t in range(1, T + 1)])
+        residual = (full.E @ v - full.e).reshape(T + 1, n, n)[:, :, j]
+        np.testing.assert_allclose(E @ vj - e, [residual[tau, node] for tau, node in labels], rtol=0, atol=1e-12)
+        # the rows left out are structurally empty, and all rows touched lie in the column's footprint
+        kept = {(tau, node) for tau, node in labels}
+        for tau in range(T + 1):
+            for node in range(n):
+                if (tau, node) not in kept:
+                    assert residual[tau, node] == 0.0
+        nodes = {node for _, node in labels}
+        assert nodes <= set(footprint.indices[footprint.indptr[j] : footprint.indptr[j + 1]].tolist())
+
+
+def _hops_by(tau, comm_speed, act_delay):
+    return max(0, int(np.floor(comm_speed * (tau - act_delay) + 1e-9)))
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 5])
+@pytest.mark.parametrize("comm_speed,act_delay", [(1.0, 0.0), (2.0, 0.0), (0.5, 0.0), (1.0, 2.0), (2.0, 1.0)])
+def test_locality_patterns_are_graph_distances(d, comm_speed, act_delay):
+    rng = np.random.default_rng(d)
+    n, m, T = 12, 3, 8
+    C = (rng.random((n, n)) < 0.15) | np.eye(n, dtype=bool)  # self-loops: walks of length <= k
+    B2 = (rng.random((n, m)) < 0.3).astype(float)
+    dist = shortest_path(sp.csr_array(C.astype(float)), directed=True, unweighted=True)
+    px, pu = locality_patterns(C, B2, horizon=T, d=d, comm_speed=comm_speed, act_delay=act_delay)
+    for tau in range(1, T + 1):
+        want_x = (dist <= _hops_by(tau, comm_speed, act_delay)) & (dist <= d - 1)
+        np.testing.assert_array_equal(px[tau - 1].toarray(), want_x)
+        np.testing.assert_array_equal(pu[tau - 1].toarray(), (B2.T != 0).astype(int) @ want_x > 0)
+
+
+@pytest.mark.parametrize("power", [0, 1, 2, 5, 11, 40, 10**6])
+def test_the_boolean_power_is_the_integer_power(power):
+    """Without self-loops powers shrink or cycle (no fixed point to stop at): the integer walk counts decide."""
+    rng = np.random.default_rng(power % 97)
+    n = 9
+    C = rng.random((n, n)) < 0.2
+    want, base, k = np.eye(n, dtype=bool), C.copy(), power
+    while k:  # dense integer products, clipped to 0/1: binary exponentiation
+        if k & 1:
+            want = (want.astype(np.int64) @ base.astype(np.int64)) > 0
+        base = (base.astype(np.int64) @ base.astype(np.int64)) > 0
+        k >>= 1
+    if power <= 40:  # and walk by walk for the small powers
+        walk = np.eye(n, dtype=bool)
+        for _ in range(power):
+            walk = (walk.astype(np.int64) @ C.astype(np.int64)) > 0
+        np.testing.assert_array_equal(walk, want)
+    np.testing.assert_array_equal(boolean_power(C, power).toarray(), want)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4, 10**6])
+def test_mpc_masks_are_the_toolbox_pattern_with_self_loops(d):
+    """locality_masks (d-hop, (|A|+I)^(d-1)) = the toolbox support on |A| + I once information has covered it."""
+    rng = np.random.default_rng(1)
+    n, m = 10, 3
+    A = rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.2)
+    B2 = rng.standard_normal((n, m)) * (rng.random((n, m)) < 0.4)
+    mask_x, mask_u = locality_masks(A, B2, d)
+    dist = shortest_path(sp.csr_array((A != 0).astype(float)), directed=True, unweighted=True)
+    np.testing.assert_array_equal(mask_x.toarray() != 0, dist <= d - 1)
+    np.testing.assert_array_equal(mask_u.toarray() != 0, (B2.T != 0).astype(int) @ (dist <= d - 1) > 0)
+    T = min(d, n + 1)
+    px, pu = locality_patterns(abs(A) + np.eye(n), B2, horizon=T, d=d, comm_speed=1.0, act_delay=0.0)
+    np.testing.assert_array_equal(px[-1].toarray(), mask_x.toarray() != 0)
+    np.testing.assert_array_equal(pu[-1].toarray(), mask_u.toarray() != 0)
+    np.testing.assert_array_equal(locality_support(A, d, self_loops=True).toarray(), mask_x.toarray() != 0)
+    forwarded = mpc_boolean_power(sp.csr_array(abs(A) + np.eye(n)), d - 1)
+    assert forwarded.dtype == np.float64 and set(np.unique(forwarded.data)) <= {1.0}
+    np.testing.assert_array_equal(forwarded.toarray() != 0, dist <= d - 1)
