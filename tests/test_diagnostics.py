@@ -11,9 +11,9 @@ import scipy.linalg as sla
 from sls_helpers import lqr_cost
 
 import slspy
+from slspy.analysis import deadbeat_index, uncontrollable_modes
 from slspy.exceptions import DegenerateProblemWarning, DimensionError, InfeasibleError, ResourceLimitError
 from slspy.sls import H2, SLS, HorizonWarning, Locality, SupportMask, locality_patterns
-from slspy.analysis import deadbeat_index, uncontrollable_modes
 
 A_SMALL = np.array([[0.5, 0.1], [0.1, 0.5]])
 

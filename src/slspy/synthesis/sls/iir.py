@@ -9,7 +9,7 @@ For ``x[t+1] = A x[t] + B_2 u[t] + w[t]`` the closed-loop maps ``Phi_x``, ``Phi_
 squared H2 cost :math:`\sum_{t \ge 1} \|Q^{1/2} \Phi_x[t]\|_F^2 + \|R^{1/2} \Phi_u[t]\|_F^2`, a sum over the
 columns. Column ``j`` is the response to an impulse in state ``j``: :math:`x(1) = e_j`,
 :math:`x(t+1) = A x(t) + B_2 u(t)`. Locality ``d`` (the convention of
-:func:`~slspy.synthesis.sls.constraints.locality_patterns`, ``L = C^(d-1)`` with ``C = |A| > 0``) keeps
+:func:`~slspy.synthesis.core.locality.locality_patterns`, ``L = C^(d-1)`` with ``C = |A| > 0``) keeps
 :math:`x(t)` on the patch :math:`S_j = \{i : L_{ij}\}` and :math:`u(t)` on the actuators of the patch,
 :math:`U_j = \{k : (|B_2|^\top L)_{kj}\}`, for *every* ``t`` (no FIR truncation). With ``O`` the states outside
 the patch, the column problem is
@@ -72,7 +72,7 @@ import scipy.linalg as la
 
 from slspy._validation import as_count, as_matrix, readonly
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidValueError, SolverError
-from slspy.synthesis.sls.constraints import locality_patterns
+from slspy.synthesis.core.locality import locality_patterns
 
 __all__ = ["IIRColumn", "LocalizedIIRResult", "column_iir_lqr", "localized_iir_h2"]
 
