@@ -241,3 +241,32 @@ def test_mpc_masks_are_the_toolbox_pattern_with_self_loops(d):
     forwarded = mpc_boolean_power(sp.csr_array(abs(A) + np.eye(n)), d - 1)
     assert forwarded.dtype == np.float64 and set(np.unique(forwarded.data)) <= {1.0}
     np.testing.assert_array_equal(forwarded.toarray() != 0, dist <= d - 1)
+
+
+def test_the_mpc_response_equations_on_column_major_supports():
+    """The recipe of the module docstring for SLS-MPC: Phi_x[0] = I, Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]."""
+    from slspy.mpc.formulation import Support
+
+    rng = np.random.default_rng(0)
+    n, m, T = 5, 2, 4
+    A = rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.4) + np.eye(n)
+    B2 = rng.standard_normal((n, m))
+    mask_x, mask_u = locality_masks(A, B2, 2)
+    layout = VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [mask_x] * (T + 1), "u": [mask_u] * (T + 1)},
+                                      taps=T + 1, strictly_proper=(), order="F")
+    sx = Support.of(mask_x)  # MPC's masked vector: a tap's entries column-major
+    np.testing.assert_array_equal(layout["x"].row[: sx.size], sx.rows)
+    np.testing.assert_array_equal(layout["x"].col[: sx.size], sx.cols)
+    eqs = build_equations(layout, [
+        Equation("x0", (n, n), 1, (Term("x"),), np.eye(n).ravel()),
+        Equation("dynamics", (n, n), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
+                                         Term("u", left=B2, scale=-1.0))),
+    ])
+    v = rng.standard_normal(layout.n_unknowns)
+    X, U = np.zeros((T + 1, n, n)), np.zeros((T + 1, m, n))
+    X[layout["x"].tau, layout["x"].row, layout["x"].col] = v[layout["x"].ids]
+    U[layout["u"].tau, layout["u"].row, layout["u"].col] = v[layout["u"].ids]
+    residual = eqs.E @ v - eqs.e
+    np.testing.assert_allclose(residual[: n * n], (X[0] - np.eye(n)).ravel(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(residual[n * n:], (X[1:] - A @ X[:-1] - B2 @ U[:-1]).ravel(), rtol=0, atol=1e-12)
+    assert np.all(mask_x.toarray()[X[2] != 0])  # the unknowns sit on the support only

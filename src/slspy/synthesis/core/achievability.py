@@ -43,22 +43,25 @@ The users, each with its equations:
 * IOP (:func:`iop_image_equations`): ``X = I + G * Y``, ``Z = I + Y * G``,
   ``W = G + G * Y * G`` are terms ``G[k] Y[tau - k]`` (shift ``-k``) and
   ``G[k] Y[tau - k - l] G[l]``;
-* **SLS-MPC** (to be wired by the MPC builders ``mpc/dlmpc.py`` and
-  ``mpc/centralized.py``): the horizon-``T`` response equations
-  ``Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]``, ``Phi_x[0] = I`` on the supports
-  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks` are
-  :func:`state_feedback_equations` shifted by one tap. Build the layout with
-  ``VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [mask_x] * (T+1),
-  "u": [mask_u] * (T+1)}, taps=T + 1, strictly_proper=())`` (MPC's ``Phi[0]``
-  is a variable) and the equations
-  ``[Equation("x0", (n, n), T + 1, (Term("x", shift=0),), rhs=identity_rhs(T + 1, n, n, at=0)),
-  Equation("dyn", (n, n), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
-  Term("u", left=B2, scale=-1.0)))]``; the distributed builder (``dlmpc.py``),
-  which works column by column on ``left_map`` images, calls
-  :func:`column_equations`'s layout per column (an ``(n, 1)`` block per map,
-  ``shift``-free ``x0`` row) instead of its own assembly. Column ``e`` of the
-  masked vector of :mod:`slspy.mpc.formulation` is column-major; pass
-  ``order="F"`` to :meth:`VariableLayout.from_taps` for that numbering.
+* **SLS-MPC** (to be wired by the MPC builders ``mpc/centralized.py`` and
+  ``mpc/dlmpc.py``): the horizon-``T`` response ``Phi_x[0] = I``,
+  ``Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]`` (``k = 0..T-1``) on the supports
+  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks` (one per tap). The
+  masked vectors of :mod:`slspy.mpc.formulation` (:class:`~slspy.mpc.formulation.Support`)
+  list a tap's entries column-major, so the centralized builder takes the layout
+  ``VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [mask_x] * (T + 1),
+  "u": [mask_u] * (T + 1)}, taps=T + 1, strictly_proper=(), order="F")``
+  (``Phi[0]`` is a variable there) and the two equations
+  ``Equation("x0", (n, n), 1, (Term("x"),), identity_rhs(1, n, n))`` and
+  ``Equation("dynamics", (n, n), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
+  Term("u", left=B2, scale=-1.0)))``; :meth:`AchievabilityEquations.compressed` then drops
+  the rows no entry touches, and the rows ``(1, k, i, j)`` whose ``(i, j)`` lies off
+  ``mask_x`` are the "entries off the support constrained to zero" of its condensed
+  form. The distributed builder (``dlmpc.py``) works column by column: the same two
+  equations on an ``(n, 1)`` block per map (the layout of one column, as
+  :func:`column_equations` builds it, with the column's rows of ``mask_x``, ``mask_u``)
+  replace its own assembly, and its boolean powers come from
+  :func:`slspy.mpc.formulation.boolean_power` (the kernel's).
 
 Every builder is vectorized over the entries of a block (no per-entry Python
 loop): a term expands each entry ``(tau, i, j)`` over column ``i`` of ``L`` and
