@@ -5,6 +5,8 @@
 :mod:`.modules`            objective and constraint module bases, with declared capabilities
 :mod:`.quadratic`          the quadratic-objective protocol (sparse least squares, dense Gram)
 :mod:`.equations`          linear equations: collecting, stacking, residuals
+:mod:`.locality`           the locality supports and the one boolean matrix power (SLS, IOP, MPC)
+:mod:`.achievability`      the one builder of achievability equations ``E v = e`` (SLS, IOP, MPC)
 :mod:`.kkt`                the direct equality-constrained QP solver (sparse KKT, dense fallback)
 :mod:`.cvxpy_backend`      running cvxpy and mapping its statuses to slspy's errors
 :mod:`.executors`          serial / process / Dask executors for independent subproblems

@@ -210,7 +210,7 @@ def locality_patterns(
     >>> import numpy as np
     >>> from slspy.sls import locality_patterns
     >>> A = np.eye(3) + np.eye(3, k=1) + np.eye(3, k=-1)
-    >>> px, pu = locality_patterns(A, np.eye(3), horizon=3, d=2, comm_speed=1.0, act_delay=0.0)
+    >>> px, pu = locality_patterns(A, np.eye(3), horizon=3, d=2, comm_speed=1.0, act_delay=1.0)
     >>> px[0].toarray().astype(int).tolist(), px[2].toarray().astype(int)[0].tolist()
     ([[1, 0, 0], [0, 1, 0], [0, 0, 1]], [1, 1, 0])
     """
