@@ -32,6 +32,10 @@ _NO_NEIGHBOUR: set[str] = set()
 # functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
 # set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
 _PENDING = {
+    # moved or added while the docs were written (merged after them)
+    "slspy.analysis.deadbeat_index",
+    "slspy.analysis.uncontrollable_modes",
+    "slspy.mpc.DisturbanceSet",
     # slspy.fir (fir.py)
     "slspy.fir.fir_array",
     "slspy.fir.SparseFIRMap",

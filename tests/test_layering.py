@@ -242,23 +242,10 @@ _SYNTHESIS_SHARED = ("slspy.synthesis.core", "slspy.synthesis.base", "slspy.synt
 
 #: Strongly connected components that other branches are breaking right now (by module names). The lead empties
 #: this after merging them; a cycle that is not listed here, or that grew, fails the test.
-_KNOWN_CYCLES: list[frozenset[str]] = [
-    # mpc/controller.py <-> mpc/slsmpc.py (and paths.py); persistence joins it because mpc/controller.py imports
-    # register_object from slspy.persistence: it should read `from slspy._io.registry import register_object`
-    frozenset({"slspy.mpc.controller", "slspy.mpc.slsmpc", "slspy.mpc.paths", "slspy.persistence"}),
-    # mpc/dlmpc.py <-> mpc/dlmpc_robust.py
-    frozenset({"slspy.mpc.dlmpc", "slspy.mpc.dlmpc_robust"}),
-    # the SLS algorithm <-> its diagnostics <-> the locality feasibility check
-    frozenset({"slspy.synthesis.sls.algorithm", "slspy.synthesis.sls.diagnose", "slspy.synthesis.sls.feasibility"}),
-    # columns/__init__.py tunables read as package attributes by gather.py and solve.py
-    frozenset({"slspy.synthesis.sls.columns", "slspy.synthesis.sls.columns.gather",
-               "slspy.synthesis.sls.columns.solve"}),
-]
+_KNOWN_CYCLES: list[frozenset[str]] = []
 
 #: Layer violations owned by other branches, as (importer, imported) modules; emptied by the lead after merging.
-_KNOWN_VIOLATIONS: set[tuple[str, str]] = {
-    ("slspy.mpc.controller", "slspy.persistence"),  # see _KNOWN_CYCLES: import from slspy._io.registry instead
-}
+_KNOWN_VIOLATIONS: set[tuple[str, str]] = set()
 
 
 @pytest.fixture(scope="module")
@@ -314,9 +301,7 @@ def test_the_known_violations_are_still_there(graph):
 
 #: Error and warning classes still defined outside slspy/exceptions.py by files other branches own (module, class);
 #: each file should import the class from slspy.exceptions instead (one line), then the lead empties this.
-_KNOWN_STRAY_EXCEPTIONS = {
-    ("slspy.synthesis.sls.constraints", "LocalityWarning"),  # `from slspy.exceptions import LocalityWarning`
-}
+_KNOWN_STRAY_EXCEPTIONS: set[tuple[str, str]] = set()
 
 
 def test_every_error_and_warning_class_lives_in_slspy_exceptions():

@@ -447,17 +447,27 @@ class MissingDataFileError(DataFileError, FileNotFoundError):
 
 
 class LocalityWarning(DegenerateProblemWarning):
-    """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant.
-
-    Its graph is (nearly) complete, so the localized design is the centralized one at a higher cost.
+    """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete).
 
     See Also
     --------
-    slspy.sls.Locality : the constraint that issues it.
+    slspy.sls.Locality : the constraint it warns about.
+    slspy.exceptions.DegenerateProblemWarning : its base class.
 
     Examples
     --------
+    A plant whose ``A`` couples every pair of states leaves the default graph complete:
+
+    >>> import warnings
+    >>> import numpy as np
     >>> import slspy
-    >>> issubclass(slspy.exceptions.LocalityWarning, slspy.exceptions.DegenerateProblemWarning)
+    >>> from slspy.sls import SLS, H2, Locality, LocalityWarning
+    >>> eye, zero = np.eye(4), np.zeros((4, 4))
+    >>> dense = slspy.LTISystem(A=np.full((4, 4), 0.1), B1=eye, B2=eye, C1=np.vstack([eye, zero]),
+    ...                         D12=np.vstack([zero, eye]))
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     _ = (SLS(horizon=5) + H2() + Locality(d=2)).solve(dense)
+    >>> any(issubclass(w.category, LocalityWarning) for w in caught)
     True
     """

@@ -24,7 +24,7 @@ from slspy.exceptions import InvalidTypeError
 from slspy.mpc.constraints import LinearConstraint
 from slspy.mpc.disturbances import EllipsoidalDisturbance, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.terminal import TerminalSet
-from slspy.persistence import register_object
+from slspy._io.registry import register_object
 from slspy.systems.lti import LTISystem
 
 __all__ = ["MPCController"]

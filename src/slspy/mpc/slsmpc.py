@@ -36,7 +36,7 @@ from slspy.mpc.controller import MPCController, _writable
 from slspy.mpc.disturbances import DisturbanceSet
 from slspy.mpc.paths import choose
 from slspy.mpc.result import _CURRENT, MPCResult, _Engine
-from slspy.persistence import register_object
+from slspy._io.registry import register_object
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]
