@@ -87,9 +87,11 @@ class TubeSolution:
     iterations: int
     qp_iterations: int
     tube_cost: float
-    change: float  # the last iteration's largest relative change of a row's backoff
+    change: float  # the last iteration's largest relative change of a row's backoff (= residual)
     backoff_x: np.ndarray  # (T, p_x + p_f) total backoff of the state rows at k (terminal rows last, at T-1)
     backoff_u: np.ndarray  # (T-1, p_u)
+    residual: float = 0.0  # the fixed-point residual at the returned point (<= tol)
+    history: tuple = ()  # (fixed-point residual, cost, step taken) per iteration
 
 
 class TubeEngine:
@@ -140,7 +142,9 @@ class TubeEngine:
         self._Wx0, self._Wu0 = reg * Qc, reg * Rc
         K = prestabilizing_gain(self.A, self.B, Qc, Rc)
         self._K0 = K
-        self._tubes: tuple[np.ndarray, np.ndarray] | None = None  # the last step's (Phi, Psi): the warm start
+        self._tubes: _Tubes | None = None  # the last step's tubes and their backoffs: the warm start
+        self._initial: _Tubes | None = None  # the tubes of the prestabilizing gain (cached: they do not depend on x0)
+        self.history: tuple = ()
         self._scale_x = 1.0 + np.abs(self.hlast)
         self._scale_u = 1.0 + np.abs(self.hu)
 
@@ -209,6 +213,7 @@ class TubeEngine:
 
     # -- one MPC step ----------------------------------------------------------------
     def reset(self) -> None:
+        """Forget the warm start (the previous step's tubes and the QP's active set)."""
         self._tubes = None
         self.qp.reset()
 
@@ -227,88 +232,119 @@ class TubeEngine:
         return float(np.sum((sol.x_pred @ self._QT) ** 2) + np.sum((sol.u_pred @ self._RT) ** 2)) \
             + self._tube_cost(Phi, Psi) + 1e6 * sol.violation
 
+    def _tubes_at(self, Phi: np.ndarray, Psi: np.ndarray) -> _Tubes:
+        """The tubes with their row norms and backoffs (independent of ``x(0)``: cached across steps)."""
+        nx, nu = self._norms(Phi, Psi)
+        bx, bu, beta = self._backoffs(nx, nu)
+        return _Tubes(Phi, Psi, nx, nu, bx, bu, beta)
+
+    def _point(self, x0: np.ndarray, tubes: _Tubes, *, first: bool = False) -> _Point:
+        sol, feasible = self._qp(x0, tubes.beta, first=first)
+        return _Point(tubes, sol, feasible, self._merit(sol, tubes.Phi, tubes.Psi))
+
+    def _initial_tubes(self) -> _Tubes:
+        if self._initial is None:
+            T = self.T
+            gains = np.broadcast_to(self._K0, (T - 1, (T - 1) * self._nb) + self._K0.shape)
+            self._initial = self._tubes_at(*self._responses(gains))
+        return self._initial
+
     def solve(self, x0: np.ndarray) -> TubeSolution | None:
-        """Solve the step from ``x0``; ``None`` when a tightened QP was infeasible before convergence.
+        """Solve the step from ``x0``; ``None`` when the iteration did not certify the step.
 
         Raises
         ------
         InfeasibleError
             The nominal problem (no tightening) is already infeasible.
         """
-        T = self.T
-        if self._tubes is None:
-            Phi, Psi = self._responses(np.broadcast_to(self._K0, (T - 1, (T - 1) * self._nb) + self._K0.shape))
-        else:
-            Phi, Psi = self._tubes
-        nx, nu = self._norms(Phi, Psi)
-        bx, bu, beta = self._backoffs(nx, nu)
-        qp_iterations, status, it, change = 0, "max_iterations", 0, np.inf
-        sol, feasible = self._qp(x0, beta, first=True)
-        qp_iterations += sol.iterations
-        merit = self._merit(sol, Phi, Psi)
-        residual = np.inf
-        self.history: list[tuple[float, float, float]] = []  # (fixed-point residual, cost, step) per iteration
-        alpha, decrease = 0.0, 0.0
+        T, px = self.T, self.Hx.shape[0]
+        point = self._point(x0, self._tubes if self._tubes is not None else self._initial_tubes(), first=True)
+        qp_iterations, status, it, residual, decrease = point.sol.iterations, "max_iterations", 0, np.inf, 0.0
+        history: list[tuple[float, float, str]] = []
+        step = "start"
         while True:
+            sol, tubes = point.sol, point.tubes
             mu_x = np.zeros((T, self.Hlast.shape[0]))
-            mu_x[:, :self.Hx.shape[0]] = sol.mu_x
-            mu_x[T - 1, self.Hx.shape[0]:] = sol.mu_f
+            mu_x[:, :px] = sol.mu_x
+            mu_x[T - 1, px:] = sol.mu_f
             big = max(1.0, float(np.max(mu_x, initial=0.0)), float(np.max(sol.mu_u, initial=0.0)))
             on_x, on_u = mu_x > 1e-12 * big, sol.mu_u > 1e-12 * big
-            if feasible and self.tube_weight == 0.0 and not (on_x.any() or on_u.any()):
+            if point.feasible and self.tube_weight == 0.0 and not (on_x.any() or on_u.any()):
                 # no row binds: the step costs what the unconstrained nominal problem costs, a lower bound
-                self.history.append((0.0, merit, alpha))
+                residual = 0.0
+                history.append((0.0, point.merit, step))
                 status = "optimal"
                 break
             # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
-            eta_x = mu_x[:, None, :] / np.maximum(nx, _FLOOR * self._scale_x)
-            eta_u = sol.mu_u[:, None, :] / np.maximum(nu, _FLOOR * self._scale_u)
-            Phi_t, Psi_t = self._responses(self._riccati(eta_x, eta_u))
-            nx_t, nu_t = self._norms(Phi_t, Psi_t)
-            bx_t, bu_t, beta_t = self._backoffs(nx_t, nu_t)
+            eta_x = mu_x[:, None, :] / np.maximum(tubes.nx, _FLOOR * self._scale_x)
+            eta_u = sol.mu_u[:, None, :] / np.maximum(tubes.nu, _FLOOR * self._scale_u)
+            target = self._tubes_at(*self._responses(self._riccati(eta_x, eta_u)))
             # the fixed-point residual on the rows with a multiplier: zero exactly at a KKT point (the majorizer
             # is tangent there); rows without one need no stationarity, only feasibility, which the QP keeps
-            residual = max(float(np.max(np.abs(bx_t - bx)[on_x] / np.broadcast_to(self._scale_x, bx.shape)[on_x],
-                                        initial=0.0)),
-                           float(np.max(np.abs(bu_t - bu)[on_u] / np.broadcast_to(self._scale_u, bu.shape)[on_u],
-                                        initial=0.0)))
-            self.history.append((residual, merit, alpha))
-            if feasible and residual <= self.tol and decrease <= self.tol * (1.0 + abs(merit)):
+            residual = max(_largest((target.bx - tubes.bx)[on_x], self._scale_x, on_x),
+                           _largest((target.bu - tubes.bu)[on_u], self._scale_u, on_u))
+            history.append((residual, point.merit, step))
+            if point.feasible and residual <= self.tol and decrease <= self.tol * (1.0 + abs(point.merit)):
                 status = "optimal"
                 break
             if it >= self.max_iterations:
                 break
             it += 1
-            # backtracking on the segment between the tubes (every point of it is a tube): the step's cost,
-            # a convex function of the tubes, decreases along it
-            alpha, accepted = 1.0, None
+            accepted = None
+            # the plain step, backtracked on the segment between the tubes (every point of it is a tube):
+            # the step's cost, a convex function of the tubes, decreases along it
+            alpha = 1.0
             for _ in range(40):
                 if alpha == 1.0:
-                    Phi_a, Psi_a, nx_a, nu_a, bx_a, bu_a, beta_a = Phi_t, Psi_t, nx_t, nu_t, bx_t, bu_t, beta_t
+                    cand_tubes = target
                 else:
-                    Phi_a, Psi_a = Phi + alpha * (Phi_t - Phi), Psi + alpha * (Psi_t - Psi)
-                    nx_a, nu_a = self._norms(Phi_a, Psi_a)
-                    bx_a, bu_a, beta_a = self._backoffs(nx_a, nu_a)
-                sol_a, feasible_a = self._qp(x0, beta_a)
-                qp_iterations += sol_a.iterations
-                merit_a = self._merit(sol_a, Phi_a, Psi_a)
-                if merit_a <= merit:
-                    accepted = (Phi_a, Psi_a, nx_a, nu_a, bx_a, bu_a, beta_a, sol_a, feasible_a, merit_a)
+                    cand_tubes = self._tubes_at(tubes.Phi + alpha * (target.Phi - tubes.Phi),
+                                                tubes.Psi + alpha * (target.Psi - tubes.Psi))
+                cand = self._point(x0, cand_tubes)
+                qp_iterations += cand.sol.iterations
+                if cand.merit <= point.merit:
+                    accepted, step = cand, ("plain" if alpha == 1.0 else f"plain {alpha:.3g}")
                     break
                 alpha *= 0.5
             if accepted is None:
                 status = "stalled"
                 break
-            decrease = merit - accepted[-1]
-            Phi, Psi, nx, nu, bx, bu, beta, sol, feasible, merit = accepted
-        change = residual
-        if not feasible or status != "optimal":
+            decrease = point.merit - accepted.merit
+            point = accepted
+        self.history = tuple(history)
+        if not point.feasible or status != "optimal":
             self.reset()
             return None
-        self._tubes = (Phi, Psi)
-        return TubeSolution(x_pred=sol.x_pred, u_pred=sol.u_pred, status=status, iterations=it,
-                            qp_iterations=qp_iterations, tube_cost=self._tube_cost(Phi, Psi), change=change,
-                            backoff_x=bx, backoff_u=bu)
+        self._tubes = point.tubes
+        tubes = point.tubes
+        return TubeSolution(x_pred=point.sol.x_pred, u_pred=point.sol.u_pred, status=status, iterations=it,
+                            qp_iterations=qp_iterations, tube_cost=self._tube_cost(tubes.Phi, tubes.Psi),
+                            change=residual, residual=residual, backoff_x=tubes.bx, backoff_u=tubes.bu,
+                            history=self.history)
+
+
+@dataclass(frozen=True)
+class _Tubes:
+    Phi: np.ndarray
+    Psi: np.ndarray
+    nx: np.ndarray
+    nu: np.ndarray
+    bx: np.ndarray
+    bu: np.ndarray
+    beta: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Point:
+    tubes: _Tubes
+    sol: Any
+    feasible: bool
+    merit: float
+
+
+def _largest(values: np.ndarray, scale: np.ndarray, mask: np.ndarray) -> float:
+    """``max |values| / scale`` over the masked entries (``values`` already masked)."""
+    return float(np.max(np.abs(values) / np.broadcast_to(scale, mask.shape)[mask], initial=0.0))
 
 
 def _row_norms(M: np.ndarray) -> np.ndarray:
