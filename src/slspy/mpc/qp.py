@@ -66,18 +66,19 @@ class CondensedQP:
 
     Rows: state rows ``Hx x(k) <= hx`` for ``k = 1..T-1``, input rows
     ``Hu u(k) <= hu`` for ``k = 0..T-2`` and terminal rows ``F x(T-1) <= f``,
-    each with its own tightening in :meth:`solve`.
+    each with its own tightening in :meth:`solve`. ``gain`` is the prestabilizing
+    gain when the caller has it already (default: :func:`prestabilizing_gain` of the costs).
     """
 
     def __init__(self, A: np.ndarray, B2: np.ndarray, Q_sqrt: np.ndarray, R_sqrt: np.ndarray, *, horizon: int,
                  Hx: np.ndarray, hx: np.ndarray, Hu: np.ndarray, hu: np.ndarray,
-                 F: np.ndarray | None = None, f: np.ndarray | None = None) -> None:
+                 F: np.ndarray | None = None, f: np.ndarray | None = None, gain: np.ndarray | None = None) -> None:
         import daqp
 
         n, m, T = A.shape[0], B2.shape[1], horizon
         self.n, self.m, self.T = n, m, T
         Qc, Rc = Q_sqrt.T @ Q_sqrt, R_sqrt.T @ R_sqrt
-        K = prestabilizing_gain(A, B2, Qc, Rc)
+        K = prestabilizing_gain(A, B2, Qc, Rc) if gain is None else np.asarray(gain, dtype=float)
         AK = A + B2 @ K
         N = T - 1  # decision blocks c(0..T-2); states x(1..T-1)
         # x(k) = Sx[k] x0 + Sc[k] c, k = 0..T-1 (x(0) = x0)

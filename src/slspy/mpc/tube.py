@@ -127,7 +127,6 @@ class TubeEngine:
         # the tubes' initial responses: one block per tube of each disturbance time (tube t = (j-1) nb + b)
         self._blocks = self.E.T[:, :, None].copy() if separable else self.E[None].copy()
         self._nb = self._blocks.shape[0]
-        self.qp = CondensedQP(self.A, self.B, Q_sqrt, R_sqrt, horizon=T, Hx=Hx, hx=hx, Hu=Hu, hu=hu, F=F, f=f)
         Fm = np.zeros((0, n)) if F is None else np.asarray(F, dtype=float)
         self.Hx, self.Hu = np.asarray(Hx, dtype=float), np.asarray(Hu, dtype=float)
         self.Hlast = np.concatenate([self.Hx, Fm], axis=0)  # the state rows at k = T-1
@@ -142,6 +141,8 @@ class TubeEngine:
         self._Wx0, self._Wu0 = reg * Qc, reg * Rc
         K = prestabilizing_gain(self.A, self.B, Qc, Rc)
         self._K0 = K
+        self.qp = CondensedQP(self.A, self.B, Q_sqrt, R_sqrt, horizon=T, Hx=Hx, hx=hx, Hu=Hu, hu=hu, F=F, f=f,
+                              gain=K)
         self._tubes: _Tubes | None = None  # the last step's tubes and their backoffs: the warm start
         self._initial: _Tubes | None = None  # the tubes of the prestabilizing gain (cached: they do not depend on x0)
         self.history: tuple = ()
