@@ -75,6 +75,9 @@ __all__ = ["TubeEngine", "TubeSolution"]
 _REGULARIZATION = 1e-9
 #: Norms below this (times the row's scale) are treated as this in the reweighting.
 _FLOOR = 1e-12
+#: The shortest step the backtracking tries before it calls the iteration stalled: a step this short makes no
+#: progress the limit of iterations could complete, so the step is left to the conic path at once.
+_MIN_STEP = 1e-4
 
 
 @dataclass(frozen=True)
@@ -295,7 +298,7 @@ class TubeEngine:
             # the plain step, backtracked on the segment between the tubes (every point of it is a tube):
             # the step's cost, a convex function of the tubes, decreases along it
             alpha = 1.0
-            for _ in range(40):
+            while alpha >= _MIN_STEP:
                 if alpha == 1.0:
                     cand_tubes = target
                 else:
