@@ -7,8 +7,10 @@ first mass, a force on every mass), exact zero-order hold at dt = 0.1,
 closed loop of ``--steps`` steps, one fresh controller per path; reported: the
 first solve (it builds the problem), the median and largest of the other
 solves, the cost of the first step (the paths must agree on it), the median and
-largest iterations, how many steps the tube engine left to the conic path (not
-certified: ``fallbacks``) and the load average of the machine around the row.
+largest iterations (the tube engine's tube updates, on the steps it certified),
+the steps where a row bound (tube path: a tube update was needed or the step fell
+back), how many steps the tube engine left to the conic path (not certified:
+``fallbacks``) and the load average of the machine around the row.
 
 Disturbance sets: the ellipsoid ``||w(t)||_2 <= 0.1``
 (``EllipsoidalDisturbance(0.1, n_states=nx)``), disturbances drawn on its
@@ -112,7 +114,8 @@ def run(nx: int, horizon: int, kind: str, method: str, steps: int, budget: float
                 first_s=times[0] if times else None, median_s=float(np.median(rest)) if rest else None,
                 max_s=float(np.max(rest)) if rest else None, steps=len(times), first_cost=first_cost,
                 median_iterations=float(np.median(own)) if own else None, max_iterations=max(own, default=None),
-                binding_steps=sum(1 for i in own if i > 0) + sum(1 for a in answered if a != mpc.path),
+                binding_steps=(sum(1 for i in own if i > 0) + sum(1 for a in answered if a != mpc.path))
+                if mpc.path == "tube-riccati" else None,
                 conic_fallbacks=sum(1 for a in answered if a != mpc.path), infeasible_at_step=infeasible,
                 load_before=list(load_before), load_after=list(os.getloadavg()))
 
@@ -152,7 +155,7 @@ def main() -> None:
         print(f"{nx:>4} {T:>3} {kind:<9} {start_s:>5} {row['path']:<12} {row['steps']:>5} "
               f"{_fmt(row['first_s'], '9.4f')} {_fmt(row['median_s'], '10.5f')} {_fmt(row['max_s'], '9.5f')} "
               f"{_fmt(row['first_cost'], '12.6f')} {_fmt(row['median_iterations'], '5.0f')} "
-              f"{_fmt(row['max_iterations'], '6d')} {row['binding_steps']:>7} {row['conic_fallbacks']:>9} "
+              f"{_fmt(row['max_iterations'], '6d')} {_fmt(row['binding_steps'], '7d')} {row['conic_fallbacks']:>9} "
               f"{row['load_before'][0]:>5.1f}" + ("" if row["infeasible_at_step"] is None
                                                    else f"  infeasible at step {row['infeasible_at_step']}"),
               flush=True)

@@ -43,8 +43,14 @@ stationarity (only feasibility, which every QP keeps); when no row has one
 (and there is no tube cost) the step costs what the unconstrained nominal
 problem costs, a lower bound, so it is optimal at once.
 If the residual is still above ``tol`` after ``max_iterations`` (60) or the
-backtracking stalls, the engine returns ``None`` and the solve path answers
-the step by the conic path instead: a step is never handed back uncertified.
+backtracking stalls (it would need a step shorter than ``1e-4``), the engine
+returns ``None`` and the solve path answers the step by the conic path
+instead: a step is never handed back uncertified. The solution carries the
+residual and the iteration's ``history`` (residual, cost, step taken).
+
+The tubes' norms and backoffs do not depend on ``x(0)``, so they are kept
+with the tubes (the initial tubes once per controller, the warm start from
+step to step): a step where no row binds costs one warm-started QP.
 
 The point returned is the last QP's: its nominal trajectory meets every row
 tightened by the backoffs of the tubes returned with it, so it is robustly
