@@ -151,6 +151,9 @@ def main() -> None:
     for nx, T, kind, meth, steps, start, push in cases:
         row = run(nx, T, kind, meth, steps, args.budget, start=start, push=push, loop_budget=args.loop_budget)
         rows.append(row)
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(dict(machine=dict(cpus=os.cpu_count(), python=platform.python_version()),
+                                               rows=rows, partial=True), indent=2) + "\n")
         start_s = f"{start:.1f}{'+' if push else ''}"
         print(f"{nx:>4} {T:>3} {kind:<9} {start_s:>5} {row['path']:<12} {row['steps']:>5} "
               f"{_fmt(row['first_s'], '9.4f')} {_fmt(row['median_s'], '10.5f')} {_fmt(row['max_s'], '9.5f')} "

@@ -105,10 +105,13 @@ class TubeRiccatiPath(MPCPath):
     def estimate(self, mpc: Any) -> float:
         n, m, T = mpc.n_states, mpc.n_inputs, mpc.horizon
         box = _symmetric_box(mpc)
-        ne = mpc.disturbance.E.shape[1] if box is None else box.shape[1] ** 2  # a tube per box column
+        # tubes per disturbance time and their width: one of width n_e (ellipsoid), or one per box column of width 1
+        nb, w = (1, mpc.disturbance.E.shape[1]) if box is None else (box.shape[1], 1)
         rows = 2 * (mpc._state_K[0].shape[0] + mpc._input_K[0].shape[0])
-        tubes = 8.0 * T * (T - 1) * ((n + m) * ne + rows + 2 * m * n)  # maps, norms, gains
-        return 8.0 * tubes + QPPath().estimate(mpc)
+        entries = (T * T * nb * m * n  # the gains of every tube and step
+                   + 4.0 * (T - 1) * nb * n * n  # the Riccati recursion's stacked P and products
+                   + 6.0 * T * T * nb * ((n + m) * w + rows))  # tubes and their norms: current, target, candidates
+        return 8.0 * entries + QPPath().estimate(mpc)
 
     def build(self, mpc: Any) -> Any:
         from slspy._validation import check_memory
