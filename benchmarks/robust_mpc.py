@@ -130,7 +130,12 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=120.0, help="seconds a first solve may take")
     parser.add_argument("--loop-budget", type=float, default=120.0, help="seconds a closed loop may take")
     parser.add_argument("--output", type=Path, default=RESULTS / "robust_mpc.json")
+    parser.add_argument("--resume", action="store_true", help="keep the rows already in --output, run the others")
     args = parser.parse_args()
+    done = {}
+    if args.resume and args.output.exists():
+        for r in json.loads(args.output.read_text())["rows"]:
+            done[r["nx"], r["horizon"], r["set"], r["path"], r["start"], r["push"]] = r
     S = args.steps
     # (nx, T, set, path, steps, start, push)
     cases = [(20, T, "nominal", meth, S, 2.5, False) for T in (11, 31, 51, 71) for meth in ("qp", "centralized")]
@@ -149,7 +154,9 @@ def main() -> None:
               f"{'max s':>9} {'cost':>12} {'iters':>5} {'max it':>6} {'binding':>7} {'fallbacks':>9} {'load':>5}")
     print(header)
     for nx, T, kind, meth, steps, start, push in cases:
-        row = run(nx, T, kind, meth, steps, args.budget, start=start, push=push, loop_budget=args.loop_budget)
+        row = done.get((nx, T, kind, meth, start, push))
+        if row is None:
+            row = run(nx, T, kind, meth, steps, args.budget, start=start, push=push, loop_budget=args.loop_budget)
         rows.append(row)
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(json.dumps(dict(machine=dict(cpus=os.cpu_count(), python=platform.python_version()),

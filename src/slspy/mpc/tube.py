@@ -288,7 +288,14 @@ class TubeEngine:
             # the tubes the majorizer at the current point asks for: eta = mu / ||H Phi E|| on every row
             eta_x = mu_x[:, None, :] / np.maximum(tubes.nx, _FLOOR * self._scale_x)
             eta_u = sol.mu_u[:, None, :] / np.maximum(tubes.nu, _FLOOR * self._scale_u)
-            target = self._tubes_at(*self._responses(self._riccati(eta_x, eta_u)))
+            try:
+                target = self._tubes_at(*self._responses(self._riccati(eta_x, eta_u)))
+            except np.linalg.LinAlgError:  # the weights made the tubes' LQR singular: not certifiable here
+                status = "stalled"
+                break
+            if not (np.isfinite(target.beta).all() and np.isfinite(target.Phi).all()):
+                status = "stalled"
+                break
             # the fixed-point residual on the rows with a multiplier: zero exactly at a KKT point (the majorizer
             # is tangent there); rows without one need no stationarity, only feasibility, which the QP keeps
             residual = max(_largest((target.bx - tubes.bx)[on_x], self._scale_x, on_x),
