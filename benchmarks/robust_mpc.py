@@ -131,6 +131,8 @@ def main() -> None:
     parser.add_argument("--loop-budget", type=float, default=120.0, help="seconds a closed loop may take")
     parser.add_argument("--output", type=Path, default=RESULTS / "robust_mpc.json")
     parser.add_argument("--resume", action="store_true", help="keep the rows already in --output, run the others")
+    parser.add_argument("--no-run", action="store_true", help="with --resume: tabulate the kept rows, run nothing")
+    parser.add_argument("--nx", type=int, default=None, help="run only the rows of this size (others: kept or skipped)")
     args = parser.parse_args()
     done = {}
     if args.resume and args.output.exists():
@@ -149,12 +151,15 @@ def main() -> None:
     # the conic path side by side (Clarabel: minutes per step at nx = 20), not binding and binding
     cases += [(6, 11, kind, "centralized", S, 3.0, True) for kind in ("ellipsoid", "box")]
     cases += [(20, 11, "ellipsoid", "centralized", 1, 2.5, False)]
-    rows = []
+    rows, skipped = [], []
     header = (f"{'nx':>4} {'T':>3} {'set':<9} {'start':>5} {'path':<12} {'steps':>5} {'first s':>9} {'median s':>10} "
               f"{'max s':>9} {'cost':>12} {'iters':>5} {'max it':>6} {'binding':>7} {'fallbacks':>9} {'load':>5}")
     print(header)
     for nx, T, kind, meth, steps, start, push in cases:
         row = done.get((nx, T, kind, meth, start, push))
+        if row is None and (args.no_run or (args.nx is not None and nx != args.nx)):
+            skipped.append(dict(nx=nx, horizon=T, set=kind, path=meth, start=start, push=push))
+            continue
         if row is None:
             row = run(nx, T, kind, meth, steps, args.budget, start=start, push=push, loop_budget=args.loop_budget)
         rows.append(row)
@@ -199,7 +204,8 @@ def main() -> None:
                   f"{scaling[kind]['nx_22_to_142']:.1f}x")
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(dict(machine=dict(cpus=os.cpu_count(), python=platform.python_version()),
-                                           rows=rows, ratios=ratios, scaling=scaling), indent=2) + "\n")
+                                           rows=rows, ratios=ratios, scaling=scaling, not_run=skipped),
+                                      indent=2) + "\n")
     print(f"wrote {args.output}")
 
 
