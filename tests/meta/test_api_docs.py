@@ -18,7 +18,7 @@ import sys
 
 import pytest
 
-_DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
+_DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "docs")
 _spec = importlib.util.spec_from_file_location("_slspy_docs_api", os.path.join(_DOCS, "_api.py"))
 _api = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = _api  # dataclasses look the module up

@@ -24,7 +24,7 @@ from slspy.mpc.plants import pendulum_chain
 cp = pytest.importorskip("cvxpy")
 
 # the toolbox's examples (a copy of shared/data/mpc_examples.json)
-_ROOT = Path(__file__).resolve().parents[1]
+_ROOT = Path(__file__).resolve().parents[2]
 DATA = _ROOT / "examples" / "data" / "mpc_examples.json"
 CLARABEL = dict(max_iter=400, static_regularization_constant=1e-7)  # robust on states at a constraint
 NOMINAL = ["nominal_coupled_A", "nominal_coupled_B", "nominal_coupled_C", "nominal_uncoupled_A",

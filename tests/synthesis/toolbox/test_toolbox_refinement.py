@@ -318,7 +318,7 @@ def test_toolbox_refinement_example_contract():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "toolbox_refinement.py"
+    path = Path(__file__).resolve().parents[3] / "examples" / "toolbox_refinement.py"
     spec = importlib.util.spec_from_file_location("toolbox_refinement", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

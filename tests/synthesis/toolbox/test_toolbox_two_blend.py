@@ -297,7 +297,7 @@ def test_result_is_immutable(blend3):
 
 # -- the toolbox example -------------------------------------------------------------------------------------------
 def test_toolbox_example_meets_its_guarantees():
-    path = Path(__file__).resolve().parents[1] / "examples" / "toolbox_two_blend.py"
+    path = Path(__file__).resolve().parents[3] / "examples" / "toolbox_two_blend.py"
     spec = importlib.util.spec_from_file_location("toolbox_two_blend", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

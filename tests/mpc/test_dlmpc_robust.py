@@ -31,7 +31,7 @@ from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep, RobustDLMPCSolver
 from slspy.noise import FixedNoise
 
 pytest.importorskip("cvxpy")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "examples"))
 import mpc_examples  # noqa: E402  (the examples' own builders: the same controllers as the example script)
 
 EX = mpc_examples.load_examples()

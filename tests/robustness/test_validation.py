@@ -35,7 +35,7 @@ from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, UniformNoise
 from slspy.sls import H2, SLS, Locality
 from slspy.systems import LTIFIRSystem, chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 # -- item 12: ragged matrices, strings for numbers, flags -----------------------------------------

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-MPC = Path(__file__).resolve().parents[1] / "src" / "slspy" / "mpc"
+MPC = Path(__file__).resolve().parents[2] / "src" / "slspy" / "mpc"
 #: files other engineers own (their own limits apply)
 OTHERS = {"formulation.py", "tube.py", "qp.py", "paths.py"}
 

@@ -442,7 +442,7 @@ def test_docs_simulator_example_runs():
     import re
     from pathlib import Path
 
-    page = (Path(__file__).resolve().parents[1] / "docs" / "mpc.md").read_text(encoding="utf-8")
+    page = (Path(__file__).resolve().parents[2] / "docs" / "mpc.md").read_text(encoding="utf-8")
     blocks = [b for b in re.findall(r"```python\n(.*?)```", page, flags=re.S) if "Simulator(" in b]
     assert len(blocks) == 1
     namespace: dict = {}

@@ -22,7 +22,7 @@ from slspy.exceptions import DimensionError, InvalidValueError, ResourceLimitErr
 from slspy.synthesis.sls import H2, L1, SLS, Custom, HInf, Locality
 
 LOC = dict(d=3, comm_speed=2, act_delay=1)
-SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
+SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))), "src")
 
 
 def _run_script(code: str, *, timeout: float = 120.0, preexec=None) -> str:

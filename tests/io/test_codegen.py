@@ -264,7 +264,7 @@ def test_deploying_worked_example(tmp_path, monkeypatch):
     """docs/deploying.md, run as written: Python blocks in order, main.c, the cc command, the loop."""
     import re
 
-    text = (Path(__file__).resolve().parent.parent / "docs" / "deploying.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "deploying.md").read_text()
     example = text[text.index("## Worked example"):]
     example = example[: example.index("\n## ", 1)]
     blocks = re.findall(r"```(\w+)\n(.*?)```", example, flags=re.S)

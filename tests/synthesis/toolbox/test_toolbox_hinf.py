@@ -146,7 +146,7 @@ def test_the_example_returns_the_json_contract_on_a_small_chain():
     import json
     from pathlib import Path
 
-    path = Path(__file__).resolve().parent.parent / "examples" / "toolbox_hinf.py"
+    path = Path(__file__).resolve().parents[3] / "examples" / "toolbox_hinf.py"
     spec = importlib.util.spec_from_file_location("toolbox_hinf", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

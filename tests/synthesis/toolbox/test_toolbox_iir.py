@@ -21,7 +21,7 @@ from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, 
 from slspy.sls import H2, SLS, Locality
 from slspy.synthesis.sls.iir import column_iir_lqr, localized_iir_h2
 
-DATA = Path(__file__).resolve().parents[1] / "examples" / "data" / "toolbox_examples.json"
+DATA = Path(__file__).resolve().parents[3] / "examples" / "data" / "toolbox_examples.json"
 
 
 def _entry(name):
@@ -263,7 +263,7 @@ def test_column_function_matches_the_patch_solution(full):
 def test_example_follows_the_json_contract():
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "toolbox_iir.py"
+    path = Path(__file__).resolve().parents[3] / "examples" / "toolbox_iir.py"
     spec = importlib.util.spec_from_file_location("toolbox_iir", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

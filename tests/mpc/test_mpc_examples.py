@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mpc_reference import example_args, examples, reference
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "slspy"
+SRC = Path(__file__).resolve().parents[2] / "src" / "slspy"
 
 
 # -- the graph ------------------------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ import pytest
 #: the parts that examples/toolbox_examples.py runs (as scripts here only through it)
 _PARTS = {"toolbox_refinement.py", "toolbox_dphi_rfd.py", "toolbox_two_blend.py", "toolbox_iir.py",
           "toolbox_hinf.py"}
-EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[1] / "examples").glob("*.py") if p.name not in _PARTS)
+EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[2] / "examples").glob("*.py") if p.name not in _PARTS)
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
@@ -56,7 +56,7 @@ def test_paper_demo_files_and_table(tmp_path):
 def test_writing_components_page_runs():
     import re
 
-    page = (Path(__file__).resolve().parents[1] / "docs" / "writing_components.md").read_text(encoding="utf-8")
+    page = (Path(__file__).resolve().parents[2] / "docs" / "writing_components.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```python\n(.*?)```", page, flags=re.S)
     assert len(blocks) >= 6
     namespace: dict = {}

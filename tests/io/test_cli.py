@@ -103,7 +103,7 @@ def test_python_dash_m_slspy_is_the_command_line():
     """
     import tomllib
 
-    declared = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["version"]
+    declared = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())["project"]["version"]
     env = {**os.environ, "MPLBACKEND": "Agg"}
     proc = subprocess.run([sys.executable, "-m", "slspy", "--version"], capture_output=True, text=True, timeout=60,
                           env=env)

@@ -18,7 +18,7 @@ from slspy.sls import H2, SLS, ActuatorNorm, Custom, ElementwiseL1, Locality, SL
 from slspy.synthesis.core import Cost, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.paths import KKTPath
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 SRC = ROOT / "src" / "slspy"
 LOC = dict(d=3, comm_speed=2, act_delay=1)
 

@@ -417,7 +417,7 @@ def test_rfd_refuses_bad_input():
 
 # -- the example's JSON contract (the rfd part; robust_dphi on a shortened setting) -------------------------------
 def _example_module():
-    folder = Path(__file__).resolve().parents[1] / "examples"
+    folder = Path(__file__).resolve().parents[3] / "examples"
     sys.path.insert(0, str(folder))
     try:
         import toolbox_dphi_rfd
