@@ -1,4 +1,4 @@
-"""Independent SLS-MPC references for the tests: plain cvxpy problems written from the math of issue 10.
+"""Independent SLS-MPC references for the tests: plain cvxpy problems written from the SLS-MPC math.
 
 Nothing here uses slspy.mpc: the trajectory problem is written in x(k), u(k);
 the localized and robust problems in the block maps Phi_x[k][i] (response of

@@ -16,7 +16,15 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
 import slspy
-from slspy.analysis import UNIT_CIRCLE_TOL, check_closed_loop_stability, h2_norm, hinf_norm, is_stable
+from slspy import LQG, LTISystem  # noqa: E402
+from slspy.analysis import (
+    UNIT_CIRCLE_TOL,
+    check_closed_loop_stability,
+    closed_loop,  # noqa: E402
+    h2_norm,
+    hinf_norm,
+    is_stable,
+)
 from slspy.controllers import StaticController
 from slspy.exceptions import InaccurateSolutionWarning, InvalidTypeError, InvalidValueError
 from slspy.fir import SparseFIRMap, fir_hinf_norm
@@ -308,3 +316,39 @@ def test_random_fir_maps_are_at_least_the_grid_and_within_tolerance(seed, taps, 
     ref = _fir_reference(g, 1 << 14)
     assert value >= ref * (1 - 1e-13)
     assert value <= ref * (1 + RTOL + 1e-13)
+
+
+# -- poles on the grid and unstable systems ----------------------------------------------------------------------------
+
+
+control = pytest.importorskip("control")
+
+
+def _plant(dt=0.1, D=None):
+    """A 2-state output-feedback plant with LQG weights, open-loop unstable (eigenvalue 1.1)."""
+    A = np.array([[1.1, 0.3], [0.0, 0.8]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[1.0, 0.0]])
+    return LTISystem.from_plant(A, B, C, D, Q=np.diag([2.0, 1.0]), R=[[0.5]], W=0.1 * np.eye(2), V=[[0.01]], dt=dt)
+
+
+def test_hinf_norm_of_a_pole_on_the_grid_or_an_unstable_system():
+    """Reproduction: ``hinf_norm(1, 1, 1, 0)`` (the integrator ``1/(z - 1)``) raised numpy's ``LinAlgError:
+    Singular matrix``; ``hinf_norm(2, 1, 1, 0)`` returned 1.0 (the peak on the unit circle) for a system whose
+    H-infinity norm is infinite.
+    """
+    one = np.eye(1)
+    assert hinf_norm(one, one, one, 0 * one) == np.inf
+    with pytest.raises(InvalidValueError, match="unstable"):
+        hinf_norm(2 * one, one, one, 0 * one)
+    # closed form for 1 / (z - a), 0 < a < 1: the peak is at omega = 0, 1 / (1 - a)
+    assert hinf_norm(0.5 * one, one, one, 0 * one) == pytest.approx(2.0, rel=1e-12)
+    plant = _plant()
+    loop = closed_loop(plant, LQG().synthesize(plant))
+    w = np.linspace(0, np.pi, 4096)
+    gains = [np.linalg.norm(control.ss(*loop, dt=True)(np.exp(1j * x)), 2) for x in w]  # python-control's evaluation
+    top = w[int(np.argmax(gains))]  # and on a fine grid around its maximum (a grid value is a lower bound)
+    fine = np.linspace(max(top - w[1], 0.0), min(top + w[1], np.pi), 4001)
+    ref = max(np.linalg.norm(control.ss(*loop, dt=True)(np.exp(1j * x)), 2) for x in fine)
+    assert hinf_norm(*loop) >= max(gains)
+    assert hinf_norm(*loop) == pytest.approx(ref, rel=1e-9)

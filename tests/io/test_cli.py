@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 import scipy.linalg as la
 
+import slspy  # noqa: E402
 from slspy.cli import DemoCase, demo_cases, main
 
 
@@ -112,3 +114,42 @@ def test_python_dash_m_slspy_is_the_command_line():
     bad = subprocess.run([sys.executable, "-m", "slspy", "frobnicate"], capture_output=True, text=True, timeout=60,
                          env=env)
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+# -- refused horizons, bad output folders, version and help ------------------------------------------------------------
+
+
+def test_demo_with_a_refused_horizon_leaves_no_folder(tmp_path, capsys):
+    """Reproduction: ``slspy demo --out new --horizon 99999999999999`` printed the ResourceLimitError and exited 1,
+    but left an empty folder ``new`` behind (it was created before anything was computed).
+    """
+    out = tmp_path / "new"
+    assert main(["demo", "--out", str(out), "--horizon", "99999999999999"]) == 1
+    assert "longest horizon that fits" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["empty", "file", "below a file"])
+def test_demo_out_that_cannot_be_a_folder_is_a_clear_error(tmp_path, capsys, kind):
+    """Reproduction: ``slspy demo --out ''`` said ``[Errno 2] No such file or directory: ''`` and ``slspy demo
+    --out afile`` said ``[Errno 17] File exists: 'afile'``, both after the syntheses had run.
+    """
+    afile = tmp_path / "afile"
+    afile.write_text("keep me")
+    out = {"empty": "", "file": str(afile), "below a file": str(afile / "sub")}[kind]
+    assert main(["demo", "--out", out]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("slspy demo: error: ") and "Errno" not in err
+    assert ("empty" in err) if kind == "empty" else ("is a file" in err)
+    assert afile.read_text() == "keep me" and os.listdir(tmp_path) == ["afile"]
+
+
+def test_version_and_help_list_what_exists(capsys):
+    """Not a defect: ``--version`` prints the package version; ``--help`` names exactly the commands argparse knows."""
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.strip() == f"slspy {slspy.__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert re.findall(r"^    (\w+)\s", text, re.M) == ["demo"]

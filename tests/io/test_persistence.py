@@ -1,5 +1,7 @@
-"""Files: damaged files (item 10), bad output paths (item 11), saving results and controllers (item 15),
-the python-control view of a simulation and the (dim, T) hint (item 16). Issue 11."""
+"""Saving and loading: results and controllers round-trip exactly, bad output paths, permissions, concurrent and
+durable saves, large sparse results, the python-control view of a simulation and the (dim, T) hint.
+
+Damaged and hostile files: tests/io/test_damaged_files.py."""
 
 from __future__ import annotations
 
@@ -8,21 +10,25 @@ import os
 import pickle
 import re
 import sys
+import threading
+import tracemalloc
 import zipfile
 from types import MappingProxyType
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from sls_helpers import output_feedback_chain
+from sls_helpers import output_feedback_chain, random_plant
 
 import slspy
+import slspy.iop
 from slspy.controllers.iop import IOPController
-from slspy.controllers.sls import SLSStateFeedbackController
-from slspy.exceptions import DataFileError, MissingDataFileError
+from slspy.controllers.linear import StateSpaceController, StaticController
+from slspy.controllers.sls import SLSOutputFeedbackController, SLSStateFeedbackController
+from slspy.exceptions import DataFileError, OutputPathError
 from slspy.fir import SparseFIRMap
 from slspy.noise import GaussianNoise
-from slspy.persistence import FORMAT_VERSION, file_info, load, write_file
+from slspy.persistence import FORMAT_VERSION, file_info, load
 from slspy.simulation import SimulationResult
 from slspy.sls import H2, SLS, Locality
 from slspy.systems import LTIFIRSystem, chain
@@ -125,7 +131,7 @@ def _run(system, controller, *, T=HORIZON):
     return slspy.Simulator(system=system, controller=controller, noise=noise, horizon=T).run()
 
 
-# -- item 15: SynthesisResult and controllers save and load ------------------------------------------------------
+# -- SynthesisResult and controllers save and load ------------------------------------------------------
 
 
 @pytest.mark.parametrize("name", ["lqr", "lqg", "sls_sf", "sls_of", "iop"])
@@ -312,7 +318,7 @@ def test_failed_synthesis_save_keeps_the_previous_file(designs, tmp_path, monkey
     assert target.read_bytes() == before and os.listdir(tmp_path) == ["r.npz"]
 
 
-# -- item 10: damaged files ----------------------------------------------------------------------------------------
+# -- the file format: legacy files, a plain npz with versioned metadata ------------------------------------------
 
 
 @pytest.fixture
@@ -320,78 +326,6 @@ def saved(tmp_path):
     path = _simulation(T=40).save(tmp_path / "run")
     with open(path, "rb") as handle:
         return path, handle.read()
-
-
-def test_suffix_rule_is_the_same_in_save_and_load(tmp_path, monkeypatch):
-    """save("noext") wrote noext.npz but load("noext") could not find it; save("") wrote a hidden ".npz"."""
-    monkeypatch.chdir(tmp_path)
-    result = _simulation()
-    assert result.save("noext") == "noext.npz"
-    assert SimulationResult.load("noext") == result
-    assert SimulationResult.load("noext.npz") == result
-    assert result.save("UPPER.NPZ") == "UPPER.NPZ" and SimulationResult.load("UPPER.NPZ") == result
-    for bad in ("", "   ", "sub" + os.sep):
-        with pytest.raises(slspy.OutputPathError):
-            result.save(bad)
-    assert sorted(os.listdir(tmp_path)) == ["UPPER.NPZ", "noext.npz"]
-    with pytest.raises(MissingDataFileError, match="path is empty"):
-        SimulationResult.load("")
-
-
-def test_missing_file(tmp_path):
-    """load of a missing file: MissingDataFileError, which is a DataFileError and a FileNotFoundError; a file
-    without the suffix is pointed at."""
-    with pytest.raises(MissingDataFileError, match="no such file") as info:
-        SimulationResult.load(tmp_path / "nothing")
-    assert isinstance(info.value, FileNotFoundError) and isinstance(info.value, DataFileError)
-    assert isinstance(info.value, slspy.SLSpyError)
-    np.savez(tmp_path / "bare.npz", a=np.zeros(1))
-    os.rename(tmp_path / "bare.npz", tmp_path / "bare")
-    with pytest.raises(MissingDataFileError, match="'.*bare' exists, but slspy files end in .npz: rename it"):
-        slspy.SynthesisResult.load(tmp_path / "bare")
-    os.mkdir(tmp_path / "folder.npz")
-    with pytest.raises(DataFileError, match="is a folder"):
-        SimulationResult.load(tmp_path / "folder.npz")
-
-
-def test_empty_file(tmp_path):
-    """An empty file: zipfile.BadZipFile before; now DataFileError saying it is empty."""
-    (tmp_path / "e.npz").write_bytes(b"")
-    for loader in (SimulationResult.load, slspy.SynthesisResult.load, slspy.ControllerModel.load):
-        with pytest.raises(DataFileError, match=r"is empty \(0 bytes\)"):
-            loader(tmp_path / "e.npz")
-
-
-@pytest.mark.parametrize("keep", [0.1, 0.5, 0.9, 0.999])
-def test_truncated_file(saved, tmp_path, keep):
-    """The first part of a saved file (an interrupted copy): BadZipFile / EOFError / ValueError before; now
-    DataFileError, and no file handle is left open."""
-    path, data = saved
-    cut = tmp_path / "cut.npz"
-    cut.write_bytes(data[: int(len(data) * keep)])
-    fds = _open_fds()
-    with pytest.raises(DataFileError, match="truncated or damaged"):
-        SimulationResult.load(cut)
-    assert _open_fds() == fds
-
-
-def test_bad_crc_is_detected_even_in_a_lazily_read_member(saved, tmp_path):
-    """One flipped byte inside the x array: numpy's lazy NpzFile only noticed (BadZipFile: Bad CRC-32) when x was
-    read; load now reads every member and raises DataFileError."""
-    path, data = saved
-    x = SimulationResult.load(path).x
-    start = data.find(x.tobytes()[:64])
-    assert start > 0
-    damaged = bytearray(data)
-    damaged[start + 100] ^= 0xFF
-    bad = tmp_path / "crc.npz"
-    bad.write_bytes(bytes(damaged))
-    with pytest.raises(zipfile.BadZipFile, match="CRC"):  # the independent check: zipfile sees the damage
-        with zipfile.ZipFile(bad) as archive:
-            for name in archive.namelist():
-                archive.read(name)
-    with pytest.raises(DataFileError, match="corrupted .*CRC.*save it again"):
-        SimulationResult.load(bad)
 
 
 def _rewrite(path, target, *, meta=None, extra=None, drop=()):
@@ -418,118 +352,6 @@ class _Payload:
 
     def __reduce__(self):
         return (open, (self.marker, "w"))
-
-
-def test_object_arrays_are_refused_without_unpickling(saved, tmp_path):
-    """A member holding Python objects: ValueError('Object arrays cannot be loaded...') before; now DataFileError,
-    and the pickled payload is never run (its marker file is not created)."""
-    path, _ = saved
-    marker = tmp_path / "pwned"
-    evil = tmp_path / "evil.npz"
-    meta = _meta(path)
-    meta["arrays"]["a0"]["dtype"] = "|O"
-    with np.load(path, allow_pickle=False) as data:
-        members = {k: data[k] for k in data.files}
-    members["a0"] = np.array([_Payload(str(marker))], dtype=object)
-    members["slspy_metadata"] = np.array(json.dumps(meta))
-    np.savez(evil, **members)
-    with pytest.raises(DataFileError, match="holds Python objects"):
-        SimulationResult.load(evil)
-    assert not marker.exists()
-
-
-def test_invalid_or_missing_metadata(saved, tmp_path):
-    """Invalid JSON metadata (json.JSONDecodeError before), metadata that is not an object, another format, a
-    missing metadata member, an undeclared or missing array: DataFileError each."""
-    path, _ = saved
-    cases = {
-        "invalid JSON": _rewrite(path, tmp_path / "j.npz", meta="{not json"),
-        "not a JSON object": _rewrite(path, tmp_path / "l.npz", meta="[1, 2]"),
-        "not an slspy file .format 'other'": _rewrite(path, tmp_path / "f.npz", meta={**_meta(path),
-                                                                                        "format": "other"}),
-        "is not a SimulationResult file: missing": _rewrite(path, tmp_path / "m.npz", drop=("slspy_metadata",)),
-        "does not hold the arrays its metadata declares": _rewrite(path, tmp_path / "u.npz",
-                                                                   extra={"zz": np.zeros(2)}),
-        "incomplete metadata": _rewrite(path, tmp_path / "k.npz",
-                                        meta={k: v for k, v in _meta(path).items() if k != "kind"}),
-        "invalid format_version": _rewrite(path, tmp_path / "v.npz", meta={**_meta(path), "format_version": "1"}),
-    }
-    for message, file in cases.items():
-        with pytest.raises(DataFileError, match=message):
-            SimulationResult.load(file)
-
-
-def test_newer_format_version_says_upgrade(saved, tmp_path):
-    """A file from a future slspy: DataFileError naming both versions and saying to upgrade."""
-    path, _ = saved
-    future = _rewrite(path, tmp_path / "future.npz", meta={**_meta(path), "format_version": FORMAT_VERSION + 1,
-                                                             "slspy_version": "9.0"})
-    with pytest.raises(DataFileError, match=rf"newer slspy \(9.0, file format version {FORMAT_VERSION + 1}\).*"
-                                            rf"up to {FORMAT_VERSION}: upgrade slspy"):
-        SimulationResult.load(future)
-
-
-def test_wrong_signal_types_and_shapes(saved, tmp_path):
-    """Signals of the wrong type in an otherwise valid file (int, string, 1-D, mismatched rows), a member whose
-    dtype or shape disagrees with the metadata: DataFileError each (ValueError / silent conversion before)."""
-    path, _ = saved
-    sig = {n: np.zeros((4, 2)) for n in "xyzuw"}
-    files = {
-        "signal x is not a 2-D float array": {**sig, "x": np.zeros((4, 2), dtype=np.int64)},
-        "signal y is not a 2-D float array": {**sig, "y": np.zeros(4)},
-        "invalid SimulationResult: every signal must have the same number of rows": {**sig, "u": np.zeros((3, 2))},
-    }
-    for k, (message, content) in enumerate(files.items()):
-        target = write_file(tmp_path / f"s{k}", kind="SimulationResult", content={**content, "metadata": {}})
-        with pytest.raises(DataFileError, match=message):
-            SimulationResult.load(target)
-    meta = _meta(path)
-    meta["arrays"]["a0"]["shape"] = [1, 1]
-    with pytest.raises(DataFileError, match="member 'a0' has dtype <f8 and shape .* but the metadata declares"):
-        SimulationResult.load(_rewrite(path, tmp_path / "shape.npz", meta=meta))
-    strings = _meta(path)
-    strings["arrays"]["a0"] = {"dtype": "<U1", "shape": [2]}
-    with pytest.raises(DataFileError, match="member 'a0'"):
-        SimulationResult.load(_rewrite(path, tmp_path / "str.npz", meta=strings, extra={"a0": np.array(["a", "b"])}))
-
-
-def test_damaged_controller_records(tmp_path):
-    """A controller file whose arrays make no valid controller (K with NaN, int dtype, broken sparse indices):
-    DataFileError, not the constructor's error or an IndexError."""
-    nan_file = slspy.StaticController([[1.0]]).save(tmp_path / "nan")
-    meta = _meta(nan_file)
-    with np.load(nan_file) as data:
-        k_member = next(k for k in data.files if k != "slspy_metadata")
-    with pytest.raises(DataFileError, match="does not make a valid controller"):
-        slspy.StaticController.load(_rewrite(nan_file, tmp_path / "n.npz", extra={k_member: np.array([[np.nan]])}))
-    meta["arrays"][k_member]["dtype"] = "<i8"
-    with pytest.raises(DataFileError, match="argument K has dtype int64, expected float"):
-        slspy.StaticController.load(_rewrite(nan_file, tmp_path / "i.npz", meta=meta,
-                                             extra={k_member: np.array([[1]], dtype=np.int64)}))
-    sparse_file = SLSStateFeedbackController(
-        phi_x=[sp.csr_array(np.zeros((2, 2))), sp.eye_array(2, format="csr")],
-        phi_u=[sp.csr_array(np.zeros((1, 2))), sp.csr_array([[1.0, 0.0]])]).save(tmp_path / "sp")
-    meta = _meta(sparse_file)
-    tap = meta["content"]["$controller"]["arguments"]["phi_x"]["$sparse_fir"][1]
-    with np.load(sparse_file) as data:
-        indices = np.array(data[tap["indices"]])
-    indices[0] = 99  # column out of range
-    with pytest.raises(DataFileError, match="sparse matrix is inconsistent"):
-        SLSStateFeedbackController.load(_rewrite(sparse_file, tmp_path / "bad_idx.npz",
-                                                 extra={tap["indices"]: indices}))
-
-
-def test_foreign_and_non_zip_files(tmp_path):
-    """A text file, a single-array .npy renamed .npz, an npz without slspy metadata: DataFileError (still an
-    InvalidValueError, as before) saying it is not an slspy file of that kind."""
-    (tmp_path / "text.npz").write_text("hello")
-    np.save(tmp_path / "single.npy", np.zeros(3))
-    os.rename(tmp_path / "single.npy", tmp_path / "single.npz")
-    np.savez(tmp_path / "other.npz", a=np.zeros(3))
-    for name in ("text", "single", "other"):
-        with pytest.raises(DataFileError, match="is not a SynthesisResult file") as info:
-            slspy.SynthesisResult.load(tmp_path / name)
-        assert isinstance(info.value, slspy.InvalidValueError)
 
 
 def test_legacy_simulation_files_still_load(tmp_path):
@@ -564,7 +386,7 @@ def test_saved_file_is_a_plain_npz_with_versioned_metadata(tmp_path):
         assert archive.testzip() is None
 
 
-# -- item 11: bad output locations ------------------------------------------------------------------------------
+# -- bad output locations ------------------------------------------------------------------------------
 
 
 def test_saving_onto_a_folder_or_into_a_missing_folder(tmp_path, designs):
@@ -598,7 +420,7 @@ def test_saving_into_an_unwritable_folder(tmp_path):
         folder.chmod(0o755)
 
 
-# -- item 16: the python-control view and the (dim, T) hint ---------------------------------------------------
+# -- the python-control view and the (dim, T) hint ---------------------------------------------------
 
 
 def test_to_control_matches_forced_response_of_the_plant():
@@ -1006,3 +828,302 @@ def test_a_fresh_process_loads_a_controller_whose_module_it_never_imported(tmp_p
 
     values = np.load(io.BytesIO(rest))
     np.testing.assert_array_equal(values, np.concatenate([phi_x.ravel(), phi_u.ravel()]))
+
+
+# -- a controller record with a bad value ------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def nothing_printed(capsys):
+    yield
+    out, err = capsys.readouterr()
+    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_a_controller_record_with_a_bad_value_is_named_a_bad_value(tmp_path):
+    """Reproduction (``test_controller_records_save_never_writes_are_refused`` above failed on
+    the branch point): a controller file whose ``sparse`` is an array loaded as "record has wrong arguments (sparse
+    must be True or False ...)": ``InvalidTypeError`` is also a ``TypeError``, so it was taken for a wrong
+    signature. Now a bad value says "does not make a valid controller"; a wrong keyword still "wrong arguments"."""
+    from slspy.controllers.sls import SLSStateFeedbackController
+    from slspy.exceptions import DataFileError
+
+    controller = (SLS(horizon=4) + H2()).solve(slspy.systems.chain(3)).controller
+    arguments = controller._init_arguments()
+    with pytest.raises(DataFileError, match="does not make a valid controller .*sparse must be True or False"):
+        SLSStateFeedbackController._from_arguments({**arguments, "sparse": np.ones(3)})
+    of = (SLS(horizon=4) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1)).controller
+    with pytest.raises(DataFileError, match="does not make a valid controller .*D22 contains NaN"):
+        SLSOutputFeedbackController._from_arguments({**of._init_arguments(), "D22": np.full((2, 2), np.nan)})
+    with pytest.raises(DataFileError, match="wrong arguments"):
+        SLSStateFeedbackController._from_arguments({**arguments, "bogus": 1.0})
+
+
+# -- output paths, permissions, concurrent and durable saves, large sparse results -------------------------------------
+
+
+def _short_simulation(T=10):
+    system = chain(n=3)
+    return slspy.Simulator(system=system, controller=slspy.LQR().synthesize(system),
+                           noise=GaussianNoise(3, rng=4), horizon=T).run()
+
+
+def _umask_now() -> int:
+    with open("/proc/self/status", encoding="ascii") as status:
+        return next(int(line.split()[1], 8) for line in status if line.startswith("Umask:"))
+
+
+@pytest.fixture(scope="module")
+def small_files(tmp_path_factory):
+    """A SynthesisResult, its controller and a SimulationResult, saved."""
+    folder = tmp_path_factory.mktemp("files")
+    system = chain(n=3)
+    result = (SLS(horizon=5) + H2()).solve(system)
+    history = slspy.Simulator(system=system, controller=result.controller, horizon=6).run()
+    return {
+        "result": (slspy.SynthesisResult.load, result.save(folder / "r")),
+        "controller": (slspy.ControllerModel.load, result.controller.save(folder / "c")),
+        "simulation": (SimulationResult.load, history.save(folder / "s")),
+    }
+
+
+def _controller_file(tmp_path, kind, arguments):
+    """An slspy controller file holding ``arguments`` (encoded as save() encodes values)."""
+    from slspy import __version__
+    from slspy.persistence import _Encoder
+
+    encoder = _Encoder("test")
+    encoded = {k: encoder.encode(v, k) for k, v in arguments.items()}
+    meta = {"format": "slspy", "format_version": 1, "slspy_version": __version__, "kind": kind,
+            "arrays": {n: {"dtype": a.dtype.str, "shape": list(a.shape)} for n, a in encoder.arrays.items()},
+            "content": {"$controller": {"kind": kind, "arguments": encoded}}}
+    path = tmp_path / f"{kind}.npz"
+    np.savez(path, **encoder.arrays, slspy_metadata=np.array(json.dumps(meta)))
+    return path
+
+
+def _band(n, k, rng):
+    return sp.csr_array(sp.diags([rng.standard_normal(n - abs(o)) * 0.1**k for o in (-2, -1, 0, 1, 2)],
+                                 [-2, -1, 0, 1, 2], format="csr"))
+
+
+def test_controller_records_save_never_writes_are_refused(tmp_path):
+    """Controller files with argument values save() never writes:
+    sparse=np.ones(3) -> ValueError('The truth value of an array ... is ambiguous') before;
+    D22="abc" -> ValueError('could not convert string to float') before;
+    K=3 (an int) loaded silently as a 1x1 gain, sparse="abc" silently as True.
+    Now DataFileError each; the reference is what save() writes (controller._init_arguments())."""
+    system = chain(n=3)
+    sf = (SLS(horizon=4) + H2()).solve(system).controller
+    of = (SLS(horizon=4) + H2()).solve(output_feedback_chain(3)).controller
+    cases = [
+        ("SLSStateFeedbackController", {**sf._init_arguments(), "sparse": np.ones(3)}),
+        ("SLSStateFeedbackController", {**sf._init_arguments(), "sparse": "abc"}),
+        ("SLSOutputFeedbackController", {**of._init_arguments(), "D22": "abc"}),
+        ("SLSOutputFeedbackController", {**of._init_arguments(), "D22": [[1.0], [2.0, 3.0]]}),
+        ("StaticController", {"K": 3}),
+        ("StaticController", {"K": [[1.0, 2.0]]}),
+        ("StateSpaceController", {"A": [[0.5]], "B": np.ones((1, 1)), "C": np.ones((1, 1)), "D": np.zeros((1, 1))}),
+    ]
+    for kind, arguments in cases:
+        with pytest.raises(DataFileError, match="valid controller|save\\(\\) never writes"):
+            slspy.ControllerModel.load(_controller_file(tmp_path, kind, arguments))
+    # what save() writes still loads, for every kind (the reference encoding of the same controllers)
+    for controller in (sf, of, StaticController([[1.0, 2.0]]),
+                       StateSpaceController(A=[[0.5]], B=[[1.0]], C=[[1.0]], D=[[0.0]])):
+        back = slspy.ControllerModel.load(_controller_file(tmp_path, type(controller).__name__,
+                                                           controller._init_arguments()))
+        assert type(back) is type(controller)
+
+
+def test_saving_onto_dot_or_an_existing_folder_is_refused(tmp_path, monkeypatch):
+    """save(".") wrote "..npz", save("..") wrote "...npz", and save(folder) for an existing folder wrote
+    "folder.npz" beside it: OutputPathError now, and nothing written (the folder listing is the reference)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    result, gain = _short_simulation(), StaticController([[1.0]])
+    for obj in (result, gain):
+        for bad in (".", "..", "runs", tmp_path / "runs", os.path.join("runs", ".")):
+            with pytest.raises(OutputPathError, match="folder"):
+                obj.save(bad)
+    assert sorted(os.listdir(tmp_path)) == ["runs"] and os.listdir(tmp_path / "runs") == []
+    assert gain.save("runs.npz") == "runs.npz"  # an explicit suffix still writes beside it
+
+
+def test_nul_and_overlong_names_are_refused_before_anything_is_done(tmp_path):
+    """save("a\\0b") raised ValueError('embedded null byte') from os.replace; a 300-byte file name was refused
+    only after encoding (saves) or drawing (figures). Now OutputPathError up front (os.pathconf NAME_MAX is the
+    reference for the limit) and nothing written."""
+    result = _short_simulation()
+    longest = os.pathconf(tmp_path, "PC_NAME_MAX")
+    long_name = "a" * (longest + 1)
+    writers = [result.save, StaticController([[1.0]]).save,
+               lambda p: slspy.plotting.heatmap(result.x, path=f"{p}.png"),
+               lambda p: slspy.plotting.plot_trajectories(result, path=f"{p}.svg")]
+    for write in writers:
+        with pytest.raises(OutputPathError, match="NUL"):
+            write(str(tmp_path / "a\0b"))
+        with pytest.raises(OutputPathError, match=rf"allows at most {longest}; choose a shorter name"):
+            write(str(tmp_path / long_name))
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the umask from /proc")
+def test_saving_never_touches_the_process_umask(tmp_path, monkeypatch):
+    """Every save read the umask with os.umask(0); os.umask(mask): two saves in two threads could interleave
+    so that one read 0 (file mode 0o666, world-writable) and the process umask was left at 0 for good (4
+    threads x 20000 reads left it at 0 three runs out of three). Now no save calls os.umask; the files get
+    0o666 less the umask and the umask (read from /proc, the reference) is unchanged."""
+    calls = []
+    real_umask = os.umask
+    monkeypatch.setattr(os, "umask", lambda mask: calls.append(mask) or real_umask(mask))
+    before = _umask_now()
+    path = _short_simulation().save(tmp_path / "r")
+    assert calls == [] and _umask_now() == before
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~before
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the umask from /proc")
+def test_concurrent_saves_to_one_path_leave_one_complete_file(tmp_path):
+    """Eight threads saving eight different results to one path, 40 times each: the final file is one of them,
+    complete (it loads and equals the result its metadata names), no temporary file is left, every write had
+    the usual mode, and the umask is unchanged."""
+    results = [SimulationResult(*(np.full((30, 2), float(k)) + np.arange(2) for _ in range(5)), metadata={"k": k})
+               for k in range(8)]
+    before = _umask_now()
+    target = tmp_path / "same"
+    barrier = threading.Barrier(len(results))
+    errors = []
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+
+    def work(result):
+        try:
+            barrier.wait()
+            for _ in range(40):
+                result.save(target)
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    try:
+        threads = [threading.Thread(target=work, args=(r,)) for r in results]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert errors == []
+    back = SimulationResult.load(target)
+    assert back == results[back.metadata["k"]]
+    assert os.listdir(tmp_path) == ["same.npz"]
+    assert _umask_now() == before and os.stat(tmp_path / "same.npz").st_mode & 0o777 == 0o666 & ~before
+
+
+def test_the_data_reaches_the_disk_before_the_rename(tmp_path, monkeypatch):
+    """The temporary file was renamed over the target without fsync: after a crash the target could be empty
+    (the rename can reach the disk before the data). Now fsync runs on the temporary file before os.replace."""
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: events.append("fsync") or real_fsync(fd))
+    monkeypatch.setattr(os, "replace", lambda a, b: events.append("replace") or real_replace(a, b))
+    _short_simulation().save(tmp_path / "r")
+    assert events == ["fsync", "replace"]
+
+
+def test_a_2000_state_localized_result_round_trips_in_bounded_memory(tmp_path):
+    """A SynthesisResult of a 2000-state localized design (SparseFIRMap taps, T = 20, banded): save and load
+    never densify (a dense map would be 2000 x 2000 x 21 x 8 bytes = 672 MB), loading peaks below 3x the file
+    (17 MB for a 5 MB file before: every member was read into bytes, parsed, then copied), and the loaded
+    controller's outputs equal the original's bit for bit."""
+    n, T = 2000, 20
+    rng = np.random.default_rng(0)
+    phi_x = SparseFIRMap([sp.csr_array((n, n)), sp.eye_array(n, format="csr")]
+                         + [_band(n, k, rng) for k in range(2, T + 1)])
+    phi_u = SparseFIRMap([sp.csr_array((n, n))] + [_band(n, k, rng) for k in range(1, T + 1)])
+    controller = SLSStateFeedbackController(phi_x=phi_x, phi_u=phi_u)
+    result = slspy.SynthesisResult(status="optimal", objective_value=1.0, controller=controller,
+                                   maps={"x": phi_x, "u": phi_u}, build_time=0.0, solve_time=0.0, solver="none")
+    path = result.save(tmp_path / "big")
+    size = os.path.getsize(path)
+    assert size < 20e6
+    tracemalloc.start()
+    try:
+        back = slspy.SynthesisResult.load(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 3 * size
+    assert isinstance(back.maps["x"], SparseFIRMap) and isinstance(back.controller.phi_x, SparseFIRMap)
+    for mine, theirs in zip(phi_x.taps, back.maps["x"].taps):
+        assert (mine != theirs).nnz == 0
+    y = rng.standard_normal((5, n))
+    outputs = []
+    for c in (controller, back.controller):
+        c.reset()
+        run = []
+        for t in range(5):
+            u = c.output(y[t])
+            c.update(y[t], u)
+            run.append(u)
+        outputs.append(np.array(run))
+    assert outputs[0].tobytes() == outputs[1].tobytes()
+
+
+def test_generic_load_reads_each_member_once(small_files, monkeypatch):
+    """slspy.persistence.load read the whole file three times (a check, file_info, then the loader): now the
+    metadata member once to learn the kind, then every member once (zipfile's member list is the reference)."""
+    from slspy._io import npz as persistence  # the container reader, where _read_array lives
+
+    reads = []
+    real = persistence._read_array
+    monkeypatch.setattr(persistence, "_read_array", lambda stream, info, shown: reads.append(info.filename)
+                        or real(stream, info, shown))
+    for _, path in small_files.values():
+        reads.clear()
+        load(path)
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+        assert sorted(reads) == sorted([*names, "slspy_metadata.npy"])
+
+
+def test_localized_and_state_space_designs_round_trip_bit_for_bit(tmp_path):
+    """Not a defect, a check: a localized SLS design (dense maps, Locality d=2) and a StateSpaceController with a
+    sampling time load back to controllers that simulate the same history to the last bit."""
+    system = chain(n=6)
+    localized = (SLS(horizon=6) + H2() + Locality(d=2)).solve(system)
+    back = slspy.SynthesisResult.load(localized.save(tmp_path / "loc"))
+    noise = GaussianNoise(system.n_disturbances, rng=2)
+    runs = [slspy.Simulator(system=system, controller=r.controller, noise=noise, horizon=20).run()
+            for r in (localized, back)]
+    assert all(getattr(runs[0], s).tobytes() == getattr(runs[1], s).tobytes() for s in "xyzuw")
+    plant = chain(n=2)
+    ss = StateSpaceController(A=[[0.5, 0.1], [0.0, 0.3]], B=np.eye(2), C=-0.2 * np.eye(2), D=-0.1 * np.eye(2))
+    ss.sampling_time = 0.25
+    ss_back = slspy.ControllerModel.load(ss.save(tmp_path / "ss"))
+    assert ss_back.sampling_time == 0.25
+    runs = [slspy.Simulator(system=plant, controller=c, noise=GaussianNoise(2, rng=1), horizon=15).run()
+            for c in (ss, ss_back)]
+    assert runs[0].x.tobytes() == runs[1].x.tobytes()
+
+
+def test_to_control_takes_the_plants_sampling_time():
+    """A plant with dt = 0.1 (and non-zero D11, D12, D21, D22): history.to_control() has time 0, 1, 2, ... and
+    control.forced_response(plant.to_statespace(), resp.time, resp.inputs) silently answers another response
+    (states off by about 4). to_control(system=plant) now takes dt from the plant, so forced_response (the
+    independent reference) reproduces the history; another plant is refused."""
+    control = pytest.importorskip("control")
+    base = output_feedback_chain(3)
+    plant = slspy.LTISystem(A=base.A, B1=base.B1, B2=base.B2, C1=base.C1, C2=base.C2, D11=base.D11 + 0.3,
+                            D12=base.D12 + 0.2, D21=base.D21 + 0.1, D22=base.D22 + 0.05, dt=0.1, x0=np.ones(3))
+    history = slspy.Simulator(system=plant, controller=slspy.LQG().synthesize(plant),
+                              noise=GaussianNoise(plant.n_disturbances, rng=5), horizon=15).run()
+    resp = history.to_control(system=plant)
+    np.testing.assert_allclose(resp.time, 0.1 * np.arange(15), rtol=0, atol=1e-15)
+    reference = control.forced_response(plant.to_statespace(), resp.time, resp.inputs, X0=history.x[0])
+    np.testing.assert_allclose(reference.states, resp.states, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(reference.outputs, resp.outputs, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(history.to_control(system=plant, dt=0.5).time, 0.5 * np.arange(15))
+    with pytest.raises(slspy.DimensionError, match="n_states = 4; pass the plant that was simulated"):
+        history.to_control(system=chain(n=4))

@@ -1,4 +1,4 @@
-"""Figures into files (issue 11, items 11 and 17): the format the suffix names, bad locations refused before
+"""Figures into files: the format the suffix names, bad locations refused before
 drawing, integer node ticks, one shared colour scale across panels, vmin/vmax."""
 
 from __future__ import annotations
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import slspy
-from slspy.noise import ImpulseNoise
+from slspy.noise import GaussianNoise, ImpulseNoise
 from slspy.plotting import DEFAULT_FLOOR, heatmap, plot_heatmaps, plot_trajectories
 from slspy.plotting import heatmaps as heatmaps_module
+from slspy.simulation import SimulationResult
 from slspy.systems import chain
 
 MAGIC = {".png": (b"\x89PNG\r\n\x1a\n",), ".pdf": (b"%PDF",), ".svg": (b"<?xml", b"<svg")}
@@ -151,3 +152,106 @@ def test_constant_signal_still_gets_a_usable_scale(tmp_path):
     lo, hi = fig.axes[0].images[0].get_clim()
     assert lo < np.log10(DEFAULT_FLOOR) < hi
     assert (tmp_path / "z.svg").read_bytes().lstrip()[:5] in (b"<?xml", b"<svg ")
+
+
+# -- colour maps, heatmap values, ticks, MPC bounds, titles ------------------------------------------------------------
+
+
+def _short_simulation(T=10):
+    system = chain(n=3)
+    return slspy.Simulator(system=system, controller=slspy.LQR().synthesize(system),
+                           noise=GaussianNoise(3, rng=4), horizon=T).run()
+
+
+def _visible_ticks(axis, limits):
+    return [t for t in axis.get_ticklocs() if min(limits) <= t <= max(limits)]
+
+
+def test_unknown_colour_map_is_refused_before_drawing(tmp_path):
+    """heatmap(x, cmap="nope", path=...) raised matplotlib's ValueError after building the figure; now
+    InvalidValueError before anything is drawn (matplotlib.colormaps, the reference, does not know the name) and
+    no file is written."""
+    import matplotlib
+
+    result = _short_simulation()
+    for cmap in ("nope", 3):
+        assert not (isinstance(cmap, str) and cmap in matplotlib.colormaps)
+        with pytest.raises(slspy.InvalidValueError, match="unknown colour map"):
+            slspy.plotting.heatmap(result.x, cmap=cmap, path=tmp_path / "h.png")
+        with pytest.raises(slspy.InvalidValueError, match="unknown colour map"):
+            slspy.plotting.plot_heatmaps(result, cmap=cmap, path=tmp_path / "p.png")
+    assert os.listdir(tmp_path) == []
+    fig = slspy.plotting.heatmap(result.x, cmap=matplotlib.colormaps["magma"])  # a Colormap object is fine
+    assert fig.axes[0].images[0].get_cmap().name == "magma"
+
+
+def test_heatmap_of_complex_or_text_is_a_typed_error():
+    """heatmap of a complex signal warned ComplexWarning (an error under filterwarnings) and dropped the
+    imaginary part; of text it raised ValueError('could not convert string to float'). InvalidValueError now."""
+    with pytest.raises(slspy.InvalidValueError, match=r"must be real.*np.abs"):
+        slspy.plotting.heatmap(np.ones((3, 2)) * (1 + 1j))
+    with pytest.raises(slspy.InvalidValueError, match="numeric"):
+        slspy.plotting.heatmap([["a", "b"]])
+
+
+def test_one_node_and_one_step_axes_get_integer_ticks():
+    """A one-node heat map (limits -0.5..0.5 hold one integer) got ticks at -0.5, -0.4, ..., 0.5:
+    MaxNLocator(integer=True) falls back to fractions when it cannot find two integers. Now every visible tick
+    is an integer (np.round is the reference)."""
+    one = SimulationResult(*(np.ones((1, 1)),) * 5)
+    figures = [slspy.plotting.heatmap(np.ones((1, 1))), slspy.plotting.heatmap(np.ones((5, 1))),
+               slspy.plotting.plot_heatmaps(one, ("x", "u")), slspy.plotting.plot_trajectories(one),
+               slspy.plotting.plot_mpc(one)]
+    for fig in figures:
+        fig.canvas.draw()
+        for ax in fig.axes:
+            if ax.get_label() == "<colorbar>":
+                continue
+            axes = [(ax.xaxis, ax.get_xlim())] + ([(ax.yaxis, ax.get_ylim())] if ax.images else [])
+            for axis, limits in axes:
+                ticks = _visible_ticks(axis, limits)
+                assert ticks and np.array_equal(ticks, np.round(ticks)), ticks
+
+
+def test_mpc_plot_with_scalar_or_mismatched_bounds():
+    """A constraint object (K, lower, upper) with scalar bounds: TypeError("'float' object is not subscriptable");
+    with too few bounds: IndexError; with a ragged K: ValueError. Scalar bounds are now broadcast (dashed lines
+    at -1 and 1, the reference), too few bounds raise DimensionError and a ragged K InvalidValueError."""
+    result = _short_simulation()
+
+    class Box:
+        def __init__(self, K, lower, upper):
+            self.K, self.lower, self.upper = K, lower, upper
+
+    fig = slspy.plotting.plot_mpc(result, input_constraints=[Box(np.eye(3), -1.0, 1.0)])
+    levels = sorted({line.get_ydata()[0] for line in fig.axes[1].lines if line.get_linestyle() == "--"})
+    assert levels == [-1.0, 1.0]
+    with pytest.raises(slspy.DimensionError, match=r"lower must be a number or one number per row of K \(3\)"):
+        slspy.plotting.plot_mpc(result, input_constraints=[Box(np.eye(3), [-1.0, -1.0], [1.0, 1.0])])
+    with pytest.raises(slspy.InvalidValueError, match="K must be a numeric matrix"):
+        slspy.plotting.plot_mpc(result, input_constraints=[Box([[1.0, 0.0], [1.0]], [-1.0, -1.0], [1.0, 1.0])])
+
+
+def test_bad_mathtext_title_is_refused_before_drawing(tmp_path):
+    """heatmap(x, title="$x^$", path="t.png") drew the whole figure, then savefig raised matplotlib's ValueError
+    (ParseSyntaxException); the same from plot_heatmaps, plot_trajectories and plot_mpc. Now InvalidValueError
+    before drawing (matplotlib's own mathtext parser, the reference, refuses the text), nothing written; valid
+    mathtext and a lone dollar sign still draw."""
+    from matplotlib.mathtext import MathTextParser
+
+    result = _short_simulation()
+    writers = [lambda t, p: slspy.plotting.heatmap(result.x, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_heatmaps(result, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_trajectories(result, title=t, path=p),
+               lambda t, p: slspy.plotting.plot_mpc(result, title=t, path=p)]
+    for bad in ("$x^$", r"$\foo$"):
+        with pytest.raises(ValueError):
+            MathTextParser("path").parse(bad, dpi=72)
+        for write in writers:
+            with pytest.raises(slspy.InvalidValueError, match="not valid matplotlib mathtext"):
+                write(bad, tmp_path / "t.png")
+    assert os.listdir(tmp_path) == []
+    for k, good in enumerate((r"$\log_{10} |x|$", "cost in $", r"\$5 and \$6")):
+        for j, write in enumerate(writers):
+            write(good, tmp_path / f"g{k}{j}.svg")
+    assert len(os.listdir(tmp_path)) == 12

@@ -15,8 +15,12 @@ import inspect
 import os
 import re
 import sys
+from pathlib import Path
 
 import pytest
+
+import slspy  # noqa: E402
+from slspy import LTISystem  # noqa: E402
 
 _DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "docs")
 _spec = importlib.util.spec_from_file_location("_slspy_docs_api", os.path.join(_DOCS, "_api.py"))
@@ -181,7 +185,7 @@ def _missing(entry) -> list[str]:
 
 
 def test_the_exported_objects_are_found():
-    # the count the issue quotes (127 exported objects) has grown; a broken discovery would find a handful
+    # the count was 127 exported objects once and has grown; a broken discovery would find a handful
     assert len(ENTRIES) > 150
     assert {"slspy.systems.LTISystem", "slspy.iop.H2", "slspy.sls.Locality", "slspy.codegen.to_c"} <= set(NAMES)
     assert len(set(NAMES)) == len(NAMES)
@@ -245,3 +249,24 @@ def test_doctests_collect_the_split_modules():
     doctest_module = importlib.import_module("test_doctests")
     assert {"slspy.codegen._node_plan", "slspy.systems._networks", "slspy.noise.models"} <= set(
         doctest_module.MODULES)
+
+
+# -- the source files' characters --------------------------------------------------------------------------------------
+
+
+SRC = Path(slspy.__file__).parent
+
+
+def test_source_files_hold_no_control_characters():
+    """Reproduction: ``help(LTISystem.from_plant)`` showed ``\\lim_{T<TAB>o\\infty} <FF>rac{1}{T}`` and
+    ``<BS>egin{bmatrix}``: the LaTeX had been written through a non-raw string, so ``\\t``, ``\\f`` and ``\\b``
+    became a tab, a form feed and a backspace in the file, and ``\\\\`` line breaks became ``\\``.
+    """
+    bad = {str(p.relative_to(SRC)): sorted({hex(ord(c)) for c in re.findall(r"[\x00-\x08\x0b\x0c\x0e-\x1f]", text)})
+           for p in SRC.rglob("*.py") for text in [p.read_text(encoding="utf-8")]
+           if re.search(r"[\x00-\x08\x0b\x0c\x0e-\x1f]", text)}
+    assert bad == {}
+    doc = LTISystem.from_plant.__doc__
+    assert r"\lim_{T \to \infty} \frac{1}{T}" in doc
+    assert doc.count(r"\begin{bmatrix}") == 2 and r"Q^{1/2} \\ 0 \end{bmatrix}" in doc
+    assert r"N(0, W) \\" in doc  # the math lines end with a LaTeX line break

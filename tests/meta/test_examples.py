@@ -21,7 +21,7 @@ def test_example_runs_headless(script, tmp_path):
     proc = subprocess.run([sys.executable, str(script), str(tmp_path)], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    if script.name == "toolbox_examples.py":  # the JSON contract: every part present, the same as printed
+    if script.name == "toolbox_examples.py":  # the JSON contract: every part present, the same as printed
         import json
 
         written = json.loads((tmp_path / "toolbox_examples.json").read_text())

@@ -17,7 +17,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
+import slspy
+from slspy.exceptions import (
+    DimensionError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+)
+from slspy.mpc import SLSMPC, LinearConstraint
 from slspy.mpc.dlmpc import DLMPCSolver, DLMPCStep
 from slspy.mpc.plants import pendulum_chain
 
@@ -392,3 +400,78 @@ def test_dlmpc_leaves_the_callers_sparse_weights_untouched():
     res = mpc.solve(np.full(n, 0.2))
     assert res.status == "optimal"
     assert Q.nnz == before[2] and np.array_equal(Q.data, before[0]) and np.array_equal(Q.indices, before[1])
+
+
+# -- ADMM options, infeasible steps and the controller's warm start ----------------------------------------------------
+
+
+TWO = dict(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+def _two(**kw):
+    return SLSMPC(slspy.LTISystem(**TWO), horizon=kw.pop("horizon", 5), **kw)
+
+
+def _box(n, bound):
+    return [LinearConstraint(np.eye(n), lower=-bound, upper=bound)]
+
+
+@pytest.mark.parametrize("options,error", [
+    ({"rho": -1.0}, InvalidValueError), ({"rho": float("nan")}, InvalidValueError),
+    ({"tolerance": 0}, InvalidValueError),
+    ({"max_iterations": 0}, InvalidValueError), ({"max_iterations": 1.5}, InvalidTypeError),
+    ({"executor": "gpu"}, InvalidValueError), ({"executor": 3}, InvalidValueError),
+    ({"adaptive_rho": "no"}, InvalidTypeError), ({"relaxation": 2.0}, InvalidValueError),
+    ({"chunk_size": 0}, InvalidValueError), ({"rho": "1"}, InvalidTypeError),
+])
+def test_admm_options_are_checked_when_the_controller_is_built(options, error):
+    """SLSMPC(..., method="admm", admm_options={"rho": -1}) was accepted; the error came on the first solve
+    (docs: every argument is validated when the controller is built)."""
+    with pytest.raises(error):
+        _two(locality=2, method="admm", admm_options=options)
+
+
+def test_admm_infeasible_steps_do_not_poison_the_warm_start():
+    """DLMPC on infeasible states doubled rho without bound: after ~5000 iterations it overflowed (numpy
+    "overflow encountered in scalar multiply" RuntimeWarnings leaked), the warm start became NaN, and every
+    later solve, feasible ones too, raised SolverError("non-finite predictions")."""
+    plant = pendulum_chain(3, sparse=False)
+    n, m = plant.B2.shape
+    kw = dict(horizon=6, locality=3, state_constraints=_box(n, 1.0), input_constraints=_box(m, 3.0))
+    mpc = SLSMPC(plant, method="admm", admm_options={"max_iterations": 2500}, **kw)
+    bad = np.array([1.5, -1.2, 1.4, 0.9, -1.3, 1.1])  # x(1) cannot return into the box
+    with pytest.raises(InfeasibleError):
+        SLSMPC(plant, **kw).solve(bad)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(3):
+            step = mpc.solve(bad)
+            assert step.status == "max_iterations" and np.isfinite(step.u_pred).all()
+    assert {w.category for w in caught} == {InaccurateSolutionWarning}
+    good = np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.1])
+    res = mpc.solve(good)
+    want = SLSMPC(plant, **kw).solve(good)
+    assert res.status == "optimal"
+    np.testing.assert_allclose(res.objective_value, want.objective_value, rtol=1e-4)
+
+
+def test_admm_controller_output_has_no_side_effect():
+    """MPCController.output(y) with ADMM changed the warm start of the next steps, so
+    slspy.testing.check_controller(mpc.controller()) failed 'output does not change the state'. The warm start of
+    a step is now that of the last update."""
+    plant = pendulum_chain(3, sparse=False)
+    n, m = plant.B2.shape
+    mpc = SLSMPC(plant, horizon=5, locality=2, method="admm", state_constraints=_box(n, 10.0),
+                 input_constraints=_box(m, 3.0))
+    slspy.testing.check_controller(mpc.controller())
+    controller = mpc.controller()
+    ys = [np.full(n, 0.2), np.linspace(-0.3, 0.3, n)]
+    u_plain = []
+    for y in ys:
+        u_plain.append(controller.output(y))
+        controller.update(y, u_plain[-1])
+    controller.reset()
+    for y, u in zip(ys, u_plain):
+        controller.output(-y)  # a probe in between
+        np.testing.assert_array_equal(controller.output(y), u)
+        controller.update(y, u)

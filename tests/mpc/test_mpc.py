@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from slspy.exceptions import (
     NotSupportedError,
 )
 from slspy.mpc import SLSMPC, LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance, locality_masks
+from slspy.mpc.plants import pendulum_chain
 from slspy.noise import FixedNoise
 
 EX = examples()
@@ -699,3 +701,151 @@ def test_re_solves_with_partial_updates_equal_fresh_solves():
         np.testing.assert_allclose(a.objective_value, b.objective_value, rtol=1e-8)
     check_step(a, ref(e, states[-1], horizon=5))
     assert _engine_problem(mpc)._last._synced
+
+
+# -- locality saturation, unactuated columns, locally bounded tightening, outputs, plots, cost -------------------------
+
+
+TWO = dict(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+def _two(**kw):
+    return SLSMPC(slspy.LTISystem(**TWO), horizon=kw.pop("horizon", 5), **kw)
+
+
+def _random_plant(seed):
+    """3 states, inputs on states 0 and 1 only (state 2 is unactuated), sparse coupling."""
+    r = np.random.default_rng(seed)
+    A = r.normal(size=(3, 3))
+    A = A / max(abs(np.linalg.eigvals(A))) * 1.1
+    A[np.abs(A) < 0.5] = 0.0
+    np.fill_diagonal(A, 1.0)
+    return A, np.eye(3)[:, :2], r.uniform(-1, 1, 3)
+
+
+def _lb_mpc(n_pendula, K):
+    plant = pendulum_chain(n_pendula, sparse=False)
+    n, m = plant.B2.shape
+    return SLSMPC(plant, horizon=4, locality=2, disturbance=LocallyBoundedDisturbance(sigma=0.01),
+                  state_constraints=[LinearConstraint(K, lower=-1.5, upper=1.5)],
+                  input_constraints=[LinearConstraint(np.eye(m), lower=-3, upper=3)]), plant
+
+
+def _soc_entries(mpc, x0):
+    import cvxpy as cp
+
+    mpc.solve(x0)
+    form = mpc._engine.solve.__closure__[0].cell_contents._last
+    data, _, _ = form.problem.get_problem_data(cp.CLARABEL)
+    return sum(data["dims"].soc)
+
+
+def _run():
+    plant = slspy.LTISystem(A=[[0.5]], B2=[[1.0]], x0=[1.0])
+    return slspy.Simulator(system=plant, horizon=5).run()
+
+
+def test_huge_locality_saturates_instead_of_looping():
+    """SLSMPC(plant, horizon=5, locality=10**6).solve(x) took 63 s on a 2-state plant (the boolean power looped
+    d - 1 times; locality_masks(A, B2, 10**5) 6.5 s). The mask stops growing after at most n steps."""
+    plant = pendulum_chain(10, sparse=False)
+    A, B = np.asarray(plant.A), np.asarray(plant.B2)
+    start = time.perf_counter()
+    mx, mu = locality_masks(A, B, 10**9)
+    assert time.perf_counter() - start < 2.0
+    want_x, want_u = masks(A, B, A.shape[0] + 1)  # numpy matrix power past saturation
+    np.testing.assert_array_equal(mx.toarray() != 0, want_x)
+    np.testing.assert_array_equal(mu.toarray() != 0, want_u)
+    for d in (1, 2, 3, 7):
+        np.testing.assert_array_equal(locality_masks(A, B, d)[0].toarray() != 0, masks(A, B, d)[0])
+    x0 = np.array([0.5, 0.2])
+    start = time.perf_counter()
+    res = _two(locality=10**6).solve(x0)
+    admm = _two(locality=10**6, method="admm").solve(x0)
+    assert time.perf_counter() - start < 10.0
+    want = reference(TWO["A"], TWO["B2"], np.eye(2), np.eye(1), 5, x0, d=3)  # 2 states: saturated at d = 2
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)
+    np.testing.assert_allclose(admm.objective_value, want["value"], rtol=1e-4)
+
+
+@pytest.mark.parametrize("dist", [("locally_bounded", 0.02), ("polytopic", np.eye(3), -0.02, 0.02)])
+def test_robust_problem_with_an_unactuated_state_column(dist):
+    """A robust localized problem where some column of the maps has no input in its locality (state 2 is not
+    actuated): SLSMPC(..., locality=2, disturbance=...).solve(x0) raised an untyped ValueError ("zero-size array
+    to reduction operation maximum") in the nominal-subspace set-up."""
+    A, B, x0 = _random_plant(0)
+    st = (np.eye(3), -1.2 * np.ones(3), 1.2 * np.ones(3))
+    ip = (np.eye(2), -np.ones(2), np.ones(2))
+    ref_dist = dist if dist[0] == "locally_bounded" else ("polytopic", dist[1], dist[2] * np.ones(3),
+                                                        dist[3] * np.ones(3))
+    want = reference(A, B, np.eye(3), np.eye(2), 6, x0, state=st, inputs=ip, d=2, dist=ref_dist)
+    disturbance = LocallyBoundedDisturbance(sigma=dist[1]) if dist[0] == "locally_bounded" else \
+        PolytopicDisturbance(dist[1], lower=dist[2], upper=dist[3])
+    res = SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=6, locality=2, disturbance=disturbance,
+                 state_constraints=[LinearConstraint(st[0], lower=st[1], upper=st[2])],
+                 input_constraints=[LinearConstraint(ip[0], lower=ip[1], upper=ip[2])]).solve(x0)
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)
+    np.testing.assert_allclose(res.u, want["u0"], atol=1e-6)
+
+
+def test_locally_bounded_tightening_grows_linearly_and_matches_the_reference():
+    """The row norms sigma ||H_r Psi_w||_2 took every column some row could reach into every row's norm: the
+    cones grew as rows x states (centralized, pendulum_chain(1000): killed at 24 GB). Each row now holds its own
+    reachable entries: the cone size doubles with the network, and the step equals the reference, also with
+    coupled constraint rows (rows of K on two states)."""
+    sizes = []
+    for n_pendula in (5, 10):
+        n = 2 * n_pendula
+        mpc, _ = _lb_mpc(n_pendula, np.eye(n))
+        sizes.append(_soc_entries(mpc, np.full(n, 0.3)))
+    assert sizes[1] <= 2.2 * sizes[0]
+    n = 8
+    K = np.eye(n) + np.eye(n, k=3)  # coupled rows: each reaches a different set of columns
+    mpc, plant = _lb_mpc(4, K)
+    x0 = np.array([0.4, -0.2, 0.1, 0.3, -0.5, 0.2, 0.3, -0.1])
+    want = reference(plant.A, plant.B2, np.eye(n), np.eye(4), 4, x0, state=(K, -1.5 * np.ones(n), 1.5 * np.ones(n)),
+                     inputs=(np.eye(4), -3 * np.ones(4), 3 * np.ones(4)), d=2, dist=("locally_bounded", 0.01))
+    res = mpc.solve(x0)
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)
+    np.testing.assert_allclose(res.u, want["u0"], atol=1e-6)
+
+
+@pytest.mark.parametrize("y,error", [("abc", InvalidTypeError), ([np.nan] * 2, InvalidValueError),
+                                     ([1.0, 2.0, 3.0], DimensionError), ([1 + 1j, 0.0], InvalidValueError)])
+def test_controller_output_checks_the_measurement(y, error):
+    """MPCController.output("abc") raised an untyped ValueError ("could not convert string to float")."""
+    with pytest.raises(error):
+        _two().controller().output(y)
+
+
+@pytest.mark.parametrize("kw,error", [
+    (dict(figsize=(-1.0, 2.0)), InvalidValueError), (dict(figsize="big"), InvalidTypeError),
+    (dict(figsize=(0.0, 1.0)), InvalidValueError), (dict(figsize=(1.0,)), InvalidTypeError),
+    (dict(dpi=0), InvalidValueError), (dict(dpi=float("nan")), InvalidValueError), (dict(dpi="100"), InvalidTypeError),
+    (dict(figsize=(1000.0, 1000.0)), InvalidValueError),  # 100000 x 100000 pixels: std::bad_alloc before
+])
+def test_plot_sizes_are_checked_before_drawing(tmp_path, kw, error):
+    """plot_mpc(run, figsize=(-1, 2)) raised an untyped ValueError, figsize=(1000, 1000) an untyped MemoryError
+    (std::bad_alloc) when saved, dpi=0 or NaN drew a 0x0 / NaN-size figure (dpi=0 failed on save)."""
+    from slspy.plotting import plot_heatmaps, plot_mpc, plot_trajectories
+
+    run = _run()
+    with pytest.raises(error):
+        plot_mpc(run, path=tmp_path / "f.png", **kw)
+    with pytest.raises(error):
+        plot_trajectories(run, **kw)
+    heat = {("panel_size" if k == "figsize" else k): v for k, v in kw.items()}
+    with pytest.raises(error):
+        plot_heatmaps(run, **heat)
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_cost_checks_its_arguments():
+    """mpc.cost(x_pred of shape (3, 4), ...) on a 2-state plant raised an untyped numpy ValueError (matmul)."""
+    mpc = _two()
+    with pytest.raises(DimensionError):
+        mpc.cost(np.zeros((3, 4)), np.zeros((2, 1)))
+    with pytest.raises(InvalidTypeError):
+        mpc.cost("a", "b")
+    x, u = np.array([[1.0, 2.0], [0.5, -1.0]]), np.array([[3.0]])
+    assert mpc.cost(x, u) == pytest.approx(1 + 4 + 0.25 + 1 + 9)

@@ -11,7 +11,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
+from slspy.exceptions import (
+    DimensionError,
+    InvalidTypeError,
+    InvalidValueError,
+)
 from slspy.mpc import (
     SLSMPC,
     DisturbanceSet,
@@ -174,3 +178,25 @@ def test_the_engines_use_the_interface_alone():
         assert b.objective_value == pytest.approx(a.objective_value, rel=tol)
     np.testing.assert_allclose(_support(custom, H[:, :1].repeat(n, axis=1)), _support(builtin, H[:, :1].repeat(n, 1)),
                                rtol=1e-9)
+
+
+# -- empty and degenerate polytopes ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("G,lower,upper", [
+    (np.vstack([np.eye(2), -np.eye(2)]), None, [-1.0, -1.0, -1.0, -1.0]),  # w >= 1 and w <= -1
+    (np.vstack([np.eye(2), np.eye(2)]), [0.1, 0.1, -1, -1], [1, 1, 0, 0]),  # [0.1, 1] and [-1, 0]
+    (np.array([[1.0, 1.0], [-1.0, -1.0]]), None, [-1.0, -1.0]),  # coupled rows: w0 + w1 <= -1 and >= 1 (an LP)
+    (np.array([[0.0, 0.0], [1.0, 0.0]]), [0.5, -1], [1.0, 1]),  # a zero row that excludes 0
+])
+def test_empty_polytopic_disturbance_is_refused(G, lower, upper):
+    """PolytopicDisturbance(vstack([I, -I]), upper=-1) (an empty set) was accepted, and robust to an empty set
+    made every constraint vacuous: SLSMPC(..., state |x| <= 1).solve([10, 0]) returned "optimal" with x = 10."""
+    with pytest.raises(InvalidValueError, match="empty"):
+        PolytopicDisturbance(G, lower=lower, upper=upper)
+
+
+def test_degenerate_but_nonempty_disturbance_sets_are_accepted():
+    """A point (lower = upper) and a coupled set that is not empty stay allowed."""
+    PolytopicDisturbance(np.eye(2), lower=0.01, upper=0.01)
+    PolytopicDisturbance(np.array([[1.0, 1.0], [1.0, -1.0]]), lower=[-0.1, 0.0], upper=[0.1, 0.0])

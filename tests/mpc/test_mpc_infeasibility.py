@@ -7,7 +7,9 @@ import pytest
 from mpc_reference import reference
 
 import slspy
-from slspy.exceptions import InfeasibleError
+from slspy.exceptions import (
+    InfeasibleError,
+)
 from slspy.mpc import SLSMPC, LinearConstraint, PolytopicDisturbance
 from slspy.mpc.centralized import infeasible_rows
 
@@ -69,8 +71,8 @@ def test_soft_constraints_without_input_constraints_never_blame_the_inputs():
     assert "No constraint row is the cause" in message and "locality" in message
 
 
-def test_the_issues_soft_problem_is_feasible():
-    # the problem the issue found "infeasible because of the input constraints" (it has none)
+def test_soft_constraints_without_input_rows_are_feasible():
+    # this problem was once reported "infeasible because of the input constraints" (it has none)
     mpc = _mpc(soft_constraints=True, horizon=4, state_constraints=[LinearConstraint(np.eye(2), lower=-100,
                                                                                       upper=100)],
                disturbance=PolytopicDisturbance(G2, lower=-0.05, upper=0.05))
@@ -103,3 +105,27 @@ def test_infeasible_rows_reports_the_phase_one_slack():
     assert kind == "rows"
     assert [f[:4] for f in found] == [("state", 0, "upper", 1), ("state", 0, "upper", 2)]
     np.testing.assert_allclose([f[4] for f in found], slack.value, atol=1e-6)
+
+
+# -- soft constraints --------------------------------------------------------------------------------------------------
+
+
+TWO = dict(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+def _two(**kw):
+    return SLSMPC(slspy.LTISystem(**TWO), horizon=kw.pop("horizon", 5), **kw)
+
+
+def _box(n, bound):
+    return [LinearConstraint(np.eye(n), lower=-bound, upper=bound)]
+
+
+def test_infeasible_message_with_soft_constraints_names_the_input_rows():
+    """With soft_constraints=True an infeasible step (contradictory input rows) said "Use soft_constraints=True"."""
+    mpc = _two(soft_constraints=True, state_constraints=_box(2, 1.0),
+               input_constraints=[LinearConstraint([[1.0], [1.0]], lower=[1.0, -3.0], upper=[2.0, -2.0])])
+    with pytest.raises(InfeasibleError, match=r"input_constraints\[0\] row") as info:
+        mpc.solve([0.0, 0.0])
+    assert "Use soft_constraints=True" not in str(info.value)
+    assert "state_constraints" not in str(info.value)

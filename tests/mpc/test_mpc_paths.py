@@ -6,14 +6,33 @@ disturbance time (plain cvxpy + Clarabel at tight tolerances), and brute-force c
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
+import scipy.sparse as sp
+from mpc_reference import reference
 
 import slspy
-from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, NotSupportedError
-from slspy.mpc import SLSMPC, EllipsoidalDisturbance, LinearConstraint, TerminalSet
-from slspy.mpc.plants import mass_spring_chain
+from slspy.exceptions import (
+    DimensionError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    NotSupportedError,
+    ResourceLimitError,
+)
+from slspy.mpc import (
+    SLSMPC,
+    EllipsoidalDisturbance,
+    LinearConstraint,
+    LocallyBoundedDisturbance,
+    PolytopicDisturbance,
+    TerminalSet,
+)
+from slspy.mpc.plants import mass_spring_chain, pendulum_chain
 
 
 def _msd_chain(masses):
@@ -363,3 +382,132 @@ def test_a_box_closed_loop_at_the_vertices_never_violates_a_constraint():
         assert np.all(np.abs(u) <= ub + 1e-7)
         x = A @ x + B @ u + d * np.where(rng.random(2) < 0.5, -1.0, 1.0)
         assert np.all(np.abs(x) <= xb + 1e-7)
+
+
+# -- sizes, memory and solver fallbacks --------------------------------------------------------------------------------
+
+
+TWO = dict(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+def _two(**kw):
+    return SLSMPC(slspy.LTISystem(**TWO), horizon=kw.pop("horizon", 5), **kw)
+
+
+def _box(n, bound):
+    return [LinearConstraint(np.eye(n), lower=-bound, upper=bound)]
+
+
+def _lb_mpc(n_pendula, K):
+    plant = pendulum_chain(n_pendula, sparse=False)
+    n, m = plant.B2.shape
+    return SLSMPC(plant, horizon=4, locality=2, disturbance=LocallyBoundedDisturbance(sigma=0.01),
+                  state_constraints=[LinearConstraint(K, lower=-1.5, upper=1.5)],
+                  input_constraints=[LinearConstraint(np.eye(m), lower=-3, upper=3)]), plant
+
+
+def test_locally_bounded_large_problem_is_compiled_without_dpp(monkeypatch):
+    """Above 100 states the locally bounded problem re-compiles each step: with x(0) as a cvxpy Parameter, cvxpy's
+    parametrized data for second-order cones grow as variables x states (970 MB instead of 260 MB at 400 states,
+    21 GB at 2000). Forced on a small example, the re-compiled steps equal the DPP ones."""
+    import slspy.mpc.centralized.limits as centralized  # the size thresholds and interval test read at call time
+
+    x0s = [np.full(8, 0.3), np.array([0.4, -0.2, 0.1, 0.3, -0.5, 0.2, 0.3, -0.1])]
+    fast, _ = _lb_mpc(4, np.eye(8))
+    want = [fast.solve(x) for x in x0s]
+    monkeypatch.setattr(centralized, "_AFFINE_STATES", 0)
+    slow, _ = _lb_mpc(4, np.eye(8))
+    for x, w in zip(x0s, want):
+        got = slow.solve(x)
+        np.testing.assert_allclose(got.u_pred, w.u_pred, atol=1e-7)
+    assert slow._engine.solve.__closure__[0].cell_contents._last._ignore_dpp
+
+
+@pytest.mark.parametrize("kw", [
+    dict(locality=3, method="centralized"),
+    dict(locality=3, method="centralized", disturbance=LocallyBoundedDisturbance(sigma=0.01)),
+    dict(disturbance=LocallyBoundedDisturbance(sigma=0.01)),
+    dict(locality=3, method="admm", disturbance=LocallyBoundedDisturbance(sigma=0.01)),
+])
+def test_huge_networks_are_refused_quickly_with_a_typed_error(kw):
+    """pendulum_chain(10**5) (2e5 states): the centralized localized problem raised an untyped numpy MemoryError
+    (a 298 GiB index array over vec(n x n)); with a locally bounded disturbance and 1000 pendula it was killed at
+    24 GB; robust DLMPC ran for minutes into a MemoryError. Now a ResourceLimitError before anything large is
+    built (an estimate from the sizes)."""
+    plant = pendulum_chain(10**5)
+    n, m = plant.B2.shape
+    mpc = SLSMPC(plant, horizon=5, state_constraints=[LinearConstraint(sp.identity(n, format="csr"), upper=2.0)],
+                 input_constraints=[LinearConstraint(sp.identity(m, format="csr"), lower=-5, upper=5)], **kw)
+    start = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match="would need"):
+        mpc.solve(np.zeros(n))
+    assert time.perf_counter() - start < 10.0
+
+
+def test_memory_estimate_refuses_what_does_not_fit(monkeypatch):
+    """The estimates are checked against the memory available now (here pretended to be 10 kB)."""
+    import slspy._validation as validation
+
+    monkeypatch.setattr(validation, "available_memory", lambda: 1e4)
+    plant = pendulum_chain(20)
+    n = plant.A.shape[0]
+    for kw in (dict(), dict(locality=2), dict(locality=2, method="admm")):
+        with pytest.raises(ResourceLimitError):
+            SLSMPC(plant, horizon=5, state_constraints=_box(n, 2.0), **kw).solve(np.zeros(n))
+
+
+def test_out_of_memory_inside_a_solve_is_a_resource_limit_error(monkeypatch):
+    """A MemoryError the estimate did not foresee comes out as ResourceLimitError, with advice."""
+    mpc = _two()
+
+    def broke(*args, **kwargs):
+        raise MemoryError("std::bad_alloc")
+
+    engine = mpc._shared_engine()
+    monkeypatch.setattr(engine, "solve", broke)
+    with pytest.raises(ResourceLimitError, match="ran out of memory"):
+        mpc.solve([0.1, 0.0])
+
+
+def test_inaccurate_fallback_solution_is_kept_when_later_fallbacks_fail(monkeypatch):
+    """pendulum_chain(3), horizon=30, locality=2, box disturbance: Clarabel (faer) stopped with NumericalError,
+    the QDLDL re-solve reached AlmostSolved, and the later fallbacks' NumericalError was raised as SolverError
+    (the reference solves it; 20 s, so reproduced here by forcing the statuses). QDLDL is now a fallback, and an
+    inaccurate solution found on the way is returned (status "optimal_inaccurate", with a warning)."""
+    import clarabel
+
+    plant = pendulum_chain(3, sparse=False)
+    n, m = plant.B2.shape
+    x0 = np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.1])
+    st = (np.eye(n), -np.ones(n), np.ones(n))
+    want = reference(plant.A, plant.B2, np.eye(n), np.eye(m), 5, x0, state=st, d=2,
+                     dist=("polytopic", np.eye(n), -0.01 * np.ones(n), 0.01 * np.ones(n)))
+    real = clarabel.DefaultSolver
+    statuses = iter(["NumericalError", "NumericalError", "AlmostSolved", "NumericalError", "NumericalError"])
+    methods = []
+
+    class Result:
+        def __init__(self, result, status):
+            self._result, self.status = result, status
+
+        def __getattr__(self, name):
+            return getattr(self._result, name)
+
+    class Solver:
+        def __init__(self, *args):
+            methods.append(args[-1].direct_solve_method)
+            self._solver = real(*args)
+
+        def update(self, **kw):
+            return self._solver.update(**kw)
+
+        def solve(self):
+            return Result(self._solver.solve(), next(statuses))
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", Solver)
+    mpc = SLSMPC(plant, horizon=5, locality=2, state_constraints=[LinearConstraint(st[0], lower=st[1], upper=st[2])],
+                 disturbance=PolytopicDisturbance(np.eye(n), lower=-0.01, upper=0.01))
+    with pytest.warns(InaccurateSolutionWarning):
+        res = mpc.solve(x0)
+    assert res.status == "optimal_inaccurate" and "qdldl" in methods
+    np.testing.assert_allclose(res.objective_value, want["value"], rtol=1e-6)

@@ -17,6 +17,7 @@ from slspy.mpc import (
     PolytopicDisturbance,
     TerminalSet,
 )
+from slspy.mpc.plants import pendulum_chain
 from slspy.noise import UniformNoise
 from slspy.persistence import file_info, load
 
@@ -158,3 +159,36 @@ def test_a_damaged_mpc_configuration_is_a_data_file_error(centralized, tmp_path)
     np.savez(tmp_path / "bad.npz", **members, slspy_metadata=np.array(json.dumps(meta)))
     with pytest.raises(slspy.DataFileError, match="horizon"):
         MPCController.load(tmp_path / "bad.npz")
+
+
+# -- pickling and copying ----------------------------------------------------------------------------------------------
+
+
+def _box(n, bound):
+    return [LinearConstraint(np.eye(n), lower=-bound, upper=bound)]
+
+
+@pytest.mark.parametrize("method", ["centralized", "admm"])
+def test_mpc_and_controller_can_be_pickled_and_copied(method):
+    """pickle.dumps(SLSMPC(...)) raised TypeError ("cannot pickle '_thread.lock'"), also copy.deepcopy; a solved
+    one "Can't pickle local object". The compiled engine is rebuilt; a copied controller continues the run exactly
+    like the original."""
+    import copy
+    import pickle
+
+    plant = pendulum_chain(3, sparse=False)
+    n = plant.A.shape[0]
+    mpc = SLSMPC(plant, horizon=5, locality=2, method=method, state_constraints=_box(n, 1.0))
+    ys = [np.full(n, 0.2), np.linspace(-0.3, 0.3, n), np.full(n, -0.1)]
+    first = mpc.solve(ys[0])
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(mpc)).solve(ys[0]).u, first.u)
+    controller = mpc.controller()
+    controller.update(ys[0], controller.output(ys[0]))
+    copies = [pickle.loads(pickle.dumps(controller)), copy.deepcopy(controller)]
+    for y in ys[1:]:
+        u = controller.output(y)
+        controller.update(y, u)
+        for other in copies:
+            np.testing.assert_array_equal(other.output(y), u)
+            other.update(y, u)
+    assert all(len(c.results) == 3 for c in copies)

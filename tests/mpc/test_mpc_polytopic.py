@@ -14,10 +14,12 @@ from hypothesis import strategies as st
 from mpc_reference import TIGHT, reference
 
 import slspy
-from slspy.exceptions import InfeasibleError
+from slspy.exceptions import (
+    InfeasibleError,
+)
 from slspy.mpc import SLSMPC, LinearConstraint, PolytopicDisturbance
 
-# the issue's plant: 2 states, fully actuated, and a set whose rows both touch both entries of w
+# the plant that showed the defect: 2 states, fully actuated, and a set whose rows both touch both entries of w
 A2 = np.array([[1.0, 0.2], [0.1, 0.9]])
 G2 = np.array([[1.0, 1.0], [1.0, -1.0]])
 # an unstable 3-state chain; G couples entries 0 and 1 (one component) and bounds entry 2 alone
@@ -56,11 +58,11 @@ def _check(res, want):
     np.testing.assert_allclose(res.u_pred, want["u"], atol=1e-6)
 
 
-# -- the issue's example and the closed form --------------------------------------------------------------------------
+# -- the coupled example and the closed form -----------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("locality", [None, 2])
-def test_the_issues_coupled_set_is_feasible_with_optimum_zero_at_the_origin(locality):
+def test_a_coupled_set_is_feasible_with_optimum_zero_at_the_origin(locality):
     # x0 = 0, constraints of +-100: u = 0 keeps the nominal prediction at 0, so the optimum is 0
     res = _mpc(A2, G2, 0.05, horizon=4, locality=locality, state=_box(2, 100.0), inputs=_box(2, 100.0)).solve([0, 0])
     assert res.status == "optimal"
@@ -187,3 +189,30 @@ def test_the_memory_estimate_counts_the_multipliers_of_a_linked_set(monkeypatch)
     extra = memory_estimate(mpc.A, mpc.B2, disturbance=linked, **args) - memory_estimate(mpc.A, mpc.B2,
                                                                                           disturbance=box, **args)
     assert extra >= 45 * rows * signed * 1000.0  # at least 1 kB per multiplier (cvxpy and Clarabel data)
+
+
+# -- a coupled polytope without an allowed multiplier ------------------------------------------------------------------
+
+
+def test_coupled_polytope_without_an_allowed_multiplier_is_infeasible_in_both():
+    """Coupled G = [[1,1,0],[0,1,1],[1,0,1]] with locality=1: no row of G is usable for some constraint row, and
+    SLSMPC(...).solve(x0) raised an untyped ValueError from cp.vstack (a scalar 0 among the tightening columns).
+    The reference (the multiplier rule written out in cvxpy) is infeasible, and locality 2 agrees with it."""
+    A = np.array([[1.0, 0.3, 0.0], [0.0, 1.0, 0.3], [0.0, 0.0, 1.0]])
+    B = np.eye(3)[:, :2]
+    G = np.array([[1.0, 1, 0], [0, 1, 1], [1, 0, 1]])
+    x0 = np.array([0.5, -0.4, 0.3])
+    ip = (np.eye(2), -np.ones(2), np.ones(2))
+    ref_dist = ("polytopic", G, -0.05 * np.ones(3), 0.05 * np.ones(3))
+
+    def mpc(d):
+        return SLSMPC(slspy.LTISystem(A=A, B2=B), horizon=5, locality=d,
+                      input_constraints=[LinearConstraint(ip[0], lower=ip[1], upper=ip[2])],
+                      disturbance=PolytopicDisturbance(G, lower=-0.05, upper=0.05))
+
+    with pytest.raises(AssertionError, match="infeasible"):  # reference() asserts an optimal status
+        reference(A, B, np.eye(3), np.eye(2), 5, x0, inputs=ip, d=1, dist=ref_dist)
+    with pytest.raises(InfeasibleError):
+        mpc(1).solve(x0)
+    want = reference(A, B, np.eye(3), np.eye(2), 5, x0, inputs=ip, d=2, dist=ref_dist)
+    np.testing.assert_allclose(mpc(2).solve(x0).objective_value, want["value"], rtol=1e-6)

@@ -4,9 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
-from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError, NotSupportedError
+from slspy.exceptions import (
+    DimensionError,
+    InfeasibleError,
+    InvalidTypeError,
+    InvalidValueError,
+    NotSupportedError,
+    ResourceLimitError,
+)
 from slspy.mpc import LinearConstraint, LocallyBoundedDisturbance, PolytopicDisturbance
+from slspy.mpc.plants import pendulum_chain
 from slspy.mpc.terminal import TerminalSet, lqr_gain
 
 
@@ -263,3 +272,39 @@ def test_terminal_arguments_are_checked():
     shifted = TerminalSet(F=ts.F, f=ts.f - 2 * np.abs(ts.f).max(), A_cl=ts.A_cl, K=ts.K)  # 0 outside the set
     with pytest.raises(InvalidValueError, match="interior"):
         SLSMPC(plant, horizon=4, terminal_set=shifted, terminal_cost=1.0)
+
+
+# -- bad arguments -----------------------------------------------------------------------------------------------------
+
+
+TWO = dict(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+
+
+def _box(n, bound):
+    return [LinearConstraint(np.eye(n), lower=-bound, upper=bound)]
+
+
+def test_terminal_set_arguments_are_checked():
+    """TerminalSet.maximal(..., tol="abc") raised an untyped ValueError, tol=True was accepted as 1.0,
+    ts.contains(x, tol="x") an untyped UFuncTypeError; TerminalSet(F, f) with mismatched shapes was accepted and
+    broke SLSMPC later (untyped broadcast ValueError); a 2e5-state plant an untyped MemoryError (dense copy)."""
+    from slspy.mpc.terminal import TerminalSet
+
+    A, B = np.array(TWO["A"]), np.array(TWO["B2"])
+    sc = _box(2, 1.0)
+    for tol, error in (("abc", InvalidTypeError), (True, InvalidTypeError), ([1e-9], InvalidTypeError),
+                       (0.0, InvalidValueError)):
+        with pytest.raises(error):
+            TerminalSet.maximal(A, B, state_constraints=sc, tol=tol)
+    ts = TerminalSet.maximal(A, B, state_constraints=sc, input_constraints=[LinearConstraint([[1.0]], lower=-2,
+                                                                                             upper=2)])
+    with pytest.raises(InvalidTypeError):
+        ts.contains([0.0, 0.0], tol="x")
+    with pytest.raises(DimensionError):
+        TerminalSet(F=np.ones((2, 2)), f=np.ones(3), A_cl=np.eye(2), K=np.zeros((1, 2)))
+    with pytest.raises(InvalidValueError):
+        TerminalSet(F=np.full((2, 2), np.nan), f=np.ones(2), A_cl=np.eye(2), K=np.zeros((1, 2)))
+    big = pendulum_chain(10**5)
+    with pytest.raises(ResourceLimitError):
+        TerminalSet.maximal(big.A, big.B2, state_constraints=[LinearConstraint(sp.identity(2 * 10**5,
+                                                                                           format="csr"), upper=1)])

@@ -1,4 +1,4 @@
-"""Property-based robustness suite (issue 11): random malformed input to every public constructor and ``solve``.
+"""Property-based robustness suite: random malformed input to every public constructor and ``solve``.
 
 Every call must end in one of two ways: a typed :class:`slspy.SLSpyError`, or
 success with a correct result (checked independently: the conformance checks
@@ -9,7 +9,7 @@ warning other than an slspy warning is issued (numpy ``RuntimeWarning``,
 ``ComplexWarning``, ``DeprecationWarning``... all count as failures).
 
 ``KNOWN_FAILURES`` at the end holds the concrete inputs the properties
-found (untyped errors or leaked warnings before issue 11), each run as its
+found (untyped errors or leaked warnings before their fixes), each run as its
 own case: all are fixed, and they stay as regression tests.
 
 The examples are derandomized (the same ones on every run, so a failure is
@@ -682,7 +682,7 @@ KNOWN_FAILURES = {
     "iop.H2(P_zw='x')": lambda: (slspy.IOP(horizon=3) + slspy.iop.H2(P_zw="x")).solve(_FIR),
     "LQR(N=ragged)": lambda: slspy.LQR(N=[[1, 2], [3]]).solve(_PLANT),
     "LQR(Q=1e308)": lambda: slspy.LQR(Q=np.full((2, 2), 1e308)).solve(_PLANT),
-    # numpy overflow warnings leak from the truncation of an unstable plant (item 6)
+    # numpy overflow warnings leak from the truncation of an unstable plant (the divergence tests)
     "from_lti(A=10, taps=400)": lambda: LTIFIRSystem.from_lti(
         LTISystem(A=[[10.0]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]]), taps=400),
     # noise constructors: ComplexWarning from a complex (empty) bound
@@ -732,7 +732,7 @@ def test_strings_are_not_numbers(name):
 
 # -- MPC: constraints, disturbances, terminal sets, SLSMPC, its controller --------------------------------------------
 # (after the KNOWN_FAILURES table, which stays the first suite's; the MPC, analysis, FIR, persistence, plotting and
-# conformance-check properties below were added by the fuzzing review, tests/test_review_fuzz.py holds what they found)
+# conformance-check properties below came later; tests/robustness/test_errors.py holds the regressions they found)
 
 from slspy.mpc import (  # noqa: E402
     SLSMPC,

@@ -1,4 +1,4 @@
-"""Reliability: hangs, NaN at the boundary, and everyday-use details (issue 11, the parts done so far)."""
+"""Reliability: hangs, NaN at the boundary, large sparse closed loops, and everyday-use details."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ import pytest
 import scipy.sparse as sp
 
 import slspy
+from slspy import LQR  # noqa: E402
+from slspy.analysis import closed_loop  # noqa: E402
 from slspy.sls import H2, SLS, Locality, SupportMask, locality_patterns
+from slspy.systems import chain  # noqa: E402
 
 
 def _naive_patterns(A, B2, *, horizon, d, comm_speed, act_delay):
@@ -90,3 +93,33 @@ def test_cli_has_a_version():
         assert exit_info.value.code == 0
         return
     assert out.stdout.strip() == f"slspy {slspy.__version__}"
+
+
+# -- large sparse closed loops -----------------------------------------------------------------------------------------
+
+
+def test_closed_loop_of_a_large_sparse_plant_is_refused_before_densifying():
+    """Reproduction: ``closed_loop(chain(20000, sparse=True), LQR().synthesize(...))`` (or
+    ``check_closed_loop_stability(..., method="spectral")``) densified the plant and formed a 20000 x 20000 ``Ac``
+    with no memory estimate. It now raises ResourceLimitError first; ``method="auto"`` falls back to the simulation,
+    whose verdict matches the spectral one on a plant small enough for both.
+    """
+    import tracemalloc
+
+    from slspy.analysis import check_closed_loop_stability, spectral_radius
+
+    plant = chain(150, sparse=True)
+    controller = LQR().synthesize(plant)
+    tracemalloc.start()
+    try:
+        with pytest.raises(slspy.ResourceLimitError, match="dense closed loop of a 150-state plant"):
+            closed_loop(plant, controller, max_bytes=1e6)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1.5 * controller.K.nbytes + 1e5  # the static gain's realization only: no dense plant, no Ac
+    Ac = closed_loop(plant, controller)[0]
+    K = controller.K
+    assert spectral_radius(Ac) == pytest.approx(spectral_radius(plant.dense("A") + plant.dense("B2") @ K), rel=1e-12)
+    report = check_closed_loop_stability(plant, controller, method="simulation", rng=0, horizon=200)
+    assert report.stable == (spectral_radius(Ac) < 1)

@@ -1,6 +1,7 @@
-"""Boundary validation (issue 11, items 5, 9, 12, 14, 18): typed errors for bad input, at construction.
+"""Boundary validation: typed errors for bad input, at construction (matrices, custom systems, objective weights,
+from_statespace / from_plant, memory estimates, the CLI's help).
 
-Every reproduction quoted in the issue is a test here, with the reproduction in
+Each reproduction of a defect is a test here, with the reproduction in
 its docstring. References are independent: Riccati solutions from scipy, the
 CLI's own parser, the docs page's own code.
 """
@@ -33,12 +34,13 @@ from slspy.exceptions import (
 )
 from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, UniformNoise
 from slspy.sls import H2, SLS, Locality
+from slspy.synthesis.sls import L1, Custom, HInf
 from slspy.systems import LTIFIRSystem, chain, doubly_stochastic_chain, grid_2d, power_grid, random_chain
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-# -- item 12: ragged matrices, strings for numbers, flags -----------------------------------------
+# -- ragged matrices, strings for numbers, flags -----------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -144,7 +146,7 @@ def test_locality_boolean_graph_is_the_float_graph():
         np.testing.assert_array_equal(a[key], c[key])
 
 
-# -- item 12: custom systems that break their declared dimensions ------------------------------------
+# -- custom systems that break their declared dimensions ------------------------------------
 
 
 class _Scalar(slspy.SystemModel):
@@ -222,7 +224,7 @@ def test_custom_system_without_dimensions_gets_a_typed_error():
         Simulator(system=broken, horizon=3)
 
 
-# -- item 12: analysis with a controller for another plant -------------------------------------------
+# -- analysis with a controller for another plant -------------------------------------------
 
 
 def test_closed_loop_with_a_controller_for_another_plant():
@@ -239,7 +241,7 @@ def test_closed_loop_with_a_controller_for_another_plant():
     assert h2_norm(*closed_loop(system, controller)) ** 2 == pytest.approx(np.trace(P), rel=1e-9)
 
 
-# -- item 5 and 14: from_statespace keeps or refuses the partition; warns on degenerate ones ----------
+# -- from_statespace keeps or refuses the partition; warns on degenerate ones ----------
 
 
 control = pytest.importorskip("control")
@@ -288,7 +290,7 @@ def test_from_statespace_state_feedback_accepts_y_equals_x_or_no_measurement():
 
 @pytest.mark.parametrize(("nmeas", "ncon", "missing"), [(3, 1, "regulated output z"), (1, 2, "disturbance w")])
 def test_from_statespace_warns_when_the_partition_leaves_no_z_or_w(nmeas, ncon, missing):
-    """Item 14: a partition with no z (nmeas = all outputs) or no w (ncon = all inputs) makes H2 identically 0."""
+    """A partition with no z (nmeas = all outputs) or no w (ncon = all inputs) makes H2 identically 0."""
     ss = control.ss(0.5 * np.eye(2), np.ones((2, 2)), np.ones((3, 2)), np.zeros((3, 2)), dt=True)
     with pytest.warns(DegenerateProblemWarning, match=missing):
         LTISystem.from_statespace(ss, nmeas=nmeas, ncon=ncon)
@@ -300,7 +302,7 @@ def test_from_statespace_does_not_warn_for_a_proper_partition():
         LTISystem.from_statespace(_output_feedback_plant().to_control(), nmeas=2, ncon=2)
 
 
-# -- item 14: from_plant ---------------------------------------------------------------------------------
+# -- from_plant ---------------------------------------------------------------------------------
 
 
 def _lq_problem(seed=3, n=4, m=2, p=3):
@@ -401,7 +403,7 @@ def test_from_plant_bad_weights(kwargs, exc, pattern):
         LTISystem.from_plant(0.5 * np.eye(2), np.ones((2, 1)), **kwargs)
 
 
-# -- item 9 (part): memory estimate before a dense realization --------------------------------------------
+# -- memory estimate before a dense realization --------------------------------------------
 
 
 def _localized_controller(n, horizon):
@@ -472,7 +474,7 @@ def test_stability_check_falls_back_to_simulation_when_the_realization_does_not_
     assert report.method == "simulation" and report.stable
 
 
-# -- item 18: the CLI's help, and the docs' Bursts example ----------------------------------------------
+# -- the CLI's help, and the docs' Bursts example ----------------------------------------------
 
 
 def test_cli_help_lists_only_commands_that_exist():
@@ -526,3 +528,62 @@ def test_sls_page_examples_run():
     """docs/sls.md's from_plant and python-control examples run as written (they assert their own claims)."""
     namespace = _page_namespace("sls.md")
     assert namespace["K"].dt == 0.1
+
+
+# -- objective weights -------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("module", [H2, HInf, L1])
+@pytest.mark.parametrize("weight", ["C1", "D12", "B1", "D21", "D11"])
+@pytest.mark.parametrize("value, error", [(np.nan, InvalidValueError), ("abc", InvalidValueError),
+                                          ([[1.0, 2.0], [3.0]], DimensionError), (True, InvalidValueError),
+                                          (np.array([[1 + 2j]]), InvalidValueError)])
+def test_objective_weights_are_checked_when_the_module_is_made(module, weight, value, error):
+    """A NaN, text, ragged, boolean or complex weight was stored as given and only looked at during the
+    solve; a weight the plant does not use was never looked at, so the solve succeeded::
+
+        (SLS(horizon=3) + H2(D21="abc")).solve(slspy.systems.chain(2))    # optimal, "abc" ignored
+        (SLS(horizon=3) + H2(D21=float("nan"))).solve(slspy.systems.chain(2))
+
+    Now the module refuses it when it is made, naming the weight."""
+    with pytest.raises(error, match=weight):
+        module(**{weight: value})
+
+
+def test_valid_weights_are_kept_as_given():
+    """Dense, sparse and list weights are still accepted (and solve as the plant's own matrices do)."""
+    import scipy.sparse as sp
+
+    plant = slspy.systems.chain(3)
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    plain = (SLS(horizon=6) + H2()).solve(plant).objective_value
+    for C1 in (np.vstack([eye, zero]), sp.csr_array(np.vstack([eye, zero])), np.vstack([eye, zero]).tolist()):
+        assert (SLS(horizon=6) + H2(C1=C1)).solve(plant).objective_value == pytest.approx(plain, rel=1e-12)
+
+
+def test_custom_objective_that_is_complex_or_not_finite():
+    """A Custom function returning a complex expression surfaced as cvxpy's untyped ``ValueError`` ("The
+    'minimize' objective must be real valued"), and one with a NaN constant as an error about the cvxpy
+    path's result, not about the function::
+
+        f = lambda phi, h: h + 1j
+        (SLS(horizon=5) + H2() + Custom(f)).solve(slspy.systems.chain(3))             # ValueError
+        g = lambda phi, h: h + float("nan")
+        (SLS(horizon=5) + H2() + Custom(g)).solve(slspy.systems.chain(3))             # "CvxpyPath ... nan"
+
+    Both are now ``InvalidValueError`` naming the function."""
+    plant = slspy.systems.chain(3)
+
+    def complex_term(phi, h):
+        return h + 1j
+
+    def nan_term(phi, h):
+        return h + float("nan")
+
+    def nan_alone(phi, h):
+        return float("nan")
+
+    for function, text in ((complex_term, "complex"), (nan_term, "NaN"), (nan_alone, "nan")):
+        with pytest.raises(InvalidValueError, match=function.__name__) as info:
+            (SLS(horizon=5) + H2() + Custom(function)).solve(plant)
+        assert text in str(info.value)

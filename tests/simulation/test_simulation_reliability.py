@@ -1,4 +1,4 @@
-"""Simulation reliability (issue 11, items 2, 6, 9): bad samples, divergence, memory, malformed user components.
+"""Simulation reliability: bad samples, divergence, memory, malformed user components.
 
 Expected values come from hand computations in plain Python floats (the
 overflow step of a geometric sequence, the byte count of the history), never
@@ -8,6 +8,7 @@ from the simulator itself.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import warnings
 
@@ -15,17 +16,19 @@ import numpy as np
 import pytest
 
 import slspy
-from slspy import _validation
+from slspy import LTISystem, Simulator, StateSpaceController, _validation
 from slspy.analysis import check_closed_loop_stability
-from slspy.controllers import ControllerModel, StateSpaceController, StaticController
+from slspy.controllers import ControllerModel, StaticController
 from slspy.exceptions import (
     DimensionError,
     DivergenceError,
     DivergenceWarning,
+    InvalidTypeError,
     InvalidValueError,
     ResourceLimitError,
 )
 from slspy.noise import FixedNoise, GaussianNoise, ImpulseNoise, NoiseModel, UniformNoise, ZeroNoise
+from slspy.sls import H2, SLS
 from slspy.systems import SystemModel, chain
 
 
@@ -45,7 +48,7 @@ def run_quietly(sim):
     return result, record
 
 
-# -- item 2: noise samples are checked at the boundary ---------------------------------------------------------------
+# -- noise samples are checked at the boundary ---------------------------------------------------------------
 
 
 class NaNAtStep(NoiseModel):
@@ -167,7 +170,7 @@ def test_integer_and_fraction_samples_are_accepted_as_real_numbers():
         np.testing.assert_allclose(result.x[:, 0], [2 * expected * (1 - 0.5**t) for t in range(T)], rtol=1e-15)
 
 
-# -- item 6: divergence ------------------------------------------------------------------------------------------------
+# -- divergence ------------------------------------------------------------------------------------------------
 
 
 def unstable_plant():
@@ -268,7 +271,7 @@ def test_stability_check_by_simulation_of_a_diverging_loop_is_quiet():
     assert report.stable is False
 
 
-# -- item 9: memory is estimated before anything is allocated ----------------------------------------------------------
+# -- memory is estimated before anything is allocated ----------------------------------------------------------
 
 
 def history_bytes(system, horizon):
@@ -517,3 +520,167 @@ def test_non_finite_values_at_the_first_step_are_a_broken_component_not_a_diverg
     for mode in ("warn", "raise", "ignore"):
         with pytest.raises(InvalidValueError, match="NaNStart returned non-finite values at step 0"):
             slspy.Simulator(system=NaNStart(), horizon=5, on_divergence=mode).run()
+
+
+# -- shared components in threads, malformed feed-throughs, overflowing and broken controllers -------------------------
+
+
+class _Declared(ControllerModel):
+    """A static controller ``u = 0.1 y`` that declares ``feedthrough`` as given."""
+
+    n_measurements = n_controls = 1
+
+    def __init__(self, declared):
+        self.declared = declared
+
+    def reset(self):
+        pass
+
+    def output(self, y):
+        return 0.1 * np.asarray(y)
+
+    def update(self, y, u):
+        pass
+
+    @property
+    def feedthrough(self):
+        return self.declared
+
+
+class _DeclaredSystem(LTISystem):
+    """An LTISystem whose ``input_feedthrough`` is replaced by ``declared``."""
+
+    declared = None
+
+    @property
+    def input_feedthrough(self):
+        return self.declared
+
+
+def _d22_plant():
+    return LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], D22=[[0.5]])
+
+
+class _Overflowing(ControllerModel):
+    """``u = 0.1 tanh(y) + 0 * s`` with an internal state ``s -> 3 s + 1`` that overflows; declares no feedthrough."""
+
+    n_measurements = n_controls = 1
+
+    def reset(self):
+        self.s = 0.0
+
+    def output(self, y):
+        return 0.1 * np.tanh(np.asarray(y)) + 0.0 * self.s
+
+    def update(self, y, u):
+        self.s = 3.0 * self.s + 1.0
+
+
+class _NaNAtStart(_Declared):
+    """Declares ``feedthrough = [[0.1]]`` but returns NaN: a broken controller."""
+
+    def output(self, y):
+        return np.array([np.nan])
+
+
+def test_shared_components_in_threads_give_the_serial_histories():
+    """Reproduction: six threads each run ``Simulator(system=plant, controller=c, noise=FixedNoise(w_i))`` with the
+    same ``plant`` and ``c``: the histories differed from the serial ones by O(1) (each run reset and stepped the
+    state the others were using). Runs sharing a component now take turns.
+    """
+    plant = chain(6)
+    controller = (SLS(horizon=10) + H2()).synthesize(plant)
+    rng = np.random.default_rng(0)
+    blocks = [rng.standard_normal((300, plant.n_disturbances)) for _ in range(6)]
+
+    def run(w):
+        return Simulator(system=plant, controller=controller, noise=FixedNoise(w), horizon=300).run()
+
+    serial = [run(w).x for w in blocks]
+    out = [None] * len(blocks)
+
+    def job(i):
+        out[i] = run(blocks[i]).x
+
+    threads = [threading.Thread(target=job, args=(i,)) for i in range(len(blocks))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for got, want in zip(out, serial):
+        np.testing.assert_array_equal(got, want)
+    from slspy.simulation import simulator
+
+    assert simulator._COMPONENT_LOCKS == {}  # nothing kept once the runs are over
+
+
+@pytest.mark.parametrize(
+    ("declared", "error", "match"),
+    [
+        (np.zeros((2, 2)), DimensionError, r"_Declared\.feedthrough has shape \(2, 2\); expected \(1, 1\)"),
+        (np.array([[np.nan]]), InvalidValueError, r"_Declared\.feedthrough has NaN"),
+        ("abc", InvalidTypeError, r"_Declared\.feedthrough is not a real matrix"),
+    ],
+)
+def test_a_malformed_controller_feedthrough_is_a_typed_error_naming_it(declared, error, match):
+    """Reproduction: a custom controller whose ``feedthrough`` is (2, 2) for a 1 x 1 loop raised numpy's
+    ``ValueError: matmul: Input operand 1 has a mismatch``; a string raised ``UFuncTypeError``; a NaN ``K0`` was
+    reported as "LTISystem returned non-finite values at step 0" (the wrong component).
+    """
+    with pytest.raises(error, match=match):
+        Simulator(system=_d22_plant(), controller=_Declared(declared), horizon=3).run()
+    from slspy.simulation import simulator
+
+    assert simulator._COMPONENT_LOCKS == {}  # a failed run releases its components
+
+
+def test_a_malformed_system_input_feedthrough_is_a_typed_error_naming_it():
+    """Reproduction: a system whose ``input_feedthrough`` is (3, 3) for one output and one input raised numpy's
+    ``ValueError: matmul: ... mismatch`` from inside the loop solver.
+    """
+    system = _DeclaredSystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], D22=[[0.5]])
+    system.declared = np.full((3, 3), 0.5)
+    with pytest.raises(DimensionError, match=r"_DeclaredSystem\.input_feedthrough has shape \(3, 3\)"):
+        Simulator(system=system, controller=_Declared(np.array([[0.1]])), horizon=3).run()
+    # a correct declaration still gives the exact loop: u = 0.1 (x + 0.5 u), so u = 0.1 x / 0.95
+    system.declared = np.array([[0.5]])
+    run = Simulator(system=system, controller=_Declared(np.array([[0.1]])), noise=FixedNoise(np.ones((4, 1))),
+                    horizon=4).run()
+    np.testing.assert_allclose(run.u[:, 0], 0.1 * run.x[:, 0] / 0.95, rtol=1e-15, atol=0)
+
+
+def test_a_controller_whose_state_overflows_in_the_iterated_loop_is_a_divergence():
+    """Reproduction: with ``D22 != 0`` and a controller without ``feedthrough`` (the fixed-point loop), a
+    controller whose own state overflowed gave ``ConvergenceError: the algebraic loop ... did not converge`` instead
+    of the documented ``DivergenceWarning`` at the step where ``u`` became NaN.
+    """
+    s, k = 0.0, 0
+    with np.errstate(over="ignore"):
+        while np.isfinite(s):  # the hand-computed step: s after k updates is (3^k - 1) / 2 in float64
+            s, k = 3.0 * s + 1.0, k + 1
+    with pytest.warns(DivergenceWarning, match=rf"diverged at step {k} of 1000") as record:
+        run = Simulator(system=_d22_plant(), controller=_Overflowing(), noise=ImpulseNoise(n_w=1, index=0),
+                        horizon=1000).run()
+    assert run.metadata["diverged_at"] == k and "u" in run.metadata["diverged_signals"]
+    assert np.isfinite(run.u[:k]).all() and np.isnan(run.u[k:]).all()
+    assert record[0].filename == __file__  # the warning points at the caller of run()
+
+
+def test_numpy_warnings_never_leak_from_a_diverging_run():
+    """Not a defect: an exploding closed loop (D22 != 0, exact loop solve) warns DivergenceWarning only."""
+    k = StateSpaceController(A=[[1.2]], B=[[1.0]], C=[[1.0]], D=[[0.3]])
+    plant = LTISystem(A=[[1.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], D22=[[0.5]])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = Simulator(system=plant, controller=k, noise=ImpulseNoise(n_w=1, index=0), horizon=3000).run()
+    assert [w.category for w in caught] == [DivergenceWarning]
+    assert run.metadata["diverged_at"] > 0
+
+
+def test_a_broken_controller_in_the_exact_loop_is_named_at_step_0():
+    """Reproduction: with ``D22 != 0`` and a declared ``feedthrough`` (the exact loop solve), a controller returning
+    NaN for a finite measurement at step 0 was reported as "LTISystem returned non-finite values at step 0 (y, z,
+    u ...)": the NaN reached ``y`` through ``D22`` and the system was blamed.
+    """
+    with pytest.raises(InvalidValueError, match=r"_NaNAtStart\.output returned non-finite values .* at step 0"):
+        Simulator(system=_d22_plant(), controller=_NaNAtStart(np.array([[0.1]])), horizon=3).run()

@@ -187,7 +187,7 @@ def test_large_sparse_builds_fast_and_stays_sparse(build):
     assert elapsed < 1.0, f"took {elapsed:.2f} s"
 
 
-# -- partial actuation and sensing (issue 9, item 4) ------------------------------------------------
+# -- partial actuation and sensing ----------------------------------------------------------------
 
 
 def pbh_ok(A, B) -> bool:

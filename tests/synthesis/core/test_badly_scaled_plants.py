@@ -1,4 +1,4 @@
-"""Issue 11, item 1 (review): badly scaled plants on every solve path, judged relative to the data.
+"""Badly scaled plants on every solve path, judged relative to the data.
 
 The plants are state feedback with ``B1 = I``, ``C1 = [I; 0]``, ``D12 = d12 [0; I]`` and ``B2 = s I``, so that
 the H2 objective is ``sum_tau ||Phi_x[tau]||_F^2 + d12^2 ||Phi_u[tau]||_F^2`` under
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg as la
 import scipy.linalg as sla
 from sls_helpers import assert_output_feedback_realization, impulse_responses
 
@@ -151,7 +152,7 @@ def test_two_state_plant_with_scaled_inputs_maps_back_exactly(s):
 
 @pytest.mark.parametrize("s", SCALES)
 def test_two_state_plant_with_tiny_inputs_and_unit_input_weight(s):
-    """Reproduction (the review's case 1, D12 = [0; I] unscaled): SLS(horizon=3, method='direct-columns') + H2()
+    """Reproduction (case 1, D12 = [0; I] unscaled): SLS(horizon=3, method='direct-columns') + H2()
     raised InfeasibleError for B2 = 1e-6..1e-8 I, and method='cvxpy' a 'badly scaled' SolverError for 1e-7, 1e-8.
     The optimum (inputs of 1/s) against the reference."""
     T = 3
@@ -204,7 +205,7 @@ def test_localized_chain_with_scaled_inputs_maps_back_exactly(s, chain_supports)
 
 
 def test_localized_chain_with_tiny_inputs_and_unit_input_weight(chain_supports):
-    """Reproduction (the review's case 2 as stated, D12 unscaled): chain(50), B2 = 1e-8 I, Locality(d=4): "residual
+    """Reproduction (case 2 as first stated, D12 unscaled): chain(50), B2 = 1e-8 I, Locality(d=4): "residual
     inf" on the default path, SolverError on direct-kkt and cvxpy. Every path now answers the reference."""
     T, s = 10, 1e-8
     px, pu = chain_supports
@@ -338,3 +339,22 @@ def test_conic_column_subproblems_with_scaled_inputs():
     assert result.objective_value == pytest.approx(want.objective_value, rel=1e-7)
     np.testing.assert_allclose(np.asarray(result.maps["x"]), np.asarray(want.maps["x"]), rtol=0, atol=1e-5)
     _simulate(system, result, s, T)
+
+
+# -- the Riccati residual check ----------------------------------------------------------------------------------------
+
+
+def test_riccati_blocked_residual_check_on_a_badly_scaled_plant():
+    """The blocked residual check (several blocks of taps at ``T = 6000`` on 8 states) still certifies the
+    recursion on ``B2 = 1e-3 I`` (inputs of 1e3): the path is ``direct-riccati`` (not declined) and the cost
+    equals ``trace(B1' P B1)`` from scipy's DARE (the FIR optimum tends to it with the horizon)."""
+    base = slspy.systems.chain(8)
+    n = 8
+    eye, zero = np.eye(n), np.zeros((n, n))
+    plant = slspy.LTISystem(A=base.dense("A"), B1=eye, B2=1e-3 * eye, C1=np.vstack([eye, zero]),
+                            D12=np.vstack([zero, eye]))
+    result = (SLS(horizon=6000) + H2()).solve(plant)
+    assert result.info["path"] == "direct-riccati"
+    d = plant.dense
+    P = la.solve_discrete_are(d("A"), d("B2"), d("C1").T @ d("C1"), d("D12").T @ d("D12"))
+    assert result.objective_value == pytest.approx(float(np.trace(P)), rel=1e-9)

@@ -446,7 +446,7 @@ def test_import_slspy_loads_no_heavy_dependency():
     assert out.stdout.strip() == "False"
 
 
-# -- review findings ---------------------------------------------------------------------------------------
+# -- subclassed modules, malformed supports and user paths, a shared process pool -----------------------------
 def test_a_locality_subclass_that_overrides_support_is_honoured_on_every_path():
     from slspy.sls import Locality as Loc
 

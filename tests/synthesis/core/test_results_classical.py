@@ -13,13 +13,20 @@ from types import MappingProxyType
 import numpy as np
 import pytest
 import scipy.linalg as la
-from sls_helpers import output_feedback_chain
+from output_feedback_reference import (
+    brute_force_impulses,
+    lqg_reference,
+)
+from sls_helpers import output_feedback_chain, random_plant
 
 import slspy
+import slspy.iop
 from slspy.analysis import closed_loop, h2_norm
 from slspy.controllers import StaticController
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from slspy.noise import ImpulseNoise
 from slspy.plotting import heatmap, plot_heatmaps, plot_trajectories
+from slspy.sls import H2, SLS
 from slspy.synthesis.result import SynthesisResult
 from slspy.systems import chain
 
@@ -342,3 +349,175 @@ def test_unknown_suffix_is_refused_and_writes_nothing(simulation, tmp_path, name
         with pytest.raises(slspy.InvalidValueError, match=r"\.png, \.pdf, \.svg"):
             draw()
     assert os.listdir(tmp_path) == []
+
+
+# -- LQG: the closed loop's cost, weights and covariances, bad arguments, files ----------------------------------------
+
+
+@pytest.fixture
+def nothing_printed(capsys):
+    yield
+    out, err = capsys.readouterr()
+    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
+
+
+LQG_CASES = {
+    "uncorrelated, partial sensing": dict(n=4, m=2, p=3, rho=0.9, seed=1),
+    "correlated weights and noises": dict(n=4, m=2, p=3, rho=0.9, seed=1, correlated=True),
+    "unstable, D11 and D22": dict(n=5, m=2, p=2, rho=1.1, seed=2, correlated=True, D22=True, D11=True),
+    "SISO": dict(n=3, m=1, p=1, rho=0.5, seed=3),
+    "wide B2 (5 inputs, 1 sensor)": dict(n=3, m=5, p=1, rho=0.8, seed=4, D22=True),
+    "tall C2 (1 input, 6 sensors)": dict(n=3, m=1, p=6, rho=0.8, seed=5, D22=True),
+    "square, unstable, correlated": dict(n=6, m=6, p=6, rho=1.3, seed=6, correlated=True),
+}
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", ["uncorrelated, partial sensing", "unstable, D11 and D22",
+                                  "tall C2 (1 input, 6 sensors)"])
+def test_lqg_controller_closes_the_loop_to_its_reported_cost(name):
+    """The LQG controller's loop, built here from its (A, B, C, D) and the plant, has the reported H2 cost."""
+    system = random_plant(**LQG_CASES[name])
+    result = slspy.LQG().solve(system)
+    K = result.controller
+    d = system.dense
+    A, B1, B2, C1, D11, D12, C2, D21, D22 = (d(k) for k in ("A", "B1", "B2", "C1", "D11", "D12", "C2", "D21", "D22"))
+    m = B2.shape[1]
+    H = np.linalg.inv(np.eye(m) - K.D @ D22)  # u = H (D (C2 x + D21 w) + C xi)
+    Ac = np.block([[A + B2 @ H @ K.D @ C2, B2 @ H @ K.C],
+                   [K.B @ (C2 + D22 @ H @ K.D @ C2), K.A + K.B @ D22 @ H @ K.C]])
+    Bc = np.vstack([B1 + B2 @ H @ K.D @ D21, K.B @ (D21 + D22 @ H @ K.D @ D21)])
+    Cc = np.hstack([C1 + D12 @ H @ K.D @ C2, D12 @ H @ K.C])
+    Dc = D11 + D12 @ H @ K.D @ D21
+    assert max(abs(np.linalg.eigvals(Ac))) < 1
+    W = la.solve_discrete_lyapunov(Ac, Bc @ Bc.T)
+    cost = float(np.trace(Cc @ W @ Cc.T) + np.sum(Dc**2))
+    assert result.objective_value == pytest.approx(cost, rel=1e-10)
+    assert cost == pytest.approx(lqg_reference(system), rel=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("kwargs, what", [
+    (dict(W=-np.eye(3)), r"noise covariance \[\[W, S\], \[S', V\]\] must be positive semidefinite"),
+    (dict(V=np.diag([1.0, -0.01])), r"noise covariance .* smallest eigenvalue is -0.01"),
+    (dict(S=10 * np.ones((3, 2))), r"noise covariance .* positive semidefinite"),
+    (dict(Q=np.diag([1.0, -0.01, 1.0])), r"weights \[\[Q, N\], \[N', R\]\] must be positive semidefinite"),
+    (dict(N=10 * np.ones((3, 2))), r"weights .* positive semidefinite"),
+    (dict(R=-np.eye(2)), r"weights .* positive semidefinite"),
+])
+def test_lqg_refuses_weights_that_are_not_positive_semidefinite(kwargs, what):
+    """Reproduction::
+
+        plant = ...  # 3 states, 2 inputs, 2 sensors
+        slspy.LQG(W=-np.eye(3)).solve(plant)          # objective 2.25, Sigma with eigenvalues -3.9, -1.0, -0.9
+        slspy.LQG(N=10 * np.ones((3, 2))).solve(plant)  # objective -589.7: a "squared H2 norm" below zero
+
+    scipy's DARE solves the equation for any symmetric data, so the answer was a meaningless "optimum".
+    The joint matrices ``[[Q, N], [N', R]]`` and ``[[W, S], [S', V]]`` are now checked (the reference:
+    their eigenvalues computed here are negative).
+    """
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    d = system.dense
+    Q, R, N = (kwargs.get(k, v) for k, v in (("Q", d("C1").T @ d("C1")), ("R", d("D12").T @ d("D12")),
+                                            ("N", d("C1").T @ d("D12"))))
+    W, V, S = (kwargs.get(k, v) for k, v in (("W", d("B1") @ d("B1").T), ("V", d("D21") @ d("D21").T),
+                                            ("S", d("B1") @ d("D21").T)))
+    low = min(np.linalg.eigvalsh(np.block([[Q, N], [N.T, R]]))[0], np.linalg.eigvalsh(np.block([[W, S], [S.T, V]]))[0])
+    assert low < 0  # the independent check: these really are not positive semidefinite
+    with pytest.raises(InvalidValueError, match=what):
+        slspy.LQG(**kwargs).solve(system)
+    if set(kwargs) <= {"Q", "R", "N"}:  # LQR shares the weights' check
+        state_feedback = slspy.LTISystem(A=d("A"), B1=np.eye(3), B2=d("B2"), C1=d("C1"), D12=d("D12"))
+        with pytest.raises(InvalidValueError, match=what):
+            slspy.LQR(**kwargs).solve(state_feedback)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_a_non_symmetric_weight_is_named():
+    """Reproduction: ``slspy.LQG(Q=np.eye(3) + np.triu(M, 1)).solve(plant)`` raised "the control Riccati
+    equation has no stabilizing solution (Matrix q should be symmetric/hermitian.); check
+    stabilizability/detectability ...": the advice pointed at the plant, not at ``Q``."""
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    Q = np.eye(3) + np.triu(np.ones((3, 3)), 1)
+    with pytest.raises(InvalidValueError, match=r"Q must be symmetric.*\(Q \+ Q'\) / 2") as info:
+        slspy.LQG(Q=Q).solve(system)
+    assert "stabiliz" not in str(info.value)
+    with pytest.raises(InvalidValueError, match="W must be symmetric"):
+        slspy.LQG(W=Q).solve(system)
+    # the symmetric part is accepted and gives the DARE's answer
+    sym = (Q + Q.T) / 2
+    d = system.dense
+    P = la.solve_discrete_are(d("A"), d("B2"), sym, d("D12").T @ d("D12"))
+    assert np.allclose(slspy.LQG(Q=sym).solve(system).values["P"], P, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_lqg_accepts_valid_given_weights():
+    """Positive semidefinite overrides, a singular V (D21 = 0 plants), sparse weights: solved as scipy does."""
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    d = system.dense
+    result = slspy.LQG(Q=2 * np.eye(3), W=np.eye(3), V=np.eye(2), S=np.zeros((3, 2))).solve(system)
+    P = la.solve_discrete_are(d("A"), d("B2"), 2 * np.eye(3), d("D12").T @ d("D12"))
+    Sigma = la.solve_discrete_are(d("A").T, d("C2").T, np.eye(3), np.eye(2))
+    np.testing.assert_allclose(result.values["P"], P, rtol=1e-10)
+    np.testing.assert_allclose(result.values["Sigma"], Sigma, rtol=1e-10)
+    no_sensor_noise = system.with_matrices(D21=np.zeros((2, 5)))
+    value = slspy.LQG().solve(no_sensor_noise).objective_value
+    assert value == pytest.approx((SLS(horizon=60) + H2()).solve(no_sensor_noise).objective_value, rel=1e-9)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", ["Q", "R", "N", "W", "V", "S"])
+@pytest.mark.parametrize("bad, error", [
+    (np.nan, InvalidValueError), ("x", InvalidTypeError), ([[1, 2], [3]], DimensionError),
+    (np.ones((7, 7)), DimensionError), (True, InvalidTypeError), (np.array([[np.inf]]), InvalidValueError),
+])
+def test_lqg_bad_arguments_are_typed(name, bad, error):
+    with pytest.raises(error, match=name):
+        slspy.LQG(**{name: bad}).solve(random_plant(3, 2, 2, rho=0.8, seed=1))
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_lqg_noise_overrides_design_for_the_given_covariances():
+    """Reproduction::
+
+        plant = ...                                   # B1 = [I 0], D21 = [0 0.5 I]
+        slspy.LQG(W=2 * np.eye(3)).solve(plant).objective_value           # 6.23
+        slspy.LQG().solve(plant.with_matrices(B1=sqrt(2) * B1)).objective_value  # 10.61, the same controller
+
+        slspy.LQG(W=B1c B1c', V=D21c D21c', S=B1c D21c').solve(plant)    # another controller than
+        slspy.LQG().solve(plant.with_matrices(B1=B1c, D21=D21c))         # (max |dA| 1.15), cost 8.20 vs 13.72
+
+    The cost used ``trace(B1'PB1)`` with the plant's ``B1`` whatever ``W`` was, and the controller's
+    predictor and feed-forward used ``B1 D21'`` instead of the given ``S``. Now a design with overrides is the
+    design for a plant with those covariances, checked against the two-DARE reference written here.
+    """
+    base = random_plant(3, 2, 2, rho=0.8, seed=1)
+    d = base.dense
+    scaled = base.with_matrices(B1=np.sqrt(2) * d("B1"))
+    given = slspy.LQG(W=2 * np.eye(3)).solve(base)
+    assert given.objective_value == pytest.approx(lqg_reference(scaled), rel=1e-10)
+    correlated = random_plant(3, 2, 2, rho=0.8, seed=1, correlated=True)
+    dc = correlated.dense
+    same_weights = base.with_matrices(C1=dc("C1"), D12=dc("D12"))
+    B1, D21 = dc("B1"), dc("D21")
+    given = slspy.LQG(W=B1 @ B1.T, V=D21 @ D21.T, S=B1 @ D21.T).solve(same_weights)
+    assert given.objective_value == pytest.approx(lqg_reference(correlated), rel=1e-10)
+    # the same controller, so the same loop on the correlated plant
+    x1, u1, _ = brute_force_impulses(correlated, given.controller, 30)
+    x2, u2, _ = brute_force_impulses(correlated, slspy.LQG().solve(correlated).controller, 30)
+    np.testing.assert_allclose(x1, x2, atol=1e-10)
+    np.testing.assert_allclose(u1, u2, atol=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_lqg_result_save_and_load_keep_it_exactly(tmp_path):
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
+    result = slspy.LQG().solve(system)
+    loaded = slspy.SynthesisResult.load(result.save(os.fspath(tmp_path / "lqg")))
+    assert loaded.objective_value == result.objective_value
+    for key, value in result.values.items():
+        assert np.array_equal(loaded.values[key], value)
+    x1, u1, _ = brute_force_impulses(system, result.controller, 15)
+    x2, u2, _ = brute_force_impulses(system, loaded.controller, 15)
+    assert np.array_equal(x1, x2) and np.array_equal(u1, u2)

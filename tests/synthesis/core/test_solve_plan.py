@@ -3,10 +3,19 @@ settings the answering path does not use."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+import tracemalloc
+
+import numpy as np
 import pytest
+import scipy.linalg as la
 
 import slspy
-from slspy.exceptions import SolverError
+import slspy._validation as validation
+from slspy.exceptions import ResourceLimitError, SolverError
 from slspy.sls import H2, SLS, Locality
 from slspy.synthesis.core import Cost, SolvePath
 from slspy.synthesis.core.paths import SolvePlan
@@ -176,3 +185,134 @@ def test_every_sls_path_declares_its_rank_and_the_hinf_ranks_order_the_exact_pat
     order = [row["path"] for row in sorted((r for r in plan if r["accepted"]), key=lambda r: r["rank"])]
     assert order[:4] == ["hinf-modal", "hinf-primal-dual", "hinf-dual-barrier", "scs-hinf-certified"]
     assert set(order[4:]) == {"cvxpy", "cvxpy-hinf-cuts"}
+
+
+# -- memory estimates against the measured peak, the memory available --------------------------------------------------
+
+
+LOC = dict(d=3, comm_speed=2, act_delay=1)
+
+
+SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))), "src")
+
+
+def _run_script(code: str, *, timeout: float = 120.0, preexec=None) -> str:
+    """Run ``code`` in a fresh interpreter (slspy from this checkout); its stdout, or fail with its stderr."""
+    env = dict(os.environ, PYTHONPATH=SRC, OPENBLAS_NUM_THREADS="1", MPLBACKEND="Agg")
+    try:
+        out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True,
+                             text=True, timeout=timeout, preexec_fn=preexec)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the script did not finish in {timeout} s (a hang)")
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def _peak_bytes(function) -> tuple[object, int]:
+    """``function()`` and the peak of the memory it allocated (tracemalloc, after a warm-up call)."""
+    function()  # imports and caches first: they are not the solve's
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        out = function()
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    return out, peak
+
+
+def _estimate(alg, plant, path: str) -> float:
+    (row,) = [r for r in alg.plan(plant) if r["path"] == path]
+    assert row["accepted"], row
+    return float(row["memory"])
+
+
+def test_riccati_estimate_covers_its_measured_peak():
+    """``direct-riccati`` estimated ``8 (T+2) (3 n^2 + 2 m n)`` bytes, but its KKT-residual check held a
+    dozen ``(T, n, n)`` temporaries at once: at ``T = 10^5`` on the paper's chain the estimate was 400 MB
+    and the solve peaked at 1.3 GB (ru_maxrss)::
+
+        alg = SLS(horizon=100_000, method="direct-riccati") + H2()
+        alg.plan(slspy.systems.chain(10))   # memory 4.0e8
+        alg.solve(slspy.systems.chain(10))  # peak RSS 1.3e9
+
+    The residual check now runs in blocks of bounded size (9.5 n^2 floats per tap at the peak) and the
+    estimate counts what is held. Here: the measured peak (tracemalloc) is below the estimate, and the
+    estimate is at most twice the peak; the answer still equals the DARE cost.
+    """
+    plant = slspy.systems.chain(10)
+    alg = SLS(horizon=3000, method="direct-riccati") + H2()
+    result, peak = _peak_bytes(lambda: alg.solve(plant))
+    estimate = _estimate(alg, plant, "direct-riccati")
+    assert peak <= estimate <= 2.0 * peak
+    d = plant.dense
+    P = la.solve_discrete_are(d("A"), d("B2"), d("C1").T @ d("C1"), d("D12").T @ d("D12"))
+    assert result.objective_value == pytest.approx(float(np.trace(d("B1").T @ P @ d("B1"))), rel=1e-12)
+
+
+@pytest.mark.parametrize("n, horizon, local", [(10, 1000, False), (10, 3000, True), (30, 400, True)])
+def test_columns_estimate_covers_its_measured_peak(n, horizon, local):
+    """``direct-columns`` counted only the columns' results (``48 T n (f_x + f_u)`` bytes): the banded KKT
+    matrix and LU factor of a local problem, the triplets that build them and the dense maps (held
+    three times: the solve's, the controller's, the result's) were left out, so the estimate was 6 to 8
+    times below the peak::
+
+        alg = SLS(horizon=10_000, method="direct-columns") + H2()
+        alg.plan(slspy.systems.chain(10))    # memory 9.6e7
+        alg.solve(slspy.systems.chain(10))   # tracemalloc peak 8.1e8
+
+    Now the measured peak is below the estimate, and the estimate within twice the peak.
+    """
+    plant = slspy.systems.chain(n)
+    alg = SLS(horizon=horizon, method="direct-columns") + H2()
+    if local:
+        alg += Locality(**LOC)
+    _, peak = _peak_bytes(lambda: alg.solve(plant))
+    estimate = _estimate(alg, plant, "direct-columns")
+    assert peak <= estimate <= 2.0 * peak
+
+
+def test_available_memory_honours_a_cgroup_limit(monkeypatch):
+    """``available_memory()`` read ``MemAvailable`` only, which in a container is the host's: a solve that
+    fits the host but not the container's memory limit (cgroup ``memory.max``) was started and killed by
+    the kernel instead of raising ``ResourceLimitError``. Simulated cgroup v2 limit of 1 GiB with 300 MiB
+    in use (100 MiB of it reclaimable page cache): 824 MiB are left, and a plan that needs more is refused
+    before anything is allocated."""
+    files = {"/sys/fs/cgroup/memory.max": float(2**30), "/sys/fs/cgroup/memory.current": 300.0 * 2**20}
+    monkeypatch.setattr(validation, "_read_number", lambda path: files.get(path))
+    monkeypatch.setattr(validation, "_stat_field",
+                        lambda path, field: 100.0 * 2**20 if field == "inactive_file" else 0.0)
+    assert validation.available_memory() == pytest.approx(824.0 * 2**20)
+    plant = slspy.systems.chain(10)
+    alg = SLS(horizon=200_000, method="direct-riccati") + H2()
+    assert _estimate(alg, plant, "direct-riccati") > 2**30
+    with pytest.raises(ResourceLimitError, match="824 MiB"):
+        alg.solve(plant)
+
+
+def test_available_memory_honours_ulimit_v():
+    """Under ``ulimit -v`` (``RLIMIT_AS``) a solve whose estimate exceeded the address space left was
+    started and died with numpy's untyped ``MemoryError`` after a minute::
+
+        (ulimit -v 8000000; python -c "import slspy; from slspy.sls import SLS, H2;
+            (SLS(horizon=10**6) + H2()).solve(slspy.systems.chain(10))")   # MemoryError after 52 s
+
+    Now the address space left counts as available memory: ``ResourceLimitError`` at once."""
+    out = _run_script("""
+        import resource, time
+        size = [float(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmSize:")][0]
+        resource.setrlimit(resource.RLIMIT_AS, (int(size + 2**30), resource.RLIM_INFINITY))
+        import slspy
+        from slspy._validation import available_memory
+        from slspy.sls import SLS, H2
+        print("available", available_memory())
+        started = time.perf_counter()
+        try:
+            (SLS(horizon=10**6) + H2()).solve(slspy.systems.chain(10))
+        except slspy.ResourceLimitError:
+            print("refused", time.perf_counter() - started)
+    """)
+    lines = dict(line.split() for line in out.split("\n") if line)
+    assert float(lines["available"]) <= 2**30
+    assert float(lines["refused"]) < 10.0

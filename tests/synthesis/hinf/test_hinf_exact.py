@@ -13,8 +13,8 @@ from slspy.exceptions import InvalidTypeError, InvalidValueError, NotSupportedEr
 from slspy.fir import fir_hinf_norm
 from slspy.synthesis.core.paths import CvxpyPath
 from slspy.synthesis.sls import SLS, HInf, Locality
-from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
 from slspy.synthesis.sls.hinf import HInfDualBarrierPath, HInfModalPath, scalar_mode_map, solve_fir_hinf_lmi
+from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
 
 MODAL, BARRIER, PD = "hinf-modal", "hinf-dual-barrier", "hinf-primal-dual"
 LMI = CvxpyPath()  # the plain bounded-real LMI on Clarabel
@@ -317,7 +317,7 @@ def test_barrier_derivatives_match_brute_force_and_finite_differences(shape, gat
 def test_modal_memory_model_covers_clarabel_measured_peak():
     """The modal path's memory model (52 N^2 bytes, N = (T+3)(T+4)/2) against the peak RSS of one mode's LMI.
 
-    Issue 11, item 9: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` killed the interpreter (Clarabel asked
+    Reproduction: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` killed the interpreter (Clarabel asked
     for 2 TB) while the estimate said 13 MB. Measured here in a fresh process at T = 60 (about 0.2 GB).
     """
     import os
@@ -348,7 +348,7 @@ def test_modal_memory_model_covers_clarabel_measured_peak():
 
 
 def test_a_huge_hinf_horizon_is_refused_at_once_naming_the_limits():
-    """Issue 11, item 9: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` crashed the process (hinf-modal's LMI
+    """Reproduction: ``(SLS(horizon=1000) + HInf()).solve(chain(10))`` crashed the process (hinf-modal's LMI
     needs ~13 TB); now the modal path is refused for memory and the others, which fit, are estimated at weeks."""
     import time
 

@@ -2,21 +2,35 @@
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 import scipy.linalg as la
-from sls_helpers import conv
+from output_feedback_reference import (
+    brute_force_impulses,
+    lqg_reference,
+    markov,
+    padded,
+)
+from sls_helpers import conv, random_plant
 
 import slspy
 import slspy.iop
 from slspy.analysis import check_closed_loop_stability, closed_loop_spectral_radius
 from slspy.controllers import StaticController
 from slspy.controllers.iop import IOPController
-from slspy.exceptions import NotSupportedError, StabilityWarning, TruncationWarning
+from slspy.exceptions import (
+    InvalidValueError,
+    NotSupportedError,
+    StabilityWarning,
+    TruncationWarning,
+)
 from slspy.noise.models import FixedNoise, ImpulseNoise
 from slspy.simulation import Simulator
+from slspy.sls import H2, SLS
 from slspy.synthesis import LQR
 from slspy.synthesis.sls import H2 as SLSH2
 from slspy.synthesis.sls import SLSConstraint
@@ -206,3 +220,192 @@ def test_ill_conditioned_masks_on_z_agree_between_direct_and_cvxpy():
     ]
     assert results[0].objective_value == pytest.approx(results[1].objective_value, rel=1e-6)
     assert np.abs(results[0].maps["Z"][:, 0, 1]).max() < 1e-12
+
+
+# -- support masks -----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mask", [np.nan, "abc", [[1, 0], [1]], np.full((2, 2), np.inf), np.array([[1j]])])
+def test_iop_support_mask_refuses_bad_masks(mask):
+    """``slspy.iop.SupportMask`` compared the mask with 0 as given: NaN counted as "allowed", a string
+    became one ``True``, and a ragged list raised numpy's untyped ``ValueError``::
+
+        slspy.iop.SupportMask({"Y": [[1, 0], [1]]})   # ValueError: inhomogeneous shape
+        slspy.iop.SupportMask({"Y": float("nan")})    # accepted
+
+    It now checks the masks as the SLS ``SupportMask`` does (typed errors that say what to pass)."""
+    with pytest.raises(InvalidValueError, match="mask for Y"):
+        slspy.iop.SupportMask({"Y": mask})
+
+
+def test_iop_support_mask_numeric_masks_still_work():
+    """0/1 masks are still masks: the solve with ``[[1, 0], [0, 1]]`` equals the one with booleans."""
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    plant = slspy.LTIFIRSystem(G=np.array([zero, eye, 0.5 * eye]), P_yw=np.array([eye]),
+                               P_zu=np.array([zero, eye]), P_zw=np.array([eye, eye]))  # an objective that sees Y
+    numeric = (slspy.iop.IOP(horizon=4) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": [[1, 0], [0, 1]]}))
+    boolean = (slspy.iop.IOP(horizon=4) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)}))
+    a, b = numeric.solve(plant), boolean.solve(plant)
+    assert a.objective_value == pytest.approx(b.objective_value, rel=1e-12)
+    assert np.all(np.asarray(a.maps["Y"])[:, [0, 1], [1, 0]] == 0)
+
+
+# -- output feedback: LQG costs, realizations, threads, python-control, masks, huge horizons, blind objectives
+
+
+@pytest.fixture
+def nothing_printed(capsys):
+    yield
+    out, err = capsys.readouterr()
+    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
+
+
+IOP_CASES = {
+    "uncorrelated": dict(n=3, m=2, p=2, rho=0.6, seed=1),
+    "correlated": dict(n=3, m=2, p=2, rho=0.6, seed=1, correlated=True),
+    "D11 and D22 (G[0] != 0)": dict(n=3, m=1, p=2, rho=0.5, seed=2, correlated=True, D22=True, D11=True),
+    "wide": dict(n=3, m=3, p=1, rho=0.5, seed=4),
+}
+
+
+def _fir_plant(**weights):
+    """``G = z^-1 I + 0.5 z^-2 I`` with the disturbance at the measurement and ``z = u[t-1]`` (or ``weights``)."""
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    base = dict(P_yw=np.array([eye]), P_zu=np.array([zero, eye]), P_zw=np.array([zero]))
+    return slspy.LTIFIRSystem(G=np.array([zero, eye, 0.5 * eye]), **{**base, **weights})
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", list(IOP_CASES))
+def test_iop_h2_on_stable_plants_equals_the_lqg_cost(name):
+    system = random_plant(**IOP_CASES[name])
+    fir = slspy.LTIFIRSystem.from_lti(system, taps=60)
+    result = (slspy.IOP(horizon=40) + slspy.iop.H2()).solve(fir)
+    assert result.objective_value == pytest.approx(lqg_reference(system), rel=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", ["correlated", "D11 and D22 (G[0] != 0)"])
+def test_iop_controller_realizes_y_and_x_by_brute_force(name):
+    """On the state-space plant: ``u = Y P_yw w`` and ``y = X P_yw w`` (products by a double loop here)."""
+    system = random_plant(**IOP_CASES[name])
+    fir = slspy.LTIFIRSystem.from_lti(system, taps=50)
+    result = (slspy.IOP(horizon=10) + slspy.iop.H2()).solve(fir)
+    _, u, y = brute_force_impulses(system, result.controller, 30)
+    np.testing.assert_allclose(u, conv(result.maps["Y"], fir.P_yw)[:30], atol=1e-12)
+    np.testing.assert_allclose(y, conv(result.maps["X"], fir.P_yw)[:30], atol=1e-12)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_iop_concurrent_solves_equal_serial_ones():
+    firs = [slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.6, seed=s), taps=80) for s in range(4)]
+    algorithm = slspy.IOP(horizon=10) + slspy.iop.H2()
+    serial = [algorithm.solve(f) for f in firs]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(algorithm.solve, firs * 2))
+    for a, b in zip(serial * 2, together):
+        assert abs(a.objective_value - b.objective_value) <= 1e-10 * a.objective_value
+        for key in a.maps:
+            np.testing.assert_allclose(a.maps[key], b.maps[key], rtol=0, atol=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_iop_to_control_closes_the_loop_and_files_keep_it(tmp_path):
+    """``feedback(G, K, +1)`` from ``d_u`` to ``y`` is ``W = G + G Y G`` (the IOP map), to rounding."""
+    control = pytest.importorskip("control")
+    system = random_plant(**IOP_CASES["D11 and D22 (G[0] != 0)"])
+    fir = slspy.LTIFIRSystem.from_lti(system, taps=40)
+    result = (slspy.IOP(horizon=6) + slspy.iop.H2()).solve(fir)
+    Gf = fir.to_lti()
+    d = Gf.dense
+    G = control.ss(d("A"), d("B2"), d("C2"), d("D22"), dt=True)
+    loop = control.feedback(G, result.controller.to_control(system=fir), sign=+1)
+    W = fir.G.copy()
+    W = conv(conv(fir.G, result.maps["Y"]), fir.G)
+    W[: fir.G.shape[0]] += fir.G
+    got = markov(loop.A, loop.B, loop.C, loop.D, W.shape[0] + 3)
+    np.testing.assert_allclose(got, padded(W, W.shape[0] + 3), atol=1e-10)
+    loaded = slspy.SynthesisResult.load(result.save(os.fspath(tmp_path / "iop")))
+    for key in result.maps:
+        assert np.array_equal(result.maps[key], loaded.maps[key])
+    again = IOPController.load(result.controller.save(os.fspath(tmp_path / "k")))
+    assert np.array_equal(again.X, result.controller.X) and np.array_equal(again.Y, result.controller.Y)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_iop_mask_that_empties_an_equation_names_the_iop_maps():
+    """Reproduction: ``(IOP(horizon=3) + iop.H2() + iop.SupportMask({"X": np.zeros((2, 2), bool)})).solve(fir)``
+    said "... (for example Phi_x[1] = I needs the diagonal)": SLS's maps, in an IOP problem. ``X[0] = I``
+    when ``G[0] = 0`` (checked here from the plant), so a mask without X's diagonal is infeasible."""
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    assert not np.any(fir.G[0])
+    algorithm = slspy.IOP(horizon=3) + slspy.iop.H2() + slspy.iop.SupportMask({"X": np.zeros((2, 2), dtype=bool)})
+    with pytest.raises(slspy.InfeasibleError, match=r"in IOP, a mask on X or Z must keep the diagonal of X\[0\]"):
+        algorithm.solve(fir)
+    diagonal = slspy.iop.SupportMask({"X": np.eye(2, dtype=bool)})
+    result = (slspy.IOP(horizon=3) + slspy.iop.H2() + diagonal).solve(fir)
+    off = ~np.eye(2, dtype=bool)
+    assert np.abs(result.maps["X"][:, off]).max() < 1e-9
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_iop_huge_horizons_are_refused_before_the_mask_is_built():
+    """Reproduction::
+
+        (IOP(horizon=10**9) + iop.H2()).solve(fir)    # 6 s and 4 GB (the dense mask of Y) before the refusal
+        (IOP(horizon=10**10) + iop.H2()).solve(fir)   # SolverError: estimate raised MemoryError
+
+    The variable count now needs no mask when no constraint restricts ``Y``, and the mask's size is checked
+    before it is allocated (a ``ResourceLimitError`` naming it)."""
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    for horizon in (10**9, 10**10):
+        started = time.perf_counter()
+        with pytest.raises(slspy.ResourceLimitError, match="direct-gram: needs about"):
+            (slspy.IOP(horizon=horizon) + slspy.iop.H2()).solve(fir)
+        assert time.perf_counter() - started < 2.0
+    masked = slspy.IOP(horizon=10**10) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)})
+    with pytest.raises(slspy.ResourceLimitError, match="support mask of Y over 10000000001 taps"):
+        masked.solve(fir)
+    # small problems count the same with and without the shortcut: 2 free entries per tap on the diagonal
+    result = (slspy.IOP(horizon=5) + slspy.iop.H2() + slspy.iop.SupportMask({"Y": np.eye(2, dtype=bool)})).solve(fir)
+    assert result.info["n_variables"] == 6 * 2
+    assert (slspy.IOP(horizon=5) + slspy.iop.H2()).solve(fir).info["n_variables"] == 6 * 4
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("weights, why", [
+    (dict(P_yw=None, P_zu=None, P_zw=None), "no performance outputs"),
+    (dict(P_zu=np.zeros((2, 2, 2))), "P_zu = 0"),
+    (dict(P_yw=np.zeros((1, 2, 2))), "P_yw = 0"),
+])
+def test_a_blind_iop_objective_warns_and_solves_on_every_path(weights, why):
+    """IOP's H2 on a plant whose ``P_zu`` or ``P_yw`` is empty or zero sees nothing of ``Y`` (the blind-objective
+    check, at first made for SLS only): ``direct-gram`` reported ``optimal 0.0`` without a
+    word, and the cvxpy path failed with a misleading error::
+
+        fir = slspy.LTIFIRSystem(G=np.array([np.zeros((2, 2)), np.eye(2), 0.5 * np.eye(2)]))  # no z, no w
+        (IOP(horizon=4, method="cvxpy") + iop.H2()).solve(fir)
+        # InvalidValueError: bad solver or solver options for CLARABEL: Cannot combine empty list of tensors
+
+    Now both paths warn ``DegenerateProblemWarning`` naming the cause, and both return the constant,
+    ``sum ||P_zw[k]||_F^2`` (computed here from the plant)."""
+    fir = _fir_plant(**weights)
+    constant = float(np.sum(np.asarray(fir.P_zw) ** 2))
+    for method in ("auto", "cvxpy"):
+        with pytest.warns(slspy.DegenerateProblemWarning, match=why) as record:
+            result = (slspy.iop.IOP(horizon=4, method=method) + slspy.iop.H2()).solve(fir)
+        assert result.objective_value == pytest.approx(constant, abs=1e-9)
+        assert record[0].filename == __file__  # the warning points at the user's call
+    with pytest.warns(slspy.DegenerateProblemWarning) as record:  # SLS's, through the same method
+        (SLS(horizon=4) + H2()).solve(slspy.LTISystem(A=0.5 * np.eye(2), B2=np.eye(2), C1=np.eye(2)))
+    assert record[0].filename == __file__
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_a_seeing_iop_objective_does_not_warn():
+    """The plant above with ``z = w[t] + w[t-1] + u[t-1]``: no warning, both paths agree, and the cost is at
+    least ``||P_zw[0]||_F^2 = 2`` (the input reaches z one step late, so tap 0 cannot be cancelled)."""
+    fir = _fir_plant(P_zw=np.array([np.eye(2), np.eye(2)]))
+    values = [(slspy.iop.IOP(horizon=4, method=m) + slspy.iop.H2()).solve(fir).objective_value
+              for m in ("auto", "cvxpy")]
+    assert values[0] >= 2.0 - 1e-9 and values[1] == pytest.approx(values[0], rel=1e-6)

@@ -1,4 +1,4 @@
-"""Issue 11, items 1, 4, 8 and 9 (synthesis side): scaling, blind objectives, why infeasible, huge requests."""
+"""Synthesis diagnostics: scaling, blind objectives, why a problem is infeasible, huge requests."""
 
 from __future__ import annotations
 
@@ -247,13 +247,13 @@ def test_a_huge_horizon_is_refused_before_allocating_and_a_long_one_still_solves
 
 @pytest.mark.parametrize("method", ["direct", "direct-kkt", "direct-riccati", "direct-columns"])
 def test_a_solver_for_a_direct_path_is_refused(method):
-    """Review finding: method='direct-kkt' with solver='SCS' was accepted and the solver silently ignored."""
+    """Reproduction: method='direct-kkt' with solver='SCS' was accepted and the solver silently ignored."""
     with pytest.raises(slspy.InvalidValueError, match="Drop one of them"):
         SLS(horizon=3, method=method, solver="SCS")
     SLS(horizon=3, method="cvxpy", solver="SCS")  # the cvxpy paths take it
 
 
-# -- issue 11 review: HInf on an empty map, classical algorithms, the direct-kkt memory model ----------------
+# -- HInf on an empty map, classical algorithms, the direct-kkt memory model --------------------------------
 
 
 def _achievable(A, B2, px, pu):
@@ -294,7 +294,7 @@ def test_hinf_of_an_empty_map_warns_and_is_zero_on_every_path(kw, why):
 
 
 def test_a_weighted_blind_objective_warns_too():
-    """Review finding: ``2 * HInf()`` (and ``2 * H2()``) on a system without disturbances did not warn."""
+    """Reproduction: ``2 * HInf()`` (and ``2 * H2()``) on a system without disturbances did not warn."""
     from slspy.sls import HInf
 
     system = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), C1=np.eye(2))
@@ -320,7 +320,7 @@ def test_lqr_whose_cost_sees_nothing_warns(kw, why):
 
 
 def test_lqg_whose_cost_sees_nothing_warns_before_its_riccati_error():
-    """Review finding: LQG on a system without disturbances gave only the filter Riccati error; it now warns first
+    """Reproduction: LQG on a system without disturbances gave only the filter Riccati error; it now warns first
     (the cause) and the error stays typed. All-zero weights warn the same way."""
     no_w = slspy.LTISystem(A=A_SMALL, B2=np.eye(2), C1=np.eye(2), C2=np.eye(2))
     with pytest.warns(DegenerateProblemWarning, match="no disturbances"), \

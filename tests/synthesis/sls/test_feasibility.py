@@ -1,4 +1,4 @@
-"""Issue 9, item 3: the smallest feasible locality, against brute force (one SLS solve per d)."""
+"""The smallest feasible locality, against brute force (one SLS solve per d)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from slspy.sls import (
 
 
 def paper_output_feedback(n: int) -> slspy.LTISystem:
-    """The paper's chain in output feedback: B1 = [I 0], D21 = [0 I], C2 = I (the issue's plant)."""
+    """The paper's chain in output feedback: B1 = [I 0], D21 = [0 I], C2 = I."""
     ch = slspy.systems.chain(n)
     return slspy.LTISystem(
         A=ch.dense("A"), B2=ch.dense("B2"), B1=np.hstack([np.eye(n), np.zeros((n, n))]),
@@ -147,14 +147,14 @@ def test_output_feedback_agrees_with_brute_force(name):
 
 
 @pytest.mark.slow
-def test_the_issue_claim_on_the_papers_chain_in_output_feedback():
+def test_smallest_feasible_locality_on_the_papers_chain_in_output_feedback():
     """T = 20: d = 3, comm_speed = 2, act_delay = 1 is infeasible; d = 4 without delay is feasible (and 3 is not)."""
     system, T = paper_output_feedback(10), 20
     assert smallest_feasible_locality(system, horizon=T, comm_speed=2, act_delay=0) == 4
     assert brute_feasible(system, T, 4, comm_speed=2.0)
     assert not brute_feasible(system, T, 3, comm_speed=2.0)
     delayed = smallest_feasible_locality(system, horizon=T, comm_speed=2, act_delay=1)
-    assert delayed > 3  # the issue's infeasible setting (test_diagnostics solves it: infeasible)
+    assert delayed > 3  # the infeasible setting (test_diagnostics solves it: infeasible)
     # output feedback needs a larger d than state feedback on the same chain
     assert smallest_feasible_locality(slspy.systems.chain(10), horizon=T, comm_speed=2, act_delay=1) < delayed
 

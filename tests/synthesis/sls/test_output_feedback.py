@@ -2,13 +2,30 @@
 
 from __future__ import annotations
 
+import os
+import time
+import tracemalloc
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 import scipy.linalg as la
-from sls_helpers import assert_output_feedback_realization, output_feedback_chain, random_plant
+import scipy.sparse as sp
+from output_feedback_reference import (
+    brute_force_impulses,
+    cvxpy_output_feedback_h2,
+    designed_impulses,
+    markov,
+    padded,
+)
+from output_feedback_reference import lqg_reference as general_lqg_reference
+from sls_helpers import assert_output_feedback_realization, conv, output_feedback_chain, random_plant
 
 import slspy
-from slspy.sls import H2, SLS
+import slspy.iop
+from slspy.controllers.sls import SLSOutputFeedbackController
+from slspy.exceptions import DimensionError, InvalidTypeError, InvalidValueError, NotSupportedError
+from slspy.sls import H2, SLS, Locality
 
 
 def lqg_reference(system: slspy.LTISystem) -> float:
@@ -247,3 +264,475 @@ def test_localized_with_a_feedthrough_d11_equals_cvxpy():
     fast = (SLS(horizon=10, method="direct-twosided-local") + H2() + Locality(d=4, comm_speed=2)).solve(system)
     conic = (SLS(horizon=10, method="cvxpy") + H2() + Locality(d=4, comm_speed=2)).solve(system)
     assert fast.objective_value == pytest.approx(conic.objective_value, rel=1e-7)
+
+
+# -- general weights, realizations, threads, python-control, estimates, bad input, other objectives, solvers -----------
+
+
+@pytest.fixture
+def nothing_printed(capsys):
+    yield
+    out, err = capsys.readouterr()
+    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
+
+
+LQG_CASES = {
+    "uncorrelated, partial sensing": dict(n=4, m=2, p=3, rho=0.9, seed=1),
+    "correlated weights and noises": dict(n=4, m=2, p=3, rho=0.9, seed=1, correlated=True),
+    "unstable, D11 and D22": dict(n=5, m=2, p=2, rho=1.1, seed=2, correlated=True, D22=True, D11=True),
+    "SISO": dict(n=3, m=1, p=1, rho=0.5, seed=3),
+    "wide B2 (5 inputs, 1 sensor)": dict(n=3, m=5, p=1, rho=0.8, seed=4, D22=True),
+    "tall C2 (1 input, 6 sensors)": dict(n=3, m=1, p=6, rho=0.8, seed=5, D22=True),
+    "square, unstable, correlated": dict(n=6, m=6, p=6, rho=1.3, seed=6, correlated=True),
+}
+
+
+def chain_with_sensors(n: int, sensors, sigma: float = 0.5) -> slspy.LTISystem:
+    base = slspy.systems.chain(n)
+    p = len(sensors)
+    C2 = np.zeros((p, n))
+    C2[np.arange(p), sensors] = 1.0
+    return slspy.LTISystem(
+        A=base.dense("A"), B2=base.dense("B2"), B1=np.hstack([np.eye(n), np.zeros((n, p))]),
+        D21=np.hstack([np.zeros((p, n)), sigma * np.eye(p)]), C1=np.vstack([np.eye(n), np.zeros((n, n))]),
+        D12=np.vstack([np.zeros((n, n)), np.eye(n)]), C2=C2,
+    )
+
+
+SENSOR_CASES = {  # each d is the smallest feasible one (slspy.sls.smallest_feasible_locality)
+    "full sensing, d=4, comm 2": (lambda: chain_with_sensors(6, list(range(6))), dict(d=4, comm_speed=2), 8),
+    "actuation delay 1": (lambda: chain_with_sensors(8, list(range(8))), dict(d=6, comm_speed=2, act_delay=1), 10),
+    "half sensed, comm 3": (lambda: chain_with_sensors(8, [0, 2, 4, 6]), dict(d=5, comm_speed=3), 10),
+}
+
+
+@pytest.fixture(scope="module")
+def of_maps():
+    result = (SLS(horizon=5) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1))
+    return {f"phi_{k}": np.asarray(v) for k, v in result.maps.items()}
+
+
+def _fir_plant(**weights):
+    """``G = z^-1 I + 0.5 z^-2 I`` with the disturbance at the measurement and ``z = u[t-1]`` (or ``weights``)."""
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    base = dict(P_yw=np.array([eye]), P_zu=np.array([zero, eye]), P_zw=np.array([zero]))
+    return slspy.LTIFIRSystem(G=np.array([zero, eye, 0.5 * eye]), **{**base, **weights})
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", list(LQG_CASES))
+def test_long_horizon_output_feedback_h2_equals_the_lqg_cost(name):
+    """``SLS(horizon=60) + H2()`` and ``slspy.LQG()`` against the two-DARE reference, to 1e-10."""
+    system = random_plant(**LQG_CASES[name])
+    reference = general_lqg_reference(system)
+    assert slspy.LQG().solve(system).objective_value == pytest.approx(reference, rel=1e-11)
+    result = (SLS(horizon=60) + H2()).solve(system)
+    assert result.info["path"] == "direct-twosided"
+    assert result.objective_value == pytest.approx(reference, rel=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", ["correlated weights and noises", "unstable, D11 and D22",
+                                  "wide B2 (5 inputs, 1 sensor)", "tall C2 (1 input, 6 sensors)"])
+@pytest.mark.parametrize("method", ["auto", "direct-kkt", "cvxpy"])
+def test_every_path_realizes_its_maps_by_brute_force(name, method):
+    """General ``B1``, ``D21`` (not ``[I 0]``) and ``D22``: the simulated impulse responses are the maps."""
+    system = random_plant(**LQG_CASES[name])
+    horizon = 8
+    result = (SLS(horizon=horizon, method=method) + H2()).solve(system)
+    x, u, _ = brute_force_impulses(system, result.controller, horizon + 6)
+    want_x, want_u = designed_impulses(system, result.maps, horizon + 6)
+    scale = max(1.0, np.abs(want_x).max(), np.abs(want_u).max())
+    np.testing.assert_allclose(x, want_x, atol=1e-10 * scale)
+    np.testing.assert_allclose(u, want_u, atol=1e-10 * scale)
+    # and the value is the H2 norm of those simulated responses (plus D11)
+    d = system.dense
+    z = d("C1") @ x + d("D12") @ u
+    z[0] += d("D11")
+    assert result.objective_value == pytest.approx(float(np.sum(z**2)), rel=1e-7)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_simulator_agrees_with_the_brute_force_loop():
+    """``slspy.Simulator`` with impulse noise on ``w_j`` gives the same ``x``, ``u`` as the loop written here."""
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
+    result = (SLS(horizon=10) + H2()).solve(system)
+    x, u, _ = brute_force_impulses(system, result.controller, 14)
+    for j in (0, 3, 6):
+        noise = slspy.noise.ImpulseNoise(n_w=system.n_disturbances, index=j, magnitude=1.0)
+        run = slspy.Simulator(system=system, controller=result.controller, noise=noise, horizon=14).run()
+        np.testing.assert_allclose(run.x, x[:, :, j], atol=1e-10)
+        np.testing.assert_allclose(run.u, u[:, :, j], atol=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_output_feedback_concurrent_solves_on_one_system_and_every_path():
+    system = random_plant(**LQG_CASES["unstable, D11 and D22"])
+    for method in ("auto", "direct-kkt"):
+        algorithm = SLS(horizon=8, method=method) + H2()
+        serial = algorithm.solve(system)
+        with ThreadPoolExecutor(4) as pool:
+            together = list(pool.map(algorithm.solve, [system] * 4))
+        for other in together:
+            assert abs(other.objective_value - serial.objective_value) <= 1e-10 * serial.objective_value
+            for key in serial.maps:
+                np.testing.assert_allclose(other.maps[key], serial.maps[key], rtol=0, atol=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", ["correlated weights and noises", "unstable, D11 and D22"])
+def test_to_control_closes_the_loop_to_the_designed_maps(name, tmp_path):
+    """``control.feedback(G, K, sign=+1)`` is the map from a disturbance at the plant input to ``y``:
+    ``y = C2 (Phi_xx B2 + Phi_xy D22) + D22 (Phi_ux B2 + Phi_uy D22) + D22`` (coefficient by coefficient)."""
+    control = pytest.importorskip("control")
+    system = random_plant(**LQG_CASES[name])
+    d = system.dense
+    B2, C2, D22 = d("B2"), d("C2"), d("D22")
+    G = control.ss(d("A"), B2, C2, D22, dt=True)
+    result = (SLS(horizon=8) + H2()).solve(system)
+    taps = 20
+    x = padded(result.maps["xx"], taps) @ B2 + padded(result.maps["xy"], taps) @ D22
+    u = padded(result.maps["ux"], taps) @ B2 + padded(result.maps["uy"], taps) @ D22
+    want = C2 @ x + D22 @ u
+    want[0] += D22
+    loop = control.feedback(G, result.controller.to_control(system=system), sign=+1)
+    got = markov(loop.A, loop.B, loop.C, loop.D, taps)
+    np.testing.assert_allclose(got, want, atol=1e-10 * max(1.0, np.abs(want).max()))
+    # the same by to_statespace, and after a save/load round trip of the result and of the controller
+    K = result.controller.to_statespace()
+    for ctrl in (slspy.SynthesisResult.load(result.save(os.fspath(tmp_path / "r"))).controller,
+                 SLSOutputFeedbackController.load(result.controller.save(os.fspath(tmp_path / "c")))):
+        K2 = ctrl.to_statespace()
+        for a, b in zip((K.A, K.B, K.C, K.D), (K2.A, K2.B, K2.C, K2.D)):
+            assert np.array_equal(a, b)
+        x1, u1, _ = brute_force_impulses(system, result.controller, 12)
+        x2, u2, _ = brute_force_impulses(system, ctrl, 12)
+        assert np.array_equal(x1, x2) and np.array_equal(u1, u2)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("name", list(SENSOR_CASES))
+def test_localized_output_feedback_equals_a_plain_cvxpy_formulation(name):
+    make, locality, horizon = SENSOR_CASES[name]
+    system = make()
+    module = Locality(**locality)
+    result = (SLS(horizon=horizon) + H2() + module).solve(system)
+    value, maps = cvxpy_output_feedback_h2(system, horizon, module.support(system, horizon))
+    assert result.objective_value == pytest.approx(value, rel=1e-6)
+    masks = module.support(system, horizon)
+    for key in ("xx", "ux", "xy", "uy"):
+        got = padded(result.maps[key], horizon + 1)
+        assert np.all(got[~masks[key]] == 0.0)
+        np.testing.assert_allclose(got, maps[key], atol=1e-5)
+    x, u, _ = brute_force_impulses(system, result.controller, horizon + 4)
+    want_x, want_u = designed_impulses(system, result.maps, horizon + 4)
+    np.testing.assert_allclose(x, want_x, atol=1e-9)
+    np.testing.assert_allclose(u, want_u, atol=1e-9)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_two_sided_time_estimate_is_honest():
+    """Reproduction::
+
+        alg = SLS(horizon=1_000_000) + H2()
+        alg.plan(plant)    # direct-twosided: about 1 s (3 states, 2 inputs, 2 sensors)
+        alg.solve(plant)   # 343 s
+
+    The estimate counted flops only; the recursions' per-step numpy calls (about 0.5 ms per step) were
+    missing, so a long horizon was about 300 times faster on paper. Here a shorter horizon, measured: the
+    estimate is within a factor of 10 either way (it was 140 times too low at T = 5000).
+    """
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    algorithm = SLS(horizon=4000) + H2()
+    (row,) = [r for r in algorithm.plan(system) if r["path"] == "direct-twosided"]
+    started = time.perf_counter()
+    result = algorithm.solve(system)
+    elapsed = time.perf_counter() - started
+    assert result.info["path"] == "direct-twosided"
+    assert elapsed / 10 <= row["seconds"] <= 10 * elapsed
+    assert result.objective_value == pytest.approx(general_lqg_reference(system), rel=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("dims, horizon", [((3, 2, 2), 3000), ((20, 5, 8), 200)])
+def test_two_sided_memory_estimate_covers_its_measured_peak(dims, horizon):
+    """Reproduction: on 3 states at ``T = 3000`` ``plan`` said 8.5 MB, the solve peaked at 10.6 MB (tracemalloc);
+    the block Cholesky factors' per-step arrays were not counted. Now peak <= estimate <= 2 peak."""
+    system = random_plant(*dims, rho=0.8, seed=1)
+    algorithm = SLS(horizon=horizon) + H2()
+    algorithm.solve(system)  # imports and caches first
+    (row,) = [r for r in algorithm.plan(system) if r["path"] == "direct-twosided"]
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        algorithm.solve(system)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert peak <= row["memory"] <= 2 * peak
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_huge_requests_are_refused_at_once():
+    """Reproduction::
+
+        (SLS(horizon=10**9) + H2()).solve(plant)                    # 4 minutes, then ResourceLimitError
+        (SLS(horizon=10**9) + H2() + Locality(d=4)).solve(plant)    # ran on, filling the memory
+
+    The variable count behind every path's estimate looped over the taps in Python, and the locality patterns
+    were built as one list entry per tap before any estimate. Now the count is in closed form and the patterns'
+    lists are sized first. 3000 states, and a horizon of 10^9 (with and without locality): refused in
+    well under a second each, with the paths' reasons; ``plan`` says the same without solving."""
+    eye = sp.eye_array(3000, format="csr")
+    big = slspy.LTISystem(A=0.5 * eye, B1=eye, B2=eye, C1=eye, D12=eye, C2=eye, D21=eye)
+    small = random_plant(3, 2, 2, rho=0.8, seed=1)
+    for system, horizon in ((big, 50), (small, 10**9)):
+        algorithm = SLS(horizon=horizon) + H2()
+        started = time.perf_counter()
+        with pytest.raises(slspy.ResourceLimitError, match="direct-twosided"):
+            algorithm.solve(system)
+        assert time.perf_counter() - started < 5.0
+        assert not any(row["accepted"] and row["fits"] for row in algorithm.plan(system))
+    local = SLS(horizon=10**9) + H2() + Locality(d=4, comm_speed=2)
+    started = time.perf_counter()
+    with pytest.raises(slspy.ResourceLimitError, match="support patterns of 4 maps over 1000000001 taps"):
+        local.solve(chain_with_sensors(6, list(range(6))))
+    assert time.perf_counter() - started < 5.0
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    with pytest.raises(slspy.ResourceLimitError, match="direct-gram"):
+        (slspy.IOP(horizon=10**5) + slspy.iop.H2()).solve(fir)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("D22, error, pattern", [
+    ("x", InvalidTypeError, "D22 must be a numeric matrix; got the string"),
+    ([[1, 2], [3]], DimensionError, "D22 is ragged"),
+    (np.full((2, 2), np.nan), InvalidValueError, "D22 contains NaN"),
+    (True, InvalidTypeError, "D22 .* boolean"),
+    (np.ones((3, 3)), DimensionError, r"D22 must have shape \(2, 2\); got \(3, 3\)"),
+    (np.eye(2) * 1j, InvalidValueError, "D22 must be real"),
+])
+def test_output_feedback_controller_checks_d22(of_maps, D22, error, pattern):
+    """Reproduction::
+
+        SLSOutputFeedbackController(**maps, D22="x")            # ValueError: could not convert string to float
+        SLSOutputFeedbackController(**maps, D22=[[1, 2], [3]])  # ValueError: inhomogeneous shape
+        SLSOutputFeedbackController(**maps, D22=np.full((2, 2), np.nan))  # accepted; every output NaN
+    """
+    with pytest.raises(error, match=pattern):
+        SLSOutputFeedbackController(**of_maps, D22=D22)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_output_feedback_controller_d22_sparse_and_dense_agree(of_maps):
+    D22 = np.array([[0.3, 0.0], [0.1, -0.2]])
+    dense = SLSOutputFeedbackController(**of_maps, D22=D22)
+    given_sparse = SLSOutputFeedbackController(**of_maps, D22=sp.csr_array(D22))
+    assert np.array_equal(dense.feedthrough, given_sparse.feedthrough)
+    with pytest.raises(ValueError):
+        dense.D22[0, 0] = 1.0  # read-only
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_output_feedback_controller_names_every_shape(of_maps):
+    """Reproduction: ``SLSOutputFeedbackController(phi_xx=maps["phi_xx"][:3], ...)`` said "phi_ux must have
+    shape (3, 2, 3); got (6, 2, 3)": the short map was phi_xx, the message blamed phi_ux."""
+    with pytest.raises(DimensionError, match=r"phi_xx \(3, 3, 3\), phi_ux \(6, 2, 3\)"):
+        SLSOutputFeedbackController(**{**of_maps, "phi_xx": of_maps["phi_xx"][:3]})
+    with pytest.raises(DimensionError, match=r"phi_xx must be \(T\+1, n, n\)"):
+        SLSOutputFeedbackController(**{**of_maps, "phi_xx": of_maps["phi_xx"][:, :1]})
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("horizon, error", [
+    (0, InvalidValueError), (-1, InvalidValueError), (2.5, InvalidTypeError), (True, InvalidTypeError),
+    ("3", InvalidTypeError), (float("nan"), InvalidTypeError), (None, InvalidTypeError), (3.0, InvalidTypeError),
+])
+@pytest.mark.parametrize("algorithm", ["SLS", "IOP"])
+def test_bad_horizons(algorithm, horizon, error):
+    cls = SLS if algorithm == "SLS" else slspy.IOP
+    with pytest.raises(error, match="horizon must be an integer >= 1"):
+        cls(horizon=horizon)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_horizon_one_is_refused_with_the_deadbeat_index_or_solved():
+    """SLS output feedback at ``T = 1`` is infeasible for a plant that needs 2 steps (typed, with the fix);
+    IOP at ``T = 1`` is a valid (short) design whose maps satisfy achievability."""
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    with pytest.raises(slspy.InfeasibleError, match="horizon >= 2"):
+        (SLS(horizon=1) + H2()).solve(system)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    result = (slspy.IOP(horizon=1) + slspy.iop.H2()).solve(fir)
+    X = np.zeros(result.maps["X"].shape)
+    X[0] = np.eye(2)
+    X += padded(conv(fir.G, result.maps["Y"]), X.shape[0])
+    np.testing.assert_allclose(result.maps["X"], X, atol=1e-14)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_wrong_systems_and_modules():
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+    with pytest.raises(NotSupportedError, match="LTIFIRSystem.from_lti"):
+        (slspy.IOP(horizon=3) + slspy.iop.H2()).solve(system)
+    with pytest.raises(NotSupportedError, match="SLS needs an LTISystem"):
+        (SLS(horizon=3) + H2()).solve(fir)
+    with pytest.raises(NotSupportedError, match="use it with slspy.SLS"):
+        (slspy.IOP(horizon=3) + H2()).solve(fir)
+    with pytest.raises(NotSupportedError, match="use it with slspy.IOP"):
+        (SLS(horizon=3) + slspy.iop.H2()).solve(system)
+    for bad in ("abc", None, 3):
+        with pytest.raises(InvalidValueError, match="system must be a SystemModel"):
+            (SLS(horizon=3) + H2()).solve(bad)
+        with pytest.raises(InvalidValueError, match="system must be a SystemModel"):
+            (slspy.IOP(horizon=3) + slspy.iop.H2()).solve(bad)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_a_plant_without_measurements_is_refused_with_the_reason():
+    """``state_feedback=False`` with neither ``C2`` nor ``D21``: no measurement at all. SLS cannot make the loop
+    FIR (typed InfeasibleError naming (A, C2)); IOP says there is nothing to design."""
+    system = random_plant(3, 2, 2, rho=0.8, seed=1)
+    d = system.dense
+    blind = slspy.LTISystem(A=d("A"), B1=d("B1")[:, :3], B2=d("B2"), C1=d("C1"), D12=d("D12"), state_feedback=False)
+    assert blind.n_outputs == 0
+    with pytest.raises(slspy.InfeasibleError, match=r"\(A, C2\) has 3 unobservable mode"):
+        (SLS(horizon=5) + H2()).solve(blind)
+    fir = slspy.LTIFIRSystem(G=np.zeros((3, 0, 2)))
+    with pytest.raises(InvalidValueError, match="no control inputs or no measurements"):
+        (slspy.IOP(horizon=3) + slspy.iop.H2()).solve(fir)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("objective", ["HInf", "L1"])
+def test_other_objectives_in_output_feedback_against_a_frequency_grid_and_row_sums(objective):
+    """``HInf``: the value is ``max_w sigma_max(Z(e^{jw}))`` of the designed ``z`` response (4001-point grid,
+    an FIR map's norm is attained to ~1e-9 there); ``L1``: the largest row sum of ``sum_t |Z[t]|``. Both
+    controllers realize their maps by brute force."""
+    from slspy.sls import L1, HInf
+
+    system = random_plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    module = HInf() if objective == "HInf" else L1()
+    result = (SLS(horizon=6) + module).solve(system)
+    d = system.dense
+    x, u = designed_impulses(system, result.maps, 7)
+    Z = d("C1") @ x + d("D12") @ u
+    Z[0] += d("D11")
+    if objective == "HInf":
+        w = np.linspace(0.0, np.pi, 4001)
+        Zf = np.einsum("tij,wt->wij", Z, np.exp(-1j * np.outer(w, np.arange(Z.shape[0]))))
+        reference = max(np.linalg.norm(M, 2) for M in Zf)
+        assert result.objective_value == pytest.approx(reference, rel=1e-7)
+    else:
+        assert result.objective_value == pytest.approx(np.abs(Z).sum(axis=0).sum(axis=1).max(), rel=1e-7)
+    xs, us, _ = brute_force_impulses(system, result.controller, 11)
+    want_x, want_u = designed_impulses(system, result.maps, 11)
+    np.testing.assert_allclose(xs, want_x, atol=1e-10)
+    np.testing.assert_allclose(us, want_u, atol=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("kind", ["sls-output", "sls-state", "iop"])
+@pytest.mark.parametrize("bad, error, pattern", [
+    ("ab", InvalidTypeError, "y must be a numeric vector; got the string"),
+    (None, InvalidTypeError, "y must be a numeric vector; it contains None"),
+    ("3-long", DimensionError, "y must be a vector of length"),
+    ([1.0, float("nan")], InvalidValueError, "y contains NaN"),
+    (True, InvalidTypeError, "y must be a numeric vector; got the boolean"),
+])
+def test_controller_steps_check_the_measurement(kind, bad, error, pattern):
+    """Reproduction::
+
+        controller = (SLS(horizon=5) + H2()).solve(plant).controller   # 2 measurements
+        controller.output(np.ones(3))    # ValueError: matmul: Input operand 1 has a mismatch ...
+        controller.output("ab")          # numpy UFuncTypeError
+        iop_controller.output(None)      # array([nan, nan]): None became NaN, silently
+
+    Float arrays of the right length (what the Simulator passes) go through unchanged; anything else is
+    converted and checked by name. The results equal a run with the same values given as float arrays.
+    """
+    if kind == "iop":
+        fir = slspy.LTIFIRSystem.from_lti(random_plant(3, 2, 2, rho=0.5, seed=1), taps=60)
+        controller = (slspy.IOP(horizon=4) + slspy.iop.H2()).solve(fir).controller
+    elif kind == "sls-state":
+        controller = (SLS(horizon=5) + H2()).solve(slspy.systems.chain(2)).controller
+    else:
+        controller = (SLS(horizon=5) + H2()).solve(random_plant(3, 2, 2, rho=0.8, seed=1)).controller
+    p = controller.n_measurements
+    if isinstance(bad, str) and bad == "3-long":
+        bad = np.ones(p + 1)
+    controller.reset()
+    with pytest.raises(error, match=pattern):
+        controller.output(bad)
+    with pytest.raises(error, match=pattern):
+        controller.update(bad, np.zeros(controller.n_controls))
+    # a list of numbers is accepted and gives the float array's answer; the failed calls changed nothing
+    fresh = type(controller)._from_arguments(controller._init_arguments())
+    for step in range(3):
+        y = [0.5 * step + 1.0, -1.0][:p] + [0.0] * (p - 2)
+        u = controller.output(y)
+        np.testing.assert_array_equal(u, fresh.output(np.array(y, dtype=float)))
+        controller.update(y, u)
+        fresh.update(np.array(y, dtype=float), u)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("Q", [np.full((2, 2), 1e308), np.diag([1e308, 1e308])], ids=["full", "diagonal"])
+def test_weights_near_the_float_range_give_a_typed_error(Q):
+    """Reproduction: ``LQR(Q=np.full((2, 2), 1e308)).solve(chain(2))`` leaked numpy's overflow (a
+    RuntimeWarning, an error under -W error) or a ``LinAlgError``; ``Q = diag(1e308)`` a ``LinAlgError:
+    Singular matrix`` from the gain."""
+    with pytest.raises(InvalidValueError):
+        slspy.LQR(Q=Q).solve(slspy.systems.chain(2))
+
+
+@pytest.mark.usefixtures("nothing_printed")
+@pytest.mark.parametrize("weights", ["C1", "B1 and D21", "D12"])
+def test_h2_weights_in_output_feedback_equal_lqg_on_the_reweighted_plant(weights):
+    """``H2(C1=2 C1)`` etc. at ``T = 60`` equals the two-DARE LQG cost of the plant with those matrices."""
+    system = random_plant(4, 2, 3, rho=0.9, seed=1, correlated=True, D22=True)
+    d = system.dense
+    given = {"C1": dict(C1=2 * d("C1")), "B1 and D21": dict(B1=2 * d("B1"), D21=2 * d("D21")),
+             "D12": dict(D12=3 * d("D12"))}[weights]
+    result = (SLS(horizon=60) + H2(**given)).solve(system)
+    assert result.objective_value == pytest.approx(general_lqg_reference(system.with_matrices(**given)), rel=1e-10)
+
+
+@pytest.mark.usefixtures("nothing_printed")
+def test_solver_settings_are_never_silently_unused():
+    """``solver=`` and ``solver_options=`` configure the cvxpy paths, but ``method="auto"`` could pick a
+    direct path and drop them without a word, and a named direct path took ``solver_options``::
+
+        r = (SLS(horizon=8, solver_options={"no_such_setting": 1}) + H2()).solve(chain(4, sensor_density=1.0))
+        r.info["path"]   # "direct-kkt": the options were never looked at, and nothing said so
+        SLS(horizon=8, method="direct-kkt", solver_options={...})   # accepted, options unused
+
+    Now the result names what it did not use (``info["unused_settings"]``), ``method="cvxpy"`` makes them
+    apply (Clarabel refuses the unknown setting), and a named direct path with them is refused when the
+    algorithm is made. The cvxpy answer with tight tolerances equals the direct one (the reference: the
+    direct KKT solve)."""
+    plant = slspy.systems.chain(4, sensor_density=1.0)
+    tight = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+    plain = (SLS(horizon=8) + H2()).solve(plant)
+    assert plain.info["path"].startswith("direct") and list(plain.info["unused_settings"]) == []
+    given = (SLS(horizon=8, solver="CLARABEL", solver_options=tight) + H2()).solve(plant)
+    assert given.info["path"] == plain.info["path"]
+    assert list(given.info["unused_settings"]) == ["solver", "solver_options"]
+    conic = (SLS(horizon=8, method="cvxpy", solver_options=tight) + H2()).solve(plant)
+    assert list(conic.info["unused_settings"]) == []
+    assert conic.objective_value == pytest.approx(plain.objective_value, rel=1e-7)
+    with pytest.raises(InvalidValueError, match="unrecognized solver setting 'no_such_setting'"):
+        (SLS(horizon=8, method="cvxpy", solver_options={"no_such_setting": 1}) + H2()).solve(plant)
+    for method in ("direct", "direct-kkt"):
+        with pytest.raises(InvalidValueError, match="solver_options applies to the cvxpy paths"):
+            SLS(horizon=8, method=method, solver_options=tight)
+    # IOP: the same record through the shared algorithm
+    fir = _fir_plant(P_zw=np.array([np.eye(2), np.eye(2)]))
+    base = (slspy.iop.IOP(horizon=4, solver_options=tight) + slspy.iop.H2()).solve(fir)
+    assert base.info["path"] == "direct-gram" and list(base.info["unused_settings"]) == ["solver_options"]
+    conic = (slspy.iop.IOP(horizon=4, method="cvxpy", solver_options=tight) + slspy.iop.H2()).solve(fir)
+    assert conic.objective_value == pytest.approx(base.objective_value, rel=1e-7)
+    with pytest.raises(InvalidValueError, match="solver='CLARABEL' applies to the cvxpy paths"):
+        slspy.iop.IOP(horizon=4, method="direct-gram", solver="CLARABEL")

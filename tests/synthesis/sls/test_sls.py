@@ -267,7 +267,7 @@ def test_bad_arguments():
         (SLS(horizon=3, method="direct") + Custom(lambda phi, h: cp.norm1(phi.variable))).solve(paper_chain(3))
 
 
-def test_review_regressions_typed_errors():
+def test_bad_masks_concave_objectives_iop_modules_and_solver_settings_are_typed():
     import cvxpy as cp
 
     system = paper_chain(3)

@@ -98,7 +98,7 @@ def toolbox_supports(A, B2, horizon, d, comm_speed):
     return rs, ms
 
 
-# -- item 1: statistics of an implementation --------------------------------------------------------------------
+# -- statistics of an implementation --------------------------------------------------------------------
 def test_residual_matches_its_definition(plant, virtual):
     A, B2 = plant.dense("A"), plant.dense("B2")
     ref = residual_loop(A, B2, virtual.phi_x, virtual.phi_u)
@@ -203,7 +203,7 @@ def test_statistics_refuse_bad_input(plant, central):
         internal_stability_radius(output_feedback, px[:, :2, :2], px[:, :2, :2])
 
 
-# -- item 2: two-step refinement --------------------------------------------------------------------------------
+# -- two-step refinement --------------------------------------------------------------------------------
 def controller_equation_loop(A, B2, R, M, Rc, Mc):
     G = np.concatenate([R, M], axis=1)
     delta = residual_loop(A, B2, Rc, Mc)
