@@ -1,7 +1,8 @@
 """The API reference: every exported object has a numpydoc docstring with Examples and See Also, the See Also
-entries name real objects, and every exported name has a place on the API pages (docs/_api.py writes them).
+entries name real objects, and every exported name has a place on the API pages (docs/_api.py writes
+them); the source files hold no control characters.
 
-The rule: every exported class and function has an ``Examples`` section (run by tests/test_doctests.py) and a
+The rule: every exported class and function has an ``Examples`` section (run by tests/meta/test_doctests.py) and a
 ``See Also`` section naming at least one related public object, unless it is listed in :data:`_NO_NEIGHBOUR`
 (an object with nothing to point to). Constants and the version string are exported data, not documented
 objects, and are not checked.
@@ -245,7 +246,7 @@ def test_every_exported_name_is_on_an_api_page(tmp_path):
 
 
 def test_doctests_collect_the_split_modules():
-    # the Examples are doctest-checked by tests/test_doctests.py, which walks every module of slspy
+    # the Examples are doctest-checked by tests/meta/test_doctests.py, which walks every module of slspy
     doctest_module = importlib.import_module("test_doctests")
     assert {"slspy.codegen._node_plan", "slspy.systems._networks", "slspy.noise.models"} <= set(
         doctest_module.MODULES)

@@ -1,4 +1,4 @@
-"""The paper's Fig. 1 in code, and the public names of slspy.sls (the import order: tests/test_layering.py)."""
+"""The paper's Fig. 1 in code, and the public names of slspy.sls (the import order: tests/meta/test_layering.py)."""
 
 from __future__ import annotations
 
@@ -85,7 +85,7 @@ def test_check_system_hook_is_inherited():
         TheirAlgorithm().synthesize(output_feedback)
 
 
-# The import graph and the layering rules: tests/test_layering.py.
+# The import graph and the layering rules: tests/meta/test_layering.py.
 
 
 def test_the_toolbox_workflows_exported_by_slspy_sls_are_each_modules_all():

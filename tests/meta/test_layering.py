@@ -371,7 +371,7 @@ def test_the_graph_builder_sees_every_kind_of_import(tmp_path):
 
 
 def test_the_graph_of_slspy_holds_known_edges(graph):
-    """Edges that exist in the source, of each kind (moved from tests/test_framework.py and extended)."""
+    """Edges that exist in the source, of each kind (moved from tests/meta/test_framework.py and extended)."""
     assert unit("slspy.exceptions") in {unit(m) for m in graph["slspy.systems.lti"]}
     assert "simulation" not in {unit(m) for m in graph["slspy.systems.lti"]}
     assert {unit(m) for m in graph["slspy.simulation.simulator"]} >= {"controllers", "noise", "systems"}

@@ -1,7 +1,7 @@
 """Robust DLMPC (slspy.mpc.dlmpc_robust) against the centralized robust SLS-MPC solve.
 
 The reference is the centralized ``SLSMPC`` (cvxpy + Clarabel), itself checked
-against plain cvxpy formulations written from the math in ``tests/test_mpc.py``.
+against plain cvxpy formulations written from the math in ``tests/mpc/test_mpc.py``.
 The toolbox's examples ``robust_polytopic`` and ``robust_locally_bounded`` are
 run in closed loop (the example's own disturbance sequence) with and without
 adaptive rho; the robust closed loops are simulated for disturbances sampled

@@ -1,4 +1,5 @@
-"""slspy.mpc: centralized SLS-MPC against plain cvxpy problems written from the math, closed loops, bad input."""
+"""slspy.mpc: centralized SLS-MPC against plain cvxpy problems written from the math, closed loops, bad input,
+locality saturation, the locally bounded tightening, plots and the cost."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """single_threaded() limits every BLAS the solves use, scipy's own OpenBLAS included, even when it is entered
-before scipy.linalg is loaded (the first solve after ``import slspy``)."""
+before scipy.linalg is loaded (the first solve after ``import slspy``); processes forked after a solve do
+not hang, and an explicit solver thread count is kept."""
 
 import os
 import subprocess

@@ -1,5 +1,6 @@
 """plan(): a printable table that is still a sequence of dicts, the same error wrapping as solve(), and the
-settings the answering path does not use."""
+settings the answering path does not use; the memory estimates against tracemalloc's measured peak, and the memory
+available under a cgroup limit or ``ulimit -v``."""
 
 from __future__ import annotations
 

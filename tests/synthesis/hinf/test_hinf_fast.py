@@ -368,7 +368,7 @@ def test_certified_declines_when_the_gap_stays_open(chain3):
 
 def test_certified_auto_and_refusals(chain3):
     # with locality the modes do not decouple ("hinf-modal" refuses); "auto" runs the dual barrier
-    # (tests/test_hinf_exact.py) and, among the conic paths, the certified one ranks first
+    # (tests/synthesis/hinf/test_hinf_exact.py) and, among the conic paths, the certified one ranks first
     res = (SLS(horizon=4, method="cvxpy") + HInf() + Locality(**LOC)).solve(chain3)
     assert res.info["path"] == CERT
     assert (SLS(horizon=4) + HInf() + Locality(**LOC)).solve(chain3).info["path"] == "hinf-primal-dual"

@@ -1,4 +1,5 @@
-"""IOP: the H2 optimum against DARE, the realized controller against the designed maps and LQR."""
+"""IOP: the H2 optimum against DARE and LQG, the realized controller against the designed maps, LQR and a brute-force
+loop; threads, python-control, support masks, huge horizons and objectives that see nothing."""
 
 from __future__ import annotations
 

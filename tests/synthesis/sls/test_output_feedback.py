@@ -1,4 +1,9 @@
-"""Output feedback at scale: the two-sided H2 path against LQG, cvxpy + Clarabel and simulation."""
+"""Output-feedback SLS: the two-sided H2 path against LQG (uncorrelated and general weights and noises), plain cvxpy
+formulations and brute-force simulation; threads, python-control, honest estimates, bad input, the controller's
+arguments, other objectives and unused solver settings.
+
+The general references (LQG with cross terms, the brute-force loop, Markov parameters, localized SLS in cvxpy) are in
+tests/output_feedback_reference.py."""
 
 from __future__ import annotations
 
