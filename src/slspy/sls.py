@@ -14,7 +14,7 @@ from slspy.synthesis.sls.diagnostics import (
     smallest_feasible_locality,
 )
 
-#: module (under slspy.synthesis.sls) -> the names it exports here; tests/test_framework.py checks them against
+#: module (under slspy.synthesis.sls) -> the names it exports here; tests/meta/test_framework.py checks them against
 #: each module's __all__
 _WORKFLOWS = {
     "implementation": ("ImplementationStatistics", "implementation_residual", "internal_stability_matrix",

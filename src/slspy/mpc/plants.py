@@ -35,7 +35,7 @@ def pendulum_chain(n_pendula: int, *, sparse: Any = None) -> LTISystem:
     the convention of the ``pendula5`` / ``pendula10`` / ``pendula25``
     examples of SLS-MATLAB's DLMPC scripts (the repository's
     ``examples/data/mpc_examples.json`` holds their ``A`` and ``B2``, equal to
-    these entry by entry; ``tests/test_dlmpc.py`` checks it).
+    these entry by entry; ``tests/mpc/test_dlmpc.py`` checks it).
 
     ``B1 = I`` (a disturbance on every state), ``C1 = [I; 0]``,
     ``D12 = [0; I]``, state feedback, sampling time ``dt = 0.1`` s.

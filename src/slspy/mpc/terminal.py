@@ -23,7 +23,7 @@ independently of how the set was built: for every row ``i``,
 ``max {F_i A_K x : F x <= f} + h_W(F_i) <= f_i``. The SLS-MATLAB toolbox's
 ``terminal_set.m`` keeps only the rows of steps 0 and 1 (one precursor step);
 that set is not invariant in general, which this check shows
-(``tests/test_mpc_terminal.py``).
+(``tests/mpc/test_mpc_terminal.py``).
 
 The **gauge** ``V_f(x) = min {lambda >= 0 : x in lambda O} = max(0, max_i F_i x / f_i)``
 (defined when ``0`` is in the interior, ``f > 0``) is ``<= 1`` exactly on the

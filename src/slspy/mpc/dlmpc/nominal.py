@@ -100,7 +100,7 @@ class DLMPCSolver(metaclass=_Construction):
 
     The default ``eps = 1e-5`` gives a first-step objective within 1e-4
     (relative) of the centralized optimum on the toolbox's examples
-    (``tests/test_dlmpc.py``). ``solve(x0, warm_start=True)`` starts from the
+    (``tests/mpc/test_dlmpc.py``). ``solve(x0, warm_start=True)`` starts from the
     previous solve's ``Psi``, ``Lambda`` and ``rho``; the iterations run on
     ``x0 / s`` (and bounds ``/ s``, ``s`` the root mean square of ``||x0|L_i||``
     over the agent rows), which leaves the maps unchanged and keeps the cost's

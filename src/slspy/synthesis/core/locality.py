@@ -16,7 +16,7 @@ Two conventions of the literature are one computation here:
   (:func:`locality_support`) on the graph ``|A| + I`` (``self_loops=True``), which is
   also the toolbox's support at every ``tau >= d - 1`` with ``comm_speed = 1`` and
   ``act_delay = 0`` (the information pattern has then covered ``L``);
-  ``tests/test_achievability_kernel.py`` checks that the two agree.
+  ``tests/synthesis/core/test_achievability_kernel.py`` checks that the two agree.
 
 Both go through :func:`boolean_power` / :func:`boolean_hops` (the one boolean matrix
 power: repeated products that stop at a fixed point, or repeated squaring) and

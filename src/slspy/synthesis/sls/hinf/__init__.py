@@ -18,7 +18,7 @@ module                  concern
                         imported here: it builds SLS problems itself)
 ======================  =========================================================================
 
-The import order is one way, top to bottom of this table (``tests/test_hinf_package.py``).
+The import order is one way, top to bottom of this table (``tests/synthesis/hinf/test_hinf_package.py``).
 """
 
 from slspy.synthesis.sls.hinf.certificate import toeplitz_dual_bound

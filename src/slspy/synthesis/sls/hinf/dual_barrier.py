@@ -75,7 +75,7 @@ class HInfDualBarrierPath(SolvePath):
     family = "direct"
     #: before the conic paths whenever it accepts: it was faster than the plain LMI (whose fitted model ignores
     #: the LMI's Gram matrix) and the certified SCS path (thousands of iterations) on every problem of
-    #: benchmarks/hinf.py and tests/test_hinf_exact.py; after the primal-dual path, which shares its dual
+    #: benchmarks/hinf.py and tests/synthesis/hinf/test_hinf_exact.py; after the primal-dual path, which shares its dual
     rank = -20
 
     #: seconds per 1e9 multiply-adds, and Newton steps (benchmarks/hinf.py, 2 shared cores)
