@@ -427,5 +427,5 @@ def test_the_innovation_recursion_stays_below_systems_and_synthesis():
 
 
 def test_layers_above_use_the_fir_layer():
-    for rel in ("systems/fir.py", "controllers/sls.py", "controllers/iop.py", "analysis.py"):
+    for rel in ("systems/fir.py", "controllers/sls.py", "controllers/iop.py", "analysis/norms.py"):
         assert "slspy.fir" in _imported_modules(SRC / rel), rel
