@@ -32,37 +32,6 @@ _NO_NEIGHBOUR: set[str] = set()
 # functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
 # set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
 _PENDING = {
-    # moved or added while the docs were written (merged after them)
-    "slspy.analysis.deadbeat_index",
-    "slspy.analysis.uncontrollable_modes",
-    "slspy.mpc.DisturbanceSet",
-    # slspy.fir (fir.py)
-    "slspy.fir.fir_array",
-    "slspy.fir.SparseFIRMap",
-    "slspy.fir.as_fir",
-    "slspy.fir.fir_product",
-    "slspy.fir.stack_taps",
-    "slspy.fir.markov_parameters",
-    "slspy.fir.fir_h2_norm",
-    "slspy.fir.fir_hinf_norm",
-    "slspy.fir.fir_l1_norm",
-    # slspy.mpc
-    "slspy.mpc.SLSMPC",
-    "slspy.mpc.MPCResult",
-    "slspy.mpc.MPCController",
-    "slspy.mpc.LinearConstraint",
-    "slspy.mpc.PolytopicDisturbance",
-    "slspy.mpc.LocallyBoundedDisturbance",
-    "slspy.mpc.EllipsoidalDisturbance",
-    "slspy.mpc.locality_masks",
-    "slspy.mpc.TerminalSet",
-    # slspy.persistence
-    "slspy.persistence.npz_path",
-    "slspy.persistence.load",
-    "slspy.persistence.file_info",
-    "slspy.persistence.write_file",
-    "slspy.persistence.read_file",
-    "slspy.persistence.register_object",
     # slspy.sls: paths, robustness, diagnostics, H-infinity and the toolbox workflows
     "slspy.sls.locality_patterns",
     "slspy.sls.fir_hinf_epigraph",

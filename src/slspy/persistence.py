@@ -93,6 +93,11 @@ def load(path: Any) -> Any:
     The same as ``SimulationResult.load``, ``SynthesisResult.load`` or
     ``ControllerModel.load``, chosen by the file's ``kind``.
 
+    See Also
+    --------
+    file_info : what a file holds, without loading it.
+    slspy.SimulationResult.load, slspy.SynthesisResult.load, slspy.ControllerModel.load : the loaders it picks from.
+
     Examples
     --------
     >>> import os, tempfile

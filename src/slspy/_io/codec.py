@@ -185,6 +185,27 @@ def write_file(path: Any, *, kind: str, content: Any, what: str | None = None) -
     (:func:`slspy._io.files.check_output_path`) before anything is encoded; a
     value that cannot be saved raises :class:`~slspy.InvalidValueError`
     before anything is written; the write itself is atomic.
+
+    See Also
+    --------
+    read_file : reads the file back.
+    file_info : the metadata of the file, without decoding it.
+    register_object : makes another class savable inside the content.
+
+    Examples
+    --------
+    A value tree written and read back (arrays come back read-only):
+
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from slspy.persistence import read_file, write_file
+    >>> gain = np.array([[1.0, 2.0], [3.0, 4.0]])
+    >>> path = write_file(os.path.join(tempfile.mkdtemp(), "gain"), kind="doc.Gain", content={"K": gain, "note": "lqr"})
+    >>> os.path.basename(path)
+    'gain.npz'
+    >>> kind, content = read_file(path, kinds=("doc.Gain",), expected="a gain")
+    >>> kind, bool(np.array_equal(content["K"], gain)), content["note"], content["K"].flags.writeable
+    ('doc.Gain', True, 'lqr', False)
     """
     if not isinstance(kind, str) or not kind:
         raise InvalidTypeError(f"kind must be a non-empty string naming what the file holds; got {kind!r}.")
@@ -215,6 +236,21 @@ def file_info(path: Any) -> dict[str, Any]:
     """The metadata of an slspy file (format, versions, kind, declared arrays), after checking the whole file.
 
     Raises :class:`~slspy.exceptions.DataFileError` for a damaged or foreign file.
+
+    See Also
+    --------
+    read_file : decodes the content too.
+    write_file : writes the metadata it returns.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from slspy.persistence import FORMAT_NAME, file_info, write_file
+    >>> path = write_file(os.path.join(tempfile.mkdtemp(), "gain"), kind="doc.Gain", content={"K": np.eye(2)})
+    >>> info = file_info(path)
+    >>> info["kind"], info["format"] == FORMAT_NAME, [a["shape"] for a in info["arrays"].values()]
+    ('doc.Gain', True, [[2, 2]])
     """
     try:
         path = npz_path(path)
@@ -240,6 +276,24 @@ def read_file(
     names them in the error for another kind. ``legacy(path, members)``
     decodes a file without metadata (format version 0), or ``None``.
     Decoded arrays are read-only copies; sparse maps stay sparse.
+
+    See Also
+    --------
+    write_file : writes such a file.
+    load : reads any slspy result or controller by its kind.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from slspy.persistence import read_file, write_file
+    >>> gain = np.array([[1.0, 2.0], [3.0, 4.0]])
+    >>> path = write_file(os.path.join(tempfile.mkdtemp(), "gain"), kind="doc.Gain", content={"K": gain, "note": "lqr"})
+    >>> os.path.basename(path)
+    'gain.npz'
+    >>> kind, content = read_file(path, kinds=("doc.Gain",), expected="a gain")
+    >>> kind, bool(np.array_equal(content["K"], gain)), content["note"], content["K"].flags.writeable
+    ('doc.Gain', True, 'lqr', False)
     """
     if not callable(kinds) and not (isinstance(kinds, (tuple, list, set, frozenset))
                                     and all(isinstance(k, str) for k in kinds)):

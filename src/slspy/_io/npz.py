@@ -50,6 +50,17 @@ def npz_path(path: Any) -> str:
     ``run.npz`` and ``load("run")`` reads ``run.npz``. A non-path raises
     :class:`~slspy.InvalidValueError`; an empty path an
     :class:`~slspy.OutputPathError`.
+
+    See Also
+    --------
+    write_file : writes to the path it returns.
+    load : reads from it.
+
+    Examples
+    --------
+    >>> from slspy.persistence import npz_path
+    >>> npz_path("run"), npz_path("RUN.NPZ"), npz_path("results/run.v2")
+    ('run.npz', 'RUN.NPZ', 'results/run.v2.npz')
     """
     try:
         text = os.fspath(path)

@@ -64,6 +64,11 @@ def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build
     same module and name) replaces its entry; another class under a kind
     already taken raises :class:`~slspy.InvalidValueError`.
 
+    See Also
+    --------
+    write_file : writes the records of registered classes.
+    load : reads them back.
+
     Examples
     --------
     >>> import os, tempfile

@@ -217,6 +217,12 @@ def fir_hinf_norm(coefficients: Any, *, n_grid: int | None = None, rtol: float =
         A map too flat for the branch and bound (within about ``2e8`` multiply-adds) and too large for the
         pencil test: the message gives the tolerance that was certified.
 
+    See Also
+    --------
+    fir_h2_norm : the energy of the impulse response.
+    slspy.analysis.hinf_norm : the H-infinity norm of a state-space realization.
+    slspy.sls.fir_hinf_epigraph : the norm as a convex constraint in a synthesis.
+
     Examples
     --------
     >>> import numpy as np

@@ -38,6 +38,12 @@ class SparseFIRMap:
     InvalidValueError
         NaN or infinite entries.
 
+    See Also
+    --------
+    as_fir : the dense, validated form of an FIR array.
+    stack_taps : its coefficients side by side (sparsely for a SparseFIRMap).
+    fir_h2_norm, fir_hinf_norm, fir_l1_norm : norms that accept a SparseFIRMap.
+
     Examples
     --------
     >>> import numpy as np
@@ -142,6 +148,11 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
     InvalidValueError
         NaN or infinite entries.
 
+    See Also
+    --------
+    fir_array : the lenient conversion used by the FIR products (a matrix is one coefficient).
+    SparseFIRMap : the sparse form of an FIR map.
+
     Examples
     --------
     >>> import numpy as np
@@ -159,7 +170,44 @@ def as_fir(array: Any, name: str, *, min_taps: int = 1) -> np.ndarray:
 
 
 def fir_array(value: Any, name: str) -> np.ndarray:
-    """A dense ``(taps, rows, cols)`` float array of ``value``; a 2-D matrix is a single coefficient."""
+    """A dense ``(taps, rows, cols)`` float array of ``value``; a 2-D matrix is a single coefficient.
+
+    The lenient conversion of the FIR products: unlike :func:`as_fir`, a matrix is accepted (as a constant
+    map) and a :class:`SparseFIRMap` is made dense; the array is not copied when it already is a float array.
+
+    Parameters
+    ----------
+    value : array_like or SparseFIRMap
+        An FIR array ``(taps, rows, cols)`` or a matrix ``(rows, cols)``.
+    name : str
+        The name of the map in error messages.
+
+    Returns
+    -------
+    numpy.ndarray, shape ``(taps, rows, cols)``
+
+    Raises
+    ------
+    DimensionError
+        ``value`` is neither 2-D nor 3-D.
+
+    See Also
+    --------
+    as_fir : the strict, read-only boundary check.
+    fir_product : multiplies the arrays it returns.
+
+    Examples
+    --------
+    A matrix is the constant map ``M z^0``, and a sparse map its dense coefficients:
+
+    >>> import numpy as np
+    >>> from slspy.fir import SparseFIRMap, fir_array
+    >>> fir_array(np.eye(2), "M").shape
+    (1, 2, 2)
+    >>> taps = [np.eye(2), 0.5 * np.eye(2)]
+    >>> bool(np.array_equal(fir_array(SparseFIRMap(taps), "G"), np.stack(taps)))
+    True
+    """
     a = np.asarray(value, dtype=float) if isinstance(value, SparseFIRMap) else as_real_array(
         value, name, what="an FIR array (taps, rows, cols) of numbers")
     if a.ndim == 2:
@@ -203,6 +251,11 @@ def fir_product(first: Any, /, *others: Any) -> np.ndarray:
     ------
     DimensionError
         A factor is not an FIR array, or the inner dimensions do not match.
+
+    See Also
+    --------
+    markov_parameters : the FIR truncation of a state-space system, a factor to multiply.
+    stack_taps : the coefficients side by side, for one step of the convolution.
 
     Examples
     --------
@@ -252,6 +305,11 @@ def stack_taps(fir: Any, start: int = 0, stop: int | None = None, *, sparse: boo
     Returns
     -------
     numpy.ndarray or scipy.sparse.csr_array
+
+    See Also
+    --------
+    fir_product : the whole convolution of two FIR maps.
+    SparseFIRMap : stacked sparsely.
 
     Examples
     --------
@@ -315,6 +373,11 @@ def markov_parameters(A: Any, B: Any, C: Any, D: Any, taps: int) -> np.ndarray:
     ------
     DimensionError
         The matrices do not fit together.
+
+    See Also
+    --------
+    fir_product : products of the FIR maps it returns.
+    slspy.analysis.h2_norm : the infinite-horizon norm of the realization whose truncation it returns.
 
     Examples
     --------

@@ -39,6 +39,12 @@ def fir_h2_norm(coefficients: Any) -> float:
     -------
     float
 
+    See Also
+    --------
+    fir_hinf_norm : the worst-case (frequency-domain) gain instead of the energy.
+    fir_l1_norm : the peak-to-peak gain.
+    slspy.analysis.h2_norm : the H2 norm of a state-space realization.
+
     Examples
     --------
     >>> import numpy as np
@@ -98,6 +104,10 @@ def fir_l1_norm(coefficients: Any) -> float:
     -------
     float
         ``0.0`` for an empty map.
+
+    See Also
+    --------
+    fir_h2_norm, fir_hinf_norm : the other norms of an FIR map.
 
     Examples
     --------

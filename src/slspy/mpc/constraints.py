@@ -67,6 +67,11 @@ class LinearConstraint:
     K : ndarray or scipy.sparse.csr_array (read-only)
     lower, upper : ndarray (read-only), shape (r,)
 
+    See Also
+    --------
+    SLSMPC : takes them as ``state_constraints`` and ``input_constraints``.
+    PolytopicDisturbance : the same rows as a disturbance set.
+
     Examples
     --------
     >>> import numpy as np

@@ -43,6 +43,28 @@ class MPCController(ControllerModel):
     mpc : SLSMPC
     results : tuple of MPCResult
         The solved steps since the last reset, in order.
+
+    See Also
+    --------
+    SLSMPC.controller : builds one.
+    MPCResult : one entry of ``results``.
+    slspy.Simulator : runs it in closed loop.
+
+    Examples
+    --------
+    In closed loop, the input applied at each step is the first input of the problem solved from the state
+    reached:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.mpc import SLSMPC, LinearConstraint
+    >>> plant = slspy.LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]], B1=np.eye(2))
+    >>> mpc = SLSMPC(plant, horizon=10, input_constraints=[LinearConstraint([[1.0]], lower=-2, upper=2)])
+    >>> w = np.zeros((5, 2))
+    >>> w[0] = [0.5, 0.0]
+    >>> noise = slspy.noise.FixedNoise(w)
+    >>> run = slspy.Simulator(system=plant, controller=mpc.controller(), noise=noise, horizon=5).run()
+    >>> bool(np.allclose(run.u[2], mpc.solve(run.x[2]).u, atol=1e-6))
+    True
     """
 
     def __init__(self, mpc: Any) -> None:

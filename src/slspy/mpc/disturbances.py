@@ -45,6 +45,40 @@ class DisturbanceSet(abc.ABC):
     :attr:`stacked_bound` (defaults: the set has no such structure), which the engines use to pick an exact
     faster form. :attr:`second_order_cone` says whether the conic tightening has second-order cones. Bad
     sets (non-finite data, wrong shapes, an empty polytope) are refused at construction with typed errors.
+
+    See Also
+    --------
+    PolytopicDisturbance, LocallyBoundedDisturbance, EllipsoidalDisturbance : the built-in sets.
+    SLSMPC : takes a set as its ``disturbance``.
+
+    Examples
+    --------
+    A per-step 2-norm ball, written as a subclass; its support function agrees with the same ball as a
+    built-in ellipsoid, and with the points of the set its projection finds:
+
+    >>> import numpy as np
+    >>> from slspy.mpc import DisturbanceSet, EllipsoidalDisturbance
+    >>> class Ball(DisturbanceSet):
+    ...     # per-step disturbances with ||w(t)||_2 <= radius
+    ...     def __init__(self, radius, n):
+    ...         self.radius, self.n = float(radius), int(n)
+    ...     @property
+    ...     def n_states(self):
+    ...         return self.n
+    ...     def support(self, H):
+    ...         return self.radius * np.linalg.norm(np.atleast_2d(H), axis=1)
+    ...     def project(self, w):
+    ...         w = np.asarray(w, dtype=float)
+    ...         norms = np.linalg.norm(w, axis=-1, keepdims=True)
+    ...         return w * np.minimum(1.0, self.radius / np.maximum(norms, 1e-300))
+    ...     def conic_tightening(self, builder, cons, H, blocks):
+    ...         return builder.ellipsoid_tightening(H, blocks, self.radius * np.eye(self.n))
+    >>> W, H = Ball(0.1, 3), np.array([[1.0, -2.0, 2.0], [0.0, 1.0, 0.0]])
+    >>> bool(np.allclose(W.support(H), EllipsoidalDisturbance(0.1, n_states=3).support(H)))
+    True
+    >>> far = W.project(10.0 * H)  # the points of W furthest along each row
+    >>> bool(np.allclose(np.sum(H * far, axis=1), W.support(H)))
+    True
     """
 
     #: the conic tightening has second-order cones (cvxpy's parametrized data then grow with the network)
@@ -127,6 +161,11 @@ class PolytopicDisturbance(DisturbanceSet):
     G : array_like or scipy.sparse, shape (q, n_states)
     lower, upper : float, array_like of length q, or None
         As in :class:`LinearConstraint`; infinite entries drop that side of the row.
+
+    See Also
+    --------
+    DisturbanceSet : the interface it implements.
+    LinearConstraint : the same two-sided rows, for states and inputs.
 
     Notes
     -----
@@ -284,6 +323,11 @@ class LocallyBoundedDisturbance(DisturbanceSet):
     sigma : float
         The bound (finite, ``>= 0``).
 
+    See Also
+    --------
+    DisturbanceSet : the interface it implements.
+    EllipsoidalDisturbance : a bound on each step instead of the stacked sequence.
+
     Examples
     --------
     >>> from slspy.mpc import LocallyBoundedDisturbance
@@ -349,6 +393,11 @@ class EllipsoidalDisturbance(DisturbanceSet):
         A scalar ``s`` with ``n_states=n`` gives ``E = s I``.
     n_states : int, optional
         Only with a scalar ``E``.
+
+    See Also
+    --------
+    DisturbanceSet : the interface it implements.
+    LocallyBoundedDisturbance : a 2-norm bound on the stacked sequence instead of each step.
 
     Examples
     --------

@@ -41,6 +41,11 @@ def locality_masks(A: sp.csr_array, B2: sp.csr_array, locality: int | None) -> t
     in the support, which changes nothing when ``A`` has a non-zero diagonal)
     and ``mask_u = |B2|' mask_x``. ``locality=None`` gives full supports.
 
+    See Also
+    --------
+    slspy.sls.locality_patterns : the same kernel for SLS synthesis.
+    SLSMPC : localizes DLMPC with these masks.
+
     Examples
     --------
     >>> import numpy as np

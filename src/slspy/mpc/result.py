@@ -51,6 +51,28 @@ class MPCResult:
         Seconds of ``solve_time`` spent on one-off start-up work (robust DLMPC's
         cold-start disturbance responses, built once per controller; 0 on later
         steps; ``None`` for the other paths).
+
+    See Also
+    --------
+    SLSMPC.solve : returns one.
+    MPCController : keeps one per closed-loop step.
+
+    Examples
+    --------
+    The predicted trajectory starts at the measured state, follows the plant's dynamics and keeps the input
+    bounds:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.mpc import SLSMPC, LinearConstraint
+    >>> plant = slspy.LTISystem(A=[[1.0, 0.1], [0.0, 1.0]], B2=[[0.0], [0.1]])
+    >>> mpc = SLSMPC(plant, horizon=10, input_constraints=[LinearConstraint([[1.0]], lower=-2, upper=2)])
+    >>> res = mpc.solve([0.5, 0.0])
+    >>> bool(np.allclose(res.x_pred[0], [0.5, 0.0]) and np.allclose(res.u_pred[0], res.u))
+    True
+    >>> bool(np.allclose(res.x_pred[1:], res.x_pred[:-1] @ plant.A.T + res.u_pred @ plant.B2.T, atol=1e-6))
+    True
+    >>> bool(np.abs(res.u_pred).max() <= 2 + 1e-6)
+    True
     """
 
     u: np.ndarray

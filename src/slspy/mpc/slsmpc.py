@@ -161,6 +161,14 @@ class SLSMPC:
         Weight ``c`` of the terminal cost ``c * gauge(x(T-1))`` (the set's gauge
         ``max(0, max_i F_i x / f_i)``); needs ``terminal_set`` with every ``f_i > 0``.
 
+    See Also
+    --------
+    LinearConstraint : the state and input constraints.
+    DisturbanceSet : the disturbances of robust SLS-MPC.
+    TerminalSet : a terminal constraint.
+    MPCResult : what ``solve`` returns.
+    MPCController : the receding-horizon controller of ``controller()``.
+
     Examples
     --------
     >>> import numpy as np, slspy

@@ -155,6 +155,22 @@ class TerminalSet:
     disturbance : PolytopicDisturbance, LocallyBoundedDisturbance or None
     steps : int
         Steps ``k`` of the construction until the rows were implied (``k*`` of Gilbert & Tan).
+
+    See Also
+    --------
+    SLSMPC : uses a terminal set as its terminal constraint.
+    LinearConstraint : the constraints it is built inside.
+
+    Examples
+    --------
+    For ``x+ = 0.5 x`` (``K = 0``) inside ``|x| <= 1`` the maximal invariant set is the constraint itself:
+
+    >>> import numpy as np
+    >>> from slspy.mpc import LinearConstraint, TerminalSet
+    >>> box = LinearConstraint([[1.0]], lower=-1, upper=1)
+    >>> X = TerminalSet.maximal([[0.5]], [[1.0]], [[0.0]], state_constraints=box)
+    >>> sorted((X.f / np.abs(X.F[:, 0])).tolist())
+    [1.0, 1.0]
     """
 
     F: np.ndarray

@@ -60,6 +60,24 @@ def uncontrollable_modes(A: Any, B: Any) -> list[tuple[complex, np.ndarray]]:
     The controllable subspace comes from :func:`_staircase`; ``A`` restricted
     to its orthogonal complement carries the uncontrollable modes. Zero
     (nilpotent) modes are harmless for FIR synthesis and left out.
+
+    See Also
+    --------
+    deadbeat_index : how many steps drive every state to zero.
+    slspy.sls.locality_feasibility : explains an infeasible SLS problem with these modes.
+
+    Examples
+    --------
+    ``B`` reaches only the first state: the mode ``2`` of the second is uncontrollable (and only the second
+    state carries it); a ``B`` that reaches both leaves none:
+
+    >>> import numpy as np
+    >>> from slspy.analysis import uncontrollable_modes
+    >>> A = np.diag([0.5, 2.0])
+    >>> [(mode, weight.round(12).tolist()) for mode, weight in uncontrollable_modes(A, [[1.0], [0.0]])]
+    [((2+0j), [0.0, 1.0])]
+    >>> uncontrollable_modes(A, [[1.0], [1.0]])
+    []
     """
     A, B = _dense(A), _dense(B)
     n = A.shape[0]
@@ -86,6 +104,26 @@ def deadbeat_index(A: Any, B: Any, *, limit: int, start: int = 0) -> int | None:
     ``k`` steps suffice iff ``range(A^k)`` lies in ``range([B, AB, ..., A^(k-1) B])``
     (the first ``k`` staircase blocks); the property is monotone in ``k``, so
     the smallest ``k`` is found by bisection.
+
+    See Also
+    --------
+    uncontrollable_modes : the modes that no input reaches (a deadbeat index may then not exist).
+    slspy.sls.smallest_feasible_locality : the SLS diagnostics built on it.
+
+    Examples
+    --------
+    A triple integrator driven at its end needs three steps, as the ranks of its controllability (Krylov)
+    matrices tell:
+
+    >>> import numpy as np
+    >>> from slspy.analysis import deadbeat_index
+    >>> A, B = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]]), np.array([[0.0], [0.0], [1.0]])
+    >>> def rank(k):  # of the Krylov matrix [B, AB, ..., A^(k-1) B]
+    ...     return int(np.linalg.matrix_rank(np.hstack([np.linalg.matrix_power(A, j) @ B for j in range(k)])))
+    >>> [rank(k) for k in (1, 2, 3)], deadbeat_index(A, B, limit=10)
+    ([1, 2, 3], 3)
+    >>> deadbeat_index(A, B, limit=2) is None
+    True
     """
     A, B = _dense(A), _dense(B)
     n = A.shape[0]
