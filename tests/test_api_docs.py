@@ -27,57 +27,9 @@ _spec.loader.exec_module(_api)
 # Exported objects with no neighbour worth a See Also (the rule's exception): none so far.
 _NO_NEIGHBOUR: set[str] = set()
 
-# Not yet covered: objects in modules other engineers are moving or editing today (slspy.mpc, the
-# H-infinity modules, sls diagnostics/feasibility, persistence, fir.py, the sls workflow toolbox), and the
-# functions of synthesis/sls/constraints.py (only its class docstrings were open today). The lead clears this
-# set once those moves are merged; test_pending_names_are_still_pending fails when an entry is no longer needed.
-_PENDING = {
-    # slspy.sls: paths, robustness, diagnostics, H-infinity and the toolbox workflows
-    "slspy.sls.locality_patterns",
-    "slspy.sls.fir_hinf_epigraph",
-    "slspy.sls.Bound",
-    "slspy.sls.NormBound",
-    "slspy.sls.ApproximateAchievability",
-    "slspy.sls.RiccatiPath",
-    "slspy.sls.ColumnsPath",
-    "slspy.sls.ConicColumnsPath",
-    "slspy.sls.smallest_feasible_locality",
-    "slspy.sls.locality_feasibility",
-    "slspy.sls.LocalityFeasibility",
-    "slspy.sls.LocalityFailure",
-    "slspy.sls.ImplementationStatistics",
-    "slspy.sls.implementation_residual",
-    "slspy.sls.internal_stability_matrix",
-    "slspy.sls.internal_stability_radius",
-    "slspy.sls.implemented_closed_loop",
-    "slspy.sls.implementation_statistics",
-    "slspy.sls.ControllerEquationError",
-    "slspy.sls.controller_equation_error",
-    "slspy.sls.refine_controller",
-    "slspy.sls.robustness_matrix",
-    "slspy.sls.scaled_bound",
-    "slspy.sls.d_step",
-    "slspy.sls.ScaledRobustnessBound",
-    "slspy.sls.PhiStep",
-    "slspy.sls.phi_step",
-    "slspy.sls.DPhiResult",
-    "slspy.sls.dphi_iteration",
-    "slspy.sls.select_actuators",
-    "slspy.sls.RFDStep",
-    "slspy.sls.RFDResult",
-    "slspy.sls.rfd_actuator_selection",
-    "slspy.sls.TwoBlendResult",
-    "slspy.sls.TwoBlendSimulation",
-    "slspy.sls.blend_covariance",
-    "slspy.sls.simulate_two_blend",
-    "slspy.sls.two_blend_sls",
-    "slspy.sls.IIRColumn",
-    "slspy.sls.LocalizedIIRResult",
-    "slspy.sls.column_iir_lqr",
-    "slspy.sls.localized_iir_h2",
-    "slspy.sls.HInfBracket",
-    "slspy.sls.hinf_bracket",
-}
+# Exported objects still without Examples or See Also: none (every exported object is covered). An entry here
+# skips the object; test_pending_names_are_still_pending fails when an entry is no longer needed.
+_PENDING: set[str] = set()
 
 _SECTION = re.compile(r"^(?P<name>[A-Z][A-Za-z ]+)\n-{3,}$", re.MULTILINE)
 _ENTRIES = re.compile(r"^(?P<names>[A-Za-z_~`:.][^\n:]*?)(?:\s+:\s.*)?$")

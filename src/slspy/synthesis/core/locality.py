@@ -205,6 +205,11 @@ def locality_patterns(
     Returned as two lists of sparse boolean matrices (index 0 is ``tau = 1``);
     equal supports are the same object.
 
+    See Also
+    --------
+    Locality : the constraint built on these supports.
+    slspy.mpc.locality_masks : the d-hop supports of DLMPC, from the same kernel.
+
     Examples
     --------
     >>> import numpy as np

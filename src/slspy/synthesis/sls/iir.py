@@ -109,6 +109,27 @@ class IIRColumn:
     free_inputs : int
         The number of input directions left after the leakage is cancelled (``0``: the column's response is
         fixed by locality alone).
+
+    See Also
+    --------
+    column_iir_lqr : returns one.
+    LocalizedIIRResult : holds one per state.
+
+    Examples
+    --------
+    The column's cost is that of the gain run on the patch (a simulation of ``x_S`` from ``e_0``):
+
+    >>> import numpy as np
+    >>> from slspy.sls import column_iir_lqr
+    >>> A = np.array([[0.5, 1.0, 0.0], [1.0, 0.5, 1.0], [0.0, 1.0, 0.5]])
+    >>> col = column_iir_lqr(A, np.eye(3), Q_sqrt=np.eye(3), R_sqrt=np.eye(3), states=[0, 1], inputs=[0, 1], index=0)
+    >>> x, cost = np.array([1.0, 0.0]), 0.0  # x_S(1) = e_0, simulated with u_U = G x_S on the patch
+    >>> for _ in range(400):
+    ...     u = col.gain @ x
+    ...     cost += x @ x + u @ u
+    ...     x = A[:2, :2] @ x + u
+    >>> bool(np.isclose(cost, col.cost, rtol=1e-8))
+    True
     """
 
     index: int
@@ -165,6 +186,23 @@ class LocalizedIIRResult:
         One per state.
     d : int
         The locality radius used.
+
+    See Also
+    --------
+    localized_iir_h2 : returns one.
+    IIRColumn : one column.
+
+    Examples
+    --------
+    A patch covering the network gives the centralized LQR, whose cost is ``trace(P)`` of the Riccati solution:
+
+    >>> import numpy as np, scipy.linalg as la
+    >>> from slspy.sls import localized_iir_h2
+    >>> A = np.diag([0.5] * 4) + np.diag([1.0] * 3, 1) + np.diag([1.0] * 3, -1)
+    >>> res = localized_iir_h2(A, np.eye(4), d=4)  # a patch as large as the network: no locality
+    >>> P = la.solve_discrete_are(A, np.eye(4), np.eye(4), np.eye(4))
+    >>> bool(np.isclose(res.cost, np.trace(P), rtol=1e-8)), len(res.columns)
+    (True, 4)
     """
 
     cost: float
@@ -263,6 +301,11 @@ def column_iir_lqr(
     InvalidValueError
         For bad indices or a singular input weight on the free inputs.
 
+    See Also
+    --------
+    IIRColumn : the result.
+    localized_iir_h2 : every column of a network.
+
     Examples
     --------
     >>> import numpy as np
@@ -311,6 +354,12 @@ def localized_iir_h2(A: Any, B2: Any, *, Q_sqrt: Any = None, R_sqrt: Any = None,
         When some column has no stable response on its patch (the message names the column and why).
     DimensionError, InvalidTypeError, InvalidValueError
         For malformed input.
+
+    See Also
+    --------
+    LocalizedIIRResult : the result.
+    column_iir_lqr : one column.
+    Locality : the FIR counterpart of its locality.
 
     Examples
     --------

@@ -112,6 +112,11 @@ def implementation_residual(system: Any, phi_x: Any, phi_u: Any, *, rounding: bo
     numpy.ndarray, shape ``(T+1, n, n)``
         ``delta[0] = 0`` (the equation ``Phi_x[1] = I`` holds) and ``delta[k]`` for ``k = 1..T``.
 
+    See Also
+    --------
+    internal_stability_radius : whether the residual keeps the loop stable.
+    implemented_closed_loop : the loop it produces.
+
     Examples
     --------
     >>> import numpy as np
@@ -155,6 +160,11 @@ def internal_stability_matrix(delta: Any) -> np.ndarray:
     -------
     numpy.ndarray, shape ``(n T, n T)``
 
+    See Also
+    --------
+    internal_stability_radius : its spectral radius.
+    implementation_residual : the residual it is built from.
+
     Examples
     --------
     >>> import numpy as np
@@ -192,6 +202,11 @@ def internal_stability_radius(system: Any, phi_x: Any, phi_u: Any, *, rounding: 
     Returns
     -------
     float
+
+    See Also
+    --------
+    internal_stability_matrix : the matrix whose spectral radius it is.
+    ApproximateAchievability : designs with a residual to check.
 
     Notes
     -----
@@ -242,6 +257,11 @@ def implemented_closed_loop(system: Any, phi_x: Any, phi_u: Any, *, steps: int =
     x_map, u_map : numpy.ndarray
         Shapes ``(steps+1, n, n_w)`` and ``(steps+1, m, n_w)``; entry ``[t]`` is the
         state and input at time ``t`` for a unit impulse ``w[0]`` in each channel.
+
+    See Also
+    --------
+    implementation_residual : the residual that makes it differ from the designed maps.
+    implementation_statistics : its cost and norms.
 
     Examples
     --------
@@ -302,6 +322,22 @@ class ImplementationStatistics:
     tail_fraction : float
         Share of ``h2_cost`` contributed by the last tenth of the simulated steps
         (small when the simulation has converged).
+
+    See Also
+    --------
+    implementation_statistics : returns one.
+    internal_stability_radius : its first number.
+
+    Examples
+    --------
+    A deadbeat design implemented exactly, with its cost in closed form:
+
+    >>> from slspy import LTISystem
+    >>> from slspy.sls import implementation_statistics
+    >>> plant = LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0], [0.0]], D12=[[0.0], [1.0]])
+    >>> stats = implementation_statistics(plant, [[[0.0]], [[1.0]]], [[[0.0]], [[-0.5]]])
+    >>> stats.h2_cost == 1.0 + 0.5 ** 2, stats.stability_radius  # deadbeat: x(1) = w(0), u(1) = -0.5 w(0)
+    (True, 0.0)
     """
 
     stability_radius: float
@@ -349,6 +385,11 @@ def implementation_statistics(
     StabilityWarning
         When the stability radius is at least one: the simulated cost then
         grows with ``steps`` and is not the cost of a stable loop.
+
+    See Also
+    --------
+    ImplementationStatistics : the result.
+    implemented_closed_loop : the simulated loop.
 
     Examples
     --------

@@ -56,6 +56,11 @@ def fir_hinf_epigraph(
     ``rows x cols``, as returned by
     :func:`~slspy.synthesis.sls.objectives.closed_loop_map`).
 
+    See Also
+    --------
+    HInf : the objective built on it.
+    slspy.fir.fir_hinf_norm : the same norm of a fixed map.
+
     Notes
     -----
     Let ``s = min(rows, cols)`` and, if ``cols > rows``, work with the
@@ -101,6 +106,22 @@ def fir_hinf_epigraph(
     Clarabel's default static regularization can fail on the LMI's KKT system
     (``NumericalError``): pass
     ``solver_options={"static_regularization_constant": 1e-7}`` or use SCS.
+
+    Examples
+    --------
+    Minimizing ``gamma`` over the LMI of a fixed map gives its H-infinity norm:
+
+    >>> import cvxpy as cp
+    >>> import numpy as np, scipy.sparse as sp, slspy
+    >>> from slspy.fir import fir_hinf_norm
+    >>> from slspy.sls import SLSVariables, fir_hinf_epigraph
+    >>> full = np.ones((3, 2, 2), dtype=bool)
+    >>> phi = SLSVariables(slspy.systems.chain(2), 2, {"x": full, "u": full})
+    >>> G = np.array([[[1.0, 0.0]], [[0.5, -0.5]], [[0.0, 0.25]]])  # a fixed map: vec(G) = 0 v + c
+    >>> gamma, constraints = fir_hinf_epigraph(phi, sp.csr_array((G.size, phi.n_variables)), G.ravel(), (1, 2))
+    >>> _ = cp.Problem(cp.Minimize(gamma), constraints).solve()
+    >>> bool(np.isclose(gamma.value, fir_hinf_norm(G), rtol=1e-5))
+    True
     """
     import cvxpy as cp
 

@@ -78,7 +78,26 @@ class _ColumnPath(SolvePath):
 
 
 class RiccatiPath(_ColumnPath):
-    """No locality: every column shares one KKT matrix; one Riccati recursion solves them all."""
+    """No locality: every column shares one KKT matrix; one Riccati recursion solves them all.
+
+    See Also
+    --------
+    ColumnsPath : the path for localized maps.
+    ConicColumnsPath : the path for conic (l1) column problems.
+    SLS : ``method=`` selects a path.
+
+    Examples
+    --------
+    Without locality the shared recursion runs, and agrees with one centralized KKT solve:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, RiccatiPath
+    >>> plant = slspy.systems.chain(4)
+    >>> shared = (SLS(horizon=6, method=RiccatiPath()) + H2()).solve(plant)
+    >>> kkt = (SLS(horizon=6, method="direct-kkt") + H2()).solve(plant)  # one centralized KKT system
+    >>> shared.info["path"], bool(np.isclose(shared.objective_value, kkt.objective_value, rtol=1e-9))
+    ('direct-riccati', True)
+    """
 
     name = "direct-riccati"
     family = "direct"
@@ -122,7 +141,26 @@ class RiccatiPath(_ColumnPath):
 
 
 class ColumnsPath(_ColumnPath):
-    """One banded KKT solve per distinct column on its locality footprint (quadratic objectives)."""
+    """One banded KKT solve per distinct column on its locality footprint (quadratic objectives).
+
+    See Also
+    --------
+    RiccatiPath : the shared recursion without locality.
+    ConicColumnsPath : the same decomposition for conic column problems.
+    Locality : the footprints of the columns.
+
+    Examples
+    --------
+    With locality each column is solved on its footprint; the centralized KKT solve agrees:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, ColumnsPath, Locality
+    >>> plant = slspy.systems.chain(4)
+    >>> local = (SLS(horizon=6, method=ColumnsPath()) + H2() + Locality(d=2)).solve(plant)
+    >>> kkt = (SLS(horizon=6, method="direct-kkt") + H2() + Locality(d=2)).solve(plant)
+    >>> local.info["path"], bool(np.isclose(local.objective_value, kkt.objective_value, rtol=1e-9))
+    ('direct-columns', True)
+    """
 
     name = "direct-columns"
     family = "direct"
@@ -174,7 +212,27 @@ class ColumnsPath(_ColumnPath):
 
 
 class ConicColumnsPath(_ColumnPath):
-    """One small cvxpy problem per distinct column (element-wise l1 terms, localized)."""
+    """One small cvxpy problem per distinct column (element-wise l1 terms, localized).
+
+    See Also
+    --------
+    ColumnsPath : the direct path for quadratic column problems.
+    ElementwiseL1 : the term that makes the columns conic.
+
+    Examples
+    --------
+    An element-wise l1 term makes each column a small conic problem; one cvxpy problem over all columns agrees:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, ConicColumnsPath, ElementwiseL1, Locality
+    >>> from slspy.synthesis.core.paths import CvxpyPath
+    >>> plant = slspy.systems.chain(4)
+    >>> def design(path):
+    ...     return (SLS(horizon=6, method=path) + H2() + ElementwiseL1(weight=0.1) + Locality(d=2)).solve(plant)
+    >>> by_columns, whole = design(ConicColumnsPath()), design(CvxpyPath())  # whole: one cvxpy problem
+    >>> by_columns.info["path"], bool(np.isclose(by_columns.objective_value, whole.objective_value, rtol=1e-5))
+    ('cvxpy-columns', True)
+    """
 
     name = "cvxpy-columns"
     family = "cvxpy"

@@ -72,6 +72,24 @@ class ControllerEquationError(SLSObjective):
         The closed-loop maps to reproduce (``phi_x[0] = phi_u[0] = 0``).
     weight : float, default 1
         :math:`\lambda \ge 0`.
+
+    See Also
+    --------
+    controller_equation_error : the same error of given maps.
+    refine_controller : the workflow built on it.
+
+    Examples
+    --------
+    Controller maps of a shorter horizon, fitted to a design; the reported error is the error of the fitted maps:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, ControllerEquationError, controller_equation_error
+    >>> plant = slspy.systems.chain(3)
+    >>> design = (SLS(horizon=4) + H2()).solve(plant)
+    >>> short = (SLS(horizon=2) + ControllerEquationError(design.phi_x, design.phi_u)).solve(plant)
+    >>> error = controller_equation_error(plant, design.phi_x, design.phi_u, short.phi_x, short.phi_u)
+    >>> bool(np.isclose(short.info["equation_error"], error, rtol=1e-4)), bool(error > 0)
+    (True, True)
     """
 
     parametrization = "sls"
@@ -167,6 +185,11 @@ def controller_equation_error(system: Any, phi_x: Any, phi_u: Any, controller_x:
     float
         Zero exactly when the implemented controller reproduces ``(R, M)``.
 
+    See Also
+    --------
+    ControllerEquationError : the same error as a synthesis module.
+    refine_controller : minimizes it.
+
     Examples
     --------
     >>> import numpy as np
@@ -254,6 +277,11 @@ def refine_controller(
         ``locality`` is not a constraint module.
     DimensionError
         The maps do not fit the system.
+
+    See Also
+    --------
+    ControllerEquationError : the module it minimizes.
+    implementation_statistics : how well the refined controller does.
 
     Examples
     --------

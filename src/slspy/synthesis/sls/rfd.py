@@ -50,6 +50,10 @@ def select_actuators(system: LTISystem, kept: Iterable[int]) -> LTISystem:
     kept : iterable of int
         Distinct 0-based actuator indices, at least one.
 
+    See Also
+    --------
+    rfd_actuator_selection : chooses the actuators to keep.
+
     Examples
     --------
     >>> import slspy
@@ -82,6 +86,20 @@ class RFDStep:
     h2_after : float or None
         The squared H2 norm of the plain H2 design with only those actuators; ``None`` when it is infeasible
         (or no actuator is kept).
+
+    See Also
+    --------
+    RFDResult : holds one per weight.
+    rfd_actuator_selection : the sweep.
+
+    Examples
+    --------
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import rfd_actuator_selection
+    >>> out = rfd_actuator_selection(slspy.systems.chain(n=4), horizon=6, weights=[0.0])
+    >>> step = out.steps[0]  # no actuator penalty: every actuator in use, the same design as with all of them
+    >>> step.kept_one_based, bool(np.isclose(step.h2_after, out.h2_full, rtol=1e-6))
+    ([1, 2, 3, 4], True)
     """
 
     weight: float
@@ -118,6 +136,23 @@ class RFDResult:
         One per weight, in the order given.
     threshold : float
         The row norm above which an actuator is kept.
+
+    See Also
+    --------
+    rfd_actuator_selection : returns one.
+    RFDStep : one weight of the sweep.
+
+    Examples
+    --------
+    With no actuator penalty every actuator is kept and the full design is the plain H2 design:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, rfd_actuator_selection
+    >>> plant = slspy.systems.chain(n=4)
+    >>> out = rfd_actuator_selection(plant, horizon=6, weights=[0.0])
+    >>> plain = (SLS(horizon=6) + H2()).solve(plant)
+    >>> bool(np.isclose(out.h2_full, plain.objective_value, rtol=1e-6)), out.steps[0].kept.tolist()
+    (True, [0, 1, 2, 3])
     """
 
     h2_full: float | None
@@ -179,6 +214,12 @@ def rfd_actuator_selection(
     Returns
     -------
     RFDResult
+
+    See Also
+    --------
+    RFDResult : the result.
+    select_actuators : the plant with the kept actuators.
+    ActuatorNorm : the actuator-norm penalty of the sweep.
 
     Examples
     --------

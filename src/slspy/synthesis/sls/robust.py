@@ -51,12 +51,31 @@ class Bound(SLSConstraint):
         Broadcast to ``(T+1, rows, cols)`` (so a ``(rows, cols)`` array is the
         same for every ``tau``); ``+-inf`` means no bound. At least one is given.
 
+    See Also
+    --------
+    NormBound : a bound on a norm of the map instead of its entries.
+    Locality : structural zeros, the supports the bounds apply on.
+
     Notes
     -----
     Entries outside the map's support are structurally zero; if a bound
     excludes zero there, :class:`~slspy.InfeasibleError` is raised before
     solving. Example: ``Bound("u", upper=1, lower=-1)`` caps every gain of
     ``Phi_u``.
+
+    Examples
+    --------
+    Capping the gains of ``Phi_u`` (the unconstrained design exceeds the cap) costs H2 performance:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, Bound
+    >>> plant = slspy.systems.chain(3)
+    >>> free = (SLS(horizon=6) + H2()).solve(plant)
+    >>> capped = (SLS(horizon=6) + H2() + Bound("u", upper=0.1, lower=-0.1)).solve(plant)
+    >>> bool(np.abs(free.phi_u).max() > 0.1), bool(np.abs(capped.phi_u).max() <= 0.1 + 1e-6)
+    (True, True)
+    >>> bool(capped.objective_value >= free.objective_value)
+    True
     """
 
     parametrization = "sls"
@@ -120,6 +139,27 @@ class NormBound(SLSConstraint):
     norm at most 2 while another module is minimized. The bound applies to
     what the module composes: :class:`~slspy.synthesis.sls.objectives.H2` is
     the *squared* H2 norm. Supports the settings its module supports.
+
+    See Also
+    --------
+    Bound : element-wise bounds on one map.
+    HInf : an objective to bound.
+
+    Examples
+    --------
+    Holding the closed-loop H-infinity norm below that of the H2 design (checked on the designed maps):
+
+    >>> import numpy as np, slspy
+    >>> from slspy.fir import fir_hinf_norm
+    >>> from slspy.sls import H2, SLS, HInf, NormBound
+    >>> plant = slspy.systems.chain(3)
+    >>> def hinf(result):  # ||[C1 Phi_x + D12 Phi_u] B1||_inf with the chain's C1 = [I; 0], D12 = [0; I], B1 = I
+    ...     return fir_hinf_norm(np.concatenate([result.phi_x, result.phi_u], axis=1))
+    >>> free = (SLS(horizon=6) + H2()).solve(plant)
+    >>> gamma = 0.9 * hinf(free)
+    >>> held = (SLS(horizon=6) + H2() + NormBound(HInf(), gamma)).solve(plant)
+    >>> bool(hinf(held) <= gamma * (1 + 1e-5))
+    True
     """
 
     def __init__(self, objective: Objective, bound: float) -> None:
@@ -194,6 +234,28 @@ class ApproximateAchievability(Achievability):
         ``(T+1) n + n``; the tightest certificate, but a semidefinite
         program). ``"fro"``: the Frobenius norm of the stacked coefficients
         (the H2 norm of ``Delta``), a second-order cone; not itself a certificate.
+
+    See Also
+    --------
+    Locality : the constraint that can make the exact problem infeasible.
+    internal_stability_radius : the stability of the controller implemented from the maps.
+
+    Examples
+    --------
+    With ``d = 1`` the exact problem is infeasible; the residual the design reports is the achievability
+    residual of its maps:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, ApproximateAchievability, Locality
+    >>> plant = slspy.systems.chain(4)
+    >>> A, B2 = plant.dense("A"), plant.dense("B2")
+    >>> res = (SLS(horizon=6) + H2() + Locality(d=1) + ApproximateAchievability(penalty=10.0)).solve(plant)
+    >>> px, pu = res.phi_x, res.phi_u
+    >>> shifted = np.concatenate([px[2:], np.zeros_like(px[:1])])  # Phi_x[tau + 1], Phi_x[T + 1] = 0
+    >>> bool(np.allclose(res.info["delta"][1:], shifted - A @ px[1:] - B2 @ pu[1:], atol=1e-6))
+    True
+    >>> bool(res.info["delta_norm"] < 1)  # small gain: the realized controller is stable
+    True
     """
 
     supports_output_feedback = False

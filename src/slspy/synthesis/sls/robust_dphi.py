@@ -99,6 +99,11 @@ class ScaledRobustnessBound(SLSConstraint):
     After the solve ``result.info["robustness_matrix"]`` is ``M`` of the design and
     ``result.info["scaled_bound"]`` its bound with this ``D``.
 
+    See Also
+    --------
+    robustness_matrix : the matrix it bounds.
+    phi_step : the Phi step built on it.
+
     Examples
     --------
     >>> import slspy
@@ -180,7 +185,27 @@ def _check_system(system: Any) -> LTISystem:
 
 @dataclass(frozen=True)
 class PhiStep:
-    """One Phi step's design: the maps ``(T+1, n, n)`` / ``(T+1, m, n)``, their nominal cost and ``M``."""
+    """One Phi step's design: the maps ``(T+1, n, n)`` / ``(T+1, m, n)``, their nominal cost and ``M``.
+
+    See Also
+    --------
+    phi_step : returns one.
+    dphi_iteration : runs the steps.
+
+    Examples
+    --------
+    Without a bound the Phi step is the plain H2 design, and ``M`` is the robustness matrix of its maps:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import H2, SLS, phi_step, robustness_matrix
+    >>> plant = slspy.systems.chain(3)
+    >>> step = phi_step(plant, horizon=6, locality_d=None, norm="l1")
+    >>> nominal = (SLS(horizon=6) + H2()).solve(plant)  # no bound: the plain H2 design
+    >>> bool(np.isclose(step.nominal_cost, nominal.objective_value, rtol=1e-5)), step.status
+    (True, 'optimal')
+    >>> bool(np.allclose(step.robustness_matrix, robustness_matrix(step.phi_x, step.phi_u, Hu=plant.dense("B2"))))
+    True
+    """
 
     phi_x: np.ndarray
     phi_u: np.ndarray
@@ -243,6 +268,27 @@ def phi_step(
     ------
     InfeasibleError
         When no map meets the bound (the iteration's stopping rule).
+
+    See Also
+    --------
+    PhiStep : the result.
+    d_step : the other half of the iteration.
+    dphi_iteration : the iteration.
+
+    Examples
+    --------
+    A bound at 90% of the unconstrained design's scaled bound holds, at a nominal cost:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import phi_step, scaled_bound
+    >>> plant = slspy.systems.chain(3)
+    >>> free = phi_step(plant, horizon=6, locality_d=None, norm="l1")
+    >>> beta = 0.9 * scaled_bound(free.robustness_matrix, norm="l1")
+    >>> held = phi_step(plant, horizon=6, locality_d=None, norm="l1", bound=beta)
+    >>> bool(scaled_bound(held.robustness_matrix, norm="l1") <= beta * (1 + 1e-6))
+    True
+    >>> bool(held.nominal_cost >= free.nominal_cost)  # the bound costs nominal performance
+    True
     """
     system = _check_system(system)
     n, m = system.n_states, system.n_inputs
@@ -284,6 +330,25 @@ class DPhiResult:
         Why the iteration stopped (an infeasible Phi step, ``beta_stop`` reached).
     statuses : tuple of str
         Each Phi step's solver status.
+
+    See Also
+    --------
+    dphi_iteration : returns one.
+    PhiStep : one Phi step.
+
+    Examples
+    --------
+    The last bound is the scaled bound of the last maps under the last D step's scaling:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.sls import dphi_iteration, robustness_matrix, scaled_bound
+    >>> plant = slspy.systems.chain(n=3)
+    >>> out = dphi_iteration(plant, horizon=6, norm="l1", beta_step=0.5)
+    >>> M = robustness_matrix(out.phi_x, out.phi_u, Hu=plant.dense("B2"))
+    >>> bool(np.isclose(scaled_bound(M, out.scalings[-1], norm="l1"), out.bounds[-1], rtol=1e-6))
+    True
+    >>> len(out.bounds) == len(out.scalings) == len(out.nominal_costs)
+    True
     """
 
     norm: str
@@ -368,6 +433,11 @@ def dphi_iteration(
     Returns
     -------
     DPhiResult
+
+    See Also
+    --------
+    DPhiResult : the result.
+    phi_step, d_step : the two steps.
 
     Examples
     --------

@@ -82,6 +82,11 @@ def robustness_matrix(phi_x: Any, phi_u: Any, *, Hx: Any = None, Hu: Any) -> np.
     ndarray
         ``(n, n)``, non-negative.
 
+    See Also
+    --------
+    scaled_bound : the bound computed from it.
+    ScaledRobustnessBound : the bound as a synthesis constraint.
+
     Examples
     --------
     >>> import numpy as np
@@ -130,6 +135,11 @@ def scaled_bound(M: Any, scaling: Any = None, *, norm: str) -> float:
         The positive diagonal of ``D`` (default ones).
     norm : {"nu", "l1", "linf"}
         Largest entry, largest row sum or largest column sum.
+
+    See Also
+    --------
+    robustness_matrix : the matrix ``M``.
+    d_step : the scaling that minimizes it.
 
     Examples
     --------
@@ -232,6 +242,11 @@ def d_step(M: Any, *, norm: str) -> tuple[np.ndarray, float]:
         The diagonal of ``D`` (positive, read-only).
     bound : float
         :func:`scaled_bound` of ``M`` with that ``D``.
+
+    See Also
+    --------
+    scaled_bound : the bound it minimizes.
+    dphi_iteration : alternates it with the Phi step.
 
     Examples
     --------

@@ -121,6 +121,10 @@ def blend_covariance(noise_std: float, eta: Any) -> np.ndarray:
     -------
     ndarray, shape (2, 2)
 
+    See Also
+    --------
+    two_blend_sls : uses these moments in its objective.
+
     Examples
     --------
     >>> S = blend_covariance(0.1, (0.9, 1.0))
@@ -256,6 +260,25 @@ class TwoBlendResult:
         The solver's status.
     info : mapping
         The joint solve's ``SynthesisResult.info`` (read-only).
+
+    See Also
+    --------
+    two_blend_sls : returns one.
+    simulate_two_blend : runs the blended controller.
+
+    Examples
+    --------
+    The reported state bound is the formula above on the solved maps:
+
+    >>> import numpy as np
+    >>> from slspy import LTISystem
+    >>> from slspy.fir import fir_l1_norm
+    >>> from slspy.sls import two_blend_sls
+    >>> plant = LTISystem.from_plant(np.array([[0.9, 0.3], [0.3, 0.9]]), np.eye(2))
+    >>> blend = two_blend_sls(plant, horizon=3, eta=(0.5, 1.0), noise_std=0.5, x_max=1.5)
+    >>> bound = 0.5 * fir_l1_norm(blend.phi_x1) + 0.5 * fir_l1_norm(blend.phi_x2)  # B1 = I
+    >>> bool(np.isclose(blend.x_bound, bound, rtol=1e-6)), bool(blend.x_bound <= 1.5 + 1e-6)
+    (True, True)
     """
 
     phi_x1: np.ndarray
@@ -346,6 +369,12 @@ def two_blend_sls(
     InfeasibleError
         The saturation limits cannot be met (for example ``x_max < eta_2``, as ``Phi_x[1] = I``).
 
+    See Also
+    --------
+    TwoBlendResult : the result.
+    blend_covariance : the moments of its objective.
+    simulate_two_blend : runs the design.
+
     Examples
     --------
     >>> import numpy as np
@@ -416,6 +445,28 @@ class TwoBlendSimulation:
         The controller's predictions ``x_hat[t]``.
     w_hat : ndarray
         The disturbance estimates ``w_hat[t] = x[t] - x_hat[t]``.
+
+    See Also
+    --------
+    simulate_two_blend : returns one.
+    TwoBlendResult : the design simulated.
+
+    Examples
+    --------
+    The run follows the plant, and the estimates are what the controller saw:
+
+    >>> import numpy as np
+    >>> from slspy import LTISystem
+    >>> from slspy.sls import simulate_two_blend, two_blend_sls
+    >>> A = np.array([[0.9, 0.3], [0.3, 0.9]])
+    >>> plant = LTISystem.from_plant(A, np.eye(2))
+    >>> blend = two_blend_sls(plant, horizon=3, eta=(0.5, 1.0), noise_std=0.5)
+    >>> w = np.random.default_rng(0).uniform(-1, 1, (6, 2))
+    >>> run = simulate_two_blend(plant, blend, w)
+    >>> bool(np.allclose(run.x[1:], run.x[:-1] @ A.T + run.u[:-1] + w))  # x[t+1] = A x[t] + u[t] + w[t]
+    True
+    >>> bool(np.allclose(run.w_hat, run.x - run.x_hat))
+    True
     """
 
     x: np.ndarray
@@ -494,6 +545,11 @@ def simulate_two_blend(
         ``system`` or ``design`` of the wrong type.
     DimensionError
         The disturbance or the design does not fit the plant.
+
+    See Also
+    --------
+    TwoBlendSimulation : the result.
+    two_blend_sls : the design to simulate.
 
     Examples
     --------

@@ -218,6 +218,12 @@ def locality_feasibility(
         column or row; the error's ``failure`` attribute holds the
         :class:`LocalityFailure` at the largest ``d`` tested.
 
+    See Also
+    --------
+    LocalityFeasibility : the result.
+    smallest_feasible_locality : only the radius.
+    slspy.analysis.uncontrollable_modes : a cause no locality removes.
+
     Examples
     --------
     >>> import slspy
@@ -310,6 +316,11 @@ def smallest_feasible_locality(
     A shortcut for ``locality_feasibility(...).d``; see
     :func:`locality_feasibility` for the method, the parameters and the
     :class:`~slspy.InfeasibleError` raised when no ``d <= d_max`` works.
+
+    See Also
+    --------
+    locality_feasibility : the same search, with the reason ``d - 1`` fails.
+    Locality : the constraint searched over.
 
     Examples
     --------

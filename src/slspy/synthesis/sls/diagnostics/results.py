@@ -38,6 +38,23 @@ class LocalityFailure:
         That equation in words, e.g. ``"Phi_x[3] = A Phi_x[2] + B2 Phi_u[2] at node 4"``.
     output_feedback : bool
         Whether these are the output-feedback equations.
+
+    See Also
+    --------
+    LocalityFeasibility : holds one.
+    locality_feasibility : the search.
+
+    Examples
+    --------
+    Why ``d = 2`` fails for the chain:
+
+    >>> import slspy
+    >>> from slspy.sls import locality_feasibility
+    >>> failure = locality_feasibility(slspy.systems.chain(10), horizon=10, comm_speed=2, act_delay=1).failing_below
+    >>> failure.d, failure.side, failure.output_feedback
+    (2, 'column', False)
+    >>> failure.equation.startswith("Phi_x[")
+    True
     """
 
     d: int
@@ -88,6 +105,29 @@ class LocalityFeasibility:
         increasing scan (output feedback, or supports not nested in ``d``).
     output_feedback : bool
         Whether the output-feedback equations were tested.
+
+    See Also
+    --------
+    locality_feasibility : returns one.
+    LocalityFailure : why ``d - 1`` fails.
+
+    Examples
+    --------
+    The radius found is the smallest for which the synthesis itself solves:
+
+    >>> import slspy
+    >>> from slspy.exceptions import InfeasibleError
+    >>> from slspy.sls import H2, SLS, Locality, locality_feasibility
+    >>> plant = slspy.systems.chain(6)
+    >>> result = locality_feasibility(plant, horizon=6, comm_speed=2, act_delay=1)
+    >>> def solves(d):
+    ...     try:
+    ...         (SLS(horizon=6) + H2() + Locality(d=d, comm_speed=2, act_delay=1)).solve(plant)
+    ...     except InfeasibleError:
+    ...         return False
+    ...     return True
+    >>> result.d, solves(result.d), solves(result.d - 1)
+    (3, True, False)
     """
 
     d: int

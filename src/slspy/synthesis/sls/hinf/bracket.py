@@ -74,6 +74,23 @@ class HInfBracket:
         Wall time.
     history : tuple of (float, float)
         ``(lower, upper)`` after each iteration.
+
+    See Also
+    --------
+    hinf_bracket : returns one.
+    HInf : the objective whose optimum it brackets.
+
+    Examples
+    --------
+    The upper bound is the exact norm of the returned (localized) maps:
+
+    >>> import numpy as np, slspy
+    >>> from slspy.fir import fir_hinf_norm
+    >>> from slspy.sls import Locality, hinf_bracket
+    >>> b = hinf_bracket(slspy.systems.chain(n=4), horizon=4, locality=Locality(d=3, comm_speed=2, act_delay=1))
+    >>> closed_loop = np.concatenate([b.maps["x"], b.maps["u"]], axis=1)  # the chain's C1 = [I; 0], D12 = [0; I]
+    >>> b.status, bool(np.isclose(b.upper, fir_hinf_norm(closed_loop), rtol=1e-8)), b.lower <= b.upper
+    ('bracketed', True, True)
     """
 
     status: str
@@ -282,6 +299,12 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
         The equations have no solution.
     SolverError
         Clarabel did not solve the first relaxation.
+
+    See Also
+    --------
+    HInfBracket : the result.
+    HInf : the objective bracketed.
+    slspy.fir.fir_hinf_norm : the exact norm of its upper bound.
 
     Examples
     --------
