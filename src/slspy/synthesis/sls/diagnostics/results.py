@@ -50,7 +50,7 @@ class LocalityFailure:
 
     >>> import slspy
     >>> from slspy.sls import locality_feasibility
-    >>> failure = locality_feasibility(slspy.systems.chain(10), horizon=10, comm_speed=2, act_delay=1).failing_below
+    >>> failure = locality_feasibility(slspy.systems.chain(6), horizon=6, comm_speed=2, act_delay=1).failing_below
     >>> failure.d, failure.side, failure.output_feedback
     (2, 'column', False)
     >>> failure.equation.startswith("Phi_x[")

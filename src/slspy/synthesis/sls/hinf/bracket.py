@@ -87,7 +87,7 @@ class HInfBracket:
     >>> import numpy as np, slspy
     >>> from slspy.fir import fir_hinf_norm
     >>> from slspy.sls import Locality, hinf_bracket
-    >>> b = hinf_bracket(slspy.systems.chain(n=4), horizon=4, locality=Locality(d=3, comm_speed=2, act_delay=1))
+    >>> b = hinf_bracket(slspy.systems.chain(n=4), horizon=2, locality=Locality(d=3, comm_speed=2, act_delay=1))
     >>> closed_loop = np.concatenate([b.maps["x"], b.maps["u"]], axis=1)  # the chain's C1 = [I; 0], D12 = [0; I]
     >>> b.status, bool(np.isclose(b.upper, fir_hinf_norm(closed_loop), rtol=1e-8)), b.lower <= b.upper
     ('bracketed', True, True)
