@@ -1,6 +1,6 @@
 """Exact H-infinity norms against the frequency grids they replace.
 
-``slspy.analysis.hinf_norm`` (src/slspy/analysis.py) is the two-step algorithm of Boyd–Balakrishnan and
+``slspy.analysis.hinf_norm`` (src/slspy/analysis/norms.py) is the two-step algorithm of Boyd–Balakrishnan and
 Bruinsma–Steinbuch on the discrete-time symplectic pencil, certified to ``rtol = 1e-10``; the function it
 replaces evaluated ``sigma_max(C (e^{jw} I - A)^{-1} B + D)`` on 4096 equally spaced frequencies with one dense
 complex solve each. ``slspy.fir.fir_hinf_norm`` is a branch and bound on an FFT grid (with the pencil test for flat
