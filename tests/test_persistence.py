@@ -103,19 +103,12 @@ def designs():
 @pytest.fixture(scope="module")
 def sparse_design():
     """A localized design whose maps are SparseFIRMap (dense maps switched off for this small chain)."""
-    import functools
-
     from slspy.synthesis.sls import columns
 
-    mp = pytest.MonkeyPatch()
-    # the column solver's tunables travel in a ColumnOptions: the path's call gets one without dense maps
+    # the column solver's tunables travel in a ColumnOptions given to SLS: no dense maps
     sparse_maps = columns.ColumnOptions(dense_maps_max_states=0)
-    mp.setattr(columns, "solve_columns", functools.partial(columns.solve_columns, options=sparse_maps))
-    try:
-        system = chain(n=12)
-        result = (SLS(horizon=8) + H2() + Locality(d=2)).solve(system)
-    finally:
-        mp.undo()
+    system = chain(n=12)
+    result = (SLS(horizon=8, column_options=sparse_maps) + H2() + Locality(d=2)).solve(system)
     assert isinstance(result.maps["x"], SparseFIRMap)
     return system, result
 

@@ -19,8 +19,10 @@ LOCALITIES = [
 ]
 
 
-def _solve(system, horizon=12, *, decomposition, method="auto", locality=None, executor="serial", extra=()):
-    s = SLS(horizon=horizon, decomposition=decomposition, method=method, executor=executor)
+def _solve(system, horizon=12, *, decomposition, method="auto", locality=None, executor="serial", extra=(),
+           column_options=None):
+    s = SLS(horizon=horizon, decomposition=decomposition, method=method, executor=executor,
+            column_options=column_options)
     s += H2()
     if locality is not None:
         s += Locality(**locality)
@@ -198,19 +200,16 @@ def test_sparse_ten_thousand_states():
     assert float(np.sum(z**2)) == pytest.approx(res.objective_value / n, rel=1e-3)
 
 
-def test_parallel_gathering_is_bit_identical(monkeypatch):
+def test_parallel_gathering_is_bit_identical():
     """Forked workers gather the local problems (large networks) with the same numbers."""
-    import functools
-
     from slspy.synthesis.sls import columns
 
     system = slspy.systems.grid_2d(6, 7)
     loc = LOCALITIES[0]
     ref = _solve(system, decomposition=True, locality=loc)
-    # the tunables travel in a ColumnOptions: the path's call gets one that gathers in workers from 0 columns on
+    # the tunables travel in a ColumnOptions given to SLS: gather in workers from 0 columns on
     parallel = columns.ColumnOptions(parallel_gather_min_columns=0)
-    monkeypatch.setattr(columns, "solve_columns", functools.partial(columns.solve_columns, options=parallel))
-    par = _solve(system, decomposition=True, locality=loc, executor=("processes", 2))
+    par = _solve(system, decomposition=True, locality=loc, executor=("processes", 2), column_options=parallel)
     assert ref.info["n_shapes"] > 1
     for name in ("x", "u"):
         assert np.array_equal(_dense(ref.maps[name]), _dense(par.maps[name]))

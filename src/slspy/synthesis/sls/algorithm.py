@@ -18,6 +18,7 @@ from slspy.synthesis.core.executors import make_executor
 from slspy.synthesis.core.modules import Constraint, sparse_support
 from slspy.synthesis.core.paths import CvxpyPath, KKTPath, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
+from slspy.synthesis.sls.columns.options import ColumnOptions
 from slspy.synthesis.sls.constraints import (
     Achievability,
     Locality,
@@ -111,6 +112,12 @@ class SLS(ModularAlgorithm):
         When even the fastest accepting path is estimated to take longer (in
         seconds), the solve is refused with :class:`~slspy.ResourceLimitError`
         before it starts; ``None`` lifts the limit.
+    column_options : ColumnOptions, optional
+        The column paths' tunables
+        (:class:`~slspy.synthesis.sls.columns.options.ColumnOptions`: when the
+        maps are sparse, when the gathering is parallel); default
+        ``ColumnOptions()``. They change how the result is stored or computed,
+        never its numbers.
 
     See Also
     --------
@@ -153,9 +160,17 @@ class SLS(ModularAlgorithm):
         progress: bool = False,
         memory_limit: float | None = None,
         time_limit: float | None = 86400.0,
+        column_options: ColumnOptions | None = None,
     ) -> None:
         super().__init__(horizon=horizon, solver=solver, solver_options=solver_options, method=method,
                          memory_limit=memory_limit, time_limit=time_limit)
+        if column_options is None:
+            column_options = ColumnOptions()
+        elif not isinstance(column_options, ColumnOptions):
+            raise InvalidValueError(
+                f"column_options must be a slspy.synthesis.sls.columns.ColumnOptions; got "
+                f"{type(column_options).__name__}. Build one with ColumnOptions(dense_maps_max_states=...).")
+        self.column_options = column_options
         if not (isinstance(decomposition, str) and decomposition == "auto") and not isinstance(decomposition, bool):
             raise InvalidValueError(f"decomposition must be 'auto', True or False; got {decomposition!r}.")
         self.decomposition = decomposition

@@ -37,15 +37,24 @@ from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls import columns
+from slspy.synthesis.sls.columns.options import ColumnOptions
 from slspy.synthesis.sls.columns.plan import ColumnPlan, plan_columns
 from slspy.synthesis.sls.twosided import NotPositiveDefinite, TwoSidedPlan, check_achievability, plan_two_sided
 
-__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "TwoSidedPath", "LocalTwoSidedPath", "column_plan"]
+__all__ = ["RiccatiPath", "ColumnsPath", "ConicColumnsPath", "TwoSidedPath", "LocalTwoSidedPath", "column_plan",
+           "column_options"]
 
 
 def column_plan(problem: SynthesisProblem) -> ColumnPlan | str:
     """The problem's :class:`~slspy.synthesis.sls.columns.plan.ColumnPlan` (or why there is none), once per solve."""
     return problem.memo("column_plan", lambda: plan_columns(problem))
+
+
+def column_options(problem: SynthesisProblem) -> ColumnOptions:
+    """The algorithm's :class:`~slspy.synthesis.sls.columns.options.ColumnOptions` (the defaults for an
+    algorithm without ``column_options``, e.g. a subclass that does not call ``SLS.__init__``)."""
+    options = getattr(problem.algorithm, "column_options", None)
+    return options if isinstance(options, ColumnOptions) else ColumnOptions()
 
 
 def _footprint(plan: ColumnPlan, n: int, m: int) -> tuple[float, float]:
@@ -70,7 +79,7 @@ class _ColumnPath(SolvePath):
         m = problem.system.n_inputs
         fx, fu = _footprint(plan, n, m)
         maps = 16.0 * T * n * (fx + fu) * 3 + 8.0 * n * (fx + fu) * 64
-        if n <= columns.DENSE_MAPS_MAX_STATES:
+        if n <= column_options(problem).dense_maps_max_states:
             # dense maps (T+1, n, n) and (T+1, m, n), held three times at the end: the solve's, the
             # controller's and the result's (tracemalloc: 157 MB for 51 MB of maps, 40 states, T = 2000)
             maps = max(maps, 3.0 * 8.0 * (T + 1) * n * (n + m))
@@ -166,7 +175,7 @@ class ColumnsPath(_ColumnPath):
         alg = problem.algorithm
         started = time.perf_counter()
         maps, value, info = columns.solve_columns(problem.system, problem.horizon, plan, executor=alg.executor,
-                                                  progress=alg.progress)
+                                                  progress=alg.progress, options=column_options(problem))
         info["executor"] = alg.executor.name
         status = info.pop("status", "optimal")
         return Solution(maps=maps, value=value, solver=self.name, solve_time=time.perf_counter() - started,
@@ -214,7 +223,7 @@ class ConicColumnsPath(_ColumnPath):
         maps, value, info = columns.solve_columns(
             problem.system, problem.horizon, plan, executor=alg.executor, progress=alg.progress,
             solver=problem.solver, solver_options=problem.solver_options,
-            equality_tolerance=problem.equality_tolerance)
+            equality_tolerance=problem.equality_tolerance, options=column_options(problem))
         info["executor"] = alg.executor.name
         status = info.pop("status", "optimal")
         return Solution(maps=maps, value=value, solver=f"{problem.solver or DEFAULT_SOLVER}-columns",
@@ -340,7 +349,6 @@ class LocalTwoSidedPath(SolvePath):
 
         from slspy.exceptions import InfeasibleError
         from slspy.fir import SparseFIRMap
-        from slspy.synthesis.sls import columns as settings
         from slspy.synthesis.sls.twosided_local import LocalInfeasible, LocalTwoSidedProblem, solve_local_two_sided
 
         plan = two_sided_plan(problem)
@@ -390,7 +398,7 @@ class LocalTwoSidedPath(SolvePath):
             )
         blocks = {"xx": (slice(0, n), slice(0, n)), "xy": (slice(0, n), slice(n, n + p)),
                   "ux": (slice(n, n + m), slice(0, n)), "uy": (slice(n, n + m), slice(n, n + p))}
-        dense = n <= settings.DENSE_MAPS_MAX_STATES
+        dense = n <= column_options(problem).dense_maps_max_states
         maps = {}
         for name, (rs, cs) in blocks.items():
             parts = [sp.csr_array(tap[rs, cs]) for tap in phi]
