@@ -72,7 +72,7 @@ def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
     ``None`` when the plant is too large (see :data:`BASELINE_MAX_SIZE`) or a
     Riccati equation has no stabilizing solution (then no finite baseline exists).
     """
-    from slspy.synthesis.classical import LQG, LQR
+    from slspy.synthesis.classical import LQG, lqr_gain
 
     n = system.n_states
     if n + max(system.n_inputs, system.n_outputs) > BASELINE_MAX_SIZE:
@@ -83,8 +83,11 @@ def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SLSpyWarning)  # a degenerate problem was reported by SLS already
             if system.state_feedback:
-                result = LQR().solve(system)
-                K = result.values["K"]
+                # LQR().solve(system)'s numbers (the same weights, DARE and cost expressions) without building
+                # its result and controller; the system's own weights [C1 D12]'[C1 D12] need no PSD check
+                C1, D12, B1, D11 = d("C1"), d("D12"), d("B1"), d("D11")
+                K, P = lqr_gain(A, B2, C1.T @ C1, D12.T @ D12, C1.T @ D12)
+                cost = float(np.trace(B1.T @ P @ B1) + np.sum(D11**2))
                 rho = float(np.max(np.abs(np.linalg.eigvals(A + B2 @ K))))
             else:
                 result = LQG().solve(system)
@@ -94,9 +97,9 @@ def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
                 J = A @ L + B1 @ D21.T @ np.linalg.inv(M)
                 rho = float(max(np.max(np.abs(np.linalg.eigvals(A + B2 @ F))),
                                 np.max(np.abs(np.linalg.eigvals(A - J @ C2)))))
+                cost = float(result.objective_value)
     except (SLSpyError, np.linalg.LinAlgError, ValueError):
         return None
-    cost = float(result.objective_value)
     if not (np.isfinite(cost) and np.isfinite(rho)):
         return None
     return cost, rho

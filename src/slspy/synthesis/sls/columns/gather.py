@@ -21,15 +21,43 @@ def gather_block(ctx: dict[str, Any], task: tuple[int, int]) -> dict[str, Any]:
     """Local data of one block of columns of one shape, reduced to its distinct problems.
 
     ``ctx`` holds the solve's inputs (see :func:`~slspy.synthesis.sls.columns.solve.solve_columns`);
-    ``task`` is ``(shape group, first column of the block)``.
+    ``task`` is ``(shape group, first column of the block)``. With ``ctx["translates"]`` (the row classes of
+    :func:`~slspy.synthesis.sls.columns.lookup.row_translates`), columns whose local data are identical by
+    construction (translated footprints on rows of the same classes, equal bit sets and weights) are found
+    from integer keys first, and only one column of each such class is gathered; the others receive its
+    data (the result is the same bit for bit: every distinct local problem has one of them).
     """
     gi, c0 = task
     f, u, r = ctx["shapes"][gi]
-    n = ctx["n"]
     J = ctx["members"][gi][c0 : c0 + ctx["block"]]
     Fidx, fbits = ctx["Fb"].columns(J, f)
     Uidx, ubits = ctx["Ub"].columns(J, u)
     Ridx, _ = column_entries(ctx["Rpat"], J, r)
+    translates = ctx.get("translates")
+    if translates is None or J.size < 2:
+        return _gather(ctx, J, (f, u, r), Fidx, fbits, Uidx, ubits, Ridx)
+    jj = J[:, None].astype(np.int64)
+    parts = [Fidx - jj, Uidx - jj, Ridx - jj, fbits.reshape(J.size, -1), ubits.reshape(J.size, -1),
+             translates["A"][Ridx], translates["B"][Ridx]]
+    for gxx, gxu, guu in translates["grams"]:
+        parts += [gxx[Fidx], gxu[Fidx], guu[Uidx]]
+    parts += [np.ascontiguousarray(scale[J]).view(np.int64)[:, None] for scale in ctx["scales"]]
+    reps, cls = unique_rows(np.concatenate(parts, axis=1))
+    del parts
+    if 2 * reps.size > J.size:  # little to share: gather every column
+        return _gather(ctx, J, (f, u, r), Fidx, fbits, Uidx, ubits, Ridx)
+    out = _gather(ctx, J[reps], (f, u, r), Fidx[reps], fbits[reps], Uidx[reps], ubits[reps], Ridx[reps])
+    out["J"] = J
+    out["inverse"] = out["inverse"][cls]
+    out["jpos"] = out["jpos"][cls]
+    return out
+
+
+def _gather(ctx: dict[str, Any], J: np.ndarray, shape: tuple[int, int, int], Fidx: np.ndarray, fbits: np.ndarray,
+            Uidx: np.ndarray, ubits: np.ndarray, Ridx: np.ndarray) -> dict[str, Any]:
+    """The local data of columns ``J`` (footprints ``Fidx``, ``Uidx``, rows ``Ridx``), deduplicated."""
+    f, u, _ = shape
+    n = ctx["n"]
     Aloc = ctx["lookA"](Ridx[:, :, None], Fidx[:, None, :])
     Bloc = ctx["lookB"](Ridx[:, :, None], Uidx[:, None, :])
     P = positions(Ridx, Fidx, n)
@@ -54,7 +82,7 @@ def gather_block(ctx: dict[str, Any], task: tuple[int, int]) -> dict[str, Any]:
     key = np.concatenate(parts, axis=1)
     first, inverse = unique_rows(key)
     local = dict(zip(names, values))
-    return {"J": J, "shape": (f, u, r), "key": key[first], "inverse": inverse, "jpos": jpos,
+    return {"J": J, "shape": shape, "key": key[first], "inverse": inverse, "jpos": jpos,
             **{name: value[first] for name, value in local.items()}}
 
 

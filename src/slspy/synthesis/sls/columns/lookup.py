@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Lookup", "csr", "column_entries", "positions", "unique_rows"]
+__all__ = ["Lookup", "csr", "column_entries", "positions", "unique_rows", "row_translates"]
 
 
 def csr(matrix: Any) -> sp.csr_array:
@@ -98,3 +98,33 @@ def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
     _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
     return first, inverse.ravel()
+
+
+#: :func:`row_translates` gives up on rows with more entries (dense rows: no translation structure to find)
+TRANSLATE_MAX_WIDTH = 64
+
+
+def row_translates(matrix: Any) -> np.ndarray | None:
+    """Class ids of the rows of ``matrix`` up to translation, or ``None`` for rows wider than
+    :data:`TRANSLATE_MAX_WIDTH`.
+
+    Rows ``i`` and ``k`` share a class when they hold the same values (bit for bit) at the same offsets
+    from the diagonal: ``M[i, i + d] == M[k, k + d]`` for every ``d`` (absent entries included, in the
+    canonical form of :func:`csr`, which is what :class:`Lookup` reads). Then ``M[j + a, j + b]`` is the
+    same for columns ``j`` whose rows ``j + a`` fall in one class: the local data of two columns whose
+    footprints are translates of each other and touch rows of the same classes are identical.
+    """
+    c = csr(matrix)
+    nrows = c.shape[0]
+    counts = np.diff(c.indptr)
+    width = int(counts.max()) if counts.size else 0
+    if width > TRANSLATE_MAX_WIDTH:
+        return None
+    rows = np.repeat(np.arange(nrows, dtype=np.int64), counts)
+    within = np.arange(c.nnz, dtype=np.int64) - np.repeat(c.indptr[:-1].astype(np.int64), counts)
+    offsets = np.zeros((nrows, width), dtype=np.int64)
+    offsets[rows, within] = c.indices.astype(np.int64) - rows
+    values = np.zeros((nrows, width))
+    values[rows, within] = c.data
+    key = np.concatenate([counts.astype(np.int64)[:, None], offsets, values.view(np.int64)], axis=1)
+    return unique_rows(key)[1]

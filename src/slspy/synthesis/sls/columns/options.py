@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from slspy._validation import as_count
+from slspy._validation import as_count, as_flag
 
 __all__ = ["ColumnOptions", "DENSE_MAPS_MAX_STATES", "PARALLEL_GATHER_MIN_COLUMNS"]
 
@@ -29,6 +29,11 @@ class ColumnOptions:
     parallel_gather_min_columns : int, default :data:`PARALLEL_GATHER_MIN_COLUMNS`
         With ``executor="processes"``, the local problems are gathered by forked workers and the two maps
         assembled side by side from this many columns on (the results are bit-identical either way).
+    broadcast_columns : bool, default True
+        Find the columns whose local problems are identical by construction (translated footprints on
+        rows of the same values: the interior of a homogeneous network) from integer keys, gather the
+        local data of one column per class and give it to the others, instead of gathering every column
+        (the results are bit-identical either way; ``False`` gathers every column).
 
     Examples
     --------
@@ -39,8 +44,10 @@ class ColumnOptions:
 
     dense_maps_max_states: int = DENSE_MAPS_MAX_STATES
     parallel_gather_min_columns: int = PARALLEL_GATHER_MIN_COLUMNS
+    broadcast_columns: bool = True
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "broadcast_columns", as_flag(self.broadcast_columns, "broadcast_columns"))
         object.__setattr__(self, "dense_maps_max_states",
                            as_count(self.dense_maps_max_states, "dense_maps_max_states", minimum=0))
         object.__setattr__(self, "parallel_gather_min_columns",

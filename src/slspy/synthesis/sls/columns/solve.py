@@ -13,7 +13,7 @@ from slspy.synthesis.sls.columns.assemble import assemble
 from slspy.synthesis.sls.columns.gather import LOCAL_NAMES, map_gather
 from slspy.synthesis.sls.columns.local_conic import check_conic, solve_conic_chunk
 from slspy.synthesis.sls.columns.local_kkt import solve_local_chunk
-from slspy.synthesis.sls.columns.lookup import Lookup, csr
+from slspy.synthesis.sls.columns.lookup import Lookup, csr, row_translates
 from slspy.synthesis.sls.columns.options import ColumnOptions
 from slspy.synthesis.sls.columns.plan import ColumnPlan
 from slspy.synthesis.sls.columns.tausets import tau_sets
@@ -21,6 +21,19 @@ from slspy.synthesis.sls.columns.tausets import tau_sets
 __all__ = ["solve_columns"]
 
 logger = logging.getLogger(__package__)  # the package's logger, shared by its modules
+
+
+def _translates(A: Any, B2: Any, plan: ColumnPlan) -> dict[str, Any] | None:
+    """The row classes (:func:`~slspy.synthesis.sls.columns.lookup.row_translates`) of the matrices the local
+    problems read, or ``None`` when some matrix has wide rows or the plan is conic (its l1 weights are
+    per-column data of their own)."""
+    if plan.conic:
+        return None
+    classes = [row_translates(M) for M in (A, B2, *(g for gram in plan.grams for g in gram))]
+    if any(c is None for c in classes):
+        return None
+    grams = [tuple(classes[2 + 3 * k : 5 + 3 * k]) for k in range(len(plan.grams))]
+    return {"A": classes[0], "B": classes[1], "grams": grams}
 
 
 def solve_columns(
@@ -85,7 +98,8 @@ def solve_columns(
     weight = np.where(weight > 0, weight, 1.0)
     ctx = dict(Fb=Fb, Ub=Ub, Rpat=Rpat, lookA=lookA, lookB=lookB, looks=looks, scales=plan.scales / weight,
                shapes=[tuple(int(v) for v in key) for key in shape_keys], members=members,
-               block=block_columns, n=n, m=m, T=T, l1=plan.l1, norm=weight)
+               block=block_columns, n=n, m=m, T=T, l1=plan.l1, norm=weight,
+               translates=_translates(A, B2, plan) if options.broadcast_columns else None)
     local_names = (*LOCAL_NAMES, "W") if plan.conic else LOCAL_NAMES
     gathered = map_gather(ctx, tasks, executor, min_columns=options.parallel_gather_min_columns)
     del ctx
