@@ -40,6 +40,7 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
     local = local[perm]
     del order, perm
     buf = np.empty(nnz, dtype=np.int64)
+    previous = np.empty(nnz, dtype=np.int64)
     if dense:
         out = np.zeros((T + 1, nrows, n))
     else:
@@ -47,13 +48,23 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
     for t in range(T):
         np.right_shift(words[:, t // WORD_BITS], t % WORD_BITS, out=buf)
         np.bitwise_and(buf, 1, out=buf)
-        sel = np.flatnonzero(buf)
-        data = np.ascontiguousarray(values[:, t, :]).reshape(-1)[local[sel]]
+        if t == 0 or not np.array_equal(buf, previous):
+            # a new support (once the locality's reach saturates, the taps share one): its entries, their
+            # values' indices, and (sparse) its column indices and row pointers
+            sel = np.flatnonzero(buf)
+            where = local[sel]
+            if dense:
+                rows_sel, cols_sel = rows_csr[sel], cols_csr[sel]
+            else:
+                cols_sel = cols_csr[sel]
+                indptr = np.zeros(nrows + 1, dtype=itype)
+                np.cumsum(np.bincount(rows_csr[sel], minlength=nrows), out=indptr[1:])
+            del sel
+            buf, previous = previous, buf
+        data = np.ascontiguousarray(values[:, t, :]).reshape(-1)[where]
         if dense:
-            out[t + 1, rows_csr[sel], cols_csr[sel]] = data
+            out[t + 1, rows_sel, cols_sel] = data
             continue
-        indptr = np.zeros(nrows + 1, dtype=itype)
-        np.cumsum(np.bincount(rows_csr[sel], minlength=nrows), out=indptr[1:])
-        taps.append(sp.csr_array((data, cols_csr[sel], indptr), shape=(nrows, n)))
-        del data, sel
+        taps.append(sp.csr_array((data, cols_sel.copy(), indptr.copy()), shape=(nrows, n)))
+        del data
     return out if dense else SparseFIRMap(taps)
