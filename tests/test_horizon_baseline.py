@@ -112,3 +112,30 @@ def test_the_hint_accounts_for_expensive_inputs():
         warnings.simplefilter("error")
         long = (SLS(horizon=short.info["horizon_hint"]) + H2()).solve(plant)
     assert long.objective_value / cost < 1.1
+
+
+def test_the_baselines_doubling_dare_is_scipys_stabilizing_solution():
+    """The baseline's DARE (structure-preserving doubling) against scipy's, on random plants with cross terms."""
+    from slspy.synthesis.sls.baseline import _doubling_dare
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(60):
+        n, m = int(rng.integers(1, 9)), int(rng.integers(1, 4))
+        A = rng.normal(size=(n, n)) * rng.uniform(0.3, 1.3)
+        B, C, D = rng.normal(size=(n, m)), rng.normal(size=(n + m, n)), rng.normal(size=(n + m, m))
+        Q, R, N = C.T @ C, D.T @ D, C.T @ D
+        P = la.solve_discrete_are(A, B, Q, R, s=N)
+        if np.linalg.cond(P) > 1e4:  # scipy's own accuracy degrades with the conditioning: compare where it holds
+            continue
+        found = _doubling_dare(A, B, Q, R, N)
+        assert found is not None
+        K, X = found
+        np.testing.assert_allclose(X, P, rtol=1e-9, atol=1e-9 * np.abs(P).max())
+        np.testing.assert_allclose(K, -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T), rtol=1e-7,
+                                   atol=1e-8 * max(1.0, np.abs(K).max()))
+        checked += 1
+    assert checked >= 20
+    # an unstabilizable plant (an unstable mode the input cannot reach) has no stabilizing solution
+    assert _doubling_dare(np.diag([2.0, 0.5]), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1),
+                          np.zeros((2, 1))) is None

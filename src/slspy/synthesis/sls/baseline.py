@@ -66,6 +66,75 @@ def baseline_is_cheap(system: Any, horizon: int) -> bool:
     return estimate <= 2e-3 or estimate <= 0.5 * horizon * (5e-5 + 1e-9 * float(n + m) ** 3)
 
 
+#: the doubling iteration stops when an update changes the solution by less than this, relatively
+_DOUBLING_TOL = 1e-14
+#: ... or gives up after this many steps (each squares the closed loop: rho^(2^k)); scipy's solver then runs
+_DOUBLING_STEPS = 40
+#: the solution is used when the Riccati equation holds to this, relative to the size of its terms
+_DOUBLING_RESIDUAL = 1e-11
+
+
+def _doubling_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                   N: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    r"""``(K, P)`` of the DARE ``P = A'PA - (A'PB + N) (R + B'PB)^{-1} (B'PA + N') + Q`` by the structure-preserving
+    doubling algorithm, or ``None`` when it does not apply or cannot certify its answer.
+
+    With ``R`` positive definite the cross term is removed (``A_0 = A - B R^{-1} N'``,
+    ``H_0 = Q - N R^{-1} N'``, ``G_0 = B R^{-1} B'``), and
+
+    .. math:: W = I + G_k H_k,\quad A_{k+1} = A_k W^{-1} A_k,\quad G_{k+1} = G_k + A_k W^{-1} G_k A_k',
+              \quad H_{k+1} = H_k + A_k' H_k W^{-1} A_k
+
+    converges quadratically to ``H_k -> P``, the stabilizing solution (the structure-preserving doubling
+    algorithm of Chu, Fan, Lin and Wang, 2004, for discrete-time algebraic Riccati equations): a few small
+    numpy products, much cheaper than scipy's QZ-based solver on the small plants the baseline is for. The
+    answer is accepted only when the Riccati equation holds to :data:`_DOUBLING_RESIDUAL` of its terms and
+    ``A + B K`` is stable (the caller then falls back to scipy).
+    """
+    n = A.shape[0]
+    try:
+        with np.errstate(all="ignore"):
+            np.linalg.cholesky(R)  # R positive definite, else LinAlgError (scipy's pencil method then runs)
+            Rinv_N = np.linalg.solve(R, N.T)  # R^{-1} N'
+            Ak = A - B @ Rinv_N
+            Hk = Q - N @ Rinv_N
+            Rinv_Bt = np.linalg.solve(R, B.T)
+            Gk = B @ Rinv_Bt
+            Gk = 0.5 * (Gk + Gk.T)
+            Hk = 0.5 * (Hk + Hk.T)
+            eye = np.eye(n)
+            for _ in range(_DOUBLING_STEPS):
+                W = eye + Gk @ Hk
+                WiA = np.linalg.solve(W, Ak)  # W^{-1} A_k
+                WiG = np.linalg.solve(W, Gk)  # W^{-1} G_k
+                Hn = Hk + Ak.T @ Hk @ WiA
+                Gk = Gk + Ak @ WiG @ Ak.T
+                Ak = Ak @ WiA
+                Hn = 0.5 * (Hn + Hn.T)
+                Gk = 0.5 * (Gk + Gk.T)
+                change = float(np.abs(Hn - Hk).max(initial=0.0))
+                Hk = Hn
+                if change <= _DOUBLING_TOL * float(np.abs(Hk).max(initial=0.0)):
+                    break
+            else:
+                return None
+            P = Hk
+            PB = P @ B
+            M = R + B.T @ PB
+            K = -np.linalg.solve(M, PB.T @ A + N.T)
+            residual = A.T @ P @ A - P + Q + (A.T @ PB + N) @ K
+            size = np.abs(A.T) @ np.abs(P) @ np.abs(A) + np.abs(P) + np.abs(Q) + np.abs(A.T @ PB + N) @ np.abs(K)
+    except np.linalg.LinAlgError:
+        return None
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(residual))):
+        return None
+    if float(np.abs(residual).max(initial=0.0)) > _DOUBLING_RESIDUAL * max(float(size.max(initial=0.0)), 1e-300):
+        return None
+    if not float(np.max(np.abs(np.linalg.eigvals(A + B @ K)), initial=0.0)) < 1.0:
+        return None
+    return K, P
+
+
 def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
     """``(cost, rho)``: the LQR/LQG optimum of ``system``'s own H2 weights and its slowest closed-loop mode.
 
@@ -83,10 +152,12 @@ def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SLSpyWarning)  # a degenerate problem was reported by SLS already
             if system.state_feedback:
-                # LQR().solve(system)'s numbers (the same weights, DARE and cost expressions) without building
-                # its result and controller; the system's own weights [C1 D12]'[C1 D12] need no PSD check
+                # LQR's weights and cost without building its result and controller (the system's own weights
+                # [C1 D12]'[C1 D12] need no PSD check); the DARE by doubling, else scipy's (as LQR)
                 C1, D12, B1, D11 = d("C1"), d("D12"), d("B1"), d("D11")
-                K, P = lqr_gain(A, B2, C1.T @ C1, D12.T @ D12, C1.T @ D12)
+                Q, R, N = C1.T @ C1, D12.T @ D12, C1.T @ D12
+                found = _doubling_dare(A, B2, Q, R, N)
+                K, P = lqr_gain(A, B2, Q, R, N) if found is None else found
                 cost = float(np.trace(B1.T @ P @ B1) + np.sum(D11**2))
                 rho = float(np.max(np.abs(np.linalg.eigvals(A + B2 @ K))))
             else:
