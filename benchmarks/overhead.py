@@ -7,13 +7,15 @@ Two numbers (issue 20, item 8):
 * **first solve**: the same call in a fresh interpreter, timed after ``import slspy`` (so it includes whatever
   import cost lazy loading moved into the first solve), in ``--processes`` fresh processes (median and max).
 
-``plan()`` is timed too (it lists every path's verdict, so it asks every path). Prints a table and writes
-``benchmarks/results/overhead.json``.
+``plan()`` is timed too (it lists every path's verdict, so it asks every path), and the import time: ``import
+slspy`` against ``import numpy, scipy.sparse`` in fresh interpreters (medians; issue 20 item 7: at most 0.15 s
+more). Prints a table and writes ``benchmarks/results/overhead.json``.
 
     python benchmarks/overhead.py [--warm 200] [--processes 7] [--src OTHER/src --no-write]
+    python benchmarks/overhead.py --before /work/main/src     # a before/after table from one run
 
-On a shared machine the absolute numbers follow the load (``load_average`` is recorded): compare two trees by
-running both back to back (``--src``).
+On a shared machine the absolute numbers follow the load (``load_average`` is recorded): compare two trees in
+one run (``--before``: the two trees are measured back to back, each in fresh processes).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ _FIRST = (
 )
 #: what the first solve imports or inspects on first use (lazily, to keep ``import slspy`` fast): timed apart
 _PRELOAD = "import scipy.linalg, threadpoolctl; scipy.linalg.solve; threadpoolctl.ThreadpoolController()\n"
+
+
+_IMPORT = "import time\nt0 = time.perf_counter()\n{stmt}\nprint(time.perf_counter() - t0)\n"
 
 
 def _median(values: list[float]) -> float:
@@ -84,18 +89,57 @@ def first(processes: int, src: str) -> dict[str, float]:
     return out
 
 
+def _env(src: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def import_time(processes: int, src: str) -> dict[str, float]:
+    """``import slspy`` and ``import numpy, scipy.sparse`` in fresh interpreters, alternating (medians)."""
+    times: dict[str, list[float]] = {"slspy": [], "numpy": []}
+    for _ in range(processes):
+        for key, stmt in (("numpy", "import numpy, scipy.sparse"), ("slspy", "import slspy")):
+            run = subprocess.run([sys.executable, "-c", _IMPORT.format(stmt=stmt)], capture_output=True, text=True,
+                                 check=True, env=_env(src))
+            times[key].append(float(run.stdout.strip().splitlines()[-1]))
+    return {"import_slspy_median_s": _median(times["slspy"]), "import_numpy_scipy_sparse_median_s":
+            _median(times["numpy"]), "import_extra_s": _median(times["slspy"]) - _median(times["numpy"])}
+
+
+def measure(args: argparse.Namespace, src: str) -> dict[str, Any]:
+    """Every number for the tree ``src`` (the warm solves in a fresh interpreter of their own)."""
+    run = subprocess.run([sys.executable, os.path.abspath(__file__), "--child-warm", str(args.warm)],
+                         capture_output=True, text=True, check=True, env=_env(src))
+    return {**json.loads(run.stdout.strip().splitlines()[-1]), **first(args.processes, src),
+            **import_time(args.processes, src)}
+
+
+def _row(label: str, r: dict[str, Any]) -> str:
+    return (f"{label:8s} {1e3 * r['warm_median_s']:9.2f} {1e3 * r['warm_min_s']:9.2f} "
+            f"{1e3 * r['first_median_s']:11.1f} {1e3 * r['first_preloaded_median_s']:15.1f} "
+            f"{r['import_extra_s']:12.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warm", type=int, default=200)
     parser.add_argument("--processes", type=int, default=7)
     parser.add_argument("--src", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"),
                         help="the slspy source tree to time (default: this checkout's; another one to compare)")
+    parser.add_argument("--before", help="another source tree, measured in the same run for a before/after table")
     parser.add_argument("--no-write", action="store_true", help="print only (for a comparison run)")
+    parser.add_argument("--child-warm", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.child_warm:
+        print(json.dumps(warm(args.child_warm)))
+        return
     src = os.path.abspath(args.src)
-    sys.path.insert(0, src)
-    result = {**warm(args.warm), **first(args.processes, src), "machine": platform.platform(),
-              "cpus": os.cpu_count(), "load_average": os.getloadavg()}
+    before = measure(args, os.path.abspath(args.before)) if args.before else None
+    result = {**measure(args, src), "machine": platform.platform(), "cpus": os.cpu_count(),
+              "load_average": os.getloadavg()}
+    if before is not None:
+        result["before"] = {"src": os.path.abspath(args.before), **before}
     print(f"path: {result['path']}")
     print(f"warm solve (median of {args.warm}): {1e3 * result['warm_median_s']:.2f} ms "
           f"(min {1e3 * result['warm_min_s']:.2f} ms)")
@@ -104,6 +148,11 @@ def main() -> None:
           f"{1e3 * result['first_median_s']:.1f} ms, max {1e3 * result['first_max_s']:.1f} ms")
     print(f"  the same with scipy.linalg and threadpoolctl loaded first: median "
           f"{1e3 * result['first_preloaded_median_s']:.1f} ms, max {1e3 * result['first_preloaded_max_s']:.1f} ms")
+    print(f"import slspy: {result['import_extra_s']:+.3f} s over import numpy, scipy.sparse (medians)")
+    if before is not None:
+        print("\n         warm [ms]   min [ms]  first [ms]  first, preloaded  import extra [s]")
+        print(_row("before", before))
+        print(_row("after", result))
     if args.no_write:
         return
     os.makedirs(os.path.join(os.path.dirname(__file__), "results"), exist_ok=True)
