@@ -8,7 +8,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.mpc.centralized.blocks import _Block, _ones, _pattern, _row_used
-from slspy.mpc.formulation import Support, left_map
+from slspy.mpc.formulation import Support
+from slspy.synthesis.core.achievability import Equation, Term, VariableLayout, build_equations
 
 __all__: list[str] = []
 
@@ -55,7 +56,7 @@ def _condensed(cp: Any, cons: list, A: sp.csr_array, B2: sp.csr_array, length: i
     pick = sp.csr_array((np.ones(sx.size), (np.arange(sx.size), inside)), shape=(sx.size, n * n))
     is_inside = np.zeros(n * n, dtype=bool)
     is_inside[inside] = True
-    LA, LB = left_map(A, sx), left_map(B2, su)
+    LA, LB = _step_operators(A, B2, sx, su)
     M = sp.csr_array((sx.size, 0))  # Phi_x^k on its support = M psi[:k nu] + c
     c = sx.identity_values()
     for k in range(length - 1):
@@ -75,9 +76,24 @@ def _condensed(cp: Any, cons: list, A: sp.csr_array, B2: sp.csr_array, length: i
                                  psi, c[eff])))
     return xs, us
 
+def _step_operators(A: sp.csr_array, B2: sp.csr_array, sx: Support, su: Support) -> tuple[sp.csr_array, sp.csr_array]:
+    """``(LA, LB)`` with ``LA v_x + LB v_u = vec(A Phi_x + B2 Phi_u)`` (column-major ``vec``), from the kernel.
+
+    The terms ``A Phi_x[tau]`` and ``B2 Phi_u[tau]`` of the kernel's state-feedback equation on one tap of the
+    masked vectors (:class:`~slspy.mpc.formulation.Support`, ``order="F"``), rows put in column-major order.
+    """
+    n, m = A.shape[0], B2.shape[1]
+    layout = VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [_pattern(sx)], "u": [_pattern(su)]},
+                                      taps=1, strictly_proper=(), order="F")
+    eqs = build_equations(layout, [Equation("step", (n, n), 1, (Term("x", left=A), Term("u", left=B2)))])
+    f = np.arange(n * n)
+    E = sp.csr_array(eqs.E[(f % n) * n + f // n])  # row j n + i of vec(.) is row i n + j of the kernel's C order
+    return sp.csr_array(E[:, : sx.size]), sp.csr_array(E[:, sx.size:])
+
+
 def _full(cp: Any, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
           supports: tuple[Support, Support]) -> tuple[list, list]:
-    """As :func:`_condensed`, with ``Phi_x`` as variables and the achievability as equations.
+    """As :func:`_condensed`, with ``Phi_x`` as variables and the achievability as the kernel's equations.
 
     ``supports`` (default: the locality supports) may leave out whole columns;
     achievability is column by column, so the other columns are unaffected.
@@ -85,32 +101,49 @@ def _full(cp: Any, cons: list, A: sp.csr_array, B2: sp.csr_array, length: int,
     can structurally be non-zero (inside the locality support): the entries
     it cannot reach are zero, and as variables they would only add rows that
     repeat one another (a singular KKT system for the interior-point method).
+    The rows are those of :func:`~slspy.synthesis.core.achievability.build_equations` over the masked
+    vectors (``Phi_x^0 = I`` on the kept columns is the constant of the first tap), compressed to the rows some
+    entry touches, tap by tap in column-major order.
     """
     sup_x, sup_u = supports
     xs = [_Block(cp, sup_x, identity=True)]
     us: list[_Block] = []
-    n = A.shape[0]
+    n, m = A.shape[0], B2.shape[1]
+    if length == 1:
+        return xs, us
     eye_n = sp.identity(n, format="csr")
     mask_x, mask_u = _pattern(sup_x), _pattern(sup_u)
     a_abs, b_abs = _ones(A), _ones(B2)
-    LB = left_map(B2, sup_u)
     reach_u = _ones(b_abs @ mask_u)
     pattern = _ones(mask_x.multiply(eye_n))  # Phi_x^{0} = I on the kept columns
-    previous = sup_x
-    for k in range(length - 1):
+    taps_x: list[Any] = [None]
+    for _ in range(length - 1):
         pattern = _ones(mask_x.multiply(_ones(a_abs @ pattern + reach_u)))
-        support = Support.of(pattern)
+        taps_x.append(pattern)
+    layout = VariableLayout.from_taps({"x": (n, n), "u": (m, n)},
+                                      {"x": taps_x, "u": [mask_u] * (length - 1) + [sp.csr_array((m, n))]},
+                                      taps=length, strictly_proper=("x",), order="F")
+    kept = np.zeros(n)
+    kept[sup_x.rows[sup_x.rows == sup_x.cols]] = 1.0
+    rhs = np.zeros((length - 1) * n * n)
+    rhs[: n * n] = (A @ sp.diags(kept)).toarray().ravel()  # A Phi_x^0
+    dynamics = Equation("dynamics", (n, n), length - 1, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
+                                                          Term("u", left=B2, scale=-1.0)), rhs)
+    eqs = build_equations(layout, [dynamics])
+    E, e, rows = eqs.compressed()
+    labels = eqs.labels(rows)
+    order = np.lexsort((labels[:, 2], labels[:, 3], labels[:, 1]))  # by tap, then column-major
+    E, e, tap = sp.csr_array(E[order]), e[order], labels[order, 1]
+    bx, bu = layout["x"], layout["u"]
+    for k in range(length - 1):
+        xs.append(_Block(cp, Support.of(taps_x[k + 1])))
         us.append(_Block(cp, sup_u))
-        xs.append(_Block(cp, support))
-        sel = left_map(eye_n, support)
-        used = _row_used(sel) | _row_used(LB)
+        here = np.flatnonzero(tap == k)
+        Ek = sp.csr_array(E[here])
+        sel, LB = Ek[:, bx.ids[bx.tau == k + 1]], -Ek[:, bu.ids[bu.tau == k]]
         if k == 0:
-            rhs_const = left_map(A, sup_x) @ sup_x.identity_values()
-            rows = np.flatnonzero(used | (rhs_const != 0))
-            cons.append(sel[rows] @ xs[k + 1].expr - LB[rows] @ us[k].expr == rhs_const[rows])
+            cons.append(sel @ xs[1].expr - LB @ us[0].expr == e[here])
         else:
-            LA = left_map(A, previous)
-            rows = np.flatnonzero(used | _row_used(LA))
-            cons.append(sel[rows] @ xs[k + 1].expr - LA[rows] @ xs[k].expr - LB[rows] @ us[k].expr == 0)
-        previous = support
+            LA = -Ek[:, bx.ids[bx.tau == k]]
+            cons.append(sel @ xs[k + 1].expr - LA @ xs[k].expr - LB @ us[k].expr == 0)
     return xs, us

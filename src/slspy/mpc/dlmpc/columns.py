@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
 from slspy.mpc.formulation import locality_masks
+from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout, dense_equations
 
 __all__ = ["column_system", "ColumnData"]
 
@@ -33,6 +34,7 @@ class ColumnData:
                  keep: bool = True) -> None:
         self.Mc, self.Muc, self.Acsc, self.Bcsc = Mc, Muc, Acsc, Bcsc
         self._local: dict[int, tuple] | None = {} if keep else None
+        self._layouts: dict[tuple[int, int, int], VariableLayout] = {}  # per (horizon, |Mj|, |Uj|)
 
     def local(self, j: int) -> tuple:
         """``(Mj, Uj, rows, A_RM, B_RU, a_j, S)`` of column ``j`` (cached)."""
@@ -55,7 +57,7 @@ class ColumnData:
 
     def system(self, j: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:func:`column_system` of column ``j`` at ``horizon``."""
-        return _column_achievability(self.local(j), horizon)
+        return _column_achievability(self.local(j), horizon, self._layouts)
 
 
 def _supports(A: sp.csr_array, B2: sp.csr_array, locality: int) -> tuple[sp.csr_array, sp.csr_array]:
@@ -71,28 +73,43 @@ def _supports(A: sp.csr_array, B2: sp.csr_array, locality: int) -> tuple[sp.csr_
     return M, Mu
 
 
-def _column_achievability(local: tuple, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """DLMPC's one construction of the achievability equations of a column: ``(E, b, Mj, Uj)``.
+def _column_layout(T: int, nxj: int, nuj: int) -> VariableLayout:
+    """The kernel layout of one column's unknowns ``[X_2..X_T (nxj rows each), U_1..U_{T-1} (nuj rows each)]``."""
+    nx = (T - 1) * nxj
+    ids_x, ids_u = np.arange(nx), np.arange(nx, nx + (T - 1) * nuj)
+    return VariableLayout({
+        "x": Block("x", (nxj, 1), T + 1, 2 + ids_x // max(nxj, 1), ids_x % max(nxj, 1),
+                   np.zeros(nx, dtype=np.int64), ids_x),
+        "u": Block("u", (nuj, 1), T + 1, 1 + (ids_u - nx) // max(nuj, 1), (ids_u - nx) % max(nuj, 1),
+                   np.zeros(ids_u.size, dtype=np.int64), ids_u),
+    }, nx + ids_u.size)
+
+
+def _column_achievability(local: tuple, horizon: int, layouts: dict | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """DLMPC's achievability equations of a column, from the kernel (:func:`~slspy.synthesis.core.achievability.\
+dense_equations`): ``(E, b, Mj, Uj)``.
 
     ``local = (Mj, Uj, rows, A_RM, B_RU, a_j, S)`` is :meth:`ColumnData.local` of column ``j``: its state rows
     ``Mj = M[:, j]`` and input rows ``Uj = Mu[:, j]``, the rows ``R`` it can reach, the dense blocks
     ``A[R, Mj]``, ``B2[R, Uj]``, ``A[R, j]`` and the selector ``S = I[R, Mj]``. Unknowns
-    ``y = [X_2..X_T on Mj, U_1..U_{T-1} on Uj]`` (``T = horizon``); equations, block ``k = 0..T-2`` of ``|R|``
-    rows: ``S X_{k+2} - A_RM X_{k+1} - B_RU U_{k+1} = 0`` with ``X_1 = e_j`` (so ``b = A[R, j]`` in block 0).
+    ``y = [X_2..X_T on Mj, U_1..U_{T-1} on Uj]`` (``T = horizon``; maps ``"x"``, ``"u"`` of one column on the
+    footprint); the kernel's state-feedback terms on the local blocks give, block ``k = 0..T-2`` of ``|R|``
+    rows, ``S X_{k+2} - A_RM X_{k+1} - B_RU U_{k+1} = 0`` with ``X_1 = e_j`` (so ``b = A[R, j]`` in block 0).
     """
     Mj, Uj, rows, A_RM, B_RU, a_j, S = local
     T = horizon
     nr, nxj, nuj = rows.size, Mj.size, Uj.size
-    pj = (T - 1) * (nxj + nuj)
-    E = np.zeros(((T - 1) * nr, pj))
-    b = np.zeros((T - 1) * nr)
-    for k in range(T - 1):  # X_{k+2} = A X_{k+1} + B U_{k+1}
-        r = slice(k * nr, (k + 1) * nr)
-        E[r, k * nxj:(k + 1) * nxj] = S
-        if k > 0:
-            E[r, (k - 1) * nxj:k * nxj] = -A_RM
-        E[r, (T - 1) * nxj + k * nuj:(T - 1) * nxj + (k + 1) * nuj] = -B_RU
-    b[:nr] = a_j
+    layout = None if layouts is None else layouts.get((T, nxj, nuj))
+    if layout is None:
+        layout = _column_layout(T, nxj, nuj)
+        if layouts is not None:
+            layouts[(T, nxj, nuj)] = layout
+    rhs = np.zeros((T - 1) * nr)
+    rhs[:nr] = a_j
+    terms = (Term("x", left=S, shift=2), Term("x", left=A_RM, shift=1, scale=-1.0),
+             Term("u", left=B_RU, shift=1, scale=-1.0))
+    E, b = dense_equations(layout, [Equation("column", (nr, 1), T - 1, terms, rhs)])
     return E, b, Mj, Uj
 
 

@@ -80,7 +80,7 @@ from slspy.exceptions import DimensionError, InvalidValueError
 
 __all__ = ["Block", "VariableLayout", "Term", "Equation", "AchievabilityEquations", "build_equations",
            "identity_rhs", "state_feedback_equations", "output_feedback_equations", "column_equations",
-           "iop_image_equations", "row_footprint"]
+           "iop_image_equations", "row_footprint", "dense_equations"]
 
 
 def _clean(M: Any, fmt: str) -> sp.sparray:
@@ -126,6 +126,23 @@ class Block:
     @property
     def size(self) -> int:
         return int(self.ids.size)
+
+    def _dense_taps(self) -> list[int] | None:
+        """The taps when the block is full and tap-major on consecutive unknowns (``None`` otherwise; cached).
+
+        Then tap ``taus[k]`` holds every row of the map on the unknowns ``ids[0] + k rows .. + rows - 1``
+        in row order: :func:`dense_equations` writes each term's whole factor there at once.
+        """
+        cached = self.__dict__.get("_taps_cache", False)
+        if cached is not False:
+            return cached
+        s0, size, taus = self.shape[0] * self.shape[1], self.size, None
+        if (size and s0 and size % s0 == 0 and self.ids[-1] - self.ids[0] == size - 1
+                and np.array_equal(self.row * self.shape[1] + self.col, np.arange(size) % s0)
+                and np.array_equal(self.tau.reshape(-1, s0), np.repeat(self.tau[::s0, None], s0, axis=1))):
+            taus = self.tau[::s0].tolist()
+        object.__setattr__(self, "_taps_cache", taus)
+        return taus
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,10 +251,17 @@ class Term:
     _left: Any = field(default=None, init=False, repr=False)
     _right: Any = field(default=None, init=False, repr=False)
 
-    def __post_init__(self) -> None:
-        # converted once: a term is reused over every tap, block and (in the diagnostics) column
-        object.__setattr__(self, "_left", None if self.left is None else _clean(self.left, "csc"))
-        object.__setattr__(self, "_right", None if self.right is None else _clean(self.right, "csr"))
+    def _factors(self) -> tuple[Any, Any]:
+        """``(left, right)`` as cleaned CSC / CSR arrays (``None``: the identity).
+
+        Converted on first use and kept: a term is reused over every tap, block and (in the diagnostics)
+        column, and :func:`dense_equations` (small dense factors) never needs the sparse form.
+        """
+        if self._left is None and self.left is not None:
+            object.__setattr__(self, "_left", _clean(self.left, "csc"))
+        if self._right is None and self.right is not None:
+            object.__setattr__(self, "_right", _clean(self.right, "csr"))
+        return self._left, self._right
 
 
 @dataclass(frozen=True, eq=False)
@@ -320,10 +344,9 @@ class AchievabilityEquations:
         return q, tau, i, j
 
 
-def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(row within the equation, unknown, value)`` of one term, for every entry of its block."""
+def _check_factors(block: Block, term: Term, eq: Equation, L: Any, Rm: Any) -> None:
+    """Raise :class:`DimensionError` unless ``L @ block @ Rm`` has the equation's shape."""
     R, C = eq.shape
-    L, Rm = term._left, term._right
     if (L is None and block.shape[0] != R) or (L is not None and (L.shape[1] != block.shape[0] or L.shape[0] != R)):
         raise DimensionError(f"equation {eq.name!r} is {R}x{C}, but its term on {term.var!r} maps a "
                              f"{block.shape[0]}x{block.shape[1]} map by a left factor of shape "
@@ -333,6 +356,13 @@ def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, n
         raise DimensionError(f"equation {eq.name!r} is {R}x{C}, but its term on {term.var!r} maps a "
                              f"{block.shape[0]}x{block.shape[1]} map by a right factor of shape "
                              f"{None if Rm is None else Rm.shape}: fix the factor or the equation's shape.")
+
+
+def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(row within the equation, unknown, value)`` of one term, for every entry of its block."""
+    R, C = eq.shape
+    L, Rm = term._factors()
+    _check_factors(block, term, eq, L, Rm)
     out_tau = block.tau - term.shift
     keep = (out_tau >= 0) & (out_tau < eq.taps)
     ids, i, j, out_tau = block.ids[keep], block.row[keep], block.col[keep], out_tau[keep]
@@ -391,6 +421,73 @@ def build_equations(layout: VariableLayout, equations: list[Equation] | tuple[Eq
     return AchievabilityEquations(E, e, touched, equations, offsets)
 
 
+def dense_equations(layout: VariableLayout, equations: list[Equation] | tuple[Equation, ...]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``(E, e)`` of :func:`build_equations` as a dense array, for small local systems (the per-column entry point).
+
+    The same rows (all of them, C order over ``(tau, i, j)`` per equation) and unknowns as
+    :func:`build_equations`, without the sparse assembly: a term's factors are used as given
+    (dense ``left`` / ``right``, explicit zeros kept as zeros), so a system of a few dozen unknowns
+    costs a few array operations. DLMPC builds each column's equations on its footprint this way
+    (the factors are the column's local blocks of ``A`` and ``B2``).
+    """
+    equations = tuple(equations)
+    offsets = np.zeros(len(equations) + 1, dtype=np.int64)
+    for q, eq in enumerate(equations):
+        offsets[q + 1] = offsets[q] + eq.taps * eq.shape[0] * eq.shape[1]
+    E = np.zeros((int(offsets[-1]), layout.n_unknowns))
+    e = np.zeros(int(offsets[-1]))
+    for q, eq in enumerate(equations):
+        R, C = eq.shape
+        for term in eq.terms:
+            block = layout[term.var]
+            L = None if term.left is None else np.asarray(term.left.toarray() if sp.issparse(term.left)
+                                                          else term.left, dtype=float)
+            Rm = None if term.right is None else np.asarray(term.right.toarray() if sp.issparse(term.right)
+                                                            else term.right, dtype=float)
+            _check_factors(block, term, eq, L, Rm)
+            scale = float(term.scale)
+            taus = block._dense_taps() if (C == 1 and Rm is None and L is not None) else None
+            if taus is not None:
+                # a full column map, tap by tap on consecutive unknowns: the factor is one dense block per tap
+                s0, first = block.shape[0], int(block.ids[0])
+                ks = [k for k, tau in enumerate(taus) if 0 <= tau - term.shift < eq.taps]
+                if ks and ks == list(range(ks[0], ks[0] + len(ks))) and taus[ks[-1]] - taus[ks[0]] == len(ks) - 1:
+                    # consecutive taps: the blocks lie on one strided "diagonal" of E, written in one operation
+                    k0, p = ks[0], E.shape[1]
+                    start = (int(offsets[q]) + (taus[k0] - term.shift) * R) * p + first + k0 * s0
+                    diag = np.ndarray((len(ks), R, s0), dtype=float, buffer=E, offset=start * E.itemsize,
+                                      strides=((R * p + s0) * E.itemsize, p * E.itemsize, E.itemsize))
+                    diag += scale * L
+                    continue
+                for k in ks:
+                    base = int(offsets[q]) + (taus[k] - term.shift) * R
+                    E[base:base + R, first + k * s0:first + (k + 1) * s0] += scale * L
+                continue
+            # one run of entries per tap (the layouts list a map tap by tap)
+            cuts = np.concatenate([[0], np.flatnonzero(np.diff(block.tau)) + 1, [block.tau.size]])
+            for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
+                if hi == lo:
+                    continue
+                out = int(block.tau[lo]) - term.shift
+                if out < 0 or out >= eq.taps:
+                    continue
+                base = int(offsets[q]) + out * R * C
+                ids, i, j = block.ids[lo:hi], block.row[lo:hi], block.col[lo:hi]
+                # entry k adds scale * L[a, i_k] * Rm[j_k, b] at row (a, b) of the tap
+                a, lv = (i[None, :], np.ones((1, ids.size))) if L is None else (np.arange(R)[:, None], L[:, i])
+                b, rv = (j[None, :], np.ones((1, ids.size))) if Rm is None else (np.arange(C)[:, None], Rm[j, :].T)
+                rows = base + a[:, None, :] * C + b[None, :, :]
+                E[rows, ids] += scale * lv[:, None, :] * rv[None, :, :]  # the (row, unknown) pairs are distinct
+        if eq.rhs is not None:
+            rhs = np.asarray(eq.rhs, dtype=float).ravel()
+            if rhs.size != eq.n_rows:
+                raise DimensionError(f"the right-hand side of equation {eq.name!r} must hold {eq.n_rows} values "
+                                     f"({eq.taps} taps of {eq.shape}); got {rhs.size}.")
+            e[offsets[q] : offsets[q + 1]] = rhs
+    return E, e
+
+
 # -- the equations of the package's parametrizations ---------------------------------------------------------
 
 
@@ -434,8 +531,8 @@ def column_equations(A: Any, B: Any, sx: list[np.ndarray], su: list[np.ndarray],
     """
     if terms is None:
         terms = state_feedback_equations(A, B, T)[0].terms
-    n = terms[1]._left.shape[0]
-    m = terms[2]._left.shape[1]
+    n = terms[1]._factors()[0].shape[0]
+    m = terms[2]._factors()[0].shape[1]
     tx, rx, ux_t, ru, ids_x, ids_u = [], [], [], [], [], []
     offset = 0
     for tau in range(1, T + 1):
