@@ -14,6 +14,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 
+from slspy.exceptions import DimensionError
 from slspy.mpc import locality_masks
 from slspy.mpc.formulation import boolean_power as mpc_boolean_power
 from slspy.synthesis.core.achievability import (
@@ -270,3 +271,71 @@ def test_the_mpc_response_equations_on_column_major_supports():
     np.testing.assert_allclose(residual[: n * n], (X[0] - np.eye(n)).ravel(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(residual[n * n:], (X[1:] - A @ X[:-1] - B2 @ U[:-1]).ravel(), rtol=0, atol=1e-12)
     assert np.all(mask_x.toarray()[X[2] != 0])  # the unknowns sit on the support only
+
+
+# -- the dense per-column entry point and the MPC builders on the kernel ------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dense_equations_equal_the_sparse_assembly_and_the_equations_written_out(seed):
+    """dense_equations (small local systems) = build_equations, and E v - e is the equation evaluated by numpy."""
+    from slspy.synthesis.core.achievability import Block, dense_equations
+
+    rng = np.random.default_rng(seed)
+    n, m, T = 5, 2, 4
+    A, B2, _ = _plant(rng, n, m, 1)
+    R = rng.standard_normal((n, 3))
+    # a sparse column map (generic path), a full tap-major column map (the one-block-per-tap path) and a
+    # (m, n) map with a right factor
+    masks = {"x": rng.random((T + 1, n, 1)) < 0.7, "u": rng.random((T + 1, m, n)) < 0.7}
+    layout = VariableLayout.from_masks(masks)
+    full = Block("f", (n, 1), T + 1, np.repeat(np.arange(1, T + 1), n), np.tile(np.arange(n), T),
+                 np.zeros(n * T, dtype=np.int64), layout.n_unknowns + np.arange(n * T))
+    layout = VariableLayout({**layout.blocks, "f": full}, layout.n_unknowns + n * T)
+    eqs = [Equation("col", (n, 1), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
+                                       Term("f", left=A, shift=2, scale=0.5), Term("f", left=sp.csr_array(B2 @ B2.T))),
+                    rng.standard_normal(T * n)),
+           Equation("right", (m, 3), T + 1, (Term("u", right=R, shift=-1, scale=2.0),
+                                             Term("u", left=B2.T @ B2, right=R)))]
+    E, e = dense_equations(layout, eqs)
+    sparse = build_equations(layout, eqs)
+    np.testing.assert_allclose(E, sparse.E.toarray(), rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(e, sparse.e)
+    v = rng.standard_normal(layout.n_unknowns)
+    maps = {}
+    for name, block in layout.blocks.items():
+        F = np.zeros((block.taps, *block.shape))
+        F[block.tau, block.row, block.col] = v[block.ids]
+        maps[name] = F
+    X, F, U = maps["x"], maps["f"], maps["u"]
+    want0 = (_shift(X, 1) - A @ X + 0.5 * A @ _shift(F, 2) + (B2 @ B2.T) @ F)[:T].ravel() - eqs[0].rhs
+    want1 = (2.0 * _shift(U, -1) @ R + (B2.T @ B2) @ U @ R).ravel()
+    np.testing.assert_allclose(E @ v - e, np.concatenate([want0, want1]), rtol=0, atol=1e-12)
+    with pytest.raises(DimensionError, match="left factor"):
+        dense_equations(layout, [Equation("bad", (n, 1), T, (Term("u", left=A),))])
+
+
+def test_dlmpc_column_system_is_the_column_recursion_on_its_footprint():
+    """column_system: E y - b is X_{k+1} - A X_k - B2 U_k (X_1 = e_j) on the rows R, written out with numpy."""
+    from slspy.mpc.dlmpc.columns import ColumnData, _supports
+    from slspy.mpc.plants import pendulum_chain
+
+    plant = pendulum_chain(6)
+    A, B2 = plant.A.toarray() if sp.issparse(plant.A) else np.asarray(plant.A), np.asarray(
+        plant.B2.toarray() if sp.issparse(plant.B2) else plant.B2)
+    M, Mu = _supports(sp.csr_array(A), sp.csr_array(B2), 2)
+    data = ColumnData(sp.csc_array(M), sp.csc_array(Mu), sp.csc_array(A), sp.csc_array(B2))
+    rng = np.random.default_rng(3)
+    n = A.shape[0]
+    for T in (2, 3, 5):
+        for j in (0, 5, n - 1):
+            E, b, Mj, Uj = data.system(j, T)
+            rows = data.local(j)[2]
+            y = rng.standard_normal(E.shape[1])
+            X = [np.eye(n)[:, j]] + [np.zeros(n) for _ in range(T - 1)]
+            U = [np.zeros(B2.shape[1]) for _ in range(T - 1)]
+            for k in range(T - 1):
+                X[k + 1][Mj] = y[k * Mj.size:(k + 1) * Mj.size]
+                U[k][Uj] = y[(T - 1) * Mj.size + k * Uj.size:(T - 1) * Mj.size + (k + 1) * Uj.size]
+            want = np.concatenate([(X[k + 1] - A @ X[k] - B2 @ U[k])[rows] for k in range(T - 1)])
+            np.testing.assert_allclose(E @ y - b, want, rtol=0, atol=1e-12)

@@ -57,7 +57,7 @@ def _seen_columns(H: sp.csr_array, mask: sp.sparray, n: int) -> np.ndarray:
     return np.asarray(abs(sp.csr_array(H)).sum(axis=0) @ sp.csr_array(mask)).ravel() > 0
 
 
-def _reach(H: sp.csr_array, block: _Block) -> sp.csr_array:
+def _product_support(H: sp.csr_array, block: _Block) -> sp.csr_array:
     """The structural support of ``H Phi`` for the block ``Phi`` (ones)."""
     h_abs = sp.csr_array(abs(H))
     reach = h_abs if block.identity else sp.csr_array(h_abs @ _pattern(block.support))

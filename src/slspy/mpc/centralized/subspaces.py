@@ -9,8 +9,43 @@ import numpy as np
 import scipy.sparse as sp
 
 import slspy.mpc.centralized.limits as limits
+from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout, dense_equations
 
 __all__: list[str] = []
+
+
+def _column_responses(A: np.ndarray, B: np.ndarray, inputs: np.ndarray, j: int, T: int) -> list:
+    """``[(Y_k, y0_k)]``, ``k = 1..T-1``: column ``j``'s response ``y(k) = Y_k v + y0_k`` to the inputs ``v``.
+
+    The kernel's achievability equations of column ``j`` (:func:`~slspy.synthesis.core.achievability.\
+dense_equations`): unknowns ``y(1..T-1)`` (every state) and ``v(0..T-2)`` (the input rows ``inputs``),
+    equation block ``k = 0..T-2``: ``y(k+1) - A y(k) - B2 v(k) = delta(k) A e_j`` (``y(0) = e_j``). They are unit
+    block-lower-bidiagonal in ``y``, so forward substitution gives ``y`` as an affine function of ``v``.
+    """
+    n, ni = A.shape[0], inputs.size
+    nx, nv = (T - 1) * n, (T - 1) * ni
+    ids_x, ids_v = np.arange(nx), np.arange(nx, nx + nv)
+    layout = VariableLayout({
+        "x": Block("x", (n, 1), T, 1 + ids_x // n, ids_x % n, np.zeros(nx, dtype=np.int64), ids_x),
+        "u": Block("u", (ni, 1), T, (ids_v - nx) // max(ni, 1), (ids_v - nx) % max(ni, 1),
+                   np.zeros(nv, dtype=np.int64), ids_v),
+    }, nx + nv)
+    rhs = np.zeros(nx)
+    rhs[:n] = A[:, j]
+    E, e = dense_equations(layout, [Equation("column", (n, 1), T - 1, (
+        Term("x", shift=1), Term("x", left=A, scale=-1.0), Term("u", left=B[:, inputs], scale=-1.0)), rhs)])
+    out = []
+    for k in range(T - 1):
+        r = slice(k * n, (k + 1) * n)
+        Bk = np.zeros((n, nv))
+        Bk[:, k * ni:(k + 1) * ni] = -E[r, nx + k * ni:nx + (k + 1) * ni]
+        if k == 0:
+            Y, y0 = Bk, e[r]
+        else:  # y(k+1) = -E_k,k y(k) + ...: the block left of the unit diagonal is -A
+            Ek = E[r, (k - 1) * n:k * n]
+            Y, y0 = -(Ek @ Y) + Bk, -(Ek @ y0)
+        out.append((Y, y0))
+    return out
 
 
 class _NominalSubspaces:
@@ -47,12 +82,8 @@ class _NominalSubspaces:
             inputs = np.flatnonzero(mu[:, j])
             nv = inputs.size * (T - 1)
             # y(k) = Y v + y0 for v = (v(0), ..., v(T-2)) on the input support; off the support y(k) = 0
-            Y, y0 = np.zeros((n, nv)), np.eye(n)[:, j]
             rows, rhs = [], []
-            for k in range(T - 1):
-                Bk = np.zeros((n, nv))
-                Bk[:, k * inputs.size:(k + 1) * inputs.size] = B[:, inputs]
-                Y, y0 = A @ Y + Bk, A @ y0
+            for Y, y0 in _column_responses(A, B, inputs, j, T):
                 rows.append(Y[~mx[:, j]])
                 rhs.append(-y0[~mx[:, j]])
             E, f = np.vstack(rows), np.concatenate(rhs)

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy.mpc.centralized.blocks import _Block, _coupling_components, _negated_rows, _ones, _reach
+from slspy.mpc.centralized.blocks import _Block, _coupling_components, _negated_rows, _ones, _product_support
 from slspy.mpc.formulation import Support, left_map
 
 __all__: list[str] = []
@@ -60,7 +60,7 @@ class _Tightenings:
         # each block's reachable entries as (matrix, variable, constant): entries = matrix @ variable + constant
         pieces, rows = [], []
         for block in blocks:
-            sup = Support.of(_reach(H, block))
+            sup = Support.of(_product_support(H, block))
             if sup.size == 0:
                 continue
             if block.identity:  # Phi = I: constant entries
@@ -128,7 +128,7 @@ class _Tightenings:
         partner = _negated_rows(H)
         total: Any = np.zeros(q)  # a vector even when no block reaches a row (cp.vstack needs the row count)
         for block in blocks:
-            sup = Support.of(_reach(H, block))  # the entries (r, j) of H Phi that can be non-zero
+            sup = Support.of(_product_support(H, block))  # the entries (r, j) of H Phi that can be non-zero
             if sup.size == 0:
                 continue
             lo, up = lb[sup.cols], ub[sup.cols]
@@ -206,7 +206,7 @@ class _Tightenings:
         entry_of, row_of = self._components(Gbar)
         total: Any = np.zeros(q)  # a vector even when no multiplier is allowed (cp.vstack needs the rows)
         for block, term in zip(blocks, terms):
-            reach = _reach(H, block)  # the entries (r, j) of H Phi that can be non-zero
+            reach = _product_support(H, block)  # the entries (r, j) of H Phi that can be non-zero
             touched = _ones(reach @ entry_of)  # (rows, components) the row reaches
             allowed = _ones(touched @ row_of.T)  # (rows, rows of Gbar): the usable multipliers
             # the equations: every reachable entry and every entry of a reached component (where xi Gbar must
