@@ -9,6 +9,10 @@ shortest paths) or plain integer matrix powers.
 
 from __future__ import annotations
 
+import ast
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -339,3 +343,127 @@ def test_dlmpc_column_system_is_the_column_recursion_on_its_footprint():
                 U[k][Uj] = y[(T - 1) * Mj.size + k * Uj.size:(T - 1) * Mj.size + (k + 1) * Uj.size]
             want = np.concatenate([(X[k + 1] - A @ X[k] - B2 @ U[k])[rows] for k in range(T - 1)])
             np.testing.assert_allclose(E @ y - b, want, rtol=0, atol=1e-12)
+
+
+# -- one kernel: the MPC builders call it, nobody else assembles the rows or powers a boolean matrix ---------------
+
+_SRC = Path(__file__).resolve().parents[1] / "src" / "slspy"
+_KERNEL_ENTRIES = {"build_equations", "dense_equations", "state_feedback_equations", "column_equations"}
+#: every builder of MPC's achievability equations, and the kernel entry point it reaches
+_MPC_BUILDERS = [
+    ("mpc/dlmpc/columns.py", "_column_achievability"),  # DLMPC, nominal and robust: one column on its footprint
+    ("mpc/centralized/achievability.py", "_full"),  # centralized, Phi_x as variables
+    ("mpc/centralized/achievability.py", "_condensed"),  # centralized, Phi_x eliminated (through _step_operators)
+    ("mpc/centralized/subspaces.py", "_NominalSubspaces"),  # the robust problems' nominal column, per column
+]
+#: the names the A and B2 blocks of the dynamics go by in the MPC modules
+_DYNAMICS = {"A", "B", "B2", "A_RM", "B_RU", "Acsc", "Bcsc", "LA", "LB"}
+
+
+def _tree(rel):
+    return ast.parse((_SRC / rel).read_text(encoding="utf-8"))
+
+
+def _calls(node):
+    out = set()
+    for sub in ast.walk(node):
+        if isinstance(sub, ast.Call):
+            f = sub.func
+            out.add(f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else "")
+    return out
+
+
+def _reaches_kernel(tree, name, seen=None):
+    """Whether the function or class ``name`` of the module calls a kernel entry, directly or via a local helper."""
+    seen = set() if seen is None else seen
+    seen.add(name)
+    defs = {d.name: d for d in tree.body if isinstance(d, (ast.FunctionDef, ast.ClassDef))}
+    called = _calls(defs[name])
+    return bool(called & _KERNEL_ENTRIES) or any(_reaches_kernel(tree, c, seen) for c in called
+                                                 if c in defs and c not in seen)
+
+
+@pytest.mark.parametrize("rel,name", _MPC_BUILDERS)
+def test_the_mpc_achievability_builders_call_the_kernel(rel, name):
+    assert _reaches_kernel(_tree(rel), name), f"{rel}::{name} builds achievability equations without the kernel"
+
+
+def _own_assembly(tree):
+    """Lines that assemble dynamics rows by hand: ``E[...] = -A_RM`` (dense blocks) or ``left_map(A, ...)``."""
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Subscript) for t in node.targets):
+            v = node.value
+            if isinstance(v, ast.UnaryOp) and isinstance(v.op, ast.USub) and isinstance(v.operand, ast.Name) \
+                    and v.operand.id in _DYNAMICS:
+                bad.append(node.lineno)
+        if isinstance(node, ast.Call) and _calls(node) & {"left_map"} and node.args:
+            first = node.args[0]
+            if isinstance(first, ast.Name) and first.id in _DYNAMICS:
+                bad.append(node.lineno)
+    return bad
+
+
+def test_no_mpc_module_assembles_the_achievability_rows_itself():
+    """No ``Phi[k+1] - A Phi[k] - B2 Phi_u[k]`` rows written by hand under mpc/: dense blocks or A/B2 operators.
+
+    (Trajectory simulations and response recursions -- ``x(k+1) = A x(k) + B2 u(k)``, the tubes, the terminal
+    set's closed-loop powers -- are not equations and are not policed here.) The checker is checked on the
+    two hand assemblies it replaced.
+    """
+    offenders = {}
+    for path in sorted((_SRC / "mpc").rglob("*.py")):
+        rel = path.relative_to(_SRC).as_posix()
+        lines = _own_assembly(_tree(rel))
+        if lines:
+            offenders[rel] = lines
+    assert not offenders, f"assemble these rows with slspy.synthesis.core.achievability instead: {offenders}"
+    old_dense = "E = np.zeros((9, 6))\nfor k in range(3):\n    E[r, k:k + 2] = -A_RM\n"
+    old_sparse = "LA, LB = left_map(A, sx), left_map(B2, su)\n"
+    assert _own_assembly(ast.parse(old_dense)) == [3] and _own_assembly(ast.parse(old_sparse)) == [1, 1]
+
+
+#: names of boolean-power helpers (a second copy of synthesis/core/locality.py's)
+_POWER_NAME = re.compile(r"bool\w*pow|pow\w*bool|^_?hops$|^_?reach$")
+#: functions that repeat boolean products but are not a locality support, each with its reason
+_POWER_ALLOWED = {
+    # shortest-path lengths per entry (a breadth-first search on the graph), not a support; see the report of
+    # the kernel wiring: it could be written on boolean_hops one hop at a time
+    ("codegen/_node_split.py", "_hops"),
+}
+
+
+def _repeated_boolean_products(fn):
+    """Whether ``fn`` has a loop with a matrix product turned boolean (``(X @ C) != 0``, ``> 0``, ``dtype=bool``)."""
+    for loop in ast.walk(fn):
+        if not isinstance(loop, (ast.For, ast.While)):
+            continue
+        for node in ast.walk(loop):
+            has_product = any(isinstance(s, ast.BinOp) and isinstance(s.op, ast.MatMult) for s in ast.walk(node))
+            if not has_product:
+                continue
+            if isinstance(node, ast.Compare) and isinstance(node.left, ast.BinOp) \
+                    and any(isinstance(op, (ast.NotEq, ast.Gt)) for op in node.ops) \
+                    and all(isinstance(c, ast.Constant) and c.value == 0 for c in node.comparators):
+                return True
+            if isinstance(node, ast.Call) and any(k.arg == "dtype" and isinstance(k.value, ast.Name)
+                                                  and k.value.id == "bool" for k in node.keywords):
+                return True
+    return False
+
+
+def test_the_only_boolean_matrix_power_is_the_kernels():
+    found = []
+    for path in sorted(_SRC.rglob("*.py")):
+        rel = path.relative_to(_SRC).as_posix()
+        if rel == "synthesis/core/locality.py":
+            continue
+        for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)) or (rel, fn.name) in _POWER_ALLOWED:
+                continue
+            forward = "_kernel_power" in _calls(fn)  # slspy.mpc.formulation.boolean_power forwards to the kernel
+            if (_POWER_NAME.search(fn.name) and not forward) or _repeated_boolean_products(fn):
+                found.append(f"{rel}::{fn.name}")
+    assert not found, f"use slspy.synthesis.core.locality (boolean_power, boolean_hops) instead of: {found}"
+    copy = "def reach(C, d):\n    P = C\n    for _ in range(d):\n        P = (P @ C) != 0\n    return P\n"
+    assert _repeated_boolean_products(ast.parse(copy).body[0])
