@@ -35,6 +35,7 @@ class ColumnData:
         self.Mc, self.Muc, self.Acsc, self.Bcsc = Mc, Muc, Acsc, Bcsc
         self._local: dict[int, tuple] | None = {} if keep else None
         self._layouts: dict[tuple[int, int, int], VariableLayout] = {}  # per (horizon, |Mj|, |Uj|)
+        self._terms: dict[int, tuple[Term, ...]] = {}  # the kernel terms of each column (with ``keep``)
 
     def local(self, j: int) -> tuple:
         """``(Mj, Uj, rows, A_RM, B_RU, a_j, S)`` of column ``j`` (cached)."""
@@ -57,7 +58,13 @@ class ColumnData:
 
     def system(self, j: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:func:`column_system` of column ``j`` at ``horizon``."""
-        return _column_achievability(self.local(j), horizon, self._layouts)
+        local = self.local(j)
+        terms = None if self._local is None else self._terms.get(j)
+        if terms is None:
+            terms = _column_terms(local)
+            if self._local is not None:
+                self._terms[j] = terms
+        return _column_achievability(local, horizon, self._layouts, terms)
 
 
 def _supports(A: sp.csr_array, B2: sp.csr_array, locality: int) -> tuple[sp.csr_array, sp.csr_array]:
@@ -85,7 +92,19 @@ def _column_layout(T: int, nxj: int, nuj: int) -> VariableLayout:
     }, nx + ids_u.size)
 
 
-def _column_achievability(local: tuple, horizon: int, layouts: dict | None = None
+def _column_terms(local: tuple) -> tuple[Term, ...]:
+    """The kernel's state-feedback terms ``X[tau+1] - A X[tau] - B2 U[tau]`` on the column's local blocks.
+
+    ``X`` and ``U`` are indexed from 1 here (``X_1 = e_j`` is the constant), so equation block ``k`` holds
+    ``S X_{k+2} - A_RM X_{k+1} - B_RU U_{k+1}``: shifts 2, 1, 1.
+    """
+    _, _, _, A_RM, B_RU, _, S = local
+    return (Term("x", left=S, shift=2), Term("x", left=A_RM, shift=1, scale=-1.0),
+            Term("u", left=B_RU, shift=1, scale=-1.0))
+
+
+def _column_achievability(local: tuple, horizon: int, layouts: dict | None = None,
+                          terms: tuple[Term, ...] | None = None
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """DLMPC's achievability equations of a column, from the kernel (:func:`~slspy.synthesis.core.achievability.\
 dense_equations`): ``(E, b, Mj, Uj)``.
@@ -107,8 +126,8 @@ dense_equations`): ``(E, b, Mj, Uj)``.
             layouts[(T, nxj, nuj)] = layout
     rhs = np.zeros((T - 1) * nr)
     rhs[:nr] = a_j
-    terms = (Term("x", left=S, shift=2), Term("x", left=A_RM, shift=1, scale=-1.0),
-             Term("u", left=B_RU, shift=1, scale=-1.0))
+    if terms is None:
+        terms = _column_terms(local)
     E, b = dense_equations(layout, [Equation("column", (nr, 1), T - 1, terms, rhs)])
     return E, b, Mj, Uj
 
