@@ -8,7 +8,8 @@ nominal subspace (which depends on the zero entries of ``x(0)``; see
 
 Modules, bottom to top: ``limits`` (size thresholds), ``blocks`` (masked blocks, patterns, the result),
 ``achievability`` (:func:`~slspy.mpc.centralized.achievability._achievability`, the engine's one construction of
-the achievability equations), ``tightening`` (the tightenings the disturbance sets call back),
+the achievability equations, on the kernel ``slspy.synthesis.core.achievability``), ``tightening`` (the
+tightenings the disturbance sets call back),
 ``formulation`` (one compiled problem), ``subspaces`` (the robust problems' nominal subspaces), ``problem``
 (:class:`CentralizedProblem`, :func:`memory_estimate`) and ``diagnosis`` (:func:`infeasible_rows`).
 """

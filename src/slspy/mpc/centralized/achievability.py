@@ -1,4 +1,9 @@
-"""The centralized solve's achievability equations: one block column of the maps and its dynamics constraints."""
+"""The centralized solve's achievability equations: one block column of the maps and its dynamics constraints.
+
+The equations come from the kernel, :mod:`slspy.synthesis.core.achievability` (``build_equations`` over the
+column-major masked vectors of :mod:`slspy.mpc.formulation`); this module only chooses the supports and turns
+the rows into cvxpy constraints.
+"""
 
 from __future__ import annotations
 

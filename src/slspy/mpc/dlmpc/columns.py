@@ -1,9 +1,11 @@
 """DLMPC's column agents: the achievability equations of one column on its locality footprint and their projections.
 
 Column ``j`` of the maps holds ``y = [X_2..X_T on M[:, j], U_1..U_{T-1} on Mu[:, j]]`` with ``X_1 = e_j`` and
-``X_{k+1} = A X_k + B2 U_k`` on the rows the column can reach. :func:`column_system` is the one place that builds
-these equations for DLMPC (nominal and robust); :func:`_column_classes` groups the columns of identical local data
-into classes that share one null-space basis (the column phase is then one matrix product per class).
+``X_{k+1} = A X_k + B2 U_k`` on the rows the column can reach. :func:`column_system` is DLMPC's one way to these
+equations (nominal and robust); they are built by the kernel's per-column entry point
+(:func:`slspy.synthesis.core.achievability.dense_equations`) on the column's local blocks. :func:`_column_classes`
+groups the columns of identical local data into classes that share one null-space basis (the column phase is then
+one matrix product per class).
 """
 
 from __future__ import annotations

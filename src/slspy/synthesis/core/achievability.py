@@ -43,25 +43,28 @@ The users, each with its equations:
 * IOP (:func:`iop_image_equations`): ``X = I + G * Y``, ``Z = I + Y * G``,
   ``W = G + G * Y * G`` are terms ``G[k] Y[tau - k]`` (shift ``-k``) and
   ``G[k] Y[tau - k - l] G[l]``;
-* **SLS-MPC** (to be wired by the MPC builders ``mpc/centralized.py`` and
-  ``mpc/dlmpc.py``): the horizon-``T`` response ``Phi_x[0] = I``,
+* **SLS-MPC**: the horizon-``T`` response ``Phi_x[0] = I``,
   ``Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]`` (``k = 0..T-1``) on the supports
-  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks` (one per tap). The
-  masked vectors of :mod:`slspy.mpc.formulation` (:class:`~slspy.mpc.formulation.Support`)
-  list a tap's entries column-major, so the centralized builder takes the layout
-  ``VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [mask_x] * (T + 1),
-  "u": [mask_u] * (T + 1)}, taps=T + 1, strictly_proper=(), order="F")``
-  (``Phi[0]`` is a variable there) and the two equations
-  ``Equation("x0", (n, n), 1, (Term("x"),), identity_rhs(1, n, n))`` and
-  ``Equation("dynamics", (n, n), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
-  Term("u", left=B2, scale=-1.0)))``; :meth:`AchievabilityEquations.compressed` then drops
-  the rows no entry touches, and the rows ``(1, k, i, j)`` whose ``(i, j)`` lies off
-  ``mask_x`` are the "entries off the support constrained to zero" of its condensed
-  form. The distributed builder (``dlmpc.py``) works column by column: the same two
-  equations on an ``(n, 1)`` block per map (the layout of one column, as
-  :func:`column_equations` builds it, with the column's rows of ``mask_x``, ``mask_u``)
-  replace its own assembly, and its boolean powers come from
-  :func:`slspy.mpc.formulation.boolean_power` (the kernel's).
+  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks`. The masked vectors of
+  :mod:`slspy.mpc.formulation` (:class:`~slspy.mpc.formulation.Support`) list a tap's entries
+  column-major, so the builders take ``VariableLayout.from_taps(..., order="F")``:
+
+  - the centralized full form (``mpc/centralized/achievability.py::_full``): ``Phi_x`` strictly
+    proper in the layout (``Phi_x[0] = I`` on the kept columns is the constant ``A Phi_x[0]`` of the
+    first tap's right-hand side), one ``"dynamics"`` equation with the terms of
+    :func:`state_feedback_equations`, :meth:`AchievabilityEquations.compressed` rows put back in
+    column-major order by their :meth:`~AchievabilityEquations.labels`;
+  - the centralized condensed form (``_condensed``): the operators of ``A Phi_x`` and ``B2 Phi_u`` on
+    one tap (``_step_operators``: the kernel's terms); eliminating ``Phi_x`` tap by tap leaves the
+    rows off ``mask_x`` as the constraints;
+  - DLMPC (``mpc/dlmpc/columns.py``), column by column on the column's footprint ``R``: the same
+    terms with the column's local dense blocks as factors (``S = I[R, M_j]``, ``A[R, M_j]``,
+    ``B2[R, U_j]``) through :func:`dense_equations`, the per-column entry point (a write plan per
+    layout and structure, kept on the layout; as fast as a hand-written dense fill);
+  - the robust problems' nominal subspaces (``mpc/centralized/subspaces.py``): each column's
+    equations on every state through :func:`dense_equations`, solved by forward substitution.
+
+  Their boolean powers come from :mod:`slspy.synthesis.core.locality` (the one boolean matrix power).
 
 Every builder is vectorized over the entries of a block (no per-entry Python
 loop): a term expands each entry ``(tau, i, j)`` over column ``i`` of ``L`` and
