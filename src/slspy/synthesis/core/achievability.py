@@ -443,6 +443,17 @@ def dense_equations(layout: VariableLayout, equations: list[Equation] | tuple[Eq
     subspaces each column's response. Where each term goes depends on the layout and on the
     equations' shapes and shifts only: that plan is made once per layout and structure and kept on
     the layout, so a column of a class already seen costs one write per term.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy.synthesis.core.achievability import VariableLayout, dense_equations, state_feedback_equations
+    >>> masks = {"x": np.ones((3, 1, 1), bool), "u": np.ones((3, 1, 1), bool)}
+    >>> masks["x"][0] = masks["u"][0] = False
+    >>> E, e = dense_equations(VariableLayout.from_masks(masks), state_feedback_equations(np.array([[2.0]]),
+    ...                                                                                   np.array([[1.0]]), 2))
+    >>> E.tolist(), e.tolist()
+    ([[1.0, 0.0, 0.0, 0.0], [-2.0, 1.0, -1.0, 0.0], [0.0, -2.0, 0.0, -1.0]], [1.0, 0.0, 0.0])
     """
     equations = tuple(equations)
     factors = [[(_dense_factor(t.left), _dense_factor(t.right)) for t in eq.terms] for eq in equations]
