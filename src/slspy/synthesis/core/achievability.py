@@ -43,25 +43,28 @@ The users, each with its equations:
 * IOP (:func:`iop_image_equations`): ``X = I + G * Y``, ``Z = I + Y * G``,
   ``W = G + G * Y * G`` are terms ``G[k] Y[tau - k]`` (shift ``-k``) and
   ``G[k] Y[tau - k - l] G[l]``;
-* **SLS-MPC** (to be wired by the MPC builders ``mpc/centralized.py`` and
-  ``mpc/dlmpc.py``): the horizon-``T`` response ``Phi_x[0] = I``,
+* **SLS-MPC**: the horizon-``T`` response ``Phi_x[0] = I``,
   ``Phi_x[k+1] = A Phi_x[k] + B2 Phi_u[k]`` (``k = 0..T-1``) on the supports
-  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks` (one per tap). The
-  masked vectors of :mod:`slspy.mpc.formulation` (:class:`~slspy.mpc.formulation.Support`)
-  list a tap's entries column-major, so the centralized builder takes the layout
-  ``VariableLayout.from_taps({"x": (n, n), "u": (m, n)}, {"x": [mask_x] * (T + 1),
-  "u": [mask_u] * (T + 1)}, taps=T + 1, strictly_proper=(), order="F")``
-  (``Phi[0]`` is a variable there) and the two equations
-  ``Equation("x0", (n, n), 1, (Term("x"),), identity_rhs(1, n, n))`` and
-  ``Equation("dynamics", (n, n), T, (Term("x", shift=1), Term("x", left=A, scale=-1.0),
-  Term("u", left=B2, scale=-1.0)))``; :meth:`AchievabilityEquations.compressed` then drops
-  the rows no entry touches, and the rows ``(1, k, i, j)`` whose ``(i, j)`` lies off
-  ``mask_x`` are the "entries off the support constrained to zero" of its condensed
-  form. The distributed builder (``dlmpc.py``) works column by column: the same two
-  equations on an ``(n, 1)`` block per map (the layout of one column, as
-  :func:`column_equations` builds it, with the column's rows of ``mask_x``, ``mask_u``)
-  replace its own assembly, and its boolean powers come from
-  :func:`slspy.mpc.formulation.boolean_power` (the kernel's).
+  ``mask_x``, ``mask_u`` of :func:`slspy.mpc.locality_masks`. The masked vectors of
+  :mod:`slspy.mpc.formulation` (:class:`~slspy.mpc.formulation.Support`) list a tap's entries
+  column-major, so the builders take ``VariableLayout.from_taps(..., order="F")``:
+
+  - the centralized full form (``mpc/centralized/achievability.py::_full``): ``Phi_x`` strictly
+    proper in the layout (``Phi_x[0] = I`` on the kept columns is the constant ``A Phi_x[0]`` of the
+    first tap's right-hand side), one ``"dynamics"`` equation with the terms of
+    :func:`state_feedback_equations`, :meth:`AchievabilityEquations.compressed` rows put back in
+    column-major order by their :meth:`~AchievabilityEquations.labels`;
+  - the centralized condensed form (``_condensed``): the operators of ``A Phi_x`` and ``B2 Phi_u`` on
+    one tap (``_step_operators``: the kernel's terms); eliminating ``Phi_x`` tap by tap leaves the
+    rows off ``mask_x`` as the constraints;
+  - DLMPC (``mpc/dlmpc/columns.py``), column by column on the column's footprint ``R``: the same
+    terms with the column's local dense blocks as factors (``S = I[R, M_j]``, ``A[R, M_j]``,
+    ``B2[R, U_j]``) through :func:`dense_equations`, the per-column entry point (a write plan per
+    layout and structure, kept on the layout; as fast as a hand-written dense fill);
+  - the robust problems' nominal subspaces (``mpc/centralized/subspaces.py``): each column's
+    equations on every state through :func:`dense_equations`, solved by forward substitution.
+
+  Their boolean powers come from :mod:`slspy.synthesis.core.locality` (the one boolean matrix power).
 
 Every builder is vectorized over the entries of a block (no per-entry Python
 loop): a term expands each entry ``(tau, i, j)`` over column ``i`` of ``L`` and
@@ -80,7 +83,7 @@ from slspy.exceptions import DimensionError, InvalidValueError
 
 __all__ = ["Block", "VariableLayout", "Term", "Equation", "AchievabilityEquations", "build_equations",
            "identity_rhs", "state_feedback_equations", "output_feedback_equations", "column_equations",
-           "iop_image_equations", "row_footprint"]
+           "iop_image_equations", "row_footprint", "dense_equations"]
 
 
 def _clean(M: Any, fmt: str) -> sp.sparray:
@@ -126,6 +129,23 @@ class Block:
     @property
     def size(self) -> int:
         return int(self.ids.size)
+
+    def _dense_taps(self) -> list[int] | None:
+        """The taps when the block is full and tap-major on consecutive unknowns (``None`` otherwise; cached).
+
+        Then tap ``taus[k]`` holds every row of the map on the unknowns ``ids[0] + k rows .. + rows - 1``
+        in row order: :func:`dense_equations` writes each term's whole factor there at once.
+        """
+        cached = self.__dict__.get("_taps_cache", False)
+        if cached is not False:
+            return cached
+        s0, size, taus = self.shape[0] * self.shape[1], self.size, None
+        if (size and s0 and size % s0 == 0 and self.ids[-1] - self.ids[0] == size - 1
+                and np.array_equal(self.row * self.shape[1] + self.col, np.arange(size) % s0)
+                and np.array_equal(self.tau.reshape(-1, s0), np.repeat(self.tau[::s0, None], s0, axis=1))):
+            taus = self.tau[::s0].tolist()
+        object.__setattr__(self, "_taps_cache", taus)
+        return taus
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,10 +254,17 @@ class Term:
     _left: Any = field(default=None, init=False, repr=False)
     _right: Any = field(default=None, init=False, repr=False)
 
-    def __post_init__(self) -> None:
-        # converted once: a term is reused over every tap, block and (in the diagnostics) column
-        object.__setattr__(self, "_left", None if self.left is None else _clean(self.left, "csc"))
-        object.__setattr__(self, "_right", None if self.right is None else _clean(self.right, "csr"))
+    def _factors(self) -> tuple[Any, Any]:
+        """``(left, right)`` as cleaned CSC / CSR arrays (``None``: the identity).
+
+        Converted on first use and kept: a term is reused over every tap, block and (in the diagnostics)
+        column, and :func:`dense_equations` (small dense factors) never needs the sparse form.
+        """
+        if self._left is None and self.left is not None:
+            object.__setattr__(self, "_left", _clean(self.left, "csc"))
+        if self._right is None and self.right is not None:
+            object.__setattr__(self, "_right", _clean(self.right, "csr"))
+        return self._left, self._right
 
 
 @dataclass(frozen=True, eq=False)
@@ -320,10 +347,9 @@ class AchievabilityEquations:
         return q, tau, i, j
 
 
-def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(row within the equation, unknown, value)`` of one term, for every entry of its block."""
+def _check_factors(block: Block, term: Term, eq: Equation, L: Any, Rm: Any) -> None:
+    """Raise :class:`DimensionError` unless ``L @ block @ Rm`` has the equation's shape."""
     R, C = eq.shape
-    L, Rm = term._left, term._right
     if (L is None and block.shape[0] != R) or (L is not None and (L.shape[1] != block.shape[0] or L.shape[0] != R)):
         raise DimensionError(f"equation {eq.name!r} is {R}x{C}, but its term on {term.var!r} maps a "
                              f"{block.shape[0]}x{block.shape[1]} map by a left factor of shape "
@@ -333,6 +359,13 @@ def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, n
         raise DimensionError(f"equation {eq.name!r} is {R}x{C}, but its term on {term.var!r} maps a "
                              f"{block.shape[0]}x{block.shape[1]} map by a right factor of shape "
                              f"{None if Rm is None else Rm.shape}: fix the factor or the equation's shape.")
+
+
+def _term_entries(block: Block, term: Term, eq: Equation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(row within the equation, unknown, value)`` of one term, for every entry of its block."""
+    R, C = eq.shape
+    L, Rm = term._factors()
+    _check_factors(block, term, eq, L, Rm)
     out_tau = block.tau - term.shift
     keep = (out_tau >= 0) & (out_tau < eq.taps)
     ids, i, j, out_tau = block.ids[keep], block.row[keep], block.col[keep], out_tau[keep]
@@ -391,6 +424,132 @@ def build_equations(layout: VariableLayout, equations: list[Equation] | tuple[Eq
     return AchievabilityEquations(E, e, touched, equations, offsets)
 
 
+def _dense_factor(M: Any) -> np.ndarray | None:
+    """A term's factor as a dense float array (``None``: the identity)."""
+    if M is None or (type(M) is np.ndarray and M.dtype == np.float64):
+        return M
+    return np.asarray(M.toarray() if sp.issparse(M) else M, dtype=float)
+
+
+def dense_equations(layout: VariableLayout, equations: list[Equation] | tuple[Equation, ...]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``(E, e)`` of :func:`build_equations` as a dense array, for small local systems (the per-column entry point).
+
+    The same rows (all of them, C order over ``(tau, i, j)`` per equation) and unknowns as
+    :func:`build_equations`, without the sparse assembly: a term's factors are used as given
+    (dense ``left`` / ``right``, explicit zeros kept as zeros), so a system of a few dozen unknowns
+    costs a few array operations. DLMPC builds each column's equations on its footprint this way
+    (the factors are the column's local blocks of ``A`` and ``B2``), and the robust problems' nominal
+    subspaces each column's response. Where each term goes depends on the layout and on the
+    equations' shapes and shifts only: that plan is made once per layout and structure and kept on
+    the layout, so a column of a class already seen costs one write per term.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slspy.synthesis.core.achievability import VariableLayout, dense_equations, state_feedback_equations
+    >>> masks = {"x": np.ones((3, 1, 1), bool), "u": np.ones((3, 1, 1), bool)}
+    >>> masks["x"][0] = masks["u"][0] = False
+    >>> E, e = dense_equations(VariableLayout.from_masks(masks), state_feedback_equations(np.array([[2.0]]),
+    ...                                                                                   np.array([[1.0]]), 2))
+    >>> E.tolist(), e.tolist()
+    ([[1.0, 0.0, 0.0, 0.0], [-2.0, 1.0, -1.0, 0.0], [0.0, -2.0, 0.0, -1.0]], [1.0, 0.0, 0.0])
+    """
+    equations = tuple(equations)
+    factors = [[(_dense_factor(t.left), _dense_factor(t.right)) for t in eq.terms] for eq in equations]
+    key = tuple((eq.shape, eq.taps, tuple((t.var, t.shift, float(t.scale), None if f[0] is None else f[0].shape,
+                                           None if f[1] is None else f[1].shape) for t, f in zip(eq.terms, fs)))
+                for eq, fs in zip(equations, factors))
+    plans = layout.__dict__.get("_dense_plans")
+    if plans is None:
+        plans = {}
+        object.__setattr__(layout, "_dense_plans", plans)
+    plan = plans.get(key)
+    if plan is None:
+        plan = plans[key] = _dense_plan(layout, equations, factors)
+    offsets, ops = plan
+    E = np.zeros((offsets[-1], layout.n_unknowns))
+    e = np.zeros(offsets[-1])
+    for q, t, fresh, where in ops:
+        term = equations[q].terms[t]
+        L, Rm = factors[q][t]
+        scale = float(term.scale)
+        if where is not None:  # a strided "diagonal" of dense blocks, one per tap (see _dense_plan)
+            start, shape, strides = where
+            diag = np.ndarray(shape, dtype=float, buffer=E, offset=start, strides=strides)
+            values = L if scale == 1.0 else -L if scale == -1.0 else scale * L
+            if fresh:  # nothing written there yet: store the values (no read-modify-write)
+                diag[...] = values
+            else:
+                diag += values
+            continue
+        eq = equations[q]
+        R, C = eq.shape
+        block = layout[term.var]
+        cuts = np.concatenate([[0], np.flatnonzero(np.diff(block.tau)) + 1, [block.tau.size]])
+        for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist()):  # one run of entries per tap
+            if hi == lo:
+                continue
+            out = int(block.tau[lo]) - term.shift
+            if out < 0 or out >= eq.taps:
+                continue
+            base = offsets[q] + out * R * C
+            ids, i, j = block.ids[lo:hi], block.row[lo:hi], block.col[lo:hi]
+            # entry k adds scale * L[a, i_k] * Rm[j_k, b] at row (a, b) of the tap
+            a, lv = (i[None, :], np.ones((1, ids.size))) if L is None else (np.arange(R)[:, None], L[:, i])
+            b, rv = (j[None, :], np.ones((1, ids.size))) if Rm is None else (np.arange(C)[:, None], Rm[j, :].T)
+            rows = base + a[:, None, :] * C + b[None, :, :]
+            if fresh:  # the (row, unknown) pairs of one term are distinct
+                E[rows, ids] = scale * lv[:, None, :] * rv[None, :, :]
+            else:
+                E[rows, ids] += scale * lv[:, None, :] * rv[None, :, :]
+    for q, eq in enumerate(equations):
+        if eq.rhs is not None:
+            rhs = np.asarray(eq.rhs, dtype=float).ravel()
+            if rhs.size != eq.n_rows:
+                raise DimensionError(f"the right-hand side of equation {eq.name!r} must hold {eq.n_rows} values "
+                                     f"({eq.taps} taps of {eq.shape}); got {rhs.size}.")
+            e[offsets[q] : offsets[q + 1]] = rhs
+    return E, e
+
+
+def _dense_plan(layout: VariableLayout, equations: tuple[Equation, ...], factors: list) -> tuple[list, list]:
+    """``(offsets, ops)`` for :func:`dense_equations`: per term ``(q, t, fresh, where)``, checked once.
+
+    ``where = (byte offset, shape, strides)`` of the term's blocks in ``E`` when its map is a full column map
+    on consecutive taps (tap ``tau`` of the map goes to the ``R x rows`` block at row tap ``tau - shift`` and
+    the tap's unknowns: the blocks lie on one strided diagonal of ``E``), else ``None`` (entry by entry).
+    ``fresh``: no earlier term of the equation reaches the same cells (two terms do only on the same map
+    with the same shift).
+    """
+    offsets = [0]
+    for eq in equations:
+        offsets.append(offsets[-1] + eq.taps * eq.shape[0] * eq.shape[1])
+    p, size = layout.n_unknowns, np.dtype(float).itemsize
+    ops = []
+    for q, eq in enumerate(equations):
+        R, C = eq.shape
+        written: set[tuple[str, int]] = set()
+        for t, term in enumerate(eq.terms):
+            block = layout[term.var]
+            L, Rm = factors[q][t]
+            _check_factors(block, term, eq, L, Rm)
+            fresh = (term.var, term.shift) not in written
+            written.add((term.var, term.shift))
+            taus = block._dense_taps() if (C == 1 and Rm is None and L is not None) else None
+            where = None
+            if taus is not None and taus[-1] - taus[0] == len(taus) - 1:
+                s0, first = block.shape[0], int(block.ids[0])
+                k0 = max(0, term.shift - taus[0])
+                k1 = min(len(taus), term.shift + eq.taps - taus[0])
+                if k1 <= k0:
+                    continue  # no tap of the map reaches the equation
+                start = (offsets[q] + (taus[k0] - term.shift) * R) * p + first + k0 * s0
+                where = (start * size, (k1 - k0, R, s0), ((R * p + s0) * size, p * size, size))
+            ops.append((q, t, fresh, where))
+    return offsets, ops
+
+
 # -- the equations of the package's parametrizations ---------------------------------------------------------
 
 
@@ -434,8 +593,8 @@ def column_equations(A: Any, B: Any, sx: list[np.ndarray], su: list[np.ndarray],
     """
     if terms is None:
         terms = state_feedback_equations(A, B, T)[0].terms
-    n = terms[1]._left.shape[0]
-    m = terms[2]._left.shape[1]
+    n = terms[1]._factors()[0].shape[0]
+    m = terms[2]._factors()[0].shape[1]
     tx, rx, ux_t, ru, ids_x, ids_u = [], [], [], [], [], []
     offset = 0
     for tau in range(1, T + 1):
