@@ -447,7 +447,9 @@ class MissingDataFileError(DataFileError, FileNotFoundError):
 
 
 class LocalityWarning(DegenerateProblemWarning):
-    """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant (its graph is (nearly) complete).
+    """A :class:`~slspy.synthesis.sls.Locality` constraint restricts (almost) nothing on the plant.
+
+    Its graph is (nearly) complete, so the localized design is the centralized one at a higher cost.
 
     See Also
     --------

@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._io.registry import register_object
 from slspy._validation import as_vector
 from slspy.controllers.base import ControllerModel
 from slspy.exceptions import InvalidTypeError
 from slspy.mpc.constraints import LinearConstraint
 from slspy.mpc.disturbances import EllipsoidalDisturbance, LocallyBoundedDisturbance, PolytopicDisturbance
 from slspy.mpc.terminal import TerminalSet
-from slspy._io.registry import register_object
 from slspy.systems.lti import LTISystem
 
 __all__ = ["MPCController"]

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from slspy._io.registry import register_object
 from slspy._validation import (
     as_choice,
     as_count,
@@ -36,7 +37,6 @@ from slspy.mpc.controller import MPCController, _writable
 from slspy.mpc.disturbances import DisturbanceSet
 from slspy.mpc.paths import choose
 from slspy.mpc.result import _CURRENT, MPCResult, _Engine
-from slspy._io.registry import register_object
 from slspy.systems.lti import LTISystem
 
 __all__ = ["SLSMPC", "MPCResult"]

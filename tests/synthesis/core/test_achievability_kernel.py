@@ -283,7 +283,8 @@ def test_the_mpc_response_equations_on_column_major_supports():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_dense_equations_equal_the_sparse_assembly_and_the_equations_written_out(seed):
     """dense_equations (small local systems) = build_equations, and E v - e is the equation evaluated by numpy."""
-    from slspy.synthesis.core.achievability import Block, dense_equations
+    from slspy.synthesis.core.achievability import Block
+    from slspy.synthesis.core.achievability_dense import dense_equations
 
     rng = np.random.default_rng(seed)
     n, m, T = 5, 2, 4

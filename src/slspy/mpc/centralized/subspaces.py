@@ -9,7 +9,8 @@ import numpy as np
 import scipy.sparse as sp
 
 import slspy.mpc.centralized.limits as limits
-from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout, dense_equations
+from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout
+from slspy.synthesis.core.achievability_dense import dense_equations
 
 __all__: list[str] = []
 
@@ -17,7 +18,7 @@ __all__: list[str] = []
 def _column_responses(A: np.ndarray, B: np.ndarray, inputs: np.ndarray, j: int, T: int) -> list:
     """``[(Y_k, y0_k)]``, ``k = 1..T-1``: column ``j``'s response ``y(k) = Y_k v + y0_k`` to the inputs ``v``.
 
-    The kernel's achievability equations of column ``j`` (:func:`~slspy.synthesis.core.achievability.\
+    The kernel's achievability equations of column ``j`` (:func:`~slspy.synthesis.core.achievability_dense.\
 dense_equations`): unknowns ``y(1..T-1)`` (every state) and ``v(0..T-2)`` (the input rows ``inputs``),
     equation block ``k = 0..T-2``: ``y(k+1) - A y(k) - B2 v(k) = delta(k) A e_j`` (``y(0) = e_j``). They are unit
     block-lower-bidiagonal in ``y``, so forward substitution gives ``y`` as an affine function of ``v``.

@@ -3,7 +3,7 @@
 Column ``j`` of the maps holds ``y = [X_2..X_T on M[:, j], U_1..U_{T-1} on Mu[:, j]]`` with ``X_1 = e_j`` and
 ``X_{k+1} = A X_k + B2 U_k`` on the rows the column can reach. :func:`column_system` is DLMPC's one way to these
 equations (nominal and robust); they are built by the kernel's per-column entry point
-(:func:`slspy.synthesis.core.achievability.dense_equations`) on the column's local blocks. :func:`_column_classes`
+(:func:`slspy.synthesis.core.achievability_dense.dense_equations`) on the column's local blocks. :func:`_column_classes`
 groups the columns of identical local data into classes that share one null-space basis (the column phase is then
 one matrix product per class).
 """
@@ -17,7 +17,8 @@ import scipy.sparse as sp
 
 from slspy.exceptions import InfeasibleError
 from slspy.mpc.formulation import locality_masks
-from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout, dense_equations
+from slspy.synthesis.core.achievability import Block, Equation, Term, VariableLayout
+from slspy.synthesis.core.achievability_dense import dense_equations
 
 __all__ = ["column_system", "ColumnData"]
 
@@ -108,7 +109,7 @@ def _column_terms(local: tuple) -> tuple[Term, ...]:
 def _column_achievability(local: tuple, horizon: int, layouts: dict | None = None,
                           terms: tuple[Term, ...] | None = None
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """DLMPC's achievability equations of a column, from the kernel (:func:`~slspy.synthesis.core.achievability.\
+    """DLMPC's achievability equations of a column, from the kernel (:func:`~slspy.synthesis.core.achievability_dense.\
 dense_equations`): ``(E, b, Mj, Uj)``.
 
     ``local = (Mj, Uj, rows, A_RM, B_RU, a_j, S)`` is :meth:`ColumnData.local` of column ``j``: its state rows

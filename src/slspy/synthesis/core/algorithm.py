@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from slspy._validation import as_count, check_quiet
+from slspy._validation import as_count, available_memory, check_quiet
 from slspy.exceptions import (
     DegenerateProblemWarning,
     InfeasibleError,
@@ -36,7 +36,6 @@ from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath, SolvePlan
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy._validation import available_memory
 from slspy.synthesis.result import SynthesisResult
 
 __all__ = ["ModularAlgorithm"]

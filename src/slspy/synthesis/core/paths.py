@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._lazy import lazy_module
+from slspy._validation import available_memory, format_bytes
 from slspy.exceptions import InaccurateSolutionWarning, InfeasibleError, ResourceLimitError, SolverError
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER, solve_cvxpy
 from slspy.synthesis.core.equations import equality_residual, equation_column_scaling, stack_equalities
@@ -41,7 +42,6 @@ from slspy.synthesis.core.kkt import equations_consistent, solve_equality_qp
 from slspy.synthesis.core.modules import Constraint
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.core.quadratic import largest_curvature
-from slspy._validation import available_memory, format_bytes
 
 spla = lazy_module("scipy.sparse.linalg")
 
@@ -468,7 +468,8 @@ class KKTPath(SolvePath):
     #: (:meth:`~slspy.synthesis.core.algorithm.ModularAlgorithm.kkt_structure`) and ``rho`` the equation entries
     #: per variable (``rho0`` that of the chains measured): ``(c, p, q, rho0)``. Fitted to chains of 4 to 20
     #: states (T = 20..6400; the fill is linear in T in state feedback, slightly faster in output feedback) and
-    #: dense random plants of 6 to 20 states: the model is 1.0-1.9 times the real fill (tests/synthesis/sls/test_diagnostics.py
+    #: dense random plants of 6 to 20 states: the model is 1.0-1.9 times the real fill
+    #: (tests/synthesis/sls/test_diagnostics.py
     #: checks it against SuperLU's); ``"dense"`` (a dense Hessian) counts every pair of rows.
     fill_models: ClassVar[dict[str, tuple[float, float, float, float]]] = {
         "state-feedback": (3.0, 0.67, 0.0, 2.4),

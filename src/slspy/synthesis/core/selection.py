@@ -20,10 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from slspy._validation import format_bytes
 from slspy.exceptions import InvalidValueError, NotSupportedError, ResourceLimitError, SLSpyError, SolverError
 from slspy.synthesis.core.paths import Cost, PathDeclined, SolvePath, SolvePlan
 from slspy.synthesis.core.problem import SynthesisProblem
-from slspy._validation import format_bytes
 
 __all__ = ["Verdict", "Ranking", "ask", "verdicts", "plan_of", "rank", "check_time_limit", "no_path_error",
            "duration"]

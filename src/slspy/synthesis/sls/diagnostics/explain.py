@@ -42,13 +42,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from slspy.systems.controllability import deadbeat_index, uncontrollable_modes
 from slspy.exceptions import InfeasibleError
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import dense, transposed
 from slspy.synthesis.sls.diagnostics.feasibility import DENSE_MAX_STATES, locality_feasibility, locality_test
 from slspy.synthesis.sls.diagnostics.messages import _describe_equation, _modes_message
 from slspy.synthesis.sls.diagnostics.rank import first_failing_column
+from slspy.systems.controllability import deadbeat_index, uncontrollable_modes
 
 __all__ = ["explain", "failing_line", "DENSE_MAX_STATES"]
 

@@ -55,7 +55,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy._validation import as_count
-from slspy.systems.controllability import deadbeat_index, uncontrollable_modes
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import Equations, dense, transpose_system, transposed
@@ -67,6 +66,7 @@ from slspy.synthesis.sls.diagnostics.rank import (
     achievability_consistent,
 )
 from slspy.synthesis.sls.diagnostics.results import LocalityFailure, LocalityFeasibility
+from slspy.systems.controllability import deadbeat_index, uncontrollable_modes
 
 __all__ = ["LocalityFailure", "LocalityFeasibility", "locality_feasibility", "smallest_feasible_locality",
            "achievability_consistent", "locality_test", "DENSE_MAX_STATES"]
