@@ -25,7 +25,8 @@ import numpy as np
 
 from slspy import LTISystem
 from slspy.sls import H2, SLS, Locality
-from slspy.synthesis.sls.two_blend import simulate_two_blend, two_blend_sls
+from slspy.synthesis.sls.two_blend import two_blend_sls
+from slspy.synthesis.sls.two_blend_simulation import simulate_two_blend
 
 DATA_NAME = "toolbox_examples.json"
 ETA = (0.9, 1.0)  # satParams.eta_

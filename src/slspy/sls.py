@@ -23,7 +23,8 @@ _WORKFLOWS = {
     "robust_dphi": ("ROBUSTNESS_NORMS", "robustness_matrix", "scaled_bound", "d_step", "ScaledRobustnessBound",
                     "PhiStep", "phi_step", "DPhiResult", "dphi_iteration"),
     "rfd": ("select_actuators", "RFDStep", "RFDResult", "rfd_actuator_selection"),
-    "two_blend": ("TwoBlendResult", "TwoBlendSimulation", "blend_covariance", "simulate_two_blend", "two_blend_sls"),
+    "two_blend": ("TwoBlendResult", "blend_covariance", "two_blend_sls"),
+    "two_blend_simulation": ("TwoBlendSimulation", "simulate_two_blend"),
     "iir": ("IIRColumn", "LocalizedIIRResult", "column_iir_lqr", "localized_iir_h2"),
     "hinf.bracket": ("HInfBracket", "hinf_bracket"),
 }

@@ -21,7 +21,8 @@ from scipy import integrate, stats
 from slspy import LTISystem
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
 from slspy.sls import H2, SLS, Locality
-from slspy.synthesis.sls.two_blend import TwoBlendResult, blend_covariance, simulate_two_blend, two_blend_sls
+from slspy.synthesis.sls.two_blend import TwoBlendResult, blend_covariance, two_blend_sls
+from slspy.synthesis.sls.two_blend_simulation import simulate_two_blend
 
 A3 = np.array([[1.05, 0.3, 0.0], [0.3, 1.05, 0.3], [0.0, 0.3, 1.05]])
 B3 = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
