@@ -348,7 +348,7 @@ def test_dlmpc_column_system_is_the_column_recursion_on_its_footprint():
 
 # -- one kernel: the MPC builders call it, nobody else assembles the rows or powers a boolean matrix ---------------
 
-_SRC = Path(__file__).resolve().parents[1] / "src" / "slspy"
+_SRC = Path(__file__).resolve().parents[3] / "src" / "slspy"
 _KERNEL_ENTRIES = {"build_equations", "dense_equations", "state_feedback_equations", "column_equations"}
 #: every builder of MPC's achievability equations, and the kernel entry point it reaches
 _MPC_BUILDERS = [

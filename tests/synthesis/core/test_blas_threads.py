@@ -36,7 +36,9 @@ def test_single_threaded_limits_scipys_openblas_when_entered_before_scipy_linalg
 
 
 def test_small_plants_are_post_processed_single_threaded(monkeypatch):
-    """The SLS baseline (a Riccati equation of the plant's size) runs with one BLAS thread on a small plant."""
+    """The SLS baseline (a Riccati equation of the plant's size) runs with one BLAS thread on a small plant;
+    below BLAS_THREADING_FLOOR rows (where OpenBLAS's products run on one thread whatever the setting) the
+    limiter is not entered at all."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
     import slspy
     from slspy.sls import H2, SLS
@@ -50,8 +52,13 @@ def test_small_plants_are_post_processed_single_threaded(monkeypatch):
         return original(self, problem, solution)
 
     monkeypatch.setattr(sls_algorithm.SLS, "postprocess", spy)
-    (SLS(horizon=5) + H2()).solve(slspy.systems.chain(4))
-    assert seen == [1]
+    from slspy.synthesis.core.executors import BLAS_THREADING_FLOOR
+
+    outside = max(i["num_threads"] for i in threadpoolctl.threadpool_info() if i["internal_api"] == "openblas")
+    (SLS(horizon=5) + H2()).solve(slspy.systems.chain(4))  # 4 states + 4 inputs: below the floor
+    n = BLAS_THREADING_FLOOR  # n states + n inputs: above it
+    (SLS(horizon=5) + H2()).solve(slspy.systems.chain(n))
+    assert seen == [outside, 1]
 
 
 # -- processes forked after a solve, the solvers' thread count ---------------------------------------------------------

@@ -139,3 +139,23 @@ def test_the_baselines_doubling_dare_is_scipys_stabilizing_solution():
     # an unstabilizable plant (an unstable mode the input cannot reach) has no stabilizing solution
     assert _doubling_dare(np.diag([2.0, 0.5]), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1),
                           np.zeros((2, 1))) is None
+
+
+def test_the_baseline_is_remembered_per_plant_content_and_recomputed_when_a_sparse_matrix_changes_in_place():
+    import scipy.sparse as sp
+
+    from slspy.synthesis.sls.baseline import infinite_horizon_baseline
+
+    dense = oscillator()
+    m = dense.matrices()
+    plant = slspy.LTISystem(**{k: sp.csr_array(v) for k, v in m.items() if k in ("A", "B1", "B2", "C1", "D12")})
+    first = infinite_horizon_baseline(plant)
+    assert first == pytest.approx(dare_cost(plant), rel=1e-10)
+    assert infinite_horizon_baseline(plant) == first  # remembered: the same numbers
+    plant.B2.data[:] *= 2.0  # in place: a stale memo would give the old cost
+    again = infinite_horizon_baseline(plant)
+    assert again == pytest.approx(dare_cost(plant), rel=1e-10)
+    assert abs(again[0] - first[0]) > 1e-3 * first[0]
+    # and a solve reports the new plant's DARE cost
+    result = (SLS(horizon=60) + H2()).solve(plant)
+    assert result.info["baseline_cost"] == pytest.approx(dare_cost(plant)[0], rel=1e-10)

@@ -465,8 +465,9 @@ class ModularAlgorithm(SynthesisAlgorithm):
                     rejected[path.name] = f"declined after trying: it returned {solution.status}, but {defect}"
                     failed_answers.append(path.name)
                     continue
-            small = getattr(problem.system, "n_states", np.inf) <= self.single_thread_states
-            with single_threaded() if small else contextlib.nullcontext():
+            n = getattr(problem.system, "n_states", np.inf)
+            size = n + max(getattr(problem.system, "n_inputs", 0), getattr(problem.system, "n_outputs", 0))
+            with single_threaded(size=size) if n <= self.single_thread_states else contextlib.nullcontext():
                 self.postprocess(problem, solution)
             info = dict(solution.info)
             info["path"] = path.name

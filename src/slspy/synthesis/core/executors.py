@@ -18,6 +18,7 @@ a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import os
@@ -73,8 +74,18 @@ class _BlasLimiter:
 _BLAS = _BlasLimiter()
 
 
-def single_threaded() -> _BlasLimiter:
+#: matrices with fewer rows than this are below OpenBLAS's threading thresholds (its level-3 products thread from
+#: about 64^3 multiply-adds): :func:`single_threaded` given such a ``size`` changes nothing and skips the limiter
+BLAS_THREADING_FLOOR = 64
+
+
+def single_threaded(size: int | None = None) -> _BlasLimiter | contextlib.nullcontext:
     """A context manager limiting the BLAS/OpenMP pools to one thread (re-entrant, thread-safe).
+
+    ``size`` (optional): the largest matrix dimension of the work inside. Below
+    :data:`BLAS_THREADING_FLOOR` OpenBLAS runs on one thread anyway, so the
+    limit is skipped (a ``nullcontext``): setting and restoring it costs some
+    0.1 ms, and the first use inspects the loaded libraries (milliseconds).
 
     Small dense linear algebra (matrices of tens to hundreds of rows) is
     fastest on one thread; OpenBLAS's threads cost more than they save there,
@@ -89,6 +100,8 @@ def single_threaded() -> _BlasLimiter:
     started off the main thread may differ from the same solve on the main
     thread in the last bits.
     """
+    if size is not None and size < BLAS_THREADING_FLOOR:
+        return contextlib.nullcontext()
     return _BLAS
 
 

@@ -24,6 +24,10 @@ equations estimated at 2 ms or at most half the cheapest FIR solve:
     (output feedback), so
     :math:`T_{hint} = T + \lceil \ln(0.1 / (\text{ratio} - 1)) / (2 \ln \rho) \rceil`.
 
+The baseline depends only on the plant's matrices, so it is remembered on the plant object (one entry,
+keyed by a digest of the matrices' bytes: a plant whose sparse matrices are changed in place is recomputed):
+repeated designs on one plant (a horizon sweep, a warm loop) solve the Riccati equation once.
+
 When the ratio is above :attr:`SLS.horizon_gap <slspy.synthesis.sls.algorithm.SLS.horizon_gap>`
 (default 1.5: the FIR design costs 50% more than the best controller), the
 solve warns :class:`HorizonWarning` with the hint.
@@ -31,6 +35,7 @@ solve warns :class:`HorizonWarning` with the hint.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from typing import Any
@@ -135,17 +140,47 @@ def _doubling_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
     return K, P
 
 
+#: the attribute of a plant object that remembers its baseline: ``(digest of the matrices, (cost, rho) or None)``
+_MEMO_ATTRIBUTE = "_slspy_baseline_memo"
+_NAMES = ("A", "B1", "B2", "C1", "D11", "D12", "C2", "D21", "D22")
+
+
+def _digest(system: Any) -> bytes:
+    """A digest of everything the baseline reads: the nine matrices (shapes and bytes) and the feedback kind."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(b"sf" if system.state_feedback else b"of")
+    for name in _NAMES:
+        m = np.ascontiguousarray(system.dense(name), dtype=float)
+        h.update(repr(m.shape).encode())
+        h.update(m.tobytes())
+    return h.digest()
+
+
 def infinite_horizon_baseline(system: Any) -> tuple[float, float] | None:
     """``(cost, rho)``: the LQR/LQG optimum of ``system``'s own H2 weights and its slowest closed-loop mode.
 
     ``None`` when the plant is too large (see :data:`BASELINE_MAX_SIZE`) or a
     Riccati equation has no stabilizing solution (then no finite baseline exists).
+    Remembered on the plant object, keyed by a digest of its matrices (the module docstring).
     """
-    from slspy.synthesis.classical import LQG, lqr_gain
-
     n = system.n_states
     if n + max(system.n_inputs, system.n_outputs) > BASELINE_MAX_SIZE:
         return None
+    key = _digest(system)
+    memo = getattr(system, _MEMO_ATTRIBUTE, None)
+    if isinstance(memo, tuple) and len(memo) == 2 and memo[0] == key:
+        return memo[1]
+    found = _baseline(system)
+    try:  # one tuple assignment: a concurrent solve on the same plant at worst computes it twice
+        setattr(system, _MEMO_ATTRIBUTE, (key, found))
+    except (AttributeError, TypeError):  # a plant class with __slots__ or a frozen one: not remembered
+        pass
+    return found
+
+
+def _baseline(system: Any) -> tuple[float, float] | None:
+    from slspy.synthesis.classical import LQG, lqr_gain
+
     d = system.dense
     A, B2 = d("A"), d("B2")
     try:

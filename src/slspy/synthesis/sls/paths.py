@@ -137,7 +137,8 @@ class RiccatiPath(_ColumnPath):
     def solve(self, problem: SynthesisProblem) -> Solution:
         plan = column_plan(problem)
         started = time.perf_counter()
-        with single_threaded():
+        system = problem.system
+        with single_threaded(size=system.n_states + system.n_inputs):
             out = columns.solve_shared_columns(problem.system, problem.horizon, plan)
         if out is None:
             raise PathDeclined(

@@ -7,10 +7,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from slspy._lazy import lazy_module
-from slspy.synthesis.sls.columns.plan import ColumnPlan
+# scipy.linalg loads with this package, not lazily: the first solve after ``from slspy.sls import SLS`` would
+# otherwise pay its import (42 modules, some 50-100 ms); ``import slspy`` alone still does not load it
+from scipy.linalg import lapack
 
-la = lazy_module("scipy.linalg")
+from slspy.synthesis.sls.columns.plan import ColumnPlan
 
 __all__ = ["solve_shared_columns"]
 
@@ -38,34 +39,41 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
     H = np.zeros((n, n))
     At, Bt, St = A.T, B.T, S.T
     rhs = np.empty((m, 2 * n))
-    posv = la.lapack.dposv
+    posv = lapack.dposv
+    AB = np.concatenate([A, B], axis=1)  # one product P [A B] and one [A B]' (P [A B]) per step
+    ABt = np.ascontiguousarray(AB.T)
     for t in range(T, 0, -1):
         P, G = Ps[t + 1], Gs[t + 1]
-        PB = P @ B
-        np.matmul(PB.T, A, out=rhs[:, :n])
-        rhs[:, :n] += St
+        W = ABt @ (P @ AB)  # [[A'PA, A'PB], [B'PA, B'PB]]
+        rhs[:, :n] = W[n:, :n]
+        rhs[:, :n] += St  # B'PA + S'
         BtG = np.matmul(Bt, G, out=rhs[:, n:])
-        _, sol, info = posv(R + Bt @ PB, rhs)
+        _, sol, info = posv(R + W[n:, n:], rhs)
         if info != 0:
             return None
         KL[t] = sol
         K, L = sol[:, :n], sol[:, n:]
         H -= BtG.T @ L
-        Pn = Q + At @ (P @ A) - (S + At @ PB) @ K
-        Ps[t] = 0.5 * (Pn + Pn.T)
+        Pn = W[:n, :n]  # A'PA, then Q + A'PA - (S + A'PB) K (rhs[:, :n] is untouched by posv)
+        Pn += Q
+        Pn -= rhs[:, :n].T @ K
+        np.add(Pn, Pn.T, out=Ps[t])
+        Ps[t] *= 0.5
         np.matmul((A - B @ K).T, G, out=Gs[t])
     H = 0.5 * (H + H.T)
     _, Nu, info = posv(-H, Gs[1].T @ X1)  # -H_1 is positive definite when x_{T+1} = 0 is reachable
     if info != 0:
         return None
-    X = np.zeros((T + 2, n, k))
-    U = np.zeros((T + 1, m, k))
+    # the forward pass on Z[t] = [x_t; u_t]: x_{t+1} = [A B] Z[t], u_t = -K_t x_t - L_t nu (the L_t nu of every
+    # step in one batched product)
+    Z = np.zeros((T + 2, n + m, k))
+    X, U = Z[:, :n], Z[: T + 1, n:]
     X[1] = X1
+    np.matmul(KL[1:, :, n:], Nu, out=U[1:])
+    np.negative(U, out=U)
     for t in range(1, T + 1):
-        np.matmul(KL[t], np.concatenate([X[t], Nu]), out=U[t])
-        np.negative(U[t], out=U[t])
-        np.matmul(A, X[t], out=X[t + 1])
-        X[t + 1] += B @ U[t]
+        U[t] -= KL[t, :, :n] @ X[t]
+        np.matmul(AB, Z[t], out=X[t + 1])
     # KKT residuals with the multipliers mu_t = P_{t+1} x_{t+1} + G_{t+1} nu of x_{t+1} = A x_t + B u_t,
     # each entry against the size of its own terms (a plant with B2 = 1e-8 I has inputs of 1e8 and
     # multipliers of 1e16: the residual is judged relative to them, not to an absolute unit). Blocks of
@@ -92,11 +100,15 @@ def _riccati_columns(A, B, Q, S, R, T: int, X1: np.ndarray):
             yield ru, size_u, rx, size_x
 
     top_u = top_x = 0.0
-    for _, size_u, _, size_x in blocks():
+    kept = [] if step >= T else None  # one block (small problems): keep it rather than compute it twice
+    for block in blocks():
+        _, size_u, _, size_x = block
         top_u = max(top_u, float(size_u.max(initial=0.0)))
         top_x = max(top_x, float(size_x.max(initial=0.0)))
+        if kept is not None:
+            kept.append(block)
     worst = _relative(X[T + 1], aA @ np.abs(X[T]) + aB @ np.abs(U[T]))
-    for ru, size_u, rx, size_x in blocks():
+    for ru, size_u, rx, size_x in blocks() if kept is None else kept:
         worst = max(worst, _relative(ru, size_u, top=top_u), _relative(rx, size_x, top=top_x))
     return X, U, worst
 
