@@ -10,7 +10,9 @@ is left alone and ``PYTHONDONTWRITEBYTECODE`` in the environment does not make
 every run compile slspy's sources; ``--no-bytecode`` measures that case. It also lists which
 heavy optional dependencies the import loaded (none is the goal: cvxpy,
 matplotlib, dask and clarabel load on first use) and the extra time
-``import slspy`` costs over numpy + scipy.sparse (the goal: at most 0.15 s).
+``import slspy`` costs over numpy + scipy.sparse (the goal: at most 0.15 s). A third row times
+``import slspy, slspy.sls``, what an SLS user imports: it loads scipy.linalg as well (so that the first solve
+does not pay for it; see benchmarks/overhead.py).
 
 Usage::
 
@@ -37,7 +39,10 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 SRC = HERE.parent / "src"
 HEAVY = ("cvxpy", "matplotlib", "dask", "clarabel", "scipy.linalg", "scipy.signal", "scipy.optimize")
-CASES = {"numpy + scipy.sparse": "import numpy, scipy.sparse", "slspy": "import slspy"}
+#: the third case is what a user of SLS imports (``from slspy.sls import SLS``): it loads scipy.linalg too, so that
+#: the first solve does not (benchmarks/overhead.py); reported, not under the budget
+CASES = {"numpy + scipy.sparse": "import numpy, scipy.sparse", "slspy": "import slspy",
+         "slspy + slspy.sls": "import slspy, slspy.sls"}
 BUDGET = 0.15  # seconds that import slspy may add to numpy + scipy.sparse
 
 _PROBE = """

@@ -4,8 +4,9 @@ Two numbers (issue 20, item 8):
 
 * **warm**: the median of many ``(SLS(horizon=20) + H2()).solve(chain())`` calls in one process, after a
   warm-up (every lazy import done, every cache filled);
-* **first solve**: the same call in a fresh interpreter, timed after ``import slspy`` (so it includes whatever
-  import cost lazy loading moved into the first solve), in ``--processes`` fresh processes (median and max).
+* **first solve**: the same call in a fresh interpreter, timed after ``import slspy`` and
+  ``from slspy.sls import SLS, H2`` (so it includes whatever import cost lazy loading moved into the first solve;
+  ``slspy.sls`` loads scipy.linalg with it), in ``--processes`` fresh processes (median and max).
 
 ``plan()`` is timed too (it lists every path's verdict, so it asks every path), and the import time: ``import
 slspy`` against ``import numpy, scipy.sparse`` in fresh interpreters (medians; issue 20 item 7: at most 0.15 s

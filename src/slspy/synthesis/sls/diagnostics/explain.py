@@ -43,6 +43,7 @@ from __future__ import annotations
 from typing import Any
 
 from slspy.exceptions import InfeasibleError
+from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import dense, transposed
 from slspy.synthesis.sls.diagnostics.feasibility import DENSE_MAX_STATES, locality_feasibility, locality_test
@@ -62,6 +63,11 @@ def explain(problem: Any, error: InfeasibleError) -> Any:
     Or a :class:`~slspy.synthesis.core.paths.PathDeclined` when the tests find the problem feasible (see the
     module docstring, point 5).
     """
+    with single_threaded():  # dense rank tests of some hundreds of rows: see diagnostics.feasibility._test
+        return _explain(problem, error)
+
+
+def _explain(problem: Any, error: InfeasibleError) -> Any:
     system, T = problem.system, problem.algorithm.horizon
     A, B2 = system.A, system.B2
     n = system.n_states

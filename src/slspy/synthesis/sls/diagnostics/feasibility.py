@@ -56,6 +56,7 @@ import scipy.sparse as sp
 
 from slspy._validation import as_count
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
+from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import Equations, dense, transpose_system, transposed
 from slspy.synthesis.sls.diagnostics.messages import _describe, _modes_message
@@ -76,6 +77,14 @@ DENSE_MAX_STATES = 400
 
 
 def _test(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) -> LocalityFailure | None:
+    """:func:`_rank_tests` with the BLAS pools on one thread: its dense rank tests (SVDs and pivoted QRs of some
+    hundreds of rows) ran 12 times slower with OpenBLAS's two threads when the machine was busy (0.3 s against
+    4 s for one output-feedback test of the paper chain)."""
+    with single_threaded():
+        return _rank_tests(system, supports, T, d)
+
+
+def _rank_tests(system: Any, supports: dict[str, list[Any] | None], T: int, d: int) -> LocalityFailure | None:
     """``None`` when the achievability equations hold on ``supports``, else where they fail."""
     sf = system.state_feedback
     if sf:
