@@ -180,25 +180,32 @@ def affine_null_space(E: Any, e: Any, n: int, *, rtol: float = 1e-10) -> tuple[n
     rows, cols, vals = [], [], []
     k = 0
     worst = 0.0
-    for a0, a1, b0, b1 in zip(eq_bounds, eq_ends, var_bounds, var_ends):
-        vi = var_order[b0:b1]
-        ei = eq_order[a0:a1]
-        if ei.size == 0:
-            basis = np.eye(vi.size)
-        else:
-            block = Ec[:, vi].tocsr()[ei].toarray()
-            U, sv, Vt = sla.svd(block, full_matrices=True, lapack_driver="gesvd")
-            rank = int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
-            x = Vt[:rank].T @ ((U[:, :rank].T @ es[ei]) / sv[:rank])
-            v0[vi] = x
-            worst = max(worst, float(np.max(np.abs(block @ x - es[ei]) / np.maximum(1.0, np.abs(es[ei])))))
-            basis = Vt[rank:].T
-        if basis.shape[1]:
-            r_, c_ = np.nonzero(basis)
-            rows.append(vi[r_])
-            cols.append(c_ + k)
-            vals.append(basis[r_, c_])
-            k += basis.shape[1]
+    from threadpoolctl import threadpool_limits  # lazily: keeps ``import slspy`` light
+
+    # one small SVD per block: threaded BLAS only adds contention (10-100x slower on a loaded machine)
+    with threadpool_limits(limits=1):
+        for a0, a1, b0, b1 in zip(eq_bounds, eq_ends, var_bounds, var_ends):
+            vi = var_order[b0:b1]
+            ei = eq_order[a0:a1]
+            if ei.size == 0:
+                basis = np.eye(vi.size)
+            else:
+                block = Ec[:, vi].tocsr()[ei].toarray()
+                try:  # divide and conquer: several times faster than gesvd with full matrices
+                    U, sv, Vt = sla.svd(block, full_matrices=True, lapack_driver="gesdd")
+                except np.linalg.LinAlgError:  # gesdd did not converge (rare): the QR-iteration driver
+                    U, sv, Vt = sla.svd(block, full_matrices=True, lapack_driver="gesvd")
+                rank = int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+                x = Vt[:rank].T @ ((U[:, :rank].T @ es[ei]) / sv[:rank])
+                v0[vi] = x
+                worst = max(worst, float(np.max(np.abs(block @ x - es[ei]) / np.maximum(1.0, np.abs(es[ei])))))
+                basis = Vt[rank:].T
+            if basis.shape[1]:
+                r_, c_ = np.nonzero(basis)
+                rows.append(vi[r_])
+                cols.append(c_ + k)
+                vals.append(basis[r_, c_])
+                k += basis.shape[1]
     if k == 0:
         return v0, sp.csr_array((n, 0)), worst
     N = sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, k))
