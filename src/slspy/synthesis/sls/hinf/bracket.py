@@ -41,8 +41,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.exceptions import InvalidTypeError, InvalidValueError, SolverError
-from slspy.synthesis.sls.hinf.mirror import mirror_symmetry
+from slspy.fir import fir_hinf_norm
+from slspy.synthesis.sls.hinf.certificate import RowSideDual
+from slspy.synthesis.sls.hinf.mirror import mirror_basis, mirror_symmetry
+from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
 from slspy.synthesis.sls.hinf.reduction import affine_null_space
+from slspy.synthesis.sls.hinf.smoothing import SmoothedHInf
 
 __all__ = ["HInfBracket", "hinf_bracket"]
 
@@ -68,8 +72,8 @@ class HInfBracket:
         ``"x"`` and ``"u"``: ``Phi_x``, ``Phi_u`` of shape ``(horizon + 1, ., n_states)``, achievable and localized.
     iterations : int
         Relaxations solved.
-    n_cuts : int
-        Size of the working set.
+    n_frequencies : int
+        The base frequency grid (each stage adds the peaks of its iterate).
     seconds : float
         Wall time.
     history : tuple of (float, float)
@@ -99,7 +103,7 @@ class HInfBracket:
     gap: float
     maps: dict[str, np.ndarray]
     iterations: int
-    n_cuts: int
+    n_frequencies: int
     seconds: float
     history: tuple[tuple[float, float], ...] = field(default=())
 
@@ -120,102 +124,18 @@ def _as_positive(value: Any, name: str, *, below_one: bool = False) -> float:
     return value
 
 
-class _Relaxation:
-    """The working set as sparse cone rows over ``x = (y, t)``, solved by Clarabel."""
-
-    def __init__(self, J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int]) -> None:
-        self.J, self.g0, self.shape = J, g0, shape
-        self.k = J.shape[1]
-        taps, rows, cols = shape
-        idx = np.arange(taps * rows * cols)
-        self.tau, rem = np.divmod(idx, rows * cols)
-        self.i, self.j = np.divmod(rem, cols)
-        self.idx = idx
-        # the Parseval cone keeps every relaxation bounded
-        self.blocks: list[tuple[sp.csr_array, np.ndarray, float]] = [(J, g0, np.sqrt(min(rows, cols)))]
-        self.n_cuts = 0
-        self.deadline: float | None = None  # perf_counter() seconds after which Clarabel stops
-
-    def add(self, w: float, u: np.ndarray, v: np.ndarray) -> None:
-        """Cuts ``||u^H G(w)|| <= t`` and ``||G(w) v|| <= t`` (unit ``u``, ``v``)."""
-        taps, rows, cols = self.shape
-        phase = np.exp(-1j * w * self.tau)
-        for weight, out, size in ((phase * np.conj(u)[self.i], self.j, cols), (phase * v[self.j], self.i, rows)):
-            K = sp.csr_array((weight, (out, self.idx)), shape=(size, self.idx.size))
-            L = K @ self.J
-            ell = K @ self.g0
-            A = sp.csr_array(sp.vstack([L.real, L.imag]))
-            A.eliminate_zeros()
-            self.blocks.append((A, np.concatenate([ell.real, ell.imag]), 1.0))
-            self.n_cuts += 1
-
-    def _cones(self, level: float | None) -> tuple[sp.csc_array, np.ndarray, list[int]]:
-        """Rows of ``A x + s = b``, ``s`` in SOC((scale t or level), A_k y + b_k) for every block."""
-        A_rows, b_rows, dims = [], [], []
-        for Ak, bk, scale in self.blocks:
-            m = Ak.shape[0]
-            if level is None:  # s_0 = scale * t
-                head = sp.csr_array(([-scale], ([0], [self.k])), shape=(1, self.k + 1))
-                b_head = 0.0
-            else:  # s_0 = scale * level (t unused: fixed)
-                head = sp.csr_array((1, self.k + 1))
-                b_head = scale * level
-            body = sp.hstack([-Ak, sp.csr_array((m, 1))])
-            A_rows += [head, body]
-            b_rows += [np.array([b_head]), bk]
-            dims.append(m + 1)
-        return sp.csc_array(sp.vstack(A_rows)), np.concatenate(b_rows), dims
-
-    def _solve(self, P: sp.csc_array, q: np.ndarray, level: float | None) -> tuple[str, Any]:
-        """Clarabel on the cones; a relaxation it calls inaccurate (degenerate near the optimum, with many
-        nearly active cuts) is solved again with regularization, then with shorter steps."""
-        import clarabel
-
-        A, b, dims = self._cones(level)
-        cones = [clarabel.SecondOrderConeT(d) for d in dims]
-        for extra in ({}, {"static_regularization_constant": 1e-7}, {"max_step_fraction": 0.9}):
-            settings = clarabel.DefaultSettings()
-            settings.verbose = False
-            if self.deadline is not None:  # a relaxation cut off by the time limit certifies nothing new
-                settings.time_limit = max(1.0, self.deadline - time.perf_counter())
-            for key, value in extra.items():
-                setattr(settings, key, value)
-            sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
-            if str(sol.status) in ("Solved", "MaxTime"):
-                break
-        return str(sol.status), sol
-
-    def lower(self) -> tuple[float | None, np.ndarray | None]:
-        """The relaxation's optimum (None unless Clarabel solved it) and minimizer (None unless almost solved)."""
-        q = np.zeros(self.k + 1)
-        q[-1] = 1.0
-        status, sol = self._solve(sp.csc_array((self.k + 1, self.k + 1)), q, None)
-        x = np.asarray(sol.x)[: self.k] if status in ("Solved", "AlmostSolved") else None
-        if status != "Solved":
-            _log.debug("hinf bracket: relaxation %s", status)
-            return None, x
-        return min(float(sol.obj_val), float(sol.obj_val_dual)), x
-
-    def project(self, y: np.ndarray, level: float) -> np.ndarray | None:
-        """The point of ``{every cut <= level}`` nearest ``y`` (None when Clarabel does not solve it)."""
-        diag = np.ones(self.k + 1)
-        diag[-1] = 1e-12  # t is not used
-        P = sp.diags_array(diag, format="csc")
-        q = np.concatenate([-y, [0.0]])
-        status, sol = self._solve(P, q, level)
-        if status not in ("Solved", "AlmostSolved"):
-            return None
-        return np.asarray(sol.x)[: self.k]
-
-
-def _symmetric_subspace(system: Any, J: sp.csr_array, g0: np.ndarray,
-                        shape: tuple[int, int, int]) -> tuple[np.ndarray, sp.csr_array] | None:
-    """``(y_s, N_s)`` with ``y = y_s + N_s z`` the maps fixed by the mirror, or None when it is no symmetry.
+def _mirror_blocks(system: Any, J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int]) -> Any:
+    """``(y_s, N_s, blocks, bases)`` for the mirror-fixed maps ``y = y_s + N_s z``, or None when there is no mirror.
 
     The mirror ``S`` sends ``G[tau]`` to ``P_z G[tau] P_w^T``. It is a symmetry of the feasible set when ``S``
     maps the affine set ``{J y + g0}`` into itself, which is checked here on the constrained maps (locality
-    included) by least squares; then ``S (J y + g0) = J (R y + r) + g0`` and the fixed maps are ``R y + r = y``.
+    included) by least squares (a sparse factorization of ``J^T J``); then ``S (J y + g0) = J (R y + r) + g0``
+    and the fixed maps are ``R y + r = y``. A fixed map is block diagonal in the symmetry-adapted bases
+    ``V_z``, ``V_w`` (:func:`~slspy.synthesis.sls.hinf.mirror.mirror_basis`): ``blocks`` are its two diagonal
+    blocks ``(J_b, g_b, shape_b)`` in ``z``, ``bases`` the columns of ``V_z`` of each (checked: the off-diagonal
+    blocks vanish).
     """
+    import scipy.sparse.linalg as spla
 
     names = ("A", "B1", "B2", "C1", "D12")
     try:
@@ -229,11 +149,11 @@ def _symmetric_subspace(system: Any, J: sp.csr_array, g0: np.ndarray,
     perm = (np.arange(taps)[:, None, None] * rows * cols + pz[None, :, None] * cols + pw[None, None, :]).ravel()
     SJ = sp.csr_array(J[perm])
     Sg = g0[perm]
-    gram = (J.T @ J).toarray()
     try:
-        R = np.linalg.solve(gram, (J.T @ SJ).toarray())
-        r = np.linalg.solve(gram, J.T @ (Sg - g0))
-    except np.linalg.LinAlgError:
+        lu = spla.splu(sp.csc_array(J.T @ J))
+        R = lu.solve(np.asarray((J.T @ SJ).toarray()))
+        r = lu.solve(J.T @ (Sg - g0))
+    except RuntimeError:  # a singular Gram: J has dependent columns
         return None
     probe = np.cos(np.outer(np.arange(R.shape[0]), [1.0, 2.0 ** 0.5, 3.0 ** 0.5]))  # J R = S J, tested on 3 vectors
     miss = max(float(np.abs(J @ (R @ probe) - SJ @ probe).max(initial=0.0)) / np.sqrt(R.shape[0]),
@@ -245,16 +165,60 @@ def _symmetric_subspace(system: Any, J: sp.csr_array, g0: np.ndarray,
     ys, Ns, residual = affine_null_space(sp.csr_array(fixed), r, R.shape[0])
     if residual > 1e-8 or Ns.shape[1] == 0:
         return None
-    return ys, sp.csr_array(Ns)
+    Jz = sp.csr_array(J @ Ns)
+    gz = J @ ys + g0
+    Vz, kz = mirror_basis(pz)
+    Vw, kw = mirror_basis(pw)
+    Vz[np.abs(Vz) < 1e-15] = 0.0
+    Vw[np.abs(Vw) < 1e-15] = 0.0
+    rotate = sp.kron(sp.identity(taps), sp.kron(sp.csr_array(Vz.T), sp.csr_array(Vw.T)), format="csr")
+    Jt, gt = sp.csr_array(rotate @ Jz), rotate @ gz
+    idx = np.arange(taps * rows * cols).reshape(taps, rows, cols)
+    blocks, bases, scale = [], [], max(float(abs(Jt).max()) if Jt.nnz else 0.0, float(np.abs(gt).max()), 1e-300)
+    for zs, ws in ((slice(0, kz), slice(0, kw)), (slice(kz, rows), slice(kw, cols))):
+        sel = idx[:, zs, ws]
+        if sel.size:
+            blocks.append((sp.csr_array(Jt[sel.ravel()]), gt[sel.ravel()], sel.shape))
+            bases.append(Vz[:, zs])
+    for zs, ws in ((slice(0, kz), slice(kw, cols)), (slice(kz, rows), slice(0, kw))):
+        off = idx[:, zs, ws].ravel()
+        if off.size and max(float(abs(Jt[off]).max()) if Jt[off].nnz else 0.0,
+                            float(np.abs(gt[off]).max())) > 1e-9 * scale:
+            return None
+    return ys, sp.csr_array(Ns), blocks, bases
 
 
-def _response(g: np.ndarray, w: float) -> np.ndarray:
-    return np.tensordot(np.exp(-1j * w * np.arange(g.shape[0])), g, axes=1)
+class _Deadline(Exception):
+    """The time limit passed inside a minimization."""
 
 
-def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float = 1e-3, level: float = 0.3,
-                 max_iterations: int = 60, time_limit: float | None = None, rtol: float = 1e-9,
-                 symmetry: bool = True) -> HInfBracket:
+def _minimize(smooth: SmoothedHInf, z: np.ndarray, mu: float, w: np.ndarray, max_evaluations: int,
+              deadline: float | None) -> np.ndarray:
+    """L-BFGS on ``f_mu`` from ``z``; the best point evaluated when the deadline passes."""
+    from scipy.optimize import minimize
+
+    best = [np.inf, z]
+
+    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+        if deadline is not None and time.perf_counter() > deadline:
+            raise _Deadline
+        point = smooth.evaluate(x, mu=mu, w=w)
+        if point.value < best[0]:
+            best[0], best[1] = point.value, x.copy()
+        return point.value, point.gradient
+
+    try:
+        minimize(fun, z, jac=True, method="L-BFGS-B",
+                 options={"maxiter": max_evaluations, "maxfun": max_evaluations, "maxcor": 30, "gtol": 1e-12,
+                          "ftol": 1e-15})
+    except _Deadline:
+        pass
+    return best[1]
+
+
+def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float = 1e-3, max_iterations: int = 40,
+                 time_limit: float | None = None, rtol: float = 1e-9, symmetry: bool = True,
+                 n_frequencies: int | None = None) -> HInfBracket:
     r"""A controller with its exact H-infinity norm and a certified lower bound on the optimum, within ``gap``.
 
     The problem is the one ``(SLS(horizon=horizon) + HInf() + locality).solve(system)`` solves: minimize
@@ -271,20 +235,21 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
         A constraint module on the maps (``slspy.synthesis.sls.Locality(d=..., comm_speed=..., act_delay=...)``).
     gap : float, default 1e-3
         The relative gap to reach: stop once ``upper - lower <= gap * lower``. In ``(0, 1)``.
-    level : float, default 0.3
-        The level step's ``theta`` in ``(0, 1)``.
-    max_iterations : int, default 60
-        Relaxations at most.
+    max_iterations : int, default 40
+        Smoothing stages at most (each a minimization, a dual bound and an exact norm).
     time_limit : float, optional
-        Seconds. Every relaxation after the first is stopped at the limit (Clarabel's own time limit; at least
-        one second each), and the loop ends there with the bounds found so far.
+        Seconds. The minimization under way stops at the limit, and the loop ends with the bounds found so far
+        (the last dual bound and exact norm are still computed).
     rtol : float, default 1e-9
         The certified tolerance of the upper bound (:func:`slspy.fir.fir_hinf_norm`).
     symmetry : bool, default True
         When reversing the state order maps the plant and the feasible maps onto themselves (the chain with
-        locality), search only the mirror-symmetric maps. No bound is lost: the average of a feasible map and its
-        mirror image is feasible with a norm no larger, so the optimum is attained by a symmetric map, and the
-        relaxation restricted to symmetric maps is still at most the optimum. It halves the variables.
+        locality), minimize over the mirror-symmetric maps only. No bound is lost: the average of a feasible map
+        and its mirror image is feasible with a norm no larger, so the optimum is attained by a symmetric map
+        (and the lower bound does not use the restriction). It halves the variables and splits every frequency
+        response into two diagonal blocks.
+    n_frequencies : int, optional
+        The base frequency grid on ``[0, pi]`` (default ``4 (T + 1) + 1``); the peaks of each iterate are added.
 
     Returns
     -------
@@ -298,7 +263,7 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     InfeasibleError
         The equations have no solution.
     SolverError
-        Clarabel did not solve the first relaxation.
+        The map of the problem is empty or constant (nothing to bracket).
 
     See Also
     --------
@@ -315,21 +280,23 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     >>> b.status, b.lower <= b.upper <= b.lower * (1 + 1e-3)
     ('bracketed', True)
     """
+    from threadpoolctl import threadpool_limits
+
     from slspy._validation import as_count, as_flag
     from slspy.exceptions import InfeasibleError
-    from slspy.fir import fir_hinf_norm
     from slspy.synthesis.core.modules import Constraint
     from slspy.synthesis.sls.algorithm import SLS
-    from slspy.synthesis.sls.hinf.peaks import fir_hinf_peaks
     from slspy.synthesis.sls.norms import HInf
 
     started = time.perf_counter()
     gap = _as_positive(gap, "gap", below_one=True)
-    level = _as_positive(level, "level", below_one=True)
     max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
     symmetry = as_flag(symmetry, "symmetry")
     if time_limit is not None:
         time_limit = _as_positive(time_limit, "time_limit")
+    rtol = _as_positive(rtol, "rtol", below_one=True)
+    if n_frequencies is not None:
+        n_frequencies = as_count(n_frequencies, "n_frequencies", minimum=2)
     if locality is not None and not isinstance(locality, Constraint):
         raise InvalidTypeError(f"locality must be a constraint module such as Locality(d=3); got "
                                f"{type(locality).__name__} ({locality!r}).")
@@ -349,74 +316,82 @@ def hinf_bracket(system: Any, *, horizon: int, locality: Any = None, gap: float 
     J = sp.csr_array(M @ N)
     g0 = M @ v0 + np.asarray(c, dtype=float)
     shape = (phi.horizon + 1, rows, cols)
-    y_shift, Ns = np.zeros(J.shape[1]), None
-    if symmetry:
-        found = _symmetric_subspace(problem.system, J, g0, shape)
-        if found is not None:
-            y_shift, Ns = found
-            g0 = J @ y_shift + g0
-            J = sp.csr_array(J @ Ns)
-    relax = _Relaxation(J, g0, shape)
-
-    def norm_of(y: np.ndarray) -> tuple[float, np.ndarray]:
-        g = (J @ y + g0).reshape(shape)
-        return fir_hinf_norm(g, rtol=rtol), g
-
-    def add_peaks(g: np.ndarray, above: float) -> None:
-        _, freqs, vals = fir_hinf_peaks(g)
-        for w in freqs[vals > above][:8]:
-            U, s, Vh = np.linalg.svd(_response(g, float(w)))
-            for r in range(min(3, s.size)):  # the top pair, and the next ones of a (nearly) multiple top value
-                if r and s[r] < s[0] * (1 - 1e-3):
-                    break
-                relax.add(float(w), U[:, r], Vh[r].conj())
-
-    # start: a uniform sample of the minimum-energy map's spectrum
-    lower, y = relax.lower()
-    if lower is None or y is None:
-        raise SolverError("Clarabel did not solve the first (Parseval) relaxation; the problem may be badly scaled.")
-    upper, g = norm_of(y)
-    best = y
-    for w in np.linspace(0.0, np.pi, 2 * shape[0]):
-        U, s, Vh = np.linalg.svd(_response(g, float(w)))
-        relax.add(float(w), U[:, 0], Vh[0].conj())
-    add_peaks(g, lower)
-    if time_limit is not None:
-        relax.deadline = started + time_limit
-    history = [(lower, upper)]
-    iteration = 1
-    while upper - lower > gap * lower and iteration < max_iterations:
-        if time_limit is not None and time.perf_counter() - started > time_limit:
-            break
-        iteration += 1
-        cuts_before = relax.n_cuts
-        value, y = relax.lower()
-        if value is not None:
-            lower = max(lower, value)
-        if y is not None:
-            val, g = norm_of(y)
-            if val < upper:
-                upper, best = val, y
-            add_peaks(g, lower)
-        late = time_limit is not None and time.perf_counter() - started > time_limit
-        if upper - lower > gap * lower and not late:
-            target = lower + level * (upper - lower)
-            y = relax.project(best, target)
-            if y is not None:
-                val, g = norm_of(y)
-                if val < upper:
-                    upper, best = val, y
-                add_peaks(g, target)
-        history.append((lower, upper))
-        if relax.n_cuts == cuts_before and not late:  # nothing new to cut: the next relaxation would be the same
-            break
-        _log.debug("hinf bracket: iteration %d, %d cuts, lower %.10g, upper %.10g", iteration, relax.n_cuts,
-                   lower, upper)
-    y_full = y_shift + (best if Ns is None else Ns @ best)
-    phi.set_value(v0 + N @ y_full)
+    if rows == 0 or cols == 0 or not np.any(g0) and J.nnz == 0:
+        raise SolverError(f"the map from w to z is empty or zero ({rows} x {cols}): its norm is 0 for every design, "
+                          "there is nothing to bracket.")
+    deadline = None if time_limit is None else started + time_limit
+    with threadpool_limits(limits=1):  # many small eigenproblems: threads only add contention
+        state = _Search(J, g0, shape, problem.system if symmetry else None, n_frequencies, rtol)
+        upper, lower, best, history, iteration = state.run(gap, max_iterations, deadline)
+    phi.set_value(v0 + N @ best)
     maps = {name: np.array(value, dtype=float) for name, value in problem.algorithm.read_maps(phi).items()}
-    lower = min(lower, upper)  # above it only by the solver's rounding; the optimum is at most upper
+    lower = min(lower, upper)  # above it only by rounding; the optimum is at most upper
     status = "bracketed" if upper - lower <= gap * lower else "gap_not_reached"
     return HInfBracket(status=status, upper=float(upper), lower=float(lower), gap=float((upper - lower) / lower),
-                       maps=maps, iterations=iteration, n_cuts=relax.n_cuts, seconds=time.perf_counter() - started,
-                       history=tuple(history))
+                       maps=maps, iterations=iteration, n_frequencies=state.n_frequencies,
+                       seconds=time.perf_counter() - started, history=tuple(history))
+
+
+class _Search:
+    """The smoothing loop of :func:`hinf_bracket` on ``vec G = J y + g0`` (state kept between stages)."""
+
+    def __init__(self, J: sp.csr_array, g0: np.ndarray, shape: tuple[int, int, int], system: Any,
+                 n_frequencies: int | None, rtol: float) -> None:
+        self.J, self.g0, self.shape, self.rtol = J, g0, shape, rtol
+        taps, rows, _ = shape
+        found = None if system is None else _mirror_blocks(system, J, g0, shape)
+        if found is None:
+            self.ys, self.Ns = np.zeros(J.shape[1]), None
+            blocks, bases = [(J, g0, shape)], [np.eye(rows)]
+        else:
+            self.ys, self.Ns, blocks, bases = found
+        self.smooth = SmoothedHInf(blocks)
+        self.bases = bases
+        self.dual = RowSideDual(J, g0, shape)
+        self.base_grid = np.linspace(0.0, np.pi, 4 * taps + 1 if n_frequencies is None else n_frequencies)
+        self.n_frequencies = self.base_grid.size
+
+    def full(self, z: np.ndarray) -> np.ndarray:
+        """The variables ``y`` of the whole problem for the reduced ``z``."""
+        return self.ys + (z if self.Ns is None else self.Ns @ z)
+
+    def peaks(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """The norm of the map of ``z`` (the largest block norm) with every local peak."""
+        found = [fir_hinf_peaks((Jb @ z + gb).reshape(shape)) for Jb, gb, shape in self.smooth.blocks]
+        freqs = np.concatenate([f for _, f, _ in found])
+        vals = np.concatenate([v for _, _, v in found])
+        return max(n for n, _, _ in found), freqs, vals
+
+    def run(self, gap: float, max_iterations: int, deadline: float | None) -> tuple[float, float, np.ndarray,
+                                                                                      list, int]:
+        taps = self.shape[0]
+        z = np.zeros(self.smooth.n_variables)
+        w = self.base_grid
+        estimate, _, _ = self.peaks(z)
+        best, best_estimate = self.full(z), estimate
+        mu = 0.02 * estimate ** 2
+        lower, history, iteration = 0.0, [], 0
+        while iteration < max_iterations:
+            iteration += 1
+            z = _minimize(self.smooth, z, mu, w, 60 + 4 * taps, deadline)
+            point = self.smooth.evaluate(z, mu=mu, w=w)
+            weights, trace = self.smooth.row_weights(point, self.bases)
+            value, y_dual = self.dual.bound(w, weights, trace)
+            lower = max(lower, value)
+            estimate, freqs, vals = self.peaks(z)
+            if estimate < best_estimate:
+                best, best_estimate = self.full(z), estimate
+            dual_estimate = fir_hinf_peaks((self.J @ y_dual + self.g0).reshape(self.shape))[0]
+            if dual_estimate < best_estimate:  # the weighted least-squares minimizer: achievable too
+                best, best_estimate = y_dual, dual_estimate
+            history.append((lower, best_estimate))
+            _log.debug("hinf bracket: stage %d, mu %.2e, %d frequencies, lower %.10g, upper %.10g", iteration, mu,
+                       w.size, lower, best_estimate)
+            if best_estimate - lower <= gap * lower or (deadline is not None and time.perf_counter() > deadline):
+                break
+            w = np.union1d(self.base_grid, freqs[vals >= lower])
+            # the smoothing costs at most mu log(#eigenvalues) of sigma^2: shrink it with the gap left
+            mu = max(mu / 3.0, 1e-7 * lower ** 2)
+        upper = fir_hinf_norm((self.J @ best + self.g0).reshape(self.shape), rtol=self.rtol)
+        history[-1] = (history[-1][0], upper)
+        return upper, lower, best, history, iteration

@@ -13,7 +13,7 @@ import scipy.sparse as sp
 
 from slspy.exceptions import DimensionError, InvalidValueError
 
-__all__ = ["orientation", "toeplitz_dual_bound"]
+__all__ = ["orientation", "toeplitz_dual_bound", "RowSideDual"]
 
 
 def orientation(taps: int, rows: int, cols: int) -> tuple[np.ndarray, int, int]:
@@ -156,3 +156,105 @@ def _weighted_gram(Jo: sp.csr_array, go: np.ndarray, Z: np.ndarray, r: int, K: i
         lin[used_cols] += G0[i] @ Zsub
     return hess, lin, const
 
+
+
+class RowSideDual:
+    r"""The output-side (row-side) Toeplitz dual of ``min_y ||G_y||_inf``, one least-squares problem per column.
+
+    For a positive semidefinite measure ``M_1 .. M_K`` (``rows x rows``) at frequencies ``w_k``,
+
+    .. math:: \min_y \|G_y\|_\infty^2 \ \ge\ \frac{1}{\sum_k \operatorname{tr} M_k}
+              \min_y \sum_k \operatorname{tr}\big(G_y(e^{j w_k})^H M_k\, G_y(e^{j w_k})\big),
+
+    since each term is at most ``tr M_k sigma_max(G_y(w_k))^2``. The inner problem is a sum over the columns of
+    ``G``: when each variable moves a single column (column-separable equations: state feedback, locality), it
+    splits into one small least-squares problem per group of columns that share variables. In column ``j`` it
+    is ``g_j^T Q_j g_j`` with ``g_j = J_j y_j + g0_j`` the column's live coefficients and ``Q_j`` the real part
+    of the block Toeplitz matrix with lags ``R[d] = sum_k e^{j w_k d} M_k``; its minimum
+    ``c - b^T H^+ b`` comes from an eigendecomposition of ``H = J_j^T Q_j J_j``. The bound is exact up to that
+    rounding (about ``1e-13`` relative).
+
+    Parameters
+    ----------
+    J : sparse matrix, shape ``(taps * rows * cols, n)``
+    g0 : ndarray
+        ``vec G_y = J y + g0`` in C order over ``(tau, row, col)``.
+    shape : tuple of int
+        ``(taps, rows, cols)``.
+
+    See Also
+    --------
+    toeplitz_dual_bound : the input-side dual (one dense least-squares problem).
+
+    Examples
+    --------
+    A scalar map ``1 + y z^-1`` has norm ``1 + |y| >= 1``; the flat weight certifies 1:
+
+    >>> import numpy as np, scipy.sparse as sp
+    >>> from slspy.synthesis.sls.hinf.certificate import RowSideDual
+    >>> dual = RowSideDual(sp.csr_array(np.array([[0.0], [1.0]])), np.array([1.0, 0.0]), (2, 1, 1))
+    >>> w = np.linspace(0.0, np.pi, 9)[:8] + np.pi / 16
+    >>> bound, y = dual.bound(w, np.ones((8, 1, 1)))
+    >>> round(bound, 12), abs(float(y[0])) < 1e-12
+    (1.0, True)
+    """
+
+    def __init__(self, J: Any, g0: Any, shape: tuple[int, int, int]) -> None:
+        import scipy.sparse.csgraph as csgraph  # lazily: keeps ``import slspy`` light
+
+        J = sp.csr_array(J)
+        self.g0 = np.asarray(g0, dtype=float)
+        self.shape = taps, rows, cols = tuple(int(s) for s in shape)
+        if J.shape[0] != taps * rows * cols or self.g0.shape != (J.shape[0],):
+            raise DimensionError(f"J must have {taps * rows * cols} rows and g0 as many entries for a map of shape "
+                                 f"{self.shape}; got J {J.shape} and g0 {self.g0.shape}.")
+        self.n_variables = n = J.shape[1]
+        coo = sp.coo_array(J)
+        column = coo.row % cols
+        # columns of G and variables: connected when a variable moves the column
+        graph = sp.coo_array((np.ones(coo.nnz), (column, cols + coo.col)), shape=(cols + n, cols + n))
+        _, label = csgraph.connected_components(graph, directed=False)
+        self.groups = []
+        rows_of = np.arange(J.shape[0])
+        for lab in np.unique(label[:cols]):
+            in_group = np.flatnonzero(label[:cols] == lab)
+            variables = np.flatnonzero(label[cols:] == lab)
+            sel = rows_of[np.isin(rows_of % cols, in_group)]
+            sub = J[sel]
+            live = (np.diff(sub.indptr) > 0) | (self.g0[sel] != 0)
+            sel = sel[live]
+            tau, rest = np.divmod(sel, rows * cols)
+            self.groups.append((variables, J[sel][:, variables].toarray(), self.g0[sel], tau, rest // cols,
+                                rest % cols))
+
+    def bound(self, w: Any, M: Any, trace: float | None = None) -> tuple[float, np.ndarray]:
+        """``(bound, y)``: the lower bound of the class docstring for ``M`` (shape ``(K, rows, rows)``) and the
+        minimizer ``y`` of the weighted least-squares problem (an achievable candidate)."""
+        taps, rows, _ = self.shape
+        w = np.asarray(w, dtype=float)
+        M = np.asarray(M, dtype=complex)
+        if M.shape != (w.size, rows, rows):
+            raise DimensionError(f"M must have shape (K, rows, rows) = {(w.size, rows, rows)}; got {M.shape}.")
+        M = (M + np.conj(M.transpose(0, 2, 1))) / 2
+        trace = float(np.real(np.trace(M, axis1=1, axis2=2)).sum()) if trace is None else float(trace)
+        y = np.zeros(self.n_variables)
+        if not trace > 0:
+            return 0.0, y
+        lags = np.arange(-(taps - 1), taps)
+        R = np.real(np.exp(1j * np.outer(lags, w)) @ M.reshape(w.size, -1)).reshape(lags.size, rows, rows)
+        total = 0.0
+        for variables, Jb, gb, tau, i, j in self.groups:
+            Q = R[tau[:, None] - tau[None, :] + taps - 1, i[:, None], i[None, :]]
+            Q = np.where(j[:, None] == j[None, :], (Q + Q.T) / 2, 0.0)  # columns do not mix in tr(G^H M G)
+            c = float(gb @ Q @ gb)
+            if not variables.size:
+                total += c
+                continue
+            H = Jb.T @ Q @ Jb
+            b = Jb.T @ (Q @ gb)
+            s, U = np.linalg.eigh((H + H.T) / 2)
+            pos = s > 1e-12 * max(float(s[-1]), 1e-300)
+            proj = U[:, pos].T @ b
+            total += c - float(np.sum(proj ** 2 / s[pos]))
+            y[variables] = -U[:, pos] @ (proj / s[pos])
+        return float(np.sqrt(max(total, 0.0) / trace)), y
