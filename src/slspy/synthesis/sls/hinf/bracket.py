@@ -357,7 +357,8 @@ class _Search:
 
     def peaks(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """The norm of the map of ``z`` (the largest block norm) with every local peak."""
-        found = [fir_hinf_peaks((Jb @ z + gb).reshape(shape)) for Jb, gb, shape in self.smooth.blocks]
+        found = [fir_hinf_peaks((Jb @ z + gb).reshape(shape), n_grid=max(256, 16 * shape[0]))
+                 for Jb, gb, shape in self.smooth.blocks]
         freqs = np.concatenate([f for _, f, _ in found])
         vals = np.concatenate([v for _, _, v in found])
         return max(n for n, _, _ in found), freqs, vals
@@ -368,7 +369,7 @@ class _Search:
         z = np.zeros(self.smooth.n_variables)
         w = self.base_grid
         estimate, _, _ = self.peaks(z)
-        best, best_estimate = self.full(z), estimate
+        best, best_estimate = z, estimate
         mu = 0.02 * estimate ** 2
         lower, history, iteration = 0.0, [], 0
         while iteration < max_iterations:
@@ -376,14 +377,11 @@ class _Search:
             z = _minimize(self.smooth, z, mu, w, 60 + 4 * taps, deadline)
             point = self.smooth.evaluate(z, mu=mu, w=w)
             weights, trace = self.smooth.row_weights(point, self.bases)
-            value, y_dual = self.dual.bound(w, weights, trace)
+            value, _ = self.dual.bound(w, weights, trace)
             lower = max(lower, value)
             estimate, freqs, vals = self.peaks(z)
             if estimate < best_estimate:
-                best, best_estimate = self.full(z), estimate
-            dual_estimate = fir_hinf_peaks((self.J @ y_dual + self.g0).reshape(self.shape))[0]
-            if dual_estimate < best_estimate:  # the weighted least-squares minimizer: achievable too
-                best, best_estimate = y_dual, dual_estimate
+                best, best_estimate = z, estimate
             history.append((lower, best_estimate))
             _log.debug("hinf bracket: stage %d, mu %.2e, %d frequencies, lower %.10g, upper %.10g", iteration, mu,
                        w.size, lower, best_estimate)
@@ -392,6 +390,8 @@ class _Search:
             w = np.union1d(self.base_grid, freqs[vals >= lower])
             # the smoothing costs at most mu log(#eigenvalues) of sigma^2: shrink it with the gap left
             mu = max(mu / 3.0, 1e-7 * lower ** 2)
-        upper = fir_hinf_norm((self.J @ best + self.g0).reshape(self.shape), rtol=self.rtol)
+        # the map is block diagonal in orthogonal coordinates: its norm is the largest block norm
+        upper = max(fir_hinf_norm((Jb @ best + gb).reshape(shape), rtol=self.rtol)
+                    for Jb, gb, shape in self.smooth.blocks)
         history[-1] = (history[-1][0], upper)
-        return upper, lower, best, history, iteration
+        return upper, lower, self.full(best), history, iteration
