@@ -78,13 +78,13 @@ def test_the_bracket_contains_the_exact_optimum_of_the_10_state_chain_with_local
     """The paper's chain with Locality(d=3, comm_speed=2, act_delay=1) at T = 6, where the exact path is quick."""
     plant = slspy.systems.chain(n=10)
     exact = (SLS(horizon=6) + HInf() + Locality(**LOC)).solve(plant)
-    b = hinf_bracket(plant, horizon=6, locality=Locality(**LOC), gap=1e-3, max_iterations=3)
+    b = hinf_bracket(plant, horizon=6, locality=Locality(**LOC), gap=1e-3, max_iterations=2)
     assert exact.info["hinf_lower_bound"] >= b.lower * (1 - 1e-7)
     assert exact.objective_value <= b.upper * (1 + 1e-7)
     assert b.upper == pytest.approx(fir_hinf_norm(_stacked(b), n_grid=1 << 13), rel=1e-8)
     lowers = [lo for lo, _ in b.history]
     assert all(lo <= up for lo, up in b.history)
-    assert lowers == sorted(lowers)  # the working set only grows
+    assert lowers == sorted(lowers)  # the best bound so far
     assert b.status == ("bracketed" if b.gap <= 1e-3 else "gap_not_reached")
 
 
@@ -122,7 +122,8 @@ def test_a_time_limit_still_returns_valid_bounds(chain4, bracket4):
     (dict(horizon=4, gap=1.5), InvalidValueError),
     (dict(horizon=4, gap="1e-3"), InvalidTypeError),
     (dict(horizon=4, gap=True), InvalidTypeError),
-    (dict(horizon=4, level=0.0), InvalidValueError),
+    (dict(horizon=4, n_frequencies=1), InvalidValueError),
+    (dict(horizon=4, rtol=0.0), InvalidValueError),
     (dict(horizon=4, time_limit=-1.0), InvalidValueError),
     (dict(horizon=4, max_iterations=0), InvalidValueError),
     (dict(horizon=4, symmetry="yes"), InvalidTypeError),
@@ -138,7 +139,8 @@ def test_bad_input_is_a_typed_error(chain4, kwargs, error):
 
 def test_a_bracket_with_lower_above_upper_is_refused():
     with pytest.raises(InvalidValueError, match="lower <= upper"):
-        HInfBracket(status="bracketed", upper=1.0, lower=2.0, gap=-0.5, maps={}, iterations=1, n_cuts=0, seconds=0.0)
+        HInfBracket(status="bracketed", upper=1.0, lower=2.0, gap=-0.5, maps={}, iterations=1, n_frequencies=0,
+                    seconds=0.0)
 
 
 def test_the_example_returns_the_json_contract_on_a_small_chain():

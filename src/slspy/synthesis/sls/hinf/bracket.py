@@ -5,29 +5,31 @@ solve the whole semi-infinite problem; on large localized plants they are refuse
 gap is enough, :func:`hinf_bracket` returns two numbers instead:
 
 * an **upper bound**: the exact H-infinity norm (:func:`slspy.fir.fir_hinf_norm`, certified to ``rtol``) of
-  achievable, localized maps it returns;
-* a **lower bound** on the optimum of the same problem, from a relaxation that imposes the norm bound only at a
-  finite working set of ``(frequency, direction)`` pairs (fewer constraints, so a smaller optimum):
+  achievable, localized maps it returns (``vec G_y = J y + g_0`` parametrizes every map that satisfies the
+  achievability and locality equations: their null space, eliminated block by block);
+* a **lower bound** on the optimum of the same problem, from weak duality with an output-side measure: for any
+  positive semidefinite ``M_1 .. M_K`` at frequencies ``w_k``,
 
 .. math::
 
-    L = \min_{y, t}\ t \quad\text{s.t.}\quad
-    \|u_k^H G_y(e^{j\omega_k})\|_2 \le t,\ \ \|G_y(e^{j\omega_k}) v_k\|_2 \le t\ (k = 1..K),\quad
-    \|\mathrm{vec}\,G_y\|_2 \le \sqrt{\min(\text{rows}, \text{cols})}\; t,
+    \min_y \|G_y\|_\infty^2 \ \ge\ \frac{1}{\sum_k \operatorname{tr} M_k}\,
+    \min_y \sum_k \operatorname{tr}\big(G_y(e^{j w_k})^H M_k\, G_y(e^{j w_k})\big),
 
-where ``vec G_y = J y + g_0`` parametrizes every map that satisfies the achievability and locality equations
-(their null space, eliminated block by block: each column of a column-localized map has its own block). Each
-constraint is implied by ``||G_y||_inf <= t`` (unit ``u_k, v_k``; the last by Parseval), so ``L`` is at most the
-optimum. The relaxation is one sparse second-order cone program solved by Clarabel directly (no modelling layer).
+whose right-hand side is a least-squares problem that splits by the columns of ``G`` (each column of a
+column-localized map has its own variables): :class:`~slspy.synthesis.sls.hinf.certificate.RowSideDual`, one
+small eigendecomposition per column. The bound holds for every ``M``; it is exact up to the rounding of those
+least-squares problems (about ``1e-13`` relative), not up to a conic solver's tolerance.
 
-Between relaxations a **level step** (the level bundle method) picks the next candidate: the point of the
-working set's level set ``{y : every cut <= L + theta (U - L)}`` nearest the best map so far, which does not
-jump across the feasible set as the relaxation's own minimizer does. Each candidate's peaks (every local maximum
-of ``sigma_max`` above the level, with its top left and right singular vectors, and the next ones where the top
-singular value is multiple) join the working set. The loop stops when ``U - L <= gap * L``.
-
-The lower bound is the relaxation's optimum as Clarabel reports it (the smaller of its primal and dual
-objectives, which agree to about ``1e-8``): it is certified up to the conic solver's accuracy.
+Both come from one iteration, a **smoothed minimization**: the log-sum-exp of every eigenvalue of
+``G^H G`` on a frequency grid (:class:`~slspy.synthesis.sls.hinf.smoothing.SmoothedHInf`, at least the largest
+``sigma_max^2`` on the grid and at most ``mu log(#eigenvalues)`` above it) is minimized by L-BFGS for a
+decreasing ``mu``. Its softmax weights, moved to the output side (``u = G v / sigma``), are the measure ``M`` of
+the bound, which tends to the optimal dual as ``mu`` shrinks and the minimization converges; the iterate's
+exact norm is the upper bound. After each stage the peaks of the iterate (every local maximum of
+``sigma_max`` above the lower bound) join the base grid of ``4 (T + 1) + 1`` frequencies. When reversing the
+state order is a symmetry (the chain), the minimization runs over the mirror-invariant maps, which are block
+diagonal in the symmetry-adapted coordinates: two half-size eigenproblems per frequency instead of one. The loop
+stops when ``U - L <= gap * L``, at ``max_iterations`` stages or at the time limit.
 """
 
 from __future__ import annotations
@@ -65,13 +67,13 @@ class HInfBracket:
     upper : float
         The exact H-infinity norm of ``maps`` (certified to ``rtol``): an upper bound on the optimum.
     lower : float
-        A lower bound on the optimum (the last relaxation's value).
+        A lower bound on the optimum (the best row-side dual bound found).
     gap : float
         ``(upper - lower) / lower``.
     maps : dict of ndarray
         ``"x"`` and ``"u"``: ``Phi_x``, ``Phi_u`` of shape ``(horizon + 1, ., n_states)``, achievable and localized.
     iterations : int
-        Relaxations solved.
+        Smoothing stages run.
     n_frequencies : int
         The base frequency grid (each stage adds the peaks of its iterate).
     seconds : float
@@ -375,10 +377,10 @@ class _Search:
         while iteration < max_iterations:
             iteration += 1
             z = _minimize(self.smooth, z, mu, w, 60 + 4 * taps, deadline)
-            point = self.smooth.evaluate(z, mu=mu, w=w)
-            weights, trace = self.smooth.row_weights(point, self.bases)
-            value, _ = self.dual.bound(w, weights, trace)
-            lower = max(lower, value)
+            for weight_mu in (mu, 3.0 * mu):  # a minimizer not quite reached: broader weights may certify more
+                point = self.smooth.evaluate(z, mu=weight_mu, w=w)
+                weights, trace = self.smooth.row_weights(point, self.bases)
+                lower = max(lower, self.dual.bound(w, weights, trace)[0])
             estimate, freqs, vals = self.peaks(z)
             if estimate < best_estimate:
                 best, best_estimate = z, estimate
