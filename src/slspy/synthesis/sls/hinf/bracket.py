@@ -350,7 +350,7 @@ class _Search:
         self.smooth = SmoothedHInf(blocks)
         self.bases = bases
         self.dual = RowSideDual(J, g0, shape)
-        self.base_grid = np.linspace(0.0, np.pi, 4 * taps + 1 if n_frequencies is None else n_frequencies)
+        self.base_grid = np.linspace(0.0, np.pi, 3 * taps + 1 if n_frequencies is None else n_frequencies)
         self.n_frequencies = self.base_grid.size
 
     def full(self, z: np.ndarray) -> np.ndarray:
@@ -365,6 +365,28 @@ class _Search:
         vals = np.concatenate([v for _, _, v in found])
         return max(n for n, _, _ in found), freqs, vals
 
+    def polish(self, z: np.ndarray, mu: float, w: np.ndarray, rounds: int = 4) -> float:
+        """The best dual bound from the softmax weights at ``z`` and a few Lawson steps on them.
+
+        Lawson's update for minimax approximation: each weight is multiplied by its term's value at the
+        weighted least-squares minimizer, ``p_a <- p_a |u_a^H G_y*(w_a)|^2`` (then normalized), which moves the
+        measure to the directions where the minimizer is largest. Every measure tried is a valid dual.
+        """
+        U, p = self.smooth.row_atoms(self.smooth.evaluate(z, mu=mu, w=w), self.bases)
+        phase = np.exp(-1j * np.outer(w, np.arange(self.shape[0])))
+        best = 0.0
+        for _ in range(rounds):
+            M = (U * p[:, None, :]) @ np.conj(U.transpose(0, 2, 1))
+            value, y = self.dual.bound(w, M, float(p.sum()))
+            best = max(best, value)
+            G = (phase @ (self.J @ y + self.g0).reshape(self.shape[0], -1)).reshape(w.size, *self.shape[1:])
+            terms = np.sum(np.abs(np.conj(U.transpose(0, 2, 1)) @ G) ** 2, axis=2)
+            p = p * terms
+            if not p.sum() > 0:
+                break
+            p = p / p.sum()
+        return best
+
     def run(self, gap: float, max_iterations: int, deadline: float | None) -> tuple[float, float, np.ndarray,
                                                                                       list, int]:
         taps = self.shape[0]
@@ -377,10 +399,7 @@ class _Search:
         while iteration < max_iterations:
             iteration += 1
             z = _minimize(self.smooth, z, mu, w, 60 + 4 * taps, deadline)
-            for weight_mu in (mu, 3.0 * mu):  # a minimizer not quite reached: broader weights may certify more
-                point = self.smooth.evaluate(z, mu=weight_mu, w=w)
-                weights, trace = self.smooth.row_weights(point, self.bases)
-                lower = max(lower, self.dual.bound(w, weights, trace)[0])
+            lower = max(lower, self.polish(z, mu, w))
             estimate, freqs, vals = self.peaks(z)
             if estimate < best_estimate:
                 best, best_estimate = z, estimate

@@ -116,27 +116,32 @@ class SmoothedHInf:
         return SpectralPoint(value=float(value), gradient=gradient, top=top, blocks=tuple(kept))
 
     @staticmethod
-    def row_weights(point: SpectralPoint, bases: list[np.ndarray], *,
-                    floor: float = 1e-14) -> tuple[np.ndarray, float]:
-        r"""``(M, trace)``: the output-side measure ``M_k = sum_l p_{k,l} u_{k,l} u_{k,l}^H`` in the map's coordinates.
+    def row_atoms(point: SpectralPoint, bases: list[np.ndarray], *,
+                  floor: float = 1e-14) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(U, p)``: unit output directions ``U[k, :, a]`` (the left singular vectors ``u = G v / sigma`` in the
+        map's coordinates) and their softmax weights ``p[k, a]``, shapes ``(K, rows, A)`` and ``(K, A)``.
 
         ``bases[b]`` (``rows x rows_b``, orthonormal columns) maps block ``b``'s outputs back to the map's. Weights
-        below ``floor`` and eigenvalues below ``1e-12`` of the largest are dropped (``M`` only gets smaller, so
-        it stays a valid dual); ``trace`` is ``sum_k tr M_k``.
+        below ``floor`` and eigenvalues below ``1e-12`` of the largest are set to zero (the measure only gets
+        smaller, so it stays a valid dual).
         """
-        rows = bases[0].shape[0]
-        K = point.blocks[0][0].shape[0]
-        M = np.zeros((K, rows, rows), dtype=complex)
-        trace = 0.0
+        directions, weights = [], []
         for (Gk, V, p, lam, wide), Q in zip(point.blocks, bases):
             ok = (p > floor) & (lam > 1e-12 * max(point.top, 1e-300))
-            if not ok.any():
-                continue
             if wide:  # the eigenvectors are already the left singular vectors
-                Mb = (V * np.where(ok, p, 0.0)[:, None, :]) @ np.conj(V.transpose(0, 2, 1))
-            else:  # u = G v / sigma
-                U = Gk @ (V * np.where(ok, np.sqrt(np.where(ok, p / np.where(ok, lam, 1.0), 0.0)), 0.0)[:, None, :])
-                Mb = U @ np.conj(U.transpose(0, 2, 1))
-            M += Q @ Mb @ Q.T
-            trace += float(p[ok].sum())
-        return M, trace
+                U = V
+            else:
+                U = (Gk @ V) / np.sqrt(np.where(ok, lam, 1.0))[:, None, :]
+            directions.append(Q @ U)
+            weights.append(np.where(ok, p, 0.0))
+        return np.concatenate(directions, axis=2), np.concatenate(weights, axis=1)
+
+    @staticmethod
+    def row_weights(point: SpectralPoint, bases: list[np.ndarray], *,
+                    floor: float = 1e-14) -> tuple[np.ndarray, float]:
+        r"""``(M, trace)``: the output-side measure ``M_k = sum_a p_{k,a} u_{k,a} u_{k,a}^H`` of :meth:`row_atoms`.
+
+        ``trace`` is ``sum_k tr M_k = sum p``.
+        """
+        U, p = SmoothedHInf.row_atoms(point, bases, floor=floor)
+        return (U * p[:, None, :]) @ np.conj(U.transpose(0, 2, 1)), float(p.sum())
