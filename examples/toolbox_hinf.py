@@ -3,8 +3,10 @@
 SLS-MATLAB solves localized H-infinity state feedback (``state_fdbk_sls.m`` with ``sls_obj = 'HInf'``) by handing
 the whole FIR problem to CVX. In slspy the exact paths refuse this size (the Toeplitz dual has 24 400 parameters),
 so :func:`slspy.synthesis.sls.hinf.bracket.hinf_bracket` returns a certified bracket instead: a localized
-controller with its exact H-infinity norm (``upper``) and a lower bound on the optimum (``lower``), stopping at a
-relative gap of 1e-3 or at the time limit, whichever comes first (``status`` says which).
+controller with its exact H-infinity norm (``upper``) and a lower bound on the optimum from a column-separable
+dual (``lower``), stopping at a relative gap of 1e-3 or at the time limit, whichever comes first (``status`` says
+which). On the 50-state chain it reaches ``status = "bracketed"``, about ``[1.17118, 1.17197]`` (gap 7e-4)
+(``benchmarks/hinf_bracket.py`` records the time and the machine load).
 
 The plant is ``slspy.systems.chain(n=50)`` (B1 = B2 = I, C1 = [I; 0], D12 = [0; I]) with Locality d = 3, comm
 speed 2, actuation delay 1, horizon 20. ``python examples/toolbox_hinf.py [FOLDER]`` prints the JSON object (the
@@ -39,7 +41,8 @@ def run(*, time_limit: float = 60.0, n_states: int = N_STATES, horizon: int = HO
     b = hinf_bracket(slspy.systems.chain(n=n_states), horizon=horizon, locality=Locality(**LOCALITY), gap=GAP,
                      time_limit=time_limit)
     return {"hinf_local_50": {"upper": b.upper, "lower": b.lower, "seconds": time.perf_counter() - start,
-                              "status": b.status, "gap": b.gap, "iterations": b.iterations}}
+                              "status": b.status, "gap": b.gap, "iterations": b.iterations,
+                              "history": [list(h) for h in b.history]}}
 
 
 def main(argv: list[str]) -> int:
