@@ -365,7 +365,7 @@ class _Search:
         vals = np.concatenate([v for _, _, v in found])
         return max(n for n, _, _ in found), freqs, vals
 
-    def polish(self, z: np.ndarray, mu: float, w: np.ndarray, rounds: int = 4) -> float:
+    def polish(self, z: np.ndarray, mu: float, w: np.ndarray, rounds: int = 3) -> float:
         """The best dual bound from the softmax weights at ``z`` and a few Lawson steps on them.
 
         Lawson's update for minimax approximation: each weight is multiplied by its term's value at the
@@ -398,7 +398,7 @@ class _Search:
         lower, history, iteration = 0.0, [], 0
         while iteration < max_iterations:
             iteration += 1
-            z = _minimize(self.smooth, z, mu, w, 60 + 4 * taps, deadline)
+            z = _minimize(self.smooth, z, mu, w, 40 + 3 * taps, deadline)
             lower = max(lower, self.polish(z, mu, w))
             estimate, freqs, vals = self.peaks(z)
             if estimate < best_estimate:
