@@ -4,7 +4,7 @@
 module                  concern
 ======================  =========================================================================
 ``peaks``               the exact norm of an FIR map and its peaks (every path's upper bound)
-``certificate``         the block Toeplitz dual bound (every path's lower bound)
+``certificate``         the block Toeplitz dual bounds (every path's lower bound; the row-side one by columns)
 ``reduction``           :class:`HInfReduction`: accepts / apply (eliminate, sample) / invert
 ``lmi``                 the bounded-real LMI of the reduced problem (SCS data, Clarabel solve)
 ``mirror``              the plant's mirror symmetry and the half-size problem it gives
@@ -14,6 +14,7 @@ module                  concern
 ``dual_barrier``        ``"hinf-dual-barrier"``: a barrier method on the Toeplitz dual
 ``primal_dual``         ``"hinf-primal-dual"``: a primal-dual interior-point method on it
 ``cutting``             ``"cvxpy-hinf-cuts"``: frequency-sampled cutting planes
+``smoothing``           the smoothed norm on a frequency grid, its gradient and dual weights (the bracket's)
 ``bracket``             :func:`~slspy.synthesis.sls.hinf.bracket.hinf_bracket`, a workflow on top (not
                         imported here: it builds SLS problems itself)
 ======================  =========================================================================
