@@ -5,7 +5,7 @@ the whole FIR problem to CVX. In slspy the exact paths refuse this size (the Toe
 so :func:`slspy.synthesis.sls.hinf.bracket.hinf_bracket` returns a certified bracket instead: a localized
 controller with its exact H-infinity norm (``upper``) and a lower bound on the optimum from a column-separable
 dual (``lower``), stopping at a relative gap of 1e-3 or at the time limit, whichever comes first (``status`` says
-which). On the 50-state chain it reaches ``status = "bracketed"``, about ``[1.17118, 1.17197]`` (gap 7e-4)
+which). On the 50-state chain it reaches ``status = "bracketed"``, about ``[1.1710, 1.1720]`` (gap below 1e-3)
 (``benchmarks/hinf_bracket.py`` records the time and the machine load).
 
 The plant is ``slspy.systems.chain(n=50)`` (B1 = B2 = I, C1 = [I; 0], D12 = [0; I]) with Locality d = 3, comm
