@@ -166,3 +166,25 @@ def test_a_row_side_dual_of_the_wrong_shape_is_refused(reduced10):
         dual.bound(np.zeros(2), np.zeros((3, 4, 4)))
     with pytest.raises(DimensionError, match="J must have"):
         RowSideDual(sp.csr_array((3, 1)), np.zeros(3), (1, 2, 2))
+
+
+def test_a_rank_one_measure_gives_singular_least_squares_and_still_a_valid_bound(reduced10, exact10):
+    """One direction at one frequency: most columns' problems are singular. The ridge (the uniform measure with
+    weight ``eps = 1e-12 tr M / min(rows, cols)``) keeps them definite; the reference solves the same ridged
+    problem densely."""
+    J, g0, shape = reduced10.J, reduced10.g0, reduced10.shape
+    taps, rows, cols = shape
+    u = np.random.default_rng(8).standard_normal(rows) + 0j
+    u /= np.linalg.norm(u)
+    bound, _ = RowSideDual(J, g0, shape).bound(np.array([0.7]), np.outer(u, np.conj(u))[None])
+    phase = np.exp(-0.7j * np.arange(taps))
+    A = np.einsum("i,tijp,t->jp", np.conj(u), J.toarray().reshape(taps, rows, cols, -1), phase)
+    b = np.einsum("i,tij,t->j", np.conj(u), g0.reshape(taps, rows, cols), phase)
+    eps = 1e-12 / min(rows, cols)
+    Ar = np.vstack([A.real, A.imag, np.sqrt(eps) * J.toarray()])
+    br = np.concatenate([b.real, b.imag, np.sqrt(eps) * g0])
+    minimum = np.sum((Ar @ np.linalg.lstsq(Ar, -br, rcond=None)[0] + br) ** 2)
+    reference = np.sqrt(minimum / (1.0 + eps * min(rows, cols)))
+    # the minimum is about 1e-12 (one direction can be met exactly): both agree to the rounding of ||b||^2 ~ 1
+    assert bound ** 2 == pytest.approx(reference ** 2, abs=1e-15)
+    assert bound <= exact10.objective_value

@@ -17,8 +17,10 @@ gap is enough, :func:`hinf_bracket` returns two numbers instead:
 
 whose right-hand side is a least-squares problem that splits by the columns of ``G`` (each column of a
 column-localized map has its own variables): :class:`~slspy.synthesis.sls.hinf.certificate.RowSideDual`, one
-small eigendecomposition per column. The bound holds for every ``M``; it is exact up to the rounding of those
-least-squares problems (about ``1e-13`` relative), not up to a conic solver's tolerance.
+small eigendecomposition per column. The bound holds for every ``M``. Each least-squares minimum is bounded
+below rigorously (a ridge of relative size ``1e-12`` keeps it definite, and the excess of the computed minimizer
+is bounded by its gradient residual), so only the rounding of two quadratic forms (about ``1e-15`` relative)
+is not covered: no conic solver's tolerance enters.
 
 Both come from one iteration, a **smoothed minimization**: the log-sum-exp of every eigenvalue of
 ``G^H G`` on a frequency grid (:class:`~slspy.synthesis.sls.hinf.smoothing.SmoothedHInf`, at least the largest

@@ -170,9 +170,14 @@ class RowSideDual:
     ``G``: when each variable moves a single column (column-separable equations: state feedback, locality), it
     splits into one small least-squares problem per group of columns that share variables. In column ``j`` it
     is ``g_j^T Q_j g_j`` with ``g_j = J_j y_j + g0_j`` the column's live coefficients and ``Q_j`` the real part
-    of the block Toeplitz matrix with lags ``R[d] = sum_k e^{j w_k d} M_k``; its minimum
-    ``c - b^T H^+ b`` comes from an eigendecomposition of ``H = J_j^T Q_j J_j``. The bound is exact up to that
-    rounding (about ``1e-13`` relative).
+    of the block Toeplitz matrix with lags ``R[d] = sum_k e^{j w_k d} M_k``. A ridge ``eps ||G_y||_F^2`` (the
+    uniform measure, whose trace ``eps min(rows, cols)`` is added to the denominator: ``||G||_F^2 <= min(rows,
+    cols) ||G||_inf^2`` on average over the circle) with ``eps = 1e-12 tr M / min(rows, cols)`` makes each
+    ``H = J_j^T Q_j J_j`` positive definite. Its minimizer ``y_j`` comes from an eigendecomposition; the value
+    used is ``q(y_j) - |r|^2 / lambda`` with ``r`` the computed gradient residual and ``lambda = eps
+    lambda_min(J_j^T J_j)`` a lower bound on the smallest eigenvalue of ``H``, which is below the exact minimum
+    whatever the error of ``y_j``: only the rounding of ``q`` and ``r`` themselves (about ``1e-15`` relative) is
+    not covered.
 
     Parameters
     ----------
@@ -224,8 +229,9 @@ class RowSideDual:
             live = (np.diff(sub.indptr) > 0) | (self.g0[sel] != 0)
             sel = sel[live]
             tau, rest = np.divmod(sel, rows * cols)
-            self.groups.append((variables, J[sel][:, variables].toarray(), self.g0[sel], tau, rest // cols,
-                                rest % cols))
+            Jb = J[sel][:, variables].toarray()
+            gram = float(np.linalg.eigvalsh(Jb.T @ Jb)[0]) if variables.size else 0.0
+            self.groups.append((variables, Jb, self.g0[sel], tau, rest // cols, rest % cols, gram))
 
     def bound(self, w: Any, M: Any, trace: float | None = None) -> tuple[float, np.ndarray]:
         """``(bound, y)``: the lower bound of the class docstring for ``M`` (shape ``(K, rows, rows)``) and the
@@ -242,19 +248,25 @@ class RowSideDual:
             return 0.0, y
         lags = np.arange(-(taps - 1), taps)
         R = np.real(np.exp(1j * np.outer(lags, w)) @ M.reshape(w.size, -1)).reshape(lags.size, rows, rows)
+        # a ridge eps ||G||_F^2 (the uniform measure, trace eps min(rows, cols) at most) makes every least-squares
+        # problem positive definite, so the rounding of its solution can be bounded below
+        eps = 1e-12 * trace / min(rows, self.shape[2])
         total = 0.0
-        for variables, Jb, gb, tau, i, j in self.groups:
+        for variables, Jb, gb, tau, i, j, gram in self.groups:
             Q = R[tau[:, None] - tau[None, :] + taps - 1, i[:, None], i[None, :]]
             Q = np.where(j[:, None] == j[None, :], (Q + Q.T) / 2, 0.0)  # columns do not mix in tr(G^H M G)
-            c = float(gb @ Q @ gb)
+            Q[np.diag_indices_from(Q)] += eps
             if not variables.size:
-                total += c
+                total += float(gb @ Q @ gb)
                 continue
             H = Jb.T @ Q @ Jb
             b = Jb.T @ (Q @ gb)
             s, U = np.linalg.eigh((H + H.T) / 2)
-            pos = s > 1e-12 * max(float(s[-1]), 1e-300)
-            proj = U[:, pos].T @ b
-            total += c - float(np.sum(proj ** 2 / s[pos]))
-            y[variables] = -U[:, pos] @ (proj / s[pos])
+            yb = -U @ ((U.T @ b) / np.maximum(s, eps * gram))
+            g = Jb @ yb + gb
+            # q(yb) is at least the minimum, by (yb - y*)' H (yb - y*) = r' H^-1 r <= |r|^2 / (eps lambda_min(J'J))
+            r = H @ yb + b
+            total += float(g @ Q @ g) - float(r @ r) / max(eps * gram, 1e-300)
+            y[variables] = yb
+        trace += eps * min(rows, self.shape[2])
         return float(np.sqrt(max(total, 0.0) / trace)), y
