@@ -29,11 +29,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from slspy.synthesis.sls.twosided import pcg
+from slspy.synthesis.sls.twosided_local_lines import build_lines
 
 __all__ = ["LocalTwoSidedProblem", "solve_local_two_sided", "diagonal_weights"]
 
-#: lines (columns or rows of ``Psi``) per executor chunk of the setup
-CHUNK_LINES = 4096
+#: lines (columns or rows of ``Psi``) per executor chunk of the setup: the chunk's padded blocks (about
+#: 150 kB a line on a chain with ``d = 4``) are the setup's only transient
+CHUNK_LINES = 2048
 
 
 class LocalInfeasible(Exception):  # noqa: N818 (a signal: the caller raises InfeasibleError with the details)
@@ -77,230 +79,84 @@ class LocalTwoSidedProblem:
 # -- one side: the lines (columns of Psi, or rows of Psi read as columns of Psi') -------------------
 
 
-def _lower_inverse(c: np.ndarray) -> np.ndarray:
-    """Inverses of a stack of lower-triangular matrices ``(L, r, r)`` by forward substitution over ``r``."""
-    L, r, _ = c.shape
-    out = np.zeros_like(c)
-    eye = np.eye(r)
-    for i in range(r):
-        acc = eye[i][None, :] - np.einsum("lk,lkj->lj", c[:, i, :i], out[:, :i, :])
-        out[:, i, :] = acc / c[:, i, i][:, None]
-    return out
+def _index_dtype(*sizes: int):
+    return np.int32 if max(sizes, default=0) < np.iinfo(np.int32).max else np.int64
 
 
-def _pivoted_cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshold: float):
-    """Batched Cholesky of ``(L, r, r)`` that drops a row whose pivot is below ``threshold`` times its own norm.
-
-    ``unit``: rows that are padding (unit pivot, no coupling). Returns ``(factor, dropped)``: a dropped row
-    gets a unit pivot and no coupling (as if the equation were not there).
-    """
-    L, r, _ = D.shape
-    c = np.zeros_like(D)
-    dropped = np.zeros((L, r), dtype=bool)
-    for i in range(r):
-        pivot = D[:, i, i] - np.einsum("lk,lk->l", c[:, i, :i], c[:, i, :i])
-        drop = ~unit[:, i] & (pivot <= threshold * own[:, i])
-        dropped[:, i] = drop
-        root = np.where(drop | unit[:, i], 1.0, np.sqrt(np.maximum(pivot, 1e-300)))
-        c[:, i, i] = root
-        if i + 1 < r:
-            col = (D[:, i + 1:, i] - np.einsum("ljk,lk->lj", c[:, i + 1:, :i], c[:, i, :i])) / root[:, None]
-            col[drop | unit[:, i]] = 0.0
-            c[:, i + 1:, i] = col
-    return c, dropped
-
-
-def _build_chunk(item):
-    """Local blocks and their batched block-Cholesky factor for the lines ``lo..hi`` of one side."""
-    (lo, hi, patterns, positions, E0, E1, rhs_diag, n, threshold) = item
-    L = hi - lo
-    K = len(patterns)
-    absE1 = abs(E1).astype(bool).astype(float)
-    cols = []  # per tau: (indices, indptr) of the lines' support (local variable lists)
-    for P in patterns:
-        sub = P[:, lo:hi]
-        cols.append((sub.indices, sub.indptr))
-    rows, E1loc, E0loc, rhs, ops = [], [], [], [], []
-    touched: dict[tuple[int, int], sp.csc_array] = {}
-    for tau in range(K):
-        key = (id(patterns[tau]), id(patterns[tau + 1]) if tau + 1 < K else -1)
-        if key not in touched:
-            touch = sp.csc_array(absE1 @ patterns[tau][:, lo:hi].astype(float))
-            if tau + 1 < K:
-                touch = touch + sp.csc_array(patterns[tau + 1][:, lo:hi][:n].astype(float))
-            touched[key] = sp.csc_array(touch)
-        touch = touched[key]
-        if tau == 0:
-            diag_lines = np.arange(lo, min(hi, n))
-            touch = touch + sp.csc_array((np.ones(diag_lines.size), (diag_lines, diag_lines - lo)), shape=(n, L))
-        touch = sp.csc_array(touch, copy=True)
-        touch.sum_duplicates()
-        touch.sort_indices()
-        r_idx, r_ptr = touch.indices.copy(), touch.indptr.copy()
-        counts = np.diff(r_ptr)
-        width_r = int(counts.max()) if counts.size else 0
-        rows.append((r_idx, r_ptr, width_r))
-    E1c = sp.csc_array(E1)
-    for tau in range(K):
-        r_idx, r_ptr, wr = rows[tau]
-        v_idx, v_ptr = cols[tau]
-        wv = int(np.diff(v_ptr).max()) if L else 0
-        keys = np.repeat(np.arange(L), np.diff(r_ptr)) * n + r_idx  # sorted (line, k)
-        block = np.zeros((L, wr, wv))
-        # E1 on Psi_tau: for each support entry (i, line) and each nonzero k of E1[:, i]
-        line_of = np.repeat(np.arange(L), np.diff(v_ptr))
-        vpos = np.arange(v_idx.size) - v_ptr[line_of]
-        starts, ends = E1c.indptr[v_idx], E1c.indptr[v_idx + 1]
-        reps = ends - starts
-        ent = np.repeat(np.arange(v_idx.size), reps)
-        offs = np.arange(ent.size) - np.repeat(np.cumsum(reps) - reps, reps)
-        nz = starts[ent] + offs
-        k = E1c.indices[nz]
-        line = line_of[ent]
-        rpos = np.searchsorted(keys, line * n + k) - r_ptr[line]
-        block[line, rpos, vpos[ent]] = E1c.data[nz]
-        E1loc.append(block)
-        op_r, op_c, op_v = [line * wr + rpos], [positions[tau][ent]], [E1c.data[nz]]
-        # right-hand side at tau = 0: the identity's entry on line j < n, row k = j
-        b = np.zeros((L, wr))
-        if tau == 0:
-            j = np.arange(lo, min(hi, n))
-            pos = np.searchsorted(keys, (j - lo) * n + j) - r_ptr[j - lo]
-            b[j - lo, pos] = rhs_diag[j]
-        rhs.append(b)
-        if tau + 1 < K:
-            w_idx, w_ptr = cols[tau + 1]
-            ww = int(np.diff(w_ptr).max()) if L else 0
-            block0 = np.zeros((L, wr, ww))
-            line_of1 = np.repeat(np.arange(L), np.diff(w_ptr))
-            wpos = np.arange(w_idx.size) - w_ptr[line_of1]
-            x_rows = w_idx < n
-            ln, i = line_of1[x_rows], w_idx[x_rows]
-            rpos = np.searchsorted(keys, ln * n + i) - r_ptr[ln]
-            block0[ln, rpos, wpos[x_rows]] = E0[i]
-            E0loc.append(block0)
-            op_r.append(ln * wr + rpos)
-            op_c.append(positions[tau + 1][np.flatnonzero(x_rows)])
-            op_v.append(E0[i])
-        ops.append((np.concatenate(op_r), np.concatenate(op_c), np.concatenate(op_v)))
-    # rows that touch no variable but carry a right-hand side: infeasible
-    for tau in range(K):
-        rownorm = np.sum(E1loc[tau] ** 2, axis=2) + (np.sum(E0loc[tau] ** 2, axis=2) if tau + 1 < K else 0.0)
-        bad = (rownorm == 0) & (rhs[tau] != 0)
-        if np.any(bad):
-            line, pos = np.argwhere(bad)[0]
-            r_idx, r_ptr, _ = rows[tau]
-            return ("infeasible", lo + int(line), tau, int(r_idx[r_ptr[line] + pos]))
-    # batched block Cholesky of the per-line Gram matrices (padded rows get a unit diagonal); an equation
-    # that depends on the line's earlier ones (a tiny pivot) is dropped: it is redundant when the problem is
-    # feasible, and the caller checks every equation on the result
-    cinv, sub, removed = [], [], []
-    for tau in range(K):
-        r_idx, r_ptr, wr = rows[tau]
-        D = np.matmul(E1loc[tau], np.swapaxes(E1loc[tau], 1, 2))
-        if tau + 1 < K:
-            D += np.matmul(E0loc[tau], np.swapaxes(E0loc[tau], 1, 2))
-        pad = np.arange(wr)[None, :] >= np.diff(r_ptr)[:, None]
-        idx = np.arange(wr)
-        own = D[:, idx, idx].copy()
-        D[:, idx, idx] = np.where(pad, 1.0, own)
-        if tau > 0:
-            off = np.matmul(E0loc[tau - 1], np.swapaxes(E1loc[tau], 1, 2))  # G_{tau-1,tau}
-            s = np.swapaxes(np.matmul(cinv[-1], off), 1, 2)  # Off' C^{-T}
-            D -= np.matmul(s, np.swapaxes(s, 1, 2))
-        c, dropped = _pivoted_cholesky(D, pad | (own == 0), own, threshold)
-        if tau > 0:
-            s[dropped] = 0.0
-            sub.append(s)
-        if np.any(dropped):
-            E1loc[tau][dropped] = 0.0
-            if tau + 1 < K:
-                E0loc[tau][dropped] = 0.0
-            rhs[tau][dropped] = 0.0
-        removed.append(dropped)
-        cinv.append(_lower_inverse(c))
-    for tau in range(K):  # the dropped equations leave the operator too
-        keep = ~removed[tau].ravel()
-        op_r, op_c, op_v = ops[tau]
-        mask = keep[op_r]
-        ops[tau] = (op_r[mask], op_c[mask], op_v[mask])
-    # as sparse pieces: the operator from the flat vector v, and the block-diagonal factors
-    pieces = []
-    for tau in range(K):
-        wr = rows[tau][2]
-        base = (np.arange(L) * wr)[:, None]
-        li, lj = np.tril_indices(wr)
-        ci = ((base + li).ravel(), (base + lj).ravel(), cinv[tau][:, li, lj].ravel())
-        sb = None
-        if tau > 0:
-            wprev = rows[tau - 1][2]
-            si, sj = np.meshgrid(np.arange(wr), np.arange(wprev), indexing="ij")
-            sb = ((base + si.ravel()).ravel(), ((np.arange(L) * wprev)[:, None] + sj.ravel()).ravel(),
-                  sub[tau - 1].reshape(L, -1).ravel())
-        pieces.append((wr, ops[tau], ci, sb, rhs[tau].ravel()))
-    return ("ok", pieces)
+def _chunk_gram_solve(block, y):
+    """Solve the Gram system of one chunk: ``L z = y`` forward in ``tau``, then ``L' x = z`` backward."""
+    bases, C, CT, G, GT = block
+    K = len(C)
+    z = [None] * K
+    z[0] = C[0] @ y[bases[0]:bases[1]]
+    for t in range(1, K):  # z_t = C_t (y_t - M_t z_{t-1}),  M_t = G_t' C_{t-1}'
+        z[t] = C[t] @ (y[bases[t]:bases[t + 1]] - GT[t] @ (CT[t - 1] @ z[t - 1]))
+    x = np.empty_like(y)
+    xt = CT[K - 1] @ z[K - 1]
+    x[bases[K - 1]:bases[K]] = xt
+    for t in range(K - 2, -1, -1):  # x_t = C_t' (z_t - M_{t+1}' x_{t+1})
+        xt = CT[t] @ (z[t] - C[t] @ (G[t + 1] @ xt))
+        x[bases[t]:bases[t + 1]] = xt
+    return x
 
 
 class LocalSide:
     """One side's operator ``Op v`` on the flat vector of support entries, its adjoint and its Gram solve.
 
-    ``Op`` is one sparse matrix (rows: equation ``tau``, then line, then the line's local row, padded per
-    chunk); the Gram solve runs the block-tridiagonal factor over ``tau`` as block-diagonal sparse matrices.
+    The lines are sorted by footprint and cut into chunks of :data:`CHUNK_LINES`; each chunk is built and
+    factored by :func:`~slspy.synthesis.sls.twosided_local_lines.build_lines` and streamed into place: its
+    operator rows are copied into ``Op``'s preallocated CSR arrays (rows: chunk, then ``tau``, then line,
+    then the line's equations, without padding) and its factor pieces are kept as they come. The Gram matrix
+    is block diagonal over the chunks, so the Gram solve runs chunk by chunk.
+
+    ``taps``: per ``tau`` the lines' patterns (sparse ``N x n_lines``, data the entry's position within the
+    tap plus one; equal taps share one object), ``offsets``: the taps' first positions in the flat vector.
     """
 
-    def __init__(self, name, patterns, positions, E0, E1, rhs_diag, n, n_var, executor, threshold=1e-10):
-        self.name, self.K, self.n_var = name, len(patterns), n_var
-        n_lines = patterns[0].shape[1]
-        chunks = []
+    def __init__(self, name, taps, offsets, E0, E1, rhs_diag, n, n_var, executor, threshold=1e-10):
+        self.name, self.K, self.n_var = name, len(taps), n_var
+        n_lines = taps[0].shape[1]
+        footprint = np.zeros(n_lines, dtype=np.int64)
+        for S in taps:
+            footprint += np.diff(S.indptr)
+        order = np.argsort(footprint, kind="stable")  # lines of one size together: little padding per chunk
+        E1 = sp.csr_array(E1)
+        # Op's entries: E1's column entries on every support entry, and E0's on the state rows of taps 1..T
+        per_entry = np.bincount(E1.indices, minlength=E1.shape[1])
+        bound = sum(int(per_entry[S.indices].sum()) + (int(np.count_nonzero(S.indices < n)) if t else 0)
+                    for t, S in enumerate(taps))
+        idx = _index_dtype(bound, n_var)
+        data, indices = np.empty(bound), np.empty(bound, dtype=idx)
+        items = []
         for lo in range(0, n_lines, CHUNK_LINES):
-            hi = min(lo + CHUNK_LINES, n_lines)
-            sub_pos = [pos[P.indptr[lo]:P.indptr[hi]] for P, pos in zip(patterns, positions)]
-            chunks.append((lo, hi, patterns, sub_pos, E0, E1, rhs_diag, n, threshold))
-        parts = executor.map(_build_chunk, chunks)
-        for part in parts:
+            lines = order[lo:lo + CHUNK_LINES]
+            sub: dict[int, sp.csc_array] = {}
+            for S in taps:
+                if id(S) not in sub:
+                    sub[id(S)] = sp.csc_array(S[:, lines])
+            items.append((lines, [sub[id(S)] for S in taps], offsets, E0, E1, rhs_diag, n, n_var, threshold))
+        indptr, rhs, self.blocks, self.ranges = [np.zeros(1, dtype=np.int64)], [], [], []
+        at = row = 0
+        for part in executor.submit_all(build_lines, items):
             if part[0] == "infeasible":
                 raise LocalInfeasible(name, part[1], part[2], part[3])
-        K = self.K
-        # row layout: tau-major, chunk by chunk inside a tau
-        sizes = [[len(part[1][t][4]) for part in parts] for t in range(K)]
-        starts = np.cumsum([0] + [sum(row) for row in sizes])
-        self.segments = [(int(starts[t]), int(starts[t + 1])) for t in range(K)]
-        rr, cc, vv = [], [], []
-        self.cinv, self.sub, rhs = [], [], []
-        for t in range(K):
-            ci_r, ci_c, ci_v, sb_r, sb_c, sb_v = [], [], [], [], [], []
-            at = 0
-            prev_at = 0
-            for k, part in enumerate(parts):
-                wr, op, ci, sb, b = part[1][t]
-                rr.append(op[0] + starts[t] + at)
-                cc.append(op[1])
-                vv.append(op[2])
-                ci_r.append(ci[0] + at)
-                ci_c.append(ci[1] + at)
-                ci_v.append(ci[2])
-                if sb is not None:
-                    sb_r.append(sb[0] + at)
-                    sb_c.append(sb[1] + prev_at)
-                    sb_v.append(sb[2])
-                    prev_at += sizes[t - 1][k]
-                rhs.append(b)
-                at += sizes[t][k]
-            size = at
-            self.cinv.append(sp.csr_array((np.concatenate(ci_v), (np.concatenate(ci_r), np.concatenate(ci_c))),
-                                          shape=(size, size)))
-            if t > 0:
-                self.sub.append(sp.csr_array((np.concatenate(sb_v), (np.concatenate(sb_r), np.concatenate(sb_c))),
-                                             shape=(size, sum(sizes[t - 1]))))
-        n_rows = int(starts[-1])
-        self.op = sp.csr_array((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(n_rows, n_var))
-        self.op_t = sp.csr_array(self.op.T)
-        # fused sweeps: z_t = [C_t, -C_t S_t] [y_t; z_{t-1}],  x_t = [C_t', -(S_{t+1} C_t)'] [z_t; x_{t+1}]
-        self.forward = [self.cinv[0]] + [sp.csr_array(sp.hstack([self.cinv[t], -(self.cinv[t] @ self.sub[t - 1])]))
-                                         for t in range(1, K)]
-        self.backward = [sp.csr_array(sp.hstack([self.cinv[t].T, -(self.cinv[t].T @ self.sub[t].T)]))
-                         for t in range(K - 1)] + [sp.csr_array(self.cinv[K - 1].T)]
-        del self.cinv, self.sub
+            pieces = part[1]
+            ptr, ind, val = pieces["op"]
+            nnz = int(ptr[-1])
+            data[at:at + nnz] = val
+            indices[at:at + nnz] = ind
+            indptr.append(ptr[1:].astype(np.int64) + at)
+            at += nnz
+            bases = np.concatenate([[0], np.cumsum(pieces["rows"])]).astype(np.int64)
+            C, G = pieces["C"], pieces["G"]
+            self.blocks.append((bases, C, [c.T for c in C], G, [None] + [g.T for g in G[1:]]))
+            self.ranges.append((row, row + int(bases[-1])))
+            row += int(bases[-1])
+            rhs.append(pieces["rhs"])
+            del part, pieces, ptr, ind, val
+        items.clear()
+        self.op = sp.csr_array((data[:at], indices[:at], np.concatenate(indptr).astype(idx)), shape=(row, n_var))
+        self.op_t = self.op.T  # a view: the adjoint runs on Op's arrays
         self.rhs = np.concatenate(rhs)
         self.calibrate()
 
@@ -311,16 +167,10 @@ class LocalSide:
         return self.op_t @ y
 
     def gram_solve(self, y: np.ndarray) -> np.ndarray:
-        seg, K, fwd, bwd = self.segments, self.K, self.forward, self.backward
-        z = [None] * K
-        z[0] = fwd[0] @ y[seg[0][0]:seg[0][1]]
-        for t in range(1, K):
-            z[t] = fwd[t] @ np.concatenate([y[seg[t][0]:seg[t][1]], z[t - 1]])
-        x = [None] * K
-        x[K - 1] = bwd[K - 1] @ z[K - 1]
-        for t in range(K - 2, -1, -1):
-            x[t] = bwd[t] @ np.concatenate([z[t], x[t + 1]])
-        return np.concatenate(x)
+        out = np.empty_like(y)
+        for (r0, r1), block in zip(self.ranges, self.blocks):
+            out[r0:r1] = _chunk_gram_solve(block, y[r0:r1])
+        return out
 
     def _min_norm_once(self, y):
         return self.adjoint(self.gram_solve(y))
@@ -354,6 +204,35 @@ class LocalSide:
         self.projection_error = float(np.linalg.norm(self.apply(p))) / av
 
 
+def _line_taps(supports, *, rows: bool):
+    """Per ``tau`` the lines' patterns with each entry's position within its tap plus one (equal taps shared)."""
+    out, seen = [], {}
+    for P in supports:
+        if id(P) not in seen:
+            T = sp.csc_array((np.arange(1, P.nnz + 1, dtype=np.int64), P.indices, P.indptr), shape=P.shape)
+            if rows:  # rows as lines
+                T = T.T.tocsc()
+                T.sort_indices()
+            seen[id(P)] = T
+        out.append(seen[id(P)])
+    return out
+
+
+def _dual(col, row, psi_c, *, tol, max_iterations):
+    """``Psi = Psi_c + P_N B_r^* mu`` with ``mu`` from the preconditioned CG on the dual (module docstring)."""
+    rhs = row.rhs - row.apply(psi_c)
+
+    def schur(mu):
+        return row.apply(col.null_project(row.adjoint(mu)))
+
+    mu, iterations, restarts, history = pcg(schur, row.gram_solve, rhs, scale=float(np.linalg.norm(row.rhs)),
+                                            tol=tol, max_iterations=max_iterations)
+    del rhs
+    psi = col.null_project(row.adjoint(mu))
+    psi += psi_c
+    return psi, iterations, restarts, history
+
+
 def solve_local_two_sided(data: LocalTwoSidedProblem, *, executor: Any, tol: float = 1e-11,
                           max_iterations: int = 2000) -> dict[str, Any]:
     """The localized H2 optimum: ``{"taps": [Phi[tau] sparse], "info": {...}}``; raises LocalInfeasible."""
@@ -373,53 +252,43 @@ def solve_local_two_sided(data: LocalTwoSidedProblem, *, executor: Any, tol: flo
         else:
             supports.append(seen[id(S)])
     # flat layout: tau by tau, column-major (CSC order) within a tap
-    sizes = [P.nnz for P in supports]
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    offsets = np.concatenate([[0], np.cumsum([P.nnz for P in supports])]).astype(np.int64)
     n_var = int(offsets[-1])
-    col_pos, row_patterns, row_pos = [], [], []
-    for t, P in enumerate(supports):
-        pos = offsets[t] + np.arange(P.nnz)
-        col_pos.append(pos)
-        Q = sp.csc_array((pos.astype(float) + 1.0, P.indices, P.indptr), shape=P.shape).T.tocsc()  # rows as lines
-        Q.sort_indices()
-        row_patterns.append(sp.csc_array((np.ones(Q.nnz, dtype=bool), Q.indices, Q.indptr), shape=Q.shape))
-        row_pos.append(Q.data.astype(np.int64) - 1)
     # column side: E0 = [I 0] diag(1/sl), E1 = [-A -B2] diag(1/sl); rhs 0 at tau = 0: sr_j on line j < n
     E1c = sp.csr_array(sp.hstack([-A, -B2]) @ sp.diags_array(1.0 / sl))
     E1r = sp.csr_array(sp.hstack([-A.T, -C2.T]) @ sp.diags_array(1.0 / sr))
-    col = LocalSide("columns", supports, col_pos, 1.0 / sl[:n], E1c, sr, n, n_var, executor)
-    row = LocalSide("rows", row_patterns, row_pos, 1.0 / sr[:n], E1r, sl, n, n_var, executor)
-    target = np.zeros(n_var)
+    col = LocalSide("columns", _line_taps(supports, rows=False), offsets, 1.0 / sl[:n], E1c, sr, n, n_var, executor)
+    row = LocalSide("rows", _line_taps(supports, rows=True), offsets, 1.0 / sr[:n], E1r, sl, n, n_var, executor)
     if data.shift is not None:
+        target = np.zeros(n_var)
         shift = sp.csr_array(data.shift)
         P0 = supports[0].tocoo()
         order = np.lexsort((P0.row, P0.col))  # CSC order
         vals = np.asarray(shift[P0.row[order], P0.col[order]]).ravel() if P0.nnz else np.zeros(0)
         target[offsets[0]:offsets[1]] = -vals
-
-    psi_c = target + col.min_norm(col.rhs - col.apply(target))
-    rhs = row.rhs - row.apply(psi_c)
-
-    def schur(mu):
-        return row.apply(col.null_project(row.adjoint(mu)))
-
-    mu, iterations, restarts, history = pcg(schur, row.gram_solve, rhs, scale=float(np.linalg.norm(row.rhs)),
-                                            tol=tol, max_iterations=max_iterations)
-    psi = psi_c + col.null_project(row.adjoint(mu))
-    col_residual = col.rhs - col.apply(psi)
-    row_residual = row.rhs - row.apply(psi)
+        psi_c = target + col.min_norm(col.rhs - col.apply(target))
+        del target
+    else:
+        psi_c = col.min_norm(col.rhs)
+    psi, iterations, restarts, history = _dual(col, row, psi_c, tol=tol, max_iterations=max_iterations)
+    del psi_c
+    column_residual = float(np.max(np.abs(col.rhs - col.apply(psi)), initial=0.0))
+    row_residual = float(np.max(np.abs(row.rhs - row.apply(psi)), initial=0.0))
+    passes = (col.passes, row.passes)
+    del col, row  # the maps are assembled without the line factors
+    inv_l, inv_r = 1.0 / sl, 1.0 / sr
     taps = []
     for t, P in enumerate(supports):
-        vals = psi[offsets[t]:offsets[t + 1]]
-        Psi = sp.csc_array((vals, P.indices, P.indptr), shape=P.shape)
-        taps.append(sp.csr_array(sp.diags_array(1.0 / sl) @ Psi @ sp.diags_array(1.0 / sr)))
+        vals = psi[offsets[t]:offsets[t + 1]] * inv_l[P.indices]
+        vals *= np.repeat(inv_r, np.diff(P.indptr))
+        taps.append(sp.csc_array((vals, P.indices, P.indptr), shape=P.shape).tocsr())
     info = {
         "iterations": iterations,
         "restarts": restarts,
         "row_residual": history[-1],
-        "column_residual_abs": float(np.max(np.abs(col_residual), initial=0.0)),
-        "row_residual_abs": float(np.max(np.abs(row_residual), initial=0.0)),
+        "column_residual_abs": column_residual,
+        "row_residual_abs": row_residual,
         "n_variables": n_var,
-        "refinement_passes": (col.passes, row.passes),
+        "refinement_passes": passes,
     }
     return {"taps": taps, "info": info}

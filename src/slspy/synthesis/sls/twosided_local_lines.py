@@ -1,0 +1,235 @@
+r"""The line problems of the localized two-sided projection: one chunk of lines, built, factored and compacted.
+
+A *line* is a column of ``Psi`` (the column side) or a row of ``Psi`` read as a column of ``Psi'`` (the row
+side). Line ``j``'s unknowns are its support entries at every ``tau``; its equations at ``tau`` are the rows
+``k`` of ``E1 Psi_tau + E0 Psi_{tau+1}`` that touch them (``E0`` is diagonal on the first ``n`` rows). The
+Gram matrix of one line is block tridiagonal in ``tau``,
+
+.. math::
+
+    G_{\tau\tau} = E_1^{(\tau)} E_1^{(\tau)\prime} + E_0^{(\tau)} E_0^{(\tau)\prime},\qquad
+    G_{\tau-1,\tau} = E_0^{(\tau-1)} E_1^{(\tau)\prime},
+
+and its block Cholesky factor is ``L_tau L_tau' = G_tau,tau - M_tau M_tau'`` with
+``M_tau = G_{tau-1,tau}' L_{tau-1}^{-T}``. :func:`build_lines` computes a chunk of lines at once on
+arrays padded to the chunk's widest line (the caller sorts the lines by footprint, so that a chunk holds
+lines of one size), then keeps only what the solve needs, without the padding (a ragged layout):
+
+* the rows of the operator ``Op`` (sparse, rows ``(tau, line, equation)`` of the chunk);
+* ``C_tau = L_tau^{-1}`` (block diagonal over the lines, lower triangular blocks);
+* ``G_{tau-1,tau}`` (block diagonal, a few entries per row): ``M_tau`` is applied as ``G' C_{tau-1}'``,
+  which is cheaper to keep than ``M_tau`` itself (dense blocks).
+
+Everything else (the padded blocks, the Gram matrices) is freed when the chunk returns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["build_lines"]
+
+
+def _lower_inverse(c: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of lower-triangular matrices ``(L, r, r)`` by forward substitution over ``r``."""
+    L, r, _ = c.shape
+    out = np.zeros_like(c)
+    eye = np.eye(r)
+    for i in range(r):
+        acc = eye[i][None, :] - np.einsum("lk,lkj->lj", c[:, i, :i], out[:, :i, :])
+        out[:, i, :] = acc / c[:, i, i][:, None]
+    return out
+
+
+def _pivoted_cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshold: float):
+    """Batched Cholesky of ``(L, r, r)`` that drops a row whose pivot is below ``threshold`` times its own norm.
+
+    ``unit``: rows that are padding (unit pivot, no coupling). Returns ``(factor, dropped)``: a dropped row
+    gets a unit pivot and no coupling (as if the equation were not there).
+    """
+    L, r, _ = D.shape
+    c = np.zeros_like(D)
+    dropped = np.zeros((L, r), dtype=bool)
+    for i in range(r):
+        pivot = D[:, i, i] - np.einsum("lk,lk->l", c[:, i, :i], c[:, i, :i])
+        drop = ~unit[:, i] & (pivot <= threshold * own[:, i])
+        dropped[:, i] = drop
+        root = np.where(drop | unit[:, i], 1.0, np.sqrt(np.maximum(pivot, 1e-300)))
+        c[:, i, i] = root
+        if i + 1 < r:
+            col = (D[:, i + 1:, i] - np.einsum("ljk,lk->lj", c[:, i + 1:, :i], c[:, i, :i])) / root[:, None]
+            col[drop | unit[:, i]] = 0.0
+            c[:, i + 1:, i] = col
+    return c, dropped
+
+
+def _block_diagonal(blocks: np.ndarray, rows_valid: np.ndarray, cols_valid: np.ndarray, row_start: np.ndarray,
+                    col_start: np.ndarray, shape: tuple[int, int], lower: bool = False) -> sp.csr_array:
+    """The non-zero entries of padded blocks ``(L, r, c)`` on their valid rows and columns, as one sparse matrix.
+
+    Block ``l``'s entry ``(i, j)`` lands at ``(row_start[l] + i, col_start[l] + j)``.
+    """
+    mask = rows_valid[:, :, None] & cols_valid[:, None, :] & (blocks != 0)
+    if lower:
+        mask &= np.tril(np.ones(blocks.shape[1:], dtype=bool))[None]
+    line, i, j = np.nonzero(mask)
+    out = sp.csr_array((blocks[line, i, j], (row_start[line] + i, col_start[line] + j)), shape=shape)
+    out.sort_indices()
+    return out
+
+
+def _equation_rows(absE1, pats, K, n, lines):
+    """Per ``tau``: the equations each line touches, as ``(indices, indptr, width)`` (sorted per line)."""
+    L = lines.size
+    rows = []
+    touched: dict[tuple[int, int], sp.csc_array] = {}
+    diag = np.flatnonzero(lines < n)
+    for tau in range(K):
+        key = (id(pats[tau]), id(pats[tau + 1]) if tau + 1 < K else -1)
+        if key not in touched:
+            touch = sp.csc_array(absE1 @ pats[tau])
+            if tau + 1 < K:
+                touch = touch + sp.csc_array(pats[tau + 1][:n])
+            touched[key] = sp.csc_array(touch)
+        touch = touched[key]
+        if tau == 0:  # the identity's entry on line j < n, row j
+            touch = touch + sp.csc_array((np.ones(diag.size), (lines[diag], diag)), shape=(n, L))
+        touch = sp.csc_array(touch, copy=True)
+        touch.sum_duplicates()
+        touch.sort_indices()
+        r_idx, r_ptr = touch.indices.copy(), touch.indptr.copy()
+        counts = np.diff(r_ptr)
+        rows.append((r_idx, r_ptr, int(counts.max()) if counts.size else 0))
+    return rows
+
+
+def build_lines(item):
+    """The compact operator rows and block-Cholesky pieces of one chunk of lines (see the module docstring).
+
+    ``item = (lines, taps, offsets, E0, E1, rhs_diag, n, n_var, threshold)``: the chunk's line numbers, per
+    ``tau`` the chunk's sub-pattern (sparse ``(N, len(lines))``, data the entry's position within its tap plus
+    one; equal taps share one object), the taps' offsets in the flat vector, ``E0`` (the first ``n`` entries of
+    the diagonal), ``E1`` (sparse ``n x N``), the right-hand side's diagonal, the counts and the pivot
+    threshold. Returns ``("infeasible", line, tau, row)`` or ``("ok", pieces)`` with ``pieces`` a dict:
+    ``rows`` (equations per ``tau``), ``op`` (CSR ``(indptr, indices, data)`` of the chunk's rows), ``C`` and
+    ``G`` (per ``tau``, ``G[0]`` is ``None``) and ``rhs``.
+    """
+    (lines, taps, offsets, E0, E1, rhs_diag, n, n_var, threshold) = item
+    L, K = lines.size, len(taps)
+    absE1 = abs(E1).astype(bool).astype(float)
+    struct: dict[int, sp.csc_array] = {}
+    for S in taps:
+        if id(S) not in struct:
+            struct[id(S)] = sp.csc_array((np.ones(S.nnz), S.indices, S.indptr), shape=S.shape)
+    pats = [struct[id(S)] for S in taps]
+    cols = [(S.indices, S.indptr) for S in taps]
+    rows = _equation_rows(absE1, pats, K, n, lines)
+    E1c = sp.csc_array(E1)
+    E1loc, E0loc, rhs, ops = [], [], [], []
+    for tau in range(K):
+        r_idx, r_ptr, wr = rows[tau]
+        v_idx, v_ptr = cols[tau]
+        wv = int(np.diff(v_ptr).max()) if L else 0
+        keys = np.repeat(np.arange(L), np.diff(r_ptr)) * n + r_idx  # sorted (line, k)
+        block = np.zeros((L, wr, wv))
+        # E1 on Psi_tau: for each support entry (i, line) and each nonzero k of E1[:, i]
+        line_of = np.repeat(np.arange(L), np.diff(v_ptr))
+        vpos = np.arange(v_idx.size) - v_ptr[line_of]
+        starts, ends = E1c.indptr[v_idx], E1c.indptr[v_idx + 1]
+        reps = ends - starts
+        ent = np.repeat(np.arange(v_idx.size), reps)
+        offs = np.arange(ent.size) - np.repeat(np.cumsum(reps) - reps, reps)
+        nz = starts[ent] + offs
+        k = E1c.indices[nz]
+        line = line_of[ent]
+        rpos = np.searchsorted(keys, line * n + k) - r_ptr[line]
+        block[line, rpos, vpos[ent]] = E1c.data[nz]
+        E1loc.append(block)
+        op_r, op_c, op_v = [line * wr + rpos], [offsets[tau] + taps[tau].data[ent] - 1], [E1c.data[nz]]
+        b = np.zeros((L, wr))
+        if tau == 0:  # the right-hand side: the identity's entry on line j < n, row k = j
+            loc = np.flatnonzero(lines < n)
+            j = lines[loc]
+            pos = np.searchsorted(keys, loc * n + j) - r_ptr[loc]
+            b[loc, pos] = rhs_diag[j]
+        rhs.append(b)
+        if tau + 1 < K:
+            w_idx, w_ptr = cols[tau + 1]
+            ww = int(np.diff(w_ptr).max()) if L else 0
+            block0 = np.zeros((L, wr, ww))
+            line_of1 = np.repeat(np.arange(L), np.diff(w_ptr))
+            wpos = np.arange(w_idx.size) - w_ptr[line_of1]
+            x_rows = w_idx < n
+            ln, i = line_of1[x_rows], w_idx[x_rows]
+            rpos = np.searchsorted(keys, ln * n + i) - r_ptr[ln]
+            block0[ln, rpos, wpos[x_rows]] = E0[i]
+            E0loc.append(block0)
+            op_r.append(ln * wr + rpos)
+            op_c.append(offsets[tau + 1] + taps[tau + 1].data[x_rows] - 1)
+            op_v.append(E0[i])
+        ops.append((np.concatenate(op_r), np.concatenate(op_c), np.concatenate(op_v)))
+    # rows that touch no variable but carry a right-hand side: infeasible
+    for tau in range(K):
+        rownorm = np.sum(E1loc[tau] ** 2, axis=2) + (np.sum(E0loc[tau] ** 2, axis=2) if tau + 1 < K else 0.0)
+        bad = (rownorm == 0) & (rhs[tau] != 0)
+        if np.any(bad):
+            line, pos = np.argwhere(bad)[0]
+            r_idx, r_ptr, _ = rows[tau]
+            return ("infeasible", int(lines[line]), tau, int(r_idx[r_ptr[line] + pos]))
+    # batched block Cholesky of the per-line Gram matrices (padded rows get a unit diagonal); an equation
+    # that depends on the line's earlier ones (a tiny pivot) is dropped: it is redundant when the problem is
+    # feasible, and the caller checks every equation on the result
+    counts = [np.diff(r[1]) for r in rows]
+    valid = [np.arange(r[2])[None, :] < c[:, None] for r, c in zip(rows, counts)]
+    first = [np.concatenate([[0], np.cumsum(c)[:-1]]).astype(np.int64) for c in counts]  # a line's first row
+    sizes = [int(c.sum()) for c in counts]
+    base = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    C, G, removed = [], [None], []
+    previous = None
+    for tau in range(K):
+        r_idx, r_ptr, wr = rows[tau]
+        D = np.matmul(E1loc[tau], np.swapaxes(E1loc[tau], 1, 2))
+        if tau + 1 < K:
+            D += np.matmul(E0loc[tau], np.swapaxes(E0loc[tau], 1, 2))
+        pad = ~valid[tau]
+        idx = np.arange(wr)
+        own = D[:, idx, idx].copy()
+        D[:, idx, idx] = np.where(pad, 1.0, own)
+        if tau > 0:
+            off = np.matmul(E0loc[tau - 1], np.swapaxes(E1loc[tau], 1, 2))  # G_{tau-1,tau}
+            s = np.swapaxes(np.matmul(previous, off), 1, 2)  # M_tau = G' C_{tau-1}'
+            D -= np.matmul(s, np.swapaxes(s, 1, 2))
+            del s, off
+        c, dropped = _pivoted_cholesky(D, pad | (own == 0), own, threshold)
+        del D
+        if np.any(dropped):  # the dropped equations leave the operator, the coupling and the right-hand side
+            E1loc[tau][dropped] = 0.0
+            if tau + 1 < K:
+                E0loc[tau][dropped] = 0.0
+            rhs[tau][dropped] = 0.0
+        removed.append(dropped)
+        if tau > 0:
+            off = np.matmul(E0loc[tau - 1], np.swapaxes(E1loc[tau], 1, 2))
+            G.append(_block_diagonal(off, valid[tau - 1], valid[tau], first[tau - 1], first[tau],
+                                     (sizes[tau - 1], sizes[tau])))
+            E0loc[tau - 1] = None
+        previous = _lower_inverse(c)
+        C.append(_block_diagonal(previous, valid[tau], valid[tau], first[tau], first[tau], (sizes[tau], sizes[tau]),
+                                 lower=True))
+        E1loc[tau] = None
+    # the operator's rows, compact: (tau, line, equation) without the padding
+    rr, cc, vv = [], [], []
+    for tau in range(K):
+        wr = rows[tau][2]
+        op_r, op_c, op_v = ops[tau]
+        ln, pos = np.divmod(op_r, max(wr, 1))
+        keep = ~removed[tau][ln, pos]
+        rr.append(base[tau] + first[tau][ln[keep]] + pos[keep])
+        cc.append(op_c[keep])
+        vv.append(op_v[keep])
+    op = sp.csr_array((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(int(base[-1]), n_var))
+    op.sort_indices()
+    pieces = {"rows": sizes, "op": (op.indptr, op.indices, op.data), "C": C, "G": G,
+              "rhs": np.concatenate([rhs[tau][valid[tau]] for tau in range(K)])}
+    return ("ok", pieces)
