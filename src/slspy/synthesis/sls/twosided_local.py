@@ -136,6 +136,7 @@ class LocalSide:
                     sub[id(S)] = sp.csc_array(S[:, lines])
             items.append((lines, [sub[id(S)] for S in taps], offsets, E0, E1, rhs_diag, n, n_var, threshold))
         indptr, rhs, self.blocks, self.ranges = [np.zeros(1, dtype=np.int64)], [], [], []
+        self._patterns: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         at = row = 0
         for part in executor.submit_all(build_lines, items):
             if part[0] == "infeasible":
@@ -148,17 +149,36 @@ class LocalSide:
             indptr.append(ptr[1:].astype(np.int64) + at)
             at += nnz
             bases = np.concatenate([[0], np.cumsum(pieces["rows"])]).astype(np.int64)
-            C, G = pieces["C"], pieces["G"]
+            C = [self._shared(c) for c in pieces["C"]]
+            G = [None] + [self._shared(g) for g in pieces["G"][1:]]
             self.blocks.append((bases, C, [c.T for c in C], G, [None] + [g.T for g in G[1:]]))
             self.ranges.append((row, row + int(bases[-1])))
             row += int(bases[-1])
-            rhs.append(pieces["rhs"])
+            nonzero = np.flatnonzero(pieces["rhs"])
+            rhs.append((nonzero + (row - int(bases[-1])), pieces["rhs"][nonzero]))
             del part, pieces, ptr, ind, val
         items.clear()
         self.op = sp.csr_array((data[:at], indices[:at], np.concatenate(indptr).astype(idx)), shape=(row, n_var))
         self.op_t = self.op.T  # a view: the adjoint runs on Op's arrays
-        self.rhs = np.concatenate(rhs)
+        self._rhs = (np.concatenate([r[0] for r in rhs]), np.concatenate([r[1] for r in rhs]))
+        del self._patterns
         self.calibrate()
+
+    def _shared(self, M: sp.csr_array) -> sp.csr_array:
+        """``M`` on index arrays shared with an earlier piece of the same pattern (most taps and chunks repeat)."""
+        key = (M.shape, M.nnz, hash(M.indptr.tobytes()), hash(M.indices.tobytes()))
+        known = self._patterns.get(key)
+        if known is not None and np.array_equal(known[0], M.indices) and np.array_equal(known[1], M.indptr):
+            return sp.csr_array((M.data, known[0], known[1]), shape=M.shape)
+        self._patterns[key] = (M.indices, M.indptr)
+        return M
+
+    @property
+    def rhs(self) -> np.ndarray:
+        """The right-hand side of ``Op x = rhs`` (kept sparse: only the identity's entries at ``tau = 0``)."""
+        out = np.zeros(self.op.shape[0])
+        out[self._rhs[0]] = self._rhs[1]
+        return out
 
     def apply(self, v: np.ndarray) -> np.ndarray:
         return self.op @ v
