@@ -15,17 +15,21 @@ Usage::
 
     python benchmarks/output_feedback.py            # the full table (about 12 minutes on 2 cores)
     python benchmarks/output_feedback.py --quick    # small sizes only
+    python benchmarks/output_feedback.py --frontier # localized chain at 10^3..10^5 states (about 15 minutes)
 
-Writes ``benchmarks/results/output_feedback.json``.
+Writes ``benchmarks/results/output_feedback.json`` (``--frontier``: ``output_feedback_frontier.json``, with
+the load average around every case and the objective's per-state increment between sizes).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -87,24 +91,104 @@ print(json.dumps({
 '''
 
 
-def run_case(kind: str, size: int, method: str = "auto", d: int = 4, timeout: float = 900.0) -> dict:
+def _rss_bytes(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def run_case(kind: str, size: int, method: str = "auto", d: int = 4, timeout: float = 900.0,
+             rss_limit: float | None = None) -> dict:
+    """One case in its own subprocess; killed past ``timeout`` seconds or ``rss_limit`` bytes of resident memory."""
     env = {"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "2"}
     started = time.perf_counter()
-    try:
-        out = subprocess.run([sys.executable, "-c", CASE_CODE, kind, str(size), method, str(d)], capture_output=True,
-                             text=True, timeout=timeout, env=env, cwd=ROOT)
-    except subprocess.TimeoutExpired:
-        return {"error": f"timeout after {timeout:.0f} s"}
-    if out.returncode != 0:
-        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}",
+    load_before = os.getloadavg()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([sys.executable, "-c", CASE_CODE, kind, str(size), method, str(d)], stdout=out,
+                                stderr=err, text=True, env=env, cwd=ROOT)
+        stopped = None
+        while proc.poll() is None:
+            time.sleep(0.5)
+            if time.perf_counter() - started > timeout:
+                stopped = f"timeout after {timeout:.0f} s"
+            elif rss_limit is not None and _rss_bytes(proc.pid) > rss_limit:
+                stopped = f"stopped: resident memory above {rss_limit / 2**30:.0f} GiB"
+            if stopped:
+                proc.kill()
+                proc.wait()
+                return {"error": stopped, "wall": time.perf_counter() - started}
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    if proc.returncode != 0:
+        return {"error": stderr.strip().splitlines()[-1] if stderr.strip() else f"exit {proc.returncode}",
                 "wall": time.perf_counter() - started}
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    result = json.loads(stdout.strip().splitlines()[-1])
+    result["loadavg_before"], result["loadavg_after"] = load_before, os.getloadavg()
+    return result
+
+
+#: the localized frontier: chain sizes (each in its own subprocess), stopped above 18 GiB resident
+FRONTIER = [1000, 2000, 10000, 20000, 100000]
+FRONTIER_RSS_LIMIT = 18 * 2**30
+#: the code before the streamed line assembly (commit 53559bf, dense padded blocks per chunk), measured with
+#: this script's CASE_CODE on the same machine (load average 3.4-3.6 for 10^3 and 3*10^3; 10^4 from
+#: output_feedback.json)
+BEFORE = {1000: {"seconds": 6.27, "peak_rss_bytes": 775647232},
+          3000: {"seconds": 18.23, "peak_rss_bytes": 2172026880},
+          10000: {"seconds": 85.51, "peak_rss_bytes": 7094677504}}
+
+
+def frontier(max_size: int) -> None:
+    """The localized chain at 10^3..10^5 states: time, peak memory and the objective's per-state increment.
+
+    On the paper's chain the objective is exactly affine in ``n`` once the ends are farther apart than the
+    locality, so ``(J(n2) - J(n1)) / (n2 - n1)`` is one number for every pair of sizes.
+    """
+    out = RESULTS.with_name("output_feedback_frontier.json")
+    meta = {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "before": BEFORE,
+            "case": "localized OF H2, paper chain, Locality(d=4, comm_speed=2, act_delay=0), T = 20"}
+    rows: list[dict] = []
+    print(f"{'n':>7} {'seconds':>9} {'peak GiB':>9} {'it':>4} {'J':>22} {'dJ/dn':>20} {'load':>5}")
+    for n in [size for size in FRONTIER if size <= max_size]:
+        res = run_case("chain-local", n, timeout=1800.0, rss_limit=FRONTIER_RSS_LIMIT)
+        row = {"size": n, "result": res}
+        previous = next((r for r in reversed(rows) if "error" not in r["result"]), None)
+        if "error" not in res and previous is not None:
+            row["increment_per_state"] = ((res["objective"] - previous["result"]["objective"])
+                                          / (n - previous["size"]))
+            row["increment_from"] = previous["size"]
+        rows.append(row)
+        increments = [r["increment_per_state"] for r in rows if "increment_per_state" in r]
+        meta["increment_relative_spread"] = ((max(increments) - min(increments)) / abs(increments[0])
+                                             if increments else None)
+        out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+        if "error" in res:
+            print(f"{n:>7} ERROR {res['error']}", flush=True)
+            continue
+        inc = f"{row['increment_per_state']:.16f}" if "increment_per_state" in row else ""
+        print(f"{n:>7} {res['seconds']:9.2f} {res['peak_rss_bytes'] / 2**30:9.3f} {res['iterations']:>4} "
+              f"{res['objective']:22.13f} {inc:>20} {res['loadavg_before'][0]:5.2f}", flush=True)
+    print(f"relative spread of the per-state increments: {meta['increment_relative_spread']}")
+    print(f"wrote {out}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes only")
+    parser.add_argument("--frontier", action="store_true",
+                        help="the localized chain at 10^3..10^5 states (writes output_feedback_frontier.json)")
+    parser.add_argument("--max-size", type=int, default=max(FRONTIER), help="largest frontier size")
     args = parser.parse_args()
+    if args.frontier:
+        frontier(args.max_size)
+        return
     central = [10, 20, 50] if args.quick else [10, 20, 50, 100, 200]
     local = [100, 1000] if args.quick else [100, 1000, 10000]
     grids = [100] if args.quick else [100, 1000]
