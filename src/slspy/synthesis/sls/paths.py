@@ -362,7 +362,9 @@ class LocalTwoSidedPath(SolvePath):
 
     See :mod:`slspy.synthesis.sls.twosided_local`: diagonal H2 weights, supports on all four maps
     (a :class:`~slspy.sls.Locality`); every column and every row of the maps is a small problem on its
-    footprint, factored in batches on the algorithm's executor.
+    footprint, factored in batches on the algorithm's executor. The batches are streamed: each keeps only
+    its operator rows and block-Cholesky pieces without padding, so the memory grows with the number of
+    support entries (about 240 bytes each, plus one batch's transient), not with the widest line.
     """
 
     name = "direct-twosided-local"
@@ -372,11 +374,17 @@ class LocalTwoSidedPath(SolvePath):
     decomposed = True
     uses_executor = True
     check_tolerance = 1e-9
-    #: ``seconds = overhead + a * variables`` (fitted to benchmarks/output_feedback.py: 0.3 s at 4.6e3
-    #: variables, 7.2 s at 5.5e5, 78 s at 5.5e6) and peak bytes per variable (6.6 GiB at 5.5e6)
+    #: ``seconds = overhead + a * variables`` (fitted to ``benchmarks/output_feedback.py --frontier``: 5.2 s at
+    #: 5.5e5 variables, 62 s at 5.5e6, on 2 busy cores)
     overhead = 0.25
-    seconds_per_variable = 1.6e-5
-    bytes_per_variable = 1500.0
+    seconds_per_variable = 1.1e-5
+    #: peak bytes ``= bytes_per_variable * variables + setup``: the kept operator rows and line factors of both
+    #: sides and the conjugate-gradient vectors grow with the variables (1.47e9 bytes at 5.5e6 variables); the
+    #: setup's transient (one chunk of padded line blocks, ``setup_bytes_per_variable`` up to
+    #: ``setup_variables``) does not
+    bytes_per_variable = 240.0
+    setup_bytes_per_variable = 150.0
+    setup_variables = 1.1e6
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         plan = two_sided_plan(problem)
@@ -401,7 +409,8 @@ class LocalTwoSidedPath(SolvePath):
 
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n_var = float(max(problem.n_variables_estimate, 1))
-        return Cost(self.overhead + self.seconds_per_variable * n_var, self.bytes_per_variable * n_var)
+        memory = self.bytes_per_variable * n_var + self.setup_bytes_per_variable * min(n_var, self.setup_variables)
+        return Cost(self.overhead + self.seconds_per_variable * n_var, memory)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
         import scipy.sparse as sp

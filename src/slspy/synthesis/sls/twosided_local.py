@@ -10,14 +10,20 @@ supports. Then
   column is block tridiagonal in ``tau`` with blocks of the footprint's size;
 * the row equations split by rows likewise.
 
-Every column (and every row) is a small problem whose size does not depend on the network. They are
-stored padded to a common size per ``tau`` and factored together (batched block Cholesky, ``numpy``
-on stacked arrays); applying a projection is a few batched contractions per ``tau``. The dual is the
-same conjugate-gradient iteration as the centralized path, so the answer is the exact optimum of the
-localized problem to the CG tolerance; the result is checked on both equations.
+Every column (and every row) is a small problem whose size does not depend on the network. The lines
+are sorted by footprint and cut into chunks of :data:`CHUNK_LINES`; a chunk is built on arrays padded to
+its widest line and factored at once (batched block Cholesky, ``numpy`` on stacked arrays, see
+:mod:`slspy.synthesis.sls.twosided_local_lines`), then only what the solve needs is kept, without the
+padding: its operator rows, copied into ``Op``'s preallocated CSR arrays, and its factor pieces (the
+inverse diagonal factors and the sparse couplings between consecutive ``tau``). The chunks are streamed:
+one chunk's padded blocks are the setup's only transient, so the peak memory grows with the support
+entries, about 240 bytes each on both sides together, plus the conjugate-gradient vectors. The Gram matrix
+is block diagonal over the chunks, so the Gram solve runs chunk by chunk. The dual is the same
+conjugate-gradient iteration as the centralized path, so the answer is the exact optimum of the localized
+problem to the CG tolerance; the result is checked on both equations. The maps are assembled sparse
+from the flat solution after the line factors are freed.
 
-The setup (building and factoring the local blocks) runs by chunks of lines on the algorithm's
-executor; each chunk is computed by the same code whatever the executor, so the results are identical.
+Each chunk is computed by the same code whatever the algorithm's executor, so the results are identical.
 """
 
 from __future__ import annotations
