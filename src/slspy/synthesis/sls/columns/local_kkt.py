@@ -64,114 +64,151 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     solution whose equations or optimality conditions miss (row-wise, relative)
     is re-solved by a dense rank-revealing method on the balanced system,
     which alone may declare the equations inconsistent.
+
+    The chunk's problems are assembled, refined and checked together (one block-diagonal sparse matrix,
+    one band array); only the banded LU and its solves run problem by problem, on exactly the arrays a
+    problem alone would give them, so the result does not depend on how problems are grouped into chunks.
     Pure numpy/LAPACK: safe to run in another process.
     """
     f, u, r, T = chunk["f"], chunk["u"], chunk["r"], chunk["T"]
-    blk = f + u + r
+    k_ = f + u
+    b = blk = k_ + r
     N = r + T * blk
-    b = blk
+    G = chunk["A"].shape[0]
     keys, pos = chunk["rhs_keys"], chunk["rhs_pos"]
-    X = np.zeros((keys.size, T, f))
-    U = np.zeros((keys.size, T, u))
-    cost = np.zeros(keys.size)
-    eqres = np.zeros(keys.size)
-    proven = np.zeros(keys.size, dtype=bool)  # inconsistent by a rank-revealing solve
     starts = r + np.arange(T) * blk
     lam_rows = np.concatenate([np.arange(r), *(s + f + u + np.arange(r) for s in starts)])
     var_rows = np.setdiff1d(np.arange(N), lam_rows)
-    for k in range(chunk["A"].shape[0]):
-        A, B, P, Q = chunk["A"][k], chunk["B"][k], chunk["P"][k], chunk["Q"][k]
-        fb, ub = chunk["fbits"][k], chunk["ubits"][k]
-        ax = free_at(fb, T).astype(float)  # (T, f): x_tau free?
-        au = free_at(ub, T).astype(float)
-        allowed = np.concatenate([ax, au], axis=1)  # (T, f+u)
-        k_ = f + u
-        # equation rows: tau = t+1: P x_{tau+1} - A x_tau - B u_tau = 0, and x_1 = e_j
-        lam = starts + f + u
-        er = [np.broadcast_to(lam[:, None, None] + np.arange(r)[None, :, None], (T, r, f)),
-              np.broadcast_to(lam[:, None, None] + np.arange(r)[None, :, None], (T, r, u)),
-              np.broadcast_to(np.concatenate([[0], lam[:-1]])[:, None] + P[None, :], (T, f))]
-        ec = [np.broadcast_to(starts[:, None, None] + np.arange(f)[None, None, :], (T, r, f)),
-              np.broadcast_to(starts[:, None, None] + f + np.arange(u)[None, None, :], (T, r, u)),
-              np.broadcast_to(starts[:, None] + np.arange(f)[None, :], (T, f))]
-        ev = [-A[None] * ax[:, None, :], -B[None] * au[:, None, :], ax]
-        er = np.concatenate([a.ravel() for a in er])
-        ec = np.concatenate([a.ravel() for a in ec])
-        ev = np.concatenate([a.ravel() for a in ev])
-        nz = ev != 0
-        er, ec, ev = er[nz], ec[nz], ev[nz]
-        d = _balance(er, ec, ev, N)
-        # Hessian blocks 2 Q on the free entries; a forbidden entry is decoupled (1 on the diagonal)
-        hr = (starts[:, None, None] + np.arange(k_)[None, :, None]) + np.zeros((1, 1, k_), dtype=np.int64)
-        hc = (starts[:, None, None] + np.arange(k_)[None, None, :]) + np.zeros((1, k_, 1), dtype=np.int64)
-        hv = 2.0 * Q[None] * allowed[:, :, None] * allowed[:, None, :]
-        hr, hc, hv = hr.ravel(), hc.ravel(), hv.ravel()
-        if d is not None:
-            # balanced variables, and the objective normalized (which leaves its minimizer alone): the
-            # regularizations below are then small against every term of the system
-            ev = ev * d[er] * d[ec]
-            hv = hv * d[hr] * d[hc]
-            top = float(np.abs(hv).max(initial=0.0))
-            if top > 0:
-                hv = hv * np.exp2(-np.round(np.log2(top)))
-        hv = hv + (np.eye(k_)[None] * (1.0 - allowed)[:, :, None]).ravel()
-        rows = np.concatenate([hr, er, ec])
-        cols = np.concatenate([hc, ec, er])
-        vals = np.concatenate([hv, ev, ev])
-        nz = vals != 0
-        rows, cols, vals = rows[nz], cols[nz], vals[nz]
-        K = sp.csr_array((vals, (rows, cols)), shape=(N, N))
-        scale = max(1.0, float(np.abs(vals).max()) if vals.size else 1.0)
-        rho, delta = 1e-10 * scale, 1e-10 * scale
-        # LAPACK's band storage; duplicates add up in input order (as np.add.at would, but faster)
-        ab = np.bincount((2 * b + rows - cols) * N + cols, weights=vals, minlength=(3 * b + 1) * N)
-        ab = ab.reshape(3 * b + 1, N)
-        ab[2 * b] += rho
-        ab[2 * b, lam_rows] -= rho + delta
-        lu, piv, info = la.lapack.dgbtrf(ab, b, b)
+    A, B, P, Q = chunk["A"], chunk["B"], chunk["P"], chunk["Q"]
+    ax = free_at(chunk["fbits"], T).astype(float)  # (G, T, f): x_tau free?
+    au = free_at(chunk["ubits"], T).astype(float)
+    allowed = np.concatenate([ax, au], axis=2)  # (G, T, f+u)
+    # equation rows: tau = t+1: P x_{tau+1} - A x_tau - B u_tau = 0, and x_1 = e_j
+    lam = starts + f + u
+    eq_rows = lam[:, None, None] + np.arange(r)[None, :, None]
+    er = np.concatenate([np.broadcast_to(eq_rows, (T, r, f)).ravel(), np.broadcast_to(eq_rows, (T, r, u)).ravel()])
+    er = np.concatenate([np.broadcast_to(er, (G, er.size)),
+                         (np.concatenate([[0], lam[:-1]])[None, :, None] + P[:, None, :]).reshape(G, -1)], axis=1)
+    ec = np.concatenate([np.broadcast_to(starts[:, None, None] + np.arange(f)[None, None, :], (T, r, f)).ravel(),
+                         np.broadcast_to(starts[:, None, None] + f + np.arange(u)[None, None, :], (T, r, u)).ravel(),
+                         (starts[:, None] + np.arange(f)[None, :]).ravel()])
+    ev = np.concatenate([(-A[:, None] * ax[:, :, None, :]).reshape(G, -1),
+                         (-B[:, None] * au[:, :, None, :]).reshape(G, -1), ax.reshape(G, -1)], axis=1)
+    # Hessian blocks 2 Q on the free entries; a forbidden entry is decoupled (1 on the diagonal)
+    hr = ((starts[:, None, None] + np.arange(k_)[None, :, None]) + np.zeros((1, 1, k_), dtype=np.int64)).ravel()
+    hc = ((starts[:, None, None] + np.arange(k_)[None, None, :]) + np.zeros((1, k_, 1), dtype=np.int64)).ravel()
+    hv = (2.0 * Q[:, None] * allowed[:, :, :, None] * allowed[:, :, None, :]).reshape(G, -1)
+    d_all = np.ones((G, N))
+    size = np.abs(ev)
+    big = size.max(axis=1, initial=0.0)
+    small = np.where(size > 0, size, np.inf).min(axis=1, initial=np.inf)
+    for g in np.flatnonzero((big > 0) & ~(big < SCALING_SPREAD * small)):  # badly scaled (rare): balance
+        nz = ev[g] != 0
+        d = _balance(er[g, nz], ec[nz], ev[g, nz], N)
+        if d is None:
+            continue
+        # balanced variables, and the objective normalized (which leaves its minimizer alone): the
+        # regularizations below are then small against every term of the system
+        d_all[g] = d
+        ev[g] = ev[g] * d[er[g]] * d[ec]
+        hv[g] = hv[g] * d[hr] * d[hc]
+        top = float(np.abs(hv[g]).max(initial=0.0))
+        if top > 0:
+            hv[g] = hv[g] * np.exp2(-np.round(np.log2(top)))
+    hv = hv + (np.eye(k_)[None, None] * (1.0 - allowed)[:, :, :, None]).reshape(G, -1)
+    rows = np.concatenate([np.broadcast_to(hr, (G, hr.size)), er, np.broadcast_to(ec, (G, ec.size))], axis=1)
+    cols = np.concatenate([np.broadcast_to(hc, (G, hc.size)), np.broadcast_to(ec, (G, ec.size)), er], axis=1)
+    vals = np.concatenate([hv, ev, ev], axis=1)
+    del er, ev, hv
+    nz = vals != 0
+    scale = np.maximum(1.0, np.abs(vals).max(axis=1, initial=0.0))
+    rho, delta = 1e-10 * scale, 1e-10 * scale
+    offset = np.arange(G, dtype=np.int64)[:, None]
+    vals, band, rows, cols = vals[nz], (2 * b + rows - cols)[nz], (rows + offset * N)[nz], (cols + offset * N)[nz]
+    # block-diagonal: each problem's rows hold exactly the entries (in the same order) it would hold alone
+    K = sp.csr_array((vals, (rows, cols)), shape=(G * N, G * N))
+    # LAPACK's band storage; duplicates add up in input order (as np.add.at would, but faster)
+    ab = np.bincount((band + (rows // N) * (3 * b + 1)) * N + cols % N, weights=vals,
+                     minlength=G * (3 * b + 1) * N).reshape(G, 3 * b + 1, N)
+    del vals, band, rows, cols, nz
+    ab[:, 2 * b] += rho[:, None]
+    ab[:, 2 * b, lam_rows] -= (rho + delta)[:, None]
+    # the right-hand sides: pair p is column slot[p] of problem keys[p]
+    order = np.argsort(keys, kind="stable")
+    count = np.bincount(keys, minlength=G)
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    slot = np.empty(keys.size, dtype=np.int64)
+    slot[order] = np.arange(keys.size) - np.repeat(first, count)
+    ncol = int(count.max(initial=0))
+    rhs = np.zeros((G, N, ncol))
+    rhs[keys, pos, slot] = d_all[keys, pos]
+    sol = np.zeros((G, N, ncol))
+    factors = []
+    for g in range(G):
+        lu, piv, info = la.lapack.dgbtrf(ab[g], b, b)
         if info < 0:
             raise SolverError(f"LAPACK dgbtrf failed (info={info}).")
-        sel = np.flatnonzero(keys == k)
-        rhs = np.zeros((N, sel.size))
-        rhs[pos[sel], np.arange(sel.size)] = 1.0 if d is None else d[pos[sel]]
-        sol, info = la.lapack.dgbtrs(lu, b, b, rhs, piv)
-        res = rhs - K @ sol
-        last = np.inf
-        for _ in range(30):  # iterative refinement on the unregularized system
-            size = float(np.max(np.abs(res))) if res.size else 0.0
-            if size <= 1e-15 * (1.0 + float(np.max(np.abs(sol)))) or size > 0.5 * last:
+        factors.append((lu, piv))
+        sol[g, :, : count[g]] = la.lapack.dgbtrs(lu, b, b, rhs[g, :, : count[g]], piv)[0]
+    del ab
+    res = rhs - (K @ sol.reshape(G * N, ncol)).reshape(G, N, ncol)
+    last = np.full(G, np.inf)
+    active = np.ones(G, dtype=bool)
+    for _ in range(30):  # iterative refinement on the unregularized system
+        size = np.abs(res).max(axis=(1, 2), initial=0.0)
+        active &= ~((size <= 1e-15 * (1.0 + np.abs(sol).max(axis=(1, 2), initial=0.0))) | (size > 0.5 * last))
+        if not active.any():
+            break
+        last[active] = size[active]
+        for g in np.flatnonzero(active):
+            lu, piv = factors[g]
+            sol[g, :, : count[g]] = sol[g, :, : count[g]] + la.lapack.dgbtrs(lu, b, b, res[g, :, : count[g]], piv)[0]
+        res = rhs - (K @ sol.reshape(G * N, ncol)).reshape(G, N, ncol)
+    del factors
+    # equations and optimality conditions, each row against its own terms
+    absK = sp.csr_array((np.abs(K.data), K.indices, K.indptr), shape=K.shape)
+    terms = (absK @ np.abs(sol).reshape(G * N, ncol)).reshape(G, N, ncol) + np.abs(rhs)
+    del absK
+
+    def relative(rows_: np.ndarray) -> np.ndarray:  # (G, ncol): rows_ of every problem's columns
+        return relative_to_terms(np.abs(res[:, rows_]).transpose(1, 0, 2).reshape(rows_.size, -1),
+                                 terms[:, rows_].transpose(1, 0, 2).reshape(rows_.size, -1)).reshape(G, ncol)
+
+    eq = relative(lam_rows)
+    opt = relative(var_rows)
+    eqres = eq[keys, slot]
+    proven = np.zeros(keys.size, dtype=bool)  # inconsistent by a rank-revealing solve
+    bad = (eq > LOCAL_RESIDUAL_RETRY) | (opt > LOCAL_OPTIMALITY_RETRY)
+    stop = G
+    for g in np.flatnonzero(bad.any(axis=1)):
+        # Ill-conditioned local equations (a tiny but non-zero coupling, say): the
+        # regularized LU cannot reach them, so decide with a rank-revealing solve.
+        Kg = K[g * N : (g + 1) * N][:, g * N : (g + 1) * N]
+        Hl = Kg[var_rows][:, var_rows]
+        El = Kg[lam_rows][:, var_rows]
+        for c in np.flatnonzero(bad[g, : count[g]]):
+            pair = order[first[g] + c]
+            v = solve_dense_equality_qp(Hl, np.zeros(var_rows.size), El, rhs[g, lam_rows, c], tol=1e-9)
+            if v is None:
+                # inconsistent: the problem is infeasible, so stop here (the rest is not solved)
+                proven[pair] = True
+                eqres[keys > g] = np.inf
+                stop = g
                 break
-            last = size
-            step, info = la.lapack.dgbtrs(lu, b, b, res, piv)
-            sol = sol + step
-            res = rhs - K @ sol
-        # equations and optimality conditions, each row against its own terms
-        terms = sp.csr_array((np.abs(K.data), K.indices, K.indptr), shape=K.shape) @ np.abs(sol) + np.abs(rhs)
-        eq = relative_to_terms(np.abs(res[lam_rows]), terms[lam_rows])
-        opt = relative_to_terms(np.abs(res[var_rows]), terms[var_rows])
-        eqres[sel] = eq
-        stuck = np.flatnonzero((eq > LOCAL_RESIDUAL_RETRY) | (opt > LOCAL_OPTIMALITY_RETRY))
-        if stuck.size:
-            # Ill-conditioned local equations (a tiny but non-zero coupling, say): the
-            # regularized LU cannot reach them, so decide with a rank-revealing solve.
-            Hl = K[var_rows][:, var_rows]
-            El = K[lam_rows][:, var_rows]
-            for c in stuck:
-                v = solve_dense_equality_qp(Hl, np.zeros(var_rows.size), El, rhs[lam_rows, c], tol=1e-9)
-                if v is None:
-                    # inconsistent: the problem is infeasible, so stop here (the rest is not solved)
-                    proven[sel[c]] = True
-                    eqres[keys > k] = np.inf
-                    return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "infeasible": proven}
-                sol[:, c] = 0.0
-                sol[var_rows, c] = v
-                eqres[sel[c]] = float(row_residual(El, v, rhs[lam_rows, c])[0])
-        if d is not None:
-            sol = sol * d[:, None]
-        for t in range(T):
-            s = starts[t]
-            X[sel, t] = sol[s : s + f].T
-            U[sel, t] = sol[s + f : s + f + u].T
-        z = np.concatenate([X[sel], U[sel]], axis=2)  # (pairs, T, f+u)
-        cost[sel] = np.einsum("ptk,kl,ptl->p", z, Q, z)
+            sol[g, :, c] = 0.0
+            sol[g, var_rows, c] = v
+            eqres[pair] = float(row_residual(El, v, rhs[g, lam_rows, c])[0])
+        if stop < G:
+            break
+    sol = sol * d_all[:, :, None]
+    xi = (starts[:, None] + np.arange(f)[None, :]).ravel()
+    ui = (starts[:, None] + f + np.arange(u)[None, :]).ravel()
+    solved = keys < stop if stop < G else slice(None)
+    X = np.zeros((keys.size, T, f))
+    U = np.zeros((keys.size, T, u))
+    cost = np.zeros(keys.size)
+    X[solved] = sol[keys, :, slot][:, xi].reshape(-1, T, f)[solved]
+    U[solved] = sol[keys, :, slot][:, ui].reshape(-1, T, u)[solved]
+    z = np.concatenate([X, U], axis=2)  # (pairs, T, f+u)
+    cost[solved] = np.einsum("ptk,pkl,ptl->p", z, Q[keys], z)[solved]
     return {"X": X, "U": U, "cost": cost, "eq_residual": eqres, "infeasible": proven}
