@@ -68,18 +68,32 @@ class SLSStateFeedbackController(ControllerModel):
             self.phi_x = phi_x if isinstance(phi_x, SparseFIRMap) else SparseFIRMap(phi_x)
             self.phi_u = phi_u if isinstance(phi_u, SparseFIRMap) else SparseFIRMap(phi_u)
             self.sparse = True
-            u1 = self.phi_u.taps[1]
         else:
             self.phi_x = _fir(phi_x, "phi_x")
             self.phi_u = _fir(phi_u, "phi_u")
             self.sparse = sparse
-            u1 = sp.csr_array(self.phi_u[1]) if self.sparse else self.phi_u[1]
         self._set_dimensions()
-        self._recursion = InnovationRecursion(
-            feedback=stack_taps(self.phi_x, 2, sparse=self.sparse),
-            output_now=u1,
-            output_past=stack_taps(self.phi_u, 2, sparse=self.sparse),
-        )
+
+    @property
+    def _recursion(self) -> InnovationRecursion:
+        """The recursion on the stacked taps, built on first use (by a simulation, say), not by the synthesis.
+
+        Stacking copies every tap once more (for a localized design of ``10^6`` states, gigabytes), which a
+        result that is only inspected or saved never needs.
+        """
+        recursion = self.__dict__.get("_built_recursion")
+        if recursion is None:
+            if self.sparse:
+                u1 = self.phi_u.taps[1] if isinstance(self.phi_u, SparseFIRMap) else sp.csr_array(self.phi_u[1])
+            else:
+                u1 = self.phi_u[1]
+            recursion = InnovationRecursion(
+                feedback=stack_taps(self.phi_x, 2, sparse=self.sparse),
+                output_now=u1,
+                output_past=stack_taps(self.phi_u, 2, sparse=self.sparse),
+            )
+            self.__dict__["_built_recursion"] = recursion
+        return recursion
 
     def _set_dimensions(self) -> None:
         """Check that the maps fit together and set the declared dimensions."""

@@ -339,12 +339,51 @@ def stack_taps(fir: Any, start: int = 0, stop: int | None = None, *, sparse: boo
         raise InvalidValueError(f"stop must be >= start; got start={start}, stop={stop}.")
     pad = max(stop - max(start, taps), 0)
     if blocks is not None:
-        chosen = blocks[start:stop] + [sp.csr_array((rows, cols))] * pad
-        out = sp.csr_array(sp.hstack(chosen, format="csr")) if chosen else sp.csr_array((rows, 0))
+        out = _hstack_csr(blocks[start:stop], rows, cols, (stop - start) * cols)
         return out if sparse else out.toarray()
     chosen = list(fir[start:stop]) + [np.zeros((rows, cols))] * pad
     out = np.concatenate(chosen, axis=1) if chosen else np.zeros((rows, 0))
     return sp.csr_array(out) if sparse else out
+
+
+def _hstack_csr(blocks: list[sp.csr_array], rows: int, cols: int, width: int) -> sp.csr_array:
+    """``[blocks[0], blocks[1], ...]`` side by side (``width`` columns, zero past the blocks) as one CSR array.
+
+    Each block's entries keep their order within their row; every array is written once, in place (int32
+    indices when they fit), with a few whole-array operations per block and no intermediate copy.
+    """
+    counts = np.zeros(rows, dtype=np.int64)
+    for block in blocks:
+        counts += np.diff(block.indptr)
+    nnz = int(counts.sum())
+    itype = np.int32 if max(nnz, width) < 2**31 - 1 else np.int64
+    indptr = np.zeros(rows + 1, dtype=itype)
+    np.cumsum(counts, out=indptr[1:])
+    data = np.empty(nnz)
+    indices = np.empty(nnz, dtype=itype)
+    # running[i]: where the next block's entries of row i go
+    running = indptr[:-1].astype(np.int64)
+    dest = step = previous = None
+    for k, block in enumerate(blocks):
+        if block.nnz == 0:
+            continue
+        if previous is not None and (block.indptr is previous.indptr or np.array_equal(block.indptr, previous.indptr)):
+            # the same entries per row as the block before (localized maps once their reach saturates):
+            # each entry moves by its row's count
+            if step is None:
+                step = np.repeat(np.diff(previous.indptr).astype(np.int64), np.diff(previous.indptr))
+            dest += step
+        else:
+            # entry e of row i goes to running[i] + (e - block.indptr[i])
+            per_row = np.diff(block.indptr)
+            dest = np.repeat(running - block.indptr[:-1], per_row)
+            dest += np.arange(block.nnz, dtype=np.int64)
+            step = None
+        data[dest] = block.data
+        indices[dest] = np.add(block.indices, k * cols, dtype=itype)
+        running += np.diff(block.indptr)
+        previous = block
+    return sp.csr_array((data, indices, indptr), shape=(rows, width))
 
 
 def markov_parameters(A: Any, B: Any, C: Any, D: Any, taps: int) -> np.ndarray:

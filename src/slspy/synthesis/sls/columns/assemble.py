@@ -39,32 +39,46 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
     words = bits.words[bits_mat.data[perm] - 1]  # (nnz, W) in CSR order
     local = local[perm]
     del order, perm
-    buf = np.empty(nnz, dtype=np.int64)
-    previous = np.empty(nnz, dtype=np.int64)
     if dense:
         out = np.zeros((T + 1, nrows, n))
     else:
         taps = [sp.csr_array((nrows, n))]
-    for t in range(T):
-        np.right_shift(words[:, t // WORD_BITS], t % WORD_BITS, out=buf)
-        np.bitwise_and(buf, 1, out=buf)
-        if t == 0 or not np.array_equal(buf, previous):
-            # a new support (once the locality's reach saturates, the taps share one): its entries, their
-            # values' indices, and (sparse) its column indices and row pointers
-            sel = np.flatnonzero(buf)
-            where = local[sel]
-            if dense:
-                rows_sel, cols_sel = rows_csr[sel], cols_csr[sel]
-            else:
-                cols_sel = cols_csr[sel]
-                indptr = np.zeros(nrows + 1, dtype=itype)
-                np.cumsum(np.bincount(rows_csr[sel], minlength=nrows), out=indptr[1:])
-            del sel
-            buf, previous = previous, buf
-        data = np.ascontiguousarray(values[:, t, :]).reshape(-1)[where]
+    flat = values.transpose(1, 0, 2).reshape(T, -1)  # flat[t] is values[:, t, :].ravel()
+    changes = np.flatnonzero(_support_changes(words, T))
+    for t, stop in zip(changes, [*changes[1:], T]):
+        # a new support (once the locality's reach saturates, the taps share one): its entries, their
+        # values' indices, and (sparse) its column indices and row pointers, shared by the taps until the next
+        sel = np.flatnonzero((words[:, t // WORD_BITS] >> (t % WORD_BITS)) & 1)
+        where = local[sel]
         if dense:
-            out[t + 1, rows_sel, cols_sel] = data
+            rows_sel, cols_sel = rows_csr[sel], cols_csr[sel]
+            for tau in range(t, stop):
+                out[tau + 1, rows_sel, cols_sel] = flat[tau][where]
             continue
-        taps.append(sp.csr_array((data, cols_sel.copy(), indptr.copy()), shape=(nrows, n)))
-        del data
+        cols_sel = cols_csr[sel]
+        indptr = np.zeros(nrows + 1, dtype=itype)
+        np.cumsum(np.bincount(rows_csr[sel], minlength=nrows), out=indptr[1:])
+        del sel
+        # read-only: the taps of one support share these arrays
+        cols_sel.flags.writeable = False
+        indptr.flags.writeable = False
+        for tau in range(t, stop):
+            taps.append(sp.csr_array((np.take(flat[tau], where), cols_sel, indptr), shape=(nrows, n)))
     return out if dense else SparseFIRMap(taps)
+
+
+def _support_changes(words: np.ndarray, T: int) -> np.ndarray:
+    """``(T,)`` bool: the entries free at ``tau = t + 1`` differ from those at ``t`` (always true at ``t = 0``)."""
+    change = np.zeros(T, dtype=bool)
+    change[0] = True
+    nw = words.shape[1]
+    for w in range(nw):
+        x = words[:, w]
+        # bit b of x ^ (x >> 1) is set when bits b and b + 1 differ: one pass for all the taus of the word
+        within = int(np.bitwise_or.reduce(x ^ (x >> 1))) if x.size else 0
+        for b in range(min(WORD_BITS - 1, T - 1 - w * WORD_BITS)):
+            change[w * WORD_BITS + b + 1] = bool((within >> b) & 1)
+        t = (w + 1) * WORD_BITS
+        if t < T and x.size:
+            change[t] = bool(np.any(((x >> (WORD_BITS - 1)) & 1) != (words[:, w + 1] & 1)))
+    return change
