@@ -15,13 +15,15 @@ from slspy.synthesis.sls.columns.tausets import free_at
 
 la = lazy_module("scipy.linalg")
 
-__all__ = ["LOCAL_RESIDUAL_RETRY", "LOCAL_OPTIMALITY_RETRY", "solve_local_chunk"]
+__all__ = ["LOCAL_RESIDUAL_RETRY", "LOCAL_OPTIMALITY_RETRY", "LOCAL_BATCH", "solve_local_chunk"]
 
 #: Local problems whose equation residual after refinement (each row against its own terms) exceeds this
 #: are re-solved densely.
 LOCAL_RESIDUAL_RETRY = 1e-11
 #: ... and so are those whose optimality conditions miss by more than this (each row against its own terms).
 LOCAL_OPTIMALITY_RETRY = 1e-9
+#: Problems assembled and checked together (their arrays, a few MB, stay in cache).
+LOCAL_BATCH = 16
 
 
 def _balance(er: np.ndarray, ec: np.ndarray, ev: np.ndarray, N: int) -> np.ndarray | None:
@@ -65,11 +67,30 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     is re-solved by a dense rank-revealing method on the balanced system,
     which alone may declare the equations inconsistent.
 
-    The chunk's problems are assembled, refined and checked together (one block-diagonal sparse matrix,
-    one band array); only the banded LU and its solves run problem by problem, on exactly the arrays a
-    problem alone would give them, so the result does not depend on how problems are grouped into chunks.
-    Pure numpy/LAPACK: safe to run in another process.
+    The chunk's problems are assembled, refined and checked together, :data:`LOCAL_BATCH` at a time (one
+    block-diagonal sparse matrix, one band array); only the banded LU and its solves run problem by
+    problem, on exactly the arrays a problem alone would give them, so the result does not depend on how
+    problems are grouped into chunks. Pure numpy/LAPACK: safe to run in another process.
     """
+    G, keys = chunk["A"].shape[0], chunk["rhs_keys"]
+    out = {"X": np.zeros((keys.size, chunk["T"], chunk["f"])), "U": np.zeros((keys.size, chunk["T"], chunk["u"])),
+           "cost": np.zeros(keys.size), "eq_residual": np.zeros(keys.size), "infeasible": np.zeros(keys.size, bool)}
+    for lo in range(0, G, LOCAL_BATCH):
+        hi = min(lo + LOCAL_BATCH, G)
+        mine = np.flatnonzero((keys >= lo) & (keys < hi))
+        part = {**chunk, **{name: chunk[name][lo:hi] for name in ("A", "B", "P", "fbits", "ubits", "Q")},
+                "rhs_keys": keys[mine] - lo, "rhs_pos": chunk["rhs_pos"][mine]}
+        res = _solve_batch(part)
+        for name, value in res.items():
+            out[name][mine] = value
+        if res["infeasible"].any():  # the rest is not solved
+            out["eq_residual"][keys >= hi] = np.inf
+            break
+    return out
+
+
+def _solve_batch(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
+    """:func:`solve_local_chunk` on a few problems at once (small enough for their arrays to stay in cache)."""
     f, u, r, T = chunk["f"], chunk["u"], chunk["r"], chunk["T"]
     k_ = f + u
     b = blk = k_ + r
@@ -128,11 +149,12 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     # block-diagonal: each problem's rows hold exactly the entries (in the same order) it would hold alone
     K = sp.csr_array((vals, (rows, cols)), shape=(G * N, G * N))
     # LAPACK's band storage; duplicates add up in input order (as np.add.at would, but faster)
-    ab = np.bincount((band + (rows // N) * (3 * b + 1)) * N + cols % N, weights=vals,
-                     minlength=G * (3 * b + 1) * N).reshape(G, 3 * b + 1, N)
+    # problem g's band is ab[g].T, in Fortran order: LAPACK factorizes it in place
+    ab = np.bincount(rows // N * (N * (3 * b + 1)) + cols % N * (3 * b + 1) + band, weights=vals,
+                     minlength=G * (3 * b + 1) * N).reshape(G, N, 3 * b + 1)
     del vals, band, rows, cols, nz
-    ab[:, 2 * b] += rho[:, None]
-    ab[:, 2 * b, lam_rows] -= (rho + delta)[:, None]
+    ab[:, :, 2 * b] += rho[:, None]
+    ab[:, lam_rows, 2 * b] -= (rho + delta)[:, None]
     # the right-hand sides: pair p is column slot[p] of problem keys[p]
     order = np.argsort(keys, kind="stable")
     count = np.bincount(keys, minlength=G)
@@ -145,7 +167,7 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     sol = np.zeros((G, N, ncol))
     factors = []
     for g in range(G):
-        lu, piv, info = la.lapack.dgbtrf(ab[g], b, b)
+        lu, piv, info = la.lapack.dgbtrf(ab[g].T, b, b, overwrite_ab=True)
         if info < 0:
             raise SolverError(f"LAPACK dgbtrf failed (info={info}).")
         factors.append((lu, piv))
