@@ -36,6 +36,19 @@ def _translates(A: Any, B2: Any, plan: ColumnPlan) -> dict[str, Any] | None:
     return {"A": classes[0], "B": classes[1], "grams": grams}
 
 
+def _distinct_shapes(fcount: np.ndarray, ucount: np.ndarray, rcount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct footprint shapes ``(|F|, |U|, |R|)`` in lexicographic order and each column's, in linear time."""
+    if fcount.size == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    su, sr = int(ucount.max()) + 1, int(rcount.max()) + 1
+    code = (fcount.astype(np.int64) * su + ucount) * sr + rcount  # lexicographic, and small: count them
+    present = np.flatnonzero(np.bincount(code))
+    index = np.zeros(present[-1] + 1, dtype=np.int64)
+    index[present] = np.arange(present.size)
+    keys = np.stack([present // (su * sr), present // sr % su, present % sr], axis=1)
+    return keys, index[code]
+
+
 def solve_columns(
     system: Any,
     horizon: int,
@@ -85,9 +98,7 @@ def solve_columns(
     lookA, lookB = Lookup(A), Lookup(B2)
     looks = [(Lookup(g1), Lookup(g2), Lookup(g3)) for g1, g2, g3 in plan.grams]
     fcount, ucount, rcount = np.diff(Fb.indptr), np.diff(Ub.indptr), np.diff(Rpat.indptr)
-    shapes = np.stack([fcount, ucount, rcount], axis=1)
-    shape_keys, shape_inv = np.unique(shapes, axis=0, return_inverse=True)
-    shape_inv = shape_inv.ravel()
+    shape_keys, shape_inv = _distinct_shapes(fcount, ucount, rcount)
 
     # 1. distinct local problems (hash of the local data) and distinct right-hand sides
     members = [np.flatnonzero(shape_inv == gi) for gi in range(len(shape_keys))]
@@ -118,19 +129,22 @@ def solve_columns(
                 mid = mat_ids[kb] = len(mats)
                 mats.append({"shape": (f, u, r), **{name: block[name][i] for name in local_names}})
             local_ids[i] = mid
-        jpos = block["jpos"]
-        mid_col = local_ids[block["inverse"]]
-        code = mid_col * (n + 1) + jpos
-        ufirst, uinv = np.unique(code, return_index=True, return_inverse=True)[1:]
-        pid_local = np.empty(ufirst.size, dtype=np.int64)
-        for i, row in enumerate(ufirst):
-            pk = (int(mid_col[row]), int(jpos[row]))
-            pid = pair_ids.get(pk)
+        # the distinct (problem, position of row j) of the block, in the order of problem * (n + 1) + position
+        span = r + 1  # a position among the r equation rows
+        local_code = block["inverse"] * span + block["jpos"]
+        present = np.flatnonzero(np.bincount(local_code, minlength=local_ids.size * span))
+        mid_u, jpos_u = local_ids[present // span], present % span
+        order = np.argsort(mid_u * (n + 1) + jpos_u, kind="stable")
+        rank = np.empty(local_ids.size * span, dtype=np.int64)
+        rank[present[order]] = np.arange(order.size)
+        pid_local = np.empty(order.size, dtype=np.int64)
+        for i, (mid, jp) in enumerate(zip(mid_u[order].tolist(), jpos_u[order].tolist())):
+            pid = pair_ids.get((mid, jp))
             if pid is None:
-                pid = pair_ids[pk] = len(pairs)
-                pairs.append(pk)
+                pid = pair_ids[(mid, jp)] = len(pairs)
+                pairs.append((mid, jp))
             pid_local[i] = pid
-        pair_of_col[block["J"]] = pid_local[uinv.ravel()]
+        pair_of_col[block["J"]] = pid_local[rank[local_code]]
     del gathered
 
     # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
