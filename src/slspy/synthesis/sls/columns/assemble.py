@@ -49,7 +49,7 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
         # a new support (once the locality's reach saturates, the taps share one): its entries, their
         # values' indices, and (sparse) its column indices and row pointers, shared by the taps until the next
         sel = np.flatnonzero((words[:, t // WORD_BITS] >> (t % WORD_BITS)) & 1)
-        where = local[sel]
+        where = local[sel].astype(np.intp)  # take() would convert int32 indices on every tap
         if dense:
             rows_sel, cols_sel = rows_csr[sel], cols_csr[sel]
             for tau in range(t, stop):
