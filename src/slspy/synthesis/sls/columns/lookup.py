@@ -86,6 +86,9 @@ def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     data = np.ascontiguousarray(data)
     if data.shape[0] <= 1:
         return np.arange(data.shape[0]), np.zeros(data.shape[0], dtype=np.int64)
+    if data.dtype.itemsize == 8 and _all_rows_equal(data):
+        # one class (identity matrices, the interior of a homogeneous network): no sort
+        return np.zeros(1, dtype=np.int64), np.zeros(data.shape[0], dtype=np.int64)
     words = data.view(np.uint64).reshape(data.shape[0], -1) if data.dtype.itemsize == 8 else None
     if words is not None:
         mult = np.random.default_rng(12345).integers(1, 2**63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
@@ -98,6 +101,14 @@ def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
     _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
     return first, inverse.ravel()
+
+
+def _all_rows_equal(data: np.ndarray) -> bool:
+    """Every row of ``data`` equals its first, bit for bit (compared as integers, so NaNs and -0.0 count as bits)."""
+    if data.size == 0:
+        return True
+    words = data.view(np.int64).reshape(data.shape[0], -1)
+    return bool((words == words[0]).all())
 
 
 #: :func:`row_translates` gives up on rows with more entries (dense rows: no translation structure to find)
