@@ -11,12 +11,20 @@ chain: ``alg.solve(system)`` timed with ``time.perf_counter`` (median of 20
 after a warm-up) for ``SLS(horizon=20) + H2()`` (centralized, the default
 "auto" path), the same with locality, and the generic sparse KKT for reference.
 
+``--kinds hetero`` (or ``--frontier``) adds the heterogeneous chain
+``slspy.systems.random_chain(n, rng=0, spectral_radius=0.9)``: every node
+different, so every column is its own local problem (no broadcast).
+Each run also records its CPU time (``synthesis_cpu_s``), the load average
+before and after, and ``realization_s``: the controller stacks its taps for
+the recursion on first use (the first ``reset``), not during the synthesis.
+
 Usage::
 
     python benchmarks/scale.py                   # everything up to 1e5 states
     python benchmarks/scale.py --max-n 10000     # quicker
     python benchmarks/scale.py --max-n 1000000 --kinds chain --executors serial processes
     python benchmarks/scale.py --executors serial processes dask
+    python benchmarks/scale.py --frontier --executors serial processes   # 1e6 chain, 1e5 heterogeneous
 
 Prints a table and writes ``benchmarks/results/scale.json`` and
 ``benchmarks/results/scale.png`` (log-log synthesis time vs N).
@@ -44,11 +52,13 @@ def _system(kind: str, n: int):
 
     if kind == "chain":
         return slspy.systems.chain(n, sparse=True)
+    if kind == "hetero":  # every node different: no two columns share a local problem
+        return slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)
     side = int(round(math.sqrt(n)))
     return slspy.systems.grid_2d(side, side, sparse=True)
 
 
-def child(kind: str, n: int, executor: str) -> dict:
+def child(kind: str, n: int, executor: str, repeat: int = 0) -> dict:
     """One measurement (run in a subprocess)."""
     import resource
 
@@ -73,14 +83,21 @@ def child(kind: str, n: int, executor: str) -> dict:
     sls.solve(_system(kind, 100))
     cold = time.perf_counter() - t0
     # best of three (one for 1e6 states): the machine is shared, and the minimum is the least disturbed run
-    times = []
-    for _ in range(3 if n <= 100_000 else 1):
+    times, cpu = [], []
+    load_before = os.getloadavg()
+    for _ in range(repeat if repeat else (3 if n <= 100_000 and kind != "hetero" else 1)):
         result = None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = sls.solve(system)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     synth = min(times)
     synth_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    load_after = os.getloadavg()
+    # the controller stacks its taps for the recursion on first use (not part of the synthesis)
+    t0 = time.perf_counter()
+    result.controller.reset()
+    realization = time.perf_counter() - t0
     noise = slspy.noise.ImpulseNoise(n_w=system.n_disturbances, index=n // 2)
     steps = 100 if n < 1_000_000 else 25  # the simulator keeps every signal: 100 steps of 1e6 states is ~16 GiB
     t1 = time.perf_counter()
@@ -95,6 +112,10 @@ def child(kind: str, n: int, executor: str) -> dict:
         "executor": executor,
         "synthesis_s": synth,
         "synthesis_runs_s": times,
+        "synthesis_cpu_s": cpu,
+        "realization_s": realization,
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
         "warmup_s": cold,
         "per_column_us": 1e6 * synth / n,
         "simulation_100_steps_s": sim_time,
@@ -102,6 +123,7 @@ def child(kind: str, n: int, executor: str) -> dict:
         "peak_rss_synthesis_gib": synth_peak,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "objective": result.objective_value,
+        "objective_per_state": result.objective_value / n,
         "distinct_subproblems": result.info.get("n_distinct_subproblems"),
         "solver": result.solver,
         "final_state_norm": float((sim.x[-1] ** 2).sum() ** 0.5),
@@ -152,6 +174,40 @@ def _linearity(runs: list[dict]) -> dict:
     return out
 
 
+def _run_child(kind: str, n: int, ex: str, repeat: int = 0) -> dict | None:
+    """One case in a fresh subprocess (its own peak RSS), or ``None`` when it failed."""
+    proc = subprocess.run(
+        [sys.executable, __file__, "--child", kind, str(n), ex, "--repeat", str(repeat)],
+        capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    if proc.returncode != 0:
+        print(f"{kind} n={n} {ex}: FAILED\n{proc.stderr[-2000:]}", file=sys.stderr)
+        return None
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def frontier(executors: list[str], repeat: int = 0) -> int:
+    """The homogeneous chain up to 1e6 states and the heterogeneous chain up to 1e5, each case in a subprocess."""
+    cases = [("chain", n) for n in (10_000, 100_000, 1_000_000)] + [("hetero", n) for n in (10_000, 100_000)]
+    runs = []
+    for kind, n in cases:
+        for ex in executors:
+            row = _run_child(kind, n, ex, repeat)
+            if row is None:
+                continue
+            runs.append(row)
+            print(f"{kind:6s} N={n:>8d} {ex:9s} synth {row['synthesis_s']:8.3f} s (cpu "
+                  f"{min(row['synthesis_cpu_s']):7.3f} s)  realization {row['realization_s']:6.3f} s  peak synth "
+                  f"{row['peak_rss_synthesis_gib']:5.2f} GiB  objective/N {row['objective_per_state']:.12f}  "
+                  f"distinct {row['distinct_subproblems']}  load {row['loadavg_before'][0]:.2f}", flush=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "loadavg_end": os.getloadavg(),
+           "hetero_system": "slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)", "runs": runs}
+    (RESULTS / "scale_frontier.json").write_text(json.dumps(out, indent=2))
+    print(f"\nwrote {RESULTS / 'scale_frontier.json'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-n", type=int, default=100_000)
@@ -159,28 +215,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kinds", nargs="+", default=["chain", "grid"])
     parser.add_argument("--merge", action="store_true",
                         help="keep the runs of an existing scale.json that this invocation does not repeat")
+    parser.add_argument("--frontier", action="store_true",
+                        help="only the frontier cases (chain 1e4..1e6 and the heterogeneous chain 1e4, 1e5, for "
+                             "--executors), written to results/scale_frontier.json")
+    parser.add_argument("--repeat", type=int, default=0, help="solves per case (default 3, 1 for 1e6 and hetero)")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "N", "EXECUTOR"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         kind, n, ex = args.child
-        print(json.dumps(child(kind, int(n), ex)))
+        print(json.dumps(child(kind, int(n), ex, args.repeat)))
         return 0
+    if args.frontier:
+        return frontier(args.executors, args.repeat)
     parser_sizes = (100, 1_000, 10_000, 100_000, 1_000_000)
     sizes = [n for n in parser_sizes if n <= args.max_n]
     runs = []
     for kind in args.kinds:
         for n in sizes:
-            if kind == "grid" and n > 100_000:
-                continue  # a 1000 x 1000 grid is beyond this machine's time budget
+            if kind in ("grid", "hetero") and n > 100_000:
+                continue  # a 1000 x 1000 grid (or 1e6 distinct local problems) is beyond this machine's time budget
             for ex in args.executors:
-                proc = subprocess.run(
-                    [sys.executable, __file__, "--child", kind, str(n), ex],
-                    capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
-                )
-                if proc.returncode != 0:
-                    print(f"{kind} n={n} {ex}: FAILED\n{proc.stderr[-2000:]}", file=sys.stderr)
+                row = _run_child(kind, n, ex, args.repeat)
+                if row is None:
                     continue
-                row = json.loads(proc.stdout.strip().splitlines()[-1])
                 runs.append(row)
                 print(
                     f"{row['kind']:5s} N={row['n_states']:>8d} {row['executor']:9s} "
@@ -206,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         runs = [r for r in previous.get("runs", []) if (r["kind"], r["n_states"], r["executor"]) not in keep] + runs
         runs.sort(key=lambda r: (r["kind"], r["n_states"], r["executor"]))
         linear = _linearity(runs)
-    out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "runs": runs, "paper_chains": paper,
+    out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "loadavg_end": os.getloadavg(),
+           "runs": runs, "paper_chains": paper,
            "time_ratios": linear}
     (RESULTS / "scale.json").write_text(json.dumps(out, indent=2))
     try:
