@@ -268,6 +268,58 @@ def test_stack_taps_dense_sparse_and_padded():
         stack_taps(f, 3, 2)
 
 
+def test_sparse_stack_taps_equals_the_dense_concatenation():
+    """Taps with shared index arrays, repeated supports, empty taps and unsorted rows keep their entries."""
+    rng = _rng(11)
+    rows, cols = 7, 5
+    shared = sp.random_array((rows, cols), density=0.4, format="csr", rng=rng)
+    shared.sort_indices()
+    taps = [sp.csr_array((rows, cols))]
+    for _ in range(3):  # one support, three taps sharing its index arrays
+        taps.append(sp.csr_array((rng.standard_normal(shared.nnz), shared.indices, shared.indptr), shape=(rows, cols)))
+    taps.append(sp.random_array((rows, cols), density=0.3, format="csr", rng=rng))
+    taps.append(sp.csr_array((rows, cols)))
+    unsorted = sp.random_array((rows, cols), density=0.5, format="csr", rng=rng)
+    for i in range(rows):  # reverse each row: stacking keeps the order within a row
+        a, b = unsorted.indptr[i], unsorted.indptr[i + 1]
+        unsorted.indices[a:b] = unsorted.indices[a:b][::-1].copy()
+        unsorted.data[a:b] = unsorted.data[a:b][::-1].copy()
+    taps.append(unsorted)
+    fir = SparseFIRMap(taps)
+    dense = [t.toarray() for t in taps]
+    for start, stop in ((0, None), (1, None), (2, 5), (3, 12), (len(taps), None)):
+        out = stack_taps(fir, start, stop, sparse=True)
+        end = len(taps) if stop is None else stop
+        want = np.hstack(dense[start:end] + [np.zeros((rows, cols))] * max(end - len(taps), 0)) if end > start else (
+            np.zeros((rows, 0)))
+        assert isinstance(out, sp.csr_array) and out.indices.dtype == np.int32
+        np.testing.assert_array_equal(out.toarray(), want)
+        if 0 < out.nnz:
+            ref = sp.csr_array(sp.hstack(taps[start:end] + [sp.csr_array((rows, cols))] * max(end - len(taps), 0),
+                                         format="csr"))
+            assert np.array_equal(out.indptr, ref.indptr) and np.array_equal(out.indices, ref.indices)
+            assert np.array_equal(out.data, ref.data)
+
+
+def test_sls_controller_stacks_its_taps_on_first_use():
+    rng = _rng(12)
+    taps_x = [sp.csr_array(np.zeros((4, 4))), sp.identity(4, format="csr")] + [
+        sp.random_array((4, 4), density=0.5, format="csr", rng=rng) * 0.1 for _ in range(3)]
+    taps_u = [sp.csr_array(np.zeros((2, 4)))] + [sp.random_array((2, 4), density=0.5, format="csr", rng=rng)
+                                                 for _ in range(4)]
+    controller = SLSStateFeedbackController(phi_x=SparseFIRMap(taps_x), phi_u=SparseFIRMap(taps_u))
+    assert "_built_recursion" not in controller.__dict__
+    ys = rng.standard_normal((6, 4))
+    controller.reset()
+    got = []
+    for y in ys:
+        got.append(controller.output(y))
+        controller.update(y, got[-1])
+    assert "_built_recursion" in controller.__dict__
+    expected = _naive_sls(np.stack([t.toarray() for t in taps_x]), np.stack([t.toarray() for t in taps_u]), ys)
+    np.testing.assert_allclose(np.array(got), expected, rtol=1e-13, atol=1e-14)
+
+
 # -- the shared innovation recursion --------------------------------------------------------
 
 
