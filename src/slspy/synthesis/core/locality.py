@@ -41,9 +41,22 @@ __all__ = ["boolean_matmul", "boolean_power", "boolean_hops", "locality_support"
 DENSE_STEPS_MAX_STATES = 400
 
 
+def _identity_pattern(a: Any) -> bool:
+    """``a`` is a sparse (CSR or CSC) matrix whose stored entries are exactly a non-zero diagonal."""
+    n = a.shape[0]
+    return (a.format in ("csr", "csc") and a.shape[1] == n and a.nnz == n
+            and np.array_equal(a.indptr, np.arange(n + 1)) and np.array_equal(a.indices, np.arange(n))
+            and bool(np.all(a.data != 0)))
+
+
 def boolean_matmul(a: Any, b: Any) -> Any:
     """Boolean matrix product (dense ndarray or sparse CSR, as given)."""
     if sp.issparse(a):
+        if sp.issparse(b) and _identity_pattern(a):
+            # the product's pattern is b's (fully actuated networks: |B2|' = I): no product to form
+            out = sp.csr_array(b, dtype=bool, copy=True)
+            out.eliminate_zeros()
+            return out
         out = sp.csr_array(a.astype(np.int64) @ b.astype(np.int64))
         out.data[:] = 1
         out.eliminate_zeros()

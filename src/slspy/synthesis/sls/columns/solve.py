@@ -29,7 +29,18 @@ def _translates(A: Any, B2: Any, plan: ColumnPlan) -> dict[str, Any] | None:
     per-column data of their own)."""
     if plan.conic:
         return None
-    classes = [row_translates(M) for M in (A, B2, *(g for gram in plan.grams for g in gram))]
+    classes: list[np.ndarray | None] = []
+    seen: list[tuple[Any, np.ndarray | None]] = []
+    for M in (A, B2, *(g for gram in plan.grams for g in gram)):
+        c = csr(M)
+        # equal matrices (B2 = I and the weights' identity blocks, say) have the same classes: find them once
+        same = next((ids for other, ids in seen if other.shape == c.shape and other.nnz == c.nnz
+                     and np.array_equal(other.indptr, c.indptr) and np.array_equal(other.indices, c.indices)
+                     and np.array_equal(other.data.view(np.int64), c.data.view(np.int64))), False)
+        if same is False:
+            same = row_translates(c)
+            seen.append((c, same))
+        classes.append(same)
     if any(c is None for c in classes):
         return None
     grams = [tuple(classes[2 + 3 * k : 5 + 3 * k]) for k in range(len(plan.grams))]
@@ -153,15 +164,20 @@ def solve_columns(
     for mid, mat in enumerate(mats):
         by_shape.setdefault(mat["shape"], []).append(mid)
     chunks, chunk_pairs = [], []
+    # the pairs of each problem (ascending), found without a scan of every pair per chunk
+    pairs_by_mid = np.argsort(pair_arr[:, 0], kind="stable")
+    mid_start = np.zeros(len(mats) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pair_arr[:, 0], minlength=len(mats)), out=mid_start[1:])
+    local_of_mid = np.zeros(len(mats), dtype=np.int64)
     for (f, u, r), mids in by_shape.items():
         for c0 in range(0, len(mids), chunk_size):
             sel = mids[c0 : c0 + chunk_size]
-            local = {mid: i for i, mid in enumerate(sel)}
-            in_chunk = np.flatnonzero(np.isin(pair_arr[:, 0], sel))
+            local_of_mid[sel] = np.arange(len(sel))
+            in_chunk = np.sort(np.concatenate([pairs_by_mid[mid_start[mid] : mid_start[mid + 1]] for mid in sel]))
             chunks.append({
                 "f": f, "u": u, "r": r, "T": T,
                 **{name: np.stack([mats[mid][name] for mid in sel]) for name in local_names},
-                "rhs_keys": np.array([local[int(k)] for k in pair_arr[in_chunk, 0]], dtype=np.int64),
+                "rhs_keys": local_of_mid[pair_arr[in_chunk, 0]],
                 "rhs_pos": pair_arr[in_chunk, 1],
             })
             if plan.conic:
