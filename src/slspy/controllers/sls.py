@@ -58,6 +58,10 @@ class SLSStateFeedbackController(ControllerModel):
     lists of ``scipy.sparse`` matrices (one per ``tau``); the controller then
     never forms a dense array (``sparse`` is implied), and ``phi_x``/``phi_u``
     are those :class:`SparseFIRMap` objects (``.toarray()`` for dense).
+    The taps ``[Phi[2], ..., Phi[T]]`` are stacked side by side for the
+    recursion on first use (``reset``, ``output``, a realization), not when
+    the controller is made: a synthesis whose result is only inspected or
+    saved never copies its maps.
     """
 
     _readonly_attributes = ("phi_x", "phi_u")

@@ -32,7 +32,9 @@ How the work is organized (everything vectorized over columns):
    share the solution;
 3. each distinct local KKT system is ordered by time, which makes it banded
    (bandwidth ``|F| + |U| + |R|``), and factorized with LAPACK's banded LU
-   (``O(T k^3)`` instead of ``O((T k)^3)``); badly scaled local data (an
+   (``O(T k^3)`` instead of ``O((T k)^3)``; a chunk's problems are
+   assembled, refined and checked together, only the LU and its solves run
+   one problem at a time); badly scaled local data (an
    input matrix of ``1e-8``) are balanced first (row and column
    equilibration, powers of two) and the objective normalized, so that tiny
    regularizations, which keep the system non-singular when locality makes
@@ -47,7 +49,8 @@ How the work is organized (everything vectorized over columns):
    ``executor="processes"`` and a large network, step 2's gathering is also
    split by column blocks among forked workers; results are bit-identical);
 5. each tap of the maps is gathered straight from the distinct solutions
-   (int32 indices when they fit, no dense per-column blocks kept).
+   (int32 indices when they fit, no dense per-column blocks kept; the taps
+   of one support share their read-only index arrays).
 
 Without locality or support constraints every footprint is the whole
 network, so all columns share one KKT matrix (up to the factor ``s_j``) and

@@ -15,10 +15,13 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
     """The map with ``tap[tau][i, j] = values[pair_of_col[j], tau - 1, k]`` on the entries of ``bits`` free at ``tau``.
 
     ``k`` is the position of row ``i`` among column ``j``'s entries. The
-    entries are put in row-major (CSR) order once; each tap is then gathered
-    straight into its final CSR arrays (int32 indices when they fit; no
-    ``(T, nnz)`` intermediate, no per-tap format conversion), as a dense
-    ``(T+1, nrows, n)`` array or a :class:`~slspy.fir.SparseFIRMap`.
+    entries are put in row-major (CSR) order once, and the taus at which the
+    support changes are found in one pass over the bit sets; each support's
+    column indices and row pointers are built once (int32 when they fit) and
+    shared, read-only, by its taps, whose values are one ``take`` each from
+    the distinct solutions (no ``(T, nnz)`` intermediate, no COO copy, no
+    per-tap format conversion), as a dense ``(T+1, nrows, n)`` array or a
+    :class:`~slspy.fir.SparseFIRMap`.
     """
     bits_mat = bits.struct
     n = bits_mat.shape[1]
