@@ -80,9 +80,9 @@ class _ColumnPath(SolvePath):
         fx, fu = _footprint(plan, n, m)
         maps = 16.0 * T * n * (fx + fu) * 3 + 8.0 * n * (fx + fu) * 64
         if n <= column_options(problem).dense_maps_max_states:
-            # dense maps (T+1, n, n) and (T+1, m, n), held three times at the end: the solve's, the
-            # controller's and the result's (tracemalloc: 157 MB for 51 MB of maps, 40 states, T = 2000)
-            maps = max(maps, 3.0 * 8.0 * (T + 1) * n * (n + m))
+            # dense maps (T+1, n, n) and (T+1, m, n), held twice at the end: the result's and the
+            # controller's copy (which stacks its taps only when it first runs, after the solve)
+            maps = max(maps, 2.0 * 8.0 * (T + 1) * n * (n + m))
         return maps
 
 
@@ -198,13 +198,15 @@ class ColumnsPath(_ColumnPath):
             # every column is the whole network: a fallback for when the Riccati path declines, kept behind
             # the centralized KKT (whose rank-revealing fallback decides ill-posed cases)
             seconds *= 10.0
-        # one local problem at a time per worker: its banded KKT matrix and LU factor (N rows, 3b+1
-        # diagonals each, b = N / T the block of one tap), and the triplets that assemble them (about
-        # ten arrays of T (f+u)^2 entries); measured (tracemalloc): 1.0 to 1.6 times the peak on chains of
-        # 10 to 100 states at T = 300 to 10^4, with and without locality
+        # per worker, a batch of the distinct local problems of one footprint shape: per problem its banded
+        # KKT matrix, factorized in place (N rows, 3b+1 diagonals, b = N / T the block of one tap), and the
+        # triplets that assemble it (about five arrays of T (f+u)^2 entries); a batch holds one problem
+        # without locality (every column shares it) and about two on localized chains. Measured
+        # (tracemalloc): 1.1 to 1.9 times the peak on chains of 10 to 30 states at T = 400 to 3000
         blk = 3.0 * fx + fu  # as k above
         N = T * blk
-        working = 8.0 * N * (6.0 * blk + 2.0) + 100.0 * T * (fx + fu) ** 2
+        batch = 2.0 if plan.restricted else 1.0
+        working = batch * (8.0 * N * (3.0 * blk + 2.0) + 50.0 * T * (fx + fu) ** 2)
         workers = float(getattr(problem.algorithm.executor, "workers", 1) or 1)
         return Cost(seconds, self._map_bytes(problem, plan) + workers * working)
 

@@ -15,15 +15,17 @@ from slspy.synthesis.sls.columns.tausets import free_at
 
 la = lazy_module("scipy.linalg")
 
-__all__ = ["LOCAL_RESIDUAL_RETRY", "LOCAL_OPTIMALITY_RETRY", "LOCAL_BATCH", "solve_local_chunk"]
+__all__ = ["LOCAL_RESIDUAL_RETRY", "LOCAL_OPTIMALITY_RETRY", "LOCAL_BATCH", "LOCAL_BATCH_BYTES", "solve_local_chunk"]
 
 #: Local problems whose equation residual after refinement (each row against its own terms) exceeds this
 #: are re-solved densely.
 LOCAL_RESIDUAL_RETRY = 1e-11
 #: ... and so are those whose optimality conditions miss by more than this (each row against its own terms).
 LOCAL_OPTIMALITY_RETRY = 1e-9
-#: Problems assembled and checked together (their arrays, a few MB, stay in cache).
+#: Problems assembled and checked together (their arrays, a few MB, stay in cache) ...
 LOCAL_BATCH = 16
+#: ... as long as their arrays take at most about this many bytes (long horizons: fewer at a time).
+LOCAL_BATCH_BYTES = 6e6
 
 
 def _balance(er: np.ndarray, ec: np.ndarray, ev: np.ndarray, N: int) -> np.ndarray | None:
@@ -67,7 +69,8 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     is re-solved by a dense rank-revealing method on the balanced system,
     which alone may declare the equations inconsistent.
 
-    The chunk's problems are assembled, refined and checked together, :data:`LOCAL_BATCH` at a time (one
+    The chunk's problems are assembled, refined and checked together, :data:`LOCAL_BATCH` at a time (fewer
+    when their arrays would exceed :data:`LOCAL_BATCH_BYTES`; one
     block-diagonal sparse matrix, one band array); only the banded LU and its solves run problem by
     problem, on exactly the arrays a problem alone would give them, so the result does not depend on how
     problems are grouped into chunks. Pure numpy/LAPACK: safe to run in another process.
@@ -75,8 +78,13 @@ def solve_local_chunk(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     G, keys = chunk["A"].shape[0], chunk["rhs_keys"]
     out = {"X": np.zeros((keys.size, chunk["T"], chunk["f"])), "U": np.zeros((keys.size, chunk["T"], chunk["u"])),
            "cost": np.zeros(keys.size), "eq_residual": np.zeros(keys.size), "infeasible": np.zeros(keys.size, bool)}
-    for lo in range(0, G, LOCAL_BATCH):
-        hi = min(lo + LOCAL_BATCH, G)
+    f, u, r, T = chunk["f"], chunk["u"], chunk["r"], chunk["T"]
+    b = f + u + r
+    # a problem's band array and its assembly triplets (about 40 bytes per entry): long horizons batch fewer
+    per_problem = 8.0 * (r + T * b) * (3 * b + 1) + 40.0 * T * ((f + u) ** 2 + 2 * r * (f + u) + f)
+    batch = int(max(1, min(LOCAL_BATCH, LOCAL_BATCH_BYTES // per_problem)))
+    for lo in range(0, G, batch):
+        hi = min(lo + batch, G)
         mine = np.flatnonzero((keys >= lo) & (keys < hi))
         part = {**chunk, **{name: chunk[name][lo:hi] for name in ("A", "B", "P", "fbits", "ubits", "Q")},
                 "rhs_keys": keys[mine] - lo, "rhs_pos": chunk["rhs_pos"][mine]}
