@@ -1,6 +1,8 @@
 import os
 import sys
 
+import pytest
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.dirname(__file__))
 
@@ -16,3 +18,11 @@ def pytest_configure(config):
     if getattr(config.option, "numprocesses", None) and "PYTEST_XDIST_WORKER" not in os.environ:
         for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(name, "1")
+
+
+@pytest.fixture
+def nothing_printed(capsys):
+    """A test marked ``@pytest.mark.usefixtures("nothing_printed")`` fails when the library printed anything."""
+    yield
+    out, err = capsys.readouterr()
+    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"

@@ -159,3 +159,35 @@ def example_args(e: dict) -> dict:
             else ("locally_bounded", dd["sigma"])
     return dict(state=stacked(e.get("state_constraints"), n), inputs=stacked(e.get("input_constraints"), m),
                 d=e["locality_d"], dist=dist)
+
+
+def robust_tube_reference(A, B, T, x0, xb, ub, E, support, *, F=None, f=None):
+    """The robust problem of docs/mpc.md as a plain cvxpy program (Clarabel): ``(problem, z, v)``.
+
+    ``min sum ||z||^2 + ||v||^2`` over the nominal ``z, v`` and the disturbance-feedback tubes ``Phi^{k,j}``
+    (``Phi^{j,j} = E``), every row of ``|x| <= xb``, ``|u| <= ub`` (and ``F x_{T-1} <= f``) tightened by
+    ``support(H Phi^{k,j})`` summed over the disturbance times (a 2-norm for the ellipsoid ``w = E e``,
+    ``||e|| <= 1``; ``sum_i d_i |.|`` for the box).
+    """
+    n, m = B.shape
+    ne = E.shape[1]
+    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
+    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
+    Phi, Psi = {}, {}
+    for j in range(1, T):
+        Phi[j, j] = E
+        for k in range(j, T - 1):
+            Psi[k, j] = cp.Variable((m, ne))
+            Phi[k + 1, j] = cp.Variable((n, ne))
+            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
+    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
+    for k in range(1, T):
+        cons.append(H @ z[k] + sum(support(H @ Phi[k, j]) for j in range(1, k + 1)) <= xb)
+    cons.append(G @ v[0] <= ub)
+    for k in range(1, T - 1):
+        cons.append(G @ v[k] + sum(support(G @ Psi[k, j]) for j in range(1, k + 1)) <= ub)
+    if F is not None:
+        cons.append(F @ z[T - 1] + sum(support(F @ Phi[T - 1, j]) for j in range(1, T)) <= f)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
+    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return prob, z.value, v.value

@@ -92,3 +92,15 @@ def random_plant(n, m, p, *, rho, seed, sigma=0.5, correlated=False, D22=False, 
     if D11:
         extra["D11"] = 0.1 * rng.normal(size=(C1.shape[0], B1.shape[1]))
     return slspy.LTISystem(A=A, B1=B1, B2=B2, C1=C1, D12=D12, C2=C2, D21=D21, state_feedback=False, **extra)
+
+
+#: random output-feedback plants (:func:`random_plant`'s arguments) for the LQG references
+LQG_CASES = {
+    "uncorrelated, partial sensing": dict(n=4, m=2, p=3, rho=0.9, seed=1),
+    "correlated weights and noises": dict(n=4, m=2, p=3, rho=0.9, seed=1, correlated=True),
+    "unstable, D11 and D22": dict(n=5, m=2, p=2, rho=1.1, seed=2, correlated=True, D22=True, D11=True),
+    "SISO": dict(n=3, m=1, p=1, rho=0.5, seed=3),
+    "wide B2 (5 inputs, 1 sensor)": dict(n=3, m=5, p=1, rho=0.8, seed=4, D22=True),
+    "tall C2 (1 input, 6 sensors)": dict(n=3, m=1, p=6, rho=0.8, seed=5, D22=True),
+    "square, unstable, correlated": dict(n=6, m=6, p=6, rho=1.3, seed=6, correlated=True),
+}

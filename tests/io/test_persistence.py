@@ -826,13 +826,6 @@ def test_a_fresh_process_loads_a_controller_whose_module_it_never_imported(tmp_p
 # -- a controller record with a bad value ------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def nothing_printed(capsys):
-    yield
-    out, err = capsys.readouterr()
-    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
-
-
 @pytest.mark.usefixtures("nothing_printed")
 def test_a_controller_record_with_a_bad_value_is_named_a_bad_value(tmp_path):
     """Reproduction (``test_controller_records_save_never_writes_are_refused`` above failed on

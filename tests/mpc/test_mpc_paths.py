@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
-from mpc_reference import reference
+from mpc_reference import reference, robust_tube_reference
 
 import slspy
 from slspy.exceptions import (
@@ -78,30 +78,8 @@ def _trajectory_qp(A, B, T, x0, xb, ub, F=None, f=None):
 
 
 def _robust_reference(A, B, T, x0, xb, ub, E, support):
-    """The robust problem of docs/mpc.md: disturbance-feedback tubes Phi^{j,j} = E, every row tightened by
-    ``support(H Phi^{k,j})`` summed over the disturbance times (a plain cvxpy formulation, Clarabel)."""
-    import cvxpy as cp
-
-    n, m = B.shape
-    ne = E.shape[1]
-    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
-    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
-    Phi, Psi = {}, {}
-    for j in range(1, T):
-        Phi[j, j] = E
-        for k in range(j, T - 1):
-            Psi[k, j] = cp.Variable((m, ne))
-            Phi[k + 1, j] = cp.Variable((n, ne))
-            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
-    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
-    for k in range(1, T):
-        cons.append(H @ z[k] + sum(support(H @ Phi[k, j]) for j in range(1, k + 1)) <= xb)
-    cons.append(G @ v[0] <= ub)
-    for k in range(1, T - 1):
-        cons.append(G @ v[k] + sum(support(G @ Psi[k, j]) for j in range(1, k + 1)) <= ub)
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return prob, z.value, v.value
+    """The robust problem of docs/mpc.md in plain cvxpy (:func:`mpc_reference.robust_tube_reference`)."""
+    return robust_tube_reference(A, B, T, x0, xb, ub, E, support)
 
 
 def _robust_ellipsoid(A, B, T, x0, xb, ub, E):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_reference import robust_tube_reference
 
 import slspy
 from slspy.mpc import SLSMPC, EllipsoidalDisturbance, LinearConstraint, PolytopicDisturbance, TerminalSet
@@ -24,29 +25,9 @@ def _socp(A, B, T, x0, xb, ub, E, *, box, F=None, f=None):
     support function of each tube (2-norm for the ellipsoid w = E e, ||e|| <= 1; l1 of d_i |.| for the box)."""
     import cvxpy as cp
 
-    n, m = B.shape
-    ne = E.shape[1]
     support = (lambda M: cp.sum(cp.abs(M), axis=1)) if box else (lambda M: cp.norm(M, 2, axis=1))
-    z, v = cp.Variable((T, n)), cp.Variable((T - 1, m))
-    cons = [z[0] == x0] + [z[k + 1] == A @ z[k] + B @ v[k] for k in range(T - 1)]
-    Phi, Psi = {}, {}
-    for j in range(1, T):
-        Phi[j, j] = E
-        for k in range(j, T - 1):
-            Psi[k, j] = cp.Variable((m, ne))
-            Phi[k + 1, j] = cp.Variable((n, ne))
-            cons.append(Phi[k + 1, j] == A @ Phi[k, j] + B @ Psi[k, j])
-    H, G = np.vstack([np.eye(n), -np.eye(n)]), np.vstack([np.eye(m), -np.eye(m)])
-    for k in range(1, T):
-        cons.append(H @ z[k] + sum(support(H @ Phi[k, j]) for j in range(1, k + 1)) <= xb)
-    cons.append(G @ v[0] <= ub)
-    for k in range(1, T - 1):
-        cons.append(G @ v[k] + sum(support(G @ Psi[k, j]) for j in range(1, k + 1)) <= ub)
-    if F is not None:
-        cons.append(F @ z[T - 1] + sum(support(F @ Phi[T - 1, j]) for j in range(1, T)) <= f)
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(z) + cp.sum_squares(v)), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return prob, v.value
+    prob, _, v = robust_tube_reference(A, B, T, x0, xb, ub, E, support, F=F, f=f)
+    return prob, v
 
 
 def _engine(A, B, T, xb, ub, E, *, box=False, F=None, f=None):

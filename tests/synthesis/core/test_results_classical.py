@@ -17,7 +17,7 @@ from output_feedback_reference import (
     brute_force_impulses,
     lqg_reference,
 )
-from sls_helpers import output_feedback_chain, random_plant
+from sls_helpers import LQG_CASES, output_feedback_chain, random_plant
 
 import slspy
 import slspy.iop
@@ -352,24 +352,6 @@ def test_unknown_suffix_is_refused_and_writes_nothing(simulation, tmp_path, name
 
 
 # -- LQG: the closed loop's cost, weights and covariances, bad arguments, files ----------------------------------------
-
-
-@pytest.fixture
-def nothing_printed(capsys):
-    yield
-    out, err = capsys.readouterr()
-    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
-
-
-LQG_CASES = {
-    "uncorrelated, partial sensing": dict(n=4, m=2, p=3, rho=0.9, seed=1),
-    "correlated weights and noises": dict(n=4, m=2, p=3, rho=0.9, seed=1, correlated=True),
-    "unstable, D11 and D22": dict(n=5, m=2, p=2, rho=1.1, seed=2, correlated=True, D22=True, D11=True),
-    "SISO": dict(n=3, m=1, p=1, rho=0.5, seed=3),
-    "wide B2 (5 inputs, 1 sensor)": dict(n=3, m=5, p=1, rho=0.8, seed=4, D22=True),
-    "tall C2 (1 input, 6 sensors)": dict(n=3, m=1, p=6, rho=0.8, seed=5, D22=True),
-    "square, unstable, correlated": dict(n=6, m=6, p=6, rho=1.3, seed=6, correlated=True),
-}
 
 
 @pytest.mark.usefixtures("nothing_printed")

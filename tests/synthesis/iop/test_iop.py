@@ -254,13 +254,6 @@ def test_iop_support_mask_numeric_masks_still_work():
 # -- output feedback: LQG costs, realizations, threads, python-control, masks, huge horizons, blind objectives
 
 
-@pytest.fixture
-def nothing_printed(capsys):
-    yield
-    out, err = capsys.readouterr()
-    assert out == "" and err == "", f"the library printed: {out!r} {err!r}"
-
-
 IOP_CASES = {
     "uncorrelated": dict(n=3, m=2, p=2, rho=0.6, seed=1),
     "correlated": dict(n=3, m=2, p=2, rho=0.6, seed=1, correlated=True),
