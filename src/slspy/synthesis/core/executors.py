@@ -158,10 +158,36 @@ class SerialExecutor(Executor):
         return (_pinned(function, item) for item in items)
 
 
+#: glibc ``mallopt`` settings of a worker process: arrays up to ``M_MMAP_THRESHOLD`` bytes come from the heap,
+#: which keeps up to ``M_TRIM_THRESHOLD`` bytes of freed memory for the next chunk. With glibc's defaults a fresh
+#: worker maps and unmaps every large temporary of a chunk anew (some 125 000 page faults and 0.3 s of system
+#: time per worker on a 3000-state heterogeneous chain, T = 20), enough to make two workers no faster than one
+#: process; the solving process itself adapts its thresholds over its first solves. (-3, -1: M_MMAP_THRESHOLD
+#: and M_TRIM_THRESHOLD in malloc.h.)
+WORKER_MALLOC = ((-3, 64 * 2**20), (-1, 512 * 2**20))
+
+
+def _tune_allocator() -> None:
+    """Apply :data:`WORKER_MALLOC` (glibc only; elsewhere nothing). Speed only: the arithmetic is unchanged."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):  # not glibc (musl, macOS, Windows): keep the allocator's defaults
+        return
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    for param, value in WORKER_MALLOC:
+        mallopt(param, value)
+
+
 def _init_worker() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1)
+    _tune_allocator()
 
 
 class ProcessExecutor(Executor):
