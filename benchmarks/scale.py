@@ -18,6 +18,16 @@ Each run also records its CPU time (``synthesis_cpu_s``), the load average
 before and after, and ``realization_s``: the controller stacks its taps for
 the recursion on first use (the first ``reset``), not during the synthesis.
 
+``--speedup N`` measures the process pool against serial on the heterogeneous chain of ``N`` states
+(``--trials`` fresh subprocesses per executor, interleaved, three solves each after the warm-up) and writes
+``benchmarks/results/scale_speedup.json``: the speed-up of the best and of the median run, the objectives
+(equal bit for bit) and the load average. Profile of the 3000-state case (T = 20, d = 3, 50 chunks of 2 to 64
+distinct local problems, 2 cores): pickling the chunks (4.5 MB) and the results (4.9 MB) costs some 5 ms and
+the pool starts during the warm-up (about 1 s, outside the timing); the loss was in the workers, whose glibc
+allocator mapped and unmapped every large temporary anew (125 000 page faults, 0.3 s of system time per
+worker, 1.7 times the serial CPU time) until the worker initializer set its thresholds
+(:data:`slspy.synthesis.core.executors.WORKER_MALLOC`); chunks are now handed out one at a time.
+
 Usage::
 
     python benchmarks/scale.py                   # everything up to 1e5 states
@@ -25,6 +35,7 @@ Usage::
     python benchmarks/scale.py --max-n 1000000 --kinds chain --executors serial processes
     python benchmarks/scale.py --executors serial processes dask
     python benchmarks/scale.py --frontier --executors serial processes   # 1e6 chain, 1e5 heterogeneous
+    python benchmarks/scale.py --speedup 3000 --trials 3          # processes vs serial, heterogeneous chain
 
 Prints a table and writes ``benchmarks/results/scale.json`` and
 ``benchmarks/results/scale.png`` (log-log synthesis time vs N).
@@ -208,6 +219,34 @@ def frontier(executors: list[str], repeat: int = 0) -> int:
     return 0
 
 
+def speedup(n: int, trials: int) -> int:
+    """Serial against a 2-worker pool on the heterogeneous chain, ``trials`` fresh subprocesses each."""
+    runs: dict[str, list[dict]] = {"serial": [], "processes": []}
+    for _ in range(trials):
+        for ex in runs:  # interleaved: a change in the machine's load hits both
+            row = _run_child("hetero", n, ex, 3)
+            if row is None:
+                return 1
+            runs[ex].append(row)
+            print(f"hetero N={n} {ex:9s} solves {' '.join(f'{t:6.3f}' for t in row['synthesis_runs_s'])} s  "
+                  f"load {row['loadavg_before'][0]:.2f}  objective {row['objective']!r}", flush=True)
+    best = {ex: min(r["synthesis_s"] for r in rows) for ex, rows in runs.items()}
+    median = {ex: sorted(t for r in rows for t in r["synthesis_runs_s"])[len(rows) * 3 // 2]
+              for ex, rows in runs.items()}
+    objectives = {r["objective"] for rows in runs.values() for r in rows}
+    out = {"n_states": n, "horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "workers": 2,
+           "system": "slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)",
+           "best_s": best, "median_s": median, "speedup_best": best["serial"] / best["processes"],
+           "speedup_median": median["serial"] / median["processes"], "objectives_identical": len(objectives) == 1,
+           "loadavg_end": os.getloadavg(), "runs": runs}
+    print(f"speed-up of processes over serial: best {out['speedup_best']:.2f}x, median {out['speedup_median']:.2f}x; "
+          f"objectives identical: {out['objectives_identical']}")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "scale_speedup.json").write_text(json.dumps(out, indent=2))
+    print(f"wrote {RESULTS / 'scale_speedup.json'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-n", type=int, default=100_000)
@@ -219,12 +258,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="only the frontier cases (chain 1e4..1e6 and the heterogeneous chain 1e4, 1e5, for "
                              "--executors), written to results/scale_frontier.json")
     parser.add_argument("--repeat", type=int, default=0, help="solves per case (default 3, 1 for 1e6 and hetero)")
+    parser.add_argument("--speedup", type=int, metavar="N",
+                        help="only processes vs serial on the heterogeneous chain of N states (scale_speedup.json)")
+    parser.add_argument("--trials", type=int, default=3, help="fresh subprocesses per executor for --speedup")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "N", "EXECUTOR"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         kind, n, ex = args.child
         print(json.dumps(child(kind, int(n), ex, args.repeat)))
         return 0
+    if args.speedup:
+        return speedup(args.speedup, args.trials)
     if args.frontier:
         return frontier(args.executors, args.repeat)
     parser_sizes = (100, 1_000, 10_000, 100_000, 1_000_000)

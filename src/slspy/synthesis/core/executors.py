@@ -190,6 +190,10 @@ def _init_worker() -> None:
     _tune_allocator()
 
 
+#: a process pool's work items are sent in batches of ``len(items) // (this * workers)`` (at least one)
+PROCESS_TASKS_PER_WORKER = 32
+
+
 class ProcessExecutor(Executor):
     """A local process pool (``concurrent.futures``), BLAS pinned to one thread per worker."""
 
@@ -223,7 +227,9 @@ class ProcessExecutor(Executor):
         from concurrent.futures.process import BrokenProcessPool
 
         pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
-        chunksize = max(1, len(items) // (4 * self.workers))
+        # work items differ in cost (chunks of 2 to 64 local problems): hand them out one by one unless there are
+        # many per worker, so that no worker idles at the end (a round trip costs some 0.1 ms)
+        chunksize = max(1, len(items) // (PROCESS_TASKS_PER_WORKER * self.workers))
         try:
             return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
         except (BrokenProcessPool, RuntimeError) as exc:
