@@ -26,7 +26,10 @@ distinct local problems, 2 cores): pickling the chunks (4.5 MB) and the results 
 the pool starts during the warm-up (about 1 s, outside the timing); the loss was in the workers, whose glibc
 allocator mapped and unmapped every large temporary anew (125 000 page faults, 0.3 s of system time per
 worker, 1.7 times the serial CPU time) until the worker initializer set its thresholds
-(:data:`slspy.synthesis.core.executors.WORKER_MALLOC`); chunks are now handed out one at a time.
+(:data:`slspy.synthesis.core.executors.WORKER_MALLOC`); chunks are now handed out one at a time. Measured
+after the fix (load 0.4 to 0.7): serial 1.03 s, processes 0.66 s (best of 9 solves each), 1.56x; what is left
+is the serial part in the solving process (gathering, deduplication, assembly: about 0.1 s) and workers some
+10 % slower per chunk when both cores run.
 
 Usage::
 

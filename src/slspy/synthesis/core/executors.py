@@ -11,7 +11,10 @@ Choose one with ``SLS(horizon=..., executor=...)``:
 ``"serial"`` (default)
     In this process.
 ``"processes"`` or ``("processes", k)``
-    A local pool of ``k`` worker processes (default: the number of CPUs).
+    A local pool of ``k`` worker processes (default: the number of CPUs),
+    started on the first solve and reused by the next ones; each worker
+    keeps freed memory for its next chunk (:data:`WORKER_MALLOC`) and takes
+    one chunk at a time.
 a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
     Chunks are submitted to the cluster.
 """
