@@ -44,7 +44,6 @@ def closed_loop(system: LTISystem, controller: ControllerModel, *, max_bytes: fl
     Examples
     --------
     >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy import analysis
     >>> plant = slspy.systems.chain(4)

@@ -248,7 +248,6 @@ def hinf_norm(Ac, Bc, Cc, Dc, *, n_grid: int = 64, rtol: float = 1e-10) -> float
 
     Examples
     --------
-    >>> import numpy as np
     >>> from slspy.analysis import hinf_norm
     >>> # 1 / (z - 0.5) peaks at z = 1: 1 / (1 - 0.5)
     >>> round(hinf_norm([[0.5]], [[1.0]], [[1.0]], [[0.0]]), 12)

@@ -37,8 +37,6 @@ class StabilityReport:
 
     Examples
     --------
-    >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy import analysis
     >>> plant = slspy.systems.chain(4)
@@ -68,7 +66,6 @@ def closed_loop_spectral_radius(system, controller: ControllerModel) -> float:
     Examples
     --------
     >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy import analysis
     >>> plant = slspy.systems.chain(4)
@@ -124,8 +121,6 @@ def check_closed_loop_stability(
 
     Examples
     --------
-    >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy import analysis
     >>> plant = slspy.systems.chain(4)

@@ -93,7 +93,6 @@ class CommunicationPlan:
 
     Examples
     --------
-    >>> import numpy as np
     >>> import slspy
     >>> from slspy.sls import SLS, H2, Locality
     >>> from slspy.codegen.nodes import split, run_in_process
@@ -194,7 +193,6 @@ class NodeController:
 
     Examples
     --------
-    >>> import numpy as np
     >>> import slspy
     >>> from slspy.sls import SLS, H2, Locality
     >>> from slspy.codegen.nodes import split, run_in_process

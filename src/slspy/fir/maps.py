@@ -420,7 +420,6 @@ def markov_parameters(A: Any, B: Any, C: Any, D: Any, taps: int) -> np.ndarray:
 
     Examples
     --------
-    >>> import numpy as np
     >>> from slspy.fir import markov_parameters
     >>> markov_parameters([[0.5]], [[1.0]], [[2.0]], [[0.0]], 4)[:, 0, 0]
     array([0. , 2. , 1. , 0.5])

@@ -77,7 +77,6 @@ class LTISystem(SystemModel):
 
     Examples
     --------
-    >>> import numpy as np
     >>> from slspy import LTISystem
     >>> plant = LTISystem(A=[[0.9]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0], [0.0]], D12=[[0.0], [1.0]])
     >>> plant.n_states, plant.n_regulated, plant.state_feedback
@@ -476,7 +475,6 @@ class LTISystem(SystemModel):
 
         Examples
         --------
-        >>> import numpy as np
         >>> from slspy import LTISystem
         >>> plant = LTISystem.from_plant(A=[[1.1]], B=[[1.0]], C=[[1.0]], Q=[[2.0]], R=[[0.5]], W=[[0.1]], V=[[0.01]])
         >>> plant.n_regulated, plant.n_disturbances, plant.state_feedback

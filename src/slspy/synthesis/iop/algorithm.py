@@ -52,8 +52,6 @@ def achievability_residual(G: np.ndarray, maps: dict[str, np.ndarray]) -> float:
     --------
     A solution satisfies both achievability equations to rounding:
 
-    >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy.iop import IOP, H2
     >>> chain = slspy.systems.chain(3)
@@ -301,8 +299,6 @@ class GramPath(SolvePath):
 
     Examples
     --------
-    >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy.iop import IOP, H2
     >>> chain = slspy.systems.chain(3)

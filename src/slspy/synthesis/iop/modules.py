@@ -174,7 +174,6 @@ class SupportMask(IOPConstraint):
     A decentralized ``Y`` (diagonal) is zero off the diagonal and costs more than the centralized optimum:
 
     >>> import numpy as np
-    >>> import scipy.linalg as la
     >>> import slspy
     >>> from slspy.iop import IOP, H2
     >>> chain = slspy.systems.chain(3)

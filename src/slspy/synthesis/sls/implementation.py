@@ -265,7 +265,6 @@ def implemented_closed_loop(system: Any, phi_x: Any, phi_u: Any, *, steps: int =
 
     Examples
     --------
-    >>> import numpy as np
     >>> from slspy import LTISystem
     >>> plant = LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0], [0.0]], D12=[[0.0], [1.0]])
     >>> x_map, u_map = implemented_closed_loop(plant, [[[0.0]], [[1.0]]], [[[0.0]], [[-0.25]]], steps=3)
@@ -393,7 +392,6 @@ def implementation_statistics(
 
     Examples
     --------
-    >>> import numpy as np
     >>> from slspy import LTISystem
     >>> plant = LTISystem(A=[[0.5]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0], [0.0]], D12=[[0.0], [1.0]])
     >>> stats = implementation_statistics(plant, [[[0.0]], [[1.0]]], [[[0.0]], [[-0.5]]])

@@ -250,7 +250,6 @@ def d_step(M: Any, *, norm: str) -> tuple[np.ndarray, float]:
 
     Examples
     --------
-    >>> import numpy as np
     >>> d, bound = d_step([[0.0, 4.0], [1.0, 0.0]], norm="l1")
     >>> round(bound, 12)  # the spectral radius
     2.0
