@@ -104,3 +104,19 @@ LQG_CASES = {
     "tall C2 (1 input, 6 sensors)": dict(n=3, m=1, p=6, rho=0.8, seed=5, D22=True),
     "square, unstable, correlated": dict(n=6, m=6, p=6, rho=1.3, seed=6, correlated=True),
 }
+
+
+def assert_achievable_and_localized(system, maps, locality, *, atol: float):
+    """State-feedback maps ``maps["x"], maps["u"]`` meet ``Phi_x[1] = I``, ``Phi_x[t+1] = A Phi_x[t] + B2 Phi_u[t]``,
+    the FIR end ``A Phi_x[T] + B2 Phi_u[T] = 0`` (to ``atol``; ``Phi_x[0] = 0`` to ``atol / 10``) and vanish off
+    ``locality``'s supports."""
+    A, B2 = system.dense("A"), system.dense("B2")
+    px, pu = maps["x"], maps["u"]
+    T = px.shape[0] - 1
+    np.testing.assert_allclose(px[0], 0.0, atol=atol / 10)
+    np.testing.assert_allclose(px[1], np.eye(system.n_states), atol=atol)
+    for t in range(1, T):
+        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=atol)
+    np.testing.assert_allclose(A @ px[T] + B2 @ pu[T], 0.0, atol=atol)
+    masks = locality.support(system, T)
+    assert np.all(px[~masks["x"]] == 0) and np.all(pu[~masks["u"]] == 0)

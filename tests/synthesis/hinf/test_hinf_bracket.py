@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from sls_helpers import assert_achievable_and_localized
 
 import slspy
 from slspy.fir import fir_hinf_norm
@@ -60,16 +61,8 @@ def test_the_bracket_contains_the_exact_optimum_of_the_10_state_chain(exact10, b
 
 
 def test_the_upper_bound_is_the_exact_norm_of_maps_that_are_achievable_and_localized(chain10, bracket10):
-    A, B2 = chain10.dense("A"), chain10.dense("B2")
+    assert_achievable_and_localized(chain10, bracket10.maps, Locality(**LOC), atol=1e-9)
     px, pu = bracket10.maps["x"], bracket10.maps["u"]
-    T = px.shape[0] - 1
-    np.testing.assert_allclose(px[0], 0.0, atol=1e-10)
-    np.testing.assert_allclose(px[1], np.eye(10), atol=1e-9)
-    for t in range(1, T):
-        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=1e-9)
-    np.testing.assert_allclose(A @ px[T] + B2 @ pu[T], 0.0, atol=1e-9)
-    masks = Locality(**LOC).support(chain10, T)
-    assert np.all(px[~masks["x"]] == 0) and np.all(pu[~masks["u"]] == 0)
     g = np.concatenate([px, pu], axis=1)  # C1 = [I; 0], D12 = [0; I], B1 = I
     assert bracket10.upper == pytest.approx(fir_hinf_norm(g, n_grid=1 << 13), rel=1e-8)
     peak = float(np.linalg.svd(_response(g, np.linspace(0.0, np.pi, 8192)), compute_uv=False)[:, 0].max())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sls_helpers import assert_achievable_and_localized
 
 import slspy
 from slspy.exceptions import InfeasibleError, InvalidTypeError, InvalidValueError
@@ -60,16 +61,8 @@ def test_the_upper_bound_is_the_exact_norm_of_the_returned_maps(bracket4):
 
 
 def test_the_returned_maps_are_achievable_and_localized(chain4, bracket4):
-    A, B2 = chain4.dense("A"), chain4.dense("B2")
-    px, pu = bracket4.maps["x"], bracket4.maps["u"]
-    T = px.shape[0] - 1
-    np.testing.assert_allclose(px[0], 0.0, atol=1e-9)
-    np.testing.assert_allclose(px[1], np.eye(4), atol=1e-8)
-    for t in range(1, T):
-        np.testing.assert_allclose(px[t + 1], A @ px[t] + B2 @ pu[t], atol=1e-8)
-    np.testing.assert_allclose(A @ px[T] + B2 @ pu[T], 0.0, atol=1e-8)
-    masks = Locality(**LOC).support(chain4, T)
-    assert np.all(px[~masks["x"]] == 0) and np.all(pu[~masks["u"]] == 0)
+    assert_achievable_and_localized(chain4, bracket4.maps, Locality(**LOC), atol=1e-8)
+    px = bracket4.maps["x"]
     with pytest.raises(ValueError):
         px[1, 0, 0] = 2.0  # read-only result
 
