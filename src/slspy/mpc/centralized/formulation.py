@@ -77,6 +77,7 @@ class _Formulation(_Tightenings):
         self.n, self.m, self.T = n, m, T
         self._solver_options = dict(solver_options)
         self._robust = disturbance is not None
+        self._tube = tube is not None
         self._intervals = limits._box_intervals(disturbance, n)
         self._coupling: tuple | None = None  # the coupling components of a polytope (_dual_tightening)
         self.x0 = cp.Parameter(n, name="x0")
@@ -242,10 +243,13 @@ class _Formulation(_Tightenings):
         data = self._data(generic)
         cols = data["param_prob"].var_id_to_col
         self._offsets = {name: cols[var.id] for name, var in self._named.items() if var is not None}
-        # The robust problems' many optimal maps make Clarabel's iterative refinement spin (about half of the
-        # solve time) without changing the answer (checked against the refined solve to 1e-10 on the
-        # examples); the user's solver_options override this default.
-        defaults = {} if not self._robust else {"iterative_refinement_enable": False}
+        # Without a tube cost, the robust problems' many optimal maps make Clarabel's iterative refinement spin
+        # (about half of the solve time) without changing the answer (checked against the refined solve to 1e-10
+        # on the examples). With one the optimum is unique and the unrefined solve often stops short
+        # (InsufficientProgress) and is run again: refinement stays on (a 50-step pushed loop of the 3-mass chain,
+        # horizon 11: 47 s unrefined, 31 s refined; without the tube cost 15 s and 19 s). The user's
+        # solver_options override this default.
+        defaults = {"iterative_refinement_enable": False} if self._robust and not self._tube else {}
         self._settings_obj = self._settings(defaults, presolve_enable=False, input_sparse_dropzeros=False)
         # faer's LDL fails (NumericalError) on some long-horizon robust problems that QDLDL solves (pendulum
         # chain, horizon 30, box disturbance): the other factorization first, then more regularization, shorter steps
