@@ -96,16 +96,30 @@ class _Tightenings:
         return sigma * cp.norm(cp.reshape(stacked, (q, width), order="F"), 2, axis=1)
 
     def ellipsoid_tightening(self, H: sp.csr_array, blocks: list, E: np.ndarray) -> Any:
-        r"""``sum_i ||H_r Phi^{k,i} E||_2`` for every row ``r`` of ``H``: one norm per disturbance time."""
+        r"""``sum_i ||H_r Phi^{k,i} E||_2`` for every row ``r`` of ``H``: one norm per disturbance time.
+
+        A row ``H_s = -H_r`` (both bounds of one constraint) has the same norms: they are made once (one
+        second-order cone per pair and disturbance time, not two).
+        """
         cp = self._cp
-        total: Any = np.zeros(H.shape[0])
+        partner = _negated_rows(H)
+        rows = np.arange(H.shape[0])
+        keep = np.flatnonzero((partner < 0) | (rows < partner))
+        where = np.empty(H.shape[0], dtype=np.int64)
+        where[keep] = np.arange(keep.size)
+        mirrored = partner >= 0
+        where[mirrored & (rows > partner)] = where[partner[mirrored & (rows > partner)]]
+        Hk = sp.csr_array(H)[keep]
+        total: Any = np.zeros(keep.size)
         for block in blocks:
-            term = block.left(cp, H) @ E
+            term = block.left(cp, Hk) @ E
             if isinstance(term, np.ndarray):  # Phi = I
                 total = total + np.linalg.norm(term, axis=1)
             else:
                 total = total + cp.norm(term, 2, axis=1)
-        return total
+        if keep.size == H.shape[0]:
+            return total
+        return total[where]
 
     def interval_tightening(self, cons: list, H: sp.csr_array, blocks: list, dist: Any) -> Any:
         r"""The dual tightening with ``Xi`` eliminated, for a set of intervals ``lb_j <= w_j <= ub_j``.
