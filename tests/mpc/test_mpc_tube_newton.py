@@ -133,3 +133,38 @@ def test_binding_box_steps_are_certified():
         assert sol.iterations > 0  # it had to move the tubes
         _check_zero_pairs(engine, x0, T)
     assert certified >= 2
+
+
+def test_the_pair_system_is_solved_tube_by_tube():
+    """The pair system (block diagonal over the tubes, factorized at once) against each tube's block written densely
+    from the formulas of TubeModel.step and solved by numpy, on random data with two tubes sharing rows."""
+    from slspy.mpc.tube_newton import _pair_system
+
+    rng = np.random.default_rng(3)
+    nA, w, th = 4, 3, 1.0
+    Gam = rng.normal(size=(3, nA, nA))
+    Gam = Gam @ np.swapaxes(Gam, 1, 2) + np.eye(nA)  # a Gram matrix per tube
+    sa, st = np.array([0, 2, 1, 3, 0]), np.array([0, 0, 1, 1, 2])
+    za, zt = np.array([1, 3, 2]), np.array([0, 0, 2])
+    c = rng.uniform(0.1, 0.5, sa.size)
+    U = rng.normal(size=(sa.size, w))
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+    s0, rc = rng.normal(size=sa.size), rng.normal(size=(za.size, w))
+    X = _pair_system(Gam, sa, st, c, U, za, zt, th, w, nA, s0, rc)
+    ns = sa.size
+    for t in range(3):
+        si, zi = np.flatnonzero(st == t), np.flatnonzero(zt == t)
+        G = Gam[t]
+        Gss = G[np.ix_(sa[si], sa[si])] * (U[si] @ U[si].T)
+        Gsc = np.zeros((si.size, zi.size * w))
+        for p, a in enumerate(sa[si]):
+            for q, b in enumerate(za[zi]):
+                Gsc[p, q * w:(q + 1) * w] = G[a, b] * U[si][p]
+        Gcc = np.kron(G[np.ix_(za[zi], za[zi])], np.eye(w))
+        L = np.block([[np.eye(si.size) - th * Gss * c[si][None, :], Gsc], [-th * Gsc.T * c[si][None, :], Gcc]])
+        P = np.zeros((si.size, nA))
+        P[np.arange(si.size), sa[si]] = 1.0
+        R = np.column_stack([np.concatenate([s0[si], rc[zi].ravel()]), np.vstack([Gss @ P, Gsc.T @ P])])
+        expected = np.linalg.solve(L, R)
+        zrows = (ns + zi[:, None] * w + np.arange(w)).ravel()
+        np.testing.assert_allclose(X[np.concatenate([si, zrows])], expected, rtol=1e-10, atol=1e-12)

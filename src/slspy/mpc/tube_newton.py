@@ -111,6 +111,7 @@ class TubeModel:
         self.d0 = _affine(engine, self.gains, self.Sinv, -self.grad[0], -self.grad[1])
         self._Z: tuple[np.ndarray, np.ndarray] | None = None
         self._Gam: np.ndarray | None = None
+        self._rows_arr: tuple | None = None
 
     @property
     def Zx(self) -> np.ndarray:
@@ -130,11 +131,6 @@ class TubeModel:
         e = self.engine
         return (e.Hlast[r] if k == e.T - 1 else e.Hx[r]) if kind == 0 else e.Hu[r]
 
-    def _at(self, a: int, Phi: np.ndarray, Psi: np.ndarray, t: int) -> np.ndarray:
-        """``H_r X^{k,t}`` (a ``w``-vector) of row ``a`` on the tube arrays ``Phi``/``Psi``."""
-        kind, k, _r, _mu, _i = self.rows[a]
-        return self._row_vector(a) @ (Phi[k, t] if kind == 0 else Psi[k, t])
-
     def _functionals(self) -> np.ndarray:
         """``Gamma[t, a, b]``: row ``b``'s functional on the response of tube ``t`` to row ``a``."""
         nA = len(self.rows)
@@ -143,6 +139,30 @@ class TubeModel:
         for b, (kind, k, _r, _mu, _i) in enumerate(self.rows):
             Gam[:, :, b] = (self.Zx[k] if kind == 0 else self.Zu[k]) @ self._row_vector(b)
         return Gam
+
+    def _row_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per active row: its kind, step, and its vector ``h_a`` on the states (zero for an input row) and inputs."""
+        if self._rows_arr is None:
+            e, nA = self.engine, len(self.rows)
+            kind = np.asarray([row[0] for row in self.rows], dtype=int).reshape(nA)
+            step = np.asarray([row[1] for row in self.rows], dtype=int).reshape(nA)
+            hx, hu = np.zeros((nA, e.n)), np.zeros((nA, e.m))
+            for a in range(nA):
+                (hx if kind[a] == 0 else hu)[a] = self._row_vector(a)
+            self._rows_arr = (kind, step, hx, hu)
+        return self._rows_arr
+
+    def _pairs_at(self, a: np.ndarray, t: np.ndarray, Phi: np.ndarray, Psi: np.ndarray) -> np.ndarray:
+        """``H_r X^{k,t}`` of the pairs ``(a[p], t[p])`` on the tube arrays ``Phi``/``Psi``: ``(pairs, w)``."""
+        kind, step, hx, hu = self._row_arrays()
+        out = np.zeros((a.size, Phi.shape[3]))
+        xs = kind[a] == 0
+        if xs.any():
+            out[xs] = np.einsum("pn,pnw->pw", hx[a[xs]], Phi[step[a[xs]], t[xs]])
+        if (~xs).any():
+            us = ~xs
+            out[us] = np.einsum("pm,pmw->pw", hu[a[us]], Psi[step[a[us]], t[us]])
+        return out
 
     def step(self, theta: float | None) -> tuple[np.ndarray, np.ndarray, dict] | None:
         """The steepest step (``theta=None``) or a Newton step; with the zero pairs' multipliers ``{(a, t): lam}``.
@@ -160,48 +180,27 @@ class TubeModel:
         if self._Gam is None:
             self._Gam = self._functionals()
         Gam = self._Gam
-        # unit directions of the smooth pairs and the system's blocks
-        U = np.zeros((ns, w))
-        s0 = np.zeros(ns)
-        for p, (a, t, _c) in enumerate(sm):
-            resp = self._at(a, tubes.Phi, tubes.Psi, t)
-            U[p] = resp / np.linalg.norm(resp)
-            s0[p] = float(self._at(a, d0x, d0u, t) @ U[p])
         sa = np.asarray([p[0] for p in sm], dtype=int)
         st = np.asarray([p[1] for p in sm], dtype=int)
+        c = np.asarray([p[2] for p in sm], dtype=float)
         za = np.asarray([p[0] for p in self.zero], dtype=int)
         zt = np.asarray([p[1] for p in self.zero], dtype=int)
         nA = len(self.rows)
-        c = np.asarray([p[2] for p in sm])
-        rc = np.zeros((nz, w))  # zero pair q's equations H_r (Phi + d)^{k,t} = 0, one per column
-        for q, (a, t) in enumerate(self.zero):
-            rc[q] = self._at(a, d0x, d0u, t) + self._at(a, tubes.Phi, tubes.Psi, t)
+        # unit directions of the smooth pairs, the unconstrained step's changes along them, and the zero pairs'
+        # equations H_r (Phi + d)^{k,t} = 0 (one per column)
+        U = self._pairs_at(sa, st, tubes.Phi, tubes.Psi)
+        U /= np.linalg.norm(U, axis=1, keepdims=True)
+        s0 = np.einsum("pw,pw->p", self._pairs_at(sa, st, d0x, d0u), U)
+        rc = self._pairs_at(za, zt, d0x, d0u) + self._pairs_at(za, zt, tubes.Phi, tubes.Psi)
         # With e = G_s d (the smooth pairs' changes) and rho = V'' P' e, the system is, per tube t,
         #   [I - theta M_ss C, M_sc; -theta M_cs C, M_cc] [e; lam] = [s0; rc] - [M_ss P; M_cs P] rho
-        # (M_ss[(a,t),(b,t)] = Gamma_t[a,b] u_a'u_b, M_sc = Gamma_t[a,b] u_a', M_cc = Gamma_t[a,b] I): solved tube by
-        # tube for the right-hand side and the columns of rho, then (I + V'' P' X_e) rho = V'' P' e_0.
+        # (M_ss[(a,t),(b,t)] = Gamma_t[a,b] u_a'u_b, M_sc = Gamma_t[a,b] u_a', M_cc = Gamma_t[a,b] I), block diagonal
+        # over the tubes: one sparse factorization for the right-hand side and the columns of rho, then
+        # (I + V'' P' X_e) rho = V'' P' e_0.
         th = 0.0 if theta is None else float(theta)
-        e0, Xe = np.zeros(ns), np.zeros((ns, nA))
-        lam0, Xl = np.zeros((nz, w)), np.zeros((nz, w, nA))
-        for t in np.unique(np.concatenate([st, zt])):
-            si, zi = np.flatnonzero(st == t), np.flatnonzero(zt == t)
-            As, Az = sa[si], za[zi]
-            G = Gam[t]
-            Gss = G[np.ix_(As, As)] * (U[si] @ U[si].T)
-            Gsc = (G[np.ix_(As, Az)][:, :, None] * U[si][:, None, :]).reshape(si.size, zi.size * w)
-            Gcc = np.kron(G[np.ix_(Az, Az)], np.eye(w))
-            L = np.block([[np.eye(si.size) - th * Gss * c[si][None, :], Gsc],
-                          [-th * Gsc.T * c[si][None, :], Gcc]])
-            Pt = np.zeros((si.size, nA))
-            Pt[np.arange(si.size), As] = 1.0
-            R = np.column_stack([np.concatenate([s0[si], rc[zi].ravel()]), np.vstack([Gss @ Pt, Gsc.T @ Pt])])
-            try:
-                X = np.linalg.solve(L, R)
-            except np.linalg.LinAlgError:
-                X = np.linalg.lstsq(L, R, rcond=None)[0]
-            e0[si], Xe[si] = X[:si.size, 0], X[:si.size, 1:]
-            lam0[zi] = X[si.size:, 0].reshape(zi.size, w)
-            Xl[zi] = X[si.size:, 1:].reshape(zi.size, w, nA)
+        X = _pair_system(Gam, sa, st, c, U, za, zt, th, w, nA, s0, rc)
+        e0, Xe = X[:ns, 0], X[:ns, 1:]
+        lam0, Xl = X[ns:, 0].reshape(nz, w), X[ns:, 1:].reshape(nz, w, nA)
         y, lam = np.zeros(0), lam0
         if ns:
             V2 = self.engine.qp.value_hessian(np.asarray([row[4] for row in self.rows]))
@@ -233,13 +232,12 @@ class TubeModel:
 
     def zero_size(self) -> float:
         """The largest norm of a zero pair relative to its row's bound (zero at a KKT point)."""
-        e = self.engine
-        out = 0.0
-        for a, t in self.zero:
-            kind, k, r, _mu, i = self.rows[a]
-            out = max(out, float(np.linalg.norm(self._at(a, self.tubes.Phi, self.tubes.Psi, t)))
-                      / (1.0 + abs(e.qp_h[i])))
-        return out
+        if not self.zero:
+            return 0.0
+        za = np.asarray([p[0] for p in self.zero], dtype=int)
+        zt = np.asarray([p[1] for p in self.zero], dtype=int)
+        bound = 1.0 + np.abs(self.engine.qp_h[np.asarray([row[4] for row in self.rows], dtype=int)[za]])
+        return float(np.max(np.linalg.norm(self._pairs_at(za, zt, self.tubes.Phi, self.tubes.Psi), axis=1) / bound))
 
 
 def _active_rows(engine: Any, mu_x: np.ndarray, mu_u: np.ndarray,
@@ -321,3 +319,73 @@ def _responses(engine: Any, gains: np.ndarray, Sinv: np.ndarray, rows: list) -> 
             fu[k, :, :, a] = engine.Hu[r]
     Zx, Zu = _affine(engine, gains, Sinv, fx, fu)
     return np.swapaxes(Zx, 2, 3), np.swapaxes(Zu, 2, 3)
+
+
+def _same_group(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every ordered pair ``(i, j)`` of indices with ``groups[i] == groups[j]`` (``i == j`` included)."""
+    order = np.argsort(groups, kind="stable")
+    g = groups[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]]) if g.size else np.zeros(0, dtype=int)
+    sizes = np.diff(np.r_[starts, g.size])
+    size_of, start_of = np.repeat(sizes, sizes), np.repeat(starts, sizes)
+    i = np.repeat(np.arange(g.size), size_of)
+    offset = np.arange(i.size) - np.repeat(np.cumsum(size_of) - size_of, size_of)
+    return order[i], order[start_of[i] + offset]
+
+
+def _pair_system(Gam: np.ndarray, sa: np.ndarray, st: np.ndarray, c: np.ndarray, U: np.ndarray, za: np.ndarray,
+                 zt: np.ndarray, th: float, w: int, nA: int, s0: np.ndarray, rc: np.ndarray) -> np.ndarray:
+    """Solve the pair system of :meth:`TubeModel.step` for its right-hand side and the columns of ``rho``.
+
+    Unknowns: the smooth pairs' ``e`` (``ns``) and the zero pairs' ``lam`` (``nz * w``, pair-major); the matrix is
+    block diagonal over the tubes and is factorized at once (sparse LU); a singular block gets its least-squares
+    solution (tube by tube). Returns ``X`` ``(ns + nz w, 1 + nA)``.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    ns, nz = sa.size, za.size
+    N = ns + nz * w
+    i, j = _same_group(np.concatenate([st, zt]))
+    cols = np.arange(w)
+    rows_l, cols_l, vals_l = [], [], []
+    R = np.zeros((N, 1 + nA))
+    R[:ns, 0] = s0
+    R[ns:, 0] = rc.ravel()
+    # smooth-smooth: delta - theta Gamma[a_i, a_j] u_i'u_j c_j; rho's columns: Gamma[a_i, a_j] u_i'u_j at row a_j
+    m = (i < ns) & (j < ns)
+    p, q = i[m], j[m]
+    g = Gam[st[p], sa[p], sa[q]] * np.einsum("pw,pw->p", U[p], U[q])
+    rows_l.append(p), cols_l.append(q), vals_l.append((p == q) - th * g * c[q])
+    np.add.at(R, (p, 1 + sa[q]), g)
+    # smooth-zero: Gamma[a_p, a_q] u_p[col] at (p, q col); zero-smooth: -theta c_p times it at (q col, p); rho's
+    # columns of the zero rows: Gamma[a_p, a_q] u_p[col] at row a_p
+    m = (i < ns) & (j >= ns)
+    p, q = i[m], j[m] - ns
+    g = (Gam[st[p], sa[p], za[q]][:, None] * U[p]).ravel()
+    pr, qc = np.repeat(p, w), (ns + q[:, None] * w + cols).ravel()
+    rows_l += [pr, qc]
+    cols_l += [qc, pr]
+    vals_l += [g, -th * g * np.repeat(c[p], w)]
+    np.add.at(R, (qc, 1 + np.repeat(sa[p], w)), g)
+    # zero-zero: Gamma[a_q, a_r] on the diagonal of the columns
+    m = (i >= ns) & (j >= ns)
+    q, r = i[m] - ns, j[m] - ns
+    g = np.repeat(Gam[zt[q], za[q], za[r]], w)
+    rows_l.append((ns + q[:, None] * w + cols).ravel())
+    cols_l.append((ns + r[:, None] * w + cols).ravel())
+    vals_l.append(g)
+    L = sp.csc_array((np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))), shape=(N, N))
+    try:
+        X = spla.splu(L).solve(R)
+        if np.isfinite(X).all():
+            return X
+    except RuntimeError:  # an exactly singular block
+        pass
+    X = np.zeros((N, 1 + nA))
+    tube_of = np.concatenate([st, np.repeat(zt, w)])
+    Ld = L.tocsr()
+    for t in np.unique(tube_of):
+        idx = np.flatnonzero(tube_of == t)
+        X[idx] = np.linalg.lstsq(Ld[idx][:, idx].toarray(), R[idx], rcond=None)[0]
+    return X
