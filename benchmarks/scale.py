@@ -231,9 +231,14 @@ def frontier(executors: list[str], repeat: int = 0) -> int:
                   f"{row['peak_rss_synthesis_gib']:5.2f} GiB  objective/N {row['objective_per_state']:.12f}  "
                   f"distinct {row['distinct_subproblems']}  load {row['loadavg_before'][0]:.2f}", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / "scale_frontier.json"
     out = {"horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "loadavg_end": os.getloadavg(),
            "hetero_system": "slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)", "runs": runs}
-    (RESULTS / "scale_frontier.json").write_text(json.dumps(out, indent=2))
+    if path.exists():  # the earlier records (before/after comparisons, the previous run) are kept beside the new one
+        old = json.loads(path.read_text())
+        out.update({key: value for key, value in old.items() if key not in out and key != "previous_runs"})
+        out["previous_runs"] = old.get("runs", [])
+    path.write_text(json.dumps(out, indent=2))
     print(f"\nwrote {RESULTS / 'scale_frontier.json'}")
     return 0
 
