@@ -125,50 +125,74 @@ def solve_columns(
     local_names = (*LOCAL_NAMES, "W") if plan.conic else LOCAL_NAMES
     gathered = map_gather(ctx, tasks, executor, min_columns=options.parallel_gather_min_columns)
     del ctx
+    # the distinct local problems, numbered in task order (first appearance): problem ``mid`` is row
+    # ``mat_row[mid]`` of block ``mat_block[mid]``; a shape gathered in one block has distinct keys already
+    blocks_of_shape: dict[tuple, int] = {}
+    for block in gathered:
+        key = tuple(block["shape"])
+        blocks_of_shape[key] = blocks_of_shape.get(key, 0) + 1
     mat_ids: dict[bytes, int] = {}
-    mats: list[dict[str, Any]] = []
-    pair_ids: dict[tuple[int, int], int] = {}
-    pairs: list[tuple[int, int]] = []
-    pair_of_col = np.empty(n, dtype=np.int64)
-    for block in gathered:  # in task order: the numbering does not depend on the executor
+    mat_block_parts, mat_row_parts, shape_of_mat = [], [], []
+    n_mats = 0
+    block_codes = []
+    for b, block in enumerate(gathered):  # in task order: the numbering does not depend on the executor
         f, u, r = block["shape"]
-        local_ids = np.empty(block["key"].shape[0], dtype=np.int64)
-        for i in range(local_ids.size):
-            kb = bytes(np.array([f, u, r], dtype=np.int64)) + block["key"][i].tobytes()
-            mid = mat_ids.get(kb)
-            if mid is None:
-                mid = mat_ids[kb] = len(mats)
-                mats.append({"shape": (f, u, r), **{name: block[name][i] for name in local_names}})
-            local_ids[i] = mid
+        nkeys = block["key"].shape[0]
+        if blocks_of_shape[tuple(block["shape"])] == 1:
+            local_ids = n_mats + np.arange(nkeys, dtype=np.int64)
+            fresh = np.arange(nkeys)
+        else:
+            local_ids = np.empty(nkeys, dtype=np.int64)
+            fresh_list = []
+            for i in range(nkeys):
+                kb = bytes(np.array([f, u, r], dtype=np.int64)) + block["key"][i].tobytes()
+                mid = mat_ids.get(kb)
+                if mid is None:
+                    mid = mat_ids[kb] = n_mats + len(fresh_list)
+                    fresh_list.append(i)
+                local_ids[i] = mid
+            fresh = np.asarray(fresh_list, dtype=np.int64)
+        mat_block_parts.append(np.full(fresh.size, b, dtype=np.int64))
+        mat_row_parts.append(fresh)
+        shape_of_mat += [(f, u, r)] * fresh.size
+        n_mats += fresh.size
         # the distinct (problem, position of row j) of the block, in the order of problem * (n + 1) + position
         span = r + 1  # a position among the r equation rows
         local_code = block["inverse"] * span + block["jpos"]
-        present = np.flatnonzero(np.bincount(local_code, minlength=local_ids.size * span))
-        mid_u, jpos_u = local_ids[present // span], present % span
-        order = np.argsort(mid_u * (n + 1) + jpos_u, kind="stable")
-        rank = np.empty(local_ids.size * span, dtype=np.int64)
+        present = np.flatnonzero(np.bincount(local_code, minlength=nkeys * span))
+        codes = local_ids[present // span] * (n + 1) + present % span
+        order = np.argsort(codes, kind="stable")
+        rank = np.empty(nkeys * span, dtype=np.int64)
         rank[present[order]] = np.arange(order.size)
-        pid_local = np.empty(order.size, dtype=np.int64)
-        for i, (mid, jp) in enumerate(zip(mid_u[order].tolist(), jpos_u[order].tolist())):
-            pid = pair_ids.get((mid, jp))
-            if pid is None:
-                pid = pair_ids[(mid, jp)] = len(pairs)
-                pairs.append((mid, jp))
-            pid_local[i] = pid
-        pair_of_col[block["J"]] = pid_local[rank[local_code]]
-    del gathered
+        block_codes.append((codes[order], rank[local_code], block["J"]))
+    mat_block = np.concatenate(mat_block_parts) if mat_block_parts else np.zeros(0, dtype=np.int64)
+    mat_row = np.concatenate(mat_row_parts) if mat_row_parts else np.zeros(0, dtype=np.int64)
+    # the distinct (problem, position) pairs, numbered in order of first appearance over the blocks
+    all_codes = np.concatenate([c for c, _, _ in block_codes]) if block_codes else np.zeros(0, dtype=np.int64)
+    distinct, first, inverse = np.unique(all_codes, return_index=True, return_inverse=True)
+    by_first = np.argsort(first, kind="stable")
+    number = np.empty(distinct.size, dtype=np.int64)
+    number[by_first] = np.arange(distinct.size)
+    pid_all = number[inverse.ravel()]
+    ordered = distinct[by_first]
+    pair_arr = np.stack([ordered // (n + 1), ordered % (n + 1)], axis=1).reshape(-1, 2)
+    pair_of_col = np.empty(n, dtype=np.int64)
+    offset = 0
+    for codes, where, J in block_codes:
+        pair_of_col[J] = pid_all[offset:offset + codes.size][where]
+        offset += codes.size
+    del block_codes, all_codes
 
     # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
-    pair_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     by_shape: dict[tuple[int, int, int], list[int]] = {}
-    for mid, mat in enumerate(mats):
-        by_shape.setdefault(mat["shape"], []).append(mid)
+    for mid, shape in enumerate(shape_of_mat):
+        by_shape.setdefault(shape, []).append(mid)
     chunks, chunk_pairs = [], []
     # the pairs of each problem (ascending), found without a scan of every pair per chunk
     pairs_by_mid = np.argsort(pair_arr[:, 0], kind="stable")
-    mid_start = np.zeros(len(mats) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(pair_arr[:, 0], minlength=len(mats)), out=mid_start[1:])
-    local_of_mid = np.zeros(len(mats), dtype=np.int64)
+    mid_start = np.zeros(n_mats + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pair_arr[:, 0], minlength=n_mats), out=mid_start[1:])
+    local_of_mid = np.zeros(n_mats, dtype=np.int64)
     for (f, u, r), mids in by_shape.items():
         for c0 in range(0, len(mids), chunk_size):
             sel = mids[c0 : c0 + chunk_size]
@@ -176,15 +200,16 @@ def solve_columns(
             in_chunk = np.sort(np.concatenate([pairs_by_mid[mid_start[mid] : mid_start[mid + 1]] for mid in sel]))
             chunks.append({
                 "f": f, "u": u, "r": r, "T": T,
-                **{name: np.stack([mats[mid][name] for mid in sel]) for name in local_names},
+                **{name: _rows_of(gathered, mat_block[sel], mat_row[sel], name) for name in local_names},
                 "rhs_keys": local_of_mid[pair_arr[in_chunk, 0]],
                 "rhs_pos": pair_arr[in_chunk, 1],
             })
             if plan.conic:
                 chunks[-1].update(solver=solver, options=dict(solver_options or {}))
             chunk_pairs.append(in_chunk)
+    del gathered
     logger.info("column decomposition: %d columns, %d shapes, %d distinct local problems, %d chunks",
-                n, len(shape_keys), len(mats), len(chunks))
+                n, len(shape_keys), n_mats, len(chunks))
     # the chunks' relative costs for executor="auto" (it times the first chunk and scales by these)
     weights = [_chunk_weight(c) for c in chunks]
     results = executor.map(solve_conic_chunk if plan.conic else solve_local_chunk, chunks, progress=progress,
@@ -194,12 +219,13 @@ def solve_columns(
     # every distinct solution, zero-padded to the largest footprint: (pairs, T, f_max) and (pairs, T, u_max)
     fmax = int(shape_keys[:, 0].max()) if n else 0
     umax = int(shape_keys[:, 1].max()) if n else 0
-    pair_x = np.zeros((len(pairs), T, fmax))
-    pair_u = np.zeros((len(pairs), T, umax))
-    pair_cost = np.zeros(len(pairs))
+    n_pairs = int(pair_arr.shape[0])
+    pair_x = np.zeros((n_pairs, T, fmax))
+    pair_u = np.zeros((n_pairs, T, umax))
+    pair_cost = np.zeros(n_pairs)
     worst = 0.0
-    pair_residual = np.zeros(len(pairs))
-    pair_proven = np.zeros(len(pairs), dtype=bool)
+    pair_residual = np.zeros(n_pairs)
+    pair_proven = np.zeros(n_pairs, dtype=bool)
     for in_chunk, res in zip(chunk_pairs, results):
         if "infeasible" in res:
             pair_proven[in_chunk] = res["infeasible"]
@@ -243,13 +269,21 @@ def solve_columns(
         "decomposition": "columns",
         "n_columns": n,
         "n_shapes": int(len(shape_keys)),
-        "n_distinct_subproblems": len(mats),
-        "n_distinct_solutions": len(pairs),
+        "n_distinct_subproblems": n_mats,
+        "n_distinct_solutions": int(pair_arr.shape[0]),
         "max_footprint": int(fcount.max()) if n else 0,
         "equation_residual": worst,
         "status": status,
     }
     return maps, objective, info
+
+
+def _rows_of(gathered: list[dict[str, Any]], blocks: np.ndarray, rows: np.ndarray, name: str) -> np.ndarray:
+    """The local data ``name`` of the problems at ``rows`` of ``blocks`` (runs of one block), stacked in order."""
+    cuts = np.flatnonzero(np.diff(blocks)) + 1
+    starts, ends = np.r_[0, cuts], np.r_[cuts, blocks.size]
+    parts = [gathered[int(blocks[s])][name][rows[s:e]] for s, e in zip(starts, ends)]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 #: A chunk's fixed cost, in units of one of its local problems (measured: 1.7 ms for a chunk of 2 problems and
