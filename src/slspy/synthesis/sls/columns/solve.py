@@ -195,7 +195,7 @@ def solve_columns(
     local_of_mid = np.zeros(n_mats, dtype=np.int64)
     for (f, u, r), mids in by_shape.items():
         for c0 in range(0, len(mids), chunk_size):
-            sel = mids[c0 : c0 + chunk_size]
+            sel = np.asarray(mids[c0 : c0 + chunk_size], dtype=np.int64)
             local_of_mid[sel] = np.arange(len(sel))
             in_chunk = np.sort(np.concatenate([pairs_by_mid[mid_start[mid] : mid_start[mid + 1]] for mid in sel]))
             chunks.append({
@@ -281,6 +281,8 @@ def solve_columns(
 def _rows_of(gathered: list[dict[str, Any]], blocks: np.ndarray, rows: np.ndarray, name: str) -> np.ndarray:
     """The local data ``name`` of the problems at ``rows`` of ``blocks`` (runs of one block), stacked in order."""
     cuts = np.flatnonzero(np.diff(blocks)) + 1
+    if not cuts.size and rows.size and rows[-1] - rows[0] + 1 == rows.size and np.all(np.diff(rows) == 1):
+        return gathered[int(blocks[0])][name][int(rows[0]):int(rows[-1]) + 1]  # consecutive rows: a view
     starts, ends = np.r_[0, cuts], np.r_[cuts, blocks.size]
     parts = [gathered[int(blocks[s])][name][rows[s:e]] for s, e in zip(starts, ends)]
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
