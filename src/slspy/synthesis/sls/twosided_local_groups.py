@@ -41,7 +41,7 @@ from slspy.synthesis.sls.twosided_local_lines import (
     chunk_gram_solve,
 )
 
-__all__ = ["FACTORIZATION", "GROUP_LINES", "SHIFT", "GroupedSide", "row_groups"]
+__all__ = ["FACTORIZATION", "GROUP_LINES", "SHIFT", "GroupedSide", "eliminate_fixed", "row_groups"]
 
 #: the most lines (rows of ``Psi``) a group of the row side may hold: on the 100-bus grid 8 leaves the dual at
 #: 1484 iterations, 10, 12 and 16 at 203 (wider groups cost more to factor and to solve: 20 s, 26 s, 29 s); on
@@ -170,6 +170,49 @@ def row_groups(E1: sp.csr_array, supports: list[sp.csc_array], n: int) -> np.nda
     return np.unique([find(i) for i in range(n_rows)], return_inverse=True)[1]
 
 
+def eliminate_fixed(op: sp.csr_array, rhs: np.ndarray):
+    """The equations recombined: the entries fixed by single-entry equations, and the others without those entries.
+
+    An equation that touches one entry ``e`` (``a x_e = b``) fixes it; it is rewritten ``x_e = b / a`` and ``e``'s
+    column is eliminated from the other equations (their right-hand sides take ``a' b / a``), which may leave new
+    single-entry equations, until none is left. Further equations on an entry already fixed, and those left
+    without entries, are dropped (they repeat the others when the equations are consistent; the caller checks them
+    on the result). This is an invertible recombination of the kept equations, so their row space and solution set
+    are the given ones. Returns ``(entry, value, pivot, reduced, reduced_op, reduced_rhs, dropped)``: the fixed
+    entries and values with the equation that fixed each, the other kept equations' numbers, their rows (without
+    the fixed entries) and right-hand sides, and the dropped equations' numbers.
+    """
+    cur = sp.csr_array(op, copy=True)
+    cur.eliminate_zeros()
+    b = np.array(rhs, dtype=float)
+    m, n_var = cur.shape
+    role = np.zeros(m, dtype=np.int8)  # 0: kept (reduced), 1: fixes an entry, 2: dropped
+    entry, value = np.full(m, -1, dtype=np.int64), np.zeros(n_var)
+    while True:
+        counts = np.diff(cur.indptr)
+        role[(counts == 0) & (role == 0)] = 2
+        single = np.flatnonzero((counts == 1) & (role == 0))
+        if not single.size:
+            break
+        at = cur.indptr[single]
+        fixed, first = np.unique(cur.indices[at], return_index=True)
+        role[single] = 2
+        pivot = single[first]
+        role[pivot], entry[pivot] = 1, fixed
+        value[fixed] = b[pivot] / cur.data[at[first]]
+        is_fixed = np.zeros(n_var, dtype=bool)
+        is_fixed[fixed] = True
+        row = np.repeat(np.arange(m), counts)
+        hit = is_fixed[cur.indices] & (role[row] == 0)
+        b -= np.bincount(row[hit], weights=cur.data[hit] * value[cur.indices[hit]], minlength=m)
+        cur.data[hit] = 0.0
+        cur.eliminate_zeros()
+    pivot, reduced, dropped = (np.flatnonzero(role == k) for k in (1, 0, 2))
+    order = np.argsort(entry[pivot], kind="stable")
+    pivot = pivot[order]
+    return (entry[pivot], value[entry[pivot]], pivot, reduced, sp.csr_array(cur[reduced]), b[reduced], dropped)
+
+
 class GroupedSide:
     """A side given by its sparse equations: ``Op`` (rows x entries), each row's group and ``tau``, the right-hand
     side and each row's source (``0`` the side's own equations, ``1`` the moved ones); the same interface as
@@ -200,6 +243,7 @@ class GroupedSide:
             return
         order = np.lexsort((np.arange(group.size), r, tau, chunk_of_rank[r]))
         op, tau, r, rhs, source = op[order], tau[order], r[order], rhs[order], source[order]
+        self._check = (op, rhs, source)
         self.group = group[order]
         chunk_of_row = chunk_of_rank[r]
         starts = np.searchsorted(chunk_of_row, np.arange(chunk + 2))
@@ -221,20 +265,31 @@ class GroupedSide:
         self.dropped = (sp.csr_array(op[~keep]), rhs[~keep], source[~keep])
 
     def _sparse_setup(self, op, group, tau, rhs, source):
-        """One SuperLU factorization of the shifted Gram matrix (symmetric ordering, no pivoting); nothing dropped."""
+        """The fixed entries eliminated (:func:`eliminate_fixed`), then one SuperLU factorization of the shifted Gram
+        matrix of the remaining equations (symmetric ordering, no pivoting); the fixing rows' Gram block is ``I``."""
         import scipy.sparse.linalg as spla
 
         order = np.lexsort((np.arange(group.size), tau, group))
         op = sp.csr_array(op[order])
-        self.group, self.source, self._rhs = group[order], source[order], rhs[order]
-        self.op, self.op_t = op, op.T
-        gram = sp.csc_array(op @ op.T)
+        group, tau, rhs, source = group[order], tau[order], rhs[order], source[order]
+        self._check = (op, rhs, source)
+        entry, value, pivot, reduced, red_op, red_rhs, dropped = eliminate_fixed(op, rhs)
+        fixing = sp.csr_array((np.ones(entry.size), entry, np.arange(entry.size + 1)), shape=(entry.size, op.shape[1]))
+        self.op = sp.csr_array(sp.vstack([fixing, red_op]))
+        self.op_t = self.op.T
+        self._rhs = np.concatenate([value, red_rhs])
+        self.group = np.concatenate([group[pivot], group[reduced]])
+        self.source = np.concatenate([source[pivot], source[reduced]])
+        self._fixed = entry.size
+        gram = sp.csc_array(red_op @ red_op.T)
         own = gram.diagonal()
         scale = float(np.mean(own)) if own.size else 1.0
         shift = np.where(own > 0, SHIFT * own, scale)
-        self._lu = spla.splu(sp.csc_array(gram + sp.diags_array(shift)), permc_spec="MMD_AT_PLUS_A",
-                             diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        self.dropped = (sp.csr_array((0, op.shape[1])), np.zeros(0), np.zeros(0, dtype=source.dtype))
+        self._lu = None
+        if gram.shape[0]:
+            self._lu = spla.splu(sp.csc_array(gram + sp.diags_array(shift)), permc_spec="MMD_AT_PLUS_A",
+                                 diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        self.dropped = (sp.csr_array(op[dropped]), rhs[dropped], source[dropped])
         self.blocks, self.ranges = None, None
 
     def _factor_chunk(self, op, tau, g, cnt, threshold):
@@ -306,8 +361,11 @@ class GroupedSide:
         return self.op_t @ y
 
     def gram_solve(self, y: np.ndarray) -> np.ndarray:
-        if self.blocks is None:
-            return self._lu.solve(y)
+        if self.blocks is None:  # the fixing rows are orthonormal and orthogonal to the others
+            out = y.copy()
+            if self._lu is not None:
+                out[self._fixed:] = self._lu.solve(y[self._fixed:])
+            return out
         out = np.zeros_like(y)
         blocks = iter(self.blocks)
         for r0, r1 in self.ranges:
@@ -316,11 +374,7 @@ class GroupedSide:
         return out
 
     def residuals(self, psi: np.ndarray) -> tuple[float, float]:
-        """The largest residual of the side's own equations and of the moved ones (the dropped rows included)."""
-        out = []
-        extra_op, extra_rhs, extra_source = self.dropped
-        own, extra = np.abs(self._rhs - self.apply(psi)), np.abs(extra_rhs - extra_op @ psi)
-        for s in (0, 1):
-            out.append(max(float(np.max(own[self.source == s], initial=0.0)),
-                           float(np.max(extra[extra_source == s], initial=0.0))))
-        return out[0], out[1]
+        """The largest residual of the side's own equations and of the moved ones, as given (the dropped ones too)."""
+        op, rhs, source = self._check
+        residual = np.abs(rhs - op @ psi)
+        return tuple(float(np.max(residual[source == s], initial=0.0)) for s in (0, 1))
