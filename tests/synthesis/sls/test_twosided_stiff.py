@@ -246,3 +246,70 @@ def test_grouped_side_sparse_factorization_is_a_shifted_gram_solve():
     y = np.random.default_rng(4).standard_normal(gram.shape[0])
     np.testing.assert_allclose(side.gram_solve(y), np.linalg.solve(gram + SHIFT * np.diag(np.diag(gram)), y),
                                rtol=1e-6)
+
+
+def _problem_with_fixed_entries(seed=5):
+    """:func:`_grouped_problem` plus equations that fix entries: single-entry ones (two on one entry), one that
+    touches two entries and fixes the second once the first is fixed, and one that the fixed entries empty."""
+    op, group, tau, K = _grouped_problem(seed=seed)
+    rng = np.random.default_rng(seed)
+    n_var = op.shape[1]
+    extra = []
+    for e in (0, 1, 7, 20, 41):  # single-entry equations (entry 7 twice)
+        extra.append((group[0] if e < 20 else group[-1], 0, {e: rng.uniform(0.5, 2.0)}))
+    extra.append((group[0], 0, {7: -0.3}))
+    extra.append((group[0], 1, {1: 0.7, 3: -1.2}))  # fixes entry 3 once entry 1 is fixed
+    extra.append((group[0], 1, {0: 1.5, 3: 0.4}))  # nothing left once entries 0 and 3 are fixed
+    rows = np.zeros((len(extra), n_var))
+    for r, (_, _, entries) in enumerate(extra):
+        rows[r, list(entries)] = list(entries.values())
+    op = sp.csr_array(sp.vstack([op, sp.csr_array(rows)]))
+    group = np.concatenate([group, [g for g, _, _ in extra]])
+    tau = np.concatenate([tau, [t for _, t, _ in extra]])
+    return op, group, tau, K
+
+
+def test_eliminate_fixed_keeps_the_row_space_and_the_solutions():
+    """The recombined equations span the given rows and have the same solutions (numpy's least-norm solution)."""
+    from slspy.synthesis.sls.twosided_local_groups import eliminate_fixed
+
+    op, _, _, _ = _problem_with_fixed_entries()
+    x_true = np.random.default_rng(6).standard_normal(op.shape[1])
+    rhs = op @ x_true
+    entry, value, pivot, reduced, red_op, red_rhs, dropped = eliminate_fixed(op, rhs)
+    assert set(entry) == {0, 1, 3, 7, 20, 41} and dropped.size == 2  # the second equation on 7, the emptied one
+    assert np.sort(np.concatenate([pivot, reduced, dropped])).tolist() == list(range(op.shape[0]))
+    np.testing.assert_allclose(value, x_true[entry], rtol=1e-12)
+    new = np.vstack([np.eye(op.shape[1])[entry], red_op.toarray()])
+    dense = op.toarray()
+    rank = np.linalg.matrix_rank(dense)
+    assert np.linalg.matrix_rank(new) == rank == np.linalg.matrix_rank(np.vstack([dense, new]))
+    new_rhs = np.concatenate([value, red_rhs])
+    np.testing.assert_allclose(np.linalg.lstsq(new, new_rhs, rcond=None)[0], np.linalg.lstsq(dense, rhs, rcond=None)[0],
+                               rtol=1e-9, atol=1e-11)
+
+
+def test_grouped_side_eliminates_fixed_entries_before_its_shifted_gram_solve():
+    """The default side on equations that fix entries: its rows are the recombined ones, its Gram solve is the
+    identity on the fixing rows and the shifted solve on the others (``numpy.linalg.solve``), and its residuals are
+    those of the equations as given."""
+    from slspy.synthesis.sls.twosided_local_groups import SHIFT
+
+    op, group, tau, K = _problem_with_fixed_entries()
+    x_true = np.random.default_rng(7).standard_normal(op.shape[1])
+    side = GroupedSide("rows", op, group, tau, op @ x_true, np.zeros(group.size, dtype=np.int8), K,
+                       factorization="sparse")
+    assert side.op.shape[0] + side.dropped[0].shape[0] == op.shape[0] and side.dropped[0].shape[0] == 2
+    dense = side.op.toarray()
+    fixing = np.flatnonzero(np.count_nonzero(dense, axis=1) == 1)[:6]
+    assert fixing.tolist() == list(range(6))
+    gram = dense @ dense.T
+    np.testing.assert_allclose(gram[:6], np.eye(gram.shape[0])[:6], atol=0)  # orthonormal, orthogonal to the rest
+    shifted = gram + SHIFT * np.diag(np.r_[np.zeros(6), np.diag(gram)[6:]])
+    y = np.random.default_rng(8).standard_normal(gram.shape[0])
+    np.testing.assert_allclose(side.gram_solve(y), np.linalg.solve(shifted, y), rtol=1e-7)
+    assert max(side.residuals(x_true)) < 1e-12
+    assert np.linalg.norm(side.apply(x_true) - side.rhs) < 1e-12 * np.linalg.norm(side.rhs)
+    x_other = x_true.copy()
+    x_other[7] += 1e-3  # an entry fixed twice: the equations as given are violated
+    assert max(side.residuals(x_other)) > 1e-4

@@ -20,13 +20,21 @@ the support cuts down to a single row; both kinds are needed: on the 5-bus grid 
 group forms and the row side is the plain one.
 
 *How.* Every equation at ``tau`` touches ``Psi_tau`` and ``Psi_{tau+1}`` only and the groups share no entry, so
-the row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. The groups are
-sorted by size and cut into chunks; a chunk's blocks are read from the sparse Gram matrix into padded arrays
-and factored at once by the lines' pivoted block Cholesky
+the row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. By default
+(:data:`FACTORIZATION` ``"sparse"``) the side's equations are first recombined by :func:`eliminate_fixed`: about a
+third of them touch a single entry of the support (the locality cuts them down to it), which they fix; those
+entries are eliminated from the other equations, which may fix more, and so on (five rounds on the grids). The fixing
+equations become unit rows, orthogonal to the others, whose Gram block is the identity; the others keep about half
+of the side's rows with fewer entries each, and their Gram matrix, shifted by :data:`SHIFT` times its diagonal, is
+factored by SuperLU. The recombination is invertible on the kept equations, so the row space (hence the dual's
+spectrum) and the solutions are those of the equations as given, and the factor's fill falls about sevenfold
+(19.4 to 3.0 million entries on 100 buses, 274 to 36 million on 1000). The equations that repeat others on the
+fixed entries (or are emptied by them) are dropped; :meth:`GroupedSide.residuals` checks every equation as given.
+The alternative (``"blocks"``): the groups are sorted by size and cut into chunks; a chunk's blocks are read from the
+sparse Gram matrix into padded arrays and factored at once by the lines' pivoted block Cholesky
 (:mod:`slspy.synthesis.sls.twosided_local_lines`). A moved equation may repeat what the row equations say about
 ``Phi_xx`` (the two-sided problem's redundancy, which lay between the sides before the move): its pivot
-vanishes and it is dropped, exactly, since the problem is feasible. The dropped equations are kept apart and
-checked on the result with the others.
+vanishes and it is dropped, exactly, since the problem is feasible.
 """
 
 from __future__ import annotations
@@ -48,9 +56,10 @@ __all__ = ["FACTORIZATION", "GROUP_LINES", "SHIFT", "GroupedSide", "eliminate_fi
 #: the 1000-bus grid 16 gives 203 iterations, 10 did not finish in 900 s
 GROUP_LINES = 16
 
-#: how a grouped side factors its Gram matrix: ``"sparse"`` (one SuperLU factorization of the whole side, shifted
-#: by :data:`SHIFT` times its diagonal) or ``"blocks"`` (the lines' batched pivoted block Cholesky per group,
-#: exact, dropping the repeated equations; dense blocks, slower on wide groups)
+#: how a grouped side factors its Gram matrix: ``"sparse"`` (the fixed entries eliminated, then one SuperLU
+#: factorization of the other equations' Gram matrix, shifted by :data:`SHIFT` times its diagonal) or ``"blocks"``
+#: (the lines' batched pivoted block Cholesky per group, exact, dropping the repeated equations; dense blocks,
+#: slower on wide groups)
 FACTORIZATION = "sparse"
 
 #: the relative diagonal shift of the sparse factorization: the side's Gram matrix is singular (a moved equation
@@ -217,7 +226,8 @@ class GroupedSide:
     """A side given by its sparse equations: ``Op`` (rows x entries), each row's group and ``tau``, the right-hand
     side and each row's source (``0`` the side's own equations, ``1`` the moved ones); the same interface as
     :class:`~slspy.synthesis.sls.twosided_local.LocalSide` for the dual (``apply``, ``adjoint``, ``gram_solve``,
-    ``rhs``), plus :meth:`residuals`. Rows are reordered by chunk, ``tau`` and group; dropped rows leave ``Op``.
+    ``rhs``), plus :meth:`residuals`. ``"blocks"``: rows reordered by chunk, ``tau`` and group, dropped rows leave
+    ``Op``; ``"sparse"``: the rows of :func:`eliminate_fixed` (the fixing rows first, then the others).
     """
 
     def __init__(self, name, op, group, tau, rhs, source, K, threshold=1e-10, factorization=None):
