@@ -257,7 +257,7 @@ def frontier(max_size: int) -> None:
 
 #: phase-sensed power grids (``power_grid(n, rng=0, sensors="phase")``, ``Locality(d=6, comm_speed=2)``, T = 20)
 STIFF_SIZES = [5, 10, 20, 100, 1000]
-STIFF_CVXPY = [5, 10, 20]
+STIFF_CVXPY = [5, 10, 20, 100]
 #: the plain split (no regrouping, ``REGROUP = False``) is run up to this size (it takes minutes at 1000 buses)
 STIFF_PLAIN = 100
 #: measured before the regrouped row side and the factor fix (commit 2a25451, this script's CASE_CODE, previous
@@ -275,11 +275,23 @@ STIFF_BEFORE = {
 }
 
 
+#: the regrouped row side before the fixed-entry elimination (commit 564bc67: one SuperLU factorization of the
+#: whole shifted Gram matrix), measured with this script's CASE_CODE (load 4) and ``--stiff-profile`` (load 1.3-2.4)
+STIFF_PREVIOUS = {
+    100: {"iterations": 203, "seconds": 23.1, "seconds_per_iteration": 0.114, "peak_rss_bytes": 787738624,
+          "profile": {"setup_seconds": 7.09, "dual_seconds_per_iteration": 0.079, "superlu_fill": 19425672}},
+    1000: {"iterations": 203, "seconds": 372.9, "seconds_per_iteration": 1.84, "peak_rss_bytes": 9323290624,
+           "profile": {"setup_seconds": 106.1, "dual_seconds_per_iteration": 1.57, "superlu_fill": 273651513,
+                       "peak_rss_bytes": 13419393024}},
+}
+
+
 def stiff_profile(size: int, iterations: int) -> None:
     """Add :func:`profile_case` at ``size`` buses to ``output_feedback_stiff.json`` (under ``profiles``)."""
     out = RESULTS.with_name("output_feedback_stiff.json")
     data = json.loads(out.read_text()) if out.exists() else {"meta": {}, "rows": []}
     res = profile_case(size, iterations)
+    res["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     data.setdefault("profiles", []).append(res)
     out.write_text(json.dumps(data, indent=1))
     print(json.dumps(res, indent=1))
@@ -303,8 +315,11 @@ def stiff(sizes: list[int]) -> None:
             "case": "localized OF H2, power_grid(n, rng=0, sensors='phase'), Locality(d=6, comm_speed=2, "
                     "act_delay=0), T = 20",
             "issue": "issue 23, item 2: 100 buses under 10 s, 1000 under 100 s, 20 on the fast path",
-            "before": STIFF_BEFORE}
+            "before": STIFF_BEFORE, "previous": STIFF_PREVIOUS,
+            "seconds_per_iteration": "the case's seconds (setup included) over its iterations; --stiff-profile "
+                                     "splits setup and dual"}
     rows: list[dict] = list(kept)
+    profiles = old.get("profiles", []) if out.exists() else []
     print(f"{'buses':>6} {'rule':<9} {'seconds':>9} {'peak GiB':>9} {'it':>5} {'stop':<10} {'residual':>9} "
           f"{'load':>5}  J")
     for n in sizes:
@@ -316,6 +331,8 @@ def stiff(sizes: list[int]) -> None:
         for rule, method in cases:
             res = run_case("grid-phase", n, method, d=6, timeout=900.0, rss_limit=12 * 2**30)
             row = {"buses": n, "rule": rule, "method": method, "result": res}
+            if res.get("iterations"):
+                row["seconds_per_iteration"] = res["seconds"] / res["iterations"]
             rows.append(row)
             if "error" in res:
                 print(f"{n:>6} {rule:<9} ERROR {res['error']}", flush=True)
@@ -333,7 +350,7 @@ def stiff(sizes: list[int]) -> None:
                     next(r for r in rows if r["buses"] == n and r["rule"] == rule)["relative_gap_to_cvxpy"] = gap
                     print(f"{'':>6} {rule:<9} relative gap to cvxpy: {gap:.2e}")
         rows.sort(key=lambda r: r["buses"])
-        out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+        out.write_text(json.dumps({"meta": meta, "rows": rows, "profiles": profiles}, indent=1))
     print(f"wrote {out}")
 
 
