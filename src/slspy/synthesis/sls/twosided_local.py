@@ -40,7 +40,10 @@ that touch the rows of one small group only (an angle's, ``theta[t+1] = theta[t]
 side, whose lines are regrouped (:mod:`slspy.synthesis.sls.twosided_local_groups`, switched by
 :data:`REGROUP`); the equations, hence the optimum, are the same. The dual's iterations fall from about
 1000..4000 to about 150..200 on 5..100 buses (``benchmarks/output_feedback.py --stiff``). Plants without such
-rows (the paper's chain) keep the plain split. ``info`` reports ``moved_equations`` and ``row_groups``.
+rows (the paper's chain) keep the plain split. ``info`` reports ``moved_equations`` and ``row_groups``. The
+regrouped side's equations that fix single entries are eliminated from the others before its Gram matrix is
+factored (:func:`~slspy.synthesis.sls.twosided_local_groups.eliminate_fixed`), which cuts the factor's fill about
+sevenfold and leaves the row space, hence the iterations, as they were.
 
 Each chunk is computed by the same code whatever the algorithm's executor, so the results are identical.
 """
