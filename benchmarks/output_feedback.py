@@ -257,7 +257,7 @@ def frontier(max_size: int) -> None:
 
 #: phase-sensed power grids (``power_grid(n, rng=0, sensors="phase")``, ``Locality(d=6, comm_speed=2)``, T = 20)
 STIFF_SIZES = [5, 10, 20, 100, 1000]
-STIFF_CVXPY = [5, 10, 20, 100]
+STIFF_CVXPY = [5, 10, 20, 100]  # at 100 buses cvxpy declines at once (its memory estimate: 218 GiB)
 #: the plain split (no regrouping, ``REGROUP = False``) is run up to this size (it takes minutes at 1000 buses)
 STIFF_PLAIN = 100
 #: measured before the regrouped row side and the factor fix (commit 2a25451, this script's CASE_CODE, previous
