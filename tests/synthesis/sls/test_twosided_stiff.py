@@ -289,17 +289,21 @@ def test_eliminate_fixed_keeps_the_row_space_and_the_solutions():
                                rtol=1e-9, atol=1e-11)
 
 
-def test_grouped_side_eliminates_fixed_entries_before_its_shifted_gram_solve():
+@pytest.mark.parametrize("chunk_rows", [20_000, 5])
+def test_grouped_side_eliminates_fixed_entries_before_its_shifted_gram_solve(monkeypatch, chunk_rows):
     """The default side on equations that fix entries: its rows are the recombined ones, its Gram solve is the
-    identity on the fixing rows and the shifted solve on the others (``numpy.linalg.solve``), and its residuals are
-    those of the equations as given."""
+    identity on the fixing rows and the shifted solve on the others (``numpy.linalg.solve``; factored at once, or
+    by runs of groups), and its residuals are those of the equations as given."""
+    import slspy.synthesis.sls.twosided_local_groups as groups
     from slspy.synthesis.sls.twosided_local_groups import SHIFT
 
+    monkeypatch.setattr(groups, "GRAM_CHUNK_ROWS", chunk_rows)
     op, group, tau, K = _problem_with_fixed_entries()
     x_true = np.random.default_rng(7).standard_normal(op.shape[1])
     side = GroupedSide("rows", op, group, tau, op @ x_true, np.zeros(group.size, dtype=np.int8), K,
                        factorization="sparse")
     assert side.op.shape[0] + side.dropped[0].shape[0] == op.shape[0] and side.dropped[0].shape[0] == 2
+    assert len(side._lu) == (1 if chunk_rows > op.shape[0] else 3)  # one factorization per group of 3
     dense = side.op.toarray()
     fixing = np.flatnonzero(np.count_nonzero(dense, axis=1) == 1)[:6]
     assert fixing.tolist() == list(range(6))

@@ -19,17 +19,18 @@ the support cuts down to a single row; both kinds are needed: on the 5-bus grid 
 800 iterations, only the single rows 470, both 150). On plants without such rows (a chain with ``B2 = I``) no
 group forms and the row side is the plain one.
 
-*How.* Every equation at ``tau`` touches ``Psi_tau`` and ``Psi_{tau+1}`` only and the groups share no entry, so
-the row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. By default
+*How.* Every equation at ``tau`` touches ``Psi_tau`` and ``Psi_{tau+1}`` only and the groups share no entry, so the
+row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. By default
 (:data:`FACTORIZATION` ``"sparse"``) the side's equations are first recombined by :func:`eliminate_fixed`: about a
-third of them touch a single entry of the support (the locality cuts them down to it), which they fix; those
-entries are eliminated from the other equations, which may fix more, and so on (five rounds on the grids). The fixing
+third of them touch a single entry of the support (the locality cuts them down to it), which they fix; those entries
+are eliminated from the other equations, which may fix more, and so on (five rounds on the grids). The fixing
 equations become unit rows, orthogonal to the others, whose Gram block is the identity; the others keep about half
 of the side's rows with fewer entries each, and their Gram matrix, shifted by :data:`SHIFT` times its diagonal, is
-factored by SuperLU. The recombination is invertible on the kept equations, so the row space (hence the dual's
-spectrum) and the solutions are those of the equations as given, and the factor's fill falls about sevenfold
-(19.4 to 3.0 million entries on 100 buses, 274 to 36 million on 1000). The equations that repeat others on the
-fixed entries (or are emptied by them) are dropped; :meth:`GroupedSide.residuals` checks every equation as given.
+factored by SuperLU (by runs of whole groups, :data:`GRAM_CHUNK_ROWS`). The recombination is invertible on the kept
+equations, so the row space (hence the dual's spectrum) and the solutions are those of the equations as given, and
+the factor's fill falls about sevenfold (19.4 to 3.0 million entries on 100 buses, 274 to 36 million on 1000). The
+equations that repeat others on the fixed entries (or are emptied by them) are dropped;
+:meth:`GroupedSide.residuals` checks every equation as given.
 The alternative (``"blocks"``): the groups are sorted by size and cut into chunks; a chunk's blocks are read from the
 sparse Gram matrix into padded arrays and factored at once by the lines' pivoted block Cholesky
 (:mod:`slspy.synthesis.sls.twosided_local_lines`). A moved equation may repeat what the row equations say about
@@ -49,7 +50,7 @@ from slspy.synthesis.sls.twosided_local_lines import (
     chunk_gram_solve,
 )
 
-__all__ = ["FACTORIZATION", "GROUP_LINES", "SHIFT", "GroupedSide", "eliminate_fixed", "row_groups"]
+__all__ = ["FACTORIZATION", "GRAM_CHUNK_ROWS", "GROUP_LINES", "SHIFT", "GroupedSide", "eliminate_fixed", "row_groups"]
 
 #: the most lines (rows of ``Psi``) a group of the row side may hold: on the 100-bus grid 8 leaves the dual at
 #: 1484 iterations, 10, 12 and 16 at 203 (wider groups cost more to factor and to solve: 20 s, 26 s, 29 s); on
@@ -67,6 +68,11 @@ FACTORIZATION = "sparse"
 #: exact: the preconditioner only changes the speed). ``1e-8`` loses nothing measurable on 5..20 buses against
 #: the exact drop; ``1e-10`` lets rounding in the null space stall the iteration.
 SHIFT = 1e-8
+
+#: rows of the sparse factorization's Gram matrix per SuperLU factorization (runs of whole groups, whose equations
+#: share no entry): one factorization of the whole side gives the same fill, but its solve ranges over the whole
+#: vector (on 1000 buses chunks of 20000 rows factor in 10 s instead of 13 s and solve in 0.21 s instead of 0.24)
+GRAM_CHUNK_ROWS = 20_000
 
 #: padded entries per array of one chunk of groups (its Gram blocks, factors and couplings)
 CHUNK_ENTRIES = 8_000_000
@@ -294,11 +300,20 @@ class GroupedSide:
         gram = sp.csc_array(red_op @ red_op.T)
         own = gram.diagonal()
         scale = float(np.mean(own)) if own.size else 1.0
-        shift = np.where(own > 0, SHIFT * own, scale)
-        self._lu = None
-        if gram.shape[0]:
-            self._lu = spla.splu(sp.csc_array(gram + sp.diags_array(shift)), permc_spec="MMD_AT_PLUS_A",
-                                 diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        gram = sp.csr_array(gram + sp.diags_array(np.where(own > 0, SHIFT * own, scale)))
+        g = group[reduced]  # sorted: the Gram matrix is block diagonal over runs of whole groups
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]]) if g.size else np.zeros(0, dtype=np.int64)
+        bounds = [0]
+        for at in starts[1:]:
+            if at - bounds[-1] >= GRAM_CHUNK_ROWS:
+                bounds.append(int(at))
+        bounds.append(int(g.size))
+        self._lu = []
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            if hi > lo:
+                block = sp.csc_array(gram[lo:hi][:, lo:hi])
+                self._lu.append((self._fixed + lo, self._fixed + hi, spla.splu(
+                    block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})))
         self.dropped = (sp.csr_array(op[dropped]), rhs[dropped], source[dropped])
         self.blocks, self.ranges = None, None
 
@@ -373,8 +388,8 @@ class GroupedSide:
     def gram_solve(self, y: np.ndarray) -> np.ndarray:
         if self.blocks is None:  # the fixing rows are orthonormal and orthogonal to the others
             out = y.copy()
-            if self._lu is not None:
-                out[self._fixed:] = self._lu.solve(y[self._fixed:])
+            for lo, hi, lu in self._lu:
+                out[lo:hi] = lu.solve(y[lo:hi])
             return out
         out = np.zeros_like(y)
         blocks = iter(self.blocks)
