@@ -286,6 +286,18 @@ STIFF_PREVIOUS = {
 }
 
 
+#: what the rows mean (written into the JSON's meta)
+STIFF_NOTES = [
+    "after: the regrouped row side with the entries fixed by single-entry equations eliminated before its Gram "
+    "matrix is factored, by runs of whole groups; previous: meta.previous (commit 564bc67); before: meta.before "
+    "(commit 2a25451)",
+    "cvxpy declines at 100 buses (its memory estimate: 218 GiB); there the objective equals the plain split's to "
+    "1e-14 and the previous regrouped one's to 1e-15 (4561.371236316151), at 1000 buses the previous one's to 1e-15 "
+    "(44038.52307831127)",
+    "profiles: --stiff-profile (setup, then 100 dual iterations, cut there)",
+]
+
+
 def stiff_profile(size: int, iterations: int) -> None:
     """Add :func:`profile_case` at ``size`` buses to ``output_feedback_stiff.json`` (under ``profiles``)."""
     out = RESULTS.with_name("output_feedback_stiff.json")
@@ -315,7 +327,7 @@ def stiff(sizes: list[int]) -> None:
             "case": "localized OF H2, power_grid(n, rng=0, sensors='phase'), Locality(d=6, comm_speed=2, "
                     "act_delay=0), T = 20",
             "issue": "issue 23, item 2: 100 buses under 10 s, 1000 under 100 s, 20 on the fast path",
-            "before": STIFF_BEFORE, "previous": STIFF_PREVIOUS,
+            "before": STIFF_BEFORE, "previous": STIFF_PREVIOUS, "notes": STIFF_NOTES,
             "seconds_per_iteration": "the case's seconds (setup included) over its iterations; --stiff-profile "
                                      "splits setup and dual"}
     rows: list[dict] = list(kept)
