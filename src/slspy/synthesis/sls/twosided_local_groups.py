@@ -19,14 +19,23 @@ the support cuts down to a single row; both kinds are needed: on the 5-bus grid 
 800 iterations, only the single rows 470, both 150). On plants without such rows (a chain with ``B2 = I``) no
 group forms and the row side is the plain one.
 
-*How.* Every equation at ``tau`` touches ``Psi_tau`` and ``Psi_{tau+1}`` only and the groups share no entry, so
-the row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. The groups are
-sorted by size and cut into chunks; a chunk's blocks are read from the sparse Gram matrix into padded arrays
-and factored at once by the lines' pivoted block Cholesky
+*How.* Every equation at ``tau`` touches ``Psi_tau`` and ``Psi_{tau+1}`` only and the groups share no entry, so the
+row side's Gram matrix is block diagonal over the groups and block tridiagonal in ``tau``. By default
+(:data:`FACTORIZATION` ``"sparse"``) the side's equations are first recombined by :func:`eliminate_fixed`: about a
+third of them touch a single entry of the support (the locality cuts them down to it), which they fix; those entries
+are eliminated from the other equations, which may fix more, and so on (five rounds on the grids). The fixing
+equations become unit rows, orthogonal to the others, whose Gram block is the identity; the others keep about half
+of the side's rows with fewer entries each, and their Gram matrix, shifted by :data:`SHIFT` times its diagonal, is
+factored by SuperLU (by runs of whole groups, :data:`GRAM_CHUNK_ROWS`). The recombination is invertible on the kept
+equations, so the row space (hence the dual's spectrum) and the solutions are those of the equations as given, and
+the factor's fill falls about sevenfold (19.4 to 3.0 million entries on 100 buses, 274 to 36 million on 1000). The
+equations that repeat others on the fixed entries (or are emptied by them) are dropped;
+:meth:`GroupedSide.residuals` checks every equation as given.
+The alternative (``"blocks"``): the groups are sorted by size and cut into chunks; a chunk's blocks are read from the
+sparse Gram matrix into padded arrays and factored at once by the lines' pivoted block Cholesky
 (:mod:`slspy.synthesis.sls.twosided_local_lines`). A moved equation may repeat what the row equations say about
 ``Phi_xx`` (the two-sided problem's redundancy, which lay between the sides before the move): its pivot
-vanishes and it is dropped, exactly, since the problem is feasible. The dropped equations are kept apart and
-checked on the result with the others.
+vanishes and it is dropped, exactly, since the problem is feasible.
 """
 
 from __future__ import annotations
@@ -41,16 +50,17 @@ from slspy.synthesis.sls.twosided_local_lines import (
     chunk_gram_solve,
 )
 
-__all__ = ["FACTORIZATION", "GROUP_LINES", "SHIFT", "GroupedSide", "row_groups"]
+__all__ = ["FACTORIZATION", "GRAM_CHUNK_ROWS", "GROUP_LINES", "SHIFT", "GroupedSide", "eliminate_fixed", "row_groups"]
 
 #: the most lines (rows of ``Psi``) a group of the row side may hold: on the 100-bus grid 8 leaves the dual at
 #: 1484 iterations, 10, 12 and 16 at 203 (wider groups cost more to factor and to solve: 20 s, 26 s, 29 s); on
 #: the 1000-bus grid 16 gives 203 iterations, 10 did not finish in 900 s
 GROUP_LINES = 16
 
-#: how a grouped side factors its Gram matrix: ``"sparse"`` (one SuperLU factorization of the whole side, shifted
-#: by :data:`SHIFT` times its diagonal) or ``"blocks"`` (the lines' batched pivoted block Cholesky per group,
-#: exact, dropping the repeated equations; dense blocks, slower on wide groups)
+#: how a grouped side factors its Gram matrix: ``"sparse"`` (the fixed entries eliminated, then one SuperLU
+#: factorization of the other equations' Gram matrix, shifted by :data:`SHIFT` times its diagonal) or ``"blocks"``
+#: (the lines' batched pivoted block Cholesky per group, exact, dropping the repeated equations; dense blocks,
+#: slower on wide groups)
 FACTORIZATION = "sparse"
 
 #: the relative diagonal shift of the sparse factorization: the side's Gram matrix is singular (a moved equation
@@ -58,6 +68,11 @@ FACTORIZATION = "sparse"
 #: exact: the preconditioner only changes the speed). ``1e-8`` loses nothing measurable on 5..20 buses against
 #: the exact drop; ``1e-10`` lets rounding in the null space stall the iteration.
 SHIFT = 1e-8
+
+#: rows of the sparse factorization's Gram matrix per SuperLU factorization (runs of whole groups, whose equations
+#: share no entry): one factorization of the whole side gives the same fill, but its solve ranges over the whole
+#: vector (on 1000 buses chunks of 20000 rows factor in 10 s instead of 13 s and solve in 0.21 s instead of 0.24)
+GRAM_CHUNK_ROWS = 20_000
 
 #: padded entries per array of one chunk of groups (its Gram blocks, factors and couplings)
 CHUNK_ENTRIES = 8_000_000
@@ -170,11 +185,55 @@ def row_groups(E1: sp.csr_array, supports: list[sp.csc_array], n: int) -> np.nda
     return np.unique([find(i) for i in range(n_rows)], return_inverse=True)[1]
 
 
+def eliminate_fixed(op: sp.csr_array, rhs: np.ndarray):
+    """The equations recombined: the entries fixed by single-entry equations, and the others without those entries.
+
+    An equation that touches one entry ``e`` (``a x_e = b``) fixes it; it is rewritten ``x_e = b / a`` and ``e``'s
+    column is eliminated from the other equations (their right-hand sides take ``a' b / a``), which may leave new
+    single-entry equations, until none is left. Further equations on an entry already fixed, and those left
+    without entries, are dropped (they repeat the others when the equations are consistent; the caller checks them
+    on the result). This is an invertible recombination of the kept equations, so their row space and solution set
+    are the given ones. Returns ``(entry, value, pivot, reduced, reduced_op, reduced_rhs, dropped)``: the fixed
+    entries and values with the equation that fixed each, the other kept equations' numbers, their rows (without
+    the fixed entries) and right-hand sides, and the dropped equations' numbers.
+    """
+    cur = sp.csr_array(op, copy=True)
+    cur.eliminate_zeros()
+    b = np.array(rhs, dtype=float)
+    m, n_var = cur.shape
+    role = np.zeros(m, dtype=np.int8)  # 0: kept (reduced), 1: fixes an entry, 2: dropped
+    entry, value = np.full(m, -1, dtype=np.int64), np.zeros(n_var)
+    while True:
+        counts = np.diff(cur.indptr)
+        role[(counts == 0) & (role == 0)] = 2
+        single = np.flatnonzero((counts == 1) & (role == 0))
+        if not single.size:
+            break
+        at = cur.indptr[single]
+        fixed, first = np.unique(cur.indices[at], return_index=True)
+        role[single] = 2
+        pivot = single[first]
+        role[pivot], entry[pivot] = 1, fixed
+        value[fixed] = b[pivot] / cur.data[at[first]]
+        is_fixed = np.zeros(n_var, dtype=bool)
+        is_fixed[fixed] = True
+        row = np.repeat(np.arange(m), counts)
+        hit = is_fixed[cur.indices] & (role[row] == 0)
+        b -= np.bincount(row[hit], weights=cur.data[hit] * value[cur.indices[hit]], minlength=m)
+        cur.data[hit] = 0.0
+        cur.eliminate_zeros()
+    pivot, reduced, dropped = (np.flatnonzero(role == k) for k in (1, 0, 2))
+    order = np.argsort(entry[pivot], kind="stable")
+    pivot = pivot[order]
+    return (entry[pivot], value[entry[pivot]], pivot, reduced, sp.csr_array(cur[reduced]), b[reduced], dropped)
+
+
 class GroupedSide:
     """A side given by its sparse equations: ``Op`` (rows x entries), each row's group and ``tau``, the right-hand
     side and each row's source (``0`` the side's own equations, ``1`` the moved ones); the same interface as
     :class:`~slspy.synthesis.sls.twosided_local.LocalSide` for the dual (``apply``, ``adjoint``, ``gram_solve``,
-    ``rhs``), plus :meth:`residuals`. Rows are reordered by chunk, ``tau`` and group; dropped rows leave ``Op``.
+    ``rhs``), plus :meth:`residuals`. ``"blocks"``: rows reordered by chunk, ``tau`` and group, dropped rows leave
+    ``Op``; ``"sparse"``: the rows of :func:`eliminate_fixed` (the fixing rows first, then the others).
     """
 
     def __init__(self, name, op, group, tau, rhs, source, K, threshold=1e-10, factorization=None):
@@ -200,6 +259,7 @@ class GroupedSide:
             return
         order = np.lexsort((np.arange(group.size), r, tau, chunk_of_rank[r]))
         op, tau, r, rhs, source = op[order], tau[order], r[order], rhs[order], source[order]
+        self._check = (op, rhs, source)
         self.group = group[order]
         chunk_of_row = chunk_of_rank[r]
         starts = np.searchsorted(chunk_of_row, np.arange(chunk + 2))
@@ -221,20 +281,40 @@ class GroupedSide:
         self.dropped = (sp.csr_array(op[~keep]), rhs[~keep], source[~keep])
 
     def _sparse_setup(self, op, group, tau, rhs, source):
-        """One SuperLU factorization of the shifted Gram matrix (symmetric ordering, no pivoting); nothing dropped."""
+        """The fixed entries eliminated (:func:`eliminate_fixed`), then one SuperLU factorization of the shifted Gram
+        matrix of the remaining equations (symmetric ordering, no pivoting); the fixing rows' Gram block is ``I``."""
         import scipy.sparse.linalg as spla
 
         order = np.lexsort((np.arange(group.size), tau, group))
         op = sp.csr_array(op[order])
-        self.group, self.source, self._rhs = group[order], source[order], rhs[order]
-        self.op, self.op_t = op, op.T
-        gram = sp.csc_array(op @ op.T)
+        group, tau, rhs, source = group[order], tau[order], rhs[order], source[order]
+        self._check = (op, rhs, source)
+        entry, value, pivot, reduced, red_op, red_rhs, dropped = eliminate_fixed(op, rhs)
+        fixing = sp.csr_array((np.ones(entry.size), entry, np.arange(entry.size + 1)), shape=(entry.size, op.shape[1]))
+        self.op = sp.csr_array(sp.vstack([fixing, red_op]))
+        self.op_t = self.op.T
+        self._rhs = np.concatenate([value, red_rhs])
+        self.group = np.concatenate([group[pivot], group[reduced]])
+        self.source = np.concatenate([source[pivot], source[reduced]])
+        self._fixed = entry.size
+        gram = sp.csc_array(red_op @ red_op.T)
         own = gram.diagonal()
         scale = float(np.mean(own)) if own.size else 1.0
-        shift = np.where(own > 0, SHIFT * own, scale)
-        self._lu = spla.splu(sp.csc_array(gram + sp.diags_array(shift)), permc_spec="MMD_AT_PLUS_A",
-                             diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        self.dropped = (sp.csr_array((0, op.shape[1])), np.zeros(0), np.zeros(0, dtype=source.dtype))
+        gram = sp.csr_array(gram + sp.diags_array(np.where(own > 0, SHIFT * own, scale)))
+        g = group[reduced]  # sorted: the Gram matrix is block diagonal over runs of whole groups
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]]) if g.size else np.zeros(0, dtype=np.int64)
+        bounds = [0]
+        for at in starts[1:]:
+            if at - bounds[-1] >= GRAM_CHUNK_ROWS:
+                bounds.append(int(at))
+        bounds.append(int(g.size))
+        self._lu = []
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            if hi > lo:
+                block = sp.csc_array(gram[lo:hi][:, lo:hi])
+                self._lu.append((self._fixed + lo, self._fixed + hi, spla.splu(
+                    block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})))
+        self.dropped = (sp.csr_array(op[dropped]), rhs[dropped], source[dropped])
         self.blocks, self.ranges = None, None
 
     def _factor_chunk(self, op, tau, g, cnt, threshold):
@@ -306,8 +386,11 @@ class GroupedSide:
         return self.op_t @ y
 
     def gram_solve(self, y: np.ndarray) -> np.ndarray:
-        if self.blocks is None:
-            return self._lu.solve(y)
+        if self.blocks is None:  # the fixing rows are orthonormal and orthogonal to the others
+            out = y.copy()
+            for lo, hi, lu in self._lu:
+                out[lo:hi] = lu.solve(y[lo:hi])
+            return out
         out = np.zeros_like(y)
         blocks = iter(self.blocks)
         for r0, r1 in self.ranges:
@@ -316,11 +399,7 @@ class GroupedSide:
         return out
 
     def residuals(self, psi: np.ndarray) -> tuple[float, float]:
-        """The largest residual of the side's own equations and of the moved ones (the dropped rows included)."""
-        out = []
-        extra_op, extra_rhs, extra_source = self.dropped
-        own, extra = np.abs(self._rhs - self.apply(psi)), np.abs(extra_rhs - extra_op @ psi)
-        for s in (0, 1):
-            out.append(max(float(np.max(own[self.source == s], initial=0.0)),
-                           float(np.max(extra[extra_source == s], initial=0.0))))
-        return out[0], out[1]
+        """The largest residual of the side's own equations and of the moved ones, as given (the dropped ones too)."""
+        op, rhs, source = self._check
+        residual = np.abs(rhs - op @ psi)
+        return tuple(float(np.max(residual[source == s], initial=0.0)) for s in (0, 1))
