@@ -27,8 +27,9 @@ class ColumnOptions:
         Results keep dense ``(T+1, rows, n)`` maps up to this many states (when the call does not say
         ``dense_maps``); above it, :class:`~slspy.fir.SparseFIRMap` objects.
     parallel_gather_min_columns : int, default :data:`PARALLEL_GATHER_MIN_COLUMNS`
-        With ``executor="processes"``, the local problems are gathered by forked workers and the two maps
-        assembled side by side from this many columns on (the results are bit-identical either way).
+        From this many columns on, the two maps are assembled side by side on two threads (on a machine with
+        two cores or more, whatever the executor) and, with ``executor="processes"``, the local problems are
+        gathered by forked workers (the results are bit-identical either way).
     broadcast_columns : bool, default True
         Find the columns whose local problems are identical by construction (translated footprints on
         rows of the same values: the interior of a homogeneous network) from integer keys, gather the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from typing import Any
 
 import numpy as np
@@ -255,8 +256,9 @@ def solve_columns(
     if dense_maps is None:
         dense_maps = n <= options.dense_maps_max_states
     jobs = {"x": (Fb, pair_x, pair_of_col, n, T, dense_maps), "u": (Ub, pair_u, pair_of_col, m, T, dense_maps)}
-    if getattr(executor, "workers", 1) > 1 and n >= options.parallel_gather_min_columns:
-        # numpy's gathers release the GIL: build Phi_x and Phi_u side by side (the same operations)
+    if (os.cpu_count() or 1) > 1 and n >= options.parallel_gather_min_columns:
+        # writing the maps is mostly fresh memory (page faults) and gathers that release the GIL: build Phi_x
+        # and Phi_u side by side, whatever the executor (the same operations: the same maps)
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(2) as pool:
