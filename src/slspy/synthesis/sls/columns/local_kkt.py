@@ -107,7 +107,9 @@ def _solve_batch(chunk: dict[str, Any]) -> dict[str, np.ndarray]:
     keys, pos = chunk["rhs_keys"], chunk["rhs_pos"]
     starts = r + np.arange(T) * blk
     lam_rows = np.concatenate([np.arange(r), *(s + f + u + np.arange(r) for s in starts)])
-    var_rows = np.setdiff1d(np.arange(N), lam_rows)
+    is_var = np.ones(N, dtype=bool)
+    is_var[lam_rows] = False
+    var_rows = np.flatnonzero(is_var)
     A, B, P, Q = chunk["A"], chunk["B"], chunk["P"], chunk["Q"]
     ax = free_at(chunk["fbits"], T).astype(float)  # (G, T, f): x_tau free?
     au = free_at(chunk["ubits"], T).astype(float)
