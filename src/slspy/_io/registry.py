@@ -18,6 +18,7 @@ import order one-way: the codec sits below every class it reads.
 from __future__ import annotations
 
 import importlib
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -45,6 +46,9 @@ _CONTROLLER_BASES: list[type] = []  # a subclass of these that is not registered
 _KIND_MODULES: list[str] = []  # modules whose import registers the built-in kinds (imported on first need)
 _PENDING_CONTROLLERS: dict[str, str] = {}  # kind -> module, for built-in controllers that do not register themselves
 _loaded = False
+#: guards the tables above: threads that load or register kinds at once (the first files a program reads, from
+#: several threads) see each entry made once; held only for the tables' updates, never across an import
+_LOCK = threading.Lock()
 
 
 def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build: Callable[[dict[str, Any]], Any],
@@ -93,16 +97,18 @@ def register_object(cls: type, *, fields: Callable[[Any], dict[str, Any]], build
         raise InvalidTypeError(f"kind must be a non-empty string; got {kind!r}.")
     if not (callable(fields) and callable(build)):
         raise InvalidTypeError("fields and build must be callables: fields(obj) -> dict, build(dict) -> obj.")
-    other = _CODECS_BY_KIND.get(kind)
-    same = other is not None and (other.cls.__module__, other.cls.__qualname__) == (cls.__module__, cls.__qualname__)
-    if other is not None and not same:
-        raise InvalidValueError(f"the kind {kind!r} is registered for {other.cls.__qualname__} already; give "
-                                f"{cls.__qualname__} another kind.")
-    codec = ObjectCodec(cls, kind, fields, build)
-    if other is not None:
-        _CODECS_BY_TYPE.pop(other.cls, None)
-    _CODECS_BY_TYPE[cls] = codec
-    _CODECS_BY_KIND[kind] = codec
+    with _LOCK:
+        other = _CODECS_BY_KIND.get(kind)
+        same = other is not None and (other.cls.__module__, other.cls.__qualname__) == (cls.__module__,
+                                                                                      cls.__qualname__)
+        if other is not None and not same:
+            raise InvalidValueError(f"the kind {kind!r} is registered for {other.cls.__qualname__} already; give "
+                                    f"{cls.__qualname__} another kind.")
+        codec = ObjectCodec(cls, kind, fields, build)
+        if other is not None:
+            _CODECS_BY_TYPE.pop(other.cls, None)
+        _CODECS_BY_TYPE[cls] = codec
+        _CODECS_BY_KIND[kind] = codec
 
 
 def register_controller(cls: type) -> type:
@@ -113,14 +119,16 @@ def register_controller(cls: type) -> type:
     """
     if not isinstance(cls, type) or not all(hasattr(cls, m) for m in ("_init_arguments", "_from_arguments")):
         raise InvalidTypeError(f"a built-in controller class needs _init_arguments and _from_arguments; got {cls!r}.")
-    _CONTROLLERS[cls.__name__] = cls
+    with _LOCK:
+        _CONTROLLERS[cls.__name__] = cls
     return cls
 
 
 def register_controller_base(cls: type) -> None:
     """Declare the controller base class: an instance of an unregistered subclass is refused by name when saved."""
-    if cls not in _CONTROLLER_BASES:
-        _CONTROLLER_BASES.append(cls)
+    with _LOCK:
+        if cls not in _CONTROLLER_BASES:
+            _CONTROLLER_BASES.append(cls)
 
 
 def register_kind_modules(*modules: str, controllers: dict[str, str] | None = None) -> None:
@@ -131,26 +139,32 @@ def register_kind_modules(*modules: str, controllers: dict[str, str] | None = No
     of that name is registered once the module is imported.
     """
     global _loaded
-    for module in modules:
-        if module not in _KIND_MODULES:
-            _KIND_MODULES.append(module)
-            _loaded = False
-    for kind, module in (controllers or {}).items():
-        if kind not in _CONTROLLERS and _PENDING_CONTROLLERS.get(kind) != module:
-            _PENDING_CONTROLLERS[kind] = module
-            _loaded = False
+    with _LOCK:
+        for module in modules:
+            if module not in _KIND_MODULES:
+                _KIND_MODULES.append(module)
+                _loaded = False
+        for kind, module in (controllers or {}).items():
+            if kind not in _CONTROLLERS and _PENDING_CONTROLLERS.get(kind) != module:
+                _PENDING_CONTROLLERS[kind] = module
+                _loaded = False
 
 
 def _load() -> None:
     global _loaded
     if _loaded:
         return
-    for module in _KIND_MODULES:
+    # the imports run outside the lock (a module that registers kinds as it is imported, in another thread, takes
+    # it); the lock only guards the tables
+    for module in list(_KIND_MODULES):
         importlib.import_module(module)
-    for kind, module in list(_PENDING_CONTROLLERS.items()):
+    with _LOCK:
+        pending = list(_PENDING_CONTROLLERS.items())
+    for kind, module in pending:
         if kind not in _CONTROLLERS:
             register_controller(getattr(importlib.import_module(module), kind))
-        del _PENDING_CONTROLLERS[kind]
+        with _LOCK:
+            _PENDING_CONTROLLERS.pop(kind, None)
     _loaded = True
 
 
@@ -171,7 +185,8 @@ def object_codec_of_kind(kind: str) -> ObjectCodec | None:
 def controller_classes() -> dict[str, type]:
     """Every built-in controller class by kind (after importing the modules that register them)."""
     _load()
-    return dict(_CONTROLLERS)
+    with _LOCK:
+        return dict(_CONTROLLERS)
 
 
 def controller_bases() -> tuple[type, ...]:
