@@ -13,6 +13,8 @@ below; an instance of a class without an entry is refused by ``save()``
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -164,14 +166,14 @@ def _dataclass_fields(value: Any) -> dict[str, Any]:
 
 #: class -> (fields(obj) -> dict, build(dict) -> obj): what an MPC controller file may hold besides plain values.
 #: A new disturbance set (or terminal ingredient) is one more entry here. SLSMPC registers itself (slsmpc.py).
-_CODECS: dict[type, tuple[Any, Any]] = {
+_CODECS: Mapping[type, tuple[Any, Any]] = MappingProxyType({
     LTISystem: (_system_fields, lambda fields: LTISystem(**fields)),
     LinearConstraint: (_bounded_fields("K"), _bounded_build(LinearConstraint, "K")),
     # the disturbance sets save and rebuild themselves (DisturbanceSet.fields / from_fields)
     **{cls: (cls.fields, cls.from_fields)
        for cls in (PolytopicDisturbance, LocallyBoundedDisturbance, EllipsoidalDisturbance)},
     TerminalSet: (_dataclass_fields, lambda fields: TerminalSet(**fields)),
-}
+})  # read-only: a constant table
 
 
 def _writable(build: Any) -> Any:

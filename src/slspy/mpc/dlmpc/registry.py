@@ -7,7 +7,7 @@ from typing import Any
 
 __all__ = ["register_solver", "solver_class"]
 
-_SOLVERS: dict[str, type] = {}
+_SOLVERS: dict[str, type] = {}  # filled by the solver modules as they are imported (the import lock serializes it)
 
 
 def register_solver(kind: str) -> Any:
