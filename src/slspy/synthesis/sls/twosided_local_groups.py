@@ -26,9 +26,11 @@ third of them touch a single entry of the support (the locality cuts them down t
 are eliminated from the other equations, which may fix more, and so on (five rounds on the grids). The fixing
 equations become unit rows, orthogonal to the others, whose Gram block is the identity; the others keep about half
 of the side's rows with fewer entries each, and their Gram matrix, shifted by :data:`SHIFT` times its diagonal, is
-factored by SuperLU (by runs of whole groups, :data:`GRAM_CHUNK_ROWS`). The recombination is invertible on the kept
-equations, so the row space (hence the dual's spectrum) and the solutions are those of the equations as given, and
-the factor's fill falls about sevenfold (19.4 to 3.0 million entries on 100 buses, 274 to 36 million on 1000). The
+factored as ``L D L'`` by QDLDL (a cvxpy dependency; AMD ordering, one triangle stored, so that its solve reads about
+half of what SuperLU's ``L`` and ``U`` hold), by runs of whole groups (:data:`GRAM_CHUNK_ROWS`). The recombination is
+invertible on the kept equations, so the row space (hence the dual's spectrum) and the solutions are those of the
+equations as given, and the factor is much smaller (SuperLU's ``L`` and ``U`` of the Gram matrix as given: 19.4
+million entries on 100 buses, 274 million on 1000; QDLDL's ``L`` of the recombined one: 2.9 and 35 million). The
 equations that repeat others on the fixed entries (or are emptied by them) are dropped;
 :meth:`GroupedSide.residuals` checks every equation as given.
 The alternative (``"blocks"``): the groups are sorted by size and cut into chunks; a chunk's blocks are read from the
@@ -57,8 +59,8 @@ __all__ = ["FACTORIZATION", "GRAM_CHUNK_ROWS", "GROUP_LINES", "SHIFT", "GroupedS
 #: the 1000-bus grid 16 gives 203 iterations, 10 did not finish in 900 s
 GROUP_LINES = 16
 
-#: how a grouped side factors its Gram matrix: ``"sparse"`` (the fixed entries eliminated, then one SuperLU
-#: factorization of the other equations' Gram matrix, shifted by :data:`SHIFT` times its diagonal) or ``"blocks"``
+#: how a grouped side factors its Gram matrix: ``"sparse"`` (the fixed entries eliminated, then sparse ``L D L'``
+#: factorizations of the other equations' Gram matrix, shifted by :data:`SHIFT` times its diagonal) or ``"blocks"``
 #: (the lines' batched pivoted block Cholesky per group, exact, dropping the repeated equations; dense blocks,
 #: slower on wide groups)
 FACTORIZATION = "sparse"
@@ -69,10 +71,10 @@ FACTORIZATION = "sparse"
 #: the exact drop; ``1e-10`` lets rounding in the null space stall the iteration.
 SHIFT = 1e-8
 
-#: rows of the sparse factorization's Gram matrix per SuperLU factorization (runs of whole groups, whose equations
-#: share no entry): one factorization of the whole side gives the same fill, but its solve ranges over the whole
-#: vector (on 1000 buses chunks of 20000 rows factor in 10 s instead of 13 s and solve in 0.21 s instead of 0.24)
-GRAM_CHUNK_ROWS = 20_000
+#: rows of the sparse factorization's Gram matrix per factorization (runs of whole groups, whose equations share
+#: no entry): small runs keep each factor's solve in cache (on 1000 buses, 1.26 million rows: runs of 5000 rows
+#: factor in 5.2 s and solve in 0.106 s, runs of 20000 in 5.4 s and 0.123 s, one factorization in 7.8 s and 0.143 s)
+GRAM_CHUNK_ROWS = 5_000
 
 #: padded entries per array of one chunk of groups (its Gram blocks, factors and couplings)
 CHUNK_ENTRIES = 8_000_000
@@ -281,9 +283,10 @@ class GroupedSide:
         self.dropped = (sp.csr_array(op[~keep]), rhs[~keep], source[~keep])
 
     def _sparse_setup(self, op, group, tau, rhs, source):
-        """The fixed entries eliminated (:func:`eliminate_fixed`), then one SuperLU factorization of the shifted Gram
-        matrix of the remaining equations (symmetric ordering, no pivoting); the fixing rows' Gram block is ``I``."""
-        import scipy.sparse.linalg as spla
+        """The fixed entries eliminated (:func:`eliminate_fixed`), then sparse ``L D L'`` factorizations (QDLDL, AMD
+        ordering) of the shifted Gram matrix of the remaining equations, by runs of whole groups; the fixing rows'
+        Gram block is ``I``."""
+        import qdldl
 
         order = np.lexsort((np.arange(group.size), tau, group))
         op = sp.csr_array(op[order])
@@ -297,7 +300,7 @@ class GroupedSide:
         self.group = np.concatenate([group[pivot], group[reduced]])
         self.source = np.concatenate([source[pivot], source[reduced]])
         self._fixed = entry.size
-        gram = sp.csc_array(red_op @ red_op.T)
+        gram = sp.csr_array(red_op @ red_op.T)
         own = gram.diagonal()
         scale = float(np.mean(own)) if own.size else 1.0
         gram = sp.csr_array(gram + sp.diags_array(np.where(own > 0, SHIFT * own, scale)))
@@ -308,12 +311,17 @@ class GroupedSide:
             if at - bounds[-1] >= GRAM_CHUNK_ROWS:
                 bounds.append(int(at))
         bounds.append(int(g.size))
+        # the lower triangle's CSR arrays are the upper triangle's CSC arrays (the matrix is symmetric); a run of whole
+        # groups holds the rows and the columns lo..hi only
+        lower = sp.csr_array(sp.tril(gram, format="csr"))
+        del gram
         self._lu = []
         for lo, hi in zip(bounds[:-1], bounds[1:]):
             if hi > lo:
-                block = sp.csc_array(gram[lo:hi][:, lo:hi])
-                self._lu.append((self._fixed + lo, self._fixed + hi, spla.splu(
-                    block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})))
+                a, b = lower.indptr[lo], lower.indptr[hi]
+                upper = sp.csc_matrix((lower.data[a:b], lower.indices[a:b] - lo, lower.indptr[lo:hi + 1] - a),
+                                      shape=(hi - lo, hi - lo))
+                self._lu.append((self._fixed + lo, self._fixed + hi, qdldl.Solver(upper)))
         self.dropped = (sp.csr_array(op[dropped]), rhs[dropped], source[dropped])
         self.blocks, self.ranges = None, None
 

@@ -32,8 +32,18 @@ __all__ = ["build_lines", "chunk_gram_solve"]
 
 
 def _lower_inverse(c: np.ndarray) -> np.ndarray:
-    """Inverses of a stack of lower-triangular matrices ``(L, r, r)`` by forward substitution over ``r``."""
+    """Inverses of a stack of lower-triangular matrices ``(L, r, r)``: by forward substitution over ``r`` (batched),
+    or from :data:`LAPACK_INVERSE_WIDTH` rows on by LAPACK's ``dtrtri`` per matrix."""
     L, r, _ = c.shape
+    if r >= LAPACK_INVERSE_WIDTH:
+        from scipy.linalg.lapack import dtrtri
+
+        out = np.empty_like(c)
+        for k in range(L):
+            out[k], info = dtrtri(c[k], lower=1)
+            if info != 0:  # a zero pivot: not a factor of this module (its pivots are positive)
+                raise ValueError(f"singular triangular factor (dtrtri info {info})")
+        return out
     out = np.zeros_like(c)
     eye = np.eye(r)
     for i in range(r):
@@ -62,6 +72,39 @@ def _pivoted_cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshol
             col = (D[:, i + 1:, i] - np.einsum("ljk,lk->lj", c[:, i + 1:, :i], c[:, i, :i])) / root[:, None]
             col[drop | unit[:, i]] = 0.0
             c[:, i + 1:, i] = col
+    return c, dropped
+
+
+#: block width from which :func:`_lower_inverse` calls LAPACK's ``dtrtri`` line by line instead of the batched
+#: substitution over the rows (measured on 2048 lines: about equal at 16..24 rows, ``dtrtri`` twice as fast at 32)
+LAPACK_INVERSE_WIDTH = 28
+
+
+def _cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshold: float):
+    """:func:`_pivoted_cholesky`'s result, by LAPACK's batched Cholesky where no pivot falls below the threshold.
+
+    The unit rows get a unit diagonal (their couplings are zero), so that the blocks are positive definite when the
+    line's equations are independent. A batch whose factorization fails is split in halves down to single lines; a
+    line that fails alone, or has a pivot ``diag(c)**2`` at most ``threshold`` times its own norm, is factored again
+    by :func:`_pivoted_cholesky` (which drops those rows).
+    """
+    r = D.shape[1]
+    idx = np.arange(r)
+    A = D.copy()
+    A[:, idx, idx] = np.where(unit, 1.0, D[:, idx, idx])
+    try:
+        c = np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        if D.shape[0] == 1:
+            return _pivoted_cholesky(D, unit, own, threshold)
+        h = D.shape[0] // 2
+        (c1, d1), (c2, d2) = (_cholesky(D[s], unit[s], own[s], threshold) for s in (slice(0, h), slice(h, None)))
+        return np.concatenate([c1, c2]), np.concatenate([d1, d2])
+    del A
+    redo = np.flatnonzero(np.any(~unit & (c[:, idx, idx] ** 2 <= threshold * own), axis=1))
+    dropped = np.zeros(unit.shape, dtype=bool)
+    if redo.size:
+        c[redo], dropped[redo] = _pivoted_cholesky(D[redo], unit[redo], own[redo], threshold)
     return c, dropped
 
 
@@ -197,7 +240,9 @@ def build_lines(item):
         crossing.append(np.concatenate(op_i))
     # rows that touch no variable but carry a right-hand side: infeasible
     for tau in range(K):
-        rownorm = np.sum(E1loc[tau] ** 2, axis=2) + (np.sum(E0loc[tau] ** 2, axis=2) if tau + 1 < K else 0.0)
+        rownorm = np.einsum("lij,lij->li", E1loc[tau], E1loc[tau])
+        if tau + 1 < K:
+            rownorm += np.einsum("lij,lij->li", E0loc[tau], E0loc[tau])
         bad = (rownorm == 0) & (rhs[tau] != 0)
         if np.any(bad):
             line, pos = np.argwhere(bad)[0]
@@ -251,17 +296,19 @@ def build_lines(item):
             off = np.matmul(E0loc[tau - 1], np.swapaxes(E1loc[tau], 1, 2))  # G_{tau-1,tau}
             s = np.swapaxes(np.matmul(previous, off), 1, 2)  # M_tau = G' C_{tau-1}'
             D -= np.matmul(s, np.swapaxes(s, 1, 2))
-            del s, off
-        c, dropped = _pivoted_cholesky(D, pad | (own == 0), own, threshold)
+            del s
+        c, dropped = _cholesky(D, pad | (own == 0), own, threshold)
         del D
         if np.any(dropped):  # the dropped equations leave the operator, the coupling and the right-hand side
             E1loc[tau][dropped] = 0.0
             if tau + 1 < K:
                 E0loc[tau][dropped] = 0.0
             rhs[tau][dropped] = 0.0
+            if tau > 0:
+                lg, pg = np.nonzero(dropped)
+                off[lg, :, pg] = 0.0  # G_{tau-1,tau} without the dropped rows' columns
         removed.append(dropped)
         if tau > 0:
-            off = np.matmul(E0loc[tau - 1], np.swapaxes(E1loc[tau], 1, 2))
             G.append(_block_diagonal(off, valid[tau - 1], valid[tau], first[tau - 1], first[tau],
                                      (sizes[tau - 1], sizes[tau])))
             E0loc[tau - 1] = None
