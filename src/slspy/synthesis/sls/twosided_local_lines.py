@@ -84,9 +84,9 @@ def _cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshold: float
     """:func:`_pivoted_cholesky`'s result, by LAPACK's batched Cholesky where no pivot falls below the threshold.
 
     The unit rows get a unit diagonal (their couplings are zero), so that the blocks are positive definite when the
-    line's equations are independent. A batch whose factorization fails is split in halves down to single lines; a
-    line that fails alone, or has a pivot ``diag(c)**2`` at most ``threshold`` times its own norm, is factored again
-    by :func:`_pivoted_cholesky` (which drops those rows).
+    line's equations are independent. A batch whose factorization fails is factored by :func:`_pivoted_cholesky`
+    (which drops the rows whose pivot is at most ``threshold`` times their own norm), and so is every line of a
+    factored batch with such a pivot (``diag(c)**2``).
     """
     r = D.shape[1]
     idx = np.arange(r)
@@ -94,12 +94,8 @@ def _cholesky(D: np.ndarray, unit: np.ndarray, own: np.ndarray, threshold: float
     A[:, idx, idx] = np.where(unit, 1.0, D[:, idx, idx])
     try:
         c = np.linalg.cholesky(A)
-    except np.linalg.LinAlgError:
-        if D.shape[0] == 1:
-            return _pivoted_cholesky(D, unit, own, threshold)
-        h = D.shape[0] // 2
-        (c1, d1), (c2, d2) = (_cholesky(D[s], unit[s], own[s], threshold) for s in (slice(0, h), slice(h, None)))
-        return np.concatenate([c1, c2]), np.concatenate([d1, d2])
+    except np.linalg.LinAlgError:  # a dependent equation (on the paper's chain, in most lines of some taps)
+        return _pivoted_cholesky(D, unit, own, threshold)
     del A
     redo = np.flatnonzero(np.any(~unit & (c[:, idx, idx] ** 2 <= threshold * own), axis=1))
     dropped = np.zeros(unit.shape, dtype=bool)
