@@ -19,7 +19,7 @@ import slspy
 import slspy.synthesis.sls.twosided_local as twosided_local
 from slspy.exceptions import NotSupportedError
 from slspy.sls import H2, SLS, Locality
-from slspy.synthesis.sls.twosided import pcg
+from slspy.synthesis.sls.twosided import _axpy, pcg
 from slspy.synthesis.sls.twosided_local_groups import GroupedSide
 
 #: (buses, seed, horizon, locality): power grids with ``sensors="phase"`` (``B1 = [I 0]``, ``D21 = [0 I]``)
@@ -146,6 +146,21 @@ def test_progress_window_converges_through_plateaus():
     assert reason == "converged" and history[-1] <= 1e-11
     assert np.linalg.norm(operator(x) - rhs) <= 1e-11 * np.linalg.norm(rhs)
     np.testing.assert_allclose(x, np.linalg.solve(np.diag(spectrum), rhs), rtol=1e-6)
+
+
+@pytest.mark.parametrize("shape, dtype, step", [((7,), np.float64, 1), ((3, 4), np.float64, 1), ((6,), np.float32, 1),
+                                                ((8,), np.float64, 2)])
+def test_axpy_updates_in_place_as_numpy_does(shape, dtype, step):
+    """The conjugate-gradient update ``y += a x`` (BLAS on contiguous float vectors, numpy otherwise, as on a strided
+    view): the same values as numpy's, in ``y`` itself."""
+    rng = np.random.default_rng(1)
+    base = rng.standard_normal(shape).astype(dtype)
+    y = base[::step]
+    x = rng.standard_normal(y.shape).astype(dtype)
+    expected = y + dtype(-0.7) * x
+    _axpy(-0.7, x, y)
+    np.testing.assert_allclose(y, expected, rtol=1e-6)
+    np.testing.assert_allclose(base[::step], expected, rtol=1e-6)
 
 
 def test_progress_window_stops_early_when_the_tolerance_is_out_of_reach():

@@ -247,11 +247,13 @@ def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iteratio
                 reason = "curvature"
                 break
             step = rz / curvature
-            x += step * direction
-            residual -= step * image
+            _axpy(step, direction, x)
+            _axpy(-step, image, residual)
+            del image
             norm = float(np.linalg.norm(residual)) / scale
             if norm < best_norm:
-                best, best_norm, since = x.copy(), norm, 0
+                np.copyto(best, x)
+                best_norm, since = norm, 0
             else:
                 since += 1
             if norm <= tol:
@@ -269,7 +271,9 @@ def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iteratio
                     break
             z = preconditioner(residual)
             rz_new = float(np.vdot(residual, z))
-            direction = z + (rz_new / rz) * direction
+            direction *= rz_new / rz
+            direction += z
+            del z
             rz = rz_new
         x = best
         residual = rhs - operator(x)
@@ -281,6 +285,17 @@ def pcg(operator, preconditioner, rhs, *, scale: float, tol: float, max_iteratio
             break
         restarts += 1
     return x, iterations, restarts, history, reason
+
+
+def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
+    """``y += a x`` in place, without a temporary (BLAS ``daxpy`` on contiguous float vectors)."""
+    if (y.dtype == np.float64 and x.dtype == np.float64 and x.shape == y.shape and x.flags.c_contiguous
+            and y.flags.c_contiguous):
+        from scipy.linalg.blas import daxpy
+
+        daxpy(x.reshape(-1), y.reshape(-1), a=a)  # views of contiguous arrays: y changes in place
+    else:
+        y += a * x
 
 
 def _hopeless(bests: list[float], tol: float, left: int) -> bool:
