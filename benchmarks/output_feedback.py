@@ -275,22 +275,31 @@ STIFF_BEFORE = {
 }
 
 
-#: the regrouped row side before the fixed-entry elimination (commit 564bc67: one SuperLU factorization of the
-#: whole shifted Gram matrix), measured with this script's CASE_CODE (load 4) and ``--stiff-profile`` (load 1.3-2.4)
+#: the regrouped row side at two earlier commits, measured with this script's CASE_CODE and ``--stiff-profile``:
+#: 564bc67 (one SuperLU factorization of the whole shifted Gram matrix, before the fixed-entry elimination; load 4,
+#: profiles at load 1.3-2.4) and 45d074a (the elimination, SuperLU by runs of 20000 rows; load 0.9-1.0)
 STIFF_PREVIOUS = {
-    100: {"iterations": 203, "seconds": 23.1, "seconds_per_iteration": 0.114, "peak_rss_bytes": 787738624,
-          "profile": {"setup_seconds": 7.09, "dual_seconds_per_iteration": 0.079, "superlu_fill": 19425672}},
-    1000: {"iterations": 203, "seconds": 372.9, "seconds_per_iteration": 1.84, "peak_rss_bytes": 9323290624,
-           "profile": {"setup_seconds": 106.1, "dual_seconds_per_iteration": 1.57, "superlu_fill": 273651513,
-                       "peak_rss_bytes": 13419393024}},
+    "564bc67": {
+        100: {"iterations": 203, "seconds": 23.1, "seconds_per_iteration": 0.114, "peak_rss_bytes": 787738624,
+              "profile": {"setup_seconds": 7.09, "dual_seconds_per_iteration": 0.079, "superlu_fill": 19425672}},
+        1000: {"iterations": 203, "seconds": 372.9, "seconds_per_iteration": 1.84, "peak_rss_bytes": 9323290624,
+               "profile": {"setup_seconds": 106.1, "dual_seconds_per_iteration": 1.57, "superlu_fill": 273651513,
+                           "peak_rss_bytes": 13419393024}},
+    },
+    "45d074a": {
+        100: {"iterations": 200, "seconds": 8.15, "peak_rss_bytes": 378241024,
+              "profile": {"setup_seconds": 2.85, "dual_seconds_per_iteration": 0.0314}},
+        1000: {"iterations": 200, "seconds": 107.5, "peak_rss_bytes": 2517078016,
+               "profile": {"setup_seconds": 27.2, "dual_seconds_per_iteration": 0.341}},
+    },
 }
 
 
 #: what the rows mean (written into the JSON's meta)
 STIFF_NOTES = [
     "after: the regrouped row side with the entries fixed by single-entry equations eliminated before its Gram "
-    "matrix is factored, by runs of whole groups; previous: meta.previous (commit 564bc67); before: meta.before "
-    "(commit 2a25451)",
+    "matrix is factored (QDLDL's L D L', by runs of whole groups of about 5000 rows); previous: meta.previous "
+    "(commits 564bc67 and 45d074a, SuperLU); before: meta.before (commit 2a25451)",
     "cvxpy declines at 100 buses (its memory estimate: 218 GiB); there the objective equals the plain split's to "
     "1e-14 and the previous regrouped one's to 1e-15 (4561.371236316151), at 1000 buses the previous one's to 1e-15 "
     "(44038.52307831127)",
