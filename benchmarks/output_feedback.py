@@ -52,10 +52,6 @@ if method.endswith(":patience"):  # the dual's former stopping rule: 25 iteratio
     import slspy.synthesis.sls.twosided_local as twosided_local
     twosided_local.PROGRESS_WINDOW = None
     method = method[: -len(":patience")]
-limit = None
-if method.endswith(":nolimit"):  # past slspy's memory estimate (the caller caps the resident memory instead)
-    limit = 400 * 2**30
-    method = method[: -len(":nolimit")]
 if method.endswith(":plain"):  # the dual without the regrouped row side (column equations stay on their side)
     import slspy.synthesis.sls.twosided_local as twosided_local
     twosided_local.REGROUP = False
@@ -78,17 +74,17 @@ if kind == "chain-central":
     eye, zero = np.eye(size), np.zeros((size, size))
     system = slspy.LTISystem(A=base.A, B1=np.hstack([eye, zero]), B2=eye, C1=np.vstack([eye, zero]),
                              D12=np.vstack([zero, eye]), C2=eye, D21=np.hstack([zero, 0.5 * eye]))
-    alg = lambda: SLS(horizon=20, method=method, memory_limit=limit) + H2()
+    alg = lambda: SLS(horizon=20, method=method) + H2()
 elif kind == "chain-local":
     system = of(slspy.systems.chain(size, sparse=True))
-    alg = lambda: SLS(horizon=20, method=method, memory_limit=limit) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
+    alg = lambda: SLS(horizon=20, method=method) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
 elif kind == "grid-phase":  # slspy.systems.power_grid(..., sensors="phase"): B1 = [I 0], D21 = [0 I]
     system = slspy.systems.power_grid(size, rng=0, sparse=True, sensors="phase")
-    alg = lambda: SLS(horizon=20, method=method, memory_limit=limit) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
+    alg = lambda: SLS(horizon=20, method=method) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
 elif kind == "grid-local":
     base = slspy.systems.power_grid(size, rng=0, sparse=True)
     system = of(base, sensors=np.arange(0, base.n_states, 2))
-    alg = lambda: SLS(horizon=20, method=method, memory_limit=limit) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
+    alg = lambda: SLS(horizon=20, method=method) + H2() + Locality(d=d, comm_speed=2, act_delay=0)
 repeats = 3 if size <= 50 and method != "cvxpy" else 1
 best = np.inf
 for _ in range(repeats):
@@ -261,10 +257,7 @@ def frontier(max_size: int) -> None:
 
 #: phase-sensed power grids (``power_grid(n, rng=0, sensors="phase")``, ``Locality(d=6, comm_speed=2)``, T = 20)
 STIFF_SIZES = [5, 10, 20, 100, 1000]
-STIFF_CVXPY = [5, 10, 20, 100]
-#: sizes at which cvxpy runs past slspy's memory estimate (218 GiB at 100 buses, where cvxpy needs about 5.3 GB):
-#: the run is capped at its resident memory instead
-STIFF_CVXPY_NOLIMIT = [100]
+STIFF_CVXPY = [5, 10, 20, 100]  # before this stop's estimate, cvxpy was refused at 100 buses (218 GiB estimated)
 #: the plain split (no regrouping, ``REGROUP = False``) is run up to this size (it takes minutes at 1000 buses)
 STIFF_PLAIN = 100
 #: measured before the regrouped row side and the factor fix (commit 2a25451, this script's CASE_CODE, previous
@@ -307,8 +300,9 @@ STIFF_NOTES = [
     "after: the regrouped row side with the entries fixed by single-entry equations eliminated before its Gram "
     "matrix is factored (QDLDL's L D L', by runs of whole groups of about 5000 rows); previous: meta.previous "
     "(commits 564bc67 and 45d074a, SuperLU); before: meta.before (commit 2a25451)",
-    "cvxpy at 100 buses runs past slspy's memory estimate (218 GiB; it needs about 5.3 GB, capped at 12 GiB "
-    "resident); at 1000 buses the objective equals the previous commits' (SuperLU) to 1e-16 (44038.52307831127)",
+    "cvxpy at 100 buses: its memory estimate was 218 GiB (SuperLU's KKT fill) and it was refused; it needs about "
+    "5 GB, and the estimate for localized output feedback is now fitted to the conic solver's peaks (6.2 GiB); at "
+    "1000 buses the objective equals the previous commits' (SuperLU) to 1e-16 (44038.52307831127)",
     "profiles: --stiff-profile (setup, then 100 dual iterations, cut there)",
 ]
 
@@ -354,7 +348,7 @@ def stiff(sizes: list[int]) -> None:
         if n <= STIFF_PLAIN:
             cases.append(("plain", "direct-twosided-local:plain"))
         if n in STIFF_CVXPY:
-            cases.append(("cvxpy", "cvxpy:nolimit" if n in STIFF_CVXPY_NOLIMIT else "cvxpy"))
+            cases.append(("cvxpy", "cvxpy"))
         for rule, method in cases:
             res = run_case("grid-phase", n, method, d=6, timeout=900.0, rss_limit=12 * 2**30)
             row = {"buses": n, "rule": rule, "method": method, "result": res}

@@ -332,3 +332,39 @@ def test_grouped_side_eliminates_fixed_entries_before_its_shifted_gram_solve(mon
     x_other = x_true.copy()
     x_other[7] += 1e-3  # an entry fixed twice: the equations as given are violated
     assert max(side.residuals(x_other)) > 1e-4
+
+
+_PEAK_CODE = r'''
+import json, resource, warnings
+import slspy
+from slspy.sls import H2, SLS, Locality
+
+def algorithm():
+    return SLS(horizon=20, method="cvxpy") + H2() + Locality(d=6, comm_speed=2, act_delay=0)
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    algorithm().solve(slspy.systems.power_grid(5, rng=0, sparse=True, sensors="phase"))  # imports, first calls
+    system = slspy.systems.power_grid(20, rng=0, sparse=True, sensors="phase")
+    (row,) = [r for r in algorithm().plan(system) if r["path"] == "cvxpy"]
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    algorithm().solve(system)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"estimate": row["memory"], "fits": row["fits"], "growth": peak - base, "peak": peak}))
+'''
+
+
+def test_cvxpy_memory_estimate_on_a_localized_grid_covers_its_peak():
+    """Reproduction: on the 100-bus grid ``method="cvxpy"`` was refused (its estimate: 218 GiB), yet it solves in
+    4.9 GB; the estimate used SuperLU's KKT fill, where the conic solver's ``L D L'`` fills far less. On 20 buses
+    (0.62 GB, estimated 4.8 GiB) the estimate now covers the growth of the resident memory over a warmed-up process
+    and is at most three times the whole peak."""
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _PEAK_CODE], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["fits"]
+    assert out["growth"] <= out["estimate"] <= 3 * out["peak"], out

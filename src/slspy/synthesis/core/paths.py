@@ -294,6 +294,11 @@ class CvxpyPath(SolvePath):
     #: localized (support-restricted) centralized problems grow faster: ``a * N ** b``, a lower bound on the time
     localized_model = (9e-12, 2.43)
     bytes_per_variable = 3000.0
+    #: peak bytes of a localized output-feedback problem, ``a * N ** b``: the conic solver's ``L D L'`` (QDLDL, AMD
+    #: ordering) fills far less than SuperLU's KKT model there. Fitted to the phase-sensed power grids of 10, 20 and
+    #: 100 buses (N = 11258, 29656, 189516: 0.21, 0.62 and 4.9 GB peak resident, Clarabel, 2 cores), with a margin
+    #: of 1.3; the SuperLU model said 0.67, 4.8 and 218 GiB
+    localized_output_feedback_memory = (8200.0, 1.12)
 
     def accepts(self, problem: SynthesisProblem) -> str | None:
         return None
@@ -301,7 +306,10 @@ class CvxpyPath(SolvePath):
     def estimate(self, problem: SynthesisProblem) -> Cost:
         n, profile, seconds = _fitted(self, problem)
         memory = self.bytes_per_variable * n + (16.0 * n * n if profile == "dense" else 0.0)
-        if profile == "output-feedback":
+        if profile == "output-feedback" and problem.algorithm.is_localized(problem):
+            a, b = self.localized_output_feedback_memory
+            memory = max(memory, a * n**b)
+        elif profile == "output-feedback":
             # the conic solver factors a KKT system with the same coupling (and fill) as the direct one
             shape = problem.algorithm.kkt_structure(problem)
             memory += KKTPath.fill_bytes(n, profile, horizon=problem.horizon, rows=n * (1.0 + shape["rows"]),
