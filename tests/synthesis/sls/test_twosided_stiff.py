@@ -368,3 +368,25 @@ def test_cvxpy_memory_estimate_on_a_localized_grid_covers_its_peak():
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["fits"]
     assert out["growth"] <= out["estimate"] <= 3 * out["peak"], out
+
+
+def test_regrouped_side_with_a_feedthrough_equals_cvxpy():
+    """``D11 != 0`` shifts the ``tau = 0`` target of the two-sided projection; with the regrouped (and renumbered)
+    row side the optimum still equals cvxpy's on the same problem."""
+    import warnings
+
+    base = slspy.systems.power_grid(5, rng=0, sensors="phase")
+    d = base.dense
+    nz, nw = d("C1").shape[0], d("B1").shape[1]
+    k = min(nz, nw)
+    D11 = np.zeros((nz, nw))
+    D11[np.arange(k), np.arange(k)] = np.random.default_rng(0).uniform(0.1, 0.5, k)
+    system = slspy.LTISystem(A=d("A"), B1=d("B1"), B2=d("B2"), C1=d("C1"), D11=D11, D12=d("D12"), C2=d("C2"),
+                             D21=d("D21"), state_feedback=False)
+    locality = Locality(d=6, comm_speed=2, act_delay=0)
+    local = (SLS(horizon=20, method="direct-twosided-local") + H2() + locality).solve(system)
+    assert local.info["moved_equations"] > 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = (SLS(horizon=20, method="cvxpy") + H2() + locality).solve(system)
+    assert local.objective_value == pytest.approx(reference.objective_value, rel=1e-9)
