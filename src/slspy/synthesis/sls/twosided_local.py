@@ -43,7 +43,9 @@ side, whose lines are regrouped (:mod:`slspy.synthesis.sls.twosided_local_groups
 rows (the paper's chain) keep the plain split. ``info`` reports ``moved_equations`` and ``row_groups``. The
 regrouped side's equations that fix single entries are eliminated from the others before its Gram matrix is
 factored (:func:`~slspy.synthesis.sls.twosided_local_groups.eliminate_fixed`), which cuts the factor's fill about
-sevenfold and leaves the row space, hence the iterations, as they were.
+sevenfold and leaves the row space, hence the iterations, as they were. The dual then numbers the entries in the
+order in which the regrouped side's equations first touch them (its products read the vector nearly in sequence);
+the answer is numbered back before the checks and the maps.
 
 Each chunk is computed by the same code whatever the algorithm's executor, so the results are identical.
 """
