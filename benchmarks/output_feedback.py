@@ -16,7 +16,7 @@ Usage::
     python benchmarks/output_feedback.py            # the full table (about 12 minutes on 2 cores)
     python benchmarks/output_feedback.py --quick    # small sizes only
     python benchmarks/output_feedback.py --frontier # localized chain at 10^3..10^5 states (about 15 minutes)
-    python benchmarks/output_feedback.py --stiff    # phase-sensed power grids, 5..1000 buses (about 25 minutes)
+    python benchmarks/output_feedback.py --stiff    # phase-sensed power grids, 5..2000 buses (about 9 minutes)
     python benchmarks/output_feedback.py --stiff-profile 1000  # where the time goes at 1000 buses
 
 Writes ``benchmarks/results/output_feedback.json`` (``--frontier``: ``output_feedback_frontier.json``, with
@@ -256,7 +256,7 @@ def frontier(max_size: int) -> None:
 
 
 #: phase-sensed power grids (``power_grid(n, rng=0, sensors="phase")``, ``Locality(d=6, comm_speed=2)``, T = 20)
-STIFF_SIZES = [5, 10, 20, 100, 1000]
+STIFF_SIZES = [5, 10, 20, 100, 1000, 2000]
 STIFF_CVXPY = [5, 10, 20, 100]  # before this stop's estimate, cvxpy was refused at 100 buses (218 GiB estimated)
 #: the plain split (no regrouping, ``REGROUP = False``) is run up to this size (it takes minutes at 1000 buses)
 STIFF_PLAIN = 100
@@ -381,7 +381,7 @@ def main() -> None:
     parser.add_argument("--frontier", action="store_true",
                         help="the localized chain at 10^3..10^5 states (writes output_feedback_frontier.json)")
     parser.add_argument("--stiff", action="store_true",
-                        help="phase-sensed power grids of 5..1000 buses (writes output_feedback_stiff.json)")
+                        help="phase-sensed power grids of 5..2000 buses (writes output_feedback_stiff.json)")
     parser.add_argument("--max-size", type=int, default=None, help="largest frontier (or --stiff) size")
     parser.add_argument("--sizes", default=None, help="--stiff: comma-separated bus counts (others kept from the file)")
     parser.add_argument("--stiff-profile", type=int, default=None, metavar="BUSES",
