@@ -53,10 +53,11 @@ def test_assembly_equals_the_loop_reference(kind, T):
         values = rng.standard_normal((n_pairs, T, kmax))
         pair_of_col = rng.integers(0, n_pairs, size=n)
         ref = _reference_map(bits, values, pair_of_col, nrows, T)
-        sparse_map = assemble(bits, values, pair_of_col, nrows, T, False)
+        taps_first = np.ascontiguousarray(values.transpose(1, 0, 2))  # assemble reads (T, pairs, k)
+        sparse_map = assemble(bits, taps_first, pair_of_col, nrows, T, False)
         assert isinstance(sparse_map, SparseFIRMap)
         assert np.array_equal(sparse_map.toarray(), ref)
-        assert np.array_equal(assemble(bits, values, pair_of_col, nrows, T, True), ref)
+        assert np.array_equal(assemble(bits, taps_first, pair_of_col, nrows, T, True), ref)
         for tau, tap in enumerate(sparse_map.taps[1:], start=1):
             # the stored pattern is the locality support at tau, in canonical CSR form
             want = sp.csr_array(patterns[tau - 1], dtype=bool)
@@ -82,7 +83,7 @@ def test_solved_maps_equal_the_loop_assembly_of_the_column_solutions(kind, monke
     result = (SLS(horizon=10, column_options=sparse_maps) + H2() + Locality(**LOCALITY)).solve(system)
     assert [args[3] for args in captured] == [system.n_states, system.n_inputs]
     for name, (bits, values, pair_of_col, nrows, T, _) in zip(("x", "u"), captured):
-        ref = _reference_map(bits, values, pair_of_col, nrows, T)
+        ref = _reference_map(bits, values.transpose(1, 0, 2), pair_of_col, nrows, T)  # (T, pairs, k) handed in
         assert np.array_equal(result.maps[name].toarray(), ref)
 
 

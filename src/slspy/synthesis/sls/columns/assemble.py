@@ -12,9 +12,10 @@ __all__ = ["assemble"]
 
 
 def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: int, T: int, dense: bool):
-    """The map with ``tap[tau][i, j] = values[pair_of_col[j], tau - 1, k]`` on the entries of ``bits`` free at ``tau``.
+    """The map with ``tap[tau][i, j] = values[tau - 1, pair_of_col[j], k]`` on the entries of ``bits`` free at ``tau``.
 
-    ``k`` is the position of row ``i`` among column ``j``'s entries. The
+    ``values`` is ``(T, pairs, kmax)`` (tap-major, so that one tap's values are one contiguous block), ``k`` the
+    position of row ``i`` among column ``j``'s entries. The
     entries are put in row-major (CSR) order once, and the taus at which the
     support changes are found in one pass over the bit sets; each support's
     column indices and row pointers are built once (int32 when they fit) and
@@ -28,9 +29,9 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
     nnz = bits_mat.nnz
     counts = np.diff(bits_mat.indptr)
     kmax = values.shape[2]
-    small = max(nnz, nrows + 1, n + 1, values.shape[0] * kmax) < 2**31 - 1
+    small = max(nnz, nrows + 1, n + 1, values.shape[1] * kmax) < 2**31 - 1
     itype = np.int32 if small else np.int64
-    # entry e (in bits_mat's column order) -> its value's index in values[:, t, :].ravel()
+    # entry e (in bits_mat's column order) -> its value's index in values[t].ravel()
     within = np.arange(nnz, dtype=itype) - np.repeat(bits_mat.indptr[:-1].astype(itype), counts)
     local = pair_of_col.astype(itype)[np.repeat(np.arange(n, dtype=itype), counts)] * kmax + within
     del within
@@ -46,7 +47,7 @@ def assemble(bits: TauSets, values: np.ndarray, pair_of_col: np.ndarray, nrows: 
         out = np.zeros((T + 1, nrows, n))
     else:
         taps = [sp.csr_array((nrows, n))]
-    flat = values.transpose(1, 0, 2).reshape(T, -1)  # flat[t] is values[:, t, :].ravel()
+    flat = values.reshape(T, -1)  # flat[t] is values[t].ravel(): a view
     changes = np.flatnonzero(_support_changes(words, T))
     for t, stop in zip(changes, [*changes[1:], T]):
         # a new support (once the locality's reach saturates, the taps share one): its entries, their

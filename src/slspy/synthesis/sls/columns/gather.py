@@ -82,6 +82,8 @@ def _gather(ctx: dict[str, Any], J: np.ndarray, shape: tuple[int, int, int], Fid
     key = np.concatenate(parts, axis=1)
     first, inverse = unique_rows(key)
     local = dict(zip(names, values))
+    if first.size == J.size:  # every column its own problem (a heterogeneous network): no copies
+        return {"J": J, "shape": shape, "key": key, "inverse": inverse, "jpos": jpos, **local}
     return {"J": J, "shape": shape, "key": key[first], "inverse": inverse, "jpos": jpos,
             **{name: value[first] for name, value in local.items()}}
 

@@ -82,24 +82,34 @@ def positions(haystack: np.ndarray, needles: np.ndarray, n: int) -> np.ndarray:
 
 
 def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(first, inverse)`` of the distinct rows (bitwise), hashing rows before the exact check."""
+    """``(first, inverse)`` of the distinct rows (bitwise), hashing rows before the exact check.
+
+    ``data[first]`` are the distinct rows and ``data[first][inverse]`` is ``data``. When every row is distinct,
+    ``first`` and ``inverse`` are both ``arange(len(data))`` (the rows keep their order: a caller may use
+    ``data`` itself instead of the copy ``data[first]``).
+    """
     data = np.ascontiguousarray(data)
-    if data.shape[0] <= 1:
-        return np.arange(data.shape[0]), np.zeros(data.shape[0], dtype=np.int64)
+    rows = data.shape[0]
+    if rows <= 1:
+        return np.arange(rows), np.zeros(rows, dtype=np.int64)
     if data.dtype.itemsize == 8 and _all_rows_equal(data):
         # one class (identity matrices, the interior of a homogeneous network): no sort
-        return np.zeros(1, dtype=np.int64), np.zeros(data.shape[0], dtype=np.int64)
-    words = data.view(np.uint64).reshape(data.shape[0], -1) if data.dtype.itemsize == 8 else None
+        return np.zeros(1, dtype=np.int64), np.zeros(rows, dtype=np.int64)
+    words = data.view(np.uint64).reshape(rows, -1) if data.dtype.itemsize == 8 else None
     if words is not None:
         mult = np.random.default_rng(12345).integers(1, 2**63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
         with np.errstate(over="ignore"):
             h = (words * mult).sum(axis=1, dtype=np.uint64) ^ (words[:, ::-1] * mult).sum(axis=1, dtype=np.uint64)
         _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+        if first.size == rows:  # distinct hashes: distinct rows (equal rows hash alike), nothing to check
+            return np.arange(rows), np.arange(rows)
         inverse = inverse.ravel()
         if np.array_equal(words, words[first[inverse]]):  # no collision: the hash classes are exact
             return first, inverse
     view = data.view(np.dtype((np.void, data.dtype.itemsize * data.shape[1]))).ravel()
     _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
+    if first.size == rows:
+        return np.arange(rows), np.arange(rows)
     return first, inverse.ravel()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,13 +27,18 @@ logger = logging.getLogger(__package__)  # the package's logger, shared by its m
 
 def _translates(A: Any, B2: Any, plan: ColumnPlan) -> dict[str, Any] | None:
     """The row classes (:func:`~slspy.synthesis.sls.columns.lookup.row_translates`) of the matrices the local
-    problems read, or ``None`` when some matrix has wide rows or the plan is conic (its l1 weights are
-    per-column data of their own)."""
+    problems read, or ``None`` when some matrix has wide rows, when no two rows of ``A`` are translates (a
+    heterogeneous network: two columns' local problems are translates only if the rows of ``A`` they read are,
+    and every column reads at least its own row) or the plan is conic (its l1 weights are per-column data of
+    their own)."""
     if plan.conic:
+        return None
+    classes_a = row_translates(csr(A))
+    if classes_a is None or classes_a.size and int(classes_a.max()) + 1 == classes_a.size:
         return None
     classes: list[np.ndarray | None] = []
     seen: list[tuple[Any, np.ndarray | None]] = []
-    for M in (A, B2, *(g for gram in plan.grams for g in gram)):
+    for M in (B2, *(g for gram in plan.grams for g in gram)):
         c = csr(M)
         # equal matrices (B2 = I and the weights' identity blocks, say) have the same classes: find them once
         same = next((ids for other, ids in seen if other.shape == c.shape and other.nnz == c.nnz
@@ -44,8 +50,8 @@ def _translates(A: Any, B2: Any, plan: ColumnPlan) -> dict[str, Any] | None:
         classes.append(same)
     if any(c is None for c in classes):
         return None
-    grams = [tuple(classes[2 + 3 * k : 5 + 3 * k]) for k in range(len(plan.grams))]
-    return {"A": classes[0], "B": classes[1], "grams": grams}
+    grams = [tuple(classes[1 + 3 * k : 4 + 3 * k]) for k in range(len(plan.grams))]
+    return {"A": classes_a, "B": classes[0], "grams": grams}
 
 
 def _distinct_shapes(fcount: np.ndarray, ucount: np.ndarray, rcount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +139,8 @@ def solve_columns(
         key = tuple(block["shape"])
         blocks_of_shape[key] = blocks_of_shape.get(key, 0) + 1
     mat_ids: dict[bytes, int] = {}
-    mat_block_parts, mat_row_parts, shape_of_mat = [], [], []
+    mat_block_parts, mat_row_parts = [], []
+    by_shape: dict[tuple[int, int, int], list[np.ndarray]] = {}  # each shape's problems, in runs of one block
     n_mats = 0
     block_codes = []
     for b, block in enumerate(gathered):  # in task order: the numbering does not depend on the executor
@@ -155,7 +162,7 @@ def solve_columns(
             fresh = np.asarray(fresh_list, dtype=np.int64)
         mat_block_parts.append(np.full(fresh.size, b, dtype=np.int64))
         mat_row_parts.append(fresh)
-        shape_of_mat += [(f, u, r)] * fresh.size
+        by_shape.setdefault((f, u, r), []).append(n_mats + np.arange(fresh.size, dtype=np.int64))
         n_mats += fresh.size
         # the distinct (problem, position of row j) of the block, in the order of problem * (n + 1) + position
         span = r + 1  # a position among the r equation rows
@@ -185,23 +192,25 @@ def solve_columns(
     del block_codes, all_codes
 
     # 2. chunks of distinct problems of one shape (each with all its right-hand sides)
-    by_shape: dict[tuple[int, int, int], list[int]] = {}
-    for mid, shape in enumerate(shape_of_mat):
-        by_shape.setdefault(shape, []).append(mid)
     chunks, chunk_pairs = [], []
     # the pairs of each problem (ascending), found without a scan of every pair per chunk
     pairs_by_mid = np.argsort(pair_arr[:, 0], kind="stable")
     mid_start = np.zeros(n_mats + 1, dtype=np.int64)
     np.cumsum(np.bincount(pair_arr[:, 0], minlength=n_mats), out=mid_start[1:])
     local_of_mid = np.zeros(n_mats, dtype=np.int64)
-    for (f, u, r), mids in by_shape.items():
-        for c0 in range(0, len(mids), chunk_size):
-            sel = np.asarray(mids[c0 : c0 + chunk_size], dtype=np.int64)
-            local_of_mid[sel] = np.arange(len(sel))
-            in_chunk = np.sort(np.concatenate([pairs_by_mid[mid_start[mid] : mid_start[mid + 1]] for mid in sel]))
+    for (f, u, r), runs in by_shape.items():
+        mids = np.concatenate(runs)
+        for c0 in range(0, mids.size, chunk_size):
+            sel = mids[c0 : c0 + chunk_size]
+            local_of_mid[sel] = np.arange(sel.size)
+            if sel[-1] - sel[0] + 1 == sel.size:  # consecutive problems (the rule): their pairs are one run
+                in_chunk = np.sort(pairs_by_mid[mid_start[sel[0]] : mid_start[sel[-1] + 1]])
+            else:
+                in_chunk = np.sort(np.concatenate([pairs_by_mid[mid_start[i] : mid_start[i + 1]] for i in sel]))
+            pick = _rows_picker(mat_block[sel], mat_row[sel])
             chunks.append({
                 "f": f, "u": u, "r": r, "T": T,
-                **{name: _rows_of(gathered, mat_block[sel], mat_row[sel], name) for name in local_names},
+                **{name: pick(gathered, name) for name in local_names},
                 "rhs_keys": local_of_mid[pair_arr[in_chunk, 0]],
                 "rhs_pos": pair_arr[in_chunk, 1],
             })
@@ -217,12 +226,13 @@ def solve_columns(
                            weights=weights)
     status = check_conic(results, solver, equality_tolerance) if plan.conic else "optimal"
 
-    # every distinct solution, zero-padded to the largest footprint: (pairs, T, f_max) and (pairs, T, u_max)
+    # every distinct solution, zero-padded to the largest footprint, tap-major (the maps read one tap at a
+    # time): (T, pairs, f_max) and (T, pairs, u_max)
     fmax = int(shape_keys[:, 0].max()) if n else 0
     umax = int(shape_keys[:, 1].max()) if n else 0
     n_pairs = int(pair_arr.shape[0])
-    pair_x = np.zeros((n_pairs, T, fmax))
-    pair_u = np.zeros((n_pairs, T, umax))
+    pair_x = np.zeros((T, n_pairs, fmax))
+    pair_u = np.zeros((T, n_pairs, umax))
     pair_cost = np.zeros(n_pairs)
     worst = 0.0
     pair_residual = np.zeros(n_pairs)
@@ -230,8 +240,8 @@ def solve_columns(
     for in_chunk, res in zip(chunk_pairs, results):
         if "infeasible" in res:
             pair_proven[in_chunk] = res["infeasible"]
-        pair_x[in_chunk, :, : res["X"].shape[2]] = res["X"]
-        pair_u[in_chunk, :, : res["U"].shape[2]] = res["U"]
+        pair_x[:, in_chunk, : res["X"].shape[2]] = res["X"].transpose(1, 0, 2)
+        pair_u[:, in_chunk, : res["U"].shape[2]] = res["U"].transpose(1, 0, 2)
         pair_cost[in_chunk] = res["cost"]
         if res["eq_residual"].size:
             worst = max(worst, float(res["eq_residual"].max()))
@@ -280,14 +290,21 @@ def solve_columns(
     return maps, objective, info
 
 
-def _rows_of(gathered: list[dict[str, Any]], blocks: np.ndarray, rows: np.ndarray, name: str) -> np.ndarray:
-    """The local data ``name`` of the problems at ``rows`` of ``blocks`` (runs of one block), stacked in order."""
-    cuts = np.flatnonzero(np.diff(blocks)) + 1
-    if not cuts.size and rows.size and rows[-1] - rows[0] + 1 == rows.size and np.all(np.diff(rows) == 1):
-        return gathered[int(blocks[0])][name][int(rows[0]):int(rows[-1]) + 1]  # consecutive rows: a view
-    starts, ends = np.r_[0, cuts], np.r_[cuts, blocks.size]
-    parts = [gathered[int(blocks[s])][name][rows[s:e]] for s, e in zip(starts, ends)]
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+def _rows_picker(blocks: np.ndarray, rows: np.ndarray) -> Callable[[list[dict[str, Any]], str], np.ndarray]:
+    """``pick(gathered, name)``: the local data ``name`` of the problems at ``rows`` of ``blocks`` (runs of one
+    block), stacked in order; the runs are found once for all the names."""
+    cuts = np.flatnonzero(blocks[1:] != blocks[:-1]) + 1
+    if not cuts.size and rows.size and rows[-1] - rows[0] + 1 == rows.size:
+        # one block, and (rows ascend within a block) consecutive rows: a view
+        block, lo, hi = int(blocks[0]), int(rows[0]), int(rows[-1]) + 1
+        return lambda gathered, name: gathered[block][name][lo:hi]
+    runs = [(int(blocks[s]), rows[s:e]) for s, e in zip(np.r_[0, cuts], np.r_[cuts, blocks.size])]
+
+    def pick(gathered: list[dict[str, Any]], name: str) -> np.ndarray:
+        parts = [gathered[block][name][sub] for block, sub in runs]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    return pick
 
 
 #: A chunk's fixed cost, in units of one of its local problems (measured: 1.7 ms for a chunk of 2 problems and
