@@ -5,10 +5,11 @@ import pytest
 import scipy.sparse as sp
 
 import slspy
+import slspy.synthesis.sls.columns.solve as column_solve
 from slspy.fir import SparseFIRMap
 from slspy.sls import H2, SLS, Locality
 from slspy.synthesis.sls.columns import ColumnOptions
-from slspy.synthesis.sls.columns.lookup import Lookup, row_translates
+from slspy.synthesis.sls.columns.lookup import Lookup, row_translates, unique_rows
 
 LOCALITY = dict(d=3, comm_speed=2, act_delay=1)
 
@@ -93,3 +94,32 @@ def test_row_translates_match_the_lookup():
     assert classes[10] == classes[11]
     wide = sp.csr_array(np.ones((3, 100)))
     assert row_translates(wide) is None
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.int32])  # 8-byte rows are hashed; others compared as bytes
+def test_unique_rows_against_a_python_set(dtype):
+    """``unique_rows`` against a dictionary of the rows' bytes; all-distinct rows keep their order."""
+    rng = np.random.default_rng(11)
+    base = rng.integers(0, 3, size=(40, 5)).astype(dtype)  # few values: many repeated rows
+    for data in (base, np.unique(base, axis=0)[::-1]):
+        first, inverse = unique_rows(data)
+        seen: dict[bytes, int] = {}
+        for row in data:
+            seen.setdefault(row.tobytes(), len(seen))
+        assert first.size == len(seen)
+        assert np.array_equal(data[first][inverse], data)
+        assert len({data[i].tobytes() for i in first}) == first.size
+        if first.size == data.shape[0]:  # every row distinct: the identity, no copy needed
+            assert np.array_equal(first, np.arange(data.shape[0])) and np.array_equal(inverse, first)
+
+
+def test_no_translate_search_on_a_heterogeneous_network(monkeypatch):
+    """Distinct rows of A (every node different): no two columns can be translates, so no classes are built;
+    a homogeneous chain gets them. Either way the maps equal the per-column gather (above)."""
+    found = []
+    real = column_solve._translates
+    monkeypatch.setattr(column_solve, "_translates", lambda *args: found.append(real(*args)) or found[-1])
+    _solve(_perturbed_chain(30, np.random.default_rng(2)), broadcast=True)
+    _solve(slspy.systems.chain(30), broadcast=True)
+    assert found[0] is None
+    assert found[1] is not None and int(found[1]["A"].max()) + 1 < 30
