@@ -129,3 +129,26 @@ def test_each_thread_reads_its_own_choice():
     worker.join()
     assert seen["thread"] == "serial"
     assert ex.last_choice is None and ex.last_estimate == {}
+
+
+def test_the_process_pool_hands_out_the_costliest_items_first_and_returns_them_in_order(monkeypatch):
+    """Longest processing time first: the items reach the pool by decreasing weight (ties in order), and the
+    results come back in the items' own order, as serial's."""
+    handed = []
+
+    def fake_submit_all(self, function, items):
+        handed.append(list(items))
+        return [function(item) for item in items]
+
+    monkeypatch.setattr(executors.ProcessExecutor, "submit_all", fake_submit_all)
+    pool = executors.ProcessExecutor(2)
+    items = [3, 1, 4, 1, 5, 9, 2, 6]
+    weights = [1.0, 5.0, 2.0, 5.0, 0.5, 3.0, 2.0, 7.0]
+    out = pool.map(lambda x: 10 * x, items, weights=weights)
+    assert out == [10 * x for x in items]
+    by_cost = sorted(range(len(items)), key=lambda i: (-weights[i], i))
+    assert handed == [[items[i] for i in by_cost]]
+    assert pool.map(lambda x: -x, items) == [-x for x in items]  # without weights: in order
+    assert handed[-1] == items
+    with pytest.raises(slspy.InvalidValueError, match="weights"):
+        pool.map(abs, items, weights=[1.0] * 3)

@@ -15,6 +15,7 @@ import pickle
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -122,7 +123,7 @@ def test_a_client_and_an_address_equal_serial_and_leave_the_calling_process_alon
     serial = _alg("serial").solve(system)
     assert not dask_cluster.WORKER_READY.is_set()
     # a cluster of threads inside this process: its workers must not retune this process's allocator or BLAS
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cl:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as cl:
         with distributed.Client(cl) as client:
             by_client = _alg(client).solve(system)
             alg = _alg(client)
@@ -137,7 +138,7 @@ def test_a_client_and_an_address_equal_serial_and_leave_the_calling_process_alon
 def test_map_keeps_the_order_of_the_items_whatever_their_weights():
     items = list(range(-20, 20))
     weights = [1.0 + (7 * i) % 11 for i in range(len(items))]
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cl:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0") as cl:
         with distributed.Client(cl) as client:
             ex = DaskExecutor(client)
             assert ex.map(abs, items, weights=weights) == [abs(i) for i in items]
@@ -150,6 +151,21 @@ def test_map_keeps_the_order_of_the_items_whatever_their_weights():
                 ex.map(abs, items, weights=weights[:-1])
             with pytest.raises(InvalidValueError, match="weights"):
                 ex.map(abs, items, weights=[0.0] * len(items))
+
+
+def test_two_private_clusters_at_once_start_without_a_warning():
+    """Each private cluster's scheduler serves HTTP on a free port: two at once (two solvers on one machine) do
+    not fight for Dask's default port 8787, whose loser would warn."""
+    first, second = dask_cluster.OwnedCluster(1), dask_cluster.OwnedCluster(1)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            clients = [first.client(), second.client()]
+        assert clients[0].scheduler.address != clients[1].scheduler.address
+        assert [c.submit(abs, -3).result() for c in clients] == [3, 3]
+    finally:
+        first.close()
+        second.close()
 
 
 @pytest.mark.parametrize("spec", [("dask", 0), ("dask", -1), ("dask", True), ("dask", 2.0), ("dask", "two")])

@@ -168,8 +168,11 @@ class OwnedCluster:
             ) from None
         try:
             with dask.config.set(dict(CLUSTER_CONFIG)):  # the workers take a copy of the configuration
+                # the scheduler's HTTP server binds port 8787 unless told otherwise (a second cluster then warns
+                # that the port is taken): a free port, and no dashboard
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                                       dashboard_address=":0", scheduler_kwargs={"dashboard": False},
+                                       silence_logs=logging.ERROR)
         except Exception as exc:  # noqa: BLE001 - whatever stopped the workers, the fix is the same
             raise SolverError(
                 f"could not start a local dask cluster of {self.workers} workers ({type(exc).__name__}: {exc}). "

@@ -230,7 +230,8 @@ PROCESS_TASKS_PER_WORKER = 32
 
 
 class ProcessExecutor(Executor):
-    """A local process pool (``concurrent.futures``), BLAS pinned to one thread per worker."""
+    """A local process pool (``concurrent.futures``), BLAS pinned to one thread per worker; with ``weights``
+    (the items' relative costs), the costliest items go out first."""
 
     name = "processes"
 
@@ -255,6 +256,20 @@ class ProcessExecutor(Executor):
                                        initializer=_init_worker)
             self._pool = pool
         return pool
+
+    def map(self, function: Callable[[Any], Any], items: Iterable[Any], *, progress: bool = False,
+            weights: Iterable[float] | None = None) -> list[Any]:
+        items = list(items)
+        w = _checked_weights(weights, len(items))
+        if w is None:
+            return _shown(list(self.submit_all(function, items)), progress)
+        # the costliest first (longest processing time first): handed out one by one, the last ones are the
+        # cheapest, so the workers finish together; the results come back in the items' order
+        order = sorted(range(len(items)), key=lambda i: (-w[i], i))
+        out: list[Any] = [None] * len(items)
+        for i, result in zip(order, self.submit_all(function, [items[i] for i in order])):
+            out[i] = result
+        return _shown(out, progress)
 
     def submit_all(self, function, items):
         if len(items) <= 1:
@@ -391,7 +406,7 @@ class AutoExecutor(Executor):
             return [first] + [_pinned(function, item) for item in rest]
         self._last.choice = "processes"
         tick = time.perf_counter()
-        out = list(self._pool.submit_all(function, rest))
+        out = self._pool.map(function, rest, weights=None if weights is None else weights[1:])
         if not running:
             # what the start-up cost this time, net of the work: the estimate for a new pool after close()
             self._started = max(0.0, time.perf_counter() - tick - serial / cores - transfer)
