@@ -18,29 +18,8 @@ Each run also records its CPU time (``synthesis_cpu_s``), the load average
 before and after, and ``realization_s``: the controller stacks its taps for
 the recursion on first use (the first ``reset``), not during the synthesis.
 
-``--speedup N`` measures serial against the parallel ``--executors`` (2 workers each) on the heterogeneous chain of
-``N`` states, side by side in one run (``--trials`` rounds; each round runs every executor once in a fresh
-subprocess, interleaved, three solves each after a warm-up that starts the workers) and writes
-``benchmarks/results/scale_speedup.json``: the speed-up of the median and of the best solve, the objectives (equal
-bit for bit) and the load average before and after each run. Each round also starts two serial solvers at once, in
-two subprocesses: ``ceiling = 2 * t_serial / t_together`` is how much more work the two cores do than one on this
-very work in that minute (below 2 when the cores slow each other down: shared caches, the host's scheduling of the
-two vCPUs), and ``of_ceiling`` is each executor's speed-up over it. ``processes`` is ``("processes", 2)``, ``dask``
-slspy's private cluster ``("dask", 2)``, ``dask-client`` a ``Client(LocalCluster(n_workers=2,
-threads_per_worker=1))`` made here with Dask's default configuration. Profile of the 3000-state case (T = 20, d =
-3, 50 chunks of 2 to 64 distinct local problems, 2 cores): pickling the chunks (4.5 MB) and the results (4.9 MB)
-costs some 5 ms and the workers start during the warm-up (about 1 s, outside the timing); the loss was in the
-workers, whose glibc allocator mapped and unmapped every large temporary anew (125 000 page faults, 0.3 s of system
-time per worker, 1.7 times the serial CPU time) until the worker initializer set its thresholds
-(:data:`slspy.synthesis.core.executors.WORKER_MALLOC`); chunks are handed out one at a time. Measured after that
-fix (load 0.4 to 0.7): serial 1.03 s, processes 0.66 s (best of 9 solves each), 1.56x; what is left is the serial
-part in the solving process (gathering, deduplication, assembly: about 0.1 s) and workers some 10 % slower per
-chunk when both cores run. Dask's workers had the same allocator problem, made worse: its nanny starts them with
-``MALLOC_TRIM_THRESHOLD_=65536`` (1.8 s against 1.0 s serial); they are now set up like the pool's on their first
-task, the chunks go out in guided batches by cost (about 10 tasks instead of 50), each batch's results come back as
-it finishes, and the private cluster turns Dask's profiler off (it sampled a busy worker's stack every 10 ms) and
-slows its monitors down (CPU time of a solve, all processes: processes 1.25 s, private Dask cluster 1.26 s,
-interleaved at load 5.5; before, 1.6 to 1.8 s).
+``--speedup N`` is ``benchmarks/speedup.py N --rounds TRIALS``: serial against the parallel ``--executors`` on
+the heterogeneous chain of ``N`` states, solve for solve, beside the machine's own ceiling (see that script).
 
 Usage::
 
@@ -49,7 +28,7 @@ Usage::
     python benchmarks/scale.py --max-n 1000000 --kinds chain --executors serial processes
     python benchmarks/scale.py --executors serial processes dask
     python benchmarks/scale.py --frontier --executors serial processes   # 1e6 chain, 1e5 heterogeneous
-    python benchmarks/scale.py --speedup 3000 --trials 3 --executors serial processes dask dask-client
+    python benchmarks/scale.py --speedup 3000 --trials 15 --executors serial processes dask dask-client
     python benchmarks/scale.py --auto --trials 2                  # executor="auto" picks the faster one
 
 Prints a table and writes ``benchmarks/results/scale.json`` and
@@ -219,64 +198,6 @@ def _run_child(kind: str, n: int, ex: str, repeat: int = 0) -> dict | None:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def ceiling_child(n: int, repeat: int) -> dict:
-    """The parallel work of one solve (its chunks), solved ``repeat`` times alone, then by two forked processes
-    at once (each round started together at a barrier, after a warm-up round): what the two cores give this
-    work, without any executor."""
-    import multiprocessing as mp
-
-    from slspy.synthesis.core.executors import SerialExecutor, _init_worker, single_threaded
-    from slspy.synthesis.sls import H2, SLS, Locality
-
-    work: list = []
-
-    class Recording(SerialExecutor):  # a user executor: keeps the map's function and chunks
-        def submit_all(self, function, items):
-            work[:] = [function, list(items)]
-            return super().submit_all(function, items)
-
-    _init_worker()  # the pool's settings (one BLAS thread, WORKER_MALLOC), here and in the forked copies
-    (SLS(horizon=HORIZON, executor=Recording()) + H2() + Locality(**LOCALITY)).solve(_system("hetero", n))
-    function, items = work
-
-    def loop(barrier=None) -> list[float]:
-        times = []
-        with single_threaded():
-            for _ in range(repeat + 1):  # the first round warms up (a forked copy's first writes copy pages)
-                if barrier is not None:
-                    barrier.wait()  # each round starts together in both copies
-                t0 = time.perf_counter()
-                for item in items:
-                    function(item)
-                times.append(time.perf_counter() - t0)
-        return times[1:]
-
-    alone = loop()
-    fork = mp.get_context("fork")
-    barrier, queue = fork.Barrier(2), fork.Queue()
-
-    def copy() -> None:
-        queue.put(loop(barrier))
-
-    procs = [fork.Process(target=copy) for _ in range(2)]
-    for proc in procs:
-        proc.start()
-    together = [queue.get(), queue.get()]
-    for proc in procs:
-        proc.join()
-    return {"n_states": n, "chunks": len(items), "alone_s": alone, "together_s": together}
-
-
-def _run_ceiling_child(n: int, repeat: int) -> dict | None:
-    """:func:`ceiling_child` in a fresh subprocess (``None`` when it failed)."""
-    proc = subprocess.run([sys.executable, __file__, "--ceiling-child", str(n), "--repeat", str(repeat)],
-                          capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    if proc.returncode != 0:
-        print(f"ceiling n={n}: FAILED\n{proc.stderr[-2000:]}", file=sys.stderr)
-        return None
-    return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
 def frontier(executors: list[str], repeat: int = 0) -> int:
     """The homogeneous chain up to 1e6 states and the heterogeneous chain up to 1e5, each case in a subprocess."""
     cases = [("chain", n) for n in (10_000, 100_000, 1_000_000)] + [("hetero", n) for n in (10_000, 100_000)]
@@ -339,69 +260,6 @@ def auto_choice(trials: int) -> int:
     return 0
 
 
-def speedup(n: int, trials: int, executors: list[str]) -> int:
-    """Serial against the parallel ``executors`` (2 workers each) on the heterogeneous chain, side by side.
-
-    ``trials`` rounds; each round runs every executor once, in its own fresh subprocess (interleaved: a change in
-    the machine's load hits them all), three solves each after a warm-up that starts the workers, then two serial
-    solvers at once (the machine's ceiling). The speed-up of an executor is serial's median (or best) solve over
-    its own."""
-    names = ["serial"] + [ex for ex in executors if ex != "serial"]
-    runs: dict[str, list[dict]] = {ex: [] for ex in names}
-    ceilings: list[dict] = []  # the chunks solved alone and by two processes at once: what 2 cores give
-    load_start = os.getloadavg()
-    for _ in range(trials):
-        for ex in names:
-            row = _run_child("hetero", n, ex, 3)
-            if row is None:
-                return 1
-            runs[ex].append(row)
-            print(f"hetero N={n} {ex:11s} solves {' '.join(f'{t:6.3f}' for t in row['synthesis_runs_s'])} s  "
-                  f"load {row['loadavg_before'][0]:.2f} -> {row['loadavg_after'][0]:.2f}  "
-                  f"objective {row['objective']!r}", flush=True)
-        row = _run_ceiling_child(n, 3)
-        if row is None:
-            return 1
-        ceilings.append(row)
-        print(f"hetero N={n} the chunks alone {' '.join(f'{t:6.3f}' for t in row['alone_s'])} s, two copies at "
-              f"once {' | '.join(' '.join(f'{t:6.3f}' for t in c) for c in row['together_s'])} s", flush=True)
-    best = {ex: min(r["synthesis_s"] for r in rows) for ex, rows in runs.items()}
-    median = {}
-    for ex, rows in runs.items():
-        solves = sorted(t for r in rows for t in r["synthesis_runs_s"])
-        median[ex] = solves[len(solves) // 2]
-    objectives = {r["objective"] for rows in runs.values() for r in rows}
-    parallel = [ex for ex in names if ex != "serial"]
-    # the machine's own ceiling: two processes solving the chunks at once do 2 * t_alone / t_together times the
-    # work of one
-    alone = sorted(t for r in ceilings for t in r["alone_s"])
-    at_once = sorted(t for r in ceilings for c in r["together_s"] for t in c)
-    ceiling = 2.0 * alone[len(alone) // 2] / at_once[len(at_once) // 2]
-    out = {"n_states": n, "horizon": HORIZON, "locality": LOCALITY, "cpus": os.cpu_count(), "workers": 2,
-           "system": "slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)",
-           "executors": {"processes": "('processes', 2)", "dask": "('dask', 2): slspy's private LocalCluster",
-                         "dask-client": "Client(LocalCluster(n_workers=2, threads_per_worker=1))"},
-           "best_s": best, "median_s": median,
-           "speedup_best": {ex: best["serial"] / best[ex] for ex in parallel},
-           "speedup_median": {ex: median["serial"] / median[ex] for ex in parallel},
-           "chunks_alone_median_s": alone[len(alone) // 2],
-           "chunks_two_at_once_median_s": at_once[len(at_once) // 2], "ceiling": ceiling,
-           "of_ceiling": {ex: median["serial"] / median[ex] / ceiling for ex in parallel},
-           "objectives_identical": len(objectives) == 1, "loadavg_start": load_start,
-           "loadavg_end": os.getloadavg(), "runs": runs, "ceiling_runs": ceilings}
-    print(f"ceiling (the chunks: alone {alone[len(alone) // 2]:.3f} s, two processes at once "
-          f"{at_once[len(at_once) // 2]:.3f} s, medians): {ceiling:.2f}x")
-    for ex in parallel:
-        print(f"speed-up of {ex} over serial: median {out['speedup_median'][ex]:.2f}x "
-              f"({out['of_ceiling'][ex]:.0%} of the ceiling), best {out['speedup_best'][ex]:.2f}x")
-    print(f"objectives identical: {out['objectives_identical']}; load {load_start[0]:.2f} -> "
-          f"{out['loadavg_end'][0]:.2f}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "scale_speedup.json").write_text(json.dumps(out, indent=2))
-    print(f"wrote {RESULTS / 'scale_speedup.json'}")
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-n", type=int, default=100_000)
@@ -420,18 +278,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--auto", action="store_true",
                         help="only executor='auto' against serial and processes, where the pool loses and wins "
                              "(scale_auto.json)")
-    parser.add_argument("--trials", type=int, default=3, help="fresh subprocesses per executor for --speedup")
-    parser.add_argument("--ceiling-child", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--trials", type=int, default=3,
+                        help="rounds of --speedup (one solve per executor each); subprocesses per executor for --auto")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "N", "EXECUTOR"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.ceiling_child:
-        print(json.dumps(ceiling_child(args.ceiling_child, args.repeat or 3)))
-        return 0
     if args.child:
         kind, n, ex = args.child
         print(json.dumps(child(kind, int(n), ex, args.repeat)))
         return 0
-    if args.speedup:
+    if args.speedup:  # benchmarks/speedup.py, with --trials rounds
+        from speedup import speedup
+
         return speedup(args.speedup, args.trials, args.executors)
     if args.auto:
         return auto_choice(args.trials)
