@@ -14,7 +14,7 @@ Choose one with ``SLS(horizon=..., executor=...)``:
     A local pool of ``k`` worker processes (default: the number of CPUs),
     started on the first solve and reused by the next ones; each worker
     keeps freed memory for its next chunk (:data:`WORKER_MALLOC`) and takes
-    one chunk at a time.
+    one chunk at a time, the costliest first.
 ``"auto"`` or ``("auto", k)``
     Serial unless a pool of ``k`` processes would be faster, decided on each
     map by a cost model (:class:`AutoExecutor`): the first work item is solved
