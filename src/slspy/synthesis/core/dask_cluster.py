@@ -35,14 +35,18 @@ __all__ = ["CLUSTER_CONFIG", "DASK_GUIDED", "DASK_SMALLEST", "WORKER_READY", "Ow
            "run_batch", "run_batches"]
 
 #: guided scheduling of a Dask map's batches (:func:`cost_batches`): a batch holds 1 / (this * threads) of the work
-#: not yet batched, and at least 1 / (:data:`DASK_SMALLEST` * threads) of the whole
+#: not yet batched, and at least 1 / (:data:`DASK_SMALLEST` * threads) of the whole (a floor of 1/32 of the work
+#: on 2 workers left them finishing 40-120 ms apart on the 3000-state heterogeneous chain; 1/128, 20 ms)
 DASK_GUIDED = 2.0
-DASK_SMALLEST = 16.0
+DASK_SMALLEST = 64.0
 
 #: dask settings of the private cluster's scheduler and workers (the caller's own configuration is left as it is):
 #: Dask's statistical profiler samples a busy worker's stack every 10 ms, and its event-loop and memory monitors
 #: wake every 20 to 500 ms; together some 10 % more CPU time than the column solves on 2 cores
 CLUSTER_CONFIG = (
+    # two tasks in flight per worker thread (Dask's default 1.1 also rounds up to two; said here so that a change
+    # of that default does not leave a worker waiting a scheduler round trip between its batches)
+    ("distributed.scheduler.worker-saturation", 2.0),
     ("distributed.worker.profile.enabled", False),
     ("distributed.admin.tick.interval", "1s"),
     ("distributed.worker.memory.monitor-interval", "1s"),
