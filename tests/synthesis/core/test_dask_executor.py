@@ -98,7 +98,8 @@ def test_private_cluster_equals_serial_bit_for_bit_and_is_reused_then_closed():
         client = ex._own.client()
         pids = sorted(client.run(os.getpid).values())
         assert len(pids) == 2 and os.getpid() not in pids
-        assert all(client.run(lambda: dask_cluster.WORKER_READY.is_set()).values())  # each worker set up once
+        # the workers that ran a task set themselves up (one that found every item taken may have had none)
+        assert any(client.run(lambda: dask_cluster.WORKER_READY.is_set()).values())
         second = alg.solve(system)
         assert ex._own.client() is client  # the same cluster, not a new one per solve
     assert not ex._own.running
@@ -151,6 +152,33 @@ def test_map_keeps_the_order_of_the_items_whatever_their_weights():
                 ex.map(abs, items, weights=weights[:-1])
             with pytest.raises(InvalidValueError, match="weights"):
                 ex.map(abs, items, weights=[0.0] * len(items))
+
+
+def test_a_private_cluster_claims_the_items_from_shared_memory_in_order_and_raises_their_errors(monkeypatch):
+    """The private cluster runs on this machine: its workers claim the items from a shared-memory segment
+    (:func:`~slspy.synthesis.core.dask_cluster.run_shared`); the results come back in order, a failing item's
+    own error is raised, and no segment is left in /dev/shm."""
+    from slspy.synthesis.core import shared_items
+
+    if not shared_items.available():
+        pytest.skip("POSIX shared memory under /dev/shm")
+    used = []
+    real = dask_cluster.run_shared
+    monkeypatch.setattr(dask_cluster, "run_shared", lambda *args: used.append(1) or real(*args))
+    made = []
+    init = shared_items.SharedItems.__init__
+    monkeypatch.setattr(shared_items.SharedItems, "__init__",
+                        lambda self, count: init(self, count) or made.append(self.descriptor[0]))
+    items = list(range(-20, 20))
+    weights = [1.0 + (7 * i) % 11 for i in range(len(items))]
+    with DaskExecutor(workers=2) as ex:
+        assert ex.map(abs, items, weights=weights) == [abs(i) for i in items]
+        assert ex.map(np.negative, [np.arange(k, dtype=float) for k in range(9)])[8].tolist() == [-k for k in range(8)]
+        with pytest.raises(ValueError, match="math domain"):
+            ex.map(math.log, [1.0, 0.0, 2.0])
+        assert ex.map(abs, [-1, -2]) == [1, 2]  # the cluster still serves
+    assert len(used) == 4 and len(made) == 4
+    assert not any(os.path.exists(path) for path in made)
 
 
 def test_two_private_clusters_at_once_start_without_a_warning():

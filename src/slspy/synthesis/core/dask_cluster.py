@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -32,7 +33,7 @@ from typing import Any
 from slspy.exceptions import NotSupportedError, SolverError
 
 __all__ = ["CLUSTER_CONFIG", "DASK_GUIDED", "DASK_SMALLEST", "WORKER_READY", "OwnedCluster", "cost_batches",
-           "run_batch", "run_batches"]
+           "run_batch", "run_batches", "run_claimed_task", "run_shared"]
 
 #: guided scheduling of a Dask map's batches (:func:`cost_batches`): a batch holds 1 / (this * threads) of the work
 #: not yet batched, and at least 1 / (:data:`DASK_SMALLEST` * threads) of the whole (a floor of 1/32 of the work
@@ -52,6 +53,9 @@ CLUSTER_CONFIG = (
     ("distributed.worker.memory.monitor-interval", "1s"),
     ("distributed.admin.system-monitor.interval", "1s"),
 )
+
+#: seconds a new private cluster may take to register all its workers
+WORKERS_TIMEOUT = 120.0
 
 _SETUP_LOCK = threading.Lock()
 #: set once this worker process has run its setup (the allocator and BLAS pools belong to the process)
@@ -93,12 +97,26 @@ def run_batch(setup: Callable[[], None], home: int, runner: Callable[[Any, Any],
     the process ``home`` that submitted the work (a cluster of threads in the caller's own process), whose
     settings are the caller's.
     """
+    _set_up(setup, home)
+    return [runner(function, item) for item in items]
+
+
+def _set_up(setup: Callable[[], None], home: int) -> None:
+    """``setup()`` once in this worker process, unless it is ``home`` (the process that submitted the work)."""
     if os.getpid() != home and not WORKER_READY.is_set():
         with _SETUP_LOCK:
             if not WORKER_READY.is_set():
                 setup()
                 WORKER_READY.set()
-    return [runner(function, item) for item in items]
+
+
+def run_claimed_task(setup: Callable[[], None], home: int, descriptor: Any, runner: Callable[[Any, Any], Any],
+                     function: Callable[[Any], Any]) -> list[Any]:
+    """A Dask task: :func:`~slspy.synthesis.core.shared_items.run_claimed` after ``setup()`` (as :func:`run_batch`)."""
+    from slspy.synthesis.core.shared_items import run_claimed
+
+    _set_up(setup, home)
+    return run_claimed(descriptor, runner, function)
 
 
 def run_batches(client: Any, setup: Callable[[], None], runner: Callable[[Any, Any], Any],
@@ -127,6 +145,56 @@ def run_batches(client: Any, setup: Callable[[], None], runner: Callable[[Any, A
         ) from None
     finally:
         client.cancel([f for f in futures if not f.done()])
+    return out
+
+
+def run_shared(client: Any, setup: Callable[[], None], runner: Callable[[Any, Any], Any],
+               function: Callable[[Any], Any], items: list[Any], weights: Sequence[float] | None,
+               threads: int) -> list[Any]:
+    """As :func:`run_batches`, the items in shared memory (:mod:`~slspy.synthesis.core.shared_items`): one task
+    per worker of ``client``'s cluster, each claiming the next item (the costliest first) as it is free. For a
+    cluster on this machine only; :class:`~slspy.synthesis.core.shared_items.SharedSpaceError` when the
+    segment filled up."""
+    from distributed import KilledWorker
+
+    from slspy.synthesis.core.shared_items import shared_map
+
+    if weights is None:
+        weights = [1.0] * len(items)
+    order = sorted(range(len(items)), key=lambda i: (-float(weights[i]), i))
+    workers = sorted(client.scheduler_info()["workers"])
+    if len(workers) < threads:  # the client's copy of the worker list is behind: ask the scheduler
+        workers = sorted(client.nthreads())
+    tasks = min(threads, len(items))
+    futures: list[Any] = []
+
+    def start(descriptor: Any) -> list[Any]:
+        # one task per worker thread, each on a worker of its own (another takes it if that one goes away)
+        futures[:] = [client.submit(run_claimed_task, setup, os.getpid(), descriptor, runner, function,
+                                    workers=[workers[k % len(workers)]] if workers else None,
+                                    allow_other_workers=True, pure=False)
+                      for k in range(tasks)]
+        return futures
+
+    def poll(handles: list[Any], timeout: float) -> bool:
+        time.sleep(timeout)
+        for future in handles:
+            if future.status in ("error", "cancelled"):
+                future.result()  # raises the task's error
+        return all(future.done() for future in handles)
+
+    try:
+        solved = shared_map(start, poll, [items[i] for i in order])
+    except KilledWorker as exc:
+        raise SolverError(
+            f"a dask worker died while solving ({exc}); a worker needs the memory of a chunk of column "
+            "subproblems (a few MB) and must import slspy. Or use executor='serial'."
+        ) from None
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+    out: list[Any] = [None] * len(items)
+    for i, result in zip(order, solved):
+        out[i] = result
     return out
 
 
@@ -184,6 +252,14 @@ class OwnedCluster:
                 "`if __name__ == '__main__':` (the workers re-import it); or use executor='processes'."
             ) from None
         client = Client(cluster, set_as_default=False)
+        try:
+            client.wait_for_workers(self.workers, timeout=WORKERS_TIMEOUT)  # all known before the first map
+        except Exception as exc:  # noqa: BLE001 - a worker that never came up: nothing is left running
+            _shutdown(client, cluster)
+            raise SolverError(
+                f"the local dask cluster's {self.workers} workers did not all start within {WORKERS_TIMEOUT:g} s "
+                f"({type(exc).__name__}: {exc}); use executor='processes'."
+            ) from None
         self._client = client
         self._finalizer = weakref.finalize(self, _shutdown, client, cluster)
 

@@ -276,11 +276,21 @@ class ProcessExecutor(Executor):
             return [_pinned(function, item) for item in items]
         from concurrent.futures.process import BrokenProcessPool
 
+        from slspy.synthesis.core import shared_items
+
         pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
-        # work items differ in cost (chunks of 2 to 64 local problems): hand them out one by one unless there are
-        # many per worker, so that no worker idles at the end (a round trip costs some 0.1 ms)
-        chunksize = max(1, len(items) // (PROCESS_TASKS_PER_WORKER * self.workers))
         try:
+            if shared_items.available() and shared_items.fits(shared_items.array_bytes(items)):
+                # the items in shared memory, each worker claiming the next one as it is free (the costliest
+                # first, when they come in that order): no round trip to this process between two items
+                with contextlib.suppress(shared_items.SharedSpaceError):  # /dev/shm filled up: the pipes
+                    return shared_items.shared_map(
+                        lambda descriptor: [pool.submit(shared_items.run_claimed, descriptor, _pinned, function)
+                                            for _ in range(min(self.workers, len(items)))],
+                        _poll_futures, items)
+            # work items differ in cost (chunks of 2 to 64 local problems): hand them out one by one unless there
+            # are many per worker, so that no worker idles at the end
+            chunksize = max(1, len(items) // (PROCESS_TASKS_PER_WORKER * self.workers))
             return list(pool.map(_pinned, [function] * len(items), items, chunksize=chunksize))
         except (BrokenProcessPool, RuntimeError) as exc:
             self._pool = None  # never reuse a broken pool
@@ -308,6 +318,16 @@ class ProcessExecutor(Executor):
 
     def __repr__(self) -> str:
         return f"ProcessExecutor(workers={self.workers})"
+
+
+def _poll_futures(futures: list[Any], timeout: float) -> bool:
+    """Wait up to ``timeout`` seconds for ``futures``; raise the error of one that failed; whether all are done."""
+    from concurrent.futures import FIRST_EXCEPTION, wait
+
+    done, pending = wait(futures, timeout, return_when=FIRST_EXCEPTION)
+    for future in done:
+        future.result()
+    return not pending
 
 
 #: The cost model of :class:`AutoExecutor`, measured on a shared 2-core machine (Linux, forkserver): seconds to
@@ -526,13 +546,19 @@ class DaskExecutor(Executor):
             return self._run(client, function, items, weights)
 
     def _run(self, client, function, items, weights):
-        from slspy.synthesis.core.dask_cluster import run_batches
+        from slspy.synthesis.core import shared_items
+        from slspy.synthesis.core.dask_cluster import run_batches, run_shared
 
         if self._own is None:
             self._threads = max(1, sum(client.nthreads().values()))
         # the BLAS limit is the process's: set here too, so that a cluster of threads in this process (whose limits
         # set from their own threads OpenBLAS may ignore) computes with one BLAS thread as well
         with single_threaded():
+            if (self._own is not None and len(items) > 1 and shared_items.available()
+                    and shared_items.fits(shared_items.array_bytes(items))):
+                # the private cluster runs on this machine: the items in shared memory, claimed by the workers
+                with contextlib.suppress(shared_items.SharedSpaceError):  # /dev/shm filled up: through Dask
+                    return run_shared(client, _init_worker, _pinned, function, items, weights, self._threads)
             return run_batches(client, _init_worker, _pinned, function, items, weights, self._threads)
 
     def close(self) -> None:
