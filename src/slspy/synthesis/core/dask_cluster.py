@@ -25,7 +25,6 @@ from __future__ import annotations
 import logging
 import os
 import threading
-import time
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -167,6 +166,7 @@ def run_shared(client: Any, setup: Callable[[], None], runner: Callable[[Any, An
         workers = sorted(client.nthreads())
     tasks = min(threads, len(items))
     futures: list[Any] = []
+    ended = threading.Event()  # set whenever a task ends
 
     def start(descriptor: Any) -> list[Any]:
         # one task per worker thread, each on a worker of its own (another takes it if that one goes away)
@@ -174,10 +174,13 @@ def run_shared(client: Any, setup: Callable[[], None], runner: Callable[[Any, An
                                     workers=[workers[k % len(workers)]] if workers else None,
                                     allow_other_workers=True, pure=False)
                       for k in range(tasks)]
+        for future in futures:
+            future.add_done_callback(lambda _: ended.set())
         return futures
 
     def poll(handles: list[Any], timeout: float) -> bool:
-        time.sleep(timeout)
+        ended.wait(timeout)
+        ended.clear()
         for future in handles:
             if future.status in ("error", "cancelled"):
                 future.result()  # raises the task's error
@@ -185,13 +188,15 @@ def run_shared(client: Any, setup: Callable[[], None], runner: Callable[[Any, An
 
     try:
         solved = shared_map(start, poll, [items[i] for i in order])
-    except KilledWorker as exc:
-        raise SolverError(
-            f"a dask worker died while solving ({exc}); a worker needs the memory of a chunk of column "
-            "subproblems (a few MB) and must import slspy. Or use executor='serial'."
-        ) from None
-    finally:
+    except BaseException as exc:
         client.cancel([f for f in futures if not f.done()])
+        if isinstance(exc, KilledWorker):
+            raise SolverError(
+                f"a dask worker died while solving ({exc}); a worker needs the memory of a chunk of column "
+                "subproblems (a few MB) and must import slspy. Or use executor='serial'."
+            ) from None
+        raise
+    # a task still running has found no item left, or will: it ends by itself (a cancel is a scheduler round trip)
     out: list[Any] = [None] * len(items)
     for i, result in zip(order, solved):
         out[i] = result

@@ -63,8 +63,11 @@ POLL = 5e-5
 POLL_MAX = 1e-3
 PUBLISH_TIMEOUT = 60.0
 
-#: the submitting process looks for finished items this often (seconds) while the workers run
-COLLECT_POLL = 1e-3
+#: the submitting process reads the finished items this often (seconds) while the workers run, and at once when
+#: a task ends (the ``poll`` of :meth:`SharedItems.collect` returns then): each look costs the workers a little
+#: of their cores (at 1 ms, some 40 ms of a 0.5 s map on 2 cores)
+COLLECT_POLL = 0.01
+COLLECT_TAIL = 5e-4
 
 #: the shared space a map may take: at most this share of the free space of :data:`SHM_DIR` (a container's
 #: ``/dev/shm`` is often 64 MB), the items' arrays counting this many times (their results take as much again)
@@ -237,15 +240,18 @@ class SharedItems:
     def collect(self, handles: Any, poll: Callable[[Any, float], bool]) -> list[Any]:
         """The results, in the items' order, read as the workers log them.
 
-        ``poll(handles, timeout)`` waits up to ``timeout`` seconds for the tasks, raises the error of one that
-        failed, and says whether all have ended; a task that ended with items claimed but not finished (its
-        worker was lost) is a :class:`~slspy.SolverError`.
+        ``poll(handles, timeout)`` waits up to ``timeout`` seconds for the tasks (returning as soon as one ends),
+        raises the error of one that failed, and says whether all have ended; a task that ended with items
+        claimed but not finished (its worker was lost) is a :class:`~slspy.SolverError`.
         """
         while True:
             self._read_new()
             if self._seen == self.count:
                 return self._out
-            if poll(handles, COLLECT_POLL):  # every task ended: what they finished is logged by now
+            # near the end (no more items left than workers) look often: the last result is read as soon as it
+            # is logged, not when its task's end reaches this process (some 5 ms later through Dask)
+            tail = self.count - self._seen <= len(handles) if hasattr(handles, "__len__") else False
+            if poll(handles, COLLECT_TAIL if tail else COLLECT_POLL):  # every task ended: all is logged by now
                 self._read_new()
                 if self._seen < self.count:
                     raise SolverError(f"a worker stopped without the results of {self.count - self._seen} of "

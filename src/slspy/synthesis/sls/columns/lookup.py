@@ -98,8 +98,9 @@ def unique_rows(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     words = data.view(np.uint64).reshape(rows, -1) if data.dtype.itemsize == 8 else None
     if words is not None:
         mult = np.random.default_rng(12345).integers(1, 2**63, size=words.shape[1], dtype=np.uint64) | np.uint64(1)
-        with np.errstate(over="ignore"):
-            h = (words * mult).sum(axis=1, dtype=np.uint64) ^ (words[:, ::-1] * mult).sum(axis=1, dtype=np.uint64)
+        # sum_k w_k m_k ^ sum_k w_(K-1-k) m_k (mod 2^64), as products of the matrix and the two multiplier vectors:
+        # no (rows, K) temporaries (the same numbers: integer sums wrap in any order)
+        h = (words @ mult) ^ (words @ mult[::-1])
         _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
         if first.size == rows:  # distinct hashes: distinct rows (equal rows hash alike), nothing to check
             return np.arange(rows), np.arange(rows)
