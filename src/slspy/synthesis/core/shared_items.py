@@ -56,6 +56,10 @@ CLOSED = 2**62
 #: a table entry: ``(record offset, metadata length, record length)``, three int64
 ENTRY = 24
 
+#: the padding written between a record's arrays, and the buffers one ``pwritev`` takes (below Linux's IOV_MAX)
+_ZEROS = bytes(ALIGN)
+IOV_BATCH = 512
+
 #: a worker waiting for the next item to be published looks again after this many seconds, twice as long each
 #: time up to :data:`POLL_MAX`, and gives up when nothing was published for :data:`PUBLISH_TIMEOUT` seconds (the
 #: submitting process is gone)
@@ -66,7 +70,7 @@ PUBLISH_TIMEOUT = 60.0
 #: the submitting process reads the finished items this often (seconds) while the workers run, and at once when
 #: a task ends (the ``poll`` of :meth:`SharedItems.collect` returns then): each look costs the workers a little
 #: of their cores (at 1 ms, some 40 ms of a 0.5 s map on 2 cores)
-COLLECT_POLL = 0.01
+COLLECT_POLL = 0.025
 COLLECT_TAIL = 5e-4
 
 #: the shared space a map may take: at most this share of the free space of :data:`SHM_DIR` (a container's
@@ -156,7 +160,7 @@ class _Layout:
 
 
 def _write_record(fd: int, obj: Any) -> tuple[int, int, int]:
-    """``obj`` as a record at the end of the segment; its table entry."""
+    """``obj`` as a record at the end of the segment (one ``pwritev``); its table entry."""
     raw: list[pickle.PickleBuffer] = []
     data = pickle.dumps(obj, protocol=5, buffer_callback=raw.append)
     views = [buffer.raw() for buffer in raw]  # the arrays' bytes (pickle hands out contiguous buffers only)
@@ -166,14 +170,41 @@ def _write_record(fd: int, obj: Any) -> tuple[int, int, int]:
         offset += _aligned(view.nbytes)
     meta = pickle.dumps((data, places), protocol=5)
     head = _aligned(len(meta))
+    parts: list[Any] = [meta]
+    end = len(meta)  # the bytes written so far, from the record's start
+    for (place, size), view in zip(places, views):
+        if size:
+            parts += [_ZEROS[: head + place - end], view]  # the padding before the array, then the array
+            end = head + place + size
     with _locked(fd):
-        start, = _get(fd, END)
+        (start,) = _get(fd, END)
         _put(fd, 8 * END, start + head + offset)
-    _write(fd, meta, start)
-    for (place, _), view in zip(places, views):
-        _write(fd, view, start + head + place)
-    # the record's length: up to the end of its last byte written (padding and empty arrays write nothing)
-    return start, len(meta), max([len(meta)] + [head + place + size for place, size in places if size])
+    _writev(fd, parts, start)
+    return start, len(meta), end
+
+
+def _writev(fd: int, parts: list[Any], start: int) -> None:
+    """``parts`` one after the other from ``start`` (``pwritev``, :data:`IOV_BATCH` buffers at a time)."""
+    views = [memoryview(part).cast("B") for part in parts if len(part)]
+    position = start
+    while views:
+        batch = views[:IOV_BATCH]
+        try:
+            written = os.pwritev(fd, batch, position)
+        except OSError as exc:
+            if exc.errno == 28:  # ENOSPC
+                raise SharedSpaceError(f"the shared-memory segment is full ({exc}).") from None
+            raise
+        if written <= 0:
+            raise SharedSpaceError("the shared-memory segment is full (nothing written).")
+        position += written
+        while written and views:  # drop what was written (a short write leaves part of a buffer)
+            if written >= views[0].nbytes:
+                written -= views[0].nbytes
+                views.pop(0)
+            else:
+                views[0] = views[0][written:]
+                written = 0
 
 
 def _read_record(fd: int, table: int, index: int) -> Any:
