@@ -17,7 +17,12 @@ problems, 2 worker processes of one thread on 2 cores), before the changes this 
   down in the private cluster (:data:`CLUSTER_CONFIG`);
 - a ``LocalCluster`` started for each solve (seconds): ``executor="dask"`` keeps its cluster alive and reuses it
   until :meth:`~slspy.synthesis.core.executors.DaskExecutor.close` (or the executor's garbage collection, or the
-  interpreter's exit).
+  interpreter's exit);
+- the chunks and their results through the scheduler, and a round trip per batch (20-35 ms to start, 1-7 ms
+  between batches, 5-10 ms to end; 0.09-0.27 s of the solving process's CPU per solve): the private cluster,
+  which runs on this machine, has its workers claim the chunks one by one from shared memory
+  (:func:`run_shared`, :mod:`~slspy.synthesis.core.shared_items`; 7-12 ms to start, 0.5 ms between chunks,
+  2-4 ms to end, 30-50 ms of CPU).
 """
 
 from __future__ import annotations

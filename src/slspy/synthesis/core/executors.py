@@ -14,7 +14,9 @@ Choose one with ``SLS(horizon=..., executor=...)``:
     A local pool of ``k`` worker processes (default: the number of CPUs),
     started on the first solve and reused by the next ones; each worker
     keeps freed memory for its next chunk (:data:`WORKER_MALLOC`) and takes
-    one chunk at a time, the costliest first.
+    one chunk at a time, the costliest first: from shared memory where the
+    machine has it (:mod:`~slspy.synthesis.core.shared_items`), else through
+    the pool's pipes.
 ``"auto"`` or ``("auto", k)``
     Serial unless a pool of ``k`` processes would be faster, decided on each
     map by a cost model (:class:`AutoExecutor`): the first work item is solved
@@ -24,7 +26,8 @@ Choose one with ``SLS(horizon=..., executor=...)``:
 ``"dask"`` or ``("dask", k)``
     A private ``dask.distributed.LocalCluster`` of ``k`` worker processes
     (default: the number of CPUs), started on the first solve and reused
-    until :meth:`DaskExecutor.close` (see :class:`DaskExecutor`).
+    until :meth:`DaskExecutor.close` (see :class:`DaskExecutor`); its workers
+    take the chunks from shared memory as the process pool's do.
 a ``dask.distributed.Client`` or a scheduler address (``"tcp://..."``)
     Chunks are submitted to that cluster, in batches by cost.
 """
@@ -481,8 +484,11 @@ class DaskExecutor(Executor):
     With an address, a Client is opened for each solve and closed after it, so nothing is left connected once
     the cluster goes away; a Client passed in belongs to the caller and is left open.
 
-    A map sends the work items in batches of decreasing cost, the costliest first
-    (:func:`~slspy.synthesis.core.dask_cluster.cost_batches`, by the ``weights`` hint), and each worker process
+    The private cluster's workers claim the work items one by one from shared memory, the costliest first
+    (:func:`~slspy.synthesis.core.dask_cluster.run_shared`); a Client's or an address's (whose workers may be on
+    other machines), or the private cluster's where ``/dev/shm`` is missing or too small, get them in batches of
+    decreasing cost, the costliest first (:func:`~slspy.synthesis.core.dask_cluster.cost_batches`, by the
+    ``weights`` hint). Each worker process
     is set up once as the process pool's are (one BLAS thread, :data:`WORKER_MALLOC`; not in a cluster of
     threads inside the calling process). Every item is solved by the same code with one BLAS thread, so the
     results are those of ``"serial"`` bit for bit.
