@@ -2,7 +2,9 @@
 
 One long-lived subprocess per executor (``serial``, ``processes`` = ``("processes", 2)``, ``dask`` = slspy's
 private cluster ``("dask", 2)``, ``dask-client`` = a ``Client(LocalCluster(n_workers=2,
-threads_per_worker=1))``, ``auto`` = ``("auto", 2)``), each set up and warmed up once (imports, the workers, a
+threads_per_worker=1))``, ``auto`` = ``("auto", 2)``; ``processes-pipes`` and ``dask-batches`` = the process pool and
+the private cluster without the shared-memory segment of :mod:`slspy.synthesis.core.shared_items`, as they were
+before it), each set up and warmed up once (imports, the workers, a
 first solve of the case), then asked for one solve at a time, in rounds: every round asks each executor for one
 solve, in an order that rotates from round to round. Solves of one round are seconds apart, so a change in the
 machine's speed (this shared VM's drifts by 25-50 % within a minute) hits them alike; the speed-up reported
@@ -40,7 +42,11 @@ sys.path.insert(0, str(HERE))
 
 from scale import HORIZON, LOCALITY, _system  # noqa: E402  (the case of scale.py)
 
-SPECS = {"serial": "serial", "processes": ("processes", 2), "auto": ("auto", 2), "dask": ("dask", 2)}
+SPECS = {"serial": "serial", "processes": ("processes", 2), "auto": ("auto", 2), "dask": ("dask", 2),
+         "processes-pipes": ("processes", 2), "dask-batches": ("dask", 2)}
+#: the executors as they were before their workers took the chunks from shared memory: the server turns the shared
+#: segment off (``shared_items.available``), so the pool sends the chunks through its pipes and Dask in batches
+WITHOUT_SHARED = ("processes-pipes", "dask-batches")
 
 
 def _reply(payload: dict) -> None:
@@ -54,6 +60,10 @@ def serve(n: int, executor: str) -> None:
 
     cluster = client = None
     spec: object = SPECS.get(executor)
+    if executor in WITHOUT_SHARED:
+        from slspy.synthesis.core import shared_items
+
+        shared_items.available = lambda: False  # this server only (a benchmark switch, not an option)
     if executor == "dask-client":
         from dask.distributed import Client, LocalCluster
 
@@ -195,7 +205,8 @@ def speedup(n: int, rounds: int, executors: list[str]) -> int:
         "rounds": rounds, "system": "slspy.systems.random_chain(n, rng=0, spectral_radius=0.9, sparse=True)",
         "executors": {"processes": "('processes', 2)", "dask": "('dask', 2): slspy's private LocalCluster",
                       "dask-client": "Client(LocalCluster(n_workers=2, threads_per_worker=1))",
-                      "auto": "('auto', 2)"},
+                      "auto": "('auto', 2)", "processes-pipes": "('processes', 2), the chunks through pipes",
+                      "dask-batches": "('dask', 2), the chunks in batches through the scheduler"},
         "method": "one long-lived subprocess per executor, one solve each per round, the order rotating",
         "speedup_paired_median": paired,
         "median_s": {ex: _median(t[ex]) for ex in names},
@@ -233,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("n", type=int, nargs="?", default=3000, help="states of the heterogeneous chain")
     parser.add_argument("--rounds", type=int, default=15)
     parser.add_argument("--executors", nargs="+", default=["serial", "processes", "dask"],
-                        help="serial, processes, auto, dask (slspy's private cluster), dask-client (a Client)")
+                        help="serial, processes, auto, dask (slspy's private cluster), dask-client (a Client); "
+                             "processes-pipes and dask-batches: without the shared-memory segment")
     parser.add_argument("--serve", nargs=2, metavar=("N", "EXECUTOR"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.serve:

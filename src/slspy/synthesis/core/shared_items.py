@@ -73,6 +73,10 @@ PUBLISH_TIMEOUT = 60.0
 COLLECT_POLL = 0.025
 COLLECT_TAIL = 5e-4
 
+#: once the first item of each worker is published, the submitting process waits up to this many seconds for the
+#: workers to claim them before it writes the others (:meth:`SharedItems.wait_claimed`)
+HANDOFF_WAIT = 0.01
+
 #: the shared space a map may take: at most this share of the free space of :data:`SHM_DIR` (a container's
 #: ``/dev/shm`` is often 64 MB), the items' arrays counting this many times (their results take as much again)
 SHM_SHARE = 0.5
@@ -258,6 +262,21 @@ class SharedItems:
             self.published += 1
             _put(self._fd, 8 * PUBLISHED, self.published)
 
+    def wait_claimed(self, count: int) -> None:
+        """Sleep until ``count`` items are claimed, at most :data:`HANDOFF_WAIT` seconds.
+
+        Publishing holds the interpreter's lock, which the threads that hand the tasks to the workers (the
+        process pool's, Dask's client's) need: without a pause here the last worker gets its task only at the
+        next switch of threads, some 5 ms later, once most items are written.
+        """
+        deadline = time.monotonic() + HANDOFF_WAIT
+        while time.monotonic() < deadline:
+            with _locked(self._fd):
+                (claimed,) = _get(self._fd, NEXT)
+            if claimed >= count:
+                return
+            time.sleep(POLL)
+
     def _read_new(self) -> None:
         """Read the results logged since the last call."""
         fd, layout = self._fd, self._layout
@@ -367,9 +386,12 @@ def shared_map(start: Callable[[tuple[str, int]], Any], poll: Callable[[Any, flo
     """
     with SharedItems(len(items)) as shared:
         handles = start(shared.descriptor)
+        tasks = len(handles) if hasattr(handles, "__len__") else 1
         try:
-            for item in items:
+            for k, item in enumerate(items):
                 shared.publish(item)
+                if k + 1 == tasks:
+                    shared.wait_claimed(tasks)
         except BaseException:
             shared.close()  # the workers stop at their next claim
             with contextlib.suppress(Exception):  # what failed here is the error to report
