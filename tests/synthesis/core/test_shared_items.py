@@ -31,7 +31,8 @@ def made(monkeypatch):
     """The segments this test's maps create (other processes, a parallel test run's, make their own)."""
     paths = []
     init = SharedItems.__init__
-    monkeypatch.setattr(SharedItems, "__init__", lambda self, count: init(self, count) or paths.append(self.descriptor[0]))
+    monkeypatch.setattr(SharedItems, "__init__",
+                        lambda self, count: init(self, count) or paths.append(self.descriptor[0]))
     return paths
 
 
