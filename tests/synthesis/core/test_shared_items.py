@@ -226,3 +226,12 @@ def test_two_threads_share_one_pool():
         pool.close()
     for key, sign in (("a", 1.0), ("b", -1.0)):
         assert [float(v[0]) for v in out[key]] == [(sign * k) ** 2 for k in range(25)]
+
+
+def test_a_task_of_an_earlier_map_claims_nothing_from_a_new_segment_under_its_name():
+    with SharedItems(1) as shared:
+        shared.publish(-1)
+        path, count, token = shared.descriptor
+        assert run_claimed((path, count, token ^ 1), _run, abs) == 0  # not this map's token
+        assert run_claimed(shared.descriptor, _run, abs) == 1
+        assert shared.collect(None, lambda handles, timeout: True) == [1]

@@ -20,10 +20,10 @@ Every item a worker sees is the one submitted, bit for bit, and every result the
 pipe. Linux only (the segment is read through its file in ``/dev/shm``): :func:`available` says whether this
 machine can, and the executors keep their pipes where it cannot or where the segment would not fit.
 
-The segment: a header of int64 fields (:data:`NEXT`, :data:`PUBLISHED`, :data:`END`, :data:`DONE`), the item
-table and the result table (``(record offset, metadata length, record length)`` per item), the log of finished
-items (their numbers, in the order they finished), then the records: a record is the pickle of ``(pickle,
-places)`` followed by the arrays at their aligned places.
+The segment: a header of int64 fields (:data:`NEXT`, :data:`PUBLISHED`, :data:`END`, :data:`DONE`,
+:data:`TOKEN`), the item table and the result table (``(record offset, metadata length, record length)`` per
+item), the log of finished items (their numbers, in the order they finished), then the records: a record is the
+pickle of ``(pickle, places)`` followed by the arrays at their aligned places.
 """
 
 from __future__ import annotations
@@ -46,8 +46,9 @@ SHM_DIR = "/dev/shm"
 ALIGN = 64
 
 #: the header's int64 fields: the next item to claim, the items published, the end of the space taken, the items
-#: finished
-NEXT, PUBLISHED, END, DONE = 0, 1, 2, 3
+#: finished, and the map's token (random: a task of an earlier map that finds a new segment under its old name
+#: claims nothing from it)
+NEXT, PUBLISHED, END, DONE, TOKEN = 0, 1, 2, 3, 4
 HEADER = ALIGN
 
 #: the value of ``NEXT`` once the segment is closed: no item is left to claim
@@ -247,12 +248,13 @@ class SharedItems:
         path = os.path.join(SHM_DIR, shm.name.lstrip("/"))
         try:
             self._fd = os.open(path, os.O_RDWR)
-            _put(self._fd, 0, 0, 0, layout.records, 0)
+            token = int.from_bytes(os.urandom(8), "little") >> 1
+            _put(self._fd, 0, 0, 0, layout.records, 0, token)
         except BaseException:
             self.close()
             raise
-        #: ``(path, count)``: all a worker needs
-        self.descriptor = (path, count)
+        #: ``(path, count, token)``: all a worker needs
+        self.descriptor = (path, count, token)
 
     def publish(self, item: Any) -> None:
         """Write the next item and make it claimable."""
@@ -348,14 +350,14 @@ def _claim(fd: int, count: int) -> int | None:
         pause = min(2.0 * pause, POLL_MAX)
 
 
-def run_claimed(descriptor: tuple[str, int], runner: Callable[[Callable[[Any], Any], Any], Any],
+def run_claimed(descriptor: tuple[str, int, int], runner: Callable[[Callable[[Any], Any], Any], Any],
                 function: Callable[[Any], Any]) -> int:
     """A worker's task: ``runner(function, item)`` for each item it claims, until none is left; how many.
 
     Each result is written to the segment and logged as done. A segment already removed (the map ended, or
     failed elsewhere) leaves nothing to claim.
     """
-    path, count = descriptor
+    path, count, token = descriptor
     try:
         fd = os.open(path, os.O_RDWR)
     except FileNotFoundError:
@@ -363,6 +365,8 @@ def run_claimed(descriptor: tuple[str, int], runner: Callable[[Callable[[Any], A
     layout = _Layout(count)
     solved = 0
     try:
+        if _get(fd, TOKEN) != [token]:  # another map's segment under the name of this one's, long removed
+            return 0
         while (index := _claim(fd, count)) is not None:
             entry = _write_record(fd, runner(function, _read_record(fd, layout.items, index)))
             _put(fd, layout.results + ENTRY * index, *entry)
@@ -376,7 +380,7 @@ def run_claimed(descriptor: tuple[str, int], runner: Callable[[Callable[[Any], A
     return solved
 
 
-def shared_map(start: Callable[[tuple[str, int]], Any], poll: Callable[[Any, float], bool],
+def shared_map(start: Callable[[tuple[str, int, int]], Any], poll: Callable[[Any, float], bool],
                items: Sequence[Any]) -> list[Any]:
     """The results of ``items`` through a segment, in order.
 
