@@ -50,6 +50,7 @@ def _items():
         {"nothing": "but a string"},
         np.array([-0.0, np.inf, 5e-324]),
         {"last_empty": np.zeros(0), "big": rng.standard_normal(100_000)},
+        [np.arange(k % 7, dtype=np.int16) * k for k in range(1500)],  # more arrays than one pwritev takes
     ]
 
 
@@ -180,8 +181,11 @@ def test_a_waiting_worker_stops_when_the_segment_is_removed():
     done = {}
     worker = threading.Thread(target=lambda: done.update(n=run_claimed(shared.descriptor, _run, abs)))
     worker.start()
-    time.sleep(0.2)  # it solved the one item published and waits for the next
-    assert worker.is_alive()
+    deadline = time.monotonic() + 30
+    while shared_items._get(shared._fd, shared_items.DONE) != [1] and time.monotonic() < deadline:
+        time.sleep(0.01)  # until it solved the one item published
+    time.sleep(0.05)
+    assert worker.is_alive()  # and waits for the next
     shared.close()
     worker.join(timeout=5)
     assert not worker.is_alive() and done["n"] == 1
