@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from slspy.synthesis.core.executors import single_threaded
+from slspy.synthesis.core.blas import single_threaded
 
 __all__ = ["run_admm"]
 

@@ -31,8 +31,8 @@ from slspy.exceptions import (
 )
 from slspy.synthesis.base import SynthesisAlgorithm
 from slspy.synthesis.core import selection
+from slspy.synthesis.core.blas import single_threaded
 from slspy.synthesis.core.cvxpy_backend import check_solver
-from slspy.synthesis.core.executors import single_threaded
 from slspy.synthesis.core.modules import Constraint, Objective, Weighted, dense_support
 from slspy.synthesis.core.paths import Cost, PathDeclined, Solution, SolvePath, SolvePlan
 from slspy.synthesis.core.problem import SynthesisProblem

@@ -45,6 +45,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from slspy.exceptions import InvalidValueError, NotSupportedError, SolverError
+from slspy.synthesis.core.blas import BLAS_THREADING_FLOOR, single_threaded  # noqa: F401 (re-exported here)
 
 __all__ = ["AutoExecutor", "Executor", "SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor",
            "single_threaded"]
@@ -68,78 +69,6 @@ def _shown(results: list[Any], progress: bool) -> list[Any]:
 
         results = list(tqdm(results, total=len(results), desc="SLS columns", unit="chunk"))
     return results
-
-class _BlasLimiter:
-    """Limits the process's BLAS/OpenMP pools to one thread while any caller is inside.
-
-    The BLAS thread pool is a resource of the whole process, so this is the
-    one process-wide object here: reference-counted under a lock, so that
-    concurrent solves in several threads neither restore the limit while
-    another is still inside nor race on it (a solve's numbers do not depend
-    on what other threads do).
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._depth = 0
-        self._limit: Any = None
-        self._controller: Any = None  # inspecting the loaded BLAS libraries is slow: once (see __enter__)
-
-    def __enter__(self) -> _BlasLimiter:
-        with self._lock:
-            if self._depth == 0:
-                if self._controller is None:
-                    # scipy.linalg carries its own OpenBLAS, loaded with it: a controller made before that would
-                    # not see it and leave the Riccati and Cholesky work multi-threaded, so load it first
-                    importlib.import_module("scipy.linalg._fblas")
-                    from threadpoolctl import ThreadpoolController
-
-                    self._controller = ThreadpoolController()
-                self._limit = self._controller.limit(limits=1)
-            self._depth += 1
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        with self._lock:
-            self._depth -= 1
-            if self._depth == 0 and self._limit is not None:
-                self._limit.restore_original_limits()
-                self._limit = None
-
-
-_BLAS = _BlasLimiter()
-
-
-#: matrices with fewer rows than this are below OpenBLAS's threading thresholds (its level-3 products thread from
-#: about 64^3 multiply-adds): :func:`single_threaded` given such a ``size`` changes nothing and skips the limiter
-BLAS_THREADING_FLOOR = 64
-
-
-def single_threaded(size: int | None = None) -> _BlasLimiter | contextlib.nullcontext:
-    """A context manager limiting the BLAS/OpenMP pools to one thread (re-entrant, thread-safe).
-
-    ``size`` (optional): the largest matrix dimension of the work inside. Below
-    :data:`BLAS_THREADING_FLOOR` OpenBLAS runs on one thread anyway, so the
-    limit is skipped (a ``nullcontext``): setting and restoring it costs some
-    0.1 ms, and the first use inspects the loaded libraries (milliseconds).
-
-    Small dense linear algebra (matrices of tens to hundreds of rows) is
-    fastest on one thread; OpenBLAS's threads cost more than they save there,
-    especially on a busy machine. It is a speed setting only: the work done
-    under it (the column subproblems, the Riccati recursion) is below
-    OpenBLAS's threading thresholds, so its numbers do not depend on the
-    thread count. (Recent OpenBLAS builds ignore a thread count set from a
-    thread other than the main one; solves started there run as they would
-    without the limit, with the same results.) The exact H-infinity paths
-    (``"hinf-primal-dual"``, ``"hinf-dual-barrier"``) run under it too, for
-    speed; their products reach hundreds to thousands of rows, so a solve
-    started off the main thread may differ from the same solve on the main
-    thread in the last bits.
-    """
-    if size is not None and size < BLAS_THREADING_FLOOR:
-        return contextlib.nullcontext()
-    return _BLAS
-
 
 def _pinned(function: Callable[[Any], Any], item: Any) -> Any:
     """``function(item)`` with the BLAS/OpenMP pools limited to one thread."""
@@ -283,7 +212,7 @@ class ProcessExecutor(Executor):
 
         pool = self._get_pool()  # kept alive (and reused) until close() or garbage collection
         try:
-            if shared_items.available() and shared_items.fits(shared_items.array_bytes(items)):
+            if shared_items.usable(items):
                 # the items in shared memory, each worker claiming the next one as it is free (the costliest
                 # first, when they come in that order): no round trip to this process between two items
                 with contextlib.suppress(shared_items.SharedSpaceError):  # /dev/shm filled up: the pipes
@@ -560,8 +489,7 @@ class DaskExecutor(Executor):
         # the BLAS limit is the process's: set here too, so that a cluster of threads in this process (whose limits
         # set from their own threads OpenBLAS may ignore) computes with one BLAS thread as well
         with single_threaded():
-            if (self._own is not None and len(items) > 1 and shared_items.available()
-                    and shared_items.fits(shared_items.array_bytes(items))):
+            if self._own is not None and shared_items.usable(items):
                 # the private cluster runs on this machine: the items in shared memory, claimed by the workers
                 with contextlib.suppress(shared_items.SharedSpaceError):  # /dev/shm filled up: through Dask
                     return run_shared(client, _init_worker, _pinned, function, items, weights, self._threads)

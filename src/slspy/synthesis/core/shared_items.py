@@ -37,7 +37,7 @@ from typing import Any
 
 from slspy.exceptions import SolverError
 
-__all__ = ["SharedItems", "SharedSpaceError", "array_bytes", "available", "fits", "run_claimed", "shared_map"]
+__all__ = ["SharedItems", "SharedSpaceError", "array_bytes", "available", "fits", "run_claimed", "shared_map", "usable"]
 
 #: where the POSIX shared-memory segments appear as files (Linux)
 SHM_DIR = "/dev/shm"
@@ -101,6 +101,11 @@ def available() -> bool:
 def array_bytes(items: Sequence[Any]) -> int:
     """The bytes of the numpy arrays among the values of ``items`` that are dicts (what :func:`fits` weighs)."""
     return sum(int(getattr(v, "nbytes", 0)) for item in items if isinstance(item, dict) for v in item.values())
+
+
+def usable(items: Sequence[Any]) -> bool:
+    """Whether a map of ``items`` goes through a segment: :func:`available`, and the items :func:`fits`."""
+    return len(items) > 1 and available() and fits(array_bytes(items))
 
 
 def fits(nbytes: int) -> bool:

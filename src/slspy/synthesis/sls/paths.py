@@ -32,8 +32,9 @@ import time
 
 import numpy as np
 
+from slspy.synthesis.core.blas import single_threaded
 from slspy.synthesis.core.cvxpy_backend import DEFAULT_SOLVER
-from slspy.synthesis.core.executors import Executor, single_threaded
+from slspy.synthesis.core.executors import Executor
 from slspy.synthesis.core.paths import Cost, CvxpyPath, PathDeclined, Solution, SolvePath
 from slspy.synthesis.core.problem import SynthesisProblem
 from slspy.synthesis.sls import columns

@@ -43,7 +43,7 @@ from __future__ import annotations
 from typing import Any
 
 from slspy.exceptions import InfeasibleError
-from slspy.synthesis.core.executors import single_threaded
+from slspy.synthesis.core.blas import single_threaded
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import dense, transposed
 from slspy.synthesis.sls.diagnostics.feasibility import DENSE_MAX_STATES, locality_feasibility, locality_test

@@ -56,7 +56,7 @@ import scipy.sparse as sp
 
 from slspy._validation import as_count
 from slspy.exceptions import DimensionError, InfeasibleError, InvalidTypeError, InvalidValueError
-from slspy.synthesis.core.executors import single_threaded
+from slspy.synthesis.core.blas import single_threaded
 from slspy.synthesis.core.locality import total_hops
 from slspy.synthesis.sls.diagnostics.equations import Equations, dense, transpose_system, transposed
 from slspy.synthesis.sls.diagnostics.messages import _describe, _modes_message

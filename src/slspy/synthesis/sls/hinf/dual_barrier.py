@@ -209,7 +209,7 @@ class HInfDualBarrierPath(SolvePath):
                         solve_time=time.perf_counter() - started, built_at=started, info=info, variables=phi)
 
     def solve(self, problem: SynthesisProblem) -> Solution:
-        from slspy.synthesis.core.executors import single_threaded
+        from slspy.synthesis.core.blas import single_threaded
 
         # many small dense products and factorizations: OpenBLAS's threads cost more than they save
         with single_threaded():
